@@ -1,0 +1,97 @@
+r"""PID tracking control with pre-compensation on the estimated state (the paper's eq. (13)).
+
+Two laws, with e = x_hat - x*, e_dot = xdot_hat - xdot*, E = int x_hat - int x*:
+
+``exact`` (default): exact pre-compensation, tracking error dynamics s^3 + k2 s^2 + k1 s + k0
+
+.. math::
+    u = m \ddot x^* + c \dot x^* + k x^* - m \left((k_2 - c/m) \dot e + (k_1 - k/m) e + k_0 E\right)
+
+that is, eq. (13) plus the feed-forward c xdot* + k x* it lacks; equivalently
+u = m xddot* + c xdot_hat + k x_hat - m (k2 e_dot + k1 e + k0 E). (SPEC.md section 3 prints the
+feedback part as m (k2 e_dot + k1 e + k0 E); with that, the plant's own c and k add to k2 and k1,
+and the error dynamics are s^3 + (k2 + c/m) s^2 + (k1 + k/m) s + k0, not the stated polynomial.
+tests/test_controller.py checks the poles of the law implemented here.)
+
+``paper``: eq. (13) as printed
+
+.. math::
+    u/m = \ddot x^* - (k_2 - c/m) \dot e - (k_1 - k/m) e - k_0 E
+
+which leaves the residual forcing -(c/m) xdot* - (k/m) x* in the error dynamics; the integral
+action removes it only slowly (SPEC.md section 3).
+
+Before epsilon no estimate exists, and both laws apply their feed-forward only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .estimator import Estimate
+from .reference import ReferenceSample
+
+LAWS = ("exact", "paper")
+
+
+@dataclass(frozen=True)
+class PidGains:
+    """Gains of the closed-loop polynomial s^3 + k2 s^2 + k1 s + k0 (k0 in 1/s^3, k1 in 1/s^2, k2 in 1/s)."""
+
+    k0: float
+    k1: float
+    k2: float
+
+    @classmethod
+    def from_poles(cls, poles: tuple[float, ...] = (-5.0, -5.0, -5.0)) -> PidGains:
+        """Gains that place the three closed-loop poles (in 1/s, real and negative)."""
+        poles = tuple(float(p) for p in poles)
+        if len(poles) != 3 or not all(np.isfinite(p) and p < 0 for p in poles):
+            raise ValueError(f"need three finite negative real poles in 1/s, got {poles}")
+        # (s - p1)(s - p2)(s - p3) = s^3 + k2 s^2 + k1 s + k0
+        _, k2, k1, k0 = np.poly(poles)
+        return cls(k0=float(k0), k1=float(k1), k2=float(k2))
+
+
+@dataclass(frozen=True)
+class PidController:
+    """The tracking law of eq. (13), on the plant m xddot + c xdot + k x = u.
+
+    Parameters
+    ----------
+    mass, damping, stiffness : float
+        m in kg, c in N*s/m, k in N/m (read from the model by the caller).
+    gains : PidGains
+    law : {"exact", "paper"}
+    """
+
+    mass: float
+    damping: float
+    stiffness: float
+    gains: PidGains
+    law: str = "exact"
+
+    def __post_init__(self) -> None:
+        if self.law not in LAWS:
+            raise ValueError(f"law must be one of {LAWS}, got {self.law!r}")
+
+    def feedforward(self, ref: ReferenceSample) -> np.ndarray:
+        """The force in N applied while no estimate exists."""
+        m, c, k = self.mass, self.damping, self.stiffness
+        if self.law == "exact":
+            return m * ref.xddot + c * ref.xdot + k * ref.x
+        return m * ref.xddot  # the feed-forward term of eq. (13)
+
+    def __call__(self, ref: ReferenceSample, est: Estimate | None) -> np.ndarray:
+        """The force u in N for the reference sample and the estimate (None before epsilon)."""
+        u_ff = self.feedforward(ref)
+        if est is None:
+            return np.array(u_ff, dtype=float, ndmin=1)
+        m, c, k, g = self.mass, self.damping, self.stiffness, self.gains
+        e = est.x - ref.x
+        e_dot = est.xdot - ref.xdot
+        E = est.x_int - ref.x_int
+        # the feedback of eq. (13): the plant's own c/m and k/m complete k2 and k1
+        return u_ff - m * ((g.k2 - c / m) * e_dot + (g.k1 - k / m) * e + g.k0 * E)

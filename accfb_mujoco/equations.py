@@ -1,0 +1,157 @@
+r"""Sets of linear equations P(t) gamma = q(t) that give the state from acceleration alone.
+
+The plant is normalised as (SPEC.md section 1)
+
+.. math::
+    \ddot x = a \dot x + b x + v, \qquad a = -c/m, \quad b = -k/m, \quad v = u/m,
+    \qquad y = \ddot x .
+
+Every equation holds exactly at every t > 0 of a window that starts at t = 0 (time is counted
+from the window's start). Its right-hand side uses only the window's moments
+
+.. math::
+    Y_n(t) = \int_0^t \tau^n y(\tau)\,d\tau, \qquad V_n(t) = \int_0^t \tau^n v(\tau)\,d\tau,
+
+and the continuous part z(t) = y(t) - v(t) = b x + a \dot x of the latest sample.
+
+An :class:`EquationSet` is a matrix P(t) and a right-hand side q(t) built from those moments;
+the estimator (:mod:`accfb_mujoco.estimator`) solves any of them the same way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Moments:
+    """The window's running integrals, each of shape (n_runs,) or (n_runs, n).
+
+    Y[:, n] is the integral of tau^n y in (m/s^2) s^(n+1); V[:, n] the integral of tau^n v;
+    z is y - v at the latest sample in m/s^2 (equal to b x + a xdot).
+    """
+
+    Y: np.ndarray
+    V: np.ndarray
+    z: np.ndarray
+
+
+@dataclass(frozen=True)
+class EquationSet:
+    """A set of n independent linear equations in n unknowns.
+
+    Attributes
+    ----------
+    name : str
+        The name used on the command line.
+    unknowns : tuple of str
+        Names of the entries of gamma, in order. Every set has at least
+        ``x_int`` (m*s), ``x`` (m), ``xdot`` (m/s), ``x0`` (m) and ``xdot0`` (m/s).
+    n_y_moments, n_v_moments : int
+        How many moments Y_0.. and V_0.. the right-hand side uses.
+    matrix : callable (t, a, b) -> ndarray (n, n)
+        P(t), the same for every run.
+    rhs : callable (t, a, b, Moments) -> ndarray (n_runs, n)
+        q(t), one row per run.
+    determinant : callable (t, a, b) -> float
+        det P(t) in closed form, for the solvability check.
+    """
+
+    name: str
+    unknowns: tuple[str, ...]
+    n_y_moments: int
+    n_v_moments: int
+    matrix: Callable[[float, float, float], np.ndarray]
+    rhs: Callable[[float, float, float, Moments], np.ndarray]
+    determinant: Callable[[float, float, float], float]
+
+    def index(self, unknown: str) -> int:
+        return self.unknowns.index(unknown)
+
+
+# ---------------------------------------------------------------------------------------------
+# The paper's set, eqs. (1)-(11) of Delpoux et al., as reconstructed in SPEC.md section 2.
+# gamma = [int x, x, xdot, x(0), xdot(0)]
+
+
+def _paper_matrix(t: float, a: float, b: float) -> np.ndarray:
+    # eq. (9): P(t) gamma = q(t)
+    return np.array(
+        [
+            [0.0, b, a, 0.0, 0.0],  # row 1, the plant:       b x + a xdot = y - v
+            [0.0, 0.0, 1.0, 0.0, -1.0],  # row 2, integrate y:  xdot - xdot(0) = int y
+            [-b, b * t, 0.0, 0.0, 0.0],  # row 3, eq. (7):     b (t x - int x) = F(t)
+            [0.0, -1.0, t, 1.0, 0.0],  # row 4, t y:          t xdot - x + x(0) = int tau y
+            [2.0, -2.0 * t, t * t, 0.0, 0.0],  # row 5, t^2 y: t^2 xdot - 2 t x + 2 int x = int tau^2 y
+        ]
+    )
+
+
+def _paper_rhs(t: float, a: float, b: float, mom: Moments) -> np.ndarray:
+    Y, V, z = mom.Y, mom.V, mom.z
+    # eq. (7): F(t) = t y - int y - a int tau y - t v + int v, with y - v = z
+    F = t * z - Y[:, 0] - a * Y[:, 1] + V[:, 0]
+    # eq. (10): q(t)
+    return np.stack([z, Y[:, 0], F, Y[:, 1], Y[:, 2]], axis=1)
+
+
+PAPER = EquationSet(
+    name="paper",
+    unknowns=("x_int", "x", "xdot", "x0", "xdot0"),
+    n_y_moments=3,
+    n_v_moments=1,
+    matrix=_paper_matrix,
+    rhs=_paper_rhs,
+    # Remark 1 (our normalisation): det P(t) = -b^2 t^2
+    determinant=lambda t, a, b: -(b**2) * t**2,
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# The integral set of SPEC.md section 7 (Remark 2 carried further): y only inside integrals.
+# gamma = [int x, W = int tau x, x, xdot, x(0), xdot(0)]
+
+
+def _integral_matrix(t: float, a: float, b: float) -> np.ndarray:
+    return np.array(
+        [
+            # integrate y:                     xdot - xdot(0) = Y0
+            [0.0, 0.0, 0.0, 1.0, 0.0, -1.0],
+            # integrate y twice:              x - x(0) - t xdot(0) = t Y0 - Y1
+            [0.0, 0.0, 1.0, 0.0, -1.0, -t],
+            # multiply y by t^2, integrate:   t^2 xdot - 2 t x + 2 int x = Y2
+            [2.0, 0.0, -2.0 * t, t * t, 0.0, 0.0],
+            # integrate the plant:            a x - a x(0) + b int x = Y0 - V0
+            [b, 0.0, a, 0.0, -a, 0.0],
+            # multiply the plant by t:        a t x - a int x + b W = Y1 - V1
+            [-a, b, a * t, 0.0, 0.0, 0.0],
+            # multiply y by t^3, integrate:   t^3 xdot - 3 t^2 x + 6 W = Y3
+            [0.0, 6.0, -3.0 * t * t, t**3, 0.0, 0.0],
+        ]
+    )
+
+
+def _integral_rhs(t: float, a: float, b: float, mom: Moments) -> np.ndarray:
+    Y, V = mom.Y, mom.V
+    return np.stack(
+        [Y[:, 0], t * Y[:, 0] - Y[:, 1], Y[:, 2], Y[:, 0] - V[:, 0], Y[:, 1] - V[:, 1], Y[:, 3]],
+        axis=1,
+    )
+
+
+INTEGRAL = EquationSet(
+    name="integral",
+    unknowns=("x_int", "W", "x", "xdot", "x0", "xdot0"),
+    n_y_moments=4,
+    n_v_moments=2,
+    matrix=_integral_matrix,
+    rhs=_integral_rhs,
+    # SPEC.md section 7: det P(t) = -b^2 t^4
+    determinant=lambda t, a, b: -(b**2) * t**4,
+)
+
+
+EQUATION_SETS: dict[str, EquationSet] = {s.name: s for s in (PAPER, INTEGRAL)}

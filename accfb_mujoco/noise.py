@@ -1,0 +1,62 @@
+r"""Accelerometer measurement noise: zero-mean Gaussian, one draw per sample, seeded.
+
+The paper (SPEC.md section 4) defines the signal-to-noise ratio of a run as
+
+.. math::
+    \mathrm{SNR} = 10 \log_{10} \frac{\sum_i y_i^2}{\sum_i e_i^2}\ \mathrm{dB},
+
+so a requested SNR sets the standard deviation from the power of the clean signal:
+sigma = rms(y) / 10^(SNR / 20).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def sigma_for_snr(y_clean: np.ndarray, snr_db: float) -> float:
+    """Standard deviation in m/s^2 that gives ``snr_db`` against the clean samples ``y_clean``."""
+    if not np.isfinite(snr_db):
+        raise ValueError(f"SNR must be a finite number of dB, got {snr_db}")
+    y_clean = np.asarray(y_clean, dtype=float)
+    return float(np.sqrt(np.mean(y_clean**2)) / 10 ** (snr_db / 20))
+
+
+def snr_db(y_clean: np.ndarray, noise: np.ndarray) -> float:
+    """The realised SNR in dB of noise samples against clean samples."""
+    return float(10 * np.log10(np.sum(np.square(y_clean)) / np.sum(np.square(noise))))
+
+
+class GaussianNoise:
+    """Independent N(0, sigma^2) draws for each of n runs, run j seeded with ``seeds[j]``.
+
+    Run j's stream depends only on its own seed, so run j of a batch sees exactly the noise
+    of a single run with that seed. Draws are made in blocks to keep the per-sample cost low.
+
+    Parameters
+    ----------
+    sigma : float
+        Standard deviation in m/s^2 (>= 0; 0 gives exact zeros).
+    seeds : sequence of int
+        One seed per run.
+    block : int
+        Samples drawn at a time from each stream.
+    """
+
+    def __init__(self, sigma: float, seeds, block: int = 512) -> None:
+        if not (np.isfinite(sigma) and sigma >= 0):
+            raise ValueError(f"noise sigma must be a finite value >= 0 m/s^2, got {sigma}")
+        self.sigma = float(sigma)
+        self._rngs = [np.random.default_rng(int(s)) for s in np.atleast_1d(seeds)]
+        self._block = block
+        self._buf = np.empty((len(self._rngs), 0))
+        self._pos = 0
+
+    def draw(self) -> np.ndarray:
+        """The next noise sample of every run, shape (n_runs,), in m/s^2."""
+        if self._pos == self._buf.shape[1]:
+            self._buf = self.sigma * np.stack([r.standard_normal(self._block) for r in self._rngs])
+            self._pos = 0
+        e = self._buf[:, self._pos]
+        self._pos += 1
+        return e

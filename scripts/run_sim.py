@@ -1,0 +1,8 @@
+"""Thin wrapper around the ``accfb-sim`` console script: ``python scripts/run_sim.py --help``."""
+
+import sys
+
+from accfb_mujoco.cli import main
+
+if __name__ == "__main__":
+    sys.exit(main())

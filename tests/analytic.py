@@ -1,0 +1,55 @@
+"""Closed-form truth for the tests: the spring-damper's free response and exact ZOH samples."""
+
+import numpy as np
+
+
+def free_response(a: float, b: float, x0: float, xdot0: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form x(t), xdot(t) of xddot = a xdot + b x from (x0, xdot0), via the eigenbasis."""
+    A = np.array([[0.0, 1.0], [b, a]])
+    lam, V = np.linalg.eig(A)
+    c = np.linalg.solve(V, np.array([x0, xdot0], dtype=complex))
+    states = np.real(V @ (c[:, None] * np.exp(np.outer(lam, t))))
+    return states[0], states[1]
+
+
+def zoh_discretisation(a: float, b: float, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact (Phi, Gamma) of [x, xdot]' = A [x, xdot] + [0, 1] v under a zero-order hold of length h."""
+    A = np.array([[0.0, 1.0], [b, a]])
+    lam, V = np.linalg.eig(A)
+    Vi = np.linalg.inv(V)
+    Phi = np.real(V @ np.diag(np.exp(lam * h)) @ Vi)
+    # Gamma = A^-1 (Phi - I) B, valid since b != 0 makes A invertible
+    Gamma = np.linalg.solve(A, (Phi - np.eye(2)) @ np.array([0.0, 1.0]))
+    return Phi, Gamma
+
+
+def expm(A: np.ndarray) -> np.ndarray:
+    """Matrix exponential by scaling and squaring of a 20-term Taylor series (for test truth)."""
+    norm = np.linalg.norm(A, 1)
+    s = max(0, int(np.ceil(np.log2(norm))) + 1) if norm > 0.5 else 0
+    X = A / 2**s
+    E, term = np.eye(len(A)), np.eye(len(A))
+    for n in range(1, 21):
+        term = term @ X / n
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+def zoh_samples(a: float, b: float, h: float, v: np.ndarray, x0: float, xdot0: float) -> np.ndarray:
+    """Exact samples [int x, x, xdot] at t_k = k h of the plant driven by v held over each interval.
+
+    v[k] acts on [t_k, t_{k+1}); returns an array of shape (len(v) + 1, 3).
+    """
+    # augmented state [int x, x, xdot, v]: the input rides along as a constant
+    A = np.array([[0, 1, 0, 0], [0, 0, 1, 0], [0, b, a, 1], [0, 0, 0, 0]], dtype=float)
+    Phi = expm(A * h)
+    out = np.empty((len(v) + 1, 3))
+    s = np.array([0.0, x0, xdot0, 0.0])
+    out[0] = s[:3]
+    for k, vk in enumerate(v):
+        s[3] = vk
+        s = Phi @ s
+        out[k + 1] = s[:3]
+    return out

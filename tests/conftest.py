@@ -1,0 +1,30 @@
+"""Shared fixtures: the reproduced figures are simulated and recorded once per test session."""
+
+from __future__ import annotations
+
+import pytest
+
+from accfb_mujoco import cli, recording
+
+
+@pytest.fixture(scope="session")
+def figures_dir(tmp_path_factory):
+    """Run bare ``accfb-sim`` (Figs. 2 and 3) once into a temporary folder."""
+    folder = tmp_path_factory.mktemp("recordings")
+    assert cli.main(["--out-dir", str(folder)]) == 0
+    return folder
+
+
+@pytest.fixture(scope="session")
+def fig2(figures_dir):
+    return recording.load(figures_dir / "fig2_noise_free.rrd")
+
+
+@pytest.fixture(scope="session")
+def fig2_paper_law(figures_dir):
+    return recording.load(figures_dir / "fig2_paper_law.rrd")
+
+
+@pytest.fixture(scope="session")
+def fig3(figures_dir):
+    return recording.load(figures_dir / "fig3_snr25.rrd")

@@ -1,0 +1,92 @@
+"""accfb-sim on the command line: help, a single run, and one clear line for every bad input."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from accfb_mujoco.plant import default_model_path
+
+CLI = [sys.executable, "-m", "accfb_mujoco.cli"]
+
+
+def run(args, cwd):
+    return subprocess.run(CLI + args, capture_output=True, text=True, cwd=cwd)
+
+
+def test_help_explains_every_option_with_units(tmp_path):
+    out = run(["--help"], tmp_path)
+    assert out.returncode == 0
+    for option in (
+        "--out",
+        "--noise-snr",
+        "--seed",
+        "--duration",
+        "--model",
+        "--x0",
+        "--v0",
+        "--eps",
+        "--t-max",
+        "--law",
+        "--spawn",
+    ):
+        assert option in out.stdout
+    assert " dB" in out.stdout and " in s" in out.stdout and "m/s" in out.stdout
+
+
+def test_single_run_writes_one_recording(tmp_path):
+    out = run(["--out", "one.rrd", "--noise-snr", "30", "--seed", "5", "--duration", "0.5"], tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / "one.rrd").is_file() and "RMS" in out.stdout
+    assert [p.name for p in tmp_path.iterdir()] == ["one.rrd"]
+
+
+def _bad_model(tmp_path, edit):
+    path = tmp_path / "m.xml"
+    path.write_text(edit(default_model_path().read_text()))
+    return str(path)
+
+
+BAD = {
+    "missing-model": (lambda d: ["--model", str(d / "nope.xml")], "not found"),
+    "unparsable-model": (lambda d: ["--model", _bad_model(d, lambda s: s[:200])], "cannot compile"),
+    "no-accelerometer": (
+        lambda d: ["--model", _bad_model(d, lambda s: s.replace("<accelerometer", "<gyro"))],
+        "accelerometer",
+    ),
+    "no-motor": (
+        lambda d: [
+            "--model",
+            _bad_model(d, lambda s: s.replace('<motor name="force"', '<velocity kv="1" name="force"')),
+        ],
+        "motor",
+    ),
+    "no-spring": (
+        lambda d: ["--model", _bad_model(d, lambda s: s.replace('stiffness="4"', 'stiffness="0"'))],
+        "unobservable",
+    ),
+    "eps-zero": (lambda d: ["--eps", "0"], "eps"),
+    "eps-negative": (lambda d: ["--eps", "-0.1"], "eps"),
+    "eps-above-tmax": (lambda d: ["--eps", "0.5", "--t-max", "0.5"], "t_max"),
+    "snr-inf": (lambda d: ["--noise-snr", "inf"], "--noise-snr must be finite"),
+    "snr-nan": (lambda d: ["--noise-snr", "nan"], "--noise-snr must be finite"),
+    "unwritable-out": (lambda d: ["--out", "/proc/forbidden/x.rrd"], "cannot write"),
+    "out-not-rrd": (lambda d: ["--out", str(d / "x.txt")], ".rrd"),
+    "bad-duration": (lambda d: ["--duration", "0"], "duration"),
+    "odd-control-period": (lambda d: ["--control-period", "0.0015"], "multiple"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_input_gets_one_clear_line(tmp_path, case):
+    args, message = BAD[case]
+    work = tmp_path / "work"
+    work.mkdir()
+    before = set(os.listdir(work))
+    out = run(args(tmp_path), work)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
+    assert message in lines[0]
+    assert set(os.listdir(work)) == before  # nothing written, nothing half-written

@@ -1,0 +1,52 @@
+"""The reproduced figures meet their bounds, read back from the .rrd files that bare accfb-sim wrote."""
+
+import numpy as np
+import pytest
+
+from accfb_mujoco.metrics import error_figures
+
+P = "panels/"
+
+
+def test_fig2_noise_free_exact_law(fig2):
+    f = error_figures(fig2.series)
+    assert f.first_estimate_time == pytest.approx(0.05)
+    assert f.max_x_err <= 1e-5
+    assert f.max_xdot_err <= 2e-5
+    assert f.max_x_int_err <= 1e-5
+    assert f.max_x0_err <= 3e-5 and f.max_xdot0_err <= 3e-5
+    assert f.max_tracking_err <= 0.025
+    t, e = fig2[P + "06_position_tracking_error/error"]
+    assert t[-1] == pytest.approx(2.0) and abs(e[-1]) <= 1e-3
+
+
+def test_fig2_printed_law_estimates_as_well_and_its_tracking_is_reported(fig2, fig2_paper_law):
+    f = error_figures(fig2_paper_law.series)
+    assert f.max_x_err <= 1e-5 and f.max_xdot_err <= 2e-5 and f.max_x_int_err <= 1e-5
+    assert f.max_x0_err <= 3e-5 and f.max_xdot0_err <= 3e-5
+    assert fig2_paper_law.config["scenario"]["law"] == "paper"
+    # eq. (13) as printed leaves a residual forcing: it tracks visibly worse than the exact law
+    assert f.max_tracking_err > 2 * error_figures(fig2.series).max_tracking_err
+
+
+def test_fig3_25db_stays_stable_and_tracks(fig3):
+    f = error_figures(fig3.series)
+    assert fig3.config["scenario"]["noise_snr_db"] == 25.0
+    assert f.rms_x_err <= 0.03
+    assert f.max_tracking_err <= 0.1
+    t, x = fig3[P + "04_position/true"]
+    assert np.all(np.isfinite(x)) and np.max(np.abs(x)) < 2.0
+
+
+def test_fig3_noise_has_the_requested_snr(fig2, fig3):
+    """sigma is set against the noise-free run's signal (Fig. 2 is that run)."""
+    _, measured = fig3[P + "10_acceleration/measured"]
+    _, true = fig3[P + "10_acceleration/true"]
+    _, clean = fig2[P + "10_acceleration/true"]
+    noise = measured - true
+    realised = 10 * np.log10(np.sum(clean**2) / np.sum(noise**2))
+    assert realised == pytest.approx(25.0, abs=0.3)
+    assert fig3.config["realised_snr_db"] == pytest.approx(realised, abs=1e-9)
+    # the noisy force feeds through into the acceleration: the loop's own SNR is higher
+    closed_loop = 10 * np.log10(np.sum(true**2) / np.sum(noise**2))
+    assert fig3.config["closed_loop_snr_db"] == pytest.approx(closed_loop, abs=1e-9) and closed_loop > realised

@@ -1,0 +1,41 @@
+"""The closed loop as a whole, in memory."""
+
+import numpy as np
+import pytest
+
+from accfb_mujoco.loop import Scenario, simulate
+from accfb_mujoco.plant import load_plant
+
+
+def test_two_runs_in_one_process_are_identical():
+    plant = load_plant()
+    sc = Scenario(noise_snr_db=25.0, seed=4)
+    a, b = simulate(plant, sc), simulate(plant, sc)
+    for name in ("x", "xdot", "u", "y_meas", "est_x", "est_x_int"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+def test_trace_layout_and_missing_estimates_before_eps():
+    tr = simulate(load_plant(), Scenario(eps=0.02))
+    assert tr.t.shape == (2001,) and tr.t[-1] == pytest.approx(2.0)
+    np.testing.assert_array_equal(tr.est_valid, tr.t >= 0.02 - 1e-12)
+    assert np.all(np.isnan(tr.est_x[~tr.est_valid])) and np.all(np.isfinite(tr.est_x[tr.est_valid]))
+    # the true integral starts at 0 and grows by about x dt
+    assert tr.x_int[0] == 0.0 and tr.x_int[1] == pytest.approx(1e-3 * tr.x[0], rel=1e-2)
+
+
+def test_noise_is_seeded_and_sets_the_requested_snr():
+    plant = load_plant()
+    a = simulate(plant, Scenario(noise_snr_db=25.0, seed=1))
+    b = simulate(plant, Scenario(noise_snr_db=25.0, seed=2))
+    assert not np.array_equal(a.y_meas, b.y_meas)
+    clean = simulate(plant, Scenario())
+    e = a.y_meas - a.y_true
+    assert np.sqrt(np.mean(e**2)) == pytest.approx(np.sqrt(np.mean(clean.y_true**2)) / 10 ** (25 / 20), rel=0.05)
+
+
+def test_scenario_refuses_nonsense():
+    with pytest.raises(ValueError, match="eps"):
+        Scenario(eps=-1.0)
+    with pytest.raises(ValueError, match="SNR"):
+        Scenario(noise_snr_db=float("nan"))

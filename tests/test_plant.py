@@ -1,0 +1,81 @@
+"""The MuJoCo plant: parameters from the MJCF file, fidelity to the exact ZOH solution, bad models."""
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+from analytic import zoh_samples
+
+from accfb_mujoco.plant import ModelError, default_model_path, load_plant
+
+
+def test_parameters_come_from_the_model_file():
+    root = ET.parse(default_model_path()).getroot()
+    joint = root.find(".//default/default/joint")
+    key = root.find(".//keyframe/key[@name='initial']")
+    p = load_plant().params
+    assert p.mass == float(root.find(".//inertial").get("mass"))
+    assert p.stiffness == float(joint.get("stiffness"))
+    assert p.damping == float(joint.get("damping"))
+    assert p.timestep == float(root.find("option").get("timestep"))
+    assert (p.x0, p.xdot0) == (float(key.get("qpos")), float(key.get("qvel")))
+    assert p.integrator == "RK4"
+
+
+def test_trajectory_follows_the_exact_zoh_solution():
+    """2 s of a seeded random piecewise-constant force: worst position error <= 1e-6 m."""
+    plant = load_plant()
+    p = plant.params
+    n = round(2.0 / p.timestep)
+    u = np.random.default_rng(42).uniform(-10, 10, n)
+    exact = zoh_samples(p.a, p.b, p.timestep, u / p.mass, p.x0, p.xdot0)
+    plant.reset(p.x0, p.xdot0)
+    x = np.empty(n + 1)
+    for k in range(n + 1):
+        _, x[k], _ = plant.sense()
+        if k < n:
+            plant.step(u[k], 1)
+    assert np.max(np.abs(x - exact[:, 1])) <= 1e-6
+
+
+def test_accelerometer_reads_the_acceleration_with_the_held_force():
+    plant = load_plant()
+    p = plant.params
+    plant.reset(p.x0, p.xdot0)
+    plant.step(3.0, 5)  # hold 3 N for five steps; sense before the next command
+    y, x, xdot = plant.sense()
+    assert y == pytest.approx(p.b * x + p.a * xdot + 3.0 / p.mass, abs=1e-12)
+
+
+GOOD = open(default_model_path()).read()
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda s: s.replace('<accelerometer name="accel" site="imu"/>', ""), "accelerometer"),
+        (
+            lambda s: s.replace(
+                '<motor name="force" joint="slide" gear="1" ctrllimited="false" forcelimited="false"/>', ""
+            ).replace(' ctrl="0"', ""),
+            "motor",
+        ),
+        (lambda s: s.replace('stiffness="4"', 'stiffness="0"'), "unobservable"),
+        (lambda s: s.replace('ctrllimited="false"', 'ctrllimited="true" ctrlrange="-1 1"'), "limit"),
+        (lambda s: s.replace('<key name="initial"', '<key name="other"'), "keyframe"),
+        (lambda s: s.replace("<mujoco", "<mujocoo", 1), "cannot compile"),
+    ],
+    ids=["no-accelerometer", "no-motor", "no-spring", "limited-motor", "no-keyframe", "not-mjcf"],
+)
+def test_bad_models_are_refused_with_a_clear_message(tmp_path, edit, message):
+    path = tmp_path / "bad.xml"
+    text = edit(GOOD)
+    assert text != GOOD
+    path.write_text(text)
+    with pytest.raises(ModelError, match=message):
+        load_plant(path)
+
+
+def test_missing_model_file(tmp_path):
+    with pytest.raises(ModelError, match="not found"):
+        load_plant(tmp_path / "nope.xml")

@@ -1,0 +1,105 @@
+"""The recording itself: valid file, every entity path, the blueprint, the stored configuration."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from accfb_mujoco import recording
+
+PATHS = [
+    f"panels/{p}/{s}"
+    for p, ss in [
+        ("01_position_integral", "reference true estimate"),
+        ("02_integral_estimation_error", "error"),
+        ("03_integral_tracking_error", "error"),
+        ("04_position", "reference true estimate"),
+        ("05_position_estimation_error", "error"),
+        ("06_position_tracking_error", "error"),
+        ("07_velocity", "reference true estimate"),
+        ("08_velocity_estimation_error", "error"),
+        ("09_velocity_tracking_error", "error"),
+        ("10_acceleration", "measured true"),
+        ("11_initial_position_estimate", "estimate true"),
+        ("12_initial_velocity_estimate", "estimate true"),
+    ]
+    for s in ss.split()
+] + ["control/u"]
+
+
+@pytest.mark.parametrize("name", ["fig2_noise_free", "fig2_paper_law", "fig3_snr25"])
+def test_rerun_verifies_the_file(figures_dir, name):
+    out = subprocess.run(
+        [sys.executable, "-m", "rerun", "rrd", "verify", str(figures_dir / f"{name}.rrd")],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+
+
+def test_every_entity_path_is_present_and_estimates_start_at_eps(fig2):
+    assert set(PATHS) <= set(fig2.series)
+    for path in PATHS:
+        t, v = fig2[path]
+        assert t.size == v.size > 0 and np.all(np.isfinite(v)), path
+        assert np.all(np.diff(t) > 0), path
+        first = 0.05 if (path.endswith("/estimate") or "estimation_error" in path) else 0.0
+        assert t[0] == pytest.approx(first), path
+        assert t[-1] == pytest.approx(2.0), path
+
+
+def test_errors_are_true_minus_estimate_and_true_minus_reference(fig3):
+    t, true = fig3["panels/04_position/true"]
+    te, est = fig3["panels/04_position/estimate"]
+    _, ref = fig3["panels/04_position/reference"]
+    _, est_err = fig3["panels/05_position_estimation_error/error"]
+    _, trk_err = fig3["panels/06_position_tracking_error/error"]
+    np.testing.assert_allclose(est_err, true[np.searchsorted(t, te)] - est, atol=1e-15)
+    np.testing.assert_allclose(trk_err, true - ref, atol=1e-15)
+
+
+def test_blueprint_is_the_papers_grid_plus_a_3d_view(figures_dir):
+    layout = recording.blueprint_layout(figures_dir / "fig2_noise_free.rrd")
+    views, containers = layout["views"], layout["containers"]
+    grids = [c for c in containers.values() if c["kind"] == 4]
+    assert len(grids) == 1 and grids[0]["grid_columns"] == 3
+    panels = [views[v] for v in grids[0]["contents"]]
+    assert [p["kind"] for p in panels] == ["TimeSeries"] * 12
+    assert [p["origin"] for p in panels] == [p.path for p in recording.PANELS]
+    numerals = "I II III IV V VI VII VIII IX X XI XII".split()
+    assert [p["name"].split(".")[0] for p in panels] == numerals
+    assert any(v["kind"] == "3D" and v["origin"] == "world" for v in views.values())
+    tabs = [c for c in containers.values() if c["kind"] == 1]
+    assert len(tabs) == 1 and len(tabs[0]["contents"]) == 2
+
+
+def test_configuration_is_stored(fig3):
+    cfg = fig3.config
+    assert cfg["scenario"]["seed"] == 1 and cfg["scenario"]["law"] == "exact"
+    assert cfg["plant"]["model_path"].endswith("slider.xml")
+    assert cfg["plant"]["stiffness"] == 4.0
+    assert set(cfg["versions"]) >= {"mujoco", "rerun", "numpy", "accfb_mujoco"}
+    assert cfg["noise_sigma"] > 0
+    assert "RMS" in fig3.summary
+
+
+def test_the_slider_moves_in_3d(figures_dir):
+    from rerun.chunk import RrdReader
+
+    centers = []
+    for chunk in RrdReader(str(figures_dir / "fig2_noise_free.rrd")).stream():
+        batch = chunk.to_record_batch()
+        if str(chunk.entity_path) == "/world/cart" and "Boxes3D:centers" in batch.schema.names:
+            centers += [c[0][0] for c in batch.column("Boxes3D:centers").to_pylist()]
+    assert len(centers) == 2001 and min(centers) < 0.2 and max(centers) > 0.9
+
+
+def test_a_failed_write_leaves_nothing(tmp_path, fig2):
+    class Broken:
+        t = np.arange(3.0)
+        config = {}
+
+    with pytest.raises(AttributeError):
+        recording.write(Broken(), tmp_path / "x.rrd")
+    assert list(tmp_path.iterdir()) == []

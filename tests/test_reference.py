@@ -1,0 +1,34 @@
+import numpy as np
+import pytest
+
+from accfb_mujoco.reference import RestToRest
+
+
+def test_rest_to_rest_endpoints_and_hold():
+    ref = RestToRest(distance=1.0, duration=1.0)
+    r = ref(np.array([0.0, 1.0, 1.5, 2.0]))
+    np.testing.assert_allclose(r.x, [0.0, 1.0, 1.0, 1.0], atol=1e-15)
+    np.testing.assert_allclose(r.xdot, 0.0, atol=1e-15)
+    np.testing.assert_allclose(r.xddot, 0.0, atol=1e-12)
+    # the quintic's integral over the move is D T / 2, then the hold adds D (t - T): 1.5 m*s at 2 s
+    np.testing.assert_allclose(r.x_int, [0.0, 0.5, 1.0, 1.5], atol=1e-15)
+    assert ref(0.5).xdot == pytest.approx(1.875)
+
+
+def test_derivatives_and_integral_are_consistent():
+    ref = RestToRest(distance=0.7, duration=1.3, start=0.2)
+    t = np.linspace(0.0, 2.0, 200001)
+    r = ref(t)
+    h = t[1] - t[0]
+    # central differences of the closed forms, O(h^2), away from the jerk's steps at 0 and T
+    smooth = (np.abs(t - 1.3) > 2 * h) & (t > 2 * h) & (t < t[-1] - h)
+    np.testing.assert_allclose(np.gradient(r.x, h)[smooth], r.xdot[smooth], atol=1e-8)
+    np.testing.assert_allclose(np.gradient(r.xdot, h)[smooth], r.xddot[smooth], atol=1e-7)
+    # trapezoidal integral of x against the closed-form integral
+    trap = np.concatenate([[0.0], np.cumsum(0.5 * h * (r.x[1:] + r.x[:-1]))])
+    np.testing.assert_allclose(trap, r.x_int, atol=1e-10)
+
+
+def test_bad_duration_is_refused():
+    with pytest.raises(ValueError, match="duration"):
+        RestToRest(duration=0.0)
