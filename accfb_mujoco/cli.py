@@ -2,6 +2,7 @@
 
 Run:  accfb-sim                      # Figs. 2 and 3 of the paper into recordings/
       accfb-sim --noise-snr 20 --seed 3 --out recordings/snr20.rrd
+      accfb-sim --equations integral-bias --accel-bias 0.2 --out recordings/bias.rrd
       rerun recordings/*.rrd
 """
 
@@ -18,24 +19,35 @@ from .controller import LAWS
 from .equations import EQUATION_SETS
 from .loop import Scenario, control_steps, simulate
 from .plant import ModelError, load_plant
+from .progress import ProgressBar
+from .quadrature import QUADRATURES
+from .reference import REFERENCES
 
 PROG = "accfb-sim"
 FIG3_SNR_DB = 25.0
 FIG3_SEED = 1
+PROGRESS_FROM_STEPS = 20_000  # control steps: shorter runs take well under a second
 
 
 class UsageError(Exception):
     """A mistake in the user's input: reported in one line, exit status 2."""
 
 
-def _finite(kind: str):
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors take one line: no usage block."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _finite(option: str):
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{kind} must be a number, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
         if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{kind} must be finite, got {text!r}")
+            raise argparse.ArgumentTypeError(f"{option} must be finite, got {text!r}")
         return value
 
     return parse
@@ -47,76 +59,145 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Simulate the slider of Delpoux, Sira-Ramirez and Floquet (CDC 2013) in MuJoCo: the "
             "algebraic estimator recovers x, xdot, the integral of x and the initial state from the "
-            "accelerometer alone, and a PID tracks a 0 -> 1 m move on those estimates. Writes Rerun "
+            "accelerometer alone, and a PID tracks the reference on those estimates. Writes Rerun "
             "recordings (.rrd) and prints their error figures. With neither --out nor --noise-snr it "
-            "reproduces the paper's figures into recordings/: Fig. 2 (noise-free, both control laws) "
-            f"and Fig. 3 ({FIG3_SNR_DB:g} dB, seed {FIG3_SEED}). Open them with: rerun recordings/*.rrd"
+            "reproduces the paper's figures into recordings/: Fig. 2 (noise-free, both control laws), "
+            f"Fig. 3 ({FIG3_SNR_DB:g} dB, seed {FIG3_SEED}) with the paper's equations and single window, "
+            "and Fig. 3 again with the integral set. Open them with: rerun recordings/*.rrd"
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--out", metavar="FILE.rrd", help="write one run to this recording (default: the figures)")
-    p.add_argument("--out-dir", metavar="DIR", default="recordings", help="folder for the figures' recordings")
-    p.add_argument(
+    add = p.add_argument
+    add("--out", metavar="FILE.rrd", help="write one run to this recording (default: the figures)")
+    add("--out-dir", metavar="DIR", default="recordings", help="folder for the figures' recordings")
+    add(
         "--noise-snr",
         metavar="DB",
         type=_finite("--noise-snr"),
         default=None,
-        help="Gaussian accelerometer noise at this signal-to-noise ratio in dB (absent: noise-free)",
+        help="Gaussian accelerometer noise at this signal-to-noise ratio in dB, against the noise-free "
+        "run's signal (absent: noise-free)",
     )
-    p.add_argument("--seed", metavar="N", type=int, default=FIG3_SEED, help="seed of the noise stream")
-    p.add_argument("--duration", metavar="S", type=_finite("--duration"), default=2.0, help="run length in s")
-    p.add_argument(
+    add("--seed", metavar="N", type=int, default=FIG3_SEED, help="seed of the noise and dropout streams")
+    add("--duration", metavar="S", type=_finite("--duration"), default=2.0, help="run length in s")
+    add(
         "--control-period",
         metavar="S",
         type=_finite("--control-period"),
         default=None,
         help="sample and control period in s, a multiple of the model timestep (default: the timestep, 1 ms)",
     )
-    p.add_argument(
-        "--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)"
-    )
-    p.add_argument(
+    add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
+    add(
         "--x0",
         metavar="M",
         type=_finite("--x0"),
         default=None,
         help="initial position in m (default: the model's keyframe 'initial', 0.1 m)",
     )
-    p.add_argument(
+    add(
         "--v0",
         metavar="M_PER_S",
         type=_finite("--v0"),
         default=None,
         help="initial velocity in m/s (default: the model's keyframe 'initial', -0.4 m/s)",
     )
-    p.add_argument(
+    add(
         "--eps",
         metavar="S",
         type=_finite("--eps"),
         default=0.05,
         help="epsilon in s: window time from which estimates exist (0 < eps < t_max)",
     )
-    p.add_argument(
+    add(
         "--t-max",
         metavar="S",
         type=_finite("--t-max"),
         default=2.0,
-        help="window length in s; the estimator restarts its window (time reset) at t_max",
+        help="window length in s: each estimation window restarts (time reset) at t_max; 2 s keeps the "
+        "supplying window 1-2 s old, where P(t) is best conditioned for this plant (README)",
     )
-    p.add_argument(
+    add(
+        "--windows",
+        metavar="N",
+        type=int,
+        default=2,
+        help="staggered estimation windows, t_max/N apart: with N >= 2 a window older than eps always "
+        "supplies the estimate, and hand-overs are cross-faded; N = 1 is the paper's single window, blind for eps "
+        "after each reset (the paper's figures always use N = 1)",
+    )
+    add(
+        "--equations",
+        choices=sorted(EQUATION_SETS),
+        default="paper",
+        help="equation set: 'paper' (eqs. (1)-(11)), 'integral' (y only inside integrals, noise-robust), "
+        "'integral-bias' (also estimates a constant accelerometer bias)",
+    )
+    add(
+        "--quadrature",
+        choices=QUADRATURES,
+        default="exact-zoh",
+        help="integration of the samples over each interval: 'exact-zoh' interpolates by the plant's own "
+        "motion under the held force (exact for the model), 'trapezoid' is model-free and O(h^2)",
+    )
+    add(
         "--law",
         choices=LAWS,
         default="exact",
         help="control law: 'exact' pre-compensation, or 'paper' for eq. (13) as printed",
     )
-    p.add_argument(
-        "--equations",
-        choices=sorted(EQUATION_SETS),
-        default="paper",
-        help="equation set of the estimator: the paper's eqs. (1)-(11), or the integral set of SPEC.md section 7",
+    add(
+        "--reference",
+        choices=REFERENCES,
+        default="step",
+        help="'step': 0 -> 1 m over 1 s, then hold; 'periodic': 0 -> 1 -> 0 m every 4 s",
     )
-    p.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the recording(s) when done")
-    return p
+    add(
+        "--accel-bias",
+        metavar="M_PER_S2",
+        type=_finite("--accel-bias"),
+        default=0.0,
+        help="constant offset in m/s^2 added to the accelerometer, unknown to the estimator",
+    )
+    add(
+        "--drop-rate",
+        metavar="P",
+        type=_finite("--drop-rate"),
+        default=0.0,
+        help="probability in [0, 1) that a sample is dropped (read as NaN), drawn with --seed",
+    )
+    add("--spawn", action="store_true", help="open the Rerun viewer on the recording(s) when done")
+    return p  # fmt: skip
+
+
+def _scenario(args, **overrides) -> Scenario:
+    fields = dict(
+        duration=args.duration, control_period=args.control_period, eps=args.eps, t_max=args.t_max,
+        windows=args.windows, equations=args.equations, quadrature=args.quadrature, law=args.law,
+        reference=args.reference, noise_snr_db=args.noise_snr, seed=args.seed, accel_bias=args.accel_bias,
+        drop_rate=args.drop_rate, x0=args.x0, xdot0=args.v0,
+    )  # fmt: skip
+    fields.update(overrides)
+    try:
+        return Scenario(**fields)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _jobs(args) -> list[tuple[str, Path, Scenario]]:
+    """(label, output path, scenario) for every run asked for."""
+    if args.out is not None or args.noise_snr is not None:
+        out = Path(args.out) if args.out else Path(args.out_dir) / "run.rrd"
+        return [(out.stem, out, _scenario(args))]
+    folder = Path(args.out_dir)
+    fig3 = dict(law="exact", noise_snr_db=FIG3_SNR_DB)
+    paper = dict(equations="paper", windows=1)  # the paper's formulation: its equations, one window
+    return [
+        ("fig2_noise_free", folder / "fig2_noise_free.rrd", _scenario(args, law="exact", **paper)),
+        ("fig2_paper_law", folder / "fig2_paper_law.rrd", _scenario(args, law="paper", **paper)),
+        ("fig3_snr25", folder / "fig3_snr25.rrd", _scenario(args, **paper, **fig3)),
+        ("fig3_integral_snr25", folder / "fig3_integral_snr25.rrd", _scenario(args, equations="integral", **fig3)),
+    ]
 
 
 def _check_writable(path: Path) -> None:
@@ -133,57 +214,10 @@ def _check_writable(path: Path) -> None:
         raise UsageError(f"cannot write to {path.parent}: {exc.strerror or exc}") from None
 
 
-def _scenario(args, **overrides) -> Scenario:
-    fields = dict(
-        duration=args.duration,
-        control_period=args.control_period,
-        eps=args.eps,
-        t_max=args.t_max,
-        equations=args.equations,
-        law=args.law,
-        noise_snr_db=args.noise_snr,
-        seed=args.seed,
-        x0=args.x0,
-        xdot0=args.v0,
-    )
-    fields.update(overrides)
-    try:
-        return Scenario(**fields)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-
-
-def _jobs(args) -> list[tuple[str, Path, Scenario]]:
-    """(label, output path, scenario) for every run asked for; checks settings, then the paths."""
-    if args.out is not None or args.noise_snr is not None:
-        out = Path(args.out) if args.out else Path(args.out_dir) / "run.rrd"
-        jobs = [(out.stem, out, _scenario(args))]
-    else:
-        folder = Path(args.out_dir)
-        jobs = [
-            ("fig2_noise_free", folder / "fig2_noise_free.rrd", _scenario(args, law="exact")),
-            ("fig2_paper_law", folder / "fig2_paper_law.rrd", _scenario(args, law="paper")),
-            ("fig3_snr25", folder / "fig3_snr25.rrd", _scenario(args, law="exact", noise_snr_db=FIG3_SNR_DB)),
-        ]
-    return jobs
-
-
-def _check_outputs(jobs) -> None:
-    for _, out, _ in jobs:
-        _check_writable(out)
-
-
-class _Parser(argparse.ArgumentParser):
-    """An argument parser whose errors take one line: no usage block."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
+        # everything is checked before anything is simulated or written
         jobs = _jobs(args)
         plant = load_plant(args.model)
         for _, _, sc in jobs:
@@ -191,10 +225,14 @@ def main(argv: list[str] | None = None) -> int:
                 control_steps(sc, plant.params.timestep)
             except ValueError as exc:
                 raise UsageError(str(exc)) from None
-        _check_outputs(jobs)
+        for _, out, _ in jobs:
+            _check_writable(out)
         results = {}
         for label, out, sc in jobs:
-            trace = simulate(plant, sc)
+            _, steps, _ = control_steps(sc, plant.params.timestep)
+            bar = ProgressBar(label, enabled=None if steps >= PROGRESS_FROM_STEPS else False)
+            trace = simulate(plant, sc, progress=bar)
+            bar.close()
             figures = metrics.error_figures(recording.series_of(trace))
             results[label] = figures
             recording.write(trace, out, summary=metrics.markdown_table({label: figures}))
@@ -203,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; no partial recording was left behind", file=sys.stderr)
+        print(f"\n{PROG}: interrupted; no partial recording was left behind", file=sys.stderr)
         return 130
     print()
     print(metrics.markdown_table(results))

@@ -16,6 +16,10 @@ and the continuous part z(t) = y(t) - v(t) = b x + a \dot x of the latest sample
 
 An :class:`EquationSet` is a matrix P(t) and a right-hand side q(t) built from those moments;
 the estimator (:mod:`accfb_mujoco.estimator`) solves any of them the same way.
+
+Sets with an accelerometer bias beta (y = xddot + beta) need the moments of the constant 1,
+U_n = int tau^n dtau = t^(n+1)/(n+1), in P(t). The estimator passes the ones its quadrature
+gives (:mod:`accfb_mujoco.quadrature`), so that the bias is integrated by the same rule as y.
 """
 
 from __future__ import annotations
@@ -39,6 +43,12 @@ class Moments:
     z: np.ndarray
 
 
+def exact_constant_moments(t: float, n: int) -> np.ndarray:
+    """U_k = int_0^t tau^k dtau = t^(k+1)/(k+1), k < n."""
+    k = np.arange(1, n + 1)
+    return t**k / k
+
+
 @dataclass(frozen=True)
 class EquationSet:
     """A set of n independent linear equations in n unknowns.
@@ -52,24 +62,28 @@ class EquationSet:
         ``x_int`` (m*s), ``x`` (m), ``xdot`` (m/s), ``x0`` (m) and ``xdot0`` (m/s).
     n_y_moments, n_v_moments : int
         How many moments Y_0.. and V_0.. the right-hand side uses.
-    matrix : callable (t, a, b) -> ndarray (n, n)
-        P(t), the same for every run.
+    matrix : callable (t, a, b, U) -> ndarray (n, n)
+        P(t), the same for every run; U holds the moments of the constant 1 (see above).
     rhs : callable (t, a, b, Moments) -> ndarray (n_runs, n)
         q(t), one row per run.
     determinant : callable (t, a, b) -> float
-        det P(t) in closed form, for the solvability check.
+        det P(t) in closed form (with the exact moments of 1), for the solvability check.
     """
 
     name: str
     unknowns: tuple[str, ...]
     n_y_moments: int
     n_v_moments: int
-    matrix: Callable[[float, float, float], np.ndarray]
+    matrix: Callable[[float, float, float, np.ndarray], np.ndarray]
     rhs: Callable[[float, float, float, Moments], np.ndarray]
     determinant: Callable[[float, float, float], float]
 
     def index(self, unknown: str) -> int:
         return self.unknowns.index(unknown)
+
+    def exact_matrix(self, t: float, a: float, b: float) -> np.ndarray:
+        """P(t) with the exact moments of the constant 1."""
+        return self.matrix(t, a, b, exact_constant_moments(t, self.n_y_moments))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -77,7 +91,7 @@ class EquationSet:
 # gamma = [int x, x, xdot, x(0), xdot(0)]
 
 
-def _paper_matrix(t: float, a: float, b: float) -> np.ndarray:
+def _paper_matrix(t: float, a: float, b: float, U: np.ndarray) -> np.ndarray:
     # eq. (9): P(t) gamma = q(t)
     return np.array(
         [
@@ -115,7 +129,7 @@ PAPER = EquationSet(
 # gamma = [int x, W = int tau x, x, xdot, x(0), xdot(0)]
 
 
-def _integral_matrix(t: float, a: float, b: float) -> np.ndarray:
+def _integral_matrix(t: float, a: float, b: float, U: np.ndarray) -> np.ndarray:
     return np.array(
         [
             # integrate y:                     xdot - xdot(0) = Y0
@@ -154,4 +168,74 @@ INTEGRAL = EquationSet(
 )
 
 
-EQUATION_SETS: dict[str, EquationSet] = {s.name: s for s in (PAPER, INTEGRAL)}
+# ---------------------------------------------------------------------------------------------
+# The integral set with an unknown constant accelerometer bias beta: y = xddot + beta.
+# gamma = [int x, W = int tau x, Z = int tau^2 x, x, xdot, x(0), xdot(0), beta]
+#
+# beta adds beta U_n to every moment of y. One more equation from the moments already used
+# is not enough: the plant integrated twice depends on the six above. Multiplying the plant by
+# t^2 and y by t^4 adds two independent equations and one more unknown, Z.
+
+
+def _bias_matrix(t: float, a: float, b: float, U: np.ndarray) -> np.ndarray:
+    return np.array(
+        [
+            # integrate y:                    xdot - xdot(0) + beta U0 = Y0
+            [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, U[0]],
+            # integrate y twice:              x - x(0) - t xdot(0) + beta (t U0 - U1) = t Y0 - Y1
+            [0.0, 0.0, 0.0, 1.0, 0.0, -1.0, -t, t * U[0] - U[1]],
+            # multiply y by t^2, integrate:   t^2 xdot - 2 t x + 2 int x + beta U2 = Y2
+            [2.0, 0.0, 0.0, -2.0 * t, t * t, 0.0, 0.0, U[2]],
+            # integrate the plant:            a x - a x(0) + b int x + beta U0 = Y0 - V0
+            [b, 0.0, 0.0, a, 0.0, -a, 0.0, U[0]],
+            # multiply the plant by t:        a t x - a int x + b W + beta U1 = Y1 - V1
+            [-a, b, 0.0, a * t, 0.0, 0.0, 0.0, U[1]],
+            # multiply y by t^3, integrate:   t^3 xdot - 3 t^2 x + 6 W + beta U3 = Y3
+            [0.0, 6.0, 0.0, -3.0 * t * t, t**3, 0.0, 0.0, U[3]],
+            # multiply the plant by t^2:      a t^2 x - 2 a W + b Z + beta U2 = Y2 - V2
+            [0.0, -2.0 * a, b, a * t * t, 0.0, 0.0, 0.0, U[2]],
+            # multiply y by t^4, integrate:   t^4 xdot - 4 t^3 x + 12 Z + beta U4 = Y4
+            [0.0, 0.0, 12.0, -4.0 * t**3, t**4, 0.0, 0.0, U[4]],
+        ]
+    )
+
+
+def _bias_rhs(t: float, a: float, b: float, mom: Moments) -> np.ndarray:
+    Y, V = mom.Y, mom.V
+    return np.stack(
+        [
+            Y[:, 0],
+            t * Y[:, 0] - Y[:, 1],
+            Y[:, 2],
+            Y[:, 0] - V[:, 0],
+            Y[:, 1] - V[:, 1],
+            Y[:, 3],
+            Y[:, 2] - V[:, 2],
+            Y[:, 4],
+        ],
+        axis=1,
+    )
+
+
+INTEGRAL_BIAS = EquationSet(
+    name="integral-bias",
+    unknowns=("x_int", "W", "Z", "x", "xdot", "x0", "xdot0", "beta"),
+    n_y_moments=5,
+    n_v_moments=3,
+    matrix=_bias_matrix,
+    rhs=_bias_rhs,
+    # with the exact moments of 1: det P(t) = -b^3 t^9 / 30
+    determinant=lambda t, a, b: -(b**3) * t**9 / 30.0,
+)
+
+
+EQUATION_SETS: dict[str, EquationSet] = {s.name: s for s in (PAPER, INTEGRAL, INTEGRAL_BIAS)}
+
+
+def condition_numbers(eq: EquationSet, t: np.ndarray, a: float, b: float) -> np.ndarray:
+    """2-norm condition number of P(t) (exact moments of 1) at each window time in ``t``.
+
+    The entries grow as powers of t up to t^3 (t^4 with the bias), so cond P is large both just
+    after t = 0, where P is nearly singular, and late in a long window.
+    """
+    return np.array([np.linalg.cond(eq.exact_matrix(float(ti), a, b)) for ti in np.atleast_1d(t)])

@@ -1,8 +1,8 @@
 r"""The algebraic state estimator: running moments of the measured acceleration, then P^-1 q.
 
-Delpoux et al. (CDC 2013), eqs. (1)-(11). The estimator is fed one accelerometer sample at a
-time, paired with the normalised force v = u/m that was acting when the sample was taken
-(SPEC.md section 6):
+Delpoux et al. (CDC 2013), eqs. (1)-(11), and the other equation sets of
+:mod:`accfb_mujoco.equations`. The estimator is fed one accelerometer sample at a time, paired
+with the normalised force v = u/m that was acting when the sample was taken (SPEC.md section 6):
 
 * a digital controller holds u constant over each sample interval (zero-order hold);
 * the accelerometer feeds the force straight through, y = b x + a xdot + v, so y jumps by
@@ -12,15 +12,25 @@ time, paired with the normalised force v = u/m that was acting when the sample w
 
 So z = y - v = b x + a xdot is continuous, and on every interval y = z + v with v constant.
 The moments are advanced interval by interval, O(1) work per sample, never re-integrating the
-history:
+history: z by a quadrature (:mod:`accfb_mujoco.quadrature`; the trapezoid is O(h^2)) and the
+held force exactly,
 
 .. math::
-    \int_{t_{k-1}}^{t_k} \tau^n y\,d\tau \approx
-        \tfrac{h}{2}\left(t_{k-1}^n z_{k-1} + t_k^n z_k\right)
-        + v_{k-1}\,\frac{t_k^{n+1} - t_{k-1}^{n+1}}{n + 1}
+    \int_{t_{k-1}}^{t_k} \tau^n v\,d\tau = v_{k-1}\,\frac{t_k^{n+1} - t_{k-1}^{n+1}}{n + 1}.
 
-(trapezoidal on the continuous part, exact on the held force), which is O(h^2) overall.
 Ignoring the jump instead costs a whole order, O(h).
+
+Windows. Time in the equations counts from a window's start. With ``windows=1`` the estimator
+follows the paper: one window, restarted at window time t_max, blind for eps after each restart.
+With ``windows=N >= 2`` the windows are staggered by t_max/N, so that when the oldest restarts,
+the next is t_max (N-1)/N old, past eps: after the first eps the estimate never has a gap. The
+estimate comes from the oldest window; over the last t_max/(4N) of its life it is cross-faded
+linearly into the next oldest, so that a hand-over moves the estimate no more than the noise
+does (two windows disagree by their noise, and a hard switch would show it as a jump).
+
+Bad samples. A non-finite sample (a dropped read) is never integrated: its z is predicted from
+the latest estimate through the plant model (held from the previous sample before the first
+estimate), and counted in :attr:`AlgebraicEstimator.dropped`.
 
 Everything is vectorised over independent runs: y, v and every estimate have shape (n_runs,).
 """
@@ -32,6 +42,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .equations import PAPER, EquationSet, Moments
+from .quadrature import QUADRATURES, make_quadrature, shift, zoh_step
+
+# The cross-fade lasts this fraction of the stagger t_max / windows. Shorter fades keep the
+# younger (noisier) window's share small; 1/4 keeps each hand-over's per-sample step far below the
+# noise's own (measured at 25 dB, t_max = 1 s: the RMS error is 2.4e-3 m at 1/4 against 3.0e-3 m
+# at 1/2, for the integral set).
+FADE_FRACTION = 0.25
 
 
 @dataclass(frozen=True)
@@ -45,8 +62,9 @@ class Estimate:
     xdot : velocity in m/s.
     x0, xdot0 : the run's initial state x(0) in m and xdot(0) in m/s, as estimated by the first
         window (frozen once that window ends).
-    window_x0, window_xdot0 : the current window's own initial state, at ``window_start``.
-    window_start : time in s at which the current window began.
+    window_x0, window_xdot0 : the supplying window's own initial state, at ``window_start``.
+    window_start : time in s at which the supplying window began.
+    bias : accelerometer bias in m/s^2, for sets that estimate it; otherwise None.
     """
 
     x_int: np.ndarray
@@ -57,6 +75,7 @@ class Estimate:
     window_x0: np.ndarray
     window_xdot0: np.ndarray
     window_start: float
+    bias: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -68,49 +87,80 @@ class EstimatorConfig:
     eps : float
         epsilon in s: window time after which P(t) is inverted (P(0) is singular). > 0.
     t_max : float
-        Window length in s: at window time t_max the window restarts (the paper's time reset).
-        Must exceed ``eps``.
+        Window length in s: at window time t_max a window restarts (the paper's time reset).
     equations : EquationSet
         Which set of equations to solve.
+    quadrature : str
+        How z is integrated over a sample interval: "trapezoid" or "exact-zoh".
+    windows : int
+        Number of staggered windows; 1 is the paper's single restarting window. With N >= 2,
+        t_max / N must be at least eps.
     """
 
     eps: float = 0.05
     t_max: float = 2.0
     equations: EquationSet = PAPER
+    quadrature: str = "trapezoid"
+    windows: int = 1
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.eps) and self.eps > 0):
             raise ValueError(f"eps must be a finite time > 0 s, got {self.eps}")
         if not (np.isfinite(self.t_max) and self.t_max > self.eps):
             raise ValueError(f"t_max must be a finite time > eps = {self.eps} s, got {self.t_max}")
+        if self.quadrature not in QUADRATURES:
+            raise ValueError(f"quadrature must be one of {QUADRATURES}, got {self.quadrature!r}")
+        if not (isinstance(self.windows, int) and self.windows >= 1):
+            raise ValueError(f"windows must be a whole number >= 1, got {self.windows}")
+        if self.windows > 1 and (1 - FADE_FRACTION) * self.t_max / self.windows < self.eps:
+            raise ValueError(
+                f"with {self.windows} windows, t_max = {self.t_max:g} s is too short for eps = {self.eps:g} s: "
+                f"the next window must be past eps when a hand-over starts, "
+                f"so t_max must be at least {self.eps * self.windows / (1 - FADE_FRACTION):g} s"
+            )
+
+    @property
+    def fade(self) -> float:
+        """Duration in s of the cross-fade at the end of a window's life (0 with one window)."""
+        return FADE_FRACTION * self.t_max / self.windows if self.windows > 1 else 0.0
 
 
 class _Window:
     """Running moments over one window, with time counted from the window's start."""
 
-    def __init__(self, t_start: float, z: np.ndarray, n_y: int, n_v: int) -> None:
+    def __init__(self, t_start: float, z: np.ndarray, x_int_offset: np.ndarray, eq: EquationSet) -> None:
         self.t_start = t_start
         self.s = 0.0  # window time of the latest sample, s
         self.z = z.copy()  # y - v at the latest sample
-        self.Y = np.zeros((z.size, n_y))
-        self.V = np.zeros((z.size, n_v))
-        self._n = np.arange(n_y)  # powers tau^n of the y moments
-        self._n1 = np.arange(1, max(n_y, n_v) + 1)  # n + 1, for the exact moments of v
+        n = max(eq.n_y_moments, eq.n_v_moments)
+        self.n = n
+        self.Y = np.zeros((z.size, n))  # int s^k y
+        self.V = np.zeros((z.size, n))  # int s^k v
+        self.U = np.zeros(n)  # int s^k 1, by the same quadrature as z
+        self.x_int_offset = x_int_offset.copy()  # int x from t = 0 to the window's start, m*s
+        self.eq = eq
+        self._k1 = np.arange(1, n + 1)
 
-    def advance(self, s1: float, z1: np.ndarray, v: np.ndarray) -> None:
+    def advance(self, s1: float, z1: np.ndarray, v: np.ndarray, weights) -> None:
         """Close the interval [s, s1] on which the held force v acted and z went to z1."""
+        alpha, beta, gamma = weights
         s0, z0 = self.s, self.z
-        h = s1 - s0
-        # trapezoid on the continuous part z: h/2 (s0^n z0 + s1^n z1)
-        self.Y += 0.5 * h * (z0[:, None] * s0**self._n + z1[:, None] * s1**self._n)
-        # exact on the held force: v (s1^(n+1) - s0^(n+1)) / (n+1)
-        held = (s1**self._n1 - s0**self._n1) / self._n1
-        self.Y += v[:, None] * held[: self.Y.shape[1]]
-        self.V += v[:, None] * held[: self.V.shape[1]]
+        T = shift(s0, self.n)
+        # local moments of z: mu_j = alpha_j z0 + beta_j z1 + gamma_j v, then shifted to s0
+        mu = z0[:, None] * alpha + z1[:, None] * beta + v[:, None] * gamma
+        # exact on the held force: v (s1^(k+1) - s0^(k+1)) / (k+1)
+        held = (s1**self._k1 - s0**self._k1) / self._k1
+        self.Y += mu @ T.T + v[:, None] * held
+        self.V += v[:, None] * held
+        self.U += T @ (alpha + beta)
         self.s, self.z = s1, z1
 
-    def moments(self) -> Moments:
-        return Moments(Y=self.Y, V=self.V, z=self.z)
+    def solve(self, a: float, b: float) -> np.ndarray:
+        """gamma = P^-1 q for every run, shape (n_runs, n_unknowns). Eq. (11) for the paper's set."""
+        eq = self.eq
+        P = eq.matrix(self.s, a, b, self.U)
+        q = eq.rhs(self.s, a, b, Moments(Y=self.Y, V=self.V, z=self.z))
+        return np.linalg.solve(P, q.T).T
 
 
 class AlgebraicEstimator:
@@ -122,14 +172,14 @@ class AlgebraicEstimator:
         The plant's normalised coefficients, a = -c/m in 1/s and b = -k/m in 1/s^2. b must be
         nonzero: without a spring the position is unobservable from acceleration.
     config : EstimatorConfig
-        epsilon, t_max and the equation set.
+        epsilon, t_max, the equation set, the quadrature and the number of windows.
     n_runs : int
         Number of independent runs estimated at once.
 
     Notes
     -----
     Call :meth:`update` once per sample, in time order. It returns ``None`` while no estimate
-    exists: before window time eps, including after each restart at t_max (the paper's reset).
+    exists: before eps, and with a single window for eps after each restart at t_max.
     """
 
     def __init__(self, a: float, b: float, config: EstimatorConfig | None = None, n_runs: int = 1):
@@ -144,69 +194,154 @@ class AlgebraicEstimator:
         self.n_runs = n_runs
         eq = self.config.equations
         self._i = {name: eq.index(name) for name in ("x_int", "x", "xdot", "x0", "xdot0")}
-        self._window: _Window | None = None
-        self._x_int_offset = np.zeros(n_runs)  # int x over the windows that have ended, m*s
-        self._run_x0: np.ndarray | None = None  # first window's x(0), xdot(0), frozen when it ends
-        self._first_window = True
-        self._last: np.ndarray | None = None  # latest solution gamma, (n_runs, n)
+        self._i_bias = eq.index("beta") if "beta" in eq.unknowns else None
+        self._quad = make_quadrature(self.config.quadrature, a, b)
+        self._windows: list[_Window | None] = [None] * self.config.windows
+        self._run_x0: tuple[np.ndarray, np.ndarray] | None = None  # frozen when window 0 first ends
+        self._last: Estimate | None = None
+        self._t_prev: float | None = None
+        self._z_prev: np.ndarray | None = None
+        self._history: tuple = (None, None, None)  # (z, v, h): the sample before the previous,
+        # the force held from it to the previous one, and that interval's length
+        self.dropped = np.zeros(n_runs, dtype=int)  # non-finite samples replaced, per run
 
     def update(self, t: float, y: np.ndarray, v: np.ndarray) -> Estimate | None:
         """Take the sample y (m/s^2) read at time t (s), while the normalised force v (m/s^2) acted.
 
         ``v`` is the command held over the interval that ends at t, which is also the command
-        still acting when y was read.
+        still acting when y was read. Non-finite entries of y are treated as dropped samples.
         """
+        t = float(t)
         y = np.broadcast_to(np.asarray(y, dtype=float), (self.n_runs,))
         v = np.broadcast_to(np.asarray(v, dtype=float), (self.n_runs,))
-        z = y - v  # = b x + a xdot, continuous across command changes
-        eq, cfg = self.config.equations, self.config
-        w = self._window
-        if w is None:
-            self._start_window(t, z)
+        if self._t_prev is not None and not t > self._t_prev:
+            raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
+        z = self._continuous_part(t, y, v)
+        cfg = self.config
+        tol = 1e-9 * max(cfg.t_max, 1.0)
+
+        if self._t_prev is None:  # the first sample starts window 0
+            self._windows[0] = _Window(t, z, np.zeros(self.n_runs), cfg.equations)
+            self._t_prev, self._z_prev, self._t0 = t, z, t
             return None
-        s = t - w.t_start
-        if not s > w.s:
-            raise ValueError(f"samples must come in increasing time: got t = {t} s after {w.t_start + w.s} s")
-        w.advance(s, z, v)
-        tol = 1e-9 * s
-        estimate = None
-        if s >= cfg.eps - tol:
-            P = eq.matrix(s, self.a, self.b)
-            q = eq.rhs(s, self.a, self.b, w.moments())
-            gamma = np.linalg.solve(P, q.T).T  # eq. (11): gamma = P^-1 q
-            self._last = gamma
-            estimate = self._estimate(gamma, w.t_start)
-        if s >= cfg.t_max - tol:
-            self._end_window(t, z)
+
+        h = t - self._t_prev
+        weights = self._quad.weights(h, self._windows[0].n if self._windows[0] else 1)
+        for w in self._windows:
+            if w is not None:
+                w.advance(t - w.t_start, z, v, weights)
+
+        estimate = self._estimate(tol)
+        self._last = estimate
+
+        # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
+        for j, w in enumerate(self._windows):
+            if w is not None and w.s >= cfg.t_max - tol:
+                # The ending window, now t_max old, knows int x up to t best: carry its own value.
+                ending = self._solution(w)
+                if j == 0 and self._run_x0 is None:
+                    self._run_x0 = (ending.x0.copy(), ending.xdot0.copy())
+                self._windows[j] = self._start(t, z, ending)
+            elif w is None and t - self._t0 >= j * cfg.t_max / cfg.windows - tol:
+                self._windows[j] = self._start(t, z, estimate)
+        self._history = (self._z_prev, v.copy(), h)  # for the next sample's prediction
+        self._t_prev, self._z_prev = t, z
         return estimate
 
-    def _estimate(self, gamma: np.ndarray, t_start: float) -> Estimate:
+    def _start(self, t: float, z: np.ndarray, estimate: Estimate | None) -> _Window:
+        offset = estimate.x_int if estimate is not None else np.zeros(self.n_runs)
+        return _Window(t, z, offset, self.config.equations)
+
+    def _estimate(self, tol: float) -> Estimate | None:
+        cfg = self.config
+        live = sorted(
+            (w for w in self._windows if w is not None and w.s >= cfg.eps - tol), key=lambda w: w.s, reverse=True
+        )
+        if not live:
+            return None
+        old = self._solution(live[0])
+        # the oldest supplies the estimate; near its end it fades into the next oldest
+        weight = 1.0
+        if len(live) > 1 and cfg.fade > 0:
+            weight = min(1.0, max(0.0, (cfg.t_max - live[0].s) / cfg.fade))
+        if weight == 1.0:
+            return old
+        new = self._solution(live[1])
+        mixed = {
+            name: weight * getattr(old, name) + (1.0 - weight) * getattr(new, name) for name in ("x_int", "x", "xdot")
+        }
+        if old.bias is not None:
+            mixed["bias"] = weight * old.bias + (1.0 - weight) * new.bias
+        # a window's own initial state belongs to one window: report the dominant one's
+        dominant = old if weight >= 0.5 else new
+        return Estimate(
+            x0=old.x0,
+            xdot0=old.xdot0,
+            window_x0=dominant.window_x0,
+            window_xdot0=dominant.window_xdot0,
+            window_start=dominant.window_start,
+            **mixed,
+        )
+
+    def _solution(self, w: _Window) -> Estimate:
+        """The estimate of one window alone."""
+        gamma = w.solve(self.a, self.b)
         i = self._i
         wx0, wv0 = gamma[:, i["x0"]], gamma[:, i["xdot0"]]
-        if self._first_window:
-            x0, v0 = wx0, wv0
-        else:
+        if self._run_x0 is not None:  # the first window has ended: its final estimate stands
             x0, v0 = self._run_x0
+        elif w is self._windows[0]:  # the first window, still running
+            x0, v0 = wx0, wv0
+        else:  # a younger window while the first still runs: it never supplies x(0) (see _estimate)
+            x0 = v0 = np.full(self.n_runs, np.nan)
         return Estimate(
-            x_int=self._x_int_offset + gamma[:, i["x_int"]],
+            x_int=w.x_int_offset + gamma[:, i["x_int"]],
             x=gamma[:, i["x"]],
             xdot=gamma[:, i["xdot"]],
             x0=x0,
             xdot0=v0,
             window_x0=wx0,
             window_xdot0=wv0,
-            window_start=t_start,
+            window_start=w.t_start,
+            bias=None if self._i_bias is None else gamma[:, self._i_bias],
         )
 
-    def _start_window(self, t: float, z: np.ndarray) -> None:
-        eq = self.config.equations
-        self._window = _Window(t, z, eq.n_y_moments, eq.n_v_moments)
+    def _continuous_part(self, t: float, y: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """z = y - v, with dropped (non-finite) samples predicted through the plant model.
 
-    def _end_window(self, t: float, z: np.ndarray) -> None:
-        """The paper's time reset: carry int x over, freeze the run's x(0), restart at t."""
-        gamma = self._last
-        self._x_int_offset = self._x_int_offset + gamma[:, self._i["x_int"]]
-        if self._first_window:
-            self._run_x0 = (gamma[:, self._i["x0"]].copy(), gamma[:, self._i["xdot0"]].copy())
-            self._first_window = False
-        self._start_window(t, z)
+        With an estimate, its state is propagated over the interval. Before the first estimate,
+        the state at the previous sample is reconstructed from the two previous values of z
+        (exact for the model, like the exact-zoh quadrature) and propagated; after a single
+        previous sample, z is held.
+        """
+        z = y - v
+        bad = ~np.isfinite(z)
+        if bad.any():
+            if self._z_prev is None:
+                raise ValueError("the first sample of a run must be finite: nothing to hold or predict from")
+            self.dropped += bad
+            z = z.copy()
+            z[bad] = self._predict(t, v)[bad]
+        return z
+
+    def _predict(self, t: float, v: np.ndarray) -> np.ndarray:
+        a, b = self.a, self.b
+        h = t - self._t_prev
+        Phi, Gamma = zoh_step(a, b, h)
+        last = self._last
+        if last is not None:
+            X = np.stack([last.x, last.xdot])  # the latest estimate, at t_prev
+            offset = last.bias if last.bias is not None else 0.0
+        else:
+            z2, v2, h2 = self._history
+            if z2 is None:
+                return self._z_prev  # one sample so far: hold
+            C = np.array([b, a])
+            Phi2, Gamma2 = zoh_step(a, b, h2)
+            # the state at t_prev - h2 from z there and at t_prev, then at t_prev
+            M = np.array([C, C @ Phi2])
+            X2 = np.linalg.solve(M, np.stack([z2, self._z_prev - (C @ Gamma2) * v2]))
+            X = Phi2 @ X2 + Gamma2[:, None] * v2
+            offset = 0.0
+        X = Phi @ X + Gamma[:, None] * v
+        return b * X[0] + a * X[1] + offset

@@ -7,7 +7,7 @@ explicit loop gives exact zero-order-hold semantics and has no global state to u
 
     for each control instant t_k:
         mj_forward                      sensors at t_k, force u_{k-1} still acting
-        y_k = accelerometer + noise     the sample a real sensor would give at t_k
+        y_k = accelerometer + bias + noise (or NaN when the read is dropped)
         estimate = estimator(t_k, y_k, u_{k-1}/m)
         u_k = controller(x*(t_k), estimate)
         hold u_k over the next control period (``nstep`` physics steps of mj_step)
@@ -17,7 +17,8 @@ The loop returns a :class:`Trace` of plain numpy arrays; recording and metrics c
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
 
 import mujoco
 import numpy as np
@@ -26,9 +27,9 @@ from . import __version__
 from .controller import PidController, PidGains
 from .equations import EQUATION_SETS
 from .estimator import AlgebraicEstimator, EstimatorConfig
-from .noise import GaussianNoise, sigma_for_snr, snr_db
+from .noise import GaussianNoise, SampleDropper, sigma_for_snr, snr_db
 from .plant import SliderPlant
-from .reference import RestToRest
+from .reference import ReferenceSample, make_reference
 
 
 @dataclass(frozen=True)
@@ -37,28 +38,35 @@ class Scenario:
 
     duration : run length in s; samples at 0, T, 2T, ..., duration.
     control_period : T in s, a whole multiple of the model timestep (None: the timestep).
-    eps, t_max : estimator window settings in s (see EstimatorConfig).
+    eps, t_max, windows : estimator window settings (see EstimatorConfig).
     equations : name of the equation set.
+    quadrature : "exact-zoh" or "trapezoid" (see accfb_mujoco.quadrature).
     law : "exact" or "paper" (see controller).
     poles : closed-loop poles in 1/s.
+    reference : "step" (0 -> 1 m over 1 s, then hold) or "periodic" (0 -> 1 -> 0 m every 4 s).
     noise_snr_db : requested SNR in dB; None for a noise-free run.
-    seed : seed of the noise stream.
+    seed : seed of the noise and dropout streams.
+    accel_bias : constant accelerometer offset in m/s^2, unknown to the estimator.
+    drop_rate : probability that a sample is dropped (read as NaN).
     x0, xdot0 : initial state in m and m/s; None takes the model's keyframe.
-    reference : the reference move.
     """
 
     duration: float = 2.0
     control_period: float | None = None
     eps: float = 0.05
     t_max: float = 2.0
+    windows: int = 2
     equations: str = "paper"
+    quadrature: str = "exact-zoh"
     law: str = "exact"
     poles: tuple[float, float, float] = (-5.0, -5.0, -5.0)
+    reference: str = "step"
     noise_snr_db: float | None = None
     seed: int = 1
+    accel_bias: float = 0.0
+    drop_rate: float = 0.0
     x0: float | None = None
     xdot0: float | None = None
-    reference: RestToRest = field(default_factory=RestToRest)
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.duration) and self.duration > 0):
@@ -69,12 +77,26 @@ class Scenario:
             raise ValueError(f"equations must be one of {sorted(EQUATION_SETS)}, got {self.equations!r}")
         if self.noise_snr_db is not None and not np.isfinite(self.noise_snr_db):
             raise ValueError(f"the noise SNR must be a finite number of dB, got {self.noise_snr_db}")
+        if not np.isfinite(self.accel_bias):
+            raise ValueError(f"the accelerometer bias must be finite, got {self.accel_bias}")
+        if not (np.isfinite(self.drop_rate) and 0 <= self.drop_rate < 1):
+            raise ValueError(f"the drop rate must be a probability in [0, 1), got {self.drop_rate}")
         for name in ("x0", "xdot0"):
             value = getattr(self, name)
             if value is not None and not np.isfinite(value):
                 raise ValueError(f"{name} must be finite, got {value}")
-        EstimatorConfig(eps=self.eps, t_max=self.t_max)  # validates eps and t_max
-        PidGains.from_poles(self.poles)  # validates the poles
+        self.estimator_config()  # validates eps, t_max, windows, quadrature
+        make_reference(self.reference)
+        PidGains.from_poles(self.poles)
+
+    def estimator_config(self) -> EstimatorConfig:
+        return EstimatorConfig(
+            eps=self.eps,
+            t_max=self.t_max,
+            equations=EQUATION_SETS[self.equations],
+            quadrature=self.quadrature,
+            windows=self.windows,
+        )
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -84,16 +106,18 @@ class Scenario:
 class Trace:
     """Everything one run produced, sample k at time t[k] (arrays of shape (K+1,)).
 
-    Estimates are NaN where none existed (``est_valid`` False): before epsilon, and after each
-    window restart until the window is epsilon old again.
+    Estimates are NaN where none existed (``est_valid`` False): before epsilon, and with a single
+    window after each restart until it is epsilon old again. ``y_meas`` is NaN where the sample
+    was dropped (``dropped`` True).
     """
 
     t: np.ndarray  # s
     x: np.ndarray  # true position, m
     xdot: np.ndarray  # true velocity, m/s
     x_int: np.ndarray  # true integral of x since t = 0, m*s
-    y_true: np.ndarray  # noise-free accelerometer sample, m/s^2
+    y_true: np.ndarray  # the true acceleration, the noise-free and bias-free sample, m/s^2
     y_meas: np.ndarray  # sample given to the estimator, m/s^2
+    dropped: np.ndarray  # bool: the sample was dropped
     u: np.ndarray  # force computed at t[k] and held until t[k+1], N
     x_ref: np.ndarray
     xdot_ref: np.ndarray
@@ -103,12 +127,15 @@ class Trace:
     est_x: np.ndarray
     est_xdot: np.ndarray
     est_x_int: np.ndarray
-    est_x0: np.ndarray
+    est_x0: np.ndarray  # the run's initial state, as estimated
     est_xdot0: np.ndarray
+    est_window_start: np.ndarray  # s: start of the window that supplied the estimate
+    est_window_x0: np.ndarray  # that window's own initial state, as estimated
+    est_window_xdot0: np.ndarray
+    est_bias: np.ndarray  # m/s^2, NaN for sets that do not estimate it
     x0: float  # true initial state
     xdot0: float
-    noise_sigma: float  # m/s^2
-    config: dict  # scenario, plant parameters, realised SNR
+    config: dict  # scenario, plant parameters, noise level, versions
 
 
 def control_steps(scenario: Scenario, timestep: float) -> tuple[int, int, float]:
@@ -124,49 +151,56 @@ def control_steps(scenario: Scenario, timestep: float) -> tuple[int, int, float]
     return nstep, n, period
 
 
-def simulate(plant: SliderPlant, scenario: Scenario) -> Trace:
-    """Run the closed loop once.
+def simulate(plant: SliderPlant, scenario: Scenario, progress: Callable[[float], None] | None = None) -> Trace:
+    """Run the closed loop once; ``progress`` (if given) is called with the fraction done.
 
     A noisy scenario first runs noise-free: sigma is set from that run's accelerometer power and
     the requested SNR (SPEC.md section 4), and the same sigma then drives the noisy run.
     """
     if scenario.noise_snr_db is None:
-        return _run(plant, scenario, sigma=0.0)
-    clean = _run(plant, scenario, sigma=0.0)
+        return _run(plant, scenario, sigma=0.0, progress=progress)
+    clean = _run(plant, scenario, sigma=0.0, progress=None if progress is None else lambda f: progress(f / 2))
     sigma = sigma_for_snr(clean.y_true, scenario.noise_snr_db)
-    trace = _run(plant, scenario, sigma=sigma)
-    noise = trace.y_meas - trace.y_true
+    later = None if progress is None else lambda f: progress(0.5 + f / 2)
+    trace = _run(plant, scenario, sigma=sigma, progress=later)
+    noise = trace.y_meas - trace.y_true - scenario.accel_bias
+    ok = ~trace.dropped
     # Against the noise-free run's signal this is the requested SNR, up to the draw. Against the
     # noisy run's own acceleration it is higher: the noisy force feeds through into y.
-    trace.config["realised_snr_db"] = snr_db(clean.y_true, noise)
-    trace.config["closed_loop_snr_db"] = snr_db(trace.y_true, noise)
+    trace.config["realised_snr_db"] = snr_db(clean.y_true[ok], noise[ok])
+    trace.config["closed_loop_snr_db"] = snr_db(trace.y_true[ok], noise[ok])
     return trace
 
 
-def _run(plant: SliderPlant, sc: Scenario, sigma: float) -> Trace:
+def _ref_at(ref: ReferenceSample, k: int) -> ReferenceSample:
+    return ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
+
+
+def _run(plant: SliderPlant, sc: Scenario, sigma: float, progress: Callable[[float], None] | None) -> Trace:
     p = plant.params
     nstep, n, h = control_steps(sc, p.timestep)
     x0 = p.x0 if sc.x0 is None else sc.x0
     xdot0 = p.xdot0 if sc.xdot0 is None else sc.xdot0
-    estimator = AlgebraicEstimator(
-        p.a, p.b, EstimatorConfig(eps=sc.eps, t_max=sc.t_max, equations=EQUATION_SETS[sc.equations])
-    )
+    estimator = AlgebraicEstimator(p.a, p.b, sc.estimator_config())
     controller = PidController(p.mass, p.damping, p.stiffness, PidGains.from_poles(sc.poles), sc.law)
     noise = GaussianNoise(sigma, [sc.seed])
+    dropper = SampleDropper(sc.drop_rate, [sc.seed]) if sc.drop_rate > 0 else None
     t = np.arange(n + 1) * h
-    ref = sc.reference(t)
-    cols = {
-        name: np.full(n + 1, np.nan)
-        for name in ("x", "xdot", "y_true", "y_meas", "u", "est_x", "est_xdot", "est_x_int", "est_x0", "est_xdot0")
-    }
+    ref = make_reference(sc.reference)(t)
+    names = ("x", "xdot", "y_true", "y_meas", "u", "est_x", "est_xdot", "est_x_int", "est_x0", "est_xdot0",
+             "est_window_start", "est_window_x0", "est_window_xdot0", "est_bias")  # fmt: skip
+    cols = {name: np.full(n + 1, np.nan) for name in names}
     valid = np.zeros(n + 1, dtype=bool)
+    dropped = np.zeros(n + 1, dtype=bool)
+    every = max(1, n // 100)
 
     plant.reset(x0, xdot0)
     u_held = 0.0  # the force acting before the first command
     for k in range(n + 1):
         y, x, xdot = plant.sense()
-        e = noise.draw()[0] if sigma > 0 else 0.0
-        y_meas = y + e
+        y_meas = y + sc.accel_bias + (noise.draw()[0] if sigma > 0 else 0.0)
+        if dropper is not None and k > 0 and dropper.draw()[0]:
+            y_meas, dropped[k] = np.nan, True
         est = estimator.update(t[k], y_meas, u_held / p.mass)
         u = float(controller(_ref_at(ref, k), est)[0])
         cols["x"][k], cols["xdot"][k], cols["y_true"][k], cols["y_meas"][k], cols["u"][k] = x, xdot, y, y_meas, u
@@ -174,9 +208,15 @@ def _run(plant: SliderPlant, sc: Scenario, sigma: float) -> Trace:
             valid[k] = True
             cols["est_x"][k], cols["est_xdot"][k], cols["est_x_int"][k] = est.x[0], est.xdot[0], est.x_int[0]
             cols["est_x0"][k], cols["est_xdot0"][k] = est.x0[0], est.xdot0[0]
+            cols["est_window_start"][k] = est.window_start
+            cols["est_window_x0"][k], cols["est_window_xdot0"][k] = est.window_x0[0], est.window_xdot0[0]
+            if est.bias is not None:
+                cols["est_bias"][k] = est.bias[0]
         if k < n:
             plant.step(u, nstep)
             u_held = u
+        if progress is not None and (k % every == 0 or k == n):
+            progress(k / n)
 
     x, xdot = cols["x"], cols["xdot"]
     # True integral of x: the trapezoid with its end corrections (exact for the cubic Hermite
@@ -189,34 +229,14 @@ def _run(plant: SliderPlant, sc: Scenario, sigma: float) -> Trace:
         "control_period_s": h,
         "physics_steps_per_control": nstep,
         "noise_sigma": sigma,
+        "dropped_samples": int(dropped.sum()),
         "versions": {"mujoco": mujoco.__version__, "accfb_mujoco": __version__},
     }
     return Trace(
-        t=t,
-        x=x,
-        xdot=xdot,
-        x_int=x_int,
-        y_true=cols["y_true"],
-        y_meas=cols["y_meas"],
-        u=cols["u"],
-        x_ref=ref.x,
-        xdot_ref=ref.xdot,
-        xddot_ref=ref.xddot,
-        x_int_ref=ref.x_int,
-        est_valid=valid,
-        est_x=cols["est_x"],
-        est_xdot=cols["est_xdot"],
-        est_x_int=cols["est_x_int"],
-        est_x0=cols["est_x0"],
-        est_xdot0=cols["est_xdot0"],
-        x0=x0,
-        xdot0=xdot0,
-        noise_sigma=sigma,
-        config=config,
-    )
-
-
-def _ref_at(ref, k: int):
-    from .reference import ReferenceSample
-
-    return ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
+        t=t, x=x, xdot=xdot, x_int=x_int, y_true=cols["y_true"], y_meas=cols["y_meas"], dropped=dropped,
+        u=cols["u"], x_ref=ref.x, xdot_ref=ref.xdot, xddot_ref=ref.xddot, x_int_ref=ref.x_int,
+        est_valid=valid, est_x=cols["est_x"], est_xdot=cols["est_xdot"], est_x_int=cols["est_x_int"],
+        est_x0=cols["est_x0"], est_xdot0=cols["est_xdot0"], est_window_start=cols["est_window_start"],
+        est_window_x0=cols["est_window_x0"], est_window_xdot0=cols["est_window_xdot0"],
+        est_bias=cols["est_bias"], x0=x0, xdot0=xdot0, config=config,
+    )  # fmt: skip

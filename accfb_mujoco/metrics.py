@@ -14,6 +14,10 @@ import numpy as np
 P = "panels/"
 RMS_WINDOW = (0.5, 2.0)  # s: the interval of the RMS figures
 TRACKING_FROM = 0.5  # s: start of the max tracking-error figure
+SETTLED_FROM = 0.5  # s: start of the "after settling" figures
+SETTLE_BAND = 1e-3  # m: the position error band of the settling time
+BIAS = "estimator/bias_estimate"
+BIAS_TRUE = "estimator/bias_true"
 
 
 @dataclass(frozen=True)
@@ -33,6 +37,9 @@ class ErrorFigures:
     max_tracking_err: float  # max |x - x*| for t >= 0.5 s, m
     final_tracking_err: float  # |x - x*| at the last sample, m
     first_estimate_time: float  # s
+    max_x_err_settled: float  # max |x - x_hat| for t >= 0.5 s, m
+    settle_time: float  # s: from then on |x - x_hat| < 1e-3 m (inf if never)
+    max_bias_err_settled: float  # max |beta_hat - beta| for t >= 0.5 s, m/s^2 (nan: not estimated)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -58,6 +65,17 @@ def error_figures(series: dict[str, tuple[np.ndarray, np.ndarray]]) -> ErrorFigu
     def amax(e: np.ndarray) -> float:
         return float(np.max(np.abs(e))) if e.size else float("nan")
 
+    settled = ex[0] >= SETTLED_FROM - 1e-12
+    outside = np.flatnonzero(np.abs(ex[1]) >= SETTLE_BAND)
+    if outside.size == 0:
+        settle = float(ex[0][0]) if ex[0].size else float("inf")
+    else:
+        settle = float(ex[0][outside[-1] + 1]) if outside[-1] + 1 < ex[0].size else float("inf")
+    bias_err = float("nan")
+    if BIAS in series:
+        tb, b_hat = series[BIAS]
+        bias_err = amax((b_hat - series[BIAS_TRUE][1][0])[tb >= SETTLED_FROM - 1e-12])
+
     return ErrorFigures(
         max_x_err=amax(ex[1]),
         max_xdot_err=amax(ev[1]),
@@ -72,6 +90,9 @@ def error_figures(series: dict[str, tuple[np.ndarray, np.ndarray]]) -> ErrorFigu
         max_tracking_err=amax(et[tt >= TRACKING_FROM - 1e-12]),
         final_tracking_err=float(abs(et[-1])),
         first_estimate_time=float(ex[0][0]) if ex[0].size else float("nan"),
+        max_x_err_settled=amax(ex[1][settled]),
+        settle_time=settle,
+        max_bias_err_settled=bias_err,
     )
 
 
@@ -84,6 +105,11 @@ _ROWS = (
     ("RMS x − x̂, 0.5–2 s (m)", "rms_x_err"),
     ("RMS ẋ − x̂̇, 0.5–2 s (m/s)", "rms_xdot_err"),
     ("RMS ∫x − ∫x̂, 0.5–2 s (m·s)", "rms_x_int_err"),
+    ("RMS x̂(0) − x(0), 0.5–2 s (m)", "rms_x0_err"),
+    ("RMS x̂̇(0) − ẋ(0), 0.5–2 s (m/s)", "rms_xdot0_err"),
+    ("max abs(x − x̂), t ≥ 0.5 s (m)", "max_x_err_settled"),
+    ("abs(x − x̂) < 1 mm from t = (s)", "settle_time"),
+    ("max abs(β̂ − β), t ≥ 0.5 s (m/s²)", "max_bias_err_settled"),
     ("max abs(x − x*), t ≥ 0.5 s (m)", "max_tracking_err"),
     ("abs(x − x*) at the end (m)", "final_tracking_err"),
 )
@@ -94,6 +120,9 @@ def markdown_table(runs: dict[str, ErrorFigures]) -> str:
     names = list(runs)
     lines = ["| figure | " + " | ".join(names) + " |", "|---|" + "---:|" * len(names)]
     for label, key in _ROWS:
-        cells = [f"{getattr(runs[n], key):.2e}" for n in names]
+        values = [getattr(runs[n], key) for n in names]
+        if all(np.isnan(v) for v in values):
+            continue
+        cells = ["—" if np.isnan(v) else f"{v:.3f}" if key == "settle_time" else f"{v:.2e}" for v in values]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

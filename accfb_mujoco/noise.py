@@ -60,3 +60,28 @@ class GaussianNoise:
         e = self._buf[:, self._pos]
         self._pos += 1
         return e
+
+
+class SampleDropper:
+    """Marks samples as dropped (a failed sensor read) with probability ``rate``, per run.
+
+    Run j's draws come from a stream seeded by (seeds[j], 1), independent of its noise stream.
+    """
+
+    def __init__(self, rate: float, seeds, block: int = 512) -> None:
+        if not (np.isfinite(rate) and 0 <= rate < 1):
+            raise ValueError(f"drop rate must be a probability in [0, 1), got {rate}")
+        self.rate = float(rate)
+        self._rngs = [np.random.default_rng([int(s), 1]) for s in np.atleast_1d(seeds)]
+        self._block = block
+        self._buf = np.empty((len(self._rngs), 0), dtype=bool)
+        self._pos = 0
+
+    def draw(self) -> np.ndarray:
+        """Whether each run's next sample is dropped, shape (n_runs,)."""
+        if self._pos == self._buf.shape[1]:
+            self._buf = np.stack([r.random(self._block) < self.rate for r in self._rngs])
+            self._pos = 0
+        d = self._buf[:, self._pos]
+        self._pos += 1
+        return d

@@ -37,11 +37,15 @@ COLORS = {
     "measured": (255, 127, 14),
     "error": (44, 160, 44),
     "u": (148, 103, 189),
+    "dropped": (255, 215, 0),
+    "window_start": (200, 200, 200),
+    "bias_estimate": (214, 39, 40),
+    "bias_true": (31, 119, 180),
 }
 # Line widths in points. Rerun draws a panel's series in name order (estimate, measured,
 # reference, true), so the estimate is a wide band under a thin true line: where the two agree,
 # the truth shows inside a red halo.
-WIDTHS = {"estimate": 5.0, "measured": 1.5, "reference": 2.0, "true": 1.5}
+WIDTHS = {"estimate": 5.0, "measured": 1.5, "reference": 2.0, "true": 1.5, "bias_estimate": 5.0}
 
 
 @dataclass(frozen=True)
@@ -102,6 +106,8 @@ PANELS = (
     ),
 )
 CONTROL = "control/u"
+BIAS = "estimator/bias_estimate"
+BIAS_TRUE = "estimator/bias_true"
 
 # Geometry of the 3D view, in m.
 _CART_HALF = (0.1, 0.08, 0.06)
@@ -112,11 +118,13 @@ _SPRING_POINTS = 24
 def series_of(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Every scalar series of the recording, as {entity path: (t in s, values)}.
 
-    Estimates, and errors that involve them, are given only where an estimate exists.
+    Estimates, and errors that involve them, are given only where an estimate exists; the
+    measured acceleration only where the sample was not dropped.
     """
     tr, v = trace, trace.est_valid
     t, tv = tr.t, tr.t[v]
     ones = np.ones_like(t)
+    got = ~tr.dropped
     s = {
         "panels/01_position_integral/reference": (t, tr.x_int_ref),
         "panels/01_position_integral/true": (t, tr.x_int),
@@ -133,7 +141,7 @@ def series_of(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         "panels/07_velocity/estimate": (tv, tr.est_xdot[v]),
         "panels/08_velocity_estimation_error/error": (tv, (tr.xdot - tr.est_xdot)[v]),
         "panels/09_velocity_tracking_error/error": (t, tr.xdot - tr.xdot_ref),
-        "panels/10_acceleration/measured": (t, tr.y_meas),
+        "panels/10_acceleration/measured": (t[got], tr.y_meas[got]),
         "panels/10_acceleration/true": (t, tr.y_true),
         "panels/11_initial_position_estimate/estimate": (tv, tr.est_x0[v]),
         "panels/11_initial_position_estimate/true": (t, tr.x0 * ones),
@@ -141,6 +149,20 @@ def series_of(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         "panels/12_initial_velocity_estimate/true": (t, tr.xdot0 * ones),
         CONTROL: (t, tr.u),
     }
+    if tr.dropped.any():
+        s["panels/10_acceleration/dropped"] = (t[tr.dropped], tr.y_true[tr.dropped])
+    if v.any():
+        # the supplying window's own initial state, against the true state at its start
+        start = np.searchsorted(t, tr.est_window_start[v] - 1e-9)
+        s["estimator/window_start"] = (tv, tr.est_window_start[v])
+        s["estimator/window_initial_position/estimate"] = (tv, tr.est_window_x0[v])
+        s["estimator/window_initial_position/true"] = (tv, tr.x[start])
+        s["estimator/window_initial_velocity/estimate"] = (tv, tr.est_window_xdot0[v])
+        s["estimator/window_initial_velocity/true"] = (tv, tr.xdot[start])
+    has_bias = v & np.isfinite(tr.est_bias)
+    if has_bias.any():
+        s[BIAS] = (t[has_bias], tr.est_bias[has_bias])
+        s[BIAS_TRUE] = (t, tr.config["scenario"]["accel_bias"] * ones)
     return s
 
 
@@ -188,7 +210,15 @@ def blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]] | None = None, ac
         column_shares=[2, 1],
         name="Slider 3D",
     )
-    return rrb.Blueprint(rrb.Tabs(grid, scene, active_tab=active_tab), collapse_panels=True)
+    estimator = rrb.Grid(
+        rrb.TimeSeriesView(origin="estimator/window_initial_position", name="Supplying window's x̂ at its start (m)"),
+        rrb.TimeSeriesView(origin="estimator/window_initial_velocity", name="Supplying window's x̂̇ at its start (m/s)"),
+        rrb.TimeSeriesView(origin="estimator/window_start", name="Start of the supplying window (s)"),
+        rrb.TimeSeriesView(origin="estimator", contents=[BIAS, BIAS_TRUE], name="Accelerometer bias β (m/s²)"),
+        grid_columns=2,
+        name="Estimator windows and bias",
+    )
+    return rrb.Blueprint(rrb.Tabs(grid, scene, estimator, active_tab=active_tab), collapse_panels=True)
 
 
 def write(trace, path: str | os.PathLike, summary: str = "", spawn: bool = False) -> Path:
@@ -205,7 +235,7 @@ def write(trace, path: str | os.PathLike, summary: str = "", spawn: bool = False
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
     try:
-        rec = rr.RecordingStream(APP_ID, recording_id=path.stem)
+        rec = rr.RecordingStream(APP_ID)  # a fresh recording id: runs never merge in the viewer
         series = series_of(trace)
         rec.save(tmp, default_blueprint=blueprint(series))
         _log(rec, trace, series, summary)
@@ -235,7 +265,11 @@ def _log(rec: rr.RecordingStream, trace, series: dict, summary: str) -> None:
 
     for path, (t, values) in series.items():
         role = path.rsplit("/", 1)[-1]
-        rec.log(path, rr.SeriesLines(names=role, colors=COLORS[role], widths=WIDTHS.get(role, 1.5)), static=True)
+        if role == "dropped":
+            style = rr.SeriesPoints(names="dropped sample", colors=COLORS[role], markers="cross", marker_sizes=6.0)
+        else:
+            style = rr.SeriesLines(names=role, colors=COLORS[role], widths=WIDTHS.get(role, 1.5))
+        rec.log(path, style, static=True)
         if t.size:
             rec.send_columns(
                 path,

@@ -28,3 +28,19 @@ def fig2_paper_law(figures_dir):
 @pytest.fixture(scope="session")
 def fig3(figures_dir):
     return recording.load(figures_dir / "fig3_snr25.rrd")
+
+
+@pytest.fixture(scope="session")
+def record(tmp_path_factory):
+    """record(name, *args): run ``accfb-sim --out <tmp>/name.rrd *args`` once per session, load it."""
+    folder = tmp_path_factory.mktemp("runs")
+    cache = {}
+
+    def run(name: str, *args: str):
+        if name not in cache:
+            path = folder / f"{name}.rrd"
+            assert cli.main(["--out", str(path), *args]) == 0
+            cache[name] = recording.load(path)
+        return cache[name]
+
+    return run

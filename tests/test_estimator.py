@@ -37,20 +37,33 @@ def _max_errors(truth, est):
     return np.array([*err.max(axis=0), np.abs(est[ok, 3] - X0).max(), np.abs(est[ok, 4] - V0).max()])
 
 
-@pytest.mark.parametrize("name", sorted(EQUATION_SETS))
-def test_free_response_is_reconstructed(name):
+# worst error over t >= eps of [x, xdot, x(0), xdot(0)] on a free response at 1 kHz
+FREE_BOUNDS = {
+    ("paper", "trapezoid"): 5e-6,
+    ("integral", "trapezoid"): 1e-4,
+    ("integral-bias", "trapezoid"): 0.3,  # P(t) is ill-conditioned early: see the settled bound below
+    ("paper", "exact-zoh"): 1e-12,
+    ("integral", "exact-zoh"): 1e-11,
+    ("integral-bias", "exact-zoh"): 1e-9,
+}
+
+
+@pytest.mark.parametrize("name, quadrature", sorted(FREE_BOUNDS))
+def test_free_response_is_reconstructed(name, quadrature):
     h = 1e-3
     t = np.arange(2001) * h
     x, xdot = free_response(A, B, X0, V0, t)
     y = A * xdot + B * x
-    est = AlgebraicEstimator(A, B, EstimatorConfig(equations=EQUATION_SETS[name]))
+    est = AlgebraicEstimator(A, B, EstimatorConfig(equations=EQUATION_SETS[name], quadrature=quadrature))
     out = [est.update(tk, np.array([yk]), np.zeros(1)) for tk, yk in zip(t, y, strict=True)]
     assert all(e is None for e in out[:50]) and all(e is not None for e in out[50:])
-    err_x = max(abs(e.x[0] - xk) for e, xk in zip(out[50:], x[50:], strict=True))
-    err_v = max(abs(e.xdot[0] - vk) for e, vk in zip(out[50:], xdot[50:], strict=True))
-    err_ic = max(max(abs(e.x0[0] - X0), abs(e.xdot0[0] - V0)) for e in out[50:])
-    bound = 5e-6 if name == "paper" else 1e-4
-    assert max(err_x, err_v, err_ic) < bound
+    errors = np.array(
+        [[abs(e.x[0] - x[k]), abs(e.xdot[0] - xdot[k]), abs(e.x0[0] - X0), abs(e.xdot0[0] - V0)]
+         for k, e in enumerate(out) if e is not None]
+    )  # fmt: skip
+    assert errors.max() < FREE_BOUNDS[name, quadrature]
+    if name == "integral-bias" and quadrature == "trapezoid":
+        assert errors[450:].max() < 2e-4  # t >= 0.5 s
 
 
 def test_forced_response_state_integral_and_initial_conditions():
@@ -94,7 +107,7 @@ def test_state_does_not_grow_with_the_history():
     est = AlgebraicEstimator(A, B)
     for k in range(200):
         est.update(k * 1e-3, np.ones(1), np.zeros(1))
-    assert est._window.Y.shape == (1, PAPER.n_y_moments)
+    assert all(w is None or w.Y.shape == (1, PAPER.n_y_moments) for w in est._windows)
 
 
 def test_bad_settings_are_refused():
@@ -108,3 +121,44 @@ def test_bad_settings_are_refused():
     est.update(0.0, np.zeros(1), np.zeros(1))
     with pytest.raises(ValueError, match="increasing"):
         est.update(0.0, np.zeros(1), np.zeros(1))
+
+
+@pytest.mark.parametrize("quadrature", ["trapezoid", "exact-zoh"])
+def test_staggered_windows_have_no_gap_and_carry_the_integral(quadrature):
+    h = 1e-3
+    v = _input(h, duration=5.0)
+    truth = zoh_samples(A, B, h, v, X0, V0)
+    cfg = EstimatorConfig(eps=0.05, t_max=1.0, windows=2, quadrature=quadrature)
+    est = AlgebraicEstimator(A, B, cfg)
+    rows = []
+    for k in range(len(truth)):
+        held = v[k - 1] if k else 0.0
+        e = est.update(k * h, np.array([B * truth[k, 1] + A * truth[k, 2] + held]), np.array([held]))
+        rows.append(None if e is None else [e.x_int[0], e.x[0], e.xdot[0], e.x0[0], e.window_start])
+    assert all(r is None for r in rows[:50]) and all(r is not None for r in rows[50:])
+    out = np.array(rows[50:])
+    bound = 1e-11 if quadrature == "exact-zoh" else 2e-5
+    np.testing.assert_allclose(out[:, :3], truth[50:], atol=bound)
+    np.testing.assert_allclose(out[:, 3], X0, atol=bound)
+    assert sorted(set(out[:, 4])) == pytest.approx(np.arange(0.0, 4.51, 0.5))  # starts every t_max / 2
+
+
+def test_dropped_samples_are_predicted_and_counted():
+    h = 1e-3
+    v = _input(h)
+    truth = zoh_samples(A, B, h, v, X0, V0)
+    drop = np.zeros(len(truth), dtype=bool)
+    drop[[2, 3, 30, 400, 401, 1500]] = True  # before the first estimate, and after
+    est = AlgebraicEstimator(A, B, EstimatorConfig(quadrature="exact-zoh", windows=2))
+    worst = 0.0
+    for k in range(len(truth)):
+        held = v[k - 1] if k else 0.0
+        y = np.nan if drop[k] else B * truth[k, 1] + A * truth[k, 2] + held
+        e = est.update(k * h, np.array([y]), np.array([held]))
+        if e is not None:
+            assert np.isfinite(e.x[0]) and np.isfinite(e.xdot[0])
+            worst = max(worst, abs(e.x[0] - truth[k, 1]))
+    assert est.dropped[0] == drop.sum()
+    assert worst < 1e-10
+    with pytest.raises(ValueError, match="first sample"):
+        AlgebraicEstimator(A, B).update(0.0, np.array([np.nan]), np.zeros(1))

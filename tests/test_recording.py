@@ -62,8 +62,8 @@ def test_errors_are_true_minus_estimate_and_true_minus_reference(fig3):
 def test_blueprint_is_the_papers_grid_plus_a_3d_view(figures_dir):
     layout = recording.blueprint_layout(figures_dir / "fig2_noise_free.rrd")
     views, containers = layout["views"], layout["containers"]
-    grids = [c for c in containers.values() if c["kind"] == 4]
-    assert len(grids) == 1 and grids[0]["grid_columns"] == 3
+    grids = [c for c in containers.values() if c["kind"] == 4 and c["grid_columns"] == 3]
+    assert len(grids) == 1
     panels = [views[v] for v in grids[0]["contents"]]
     assert [p["kind"] for p in panels] == ["TimeSeries"] * 12
     assert [p["origin"] for p in panels] == [p.path for p in recording.PANELS]
@@ -71,7 +71,7 @@ def test_blueprint_is_the_papers_grid_plus_a_3d_view(figures_dir):
     assert [p["name"].split(".")[0] for p in panels] == numerals
     assert any(v["kind"] == "3D" and v["origin"] == "world" for v in views.values())
     tabs = [c for c in containers.values() if c["kind"] == 1]
-    assert len(tabs) == 1 and len(tabs[0]["contents"]) == 2
+    assert len(tabs) == 1 and len(tabs[0]["contents"]) == 3  # figure, 3D, estimator windows
 
 
 def test_configuration_is_stored(fig3):

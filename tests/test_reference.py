@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from accfb_mujoco.reference import RestToRest
+from accfb_mujoco.reference import PeriodicRestToRest, RestToRest
 
 
 def test_rest_to_rest_endpoints_and_hold():
@@ -32,3 +32,21 @@ def test_derivatives_and_integral_are_consistent():
 def test_bad_duration_is_refused():
     with pytest.raises(ValueError, match="duration"):
         RestToRest(duration=0.0)
+
+
+def test_periodic_reference_is_consistent_and_repeats():
+    ref = PeriodicRestToRest(distance=1.0, move=1.0, hold=1.0)
+    t = np.linspace(0.0, 12.0, 1_200_001)
+    h = t[1] - t[0]
+    r = ref(t)
+    np.testing.assert_allclose(ref(np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.5])).x, [0, 1, 1, 0, 0, 1], atol=1e-15)
+    kinks = np.zeros_like(t, dtype=bool)
+    for knot in np.arange(0.0, 12.5, 1.0):
+        kinks |= np.abs(t - knot) <= 2 * h
+    smooth = ~kinks & (t > 2 * h) & (t < t[-1] - h)
+    np.testing.assert_allclose(np.gradient(r.x, h)[smooth], r.xdot[smooth], atol=1e-7)
+    np.testing.assert_allclose(np.gradient(r.xdot, h)[smooth], r.xddot[smooth], atol=1e-6)
+    trap = np.concatenate([[0.0], np.cumsum(0.5 * h * (r.x[1:] + r.x[:-1]))])
+    np.testing.assert_allclose(trap, r.x_int, atol=1e-9)
+    # a whole period adds D (move + hold) = 2 m*s
+    assert ref(8.0).x_int - ref(4.0).x_int == pytest.approx(2.0)

@@ -1,0 +1,146 @@
+"""Beyond the paper: the integral set under noise, staggered windows on long runs, bias, dropouts.
+
+Every figure is read back from a recording written by accfb-sim.
+"""
+
+import numpy as np
+import pytest
+
+from accfb_mujoco.equations import EQUATION_SETS, condition_numbers
+from accfb_mujoco.metrics import error_figures
+from accfb_mujoco.plant import load_plant
+
+P = "panels/"
+LONG = ["--duration", "60", "--reference", "periodic", "--t-max", "1"]
+
+
+def _err(rec, panel):
+    return rec[P + panel + "/error"]
+
+
+# ---- 1. the integral set ---------------------------------------------------------------------
+
+
+def test_integral_set_at_25db_meets_its_bounds_and_beats_the_paper_set(fig3, figures_dir):
+    from accfb_mujoco import recording
+
+    integral = recording.load(figures_dir / "fig3_integral_snr25.rrd")
+    assert integral.config["scenario"]["equations"] == "integral" and integral.config["scenario"]["seed"] == 1
+    f, paper = error_figures(integral.series), error_figures(fig3.series)
+    assert f.rms_x_err <= 3e-3
+    assert f.rms_xdot_err <= 8e-3
+    assert f.rms_x_int_err <= 4e-3
+    assert f.rms_x0_err <= 8e-3
+    assert f.rms_xdot0_err <= 1.5e-2
+    assert paper.rms_xdot_err >= 5 * f.rms_xdot_err
+    assert paper.rms_x0_err >= 5 * f.rms_x0_err
+
+
+def test_integral_set_noise_free(record):
+    f = error_figures(record("integral_clean", "--equations", "integral").series)
+    assert f.max_x_err <= 2e-5
+    assert f.max_xdot_err <= 6e-5
+    assert f.max_x_int_err <= 2e-5
+    assert f.max_x0_err <= 6e-5 and f.max_xdot0_err <= 6e-5
+
+
+def test_default_t_max_keeps_the_supplying_window_where_p_is_best_conditioned():
+    """Two windows staggered by t_max/2: the dominant one is 1-2 s old, around cond P's minimum.
+
+    The bias set's minimum lies later (1.8 s) and its cond rises faster below it: at 1 s it is
+    2.9 times its minimum. A longer --t-max suits it; the default is chosen for the other two.
+    """
+    p = load_plant().params
+    ages = np.linspace(1.0, 2.0, 101)
+    span = np.linspace(0.05, 10.0, 2000)
+    for eq, factor in zip(EQUATION_SETS.values(), (1.5, 1.5, 3.0), strict=True):
+        best = condition_numbers(eq, span, p.a, p.b).min()
+        assert condition_numbers(eq, ages, p.a, p.b).max() <= factor * best, eq.name
+
+
+# ---- 2. seamless resets and long runs --------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def long_clean(record):
+    return record("long_clean", *LONG)
+
+
+def test_long_run_has_no_gap_and_no_growth(long_clean):
+    t, ex = _err(long_clean, "05_position_estimation_error")
+    _, ev = _err(long_clean, "08_velocity_estimation_error")
+    h = long_clean.config["control_period_s"]
+    assert t[0] == pytest.approx(0.05) and t[-1] == pytest.approx(60.0)
+    np.testing.assert_allclose(np.diff(t), h, atol=2e-9)  # an estimate at every sample (ns timestamps)
+    assert np.abs(ex).max() <= 1e-4 and np.abs(ev).max() <= 1e-4
+    for e in (ex, ev):
+        assert np.abs(e[t >= 50]).max() <= 2 * np.abs(e[t < 10]).max()
+    _, ei = _err(long_clean, "02_integral_estimation_error")
+    assert np.abs(ei).max() <= 1e-4  # int x_hat stays the integral since t = 0 across 59 resets
+
+
+def test_long_run_windows_hand_over_without_a_jump(long_clean):
+    t, start = long_clean["estimator/window_start"]
+    switches = np.flatnonzero(np.diff(start) != 0) + 1
+    assert len(switches) >= 100  # two windows, t_max = 1 s, 60 s
+    _, ex = _err(long_clean, "05_position_estimation_error")
+    assert np.abs(np.diff(ex)[switches - 1]).max() <= 1e-10
+    # each window's own initial state is exposed, against the true state at its start
+    _, w_est = long_clean["estimator/window_initial_position/estimate"]
+    _, w_true = long_clean["estimator/window_initial_position/true"]
+    np.testing.assert_allclose(w_est, w_true, atol=1e-10)
+    # x_hat(0) still means the run's initial state, long after the first window ended
+    _, x0_hat = long_clean[P + "11_initial_position_estimate/estimate"]
+    x0 = long_clean[P + "11_initial_position_estimate/true"][1][0]
+    assert np.abs(x0_hat - x0).max() <= 1e-10
+
+
+@pytest.mark.parametrize("equations", ["paper", "integral"])
+def test_long_run_at_25db_is_stationary(record, equations):
+    rec = record(f"long_25db_{equations}", *LONG, "--noise-snr", "25", "--equations", equations)
+    t, ex = _err(rec, "05_position_estimation_error")
+    early = np.sqrt(np.mean(ex[(t >= 2) & (t < 12)] ** 2))
+    late = np.sqrt(np.mean(ex[t >= 50] ** 2))
+    assert late <= 1.5 * early and early <= 1.5 * late
+    # a hand-over moves the estimate by no more than the noise does from one sample to the next
+    _, start = rec["estimator/window_start"]
+    switches = np.flatnonzero(np.diff(start) != 0) + 1
+    step = np.abs(np.diff(ex))
+    ordinary = np.delete(step, switches - 1)
+    assert step[switches - 1].max() <= np.percentile(ordinary, 99.9)
+
+
+# ---- 3. accelerometer bias -------------------------------------------------------------------
+
+
+def test_bias_aware_set_recovers_state_and_bias(record):
+    rec = record("bias", "--equations", "integral-bias", "--accel-bias", "0.2")
+    f = error_figures(rec.series)
+    assert f.max_x_err_settled <= 1e-4
+    assert f.max_bias_err_settled <= 1e-3
+    t, beta = rec["estimator/bias_estimate"]
+    assert t[0] == pytest.approx(0.05) and np.abs(beta[t >= 0.5] - 0.2).max() <= 1e-3
+    assert f.settle_time <= 0.5
+
+
+def test_the_papers_set_is_blind_to_the_bias(record):
+    """Reported in the README: without the bias unknown, 0.2 m/s^2 costs centimetres."""
+    f = error_figures(record("bias_paper", "--equations", "paper", "--accel-bias", "0.2").series)
+    assert f.max_x_err_settled > 1e-2
+
+
+# ---- 4. bad samples --------------------------------------------------------------------------
+
+
+def test_dropped_samples_are_skipped_marked_and_harmless(record):
+    rec = record("drops", "--drop-rate", "0.01", "--seed", "3")
+    n = rec.config["dropped_samples"]
+    assert 5 <= n <= 60  # about 1 % of 2000
+    t_drop, _ = rec[P + "10_acceleration/dropped"]
+    t_meas, _ = rec[P + "10_acceleration/measured"]
+    assert t_drop.size == n and t_meas.size == 2001 - n and not np.isin(t_drop, t_meas).any()
+    _, u = rec["control/u"]
+    assert np.all(np.isfinite(u))
+    f = error_figures(rec.series)
+    assert f.max_x_err <= 10 * 1e-5 and f.max_xdot_err <= 10 * 2e-5 and f.max_x_int_err <= 10 * 1e-5
+    assert f.max_x0_err <= 10 * 3e-5 and f.max_xdot0_err <= 10 * 3e-5
