@@ -125,12 +125,67 @@ class EstimatorConfig:
         return FADE_FRACTION * self.t_max / self.windows if self.windows > 1 else 0.0
 
 
+class _Tables:
+    """What depends only on a window's age, for samples on a uniform grid of step h.
+
+    Every window of a run sees the same ages 0, h, 2h, ..., so the interval update, the moments
+    of 1 and the solve are computed once per age index and reused by every window and restart:
+    per sample, a window costs two small matrix products.
+    """
+
+    MAX_ENTRIES = 50_000  # ages cached at most (a few MB); longer windows recompute
+
+    def __init__(self, eq: EquationSet, a: float, b: float, weights, h: float) -> None:
+        self.eq, self.a, self.b, self.h = eq, a, b, h
+        self.n = n = max(eq.n_y_moments, eq.n_v_moments)
+        alpha, beta, gamma = weights
+        self._W = np.stack([alpha, beta, gamma])  # rows for [z0, z1, v]
+        self._ab = alpha + beta
+        self._k1 = np.arange(1, n + 1)
+        self._steps: list[tuple[np.ndarray, np.ndarray]] = []
+        self._U: list[np.ndarray] = [np.zeros(n)]
+        self._G: dict[int, np.ndarray] = {}
+        # the right-hand side is linear in [Y, V, z]: its matrix, column by column
+        F = 2 * n + 1
+        basis = np.eye(F)
+        mom = Moments(Y=basis[:, :n], V=basis[:, n : 2 * n], z=basis[:, 2 * n])
+        self._rhs = lambda t: eq.rhs(t, a, b, mom).T  # (n_unknowns, F)
+
+    def step(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(K, held) for the interval from age i h to (i + 1) h: Y += [z0, z1, v] K, V += v held."""
+        while len(self._steps) <= i:
+            j = len(self._steps)
+            s0, s1 = j * self.h, (j + 1) * self.h
+            T = shift(s0, self.n)
+            held = (s1**self._k1 - s0**self._k1) / self._k1  # exact on the held force
+            K = self._W @ T.T
+            K[2] += held
+            self._steps.append((K, held))
+            self._U.append(self._U[-1] + T @ self._ab)
+        return self._steps[i]
+
+    def U(self, i: int) -> np.ndarray:
+        self.step(i - 1) if i > 0 else None
+        return self._U[i]
+
+    def solver(self, i: int) -> np.ndarray:
+        """G with gamma = [Y, V, z] G^T at age i h: P^-1 times the right-hand side's matrix."""
+        if i not in self._G:
+            t = i * self.h
+            self._G[i] = np.linalg.solve(self.eq.matrix(t, self.a, self.b, self.U(i)), self._rhs(t))
+        return self._G[i]
+
+    def fits(self, i: int) -> bool:
+        return i < self.MAX_ENTRIES
+
+
 class _Window:
     """Running moments over one window, with time counted from the window's start."""
 
     def __init__(self, t_start: float, z: np.ndarray, x_int_offset: np.ndarray, eq: EquationSet) -> None:
         self.t_start = t_start
         self.s = 0.0  # window time of the latest sample, s
+        self.i = 0  # age in samples, while the grid is uniform
         self.z = z.copy()  # y - v at the latest sample
         n = max(eq.n_y_moments, eq.n_v_moments)
         self.n = n
@@ -140,6 +195,17 @@ class _Window:
         self.x_int_offset = x_int_offset.copy()  # int x from t = 0 to the window's start, m*s
         self.eq = eq
         self._k1 = np.arange(1, n + 1)
+
+    def advance_tabled(self, zzv: np.ndarray, v: np.ndarray, tables: _Tables) -> None:
+        """Close one interval of the uniform grid; zzv = [z0, z1, v] per run."""
+        K, held = tables.step(self.i)
+        # einsum, not matmul: BLAS picks kernels by batch size, and a run must not depend on it
+        self.Y += np.einsum("rk,kn->rn", zzv, K)
+        self.V += v[:, None] * held
+        self.i += 1
+        self.s = self.i * tables.h
+        self.U = tables.U(self.i)
+        self.z = zzv[:, 1]
 
     def advance(self, s1: float, z1: np.ndarray, v: np.ndarray, weights) -> None:
         """Close the interval [s, s1] on which the held force v acted and z went to z1."""
@@ -152,11 +218,15 @@ class _Window:
         held = (s1**self._k1 - s0**self._k1) / self._k1
         self.Y += mu @ T.T + v[:, None] * held
         self.V += v[:, None] * held
-        self.U += T @ (alpha + beta)
+        self.U = self.U + T @ (alpha + beta)
         self.s, self.z = s1, z1
+        self.i = -1  # off the grid: no tables from now on
 
-    def solve(self, a: float, b: float) -> np.ndarray:
+    def solve(self, a: float, b: float, tables: _Tables | None) -> np.ndarray:
         """gamma = P^-1 q for every run, shape (n_runs, n_unknowns). Eq. (11) for the paper's set."""
+        if tables is not None and self.i >= 0 and tables.fits(self.i):
+            feat = np.concatenate([self.Y, self.V, self.z[:, None]], axis=1)
+            return np.einsum("rf,uf->ru", feat, tables.solver(self.i))
         eq = self.eq
         P = eq.matrix(self.s, a, b, self.U)
         q = eq.rhs(self.s, a, b, Moments(Y=self.Y, V=self.V, z=self.z))
@@ -204,6 +274,8 @@ class AlgebraicEstimator:
         self._history: tuple = (None, None, None)  # (z, v, h): the sample before the previous,
         # the force held from it to the previous one, and that interval's length
         self.dropped = np.zeros(n_runs, dtype=int)  # non-finite samples replaced, per run
+        self._tables: _Tables | None = None
+        self._uniform = True
 
     def update(self, t: float, y: np.ndarray, v: np.ndarray) -> Estimate | None:
         """Take the sample y (m/s^2) read at time t (s), while the normalised force v (m/s^2) acted.
@@ -212,8 +284,7 @@ class AlgebraicEstimator:
         still acting when y was read. Non-finite entries of y are treated as dropped samples.
         """
         t = float(t)
-        y = np.broadcast_to(np.asarray(y, dtype=float), (self.n_runs,))
-        v = np.broadcast_to(np.asarray(v, dtype=float), (self.n_runs,))
+        y, v = self._per_run(y), self._per_run(v)
         if self._t_prev is not None and not t > self._t_prev:
             raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
         z = self._continuous_part(t, y, v)
@@ -226,9 +297,19 @@ class AlgebraicEstimator:
             return None
 
         h = t - self._t_prev
-        weights = self._quad.weights(h, self._windows[0].n if self._windows[0] else 1)
+        n = max(cfg.equations.n_y_moments, cfg.equations.n_v_moments)
+        weights = self._quad.weights(h, n)
+        if self._tables is None and self._uniform:
+            self._tables = _Tables(cfg.equations, self.a, self.b, weights, h)
+        elif self._tables is not None and abs(h - self._tables.h) > 1e-9 * self._tables.h:
+            self._uniform, self._tables = False, None  # an irregular interval: compute directly from now on
+        zzv = np.stack([self._z_prev, z, v], axis=1)
         for w in self._windows:
-            if w is not None:
+            if w is None:
+                continue
+            if self._tables is not None and w.i >= 0 and self._tables.fits(w.i + 1):
+                w.advance_tabled(zzv, v, self._tables)
+            else:
                 w.advance(t - w.t_start, z, v, weights)
 
         estimate = self._estimate(tol)
@@ -247,6 +328,14 @@ class AlgebraicEstimator:
         self._history = (self._z_prev, v.copy(), h)  # for the next sample's prediction
         self._t_prev, self._z_prev = t, z
         return estimate
+
+    def _per_run(self, value) -> np.ndarray:
+        a = np.asarray(value, dtype=float).reshape(-1)
+        if a.size == self.n_runs:
+            return a
+        if a.size == 1:
+            return np.full(self.n_runs, a[0])
+        raise ValueError(f"expected {self.n_runs} values, one per run, got {a.size}")
 
     def _start(self, t: float, z: np.ndarray, estimate: Estimate | None) -> _Window:
         offset = estimate.x_int if estimate is not None else np.zeros(self.n_runs)
@@ -285,7 +374,7 @@ class AlgebraicEstimator:
 
     def _solution(self, w: _Window) -> Estimate:
         """The estimate of one window alone."""
-        gamma = w.solve(self.a, self.b)
+        gamma = w.solve(self.a, self.b, self._tables)
         i = self._i
         wx0, wv0 = gamma[:, i["x0"]], gamma[:, i["xdot0"]]
         if self._run_x0 is not None:  # the first window has ended: its final estimate stands
@@ -339,9 +428,10 @@ class AlgebraicEstimator:
             C = np.array([b, a])
             Phi2, Gamma2 = zoh_step(a, b, h2)
             # the state at t_prev - h2 from z there and at t_prev, then at t_prev
-            M = np.array([C, C @ Phi2])
-            X2 = np.linalg.solve(M, np.stack([z2, self._z_prev - (C @ Gamma2) * v2]))
-            X = Phi2 @ X2 + Gamma2[:, None] * v2
+            Minv = np.linalg.inv(np.array([C, C @ Phi2]))
+            # einsum keeps each run's arithmetic independent of the batch size (see advance_tabled)
+            X2 = np.einsum("ij,jr->ir", Minv, np.stack([z2, self._z_prev - (C @ Gamma2) * v2]))
+            X = np.einsum("ij,jr->ir", Phi2, X2) + Gamma2[:, None] * v2
             offset = 0.0
-        X = Phi @ X + Gamma[:, None] * v
+        X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * v
         return b * X[0] + a * X[1] + offset

@@ -26,9 +26,9 @@ import numpy as np
 from . import __version__
 from .controller import PidController, PidGains
 from .equations import EQUATION_SETS
-from .estimator import AlgebraicEstimator, EstimatorConfig
+from .estimator import AlgebraicEstimator, Estimate, EstimatorConfig
 from .noise import GaussianNoise, SampleDropper, sigma_for_snr, snr_db
-from .plant import SliderPlant
+from .plant import SliderPlant, load_plant
 from .reference import ReferenceSample, make_reference
 
 
@@ -151,92 +151,182 @@ def control_steps(scenario: Scenario, timestep: float) -> tuple[int, int, float]
     return nstep, n, period
 
 
-def simulate(plant: SliderPlant, scenario: Scenario, progress: Callable[[float], None] | None = None) -> Trace:
-    """Run the closed loop once; ``progress`` (if given) is called with the fraction done.
+@dataclass(frozen=True)
+class Step:
+    """One control instant of a batch of runs: every array has shape (n_runs,)."""
 
-    A noisy scenario first runs noise-free: sigma is set from that run's accelerometer power and
-    the requested SNR (SPEC.md section 4), and the same sigma then drives the noisy run.
+    k: int
+    t: float  # s
+    x: np.ndarray  # m
+    xdot: np.ndarray  # m/s
+    x_int: np.ndarray  # true integral of x since t = 0, m*s
+    y_true: np.ndarray  # the true acceleration, m/s^2
+    y_meas: np.ndarray  # the sample given to the estimator (NaN if dropped), m/s^2
+    dropped: np.ndarray  # bool
+    u: np.ndarray  # the force computed now and held until the next instant, N
+    ref: ReferenceSample  # scalars
+    est: Estimate | None
+
+
+def clean_signal(plant: SliderPlant, scenario: Scenario) -> np.ndarray:
+    """The accelerometer samples of the scenario's noise-free run (one slider), m/s^2."""
+    clean = []
+    run_batch(plant, scenario, seeds=[scenario.seed], sigma=0.0, on_step=lambda st: clean.append(st.y_true[0]))
+    return np.array(clean)
+
+
+def noise_sigma(plant: SliderPlant, scenario: Scenario) -> float:
+    """sigma in m/s^2 for the scenario's SNR, from its noise-free run (0 for a noise-free scenario).
+
+    The paper's SNR (SPEC.md section 4) compares the noise with the accelerometer signal; the
+    closed loop's signal depends on the noise, so the noise-free run of the same scenario sets it.
     """
     if scenario.noise_snr_db is None:
-        return _run(plant, scenario, sigma=0.0, progress=progress)
-    clean = _run(plant, scenario, sigma=0.0, progress=None if progress is None else lambda f: progress(f / 2))
-    sigma = sigma_for_snr(clean.y_true, scenario.noise_snr_db)
-    later = None if progress is None else lambda f: progress(0.5 + f / 2)
-    trace = _run(plant, scenario, sigma=sigma, progress=later)
-    noise = trace.y_meas - trace.y_true - scenario.accel_bias
-    ok = ~trace.dropped
-    # Against the noise-free run's signal this is the requested SNR, up to the draw. Against the
-    # noisy run's own acceleration it is higher: the noisy force feeds through into y.
-    trace.config["realised_snr_db"] = snr_db(clean.y_true[ok], noise[ok])
-    trace.config["closed_loop_snr_db"] = snr_db(trace.y_true[ok], noise[ok])
-    return trace
+        return 0.0
+    return sigma_for_snr(clean_signal(plant, scenario), scenario.noise_snr_db)
 
 
-def _ref_at(ref: ReferenceSample, k: int) -> ReferenceSample:
-    return ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
+def run_batch(
+    plant: SliderPlant,
+    sc: Scenario,
+    seeds,
+    sigma: float,
+    on_step: Callable[[Step], None],
+    progress: Callable[[float], None] | None = None,
+) -> dict:
+    """Run one closed loop per seed, all in the plant's model at once; return the configuration.
 
-
-def _run(plant: SliderPlant, sc: Scenario, sigma: float, progress: Callable[[float], None] | None) -> Trace:
+    The plant must hold exactly ``len(seeds)`` sliders. Run j draws its noise and dropouts from
+    ``seeds[j]`` alone, so it is the same whether it runs alone or in a batch. ``on_step`` sees
+    every control instant.
+    """
+    seeds = np.atleast_1d(np.asarray(seeds, dtype=np.int64))
+    n_runs = seeds.size
+    if plant.n_sliders != n_runs:
+        raise ValueError(f"the plant holds {plant.n_sliders} sliders for {n_runs} runs")
     p = plant.params
     nstep, n, h = control_steps(sc, p.timestep)
     x0 = p.x0 if sc.x0 is None else sc.x0
     xdot0 = p.xdot0 if sc.xdot0 is None else sc.xdot0
-    estimator = AlgebraicEstimator(p.a, p.b, sc.estimator_config())
+    estimator = AlgebraicEstimator(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
     controller = PidController(p.mass, p.damping, p.stiffness, PidGains.from_poles(sc.poles), sc.law)
-    noise = GaussianNoise(sigma, [sc.seed])
-    dropper = SampleDropper(sc.drop_rate, [sc.seed]) if sc.drop_rate > 0 else None
+    noise = GaussianNoise(sigma, seeds) if sigma > 0 else None
+    dropper = SampleDropper(sc.drop_rate, seeds) if sc.drop_rate > 0 else None
     t = np.arange(n + 1) * h
     ref = make_reference(sc.reference)(t)
-    names = ("x", "xdot", "y_true", "y_meas", "u", "est_x", "est_xdot", "est_x_int", "est_x0", "est_xdot0",
-             "est_window_start", "est_window_x0", "est_window_xdot0", "est_bias")  # fmt: skip
-    cols = {name: np.full(n + 1, np.nan) for name in names}
-    valid = np.zeros(n + 1, dtype=bool)
-    dropped = np.zeros(n + 1, dtype=bool)
     every = max(1, n // 100)
 
     plant.reset(x0, xdot0)
-    u_held = 0.0  # the force acting before the first command
+    u_held = np.zeros(n_runs)  # the force acting before the first command
+    x_int = np.zeros(n_runs)
+    x_prev = xdot_prev = None
     for k in range(n + 1):
         y, x, xdot = plant.sense()
-        y_meas = y + sc.accel_bias + (noise.draw()[0] if sigma > 0 else 0.0)
-        if dropper is not None and k > 0 and dropper.draw()[0]:
-            y_meas, dropped[k] = np.nan, True
+        y_meas = y + sc.accel_bias
+        if noise is not None:
+            y_meas = y_meas + noise.draw()
+        dropped = dropper.draw() if (dropper is not None and k > 0) else np.zeros(n_runs, dtype=bool)
+        if dropped.any():
+            y_meas = np.where(dropped, np.nan, y_meas)
         est = estimator.update(t[k], y_meas, u_held / p.mass)
-        u = float(controller(_ref_at(ref, k), est)[0])
-        cols["x"][k], cols["xdot"][k], cols["y_true"][k], cols["y_meas"][k], cols["u"][k] = x, xdot, y, y_meas, u
-        if est is not None:
-            valid[k] = True
-            cols["est_x"][k], cols["est_xdot"][k], cols["est_x_int"][k] = est.x[0], est.xdot[0], est.x_int[0]
-            cols["est_x0"][k], cols["est_xdot0"][k] = est.x0[0], est.xdot0[0]
-            cols["est_window_start"][k] = est.window_start
-            cols["est_window_x0"][k], cols["est_window_xdot0"][k] = est.window_x0[0], est.window_xdot0[0]
-            if est.bias is not None:
-                cols["est_bias"][k] = est.bias[0]
+        ref_k = ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
+        u = np.broadcast_to(controller(ref_k, est), (n_runs,))
+        if k > 0:
+            # the true integral of x: trapezoid with its end corrections (exact for the cubic
+            # Hermite interpolant of x and xdot), O(h^4), far below the estimation errors
+            x_int = x_int + 0.5 * h * (x_prev + x) + h * h / 12 * (xdot_prev - xdot)
+        on_step(Step(k, t[k], x, xdot, x_int, y, y_meas, dropped, u, ref_k, est))
         if k < n:
             plant.step(u, nstep)
             u_held = u
+        x_prev, xdot_prev = x, xdot
         if progress is not None and (k % every == 0 or k == n):
             progress(k / n)
-
-    x, xdot = cols["x"], cols["xdot"]
-    # True integral of x: the trapezoid with its end corrections (exact for the cubic Hermite
-    # interpolant of x and xdot), O(h^4), far below the estimation errors.
-    pieces = 0.5 * h * (x[:-1] + x[1:]) + h * h / 12 * (xdot[:-1] - xdot[1:])
-    x_int = np.concatenate([[0.0], np.cumsum(pieces)])
-    config = {
+    return {
         "scenario": sc.as_dict(),
         "plant": asdict(p),
         "control_period_s": h,
         "physics_steps_per_control": nstep,
         "noise_sigma": sigma,
-        "dropped_samples": int(dropped.sum()),
         "versions": {"mujoco": mujoco.__version__, "accfb_mujoco": __version__},
     }
-    return Trace(
-        t=t, x=x, xdot=xdot, x_int=x_int, y_true=cols["y_true"], y_meas=cols["y_meas"], dropped=dropped,
-        u=cols["u"], x_ref=ref.x, xdot_ref=ref.xdot, xddot_ref=ref.xddot, x_int_ref=ref.x_int,
-        est_valid=valid, est_x=cols["est_x"], est_xdot=cols["est_xdot"], est_x_int=cols["est_x_int"],
-        est_x0=cols["est_x0"], est_xdot0=cols["est_xdot0"], est_window_start=cols["est_window_start"],
-        est_window_x0=cols["est_window_x0"], est_window_xdot0=cols["est_window_xdot0"],
-        est_bias=cols["est_bias"], x0=x0, xdot0=xdot0, config=config,
-    )  # fmt: skip
+
+
+class TraceRecorder:
+    """Keeps every sample of every run of a batch: the observer behind :func:`simulate`."""
+
+    FIELDS = ("x", "xdot", "x_int", "y_true", "y_meas", "u", "est_x", "est_xdot", "est_x_int", "est_x0",
+              "est_xdot0", "est_window_start", "est_window_x0", "est_window_xdot0", "est_bias")  # fmt: skip
+
+    def __init__(self, n_runs: int, n_samples: int) -> None:
+        self.cols = {name: np.full((n_runs, n_samples), np.nan) for name in self.FIELDS}
+        self.dropped = np.zeros((n_runs, n_samples), dtype=bool)
+        self.valid = np.zeros(n_samples, dtype=bool)
+        self.ref = {name: np.zeros(n_samples) for name in ("x", "xdot", "xddot", "x_int")}
+
+    def __call__(self, st: Step) -> None:
+        c, k = self.cols, st.k
+        c["x"][:, k], c["xdot"][:, k], c["x_int"][:, k] = st.x, st.xdot, st.x_int
+        c["y_true"][:, k], c["y_meas"][:, k], c["u"][:, k] = st.y_true, st.y_meas, st.u
+        self.dropped[:, k] = st.dropped
+        for name in self.ref:
+            self.ref[name][k] = getattr(st.ref, name)
+        e = st.est
+        if e is None:
+            return
+        self.valid[k] = True
+        c["est_x"][:, k], c["est_xdot"][:, k], c["est_x_int"][:, k] = e.x, e.xdot, e.x_int
+        c["est_x0"][:, k], c["est_xdot0"][:, k] = e.x0, e.xdot0
+        c["est_window_start"][:, k] = e.window_start
+        c["est_window_x0"][:, k], c["est_window_xdot0"][:, k] = e.window_x0, e.window_xdot0
+        if e.bias is not None:
+            c["est_bias"][:, k] = e.bias
+
+    def trace(self, j: int, t: np.ndarray, x0: float, xdot0: float, config: dict) -> Trace:
+        """Run j as a :class:`Trace`."""
+        c = {name: values[j].copy() for name, values in self.cols.items()}
+        return Trace(
+            t=t, x=c["x"], xdot=c["xdot"], x_int=c["x_int"], y_true=c["y_true"], y_meas=c["y_meas"],
+            dropped=self.dropped[j].copy(), u=c["u"], x_ref=self.ref["x"], xdot_ref=self.ref["xdot"],
+            xddot_ref=self.ref["xddot"], x_int_ref=self.ref["x_int"], est_valid=self.valid.copy(),
+            est_x=c["est_x"], est_xdot=c["est_xdot"], est_x_int=c["est_x_int"], est_x0=c["est_x0"],
+            est_xdot0=c["est_xdot0"], est_window_start=c["est_window_start"], est_window_x0=c["est_window_x0"],
+            est_window_xdot0=c["est_window_xdot0"], est_bias=c["est_bias"], x0=x0, xdot0=xdot0,
+            config=dict(config, dropped_samples=int(self.dropped[j].sum())),
+        )  # fmt: skip
+
+
+def simulate_batch(
+    plant: SliderPlant, scenario: Scenario, seeds, progress: Callable[[float], None] | None = None
+) -> list[Trace]:
+    """One :class:`Trace` per seed, all runs in one batched simulation (the plant holds one slider per seed)."""
+    seeds = list(np.atleast_1d(seeds))
+    single = plant if plant.n_sliders == 1 else load_plant(plant.params.model_path)
+    clean = clean_signal(single, scenario) if scenario.noise_snr_db is not None else None
+    sigma = 0.0 if clean is None else sigma_for_snr(clean, scenario.noise_snr_db)
+    _, n, _ = control_steps(scenario, plant.params.timestep)
+    recorder = TraceRecorder(len(seeds), n + 1)
+    config = run_batch(plant, scenario, seeds, sigma, recorder, progress)
+    p = plant.params
+    x0 = p.x0 if scenario.x0 is None else scenario.x0
+    xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
+    t = np.arange(n + 1) * config["control_period_s"]
+    traces = [recorder.trace(j, t, x0, xdot0, dict(config, seed=int(s))) for j, s in enumerate(seeds)]
+    if clean is not None:
+        for tr in traces:
+            noise = tr.y_meas - tr.y_true - scenario.accel_bias
+            ok = ~tr.dropped
+            # Against the noise-free run's signal this is the requested SNR, up to the draw. Against
+            # the noisy run's own acceleration it is higher: the noisy force feeds through into y.
+            tr.config["realised_snr_db"] = snr_db(clean[ok], noise[ok])
+            tr.config["closed_loop_snr_db"] = snr_db(tr.y_true[ok], noise[ok])
+    return traces
+
+
+def simulate(plant: SliderPlant, scenario: Scenario, progress: Callable[[float], None] | None = None) -> Trace:
+    """Run the closed loop once: the batch of one run with the scenario's seed.
+
+    A noisy scenario first runs noise-free: sigma is set from that run's accelerometer power and
+    the requested SNR (SPEC.md section 4), and the same sigma then drives the noisy run.
+    """
+    return simulate_batch(plant, scenario, [scenario.seed], progress)[0]

@@ -39,3 +39,17 @@ def test_scenario_refuses_nonsense():
         Scenario(eps=-1.0)
     with pytest.raises(ValueError, match="SNR"):
         Scenario(noise_snr_db=float("nan"))
+
+
+def test_run_k_of_a_batch_equals_the_single_run_with_its_seed():
+    """One code path: the single run is the batch of one, and batching changes nothing."""
+    from accfb_mujoco.loop import simulate_batch
+
+    sc = Scenario(noise_snr_db=25.0, seed=10, equations="integral", drop_rate=0.01)
+    batch = simulate_batch(load_plant(n_sliders=4), sc, seeds=[10, 11, 12, 13])
+    for k in (0, 3):
+        single = simulate(load_plant(), Scenario(**{**sc.as_dict(), "seed": 10 + k}))
+        for name in ("x", "xdot", "u", "est_x", "est_xdot", "est_x_int", "est_x0"):
+            a, b = getattr(batch[k], name), getattr(single, name)
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12, equal_nan=True)
+        np.testing.assert_array_equal(batch[k].dropped, single.dropped)

@@ -32,7 +32,7 @@ def test_trajectory_follows_the_exact_zoh_solution():
     plant.reset(p.x0, p.xdot0)
     x = np.empty(n + 1)
     for k in range(n + 1):
-        _, x[k], _ = plant.sense()
+        x[k] = plant.sense()[1][0]
         if k < n:
             plant.step(u[k], 1)
     assert np.max(np.abs(x - exact[:, 1])) <= 1e-6
@@ -44,7 +44,7 @@ def test_accelerometer_reads_the_acceleration_with_the_held_force():
     plant.reset(p.x0, p.xdot0)
     plant.step(3.0, 5)  # hold 3 N for five steps; sense before the next command
     y, x, xdot = plant.sense()
-    assert y == pytest.approx(p.b * x + p.a * xdot + 3.0 / p.mass, abs=1e-12)
+    assert y[0] == pytest.approx(p.b * x[0] + p.a * xdot[0] + 3.0 / p.mass, abs=1e-12)
 
 
 GOOD = open(default_model_path()).read()
@@ -79,3 +79,23 @@ def test_bad_models_are_refused_with_a_clear_message(tmp_path, edit, message):
 def test_missing_model_file(tmp_path):
     with pytest.raises(ModelError, match="not found"):
         load_plant(tmp_path / "nope.xml")
+
+
+def test_replicated_sliders_step_exactly_like_one():
+    """N copies generated with MjSpec from the same file: each follows the single model bit for bit."""
+    single, batch = load_plant(), load_plant(n_sliders=7)
+    assert batch.n_sliders == 7 and batch.params == single.params
+    u = np.random.default_rng(1).uniform(-5, 5, (200, 7))
+    single_x = []
+    for j in (0, 6):
+        single.reset(0.1, -0.4)
+        xs = []
+        for k in range(200):
+            xs.append(single.sense()[1][0])
+            single.step(u[k, j], 1)
+        single_x.append(xs)
+    batch.reset(0.1, -0.4)
+    for k in range(200):
+        x = batch.sense()[1]
+        assert x[0] == single_x[0][k] and x[6] == single_x[1][k]
+        batch.step(u[k], 1)
