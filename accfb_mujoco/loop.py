@@ -18,7 +18,7 @@ The loop returns a :class:`Trace` of plain numpy arrays; recording and metrics c
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import mujoco
 import numpy as np
@@ -169,9 +169,13 @@ class Step:
 
 
 def clean_signal(plant: SliderPlant, scenario: Scenario) -> np.ndarray:
-    """The accelerometer samples of the scenario's noise-free run (one slider), m/s^2."""
+    """The accelerometer samples of the scenario's run without noise or dropouts (one slider), m/s^2.
+
+    Nothing random is left in it, so every seed of a batch shares the same signal and sigma.
+    """
     clean = []
-    run_batch(plant, scenario, seeds=[scenario.seed], sigma=0.0, on_step=lambda st: clean.append(st.y_true[0]))
+    quiet = replace(scenario, noise_snr_db=None, drop_rate=0.0)
+    run_batch(plant, quiet, seeds=[scenario.seed], sigma=0.0, on_step=lambda st: clean.append(st.y_true[0]))
     return np.array(clean)
 
 
