@@ -222,7 +222,16 @@ def blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]] | None = None, ac
 
 
 def write(trace, path: str | os.PathLike, summary: str = "", spawn: bool = False) -> Path:
-    """Write the trace to ``path`` as an .rrd file; return the path.
+    """Write the trace to ``path`` as an .rrd file; return the path (see :func:`save_atomically`)."""
+    series = series_of(trace)
+    path = save_atomically(path, blueprint(series), lambda rec: _log(rec, trace, series, summary))
+    if spawn:
+        open_viewer(path)
+    return path
+
+
+def save_atomically(path: str | os.PathLike, default_blueprint: rrb.Blueprint, log) -> Path:
+    """Create a recording at ``path`` whose contents ``log(rec)`` writes.
 
     The file is first written next to ``path`` under a temporary name and renamed when
     complete, so a failure never leaves a half-written recording behind.
@@ -236,9 +245,8 @@ def write(trace, path: str | os.PathLike, summary: str = "", spawn: bool = False
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
     try:
         rec = rr.RecordingStream(APP_ID)  # a fresh recording id: runs never merge in the viewer
-        series = series_of(trace)
-        rec.save(tmp, default_blueprint=blueprint(series))
-        _log(rec, trace, series, summary)
+        rec.save(tmp, default_blueprint=default_blueprint)
+        log(rec)
         rec.flush()
         rec.disconnect()
         os.replace(tmp, path)
@@ -246,9 +254,26 @@ def write(trace, path: str | os.PathLike, summary: str = "", spawn: bool = False
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    if spawn:
-        open_viewer(path)
     return path
+
+
+def log_config(rec: rr.RecordingStream, config: dict, summary: str = "") -> None:
+    """Store the configuration (JSON, with versions) and a Markdown summary in the recording."""
+    config = dict(config)
+    config["versions"] = dict(config.get("versions", {}), rerun=rr.__version__, numpy=np.__version__)
+    rec.log(CONFIG_ENTITY, rr.TextDocument(json.dumps(config, indent=2), media_type="text/plain"), static=True)
+    if summary:
+        rec.log(SUMMARY_ENTITY, rr.TextDocument(summary, media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def log_scalars(
+    rec: rr.RecordingStream, path: str, t: np.ndarray, values: np.ndarray, timeline: str = TIMELINE
+) -> None:
+    """One scalar series as columns; ``timeline`` "time" is a duration in s, any other a sequence."""
+    if not t.size:
+        return
+    index = rr.TimeColumn(timeline, duration=t) if timeline == TIMELINE else rr.TimeColumn(timeline, sequence=t)
+    rec.send_columns(path, indexes=[index], columns=rr.Scalars.columns(scalars=values))
 
 
 def open_viewer(path: str | os.PathLike) -> None:
@@ -257,11 +282,7 @@ def open_viewer(path: str | os.PathLike) -> None:
 
 
 def _log(rec: rr.RecordingStream, trace, series: dict, summary: str) -> None:
-    config = dict(trace.config)
-    config["versions"] = dict(config.get("versions", {}), rerun=rr.__version__, numpy=np.__version__)
-    rec.log(CONFIG_ENTITY, rr.TextDocument(json.dumps(config, indent=2), media_type="text/plain"), static=True)
-    if summary:
-        rec.log(SUMMARY_ENTITY, rr.TextDocument(summary, media_type=rr.MediaType.MARKDOWN), static=True)
+    log_config(rec, trace.config, summary)
 
     for path, (t, values) in series.items():
         role = path.rsplit("/", 1)[-1]
@@ -270,12 +291,7 @@ def _log(rec: rr.RecordingStream, trace, series: dict, summary: str) -> None:
         else:
             style = rr.SeriesLines(names=role, colors=COLORS[role], widths=WIDTHS.get(role, 1.5))
         rec.log(path, style, static=True)
-        if t.size:
-            rec.send_columns(
-                path,
-                indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-                columns=rr.Scalars.columns(scalars=values),
-            )
+        log_scalars(rec, path, t, values)
     _log_scene(rec, trace)
 
 
@@ -329,6 +345,16 @@ def _log_scene(rec: rr.RecordingStream, trace) -> None:
     rec.send_columns("world/spring", indexes=time, columns=rr.LineStrips3D.columns(strips=strips))
 
 
+def _index_column(batch: pa.RecordBatch) -> np.ndarray | None:
+    """The "time" timeline in s, or else the first other timeline (a sequence) as it is."""
+    if TIMELINE in batch.schema.names:
+        return batch.column(TIMELINE).cast(pa.int64()).to_numpy() * 1e-9
+    for field in batch.schema:
+        if (field.metadata or {}).get(b"rerun:kind") == b"index":
+            return batch.column(field.name).cast(pa.int64()).to_numpy().astype(float)
+    return None
+
+
 @dataclass(frozen=True)
 class Recording:
     """A recording read back: ``series[path] = (t in s, values)`` and the stored ``config``."""
@@ -345,7 +371,8 @@ def load(path: str | os.PathLike) -> Recording:
     """Read every scalar series of an .rrd file as numpy arrays, sorted by time.
 
     Returns a :class:`Recording`; its ``series`` is keyed by entity path without the leading
-    slash (for example ``"panels/05_position_estimation_error/error"``).
+    slash (for example ``"panels/05_position_estimation_error/error"``). Series on the ``time``
+    timeline come with times in s; others (``run``, ``snr_db``) with their sequence numbers.
     """
     parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     texts: dict[str, str] = {}
@@ -353,10 +380,12 @@ def load(path: str | os.PathLike) -> Recording:
         batch = chunk.to_record_batch()
         names = batch.schema.names
         entity = str(chunk.entity_path).lstrip("/")
-        if "Scalars:scalars" in names and TIMELINE in names:
-            t = batch.column(TIMELINE).cast(pa.int64()).to_numpy() * 1e-9
+        if "Scalars:scalars" in names:
+            index = _index_column(batch)
+            if index is None:
+                continue
             values = pa.compute.list_flatten(batch.column("Scalars:scalars")).to_numpy(zero_copy_only=False)
-            parts.setdefault(entity, []).append((t, values))
+            parts.setdefault(entity, []).append((index, values))
         elif "TextDocument:text" in names:
             texts[entity] = pa.compute.list_flatten(batch.column("TextDocument:text")).to_pylist()[-1]
     series = {}
@@ -407,3 +436,98 @@ def blueprint_layout(path: str | os.PathLike) -> dict:
                     "grid_columns": first(batch, "ContainerBlueprint:grid_columns"),
                 }
     return {"views": views, "containers": containers}
+
+
+# ---------------------------------------------------------------------------------------------
+# Monte Carlo recordings: bands over time, per-run RMS, and sweeps over the SNR
+
+BAND_ROWS = ("mean", "p5", "p50", "p95")
+BAND_STYLE = {
+    "mean": ((230, 230, 230), 1.5),
+    "p5": ((240, 150, 150), 1.5),
+    "p50": ((214, 39, 40), 2.5),
+    "p95": ((240, 150, 150), 1.5),
+    "true": ((31, 119, 180), 1.5),
+}
+
+
+def mc_blueprint(signals: dict[str, tuple[str, str]]) -> rrb.Blueprint:
+    """Band plots (p5, p50, p95 and the mean over time) and per-run RMS, one view per signal."""
+    bands = rrb.Grid(
+        *[rrb.TimeSeriesView(origin=f"mc/{name}", name=f"{label} ({unit}): p5–p95, median, mean")
+          for name, (label, unit) in signals.items()],
+        grid_columns=3,
+        name="Bands over time",
+    )  # fmt: skip
+    rms = rrb.Grid(
+        *[rrb.TimeSeriesView(origin=f"rms/{name}", name=f"RMS over 0.5–2 s per run: {label} ({unit})")
+          for name, (label, unit) in signals.items()],
+        grid_columns=3,
+        name="Per-run RMS",
+    )  # fmt: skip
+    table = rrb.Horizontal(
+        rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="RMS distribution"),
+        rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
+        name="Table",
+    )
+    return rrb.Blueprint(rrb.Tabs(bands, rms, table, active_tab=0), collapse_panels=True)
+
+
+def write_mc(result, path: str | os.PathLike, signals: dict, summary: str, traces=None) -> Path:
+    """Write Monte Carlo statistics (and, with ``traces``, every run's errors) to an .rrd file."""
+
+    def log(rec: rr.RecordingStream) -> None:
+        log_config(rec, result.config, summary)
+        for name, band in result.bands.items():
+            ok = np.isfinite(band[0])
+            for row, values in zip(BAND_ROWS, band, strict=True):
+                color, width = BAND_STYLE[row]
+                rec.log(f"mc/{name}/{row}", rr.SeriesLines(names=row, colors=color, widths=width), static=True)
+                log_scalars(rec, f"mc/{name}/{row}", result.t[ok], values[ok])
+            truth = {"x0_hat": result.true["x0"], "xdot0_hat": result.true["xdot0"]}.get(name)
+            if truth is not None:
+                color, width = BAND_STYLE["true"]
+                rec.log(f"mc/{name}/true", rr.SeriesLines(names="true", colors=color, widths=width), static=True)
+                log_scalars(rec, f"mc/{name}/true", result.t, np.full(result.t.size, truth))
+            rec.log(f"rms/{name}", rr.SeriesPoints(names="run", colors=(214, 39, 40), marker_sizes=2.0), static=True)
+            runs = np.arange(result.rms[name].size)
+            log_scalars(rec, f"rms/{name}", runs, result.rms[name], timeline="run")
+        for k, tr in enumerate(traces or []):
+            v = tr.est_valid
+            log_scalars(rec, f"runs/{k:04d}/x_err", tr.t[v], (tr.x - tr.est_x)[v])
+
+    return save_atomically(path, mc_blueprint(signals), log)
+
+
+def write_sweep(rows: list[dict], path: str | os.PathLike, signals: dict, summary: str, config: dict) -> Path:
+    """Median and p95 of the per-run RMS against the SNR (timeline ``snr_db``), per equation set."""
+    sets = sorted({r["equations"] for r in rows})
+    palette = [(214, 39, 40), (31, 119, 180), (44, 160, 44), (148, 103, 189)]
+    blueprint_ = rrb.Blueprint(
+        rrb.Tabs(
+            rrb.Grid(
+                *[
+                    rrb.TimeSeriesView(origin=f"sweep/{name}", name=f"RMS {label} ({unit}) against SNR (dB)")
+                    for name, (label, unit) in signals.items()
+                ],
+                grid_columns=3,
+                name="RMS against SNR",
+            ),
+            rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Table"),
+        ),  # fmt: skip
+        collapse_panels=True,
+    )
+
+    def log(rec: rr.RecordingStream) -> None:
+        log_config(rec, config, summary)
+        for name in signals:
+            for i, eq in enumerate(sets):
+                mine = sorted((r for r in rows if r["equations"] == eq), key=lambda r: r["snr_db"])
+                snr = np.array([r["snr_db"] for r in mine], dtype=np.int64)
+                for stat, width in (("median", 2.5), ("p95", 1.5)):
+                    entity = f"sweep/{name}/{eq}_{stat}"
+                    style = rr.SeriesLines(names=f"{eq} {stat}", colors=palette[i % 4], widths=width)
+                    rec.log(entity, style, static=True)
+                    log_scalars(rec, entity, snr, np.array([r[name][stat] for r in mine]), timeline="snr_db")
+
+    return save_atomically(path, blueprint_, log)

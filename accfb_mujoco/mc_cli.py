@@ -1,0 +1,231 @@
+"""``accfb-mc`` and ``accfb-sweep``: Monte Carlo statistics of the closed loop over noise draws.
+
+Run:  accfb-mc --runs 1000 --noise-snr 25 --seed 1 --out recordings/mc.rrd
+      accfb-sweep --snr 10 15 20 25 30 40 --runs 200 --equations paper integral
+      rerun recordings/mc.rrd
+
+All N runs of ``accfb-mc`` step together in one MuJoCo model holding N sliders, generated from
+the MJCF file with MjSpec; run k uses seed S + k and equals the single run with that seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from . import recording
+from .cli import UsageError, _check_writable, _finite, _Parser
+from .controller import LAWS
+from .equations import EQUATION_SETS
+from .loop import Scenario, TraceRecorder, control_steps, noise_sigma, run_batch
+from .montecarlo import SIGNALS, McResult, StreamingStats, rms_table
+from .plant import ModelError, load_plant
+from .progress import ProgressBar
+from .quadrature import QUADRATURES
+
+MAX_RUNS = 100_000
+
+
+def run_monte_carlo(
+    scenario: Scenario, n_runs: int, model: str | None = None, keep_runs: bool = False, progress=None
+) -> tuple[McResult, list | None]:
+    """N closed loops with seeds seed, seed + 1, ...: streamed statistics (and every trace if asked)."""
+    single = load_plant(model)
+    sigma = noise_sigma(single, scenario)
+    plant = single if n_runs == 1 else load_plant(model, n_sliders=n_runs)
+    p = plant.params
+    _, n, _ = control_steps(scenario, p.timestep)
+    x0 = p.x0 if scenario.x0 is None else scenario.x0
+    xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
+    stats = StreamingStats(n_runs, n + 1, x0, xdot0)
+    keeper = TraceRecorder(n_runs, n + 1) if keep_runs else None
+
+    def on_step(step) -> None:
+        stats(step)
+        if keeper is not None:
+            keeper(step)
+
+    seeds = scenario.seed + np.arange(n_runs)
+    config = run_batch(plant, scenario, seeds, sigma, on_step, progress)
+    config.update(n_runs=n_runs, seeds=[int(seeds[0]), int(seeds[-1])])
+    result = stats.result(config)
+    traces = None
+    if keeper is not None:
+        traces = [keeper.trace(j, result.t, x0, xdot0, dict(config, seed=int(s))) for j, s in enumerate(seeds)]
+    return result, traces
+
+
+def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
+    add = p.add_argument
+    add("--runs", metavar="N", type=int, default=runs, help="number of runs, each with its own noise stream")
+    add("--seed", metavar="S", type=int, default=1, help="seed of run 0; run k uses S + k")
+    if sweep:
+        add(
+            "--equations",
+            choices=sorted(EQUATION_SETS),
+            nargs="+",
+            default=["paper", "integral"],
+            help="equation sets to compare",
+        )
+    else:
+        add("--equations", choices=sorted(EQUATION_SETS), default="paper", help="equation set of the estimator")
+    add("--law", choices=LAWS, default="exact", help="control law: 'exact' pre-compensation or 'paper' (eq. (13))")
+    add("--quadrature", choices=QUADRATURES, default="exact-zoh", help="integration of the samples")
+    add("--windows", metavar="N", type=int, default=2, help="staggered estimation windows (1: the paper's)")
+    add("--duration", metavar="S", type=_finite("--duration"), default=2.0, help="run length in s")
+    add("--eps", metavar="S", type=_finite("--eps"), default=0.05, help="epsilon in s")
+    add("--t-max", metavar="S", type=_finite("--t-max"), default=2.0, help="window length in s")
+    add(
+        "--accel-bias",
+        metavar="M_PER_S2",
+        type=_finite("--accel-bias"),
+        default=0.0,
+        help="constant accelerometer offset in m/s^2, unknown to the estimator",
+    )
+    add(
+        "--drop-rate",
+        metavar="P",
+        type=_finite("--drop-rate"),
+        default=0.0,
+        help="probability in [0, 1) that a sample is dropped",
+    )
+    add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider)")
+
+
+def _scenario(args, **overrides) -> Scenario:
+    fields = dict(duration=args.duration, eps=args.eps, t_max=args.t_max, windows=args.windows,
+                  equations=args.equations, quadrature=args.quadrature, law=args.law, seed=args.seed,
+                  accel_bias=args.accel_bias, drop_rate=args.drop_rate)  # fmt: skip
+    fields.update(overrides)
+    try:
+        return Scenario(**fields)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _check_runs(n: int) -> None:
+    if not 1 <= n <= MAX_RUNS:
+        raise UsageError(f"--runs must be a whole number from 1 to {MAX_RUNS}, got {n}")
+
+
+def mc_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="accfb-mc",
+        description="Run N noisy closed loops in one batched MuJoCo simulation and record the distribution "
+        "of the estimation and tracking errors over time (mean, p5, p50, p95) and of their per-run RMS "
+        "over 0.5-2 s. Memory grows with N + T unless --keep-runs keeps every trace.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--noise-snr", metavar="DB", type=_finite("--noise-snr"), default=25.0,
+                   help="accelerometer noise SNR in dB, against the noise-free run's signal")  # fmt: skip
+    _common(p, runs=1000)
+    p.add_argument("--keep-runs", action="store_true", help="also keep and record every run's trace (N x T memory)")
+    p.add_argument("--out", metavar="FILE.rrd", default="recordings/mc.rrd", help="the recording to write")
+    return p
+
+
+def mc_main(argv: list[str] | None = None) -> int:
+    args = mc_parser().parse_args(argv)
+    try:
+        _check_runs(args.runs)
+        sc = _scenario(args, noise_snr_db=args.noise_snr)
+        load_plant(args.model)  # a bad model is reported before anything runs
+        out = Path(args.out)
+        _check_writable(out)
+        bar = ProgressBar(f"{args.runs} runs")
+        result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
+        bar.close()
+        label = f"{args.equations}, {args.noise_snr:g} dB"
+        table = rms_table({label: result})
+        recording.write_mc(
+            result, out, SIGNALS, f"{args.runs} runs, seeds {args.seed}–{args.seed + args.runs - 1}\n\n{table}", traces
+        )  # noqa: E501
+    except (UsageError, ModelError) as exc:
+        print(f"accfb-mc: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\naccfb-mc: interrupted; no partial recording was left behind", file=sys.stderr)
+        return 130
+    print(f"wrote {out}\n\n{table}")
+    return 0
+
+
+def sweep_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="accfb-sweep",
+        description="Monte Carlo at several SNRs and equation sets: the median and p95 of the per-run RMS "
+        "errors over 0.5-2 s for each setting, printed and recorded as plots against the SNR. "
+        "Independent settings run in parallel processes.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--snr", metavar="DB", type=_finite("--snr"), nargs="+", default=[10, 15, 20, 25, 30, 40],
+                   help="SNRs in whole dB")  # fmt: skip
+    _common(p, runs=200, sweep=True)
+    p.add_argument("--jobs", metavar="J", type=int, default=2, help="worker processes (this machine has 2 cores)")
+    p.add_argument("--out", metavar="FILE.rrd", default="recordings/sweep.rrd", help="the recording to write")
+    return p
+
+
+def _sweep_one(task: tuple[dict, int, str | None]) -> dict:
+    fields, n_runs, model = task
+    result, _ = run_monte_carlo(Scenario(**fields), n_runs, model)
+    row = {"snr_db": fields["noise_snr_db"], "equations": fields["equations"]}
+    for name, r in result.rms.items():
+        row[name] = {"median": float(np.median(r)), "p95": float(np.percentile(r, 95))}
+    return row
+
+
+def sweep_main(argv: list[str] | None = None) -> int:
+    args = sweep_parser().parse_args(argv)
+    try:
+        _check_runs(args.runs)
+        if not args.snr:
+            raise UsageError("--snr needs at least one value")
+        if any(snr != math.floor(snr) for snr in args.snr):
+            raise UsageError("--snr values must be whole dB (they index the plot's axis)")
+        if args.jobs < 1:
+            raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
+        settings = [_scenario(args, equations=eq, noise_snr_db=float(snr)) for eq in args.equations for snr in args.snr]
+        load_plant(args.model)
+        out = Path(args.out)
+        _check_writable(out)
+        tasks = [(sc.as_dict(), args.runs, args.model) for sc in settings]
+        bar = ProgressBar(f"{len(tasks)} settings")
+        rows = []
+        with ProcessPoolExecutor(max_workers=min(args.jobs, len(tasks))) as pool:
+            for row in pool.map(_sweep_one, tasks):
+                rows.append(row)
+                bar(len(rows) / len(tasks))
+        bar.close()
+        table = sweep_table(rows)
+        config = {"runs": args.runs, "seed": args.seed, "snr_db": args.snr, "equations": args.equations,
+                  "scenario": settings[0].as_dict()}  # fmt: skip
+        recording.write_sweep(rows, out, SIGNALS, table, config)
+    except (UsageError, ModelError) as exc:
+        print(f"accfb-sweep: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\naccfb-sweep: interrupted; no partial recording was left behind", file=sys.stderr)
+        return 130
+    print(f"wrote {out}\n\n{table}")
+    return 0
+
+
+def sweep_table(rows: list[dict]) -> str:
+    """Markdown: one row per setting, median / p95 of each per-run RMS."""
+    names = list(SIGNALS)
+    head = "| equations | SNR (dB) | " + " | ".join(f"{n} median / p95" for n in names) + " |"
+    lines = [head, "|---|---:|" + "---:|" * len(names)]
+    for r in sorted(rows, key=lambda r: (r["equations"], r["snr_db"])):
+        cells = [f"{r[n]['median']:.2e} / {r[n]['p95']:.2e}" for n in names]
+        lines.append(f"| {r['equations']} | {r['snr_db']:g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(mc_main())

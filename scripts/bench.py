@@ -1,0 +1,133 @@
+"""Benchmarks of accfb-mujoco, every figure measured in this one invocation.
+
+Run:  python scripts/bench.py [--quick]
+
+Prints each figure and its target. Speed is never asserted in the test suite: this machine
+is noisy, so compare the ratios, which are measured side by side.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import mujoco
+import mujoco.batch
+
+from accfb_mujoco import metrics, recording
+from accfb_mujoco.cli import _jobs, build_parser
+from accfb_mujoco.loop import Scenario, simulate
+from accfb_mujoco.mc_cli import run_monte_carlo
+from accfb_mujoco.plant import default_model_path, load_plant
+
+
+def best(fn, repeat: int = 3) -> float:
+    """The fastest of ``repeat`` wall-clock timings of fn(), in s."""
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def bare_loop(model: mujoco.MjModel, steps: int) -> None:
+    d = mujoco.MjData(model)
+    for _ in range(steps):
+        mujoco.mj_step(model, d)
+
+
+def physics_only(kind: str, n: int, steps: int) -> float:
+    """s for `steps` control steps of n sliders (forward + step), with no estimator."""
+    if kind == "mjspec":
+        plant = load_plant(n_sliders=n)
+        plant.reset(0.1, -0.4)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            y, _, _ = plant.sense()
+            plant.step(-y, 1)
+        return time.perf_counter() - t0
+    model = mujoco.MjModel.from_xml_path(str(default_model_path()))
+    nthread = int(kind.split(":")[1])
+    batch = mujoco.batch.Batch(model, nsim=n, nthread=nthread)
+    qpos, qvel, ctrl, sensors = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl"), batch.bind("sensordata")
+    qpos[:] = 0.1
+    qvel[:] = -0.4
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        batch.forward()
+        ctrl[:, 0] = -sensors[:, 0]
+        batch.step()
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions and a smaller batch comparison")
+    args = parser.parse_args()
+    repeat = 1 if args.quick else 3
+    rows = []
+
+    # 1. one closed-loop run against a bare mj_step loop on the same model
+    plant = load_plant()
+    sc = Scenario()
+    steps = 2001
+    t_loop = best(lambda: simulate(plant, sc), repeat) / steps
+    t_bare = best(lambda: bare_loop(plant.model, steps), repeat) / steps
+    rows.append(("one closed-loop run, µs per control step", f"{t_loop * 1e6:.1f}", ""))
+    rows.append(("bare mj_step loop (Python), µs per step", f"{t_bare * 1e6:.1f}", ""))
+    rows.append(("closed loop / bare mj_step", f"{t_loop / t_bare:.1f}×", "≤ 2.0×"))
+
+    # 2. accfb-mc --runs 1000: wall time and peak memory of the real command
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "accfb_mujoco.mc_cli", "--runs", "1000", "--noise-snr", "25",
+               "--out", str(Path(tmp) / "mc.rrd")]  # fmt: skip
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        wall = time.perf_counter() - t0
+        rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # MiB on Linux
+    rows.append(("accfb-mc --runs 1000 (2 s at 1 kHz, 25 dB), wall s", f"{wall:.1f}", "≤ 10 s"))
+    rows.append(("accfb-mc --runs 1000, peak RSS MiB", f"{rss:.0f}", "≤ 1024"))
+
+    # 3. batched Monte Carlo per run against sequential single runs
+    n = 50
+    mc_sc = Scenario(noise_snr_db=25.0)
+    t_batch = best(lambda: run_monte_carlo(mc_sc, n), repeat) / n
+    t_seq = best(lambda: [simulate(plant, Scenario(noise_snr_db=25.0, seed=s)) for s in range(n)], 1) / n
+    rows.append((f"batched MC, s per run (N = {n})", f"{t_batch:.4f}", ""))
+    rows.append((f"{n} sequential single runs, s per run", f"{t_seq:.4f}", ""))
+    rows.append(("sequential / batched", f"{t_seq / t_batch:.0f}×", "≥ 20×"))
+
+    # 4. the two ways to batch MuJoCo: one model of N sliders (MjSpec) or mujoco.batch
+    for kind in ("mjspec", "batch:1", "batch:2"):
+        t = physics_only(kind, 1000, 200) / 200 / 1000
+        rows.append((f"physics of 1000 sliders, {kind}, µs per slider-step", f"{t * 1e6:.2f}", "keep the faster"))
+
+    # 5. writing the default recordings against the default run
+    jobs = _jobs(build_parser().parse_args(["--out-dir", tempfile.mkdtemp()]))
+    t0 = time.perf_counter()
+    traces = [(out, simulate(plant, s)) for _, out, s in jobs]
+    t_sim = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for out, tr in traces:
+        recording.write(
+            tr, out, summary=metrics.markdown_table({out.stem: metrics.error_figures(recording.series_of(tr))})
+        )
+    t_write = time.perf_counter() - t0
+    rows.append(("default accfb-sim: simulate s / write s", f"{t_sim:.2f} / {t_write:.2f}", ""))
+    rows.append(("writing, share of the default run", f"{100 * t_write / (t_sim + t_write):.0f} %", "≤ 10 %"))
+
+    width = max(len(r[0]) for r in rows)
+    print(f"| {'figure':<{width}} | measured | target |")
+    print(f"|{'-' * (width + 2)}|---:|---|")
+    for name, value, target in rows:
+        print(f"| {name:<{width}} | {value} | {target} |")
+
+
+if __name__ == "__main__":
+    main()
