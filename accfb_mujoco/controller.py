@@ -94,4 +94,5 @@ class PidController:
         e_dot = est.xdot - ref.xdot
         E = est.x_int - ref.x_int
         # the feedback of eq. (13): the plant's own c/m and k/m complete k2 and k1
-        return u_ff - m * ((g.k2 - c / m) * e_dot + (g.k1 - k / m) * e + g.k0 * E)
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging loop shows as inf, not a warning
+            return u_ff - m * ((g.k2 - c / m) * e_dot + (g.k1 - k / m) * e + g.k0 * E)

@@ -197,12 +197,14 @@ def run_batch(
     sigma: float,
     on_step: Callable[[Step], None],
     progress: Callable[[float], None] | None = None,
+    estimator=None,
 ) -> dict:
     """Run one closed loop per seed, all in the plant's model at once; return the configuration.
 
     The plant must hold exactly ``len(seeds)`` sliders. Run j draws its noise and dropouts from
     ``seeds[j]`` alone, so it is the same whether it runs alone or in a batch. ``on_step`` sees
-    every control instant.
+    every control instant. ``estimator`` replaces the algebraic estimator in the loop: any object
+    with its ``update(t, y, v)`` for ``len(seeds)`` runs.
     """
     seeds = np.atleast_1d(np.asarray(seeds, dtype=np.int64))
     n_runs = seeds.size
@@ -212,7 +214,8 @@ def run_batch(
     nstep, n, h = control_steps(sc, p.timestep)
     x0 = p.x0 if sc.x0 is None else sc.x0
     xdot0 = p.xdot0 if sc.xdot0 is None else sc.xdot0
-    estimator = AlgebraicEstimator(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
+    if estimator is None:
+        estimator = AlgebraicEstimator(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
     controller = PidController(p.mass, p.damping, p.stiffness, PidGains.from_poles(sc.poles), sc.law)
     noise = GaussianNoise(sigma, seeds) if sigma > 0 else None
     dropper = SampleDropper(sc.drop_rate, seeds) if sc.drop_rate > 0 else None

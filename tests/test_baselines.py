@@ -1,0 +1,63 @@
+"""Each baseline on a case with a known answer, and the comparison's recording."""
+
+import numpy as np
+import pytest
+from analytic import zoh_samples
+
+from accfb_mujoco import recording
+from accfb_mujoco.baselines import DoubleIntegrator, KalmanFilter, LuenbergerObserver
+from accfb_mujoco.compare import ESTIMATORS, QUANTITIES, main, slug
+from accfb_mujoco.quadrature import zoh_step
+
+A, B, H = -2.0, -4.0, 1e-3
+
+
+def _feed(est, duration=2.0):
+    v = 3.0 * np.sin(4.0 * np.arange(round(duration / H)) * H) + 1.0
+    truth = zoh_samples(A, B, H, v, 0.1, -0.4)
+    out = []
+    for k in range(len(truth)):
+        held = v[k - 1] if k else 0.0
+        e = est.update(k * H, B * truth[k, 1] + A * truth[k, 2] + held, held)
+        out.append([e.x_int[0], e.x[0], e.xdot[0]])
+    return np.arange(len(truth)) * H, truth, np.array(out)
+
+
+def test_double_integration_is_exact_from_the_true_initial_state():
+    _, truth, est = _feed(DoubleIntegrator(A, B, 0.1, -0.4))
+    np.testing.assert_allclose(est, truth, atol=1e-12)
+
+
+def test_observer_error_decays_at_its_placed_rate():
+    obs = LuenbergerObserver(A, B, H, poles=(-20.0, -24.0))
+    Phi, _ = zoh_step(A, B, H)
+    closed = Phi - np.outer(obs.L, obs.C @ Phi)
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(closed).real), np.exp(np.array([-24.0, -20.0]) * H), rtol=1e-9)
+    t, truth, est = _feed(obs)
+    err = np.hypot(*(est[:, 1:] - truth[:, 1:]).T)
+    i, j = np.searchsorted(t, [0.4, 0.7])
+    rate = np.log(err[j] / err[i]) / (t[j] - t[i])
+    assert rate == pytest.approx(-20.0, rel=0.05)
+
+
+def test_kalman_gain_converges_to_the_riccati_solution():
+    scipy_linalg = pytest.importorskip("scipy.linalg")
+    kf = KalmanFilter(A, B, H, sigma=0.2, q=0.01)
+    _feed(kf, duration=20.0)
+    Phi, _ = zoh_step(A, B, H)
+    C = np.array([B, A])
+    P = scipy_linalg.solve_discrete_are(Phi.T, C[:, None], kf.Q, np.array([[kf.R]]))  # a priori covariance
+    np.testing.assert_allclose(kf.K, P @ C / (C @ P @ C + kf.R), rtol=1e-6)
+
+
+@pytest.mark.parametrize("each", [False, True], ids=["shared-loop", "closed-loop-each"])
+def test_comparison_recording_holds_every_estimators_series(tmp_path, each):
+    out = tmp_path / "compare.rrd"
+    args = ["--noise-snr", "25", "--seeds", "3", "--out", str(out)] + (["--closed-loop-each"] if each else [])
+    assert main(args) == 0
+    rec = recording.load(out)
+    for q in QUANTITIES:
+        for name in ESTIMATORS:
+            t, v = rec[f"compare/{q}/{slug(name)}"]
+            assert t[-1] == pytest.approx(2.0) and np.all(np.isfinite(v))
+    assert "Kalman" in rec.summary and rec.config["closed_loop_each"] is each
