@@ -9,16 +9,15 @@ Run:  accfb-sim                      # Figs. 2 and 3 of the paper into recording
 from __future__ import annotations
 
 import argparse
-import math
 import sys
-import tempfile
 from pathlib import Path
 
 from . import metrics, recording
+from .commandline import Parser, UsageError, check_writable, finite, run_command
 from .controller import LAWS
 from .equations import EQUATION_SETS
 from .loop import Scenario, control_steps, simulate
-from .plant import ModelError, load_plant
+from .plant import load_plant
 from .progress import ProgressBar
 from .quadrature import QUADRATURES
 from .reference import REFERENCES
@@ -29,32 +28,8 @@ FIG3_SEED = 1
 PROGRESS_FROM_STEPS = 20_000  # control steps: shorter runs take well under a second
 
 
-class UsageError(Exception):
-    """A mistake in the user's input: reported in one line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """An argument parser whose errors take one line: no usage block."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-def _finite(option: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
-        if not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"{option} must be finite, got {text!r}")
-        return value
-
-    return parse
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
+    p = Parser(
         prog=PROG,
         description=(
             "Simulate the slider of Delpoux, Sira-Ramirez and Floquet (CDC 2013) in MuJoCo: the "
@@ -73,17 +48,17 @@ def build_parser() -> argparse.ArgumentParser:
     add(
         "--noise-snr",
         metavar="DB",
-        type=_finite("--noise-snr"),
+        type=finite("--noise-snr"),
         default=None,
         help="Gaussian accelerometer noise at this signal-to-noise ratio in dB, against the noise-free "
         "run's signal (absent: noise-free)",
     )
     add("--seed", metavar="N", type=int, default=FIG3_SEED, help="seed of the noise and dropout streams")
-    add("--duration", metavar="S", type=_finite("--duration"), default=2.0, help="run length in s")
+    add("--duration", metavar="S", type=finite("--duration"), default=2.0, help="run length in s")
     add(
         "--control-period",
         metavar="S",
-        type=_finite("--control-period"),
+        type=finite("--control-period"),
         default=None,
         help="sample and control period in s, a multiple of the model timestep (default: the timestep, 1 ms)",
     )
@@ -91,28 +66,28 @@ def build_parser() -> argparse.ArgumentParser:
     add(
         "--x0",
         metavar="M",
-        type=_finite("--x0"),
+        type=finite("--x0"),
         default=None,
         help="initial position in m (default: the model's keyframe 'initial', 0.1 m)",
     )
     add(
         "--v0",
         metavar="M_PER_S",
-        type=_finite("--v0"),
+        type=finite("--v0"),
         default=None,
         help="initial velocity in m/s (default: the model's keyframe 'initial', -0.4 m/s)",
     )
     add(
         "--eps",
         metavar="S",
-        type=_finite("--eps"),
+        type=finite("--eps"),
         default=0.05,
         help="epsilon in s: window time from which estimates exist (0 < eps < t_max)",
     )
     add(
         "--t-max",
         metavar="S",
-        type=_finite("--t-max"),
+        type=finite("--t-max"),
         default=2.0,
         help="window length in s: each estimation window restarts (time reset) at t_max; 2 s keeps the "
         "supplying window 1-2 s old, where P(t) is best conditioned for this plant (README)",
@@ -155,14 +130,14 @@ def build_parser() -> argparse.ArgumentParser:
     add(
         "--accel-bias",
         metavar="M_PER_S2",
-        type=_finite("--accel-bias"),
+        type=finite("--accel-bias"),
         default=0.0,
         help="constant offset in m/s^2 added to the accelerometer, unknown to the estimator",
     )
     add(
         "--drop-rate",
         metavar="P",
-        type=_finite("--drop-rate"),
+        type=finite("--drop-rate"),
         default=0.0,
         help="probability in [0, 1) that a sample is dropped (read as NaN), drawn with --seed",
     )
@@ -200,25 +175,13 @@ def _jobs(args) -> list[tuple[str, Path, Scenario]]:
     ]
 
 
-def _check_writable(path: Path) -> None:
-    """Refuse an output path that cannot be written, creating its folder if need be."""
-    if path.suffix != ".rrd":
-        raise UsageError(f"--out must name an .rrd file, got {path}")
-    if path.is_dir():
-        raise UsageError(f"output path is a directory: {path}")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path.parent):
-            pass
-    except OSError as exc:
-        raise UsageError(f"cannot write to {path.parent}: {exc.strerror or exc}") from None
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
+    jobs: list = []
+
+    def body() -> str:
         # everything is checked before anything is simulated or written
-        jobs = _jobs(args)
+        jobs.extend(_jobs(args))
         plant = load_plant(args.model)
         for _, _, sc in jobs:
             try:
@@ -226,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
             except ValueError as exc:
                 raise UsageError(str(exc)) from None
         for _, out, _ in jobs:
-            _check_writable(out)
+            check_writable(out)
         results = {}
         for label, out, sc in jobs:
             _, steps, _ = control_steps(sc, plant.params.timestep)
@@ -237,18 +200,13 @@ def main(argv: list[str] | None = None) -> int:
             results[label] = figures
             recording.write(trace, out, summary=metrics.markdown_table({label: figures}))
             print(f"wrote {out}")
-    except (UsageError, ModelError) as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"\n{PROG}: interrupted; no partial recording was left behind", file=sys.stderr)
-        return 130
-    print()
-    print(metrics.markdown_table(results))
-    if args.spawn:
+        return "\n" + metrics.markdown_table(results)
+
+    code = run_command(PROG, body)
+    if code == 0 and args.spawn:
         for _, out, _ in jobs:
             recording.open_viewer(out)
-    return 0
+    return code
 
 
 if __name__ == "__main__":

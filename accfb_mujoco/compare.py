@@ -17,16 +17,14 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import rerun as rr
-import rerun.blueprint as rrb
 
 from . import recording
 from .baselines import DoubleIntegrator, KalmanFilter, LuenbergerObserver
-from .cli import UsageError, _check_writable, _finite, _Parser
+from .commandline import Parser, UsageError, check_writable, finite, run_command
 from .estimator import AlgebraicEstimator
 from .loop import Scenario, control_steps, noise_sigma, run_batch
 from .metrics import RMS_WINDOW, SETTLE_BAND
-from .plant import ModelError, load_plant
+from .plant import load_plant
 
 ESTIMATORS = ("algebraic", "algebraic, bias-aware", "double integration (true x(0))", "double integration (from 0)",
               "Luenberger", "Kalman")  # fmt: skip
@@ -162,29 +160,16 @@ def metrics_table(closed_loop_each: bool = False, model=None, seeds: int = 200) 
 
 
 def write(errors: _Errors, path: Path, table: str, config: dict) -> Path:
-    """Each estimator's errors, overlaid per quantity."""
-    views = [rrb.TimeSeriesView(origin=f"compare/{q}", name=label) for q, label in QUANTITIES.items()]
-    bp = rrb.Blueprint(
-        rrb.Tabs(
-            rrb.Vertical(*views, name="Errors"), rrb.TextDocumentView(origin=recording.SUMMARY_ENTITY, name="Table")
-        ),
-        collapse_panels=True,
-    )
-
-    def log(rec: rr.RecordingStream) -> None:
-        recording.log_config(rec, config, table)
-        for (name, per_q), color in zip(errors.err.items(), COLORS, strict=True):
-            for q, values in per_q.items():
-                ok = np.isfinite(values[0])
-                entity = f"compare/{q}/{slug(name)}"
-                rec.log(entity, rr.SeriesLines(names=name, colors=color, widths=1.5), static=True)
-                recording.log_scalars(rec, entity, errors.t[ok], values[0][ok])
-
-    return recording.save_atomically(path, bp, log)
+    """Each estimator's errors (run 0), overlaid per quantity, with the table and configuration."""
+    series = {
+        (q, slug(name)): (errors.t, errors.err[name][q][0]) for name in ESTIMATORS for q in QUANTITIES
+    }  # fmt: skip
+    styles = {slug(name): (name, color) for name, color in zip(ESTIMATORS, COLORS, strict=True)}
+    return recording.write_comparison(series, styles, QUANTITIES, path, table, config)
 
 
 def parser() -> argparse.ArgumentParser:
-    p = _Parser(
+    p = Parser(
         prog="accfb-compare",
         description="Compare the algebraic estimator with double integration (from the true and from a zero "
         "initial state), a Luenberger observer (poles at -20 and -24 1/s) and a Kalman filter (R from the noise, "
@@ -193,13 +178,13 @@ def parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     add = p.add_argument
-    add("--noise-snr", metavar="DB", type=_finite("--noise-snr"), default=None, help="noise SNR in dB (absent: none)")
+    add("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=None, help="noise SNR in dB (absent: none)")
     add("--seed", metavar="S", type=int, default=1, help="seed of the noise stream")
-    add("--accel-bias", metavar="M_PER_S2", type=_finite("--accel-bias"), default=0.0, help="accelerometer offset")
+    add("--accel-bias", metavar="M_PER_S2", type=finite("--accel-bias"), default=0.0, help="accelerometer offset")
     add(
         "--mismatch",
         metavar="FRAC",
-        type=_finite("--mismatch"),
+        type=finite("--mismatch"),
         default=0.0,
         help="relative error of c and k in every estimator's model, e.g. 0.2 for +20 %% (> -1)",
     )
@@ -218,7 +203,8 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    try:
+
+    def body() -> str:
         if not args.mismatch > -1:
             raise UsageError(f"--mismatch must be greater than -1 (c and k stay positive), got {args.mismatch}")
         if args.seeds < 1:
@@ -230,25 +216,23 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(str(exc)) from None
         load_plant(args.model)
         out = Path(args.out)
-        _check_writable(out)
+        check_writable(out)
         errors = compare(sc, [args.seed], args.model, args.mismatch, args.closed_loop_each)
-        run_rows = [
-            "| this run: RMS x − x̂, 0.5–2 s (m) | " + " | ".join(_fmt(rms(errors, n)[0]) for n in ESTIMATORS) + " |"
-        ]
-        table = metrics_table(args.closed_loop_each, args.model, args.seeds)
-        summary = table + "\n\n" + "\n".join(["| recorded run | " + " | ".join(ESTIMATORS) + " |",
-                                               "|---|" + "---:|" * len(ESTIMATORS)] + run_rows)  # fmt: skip
-        config = {"scenario": sc.as_dict(), "mismatch": args.mismatch, "closed_loop_each": args.closed_loop_each,
-                  "estimators": list(ESTIMATORS), "kalman": {"q": KF_Q, "P0": KF_P0}, "observer_poles": [-20.0, -24.0]}  # fmt: skip  # noqa: E501
+        cells = " | ".join(_fmt(rms(errors, n)[0]) for n in ESTIMATORS)
+        this_run = "\n".join([
+            "| recorded run | " + " | ".join(ESTIMATORS) + " |",
+            "|---|" + "---:|" * len(ESTIMATORS),
+            f"| RMS x − x̂, 0.5–2 s (m) | {cells} |",
+        ])  # fmt: skip
+        summary = metrics_table(args.closed_loop_each, args.model, args.seeds) + "\n\n" + this_run
+        config = {
+            "scenario": sc.as_dict(), "mismatch": args.mismatch, "closed_loop_each": args.closed_loop_each,
+            "estimators": list(ESTIMATORS), "kalman": {"q": KF_Q, "P0": KF_P0}, "observer_poles": [-20.0, -24.0],
+        }  # fmt: skip
         write(errors, out, summary, config)
-    except (UsageError, ModelError) as exc:
-        print(f"accfb-compare: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("\naccfb-compare: interrupted; no partial recording was left behind", file=sys.stderr)
-        return 130
-    print(f"wrote {out}\n\n{summary}")
-    return 0
+        return f"wrote {out}\n\n{summary}"
+
+    return run_command("accfb-compare", body)
 
 
 if __name__ == "__main__":

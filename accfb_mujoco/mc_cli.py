@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from . import recording
-from .cli import UsageError, _check_writable, _finite, _Parser
+from .commandline import Parser, UsageError, check_writable, finite, run_command
 from .controller import LAWS
 from .equations import EQUATION_SETS
 from .loop import Scenario, TraceRecorder, control_steps, noise_sigma, run_batch
 from .montecarlo import SIGNALS, McResult, StreamingStats, rms_table
-from .plant import ModelError, load_plant
+from .plant import load_plant
 from .progress import ProgressBar
 from .quadrature import QUADRATURES
 
@@ -77,20 +77,20 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
     add("--law", choices=LAWS, default="exact", help="control law: 'exact' pre-compensation or 'paper' (eq. (13))")
     add("--quadrature", choices=QUADRATURES, default="exact-zoh", help="integration of the samples")
     add("--windows", metavar="N", type=int, default=2, help="staggered estimation windows (1: the paper's)")
-    add("--duration", metavar="S", type=_finite("--duration"), default=2.0, help="run length in s")
-    add("--eps", metavar="S", type=_finite("--eps"), default=0.05, help="epsilon in s")
-    add("--t-max", metavar="S", type=_finite("--t-max"), default=2.0, help="window length in s")
+    add("--duration", metavar="S", type=finite("--duration"), default=2.0, help="run length in s")
+    add("--eps", metavar="S", type=finite("--eps"), default=0.05, help="epsilon in s")
+    add("--t-max", metavar="S", type=finite("--t-max"), default=2.0, help="window length in s")
     add(
         "--accel-bias",
         metavar="M_PER_S2",
-        type=_finite("--accel-bias"),
+        type=finite("--accel-bias"),
         default=0.0,
         help="constant accelerometer offset in m/s^2, unknown to the estimator",
     )
     add(
         "--drop-rate",
         metavar="P",
-        type=_finite("--drop-rate"),
+        type=finite("--drop-rate"),
         default=0.0,
         help="probability in [0, 1) that a sample is dropped",
     )
@@ -114,14 +114,14 @@ def _check_runs(n: int) -> None:
 
 
 def mc_parser() -> argparse.ArgumentParser:
-    p = _Parser(
+    p = Parser(
         prog="accfb-mc",
         description="Run N noisy closed loops in one batched MuJoCo simulation and record the distribution "
         "of the estimation and tracking errors over time (mean, p5, p50, p95) and of their per-run RMS "
         "over 0.5-2 s. Memory grows with N + T unless --keep-runs keeps every trace.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--noise-snr", metavar="DB", type=_finite("--noise-snr"), default=25.0,
+    p.add_argument("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=25.0,
                    help="accelerometer noise SNR in dB, against the noise-free run's signal")  # fmt: skip
     _common(p, runs=1000)
     p.add_argument("--keep-runs", action="store_true", help="also keep and record every run's trace (N x T memory)")
@@ -131,39 +131,33 @@ def mc_parser() -> argparse.ArgumentParser:
 
 def mc_main(argv: list[str] | None = None) -> int:
     args = mc_parser().parse_args(argv)
-    try:
+
+    def body() -> str:
         _check_runs(args.runs)
         sc = _scenario(args, noise_snr_db=args.noise_snr)
         load_plant(args.model)  # a bad model is reported before anything runs
         out = Path(args.out)
-        _check_writable(out)
+        check_writable(out)
         bar = ProgressBar(f"{args.runs} runs")
         result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
         bar.close()
-        label = f"{args.equations}, {args.noise_snr:g} dB"
-        table = rms_table({label: result})
-        recording.write_mc(
-            result, out, SIGNALS, f"{args.runs} runs, seeds {args.seed}–{args.seed + args.runs - 1}\n\n{table}", traces
-        )  # noqa: E501
-    except (UsageError, ModelError) as exc:
-        print(f"accfb-mc: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("\naccfb-mc: interrupted; no partial recording was left behind", file=sys.stderr)
-        return 130
-    print(f"wrote {out}\n\n{table}")
-    return 0
+        table = rms_table({f"{args.equations}, {args.noise_snr:g} dB": result})
+        seeds = f"{args.runs} runs, seeds {args.seed}–{args.seed + args.runs - 1}"
+        recording.write_mc(result, out, SIGNALS, f"{seeds}\n\n{table}", traces)
+        return f"wrote {out}\n\n{table}"
+
+    return run_command("accfb-mc", body)
 
 
 def sweep_parser() -> argparse.ArgumentParser:
-    p = _Parser(
+    p = Parser(
         prog="accfb-sweep",
         description="Monte Carlo at several SNRs and equation sets: the median and p95 of the per-run RMS "
         "errors over 0.5-2 s for each setting, printed and recorded as plots against the SNR. "
         "Independent settings run in parallel processes.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--snr", metavar="DB", type=_finite("--snr"), nargs="+", default=[10, 15, 20, 25, 30, 40],
+    p.add_argument("--snr", metavar="DB", type=finite("--snr"), nargs="+", default=[10, 15, 20, 25, 30, 40],
                    help="SNRs in whole dB")  # fmt: skip
     _common(p, runs=200, sweep=True)
     p.add_argument("--jobs", metavar="J", type=int, default=2, help="worker processes (this machine has 2 cores)")
@@ -182,10 +176,9 @@ def _sweep_one(task: tuple[dict, int, str | None]) -> dict:
 
 def sweep_main(argv: list[str] | None = None) -> int:
     args = sweep_parser().parse_args(argv)
-    try:
+
+    def body() -> str:
         _check_runs(args.runs)
-        if not args.snr:
-            raise UsageError("--snr needs at least one value")
         if any(snr != math.floor(snr) for snr in args.snr):
             raise UsageError("--snr values must be whole dB (they index the plot's axis)")
         if args.jobs < 1:
@@ -193,7 +186,7 @@ def sweep_main(argv: list[str] | None = None) -> int:
         settings = [_scenario(args, equations=eq, noise_snr_db=float(snr)) for eq in args.equations for snr in args.snr]
         load_plant(args.model)
         out = Path(args.out)
-        _check_writable(out)
+        check_writable(out)
         tasks = [(sc.as_dict(), args.runs, args.model) for sc in settings]
         bar = ProgressBar(f"{len(tasks)} settings")
         rows = []
@@ -206,14 +199,9 @@ def sweep_main(argv: list[str] | None = None) -> int:
         config = {"runs": args.runs, "seed": args.seed, "snr_db": args.snr, "equations": args.equations,
                   "scenario": settings[0].as_dict()}  # fmt: skip
         recording.write_sweep(rows, out, SIGNALS, table, config)
-    except (UsageError, ModelError) as exc:
-        print(f"accfb-sweep: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("\naccfb-sweep: interrupted; no partial recording was left behind", file=sys.stderr)
-        return 130
-    print(f"wrote {out}\n\n{table}")
-    return 0
+        return f"wrote {out}\n\n{table}"
+
+    return run_command("accfb-sweep", body)
 
 
 def sweep_table(rows: list[dict]) -> str:

@@ -90,3 +90,22 @@ def test_bad_input_gets_one_clear_line(tmp_path, case):
     assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
     assert message in lines[0]
     assert set(os.listdir(work)) == before  # nothing written, nothing half-written
+
+
+def test_progress_bar_draws_only_on_a_terminal():
+    import io
+
+    from accfb_mujoco.progress import ProgressBar
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    quiet, tty = io.StringIO(), Terminal()
+    for stream in (quiet, tty):
+        bar = ProgressBar("run", stream=stream)
+        for f in (0.0, 0.5, 1.0):
+            bar(f)
+        bar.close()
+    assert quiet.getvalue() == ""
+    assert "100%" in tty.getvalue() and tty.getvalue().endswith("\n")

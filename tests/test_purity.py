@@ -3,7 +3,7 @@
 import subprocess
 import sys
 
-PURE = ["equations", "estimator", "controller", "reference", "noise", "metrics"]
+PURE = ["equations", "quadrature", "estimator", "controller", "reference", "noise", "metrics", "montecarlo", "baselines"]
 
 
 def test_numerics_load_neither_mujoco_nor_rerun():

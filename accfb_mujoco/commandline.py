@@ -1,0 +1,66 @@
+"""Plumbing shared by the console scripts: one-line errors, number parsing, output checks."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from .plant import ModelError
+
+
+class UsageError(Exception):
+    """A mistake in the user's input: reported in one line, exit status 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors take one line: no usage block."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def finite(option: str) -> Callable[[str], float]:
+    """An argparse type: a finite float, or a one-line error naming ``option``."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{option} must be finite, got {text!r}")
+        return value
+
+    return parse
+
+
+def check_writable(path: Path) -> None:
+    """Refuse an output path that cannot be written, creating its folder if need be."""
+    if path.suffix != ".rrd":
+        raise UsageError(f"--out must name an .rrd file, got {path}")
+    if path.is_dir():
+        raise UsageError(f"output path is a directory: {path}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path.parent):
+            pass
+    except OSError as exc:
+        raise UsageError(f"cannot write to {path.parent}: {exc.strerror or exc}") from None
+
+
+def run_command(prog: str, body: Callable[[], str]) -> int:
+    """Run a command's body; print what it returns. A user's mistake is one line on stderr, exit 2."""
+    try:
+        text = body()
+    except (UsageError, ModelError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\n{prog}: interrupted; no partial recording was left behind", file=sys.stderr)
+        return 130
+    print(text)
+    return 0
