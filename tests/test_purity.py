@@ -3,7 +3,17 @@
 import subprocess
 import sys
 
-PURE = ["equations", "quadrature", "estimator", "controller", "reference", "noise", "metrics", "montecarlo", "baselines"]
+PURE = [
+    "equations",
+    "quadrature",
+    "estimator",
+    "controller",
+    "reference",
+    "noise",
+    "metrics",
+    "montecarlo",
+    "baselines",
+]
 
 
 def test_numerics_load_neither_mujoco_nor_rerun():
