@@ -178,6 +178,23 @@ class _Tables:
     def fits(self, i: int) -> bool:
         return i < self.MAX_ENTRIES
 
+    _shared: dict[tuple, _Tables] = {}
+
+    @classmethod
+    def shared(cls, eq: EquationSet, a: float, b: float, quadrature, h: float) -> _Tables:
+        """The tables for this set, plant, quadrature and step, built once per process.
+
+        They are deterministic, so every estimator with the same key (every run of a Monte Carlo,
+        every figure of accfb-sim) reuses them instead of rebuilding P^-1 age by age.
+        """
+        key = (eq.name, a, b, quadrature.name, h)
+        if key not in cls._shared:
+            if len(cls._shared) >= 16:
+                cls._shared.clear()
+            n = max(eq.n_y_moments, eq.n_v_moments)
+            cls._shared[key] = cls(eq, a, b, quadrature.weights(h, n), h)
+        return cls._shared[key]
+
 
 class _Window:
     """Running moments over one window, with time counted from the window's start."""
@@ -300,7 +317,7 @@ class AlgebraicEstimator:
         n = max(cfg.equations.n_y_moments, cfg.equations.n_v_moments)
         weights = self._quad.weights(h, n)
         if self._tables is None and self._uniform:
-            self._tables = _Tables(cfg.equations, self.a, self.b, weights, h)
+            self._tables = _Tables.shared(cfg.equations, self.a, self.b, self._quad, h)
         elif self._tables is not None and abs(h - self._tables.h) > 1e-9 * self._tables.h:
             self._uniform, self._tables = False, None  # an irregular interval: compute directly from now on
         zzv = np.stack([self._z_prev, z, v], axis=1)
