@@ -113,6 +113,7 @@ BIAS_TRUE = "estimator/bias_true"
 _CART_HALF = (0.1, 0.08, 0.06)
 _WALL_X = -0.8
 _SPRING_POINTS = 24
+SCENE_RATE_HZ = 100.0
 
 
 def series_of(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -311,7 +312,13 @@ def _log_scene(rec: rr.RecordingStream, trace) -> None:
         ),
         static=True,
     )
-    time = [rr.TimeColumn(TIMELINE, duration=trace.t)]
+    # The scene is for the eye: at most SCENE_RATE_HZ frames per second (the last sample always),
+    # while every time series keeps every sample.
+    step = max(1, int(round(1.0 / (SCENE_RATE_HZ * np.median(np.diff(trace.t)))))) if trace.t.size > 1 else 1
+    keep = np.zeros(trace.t.size, dtype=bool)
+    keep[::step] = True
+    keep[-1] = True
+    time = [rr.TimeColumn(TIMELINE, duration=trace.t[keep])]
 
     def cart(entity: str, role: str, x: np.ndarray, t: list, fill: str) -> None:
         rec.log(entity, rr.Boxes3D(half_sizes=[[hx, hy, hz]], colors=COLORS[role], fill_mode=fill), static=True)
@@ -319,9 +326,9 @@ def _log_scene(rec: rr.RecordingStream, trace) -> None:
         centers[:, 0] = x
         rec.send_columns(entity, indexes=t, columns=rr.Boxes3D.columns(centers=centers))
 
-    cart("world/cart", "true", trace.x, time, "solid")
-    cart("world/reference", "reference", trace.x_ref, time, "majorwireframe")
-    v = trace.est_valid
+    cart("world/cart", "true", trace.x[keep], time, "solid")
+    cart("world/reference", "reference", trace.x_ref[keep], time, "majorwireframe")
+    v = trace.est_valid & keep
     if v.any():
         cart(
             "world/estimate",
@@ -336,8 +343,8 @@ def _log_scene(rec: rr.RecordingStream, trace) -> None:
     frac = np.linspace(0.0, 1.0, n)
     zig = np.where(np.arange(n) % 2 == 0, -1.0, 1.0) * 0.04
     zig[[0, -1]] = 0.0
-    left = trace.x - hx
-    strips = np.zeros((trace.t.size, n, 3))
+    left = trace.x[keep] - hx
+    strips = np.zeros((left.size, n, 3))
     strips[:, :, 0] = _WALL_X + frac[None, :] * (left - _WALL_X)[:, None]
     strips[:, :, 2] = zig[None, :]
     # static data would shadow temporal data of the same component: only style is static

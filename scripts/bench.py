@@ -119,8 +119,15 @@ def main() -> None:
             tr, out, summary=metrics.markdown_table({out.stem: metrics.error_figures(recording.series_of(tr))})
         )
     t_write = time.perf_counter() - t0
-    rows.append(("default accfb-sim: simulate s / write s", f"{t_sim:.2f} / {t_write:.2f}", ""))
-    rows.append(("writing, share of the default run", f"{100 * t_write / (t_sim + t_write):.0f} %", "≤ 10 %"))
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "accfb_mujoco.cli", "--out-dir", tmp], check=True, capture_output=True)
+        t_cmd = time.perf_counter() - t0
+    rows.append(("default accfb-sim: simulate s / write s (in process)", f"{t_sim:.2f} / {t_write:.2f}", ""))
+    rows.append(("writing, share of simulate + write", f"{100 * t_write / (t_sim + t_write):.0f} %", "≤ 10 %"))
+    rows.append(
+        ("writing, share of the whole `accfb-sim` command", f"{100 * t_write / t_cmd:.0f} % of {t_cmd:.2f} s", "≤ 10 %")
+    )
 
     width = max(len(r[0]) for r in rows)
     print(f"| {'figure':<{width}} | measured | target |")

@@ -92,7 +92,7 @@ def test_the_slider_moves_in_3d(figures_dir):
         batch = chunk.to_record_batch()
         if str(chunk.entity_path) == "/world/cart" and "Boxes3D:centers" in batch.schema.names:
             centers += [c[0][0] for c in batch.column("Boxes3D:centers").to_pylist()]
-    assert len(centers) == 2001 and min(centers) < 0.2 and max(centers) > 0.9
+    assert len(centers) == 201 and min(centers) < 0.2 and max(centers) > 0.9  # 100 frames per second
 
 
 def test_a_failed_write_leaves_nothing(tmp_path, fig2):
