@@ -78,9 +78,10 @@ class _Errors:
         if est is None:
             return
         e = self.err[name]
-        e["x_err"][:, step.k] = step.x - est.x
-        e["xdot_err"][:, step.k] = step.xdot - est.xdot
-        e["x_int_err"][:, step.k] = step.x_int - est.x_int
+        lost = ~np.isfinite(step.u)  # an unstable loop (see run_batch): its errors are no longer errors
+        e["x_err"][:, step.k] = np.where(lost, np.nan, step.x - est.x)
+        e["xdot_err"][:, step.k] = np.where(lost, np.nan, step.xdot - est.xdot)
+        e["x_int_err"][:, step.k] = np.where(lost, np.nan, step.x_int - est.x_int)
 
 
 def compare(sc: Scenario, seeds, model=None, mismatch: float = 0.0, closed_loop_each: bool = False) -> _Errors:

@@ -28,9 +28,11 @@ estimate comes from the oldest window; over the last t_max/(4N) of its life it i
 linearly into the next oldest, so that a hand-over moves the estimate no more than the noise
 does (two windows disagree by their noise, and a hard switch would show it as a jump).
 
-Bad samples. A non-finite sample (a dropped read) is never integrated: its z is predicted from
-the latest estimate through the plant model (held from the previous sample before the first
-estimate), and counted in :attr:`AlgebraicEstimator.dropped`.
+Bad samples. A non-finite sample (a dropped read) is never integrated: its z is predicted
+through the plant model, from the latest estimate or, before the first estimate, from the two
+previous samples; the second sample of a run, with one sample before it, is held and then
+corrected in the moments once the third arrives. Drops are counted in
+:attr:`AlgebraicEstimator.dropped`. The force v must be finite.
 
 Everything is vectorised over independent runs: y, v and every estimate have shape (n_runs,).
 """
@@ -94,7 +96,7 @@ class EstimatorConfig:
         How z is integrated over a sample interval: "trapezoid" or "exact-zoh".
     windows : int
         Number of staggered windows; 1 is the paper's single restarting window. With N >= 2,
-        t_max / N must be at least eps.
+        0.75 t_max / N (the next window's age when a hand-over starts) must be at least eps.
     """
 
     eps: float = 0.05
@@ -133,7 +135,7 @@ class _Tables:
     per sample, a window costs two small matrix products.
     """
 
-    MAX_ENTRIES = 50_000  # ages cached at most (a few MB); longer windows recompute
+    MAX_ENTRIES = 20_000  # ages cached at most: about 1.2 kB each (measured), 25 MB at most per set
 
     def __init__(self, eq: EquationSet, a: float, b: float, weights, h: float) -> None:
         self.eq, self.a, self.b, self.h = eq, a, b, h
@@ -189,7 +191,7 @@ class _Tables:
         """
         key = (eq.name, a, b, quadrature.name, h)
         if key not in cls._shared:
-            if len(cls._shared) >= 16:
+            if len(cls._shared) >= 4:
                 cls._shared.clear()
             n = max(eq.n_y_moments, eq.n_v_moments)
             cls._shared[key] = cls(eq, a, b, quadrature.weights(h, n), h)
@@ -288,6 +290,7 @@ class AlgebraicEstimator:
         self._last: Estimate | None = None
         self._t_prev: float | None = None
         self._z_prev: np.ndarray | None = None
+        self._backfill: tuple | None = None  # a held second sample, to correct with the third
         self._history: tuple = (None, None, None)  # (z, v, h): the sample before the previous,
         # the force held from it to the previous one, and that interval's length
         self.dropped = np.zeros(n_runs, dtype=int)  # non-finite samples replaced, per run
@@ -302,6 +305,8 @@ class AlgebraicEstimator:
         """
         t = float(t)
         y, v = self._per_run(y), self._per_run(v)
+        if not np.all(np.isfinite(v)):
+            raise ValueError("the force v must be finite: only samples of y may be dropped")
         if self._t_prev is not None and not t > self._t_prev:
             raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
         z = self._continuous_part(t, y, v)
@@ -328,6 +333,8 @@ class AlgebraicEstimator:
                 w.advance_tabled(zzv, v, self._tables)
             else:
                 w.advance(t - w.t_start, z, v, weights)
+        if self._backfill is not None and self._backfill[0] < t:  # the sample after the held one
+            self._correct_second_sample(t, z, v)
 
         estimate = self._estimate(tol)
         self._last = estimate
@@ -421,14 +428,49 @@ class AlgebraicEstimator:
         previous sample, z is held.
         """
         z = y - v
-        bad = ~np.isfinite(z)
+        bad = self._bad_now = ~np.isfinite(z)
         if bad.any():
             if self._z_prev is None:
                 raise ValueError("the first sample of a run must be finite: nothing to hold or predict from")
             self.dropped += bad
             z = z.copy()
             z[bad] = self._predict(t, v)[bad]
+            if self._last is None and self._history[0] is None:  # the second sample: held for now
+                self._backfill = (t, bad.copy(), z.copy(), v.copy(), t - self._t_prev)
         return z
+
+    def _correct_second_sample(self, t: float, z: np.ndarray, v: np.ndarray) -> None:
+        """The second sample of a run was held; with the third, find it exactly and mend the moments.
+
+        From z at the first and third samples and the two held forces, the model gives the state
+        at the first sample, hence the true z at the second. Its share in window 0's moments is
+        linear (right end of the first interval, left end of the second), so the difference is
+        added once.
+        """
+        _, bad, z1_held, v01, h1 = self._backfill
+        self._backfill = None
+        fix = bad & ~self._bad_now  # the third sample itself must have been read
+        z0, _, _ = self._history
+        if z0 is None or not fix.any():
+            return
+        a, b = self.a, self.b
+        C = np.array([b, a])
+        Phi1, Gamma1 = zoh_step(a, b, h1)
+        h2 = t - self._t_prev
+        Phi2, Gamma2 = zoh_step(a, b, h2)
+        # z2 = C (Phi2 (Phi1 X0 + Gamma1 v01) + Gamma2 v12): solve with z0 = C X0 for X0
+        Minv = np.linalg.inv(np.array([C, C @ Phi2 @ Phi1]))
+        rhs = np.stack([z0, z - (C @ Phi2 @ Gamma1) * v01 - (C @ Gamma2) * v])
+        X0 = np.einsum("ij,jr->ir", Minv, rhs)
+        z1 = np.einsum("j,jr->r", C @ Phi1, X0) + (C @ Gamma1) * v01
+        delta = np.where(fix, z1 - z1_held, 0.0)
+        w = self._windows[0]
+        n = w.n
+        _, beta1, _ = self._quad.weights(h1, n)
+        alpha2, _, _ = self._quad.weights(h2, n)
+        share = shift(0.0, n) @ beta1 + shift(h1, n) @ alpha2  # the weight of z1 in each moment
+        w.Y += delta[:, None] * share
+        self._z_prev = np.where(fix, z1, self._z_prev)  # so that later predictions start from it
 
     def _predict(self, t: float, v: np.ndarray) -> np.ndarray:
         a, b = self.a, self.b

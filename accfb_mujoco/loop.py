@@ -227,6 +227,7 @@ def run_batch(
     u_held = np.zeros(n_runs)  # the force acting before the first command
     x_int = np.zeros(n_runs)
     x_prev = xdot_prev = None
+    diverged = np.zeros(n_runs, dtype=bool)
     for k in range(n + 1):
         y, x, xdot = plant.sense()
         y_meas = y + sc.accel_bias
@@ -238,14 +239,21 @@ def run_batch(
         est = estimator.update(t[k], y_meas, u_held / p.mass)
         ref_k = ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
         u = np.broadcast_to(controller(ref_k, est), (n_runs,))
+        # A loop whose estimate diverged commands a huge or non-finite force. Such a run is unstable: it is
+        # marked, its force reads NaN in the trace from then on, and the plant and the estimator
+        # get no force rather than a NaN (MuJoCo would zero it silently, and NaN would poison the
+        # estimator's integrals).
+        diverged |= ~(np.abs(u) < mujoco.mjMAXVAL)  # MuJoCo's own bound on a sane value (1e10); NaN too
+        if diverged.any():
+            u = np.where(diverged, np.nan, u)
         if k > 0:
             # the true integral of x: trapezoid with its end corrections (exact for the cubic
             # Hermite interpolant of x and xdot), O(h^4), far below the estimation errors
             x_int = x_int + 0.5 * h * (x_prev + x) + h * h / 12 * (xdot_prev - xdot)
         on_step(Step(k, t[k], x, xdot, x_int, y, y_meas, dropped, u, ref_k, est))
         if k < n:
-            plant.step(u, nstep)
-            u_held = u
+            u_held = np.where(diverged, 0.0, u) if diverged.any() else u
+            plant.step(u_held, nstep)
         x_prev, xdot_prev = x, xdot
         if progress is not None and (k % every == 0 or k == n):
             progress(k / n)
@@ -255,6 +263,7 @@ def run_batch(
         "control_period_s": h,
         "physics_steps_per_control": nstep,
         "noise_sigma": sigma,
+        "diverged_runs": int(diverged.sum()),
         "versions": {"mujoco": mujoco.__version__, "accfb_mujoco": __version__},
     }
 

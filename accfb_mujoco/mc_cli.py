@@ -124,7 +124,11 @@ def mc_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=25.0,
                    help="accelerometer noise SNR in dB, against the noise-free run's signal")  # fmt: skip
     _common(p, runs=1000)
-    p.add_argument("--keep-runs", action="store_true", help="also keep and record every run's trace (N x T memory)")
+    p.add_argument(
+        "--keep-runs",
+        action="store_true",
+        help="also keep every run's trace in memory (N x T) and record each run's position estimation error",
+    )
     p.add_argument("--out", metavar="FILE.rrd", default="recordings/mc.rrd", help="the recording to write")
     return p
 

@@ -30,7 +30,7 @@ SIGNALS = {
 RMS_OF = {"x0_hat": "x0", "xdot0_hat": "xdot0"}
 
 
-def step_signals(step, x0: float, xdot0: float) -> dict[str, np.ndarray] | None:
+def step_signals(step) -> dict[str, np.ndarray]:
     """The signals of one control instant, each (n_runs,); estimate-based ones are NaN before eps."""
     e = step.est
     nan = np.full(step.x.shape, np.nan)
@@ -71,7 +71,7 @@ class StreamingStats:
 
     def __call__(self, step) -> None:
         self.t[step.k] = step.t
-        signals = step_signals(step, self.x0, self.xdot0)
+        signals = step_signals(step)
         j = len(self._rows)
         for name, values in signals.items():
             self._buf[name][j] = values

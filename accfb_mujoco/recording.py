@@ -222,13 +222,10 @@ def blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]] | None = None, ac
     return rrb.Blueprint(rrb.Tabs(grid, scene, estimator, active_tab=active_tab), collapse_panels=True)
 
 
-def write(trace, path: str | os.PathLike, summary: str = "", spawn: bool = False) -> Path:
+def write(trace, path: str | os.PathLike, summary: str = "") -> Path:
     """Write the trace to ``path`` as an .rrd file; return the path (see :func:`save_atomically`)."""
     series = series_of(trace)
-    path = save_atomically(path, blueprint(series), lambda rec: _log(rec, trace, series, summary))
-    if spawn:
-        open_viewer(path)
-    return path
+    return save_atomically(path, blueprint(series), lambda rec: _log(rec, trace, series, summary))
 
 
 def save_atomically(path: str | os.PathLike, default_blueprint: rrb.Blueprint, log) -> Path:

@@ -148,7 +148,7 @@ def test_dropped_samples_are_predicted_and_counted():
     v = _input(h)
     truth = zoh_samples(A, B, h, v, X0, V0)
     drop = np.zeros(len(truth), dtype=bool)
-    drop[[2, 3, 30, 400, 401, 1500]] = True  # before the first estimate, and after
+    drop[[1, 3, 4, 30, 400, 401, 1500]] = True  # the second sample, before the first estimate, after
     est = AlgebraicEstimator(A, B, EstimatorConfig(quadrature="exact-zoh", windows=2))
     worst = 0.0
     for k in range(len(truth)):
@@ -162,3 +162,5 @@ def test_dropped_samples_are_predicted_and_counted():
     assert worst < 1e-10
     with pytest.raises(ValueError, match="first sample"):
         AlgebraicEstimator(A, B).update(0.0, np.array([np.nan]), np.zeros(1))
+    with pytest.raises(ValueError, match="force"):
+        AlgebraicEstimator(A, B).update(0.0, np.zeros(1), np.array([np.inf]))

@@ -53,3 +53,25 @@ def test_run_k_of_a_batch_equals_the_single_run_with_its_seed():
             a, b = getattr(batch[k], name), getattr(single, name)
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-12, equal_nan=True)
         np.testing.assert_array_equal(batch[k].dropped, single.dropped)
+
+
+def test_a_diverging_loop_is_marked_and_never_sends_nan_to_the_plant():
+    """An estimate that blows up makes a huge force: the run is marked unstable, not fed NaN."""
+    from accfb_mujoco.loop import run_batch
+
+    class Exploding:
+        def update(self, t, y, v):
+            from accfb_mujoco.estimator import Estimate
+
+            big = np.array([np.exp(40.0 * t)])
+            return Estimate(big, big, big, big, big, big, big, 0.0)
+
+    plant = load_plant()
+    forces, states = [], []
+    config = run_batch(plant, Scenario(), [1], 0.0,
+                       lambda st: (forces.append(st.u[0]), states.append(st.x[0])), estimator=Exploding())  # fmt: skip
+    forces, states = np.array(forces), np.array(states)
+    assert config["diverged_runs"] == 1
+    first = np.argmax(np.isnan(forces))
+    assert first > 0 and np.all(np.isnan(forces[first:])) and np.all(np.isfinite(forces[:first]))
+    assert np.all(np.isfinite(states))  # the plant never received the non-finite force
