@@ -40,7 +40,6 @@ def build_parser() -> argparse.ArgumentParser:
             f"Fig. 3 ({FIG3_SNR_DB:g} dB, seed {FIG3_SEED}) with the paper's equations and single window, "
             "and Fig. 3 again with the integral set. Open them with: rerun recordings/*.rrd"
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     add = p.add_argument
     add("--out", metavar="FILE.rrd", help="write one run to this recording (default: the figures)")

@@ -176,12 +176,17 @@ def parser() -> argparse.ArgumentParser:
         "initial state), a Luenberger observer (poles at -20 and -24 1/s) and a Kalman filter (R from the noise, "
         f"Q = {KF_Q} (m/s^2)^2 Gamma Gamma^T, P0 = diag{KF_P0}) on the same data. Records every estimator's "
         "errors and prints a metrics table under stated conditions.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     add = p.add_argument
     add("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=None, help="noise SNR in dB (absent: none)")
     add("--seed", metavar="S", type=int, default=1, help="seed of the noise stream")
-    add("--accel-bias", metavar="M_PER_S2", type=finite("--accel-bias"), default=0.0, help="accelerometer offset")
+    add(
+        "--accel-bias",
+        metavar="M_PER_S2",
+        type=finite("--accel-bias"),
+        default=0.0,
+        help="constant accelerometer offset in m/s^2, unknown to the estimators",
+    )
     add(
         "--mismatch",
         metavar="FRAC",

@@ -119,7 +119,6 @@ def mc_parser() -> argparse.ArgumentParser:
         description="Run N noisy closed loops in one batched MuJoCo simulation and record the distribution "
         "of the estimation and tracking errors over time (mean, p5, p50, p95) and of their per-run RMS "
         "over 0.5-2 s. Memory grows with N + T unless --keep-runs keeps every trace.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=25.0,
                    help="accelerometer noise SNR in dB, against the noise-free run's signal")  # fmt: skip
@@ -159,7 +158,6 @@ def sweep_parser() -> argparse.ArgumentParser:
         description="Monte Carlo at several SNRs and equation sets: the median and p95 of the per-run RMS "
         "errors over 0.5-2 s for each setting, printed and recorded as plots against the SNR. "
         "Independent settings run in parallel processes.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--snr", metavar="DB", type=finite("--snr"), nargs="+", default=[10, 15, 20, 25, 30, 40],
                    help="SNRs in whole dB")  # fmt: skip
