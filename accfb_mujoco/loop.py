@@ -71,6 +71,10 @@ class Scenario:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.duration) and self.duration > 0):
             raise ValueError(f"duration must be a finite time > 0 s, got {self.duration}")
+        if self.duration <= self.eps:
+            raise ValueError(f"duration {self.duration} s must exceed eps = {self.eps} s, or no estimate would exist")
+        if not (isinstance(self.seed, (int, np.integer)) and self.seed >= 0):
+            raise ValueError(f"seed must be a whole number >= 0, got {self.seed}")
         if self.control_period is not None and not (np.isfinite(self.control_period) and self.control_period > 0):
             raise ValueError(f"control period must be a finite time > 0 s, got {self.control_period}")
         if self.equations not in EQUATION_SETS:

@@ -198,7 +198,8 @@ def _compile(path: str, spec_or_none=None) -> mujoco.MjModel:
             return mujoco.MjModel.from_xml_path(path)
         return spec_or_none.compile()
     except Exception as exc:  # MuJoCo raises ValueError with the parser's message
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        text = " ".join(str(exc).split())  # MuJoCo's message, on one line
+        first = (text[:200] + "…" if len(text) > 200 else text) or type(exc).__name__
         raise ModelError(f"{path}: cannot compile the model: {first}") from None
 
 

@@ -75,6 +75,10 @@ BAD = {
     "out-not-rrd": (lambda d: ["--out", str(d / "x.txt")], ".rrd"),
     "bad-duration": (lambda d: ["--duration", "0"], "duration"),
     "odd-control-period": (lambda d: ["--control-period", "0.0015"], "multiple"),
+    "shorter-than-eps": (lambda d: ["--duration", "0.01"], "must exceed eps"),
+    "negative-seed": (lambda d: ["--seed", "-1", "--noise-snr", "20"], "seed"),
+    "windows-zero": (lambda d: ["--windows", "0"], "windows"),
+    "drop-rate-one": (lambda d: ["--drop-rate", "1"], "drop rate"),
 }
 
 
