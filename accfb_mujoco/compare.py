@@ -25,6 +25,7 @@ from .estimator import AlgebraicEstimator
 from .loop import Scenario, control_steps, noise_sigma, run_batch
 from .metrics import RMS_WINDOW, SETTLE_BAND
 from .plant import load_plant
+from .progress import ProgressBar
 
 ESTIMATORS = ("algebraic", "algebraic, bias-aware", "double integration (true x(0))", "double integration (from 0)",
               "Luenberger", "Kalman")  # fmt: skip
@@ -134,15 +135,22 @@ def convergence_time(errors: _Errors, name: str) -> float:
     return float(errors.t[bad[-1] + 1]) if bad[-1] + 1 < e.size else float("inf")
 
 
-def metrics_table(closed_loop_each: bool = False, model=None, seeds: int = 200) -> str:
+def metrics_table(closed_loop_each: bool = False, model=None, seeds: int = 200, progress=None) -> str:
     """The comparison's Markdown table; each row states its conditions (exact law, 1 kHz, 2 s)."""
     base = dict(equations="integral")
-    clean = compare(Scenario(**base), [1], model, closed_loop_each=closed_loop_each)
-    noisy = compare(Scenario(noise_snr_db=25.0, **base), np.arange(1, seeds + 1), model,
-                    closed_loop_each=closed_loop_each)  # fmt: skip
-    plus = compare(Scenario(**base), [1], model, mismatch=0.2, closed_loop_each=closed_loop_each)
-    minus = compare(Scenario(**base), [1], model, mismatch=-0.2, closed_loop_each=closed_loop_each)
-    bias = compare(Scenario(accel_bias=0.2, **base), [1], model, closed_loop_each=closed_loop_each)
+    cases = {
+        "clean": (Scenario(**base), [1], 0.0),
+        "noisy": (Scenario(noise_snr_db=25.0, **base), np.arange(1, seeds + 1), 0.0),
+        "plus": (Scenario(**base), [1], 0.2),
+        "minus": (Scenario(**base), [1], -0.2),
+        "bias": (Scenario(accel_bias=0.2, **base), [1], 0.0),
+    }
+    done = {}
+    for i, (name, (sc, run_seeds, mismatch)) in enumerate(cases.items()):
+        done[name] = compare(sc, run_seeds, model, mismatch=mismatch, closed_loop_each=closed_loop_each)
+        if progress is not None:
+            progress((i + 1) / len(cases))
+    clean, noisy, plus, minus, bias = (done[k] for k in cases)
     rows = [
         ("convergence time: abs(x − x̂) < 1 mm from t = (s), noise-free",
          [f"{convergence_time(clean, n):.3f}" for n in ESTIMATORS]),
@@ -230,7 +238,9 @@ def main(argv: list[str] | None = None) -> int:
             "|---|" + "---:|" * len(ESTIMATORS),
             f"| RMS x − x̂, 0.5–2 s (m) | {cells} |",
         ])  # fmt: skip
-        summary = metrics_table(args.closed_loop_each, args.model, args.seeds) + "\n\n" + this_run
+        bar = ProgressBar("metrics table")
+        summary = metrics_table(args.closed_loop_each, args.model, args.seeds, progress=bar) + "\n\n" + this_run
+        bar.close()
         config = {
             "scenario": sc.as_dict(), "mismatch": args.mismatch, "closed_loop_each": args.closed_loop_each,
             "estimators": list(ESTIMATORS), "kalman": {"q": KF_Q, "P0": KF_P0}, "observer_poles": [-20.0, -24.0],
