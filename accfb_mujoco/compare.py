@@ -102,7 +102,7 @@ def compare(sc: Scenario, seeds, model=None, mismatch: float = 0.0, closed_loop_
             errors.put("algebraic", step, step.est)
             for name, est in followers.items():  # the same sample, with the same held force
                 errors.put(name, step, est.update(step.t, step.y_meas, held["v"]))
-            held["v"] = step.u / plant.params.mass
+            held["v"] = step.u_applied / plant.params.mass  # what the plant got, finite even if diverged
 
         run_batch(plant, sc, seeds, sigma, on_step, estimator=ests["algebraic"])
         return errors

@@ -31,7 +31,8 @@ does (two windows disagree by their noise, and a hard switch would show it as a 
 Bad samples. A non-finite sample (a dropped read) is never integrated: its z is predicted
 through the plant model, from the latest estimate or, before the first estimate, from the two
 previous samples; the second sample of a run, with one sample before it, is held and then
-corrected in the moments once the third arrives. Drops are counted in
+corrected in the moments once the third arrives (if the third is dropped too, the hold stays
+uncorrected: a limitation, of probability P^2 at drop rate P). Drops are counted in
 :attr:`AlgebraicEstimator.dropped`. The force v must be finite.
 
 Everything is vectorised over independent runs: y, v and every estimate have shape (n_runs,).
@@ -464,12 +465,18 @@ class AlgebraicEstimator:
         X0 = np.einsum("ij,jr->ir", Minv, rhs)
         z1 = np.einsum("j,jr->r", C @ Phi1, X0) + (C @ Gamma1) * v01
         delta = np.where(fix, z1 - z1_held, 0.0)
-        w = self._windows[0]
-        n = w.n
-        _, beta1, _ = self._quad.weights(h1, n)
-        alpha2, _, _ = self._quad.weights(h2, n)
-        share = shift(0.0, n) @ beta1 + shift(h1, n) @ alpha2  # the weight of z1 in each moment
-        w.Y += delta[:, None] * share
+        t1 = self._t_prev
+        for w in self._windows:
+            if w is None:
+                continue
+            n = w.n
+            _, beta1, _ = self._quad.weights(h1, n)
+            alpha2, _, _ = self._quad.weights(h2, n)
+            if w.t_start < t1:  # z1 closed its first interval and opened its second
+                share = shift(t1 - h1 - w.t_start, n) @ beta1 + shift(t1 - w.t_start, n) @ alpha2
+            else:  # a window that started at the held sample: z1 opened its first interval
+                share = shift(0.0, n) @ alpha2
+            w.Y += delta[:, None] * share  # the weight of z1 in each moment
         self._z_prev = np.where(fix, z1, self._z_prev)  # so that later predictions start from it
 
     def _predict(self, t: float, v: np.ndarray) -> np.ndarray:

@@ -167,9 +167,10 @@ class Step:
     y_true: np.ndarray  # the true acceleration, m/s^2
     y_meas: np.ndarray  # the sample given to the estimator (NaN if dropped), m/s^2
     dropped: np.ndarray  # bool
-    u: np.ndarray  # the force computed now and held until the next instant, N
+    u: np.ndarray  # the force commanded now (NaN once a run has diverged), N
     ref: ReferenceSample  # scalars
     est: Estimate | None
+    u_applied: np.ndarray  # the force the plant holds until the next instant (0 once diverged), N
 
 
 def clean_signal(plant: SliderPlant, scenario: Scenario) -> np.ndarray:
@@ -254,9 +255,10 @@ def run_batch(
             # the true integral of x: trapezoid with its end corrections (exact for the cubic
             # Hermite interpolant of x and xdot), O(h^4), far below the estimation errors
             x_int = x_int + 0.5 * h * (x_prev + x) + h * h / 12 * (xdot_prev - xdot)
-        on_step(Step(k, t[k], x, xdot, x_int, y, y_meas, dropped, u, ref_k, est))
+        applied = np.where(diverged, 0.0, u) if diverged.any() else u
+        on_step(Step(k, t[k], x, xdot, x_int, y, y_meas, dropped, u, ref_k, est, applied))
         if k < n:
-            u_held = np.where(diverged, 0.0, u) if diverged.any() else u
+            u_held = applied
             plant.step(u_held, nstep)
         x_prev, xdot_prev = x, xdot
         if progress is not None and (k % every == 0 or k == n):

@@ -61,3 +61,12 @@ def test_comparison_recording_holds_every_estimators_series(tmp_path, each):
             t, v = rec[f"compare/{q}/{slug(name)}"]
             assert t[-1] == pytest.approx(2.0) and np.all(np.isfinite(v))
     assert "Kalman" in rec.summary and rec.config["closed_loop_each"] is each
+
+
+def test_a_diverging_loop_is_reported_unstable_not_a_traceback():
+    """c and k 90 % too small in every estimator: the loops blow up, and the table says so."""
+    from accfb_mujoco.compare import compare, rms
+    from accfb_mujoco.loop import Scenario
+
+    errors = compare(Scenario(equations="integral"), [1], mismatch=-0.9)
+    assert np.isinf(rms(errors, "algebraic")[0])

@@ -164,3 +164,19 @@ def test_dropped_samples_are_predicted_and_counted():
         AlgebraicEstimator(A, B).update(0.0, np.array([np.nan]), np.zeros(1))
     with pytest.raises(ValueError, match="force"):
         AlgebraicEstimator(A, B).update(0.0, np.zeros(1), np.array([np.inf]))
+
+
+def test_a_held_second_sample_is_mended_in_every_window_that_saw_it():
+    """Windows a few samples long (t_max/N <= h): windows that start at the held sample too."""
+    h = 1e-3
+    v = _input(h, duration=0.05)
+    truth = zoh_samples(A, B, h, v, X0, V0)
+    cfg = EstimatorConfig(eps=0.0005, t_max=0.002, windows=2, quadrature="exact-zoh")
+    clean, held = AlgebraicEstimator(A, B, cfg), AlgebraicEstimator(A, B, cfg)
+    for k in range(len(truth)):
+        u = v[k - 1] if k else 0.0
+        y = B * truth[k, 1] + A * truth[k, 2] + u
+        a = clean.update(k * h, np.array([y]), np.array([u]))
+        b = held.update(k * h, np.array([np.nan if k == 1 else y]), np.array([u]))
+        if k >= 2 and a is not None:
+            np.testing.assert_allclose(b.x, a.x, atol=1e-9)
