@@ -29,17 +29,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .estimator import Estimate
+from .estimator import Estimate, per_run
 from .quadrature import expm, make_quadrature, zoh_step
 
 
 def _nan(n: int) -> np.ndarray:
     return np.full(n, np.nan)
-
-
-def _per_run(value, n: int) -> np.ndarray:
-    a = np.asarray(value, dtype=float).reshape(-1)
-    return a if a.size == n else np.full(n, a[0])
 
 
 class _ModelEstimator:
@@ -70,14 +65,14 @@ class DoubleIntegrator(_ModelEstimator):
 
     def __init__(self, a, b, x0, xdot0, n_runs: int = 1, quadrature: str = "exact-zoh") -> None:
         super().__init__(a, b, n_runs)
-        self.x = _per_run(x0, n_runs).copy()
-        self.xdot = _per_run(xdot0, n_runs).copy()
+        self.x = per_run(x0, n_runs).copy()
+        self.xdot = per_run(xdot0, n_runs).copy()
         self.x_int = np.zeros(n_runs)
         self._quad = make_quadrature(quadrature, a, b)
         self._z: np.ndarray | None = None
 
     def update(self, t: float, y, v) -> Estimate:
-        y, v = _per_run(y, self.n_runs), _per_run(v, self.n_runs)
+        y, v = per_run(y, self.n_runs), per_run(v, self.n_runs)
         z = y - v
         if self._t_prev is not None:
             h = t - self._t_prev
@@ -111,11 +106,11 @@ class _Filter(_ModelEstimator):
 
     def __init__(self, a, b, n_runs: int, x0_guess=0.0, xdot0_guess=0.0) -> None:
         super().__init__(a, b, n_runs)
-        self.X = np.stack([_per_run(x0_guess, n_runs), _per_run(xdot0_guess, n_runs)])  # (2, N)
+        self.X = np.stack([per_run(x0_guess, n_runs), per_run(xdot0_guess, n_runs)])  # (2, N)
         self.x_int = np.zeros(n_runs)
 
     def update(self, t: float, y, v) -> Estimate:
-        y, v = _per_run(y, self.n_runs), _per_run(v, self.n_runs)
+        y, v = per_run(y, self.n_runs), per_run(v, self.n_runs)
         if self._t_prev is not None:
             h = t - self._t_prev
             Phi, Gamma, iPhi = self._interval(h)

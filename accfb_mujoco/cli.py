@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from . import metrics, recording
-from .commandline import Parser, UsageError, check_writable, finite, run_command
+from .commandline import Parser, check_scenarios, check_writable, checked, finite, run_command
 from .controller import LAWS
 from .equations import EQUATION_SETS
 from .loop import Scenario, control_steps, simulate
@@ -152,10 +152,7 @@ def _scenario(args, **overrides) -> Scenario:
         drop_rate=args.drop_rate, x0=args.x0, xdot0=args.v0,
     )  # fmt: skip
     fields.update(overrides)
-    try:
-        return Scenario(**fields)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    return checked(Scenario, **fields)
 
 
 def _jobs(args) -> list[tuple[str, Path, Scenario]]:
@@ -181,12 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> str:
         # everything is checked before anything is simulated or written
         jobs.extend(_jobs(args))
+        check_scenarios([sc for _, _, sc in jobs], args.model)
         plant = load_plant(args.model)
-        for _, _, sc in jobs:
-            try:
-                control_steps(sc, plant.params.timestep)
-            except ValueError as exc:
-                raise UsageError(str(exc)) from None
         for _, out, _ in jobs:
             check_writable(out)
         results = {}

@@ -66,6 +66,24 @@ def check_writable(path: Path) -> None:
         raise UsageError(f"cannot write to {path.parent}: {exc.strerror or exc}") from None
 
 
+def checked(make: Callable, *args, **kwargs):
+    """``make(*args, **kwargs)``, its ValueError (a bad setting) turned into a one-line UsageError."""
+    try:
+        return make(*args, **kwargs)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def check_scenarios(scenarios, model) -> None:
+    """Load the model and check every scenario against its timestep, before anything runs."""
+    from .loop import control_steps  # the loop imports MuJoCo; only the commands need it
+    from .plant import load_plant
+
+    timestep = load_plant(model).params.timestep
+    for sc in scenarios:
+        checked(control_steps, sc, timestep)
+
+
 def run_command(prog: str, body: Callable[[], str]) -> int:
     """Run a command's body; print what it returns. A user's mistake is one line on stderr, exit 2."""
     try:

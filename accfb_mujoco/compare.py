@@ -20,7 +20,7 @@ import numpy as np
 
 from . import recording
 from .baselines import DoubleIntegrator, KalmanFilter, LuenbergerObserver
-from .commandline import Parser, UsageError, check_writable, finite, run_command
+from .commandline import Parser, UsageError, check_scenarios, check_writable, checked, finite, run_command
 from .estimator import AlgebraicEstimator
 from .loop import Scenario, control_steps, noise_sigma, run_batch
 from .metrics import RMS_WINDOW, SETTLE_BAND
@@ -223,12 +223,9 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"--mismatch must be greater than -1 (c and k stay positive), got {args.mismatch}")
         if args.seeds < 1:
             raise UsageError(f"--seeds must be at least 1, got {args.seeds}")
-        try:
-            sc = Scenario(noise_snr_db=args.noise_snr, seed=args.seed, accel_bias=args.accel_bias,
-                          equations=args.equations)  # fmt: skip
-        except ValueError as exc:
-            raise UsageError(str(exc)) from None
-        load_plant(args.model)
+        sc = checked(Scenario, noise_snr_db=args.noise_snr, seed=args.seed, accel_bias=args.accel_bias,
+                     equations=args.equations)  # fmt: skip
+        check_scenarios([sc], args.model)
         out = Path(args.out)
         check_writable(out)
         errors = compare(sc, [args.seed], args.model, args.mismatch, args.closed_loop_each)

@@ -128,6 +128,16 @@ class EstimatorConfig:
         return FADE_FRACTION * self.t_max / self.windows if self.windows > 1 else 0.0
 
 
+def per_run(value, n_runs: int) -> np.ndarray:
+    """``value`` as an array of one float per run: a scalar is repeated, any other size refused."""
+    a = np.asarray(value, dtype=float).reshape(-1)
+    if a.size == n_runs:
+        return a
+    if a.size == 1:
+        return np.full(n_runs, a[0])
+    raise ValueError(f"expected {n_runs} values, one per run, got {a.size}")
+
+
 class _Tables:
     """What depends only on a window's age, for samples on a uniform grid of step h.
 
@@ -168,7 +178,9 @@ class _Tables:
         return self._steps[i]
 
     def U(self, i: int) -> np.ndarray:
-        self.step(i - 1) if i > 0 else None
+        """The moments of 1 at age i h (built with the interval tables)."""
+        if i > 0:
+            self.step(i - 1)
         return self._U[i]
 
     def solver(self, i: int) -> np.ndarray:
@@ -305,7 +317,7 @@ class AlgebraicEstimator:
         still acting when y was read. Non-finite entries of y are treated as dropped samples.
         """
         t = float(t)
-        y, v = self._per_run(y), self._per_run(v)
+        y, v = per_run(y, self.n_runs), per_run(v, self.n_runs)
         if not np.all(np.isfinite(v)):
             raise ValueError("the force v must be finite: only samples of y may be dropped")
         if self._t_prev is not None and not t > self._t_prev:
@@ -353,14 +365,6 @@ class AlgebraicEstimator:
         self._history = (self._z_prev, v.copy(), h)  # for the next sample's prediction
         self._t_prev, self._z_prev = t, z
         return estimate
-
-    def _per_run(self, value) -> np.ndarray:
-        a = np.asarray(value, dtype=float).reshape(-1)
-        if a.size == self.n_runs:
-            return a
-        if a.size == 1:
-            return np.full(self.n_runs, a[0])
-        raise ValueError(f"expected {self.n_runs} values, one per run, got {a.size}")
 
     def _start(self, t: float, z: np.ndarray, estimate: Estimate | None) -> _Window:
         offset = estimate.x_int if estimate is not None else np.zeros(self.n_runs)
@@ -459,10 +463,8 @@ class AlgebraicEstimator:
         Phi1, Gamma1 = zoh_step(a, b, h1)
         h2 = t - self._t_prev
         Phi2, Gamma2 = zoh_step(a, b, h2)
-        # z2 = C (Phi2 (Phi1 X0 + Gamma1 v01) + Gamma2 v12): solve with z0 = C X0 for X0
-        Minv = np.linalg.inv(np.array([C, C @ Phi2 @ Phi1]))
-        rhs = np.stack([z0, z - (C @ Phi2 @ Gamma1) * v01 - (C @ Gamma2) * v])
-        X0 = np.einsum("ij,jr->ir", Minv, rhs)
+        # z2 = C (Phi2 (Phi1 X0 + Gamma1 v01) + Gamma2 v12), with z0 = C X0
+        X0 = _state_from_two(C, Phi2 @ Phi1, z0, z - (C @ Phi2 @ Gamma1) * v01 - (C @ Gamma2) * v)
         z1 = np.einsum("j,jr->r", C @ Phi1, X0) + (C @ Gamma1) * v01
         delta = np.where(fix, z1 - z1_held, 0.0)
         t1 = self._t_prev
@@ -494,10 +496,18 @@ class AlgebraicEstimator:
             C = np.array([b, a])
             Phi2, Gamma2 = zoh_step(a, b, h2)
             # the state at t_prev - h2 from z there and at t_prev, then at t_prev
-            Minv = np.linalg.inv(np.array([C, C @ Phi2]))
-            # einsum keeps each run's arithmetic independent of the batch size (see advance_tabled)
-            X2 = np.einsum("ij,jr->ir", Minv, np.stack([z2, self._z_prev - (C @ Gamma2) * v2]))
+            X2 = _state_from_two(C, Phi2, z2, self._z_prev - (C @ Gamma2) * v2)
             X = np.einsum("ij,jr->ir", Phi2, X2) + Gamma2[:, None] * v2
             offset = 0.0
         X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * v
         return b * X[0] + a * X[1] + offset
+
+
+def _state_from_two(C: np.ndarray, Phi: np.ndarray, z_a: np.ndarray, z_b_free: np.ndarray) -> np.ndarray:
+    """[x, xdot] at sample a, shape (2, n_runs), from z_a = C X and z_b_free = C Phi X.
+
+    ``z_b_free`` is z at a later sample less the held forces' share, and Phi propagates the state
+    from a to b. einsum keeps each run's arithmetic independent of the batch size (see
+    _Window.advance_tabled).
+    """
+    return np.einsum("ij,jr->ir", np.linalg.inv(np.array([C, C @ Phi])), np.stack([z_a, z_b_free]))

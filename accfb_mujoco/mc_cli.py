@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import recording
-from .commandline import Parser, UsageError, check_writable, finite, run_command
+from .commandline import Parser, UsageError, check_scenarios, check_writable, checked, finite, run_command
 from .controller import LAWS
 from .equations import EQUATION_SETS
 from .loop import Scenario, TraceRecorder, control_steps, noise_sigma, run_batch
@@ -102,10 +102,7 @@ def _scenario(args, **overrides) -> Scenario:
                   equations=args.equations, quadrature=args.quadrature, law=args.law, seed=args.seed,
                   accel_bias=args.accel_bias, drop_rate=args.drop_rate)  # fmt: skip
     fields.update(overrides)
-    try:
-        return Scenario(**fields)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    return checked(Scenario, **fields)
 
 
 def _check_runs(n: int) -> None:
@@ -138,7 +135,7 @@ def mc_main(argv: list[str] | None = None) -> int:
     def body() -> str:
         _check_runs(args.runs)
         sc = _scenario(args, noise_snr_db=args.noise_snr)
-        load_plant(args.model)  # a bad model is reported before anything runs
+        check_scenarios([sc], args.model)  # a bad model or duration is reported before anything runs
         out = Path(args.out)
         check_writable(out)
         bar = ProgressBar(f"{args.runs} runs")
@@ -186,7 +183,7 @@ def sweep_main(argv: list[str] | None = None) -> int:
         if args.jobs < 1:
             raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
         settings = [_scenario(args, equations=eq, noise_snr_db=float(snr)) for eq in args.equations for snr in args.snr]
-        load_plant(args.model)
+        check_scenarios(settings, args.model)
         out = Path(args.out)
         check_writable(out)
         tasks = [(sc.as_dict(), args.runs, args.model) for sc in settings]

@@ -64,6 +64,9 @@ class StreamingStats:
         self.t = np.zeros(n_samples)
         self.bands = {name: np.full((4, n_samples), np.nan) for name in SIGNALS}
         self._sq = {name: np.zeros(n_runs) for name in SIGNALS}
+        # what each signal's RMS is taken against: the true initial state for x0_hat, xdot0_hat
+        known = {"x0": x0, "xdot0": xdot0}
+        self._truth = {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
         self._count = 0
         self._block = block
         self._buf = {name: np.empty((block, n_runs)) for name in SIGNALS}
@@ -80,8 +83,7 @@ class StreamingStats:
         if lo - 1e-12 <= step.t <= hi + 1e-12 and step.est is not None:
             self._count += 1
             for name, values in signals.items():
-                truth = {"x0": self.x0, "xdot0": self.xdot0}.get(RMS_OF.get(name), 0.0)
-                self._sq[name] += (values - truth) ** 2
+                self._sq[name] += (values - self._truth[name]) ** 2
         if len(self._rows) == self._block:
             self._flush()
 

@@ -24,6 +24,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
+from .metrics import BIAS, BIAS_TRUE
+
 APP_ID = "accfb_mujoco"
 TIMELINE = "time"
 CONFIG_ENTITY = "config"
@@ -106,8 +108,6 @@ PANELS = (
     ),
 )
 CONTROL = "control/u"
-BIAS = "estimator/bias_estimate"
-BIAS_TRUE = "estimator/bias_true"
 
 # Geometry of the 3D view, in m.
 _CART_HALF = (0.1, 0.08, 0.06)

@@ -79,6 +79,8 @@ def _cli(entry: str) -> list[str]:
         ("sweep_main", ["--snr", "10", "inf"], "finite"),
         ("sweep_main", ["--snr", "12.5"], "whole dB"),
         ("sweep_main", ["--runs", "0"], "--runs"),
+        ("mc_main", ["--duration", "2.0005"], "whole number of control periods"),
+        ("sweep_main", ["--snr", "20", "--duration", "2.0005"], "whole number of control periods"),
     ],
 )
 def test_bad_input_is_one_clear_line(tmp_path, entry, args, message):
