@@ -20,10 +20,10 @@ import mujoco
 import mujoco.batch
 
 from accfb_mujoco import metrics, recording
-from accfb_mujoco.cli import _jobs, build_parser
-from accfb_mujoco.loop import Scenario, simulate
-from accfb_mujoco.mc_cli import run_monte_carlo
-from accfb_mujoco.plant import default_model_path, load_plant
+from accfb_mujoco.cli.sim import _jobs, build_parser
+from accfb_mujoco.simulation.loop import Scenario, simulate
+from accfb_mujoco.simulation.montecarlo import run_monte_carlo
+from accfb_mujoco.simulation.plant import default_model_path, load_plant
 
 
 def best(fn, repeat: int = 3) -> float:
@@ -85,7 +85,7 @@ def main() -> None:
 
     # 2. accfb-mc --runs 1000: wall time and peak memory of the real command
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "accfb_mujoco.mc_cli", "--runs", "1000", "--noise-snr", "25",
+        cmd = [sys.executable, "-m", "accfb_mujoco.cli.mc", "--runs", "1000", "--noise-snr", "25",
                "--out", str(Path(tmp) / "mc.rrd")]  # fmt: skip
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
@@ -121,7 +121,8 @@ def main() -> None:
     t_write = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "accfb_mujoco.cli", "--out-dir", tmp], check=True, capture_output=True)
+        cmd = [sys.executable, "-m", "accfb_mujoco.cli.sim", "--out-dir", tmp]
+        subprocess.run(cmd, check=True, capture_output=True)
         t_cmd = time.perf_counter() - t0
     rows.append(("default accfb-sim: simulate s / write s (in process)", f"{t_sim:.2f} / {t_write:.2f}", ""))
     rows.append(("writing, share of simulate + write", f"{100 * t_write / (t_sim + t_write):.0f} %", "≤ 10 %"))

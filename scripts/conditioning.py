@@ -11,8 +11,8 @@ import argparse
 
 import numpy as np
 
-from accfb_mujoco.equations import EQUATION_SETS, condition_numbers
-from accfb_mujoco.plant import load_plant
+from accfb_mujoco.numerics.equations import EQUATION_SETS, condition_numbers
+from accfb_mujoco.simulation.plant import load_plant
 
 TIMES = (0.01, 0.05, 0.1, 0.2, 0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0)
 

@@ -2,7 +2,7 @@
 
 import sys
 
-from accfb_mujoco.cli import main
+from accfb_mujoco.cli.sim import main
 
 if __name__ == "__main__":
     sys.exit(main())

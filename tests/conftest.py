@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from accfb_mujoco import cli, recording
+from accfb_mujoco import recording
+from accfb_mujoco.cli import sim as cli
 
 
 @pytest.fixture(scope="session")

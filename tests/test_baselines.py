@@ -5,9 +5,9 @@ import pytest
 from analytic import zoh_samples
 
 from accfb_mujoco import recording
-from accfb_mujoco.baselines import DoubleIntegrator, KalmanFilter, LuenbergerObserver
-from accfb_mujoco.compare import ESTIMATORS, QUANTITIES, main, slug
-from accfb_mujoco.quadrature import zoh_step
+from accfb_mujoco.cli.compare import ESTIMATORS, QUANTITIES, main, slug
+from accfb_mujoco.numerics.baselines import DoubleIntegrator, KalmanFilter, LuenbergerObserver
+from accfb_mujoco.numerics.quadrature import zoh_step
 
 A, B, H = -2.0, -4.0, 1e-3
 
@@ -65,8 +65,8 @@ def test_comparison_recording_holds_every_estimators_series(tmp_path, each):
 
 def test_a_diverging_loop_is_reported_unstable_not_a_traceback():
     """c and k 90 % too small in every estimator: the loops blow up, and the table says so."""
-    from accfb_mujoco.compare import compare, rms
-    from accfb_mujoco.loop import Scenario
+    from accfb_mujoco.simulation.compare import compare, rms
+    from accfb_mujoco.simulation.loop import Scenario
 
     errors = compare(Scenario(equations="integral"), [1], mismatch=-0.9)
     assert np.isinf(rms(errors, "algebraic")[0])

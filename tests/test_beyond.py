@@ -6,9 +6,9 @@ Every figure is read back from a recording written by accfb-sim.
 import numpy as np
 import pytest
 
-from accfb_mujoco.equations import EQUATION_SETS, condition_numbers
-from accfb_mujoco.metrics import error_figures
-from accfb_mujoco.plant import load_plant
+from accfb_mujoco.numerics.equations import EQUATION_SETS, condition_numbers
+from accfb_mujoco.numerics.metrics import error_figures
+from accfb_mujoco.simulation.plant import load_plant
 
 P = "panels/"
 LONG = ["--duration", "60", "--reference", "periodic", "--t-max", "1"]

@@ -6,9 +6,9 @@ import sys
 
 import pytest
 
-from accfb_mujoco.plant import default_model_path
+from accfb_mujoco.simulation.plant import default_model_path
 
-CLI = [sys.executable, "-m", "accfb_mujoco.cli"]
+CLI = [sys.executable, "-m", "accfb_mujoco.cli.sim"]
 
 
 def run(args, cwd):
@@ -99,7 +99,7 @@ def test_bad_input_gets_one_clear_line(tmp_path, case):
 def test_progress_bar_draws_only_on_a_terminal():
     import io
 
-    from accfb_mujoco.progress import ProgressBar
+    from accfb_mujoco.cli.progress import ProgressBar
 
     class Terminal(io.StringIO):
         def isatty(self):

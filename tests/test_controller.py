@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from accfb_mujoco.controller import PidController, PidGains
-from accfb_mujoco.estimator import Estimate
-from accfb_mujoco.reference import ReferenceSample
+from accfb_mujoco.numerics.controller import PidController, PidGains
+from accfb_mujoco.numerics.estimator import Estimate
+from accfb_mujoco.numerics.reference import ReferenceSample
 
 M, C, K = 1.0, 2.0, 4.0
 

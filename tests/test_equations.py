@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from analytic import free_response
 
-from accfb_mujoco.equations import EQUATION_SETS, INTEGRAL_BIAS, PAPER, Moments
+from accfb_mujoco.numerics.equations import EQUATION_SETS, INTEGRAL_BIAS, PAPER, Moments
 
 A, B = -2.0, -4.0
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from analytic import free_response, zoh_samples
 
-from accfb_mujoco.equations import EQUATION_SETS, PAPER
-from accfb_mujoco.estimator import AlgebraicEstimator, EstimatorConfig
+from accfb_mujoco.numerics.equations import EQUATION_SETS, PAPER
+from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
 
 A, B = -2.0, -4.0
 X0, V0 = 0.1, -0.4

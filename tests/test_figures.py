@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from accfb_mujoco.metrics import error_figures
+from accfb_mujoco.numerics.metrics import error_figures
 
 P = "panels/"
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from accfb_mujoco.loop import Scenario, simulate
-from accfb_mujoco.plant import load_plant
+from accfb_mujoco.simulation.loop import Scenario, simulate
+from accfb_mujoco.simulation.plant import load_plant
 
 
 def test_two_runs_in_one_process_are_identical():
@@ -43,7 +43,7 @@ def test_scenario_refuses_nonsense():
 
 def test_run_k_of_a_batch_equals_the_single_run_with_its_seed():
     """One code path: the single run is the batch of one, and batching changes nothing."""
-    from accfb_mujoco.loop import simulate_batch
+    from accfb_mujoco.simulation.loop import simulate_batch
 
     sc = Scenario(noise_snr_db=25.0, seed=10, equations="integral", drop_rate=0.01)
     batch = simulate_batch(load_plant(n_sliders=4), sc, seeds=[10, 11, 12, 13])
@@ -57,11 +57,11 @@ def test_run_k_of_a_batch_equals_the_single_run_with_its_seed():
 
 def test_a_diverging_loop_is_marked_and_never_sends_nan_to_the_plant():
     """An estimate that blows up makes a huge force: the run is marked unstable, not fed NaN."""
-    from accfb_mujoco.loop import run_batch
+    from accfb_mujoco.simulation.loop import run_batch
 
     class Exploding:
         def update(self, t, y, v):
-            from accfb_mujoco.estimator import Estimate
+            from accfb_mujoco.numerics.estimator import Estimate
 
             big = np.array([np.exp(40.0 * t)])
             return Estimate(big, big, big, big, big, big, big, 0.0)

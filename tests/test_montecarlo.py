@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from accfb_mujoco import recording
-from accfb_mujoco.loop import Scenario
-from accfb_mujoco.mc_cli import mc_main, run_monte_carlo, sweep_main
-from accfb_mujoco.montecarlo import QUANTILES
+from accfb_mujoco.cli.mc import mc_main, sweep_main
+from accfb_mujoco.numerics.statistics import QUANTILES
+from accfb_mujoco.simulation.loop import Scenario
+from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +65,7 @@ def test_sweep_records_rms_against_snr(tmp_path):
 
 
 def _cli(entry: str) -> list[str]:
-    return [sys.executable, "-c", f"import sys; from accfb_mujoco.mc_cli import {entry}; sys.exit({entry}())"]
+    return [sys.executable, "-c", f"import sys; from accfb_mujoco.cli.mc import {entry}; sys.exit({entry}())"]
 
 
 @pytest.mark.parametrize(

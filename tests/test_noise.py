@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from accfb_mujoco.noise import GaussianNoise, sigma_for_snr, snr_db
+from accfb_mujoco.numerics.noise import GaussianNoise, sigma_for_snr, snr_db
 
 
 def test_sigma_reproduces_the_requested_snr():

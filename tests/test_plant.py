@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from analytic import zoh_samples
 
-from accfb_mujoco.plant import ModelError, default_model_path, load_plant
+from accfb_mujoco.simulation.plant import ModelError, default_model_path, load_plant
 
 
 def test_parameters_come_from_the_model_file():

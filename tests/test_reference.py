@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from accfb_mujoco.reference import PeriodicRestToRest, RestToRest
+from accfb_mujoco.numerics.reference import PeriodicRestToRest, RestToRest
 
 
 def test_rest_to_rest_endpoints_and_hold():

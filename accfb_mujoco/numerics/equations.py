@@ -15,11 +15,11 @@ from the window's start). Its right-hand side uses only the window's moments
 and the continuous part z(t) = y(t) - v(t) = b x + a \dot x of the latest sample.
 
 An :class:`EquationSet` is a matrix P(t) and a right-hand side q(t) built from those moments;
-the estimator (:mod:`accfb_mujoco.estimator`) solves any of them the same way.
+the estimator (:mod:`accfb_mujoco.numerics.estimator`) solves any of them the same way.
 
 Sets with an accelerometer bias beta (y = xddot + beta) need the moments of the constant 1,
 U_n = int tau^n dtau = t^(n+1)/(n+1), in P(t). The estimator passes the ones its quadrature
-gives (:mod:`accfb_mujoco.quadrature`), so that the bias is integrated by the same rule as y.
+gives (:mod:`accfb_mujoco.numerics.quadrature`), so that the bias is integrated by the same rule as y.
 """
 
 from __future__ import annotations

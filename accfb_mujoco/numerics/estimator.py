@@ -1,7 +1,7 @@
 r"""The algebraic state estimator: running moments of the measured acceleration, then P^-1 q.
 
 Delpoux et al. (CDC 2013), eqs. (1)-(11), and the other equation sets of
-:mod:`accfb_mujoco.equations`. The estimator is fed one accelerometer sample at a time, paired
+:mod:`accfb_mujoco.numerics.equations`. The estimator is fed one accelerometer sample at a time, paired
 with the normalised force v = u/m that was acting when the sample was taken (SPEC.md section 6):
 
 * a digital controller holds u constant over each sample interval (zero-order hold);
@@ -12,7 +12,7 @@ with the normalised force v = u/m that was acting when the sample was taken (SPE
 
 So z = y - v = b x + a xdot is continuous, and on every interval y = z + v with v constant.
 The moments are advanced interval by interval, O(1) work per sample, never re-integrating the
-history: z by a quadrature (:mod:`accfb_mujoco.quadrature`; the trapezoid is O(h^2)) and the
+history: z by a quadrature (:mod:`accfb_mujoco.numerics.quadrature`; the trapezoid is O(h^2)) and the
 held force exactly,
 
 .. math::

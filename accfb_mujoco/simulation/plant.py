@@ -4,7 +4,7 @@ The MJCF file is the single source of the plant's parameters. :func:`load_plant`
 checks that it is the linear plant the estimator assumes, and reads m, c, k, the timestep and
 the initial state (keyframe ``initial``) from the compiled model.
 
-Run:  python -c "from accfb_mujoco.plant import load_plant; print(load_plant().params)"
+Run:  python -c "from accfb_mujoco.simulation.plant import load_plant; print(load_plant().params)"
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def default_model_path() -> Path:
     shipped = resources.files("accfb_mujoco") / "models" / "slider.xml"
     if shipped.is_file():
         return Path(str(shipped))
-    return Path(__file__).resolve().parent.parent / "models" / "slider.xml"
+    return Path(__file__).resolve().parents[2] / "models" / "slider.xml"
 
 
 @dataclass(frozen=True)

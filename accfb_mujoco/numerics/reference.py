@@ -1,6 +1,6 @@
 """Reference trajectories x*(t) with closed-form derivatives and integral.
 
-Run:  python -c "from accfb_mujoco.reference import RestToRest; print(RestToRest()(0.5))"
+Run:  python -c "from accfb_mujoco.numerics.reference import RestToRest; print(RestToRest()(0.5))"
 """
 
 from __future__ import annotations

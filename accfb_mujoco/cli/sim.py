@@ -12,15 +12,16 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import metrics, recording
-from .commandline import Parser, check_scenarios, check_writable, checked, finite, run_command
-from .controller import LAWS
-from .equations import EQUATION_SETS
-from .loop import Scenario, control_steps, simulate
-from .plant import load_plant
+from .. import recording
+from ..numerics import metrics
+from ..numerics.controller import LAWS
+from ..numerics.equations import EQUATION_SETS
+from ..numerics.quadrature import QUADRATURES
+from ..numerics.reference import REFERENCES
+from ..simulation.loop import Scenario, control_steps, simulate
+from ..simulation.plant import load_plant
+from .common import Parser, check_scenarios, check_writable, checked, finite, run_command
 from .progress import ProgressBar
-from .quadrature import QUADRATURES
-from .reference import REFERENCES
 
 PROG = "accfb-sim"
 FIG3_SNR_DB = 25.0

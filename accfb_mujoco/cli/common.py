@@ -9,7 +9,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from .plant import ModelError
+from ..simulation.plant import ModelError
 
 
 class UsageError(Exception):
@@ -76,8 +76,8 @@ def checked(make: Callable, *args, **kwargs):
 
 def check_scenarios(scenarios, model) -> None:
     """Load the model and check every scenario against its timestep, before anything runs."""
-    from .loop import control_steps  # the loop imports MuJoCo; only the commands need it
-    from .plant import load_plant
+    from ..simulation.loop import control_steps  # the loop imports MuJoCo; only the commands need it
+    from ..simulation.plant import load_plant
 
     timestep = load_plant(model).params.timestep
     for sc in scenarios:

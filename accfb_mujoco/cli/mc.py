@@ -16,48 +16,18 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
-from . import recording
-from .commandline import Parser, UsageError, check_scenarios, check_writable, checked, finite, run_command
-from .controller import LAWS
-from .equations import EQUATION_SETS
-from .loop import Scenario, TraceRecorder, control_steps, noise_sigma, run_batch
-from .montecarlo import SIGNALS, McResult, StreamingStats, rms_table
-from .plant import load_plant
+from .. import recording
+from ..numerics.controller import LAWS
+from ..numerics.equations import EQUATION_SETS
+from ..numerics.quadrature import QUADRATURES
+from ..numerics.statistics import SIGNALS, rms_table
+from ..simulation.montecarlo import run_monte_carlo
+from ..simulation.scenario import Scenario
+from ..simulation.sweep import sweep_setting, sweep_table
+from .common import Parser, UsageError, check_scenarios, check_writable, checked, finite, run_command
 from .progress import ProgressBar
-from .quadrature import QUADRATURES
 
 MAX_RUNS = 100_000
-
-
-def run_monte_carlo(
-    scenario: Scenario, n_runs: int, model: str | None = None, keep_runs: bool = False, progress=None
-) -> tuple[McResult, list | None]:
-    """N closed loops with seeds seed, seed + 1, ...: streamed statistics (and every trace if asked)."""
-    single = load_plant(model)
-    sigma = noise_sigma(single, scenario)
-    plant = single if n_runs == 1 else load_plant(model, n_sliders=n_runs)
-    p = plant.params
-    _, n, _ = control_steps(scenario, p.timestep)
-    x0 = p.x0 if scenario.x0 is None else scenario.x0
-    xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
-    stats = StreamingStats(n_runs, n + 1, x0, xdot0)
-    keeper = TraceRecorder(n_runs, n + 1) if keep_runs else None
-
-    def on_step(step) -> None:
-        stats(step)
-        if keeper is not None:
-            keeper(step)
-
-    seeds = scenario.seed + np.arange(n_runs)
-    config = run_batch(plant, scenario, seeds, sigma, on_step, progress)
-    config.update(n_runs=n_runs, seeds=[int(seeds[0]), int(seeds[-1])])
-    result = stats.result(config)
-    traces = None
-    if keeper is not None:
-        traces = [keeper.trace(j, result.t, x0, xdot0, dict(config, seed=int(s))) for j, s in enumerate(seeds)]
-    return result, traces
 
 
 def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
@@ -164,15 +134,6 @@ def sweep_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _sweep_one(task: tuple[dict, int, str | None]) -> dict:
-    fields, n_runs, model = task
-    result, _ = run_monte_carlo(Scenario(**fields), n_runs, model)
-    row = {"snr_db": fields["noise_snr_db"], "equations": fields["equations"]}
-    for name, r in result.rms.items():
-        row[name] = {"median": float(np.median(r)), "p95": float(np.percentile(r, 95))}
-    return row
-
-
 def sweep_main(argv: list[str] | None = None) -> int:
     args = sweep_parser().parse_args(argv)
 
@@ -190,7 +151,7 @@ def sweep_main(argv: list[str] | None = None) -> int:
         bar = ProgressBar(f"{len(tasks)} settings")
         rows = []
         with ProcessPoolExecutor(max_workers=min(args.jobs, len(tasks))) as pool:
-            for row in pool.map(_sweep_one, tasks):
+            for row in pool.map(sweep_setting, tasks):
                 rows.append(row)
                 bar(len(rows) / len(tasks))
         bar.close()
@@ -201,17 +162,6 @@ def sweep_main(argv: list[str] | None = None) -> int:
         return f"wrote {out}\n\n{table}"
 
     return run_command("accfb-sweep", body)
-
-
-def sweep_table(rows: list[dict]) -> str:
-    """Markdown: one row per setting, median / p95 of each per-run RMS."""
-    names = list(SIGNALS)
-    head = "| equations | SNR (dB) | " + " | ".join(f"{n} median / p95" for n in names) + " |"
-    lines = [head, "|---|---:|" + "---:|" * len(names)]
-    for r in sorted(rows, key=lambda r: (r["equations"], r["snr_db"])):
-        cells = [f"{r[n]['median']:.2e} / {r[n]['p95']:.2e}" for n in names]
-        lines.append(f"| {r['equations']} | {r['snr_db']:g} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
 
 
 if __name__ == "__main__":
