@@ -20,7 +20,8 @@ def _input(h, duration=2.0):
 def _run(h, v, equations=PAPER, eps=0.05, t_max=2.0, pairing_lag=1):
     """Feed exact samples of the forced plant; return (t, truth [int x, x, xdot], estimates)."""
     truth = zoh_samples(A, B, h, v, X0, V0)
-    est = AlgebraicEstimator(A, B, EstimatorConfig(eps=eps, t_max=t_max, equations=equations))
+    cfg = EstimatorConfig.paper(eps=eps, t_max=t_max, equations=equations, quadrature="trapezoid")
+    est = AlgebraicEstimator(A, B, cfg)
     rows = []
     for k in range(len(truth)):
         held = v[k - 1] if k >= 1 else 0.0  # the force acting when sample k was read
@@ -107,7 +108,7 @@ def test_state_does_not_grow_with_the_history():
     est = AlgebraicEstimator(A, B)
     for k in range(200):
         est.update(k * 1e-3, np.ones(1), np.zeros(1))
-    assert all(w is None or w.Y.shape == (1, PAPER.n_y_moments) for w in est._windows)
+    assert all(w is None or w.Y.shape == (1, est.config.equations.n_y_moments) for w in est._windows)
 
 
 def test_bad_settings_are_refused():
@@ -128,7 +129,7 @@ def test_staggered_windows_have_no_gap_and_carry_the_integral(quadrature):
     h = 1e-3
     v = _input(h, duration=5.0)
     truth = zoh_samples(A, B, h, v, X0, V0)
-    cfg = EstimatorConfig(eps=0.05, t_max=1.0, windows=2, quadrature=quadrature)
+    cfg = EstimatorConfig.paper(eps=0.05, t_max=1.0, windows=2, quadrature=quadrature)
     est = AlgebraicEstimator(A, B, cfg)
     rows = []
     for k in range(len(truth)):
@@ -149,7 +150,7 @@ def test_dropped_samples_are_predicted_and_counted():
     truth = zoh_samples(A, B, h, v, X0, V0)
     drop = np.zeros(len(truth), dtype=bool)
     drop[[1, 3, 4, 30, 400, 401, 1500]] = True  # the second sample, before the first estimate, after
-    est = AlgebraicEstimator(A, B, EstimatorConfig(quadrature="exact-zoh", windows=2))
+    est = AlgebraicEstimator(A, B, EstimatorConfig.paper(quadrature="exact-zoh", windows=2))
     worst = 0.0
     for k in range(len(truth)):
         held = v[k - 1] if k else 0.0
@@ -171,7 +172,7 @@ def test_a_held_second_sample_is_mended_in_every_window_that_saw_it():
     h = 1e-3
     v = _input(h, duration=0.05)
     truth = zoh_samples(A, B, h, v, X0, V0)
-    cfg = EstimatorConfig(eps=0.0005, t_max=0.002, windows=2, quadrature="exact-zoh")
+    cfg = EstimatorConfig.paper(eps=0.0005, t_max=0.002, windows=2, quadrature="exact-zoh")
     clean, held = AlgebraicEstimator(A, B, cfg), AlgebraicEstimator(A, B, cfg)
     for k in range(len(truth)):
         u = v[k - 1] if k else 0.0

@@ -43,7 +43,7 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
             help="equation sets to compare",
         )
     else:
-        add("--equations", choices=sorted(EQUATION_SETS), default="paper", help="equation set of the estimator")
+        add("--equations", choices=sorted(EQUATION_SETS), default=Scenario.equations, help="equation set")
     add("--law", choices=LAWS, default="exact", help="control law: 'exact' pre-compensation or 'paper' (eq. (13))")
     add("--quadrature", choices=QUADRATURES, default="exact-zoh", help="integration of the samples")
     add("--windows", metavar="N", type=int, default=2, help="staggered estimation windows (1: the paper's)")

@@ -104,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     add(
         "--equations",
         choices=sorted(EQUATION_SETS),
-        default="paper",
+        default=Scenario.equations,
         help="equation set: 'paper' (eqs. (1)-(11)), 'integral' (y only inside integrals, noise-robust), "
         "'integral-bias' (also estimates a constant accelerometer bias)",
     )

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .equations import PAPER, EquationSet, Moments
+from .equations import INTEGRAL, PAPER, EquationSet, Moments
 from .quadrature import QUADRATURES, make_quadrature, shift, zoh_step
 
 # The cross-fade lasts this fraction of the stagger t_max / windows. Shorter fades keep the
@@ -85,6 +85,9 @@ class Estimate:
 class EstimatorConfig:
     """Tunables of the algebraic estimator.
 
+    Two named presets hold every default: :meth:`recommended` (the field defaults, used by every
+    command and by ``Scenario``) and :meth:`paper`, the paper's own formulation.
+
     Parameters
     ----------
     eps : float
@@ -94,7 +97,7 @@ class EstimatorConfig:
     equations : EquationSet
         Which set of equations to solve.
     quadrature : str
-        How z is integrated over a sample interval: "trapezoid" or "exact-zoh".
+        How z is integrated over a sample interval: "exact-zoh" or "trapezoid".
     windows : int
         Number of staggered windows; 1 is the paper's single restarting window. With N >= 2,
         0.75 t_max / N (the next window's age when a hand-over starts) must be at least eps.
@@ -102,9 +105,24 @@ class EstimatorConfig:
 
     eps: float = 0.05
     t_max: float = 2.0
-    equations: EquationSet = PAPER
-    quadrature: str = "trapezoid"
-    windows: int = 1
+    equations: EquationSet = INTEGRAL
+    quadrature: str = "exact-zoh"
+    windows: int = 2
+
+    @classmethod
+    def recommended(cls, **changes) -> EstimatorConfig:
+        """The recommended formulation: the integral set (y only inside integrals, far less noise
+        in x and xdot), exact-ZOH quadrature, two staggered windows with t_max = 2 s, eps = 0.05 s."""
+        return cls(**changes)
+
+    @classmethod
+    def paper(cls, **changes) -> EstimatorConfig:
+        """The paper's formulation: its equations (1)-(11) and its single window, reset at t_max.
+
+        The quadrature is exact-ZOH, so that noise-free estimates are exact to rounding; pass
+        ``quadrature="trapezoid"`` for the model-free rule.
+        """
+        return cls(**{"equations": PAPER, "windows": 1, **changes})
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.eps) and self.eps > 0):

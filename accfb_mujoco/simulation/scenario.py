@@ -11,6 +11,8 @@ from ..numerics.equations import EQUATION_SETS
 from ..numerics.estimator import EstimatorConfig
 from ..numerics.reference import make_reference
 
+_DEFAULT = EstimatorConfig.recommended()  # the estimator settings of a scenario default to this preset
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -18,7 +20,7 @@ class Scenario:
 
     duration : run length in s; samples at 0, T, 2T, ..., duration.
     control_period : T in s, a whole multiple of the model timestep (None: the timestep).
-    eps, t_max, windows : estimator window settings (see EstimatorConfig).
+    eps, t_max, windows : estimator window settings (see EstimatorConfig; defaults: its recommended preset).
     equations : name of the equation set.
     quadrature : "exact-zoh" or "trapezoid" (see accfb_mujoco.numerics.quadrature).
     law : "exact" or "paper" (see controller).
@@ -33,11 +35,11 @@ class Scenario:
 
     duration: float = 2.0
     control_period: float | None = None
-    eps: float = 0.05
-    t_max: float = 2.0
-    windows: int = 2
-    equations: str = "paper"
-    quadrature: str = "exact-zoh"
+    eps: float = _DEFAULT.eps
+    t_max: float = _DEFAULT.t_max
+    windows: int = _DEFAULT.windows
+    equations: str = _DEFAULT.equations.name
+    quadrature: str = _DEFAULT.quadrature
     law: str = "exact"
     poles: tuple[float, float, float] = (-5.0, -5.0, -5.0)
     reference: str = "step"
