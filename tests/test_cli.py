@@ -1,4 +1,5 @@
-"""accfb-sim on the command line: help, a single run, and one clear line for every bad input."""
+"""accfb-sim on the command line: help and a single run as subprocess smoke tests; one clear line for every
+bad input, in-process (``main(argv)`` with capsys), and one subprocess check that the line is all a user sees."""
 
 import os
 import subprocess
@@ -83,17 +84,32 @@ BAD = {
 
 
 @pytest.mark.parametrize("case", list(BAD))
-def test_bad_input_gets_one_clear_line(tmp_path, case):
+def test_bad_input_gets_one_clear_line(tmp_path, monkeypatch, capsys, case):
+    from accfb_mujoco.cli.sim import main
+
     args, message = BAD[case]
     work = tmp_path / "work"
     work.mkdir()
-    before = set(os.listdir(work))
-    out = run(args(tmp_path), work)
-    assert out.returncode == 2
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
+    monkeypatch.chdir(work)
+    argv = args(tmp_path)
+    if "--out" not in argv:  # figures mode takes no other option: give the run a file of its own
+        argv = [*argv, "--out", "x.rrd"]
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(lines) == 1 and "Traceback" not in lines[0], lines
     assert message in lines[0]
-    assert set(os.listdir(work)) == before  # nothing written, nothing half-written
+    assert os.listdir(work) == []  # nothing written, nothing half-written
+
+
+def test_bad_input_in_a_subprocess_is_one_line_only(tmp_path):
+    out = run(["--noise-snr", "1e308", "--out", "x.rrd"], tmp_path)
+    assert out.returncode == 2 and out.stdout == ""
+    assert out.stderr.count("\n") == 1 and "--noise-snr" in out.stderr and "Traceback" not in out.stderr
+    assert os.listdir(tmp_path) == []
 
 
 def test_progress_bar_draws_only_on_a_terminal():

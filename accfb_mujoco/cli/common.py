@@ -91,6 +91,14 @@ def run_command(prog: str, body: Callable[[], str]) -> int:
     except (UsageError, ModelError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a path the file system refuses (too long, not a folder, ...): the user's input
+        name = str(exc.filename or "")
+        name = name if len(name) <= 80 else name[:40] + "…" + name[-20:]
+        print(f"{prog}: error: {name + ': ' if name else ''}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"{prog}: error: out of memory: fewer runs, a shorter run or fewer windows need less", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"\n{prog}: interrupted; no partial recording was left behind", file=sys.stderr)
         return 130

@@ -13,9 +13,15 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from .. import recording
+from ..numerics.equations import EQUATION_SETS
+from ..numerics.noise import SEED_MAX
+from ..simulation import messages
 from ..simulation.compare import (
     COLORS,
     ESTIMATORS,
@@ -29,9 +35,30 @@ from ..simulation.compare import (
     slug,
 )
 from ..simulation.compare import fmt as _fmt
-from ..simulation.scenario import Scenario
-from .common import Parser, UsageError, check_scenarios, check_writable, checked, finite, run_command
+from ..simulation.plant import TIMESTEP_RESOLUTION, conditioning, fastest_rate
+from ..simulation.scenario import control_steps
+from .common import Parser, UsageError, check_scenarios, check_writable, finite, run_command
+from .inputs import check_runs, default, scenario, whole
+from .mc import MAX_RUNS
 from .progress import ProgressBar
+
+PROG = "accfb-compare"
+
+
+def mismatch_limit(a: float, b: float, period: float) -> float:
+    """The largest --mismatch whose scaled plant (c, k times 1 + mismatch) the control period still resolves.
+
+    The same rule as the model's timestep: the fastest mode's rate times the period at most
+    ``TIMESTEP_RESOLUTION``. Found by bisection on log(1 + mismatch); the rate grows with it.
+    """
+    ok = lambda s: fastest_rate(a * s, b * s) * period <= TIMESTEP_RESOLUTION  # noqa: E731
+    lo, hi = 0.0, 700.0  # log(1 + mismatch): 1 .. e^700
+    if not ok(1.0):
+        return 0.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(float(np.exp(mid))) else (lo, mid)
+    return float(np.exp(lo)) - 1
 
 
 def write(errors: Errors, path: Path, table: str, config: dict) -> Path:
@@ -53,12 +80,18 @@ def parser() -> argparse.ArgumentParser:
     )
     add = p.add_argument
     add("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=None, help="noise SNR in dB (absent: none)")
-    add("--seed", metavar="S", type=int, default=1, help="seed of the noise stream")
+    add(
+        "--seed",
+        metavar="S",
+        type=whole("--seed", 0, SEED_MAX),
+        default=default("seed"),
+        help="seed of the noise stream",
+    )
     add(
         "--accel-bias",
         metavar="M_PER_S2",
         type=finite("--accel-bias"),
-        default=0.0,
+        default=default("accel_bias"),
         help="constant accelerometer offset in m/s^2, unknown to the estimators",
     )
     add(
@@ -66,36 +99,64 @@ def parser() -> argparse.ArgumentParser:
         metavar="FRAC",
         type=finite("--mismatch"),
         default=0.0,
-        help="relative error of c and k in every estimator's model, e.g. 0.2 for +20 %% (> -1)",
+        help="relative error of c and k in every estimator's model, e.g. 0.2 for +20 %%: above -1, and small "
+        "enough that the control period still resolves the estimators' plant",
     )
     add(
         "--equations",
-        default="integral",
-        choices=("paper", "integral", "integral-bias"),
+        default=default("equations"),
+        choices=list(EQUATION_SETS),
         help="the equation set of the algebraic estimator that drives the loop (a bias-aware one always follows)",
     )
     add("--closed-loop-each", action="store_true", help="let each estimator drive its own closed loop")
-    add("--seeds", metavar="N", type=int, default=200, help="seeds behind the table's noisy row")
-    add("--model", metavar="PATH", default=None, help="MJCF model (default: the shipped slider)")
+    add(
+        "--seeds",
+        metavar="N",
+        type=whole("--seeds", 1, MAX_RUNS),
+        default=200,
+        help="seeds behind the table's noisy row",
+    )
+    add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
     add("--out", metavar="FILE.rrd", default="recordings/compare.rrd", help="the recording to write")
     return p  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    messages.install(PROG)
 
     def body() -> str:
         if not args.mismatch > -1:
             raise UsageError(f"--mismatch must be greater than -1 (c and k stay positive), got {args.mismatch}")
-        if args.seeds < 1:
-            raise UsageError(f"--seeds must be at least 1, got {args.seeds}")
-        sc = checked(Scenario, noise_snr_db=args.noise_snr, seed=args.seed, accel_bias=args.accel_bias,
-                     equations=args.equations)  # fmt: skip
+        sc = scenario(noise_snr_db=args.noise_snr, seed=args.seed, accel_bias=args.accel_bias,
+                      equations=args.equations)  # fmt: skip
+        plant = check_runs(PROG, [sc], args.model)
         check_scenarios([sc], args.model)
+        p = plant.params
+        _, _, period = control_steps(sc, p.timestep)
+        top = mismatch_limit(p.a, p.b, period)
+        if not args.mismatch <= top:
+            raise UsageError(
+                f"--mismatch must be above -1 and at most {top:.4g}: beyond, the estimators' plant "
+                f"(c, k times 1 + mismatch) is too fast for the control period {period:g} s, got {args.mismatch:g}"
+            )
+        if args.mismatch:
+            scaled = replace(p, damping=p.damping * (1 + args.mismatch), stiffness=p.stiffness * (1 + args.mismatch))
+            c = conditioning(scaled, sc)
+            if c.warning:
+                print(f"{PROG}: warning: the estimators' model: {c.warning}", file=sys.stderr)
         out = Path(args.out)
         check_writable(out)
         errors = compare(sc, [args.seed], args.model, args.mismatch, args.closed_loop_each)
-        cells = " | ".join(_fmt(rms(errors, n)[0]) for n in ESTIMATORS)
+        recorded = {n: rms(errors, n)[0] for n in ESTIMATORS}
+        lost = [n for n in ESTIMATORS if not np.isfinite(recorded[n])]
+        if lost:
+            print(
+                f"{PROG}: note: {len(lost)} of {len(ESTIMATORS)} estimators lost the recorded run (its loop "
+                f"diverged or they did): {', '.join(lost)}; marked 'unstable' in the table",
+                file=sys.stderr,
+            )
+        cells = " | ".join(_fmt(recorded[n]) for n in ESTIMATORS)
         this_run = "\n".join([
             "| recorded run | " + " | ".join(ESTIMATORS) + " |",
             "|---|" + "---:|" * len(ESTIMATORS),
@@ -111,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         write(errors, out, summary, config)
         return f"wrote {out}\n\n{summary}"
 
-    return run_command("accfb-compare", body)
+    return run_command(PROG, body)
 
 
 if __name__ == "__main__":

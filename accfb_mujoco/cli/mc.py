@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from .. import recording
@@ -21,63 +23,71 @@ from ..numerics.controller import LAWS
 from ..numerics.equations import EQUATION_SETS
 from ..numerics.quadrature import QUADRATURES
 from ..numerics.statistics import SIGNALS, rms_table
+from ..simulation import messages
 from ..simulation.montecarlo import run_monte_carlo
-from ..simulation.scenario import Scenario
+from ..simulation.scenario import MAX_WINDOWS
 from ..simulation.sweep import sweep_setting, sweep_table
-from .common import Parser, UsageError, check_scenarios, check_writable, checked, finite, run_command
+from .common import Parser, UsageError, check_scenarios, check_writable, finite, run_command
+from .inputs import check_runs, check_seed_range, default, scenario, whole
 from .progress import ProgressBar
 
 MAX_RUNS = 100_000
+SWEEP_EQUATIONS = ["paper", "integral"]  # the paper's set against the recommended one
+SWEEP_SNR_DB = [10, 15, 20, 25, 30, 40]
 
 
 def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
     add = p.add_argument
-    add("--runs", metavar="N", type=int, default=runs, help="number of runs, each with its own noise stream")
-    add("--seed", metavar="S", type=int, default=1, help="seed of run 0; run k uses S + k")
+    add("--runs", metavar="N", type=whole("--runs", 1, MAX_RUNS), default=runs,
+        help="number of runs, each with its own noise stream")  # fmt: skip
+    add("--seed", metavar="S", type=whole("--seed", 0), default=default("seed"), help="seed of run 0; run k uses S + k")
     if sweep:
         add(
             "--equations",
-            choices=sorted(EQUATION_SETS),
+            choices=list(EQUATION_SETS),
             nargs="+",
-            default=["paper", "integral"],
-            help="equation sets to compare",
+            default=SWEEP_EQUATIONS,
+            help="equation sets to compare, in the table's order",
         )
     else:
-        add("--equations", choices=sorted(EQUATION_SETS), default=Scenario.equations, help="equation set")
-    add("--law", choices=LAWS, default="exact", help="control law: 'exact' pre-compensation or 'paper' (eq. (13))")
-    add("--quadrature", choices=QUADRATURES, default="exact-zoh", help="integration of the samples")
-    add("--windows", metavar="N", type=int, default=2, help="staggered estimation windows (1: the paper's)")
-    add("--duration", metavar="S", type=finite("--duration"), default=2.0, help="run length in s")
-    add("--eps", metavar="S", type=finite("--eps"), default=0.05, help="epsilon in s")
-    add("--t-max", metavar="S", type=finite("--t-max"), default=2.0, help="window length in s")
+        add("--equations", choices=list(EQUATION_SETS), default=default("equations"), help="equation set")
+    add("--law", choices=LAWS, default=default("law"),
+        help="control law: 'exact' pre-compensation or 'paper' (eq. (13))")  # fmt: skip
+    add("--quadrature", choices=QUADRATURES, default=default("quadrature"), help="integration of the samples")
+    add("--windows", metavar="N", type=whole("--windows", 1, MAX_WINDOWS), default=default("windows"),
+        help="staggered estimation windows (1: the paper's)")  # fmt: skip
+    add("--duration", metavar="S", type=finite("--duration"), default=default("duration"), help="run length in s")
+    add("--eps", metavar="S", type=finite("--eps"), default=default("eps"), help="epsilon in s")
+    add("--t-max", metavar="S", type=finite("--t-max"), default=default("t_max"), help="window length in s")
     add(
         "--accel-bias",
         metavar="M_PER_S2",
         type=finite("--accel-bias"),
-        default=0.0,
+        default=default("accel_bias"),
         help="constant accelerometer offset in m/s^2, unknown to the estimator",
     )
     add(
         "--drop-rate",
         metavar="P",
         type=finite("--drop-rate"),
-        default=0.0,
+        default=default("drop_rate"),
         help="probability in [0, 1) that a sample is dropped",
     )
-    add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider)")
+    add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
 
 
-def _scenario(args, **overrides) -> Scenario:
+def _scenario(args, options=None, **overrides):
     fields = dict(duration=args.duration, eps=args.eps, t_max=args.t_max, windows=args.windows,
                   equations=args.equations, quadrature=args.quadrature, law=args.law, seed=args.seed,
                   accel_bias=args.accel_bias, drop_rate=args.drop_rate)  # fmt: skip
     fields.update(overrides)
-    return checked(Scenario, **fields)
+    return scenario(options, **fields)
 
 
-def _check_runs(n: int) -> None:
-    if not 1 <= n <= MAX_RUNS:
-        raise UsageError(f"--runs must be a whole number from 1 to {MAX_RUNS}, got {n}")
+def diverged_note(config: dict) -> str:
+    """ ", K of N runs diverged" for a table label, or "" when none did."""
+    k = int(config.get("diverged_runs", 0))
+    return f", {k} of {config.get('n_runs', '?')} runs diverged" if k else ""
 
 
 def mc_parser() -> argparse.ArgumentParser:
@@ -85,7 +95,8 @@ def mc_parser() -> argparse.ArgumentParser:
         prog="accfb-mc",
         description="Run N noisy closed loops in one batched MuJoCo simulation and record the distribution "
         "of the estimation and tracking errors over time (mean, p5, p50, p95) and of their per-run RMS "
-        "over 0.5-2 s. Memory grows with N + T unless --keep-runs keeps every trace.",
+        "over 0.5-2 s. Memory grows with N + T unless --keep-runs keeps every trace. Runs whose loop "
+        "diverged are counted on stderr and in the table's label.",
     )
     p.add_argument("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=25.0,
                    help="accelerometer noise SNR in dB, against the noise-free run's signal")  # fmt: skip
@@ -101,17 +112,22 @@ def mc_parser() -> argparse.ArgumentParser:
 
 def mc_main(argv: list[str] | None = None) -> int:
     args = mc_parser().parse_args(argv)
+    messages.install("accfb-mc")
 
     def body() -> str:
-        _check_runs(args.runs)
+        check_seed_range(args.seed, args.runs)
         sc = _scenario(args, noise_snr_db=args.noise_snr)
-        check_scenarios([sc], args.model)  # a bad model or duration is reported before anything runs
+        check_runs("accfb-mc", [sc], args.model)  # a bad model or setting is reported before anything runs
+        check_scenarios([sc], args.model)
         out = Path(args.out)
         check_writable(out)
         bar = ProgressBar(f"{args.runs} runs")
         result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
         bar.close()
-        table = rms_table({f"{args.equations}, {args.noise_snr:g} dB": result})
+        note = diverged_note(result.config)
+        if note:
+            print(f"accfb-mc: warning: {note[2:]}; their RMS is inf in the table", file=sys.stderr)
+        table = rms_table({f"{args.equations}, {args.noise_snr:g} dB{note}": result})
         seeds = f"{args.runs} runs, seeds {args.seed}–{args.seed + args.runs - 1}"
         recording.write_mc(result, out, SIGNALS, f"{seeds}\n\n{table}", traces)
         return f"wrote {out}\n\n{table}"
@@ -123,41 +139,64 @@ def sweep_parser() -> argparse.ArgumentParser:
     p = Parser(
         prog="accfb-sweep",
         description="Monte Carlo at several SNRs and equation sets: the median and p95 of the per-run RMS "
-        "errors over 0.5-2 s for each setting, printed and recorded as plots against the SNR. "
-        "Independent settings run in parallel processes.",
+        "errors over 0.5-2 s for each setting, printed (rows in the order typed) and recorded as plots "
+        "against the SNR. Independent settings run in parallel processes.",
     )
-    p.add_argument("--snr", metavar="DB", type=finite("--snr"), nargs="+", default=[10, 15, 20, 25, 30, 40],
-                   help="SNRs in whole dB")  # fmt: skip
+    p.add_argument("--snr", metavar="DB", type=finite("--snr"), nargs="+", default=SWEEP_SNR_DB,
+                   help="SNRs in whole dB, in the table's order")  # fmt: skip
     _common(p, runs=200, sweep=True)
-    p.add_argument("--jobs", metavar="J", type=int, default=2, help="worker processes (this machine has 2 cores)")
+    p.add_argument("--jobs", metavar="J", type=whole("--jobs", 1), default=2,
+                   help=f"worker processes (this machine has {os.cpu_count()} cores)")  # fmt: skip
     p.add_argument("--out", metavar="FILE.rrd", default="recordings/sweep.rrd", help="the recording to write")
     return p
 
 
+def _worker_init() -> None:
+    messages.install("accfb-sweep")
+
+
 def sweep_main(argv: list[str] | None = None) -> int:
     args = sweep_parser().parse_args(argv)
+    messages.install("accfb-sweep")
 
     def body() -> str:
-        _check_runs(args.runs)
+        check_seed_range(args.seed, args.runs)
         if any(snr != math.floor(snr) for snr in args.snr):
             raise UsageError("--snr values must be whole dB (they index the plot's axis)")
-        if args.jobs < 1:
-            raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
-        settings = [_scenario(args, equations=eq, noise_snr_db=float(snr)) for eq in args.equations for snr in args.snr]
+        for option, values in (("--snr", args.snr), ("--equations", args.equations)):
+            twice = sorted({v for v in values if values.count(v) > 1}, key=str)
+            if twice:
+                raise UsageError(f"{option} lists {', '.join(f'{v:g}' if option == '--snr' else v for v in twice)} "
+                                 "more than once: each setting once")  # fmt: skip
+        options = {"noise_snr_db": "--snr"}
+        settings = [_scenario(args, options, equations=eq, noise_snr_db=float(snr))
+                    for eq in args.equations for snr in args.snr]  # fmt: skip
+        check_runs("accfb-sweep", settings, args.model, options)
         check_scenarios(settings, args.model)
         out = Path(args.out)
         check_writable(out)
         tasks = [(sc.as_dict(), args.runs, args.model) for sc in settings]
         bar = ProgressBar(f"{len(tasks)} settings")
         rows = []
-        with ProcessPoolExecutor(max_workers=min(args.jobs, len(tasks))) as pool:
-            for row in pool.map(sweep_setting, tasks):
-                rows.append(row)
-                bar(len(rows) / len(tasks))
+        try:
+            with ProcessPoolExecutor(max_workers=min(args.jobs, len(tasks)), initializer=_worker_init) as pool:
+                for row in pool.map(sweep_setting, tasks):  # in the order of the settings: as typed
+                    rows.append(row)
+                    bar(len(rows) / len(tasks))
+        except BrokenProcessPool:
+            bar.close()
+            raise UsageError(
+                "a worker process died (killed, or out of memory) before the sweep finished: nothing was "
+                "written; try fewer --jobs or --runs"
+            ) from None
         bar.close()
+        diverged = sum(r.get("diverged_runs", 0) for r in rows)
+        if diverged:
+            print(f"accfb-sweep: warning: {diverged} of {args.runs * len(rows)} runs diverged "
+                  "(column 'diverged runs')", file=sys.stderr)  # fmt: skip
         table = sweep_table(rows)
         config = {"runs": args.runs, "seed": args.seed, "snr_db": args.snr, "equations": args.equations,
-                  "scenario": settings[0].as_dict()}  # fmt: skip
+                  "scenario": settings[0].as_dict(), "diverged_runs": diverged}  # fmt: skip
         recording.write_sweep(rows, out, SIGNALS, table, config)
         return f"wrote {out}\n\n{table}"
 

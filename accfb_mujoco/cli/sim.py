@@ -12,24 +12,31 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from .. import recording
 from ..numerics import metrics
 from ..numerics.controller import LAWS
 from ..numerics.equations import EQUATION_SETS
+from ..numerics.noise import SEED_MAX
 from ..numerics.quadrature import QUADRATURES
 from ..numerics.reference import REFERENCES
+from ..simulation import messages
 from ..simulation.loop import Scenario, control_steps, simulate
-from ..simulation.plant import load_plant
-from .common import Parser, check_scenarios, check_writable, checked, finite, run_command
+from ..simulation.scenario import MAX_WINDOWS
+from .common import Parser, UsageError, check_scenarios, check_writable, finite, run_command
+from .inputs import EXIT_DIVERGED, check_runs, default, model_facts, scenario, whole
 from .progress import ProgressBar
 
 PROG = "accfb-sim"
 FIG3_SNR_DB = 25.0
-FIG3_SEED = 1
+FIG3_SEED = default("seed")
+FIGURES_OPTIONS = ("out", "out_dir", "noise_snr", "spawn")  # the only options figures mode honours
 PROGRESS_FROM_STEPS = 20_000  # control steps: shorter runs take well under a second
 
 
 def build_parser() -> argparse.ArgumentParser:
+    facts = model_facts()
     p = Parser(
         prog=PROG,
         description=(
@@ -37,9 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
             "algebraic estimator recovers x, xdot, the integral of x and the initial state from the "
             "accelerometer alone, and a PID tracks the reference on those estimates. Writes Rerun "
             "recordings (.rrd) and prints their error figures. With neither --out nor --noise-snr it "
-            "reproduces the paper's figures into recordings/: Fig. 2 (noise-free, both control laws), "
+            "reproduces the paper's figures into --out-dir: Fig. 2 (noise-free, both control laws), "
             f"Fig. 3 ({FIG3_SNR_DB:g} dB, seed {FIG3_SEED}) with the paper's equations and single window, "
-            "and Fig. 3 again with the integral set. Open them with: rerun recordings/*.rrd"
+            "and Fig. 3 again with the integral set; that mode takes no other option. Open them with: "
+            "rerun recordings/*.rrd. Exit status: 0 done, 2 a bad input, "
+            f"{EXIT_DIVERGED} the closed loop diverged (the recording is still written)."
         ),
     )
     add = p.add_argument
@@ -49,96 +58,98 @@ def build_parser() -> argparse.ArgumentParser:
         "--noise-snr",
         metavar="DB",
         type=finite("--noise-snr"),
-        default=None,
+        default=default("noise_snr_db"),
         help="Gaussian accelerometer noise at this signal-to-noise ratio in dB, against the noise-free "
         "run's signal (absent: noise-free)",
     )
-    add("--seed", metavar="N", type=int, default=FIG3_SEED, help="seed of the noise and dropout streams")
-    add("--duration", metavar="S", type=finite("--duration"), default=2.0, help="run length in s")
+    add("--seed", metavar="N", type=whole("--seed", 0, SEED_MAX), default=default("seed"),
+        help="seed of the noise and dropout streams")  # fmt: skip
+    add("--duration", metavar="S", type=finite("--duration"), default=default("duration"), help="run length in s")
     add(
         "--control-period",
         metavar="S",
         type=finite("--control-period"),
-        default=None,
-        help="sample and control period in s, a multiple of the model timestep (default: the timestep, 1 ms)",
+        default=default("control_period"),
+        help="sample and control period in s, a whole multiple of the model timestep "
+        f"(default: the timestep{facts['timestep']})",
     )
     add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
     add(
         "--x0",
         metavar="M",
         type=finite("--x0"),
-        default=None,
-        help="initial position in m (default: the model's keyframe 'initial', 0.1 m)",
+        default=default("x0"),
+        help=f"initial position in m (default: the model's keyframe 'initial'{facts['x0']})",
     )
     add(
         "--v0",
         metavar="M_PER_S",
         type=finite("--v0"),
-        default=None,
-        help="initial velocity in m/s (default: the model's keyframe 'initial', -0.4 m/s)",
+        default=default("xdot0"),
+        help=f"initial velocity in m/s (default: the model's keyframe 'initial'{facts['xdot0']})",
     )
     add(
         "--eps",
         metavar="S",
         type=finite("--eps"),
-        default=0.05,
-        help="epsilon in s: window time from which estimates exist (0 < eps < t_max)",
+        default=default("eps"),
+        help="epsilon in s: window time from which estimates exist (one control period <= eps < t_max)",
     )
     add(
         "--t-max",
         metavar="S",
         type=finite("--t-max"),
-        default=2.0,
-        help="window length in s: each estimation window restarts (time reset) at t_max; 2 s keeps the "
-        "supplying window 1-2 s old, where P(t) is best conditioned for this plant (README)",
+        default=default("t_max"),
+        help="window length in s: each estimation window restarts (time reset) at t_max; the default keeps "
+        "the supplying window at an age where P(t) is well conditioned for the shipped plant (README)",
     )
     add(
         "--windows",
         metavar="N",
-        type=int,
-        default=2,
+        type=whole("--windows", 1, MAX_WINDOWS),
+        default=default("windows"),
         help="staggered estimation windows, t_max/N apart: with N >= 2 a window older than eps always "
         "supplies the estimate, and hand-overs are cross-faded; N = 1 is the paper's single window, blind for eps "
         "after each reset (the paper's figures always use N = 1)",
     )
     add(
         "--equations",
-        choices=sorted(EQUATION_SETS),
-        default=Scenario.equations,
+        choices=list(EQUATION_SETS),
+        default=default("equations"),
         help="equation set: 'paper' (eqs. (1)-(11)), 'integral' (y only inside integrals, noise-robust), "
         "'integral-bias' (also estimates a constant accelerometer bias)",
     )
     add(
         "--quadrature",
         choices=QUADRATURES,
-        default="exact-zoh",
+        default=default("quadrature"),
         help="integration of the samples over each interval: 'exact-zoh' interpolates by the plant's own "
         "motion under the held force (exact for the model), 'trapezoid' is model-free and O(h^2)",
     )
     add(
         "--law",
         choices=LAWS,
-        default="exact",
+        default=default("law"),
         help="control law: 'exact' pre-compensation, or 'paper' for eq. (13) as printed",
     )
     add(
         "--reference",
         choices=REFERENCES,
-        default="step",
-        help="'step': 0 -> 1 m over 1 s, then hold; 'periodic': 0 -> 1 -> 0 m every 4 s",
+        default=default("reference"),
+        help="'step': a quintic move from 0 and then a hold; 'periodic': out and back, repeated (README)",
     )
     add(
         "--accel-bias",
         metavar="M_PER_S2",
         type=finite("--accel-bias"),
-        default=0.0,
+        default=default("accel_bias"),
         help="constant offset in m/s^2 added to the accelerometer, unknown to the estimator",
     )
     add(
         "--drop-rate",
         metavar="P",
         type=finite("--drop-rate"),
-        default=0.0,
+        default=default("drop_rate"),
         help="probability in [0, 1) that a sample is dropped (read as NaN), drawn with --seed",
     )
     add("--spawn", action="store_true", help="open the Rerun viewer on the recording(s) when done")
@@ -153,16 +164,32 @@ def _scenario(args, **overrides) -> Scenario:
         drop_rate=args.drop_rate, x0=args.x0, xdot0=args.v0,
     )  # fmt: skip
     fields.update(overrides)
-    return checked(Scenario, **fields)
+    return scenario(**fields)
 
 
-def _jobs(args) -> list[tuple[str, Path, Scenario]]:
+def _figures_mode_refusals(args, parser: argparse.ArgumentParser) -> list[str]:
+    """The options changed from their defaults that figures mode would not honour."""
+    defaults = parser.parse_args([])
+    return [
+        "--" + name.replace("_", "-")
+        for name, value in vars(args).items()
+        if name not in FIGURES_OPTIONS and value != getattr(defaults, name)
+    ]
+
+
+def _jobs(args, parser) -> list[tuple[str, Path, Scenario]]:
     """(label, output path, scenario) for every run asked for."""
     if args.out is not None or args.noise_snr is not None:
         out = Path(args.out) if args.out else Path(args.out_dir) / "run.rrd"
         return [(out.stem, out, _scenario(args))]
+    refused = _figures_mode_refusals(args, parser)
+    if refused:
+        raise UsageError(
+            f"the figures (no --out, no --noise-snr) use the paper's fixed settings and do not honour "
+            f"{', '.join(refused)}: add --out FILE.rrd to run with them"
+        )
     folder = Path(args.out_dir)
-    fig3 = dict(law="exact", noise_snr_db=FIG3_SNR_DB)
+    fig3 = dict(law="exact", noise_snr_db=FIG3_SNR_DB, seed=FIG3_SEED)
     paper = dict(equations="paper", windows=1)  # the paper's formulation: its equations, one window
     return [
         ("fig2_noise_free", folder / "fig2_noise_free.rrd", _scenario(args, law="exact", **paper)),
@@ -172,15 +199,30 @@ def _jobs(args) -> list[tuple[str, Path, Scenario]]:
     ]
 
 
+def divergence_line(label: str, trace) -> str | None:
+    """The warning for a diverged run (its force left MuJoCo's range), or None."""
+    if not trace.config.get("diverged_runs"):
+        return None
+    lost = np.flatnonzero(~np.isfinite(trace.u))
+    when = f" at t = {trace.t[lost[0]]:.6g} s" if lost.size else ""
+    return (
+        f"{PROG}: warning: run {label} (seed {trace.config.get('seed')}) diverged{when}: the commanded force left "
+        f"MuJoCo's range; the recording is written, exit status {EXIT_DIVERGED}"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    messages.install(PROG)
     jobs: list = []
+    diverged: list[str] = []
 
     def body() -> str:
         # everything is checked before anything is simulated or written
-        jobs.extend(_jobs(args))
+        jobs.extend(_jobs(args, parser))
+        plant = check_runs(PROG, [sc for _, _, sc in jobs], args.model)
         check_scenarios([sc for _, _, sc in jobs], args.model)
-        plant = load_plant(args.model)
         for _, out, _ in jobs:
             check_writable(out)
         results = {}
@@ -193,13 +235,17 @@ def main(argv: list[str] | None = None) -> int:
             results[label] = figures
             recording.write(trace, out, summary=metrics.markdown_table({label: figures}))
             print(f"wrote {out}")
+            line = divergence_line(label, trace)
+            if line:
+                print(line, file=sys.stderr)
+                diverged.append(label)
         return "\n" + metrics.markdown_table(results)
 
     code = run_command(PROG, body)
     if code == 0 and args.spawn:
         for _, out, _ in jobs:
             recording.open_viewer(out)
-    return code
+    return EXIT_DIVERGED if code == 0 and diverged else code
 
 
 if __name__ == "__main__":

@@ -13,11 +13,35 @@ from __future__ import annotations
 
 import numpy as np
 
+# The largest seed: a batch holds its seeds in an int64 array, so run k's seed S + k must fit in one.
+SEED_MAX = int(np.iinfo(np.int64).max)
+# Beyond this SNR (313 dB) the noise is below the rounding of the signal itself (float64 epsilon),
+# and as far below it the signal is below the rounding of the noise: the range of a meaningful SNR.
+SNR_LIMIT_DB = float(-20 * np.log10(np.finfo(float).eps))
+
+
+def check_snr(snr_db: float) -> None:
+    """Refuse an SNR outside [-SNR_LIMIT_DB, SNR_LIMIT_DB] (ValueError)."""
+    if not (np.isfinite(snr_db) and abs(snr_db) <= SNR_LIMIT_DB):
+        raise ValueError(
+            f"the SNR must be a finite number of dB from {-SNR_LIMIT_DB:.0f} to {SNR_LIMIT_DB:.0f} "
+            f"(beyond, noise or signal is below the other's rounding), got {snr_db:g}"
+        )
+
+
+def check_seeds(first: int, n_runs: int = 1) -> None:
+    """Refuse seeds first, ..., first + n_runs - 1 outside [0, SEED_MAX] (ValueError)."""
+    if not (0 <= first and first + n_runs - 1 <= SEED_MAX):
+        top = SEED_MAX - n_runs + 1
+        raise ValueError(
+            f"the seed must be a whole number from 0 to {top} (with {n_runs} runs, seeds S to S + {n_runs - 1} "
+            f"must stay within 0 to {SEED_MAX}), got {first}"
+        )
+
 
 def sigma_for_snr(y_clean: np.ndarray, snr_db: float) -> float:
     """Standard deviation in m/s^2 that gives ``snr_db`` against the clean samples ``y_clean``."""
-    if not np.isfinite(snr_db):
-        raise ValueError(f"SNR must be a finite number of dB, got {snr_db}")
+    check_snr(snr_db)
     y_clean = np.asarray(y_clean, dtype=float)
     return float(np.sqrt(np.mean(y_clean**2)) / 10 ** (snr_db / 20))
 
@@ -47,7 +71,10 @@ class GaussianNoise:
         if not (np.isfinite(sigma) and sigma >= 0):
             raise ValueError(f"noise sigma must be a finite value >= 0 m/s^2, got {sigma}")
         self.sigma = float(sigma)
-        self._rngs = [np.random.default_rng(int(s)) for s in np.atleast_1d(seeds)]
+        seeds = [int(s) for s in np.atleast_1d(seeds)]
+        if seeds:
+            check_seeds(min(seeds), max(seeds) - min(seeds) + 1)
+        self._rngs = [np.random.default_rng(s) for s in seeds]
         self._block = block
         self._buf = np.empty((len(self._rngs), 0))
         self._pos = 0

@@ -28,6 +28,7 @@ from ..numerics.controller import PidController, PidGains
 from ..numerics.estimator import AlgebraicEstimator, Estimate
 from ..numerics.noise import GaussianNoise, SampleDropper, sigma_for_snr, snr_db
 from ..numerics.reference import ReferenceSample, make_reference
+from . import messages
 from .plant import SliderPlant, load_plant
 from .scenario import Scenario, control_steps
 
@@ -141,6 +142,7 @@ def run_batch(
     ref = make_reference(sc.reference)(t)
     every = max(1, n // 100)
 
+    warnings_before = messages.count()
     plant.reset(x0, xdot0)
     u_held = np.zeros(n_runs)  # the force acting before the first command
     x_int = np.zeros(n_runs)
@@ -183,6 +185,7 @@ def run_batch(
         "physics_steps_per_control": nstep,
         "noise_sigma": sigma,
         "diverged_runs": int(diverged.sum()),
+        "mujoco_warnings": messages.count() - warnings_before,  # shown on stderr once messages.install() ran
         "versions": {"mujoco": mujoco.__version__, "accfb_mujoco": __version__},
     }
 

@@ -9,7 +9,10 @@ Run:  python -c "from accfb_mujoco.simulation.plant import load_plant; print(loa
 
 from __future__ import annotations
 
+import functools
 import os
+import stat
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -17,7 +20,13 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from . import messages
+
 KEYFRAME = "initial"
+MAX_VALUE = mujoco.mjMAXVAL  # MuJoCo's bound on a sane value (1e10): beyond it, it resets the state
+MIN_TIMESTEP = mujoco.mjMINVAL  # s: MuJoCo's smallest meaningful value (1e-15)
+TIMESTEP_RESOLUTION = 0.1  # the timestep times the plant's fastest rate |s| may be at most this
+CONDITION_RATIO_WARN = 100.0  # warn when cond P(t*) exceeds the shipped plant's by this factor
 
 
 class ModelError(ValueError):
@@ -87,6 +96,7 @@ class SliderPlant:
         if m.nv != len(joints) or m.njnt != len(joints):
             raise ModelError(f"{path}: every degree of freedom must be a slider's slide joint")
         self.n_sliders = len(joints)
+        _check_forces(m, joints, path)
         # Pair each slide joint with its motor, accelerometer and truth sensors, once.
         motors_of: dict[int, list[int]] = {}
         for i in range(m.nu):
@@ -140,8 +150,12 @@ class SliderPlant:
         key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, KEYFRAME)
         if key < 0:
             raise ModelError(f"{path}: the model has no keyframe named '{KEYFRAME}' for the initial state")
-        mujoco.mj_resetDataKeyframe(m, self.data, key)
-        x0, xdot0 = float(self.data.qpos[qadr[0]]), float(self.data.qvel[vadr[0]])
+        x0, xdot0 = float(m.key_qpos[key, qadr[0]]), float(m.key_qvel[key, vadr[0]])
+        if not (np.isfinite(m.opt.timestep) and m.opt.timestep >= MIN_TIMESTEP):
+            raise ModelError(
+                f"{path}: the timestep must be a finite time >= {MIN_TIMESTEP:g} s, got {m.opt.timestep:g} s"
+            )
+        mujoco.mj_resetData(m, self.data)  # at qpos0: a slide joint's mass and axes do not depend on x
         mujoco.mj_forward(m, self.data)
         d = self.data
         # The accelerometer reads in its site's frame; project onto the rail's direction there.
@@ -168,6 +182,16 @@ class SliderPlant:
         )
         if not self.params.mass > 0:
             raise ModelError(f"{path}: the sliding body has no mass")
+        p = self.params
+        rate = fastest_rate(p.a, p.b)
+        if rate * p.timestep > TIMESTEP_RESOLUTION:
+            raise ModelError(
+                f"{path}: the timestep {p.timestep:g} s is too large for the plant: its fastest mode "
+                f"(|s| = {rate:.3g} 1/s) needs a timestep of at most {TIMESTEP_RESOLUTION / rate:.3g} s"
+            )
+        problem = initial_state_problem(p, x0, xdot0)
+        if problem:
+            raise ModelError(f"{path}: keyframe '{KEYFRAME}': {problem}")
 
     def reset(self, x0: float, xdot0: float) -> None:
         """Reset every slider to x(0) in m and xdot(0) in m/s, with no force."""
@@ -190,6 +214,181 @@ class SliderPlant:
         """Apply the forces u in N (one per slider) and hold them over ``nstep`` physics steps."""
         self.data.ctrl[self._act] = u / self._force_per_ctrl
         mujoco.mj_step(self.model, self.data, nstep=nstep)
+
+
+@dataclass(frozen=True)
+class Conditioning:
+    """cond P(t) at the supplying window's typical age ``age`` (s), for a plant and the shipped one.
+
+    ``warning`` is a sentence saying why and how bad when ``ratio`` = cond / reference exceeds
+    ``CONDITION_RATIO_WARN``, else None.
+    """
+
+    equations: str
+    age: float
+    cond: float
+    reference: float
+    ratio: float
+    warning: str | None
+
+
+def supplying_age(eps: float, t_max: float, windows: int, duration: float) -> float:
+    """The typical age in s of the window that supplies the estimate: the middle of its span.
+
+    With N >= 2 staggered windows the oldest supplies, aged from t_max (1 - 1/N) to t_max; with
+    one window, every age from eps to t_max. A run shorter than that never gets older than its length.
+    """
+    age = t_max * (1 - 0.5 / windows) if windows > 1 else 0.5 * (eps + t_max)
+    return min(age, duration)
+
+
+@functools.lru_cache(maxsize=1)
+def _reference_params() -> PlantParams:
+    return load_plant().params
+
+
+def conditioning(params: PlantParams, scenario) -> Conditioning:
+    """The conditioning criterion of a run: cond P(t*) for ``params`` against the shipped plant.
+
+    ``scenario`` gives the equation set (by name), eps, t_max, windows and duration. P(t) is the
+    matrix each window inverts; the estimate's sensitivity to noise and rounding in its moments
+    grows with cond P. The shipped plant (m = 1 kg, c = 2 N*s/m, k = 4 N/m), at the same equation
+    set and age, is the reference: a ratio of 100 or more means x̂ is roughly that much more
+    sensitive to the same noise.
+    """
+    from ..numerics.equations import EQUATION_SETS, condition_numbers  # numpy only
+
+    eq = EQUATION_SETS[scenario.equations]
+    age = supplying_age(scenario.eps, scenario.t_max, scenario.windows, scenario.duration)
+    ref = _reference_params()
+    with np.errstate(all="ignore"):
+        cond = float(condition_numbers(eq, np.array([age]), params.a, params.b)[0])
+        base = float(condition_numbers(eq, np.array([age]), ref.a, ref.b)[0])
+    ratio = cond / base if np.isfinite(cond) else float("inf")
+    warning = None
+    if not ratio <= CONDITION_RATIO_WARN:
+        warning = (
+            f"the plant (m = {params.mass:g} kg, c = {params.damping:g} N*s/m, k = {params.stiffness:g} N/m) is "
+            f"nearly unobservable from acceleration with the {eq.name} set: cond P(t) = {cond:.1e} at window age "
+            f"{age:.3g} s, {ratio:.1e} times the shipped plant's {base:.1e}; noise and rounding in the estimates "
+            "grow by up to that factor (the loop may diverge)"
+        )
+    return Conditioning(eq.name, age, cond, base, ratio, warning)
+
+
+def fastest_rate(a: float, b: float) -> float:
+    """The largest |s| in 1/s over the roots of s^2 - a s - b (the plant's modes), > 0 when b < 0."""
+    return float(np.max(np.abs(np.roots([1.0, -a, -b]))))
+
+
+def initial_state_problem(params: PlantParams, x0: float, xdot0: float) -> str | None:
+    """Why MuJoCo could not start from x0 in m, xdot0 in m/s (it resets a state past ``MAX_VALUE``), or None."""
+    for name, value, unit in (("x0", x0, "m"), ("xdot0", xdot0, "m/s")):
+        if not (np.isfinite(value) and abs(value) <= MAX_VALUE):
+            return f"{name} must be a finite value of at most {MAX_VALUE:g} {unit} in magnitude, got {value:g} {unit}"
+    accel = params.b * x0 + params.a * xdot0
+    if not abs(accel) <= MAX_VALUE:
+        return (
+            f"the initial state x0 = {x0:g} m, xdot0 = {xdot0:g} m/s gives an acceleration of {accel:.3g} m/s^2, "
+            f"past MuJoCo's bound of {MAX_VALUE:g}: it would reset the state"
+        )
+    return None
+
+
+def _check_forces(m: mujoco.MjModel, joints: list[int], path: str) -> None:
+    """Refuse forces and constraints the estimator's model m xddot + c xdot + k x = u does not have."""
+    o = m.opt
+    if o.viscosity != 0 or o.density != 0 or np.any(o.wind != 0):
+        raise ModelError(
+            f"{path}: the model has fluid forces (viscosity {o.viscosity:g}, density {o.density:g}, "
+            f"wind {' '.join(f'{w:g}' for w in o.wind)} m/s) that the estimator ignores: set them to 0"
+        )
+    if m.neq or m.ntendon:
+        raise ModelError(f"{path}: the model has equality constraints or tendons, which the estimator ignores")
+    if m.npair:
+        raise ModelError(f"{path}: the model has explicit contact pairs, which the estimator ignores")
+    if not o.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT:
+        sliding = {int(m.jnt_bodyid[j]) for j in joints}
+        body, ct, ca = m.geom_bodyid, m.geom_contype, m.geom_conaffinity
+        for g in range(m.ngeom):
+            if body[g] not in sliding or not (ct[g] or ca[g]):
+                continue
+            for h in range(m.ngeom):
+                if body[h] != body[g] and (ct[g] & ca[h] or ct[h] & ca[g]):
+                    raise ModelError(
+                        f"{path}: geom {g} of a sliding body can touch geom {h}: contacts are forces the "
+                        "estimator ignores (set contype and conaffinity to 0, or disable contacts)"
+                    )
+    for i in range(m.nu):
+        motor = (
+            m.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_JOINT
+            and m.actuator_dyntype[i] == mujoco.mjtDyn.mjDYN_NONE
+            and m.actuator_gaintype[i] == mujoco.mjtGain.mjGAIN_FIXED
+            and m.actuator_biastype[i] == mujoco.mjtBias.mjBIAS_NONE
+        )
+        if not motor:
+            raise ModelError(
+                f"{path}: actuator {i} is not a plain motor on a joint (it has dynamics, a bias or a "
+                "non-fixed gain): its force is not the commanded u the estimator assumes"
+            )
+    for i in range(m.nsensor):
+        if m.sensor_type[i] == mujoco.mjtSensor.mjSENS_ACCELEROMETER and m.sensor_cutoff[i] > 0:
+            raise ModelError(f"{path}: the accelerometer has a cutoff of {m.sensor_cutoff[i]:g}: it would clip y")
+
+
+def check_model_files(path: str) -> None:
+    """Refuse a model path, or a file it includes, that MuJoCo could not read or would hang on.
+
+    The path must name a readable regular file (not a directory, FIFO or device) whose name the
+    file system accepts and that MuJoCo can be given (valid UTF-8); the same holds for every file
+    the MJCF names in an ``<include>`` or asset, which are checked before MuJoCo opens any of them.
+    """
+    _check_file(path, "model file")
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError, ValueError):
+        return  # MuJoCo's parser gives the clearer message
+    folder = os.path.dirname(path)
+    compiler = root.find("compiler")
+    dirs = [folder]
+    if compiler is not None:
+        for attr in ("assetdir", "meshdir", "texturedir"):
+            if compiler.get(attr):
+                dirs.append(os.path.join(folder, compiler.get(attr)))
+    for element in root.iter():
+        for attr, value in element.attrib.items():
+            if not attr.startswith("file") or not value:
+                continue
+            places = [folder] if element.tag == "include" else dirs
+            for place in places:
+                candidate = os.path.join(place, value)
+                if os.path.lexists(candidate):
+                    _check_file(candidate, f"{path}: the file of <{element.tag} {attr}>")
+                    if element.tag == "include":
+                        check_model_files(candidate)
+                    break
+
+
+def _check_file(path: str, what: str) -> None:
+    try:
+        path.encode("utf-8")
+    except UnicodeEncodeError:
+        raise ModelError(f"{what} path is not valid UTF-8, which MuJoCo needs: {path!r}") from None
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise ModelError(f"{what} not found: {path}") from None
+    except OSError as exc:
+        raise ModelError(f"{what} cannot be used: {path}: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise ModelError(f"{what} is a directory, not an MJCF file: {path}")
+    if not stat.S_ISREG(info.st_mode):
+        raise ModelError(f"{what} is not a regular file (a FIFO, socket or device): {path}")
+    try:
+        with open(path, "rb"):
+            pass
+    except OSError as exc:
+        raise ModelError(f"{what} cannot be read: {path}: {exc.strerror or exc}") from None
 
 
 def _compile(path: str, spec_or_none=None) -> mujoco.MjModel:
@@ -241,18 +440,17 @@ def load_plant(path: str | os.PathLike | None = None, n_sliders: int = 1) -> Sli
     With ``n_sliders`` > 1 the model holds that many independent copies (see :func:`replicate`),
     stepped together by one ``mj_step``.
     """
-    path = str(default_model_path() if path is None else path)
-    if not os.path.isfile(path):
-        raise ModelError(f"model file not found: {path}")
-    model = _compile(path)
-    plant = SliderPlant(model, path)
-    if plant.n_sliders != 1:
-        raise ModelError(f"{path}: the model must hold one slider, found {plant.n_sliders}")
-    if plant.params.stiffness == 0:
-        raise ModelError(
-            f"{path}: the slide joint has no spring (stiffness k = 0): position is then "
-            "unobservable from acceleration, so the estimator cannot work"
-        )
+    path = os.fsdecode(default_model_path() if path is None else path)
+    check_model_files(path)
+    with messages.held():  # a refused model gets its one error line, not MuJoCo's remarks too
+        plant = SliderPlant(_compile(path), path)
+        if plant.n_sliders != 1:
+            raise ModelError(f"{path}: the model must hold one slider, found {plant.n_sliders}")
+        if plant.params.stiffness == 0:
+            raise ModelError(
+                f"{path}: the slide joint has no spring (stiffness k = 0): position is then "
+                "unobservable from acceleration, so the estimator cannot work"
+            )
     if n_sliders == 1:
         return plant
     return SliderPlant(_compile(path, replicate(path, n_sliders)), path)

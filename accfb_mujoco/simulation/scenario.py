@@ -1,4 +1,10 @@
-"""One closed-loop run's settings: :class:`Scenario`, and its control grid on a model's timestep."""
+"""One closed-loop run's settings: :class:`Scenario`, and its control grid on a model's timestep.
+
+Every setting has a validated range. Those that need no model are checked when a
+:class:`Scenario` is made; :func:`check_scenario` checks the rest against a plant (its
+timestep, its coefficients). A refused setting raises :class:`SettingError`, which names the
+field, so that a command can name its own option.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +15,21 @@ import numpy as np
 from ..numerics.controller import PidGains
 from ..numerics.equations import EQUATION_SETS
 from ..numerics.estimator import EstimatorConfig
+from ..numerics.noise import SEED_MAX, check_snr
 from ..numerics.reference import make_reference
+from .plant import MAX_VALUE, PlantParams, initial_state_problem
+
+MAX_PHYSICS_STEPS = 10**9  # physics steps in one run: about an hour of mj_step, the ceiling of a sane run
+MAX_WINDOWS = 1000  # every window is updated at every sample: a step's cost grows with their number
+
+
+class SettingError(ValueError):
+    """A setting out of its range; ``field`` names the Scenario field."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
 
 _DEFAULT = EstimatorConfig.recommended()  # the estimator settings of a scenario default to this preset
 
@@ -52,28 +72,42 @@ class Scenario:
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"duration must be a finite time > 0 s, got {self.duration}")
+            raise SettingError("duration", f"duration must be a finite time > 0 s, got {self.duration}")
         if self.duration <= self.eps:
-            raise ValueError(f"duration {self.duration} s must exceed eps = {self.eps} s, or no estimate would exist")
-        if not (isinstance(self.seed, (int, np.integer)) and self.seed >= 0):
-            raise ValueError(f"seed must be a whole number >= 0, got {self.seed}")
+            raise SettingError(
+                "duration", f"duration {self.duration} s must exceed eps = {self.eps} s, or no estimate would exist"
+            )
+        if not (isinstance(self.seed, (int, np.integer)) and 0 <= self.seed <= SEED_MAX):
+            raise SettingError("seed", f"seed must be a whole number from 0 to {SEED_MAX}, got {self.seed}")
         if self.control_period is not None and not (np.isfinite(self.control_period) and self.control_period > 0):
-            raise ValueError(f"control period must be a finite time > 0 s, got {self.control_period}")
+            raise SettingError(
+                "control_period", f"control period must be a finite time > 0 s, got {self.control_period}"
+            )
         if self.equations not in EQUATION_SETS:
-            raise ValueError(f"equations must be one of {sorted(EQUATION_SETS)}, got {self.equations!r}")
-        if self.noise_snr_db is not None and not np.isfinite(self.noise_snr_db):
-            raise ValueError(f"the noise SNR must be a finite number of dB, got {self.noise_snr_db}")
-        if not np.isfinite(self.accel_bias):
-            raise ValueError(f"the accelerometer bias must be finite, got {self.accel_bias}")
+            raise SettingError("equations", f"equations must be one of {list(EQUATION_SETS)}, got {self.equations!r}")
+        if self.noise_snr_db is not None:
+            _wrap("noise_snr_db", check_snr, self.noise_snr_db)
+        if not (np.isfinite(self.accel_bias) and abs(self.accel_bias) <= MAX_VALUE):
+            raise SettingError(
+                "accel_bias",
+                f"the accelerometer bias must be finite and at most {MAX_VALUE:g} m/s^2 in magnitude "
+                f"(MuJoCo's bound on a sane value), got {self.accel_bias}",
+            )
         if not (np.isfinite(self.drop_rate) and 0 <= self.drop_rate < 1):
-            raise ValueError(f"the drop rate must be a probability in [0, 1), got {self.drop_rate}")
+            raise SettingError("drop_rate", f"the drop rate must be a probability in [0, 1), got {self.drop_rate}")
         for name in ("x0", "xdot0"):
             value = getattr(self, name)
-            if value is not None and not np.isfinite(value):
-                raise ValueError(f"{name} must be finite, got {value}")
-        self.estimator_config()  # validates eps, t_max, windows, quadrature
-        make_reference(self.reference)
-        PidGains.from_poles(self.poles)
+            if value is not None and not (np.isfinite(value) and abs(value) <= MAX_VALUE):
+                raise SettingError(name, f"{name} must be finite and at most {MAX_VALUE:g} in magnitude, got {value}")
+        if not (isinstance(self.windows, (int, np.integer)) and 1 <= self.windows <= MAX_WINDOWS):
+            raise SettingError("windows", f"windows must be a whole number from 1 to {MAX_WINDOWS}, got {self.windows}")
+        if not (np.isfinite(self.eps) and self.eps > 0):
+            raise SettingError("eps", f"eps must be a finite time > 0 s, got {self.eps}")
+        if not (np.isfinite(self.t_max) and self.t_max > self.eps):
+            raise SettingError("t_max", f"t_max must be a finite time > eps = {self.eps} s, got {self.t_max}")
+        _wrap("windows", self.estimator_config)  # the windows' stagger against eps, the quadrature
+        _wrap("reference", make_reference, self.reference)
+        _wrap("poles", PidGains.from_poles, self.poles)
 
     def estimator_config(self) -> EstimatorConfig:
         return EstimatorConfig(
@@ -88,14 +122,71 @@ class Scenario:
         return asdict(self)
 
 
+def _wrap(field: str, check, *args):
+    try:
+        return check(*args)
+    except SettingError:
+        raise
+    except ValueError as exc:
+        raise SettingError(field, str(exc)) from None
+
+
 def control_steps(scenario: Scenario, timestep: float) -> tuple[int, int, float]:
-    """(physics steps per control period, number of control intervals, control period in s)."""
+    """(physics steps per control period, number of control intervals, control period in s).
+
+    Refuses (:class:`SettingError`) a period that is not a whole multiple of the timestep, a
+    duration that is not a whole number of periods, and a run of more than ``MAX_PHYSICS_STEPS``.
+    """
+    if not (np.isfinite(timestep) and timestep > 0):
+        raise ValueError(f"the model timestep must be a finite time > 0 s, got {timestep}")
     period = scenario.control_period or timestep
-    nstep = round(period / timestep)
+    ratio = period / timestep
+    if not ratio <= MAX_PHYSICS_STEPS:
+        raise SettingError(
+            "control_period",
+            f"control period {period:g} s is more than {MAX_PHYSICS_STEPS:g} model timesteps of {timestep:g} s",
+        )
+    nstep = round(ratio)
     if nstep < 1 or abs(nstep * timestep - period) > 1e-9 * period:
-        raise ValueError(f"control period {period} s is not a whole multiple of the model timestep {timestep} s")
+        raise SettingError(
+            "control_period", f"control period {period} s is not a whole multiple of the model timestep {timestep} s"
+        )
     period = nstep * timestep
-    n = round(scenario.duration / period)
+    count = scenario.duration / period
+    if not count * nstep <= MAX_PHYSICS_STEPS:
+        raise SettingError(
+            "duration",
+            f"duration {scenario.duration:g} s is {count * nstep:.3g} physics steps of {timestep:g} s; a run may "
+            f"have at most {MAX_PHYSICS_STEPS:g}, so at most {MAX_PHYSICS_STEPS * timestep:.6g} s at this timestep",
+        )
+    n = round(count)
     if n < 1 or abs(n * period - scenario.duration) > 1e-9 * scenario.duration:
-        raise ValueError(f"duration {scenario.duration} s is not a whole number of control periods {period} s")
+        raise SettingError(
+            "duration", f"duration {scenario.duration} s is not a whole number of control periods {period} s"
+        )
+    return nstep, n, period
+
+
+def check_scenario(scenario: Scenario, params: PlantParams) -> tuple[int, int, float]:
+    """Check the settings that depend on the plant; return :func:`control_steps`.
+
+    Besides the control grid: eps must span at least one control period (the first estimate
+    needs a sample interval), the windows' stagger t_max/N too (each window starts on its own
+    sample), and the initial state must be one MuJoCo keeps (see ``plant.initial_state_problem``).
+    """
+    nstep, n, period = control_steps(scenario, params.timestep)
+    if scenario.eps < period * (1 - 1e-9):
+        raise SettingError("eps", f"eps = {scenario.eps:g} s must be at least one control period, {period:g} s")
+    if scenario.t_max / scenario.windows < period * (1 - 1e-9):
+        raise SettingError(
+            "windows",
+            f"{scenario.windows} windows start t_max/N = {scenario.t_max / scenario.windows:g} s apart, less than "
+            f"one control period {period:g} s: at most {int(scenario.t_max / period)} windows for t_max = "
+            f"{scenario.t_max:g} s",
+        )
+    x0 = params.x0 if scenario.x0 is None else scenario.x0
+    xdot0 = params.xdot0 if scenario.xdot0 is None else scenario.xdot0
+    problem = initial_state_problem(params, x0, xdot0)
+    if problem:
+        raise SettingError("xdot0" if problem.startswith("xdot0") else "x0", problem)
     return nstep, n, period

@@ -1,0 +1,111 @@
+"""The commands' inputs: option types with ranges, defaults from the dataclasses, checks naming the option.
+
+Every numeric option has a validated range. What needs no model is refused by its argparse
+type or by :class:`~accfb_mujoco.simulation.scenario.Scenario`; what depends on the model (the
+timestep, the plant's coefficients) by :func:`check_runs`, before anything runs. A refusal is
+one line naming the option, exit status 2 (see ``common.run_command``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from collections.abc import Callable
+
+from ..numerics.noise import check_seeds
+from ..simulation.plant import SliderPlant, conditioning, load_plant
+from ..simulation.scenario import Scenario, SettingError, check_scenario
+from .common import UsageError
+
+# The command-line option of each Scenario field (accfb-sweep names its SNR option --snr).
+OPTION_OF = {
+    "duration": "--duration", "control_period": "--control-period", "eps": "--eps", "t_max": "--t-max",
+    "windows": "--windows", "equations": "--equations", "quadrature": "--quadrature", "law": "--law",
+    "reference": "--reference", "noise_snr_db": "--noise-snr", "seed": "--seed", "accel_bias": "--accel-bias",
+    "drop_rate": "--drop-rate", "x0": "--x0", "xdot0": "--v0", "poles": "poles",
+}  # fmt: skip
+
+EXIT_DIVERGED = 3  # accfb-sim: the closed loop diverged (the recording is written all the same)
+
+
+def default(field: str):
+    """The default of a :class:`Scenario` field: the single source of every command's defaults."""
+    for f in dataclasses.fields(Scenario):
+        if f.name == field:
+            return f.default
+    raise KeyError(field)
+
+
+def whole(option: str, low: int = 0, high: int | None = None) -> Callable[[str], int]:
+    """An argparse type: a whole number in [low, high], or a one-line error naming ``option``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} must be a whole number, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            allowed = f"from {low} to {high}" if high is not None else f"at least {low}"
+            raise argparse.ArgumentTypeError(f"{option} must be a whole number {allowed}, got {text}")
+        return value
+
+    return parse
+
+
+def scenario(options: dict[str, str] | None = None, **fields) -> Scenario:
+    """A :class:`Scenario`; a refused setting becomes a UsageError naming its option."""
+    try:
+        return Scenario(**fields)
+    except SettingError as exc:
+        raise UsageError(f"{_option(exc.field, options)}: {exc}") from None
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _option(field: str, options: dict[str, str] | None) -> str:
+    return (options or {}).get(field, OPTION_OF.get(field, field))
+
+
+def check_seed_range(seed: int, n_runs: int, option: str = "--seed") -> None:
+    """Refuse a first seed whose run seeds seed, ..., seed + n_runs - 1 leave the generator's range."""
+    try:
+        check_seeds(seed, n_runs)
+    except ValueError as exc:
+        raise UsageError(f"{option}: {exc}") from None
+
+
+def check_runs(prog: str, scenarios: list[Scenario], model, options: dict[str, str] | None = None) -> SliderPlant:
+    """Load and check the model, check every scenario against it, warn of poor conditioning.
+
+    Returns the plant. Warnings (one line each, on stderr) do not stop the run.
+    """
+    plant = load_plant(model)
+    for sc in scenarios:
+        try:
+            check_scenario(sc, plant.params)
+        except SettingError as exc:
+            raise UsageError(f"{_option(exc.field, options)}: {exc}") from None
+    seen = set()
+    for sc in scenarios:
+        key = (sc.equations, sc.eps, sc.t_max, sc.windows, min(sc.duration, sc.t_max))
+        if key in seen:
+            continue
+        seen.add(key)
+        c = conditioning(plant.params, sc)
+        if c.warning:
+            print(f"{prog}: warning: {c.warning}", file=sys.stderr)
+    return plant
+
+
+def model_facts() -> dict[str, str]:
+    """The shipped model's timestep and initial state, as help-text suffixes (empty if it cannot load)."""
+    try:
+        p = load_plant().params
+    except Exception:  # a broken installation must still print --help
+        return {"timestep": "", "x0": "", "xdot0": ""}
+    return {
+        "timestep": f", {p.timestep:g} s in the shipped model",
+        "x0": f", {p.x0:g} m in the shipped model",
+        "xdot0": f", {p.xdot0:g} m/s in the shipped model",
+    }
