@@ -223,6 +223,16 @@ def test_a_300_character_output_name_gets_one_line(tmp_path, monkeypatch, capsys
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("command", ["sim", "mc", "compare"])
+def test_a_non_utf8_output_name_gets_one_line(tmp_path, capsys, command):
+    out = os.fsdecode(bytes(tmp_path) + b"/\xff.rrd")
+    code, _, err = call(
+        MAINS[command], ["--out", out, "--seeds" if command == "compare" else "--duration", "1"], capsys
+    )
+    one_line(code, err, "--out", "UTF-8")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_killed_sweep_worker_gets_one_line(tmp_path, monkeypatch, capsys):
     from concurrent.futures.process import BrokenProcessPool
 

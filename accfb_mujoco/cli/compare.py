@@ -12,6 +12,7 @@ that fraction while the MuJoCo plant keeps the true values.
 from __future__ import annotations
 
 import argparse
+import inspect
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -19,7 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import recording
+from ..numerics.baselines import LuenbergerObserver
 from ..numerics.equations import EQUATION_SETS
+from ..numerics.metrics import RMS_WINDOW
 from ..numerics.noise import SEED_MAX
 from ..simulation import messages
 from ..simulation.compare import (
@@ -38,11 +41,12 @@ from ..simulation.compare import fmt as _fmt
 from ..simulation.plant import TIMESTEP_RESOLUTION, conditioning, fastest_rate
 from ..simulation.scenario import control_steps
 from .common import Parser, UsageError, check_scenarios, check_writable, finite, run_command
-from .inputs import check_runs, default, scenario, whole
+from .inputs import check_out_name, check_runs, default, scenario, whole
 from .mc import MAX_RUNS
 from .progress import ProgressBar
 
 PROG = "accfb-compare"
+OBSERVER_POLES = inspect.signature(LuenbergerObserver).parameters["poles"].default  # 1/s, the observer's own
 
 
 def mismatch_limit(a: float, b: float, period: float) -> float:
@@ -74,12 +78,14 @@ def parser() -> argparse.ArgumentParser:
     p = Parser(
         prog="accfb-compare",
         description="Compare the algebraic estimator with double integration (from the true and from a zero "
-        "initial state), a Luenberger observer (poles at -20 and -24 1/s) and a Kalman filter (R from the noise, "
+        f"initial state), a Luenberger observer (poles at {' and '.join(f'{p:g}' for p in OBSERVER_POLES)} 1/s) "
+        "and a Kalman filter (R from the noise, "
         f"Q = {KF_Q} (m/s^2)^2 Gamma Gamma^T, P0 = diag{KF_P0}) on the same data. Records every estimator's "
         "errors and prints a metrics table under stated conditions.",
     )
     add = p.add_argument
-    add("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=None, help="noise SNR in dB (absent: none)")
+    add("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=default("noise_snr_db"),
+        help="noise SNR in dB (absent: none)")  # fmt: skip
     add(
         "--seed",
         metavar="S",
@@ -146,6 +152,7 @@ def main(argv: list[str] | None = None) -> int:
             if c.warning:
                 print(f"{PROG}: warning: the estimators' model: {c.warning}", file=sys.stderr)
         out = Path(args.out)
+        check_out_name(out)
         check_writable(out)
         errors = compare(sc, [args.seed], args.model, args.mismatch, args.closed_loop_each)
         recorded = {n: rms(errors, n)[0] for n in ESTIMATORS}
@@ -160,14 +167,14 @@ def main(argv: list[str] | None = None) -> int:
         this_run = "\n".join([
             "| recorded run | " + " | ".join(ESTIMATORS) + " |",
             "|---|" + "---:|" * len(ESTIMATORS),
-            f"| RMS x − x̂, 0.5–2 s (m) | {cells} |",
+            f"| RMS x − x̂, {RMS_WINDOW[0]:g}–{RMS_WINDOW[1]:g} s (m) | {cells} |",
         ])  # fmt: skip
         bar = ProgressBar("metrics table")
         summary = metrics_table(args.closed_loop_each, args.model, args.seeds, progress=bar) + "\n\n" + this_run
         bar.close()
         config = {
             "scenario": sc.as_dict(), "mismatch": args.mismatch, "closed_loop_each": args.closed_loop_each,
-            "estimators": list(ESTIMATORS), "kalman": {"q": KF_Q, "P0": KF_P0}, "observer_poles": [-20.0, -24.0],
+            "estimators": list(ESTIMATORS), "kalman": {"q": KF_Q, "P0": KF_P0}, "observer_poles": list(OBSERVER_POLES),
         }  # fmt: skip
         write(errors, out, summary, config)
         return f"wrote {out}\n\n{summary}"

@@ -75,6 +75,14 @@ def check_seed_range(seed: int, n_runs: int, option: str = "--seed") -> None:
         raise UsageError(f"{option}: {exc}") from None
 
 
+def check_out_name(path) -> None:
+    """Refuse an output path the recorder cannot be given: it must be valid UTF-8 (Rerun takes a str)."""
+    try:
+        str(path).encode("utf-8")
+    except UnicodeEncodeError:
+        raise UsageError(f"--out path is not valid UTF-8, which the recorder needs: {str(path)!r}") from None
+
+
 def check_runs(prog: str, scenarios: list[Scenario], model, options: dict[str, str] | None = None) -> SliderPlant:
     """Load and check the model, check every scenario against it, warn of poor conditioning.
 

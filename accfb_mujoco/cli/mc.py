@@ -21,6 +21,7 @@ from pathlib import Path
 from .. import recording
 from ..numerics.controller import LAWS
 from ..numerics.equations import EQUATION_SETS
+from ..numerics.metrics import RMS_WINDOW
 from ..numerics.quadrature import QUADRATURES
 from ..numerics.statistics import SIGNALS, rms_table
 from ..simulation import messages
@@ -28,10 +29,11 @@ from ..simulation.montecarlo import run_monte_carlo
 from ..simulation.scenario import MAX_WINDOWS
 from ..simulation.sweep import sweep_setting, sweep_table
 from .common import Parser, UsageError, check_scenarios, check_writable, finite, run_command
-from .inputs import check_runs, check_seed_range, default, scenario, whole
+from .inputs import check_out_name, check_runs, check_seed_range, default, scenario, whole
 from .progress import ProgressBar
 
 MAX_RUNS = 100_000
+RMS_SPAN = f"{RMS_WINDOW[0]:g}-{RMS_WINDOW[1]:g} s"
 SWEEP_EQUATIONS = ["paper", "integral"]  # the paper's set against the recommended one
 SWEEP_SNR_DB = [10, 15, 20, 25, 30, 40]
 
@@ -95,7 +97,7 @@ def mc_parser() -> argparse.ArgumentParser:
         prog="accfb-mc",
         description="Run N noisy closed loops in one batched MuJoCo simulation and record the distribution "
         "of the estimation and tracking errors over time (mean, p5, p50, p95) and of their per-run RMS "
-        "over 0.5-2 s. Memory grows with N + T unless --keep-runs keeps every trace. Runs whose loop "
+        f"over {RMS_SPAN}. Memory grows with N + T unless --keep-runs keeps every trace. Runs whose loop "
         "diverged are counted on stderr and in the table's label.",
     )
     p.add_argument("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=25.0,
@@ -120,6 +122,7 @@ def mc_main(argv: list[str] | None = None) -> int:
         check_runs("accfb-mc", [sc], args.model)  # a bad model or setting is reported before anything runs
         check_scenarios([sc], args.model)
         out = Path(args.out)
+        check_out_name(out)
         check_writable(out)
         bar = ProgressBar(f"{args.runs} runs")
         result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
@@ -139,7 +142,7 @@ def sweep_parser() -> argparse.ArgumentParser:
     p = Parser(
         prog="accfb-sweep",
         description="Monte Carlo at several SNRs and equation sets: the median and p95 of the per-run RMS "
-        "errors over 0.5-2 s for each setting, printed (rows in the order typed) and recorded as plots "
+        f"errors over {RMS_SPAN} for each setting, printed (rows in the order typed) and recorded as plots "
         "against the SNR. Independent settings run in parallel processes.",
     )
     p.add_argument("--snr", metavar="DB", type=finite("--snr"), nargs="+", default=SWEEP_SNR_DB,
@@ -174,6 +177,7 @@ def sweep_main(argv: list[str] | None = None) -> int:
         check_runs("accfb-sweep", settings, args.model, options)
         check_scenarios(settings, args.model)
         out = Path(args.out)
+        check_out_name(out)
         check_writable(out)
         tasks = [(sc.as_dict(), args.runs, args.model) for sc in settings]
         bar = ProgressBar(f"{len(tasks)} settings")

@@ -25,7 +25,7 @@ from ..simulation import messages
 from ..simulation.loop import Scenario, control_steps, simulate
 from ..simulation.scenario import MAX_WINDOWS
 from .common import Parser, UsageError, check_scenarios, check_writable, finite, run_command
-from .inputs import EXIT_DIVERGED, check_runs, default, model_facts, scenario, whole
+from .inputs import EXIT_DIVERGED, check_out_name, check_runs, default, model_facts, scenario, whole
 from .progress import ProgressBar
 
 PROG = "accfb-sim"
@@ -224,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         plant = check_runs(PROG, [sc for _, _, sc in jobs], args.model)
         check_scenarios([sc for _, _, sc in jobs], args.model)
         for _, out, _ in jobs:
+            check_out_name(out)
             check_writable(out)
         results = {}
         for label, out, sc in jobs:
