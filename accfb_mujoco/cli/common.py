@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+from ..recording.writer import OutputError
+from ..simulation.budget import MemoryBudgetError
 from ..simulation.plant import ModelError
+from . import signals
 
 
 class UsageError(Exception):
@@ -52,15 +56,35 @@ def finite(option: str) -> Callable[[str], float]:
     return parse
 
 
+def _existing_ancestor(folder: Path) -> Path:
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return folder
+
+
 def check_writable(path: Path) -> None:
-    """Refuse an output path that cannot be written, creating its folder if need be."""
+    """Refuse an output path that cannot be written. Creates nothing: folders are made when the write begins."""
     if path.suffix != ".rrd":
         raise UsageError(f"--out must name an .rrd file, got {path}")
     if path.is_dir():
         raise UsageError(f"output path is a directory: {path}")
+    base = _existing_ancestor(path.parent.absolute())
+    if not base.is_dir():
+        raise UsageError(f"cannot write to {path.parent}: {base} is not a folder")
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path.parent):
+        limit = os.pathconf(base, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    # the temporary file is .NAME.XXXXXXXX.rrd.part (see save_atomically): 15 characters more than NAME.rrd
+    names = [*path.parent.absolute().relative_to(base).parts, path.name]
+    for name in names:
+        longest = len(os.fsencode(name)) + (15 if name == path.name else 0)
+        if longest > limit:
+            raise UsageError(
+                f"file name too long for {base} ({longest} > {limit} bytes with the temporary suffix): {name}"
+            )
+    try:
+        with tempfile.TemporaryFile(dir=base):
             pass
     except OSError as exc:
         raise UsageError(f"cannot write to {path.parent}: {exc.strerror or exc}") from None
@@ -74,25 +98,88 @@ def checked(make: Callable, *args, **kwargs):
         raise UsageError(str(exc)) from None
 
 
-def check_scenarios(scenarios, model) -> None:
-    """Load the model and check every scenario against its timestep, before anything runs."""
+def check_scenarios(scenarios, model) -> float:
+    """Load the model and check every scenario against its timestep, before anything runs; return the timestep."""
     from ..simulation.loop import control_steps  # the loop imports MuJoCo; only the commands need it
     from ..simulation.plant import load_plant
 
     timestep = load_plant(model).params.timestep
     for sc in scenarios:
         checked(control_steps, sc, timestep)
+    return timestep
+
+
+def add_memory_budget(parser: argparse.ArgumentParser) -> None:
+    """The ``--memory-budget`` option, shared by every command (see :mod:`accfb_mujoco.simulation.budget`)."""
+    from ..simulation.budget import DEFAULT_FRACTION
+
+    parser.add_argument(
+        "--memory-budget",
+        metavar="GIB",
+        type=finite("--memory-budget"),
+        default=None,
+        help=f"refuse a run whose estimated memory exceeds this many GiB (default: {DEFAULT_FRACTION:.0%} of the "
+        "memory available when the command starts, from /proc/meminfo)",
+    )
+
+
+def _grid(sc, timestep: float) -> tuple[int, float]:
+    from ..simulation.scenario import control_steps
+
+    _, n, period = control_steps(sc, timestep)
+    return n + 1, period
+
+
+def check_memory_sim(scenarios, timestep: float, gib: float | None) -> None:
+    """accfb-sim: each run (they run one after the other) must fit the memory budget."""
+    from ..simulation import budget
+
+    for sc in scenarios:
+        samples, period = _grid(sc, timestep)
+        budget.check(budget.sim_bytes(samples, sc.t_max, period), gib, f"a run of {samples:,} control instants",
+                     f"shorten --duration or lengthen --control-period ({period:g} s)")  # fmt: skip
+
+
+def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_runs=False, parallel: int = 1) -> None:
+    """accfb-mc / accfb-sweep: ``parallel`` Monte Carlos of ``n_runs`` at once must fit the memory budget."""
+    from ..simulation import budget
+    from ..simulation.montecarlo import BLOCK_RUNS
+
+    samples, period = _grid(sc, timestep)
+    need = parallel * budget.mc_bytes(n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs)
+    what = f"{n_runs:,} runs of {samples:,} control instants" + (f", {parallel} at a time" if parallel > 1 else "")
+    reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if keep_runs else "")
+    budget.check(need, gib, what, reduce + (", or fewer --jobs" if parallel > 1 else ""))
+
+
+def check_memory_compare(sc, seeds: int, timestep: float, gib: float | None) -> None:
+    """accfb-compare: the metrics table's batch of ``seeds`` runs must fit the memory budget."""
+    from ..simulation import budget
+
+    samples, period = _grid(sc, timestep)
+    budget.check(budget.compare_bytes(seeds, samples, sc.t_max, period), gib,
+                 f"a metrics table over {seeds:,} seeds", "use fewer --seeds")  # fmt: skip
 
 
 def run_command(prog: str, body: Callable[[], str]) -> int:
-    """Run a command's body; print what it returns. A user's mistake is one line on stderr, exit 2."""
+    """Run a command's body; print what it returns.
+
+    Exit status: 0 done; 1 a recording could not be written (the old file is kept); 2 a user's
+    mistake or a run over the memory budget (one line on stderr); 128 + N a signal N ended it
+    (SIGINT 130, SIGTERM 143, SIGHUP 129), leaving no partial recording.
+    """
+    restore = signals.install()
     try:
         text = body()
-    except (UsageError, ModelError) as exc:
+    except (UsageError, ModelError, MemoryBudgetError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"\n{prog}: interrupted; no partial recording was left behind", file=sys.stderr)
-        return 130
+    except OutputError as exc:
+        print(f"{prog}: error: {exc}; nothing was replaced", file=sys.stderr)
+        return 1
+    except (signals.Interrupted, KeyboardInterrupt) as exc:
+        return signals.as_exit(prog, exc)
+    finally:
+        restore()
     print(text)
     return 0

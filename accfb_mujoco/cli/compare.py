@@ -30,7 +30,17 @@ from ..simulation.compare import (
 )
 from ..simulation.compare import fmt as _fmt
 from ..simulation.scenario import Scenario
-from .common import Parser, UsageError, check_scenarios, check_writable, checked, finite, run_command
+from .common import (
+    Parser,
+    UsageError,
+    add_memory_budget,
+    check_memory_compare,
+    check_scenarios,
+    check_writable,
+    checked,
+    finite,
+    run_command,
+)
 from .progress import ProgressBar
 
 
@@ -78,6 +88,7 @@ def parser() -> argparse.ArgumentParser:
     add("--seeds", metavar="N", type=int, default=200, help="seeds behind the table's noisy row")
     add("--model", metavar="PATH", default=None, help="MJCF model (default: the shipped slider)")
     add("--out", metavar="FILE.rrd", default="recordings/compare.rrd", help="the recording to write")
+    add_memory_budget(p)
     return p  # fmt: skip
 
 
@@ -91,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"--seeds must be at least 1, got {args.seeds}")
         sc = checked(Scenario, noise_snr_db=args.noise_snr, seed=args.seed, accel_bias=args.accel_bias,
                      equations=args.equations)  # fmt: skip
-        check_scenarios([sc], args.model)
+        timestep = check_scenarios([sc], args.model)
+        check_memory_compare(sc, args.seeds, timestep, args.memory_budget)
         out = Path(args.out)
         check_writable(out)
         errors = compare(sc, [args.seed], args.model, args.mismatch, args.closed_loop_each)

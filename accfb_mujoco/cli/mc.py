@@ -24,7 +24,17 @@ from ..numerics.statistics import SIGNALS, rms_table
 from ..simulation.montecarlo import run_monte_carlo
 from ..simulation.scenario import Scenario
 from ..simulation.sweep import sweep_setting, sweep_table
-from .common import Parser, UsageError, check_scenarios, check_writable, checked, finite, run_command
+from .common import (
+    Parser,
+    UsageError,
+    add_memory_budget,
+    check_memory_mc,
+    check_scenarios,
+    check_writable,
+    checked,
+    finite,
+    run_command,
+)
 from .progress import ProgressBar
 
 MAX_RUNS = 100_000
@@ -65,6 +75,7 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
         help="probability in [0, 1) that a sample is dropped",
     )
     add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider)")
+    add_memory_budget(p)
 
 
 def _scenario(args, **overrides) -> Scenario:
@@ -105,7 +116,8 @@ def mc_main(argv: list[str] | None = None) -> int:
     def body() -> str:
         _check_runs(args.runs)
         sc = _scenario(args, noise_snr_db=args.noise_snr)
-        check_scenarios([sc], args.model)  # a bad model or duration is reported before anything runs
+        timestep = check_scenarios([sc], args.model)  # a bad model or duration is reported before anything runs
+        check_memory_mc(sc, args.runs, timestep, args.memory_budget, keep_runs=args.keep_runs)
         out = Path(args.out)
         check_writable(out)
         bar = ProgressBar(f"{args.runs} runs")
@@ -144,7 +156,8 @@ def sweep_main(argv: list[str] | None = None) -> int:
         if args.jobs < 1:
             raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
         settings = [_scenario(args, equations=eq, noise_snr_db=float(snr)) for eq in args.equations for snr in args.snr]
-        check_scenarios(settings, args.model)
+        timestep = check_scenarios(settings, args.model)
+        check_memory_mc(settings[0], args.runs, timestep, args.memory_budget, parallel=min(args.jobs, len(settings)))
         out = Path(args.out)
         check_writable(out)
         tasks = [(sc.as_dict(), args.runs, args.model) for sc in settings]

@@ -20,7 +20,16 @@ from ..numerics.quadrature import QUADRATURES
 from ..numerics.reference import REFERENCES
 from ..simulation.loop import Scenario, control_steps, simulate
 from ..simulation.plant import load_plant
-from .common import Parser, check_scenarios, check_writable, checked, finite, run_command
+from .common import (
+    Parser,
+    add_memory_budget,
+    check_memory_sim,
+    check_scenarios,
+    check_writable,
+    checked,
+    finite,
+    run_command,
+)
 from .progress import ProgressBar
 
 PROG = "accfb-sim"
@@ -142,6 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="probability in [0, 1) that a sample is dropped (read as NaN), drawn with --seed",
     )
     add("--spawn", action="store_true", help="open the Rerun viewer on the recording(s) when done")
+    add_memory_budget(p)
     return p  # fmt: skip
 
 
@@ -179,7 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> str:
         # everything is checked before anything is simulated or written
         jobs.extend(_jobs(args))
-        check_scenarios([sc for _, _, sc in jobs], args.model)
+        timestep = check_scenarios([sc for _, _, sc in jobs], args.model)
+        check_memory_sim([sc for _, _, sc in jobs], timestep, args.memory_budget)
         plant = load_plant(args.model)
         for _, out, _ in jobs:
             check_writable(out)

@@ -17,6 +17,12 @@ import numpy as np
 from .metrics import RMS_WINDOW
 
 QUANTILES = (5.0, 50.0, 95.0)
+# The probabilities at which the first block's values set the histogram's bin edges: every 2 %,
+# and every 0.1 % within 2.5 % of each wanted quantile (the first block's quantiles scatter by
+# about sqrt(p (1 - p) / n) around the true ones: 0.7 % for p95 and 1000 runs).
+EDGE_GRID = np.unique(np.clip(np.concatenate(
+    [np.linspace(0.0, 1.0, 51)] + [np.linspace(q / 100 - 0.025, q / 100 + 0.025, 51) for q in QUANTILES]
+), 0.0, 1.0))  # fmt: skip
 # signal name -> (label, unit)
 SIGNALS = {
     "x_err": ("position estimation error x − x̂", "m"),
@@ -57,9 +63,15 @@ class McResult:
 
 
 class StreamingStats:
-    """The observer: call with each :class:`~accfb_mujoco.loop.Step`; then :meth:`result`."""
+    """The observer: call with each :class:`~accfb_mujoco.loop.Step`; then :meth:`result`.
 
-    def __init__(self, n_runs: int, n_samples: int, x0: float, xdot0: float, block: int = 256) -> None:
+    The runs may come in several blocks of runs, each a batch of its own, in order: call
+    :meth:`start_block` before each (a single batch of all ``n_runs`` needs no call). With one
+    block the percentiles are exact; with several they come from the merged histograms described
+    in the module docstring.
+    """
+
+    def __init__(self, n_runs: int, n_samples: int, x0: float, xdot0: float, block: int = 64) -> None:
         self.n_runs, self.x0, self.xdot0 = n_runs, x0, xdot0
         self.t = np.zeros(n_samples)
         self.bands = {name: np.full((4, n_samples), np.nan) for name in SIGNALS}
@@ -69,43 +81,134 @@ class StreamingStats:
         self._truth = {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
         self._count = 0
         self._block = block
-        self._buf = {name: np.empty((block, n_runs)) for name in SIGNALS}
+        self._first, self._size, self._index = 0, n_runs, 0  # the current block of runs
+        self._buf: dict[str, np.ndarray] = {}
         self._rows: list[int] = []
+        self._merged = None  # per signal: sums, min, max, edges, counts over blocks (several blocks only)
+
+    @staticmethod
+    def bytes_needed(n_runs: int, n_samples: int, block_runs: int, block: int = 64) -> int:
+        """Memory of the statistics, in bytes, for ``n_runs`` runs in blocks of ``block_runs``."""
+        per_signal = 4 * 8 * n_samples + 8 * n_runs + 8 * block * block_runs  # bands, RMS sums, buffer
+        if n_runs > block_runs:
+            per_signal += n_samples * (8 * 3 + EDGE_GRID.size * 4 + (EDGE_GRID.size + 1) * 4)
+        return len(SIGNALS) * per_signal + 8 * n_samples
+
+    def start_block(self, first: int, size: int) -> None:
+        """The next steps are those of runs ``first`` to ``first + size - 1``."""
+        self._flush()
+        if self._index == 0 and size < self.n_runs and self._merged is None:
+            T = self.t.size
+            self._merged = {
+                name: dict(sum=np.zeros(T), lo=np.full(T, np.inf), hi=np.full(T, -np.inf),
+                           edges=np.zeros((T, EDGE_GRID.size), np.float32),
+                           counts=np.zeros((T, EDGE_GRID.size + 1), np.int32))
+                for name in SIGNALS
+            }  # fmt: skip
+        if first > 0:
+            self._index += 1
+        self._first, self._size = first, size
+        self._buf = {}
 
     def __call__(self, step) -> None:
         self.t[step.k] = step.t
         signals = step_signals(step)
+        if not self._buf:
+            self._buf = {name: np.empty((self._block, self._size)) for name in SIGNALS}
         j = len(self._rows)
         for name, values in signals.items():
             self._buf[name][j] = values
         self._rows.append(step.k)
         lo, hi = RMS_WINDOW
         if lo - 1e-12 <= step.t <= hi + 1e-12 and step.est is not None:
-            self._count += 1
+            if self._index == 0:
+                self._count += 1  # every block sees the same instants
+            runs = slice(self._first, self._first + self._size)
             for name, values in signals.items():
-                self._sq[name] += (values - self._truth[name]) ** 2
+                self._sq[name][runs] += (values - self._truth[name]) ** 2
         if len(self._rows) == self._block:
             self._flush()
 
     def _flush(self) -> None:
-        rows = np.array(self._rows)
-        n = rows.size
-        if n == 0:
+        rows = np.array(self._rows, dtype=int)
+        if rows.size == 0:
             return
         for name, buf in self._buf.items():
-            block = buf[:n]
+            block = buf[: rows.size]
             has = ~np.isnan(block[:, 0])  # estimates exist for all runs or none
-            if has.any():
-                b = block[has]
-                self.bands[name][0, rows[has]] = b.mean(axis=1)
-                self.bands[name][1:, rows[has]] = np.percentile(b, QUANTILES, axis=1)
+            if not has.any():
+                continue
+            b, at = block[has], rows[has]
+            if self._merged is None:
+                self.bands[name][0, at] = b.mean(axis=1)
+                self.bands[name][1:, at] = np.percentile(b, QUANTILES, axis=1)
+                continue
+            m = self._merged[name]
+            m["sum"][at] += b.sum(axis=1)
+            m["lo"][at] = np.minimum(m["lo"][at], b.min(axis=1))
+            m["hi"][at] = np.maximum(m["hi"][at], b.max(axis=1))
+            if self._index == 0:
+                m["edges"][at] = np.quantile(b, EDGE_GRID, axis=1).T.astype(np.float32)
+            edges = m["edges"][at].astype(float)
+            for r, k in enumerate(at):
+                idx = np.searchsorted(edges[r], b[r], side="right")
+                m["counts"][k] += np.bincount(idx, minlength=EDGE_GRID.size + 1).astype(np.int32)
         self._rows = []
+
+    def _merge(self) -> dict:
+        """Fill the bands from the merged histograms; return the largest error bound per signal and row."""
+        bounds = {}
+        n = self.n_runs
+        for name, m in self._merged.items():
+            have = np.flatnonzero(m["counts"].sum(axis=1) == n)
+            band = self.bands[name]
+            band[0, have] = m["sum"][have] / n
+            bounds[name] = {}
+            for row, q in enumerate(QUANTILES, start=1):
+                value, bound = _histogram_quantile(m, have, q, n)
+                band[row, have] = value
+                bounds[name][f"p{q:g}"] = float(bound.max()) if bound.size else 0.0
+        return bounds
 
     def result(self, config: dict) -> McResult:
         self._flush()
         count = max(self._count, 1)
         rms = {name: np.sqrt(sq / count) for name, sq in self._sq.items()}
+        config = dict(config)
+        if self._merged is not None:
+            config["band_error_bound"] = self._merge()
+            config["band_method"] = "histogram merged over blocks of runs, edges from the first block's quantiles"
+        else:
+            config["band_method"] = "exact percentiles across all runs"
         return McResult(t=self.t, bands=self.bands, rms=rms, true={"x0": self.x0, "xdot0": self.xdot0}, config=config)
+
+
+def _histogram_quantile(m: dict, rows: np.ndarray, q: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """numpy's linear-interpolation percentile ``q`` of the n counted values at each row, and its error bound.
+
+    Order statistic j lies in the bin where the cumulative count first exceeds j; within the bin it
+    is placed by its rank, uniformly. The true value lies between the bin's edges (the tracked
+    minimum and maximum close the outer bins), so the bin's width bounds the error.
+    """
+    edges = m["edges"][rows].astype(float)
+    counts = m["counts"][rows].astype(np.int64)
+    lower = np.concatenate([m["lo"][rows, None], edges], axis=1)  # bin i spans [lower[i], upper[i]]
+    upper = np.concatenate([edges, m["hi"][rows, None]], axis=1)
+    cum = np.cumsum(counts, axis=1)
+    r = q / 100 * (n - 1)
+    j0 = int(np.floor(r))
+    out, width = [], []
+    for j in (j0, min(j0 + 1, n - 1)):
+        b = np.argmax(cum > j, axis=1)  # the bin holding order statistic j
+        pick = np.arange(rows.size)
+        c, start = counts[pick, b], cum[pick, b] - counts[pick, b]
+        lo, hi = lower[pick, b], upper[pick, b]
+        out.append(lo + (hi - lo) * (j - start + 0.5) / c)
+        width.append((lo, hi))
+    f = r - j0
+    value = (1 - f) * out[0] + f * out[1]
+    bound = np.maximum(width[1][1] - value, value - width[0][0])  # the true value lies in [lo_j0, hi_j0+1]
+    return value, bound
 
 
 def rms_table(results: dict[str, McResult]) -> str:

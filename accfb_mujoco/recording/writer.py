@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
 
 APP_ID = "accfb_mujoco"
 TIMELINE = "time"
@@ -17,31 +19,126 @@ CONFIG_ENTITY = "config"
 SUMMARY_ENTITY = "summary"
 
 
+FOOTER_MAGIC = b"RRF2FOOT"  # an .rrd file whose stream was ended ends with this marker and a 4-byte version
+
+
+class OutputError(OSError):
+    """A recording could not be written completely; the file at its path is left as it was."""
+
+
+def check_complete(path: str | os.PathLike) -> None:
+    """Raise :class:`OutputError` unless ``path`` is a complete .rrd file: footer present, every chunk readable.
+
+    Rerun's own ``rrd verify`` accepts a file cut short inside its footer, and its file sink only
+    logs an error when the disk fills; so the footer is checked first, then every chunk is decoded.
+    """
+    with open(path, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        f.seek(max(0, size - 16))
+        tail = f.read()
+    if size < 16 or tail[-12:-4] != FOOTER_MAGIC:
+        raise OutputError(f"{path}: incomplete recording ({size} bytes, no end-of-stream footer)")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # "RRD file has no footer/manifest" is a warning in Rerun
+            for _ in RrdReader(str(path)).stream():
+                pass
+    except Exception as exc:  # Rerun raises RuntimeError or a RerunWarning for a damaged file
+        raise OutputError(f"{path}: unreadable recording: {str(exc).splitlines()[0]}") from None
+
+
+def _make_parents(folder: Path) -> list[Path]:
+    """Create ``folder`` and its missing parents; return those created, deepest first."""
+    missing = []
+    while not folder.exists():
+        missing.append(folder)
+        folder = folder.parent
+    for d in reversed(missing):
+        d.mkdir()
+    return missing
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
 def save_atomically(path: str | os.PathLike, default_blueprint: rrb.Blueprint, log) -> Path:
     """Create a recording at ``path`` whose contents ``log(rec)`` writes.
 
-    The file is first written next to ``path`` under a temporary name and renamed when
-    complete, so a failure never leaves a half-written recording behind.
+    The recording is encoded in memory, written next to ``path`` under a temporary name
+    (``.NAME.XXXX.rrd.part``), synced, read back and checked complete (:func:`check_complete`),
+    and only then renamed over ``path``. On any failure, including a full disk and a signal
+    turned into an exception, the temporary file and any folder created for it are removed, the
+    old file at ``path`` is left byte for byte as it was, and :class:`OutputError` is raised
+    (other exceptions propagate unchanged). Missing folders are created only here, when the write
+    begins. The temporary file exists from the start, so that a concurrent writer never collides
+    and an interrupted one leaves nothing.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".rrd.part", dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
+    created: list[Path] = []
+    tmp = None
     try:
-        rec = rr.RecordingStream(APP_ID)  # a fresh recording id: runs never merge in the viewer
-        rec.save(tmp, default_blueprint=default_blueprint)
-        log(rec)
-        rec.flush()
-        rec.disconnect()
+        created = _make_parents(path.parent)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".rrd.part", dir=path.parent)
+        try:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.fchmod(fd, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
+            rec = rr.RecordingStream(APP_ID)  # a fresh recording id: runs never merge in the viewer
+            stream = rec.binary_stream()  # in memory: the file I/O below is ours, so its errors raise
+            rec.send_blueprint(default_blueprint, make_active=False, make_default=True)
+            log(rec)
+            rec.flush()
+            data = stream.read(flush=True) or b""
+            rec.disconnect()
+            data += stream.read(flush=False) or b""
+            _write_all(fd, data)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        check_complete(tmp)
         os.replace(tmp, path)
+        tmp = None
+        _sync_folder(path.parent)
+    except OSError as exc:
+        _clean(tmp, created)
+        if isinstance(exc, OutputError):
+            raise
+        raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        _clean(tmp, created)
         raise
     return path
+
+
+def _clean(tmp: str | None, created: list[Path]) -> None:
+    if tmp is not None:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+    for d in created:  # deepest first; a folder that something else filled meanwhile stays
+        try:
+            d.rmdir()
+        except OSError:
+            break
+
+
+def _sync_folder(folder: Path) -> None:
+    """Make the rename durable (best effort: not every file system lets a folder be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def log_config(rec: rr.RecordingStream, config: dict, summary: str = "") -> None:

@@ -1,4 +1,10 @@
-"""Monte Carlo of the closed loop: N runs in one batched model, statistics streamed as it runs."""
+"""Monte Carlo of the closed loop: N runs in batched models of at most a block of runs each, statistics streamed.
+
+Each block of runs is one MuJoCo model holding that many sliders. A model's memory grows faster
+than its number of sliders (MjData's arena: about 150 kB per slider at 1000 sliders, 210 kB at
+5000, measured), so 100 000 runs are simulated as 100 blocks of 1000 rather than as one model of
+21 GB. Run k uses seed ``seed + k`` whatever the blocks, and equals the single run with that seed.
+"""
 
 from __future__ import annotations
 
@@ -9,31 +15,59 @@ from .loop import TraceRecorder, noise_sigma, run_batch
 from .plant import load_plant
 from .scenario import Scenario, control_steps
 
+BLOCK_RUNS = 1000  # runs per batched model (see the module docstring)
+
+
+def blocks(n_runs: int, block_runs: int = BLOCK_RUNS) -> list[tuple[int, int]]:
+    """(first run, number of runs) of each block: as even as possible, none larger than ``block_runs``."""
+    count = -(-n_runs // block_runs)
+    sizes = [n_runs // count + (1 if i < n_runs % count else 0) for i in range(count)]
+    return [(sum(sizes[:i]), size) for i, size in enumerate(sizes)]
+
 
 def run_monte_carlo(
-    scenario: Scenario, n_runs: int, model: str | None = None, keep_runs: bool = False, progress=None
+    scenario: Scenario,
+    n_runs: int,
+    model: str | None = None,
+    keep_runs: bool = False,
+    progress=None,
+    block_runs: int = BLOCK_RUNS,
 ) -> tuple[McResult, list | None]:
-    """N closed loops with seeds seed, seed + 1, ...: streamed statistics (and every trace if asked)."""
+    """N closed loops with seeds seed, seed + 1, ...: streamed statistics (and every trace if asked).
+
+    The runs are simulated in blocks of at most ``block_runs``; with more than one block the
+    percentile bands are merged as :mod:`accfb_mujoco.numerics.statistics` describes (the RMS and
+    the mean stay exact).
+    """
     single = load_plant(model)
     sigma = noise_sigma(single, scenario)
-    plant = single if n_runs == 1 else load_plant(model, n_sliders=n_runs)
-    p = plant.params
+    p = single.params
     _, n, _ = control_steps(scenario, p.timestep)
     x0 = p.x0 if scenario.x0 is None else scenario.x0
     xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
     stats = StreamingStats(n_runs, n + 1, x0, xdot0)
-    keeper = TraceRecorder(n_runs, n + 1) if keep_runs else None
+    traces = [] if keep_runs else None
+    config: dict = {}
+    diverged = 0
+    parts = blocks(n_runs, block_runs)
+    for b, (first, size) in enumerate(parts):
+        plant = single if size == 1 else load_plant(model, n_sliders=size)
+        stats.start_block(first, size)
+        keeper = TraceRecorder(size, n + 1) if keep_runs else None
 
-    def on_step(step) -> None:
-        stats(step)
+        def on_step(step, keeper=keeper) -> None:
+            stats(step)
+            if keeper is not None:
+                keeper(step)
+
+        seeds = scenario.seed + first + np.arange(size)
+        part = None if progress is None else (lambda f, b=b: progress((b + f) / len(parts)))
+        config = run_batch(plant, scenario, seeds, sigma, on_step, part)
+        diverged += config["diverged_runs"]
+        del plant
         if keeper is not None:
-            keeper(step)
-
-    seeds = scenario.seed + np.arange(n_runs)
-    config = run_batch(plant, scenario, seeds, sigma, on_step, progress)
-    config.update(n_runs=n_runs, seeds=[int(seeds[0]), int(seeds[-1])])
-    result = stats.result(config)
-    traces = None
-    if keeper is not None:
-        traces = [keeper.trace(j, result.t, x0, xdot0, dict(config, seed=int(s))) for j, s in enumerate(seeds)]
-    return result, traces
+            t = np.arange(n + 1) * config["control_period_s"]
+            traces += [keeper.trace(j, t, x0, xdot0, dict(config, seed=int(s))) for j, s in enumerate(seeds)]
+    config.update(n_runs=n_runs, seeds=[scenario.seed, scenario.seed + n_runs - 1], diverged_runs=diverged,
+                  blocks_of_runs=len(parts), block_runs=max(size for _, size in parts))  # fmt: skip
+    return stats.result(config), traces

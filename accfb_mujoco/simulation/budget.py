@@ -1,0 +1,118 @@
+"""A memory budget, checked before anything large is allocated.
+
+Every command estimates the memory its run will allocate (traces, batched models, statistics,
+the estimator's tables, the recording encoded in memory) from the sizes of the run, before it
+allocates any of it, and refuses a run over the budget with one line that says how much it needs
+and what to reduce. The default budget is :data:`DEFAULT_FRACTION` of the memory available when
+the command starts (``MemAvailable`` in /proc/meminfo); ``--memory-budget GIB`` sets another.
+
+The per-item costs below were measured on this code (peak resident memory of the command, as
+the size of the run was varied) and rounded up; the estimate is meant to err on the high side.
+"""
+
+from __future__ import annotations
+
+import math
+
+GIB = 2**30
+DEFAULT_FRACTION = 0.5  # of MemAvailable: leaves room for the interpreter, the OS and other programs
+FALLBACK_AVAILABLE = 4 * GIB  # when /proc/meminfo cannot be read
+
+# accfb-sim, per control instant of one run: the trace, its series, the 3D scene and the encoded
+# recording. Measured: 3.2 kB from 2 to 20 s of run, 2.5 kB from 20 to 60 s.
+SIM_BYTES_PER_SAMPLE = 4_000
+# one slider of a batched MuJoCo model (MjModel + MjData, whose arena dominates). Measured, resident
+# after compiling: 148 kB per slider at 1000 sliders, 211 kB at 5000; peak while compiling 206, 223 kB.
+SLIDER_BYTES = 250_000
+# per run of a batch besides MuJoCo: the estimator's windows and the arrays of one step
+RUN_STATE_BYTES = 4_000
+# the estimator's tables, per window age (its own measurement: about 1.2 kB), and the most it keeps
+TABLE_ENTRY_BYTES = 1_500
+TABLE_MAX_ENTRIES = 20_000
+# one kept run (accfb-mc --keep-runs), per instant: the recorder's 15 float columns and a copy per trace
+KEPT_BYTES_PER_SAMPLE = 300
+# one scalar point of a recording, encoded in memory before it is written (the file holds about 16 B)
+FILE_BYTES_PER_POINT = 48
+# the noise-free run that sets sigma: a Python list of floats and its array
+CLEAN_BYTES_PER_SAMPLE = 64
+# accfb-compare: six estimators, three errors each, (runs, instants) of float64
+COMPARE_BYTES_PER_RUN_SAMPLE = 6 * 3 * 8
+
+
+class MemoryBudgetError(ValueError):
+    """A run would need more memory than the budget allows."""
+
+
+def available_bytes() -> int | None:
+    """MemAvailable from /proc/meminfo in bytes, or None where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def budget_bytes(gib: float | None = None) -> tuple[int, str]:
+    """(budget in bytes, where it comes from) for ``--memory-budget GIB`` or its default."""
+    if gib is not None:
+        if not (math.isfinite(gib) and gib > 0):
+            raise MemoryBudgetError(f"--memory-budget must be a positive number of GiB, got {gib}")
+        return int(gib * GIB), "--memory-budget"
+    available = available_bytes()
+    if available is None:
+        assumed = f"{DEFAULT_FRACTION:.0%} of an assumed {human(FALLBACK_AVAILABLE)}"
+        return int(DEFAULT_FRACTION * FALLBACK_AVAILABLE), assumed
+    return int(DEFAULT_FRACTION * available), f"{DEFAULT_FRACTION:.0%} of the {human(available)} available"
+
+
+def human(n: float) -> str:
+    """Bytes as a short text: 1.5 GiB, 320 MiB, 12 kiB."""
+    for unit, size in (("TiB", 2**40), ("GiB", GIB), ("MiB", 2**20), ("kiB", 2**10)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{int(n)} B"
+
+
+def table_bytes(t_max: float, period: float, sets: int = 1) -> int:
+    """The estimator's per-age tables: one entry per window age up to t_max, at most TABLE_MAX_ENTRIES per set."""
+    ages = min(t_max / period + 2, TABLE_MAX_ENTRIES)
+    return int(sets * ages * TABLE_ENTRY_BYTES)
+
+
+def sim_bytes(samples: int, t_max: float, period: float) -> int:
+    """One accfb-sim run of ``samples`` control instants."""
+    return int(samples * (SIM_BYTES_PER_SAMPLE + CLEAN_BYTES_PER_SAMPLE)) + table_bytes(t_max, period)
+
+
+def mc_bytes(n_runs: int, samples: int, t_max: float, period: float, block_runs: int, keep_runs: bool = False) -> int:
+    """One Monte Carlo of ``n_runs`` runs in blocks of ``block_runs``, ``samples`` instants each."""
+    from ..numerics.statistics import SIGNALS, StreamingStats
+
+    block = min(n_runs, block_runs)
+    need = block * (SLIDER_BYTES + RUN_STATE_BYTES) + StreamingStats.bytes_needed(n_runs, samples, block_runs)
+    need += samples * CLEAN_BYTES_PER_SAMPLE + table_bytes(t_max, period)
+    points = len(SIGNALS) * (5 * samples + n_runs)  # bands (4 rows and a truth line) and per-run RMS
+    if keep_runs:
+        need += n_runs * samples * KEPT_BYTES_PER_SAMPLE
+        points += n_runs * samples
+    return int(need + points * FILE_BYTES_PER_POINT)
+
+
+def compare_bytes(seeds: int, samples: int, t_max: float, period: float) -> int:
+    """accfb-compare: the metrics table's noisy row runs ``seeds`` runs in one batch; the recorded run is one."""
+    batch = seeds * (SLIDER_BYTES + 6 * RUN_STATE_BYTES + samples * COMPARE_BYTES_PER_RUN_SAMPLE)
+    single = samples * (COMPARE_BYTES_PER_RUN_SAMPLE + 18 * FILE_BYTES_PER_POINT + CLEAN_BYTES_PER_SAMPLE)
+    return int(max(batch, single) + table_bytes(t_max, period, sets=2))
+
+
+def check(need: int, gib: float | None, what: str, reduce: str) -> None:
+    """Raise :class:`MemoryBudgetError` if ``need`` bytes exceed the budget (``--memory-budget GIB`` or the default)."""
+    budget, source = budget_bytes(gib)
+    if need > budget:
+        raise MemoryBudgetError(
+            f"{what} would need about {human(need)} of memory, over the budget of {human(budget)} ({source}); "
+            f"{reduce}, or raise --memory-budget GIB if the memory is there"
+        )
