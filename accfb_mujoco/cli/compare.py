@@ -40,7 +40,16 @@ from ..simulation.compare import (
 from ..simulation.compare import fmt as _fmt
 from ..simulation.plant import TIMESTEP_RESOLUTION, conditioning, fastest_rate
 from ..simulation.scenario import control_steps
-from .common import Parser, UsageError, check_scenarios, check_writable, finite, run_command
+from .common import (
+    Parser,
+    UsageError,
+    add_memory_budget,
+    check_memory_compare,
+    check_scenarios,
+    check_writable,
+    finite,
+    run_command,
+)
 from .inputs import check_out_name, check_runs, default, scenario, whole
 from .mc import MAX_RUNS
 from .progress import ProgressBar
@@ -124,6 +133,7 @@ def parser() -> argparse.ArgumentParser:
     )
     add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
     add("--out", metavar="FILE.rrd", default="recordings/compare.rrd", help="the recording to write")
+    add_memory_budget(p)
     return p  # fmt: skip
 
 
@@ -139,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         plant = check_runs(PROG, [sc], args.model)
         check_scenarios([sc], args.model)
         p = plant.params
+        check_memory_compare(sc, args.seeds, p.timestep, args.memory_budget)
         _, _, period = control_steps(sc, p.timestep)
         top = mismatch_limit(p.a, p.b, period)
         if not args.mismatch <= top:

@@ -28,7 +28,16 @@ from ..simulation import messages
 from ..simulation.montecarlo import run_monte_carlo
 from ..simulation.scenario import MAX_WINDOWS
 from ..simulation.sweep import sweep_setting, sweep_table
-from .common import Parser, UsageError, check_scenarios, check_writable, finite, run_command
+from .common import (
+    Parser,
+    UsageError,
+    add_memory_budget,
+    check_memory_mc,
+    check_scenarios,
+    check_writable,
+    finite,
+    run_command,
+)
 from .inputs import check_out_name, check_runs, check_seed_range, default, scenario, whole
 from .progress import ProgressBar
 
@@ -76,6 +85,7 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
         help="probability in [0, 1) that a sample is dropped",
     )
     add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
+    add_memory_budget(p)
 
 
 def _scenario(args, options=None, **overrides):
@@ -120,7 +130,8 @@ def mc_main(argv: list[str] | None = None) -> int:
         check_seed_range(args.seed, args.runs)
         sc = _scenario(args, noise_snr_db=args.noise_snr)
         check_runs("accfb-mc", [sc], args.model)  # a bad model or setting is reported before anything runs
-        check_scenarios([sc], args.model)
+        timestep = check_scenarios([sc], args.model)
+        check_memory_mc(sc, args.runs, timestep, args.memory_budget, keep_runs=args.keep_runs)
         out = Path(args.out)
         check_out_name(out)
         check_writable(out)
@@ -175,7 +186,8 @@ def sweep_main(argv: list[str] | None = None) -> int:
         settings = [_scenario(args, options, equations=eq, noise_snr_db=float(snr))
                     for eq in args.equations for snr in args.snr]  # fmt: skip
         check_runs("accfb-sweep", settings, args.model, options)
-        check_scenarios(settings, args.model)
+        timestep = check_scenarios(settings, args.model)
+        check_memory_mc(settings[0], args.runs, timestep, args.memory_budget, parallel=min(args.jobs, len(settings)))
         out = Path(args.out)
         check_out_name(out)
         check_writable(out)

@@ -24,7 +24,16 @@ from ..numerics.reference import REFERENCES
 from ..simulation import messages
 from ..simulation.loop import Scenario, control_steps, simulate
 from ..simulation.scenario import MAX_WINDOWS
-from .common import Parser, UsageError, check_scenarios, check_writable, finite, run_command
+from .common import (
+    Parser,
+    UsageError,
+    add_memory_budget,
+    check_memory_sim,
+    check_scenarios,
+    check_writable,
+    finite,
+    run_command,
+)
 from .inputs import EXIT_DIVERGED, check_out_name, check_runs, default, model_facts, scenario, whole
 from .progress import ProgressBar
 
@@ -153,6 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="probability in [0, 1) that a sample is dropped (read as NaN), drawn with --seed",
     )
     add("--spawn", action="store_true", help="open the Rerun viewer on the recording(s) when done")
+    add_memory_budget(p)
     return p  # fmt: skip
 
 
@@ -222,7 +232,8 @@ def main(argv: list[str] | None = None) -> int:
         # everything is checked before anything is simulated or written
         jobs.extend(_jobs(args, parser))
         plant = check_runs(PROG, [sc for _, _, sc in jobs], args.model)
-        check_scenarios([sc for _, _, sc in jobs], args.model)
+        timestep = check_scenarios([sc for _, _, sc in jobs], args.model)
+        check_memory_sim([sc for _, _, sc in jobs], timestep, args.memory_budget)
         for _, out, _ in jobs:
             check_out_name(out)
             check_writable(out)
