@@ -328,6 +328,27 @@ class AlgebraicEstimator:
         self._tables: _Tables | None = None
         self._uniform = True
 
+    @classmethod
+    def from_physical(
+        cls, mass: float, damping: float, stiffness: float, config: EstimatorConfig | None = None, n_runs: int = 1
+    ) -> AlgebraicEstimator:
+        """The estimator for the plant m xddot + c xdot + k x = u, from m in kg, c in N*s/m, k in N/m.
+
+        Feed it the normalised force v = u/m (m/s^2) in :meth:`update`. m must be > 0 and k
+        nonzero; all three finite.
+        """
+        m, c, k = float(mass), float(damping), float(stiffness)
+        if not (np.isfinite(m) and m > 0):
+            raise ValueError(f"mass must be a finite mass > 0 kg, got {mass}")
+        if not np.isfinite(c):
+            raise ValueError(f"damping must be a finite value in N*s/m, got {damping}")
+        if not (np.isfinite(k) and k != 0):
+            raise ValueError(
+                f"stiffness must be finite and nonzero in N/m, got {stiffness}: "
+                "without a spring, position is unobservable from acceleration"
+            )
+        return cls(-c / m, -k / m, config, n_runs)
+
     def update(self, t: float, y: np.ndarray, v: np.ndarray) -> Estimate | None:
         """Take the sample y (m/s^2) read at time t (s), while the normalised force v (m/s^2) acted.
 

@@ -1,0 +1,302 @@
+"""Logs of acceleration and force: reading CSV and NPZ files, checking samples, writing CSV.
+
+A log holds one row per sample. Row k holds
+
+* ``t`` (s): the time t_k of the sample;
+* ``acceleration`` (m/s^2): the acceleration read at t_k; empty or ``nan`` marks a dropped sample;
+* ``force`` (N): the force applied from t_k until t_(k+1) (zero-order hold);
+* optionally ``position`` (m) and ``velocity`` (m/s): the true state at t_k, to compute errors.
+
+So the acceleration of row k was read under the force of row k - 1, and that of row 0 under zero
+force; the force of the last row is never used. Time must increase, not necessarily evenly.
+
+A CSV file has a header line naming its columns (in any order; other columns are ignored, and
+lines that start with ``#`` are comments). An NPZ file holds one 1-D array per column, with the
+same names. Every mistake raises :class:`LogError`, a ValueError whose one-line message names the
+file, the row and the column.
+
+Everything here is numpy and the standard library.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import tempfile
+import zipfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+REQUIRED = ("t", "acceleration", "force")
+TRUTH = ("position", "velocity")
+UNITS = {"t": "s", "acceleration": "m/s^2", "force": "N", "position": "m", "velocity": "m/s"}
+
+
+class LogError(ValueError):
+    """A log that cannot be used: the message is one line naming the file, row and column."""
+
+
+def check_samples(
+    t: np.ndarray, acceleration: np.ndarray, force: np.ndarray, where: Callable[[str, tuple], str]
+) -> None:
+    """Refuse samples the estimator cannot use; raise ValueError naming the first bad entry.
+
+    Each array has the samples along its last axis. ``where(column, index)`` names an entry in
+    the message (``index`` is a numpy index into that column's array). Checks: at least two
+    samples, finite increasing time, finite force, and acceleration finite or NaN (NaN is a
+    dropped sample; the first sample of a run must be read).
+    """
+    if t.shape[-1] < 2:
+        raise ValueError(f"need at least 2 samples, got {t.shape[-1]}")
+    bad = np.argwhere(~np.isfinite(t))
+    if bad.size:
+        i = tuple(bad[0])
+        raise ValueError(f"{where('t', i)}: time must be finite, got {t[i]}")
+    steps = np.diff(t, axis=-1)
+    bad = np.argwhere(~(steps > 0))
+    if bad.size:
+        i = tuple(bad[0])
+        after = i[:-1] + (i[-1] + 1,)
+        raise ValueError(f"{where('t', after)}: time must increase, got {t[after]:.17g} s after {t[i]:.17g} s")
+    bad = np.argwhere(~np.isfinite(force))
+    if bad.size:
+        i = tuple(bad[0])
+        raise ValueError(f"{where('force', i)}: the force must be finite, got {force[i]}")
+    bad = np.argwhere(np.isinf(acceleration))
+    if bad.size:
+        i = tuple(bad[0])
+        raise ValueError(
+            f"{where('acceleration', i)}: acceleration must be finite or NaN (a dropped sample), got {acceleration[i]}"
+        )
+    bad = np.argwhere(np.isnan(acceleration[..., 0]))
+    if bad.size:
+        i = tuple(bad[0]) + (0,)
+        raise ValueError(f"{where('acceleration', i)}: the first sample must be read, not dropped (NaN)")
+
+
+@dataclass(frozen=True, eq=False)
+class Log:
+    """One run's samples, each a 1-D float array (see the module docstring for the pairing).
+
+    ``position`` and ``velocity`` are None when the file has no such column; ``ignored`` names the
+    file's other columns.
+    """
+
+    t: np.ndarray
+    acceleration: np.ndarray
+    force: np.ndarray
+    position: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    ignored: tuple[str, ...] = ()
+
+    def __len__(self) -> int:
+        return self.t.size
+
+
+def read_log(path: str | os.PathLike) -> Log:
+    """Read a CSV or NPZ log (told apart by content, not by name) and check it.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The file. A zip archive is read as NPZ, any other text file as CSV.
+
+    Returns
+    -------
+    Log
+
+    Raises
+    ------
+    LogError
+        One line naming the file, and the row and column where there is one.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> folder = pathlib.Path(tempfile.mkdtemp())
+    >>> _ = (folder / "log.csv").write_text("t,acceleration,force\\n0,0.1,1\\n0.001,,1\\n0.002,0.3,0\\n")
+    >>> log = read_log(folder / "log.csv")
+    >>> log.acceleration            # the empty cell is a dropped sample
+    array([0.1, nan, 0.3])
+    >>> _ = (folder / "bad.csv").write_text("t,acceleration,force\\n0,0.1,1\\n0.001,0.2,x\\n")
+    >>> try:
+    ...     read_log(folder / "bad.csv")
+    ... except LogError as exc:
+    ...     print(str(exc).replace(str(folder), "DIR"))
+    DIR/bad.csv line 3 (row 1), column 'force': not a number: 'x'
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError as exc:
+        raise LogError(f"cannot read {path}: {exc.strerror or exc}") from None
+    if not head:
+        raise LogError(f"{path} is empty: expected a CSV or NPZ log with columns {', '.join(REQUIRED)}")
+    if head.startswith(b"PK"):
+        return _read_npz(path)
+    return _read_csv(path)
+
+
+def _read_csv(path: Path) -> Log:
+    raw = path.read_bytes()
+    if b"\0" in raw:
+        raise LogError(f"{path} is neither a CSV (text) nor an NPZ (zip) file")
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise LogError(f"{path} line {line}: not UTF-8 text, so neither a CSV nor an NPZ file") from None
+    lines = [(n, s) for n, s in enumerate(text.splitlines(), start=1) if s.strip() and not s.lstrip().startswith("#")]
+    if not lines:
+        raise LogError(f"{path} is empty: expected a header line with columns {', '.join(REQUIRED)}")
+    header_line, header_text = lines[0]
+    header = [h.strip() for h in next(csv.reader([header_text]))]
+    if len(header) == 1 and any(sep in header_text for sep in ";\t"):
+        raise LogError(f"{path} line {header_line}: columns must be separated by commas, got {header_text!r}")
+    seen = set()
+    for name in header:
+        if name in seen:
+            raise LogError(f"{path} line {header_line}: column {name!r} appears twice")
+        seen.add(name)
+    missing = [c for c in REQUIRED if c not in seen]
+    if missing:
+        raise LogError(
+            f"{path} line {header_line}: missing column{'s' if len(missing) > 1 else ''} "
+            f"{', '.join(repr(c) for c in missing)} (the header has {', '.join(repr(h) for h in header)}; "
+            f"required: {', '.join(REQUIRED)})"
+        )
+    wanted = [c for c in REQUIRED + TRUTH if c in seen]
+    col = {c: header.index(c) for c in wanted}
+    rows = lines[1:]
+    if not rows:
+        raise LogError(f"{path}: no data rows after the header")
+    values = {c: np.empty(len(rows)) for c in wanted}
+    may_be_empty = {"acceleration", "position", "velocity"}  # a dropped sample, or missing truth
+    for k, (line, s) in enumerate(rows):
+        cells = next(csv.reader([s]))
+        if len(cells) != len(header):
+            raise LogError(f"{path} line {line} (row {k}): {len(cells)} cells, the header has {len(header)}")
+        for c in wanted:
+            cell = cells[col[c]].strip()
+            if not cell and c in may_be_empty:
+                values[c][k] = math.nan
+                continue
+            try:
+                values[c][k] = float(cell)
+            except ValueError:
+                what = "empty" if not cell else f"not a number: {cell!r}"
+                raise LogError(f"{path} line {line} (row {k}), column {c!r}: {what}") from None
+    lines_of = [n for n, _ in rows]
+
+    def where(column: str, index: tuple) -> str:
+        k = int(index[-1])
+        return f"{path} line {lines_of[k]} (row {k}), column {column!r}"
+
+    return _checked(path, values, where, ignored=tuple(h for h in header if h not in wanted))
+
+
+def _read_npz(path: Path) -> Log:
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {name: npz[name] for name in npz.files}
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+        raise LogError(f"{path} is neither a CSV file nor a readable NPZ file: {exc}") from None
+    missing = [c for c in REQUIRED if c not in arrays]
+    if missing:
+        raise LogError(
+            f"{path}: missing array{'s' if len(missing) > 1 else ''} {', '.join(repr(c) for c in missing)} "
+            f"(the file has {', '.join(repr(n) for n in arrays) or 'none'}; required: {', '.join(REQUIRED)})"
+        )
+    wanted = [c for c in REQUIRED + TRUTH if c in arrays]
+    values = {}
+    for c in wanted:
+        a = arrays[c]
+        if a.ndim != 1:
+            raise LogError(f"{path}: array {c!r} must be 1-D (one value per row), got shape {a.shape}")
+        if not (np.issubdtype(a.dtype, np.number) or a.dtype == bool) or np.iscomplexobj(a):
+            raise LogError(f"{path}: array {c!r} must hold real numbers, got dtype {a.dtype}")
+        values[c] = a.astype(float)
+    n = values["t"].size
+    for c in wanted:
+        if values[c].size != n:
+            raise LogError(f"{path}: array {c!r} has {values[c].size} rows, 't' has {n}")
+    if n == 0:
+        raise LogError(f"{path}: the arrays are empty")
+
+    def where(column: str, index: tuple) -> str:
+        return f"{path} array {column!r}, row {int(index[-1])}"
+
+    return _checked(path, values, where, ignored=tuple(n for n in arrays if n not in wanted))
+
+
+def _checked(path: Path, values: dict, where, ignored: tuple[str, ...]) -> Log:
+    if values["t"].size < 2:
+        raise LogError(f"{path}: only one data row; the estimator needs at least 2")
+    try:
+        check_samples(values["t"], values["acceleration"], values["force"], where)
+    except ValueError as exc:
+        raise LogError(str(exc)) from None
+    for c in TRUTH:
+        if c in values:
+            bad = np.flatnonzero(np.isinf(values[c]))
+            if bad.size:
+                raise LogError(f"{where(c, (bad[0],))}: must be finite, or empty where unknown")
+    return Log(
+        t=values["t"],
+        acceleration=values["acceleration"],
+        force=values["force"],
+        position=values.get("position"),
+        velocity=values.get("velocity"),
+        ignored=ignored,
+    )
+
+
+def format_csv(columns: Mapping[str, np.ndarray]) -> str:
+    """CSV text with a header line; NaN is an empty cell, other values in shortest round-trip form."""
+    names = list(columns)
+    out = io.StringIO()
+    out.write(",".join(names) + "\n")
+    cols = [np.asarray(columns[n], dtype=float).tolist() for n in names]
+    for row in zip(*cols, strict=True):
+        out.write(",".join("" if v != v else repr(v) for v in row) + "\n")
+    return out.getvalue()
+
+
+def write_csv_atomically(
+    path: str | os.PathLike, columns: Mapping[str, np.ndarray], before_rename: Callable[[], object] | None = None
+) -> Path:
+    """Write ``columns`` to ``path`` as CSV (:func:`format_csv`) all at once or not at all.
+
+    The text goes to a temporary file in the same folder, which is synced, checked complete by
+    its size, and renamed over ``path`` only then; on any failure it is removed and ``path`` is
+    left as it was. ``before_rename()``, if given, runs just before the rename (another output
+    written in the same all-or-nothing step): if it raises, nothing is renamed.
+    """
+    path = Path(path)
+    data = format_csv(columns).encode("utf-8")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".csv.part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        if os.path.getsize(tmp) != len(data):
+            raise OSError(f"{path}: the written file is incomplete")
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
+        if before_rename is not None:
+            before_rename()
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
