@@ -257,6 +257,15 @@ def _checked(path: Path, values: dict, where, ignored: tuple[str, ...]) -> Log:
     )
 
 
+def integral_of_position(t: np.ndarray, position: np.ndarray, velocity: np.ndarray | None) -> np.ndarray:
+    """int x from t_0 at every t_k, in m*s: cubic Hermite with the velocity (O(h^4)), else the trapezoid."""
+    h = np.diff(t)
+    pieces = 0.5 * h * (position[:-1] + position[1:])
+    if velocity is not None:
+        pieces = pieces + h * h / 12.0 * (velocity[:-1] - velocity[1:])
+    return np.concatenate([[0.0], np.cumsum(pieces)])
+
+
 def format_csv(columns: Mapping[str, np.ndarray]) -> str:
     """CSV text with a header line; NaN is an empty cell, other values in shortest round-trip form."""
     names = list(columns)

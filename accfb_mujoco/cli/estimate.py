@@ -1,0 +1,255 @@
+"""``accfb-estimate``: the algebraic estimator on your own log of acceleration and force.
+
+Run:  accfb-estimate docs/example/slider_log.csv --mass 1 --damping 2 --stiffness 4 --out-csv est.csv
+      accfb-estimate docs/example/slider_log.csv --model models/slider.xml --out recordings/est.rrd
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..numerics.api import estimate
+from ..numerics.equations import EQUATION_SETS
+from ..numerics.estimator import AlgebraicEstimator, EstimatorConfig
+from ..numerics.logdata import LogError, integral_of_position, read_log, write_csv_atomically
+from ..numerics.quadrature import QUADRATURES
+from .common import HelpFormatter, Parser, UsageError, checked, finite, run_command
+
+PROG = "accfb-estimate"
+DEFAULTS = EstimatorConfig.recommended()
+
+DESCRIPTION = """\
+Estimate the position x, the velocity xdot, the integral of x and the initial state of a
+mass-spring-damper m xddot + c xdot + k x = u from a log of its acceleration and the known force u,
+with the algebraic estimator of Delpoux, Sira-Ramirez and Floquet (CDC 2013). Give the plant as
+--mass, --damping and --stiffness, or as an MJCF model with --model.
+"""
+
+EPILOG = """\
+input: a CSV file with a header line naming the columns t (s), acceleration (m/s^2) and force (N),
+in any order, or an NPZ file with 1-D arrays of those names. Optional columns position (m) and
+velocity (m/s) are the true state: with them, the estimation errors are printed and recorded.
+Other columns, and lines starting with #, are ignored.
+
+pairing (zero-order hold): row k holds t_k, the acceleration read at t_k, and the force applied
+from t_k until t_(k+1). The acceleration of row k was therefore read under the force of row k-1,
+and that of row 0 under zero force. Time must increase; irregular steps are allowed. An empty or
+nan acceleration cell is a dropped sample.
+
+output: --out-csv writes the columns t, x_int (m*s), x (m), xdot (m/s), x0 (m), xdot0 (m/s), and
+bias (m/s^2) for the integral-bias set, with empty cells where no estimate exists (before eps).
+--out writes a Rerun recording with the figure's panels that the log allows. Files are written
+whole or not at all. Exit status 2 on a mistake in the input or the options.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(
+        prog=PROG,
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=_Formatter,
+    )
+    add = p.add_argument
+    add("data", metavar="DATA", help="the log: a CSV or NPZ file (see input below)")
+    plant = p.add_argument_group("plant (either all three of --mass, --damping, --stiffness, or --model)")
+    plant.add_argument("--mass", metavar="KG", type=finite("--mass"), help="m in kg, > 0")
+    plant.add_argument("--damping", metavar="N_S_PER_M", type=finite("--damping"), help="c in N*s/m")
+    plant.add_argument("--stiffness", metavar="N_PER_M", type=finite("--stiffness"), help="k in N/m, nonzero")
+    plant.add_argument(
+        "--model", metavar="PATH", help="read m, c and k from this MJCF model (for example models/slider.xml)"
+    )
+    out = p.add_argument_group("output (at least one)")
+    out.add_argument("--out-csv", metavar="FILE.csv", help="write the estimates to this CSV file")
+    out.add_argument("--out", metavar="FILE.rrd", help="write a Rerun recording of the estimates to this file")
+    e = p.add_argument_group("estimator (defaults: the recommended configuration)")
+    e.add_argument(
+        "--equations",
+        choices=sorted(EQUATION_SETS),
+        default=DEFAULTS.equations.name,
+        help="equation set: 'paper' (eqs. (1)-(11)), 'integral' (y only inside integrals, noise-robust), "
+        "'integral-bias' (also estimates a constant accelerometer bias)",
+    )
+    e.add_argument(
+        "--eps",
+        metavar="S",
+        type=finite("--eps"),
+        default=DEFAULTS.eps,
+        help="epsilon in s: window time from which estimates exist (0 < eps < t_max)",
+    )
+    e.add_argument(
+        "--t-max",
+        metavar="S",
+        type=finite("--t-max"),
+        default=DEFAULTS.t_max,
+        help="window length in s: each estimation window restarts (time reset) at t_max",
+    )
+    e.add_argument(
+        "--windows",
+        metavar="N",
+        type=int,
+        default=DEFAULTS.windows,
+        help="staggered estimation windows, t_max/N s apart: with N >= 2 an estimate exists at every sample "
+        "after eps; N = 1 is the paper's single window, blind for eps after each restart",
+    )
+    e.add_argument(
+        "--quadrature",
+        choices=QUADRATURES,
+        default=DEFAULTS.quadrature,
+        help="integration of the samples over each interval: 'exact-zoh' interpolates by the plant's own "
+        "motion under the held force (exact for the model), 'trapezoid' is model-free and O(h^2)",
+    )
+    return p
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter, HelpFormatter):
+    """Defaults shown (as in every command), and the epilog's paragraphs kept as written."""
+
+
+def _plant(args) -> tuple[float, float, float, str]:
+    """(m, c, k, source) from --model or from the three physical options."""
+    physical = {"--mass": args.mass, "--damping": args.damping, "--stiffness": args.stiffness}
+    given = [name for name, value in physical.items() if value is not None]
+    if args.model is not None:
+        if given:
+            raise UsageError(f"--model and {', '.join(given)} are alternatives: give the model or m, c, k, not both")
+        from ..simulation.plant import load_plant  # MuJoCo, only when a model is asked for
+
+        params = load_plant(args.model).params
+        return params.mass, params.damping, params.stiffness, str(args.model)
+    if not given:
+        raise UsageError("no plant: give --mass, --damping and --stiffness, or --model PATH")
+    missing = [name for name, value in physical.items() if value is None]
+    if missing:
+        raise UsageError(f"missing {', '.join(missing)}: give all three of --mass, --damping, --stiffness")
+    checked(AlgebraicEstimator.from_physical, args.mass, args.damping, args.stiffness)
+    return args.mass, args.damping, args.stiffness, "options"
+
+
+def _check_output(option: str, path: Path, suffix: str, data: Path) -> None:
+    if path.suffix.lower() != suffix:
+        raise UsageError(f"{option} must name a {suffix} file, got {path}")
+    if path.is_dir():
+        raise UsageError(f"{option}: {path} is a directory")
+    if path.exists() and data.exists() and os.path.samefile(path, data):
+        raise UsageError(f"{option} {path} is the input file: it would be overwritten")
+    folder = path.parent
+    while not folder.exists():  # the folder is created only when the file is written
+        folder = folder.parent
+    if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
+        raise UsageError(f"{option}: cannot write to {folder}")
+
+
+def _figures(log, result) -> list[tuple[str, float, float, str]]:
+    """(quantity, max |error|, RMS error, unit) for each quantity the log has the truth of."""
+    truth = []
+    if log.position is not None:
+        truth += [("int x", integral_of_position(log.t, log.position, log.velocity), result.x_int, "m*s")]
+        truth += [("x", log.position, result.x, "m"), ("x(0)", log.position[0], result.x0, "m")]
+    if log.velocity is not None:
+        truth += [("xdot", log.velocity, result.xdot, "m/s"), ("xdot(0)", log.velocity[0], result.xdot0, "m/s")]
+    rows = []
+    for label, true, est, unit in truth:
+        e = (true - est)[result.valid & np.isfinite(true)]
+        if e.size:
+            rows.append((label, float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2))), unit))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+
+    def body() -> str:
+        data = Path(args.data)
+        if args.out_csv is None and args.out is None:
+            raise UsageError("nothing to write: give --out-csv FILE.csv and/or --out FILE.rrd")
+        for option, path, suffix in (("--out-csv", args.out_csv, ".csv"), ("--out", args.out, ".rrd")):
+            if path is not None:
+                _check_output(option, Path(path), suffix, data)
+        config = checked(
+            EstimatorConfig.recommended,
+            equations=EQUATION_SETS[args.equations],
+            eps=args.eps,
+            t_max=args.t_max,
+            windows=args.windows,
+            quadrature=args.quadrature,
+        )
+        m, c, k, source = _plant(args)
+        try:
+            log = read_log(data)
+        except LogError as exc:
+            raise UsageError(str(exc)) from None
+        duration = float(log.t[-1] - log.t[0])
+        if duration < config.eps:
+            raise UsageError(
+                f"{data}: the log lasts {duration:g} s, shorter than eps = {config.eps:g} s: no estimate would exist"
+            )
+        result = checked(estimate, log.t, log.acceleration, log.force, mass=m, damping=c, stiffness=k, config=config)
+
+        lines = [_describe(data, log)]
+        figures = _figures(log, result)
+        summary = _table(figures)
+        run_config = {
+            "command": PROG,
+            "input": str(data),
+            "rows": len(log),
+            "dropped_samples": int(result.dropped.sum()),
+            "truth": [c for c in ("position", "velocity") if getattr(log, c) is not None],
+            "plant": {"mass": m, "damping": c, "stiffness": k, "source": source},
+            "estimator": {
+                "equations": config.equations.name,
+                "eps": config.eps,
+                "t_max": config.t_max,
+                "windows": config.windows,
+                "quadrature": config.quadrature,
+            },
+            "errors": {label: {"max": mx, "rms": rms, "unit": unit} for label, mx, rms, unit in figures},
+        }
+        out_csv = Path(args.out_csv) if args.out_csv is not None else None
+        out_rrd = Path(args.out) if args.out is not None else None
+
+        def write_rrd() -> None:
+            from ..recording.estimate import series_of_estimate, write_estimate  # Rerun, only when asked for
+
+            write_estimate(out_rrd, series_of_estimate(log, result), run_config, summary)
+
+        # all or nothing: the CSV's temporary file is renamed only once the recording is written
+        if out_csv is not None:
+            write_csv_atomically(out_csv, result.columns(), before_rename=write_rrd if out_rrd else None)
+        elif out_rrd is not None:
+            write_rrd()
+        lines += [f"wrote {p}" for p in (out_csv, out_rrd) if p is not None]
+        if summary:
+            lines += ["", summary]
+        return "\n".join(lines)
+
+    return run_command(PROG, body)
+
+
+def _describe(data: Path, log) -> str:
+    h = np.diff(log.t)
+    dropped = int(np.isnan(log.acceleration).sum())
+    text = (
+        f"read {len(log)} rows of {data}: t = {log.t[0]:g} to {log.t[-1]:g} s, "
+        f"steps {h.min():.6g} to {h.max():.6g} s, {dropped} dropped sample{'s' if dropped != 1 else ''}"
+    )
+    if log.ignored:
+        text += f"; ignored column{'s' if len(log.ignored) > 1 else ''} {', '.join(log.ignored)}"
+    return text
+
+
+def _table(figures: list[tuple[str, float, float, str]]) -> str:
+    if not figures:
+        return ""
+    rows = ["| error (true − estimate) | max | RMS | unit |", "|---|---|---|---|"]
+    rows += [f"| {label} | {mx:.3g} | {rms:.3g} | {unit} |" for label, mx, rms, unit in figures]
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

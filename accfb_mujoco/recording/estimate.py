@@ -1,0 +1,103 @@
+"""The recording of ``accfb-estimate``: the figure's panels that a log allows, in the figure's layout.
+
+A log has no reference, so the tracking panels (III, VI, IX) never appear; the estimation-error
+panels (II, V, VIII) and the true curves appear only when the log has the truth (``position``,
+``velocity``). Entity paths, titles, colours and ranges are the figure's
+(:data:`accfb_mujoco.recording.PANELS`).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from ..numerics.logdata import integral_of_position
+from ..numerics.metrics import BIAS
+from .figure import CONTROL, PANELS, panel_range
+from .styles import COLORS, WIDTHS
+from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
+
+P = "panels/"
+
+
+def series_of_estimate(log, result) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every scalar series of the recording, as {entity path: (t in s, values)}.
+
+    ``log`` is a :class:`~accfb_mujoco.numerics.logdata.Log`, ``result`` the
+    :class:`~accfb_mujoco.numerics.api.EstimationResult` of its samples. Errors are true minus
+    estimate, as in the figures, where both exist.
+    """
+    t = log.t
+    v = result.valid
+    tv = t[v]
+    got = ~np.isnan(log.acceleration)
+    s = {
+        P + "01_position_integral/estimate": (tv, result.x_int[v]),
+        P + "04_position/estimate": (tv, result.x[v]),
+        P + "07_velocity/estimate": (tv, result.xdot[v]),
+        P + "10_acceleration/measured": (t[got], log.acceleration[got]),
+        P + "11_initial_position_estimate/estimate": (tv, result.x0[v]),
+        P + "12_initial_velocity_estimate/estimate": (tv, result.xdot0[v]),
+        CONTROL: (t, log.force),
+    }
+
+    def truth(path: str, true: np.ndarray, est: np.ndarray | None, error_path: str | None) -> None:
+        known = np.isfinite(true)
+        s[path + "/true"] = (t[known], true[known])
+        if error_path is not None:
+            both = v & known
+            s[error_path] = (t[both], (true - est)[both])
+
+    if log.position is not None:
+        x_int = integral_of_position(t, log.position, log.velocity)
+        truth(P + "01_position_integral", x_int, result.x_int, P + "02_integral_estimation_error/error")
+        truth(P + "04_position", log.position, result.x, P + "05_position_estimation_error/error")
+        truth(P + "11_initial_position_estimate", np.full(t.size, log.position[0]), None, None)
+    if log.velocity is not None:
+        truth(P + "07_velocity", log.velocity, result.xdot, P + "08_velocity_estimation_error/error")
+        truth(P + "12_initial_velocity_estimate", np.full(t.size, log.velocity[0]), None, None)
+    if result.bias is not None:
+        s[BIAS] = (tv, result.bias[v])
+    return {path: (np.ascontiguousarray(a), np.ascontiguousarray(b)) for path, (a, b) in s.items()}
+
+
+def estimate_blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]]) -> rrb.Blueprint:
+    """The figure's grid with only the panels that have data, then the force and the configuration."""
+    panels = [p for p in PANELS if any(f"{p.path}/{role}" in series for role in p.series)]
+    views = [
+        rrb.TimeSeriesView(
+            origin=p.path,
+            name=p.name,
+            axis_y=rrb.ScalarAxis(range=panel_range(p, series)),
+            plot_legend=rrb.PlotLegend(corner=rrb.components.Corner2D.RightBottom),
+        )
+        for p in panels
+    ]
+    grid = rrb.Grid(*views, grid_columns=3, name="Figure (the panels the log allows)")
+    side = [rrb.TimeSeriesView(origin="control", name="Force u (N)")]
+    if BIAS in series:
+        side.append(rrb.TimeSeriesView(origin="estimator", contents=[BIAS], name="Accelerometer bias β (m/s²)"))
+    side += [
+        rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Error figures"),
+        rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
+    ]
+    return rrb.Blueprint(rrb.Tabs(grid, rrb.Vertical(*side, name="Force and configuration")), collapse_panels=True)
+
+
+def write_estimate(
+    path: str | os.PathLike, series: dict[str, tuple[np.ndarray, np.ndarray]], config: dict, summary: str = ""
+) -> Path:
+    """Write the series (:func:`series_of_estimate`) to ``path`` as an .rrd file (see :func:`save_atomically`)."""
+
+    def log(rec: rr.RecordingStream) -> None:
+        log_config(rec, config, summary)
+        for entity, (t, values) in series.items():
+            role = entity.rsplit("/", 1)[-1]
+            rec.log(entity, rr.SeriesLines(names=role, colors=COLORS[role], widths=WIDTHS.get(role, 1.5)), static=True)
+            log_scalars(rec, entity, t, values)
+
+    return save_atomically(path, estimate_blueprint(series), log)
