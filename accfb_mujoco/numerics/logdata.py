@@ -74,7 +74,7 @@ def check_samples(
             f"{where('acceleration', i)}: acceleration must be finite or NaN (a dropped sample), got {acceleration[i]}"
         )
     bad = np.argwhere(np.isnan(acceleration[..., 0]))
-    if bad.size:
+    if len(bad):  # (with 1-D samples, one empty index)
         i = tuple(bad[0]) + (0,)
         raise ValueError(f"{where('acceleration', i)}: the first sample must be read, not dropped (NaN)")
 
