@@ -44,7 +44,7 @@ nan acceleration cell is a dropped sample.
 output: --out-csv writes the columns t, x_int (m*s), x (m), xdot (m/s), x0 (m), xdot0 (m/s), and
 bias (m/s^2) for the integral-bias set, with empty cells where no estimate exists (before eps).
 --out writes a Rerun recording with the figure's panels that the log allows. Files are written
-whole or not at all. Exit status 2 on a mistake in the input or the options.
+whole or not at all. Exit status 2 on a mistake in the input or the options, or a failed write.
 """
 
 
@@ -219,10 +219,14 @@ def main(argv: list[str] | None = None) -> int:
             write_estimate(out_rrd, series_of_estimate(log, result), run_config, summary)
 
         # all or nothing: the CSV's temporary file is renamed only once the recording is written
-        if out_csv is not None:
-            write_csv_atomically(out_csv, result.columns(), before_rename=write_rrd if out_rrd else None)
-        elif out_rrd is not None:
-            write_rrd()
+        try:
+            if out_csv is not None:
+                write_csv_atomically(out_csv, result.columns(), before_rename=write_rrd if out_rrd else None)
+            else:
+                write_rrd()
+        except OSError as exc:
+            where = exc.filename or " and ".join(str(p) for p in (out_csv, out_rrd) if p is not None)
+            raise UsageError(f"cannot write {where}: {exc.strerror or exc}; no output was written") from None
         lines += [f"wrote {p}" for p in (out_csv, out_rrd) if p is not None]
         if summary:
             lines += ["", summary]

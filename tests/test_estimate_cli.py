@@ -1,0 +1,213 @@
+"""``accfb-estimate``: the shipped example log, its outputs, and one line for every bad input."""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from accfb_mujoco import EstimatorConfig, estimate, recording
+from accfb_mujoco.cli.estimate import main
+from accfb_mujoco.numerics.logdata import read_log
+from accfb_mujoco.simulation.plant import default_model_path, load_plant
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "docs" / "example" / "slider_log.csv"
+PARAMS = load_plant().params
+PLANT = ["--mass", repr(PARAMS.mass), "--damping", repr(PARAMS.damping), "--stiffness", repr(PARAMS.stiffness)]
+ERRORS = ("02_integral_estimation_error", "05_position_estimation_error", "08_velocity_estimation_error")
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    return rows[0], rows[1:]
+
+
+def head(path: Path, rows: int, columns=None) -> Path:
+    """The first ``rows`` data rows of the example, with only ``columns``, as a new CSV."""
+    with open(EXAMPLE, newline="") as f:
+        table = list(csv.reader(f))
+    keep = [table[0].index(c) for c in (columns or table[0])]
+    path.write_text("\n".join(",".join(r[i] for i in keep) for r in table[: rows + 1]) + "\n")
+    return path
+
+
+def test_example_log_is_estimated_to_rounding(tmp_path, capsys):
+    out_csv, out_rrd = tmp_path / "est.csv", tmp_path / "est.rrd"
+    assert (
+        main([str(EXAMPLE), "--model", str(default_model_path()), "--out-csv", str(out_csv), "--out", str(out_rrd)])
+        == 0
+    )
+    printed = capsys.readouterr().out
+    assert f"wrote {out_csv}" in printed and f"wrote {out_rrd}" in printed and "| x |" in printed
+
+    header, rows = read_csv(out_csv)
+    assert header == ["t", "x_int", "x", "xdot", "x0", "xdot0"]
+    log = read_log(EXAMPLE)
+    expected = estimate(
+        log.t, log.acceleration, log.force, mass=PARAMS.mass, damping=PARAMS.damping, stiffness=PARAMS.stiffness
+    )
+    eps = EstimatorConfig.recommended().eps
+    for k, row in enumerate(rows):
+        assert float(row[0]) == log.t[k]
+        if log.t[k] < eps - 1e-9:
+            assert row[1:] == [""] * 5  # empty before eps
+        else:
+            assert [float(v) for v in row[1:]] == [expected[n][k] for n in header[1:]]  # round trip, exactly
+
+    rec = recording.load(out_rrd)
+    for panel in ERRORS:
+        t, e = rec[f"panels/{panel}/error"]
+        assert t[0] >= eps - 1e-9 and t.size == np.isfinite(expected.x).sum()
+        assert np.abs(e).max() <= 1e-11  # the example is noise-free: rounding only (1e-13 measured)
+    assert rec.config["plant"]["stiffness"] == PARAMS.stiffness and rec.config["truth"] == ["position", "velocity"]
+    origins = {v["origin"] for v in recording.blueprint_layout(out_rrd)["views"].values()}
+    assert {f"panels/{p}" for p in ERRORS} <= origins
+    assert not any("tracking" in o for o in origins)  # a log has no reference
+
+
+def test_model_and_physical_options_agree(tmp_path):
+    log = head(tmp_path / "log.csv", 200)
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert main([str(log), "--model", str(default_model_path()), "--out-csv", str(a)]) == 0
+    assert main([str(log), *PLANT, "--out-csv", str(b)]) == 0
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_npz_input_equals_csv_input(tmp_path):
+    log = read_log(head(tmp_path / "log.csv", 150))
+    npz = tmp_path / "log.npz"
+    np.savez(npz, t=log.t, acceleration=log.acceleration, force=log.force)
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert main([str(tmp_path / "log.csv"), *PLANT, "--out-csv", str(a)]) == 0
+    assert main([str(npz), *PLANT, "--out-csv", str(b)]) == 0
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_irregular_log_without_truth_records_only_what_it_allows(tmp_path):
+    """No truth: no error panels, no true curves; the bias set adds its column and its series."""
+    m, c, k = 1.3, 0.8, 5.0
+    t = np.concatenate([[0.0], np.cumsum(1e-3 * (1 + np.random.default_rng(3).uniform(-0.2, 0.2, 119)))])
+    acc = 0.2 * np.cos(3 * t)
+    acc[40] = np.nan
+    log = tmp_path / "log.csv"
+    log.write_text(
+        "force,t,acceleration,note\n"
+        + "".join(f"1.5,{a!r},{b!r},x\n" for a, b in zip(t.tolist(), acc.tolist(), strict=True))
+    )
+    log.write_text(log.read_text().replace("nan", ""))
+    out_csv, out_rrd = tmp_path / "o.csv", tmp_path / "o.rrd"
+    args = [str(log), "--mass", str(m), "--damping", str(c), "--stiffness", str(k), "--equations", "integral-bias"]
+    assert main([*args, "--t-max", "0.3", "--out-csv", str(out_csv), "--out", str(out_rrd)]) == 0
+    header, rows = read_csv(out_csv)
+    assert header[-1] == "bias" and [float(r[0]) for r in rows] == t.tolist()
+    rec = recording.load(out_rrd)
+    assert not any(p.endswith(("/true", "/error")) for p in rec.series)
+    assert "estimator/bias_estimate" in rec.series and "panels/04_position/estimate" in rec.series
+    assert rec["panels/10_acceleration/measured"][0].size == t.size - 1  # the dropped sample is not drawn
+    origins = {v["origin"] for v in recording.blueprint_layout(out_rrd)["views"].values()}
+    assert not origins & {f"panels/{p}" for p in ERRORS}
+
+
+HEADER = "t,acceleration,force\n"
+BAD_LOGS = {
+    "missing column": ("t,acceleration\n0,1\n0.001,1\n", "line 1: missing column 'force'"),
+    "non-numeric": (HEADER + "0,1,1\n0.001,1,1\n0.002,abc,1\n", "line 4 (row 2), column 'acceleration': not a number"),
+    "empty force": (HEADER + "0,1,1\n0.001,1,\n", "line 3 (row 1), column 'force': empty"),
+    "time repeats": (HEADER + "0,1,1\n0.001,1,1\n0.001,1,1\n", "line 4 (row 2), column 't': time must increase"),
+    "time goes back": (HEADER + "0,1,1\n0.002,1,1\n0.001,1,1\n", "(row 2), column 't': time must increase"),
+    "nan force": (HEADER + "0,1,1\n0.001,1,nan\n", "line 3 (row 1), column 'force': the force must be finite"),
+    "infinite force": (HEADER + "0,1,1\n# note\n0.001,1,-inf\n", "line 4 (row 1), column 'force': the force must"),
+    "nan time": (HEADER + "0,1,1\nnan,1,1\n", "line 3 (row 1), column 't': time must be finite"),
+    "short row": (HEADER + "0,1,1\n0.001,1\n", "line 3 (row 1): 2 cells, the header has 3"),
+    "empty file": ("", "is empty"),
+    "header only": (HEADER, "no data rows"),
+    "single row": (HEADER + "0,1,1\n", "only one data row"),
+    "semicolons": ("t;acceleration;force\n0;1;1\n", "separated by commas"),
+    "binary": ("\0\1\2garbage", "neither a CSV"),
+    "broken zip": ("PK\3\4garbage", "neither a CSV file nor a readable NPZ"),
+    "shorter than eps": (HEADER + "0,1,1\n0.001,1,1\n", "shorter than eps"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_LOGS))
+def test_bad_log_gets_one_line_and_leaves_the_old_output(tmp_path, capsys, case):
+    text, message = BAD_LOGS[case]
+    log = tmp_path / "log.csv"
+    log.write_text(text)
+    out = tmp_path / "est.csv"
+    out.write_text("old\n")
+    assert main([str(log), *PLANT, "--out-csv", str(out), "--out", str(tmp_path / "est.rrd")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("accfb-estimate: error: ") and message in err, err
+    assert out.read_text() == "old\n" and sorted(p.name for p in tmp_path.iterdir()) == ["est.csv", "log.csv"]
+
+
+def test_npz_with_bad_arrays_names_them(tmp_path, capsys):
+    npz = tmp_path / "log.npz"
+    np.savez(npz, t=np.arange(3.0), acceleration=np.zeros(3))
+    assert main([str(npz), *PLANT, "--out-csv", str(tmp_path / "o.csv")]) == 2
+    assert "missing array 'force'" in capsys.readouterr().err
+    np.savez(npz, t=np.arange(3.0), acceleration=np.zeros(3), force=np.array([0.0, np.inf, 0.0]))
+    assert main([str(npz), *PLANT, "--out-csv", str(tmp_path / "o.csv")]) == 2
+    assert "array 'force', row 1: the force must be finite" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--out-csv", "o.csv"], "no plant"),
+        (["--mass", "1", "--out-csv", "o.csv"], "missing --damping, --stiffness"),
+        ([*PLANT, "--model", "m.xml", "--out-csv", "o.csv"], "alternatives"),
+        (PLANT, "nothing to write"),
+        ([*PLANT, "--out-csv", "o.rrd"], "--out-csv must name a .csv file"),
+        ([*PLANT, "--out", "o.csv"], "--out must name a .rrd file"),
+        ([*PLANT, "--out-csv", "LOG.csv"], "is the input file"),
+        (["--mass", "0", "--damping", "1", "--stiffness", "1", "--out-csv", "o.csv"], "mass must be"),
+        (["--mass", "1", "--damping", "1", "--stiffness", "0", "--out-csv", "o.csv"], "unobservable"),
+        ([*PLANT, "--eps", "0", "--out-csv", "o.csv"], "eps must be"),
+        ([*PLANT, "--windows", "0", "--out-csv", "o.csv"], "windows must be"),
+        (["--model", "missing.xml", "--out-csv", "o.csv"], "missing.xml"),
+        ([*PLANT, "--out-csv", "o.csv"], "cannot read"),  # the log itself is missing: see below
+    ],
+)
+def test_bad_options_get_one_line(tmp_path, capsys, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    log = head(tmp_path / "LOG.csv", 100) if message != "cannot read" else tmp_path / "absent.csv"
+    assert main([str(log), *args]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "o.csv").exists() and not (tmp_path / "o.rrd").exists()
+
+
+def test_a_failed_recording_write_leaves_no_output(tmp_path, capsys, monkeypatch):
+    """The write fails inside save_atomically (disk full while logging): neither file appears."""
+    import accfb_mujoco.recording.estimate as writer
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(writer, "log_scalars", full)
+    log = head(tmp_path / "log.csv", 100)
+    out_csv = tmp_path / "est.csv"
+    out_csv.write_text("old\n")
+    assert main([str(log), *PLANT, "--out-csv", str(out_csv), "--out", str(tmp_path / "est.rrd")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "No space left on device" in err
+    assert out_csv.read_text() == "old\n" and sorted(p.name for p in tmp_path.iterdir()) == ["est.csv", "log.csv"]
+
+
+def test_help_explains_every_option_with_units():
+    out = subprocess.run(
+        [sys.executable, "-m", "accfb_mujoco.cli.estimate", "--help"], capture_output=True, text=True, check=True
+    ).stdout
+    for option in ("--mass", "--damping", "--stiffness", "--model", "--out-csv", "--out", "--equations", "--eps",
+                   "--t-max", "--windows", "--quadrature"):  # fmt: skip
+        assert option in out
+    for unit in ("kg", "N*s/m", "N/m", "m/s^2", "in s"):
+        assert unit in out
+    assert f"(default: {EstimatorConfig.recommended().equations.name})" in out
+    pyproject = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    assert 'accfb-estimate = "accfb_mujoco.cli.estimate:main"' in pyproject
