@@ -7,8 +7,8 @@ The pairing of samples with forces (zero-order hold), used everywhere in this pr
   zero force; the force of the last row is never used;
 * the t_k may be irregular; a NaN acceleration is a dropped sample.
 
-Pairing a sample with the force that starts at its own time instead costs about 100x in accuracy
-(docs/equations.md, "The pairing of samples and forces").
+Pairing a sample with the force that starts at its own time instead is wrong by O(h): noise-free
+at 1 kHz, 1.7e-2 m instead of 1.3e-14 m (docs/equations.md, "The pairing of samples and forces").
 """
 
 from __future__ import annotations
