@@ -211,3 +211,41 @@ def test_help_explains_every_option_with_units():
     assert f"(default: {EstimatorConfig.recommended().equations.name})" in out
     pyproject = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
     assert 'accfb-estimate = "accfb_mujoco.cli.estimate:main"' in pyproject
+
+
+def test_header_units_and_case_are_read_and_a_wrong_unit_refused(tmp_path, capsys):
+    log = read_log(head(tmp_path / "plain.csv", 80))
+    text = (tmp_path / "plain.csv").read_text().splitlines()
+    (tmp_path / "units.csv").write_text(
+        "\n".join(["T (s),Acceleration [m/s^2],force (N),position (m),velocity (m/s)", *text[1:]]) + "\n"
+    )
+    with_units = read_log(tmp_path / "units.csv")
+    assert np.array_equal(with_units.t, log.t) and np.array_equal(with_units.velocity, log.velocity)
+    (tmp_path / "ms.csv").write_text("\n".join(["t (ms),acceleration,force", *[r[:3] for r in text[1:]]]) + "\n")
+    assert main([str(tmp_path / "ms.csv"), *PLANT, "--out-csv", str(tmp_path / "o.csv")]) == 2
+    assert "line 1: column 't (ms)' must be in s, not ms" in capsys.readouterr().err
+
+
+def test_a_pipe_is_read_once(tmp_path):
+    """A shell's process substitution, <(...), is a pipe: the log must be read in one pass."""
+    import os
+
+    text = head(tmp_path / "log.csv", 100).read_bytes()
+    r, w = os.pipe()
+    os.write(w, text)
+    os.close(w)
+    try:
+        assert main([f"/dev/fd/{r}", *PLANT, "--out-csv", str(tmp_path / "pipe.csv")]) == 0
+    finally:
+        os.close(r)
+    assert main([str(tmp_path / "log.csv"), *PLANT, "--out-csv", str(tmp_path / "file.csv")]) == 0
+    assert (tmp_path / "pipe.csv").read_bytes() == (tmp_path / "file.csv").read_bytes()
+
+
+def test_a_file_name_too_long_gets_one_line(tmp_path, capsys):
+    log = head(tmp_path / "log.csv", 100)
+    assert main([str(log), *PLANT, "--out-csv", str(tmp_path / ("x" * 300 + ".csv"))]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "File name too long" in err
+    fits = tmp_path / ("y" * 250 + ".csv")  # the longest a name may be: its temporary file must fit too
+    assert main([str(log), *PLANT, "--out-csv", str(fits)]) == 0 and fits.exists()

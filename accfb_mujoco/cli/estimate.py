@@ -132,6 +132,13 @@ def _plant(args) -> tuple[float, float, float, str]:
 
 
 def _check_output(option: str, path: Path, suffix: str, data: Path) -> None:
+    try:
+        _check_output_path(option, path, suffix, data)
+    except OSError as exc:  # a name too long, a loop of links, ...
+        raise UsageError(f"{option}: cannot write {exc.filename or path}: {exc.strerror or exc}") from None
+
+
+def _check_output_path(option: str, path: Path, suffix: str, data: Path) -> None:
     if path.suffix.lower() != suffix:
         raise UsageError(f"{option} must name a {suffix} file, got {path}")
     if path.is_dir():

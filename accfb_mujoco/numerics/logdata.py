@@ -10,8 +10,9 @@ A log holds one row per sample. Row k holds
 So the acceleration of row k was read under the force of row k - 1, and that of row 0 under zero
 force; the force of the last row is never used. Time must increase, not necessarily evenly.
 
-A CSV file has a header line naming its columns (in any order; other columns are ignored, and
-lines that start with ``#`` are comments). An NPZ file holds one 1-D array per column, with the
+A CSV file has a header line naming its columns, in any order and any case, optionally with the
+unit in brackets (``t (s)``, ``acceleration [m/s^2]``; another unit is refused). Other columns are
+ignored, and lines that start with ``#`` are comments. An NPZ file holds one 1-D array per column, with the
 same names. Every mistake raises :class:`LogError`, a ValueError whose one-line message names the
 file, the row and the column.
 
@@ -24,6 +25,7 @@ import csv
 import io
 import math
 import os
+import re
 import tempfile
 import zipfile
 from collections.abc import Callable, Mapping
@@ -133,18 +135,43 @@ def read_log(path: str | os.PathLike) -> Log:
     path = Path(path)
     try:
         with open(path, "rb") as f:
-            head = f.read(4)
+            raw = f.read()  # once: the file may be a pipe (a shell's process substitution)
     except OSError as exc:
         raise LogError(f"cannot read {path}: {exc.strerror or exc}") from None
-    if not head:
+    if not raw:
         raise LogError(f"{path} is empty: expected a CSV or NPZ log with columns {', '.join(REQUIRED)}")
-    if head.startswith(b"PK"):
-        return _read_npz(path)
-    return _read_csv(path)
+    if raw.startswith(b"PK"):
+        return _read_npz(path, raw)
+    return _read_csv(path, raw)
 
 
-def _read_csv(path: Path) -> Log:
-    raw = path.read_bytes()
+def _column_name(cell: str, where: str) -> str:
+    """A header cell as a column name: case is ignored, and a unit in brackets must be the SI one.
+
+    ``"t (s)"``, ``"T [s]"`` and ``"acceleration (m/s^2)"`` are accepted; ``"t (ms)"`` is refused,
+    since the values would be read in the wrong unit. Cells that name no known column are kept.
+    """
+    m = _UNIT_CELL.match(cell)
+    name, unit = (m.group(1), m.group(2).strip()) if m else (cell, None)
+    key = name.strip().lower()
+    if key not in UNITS:
+        return cell
+    if unit is not None and unit.replace(" ", "").replace("²", "^2") not in _UNIT_SPELLINGS[key]:
+        raise LogError(f"{where}: column {cell!r} must be in {UNITS[key]}, not {unit}: convert it, or rename it")
+    return key
+
+
+_UNIT_CELL = re.compile(r"^\s*([A-Za-z_]+)\s*[(\[]([^)\]]*)[)\]]\s*$")
+_UNIT_SPELLINGS = {
+    "t": {"s"},
+    "acceleration": {"m/s^2", "m/s2", "ms^-2", "m*s^-2"},
+    "force": {"N"},
+    "position": {"m"},
+    "velocity": {"m/s", "ms^-1", "m*s^-1"},
+}
+
+
+def _read_csv(path: Path, raw: bytes) -> Log:
     if b"\0" in raw:
         raise LogError(f"{path} is neither a CSV (text) nor an NPZ (zip) file")
     try:
@@ -156,7 +183,7 @@ def _read_csv(path: Path) -> Log:
     if not lines:
         raise LogError(f"{path} is empty: expected a header line with columns {', '.join(REQUIRED)}")
     header_line, header_text = lines[0]
-    header = [h.strip() for h in next(csv.reader([header_text]))]
+    header = [_column_name(h.strip(), f"{path} line {header_line}") for h in next(csv.reader([header_text]))]
     if len(header) == 1 and any(sep in header_text for sep in ";\t"):
         raise LogError(f"{path} line {header_line}: columns must be separated by commas, got {header_text!r}")
     seen = set()
@@ -201,9 +228,9 @@ def _read_csv(path: Path) -> Log:
     return _checked(path, values, where, ignored=tuple(h for h in header if h not in wanted))
 
 
-def _read_npz(path: Path) -> Log:
+def _read_npz(path: Path, raw: bytes) -> Log:
     try:
-        with np.load(path, allow_pickle=False) as npz:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
             arrays = {name: npz[name] for name in npz.files}
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
         raise LogError(f"{path} is neither a CSV file nor a readable NPZ file: {exc}") from None
@@ -290,7 +317,8 @@ def write_csv_atomically(
     path = Path(path)
     data = format_csv(columns).encode("utf-8")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".csv.part", dir=path.parent)
+    # the temporary name must fit wherever the final one does: shorten the stem
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem[:100]}.", suffix=".csv.part", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
