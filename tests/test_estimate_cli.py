@@ -249,3 +249,22 @@ def test_a_file_name_too_long_gets_one_line(tmp_path, capsys):
     assert err.count("\n") == 1 and "File name too long" in err
     fits = tmp_path / ("y" * 250 + ".csv")  # the longest a name may be: its temporary file must fit too
     assert main([str(log), *PLANT, "--out-csv", str(fits)]) == 0 and fits.exists()
+
+
+def test_a_failed_csv_write_keeps_the_old_file_and_creates_no_folder(tmp_path, capsys, monkeypatch):
+    """The disk fills while the CSV is synced: the old file stays, no .part, no new folder."""
+    import os
+
+    import accfb_mujoco.numerics.logdata as logdata
+
+    def full(fd):
+        raise OSError(28, "No space left on device")
+
+    log = head(tmp_path / "log.csv", 100)
+    monkeypatch.setattr(logdata.os, "fsync", full)
+    out = tmp_path / "est.csv"
+    out.write_text("old\n")
+    assert main([str(log), *PLANT, "--out-csv", str(out)]) == 2
+    assert "No space left on device" in capsys.readouterr().err
+    assert main([str(log), *PLANT, "--out-csv", str(tmp_path / "new" / "deeper" / "est.csv")]) == 2
+    assert out.read_text() == "old\n" and sorted(os.listdir(tmp_path)) == ["est.csv", "log.csv"]

@@ -7,6 +7,7 @@ Run:  accfb-estimate docs/example/slider_log.csv --mass 1 --damping 2 --stiffnes
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -152,6 +153,17 @@ def _check_output_path(option: str, path: Path, suffix: str, data: Path) -> None
         raise UsageError(f"{option}: cannot write to {folder}")
 
 
+def _missing_folders(paths: list[Path]) -> list[Path]:
+    """The folders that writing ``paths`` will create, deepest first."""
+    missing: list[Path] = []
+    for path in paths:
+        folder = path.parent
+        while not folder.exists() and folder not in missing:
+            missing.append(folder)
+            folder = folder.parent
+    return sorted(missing, key=lambda f: len(f.parts), reverse=True)
+
+
 def _figures(log, result) -> list[tuple[str, float, float, str]]:
     """(quantity, max |error|, RMS error, unit) for each quantity the log has the truth of."""
     truth = []
@@ -225,13 +237,20 @@ def main(argv: list[str] | None = None) -> int:
 
             write_estimate(out_rrd, series_of_estimate(log, result), run_config, summary)
 
-        # all or nothing: the CSV's temporary file is renamed only once the recording is written
+        # all or nothing: the CSV's temporary file is renamed only once the recording is written,
+        # and folders created for the outputs are removed again if the write fails
+        created = _missing_folders([p for p in (out_csv, out_rrd) if p is not None])
         try:
             if out_csv is not None:
                 write_csv_atomically(out_csv, result.columns(), before_rename=write_rrd if out_rrd else None)
             else:
                 write_rrd()
-        except OSError as exc:
+        except BaseException as exc:
+            for folder in created:
+                with contextlib.suppress(OSError):
+                    folder.rmdir()  # only if still empty
+            if not isinstance(exc, OSError):
+                raise
             where = exc.filename or " and ".join(str(p) for p in (out_csv, out_rrd) if p is not None)
             raise UsageError(f"cannot write {where}: {exc.strerror or exc}; no output was written") from None
         lines += [f"wrote {p}" for p in (out_csv, out_rrd) if p is not None]
