@@ -35,7 +35,8 @@ EPILOG = """\
 input: a CSV file with a header line naming the columns t (s), acceleration (m/s^2) and force (N),
 in any order, or an NPZ file with 1-D arrays of those names. Optional columns position (m) and
 velocity (m/s) are the true state: with them, the estimation errors are printed and recorded.
-Other columns, and lines starting with #, are ignored.
+A header may give the unit in brackets, as in "t (s)"; another unit is refused. Other columns,
+and lines starting with #, are ignored.
 
 pairing (zero-order hold): row k holds t_k, the acceleration read at t_k, and the force applied
 from t_k until t_(k+1). The acceleration of row k was therefore read under the force of row k-1,
