@@ -79,10 +79,10 @@ def test_root_import_loads_neither_mujoco_nor_rerun():
 def test_irregular_zoh_data_are_estimated_exactly(plant, preset):
     """+-20 % jitter around 1 kHz, two runs on one clock, past a window restart: error <= 1e-9."""
     m, c, k = PLANTS[plant]
-    # t_max shortened from the preset's so that 0.4 s of data cover a restart of every window
-    config = getattr(EstimatorConfig, preset)(t_max=0.3)
+    # t_max shortened from the preset's so that 0.3 s of data cover a restart of every window
+    config = getattr(EstimatorConfig, preset)(t_max=0.2)
     assert config.quadrature == "exact-zoh"
-    t = jittered_times(400, seed=7)
+    t = jittered_times(300, seed=7)
     states = [(0.1, -0.4), (-0.25, 0.3)]
     logs = [zoh_log(m, c, k, t, force_of(t, phase), *s) for phase, s in zip((0.0, 1.0), states, strict=True)]
     acceleration = np.stack([a for a, _ in logs])
@@ -101,8 +101,8 @@ def test_irregular_zoh_data_with_a_bias_are_estimated_exactly():
     # measured: 2.6e-11 m here; on the overdamped plant 2.1e-9 m just after eps, and 1.5e-9 m on a
     # uniform grid too: rounding in the bias set's P(t) (det = -b^3 t^9 / 30), not the grid
     m, c, k = PLANTS["underdamped"]
-    config = EstimatorConfig.recommended(equations=INTEGRAL_BIAS, t_max=0.3)
-    t = jittered_times(400, seed=8)
+    config = EstimatorConfig.recommended(equations=INTEGRAL_BIAS, t_max=0.2)
+    t = jittered_times(300, seed=8)
     force = force_of(t, 0.5)
     bias = 0.15
     acceleration, truth = zoh_log(m, c, k, t, force, 0.1, -0.4, bias=bias)
