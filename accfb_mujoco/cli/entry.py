@@ -17,6 +17,7 @@ COMMANDS = {
     "accfb-mc": ("accfb_mujoco.cli.mc", "mc_main"),
     "accfb-sweep": ("accfb_mujoco.cli.mc", "sweep_main"),
     "accfb-compare": ("accfb_mujoco.cli.compare", "main"),
+    "accfb-estimate": ("accfb_mujoco.cli.estimate", "main"),
 }
 
 
@@ -46,3 +47,7 @@ def sweep(argv: list[str] | None = None) -> int:
 
 def compare(argv: list[str] | None = None) -> int:
     return _run("accfb-compare", argv)
+
+
+def estimate(argv: list[str] | None = None) -> int:
+    return _run("accfb-estimate", argv)
