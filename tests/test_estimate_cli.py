@@ -210,7 +210,7 @@ def test_help_explains_every_option_with_units():
         assert unit in out
     assert f"(default: {EstimatorConfig.recommended().equations.name})" in out
     pyproject = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
-    assert 'accfb-estimate = "accfb_mujoco.cli.estimate:main"' in pyproject
+    assert 'accfb-estimate = "accfb_mujoco.cli.entry:estimate"' in pyproject
 
 
 def test_header_units_and_case_are_read_and_a_wrong_unit_refused(tmp_path, capsys):

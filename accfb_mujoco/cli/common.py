@@ -118,8 +118,8 @@ def add_memory_budget(parser: argparse.ArgumentParser) -> None:
         metavar="GIB",
         type=finite("--memory-budget"),
         default=None,
-        help=f"refuse a run whose estimated memory exceeds this many GiB (default: {100 * DEFAULT_FRACTION:.0f} %% of the "
-        "memory available when the command starts, from /proc/meminfo)",
+        help="refuse a run whose estimated memory exceeds this many GiB "
+        f"(default: {100 * DEFAULT_FRACTION:.0f} %% of the memory available at start, from /proc/meminfo)",
     )
 
 
