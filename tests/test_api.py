@@ -206,3 +206,32 @@ def test_bad_plants_are_refused(plant, message):
     m, c, k = plant
     with pytest.raises(ValueError, match=message):
         estimate(GOOD, np.zeros(5), np.zeros(5), mass=m, damping=c, stiffness=k)
+
+
+def test_docs_equations_names_code_that_exists_and_no_outside_document():
+    """docs/equations.md maps equations to code: every function it names must exist."""
+    import importlib
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "docs" / "equations.md").read_text()
+    for outside in ("SPEC.md", "API-NOTES", "../shared", "STYLE.md"):
+        assert outside not in text
+    names = {
+        "equations": ["_paper_matrix", "_paper_rhs", "_integral_matrix", "_integral_rhs", "_bias_matrix", "_bias_rhs",
+                      "PAPER", "INTEGRAL", "INTEGRAL_BIAS"],
+        "quadrature": ["Trapezoid", "ExactZoh", "shift", "zoh_step"],
+        "estimator": ["AlgebraicEstimator", "EstimatorConfig"],
+        "api": ["estimate"],
+        "controller": ["PidController", "PidGains"],
+    }  # fmt: skip
+    for module, attributes in names.items():
+        mod = importlib.import_module(f"accfb_mujoco.numerics.{module}")
+        for name in attributes:
+            assert f"`{name}" in text or f".{name}`" in text or f"{name}(" in text, name
+            assert hasattr(mod, name), f"{module}.{name}"
+    for path, test in re.findall(r"`(tests/test_\w+\.py)(?:::(\w+))?`", text):
+        assert (root / path).is_file(), path
+        if test:
+            assert f"def {test}(" in (root / path).read_text(), test
