@@ -176,6 +176,34 @@ def test_bad_models_get_one_line(tmp_path, capsys, case):
     one_line(code, err, words)
 
 
+COMPILED_EDITS = {  # MuJoCo terms beyond m xddot + c xdot + k x = u, set on the compiled model
+    "dampingpoly": (lambda m: m.dof_dampingpoly.__setitem__((0, 0), 1.0), "nonlinear damping"),
+    "stiffnesspoly": (lambda m: m.jnt_stiffnesspoly.__setitem__((0, 0), 1.0), "nonlinear stiffness"),
+    "springyield": (lambda m: m.jnt_springyield.__setitem__(0, 1.0), "plastic"),
+    "actuator-delay": (lambda m: m.actuator_delay.__setitem__(0, 0.01), "actuator delay"),
+    "actuator-damping": (lambda m: m.actuator_damping.__setitem__(0, 1.0), "actuator damping"),
+    "sensor-delay": (lambda m: m.sensor_delay.__setitem__(0, 0.01), "sensor delay"),
+    "actfrclimited": (lambda m: m.jnt_actfrclimited.__setitem__(0, True), "force limit"),
+    "no-springs": (lambda m: setattr(m.opt, "disableflags", mujoco.mjtDisableBit.mjDSBL_SPRING), "springs"),
+    "no-dampers": (lambda m: setattr(m.opt, "disableflags", mujoco.mjtDisableBit.mjDSBL_DAMPER), "dampers"),
+    "no-actuation": (lambda m: setattr(m.opt, "disableflags", mujoco.mjtDisableBit.mjDSBL_ACTUATION), "actuation"),
+    "sleep": (lambda m: setattr(m.opt, "enableflags", mujoco.mjtEnableBit.mjENBL_SLEEP), "sleep"),
+    "motor-group-off": (lambda m: setattr(m.opt, "disableactuator", 1), "actuator group"),
+}
+
+
+@pytest.mark.parametrize("case", list(COMPILED_EDITS))
+def test_terms_the_estimator_ignores_are_refused(case):
+    from accfb_mujoco.simulation.plant import SliderPlant
+
+    edit, words = COMPILED_EDITS[case]
+    m = mujoco.MjModel.from_xml_path(str(default_model_path()))
+    SliderPlant(m, "shipped")  # accepted as shipped
+    edit(m)
+    with pytest.raises(ModelError, match=words):
+        SliderPlant(m, "edited")
+
+
 def test_contacts_only_between_non_colliding_geoms_are_accepted(tmp_path):
     """The cart alone may have contype 1 when nothing has a matching conaffinity: no contact can arise."""
     path = tmp_path / "m.xml"
