@@ -328,6 +328,16 @@ def test_mc_counts_and_marks_diverged_runs(tmp_path, capsys):
     assert "2 of 2 runs diverged" in text and any("2 of 2 runs diverged" in line for line in err)
 
 
+def test_an_unstable_baseline_in_closed_loop_each_is_a_result(tmp_path, monkeypatch, capsys):
+    """c and k 90 % low in every estimator: some loops diverge; the command still succeeds and says which."""
+    monkeypatch.setattr(compare_cli, "metrics_table", lambda *args, **kwargs: "(table)")
+    out = tmp_path / "c.rrd"
+    code, text, err = call(compare_cli.main, ["--closed-loop-each", "--mismatch", "-0.9", "--out", str(out)], capsys)
+    assert code == 0 and out.is_file()
+    assert "unstable" in text
+    assert len(err) == 1 and "estimators lost the recorded run" in err[0] and "Kalman" in err[0]
+
+
 # ---------------------------------------------------------------------------------------------
 # MuJoCo's messages
 

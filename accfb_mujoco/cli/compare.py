@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         if lost:
             print(
                 f"{PROG}: note: {len(lost)} of {len(ESTIMATORS)} estimators lost the recorded run (its loop "
-                f"diverged or they did): {', '.join(lost)}; marked 'unstable' in the table",
+                f"diverged or they did): {'; '.join(lost)}; marked 'unstable' in the table",
                 file=sys.stderr,
             )
         cells = " | ".join(_fmt(recorded[n]) for n in ESTIMATORS)

@@ -127,6 +127,12 @@ def convergence_time(errors: Errors, name: str) -> float:
     return float(errors.t[bad[-1] + 1]) if bad[-1] + 1 < e.size else float("inf")
 
 
+def _unstable(values: np.ndarray) -> str:
+    """" (K of N unstable)" for the runs whose loop diverged (RMS inf), or ""."""
+    k = int(np.sum(~np.isfinite(values)))
+    return f" ({k} of {values.size} unstable)" if k else ""
+
+
 def metrics_table(closed_loop_each: bool = False, model=None, seeds: int = 200, progress=None) -> str:
     """The comparison's Markdown table; each row states its conditions (exact law, 1 kHz, 2 s)."""
     base = dict(equations="integral")
@@ -147,7 +153,8 @@ def metrics_table(closed_loop_each: bool = False, model=None, seeds: int = 200, 
         ("convergence time: abs(x − x̂) < 1 mm from t = (s), noise-free",
          [f"{convergence_time(clean, n):.3f}" for n in ESTIMATORS]),
         (f"RMS x − x̂, 0.5–2 s (m), 25 dB, {seeds} seeds: median / p95",
-         [f"{fmt(np.median(rms(noisy, n)))} / {fmt(np.percentile(rms(noisy, n), 95))}" for n in ESTIMATORS]),
+         [f"{fmt(np.median(rms(noisy, n)))} / {fmt(np.percentile(rms(noisy, n), 95))}" + _unstable(rms(noisy, n))
+          for n in ESTIMATORS]),
         ("RMS x − x̂ (m), noise-free, c and k +20 % in the estimators", [fmt(rms(plus, n)[0]) for n in ESTIMATORS]),
         ("RMS x − x̂ (m), noise-free, c and k −20 %", [fmt(rms(minus, n)[0]) for n in ESTIMATORS]),
         ("RMS x − x̂ (m), noise-free, accelerometer bias 0.2 m/s²", [fmt(rms(bias, n)[0]) for n in ESTIMATORS]),
