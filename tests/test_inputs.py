@@ -90,6 +90,7 @@ BAD_OPTIONS = [
     ("sim", ["--windows", "2.5"], ["--windows", "whole"]),
     ("sim", ["--seed", str(2**64), "--noise-snr", "20"], ["--seed", str(SEED_MAX)]),
     ("sim", ["--seed", "1e3"], ["--seed", "whole"]),
+    ("sim", ["--seed", "9" * 5000], ["--seed", "5000 characters"]),
     ("sim", ["--drop-rate", HUGE], ["--drop-rate"]),
     ("mc", ["--seed", str(SEED_MAX), "--runs", "2"], ["--seed", str(SEED_MAX - 1)]),
     ("mc", ["--seed", str(2**64)], ["--seed"]),
@@ -223,6 +224,11 @@ FILES = {
     "long-name": (lambda d: str(d / ("a" * 300 + ".xml")), "too long"),
     "not-utf8": (lambda d: os.fsdecode(bytes(d) + b"/\xff.xml"), "UTF-8"),
     "missing": (lambda d: str(d / "nope.xml"), "not found"),
+    "includes-itself": (lambda d: model(d, "<worldbody>", '<include file="m.xml"/><worldbody>'), "includes itself"),
+    "symlink-loop": (
+        lambda d: (os.symlink(d / "b", d / "a"), os.symlink(d / "a", d / "b"), str(d / "a"))[2],
+        "symbolic links",
+    ),  # fmt: skip
     "empty": (lambda d: ((d / "e.xml").write_text(""), str(d / "e.xml"))[1], "cannot compile"),
 }
 

@@ -41,13 +41,14 @@ def whole(option: str, low: int = 0, high: int | None = None) -> Callable[[str],
     """An argparse type: a whole number in [low, high], or a one-line error naming ``option``."""
 
     def parse(text: str) -> int:
+        shown = text if len(text) <= 40 else f"{text[:20]}…({len(text)} characters)"
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be a whole number, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"{option} must be a whole number, got {shown!r}") from None
         if value < low or (high is not None and value > high):
             allowed = f"from {low} to {high}" if high is not None else f"at least {low}"
-            raise argparse.ArgumentTypeError(f"{option} must be a whole number {allowed}, got {text}")
+            raise argparse.ArgumentTypeError(f"{option} must be a whole number {allowed}, got {shown}")
         return value
 
     return parse

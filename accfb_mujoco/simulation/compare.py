@@ -128,7 +128,7 @@ def convergence_time(errors: Errors, name: str) -> float:
 
 
 def _unstable(values: np.ndarray) -> str:
-    """" (K of N unstable)" for the runs whose loop diverged (RMS inf), or ""."""
+    """ " (K of N unstable)" for the runs whose loop diverged (RMS inf), or ""."""
     k = int(np.sum(~np.isfinite(values)))
     return f" ({k} of {values.size} unstable)" if k else ""
 

@@ -363,14 +363,19 @@ def _check_forces(m: mujoco.MjModel, joints: list[int], path: str) -> None:
         raise ModelError(f"{path}: the model uses engine plugins, whose forces and sensors the estimator ignores")
 
 
-def check_model_files(path: str) -> None:
+def check_model_files(path: str, _seen: frozenset = frozenset()) -> None:
     """Refuse a model path, or a file it includes, that MuJoCo could not read or would hang on.
 
     The path must name a readable regular file (not a directory, FIFO or device) whose name the
     file system accepts and that MuJoCo can be given (valid UTF-8); the same holds for every file
     the MJCF names in an ``<include>`` or asset, which are checked before MuJoCo opens any of them.
     """
-    _check_file(path, "model file")
+    if not _seen:
+        _check_file(path, "model file")
+    real = os.path.realpath(path)
+    if real in _seen:
+        raise ModelError(f"{path}: an <include> includes itself, directly or through other files")
+    _seen = _seen | {real}
     try:
         root = ET.parse(path).getroot()
     except (ET.ParseError, OSError, ValueError):
@@ -392,7 +397,7 @@ def check_model_files(path: str) -> None:
                 if os.path.lexists(candidate):
                     _check_file(candidate, f"{path}: the file of <{element.tag} {attr}>")
                     if element.tag == "include":
-                        check_model_files(candidate)
+                        check_model_files(candidate, _seen)
                     break
 
 
