@@ -41,7 +41,7 @@ SWEEP_SNR_DB = [10, 15, 20, 25, 30, 40]
 def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
     add = p.add_argument
     add("--runs", metavar="N", type=whole("--runs", 1, MAX_RUNS), default=runs,
-        help="number of runs, each with its own noise stream")  # fmt: skip
+        help=f"number of runs (1 to {MAX_RUNS}), each with its own noise stream")  # fmt: skip
     add("--seed", metavar="S", type=whole("--seed", 0), default=default("seed"), help="seed of run 0; run k uses S + k")
     if sweep:
         add(

@@ -18,7 +18,7 @@ from .. import recording
 from ..numerics import metrics
 from ..numerics.controller import LAWS
 from ..numerics.equations import EQUATION_SETS
-from ..numerics.noise import SEED_MAX
+from ..numerics.noise import SEED_MAX, SNR_LIMIT_DB
 from ..numerics.quadrature import QUADRATURES
 from ..numerics.reference import REFERENCES
 from ..simulation import messages
@@ -60,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=finite("--noise-snr"),
         default=default("noise_snr_db"),
         help="Gaussian accelerometer noise at this signal-to-noise ratio in dB, against the noise-free "
-        "run's signal (absent: noise-free)",
+        f"run's signal, within ±{SNR_LIMIT_DB:.0f} dB (absent: noise-free)",
     )
     add("--seed", metavar="N", type=whole("--seed", 0, SEED_MAX), default=default("seed"),
         help="seed of the noise and dropout streams")  # fmt: skip
@@ -108,9 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         type=whole("--windows", 1, MAX_WINDOWS),
         default=default("windows"),
-        help="staggered estimation windows, t_max/N apart: with N >= 2 a window older than eps always "
-        "supplies the estimate, and hand-overs are cross-faded; N = 1 is the paper's single window, blind for eps "
-        "after each reset (the paper's figures always use N = 1)",
+        help=f"staggered estimation windows (1 to {MAX_WINDOWS}), t_max/N apart: with N >= 2 a window older "
+        "than eps always supplies the estimate, and hand-overs are cross-faded; N = 1 is the paper's single "
+        "window, blind for eps after each reset (the paper's figures always use N = 1)",
     )
     add(
         "--equations",
