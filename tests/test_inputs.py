@@ -321,6 +321,15 @@ def test_a_diverging_closed_loop_warns_and_exits_3(tmp_path, capsys):
     assert len(err) == 2
 
 
+def test_a_run_mujoco_warned_about_counts_as_diverged():
+    from types import SimpleNamespace
+
+    trace = SimpleNamespace(config={"seed": 4, "diverged_runs": 0, "mujoco_warnings": 2}, u=np.zeros(3), t=np.zeros(3))
+    line = sim_cli.divergence_line("r", trace)
+    assert "run r (seed 4) diverged" in line and "MuJoCo warned 2 time(s)" in line
+    assert sim_cli.divergence_line("r", SimpleNamespace(config={"seed": 4, "diverged_runs": 0}, u=None, t=None)) is None
+
+
 def test_a_stable_run_exits_0_without_warnings(tmp_path, capsys):
     code, _, err = call(sim_cli.main, ["--duration", "0.2", "--out", str(tmp_path / "x.rrd")], capsys)
     assert code == 0 and err == []

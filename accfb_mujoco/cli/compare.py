@@ -175,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         config = {
             "scenario": sc.as_dict(), "mismatch": args.mismatch, "closed_loop_each": args.closed_loop_each,
             "estimators": list(ESTIMATORS), "kalman": {"q": KF_Q, "P0": KF_P0}, "observer_poles": list(OBSERVER_POLES),
+            "mujoco_warnings": messages.count(),  # every run of this command, the table's included
         }  # fmt: skip
         write(errors, out, summary, config)
         return f"wrote {out}\n\n{summary}"

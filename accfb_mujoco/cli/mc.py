@@ -200,7 +200,8 @@ def sweep_main(argv: list[str] | None = None) -> int:
                   "(column 'diverged runs')", file=sys.stderr)  # fmt: skip
         table = sweep_table(rows)
         config = {"runs": args.runs, "seed": args.seed, "snr_db": args.snr, "equations": args.equations,
-                  "scenario": settings[0].as_dict(), "diverged_runs": diverged}  # fmt: skip
+                  "scenario": settings[0].as_dict(), "diverged_runs": diverged,
+                  "mujoco_warnings": sum(r.get("mujoco_warnings", 0) for r in rows)}  # fmt: skip
         recording.write_sweep(rows, out, SIGNALS, table, config)
         return f"wrote {out}\n\n{table}"
 

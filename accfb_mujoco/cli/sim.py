@@ -200,15 +200,23 @@ def _jobs(args, parser) -> list[tuple[str, Path, Scenario]]:
 
 
 def divergence_line(label: str, trace) -> str | None:
-    """The warning for a diverged run (its force left MuJoCo's range), or None."""
-    if not trace.config.get("diverged_runs"):
+    """The warning for a diverged run, or None.
+
+    A run diverged when its commanded force left MuJoCo's range (``diverged_runs``), or when MuJoCo
+    itself warned during it: with the model check passed, its only run-time warnings are the
+    "huge value" ones, after which it has reset the state.
+    """
+    seed = trace.config.get("seed")
+    if trace.config.get("diverged_runs"):
+        lost = np.flatnonzero(~np.isfinite(trace.u))
+        when = f" at t = {trace.t[lost[0]]:.6g} s" if lost.size else ""
+        why = "the commanded force left MuJoCo's range"
+    elif trace.config.get("mujoco_warnings"):
+        when, why = "", f"MuJoCo warned {trace.config['mujoco_warnings']} time(s) and reset the state"
+    else:
         return None
-    lost = np.flatnonzero(~np.isfinite(trace.u))
-    when = f" at t = {trace.t[lost[0]]:.6g} s" if lost.size else ""
-    return (
-        f"{PROG}: warning: run {label} (seed {trace.config.get('seed')}) diverged{when}: the commanded force left "
-        f"MuJoCo's range; the recording is written, exit status {EXIT_DIVERGED}"
-    )
+    tail = f"the recording is written, exit status {EXIT_DIVERGED}"
+    return f"{PROG}: warning: run {label} (seed {seed}) diverged{when}: {why}; {tail}"
 
 
 def main(argv: list[str] | None = None) -> int:

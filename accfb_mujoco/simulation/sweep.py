@@ -13,7 +13,8 @@ def sweep_setting(task: tuple[dict, int, str | None]) -> dict:
     fields, n_runs, model = task
     result, _ = run_monte_carlo(Scenario(**fields), n_runs, model)
     row = {"snr_db": fields["noise_snr_db"], "equations": fields["equations"],
-           "diverged_runs": int(result.config.get("diverged_runs", 0))}  # fmt: skip
+           "diverged_runs": int(result.config.get("diverged_runs", 0)),
+           "mujoco_warnings": int(result.config.get("mujoco_warnings", 0))}  # fmt: skip
     for name, r in result.rms.items():
         row[name] = {"median": float(np.median(r)), "p95": float(np.percentile(r, 95))}
     return row
