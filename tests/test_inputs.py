@@ -469,7 +469,10 @@ def test_readme_command_parses(command):
     prog = words[0]
     if prog not in PARSER_OF:
         pytest.skip(f"{prog} is not built here")
-    PARSER_OF[prog]().parse_args(words[1:])  # an error would exit
+    parser = PARSER_OF[prog]()
+    args = parser.parse_args(words[1:])  # an error would exit
+    if prog == "accfb-sim":  # and its settings pass every check that needs no run (figures mode too)
+        sim_cli._jobs(args, parser)
 
 
 def test_figures_mode_guard_is_not_tripped_by_the_defaults(tmp_path):
