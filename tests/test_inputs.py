@@ -292,6 +292,19 @@ def test_a_killed_sweep_worker_gets_one_line(tmp_path, monkeypatch, capsys):
     assert not out.exists()
 
 
+def _killed(task):
+    os.kill(os.getpid(), 9)  # SIGKILL: what the out-of-memory killer does to a worker
+
+
+def test_a_really_killed_sweep_worker_gets_one_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(mc_cli, "sweep_setting", _killed)
+    out = tmp_path / "s.rrd"
+    argv = ["--snr", "20", "--runs", "2", "--duration", "0.2", "--jobs", "1", "--out", str(out)]
+    code, _, err = call(mc_cli.sweep_main, argv, capsys)
+    one_line(code, err, "worker process died")
+    assert not out.exists()
+
+
 # ---------------------------------------------------------------------------------------------
 # divergence and conditioning
 
