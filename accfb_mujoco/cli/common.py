@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import tempfile
 from collections.abc import Callable
@@ -88,6 +89,10 @@ def run_command(prog: str, body: Callable[[], str]) -> int:
     """Run a command's body; print what it returns. A user's mistake is one line on stderr, exit 2."""
     try:
         text = body()
+        print(text, flush=True)
+    except BrokenPipeError:  # the reader of stdout went away (``| head``): nothing more to say to it
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as the shell reports a program a closed pipe ended
     except (UsageError, ModelError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
@@ -102,5 +107,4 @@ def run_command(prog: str, body: Callable[[], str]) -> int:
     except KeyboardInterrupt:
         print(f"\n{prog}: interrupted; no partial recording was left behind", file=sys.stderr)
         return 130
-    print(text)
     return 0
