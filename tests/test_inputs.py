@@ -217,7 +217,14 @@ def _fifo_include(tmp_path):
     return model(tmp_path, "<worldbody>", '<include file="part.xml"/><worldbody>')
 
 
+def _fifo_mesh(tmp_path):
+    os.mkfifo(tmp_path / "part.stl")
+    return model(tmp_path, "<worldbody>", '<asset><mesh name="p" file="part.stl"/></asset><worldbody>')
+
+
 FILES = {
+    "fifo-mesh": (_fifo_mesh, "not a regular file"),
+    "device-include": (lambda d: model(d, "<worldbody>", '<include file="/dev/zero"/><worldbody>'), "not a regular"),
     "directory": (lambda d: str(d), "directory"),
     "fifo": (lambda d: (os.mkfifo(d / "f.xml"), str(d / "f.xml"))[1], "not a regular file"),
     "fifo-include": (_fifo_include, "not a regular file"),
