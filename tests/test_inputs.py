@@ -429,11 +429,15 @@ def test_defaults_come_from_the_scenario_dataclass():
 
 def test_same_option_same_choices_and_help_default_in_every_command():
     seen: dict[str, tuple] = {}
+    metavars: dict[str, str] = {}
     for parser in _parsers().values():
         for action in parser._actions:
             if action.choices and action.option_strings:
                 opt = action.option_strings[0]
                 assert seen.setdefault(opt, tuple(action.choices)) == tuple(action.choices), opt
+            if action.metavar and action.option_strings:
+                opt = action.option_strings[0]
+                assert metavars.setdefault(opt, action.metavar) == action.metavar, opt
 
 
 def test_help_reads_the_model_instead_of_hard_coding_it():

@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="Gaussian accelerometer noise at this signal-to-noise ratio in dB, against the noise-free "
         f"run's signal, within ±{SNR_LIMIT_DB:.0f} dB (absent: noise-free)",
     )
-    add("--seed", metavar="N", type=whole("--seed", 0, SEED_MAX), default=default("seed"),
+    add("--seed", metavar="S", type=whole("--seed", 0, SEED_MAX), default=default("seed"),
         help="seed of the noise and dropout streams")  # fmt: skip
     add("--duration", metavar="S", type=finite("--duration"), default=default("duration"), help="run length in s")
     add(
