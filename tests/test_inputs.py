@@ -90,6 +90,7 @@ BAD_OPTIONS = [
     ("sim", ["--windows", "2.5"], ["--windows", "whole"]),
     ("sim", ["--seed", str(2**64), "--noise-snr", "20"], ["--seed", str(SEED_MAX)]),
     ("sim", ["--seed", "1e3"], ["--seed", "whole"]),
+    ("sim", ["--seed", "9" * 5000], ["--seed", "5000 characters"]),
     ("sim", ["--drop-rate", HUGE], ["--drop-rate"]),
     ("mc", ["--seed", str(SEED_MAX), "--runs", "2"], ["--seed", str(SEED_MAX - 1)]),
     ("mc", ["--seed", str(2**64)], ["--seed"]),
@@ -176,6 +177,34 @@ def test_bad_models_get_one_line(tmp_path, capsys, case):
     one_line(code, err, words)
 
 
+COMPILED_EDITS = {  # MuJoCo terms beyond m xddot + c xdot + k x = u, set on the compiled model
+    "dampingpoly": (lambda m: m.dof_dampingpoly.__setitem__((0, 0), 1.0), "nonlinear damping"),
+    "stiffnesspoly": (lambda m: m.jnt_stiffnesspoly.__setitem__((0, 0), 1.0), "nonlinear stiffness"),
+    "springyield": (lambda m: m.jnt_springyield.__setitem__(0, 1.0), "plastic"),
+    "actuator-delay": (lambda m: m.actuator_delay.__setitem__(0, 0.01), "actuator delay"),
+    "actuator-damping": (lambda m: m.actuator_damping.__setitem__(0, 1.0), "actuator damping"),
+    "sensor-delay": (lambda m: m.sensor_delay.__setitem__(0, 0.01), "sensor delay"),
+    "actfrclimited": (lambda m: m.jnt_actfrclimited.__setitem__(0, True), "force limit"),
+    "no-springs": (lambda m: setattr(m.opt, "disableflags", mujoco.mjtDisableBit.mjDSBL_SPRING), "springs"),
+    "no-dampers": (lambda m: setattr(m.opt, "disableflags", mujoco.mjtDisableBit.mjDSBL_DAMPER), "dampers"),
+    "no-actuation": (lambda m: setattr(m.opt, "disableflags", mujoco.mjtDisableBit.mjDSBL_ACTUATION), "actuation"),
+    "sleep": (lambda m: setattr(m.opt, "enableflags", mujoco.mjtEnableBit.mjENBL_SLEEP), "sleep"),
+    "motor-group-off": (lambda m: setattr(m.opt, "disableactuator", 1), "actuator group"),
+}
+
+
+@pytest.mark.parametrize("case", list(COMPILED_EDITS))
+def test_terms_the_estimator_ignores_are_refused(case):
+    from accfb_mujoco.simulation.plant import SliderPlant
+
+    edit, words = COMPILED_EDITS[case]
+    m = mujoco.MjModel.from_xml_path(str(default_model_path()))
+    SliderPlant(m, "shipped")  # accepted as shipped
+    edit(m)
+    with pytest.raises(ModelError, match=words):
+        SliderPlant(m, "edited")
+
+
 def test_contacts_only_between_non_colliding_geoms_are_accepted(tmp_path):
     """The cart alone may have contype 1 when nothing has a matching conaffinity: no contact can arise."""
     path = tmp_path / "m.xml"
@@ -188,13 +217,25 @@ def _fifo_include(tmp_path):
     return model(tmp_path, "<worldbody>", '<include file="part.xml"/><worldbody>')
 
 
+def _fifo_mesh(tmp_path):
+    os.mkfifo(tmp_path / "part.stl")
+    return model(tmp_path, "<worldbody>", '<asset><mesh name="p" file="part.stl"/></asset><worldbody>')
+
+
 FILES = {
+    "fifo-mesh": (_fifo_mesh, "not a regular file"),
+    "device-include": (lambda d: model(d, "<worldbody>", '<include file="/dev/zero"/><worldbody>'), "not a regular"),
     "directory": (lambda d: str(d), "directory"),
     "fifo": (lambda d: (os.mkfifo(d / "f.xml"), str(d / "f.xml"))[1], "not a regular file"),
     "fifo-include": (_fifo_include, "not a regular file"),
     "long-name": (lambda d: str(d / ("a" * 300 + ".xml")), "too long"),
     "not-utf8": (lambda d: os.fsdecode(bytes(d) + b"/\xff.xml"), "UTF-8"),
     "missing": (lambda d: str(d / "nope.xml"), "not found"),
+    "includes-itself": (lambda d: model(d, "<worldbody>", '<include file="m.xml"/><worldbody>'), "includes itself"),
+    "symlink-loop": (
+        lambda d: (os.symlink(d / "b", d / "a"), os.symlink(d / "a", d / "b"), str(d / "a"))[2],
+        "symbolic links",
+    ),  # fmt: skip
     "empty": (lambda d: ((d / "e.xml").write_text(""), str(d / "e.xml"))[1], "cannot compile"),
 }
 
@@ -258,6 +299,19 @@ def test_a_killed_sweep_worker_gets_one_line(tmp_path, monkeypatch, capsys):
     assert not out.exists()
 
 
+def _killed(task):
+    os.kill(os.getpid(), 9)  # SIGKILL: what the out-of-memory killer does to a worker
+
+
+def test_a_really_killed_sweep_worker_gets_one_line(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(mc_cli, "sweep_setting", _killed)
+    out = tmp_path / "s.rrd"
+    argv = ["--snr", "20", "--runs", "2", "--duration", "0.2", "--jobs", "1", "--out", str(out)]
+    code, _, err = call(mc_cli.sweep_main, argv, capsys)
+    one_line(code, err, "worker process died")
+    assert not out.exists()
+
+
 # ---------------------------------------------------------------------------------------------
 # divergence and conditioning
 
@@ -287,6 +341,15 @@ def test_a_diverging_closed_loop_warns_and_exits_3(tmp_path, capsys):
     assert len(err) == 2
 
 
+def test_a_run_mujoco_warned_about_counts_as_diverged():
+    from types import SimpleNamespace
+
+    trace = SimpleNamespace(config={"seed": 4, "diverged_runs": 0, "mujoco_warnings": 2}, u=np.zeros(3), t=np.zeros(3))
+    line = sim_cli.divergence_line("r", trace)
+    assert "run r (seed 4) diverged" in line and "MuJoCo warned 2 time(s)" in line
+    assert sim_cli.divergence_line("r", SimpleNamespace(config={"seed": 4, "diverged_runs": 0}, u=None, t=None)) is None
+
+
 def test_a_stable_run_exits_0_without_warnings(tmp_path, capsys):
     code, _, err = call(sim_cli.main, ["--duration", "0.2", "--out", str(tmp_path / "x.rrd")], capsys)
     assert code == 0 and err == []
@@ -298,6 +361,16 @@ def test_mc_counts_and_marks_diverged_runs(tmp_path, capsys):
     code, text, err = call(mc_cli.mc_main, [*argv, "--out", str(tmp_path / "mc.rrd")], capsys)
     assert code == 0
     assert "2 of 2 runs diverged" in text and any("2 of 2 runs diverged" in line for line in err)
+
+
+def test_an_unstable_baseline_in_closed_loop_each_is_a_result(tmp_path, monkeypatch, capsys):
+    """c and k 90 % low in every estimator: some loops diverge; the command still succeeds and says which."""
+    monkeypatch.setattr(compare_cli, "metrics_table", lambda *args, **kwargs: "(table)")
+    out = tmp_path / "c.rrd"
+    code, text, err = call(compare_cli.main, ["--closed-loop-each", "--mismatch", "-0.9", "--out", str(out)], capsys)
+    assert code == 0 and out.is_file()
+    assert "unstable" in text
+    assert len(err) == 1 and "estimators lost the recorded run" in err[0] and "Kalman" in err[0]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -356,11 +429,15 @@ def test_defaults_come_from_the_scenario_dataclass():
 
 def test_same_option_same_choices_and_help_default_in_every_command():
     seen: dict[str, tuple] = {}
+    metavars: dict[str, str] = {}
     for parser in _parsers().values():
         for action in parser._actions:
             if action.choices and action.option_strings:
                 opt = action.option_strings[0]
                 assert seen.setdefault(opt, tuple(action.choices)) == tuple(action.choices), opt
+            if action.metavar and action.option_strings:
+                opt = action.option_strings[0]
+                assert metavars.setdefault(opt, action.metavar) == action.metavar, opt
 
 
 def test_help_reads_the_model_instead_of_hard_coding_it():
@@ -416,7 +493,10 @@ def test_readme_command_parses(command):
     prog = words[0]
     if prog not in PARSER_OF:
         pytest.skip(f"{prog} is not built here")
-    PARSER_OF[prog]().parse_args(words[1:])  # an error would exit
+    parser = PARSER_OF[prog]()
+    args = parser.parse_args(words[1:])  # an error would exit
+    if prog == "accfb-sim":  # and its settings pass every check that needs no run (figures mode too)
+        sim_cli._jobs(args, parser)
 
 
 def test_figures_mode_guard_is_not_tripped_by_the_defaults(tmp_path):

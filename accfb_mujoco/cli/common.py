@@ -171,6 +171,10 @@ def run_command(prog: str, body: Callable[[], str]) -> int:
     restore = signals.install()
     try:
         text = body()
+        print(text, flush=True)
+    except BrokenPipeError:  # the reader of stdout went away (``| head``): nothing more to say to it
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as the shell reports a program a closed pipe ended
     except (UsageError, ModelError, MemoryBudgetError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
@@ -189,5 +193,4 @@ def run_command(prog: str, body: Callable[[], str]) -> int:
         return signals.as_exit(prog, exc)
     finally:
         restore()
-    print(text)
     return 0

@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         if lost:
             print(
                 f"{PROG}: note: {len(lost)} of {len(ESTIMATORS)} estimators lost the recorded run (its loop "
-                f"diverged or they did): {', '.join(lost)}; marked 'unstable' in the table",
+                f"diverged or they did): {'; '.join(lost)}; marked 'unstable' in the table",
                 file=sys.stderr,
             )
         cells = " | ".join(_fmt(recorded[n]) for n in ESTIMATORS)
@@ -186,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         config = {
             "scenario": sc.as_dict(), "mismatch": args.mismatch, "closed_loop_each": args.closed_loop_each,
             "estimators": list(ESTIMATORS), "kalman": {"q": KF_Q, "P0": KF_P0}, "observer_poles": list(OBSERVER_POLES),
+            "mujoco_warnings": messages.count(),  # every run of this command, the table's included
         }  # fmt: skip
         write(errors, out, summary, config)
         return f"wrote {out}\n\n{summary}"

@@ -50,7 +50,7 @@ SWEEP_SNR_DB = [10, 15, 20, 25, 30, 40]
 def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
     add = p.add_argument
     add("--runs", metavar="N", type=whole("--runs", 1, MAX_RUNS), default=runs,
-        help="number of runs, each with its own noise stream")  # fmt: skip
+        help=f"number of runs (1 to {MAX_RUNS}), each with its own noise stream")  # fmt: skip
     add("--seed", metavar="S", type=whole("--seed", 0), default=default("seed"), help="seed of run 0; run k uses S + k")
     if sweep:
         add(
@@ -212,7 +212,8 @@ def sweep_main(argv: list[str] | None = None) -> int:
                   "(column 'diverged runs')", file=sys.stderr)  # fmt: skip
         table = sweep_table(rows)
         config = {"runs": args.runs, "seed": args.seed, "snr_db": args.snr, "equations": args.equations,
-                  "scenario": settings[0].as_dict(), "diverged_runs": diverged}  # fmt: skip
+                  "scenario": settings[0].as_dict(), "diverged_runs": diverged,
+                  "mujoco_warnings": sum(r.get("mujoco_warnings", 0) for r in rows)}  # fmt: skip
         recording.write_sweep(rows, out, SIGNALS, table, config)
         return f"wrote {out}\n\n{table}"
 

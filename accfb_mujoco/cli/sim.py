@@ -18,7 +18,7 @@ from .. import recording
 from ..numerics import metrics
 from ..numerics.controller import LAWS
 from ..numerics.equations import EQUATION_SETS
-from ..numerics.noise import SEED_MAX
+from ..numerics.noise import SEED_MAX, SNR_LIMIT_DB
 from ..numerics.quadrature import QUADRATURES
 from ..numerics.reference import REFERENCES
 from ..simulation import messages
@@ -69,9 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=finite("--noise-snr"),
         default=default("noise_snr_db"),
         help="Gaussian accelerometer noise at this signal-to-noise ratio in dB, against the noise-free "
-        "run's signal (absent: noise-free)",
+        f"run's signal, within ±{SNR_LIMIT_DB:.0f} dB (absent: noise-free)",
     )
-    add("--seed", metavar="N", type=whole("--seed", 0, SEED_MAX), default=default("seed"),
+    add("--seed", metavar="S", type=whole("--seed", 0, SEED_MAX), default=default("seed"),
         help="seed of the noise and dropout streams")  # fmt: skip
     add("--duration", metavar="S", type=finite("--duration"), default=default("duration"), help="run length in s")
     add(
@@ -117,9 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         type=whole("--windows", 1, MAX_WINDOWS),
         default=default("windows"),
-        help="staggered estimation windows, t_max/N apart: with N >= 2 a window older than eps always "
-        "supplies the estimate, and hand-overs are cross-faded; N = 1 is the paper's single window, blind for eps "
-        "after each reset (the paper's figures always use N = 1)",
+        help=f"staggered estimation windows (1 to {MAX_WINDOWS}), t_max/N apart: with N >= 2 a window older "
+        "than eps always supplies the estimate, and hand-overs are cross-faded; N = 1 is the paper's single "
+        "window, blind for eps after each reset (the paper's figures always use N = 1)",
     )
     add(
         "--equations",
@@ -210,15 +210,23 @@ def _jobs(args, parser) -> list[tuple[str, Path, Scenario]]:
 
 
 def divergence_line(label: str, trace) -> str | None:
-    """The warning for a diverged run (its force left MuJoCo's range), or None."""
-    if not trace.config.get("diverged_runs"):
+    """The warning for a diverged run, or None.
+
+    A run diverged when its commanded force left MuJoCo's range (``diverged_runs``), or when MuJoCo
+    itself warned during it: with the model check passed, its only run-time warnings are the
+    "huge value" ones, after which it has reset the state.
+    """
+    seed = trace.config.get("seed")
+    if trace.config.get("diverged_runs"):
+        lost = np.flatnonzero(~np.isfinite(trace.u))
+        when = f" at t = {trace.t[lost[0]]:.6g} s" if lost.size else ""
+        why = "the commanded force left MuJoCo's range"
+    elif trace.config.get("mujoco_warnings"):
+        when, why = "", f"MuJoCo warned {trace.config['mujoco_warnings']} time(s) and reset the state"
+    else:
         return None
-    lost = np.flatnonzero(~np.isfinite(trace.u))
-    when = f" at t = {trace.t[lost[0]]:.6g} s" if lost.size else ""
-    return (
-        f"{PROG}: warning: run {label} (seed {trace.config.get('seed')}) diverged{when}: the commanded force left "
-        f"MuJoCo's range; the recording is written, exit status {EXIT_DIVERGED}"
-    )
+    tail = f"the recording is written, exit status {EXIT_DIVERGED}"
+    return f"{PROG}: warning: run {label} (seed {seed}) diverged{when}: {why}; {tail}"
 
 
 def main(argv: list[str] | None = None) -> int:

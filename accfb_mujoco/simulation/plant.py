@@ -334,16 +334,48 @@ def _check_forces(m: mujoco.MjModel, joints: list[int], path: str) -> None:
     for i in range(m.nsensor):
         if m.sensor_type[i] == mujoco.mjtSensor.mjSENS_ACCELEROMETER and m.sensor_cutoff[i] > 0:
             raise ModelError(f"{path}: the accelerometer has a cutoff of {m.sensor_cutoff[i]:g}: it would clip y")
+    D, E = mujoco.mjtDisableBit, mujoco.mjtEnableBit
+    for bit, what in ((D.mjDSBL_SPRING, "springs"), (D.mjDSBL_DAMPER, "dampers"), (D.mjDSBL_ACTUATION, "actuation"),
+                      (D.mjDSBL_SENSOR, "sensors")):  # fmt: skip
+        if o.disableflags & bit:
+            raise ModelError(f"{path}: the model disables {what}, which the estimator's plant has")
+    if o.enableflags & E.mjENBL_SLEEP:
+        raise ModelError(f"{path}: the model lets bodies sleep: a resting slider would stop being simulated")
+    groups = np.clip(m.actuator_group, 0, 30).astype(np.int64)
+    if m.nu and np.any(int(o.disableactuator) & (1 << groups)):
+        raise ModelError(f"{path}: the model disables the motor's actuator group")
+    extra = {  # MuJoCo's terms beyond the linear m xddot + c xdot + k x = u, each 0 in a plant the estimator models
+        "nonlinear damping (dampingpoly)": m.dof_dampingpoly,
+        "nonlinear stiffness (stiffnesspoly)": m.jnt_stiffnesspoly,
+        "a plastic spring (springyield)": m.jnt_springyield,
+        "actuator delay": m.actuator_delay,
+        "actuator damping": m.actuator_damping,
+        "actuator armature": m.actuator_armature,
+        "actuator dampingpoly": m.actuator_dampingpoly,
+        "a joint actuator force limit": m.jnt_actfrclimited,
+        "sensor delay": m.sensor_delay,
+        "sensor sampling interval": m.sensor_interval,
+    }
+    for what, values in extra.items():
+        if np.any(np.asarray(values) != 0):
+            raise ModelError(f"{path}: the model has {what}, which the estimator ignores")
+    if m.nplugin:
+        raise ModelError(f"{path}: the model uses engine plugins, whose forces and sensors the estimator ignores")
 
 
-def check_model_files(path: str) -> None:
+def check_model_files(path: str, _seen: frozenset = frozenset()) -> None:
     """Refuse a model path, or a file it includes, that MuJoCo could not read or would hang on.
 
     The path must name a readable regular file (not a directory, FIFO or device) whose name the
     file system accepts and that MuJoCo can be given (valid UTF-8); the same holds for every file
     the MJCF names in an ``<include>`` or asset, which are checked before MuJoCo opens any of them.
     """
-    _check_file(path, "model file")
+    if not _seen:
+        _check_file(path, "model file")
+    real = os.path.realpath(path)
+    if real in _seen:
+        raise ModelError(f"{path}: an <include> includes itself, directly or through other files")
+    _seen = _seen | {real}
     try:
         root = ET.parse(path).getroot()
     except (ET.ParseError, OSError, ValueError):
@@ -365,7 +397,7 @@ def check_model_files(path: str) -> None:
                 if os.path.lexists(candidate):
                     _check_file(candidate, f"{path}: the file of <{element.tag} {attr}>")
                     if element.tag == "include":
-                        check_model_files(candidate)
+                        check_model_files(candidate, _seen)
                     break
 
 
