@@ -53,3 +53,25 @@ def zoh_samples(a: float, b: float, h: float, v: np.ndarray, x0: float, xdot0: f
         s = Phi @ s
         out[k + 1] = s[:3]
     return out
+
+
+def zoh_samples_at(a: float, b: float, t: np.ndarray, v: np.ndarray, x0: float, xdot0: float) -> np.ndarray:
+    """Exact samples [int x, x, xdot] at arbitrary increasing times t_k (t_0 = 0 of the run).
+
+    v[k] acts on [t_k, t_{k+1}), so len(v) == len(t) - 1; returns an array of shape (len(t), 3).
+    """
+    A = np.array([[0, 1, 0, 0], [0, 0, 1, 0], [0, b, a, 1], [0, 0, 0, 0]], dtype=float)
+    out = np.empty((len(t), 3))
+    s = np.array([0.0, x0, xdot0, 0.0])
+    out[0] = s[:3]
+    for k, vk in enumerate(v):
+        s[3] = vk
+        s = expm(A * (t[k + 1] - t[k])) @ s
+        out[k + 1] = s[:3]
+    return out
+
+
+def jittered_times(n: int, h: float, jitter: float, seed: int) -> np.ndarray:
+    """n sample times from 0 with intervals h (1 + U(-jitter, jitter)), s."""
+    rng = np.random.default_rng(seed)
+    return np.concatenate([[0.0], np.cumsum(h * (1.0 + rng.uniform(-jitter, jitter, n - 1)))])

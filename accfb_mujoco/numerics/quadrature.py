@@ -11,11 +11,13 @@ given by its weights (alpha, beta, gamma); :func:`shift` turns local moments int
 the window moments int s^n z ds by the binomial theorem. The held force itself is integrated
 exactly by the estimator.
 
-* :class:`Trapezoid` (default): alpha_j = h/2 [j = 0], beta_j = h^(j+1)/2, gamma_j = 0.
+* :class:`Trapezoid`: alpha_j = h/2 [j = 0], beta_j = h^(j+1)/2, gamma_j = 0.
   Model-free, O(h^2) overall.
 * :class:`ExactZoh`: z is interpolated by the plant's own motion under the held force, the unique
   trajectory of x_ddot = a x_dot + b x + v through z(s0) and z(s0 + h). Exact for the plant it
-  assumes, so the moments are exact up to rounding; it uses a and b, as the equations do.
+  assumes, so the moments are exact up to rounding; it uses a and b, as the equations do. Its
+  weights are well conditioned for any spring, and come for many interval lengths at once
+  (irregular timestamps).
 """
 
 from __future__ import annotations
@@ -62,49 +64,115 @@ class Trapezoid:
 
 
 class ExactZoh:
-    """Interpolate z by the plant's motion under the held force: exact moments for that plant.
+    r"""Interpolate z by the plant's motion under the held force: exact moments for that plant.
 
     Parameters
     ----------
     a, b : float
         The normalised plant coefficients (1/s and 1/s^2); b != 0.
-    nodes : int
-        Gauss-Legendre nodes used once per interval length to compute the weights.
+
+    Notes
+    -----
+    The weights are computed in the basis of w = z + v = xddot, not of the state [x, xdot].
+    Under a held force w solves the homogeneous equation w'' = a w' + b w, so on an interval
+
+    .. math::
+        w(\sigma) = w_0 f(\sigma) + \frac{w_1 - w_0 f(h)}{e(h)}\,e(\sigma),
+
+    with f, e the columns of Psi(sigma) = exp(A sigma), A = [[0, 1], [b, a]] (f(0) = 1, f'(0) = 0;
+    e(0) = 0, e'(0) = 1). With F_j, E_j = int_0^h sigma^j (f, e) dsigma:
+
+    .. math::
+        \beta_j = E_j / e(h), \qquad \alpha_j = F_j - f(h)\,\beta_j .
+
+    gamma_j = alpha_j + beta_j - h^(j+1)/(j+1) would cancel (it is O(b h^(j+3))): it is the moment
+    of minus g = 1 - phi_0 - phi_1, the interpolation error of the constant, which solves
+    g'' = a g' + b g - b with g(0) = g(h) = 0. With p the solution from p(0) = p'(0) = 0 and
+    P_j = int_0^h sigma^j p, g = p - p(h) e / e(h), so gamma_j = p(h) beta_j - P_j. f, e and p
+    are the first row of exp(G sigma), G = [[0, 1, 0], [b, a, -b], [0, 0, 0]].
+
+    e(h) is about h for every plant, so nothing is divided by b: the former basis [x, xdot]
+    inverted [C; C Phi(h)], whose condition grows like 1/(h b^2) and cost a weak spring
+    (k = 1e-3 N/m) 6 mm. Psi and the matrix moments M_j = int_0^h sigma^j Psi are a power series
+    in h after scaling h by 2^-s, then s doublings (:func:`matrix_moments`), for any number of
+    interval lengths at once (:meth:`weights_many`).
     """
 
     name = "exact-zoh"
 
-    def __init__(self, a: float, b: float, nodes: int = 24) -> None:
+    def __init__(self, a: float, b: float) -> None:
         self.a, self.b = float(a), float(b)
-        self._nodes = nodes
+        self._G = np.array([[0.0, 1.0, 0.0], [self.b, self.a, -self.b], [0.0, 0.0, 0.0]])
         self._cached: tuple[float, int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
 
     def weights(self, h: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(alpha, beta, gamma), each of shape (n,), for one interval of h s."""
         # Intervals are uniform up to the rounding of t_k - t_{k-1}: keep the weights of the last
         # interval length, and recompute only when it really changes.
         c = self._cached
         if c is None or c[1] != n or abs(h - c[0]) > 1e-9 * c[0]:
-            self._cached = c = (h, n, self._weights(h, n))
+            alpha, beta, gamma = self.weights_many(np.array([float(h)]), n)
+            self._cached = c = (h, n, (alpha[0], beta[0], gamma[0]))
         return c[2]
 
-    def _weights(self, h: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        a, b = self.a, self.b
-        C = np.array([b, a])  # z = C [x, xdot]
-        x, w = np.polynomial.legendre.leggauss(self._nodes)
-        sigma, w = 0.5 * h * (x + 1.0), 0.5 * h * w
-        # z(sigma) = C Phi(sigma) X0 + C Gamma(sigma) v, at the nodes
-        steps = [zoh_step(a, b, s) for s in sigma]
-        CPhi = np.array([C @ Phi for Phi, _ in steps])  # (nodes, 2)
-        CGamma = np.array([C @ G for _, G in steps])  # (nodes,)
-        Phi_h, Gamma_h = zoh_step(a, b, h)
-        # X0 from the two boundary values: [C; C Phi(h)] X0 = [z0; z1 - C Gamma(h) v]
-        Minv = np.linalg.inv(np.array([C, C @ Phi_h]))
-        powers = sigma[None, :] ** np.arange(n)[:, None]  # (n, nodes)
-        R = (powers * w) @ CPhi  # int sigma^j C Phi(sigma)
-        S = (powers * w) @ CGamma  # int sigma^j C Gamma(sigma)
-        alpha_beta = R @ Minv  # (n, 2)
-        gamma = S - alpha_beta[:, 1] * (C @ Gamma_h)
-        return alpha_beta[:, 0].copy(), alpha_beta[:, 1].copy(), gamma
+    def weights_many(self, h: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(alpha, beta, gamma), each of shape (len(h), n), for many interval lengths at once."""
+        h = np.asarray(h, dtype=float).reshape(-1)
+        Psi, M = matrix_moments(self._G, h, n)
+        f_h, e_h, p_h = Psi[:, 0, 0, None], Psi[:, 0, 1, None], Psi[:, 0, 2, None]
+        beta = M[:, :, 0, 1] / e_h
+        alpha = M[:, :, 0, 0] - f_h * beta
+        gamma = p_h * beta - M[:, :, 0, 2]
+        return alpha, beta, gamma
+
+
+# Terms of the power series of Psi and M_j, on a step scaled to ||A h||_1 <= _SERIES_RADIUS:
+# the first omitted term is below 0.5^17 / 17! = 2e-20 relative.
+_SERIES_RADIUS = 0.5
+_SERIES_TERMS = 17
+
+
+def matrix_moments(A: np.ndarray, h: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Psi(h) = exp(A h) and M_j(h) = int_0^h sigma^j Psi(sigma) dsigma, j < n, for each h.
+
+    Returns arrays of shape (len(h), d, d) and (len(h), n, d, d) for A of shape (d, d). A power series on h 2^-s with
+    ||A h 2^-s||_1 <= 1/2, then s doublings: Psi(2h) = Psi(h)^2 and
+    M_j(2h) = M_j(h) + sum_i C(j, i) h^(j-i) M_i(h) Psi(h) (the second half, shifted by h).
+    """
+    h = np.asarray(h, dtype=float).reshape(-1)
+    d = len(A)
+    norm = float(np.linalg.norm(A, 1))
+    s = np.zeros(h.size, dtype=int)
+    if norm > 0:
+        s = np.maximum(0, np.ceil(np.log2(np.maximum(norm * h, 1e-300) / _SERIES_RADIUS))).astype(int)
+    K = _SERIES_TERMS
+    powers = [np.eye(d)]  # A^k / k!
+    for k in range(1, K):
+        powers.append(powers[-1] @ A / k)
+    P = np.stack(powers).reshape(K, d * d)
+    k = np.arange(K)
+    j = np.arange(n)
+    binom, _ = _shift_tables(n)
+    Psi = np.empty((h.size, d, d))
+    M = np.empty((h.size, n, d, d))
+    for sk in np.unique(s):
+        idx = np.flatnonzero(s == sk)
+        hs = h[idx] / 2.0 ** int(sk)
+        hk = hs[:, None] ** k  # (N, K)
+        psi = (hk @ P).reshape(-1, d, d)
+        # M_j = sum_k A^k/k! h^(k+j+1) / (k+j+1)
+        coef = 1.0 / (k[None, :] + j[:, None] + 1.0)  # (n, K)
+        m = np.einsum("rk,jk,kf->rjf", hk, coef, P) * (hs[:, None] ** (j + 1))[:, :, None]
+        m = m.reshape(-1, n, d, d)
+        for _ in range(int(sk)):
+            # the second half [hs, 2 hs]: int (hs + sigma)^j Psi(sigma) dsigma Psi(hs)
+            hp = hs[:, None, None] ** (j[:, None] - j[None, :]).clip(0)  # hs^(j-i)
+            shifted = np.einsum("ji,rji,ripq->rjpq", binom, hp, m)
+            m = m + shifted @ psi[:, None]
+            psi = psi @ psi
+            hs = 2.0 * hs
+        Psi[idx], M[idx] = psi, m
+    return Psi, M
 
 
 QUADRATURES = ("trapezoid", "exact-zoh")
