@@ -108,7 +108,8 @@ def test_state_does_not_grow_with_the_history():
     est = AlgebraicEstimator(A, B)
     for k in range(200):
         est.update(k * 1e-3, np.ones(1), np.zeros(1))
-    assert all(w is None or w.Y.shape == (1, est.config.equations.n_y_moments) for w in est._windows)
+    n = max(est.config.equations.n_y_moments, est.config.equations.n_v_moments)
+    assert est._bank.features.shape == (est.config.windows, 1, 2 * n + 1)
 
 
 def test_bad_settings_are_refused():

@@ -34,7 +34,7 @@ import numpy as np
 class Moments:
     """The window's running integrals, each of shape (n_runs,) or (n_runs, n).
 
-    Y[:, n] is the integral of tau^n y in (m/s^2) s^(n+1); V[:, n] the integral of tau^n v;
+    Y[..., n] is the integral of tau^n y in (m/s^2) s^(n+1); V[:, n] the integral of tau^n v;
     z is y - v at the latest sample in m/s^2 (equal to b x + a xdot).
     """
 
@@ -63,9 +63,10 @@ class EquationSet:
     n_y_moments, n_v_moments : int
         How many moments Y_0.. and V_0.. the right-hand side uses.
     matrix : callable (t, a, b, U) -> ndarray (n, n)
-        P(t), the same for every run; U holds the moments of the constant 1 (see above).
+        P(t), the same for every run; U holds the moments of the constant 1 (see above). For an
+        array of times t of shape (M,) and U of shape (M, n), the M matrices, shape (M, n, n).
     rhs : callable (t, a, b, Moments) -> ndarray (n_runs, n)
-        q(t), one row per run.
+        q(t), one row per run. Moments may carry leading axes (Y[..., j]); t broadcasts against z.
     determinant : callable (t, a, b) -> float
         det P(t) in closed form (with the exact moments of 1), for the solvability check.
     """
@@ -86,6 +87,13 @@ class EquationSet:
         return self.matrix(t, a, b, exact_constant_moments(t, self.n_y_moments))
 
 
+def _matrix(rows: list) -> np.ndarray:
+    """P from rows of scalar or array entries: (n, n) for a scalar t, (..., n, n) for an array of times."""
+    entries = np.broadcast_arrays(*[np.asarray(e, dtype=float) for row in rows for e in row])
+    n = len(rows)
+    return np.stack(entries, axis=-1).reshape(*entries[0].shape, n, n)
+
+
 # ---------------------------------------------------------------------------------------------
 # The paper's set, eqs. (1)-(11) of Delpoux et al., as reconstructed in SPEC.md section 2.
 # gamma = [int x, x, xdot, x(0), xdot(0)]
@@ -93,7 +101,7 @@ class EquationSet:
 
 def _paper_matrix(t: float, a: float, b: float, U: np.ndarray) -> np.ndarray:
     # eq. (9): P(t) gamma = q(t)
-    return np.array(
+    return _matrix(
         [
             [0.0, b, a, 0.0, 0.0],  # row 1, the plant:       b x + a xdot = y - v
             [0.0, 0.0, 1.0, 0.0, -1.0],  # row 2, integrate y:  xdot - xdot(0) = int y
@@ -107,9 +115,9 @@ def _paper_matrix(t: float, a: float, b: float, U: np.ndarray) -> np.ndarray:
 def _paper_rhs(t: float, a: float, b: float, mom: Moments) -> np.ndarray:
     Y, V, z = mom.Y, mom.V, mom.z
     # eq. (7): F(t) = t y - int y - a int tau y - t v + int v, with y - v = z
-    F = t * z - Y[:, 0] - a * Y[:, 1] + V[:, 0]
+    F = t * z - Y[..., 0] - a * Y[..., 1] + V[..., 0]
     # eq. (10): q(t)
-    return np.stack([z, Y[:, 0], F, Y[:, 1], Y[:, 2]], axis=1)
+    return np.stack([z, Y[..., 0], F, Y[..., 1], Y[..., 2]], axis=-1)
 
 
 PAPER = EquationSet(
@@ -130,7 +138,7 @@ PAPER = EquationSet(
 
 
 def _integral_matrix(t: float, a: float, b: float, U: np.ndarray) -> np.ndarray:
-    return np.array(
+    return _matrix(
         [
             # integrate y:                     xdot - xdot(0) = Y0
             [0.0, 0.0, 0.0, 1.0, 0.0, -1.0],
@@ -151,8 +159,8 @@ def _integral_matrix(t: float, a: float, b: float, U: np.ndarray) -> np.ndarray:
 def _integral_rhs(t: float, a: float, b: float, mom: Moments) -> np.ndarray:
     Y, V = mom.Y, mom.V
     return np.stack(
-        [Y[:, 0], t * Y[:, 0] - Y[:, 1], Y[:, 2], Y[:, 0] - V[:, 0], Y[:, 1] - V[:, 1], Y[:, 3]],
-        axis=1,
+        [Y[..., 0], t * Y[..., 0] - Y[..., 1], Y[..., 2], Y[..., 0] - V[..., 0], Y[..., 1] - V[..., 1], Y[..., 3]],
+        axis=-1,
     )
 
 
@@ -178,24 +186,24 @@ INTEGRAL = EquationSet(
 
 
 def _bias_matrix(t: float, a: float, b: float, U: np.ndarray) -> np.ndarray:
-    return np.array(
+    return _matrix(
         [
             # integrate y:                    xdot - xdot(0) + beta U0 = Y0
-            [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, U[0]],
+            [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, U[..., 0]],
             # integrate y twice:              x - x(0) - t xdot(0) + beta (t U0 - U1) = t Y0 - Y1
-            [0.0, 0.0, 0.0, 1.0, 0.0, -1.0, -t, t * U[0] - U[1]],
+            [0.0, 0.0, 0.0, 1.0, 0.0, -1.0, -t, t * U[..., 0] - U[..., 1]],
             # multiply y by t^2, integrate:   t^2 xdot - 2 t x + 2 int x + beta U2 = Y2
-            [2.0, 0.0, 0.0, -2.0 * t, t * t, 0.0, 0.0, U[2]],
+            [2.0, 0.0, 0.0, -2.0 * t, t * t, 0.0, 0.0, U[..., 2]],
             # integrate the plant:            a x - a x(0) + b int x + beta U0 = Y0 - V0
-            [b, 0.0, 0.0, a, 0.0, -a, 0.0, U[0]],
+            [b, 0.0, 0.0, a, 0.0, -a, 0.0, U[..., 0]],
             # multiply the plant by t:        a t x - a int x + b W + beta U1 = Y1 - V1
-            [-a, b, 0.0, a * t, 0.0, 0.0, 0.0, U[1]],
+            [-a, b, 0.0, a * t, 0.0, 0.0, 0.0, U[..., 1]],
             # multiply y by t^3, integrate:   t^3 xdot - 3 t^2 x + 6 W + beta U3 = Y3
-            [0.0, 6.0, 0.0, -3.0 * t * t, t**3, 0.0, 0.0, U[3]],
+            [0.0, 6.0, 0.0, -3.0 * t * t, t**3, 0.0, 0.0, U[..., 3]],
             # multiply the plant by t^2:      a t^2 x - 2 a W + b Z + beta U2 = Y2 - V2
-            [0.0, -2.0 * a, b, a * t * t, 0.0, 0.0, 0.0, U[2]],
+            [0.0, -2.0 * a, b, a * t * t, 0.0, 0.0, 0.0, U[..., 2]],
             # multiply y by t^4, integrate:   t^4 xdot - 4 t^3 x + 12 Z + beta U4 = Y4
-            [0.0, 0.0, 12.0, -4.0 * t**3, t**4, 0.0, 0.0, U[4]],
+            [0.0, 0.0, 12.0, -4.0 * t**3, t**4, 0.0, 0.0, U[..., 4]],
         ]
     )
 
@@ -204,16 +212,16 @@ def _bias_rhs(t: float, a: float, b: float, mom: Moments) -> np.ndarray:
     Y, V = mom.Y, mom.V
     return np.stack(
         [
-            Y[:, 0],
-            t * Y[:, 0] - Y[:, 1],
-            Y[:, 2],
-            Y[:, 0] - V[:, 0],
-            Y[:, 1] - V[:, 1],
-            Y[:, 3],
-            Y[:, 2] - V[:, 2],
-            Y[:, 4],
+            Y[..., 0],
+            t * Y[..., 0] - Y[..., 1],
+            Y[..., 2],
+            Y[..., 0] - V[..., 0],
+            Y[..., 1] - V[..., 1],
+            Y[..., 3],
+            Y[..., 2] - V[..., 2],
+            Y[..., 4],
         ],
-        axis=1,
+        axis=-1,
     )
 
 

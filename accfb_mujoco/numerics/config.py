@@ -1,0 +1,121 @@
+"""The estimator's settings and output: :class:`EstimatorConfig` (with its presets), :class:`Estimate`.
+
+Validation of the settings lives here too, so that a bad setting is refused before anything runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .equations import INTEGRAL, PAPER, EquationSet
+from .quadrature import QUADRATURES
+
+# The cross-fade lasts this fraction of the stagger t_max / windows. Shorter fades keep the
+# younger (noisier) window's share small; 1/4 keeps each hand-over's per-sample step far below the
+# noise's own (measured at 25 dB, t_max = 1 s: the RMS error is 2.4e-3 m at 1/4 against 3.0e-3 m
+# at 1/2, for the integral set).
+FADE_FRACTION = 0.25
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The estimator's output at one sample time; each array has shape (n_runs,).
+
+    Attributes
+    ----------
+    x_int : integral of x since t = 0 of the run, in m*s (continued across window restarts).
+    x : position in m.
+    xdot : velocity in m/s.
+    x0, xdot0 : the run's initial state x(0) in m and xdot(0) in m/s, as estimated by the first
+        window (frozen once that window ends).
+    window_x0, window_xdot0 : the supplying window's own initial state, at ``window_start``.
+    window_start : time in s at which the supplying window began.
+    bias : accelerometer bias in m/s^2, for sets that estimate it; otherwise None.
+    """
+
+    x_int: np.ndarray
+    x: np.ndarray
+    xdot: np.ndarray
+    x0: np.ndarray
+    xdot0: np.ndarray
+    window_x0: np.ndarray
+    window_xdot0: np.ndarray
+    window_start: float
+    bias: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Tunables of the algebraic estimator.
+
+    Two named presets hold every default: :meth:`recommended` (the field defaults, used by every
+    command and by ``Scenario``) and :meth:`paper`, the paper's own formulation.
+
+    Parameters
+    ----------
+    eps : float
+        epsilon in s: window time after which P(t) is inverted (P(0) is singular). > 0.
+    t_max : float
+        Window length in s: at window time t_max a window restarts (the paper's time reset).
+    equations : EquationSet
+        Which set of equations to solve.
+    quadrature : str
+        How z is integrated over a sample interval: "exact-zoh" or "trapezoid".
+    windows : int
+        Number of staggered windows; 1 is the paper's single restarting window. With N >= 2,
+        0.75 t_max / N (the next window's age when a hand-over starts) must be at least eps.
+    """
+
+    eps: float = 0.05
+    t_max: float = 2.0
+    equations: EquationSet = INTEGRAL
+    quadrature: str = "exact-zoh"
+    windows: int = 2
+
+    @classmethod
+    def recommended(cls, **changes) -> EstimatorConfig:
+        """The recommended formulation: the integral set (y only inside integrals, far less noise
+        in x and xdot), exact-ZOH quadrature, two staggered windows with t_max = 2 s, eps = 0.05 s."""
+        return cls(**changes)
+
+    @classmethod
+    def paper(cls, **changes) -> EstimatorConfig:
+        """The paper's formulation: its equations (1)-(11) and its single window, reset at t_max.
+
+        The quadrature is exact-ZOH, so that noise-free estimates are exact to rounding; pass
+        ``quadrature="trapezoid"`` for the model-free rule.
+        """
+        return cls(**{"equations": PAPER, "windows": 1, **changes})
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.eps) and self.eps > 0):
+            raise ValueError(f"eps must be a finite time > 0 s, got {self.eps}")
+        if not (np.isfinite(self.t_max) and self.t_max > self.eps):
+            raise ValueError(f"t_max must be a finite time > eps = {self.eps} s, got {self.t_max}")
+        if self.quadrature not in QUADRATURES:
+            raise ValueError(f"quadrature must be one of {QUADRATURES}, got {self.quadrature!r}")
+        if not (isinstance(self.windows, int) and self.windows >= 1):
+            raise ValueError(f"windows must be a whole number >= 1, got {self.windows}")
+        if self.windows > 1 and (1 - FADE_FRACTION) * self.t_max / self.windows < self.eps:
+            raise ValueError(
+                f"with {self.windows} windows, t_max = {self.t_max:g} s is too short for eps = {self.eps:g} s: "
+                f"the next window must be past eps when a hand-over starts, "
+                f"so t_max must be at least {self.eps * self.windows / (1 - FADE_FRACTION):g} s"
+            )
+
+    @property
+    def fade(self) -> float:
+        """Duration in s of the cross-fade at the end of a window's life (0 with one window)."""
+        return FADE_FRACTION * self.t_max / self.windows if self.windows > 1 else 0.0
+
+
+def per_run(value, n_runs: int) -> np.ndarray:
+    """``value`` as an array of one float per run: a scalar is repeated, any other size refused."""
+    a = np.asarray(value, dtype=float).reshape(-1)
+    if a.size == n_runs:
+        return a
+    if a.size == 1:
+        return np.full(n_runs, a[0])
+    raise ValueError(f"expected {n_runs} values, one per run, got {a.size}")

@@ -1,0 +1,122 @@
+r"""The matrices of one estimator step: what depends on a window's age and the interval, not on the data.
+
+A window's state is one row of features f = [Y_0.., V_0.., z] per run (:mod:`.windows`). Over an
+interval [s0, s0 + h] of window time, with the held force v and z going from z0 to z1,
+
+.. math::
+    f_{Y,V} \mathrel{+}= [z_0, z_1, v]\,K(s_0, h), \qquad \gamma = G(s_1)\,f,
+
+where K holds the quadrature's weights shifted to s0 (:func:`.quadrature.shift`) plus the held
+force's exact moments, and G = P(s1)^-1 R(s1), R the right-hand side's matrix (q = R f). Both are
+linear algebra on the window time alone, so they are computed here for many ages at once
+(:class:`StepMatrices`), and on a uniform grid once per process for every age (:class:`AgeTables`,
+the tabled fast path: a step is then two gathers and two products).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .equations import EquationSet, Moments
+from .quadrature import _shift_tables
+
+
+class StepMatrices:
+    """K and G for one equation set and plant, vectorised over windows or ages.
+
+    Parameters
+    ----------
+    eq : EquationSet
+    a, b : float
+        The normalised plant coefficients (1/s, 1/s^2).
+    """
+
+    def __init__(self, eq: EquationSet, a: float, b: float) -> None:
+        self.eq, self.a, self.b = eq, a, b
+        self.n = n = max(eq.n_y_moments, eq.n_v_moments)
+        self.n_features = 2 * n + 1
+        self.n_unknowns = len(eq.unknowns)
+        self._k1 = np.arange(1, n + 1)
+        self._binom, self._power = _shift_tables(n)
+
+    def interval(self, s0: np.ndarray, s1: np.ndarray, weights) -> tuple[np.ndarray, np.ndarray]:
+        """K of shape (M, 3, 2n) and the increment of the moments of 1, shape (M, n), for M intervals.
+
+        The intervals run from window time s0 to s1 (each of shape (M,)); ``weights`` are (alpha,
+        beta, gamma) for their lengths, each of shape (n,) or (M, n).
+        """
+        s0 = np.asarray(s0, dtype=float).reshape(-1)
+        s1 = np.asarray(s1, dtype=float).reshape(-1)
+        n = self.n
+        T = self._binom * s0[:, None, None] ** self._power  # (M, n, n): the shift to s0
+        held = (s1[:, None] ** self._k1 - s0[:, None] ** self._k1) / self._k1  # exact on the held force
+        alpha, beta, gamma = (np.broadcast_to(w, (s0.size, n)) for w in weights)
+        quad = np.stack([alpha, beta, gamma], axis=1)  # (M, 3, n): rows for [z0, z1, v]
+        K = np.zeros((s0.size, 3, 2 * n))
+        K[:, :, :n] = np.einsum("mkj,mij->mki", quad, T)
+        K[:, 2, :n] += held
+        K[:, 2, n:] = held
+        dU = np.einsum("mij,mj->mi", T, alpha + beta)
+        return K, dU
+
+    def solver(self, s: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """G of shape (M, n_unknowns, n_features) at window times s (M,), moments of 1 U (M, n)."""
+        s = np.asarray(s, dtype=float).reshape(-1)
+        F = self.n_features
+        basis = np.broadcast_to(np.eye(F), (s.size, F, F))
+        mom = Moments(Y=basis[..., : self.n], V=basis[..., self.n : 2 * self.n], z=basis[..., 2 * self.n])
+        R = self.eq.rhs(s[:, None], self.a, self.b, mom)  # (M, F, u): row f is q for feature f alone
+        P = self.eq.matrix(s, self.a, self.b, U)
+        return np.linalg.solve(P, np.swapaxes(R, 1, 2))
+
+
+class AgeTables:
+    """K, U and G for every age i h of a uniform grid of step h, built in blocks as windows age.
+
+    Every window of a run sees the same ages 0, h, 2h, ..., so the tables are computed once per
+    age and reused by every window and restart. Row 0 of :attr:`K` is zero (a slot with no window);
+    row i + 1 is the interval from age i to i + 1.
+    """
+
+    MAX_AGES = 20_000  # ages cached at most: about 1 kB each, 20 MB at most per set
+    BLOCK = 512
+
+    def __init__(self, mats: StepMatrices, weights, h: float) -> None:
+        self.mats, self.h = mats, h
+        self._weights = weights
+        n, u, F = mats.n, mats.n_unknowns, mats.n_features
+        self.K = np.zeros((1, 3, 2 * n))
+        self.U = np.zeros((1, n))  # U at age i
+        self.G = np.full((1, u, F), np.nan)  # G at age i; P(0) is singular
+        self.top = 0  # the oldest age with U and G
+
+    def ensure(self, i: int) -> None:
+        """Build the tables up to age i (U and G at age i, K up to the interval ending there)."""
+        while self.top < i:
+            lo, hi = self.top, self.top + self.BLOCK
+            ages = np.arange(lo, hi + 1) * self.h
+            K, dU = self.mats.interval(ages[:-1], ages[1:], self._weights)
+            U = np.cumsum(np.concatenate([self.U[-1:], dU]), axis=0)[1:]  # sequential, as a window adds
+            self.K = np.concatenate([self.K, K])
+            self.U = np.concatenate([self.U, U])
+            self.G = np.concatenate([self.G, self.mats.solver(ages[1:], U)])
+            self.top = hi
+
+    def fits(self, i: int) -> bool:
+        return i < self.MAX_AGES
+
+    _shared: dict[tuple, AgeTables] = {}
+
+    @classmethod
+    def shared(cls, mats: StepMatrices, quadrature, h: float) -> AgeTables:
+        """The tables for this set, plant, quadrature and step, built once per process.
+
+        They are deterministic, so every estimator with the same key (every run of a Monte Carlo,
+        every figure of accfb-sim) reuses them instead of rebuilding P^-1 age by age.
+        """
+        key = (mats.eq.name, mats.a, mats.b, quadrature.name, h)
+        if key not in cls._shared:
+            if len(cls._shared) >= 4:
+                cls._shared.clear()
+            cls._shared[key] = cls(mats, quadrature.weights(h, mats.n), h)
+        return cls._shared[key]
