@@ -91,6 +91,7 @@ class AlgebraicEstimator:
         self._repair = DropoutRepair(self.a, self.b, self._quad, n, n_runs)
         self._tabled = tabled  # tables wanted, and the grid uniform so far
         self._tables: AgeTables | None = None
+        self._series = None  # a SeriesMatrices while estimate_series runs (:mod:`.series`)
         self._U = np.zeros((W, n))  # moments of 1 of each slot, off the tables
         self._K = np.zeros((W, 3, 2 * n))  # the step's matrices off the tables; 0 for empty slots
         self._zzv = np.empty((n_runs, 3))  # [z0, z1, v] of the interval
@@ -124,6 +125,7 @@ class AlgebraicEstimator:
             raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
         z = self._repair.continuous_part(t, y, v, self._t_prev, self._z_prev, self._last)
         sch, bank = self._schedule, self._bank
+        K_series = None if self._series is None else self._series.step()
 
         if self._t_prev is None:  # the first sample starts window 0
             sch.first(t)
@@ -140,6 +142,8 @@ class AlgebraicEstimator:
             idx = [i if s is not None else 0 for i, s in zip(sch.index, sch.start, strict=True)]
             tables.ensure(max(idx))
             bank.advance(zzv, tables.K[idx])
+        elif K_series is not None:
+            bank.advance(zzv, K_series)
         else:
             if weights is None:
                 weights = self._quad.weights(h, self._mats.n)
@@ -176,7 +180,7 @@ class AlgebraicEstimator:
 
     def _grid(self, h: float, oldest: int) -> AgeTables | None:
         """The tables while the grid is uniform (and the oldest window within them), else None."""
-        if not self._tabled:
+        if not self._tabled or self._series is not None:
             return None
         tables = self._tables
         if tables is None:
@@ -224,6 +228,8 @@ class AlgebraicEstimator:
         sch = self._schedule
         if self._tables is not None:
             G = self._tables.G[sch.index[j]]
+        elif self._series is not None:
+            G = self._series.G(j)
         else:
             G = self._mats.solver([sch.age[j]], self._U[j][None])[0]
         gamma = self._bank.solve(j, G)

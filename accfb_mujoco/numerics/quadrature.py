@@ -62,6 +62,13 @@ class Trapezoid:
         beta = 0.5 * h * h**j
         return alpha, beta, np.zeros(n)
 
+    def weights_many(self, h: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(alpha, beta, gamma), each of shape (len(h), n), for many interval lengths at once."""
+        h = np.asarray(h, dtype=float).reshape(-1, 1)
+        j = np.arange(n)
+        alpha = np.where(j == 0, 0.5 * h, 0.0)
+        return alpha, 0.5 * h * h**j, np.zeros((h.size, n))
+
 
 class ExactZoh:
     r"""Interpolate z by the plant's motion under the held force: exact moments for that plant.

@@ -1,0 +1,153 @@
+"""The estimator over whole arrays of samples, with irregular timestamps as cheap as uniform ones.
+
+On a uniform grid the step matrices come from the per-process tables (:class:`.tables.AgeTables`).
+Off it, every interval has its own length, so K and G = P^-1 R would be computed sample by sample.
+Here they depend on the times alone, and the times are known in advance: a shadow
+:class:`.schedule.Schedule` walks the times first, and the weights (:meth:`weights_many`), K, the
+moments of 1 and G of every window at every sample come from a few vectorised calls per block of
+samples. The estimator then runs its one sequential path (:meth:`.AlgebraicEstimator._update`),
+taking the matrices from the block.
+
+Entry point: :func:`estimate_series`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .schedule import Schedule
+
+FIELDS = ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0")
+
+
+class SeriesMatrices:
+    """K for every interval and G for every solve of one estimator over known sample times."""
+
+    BLOCK = 2048  # samples per block: about 4 MB of matrices with two windows
+
+    def __init__(self, mats, quadrature, config, t: np.ndarray) -> None:
+        self._mats, self._quad, self._t = mats, quadrature, t
+        W, n = config.windows, mats.n
+        self._shadow = Schedule(config)
+        self._U = np.zeros((W, n))  # the moments of 1 of each slot, carried across blocks
+        self._base = -1  # sample index of the block's first row
+        self._K = np.zeros((0, W, 3, 2 * n))
+        self._G = np.zeros((0, W, mats.n_unknowns, mats.n_features))
+        self.k = -1  # the sample being processed
+
+    def step(self) -> np.ndarray:
+        """Move to the next sample; its K for every slot, shape (slots, 3, 2n)."""
+        self.k += 1
+        if self.k == 0:
+            self._shadow.first(self._t[0])
+            return self._K[:0]
+        if self.k - self._base >= len(self._K):
+            self._build(self.k)
+        return self._K[self.k - self._base]
+
+    def G(self, j: int) -> np.ndarray:
+        """G of slot j at the current sample."""
+        return self._G[self.k - self._base, j]
+
+    def _build(self, lo: int) -> None:
+        t, sch, mats = self._t, self._shadow, self._mats
+        hi = min(lo + self.BLOCK, len(t))
+        W = len(sch.start)
+        intervals = []  # (row, slot, s0, s1)
+        solves = []  # (row, slot, s, record index of its last interval)
+        for k in range(lo, hi):
+            row = k - lo
+            active = sch.advance(t[k], None)
+            last = {}
+            for j in active:
+                last[j] = len(intervals)
+                intervals.append((row, j, sch.prev_age[j], sch.age[j]))
+            need = set()
+            supply = sch.supply()
+            if supply is not None:
+                old, new, weight = supply
+                need.add(old)
+                if weight < 1.0:
+                    need.add(new)
+            resets = sch.resets(t[k])
+            need.update(j for j, restart in resets if restart)
+            solves.extend((row, j, sch.age[j], last[j]) for j in sorted(need))
+            for j, _ in resets:
+                sch.open(j, t[k])
+                intervals.append((row, j, None, None))  # marks a restart: U starts again from 0
+        rows = hi - lo
+        n = mats.n
+        self._K = np.zeros((rows, W, 3, 2 * n))
+        self._G = np.full((rows, W, mats.n_unknowns, mats.n_features), np.nan)
+        real = [r for r in intervals if r[2] is not None]
+        if real:
+            r_row, r_slot, s0, s1 = (np.array(c) for c in zip(*real, strict=True))
+            h = t[lo + r_row] - t[lo + r_row - 1]
+            K, dU = mats.interval(s0, s1, self._quad.weights_many(h, n))
+            self._K[r_row, r_slot] = K
+        # U after each interval: sequential sums per slot, as the streaming path adds them
+        U_at = {}
+        i_real = 0
+        for idx, (_, j, s0, _) in enumerate(intervals):
+            if s0 is None:
+                self._U[j] = 0.0
+                continue
+            self._U[j] = self._U[j] + dU[i_real]
+            i_real += 1
+            U_at[idx] = self._U[j].copy()
+        if solves:
+            g_row, g_slot, s, where = zip(*solves, strict=True)
+            G = mats.solver(np.array(s), np.array([U_at[i] for i in where]))
+            self._G[list(g_row), list(g_slot)] = G
+        self._base = lo
+
+
+def estimate_series(estimator, t, y, v) -> dict[str, np.ndarray]:
+    """Run a fresh ``estimator`` over whole arrays; irregular times cost about what uniform ones do.
+
+    Parameters
+    ----------
+    estimator : AlgebraicEstimator
+        Not yet fed any sample; its ``n_runs`` sets the number of runs R.
+    t : array of shape (K,)
+        Sample times in s, increasing (irregular allowed).
+    y, v : arrays of shape (K,) or (R, K)
+        Row k pairs the acceleration y read at t_k (m/s^2, NaN: dropped) with the normalised
+        force v (m/s^2) acting when it was read, the one held over [t_(k-1), t_k].
+
+    Returns
+    -------
+    dict
+        ``valid`` (K,) bool; ``x_int``, ``x``, ``xdot``, ``x0``, ``xdot0``, ``window_x0``,
+        ``window_xdot0`` and, for sets with a bias, ``bias``, each (R, K), NaN where no estimate
+        exists; ``window_start`` (K,).
+    """
+    if estimator._t_prev is not None:
+        raise ValueError("estimate_series needs a fresh estimator")
+    t = np.asarray(t, dtype=float).reshape(-1)
+    R, n_samples = estimator.n_runs, t.size
+    y = np.broadcast_to(np.asarray(y, dtype=float), (R, n_samples))
+    v = np.broadcast_to(np.asarray(v, dtype=float), (R, n_samples))
+    if n_samples > 1 and not np.all(np.diff(t) > 0):
+        k = int(np.argmax(~(np.diff(t) > 0))) + 1
+        raise ValueError(f"samples must come in increasing time: got t = {t[k]} s after {t[k - 1]} s")
+    names = FIELDS + (("bias",) if estimator._i_bias is not None else ())
+    out = {name: np.full((R, n_samples), np.nan) for name in names}
+    out["window_start"] = np.full(n_samples, np.nan)
+    out["valid"] = np.zeros(n_samples, dtype=bool)
+    h = np.diff(t)
+    uniform = h.size == 0 or bool(np.all(np.abs(h - h[0]) <= 1e-9 * h[0]))
+    if not uniform:
+        estimator._tabled = False
+        estimator._series = SeriesMatrices(estimator._mats, estimator._quad, estimator.config, t)
+    yT, vT = np.ascontiguousarray(y.T), np.ascontiguousarray(v.T)
+    for k in range(n_samples):
+        e = estimator._update(float(t[k]), yT[k], vT[k], None)
+        if e is None:
+            continue
+        out["valid"][k] = True
+        out["window_start"][k] = e.window_start
+        for name in names:
+            out[name][:, k] = getattr(e, name)
+    estimator._series = None
+    return out
