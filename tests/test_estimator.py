@@ -6,8 +6,10 @@ from analytic import free_response, zoh_samples
 
 from accfb_mujoco.numerics.equations import EQUATION_SETS, PAPER
 from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
+from accfb_mujoco.simulation.plant import load_plant
 
-A, B = -2.0, -4.0
+_PLANT = load_plant().params
+A, B = _PLANT.a, _PLANT.b  # the shipped plant; tests/test_estimator_plants.py covers others
 X0, V0 = 0.1, -0.4
 
 
@@ -17,10 +19,10 @@ def _input(h, duration=2.0):
     return 3.0 * np.sin(4.0 * t) + 2.0 * (t > 0.7)
 
 
-def _run(h, v, equations=PAPER, eps=0.05, t_max=2.0, pairing_lag=1):
+def _run(h, v, equations=PAPER, pairing_lag=1, **changes):
     """Feed exact samples of the forced plant; return (t, truth [int x, x, xdot], estimates)."""
     truth = zoh_samples(A, B, h, v, X0, V0)
-    cfg = EstimatorConfig.paper(eps=eps, t_max=t_max, equations=equations, quadrature="trapezoid")
+    cfg = EstimatorConfig.paper(equations=equations, quadrature="trapezoid", **changes)
     est = AlgebraicEstimator(A, B, cfg)
     rows = []
     for k in range(len(truth)):
@@ -43,28 +45,30 @@ FREE_BOUNDS = {
     ("paper", "trapezoid"): 5e-6,
     ("integral", "trapezoid"): 1e-4,
     ("integral-bias", "trapezoid"): 0.3,  # P(t) is ill-conditioned early: see the settled bound below
-    ("paper", "exact-zoh"): 1e-12,
-    ("integral", "exact-zoh"): 1e-11,
-    ("integral-bias", "exact-zoh"): 1e-9,
+    ("paper", "exact-zoh"): 1e-13,  # measured 1.7e-15
+    ("integral", "exact-zoh"): 1e-11,  # measured 3.1e-13
+    ("integral-bias", "exact-zoh"): 1e-9,  # measured 9.0e-11
 }
 
 
 @pytest.mark.parametrize("name, quadrature", sorted(FREE_BOUNDS))
 def test_free_response_is_reconstructed(name, quadrature):
     h = 1e-3
-    t = np.arange(2001) * h
+    cfg = EstimatorConfig.recommended(equations=EQUATION_SETS[name], quadrature=quadrature)
+    t = np.arange(round(cfg.t_max / h) + 1) * h
     x, xdot = free_response(A, B, X0, V0, t)
     y = A * xdot + B * x
-    est = AlgebraicEstimator(A, B, EstimatorConfig(equations=EQUATION_SETS[name], quadrature=quadrature))
+    est = AlgebraicEstimator(A, B, cfg)
     out = [est.update(tk, np.array([yk]), np.zeros(1)) for tk, yk in zip(t, y, strict=True)]
-    assert all(e is None for e in out[:50]) and all(e is not None for e in out[50:])
+    first = round(cfg.eps / h)
+    assert all(e is None for e in out[:first]) and all(e is not None for e in out[first:])
     errors = np.array(
         [[abs(e.x[0] - x[k]), abs(e.xdot[0] - xdot[k]), abs(e.x0[0] - X0), abs(e.xdot0[0] - V0)]
          for k, e in enumerate(out) if e is not None]
     )  # fmt: skip
     assert errors.max() < FREE_BOUNDS[name, quadrature]
     if name == "integral-bias" and quadrature == "trapezoid":
-        assert errors[450:].max() < 2e-4  # t >= 0.5 s
+        assert errors[round(0.5 / h) - first :].max() < 2e-4  # t >= 0.5 s
 
 
 def test_forced_response_state_integral_and_initial_conditions():
@@ -89,7 +93,7 @@ def test_pairing_the_sample_with_the_wrong_command_costs_accuracy():
 
 
 def test_window_restart_follows_the_paper():
-    h, eps, t_max = 1e-3, 0.05, 0.8
+    h, eps, t_max = 1e-3, EstimatorConfig.paper().eps, 0.8
     t, truth, est = _run(h, _input(h), eps=eps, t_max=t_max)
     blind = np.isnan(est[:, 0])
     # blind before eps, and again for eps after each restart at t_max, 2 t_max
@@ -130,17 +134,18 @@ def test_staggered_windows_have_no_gap_and_carry_the_integral(quadrature):
     h = 1e-3
     v = _input(h, duration=5.0)
     truth = zoh_samples(A, B, h, v, X0, V0)
-    cfg = EstimatorConfig.paper(eps=0.05, t_max=1.0, windows=2, quadrature=quadrature)
+    cfg = EstimatorConfig.paper(t_max=1.0, windows=2, quadrature=quadrature)
     est = AlgebraicEstimator(A, B, cfg)
     rows = []
     for k in range(len(truth)):
         held = v[k - 1] if k else 0.0
         e = est.update(k * h, np.array([B * truth[k, 1] + A * truth[k, 2] + held]), np.array([held]))
         rows.append(None if e is None else [e.x_int[0], e.x[0], e.xdot[0], e.x0[0], e.window_start])
-    assert all(r is None for r in rows[:50]) and all(r is not None for r in rows[50:])
-    out = np.array(rows[50:])
+    first = round(cfg.eps / h)
+    assert all(r is None for r in rows[:first]) and all(r is not None for r in rows[first:])
+    out = np.array(rows[first:])
     bound = 1e-11 if quadrature == "exact-zoh" else 2e-5
-    np.testing.assert_allclose(out[:, :3], truth[50:], atol=bound)
+    np.testing.assert_allclose(out[:, :3], truth[first:], atol=bound)
     np.testing.assert_allclose(out[:, 3], X0, atol=bound)
     assert sorted(set(out[:, 4])) == pytest.approx(np.arange(0.0, 4.51, 0.5))  # starts every t_max / 2
 

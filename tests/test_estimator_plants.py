@@ -17,6 +17,13 @@ LIGHTLY_DAMPED = (1.0, 0.1, 25.0)  # damping ratio 0.01
 HEAVY = (2.5, 4.0, 10.0)
 X0, V0 = 0.1, -0.4
 H = 1e-3  # s: the rate of the tests' data, not a package default
+# worst |x_hat - x| and |int x_hat - int x| on exact forced samples (measured, see the test)
+OTHER_BOUNDS = {
+    (LIGHTLY_DAMPED, "paper"): 1e-14,  # measured 4.4e-16
+    (LIGHTLY_DAMPED, "integral"): 1e-12,  # measured 2.6e-14
+    (HEAVY, "paper"): 1e-13,  # measured 4.9e-15
+    (HEAVY, "integral"): 1e-12,  # measured 9.5e-14
+}
 
 
 def coefficients(m, c, k):
@@ -62,4 +69,12 @@ def test_a_weak_spring_is_estimated_to_a_micrometre(eq):
     """m = 1 kg, c = 2 N s/m, k = 1e-3 N/m: inverting [C; C Phi(h)] cost 6.3e-3 m (paper's set)."""
     cfg = EstimatorConfig.recommended(equations=eq)
     x_err, x_int_err = forced_errors(*coefficients(*WEAK_SPRING), cfg, duration=cfg.t_max)
-    assert x_err <= 1e-6 and x_int_err <= 1e-6
+    assert x_err <= 1e-6 and x_int_err <= 1e-6  # measured 1.3e-7 (paper), 2.4e-7 (integral)
+
+
+@pytest.mark.parametrize("plant", [LIGHTLY_DAMPED, HEAVY], ids=["lightly-damped", "heavy"])
+@pytest.mark.parametrize("eq", [PAPER, INTEGRAL], ids=lambda e: e.name)
+def test_other_plants_are_estimated_exactly(plant, eq):
+    cfg = EstimatorConfig.recommended(equations=eq)
+    x_err, x_int_err = forced_errors(*coefficients(*plant), cfg, duration=1.25 * cfg.t_max)
+    assert x_err <= OTHER_BOUNDS[plant, eq.name] and x_int_err <= OTHER_BOUNDS[plant, eq.name]

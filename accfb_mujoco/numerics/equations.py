@@ -89,9 +89,16 @@ class EquationSet:
 
 def _matrix(rows: list) -> np.ndarray:
     """P from rows of scalar or array entries: (n, n) for a scalar t, (..., n, n) for an array of times."""
-    entries = np.broadcast_arrays(*[np.asarray(e, dtype=float) for row in rows for e in row])
-    n = len(rows)
-    return np.stack(entries, axis=-1).reshape(*entries[0].shape, n, n)
+    try:
+        return np.array(rows, dtype=float)  # every entry a scalar
+    except ValueError:
+        pass
+    shape = np.broadcast_shapes(*(np.shape(e) for row in rows for e in row))
+    out = np.empty((*shape, len(rows), len(rows[0])))
+    for i, row in enumerate(rows):
+        for j, e in enumerate(row):
+            out[..., i, j] = e
+    return out
 
 
 # ---------------------------------------------------------------------------------------------

@@ -231,7 +231,7 @@ class AlgebraicEstimator:
         elif self._series is not None:
             G = self._series.G(j)
         else:
-            G = self._mats.solver([sch.age[j]], self._U[j][None])[0]
+            G = self._mats.solver(sch.age[j], self._U[j])
         gamma = self._bank.solve(j, G)
         i = self._i
         wx0, wv0 = gamma[:, i["x0"]], gamma[:, i["xdot0"]]

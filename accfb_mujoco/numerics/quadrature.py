@@ -101,7 +101,7 @@ class ExactZoh:
     e(h) is about h for every plant, so nothing is divided by b: the former basis [x, xdot]
     inverted [C; C Phi(h)], whose condition grows like 1/(h b^2) and cost a weak spring
     (k = 1e-3 N/m) 6 mm. Psi and the matrix moments M_j = int_0^h sigma^j Psi are a power series
-    in h after scaling h by 2^-s, then s doublings (:func:`matrix_moments`), for any number of
+    in h after scaling h by 2^-s, then s doublings (:class:`MatrixMoments`), for any number of
     interval lengths at once (:meth:`weights_many`).
     """
 
@@ -110,6 +110,7 @@ class ExactZoh:
     def __init__(self, a: float, b: float) -> None:
         self.a, self.b = float(a), float(b)
         self._G = np.array([[0.0, 1.0, 0.0], [self.b, self.a, -self.b], [0.0, 0.0, 0.0]])
+        self._moments: dict[int, MatrixMoments] = {}
         self._cached: tuple[float, int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
 
     def weights(self, h: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -125,7 +126,9 @@ class ExactZoh:
     def weights_many(self, h: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(alpha, beta, gamma), each of shape (len(h), n), for many interval lengths at once."""
         h = np.asarray(h, dtype=float).reshape(-1)
-        Psi, M = matrix_moments(self._G, h, n)
+        if n not in self._moments:
+            self._moments[n] = MatrixMoments(self._G, n)
+        Psi, M = self._moments[n](h)
         f_h, e_h, p_h = Psi[:, 0, 0, None], Psi[:, 0, 1, None], Psi[:, 0, 2, None]
         beta = M[:, :, 0, 1] / e_h
         alpha = M[:, :, 0, 0] - f_h * beta
@@ -139,47 +142,59 @@ _SERIES_RADIUS = 0.5
 _SERIES_TERMS = 17
 
 
-def matrix_moments(A: np.ndarray, h: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Psi(h) = exp(A h) and M_j(h) = int_0^h sigma^j Psi(sigma) dsigma, j < n, for each h.
+class MatrixMoments:
+    """Psi(h) = exp(A h) and M_j(h) = int_0^h sigma^j Psi(sigma) dsigma, j < n, for many h at once.
 
-    Returns arrays of shape (len(h), d, d) and (len(h), n, d, d) for A of shape (d, d). A power series on h 2^-s with
-    ||A h 2^-s||_1 <= 1/2, then s doublings: Psi(2h) = Psi(h)^2 and
-    M_j(2h) = M_j(h) + sum_i C(j, i) h^(j-i) M_i(h) Psi(h) (the second half, shifted by h).
+    A power series on h 2^-s with ||A h 2^-s||_1 <= 1/2, then s doublings: Psi(2h) = Psi(h)^2 and
+    M_j(2h) = M_j(h) + sum_i C(j, i) h^(j-i) M_i(h) Psi(h) (the second half, shifted by h). The
+    series' coefficients A^k / k! and A^k / (k! (k + j + 1)) are computed once.
     """
-    h = np.asarray(h, dtype=float).reshape(-1)
-    d = len(A)
-    norm = float(np.linalg.norm(A, 1))
-    s = np.zeros(h.size, dtype=int)
-    if norm > 0:
-        s = np.maximum(0, np.ceil(np.log2(np.maximum(norm * h, 1e-300) / _SERIES_RADIUS))).astype(int)
-    K = _SERIES_TERMS
-    powers = [np.eye(d)]  # A^k / k!
-    for k in range(1, K):
-        powers.append(powers[-1] @ A / k)
-    P = np.stack(powers).reshape(K, d * d)
-    k = np.arange(K)
-    j = np.arange(n)
-    binom, _ = _shift_tables(n)
-    Psi = np.empty((h.size, d, d))
-    M = np.empty((h.size, n, d, d))
-    for sk in np.unique(s):
-        idx = np.flatnonzero(s == sk)
-        hs = h[idx] / 2.0 ** int(sk)
-        hk = hs[:, None] ** k  # (N, K)
-        psi = (hk @ P).reshape(-1, d, d)
-        # M_j = sum_k A^k/k! h^(k+j+1) / (k+j+1)
-        coef = 1.0 / (k[None, :] + j[:, None] + 1.0)  # (n, K)
-        m = np.einsum("rk,jk,kf->rjf", hk, coef, P) * (hs[:, None] ** (j + 1))[:, :, None]
-        m = m.reshape(-1, n, d, d)
-        for _ in range(int(sk)):
-            # the second half [hs, 2 hs]: int (hs + sigma)^j Psi(sigma) dsigma Psi(hs)
-            hp = hs[:, None, None] ** (j[:, None] - j[None, :]).clip(0)  # hs^(j-i)
-            shifted = np.einsum("ji,rji,ripq->rjpq", binom, hp, m)
-            m = m + shifted @ psi[:, None]
-            psi = psi @ psi
-            hs = 2.0 * hs
-        Psi[idx], M[idx] = psi, m
-    return Psi, M
+
+    def __init__(self, A: np.ndarray, n: int) -> None:
+        self.d, self.n = d, _ = len(A), n
+        self._norm = float(np.linalg.norm(A, 1))
+        powers = [np.eye(d)]
+        for k in range(1, _SERIES_TERMS):
+            powers.append(powers[-1] @ A / k)
+        self._P = np.stack(powers).reshape(_SERIES_TERMS, d * d)  # A^k / k!
+        k, j = np.arange(_SERIES_TERMS), np.arange(n)
+        coef = 1.0 / (k[:, None] + j[None, :] + 1.0)  # (K, n)
+        self._C = (coef[:, :, None] * self._P[:, None, :]).reshape(_SERIES_TERMS, n * d * d)
+        self._k, self._j1 = k, j + 1
+        self._binom = _shift_tables(n)[0]
+        self._jmi = (j[:, None] - j[None, :]).clip(0)
+
+    def __call__(self, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Arrays of shape (len(h), d, d) and (len(h), n, d, d)."""
+        h = np.asarray(h, dtype=float).reshape(-1)
+        s = np.zeros(h.size, dtype=int)
+        if self._norm > 0:
+            s = np.maximum(0, np.ceil(np.log2(np.maximum(self._norm * h, 1e-300) / _SERIES_RADIUS))).astype(int)
+        if not s.any():
+            return self._series(h)
+        d, n = self.d, self.n
+        Psi, M = np.empty((h.size, d, d)), np.empty((h.size, n, d, d))
+        for sk in np.unique(s):
+            idx = np.flatnonzero(s == sk)
+            hs = h[idx] / 2.0 ** int(sk)
+            psi, m = self._series(hs)
+            for _ in range(int(sk)):
+                # the second half [hs, 2 hs]: int (hs + sigma)^j Psi(sigma) dsigma Psi(hs)
+                hp = hs[:, None, None] ** self._jmi  # hs^(j-i)
+                shifted = np.einsum("ji,rji,ripq->rjpq", self._binom, hp, m)
+                m = m + shifted @ psi[:, None]
+                psi = psi @ psi
+                hs = 2.0 * hs
+            Psi[idx], M[idx] = psi, m
+        return Psi, M
+
+    def _series(self, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d, n = self.d, self.n
+        hk = h[:, None] ** self._k  # (N, K)
+        psi = (hk @ self._P).reshape(-1, d, d)
+        # M_j = sum_k A^k / k! h^(k+j+1) / (k+j+1)
+        m = (hk @ self._C).reshape(-1, n, d * d) * (h[:, None] ** self._j1)[:, :, None]
+        return psi, m.reshape(-1, n, d, d)
 
 
 QUADRATURES = ("trapezoid", "exact-zoh")

@@ -38,6 +38,13 @@ class StepMatrices:
         self.n_unknowns = len(eq.unknowns)
         self._k1 = np.arange(1, n + 1)
         self._binom, self._power = _shift_tables(n)
+        F = self.n_features
+        basis = np.eye(F)
+        self._basis = Moments(Y=basis[:, :n], V=basis[:, n : 2 * n], z=basis[:, 2 * n])
+
+    def _R1(self, s: float) -> np.ndarray:
+        """R at one window time s, shape (n_unknowns, n_features)."""
+        return self.eq.rhs(s, self.a, self.b, self._basis).T
 
     def interval(self, s0: np.ndarray, s1: np.ndarray, weights) -> tuple[np.ndarray, np.ndarray]:
         """K of shape (M, 3, 2n) and the increment of the moments of 1, shape (M, n), for M intervals.
@@ -60,7 +67,12 @@ class StepMatrices:
         return K, dU
 
     def solver(self, s: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """G of shape (M, n_unknowns, n_features) at window times s (M,), moments of 1 U (M, n)."""
+        """G of shape (M, n_unknowns, n_features) at window times s (M,), moments of 1 U (M, n).
+
+        A scalar s (and U of shape (n,)) gives one G, shape (n_unknowns, n_features).
+        """
+        if np.ndim(s) == 0:  # one age: the scalar forms of P and q are faster
+            return np.linalg.solve(self.eq.matrix(float(s), self.a, self.b, U), self._R1(float(s)))
         s = np.asarray(s, dtype=float).reshape(-1)
         F = self.n_features
         basis = np.broadcast_to(np.eye(F), (s.size, F, F))
