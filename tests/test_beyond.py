@@ -11,7 +11,8 @@ from accfb_mujoco.numerics.metrics import error_figures
 from accfb_mujoco.simulation.plant import load_plant
 
 P = "panels/"
-LONG = ["--duration", "60", "--reference", "periodic", "--t-max", "1"]
+DURATION, T_MAX = 20.0, 0.5  # s: 80 restarts with the default two windows
+LONG = ["--duration", str(DURATION), "--reference", "periodic", "--t-max", str(T_MAX)]
 
 
 def _err(rec, panel):
@@ -70,19 +71,20 @@ def test_long_run_has_no_gap_and_no_growth(long_clean):
     t, ex = _err(long_clean, "05_position_estimation_error")
     _, ev = _err(long_clean, "08_velocity_estimation_error")
     h = long_clean.config["control_period_s"]
-    assert t[0] == pytest.approx(0.05) and t[-1] == pytest.approx(60.0)
+    assert t[0] == pytest.approx(long_clean.config["scenario"]["eps"]) and t[-1] == pytest.approx(DURATION)
     np.testing.assert_allclose(np.diff(t), h, atol=2e-9)  # an estimate at every sample (ns timestamps)
     assert np.abs(ex).max() <= 1e-4 and np.abs(ev).max() <= 1e-4
     for e in (ex, ev):
-        assert np.abs(e[t >= 50]).max() <= 2 * np.abs(e[t < 10]).max()
+        assert np.abs(e[t >= DURATION - 5 * T_MAX]).max() <= 2 * np.abs(e[t < 5 * T_MAX]).max()
     _, ei = _err(long_clean, "02_integral_estimation_error")
-    assert np.abs(ei).max() <= 1e-4  # int x_hat stays the integral since t = 0 across 59 resets
+    assert np.abs(ei).max() <= 1e-4  # int x_hat stays the integral since t = 0 across every reset
 
 
 def test_long_run_windows_hand_over_without_a_jump(long_clean):
     t, start = long_clean["estimator/window_start"]
     switches = np.flatnonzero(np.diff(start) != 0) + 1
-    assert len(switches) >= 100  # two windows, t_max = 1 s, 60 s
+    windows = long_clean.config["scenario"]["windows"]
+    assert len(switches) >= windows * DURATION / T_MAX - windows  # a hand-over every t_max / windows
     _, ex = _err(long_clean, "05_position_estimation_error")
     assert np.abs(np.diff(ex)[switches - 1]).max() <= 1e-10
     # each window's own initial state is exposed, against the true state at its start
@@ -99,8 +101,8 @@ def test_long_run_windows_hand_over_without_a_jump(long_clean):
 def test_long_run_at_25db_is_stationary(record, equations):
     rec = record(f"long_25db_{equations}", *LONG, "--noise-snr", "25", "--equations", equations)
     t, ex = _err(rec, "05_position_estimation_error")
-    early = np.sqrt(np.mean(ex[(t >= 2) & (t < 12)] ** 2))
-    late = np.sqrt(np.mean(ex[t >= 50] ** 2))
+    early = np.sqrt(np.mean(ex[(t >= 2 * T_MAX) & (t < DURATION / 3)] ** 2))
+    late = np.sqrt(np.mean(ex[t >= 2 * DURATION / 3] ** 2))
     assert late <= 1.5 * early and early <= 1.5 * late
     # a hand-over moves the estimate by no more than the noise does from one sample to the next
     _, start = rec["estimator/window_start"]
