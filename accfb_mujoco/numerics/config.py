@@ -113,6 +113,8 @@ class EstimatorConfig:
 
 def per_run(value, n_runs: int) -> np.ndarray:
     """``value`` as an array of one float per run: a scalar is repeated, any other size refused."""
+    if type(value) is np.ndarray and value.shape == (n_runs,) and value.dtype == np.float64:
+        return value  # the common case, per sample: nothing to convert
     a = np.asarray(value, dtype=float).reshape(-1)
     if a.size == n_runs:
         return a

@@ -90,6 +90,14 @@ class PidController:
         if est is None:
             return np.array(u_ff, dtype=float, ndmin=1)
         m, c, k, g = self.mass, self.damping, self.stiffness, self.gains
+        if est.x.shape == (1,):
+            # One run: the same operations in the same order on plain floats, so the same bits
+            # (IEEE arithmetic either way), at a fraction of numpy's per-call cost. Floats
+            # overflow to inf without a warning, as the errstate below does for arrays.
+            e1 = float(est.x[0]) - float(ref.x)
+            e_dot1 = float(est.xdot[0]) - float(ref.xdot)
+            E1 = float(est.x_int[0]) - float(ref.x_int)
+            return np.array([float(u_ff) - m * ((g.k2 - c / m) * e_dot1 + (g.k1 - k / m) * e1 + g.k0 * E1)])
         e = est.x - ref.x
         e_dot = est.xdot - ref.xdot
         E = est.x_int - ref.x_int

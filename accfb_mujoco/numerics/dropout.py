@@ -24,6 +24,8 @@ class DropoutRepair:
         self._n = n
         self.dropped = np.zeros(n_runs, dtype=int)  # non-finite samples replaced, per run
         self.bad = np.zeros(n_runs, dtype=bool)  # the latest sample was dropped
+        self.bad_any = False
+        self._none_bad = self.bad
         self._backfill: tuple | None = None  # a held second sample, to correct with the third
         # (z, v, h): the sample before the previous, the force held from it to the previous one,
         # and that interval's length
@@ -40,7 +42,8 @@ class DropoutRepair:
         z = y - v
         bad = ~np.isfinite(z)
         self.bad = bad
-        if bad.any():
+        self.bad_any = bool(bad.any())
+        if self.bad_any:
             if z_prev is None:
                 raise ValueError("the first sample of a run must be finite: nothing to hold or predict from")
             self.dropped += bad
@@ -49,6 +52,10 @@ class DropoutRepair:
             if last is None and self._history[0] is None:  # the second sample: held for now
                 self._backfill = (t, bad.copy(), z.copy(), v.copy(), t - t_prev)
         return z
+
+    def clear(self) -> None:
+        """The latest sample was read in every run (the caller checked): nothing to replace."""
+        self.bad, self.bad_any = self._none_bad, False
 
     def pending(self, t: float) -> bool:
         """A held second sample waits for this, the sample after it."""

@@ -119,11 +119,15 @@ class AlgebraicEstimator:
 
     def _update(self, t: float, y: np.ndarray, v: np.ndarray, weights) -> Estimate | None:
         """:meth:`update`, with the interval's quadrature weights given (or None: computed here)."""
-        if not np.all(np.isfinite(v)):
-            raise ValueError("the force v must be finite: only samples of y may be dropped")
         if self._t_prev is not None and not t > self._t_prev:
             raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
-        z = self._repair.continuous_part(t, y, v, self._t_prev, self._z_prev, self._last)
+        z = y - v
+        if not np.isfinite(z).all():  # a dropped sample, or a bad force
+            if not np.isfinite(v).all():
+                raise ValueError("the force v must be finite: only samples of y may be dropped")
+            z = self._repair.continuous_part(t, y, v, self._t_prev, self._z_prev, self._last)
+        elif self._repair.bad_any:
+            self._repair.clear()
         sch, bank = self._schedule, self._bank
         K_series = None if self._series is None else self._series.step()
 

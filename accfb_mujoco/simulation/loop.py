@@ -146,29 +146,38 @@ def run_batch(
     x_int = np.zeros(n_runs)
     x_prev = xdot_prev = None
     diverged = np.zeros(n_runs, dtype=bool)
+    any_diverged = False
+    none_dropped = np.zeros(n_runs, dtype=bool)  # shared by the steps without drops: never written
+    bias = sc.accel_bias
+    half_h, h2_12 = 0.5 * h, h * h / 12  # the same scalars as 0.5 * h * (...) and h * h / 12 * (...)
     for k in range(n + 1):
         y, x, xdot = plant.sense()
-        y_meas = y + sc.accel_bias
+        y_meas = y + bias if bias != 0.0 else y
         if noise is not None:
             y_meas = y_meas + noise.draw()
-        dropped = dropper.draw() if (dropper is not None and k > 0) else np.zeros(n_runs, dtype=bool)
-        if dropped.any():
+        dropped = dropper.draw() if (dropper is not None and k > 0) else none_dropped
+        if dropper is not None and dropped.any():
             y_meas = np.where(dropped, np.nan, y_meas)
         est = estimator.update(t[k], y_meas, u_held / p.mass)
         ref_k = ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
-        u = np.broadcast_to(controller(ref_k, est), (n_runs,))
+        u = controller(ref_k, est)
+        if u.shape != (n_runs,):
+            u = np.broadcast_to(u, (n_runs,))
         # A loop whose estimate diverged commands a huge or non-finite force. Such a run is unstable: it is
         # marked, its force reads NaN in the trace from then on, and the plant and the estimator
         # get no force rather than a NaN (MuJoCo would zero it silently, and NaN would poison the
         # estimator's integrals).
-        diverged |= ~(np.abs(u) < mujoco.mjMAXVAL)  # MuJoCo's own bound on a sane value (1e10); NaN too
-        if diverged.any():
+        if any_diverged or not (np.abs(u) < mujoco.mjMAXVAL).all():  # MuJoCo's bound on a sane value (1e10)
+            diverged |= ~(np.abs(u) < mujoco.mjMAXVAL)  # NaN too
+            any_diverged = True
             u = np.where(diverged, np.nan, u)
+            applied = np.where(diverged, 0.0, u)
+        else:
+            applied = u
         if k > 0:
             # the true integral of x: trapezoid with its end corrections (exact for the cubic
             # Hermite interpolant of x and xdot), O(h^4), far below the estimation errors
-            x_int = x_int + 0.5 * h * (x_prev + x) + h * h / 12 * (xdot_prev - xdot)
-        applied = np.where(diverged, 0.0, u) if diverged.any() else u
+            x_int = x_int + half_h * (x_prev + x) + h2_12 * (xdot_prev - xdot)
         on_step(Step(k, t[k], x, xdot, x_int, y, y_meas, dropped, u, ref_k, est, applied))
         if k < n:
             u_held = applied
