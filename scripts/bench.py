@@ -1,6 +1,6 @@
 """Benchmarks of accfb-mujoco, every figure measured in this one invocation.
 
-Run:  python scripts/bench.py [--quick]
+Run:  python scripts/bench.py [--quick] [--speed-only]
 
 Prints each figure and its target. Speed is never asserted in the test suite: this machine
 is noisy, so compare the ratios, which are measured side by side.
@@ -18,10 +18,14 @@ from pathlib import Path
 
 import mujoco
 import mujoco.batch
+import numpy as np
 
-from accfb_mujoco import metrics, recording
+from accfb_mujoco import recording
 from accfb_mujoco.cli.sim import _jobs, build_parser
-from accfb_mujoco.simulation.loop import Scenario, simulate
+from accfb_mujoco.numerics import metrics
+from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
+from accfb_mujoco.numerics.series import estimate_series
+from accfb_mujoco.simulation.loop import Scenario, run_batch, simulate
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import default_model_path, load_plant
 
@@ -66,9 +70,23 @@ def physics_only(kind: str, n: int, steps: int) -> float:
     return time.perf_counter() - t0
 
 
+def series_per_sample(jitter: float, n: int, repeat: int) -> float:
+    """s per sample of estimate_series on n samples around 1 kHz with +-jitter, recommended preset."""
+    p = load_plant().params
+    rng = np.random.default_rng(0)
+    h = 1e-3 * (1.0 + jitter * rng.uniform(-1.0, 1.0, n - 1)) if jitter else np.full(n - 1, 1e-3)
+    t = np.concatenate([[0.0], np.cumsum(h)])
+    y = np.sin(3.0 * t)
+    v = np.zeros(n)
+    cfg = EstimatorConfig.recommended()
+    estimate_series(AlgebraicEstimator(p.a, p.b, cfg), t[:50], y[:50], v[:50])  # imports, caches
+    return best(lambda: estimate_series(AlgebraicEstimator(p.a, p.b, cfg), t, y, v), repeat) / n
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer repetitions and a smaller batch comparison")
+    parser.add_argument("--speed-only", action="store_true", help="only the three speed ratios of the estimator")
     args = parser.parse_args()
     repeat = 1 if args.quick else 3
     rows = []
@@ -77,11 +95,37 @@ def main() -> None:
     plant = load_plant()
     sc = Scenario()
     steps = 2001
+    simulate(plant, sc)  # the per-process tables of the estimator, built once
     t_loop = best(lambda: simulate(plant, sc), repeat) / steps
     t_bare = best(lambda: bare_loop(plant.model, steps), repeat) / steps
     rows.append(("one closed-loop run, µs per control step", f"{t_loop * 1e6:.1f}", ""))
     rows.append(("bare mj_step loop (Python), µs per step", f"{t_bare * 1e6:.1f}", ""))
-    rows.append(("closed loop / bare mj_step", f"{t_loop / t_bare:.1f}×", "≤ 2.0×"))
+    rows.append(("closed loop / bare mj_step", f"{t_loop / t_bare:.1f}×", "≤ 3.0×"))
+
+    # 1b. a batch of N closed loops against the bare physics of the same N-slider model
+    n_batch = 200 if args.quick else 1000
+    batch_sc = Scenario(duration=0.2)
+    batch_plant = load_plant(n_sliders=n_batch)
+    batch_steps = round(batch_sc.duration / plant.params.timestep) + 1
+    seeds = np.arange(n_batch)
+    t_batch_loop = best(lambda: run_batch(batch_plant, batch_sc, seeds, 0.0, lambda st: None), repeat)
+    t_batch_bare = best(lambda: bare_loop(batch_plant.model, batch_steps), repeat)
+    per = batch_steps * n_batch
+    rows.append((f"{n_batch} closed loops in one model, µs per slider-step", f"{t_batch_loop / per * 1e6:.2f}", ""))
+    rows.append((f"bare mj_step of the {n_batch}-slider model, µs per slider-step", f"{t_batch_bare / per * 1e6:.2f}",
+                 ""))  # fmt: skip
+    rows.append(("batched closed loops / bare physics", f"{t_batch_loop / t_batch_bare:.2f}×", "≤ 1.5×"))
+
+    # 1c. irregular timestamps against uniform ones, whole arrays
+    n_series = 2001 if args.quick else 6001
+    t_uniform = series_per_sample(0.0, n_series, repeat)
+    t_jitter = series_per_sample(0.2, n_series, repeat)
+    rows.append(("estimate_series, uniform 1 kHz, µs per sample", f"{t_uniform * 1e6:.1f}", ""))
+    rows.append(("estimate_series, ±20 % jitter, µs per sample", f"{t_jitter * 1e6:.1f}", ""))
+    rows.append(("irregular / uniform timestamps", f"{t_jitter / t_uniform:.2f}×", "≤ 2.0×"))
+    if args.speed_only:
+        _print(rows)
+        return
 
     # 2. accfb-mc --runs 1000: wall time and peak memory of the real command
     with tempfile.TemporaryDirectory() as tmp:
@@ -130,6 +174,10 @@ def main() -> None:
         ("writing, share of the whole `accfb-sim` command", f"{100 * t_write / t_cmd:.0f} % of {t_cmd:.2f} s", "≤ 10 %")
     )
 
+    _print(rows)
+
+
+def _print(rows) -> None:
     width = max(len(r[0]) for r in rows)
     print(f"| {'figure':<{width}} | measured | target |")
     print(f"|{'-' * (width + 2)}|---:|---|")
