@@ -69,15 +69,21 @@ class Schedule:
         A window is live once it is eps old.
         """
         cfg = self.config
-        live = [j for j, s in enumerate(self.start) if s is not None and self.age[j] >= cfg.eps - self.tol]
-        if not live:
+        floor = cfg.eps - self.tol
+        old = new = None  # the oldest and next oldest live slots (the first slot wins a tie)
+        for j, t_start in enumerate(self.start):
+            if t_start is None or self.age[j] < floor:
+                continue
+            if old is None or self.age[j] > self.age[old]:
+                old, new = j, old
+            elif new is None or self.age[j] > self.age[new]:
+                new = j
+        if old is None:
             return None
-        live.sort(key=lambda j: self.age[j], reverse=True)
-        old = live[0]
-        if len(live) == 1 or cfg.fade <= 0:
+        if new is None or cfg.fade <= 0:
             return old, None, 1.0
         weight = min(1.0, max(0.0, (cfg.t_max - self.age[old]) / cfg.fade))
-        return old, live[1], weight
+        return old, new, weight
 
     def resets(self, t: float) -> list[tuple[int, bool]]:
         """Slots to (re)start after the sample at t: (slot, True) for a restart at t_max, (slot, False)

@@ -39,7 +39,7 @@ class SeriesMatrices:
         """Move to the next sample; its K for every slot, shape (slots, 3, 2n)."""
         self.k += 1
         if self.k == 0:
-            self._shadow.first(self._t[0])
+            self._shadow.first(float(self._t[0]))
             return self._K[:0]
         if self.k - self._base >= len(self._K):
             self._build(self.k)
@@ -50,14 +50,14 @@ class SeriesMatrices:
         return self._G[self.k - self._base, j]
 
     def _build(self, lo: int) -> None:
-        t, sch, mats = self._t, self._shadow, self._mats
-        hi = min(lo + self.BLOCK, len(t))
+        sch, mats = self._shadow, self._mats
+        hi = min(lo + self.BLOCK, len(self._t))
+        t = self._t[lo:hi].tolist()  # Python floats: the schedule's arithmetic is scalar
         W = len(sch.start)
         intervals = []  # (row, slot, s0, s1)
         solves = []  # (row, slot, s, record index of its last interval)
-        for k in range(lo, hi):
-            row = k - lo
-            active = sch.advance(t[k], None)
+        for row in range(hi - lo):
+            active = sch.advance(t[row], None)
             last = {}
             for j in active:
                 last[j] = len(intervals)
@@ -69,37 +69,50 @@ class SeriesMatrices:
                 need.add(old)
                 if weight < 1.0:
                     need.add(new)
-            resets = sch.resets(t[k])
+            resets = sch.resets(t[row])
             need.update(j for j, restart in resets if restart)
             solves.extend((row, j, sch.age[j], last[j]) for j in sorted(need))
             for j, _ in resets:
-                sch.open(j, t[k])
+                sch.open(j, t[row])
                 intervals.append((row, j, None, None))  # marks a restart: U starts again from 0
         rows = hi - lo
         n = mats.n
         self._K = np.zeros((rows, W, 3, 2 * n))
         self._G = np.full((rows, W, mats.n_unknowns, mats.n_features), np.nan)
         real = [r for r in intervals if r[2] is not None]
+        dU = np.zeros((0, n))
         if real:
             r_row, r_slot, s0, s1 = (np.array(c) for c in zip(*real, strict=True))
-            h = t[lo + r_row] - t[lo + r_row - 1]
+            h = self._t[lo + r_row] - self._t[lo + r_row - 1]
             K, dU = mats.interval(s0, s1, self._quad.weights_many(h, n))
             self._K[r_row, r_slot] = K
-        # U after each interval: sequential sums per slot, as the streaming path adds them
-        U_at = {}
+        # U after each interval: sequential sums per slot and window life, as the streaming path
+        # adds them (np.cumsum accumulates left to right)
+        U_at = np.empty((len(real), n))
         i_real = 0
-        for idx, (_, j, s0, _) in enumerate(intervals):
+        by_slot: dict[int, list[int]] = {}
+        for _, j, s0, _ in intervals:
             if s0 is None:
+                self._flush(j, by_slot.pop(j, []), dU, U_at)
                 self._U[j] = 0.0
-                continue
-            self._U[j] = self._U[j] + dU[i_real]
-            i_real += 1
-            U_at[idx] = self._U[j].copy()
+            else:
+                by_slot.setdefault(j, []).append(i_real)
+                i_real += 1
+        for j, rows_j in by_slot.items():
+            self._flush(j, rows_j, dU, U_at)
+        where_real = np.cumsum([r[2] is not None for r in intervals]) - 1  # record -> row of U_at
         if solves:
             g_row, g_slot, s, where = zip(*solves, strict=True)
-            G = mats.solver(np.array(s), np.array([U_at[i] for i in where]))
+            G = mats.solver(np.array(s), U_at[where_real[list(where)]])
             self._G[list(g_row), list(g_slot)] = G
         self._base = lo
+
+    def _flush(self, j: int, rows: list[int], dU: np.ndarray, U_at: np.ndarray) -> None:
+        """U of slot j after each of its intervals ``rows`` (one window life), from its carried U."""
+        if rows:
+            U = np.cumsum(np.concatenate([self._U[j][None], dU[rows]]), axis=0)
+            U_at[rows] = U[1:]
+            self._U[j] = U[-1]
 
 
 def estimate_series(estimator, t, y, v) -> dict[str, np.ndarray]:
