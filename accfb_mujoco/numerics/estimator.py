@@ -29,7 +29,8 @@ The parts, one module each:
 * :mod:`.tables`: the matrices of a step (the interval update K and the solve G), computed for
   many ages at once, and tabled once per process on a uniform grid (the fast path);
 * :mod:`.dropout`: dropped (non-finite) samples predicted through the plant model;
-* this module: :class:`AlgebraicEstimator`, which runs them sample by sample.
+* this module: :class:`AlgebraicEstimator`, which runs them sample by sample;
+* :mod:`.series`: :func:`~.series.estimate_series`, whole arrays at once, irregular times included.
 
 Everything is vectorised over independent runs: y, v and every estimate have shape (n_runs,).
 """
