@@ -2,8 +2,10 @@
 
 Run:  python scripts/bench.py [--quick] [--speed-only]
 
-Prints each figure and its target. Speed is never asserted in the test suite: this machine
-is noisy, so compare the ratios, which are measured side by side.
+Prints each figure and its target. The ratios of the estimator's speed are measured in CPU time
+(single-threaded code, so other processes on a shared machine do not skew one side). Speed is
+never asserted in the test suite: this machine is noisy, so compare the ratios, which are
+measured side by side.
 """
 
 from __future__ import annotations
@@ -30,14 +32,23 @@ from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import default_model_path, load_plant
 
 
-def best(fn, repeat: int = 3) -> float:
-    """The fastest of ``repeat`` wall-clock timings of fn(), in s."""
+def best(fn, repeat: int = 3, clock=time.perf_counter) -> float:
+    """The fastest of ``repeat`` timings of fn() on ``clock``, in s."""
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return min(times)
+
+
+def cpu(fn, repeat: int = 3) -> float:
+    """The fastest of ``repeat`` CPU-time measurements of fn() (single-threaded code), in s.
+
+    CPU time, not wall time: on a shared machine, other processes' time slices would otherwise
+    land in one side of a ratio and not the other.
+    """
+    return best(fn, repeat, time.process_time)
 
 
 def bare_loop(model: mujoco.MjModel, steps: int) -> None:
@@ -80,7 +91,7 @@ def series_per_sample(jitter: float, n: int, repeat: int) -> float:
     v = np.zeros(n)
     cfg = EstimatorConfig.recommended()
     estimate_series(AlgebraicEstimator(p.a, p.b, cfg), t[:50], y[:50], v[:50])  # imports, caches
-    return best(lambda: estimate_series(AlgebraicEstimator(p.a, p.b, cfg), t, y, v), repeat) / n
+    return cpu(lambda: estimate_series(AlgebraicEstimator(p.a, p.b, cfg), t, y, v), repeat) / n
 
 
 def main() -> None:
@@ -96,10 +107,10 @@ def main() -> None:
     sc = Scenario()
     steps = 2001
     simulate(plant, sc)  # the per-process tables of the estimator, built once
-    t_loop = best(lambda: simulate(plant, sc), repeat) / steps
-    t_bare = best(lambda: bare_loop(plant.model, steps), repeat) / steps
-    rows.append(("one closed-loop run, µs per control step", f"{t_loop * 1e6:.1f}", ""))
-    rows.append(("bare mj_step loop (Python), µs per step", f"{t_bare * 1e6:.1f}", ""))
+    t_loop = cpu(lambda: simulate(plant, sc), 2 * repeat) / steps
+    t_bare = cpu(lambda: bare_loop(plant.model, steps), 2 * repeat) / steps
+    rows.append(("one closed-loop run, CPU µs per control step", f"{t_loop * 1e6:.1f}", ""))
+    rows.append(("bare mj_step loop (Python), CPU µs per step", f"{t_bare * 1e6:.1f}", ""))
     rows.append(("closed loop / bare mj_step", f"{t_loop / t_bare:.1f}×", "≤ 3.0×"))
 
     # 1b. a batch of N closed loops against the bare physics of the same N-slider model
@@ -108,8 +119,8 @@ def main() -> None:
     batch_plant = load_plant(n_sliders=n_batch)
     batch_steps = round(batch_sc.duration / plant.params.timestep) + 1
     seeds = np.arange(n_batch)
-    t_batch_loop = best(lambda: run_batch(batch_plant, batch_sc, seeds, 0.0, lambda st: None), repeat)
-    t_batch_bare = best(lambda: bare_loop(batch_plant.model, batch_steps), repeat)
+    t_batch_loop = cpu(lambda: run_batch(batch_plant, batch_sc, seeds, 0.0, lambda st: None), repeat)
+    t_batch_bare = cpu(lambda: bare_loop(batch_plant.model, batch_steps), repeat)
     per = batch_steps * n_batch
     rows.append((f"{n_batch} closed loops in one model, µs per slider-step", f"{t_batch_loop / per * 1e6:.2f}", ""))
     rows.append((f"bare mj_step of the {n_batch}-slider model, µs per slider-step", f"{t_batch_bare / per * 1e6:.2f}",
