@@ -154,13 +154,15 @@ def estimate_series(estimator, t, y, v) -> dict[str, np.ndarray]:
         estimator._tabled = False
         estimator._series = SeriesMatrices(estimator._mats, estimator._quad, estimator.config, t)
     yT, vT = np.ascontiguousarray(y.T), np.ascontiguousarray(v.T)
-    for k in range(n_samples):
-        e = estimator._update(float(t[k]), yT[k], vT[k], None)
-        if e is None:
-            continue
-        out["valid"][k] = True
-        out["window_start"][k] = e.window_start
-        for name in names:
-            out[name][:, k] = getattr(e, name)
-    estimator._series = None
+    try:
+        for k in range(n_samples):
+            e = estimator._update(float(t[k]), yT[k], vT[k], None)
+            if e is None:
+                continue
+            out["valid"][k] = True
+            out["window_start"][k] = e.window_start
+            for name in names:
+                out[name][:, k] = getattr(e, name)
+    finally:
+        estimator._series = None
     return out
