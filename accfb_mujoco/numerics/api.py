@@ -19,6 +19,7 @@ import numpy as np
 
 from .estimator import AlgebraicEstimator, EstimatorConfig
 from .logdata import check_samples
+from .series import estimate_series
 
 FIELDS = ("x_int", "x", "xdot", "x0", "xdot0")
 
@@ -205,15 +206,11 @@ def estimate(
 
 
 def _run(t, acc, v, mass, damping, stiffness, config, rows, out, bias) -> None:
-    """Feed one clock's runs sample by sample, with the force held over the interval before each sample."""
+    """Estimate one clock's runs over whole arrays, with the force held over the interval before each sample."""
     est = AlgebraicEstimator.from_physical(mass, damping, stiffness, config, n_runs=len(rows))
-    held = np.zeros(len(rows))  # the force acting when row 0 was read: none
-    for k in range(t.size):
-        e = est.update(t[k], acc[:, k], held)
-        held = v[:, k]
-        if e is None:
-            continue
-        for name in FIELDS:
-            out[name][rows, k] = getattr(e, name)
-        if bias is not None:
-            bias[rows, k] = e.bias
+    held = np.concatenate([np.zeros((len(rows), 1)), v[:, :-1]], axis=1)  # row 0 was read under no force
+    series = estimate_series(est, t, acc, held)
+    for name in FIELDS:
+        out[name][rows] = series[name]
+    if bias is not None:
+        bias[rows] = series["bias"]
