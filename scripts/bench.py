@@ -116,7 +116,7 @@ def main() -> None:
     t0 = time.perf_counter()
     for out, tr in traces:
         recording.write(
-            tr, out, summary=metrics.markdown_table({out.stem: metrics.error_figures(recording.series_of(tr))})
+            tr, out, summary=metrics.markdown_table({out.stem: metrics.error_figures(tr)})
         )
     t_write = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:

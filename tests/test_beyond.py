@@ -26,7 +26,7 @@ def test_integral_set_at_25db_meets_its_bounds_and_beats_the_paper_set(fig3, fig
 
     integral = recording.load(figures_dir / "fig3_integral_snr25.rrd")
     assert integral.config["scenario"]["equations"] == "integral" and integral.config["scenario"]["seed"] == 1
-    f, paper = error_figures(integral.series), error_figures(fig3.series)
+    f, paper = error_figures(integral.trace()), error_figures(fig3.trace())
     assert f.rms_x_err <= 3e-3
     assert f.rms_xdot_err <= 8e-3
     assert f.rms_x_int_err <= 4e-3
@@ -37,7 +37,7 @@ def test_integral_set_at_25db_meets_its_bounds_and_beats_the_paper_set(fig3, fig
 
 
 def test_integral_set_noise_free(record):
-    f = error_figures(record("integral_clean", "--equations", "integral").series)
+    f = error_figures(record("integral_clean", "--equations", "integral").trace())
     assert f.max_x_err <= 2e-5
     assert f.max_xdot_err <= 6e-5
     assert f.max_x_int_err <= 2e-5
@@ -115,7 +115,7 @@ def test_long_run_at_25db_is_stationary(record, equations):
 
 def test_bias_aware_set_recovers_state_and_bias(record):
     rec = record("bias", "--equations", "integral-bias", "--accel-bias", "0.2")
-    f = error_figures(rec.series)
+    f = error_figures(rec.trace())
     assert f.max_x_err_settled <= 1e-4
     assert f.max_bias_err_settled <= 1e-3
     t, beta = rec["estimator/bias_estimate"]
@@ -125,7 +125,7 @@ def test_bias_aware_set_recovers_state_and_bias(record):
 
 def test_the_papers_set_is_blind_to_the_bias(record):
     """Reported in the README: without the bias unknown, 0.2 m/s^2 costs centimetres."""
-    f = error_figures(record("bias_paper", "--equations", "paper", "--accel-bias", "0.2").series)
+    f = error_figures(record("bias_paper", "--equations", "paper", "--accel-bias", "0.2").trace())
     assert f.max_x_err_settled > 1e-2
 
 
@@ -141,6 +141,6 @@ def test_dropped_samples_are_skipped_marked_and_harmless(record):
     assert t_drop.size == n and t_meas.size == 2001 - n and not np.isin(t_drop, t_meas).any()
     _, u = rec["control/u"]
     assert np.all(np.isfinite(u))
-    f = error_figures(rec.series)
+    f = error_figures(rec.trace())
     assert f.max_x_err <= 10 * 1e-5 and f.max_xdot_err <= 10 * 2e-5 and f.max_x_int_err <= 10 * 1e-5
     assert f.max_x0_err <= 10 * 3e-5 and f.max_xdot0_err <= 10 * 3e-5

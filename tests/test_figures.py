@@ -9,7 +9,7 @@ P = "panels/"
 
 
 def test_fig2_noise_free_exact_law(fig2):
-    f = error_figures(fig2.series)
+    f = error_figures(fig2.trace())
     assert f.first_estimate_time == pytest.approx(0.05)
     assert f.max_x_err <= 1e-5
     assert f.max_xdot_err <= 2e-5
@@ -21,16 +21,16 @@ def test_fig2_noise_free_exact_law(fig2):
 
 
 def test_fig2_printed_law_estimates_as_well_and_its_tracking_is_reported(fig2, fig2_paper_law):
-    f = error_figures(fig2_paper_law.series)
+    f = error_figures(fig2_paper_law.trace())
     assert f.max_x_err <= 1e-5 and f.max_xdot_err <= 2e-5 and f.max_x_int_err <= 1e-5
     assert f.max_x0_err <= 3e-5 and f.max_xdot0_err <= 3e-5
     assert fig2_paper_law.config["scenario"]["law"] == "paper"
     # eq. (13) as printed leaves a residual forcing: it tracks visibly worse than the exact law
-    assert f.max_tracking_err > 2 * error_figures(fig2.series).max_tracking_err
+    assert f.max_tracking_err > 2 * error_figures(fig2.trace()).max_tracking_err
 
 
 def test_fig3_25db_stays_stable_and_tracks(fig3):
-    f = error_figures(fig3.series)
+    f = error_figures(fig3.trace())
     assert fig3.config["scenario"]["noise_snr_db"] == 25.0
     assert f.rms_x_err <= 0.03
     assert f.max_tracking_err <= 0.1

@@ -20,7 +20,7 @@ from ..numerics.quadrature import QUADRATURES
 from ..numerics.reference import REFERENCES
 from ..simulation.loop import Scenario, control_steps, simulate
 from ..simulation.plant import load_plant
-from .common import Parser, check_scenarios, check_writable, checked, finite, run_command
+from .common import Parser, UsageError, check_scenarios, check_writable, checked, finite, run_command
 from .progress import ProgressBar
 
 PROG = "accfb-sim"
@@ -178,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> str:
         # everything is checked before anything is simulated or written
+        if args.spawn:
+            _check_display()
         jobs.extend(_jobs(args))
         check_scenarios([sc for _, _, sc in jobs], args.model)
         plant = load_plant(args.model)
@@ -189,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
             bar = ProgressBar(label, enabled=None if steps >= PROGRESS_FROM_STEPS else False)
             trace = simulate(plant, sc, progress=bar)
             bar.close()
-            figures = metrics.error_figures(recording.series_of(trace))
+            figures = metrics.error_figures(trace)
             results[label] = figures
             recording.write(trace, out, summary=metrics.markdown_table({label: figures}))
             print(f"wrote {out}")
@@ -197,9 +199,19 @@ def main(argv: list[str] | None = None) -> int:
 
     code = run_command(PROG, body)
     if code == 0 and args.spawn:
-        for _, out, _ in jobs:
-            recording.open_viewer(out)
+        try:
+            recording.open_viewer([out for _, out, _ in jobs])  # one viewer for every recording
+        except recording.ViewerError as exc:
+            print(f"{PROG}: error: {exc}", file=sys.stderr)
+            return 2
     return code
+
+
+def _check_display() -> None:
+    try:
+        recording.check_display()
+    except recording.ViewerError as exc:
+        raise UsageError(f"--spawn: {exc}") from None
 
 
 if __name__ == "__main__":

@@ -1,8 +1,15 @@
-"""Error figures of a run, computed from its series (a trace's or a recording read back).
+"""Error figures of a run, computed in numpy from its trace.
 
-Both :func:`accfb_mujoco.recording.series_of` (in memory) and
-:func:`accfb_mujoco.recording.load` (from an .rrd file) give ``{entity path: (t, values)}``;
-:func:`error_figures` takes either, so the printed table and the tests use one definition.
+The error series (true minus estimate, true minus reference) are computed once, by
+:func:`estimation_errors` and :func:`run_errors`; the recorder draws them, the Monte Carlo
+statistics and the comparison take them per step, and :func:`error_figures` sums them up. The
+RMS window and the settling threshold live here, and every label that names them is formatted
+from them.
+
+A recording read back (:func:`accfb_mujoco.recording.load`) gives a trace of its own
+(``Recording.trace()``), so the figures of an ``.rrd`` file come from the same definitions.
+
+Run:  python -c "from accfb_mujoco.numerics.metrics import RMS_LABEL, SETTLE_LABEL; print(RMS_LABEL, SETTLE_LABEL)"
 """
 
 from __future__ import annotations
@@ -11,18 +18,101 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-P = "panels/"
 RMS_WINDOW = (0.5, 2.0)  # s: the interval of the RMS figures
-TRACKING_FROM = 0.5  # s: start of the max tracking-error figure
-SETTLED_FROM = 0.5  # s: start of the "after settling" figures
+SETTLED_FROM = 0.5  # s: start of the "after settling" figures and of the max tracking-error figure
 SETTLE_BAND = 1e-3  # m: the position error band of the settling time
-BIAS = "estimator/bias_estimate"
-BIAS_TRUE = "estimator/bias_true"
+_TIME_TOL = 1e-12  # s: sample times are multiples of the control period, up to rounding
+
+# Symbols as the viewer's font can draw them: one combining mark per letter, so the velocity
+# estimate is v̂ (x with both a hat and a dot loses the dot on screen).
+X_HAT, XDOT_HAT, X_INT_HAT = "x̂", "v̂", "∫x̂"
+RMS_LABEL = f"{RMS_WINDOW[0]:g}–{RMS_WINDOW[1]:g} s"  # "0.5–2 s"
+SETTLED_LABEL = f"t ≥ {SETTLED_FROM:g} s"
+SETTLE_LABEL = f"{SETTLE_BAND * 1e3:g} mm"  # "1 mm"
+
+
+def in_rms_window(t: np.ndarray) -> np.ndarray:
+    """Where the times ``t`` in s lie inside :data:`RMS_WINDOW` (bool, the shape of ``t``)."""
+    lo, hi = RMS_WINDOW
+    t = np.asarray(t)
+    return (t >= lo - _TIME_TOL) & (t <= hi + _TIME_TOL)
+
+
+def settled(t: np.ndarray) -> np.ndarray:
+    """Where the times ``t`` in s lie at or after :data:`SETTLED_FROM` (bool)."""
+    return np.asarray(t) >= SETTLED_FROM - _TIME_TOL
+
+
+def estimation_errors(x, xdot, x_int, est_x, est_xdot, est_x_int) -> dict[str, np.ndarray]:
+    """True minus estimate: ``{"x_err": x − x̂, "xdot_err": ẋ − v̂, "x_int_err": ∫x − ∫x̂}``.
+
+    Arrays of any one shape: (T,) for a trace, (n_runs,) for one step of a batch. In m, m/s, m*s.
+    """
+    return {
+        "x_err": np.asarray(x) - est_x,
+        "xdot_err": np.asarray(xdot) - est_xdot,
+        "x_int_err": np.asarray(x_int) - est_x_int,
+    }
+
+
+@dataclass(frozen=True)
+class RunErrors:
+    """Every error series of one run, on its instants ``t`` (s), each of shape (T,).
+
+    Estimation errors are NaN where no estimate existed (``valid`` False); ``bias_err`` is NaN
+    where the bias was not estimated.
+    """
+
+    t: np.ndarray
+    valid: np.ndarray  # bool: an estimate exists
+    x_err: np.ndarray  # x − x̂, m
+    xdot_err: np.ndarray  # ẋ − v̂, m/s
+    x_int_err: np.ndarray  # ∫x − ∫x̂, m*s
+    x0_err: np.ndarray  # x̂(0) − x(0), m
+    xdot0_err: np.ndarray  # v̂(0) − ẋ(0), m/s
+    tracking_err: np.ndarray  # x − x*, m
+    xdot_tracking_err: np.ndarray  # ẋ − ẋ*, m/s
+    x_int_tracking_err: np.ndarray  # ∫x − ∫x*, m*s
+    bias_err: np.ndarray  # β̂ − β, m/s^2
+
+
+def run_errors(trace) -> RunErrors:
+    """The error series of a run.
+
+    Parameters
+    ----------
+    trace
+        A :class:`~accfb_mujoco.simulation.loop.Trace`, or any object with its arrays ``t``,
+        ``x``, ``xdot``, ``x_int``, ``x_ref``, ``xdot_ref``, ``x_int_ref``, ``est_valid``,
+        ``est_x``, ``est_xdot``, ``est_x_int``, ``est_x0``, ``est_xdot0``, ``est_bias``, the
+        floats ``x0`` and ``xdot0``, and ``config`` (the true bias is
+        ``config["scenario"]["accel_bias"]``, 0 if absent).
+    """
+    tr = trace
+    valid = np.asarray(tr.est_valid, dtype=bool)
+    err = estimation_errors(tr.x, tr.xdot, tr.x_int, tr.est_x, tr.est_xdot, tr.est_x_int)
+    nan = np.full(np.shape(tr.t), np.nan)
+    beta = float((tr.config or {}).get("scenario", {}).get("accel_bias", 0.0))
+    has_bias = valid & np.isfinite(tr.est_bias)
+    return RunErrors(
+        t=np.asarray(tr.t),
+        valid=valid,
+        x_err=np.where(valid, err["x_err"], nan),
+        xdot_err=np.where(valid, err["xdot_err"], nan),
+        x_int_err=np.where(valid, err["x_int_err"], nan),
+        x0_err=np.where(valid, np.asarray(tr.est_x0) - tr.x0, nan),
+        xdot0_err=np.where(valid, np.asarray(tr.est_xdot0) - tr.xdot0, nan),
+        tracking_err=np.asarray(tr.x) - tr.x_ref,
+        xdot_tracking_err=np.asarray(tr.xdot) - tr.xdot_ref,
+        x_int_tracking_err=np.asarray(tr.x_int) - tr.x_int_ref,
+        bias_err=np.where(has_bias, np.asarray(tr.est_bias) - beta, nan),
+    )
 
 
 @dataclass(frozen=True)
 class ErrorFigures:
-    """Figures of one run (SI units). Maxima over every estimate (t >= epsilon); RMS over 0.5-2 s."""
+    """Figures of one run (SI units): maxima over every estimate (t >= epsilon), RMS over
+    :data:`RMS_WINDOW`, "settled" figures from :data:`SETTLED_FROM`."""
 
     max_x_err: float  # max |x - x_hat|, m
     max_xdot_err: float  # max |xdot - xdot_hat|, m/s
@@ -34,83 +124,76 @@ class ErrorFigures:
     rms_x_int_err: float  # m*s
     rms_x0_err: float  # m
     rms_xdot0_err: float  # m/s
-    max_tracking_err: float  # max |x - x*| for t >= 0.5 s, m
+    max_tracking_err: float  # max |x - x*| once settled, m
     final_tracking_err: float  # |x - x*| at the last sample, m
     first_estimate_time: float  # s
-    max_x_err_settled: float  # max |x - x_hat| for t >= 0.5 s, m
-    settle_time: float  # s: from then on |x - x_hat| < 1e-3 m (inf if never)
-    max_bias_err_settled: float  # max |beta_hat - beta| for t >= 0.5 s, m/s^2 (nan: not estimated)
+    max_x_err_settled: float  # max |x - x_hat| once settled, m
+    settle_time: float  # s: from then on |x - x_hat| < SETTLE_BAND (inf if never)
+    max_bias_err_settled: float  # max |beta_hat - beta| once settled, m/s^2 (nan: not estimated)
 
     def as_dict(self) -> dict:
         return asdict(self)
 
 
+def _amax(e: np.ndarray) -> float:
+    return float(np.max(np.abs(e))) if e.size else float("nan")
+
+
 def _rms(t: np.ndarray, e: np.ndarray) -> float:
-    lo, hi = RMS_WINDOW
-    sel = (t >= lo - 1e-12) & (t <= hi + 1e-12)
+    sel = in_rms_window(t)
     return float(np.sqrt(np.mean(e[sel] ** 2))) if sel.any() else float("nan")
 
 
-def error_figures(series: dict[str, tuple[np.ndarray, np.ndarray]]) -> ErrorFigures:
-    """The figures of a run from its series, keyed as in :mod:`accfb_mujoco.recording`."""
-    ex = series[P + "05_position_estimation_error/error"]
-    ev = series[P + "08_velocity_estimation_error/error"]
-    ei = series[P + "02_integral_estimation_error/error"]
-    tx0, x0_hat = series[P + "11_initial_position_estimate/estimate"]
-    tv0, v0_hat = series[P + "12_initial_velocity_estimate/estimate"]
-    x0 = series[P + "11_initial_position_estimate/true"][1][0]
-    v0 = series[P + "12_initial_velocity_estimate/true"][1][0]
-    tt, et = series[P + "06_position_tracking_error/error"]
-
-    def amax(e: np.ndarray) -> float:
-        return float(np.max(np.abs(e))) if e.size else float("nan")
-
-    settled = ex[0] >= SETTLED_FROM - 1e-12
-    outside = np.flatnonzero(np.abs(ex[1]) >= SETTLE_BAND)
+def settle_time(t: np.ndarray, x_err: np.ndarray) -> float:
+    """Time in s from which |x − x̂| stays below :data:`SETTLE_BAND`; NaN counts as outside; inf if never."""
+    outside = np.flatnonzero(~(np.abs(x_err) < SETTLE_BAND))
     if outside.size == 0:
-        settle = float(ex[0][0]) if ex[0].size else float("inf")
-    else:
-        settle = float(ex[0][outside[-1] + 1]) if outside[-1] + 1 < ex[0].size else float("inf")
-    bias_err = float("nan")
-    if BIAS in series:
-        tb, b_hat = series[BIAS]
-        bias_err = amax((b_hat - series[BIAS_TRUE][1][0])[tb >= SETTLED_FROM - 1e-12])
+        return float(t[0]) if t.size else float("inf")
+    return float(t[outside[-1] + 1]) if outside[-1] + 1 < t.size else float("inf")
 
+
+def error_figures(trace) -> ErrorFigures:
+    """The figures of a run, from its trace (see :func:`run_errors`) or its :class:`RunErrors`."""
+    e = trace if isinstance(trace, RunErrors) else run_errors(trace)
+    v = e.valid
+    tv = e.t[v]
+    later = settled(tv)
+    bias = np.isfinite(e.bias_err) & settled(e.t)
     return ErrorFigures(
-        max_x_err=amax(ex[1]),
-        max_xdot_err=amax(ev[1]),
-        max_x_int_err=amax(ei[1]),
-        max_x0_err=amax(x0_hat - x0),
-        max_xdot0_err=amax(v0_hat - v0),
-        rms_x_err=_rms(*ex),
-        rms_xdot_err=_rms(*ev),
-        rms_x_int_err=_rms(*ei),
-        rms_x0_err=_rms(tx0, x0_hat - x0),
-        rms_xdot0_err=_rms(tv0, v0_hat - v0),
-        max_tracking_err=amax(et[tt >= TRACKING_FROM - 1e-12]),
-        final_tracking_err=float(abs(et[-1])),
-        first_estimate_time=float(ex[0][0]) if ex[0].size else float("nan"),
-        max_x_err_settled=amax(ex[1][settled]),
-        settle_time=settle,
-        max_bias_err_settled=bias_err,
+        max_x_err=_amax(e.x_err[v]),
+        max_xdot_err=_amax(e.xdot_err[v]),
+        max_x_int_err=_amax(e.x_int_err[v]),
+        max_x0_err=_amax(e.x0_err[v]),
+        max_xdot0_err=_amax(e.xdot0_err[v]),
+        rms_x_err=_rms(tv, e.x_err[v]),
+        rms_xdot_err=_rms(tv, e.xdot_err[v]),
+        rms_x_int_err=_rms(tv, e.x_int_err[v]),
+        rms_x0_err=_rms(tv, e.x0_err[v]),
+        rms_xdot0_err=_rms(tv, e.xdot0_err[v]),
+        max_tracking_err=_amax(e.tracking_err[settled(e.t)]),
+        final_tracking_err=float(abs(e.tracking_err[-1])),
+        first_estimate_time=float(tv[0]) if tv.size else float("nan"),
+        max_x_err_settled=_amax(e.x_err[v][later]),
+        settle_time=settle_time(tv, e.x_err[v]),
+        max_bias_err_settled=_amax(e.bias_err[bias]) if bias.any() else float("nan"),
     )
 
 
 _ROWS = (
-    ("max abs(x − x̂) (m)", "max_x_err"),
-    ("max abs(ẋ − x̂̇) (m/s)", "max_xdot_err"),
-    ("max abs(∫x − ∫x̂) (m·s)", "max_x_int_err"),
-    ("max abs(x̂(0) − x(0)) (m)", "max_x0_err"),
-    ("max abs(x̂̇(0) − ẋ(0)) (m/s)", "max_xdot0_err"),
-    ("RMS x − x̂, 0.5–2 s (m)", "rms_x_err"),
-    ("RMS ẋ − x̂̇, 0.5–2 s (m/s)", "rms_xdot_err"),
-    ("RMS ∫x − ∫x̂, 0.5–2 s (m·s)", "rms_x_int_err"),
-    ("RMS x̂(0) − x(0), 0.5–2 s (m)", "rms_x0_err"),
-    ("RMS x̂̇(0) − ẋ(0), 0.5–2 s (m/s)", "rms_xdot0_err"),
-    ("max abs(x − x̂), t ≥ 0.5 s (m)", "max_x_err_settled"),
-    ("abs(x − x̂) < 1 mm from t = (s)", "settle_time"),
-    ("max abs(β̂ − β), t ≥ 0.5 s (m/s²)", "max_bias_err_settled"),
-    ("max abs(x − x*), t ≥ 0.5 s (m)", "max_tracking_err"),
+    (f"max abs(x − {X_HAT}) (m)", "max_x_err"),
+    (f"max abs(ẋ − {XDOT_HAT}) (m/s)", "max_xdot_err"),
+    (f"max abs(∫x − {X_INT_HAT}) (m·s)", "max_x_int_err"),
+    (f"max abs({X_HAT}(0) − x(0)) (m)", "max_x0_err"),
+    (f"max abs({XDOT_HAT}(0) − ẋ(0)) (m/s)", "max_xdot0_err"),
+    (f"RMS x − {X_HAT}, {RMS_LABEL} (m)", "rms_x_err"),
+    (f"RMS ẋ − {XDOT_HAT}, {RMS_LABEL} (m/s)", "rms_xdot_err"),
+    (f"RMS ∫x − {X_INT_HAT}, {RMS_LABEL} (m·s)", "rms_x_int_err"),
+    (f"RMS {X_HAT}(0) − x(0), {RMS_LABEL} (m)", "rms_x0_err"),
+    (f"RMS {XDOT_HAT}(0) − ẋ(0), {RMS_LABEL} (m/s)", "rms_xdot0_err"),
+    (f"max abs(x − {X_HAT}), {SETTLED_LABEL} (m)", "max_x_err_settled"),
+    (f"abs(x − {X_HAT}) < {SETTLE_LABEL} from t = (s)", "settle_time"),
+    (f"max abs(β̂ − β), {SETTLED_LABEL} (m/s²)", "max_bias_err_settled"),
+    (f"max abs(x − x*), {SETTLED_LABEL} (m)", "max_tracking_err"),
     ("abs(x − x*) at the end (m)", "final_tracking_err"),
 )
 

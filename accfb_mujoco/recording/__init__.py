@@ -11,15 +11,16 @@ Run:  accfb-sim && rerun recordings/*.rrd
 from __future__ import annotations
 
 from .compare import write_comparison
-from .figure import CONTROL, PANELS, Panel, blueprint, panel_range, series_of, write
+from .figure import CONTROL, PANELS, Panel, RecordedTrace, blueprint, panel_range, series_of, trace_of, write
 from .montecarlo import mc_blueprint, write_mc
-from .reader import Recording, blueprint_layout, load
+from .reader import Recording, RecordingError, blueprint_layout, load
 from .sweep import write_sweep
-from .viewer import open_viewer
-from .writer import APP_ID, CONFIG_ENTITY, SUMMARY_ENTITY, TIMELINE, log_config, log_scalars, save_atomically
+from .viewer import ViewerError, check_display, open_viewer, viewer_command
+from .writer import APP_ID, CONFIG_ENTITY, SUMMARY_ENTITY, TIMELINE, app_id, log_config, log_scalars, save_atomically
 
 __all__ = [
-    "APP_ID", "CONFIG_ENTITY", "CONTROL", "PANELS", "SUMMARY_ENTITY", "TIMELINE", "Panel", "Recording",
-    "blueprint", "blueprint_layout", "load", "log_config", "log_scalars", "mc_blueprint", "open_viewer",
-    "panel_range", "save_atomically", "series_of", "write", "write_comparison", "write_mc", "write_sweep",
+    "APP_ID", "CONFIG_ENTITY", "CONTROL", "PANELS", "SUMMARY_ENTITY", "TIMELINE", "Panel", "RecordedTrace", "Recording",
+    "RecordingError", "ViewerError", "app_id", "blueprint", "blueprint_layout", "check_display", "load", "log_config",
+    "log_scalars", "mc_blueprint", "open_viewer", "panel_range", "save_atomically", "series_of", "trace_of",
+    "viewer_command", "write", "write_comparison", "write_mc", "write_sweep",
 ]  # fmt: skip

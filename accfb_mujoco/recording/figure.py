@@ -10,10 +10,14 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ..numerics.metrics import BIAS, BIAS_TRUE
+from ..numerics.metrics import X_HAT, X_INT_HAT, XDOT_HAT, run_errors
 from .scene import log_scene
-from .styles import COLORS, WIDTHS
-from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
+from .styles import COLORS, WIDTHS, key
+from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, TIMELINE, app_id, log_config, log_scalars, save_atomically
+
+BIAS = "estimator/bias_estimate"
+BIAS_TRUE = "estimator/bias_true"
+PAD = 0.1  # of a panel's y span, above and below: the end ticks' labels are not cut by the frame
 
 
 @dataclass(frozen=True)
@@ -23,66 +27,55 @@ class Panel:
     path: str
     numeral: str
     title: str
-    y_range: tuple[float, float]  # as printed in the paper (SPEC.md section 5)
+    y_range: tuple[float, float]  # as printed in the paper
     series: tuple[str, ...]
 
     @property
     def name(self) -> str:
-        return f"{self.numeral}. {self.title}"
+        """The title the viewer shows: numeral, quantity and, with several series, their colours."""
+        text = f"{self.numeral}. {self.title}"
+        return f"{text}: {key(self.series)}" if len(self.series) > 1 else text
 
 
 PANELS = (
-    Panel(
-        "panels/01_position_integral", "I", "Position integral ∫x (m·s)", (-0.5, 1.5), ("reference", "true", "estimate")
-    ),
-    Panel(
-        "panels/02_integral_estimation_error",
-        "II",
-        "Integral estimation error ∫x − ∫x̂ (m·s)",
-        (-0.01, 0.01),
-        ("error",),
-    ),
-    Panel(
-        "panels/03_integral_tracking_error", "III", "Integral tracking error ∫x − ∫x* (m·s)", (-0.01, 0.01), ("error",)
-    ),
+    Panel("panels/01_position_integral", "I", "Position integral ∫x (m·s)", (-0.5, 1.5),
+          ("reference", "true", "estimate")),
+    Panel("panels/02_integral_estimation_error", "II", f"Integral estimation error ∫x − {X_INT_HAT} (m·s)",
+          (-0.01, 0.01), ("error",)),
+    Panel("panels/03_integral_tracking_error", "III", "Integral tracking error ∫x − ∫x* (m·s)", (-0.01, 0.01),
+          ("error",)),
     Panel("panels/04_position", "IV", "Position x (m)", (-0.5, 1.5), ("reference", "true", "estimate")),
-    Panel("panels/05_position_estimation_error", "V", "Position estimation error x − x̂ (m)", (-0.05, 0.05), ("error",)),
+    Panel("panels/05_position_estimation_error", "V", f"Position estimation error x − {X_HAT} (m)", (-0.05, 0.05),
+          ("error",)),
     Panel("panels/06_position_tracking_error", "VI", "Position tracking error x − x* (m)", (-0.1, 0.1), ("error",)),
     Panel("panels/07_velocity", "VII", "Velocity ẋ (m/s)", (-2.0, 2.0), ("reference", "true", "estimate")),
-    Panel(
-        "panels/08_velocity_estimation_error",
-        "VIII",
-        "Velocity estimation error ẋ − x̂̇ (m/s)",
-        (-0.05, 0.05),
-        ("error",),
-    ),
+    Panel("panels/08_velocity_estimation_error", "VIII", f"Velocity estimation error ẋ − {XDOT_HAT} (m/s)",
+          (-0.05, 0.05), ("error",)),
     Panel("panels/09_velocity_tracking_error", "IX", "Velocity tracking error ẋ − ẋ* (m/s)", (-2.0, 2.0), ("error",)),
     Panel("panels/10_acceleration", "X", "Acceleration y = ẍ (m/s²)", (-20.0, 20.0), ("measured", "true")),
-    Panel(
-        "panels/11_initial_position_estimate",
-        "XI",
-        "Estimated initial position x̂(0) (m)",
-        (0.0, 0.2),
-        ("estimate", "true"),
-    ),
-    Panel(
-        "panels/12_initial_velocity_estimate",
-        "XII",
-        "Estimated initial velocity x̂̇(0) (m/s)",
-        (-0.5, -0.3),
-        ("estimate", "true"),
-    ),
-)
+    Panel("panels/11_initial_position_estimate", "XI", f"Estimated initial position {X_HAT}(0) (m)", (0.0, 0.2),
+          ("estimate", "true")),
+    Panel("panels/12_initial_velocity_estimate", "XII", f"Estimated initial velocity {XDOT_HAT}(0) (m/s)",
+          (-0.5, -0.3), ("estimate", "true")),
+)  # fmt: skip
 CONTROL = "control/u"
+ESTIMATOR_PANELS = {  # entity: (title, unit, the least y span shown)
+    "estimator/window_initial_position": (f"Supplying window's {X_HAT} at its start", "m", 0.02),
+    "estimator/window_initial_velocity": (f"Supplying window's {XDOT_HAT} at its start", "m/s", 0.02),
+    "estimator/window_start": ("Start of the supplying window", "s", 0.1),
+    "estimator/bias": ("Accelerometer bias β̂", "m/s²", 0.02),
+}
 
 
 def series_of(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Every scalar series of the recording, as {entity path: (t in s, values)}.
 
     Estimates, and errors that involve them, are given only where an estimate exists; the
-    measured acceleration only where the sample was not dropped.
+    measured acceleration only where the sample was not dropped. The errors are those of
+    :func:`accfb_mujoco.numerics.metrics.run_errors`.
     """
-    tr, v = trace, trace.est_valid
+    tr, v = trace, np.asarray(trace.est_valid, dtype=bool)
+    e = run_errors(tr)
     t, tv = tr.t, tr.t[v]
     ones = np.ones_like(t)
     got = ~tr.dropped
@@ -90,18 +83,18 @@ def series_of(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         "panels/01_position_integral/reference": (t, tr.x_int_ref),
         "panels/01_position_integral/true": (t, tr.x_int),
         "panels/01_position_integral/estimate": (tv, tr.est_x_int[v]),
-        "panels/02_integral_estimation_error/error": (tv, (tr.x_int - tr.est_x_int)[v]),
-        "panels/03_integral_tracking_error/error": (t, tr.x_int - tr.x_int_ref),
+        "panels/02_integral_estimation_error/error": (tv, e.x_int_err[v]),
+        "panels/03_integral_tracking_error/error": (t, e.x_int_tracking_err),
         "panels/04_position/reference": (t, tr.x_ref),
         "panels/04_position/true": (t, tr.x),
         "panels/04_position/estimate": (tv, tr.est_x[v]),
-        "panels/05_position_estimation_error/error": (tv, (tr.x - tr.est_x)[v]),
-        "panels/06_position_tracking_error/error": (t, tr.x - tr.x_ref),
+        "panels/05_position_estimation_error/error": (tv, e.x_err[v]),
+        "panels/06_position_tracking_error/error": (t, e.tracking_err),
         "panels/07_velocity/reference": (t, tr.xdot_ref),
         "panels/07_velocity/true": (t, tr.xdot),
         "panels/07_velocity/estimate": (tv, tr.est_xdot[v]),
-        "panels/08_velocity_estimation_error/error": (tv, (tr.xdot - tr.est_xdot)[v]),
-        "panels/09_velocity_tracking_error/error": (t, tr.xdot - tr.xdot_ref),
+        "panels/08_velocity_estimation_error/error": (tv, e.xdot_err[v]),
+        "panels/09_velocity_tracking_error/error": (t, e.xdot_tracking_err),
         "panels/10_acceleration/measured": (t[got], tr.y_meas[got]),
         "panels/10_acceleration/true": (t, tr.y_true),
         "panels/11_initial_position_estimate/estimate": (tv, tr.est_x0[v]),
@@ -112,45 +105,217 @@ def series_of(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     }
     if tr.dropped.any():
         s["panels/10_acceleration/dropped"] = (t[tr.dropped], tr.y_true[tr.dropped])
-    if v.any():
+    window = v & np.isfinite(tr.est_window_start)
+    if window.any():
         # the supplying window's own initial state, against the true state at its start
-        start = np.searchsorted(t, tr.est_window_start[v] - 1e-9)
-        s["estimator/window_start"] = (tv, tr.est_window_start[v])
-        s["estimator/window_initial_position/estimate"] = (tv, tr.est_window_x0[v])
-        s["estimator/window_initial_position/true"] = (tv, tr.x[start])
-        s["estimator/window_initial_velocity/estimate"] = (tv, tr.est_window_xdot0[v])
-        s["estimator/window_initial_velocity/true"] = (tv, tr.xdot[start])
+        tw = t[window]
+        start = np.searchsorted(t, tr.est_window_start[window] - 1e-9)
+        s["estimator/window_start"] = (tw, tr.est_window_start[window])
+        s["estimator/window_initial_position/estimate"] = (tw, tr.est_window_x0[window])
+        s["estimator/window_initial_position/true"] = (tw, tr.x[start])
+        s["estimator/window_initial_velocity/estimate"] = (tw, tr.est_window_xdot0[window])
+        s["estimator/window_initial_velocity/true"] = (tw, tr.xdot[start])
     has_bias = v & np.isfinite(tr.est_bias)
     if has_bias.any():
         s[BIAS] = (t[has_bias], tr.est_bias[has_bias])
-        s[BIAS_TRUE] = (t, tr.config["scenario"]["accel_bias"] * ones)
+        s[BIAS_TRUE] = (t, (tr.config or {}).get("scenario", {}).get("accel_bias", 0.0) * ones)
     return s
 
 
+@dataclass
+class RecordedTrace:
+    """A run read back from its recording: the arrays of a :class:`~accfb_mujoco.simulation.loop.Trace`
+    that the recording holds, on the instants ``t``; NaN where the recording has no value
+    (``xddot_ref`` is not recorded)."""
+
+    t: np.ndarray
+    x: np.ndarray
+    xdot: np.ndarray
+    x_int: np.ndarray
+    y_true: np.ndarray
+    y_meas: np.ndarray
+    dropped: np.ndarray
+    u: np.ndarray
+    x_ref: np.ndarray
+    xdot_ref: np.ndarray
+    xddot_ref: np.ndarray
+    x_int_ref: np.ndarray
+    est_valid: np.ndarray
+    est_x: np.ndarray
+    est_xdot: np.ndarray
+    est_x_int: np.ndarray
+    est_x0: np.ndarray
+    est_xdot0: np.ndarray
+    est_window_start: np.ndarray
+    est_window_x0: np.ndarray
+    est_window_xdot0: np.ndarray
+    est_bias: np.ndarray
+    x0: float
+    xdot0: float
+    config: dict
+
+
+def trace_of(series: dict[str, tuple[np.ndarray, np.ndarray]], config: dict) -> RecordedTrace:
+    """The inverse of :func:`series_of`: a run's arrays from its recorded series.
+
+    Raises ``ValueError`` if the series are not those of a run (no true position), or if a
+    series lies on instants that are not the run's.
+    """
+    if "panels/04_position/true" not in series:
+        raise ValueError("not the recording of a run: it has no panels/04_position/true series")
+    t = series["panels/04_position/true"][0]
+
+    def on_t(path: str, needed: bool = True) -> np.ndarray:
+        out = np.full(t.size, np.nan)
+        if path not in series:
+            if needed:
+                raise ValueError(f"the recording of a run lacks the series {path}")
+            return out
+        ts, values = series[path]
+        k = np.searchsorted(t, ts)
+        if np.any(k >= t.size) or np.any(t[np.minimum(k, t.size - 1)] != ts):
+            raise ValueError(f"{path}: its times are not the run's sample times")
+        out[k] = values
+        return out
+
+    est_x = on_t("panels/04_position/estimate")
+    meas = on_t("panels/10_acceleration/measured")
+    p = "panels/"
+    return RecordedTrace(
+        t=t,
+        x=series[p + "04_position/true"][1],
+        xdot=on_t(p + "07_velocity/true"),
+        x_int=on_t(p + "01_position_integral/true"),
+        y_true=on_t(p + "10_acceleration/true"),
+        y_meas=meas,
+        dropped=np.isnan(meas),
+        u=on_t(CONTROL),
+        x_ref=on_t(p + "04_position/reference"),
+        xdot_ref=on_t(p + "07_velocity/reference"),
+        xddot_ref=np.full(t.size, np.nan),
+        x_int_ref=on_t(p + "01_position_integral/reference"),
+        est_valid=np.isfinite(est_x),
+        est_x=est_x,
+        est_xdot=on_t(p + "07_velocity/estimate"),
+        est_x_int=on_t(p + "01_position_integral/estimate"),
+        est_x0=on_t(p + "11_initial_position_estimate/estimate"),
+        est_xdot0=on_t(p + "12_initial_velocity_estimate/estimate"),
+        est_window_start=on_t("estimator/window_start", needed=False),
+        est_window_x0=on_t("estimator/window_initial_position/estimate", needed=False),
+        est_window_xdot0=on_t("estimator/window_initial_velocity/estimate", needed=False),
+        est_bias=on_t(BIAS, needed=False),
+        x0=float(on_t(p + "11_initial_position_estimate/true")[0]),
+        xdot0=float(on_t(p + "12_initial_velocity_estimate/true")[0]),
+        config=config,
+    )
+
+
+def _values(series: dict, paths) -> np.ndarray:
+    got = [series[p][1] for p in paths if p in series]
+    got = np.concatenate(got) if got else np.empty(0)
+    return got[np.isfinite(got)]
+
+
+def _padded(lo: float, hi: float) -> tuple[float, float]:
+    pad = PAD * (hi - lo)
+    return float(lo - pad), float(hi + pad)
+
+
 def panel_range(panel: Panel, series: dict[str, tuple[np.ndarray, np.ndarray]] | None) -> tuple[float, float]:
-    """The paper's printed y-range, widened where the data would be clipped."""
+    """The paper's printed y-range, widened where the data would be clipped, and padded by :data:`PAD`."""
     lo, hi = panel.y_range
-    if series:
-        values = [series[f"{panel.path}/{s}"][1] for s in panel.series if f"{panel.path}/{s}" in series]
-        values = np.concatenate([v[np.isfinite(v)] for v in values]) if values else np.empty(0)
-        if values.size and (values.min() < lo or values.max() > hi):
-            pad = 0.05 * (max(hi, values.max()) - min(lo, values.min()))
-            lo, hi = min(lo, values.min() - pad), max(hi, values.max() + pad)
-    return float(lo), float(hi)
+    values = _values(series or {}, [f"{panel.path}/{s}" for s in panel.series])
+    if values.size and (values.min() < lo or values.max() > hi):
+        lo, hi = min(lo, values.min()), max(hi, values.max())
+    return _padded(lo, hi)
+
+
+def data_range(values: np.ndarray, least_span: float) -> tuple[float, float]:
+    """A y-range around ``values``, at least ``least_span`` wide, so that values that agree to
+    rounding (1e-13) are drawn as one line rather than magnified into noise."""
+    if not values.size:
+        return _padded(-0.5 * least_span, 0.5 * least_span)
+    lo, hi = float(values.min()), float(values.max())
+    mid, half = 0.5 * (lo + hi), 0.5 * max(hi - lo, least_span)
+    return _padded(mid - half, mid + half)
+
+
+def _time_axis(series: dict) -> rrb.TimeAxis | None:
+    """The whole run on the x-axis, with a margin so that the last tick's label is not cut."""
+    ends = [t[-1] for t, _ in series.values() if t.size]
+    if not ends:
+        return None
+    end = float(max(ends))
+    return rrb.TimeAxis(
+        view_range=rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.absolute(seconds=-0.02 * end),
+            end=rrb.TimeRangeBoundary.absolute(seconds=1.04 * end),
+        )
+    )
+
+
+def time_panel() -> rrb.TimePanel:
+    """Open on the ``time`` timeline with the cursor at the end of the run: the whole run shows."""
+    return rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed")
+
+
+def _agreement(series: dict, path: str, unit: str) -> str:
+    """ "max abs(estimate − true) = 3e-14 m" for a view with an estimate and a truth."""
+    if f"{path}/estimate" not in series or f"{path}/true" not in series:
+        return ""
+    (te, est), (tt, true) = series[f"{path}/estimate"], series[f"{path}/true"]
+    k = np.clip(np.searchsorted(tt, te), 0, tt.size - 1)  # the truth at the estimate's instants
+    gap = np.where(tt[k] == te, np.abs(est - true[k]), np.nan)
+    gap = gap[np.isfinite(gap)]
+    return f"; max abs(estimate − true) = {gap.max():.1e} {unit}" if gap.size else ""
+
+
+def _estimator_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
+    views = []
+    for path, (title, unit, least) in ESTIMATOR_PANELS.items():
+        if path == "estimator/bias":
+            if BIAS not in series:
+                continue  # the set does not estimate a bias: no empty panel
+            origin, contents, paths = "estimator", [BIAS, BIAS_TRUE], [BIAS, BIAS_TRUE]
+            roles = ("bias_estimate", "bias_true")
+            pair = {f"{path}/estimate": series[BIAS], f"{path}/true": series[BIAS_TRUE]}
+            name = f"{title} and true β ({unit}): {key(roles)}" + _agreement(pair, path, unit)
+        else:
+            paths = [p for p in series if p == path or p.startswith(path + "/")]
+            if not paths:
+                continue
+            origin, contents = path, "$origin/**"
+            roles = ("estimate", "true") if len(paths) > 1 else ()
+            name = f"{title} ({unit})" + (f": {key(roles)}" if roles else "") + _agreement(series, path, unit)
+        views.append(
+            rrb.TimeSeriesView(
+                origin=origin,
+                contents=contents,
+                name=name,
+                axis_x=time_axis,
+                axis_y=rrb.ScalarAxis(range=data_range(_values(series, paths), least)),
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+        )
+    return views
 
 
 def blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]] | None = None, active_tab: int = 0) -> rrb.Blueprint:
-    """A tab with the paper's 4 x 3 grid of panels, and a tab with the slider in 3D.
+    """A tab with the paper's 4 x 3 grid of panels, a tab with the slider in 3D, one with the estimator.
 
-    Each panel shows the paper's y-range (SPEC.md section 5), widened to fit ``series``.
+    Each panel shows the paper's y-range, widened to fit ``series``. Legends are off: the titles
+    name the colours. The estimator tab shows a bias panel only where a bias is estimated.
     """
+    series = series or {}
+    time_axis = _time_axis(series)
     grid = rrb.Grid(
         *[
             rrb.TimeSeriesView(
                 origin=p.path,
                 name=p.name,
+                axis_x=time_axis,
                 axis_y=rrb.ScalarAxis(range=panel_range(p, series)),
-                plot_legend=rrb.PlotLegend(corner=rrb.components.Corner2D.RightBottom),
+                plot_legend=rrb.PlotLegend(visible=False),
             )
             for p in PANELS
         ],
@@ -160,32 +325,33 @@ def blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]] | None = None, ac
     scene = rrb.Horizontal(
         rrb.Spatial3DView(
             origin="world",
-            name="Slider in 3D: true cart (blue), x* (grey frame), x̂ (red frame)",
+            name=f"Slider in 3D: true cart (blue), x* (grey frame), {X_HAT} (red frame)",
             eye_controls=rrb.EyeControls3D(position=(0.4, -1.9, 0.9), look_target=(0.4, 0.0, 0.0), eye_up=(0, 0, 1)),
         ),
         rrb.Vertical(
-            rrb.TimeSeriesView(origin="control", name="Force u (N)"),
+            rrb.TimeSeriesView(
+                origin="control", name="Force u (N)", axis_x=time_axis, plot_legend=rrb.PlotLegend(visible=False)
+            ),
             rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Error figures"),
             rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
         ),
         column_shares=[2, 1],
         name="Slider 3D",
     )
-    estimator = rrb.Grid(
-        rrb.TimeSeriesView(origin="estimator/window_initial_position", name="Supplying window's x̂ at its start (m)"),
-        rrb.TimeSeriesView(origin="estimator/window_initial_velocity", name="Supplying window's x̂̇ at its start (m/s)"),
-        rrb.TimeSeriesView(origin="estimator/window_start", name="Start of the supplying window (s)"),
-        rrb.TimeSeriesView(origin="estimator", contents=[BIAS, BIAS_TRUE], name="Accelerometer bias β (m/s²)"),
-        grid_columns=2,
-        name="Estimator windows and bias",
-    )
-    return rrb.Blueprint(rrb.Tabs(grid, scene, estimator, active_tab=active_tab), collapse_panels=True)
+    estimator = rrb.Grid(*_estimator_views(series, time_axis), grid_columns=2, name="Estimator windows and bias")
+    return rrb.Blueprint(rrb.Tabs(grid, scene, estimator, active_tab=active_tab), time_panel(), collapse_panels=True)
 
 
-def write(trace, path: str | os.PathLike, summary: str = "") -> Path:
-    """Write the trace to ``path`` as an .rrd file; return the path (see :func:`save_atomically`)."""
+def write(trace, path: str | os.PathLike, summary: str = "", active_tab: int = 0) -> Path:
+    """Write the trace to ``path`` as an .rrd file; return the path (see :func:`save_atomically`).
+
+    The recording's application id is its own (``accfb_mujoco/sim/<file name>``), so that it
+    keeps its own layout and ranges when opened with others.
+    """
     series = series_of(trace)
-    return save_atomically(path, blueprint(series), lambda rec: _log(rec, trace, series, summary))
+    return save_atomically(
+        path, blueprint(series, active_tab), lambda rec: _log(rec, trace, series, summary), app_id("sim", path)
+    )
 
 
 def _log(rec: rr.RecordingStream, trace, series: dict, summary: str) -> None:

@@ -1,4 +1,10 @@
-"""The slider in 3D: rail, wall, spring, the true cart, and ghosts at x* and x̂."""
+"""The slider in 3D: rail, wall, spring, the true cart, and ghosts at x* and x̂.
+
+The geometry is the model's (``trace.config["plant"]["geometry"]``, read from the compiled
+model by :func:`accfb_mujoco.simulation.plant.scene_geometry`): the cart's half-sizes from its
+geom, the rail's ends from the rail geom, and the wall at the rail's start. A trace without it
+gets no 3D scene.
+"""
 
 from __future__ import annotations
 
@@ -8,27 +14,33 @@ import rerun as rr
 from .styles import COLORS
 from .writer import TIMELINE
 
-# Geometry of the 3D view, in m.
-_CART_HALF = (0.1, 0.08, 0.06)
-_WALL_X = -0.8
-_SPRING_POINTS = 24
+SPRING_POINTS = 24
 SCENE_RATE_HZ = 100.0
+WALL_HALF_SIZE = (0.02, 0.15, 0.15)  # m: the picture's wall, a plate at the rail's start
+GREY = (90, 90, 90)
 
 
 def log_scene(rec: rr.RecordingStream, trace) -> None:
     """The slider in 3D: rail, wall, spring, the true cart, and ghosts at x* and x_hat."""
-    hx, hy, hz = _CART_HALF
-    rail_end = max(2.0, float(np.nanmax(trace.x)) + 0.5)
-    rec.log(
-        "world/rail",
-        rr.LineStrips3D([[[_WALL_X, 0, -hz], [rail_end, 0, -hz]]], colors=(90, 90, 90), radii=0.005),
-        static=True,
-    )
+    geometry = ((trace.config or {}).get("plant") or {}).get("geometry")
+    if not geometry or not trace.t.size:
+        return
+    hx, hy, hz = geometry["cart_half_size"]
+    ox, oy, oz = geometry["cart_offset"]
+    travel = np.concatenate([trace.x[np.isfinite(trace.x)], trace.x_ref[np.isfinite(trace.x_ref)]])
+    if geometry.get("rail_start") is not None:
+        start, end = np.array(geometry["rail_start"]), np.array(geometry["rail_end"])
+        radius = geometry["rail_radius"]
+        rec.log("world/rail", rr.LineStrips3D([[start, end]], colors=GREY, radii=radius), static=True)
+    else:  # no rail in the model: the cart's travel, under the cart
+        start = np.array([travel.min() + ox - 2 * hx, oy, oz - hz]) if travel.size else np.array([ox - 2 * hx, oy, oz])
+        end = start + [float(np.ptp(travel)) + 4 * hx if travel.size else 4 * hx, 0.0, 0.0]
+        rec.log("world/rail", rr.LineStrips3D([[start, end]], colors=GREY, radii=0.005), static=True)
+    wall = start[0]
+    wx = WALL_HALF_SIZE[0]
     rec.log(
         "world/wall",
-        rr.Boxes3D(
-            centers=[[_WALL_X - 0.02, 0, 0]], half_sizes=[[0.02, 0.15, 0.15]], colors=(90, 90, 90), fill_mode="solid"
-        ),
+        rr.Boxes3D(centers=[[wall - wx, oy, oz]], half_sizes=[WALL_HALF_SIZE], colors=GREY, fill_mode="solid"),
         static=True,
     )
     # The scene is for the eye: at most SCENE_RATE_HZ frames per second (the last sample always),
@@ -41,31 +53,27 @@ def log_scene(rec: rr.RecordingStream, trace) -> None:
 
     def cart(entity: str, role: str, x: np.ndarray, t: list, fill: str) -> None:
         rec.log(entity, rr.Boxes3D(half_sizes=[[hx, hy, hz]], colors=COLORS[role], fill_mode=fill), static=True)
-        centers = np.zeros((x.size, 3))
-        centers[:, 0] = x
+        centers = np.tile([ox, oy, oz], (x.size, 1))
+        centers[:, 0] += x
         rec.send_columns(entity, indexes=t, columns=rr.Boxes3D.columns(centers=centers))
 
     cart("world/cart", "true", trace.x[keep], time, "solid")
     cart("world/reference", "reference", trace.x_ref[keep], time, "majorwireframe")
     v = trace.est_valid & keep
     if v.any():
-        cart(
-            "world/estimate",
-            "estimate",
-            trace.est_x[v],
-            [rr.TimeColumn(TIMELINE, duration=trace.t[v])],
-            "majorwireframe",
-        )
+        t_est = [rr.TimeColumn(TIMELINE, duration=trace.t[v])]
+        cart("world/estimate", "estimate", trace.est_x[v], t_est, "majorwireframe")
 
     # the spring: a zigzag from the wall to the cart's left face
-    n = _SPRING_POINTS
+    n = SPRING_POINTS
     frac = np.linspace(0.0, 1.0, n)
-    zig = np.where(np.arange(n) % 2 == 0, -1.0, 1.0) * 0.04
+    zig = np.where(np.arange(n) % 2 == 0, -1.0, 1.0) * 0.5 * hz
     zig[[0, -1]] = 0.0
-    left = trace.x[keep] - hx
+    left = trace.x[keep] + ox - hx
     strips = np.zeros((left.size, n, 3))
-    strips[:, :, 0] = _WALL_X + frac[None, :] * (left - _WALL_X)[:, None]
-    strips[:, :, 2] = zig[None, :]
+    strips[:, :, 0] = wall + frac[None, :] * (left - wall)[:, None]
+    strips[:, :, 1] = oy
+    strips[:, :, 2] = oz + zig[None, :]
     # static data would shadow temporal data of the same component: only style is static
     rec.log("world/spring", rr.LineStrips3D.from_fields(colors=(160, 160, 60), radii=0.004), static=True)
     rec.send_columns("world/spring", indexes=time, columns=rr.LineStrips3D.columns(strips=strips))

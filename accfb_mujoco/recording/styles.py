@@ -15,7 +15,24 @@ COLORS = {
     "bias_estimate": (214, 39, 40),
     "bias_true": (31, 119, 180),
 }
+# The colours as the panel titles name them: the titles carry the key, so that no legend box
+# covers the curves.
+COLOR_NAMES = {
+    "reference": "grey",
+    "true": "blue",
+    "estimate": "red",
+    "measured": "orange",
+    "dropped": "yellow crosses",
+    "bias_estimate": "red",
+    "bias_true": "blue",
+}
 # Line widths in points. Rerun draws a panel's series in name order (estimate, measured,
-# reference, true), so the estimate is a wide band under a thin true line: where the two agree,
-# the truth shows inside a red halo.
-WIDTHS = {"estimate": 5.0, "measured": 1.5, "reference": 2.0, "true": 1.5, "bias_estimate": 5.0}
+# reference, true), so a series drawn early is wide and the ones drawn over it thin: the
+# estimate is a wide band under a thin true line (where they agree, the truth shows inside a red
+# halo), and the noisy measured acceleration is an orange band around the thin true one.
+WIDTHS = {"estimate": 5.0, "measured": 3.5, "reference": 2.0, "true": 1.2, "bias_estimate": 5.0}
+
+
+def key(roles) -> str:
+    """The colour key of a panel's series, for its title: "reference grey, true blue, estimate red"."""
+    return ", ".join(f"{role.removeprefix('bias_')} {COLOR_NAMES[role]}" for role in roles if role in COLOR_NAMES)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -17,8 +18,22 @@ CONFIG_ENTITY = "config"
 SUMMARY_ENTITY = "summary"
 
 
-def save_atomically(path: str | os.PathLike, default_blueprint: rrb.Blueprint, log) -> Path:
-    """Create a recording at ``path`` whose contents ``log(rec)`` writes.
+def app_id(kind: str, path: str | os.PathLike) -> str:
+    """The application id of a recording: one per command kind and file name.
+
+    The viewer keeps one blueprint per application id. Recordings opened together that shared
+    one would share one layout and one set of fixed axis ranges (the last one loaded wins), so
+    each file gets its own: ``accfb_mujoco sim: fig3_snr25``, ``accfb_mujoco mc: mc``, ...
+    Characters that Rerun does not keep in an id (``.``, ``/``, ...) become ``_``.
+    """
+    stem = re.sub(r"[^A-Za-z0-9_\- ]", "_", Path(path).stem)
+    return f"{APP_ID} {kind}: {stem}"
+
+
+def save_atomically(
+    path: str | os.PathLike, default_blueprint: rrb.Blueprint, log, application_id: str = APP_ID
+) -> Path:
+    """Create a recording at ``path`` whose contents ``log(rec)`` writes, under ``application_id``.
 
     The file is first written next to ``path`` under a temporary name and renamed when
     complete, so a failure never leaves a half-written recording behind.
@@ -31,7 +46,7 @@ def save_atomically(path: str | os.PathLike, default_blueprint: rrb.Blueprint, l
     os.umask(umask)
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
     try:
-        rec = rr.RecordingStream(APP_ID)  # a fresh recording id: runs never merge in the viewer
+        rec = rr.RecordingStream(application_id)  # a fresh recording id: runs never merge in the viewer
         rec.save(tmp, default_blueprint=default_blueprint)
         log(rec)
         rec.flush()

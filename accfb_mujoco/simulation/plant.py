@@ -33,11 +33,64 @@ def default_model_path() -> Path:
 
 
 @dataclass(frozen=True)
+class SceneGeometry:
+    """What a 3D view of the slider draws, read from the compiled model (m, world frame).
+
+    ``cart_half_size`` are the half extents of the sliding body's first geom (its bounding box),
+    ``cart_offset`` that geom's centre at x = 0. ``rail_start`` and ``rail_end`` are the ends of
+    the rail, the world's capsule or cylinder geom along the slide axis (None if the model has
+    none); the spring is drawn from the rail's start, the wall.
+    """
+
+    cart_half_size: tuple[float, float, float]
+    cart_offset: tuple[float, float, float]
+    rail_start: tuple[float, float, float] | None
+    rail_end: tuple[float, float, float] | None
+    rail_radius: float | None
+
+
+_LINE_GEOMS = (int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_CYLINDER))
+
+
+def scene_geometry(m: mujoco.MjModel, d: mujoco.MjData, joint: int, x: float) -> SceneGeometry | None:
+    """The :class:`SceneGeometry` of the slider on ``joint``, with ``d`` at position ``x`` after mj_forward."""
+    body = int(m.jnt_bodyid[joint])
+    axis = d.xaxis[joint].copy()
+    geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == body]
+    if not geoms:
+        return None
+    g = geoms[0]
+    offset = d.geom_xpos[g] - x * axis
+    rails = []
+    for r in range(m.ngeom):
+        if m.geom_bodyid[r] != 0 or int(m.geom_type[r]) not in _LINE_GEOMS:
+            continue
+        direction = d.geom_xmat[r].reshape(3, 3)[:, 2]
+        if abs(float(np.dot(direction, axis))) > 1 - 1e-9:
+            rails.append((r, direction))
+    start = end = radius = None
+    if rails:
+        r, direction = rails[0]
+        ends = [d.geom_xpos[r] - direction * m.geom_size[r, 1], d.geom_xpos[r] + direction * m.geom_size[r, 1]]
+        ends.sort(key=lambda e: float(np.dot(e, axis)))
+        start, end = (tuple(float(v) for v in e) for e in ends)
+        radius = float(m.geom_size[r, 0])
+    return SceneGeometry(
+        cart_half_size=tuple(float(v) for v in m.geom_aabb[g, 3:]),
+        cart_offset=tuple(float(v) for v in offset),
+        rail_start=start,
+        rail_end=end,
+        rail_radius=radius,
+    )
+
+
+@dataclass(frozen=True)
 class PlantParams:
     """Parameters read from the compiled model (SI units).
 
     mass in kg (with armature), damping c in N*s/m, stiffness k in N/m, timestep in s,
-    x0 in m and xdot0 in m/s from the keyframe, integrator as MuJoCo names it.
+    x0 in m and xdot0 in m/s from the keyframe, integrator as MuJoCo names it, and what a 3D
+    view draws (:class:`SceneGeometry`, of the first slider).
     """
 
     model_path: str
@@ -48,6 +101,7 @@ class PlantParams:
     x0: float
     xdot0: float
     integrator: str
+    geometry: SceneGeometry | None = None
 
     @property
     def a(self) -> float:
@@ -165,6 +219,7 @@ class SliderPlant:
             x0=x0,
             xdot0=xdot0,
             integrator=mujoco.mjtIntegrator(m.opt.integrator).name.removeprefix("mjINT_"),
+            geometry=scene_geometry(m, d, joints[0], x0),
         )
         if not self.params.mass > 0:
             raise ModelError(f"{path}: the sliding body has no mass")
