@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from .. import recording
+from ..numerics.metrics import RMS_LABEL, X_HAT
 from ..simulation.compare import (
     COLORS,
     ESTIMATORS,
@@ -99,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         this_run = "\n".join([
             "| recorded run | " + " | ".join(ESTIMATORS) + " |",
             "|---|" + "---:|" * len(ESTIMATORS),
-            f"| RMS x − x̂, 0.5–2 s (m) | {cells} |",
+            f"| RMS x − {X_HAT}, {RMS_LABEL} (m) | {cells} |",
         ])  # fmt: skip
         bar = ProgressBar("metrics table")
         summary = metrics_table(args.closed_loop_each, args.model, args.seeds, progress=bar) + "\n\n" + this_run

@@ -2,7 +2,7 @@
 
 :class:`StreamingStats` observes :func:`accfb_mujoco.loop.run_batch` step by step. For each
 signal it keeps, per time, the mean and the 5th, 50th and 95th percentiles across runs, and per
-run the sum of squares over the RMS interval (0.5-2 s). Samples are buffered in blocks of a few
+run the sum of squares over the RMS interval (``metrics.RMS_WINDOW``). Samples are buffered in blocks of a few
 hundred instants, so memory grows with N + T, never with N x T.
 
 Run:  accfb-mc --runs 1000 --noise-snr 25 --out recordings/mc.rrd
@@ -14,17 +14,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .metrics import RMS_WINDOW
+from .metrics import RMS_LABEL, X_HAT, X_INT_HAT, XDOT_HAT, estimation_errors, in_rms_window
 
 QUANTILES = (5.0, 50.0, 95.0)
 # signal name -> (label, unit)
 SIGNALS = {
-    "x_err": ("position estimation error x − x̂", "m"),
-    "xdot_err": ("velocity estimation error ẋ − x̂̇", "m/s"),
-    "x_int_err": ("integral estimation error ∫x − ∫x̂", "m·s"),
+    "x_err": (f"position estimation error x − {X_HAT}", "m"),
+    "xdot_err": (f"velocity estimation error ẋ − {XDOT_HAT}", "m/s"),
+    "x_int_err": (f"integral estimation error ∫x − {X_INT_HAT}", "m·s"),
     "tracking_err": ("position tracking error x − x*", "m"),
-    "x0_hat": ("estimated initial position x̂(0)", "m"),
-    "xdot0_hat": ("estimated initial velocity x̂̇(0)", "m/s"),
+    "x0_hat": (f"estimated initial position {X_HAT}(0)", "m"),
+    "xdot0_hat": (f"estimated initial velocity {XDOT_HAT}(0)", "m/s"),
 }
 # the RMS of x0_hat and xdot0_hat is taken of their errors against the true initial state
 RMS_OF = {"x0_hat": "x0", "xdot0_hat": "xdot0"}
@@ -34,10 +34,11 @@ def step_signals(step) -> dict[str, np.ndarray]:
     """The signals of one control instant, each (n_runs,); estimate-based ones are NaN before eps."""
     e = step.est
     nan = np.full(step.x.shape, np.nan)
+    err = {} if e is None else estimation_errors(step.x, step.xdot, step.x_int, e.x, e.xdot, e.x_int)
     return {
-        "x_err": nan if e is None else step.x - e.x,
-        "xdot_err": nan if e is None else step.xdot - e.xdot,
-        "x_int_err": nan if e is None else step.x_int - e.x_int,
+        "x_err": err.get("x_err", nan),
+        "xdot_err": err.get("xdot_err", nan),
+        "x_int_err": err.get("x_int_err", nan),
         "tracking_err": step.x - step.ref.x,
         "x0_hat": nan if e is None else np.asarray(e.x0, dtype=float),
         "xdot0_hat": nan if e is None else np.asarray(e.xdot0, dtype=float),
@@ -47,7 +48,7 @@ def step_signals(step) -> dict[str, np.ndarray]:
 @dataclass
 class McResult:
     """Statistics of a batch. ``bands[name]`` has rows mean, p5, p50, p95, each (T,), NaN where no
-    run had a value; ``rms[name]`` is (n_runs,) over 0.5-2 s; ``true`` holds x(0) and xdot(0)."""
+    run had a value; ``rms[name]`` is (n_runs,) over the RMS window; ``true`` holds x(0) and xdot(0)."""
 
     t: np.ndarray
     bands: dict[str, np.ndarray]
@@ -79,8 +80,7 @@ class StreamingStats:
         for name, values in signals.items():
             self._buf[name][j] = values
         self._rows.append(step.k)
-        lo, hi = RMS_WINDOW
-        if lo - 1e-12 <= step.t <= hi + 1e-12 and step.est is not None:
+        if in_rms_window(step.t) and step.est is not None:
             self._count += 1
             for name, values in signals.items():
                 self._sq[name] += (values - self._truth[name]) ** 2
@@ -109,12 +109,13 @@ class StreamingStats:
 
 
 def rms_table(results: dict[str, McResult]) -> str:
-    """Markdown: median, p95 and mean of the per-run RMS over 0.5-2 s, one column group per result."""
+    """Markdown: median, p95 and mean of the per-run RMS over the RMS window, one column group per result."""
     names = list(results)
-    head = "| RMS over 0.5–2 s | " + " | ".join(f"{n}: median | {n}: p95 | {n}: mean" for n in names) + " |"
+    head = f"| RMS over {RMS_LABEL} | " + " | ".join(f"{n}: median | {n}: p95 | {n}: mean" for n in names) + " |"
     lines = [head, "|---|" + "---:|" * (3 * len(names))]
     for signal, (label, unit) in SIGNALS.items():
-        text = label.replace("estimated ", "").replace("x̂(0)", "x̂(0) − x(0)").replace("x̂̇(0)", "x̂̇(0) − ẋ(0)")
+        text = label.replace("estimated ", "")
+        text = text.replace(f"{X_HAT}(0)", f"{X_HAT}(0) − x(0)").replace(f"{XDOT_HAT}(0)", f"{XDOT_HAT}(0) − ẋ(0)")
         cells = []
         for n in names:
             r = results[n].rms[signal]

@@ -1,4 +1,10 @@
-"""Comparison recordings: every estimator's errors, overlaid per quantity."""
+"""Comparison recordings: every estimator's errors, overlaid per quantity.
+
+The double integrations drift far beyond the other estimators' errors, so the first tab draws
+log10 |error| (``compare_log10/...``: Rerun's plots have no log axis), where every estimator
+stays visible; the second tab draws the signed errors (``compare/...``, also what
+:func:`~accfb_mujoco.recording.load` reads for tests).
+"""
 
 from __future__ import annotations
 
@@ -8,25 +14,62 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .writer import SUMMARY_ENTITY, log_config, log_scalars, save_atomically
+from .figure import time_axis, time_panel
+from .writer import SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
+
+COLOR_NAMES = {(214, 39, 40): "red", (227, 119, 194): "pink", (44, 160, 44): "green", (152, 223, 138): "light green",
+               (255, 127, 14): "orange", (31, 119, 180): "blue"}  # fmt: skip
 
 
 def write_comparison(series: dict, styles: dict, quantities: dict, path, summary: str, config: dict) -> Path:
     """Estimators overlaid per quantity: ``series[(quantity, estimator)] = (t, values)``, NaN where
     the estimator had no estimate; ``styles[estimator] = (name, colour)``."""
-    views = [rrb.TimeSeriesView(origin=f"compare/{q}", name=label) for q, label in quantities.items()]
+    ends = [t[-1] for t, _ in series.values() if t.size]
+    axis = time_axis(float(max(ends))) if ends else None
+    key = ", ".join(f"{name} {COLOR_NAMES.get(tuple(color), str(tuple(color)))}" for name, color in styles.values())
+
+    def log_name(label: str) -> str:  # "x − x̂ (m)" -> "log10 abs(x − x̂) (log10 m)"
+        quantity, unit = label.rsplit(" (", 1)
+        return f"log10 abs({quantity}) (log10 {unit.rstrip(')')})"
+
+    hidden = rrb.PlotLegend(visible=False)
+    logs = [
+        rrb.TimeSeriesView(origin=f"compare_log10/{q}", name=log_name(label), axis_x=axis, plot_legend=hidden)
+        for q, label in quantities.items()
+    ]
+    signed = [
+        rrb.TimeSeriesView(origin=f"compare/{q}", name=label, axis_x=axis, plot_legend=rrb.PlotLegend(visible=False))
+        for q, label in quantities.items()
+    ]
     bp = rrb.Blueprint(
-        rrb.Tabs(rrb.Vertical(*views, name="Errors"), rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Table")),
+        rrb.Tabs(
+            rrb.Vertical(
+                *logs,
+                rrb.TextDocumentView(origin="compare_key", name="Colours"),
+                row_shares=[3, 3, 3, 1],
+                name="abs(error), log10",
+            ),
+            rrb.Vertical(*signed, name="Signed errors"),
+            rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Table"),
+        ),  # fmt: skip
+        time_panel(),
         collapse_panels=True,
     )
 
     def log(rec: rr.RecordingStream) -> None:
         log_config(rec, config, summary)
+        rec.log("compare_key", rr.TextDocument(key), static=True)
         for (quantity, estimator), (t, values) in series.items():
             name, color = styles[estimator]
             entity = f"compare/{quantity}/{estimator}"
             ok = np.isfinite(values)
             rec.log(entity, rr.SeriesLines(names=name, colors=color, widths=1.5), static=True)
             log_scalars(rec, entity, t[ok], values[ok])
+            with np.errstate(divide="ignore"):
+                magnitude = np.log10(np.abs(values[ok]))
+            shown = np.isfinite(magnitude)
+            log10 = f"compare_log10/{quantity}/{estimator}"
+            rec.log(log10, rr.SeriesLines(names=name, colors=color, widths=1.5), static=True)
+            log_scalars(rec, log10, t[ok][shown], magnitude[shown])
 
-    return save_atomically(path, bp, log)
+    return save_atomically(path, bp, log, app_id("compare", path))

@@ -240,18 +240,21 @@ def data_range(values: np.ndarray, least_span: float) -> tuple[float, float]:
     return _padded(mid - half, mid + half)
 
 
-def _time_axis(series: dict) -> rrb.TimeAxis | None:
-    """The whole run on the x-axis, with a margin so that the last tick's label is not cut."""
-    ends = [t[-1] for t, _ in series.values() if t.size]
-    if not ends:
+def time_axis(end: float | None) -> rrb.TimeAxis | None:
+    """A run of ``end`` s on the x-axis, with a margin so that the last tick's label is not cut."""
+    if end is None or not end > 0:
         return None
-    end = float(max(ends))
     return rrb.TimeAxis(
         view_range=rrb.TimeRange(
             start=rrb.TimeRangeBoundary.absolute(seconds=-0.02 * end),
             end=rrb.TimeRangeBoundary.absolute(seconds=1.04 * end),
         )
     )
+
+
+def _time_axis(series: dict) -> rrb.TimeAxis | None:
+    ends = [t[-1] for t, _ in series.values() if t.size]
+    return time_axis(float(max(ends))) if ends else None
 
 
 def time_panel() -> rrb.TimePanel:

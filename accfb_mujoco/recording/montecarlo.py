@@ -1,4 +1,11 @@
-"""Monte Carlo recordings: bands over time and per-run RMS."""
+"""Monte Carlo recordings: bands over time and per-run RMS.
+
+Each band view draws the p5–p95 band as a filled area (a line that runs between p5 and p95 at
+every instant, drawn with min/max aggregation), the mean as a wide gold line and the median as
+a thin red line over it, so that the two stay distinguishable where they coincide. The per-run
+RMS are bar charts (static data, so that they show on any timeline); they are also stored as
+scalars on the ``run`` timeline, for :func:`~accfb_mujoco.recording.load`.
+"""
 
 from __future__ import annotations
 
@@ -9,30 +16,65 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
+from ..numerics.metrics import RMS_LABEL, run_errors
+from .figure import data_range, time_axis, time_panel
+from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
 BAND_ROWS = ("mean", "p5", "p50", "p95")
+# Rerun draws a view's series in name order: band, mean, p5, p50, p95, true.
 BAND_STYLE = {
-    "mean": ((230, 230, 230), 1.5),
-    "p5": ((240, 150, 150), 1.5),
-    "p50": ((214, 39, 40), 2.5),
-    "p95": ((240, 150, 150), 1.5),
+    "band": ((240, 150, 150, 110), 1.0),
+    "mean": ((230, 190, 40), 5.0),
+    "p5": ((240, 150, 150), 1.0),
+    "p50": ((214, 39, 40), 1.5),
+    "p95": ((240, 150, 150), 1.0),
     "true": ((31, 119, 180), 1.5),
 }
+BAND_NAMES = {"band": "p5–p95", "mean": "mean", "p5": "p5", "p50": "median", "p95": "p95", "true": "true"}
+KEY = "p5–p95 pink band, mean gold, median red"
 
 
-def mc_blueprint(signals: dict[str, tuple[str, str]]) -> rrb.Blueprint:
-    """Band plots (p5, p50, p95 and the mean over time) and per-run RMS, one view per signal."""
+def band_zigzag(t: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A line through (t_k, lo_k), (t_k, hi_k), (t_{k+1}, hi_{k+1}), (t_{k+1}, lo_{k+1}), ...:
+    drawn with min/max aggregation it fills the band between ``lo`` and ``hi``."""
+    times = np.repeat(t, 2)
+    flip = np.arange(t.size) % 2 == 1
+    first, second = np.where(flip, hi, lo), np.where(flip, lo, hi)
+    return times, np.column_stack([first, second]).ravel()
+
+
+def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: int = 0) -> rrb.Blueprint:
+    """Band plots (p5–p95, median, mean over time) and per-run RMS, one view per signal.
+
+    With ``result`` (an :class:`~accfb_mujoco.numerics.statistics.McResult`) each band view's
+    y-range holds its band and its truth, padded so that no end tick's label is cut.
+    """
+    axis = time_axis(float(result.t[-1])) if result is not None and result.t.size else None
+
+    def y_axis(name: str):
+        if result is None:
+            return None
+        band = result.bands[name]
+        values = band[1:][np.isfinite(band[1:])]
+        truth = {"x0_hat": result.true["x0"], "xdot0_hat": result.true["xdot0"]}.get(name)
+        values = np.append(values, [] if truth is None else [truth])
+        return rrb.ScalarAxis(range=data_range(values, 1e-12))
+
     bands = rrb.Grid(
-        *[rrb.TimeSeriesView(origin=f"mc/{name}", name=f"{label} ({unit}): p5–p95, median, mean")
+        *[rrb.TimeSeriesView(origin=f"mc/{name}", name=f"{label} ({unit}): {KEY}" + (", true blue" if
+                             name.endswith("0_hat") else ""), axis_x=axis, axis_y=y_axis(name),
+                             plot_legend=rrb.PlotLegend(visible=False))
           for name, (label, unit) in signals.items()],
-        grid_columns=3,
+        grid_columns=2,
         name="Bands over time",
     )  # fmt: skip
+    n_runs = next(iter(result.rms.values())).size if result is not None and result.rms else None
+    runs = f" (runs 0–{n_runs - 1})" if n_runs else ""
     rms = rrb.Grid(
-        *[rrb.TimeSeriesView(origin=f"rms/{name}", name=f"RMS over 0.5–2 s per run: {label} ({unit})")
+        *[rrb.BarChartView(origin=f"rms_chart/{name}", name=f"RMS over {RMS_LABEL} of each run{runs}: {label} ({unit})",
+                           plot_legend=rrb.PlotLegend(visible=False))
           for name, (label, unit) in signals.items()],
-        grid_columns=3,
+        grid_columns=2,
         name="Per-run RMS",
     )  # fmt: skip
     table = rrb.Horizontal(
@@ -40,30 +82,36 @@ def mc_blueprint(signals: dict[str, tuple[str, str]]) -> rrb.Blueprint:
         rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
         name="Table",
     )
-    return rrb.Blueprint(rrb.Tabs(bands, rms, table, active_tab=0), collapse_panels=True)
+    return rrb.Blueprint(rrb.Tabs(bands, rms, table, active_tab=active_tab), time_panel(), collapse_panels=True)
 
 
-def write_mc(result, path: str | os.PathLike, signals: dict, summary: str, traces=None) -> Path:
+def write_mc(result, path: str | os.PathLike, signals: dict, summary: str, traces=None, active_tab: int = 0) -> Path:
     """Write Monte Carlo statistics (and, with ``traces``, every run's errors) to an .rrd file."""
+
+    def style(rec: rr.RecordingStream, entity: str, row: str) -> None:
+        color, width = BAND_STYLE[row]
+        policy = "minmax" if row == "band" else None
+        rec.log(entity, rr.SeriesLines(names=BAND_NAMES[row], colors=color, widths=width, aggregation_policy=policy),
+                static=True)  # fmt: skip
 
     def log(rec: rr.RecordingStream) -> None:
         log_config(rec, result.config, summary)
         for name, band in result.bands.items():
             ok = np.isfinite(band[0])
             for row, values in zip(BAND_ROWS, band, strict=True):
-                color, width = BAND_STYLE[row]
-                rec.log(f"mc/{name}/{row}", rr.SeriesLines(names=row, colors=color, widths=width), static=True)
+                style(rec, f"mc/{name}/{row}", row)
                 log_scalars(rec, f"mc/{name}/{row}", result.t[ok], values[ok])
+            style(rec, f"mc/{name}/band", "band")
+            log_scalars(rec, f"mc/{name}/band", *band_zigzag(result.t[ok], band[1][ok], band[3][ok]))
             truth = {"x0_hat": result.true["x0"], "xdot0_hat": result.true["xdot0"]}.get(name)
             if truth is not None:
-                color, width = BAND_STYLE["true"]
-                rec.log(f"mc/{name}/true", rr.SeriesLines(names="true", colors=color, widths=width), static=True)
+                style(rec, f"mc/{name}/true", "true")
                 log_scalars(rec, f"mc/{name}/true", result.t, np.full(result.t.size, truth))
-            rec.log(f"rms/{name}", rr.SeriesPoints(names="run", colors=(214, 39, 40), marker_sizes=2.0), static=True)
+            rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name], color=(214, 39, 40)), static=True)
             runs = np.arange(result.rms[name].size)
             log_scalars(rec, f"rms/{name}", runs, result.rms[name], timeline="run")
         for k, tr in enumerate(traces or []):
-            v = tr.est_valid
-            log_scalars(rec, f"runs/{k:04d}/x_err", tr.t[v], (tr.x - tr.est_x)[v])
+            e = run_errors(tr)
+            log_scalars(rec, f"runs/{k:04d}/x_err", e.t[e.valid], e.x_err[e.valid])
 
-    return save_atomically(path, mc_blueprint(signals), log)
+    return save_atomically(path, mc_blueprint(signals, result, active_tab), log, app_id("mc", path))

@@ -14,7 +14,8 @@ import numpy as np
 
 from ..numerics.baselines import DoubleIntegrator, KalmanFilter, LuenbergerObserver
 from ..numerics.estimator import AlgebraicEstimator
-from ..numerics.metrics import RMS_WINDOW, SETTLE_BAND
+from ..numerics.metrics import RMS_LABEL, SETTLE_LABEL, X_HAT, X_INT_HAT, XDOT_HAT, estimation_errors, in_rms_window
+from ..numerics.metrics import settle_time as _settle_time
 from .loop import noise_sigma, run_batch
 from .plant import load_plant
 from .scenario import Scenario, control_steps
@@ -30,7 +31,7 @@ AVAILABLE = {  # integral of x, initial state: what each estimator gives, and ho
     "Kalman": ("yes (its estimate integrated)", "no"),
 }
 COLORS = [(214, 39, 40), (227, 119, 194), (44, 160, 44), (152, 223, 138), (255, 127, 14), (31, 119, 180)]
-QUANTITIES = {"x_err": "x − x̂ (m)", "xdot_err": "ẋ − x̂̇ (m/s)", "x_int_err": "∫x − ∫x̂ (m·s)"}
+QUANTITIES = {"x_err": f"x − {X_HAT} (m)", "xdot_err": f"ẋ − {XDOT_HAT} (m/s)", "x_int_err": f"∫x − {X_INT_HAT} (m·s)"}
 KF_Q = 0.01  # (m/s^2)^2: the Kalman filter's process noise, an unmodelled force of 0.1 m/s^2 rms
 KF_P0 = (0.25, 1.0)  # m^2, (m/s)^2: its initial covariance, around a zero initial guess
 
@@ -72,9 +73,8 @@ class Errors:
             return
         e = self.err[name]
         lost = ~np.isfinite(step.u)  # an unstable loop (see run_batch): its errors are no longer errors
-        e["x_err"][:, step.k] = np.where(lost, np.nan, step.x - est.x)
-        e["xdot_err"][:, step.k] = np.where(lost, np.nan, step.xdot - est.xdot)
-        e["x_int_err"][:, step.k] = np.where(lost, np.nan, step.x_int - est.x_int)
+        for q, values in estimation_errors(step.x, step.xdot, step.x_int, est.x, est.xdot, est.x_int).items():
+            e[q][:, step.k] = np.where(lost, np.nan, values)
 
 
 def compare(sc: Scenario, seeds, model=None, mismatch: float = 0.0, closed_loop_each: bool = False) -> Errors:
@@ -105,9 +105,8 @@ def compare(sc: Scenario, seeds, model=None, mismatch: float = 0.0, closed_loop_
 
 
 def rms(errors: Errors, name: str, quantity: str = "x_err") -> np.ndarray:
-    """Per-run RMS over 0.5-2 s; inf for a run whose loop went unstable (non-finite values)."""
-    lo, hi = RMS_WINDOW
-    sel = (errors.t >= lo - 1e-12) & (errors.t <= hi + 1e-12)
+    """Per-run RMS over the RMS window; inf for a run whose loop went unstable (non-finite values)."""
+    sel = in_rms_window(errors.t)
     e = errors.err[name][quantity][:, sel]
     with np.errstate(over="ignore", invalid="ignore"):
         out = np.sqrt(np.mean(e**2, axis=1))
@@ -119,12 +118,10 @@ def fmt(value: float) -> str:
 
 
 def convergence_time(errors: Errors, name: str) -> float:
-    """Time in s from which |x - x_hat| stays below 1 mm (run 0); inf if it never does."""
-    e = np.abs(errors.err[name]["x_err"][0])
-    bad = np.flatnonzero(~(e < SETTLE_BAND))  # NaN (no estimate yet) counts as not converged
-    if bad.size == 0:
-        return float(errors.t[0])
-    return float(errors.t[bad[-1] + 1]) if bad[-1] + 1 < e.size else float("inf")
+    """Time in s from which |x - x_hat| stays below the settling band (run 0); inf if it never does.
+
+    NaN (no estimate yet) counts as not converged."""
+    return _settle_time(errors.t, errors.err[name]["x_err"][0])
 
 
 def metrics_table(closed_loop_each: bool = False, model=None, seeds: int = 200, progress=None) -> str:
@@ -144,13 +141,15 @@ def metrics_table(closed_loop_each: bool = False, model=None, seeds: int = 200, 
             progress((i + 1) / len(cases))
     clean, noisy, plus, minus, bias = (done[k] for k in cases)
     rows = [
-        ("convergence time: abs(x − x̂) < 1 mm from t = (s), noise-free",
+        (f"convergence time: abs(x − {X_HAT}) < {SETTLE_LABEL} from t = (s), noise-free",
          [f"{convergence_time(clean, n):.3f}" for n in ESTIMATORS]),
-        (f"RMS x − x̂, 0.5–2 s (m), 25 dB, {seeds} seeds: median / p95",
+        (f"RMS x − {X_HAT}, {RMS_LABEL} (m), 25 dB, {seeds} seeds: median / p95",
          [f"{fmt(np.median(rms(noisy, n)))} / {fmt(np.percentile(rms(noisy, n), 95))}" for n in ESTIMATORS]),
-        ("RMS x − x̂ (m), noise-free, c and k +20 % in the estimators", [fmt(rms(plus, n)[0]) for n in ESTIMATORS]),
-        ("RMS x − x̂ (m), noise-free, c and k −20 %", [fmt(rms(minus, n)[0]) for n in ESTIMATORS]),
-        ("RMS x − x̂ (m), noise-free, accelerometer bias 0.2 m/s²", [fmt(rms(bias, n)[0]) for n in ESTIMATORS]),
+        (f"RMS x − {X_HAT}, {RMS_LABEL} (m), noise-free, c and k +20 % in the estimators",
+         [fmt(rms(plus, n)[0]) for n in ESTIMATORS]),
+        (f"RMS x − {X_HAT}, {RMS_LABEL} (m), noise-free, c and k −20 %", [fmt(rms(minus, n)[0]) for n in ESTIMATORS]),
+        (f"RMS x − {X_HAT}, {RMS_LABEL} (m), noise-free, accelerometer bias 0.2 m/s²",
+         [fmt(rms(bias, n)[0]) for n in ESTIMATORS]),
         ("∫x available", [AVAILABLE[n][0] for n in ESTIMATORS]),
         ("x(0), ẋ(0) available", [AVAILABLE[n][1] for n in ESTIMATORS]),
     ]  # fmt: skip
