@@ -103,3 +103,107 @@ def test_a_failed_write_leaves_nothing(tmp_path, fig2):
     with pytest.raises(AttributeError):
         recording.write(Broken(), tmp_path / "x.rrd")
     assert list(tmp_path.iterdir()) == []
+
+
+# ---- load refuses what it cannot read without guessing ------------------------------------------
+
+
+def _rrd(path, log):
+    """A small recording written directly with Rerun: ``log(rec)`` fills it."""
+    import rerun as rr
+
+    rec = rr.RecordingStream("accfb_mujoco test")
+    rec.save(str(path))
+    log(rec)
+    rec.flush()
+    rec.disconnect()
+    return path
+
+
+def _scalars(rec, entity, index, values):
+    import rerun as rr
+
+    rec.send_columns(entity, indexes=[index], columns=rr.Scalars.columns(scalars=values))
+
+
+def test_load_refuses_a_configuration_that_is_not_json(tmp_path):
+    import rerun as rr
+
+    path = _rrd(tmp_path / "c.rrd", lambda rec: rec.log("config", rr.TextDocument("{not json"), static=True))
+    with pytest.raises(recording.RecordingError, match="configuration is not JSON"):
+        recording.load(path)
+    assert issubclass(recording.RecordingError, ValueError)
+
+
+def test_load_refuses_several_scalars_at_one_time(tmp_path):
+    import rerun as rr
+
+    def log(rec):
+        rec.set_time("time", duration=0.5)
+        rec.log("a", rr.Scalars([1.0, 2.0]))
+
+    with pytest.raises(recording.RecordingError, match="2 scalars at one time"):
+        recording.load(_rrd(tmp_path / "m.rrd", log))
+
+
+def test_load_refuses_two_recordings_in_one_file_unless_one_is_chosen(tmp_path, figures_dir):
+    a, b = figures_dir / "fig2_noise_free.rrd", figures_dir / "fig3_snr25.rrd"
+    merged = tmp_path / "merged.rrd"
+    out = subprocess.run([sys.executable, "-m", "rerun", "rrd", "merge", str(a), str(b), "-o", str(merged)],
+                         capture_output=True)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]
+    with pytest.raises(recording.RecordingError, match="holds 2 recordings"):
+        recording.load(merged)
+    from rerun.chunk import RrdReader
+
+    wanted = RrdReader(str(b)).recordings()[0].recording_id
+    chosen = recording.load(merged, recording_id=wanted)
+    np.testing.assert_array_equal(
+        chosen.series["panels/04_position/true"][1], recording.load(b)["panels/04_position/true"][1]
+    )
+    joined = tmp_path / "joined.rrd"
+    joined.write_bytes(a.read_bytes() + b.read_bytes())  # two files concatenated byte by byte
+    with pytest.raises(recording.RecordingError, match="not a complete Rerun recording"):
+        recording.load(joined)
+
+
+def test_load_reads_other_timelines_explicitly_and_refuses_ambiguous_ones(tmp_path):
+    import rerun as rr
+
+    def sequence(rec):
+        _scalars(rec, "per_run", rr.TimeColumn("run", sequence=[0, 1, 2]), [1.0, 2.0, 3.0])
+        _scalars(rec, "over_time", rr.TimeColumn("time", duration=[0.0, 0.5]), [4.0, 5.0])
+
+    rec = recording.load(_rrd(tmp_path / "s.rrd", sequence))
+    assert rec.timelines == {"per_run": "run", "over_time": "time"}
+    np.testing.assert_array_equal(rec["per_run"][0], [0, 1, 2])
+    np.testing.assert_array_equal(rec["over_time"][0], [0.0, 0.5])
+
+    def two_without_time(rec):
+        rec.send_columns("a", indexes=[rr.TimeColumn("run", sequence=[0, 1]), rr.TimeColumn("step", sequence=[5, 6])],
+                         columns=rr.Scalars.columns(scalars=[1.0, 2.0]))  # fmt: skip
+
+    with pytest.raises(recording.RecordingError, match="several timelines"):
+        recording.load(_rrd(tmp_path / "two.rrd", two_without_time))
+
+    def split(rec):
+        _scalars(rec, "a", rr.TimeColumn("time", duration=[0.0]), [1.0])
+        _scalars(rec, "a", rr.TimeColumn("run", sequence=[3]), [2.0])
+
+    with pytest.raises(recording.RecordingError, match="two timelines"):
+        recording.load(_rrd(tmp_path / "split.rrd", split))
+
+    def time_as_sequence(rec):
+        _scalars(rec, "a", rr.TimeColumn("time", sequence=[1, 2]), [1.0, 2.0])
+
+    with pytest.raises(recording.RecordingError, match="not durations"):
+        recording.load(_rrd(tmp_path / "seq.rrd", time_as_sequence))
+
+
+def test_load_refuses_a_file_that_is_not_a_recording(tmp_path):
+    bad = tmp_path / "bad.rrd"
+    bad.write_text("hello")
+    with pytest.raises(recording.RecordingError, match="not a complete Rerun recording"):
+        recording.load(bad)
+    with pytest.raises(recording.RecordingError, match="no such file"):
+        recording.load(tmp_path / "missing.rrd")
