@@ -303,7 +303,21 @@ def _estimator_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
     return views
 
 
-def blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]] | None = None, active_tab: int = 0) -> rrb.Blueprint:
+def eye(geometry: dict | None) -> rrb.EyeControls3D:
+    """A camera in front of and above the middle of the rail, far enough back to see all of it."""
+    if geometry and geometry.get("rail_start") is not None:
+        start, end = np.array(geometry["rail_start"]), np.array(geometry["rail_end"])
+    else:
+        start, end = np.array([-1.0, 0.0, 0.0]), np.array([2.0, 0.0, 0.0])
+    target, length = 0.5 * (start + end), float(np.linalg.norm(end - start))
+    return rrb.EyeControls3D(
+        position=tuple(target + [0.0, -0.9 * length, 0.35 * length]), look_target=tuple(target), eye_up=(0, 0, 1)
+    )
+
+
+def blueprint(
+    series: dict[str, tuple[np.ndarray, np.ndarray]] | None = None, active_tab: int = 0, geometry: dict | None = None
+) -> rrb.Blueprint:
     """A tab with the paper's 4 x 3 grid of panels, a tab with the slider in 3D, one with the estimator.
 
     Each panel shows the paper's y-range, widened to fit ``series``. Legends are off: the titles
@@ -329,7 +343,7 @@ def blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]] | None = None, ac
         rrb.Spatial3DView(
             origin="world",
             name=f"Slider in 3D: true cart (blue), x* (grey frame), {X_HAT} (red frame)",
-            eye_controls=rrb.EyeControls3D(position=(0.4, -1.9, 0.9), look_target=(0.4, 0.0, 0.0), eye_up=(0, 0, 1)),
+            eye_controls=eye(geometry),
         ),
         rrb.Vertical(
             rrb.TimeSeriesView(
@@ -352,9 +366,9 @@ def write(trace, path: str | os.PathLike, summary: str = "", active_tab: int = 0
     keeps its own layout and ranges when opened with others.
     """
     series = series_of(trace)
-    return save_atomically(
-        path, blueprint(series, active_tab), lambda rec: _log(rec, trace, series, summary), app_id("sim", path)
-    )
+    geometry = ((trace.config or {}).get("plant") or {}).get("geometry")
+    layout = blueprint(series, active_tab, geometry)
+    return save_atomically(path, layout, lambda rec: _log(rec, trace, series, summary), app_id("sim", path))
 
 
 def _log(rec: rr.RecordingStream, trace, series: dict, summary: str) -> None:
