@@ -23,10 +23,12 @@ COLOR_NAMES = {(214, 39, 40): "red", (227, 119, 194): "pink", (44, 160, 44): "gr
 
 def write_comparison(series: dict, styles: dict, quantities: dict, path, summary: str, config: dict) -> Path:
     """Estimators overlaid per quantity: ``series[(quantity, estimator)] = (t, values)``, NaN where
-    the estimator had no estimate; ``styles[estimator] = (name, colour)``."""
+    the estimator had no estimate; ``styles[estimator] = (name, colour)``. The first estimator of
+    ``styles`` is drawn wide, so that it shows around an estimator whose errors equal its own."""
     ends = [t[-1] for t, _ in series.values() if t.size]
     axis = time_axis(float(max(ends))) if ends else None
     key = ", ".join(f"{name} {COLOR_NAMES.get(tuple(color), str(tuple(color)))}" for name, color in styles.values())
+    key += " (the first drawn wide: where another equals it, it shows as a halo)"
 
     def log_name(label: str) -> str:  # "x − x̂ (m)" -> "log10 abs(x − x̂) (log10 m)"
         quantity, unit = label.rsplit(" (", 1)
@@ -59,17 +61,19 @@ def write_comparison(series: dict, styles: dict, quantities: dict, path, summary
     def log(rec: rr.RecordingStream) -> None:
         log_config(rec, config, summary)
         rec.log("compare_key", rr.TextDocument(key), static=True)
+        first = next(iter(styles))
         for (quantity, estimator), (t, values) in series.items():
             name, color = styles[estimator]
+            width = 4.0 if estimator == first else 1.5
             entity = f"compare/{quantity}/{estimator}"
             ok = np.isfinite(values)
-            rec.log(entity, rr.SeriesLines(names=name, colors=color, widths=1.5), static=True)
+            rec.log(entity, rr.SeriesLines(names=name, colors=color, widths=width), static=True)
             log_scalars(rec, entity, t[ok], values[ok])
             with np.errstate(divide="ignore"):
                 magnitude = np.log10(np.abs(values[ok]))
             shown = np.isfinite(magnitude)
             log10 = f"compare_log10/{quantity}/{estimator}"
-            rec.log(log10, rr.SeriesLines(names=name, colors=color, widths=1.5), static=True)
+            rec.log(log10, rr.SeriesLines(names=name, colors=color, widths=width), static=True)
             log_scalars(rec, log10, t[ok][shown], magnitude[shown])
 
     return save_atomically(path, bp, log, app_id("compare", path))
