@@ -2,7 +2,7 @@
 
 Run:  accfb-mc --runs 1000 --noise-snr 25 --seed 1 --out recordings/mc.rrd
       accfb-sweep --snr 10 15 20 25 30 40 --runs 200 --equations paper integral
-      rerun recordings/mc.rrd
+      rerun --bind 127.0.0.1 recordings/mc.rrd
 
 All N runs of ``accfb-mc`` step together in one MuJoCo model holding N sliders, generated from
 the MJCF file with MjSpec; run k uses seed S + k and equals the single run with that seed.

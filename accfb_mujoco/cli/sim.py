@@ -3,7 +3,7 @@
 Run:  accfb-sim                      # Figs. 2 and 3 of the paper into recordings/
       accfb-sim --noise-snr 20 --seed 3 --out recordings/snr20.rrd
       accfb-sim --equations integral-bias --accel-bias 0.2 --out recordings/bias.rrd
-      rerun recordings/*.rrd
+      rerun --bind 127.0.0.1 recordings/*.rrd
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
             "recordings (.rrd) and prints their error figures. With neither --out nor --noise-snr it "
             "reproduces the paper's figures into recordings/: Fig. 2 (noise-free, both control laws), "
             f"Fig. 3 ({FIG3_SNR_DB:g} dB, seed {FIG3_SEED}) with the paper's equations and single window, "
-            "and Fig. 3 again with the integral set. Open them with: rerun recordings/*.rrd"
+            "and Fig. 3 again with the integral set. Open them with: rerun --bind 127.0.0.1 recordings/*.rrd"
         ),
     )
     add = p.add_argument
@@ -141,7 +141,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="probability in [0, 1) that a sample is dropped (read as NaN), drawn with --seed",
     )
-    add("--spawn", action="store_true", help="open the Rerun viewer on the recording(s) when done")
+    add(
+        "--spawn",
+        action="store_true",
+        help="open the recording(s) in one Rerun viewer, listening on 127.0.0.1 only, when done (needs a display)",
+    )
     return p  # fmt: skip
 
 

@@ -5,7 +5,7 @@
 a recording back as numpy arrays, with the configuration stored in it, so that tests (ours and
 yours) can check the errors of a recording from the file itself.
 
-Run:  accfb-sim && rerun recordings/*.rrd
+Run:  accfb-sim && rerun --bind 127.0.0.1 recordings/*.rrd
 """
 
 from __future__ import annotations

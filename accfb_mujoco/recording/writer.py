@@ -23,11 +23,12 @@ def app_id(kind: str, path: str | os.PathLike) -> str:
 
     The viewer keeps one blueprint per application id. Recordings opened together that shared
     one would share one layout and one set of fixed axis ranges (the last one loaded wins), so
-    each file gets its own: ``accfb_mujoco sim: fig3_snr25``, ``accfb_mujoco mc: mc``, ...
-    Characters that Rerun does not keep in an id (``.``, ``/``, ...) become ``_``.
+    each file gets its own, file name first (the viewer's source list shows the start of it):
+    ``fig3_snr25 - accfb_mujoco sim``, ``mc - accfb_mujoco mc``, ... Characters that Rerun does
+    not keep in an id (``.``, ``/``, ``(``, ...) become ``_``.
     """
     stem = re.sub(r"[^A-Za-z0-9_\- ]", "_", Path(path).stem)
-    return f"{APP_ID} {kind}: {stem}"
+    return f"{stem} - {APP_ID} {kind}"
 
 
 def save_atomically(
