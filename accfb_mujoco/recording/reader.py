@@ -12,7 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 from rerun.chunk import RrdReader
+from rerun.error_utils import RerunWarning
 
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, TIMELINE
 
@@ -57,9 +59,10 @@ def _reader(path: str | os.PathLike) -> RrdReader:
         raise RecordingError(f"{path}: no such file")
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("error")  # a file without a footer (cut short, or files joined) is not read
+            # Rerun only warns of a file without a footer (cut short, or files joined): refuse it
+            warnings.simplefilter("error", RerunWarning)
             return RrdReader(str(path))
-    except (RuntimeError, ValueError, Warning) as exc:
+    except (RuntimeError, ValueError, RerunWarning) as exc:
         text = " ".join(str(exc).split())
         raise RecordingError(
             f"{path}: not a complete Rerun recording (truncated, joined from several files, or another format): {text}"
@@ -105,14 +108,14 @@ def _index(batch: pa.RecordBatch, entity: str, path) -> tuple[str, np.ndarray]:
 def _scalars(batch: pa.RecordBatch, entity: str, path) -> tuple[np.ndarray, np.ndarray]:
     """One value per row, and which rows hold one; a row of several values is refused."""
     column = batch.column(SCALARS)
-    lengths = pa.compute.list_value_length(column).to_numpy(zero_copy_only=False)
+    lengths = pc.list_value_length(column).to_numpy(zero_copy_only=False)
     lengths = np.where(np.isnan(lengths.astype(float)), 0, lengths).astype(int)
     if np.any(lengths > 1):
         raise RecordingError(
             f"{path}: {entity}: holds {int(lengths.max())} scalars at one time; only one value per time is read"
         )
     values = np.full(lengths.size, np.nan)
-    values[lengths == 1] = pa.compute.list_flatten(column).to_numpy(zero_copy_only=False)
+    values[lengths == 1] = pc.list_flatten(column).to_numpy(zero_copy_only=False)
     return values, lengths == 1
 
 
@@ -150,7 +153,7 @@ def load(path: str | os.PathLike, recording_id: str | None = None) -> Recording:
             values, ok = _scalars(batch, entity, path)
             parts.setdefault(entity, []).append((index[ok], values[ok]))
         elif TEXT in names:
-            texts[entity] = pa.compute.list_flatten(batch.column(TEXT)).to_pylist()[-1]
+            texts[entity] = pc.list_flatten(batch.column(TEXT)).to_pylist()[-1]
     series = {}
     for entity, chunks in parts.items():
         t = np.concatenate([c[0] for c in chunks])
