@@ -108,14 +108,22 @@ class StreamingStats:
         return McResult(t=self.t, bands=self.bands, rms=rms, true={"x0": self.x0, "xdot0": self.xdot0}, config=config)
 
 
+def rms_label(signal: str) -> str:
+    """What the RMS of a signal is taken of: its label, with the initial-state estimates against the truth."""
+    label = SIGNALS[signal][0]
+    if signal not in RMS_OF:
+        return label
+    label = label.replace("estimated ", "")
+    return label.replace(f"{X_HAT}(0)", f"{X_HAT}(0) − x(0)").replace(f"{XDOT_HAT}(0)", f"{XDOT_HAT}(0) − ẋ(0)")
+
+
 def rms_table(results: dict[str, McResult]) -> str:
     """Markdown: median, p95 and mean of the per-run RMS over the RMS window, one column group per result."""
     names = list(results)
     head = f"| RMS over {RMS_LABEL} | " + " | ".join(f"{n}: median | {n}: p95 | {n}: mean" for n in names) + " |"
     lines = [head, "|---|" + "---:|" * (3 * len(names))]
-    for signal, (label, unit) in SIGNALS.items():
-        text = label.replace("estimated ", "")
-        text = text.replace(f"{X_HAT}(0)", f"{X_HAT}(0) − x(0)").replace(f"{XDOT_HAT}(0)", f"{XDOT_HAT}(0) − ẋ(0)")
+    for signal, (_, unit) in SIGNALS.items():
+        text = rms_label(signal)
         cells = []
         for n in names:
             r = results[n].rms[signal]

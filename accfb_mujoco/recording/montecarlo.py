@@ -17,6 +17,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..numerics.metrics import RMS_LABEL, run_errors
+from ..numerics.statistics import rms_label
 from .figure import data_range, time_axis, time_panel
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
@@ -70,13 +71,19 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
     )  # fmt: skip
     n_runs = next(iter(result.rms.values())).size if result is not None and result.rms else None
     runs = f" (runs 0–{n_runs - 1})" if n_runs else ""
+    hidden = rrb.PlotLegend(visible=False)
     rms = rrb.Grid(
-        *[rrb.BarChartView(origin=f"rms_chart/{name}", name=f"RMS over {RMS_LABEL} of each run{runs}: {label} ({unit})",
-                           plot_legend=rrb.PlotLegend(visible=False))
-          for name, (label, unit) in signals.items()],
+        *[
+            rrb.BarChartView(
+                origin=f"rms_chart/{name}",
+                name=f"RMS over {RMS_LABEL} of each run{runs}: {rms_label(name)} ({unit})",
+                plot_legend=hidden,
+            )
+            for name, (_, unit) in signals.items()
+        ],
         grid_columns=2,
         name="Per-run RMS",
-    )  # fmt: skip
+    )
     table = rrb.Horizontal(
         rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="RMS distribution"),
         rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
