@@ -15,6 +15,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..numerics.metrics import RMS_LABEL
+from ..numerics.statistics import rms_label
 from .writer import SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
 SNR_TIMELINE = "snr_db"
@@ -41,11 +42,11 @@ def write_sweep(rows: list[dict], path: str | os.PathLike, signals: dict, summar
     views = [
         rrb.TimeSeriesView(
             origin=f"sweep_log10/{name}",
-            name=f"{label} (log10 {unit})",
+            name=f"{rms_label(name)} (log10 {unit})",
             axis_x=x_axis,
             plot_legend=rrb.PlotLegend(visible=False),
         )
-        for name, (label, unit) in signals.items()
+        for name, (_, unit) in signals.items()
     ]
     blueprint_ = rrb.Blueprint(
         rrb.Tabs(
