@@ -21,7 +21,6 @@ import numpy as np
 
 from accfb_mujoco.numerics.equations import EQUATION_SETS, condition_numbers
 from accfb_mujoco.numerics.metrics import error_figures, markdown_table
-from accfb_mujoco.recording import series_of
 from accfb_mujoco.simulation.compare import metrics_table
 from accfb_mujoco.simulation.figures import FIGURES
 from accfb_mujoco.simulation.loop import simulate
@@ -34,7 +33,7 @@ MARK = re.compile(r"(<!-- table: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /tabl
 
 
 def _figures(sc: Scenario):
-    return error_figures(series_of(simulate(load_plant(), sc)))
+    return error_figures(simulate(load_plant(), sc))
 
 
 def table_figures() -> str:

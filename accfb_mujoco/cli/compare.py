@@ -22,7 +22,7 @@ import numpy as np
 from .. import recording
 from ..numerics.baselines import LuenbergerObserver
 from ..numerics.equations import EQUATION_SETS
-from ..numerics.metrics import RMS_WINDOW
+from ..numerics.metrics import RMS_LABEL, X_HAT
 from ..numerics.noise import SEED_MAX
 from ..simulation import messages
 from ..simulation.compare import (
@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         this_run = "\n".join([
             "| recorded run | " + " | ".join(ESTIMATORS) + " |",
             "|---|" + "---:|" * len(ESTIMATORS),
-            f"| RMS x − x̂, {RMS_WINDOW[0]:g}–{RMS_WINDOW[1]:g} s (m) | {cells} |",
+            f"| RMS x − {X_HAT}, {RMS_LABEL} (m) | {cells} |",
         ])  # fmt: skip
         bar = ProgressBar("metrics table")
         summary = metrics_table(args.closed_loop_each, args.model, args.seeds, progress=bar) + "\n\n" + this_run

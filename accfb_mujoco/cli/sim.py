@@ -3,7 +3,7 @@
 Run:  accfb-sim                      # Figs. 2 and 3 of the paper into recordings/
       accfb-sim --noise-snr 20 --seed 3 --out recordings/snr20.rrd
       accfb-sim --equations integral-bias --accel-bias 0.2 --out recordings/bias.rrd
-      rerun recordings/*.rrd
+      rerun --bind 127.0.0.1 recordings/*.rrd
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
             "reproduces the paper's figures into --out-dir: Fig. 2 (noise-free, both control laws), "
             f"Fig. 3 ({FIG3_SNR_DB:g} dB, seed {FIG3_SEED}) with the paper's equations and single window, "
             "and Fig. 3 again with the integral set; that mode takes no other option. Open them with: "
-            "rerun recordings/*.rrd. Exit status: 0 done, 2 a bad input, "
+            "rerun --bind 127.0.0.1 recordings/*.rrd. Exit status: 0 done, 2 a bad input, "
             f"{EXIT_DIVERGED} the closed loop diverged (the recording is still written)."
         ),
     )
@@ -161,7 +161,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=default("drop_rate"),
         help="probability in [0, 1) that a sample is dropped (read as NaN), drawn with --seed",
     )
-    add("--spawn", action="store_true", help="open the Rerun viewer on the recording(s) when done")
+    add(
+        "--spawn",
+        action="store_true",
+        help="open the recording(s) in one Rerun viewer, listening on 127.0.0.1 only, when done (needs a display)",
+    )
     add_memory_budget(p)
     return p  # fmt: skip
 
@@ -238,6 +242,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> str:
         # everything is checked before anything is simulated or written
+        if args.spawn:
+            _check_display()
         jobs.extend(_jobs(args, parser))
         plant = check_runs(PROG, [sc for _, _, sc in jobs], args.model)
         timestep = check_scenarios([sc for _, _, sc in jobs], args.model)
@@ -251,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
             bar = ProgressBar(label, enabled=None if steps >= PROGRESS_FROM_STEPS else False)
             trace = simulate(plant, sc, progress=bar)
             bar.close()
-            figures = metrics.error_figures(recording.series_of(trace))
+            figures = metrics.error_figures(trace)
             results[label] = figures
             recording.write(trace, out, summary=metrics.markdown_table({label: figures}))
             print(f"wrote {out}")
@@ -263,9 +269,19 @@ def main(argv: list[str] | None = None) -> int:
 
     code = run_command(PROG, body)
     if code == 0 and args.spawn:
-        for _, out, _ in jobs:
-            recording.open_viewer(out)
+        try:
+            recording.open_viewer([out for _, out, _ in jobs])  # one viewer for every recording
+        except recording.ViewerError as exc:
+            print(f"{PROG}: error: {exc}", file=sys.stderr)
+            return 2
     return EXIT_DIVERGED if code == 0 and diverged else code
+
+
+def _check_display() -> None:
+    try:
+        recording.check_display()
+    except recording.ViewerError as exc:
+        raise UsageError(f"--spawn: {exc}") from None
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 import warnings
 from pathlib import Path
@@ -65,8 +66,23 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[os.write(fd, view) :]
 
 
-def save_atomically(path: str | os.PathLike, default_blueprint: rrb.Blueprint, log) -> Path:
-    """Create a recording at ``path`` whose contents ``log(rec)`` writes.
+def app_id(kind: str, path: str | os.PathLike) -> str:
+    """The application id of a recording: one per command kind and file name.
+
+    The viewer keeps one blueprint per application id. Recordings opened together that shared
+    one would share one layout and one set of fixed axis ranges (the last one loaded wins), so
+    each file gets its own, file name first (the viewer's source list shows the start of it):
+    ``fig3_snr25 - accfb_mujoco sim``, ``mc - accfb_mujoco mc``, ... Characters that Rerun does
+    not keep in an id (``.``, ``/``, ``(``, ...) become ``_``.
+    """
+    stem = re.sub(r"[^A-Za-z0-9_\- ]", "_", Path(path).stem)
+    return f"{stem} - {APP_ID} {kind}"
+
+
+def save_atomically(
+    path: str | os.PathLike, default_blueprint: rrb.Blueprint, log, application_id: str = APP_ID
+) -> Path:
+    """Create a recording at ``path`` whose contents ``log(rec)`` writes, under ``application_id``.
 
     The recording is encoded in memory, written next to ``path`` under a temporary name
     (``.NAME.XXXX.rrd.part``), synced, read back and checked complete (:func:`check_complete`),
@@ -87,7 +103,7 @@ def save_atomically(path: str | os.PathLike, default_blueprint: rrb.Blueprint, l
             umask = os.umask(0)
             os.umask(umask)
             os.fchmod(fd, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
-            rec = rr.RecordingStream(APP_ID)  # a fresh recording id: runs never merge in the viewer
+            rec = rr.RecordingStream(application_id)  # a fresh recording id: runs never merge in the viewer
             stream = rec.binary_stream()  # in memory: the file I/O below is ours, so its errors raise
             rec.send_blueprint(default_blueprint, make_active=False, make_default=True)
             log(rec)
