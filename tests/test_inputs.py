@@ -329,7 +329,9 @@ def test_conditioning_criterion_flags_the_weak_spring_only():
 
 
 def test_a_diverging_closed_loop_warns_and_exits_3(tmp_path, capsys):
-    path = model(tmp_path, *WEAK)
+    # k = 1e-5 N/m: the integral-bias loop diverges at 0.11 s (with k = 1e-3 it no longer does since the
+    # exact-ZOH weights are computed stably; its error is then 0.67 m, and the conditioning warning says why)
+    path = model(tmp_path, 'stiffness="4"', 'stiffness="1e-5"')
     out = tmp_path / "x.rrd"
     code, text, err = call(
         sim_cli.main, ["--model", path, "--equations", "integral-bias", "--duration", "0.2", "--out", str(out)], capsys

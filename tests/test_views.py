@@ -54,7 +54,7 @@ def popen(monkeypatch):
 
 
 def test_figures_mode_spawns_one_viewer_on_loopback_for_all_four(tmp_path, popen, capsys):
-    assert cli.main(["--out-dir", str(tmp_path), "--duration", "0.2", "--spawn"]) == 0
+    assert cli.main(["--out-dir", str(tmp_path), "--spawn"]) == 0
     assert len(popen) == 1  # one viewer, not one per recording racing for the port
     argv, kwargs = popen[0]
     assert argv[argv.index("--bind") + 1] == "127.0.0.1" and "--new" in argv
@@ -73,7 +73,7 @@ def test_an_output_named_like_an_option_reaches_the_viewer_as_a_file(tmp_path, p
 def test_spawn_without_a_display_is_one_line_and_exit_2_before_anything_runs(tmp_path, popen, monkeypatch, capsys):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    assert cli.main(["--out-dir", str(tmp_path / "out"), "--duration", "0.2", "--spawn"]) == 2
+    assert cli.main(["--out-dir", str(tmp_path / "out"), "--spawn"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "display" in err[0] and "127.0.0.1" in err[0]
     assert popen == [] and not (tmp_path / "out").exists()

@@ -16,10 +16,9 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..numerics.logdata import integral_of_position
-from ..numerics.metrics import BIAS
-from .figure import CONTROL, PANELS, panel_range
+from .figure import BIAS, CONTROL, PANELS, panel_range
 from .styles import COLORS, WIDTHS
-from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
+from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
 P = "panels/"
 
@@ -100,4 +99,4 @@ def write_estimate(
             rec.log(entity, rr.SeriesLines(names=role, colors=COLORS[role], widths=WIDTHS.get(role, 1.5)), static=True)
             log_scalars(rec, entity, t, values)
 
-    return save_atomically(path, estimate_blueprint(series), log)
+    return save_atomically(path, estimate_blueprint(series), log, application_id=app_id("estimate", path))

@@ -233,7 +233,7 @@ class SliderPlant:
             x0=x0,
             xdot0=xdot0,
             integrator=mujoco.mjtIntegrator(m.opt.integrator).name.removeprefix("mjINT_"),
-            geometry=scene_geometry(m, d, joints[0], x0),
+            geometry=scene_geometry(m, d, joints[0], float(d.qpos[qadr[0]])),  # d is at qpos0 here
         )
         if not self.params.mass > 0:
             raise ModelError(f"{path}: the sliding body has no mass")
