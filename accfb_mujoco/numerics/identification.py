@@ -103,7 +103,7 @@ class IdentifierConfig:
 
     window: float = 2.0
     memory: float = 1.0
-    min_age: float = 0.1
+    min_age: float = 0.04
     bias: bool = False
     max_condition: float = 1e8
     max_rel_std: float = 2e-3

@@ -93,11 +93,15 @@ class SelfTuningConfig:
         estimates a bias.
     update_period : float
         How often, in s, the identifier is solved and the model in use refreshed.
+    adopt : bool
+        Switch to the identified model when it is trusted (default). False keeps the prior for
+        good while the identifier still runs: the same estimator with a fixed model, for comparisons.
     """
 
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig.recommended)
     identifier: IdentifierConfig | None = None
     update_period: float = 0.05
+    adopt: bool = True
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.update_period) and self.update_period > 0):
@@ -122,21 +126,43 @@ class _Window:
 
 
 class _Affine:
-    """P(t) and q(t) of an equation set as affine functions of (a, b), evaluated per run."""
+    """P(t) and q(t) of an equation set as affine functions of (a, b), evaluated per run.
+
+    The three matrices of P at a window age are cached (every window sees the same ages on a
+    uniform grid); q's dependence on a and b is probed once, so that sets whose right-hand side
+    holds moments only (the integral sets) evaluate it once per solve.
+    """
+
+    MAX_CACHED = 50_000  # ages, about 1 kB each
 
     def __init__(self, eq: EquationSet) -> None:
         self.eq = eq
-        self.n = max(eq.n_y_moments, eq.n_v_moments)
+        self.n = n = max(eq.n_y_moments, eq.n_v_moments)
+        self._P: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        rng = np.random.default_rng(0)
+        probe = Moments(Y=rng.standard_normal((2, n)), V=rng.standard_normal((2, n)), z=rng.standard_normal(2))
+        q0 = eq.rhs(1.3, 0.0, 0.0, probe)
+        self._q_uses = tuple(not np.array_equal(eq.rhs(1.3, *ab, probe), q0) for ab in ((1.0, 0.0), (0.0, 1.0)))
+
+    def _matrices(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        key = round(s, 12)
+        if key not in self._P:
+            if len(self._P) >= self.MAX_CACHED:
+                self._P.clear()
+            U = exact_constant_moments(s, self.n)  # the linear interpolant integrates constants exactly
+            P0 = self.eq.matrix(s, 0.0, 0.0, U)
+            self._P[key] = (P0, self.eq.matrix(s, 1.0, 0.0, U) - P0, self.eq.matrix(s, 0.0, 1.0, U) - P0)
+        return self._P[key]
 
     def solve(self, s: float, a: np.ndarray, b: np.ndarray, mom: Moments) -> np.ndarray:
         eq = self.eq
-        U = exact_constant_moments(s, self.n)  # the linear interpolant integrates constants exactly
-        P0 = eq.matrix(s, 0.0, 0.0, U)
-        Pa, Pb = eq.matrix(s, 1.0, 0.0, U) - P0, eq.matrix(s, 0.0, 1.0, U) - P0
-        q0 = eq.rhs(s, 0.0, 0.0, mom)
-        qa, qb = eq.rhs(s, 1.0, 0.0, mom) - q0, eq.rhs(s, 0.0, 1.0, mom) - q0
+        P0, Pa, Pb = self._matrices(s)
         P = P0 + a[:, None, None] * Pa + b[:, None, None] * Pb
-        q = q0 + a[:, None] * qa + b[:, None] * qb
+        q = q0 = eq.rhs(s, 0.0, 0.0, mom)
+        if self._q_uses[0]:
+            q = q + a[:, None] * (eq.rhs(s, 1.0, 0.0, mom) - q0)
+        if self._q_uses[1]:
+            q = q + b[:, None] * (eq.rhs(s, 0.0, 1.0, mom) - q0)
         return np.linalg.solve(P, q[:, :, None])[:, :, 0]
 
 
@@ -222,7 +248,7 @@ class SelfTuningEstimator:
     def _adopt(self, ident: Identification) -> None:
         """Switch the excited runs to their identified model; the others keep theirs."""
         self.identification = ident
-        ok = ident.excited
+        ok = ident.excited if self.config.adopt else np.zeros(self.n_runs, dtype=bool)
         if ok.any():
             self.mass = np.where(ok, ident.mass, self.mass)
             self.damping = np.where(ok, np.clip(ident.damping, 0.0, None), self.damping)
@@ -290,7 +316,7 @@ class SelfTuningEstimator:
         if weight == 1.0:
             return old
         new = self._solution(live[1])
-        mixed = {name: weight * getattr(old, name) + (1 - weight) * getattr(new, name) for name in ("x_int", "x", "xdot")}
+        mixed = {n: weight * getattr(old, n) + (1 - weight) * getattr(new, n) for n in ("x_int", "x", "xdot")}
         if old.bias is not None:
             mixed["bias"] = weight * old.bias + (1 - weight) * new.bias
         dominant = old if weight >= 0.5 else new

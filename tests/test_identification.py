@@ -1,0 +1,229 @@
+"""The identifier of m, c, k (and the bias) and the self-tuning estimator, against exact ZOH samples."""
+
+import numpy as np
+import pytest
+from analytic import zoh_samples
+
+from accfb_mujoco.numerics.equations import EQUATION_SETS
+from accfb_mujoco.numerics.estimator import EstimatorConfig
+from accfb_mujoco.numerics.identification import Identifier, IdentifierConfig
+from accfb_mujoco.numerics.selftuning import (
+    NormalisedInput,
+    SelfTuningConfig,
+    SelfTuningEstimator,
+    check_prior,
+)
+
+H = 1e-3
+# (m kg, c N*s/m, k N/m): the shipped slider, a lightly damped one (zeta = 0.016), a heavy overdamped one
+PLANTS = [(1.0, 2.0, 4.0), (0.5, 0.1, 20.0), (2.0, 8.0, 1.5)]
+X0, XDOT0 = 0.1, -0.4
+
+
+def samples(m, c, k, duration=2.0, bias=0.0, force=None):
+    """(t, y, held): exact ZOH samples; y[i] read at t[i] under held[i], the force over [t[i-1], t[i]]."""
+    n = int(round(duration / H))
+    t = np.arange(n + 1) * H
+    u = 0.8 + 1.5 * np.sin(2 * np.pi * 1.7 * t) + 0.7 * np.sin(2 * np.pi * 0.6 * t + 0.3) if force is None else force(t)
+    X = zoh_samples(-c / m, -k / m, H, u[:-1] / m, X0, XDOT0)
+    held = np.concatenate([[0.0], u[:-1]])
+    y = (held - c * X[:, 2] - k * X[:, 1]) / m + bias
+    return t, y, held, X
+
+
+def identify(t, y, held, config=None, every=10, n_runs=1):
+    ident = Identifier(config, n_runs=n_runs)
+    out = {}
+    for i in range(t.size):
+        r = ident.update(t[i], y[..., i] if y.ndim > 1 else y[i], held[i], solve=(i % every == 0))
+        if r is not None:
+            out[i] = r
+    return out
+
+
+@pytest.mark.parametrize("plant", PLANTS)
+def test_noise_free_identification_is_exact_to_1e4_from_half_a_second(plant):
+    m, c, k = plant
+    t, y, held, X = samples(m, c, k)
+    out = identify(t, y, held)
+    for i, r in out.items():
+        if t[i] >= 0.5:
+            assert abs(r.mass[0] / m - 1) <= 1e-4, t[i]
+            assert abs(r.damping[0] / c - 1) <= 1e-4, t[i]
+            assert abs(r.stiffness[0] / k - 1) <= 1e-4, t[i]
+            assert r.excited[0]
+    last = out[max(out)]
+    # the window's own initial state, here the run's (one window of 2 s, the last sample starts the next)
+    r = out[1500]
+    assert r.window_start == 0.0
+    assert abs(r.x0[0] - X0) < 1e-4 and abs(r.xdot0[0] - XDOT0) < 1e-4
+    assert np.isfinite(last.condition[0]) and last.condition[0] < 1e8
+
+
+def test_pairing_each_sample_with_its_own_rows_force_is_wrong_by_far_more():
+    m, c, k = PLANTS[0]
+    t, y, held, _ = samples(m, c, k)
+    right = identify(t, y, held)[2000]
+    own_row = np.concatenate([held[1:], held[-1:]])  # the force that starts at the sample's own time
+    wrong = identify(t, y, own_row)[2000]
+    err = lambda r: max(abs(r.mass[0] / m - 1), abs(r.damping[0] / c - 1), abs(r.stiffness[0] / k - 1))  # noqa: E731
+    assert err(right) < 1e-5
+    assert err(wrong) > 100 * err(right)
+
+
+def test_bias_variant_identifies_the_bias_and_the_plant():
+    m, c, k = PLANTS[1]
+    t, y, held, _ = samples(m, c, k, bias=0.2)
+    out = identify(t, y, held, IdentifierConfig(bias=True))
+    for i, r in out.items():
+        if t[i] >= 1.0:
+            assert abs(r.mass[0] / m - 1) <= 1e-4 and abs(r.damping[0] / c - 1) <= 1e-3
+            assert abs(r.stiffness[0] / k - 1) <= 1e-4
+            assert abs(r.bias[0] - 0.2) <= 1e-4
+    # without the bias unknown, the same data give a biased plant
+    plain = identify(t, y, held)[2000]
+    assert abs(plain.stiffness[0] / k - 1) > 1e-3
+
+
+def test_windows_restart_and_keep_the_information_of_the_ended_ones():
+    m, c, k = PLANTS[0]
+    t, y, held, _ = samples(m, c, k, duration=3.0)
+    out = identify(t, y, held, IdentifierConfig(window=1.0), every=25)
+    starts = {r.window_start for r in out.values()}
+    assert starts == {0.0, 1.0, 2.0}
+    for i, r in out.items():
+        if t[i] >= 0.5:  # right after each restart too: the ended windows carry the estimate
+            assert abs(r.stiffness[0] / k - 1) <= 1e-4 and r.excited[0], t[i]
+
+
+def test_batched_runs_are_the_runs_alone():
+    m, c, k = PLANTS[2]
+    t, y1, held, _ = samples(m, c, k, duration=0.6)
+    rng = np.random.default_rng(5)
+    y = np.stack([y1, y1 + 0.05 * rng.standard_normal(y1.size)])
+    both = identify(t, y, held, n_runs=2)[600]
+    alone = identify(t, y[1], held)[600]
+    assert np.allclose(both.stiffness[1], alone.stiffness[0], rtol=1e-10)
+    assert abs(both.stiffness[0] / k - 1) < 1e-4
+
+
+def test_no_excitation_is_reported_and_never_garbage():
+    rng = np.random.default_rng(1)
+    n = 1000
+    t = np.arange(n + 1) * H
+    # a plant at rest under a constant force: y = 0, u constant
+    at_rest = identify(t, np.zeros(n + 1), np.full(n + 1, 2.0), every=50)
+    for r in at_rest.values():
+        assert not r.excited.any()
+    # noise alone, no force: nothing fixes the scale
+    noisy = identify(t, 0.3 * rng.standard_normal((4, n + 1)), np.zeros(n + 1), every=50, n_runs=4)
+    for r in noisy.values():
+        assert not r.excited.any()
+    # and the self-tuning estimator keeps its prior, with finite estimates
+    st = SelfTuningEstimator(1.1, 2.4, 4.8, SelfTuningConfig(update_period=0.01), n_runs=4)
+    y = 0.3 * rng.standard_normal((4, n + 1))
+    for i in range(n + 1):
+        e = st.update(t[i], y[:, i], 0.0)
+        assert e is None or np.all(np.isfinite(e.x))
+    assert not st.identified.any()
+    assert np.all(st.mass == 1.1) and np.all(st.damping == 2.4) and np.all(st.stiffness == 4.8)
+
+
+@pytest.mark.parametrize("plant", PLANTS[:2])
+def test_self_tuning_state_is_exact_once_identified_from_a_wrong_prior(plant):
+    m, c, k = plant
+    t, y, held, X = samples(m, c, k, duration=1.0)
+    st = SelfTuningEstimator(1.1 * m, 1.2 * c, 1.2 * k)
+    errors = []
+    for i in range(t.size):
+        e = st.update(t[i], y[i], held[i])
+        if e is not None and t[i] >= 0.2:
+            errors.append((abs(e.x[0] - X[i, 1]), abs(e.xdot[0] - X[i, 2]), abs(e.x_int[0] - X[i, 0])))
+    assert st.identified.all()
+    assert np.allclose([st.mass[0], st.damping[0], st.stiffness[0]], plant, rtol=1e-4)
+    assert np.max(errors) < 1e-5
+    # the prior alone is far off: the same estimator that never identifies
+    frozen = SelfTuningEstimator(1.1 * m, 1.2 * c, 1.2 * k, SelfTuningConfig(adopt=False))
+    worst = 0.0
+    for i in range(t.size):
+        e = frozen.update(t[i], y[i], held[i])
+        if e is not None and t[i] >= 0.2:
+            worst = max(worst, abs(e.x[0] - X[i, 1]))
+    assert worst > 1e-3
+
+
+def test_self_tuning_bias_set_estimates_the_bias():
+    m, c, k = PLANTS[0]
+    t, y, held, X = samples(m, c, k, bias=0.2)
+    cfg = SelfTuningConfig(estimator=EstimatorConfig(equations=EQUATION_SETS["integral-bias"]))
+    st = SelfTuningEstimator(1.1, 2.4, 4.8, cfg)
+    for i in range(t.size):
+        e = st.update(t[i], y[i], held[i])
+    assert abs(e.bias[0] - 0.2) < 1e-5 and abs(e.x[0] - X[-1, 1]) < 1e-5
+    assert abs(st.identification.bias[0] - 0.2) < 1e-5
+
+
+@pytest.mark.parametrize(
+    "prior, name",
+    [
+        ((0.0, 2.0, 4.0), "mass"),
+        ((-1.0, 2.0, 4.0), "mass"),
+        ((np.nan, 2.0, 4.0), "mass"),
+        ((1.0, -0.1, 4.0), "damping"),
+        ((1.0, np.inf, 4.0), "damping"),
+        ((1.0, 2.0, 0.0), "stiffness"),
+        ((1.0, 2.0, 1e11), "stiffness"),
+        ((1.0, "two", 4.0), "damping"),
+    ],
+)
+def test_bad_priors_are_refused_by_name(prior, name):
+    with pytest.raises(ValueError, match=f"prior {name} must be"):
+        SelfTuningEstimator(*prior)
+    with pytest.raises(ValueError, match=f"prior {name}"):
+        check_prior(*prior)
+
+
+def test_bad_settings_and_inputs_are_refused():
+    with pytest.raises(ValueError, match="window"):
+        IdentifierConfig(window=0.0)
+    with pytest.raises(ValueError, match="memory"):
+        IdentifierConfig(memory=1.5)
+    with pytest.raises(ValueError, match="update_period"):
+        SelfTuningConfig(update_period=np.nan)
+    ident = Identifier()
+    ident.update(0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="increasing time"):
+        ident.update(0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="finite"):
+        ident.update(0.001, np.nan, 0.0)
+
+
+def test_closed_loop_self_tuning_from_a_wrong_prior():
+    """Through the loop's own interface (v = u/m with the model's m), noise-free and at 25 dB."""
+    from accfb_mujoco.simulation.loop import noise_sigma, run_batch
+    from accfb_mujoco.simulation.plant import load_plant
+    from accfb_mujoco.simulation.scenario import Scenario
+
+    seeds = [1, 2]
+    sc = Scenario(noise_snr_db=25.0, duration=2.0)
+    sigma = noise_sigma(load_plant(), sc)
+    for s in (0.0, sigma):
+        plant = load_plant(n_sliders=len(seeds))
+        p = plant.params
+        st = SelfTuningEstimator(1.1 * p.mass, 1.2 * p.damping, 1.2 * p.stiffness, n_runs=len(seeds))
+        errors = []
+
+        def on_step(step, errors=errors):
+            if step.est is not None and step.t >= 0.5:
+                errors.append(np.abs(step.x - step.est.x))
+                assert np.all(np.isfinite(step.est.x))
+
+        config = run_batch(plant, sc, seeds, s, on_step, estimator=NormalisedInput(st, p.mass))
+        assert config["diverged_runs"] == 0
+        ident = st.identifier.last
+        rel = np.abs(np.stack([ident.mass / p.mass, ident.damping / p.damping, ident.stiffness / p.stiffness]) - 1)
+        if s == 0.0:
+            assert st.identified.all() and rel.max() < 1e-4 and np.max(errors) < 1e-5
+        else:
+            # at 25 dB the prior serves until about 2 s (the trust criterion), then the identified model
+            assert st.identified.all() and rel.max() < 0.05 and np.max(errors[-1]) < 0.02
