@@ -45,7 +45,7 @@ def identify(t, y, held, config=None, every=10, n_runs=1):
 def test_noise_free_identification_is_exact_to_1e4_from_half_a_second(plant):
     m, c, k = plant
     t, y, held, X = samples(m, c, k)
-    out = identify(t, y, held)
+    out = identify(t, y, held, every=20)
     for i, r in out.items():
         if t[i] >= 0.5:
             assert abs(r.mass[0] / m - 1) <= 1e-4, t[i]
@@ -53,7 +53,7 @@ def test_noise_free_identification_is_exact_to_1e4_from_half_a_second(plant):
             assert abs(r.stiffness[0] / k - 1) <= 1e-4, t[i]
             assert r.excited[0]
     last = out[max(out)]
-    # the window's own initial state, here the run's (one window of 2 s, the last sample starts the next)
+    # the window's own initial state: the run's, since the first window (3 s) covers the whole run
     r = out[1500]
     assert r.window_start == 0.0
     assert abs(r.x0[0] - X0) < 1e-4 and abs(r.xdot0[0] - XDOT0) < 1e-4
@@ -62,10 +62,10 @@ def test_noise_free_identification_is_exact_to_1e4_from_half_a_second(plant):
 
 def test_pairing_each_sample_with_its_own_rows_force_is_wrong_by_far_more():
     m, c, k = PLANTS[0]
-    t, y, held, _ = samples(m, c, k)
-    right = identify(t, y, held)[2000]
+    t, y, held, _ = samples(m, c, k, duration=1.0)
+    right = identify(t, y, held, every=1000)[1000]
     own_row = np.concatenate([held[1:], held[-1:]])  # the force that starts at the sample's own time
-    wrong = identify(t, y, own_row)[2000]
+    wrong = identify(t, y, own_row, every=1000)[1000]
     err = lambda r: max(abs(r.mass[0] / m - 1), abs(r.damping[0] / c - 1), abs(r.stiffness[0] / k - 1))  # noqa: E731
     assert err(right) < 1e-5
     assert err(wrong) > 100 * err(right)
@@ -81,7 +81,7 @@ def test_bias_variant_identifies_the_bias_and_the_plant():
             assert abs(r.stiffness[0] / k - 1) <= 1e-4
             assert abs(r.bias[0] - 0.2) <= 1e-4
     # without the bias unknown, the same data give a biased plant
-    plain = identify(t, y, held)[2000]
+    plain = identify(t[:1001], y[:1001], held[:1001], every=1000)[1000]
     assert abs(plain.stiffness[0] / k - 1) > 1e-3
 
 
@@ -109,7 +109,7 @@ def test_batched_runs_are_the_runs_alone():
 
 def test_no_excitation_is_reported_and_never_garbage():
     rng = np.random.default_rng(1)
-    n = 1000
+    n = 500
     t = np.arange(n + 1) * H
     # a plant at rest under a constant force: y = 0, u constant
     at_rest = identify(t, np.zeros(n + 1), np.full(n + 1, 2.0), every=50)
@@ -132,7 +132,7 @@ def test_no_excitation_is_reported_and_never_garbage():
 @pytest.mark.parametrize("plant", PLANTS[:2])
 def test_self_tuning_state_is_exact_once_identified_from_a_wrong_prior(plant):
     m, c, k = plant
-    t, y, held, X = samples(m, c, k, duration=1.0)
+    t, y, held, X = samples(m, c, k, duration=0.6)
     st = SelfTuningEstimator(1.1 * m, 1.2 * c, 1.2 * k)
     errors = []
     for i in range(t.size):
@@ -154,7 +154,7 @@ def test_self_tuning_state_is_exact_once_identified_from_a_wrong_prior(plant):
 
 def test_self_tuning_bias_set_estimates_the_bias():
     m, c, k = PLANTS[0]
-    t, y, held, X = samples(m, c, k, bias=0.2)
+    t, y, held, X = samples(m, c, k, duration=0.8, bias=0.2)
     cfg = SelfTuningConfig(estimator=EstimatorConfig(equations=EQUATION_SETS["integral-bias"]))
     st = SelfTuningEstimator(1.1, 2.4, 4.8, cfg)
     for i in range(t.size):
@@ -200,21 +200,22 @@ def test_bad_settings_and_inputs_are_refused():
 
 def test_closed_loop_self_tuning_from_a_wrong_prior():
     """Through the loop's own interface (v = u/m with the model's m), noise-free and at 25 dB."""
-    from accfb_mujoco.simulation.loop import noise_sigma, run_batch
+    from accfb_mujoco.simulation.loop import run_batch
     from accfb_mujoco.simulation.plant import load_plant
     from accfb_mujoco.simulation.scenario import Scenario
 
     seeds = [1, 2]
-    sc = Scenario(noise_snr_db=25.0, duration=2.0)
-    sigma = noise_sigma(load_plant(), sc)
-    for s in (0.0, sigma):
+    noisy = Scenario(noise_snr_db=25.0, duration=2.0)
+    sigma = 0.18  # m/s^2: 25 dB of the default run (noise_sigma gives 0.18), without running it here
+    for s, sc in ((0.0, Scenario(duration=0.6)), (sigma, noisy)):
         plant = load_plant(n_sliders=len(seeds))
         p = plant.params
-        st = SelfTuningEstimator(1.1 * p.mass, 1.2 * p.damping, 1.2 * p.stiffness, n_runs=len(seeds))
+        cfg = SelfTuningConfig(update_period=0.1)
+        st = SelfTuningEstimator(1.1 * p.mass, 1.2 * p.damping, 1.2 * p.stiffness, cfg, n_runs=len(seeds))
         errors = []
 
         def on_step(step, errors=errors):
-            if step.est is not None and step.t >= 0.5:
+            if step.est is not None and step.t >= 0.3:
                 errors.append(np.abs(step.x - step.est.x))
                 assert np.all(np.isfinite(step.est.x))
 

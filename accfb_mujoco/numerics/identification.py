@@ -86,7 +86,10 @@ class IdentifierConfig:
     Parameters
     ----------
     window : float
-        Length in s of each identification window (it restarts at this age).
+        Length in s of each identification window (it restarts at this age). At 25 dB on the
+        10 s periodic run, the state error with the identified model was 5.6, 2.3, 1.8, 1.9 and 6.2
+        times that with the true model for windows of 1, 2, 3, 4 and 10 s: short windows spend
+        their information on their own alpha, beta; long ones let the integrated noise grow.
     memory : float
         Weight in (0, 1] kept by the information of an ended window at each later window end.
     min_age : float
@@ -101,7 +104,7 @@ class IdentifierConfig:
         Fixed-point steps on rho = (c/m, k/m) in (ID-4) per solve.
     """
 
-    window: float = 2.0
+    window: float = 3.0
     memory: float = 1.0
     min_age: float = 0.04
     bias: bool = False
