@@ -41,6 +41,9 @@ equations are linear in [1, -rho_c, -rho_k]: the code accumulates Sum phi phi^T,
 Sum R R^T with R = [U_1 - J_1, J_2, J_3], O(1) per sample, and solves with rho from the previous
 solution (3 fixed-point steps; each gains a factor of order h max|Delta u| / |signal|, about 1e-3
 at 1 kHz). Noise-free, the only error left is the trapezoid's on the smooth z, O(h^2).
+A higher-order rule through samples on both sides of t_(k-1) does worse: z is continuous but its
+slope jumps by -(c/m) Delta u/m at every sample, so a quadratic through three samples straddles a
+kink (measured: errors up to 4e-4 instead of 4e-6 on the plants of the tests).
 
 **Windows.** Each window restarts every ``IdentifierConfig.window`` seconds of its own time. The
 nuisance unknowns (alpha, beta[, gamma']) belong to one window; m, c, k are shared. A window that
@@ -93,7 +96,10 @@ class IdentifierConfig:
     memory : float
         Weight in (0, 1] kept by the information of an ended window at each later window end.
     min_age : float
-        A window younger than this (s) adds nothing to the estimate.
+        A window younger than this (s) adds nothing to the estimate. The default, 0.04 s, lets a
+        noise-free identification be trusted before the state estimator's first estimate at
+        eps = 0.05 s (with 0.1 s, the integral-bias set fed a 10-20 % wrong prior for 0.05-0.1 s
+        threw the closed loop to 3e5 m).
     bias : bool
         Identify a constant accelerometer bias as well (ID-2).
     max_condition : float
