@@ -14,6 +14,7 @@ v = u/m with the model's m; :class:`NormalisedInput` multiplies it back to the f
 5. accelerometer bias 0.2 m/s^2, integral-bias set, noise-free: max errors from t >= 1 s
 6. no excitation: the plant at rest (x0 = 0, xdot0 = 0), reference held at 0, 25 dB noise of the
    default run's sigma: whether ``excited`` ever rises, whether the prior is kept, NaN anywhere
+7. the integral-bias set at 25 dB from wrong priors: diverged runs, self-tuning and plain
 """
 
 from __future__ import annotations
@@ -237,15 +238,35 @@ def figure6(n_seeds: int) -> None:
         print(f"| {kind} | {excited} | {kept} | {any_nan} | {worst:.3f} m | {worst_x:.3f} m |")
 
 
+def figure7() -> None:
+    """The integral-bias set at 25 dB from wrong priors: self-tuning against the plain estimator with the prior."""
+    sc = Scenario(accel_bias=0.2, equations="integral-bias", noise_snr_db=25.0)
+    sigma = noise_sigma(load_plant(), replace(sc, accel_bias=0.0, equations="integral"))
+    seeds = list(range(1, 21))
+    print("\n### 7. bias 0.2 m/s^2, integral-bias set, 25 dB, seeds 1-20: diverged runs")
+    print("| prior (m, c, k factors) | self-tuning | algebraic estimator with the prior (fed u / prior m) |")
+    print("|---|---:|---:|")
+    for prior in ((1.0, 1.2, 1.2), (1.0, 0.8, 0.8), (1.1, 1.2, 1.2)):
+        out = closed_loop(sc, seeds, prior=prior, sigma=sigma, every_sample=False, bias=True)
+        plant = load_plant(n_sliders=len(seeds))
+        p = plant.params
+        model = (p.mass * prior[0], p.damping * prior[1], p.stiffness * prior[2])
+        plain = AlgebraicEstimator.from_physical(*model, sc.estimator_config(), n_runs=len(seeds))
+        fed = NormalisedInput(plain, p.mass / model[0])  # the loop passes u/m_true; the estimator gets u/prior m
+        config = run_batch(plant, sc, seeds, sigma, lambda step: None, estimator=fed)
+        print(f"| {prior[0]:g}, {prior[1]:g}, {prior[2]:g} | {out['config']['diverged_runs']} of {len(seeds)} "
+              f"| {config['diverged_runs']} of {len(seeds)} |")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=200, help="seeds for figures 2 and 4 (default 200)")
-    parser.add_argument("--only", default="1,2,3,4,5,6", help="comma-separated figure numbers")
+    parser.add_argument("--only", default="1,2,3,4,5,6,7", help="comma-separated figure numbers")
     args = parser.parse_args()
     assert "integral-bias" in EQUATION_SETS
     chosen = {int(s) for s in args.only.split(",")}
     for number, fig in ((1, figure1), (2, lambda: figure2(args.seeds)), (3, figure3), (4, lambda: figure4(args.seeds)),
-                        (5, figure5), (6, lambda: figure6(min(args.seeds, 50)))):  # fmt: skip
+                        (5, figure5), (6, lambda: figure6(min(args.seeds, 50))), (7, figure7)):  # fmt: skip
         if number in chosen:
             start = time.perf_counter()
             fig()
