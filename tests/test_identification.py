@@ -228,3 +228,42 @@ def test_closed_loop_self_tuning_from_a_wrong_prior():
         else:
             # at 25 dB the prior serves until about 2 s (the trust criterion), then the identified model
             assert st.identified.all() and rel.max() < 0.05 and np.max(errors[-1]) < 0.02
+
+
+def _piecewise_samples(steps, plants, force):
+    """Exact ZOH samples with interval lengths ``steps`` and plant ``plants[i]`` over interval i."""
+    from analytic import expm
+
+    t = np.concatenate([[0.0], np.cumsum(steps)])
+    u = force(t)
+    state = np.array([X0, XDOT0])
+    y = np.empty(t.size)
+    held = np.concatenate([[0.0], u[:-1]])
+    m, c, k = plants[0]
+    y[0] = (held[0] - c * state[1] - k * state[0]) / m
+    for i, h in enumerate(steps):
+        m, c, k = plants[i]
+        A = np.array([[0, 1, 0], [-k / m, -c / m, 1 / m], [0, 0, 0]], dtype=float)
+        s = expm(A * h) @ np.array([state[0], state[1], u[i]])
+        state = s[:2]
+        y[i + 1] = (u[i] - c * state[1] - k * state[0]) / m
+    return t, y, held
+
+
+def test_irregular_sample_times_are_integrated_exactly():
+    m, c, k = PLANTS[1]
+    steps = np.tile([0.8e-3, 1.2e-3, 1.0e-3], 250)  # 0.75 s
+    t, y, held = _piecewise_samples(steps, [PLANTS[1]] * steps.size, lambda t: 0.8 + 1.5 * np.sin(2 * np.pi * 1.7 * t))
+    r = identify(t, y, held, every=t.size - 1)[t.size - 1]
+    assert abs(r.mass[0] / m - 1) < 1e-4 and abs(r.damping[0] / c - 1) < 1e-4 and abs(r.stiffness[0] / k - 1) < 1e-4
+
+
+def test_memory_below_one_tracks_a_plant_that_changes():
+    before, after = (1.0, 2.0, 4.0), (1.0, 2.0, 6.0)
+    steps = np.full(3000, H)
+    plants = [before] * 1000 + [after] * 2000  # k steps from 4 to 6 N/m at t = 1 s
+    t, y, held = _piecewise_samples(steps, plants, lambda t: 0.8 + 1.5 * np.sin(2 * np.pi * 1.7 * t))
+    keep = identify(t, y, held, IdentifierConfig(window=0.5), every=3000)[3000]
+    forget = identify(t, y, held, IdentifierConfig(window=0.5, memory=0.01), every=3000)[3000]
+    assert abs(forget.stiffness[0] / 6.0 - 1) < 1e-3
+    assert abs(keep.stiffness[0] / 6.0 - 1) > 10 * abs(forget.stiffness[0] / 6.0 - 1)
