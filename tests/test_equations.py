@@ -73,7 +73,7 @@ def test_plant_with_bias_is_observable_from_y_exactly_when_b_is_nonzero():
 
 
 def test_paper_set_matches_its_closed_form_solution():
-    """SPEC.md section 2: the five unknowns in closed form agree with P^-1 q."""
+    """docs/equations.md, section 2: the five unknowns in closed form agree with P^-1 q."""
     rng = np.random.default_rng(3)
     for _ in range(20):
         t = rng.uniform(0.05, 3.0)

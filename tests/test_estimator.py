@@ -86,7 +86,7 @@ def test_error_falls_as_h_squared():
 
 
 def test_pairing_the_sample_with_the_wrong_command_costs_accuracy():
-    """SPEC.md section 6: the sample at t_k was taken with the old command."""
+    """docs/equations.md, section 6: the sample at t_k was taken with the old command."""
     _, truth, good = _run(1e-3, _input(1e-3))
     _, _, bad = _run(1e-3, _input(1e-3), pairing_lag=0)
     assert _max_errors(truth, bad)[1] > 100 * _max_errors(truth, good)[1]

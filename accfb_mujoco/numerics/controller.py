@@ -8,7 +8,7 @@ Two laws, with e = x_hat - x*, e_dot = xdot_hat - xdot*, E = int x_hat - int x*:
     u = m \ddot x^* + c \dot x^* + k x^* - m \left((k_2 - c/m) \dot e + (k_1 - k/m) e + k_0 E\right)
 
 that is, eq. (13) plus the feed-forward c xdot* + k x* it lacks; equivalently
-u = m xddot* + c xdot_hat + k x_hat - m (k2 e_dot + k1 e + k0 E). (SPEC.md section 3 prints the
+u = m xddot* + c xdot_hat + k x_hat - m (k2 e_dot + k1 e + k0 E). (An earlier reconstruction printed the
 feedback part as m (k2 e_dot + k1 e + k0 E); with that, the plant's own c and k add to k2 and k1,
 and the error dynamics are s^3 + (k2 + c/m) s^2 + (k1 + k/m) s + k0, not the stated polynomial.
 tests/test_controller.py checks the poles of the law implemented here.)
@@ -19,7 +19,7 @@ tests/test_controller.py checks the poles of the law implemented here.)
     u/m = \ddot x^* - (k_2 - c/m) \dot e - (k_1 - k/m) e - k_0 E
 
 which leaves the residual forcing -(c/m) xdot* - (k/m) x* in the error dynamics; the integral
-action removes it only slowly (SPEC.md section 3).
+action removes it only slowly (docs/equations.md, section 7).
 
 Before epsilon no estimate exists, and both laws apply their feed-forward only.
 """

@@ -1,6 +1,6 @@
 r"""Sets of linear equations P(t) gamma = q(t) that give the state from acceleration alone.
 
-The plant is normalised as (SPEC.md section 1)
+The plant is normalised as (docs/equations.md, section 1)
 
 .. math::
     \ddot x = a \dot x + b x + v, \qquad a = -c/m, \quad b = -k/m, \quad v = u/m,
@@ -102,7 +102,7 @@ def _matrix(rows: list) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# The paper's set, eqs. (1)-(11) of Delpoux et al., as reconstructed in SPEC.md section 2.
+# The paper's set, eqs. (1)-(11) of Delpoux et al., as reconstructed in docs/equations.md, section 2.
 # gamma = [int x, x, xdot, x(0), xdot(0)]
 
 
@@ -110,9 +110,9 @@ def _paper_matrix(t: float, a: float, b: float, U: np.ndarray) -> np.ndarray:
     # eq. (9): P(t) gamma = q(t)
     return _matrix(
         [
-            [0.0, b, a, 0.0, 0.0],  # row 1, the plant:       b x + a xdot = y - v
+            [0.0, b, a, 0.0, 0.0],  # row 1, eq. (7), the plant: b x + a xdot = y - v
             [0.0, 0.0, 1.0, 0.0, -1.0],  # row 2, integrate y:  xdot - xdot(0) = int y
-            [-b, b * t, 0.0, 0.0, 0.0],  # row 3, eq. (7):     b (t x - int x) = F(t)
+            [-b, b * t, 0.0, 0.0, 0.0],  # row 3, eq. (6):     b (t x - int x) = F(t)
             [0.0, -1.0, t, 1.0, 0.0],  # row 4, t y:          t xdot - x + x(0) = int tau y
             [2.0, -2.0 * t, t * t, 0.0, 0.0],  # row 5, t^2 y: t^2 xdot - 2 t x + 2 int x = int tau^2 y
         ]
@@ -121,7 +121,7 @@ def _paper_matrix(t: float, a: float, b: float, U: np.ndarray) -> np.ndarray:
 
 def _paper_rhs(t: float, a: float, b: float, mom: Moments) -> np.ndarray:
     Y, V, z = mom.Y, mom.V, mom.z
-    # eq. (7): F(t) = t y - int y - a int tau y - t v + int v, with y - v = z
+    # eq. (10): F(t) = t y - int y - a int tau y - t v + int v, with y - v = z
     F = t * z - Y[..., 0] - a * Y[..., 1] + V[..., 0]
     # eq. (10): q(t)
     return np.stack([z, Y[..., 0], F, Y[..., 1], Y[..., 2]], axis=-1)
@@ -140,7 +140,7 @@ PAPER = EquationSet(
 
 
 # ---------------------------------------------------------------------------------------------
-# The integral set of SPEC.md section 7 (Remark 2 carried further): y only inside integrals.
+# The integral set (docs/equations.md, section 3; the paper's Remark 2 carried further): y only inside integrals.
 # gamma = [int x, W = int tau x, x, xdot, x(0), xdot(0)]
 
 
@@ -178,7 +178,7 @@ INTEGRAL = EquationSet(
     n_v_moments=2,
     matrix=_integral_matrix,
     rhs=_integral_rhs,
-    # SPEC.md section 7: det P(t) = -b^2 t^4
+    # docs/equations.md, section 3: det P(t) = -b^2 t^4
     determinant=lambda t, a, b: -(b**2) * t**4,
 )
 

@@ -1,6 +1,6 @@
 r"""Accelerometer measurement noise: zero-mean Gaussian, one draw per sample, seeded.
 
-The paper (SPEC.md section 4) defines the signal-to-noise ratio of a run as
+The paper (docs/equations.md, section 8) defines the signal-to-noise ratio of a run as
 
 .. math::
     \mathrm{SNR} = 10 \log_{10} \frac{\sum_i y_i^2}{\sum_i e_i^2}\ \mathrm{dB},

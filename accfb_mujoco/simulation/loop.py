@@ -2,7 +2,7 @@
 
 An explicit stepping loop, not ``mjcb_control``. The model integrates with RK4, under which
 ``mjcb_control`` runs four times per step at the intermediate stage states; the force would then
-not be held over the step, and the callback's accelerometer value is stale (API-NOTES.md). The
+not be held over the step, and the callback's accelerometer value is stale (docs/equations.md, section 10). The
 explicit loop gives exact zero-order-hold semantics and has no global state to uninstall:
 
     for each control instant t_k:
@@ -101,7 +101,7 @@ def clean_signal(plant: SliderPlant, scenario: Scenario) -> np.ndarray:
 def noise_sigma(plant: SliderPlant, scenario: Scenario) -> float:
     """sigma in m/s^2 for the scenario's SNR, from its noise-free run (0 for a noise-free scenario).
 
-    The paper's SNR (SPEC.md section 4) compares the noise with the accelerometer signal; the
+    The paper's SNR (docs/equations.md, section 8) compares the noise with the accelerometer signal; the
     closed loop's signal depends on the noise, so the noise-free run of the same scenario sets it.
     """
     if scenario.noise_snr_db is None:
@@ -274,6 +274,6 @@ def simulate(plant: SliderPlant, scenario: Scenario, progress: Callable[[float],
     """Run the closed loop once: the batch of one run with the scenario's seed.
 
     A noisy scenario first runs noise-free: sigma is set from that run's accelerometer power and
-    the requested SNR (SPEC.md section 4), and the same sigma then drives the noisy run.
+    the requested SNR (docs/equations.md, section 8), and the same sigma then drives the noisy run.
     """
     return simulate_batch(plant, scenario, [scenario.seed], progress)[0]
