@@ -1,0 +1,355 @@
+r"""The algebraic estimator for any linear plant measured by accelerometers (order n, p outputs).
+
+For x' = A x + B u, y = C x + D_y u (:mod:`accfb_mujoco.numerics.statespace`), sampled every h
+with the force held in between. On a window that starts at t0, sample i (age s_i = i h) splits
+into a forced and a free response. The forced response (zero initial state, the known held
+force u_i over [s_i, s_(i+1)]) follows the exact zero-order-hold recursion, and what is left of
+the sample is the free response, exactly:
+
+.. math::
+    x_{f,0} = 0, \quad x_{f,i+1} = \Phi x_{f,i} + \Gamma u_i, \qquad
+    z_i = y_i - C x_{f,i} - D_y u_{i-1} = C \Phi^i x(t_0).
+
+(u_(i-1) is the force that acted while sample i was read.) With weights W_i (m rows per output)
+and one quadrature rule, the rectangle omega_i = h, applied to both sides,
+
+.. math::
+    P_k = \sum_{i \le k} h\,W_i C \Phi^i, \qquad q_k = \sum_{i \le k} h\,W_i z_i, \qquad
+    P_k \hat x(t_0) = q_k \ \text{(least squares when } m p > n),
+
+    \hat x(t_0 + s_k) = \Phi^k \hat x(t_0) + x_{f,k}.
+
+Because z_i = C Phi^i x(t0) holds exactly at the samples, the noise-free estimate is exact to
+rounding at any sample rate. The integral of the positions since t0 comes the same way, by
+augmenting the state with it (its rows of Phi_a^k and of the augmented forced response).
+
+Weights: ``polynomial``, w_j(s) = (s / t_max)^(j-1), j = 1 ... m (the algebraic family, m = n by
+default), or ``gramian``, W_i = (C Phi^i)^T (least squares over the window: the deadbeat observer
+of Reger and Jouffroy, CDC 2009).
+
+Cost: P_k, its pseudo-inverse and Phi_a^k depend on the age only, so they are tabled once per age
+(uniform grid); per sample and window, a run costs the forced-response update and two small
+matrix products: O(1). Everything is vectorised over runs: y has shape (n_runs, p), u (n_runs,).
+
+Windows: as the slider's estimator (:mod:`accfb_mujoco.numerics.estimator`): ``windows`` staggered
+windows restarted at age t_max, the oldest window past eps supplies the estimate, cross-faded into
+the next oldest over the last FADE_FRACTION t_max / windows of its life. A young window is poorly
+conditioned (its P_k nearly singular): eps and t_max are chosen from :func:`noise_gain` (see
+:class:`GeneralEstimatorConfig`).
+
+Dropped samples (non-finite y) are replaced by the prediction C x̂ + D_y u from the latest estimate
+propagated over the interval (before the first estimate, by the previous sample), and counted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .estimator import FADE_FRACTION
+from .statespace import LinearSystem, zoh
+
+WEIGHTS = ("polynomial", "gramian")
+
+
+@dataclass(frozen=True)
+class GeneralEstimatorConfig:
+    """Tunables of the general estimator.
+
+    The defaults are chosen for a chain of carts read at 1 kHz (see :func:`noise_gain`): a window
+    younger than about 1 s amplifies accelerometer noise 100 to 10^4 times more than a 2-3 s old
+    one, so every window supplies only from eps = 1 s of age, and the windows live long enough
+    (t_max = 4 s, two of them) that the supplying one is at least 1.5 s old after the first.
+
+    Parameters
+    ----------
+    eps : float
+        Age in s from which a window supplies estimates (> 0). Before the first window reaches it,
+        there is no estimate.
+    t_max : float
+        Age in s at which a window restarts.
+    windows : int
+        Staggered windows (>= 1). With N >= 2, 0.75 t_max / N must be at least eps.
+    weights : {"polynomial", "gramian"}
+    n_weights : int or None
+        m, the number of polynomial weights per output; None for m = n.
+    """
+
+    eps: float = 1.0
+    t_max: float = 4.0
+    windows: int = 2
+    weights: str = "polynomial"
+    n_weights: int | None = None
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.eps) and self.eps > 0):
+            raise ValueError(f"eps must be a finite time > 0 s, got {self.eps}")
+        if not (np.isfinite(self.t_max) and self.t_max > self.eps):
+            raise ValueError(f"t_max must be a finite time > eps = {self.eps} s, got {self.t_max}")
+        if not (isinstance(self.windows, int) and self.windows >= 1):
+            raise ValueError(f"windows must be a whole number >= 1, got {self.windows}")
+        if self.windows > 1 and (1 - FADE_FRACTION) * self.t_max / self.windows < self.eps:
+            raise ValueError(
+                f"with {self.windows} windows, t_max = {self.t_max:g} s is too short for eps = {self.eps:g} s: "
+                f"t_max must be at least {self.eps * self.windows / (1 - FADE_FRACTION):g} s"
+            )
+        if self.weights not in WEIGHTS:
+            raise ValueError(f"weights must be one of {WEIGHTS}, got {self.weights!r}")
+        if self.n_weights is not None and not (isinstance(self.n_weights, int) and self.n_weights >= 1):
+            raise ValueError(f"n_weights must be a whole number >= 1 or None, got {self.n_weights}")
+
+    @property
+    def fade(self) -> float:
+        """Duration in s of the cross-fade at the end of a window's life (0 with one window)."""
+        return FADE_FRACTION * self.t_max / self.windows if self.windows > 1 else 0.0
+
+
+@dataclass(frozen=True)
+class GeneralEstimate:
+    """The estimate at one sample time.
+
+    Attributes
+    ----------
+    x : (n_runs, n) state [q; qdot] in m and m/s.
+    q_int : (n_runs, c) integral of each position since t = 0 of the run, in m*s.
+    x0 : (n_runs, n) the run's initial state, as estimated by the first window (frozen once it ends).
+    window_x0 : (n_runs, n) the supplying window's own initial state, at ``window_start``.
+    window_start : time in s at which the supplying window began.
+    """
+
+    x: np.ndarray
+    q_int: np.ndarray
+    x0: np.ndarray
+    window_x0: np.ndarray
+    window_start: float
+
+
+def augmented(sys: LinearSystem) -> tuple[np.ndarray, np.ndarray]:
+    """(A_a, B_a) of the state [x; int q], with d/dt int q = q (the first n/2 states)."""
+    n, c = sys.n, sys.n // 2
+    Aa = np.zeros((n + c, n + c))
+    Aa[:n, :n] = sys.A
+    Aa[n:, :c] = np.eye(c)
+    return Aa, np.concatenate([sys.B, np.zeros(c)])
+
+
+class Tables:
+    """Everything that depends on a window's age only, for ages 0, h, ..., L h (L = t_max / h).
+
+    Attributes
+    ----------
+    W : (L+1, mq, p) weights; H : (L+1, n + c, mq) maps q_k to the augmented state's free part at
+    age k (Phi_a^k[:, :n] pinv(P_k)); G : (L+1, n, mq) maps q_k to x̂(t0); cond : (L+1,) cond P_k.
+    """
+
+    def __init__(self, sys: LinearSystem, config: GeneralEstimatorConfig, h: float) -> None:
+        n, p = sys.n, sys.p
+        self.h = h
+        L = int(round(config.t_max / h))
+        Aa, Ba = augmented(sys)
+        self.Phi_a, self.Gamma_a = zoh(Aa, Ba, h)
+        self.Phi, self.Gamma = self.Phi_a[:n, :n], self.Gamma_a[:n]
+        self.Ca = np.hstack([sys.C, np.zeros((p, n // 2))])
+        m = config.n_weights or n
+        mq = m * p if config.weights == "polynomial" else n
+        self.W = np.zeros((L + 1, mq, p))
+        self.H = np.zeros((L + 1, n + n // 2, mq))
+        self.G = np.zeros((L + 1, n, mq))
+        self.cond = np.full(L + 1, np.inf)
+        self.noise = np.full((L + 1, n + n // 2), np.inf)  # std of the estimate per unit noise std
+        P = np.zeros((mq, n))
+        N = np.zeros((mq, mq))  # sum of h^2 W_i W_i^T: the covariance of q per unit noise variance
+        Pa = np.eye(n + n // 2)[:, :n]  # Phi_a^i restricted to the columns of x
+        for i in range(L + 1):
+            CPhi = sys.C @ Pa[:n]  # C Phi^i, (p, n)
+            if config.weights == "polynomial":
+                w = (i * h / config.t_max) ** np.arange(m)
+                W = np.kron(w[:, None], np.eye(p))  # row j p + r: w_j times output r
+            else:
+                W = CPhi.T
+            self.W[i] = W
+            # P_k = sum h W_i C Phi^i
+            P = P + h * W @ CPhi
+            N = N + h * h * W @ W.T
+            sv = np.linalg.svd(P, compute_uv=False)
+            self.cond[i] = sv[0] / sv[-1] if sv[-1] > 0 else np.inf
+            if i > 0:
+                G = np.linalg.pinv(P, rcond=1e-15)
+                self.G[i] = G
+                self.H[i] = Pa @ G  # x̂_a(t0 + s_k) free part = Phi_a^k [x̂(t0); 0]
+                self.noise[i] = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", self.H[i], N, self.H[i]), 0.0))
+            Pa = self.Phi_a @ Pa
+        self.L = L
+
+
+def noise_gain(sys: LinearSystem, config: GeneralEstimatorConfig, h: float, ages) -> tuple[np.ndarray, np.ndarray]:
+    """(cond P(s), std of each estimated state per unit std of white accelerometer noise) at ``ages`` in s.
+
+    The estimate's noise at age s is exactly H_k N_k H_k^T sigma^2 for white noise of std sigma on
+    every output (N_k = sum h^2 W_i W_i^T): the second array, (len(ages), n + c), gives its square
+    root. Columns: the n states, then the c position integrals.
+    """
+    tab = Tables(sys, config, h)
+    k = np.clip(np.round(np.asarray(ages, dtype=float) / h).astype(int), 0, tab.L)
+    return tab.cond[k], tab.noise[k]
+
+
+class _Window:
+    def __init__(self, t_start: float, n_runs: int, na: int, mq: int, q_int_offset: np.ndarray) -> None:
+        self.t_start = t_start
+        self.i = 0  # age in samples of the latest sample taken
+        self.xf = np.zeros((n_runs, na))  # augmented forced response
+        self.q = np.zeros((n_runs, mq))
+        self.offset = q_int_offset.copy()
+
+
+class GeneralEstimator:
+    r"""Estimates the state [q; qdot] and int q of x' = A x + B u from accelerometer samples.
+
+    Parameters
+    ----------
+    system : LinearSystem
+    h : float
+        Sample period in s (uniform grid).
+    config : GeneralEstimatorConfig
+    n_runs : int
+
+    Notes
+    -----
+    Call :meth:`update` once per sample, at t = t_first + k h: y (n_runs, p) read at t, while
+    the force u_prev (n_runs,) held since the previous sample acted (for the first sample, the
+    force acting before it). Returns None while no window is eps old.
+    """
+
+    def __init__(
+        self, system: LinearSystem, h: float, config: GeneralEstimatorConfig | None = None, n_runs: int = 1
+    ) -> None:
+        if not (np.isfinite(h) and h > 0):
+            raise ValueError(f"the sample period must be a finite time > 0 s, got {h}")
+        if n_runs < 1:
+            raise ValueError(f"n_runs must be >= 1, got {n_runs}")
+        self.sys, self.h, self.n_runs = system, float(h), n_runs
+        self.config = cfg = config or GeneralEstimatorConfig()
+        self.tables = _shared_tables(system, cfg, self.h)
+        self._i_eps = int(np.ceil(cfg.eps / self.h - 1e-9))
+        self._windows: list[_Window | None] = [None] * cfg.windows
+        self._k = 0
+        self._t0: float | None = None
+        self._u_prev: np.ndarray | None = None
+        self._last: GeneralEstimate | None = None
+        self._y_prev: np.ndarray | None = None
+        self._run_x0: np.ndarray | None = None
+        self.dropped = np.zeros(n_runs, dtype=int)
+
+    def update(self, t: float, y: np.ndarray, u_prev: np.ndarray) -> GeneralEstimate | None:
+        """Take the samples y in m/s^2, (n_runs, p) or (p,) for one run, read at t in s while u_prev in N acted."""
+        sys, tab, cfg = self.sys, self.tables, self.config
+        y = np.array(y, dtype=float).reshape(self.n_runs, sys.p)
+        u = np.broadcast_to(np.asarray(u_prev, dtype=float), (self.n_runs,)).copy()
+        if not np.all(np.isfinite(u)):
+            raise ValueError("the force must be finite: only samples of y may be dropped")
+        if self._t0 is None:
+            self._t0 = float(t)
+        elif abs(float(t) - (self._t0 + self._k * self.h)) > 1e-6 * self.h:
+            raise ValueError(f"samples must come every {self.h:g} s: got t = {t} s for sample {self._k}")
+        y = self._mend(y, u)
+        for w in self._windows:
+            if w is None:
+                continue
+            # the forced response over the interval ending now, with the held u: x_f,i+1 = Phi x_f,i + Gamma u_i
+            w.xf = np.einsum("ij,rj->ri", tab.Phi_a, w.xf) + u[:, None] * tab.Gamma_a
+            w.i += 1
+            self._take(w, y, u)
+        if self._k == 0:
+            self._windows[0] = self._start(float(t), np.zeros((self.n_runs, sys.n // 2)), y, u)
+        est = self._estimate()
+        self._last = est
+        # restarts (at age t_max) and the staggered first starts, after this sample's estimate
+        for j, w in enumerate(self._windows):
+            if w is not None and w.i >= tab.L:
+                ending = self._solution(w)
+                if j == 0 and self._run_x0 is None:
+                    self._run_x0 = ending.window_x0.copy()
+                self._windows[j] = self._start(float(t), ending.q_int, y, u)
+            elif w is None and self._k * self.h >= j * cfg.t_max / cfg.windows - 1e-9:
+                offset = est.q_int if est is not None else np.zeros((self.n_runs, sys.n // 2))
+                self._windows[j] = self._start(float(t), offset, y, u)
+        self._k += 1
+        self._u_prev, self._y_prev = u, y
+        return est
+
+    def _start(self, t: float, offset: np.ndarray, y: np.ndarray, u: np.ndarray) -> _Window:
+        """A window that starts at this sample, which is its age-0 sample (x_f,0 = 0)."""
+        tab = self.tables
+        w = _Window(t, self.n_runs, tab.H.shape[1], tab.W.shape[1], offset)
+        w.i = 0
+        self._take(w, y, u)
+        return w
+
+    def _take(self, w: _Window, y: np.ndarray, u: np.ndarray) -> None:
+        # z_i = y_i - C x_f,i - D_y u_(i-1) = C Phi^i x(t0);  q += h W_i z_i
+        tab = self.tables
+        z = y - np.einsum("pj,rj->rp", tab.Ca, w.xf) - u[:, None] * self.sys.Dy
+        w.q += self.h * np.einsum("mp,rp->rm", tab.W[w.i], z)
+
+    def _mend(self, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+        bad = ~np.isfinite(y)
+        if not bad.any():
+            return y
+        if self._y_prev is None:
+            raise ValueError("the first sample of a run must be finite: nothing to predict it from")
+        self.dropped += bad.any(axis=1)
+        if self._last is not None:
+            tab = self.tables
+            x = np.einsum("ij,rj->ri", tab.Phi, self._last.x) + u[:, None] * tab.Gamma
+            pred = np.einsum("pj,rj->rp", self.sys.C, x) + u[:, None] * self.sys.Dy
+        else:
+            pred = self._y_prev
+        return np.where(bad, pred, y)
+
+    def _solution(self, w: _Window) -> GeneralEstimate:
+        tab, n = self.tables, self.sys.n
+        xa = np.einsum("am,rm->ra", tab.H[w.i], w.q) + w.xf
+        wx0 = np.einsum("nm,rm->rn", tab.G[w.i], w.q)
+        if self._run_x0 is not None:
+            x0 = self._run_x0
+        elif w is self._windows[0]:
+            x0 = wx0
+        else:
+            x0 = np.full_like(wx0, np.nan)
+        return GeneralEstimate(x=xa[:, :n], q_int=w.offset + xa[:, n:], x0=x0, window_x0=wx0, window_start=w.t_start)
+
+    def _estimate(self) -> GeneralEstimate | None:
+        cfg = self.config
+        live = sorted((w for w in self._windows if w is not None and w.i >= self._i_eps), key=lambda w: -w.i)
+        if not live:
+            return None
+        old = self._solution(live[0])
+        weight = 1.0
+        if len(live) > 1 and cfg.fade > 0:
+            weight = min(1.0, max(0.0, (cfg.t_max - live[0].i * self.h) / cfg.fade))
+        if weight == 1.0:
+            return old
+        new = self._solution(live[1])
+        dominant = old if weight >= 0.5 else new
+        return GeneralEstimate(
+            x=weight * old.x + (1 - weight) * new.x,
+            q_int=weight * old.q_int + (1 - weight) * new.q_int,
+            x0=old.x0,
+            window_x0=dominant.window_x0,
+            window_start=dominant.window_start,
+        )
+
+
+_cache: dict[tuple, Tables] = {}
+
+
+def _shared_tables(sys: LinearSystem, cfg: GeneralEstimatorConfig, h: float) -> Tables:
+    """Tables built once per (system, config, h) in a process: every run of a batch reuses them."""
+    key = (sys.A.tobytes(), sys.B.tobytes(), sys.C.tobytes(), cfg, h)
+    if key not in _cache:
+        if len(_cache) >= 4:
+            _cache.clear()
+        _cache[key] = Tables(sys, cfg, h)
+    return _cache[key]

@@ -1,0 +1,190 @@
+r"""Linear mechanisms measured by accelerometers, in state-space form.
+
+A chain of carts on a rail, springs and dampers to the wall and between carts, one force:
+
+.. math::
+    M \ddot q + D \dot q + K q = b\,u, \qquad x = [q; \dot q], \qquad \dot x = A x + B u,
+
+    A = \begin{bmatrix} 0 & I \\ -M^{-1}K & -M^{-1}D \end{bmatrix}, \quad
+    B = \begin{bmatrix} 0 \\ M^{-1} b \end{bmatrix}, \quad
+    y = C x + D_y u \quad (y = S \ddot q,\ \text{one row of } S \text{ per accelerometer}).
+
+The accelerometers feed the force straight through (D_y = S M^-1 b), so each sample must be
+paired with the force that acted when it was read. Sampled with a zero-order hold of period h,
+x_{i+1} = Phi x_i + Gamma u_i with Phi = e^(A h) and Gamma = int_0^h e^(A s) ds B, computed here
+by the exponential of one augmented matrix (numpy only, scaling and squaring of a Taylor series).
+
+Observability: x is recoverable from y and u exactly when [C; CA; ...; CA^(n-1)] has rank n.
+Without a spring to the wall (K singular) the positions are not.
+
+Run:  python -c "from accfb_mujoco.numerics.statespace import *; print(from_mechanical(1, 2, 4, [1], 1).A)"
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# A smallest singular value of the (scaled) observability matrix below this fraction of its largest
+# makes the estimate that much more sensitive to noise: such a plant is called nearly unobservable.
+NEARLY_UNOBSERVABLE = 1e-6
+
+
+class UnobservableError(ValueError):
+    """The state cannot be recovered from the accelerometers and the force."""
+
+
+@dataclass(frozen=True)
+class LinearSystem:
+    """x' = A x + B u, y = C x + D_y u, with n states, one input and p outputs.
+
+    Attributes
+    ----------
+    A : (n, n) array, B : (n,) array, C : (p, n) array, Dy : (p,) array.
+    state_names : names of the n states (positions first, then velocities).
+    output_names : names of the p outputs.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    Dy: np.ndarray
+    state_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def p(self) -> int:
+        return self.C.shape[0]
+
+    def zoh(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Phi, Gamma) of the zero-order hold of period h in s: x_{i+1} = Phi x_i + Gamma u_i."""
+        return zoh(self.A, self.B, h)
+
+
+def from_mechanical(M, D, K, b, S, joint_names=None, output_names=None) -> LinearSystem:
+    """The state-space form of M q'' + D q' + K q = b u measured by y = S q''.
+
+    Parameters
+    ----------
+    M, D, K : (c, c) arrays
+        Mass matrix in kg, damping in N*s/m and stiffness in N/m, for c carts.
+    b : (c,) array
+        Joint force per unit of u.
+    S : (p, c) array
+        Each accelerometer's reading per joint acceleration (its projection on the rail).
+    joint_names, output_names : names of the joints and of the accelerometers.
+    """
+    M, D, K = (np.atleast_2d(np.asarray(X, dtype=float)) for X in (M, D, K))
+    b = np.asarray(b, dtype=float).reshape(-1)
+    S = np.atleast_2d(np.asarray(S, dtype=float))
+    c = M.shape[0]
+    for name, X in (("D", D), ("K", K)):
+        if X.shape != (c, c):
+            raise ValueError(f"{name} must be {c} x {c} like M, got {X.shape}")
+    if b.shape != (c,) or S.shape[1] != c:
+        raise ValueError(f"b must have {c} entries and S {c} columns, got {b.shape} and {S.shape}")
+    Minv = np.linalg.inv(M)
+    A = np.block([[np.zeros((c, c)), np.eye(c)], [-Minv @ K, -Minv @ D]])
+    B = np.concatenate([np.zeros(c), Minv @ b])
+    C = S @ A[c:]  # y = S qddot = S (-M^-1 K q - M^-1 D qdot + M^-1 b u)
+    Dy = S @ B[c:]
+    joints = tuple(joint_names) if joint_names is not None else tuple(f"q{j + 1}" for j in range(c))
+    outputs = tuple(output_names) if output_names is not None else tuple(f"y{j + 1}" for j in range(S.shape[0]))
+    states = tuple(f"{j} position" for j in joints) + tuple(f"{j} velocity" for j in joints)
+    return LinearSystem(A, B, C, Dy, states, outputs)
+
+
+def expm(X: np.ndarray) -> np.ndarray:
+    """The matrix exponential e^X, by scaling and squaring of its Taylor series (accurate to rounding)."""
+    X = np.asarray(X, dtype=float)
+    norm = np.linalg.norm(X, 1)
+    s = max(0, int(np.ceil(np.log2(norm / 0.25)))) if norm > 0 else 0
+    Y = X / 2.0**s
+    term = np.eye(X.shape[0])
+    E = term.copy()
+    for k in range(1, 30):  # ||Y|| <= 1/4: 1/4^k / k! is below 1e-17 long before k = 30
+        term = term @ Y / k
+        E = E + term
+        if np.max(np.abs(term)) < 1e-18 * np.max(np.abs(E)):
+            break
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Phi = e^(A h) and Gamma = int_0^h e^(A s) ds B, from exp([[A, B], [0, 0]] h)."""
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    B = np.asarray(B, dtype=float).reshape(-1)
+    n = A.shape[0]
+    X = np.zeros((n + 1, n + 1))
+    X[:n, :n], X[:n, n] = A, B
+    E = expm(X * h)
+    return E[:n, :n], E[:n, n]
+
+
+def observability_matrix(A: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """[C; C A; ...; C A^(n-1)], shape (n p, n)."""
+    rows, R = [], np.atleast_2d(C)
+    for _ in range(A.shape[0]):
+        rows.append(R)
+        R = R @ A
+    return np.vstack(rows)
+
+
+def controllability_matrix(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """[B, A B, ..., A^(n-1) B], shape (n, n)."""
+    cols, c = [], np.asarray(B, dtype=float).reshape(-1)
+    for _ in range(A.shape[0]):
+        cols.append(c)
+        c = A @ c
+    return np.column_stack(cols)
+
+
+def _describe(v: np.ndarray, names) -> str:
+    v = v / v[np.argmax(np.abs(v))]
+    parts = [f"{c:+.3g} {name}" for c, name in zip(v, names, strict=True) if abs(c) > 1e-9]
+    return " ".join(parts).lstrip("+")
+
+
+@dataclass(frozen=True)
+class Observability:
+    """rank and smallest relative singular value of the observability matrix; ``warning`` or None."""
+
+    rank: int
+    relative_sigma_min: float
+    weakest_direction: str
+    warning: str | None
+
+
+def check_observability(sys: LinearSystem, nearly: float = NEARLY_UNOBSERVABLE) -> Observability:
+    """Refuse an unobservable system with one line naming the unobservable direction.
+
+    The observability matrix is computed on the time-scaled system (A / r, r the largest |eigenvalue|
+    of A), so that its singular values compare like with like. Raises :class:`UnobservableError`
+    when the rank is below n; returns a warning sentence when the smallest relative singular value
+    is below ``nearly`` (the state is then recoverable, but noise is amplified by about 1/that).
+    """
+    r = float(np.max(np.abs(np.linalg.eigvals(sys.A)))) or 1.0
+    obs = observability_matrix(sys.A / r, sys.C)
+    _, sv, Vt = np.linalg.svd(obs)
+    rel = sv / sv[0] if sv[0] > 0 else np.zeros_like(sv)
+    rank = int(np.sum(rel > 1e-10))
+    direction = _describe(Vt[-1], sys.state_names)
+    if rank < sys.n:
+        raise UnobservableError(
+            f"the state is unobservable from the accelerometers ({', '.join(sys.output_names)}): "
+            f"observability rank {rank} < n = {sys.n}; no measurement sees the direction [{direction}]"
+        )
+    warning = None
+    if rel[-1] < nearly:
+        warning = (
+            f"the plant is nearly unobservable from the accelerometers: the weakest direction [{direction}] "
+            f"is seen {1 / rel[-1]:.1e} times more faintly than the strongest; its estimate will be that noisy"
+        )
+    return Observability(rank, float(rel[-1]), direction, warning)
