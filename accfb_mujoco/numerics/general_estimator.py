@@ -153,33 +153,30 @@ class Tables:
         self.Ca = np.hstack([sys.C, np.zeros((p, n // 2))])
         m = config.n_weights or n
         mq = m * p if config.weights == "polynomial" else n
-        self.W = np.zeros((L + 1, mq, p))
-        self.H = np.zeros((L + 1, n + n // 2, mq))
+        na = n + n // 2
+        # Phi_a^i restricted to the columns of x, for every age: (L+1, na, n)
+        Pa = np.empty((L + 1, na, n))
+        Pa[0] = np.eye(na)[:, :n]
+        for i in range(L):
+            Pa[i + 1] = self.Phi_a @ Pa[i]
+        CPhi = np.einsum("pj,ijn->ipn", sys.C, Pa[:, :n])  # C Phi^i, (L+1, p, n)
+        if config.weights == "polynomial":
+            w = (np.arange(L + 1)[:, None] * h / config.t_max) ** np.arange(m)  # (L+1, m)
+            self.W = np.einsum("im,pr->impr", w, np.eye(p)).reshape(L + 1, m * p, p)  # row j p + r: w_j, output r
+        else:
+            self.W = np.transpose(CPhi, (0, 2, 1)).copy()
+        # P_k = sum_(i <= k) h W_i C Phi^i;  N_k = sum h^2 W_i W_i^T (the covariance of q per unit noise variance)
+        P = np.cumsum(h * np.einsum("imp,ipn->imn", self.W, CPhi), axis=0)
+        N = np.cumsum(h * h * np.einsum("imp,ikp->imk", self.W, self.W), axis=0)
+        sv = np.linalg.svd(P, compute_uv=False)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self.cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
         self.G = np.zeros((L + 1, n, mq))
-        self.cond = np.full(L + 1, np.inf)
-        self.noise = np.full((L + 1, n + n // 2), np.inf)  # std of the estimate per unit noise std
-        P = np.zeros((mq, n))
-        N = np.zeros((mq, mq))  # sum of h^2 W_i W_i^T: the covariance of q per unit noise variance
-        Pa = np.eye(n + n // 2)[:, :n]  # Phi_a^i restricted to the columns of x
-        for i in range(L + 1):
-            CPhi = sys.C @ Pa[:n]  # C Phi^i, (p, n)
-            if config.weights == "polynomial":
-                w = (i * h / config.t_max) ** np.arange(m)
-                W = np.kron(w[:, None], np.eye(p))  # row j p + r: w_j times output r
-            else:
-                W = CPhi.T
-            self.W[i] = W
-            # P_k = sum h W_i C Phi^i
-            P = P + h * W @ CPhi
-            N = N + h * h * W @ W.T
-            sv = np.linalg.svd(P, compute_uv=False)
-            self.cond[i] = sv[0] / sv[-1] if sv[-1] > 0 else np.inf
-            if i > 0:
-                G = np.linalg.pinv(P, rcond=1e-15)
-                self.G[i] = G
-                self.H[i] = Pa @ G  # x̂_a(t0 + s_k) free part = Phi_a^k [x̂(t0); 0]
-                self.noise[i] = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", self.H[i], N, self.H[i]), 0.0))
-            Pa = self.Phi_a @ Pa
+        self.G[1:] = np.linalg.pinv(P[1:], rcond=1e-15)
+        self.H = np.einsum("ian,inm->iam", Pa, self.G)  # x̂_a(t0 + s_k) free part = Phi_a^k [x̂(t0); 0]
+        var = np.einsum("iam,imk,iak->ia", self.H, N, self.H)
+        self.noise = np.sqrt(np.maximum(var, 0.0))  # std of each estimate per unit noise std
+        self.noise[0] = np.inf
         self.L = L
 
 
@@ -246,7 +243,11 @@ class GeneralEstimator:
         """Take the samples y in m/s^2, (n_runs, p) or (p,) for one run, read at t in s while u_prev in N acted."""
         sys, tab, cfg = self.sys, self.tables, self.config
         y = np.array(y, dtype=float).reshape(self.n_runs, sys.p)
-        u = np.broadcast_to(np.asarray(u_prev, dtype=float), (self.n_runs,)).copy()
+        u = np.array(u_prev, dtype=float).reshape(-1)
+        if u.size != self.n_runs:
+            if u.size != 1:
+                raise ValueError(f"expected {self.n_runs} forces, one per run, got {u.size}")
+            u = np.full(self.n_runs, u[0])
         if not np.all(np.isfinite(u)):
             raise ValueError("the force must be finite: only samples of y may be dropped")
         if self._t0 is None:
@@ -353,3 +354,36 @@ def _shared_tables(sys: LinearSystem, cfg: GeneralEstimatorConfig, h: float) -> 
             _cache.clear()
         _cache[key] = Tables(sys, cfg, h)
     return _cache[key]
+
+
+# The conditioning rule for eps: a window supplies once the noise gain of every position (its std
+# per unit std of the accelerometer noise, in m per m/s^2, see noise_gain) is at most this. At 25 dB
+# on chain2 (sigma about 0.05 m/s^2) that is 5e-3 m at the youngest supplying age, falling fast after.
+GAIN_MAX = 0.1
+SPAN = 4.0  # t_max = SPAN eps: with two windows, a supplying window after the first is >= 2 eps old
+EPS_STEP = 0.05  # s: eps is rounded up to a multiple of this
+SEARCH_HORIZON = 8.0  # s: the longest eps searched
+
+
+def recommended_config(
+    sys: LinearSystem, h: float, gain_max: float = GAIN_MAX, span: float = SPAN, windows: int = 2,
+    weights: str = "polynomial",
+) -> GeneralEstimatorConfig:  # fmt: skip
+    """eps and t_max chosen by conditioning: eps = the first age at which every position's noise gain
+    is at most ``gain_max`` (rounded up to EPS_STEP), t_max = ``span`` eps.
+
+    The noise gain of a square P (m = n, one output) does not depend on t_max (the weights' scale
+    cancels), so it is searched once on a single window of SEARCH_HORIZON s. Raises ValueError when
+    no age up to that horizon is well enough conditioned: the plant is then too nearly unobservable.
+    """
+    probe = GeneralEstimatorConfig(eps=h, t_max=SEARCH_HORIZON, windows=1, weights=weights)
+    tab = Tables(sys, probe, h)
+    worst = tab.noise[:, : sys.n // 2].max(axis=1)
+    ok = np.nonzero(worst <= gain_max)[0]
+    if ok.size == 0:
+        raise ValueError(
+            f"no window up to {SEARCH_HORIZON:g} s old estimates the positions with a noise gain <= {gain_max:g} "
+            f"(best {np.nanmin(worst):.3g} m per m/s^2): the plant is too nearly unobservable"
+        )
+    eps = float(np.ceil(ok[0] * h / EPS_STEP - 1e-9) * EPS_STEP)
+    return GeneralEstimatorConfig(eps=eps, t_max=span * eps, windows=windows, weights=weights)

@@ -152,6 +152,25 @@ def _describe(v: np.ndarray, names) -> str:
     return " ".join(parts).lstrip("+")
 
 
+def _echelon(V: np.ndarray) -> np.ndarray:
+    """The rows of V (an orthonormal basis of a subspace) brought to reduced row echelon form."""
+    V = V.copy()
+    row = 0
+    for col in range(V.shape[1]):
+        if row == V.shape[0]:
+            break
+        pivot = row + int(np.argmax(np.abs(V[row:, col])))
+        if abs(V[pivot, col]) < 1e-9:
+            continue
+        V[[row, pivot]] = V[[pivot, row]]
+        V[row] /= V[row, col]
+        for r in range(V.shape[0]):
+            if r != row:
+                V[r] -= V[r, col] * V[row]
+        row += 1
+    return V
+
+
 @dataclass(frozen=True)
 class Observability:
     """rank and smallest relative singular value of the observability matrix; ``warning`` or None."""
@@ -177,9 +196,11 @@ def check_observability(sys: LinearSystem, nearly: float = NEARLY_UNOBSERVABLE) 
     rank = int(np.sum(rel > 1e-10))
     direction = _describe(Vt[-1], sys.state_names)
     if rank < sys.n:
+        basis = _echelon(Vt[rank:])  # the unobservable subspace, in a readable basis
+        named = " and ".join(f"[{_describe(v, sys.state_names)}]" for v in basis)
         raise UnobservableError(
             f"the state is unobservable from the accelerometers ({', '.join(sys.output_names)}): "
-            f"observability rank {rank} < n = {sys.n}; no measurement sees the direction [{direction}]"
+            f"observability rank {rank} < n = {sys.n}; no measurement sees {named}"
         )
     warning = None
     if rel[-1] < nearly:

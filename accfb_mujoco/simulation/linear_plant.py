@@ -130,8 +130,11 @@ class LinearPlant:
 
     def step(self, u: np.ndarray, nstep: int) -> None:
         """Hold the forces u in N (one per run) over ``nstep`` physics steps."""
-        u = np.broadcast_to(np.asarray(u, dtype=float), (self.n_runs,))
-        for d, uk in zip(self.data, u, strict=True):
+        u = np.array(u, dtype=float).reshape(-1)
+        forces = u.tolist() * self.n_runs if u.size == 1 else u.tolist()
+        if len(forces) != self.n_runs:
+            raise ValueError(f"expected {self.n_runs} forces, one per run, got {u.size}")
+        for d, uk in zip(self.data, forces, strict=True):
             d.ctrl[self._act] = uk
             mujoco.mj_step(self.model, d, nstep=nstep)
 

@@ -1,0 +1,215 @@
+"""Chains of carts: the linear model read from MuJoCo, the general estimator, flat-output tracking."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from accfb_mujoco.numerics.controller import PidController, PidGains
+from accfb_mujoco.numerics.estimator import Estimate
+from accfb_mujoco.numerics.flatness import FlatTracking, flat_output, place, rest_to_rest_polynomial
+from accfb_mujoco.numerics.general_estimator import GeneralEstimator, GeneralEstimatorConfig, recommended_config
+from accfb_mujoco.numerics.reference import ReferenceSample, RestToRest
+from accfb_mujoco.numerics.statespace import (
+    UnobservableError,
+    check_observability,
+    from_mechanical,
+    zoh,
+)
+from accfb_mujoco.simulation.chain_loop import ChainScenario, run_chain, summary
+from accfb_mujoco.simulation.linear_plant import load_linear_plant
+from accfb_mujoco.simulation.plant import ModelError
+
+MODELS = Path(__file__).resolve().parents[1] / "models"
+CHAINS = ("chain2.xml", "chain3.xml")
+
+
+@pytest.mark.parametrize("name", CHAINS)
+def test_linear_model_reproduces_mujoco_under_a_held_force(name):
+    """The model read from the compiled MJCF follows MuJoCo's own trajectory to 1e-9 m over 3 s."""
+    plant = load_linear_plant(MODELS / name)
+    Phi, Gamma = plant.system.zoh(plant.params.timestep)
+    plant.reset()
+    x = plant.params.x0.copy()
+    worst = worst_y = 0.0
+    u_prev = 0.0
+    for k in range(3000):
+        u = 0.8 if k < 1500 else -0.5  # a held force, changed once
+        y, x_true = plant.sense()
+        worst = max(worst, float(np.max(np.abs(x_true[0] - x))))
+        worst_y = max(worst_y, float(np.max(np.abs(y[0] - plant.system.C @ x - plant.system.Dy * u_prev))))
+        plant.step(u, 1)
+        x, u_prev = Phi @ x + Gamma * u, u
+    assert worst <= 1e-9
+    assert worst_y <= 1e-9
+
+
+def test_chain2_matrices_are_read_from_the_model():
+    """M, K, D and b of chain2.xml, against the values its comments give."""
+    p = load_linear_plant(MODELS / "chain2.xml").params
+    np.testing.assert_allclose(p.M, np.diag([1.0, 0.5]), atol=1e-12)
+    np.testing.assert_allclose(p.K, [[6.0, -2.0], [-2.0, 2.0]], atol=1e-12)
+    np.testing.assert_allclose(p.D, [[2.3, -0.3], [-0.3, 0.3]], atol=1e-12)
+    np.testing.assert_allclose(p.b, [1.0, 0.0])
+    np.testing.assert_allclose(p.S, [[0.0, 1.0]])
+    np.testing.assert_allclose(p.x0, [0.1, -0.05, -0.4, 0.2])
+
+
+def _edit(name: str, old: str, new: str, tmp_path) -> Path:
+    text = (MODELS / name).read_text()
+    assert old in text
+    out = tmp_path / "edited.xml"
+    out.write_text(text.replace(old, new))
+    return out
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        ('stiffness="4" damping="2"/>', 'stiffness="0" damping="2"/>', "unobservable"),
+        ('<motor name="force"', '<motor name="force2" joint="slide2"/>\n    <motor name="force"', "exactly one"),
+        ('<accelerometer name="accel2" site="imu2"/>', "", "at least one accelerometer"),
+        ('limited="false"/>\n      <!-- the mass', 'limited="true" range="-1 1"/>\n      <!-- the mass', "limits"),
+        ('springlength="0"', 'springlength="0.2"', "springlength"),
+        ('axis="1 0 0"', 'axis="0 0 1"', "horizontal"),
+    ],
+)
+def test_the_plant_check_refuses_in_one_line(old, new, message, tmp_path):
+    with pytest.raises(ModelError, match=message) as info:
+        load_linear_plant(_edit("chain2.xml", old, new, tmp_path))
+    assert "\n" not in str(info.value)
+
+
+def test_unobservable_direction_is_named():
+    """No spring or damper to the wall: the carts' common position and velocity are invisible."""
+    sys = from_mechanical(np.diag([1.0, 0.5]), np.zeros((2, 2)), [[2, -2], [-2, 2]], [1, 0], [[0, 1]])
+    named = r"\[1 q1 position \+1 q2 position\] and \[1 q1 velocity \+1 q2 velocity\]$"
+    with pytest.raises(UnobservableError, match=r"rank 2 < n = 4; no measurement sees " + named):
+        check_observability(sys)
+
+
+def test_nearly_unobservable_gets_a_warning():
+    """A wall spring and damper 1e5 times weaker than the coupling: observable, with a warning figure."""
+    weak = 1e-5
+    sys = from_mechanical(np.diag([1.0, 0.5]), np.diag([weak, 0]), [[2 + weak, -2], [-2, 2]], [1, 0], [[0, 1]])
+    obs = check_observability(sys)
+    assert obs.rank == 4 and obs.relative_sigma_min < 1e-6
+    assert obs.warning is not None and "nearly unobservable" in obs.warning and "8.5e+06 times" in obs.warning
+    for name in CHAINS:  # the shipped chains are well observable
+        assert load_linear_plant(MODELS / name).observability.warning is None
+
+
+def test_zoh_matches_the_closed_form_of_a_spring_damper():
+    """Phi and Gamma of x'' = -4 x - 2 x' + u against the analytic solution (poles -1 +- i sqrt 3)."""
+    A, B, h = np.array([[0.0, 1.0], [-4.0, -2.0]]), np.array([0.0, 1.0]), 0.3
+    Phi, Gamma = zoh(A, B, h)
+    w = np.sqrt(3.0)
+    e, c, s = np.exp(-h), np.cos(w * h), np.sin(w * h)
+    Phi_exact = e * np.array([[c + s / w, s / w], [-4 * s / w, c - s / w]])
+    np.testing.assert_allclose(Phi, Phi_exact, rtol=0, atol=1e-15)
+    # Gamma = A^-1 (Phi - I) B
+    np.testing.assert_allclose(Gamma, np.linalg.solve(A, (Phi_exact - np.eye(2)) @ B), rtol=0, atol=1e-15)
+
+
+def test_general_estimator_is_exact_on_a_noise_free_open_loop_with_two_accelerometers():
+    """Three carts, accelerometers on carts 2 and 3, random held forces at 2 ms: exact to rounding."""
+    M, Kc = np.diag([1.0, 0.7, 0.4]), np.array([[5.0, -2, 0], [-2, 3, -1], [0, -1, 1]])
+    sys = from_mechanical(M, 0.1 * Kc, Kc, [0, 1, 0], [[0, 1, 0], [0, 0, 1]])
+    h, runs = 2e-3, 3
+    Phi, Gamma = sys.zoh(h)
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(runs, 6))
+    cfg = GeneralEstimatorConfig(eps=0.3, t_max=1.2, windows=2)
+    est = GeneralEstimator(sys, h, cfg, runs)
+    u_prev, worst, first = np.zeros(runs), 0.0, None
+    for k in range(1500):
+        y = x @ sys.C.T + u_prev[:, None] * sys.Dy
+        e = est.update(k * h, y, u_prev)
+        if e is not None:
+            first = k if first is None else first
+            worst = max(worst, float(np.max(np.abs(e.x - x))))
+        u = rng.normal(size=runs)
+        x, u_prev = x @ Phi.T + u[:, None] * Gamma, u
+    assert first == 150  # eps = 0.3 s
+    assert worst <= 1e-9
+
+
+def test_flat_tracking_on_the_slider_is_the_exact_law_of_eq13():
+    """n = 2: the flat output is m x, the reference is the quintic, and the law is eq. (13), exact."""
+    m, c, k = 1.5, 2.0, 4.0
+    sys = from_mechanical(m, c, k, [1.0], [[1.0]])
+    np.testing.assert_allclose(flat_output(sys.A, sys.B), [m, 0.0], atol=1e-12)
+    track = FlatTracking(sys.A, sys.B, duration=1.0)
+    pid = PidController(m, c, k, PidGains.from_poles(), "exact")
+    t = np.linspace(-0.2, 1.6, 19)
+    ref, quintic = track(t), RestToRest()(t)
+    np.testing.assert_allclose(ref.x[:, 0], quintic.x, atol=1e-14)
+    np.testing.assert_allclose(ref.x[:, 1], quintic.xdot, atol=1e-13)
+    np.testing.assert_allclose(ref.q_int, quintic.x_int, atol=1e-14)
+    np.testing.assert_allclose(ref.u, m * quintic.xddot + c * quintic.xdot + k * quintic.x, atol=1e-12)
+    rng = np.random.default_rng(3)
+    for j in range(t.size):
+        x_hat, int_hat = rng.normal(size=(4, 2)), rng.normal(size=4)
+        r = ReferenceSample(x=quintic.x[j], xdot=quintic.xdot[j], xddot=quintic.xddot[j], x_int=quintic.x_int[j])
+        e = Estimate(x_int=int_hat, x=x_hat[:, 0], xdot=x_hat[:, 1], x0=int_hat, xdot0=int_hat,
+                     window_x0=int_hat, window_xdot0=int_hat, window_start=0.0)  # fmt: skip
+        expected = pid(r, e)
+        np.testing.assert_allclose(track.control(ref.x[j], ref.u[j], ref.q_int[j], x_hat, int_hat), expected,
+                                   rtol=1e-12, atol=1e-11)  # fmt: skip
+
+
+def test_rest_to_rest_polynomial_and_pole_placement():
+    for n in (2, 4, 6):
+        p = rest_to_rest_polynomial(n)
+        assert p.degree() == 2 * n + 1 and p(0) == 0 and abs(p(1) - 1) < 1e-12
+        d = p
+        for _ in range(n):
+            d = d.deriv()
+            assert abs(d(0)) < 1e-12 and abs(d(1)) < 1e-9
+    sys = load_linear_plant(MODELS / "chain3.xml").system
+    track = FlatTracking(sys.A, sys.B)
+    Aa = np.zeros((7, 7))
+    Aa[:6, :6], Aa[6, track.controlled_index] = sys.A, 1.0
+    Ka = place(Aa, np.concatenate([sys.B, [0.0]]), [-5.0] * 7)
+    closed = Aa - np.outer(np.concatenate([sys.B, [0.0]]), Ka)
+    np.testing.assert_allclose(np.poly(closed), np.poly([-5.0] * 7), rtol=1e-9)
+    end = track(np.array([2.0, 5.0]))
+    np.testing.assert_allclose(end.x[:, :3], 1.0, atol=1e-12)  # every cart at rest at 1 m
+    np.testing.assert_allclose(end.x[:, 3:], 0.0, atol=1e-12)
+
+
+@pytest.fixture(scope="module", params=CHAINS)
+def noise_free(request):
+    plant = load_linear_plant(MODELS / request.param)
+    return request.param, run_chain(plant, ChainScenario())
+
+
+def test_noise_free_closed_loop_bounds(noise_free):
+    """Chain2 and chain3, 1 kHz, 6 s: positions <= 1e-9 m, velocities <= 1e-8 m/s over t >= eps;
+    the controlled (last) cart within 1e-3 m of 1 m at 6 s."""
+    name, tr = noise_free
+    s = summary(tr)
+    eps = tr.config["estimator"]["eps"]
+    assert abs(tr.t[np.argmax(tr.est_valid)] - eps) < 1e-9
+    assert s["position_max_m"][0] <= 1e-9
+    assert s["velocity_max_m_s"][0] <= 1e-8
+    assert s["integral_max_m_s"][0] <= 1e-8
+    assert abs(s["tracking_end_m"][0]) <= 1e-3
+    assert tr.config["diverged_runs"] == 0
+
+
+def test_eps_and_t_max_follow_the_conditioning_rule():
+    """chain2: eps 1.05 s, t_max 4.2 s; chain3 (a cart further from the measurement) needs 2.7 s."""
+    for name, eps in (("chain2.xml", 1.05), ("chain3.xml", 2.7)):
+        cfg = recommended_config(load_linear_plant(MODELS / name).system, 1e-3)
+        assert abs(cfg.eps - eps) < 1e-9 and abs(cfg.t_max - 4 * eps) < 1e-9
+
+
+def test_general_estimator_on_the_slider_is_exact():
+    """The slider as a linear plant of order 2 through the general path: noise-free error <= 1e-11."""
+    tr = run_chain(load_linear_plant(MODELS / "slider.xml"), ChainScenario(duration=3.0, move_duration=1.0))
+    s = summary(tr)
+    assert s["position_max_m"][0] <= 1e-11
+    assert s["velocity_max_m_s"][0] <= 1e-11
