@@ -1,0 +1,72 @@
+"""Figures of the chains of carts: noise-free errors and 25 dB statistics over seeds 1-20.
+
+Run:  python scripts/chain_figures.py [--seeds 20] [--models models/chain2.xml models/chain3.xml]
+
+For each model: the conditioning choice of eps and t_max, the noise-free closed loop (max errors
+over t >= eps, tracking error at 6 s), then the 25 dB closed loop on seeds 1 ... N in one batch:
+RMS position error over 3-6 s (all carts), stability and the controlled cart's distance from
+1 m at 6 s, every seed. Targets (chain2): RMS <= 2e-3 m; every seed stable and within 0.05 m.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from accfb_mujoco.numerics.general_estimator import noise_gain, recommended_config
+from accfb_mujoco.simulation.chain_loop import ChainScenario, run_chain, summary
+from accfb_mujoco.simulation.linear_plant import load_linear_plant
+
+ROOT = Path(__file__).resolve().parents[1]
+AGES = (0.2, 0.5, 1.0, 2.0, 3.0)  # s
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20, help="seeds 1 ... N (default 20)")
+    ap.add_argument("--snr", type=float, default=25.0, help="accelerometer SNR in dB (default 25)")
+    ap.add_argument("--models", nargs="+", default=[str(ROOT / "models" / f) for f in ("chain2.xml", "chain3.xml")])
+    args = ap.parse_args()
+    seeds = list(range(1, args.seeds + 1))
+    for path in args.models:
+        name = Path(path).name
+        plant = load_linear_plant(path)
+        sys = plant.system
+        h = plant.params.timestep
+        cfg = recommended_config(sys, h)
+        cond, gain = noise_gain(sys, cfg, h, [a for a in AGES if a <= cfg.t_max])
+        print(f"## {name}: n = {sys.n}, accelerometers {', '.join(sys.output_names)}")
+        print(f"eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s, {cfg.windows} windows ({cfg.weights} weights)")
+        print(f"observability: relative smallest singular value {plant.observability.relative_sigma_min:.2e}")
+        for a, cp, g in zip(AGES, cond, gain, strict=False):
+            print(f"  window age {a:g} s: cond P = {cp:.2e}, position noise gain (worst cart) "
+                  f"{g[: sys.n // 2].max():.3g} m per m/s^2")  # fmt: skip
+        t0 = time.perf_counter()
+        clean = run_chain(plant, ChainScenario())
+        s = summary(clean)
+        print(f"noise-free: max position error {s['position_max_m'][0]:.2e} m, velocity {s['velocity_max_m_s'][0]:.2e}"
+              f" m/s, integral {s['integral_max_m_s'][0]:.2e} m*s over t >= eps; tracking at 6 s "
+              f"{s['tracking_end_m'][0]:+.2e} m ({time.perf_counter() - t0:.1f} s)")  # fmt: skip
+        c = sys.n // 2
+        sigma = np.sqrt(np.mean(clean.y_true[0] ** 2, axis=0)) / 10 ** (args.snr / 20)
+        t0 = time.perf_counter()
+        noisy = run_chain(load_linear_plant(path, n_runs=len(seeds)), ChainScenario(), seeds=seeds, sigma=sigma)
+        sel = (noisy.t >= 3.0 - 1e-9) & noisy.est_valid
+        err = noisy.x[:, sel, :c] - noisy.est_x[:, sel, :c]
+        rms_runs = np.sqrt(np.mean(err**2, axis=(1, 2)))
+        rms_carts = np.sqrt(np.mean(err**2, axis=(0, 1)))
+        end = noisy.x[:, -1, noisy.controlled] - 1.0
+        stable = np.all(np.isfinite(noisy.u), axis=1) & (np.max(np.abs(noisy.x[:, :, :c]), axis=(1, 2)) < 100)
+        print(f"{args.snr:g} dB (sigma {', '.join(f'{v:.3g}' for v in sigma)} m/s^2), seeds 1-{len(seeds)} "
+              f"({time.perf_counter() - t0:.1f} s):")  # fmt: skip
+        print(f"  RMS position error over 3-6 s, all carts and seeds: {np.sqrt(np.mean(err**2)):.2e} m "
+              f"(per cart {', '.join(f'{v:.2e}' for v in rms_carts)}; worst seed {rms_runs.max():.2e})")  # fmt: skip
+        print(f"  stable: {int(stable.sum())}/{len(seeds)}; controlled cart at 6 s minus 1 m: worst "
+              f"{np.max(np.abs(end)):.2e} m, within 0.05 m: {int(np.sum(np.abs(end) <= 0.05))}/{len(seeds)}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
