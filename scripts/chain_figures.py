@@ -64,8 +64,9 @@ def main() -> None:
               f"({time.perf_counter() - t0:.1f} s):")  # fmt: skip
         print(f"  RMS position error over 3-6 s, all carts and seeds: {np.sqrt(np.mean(err**2)):.2e} m "
               f"(per cart {', '.join(f'{v:.2e}' for v in rms_carts)}; worst seed {rms_runs.max():.2e})")  # fmt: skip
+        within = int(np.sum(np.abs(end) <= 0.05))
         print(f"  stable: {int(stable.sum())}/{len(seeds)}; controlled cart at 6 s minus 1 m: worst "
-              f"{np.max(np.abs(end)):.2e} m, within 0.05 m: {int(np.sum(np.abs(end) <= 0.05))}/{len(seeds)}")  # fmt: skip
+              f"{np.max(np.abs(end)):.2e} m, within 0.05 m: {within}/{len(seeds)}")  # fmt: skip
 
 
 if __name__ == "__main__":
