@@ -1,11 +1,13 @@
 """Figures of the chains of carts: noise-free errors and 25 dB statistics over seeds 1-20.
 
-Run:  python scripts/chain_figures.py [--seeds 20] [--models models/chain2.xml models/chain3.xml]
+Run:  python scripts/chain_figures.py [--seeds 20] [--models models/chain2.xml models/chain3.xml] [--no-slider]
 
 For each model: the conditioning choice of eps and t_max, the noise-free closed loop (max errors
 over t >= eps, tracking error at 6 s), then the 25 dB closed loop on seeds 1 ... N in one batch:
 RMS position error over 3-6 s (all carts), stability and the controlled cart's distance from
 1 m at 6 s, every seed. Targets (chain2): RMS <= 2e-3 m; every seed stable and within 0.05 m.
+Last, the slider through the general path against the slider's own estimator (the integral set),
+25 dB, the same seeds: RMS over 0.5-2 s (target: at most the integral set's).
 """
 
 from __future__ import annotations
@@ -19,6 +21,9 @@ import numpy as np
 from accfb_mujoco.numerics.general_estimator import noise_gain, recommended_config
 from accfb_mujoco.simulation.chain_loop import ChainScenario, run_chain, summary
 from accfb_mujoco.simulation.linear_plant import load_linear_plant
+from accfb_mujoco.simulation.loop import simulate_batch
+from accfb_mujoco.simulation.plant import load_plant
+from accfb_mujoco.simulation.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 AGES = (0.2, 0.5, 1.0, 2.0, 3.0)  # s
@@ -28,7 +33,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20, help="seeds 1 ... N (default 20)")
     ap.add_argument("--snr", type=float, default=25.0, help="accelerometer SNR in dB (default 25)")
-    ap.add_argument("--models", nargs="+", default=[str(ROOT / "models" / f) for f in ("chain2.xml", "chain3.xml")])
+    ap.add_argument("--models", nargs="*", default=[str(ROOT / "models" / f) for f in ("chain2.xml", "chain3.xml")])
+    ap.add_argument("--no-slider", action="store_true", help="skip the slider comparison")
     args = ap.parse_args()
     seeds = list(range(1, args.seeds + 1))
     for path in args.models:
@@ -67,6 +73,30 @@ def main() -> None:
         within = int(np.sum(np.abs(end) <= 0.05))
         print(f"  stable: {int(stable.sum())}/{len(seeds)}; controlled cart at 6 s minus 1 m: worst "
               f"{np.max(np.abs(end)):.2e} m, within 0.05 m: {within}/{len(seeds)}")  # fmt: skip
+
+    if not args.no_slider:
+        slider_comparison(seeds, args.snr)
+
+
+def slider_comparison(seeds: list[int], snr: float) -> None:
+    """The slider (1 s move, 2 s runs) through the general path and through the integral set."""
+    path = ROOT / "models" / "slider.xml"
+    t0 = time.perf_counter()
+    traces = simulate_batch(load_plant(path, n_sliders=len(seeds)), Scenario(noise_snr_db=snr), seeds)
+    t_int = time.perf_counter() - t0
+    sel = (traces[0].t >= 0.5 - 1e-9) & (traces[0].t <= 2.0 + 1e-9)
+    ex = np.concatenate([tr.x[sel] - tr.est_x[sel] for tr in traces])
+    ev = np.concatenate([tr.xdot[sel] - tr.est_xdot[sel] for tr in traces])
+    t0 = time.perf_counter()
+    sc = ChainScenario(duration=2.0, move_duration=1.0, noise_snr_db=snr)
+    gen = run_chain(load_linear_plant(path, n_runs=len(seeds)), sc, seeds=seeds)
+    t_gen = time.perf_counter() - t0
+    e = gen.x[:, sel] - gen.est_x[:, sel]
+    cfg = gen.config["estimator"]
+    print(f"## slider.xml at {snr:g} dB, seeds 1-{len(seeds)}, RMS over 0.5-2 s")
+    print(f"integral set:  x {np.sqrt(np.mean(ex**2)):.3e} m, xdot {np.sqrt(np.mean(ev**2)):.3e} m/s ({t_int:.1f} s)")
+    print(f"general path (eps {cfg['eps']:g} s, t_max {cfg['t_max']:g} s): x {np.sqrt(np.mean(e[:, :, 0] ** 2)):.3e} m,"
+          f" xdot {np.sqrt(np.mean(e[:, :, 1] ** 2)):.3e} m/s ({t_gen:.1f} s)")  # fmt: skip
 
 
 if __name__ == "__main__":

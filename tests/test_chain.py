@@ -213,3 +213,29 @@ def test_general_estimator_on_the_slider_is_exact():
     s = summary(tr)
     assert s["position_max_m"][0] <= 1e-11
     assert s["velocity_max_m_s"][0] <= 1e-11
+
+
+def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
+    """Noise-free, 5 % of samples dropped (NaN) after the first estimate: predicted through the model,
+    so the estimate stays exact; drops are counted per run."""
+    sys = load_linear_plant(MODELS / "chain2.xml").system
+    h, runs = 1e-3, 2
+    Phi, Gamma = sys.zoh(h)
+    rng = np.random.default_rng(11)
+    x = np.tile([0.1, -0.05, -0.4, 0.2], (runs, 1))
+    est = GeneralEstimator(sys, h, GeneralEstimatorConfig(eps=0.5, t_max=2.0), runs)
+    u_prev, worst, dropped = np.zeros(runs), 0.0, np.zeros(runs, dtype=int)
+    for k in range(2500):
+        y = x @ sys.C.T + u_prev[:, None] * sys.Dy
+        if k > 600:
+            drop = rng.random(runs) < 0.05
+            dropped += drop
+            y[drop] = np.nan
+        e = est.update(k * h, y, u_prev)
+        if e is not None:
+            worst = max(worst, float(np.max(np.abs(e.x - x))))
+        u = np.sin(3 * k * h) * np.ones(runs)
+        x, u_prev = x @ Phi.T + u[:, None] * Gamma, u
+    np.testing.assert_array_equal(est.dropped, dropped)
+    assert dropped.min() > 50
+    assert worst <= 1e-9

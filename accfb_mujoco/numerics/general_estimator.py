@@ -361,6 +361,9 @@ def _shared_tables(sys: LinearSystem, cfg: GeneralEstimatorConfig, h: float) -> 
 # on chain2 (sigma about 0.05 m/s^2) that is 5e-3 m at the youngest supplying age, falling fast after.
 GAIN_MAX = 0.1
 SPAN = 4.0  # t_max = SPAN eps: with two windows, a supplying window after the first is >= 2 eps old
+# ... and at least this long (s): an older window has seen more samples, and on the slider at 25 dB
+# t_max = 1 s gave 2.2e-3 m RMS over 0.5-2 s against 1.5e-3 m at 2 s (seeds 1-20)
+T_MAX_MIN = 2.0
 EPS_STEP = 0.05  # s: eps is rounded up to a multiple of this
 SEARCH_HORIZON = 8.0  # s: the longest eps searched
 
@@ -370,7 +373,7 @@ def recommended_config(
     weights: str = "polynomial",
 ) -> GeneralEstimatorConfig:  # fmt: skip
     """eps and t_max chosen by conditioning: eps = the first age at which every position's noise gain
-    is at most ``gain_max`` (rounded up to EPS_STEP), t_max = ``span`` eps.
+    is at most ``gain_max`` (rounded up to EPS_STEP), t_max = max(``span`` eps, T_MAX_MIN).
 
     The noise gain of a square P (m = n, one output) does not depend on t_max (the weights' scale
     cancels), so it is searched once on a single window of SEARCH_HORIZON s. Raises ValueError when
@@ -386,4 +389,4 @@ def recommended_config(
             f"(best {np.nanmin(worst):.3g} m per m/s^2): the plant is too nearly unobservable"
         )
     eps = float(np.ceil(ok[0] * h / EPS_STEP - 1e-9) * EPS_STEP)
-    return GeneralEstimatorConfig(eps=eps, t_max=span * eps, windows=windows, weights=weights)
+    return GeneralEstimatorConfig(eps=eps, t_max=max(span * eps, T_MAX_MIN), windows=windows, weights=weights)
