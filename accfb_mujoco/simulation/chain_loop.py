@@ -147,7 +147,8 @@ def run_chain(plant: LinearPlant, sc: ChainScenario, seeds=(1,), sigma: np.ndarr
     config = {
         "model": plant.path, "control_period_s": h, "estimator": asdict(cfg), "noise_sigma": sigma.tolist(),
         "seeds": seeds, "diverged_runs": int(diverged.sum()), "K": track.K.tolist(), "k_I": track.k_I,
-        "observability_warning": plant.observability.warning,
+        "observability_warning": plant.observability.warning, "joints": list(plant.params.joint_names),
+        "sensors": list(plant.params.sensor_names), "geometry": plant.geometry,
     }  # fmt: skip
     return ChainTrace(t=t, x_ref=ref.x, u_ref=ref.u, q_int_ref=ref.q_int, est_valid=valid, controlled=ci,
                       config=config, **out)  # fmt: skip

@@ -108,6 +108,7 @@ class LinearPlant:
                 f"{path}: the timestep {m.opt.timestep:g} s is too large for the plant: its fastest mode "
                 f"(|s| = {rate:.3g} 1/s) needs a timestep of at most {TIMESTEP_RESOLUTION / rate:.3g} s"
             )
+        self.geometry = _geometry(m, d, joints, axis, col)
         self.n_runs = n_runs
         self.data = [mujoco.MjData(m) for _ in range(n_runs)]
 
@@ -137,6 +138,23 @@ class LinearPlant:
         for d, uk in zip(self.data, forces, strict=True):
             d.ctrl[self._act] = uk
             mujoco.mj_step(self.model, d, nstep=nstep)
+
+
+def _geometry(m: mujoco.MjModel, d: mujoco.MjData, joints: list[int], axis: np.ndarray, col: dict) -> dict:
+    """For drawing: each cart's position along the rail at q = 0 (m), its box half sizes (m), and the
+    springs as pairs of cart indices (-1 for the wall), all from the compiled model."""
+    rest, half = [], []
+    for j in joints:
+        body = int(m.jnt_bodyid[j])
+        rest.append(float(d.xpos[body] @ axis))
+        boxes = [g for g in range(m.ngeom) if m.geom_bodyid[g] == body and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX]
+        half.append(m.geom_size[boxes[0]].tolist() if boxes else [0.05, 0.05, 0.05])
+    springs = [(-1, k) for k, j in enumerate(joints) if m.jnt_stiffness[j] > 0 or m.dof_damping[m.jnt_dofadr[j]] > 0]
+    for t in range(m.ntendon):
+        ends = [col[int(m.wrap_objid[w])] for w in range(m.tendon_adr[t], m.tendon_adr[t] + m.tendon_num[t])]
+        if len(ends) == 2:
+            springs.append((min(ends), max(ends)))
+    return {"rest_m": rest, "half_size_m": half, "springs": springs}
 
 
 def load_linear_plant(path: str | os.PathLike, n_runs: int = 1) -> LinearPlant:

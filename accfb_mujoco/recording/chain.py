@@ -1,0 +1,190 @@
+"""A chain of carts in Rerun: every cart's state, true and estimated, in a row of panels, and a 3D view.
+
+Entity paths, on timeline ``time``, with <joint> the joint's name in the MJCF:
+
+* ``state/<joint>/{position,velocity,position_integral}/{true,estimate}``
+* ``state/<joint>/{initial_position,initial_velocity}/{true,estimate}``
+* ``state/<joint>/{position_error,velocity_error}/error`` (true - estimate)
+* ``reference/<joint>/position`` for the controlled cart, ``control/u``
+* ``measurement/<sensor>/{measured,true}`` for every accelerometer
+* ``world/...``: the rail, the wall, the carts, the springs, ghosts of x* and x̂ (3D)
+
+The blueprint generalises the paper's figure: a row per cart with its position, position error,
+velocity, velocity error and position integral, then a row with the measurements, the force and
+the estimated initial state; a second tab holds the 3D view.
+
+Run:  python -m accfb_mujoco.recording.chain models/chain2.xml chain2.rrd
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .scene import SCENE_RATE_HZ
+from .styles import COLORS, WIDTHS
+from .writer import CONFIG_ENTITY, TIMELINE, log_config, log_scalars, save_atomically
+
+_WALL_GAP = 0.8  # m: the wall sits this far before the first cart's rest position
+_SPRING_POINTS = 24
+
+COLUMNS = (  # (entity under state/<joint>, panel title, unit)
+    ("position", "position", "m"),
+    ("position_error", "position error x − x̂", "m"),
+    ("velocity", "velocity", "m/s"),
+    ("velocity_error", "velocity error", "m/s"),
+    ("position_integral", "position integral", "m·s"),
+)
+
+
+def series_of(tr) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every time series of run 0 of a :class:`~accfb_mujoco.simulation.chain_loop.ChainTrace`, by entity path."""
+    joints, sensors = tr.config["joints"], tr.config["sensors"]
+    c = len(joints)
+    t, v = tr.t, tr.est_valid
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for k, j in enumerate(joints):
+        base = f"state/{j}"
+        out[f"{base}/position/true"] = (t, tr.x[0, :, k])
+        out[f"{base}/position/estimate"] = (t[v], tr.est_x[0, v, k])
+        out[f"{base}/velocity/true"] = (t, tr.x[0, :, c + k])
+        out[f"{base}/velocity/estimate"] = (t[v], tr.est_x[0, v, c + k])
+        out[f"{base}/position_integral/true"] = (t, tr.q_int[0, :, k])
+        out[f"{base}/position_integral/estimate"] = (t[v], tr.est_q_int[0, v, k])
+        out[f"{base}/initial_position/true"] = (t, np.full(t.size, tr.x[0, 0, k]))
+        out[f"{base}/initial_position/estimate"] = (t[v], tr.est_x0[0, v, k])
+        out[f"{base}/initial_velocity/true"] = (t, np.full(t.size, tr.x[0, 0, c + k]))
+        out[f"{base}/initial_velocity/estimate"] = (t[v], tr.est_x0[0, v, c + k])
+        out[f"{base}/position_error/error"] = (t[v], tr.x[0, v, k] - tr.est_x[0, v, k])
+        out[f"{base}/velocity_error/error"] = (t[v], tr.x[0, v, c + k] - tr.est_x[0, v, c + k])
+    ci = tr.controlled
+    out[f"reference/{joints[ci]}/position"] = (t, tr.x_ref[:, ci])
+    out["control/u"] = (t, tr.u[0])
+    for r, s in enumerate(sensors):
+        out[f"measurement/{s}/measured"] = (t, tr.y_meas[0, :, r])
+        out[f"measurement/{s}/true"] = (t, tr.y_true[0, :, r])
+    return out
+
+
+def blueprint(tr) -> rrb.Blueprint:
+    """A row per cart (the paper's columns), a row of measurements and force, and a 3D tab."""
+    joints, sensors = tr.config["joints"], tr.config["sensors"]
+    ci = tr.controlled
+    views = []
+    for k, j in enumerate(joints):
+        for entity, title, unit in COLUMNS:
+            contents = [f"state/{j}/{entity}/**"]
+            if entity == "position" and k == ci:
+                contents.append(f"reference/{j}/position")
+            views.append(rrb.TimeSeriesView(origin="/", contents=contents, name=f"{j}: {title} ({unit})"))
+    views.append(rrb.TimeSeriesView(origin="measurement", name=f"accelerometers {', '.join(sensors)} (m/s²)"))
+    views.append(rrb.TimeSeriesView(origin="control", name="force u (N)"))
+    views.append(rrb.TimeSeriesView(origin="/", contents=[f"state/{j}/initial_position/**" for j in joints],
+                                    name="window's initial positions x̂(t₀) (m)"))  # fmt: skip
+    views.append(rrb.TimeSeriesView(origin="/", contents=[f"state/{j}/initial_velocity/**" for j in joints],
+                                    name="window's initial velocities (m/s)"))  # fmt: skip
+    views.append(rrb.TextDocumentView(origin=CONFIG_ENTITY, name="configuration"))
+    grid = rrb.Grid(*views, grid_columns=len(COLUMNS), name="Figure: a row per cart")
+    rest = tr.config["geometry"]["rest_m"]
+    mid = 0.5 * (rest[0] + rest[-1]) + 0.5
+    scene = rrb.Spatial3DView(
+        origin="world",
+        name="Carts in 3D: true (solid), x* (grey frame), x̂ (red frame)",
+        eye_controls=rrb.EyeControls3D(position=(mid, -2.6, 1.2), look_target=(mid, 0.0, 0.0), eye_up=(0, 0, 1)),
+    )
+    return rrb.Blueprint(rrb.Tabs(grid, scene), collapse_panels=True)
+
+
+def write(tr, path: str | os.PathLike) -> Path:
+    """Write run 0 of the chain trace to ``path`` as an .rrd file (atomically); return the path."""
+    series = series_of(tr)
+
+    def log(rec: rr.RecordingStream) -> None:
+        config = {k: v for k, v in tr.config.items()}
+        log_config(rec, config)
+        for entity, (t, values) in series.items():
+            role = entity.rsplit("/", 1)[-1]
+            role = "reference" if entity.startswith("reference/") else role
+            rec.log(entity, rr.SeriesLines(names=role, colors=COLORS.get(role, COLORS["true"]),
+                                           widths=WIDTHS.get(role, 1.5)), static=True)  # fmt: skip
+            log_scalars(rec, entity, t, values)
+        _log_scene(rec, tr)
+
+    return save_atomically(path, blueprint(tr), log)
+
+
+def _log_scene(rec: rr.RecordingStream, tr) -> None:
+    geo = tr.config["geometry"]
+    rest, half = np.array(geo["rest_m"]), np.array(geo["half_size_m"])
+    c = rest.size
+    step = max(1, int(round(1.0 / (SCENE_RATE_HZ * np.median(np.diff(tr.t)))))) if tr.t.size > 1 else 1
+    keep = np.zeros(tr.t.size, dtype=bool)
+    keep[::step] = True
+    keep[-1] = True
+    wall = rest[0] - _WALL_GAP
+    hz = float(half[:, 2].max())
+    end = float(np.nanmax(rest + tr.x[0, :, :c].max(axis=0))) + 0.6
+    rec.log("world/rail", rr.LineStrips3D([[[wall, 0, -hz], [end, 0, -hz]]], colors=(90, 90, 90), radii=0.005),
+            static=True)  # fmt: skip
+    rec.log("world/wall", rr.Boxes3D(centers=[[wall - 0.02, 0, 0]], half_sizes=[[0.02, 0.15, 0.15]],
+                                     colors=(90, 90, 90), fill_mode="solid"), static=True)  # fmt: skip
+    time = [rr.TimeColumn(TIMELINE, duration=tr.t[keep])]
+    pos = rest[None, :] + tr.x[0][keep][:, :c]  # world x of each cart, (K', c)
+
+    def boxes(entity: str, role: str, x: np.ndarray, index: list, fill: str) -> None:
+        rec.log(entity, rr.Boxes3D.from_fields(half_sizes=half, colors=COLORS[role], fill_mode=fill), static=True)
+        centers = np.zeros((x.shape[0], c, 3))
+        centers[:, :, 0] = x
+        rec.send_columns(entity, indexes=index, columns=rr.Boxes3D.columns(centers=centers.reshape(-1, 3))
+                         .partition([c] * x.shape[0]))  # fmt: skip
+
+    boxes("world/carts", "true", pos, time, "solid")
+    ci = tr.controlled
+    ref = np.zeros((int(keep.sum()), 1, 3))
+    ref[:, 0, 0] = rest[ci] + tr.x_ref[keep, ci]
+    rec.log("world/reference", rr.Boxes3D.from_fields(half_sizes=half[ci : ci + 1], colors=COLORS["reference"],
+                                                      fill_mode="majorwireframe"), static=True)  # fmt: skip
+    rec.send_columns("world/reference", indexes=time, columns=rr.Boxes3D.columns(centers=ref.reshape(-1, 3)))
+    v = tr.est_valid & keep
+    if v.any():
+        boxes("world/estimate", "estimate", rest[None, :] + tr.est_x[0][v][:, :c],
+              [rr.TimeColumn(TIMELINE, duration=tr.t[v])], "majorwireframe")  # fmt: skip
+    # springs: zigzags between the wall or a cart's right face and the next cart's left face
+    n = _SPRING_POINTS
+    frac = np.linspace(0.0, 1.0, n)
+    zig = np.where(np.arange(n) % 2 == 0, -1.0, 1.0) * 0.04
+    zig[[0, -1]] = 0.0
+    strips = []
+    for a, b in geo["springs"]:
+        left = np.full(pos.shape[0], wall) if a < 0 else pos[:, a] + half[a, 0]
+        right = pos[:, b] - half[b, 0]
+        s = np.zeros((pos.shape[0], n, 3))
+        s[:, :, 0] = left[:, None] + frac[None, :] * (right - left)[:, None]
+        s[:, :, 2] = zig[None, :]
+        strips.append(s)
+    if strips:
+        all_strips = np.stack(strips, axis=1)  # (K', springs, n, 3)
+        rec.log("world/springs", rr.LineStrips3D.from_fields(colors=(160, 160, 60), radii=0.004), static=True)
+        rec.send_columns("world/springs", indexes=time, columns=rr.LineStrips3D.columns(
+            strips=list(all_strips.reshape(-1, n, 3))).partition([len(strips)] * pos.shape[0]))  # fmt: skip
+
+
+def main(argv=None) -> int:
+    from ..simulation.chain_loop import ChainScenario, run_chain
+    from ..simulation.linear_plant import load_linear_plant
+
+    args = sys.argv[1:] if argv is None else argv
+    model, out = (args + ["models/chain2.xml", "chain2.rrd"][len(args) :])[:2]
+    snr = float(args[2]) if len(args) > 2 else None
+    tr = run_chain(load_linear_plant(model), ChainScenario(noise_snr_db=snr))
+    print(write(tr, out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
