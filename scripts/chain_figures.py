@@ -35,6 +35,13 @@ def main() -> None:
     ap.add_argument("--snr", type=float, default=25.0, help="accelerometer SNR in dB (default 25)")
     ap.add_argument("--models", nargs="*", default=[str(ROOT / "models" / f) for f in ("chain2.xml", "chain3.xml")])
     ap.add_argument("--no-slider", action="store_true", help="skip the slider comparison")
+    ap.add_argument(
+        "--bench",
+        type=int,
+        default=0,
+        metavar="R",
+        help="also time R batched noise-free runs of 2 s, slider vs chain2 (target: <= 2x per cart-step)",
+    )
     args = ap.parse_args()
     seeds = list(range(1, args.seeds + 1))
     for path in args.models:
@@ -76,6 +83,26 @@ def main() -> None:
 
     if not args.no_slider:
         slider_comparison(seeds, args.snr)
+    if args.bench:
+        batch_cost(args.bench)
+
+
+def batch_cost(runs: int) -> None:
+    """Wall time per cart-step of ``runs`` batched noise-free runs of 2 s: the slider's loop vs chain2's."""
+    seeds = list(range(runs))
+    plant = load_plant(ROOT / "models" / "slider.xml", n_sliders=runs)
+    t0 = time.perf_counter()
+    simulate_batch(plant, Scenario(duration=2.0), seeds)
+    slider = (time.perf_counter() - t0) / (runs * 2000)
+    path = ROOT / "models" / "chain2.xml"
+    chain = load_linear_plant(path, n_runs=runs)
+    cfg = recommended_config(chain.system, chain.params.timestep)
+    run_chain(load_linear_plant(path), ChainScenario(duration=0.01, estimator=cfg))  # the tables, once
+    t0 = time.perf_counter()
+    run_chain(chain, ChainScenario(duration=2.0, estimator=cfg), seeds=seeds)
+    per_cart = (time.perf_counter() - t0) / (runs * 2000 * chain.n_carts)
+    print(f"## batched cost, {runs} runs of 2 s: slider {slider * 1e6:.2f} us per cart-step, chain2 "
+          f"{per_cart * 1e6:.2f} us per cart-step: ratio {per_cart / slider:.2f} (target <= 2)")  # fmt: skip
 
 
 def slider_comparison(seeds: list[int], snr: float) -> None:

@@ -239,3 +239,14 @@ def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
     np.testing.assert_array_equal(est.dropped, dropped)
     assert dropped.min() > 50
     assert worst <= 1e-9
+
+
+def test_a_run_is_the_same_alone_or_in_a_batch():
+    """Copies of chain2 stepped in one model (plant.replicate): run 2 of seeds 1-3 matches seed 3 alone."""
+    sc = ChainScenario(duration=1.2, noise_snr_db=25.0, estimator=GeneralEstimatorConfig(eps=0.5, t_max=2.0))
+    alone = run_chain(load_linear_plant(MODELS / "chain2.xml"), sc, seeds=[3])
+    batch = run_chain(load_linear_plant(MODELS / "chain2.xml", n_runs=3), sc, seeds=[1, 2, 3])
+    np.testing.assert_array_equal(batch.config["noise_sigma"], alone.config["noise_sigma"])
+    np.testing.assert_allclose(batch.x[2], alone.x[0], rtol=0, atol=1e-11)
+    np.testing.assert_allclose(batch.est_x[2], alone.est_x[0], rtol=0, atol=1e-10)
+    assert np.max(np.abs(batch.x[0] - batch.x[2])) > 1e-6  # different seeds, different runs

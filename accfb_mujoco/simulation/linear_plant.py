@@ -25,7 +25,7 @@ import numpy as np
 
 from ..numerics.statespace import LinearSystem, check_observability, from_mechanical
 from . import messages
-from .plant import KEYFRAME, TIMESTEP_RESOLUTION, ModelError, _compile, check_model_files
+from .plant import KEYFRAME, TIMESTEP_RESOLUTION, ModelError, _compile, check_model_files, replicate
 
 
 @dataclass(frozen=True)
@@ -45,14 +45,14 @@ class MechanicalParams:
 
 
 class LinearPlant:
-    """A compiled linear mechanism and ``n_runs`` MjData, addresses resolved once.
+    """A compiled linear mechanism, and ``n_runs`` copies of it stepped together, addresses resolved once.
 
     Per control step: :meth:`sense` (``mj_forward`` with the force still held) returns the
     accelerometer readings along the rail, shape (n_runs, p), and the true state (n_runs, n);
     :meth:`step` holds the forces (n_runs,) over ``nstep`` physics steps.
     """
 
-    def __init__(self, model: mujoco.MjModel, path: str, n_runs: int = 1) -> None:
+    def __init__(self, model: mujoco.MjModel, path: str, n_runs: int = 1, batch: mujoco.MjModel | None = None) -> None:
         self.model = m = model
         self.path = path
         axis, joints = _check(m, path)
@@ -109,35 +109,66 @@ class LinearPlant:
                 f"(|s| = {rate:.3g} 1/s) needs a timestep of at most {TIMESTEP_RESOLUTION / rate:.3g} s"
             )
         self.geometry = _geometry(m, d, joints, axis, col)
+        self._bind(m if batch is None else batch, n_runs, joints, sensors, self._acc_dir)
+
+    def _bind(self, bm: mujoco.MjModel, n_runs: int, joints: list[int], sensors: list[int], dirs) -> None:
+        """Resolve, in the model ``bm`` of ``n_runs`` copies, each copy's joints, motor and accelerometers.
+
+        Copies are told apart by the prefix their names carry (see :func:`~.plant.replicate`); run r
+        is the r-th prefix in sorted order, the file's own (unprefixed) copy first.
+        """
+        m, obj = self.model, mujoco.mjtObj
+        name = lambda model, kind, i: mujoco.mj_id2name(model, kind, i) or ""  # noqa: E731
+        jn = [name(m, obj.mjOBJ_JOINT, j) for j in joints]
+        sn = [name(m, obj.mjOBJ_SENSOR, i) for i in sensors]
+        an = name(m, obj.mjOBJ_ACTUATOR, 0)
+        if bm is not m and (not all(jn) or not all(sn) or not an):
+            raise ModelError(f"{self.path}: a batch needs every joint, accelerometer and the motor named")
+        prefixes = [""]
+        if bm is not m:
+            names = (name(bm, obj.mjOBJ_JOINT, j) for j in range(bm.njnt))
+            prefixes = sorted({x[: len(x) - len(jn[0])] for x in names if x.endswith(jn[0])})
+        if len(prefixes) != n_runs:
+            raise ModelError(f"{self.path}: found {len(prefixes)} copies of the mechanism for {n_runs} runs")
+
+        def ids(kind, names):
+            out = [[mujoco.mj_name2id(bm, kind, p + n) for n in names] for p in prefixes]
+            if min(min(r) for r in out) < 0:
+                raise ModelError(f"{self.path}: a copy of the mechanism misses one of {names}")
+            return np.array(out)
+
+        if bm is m:
+            jid, sid, aid = np.array([joints]), np.array([sensors]), np.array([0])
+        else:
+            jid, sid, aid = ids(obj.mjOBJ_JOINT, jn), ids(obj.mjOBJ_SENSOR, sn), ids(obj.mjOBJ_ACTUATOR, [an])[:, 0]
+        self.batch_model = bm
         self.n_runs = n_runs
-        self.data = [mujoco.MjData(m) for _ in range(n_runs)]
+        self._bq, self._bv = bm.jnt_qposadr[jid], bm.jnt_dofadr[jid]  # (R, c)
+        self._bacc = bm.sensor_adr[sid][:, :, None] + np.arange(3)  # (R, p, 3)
+        self._bact = aid
+        self.data = mujoco.MjData(bm)
 
     def reset(self, x0: np.ndarray | None = None) -> None:
         """Reset every run to the state x0 = [q; qdot] (default: the keyframe), with no force."""
         x0 = self.params.x0 if x0 is None else np.asarray(x0, dtype=float)
         c = self.n_carts
-        for d in self.data:
-            mujoco.mj_resetData(self.model, d)
-            d.qpos[self._qadr], d.qvel[self._vadr] = x0[:c], x0[c:]
+        mujoco.mj_resetData(self.batch_model, self.data)
+        self.data.qpos[self._bq], self.data.qvel[self._bv] = x0[:c], x0[c:]
 
     def sense(self) -> tuple[np.ndarray, np.ndarray]:
         """(accelerometer readings along the rail in m/s^2, (n_runs, p); true state [q; qdot], (n_runs, n))."""
-        ys, xs = [], []
-        for d in self.data:
-            mujoco.mj_forward(self.model, d)
-            ys.append(np.einsum("ij,ij->i", d.sensordata[self._acc_adr], self._acc_dir))
-            xs.append(np.concatenate([d.qpos[self._qadr], d.qvel[self._vadr]]))
-        return np.array(ys), np.array(xs)
+        d = self.data
+        mujoco.mj_forward(self.batch_model, d)  # every copy at once
+        y = np.einsum("rpk,pk->rp", d.sensordata[self._bacc], self._acc_dir)
+        return y, np.concatenate([d.qpos[self._bq], d.qvel[self._bv]], axis=1)
 
     def step(self, u: np.ndarray, nstep: int) -> None:
         """Hold the forces u in N (one per run) over ``nstep`` physics steps."""
         u = np.array(u, dtype=float).reshape(-1)
-        forces = u.tolist() * self.n_runs if u.size == 1 else u.tolist()
-        if len(forces) != self.n_runs:
+        if u.size not in (1, self.n_runs):
             raise ValueError(f"expected {self.n_runs} forces, one per run, got {u.size}")
-        for d, uk in zip(self.data, forces, strict=True):
-            d.ctrl[self._act] = uk
-            mujoco.mj_step(self.model, d, nstep=nstep)
+        self.data.ctrl[self._bact] = u
+        mujoco.mj_step(self.batch_model, self.data, nstep=nstep)
 
 
 def _geometry(m: mujoco.MjModel, d: mujoco.MjData, joints: list[int], axis: np.ndarray, col: dict) -> dict:
@@ -161,8 +192,12 @@ def load_linear_plant(path: str | os.PathLike, n_runs: int = 1) -> LinearPlant:
     """Compile the MJCF file at ``path``, check it and read its linear model (see the module docstring)."""
     path = os.fsdecode(path)
     check_model_files(path)
+    if not (isinstance(n_runs, int) and n_runs >= 1):
+        raise ValueError(f"n_runs must be a whole number >= 1, got {n_runs}")
     with messages.held():
-        return LinearPlant(_compile(path), path, n_runs)
+        model = _compile(path)
+        batch = None if n_runs == 1 else _compile(path, replicate(path, n_runs))
+        return LinearPlant(model, path, n_runs, batch)
 
 
 def _plain_motor(m: mujoco.MjModel, i: int) -> bool:
