@@ -250,3 +250,34 @@ def test_a_run_is_the_same_alone_or_in_a_batch():
     np.testing.assert_allclose(batch.x[2], alone.x[0], rtol=0, atol=1e-11)
     np.testing.assert_allclose(batch.est_x[2], alone.est_x[0], rtol=0, atol=1e-10)
     assert np.max(np.abs(batch.x[0] - batch.x[2])) > 1e-6  # different seeds, different runs
+
+
+def test_accelerometer_bias_is_estimated_exactly_noise_free():
+    """chain2 with a bias of 0.3 m/s^2 on its accelerometer: with bias=True, x and the bias are exact."""
+    sys = load_linear_plant(MODELS / "chain2.xml").system
+    h, runs, beta = 1e-3, 2, np.array([[0.3], [-0.2]])
+    Phi, Gamma = sys.zoh(h)
+    x = np.tile([0.1, -0.05, -0.4, 0.2], (runs, 1))
+    plain = GeneralEstimator(sys, h, GeneralEstimatorConfig(eps=1.0, t_max=3.0), runs)
+    est = GeneralEstimator(sys, h, GeneralEstimatorConfig(eps=1.0, t_max=3.0, bias=True), runs)
+    u_prev, worst, worst_bias, plain_err = np.zeros(runs), 0.0, 0.0, 0.0
+    for k in range(4000):
+        y = x @ sys.C.T + u_prev[:, None] * sys.Dy + beta
+        e, p = est.update(k * h, y, u_prev), plain.update(k * h, y, u_prev)
+        if e is not None:
+            worst = max(worst, float(np.max(np.abs(e.x - x))))
+            worst_bias = max(worst_bias, float(np.max(np.abs(e.bias - beta))))
+            plain_err = max(plain_err, float(np.max(np.abs(p.x[:, :2] - x[:, :2]))))
+        u = np.cos(2 * k * h) * np.ones(runs)
+        x, u_prev = x @ Phi.T + u[:, None] * Gamma, u
+    assert worst <= 1e-8 and worst_bias <= 1e-9
+    assert plain_err > 1e-2  # without the bias states, a 0.3 m/s^2 bias is read as a displacement
+
+
+def test_closed_loop_with_an_accelerometer_bias():
+    """chain2, 0.2 m/s^2 bias, bias estimated: noise-free errors stay at rounding level, bias exact."""
+    cfg = GeneralEstimatorConfig(eps=1.05, t_max=4.2, bias=True)
+    tr = run_chain(load_linear_plant(MODELS / "chain2.xml"), ChainScenario(duration=3.0, estimator=cfg, accel_bias=0.2))
+    s = summary(tr)
+    assert s["position_max_m"][0] <= 1e-9 and s["velocity_max_m_s"][0] <= 1e-8
+    np.testing.assert_allclose(tr.est_bias[0, tr.est_valid], 0.2, rtol=0, atol=1e-9)

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .estimator import FADE_FRACTION
-from .statespace import LinearSystem, zoh
+from .statespace import LinearSystem, observability_matrix, with_bias, zoh
 
 WEIGHTS = ("polynomial", "gramian")
 
@@ -74,6 +74,9 @@ class GeneralEstimatorConfig:
     weights : {"polynomial", "gramian"}
     n_weights : int or None
         m, the number of polynomial weights per output; None for m = n.
+    bias : bool
+        Also estimate a constant bias per accelerometer (in m/s^2), as extra states with
+        beta' = 0 and y = C x + beta + D_y u.
     """
 
     eps: float = 1.0
@@ -81,6 +84,7 @@ class GeneralEstimatorConfig:
     windows: int = 2
     weights: str = "polynomial"
     n_weights: int | None = None
+    bias: bool = False
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.eps) and self.eps > 0):
@@ -116,6 +120,7 @@ class GeneralEstimate:
     x0 : (n_runs, n) the run's initial state, as estimated by the first window (frozen once it ends).
     window_x0 : (n_runs, n) the supplying window's own initial state, at ``window_start``.
     window_start : time in s at which the supplying window began.
+    bias : (n_runs, p) accelerometer bias in m/s^2 when estimated, else None.
     """
 
     x: np.ndarray
@@ -123,11 +128,13 @@ class GeneralEstimate:
     x0: np.ndarray
     window_x0: np.ndarray
     window_start: float
+    bias: np.ndarray | None = None
+    full: np.ndarray | None = None  # the whole estimated state (with bias), for predictions
 
 
 def augmented(sys: LinearSystem) -> tuple[np.ndarray, np.ndarray]:
     """(A_a, B_a) of the state [x; int q], with d/dt int q = q (the first n/2 states)."""
-    n, c = sys.n, sys.n // 2
+    n, c = sys.n, sys.c
     Aa = np.zeros((n + c, n + c))
     Aa[:n, :n] = sys.A
     Aa[n:, :c] = np.eye(c)
@@ -150,10 +157,10 @@ class Tables:
         Aa, Ba = augmented(sys)
         self.Phi_a, self.Gamma_a = zoh(Aa, Ba, h)
         self.Phi, self.Gamma = self.Phi_a[:n, :n], self.Gamma_a[:n]
-        self.Ca = np.hstack([sys.C, np.zeros((p, n // 2))])
+        self.Ca = np.hstack([sys.C, np.zeros((p, sys.c))])
         m = config.n_weights or n
         mq = m * p if config.weights == "polynomial" else n
-        na = n + n // 2
+        na = n + sys.c
         # Phi_a^i restricted to the columns of x, for every age: (L+1, na, n)
         Pa = np.empty((L + 1, na, n))
         Pa[0] = np.eye(na)[:, :n]
@@ -226,8 +233,15 @@ class GeneralEstimator:
             raise ValueError(f"the sample period must be a finite time > 0 s, got {h}")
         if n_runs < 1:
             raise ValueError(f"n_runs must be >= 1, got {n_runs}")
-        self.sys, self.h, self.n_runs = system, float(h), n_runs
+        self.h, self.n_runs = float(h), n_runs
         self.config = cfg = config or GeneralEstimatorConfig()
+        self.n_plant = system.n  # the plant's own states; with bias, p bias states follow
+        if cfg.bias:
+            system = with_bias(system)
+            obs = observability_matrix(system.A, system.C)
+            if np.linalg.matrix_rank(obs) < system.n:
+                raise ValueError("the accelerometer bias is not observable: A has an eigenvalue at 0 (no wall spring)")
+        self.sys = system
         self.tables = _shared_tables(system, cfg, self.h)
         self._i_eps = int(np.ceil(cfg.eps / self.h - 1e-9))
         self._windows: list[_Window | None] = [None] * cfg.windows
@@ -263,7 +277,7 @@ class GeneralEstimator:
             w.i += 1
             self._take(w, y, u)
         if self._k == 0:
-            self._windows[0] = self._start(float(t), np.zeros((self.n_runs, sys.n // 2)), y, u)
+            self._windows[0] = self._start(float(t), np.zeros((self.n_runs, sys.c)), y, u)
         est = self._estimate()
         self._last = est
         # restarts (at age t_max) and the staggered first starts, after this sample's estimate
@@ -274,7 +288,7 @@ class GeneralEstimator:
                     self._run_x0 = ending.window_x0.copy()
                 self._windows[j] = self._start(float(t), ending.q_int, y, u)
             elif w is None and self._k * self.h >= j * cfg.t_max / cfg.windows - 1e-9:
-                offset = est.q_int if est is not None else np.zeros((self.n_runs, sys.n // 2))
+                offset = est.q_int if est is not None else np.zeros((self.n_runs, sys.c))
                 self._windows[j] = self._start(float(t), offset, y, u)
         self._k += 1
         self._u_prev, self._y_prev = u, y
@@ -303,23 +317,25 @@ class GeneralEstimator:
         self.dropped += bad.any(axis=1)
         if self._last is not None:
             tab = self.tables
-            x = np.einsum("ij,rj->ri", tab.Phi, self._last.x) + u[:, None] * tab.Gamma
+            x = np.einsum("ij,rj->ri", tab.Phi, self._last.full) + u[:, None] * tab.Gamma
             pred = np.einsum("pj,rj->rp", self.sys.C, x) + u[:, None] * self.sys.Dy
         else:
             pred = self._y_prev
         return np.where(bad, pred, y)
 
     def _solution(self, w: _Window) -> GeneralEstimate:
-        tab, n = self.tables, self.sys.n
+        tab, n, npl = self.tables, self.sys.n, self.n_plant
         xa = np.einsum("am,rm->ra", tab.H[w.i], w.q) + w.xf
-        wx0 = np.einsum("nm,rm->rn", tab.G[w.i], w.q)
+        wx0 = np.einsum("nm,rm->rn", tab.G[w.i], w.q)[:, :npl]
         if self._run_x0 is not None:
             x0 = self._run_x0
         elif w is self._windows[0]:
             x0 = wx0
         else:
             x0 = np.full_like(wx0, np.nan)
-        return GeneralEstimate(x=xa[:, :n], q_int=w.offset + xa[:, n:], x0=x0, window_x0=wx0, window_start=w.t_start)
+        bias = xa[:, npl:n] if n > npl else None
+        return GeneralEstimate(x=xa[:, :npl], q_int=w.offset + xa[:, n:], x0=x0, window_x0=wx0,
+                               window_start=w.t_start, bias=bias, full=xa[:, :n])  # fmt: skip
 
     def _estimate(self) -> GeneralEstimate | None:
         cfg = self.config
@@ -340,6 +356,8 @@ class GeneralEstimator:
             x0=old.x0,
             window_x0=dominant.window_x0,
             window_start=dominant.window_start,
+            bias=None if old.bias is None else weight * old.bias + (1 - weight) * new.bias,
+            full=weight * old.full + (1 - weight) * new.full,
         )
 
 
@@ -381,7 +399,7 @@ def recommended_config(
     """
     probe = GeneralEstimatorConfig(eps=h, t_max=SEARCH_HORIZON, windows=1, weights=weights)
     tab = Tables(sys, probe, h)
-    worst = tab.noise[:, : sys.n // 2].max(axis=1)
+    worst = tab.noise[:, : sys.c].max(axis=1)
     ok = np.nonzero(worst <= gain_max)[0]
     if ok.size == 0:
         raise ValueError(

@@ -52,10 +52,16 @@ class LinearSystem:
     Dy: np.ndarray
     state_names: tuple[str, ...]
     output_names: tuple[str, ...]
+    positions: int | None = None  # how many leading states are positions (default n/2)
 
     @property
     def n(self) -> int:
         return self.A.shape[0]
+
+    @property
+    def c(self) -> int:
+        """The number of positions: the first c states."""
+        return self.n // 2 if self.positions is None else self.positions
 
     @property
     def p(self) -> int:
@@ -97,6 +103,19 @@ def from_mechanical(M, D, K, b, S, joint_names=None, output_names=None) -> Linea
     outputs = tuple(output_names) if output_names is not None else tuple(f"y{j + 1}" for j in range(S.shape[0]))
     states = tuple(f"{j} position" for j in joints) + tuple(f"{j} velocity" for j in joints)
     return LinearSystem(A, B, C, Dy, states, outputs)
+
+
+def with_bias(sys: LinearSystem) -> LinearSystem:
+    """The system with a constant bias beta per accelerometer appended to the state: y = C x + beta + D_y u.
+
+    The bias is observable with the rest exactly when A has no eigenvalue at 0 (a spring to the wall).
+    """
+    n, p = sys.n, sys.p
+    A = np.zeros((n + p, n + p))
+    A[:n, :n] = sys.A
+    C = np.hstack([sys.C, np.eye(p)])
+    names = sys.state_names + tuple(f"{o} bias" for o in sys.output_names)
+    return LinearSystem(A, np.concatenate([sys.B, np.zeros(p)]), C, sys.Dy, names, sys.output_names, sys.c)
 
 
 def expm(X: np.ndarray) -> np.ndarray:

@@ -39,6 +39,8 @@ class ChainScenario:
     distance, move_duration : the controlled cart goes 0 -> distance m over 0 -> move_duration s.
     poles : the n + 1 closed-loop poles in 1/s, or None for all at -5.
     estimator : the estimator's tunables, or None for :func:`recommended_config` (by conditioning).
+    accel_bias : a constant bias in m/s^2 added to every accelerometer sample (estimate it with
+        ``GeneralEstimatorConfig(bias=True)``).
     """
 
     duration: float = 6.0
@@ -48,6 +50,7 @@ class ChainScenario:
     move_duration: float = 2.0
     poles: tuple[float, ...] | None = None
     estimator: GeneralEstimatorConfig | None = None
+    accel_bias: float = 0.0
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.duration) and self.duration > 0):
@@ -56,6 +59,8 @@ class ChainScenario:
             raise ValueError(f"nstep must be a whole number >= 1, got {self.nstep}")
         if self.noise_snr_db is not None:
             check_snr(self.noise_snr_db)
+        if not np.isfinite(self.accel_bias):
+            raise ValueError(f"accel_bias must be a finite value in m/s^2, got {self.accel_bias}")
 
 
 @dataclass
@@ -65,7 +70,8 @@ class ChainTrace:
     x, est_x: (R, K+1, n) state [q; qdot] in m, m/s; q_int, est_q_int: (R, K+1, c) in m*s;
     y_true, y_meas: (R, K+1, p) in m/s^2; u: (R, K+1) in N (held from t[k] to t[k+1]);
     x_ref (K+1, n), u_ref (K+1,), q_int_ref (K+1,) of the controlled cart; est_valid (K+1,);
-    est_x0 (R, K+1, n): the run's initial state as estimated.
+    est_x0 (R, K+1, n): the run's initial state as estimated; est_bias (R, K+1, p) in m/s^2 (NaN
+    unless the estimator estimates the bias).
     """
 
     t: np.ndarray
@@ -81,6 +87,7 @@ class ChainTrace:
     est_x: np.ndarray
     est_q_int: np.ndarray
     est_x0: np.ndarray
+    est_bias: np.ndarray
     controlled: int
     config: dict = field(default_factory=dict)
 
@@ -102,7 +109,7 @@ def run_chain(plant: LinearPlant, sc: ChainScenario, seeds=(1,), sigma: np.ndarr
     cfg = sc.estimator or recommended_config(system, h)
     if sigma is None and sc.noise_snr_db is not None:
         quiet = run_chain(load_linear_plant(plant.path), ChainScenario(**{**asdict(sc), "noise_snr_db": None,
-                          "estimator": cfg}))  # fmt: skip
+                          "estimator": cfg, "accel_bias": 0.0}))  # fmt: skip
         sigma = np.sqrt(np.mean(quiet.y_true[0] ** 2, axis=0)) / 10 ** (sc.noise_snr_db / 20)
     sigma = np.zeros(p) if sigma is None else np.broadcast_to(np.asarray(sigma, dtype=float), (p,))
     noise = [GaussianNoise(float(s_), seeds) for s_ in sigma] if np.any(sigma > 0) else None
@@ -115,6 +122,7 @@ def run_chain(plant: LinearPlant, sc: ChainScenario, seeds=(1,), sigma: np.ndarr
         "x": np.zeros((R, K + 1, n)), "q_int": np.zeros((R, K + 1, c)), "y_true": np.zeros((R, K + 1, p)),
         "y_meas": np.zeros((R, K + 1, p)), "u": np.zeros((R, K + 1)), "est_x": np.full((R, K + 1, n), np.nan),
         "est_q_int": np.full((R, K + 1, c), np.nan), "est_x0": np.full((R, K + 1, n), np.nan),
+        "est_bias": np.full((R, K + 1, p), np.nan),
     }  # fmt: skip
     valid = np.zeros(K + 1, dtype=bool)
     plant.reset()
@@ -124,7 +132,9 @@ def run_chain(plant: LinearPlant, sc: ChainScenario, seeds=(1,), sigma: np.ndarr
     diverged = np.zeros(R, dtype=bool)
     for k in range(K + 1):
         y, x = plant.sense()
-        y_meas = y if noise is None else y + np.stack([g.draw() for g in noise], axis=1)
+        y_meas = y + sc.accel_bias
+        if noise is not None:
+            y_meas = y_meas + np.stack([g.draw() for g in noise], axis=1)
         e = est.update(t[k], y_meas, u_held)
         u = track.control(ref.x[k], ref.u[k], ref.q_int[k], None if e is None else e.x,
                           None if e is None else e.q_int[:, ci])  # fmt: skip
@@ -140,6 +150,8 @@ def run_chain(plant: LinearPlant, sc: ChainScenario, seeds=(1,), sigma: np.ndarr
         if e is not None:
             valid[k] = True
             out["est_x"][:, k], out["est_q_int"][:, k], out["est_x0"][:, k] = e.x, e.q_int, e.x0
+            if e.bias is not None:
+                out["est_bias"][:, k] = e.bias
         if k < K:
             u_held = np.where(diverged, 0.0, u)
             plant.step(u_held, sc.nstep)
