@@ -36,3 +36,18 @@ def test_chain_recording_reads_back(tmp_path):
     assert len(grids) == 1 and len(grids[0]["contents"]) == 3 * len(chain_rec.COLUMNS) + 5  # a row per cart + 1
     kinds = {v["kind"] for v in layout["views"].values()}
     assert "3D" in kinds
+
+
+def test_accfb_sim_takes_the_general_path_for_a_chain(tmp_path, capsys):
+    from accfb_mujoco.cli.sim import main
+
+    out = tmp_path / "chain2.rrd"
+    assert main(["--model", str(MODELS / "chain2.xml"), "--duration", "1.5", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert f"wrote {out}" in text and "eps = 1.05 s" in text
+    rec = load(out)
+    assert "state/slide2/position_error/error" in rec.series
+    assert np.max(np.abs(rec["state/slide2/position_error/error"][1])) <= 1e-9
+    assert main(["--model", str(MODELS / "chain2.xml"), "--eps", "0.1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "does not honour --eps" in err

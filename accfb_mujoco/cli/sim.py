@@ -34,6 +34,7 @@ from .common import (
     finite,
     run_command,
 )
+from .general import is_general, run_general
 from .inputs import EXIT_DIVERGED, check_out_name, check_runs, default, model_facts, scenario, whole
 from .progress import ProgressBar
 
@@ -237,6 +238,10 @@ def main(argv: list[str] | None = None) -> int:
     diverged: list[str] = []
 
     def body() -> str:
+        if is_general(args.model):  # not a single slider: chains of carts take the general path
+            out, text = run_general(args, parser)
+            jobs.append(("general", out, None))
+            return text
         # everything is checked before anything is simulated or written
         jobs.extend(_jobs(args, parser))
         plant = check_runs(PROG, [sc for _, _, sc in jobs], args.model)
