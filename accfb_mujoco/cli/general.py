@@ -1,7 +1,8 @@
 """``accfb-sim`` on a model that is not a single slider: the general path (chains of carts).
 
-:func:`is_general` tells such a model apart (more than one joint, or a tendon) without failing on a
-bad file: the slider path then gives its usual error. :func:`run_general` runs the closed loop of
+:func:`is_general` tells such a model apart (more than one joint) without failing on a bad file:
+the slider path then gives its usual error (a one-joint model stays on the slider path, which
+refuses what it does not model, a tendon included). :func:`run_general` runs the closed loop of
 :mod:`accfb_mujoco.simulation.chain_loop` with the options that apply (--out, --out-dir, --duration,
 --noise-snr, --seed, --accel-bias, --control-period) and writes the chain recording; any other
 option changed from its default is refused in one line.
@@ -17,6 +18,7 @@ import numpy as np
 
 from ..numerics.general_estimator import recommended_config
 from ..recording import chain as chain_recording
+from ..simulation import messages
 from ..simulation.chain_loop import ChainScenario, run_chain, summary
 from ..simulation.linear_plant import load_linear_plant
 from ..simulation.plant import check_model_files
@@ -28,14 +30,22 @@ DURATION = 6.0  # s: the chains' default run (the reference moves over 0-2 s)
 
 
 def is_general(path) -> bool:
-    """True when the MJCF file compiles to more than one joint or has a tendon (not a single slider)."""
+    """True when the MJCF file compiles to more than one joint (not a single slider)."""
+    joints = 0
     try:
         path = os.fsdecode(path)
         check_model_files(path)
-        m = mujoco.MjModel.from_xml_path(path)
+        with messages.held():  # dropped when the block raises: the chosen path compiles again and shows them
+            joints = mujoco.MjModel.from_xml_path(path).njnt
+            raise _Probed
+    except _Probed:
+        return joints > 1
     except Exception:  # the slider path reports a bad file
         return False
-    return m.njnt > 1 or m.ntendon > 0
+
+
+class _Probed(Exception):
+    """Ends the probe's block, so that MuJoCo's remarks while probing are not shown twice."""
 
 
 def run_general(args, parser) -> tuple[Path, str]:
