@@ -1,0 +1,130 @@
+"""Figures of the chains of carts: noise-free errors and 25 dB statistics over seeds 1-20.
+
+Run:  python scripts/chain_figures.py [--seeds 20] [--models models/chain2.xml models/chain3.xml] [--no-slider]
+
+For each model: the conditioning choice of eps and t_max, the noise-free closed loop (max errors
+over t >= eps, tracking error at 6 s), then the 25 dB closed loop on seeds 1 ... N in one batch:
+RMS position error over 3-6 s (all carts), stability and the controlled cart's distance from
+1 m at 6 s, every seed. Targets (chain2): RMS <= 2e-3 m; every seed stable and within 0.05 m.
+Last, the slider through the general path against the slider's own estimator (the integral set),
+25 dB, the same seeds: RMS over 0.5-2 s (target: at most the integral set's).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from accfb_mujoco.numerics.general_estimator import noise_gain, recommended_config
+from accfb_mujoco.simulation.chain_loop import ChainScenario, run_chain, summary
+from accfb_mujoco.simulation.linear_plant import load_linear_plant
+from accfb_mujoco.simulation.loop import simulate_batch
+from accfb_mujoco.simulation.plant import load_plant
+from accfb_mujoco.simulation.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+AGES = (0.2, 0.5, 1.0, 2.0, 3.0)  # s
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20, help="seeds 1 ... N (default 20)")
+    ap.add_argument("--snr", type=float, default=25.0, help="accelerometer SNR in dB (default 25)")
+    ap.add_argument("--models", nargs="*", default=[str(ROOT / "models" / f) for f in ("chain2.xml", "chain3.xml")])
+    ap.add_argument("--no-slider", action="store_true", help="skip the slider comparison")
+    ap.add_argument(
+        "--bench",
+        type=int,
+        default=0,
+        metavar="R",
+        help="also time R batched noise-free runs of 2 s, slider vs chain2 (target: <= 2x per cart-step)",
+    )
+    args = ap.parse_args()
+    seeds = list(range(1, args.seeds + 1))
+    for path in args.models:
+        name = Path(path).name
+        plant = load_linear_plant(path)
+        sys = plant.system
+        h = plant.params.timestep
+        cfg = recommended_config(sys, h)
+        cond, gain = noise_gain(sys, cfg, h, [a for a in AGES if a <= cfg.t_max])
+        print(f"## {name}: n = {sys.n}, accelerometers {', '.join(sys.output_names)}")
+        print(f"eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s, {cfg.windows} windows ({cfg.weights} weights)")
+        print(f"observability: relative smallest singular value {plant.observability.relative_sigma_min:.2e}")
+        for a, cp, g in zip(AGES, cond, gain, strict=False):
+            print(f"  window age {a:g} s: cond P = {cp:.2e}, position noise gain (worst cart) "
+                  f"{g[: sys.n // 2].max():.3g} m per m/s^2")  # fmt: skip
+        t0 = time.perf_counter()
+        clean = run_chain(plant, ChainScenario())
+        s = summary(clean)
+        print(f"noise-free: max position error {s['position_max_m'][0]:.2e} m, velocity {s['velocity_max_m_s'][0]:.2e}"
+              f" m/s, integral {s['integral_max_m_s'][0]:.2e} m*s over t >= eps; tracking at 6 s "
+              f"{s['tracking_end_m'][0]:+.2e} m ({time.perf_counter() - t0:.1f} s)")  # fmt: skip
+        c = sys.n // 2
+        sigma = np.sqrt(np.mean(clean.y_true[0] ** 2, axis=0)) / 10 ** (args.snr / 20)
+        t0 = time.perf_counter()
+        noisy = run_chain(load_linear_plant(path, n_runs=len(seeds)), ChainScenario(), seeds=seeds, sigma=sigma)
+        sel = (noisy.t >= 3.0 - 1e-9) & noisy.est_valid
+        err = noisy.x[:, sel, :c] - noisy.est_x[:, sel, :c]
+        rms_runs = np.sqrt(np.mean(err**2, axis=(1, 2)))
+        rms_carts = np.sqrt(np.mean(err**2, axis=(0, 1)))
+        end = noisy.x[:, -1, noisy.controlled] - 1.0
+        stable = np.all(np.isfinite(noisy.u), axis=1) & (np.max(np.abs(noisy.x[:, :, :c]), axis=(1, 2)) < 100)
+        print(f"{args.snr:g} dB (sigma {', '.join(f'{v:.3g}' for v in sigma)} m/s^2), seeds 1-{len(seeds)} "
+              f"({time.perf_counter() - t0:.1f} s):")  # fmt: skip
+        print(f"  RMS position error over 3-6 s, all carts and seeds: {np.sqrt(np.mean(err**2)):.2e} m "
+              f"(per cart {', '.join(f'{v:.2e}' for v in rms_carts)}; worst seed {rms_runs.max():.2e})")  # fmt: skip
+        within = int(np.sum(np.abs(end) <= 0.05))
+        print(f"  stable: {int(stable.sum())}/{len(seeds)}; controlled cart at 6 s minus 1 m: worst "
+              f"{np.max(np.abs(end)):.2e} m, within 0.05 m: {within}/{len(seeds)}")  # fmt: skip
+
+    if not args.no_slider:
+        slider_comparison(seeds, args.snr)
+    if args.bench:
+        batch_cost(args.bench)
+
+
+def batch_cost(runs: int) -> None:
+    """Wall time per cart-step of ``runs`` batched noise-free runs of 2 s: the slider's loop vs chain2's."""
+    seeds = list(range(runs))
+    plant = load_plant(ROOT / "models" / "slider.xml", n_sliders=runs)
+    t0 = time.perf_counter()
+    simulate_batch(plant, Scenario(duration=2.0), seeds)
+    slider = (time.perf_counter() - t0) / (runs * 2000)
+    path = ROOT / "models" / "chain2.xml"
+    chain = load_linear_plant(path, n_runs=runs)
+    cfg = recommended_config(chain.system, chain.params.timestep)
+    run_chain(load_linear_plant(path), ChainScenario(duration=0.01, estimator=cfg))  # the tables, once
+    t0 = time.perf_counter()
+    run_chain(chain, ChainScenario(duration=2.0, estimator=cfg), seeds=seeds)
+    per_cart = (time.perf_counter() - t0) / (runs * 2000 * chain.n_carts)
+    print(f"## batched cost, {runs} runs of 2 s: slider {slider * 1e6:.2f} us per cart-step, chain2 "
+          f"{per_cart * 1e6:.2f} us per cart-step: ratio {per_cart / slider:.2f} (target <= 2)")  # fmt: skip
+
+
+def slider_comparison(seeds: list[int], snr: float) -> None:
+    """The slider (1 s move, 2 s runs) through the general path and through the integral set."""
+    path = ROOT / "models" / "slider.xml"
+    t0 = time.perf_counter()
+    traces = simulate_batch(load_plant(path, n_sliders=len(seeds)), Scenario(noise_snr_db=snr), seeds)
+    t_int = time.perf_counter() - t0
+    sel = (traces[0].t >= 0.5 - 1e-9) & (traces[0].t <= 2.0 + 1e-9)
+    ex = np.concatenate([tr.x[sel] - tr.est_x[sel] for tr in traces])
+    ev = np.concatenate([tr.xdot[sel] - tr.est_xdot[sel] for tr in traces])
+    t0 = time.perf_counter()
+    sc = ChainScenario(duration=2.0, move_duration=1.0, noise_snr_db=snr)
+    gen = run_chain(load_linear_plant(path, n_runs=len(seeds)), sc, seeds=seeds)
+    t_gen = time.perf_counter() - t0
+    e = gen.x[:, sel] - gen.est_x[:, sel]
+    cfg = gen.config["estimator"]
+    print(f"## slider.xml at {snr:g} dB, seeds 1-{len(seeds)}, RMS over 0.5-2 s")
+    print(f"integral set:  x {np.sqrt(np.mean(ex**2)):.3e} m, xdot {np.sqrt(np.mean(ev**2)):.3e} m/s ({t_int:.1f} s)")
+    print(f"general path (eps {cfg['eps']:g} s, t_max {cfg['t_max']:g} s): x {np.sqrt(np.mean(e[:, :, 0] ** 2)):.3e} m,"
+          f" xdot {np.sqrt(np.mean(e[:, :, 1] ** 2)):.3e} m/s ({t_gen:.1f} s)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
