@@ -10,10 +10,10 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+from .. import interrupts as signals
 from ..recording.writer import OutputError
 from ..simulation.budget import MemoryBudgetError
 from ..simulation.plant import ModelError
-from . import signals
 
 
 class UsageError(Exception):
@@ -118,7 +118,7 @@ def add_memory_budget(parser: argparse.ArgumentParser) -> None:
         metavar="GIB",
         type=finite("--memory-budget"),
         default=None,
-        help=f"refuse a run whose estimated memory exceeds this many GiB (default: {DEFAULT_FRACTION:.0%} of the "
+        help=f"refuse a run whose estimated memory exceeds GIB GiB (default: {DEFAULT_FRACTION * 100:g} %% of the "
         "memory available when the command starts, from /proc/meminfo)",
     )
 

@@ -2,15 +2,15 @@
 
 Importing a command module imports MuJoCo and Rerun, which takes about a second. A Ctrl-C in
 that second would end in a KeyboardInterrupt traceback if the command module were the entry
-point; here the handlers of :mod:`.signals` are installed before anything heavy is imported, so
-it ends in one line and exit status 130 like any other interruption.
+point; here the handlers of :mod:`accfb_mujoco.interrupts` are installed before anything heavy
+is imported, so it ends in one line and exit status 130 like any other interruption.
 """
 
 from __future__ import annotations
 
 import importlib
 
-from . import signals
+from .. import interrupts as signals
 
 COMMANDS = {
     "accfb-sim": ("accfb_mujoco.cli.sim", "main"),

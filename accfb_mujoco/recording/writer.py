@@ -13,6 +13,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
+from ..interrupts import held
+
 APP_ID = "accfb_mujoco"
 TIMELINE = "time"
 CONFIG_ENTITY = "config"
@@ -79,42 +81,53 @@ def save_atomically(path: str | os.PathLike, default_blueprint: rrb.Blueprint, l
     """
     path = Path(path)
     created: list[Path] = []
-    tmp = None
+    tmp = rec = stream = None
     try:
-        created = _make_parents(path.parent)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".rrd.part", dir=path.parent)
+        with held():  # what is created here is known to the clean-up, even if a signal comes
+            created = _make_parents(path.parent)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".rrd.part", dir=path.parent)
+            rec = rr.RecordingStream(APP_ID)  # a fresh recording id: runs never merge in the viewer
+            stream = rec.binary_stream()  # in memory: the file I/O below is ours, so its errors raise
         try:
             umask = os.umask(0)
             os.umask(umask)
             os.fchmod(fd, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
-            rec = rr.RecordingStream(APP_ID)  # a fresh recording id: runs never merge in the viewer
-            stream = rec.binary_stream()  # in memory: the file I/O below is ours, so its errors raise
             rec.send_blueprint(default_blueprint, make_active=False, make_default=True)
             log(rec)
             rec.flush()
             data = stream.read(flush=True) or b""
             rec.disconnect()
             data += stream.read(flush=False) or b""
+            rec = stream = None
             _write_all(fd, data)
             os.fsync(fd)
         finally:
             os.close(fd)
         check_complete(tmp)
-        os.replace(tmp, path)
-        tmp = None
+        with held():
+            os.replace(tmp, path)
+            tmp = None
         _sync_folder(path.parent)
     except OSError as exc:
-        _clean(tmp, created)
+        _clean(tmp, created, rec, stream)
         if isinstance(exc, OutputError):
             raise
         raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
     except BaseException:
-        _clean(tmp, created)
+        _clean(tmp, created, rec, stream)
         raise
     return path
 
 
-def _clean(tmp: str | None, created: list[Path]) -> None:
+def _clean(tmp: str | None, created: list[Path], rec=None, stream=None) -> None:
+    if stream is not None:  # drain what was encoded, or Rerun warns about dropped data on exit
+        try:
+            rec.flush(timeout_sec=5.0)
+            stream.read(flush=False)
+            rec.disconnect()
+            stream.read(flush=True, flush_timeout_sec=5.0)
+        except Exception:
+            pass
     if tmp is not None:
         try:
             os.unlink(tmp)

@@ -3,16 +3,20 @@
 A command ends on SIGINT (Ctrl-C), SIGTERM or SIGHUP. The first such signal raises
 :class:`Interrupted` in the main thread wherever it is; :func:`accfb_mujoco.recording.save_atomically`
 then removes its temporary file and keeps the old recording, and the command prints one line and
-exits with 128 + the signal number. Signals arriving during that clean-up are held back until it
-is done. This module imports nothing heavy, so that the console scripts can install the handlers
-before they import MuJoCo and Rerun (:mod:`accfb_mujoco.cli.entry`).
+exits with 128 + the signal number. Signals arriving during that clean-up are ignored, and a few
+steps that must not be cut in two (creating the temporary file and remembering its name, the
+rename) run under :func:`held`, which delivers the signal when they are done. (Blocking the
+signal with ``pthread_sigmask`` would not do: MuJoCo's and Rerun's threads would still take it.)
+This module imports nothing heavy, so that the console scripts can install the handlers before
+they import MuJoCo and Rerun (:mod:`accfb_mujoco.cli.entry`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 ENDING = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
 
@@ -33,10 +37,32 @@ class Interrupted(BaseException):
         return 128 + self.signum
 
 
+_held = 0
+_pending: int | None = None
+
+
 def _raise(signum: int, frame) -> None:
+    global _pending
     for s in ENDING:  # the first signal ends the command; later ones must not interrupt its clean-up
         signal.signal(s, signal.SIG_IGN)
+    if _held:
+        _pending = signum
+        return
     raise Interrupted(signum)
+
+
+@contextlib.contextmanager
+def held() -> Iterator[None]:
+    """Run the block whole: an ending signal that arrives meanwhile is raised when it ends."""
+    global _held, _pending
+    _held += 1
+    try:
+        yield
+    finally:
+        _held -= 1
+        if not _held and _pending is not None:
+            signum, _pending = _pending, None
+            raise Interrupted(signum)
 
 
 def install() -> Callable[[], None]:
