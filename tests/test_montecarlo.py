@@ -90,3 +90,53 @@ def test_bad_input_is_one_clear_line(tmp_path, entry, args, message):
     err = out.stderr.strip().splitlines()
     assert len(err) == 1 and message in err[0] and "Traceback" not in out.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def in_blocks(small_batch):
+    """The 9 runs of ``small_batch`` again, simulated in blocks of at most 4 runs (3 blocks of 3)."""
+    sc = Scenario(noise_snr_db=25.0, seed=7, equations="integral")
+    return run_monte_carlo(sc, n_runs=9, keep_runs=True, block_runs=4)
+
+
+def test_blocks_of_runs_split_evenly():
+    from accfb_mujoco.simulation.montecarlo import blocks
+
+    assert blocks(9, 4) == [(0, 3), (3, 3), (6, 3)]
+    assert blocks(100_000, 1000) == [(k * 1000, 1000) for k in range(100)]
+    assert blocks(1, 1000) == [(0, 1)]
+
+
+def test_runs_in_blocks_equal_the_runs_of_one_batch(small_batch, in_blocks):
+    (one, traces), (many, block_traces) = small_batch, in_blocks
+    assert many.config["blocks_of_runs"] == 3 and one.config["blocks_of_runs"] == 1
+    for a, b in zip(traces, block_traces, strict=True):  # run k is the same run, whatever the blocks
+        assert a.config["seed"] == b.config["seed"]
+        np.testing.assert_array_equal(a.x, b.x)
+        np.testing.assert_array_equal(a.est_x, b.est_x)
+    for name in one.rms:
+        np.testing.assert_array_equal(one.rms[name], many.rms[name])  # per-run sums: exact
+
+
+def test_bands_merged_over_blocks_are_within_their_stated_bound(small_batch, in_blocks):
+    one, many = small_batch[0], in_blocks[0]
+    assert "band_error_bound" not in one.config and one.config["band_method"].startswith("exact")
+    bounds = many.config["band_error_bound"]
+    for name, band in one.bands.items():
+        ok = np.isfinite(band[0])
+        np.testing.assert_array_equal(np.isfinite(many.bands[name][0]), ok)
+        np.testing.assert_allclose(many.bands[name][0, ok], band[0, ok], rtol=1e-12, atol=1e-15)  # the mean
+        for row, q in enumerate(QUANTILES, start=1):
+            err = np.abs(many.bands[name][row, ok] - band[row, ok]).max()
+            assert err <= bounds[name][f"p{q:g}"] * (1 + 1e-12), (name, q)
+    # the median of 9 runs lies inside the first block's range: its bound is finite and below the spread
+    spread = np.nanmax(one.bands["x_err"][3] - one.bands["x_err"][1])
+    assert 0 < bounds["x_err"]["p50"] < 10 * spread
+
+
+def test_statistics_memory_does_not_grow_with_the_runs_but_for_their_rms():
+    from accfb_mujoco.numerics.statistics import SIGNALS, StreamingStats
+
+    a = StreamingStats.bytes_needed(10_000, 2001, block_runs=1000)
+    b = StreamingStats.bytes_needed(100_000, 2001, block_runs=1000)
+    assert b - a == len(SIGNALS) * 8 * 90_000  # one float per run and signal: the RMS sums

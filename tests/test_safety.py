@@ -310,3 +310,14 @@ def test_a_hundred_thousand_runs_fit_and_the_statistics_stay_bounded():
 def test_mc_accepts_a_raised_budget():
     args = mc_cli.mc_parser().parse_args(["--memory-budget", "64"])
     assert args.memory_budget == 64.0
+
+
+def test_a_closed_stdout_is_no_traceback_and_the_recording_is_complete(tmp_path):
+    out = tmp_path / "x.rrd"
+    proc = subprocess.Popen([*entry("accfb-sim"), "--out", str(out), *RUN], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=ENV)  # fmt: skip
+    proc.stdout.close()  # the reader went away (`accfb-sim | head -1`) before anything was printed
+    stderr = proc.stderr.read()
+    proc.wait(timeout=TIMEOUT)
+    assert proc.returncode == 128 + signal.SIGPIPE and stderr == ""
+    check_complete(out)

@@ -166,7 +166,7 @@ def run_command(prog: str, body: Callable[[], str]) -> int:
 
     Exit status: 0 done; 1 a recording could not be written (the old file is kept); 2 a user's
     mistake or a run over the memory budget (one line on stderr); 128 + N a signal N ended it
-    (SIGINT 130, SIGTERM 143, SIGHUP 129), leaving no partial recording.
+    (SIGINT 130, SIGTERM 143, SIGHUP 129), leaving no partial recording; 141 stdout was closed (SIGPIPE).
     """
     restore = signals.install()
     try:
@@ -179,7 +179,18 @@ def run_command(prog: str, body: Callable[[], str]) -> int:
         return 1
     except (signals.Interrupted, KeyboardInterrupt) as exc:
         return signals.as_exit(prog, exc)
+    except BrokenPipeError:  # stdout closed by the reader (`accfb-sim | head -1`): what was written is complete
+        return _closed_stdout()
     finally:
         restore()
-    print(text)
+    try:
+        print(text)
+    except BrokenPipeError:
+        return _closed_stdout()
     return 0
+
+
+def _closed_stdout() -> int:
+    """Exit status 128 + SIGPIPE, quietly: stdout is redirected so that the exit's flush cannot fail again."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 128 + 13
