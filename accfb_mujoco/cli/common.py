@@ -136,8 +136,11 @@ def check_memory_sim(scenarios, timestep: float, gib: float | None) -> None:
 
     for sc in scenarios:
         samples, period = _grid(sc, timestep)
-        budget.check(budget.sim_bytes(samples, sc.t_max, period), gib, f"a run of {samples:,} control instants",
-                     f"shorten --duration or lengthen --control-period ({period:g} s)")  # fmt: skip
+        need = budget.sim_bytes(samples, sc.t_max, period, sc.windows)
+        reduce = f"shorten --duration or lengthen --control-period ({period:g} s)"
+        if budget.window_bytes(sc.windows, samples, 1) > need / 2:
+            reduce = f"use fewer --windows ({sc.windows:,})"
+        budget.check(need, gib, f"a run of {samples:,} control instants", reduce)
 
 
 def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_runs=False, parallel: int = 1) -> None:
@@ -146,7 +149,7 @@ def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_ru
     from ..simulation.montecarlo import BLOCK_RUNS
 
     samples, period = _grid(sc, timestep)
-    need = parallel * budget.mc_bytes(n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs)
+    need = parallel * budget.mc_bytes(n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs, sc.windows)
     what = f"{n_runs:,} runs of {samples:,} control instants" + (f", {parallel} at a time" if parallel > 1 else "")
     reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if keep_runs else "")
     budget.check(need, gib, what, reduce + (", or fewer --jobs" if parallel > 1 else ""))
@@ -157,7 +160,7 @@ def check_memory_compare(sc, seeds: int, timestep: float, gib: float | None) -> 
     from ..simulation import budget
 
     samples, period = _grid(sc, timestep)
-    budget.check(budget.compare_bytes(seeds, samples, sc.t_max, period), gib,
+    budget.check(budget.compare_bytes(seeds, samples, sc.t_max, period, sc.windows), gib,
                  f"a metrics table over {seeds:,} seeds", "use fewer --seeds")  # fmt: skip
 
 

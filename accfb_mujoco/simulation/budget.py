@@ -35,6 +35,10 @@ KEPT_BYTES_PER_SAMPLE = 300
 FILE_BYTES_PER_POINT = 48
 # the noise-free run that sets sigma: a Python list of floats and its array
 CLEAN_BYTES_PER_SAMPLE = 64
+# one estimation window: its object, and per run its moments (Y, V: up to 6 float64 each) and state; from
+# the arrays' shapes. The estimator also lists its windows (8 B each) from the start.
+WINDOW_BYTES = 2_000
+WINDOW_RUN_BYTES = 200
 # accfb-compare: six estimators, three errors each, (runs, instants) of float64
 COMPARE_BYTES_PER_RUN_SAMPLE = 6 * 3 * 8
 
@@ -82,17 +86,26 @@ def table_bytes(t_max: float, period: float, sets: int = 1) -> int:
     return int(sets * ages * TABLE_ENTRY_BYTES)
 
 
-def sim_bytes(samples: int, t_max: float, period: float) -> int:
+def window_bytes(windows: int, samples: int, n_runs: int) -> int:
+    """The estimator's windows: listed from the start, each started at a sample (so at most one per sample)."""
+    return int(8 * windows + min(windows, samples) * (WINDOW_BYTES + n_runs * WINDOW_RUN_BYTES))
+
+
+def sim_bytes(samples: int, t_max: float, period: float, windows: int = 2) -> int:
     """One accfb-sim run of ``samples`` control instants."""
-    return int(samples * (SIM_BYTES_PER_SAMPLE + CLEAN_BYTES_PER_SAMPLE)) + table_bytes(t_max, period)
+    need = samples * (SIM_BYTES_PER_SAMPLE + CLEAN_BYTES_PER_SAMPLE) + window_bytes(windows, samples, 1)
+    return int(need) + table_bytes(t_max, period)
 
 
-def mc_bytes(n_runs: int, samples: int, t_max: float, period: float, block_runs: int, keep_runs: bool = False) -> int:
+def mc_bytes(
+    n_runs: int, samples: int, t_max: float, period: float, block_runs: int, keep_runs: bool = False, windows: int = 2
+) -> int:
     """One Monte Carlo of ``n_runs`` runs in blocks of ``block_runs``, ``samples`` instants each."""
     from ..numerics.statistics import SIGNALS, StreamingStats
 
     block = min(n_runs, block_runs)
     need = block * (SLIDER_BYTES + RUN_STATE_BYTES) + StreamingStats.bytes_needed(n_runs, samples, block_runs)
+    need += window_bytes(windows, samples, block)
     need += samples * CLEAN_BYTES_PER_SAMPLE + table_bytes(t_max, period)
     points = len(SIGNALS) * (5 * samples + n_runs)  # bands (4 rows and a truth line) and per-run RMS
     if keep_runs:
@@ -101,9 +114,10 @@ def mc_bytes(n_runs: int, samples: int, t_max: float, period: float, block_runs:
     return int(need + points * FILE_BYTES_PER_POINT)
 
 
-def compare_bytes(seeds: int, samples: int, t_max: float, period: float) -> int:
+def compare_bytes(seeds: int, samples: int, t_max: float, period: float, windows: int = 2) -> int:
     """accfb-compare: the metrics table's noisy row runs ``seeds`` runs in one batch; the recorded run is one."""
     batch = seeds * (SLIDER_BYTES + 6 * RUN_STATE_BYTES + samples * COMPARE_BYTES_PER_RUN_SAMPLE)
+    batch += 2 * window_bytes(windows, samples, seeds)  # two algebraic estimators
     single = samples * (COMPARE_BYTES_PER_RUN_SAMPLE + 18 * FILE_BYTES_PER_POINT + CLEAN_BYTES_PER_SAMPLE)
     return int(max(batch, single) + table_bytes(t_max, period, sets=2))
 
