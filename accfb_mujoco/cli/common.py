@@ -10,10 +10,10 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+from .. import interrupts as signals
 from ..recording.writer import OutputError
 from ..simulation.budget import MemoryBudgetError
 from ..simulation.plant import ModelError
-from . import signals
 
 
 class UsageError(Exception):
@@ -136,8 +136,11 @@ def check_memory_sim(scenarios, timestep: float, gib: float | None) -> None:
 
     for sc in scenarios:
         samples, period = _grid(sc, timestep)
-        budget.check(budget.sim_bytes(samples, sc.t_max, period), gib, f"a run of {samples:,} control instants",
-                     f"shorten --duration or lengthen --control-period ({period:g} s)")  # fmt: skip
+        need = budget.sim_bytes(samples, sc.t_max, period, sc.windows)
+        reduce = f"shorten --duration or lengthen --control-period ({period:g} s)"
+        if budget.window_bytes(sc.windows, samples, 1) > need / 2:
+            reduce = f"use fewer --windows ({sc.windows:,})"
+        budget.check(need, gib, f"a run of {samples:,} control instants", reduce)
 
 
 def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_runs=False, parallel: int = 1) -> None:
@@ -146,7 +149,7 @@ def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_ru
     from ..simulation.montecarlo import BLOCK_RUNS
 
     samples, period = _grid(sc, timestep)
-    need = parallel * budget.mc_bytes(n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs)
+    need = parallel * budget.mc_bytes(n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs, sc.windows)
     what = f"{n_runs:,} runs of {samples:,} control instants" + (f", {parallel} at a time" if parallel > 1 else "")
     reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if keep_runs else "")
     budget.check(need, gib, what, reduce + (", or fewer --jobs" if parallel > 1 else ""))
@@ -157,7 +160,7 @@ def check_memory_compare(sc, seeds: int, timestep: float, gib: float | None) -> 
     from ..simulation import budget
 
     samples, period = _grid(sc, timestep)
-    budget.check(budget.compare_bytes(seeds, samples, sc.t_max, period), gib,
+    budget.check(budget.compare_bytes(seeds, samples, sc.t_max, period, sc.windows), gib,
                  f"a metrics table over {seeds:,} seeds", "use fewer --seeds")  # fmt: skip
 
 
@@ -166,15 +169,14 @@ def run_command(prog: str, body: Callable[[], str]) -> int:
 
     Exit status: 0 done; 1 a recording could not be written (the old file is kept); 2 a user's
     mistake or a run over the memory budget (one line on stderr); 128 + N a signal N ended it
-    (SIGINT 130, SIGTERM 143, SIGHUP 129), leaving no partial recording.
+    (SIGINT 130, SIGTERM 143, SIGHUP 129), leaving no partial recording; 141 stdout was closed (SIGPIPE).
     """
     restore = signals.install()
     try:
         text = body()
         print(text, flush=True)
-    except BrokenPipeError:  # the reader of stdout went away (``| head``): nothing more to say to it
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 141  # 128 + SIGPIPE, as the shell reports a program a closed pipe ended
+    except BrokenPipeError:  # the reader of stdout went away (``| head``): what was written is complete
+        return _closed_stdout()
     except (UsageError, ModelError, MemoryBudgetError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
@@ -194,3 +196,9 @@ def run_command(prog: str, body: Callable[[], str]) -> int:
     finally:
         restore()
     return 0
+
+
+def _closed_stdout() -> int:
+    """Exit status 128 + SIGPIPE, quietly: stdout is redirected so that the exit's flush cannot fail again."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 128 + 13

@@ -14,6 +14,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
+from ..interrupts import held
+
 APP_ID = "accfb_mujoco"
 TIMELINE = "time"
 CONFIG_ENTITY = "config"
@@ -95,10 +97,11 @@ def save_atomically(
     """
     path = Path(path)
     created: list[Path] = []
-    tmp = None
+    tmp = rec = stream = None
     try:
-        created = _make_parents(path.parent)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".rrd.part", dir=path.parent)
+        with held():  # what is created here is known to the clean-up, even if a signal comes
+            created = _make_parents(path.parent)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".rrd.part", dir=path.parent)
         try:
             umask = os.umask(0)
             os.umask(umask)
@@ -111,26 +114,36 @@ def save_atomically(
             data = stream.read(flush=True) or b""
             rec.disconnect()
             data += stream.read(flush=False) or b""
+            rec = stream = None
             _write_all(fd, data)
             os.fsync(fd)
         finally:
             os.close(fd)
         check_complete(tmp)
-        os.replace(tmp, path)
-        tmp = None
+        with held():
+            os.replace(tmp, path)
+            tmp = None
         _sync_folder(path.parent)
     except OSError as exc:
-        _clean(tmp, created)
+        _clean(tmp, created, rec, stream)
         if isinstance(exc, OutputError):
             raise
         raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
     except BaseException:
-        _clean(tmp, created)
+        _clean(tmp, created, rec, stream)
         raise
     return path
 
 
-def _clean(tmp: str | None, created: list[Path]) -> None:
+def _clean(tmp: str | None, created: list[Path], rec=None, stream=None) -> None:
+    if stream is not None:  # drain what was encoded, or Rerun warns about dropped data on exit
+        try:
+            rec.flush(timeout_sec=5.0)
+            stream.read(flush=False)
+            rec.disconnect()
+            stream.read(flush=True, flush_timeout_sec=5.0)
+        except Exception:
+            pass
     if tmp is not None:
         try:
             os.unlink(tmp)
