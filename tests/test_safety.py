@@ -268,11 +268,14 @@ def _model_with_timestep(tmp_path: Path, timestep: str) -> str:
     "command, args, hint",
     [
         ("accfb-sim", ["--duration", "1e6"], "--duration"),
-        ("accfb-sim", ["--model", "TINY"], "--control-period"),
+        # a 1 ns timestep: 2 s is past the 1e9-step range (one line from the option check), 0.5 s is in range
+        # but needs terabytes
+        ("accfb-sim", ["--model", "TINY", "--duration", "0.5"], "--control-period"),
         ("accfb-mc", ["--runs", "100000", "--keep-runs"], "--runs"),
         ("accfb-mc", ["--runs", "100000", "--memory-budget", "0.01"], "--runs"),
         ("accfb-sweep", ["--runs", "2000", "--duration", "1000", "--snr", "20"], "--runs"),
-        ("accfb-compare", ["--seeds", "1000000000"], "--seeds"),
+        # --seeds 1000000000 is past the option's range (1 to 100 000), refused in one line by the option check
+        ("accfb-compare", ["--seeds", "100000", "--memory-budget", "1"], "--seeds"),
     ],
 )
 def test_over_the_memory_budget_is_one_line_before_allocating(tmp_path, command, args, hint):

@@ -102,12 +102,13 @@ def save_atomically(
         with held():  # what is created here is known to the clean-up, even if a signal comes
             created = _make_parents(path.parent)
             fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".rrd.part", dir=path.parent)
+            # a signal inside Rerun's constructor would leave a half-built stream that complains at exit
+            rec = rr.RecordingStream(application_id)  # a fresh recording id: runs never merge in the viewer
+            stream = rec.binary_stream()  # in memory: the file I/O below is ours, so its errors raise
         try:
             umask = os.umask(0)
             os.umask(umask)
             os.fchmod(fd, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
-            rec = rr.RecordingStream(application_id)  # a fresh recording id: runs never merge in the viewer
-            stream = rec.binary_stream()  # in memory: the file I/O below is ours, so its errors raise
             rec.send_blueprint(default_blueprint, make_active=False, make_default=True)
             log(rec)
             rec.flush()
