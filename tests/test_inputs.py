@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from accfb_mujoco.cli import compare as compare_cli
+from accfb_mujoco.cli import estimate as estimate_cli
 from accfb_mujoco.cli import mc as mc_cli
 from accfb_mujoco.cli import sim as sim_cli
 from accfb_mujoco.cli.inputs import EXIT_DIVERGED
@@ -465,7 +466,7 @@ def test_sweep_table_has_units_and_keeps_the_typed_order():
 # the README's commands parse as pasted
 
 PARSER_OF = {"accfb-sim": sim_cli.build_parser, "accfb-mc": mc_cli.mc_parser, "accfb-sweep": mc_cli.sweep_parser,
-             "accfb-compare": compare_cli.parser}  # fmt: skip
+             "accfb-compare": compare_cli.parser, "accfb-estimate": estimate_cli.build_parser}  # fmt: skip
 
 
 def readme_commands() -> list[str]:
@@ -493,8 +494,7 @@ def test_readme_has_commands():
 def test_readme_command_parses(command):
     words = shlex.split(command.split("&&")[0])
     prog = words[0]
-    if prog not in PARSER_OF:
-        pytest.skip(f"{prog} is not built here")
+    assert prog in PARSER_OF, f"README names a command the tests do not know: {prog}"
     parser = PARSER_OF[prog]()
     args = parser.parse_args(words[1:])  # an error would exit
     if prog == "accfb-sim":  # and its settings pass every check that needs no run (figures mode too)
