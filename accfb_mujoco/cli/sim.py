@@ -22,6 +22,7 @@ from ..numerics.noise import SEED_MAX, SNR_LIMIT_DB
 from ..numerics.quadrature import QUADRATURES
 from ..numerics.reference import REFERENCES
 from ..simulation import messages
+from ..simulation.figures import FIG3_SEED, FIG3_SNR_DB, FIGURES
 from ..simulation.loop import Scenario, control_steps, simulate
 from ..simulation.scenario import MAX_WINDOWS
 from .common import (
@@ -39,8 +40,6 @@ from .inputs import EXIT_DIVERGED, check_out_name, check_runs, default, model_fa
 from .progress import ProgressBar
 
 PROG = "accfb-sim"
-FIG3_SNR_DB = 25.0
-FIG3_SEED = default("seed")
 FIGURES_OPTIONS = ("out", "out_dir", "noise_snr", "spawn")  # the only options figures mode honours
 PROGRESS_FROM_STEPS = 20_000  # control steps: shorter runs take well under a second
 
@@ -204,14 +203,7 @@ def _jobs(args, parser) -> list[tuple[str, Path, Scenario]]:
             f"{', '.join(refused)}: add --out FILE.rrd to run with them"
         )
     folder = Path(args.out_dir)
-    fig3 = dict(law="exact", noise_snr_db=FIG3_SNR_DB, seed=FIG3_SEED)
-    paper = dict(equations="paper", windows=1)  # the paper's formulation: its equations, one window
-    return [
-        ("fig2_noise_free", folder / "fig2_noise_free.rrd", _scenario(args, law="exact", **paper)),
-        ("fig2_paper_law", folder / "fig2_paper_law.rrd", _scenario(args, law="paper", **paper)),
-        ("fig3_snr25", folder / "fig3_snr25.rrd", _scenario(args, **paper, **fig3)),
-        ("fig3_integral_snr25", folder / "fig3_integral_snr25.rrd", _scenario(args, equations="integral", **fig3)),
-    ]
+    return [(label, folder / f"{label}.rrd", sc) for label, sc in FIGURES.items()]
 
 
 def divergence_line(label: str, trace) -> str | None:
