@@ -39,10 +39,11 @@ def test_integral_set_at_25db_meets_its_bounds_and_beats_the_paper_set(fig3, fig
 
 def test_integral_set_noise_free(record):
     f = error_figures(record("integral_clean", "--equations", "integral").trace())
-    assert f.max_x_err <= 2e-5
-    assert f.max_xdot_err <= 6e-5
-    assert f.max_x_int_err <= 2e-5
-    assert f.max_x0_err <= 6e-5 and f.max_xdot0_err <= 6e-5
+    # claimed: exact to rounding (about 1e-13) with exact-ZOH; bounds within 100x
+    assert f.max_x_err <= 2e-11
+    assert f.max_xdot_err <= 6e-11
+    assert f.max_x_int_err <= 2e-11
+    assert f.max_x0_err <= 6e-11 and f.max_xdot0_err <= 6e-11
 
 
 def test_default_t_max_keeps_the_supplying_window_where_p_is_best_conditioned():
@@ -140,9 +141,11 @@ def test_dropped_samples_are_skipped_marked_and_harmless(record):
     assert 5 <= n <= 60  # about 1 % of 2000
     t_drop, _ = rec[P + "10_acceleration/dropped"]
     t_meas, _ = rec[P + "10_acceleration/measured"]
-    assert t_drop.size == n and t_meas.size == 2001 - n and not np.isin(t_drop, t_meas).any()
+    samples = round(rec.config["scenario"]["duration"] / rec.config["control_period_s"]) + 1
+    assert t_drop.size == n and t_meas.size == samples - n and not np.isin(t_drop, t_meas).any()
     _, u = rec["control/u"]
     assert np.all(np.isfinite(u))
     f = error_figures(rec.trace())
-    assert f.max_x_err <= 10 * 1e-5 and f.max_xdot_err <= 10 * 2e-5 and f.max_x_int_err <= 10 * 1e-5
-    assert f.max_x0_err <= 10 * 3e-5 and f.max_xdot0_err <= 10 * 3e-5
+    # claimed: the errors stay at 1e-13 with exact-ZOH at P = 0.01; bounds within 100x
+    assert f.max_x_err <= 2e-11 and f.max_xdot_err <= 6e-11 and f.max_x_int_err <= 2e-11
+    assert f.max_x0_err <= 6e-11 and f.max_xdot0_err <= 6e-11

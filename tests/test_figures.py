@@ -1,4 +1,8 @@
-"""The reproduced figures meet their bounds, read back from the .rrd files that bare accfb-sim wrote."""
+"""The reproduced figures meet their bounds, read back from the .rrd files that bare accfb-sim wrote.
+
+The README claims noise-free errors of order 1e-13 with the default exact-ZOH quadrature; the
+bounds here are within 100x of that, so that a silent fall-back to the trapezoid (1e-6) fails.
+"""
 
 import numpy as np
 import pytest
@@ -8,22 +12,28 @@ from accfb_mujoco.numerics.metrics import error_figures
 P = "panels/"
 
 
+# noise-free figures claimed in the README (about 1e-13 m, 2e-13 m/s, 1e-13 m*s, 4e-13 m, 5e-13 m/s), x 100
+EXACT = dict(max_x_err=1e-11, max_xdot_err=2e-11, max_x_int_err=1e-11, max_x0_err=4e-11, max_xdot0_err=6e-11)
+
+
+def _exact(f) -> None:
+    for name, bound in EXACT.items():
+        assert getattr(f, name) <= bound, (name, getattr(f, name))
+
+
 def test_fig2_noise_free_exact_law(fig2):
     f = error_figures(fig2.trace())
-    assert f.first_estimate_time == pytest.approx(0.05)
-    assert f.max_x_err <= 1e-5
-    assert f.max_xdot_err <= 2e-5
-    assert f.max_x_int_err <= 1e-5
-    assert f.max_x0_err <= 3e-5 and f.max_xdot0_err <= 3e-5
+    sc = fig2.config["scenario"]
+    assert f.first_estimate_time == pytest.approx(sc["eps"])
+    _exact(f)
     assert f.max_tracking_err <= 0.025
     t, e = fig2[P + "06_position_tracking_error/error"]
-    assert t[-1] == pytest.approx(2.0) and abs(e[-1]) <= 1e-3
+    assert t[-1] == pytest.approx(sc["duration"]) and abs(e[-1]) <= 1e-3
 
 
 def test_fig2_printed_law_estimates_as_well_and_its_tracking_is_reported(fig2, fig2_paper_law):
     f = error_figures(fig2_paper_law.trace())
-    assert f.max_x_err <= 1e-5 and f.max_xdot_err <= 2e-5 and f.max_x_int_err <= 1e-5
-    assert f.max_x0_err <= 3e-5 and f.max_xdot0_err <= 3e-5
+    _exact(f)
     assert fig2_paper_law.config["scenario"]["law"] == "paper"
     # eq. (13) as printed leaves a residual forcing: it tracks visibly worse than the exact law
     assert f.max_tracking_err > 2 * error_figures(fig2.trace()).max_tracking_err

@@ -78,7 +78,9 @@ def test_configuration_is_stored(fig3):
     cfg = fig3.config
     assert cfg["scenario"]["seed"] == 1 and cfg["scenario"]["law"] == "exact"
     assert cfg["plant"]["model_path"].endswith("slider.xml")
-    assert cfg["plant"]["stiffness"] == 4.0
+    from accfb_mujoco.simulation.plant import load_plant
+
+    assert cfg["plant"]["stiffness"] == load_plant().params.stiffness
     assert set(cfg["versions"]) >= {"mujoco", "rerun", "numpy", "accfb_mujoco"}
     assert cfg["noise_sigma"] > 0
     assert "RMS" in fig3.summary
@@ -92,7 +94,11 @@ def test_the_slider_moves_in_3d(figures_dir):
         batch = chunk.to_record_batch()
         if str(chunk.entity_path) == "/world/cart" and "Boxes3D:centers" in batch.schema.names:
             centers += [c[0][0] for c in batch.column("Boxes3D:centers").to_pylist()]
-    assert len(centers) == 201 and min(centers) < 0.2 and max(centers) > 0.9  # 100 frames per second
+    from accfb_mujoco.recording.scene import SCENE_RATE_HZ
+
+    duration = recording.load(figures_dir / "fig2_noise_free.rrd").config["scenario"]["duration"]
+    assert len(centers) == round(duration * SCENE_RATE_HZ) + 1  # the scene at its frame rate, the last sample too
+    assert min(centers) < 0.2 and max(centers) > 0.9
 
 
 def test_a_failed_write_leaves_nothing(tmp_path, fig2):
