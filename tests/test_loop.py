@@ -16,12 +16,15 @@ def test_two_runs_in_one_process_are_identical():
 
 
 def test_trace_layout_and_missing_estimates_before_eps():
-    tr = simulate(load_plant(), Scenario(eps=0.02))
-    assert tr.t.shape == (2001,) and tr.t[-1] == pytest.approx(2.0)
-    np.testing.assert_array_equal(tr.est_valid, tr.t >= 0.02 - 1e-12)
+    plant = load_plant()
+    sc = Scenario(eps=0.02)
+    tr = simulate(plant, sc)
+    h = plant.params.timestep
+    assert tr.t.shape == (round(sc.duration / h) + 1,) and tr.t[-1] == pytest.approx(sc.duration)
+    np.testing.assert_array_equal(tr.est_valid, tr.t >= sc.eps - 1e-12)
     assert np.all(np.isnan(tr.est_x[~tr.est_valid])) and np.all(np.isfinite(tr.est_x[tr.est_valid]))
     # the true integral starts at 0 and grows by about x dt
-    assert tr.x_int[0] == 0.0 and tr.x_int[1] == pytest.approx(1e-3 * tr.x[0], rel=1e-2)
+    assert tr.x_int[0] == 0.0 and tr.x_int[1] == pytest.approx(h * tr.x[0], rel=1e-2)
 
 
 def test_noise_is_seeded_and_sets_the_requested_snr():
