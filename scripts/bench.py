@@ -23,10 +23,10 @@ import mujoco.batch
 import numpy as np
 
 from accfb_mujoco import recording
-from accfb_mujoco.cli.sim import _jobs, build_parser
 from accfb_mujoco.numerics import metrics
 from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
 from accfb_mujoco.numerics.series import estimate_series
+from accfb_mujoco.simulation.figures import FIGURES
 from accfb_mujoco.simulation.loop import Scenario, run_batch, simulate
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import default_model_path, load_plant
@@ -164,7 +164,8 @@ def main() -> None:
         rows.append((f"physics of 1000 sliders, {kind}, µs per slider-step", f"{t * 1e6:.2f}", "keep the faster"))
 
     # 5. writing the default recordings against the default run
-    jobs = _jobs(build_parser().parse_args(["--out-dir", tempfile.mkdtemp()]))
+    folder = Path(tempfile.mkdtemp())
+    jobs = [(label, folder / f"{label}.rrd", sc) for label, sc in FIGURES.items()]
     t0 = time.perf_counter()
     traces = [(out, simulate(plant, s)) for _, out, s in jobs]
     t_sim = time.perf_counter() - t0

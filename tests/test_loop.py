@@ -54,7 +54,7 @@ def test_run_k_of_a_batch_equals_the_single_run_with_its_seed():
         single = simulate(load_plant(), Scenario(**{**sc.as_dict(), "seed": 10 + k}))
         for name in ("x", "xdot", "u", "est_x", "est_xdot", "est_x_int", "est_x0"):
             a, b = getattr(batch[k], name), getattr(single, name)
-            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12, equal_nan=True)
+            np.testing.assert_array_equal(a, b)  # bit for bit (NaN where both have no estimate)
         np.testing.assert_array_equal(batch[k].dropped, single.dropped)
 
 
