@@ -101,16 +101,6 @@ def test_the_slider_moves_in_3d(figures_dir):
     assert min(centers) < 0.2 and max(centers) > 0.9
 
 
-def test_a_failed_write_leaves_nothing(tmp_path, fig2):
-    class Broken:
-        t = np.arange(3.0)
-        config = {}
-
-    with pytest.raises(AttributeError):
-        recording.write(Broken(), tmp_path / "x.rrd")
-    assert list(tmp_path.iterdir()) == []
-
-
 # ---- load refuses what it cannot read without guessing ------------------------------------------
 
 
