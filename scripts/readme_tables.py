@@ -43,8 +43,8 @@ def table_figures() -> str:
 
 def table_integral_vs_paper() -> str:
     paper, integral = (_figures(FIGURES[k]) for k in ("fig3_snr25", "fig3_integral_snr25"))
-    rows = [("x − x̂ (m)", "rms_x_err"), ("v − v̂ (m/s)", "rms_xdot_err"), ("∫x − ∫x̂ (m·s)", "rms_x_int_err"),
-            ("x̂(0) − x(0) (m)", "rms_x0_err"), ("v̂(0) − v(0) (m/s)", "rms_xdot0_err")]  # fmt: skip
+    rows = [("x − x̂ (m)", "rms_x_err"), ("ẋ − v̂ (m/s)", "rms_xdot_err"), ("∫x − ∫x̂ (m·s)", "rms_x_int_err"),
+            ("x̂(0) − x(0) (m)", "rms_x0_err"), ("v̂(0) − ẋ(0) (m/s)", "rms_xdot0_err")]  # fmt: skip
     lines = ["| RMS, 0.5–2 s | paper's set | integral set | ratio |", "|---|---:|---:|---:|"]
     for label, key in rows:
         p, i = getattr(paper, key), getattr(integral, key)
@@ -103,7 +103,7 @@ def table_long_runs() -> str:
         step = np.abs(np.diff(e))
         cells[3].append(f"{step[switches - 1].max():.1e} / {np.percentile(step, 99.9):.1e}")
         cells[4].append(f"{abs(noisy.x_int[-1] - noisy.est_x_int[-1]):.1e}")
-    labels = ["noise-free: max abs(x − x̂) (m), max abs(v − v̂) (m/s)",
+    labels = ["noise-free: max abs(x − x̂) (m), max abs(ẋ − v̂) (m/s)",
               "noise-free: worst abs(x − x̂), first 10 s / last 10 s (m)",
               "25 dB: RMS x − x̂ over 2–12 s / last 10 s (m)",
               "25 dB: largest hand-over step / 99.9th percentile of all steps of x − x̂ (m)",
