@@ -3,7 +3,8 @@
 A reproduction of Delpoux, Sira-Ramirez and Floquet, "Acceleration Feedback via an algebraic
 state estimation method" (IEEE CDC 2013). The package root holds the public API, which needs
 numpy only: the estimator (:func:`estimate` over whole arrays, :class:`AlgebraicEstimator` one
-sample at a time), its configuration and equation sets, and the PID controller. MuJoCo lives in
+sample at a time), its configuration and equation sets, the identifier of m, c, k and the
+self-tuning estimator built on it (:class:`SelfTuningEstimator`), and the PID controller. MuJoCo lives in
 :mod:`accfb_mujoco.simulation`, Rerun in :mod:`accfb_mujoco.recording`, the commands in
 :mod:`accfb_mujoco.cli`; importing the root loads neither.
 
@@ -22,10 +23,14 @@ from .numerics.api import EstimationResult, estimate
 from .numerics.controller import PidController, PidGains
 from .numerics.equations import EQUATION_SETS, INTEGRAL, INTEGRAL_BIAS, PAPER, EquationSet
 from .numerics.estimator import AlgebraicEstimator, Estimate, EstimatorConfig
+from .numerics.identification import Identification, Identifier, IdentifierConfig
+from .numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimate, SelfTuningEstimator
 
 __version__ = "0.1.0"
 
 __all__ = [
     "EQUATION_SETS", "INTEGRAL", "INTEGRAL_BIAS", "PAPER", "AlgebraicEstimator", "EquationSet", "Estimate",
-    "EstimationResult", "EstimatorConfig", "PidController", "PidGains", "estimate", "__version__",
+    "EstimationResult", "EstimatorConfig", "Identification", "Identifier", "IdentifierConfig", "NormalisedInput",
+    "PidController", "PidGains", "SelfTuningConfig", "SelfTuningEstimate", "SelfTuningEstimator", "estimate",
+    "__version__",
 ]  # fmt: skip
