@@ -274,9 +274,10 @@ class Identifier:
         w = self._window
         w0, w1, total = _kernel_weights(h)
         E = _propagator(h)
-        # (ID-3): samples y_(k-1), y_k; forces u_(k-2) (self._u_prev) and u_(k-1) (u)
-        w.S = w.S @ E.T + self._y_prev[:, None] * w0 + y[:, None] * w1
-        w.J = w.J @ E.T + u[:, None] * (total - w1) - self._u_prev[:, None] * w0
+        # (ID-3): samples y_(k-1), y_k; forces u_(k-2) (self._u_prev) and u_(k-1) (u). einsum, not
+        # matmul: BLAS picks kernels by batch size, and a run alone must be the batch of one, bit for bit
+        w.S = np.einsum("rj,ij->ri", w.S, E) + self._y_prev[:, None] * w0 + y[:, None] * w1
+        w.J = np.einsum("rj,ij->ri", w.J, E) + u[:, None] * (total - w1) - self._u_prev[:, None] * w0
         w.U1 = w.U1 + u * h
         w.s += h
         s = w.s

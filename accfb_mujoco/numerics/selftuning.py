@@ -268,8 +268,8 @@ class SelfTuningEstimator:
                 continue
             s0, s1 = w.s, w.s + h
             T = shift(s0, n)
-            w.Ys += local_s @ T.T
-            w.Ju += local_j @ T.T
+            w.Ys += np.einsum("rj,ij->ri", local_s, T)  # einsum, not matmul: the same bits for any batch size
+            w.Ju += np.einsum("rj,ij->ri", local_j, T)
             w.Uu += u[:, None] * ((s1**j1 - s0**j1) / j1)
             w.s = s1
 

@@ -26,8 +26,10 @@ import numpy as np
 from .. import __version__
 from ..numerics.controller import PidController, PidGains
 from ..numerics.estimator import AlgebraicEstimator, Estimate
+from ..numerics.identification import Identification
 from ..numerics.noise import GaussianNoise, SampleDropper, sigma_for_snr, snr_db
 from ..numerics.reference import ReferenceSample, make_reference
+from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
 from . import messages
 from .plant import SliderPlant, load_plant
 from .scenario import Scenario, control_steps
@@ -67,6 +69,13 @@ class Trace:
     x0: float  # true initial state
     xdot0: float
     config: dict  # scenario, plant parameters, noise level, versions
+    # identification of m, c, k (scenario.identify only, else None): the identifier's latest solution,
+    # NaN before its first estimate; bias NaN unless the equation set estimates one
+    id_mass: np.ndarray | None = None  # kg
+    id_damping: np.ndarray | None = None  # N*s/m
+    id_stiffness: np.ndarray | None = None  # N/m
+    id_bias: np.ndarray | None = None  # m/s^2
+    id_excited: np.ndarray | None = None  # bool: the identification is trusted
 
 
 @dataclass(frozen=True)
@@ -85,6 +94,7 @@ class Step:
     ref: ReferenceSample  # scalars
     est: Estimate | None
     u_applied: np.ndarray  # the force the plant holds until the next instant (0 once diverged), N
+    ident: Identification | None = None  # the self-tuning estimator's latest identification (identify only)
 
 
 def clean_signal(plant: SliderPlant, scenario: Scenario) -> np.ndarray:
@@ -123,7 +133,8 @@ def run_batch(
     The plant must hold exactly ``len(seeds)`` sliders. Run j draws its noise and dropouts from
     ``seeds[j]`` alone, so it is the same whether it runs alone or in a batch. ``on_step`` sees
     every control instant. ``estimator`` replaces the algebraic estimator in the loop: any object
-    with its ``update(t, y, v)`` for ``len(seeds)`` runs.
+    with its ``update(t, y, v)`` for ``len(seeds)`` runs. Without it, a scenario with ``identify``
+    runs the self-tuning estimator from the scenario's prior, and each step carries its identification.
     """
     seeds = np.atleast_1d(np.asarray(seeds, dtype=np.int64))
     n_runs = seeds.size
@@ -133,8 +144,13 @@ def run_batch(
     nstep, n, h = control_steps(sc, p.timestep)
     x0 = p.x0 if sc.x0 is None else sc.x0
     xdot0 = p.xdot0 if sc.xdot0 is None else sc.xdot0
-    if estimator is None:
+    tuner = None
+    if estimator is None and sc.identify:
+        tuner = SelfTuningEstimator(*sc.prior(p), SelfTuningConfig(estimator=sc.estimator_config()), n_runs=n_runs)
+        estimator = NormalisedInput(tuner, p.mass)  # the loop passes u/m with the plant's m: back to u
+    elif estimator is None:
         estimator = AlgebraicEstimator(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
+    ever_excited = np.zeros(n_runs, dtype=bool)
     controller = PidController(p.mass, p.damping, p.stiffness, PidGains.from_poles(sc.poles), sc.law)
     noise = GaussianNoise(sigma, seeds) if sigma > 0 else None
     dropper = SampleDropper(sc.drop_rate, seeds) if sc.drop_rate > 0 else None
@@ -161,6 +177,9 @@ def run_batch(
         if dropper is not None and dropped.any():
             y_meas = np.where(dropped, np.nan, y_meas)
         est = estimator.update(t[k], y_meas, u_held / p.mass)
+        ident = None if tuner is None else tuner.identification
+        if ident is not None:
+            ever_excited |= ident.excited
         ref_k = ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
         u = controller(ref_k, est)
         if u.shape != (n_runs,):
@@ -180,14 +199,14 @@ def run_batch(
             # the true integral of x: trapezoid with its end corrections (exact for the cubic
             # Hermite interpolant of x and xdot), O(h^4), far below the estimation errors
             x_int = x_int + half_h * (x_prev + x) + h2_12 * (xdot_prev - xdot)
-        on_step(Step(k, t[k], x, xdot, x_int, y, y_meas, dropped, u, ref_k, est, applied))
+        on_step(Step(k, t[k], x, xdot, x_int, y, y_meas, dropped, u, ref_k, est, applied, ident))
         if k < n:
             u_held = applied
             plant.step(u_held, nstep)
         x_prev, xdot_prev = x, xdot
         if progress is not None and (k % every == 0 or k == n):
             progress(k / n)
-    return {
+    config = {
         "scenario": sc.as_dict(),
         "plant": asdict(p),
         "control_period_s": h,
@@ -197,6 +216,9 @@ def run_batch(
         "mujoco_warnings": messages.count() - warnings_before,  # shown on stderr once messages.install() ran
         "versions": {"mujoco": mujoco.__version__, "accfb_mujoco": __version__},
     }
+    if tuner is not None:
+        config["identification"] = {"prior": list(tuner.prior), "excited_runs": int(ever_excited.sum())}
+    return config
 
 
 class TraceRecorder:
@@ -210,6 +232,8 @@ class TraceRecorder:
         self.dropped = np.zeros((n_runs, n_samples), dtype=bool)
         self.valid = np.zeros(n_samples, dtype=bool)
         self.ref = {name: np.zeros(n_samples) for name in ("x", "xdot", "xddot", "x_int")}
+        self.ident: dict[str, np.ndarray] | None = None  # made at the first identification (identify only)
+        self._shape = (n_runs, n_samples)
 
     def __call__(self, st: Step) -> None:
         c, k = self.cols, st.k
@@ -218,6 +242,8 @@ class TraceRecorder:
         self.dropped[:, k] = st.dropped
         for name in self.ref:
             self.ref[name][k] = getattr(st.ref, name)
+        if st.ident is not None:
+            self._identification(st.ident, k)
         e = st.est
         if e is None:
             return
@@ -229,9 +255,20 @@ class TraceRecorder:
         if e.bias is not None:
             c["est_bias"][:, k] = e.bias
 
+    def _identification(self, ident: Identification, k: int) -> None:
+        if self.ident is None:
+            self.ident = {name: np.full(self._shape, np.nan) for name in ("mass", "damping", "stiffness", "bias")}
+            self.ident["excited"] = np.zeros(self._shape, dtype=bool)
+        i = self.ident
+        i["mass"][:, k], i["damping"][:, k], i["stiffness"][:, k] = ident.mass, ident.damping, ident.stiffness
+        i["excited"][:, k] = ident.excited
+        if ident.bias is not None:
+            i["bias"][:, k] = ident.bias
+
     def trace(self, j: int, t: np.ndarray, x0: float, xdot0: float, config: dict) -> Trace:
         """Run j as a :class:`Trace`."""
         c = {name: values[j].copy() for name, values in self.cols.items()}
+        ids = {f"id_{name}": values[j].copy() for name, values in (self.ident or {}).items()}
         return Trace(
             t=t, x=c["x"], xdot=c["xdot"], x_int=c["x_int"], y_true=c["y_true"], y_meas=c["y_meas"],
             dropped=self.dropped[j].copy(), u=c["u"], x_ref=self.ref["x"], xdot_ref=self.ref["xdot"],
@@ -239,7 +276,7 @@ class TraceRecorder:
             est_x=c["est_x"], est_xdot=c["est_xdot"], est_x_int=c["est_x_int"], est_x0=c["est_x0"],
             est_xdot0=c["est_xdot0"], est_window_start=c["est_window_start"], est_window_x0=c["est_window_x0"],
             est_window_xdot0=c["est_window_xdot0"], est_bias=c["est_bias"], x0=x0, xdot0=xdot0,
-            config=dict(config, dropped_samples=int(self.dropped[j].sum())),
+            config=dict(config, dropped_samples=int(self.dropped[j].sum())), **ids,
         )  # fmt: skip
 
 

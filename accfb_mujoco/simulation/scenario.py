@@ -17,6 +17,7 @@ from ..numerics.equations import EQUATION_SETS
 from ..numerics.estimator import EstimatorConfig
 from ..numerics.noise import SEED_MAX, check_snr
 from ..numerics.reference import make_reference
+from ..numerics.selftuning import check_prior
 from .plant import MAX_VALUE, PlantParams, initial_state_problem
 
 MAX_PHYSICS_STEPS = 10**9  # physics steps in one run: about an hour of mj_step, the ceiling of a sane run
@@ -51,6 +52,10 @@ class Scenario:
     accel_bias : constant accelerometer offset in m/s^2, unknown to the estimator.
     drop_rate : probability that a sample is dropped (read as NaN).
     x0, xdot0 : initial state in m and m/s; None takes the model's keyframe.
+    identify : identify m, c, k from the samples and estimate the state with the identified model
+        (the self-tuning estimator of accfb_mujoco.numerics.selftuning); no dropped samples.
+    prior_mass, prior_damping, prior_stiffness : its prior model in kg, N*s/m, N/m; None takes the
+        plant's own value. Only with ``identify``.
     """
 
     duration: float = 2.0
@@ -69,6 +74,10 @@ class Scenario:
     drop_rate: float = 0.0
     x0: float | None = None
     xdot0: float | None = None
+    identify: bool = False
+    prior_mass: float | None = None
+    prior_damping: float | None = None
+    prior_stiffness: float | None = None
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.duration) and self.duration > 0):
@@ -105,9 +114,32 @@ class Scenario:
             raise SettingError("eps", f"eps must be a finite time > 0 s, got {self.eps}")
         if not (np.isfinite(self.t_max) and self.t_max > self.eps):
             raise SettingError("t_max", f"t_max must be a finite time > eps = {self.eps} s, got {self.t_max}")
+        self._check_identification()
         _wrap("windows", self.estimator_config)  # the windows' stagger against eps, the quadrature
         _wrap("reference", make_reference, self.reference)
         _wrap("poles", PidGains.from_poles, self.poles)
+
+    def _check_identification(self) -> None:
+        if not isinstance(self.identify, (bool, np.bool_)):
+            raise SettingError("identify", f"identify must be True or False, got {self.identify!r}")
+        priors = {"mass": self.prior_mass, "damping": self.prior_damping, "stiffness": self.prior_stiffness}
+        for name, value in priors.items():
+            if value is None:
+                continue
+            if not self.identify:
+                raise SettingError(f"prior_{name}", f"a prior {name} is used only when identifying m, c, k")
+            given = {n: 1.0 for n in priors} | {name: value}  # check this one alone
+            _wrap(f"prior_{name}", check_prior, given["mass"], given["damping"], given["stiffness"])
+        if self.identify and self.drop_rate > 0:
+            raise SettingError("drop_rate", "identification needs every sample: a drop rate > 0 is not supported")
+
+    def prior(self, params: PlantParams) -> tuple[float, float, float]:
+        """The prior (m, c, k) of the self-tuning estimator: the given values, else the plant's own."""
+        return (
+            params.mass if self.prior_mass is None else self.prior_mass,
+            params.damping if self.prior_damping is None else self.prior_damping,
+            params.stiffness if self.prior_stiffness is None else self.prior_stiffness,
+        )
 
     def estimator_config(self) -> EstimatorConfig:
         return EstimatorConfig(
@@ -189,4 +221,22 @@ def check_scenario(scenario: Scenario, params: PlantParams) -> tuple[int, int, f
     problem = initial_state_problem(params, x0, xdot0)
     if problem:
         raise SettingError("xdot0" if problem.startswith("xdot0") else "x0", problem)
+    if scenario.identify:
+        for name, value in zip(("mass", "damping", "stiffness"), scenario.prior(params), strict=True):
+            if getattr(scenario, f"prior_{name}") is None:  # the plant's own value as the prior: it must be one
+                given = {"mass": 1.0, "damping": 1.0, "stiffness": 1.0} | {name: value}  # this one alone
+                try:
+                    check_prior(given["mass"], given["damping"], given["stiffness"])
+                except ValueError as exc:
+                    raise SettingError(f"prior_{name}", f"the model's own {name} cannot be the prior: {exc}") from None
     return nstep, n, period
+
+
+def identification_problem(scenario: Scenario, params: PlantParams) -> str:
+    """Why identifying m, c, k from this run is ill-posed, or "" (a warning: the run keeps its prior)."""
+    if not scenario.identify:
+        return ""
+    if params.stiffness <= 0:
+        return (f"the model has no spring (k = {params.stiffness:g} N/m): k cannot be identified, so the "
+                "identification is never trusted and the estimator keeps its prior")  # fmt: skip
+    return ""
