@@ -14,16 +14,18 @@ import sys
 from collections.abc import Callable
 
 from ..numerics.noise import check_seeds
+from ..numerics.selftuning import MAX_PRIOR
 from ..simulation.plant import SliderPlant, conditioning, load_plant
 from ..simulation.scenario import Scenario, SettingError, check_scenario
-from .common import UsageError
+from .common import UsageError, finite
 
 # The command-line option of each Scenario field (accfb-sweep names its SNR option --snr).
 OPTION_OF = {
     "duration": "--duration", "control_period": "--control-period", "eps": "--eps", "t_max": "--t-max",
     "windows": "--windows", "equations": "--equations", "quadrature": "--quadrature", "law": "--law",
     "reference": "--reference", "noise_snr_db": "--noise-snr", "seed": "--seed", "accel_bias": "--accel-bias",
-    "drop_rate": "--drop-rate", "x0": "--x0", "xdot0": "--v0", "poles": "poles",
+    "drop_rate": "--drop-rate", "x0": "--x0", "xdot0": "--v0", "poles": "poles", "identify": "--identify",
+    "prior_mass": "--prior-mass", "prior_damping": "--prior-damping", "prior_stiffness": "--prior-stiffness",
 }  # fmt: skip
 
 EXIT_DIVERGED = 3  # accfb-sim: the closed loop diverged (the recording is written all the same)
@@ -52,6 +54,31 @@ def whole(option: str, low: int = 0, high: int | None = None) -> Callable[[str],
         return value
 
     return parse
+
+
+def add_identification(parser: argparse.ArgumentParser) -> None:
+    """``--identify`` and its prior, ``--prior-mass``, ``--prior-damping``, ``--prior-stiffness``."""
+    add = parser.add_argument
+    add(
+        "--identify",
+        action="store_true",
+        help="identify m, c and k from the same samples and estimate the state with the identified model "
+        "(self-tuning estimator; it uses the prior until the identification is trusted; no --drop-rate)",
+    )
+    for name, unit, metavar, low in (
+        ("mass", "kg", "KG", "> 0"),
+        ("damping", "N*s/m", "N_S_PER_M", ">= 0"),
+        ("stiffness", "N/m", "N_PER_M", "> 0"),
+    ):
+        add(f"--prior-{name}", metavar=metavar, type=finite(f"--prior-{name}"), default=default(f"prior_{name}"),
+            help=f"with --identify: the prior {name} in {unit}, {low} and at most {MAX_PRIOR:g} "
+                 "(default: the model's own)")  # fmt: skip
+
+
+def identification_fields(args) -> dict:
+    """The Scenario fields of :func:`add_identification`'s options."""
+    return dict(identify=args.identify, prior_mass=args.prior_mass, prior_damping=args.prior_damping,
+                prior_stiffness=args.prior_stiffness)  # fmt: skip
 
 
 def scenario(options: dict[str, str] | None = None, **fields) -> Scenario:

@@ -38,7 +38,16 @@ from .common import (
     finite,
     run_command,
 )
-from .inputs import check_out_name, check_runs, check_seed_range, default, scenario, whole
+from .inputs import (
+    add_identification,
+    check_out_name,
+    check_runs,
+    check_seed_range,
+    default,
+    identification_fields,
+    scenario,
+    whole,
+)
 from .progress import ProgressBar
 
 MAX_RUNS = 100_000
@@ -118,6 +127,7 @@ def mc_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also keep every run's trace in memory (N x T) and record each run's position estimation error",
     )
+    add_identification(p)
     p.add_argument("--out", metavar="FILE.rrd", default="recordings/mc.rrd", help="the recording to write")
     return p
 
@@ -128,7 +138,7 @@ def mc_main(argv: list[str] | None = None) -> int:
 
     def body() -> str:
         check_seed_range(args.seed, args.runs)
-        sc = _scenario(args, noise_snr_db=args.noise_snr)
+        sc = _scenario(args, noise_snr_db=args.noise_snr, **identification_fields(args))
         check_runs("accfb-mc", [sc], args.model)  # a bad model or setting is reported before anything runs
         timestep = check_scenarios([sc], args.model)
         check_memory_mc(sc, args.runs, timestep, args.memory_budget, keep_runs=args.keep_runs)

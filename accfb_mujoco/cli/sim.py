@@ -34,7 +34,17 @@ from .common import (
     finite,
     run_command,
 )
-from .inputs import EXIT_DIVERGED, check_out_name, check_runs, default, model_facts, scenario, whole
+from .inputs import (
+    EXIT_DIVERGED,
+    add_identification,
+    check_out_name,
+    check_runs,
+    default,
+    identification_fields,
+    model_facts,
+    scenario,
+    whole,
+)
 from .progress import ProgressBar
 
 PROG = "accfb-sim"
@@ -161,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=default("drop_rate"),
         help="probability in [0, 1) that a sample is dropped (read as NaN), drawn with --seed",
     )
+    add_identification(p)
     add(
         "--spawn",
         action="store_true",
@@ -175,7 +186,7 @@ def _scenario(args, **overrides) -> Scenario:
         duration=args.duration, control_period=args.control_period, eps=args.eps, t_max=args.t_max,
         windows=args.windows, equations=args.equations, quadrature=args.quadrature, law=args.law,
         reference=args.reference, noise_snr_db=args.noise_snr, seed=args.seed, accel_bias=args.accel_bias,
-        drop_rate=args.drop_rate, x0=args.x0, xdot0=args.v0,
+        drop_rate=args.drop_rate, x0=args.x0, xdot0=args.v0, **identification_fields(args),
     )  # fmt: skip
     fields.update(overrides)
     return scenario(**fields)
@@ -233,6 +244,15 @@ def divergence_line(label: str, trace) -> str | None:
     return f"{PROG}: warning: run {label} (seed {seed}) diverged{when}: {why}; {tail}"
 
 
+def identification_line(label: str, trace) -> str | None:
+    """The warning for an --identify run whose identification was never trusted, or None."""
+    info = trace.config.get("identification")
+    if info is None or info.get("excited_runs"):
+        return None
+    return (f"{PROG}: warning: run {label}: the identification of m, c, k was never trusted (not excited enough): "
+            "the estimator kept its prior throughout")  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -261,6 +281,9 @@ def main(argv: list[str] | None = None) -> int:
             results[label] = figures
             recording.write(trace, out, summary=metrics.markdown_table({label: figures}))
             print(f"wrote {out}")
+            untrusted = identification_line(label, trace)
+            if untrusted:
+                print(untrusted, file=sys.stderr)
             line = divergence_line(label, trace)
             if line:
                 print(line, file=sys.stderr)

@@ -230,13 +230,3 @@ def check_scenario(scenario: Scenario, params: PlantParams) -> tuple[int, int, f
                 except ValueError as exc:
                     raise SettingError(f"prior_{name}", f"the model's own {name} cannot be the prior: {exc}") from None
     return nstep, n, period
-
-
-def identification_problem(scenario: Scenario, params: PlantParams) -> str:
-    """Why identifying m, c, k from this run is ill-posed, or "" (a warning: the run keeps its prior)."""
-    if not scenario.identify:
-        return ""
-    if params.stiffness <= 0:
-        return (f"the model has no spring (k = {params.stiffness:g} N/m): k cannot be identified, so the "
-                "identification is never trusted and the estimator keeps its prior")  # fmt: skip
-    return ""
