@@ -38,6 +38,10 @@ def recordings(work: Path) -> dict[str, Path]:
     bias = simulate(plant, Scenario(equations="integral-bias", accel_bias=0.2))
     table = metrics.markdown_table({"bias": metrics.error_figures(bias)})
     recording.write(bias, work / "estimator_tab.rrd", summary=table, active_tab=2)
+    ident = simulate(plant, Scenario(duration=4.0, noise_snr_db=25.0, seed=1, equations="integral-bias",
+                                     accel_bias=0.2, identify=True, prior_damping=2.4, prior_stiffness=4.8))
+    table = metrics.markdown_table({"identify": metrics.error_figures(ident)})
+    recording.write(ident, work / "identification_tab.rrd", summary=table, active_tab=3)
     mc = ["--runs", "200", "--noise-snr", "25", "--equations", "integral", "--out", str(work / "mc.rrd")]
     assert mc_main(mc) == 0
     result, _ = run_monte_carlo(Scenario(noise_snr_db=25.0, equations="integral"), 200)
@@ -46,7 +50,7 @@ def recordings(work: Path) -> dict[str, Path]:
     assert sweep_main(["--runs", "50", "--out", str(work / "sweep.rrd")]) == 0
     names = {"fig2_noise_free": "fig2_noise_free", "fig3_snr25": "fig3_snr25", "fig3_3d": "fig3_3d",
              "estimator_tab": "estimator_tab", "mc": "mc_integral_bands", "mc_per_run": "mc_per_run",
-             "compare": "compare", "sweep": "sweep"}  # fmt: skip
+             "identification_tab": "identification_tab", "compare": "compare", "sweep": "sweep"}  # fmt: skip
     return {picture: work / f"{name}.rrd" for name, picture in names.items()}
 
 

@@ -67,6 +67,45 @@ ESTIMATOR_PANELS = {  # entity: (title, unit, the least y span shown)
 }
 
 
+IDENTIFICATION = "identification"
+IDENTIFIED = {  # Trace field: (entity under identification/, title, unit, the least y span shown)
+    "id_mass": ("mass", "Mass m̂", "kg", 0.02),
+    "id_damping": ("damping", "Damping ĉ", "N·s/m", 0.02),
+    "id_stiffness": ("stiffness", "Stiffness k̂", "N/m", 0.02),
+    "id_bias": ("bias", "Accelerometer bias b̂ₐ", "m/s²", 0.02),
+}
+EXCITED = f"{IDENTIFICATION}/excited"
+
+
+def identification_series(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The identification of m, c, k (and b_a) of an --identify run; {} for other runs.
+
+    Each estimate from the first instant it exists, against the true value (the plant's, the
+    scenario's bias); ``identification/excited`` is 1 where the identification is trusted, else 0.
+    """
+    if getattr(trace, "id_mass", None) is None:
+        return {}
+    config = trace.config or {}
+    plant = config.get("plant") or {}
+    truth = {
+        "id_mass": plant.get("mass"),
+        "id_damping": plant.get("damping"),
+        "id_stiffness": plant.get("stiffness"),
+        "id_bias": config.get("scenario", {}).get("accel_bias", 0.0),
+    }
+    t, s = trace.t, {}
+    for field, (name, *_) in IDENTIFIED.items():
+        values = getattr(trace, field)
+        ok = np.isfinite(values)
+        if not ok.any():
+            continue  # no bias without the bias variant
+        s[f"{IDENTIFICATION}/{name}/estimate"] = (t[ok], values[ok])
+        if truth[field] is not None:
+            s[f"{IDENTIFICATION}/{name}/true"] = (t, np.full(t.size, float(truth[field])))
+    s[EXCITED] = (t, np.asarray(trace.id_excited, dtype=float))
+    return s
+
+
 def series_of(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Every scalar series of the recording, as {entity path: (t in s, values)}.
 
@@ -119,6 +158,7 @@ def series_of(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     if has_bias.any():
         s[BIAS] = (t[has_bias], tr.est_bias[has_bias])
         s[BIAS_TRUE] = (t, (tr.config or {}).get("scenario", {}).get("accel_bias", 0.0) * ones)
+    s.update(identification_series(tr))
     return s
 
 
@@ -303,6 +343,51 @@ def _estimator_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
     return views
 
 
+def _trusted(series: dict, path: str) -> dict:
+    """The estimate and truth of ``path``, the estimate only where the identification is trusted."""
+    (te, est), (tx, excited) = series[f"{path}/estimate"], series[EXCITED]
+    k = np.clip(np.searchsorted(tx, te), 0, tx.size - 1)
+    keep = (tx[k] == te) & (excited[k] == 1)
+    out = {f"{path}/estimate": (te[keep], est[keep])}
+    if f"{path}/true" in series:
+        out[f"{path}/true"] = series[f"{path}/true"]
+    return out
+
+
+def _identification_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
+    """One view per identified parameter and one of the trust flag. The y-range and the agreement
+    figure in the title are those of the trusted estimates (the raw early ones can be far off)."""
+    views = []
+    for name, title, unit, least in IDENTIFIED.values():
+        path = f"{IDENTIFICATION}/{name}"
+        if f"{path}/estimate" not in series:
+            continue
+        trusted = _trusted(series, path)
+        shown = trusted if trusted[f"{path}/estimate"][0].size else series
+        paths = [p for p in (f"{path}/estimate", f"{path}/true") if p in shown]
+        agreement = _agreement(trusted, path, unit).replace("; max abs", "; while trusted, max abs")
+        views.append(
+            rrb.TimeSeriesView(
+                origin=path,
+                name=f"{title} ({unit}): {key(('estimate', 'true'))}" + agreement,
+                axis_x=time_axis,
+                axis_y=rrb.ScalarAxis(range=data_range(_values(shown, paths), least)),
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+        )
+    if EXCITED in series:
+        views.append(
+            rrb.TimeSeriesView(
+                origin=EXCITED,
+                name="Identification trusted (excited): 1 yes, 0 no (the prior or the last trusted model in use)",
+                axis_x=time_axis,
+                axis_y=rrb.ScalarAxis(range=_padded(0.0, 1.0)),
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+        )
+    return views
+
+
 def eye(geometry: dict | None) -> rrb.EyeControls3D:
     """A camera in front of and above the middle of the rail, far enough back to see all of it."""
     if geometry and geometry.get("rail_start") is not None:
@@ -318,7 +403,8 @@ def eye(geometry: dict | None) -> rrb.EyeControls3D:
 def blueprint(
     series: dict[str, tuple[np.ndarray, np.ndarray]] | None = None, active_tab: int = 0, geometry: dict | None = None
 ) -> rrb.Blueprint:
-    """A tab with the paper's 4 x 3 grid of panels, a tab with the slider in 3D, one with the estimator.
+    """A tab with the paper's 4 x 3 grid of panels, a tab with the slider in 3D, one with the estimator,
+    and for an --identify run one with the identification of m, c, k.
 
     Each panel shows the paper's y-range, widened to fit ``series``. Legends are off: the titles
     name the colours. The estimator tab shows a bias panel only where a bias is estimated.
@@ -356,7 +442,11 @@ def blueprint(
         name="Slider 3D",
     )
     estimator = rrb.Grid(*_estimator_views(series, time_axis), grid_columns=2, name="Estimator windows and bias")
-    return rrb.Blueprint(rrb.Tabs(grid, scene, estimator, active_tab=active_tab), time_panel(), collapse_panels=True)
+    tabs = [grid, scene, estimator]
+    identified = _identification_views(series, time_axis)
+    if identified:  # --identify runs only
+        tabs.append(rrb.Grid(*identified, grid_columns=2, name="Identification of m, c, k"))
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=active_tab), time_panel(), collapse_panels=True)
 
 
 def write(trace, path: str | os.PathLike, summary: str = "", active_tab: int = 0) -> Path:

@@ -14,6 +14,7 @@ COLORS = {
     "window_start": (200, 200, 200),
     "bias_estimate": (214, 39, 40),
     "bias_true": (31, 119, 180),
+    "excited": (44, 160, 44),
 }
 # The colours as the panel titles name them: the titles carry the key, so that no legend box
 # covers the curves.
