@@ -151,6 +151,10 @@ def mc_main(argv: list[str] | None = None) -> int:
         note = diverged_note(result.config)
         if note:
             print(f"accfb-mc: warning: {note[2:]}; their RMS is inf in the table", file=sys.stderr)
+        info = result.config.get("identification")
+        if info is not None and info["excited_runs"] < args.runs:
+            print(f"accfb-mc: warning: --identify: {args.runs - info['excited_runs']} of {args.runs} runs never "
+                  "trusted their identification of m, c, k and kept the prior", file=sys.stderr)  # fmt: skip
         table = rms_table({f"{args.equations}, {args.noise_snr:g} dB{note}": result})
         seeds = f"{args.runs} runs, seeds {args.seed}–{args.seed + args.runs - 1}"
         recording.write_mc(result, out, SIGNALS, f"{seeds}\n\n{table}", traces)

@@ -54,13 +54,16 @@ def step_signals(step) -> dict[str, np.ndarray]:
 @dataclass
 class McResult:
     """Statistics of a batch. ``bands[name]`` has rows mean, p5, p50, p95, each (T,), NaN where no
-    run had a value; ``rms[name]`` is (n_runs,) over the RMS window; ``true`` holds x(0) and xdot(0)."""
+    run had a value; ``rms[name]`` is (n_runs,) over the RMS window; ``true`` holds x(0) and xdot(0).
+    ``identification[name]`` (identifying runs only, else None) is each run's final identified
+    mass (kg), damping (N*s/m) and stiffness (N/m), (n_runs,), NaN where none existed."""
 
     t: np.ndarray
     bands: dict[str, np.ndarray]
     rms: dict[str, np.ndarray]
     true: dict[str, float]
     config: dict
+    identification: dict[str, np.ndarray] | None = None
 
 
 class StreamingStats:

@@ -33,6 +33,7 @@ BAND_STYLE = {
 }
 BAND_NAMES = {"band": "p5–p95", "mean": "mean", "p5": "p5", "p50": "median", "p95": "p95", "true": "true"}
 KEY = "p5–p95 pink band, mean gold, median red"
+IDENTIFIED_UNITS = {"mass": "kg", "damping": "N·s/m", "stiffness": "N/m"}  # McResult.identification
 
 
 def band_zigzag(t: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -84,12 +85,22 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
         grid_columns=2,
         name="Per-run RMS",
     )
+    tabs = [bands, rms]
+    if result is not None and result.identification is not None:
+        true, nan = (result.config or {}).get("plant") or {}, float("nan")
+        tabs.append(rrb.Grid(
+            *[rrb.BarChartView(origin=f"per_run_chart/identification/{name}", plot_legend=hidden,
+                               name=f"Final identified {name} of each run{runs} ({unit}; true {true.get(name, nan):g})")
+              for name, unit in IDENTIFIED_UNITS.items()],
+            grid_columns=2,
+            name="Per-run identification",
+        ))  # fmt: skip
     table = rrb.Horizontal(
         rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="RMS distribution"),
         rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
         name="Table",
     )
-    return rrb.Blueprint(rrb.Tabs(bands, rms, table, active_tab=active_tab), time_panel(), collapse_panels=True)
+    return rrb.Blueprint(rrb.Tabs(*tabs, table, active_tab=active_tab), time_panel(), collapse_panels=True)
 
 
 def write_mc(result, path: str | os.PathLike, signals: dict, summary: str, traces=None, active_tab: int = 0) -> Path:
@@ -117,6 +128,9 @@ def write_mc(result, path: str | os.PathLike, signals: dict, summary: str, trace
             rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name], color=(214, 39, 40)), static=True)
             runs = np.arange(result.rms[name].size)
             log_scalars(rec, f"rms/{name}", runs, result.rms[name], timeline="run")
+        for name, values in (result.identification or {}).items():
+            rec.log(f"per_run_chart/identification/{name}", rr.BarChart(values, color=(214, 39, 40)), static=True)
+            log_scalars(rec, f"per_run/identification/{name}", np.arange(values.size), values, timeline="run")
         for k, tr in enumerate(traces or []):
             e = run_errors(tr)
             log_scalars(rec, f"runs/{k:04d}/x_err", e.t[e.valid], e.x_err[e.valid])

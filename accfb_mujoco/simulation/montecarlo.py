@@ -16,6 +16,7 @@ from .plant import load_plant
 from .scenario import Scenario, control_steps
 
 BLOCK_RUNS = 1000  # runs per batched model (see the module docstring)
+IDENTIFIED = ("mass", "damping", "stiffness")  # per run, with scenario.identify: the final identification
 
 
 def blocks(n_runs: int, block_runs: int = BLOCK_RUNS) -> list[tuple[int, int]]:
@@ -48,26 +49,36 @@ def run_monte_carlo(
     stats = StreamingStats(n_runs, n + 1, x0, xdot0)
     traces = [] if keep_runs else None
     config: dict = {}
-    diverged = 0
+    diverged = excited = 0
     parts = blocks(n_runs, block_runs)
+    # each run's final identification (identify only): three (n_runs,) arrays, filled block by block
+    final = {name: np.full(n_runs, np.nan) for name in IDENTIFIED} if scenario.identify else None
     for b, (first, size) in enumerate(parts):
         plant = single if size == 1 else load_plant(model, n_sliders=size)
         stats.start_block(first, size)
         keeper = TraceRecorder(size, n + 1) if keep_runs else None
 
-        def on_step(step, keeper=keeper) -> None:
+        def on_step(step, keeper=keeper, first=first, size=size) -> None:
             stats(step)
             if keeper is not None:
                 keeper(step)
+            if final is not None and step.k == n and step.ident is not None:
+                for name in IDENTIFIED:
+                    final[name][first : first + size] = getattr(step.ident, name)
 
         seeds = scenario.seed + first + np.arange(size)
         part = None if progress is None else (lambda f, b=b: progress((b + f) / len(parts)))
         config = run_batch(plant, scenario, seeds, sigma, on_step, part)
         diverged += config["diverged_runs"]
+        excited += config.get("identification", {}).get("excited_runs", 0)
         del plant
         if keeper is not None:
             t = np.arange(n + 1) * config["control_period_s"]
             traces += [keeper.trace(j, t, x0, xdot0, dict(config, seed=int(s))) for j, s in enumerate(seeds)]
     config.update(n_runs=n_runs, seeds=[scenario.seed, scenario.seed + n_runs - 1], diverged_runs=diverged,
                   blocks_of_runs=len(parts), block_runs=max(size for _, size in parts))  # fmt: skip
-    return stats.result(config), traces
+    if "identification" in config:
+        config["identification"] = dict(config["identification"], excited_runs=excited)
+    result = stats.result(config)
+    result.identification = final
+    return result, traces
