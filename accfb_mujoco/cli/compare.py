@@ -86,7 +86,9 @@ def write(errors: Errors, path: Path, table: str, config: dict) -> Path:
 def parser() -> argparse.ArgumentParser:
     p = Parser(
         prog="accfb-compare",
-        description="Compare the algebraic estimator with double integration (from the true and from a zero "
+        description="Compare the algebraic estimator (with the model, bias-aware, and self-tuning: m, c, k "
+        "identified from the samples, starting from the --mismatch model) with double integration (from the "
+        "true and from a zero "
         f"initial state), a Luenberger observer (poles at {' and '.join(f'{p:g}' for p in OBSERVER_POLES)} 1/s) "
         "and a Kalman filter (R from the noise, "
         f"Q = {KF_Q} (m/s^2)^2 Gamma Gamma^T, P0 = diag{KF_P0}) on the same data. Records every estimator's "
@@ -114,7 +116,8 @@ def parser() -> argparse.ArgumentParser:
         metavar="FRAC",
         type=finite("--mismatch"),
         default=0.0,
-        help="relative error of c and k in every estimator's model, e.g. 0.2 for +20 %%: above -1, and small "
+        help="relative error of c and k in every estimator's model (the self-tuning one's prior), e.g. 0.2 for "
+        "+20 %%: above -1, and small "
         "enough that the control period still resolves the estimators' plant",
     )
     add(

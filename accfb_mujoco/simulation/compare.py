@@ -16,28 +16,34 @@ from ..numerics.baselines import DoubleIntegrator, KalmanFilter, LuenbergerObser
 from ..numerics.estimator import AlgebraicEstimator
 from ..numerics.metrics import RMS_LABEL, SETTLE_LABEL, X_HAT, X_INT_HAT, XDOT_HAT, estimation_errors, in_rms_window
 from ..numerics.metrics import settle_time as _settle_time
+from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
 from .loop import noise_sigma, run_batch
 from .plant import load_plant
 from .scenario import Scenario, control_steps
 
-ESTIMATORS = ("algebraic", "algebraic, bias-aware", "double integration (true x(0))", "double integration (from 0)",
-              "Luenberger", "Kalman")  # fmt: skip
+ESTIMATORS = ("algebraic", "algebraic, bias-aware", "algebraic, self-tuning", "double integration (true x(0))",
+              "double integration (from 0)", "Luenberger", "Kalman")  # fmt: skip
 AVAILABLE = {  # integral of x, initial state: what each estimator gives, and how
     "algebraic": ("yes (estimated)", "yes (estimated)"),
     "algebraic, bias-aware": ("yes (estimated)", "yes (estimated)"),
+    "algebraic, self-tuning": ("yes (estimated)", "yes (estimated)"),
     "double integration (true x(0))": ("yes (integrated)", "no: it must be given"),
     "double integration (from 0)": ("yes (integrated)", "no: assumed 0"),
     "Luenberger": ("yes (its estimate integrated)", "no"),
     "Kalman": ("yes (its estimate integrated)", "no"),
 }
-COLORS = [(214, 39, 40), (227, 119, 194), (44, 160, 44), (152, 223, 138), (255, 127, 14), (31, 119, 180)]
+COLORS = [(214, 39, 40), (227, 119, 194), (140, 86, 75), (44, 160, 44), (152, 223, 138), (255, 127, 14), (31, 119, 180)]
 QUANTITIES = {"x_err": f"x − {X_HAT} (m)", "xdot_err": f"ẋ − {XDOT_HAT} (m/s)", "x_int_err": f"∫x − {X_INT_HAT} (m·s)"}
 KF_Q = 0.01  # (m/s^2)^2: the Kalman filter's process noise, an unmodelled force of 0.1 m/s^2 rms
 KF_P0 = (0.25, 1.0)  # m^2, (m/s)^2: its initial covariance, around a zero initial guess
 
 
 def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: float) -> dict:
-    """Every estimator, for the plant's model with c and k scaled by (1 + mismatch)."""
+    """Every estimator, for the plant's model with c and k scaled by (1 + mismatch).
+
+    The self-tuning one starts from that model as its prior and identifies m, c, k (it needs
+    every sample: a scenario with dropped samples is refused by ``SelfTuningEstimator.update``).
+    """
     p = plant.params
     a = -p.damping * (1 + mismatch) / p.mass
     b = -p.stiffness * (1 + mismatch) / p.mass
@@ -48,6 +54,16 @@ def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: fl
     return {
         "algebraic": AlgebraicEstimator(a, b, sc.estimator_config(), n_runs=n_runs),
         "algebraic, bias-aware": AlgebraicEstimator(a, b, bias_aware, n_runs=n_runs),
+        "algebraic, self-tuning": NormalisedInput(
+            SelfTuningEstimator(
+                p.mass,
+                p.damping * (1 + mismatch),
+                p.stiffness * (1 + mismatch),
+                SelfTuningConfig(estimator=sc.estimator_config()),
+                n_runs=n_runs,
+            ),
+            p.mass,
+        ),
         "double integration (true x(0))": DoubleIntegrator(a, b, x0, xdot0, n_runs, sc.quadrature),
         "double integration (from 0)": DoubleIntegrator(a, b, 0.0, 0.0, n_runs, sc.quadrature),
         "Luenberger": LuenbergerObserver(a, b, h, n_runs=n_runs),
