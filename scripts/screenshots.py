@@ -38,8 +38,9 @@ def recordings(work: Path) -> dict[str, Path]:
     bias = simulate(plant, Scenario(equations="integral-bias", accel_bias=0.2))
     table = metrics.markdown_table({"bias": metrics.error_figures(bias)})
     recording.write(bias, work / "estimator_tab.rrd", summary=table, active_tab=2)
-    ident = simulate(plant, Scenario(duration=4.0, noise_snr_db=25.0, seed=1, equations="integral-bias",
-                                     accel_bias=0.2, identify=True, prior_damping=2.4, prior_stiffness=4.8))
+    identify = Scenario(duration=4.0, noise_snr_db=25.0, seed=1, equations="integral-bias", accel_bias=0.2,
+                        identify=True, prior_damping=2.4, prior_stiffness=4.8)  # fmt: skip
+    ident = simulate(plant, identify)
     table = metrics.markdown_table({"identify": metrics.error_figures(ident)})
     recording.write(ident, work / "identification_tab.rrd", summary=table, active_tab=3)
     mc = ["--runs", "200", "--noise-snr", "25", "--equations", "integral", "--out", str(work / "mc.rrd")]
