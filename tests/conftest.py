@@ -45,3 +45,13 @@ def record(tmp_path_factory):
         return cache[name]
 
     return run
+
+
+@pytest.fixture(scope="session")
+def compare_recording(tmp_path_factory):
+    """``accfb-compare --noise-snr 25 --seeds 2`` (the shared loop) once per session: its .rrd path."""
+    from accfb_mujoco.cli.compare import main
+
+    out = tmp_path_factory.mktemp("compare") / "compare.rrd"
+    assert main(["--noise-snr", "25", "--seeds", "2", "--out", str(out)]) == 0
+    return out

@@ -51,10 +51,12 @@ def test_kalman_gain_converges_to_the_riccati_solution():
 
 
 @pytest.mark.parametrize("each", [False, True], ids=["shared-loop", "closed-loop-each"])
-def test_comparison_recording_holds_every_estimators_series(tmp_path, each):
-    out = tmp_path / "compare.rrd"
-    args = ["--noise-snr", "25", "--seeds", "3", "--out", str(out)] + (["--closed-loop-each"] if each else [])
-    assert main(args) == 0
+def test_comparison_recording_holds_every_estimators_series(tmp_path, each, compare_recording):
+    if each:
+        out = tmp_path / "compare.rrd"
+        assert main(["--noise-snr", "25", "--seeds", "2", "--out", str(out), "--closed-loop-each"]) == 0
+    else:
+        out = compare_recording
     rec = recording.load(out)
     for q in QUANTITIES:
         for name in ESTIMATORS:

@@ -12,7 +12,6 @@ from rerun.chunk import RrdReader
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli import sim as cli
-from accfb_mujoco.cli.compare import main as compare_main
 from accfb_mujoco.cli.mc import mc_main, sweep_main
 from accfb_mujoco.numerics import metrics
 from accfb_mujoco.numerics.statistics import SIGNALS
@@ -192,9 +191,8 @@ def test_mc_per_run_tab_shows_on_the_time_timeline_and_bands_are_filled(tmp_path
     np.testing.assert_array_equal(np.maximum(band[::2], band[1::2]), p95)
 
 
-def test_compare_draws_log_abs_errors_and_sweep_log_rms(tmp_path):
-    out = tmp_path / "compare.rrd"
-    assert compare_main(["--noise-snr", "25", "--seeds", "2", "--out", str(out)]) == 0
+def test_compare_draws_log_abs_errors_and_sweep_log_rms(tmp_path, compare_recording):
+    out = compare_recording
     rec = recording.load(out)
     t, signed = rec["compare/x_err/algebraic"]
     tl, logged = rec["compare_log10/x_err/algebraic"]
