@@ -25,7 +25,7 @@ import numpy as np
 
 from ..numerics.statespace import LinearSystem, check_observability, from_mechanical
 from . import messages
-from .plant import KEYFRAME, TIMESTEP_RESOLUTION, ModelError, _compile, check_model_files, replicate
+from .plant import KEYFRAME, TIMESTEP_RESOLUTION, ModelError, _compile, check_engine_terms, check_model_files, replicate
 
 
 @dataclass(frozen=True)
@@ -262,30 +262,5 @@ def _check(m: mujoco.MjModel, path: str) -> tuple[np.ndarray, list[int]]:
         raise ModelError(f"{path}: the model needs at least one accelerometer, found none")
     if any(m.sensor_cutoff[i] > 0 for i in acc):
         raise ModelError(f"{path}: an accelerometer has a cutoff: it would clip y")
-    D, E = mujoco.mjtDisableBit, mujoco.mjtEnableBit
-    for bit, what in ((D.mjDSBL_SPRING, "springs"), (D.mjDSBL_DAMPER, "dampers"), (D.mjDSBL_ACTUATION, "actuation"),
-                      (D.mjDSBL_SENSOR, "sensors")):  # fmt: skip
-        if o.disableflags & bit:
-            raise ModelError(f"{path}: the model disables {what}, which the linear model has")
-    if o.enableflags & E.mjENBL_SLEEP:
-        raise ModelError(f"{path}: the model lets bodies sleep: a resting cart would stop being simulated")
-    if int(o.disableactuator) & (1 << int(np.clip(m.actuator_group[0], 0, 30))):
-        raise ModelError(f"{path}: the model disables the motor's actuator group")
-    extra = {
-        "nonlinear damping (dampingpoly)": m.dof_dampingpoly,
-        "nonlinear stiffness (stiffnesspoly)": m.jnt_stiffnesspoly,
-        "a plastic spring (springyield)": m.jnt_springyield,
-        "actuator delay": m.actuator_delay,
-        "actuator damping": m.actuator_damping,
-        "actuator armature": m.actuator_armature,
-        "actuator dampingpoly": m.actuator_dampingpoly,
-        "a joint actuator force limit": m.jnt_actfrclimited,
-        "sensor delay": m.sensor_delay,
-        "sensor sampling interval": m.sensor_interval,
-    }
-    for what, values in extra.items():
-        if np.any(np.asarray(values) != 0):
-            raise ModelError(f"{path}: the model has {what}, which the linear model ignores")
-    if m.nplugin:
-        raise ModelError(f"{path}: the model uses engine plugins, whose forces and sensors the linear model ignores")
+    check_engine_terms(m, path, "cart", "the linear model")
     return axis, joints

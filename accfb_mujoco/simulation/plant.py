@@ -389,33 +389,7 @@ def _check_forces(m: mujoco.MjModel, joints: list[int], path: str) -> None:
     for i in range(m.nsensor):
         if m.sensor_type[i] == mujoco.mjtSensor.mjSENS_ACCELEROMETER and m.sensor_cutoff[i] > 0:
             raise ModelError(f"{path}: the accelerometer has a cutoff of {m.sensor_cutoff[i]:g}: it would clip y")
-    D, E = mujoco.mjtDisableBit, mujoco.mjtEnableBit
-    for bit, what in ((D.mjDSBL_SPRING, "springs"), (D.mjDSBL_DAMPER, "dampers"), (D.mjDSBL_ACTUATION, "actuation"),
-                      (D.mjDSBL_SENSOR, "sensors")):  # fmt: skip
-        if o.disableflags & bit:
-            raise ModelError(f"{path}: the model disables {what}, which the estimator's plant has")
-    if o.enableflags & E.mjENBL_SLEEP:
-        raise ModelError(f"{path}: the model lets bodies sleep: a resting slider would stop being simulated")
-    groups = np.clip(m.actuator_group, 0, 30).astype(np.int64)
-    if m.nu and np.any(int(o.disableactuator) & (1 << groups)):
-        raise ModelError(f"{path}: the model disables the motor's actuator group")
-    extra = {  # MuJoCo's terms beyond the linear m xddot + c xdot + k x = u, each 0 in a plant the estimator models
-        "nonlinear damping (dampingpoly)": m.dof_dampingpoly,
-        "nonlinear stiffness (stiffnesspoly)": m.jnt_stiffnesspoly,
-        "a plastic spring (springyield)": m.jnt_springyield,
-        "actuator delay": m.actuator_delay,
-        "actuator damping": m.actuator_damping,
-        "actuator armature": m.actuator_armature,
-        "actuator dampingpoly": m.actuator_dampingpoly,
-        "a joint actuator force limit": m.jnt_actfrclimited,
-        "sensor delay": m.sensor_delay,
-        "sensor sampling interval": m.sensor_interval,
-    }
-    for what, values in extra.items():
-        if np.any(np.asarray(values) != 0):
-            raise ModelError(f"{path}: the model has {what}, which the estimator ignores")
-    if m.nplugin:
-        raise ModelError(f"{path}: the model uses engine plugins, whose forces and sensors the estimator ignores")
+    check_engine_terms(m, path, "slider", "the estimator")
 
 
 def check_model_files(path: str, _seen: frozenset = frozenset()) -> None:
@@ -541,3 +515,36 @@ def load_plant(path: str | os.PathLike | None = None, n_sliders: int = 1) -> Sli
     if n_sliders == 1:
         return plant
     return SliderPlant(_compile(path, replicate(path, n_sliders)), path)
+
+def check_engine_terms(m: mujoco.MjModel, path: str, body: str, model: str) -> None:
+    """Refuse MuJoCo options and terms beyond a linear mechanism: disabled springs, dampers, actuation
+    or sensors, sleeping bodies, a disabled motor group, nonlinear joint or actuator terms, delays,
+    plugins. ``body`` names what slides ("slider", "cart"), ``model`` what would ignore the term."""
+    o = m.opt
+    D, E = mujoco.mjtDisableBit, mujoco.mjtEnableBit
+    for bit, what in ((D.mjDSBL_SPRING, "springs"), (D.mjDSBL_DAMPER, "dampers"), (D.mjDSBL_ACTUATION, "actuation"),
+                      (D.mjDSBL_SENSOR, "sensors")):  # fmt: skip
+        if o.disableflags & bit:
+            raise ModelError(f"{path}: the model disables {what}, which {model} assumes")
+    if o.enableflags & E.mjENBL_SLEEP:
+        raise ModelError(f"{path}: the model lets bodies sleep: a resting {body} would stop being simulated")
+    groups = np.clip(m.actuator_group, 0, 30).astype(np.int64)
+    if m.nu and np.any(int(o.disableactuator) & (1 << groups)):
+        raise ModelError(f"{path}: the model disables the motor's actuator group")
+    extra = {  # MuJoCo's terms beyond a linear mechanism, each 0 in a plant the estimators model
+        "nonlinear damping (dampingpoly)": m.dof_dampingpoly,
+        "nonlinear stiffness (stiffnesspoly)": m.jnt_stiffnesspoly,
+        "a plastic spring (springyield)": m.jnt_springyield,
+        "actuator delay": m.actuator_delay,
+        "actuator damping": m.actuator_damping,
+        "actuator armature": m.actuator_armature,
+        "actuator dampingpoly": m.actuator_dampingpoly,
+        "a joint actuator force limit": m.jnt_actfrclimited,
+        "sensor delay": m.sensor_delay,
+        "sensor sampling interval": m.sensor_interval,
+    }
+    for what, values in extra.items():
+        if np.any(np.asarray(values) != 0):
+            raise ModelError(f"{path}: the model has {what}, which {model} ignores")
+    if m.nplugin:
+        raise ModelError(f"{path}: the model uses engine plugins, whose forces and sensors {model} ignores")
