@@ -26,9 +26,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from .figure import data_range, time_axis, time_panel
 from .scene import SCENE_RATE_HZ
 from .styles import COLORS, WIDTHS
-from .writer import CONFIG_ENTITY, TIMELINE, log_config, log_scalars, save_atomically
+from .writer import CONFIG_ENTITY, TIMELINE, app_id, log_config, log_scalars, save_atomically
 
 _WALL_GAP = 0.8  # m: the wall sits this far before the first cart's rest position
 _SPRING_POINTS = 24
@@ -37,7 +38,7 @@ COLUMNS = (  # (entity under state/<joint>, panel title, unit)
     ("position", "position", "m"),
     ("position_error", "position error x − x̂", "m"),
     ("velocity", "velocity", "m/s"),
-    ("velocity_error", "velocity error", "m/s"),
+    ("velocity_error", "velocity error ẋ − v̂", "m/s"),
     ("position_integral", "position integral", "m·s"),
 )
 
@@ -71,23 +72,45 @@ def series_of(tr) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def blueprint(tr) -> rrb.Blueprint:
-    """A row per cart (the paper's columns), a row of measurements and force, and a 3D tab."""
+def blueprint(tr, series: dict | None = None) -> rrb.Blueprint:
+    """A row per cart (the paper's columns), a row of measurements and force, and a 3D tab.
+
+    As in the slider's figure: no legends (each title names its colours), y-ranges that fit the
+    data with a margin, the time axis a little past the run, and the cursor at the end.
+    """
     joints, sensors = tr.config["joints"], tr.config["sensors"]
     ci = tr.controlled
+    series = series_of(tr) if series is None else series
+    ends = [t[-1] for t, _ in series.values() if t.size]
+    axis_x = time_axis(float(max(ends))) if ends else None
+    hidden = rrb.PlotLegend(visible=False)
+
+    def view(name: str, prefixes: list[str], **kwargs) -> rrb.TimeSeriesView:
+        values = [v[np.isfinite(v)] for path, (_, v) in series.items()
+                  if any(path == p or path.startswith(p.rstrip('/') + '/') for p in prefixes)]
+        data = np.concatenate(values) if values else np.empty(0)
+        return rrb.TimeSeriesView(name=name, axis_x=axis_x, axis_y=rrb.ScalarAxis(range=data_range(data, 1e-3)),
+                                  plot_legend=hidden, **kwargs)  # fmt: skip
+
     views = []
     for k, j in enumerate(joints):
         for entity, title, unit in COLUMNS:
             contents = [f"state/{j}/{entity}/**"]
+            colours = "error green" if entity.endswith("_error") else "true blue, estimate red"
             if entity == "position" and k == ci:
                 contents.append(f"reference/{j}/position")
-            views.append(rrb.TimeSeriesView(origin="/", contents=contents, name=f"{j}: {title} ({unit})"))
-    views.append(rrb.TimeSeriesView(origin="measurement", name=f"accelerometers {', '.join(sensors)} (m/s²)"))
-    views.append(rrb.TimeSeriesView(origin="control", name="force u (N)"))
-    views.append(rrb.TimeSeriesView(origin="/", contents=[f"state/{j}/initial_position/**" for j in joints],
-                                    name="window's initial positions x̂(t₀) (m)"))  # fmt: skip
-    views.append(rrb.TimeSeriesView(origin="/", contents=[f"state/{j}/initial_velocity/**" for j in joints],
-                                    name="window's initial velocities (m/s)"))  # fmt: skip
+                colours = "reference grey, " + colours
+            views.append(view(f"{j}: {title} ({unit}): {colours}", [c.removesuffix("/**") for c in contents],
+                              origin="/", contents=contents))  # fmt: skip
+    views.append(view(f"accelerometers {', '.join(sensors)} (m/s²): measured orange, true blue", ["measurement/"],
+                      origin="measurement"))  # fmt: skip
+    views.append(view("force u (N)", ["control/"], origin="control"))
+    views.append(view("window's initial positions x̂(t₀) (m): true blue, estimate red",
+                      [f"state/{j}/initial_position" for j in joints], origin="/",
+                      contents=[f"state/{j}/initial_position/**" for j in joints]))  # fmt: skip
+    views.append(view("window's initial velocities v̂(t₀) (m/s): true blue, estimate red",
+                      [f"state/{j}/initial_velocity" for j in joints], origin="/",
+                      contents=[f"state/{j}/initial_velocity/**" for j in joints]))  # fmt: skip
     views.append(rrb.TextDocumentView(origin=CONFIG_ENTITY, name="configuration"))
     grid = rrb.Grid(*views, grid_columns=len(COLUMNS), name="Figure: a row per cart")
     rest = tr.config["geometry"]["rest_m"]
@@ -97,7 +120,7 @@ def blueprint(tr) -> rrb.Blueprint:
         name="Carts in 3D: true (solid), x* (grey frame), x̂ (red frame)",
         eye_controls=rrb.EyeControls3D(position=(mid, -2.6, 1.2), look_target=(mid, 0.0, 0.0), eye_up=(0, 0, 1)),
     )
-    return rrb.Blueprint(rrb.Tabs(grid, scene), collapse_panels=True)
+    return rrb.Blueprint(rrb.Tabs(grid, scene), time_panel(), collapse_panels=True)
 
 
 def write(tr, path: str | os.PathLike) -> Path:
@@ -115,7 +138,7 @@ def write(tr, path: str | os.PathLike) -> Path:
             log_scalars(rec, entity, t, values)
         _log_scene(rec, tr)
 
-    return save_atomically(path, blueprint(tr), log)
+    return save_atomically(path, blueprint(tr, series), log, application_id=app_id("chain", path))
 
 
 def _log_scene(rec: rr.RecordingStream, tr) -> None:
