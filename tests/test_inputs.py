@@ -431,16 +431,27 @@ def test_defaults_come_from_the_scenario_dataclass():
 
 
 def test_same_option_same_choices_and_help_default_in_every_command():
+    """Every command offers the same choices of an option, except --equations general: the general
+    estimator on the slider, in accfb-sim and accfb-mc only (accfb-sweep and accfb-compare run the
+    slider's equation sets)."""
+    from accfb_mujoco.numerics.general_slider import GENERAL
+
     seen: dict[str, tuple] = {}
     metavars: dict[str, str] = {}
-    for parser in _parsers().values():
+    general = set()
+    for name, parser in _parsers().items():
         for action in parser._actions:
             if action.choices and action.option_strings:
                 opt = action.option_strings[0]
-                assert seen.setdefault(opt, tuple(action.choices)) == tuple(action.choices), opt
+                choices = tuple(action.choices)
+                if opt == "--equations" and GENERAL in choices:
+                    general.add(name)
+                    choices = tuple(c for c in choices if c != GENERAL)
+                assert seen.setdefault(opt, choices) == choices, opt
             if action.metavar and action.option_strings:
                 opt = action.option_strings[0]
                 assert metavars.setdefault(opt, action.metavar) == action.metavar, opt
+    assert {"sim", "mc"} <= general
 
 
 def test_help_reads_the_model_instead_of_hard_coding_it():

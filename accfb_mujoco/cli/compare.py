@@ -6,7 +6,9 @@ Run:  accfb-compare --noise-snr 25 --seed 1 --out recordings/compare.rrd
 By default one closed loop is driven by the algebraic estimator and every estimator is fed the
 same samples and forces, so that all see identical data. With ``--closed-loop-each`` each
 estimator drives a loop of its own. ``--mismatch FRAC`` makes every estimator's c and k wrong by
-that fraction while the MuJoCo plant keeps the true values.
+that fraction while the MuJoCo plant keeps the true values. It compares estimators of the single
+slider: a model that is not one (a chain of carts) is refused in one line that names the commands
+that take it (accfb-sim, accfb-mc).
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ from .common import (
     finite,
     run_command,
 )
+from .general import is_general
 from .inputs import check_out_name, check_runs, default, scenario, whole
 from .mc import MAX_RUNS
 from .progress import ProgressBar
@@ -145,6 +148,12 @@ def main(argv: list[str] | None = None) -> int:
     messages.install(PROG)
 
     def body() -> str:
+        if is_general(args.model):
+            raise UsageError(
+                f"{args.model} is not a single slider: accfb-compare's estimators (double integration, Luenberger, "
+                "Kalman, the slider's equation sets) model one slider only; for a chain of carts use accfb-sim "
+                f"or accfb-mc --model {args.model}"
+            )
         if not args.mismatch > -1:
             raise UsageError(f"--mismatch must be greater than -1 (c and k stay positive), got {args.mismatch}")
         sc = scenario(noise_snr_db=args.noise_snr, seed=args.seed, accel_bias=args.accel_bias,

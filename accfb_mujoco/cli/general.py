@@ -1,31 +1,46 @@
-"""``accfb-sim`` on a model that is not a single slider: the general path (chains of carts).
+"""``accfb-sim`` and ``accfb-mc`` on a model that is not a single slider: the general path (chains of carts).
 
 :func:`is_general` tells such a model apart (more than one joint) without failing on a bad file:
 the slider path then gives its usual error (a one-joint model stays on the slider path, which
-refuses what it does not model, a tendon included). :func:`run_general` runs the closed loop of
-:mod:`accfb_mujoco.simulation.chain_loop` with the options that apply (--out, --out-dir, --duration,
---noise-snr, --seed, --accel-bias, --control-period) and writes the chain recording; any other
-option changed from its default is refused in one line.
+refuses what it does not model, a tendon included). :func:`run_general` runs one closed loop of
+:mod:`accfb_mujoco.simulation.chain_loop` and writes the chain recording; :func:`run_general_mc`
+runs a Monte Carlo of :mod:`accfb_mujoco.simulation.chain_montecarlo` and writes its recording.
+Each honours the options that apply (``SIM_OPTIONS``, ``MC_OPTIONS``; ``--equations general``,
+the estimator this path runs, is accepted too); any other option changed from its default is
+refused in one line. eps and t_max are chosen by conditioning for the model (not options here);
+with ``--accel-bias`` the estimator also estimates a bias per accelerometer.
 """
 
 from __future__ import annotations
 
 import os
+import sys
+from dataclasses import replace
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from ..numerics.general_estimator import recommended_config
+from ..numerics.chain_signals import rms_table, rms_window
+from ..numerics.general_estimator import GeneralEstimator, choose_config
+from ..numerics.general_slider import GENERAL
+from ..numerics.noise import check_seeds, check_snr
 from ..recording import chain as chain_recording
-from ..simulation import messages
+from ..recording import chain_montecarlo as chain_mc_recording
+from ..simulation import budget, messages
 from ..simulation.chain_loop import ChainScenario, run_chain, summary
-from ..simulation.linear_plant import load_linear_plant
-from ..simulation.plant import check_model_files
+from ..simulation.chain_montecarlo import run_chain_monte_carlo
+from ..simulation.linear_plant import LinearPlant, load_linear_plant
+from ..simulation.montecarlo import BLOCK_RUNS
+from ..simulation.plant import MAX_VALUE, TIMESTEP_RESOLUTION, ModelError, check_model_files
+from ..simulation.scenario import MAX_PHYSICS_STEPS
 from .common import UsageError, check_writable
+from .progress import ProgressBar
 
-OPTIONS = ("model", "out", "out_dir", "duration", "noise_snr", "seed", "accel_bias", "control_period", "spawn",
-           "memory_budget")  # fmt: skip
+SIM_OPTIONS = ("model", "out", "out_dir", "duration", "noise_snr", "seed", "accel_bias", "drop_rate",
+               "control_period", "spawn", "memory_budget")  # fmt: skip
+MC_OPTIONS = ("model", "out", "runs", "seed", "noise_snr", "duration", "accel_bias", "drop_rate", "keep_runs",
+              "memory_budget")  # fmt: skip
 DURATION = 6.0  # s: the chains' default run (the reference moves over 0-2 s)
 
 
@@ -48,42 +63,167 @@ class _Probed(Exception):
     """Ends the probe's block, so that MuJoCo's remarks while probing are not shown twice."""
 
 
-def run_general(args, parser) -> tuple[Path, str]:
-    """Run and record one closed loop on the general path; return (output path, figures text)."""
+def _refuse_others(args, parser, honoured: tuple[str, ...]) -> None:
     defaults = parser.parse_args([])
-    changed = [k for k, v in vars(args).items() if k not in OPTIONS and v != getattr(defaults, k)]
-    refused = ["--" + k.replace("_", "-") for k in changed]
-    if refused:
-        raise UsageError(f"{args.model} is not a single slider: the general path does not honour {', '.join(refused)}")
+    changed = [k for k, v in vars(args).items() if k not in honoured and v != getattr(defaults, k)]
+    if getattr(args, "equations", None) == GENERAL and "equations" in changed:
+        changed.remove("equations")  # the general estimator is what this path runs
+    if changed:
+        refused = ", ".join("--" + k.replace("_", "-") for k in changed)
+        raise UsageError(f"{args.model} is not a single slider: the general path does not honour {refused}")
+
+
+def _duration(parser, argv) -> float | None:
+    """The --duration typed on the command line (abbreviated or not), or None: the chains' default then differs."""
+    default = parser.get_default("duration")
+    parser.set_defaults(duration=None)
+    try:
+        return parser.parse_args(argv).duration
+    finally:
+        parser.set_defaults(duration=default)
+
+
+def _scenario(prog: str, args, parser, argv, plant: LinearPlant, nstep: int = 1) -> ChainScenario:
+    """The chain scenario of the options, every value checked against the model before anything runs."""
+    h = nstep * plant.params.timestep
+    typed = _duration(parser, argv)
+    duration = DURATION if typed is None else typed
+    if not duration > 0:
+        raise UsageError(f"--duration must be > 0 s, got {duration:g}")
+    count = duration / h
+    if not count * nstep <= MAX_PHYSICS_STEPS:
+        raise UsageError(f"--duration {duration:g} s is more than {MAX_PHYSICS_STEPS:g} physics steps of "
+                         f"{plant.params.timestep:g} s")  # fmt: skip
+    if abs(round(count) * h - duration) > 1e-9 * duration:
+        raise UsageError(f"--duration must be a whole number of control periods of {h:g} s, got {duration:g}")
+    if args.noise_snr is not None:
+        try:
+            check_snr(args.noise_snr)
+        except ValueError as exc:
+            raise UsageError(f"--noise-snr: {exc}") from None
+    if not abs(args.accel_bias) <= MAX_VALUE:
+        raise UsageError(f"--accel-bias must be at most {MAX_VALUE:g} m/s^2 in magnitude, got {args.accel_bias:g}")
+    if not 0 <= args.drop_rate < 1:
+        raise UsageError(f"--drop-rate must be a probability in [0, 1), got {args.drop_rate:g}")
+    try:
+        cfg, warning = choose_config(plant.system, h)
+    except ValueError as exc:
+        why = f" at --control-period {h:g} s (a shorter period samples more)" if nstep > 1 else ""
+        raise ModelError(f"{args.model}: {exc}{why}") from None
+    warning = warning or plant.observability.warning  # one line: the conditioning's, which says more
+    if warning:
+        print(f"{prog}: warning: {args.model}: {warning}", file=sys.stderr)
+    if args.accel_bias:
+        cfg = replace(cfg, bias=True)
+    if not duration > cfg.eps:
+        raise UsageError(f"--duration must exceed eps = {cfg.eps:g} s (chosen by conditioning for {args.model}, "
+                         f"at {h:g} s per sample), got {duration:g}")  # fmt: skip
+    try:
+        GeneralEstimator(plant.system, h, cfg, 1)  # builds (and keeps) the tables; refuses an unobservable bias
+    except ValueError as exc:
+        raise ModelError(f"{args.model}: {exc}") from None
+    return ChainScenario(duration=duration, nstep=nstep, noise_snr_db=args.noise_snr, accel_bias=args.accel_bias,
+                         drop_rate=args.drop_rate, seed=args.seed, estimator=cfg)  # fmt: skip
+
+
+def _tables(plant: LinearPlant, sc: ChainScenario) -> int:
+    s = plant.system
+    states = s.n + (s.p if sc.estimator.bias else 0)
+    return budget.general_table_bytes(states, s.c, s.p, sc.estimator.t_max, sc.nstep * plant.params.timestep)
+
+
+def _bias_line(est_bias: np.ndarray, valid: np.ndarray, true: float) -> str | None:
+    if not np.any(np.isfinite(est_bias[valid])):
+        return None
+    return (f"estimated accelerometer bias at the end: {', '.join(f'{b:.6g}' for b in est_bias[-1])} m/s^2 "
+            f"(true {true:g})")  # fmt: skip
+
+
+def run_general(args, parser, argv) -> tuple[Path, str, bool]:
+    """Run and record one closed loop on the general path; return (output path, figures text, diverged).
+
+    ``argv`` is the command line that gave ``args`` (an unset --duration means the chains' 6 s).
+    """
+    _refuse_others(args, parser, SIM_OPTIONS)
     plant = load_linear_plant(args.model)
     h = plant.params.timestep
     nstep = 1
     if args.control_period is not None:
-        nstep = int(round(args.control_period / h))
+        nstep = int(round(args.control_period / h)) if 0 < args.control_period / h < 2**62 else 0
         if nstep < 1 or abs(nstep * h - args.control_period) > 1e-9 * max(h, 1.0):
-            raise UsageError(f"--control-period must be a whole multiple of the model's timestep {h:g} s")
-    duration = DURATION if args.duration == defaults.duration else args.duration
-    if not duration > 0:
-        raise UsageError(f"--duration must be > 0 s, got {duration:g}")
-    cfg = recommended_config(plant.system, nstep * h)
-    if args.accel_bias:
-        cfg = type(cfg)(**{**cfg.__dict__, "bias": True})
-    sc = ChainScenario(duration=duration, nstep=nstep, noise_snr_db=args.noise_snr, accel_bias=args.accel_bias,
-                       estimator=cfg)  # fmt: skip
+            raise UsageError(f"--control-period must be a whole multiple of the model's timestep {h:g} s, "
+                             f"got {args.control_period:g}")  # fmt: skip
+        rate = float(np.max(np.abs(np.linalg.eigvals(plant.system.A))))
+        if rate * nstep * h > TIMESTEP_RESOLUTION:  # the model timestep's own rule (linear_plant)
+            raise UsageError(f"--control-period {args.control_period:g} s is too long for the plant: its fastest "
+                             f"mode (|s| = {rate:.3g} 1/s) needs a period of at most "
+                             f"{TIMESTEP_RESOLUTION / rate:.3g} s")  # fmt: skip
+    sc = _scenario("accfb-sim", args, parser, argv, plant, nstep)
+    samples = sc.samples(plant)
+    need = budget.chain_sim_bytes(samples, plant.system.n, plant.system.p, sc.estimator.windows, _tables(plant, sc))
+    budget.check(need, args.memory_budget, f"a run of {samples:,} control instants",
+                 f"shorten --duration or lengthen --control-period ({nstep * h:g} s)")  # fmt: skip
     out = Path(args.out) if args.out else Path(args.out_dir) / f"{Path(args.model).stem}.rrd"
     check_writable(out)
-    tr = run_chain(plant, sc, seeds=[args.seed])
+    tr = run_chain(plant, sc)
     chain_recording.write(tr, out)
     s = summary(tr)
+    cfg = sc.estimator
+    c = plant.system.c
+    lo, hi = rms_window(sc.duration)
+    sel = (tr.t >= max(lo, cfg.eps) - 1e-12) & tr.est_valid
+    rms = np.sqrt(np.mean((tr.x[0, sel, :c] - tr.est_x[0, sel, :c]) ** 2, axis=0))
     lines = [
         f"wrote {out}",
         f"eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)",
         f"max position error over t >= eps: {s['position_max_m'][0]:.3g} m",
         f"max velocity error over t >= eps: {s['velocity_max_m_s'][0]:.3g} m/s",
+        f"RMS position error over {lo:g}-{hi:g} s: " + ", ".join(
+            f"{j} {v:.3g} m" for j, v in zip(tr.config["joints"], rms, strict=True)),
         f"tracking error of {tr.config['joints'][tr.controlled]} at {tr.t[-1]:g} s: {s['tracking_end_m'][0]:+.3g} m",
-    ]
-    if plant.observability.warning:
-        lines.append(f"warning: {plant.observability.warning}")
-    if not np.all(np.isfinite(tr.u)):
-        lines.append("warning: the run diverged (the commanded force left MuJoCo's range)")
-    return out, "\n".join(lines)
+    ]  # fmt: skip
+    if sc.drop_rate:
+        lines.append(f"dropped samples: {tr.config['dropped_samples'][0]} of {tr.t.size}")
+    bias = _bias_line(tr.est_bias[0], tr.est_valid, sc.accel_bias)
+    if bias:
+        lines.append(bias)
+    diverged = bool(tr.config["diverged_runs"]) or not np.all(np.isfinite(tr.x))
+    if diverged:
+        lost = np.flatnonzero(~np.isfinite(tr.u[0]))
+        when = f" at t = {tr.t[lost[0]]:.6g} s" if lost.size else ""
+        print(f"accfb-sim: warning: run general (seed {sc.seed}) diverged{when}: the commanded force left "
+              "MuJoCo's range; the recording is written, exit status 3", file=sys.stderr)  # fmt: skip
+    return out, "\n".join(lines), diverged
+
+
+def run_general_mc(args, parser, argv) -> str:
+    """accfb-mc on the general path: a batched Monte Carlo of the chain, its recording; returns the text."""
+    _refuse_others(args, parser, MC_OPTIONS)
+    try:
+        check_seeds(args.seed, args.runs)
+    except ValueError as exc:
+        raise UsageError(f"--seed: {exc}") from None
+    plant = load_linear_plant(args.model)
+    sc = _scenario("accfb-mc", args, parser, argv, plant)
+    samples = sc.samples(plant)
+    need = budget.chain_mc_bytes(args.runs, samples, plant.system.n, plant.system.p, BLOCK_RUNS, _tables(plant, sc),
+                                 args.keep_runs)  # fmt: skip
+    reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if args.keep_runs else "")
+    budget.check(need, args.memory_budget, f"{args.runs:,} runs of {samples:,} control instants", reduce)
+    out = Path(args.out)
+    check_writable(out)
+    bar = ProgressBar(f"{args.runs} runs")
+    result, traces = run_chain_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
+    bar.close()
+    unstable = result.config["unstable_runs"]
+    if unstable:
+        print(f"accfb-mc: warning: {unstable} of {args.runs} runs diverged (force out of range or a cart past "
+              "100 m); they count in the table", file=sys.stderr)  # fmt: skip
+    label = f"{GENERAL}, {args.noise_snr:g} dB" + (f", bias {sc.accel_bias:g} m/s²" if sc.accel_bias else "") + (
+        f", drop rate {sc.drop_rate:g}" if sc.drop_rate else "")  # fmt: skip
+    table = rms_table(result, label)
+    cfg = sc.estimator
+    seeds = f"{args.runs} runs of {Path(args.model).name}, seeds {args.seed}–{args.seed + args.runs - 1}"
+    head = f"{seeds}; eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)"
+    chain_mc_recording.write(result, out, f"{head}\n\n{table}", traces)
+    return f"wrote {out}\n{head}\n\n{table}"

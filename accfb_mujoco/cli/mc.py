@@ -5,7 +5,9 @@ Run:  accfb-mc --runs 1000 --noise-snr 25 --seed 1 --out recordings/mc.rrd
       rerun --bind 127.0.0.1 recordings/mc.rrd
 
 All N runs of ``accfb-mc`` step together in one MuJoCo model holding N sliders, generated from
-the MJCF file with MjSpec; run k uses seed S + k and equals the single run with that seed.
+the MJCF file with MjSpec; run k uses seed S + k and equals the single run with that seed. A model
+that is not a single slider (a chain of carts) takes the general path (:mod:`.general`): N copies
+of the chain in blocks, bands per cart.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 from .. import recording
 from ..numerics.controller import LAWS
 from ..numerics.equations import EQUATION_SETS
+from ..numerics.general_slider import GENERAL
 from ..numerics.metrics import RMS_WINDOW
 from ..numerics.quadrature import QUADRATURES
 from ..numerics.statistics import SIGNALS, rms_table
@@ -38,6 +41,7 @@ from .common import (
     finite,
     run_command,
 )
+from .general import is_general, run_general_mc
 from .inputs import (
     add_identification,
     check_out_name,
@@ -70,7 +74,8 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
             help="equation sets to compare, in the table's order",
         )
     else:
-        add("--equations", choices=list(EQUATION_SETS), default=default("equations"), help="equation set")
+        add("--equations", choices=[*EQUATION_SETS, GENERAL], default=default("equations"),
+            help="equation set ('general': the estimator of any linear plant, on the slider)")  # fmt: skip
     add("--law", choices=LAWS, default=default("law"),
         help="control law: 'exact' pre-compensation or 'paper' (eq. (13))")  # fmt: skip
     add("--quadrature", choices=QUADRATURES, default=default("quadrature"), help="integration of the samples")
@@ -117,7 +122,10 @@ def mc_parser() -> argparse.ArgumentParser:
         description="Run N noisy closed loops in one batched MuJoCo simulation and record the distribution "
         "of the estimation and tracking errors over time (mean, p5, p50, p95) and of their per-run RMS "
         f"over {RMS_SPAN}. Memory grows with N + T unless --keep-runs keeps every trace. Runs whose loop "
-        "diverged are counted on stderr and in the table's label.",
+        "diverged are counted on stderr and in the table's label. A model that is not a single slider "
+        "(--model models/chain2.xml) takes the general path: the same for every cart, RMS over the second "
+        "half of the run (default 6 s), honouring --runs, --seed, --noise-snr, --duration, --accel-bias "
+        "(then estimated), --drop-rate, --keep-runs, --memory-budget and --out.",
     )
     p.add_argument("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=25.0,
                    help="accelerometer noise SNR in dB, against the noise-free run's signal")  # fmt: skip
@@ -133,10 +141,13 @@ def mc_parser() -> argparse.ArgumentParser:
 
 
 def mc_main(argv: list[str] | None = None) -> int:
-    args = mc_parser().parse_args(argv)
+    parser = mc_parser()
+    args = parser.parse_args(argv)
     messages.install("accfb-mc")
 
     def body() -> str:
+        if is_general(args.model):  # not a single slider: chains of carts take the general path
+            return run_general_mc(args, parser, argv)
         check_seed_range(args.seed, args.runs)
         sc = _scenario(args, noise_snr_db=args.noise_snr, **identification_fields(args))
         check_runs("accfb-mc", [sc], args.model)  # a bad model or setting is reported before anything runs

@@ -18,6 +18,7 @@ from .. import recording
 from ..numerics import metrics
 from ..numerics.controller import LAWS
 from ..numerics.equations import EQUATION_SETS
+from ..numerics.general_slider import GENERAL
 from ..numerics.noise import SEED_MAX, SNR_LIMIT_DB
 from ..numerics.quadrature import QUADRATURES
 from ..numerics.reference import REFERENCES
@@ -66,8 +67,11 @@ def build_parser() -> argparse.ArgumentParser:
             "reproduces the paper's figures into --out-dir: Fig. 2 (noise-free, both control laws), "
             f"Fig. 3 ({FIG3_SNR_DB:g} dB, seed {FIG3_SEED}) with the paper's equations and single window, "
             "and Fig. 3 again with the integral set; that mode takes no other option. Open them with: "
-            "rerun --bind 127.0.0.1 recordings/*.rrd. Exit status: 0 done, 2 a bad input, "
-            f"{EXIT_DIVERGED} the closed loop diverged (the recording is still written)."
+            "rerun --bind 127.0.0.1 recordings/*.rrd. A model that is not a single slider (--model "
+            "models/chain2.xml: a chain of carts) takes the general path: one 6 s closed loop with eps and t_max "
+            "chosen by conditioning, honouring --out, --out-dir, --duration, --noise-snr, --seed, --accel-bias "
+            "(then estimated), --drop-rate, --control-period, --spawn and --memory-budget. Exit status: 0 done, "
+            f"2 a bad input, {EXIT_DIVERGED} the closed loop diverged (the recording is still written)."
         ),
     )
     add = p.add_argument
@@ -133,10 +137,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add(
         "--equations",
-        choices=list(EQUATION_SETS),
+        choices=[*EQUATION_SETS, GENERAL],
         default=default("equations"),
         help="equation set: 'paper' (eqs. (1)-(11)), 'integral' (y only inside integrals, noise-robust), "
-        "'integral-bias' (also estimates a constant accelerometer bias)",
+        "'integral-bias' (also estimates a constant accelerometer bias), or 'general': the estimator of any "
+        "linear plant (chains of carts), here on the slider (exact-zoh only)",
     )
     add(
         "--quadrature",
@@ -255,8 +260,12 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> str:
         if is_general(args.model):  # not a single slider: chains of carts take the general path
-            out, text = run_general(args, parser)
+            if args.spawn:
+                _check_display()
+            out, text, lost = run_general(args, parser, argv)
             jobs.append(("general", out, None))
+            if lost:
+                diverged.append("general")
             return text
         # everything is checked before anything is simulated or written
         if args.spawn:

@@ -38,7 +38,9 @@ conditioned (its P_k nearly singular): eps and t_max are chosen from :func:`nois
 :class:`GeneralEstimatorConfig`).
 
 Dropped samples (non-finite y) are replaced by the prediction C x̂ + D_y u from the latest estimate
-propagated over the interval (before the first estimate, by the previous sample), and counted.
+propagated over the interval, and counted. Before the first estimate the first window's own young
+solution predicts (its state is poorly conditioned, its prediction of the next sample is not); a
+drop at the second sample, with one sample before it, repeats that sample.
 """
 
 from __future__ import annotations
@@ -199,6 +201,12 @@ def noise_gain(sys: LinearSystem, config: GeneralEstimatorConfig, h: float, ages
     return tab.cond[k], tab.noise[k]
 
 
+def condition_number(sys: LinearSystem, config: GeneralEstimatorConfig, h: float, age: float) -> float:
+    """cond P at window ``age`` in s (rounded to a sample, at most t_max): how hard the window's solve is."""
+    tab = _shared_tables(sys, config, h)
+    return float(tab.cond[int(np.clip(round(age / h), 0, tab.L))])
+
+
 class _Window:
     def __init__(self, t_start: float, n_runs: int, na: int, mq: int, q_int_offset: np.ndarray) -> None:
         self.t_start = t_start
@@ -315,9 +323,16 @@ class GeneralEstimator:
         if self._y_prev is None:
             raise ValueError("the first sample of a run must be finite: nothing to predict it from")
         self.dropped += bad.any(axis=1)
-        if self._last is not None:
+        last = self._last
+        first = self._windows[0]
+        if last is None and first is not None and first.i >= 1:
+            # before eps: the first window's own young solution. Its state is poorly conditioned, but
+            # the prediction C x of the next sample is not (measured: noise-free error 6e-9 m on chain2
+            # with 5 % drops, against 8e-4 m when the previous sample is held; at 25 dB no change)
+            last = self._solution(first)
+        if last is not None:
             tab = self.tables
-            x = np.einsum("ij,rj->ri", tab.Phi, self._last.full) + u[:, None] * tab.Gamma
+            x = np.einsum("ij,rj->ri", tab.Phi, last.full) + u[:, None] * tab.Gamma
             pred = np.einsum("pj,rj->rp", self.sys.C, x) + u[:, None] * self.sys.Dy
         else:
             pred = self._y_prev
@@ -384,6 +399,26 @@ SPAN = 4.0  # t_max = SPAN eps: with two windows, a supplying window after the f
 T_MAX_MIN = 2.0
 EPS_STEP = 0.05  # s: eps is rounded up to a multiple of this
 SEARCH_HORIZON = 8.0  # s: the longest eps searched
+# A window whose P_k is worse conditioned than this is never chosen to supply: its pseudo-inverse
+# cuts directions it cannot resolve, so its noise gain reads low while its estimate is biased (on
+# chain2 the gain dips to 7e2 m per m/s^2 at 20 ms, where cond P = 9e15, before rising to 1e4 at 50 ms).
+COND_MAX = 1e12
+# For a nearly unobservable plant (no age meets GAIN_MAX): eps is the first age whose gain is within
+# this factor of the best one up to the horizon, and the choice comes with a warning.
+FALLBACK_FACTOR = 1.5
+
+
+def _probe(sys: LinearSystem, h: float, weights: str) -> tuple[np.ndarray, np.ndarray]:
+    """(worst position noise gain, with inf where cond P > COND_MAX; cond P) at every age 0 ... SEARCH_HORIZON."""
+    probe = GeneralEstimatorConfig(eps=h, t_max=SEARCH_HORIZON, windows=1, weights=weights)
+    tab = Tables(sys, probe, h)
+    worst = tab.noise[:, : sys.c].max(axis=1)
+    return np.where(tab.cond <= COND_MAX, worst, np.inf), tab.cond
+
+
+def _config(age: float, span: float, windows: int, weights: str) -> GeneralEstimatorConfig:
+    eps = round(float(np.ceil(age / EPS_STEP - 1e-9) * EPS_STEP), 12)
+    return GeneralEstimatorConfig(eps=eps, t_max=max(span * eps, T_MAX_MIN), windows=windows, weights=weights)
 
 
 def recommended_config(
@@ -391,20 +426,53 @@ def recommended_config(
     weights: str = "polynomial",
 ) -> GeneralEstimatorConfig:  # fmt: skip
     """eps and t_max chosen by conditioning: eps = the first age at which every position's noise gain
-    is at most ``gain_max`` (rounded up to EPS_STEP), t_max = max(``span`` eps, T_MAX_MIN).
+    is at most ``gain_max`` and cond P at most COND_MAX (rounded up to EPS_STEP), t_max = max(``span``
+    eps, T_MAX_MIN).
 
     The noise gain of a square P (m = n, one output) does not depend on t_max (the weights' scale
     cancels), so it is searched once on a single window of SEARCH_HORIZON s. Raises ValueError when
-    no age up to that horizon is well enough conditioned: the plant is then too nearly unobservable.
+    no age up to that horizon is well enough conditioned: the plant is then too nearly unobservable
+    (:func:`choose_config` falls back, with a warning).
     """
-    probe = GeneralEstimatorConfig(eps=h, t_max=SEARCH_HORIZON, windows=1, weights=weights)
-    tab = Tables(sys, probe, h)
-    worst = tab.noise[:, : sys.c].max(axis=1)
+    worst, _ = _probe(sys, h, weights)
     ok = np.nonzero(worst <= gain_max)[0]
     if ok.size == 0:
+        best = np.min(worst)
         raise ValueError(
-            f"no window up to {SEARCH_HORIZON:g} s old estimates the positions with a noise gain <= {gain_max:g} "
-            f"(best {np.nanmin(worst):.3g} m per m/s^2): the plant is too nearly unobservable"
+            f"no window up to {SEARCH_HORIZON:g} s old estimates the positions with a noise gain <= {gain_max:g}"
+            + (f" (best {best:.3g} m per m/s^2)" if np.isfinite(best) else "")
+            + ": the plant is too nearly unobservable"
         )
-    eps = float(np.ceil(ok[0] * h / EPS_STEP - 1e-9) * EPS_STEP)
-    return GeneralEstimatorConfig(eps=eps, t_max=max(span * eps, T_MAX_MIN), windows=windows, weights=weights)
+    return _config(ok[0] * h, span, windows, weights)
+
+
+def choose_config(
+    sys: LinearSystem, h: float, gain_max: float = GAIN_MAX, span: float = SPAN, windows: int = 2,
+    weights: str = "polynomial",
+) -> tuple[GeneralEstimatorConfig, str | None]:  # fmt: skip
+    """:func:`recommended_config` and None; for a nearly unobservable plant, a fallback and its warning.
+
+    When no age up to SEARCH_HORIZON meets ``gain_max``, eps is the first age whose noise gain is
+    within FALLBACK_FACTOR of the best one (noise-free, the estimate is exact all the same; with
+    noise, that much noisier than the rule allows). Raises ValueError only when no age up to the
+    horizon has cond P <= COND_MAX: no window can be solved reliably.
+    """
+    try:
+        return recommended_config(sys, h, gain_max, span, windows, weights), None
+    except ValueError:
+        pass
+    worst, cond = _probe(sys, h, weights)
+    best = float(np.min(worst))
+    if not np.isfinite(best):
+        raise ValueError(
+            f"no window up to {SEARCH_HORIZON:g} s old has cond P <= {COND_MAX:.0e} (best {np.min(cond[1:]):.1e}): "
+            "the plant is too nearly unobservable to estimate"
+        )
+    first = int(np.nonzero(worst <= FALLBACK_FACTOR * best)[0][0])
+    cfg = _config(first * h, span, windows, weights)
+    warning = (
+        f"the plant is nearly unobservable: no window up to {SEARCH_HORIZON:g} s old estimates the positions with a "
+        f"noise gain <= {gain_max:g} m per m/s^2 (best {best:.3g}); eps = {cfg.eps:g} s, where it is within "
+        f"{FALLBACK_FACTOR:g} times the best: noisy samples give estimates {best / gain_max:.3g} times noisier or more"
+    )
+    return cfg, warning

@@ -65,16 +65,19 @@ class GaussianNoise:
         One seed per run.
     block : int
         Samples drawn at a time from each stream.
+    stream : int
+        Which independent stream of each seed: 0 (the default, the slider's own) or, for a second,
+        third, ... accelerometer of the same run, 1, 2, ... (seeded by (seed, 2, stream)).
     """
 
-    def __init__(self, sigma: float, seeds, block: int = 512) -> None:
+    def __init__(self, sigma: float, seeds, block: int = 512, stream: int = 0) -> None:
         if not (np.isfinite(sigma) and sigma >= 0):
             raise ValueError(f"noise sigma must be a finite value >= 0 m/s^2, got {sigma}")
         self.sigma = float(sigma)
         seeds = [int(s) for s in np.atleast_1d(seeds)]
         if seeds:
             check_seeds(min(seeds), max(seeds) - min(seeds) + 1)
-        self._rngs = [np.random.default_rng(s) for s in seeds]
+        self._rngs = [np.random.default_rng(s if stream == 0 else [s, 2, int(stream)]) for s in seeds]
         self._block = block
         self._buf = np.empty((len(self._rngs), 0))
         self._pos = 0
@@ -92,14 +95,17 @@ class GaussianNoise:
 class SampleDropper:
     """Marks samples as dropped (a failed sensor read) with probability ``rate``, per run.
 
-    Run j's draws come from a stream seeded by (seeds[j], 1), independent of its noise stream.
+    Run j's draws come from a stream seeded by (seeds[j], 1), independent of its noise stream;
+    ``stream`` 1, 2, ... gives the independent draws of a second, third, ... accelerometer
+    (seeded by (seeds[j], 1, stream)).
     """
 
-    def __init__(self, rate: float, seeds, block: int = 512) -> None:
+    def __init__(self, rate: float, seeds, block: int = 512, stream: int = 0) -> None:
         if not (np.isfinite(rate) and 0 <= rate < 1):
             raise ValueError(f"drop rate must be a probability in [0, 1), got {rate}")
         self.rate = float(rate)
-        self._rngs = [np.random.default_rng([int(s), 1]) for s in np.atleast_1d(seeds)]
+        tail = [int(stream)] if stream else []
+        self._rngs = [np.random.default_rng([int(s), 1, *tail]) for s in np.atleast_1d(seeds)]
         self._block = block
         self._buf = np.empty((len(self._rngs), 0), dtype=bool)
         self._pos = 0

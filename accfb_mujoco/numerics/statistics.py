@@ -54,7 +54,8 @@ def step_signals(step) -> dict[str, np.ndarray]:
 @dataclass
 class McResult:
     """Statistics of a batch. ``bands[name]`` has rows mean, p5, p50, p95, each (T,), NaN where no
-    run had a value; ``rms[name]`` is (n_runs,) over the RMS window; ``true`` holds x(0) and xdot(0).
+    run had a value; ``rms[name]`` is (n_runs,) over the RMS window; ``true`` holds x(0) and xdot(0)
+    (for the slider's signals; for other signals, the value each signal's RMS is taken against).
     ``identification[name]`` (identifying runs only, else None) is each run's final identified
     mass (kg), damping (N*s/m) and stiffness (N/m), (n_runs,), NaN where none existed."""
 
@@ -73,16 +74,36 @@ class StreamingStats:
     :meth:`start_block` before each (a single batch of all ``n_runs`` needs no call). With one
     block the percentiles are exact; with several they come from the merged histograms described
     in the module docstring.
+
+    By default the signals are the slider's :data:`SIGNALS`, taken from each step by
+    :func:`step_signals`, with the RMS over ``metrics.RMS_WINDOW``. Any other plant passes its own:
+    ``signals`` maps each name to the value its RMS is taken against (0 for an error, the truth for
+    an estimated initial state), ``extract(step)`` returns each signal's (n_runs,) values at a step
+    (NaN for all runs where it has none), and ``rms_window`` is the RMS interval (lo, hi) in s.
     """
 
-    def __init__(self, n_runs: int, n_samples: int, x0: float, xdot0: float, block: int = 64) -> None:
+    def __init__(self, n_runs: int, n_samples: int, x0: float | None = None, xdot0: float | None = None,
+                 block: int = 64, *, signals: dict[str, float] | None = None, extract=None,
+                 rms_window: tuple[float, float] | None = None) -> None:  # fmt: skip
         self.n_runs, self.x0, self.xdot0 = n_runs, x0, xdot0
+        if signals is None:
+            # what each signal's RMS is taken against: the true initial state for x0_hat, xdot0_hat
+            known = {"x0": x0, "xdot0": xdot0}
+            signals = {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
+            self._true = {"x0": x0, "xdot0": xdot0}
+        else:
+            self._true = dict(signals)
+        self._extract = step_signals if extract is None else extract
+        if rms_window is None:
+            self._in_window = in_rms_window
+        else:
+            lo, hi = rms_window
+            self._in_window = lambda t: lo - 1e-12 <= t <= hi + 1e-12
+        self.rms_window = rms_window
         self.t = np.zeros(n_samples)
-        self.bands = {name: np.full((4, n_samples), np.nan) for name in SIGNALS}
-        self._sq = {name: np.zeros(n_runs) for name in SIGNALS}
-        # what each signal's RMS is taken against: the true initial state for x0_hat, xdot0_hat
-        known = {"x0": x0, "xdot0": xdot0}
-        self._truth = {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
+        self.bands = {name: np.full((4, n_samples), np.nan) for name in signals}
+        self._sq = {name: np.zeros(n_runs) for name in signals}
+        self._truth = dict(signals)
         self._count = 0
         self._block = block
         self._first, self._size, self._index = 0, n_runs, 0  # the current block of runs
@@ -91,12 +112,14 @@ class StreamingStats:
         self._merged = None  # per signal: sums, min, max, edges, counts over blocks (several blocks only)
 
     @staticmethod
-    def bytes_needed(n_runs: int, n_samples: int, block_runs: int, block: int = 64) -> int:
-        """Memory of the statistics, in bytes, for ``n_runs`` runs in blocks of ``block_runs``."""
+    def bytes_needed(
+        n_runs: int, n_samples: int, block_runs: int, block: int = 64, n_signals: int = len(SIGNALS)
+    ) -> int:
+        """Memory of the statistics in bytes: ``n_runs`` runs in blocks of ``block_runs``, ``n_signals`` signals."""
         per_signal = 4 * 8 * n_samples + 8 * n_runs + 8 * block * block_runs  # bands, RMS sums, buffer
         if n_runs > block_runs:
             per_signal += n_samples * (8 * 3 + EDGE_GRID.size * 4 + (EDGE_GRID.size + 1) * 4)
-        return len(SIGNALS) * per_signal + 8 * n_samples
+        return n_signals * per_signal + 8 * n_samples
 
     def start_block(self, first: int, size: int) -> None:
         """The next steps are those of runs ``first`` to ``first + size - 1``."""
@@ -107,7 +130,7 @@ class StreamingStats:
                 name: dict(sum=np.zeros(T), lo=np.full(T, np.inf), hi=np.full(T, -np.inf),
                            edges=np.zeros((T, EDGE_GRID.size), np.float32),
                            counts=np.zeros((T, EDGE_GRID.size + 1), np.int32))
-                for name in SIGNALS
+                for name in self.bands
             }  # fmt: skip
         if first > 0:
             self._index += 1
@@ -116,14 +139,14 @@ class StreamingStats:
 
     def __call__(self, step) -> None:
         self.t[step.k] = step.t
-        signals = step_signals(step)
+        signals = self._extract(step)
         if not self._buf:
-            self._buf = {name: np.empty((self._block, self._size)) for name in SIGNALS}
+            self._buf = {name: np.empty((self._block, self._size)) for name in self.bands}
         j = len(self._rows)
         for name, values in signals.items():
             self._buf[name][j] = values
         self._rows.append(step.k)
-        if in_rms_window(step.t) and step.est is not None:
+        if self._in_window(step.t) and step.est is not None:
             if self._index == 0:
                 self._count += 1  # every block sees the same instants
             runs = slice(self._first, self._first + self._size)
@@ -183,7 +206,7 @@ class StreamingStats:
             config["band_method"] = "histogram merged over blocks of runs, edges from the first block's quantiles"
         else:
             config["band_method"] = "exact percentiles across all runs"
-        return McResult(t=self.t, bands=self.bands, rms=rms, true={"x0": self.x0, "xdot0": self.xdot0}, config=config)
+        return McResult(t=self.t, bands=self.bands, rms=rms, true=self._true, config=config)
 
 
 def _histogram_quantile(m: dict, rows: np.ndarray, q: float, n: int) -> tuple[np.ndarray, np.ndarray]:

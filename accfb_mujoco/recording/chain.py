@@ -6,7 +6,9 @@ Entity paths, on timeline ``time``, with <joint> the joint's name in the MJCF:
 * ``state/<joint>/{initial_position,initial_velocity}/{true,estimate}``
 * ``state/<joint>/{position_error,velocity_error}/error`` (true - estimate)
 * ``reference/<joint>/position`` for the controlled cart, ``control/u``
-* ``measurement/<sensor>/{measured,true}`` for every accelerometer
+* ``measurement/<sensor>/{measured,true}`` for every accelerometer, and when the estimator estimates
+  its bias, ``measurement/<sensor>/bias/estimate`` and ``measurement/<sensor>/bias/reference`` (the true
+  bias, m/s^2)
 * ``world/...``: the rail, the wall, the carts, the springs, ghosts of x* and x̂ (3D)
 
 The blueprint generalises the paper's figure: a row per cart with its position, position error,
@@ -66,9 +68,13 @@ def series_of(tr) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     ci = tr.controlled
     out[f"reference/{joints[ci]}/position"] = (t, tr.x_ref[:, ci])
     out["control/u"] = (t, tr.u[0])
+    bias = tr.config.get("accel_bias", 0.0)
     for r, s in enumerate(sensors):
         out[f"measurement/{s}/measured"] = (t, tr.y_meas[0, :, r])
         out[f"measurement/{s}/true"] = (t, tr.y_true[0, :, r])
+        if np.any(np.isfinite(tr.est_bias[0, v, r])):  # the estimator estimates a bias per accelerometer
+            out[f"measurement/{s}/bias/estimate"] = (t[v], tr.est_bias[0, v, r])
+            out[f"measurement/{s}/bias/reference"] = (t, np.full(t.size, bias))
     return out
 
 
@@ -102,7 +108,9 @@ def blueprint(tr, series: dict | None = None) -> rrb.Blueprint:
                 colours = "reference grey, " + colours
             views.append(view(f"{j}: {title} ({unit}): {colours}", [c.removesuffix("/**") for c in contents],
                               origin="/", contents=contents))  # fmt: skip
-    views.append(view(f"accelerometers {', '.join(sensors)} (m/s²): measured orange, true blue", ["measurement/"],
+    biased = any(p.endswith("/bias/estimate") for p in series)
+    views.append(view(f"accelerometers {', '.join(sensors)} (m/s²): measured orange, true blue"
+                      + ("; bias: estimate red, true grey" if biased else ""), ["measurement/"],
                       origin="measurement"))  # fmt: skip
     views.append(view("force u (N)", ["control/"], origin="control"))
     views.append(view("window's initial positions x̂(t₀) (m): true blue, estimate red",

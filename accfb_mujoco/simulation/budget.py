@@ -130,3 +130,69 @@ def check(need: int, gib: float | None, what: str, reduce: str) -> None:
             f"{what} would need about {human(need)} of memory, over the budget of {human(budget)} ({source}); "
             f"{reduce}, or raise --memory-budget GIB if the memory is there"
         )
+
+
+# The general path (chains of carts; the slider with --equations general).
+# One copy of a chain in a batched model: measured resident 265 kB (chain2) and 305 kB (chain3) per
+# copy at 200 copies, 233 and 268 kB at 1000; this allows 200 kB + 60 kB per cart.
+CHAIN_COPY_BYTES = 200_000
+CHAIN_CART_BYTES = 60_000
+# The general estimator's tables, per window age: 16 B times the entries of its per-age matrices
+# (general_table_bytes). Measured peaks while building them: 373 B (slider), 1.3 kB (chain2),
+# 2.7 kB (chain3), 3.6 kB (chain3 with bias states); this rule gives 496 B, 1.8, 3.5 and 5.0 kB.
+GENERAL_TABLE_BYTES_PER_ENTRY = 16
+
+
+def general_table_bytes(states: int, positions: int, outputs: int, t_max: float, period: float) -> int:
+    """The general estimator's per-age tables, up to age t_max at the sample period, for a plant of
+    ``states`` states (with any bias states), ``positions`` positions and ``outputs`` accelerometers
+    (m = n polynomial weights per output); plus the probe that chose eps (8 s, without bias states)."""
+    ns, na, p = states, states + positions, outputs
+    mq = ns * p
+    entries = na * ns + mq * ns + mq * mq + ns * mq + na * mq + na + mq * p + p * ns
+    ages = t_max / period + 2
+    probe = 8.0 / period + 2
+    return int(GENERAL_TABLE_BYTES_PER_ENTRY * entries * (ages + probe))
+
+
+def chain_run_bytes(n: int, p: int) -> int:
+    """Floats kept per instant by one run's full trace (ChainRecorder): x, estimates, integrals,
+    samples, force and bias, in bytes."""
+    c = n // 2
+    return 8 * (3 * n + 2 * c + 3 * p + 1)
+
+
+def chain_points(c: int, p: int) -> int:
+    """Scalar series of one chain run's recording, per instant: 12 per cart, 2 per accelerometer, the
+    reference and the force."""
+    return 12 * c + 2 * p + 2
+
+
+# accfb-sim on a chain, per scalar point of its recording per instant: the series, the 3D scene and the
+# encoded recording. Measured (peak resident, 20 to 60 s of run, 25 dB): 3.5 kB per instant for chain2
+# (28 points), 5.1 kB for chain3 (40 points): about 130 B per point.
+CHAIN_SIM_BYTES_PER_POINT = 150
+
+
+def chain_sim_bytes(samples: int, n: int, p: int, windows: int, tables: int) -> int:
+    """One accfb-sim run of a chain: its trace, the series and scene of its recording, encoded in memory."""
+    c = n // 2
+    per_sample = chain_run_bytes(n, p) + chain_points(c, p) * CHAIN_SIM_BYTES_PER_POINT
+    return int(samples * per_sample + window_bytes(windows, samples, 1) + tables)
+
+
+def chain_mc_bytes(n_runs: int, samples: int, n: int, p: int, block_runs: int, tables: int,
+                   keep_runs: bool = False) -> int:  # fmt: skip
+    """accfb-mc on a chain: one batched block of copies, the streamed statistics, the recording."""
+    from ..numerics.statistics import StreamingStats
+
+    c = n // 2
+    block = min(n_runs, block_runs)
+    signals = 6 * c
+    need = block * (CHAIN_COPY_BYTES + c * CHAIN_CART_BYTES + c * RUN_STATE_BYTES)
+    need += StreamingStats.bytes_needed(n_runs, samples, block_runs, n_signals=signals) + tables
+    points = signals * (7 * samples + 1 + 2 * n_runs) + 4 * n_runs  # bands, zigzag, truth; per-run RMS, figures
+    if keep_runs:
+        need += n_runs * samples * 2 * chain_run_bytes(n, p)  # the recorder's block and the kept copies
+        points += n_runs * samples * c
+    return int(need + points * FILE_BYTES_PER_POINT)

@@ -5,7 +5,7 @@ An explicit stepping loop with exact zero-order-hold semantics, as the slider's
 
     for each control instant t_k:
         mj_forward                      sensors at t_k, force u_{k-1} still acting
-        y_k = accelerometers + noise    (one row per accelerometer)
+        y_k = accelerometers + bias + noise (one row per accelerometer; NaN where dropped)
         estimate = estimator(t_k, y_k, u_{k-1})
         u_k = u*(t_k) - K (x_hat - x*) - k_I int(q_c_hat - q_c*)    (u* alone before eps)
         hold u_k over the next control period
@@ -16,15 +16,18 @@ Run:  python -m accfb_mujoco.simulation.chain_loop models/chain2.xml
 from __future__ import annotations
 
 import sys
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
 
 import mujoco
 import numpy as np
 
 from ..numerics.flatness import FlatTracking
-from ..numerics.general_estimator import GeneralEstimator, GeneralEstimatorConfig, recommended_config
-from ..numerics.noise import GaussianNoise, check_snr
+from ..numerics.general_estimator import GeneralEstimate, GeneralEstimator, GeneralEstimatorConfig, recommended_config
+from ..numerics.noise import SEED_MAX, GaussianNoise, SampleDropper, check_snr
+from . import messages
 from .linear_plant import LinearPlant, load_linear_plant
+from .plant import MAX_VALUE
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,9 @@ class ChainScenario:
     estimator : the estimator's tunables, or None for :func:`recommended_config` (by conditioning).
     accel_bias : a constant bias in m/s^2 added to every accelerometer sample (estimate it with
         ``GeneralEstimatorConfig(bias=True)``).
+    drop_rate : probability in [0, 1) that an accelerometer's sample is dropped (read as NaN); each
+        accelerometer of each run draws on its own, and a run's first sample is always read.
+    seed : seed of run 0's noise and dropout streams; a Monte Carlo's run k uses seed + k.
     """
 
     duration: float = 6.0
@@ -51,6 +57,8 @@ class ChainScenario:
     poles: tuple[float, ...] | None = None
     estimator: GeneralEstimatorConfig | None = None
     accel_bias: float = 0.0
+    drop_rate: float = 0.0
+    seed: int = 1
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.duration) and self.duration > 0):
@@ -59,8 +67,21 @@ class ChainScenario:
             raise ValueError(f"nstep must be a whole number >= 1, got {self.nstep}")
         if self.noise_snr_db is not None:
             check_snr(self.noise_snr_db)
-        if not np.isfinite(self.accel_bias):
-            raise ValueError(f"accel_bias must be a finite value in m/s^2, got {self.accel_bias}")
+        if not (np.isfinite(self.accel_bias) and abs(self.accel_bias) <= MAX_VALUE):
+            raise ValueError(f"accel_bias must be finite and at most {MAX_VALUE:g} m/s^2 in magnitude, "
+                             f"got {self.accel_bias}")  # fmt: skip
+        if not (np.isfinite(self.drop_rate) and 0 <= self.drop_rate < 1):
+            raise ValueError(f"the drop rate must be a probability in [0, 1), got {self.drop_rate}")
+        if not (isinstance(self.seed, (int, np.integer)) and 0 <= self.seed <= SEED_MAX):
+            raise ValueError(f"seed must be a whole number from 0 to {SEED_MAX}, got {self.seed}")
+
+    def config(self, plant: LinearPlant) -> GeneralEstimatorConfig:
+        """The estimator's tunables: the scenario's, else chosen by conditioning for the plant and period."""
+        return self.estimator or recommended_config(plant.system, self.nstep * plant.params.timestep)
+
+    def samples(self, plant: LinearPlant) -> int:
+        """The number of control instants of a run, K + 1 (samples at 0, h, ..., duration)."""
+        return int(round(self.duration / (self.nstep * plant.params.timestep))) + 1
 
 
 @dataclass
@@ -68,10 +89,10 @@ class ChainTrace:
     """A batch of runs, sample k at t[k]; run r in the first axis of every per-run array.
 
     x, est_x: (R, K+1, n) state [q; qdot] in m, m/s; q_int, est_q_int: (R, K+1, c) in m*s;
-    y_true, y_meas: (R, K+1, p) in m/s^2; u: (R, K+1) in N (held from t[k] to t[k+1]);
-    x_ref (K+1, n), u_ref (K+1,), q_int_ref (K+1,) of the controlled cart; est_valid (K+1,);
-    est_x0 (R, K+1, n): the run's initial state as estimated; est_bias (R, K+1, p) in m/s^2 (NaN
-    unless the estimator estimates the bias).
+    y_true, y_meas: (R, K+1, p) in m/s^2 (y_meas NaN where dropped); u: (R, K+1) in N (held from
+    t[k] to t[k+1]); x_ref (K+1, n), u_ref (K+1,), q_int_ref (K+1,) of the controlled cart;
+    est_valid (K+1,); est_x0 (R, K+1, n): the run's initial state as estimated; est_bias
+    (R, K+1, p) in m/s^2 (NaN unless the estimator estimates the bias).
     """
 
     t: np.ndarray
@@ -92,39 +113,88 @@ class ChainTrace:
     config: dict = field(default_factory=dict)
 
 
-def run_chain(plant: LinearPlant, sc: ChainScenario, seeds=(1,), sigma: np.ndarray | None = None) -> ChainTrace:
-    """Run one closed loop per seed (the plant must hold ``len(seeds)`` runs); return the trace.
+@dataclass(frozen=True)
+class ChainStep:
+    """One control instant of a batch of R runs (n states, c carts, p accelerometers).
 
-    ``sigma`` (p,) in m/s^2 overrides the noise level; by default it comes from ``sc.noise_snr_db``
-    and the noise-free run's accelerometer power (SPEC section 4's SNR, per accelerometer).
+    x (R, n) true state [q; qdot] in m, m/s; q_int (R, c) its position integrals since t = 0 in m*s;
+    y_true, y_meas (R, p) in m/s^2 (y_meas NaN where dropped); u (R,) the force commanded now in N
+    (NaN once a run diverged); x_ref (n,), u_ref, q_int_ref: the reference and the controlled
+    cart's integral of it; est: the estimate, or None before eps.
+    """
+
+    k: int
+    t: float
+    x: np.ndarray
+    q_int: np.ndarray
+    y_true: np.ndarray
+    y_meas: np.ndarray
+    u: np.ndarray
+    x_ref: np.ndarray
+    u_ref: float
+    q_int_ref: float
+    est: GeneralEstimate | None
+
+
+def clean_power(plant: LinearPlant, sc: ChainScenario) -> np.ndarray:
+    """The mean square (p,) in (m/s^2)^2 of each accelerometer's samples in the scenario's noise-free run.
+
+    No noise and no dropped samples: nothing random is left, so every seed shares it (and sigma).
+    ``plant`` may hold any number of runs; the noise-free run is a single one of the same model.
+    """
+    single = plant if plant.n_runs == 1 else load_linear_plant(plant.path)
+    acc = np.zeros(plant.system.p)
+
+    def on_step(st: ChainStep) -> None:
+        acc[:] += st.y_true[0] ** 2
+
+    quiet = replace(sc, noise_snr_db=None, drop_rate=0.0, estimator=sc.config(plant))
+    run_chain_batch(single, quiet, [sc.seed], np.zeros(plant.system.p), on_step)
+    return acc / sc.samples(plant)
+
+
+def noise_sigma(plant: LinearPlant, sc: ChainScenario) -> np.ndarray:
+    """sigma (p,) in m/s^2 per accelerometer for the scenario's SNR (zeros without noise): SPEC's SNR per row."""
+    if sc.noise_snr_db is None:
+        return np.zeros(plant.system.p)
+    return np.sqrt(clean_power(plant, sc)) / 10 ** (sc.noise_snr_db / 20)
+
+
+def run_chain_batch(
+    plant: LinearPlant,
+    sc: ChainScenario,
+    seeds,
+    sigma: np.ndarray,
+    on_step: Callable[[ChainStep], None],
+    progress: Callable[[float], None] | None = None,
+) -> dict:
+    """Run one closed loop per seed, all in the plant's batched model; ``on_step`` sees every instant.
+
+    The plant must hold ``len(seeds)`` runs. Run r draws its noise and dropouts from ``seeds[r]``
+    alone (accelerometer j > 0 from the seed's stream j), so it is the same alone or in a batch.
+    Returns the configuration of the runs.
     """
     seeds = [int(s) for s in np.atleast_1d(seeds)]
     R = len(seeds)
     if plant.n_runs != R:
         raise ValueError(f"the plant holds {plant.n_runs} runs for {R} seeds")
     system = plant.system
-    n, c, p = system.n, system.n // 2, system.p
+    c, p = system.c, system.p
     h = sc.nstep * plant.params.timestep
-    K = int(round(sc.duration / h))
-    cfg = sc.estimator or recommended_config(system, h)
-    if sigma is None and sc.noise_snr_db is not None:
-        quiet = run_chain(load_linear_plant(plant.path), ChainScenario(**{**asdict(sc), "noise_snr_db": None,
-                          "estimator": cfg, "accel_bias": 0.0}))  # fmt: skip
-        sigma = np.sqrt(np.mean(quiet.y_true[0] ** 2, axis=0)) / 10 ** (sc.noise_snr_db / 20)
-    sigma = np.zeros(p) if sigma is None else np.broadcast_to(np.asarray(sigma, dtype=float), (p,))
-    noise = [GaussianNoise(float(s_), seeds) for s_ in sigma] if np.any(sigma > 0) else None
+    K = sc.samples(plant) - 1
+    cfg = sc.config(plant)
+    if not sc.duration > cfg.eps:
+        raise ValueError(f"duration {sc.duration:g} s must exceed eps = {cfg.eps:g} s, or no estimate would exist")
+    sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (p,))
+    noise = [GaussianNoise(float(s_), seeds, stream=j) for j, s_ in enumerate(sigma)] if np.any(sigma > 0) else None
+    drops = [SampleDropper(sc.drop_rate, seeds, stream=j) for j in range(p)] if sc.drop_rate > 0 else None
     track = FlatTracking(system.A, system.B, distance=sc.distance, duration=sc.move_duration, poles=sc.poles)
     ci = track.controlled_index
     est = GeneralEstimator(system, h, cfg, R)
     t = np.arange(K + 1) * h
     ref = track(t)
-    out = {
-        "x": np.zeros((R, K + 1, n)), "q_int": np.zeros((R, K + 1, c)), "y_true": np.zeros((R, K + 1, p)),
-        "y_meas": np.zeros((R, K + 1, p)), "u": np.zeros((R, K + 1)), "est_x": np.full((R, K + 1, n), np.nan),
-        "est_q_int": np.full((R, K + 1, c), np.nan), "est_x0": np.full((R, K + 1, n), np.nan),
-        "est_bias": np.full((R, K + 1, p), np.nan),
-    }  # fmt: skip
-    valid = np.zeros(K + 1, dtype=bool)
+    every = max(1, K // 100)
+    warnings_before = messages.count()
     plant.reset()
     u_held = np.zeros(R)
     q_int = np.zeros((R, c))
@@ -132,9 +202,13 @@ def run_chain(plant: LinearPlant, sc: ChainScenario, seeds=(1,), sigma: np.ndarr
     diverged = np.zeros(R, dtype=bool)
     for k in range(K + 1):
         y, x = plant.sense()
-        y_meas = y + sc.accel_bias
+        y_meas = y + sc.accel_bias if sc.accel_bias else y
         if noise is not None:
             y_meas = y_meas + np.stack([g.draw() for g in noise], axis=1)
+        if drops is not None and k > 0:
+            lost = np.stack([d.draw() for d in drops], axis=1)
+            if lost.any():
+                y_meas = np.where(lost, np.nan, y_meas)
         e = est.update(t[k], y_meas, u_held)
         u = track.control(ref.x[k], ref.u[k], ref.q_int[k], None if e is None else e.x,
                           None if e is None else e.q_int[:, ci])  # fmt: skip
@@ -145,25 +219,65 @@ def run_chain(plant: LinearPlant, sc: ChainScenario, seeds=(1,), sigma: np.ndarr
         u[diverged] = np.nan
         if k > 0:  # the true integral: trapezoid with end corrections, O(h^4)
             q_int = q_int + 0.5 * h * (x_prev[:, :c] + x[:, :c]) + h * h / 12 * (x_prev[:, c:] - x[:, c:])
-        out["x"][:, k], out["q_int"][:, k], out["y_true"][:, k], out["y_meas"][:, k] = x, q_int, y, y_meas
-        out["u"][:, k] = u
-        if e is not None:
-            valid[k] = True
-            out["est_x"][:, k], out["est_q_int"][:, k], out["est_x0"][:, k] = e.x, e.q_int, e.x0
-            if e.bias is not None:
-                out["est_bias"][:, k] = e.bias
+        on_step(ChainStep(k, float(t[k]), x, q_int, y, y_meas, u, ref.x[k], float(ref.u[k]), float(ref.q_int[k]), e))
         if k < K:
             u_held = np.where(diverged, 0.0, u)
             plant.step(u_held, sc.nstep)
         x_prev = x
-    config = {
+        if progress is not None and (k % every == 0 or k == K):
+            progress(k / max(K, 1))
+    return {
         "model": plant.path, "control_period_s": h, "estimator": asdict(cfg), "noise_sigma": sigma.tolist(),
-        "seeds": seeds, "diverged_runs": int(diverged.sum()), "K": track.K.tolist(), "k_I": track.k_I,
-        "observability_warning": plant.observability.warning, "joints": list(plant.params.joint_names),
-        "sensors": list(plant.params.sensor_names), "geometry": plant.geometry,
+        "seeds": seeds, "diverged_runs": int(diverged.sum()), "dropped_samples": est.dropped.tolist(),
+        "K": track.K.tolist(), "k_I": track.k_I, "observability_warning": plant.observability.warning,
+        "joints": list(plant.params.joint_names), "sensors": list(plant.params.sensor_names),
+        "geometry": plant.geometry, "controlled": ci, "accel_bias": sc.accel_bias, "drop_rate": sc.drop_rate,
+        "noise_snr_db": sc.noise_snr_db, "duration_s": sc.duration,
+        "mujoco_warnings": messages.count() - warnings_before,
     }  # fmt: skip
-    return ChainTrace(t=t, x_ref=ref.x, u_ref=ref.u, q_int_ref=ref.q_int, est_valid=valid, controlled=ci,
-                      config=config, **out)  # fmt: skip
+
+
+class ChainRecorder:
+    """Keeps every instant of every run of a batch: the observer behind :func:`run_chain`."""
+
+    def __init__(self, R: int, samples: int, n: int, p: int) -> None:
+        c = n // 2
+        self.out = {
+            "x": np.zeros((R, samples, n)), "q_int": np.zeros((R, samples, c)), "y_true": np.zeros((R, samples, p)),
+            "y_meas": np.zeros((R, samples, p)), "u": np.zeros((R, samples)),
+            "est_x": np.full((R, samples, n), np.nan), "est_q_int": np.full((R, samples, c), np.nan),
+            "est_x0": np.full((R, samples, n), np.nan), "est_bias": np.full((R, samples, p), np.nan),
+        }  # fmt: skip
+        self.ref = {"x_ref": np.zeros((samples, n)), "u_ref": np.zeros(samples), "q_int_ref": np.zeros(samples)}
+        self.valid = np.zeros(samples, dtype=bool)
+
+    def __call__(self, st: ChainStep) -> None:
+        o, k = self.out, st.k
+        o["x"][:, k], o["q_int"][:, k], o["y_true"][:, k], o["y_meas"][:, k] = st.x, st.q_int, st.y_true, st.y_meas
+        o["u"][:, k] = st.u
+        self.ref["x_ref"][k], self.ref["u_ref"][k], self.ref["q_int_ref"][k] = st.x_ref, st.u_ref, st.q_int_ref
+        e = st.est
+        if e is not None:
+            self.valid[k] = True
+            o["est_x"][:, k], o["est_q_int"][:, k], o["est_x0"][:, k] = e.x, e.q_int, e.x0
+            if e.bias is not None:
+                o["est_bias"][:, k] = e.bias
+
+
+def run_chain(plant: LinearPlant, sc: ChainScenario, seeds=None, sigma: np.ndarray | None = None,
+              progress: Callable[[float], None] | None = None) -> ChainTrace:  # fmt: skip
+    """Run one closed loop per seed (default: the scenario's seed; the plant must hold ``len(seeds)``
+    runs) and keep every instant; return the trace.
+
+    ``sigma`` (p,) in m/s^2 overrides the noise level; by default it comes from ``sc.noise_snr_db``
+    and the noise-free run's accelerometer power (SPEC section 4's SNR, per accelerometer).
+    """
+    seeds = [sc.seed] if seeds is None else [int(s) for s in np.atleast_1d(seeds)]
+    sigma = noise_sigma(plant, sc) if sigma is None else sigma
+    rec = ChainRecorder(len(seeds), sc.samples(plant), plant.system.n, plant.system.p)
+    config = run_chain_batch(plant, sc, seeds, sigma, rec, progress)
+    t = np.arange(sc.samples(plant)) * config["control_period_s"]
+    return ChainTrace(t=t, est_valid=rec.valid, controlled=config["controlled"], config=config, **rec.out, **rec.ref)
 
 
 def summary(tr: ChainTrace, after: float | None = None) -> dict:

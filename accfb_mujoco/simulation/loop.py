@@ -26,6 +26,7 @@ import numpy as np
 from .. import __version__
 from ..numerics.controller import PidController, PidGains
 from ..numerics.estimator import AlgebraicEstimator, Estimate
+from ..numerics.general_slider import GENERAL, GeneralSliderEstimator
 from ..numerics.identification import Identification
 from ..numerics.noise import GaussianNoise, SampleDropper, sigma_for_snr, snr_db
 from ..numerics.reference import ReferenceSample, make_reference
@@ -134,7 +135,8 @@ def run_batch(
     ``seeds[j]`` alone, so it is the same whether it runs alone or in a batch. ``on_step`` sees
     every control instant. ``estimator`` replaces the algebraic estimator in the loop: any object
     with its ``update(t, y, v)`` for ``len(seeds)`` runs. Without it, a scenario with ``identify``
-    runs the self-tuning estimator from the scenario's prior, and each step carries its identification.
+    runs the self-tuning estimator from the scenario's prior, and each step carries its identification;
+    one with ``equations="general"`` runs the general estimator of any linear plant on the slider.
     """
     seeds = np.atleast_1d(np.asarray(seeds, dtype=np.int64))
     n_runs = seeds.size
@@ -148,6 +150,8 @@ def run_batch(
     if estimator is None and sc.identify:
         tuner = SelfTuningEstimator(*sc.prior(p), SelfTuningConfig(estimator=sc.estimator_config()), n_runs=n_runs)
         estimator = NormalisedInput(tuner, p.mass)  # the loop passes u/m with the plant's m: back to u
+    elif estimator is None and sc.equations == GENERAL:
+        estimator = GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs)
     elif estimator is None:
         estimator = AlgebraicEstimator(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
     ever_excited = np.zeros(n_runs, dtype=bool)

@@ -312,23 +312,39 @@ def conditioning(params: PlantParams, scenario) -> Conditioning:
     sensitive to the same noise.
     """
     from ..numerics.equations import EQUATION_SETS, condition_numbers  # numpy only
+    from ..numerics.general_slider import GENERAL
 
-    eq = EQUATION_SETS[scenario.equations]
     age = supplying_age(scenario.eps, scenario.t_max, scenario.windows, scenario.duration)
     ref = _reference_params()
     with np.errstate(all="ignore"):
-        cond = float(condition_numbers(eq, np.array([age]), params.a, params.b)[0])
-        base = float(condition_numbers(eq, np.array([age]), ref.a, ref.b)[0])
+        if scenario.equations == GENERAL:
+            name = f"the {GENERAL} estimator"
+            cond, base = (_general_cond(q, scenario, age) for q in (params, ref))
+        else:
+            eq = EQUATION_SETS[scenario.equations]
+            name = f"the {eq.name} set"
+            cond = float(condition_numbers(eq, np.array([age]), params.a, params.b)[0])
+            base = float(condition_numbers(eq, np.array([age]), ref.a, ref.b)[0])
     ratio = cond / base if np.isfinite(cond) else float("inf")
     warning = None
     if not ratio <= CONDITION_RATIO_WARN:
         warning = (
             f"the plant (m = {params.mass:g} kg, c = {params.damping:g} N*s/m, k = {params.stiffness:g} N/m) is "
-            f"nearly unobservable from acceleration with the {eq.name} set: cond P(t) = {cond:.1e} at window age "
+            f"nearly unobservable from acceleration with {name}: cond P(t) = {cond:.1e} at window age "
             f"{age:.3g} s, {ratio:.1e} times the shipped plant's {base:.1e}; noise and rounding in the estimates "
             "grow by up to that factor (the loop may diverge)"
         )
-    return Conditioning(eq.name, age, cond, base, ratio, warning)
+    return Conditioning(scenario.equations, age, cond, base, ratio, warning)
+
+
+def _general_cond(params: PlantParams, scenario, age: float) -> float:
+    """cond P at ``age`` s of the general estimator on the slider ``params`` (its period: the scenario's)."""
+    from ..numerics.general_estimator import condition_number
+    from ..numerics.general_slider import slider_system
+
+    h = scenario.control_period or params.timestep
+    sys = slider_system(params.mass, params.damping, params.stiffness)
+    return condition_number(sys, scenario.general_config(), h, age)
 
 
 def fastest_rate(a: float, b: float) -> float:

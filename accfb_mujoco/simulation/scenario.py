@@ -15,6 +15,8 @@ import numpy as np
 from ..numerics.controller import PidGains
 from ..numerics.equations import EQUATION_SETS
 from ..numerics.estimator import EstimatorConfig
+from ..numerics.general_estimator import GeneralEstimatorConfig
+from ..numerics.general_slider import GENERAL
 from ..numerics.noise import SEED_MAX, check_snr
 from ..numerics.reference import make_reference
 from ..numerics.selftuning import check_prior
@@ -42,7 +44,8 @@ class Scenario:
     duration : run length in s; samples at 0, T, 2T, ..., duration.
     control_period : T in s, a whole multiple of the model timestep (None: the timestep).
     eps, t_max, windows : estimator window settings (see EstimatorConfig; defaults: its recommended preset).
-    equations : name of the equation set.
+    equations : name of the equation set, or "general" for the general estimator of any linear plant
+        (:mod:`accfb_mujoco.numerics.general_slider`; exact-zoh only, no identification).
     quadrature : "exact-zoh" or "trapezoid" (see accfb_mujoco.numerics.quadrature).
     law : "exact" or "paper" (see controller).
     poles : closed-loop poles in 1/s.
@@ -92,8 +95,10 @@ class Scenario:
             raise SettingError(
                 "control_period", f"control period must be a finite time > 0 s, got {self.control_period}"
             )
-        if self.equations not in EQUATION_SETS:
-            raise SettingError("equations", f"equations must be one of {list(EQUATION_SETS)}, got {self.equations!r}")
+        if self.equations not in EQUATION_SETS and self.equations != GENERAL:
+            raise SettingError(
+                "equations", f"equations must be one of {[*EQUATION_SETS, GENERAL]}, got {self.equations!r}"
+            )
         if self.noise_snr_db is not None:
             _wrap("noise_snr_db", check_snr, self.noise_snr_db)
         if not (np.isfinite(self.accel_bias) and abs(self.accel_bias) <= MAX_VALUE):
@@ -115,7 +120,10 @@ class Scenario:
         if not (np.isfinite(self.t_max) and self.t_max > self.eps):
             raise SettingError("t_max", f"t_max must be a finite time > eps = {self.eps} s, got {self.t_max}")
         self._check_identification()
-        _wrap("windows", self.estimator_config)  # the windows' stagger against eps, the quadrature
+        if self.equations == GENERAL:
+            self._check_general()
+        else:
+            _wrap("windows", self.estimator_config)  # the windows' stagger against eps, the quadrature
         _wrap("reference", make_reference, self.reference)
         _wrap("poles", PidGains.from_poles, self.poles)
 
@@ -133,6 +141,16 @@ class Scenario:
         if self.identify and self.drop_rate > 0:
             raise SettingError("drop_rate", "identification needs every sample: a drop rate > 0 is not supported")
 
+    def _check_general(self) -> None:
+        if self.quadrature != "exact-zoh":
+            raise SettingError("quadrature", f"the '{GENERAL}' estimator integrates through the plant's exact "
+                               f"zero-order hold: quadrature {self.quadrature!r} applies to the slider's equation "
+                               "sets only")  # fmt: skip
+        if self.identify:
+            raise SettingError("identify", f"the identification of m, c, k runs with the slider's equation sets "
+                               f"{list(EQUATION_SETS)}, not '{GENERAL}'")  # fmt: skip
+        _wrap("windows", self.general_config)  # the windows' stagger against eps
+
     def prior(self, params: PlantParams) -> tuple[float, float, float]:
         """The prior (m, c, k) of the self-tuning estimator: the given values, else the plant's own."""
         return (
@@ -142,6 +160,9 @@ class Scenario:
         )
 
     def estimator_config(self) -> EstimatorConfig:
+        """The slider estimator's settings (not for ``equations="general"``: see :meth:`general_config`)."""
+        if self.equations == GENERAL:
+            raise ValueError(f"equations '{GENERAL}' has no slider estimator settings: use general_config()")
         return EstimatorConfig(
             eps=self.eps,
             t_max=self.t_max,
@@ -149,6 +170,10 @@ class Scenario:
             quadrature=self.quadrature,
             windows=self.windows,
         )
+
+    def general_config(self) -> GeneralEstimatorConfig:
+        """The general estimator's settings for ``equations="general"``: eps, t_max and windows as given."""
+        return GeneralEstimatorConfig(eps=self.eps, t_max=self.t_max, windows=self.windows)
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -1,0 +1,88 @@
+"""The Monte Carlo signals of a chain of carts: per cart, its errors and estimated initial state.
+
+Each cart (``<joint>`` the joint's name in the MJCF) has the slider's six signals, named
+``<joint>/<signal>``: ``x_err`` (x − x̂, m), ``xdot_err`` (ẋ − v̂, m/s), ``x_int_err`` (∫x − ∫x̂,
+m·s), ``tracking_err`` (x − x*, m), ``x0_hat`` and ``xdot0_hat`` (the estimated initial position
+and velocity, whose RMS is taken against the true ones). The per-run RMS is over the second half
+of the run (3–6 s for the default 6 s run: after the move, with the windows well conditioned),
+over the instants that have an estimate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .metrics import X_HAT, X_INT_HAT, XDOT_HAT
+
+# signal -> (label, unit)
+CHAIN_SIGNALS = {
+    "x_err": (f"position estimation error x − {X_HAT}", "m"),
+    "xdot_err": (f"velocity estimation error ẋ − {XDOT_HAT}", "m/s"),
+    "x_int_err": (f"integral estimation error ∫x − {X_INT_HAT}", "m·s"),
+    "tracking_err": ("position tracking error x − x*", "m"),
+    "x0_hat": (f"estimated initial position {X_HAT}(0)", "m"),
+    "xdot0_hat": (f"estimated initial velocity {XDOT_HAT}(0)", "m/s"),
+}
+# the estimated initial state: what its RMS is of, and which half of x = [q; qdot] is its truth
+RMS_LABELS = {"x0_hat": f"initial position error {X_HAT}(0) − x(0)",
+              "xdot0_hat": f"initial velocity error {XDOT_HAT}(0) − ẋ(0)"}  # fmt: skip
+INITIAL = {"x0_hat": 0, "xdot0_hat": 1}
+
+
+def signal_names(joints) -> dict[str, tuple[str, str]]:
+    """Every signal's name ``<joint>/<signal>`` -> (label, unit), carts in the model's order."""
+    return {f"{j}/{name}": (label, unit) for j in joints for name, (label, unit) in CHAIN_SIGNALS.items()}
+
+
+def is_initial(name: str) -> bool:
+    """True for an estimated initial state's signal (``<joint>/x0_hat``, ``<joint>/xdot0_hat``)."""
+    return name.rsplit("/", 1)[-1] in INITIAL
+
+
+def truths(joints, x0: np.ndarray) -> dict[str, float]:
+    """What each signal's RMS is taken against: 0 for an error, the true initial state for x̂(0), v̂(0)."""
+    c = len(joints)
+    return {f"{j}/{name}": (float(x0[k + c * INITIAL[name]]) if name in INITIAL else 0.0)
+            for k, j in enumerate(joints) for name in CHAIN_SIGNALS}  # fmt: skip
+
+
+def rms_window(duration: float) -> tuple[float, float]:
+    """The per-run RMS interval in s of a run of ``duration`` s: its second half."""
+    return (0.5 * duration, duration)
+
+
+def step_signals(step, joints) -> dict[str, np.ndarray]:
+    """The signals of one instant of a batch, each (n_runs,); those of the estimate are NaN before eps.
+
+    ``step`` has ``x`` (n_runs, n), ``q_int`` (n_runs, c), ``x_ref`` (n,) and ``est`` (None, or with
+    ``x``, ``q_int`` and ``x0`` of the same shapes), as
+    :class:`~accfb_mujoco.simulation.chain_loop.ChainStep`.
+    """
+    c = len(joints)
+    e = step.est
+    nan = np.full(step.x.shape[0], np.nan)
+    out = {}
+    for k, j in enumerate(joints):
+        out[f"{j}/x_err"] = nan if e is None else step.x[:, k] - e.x[:, k]
+        out[f"{j}/xdot_err"] = nan if e is None else step.x[:, c + k] - e.x[:, c + k]
+        out[f"{j}/x_int_err"] = nan if e is None else step.q_int[:, k] - e.q_int[:, k]
+        out[f"{j}/tracking_err"] = step.x[:, k] - step.x_ref[k]
+        out[f"{j}/x0_hat"] = nan if e is None else e.x0[:, k]
+        out[f"{j}/xdot0_hat"] = nan if e is None else e.x0[:, c + k]
+    return out
+
+
+def rms_table(result, label: str) -> str:
+    """Markdown: median, p95 and mean of the per-run RMS of every cart's signals, one row each, then
+    how many runs stayed stable and the controlled cart's distance from its reference at the end."""
+    lo, hi = result.config["rms_window_s"]
+    lines = [f"| RMS over {lo:g}–{hi:g} s, {label} | median | p95 | mean |", "|---|---:|---:|---:|"]
+    for j in result.joints:
+        for name, (text, unit) in CHAIN_SIGNALS.items():
+            r = result.rms[f"{j}/{name}"]
+            lines.append(f"| {j}: {RMS_LABELS.get(name, text)} ({unit}) | {np.median(r):.2e} | "
+                         f"{np.percentile(r, 95):.2e} | {np.mean(r):.2e} |")  # fmt: skip
+    end = np.abs(result.final["tracking_end_m"])
+    lines += ["", f"stable runs: {int(np.sum(result.final['stable']))} of {end.size}; controlled cart at the end, "
+                  f"|x − x*|: median {np.median(end):.2e} m, max {np.max(end):.2e} m"]  # fmt: skip
+    return "\n".join(lines)

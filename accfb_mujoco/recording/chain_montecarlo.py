@@ -1,0 +1,119 @@
+"""A chain's Monte Carlo in Rerun: bands over time, a row per cart, and every run's figures.
+
+The chain recording's layout (:mod:`.chain`: a row per cart) with the slider Monte Carlo's bands
+(:mod:`.montecarlo`: the p5–p95 band filled, the mean gold, the median red, the truth blue).
+Entity paths, with <joint> the joint's name in the MJCF and <signal> one of
+:data:`~accfb_mujoco.numerics.chain_signals.CHAIN_SIGNALS`:
+
+* ``mc/<joint>/<signal>/{mean,p5,p50,p95,band}`` on timeline ``time`` (and ``.../true`` for the
+  estimated initial state);
+* ``rms/<joint>/<signal>`` on timeline ``run``: each run's RMS over the second half of the run,
+  and ``rms_chart/<joint>/<signal>`` the same as a bar chart;
+* ``per_run/tracking_end`` (the controlled cart's x − x* at the end, m) and ``per_run/stable``
+  (1 or 0) on timeline ``run``, with bar charts at ``per_run_chart/...``;
+* with kept runs, ``runs/<k>/<joint>/x_err`` on timeline ``time``: run k's position error.
+
+Run:  accfb-mc --model models/chain2.xml --runs 100 --out recordings/chain2_mc.rrd
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from ..numerics.chain_signals import CHAIN_SIGNALS, RMS_LABELS, is_initial
+from .figure import data_range, time_axis, time_panel
+from .montecarlo import BAND_NAMES, BAND_ROWS, BAND_STYLE, KEY, band_zigzag
+from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
+
+PER_RUN = {  # per_run/<name>: (title, unit)
+    "tracking_end": ("controlled cart's x − x* at the end", "m"),
+    "stable": ("stable (1) or not (0)", ""),
+}
+
+
+def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
+    """Band views in a row per cart (a column per signal), per-run RMS in the same grid, per-run
+    figures and the table. y-ranges hold each band and its truth, with a margin."""
+    joints = result.joints
+    axis = time_axis(float(result.t[-1])) if result.t.size else None
+    hidden = rrb.PlotLegend(visible=False)
+
+    def y_axis(name: str):
+        band = result.bands[name]
+        values = band[1:][np.isfinite(band[1:])]
+        if is_initial(name):
+            values = np.append(values, [result.true[name]])
+        return rrb.ScalarAxis(range=data_range(values, 1e-12))
+
+    bands = rrb.Grid(
+        *[rrb.TimeSeriesView(origin=f"mc/{j}/{s}", name=f"{j}: {label} ({unit}): {KEY}"
+                             + (", true blue" if s in RMS_LABELS else ""), axis_x=axis,
+                             axis_y=y_axis(f"{j}/{s}"), plot_legend=hidden)
+          for j in joints for s, (label, unit) in CHAIN_SIGNALS.items()],
+        grid_columns=len(CHAIN_SIGNALS),
+        name="Bands over time: a row per cart",
+    )  # fmt: skip
+    n = result.final["stable"].size
+    lo, hi = result.config["rms_window_s"]
+    rms = rrb.Grid(
+        *[rrb.BarChartView(origin=f"rms_chart/{j}/{s}", plot_legend=hidden,
+                           name=f"{j}: RMS over {lo:g}–{hi:g} s of each run (0–{n - 1}): "
+                                f"{RMS_LABELS.get(s, label)} ({unit})")
+          for j in joints for s, (label, unit) in CHAIN_SIGNALS.items()],
+        grid_columns=len(CHAIN_SIGNALS),
+        name="Per-run RMS",
+    )  # fmt: skip
+    figures = rrb.Grid(
+        *[rrb.BarChartView(origin=f"per_run_chart/{name}", plot_legend=hidden,
+                           name=f"each run (0–{n - 1}): {title}" + (f" ({unit})" if unit else ""))
+          for name, (title, unit) in PER_RUN.items()],
+        grid_columns=2,
+        name="Per-run figures",
+    )  # fmt: skip
+    table = rrb.Horizontal(
+        rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="RMS distribution"),
+        rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
+        name="Table",
+    )
+    return rrb.Blueprint(rrb.Tabs(bands, rms, figures, table, active_tab=active_tab), time_panel(),
+                         collapse_panels=True)  # fmt: skip
+
+
+def write(result, path: str | os.PathLike, summary: str, traces=None, active_tab: int = 0) -> Path:
+    """Write a :class:`~accfb_mujoco.simulation.chain_montecarlo.ChainMcResult` (and, with ``traces``,
+    every kept run's position errors) to an .rrd file, atomically; return the path."""
+    def style(rec: rr.RecordingStream, entity: str, row: str) -> None:
+        color, width = BAND_STYLE[row]
+        policy = "minmax" if row == "band" else None
+        rec.log(entity, rr.SeriesLines(names=BAND_NAMES[row], colors=color, widths=width, aggregation_policy=policy),
+                static=True)  # fmt: skip
+
+    def log(rec: rr.RecordingStream) -> None:
+        log_config(rec, result.config, summary)
+        for name, band in result.bands.items():
+            ok = np.isfinite(band[0])
+            for row, values in zip(BAND_ROWS, band, strict=True):
+                style(rec, f"mc/{name}/{row}", row)
+                log_scalars(rec, f"mc/{name}/{row}", result.t[ok], values[ok])
+            style(rec, f"mc/{name}/band", "band")
+            log_scalars(rec, f"mc/{name}/band", *band_zigzag(result.t[ok], band[1][ok], band[3][ok]))
+            if is_initial(name):  # an estimated initial state: its truth too
+                style(rec, f"mc/{name}/true", "true")
+                log_scalars(rec, f"mc/{name}/true", result.t, np.full(result.t.size, result.true[name]))
+            rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name], color=(214, 39, 40)), static=True)
+            log_scalars(rec, f"rms/{name}", np.arange(result.rms[name].size), result.rms[name], timeline="run")
+        per_run = {"tracking_end": result.final["tracking_end_m"], "stable": result.final["stable"].astype(float)}
+        for name, values in per_run.items():
+            rec.log(f"per_run_chart/{name}", rr.BarChart(values, color=(214, 39, 40)), static=True)
+            log_scalars(rec, f"per_run/{name}", np.arange(values.size), values, timeline="run")
+        for k, tr in enumerate(traces or []):
+            v = tr.est_valid
+            for i, j in enumerate(result.joints):
+                log_scalars(rec, f"runs/{k:04d}/{j}/x_err", tr.t[v], tr.x[0, v, i] - tr.est_x[0, v, i])
+
+    return save_atomically(path, blueprint(result, active_tab), log, app_id("chain_mc", path))

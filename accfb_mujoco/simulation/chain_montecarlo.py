@@ -1,0 +1,127 @@
+"""Monte Carlo of a chain's closed loop: N runs in batched models of at most a block of runs each.
+
+The chain's counterpart of :mod:`accfb_mujoco.simulation.montecarlo`, with the same conventions:
+run k uses seed ``scenario.seed + k`` whatever the blocks (so it equals the single run with that
+seed), each block of runs is one MuJoCo model holding that many copies of the mechanism, and
+the statistics stream by (:class:`~accfb_mujoco.numerics.statistics.StreamingStats`): memory
+grows with N + T, not N x T, unless every run is kept.
+
+The signals (per cart) and the RMS interval (the second half of the run) are those of
+:mod:`accfb_mujoco.numerics.chain_signals`.
+
+Run:  python -m accfb_mujoco.simulation.chain_montecarlo models/chain2.xml 20
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..numerics.chain_signals import rms_table, rms_window, step_signals, truths
+from ..numerics.flatness import FlatTracking
+from ..numerics.statistics import McResult, StreamingStats
+from .chain_loop import ChainRecorder, ChainScenario, ChainStep, ChainTrace, noise_sigma, run_chain_batch
+from .linear_plant import load_linear_plant
+from .montecarlo import BLOCK_RUNS, blocks
+
+STABLE_BOUND_M = 100.0  # a run whose any cart went further than this from the rail's origin is called unstable
+
+
+@dataclass
+class ChainMcResult(McResult):
+    """:class:`~accfb_mujoco.numerics.statistics.McResult` of a chain, names ``<joint>/<signal>``, plus
+    per-run figures: ``final["tracking_end_m"]`` the controlled cart's x − x* at the last instant
+    (m), ``final["stable"]`` (bool) no diverged force and every cart within STABLE_BOUND_M, each (n_runs,).
+    """
+
+    final: dict[str, np.ndarray] | None = None
+    joints: tuple[str, ...] = ()
+
+
+def run_chain_monte_carlo(
+    scenario: ChainScenario,
+    n_runs: int,
+    model,
+    keep_runs: bool = False,
+    progress=None,
+    block_runs: int = BLOCK_RUNS,
+) -> tuple[ChainMcResult, list[ChainTrace] | None]:
+    """N closed loops of the chain in ``model`` with seeds seed, seed + 1, ...: streamed statistics,
+    per-run figures (and every run's trace if asked).
+
+    The runs are simulated in blocks of at most ``block_runs``; with more than one block the
+    percentile bands are merged as :mod:`accfb_mujoco.numerics.statistics` describes (the per-run
+    RMS and figures and the mean stay exact). sigma comes from the scenario's noise-free run, so
+    that a block of seeds run alone (``scenario.seed`` its first) gives the same per-run figures
+    as within a larger Monte Carlo: a sweep may split its seeds into blocks.
+    """
+    if not (isinstance(n_runs, (int, np.integer)) and n_runs >= 1):
+        raise ValueError(f"n_runs must be a whole number >= 1, got {n_runs}")
+    single = load_linear_plant(model)
+    cfg = scenario.config(single)
+    scenario = replace(scenario, estimator=cfg)  # chosen once, for every block
+    sigma = noise_sigma(single, scenario)
+    joints = single.params.joint_names
+    c = len(joints)
+    x0 = single.params.x0
+    samples = scenario.samples(single)
+    window = rms_window(scenario.duration)
+    stats = StreamingStats(n_runs, samples, signals=truths(joints, x0), extract=lambda st: step_signals(st, joints),
+                           rms_window=window)  # fmt: skip
+    final = {"tracking_end_m": np.full(n_runs, np.nan), "stable": np.ones(n_runs, dtype=bool)}
+    traces: list[ChainTrace] | None = [] if keep_runs else None
+    config: dict = {}
+    diverged = warnings = 0
+    dropped: list[int] = []
+    ci = FlatTracking(single.system.A, single.system.B).controlled_index
+    parts = blocks(n_runs, block_runs)
+    for b, (first, size) in enumerate(parts):
+        plant = single if size == 1 else load_linear_plant(model, n_runs=size)
+        stats.start_block(first, size)
+        keeper = ChainRecorder(size, samples, single.system.n, single.system.p) if keep_runs else None
+        runs = slice(first, first + size)
+
+        def on_step(st: ChainStep, keeper=keeper, runs=runs) -> None:
+            stats(st)
+            if keeper is not None:
+                keeper(st)
+            final["stable"][runs] &= np.all(np.abs(st.x[:, :c]) < STABLE_BOUND_M, axis=1) & np.isfinite(st.u)
+            if st.k == samples - 1:
+                final["tracking_end_m"][runs] = st.x[:, ci] - st.x_ref[ci]
+
+        seeds = scenario.seed + first + np.arange(size)
+        part = None if progress is None else (lambda f, b=b: progress((b + f) / len(parts)))
+        config = run_chain_batch(plant, scenario, seeds, sigma, on_step, part)
+        diverged += config["diverged_runs"]
+        warnings += config["mujoco_warnings"]
+        dropped += config["dropped_samples"]
+        if keeper is not None:
+            t = np.arange(samples) * config["control_period_s"]
+            for r, s in enumerate(seeds):
+                one = {k: v[r : r + 1].copy() for k, v in keeper.out.items()}
+                traces.append(ChainTrace(t=t, est_valid=keeper.valid.copy(), controlled=config["controlled"],
+                                         config=dict(config, seeds=[int(s)]), **one, **keeper.ref))  # fmt: skip
+        del plant
+    config.update(n_runs=n_runs, seeds=[scenario.seed, scenario.seed + n_runs - 1], diverged_runs=diverged,
+                  mujoco_warnings=warnings, dropped_samples=int(np.sum(dropped)), blocks_of_runs=len(parts),
+                  block_runs=max(size for _, size in parts), rms_window_s=list(window),
+                  unstable_runs=int(np.sum(~final["stable"])))  # fmt: skip
+    base = stats.result(config)
+    result = ChainMcResult(t=base.t, bands=base.bands, rms=base.rms, true=base.true, config=base.config,
+                           final=final, joints=tuple(joints))  # fmt: skip
+    return result, traces
+
+
+def main(argv=None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    path = args[0] if args else "models/chain2.xml"
+    runs = int(args[1]) if len(args) > 1 else 20
+    result, _ = run_chain_monte_carlo(ChainScenario(noise_snr_db=25.0), runs, path)
+    print(rms_table(result, "25 dB"))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
