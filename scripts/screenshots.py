@@ -28,31 +28,70 @@ from accfb_mujoco.simulation.plant import load_plant
 SIZE = (1600, 1000)
 
 
-def recordings(work: Path) -> dict[str, Path]:
-    """The recordings to photograph: the commands' own, plus copies opened on another tab."""
-    assert sim.main(["--out-dir", str(work)]) == 0
+def recordings(work: Path, only: set[str] | None = None) -> dict[str, Path]:
+    """The recordings to photograph: the commands' own, plus copies opened on another tab.
+
+    With ``only``, just the pictures named there (their recordings made alone).
+    """
+    out: dict[str, Path] = {}
+
+    def want(*pictures: str) -> bool:
+        return only is None or bool(only & set(pictures))
+
+    if want("fig2_noise_free", "fig3_snr25"):
+        assert sim.main(["--out-dir", str(work)]) == 0
+        out |= {"fig2_noise_free": work / "fig2_noise_free.rrd", "fig3_snr25": work / "fig3_snr25.rrd"}
     plant = load_plant()
-    fig3 = simulate(plant, Scenario(noise_snr_db=25.0, seed=1, equations="paper", windows=1, law="exact"))
-    table = metrics.markdown_table({"fig3_snr25": metrics.error_figures(fig3)})
-    recording.write(fig3, work / "fig3_3d.rrd", summary=table, active_tab=1)
-    bias = simulate(plant, Scenario(equations="integral-bias", accel_bias=0.2))
-    table = metrics.markdown_table({"bias": metrics.error_figures(bias)})
-    recording.write(bias, work / "estimator_tab.rrd", summary=table, active_tab=2)
-    identify = Scenario(duration=4.0, noise_snr_db=25.0, seed=1, equations="integral-bias", accel_bias=0.2,
-                        identify=True, prior_damping=2.4, prior_stiffness=4.8)  # fmt: skip
-    ident = simulate(plant, identify)
-    table = metrics.markdown_table({"identify": metrics.error_figures(ident)})
-    recording.write(ident, work / "identification_tab.rrd", summary=table, active_tab=3)
-    mc = ["--runs", "200", "--noise-snr", "25", "--equations", "integral", "--out", str(work / "mc.rrd")]
-    assert mc_main(mc) == 0
-    result, _ = run_monte_carlo(Scenario(noise_snr_db=25.0, equations="integral"), 200)
-    recording.write_mc(result, work / "mc_per_run.rrd", SIGNALS, rms_table({"integral, 25 dB": result}), active_tab=1)
-    assert compare_main(["--noise-snr", "25", "--seed", "1", "--seeds", "20", "--out", str(work / "compare.rrd")]) == 0
-    assert sweep_main(["--runs", "50", "--out", str(work / "sweep.rrd")]) == 0
-    names = {"fig2_noise_free": "fig2_noise_free", "fig3_snr25": "fig3_snr25", "fig3_3d": "fig3_3d",
-             "estimator_tab": "estimator_tab", "mc": "mc_integral_bands", "mc_per_run": "mc_per_run",
-             "identification_tab": "identification_tab", "compare": "compare", "sweep": "sweep"}  # fmt: skip
-    return {picture: work / f"{name}.rrd" for name, picture in names.items()}
+    if want("fig3_3d"):
+        fig3 = simulate(plant, Scenario(noise_snr_db=25.0, seed=1, equations="paper", windows=1, law="exact"))
+        table = metrics.markdown_table({"fig3_snr25": metrics.error_figures(fig3)})
+        out["fig3_3d"] = recording.write(fig3, work / "fig3_3d.rrd", summary=table, active_tab=1)
+    if want("estimator_tab"):
+        bias = simulate(plant, Scenario(equations="integral-bias", accel_bias=0.2))
+        table = metrics.markdown_table({"bias": metrics.error_figures(bias)})
+        out["estimator_tab"] = recording.write(bias, work / "estimator_tab.rrd", summary=table, active_tab=2)
+    if want("identification_tab"):
+        identify = Scenario(duration=4.0, noise_snr_db=25.0, seed=1, equations="integral-bias", accel_bias=0.2,
+                            identify=True, prior_damping=2.4, prior_stiffness=4.8)  # fmt: skip
+        ident = simulate(plant, identify)
+        table = metrics.markdown_table({"identify": metrics.error_figures(ident)})
+        out["identification_tab"] = recording.write(ident, work / "identification_tab.rrd", summary=table,
+                                                    active_tab=3)  # fmt: skip
+    if want("mc_integral_bands"):
+        mc = ["--runs", "200", "--noise-snr", "25", "--equations", "integral", "--out", str(work / "mc.rrd")]
+        assert mc_main(mc) == 0
+        out["mc_integral_bands"] = work / "mc.rrd"
+    if want("mc_per_run"):
+        result, _ = run_monte_carlo(Scenario(noise_snr_db=25.0, equations="integral"), 200)
+        out["mc_per_run"] = recording.write_mc(result, work / "mc_per_run.rrd", SIGNALS,
+                                               rms_table({"integral, 25 dB": result}), active_tab=1)  # fmt: skip
+    if want("compare"):
+        compare = ["--noise-snr", "25", "--seed", "1", "--seeds", "20", "--out", str(work / "compare.rrd")]
+        assert compare_main(compare) == 0
+        out["compare"] = work / "compare.rrd"
+    if want("sweep"):
+        assert sweep_main(["--runs", "50", "--out", str(work / "sweep.rrd")]) == 0
+        out["sweep"] = work / "sweep.rrd"
+    chain2 = str(Path(__file__).resolve().parents[1] / "models" / "chain2.xml")
+    if want("chain2_snr25"):
+        assert sim.main(["--model", chain2, "--noise-snr", "25", "--out", str(work / "chain2_snr25.rrd")]) == 0
+        out["chain2_snr25"] = work / "chain2_snr25.rrd"
+    if want("chain2_bias"):
+        assert sim.main(["--model", chain2, "--noise-snr", "25", "--accel-bias", "0.2", "--out",
+                         str(work / "chain2_bias.rrd")]) == 0  # fmt: skip
+        out["chain2_bias"] = work / "chain2_bias.rrd"
+    if want("chain2_mc_bands", "chain2_mc_per_run"):
+        assert mc_main(["--model", chain2, "--runs", "100", "--out", str(work / "chain2_mc.rrd")]) == 0
+        out["chain2_mc_bands"] = work / "chain2_mc.rrd"
+        if want("chain2_mc_per_run"):
+            from accfb_mujoco.recording import chain_montecarlo
+            from accfb_mujoco.simulation.chain_loop import ChainScenario
+            from accfb_mujoco.simulation.chain_montecarlo import run_chain_monte_carlo
+
+            result, _ = run_chain_monte_carlo(ChainScenario(noise_snr_db=25.0), 100, chain2)
+            out["chain2_mc_per_run"] = chain_montecarlo.write(result, work / "chain2_mc_per_run.rrd",
+                                                              "per-run RMS", active_tab=1)  # fmt: skip
+    return out
 
 
 def free_port() -> int:
@@ -78,11 +117,12 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out-dir", default="docs", help="where the pictures go")
     p.add_argument("--work-dir", default="/tmp/accfb-shots", help="where the recordings go")
+    p.add_argument("--only", nargs="+", metavar="PICTURE", help="just these pictures (e.g. chain2_mc_bands)")
     args = p.parse_args()
     work, out = Path(args.work_dir), Path(args.out_dir)
     work.mkdir(parents=True, exist_ok=True)
     out.mkdir(parents=True, exist_ok=True)
-    for picture, rrd in recordings(work).items():
+    for picture, rrd in recordings(work, set(args.only) if args.only else None).items():
         screenshot(rrd, out / f"{picture}.png")
         print(f"wrote {out / picture}.png")
     return 0

@@ -27,6 +27,10 @@ CHAIN_SIGNALS = {
 RMS_LABELS = {"x0_hat": f"initial position error {X_HAT}(0) − x(0)",
               "xdot0_hat": f"initial velocity error {XDOT_HAT}(0) − ẋ(0)"}  # fmt: skip
 INITIAL = {"x0_hat": 0, "xdot0_hat": 1}
+# short symbols, first in a view's title: six views to a row leave room for about twenty characters
+SYMBOLS = {"x_err": f"x − {X_HAT}", "xdot_err": f"ẋ − {XDOT_HAT}", "x_int_err": f"∫x − {X_INT_HAT}",
+           "tracking_err": "x − x*", "x0_hat": f"{X_HAT}(0)", "xdot0_hat": f"{XDOT_HAT}(0)"}  # fmt: skip
+RMS_SYMBOLS = SYMBOLS | {"x0_hat": f"{X_HAT}(0) − x(0)", "xdot0_hat": f"{XDOT_HAT}(0) − ẋ(0)"}
 
 
 def signal_names(joints) -> dict[str, tuple[str, str]]:

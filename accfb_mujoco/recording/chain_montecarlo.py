@@ -25,13 +25,13 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ..numerics.chain_signals import CHAIN_SIGNALS, RMS_LABELS, is_initial
+from ..numerics.chain_signals import CHAIN_SIGNALS, RMS_LABELS, RMS_SYMBOLS, SYMBOLS, is_initial
 from .figure import data_range, time_axis, time_panel
 from .montecarlo import BAND_NAMES, BAND_ROWS, BAND_STYLE, KEY, band_zigzag
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
-PER_RUN = {  # per_run/<name>: (title, unit)
-    "tracking_end": ("controlled cart's x − x* at the end", "m"),
+PER_RUN = {  # per_run/<name>: (title, unit); {cart} and {end} are the controlled cart and the run's end
+    "tracking_end": ("{cart} (controlled) x − x* at {end:g} s", "m"),
     "stable": ("stable (1) or not (0)", ""),
 }
 
@@ -51,7 +51,7 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
         return rrb.ScalarAxis(range=data_range(values, 1e-12))
 
     bands = rrb.Grid(
-        *[rrb.TimeSeriesView(origin=f"mc/{j}/{s}", name=f"{j}: {label} ({unit}): {KEY}"
+        *[rrb.TimeSeriesView(origin=f"mc/{j}/{s}", name=f"{j} {SYMBOLS[s]} ({unit}): {label}: {KEY}"
                              + (", true blue" if s in RMS_LABELS else ""), axis_x=axis,
                              axis_y=y_axis(f"{j}/{s}"), plot_legend=hidden)
           for j in joints for s, (label, unit) in CHAIN_SIGNALS.items()],
@@ -60,17 +60,20 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
     )  # fmt: skip
     n = result.final["stable"].size
     lo, hi = result.config["rms_window_s"]
+    cart = joints[result.config["controlled"]]
+    end = float(result.t[-1]) if result.t.size else 0.0
     rms = rrb.Grid(
         *[rrb.BarChartView(origin=f"rms_chart/{j}/{s}", plot_legend=hidden,
-                           name=f"{j}: RMS over {lo:g}–{hi:g} s of each run (0–{n - 1}): "
-                                f"{RMS_LABELS.get(s, label)} ({unit})")
+                           name=f"{j} {RMS_SYMBOLS[s]} ({unit}): RMS over {lo:g}–{hi:g} s of each run "
+                                f"(0–{n - 1}): {RMS_LABELS.get(s, label)}")
           for j in joints for s, (label, unit) in CHAIN_SIGNALS.items()],
         grid_columns=len(CHAIN_SIGNALS),
         name="Per-run RMS",
     )  # fmt: skip
     figures = rrb.Grid(
         *[rrb.BarChartView(origin=f"per_run_chart/{name}", plot_legend=hidden,
-                           name=f"each run (0–{n - 1}): {title}" + (f" ({unit})" if unit else ""))
+                           name=title.format(cart=cart, end=end) + (f" ({unit})" if unit else "")
+                                + f", each run (0–{n - 1})")
           for name, (title, unit) in PER_RUN.items()],
         grid_columns=2,
         name="Per-run figures",
