@@ -1,27 +1,32 @@
 """Figures of the chains of carts: noise-free errors and 25 dB statistics over seeds 1-20.
 
-Run:  python scripts/chain_figures.py [--seeds 20] [--models models/chain2.xml models/chain3.xml] [--no-slider]
+Run:  python scripts/chain_figures.py [--seeds 20] [--models ...] [--no-slider] [--variants] [--bench R]
 
 For each model: the conditioning choice of eps and t_max, the noise-free closed loop (max errors
 over t >= eps, tracking error at 6 s), then the 25 dB closed loop on seeds 1 ... N in one batch:
 RMS position error over 3-6 s (all carts), stability and the controlled cart's distance from
 1 m at 6 s, every seed. Targets (chain2): RMS <= 2e-3 m; every seed stable and within 0.05 m.
-Last, the slider through the general path against the slider's own estimator (the integral set),
-25 dB, the same seeds: RMS over 0.5-2 s (target: at most the integral set's).
+With --variants: the same with an estimated accelerometer bias and with 5 % dropped samples. Then
+the slider with --equations general (its own loop) against the integral set, 25 dB, the same
+seeds: RMS over 0.5-2 s (target: at most the integral set's). With --bench R: the batched cost per
+cart-step of chain2 against the slider, of the loop and of the Monte Carlo (target: <= 2).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from accfb_mujoco.numerics.general_estimator import noise_gain, recommended_config
 from accfb_mujoco.simulation.chain_loop import ChainScenario, run_chain, summary
+from accfb_mujoco.simulation.chain_montecarlo import run_chain_monte_carlo
 from accfb_mujoco.simulation.linear_plant import load_linear_plant
 from accfb_mujoco.simulation.loop import simulate_batch
+from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
 
@@ -35,6 +40,7 @@ def main() -> None:
     ap.add_argument("--snr", type=float, default=25.0, help="accelerometer SNR in dB (default 25)")
     ap.add_argument("--models", nargs="*", default=[str(ROOT / "models" / f) for f in ("chain2.xml", "chain3.xml")])
     ap.add_argument("--no-slider", action="store_true", help="skip the slider comparison")
+    ap.add_argument("--variants", action="store_true", help="also with a bias and with dropped samples")
     ap.add_argument(
         "--bench",
         type=int,
@@ -81,10 +87,52 @@ def main() -> None:
         print(f"  stable: {int(stable.sum())}/{len(seeds)}; controlled cart at 6 s minus 1 m: worst "
               f"{np.max(np.abs(end)):.2e} m, within 0.05 m: {within}/{len(seeds)}")  # fmt: skip
 
+        if args.variants:
+            variants(path, seeds, args.snr)
+
     if not args.no_slider:
         slider_comparison(seeds, args.snr)
     if args.bench:
         batch_cost(args.bench)
+        mc_cost(args.bench)
+
+
+def variants(path: str, seeds: list[int], snr: float) -> None:
+    """The same model with an accelerometer bias (estimated), with 5 % dropped samples, and both,
+    noise-free and at ``snr``: what accfb-sim and accfb-mc print for --accel-bias and --drop-rate."""
+    system = load_linear_plant(path).system
+    c = system.c
+    for label, bias, drop in (("bias 0.2 m/s^2", 0.2, 0.0), ("5 % dropped", 0.0, 0.05), ("both", 0.2, 0.05)):
+        est = recommended_config(system, 1e-3, bias=bool(bias))
+        print(f"  {label}: eps = {est.eps:g} s, t_max = {est.t_max:g} s")
+        for noise in (None, snr):
+            sc = ChainScenario(noise_snr_db=noise, accel_bias=bias, drop_rate=drop, estimator=est)
+            tr = run_chain(load_linear_plant(path, n_runs=len(seeds)), sc, seeds=seeds)
+            s = summary(tr)
+            sel = (tr.t >= 3.0 - 1e-9) & tr.est_valid
+            rms = np.sqrt(np.mean((tr.x[:, sel, :c] - tr.est_x[:, sel, :c]) ** 2))
+            end = np.abs(tr.x[:, -1, tr.controlled] - 1.0)
+            bias_err = np.nanmax(np.abs(tr.est_bias[:, -1] - bias)) if bias else float("nan")
+            print(f"  {label}, {'noise-free' if noise is None else f'{noise:g} dB'}: max position error over t >= eps "
+                  f"{s['position_max_m'].max():.2e} m, RMS over 3-6 s {rms:.2e} m, |bias error| at 6 s "
+                  f"{bias_err:.2e} m/s^2, controlled cart within 0.05 m at 6 s: {int(np.sum(end <= 0.05))}/"
+                  f"{len(seeds)}")  # fmt: skip
+
+
+def mc_cost(runs: int) -> None:
+    """CPU time per cart-step of the Monte Carlo libraries (statistics streamed), slider vs chain2, 2 s runs."""
+    path = ROOT / "models" / "chain2.xml"
+    cfg = recommended_config(load_linear_plant(path).system, 1e-3)
+    sc = ChainScenario(duration=2.0, noise_snr_db=25.0, estimator=cfg)
+    run_chain_monte_carlo(replace(sc, duration=1.1), 1, path)  # the tables, once
+    t0 = time.process_time()
+    run_monte_carlo(Scenario(duration=2.0, noise_snr_db=25.0), runs)
+    slider = (time.process_time() - t0) / (runs * 2000)
+    t0 = time.process_time()
+    run_chain_monte_carlo(sc, runs, path)
+    chain = (time.process_time() - t0) / (runs * 2000 * 2)
+    print(f"## Monte Carlo ({runs} runs of 2 s, 25 dB, bands streamed): slider {slider * 1e6:.2f} us per cart-step, "
+          f"chain2 {chain * 1e6:.2f} us per cart-step: ratio {chain / slider:.2f} (target <= 2)")  # fmt: skip
 
 
 def batch_cost(runs: int) -> None:
@@ -97,7 +145,7 @@ def batch_cost(runs: int) -> None:
     path = ROOT / "models" / "chain2.xml"
     chain = load_linear_plant(path, n_runs=runs)
     cfg = recommended_config(chain.system, chain.params.timestep)
-    run_chain(load_linear_plant(path), ChainScenario(duration=0.01, estimator=cfg))  # the tables, once
+    run_chain(load_linear_plant(path), ChainScenario(duration=1.1, estimator=cfg))  # the tables, once
     t0 = time.perf_counter()
     run_chain(chain, ChainScenario(duration=2.0, estimator=cfg), seeds=seeds)
     per_cart = (time.perf_counter() - t0) / (runs * 2000 * chain.n_carts)
@@ -106,24 +154,21 @@ def batch_cost(runs: int) -> None:
 
 
 def slider_comparison(seeds: list[int], snr: float) -> None:
-    """The slider (1 s move, 2 s runs) through the general path and through the integral set."""
+    """The slider (its own loop: 1 s move, 2 s runs) with --equations general against the integral set,
+    the same seeds: RMS over 0.5-2 s over all seeds (target: general at most the integral set's)."""
     path = ROOT / "models" / "slider.xml"
-    t0 = time.perf_counter()
-    traces = simulate_batch(load_plant(path, n_sliders=len(seeds)), Scenario(noise_snr_db=snr), seeds)
-    t_int = time.perf_counter() - t0
-    sel = (traces[0].t >= 0.5 - 1e-9) & (traces[0].t <= 2.0 + 1e-9)
-    ex = np.concatenate([tr.x[sel] - tr.est_x[sel] for tr in traces])
-    ev = np.concatenate([tr.xdot[sel] - tr.est_xdot[sel] for tr in traces])
-    t0 = time.perf_counter()
-    sc = ChainScenario(duration=2.0, move_duration=1.0, noise_snr_db=snr)
-    gen = run_chain(load_linear_plant(path, n_runs=len(seeds)), sc, seeds=seeds)
-    t_gen = time.perf_counter() - t0
-    e = gen.x[:, sel] - gen.est_x[:, sel]
-    cfg = gen.config["estimator"]
-    print(f"## slider.xml at {snr:g} dB, seeds 1-{len(seeds)}, RMS over 0.5-2 s")
-    print(f"integral set:  x {np.sqrt(np.mean(ex**2)):.3e} m, xdot {np.sqrt(np.mean(ev**2)):.3e} m/s ({t_int:.1f} s)")
-    print(f"general path (eps {cfg['eps']:g} s, t_max {cfg['t_max']:g} s): x {np.sqrt(np.mean(e[:, :, 0] ** 2)):.3e} m,"
-          f" xdot {np.sqrt(np.mean(e[:, :, 1] ** 2)):.3e} m/s ({t_gen:.1f} s)")  # fmt: skip
+    print(f"## slider.xml at {snr:g} dB, seeds {seeds[0]}-{seeds[-1]}, RMS over 0.5-2 s, all seeds")
+    for eq in ("integral", "general"):
+        t0 = time.perf_counter()
+        traces = simulate_batch(load_plant(path, n_sliders=len(seeds)), Scenario(noise_snr_db=snr, equations=eq), seeds)
+        sel = (traces[0].t >= 0.5 - 1e-9) & (traces[0].t <= 2.0 + 1e-9)
+        ex = np.concatenate([tr.x[sel] - tr.est_x[sel] for tr in traces])
+        ev = np.concatenate([tr.xdot[sel] - tr.est_xdot[sel] for tr in traces])
+        clean = simulate_batch(load_plant(path), Scenario(equations=eq), [1])[0]
+        v = clean.est_valid
+        px, pv = np.max(np.abs(clean.x[v] - clean.est_x[v])), np.max(np.abs(clean.xdot[v] - clean.est_xdot[v]))
+        print(f"{eq:>9}: x {np.sqrt(np.mean(ex**2)):.3e} m, xdot {np.sqrt(np.mean(ev**2)):.3e} m/s; noise-free max "
+              f"{px:.1e} m, {pv:.1e} m/s ({time.perf_counter() - t0:.1f} s)")  # fmt: skip
 
 
 if __name__ == "__main__":

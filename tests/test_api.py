@@ -226,6 +226,8 @@ def test_docs_equations_names_code_that_exists_and_no_outside_document():
         "estimator": ["AlgebraicEstimator", "EstimatorConfig"],
         "api": ["estimate"],
         "controller": ["PidController", "PidGains"],
+        "statespace": ["zoh", "check_observability"],
+        "general_estimator": ["recommended_config", "choose_config"],
     }  # fmt: skip
     for module, attributes in names.items():
         mod = importlib.import_module(f"accfb_mujoco.numerics.{module}")

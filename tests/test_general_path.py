@@ -92,10 +92,14 @@ def test_chain_sim_with_dropped_samples_stays_exact_noise_free(tmp_path, capsys)
 
 
 def test_chain_sim_with_a_bias_estimates_it(tmp_path, capsys):
-    """chain2, 0.2 m/s^2 on its accelerometer: estimated (the recording shows it), errors at rounding."""
+    """chain2, 0.2 m/s^2 on its accelerometer: estimated (the recording shows it), errors at rounding.
+    eps follows the conditioning of the plant with its bias state (2.3 s at 1 kHz; at 10 ms per
+    sample, to keep the test short, 2.8 s)."""
     out = tmp_path / "bias.rrd"
-    assert sim_main(["--model", CHAIN2, "--accel-bias", "0.2", "--duration", "1.2", "--out", str(out)]) == 0
-    assert "estimated accelerometer bias at the end: 0.2 m/s^2" in capsys.readouterr().out
+    assert sim_main(["--model", CHAIN2, "--accel-bias", "0.2", "--duration", "3", "--control-period", "0.01",
+                     "--out", str(out)]) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    assert "estimated accelerometer bias at the end: 0.2 m/s^2" in text and "eps = 2.8 s" in text
     rec = recording.load(out)
     _, b = rec["measurement/accel2/bias/estimate"]
     np.testing.assert_allclose(b, 0.2, rtol=0, atol=1e-9)
@@ -185,10 +189,10 @@ def test_chain_mc_statistics_are_those_of_the_kept_runs(chain_mc):
 
 def test_accfb_mc_on_a_chain_records_bands_per_cart(tmp_path, capsys):
     out = tmp_path / "chain_mc.rrd"
-    assert mc_main(["--model", CHAIN2, "--runs", "2", "--duration", "1.2", "--accel-bias", "0.1", "--keep-runs",
+    assert mc_main(["--model", CHAIN2, "--runs", "2", "--duration", "1.2", "--drop-rate", "0.1", "--keep-runs",
                     "--seed", "3", "--out", str(out)]) == 0  # fmt: skip
     text = capsys.readouterr().out
-    assert "RMS over 0.6–1.2 s, general, 25 dB, bias 0.1 m/s²" in text and "stable runs: 2 of 2" in text
+    assert "RMS over 0.6–1.2 s, general, 25 dB, drop rate 0.1" in text and "stable runs: 2 of 2" in text
     rec = recording.load(out)
     for j in ("slide1", "slide2"):
         for s in CHAIN_SIGNALS:
@@ -201,7 +205,7 @@ def test_accfb_mc_on_a_chain_records_bands_per_cart(tmp_path, capsys):
         _, truth = rec[f"mc/{j}/x0_hat/true"]
         assert np.all(truth == truth[0])
     assert "per_run/tracking_end" in rec.series and "per_run/stable" in rec.series
-    assert rec.config["seeds"] == [3, 4] and rec.config["accel_bias"] == 0.1
+    assert rec.config["seeds"] == [3, 4] and rec.config["drop_rate"] == 0.1 and rec.config["dropped_samples"] > 100
     grids = [c for c in blueprint_layout(out)["containers"].values() if c["grid_columns"] == len(CHAIN_SIGNALS)]
     assert len(grids) == 2 and all(len(g["contents"]) == 2 * len(CHAIN_SIGNALS) for g in grids)  # bands, RMS
 

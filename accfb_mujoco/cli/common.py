@@ -130,13 +130,21 @@ def _grid(sc, timestep: float) -> tuple[int, float]:
     return n + 1, period
 
 
+def _general_tables(sc, period: float) -> int:
+    """With --equations general, the general estimator's tables (every age up to t_max: no cap)."""
+    from ..numerics.general_slider import GENERAL
+    from ..simulation import budget
+
+    return budget.general_table_bytes(2, 1, 1, sc.t_max, period, probe=False) if sc.equations == GENERAL else 0
+
+
 def check_memory_sim(scenarios, timestep: float, gib: float | None) -> None:
     """accfb-sim: each run (they run one after the other) must fit the memory budget."""
     from ..simulation import budget
 
     for sc in scenarios:
         samples, period = _grid(sc, timestep)
-        need = budget.sim_bytes(samples, sc.t_max, period, sc.windows)
+        need = budget.sim_bytes(samples, sc.t_max, period, sc.windows) + _general_tables(sc, period)
         reduce = f"shorten --duration or lengthen --control-period ({period:g} s)"
         if budget.window_bytes(sc.windows, samples, 1) > need / 2:
             reduce = f"use fewer --windows ({sc.windows:,})"
@@ -149,7 +157,8 @@ def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_ru
     from ..simulation.montecarlo import BLOCK_RUNS
 
     samples, period = _grid(sc, timestep)
-    need = parallel * budget.mc_bytes(n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs, sc.windows)
+    need = budget.mc_bytes(n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs, sc.windows)
+    need = parallel * (need + _general_tables(sc, period))
     what = f"{n_runs:,} runs of {samples:,} control instants" + (f", {parallel} at a time" if parallel > 1 else "")
     reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if keep_runs else "")
     budget.check(need, gib, what, reduce + (", or fewer --jobs" if parallel > 1 else ""))

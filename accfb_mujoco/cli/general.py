@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import os
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import mujoco
@@ -106,15 +105,13 @@ def _scenario(prog: str, args, parser, argv, plant: LinearPlant, nstep: int = 1)
     if not 0 <= args.drop_rate < 1:
         raise UsageError(f"--drop-rate must be a probability in [0, 1), got {args.drop_rate:g}")
     try:
-        cfg, warning = choose_config(plant.system, h)
+        cfg, warning = choose_config(plant.system, h, bias=bool(args.accel_bias))
     except ValueError as exc:
         why = f" at --control-period {h:g} s (a shorter period samples more)" if nstep > 1 else ""
         raise ModelError(f"{args.model}: {exc}{why}") from None
     warning = warning or plant.observability.warning  # one line: the conditioning's, which says more
     if warning:
         print(f"{prog}: warning: {args.model}: {warning}", file=sys.stderr)
-    if args.accel_bias:
-        cfg = replace(cfg, bias=True)
     if not duration > cfg.eps:
         raise UsageError(f"--duration must exceed eps = {cfg.eps:g} s (chosen by conditioning for {args.model}, "
                          f"at {h:g} s per sample), got {duration:g}")  # fmt: skip

@@ -408,33 +408,38 @@ COND_MAX = 1e12
 FALLBACK_FACTOR = 1.5
 
 
-def _probe(sys: LinearSystem, h: float, weights: str) -> tuple[np.ndarray, np.ndarray]:
-    """(worst position noise gain, with inf where cond P > COND_MAX; cond P) at every age 0 ... SEARCH_HORIZON."""
+def _probe(sys: LinearSystem, h: float, weights: str, bias: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(worst position noise gain, with inf where cond P > COND_MAX; cond P) at every age 0 ... SEARCH_HORIZON,
+    of the system as estimated (with its bias states when ``bias``)."""
     probe = GeneralEstimatorConfig(eps=h, t_max=SEARCH_HORIZON, windows=1, weights=weights)
+    sys = with_bias(sys) if bias else sys
     tab = Tables(sys, probe, h)
     worst = tab.noise[:, : sys.c].max(axis=1)
     return np.where(tab.cond <= COND_MAX, worst, np.inf), tab.cond
 
 
-def _config(age: float, span: float, windows: int, weights: str) -> GeneralEstimatorConfig:
+def _config(age: float, span: float, windows: int, weights: str, bias: bool) -> GeneralEstimatorConfig:
     eps = round(float(np.ceil(age / EPS_STEP - 1e-9) * EPS_STEP), 12)
-    return GeneralEstimatorConfig(eps=eps, t_max=max(span * eps, T_MAX_MIN), windows=windows, weights=weights)
+    return GeneralEstimatorConfig(eps=eps, t_max=max(span * eps, T_MAX_MIN), windows=windows, weights=weights,
+                                  bias=bias)  # fmt: skip
 
 
 def recommended_config(
     sys: LinearSystem, h: float, gain_max: float = GAIN_MAX, span: float = SPAN, windows: int = 2,
-    weights: str = "polynomial",
+    weights: str = "polynomial", bias: bool = False,
 ) -> GeneralEstimatorConfig:  # fmt: skip
     """eps and t_max chosen by conditioning: eps = the first age at which every position's noise gain
     is at most ``gain_max`` and cond P at most COND_MAX (rounded up to EPS_STEP), t_max = max(``span``
-    eps, T_MAX_MIN).
+    eps, T_MAX_MIN). With ``bias`` the rule applies to the system with a bias state per accelerometer,
+    which the returned config then estimates (the bias is harder to tell from the positions: chain2
+    needs 2.3 s instead of 1.05 s).
 
     The noise gain of a square P (m = n, one output) does not depend on t_max (the weights' scale
     cancels), so it is searched once on a single window of SEARCH_HORIZON s. Raises ValueError when
     no age up to that horizon is well enough conditioned: the plant is then too nearly unobservable
     (:func:`choose_config` falls back, with a warning).
     """
-    worst, _ = _probe(sys, h, weights)
+    worst, _ = _probe(sys, h, weights, bias)
     ok = np.nonzero(worst <= gain_max)[0]
     if ok.size == 0:
         best = np.min(worst)
@@ -443,12 +448,12 @@ def recommended_config(
             + (f" (best {best:.3g} m per m/s^2)" if np.isfinite(best) else "")
             + ": the plant is too nearly unobservable"
         )
-    return _config(ok[0] * h, span, windows, weights)
+    return _config(ok[0] * h, span, windows, weights, bias)
 
 
 def choose_config(
     sys: LinearSystem, h: float, gain_max: float = GAIN_MAX, span: float = SPAN, windows: int = 2,
-    weights: str = "polynomial",
+    weights: str = "polynomial", bias: bool = False,
 ) -> tuple[GeneralEstimatorConfig, str | None]:  # fmt: skip
     """:func:`recommended_config` and None; for a nearly unobservable plant, a fallback and its warning.
 
@@ -458,10 +463,10 @@ def choose_config(
     horizon has cond P <= COND_MAX: no window can be solved reliably.
     """
     try:
-        return recommended_config(sys, h, gain_max, span, windows, weights), None
+        return recommended_config(sys, h, gain_max, span, windows, weights, bias), None
     except ValueError:
         pass
-    worst, cond = _probe(sys, h, weights)
+    worst, cond = _probe(sys, h, weights, bias)
     best = float(np.min(worst))
     if not np.isfinite(best):
         raise ValueError(
@@ -469,7 +474,7 @@ def choose_config(
             "the plant is too nearly unobservable to estimate"
         )
     first = int(np.nonzero(worst <= FALLBACK_FACTOR * best)[0][0])
-    cfg = _config(first * h, span, windows, weights)
+    cfg = _config(first * h, span, windows, weights, bias)
     warning = (
         f"the plant is nearly unobservable: no window up to {SEARCH_HORIZON:g} s old estimates the positions with a "
         f"noise gain <= {gain_max:g} m per m/s^2 (best {best:.3g}); eps = {cfg.eps:g} s, where it is within "

@@ -143,16 +143,16 @@ CHAIN_CART_BYTES = 60_000
 GENERAL_TABLE_BYTES_PER_ENTRY = 16
 
 
-def general_table_bytes(states: int, positions: int, outputs: int, t_max: float, period: float) -> int:
+def general_table_bytes(states: int, positions: int, outputs: int, t_max: float, period: float,
+                        probe: bool = True) -> int:  # fmt: skip
     """The general estimator's per-age tables, up to age t_max at the sample period, for a plant of
     ``states`` states (with any bias states), ``positions`` positions and ``outputs`` accelerometers
-    (m = n polynomial weights per output); plus the probe that chose eps (8 s, without bias states)."""
+    (m = n polynomial weights per output); with ``probe``, plus the probe that chose eps (8 s)."""
     ns, na, p = states, states + positions, outputs
     mq = ns * p
     entries = na * ns + mq * ns + mq * mq + ns * mq + na * mq + na + mq * p + p * ns
-    ages = t_max / period + 2
-    probe = 8.0 / period + 2
-    return int(GENERAL_TABLE_BYTES_PER_ENTRY * entries * (ages + probe))
+    ages = t_max / period + 2 + (8.0 / period + 2 if probe else 0)
+    return int(GENERAL_TABLE_BYTES_PER_ENTRY * entries * ages)
 
 
 def chain_run_bytes(n: int, p: int) -> int:

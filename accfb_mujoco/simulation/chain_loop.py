@@ -42,8 +42,8 @@ class ChainScenario:
     distance, move_duration : the controlled cart goes 0 -> distance m over 0 -> move_duration s.
     poles : the n + 1 closed-loop poles in 1/s, or None for all at -5.
     estimator : the estimator's tunables, or None for :func:`recommended_config` (by conditioning).
-    accel_bias : a constant bias in m/s^2 added to every accelerometer sample (estimate it with
-        ``GeneralEstimatorConfig(bias=True)``).
+    accel_bias : a constant bias in m/s^2 added to every accelerometer sample; with ``estimator``
+        None the estimator then estimates it (``GeneralEstimatorConfig(bias=True)``).
     drop_rate : probability in [0, 1) that an accelerometer's sample is dropped (read as NaN); each
         accelerometer of each run draws on its own, and a run's first sample is always read.
     seed : seed of run 0's noise and dropout streams; a Monte Carlo's run k uses seed + k.
@@ -76,8 +76,10 @@ class ChainScenario:
             raise ValueError(f"seed must be a whole number from 0 to {SEED_MAX}, got {self.seed}")
 
     def config(self, plant: LinearPlant) -> GeneralEstimatorConfig:
-        """The estimator's tunables: the scenario's, else chosen by conditioning for the plant and period."""
-        return self.estimator or recommended_config(plant.system, self.nstep * plant.params.timestep)
+        """The estimator's tunables: the scenario's, else chosen by conditioning for the plant and period
+        (estimating a bias per accelerometer when the scenario has one)."""
+        h = self.nstep * plant.params.timestep
+        return self.estimator or recommended_config(plant.system, h, bias=bool(self.accel_bias))
 
     def samples(self, plant: LinearPlant) -> int:
         """The number of control instants of a run, K + 1 (samples at 0, h, ..., duration)."""
