@@ -104,6 +104,10 @@ def _scenario(prog: str, args, parser, argv, plant: LinearPlant, nstep: int = 1)
         raise UsageError(f"--accel-bias must be at most {MAX_VALUE:g} m/s^2 in magnitude, got {args.accel_bias:g}")
     if not 0 <= args.drop_rate < 1:
         raise UsageError(f"--drop-rate must be a probability in [0, 1), got {args.drop_rate:g}")
+    s = plant.system
+    probe = budget.general_table_bytes(s.n + (s.p if args.accel_bias else 0), s.c, s.p, 0.0, h)
+    budget.check(probe, args.memory_budget, f"choosing eps by conditioning at {h:g} s per sample",
+                 "lengthen --control-period")  # fmt: skip
     try:
         cfg, warning = choose_config(plant.system, h, bias=bool(args.accel_bias))
     except ValueError as exc:
@@ -115,12 +119,16 @@ def _scenario(prog: str, args, parser, argv, plant: LinearPlant, nstep: int = 1)
     if not duration > cfg.eps:
         raise UsageError(f"--duration must exceed eps = {cfg.eps:g} s (chosen by conditioning for {args.model}, "
                          f"at {h:g} s per sample), got {duration:g}")  # fmt: skip
-    try:
-        GeneralEstimator(plant.system, h, cfg, 1)  # builds (and keeps) the tables; refuses an unobservable bias
-    except ValueError as exc:
-        raise ModelError(f"{args.model}: {exc}") from None
     return ChainScenario(duration=duration, nstep=nstep, noise_snr_db=args.noise_snr, accel_bias=args.accel_bias,
                          drop_rate=args.drop_rate, seed=args.seed, estimator=cfg)  # fmt: skip
+
+
+def _build_estimator(args, plant: LinearPlant, sc: ChainScenario) -> None:
+    """Build (and keep, for the run) the estimator's tables once the budget allows them; refuse an unobservable bias."""
+    try:
+        GeneralEstimator(plant.system, sc.nstep * plant.params.timestep, sc.estimator, 1)
+    except ValueError as exc:
+        raise ModelError(f"{args.model}: {exc}") from None
 
 
 def _tables(plant: LinearPlant, sc: ChainScenario) -> int:
@@ -160,6 +168,7 @@ def run_general(args, parser, argv) -> tuple[Path, str, bool]:
     need = budget.chain_sim_bytes(samples, plant.system.n, plant.system.p, sc.estimator.windows, _tables(plant, sc))
     budget.check(need, args.memory_budget, f"a run of {samples:,} control instants",
                  f"shorten --duration or lengthen --control-period ({nstep * h:g} s)")  # fmt: skip
+    _build_estimator(args, plant, sc)
     out = Path(args.out) if args.out else Path(args.out_dir) / f"{Path(args.model).stem}.rrd"
     check_writable(out)
     tr = run_chain(plant, sc)
@@ -207,6 +216,7 @@ def run_general_mc(args, parser, argv) -> str:
                                  args.keep_runs)  # fmt: skip
     reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if args.keep_runs else "")
     budget.check(need, args.memory_budget, f"{args.runs:,} runs of {samples:,} control instants", reduce)
+    _build_estimator(args, plant, sc)
     out = Path(args.out)
     check_writable(out)
     bar = ProgressBar(f"{args.runs} runs")
