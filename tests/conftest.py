@@ -1,6 +1,16 @@
-"""Shared fixtures: the reproduced figures are simulated and recorded once per test session."""
+"""Shared fixtures: the reproduced figures and the other costly recordings are made once per test session.
+
+Under pytest-xdist every worker is a session of its own, so a plain session fixture would make each
+recording once per worker. :func:`once` makes it once for the whole run: the first worker to need it
+writes it into a folder all workers share, under a file lock; the others wait for it and read it.
+"""
 
 from __future__ import annotations
+
+import fcntl
+import os
+from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 
@@ -9,11 +19,38 @@ from accfb_mujoco.cli import sim as cli
 
 
 @pytest.fixture(scope="session")
-def figures_dir(tmp_path_factory):
-    """Run bare ``accfb-sim`` (Figs. 2 and 3) once into a temporary folder."""
-    folder = tmp_path_factory.mktemp("recordings")
-    assert cli.main(["--out-dir", str(folder)]) == 0
+def shared_dir(tmp_path_factory) -> Path:
+    """A folder of this test run that every xdist worker sees (each worker's own base folder otherwise)."""
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # base is <run>/popen-gwN: the run's folder is its parent
+        base = base.parent
+    folder = base / "shared"
+    folder.mkdir(exist_ok=True)
     return folder
+
+
+def once(folder: Path, name: str, make: Callable[[Path], None]) -> Path:
+    """``folder / name``, made by ``make(path)`` in the first worker that asks; the others wait for it.
+
+    A ``make`` that fails leaves no mark: the next worker to ask tries again, and fails as loudly.
+    """
+    path, done = folder / name, folder / f"{name}.done"
+    with open(folder / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not done.exists():
+            make(path)
+            done.touch()
+    return path
+
+
+@pytest.fixture(scope="session")
+def figures_dir(shared_dir):
+    """Run bare ``accfb-sim`` (Figs. 2 and 3) once into a temporary folder."""
+
+    def make(folder: Path) -> None:
+        assert cli.main(["--out-dir", str(folder)]) == 0
+
+    return once(shared_dir, "recordings", make)
 
 
 @pytest.fixture(scope="session")
@@ -32,26 +69,27 @@ def fig3(figures_dir):
 
 
 @pytest.fixture(scope="session")
-def record(tmp_path_factory):
-    """record(name, *args): run ``accfb-sim --out <tmp>/name.rrd *args`` once per session, load it."""
-    folder = tmp_path_factory.mktemp("runs")
+def record(shared_dir):
+    """record(name, *args): run ``accfb-sim --out <tmp>/name.rrd *args`` once per test run, load it."""
     cache = {}
 
     def run(name: str, *args: str):
-        if name not in cache:
-            path = folder / f"{name}.rrd"
+        def make(path: Path) -> None:
             assert cli.main(["--out", str(path), *args]) == 0
-            cache[name] = recording.load(path)
+
+        if name not in cache:
+            cache[name] = recording.load(once(shared_dir, f"{name}.rrd", make))
         return cache[name]
 
     return run
 
 
 @pytest.fixture(scope="session")
-def compare_recording(tmp_path_factory):
-    """``accfb-compare --noise-snr 25 --seeds 2`` (the shared loop) once per session: its .rrd path."""
+def compare_recording(shared_dir):
+    """``accfb-compare --noise-snr 25 --seeds 2`` (the shared loop) once per test run: its .rrd path."""
     from accfb_mujoco.cli.compare import main
 
-    out = tmp_path_factory.mktemp("compare") / "compare.rrd"
-    assert main(["--noise-snr", "25", "--seeds", "2", "--out", str(out)]) == 0
-    return out
+    def make(out: Path) -> None:
+        assert main(["--noise-snr", "25", "--seeds", "2", "--out", str(out)]) == 0
+
+    return once(shared_dir, "compare.rrd", make)
