@@ -129,16 +129,3 @@ def test_progress_bar_draws_only_on_a_terminal():
         bar.close()
     assert quiet.getvalue() == ""
     assert "100%" in tty.getvalue() and tty.getvalue().endswith("\n")
-
-
-def test_a_closed_stdout_ends_quietly_with_141(tmp_path):
-    """``accfb-sim ... | head`` after the reader left: no traceback, the recording written, exit 128 + SIGPIPE."""
-    read, write = os.pipe()
-    os.close(read)
-    try:
-        out = subprocess.run(CLI + ["--duration", "0.1", "--out", "x.rrd"], stdout=write, stderr=subprocess.PIPE,
-                             text=True, cwd=tmp_path)  # fmt: skip
-    finally:
-        os.close(write)
-    assert out.returncode == 141 and out.stderr == ""
-    assert (tmp_path / "x.rrd").is_file()

@@ -14,6 +14,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
+from commands import call
 
 from accfb_mujoco.cli import compare as compare_cli
 from accfb_mujoco.cli import estimate as estimate_cli
@@ -38,16 +39,6 @@ from accfb_mujoco.simulation.sweep import sweep_table
 MAINS = {"sim": sim_cli.main, "mc": mc_cli.mc_main, "sweep": mc_cli.sweep_main, "compare": compare_cli.main}
 GOOD = default_model_path().read_text()
 PARAMS = load_plant().params
-
-
-def call(main, argv, capsys):
-    """(exit status, stdout, stderr lines) of ``main(argv)`` run in-process."""
-    try:
-        code = main(argv)
-    except SystemExit as exc:  # argparse's own errors
-        code = exc.code
-    out = capsys.readouterr()
-    return code, out.out, out.err.strip().splitlines()
 
 
 def model(tmp_path: Path, old: str, new: str, name: str = "m.xml") -> str:

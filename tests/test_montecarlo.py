@@ -5,6 +5,7 @@ import sys
 
 import numpy as np
 import pytest
+from commands import call
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli.mc import mc_main, sweep_main
@@ -64,31 +65,28 @@ def test_sweep_records_rms_against_snr(tmp_path):
     assert np.all(integral < paper) and paper[1] < paper[0]  # less noise, less error
 
 
-def _cli(entry: str) -> list[str]:
-    return [sys.executable, "-c", f"import sys; from accfb_mujoco.cli.mc import {entry}; sys.exit({entry}())"]
-
-
 @pytest.mark.parametrize(
-    "entry, args, message",
+    "main, args, message",
     [
-        ("mc_main", ["--runs", "0"], "--runs"),
-        ("mc_main", ["--runs", "-3"], "--runs"),
-        ("mc_main", ["--noise-snr", "nan"], "finite"),
-        ("mc_main", ["--noise-snr", "inf"], "finite"),
-        ("mc_main", ["--drop-rate", "1.5"], "drop rate"),
-        ("sweep_main", ["--snr"], "at least one"),
-        ("sweep_main", ["--snr", "10", "inf"], "finite"),
-        ("sweep_main", ["--snr", "12.5"], "whole dB"),
-        ("sweep_main", ["--runs", "0"], "--runs"),
-        ("mc_main", ["--duration", "2.0005"], "whole number of control periods"),
-        ("sweep_main", ["--snr", "20", "--duration", "2.0005"], "whole number of control periods"),
+        (mc_main, ["--runs", "0"], "--runs"),
+        (mc_main, ["--runs", "-3"], "--runs"),
+        (mc_main, ["--noise-snr", "nan"], "finite"),
+        (mc_main, ["--noise-snr", "inf"], "finite"),
+        (mc_main, ["--drop-rate", "1.5"], "drop rate"),
+        (sweep_main, ["--snr"], "at least one"),
+        (sweep_main, ["--snr", "10", "inf"], "finite"),
+        (sweep_main, ["--snr", "12.5"], "whole dB"),
+        (sweep_main, ["--runs", "0"], "--runs"),
+        (mc_main, ["--duration", "2.0005"], "whole number of control periods"),
+        (sweep_main, ["--snr", "20", "--duration", "2.0005"], "whole number of control periods"),
     ],
+    ids=lambda v: v.__name__ if callable(v) else None,
 )
-def test_bad_input_is_one_clear_line(tmp_path, entry, args, message):
-    out = subprocess.run([*_cli(entry), *args, "--out", str(tmp_path / "x.rrd")], capture_output=True, text=True)
-    assert out.returncode == 2
-    err = out.stderr.strip().splitlines()
-    assert len(err) == 1 and message in err[0] and "Traceback" not in out.stderr
+def test_bad_input_is_one_clear_line(tmp_path, capsys, main, args, message):
+    """In-process (``main(argv)``); test_safety runs both commands' console scripts as processes."""
+    code, _, err = call(main, [*args, "--out", str(tmp_path / "x.rrd")], capsys)
+    assert code == 2
+    assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
     assert list(tmp_path.iterdir()) == []
 
 

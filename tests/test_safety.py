@@ -1,13 +1,14 @@
 """Output safety: a full disk, signals, empty folders, two writers, the memory budget.
 
 The disk-full cases run on a small tmpfs mounted in a private mount namespace (``unshare -m``,
-as root); they are skipped, saying why, where that is not possible.
+as root); they are skipped, saying why, where that is not possible. What only a process shows (a
+signal, a closed stdout, the imports, two processes writing one file, a full disk) runs the console
+script in a subprocess; the one-line refusals call it in-process.
 """
 
 from __future__ import annotations
 
 import os
-import re
 import shlex
 import shutil
 import signal
@@ -17,25 +18,18 @@ import time
 from pathlib import Path
 
 import pytest
+from commands import ENV, call, entry, entry_main
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli import mc as mc_cli
+from accfb_mujoco.cli import sim as sim_cli
 from accfb_mujoco.cli.common import UsageError, check_writable
 from accfb_mujoco.recording.writer import OutputError, check_complete, save_atomically
 from accfb_mujoco.simulation import budget
 from accfb_mujoco.simulation.plant import default_model_path
 
-ROOT = Path(__file__).resolve().parents[1]
-ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 TIMEOUT = 180  # s: a hung command fails the test instead of hanging it
 RUN = ["--duration", "0.5", "--seed", "2"]
-
-
-def entry(command: str) -> list[str]:
-    """The console script ``command`` as pyproject.toml declares it, run by this interpreter."""
-    text = (ROOT / "pyproject.toml").read_text()
-    module, func = re.search(rf'^{command} = "([\w.]+):(\w+)"$', text, re.MULTILINE).groups()
-    return [sys.executable, "-c", f"import sys; from {module} import {func}; sys.exit({func}())"]
 
 
 def parts(folder: Path) -> list[str]:
@@ -46,10 +40,16 @@ def parts(folder: Path) -> list[str]:
 def old_file(tmp_path_factory) -> Path:
     """A good recording that every failed write must leave untouched."""
     path = tmp_path_factory.mktemp("old") / "old.rrd"
-    out = subprocess.run([*entry("accfb-sim"), "--out", str(path), "--duration", "0.5", "--seed", "9"],
-                         capture_output=True, text=True, env=ENV, timeout=TIMEOUT)  # fmt: skip
-    assert out.returncode == 0, out.stderr
+    assert sim_cli.main(["--out", str(path), "--duration", "0.5", "--seed", "9"]) == 0
     return path
+
+
+@pytest.fixture(scope="module")
+def new_size(tmp_path_factory) -> int:
+    """The size in bytes of the recording that ``accfb-sim --out ... RUN`` writes where there is room."""
+    roomy = tmp_path_factory.mktemp("roomy") / "roomy.rrd"
+    assert sim_cli.main(["--out", str(roomy), *RUN]) == 0
+    return roomy.stat().st_size
 
 
 # --- the writer ----------------------------------------------------------------------------------
@@ -104,11 +104,10 @@ def test_check_writable_refuses_a_name_too_long_for_the_temporary_file(tmp_path)
     assert list(tmp_path.iterdir()) == []
 
 
-def test_a_failed_run_leaves_no_folder(tmp_path):
+def test_a_failed_run_leaves_no_folder(tmp_path, capsys):
     target = tmp_path / "new" / "deep" / "x.rrd"
-    out = subprocess.run([*entry("accfb-sim"), "--out", str(target), *RUN, "--memory-budget", "1e-6"],
-                         capture_output=True, text=True, env=ENV, timeout=TIMEOUT)  # fmt: skip
-    assert out.returncode == 2 and "memory" in out.stderr
+    code, _, err = call(entry_main("accfb-sim"), ["--out", str(target), *RUN, "--memory-budget", "1e-6"], capsys)
+    assert code == 2 and "memory" in "\n".join(err)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -137,17 +136,12 @@ with open(os.path.join(folder, "filler"), "wb") as f:
 
 
 @pytest.mark.parametrize("where", ["near the end", "early"])
-def test_a_full_disk_fails_the_write_and_keeps_the_old_file(old_file, tmp_path, where):
+def test_a_full_disk_fails_the_write_and_keeps_the_old_file(old_file, new_size, tmp_path, where):
     reason = _namespace_available()
     if reason:
         pytest.skip(reason)
-    # the size of the new recording, written where there is room
-    roomy = tmp_path / "roomy.rrd"
     sim = entry("accfb-sim")
-    first = subprocess.run([*sim, "--out", str(roomy), *RUN], capture_output=True, env=ENV, timeout=TIMEOUT)
-    assert first.returncode == 0
-    size = roomy.stat().st_size
-    free = size - 16 * 1024 if where == "near the end" else 8 * 1024
+    free = new_size - 16 * 1024 if where == "near the end" else 8 * 1024
     mnt = tmp_path / "mnt"
     mnt.mkdir()
     out = mnt / "out.rrd"
@@ -278,15 +272,14 @@ def _model_with_timestep(tmp_path: Path, timestep: str) -> str:
         ("accfb-compare", ["--seeds", "100000", "--memory-budget", "1"], "--seeds"),
     ],
 )
-def test_over_the_memory_budget_is_one_line_before_allocating(tmp_path, command, args, hint):
+def test_over_the_memory_budget_is_one_line_before_allocating(tmp_path, monkeypatch, capsys, command, args, hint):
     args = [_model_with_timestep(tmp_path, "1e-9") if a == "TINY" else a for a in args]
     work = tmp_path / "work"
     work.mkdir()
-    out = subprocess.run([*entry(command), *args, "--out", str(work / "x" / "y.rrd")], capture_output=True,
-                         text=True, env=ENV, timeout=TIMEOUT, cwd=work)  # fmt: skip
-    assert out.returncode == 2, out.stderr
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
+    monkeypatch.chdir(work)
+    code, _, lines = call(entry_main(command), [*args, "--out", str(work / "x" / "y.rrd")], capsys)
+    assert code == 2, lines
+    assert len(lines) == 1 and "Traceback" not in lines[0], lines
     assert "memory" in lines[0] and "iB" in lines[0] and hint in lines[0] and "--memory-budget" in lines[0]
     assert list(work.iterdir()) == []
 
