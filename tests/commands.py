@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 # Rerun's command line (``rerun rrd verify``, ``rerun rrd merge``): ``python -m rerun`` runs the same binary
 # but imports the whole SDK first, a second per call; rerun_cli ships with rerun-sdk and imports nothing.
-RERUN = [sys.executable, "-m", "rerun_cli"]
+# Not ``python -m rerun_cli``: that discards the binary's exit status (a failed verify would exit 0).
+RERUN = [sys.executable, "-c", "import sys; from rerun_cli.__main__ import main; sys.exit(main())"]
 
 
 def declared(command: str) -> tuple[str, str]:

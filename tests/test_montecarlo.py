@@ -1,11 +1,10 @@
 """Monte Carlo: streamed statistics equal those of the kept traces; bad input is refused."""
 
 import subprocess
-import sys
 
 import numpy as np
 import pytest
-from commands import call
+from commands import RERUN, call
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli.mc import mc_main, sweep_main
@@ -50,7 +49,7 @@ def test_mc_recording_holds_the_bands_and_the_rms(tmp_path):
         runs, rms = rec[f"rms/{name}"]
         np.testing.assert_array_equal(runs, np.arange(5))
     assert rec.config["n_runs"] == 5 and "median" in rec.summary
-    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out)], capture_output=True)
+    verify = subprocess.run([*RERUN, "rrd", "verify", str(out)], capture_output=True)
     assert verify.returncode == 0
 
 

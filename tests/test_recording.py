@@ -1,10 +1,10 @@
 """The recording itself: valid file, every entity path, the blueprint, the stored configuration."""
 
 import subprocess
-import sys
 
 import numpy as np
 import pytest
+from commands import RERUN
 
 from accfb_mujoco import recording
 
@@ -31,7 +31,7 @@ PATHS = [
 @pytest.mark.parametrize("name", ["fig2_noise_free", "fig2_paper_law", "fig3_snr25"])
 def test_rerun_verifies_the_file(figures_dir, name):
     out = subprocess.run(
-        [sys.executable, "-m", "rerun", "rrd", "verify", str(figures_dir / f"{name}.rrd")],
+        [*RERUN, "rrd", "verify", str(figures_dir / f"{name}.rrd")],
         capture_output=True,
         text=True,
     )
@@ -145,7 +145,7 @@ def test_load_refuses_several_scalars_at_one_time(tmp_path):
 def test_load_refuses_two_recordings_in_one_file_unless_one_is_chosen(tmp_path, figures_dir):
     a, b = figures_dir / "fig2_noise_free.rrd", figures_dir / "fig3_snr25.rrd"
     merged = tmp_path / "merged.rrd"
-    out = subprocess.run([sys.executable, "-m", "rerun", "rrd", "merge", str(a), str(b), "-o", str(merged)],
+    out = subprocess.run([*RERUN, "rrd", "merge", str(a), str(b), "-o", str(merged)],
                          capture_output=True)  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]
     with pytest.raises(recording.RecordingError, match="holds 2 recordings"):

@@ -2,12 +2,13 @@
 panel's data in view, and the 3D scene drawn from the model."""
 
 import subprocess
-import sys
 import unicodedata
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from commands import RERUN
 from rerun.chunk import RrdReader
 
 from accfb_mujoco import recording
@@ -52,7 +53,10 @@ def popen(monkeypatch):
     return FakePopen.calls
 
 
-def test_figures_mode_spawns_one_viewer_on_loopback_for_all_four(tmp_path, popen, capsys):
+def test_figures_mode_spawns_one_viewer_on_loopback_for_all_four(tmp_path, popen, monkeypatch):
+    # the figures themselves are checked from the session's figures_dir: here they only need to exist
+    short = {label: replace(sc, duration=2 * sc.eps) for label, sc in cli.FIGURES.items()}
+    monkeypatch.setattr(cli, "FIGURES", short)
     assert cli.main(["--out-dir", str(tmp_path), "--spawn"]) == 0
     assert len(popen) == 1  # one viewer, not one per recording racing for the port
     argv, kwargs = popen[0]
@@ -275,5 +279,5 @@ def test_the_scene_draws_the_models_cart_and_rail(tmp_path):
 def test_rerun_verifies_every_kind_of_recording(tmp_path):
     out = tmp_path / "mc.rrd"
     assert mc_main(["--runs", "3", "--duration", "0.3", "--out", str(out)]) == 0
-    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out)], capture_output=True)
+    verify = subprocess.run([*RERUN, "rrd", "verify", str(out)], capture_output=True)
     assert verify.returncode == 0, verify.stderr[-2000:]
