@@ -43,7 +43,7 @@ def test_observer_error_decays_at_its_placed_rate():
 def test_kalman_gain_converges_to_the_riccati_solution():
     scipy_linalg = pytest.importorskip("scipy.linalg")
     kf = KalmanFilter(A, B, H, sigma=0.2, q=0.01)
-    _feed(kf, duration=20.0)
+    _feed(kf, duration=10.0)  # the gain does not depend on the data; by 10 s it is within 1e-9 of the limit
     Phi, _ = zoh_step(A, B, H)
     C = np.array([B, A])
     P = scipy_linalg.solve_discrete_are(Phi.T, C[:, None], kf.Q, np.array([[kf.R]]))  # a priori covariance
@@ -58,10 +58,11 @@ def test_comparison_recording_holds_every_estimators_series(tmp_path, each, comp
     else:
         out = compare_recording
     rec = recording.load(out)
+    duration = rec.config["scenario"]["duration"]
     for q in QUANTITIES:
         for name in ESTIMATORS:
             t, v = rec[f"compare/{q}/{slug(name)}"]
-            assert t[-1] == pytest.approx(2.0) and np.all(np.isfinite(v))
+            assert t[-1] == pytest.approx(duration) and np.all(np.isfinite(v))
     assert "Kalman" in rec.summary and rec.config["closed_loop_each"] is each
 
 

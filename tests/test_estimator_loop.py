@@ -13,8 +13,9 @@ def test_a_closed_loop_run_alone_equals_its_run_in_a_batch_bit_for_bit():
     batch = simulate_batch(load_plant(n_sliders=len(seeds)), sc, seeds=seeds)
     for j in (0, 2):
         single = simulate(load_plant(), Scenario(**{**sc.as_dict(), "seed": seeds[j]}))
-        for name in ("x", "xdot", "u", "y_meas", "est_x", "est_xdot", "est_x_int", "est_x0", "est_xdot0"):
+        for name in ("x", "xdot", "u", "y_meas", "dropped", "est_x", "est_xdot", "est_x_int", "est_x0", "est_xdot0"):
             assert np.array_equal(getattr(batch[j], name), getattr(single, name), equal_nan=True), name
+        assert single.dropped.any()  # the drops are part of what is compared
 
 
 def test_a_self_tuning_run_alone_equals_its_run_in_a_batch_bit_for_bit():

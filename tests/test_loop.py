@@ -6,13 +6,19 @@ import pytest
 from accfb_mujoco.simulation.loop import Scenario, simulate
 from accfb_mujoco.simulation.plant import load_plant
 
+NOISY = Scenario(noise_snr_db=25.0, seed=4)
 
-def test_two_runs_in_one_process_are_identical():
-    plant = load_plant()
-    sc = Scenario(noise_snr_db=25.0, seed=4)
-    a, b = simulate(plant, sc), simulate(plant, sc)
+
+@pytest.fixture(scope="module")
+def noisy():
+    """The run of NOISY, made once for the module."""
+    return simulate(load_plant(), NOISY)
+
+
+def test_two_runs_in_one_process_are_identical(noisy):
+    again = simulate(load_plant(), NOISY)
     for name in ("x", "xdot", "u", "y_meas", "est_x", "est_x_int"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        np.testing.assert_array_equal(getattr(again, name), getattr(noisy, name))
 
 
 def test_trace_layout_and_missing_estimates_before_eps():
@@ -27,10 +33,10 @@ def test_trace_layout_and_missing_estimates_before_eps():
     assert tr.x_int[0] == 0.0 and tr.x_int[1] == pytest.approx(h * tr.x[0], rel=1e-2)
 
 
-def test_noise_is_seeded_and_sets_the_requested_snr():
+def test_noise_is_seeded_and_sets_the_requested_snr(noisy):
     plant = load_plant()
-    a = simulate(plant, Scenario(noise_snr_db=25.0, seed=1))
-    b = simulate(plant, Scenario(noise_snr_db=25.0, seed=2))
+    a = noisy
+    b = simulate(plant, Scenario(noise_snr_db=25.0, seed=5))
     assert not np.array_equal(a.y_meas, b.y_meas)
     clean = simulate(plant, Scenario())
     e = a.y_meas - a.y_true
@@ -42,20 +48,6 @@ def test_scenario_refuses_nonsense():
         Scenario(eps=-1.0)
     with pytest.raises(ValueError, match="SNR"):
         Scenario(noise_snr_db=float("nan"))
-
-
-def test_run_k_of_a_batch_equals_the_single_run_with_its_seed():
-    """One code path: the single run is the batch of one, and batching changes nothing."""
-    from accfb_mujoco.simulation.loop import simulate_batch
-
-    sc = Scenario(noise_snr_db=25.0, seed=10, equations="integral", drop_rate=0.01)
-    batch = simulate_batch(load_plant(n_sliders=4), sc, seeds=[10, 11, 12, 13])
-    for k in (0, 3):
-        single = simulate(load_plant(), Scenario(**{**sc.as_dict(), "seed": 10 + k}))
-        for name in ("x", "xdot", "u", "est_x", "est_xdot", "est_x_int", "est_x0"):
-            a, b = getattr(batch[k], name), getattr(single, name)
-            np.testing.assert_array_equal(a, b)  # bit for bit (NaN where both have no estimate)
-        np.testing.assert_array_equal(batch[k].dropped, single.dropped)
 
 
 def test_a_diverging_loop_is_marked_and_never_sends_nan_to_the_plant():
