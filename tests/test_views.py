@@ -34,6 +34,23 @@ def bias_path(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def mc_path(tmp_path_factory):
+    """accfb-mc, 7 short runs, recorded once."""
+    out = tmp_path_factory.mktemp("mc") / "mc.rrd"
+    assert mc_main(["--runs", "7", "--duration", "0.4", "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def sweep_path(tmp_path_factory):
+    """accfb-sweep over two SNRs, 2 short runs each, recorded once."""
+    out = tmp_path_factory.mktemp("sweep") / "sweep.rrd"
+    assert sweep_main(["--snr", "20", "30", "--runs", "2", "--equations", "paper", "--duration", "0.6",
+                       "--jobs", "1", "--out", str(out)]) == 0  # fmt: skip
+    return out
+
+
 # ---- the viewer: loopback, one process, safe paths, no display ----------------------------------
 
 
@@ -96,12 +113,9 @@ def test_each_figure_recording_has_its_own_application_id(figures_dir):
     assert len(set(ids.values())) == len(FIGURES) and all(name in ids[name] for name in FIGURES)
 
 
-def test_mc_sweep_and_compare_have_application_ids_of_their_own(tmp_path):
-    assert mc_main(["--runs", "3", "--duration", "0.3", "--out", str(tmp_path / "mc.rrd")]) == 0
-    assert sweep_main(["--snr", "20", "30", "--runs", "2", "--equations", "paper", "--duration", "0.6",
-                       "--jobs", "1", "--out", str(tmp_path / "sweep.rrd")]) == 0  # fmt: skip
-    ids = {RrdReader(str(tmp_path / f"{n}.rrd")).recordings()[0].application_id for n in ("mc", "sweep")}
-    assert len(ids) == 2 and recording.APP_ID not in ids
+def test_mc_sweep_and_compare_have_application_ids_of_their_own(mc_path, sweep_path, compare_recording):
+    ids = {RrdReader(str(path)).recordings()[0].application_id for path in (mc_path, sweep_path, compare_recording)}
+    assert len(ids) == 3 and recording.APP_ID not in ids
 
 
 # ---- labels the viewer's font draws: one combining mark per letter ------------------------------
@@ -172,9 +186,8 @@ def test_estimator_tab_has_no_empty_bias_panel_and_does_not_magnify_rounding(fig
     assert sum("bias" in (v["name"] or "") for v in _views(bias_path)) == 1
 
 
-def test_mc_per_run_tab_shows_on_the_time_timeline_and_bands_are_filled(tmp_path):
-    out = tmp_path / "mc.rrd"
-    assert mc_main(["--runs", "7", "--duration", "0.4", "--out", str(out)]) == 0
+def test_mc_per_run_tab_shows_on_the_time_timeline_and_bands_are_filled(mc_path):
+    out = mc_path
     layout = recording.blueprint_layout(out)
     assert layout["time_panel"]["timeline"] == "time"
     bars = [v for v in layout["views"].values() if (v["origin"] or "").startswith("rms_chart/")]
@@ -195,7 +208,7 @@ def test_mc_per_run_tab_shows_on_the_time_timeline_and_bands_are_filled(tmp_path
     np.testing.assert_array_equal(np.maximum(band[::2], band[1::2]), p95)
 
 
-def test_compare_draws_log_abs_errors_and_sweep_log_rms(tmp_path, compare_recording):
+def test_compare_draws_log_abs_errors_and_sweep_log_rms(compare_recording, sweep_path):
     out = compare_recording
     rec = recording.load(out)
     t, signed = rec["compare/x_err/algebraic"]
@@ -204,9 +217,7 @@ def test_compare_draws_log_abs_errors_and_sweep_log_rms(tmp_path, compare_record
     np.testing.assert_allclose(logged, np.log10(np.abs(signed)), rtol=1e-15)
     names = [v["name"] for v in _views(out)]
     assert sum(n.startswith("log10 abs(") for n in names) == 3
-    out = tmp_path / "sweep.rrd"
-    assert sweep_main(["--snr", "20", "30", "--runs", "2", "--equations", "paper", "--duration", "0.6",
-                       "--jobs", "1", "--out", str(out)]) == 0  # fmt: skip
+    out = sweep_path
     rec = recording.load(out)
     _, median = rec["sweep/x_err/paper_median"]
     snr, logged = rec["sweep_log10/x_err/paper_median"]
@@ -276,8 +287,12 @@ def test_the_scene_draws_the_models_cart_and_rail(tmp_path):
     )
 
 
-def test_rerun_verifies_every_kind_of_recording(tmp_path):
-    out = tmp_path / "mc.rrd"
-    assert mc_main(["--runs", "3", "--duration", "0.3", "--out", str(out)]) == 0
-    verify = subprocess.run([*RERUN, "rrd", "verify", str(out)], capture_output=True)
+def test_rerun_verifies_every_kind_of_recording(
+    tmp_path, figures_dir, bias_path, mc_path, sweep_path, compare_recording
+):
+    kinds = [*(figures_dir / f"{n}.rrd" for n in FIGURES), bias_path, mc_path, sweep_path, compare_recording]
+    verify = subprocess.run([*RERUN, "rrd", "verify", *map(str, kinds)], capture_output=True)
     assert verify.returncode == 0, verify.stderr[-2000:]
+    cut = tmp_path / "cut.rrd"  # and the check can fail: a file cut short among good ones
+    cut.write_bytes(mc_path.read_bytes()[:-100])
+    assert subprocess.run([*RERUN, "rrd", "verify", str(mc_path), str(cut)], capture_output=True).returncode != 0
