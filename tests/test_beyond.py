@@ -74,11 +74,12 @@ def test_long_run_has_no_gap_and_no_growth(long_clean):
     h = long_clean.config["control_period_s"]
     assert t[0] == pytest.approx(long_clean.config["scenario"]["eps"]) and t[-1] == pytest.approx(DURATION)
     np.testing.assert_allclose(np.diff(t), h, atol=2e-9)  # an estimate at every sample (ns timestamps)
-    assert np.abs(ex).max() <= 1e-4 and np.abs(ev).max() <= 1e-4
+    # README (long runs, integral set): 1.6e-13 m and 3.2e-13 m/s; bounds within 100x
+    assert np.abs(ex).max() <= 1.6e-11 and np.abs(ev).max() <= 3.2e-11
     for e in (ex, ev):
         assert np.abs(e[t >= DURATION - 5 * T_MAX]).max() <= 2 * np.abs(e[t < 5 * T_MAX]).max()
     _, ei = _err(long_clean, "02_integral_estimation_error")
-    assert np.abs(ei).max() <= 1e-4  # int x_hat stays the integral since t = 0 across every reset
+    assert np.abs(ei).max() <= 1e-11  # (README: errors of order 1e-13) int x_hat stays the integral since t = 0 across every reset
 
 
 def test_long_run_windows_hand_over_without_a_jump(long_clean):
@@ -119,10 +120,11 @@ def test_long_run_at_25db_is_stationary(record, equations):
 def test_bias_aware_set_recovers_state_and_bias(record):
     rec = record("bias", "--equations", "integral-bias", "--accel-bias", "0.2")
     f = error_figures(rec.trace())
-    assert f.max_x_err_settled <= 1e-4
-    assert f.max_bias_err_settled <= 1e-3
+    # README (bias table, exact-zoh): 3.2e-13 m and 2.9e-12 m/s^2; bounds within 100x
+    assert f.max_x_err_settled <= 3.2e-11
+    assert f.max_bias_err_settled <= 2.9e-10
     t, beta = rec["estimator/bias_estimate"]
-    assert t[0] == pytest.approx(0.05) and np.abs(beta[t >= 0.5] - 0.2).max() <= 1e-3
+    assert t[0] == pytest.approx(rec.config["scenario"]["eps"]) and np.abs(beta[t >= 0.5] - 0.2).max() <= 2.9e-10
     assert f.settle_time <= 0.5
 
 
