@@ -19,6 +19,7 @@ from accfb_mujoco.cli import compare as compare_cli
 from accfb_mujoco.cli import estimate as estimate_cli
 from accfb_mujoco.cli import mc as mc_cli
 from accfb_mujoco.cli import sim as sim_cli
+from accfb_mujoco.cli import sweep as sweep_cli
 from accfb_mujoco.cli.inputs import EXIT_DIVERGED
 from accfb_mujoco.numerics.noise import SEED_MAX, SNR_LIMIT_DB
 from accfb_mujoco.simulation import messages
@@ -33,9 +34,8 @@ from accfb_mujoco.simulation.plant import (
     load_plant,
 )
 from accfb_mujoco.simulation.scenario import MAX_PHYSICS_STEPS, MAX_WINDOWS, Scenario
-from accfb_mujoco.simulation.sweep import sweep_table
 
-MAINS = {"sim": sim_cli.main, "mc": mc_cli.mc_main, "sweep": mc_cli.sweep_main, "compare": compare_cli.main}
+MAINS = {"sim": sim_cli.main, "mc": mc_cli.mc_main, "sweep": sweep_cli.sweep_main, "compare": compare_cli.main}
 GOOD = default_model_path().read_text()
 PARAMS = load_plant().params
 
@@ -103,7 +103,8 @@ BAD_OPTIONS = [
     ("sweep", ["--snr", HUGE], ["--snr", f"{SNR_LIMIT_DB:.0f}"]),
     ("sweep", ["--snr", "20", "20"], ["--snr", "more than once"]),
     ("sweep", ["--equations", "paper", "paper"], ["--equations", "more than once"]),
-    ("sweep", ["--jobs", "0"], ["--jobs"]),
+    ("sweep", ["--workers", "0"], ["--workers"]),
+    ("sweep", ["--grid", "eps=-1,0.05"], ["--grid eps=-1", "> 0 s"]),
     ("sweep", ["--seed", str(SEED_MAX), "--runs", "3"], ["--seed"]),
     ("sweep", ["--duration", HUGE], ["--duration"]),
     ("compare", ["--mismatch", HUGE], ["--mismatch"]),
@@ -275,44 +276,6 @@ def test_a_non_utf8_output_name_gets_one_line(tmp_path, capsys, command):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_a_killed_sweep_worker_gets_one_line(tmp_path, monkeypatch, capsys):
-    from concurrent.futures.process import BrokenProcessPool
-
-    class Killed:
-        def __init__(self, *args, **kwargs):
-            pass
-
-        def __enter__(self):
-            return self
-
-        def __exit__(self, *exc):
-            return False
-
-        def map(self, fn, tasks):
-            raise BrokenProcessPool("A process in the process pool was terminated abruptly")
-
-    monkeypatch.setattr(mc_cli, "ProcessPoolExecutor", Killed)
-    out = tmp_path / "s.rrd"
-    code, _, err = call(
-        mc_cli.sweep_main, ["--snr", "20", "--runs", "2", "--duration", "0.2", "--out", str(out)], capsys
-    )
-    one_line(code, err, "worker process died")
-    assert not out.exists()
-
-
-def _killed(task):
-    os.kill(os.getpid(), 9)  # SIGKILL: what the out-of-memory killer does to a worker
-
-
-def test_a_really_killed_sweep_worker_gets_one_line(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(mc_cli, "sweep_setting", _killed)
-    out = tmp_path / "s.rrd"
-    argv = ["--snr", "20", "--runs", "2", "--duration", "0.2", "--jobs", "1", "--out", str(out)]
-    code, _, err = call(mc_cli.sweep_main, argv, capsys)
-    one_line(code, err, "worker process died")
-    assert not out.exists()
-
-
 # ---------------------------------------------------------------------------------------------
 # divergence and conditioning
 
@@ -414,7 +377,7 @@ def test_figures_mode_refuses_options_it_does_not_honour(tmp_path, capsys, argv)
 
 
 def _parsers():
-    return {"sim": sim_cli.build_parser(), "mc": mc_cli.mc_parser(), "sweep": mc_cli.sweep_parser(),
+    return {"sim": sim_cli.build_parser(), "mc": mc_cli.mc_parser(), "sweep": sweep_cli.sweep_parser(),
             "compare": compare_cli.parser()}  # fmt: skip
 
 
@@ -425,8 +388,9 @@ def test_defaults_come_from_the_scenario_dataclass():
     for name, parser in _parsers().items():
         for action in parser._actions:
             field = next((f for f, o in OPTION_OF.items() if o in action.option_strings), None)
-            if field is None or (name, field) in {("mc", "noise_snr_db"), ("sweep", "equations")}:
-                continue  # accfb-mc is noisy by definition; accfb-sweep compares several sets
+            noisy = {("mc", "noise_snr_db"), ("sweep", "noise_snr_db"), ("sweep", "equations")}
+            if field is None or (name, field) in noisy:
+                continue  # accfb-mc and accfb-sweep are noisy by definition; accfb-sweep compares several sets
             assert action.default == fields[field], (name, action.option_strings)
 
 
@@ -453,19 +417,10 @@ def test_help_reads_the_model_instead_of_hard_coding_it():
         assert literal not in source
 
 
-def test_sweep_table_has_units_and_keeps_the_typed_order():
-    row = {n: {"median": 1.0, "p95": 2.0} for n in ("x_err", "xdot_err", "x_int_err", "tracking_err", "x0_hat",
-                                                    "xdot0_hat")}  # fmt: skip
-    rows = [dict(row, equations="paper", snr_db=30.0), dict(row, equations="paper", snr_db=10.0, diverged_runs=4)]
-    lines = sweep_table(rows).splitlines()
-    assert "x_err (m) median / p95" in lines[0] and "xdot_err (m/s)" in lines[0] and "diverged runs" in lines[0]
-    assert "| 30 |" in lines[2] and "| 10 |" in lines[3] and lines[3].endswith("| 4 |")
-
-
 # ---------------------------------------------------------------------------------------------
 # the README's commands parse as pasted
 
-PARSER_OF = {"accfb-sim": sim_cli.build_parser, "accfb-mc": mc_cli.mc_parser, "accfb-sweep": mc_cli.sweep_parser,
+PARSER_OF = {"accfb-sim": sim_cli.build_parser, "accfb-mc": mc_cli.mc_parser, "accfb-sweep": sweep_cli.sweep_parser,
              "accfb-compare": compare_cli.parser, "accfb-estimate": estimate_cli.build_parser}  # fmt: skip
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from accfb_mujoco import recording
-from accfb_mujoco.cli.mc import mc_main, sweep_main
+from accfb_mujoco.cli.mc import mc_main
 from accfb_mujoco.numerics.statistics import QUANTILES
 from accfb_mujoco.simulation.loop import Scenario
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
@@ -53,19 +53,9 @@ def test_mc_recording_holds_the_bands_and_the_rms(tmp_path):
     assert verify.returncode == 0
 
 
-def test_sweep_records_rms_against_snr(tmp_path):
-    out = tmp_path / "sweep.rrd"
-    assert sweep_main(["--snr", "20", "30", "--runs", "3", "--equations", "paper", "integral",
-                       "--jobs", "2", "--out", str(out)]) == 0  # fmt: skip
-    rec = recording.load(out)
-    snr, paper = rec["sweep/x_err/paper_median"]
-    _, integral = rec["sweep/x_err/integral_median"]
-    np.testing.assert_array_equal(snr, [20, 30])
-    assert np.all(integral < paper) and paper[1] < paper[0]  # less noise, less error
-
-
 def _cli(entry: str) -> list[str]:
-    return [sys.executable, "-c", f"import sys; from accfb_mujoco.cli.mc import {entry}; sys.exit({entry}())"]
+    module = "sweep" if entry == "sweep_main" else "mc"
+    return [sys.executable, "-c", f"import sys; from accfb_mujoco.cli.{module} import {entry}; sys.exit({entry}())"]
 
 
 @pytest.mark.parametrize(
@@ -78,7 +68,6 @@ def _cli(entry: str) -> list[str]:
         ("mc_main", ["--drop-rate", "1.5"], "drop rate"),
         ("sweep_main", ["--snr"], "at least one"),
         ("sweep_main", ["--snr", "10", "inf"], "finite"),
-        ("sweep_main", ["--snr", "12.5"], "whole dB"),
         ("sweep_main", ["--runs", "0"], "--runs"),
         ("mc_main", ["--duration", "2.0005"], "whole number of control periods"),
         ("sweep_main", ["--snr", "20", "--duration", "2.0005"], "whole number of control periods"),

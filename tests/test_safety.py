@@ -273,7 +273,8 @@ def _model_with_timestep(tmp_path: Path, timestep: str) -> str:
         ("accfb-sim", ["--model", "TINY", "--duration", "0.5"], "--control-period"),
         ("accfb-mc", ["--runs", "100000", "--keep-runs"], "--runs"),
         ("accfb-mc", ["--runs", "100000", "--memory-budget", "0.01"], "--runs"),
-        ("accfb-sweep", ["--runs", "2000", "--duration", "1000", "--snr", "20"], "--runs"),
+        ("accfb-sweep", ["--runs-per-task", "1000", "--runs", "1000", "--duration", "100", "--memory-budget", "0.1"],
+         "--runs-per-task"),
         # --seeds 1000000000 is past the option's range (1 to 100 000), refused in one line by the option check
         ("accfb-compare", ["--seeds", "100000", "--memory-budget", "1"], "--seeds"),
     ],

@@ -12,7 +12,8 @@ from rerun.chunk import RrdReader
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli import sim as cli
-from accfb_mujoco.cli.mc import mc_main, sweep_main
+from accfb_mujoco.cli.mc import mc_main
+from accfb_mujoco.cli.sweep import sweep_main
 from accfb_mujoco.numerics import metrics
 from accfb_mujoco.numerics.statistics import SIGNALS
 from accfb_mujoco.recording import viewer
@@ -95,7 +96,7 @@ def test_each_figure_recording_has_its_own_application_id(figures_dir):
 def test_mc_sweep_and_compare_have_application_ids_of_their_own(tmp_path):
     assert mc_main(["--runs", "3", "--duration", "0.3", "--out", str(tmp_path / "mc.rrd")]) == 0
     assert sweep_main(["--snr", "20", "30", "--runs", "2", "--equations", "paper", "--duration", "0.6",
-                       "--jobs", "1", "--out", str(tmp_path / "sweep.rrd")]) == 0  # fmt: skip
+                       "--scheduler", "none", "--out", str(tmp_path / "sweep.rrd")]) == 0  # fmt: skip
     ids = {RrdReader(str(tmp_path / f"{n}.rrd")).recordings()[0].application_id for n in ("mc", "sweep")}
     assert len(ids) == 2 and recording.APP_ID not in ids
 
@@ -202,13 +203,13 @@ def test_compare_draws_log_abs_errors_and_sweep_log_rms(tmp_path, compare_record
     assert sum(n.startswith("log10 abs(") for n in names) == 3
     out = tmp_path / "sweep.rrd"
     assert sweep_main(["--snr", "20", "30", "--runs", "2", "--equations", "paper", "--duration", "0.6",
-                       "--jobs", "1", "--out", str(out)]) == 0  # fmt: skip
+                       "--scheduler", "none", "--out", str(out)]) == 0  # fmt: skip
     rec = recording.load(out)
-    _, median = rec["sweep/x_err/paper_median"]
-    snr, logged = rec["sweep_log10/x_err/paper_median"]
+    _, median = rec["sweep/noise_snr_db/x_err/s0/median"]
+    snr, logged = rec["sweep_log10/noise_snr_db/x_err/s0/median"]
     np.testing.assert_array_equal(snr, [20, 30])
     np.testing.assert_allclose(logged, np.log10(median), rtol=1e-15)
-    assert recording.blueprint_layout(out)["time_panel"]["timeline"] == "snr_db"
+    assert recording.blueprint_layout(out)["time_panel"]["timeline"] == "swept value"
 
 
 # ---- metrics on a trace, the same from memory and from the file ---------------------------------

@@ -62,10 +62,10 @@ def _existing_ancestor(folder: Path) -> Path:
     return folder
 
 
-def check_writable(path: Path) -> None:
+def check_writable(path: Path, suffix: str = ".rrd", option: str = "--out") -> None:
     """Refuse an output path that cannot be written. Creates nothing: folders are made when the write begins."""
-    if path.suffix != ".rrd":
-        raise UsageError(f"--out must name an .rrd file, got {path}")
+    if path.suffix != suffix:
+        raise UsageError(f"{option} must name a {suffix} file, got {path}")
     if path.is_dir():
         raise UsageError(f"output path is a directory: {path}")
     base = _existing_ancestor(path.parent.absolute())
@@ -155,6 +155,16 @@ def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_ru
     budget.check(need, gib, what, reduce + (", or fewer --jobs" if parallel > 1 else ""))
 
 
+def check_memory_sweep(sc, block: int, timestep: float, gib: float | None, parallel: int = 1) -> None:
+    """accfb-sweep: ``parallel`` tasks of ``block`` runs at once on this machine must fit the memory budget."""
+    from ..simulation import budget
+
+    samples, period = _grid(sc, timestep)
+    need = parallel * budget.sweep_task_bytes(block, samples, sc.t_max, period, sc.windows)
+    what = f"tasks of {block:,} runs of {samples:,} control instants, {parallel} at a time"
+    budget.check(need, gib, what, "use a smaller --runs-per-task, a shorter --duration or fewer --workers")
+
+
 def check_memory_compare(sc, seeds: int, timestep: float, gib: float | None) -> None:
     """accfb-compare: the metrics table's batch of ``seeds`` runs must fit the memory budget."""
     from ..simulation import budget
@@ -178,7 +188,8 @@ def run_command(prog: str, body: Callable[[], str]) -> int:
     except BrokenPipeError:  # the reader of stdout went away (``| head``): what was written is complete
         return _closed_stdout()
     except (UsageError, ModelError, MemoryBudgetError) as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        for line in str(exc).splitlines():  # one line per bad value
+            print(f"{prog}: error: {line}", file=sys.stderr)
         return 2
     except OutputError as exc:
         print(f"{prog}: error: {exc}; nothing was replaced", file=sys.stderr)

@@ -15,7 +15,7 @@ from .. import interrupts as signals
 COMMANDS = {
     "accfb-sim": ("accfb_mujoco.cli.sim", "main"),
     "accfb-mc": ("accfb_mujoco.cli.mc", "mc_main"),
-    "accfb-sweep": ("accfb_mujoco.cli.mc", "sweep_main"),
+    "accfb-sweep": ("accfb_mujoco.cli.sweep", "sweep_main"),
     "accfb-compare": ("accfb_mujoco.cli.compare", "main"),
     "accfb-estimate": ("accfb_mujoco.cli.estimate", "main"),
 }

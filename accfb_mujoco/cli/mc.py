@@ -1,7 +1,6 @@
-"""``accfb-mc`` and ``accfb-sweep``: Monte Carlo statistics of the closed loop over noise draws.
+"""``accfb-mc``: Monte Carlo statistics of the closed loop over noise draws (``accfb-sweep``'s options too).
 
 Run:  accfb-mc --runs 1000 --noise-snr 25 --seed 1 --out recordings/mc.rrd
-      accfb-sweep --snr 10 15 20 25 30 40 --runs 200 --equations paper integral
       rerun --bind 127.0.0.1 recordings/mc.rrd
 
 All N runs of ``accfb-mc`` step together in one MuJoCo model holding N sliders, generated from
@@ -11,11 +10,7 @@ the MJCF file with MjSpec; run k uses seed S + k and equals the single run with 
 from __future__ import annotations
 
 import argparse
-import math
-import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from .. import recording
@@ -27,10 +22,8 @@ from ..numerics.statistics import SIGNALS, rms_table
 from ..simulation import messages
 from ..simulation.montecarlo import run_monte_carlo
 from ..simulation.scenario import MAX_WINDOWS
-from ..simulation.sweep import sweep_setting, sweep_table
 from .common import (
     Parser,
-    UsageError,
     add_memory_budget,
     check_memory_mc,
     check_scenarios,
@@ -52,8 +45,6 @@ from .progress import ProgressBar
 
 MAX_RUNS = 100_000
 RMS_SPAN = f"{RMS_WINDOW[0]:g}-{RMS_WINDOW[1]:g} s"
-SWEEP_EQUATIONS = ["paper", "integral"]  # the paper's set against the recommended one
-SWEEP_SNR_DB = [10, 15, 20, 25, 30, 40]
 
 
 def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
@@ -66,8 +57,8 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
             "--equations",
             choices=list(EQUATION_SETS),
             nargs="+",
-            default=SWEEP_EQUATIONS,
-            help="equation sets to compare, in the table's order",
+            default=None,
+            help="equation sets to sweep: the same as --grid equations=...",
         )
     else:
         add("--equations", choices=list(EQUATION_SETS), default=default("equations"), help="equation set")
@@ -161,77 +152,6 @@ def mc_main(argv: list[str] | None = None) -> int:
         return f"wrote {out}\n\n{table}"
 
     return run_command("accfb-mc", body)
-
-
-def sweep_parser() -> argparse.ArgumentParser:
-    p = Parser(
-        prog="accfb-sweep",
-        description="Monte Carlo at several SNRs and equation sets: the median and p95 of the per-run RMS "
-        f"errors over {RMS_SPAN} for each setting, printed (rows in the order typed) and recorded as plots "
-        "against the SNR. Independent settings run in parallel processes.",
-    )
-    p.add_argument("--snr", metavar="DB", type=finite("--snr"), nargs="+", default=SWEEP_SNR_DB,
-                   help="SNRs in whole dB, in the table's order")  # fmt: skip
-    _common(p, runs=200, sweep=True)
-    p.add_argument("--jobs", metavar="J", type=whole("--jobs", 1), default=2,
-                   help=f"worker processes (this machine has {os.cpu_count()} cores)")  # fmt: skip
-    p.add_argument("--out", metavar="FILE.rrd", default="recordings/sweep.rrd", help="the recording to write")
-    return p
-
-
-def _worker_init() -> None:
-    messages.install("accfb-sweep")
-
-
-def sweep_main(argv: list[str] | None = None) -> int:
-    args = sweep_parser().parse_args(argv)
-    messages.install("accfb-sweep")
-
-    def body() -> str:
-        check_seed_range(args.seed, args.runs)
-        if any(snr != math.floor(snr) for snr in args.snr):
-            raise UsageError("--snr values must be whole dB (they index the plot's axis)")
-        for option, values in (("--snr", args.snr), ("--equations", args.equations)):
-            twice = sorted({v for v in values if values.count(v) > 1}, key=str)
-            if twice:
-                raise UsageError(f"{option} lists {', '.join(f'{v:g}' if option == '--snr' else v for v in twice)} "
-                                 "more than once: each setting once")  # fmt: skip
-        options = {"noise_snr_db": "--snr"}
-        settings = [_scenario(args, options, equations=eq, noise_snr_db=float(snr))
-                    for eq in args.equations for snr in args.snr]  # fmt: skip
-        check_runs("accfb-sweep", settings, args.model, options)
-        timestep = check_scenarios(settings, args.model)
-        check_memory_mc(settings[0], args.runs, timestep, args.memory_budget, parallel=min(args.jobs, len(settings)))
-        out = Path(args.out)
-        check_out_name(out)
-        check_writable(out)
-        tasks = [(sc.as_dict(), args.runs, args.model) for sc in settings]
-        bar = ProgressBar(f"{len(tasks)} settings")
-        rows = []
-        try:
-            with ProcessPoolExecutor(max_workers=min(args.jobs, len(tasks)), initializer=_worker_init) as pool:
-                for row in pool.map(sweep_setting, tasks):  # in the order of the settings: as typed
-                    rows.append(row)
-                    bar(len(rows) / len(tasks))
-        except BrokenProcessPool:
-            bar.close()
-            raise UsageError(
-                "a worker process died (killed, or out of memory) before the sweep finished: nothing was "
-                "written; try fewer --jobs or --runs"
-            ) from None
-        bar.close()
-        diverged = sum(r.get("diverged_runs", 0) for r in rows)
-        if diverged:
-            print(f"accfb-sweep: warning: {diverged} of {args.runs * len(rows)} runs diverged "
-                  "(column 'diverged runs')", file=sys.stderr)  # fmt: skip
-        table = sweep_table(rows)
-        config = {"runs": args.runs, "seed": args.seed, "snr_db": args.snr, "equations": args.equations,
-                  "scenario": settings[0].as_dict(), "diverged_runs": diverged,
-                  "mujoco_warnings": sum(r.get("mujoco_warnings", 0) for r in rows)}  # fmt: skip
-        recording.write_sweep(rows, out, SIGNALS, table, config)
-        return f"wrote {out}\n\n{table}"
-
-    return run_command("accfb-sweep", body)
 
 
 if __name__ == "__main__":

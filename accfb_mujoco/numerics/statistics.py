@@ -66,6 +66,37 @@ class McResult:
     identification: dict[str, np.ndarray] | None = None
 
 
+class RunRms:
+    """Each run's RMS of every signal over the RMS window: call with each step, then :meth:`result`.
+
+    The per-run half of :class:`StreamingStats`, alone: what a sweep keeps of a run. Run j's RMS
+    depends on run j's samples only, so it is the same in any batch or block of runs.
+    """
+
+    def __init__(self, n_runs: int, x0: float, xdot0: float) -> None:
+        self._sq = {name: np.zeros(n_runs) for name in SIGNALS}
+        # what each signal's RMS is taken against: the true initial state for x0_hat, xdot0_hat
+        known = {"x0": x0, "xdot0": xdot0}
+        self._truth = {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
+        self.count = 0  # instants in the RMS window that had an estimate
+
+    def add(self, signals: dict[str, np.ndarray], runs: slice = slice(None), count: bool = True) -> None:
+        """Add one instant of the RMS window: ``signals`` (from :func:`step_signals`) of the runs ``runs``."""
+        if count:
+            self.count += 1
+        for name, values in signals.items():
+            self._sq[name][runs] += (values - self._truth[name]) ** 2
+
+    def __call__(self, step) -> None:
+        if in_rms_window(step.t) and step.est is not None:
+            self.add(step_signals(step))
+
+    def result(self) -> dict[str, np.ndarray]:
+        """Per signal, (n_runs,) RMS over the instants added."""
+        count = max(self.count, 1)
+        return {name: np.sqrt(sq / count) for name, sq in self._sq.items()}
+
+
 class StreamingStats:
     """The observer: call with each :class:`~accfb_mujoco.loop.Step`; then :meth:`result`.
 
@@ -79,11 +110,7 @@ class StreamingStats:
         self.n_runs, self.x0, self.xdot0 = n_runs, x0, xdot0
         self.t = np.zeros(n_samples)
         self.bands = {name: np.full((4, n_samples), np.nan) for name in SIGNALS}
-        self._sq = {name: np.zeros(n_runs) for name in SIGNALS}
-        # what each signal's RMS is taken against: the true initial state for x0_hat, xdot0_hat
-        known = {"x0": x0, "xdot0": xdot0}
-        self._truth = {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
-        self._count = 0
+        self._rms = RunRms(n_runs, x0, xdot0)
         self._block = block
         self._first, self._size, self._index = 0, n_runs, 0  # the current block of runs
         self._buf: dict[str, np.ndarray] = {}
@@ -123,12 +150,8 @@ class StreamingStats:
         for name, values in signals.items():
             self._buf[name][j] = values
         self._rows.append(step.k)
-        if in_rms_window(step.t) and step.est is not None:
-            if self._index == 0:
-                self._count += 1  # every block sees the same instants
-            runs = slice(self._first, self._first + self._size)
-            for name, values in signals.items():
-                self._sq[name][runs] += (values - self._truth[name]) ** 2
+        if in_rms_window(step.t) and step.est is not None:  # every block sees the same instants: count once
+            self._rms.add(signals, slice(self._first, self._first + self._size), count=self._index == 0)
         if len(self._rows) == self._block:
             self._flush()
 
@@ -175,8 +198,7 @@ class StreamingStats:
 
     def result(self, config: dict) -> McResult:
         self._flush()
-        count = max(self._count, 1)
-        rms = {name: np.sqrt(sq / count) for name, sq in self._sq.items()}
+        rms = self._rms.result()
         config = dict(config)
         if self._merged is not None:
             config["band_error_bound"] = self._merge()

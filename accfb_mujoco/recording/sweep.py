@@ -1,82 +1,189 @@
-"""Sweep recordings: each figure against the swept SNR in dB, on a log scale.
+"""Sweep recordings: each figure against each swept field, one tab per field, and the table.
 
-Rerun's plots have no log axis, so each view draws log10 of the RMS (``sweep_log10/...``); the
-RMS themselves are stored too (``sweep/...``), for :func:`~accfb_mujoco.recording.load`. The
-median is a line, the p95 a row of triangles in the same colour, one colour per equation set.
+Rerun's plots draw against the active timeline, and a recording has one at a time, so every tab
+shares the sequence timeline ``swept value``: in the tab of a field, its values sit there scaled
+to whole numbers (eps of 0.02 and 0.05 s at 20 and 50, "eps in ms"; a field of names at 0, 1, 2,
+... in the order typed), as each tab's title says. The other swept fields give the series: one
+colour per combination of their values, named in the title (no legends, as in the other
+recordings). Each RMS is drawn as log10 (Rerun's plots have no log axis): the median a line
+(points for a field of names), p5 down-triangles and p95 up-triangles in the same colour; the
+share of runs that diverged is drawn as it is. The values themselves are stored under
+``sweep/...`` for :func:`~accfb_mujoco.recording.load`, what is drawn under ``sweep_log10/...``
+and ``sweep_linear/...``.
 """
 
 from __future__ import annotations
 
+import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ..numerics.metrics import RMS_LABEL
-from ..numerics.statistics import rms_label
 from .writer import SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
-SNR_TIMELINE = "snr_db"
-PALETTE = [(214, 39, 40), (31, 119, 180), (44, 160, 44), (148, 103, 189)]
-PALETTE_NAMES = ["red", "blue", "green", "purple"]
+TIMELINE = "swept value"
+# Tableau's ten colours, named for the titles
+PALETTE = [(214, 39, 40), (31, 119, 180), (44, 160, 44), (148, 103, 189), (255, 127, 14), (140, 86, 75),
+           (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]  # fmt: skip
+PALETTE_NAMES = ["red", "blue", "green", "purple", "orange", "brown", "pink", "grey", "olive", "cyan"]
+SI_PREFIXES = {0: "", 3: "m", 6: "µ", 9: "n"}
+LIMIT = 2**62  # a position must fit the timeline's int64
 
 
-def write_sweep(rows: list[dict], path: str | os.PathLike, signals: dict, summary: str, config: dict) -> Path:
-    """Median and p95 of the per-run RMS against the SNR in dB (timeline ``snr_db``), per equation set."""
-    sets = sorted({r["equations"] for r in rows})
-    key = ", ".join(f"{eq} {PALETTE_NAMES[i % 4]}" for i, eq in enumerate(sets)) + "; median line, p95 triangles"
-    snrs = sorted({int(r["snr_db"]) for r in rows})
-    margin = max(1, round(0.05 * (snrs[-1] - snrs[0]))) if snrs else 1
-    x_axis = (
-        rrb.TimeAxis(
-            view_range=rrb.TimeRange(
-                start=rrb.TimeRangeBoundary.absolute(seq=snrs[0] - margin),
-                end=rrb.TimeRangeBoundary.absolute(seq=snrs[-1] + margin),
-            )
-        )
-        if snrs
-        else None
-    )
-    views = [
-        rrb.TimeSeriesView(
-            origin=f"sweep_log10/{name}",
-            name=f"{rms_label(name)} (log10 {unit})",
-            axis_x=x_axis,
-            plot_legend=rrb.PlotLegend(visible=False),
-        )
-        for name, (_, unit) in signals.items()
-    ]
+@dataclass(frozen=True)
+class SweptField:
+    """A swept field as the recording draws it: its name, unit, each value's label, numbers (None: names)."""
+
+    name: str
+    unit: str
+    labels: tuple[str, ...]
+    numbers: tuple[float | None, ...] | None
+
+
+@dataclass(frozen=True)
+class SweepPanel:
+    """A figure's panel: its ``key`` (entity name), the ``figure`` in the results, title, drawn as log10 or not."""
+
+    key: str
+    figure: str
+    title: str
+    log: bool
+
+
+def positions(field: SweptField) -> tuple[list[int | None], str]:
+    """Each value's place on the timeline and the axis' caption (what one step of it is).
+
+    Numbers are scaled by the least power of ten (up to 1e9) that makes them whole; seconds take
+    an SI prefix. Names are numbered in the order given.
+    """
+    if field.numbers is None:
+        return list(range(len(field.labels))), ", ".join(f"{i} {lab}" for i, lab in enumerate(field.labels))
+    finite = [v for v in field.numbers if v is not None]
+    power = 0
+    for power in range(10):
+        scaled = [v * 10**power for v in finite]
+        if all(abs(s - round(s)) <= 1e-6 * max(1.0, abs(s)) for s in scaled):
+            break
+    if field.unit == "s" and power > 0:
+        power = min(p for p in SI_PREFIXES if p >= power)
+    while power > 0 and any(abs(v) * 10**power >= LIMIT for v in finite):
+        power -= 1
+    places = [None if v is None else int(round(v * 10**power)) if abs(v) * 10**power < LIMIT else None
+              for v in field.numbers]  # fmt: skip
+    if field.unit == "s":
+        step = f"{SI_PREFIXES.get(power, f'1e-{power} ')}s"
+    elif power == 0:
+        step = field.unit
+    else:
+        step = f"{10.0**-power:g}" + (f" {field.unit}" if field.unit else "")
+    caption = f"{field.name} in {step}" if step else field.name
+    if any(p is None for p in places):
+        caption += " (none not drawn)"
+    return places, caption
+
+
+def _view_range(places: list[int]) -> rrb.TimeAxis | None:
+    if not places:
+        return None
+    lo, hi = min(places), max(places)
+    margin = max(1, math.ceil(0.05 * (hi - lo)))
+    return rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(seq=lo - margin),
+                                                  end=rrb.TimeRangeBoundary.absolute(seq=hi + margin)))  # fmt: skip
+
+
+def write_sweep(
+    fields: list[SweptField],
+    settings: list[tuple[tuple[int, ...], dict]],
+    panels: list[SweepPanel],
+    path: str | os.PathLike,
+    summary: str,
+    config: dict,
+) -> Path:
+    """Record each panel's figure against each swept field.
+
+    Parameters
+    ----------
+    fields : list of SweptField
+        The swept fields, in the grid's order.
+    settings : list of (indices, figures)
+        Each finished setting: the index of its value on each field, and ``figures[figure]`` its
+        (median, p5, p95, mean).
+    panels : list of SweepPanel
+        What to draw, one panel per figure.
+    path, summary, config
+        The .rrd file, the Markdown table (tab "Table") and the stored configuration.
+    """
+    tabs, drawn = [], []
+    for f_index, field in enumerate(fields):
+        places, caption = positions(field)
+        others = [i for i in range(len(fields)) if i != f_index]
+        combos = sorted({tuple(ix[i] for i in others) for ix, _ in settings})
+        names = [" ".join(f"{fields[i].name}={fields[i].labels[c]}" for i, c in zip(others, combo, strict=True))
+                 for combo in combos]  # fmt: skip
+        key = ", ".join(f"{PALETTE_NAMES[j % 10]} {n}" for j, n in enumerate(names)) if others else ""
+        shown = [p for p in places if p is not None]
+        axis_x = _view_range(shown)
+        legend = rrb.PlotLegend(visible=len(combos) > len(PALETTE))  # colours repeat: then the legend tells
+        views = []
+        for panel in panels:
+            root = f"{_shown(panel)}/{field.name}/{panel.key}"
+            views.append(rrb.TimeSeriesView(origin=root, name=panel.title, axis_x=axis_x, plot_legend=legend))
+        marks = "median line" if field.numbers is not None else "median dots"
+        title = f"against {caption} (x-axis)" + (f": {key}" if key else "") + f"; {marks}, p5 ▼, p95 ▲"
+        tabs.append(rrb.Grid(*views, grid_columns=2, name=title))
+        drawn.append((field, places, others, combos, names))
     blueprint_ = rrb.Blueprint(
-        rrb.Tabs(
-            rrb.Grid(*views, grid_columns=2, name=f"log10 RMS over {RMS_LABEL} against SNR in dB (x-axis, #dB): {key}"),
-            rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Table"),
-        ),
-        rrb.TimePanel(timeline=SNR_TIMELINE, play_state="following", state="collapsed"),
+        rrb.Tabs(*tabs, rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Table")),
+        rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed"),
         collapse_panels=True,
     )
 
     def log(rec: rr.RecordingStream) -> None:
         log_config(rec, config, summary)
-        for name in signals:
-            for i, eq in enumerate(sets):
-                mine = sorted((r for r in rows if r["equations"] == eq), key=lambda r: r["snr_db"])
-                snr = np.array([r["snr_db"] for r in mine], dtype=np.int64)
-                color = PALETTE[i % 4]
-                for stat in ("median", "p95"):
-                    values = np.array([r[name][stat] for r in mine], dtype=float)
-                    entity = f"sweep/{name}/{eq}_{stat}"
-                    shown = f"sweep_log10/{name}/{eq}_{stat}"
-                    if stat == "median":
-                        style = rr.SeriesLines(names=f"{eq} median", colors=color, widths=2.5)
-                    else:
-                        style = rr.SeriesPoints(names=f"{eq} p95", colors=color, markers="up", marker_sizes=5.0)
-                    rec.log(shown, style, static=True)
-                    log_scalars(rec, entity, snr, values, timeline=SNR_TIMELINE)
-                    with np.errstate(divide="ignore", invalid="ignore"):
-                        logs = np.log10(values)
-                    ok = np.isfinite(logs)
-                    log_scalars(rec, shown, snr[ok], logs[ok], timeline=SNR_TIMELINE)
+        for field, places, others, combos, names in drawn:
+            for j, combo in enumerate(combos):
+                mine = [(ix, figs) for ix, figs in settings if tuple(ix[i] for i in others) == combo]
+                mine = [(places[ix[fields.index(field)]], figs) for ix, figs in mine]
+                mine = sorted((p, figs) for p, figs in mine if p is not None)
+                x = np.array([p for p, _ in mine], dtype=np.int64)
+                color = PALETTE[j % len(PALETTE)]
+                label = names[j] or field.name
+                for panel in panels:
+                    _log_panel(rec, panel, field, j, x, [figs[panel.figure] for _, figs in mine], color, label,
+                               field.numbers is not None)  # fmt: skip
 
     return save_atomically(path, blueprint_, log, app_id("sweep", path))
+
+
+def _shown(panel: SweepPanel) -> str:
+    return "sweep_log10" if panel.log else "sweep_linear"
+
+
+def _log_panel(rec, panel: SweepPanel, field: SweptField, j: int, x, stats, color, label: str, lines: bool) -> None:
+    stats = np.array(stats, dtype=float).reshape(-1, 4)  # median, p5, p95, mean
+    raw = f"sweep/{field.name}/{panel.key}/s{j}"
+    for column, stat in enumerate(("median", "p5", "p95", "mean")):
+        log_scalars(rec, f"{raw}/{stat}", x, stats[:, column], timeline=TIMELINE)
+    shown = f"{_shown(panel)}/{field.name}/{panel.key}/s{j}"
+    if not panel.log:  # the share of runs that diverged: the mean of a 0/1 figure, drawn as it is
+        style = rr.SeriesLines(names=f"{label} mean", colors=color, widths=2.5) if lines else rr.SeriesPoints(
+            names=f"{label} mean", colors=color, markers="circle", marker_sizes=4.0)
+        rec.log(f"{shown}/mean", style, static=True)
+        log_scalars(rec, f"{shown}/mean", x, stats[:, 3], timeline=TIMELINE)
+        return
+    styles = {
+        "median": rr.SeriesLines(names=f"{label} median", colors=color, widths=2.5) if lines
+        else rr.SeriesPoints(names=f"{label} median", colors=color, markers="circle", marker_sizes=4.0),
+        "p5": rr.SeriesPoints(names=f"{label} p5", colors=color, markers="down", marker_sizes=5.0),
+        "p95": rr.SeriesPoints(names=f"{label} p95", colors=color, markers="up", marker_sizes=5.0),
+    }  # fmt: skip
+    for column, stat in enumerate(("median", "p5", "p95")):
+        rec.log(f"{shown}/{stat}", styles[stat], static=True)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            logs = np.log10(stats[:, column])
+        ok = np.isfinite(logs)
+        log_scalars(rec, f"{shown}/{stat}", x[ok], logs[ok], timeline=TIMELINE)

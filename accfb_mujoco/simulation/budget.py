@@ -114,6 +114,13 @@ def mc_bytes(
     return int(need + points * FILE_BYTES_PER_POINT)
 
 
+def sweep_task_bytes(block: int, samples: int, t_max: float, period: float, windows: int = 2) -> int:
+    """One task of accfb-sweep: a batch of ``block`` runs keeping only each run's figures (no bands, no file)."""
+    need = block * (SLIDER_BYTES + RUN_STATE_BYTES) + window_bytes(windows, samples, block)
+    need += samples * (CLEAN_BYTES_PER_SAMPLE + 5 * 8)  # sigma's noise-free run; the time and reference arrays
+    return int(need + table_bytes(t_max, period))
+
+
 def compare_bytes(seeds: int, samples: int, t_max: float, period: float, windows: int = 2) -> int:
     """accfb-compare: the metrics table's noisy row runs ``seeds`` runs in one batch; the recorded run is one."""
     batch = seeds * (SLIDER_BYTES + 6 * RUN_STATE_BYTES + samples * COMPARE_BYTES_PER_RUN_SAMPLE)

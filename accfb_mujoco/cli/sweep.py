@@ -1,0 +1,276 @@
+"""``accfb-sweep``: a parameter study, a Monte Carlo per point of a grid of settings, on Dask.
+
+Run:  accfb-sweep --grid noise_snr_db=10,20,30 eps=0.02,0.05,0.1 equations=paper,integral \\
+                  --runs 500 --results sweep.parquet --out sweep.rrd
+      accfb-sweep --snr 10 20 30 --equations paper integral --scheduler tcp://127.0.0.1:8786
+      rerun --bind 127.0.0.1 sweep.rrd
+
+Every setting runs ``--runs`` closed loops with seeds S, S + 1, ... as ``accfb-mc`` does; the
+per-run figures of a setting are summarised exactly (median, p5, p95, mean), so the table is
+the same bits whether it ran in process, on a local cluster of any size or on a remote one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from .. import __version__, recording
+from ..numerics.metrics import RMS_WINDOW
+from ..numerics.noise import check_seeds
+from ..numerics.statistics import SIGNALS, rms_label
+from ..simulation import messages
+from ..sweeps import grid as grid_
+from ..sweeps.engine import EngineError, Job, open_engine
+from ..sweeps.results import ResultsError, ResultsTable
+from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs, blocks
+from .common import Parser, UsageError, check_memory_sweep, check_writable, finite, run_command
+from .inputs import OPTION_OF, add_identification, check_out_name, check_runs, identification_fields, whole
+from .mc import _common
+from .progress import ProgressBar
+
+SWEEP_EQUATIONS = ("paper", "integral")  # the default grid: the paper's set against the recommended one
+SWEEP_SNR_DB = (10.0, 15.0, 20.0, 25.0, 30.0, 40.0)
+NOISE_SNR_DB = 25.0  # the noise of every setting when the SNR is not swept
+EXIT_SOME_FAILED = 3  # settings were refused or failed (one line each); the others' results are written
+RMS_SPAN = f"{RMS_WINDOW[0]:g}-{RMS_WINDOW[1]:g} s"
+
+
+def sweep_parser() -> argparse.ArgumentParser:
+    fields = ", ".join(sorted(grid_.KINDS))
+    p = Parser(
+        prog="accfb-sweep",
+        description="A Monte Carlo at every point of a grid of settings: the median, p5, p95 and mean of each "
+        f"run's RMS errors over {RMS_SPAN} (and of whether it diverged), printed as a table, stored as a tidy "
+        "Parquet table and recorded as plots against each swept field. The tasks (a setting x a block of "
+        "seeds) run on a Dask cluster: by default a local one on this machine's cores.",
+        epilog=f"Exit status {EXIT_SOME_FAILED}: some settings were refused or failed (one line each on stderr); "
+        "the others' results were written.",
+    )
+    add = p.add_argument
+    add("--grid", metavar="FIELD=V1,V2", nargs="+", action="extend", default=[],
+        help=f"axes of the grid, first axis slowest; FIELD is one of {fields}; numbers in SI units, none for "
+             "an unset value (noise-free, the model's own), true/false, poles as a:b:c")  # fmt: skip
+    add("--snr", metavar="DB", type=finite("--snr"), nargs="+", default=None,
+        help="SNRs in dB to sweep: the same as --grid noise_snr_db=...")  # fmt: skip
+    add("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=NOISE_SNR_DB,
+        help="accelerometer noise SNR in dB of every setting when noise_snr_db is not swept")  # fmt: skip
+    _common(p, runs=200, sweep=True)
+    add_identification(p)
+    add("--scheduler", metavar="ADDRESS", default=None,
+        help="where the tasks run: tcp://HOST:PORT for a running Dask scheduler, or none for this process "
+             "(default: a local cluster started and stopped by the command, on 127.0.0.1)")  # fmt: skip
+    add("--workers", metavar="N", type=whole("--workers", 1, 1024), default=None,
+        help="worker processes of the local cluster (default: the cores this process may use)")  # fmt: skip
+    add("--dashboard", metavar="PORT", type=whole("--dashboard", 1, 65535), default=None,
+        help="serve the local cluster's dashboard on 127.0.0.1:PORT (needs bokeh; default: no dashboard)")  # fmt: skip
+    add("--runs-per-task", metavar="N", type=whole("--runs-per-task", 1, BLOCK_RUNS), default=None,
+        help="runs simulated together in one task (default: about a second and a half of work, "
+             f"at most {BLOCK_RUNS}); the results do not depend on it")  # fmt: skip
+    add("--results", metavar="FILE.parquet", default=None,
+        help="write the tidy table (one row per setting and figure) here, as settings finish")  # fmt: skip
+    add("--resume", action="store_true", help="skip the settings already in --results, keep them in it")
+    add("--out", metavar="FILE.rrd", default="recordings/sweep.rrd", help="the recording to write")
+    return p
+
+
+def _axes(args) -> tuple[list[grid_.Axis], list[str]]:
+    """The axes of --grid, --equations and --snr (default: equations x SNR), and one line per bad value."""
+    axes, lines = grid_.read_grid(args.grid)
+    for option, field, values in (("--equations", "equations", args.equations), ("--snr", "noise_snr_db", args.snr)):
+        if values is None:
+            continue
+        if any(a.field == field for a in axes):
+            lines.append(f"{option} and --grid {field}=... sweep the same field: give one")
+            continue
+        twice = sorted({grid_.format_value(field, v) for v in values if values.count(v) > 1})
+        if twice:
+            lines.append(f"{option} lists {', '.join(twice)} more than once: each setting once")
+        axes.append(grid_.Axis(field, tuple(dict.fromkeys(values)), option))
+    if not axes and not lines:
+        axes = [grid_.Axis("equations", SWEEP_EQUATIONS), grid_.Axis("noise_snr_db", SWEEP_SNR_DB)]
+    for a in axes:
+        if a.field == "seed":
+            lines += [f"{a.where(s)}: {e}" for s in a.values if (e := _seed_problem(s, args.runs))]
+    return axes, lines
+
+
+def _seed_problem(seed: int, runs: int) -> str | None:
+    try:
+        check_seeds(seed, runs)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def _base(args, axes) -> dict:
+    """The Scenario fields of the options, for every setting; the swept ones are replaced per setting."""
+    fields = dict(duration=args.duration, eps=args.eps, t_max=args.t_max, windows=args.windows,
+                  equations=args.equations[0] if args.equations else "integral", quadrature=args.quadrature,
+                  law=args.law, seed=args.seed, accel_bias=args.accel_bias, drop_rate=args.drop_rate,
+                  noise_snr_db=args.noise_snr, **identification_fields(args))  # fmt: skip
+    swept = {a.field for a in axes}
+    if "seed" not in swept and (problem := _seed_problem(args.seed, args.runs)):
+        raise UsageError(f"--seed: {problem}")
+    return fields
+
+
+def _meta(base: dict, axes, model, runs: int) -> dict:
+    swept = {a.field for a in axes}
+    shared = {k: v for k, v in base.items() if k not in swept}
+    meta = {"fields": shared, "runs": runs, "accfb_mujoco": __version__, "axes": [a.field for a in axes]}
+    if grid_.MODEL not in swept:
+        meta["model"] = None if model is None else str(Path(model).absolute())
+    return json.loads(json.dumps(meta))  # tuples as lists: as the file gives them back
+
+
+def markdown(axes: list[grid_.Axis], table: ResultsTable) -> str:
+    """One row per finished setting (grid order): swept values, median / p95 of each RMS, diverged runs."""
+    rms = [f for f in FIGURES if f != DIVERGED]
+    head = [a.field for a in axes] + [f"{f} median / p95" for f in rms] + ["diverged runs"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(axes) + "---:|" * (len(rms) + 1)]
+    for values in table.settings():
+        entry = table.rows[values]
+        cells = [grid_.format_value(a.field, v) for a, v in zip(axes, values, strict=True)]
+        cells += [f"{entry['figures'][f][0]:.2e} / {entry['figures'][f][2]:.2e}" for f in rms]
+        cells.append(str(round(entry["figures"][DIVERGED][3] * entry["runs"])))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _record(axes: list[grid_.Axis], table: ResultsTable, out: Path, text: str, config: dict) -> None:
+    """The recording of the finished settings: each figure against each swept field."""
+    fields = []
+    for a in axes:
+        numbers = tuple(a.values) if a.numeric else None
+        labels = tuple(grid_.format_value(a.field, v) for v in a.values)
+        fields.append(recording.SweptField(a.field, grid_.UNITS.get(a.field, ""), labels, numbers))
+    index = [{v: i for i, v in enumerate(a.values)} for a in axes]
+    settings = [(tuple(index[i][v] for i, v in enumerate(values)), table.rows[values]["figures"])
+                for values in table.settings() if all(v in index[i] for i, v in enumerate(values))]  # fmt: skip
+    panels = [recording.SweepPanel(name, figure, f"{rms_label(name)}: RMS (log10 {SIGNALS[name][1]})", True)
+              for figure, name in FIGURES.items() if name is not None]  # fmt: skip
+    panels.append(recording.SweepPanel("diverged", DIVERGED, "runs that diverged (share of the setting's runs)",
+                                       False))  # fmt: skip
+    recording.write_sweep(fields, settings, panels, out, text, config)
+
+
+def sweep_main(argv: list[str] | None = None) -> int:
+    args = sweep_parser().parse_args(argv)
+    messages.install("accfb-sweep")
+    failed: list[str] = []
+
+    def body() -> str:
+        if args.resume and args.results is None:
+            raise UsageError("--resume needs --results FILE.parquet: the file whose settings are skipped")
+        if args.scheduler is not None and (args.workers is not None or args.dashboard is not None):
+            raise UsageError("--workers and --dashboard set up the local cluster: not with --scheduler")
+        if args.dashboard is not None:
+            try:
+                import bokeh  # noqa: F401  (Dask's dashboard is drawn with it)
+            except ImportError:
+                raise UsageError("--dashboard needs bokeh, which is not installed: pip install bokeh") from None
+        if args.scheduler not in (None, "none"):
+            from ..sweeps.engine import check_address
+
+            try:
+                check_address(args.scheduler)
+            except EngineError as exc:
+                raise UsageError(str(exc)) from None
+        axes, lines = _axes(args)
+        base = _base(args, axes)
+        try:
+            settings, refused = grid_.expand(axes, base, args.model, OPTION_OF)
+        except grid_.GridError as exc:  # every bad value at once: those of the parsing, then of the settings
+            lines += [line for line in exc.lines if line not in lines]
+        if lines:
+            raise UsageError("\n".join(lines))
+        by_model: dict = {}
+        for s in settings:
+            by_model.setdefault(s.model, []).append(s.scenario)
+        timesteps = {m: check_runs("accfb-sweep", scs, m).params.timestep for m, scs in by_model.items()}
+        sizes = {s.index: args.runs_per_task or block_runs(s.scenario, timesteps[s.model], args.runs)
+                 for s in settings}  # fmt: skip
+        if args.scheduler in (None, "none") and settings:  # the tasks run on this machine: its memory
+            big = max(settings, key=lambda s: sizes[s.index])
+            parallel = 1 if args.scheduler == "none" else (args.workers or len(os.sched_getaffinity(0)))
+            check_memory_sweep(big.scenario, sizes[big.index], timesteps[big.model], args.memory_budget, parallel)
+        out = Path(args.out)
+        check_out_name(out)
+        check_writable(out)
+        results_path = None if args.results is None else Path(args.results)
+        if results_path is not None:
+            check_writable(results_path, ".parquet", "--results")
+        order = {s.values: s.index for s in settings}
+        table = ResultsTable(results_path, axes, _meta(base, axes, args.model, args.runs), order)
+        if args.resume:
+            try:
+                kept = table.load()
+            except ResultsError as exc:
+                raise UsageError(str(exc)) from None
+            if kept:
+                print(f"accfb-sweep: --resume: {kept} settings already in {results_path}, skipped", file=sys.stderr)
+        for s, message in refused:
+            line = f"accfb-sweep: setting {s.label(axes)} refused: {message}"
+            failed.append(line)
+            print(line, file=sys.stderr)
+        todo = [s for s in settings if s.values not in table]
+        jobs = [Job(s, blocks(args.runs, sizes[s.index])) for s in todo]
+        total = sum(len(j.blocks) for j in jobs)
+        bar = ProgressBar(f"{total} tasks")
+        done = {"tasks": 0, "settings": 0}
+
+        def on_task() -> None:
+            done["tasks"] += 1
+            bar(done["tasks"] / max(total, 1), f"{done['settings']}/{len(todo)} settings")
+
+        def on_outcome(outcome) -> None:
+            done["settings"] += 1
+            if outcome.error is not None:
+                line = f"accfb-sweep: setting {outcome.setting.label(axes)} failed: {outcome.error}"
+                failed.append(line)
+                bar.note(line)
+            else:
+                table.add(outcome.setting.values, outcome.summary)
+                table.flush(force=False)
+            bar(done["tasks"] / max(total, 1), f"{done['settings']}/{len(todo)} settings")
+
+        try:
+            if jobs:
+                with open_engine(args.scheduler, args.workers, args.dashboard) as engine:
+                    engine.run(iter(jobs), on_outcome, on_task)
+        except EngineError as exc:
+            raise UsageError(str(exc)) from None
+        except BaseException:
+            table.flush()  # what finished stays (Ctrl-C, a signal, an error)
+            if results_path is not None and table.rows:
+                bar.note(f"accfb-sweep: {len(table.rows)} finished settings are in {results_path}; "
+                         "--resume continues")  # fmt: skip
+            raise
+        finally:
+            bar.close()
+        table.flush()
+        if not table.rows:
+            raise UsageError("no setting finished: nothing to record")
+        diverged = sum(round(e["figures"][DIVERGED][3] * e["runs"]) for e in table.rows.values())
+        if diverged:
+            print(f"accfb-sweep: warning: {diverged} runs diverged (column 'diverged runs')", file=sys.stderr)
+        text = markdown(axes, table)
+        config = {"runs": args.runs, "axes": {a.field: [grid_.format_value(a.field, v) for v in a.values]
+                                             for a in axes},
+                  "shared": table.meta["fields"], "model": table.meta.get("model"), "diverged_runs": diverged,
+                  "failed_settings": len(failed)}  # fmt: skip
+        _record(axes, table, out, text, config)
+        wrote = f"wrote {out}" + (f" and {results_path}" if results_path is not None else "")
+        return f"{wrote}\n\n{text}"
+
+    code = run_command("accfb-sweep", body)
+    return EXIT_SOME_FAILED if code == 0 and failed else code
+
+
+if __name__ == "__main__":
+    sys.exit(sweep_main())
+

@@ -1,0 +1,275 @@
+"""Running a sweep's tasks: on a Dask cluster (started here, or an existing one by address) or in this process.
+
+:func:`open_engine` gives the engine, and closes what it started:
+
+* by default a local cluster (``dask.distributed.LocalCluster``): one worker process per core,
+  one thread each (the runs hold the GIL), scheduler and workers bound to 127.0.0.1, the
+  dashboard off unless asked for (then on 127.0.0.1 too);
+* ``tcp://HOST:PORT``: the cluster whose scheduler listens there; its workers must run this
+  package at the same version (checked) and read the model files at the same paths;
+* ``none``: this process, one task after the other (for debugging).
+
+:meth:`Engine.run` submits each setting as its blocks of runs (:func:`~.tasks.run_block`) and
+one summary task (:func:`~.tasks.summarise`) that needs them, so a setting's per-run figures
+stay on the workers and only its statistics come back. Settings are submitted a few at a time,
+as the workers take them, so the driver's memory does not grow with the number of runs. A
+worker that dies takes its tasks with it; Dask reruns them elsewhere (``allowed-failures``,
+3 by default, before it gives up on a task) and, every task being a pure function of its
+setting and seeds, the results are the same bits. A setting whose task raises is reported and
+the others go on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import multiprocessing
+import os
+import re
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+from .. import __version__
+from ..interrupts import held
+from .grid import Setting
+from .tasks import run_block, summarise
+
+ADDRESS = re.compile(r"^tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):(\d{1,5})$")
+CONNECT_TIMEOUT_S = 20  # an external scheduler that does not answer by then is reported
+TASKS = "accfb_mujoco.sweeps.tasks"  # what the workers import
+IN_FLIGHT_PER_THREAD = 3  # tasks submitted ahead per worker thread: enough to keep them busy
+
+
+class EngineError(RuntimeError):
+    """The engine cannot be used (bad address, unreachable scheduler, workers without this package): one line."""
+
+
+@dataclass
+class Outcome:
+    """A finished setting: its summary, or the one line saying why it failed."""
+
+    setting: Setting
+    summary: dict | None
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class Job:
+    """A setting and its blocks of runs: (first run, number of runs) each."""
+
+    setting: Setting
+    blocks: list
+
+
+def _version() -> str:
+    import accfb_mujoco
+
+    return accfb_mujoco.__version__
+
+
+def _pid() -> int:
+    return os.getpid()
+
+
+def _one_line(exc: BaseException) -> str:
+    name = type(exc).__name__
+    if name == "KilledWorker":
+        return "its task ended every worker that ran it (out of memory, or killed) and was given up"
+    text = " ".join(str(exc).split())
+    return text if text else name
+
+
+class Engine:
+    """Runs jobs; ``workers`` is the number of worker threads (1 in process), ``client`` Dask's (None in process)."""
+
+    def __init__(self, client=None, description: str = "in process") -> None:
+        self.client = client
+        self.description = description
+
+    @property
+    def workers(self) -> int:
+        if self.client is None:
+            return 1
+        return max(1, sum(self.client.nthreads().values()))
+
+    def worker_pids(self) -> dict[str, int]:
+        """Worker address -> process id (empty in process)."""
+        return {} if self.client is None else self.client.run(_pid)
+
+    def run(self, jobs: Iterator[Job], on_outcome: Callable[[Outcome], None],
+            on_task: Callable[[], None] | None = None) -> None:  # fmt: skip
+        """Run every job; ``on_outcome`` gets each setting as it finishes, ``on_task`` each finished task."""
+        if self.client is None:
+            self._run_here(jobs, on_outcome, on_task or (lambda: None))
+        else:
+            self._run_dask(jobs, on_outcome, on_task or (lambda: None))
+
+    @staticmethod
+    def _run_here(jobs, on_outcome, on_task) -> None:
+        for job in jobs:
+            sc, model = job.setting.scenario, job.setting.model
+            try:
+                parts = []
+                for first, size in job.blocks:
+                    parts.append(run_block(sc, model, first, size))
+                    on_task()
+                outcome = Outcome(job.setting, summarise(*parts))
+            except Exception as exc:  # a setting that fails is reported; the others go on
+                outcome = Outcome(job.setting, None, _one_line(exc))
+            on_outcome(outcome)
+
+    def _run_dask(self, jobs, on_outcome, on_task) -> None:
+        from distributed import as_completed
+
+        client, tag = self.client, uuid.uuid4().hex[:12]
+        limit = IN_FLIGHT_PER_THREAD * self.workers
+        queue = as_completed([], loop=client.loop, with_results=False)
+        kinds: dict[str, tuple[str, Job]] = {}  # future key -> ("block" | "summary", job)
+        in_flight = 0
+        jobs = iter(jobs)
+
+        def submit_more() -> None:
+            nonlocal in_flight
+            while in_flight < limit:
+                job = next(jobs, None)
+                if job is None:
+                    return
+                s = job.setting
+                parts = [client.submit(run_block, s.scenario, s.model, first, size, pure=False,
+                                       key=f"accfb-block-{tag}-{s.index}-{b}")
+                         for b, (first, size) in enumerate(job.blocks)]  # fmt: skip
+                summary = client.submit(summarise, *parts, pure=False, key=f"accfb-summary-{tag}-{s.index}")
+                for f in parts:
+                    kinds[f.key] = ("block", job)
+                    queue.add(f)
+                kinds[summary.key] = ("summary", job)
+                queue.add(summary)
+                in_flight += len(parts)
+
+        submit_more()
+        for future in queue:
+            kind, job = kinds.pop(future.key)
+            if kind == "block":
+                in_flight -= 1
+                on_task()
+                submit_more()
+                continue
+            if future.status == "finished":
+                outcome = Outcome(job.setting, future.result())
+            else:
+                outcome = Outcome(job.setting, None, _one_line(future.exception()))
+            future.release()
+            on_outcome(outcome)
+
+
+def check_address(address: str) -> str:
+    """A scheduler address ``tcp://HOST:PORT``, or :class:`EngineError` saying what is allowed."""
+    m = ADDRESS.match(address)
+    if not m or not 0 < int(m.group(2)) < 65536:
+        raise EngineError(f"--scheduler must be 'none' or a scheduler address tcp://HOST:PORT, got {address!r}")
+    return address
+
+
+@contextlib.contextmanager
+def open_engine(scheduler: str | None = None, workers: int | None = None,
+                dashboard: int | None = None) -> Iterator[Engine]:  # fmt: skip
+    """The engine of ``--scheduler`` (None: a local cluster of ``workers`` processes), closed on exit.
+
+    ``dashboard`` is the local cluster's dashboard port on 127.0.0.1 (None: no dashboard).
+    What this starts is closed however the block ends, Ctrl-C included.
+    """
+    if scheduler == "none":
+        yield Engine()
+        return
+    cluster = client = None
+    with contextlib.ExitStack() as stack:
+        try:
+            with held():  # a Ctrl-C while the cluster starts waits for it, so that it is stopped whole
+                from distributed import Client
+
+                if scheduler is None:
+                    cluster = stack.enter_context(local_cluster(workers, dashboard))
+                    client = Client(cluster, set_as_default=False)
+                    count = len(cluster.workers)
+                    description = f"a local cluster of {count} worker process{'es' if count > 1 else ''}"
+                else:
+                    quiet()
+                    try:
+                        client = Client(check_address(scheduler), timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+                    except OSError as exc:
+                        reason = _one_line(exc)
+                        raise EngineError(f"--scheduler {scheduler}: cannot reach the scheduler: {reason}") from None
+                    description = f"the cluster at {scheduler}"
+            engine = Engine(client, description)
+            if scheduler is not None:
+                _check_workers(client, scheduler)
+            yield engine
+        finally:
+            with held():
+                if client is not None:
+                    client.close()
+
+
+def quiet() -> None:
+    """Dask's own log lines off: the command reports what matters (a lost worker's tasks simply rerun)."""
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
+
+
+@contextlib.contextmanager
+def local_cluster(workers: int | None = None, dashboard: int | None = None):
+    """A ``LocalCluster`` on 127.0.0.1: ``workers`` processes (default: the usable cores) of one thread each.
+
+    The dashboard is off unless ``dashboard`` gives its port (on 127.0.0.1 too). The workers start
+    from a fork server that has imported the tasks (see :func:`_start_method`). Closed on exit,
+    its worker processes with it.
+    """
+    import dask
+    from distributed import LocalCluster
+
+    quiet()
+    count = workers or len(os.sched_getaffinity(0))
+    with dask.config.set({"distributed.worker.multiprocessing-method": _start_method()}):  # restarts too
+        cluster = LocalCluster(
+            n_workers=count, threads_per_worker=1, processes=True, host="127.0.0.1",
+            dashboard_address=None if dashboard is None else f"127.0.0.1:{dashboard}",
+            silence_logs=logging.CRITICAL,
+        )  # fmt: skip
+        try:
+            yield cluster
+        finally:
+            with held():
+                cluster.close()
+
+
+def _start_method() -> str:
+    """How the local cluster's worker processes start: forked from a server that imported the tasks once.
+
+    A fresh interpreter per worker (``spawn``) imports Dask, numpy and MuJoCo again in each, about
+    a second of CPU apiece; a fork server imports them once, before the first worker. Where there
+    is no fork server (Windows), ``spawn``.
+    """
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return "spawn"
+    import dask
+    from distributed.utils import get_mp_context
+
+    with dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"}):
+        ctx = get_mp_context()  # sets Dask's list of modules for the server, once...
+    ctx.set_forkserver_preload(["distributed", TASKS])  # ...replaced by Dask and the tasks (numpy, MuJoCo)
+    return "forkserver"
+
+
+def _check_workers(client, scheduler: str) -> None:
+    try:
+        client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+    except Exception:
+        raise EngineError(f"--scheduler {scheduler}: no worker joined within {CONNECT_TIMEOUT_S} s") from None
+    try:
+        versions = client.run(_version)
+    except Exception as exc:
+        raise EngineError(f"--scheduler {scheduler}: a worker cannot import accfb_mujoco: {_one_line(exc)}") from None
+    other = {w: v for w, v in versions.items() if v != __version__}
+    if other:
+        w, v = next(iter(other.items()))
+        raise EngineError(f"--scheduler {scheduler}: worker {w} runs accfb_mujoco {v}, this command {__version__}")

@@ -1,0 +1,186 @@
+"""The results of a sweep as a tidy Parquet table: one row per setting and figure, complete at every moment.
+
+Columns: the swept fields (typed as the Scenario's: float64, int64, bool or string; the poles
+``a:b:c`` and the model path as strings), ``figure`` (name with unit), ``median``, ``p5``, ``p95``,
+``mean`` (float64) and ``runs`` (int64). Rows come in the grid's order, first axis slowest. The
+file's metadata (key ``accfb_sweep``, JSON) holds what every setting shares: the fields that are not
+swept, the model, the runs per setting, the package's version; ``--resume`` refuses a file whose
+metadata differ from the command's.
+
+The table is rewritten whole (a temporary file next to it, synced, renamed over it) each time
+settings finish, at most every :data:`WRITE_EVERY_S` seconds and at the end or at a stop, so the
+file at the path is always a complete table of the settings finished so far.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from ..interrupts import held
+from .grid import KINDS, Axis, format_value, parse_value
+from .tasks import FIGURES, STATISTICS
+
+META_KEY = b"accfb_sweep"
+WRITE_EVERY_S = 1.0  # a sweep of many short settings rewrites its table at most this often
+
+
+class ResultsError(ValueError):
+    """A results file that ``--resume`` cannot continue; one line."""
+
+
+def _arrow_type(field: str) -> pa.DataType:
+    kind = KINDS[field]
+    return {"float": pa.float64(), "float or none": pa.float64(), "int": pa.int64(), "bool": pa.bool_()}.get(
+        kind, pa.string()
+    )
+
+
+def _cell(field: str, value):
+    return format_value(field, value) if _arrow_type(field) == pa.string() else value
+
+
+def schema(axes: list[Axis], meta: dict) -> pa.Schema:
+    """The table's schema: swept fields, figure, the four statistics, runs; ``meta`` as JSON metadata."""
+    columns = [pa.field(a.field, _arrow_type(a.field)) for a in axes]
+    columns += [pa.field("figure", pa.string())] + [pa.field(s, pa.float64()) for s in STATISTICS]
+    columns.append(pa.field("runs", pa.int64()))
+    return pa.schema(columns, metadata={META_KEY: json.dumps(meta, sort_keys=True).encode()})
+
+
+class ResultsTable:
+    """The rows of finished settings, kept in grid order and written to ``path`` (if any) atomically.
+
+    Parameters
+    ----------
+    path : path or None
+        The ``.parquet`` file; None keeps the rows in memory only.
+    axes : list of Axis
+        The swept fields, in the grid's order.
+    meta : dict
+        What every setting shares (see the module docstring); stored in the file.
+    order : dict
+        Swept values (tuple, axis order) -> position in the grid.
+    """
+
+    def __init__(self, path, axes: list[Axis], meta: dict, order: dict[tuple, int]) -> None:
+        self.path = None if path is None else Path(path)
+        self.axes, self.meta, self.order = axes, meta, order
+        self.rows: dict[tuple, dict] = {}  # swept values -> {"runs": N, "figures": {figure: 4 statistics}}
+        self._foreign: list[tuple] = []  # settings read from the file that are not in this grid, in file order
+        self._dirty = False
+        self._written = 0.0
+
+    def load(self) -> int:
+        """Read the settings already in the file (``--resume``); return how many. A missing file holds none."""
+        if self.path is None or not self.path.exists():
+            return 0
+        try:
+            table = pq.read_table(self.path)
+        except Exception as exc:  # pyarrow's ArrowInvalid and OSError: not a Parquet file, damaged
+            raise ResultsError(f"--resume: {self.path} is not a readable Parquet file: {_first(exc)}") from None
+        raw = (table.schema.metadata or {}).get(META_KEY)
+        if raw is None:
+            raise ResultsError(f"--resume: {self.path} is not an accfb-sweep results file (no {META_KEY.decode()} "
+                               "metadata)")  # fmt: skip
+        theirs = json.loads(raw)
+        if theirs != self.meta:
+            diff = sorted(k for k in set(theirs) | set(self.meta) if theirs.get(k) != self.meta.get(k))
+            shown = "; ".join(f"{k}: file {theirs.get(k)!r}, now {self.meta.get(k)!r}" for k in diff[:3])
+            raise ResultsError(f"--resume: {self.path} was made with other settings ({shown}): give the same "
+                               "options, or another --results file")  # fmt: skip
+        fields = [a.field for a in self.axes]
+        expected = schema(self.axes, self.meta)
+        if table.schema.names != expected.names or table.schema.types != expected.types:
+            raise ResultsError(f"--resume: {self.path} sweeps {', '.join(table.schema.names[:-6])}, this command "
+                               f"{', '.join(fields)}: the same axes are needed")  # fmt: skip
+        data = table.to_pylist()
+        for row in data:
+            values = tuple(parse_value(f, row[f]) if isinstance(row[f], str) and _arrow_type(f) == pa.string()
+                           else row[f] for f in fields)  # fmt: skip
+            entry = self.rows.get(values)
+            if entry is None:
+                entry = self.rows[values] = {"runs": row["runs"], "figures": {}}
+                if values not in self.order:
+                    self._foreign.append(values)
+            entry["figures"][row["figure"]] = tuple(row[s] for s in STATISTICS)
+        complete = {v for v, e in self.rows.items() if set(e["figures"]) == set(FIGURES)}
+        self.rows = {v: e for v, e in self.rows.items() if v in complete}
+        self._foreign = [v for v in self._foreign if v in complete]
+        return len(self.rows)
+
+    def __contains__(self, values: tuple) -> bool:
+        return values in self.rows
+
+    def add(self, values: tuple, summary: dict) -> None:
+        """A finished setting: its swept values and its :func:`~accfb_mujoco.sweeps.tasks.summarise`."""
+        self.rows[values] = summary
+        self._dirty = True
+
+    def flush(self, force: bool = True) -> None:
+        """Write the file if rows were added (unless ``force`` is False and the last write was recent)."""
+        if self.path is None or not self._dirty:
+            return
+        if not force and time.monotonic() - self._written < WRITE_EVERY_S:
+            return
+        write_atomically(self.path, self.table())
+        self._dirty = False
+        self._written = time.monotonic()
+
+    def settings(self) -> list[tuple]:
+        """The finished settings' swept values: the grid's in its order, then the file's others."""
+        mine = sorted((v for v in self.rows if v in self.order), key=self.order.__getitem__)
+        return mine + [v for v in self._foreign if v in self.rows]
+
+    def table(self) -> pa.Table:
+        """Every finished setting as rows of the tidy table."""
+        cols: dict[str, list] = {name: [] for name in schema(self.axes, self.meta).names}
+        for values in self.settings():
+            entry = self.rows[values]
+            for figure in FIGURES:
+                for a, v in zip(self.axes, values, strict=True):
+                    cols[a.field].append(_cell(a.field, v))
+                cols["figure"].append(figure)
+                for s, x in zip(STATISTICS, entry["figures"][figure], strict=True):
+                    cols[s].append(x)
+                cols["runs"].append(entry["runs"])
+        return pa.Table.from_pydict(cols, schema=schema(self.axes, self.meta))
+
+
+def write_atomically(path: Path, table: pa.Table) -> None:
+    """Write ``table`` to a temporary file next to ``path``, sync it, rename it over ``path``.
+
+    A failure or a signal at any point leaves the old file as it was and no temporary file.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = None
+    try:
+        with held():
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".parquet.part", dir=path.parent)
+        with os.fdopen(fd, "wb") as f:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.fchmod(f.fileno(), 0o666 & ~umask)
+            pq.write_table(table, f)
+            f.flush()
+            os.fsync(f.fileno())
+        with held():
+            os.replace(tmp, path)
+            tmp = None
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except FileNotFoundError:
+                pass
+
+
+def _first(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
