@@ -55,3 +55,16 @@ def compare_recording(tmp_path_factory):
     out = tmp_path_factory.mktemp("compare") / "compare.rrd"
     assert main(["--noise-snr", "25", "--seeds", "2", "--out", str(out)]) == 0
     return out
+
+
+@pytest.fixture(scope="session")
+def dask_cluster():
+    """A local Dask cluster of two worker processes (one thread each, on 127.0.0.1) for the session.
+
+    Its tests carry ``pytest.mark.xdist_group("dask")``, so one pytest worker runs them all and
+    starts this once; it is closed, its processes with it, when the session ends.
+    """
+    from accfb_mujoco.sweeps.engine import local_cluster
+
+    with local_cluster(2) as cluster:
+        yield cluster

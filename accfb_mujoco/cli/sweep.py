@@ -185,7 +185,8 @@ def sweep_main(argv: list[str] | None = None) -> int:
         try:
             settings, refused = grid_.expand(axes, base, args.model, OPTION_OF)
         except grid_.GridError as exc:  # every bad value at once: those of the parsing, then of the settings
-            lines += [line for line in exc.lines if line not in lines]
+            named = {line.split(": ", 1)[0] for line in lines}
+            lines += [line for line in exc.lines if line.split(": ", 1)[0] not in named]  # one line per value
         if lines:
             raise UsageError("\n".join(lines))
         by_model: dict = {}

@@ -55,7 +55,7 @@ class SweepPanel:
 
 
 def positions(field: SweptField) -> tuple[list[int | None], str]:
-    """Each value's place on the timeline and the axis' caption (what one step of it is).
+    """Each value's place on the timeline, and what the x-axis reads (``in ms``, ``0 paper, 1 integral``).
 
     Numbers are scaled by the least power of ten (up to 1e9) that makes them whole; seconds take
     an SI prefix. Names are numbered in the order given.
@@ -80,9 +80,9 @@ def positions(field: SweptField) -> tuple[list[int | None], str]:
         step = field.unit
     else:
         step = f"{10.0**-power:g}" + (f" {field.unit}" if field.unit else "")
-    caption = f"{field.name} in {step}" if step else field.name
+    caption = f"in {step}" if step else "as it is"
     if any(p is None for p in places):
-        caption += " (none not drawn)"
+        caption += "; none not drawn"
     return places, caption
 
 
@@ -133,7 +133,7 @@ def write_sweep(
             root = f"{_shown(panel)}/{field.name}/{panel.key}"
             views.append(rrb.TimeSeriesView(origin=root, name=panel.title, axis_x=axis_x, plot_legend=legend))
         marks = "median line" if field.numbers is not None else "median dots"
-        title = f"against {caption} (x-axis)" + (f": {key}" if key else "") + f"; {marks}, p5 ▼, p95 ▲"
+        title = f"against {field.name} (x-axis {caption})" + (f": {key}" if key else "") + f"; {marks}, p5 ▼, p95 ▲"
         tabs.append(rrb.Grid(*views, grid_columns=2, name=title))
         drawn.append((field, places, others, combos, names))
     blueprint_ = rrb.Blueprint(

@@ -220,19 +220,24 @@ def quiet() -> None:
 def local_cluster(workers: int | None = None, dashboard: int | None = None):
     """A ``LocalCluster`` on 127.0.0.1: ``workers`` processes (default: the usable cores) of one thread each.
 
-    The dashboard is off unless ``dashboard`` gives its port (on 127.0.0.1 too). The workers start
-    from a fork server that has imported the tasks (see :func:`_start_method`). Closed on exit,
-    its worker processes with it.
+    Dask's scheduler and workers always listen for HTTP too, for their dashboard and status
+    pages. Without ``dashboard`` they serve no page at all (no routes), on ports of their own
+    on 127.0.0.1; with it, the scheduler serves the dashboard on 127.0.0.1:``dashboard``. The
+    workers start from a fork server that has imported the tasks (see :func:`_start_method`).
+    Closed on exit, its worker processes with it.
     """
     import dask
     from distributed import LocalCluster
 
     quiet()
     count = workers or len(os.sched_getaffinity(0))
-    with dask.config.set({"distributed.worker.multiprocessing-method": _start_method()}):  # restarts too
+    config = {"distributed.worker.multiprocessing-method": _start_method()}  # for the nannies' restarts too
+    if dashboard is None:
+        config |= {"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}
+    with dask.config.set(config):
         cluster = LocalCluster(
             n_workers=count, threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address=None if dashboard is None else f"127.0.0.1:{dashboard}",
+            dashboard_address=f"127.0.0.1:{dashboard or 0}", scheduler_kwargs={"dashboard": dashboard is not None},
             silence_logs=logging.CRITICAL,
         )  # fmt: skip
         try:

@@ -213,7 +213,9 @@ def check_model(path: str | None, option: str) -> PlantParams:
         runner_for(kind, path)
         return load_plant(path).params
     except ModelError as exc:
-        raise ValueError(f"{option}: {exc}") from None
+        text = str(exc)
+        text = text[len(str(path)) + 2 :] if path is not None and text.startswith(f"{path}: ") else text
+        raise ValueError(f"{option}: {text}") from None
 
 
 def expand(
