@@ -1,6 +1,6 @@
 """Benchmarks of accfb-mujoco, every figure measured in this one invocation.
 
-Run:  python scripts/bench.py [--quick] [--speed-only]
+Run:  python scripts/bench.py [--quick] [--speed-only] [--sweep-only]
 
 Prints each figure and its target. The ratios of the estimator's speed are measured in CPU time
 (single-threaded code, so other processes on a shared machine do not skew one side). Speed is
@@ -98,7 +98,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer repetitions and a smaller batch comparison")
     parser.add_argument("--speed-only", action="store_true", help="only the three speed ratios of the estimator")
+    parser.add_argument("--sweep-only", action="store_true", help="only accfb-sweep on Dask: overhead, scaling, memory")
+    parser.add_argument("--sweep-child", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.sweep_child is not None:
+        sweep_child(args.sweep_child)
+        return
+    if args.sweep_only:
+        _print(sweep_rows(args.quick))
+        return
     repeat = 1 if args.quick else 3
     rows = []
 
@@ -186,7 +194,120 @@ def main() -> None:
         ("writing, share of the whole `accfb-sim` command", f"{100 * t_write / t_cmd:.0f} % of {t_cmd:.2f} s", "≤ 10 %")
     )
 
+    rows += sweep_rows(args.quick)
     _print(rows)
+
+
+# --- accfb-sweep on Dask ----------------------------------------------------------------------------
+
+SWEEP_GRID = ["--grid", "noise_snr_db=20,30", "equations=paper,integral"]  # 4 settings
+
+
+def sweep_child(argv: list[str]) -> None:
+    """Run accfb-sweep ARGV in this fresh process; print JSON: CPU s of this process and of every process the
+    cluster started (read just before it closes), this process' peak RSS, the tasks' hosts."""
+    import json
+    import os
+
+    import psutil
+
+    from accfb_mujoco.cli import sweep as cli
+    from accfb_mujoco.sweeps import engine as engine_mod
+
+    seen = {"workers_cpu": 0.0, "hosts": []}
+    real = engine_mod.open_engine
+
+    class Spy:
+        def __init__(self, *a, **k):
+            self.context = real(*a, **k)
+
+        def __enter__(self):
+            self.engine = self.context.__enter__()
+            return self.engine
+
+        def __exit__(self, *exc):
+            total = 0.0
+            for p in psutil.Process().children(recursive=True):  # fork server, workers (and what they reaped)
+                try:
+                    t = p.cpu_times()
+                    total += t.user + t.system + t.children_user + t.children_system
+                except psutil.Error:
+                    pass
+            seen["workers_cpu"] = total
+            if self.engine.client is not None:
+                seen["hosts"] = sorted({w.split("//")[1].split(":")[0] for w in self.engine.client.nthreads()})
+            return self.context.__exit__(*exc)
+
+    cli.open_engine = Spy
+    with open(os.devnull, "w") as null:
+        stdout, sys.stdout = sys.stdout, null
+        try:
+            code = cli.sweep_main(argv)
+        finally:
+            sys.stdout = stdout
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    print(json.dumps(dict(seen, code=code, driver_cpu=me.ru_utime + me.ru_stime, driver_rss_mib=me.ru_maxrss / 1024)))
+
+
+def sweep_command(argv: list[str]) -> dict:
+    """accfb-sweep ARGV in a fresh process (startup, imports and cluster included): wall s and its JSON report."""
+    import json
+
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, __file__, "--sweep-child", *argv], check=True, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    assert report["code"] == 0, out.stderr
+    return dict(report, wall=wall, cpu=report["driver_cpu"] + report["workers_cpu"])
+
+
+def sweep_rows(quick: bool) -> list[tuple[str, str, str]]:
+    """The figures of issue 12: overhead per core against in-process batched runs, scaling, driver memory.
+
+    Each command runs in a fresh process (imports, cluster start and stop included), in turns, and
+    the best of ``repeat`` turns counts: on a shared machine the slowest turns measure the others.
+    """
+    rows = []
+    runs, repeat = (125, 1) if quick else (500, 2)  # per setting: 4 settings, 2,000 runs
+    base = [*SWEEP_GRID, "--runs", str(runs), "--out", str(Path(tempfile.mkdtemp()) / "s.rrd")]
+    configs = {0: ["--scheduler", "none"], 1: ["--workers", "1"], 2: ["--workers", "2"]}
+    best_of: dict[int, dict] = {}
+    for _ in range(repeat):
+        for workers, extra in configs.items():
+            r = sweep_command([*base, *extra])
+            assert workers == 0 or r["hosts"] == ["127.0.0.1"], r["hosts"]
+            old = best_of.get(workers)
+            best_of[workers] = r if old is None else dict(r, wall=min(r["wall"], old["wall"]),
+                                                              cpu=min(r["cpu"], old["cpu"]))  # fmt: skip
+    here, total = best_of[0], 4 * runs
+    rows.append((f"accfb-sweep, {total:,} runs in process (--scheduler none): wall s / CPU s, best of {repeat}",
+                 f"{here['wall']:.1f} / {here['cpu']:.1f}", ""))  # fmt: skip
+    for workers in (1, 2):
+        r = best_of[workers]
+        rows.append((f"the same on a local cluster of {workers} worker(s): wall s / CPU s of all processes",
+                     f"{r['wall']:.1f} / {r['cpu']:.1f}", ""))  # fmt: skip
+        rows.append((f"  {workers} worker(s): wall x workers / in-process wall (per core used)",
+                     f"{r['wall'] * workers / here['wall']:.2f}×", "≤ 1.3×"))  # fmt: skip
+        rows.append((f"  {workers} worker(s): CPU of all processes / in-process CPU", f"{r['cpu'] / here['cpu']:.2f}×",
+                     "≤ 1.3×"))  # fmt: skip
+        rows.append((f"  {workers} worker(s): runs per second per core (wall x workers)",
+                     f"{total / (r['wall'] * workers):.0f}", ""))  # fmt: skip
+    one = best_of[1]
+    rate = total / one["cpu"]  # runs per CPU second on a cluster, start-up included
+    overhead = one["cpu"] - here["cpu"]  # the cluster's fixed cost: imports in the fork server, scheduler, nanny
+    steady = total / here["cpu"]  # runs per CPU second in process (imports and recording included)
+    rows.append(("runs per CPU second, local cluster of 1 worker, start-up included", f"{rate:.0f}", ""))
+    rows.append(("the cluster's own CPU s (1 worker, against in process)", f"{overhead:.1f}", ""))
+    study = 1e7 / (64 * steady) + overhead
+    rows.append(("10⁷ runs on 64 cores at the in-process rate, + that start-up", f"{study / 60:.0f} min", ""))
+    # the driver's memory: the same tiny runs (10 ms each), 10⁴ then 10⁶ of them (quick: 10⁵)
+    tiny = ["--duration", "0.01", "--eps", "0.002", "--t-max", "0.008", "--runs-per-task", "1000"]
+    for n_runs, settings in ((10_000, 10), (100_000 if quick else 1_000_000, 100)):
+        grid = ["--grid", "noise_snr_db=" + ",".join(str(20 + i / 10) for i in range(settings))]
+        r = sweep_command([*grid, *tiny, "--runs", str(n_runs // settings), "--out", base[-1]])
+        rows.append((f"driver peak RSS, {n_runs:,} runs ({settings} settings, local cluster), MiB",
+                     f"{r['driver_rss_mib']:.0f}", "independent of runs, < 500"))  # fmt: skip
+    return rows
 
 
 def _print(rows) -> None:

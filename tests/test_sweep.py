@@ -194,7 +194,7 @@ BAD = [
     (["--grid", "noise_snr_db=10", "--snr", "20"], ["--snr and --grid noise_snr_db=... sweep the same field"]),
     (["--grid", f"seed={2**63}"], ["--grid seed=9223372036854775808: the seed must be a whole number from 0 to"]),
     (["--grid", "drop_rate=0.1", "identify=true"], ["--grid drop_rate=0.1: identification needs every sample"]),
-    (["--scheduler", "http://x"], ["--scheduler must be 'none' or a scheduler address tcp://HOST:PORT"]),
+    (["--scheduler", "http://x"], ["--scheduler must be none, local or a scheduler address tcp://HOST:PORT"]),
     (["--resume"], ["--resume needs --results"]),
 ]
 
@@ -270,6 +270,32 @@ def test_the_recording_draws_each_figure_against_each_swept_field(reference):
 def test_swept_numbers_sit_on_whole_steps_named_in_the_title(numbers, unit, places, caption):
     field = recording.SweptField("eps", unit, tuple(str(n) for n in numbers), numbers)
     assert recording.sweep.positions(field) == (places, caption)
+
+
+# ---- accfb-mc --scheduler: one large setting, memory bounded in N ----------------------------------
+
+
+def test_a_split_monte_carlo_merges_its_blocks_as_one_process_does(dask_cluster):
+    from distributed import Client
+
+    from accfb_mujoco.simulation.montecarlo import run_monte_carlo as in_one_process
+    from accfb_mujoco.sweeps.large_mc import run_split_monte_carlo
+
+    sc = Scenario(noise_snr_db=25.0, seed=4, duration=0.6)
+    here = in_one_process(sc, 7, block_runs=3)[0]  # three blocks: histograms merged, edges from the first
+    with Client(dask_cluster.scheduler_address, set_as_default=False) as client:
+        split = run_split_monte_carlo(engine_mod.Engine(client), sc, 7, block_runs=3)
+    alone = run_split_monte_carlo(engine_mod.Engine(), sc, 7, block_runs=3)
+    for name, band in here.bands.items():
+        np.testing.assert_array_equal(split.bands[name], band, err_msg=name)  # the same bits as in one process
+        np.testing.assert_array_equal(alone.bands[name], band, err_msg=name)
+        assert split.rms_summary[name] == alone.rms_summary[name]
+        median, p5, p95, mean = split.rms_summary[name]
+        bound = split.config["rms_error_bound"][name]
+        exact = here.rms[name]
+        assert abs(median - np.median(exact)) <= bound["p50"] and abs(p95 - np.percentile(exact, 95)) <= bound["p95"]
+        assert mean == pytest.approx(np.mean(exact), rel=1e-14)
+    assert split.rms is None and split.config["n_runs"] == 7 and split.config["blocks_of_runs"] == 3
 
 
 # ---- last: it kills a worker of the shared cluster (its nanny starts another) ---------------------

@@ -155,6 +155,21 @@ def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_ru
     budget.check(need, gib, what, reduce + (", or fewer --jobs" if parallel > 1 else ""))
 
 
+def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int) -> None:
+    """accfb-mc --scheduler: this process' window of block histograms and, on a local cluster, ``workers``
+    blocks of runs at once must fit the memory budget."""
+    from ..numerics.statistics import StreamingStats
+    from ..simulation import budget
+    from ..sweeps.large_mc import BLOCK_RUNS
+
+    samples, period = _grid(sc, timestep)
+    histograms = StreamingStats.bytes_needed(2 * BLOCK_RUNS, samples, BLOCK_RUNS)  # one block's, merged
+    driver = (2 * max(workers, 1) + 2) * histograms  # the window ahead, the totals, the first block's edges
+    need = driver + workers * budget.mc_bytes(BLOCK_RUNS, samples, sc.t_max, period, BLOCK_RUNS, windows=sc.windows)
+    budget.check(need, gib, f"blocks of {BLOCK_RUNS:,} runs of {samples:,} control instants",
+                 "use a shorter --duration or fewer --workers")  # fmt: skip
+
+
 def check_memory_sweep(sc, block: int, timestep: float, gib: float | None, parallel: int = 1) -> None:
     """accfb-sweep: ``parallel`` tasks of ``block`` runs at once on this machine must fit the memory budget."""
     from ..simulation import budget

@@ -10,6 +10,7 @@ the MJCF file with MjSpec; run k uses seed S + k and equals the single run with 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -24,8 +25,10 @@ from ..simulation.montecarlo import run_monte_carlo
 from ..simulation.scenario import MAX_WINDOWS
 from .common import (
     Parser,
+    UsageError,
     add_memory_budget,
     check_memory_mc,
+    check_memory_split_mc,
     check_scenarios,
     check_writable,
     finite,
@@ -43,14 +46,20 @@ from .inputs import (
 )
 from .progress import ProgressBar
 
-MAX_RUNS = 100_000
+MAX_RUNS = 100_000  # in one process: the per-run RMS (and --keep-runs, --identify) keep N values
+MAX_SPLIT_RUNS = 10**9  # accfb-mc --scheduler: statistics merged from histograms, memory bounded in N
 RMS_SPAN = f"{RMS_WINDOW[0]:g}-{RMS_WINDOW[1]:g} s"
 
 
 def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
     add = p.add_argument
-    add("--runs", metavar="N", type=whole("--runs", 1, MAX_RUNS), default=runs,
-        help=f"number of runs (1 to {MAX_RUNS}), each with its own noise stream")  # fmt: skip
+    if sweep:
+        add("--runs", metavar="N", type=whole("--runs", 1, MAX_RUNS), default=runs,
+            help=f"runs per setting (1 to {MAX_RUNS}), each with its own noise stream")  # fmt: skip
+    else:
+        add("--runs", metavar="N", type=whole("--runs", 1, MAX_SPLIT_RUNS), default=runs,
+            help=f"number of runs, each with its own noise stream: 1 to {MAX_RUNS} in this process, up to "
+                 f"{MAX_SPLIT_RUNS:.0e} with --scheduler")  # fmt: skip
     add("--seed", metavar="S", type=whole("--seed", 0), default=default("seed"), help="seed of run 0; run k uses S + k")
     if sweep:
         add(
@@ -119,8 +128,38 @@ def mc_parser() -> argparse.ArgumentParser:
         help="also keep every run's trace in memory (N x T) and record each run's position estimation error",
     )
     add_identification(p)
+    p.add_argument("--scheduler", metavar="ADDRESS", default="none",
+                   help="run the blocks of runs as tasks on Dask, with memory bounded whatever --runs: local (a "
+                        "cluster on this machine's cores, on 127.0.0.1) or tcp://HOST:PORT; the percentiles then "
+                        "come from merged histograms, each with its error bound in the configuration")  # fmt: skip
+    p.add_argument("--workers", metavar="N", type=whole("--workers", 1, 1024), default=None,
+                   help="with --scheduler local: worker processes (default: the cores this process may use)")
     p.add_argument("--out", metavar="FILE.rrd", default="recordings/mc.rrd", help="the recording to write")
     return p
+
+
+def _check_split(args, split: bool) -> None:
+    """The options of accfb-mc --scheduler: N beyond one process' reach only there; no per-run data there."""
+    if not split:
+        if args.workers is not None:
+            raise UsageError("--workers sets up --scheduler local's cluster: not without it")
+        if args.runs > MAX_RUNS:
+            raise UsageError(f"--runs: at most {MAX_RUNS:,} in this process (per-run data grow with N); up to "
+                             f"{MAX_SPLIT_RUNS:.0e} with --scheduler local or tcp://HOST:PORT")  # fmt: skip
+        return
+    if args.scheduler != "local":
+        from ..sweeps.engine import EngineError, check_address
+
+        try:
+            check_address(args.scheduler)
+        except EngineError as exc:
+            raise UsageError(str(exc)) from None
+        if args.workers is not None:
+            raise UsageError("--workers sets up --scheduler local's cluster: not with an address")
+    for option, given in (("--keep-runs", args.keep_runs), ("--identify", args.identify)):
+        if given:
+            raise UsageError(f"{option} keeps N values per run, against --scheduler's memory bounded in N: "
+                             "use one of the two")  # fmt: skip
 
 
 def mc_main(argv: list[str] | None = None) -> int:
@@ -128,16 +167,34 @@ def mc_main(argv: list[str] | None = None) -> int:
     messages.install("accfb-mc")
 
     def body() -> str:
+        split = args.scheduler != "none"
+        _check_split(args, split)
         check_seed_range(args.seed, args.runs)
         sc = _scenario(args, noise_snr_db=args.noise_snr, **identification_fields(args))
         check_runs("accfb-mc", [sc], args.model)  # a bad model or setting is reported before anything runs
         timestep = check_scenarios([sc], args.model)
-        check_memory_mc(sc, args.runs, timestep, args.memory_budget, keep_runs=args.keep_runs)
+        if split:
+            workers = args.workers or len(os.sched_getaffinity(0)) if args.scheduler == "local" else 0
+            check_memory_split_mc(sc, timestep, args.memory_budget, workers)
+        else:
+            check_memory_mc(sc, args.runs, timestep, args.memory_budget, keep_runs=args.keep_runs)
         out = Path(args.out)
         check_out_name(out)
         check_writable(out)
         bar = ProgressBar(f"{args.runs} runs")
-        result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
+        if split:
+            from ..sweeps.engine import EngineError, open_engine
+            from ..sweeps.large_mc import run_split_monte_carlo
+
+            try:
+                with open_engine(args.scheduler, args.workers) as engine:
+                    result, traces = run_split_monte_carlo(engine, sc, args.runs, args.model, progress=bar), None
+            except EngineError as exc:
+                raise UsageError(str(exc)) from None
+            finally:
+                bar.close()
+        else:
+            result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
         bar.close()
         note = diverged_note(result.config)
         if note:

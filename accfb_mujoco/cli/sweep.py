@@ -60,9 +60,9 @@ def sweep_parser() -> argparse.ArgumentParser:
         help="accelerometer noise SNR in dB of every setting when noise_snr_db is not swept")  # fmt: skip
     _common(p, runs=200, sweep=True)
     add_identification(p)
-    add("--scheduler", metavar="ADDRESS", default=None,
-        help="where the tasks run: tcp://HOST:PORT for a running Dask scheduler, or none for this process "
-             "(default: a local cluster started and stopped by the command, on 127.0.0.1)")  # fmt: skip
+    add("--scheduler", metavar="ADDRESS", default="local",
+        help="where the tasks run: local (a cluster started and stopped by the command, on 127.0.0.1), "
+             "tcp://HOST:PORT for a running Dask scheduler, or none for this process")  # fmt: skip
     add("--workers", metavar="N", type=whole("--workers", 1, 1024), default=None,
         help="worker processes of the local cluster (default: the cores this process may use)")  # fmt: skip
     add("--dashboard", metavar="PORT", type=whole("--dashboard", 1, 65535), default=None,
@@ -166,14 +166,14 @@ def sweep_main(argv: list[str] | None = None) -> int:
     def body() -> str:
         if args.resume and args.results is None:
             raise UsageError("--resume needs --results FILE.parquet: the file whose settings are skipped")
-        if args.scheduler is not None and (args.workers is not None or args.dashboard is not None):
+        if args.scheduler != "local" and (args.workers is not None or args.dashboard is not None):
             raise UsageError("--workers and --dashboard set up the local cluster: not with --scheduler")
         if args.dashboard is not None:
             try:
                 import bokeh  # noqa: F401  (Dask's dashboard is drawn with it)
             except ImportError:
                 raise UsageError("--dashboard needs bokeh, which is not installed: pip install bokeh") from None
-        if args.scheduler not in (None, "none"):
+        if args.scheduler not in ("local", "none"):
             from ..sweeps.engine import check_address
 
             try:
@@ -195,7 +195,7 @@ def sweep_main(argv: list[str] | None = None) -> int:
         timesteps = {m: check_runs("accfb-sweep", scs, m).params.timestep for m, scs in by_model.items()}
         sizes = {s.index: args.runs_per_task or block_runs(s.scenario, timesteps[s.model], args.runs)
                  for s in settings}  # fmt: skip
-        if args.scheduler in (None, "none") and settings:  # the tasks run on this machine: its memory
+        if args.scheduler in ("local", "none") and settings:  # the tasks run on this machine: its memory
             big = max(settings, key=lambda s: sizes[s.index])
             parallel = 1 if args.scheduler == "none" else (args.workers or len(os.sched_getaffinity(0)))
             check_memory_sweep(big.scenario, sizes[big.index], timesteps[big.model], args.memory_budget, parallel)

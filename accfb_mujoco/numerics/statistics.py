@@ -56,7 +56,8 @@ class McResult:
     """Statistics of a batch. ``bands[name]`` has rows mean, p5, p50, p95, each (T,), NaN where no
     run had a value; ``rms[name]`` is (n_runs,) over the RMS window; ``true`` holds x(0) and xdot(0).
     ``identification[name]`` (identifying runs only, else None) is each run's final identified
-    mass (kg), damping (N*s/m) and stiffness (N/m), (n_runs,), NaN where none existed."""
+    mass (kg), damping (N*s/m) and stiffness (N/m), (n_runs,), NaN where none existed. ``rms`` is None
+    when the runs were split over processes with bounded memory: ``rms_summary`` then holds its statistics."""
 
     t: np.ndarray
     bands: dict[str, np.ndarray]
@@ -64,6 +65,16 @@ class McResult:
     true: dict[str, float]
     config: dict
     identification: dict[str, np.ndarray] | None = None
+    # a Monte Carlo split over processes keeps no per-run arrays (``rms`` is None): per signal, the
+    # (median, p5, p95, mean) of its per-run RMS from merged histograms (see ``config["rms_error_bound"]``)
+    rms_summary: dict[str, tuple[float, float, float, float]] | None = None
+
+    def rms_statistics(self, signal: str) -> tuple[float, float, float, float]:
+        """(median, p5, p95, mean) of the per-run RMS of ``signal``: exact from ``rms``, else ``rms_summary``."""
+        if self.rms is None:
+            return self.rms_summary[signal]
+        r = self.rms[signal]
+        return float(np.median(r)), float(np.percentile(r, 5)), float(np.percentile(r, 95)), float(np.mean(r))
 
 
 class RunRms:
@@ -106,7 +117,10 @@ class StreamingStats:
     in the module docstring.
     """
 
-    def __init__(self, n_runs: int, n_samples: int, x0: float, xdot0: float, block: int = 64) -> None:
+    def __init__(
+        self, n_runs: int, n_samples: int, x0: float, xdot0: float, block: int = 64, histograms: bool = False,
+        edges: dict[str, np.ndarray] | None = None,
+    ) -> None:  # fmt: skip
         self.n_runs, self.x0, self.xdot0 = n_runs, x0, xdot0
         self.t = np.zeros(n_samples)
         self.bands = {name: np.full((4, n_samples), np.nan) for name in SIGNALS}
@@ -115,7 +129,12 @@ class StreamingStats:
         self._first, self._size, self._index = 0, n_runs, 0  # the current block of runs
         self._buf: dict[str, np.ndarray] = {}
         self._rows: list[int] = []
-        self._merged = None  # per signal: sums, min, max, edges, counts over blocks (several blocks only)
+        # per signal: sums, min, max, edges, counts over blocks (several blocks, or asked for: one block of a
+        # Monte Carlo split over processes, whose edges come from its first block)
+        self._merged = new_histograms(n_samples) if histograms else None
+        self._set_edges = edges is None
+        for name, e in (edges or {}).items():
+            self._merged[name]["edges"][:] = e
 
     @staticmethod
     def bytes_needed(n_runs: int, n_samples: int, block_runs: int, block: int = 64) -> int:
@@ -129,13 +148,7 @@ class StreamingStats:
         """The next steps are those of runs ``first`` to ``first + size - 1``."""
         self._flush()
         if self._index == 0 and size < self.n_runs and self._merged is None:
-            T = self.t.size
-            self._merged = {
-                name: dict(sum=np.zeros(T), lo=np.full(T, np.inf), hi=np.full(T, -np.inf),
-                           edges=np.zeros((T, EDGE_GRID.size), np.float32),
-                           counts=np.zeros((T, EDGE_GRID.size + 1), np.int32))
-                for name in SIGNALS
-            }  # fmt: skip
+            self._merged = new_histograms(self.t.size)
         if first > 0:
             self._index += 1
         self._first, self._size = first, size
@@ -169,32 +182,22 @@ class StreamingStats:
                 self.bands[name][0, at] = b.mean(axis=1)
                 self.bands[name][1:, at] = np.percentile(b, QUANTILES, axis=1)
                 continue
-            m = self._merged[name]
-            m["sum"][at] += b.sum(axis=1)
-            m["lo"][at] = np.minimum(m["lo"][at], b.min(axis=1))
-            m["hi"][at] = np.maximum(m["hi"][at], b.max(axis=1))
-            if self._index == 0:
-                m["edges"][at] = np.quantile(b, EDGE_GRID, axis=1).T.astype(np.float32)
-            edges = m["edges"][at].astype(float)
-            for r, k in enumerate(at):
-                idx = np.searchsorted(edges[r], b[r], side="right")
-                m["counts"][k] += np.bincount(idx, minlength=EDGE_GRID.size + 1).astype(np.int32)
+            add_to_histogram(self._merged[name], at, b, set_edges=self._index == 0 and self._set_edges)
         self._rows = []
+
+    def histograms(self) -> dict:
+        """The merged histograms (after the last step): what a block of a split Monte Carlo hands on."""
+        self._flush()
+        return self._merged
+
+    def per_run_rms(self) -> dict[str, np.ndarray]:
+        """Each run's RMS, (n_runs,) per signal."""
+        self._flush()
+        return self._rms.result()
 
     def _merge(self) -> dict:
         """Fill the bands from the merged histograms; return the largest error bound per signal and row."""
-        bounds = {}
-        n = self.n_runs
-        for name, m in self._merged.items():
-            have = np.flatnonzero(m["counts"].sum(axis=1) == n)
-            band = self.bands[name]
-            band[0, have] = m["sum"][have] / n
-            bounds[name] = {}
-            for row, q in enumerate(QUANTILES, start=1):
-                value, bound = _histogram_quantile(m, have, q, n)
-                band[row, have] = value
-                bounds[name][f"p{q:g}"] = float(bound.max()) if bound.size else 0.0
-        return bounds
+        return histogram_bands(self._merged, self.n_runs, self.bands)
 
     def result(self, config: dict) -> McResult:
         self._flush()
@@ -206,6 +209,57 @@ class StreamingStats:
         else:
             config["band_method"] = "exact percentiles across all runs"
         return McResult(t=self.t, bands=self.bands, rms=rms, true={"x0": self.x0, "xdot0": self.xdot0}, config=config)
+
+
+def new_histograms(n_samples: int, names=SIGNALS) -> dict:
+    """Empty merged histograms of ``n_samples`` instants per signal: sum, min, max, bin edges, counts."""
+    T, E = n_samples, EDGE_GRID.size
+    return {name: dict(sum=np.zeros(T), lo=np.full(T, np.inf), hi=np.full(T, -np.inf),
+                       edges=np.zeros((T, E), np.float32), counts=np.zeros((T, E + 1), np.int32))
+            for name in names}  # fmt: skip
+
+
+def add_to_histogram(m: dict, at: np.ndarray, b: np.ndarray, set_edges: bool) -> None:
+    """Count ``b`` (instants ``at`` x runs) into the histograms ``m``; the first block sets the edges."""
+    m["sum"][at] += b.sum(axis=1)
+    m["lo"][at] = np.minimum(m["lo"][at], b.min(axis=1))
+    m["hi"][at] = np.maximum(m["hi"][at], b.max(axis=1))
+    if set_edges:
+        m["edges"][at] = np.quantile(b, EDGE_GRID, axis=1).T.astype(np.float32)
+    edges = m["edges"][at].astype(float)
+    for r, k in enumerate(at):
+        idx = np.searchsorted(edges[r], b[r], side="right")
+        m["counts"][k] += np.bincount(idx, minlength=EDGE_GRID.size + 1).astype(np.int32)
+
+
+def merge_histograms(into: dict, part: dict) -> None:
+    """Add the histograms of the next block of runs (same edges) to ``into``, in block order.
+
+    Counts, minima and maxima merge exactly in any order; the sums are added in the order of the
+    calls, as one process adds its blocks one after the other, so the mean does not depend on
+    where the blocks ran.
+    """
+    for name, m in into.items():
+        p = part[name]
+        m["sum"] += p["sum"]
+        np.minimum(m["lo"], p["lo"], out=m["lo"])
+        np.maximum(m["hi"], p["hi"], out=m["hi"])
+        m["counts"] += p["counts"]
+
+
+def histogram_bands(merged: dict, n: int, bands: dict[str, np.ndarray]) -> dict:
+    """Fill ``bands`` (rows mean, p5, p50, p95) from merged histograms of ``n`` runs; the error bound of each."""
+    bounds = {}
+    for name, m in merged.items():
+        have = np.flatnonzero(m["counts"].sum(axis=1) == n)
+        band = bands[name]
+        band[0, have] = m["sum"][have] / n
+        bounds[name] = {}
+        for row, q in enumerate(QUANTILES, start=1):
+            value, bound = _histogram_quantile(m, have, q, n)
+            band[row, have] = value
+            bounds[name][f"p{q:g}"] = float(bound.max()) if bound.size else 0.0
+    return bounds
 
 
 def _histogram_quantile(m: dict, rows: np.ndarray, q: float, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -254,7 +308,7 @@ def rms_table(results: dict[str, McResult]) -> str:
         text = rms_label(signal)
         cells = []
         for n in names:
-            r = results[n].rms[signal]
-            cells += [f"{np.median(r):.2e}", f"{np.percentile(r, 95):.2e}", f"{np.mean(r):.2e}"]
+            median, _, p95, mean = results[n].rms_statistics(signal)
+            cells += [f"{median:.2e}", f"{p95:.2e}", f"{mean:.2e}"]
         lines.append(f"| {text} ({unit}) | " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -4,7 +4,9 @@ Each band view draws the p5–p95 band as a filled area (a line that runs betwee
 every instant, drawn with min/max aggregation), the mean as a wide gold line and the median as
 a thin red line over it, so that the two stay distinguishable where they coincide. The per-run
 RMS are bar charts (static data, so that they show on any timeline); they are also stored as
-scalars on the ``run`` timeline, for :func:`~accfb_mujoco.recording.load`.
+scalars on the ``run`` timeline, for :func:`~accfb_mujoco.recording.load`. A Monte Carlo split
+over processes (``accfb-mc --scheduler``) keeps no per-run arrays: it has no per-run tab, and its
+table (and configuration, ``rms_summary``) holds the RMS statistics.
 """
 
 from __future__ import annotations
@@ -85,7 +87,7 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
         grid_columns=2,
         name="Per-run RMS",
     )
-    tabs = [bands, rms]
+    tabs = [bands] if result is not None and result.rms is None else [bands, rms]  # split: no per-run arrays
     if result is not None and result.identification is not None:
         true, nan = (result.config or {}).get("plant") or {}, float("nan")
         tabs.append(rrb.Grid(
@@ -125,6 +127,8 @@ def write_mc(result, path: str | os.PathLike, signals: dict, summary: str, trace
             if truth is not None:
                 style(rec, f"mc/{name}/true", "true")
                 log_scalars(rec, f"mc/{name}/true", result.t, np.full(result.t.size, truth))
+            if result.rms is None:  # a Monte Carlo split over processes: the table holds the RMS statistics
+                continue
             rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name], color=(214, 39, 40)), static=True)
             runs = np.arange(result.rms[name].size)
             log_scalars(rec, f"rms/{name}", runs, result.rms[name], timeline="run")

@@ -97,6 +97,38 @@ class Engine:
         """Worker address -> process id (empty in process)."""
         return {} if self.client is None else self.client.run(_pid)
 
+    def share(self, value):
+        """``value`` for the arguments of many tasks: sent to the workers once (Dask), or itself (in process)."""
+        if self.client is None:
+            return value
+        return self.client.scatter(value, broadcast=True, hash=False)
+
+    def ordered(self, fn: Callable, calls: list[tuple], window: int | None = None) -> Iterator:
+        """``fn(*args)`` for each tuple of ``calls``, yielded in their order, at most ``window`` ahead.
+
+        A failed call raises here. With Dask, later calls run meanwhile; the results that come
+        early wait (at most ``window``, by default twice the worker threads), so the memory held
+        does not grow with the number of calls.
+        """
+        if self.client is None:
+            for args in calls:
+                yield fn(*args)
+            return
+        window = window or 2 * self.workers
+        pending: list = []
+        calls = iter(calls)
+        while True:
+            while len(pending) < window:
+                args = next(calls, None)
+                if args is None:
+                    break
+                pending.append(self.client.submit(fn, *args, pure=False))
+            if not pending:
+                return
+            head = pending.pop(0)
+            yield head.result()  # waits; raises the task's exception
+            head.release()
+
     def run(self, jobs: Iterator[Job], on_outcome: Callable[[Outcome], None],
             on_task: Callable[[], None] | None = None) -> None:  # fmt: skip
         """Run every job; ``on_outcome`` gets each setting as it finishes, ``on_task`` each finished task."""
@@ -167,14 +199,14 @@ def check_address(address: str) -> str:
     """A scheduler address ``tcp://HOST:PORT``, or :class:`EngineError` saying what is allowed."""
     m = ADDRESS.match(address)
     if not m or not 0 < int(m.group(2)) < 65536:
-        raise EngineError(f"--scheduler must be 'none' or a scheduler address tcp://HOST:PORT, got {address!r}")
+        raise EngineError(f"--scheduler must be none, local or a scheduler address tcp://HOST:PORT, got {address!r}")
     return address
 
 
 @contextlib.contextmanager
 def open_engine(scheduler: str | None = None, workers: int | None = None,
                 dashboard: int | None = None) -> Iterator[Engine]:  # fmt: skip
-    """The engine of ``--scheduler`` (None: a local cluster of ``workers`` processes), closed on exit.
+    """The engine of ``--scheduler`` (None or "local": a local cluster of ``workers`` processes), closed on exit.
 
     ``dashboard`` is the local cluster's dashboard port on 127.0.0.1 (None: no dashboard).
     What this starts is closed however the block ends, Ctrl-C included.
@@ -188,7 +220,7 @@ def open_engine(scheduler: str | None = None, workers: int | None = None,
             with held():  # a Ctrl-C while the cluster starts waits for it, so that it is stopped whole
                 from distributed import Client
 
-                if scheduler is None:
+                if scheduler in (None, "local"):
                     cluster = stack.enter_context(local_cluster(workers, dashboard))
                     client = Client(cluster, set_as_default=False)
                     count = len(cluster.workers)
@@ -202,7 +234,7 @@ def open_engine(scheduler: str | None = None, workers: int | None = None,
                         raise EngineError(f"--scheduler {scheduler}: cannot reach the scheduler: {reason}") from None
                     description = f"the cluster at {scheduler}"
             engine = Engine(client, description)
-            if scheduler is not None:
+            if scheduler not in (None, "local"):
                 _check_workers(client, scheduler)
             yield engine
         finally:
