@@ -18,7 +18,8 @@ from pathlib import Path
 from accfb_mujoco import recording
 from accfb_mujoco.cli import sim
 from accfb_mujoco.cli.compare import main as compare_main
-from accfb_mujoco.cli.mc import mc_main, sweep_main
+from accfb_mujoco.cli.mc import mc_main
+from accfb_mujoco.cli.sweep import sweep_main
 from accfb_mujoco.numerics import metrics
 from accfb_mujoco.numerics.statistics import SIGNALS, rms_table
 from accfb_mujoco.simulation.loop import Scenario, simulate
@@ -48,7 +49,9 @@ def recordings(work: Path) -> dict[str, Path]:
     result, _ = run_monte_carlo(Scenario(noise_snr_db=25.0, equations="integral"), 200)
     recording.write_mc(result, work / "mc_per_run.rrd", SIGNALS, rms_table({"integral, 25 dB": result}), active_tab=1)
     assert compare_main(["--noise-snr", "25", "--seed", "1", "--seeds", "20", "--out", str(work / "compare.rrd")]) == 0
-    assert sweep_main(["--runs", "50", "--out", str(work / "sweep.rrd")]) == 0
+    sweep = ["--grid", "noise_snr_db=10,20,30,40", "equations=paper,integral,integral-bias", "--runs", "50",
+             "--scheduler", "none", "--out", str(work / "sweep.rrd")]  # fmt: skip
+    assert sweep_main(sweep) == 0
     names = {"fig2_noise_free": "fig2_noise_free", "fig3_snr25": "fig3_snr25", "fig3_3d": "fig3_3d",
              "estimator_tab": "estimator_tab", "mc": "mc_integral_bands", "mc_per_run": "mc_per_run",
              "identification_tab": "identification_tab", "compare": "compare", "sweep": "sweep"}  # fmt: skip

@@ -249,12 +249,11 @@ def test_the_recording_draws_each_figure_against_each_swept_field(reference):
     np.testing.assert_array_equal(x, [0, 1])
     layout = recording.blueprint_layout(out)
     tabs = sorted(c["name"] for c in layout["containers"].values() if c["kind"] == 4)
-    assert tabs == ["against equations (x-axis 0 paper, 1 integral): red noise_snr_db=20, blue noise_snr_db=30; "
-                    "median dots, p5 ▼, p95 ▲",
-                    "against noise_snr_db (x-axis in dB): red equations=paper, blue equations=integral; "
-                    "median line, p5 ▼, p95 ▲"]  # fmt: skip
+    assert tabs == ["equations, x 0 paper, 1 integral; noise_snr_db: red 20, blue 30",
+                    "noise_snr_db, x in dB; equations: red paper, blue integral"]  # fmt: skip
     names = {v["name"] for v in layout["views"].values() if v.get("name")}
-    assert "position estimation error x − x̂: RMS (log10 m)" in names
+    assert "position estimation error x − x̂: RMS (log10 m); median line, p5 ▼, p95 ▲" in names
+    assert "position estimation error x − x̂: RMS (log10 m); median dots, p5 ▼, p95 ▲" in names
     assert layout["time_panel"]["timeline"] == "swept value"
 
 

@@ -153,7 +153,7 @@ def _record(axes: list[grid_.Axis], table: ResultsTable, out: Path, text: str, c
                 for values in table.settings() if all(v in index[i] for i, v in enumerate(values))]  # fmt: skip
     panels = [recording.SweepPanel(name, figure, f"{rms_label(name)}: RMS (log10 {SIGNALS[name][1]})", True)
               for figure, name in FIGURES.items() if name is not None]  # fmt: skip
-    panels.append(recording.SweepPanel("diverged", DIVERGED, "runs that diverged (share of the setting's runs)",
+    panels.append(recording.SweepPanel("diverged", DIVERGED, "share of the setting's runs that diverged (mean)",
                                        False))  # fmt: skip
     recording.write_sweep(fields, settings, panels, out, text, config)
 
@@ -242,6 +242,7 @@ def sweep_main(argv: list[str] | None = None) -> int:
         try:
             if jobs:
                 with open_engine(args.scheduler, args.workers, args.dashboard) as engine:
+                    bar(0.0, f"0/{len(todo)} settings on {engine.description}")
                     engine.run(iter(jobs), on_outcome, on_task)
         except EngineError as exc:
             raise UsageError(str(exc)) from None

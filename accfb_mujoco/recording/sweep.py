@@ -102,6 +102,7 @@ def write_sweep(
     path: str | os.PathLike,
     summary: str,
     config: dict,
+    active_tab: int = 0,
 ) -> Path:
     """Record each panel's figure against each swept field.
 
@@ -116,6 +117,8 @@ def write_sweep(
         What to draw, one panel per figure.
     path, summary, config
         The .rrd file, the Markdown table (tab "Table") and the stored configuration.
+    active_tab : int
+        The tab shown first (a field's, in the grid's order; the table's is the last).
     """
     tabs, drawn = [], []
     for f_index, field in enumerate(fields):
@@ -124,20 +127,24 @@ def write_sweep(
         combos = sorted({tuple(ix[i] for i in others) for ix, _ in settings})
         names = [" ".join(f"{fields[i].name}={fields[i].labels[c]}" for i, c in zip(others, combo, strict=True))
                  for combo in combos]  # fmt: skip
-        key = ", ".join(f"{PALETTE_NAMES[j % 10]} {n}" for j, n in enumerate(names)) if others else ""
+        # the tab's title: the field, its axis, and the colour of each combination of the others' values
+        values = ["/".join(fields[i].labels[c] for i, c in zip(others, combo, strict=True)) for combo in combos]
+        key = ", ".join(f"{PALETTE_NAMES[j % 10]} {v}" for j, v in enumerate(values))
+        title = f"{field.name}, x {caption}" + (f"; {'/'.join(fields[i].name for i in others)}: {key}" if key else "")
         shown = [p for p in places if p is not None]
         axis_x = _view_range(shown)
         legend = rrb.PlotLegend(visible=len(combos) > len(PALETTE))  # colours repeat: then the legend tells
+        marks = "median line" if field.numbers is not None else "median dots"
         views = []
         for panel in panels:
             root = f"{_shown(panel)}/{field.name}/{panel.key}"
-            views.append(rrb.TimeSeriesView(origin=root, name=panel.title, axis_x=axis_x, plot_legend=legend))
-        marks = "median line" if field.numbers is not None else "median dots"
-        title = f"against {field.name} (x-axis {caption})" + (f": {key}" if key else "") + f"; {marks}, p5 ▼, p95 ▲"
+            name = f"{panel.title}; {marks}, p5 ▼, p95 ▲" if panel.log else panel.title
+            axis_y = None if panel.log else rrb.ScalarAxis(range=(-0.05, 1.05))  # a share of runs
+            views.append(rrb.TimeSeriesView(origin=root, name=name, axis_x=axis_x, axis_y=axis_y, plot_legend=legend))
         tabs.append(rrb.Grid(*views, grid_columns=2, name=title))
         drawn.append((field, places, others, combos, names))
     blueprint_ = rrb.Blueprint(
-        rrb.Tabs(*tabs, rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Table")),
+        rrb.Tabs(*tabs, rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Table"), active_tab=active_tab),
         rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed"),
         collapse_panels=True,
     )
