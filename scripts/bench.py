@@ -292,14 +292,21 @@ def sweep_rows(quick: bool) -> list[tuple[str, str, str]]:
                      "≤ 1.3×"))  # fmt: skip
         rows.append((f"  {workers} worker(s): runs per second per core (wall x workers)",
                      f"{total / (r['wall'] * workers):.0f}", ""))  # fmt: skip
-    one = best_of[1]
-    rate = total / one["cpu"]  # runs per CPU second on a cluster, start-up included
-    overhead = one["cpu"] - here["cpu"]  # the cluster's fixed cost: imports in the fork server, scheduler, nanny
+    # the cluster's fixed cost, alone: a sweep of one run, on a cluster against in process (median of 3)
+    tiny_run = ["--grid", "noise_snr_db=20", "--runs", "1", "--duration", "0.6", "--out", base[-1]]
+    fixed = {}
+    for workers, extra in configs.items():
+        fixed[workers] = float(np.median([sweep_command([*tiny_run, *extra])["cpu"] for _ in range(1 if quick else 3)]))
     steady = total / here["cpu"]  # runs per CPU second in process (imports and recording included)
-    rows.append(("runs per CPU second, local cluster of 1 worker, start-up included", f"{rate:.0f}", ""))
-    rows.append(("the cluster's own CPU s (1 worker, against in process)", f"{overhead:.1f}", ""))
-    study = 1e7 / (64 * steady) + overhead
-    rows.append(("10⁷ runs on 64 cores at the in-process rate, + that start-up", f"{study / 60:.0f} min", ""))
+    for workers in (1, 2):
+        cost = fixed[workers] - fixed[0]
+        rows.append((f"the cluster's fixed CPU s, {workers} worker(s) (a one-run sweep against in process)",
+                     f"{cost:.1f}", ""))  # fmt: skip
+        rows.append((f"  so {total:,} runs on {workers} worker(s), CPU against in process",
+                     f"{(here['cpu'] + cost) / here['cpu']:.2f}×", "≤ 1.3×"))  # fmt: skip
+    rows.append(("batched runs per CPU second, in process", f"{steady:.0f}", ""))
+    study = 1e7 / (64 * steady)
+    rows.append(("10⁷ runs on 64 cores at that rate (+ the fixed cost, seconds)", f"{study / 60:.0f} min", ""))
     # the driver's memory: the same tiny runs (10 ms each), 10⁴ then 10⁶ of them (quick: 10⁵)
     tiny = ["--duration", "0.01", "--eps", "0.002", "--t-max", "0.008", "--runs-per-task", "1000"]
     for n_runs, settings in ((10_000, 10), (100_000 if quick else 1_000_000, 100)):

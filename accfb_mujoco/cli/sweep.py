@@ -28,7 +28,7 @@ from ..sweeps.engine import EngineError, Job, open_engine
 from ..sweeps.results import ResultsError, ResultsTable
 from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs, blocks
 from .common import Parser, UsageError, check_memory_sweep, check_writable, finite, run_command
-from .inputs import OPTION_OF, add_identification, check_out_name, check_runs, identification_fields, whole
+from .inputs import OPTION_OF, add_identification, check_out_name, check_runs, default, identification_fields, whole
 from .mc import _common
 from .progress import ProgressBar
 
@@ -51,9 +51,11 @@ def sweep_parser() -> argparse.ArgumentParser:
         "the others' results were written.",
     )
     add = p.add_argument
-    add("--grid", metavar="FIELD=V1,V2", nargs="+", action="extend", default=[],
+    add("--grid", metavar="FIELD=V1,V2", nargs="+", action="extend", default=None,
         help=f"axes of the grid, first axis slowest; FIELD is one of {fields}; numbers in SI units, none for "
-             "an unset value (noise-free, the model's own), true/false, poles as a:b:c")  # fmt: skip
+             "an unset value (noise-free, the model's own), true/false, poles as a:b:c (default, without "
+             "--grid, --snr or --equations: equations=" + ",".join(SWEEP_EQUATIONS) + " noise_snr_db="
+             + ",".join(f"{v:g}" for v in SWEEP_SNR_DB) + ")")  # fmt: skip
     add("--snr", metavar="DB", type=finite("--snr"), nargs="+", default=None,
         help="SNRs in dB to sweep: the same as --grid noise_snr_db=...")  # fmt: skip
     add("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=NOISE_SNR_DB,
@@ -79,7 +81,7 @@ def sweep_parser() -> argparse.ArgumentParser:
 
 def _axes(args) -> tuple[list[grid_.Axis], list[str]]:
     """The axes of --grid, --equations and --snr (default: equations x SNR), and one line per bad value."""
-    axes, lines = grid_.read_grid(args.grid)
+    axes, lines = grid_.read_grid(args.grid or [])
     for option, field, values in (("--equations", "equations", args.equations), ("--snr", "noise_snr_db", args.snr)):
         if values is None:
             continue
@@ -109,7 +111,7 @@ def _seed_problem(seed: int, runs: int) -> str | None:
 def _base(args, axes) -> dict:
     """The Scenario fields of the options, for every setting; the swept ones are replaced per setting."""
     fields = dict(duration=args.duration, eps=args.eps, t_max=args.t_max, windows=args.windows,
-                  equations=args.equations[0] if args.equations else "integral", quadrature=args.quadrature,
+                  equations=default("equations"), quadrature=args.quadrature,
                   law=args.law, seed=args.seed, accel_bias=args.accel_bias, drop_rate=args.drop_rate,
                   noise_snr_db=args.noise_snr, **identification_fields(args))  # fmt: skip
     swept = {a.field for a in axes}

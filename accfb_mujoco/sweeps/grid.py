@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import os
 import typing
 from dataclasses import dataclass
 
@@ -195,7 +196,7 @@ def parse_grid(texts: list[str]) -> list[Axis]:
 
 @dataclass(frozen=True)
 class Setting:
-    """A point of the grid: its position, its swept values (axis order), its scenario and model."""
+    """A point of the grid: its position, its swept values (axis order), its scenario and model (absolute path)."""
 
     index: int
     values: tuple
@@ -256,7 +257,7 @@ def expand(
             field = exc.field if isinstance(exc, SettingError) else None
             refused.append((Setting(index, values, None, m), field, str(exc)))
             continue
-        good.append(Setting(index, values, sc, m))
+        good.append(Setting(index, values, sc, None if m is None else os.path.abspath(m)))  # workers elsewhere
     lines = _bad_values(axes, good, refused, options or {}, _alone(axes, base, model, params))
     if lines:
         raise GridError(lines)
