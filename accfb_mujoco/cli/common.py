@@ -156,15 +156,15 @@ def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_ru
 
 
 def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int) -> None:
-    """accfb-mc --scheduler: this process' window of block histograms and, on a local cluster, ``workers``
-    blocks of runs at once must fit the memory budget."""
+    """accfb-mc --scheduler: this process' histograms (the totals, the edges, the block being merged) and, on
+    a local cluster, ``workers`` blocks of runs at once must fit the memory budget."""
     from ..numerics.statistics import StreamingStats
     from ..simulation import budget
     from ..sweeps.large_mc import BLOCK_RUNS
 
     samples, period = _grid(sc, timestep)
     histograms = StreamingStats.bytes_needed(2 * BLOCK_RUNS, samples, BLOCK_RUNS)  # one block's, merged
-    driver = (2 * max(workers, 1) + 2) * histograms  # the window ahead, the totals, the first block's edges
+    driver = 3 * histograms
     need = driver + workers * budget.mc_bytes(BLOCK_RUNS, samples, sc.t_max, period, BLOCK_RUNS, windows=sc.windows)
     budget.check(need, gib, f"blocks of {BLOCK_RUNS:,} runs of {samples:,} control instants",
                  "use a shorter --duration or fewer --workers")  # fmt: skip

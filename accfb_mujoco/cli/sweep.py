@@ -160,47 +160,97 @@ def _record(axes: list[grid_.Axis], table: ResultsTable, out: Path, text: str, c
     recording.write_sweep(fields, settings, panels, out, text, config)
 
 
+def _check_engine_options(args) -> None:
+    if args.resume and args.results is None:
+        raise UsageError("--resume needs --results FILE.parquet: the file whose settings are skipped")
+    if args.scheduler != "local" and (args.workers is not None or args.dashboard is not None):
+        raise UsageError("--workers and --dashboard set up the local cluster: not with --scheduler")
+    if args.dashboard is not None:
+        try:
+            import bokeh  # noqa: F401  (Dask's dashboard is drawn with it)
+        except ImportError:
+            raise UsageError("--dashboard needs bokeh, which is not installed: pip install bokeh") from None
+    if args.scheduler not in ("local", "none"):
+        from ..sweeps.engine import check_address
+
+        try:
+            check_address(args.scheduler)
+        except EngineError as exc:
+            raise UsageError(str(exc)) from None
+
+
+def _plan(args):
+    """The axes, the settings to run and those refused, and the runs per task of each; every check first."""
+    axes, lines = _axes(args)
+    base = _base(args, axes)
+    settings = refused = []
+    try:
+        settings, refused = grid_.expand(axes, base, args.model, OPTION_OF)
+    except grid_.GridError as exc:  # every bad value at once: those of the parsing, then of the settings
+        named = {line.split(": ", 1)[0] for line in lines}
+        lines += [line for line in exc.lines if line.split(": ", 1)[0] not in named]  # one line per value
+    if lines:
+        raise UsageError("\n".join(lines))
+    by_model: dict = {}
+    for s in settings:
+        by_model.setdefault(s.model, []).append(s.scenario)
+    timesteps = {m: check_runs("accfb-sweep", scs, m).params.timestep for m, scs in by_model.items()}
+    sizes = {s.index: args.runs_per_task or block_runs(s.scenario, timesteps[s.model], args.runs) for s in settings}
+    if args.scheduler in ("local", "none") and settings:  # the tasks run on this machine: its memory
+        big = max(settings, key=lambda s: sizes[s.index])
+        parallel = 1 if args.scheduler == "none" else (args.workers or len(os.sched_getaffinity(0)))
+        check_memory_sweep(big.scenario, sizes[big.index], timesteps[big.model], args.memory_budget, parallel)
+    return axes, base, settings, refused, sizes
+
+
+def _run(args, jobs: list[Job], axes, table: ResultsTable, failed: list[str]) -> None:
+    """Run the jobs on the engine of --scheduler, adding each finished setting to ``table`` as it comes."""
+    total, todo = sum(len(j.blocks) for j in jobs), len(jobs)
+    bar = ProgressBar(f"{total} tasks")
+    done = {"tasks": 0, "settings": 0}
+
+    def draw() -> None:
+        bar(done["tasks"] / max(total, 1), f"{done['settings']}/{todo} settings")
+
+    def on_task() -> None:
+        done["tasks"] += 1
+        draw()
+
+    def on_outcome(outcome) -> None:
+        done["settings"] += 1
+        if outcome.error is not None:
+            line = f"accfb-sweep: setting {outcome.setting.label(axes)} failed: {outcome.error}"
+            failed.append(line)
+            bar.note(line)
+        else:
+            table.add(outcome.setting.values, outcome.summary)
+            table.flush(force=False)
+        draw()
+
+    try:
+        with open_engine(args.scheduler, args.workers, args.dashboard) as engine:
+            bar(0.0, f"0/{todo} settings on {engine.description}")
+            engine.run(iter(jobs), on_outcome, on_task)
+    except EngineError as exc:
+        raise UsageError(str(exc)) from None
+    except BaseException:
+        table.flush()  # what finished stays (Ctrl-C, a signal, an error)
+        if table.path is not None and table.rows:
+            bar.note(f"accfb-sweep: {len(table.rows)} finished settings are in {table.path}; --resume continues")
+        raise
+    finally:
+        bar.close()
+    table.flush()
+
+
 def sweep_main(argv: list[str] | None = None) -> int:
     args = sweep_parser().parse_args(argv)
     messages.install("accfb-sweep")
     failed: list[str] = []
 
     def body() -> str:
-        if args.resume and args.results is None:
-            raise UsageError("--resume needs --results FILE.parquet: the file whose settings are skipped")
-        if args.scheduler != "local" and (args.workers is not None or args.dashboard is not None):
-            raise UsageError("--workers and --dashboard set up the local cluster: not with --scheduler")
-        if args.dashboard is not None:
-            try:
-                import bokeh  # noqa: F401  (Dask's dashboard is drawn with it)
-            except ImportError:
-                raise UsageError("--dashboard needs bokeh, which is not installed: pip install bokeh") from None
-        if args.scheduler not in ("local", "none"):
-            from ..sweeps.engine import check_address
-
-            try:
-                check_address(args.scheduler)
-            except EngineError as exc:
-                raise UsageError(str(exc)) from None
-        axes, lines = _axes(args)
-        base = _base(args, axes)
-        try:
-            settings, refused = grid_.expand(axes, base, args.model, OPTION_OF)
-        except grid_.GridError as exc:  # every bad value at once: those of the parsing, then of the settings
-            named = {line.split(": ", 1)[0] for line in lines}
-            lines += [line for line in exc.lines if line.split(": ", 1)[0] not in named]  # one line per value
-        if lines:
-            raise UsageError("\n".join(lines))
-        by_model: dict = {}
-        for s in settings:
-            by_model.setdefault(s.model, []).append(s.scenario)
-        timesteps = {m: check_runs("accfb-sweep", scs, m).params.timestep for m, scs in by_model.items()}
-        sizes = {s.index: args.runs_per_task or block_runs(s.scenario, timesteps[s.model], args.runs)
-                 for s in settings}  # fmt: skip
-        if args.scheduler in ("local", "none") and settings:  # the tasks run on this machine: its memory
-            big = max(settings, key=lambda s: sizes[s.index])
-            parallel = 1 if args.scheduler == "none" else (args.workers or len(os.sched_getaffinity(0)))
-            check_memory_sweep(big.scenario, sizes[big.index], timesteps[big.model], args.memory_budget, parallel)
+        _check_engine_options(args)
+        axes, base, settings, refused, sizes = _plan(args)
         out = Path(args.out)
         check_out_name(out)
         check_writable(out)
@@ -217,46 +267,11 @@ def sweep_main(argv: list[str] | None = None) -> int:
             if kept:
                 print(f"accfb-sweep: --resume: {kept} settings already in {results_path}, skipped", file=sys.stderr)
         for s, message in refused:
-            line = f"accfb-sweep: setting {s.label(axes)} refused: {message}"
-            failed.append(line)
-            print(line, file=sys.stderr)
-        todo = [s for s in settings if s.values not in table]
-        jobs = [Job(s, blocks(args.runs, sizes[s.index])) for s in todo]
-        total = sum(len(j.blocks) for j in jobs)
-        bar = ProgressBar(f"{total} tasks")
-        done = {"tasks": 0, "settings": 0}
-
-        def on_task() -> None:
-            done["tasks"] += 1
-            bar(done["tasks"] / max(total, 1), f"{done['settings']}/{len(todo)} settings")
-
-        def on_outcome(outcome) -> None:
-            done["settings"] += 1
-            if outcome.error is not None:
-                line = f"accfb-sweep: setting {outcome.setting.label(axes)} failed: {outcome.error}"
-                failed.append(line)
-                bar.note(line)
-            else:
-                table.add(outcome.setting.values, outcome.summary)
-                table.flush(force=False)
-            bar(done["tasks"] / max(total, 1), f"{done['settings']}/{len(todo)} settings")
-
-        try:
-            if jobs:
-                with open_engine(args.scheduler, args.workers, args.dashboard) as engine:
-                    bar(0.0, f"0/{len(todo)} settings on {engine.description}")
-                    engine.run(iter(jobs), on_outcome, on_task)
-        except EngineError as exc:
-            raise UsageError(str(exc)) from None
-        except BaseException:
-            table.flush()  # what finished stays (Ctrl-C, a signal, an error)
-            if results_path is not None and table.rows:
-                bar.note(f"accfb-sweep: {len(table.rows)} finished settings are in {results_path}; "
-                         "--resume continues")  # fmt: skip
-            raise
-        finally:
-            bar.close()
-        table.flush()
+            failed.append(f"accfb-sweep: setting {s.label(axes)} refused: {message}")
+            print(failed[-1], file=sys.stderr)
+        jobs = [Job(s, blocks(args.runs, sizes[s.index])) for s in settings if s.values not in table]
+        if jobs:
+            _run(args, jobs, axes, table, failed)
         if not table.rows:
             raise UsageError("no setting finished: nothing to record")
         diverged = sum(round(e["figures"][DIVERGED][3] * e["runs"]) for e in table.rows.values())

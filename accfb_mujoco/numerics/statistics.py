@@ -232,16 +232,17 @@ def add_to_histogram(m: dict, at: np.ndarray, b: np.ndarray, set_edges: bool) ->
         m["counts"][k] += np.bincount(idx, minlength=EDGE_GRID.size + 1).astype(np.int32)
 
 
-def merge_histograms(into: dict, part: dict) -> None:
-    """Add the histograms of the next block of runs (same edges) to ``into``, in block order.
+def merge_histograms(into: dict, part: dict, sums: bool = True) -> None:
+    """Add the histograms of another block of runs (same edges) to ``into``.
 
-    Counts, minima and maxima merge exactly in any order; the sums are added in the order of the
-    calls, as one process adds its blocks one after the other, so the mean does not depend on
-    where the blocks ran.
+    Counts, minima and maxima merge exactly in any order. The sums (``sums``) are added as the
+    calls come: in block order, as one process adds its blocks, the mean does not depend on
+    where the blocks ran; a caller whose blocks come in another order adds them itself.
     """
     for name, m in into.items():
         p = part[name]
-        m["sum"] += p["sum"]
+        if sums:
+            m["sum"] += p["sum"]
         np.minimum(m["lo"], p["lo"], out=m["lo"])
         np.maximum(m["hi"], p["hi"], out=m["hi"])
         m["counts"] += p["counts"]

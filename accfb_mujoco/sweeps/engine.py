@@ -103,31 +103,38 @@ class Engine:
             return value
         return self.client.scatter(value, broadcast=True, hash=False)
 
-    def ordered(self, fn: Callable, calls: list[tuple], window: int | None = None) -> Iterator:
-        """``fn(*args)`` for each tuple of ``calls``, yielded in their order, at most ``window`` ahead.
+    def unordered(self, fn: Callable, calls: list[tuple], window: int | None = None) -> Iterator[tuple[int, object]]:
+        """(i, ``fn(*calls[i])``) for every call, as they finish, at most ``window`` running or waiting.
 
-        A failed call raises here. With Dask, later calls run meanwhile; the results that come
-        early wait (at most ``window``, by default twice the worker threads), so the memory held
-        does not grow with the number of calls.
+        A failed call raises here. With Dask, ``window`` defaults to three tasks per worker
+        thread, so the results held never grow with the number of calls.
         """
         if self.client is None:
-            for args in calls:
-                yield fn(*args)
+            for i, args in enumerate(calls):
+                yield i, fn(*args)
             return
-        window = window or 2 * self.workers
-        pending: list = []
-        calls = iter(calls)
-        while True:
-            while len(pending) < window:
-                args = next(calls, None)
-                if args is None:
-                    break
-                pending.append(self.client.submit(fn, *args, pure=False))
-            if not pending:
-                return
-            head = pending.pop(0)
-            yield head.result()  # waits; raises the task's exception
-            head.release()
+        from distributed import as_completed
+
+        window = window or IN_FLIGHT_PER_THREAD * self.workers
+        calls = iter(enumerate(calls))
+        queue = as_completed([], loop=self.client.loop, with_results=False)
+        index = {}
+
+        def submit() -> None:
+            item = next(calls, None)
+            if item is not None:
+                future = self.client.submit(fn, *item[1], pure=False)
+                index[future.key] = item[0]
+                queue.add(future)
+
+        for _ in range(window):
+            submit()
+        for future in queue:
+            result = future.result()  # raises the task's exception
+            i = index.pop(future.key)
+            future.release()
+            submit()
+            yield i, result
 
     def run(self, jobs: Iterator[Job], on_outcome: Callable[[Outcome], None],
             on_task: Callable[[], None] | None = None) -> None:  # fmt: skip

@@ -5,8 +5,10 @@ quantiles: per instant for the bands over time, and for the per-run RMS of each 
 :class:`~accfb_mujoco.numerics.statistics.StreamingStats` does for blocks in one process. Every
 other block counts its runs into histograms with those edges and hands on only them (about
 15 MB for 2 s at 1 kHz, whatever the block's runs), never a per-run array. This process merges
-them in block order (:func:`~accfb_mujoco.numerics.statistics.merge_histograms`), holding at
-most a window of blocks ahead, so its memory does not grow with the number of runs.
+each as it comes (:func:`~accfb_mujoco.numerics.statistics.merge_histograms`: counts, minima
+and maxima are exact in any order) and adds the sums in block order, holding only the sums (a
+hundred kB a block) of the blocks that finished before an earlier one; at most three tasks per
+worker thread are out at a time, so its memory does not grow with the number of runs.
 
 What comes out: the bands' mean from sums added in block order, their percentiles from the
 merged histograms; the per-run RMS' median, p5 and p95 from their histograms, their mean from
@@ -93,7 +95,7 @@ def run_split_monte_carlo(
         if progress is not None:
             progress(done[0] / len(parts))
 
-    (head,) = list(engine.ordered(mc_block, [(scenario, model, *parts[0], None)]))
+    ((_, head),) = list(engine.unordered(mc_block, [(scenario, model, *parts[0], None)]))
     tick()
     edges = {"bands": {k: m["edges"] for k, m in head["bands"].items()},
              "rms": {k: m["edges"] for k, m in head["rms"].items()}}  # fmt: skip
@@ -101,9 +103,20 @@ def run_split_monte_carlo(
     diverged = head["config"]["diverged_runs"]
     warnings = head["config"].get("mujoco_warnings", 0)
     shared = engine.share(edges)
-    for part in engine.ordered(mc_block, [(scenario, model, first, size, shared) for first, size in parts[1:]]):
-        merge_histograms(bands_total, part["bands"])
-        merge_histograms(rms_total, part["rms"])
+    sums: dict[int, dict] = {}  # the sums of blocks that finished before an earlier one: added in block order
+    following = 0
+    calls = [(scenario, model, first, size, shared) for first, size in parts[1:]]
+    for i, part in engine.unordered(mc_block, calls):
+        for total, histograms in ((bands_total, part["bands"]), (rms_total, part["rms"])):
+            merge_histograms(total, histograms, sums=False)  # counts, minima, maxima: exact in any order
+        sums[i] = {"bands": {k: m["sum"] for k, m in part["bands"].items()},
+                   "rms": {k: m["sum"] for k, m in part["rms"].items()}}  # fmt: skip
+        while following in sums:
+            block = sums.pop(following)
+            for name in SIGNALS:
+                bands_total[name]["sum"] += block["bands"][name]
+                rms_total[name]["sum"] += block["rms"][name]
+            following += 1
         diverged += part["config"]["diverged_runs"]
         warnings += part["config"].get("mujoco_warnings", 0)
         tick()
