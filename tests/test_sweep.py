@@ -178,6 +178,21 @@ def test_a_refused_setting_is_one_line_and_the_rest_complete(tmp_path, capsys):
     assert {(r["eps"], r["t_max"]) for r in rows} == {(0.05, 0.25), (0.05, 0.6), (0.2, 0.6)}
 
 
+def test_the_model_is_an_axis_like_any_field(tmp_path, capsys):
+    from accfb_mujoco.simulation.plant import default_model_path
+
+    stiff = tmp_path / "stiff.xml"
+    stiff.write_text(default_model_path().read_text().replace('stiffness="4"', 'stiffness="9"', 1))
+    argv = ["--grid", f"model={default_model_path()},{stiff}", "--runs", "2", "--duration", "0.6", "--scheduler",
+            "none", "--results", str(tmp_path / "m.parquet"), "--out", str(tmp_path / "m.rrd")]  # fmt: skip
+    assert sweep_cli.sweep_main(argv) == 0
+    rows = pq.read_table(tmp_path / "m.parquet").to_pylist()
+    assert [r["model"] for r in rows[:: len(FIGURES)]] == [str(default_model_path()), str(stiff)]
+    tracking = [r["median"] for r in rows if r["figure"].startswith("tracking_err")]
+    assert tracking[0] != tracking[1]  # another plant, other runs
+    capsys.readouterr()
+
+
 BAD = [
     (["--grid", "eps=abc"], ["--grid eps=abc: eps must be a number in s"]),
     (["--grid", "eps=-1,0.05,x", "drop_rate=2", "nosuch=1"],
