@@ -268,7 +268,7 @@ def sweep_rows(quick: bool) -> list[tuple[str, str, str]]:
     the best of ``repeat`` turns counts: on a shared machine the slowest turns measure the others.
     """
     rows = []
-    runs, repeat = (125, 1) if quick else (500, 2)  # per setting: 4 settings, 2,000 runs
+    runs, repeat = (125, 1) if quick else (500, 3)  # per setting: 4 settings, 2,000 runs
     base = [*SWEEP_GRID, "--runs", str(runs), "--out", str(Path(tempfile.mkdtemp()) / "s.rrd")]
     configs = {0: ["--scheduler", "none"], 1: ["--workers", "1"], 2: ["--workers", "2"]}
     best_of: dict[int, dict] = {}
