@@ -54,10 +54,10 @@ def step_signals(step) -> dict[str, np.ndarray]:
 @dataclass
 class McResult:
     """Statistics of a batch. ``bands[name]`` has rows mean, p5, p50, p95, each (T,), NaN where no
-    run had a value; ``rms[name]`` is (n_runs,) over the RMS window; ``true`` holds x(0) and xdot(0).
+    run had a value; ``rms[name]`` is (n_runs,) over the RMS window; ``true`` holds x(0) and xdot(0)
+    (for the slider's signals; for other signals, the value each signal's RMS is taken against).
     ``identification[name]`` (identifying runs only, else None) is each run's final identified
-    mass (kg), damping (N*s/m) and stiffness (N/m), (n_runs,), NaN where none existed. ``rms`` is None
-    when the runs were split over processes with bounded memory: ``rms_summary`` then holds its statistics."""
+    mass (kg), damping (N*s/m) and stiffness (N/m), (n_runs,), NaN where none existed."""
 
     t: np.ndarray
     bands: dict[str, np.ndarray]
@@ -77,18 +77,24 @@ class McResult:
         return float(np.median(r)), float(np.percentile(r, 5)), float(np.percentile(r, 95)), float(np.mean(r))
 
 
+def slider_truths(x0: float | None, xdot0: float | None) -> dict[str, float]:
+    """What each slider signal's RMS is taken against: the true initial state for x0_hat, xdot0_hat, else 0."""
+    known = {"x0": x0, "xdot0": xdot0}
+    return {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
+
+
 class RunRms:
     """Each run's RMS of every signal over the RMS window: call with each step, then :meth:`result`.
 
     The per-run half of :class:`StreamingStats`, alone: what a sweep keeps of a run. Run j's RMS
-    depends on run j's samples only, so it is the same in any batch or block of runs.
+    depends on run j's samples only, so it is the same in any batch or block of runs. ``signals``
+    maps each name to what its RMS is taken against (default: the slider's, from x0 and xdot0).
     """
 
-    def __init__(self, n_runs: int, x0: float, xdot0: float) -> None:
-        self._sq = {name: np.zeros(n_runs) for name in SIGNALS}
-        # what each signal's RMS is taken against: the true initial state for x0_hat, xdot0_hat
-        known = {"x0": x0, "xdot0": xdot0}
-        self._truth = {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
+    def __init__(self, n_runs: int, x0: float | None = None, xdot0: float | None = None, *,
+                 signals: dict[str, float] | None = None) -> None:  # fmt: skip
+        self._truth = dict(slider_truths(x0, xdot0) if signals is None else signals)
+        self._sq = {name: np.zeros(n_runs) for name in self._truth}
         self.count = 0  # instants in the RMS window that had an estimate
 
     def add(self, signals: dict[str, np.ndarray], runs: slice = slice(None), count: bool = True) -> None:
@@ -99,6 +105,7 @@ class RunRms:
             self._sq[name][runs] += (values - self._truth[name]) ** 2
 
     def __call__(self, step) -> None:
+        """The slider's observer: the instants of ``metrics.RMS_WINDOW`` that have an estimate."""
         if in_rms_window(step.t) and step.est is not None:
             self.add(step_signals(step))
 
@@ -115,40 +122,62 @@ class StreamingStats:
     :meth:`start_block` before each (a single batch of all ``n_runs`` needs no call). With one
     block the percentiles are exact; with several they come from the merged histograms described
     in the module docstring.
+
+    By default the signals are the slider's :data:`SIGNALS`, taken from each step by
+    :func:`step_signals`, with the RMS over ``metrics.RMS_WINDOW``. Any other plant passes its own:
+    ``signals`` maps each name to the value its RMS is taken against (0 for an error, the truth for
+    an estimated initial state), ``extract(step)`` returns each signal's (n_runs,) values at a step
+    (NaN for all runs where it has none), and ``rms_window`` is the RMS interval (lo, hi) in s.
+
+    ``histograms`` asks for the histogram method even for one block: one block of a Monte Carlo
+    split over processes, whose edges (``edges``, per signal) come from its first block.
     """
 
-    def __init__(
-        self, n_runs: int, n_samples: int, x0: float, xdot0: float, block: int = 64, histograms: bool = False,
-        edges: dict[str, np.ndarray] | None = None,
-    ) -> None:  # fmt: skip
+    def __init__(self, n_runs: int, n_samples: int, x0: float | None = None, xdot0: float | None = None,
+                 block: int = 64, *, signals: dict[str, float] | None = None, extract=None,
+                 rms_window: tuple[float, float] | None = None, histograms: bool = False,
+                 edges: dict[str, np.ndarray] | None = None) -> None:  # fmt: skip
         self.n_runs, self.x0, self.xdot0 = n_runs, x0, xdot0
+        if signals is None:
+            signals = slider_truths(x0, xdot0)
+            self._true = {"x0": x0, "xdot0": xdot0}
+        else:
+            self._true = dict(signals)
+        self._extract = step_signals if extract is None else extract
+        if rms_window is None:
+            self._in_window = in_rms_window
+        else:
+            lo, hi = rms_window
+            self._in_window = lambda t: lo - 1e-12 <= t <= hi + 1e-12
+        self.rms_window = rms_window
         self.t = np.zeros(n_samples)
-        self.bands = {name: np.full((4, n_samples), np.nan) for name in SIGNALS}
-        self._rms = RunRms(n_runs, x0, xdot0)
+        self.bands = {name: np.full((4, n_samples), np.nan) for name in signals}
+        self._rms = RunRms(n_runs, signals=signals)
         self._block = block
         self._first, self._size, self._index = 0, n_runs, 0  # the current block of runs
         self._buf: dict[str, np.ndarray] = {}
         self._rows: list[int] = []
-        # per signal: sums, min, max, edges, counts over blocks (several blocks, or asked for: one block of a
-        # Monte Carlo split over processes, whose edges come from its first block)
-        self._merged = new_histograms(n_samples) if histograms else None
+        # per signal: sums, min, max, edges, counts over blocks (several blocks, or asked for)
+        self._merged = new_histograms(n_samples, self.bands) if histograms else None
         self._set_edges = edges is None
         for name, e in (edges or {}).items():
             self._merged[name]["edges"][:] = e
 
     @staticmethod
-    def bytes_needed(n_runs: int, n_samples: int, block_runs: int, block: int = 64) -> int:
-        """Memory of the statistics, in bytes, for ``n_runs`` runs in blocks of ``block_runs``."""
+    def bytes_needed(
+        n_runs: int, n_samples: int, block_runs: int, block: int = 64, n_signals: int = len(SIGNALS)
+    ) -> int:
+        """Memory of the statistics in bytes: ``n_runs`` runs in blocks of ``block_runs``, ``n_signals`` signals."""
         per_signal = 4 * 8 * n_samples + 8 * n_runs + 8 * block * block_runs  # bands, RMS sums, buffer
         if n_runs > block_runs:
             per_signal += n_samples * (8 * 3 + EDGE_GRID.size * 4 + (EDGE_GRID.size + 1) * 4)
-        return len(SIGNALS) * per_signal + 8 * n_samples
+        return n_signals * per_signal + 8 * n_samples
 
     def start_block(self, first: int, size: int) -> None:
         """The next steps are those of runs ``first`` to ``first + size - 1``."""
         self._flush()
         if self._index == 0 and size < self.n_runs and self._merged is None:
-            self._merged = new_histograms(self.t.size)
+            self._merged = new_histograms(self.t.size, self.bands)
         if first > 0:
             self._index += 1
         self._first, self._size = first, size
@@ -156,14 +185,14 @@ class StreamingStats:
 
     def __call__(self, step) -> None:
         self.t[step.k] = step.t
-        signals = step_signals(step)
+        signals = self._extract(step)
         if not self._buf:
-            self._buf = {name: np.empty((self._block, self._size)) for name in SIGNALS}
+            self._buf = {name: np.empty((self._block, self._size)) for name in self.bands}
         j = len(self._rows)
         for name, values in signals.items():
             self._buf[name][j] = values
         self._rows.append(step.k)
-        if in_rms_window(step.t) and step.est is not None:  # every block sees the same instants: count once
+        if self._in_window(step.t) and step.est is not None:  # every block sees the same instants: count once
             self._rms.add(signals, slice(self._first, self._first + self._size), count=self._index == 0)
         if len(self._rows) == self._block:
             self._flush()
@@ -208,7 +237,7 @@ class StreamingStats:
             config["band_method"] = "histogram merged over blocks of runs, edges from the first block's quantiles"
         else:
             config["band_method"] = "exact percentiles across all runs"
-        return McResult(t=self.t, bands=self.bands, rms=rms, true={"x0": self.x0, "xdot0": self.xdot0}, config=config)
+        return McResult(t=self.t, bands=self.bands, rms=rms, true=self._true, config=config)
 
 
 def new_histograms(n_samples: int, names=SIGNALS) -> dict:

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 from ..numerics.controller import LAWS
 from ..numerics.equations import EQUATION_SETS
+from ..numerics.general_slider import GENERAL
 from ..numerics.quadrature import QUADRATURES
 from ..numerics.reference import REFERENCES
 from ..simulation.plant import ModelError, PlantParams, load_plant
@@ -34,7 +35,7 @@ UNITS = {
     "drop_rate": "", "x0": "m", "xdot0": "m/s", "poles": "1/s", "prior_mass": "kg", "prior_damping": "N*s/m",
     "prior_stiffness": "N/m", "windows": "", "seed": "",
 }  # fmt: skip
-CHOICES = {"equations": tuple(EQUATION_SETS), "quadrature": QUADRATURES, "law": LAWS, "reference": REFERENCES}
+CHOICES = {"equations": (*EQUATION_SETS, GENERAL), "quadrature": QUADRATURES, "law": LAWS, "reference": REFERENCES}
 TRUE, FALSE = ("true", "yes", "1"), ("false", "no", "0")
 
 
