@@ -10,8 +10,13 @@ and mean of the whole setting with numpy, gives the same bits however the runs w
 wherever they ran. A setting's runs are bounded (``MAX_RUNS`` of the command), so keeping its
 per-run figures until it is summarised costs at most 7 x 8 bytes per run, on one worker.
 
-Each kind of model has its block runner (:data:`RUNNERS`): a slider today; a batched runner for
-another kind of model (chains of carts) is one more entry.
+Each kind of model has its block runner (:data:`RUNNERS`), looked up by :func:`model_kind`: a
+slider today. Another kind is one more entry, a function of (scenario, model, first, size) that
+returns the block's :data:`FIGURES`. Chains of carts have a batched runner
+(:func:`accfb_mujoco.simulation.chain_montecarlo.run_chain_monte_carlo`), but not yet that
+function: their runs take a ChainScenario (eps and t_max chosen by conditioning, 6 s by default),
+their figures are per cart and their RMS is over the second half of the run, so their entry must
+first say which cart's figures a setting reports and refuse the fields a chain does not honour.
 """
 
 from __future__ import annotations
@@ -61,7 +66,8 @@ def runner_for(kind: str, path) -> Callable:
         return RUNNERS[kind]
     except KeyError:
         raise ModelError(
-            f"{path}: a {kind} model: sweeps have no batched {kind} runner yet; they run single-slider models"
+            f"{path}: a {kind} model: sweeps run single-slider models (a {kind}'s runs have other figures, per "
+            "cart; accfb-mc --model runs one setting of it)"
         ) from None
 
 
