@@ -18,7 +18,8 @@ from pathlib import Path
 from accfb_mujoco import recording
 from accfb_mujoco.cli import sim
 from accfb_mujoco.cli.compare import main as compare_main
-from accfb_mujoco.cli.mc import mc_main, sweep_main
+from accfb_mujoco.cli.mc import mc_main
+from accfb_mujoco.cli.sweep import sweep_main
 from accfb_mujoco.numerics import metrics
 from accfb_mujoco.numerics.statistics import SIGNALS, rms_table
 from accfb_mujoco.simulation.loop import Scenario, simulate
@@ -70,7 +71,9 @@ def recordings(work: Path, only: set[str] | None = None) -> dict[str, Path]:
         assert compare_main(compare) == 0
         out["compare"] = work / "compare.rrd"
     if want("sweep"):
-        assert sweep_main(["--runs", "50", "--out", str(work / "sweep.rrd")]) == 0
+        sweep = ["--grid", "noise_snr_db=10,20,30,40", "equations=paper,integral,integral-bias", "--runs", "50",
+                 "--scheduler", "none", "--out", str(work / "sweep.rrd")]  # fmt: skip
+        assert sweep_main(sweep) == 0
         out["sweep"] = work / "sweep.rrd"
     chain2 = str(Path(__file__).resolve().parents[1] / "models" / "chain2.xml")
     if want("chain2_snr25"):

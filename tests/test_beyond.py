@@ -79,7 +79,8 @@ def test_long_run_has_no_gap_and_no_growth(long_clean):
     for e in (ex, ev):
         assert np.abs(e[t >= DURATION - 5 * T_MAX]).max() <= 2 * np.abs(e[t < 5 * T_MAX]).max()
     _, ei = _err(long_clean, "02_integral_estimation_error")
-    assert np.abs(ei).max() <= 1e-11  # (README: errors of order 1e-13) int x_hat stays the integral since t = 0 across every reset
+    # int x_hat stays the integral since t = 0 across every reset (README: errors of order 1e-13)
+    assert np.abs(ei).max() <= 1e-11
 
 
 def test_long_run_windows_hand_over_without_a_jump(long_clean):

@@ -13,7 +13,8 @@ from rerun.chunk import RrdReader
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli import sim as cli
-from accfb_mujoco.cli.mc import mc_main, sweep_main
+from accfb_mujoco.cli.mc import mc_main
+from accfb_mujoco.cli.sweep import sweep_main
 from accfb_mujoco.numerics import metrics
 from accfb_mujoco.numerics.statistics import SIGNALS
 from accfb_mujoco.recording import viewer
@@ -47,7 +48,7 @@ def sweep_path(tmp_path_factory):
     """accfb-sweep over two SNRs, 2 short runs each, recorded once."""
     out = tmp_path_factory.mktemp("sweep") / "sweep.rrd"
     assert sweep_main(["--snr", "20", "30", "--runs", "2", "--equations", "paper", "--duration", "0.6",
-                       "--jobs", "1", "--out", str(out)]) == 0  # fmt: skip
+                       "--scheduler", "none", "--out", str(out)]) == 0  # fmt: skip
     return out
 
 
@@ -219,11 +220,11 @@ def test_compare_draws_log_abs_errors_and_sweep_log_rms(compare_recording, sweep
     assert sum(n.startswith("log10 abs(") for n in names) == 3
     out = sweep_path
     rec = recording.load(out)
-    _, median = rec["sweep/x_err/paper_median"]
-    snr, logged = rec["sweep_log10/x_err/paper_median"]
+    _, median = rec["sweep/noise_snr_db/x_err/s0/median"]
+    snr, logged = rec["sweep_log10/noise_snr_db/x_err/s0/median"]
     np.testing.assert_array_equal(snr, [20, 30])
     np.testing.assert_allclose(logged, np.log10(median), rtol=1e-15)
-    assert recording.blueprint_layout(out)["time_panel"]["timeline"] == "snr_db"
+    assert recording.blueprint_layout(out)["time_panel"]["timeline"] == "swept value"
 
 
 # ---- metrics on a trace, the same from memory and from the file ---------------------------------

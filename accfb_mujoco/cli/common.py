@@ -62,10 +62,10 @@ def _existing_ancestor(folder: Path) -> Path:
     return folder
 
 
-def check_writable(path: Path) -> None:
+def check_writable(path: Path, suffix: str = ".rrd", option: str = "--out") -> None:
     """Refuse an output path that cannot be written. Creates nothing: folders are made when the write begins."""
-    if path.suffix != ".rrd":
-        raise UsageError(f"--out must name an .rrd file, got {path}")
+    if path.suffix != suffix:
+        raise UsageError(f"{option} must name a {suffix} file, got {path}")
     if path.is_dir():
         raise UsageError(f"output path is a directory: {path}")
     base = _existing_ancestor(path.parent.absolute())
@@ -161,7 +161,32 @@ def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_ru
     need = parallel * (need + _general_tables(sc, period))
     what = f"{n_runs:,} runs of {samples:,} control instants" + (f", {parallel} at a time" if parallel > 1 else "")
     reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if keep_runs else "")
-    budget.check(need, gib, what, reduce + (", or fewer --jobs" if parallel > 1 else ""))
+    budget.check(need, gib, what, reduce + (", or fewer --workers" if parallel > 1 else ""))
+
+
+def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int) -> None:
+    """accfb-mc --scheduler: this process' histograms (the totals, the edges, the block being merged) and, on
+    a local cluster, ``workers`` blocks of runs at once must fit the memory budget."""
+    from ..numerics.statistics import StreamingStats
+    from ..simulation import budget
+    from ..sweeps.large_mc import BLOCK_RUNS
+
+    samples, period = _grid(sc, timestep)
+    histograms = StreamingStats.bytes_needed(2 * BLOCK_RUNS, samples, BLOCK_RUNS)  # one block's, merged
+    driver = 3 * histograms
+    need = driver + workers * budget.mc_bytes(BLOCK_RUNS, samples, sc.t_max, period, BLOCK_RUNS, windows=sc.windows)
+    budget.check(need, gib, f"blocks of {BLOCK_RUNS:,} runs of {samples:,} control instants",
+                 "use a shorter --duration or fewer --workers")  # fmt: skip
+
+
+def check_memory_sweep(sc, block: int, timestep: float, gib: float | None, parallel: int = 1) -> None:
+    """accfb-sweep: ``parallel`` tasks of ``block`` runs at once on this machine must fit the memory budget."""
+    from ..simulation import budget
+
+    samples, period = _grid(sc, timestep)
+    need = parallel * budget.sweep_task_bytes(block, samples, sc.t_max, period, sc.windows)
+    what = f"tasks of {block:,} runs of {samples:,} control instants, {parallel} at a time"
+    budget.check(need, gib, what, "use a smaller --runs-per-task, a shorter --duration or fewer --workers")
 
 
 def check_memory_compare(sc, seeds: int, timestep: float, gib: float | None) -> None:
@@ -187,7 +212,8 @@ def run_command(prog: str, body: Callable[[], str]) -> int:
     except BrokenPipeError:  # the reader of stdout went away (``| head``): what was written is complete
         return _closed_stdout()
     except (UsageError, ModelError, MemoryBudgetError) as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        for line in str(exc).splitlines():  # one line per bad value
+            print(f"{prog}: error: {line}", file=sys.stderr)
         return 2
     except OutputError as exc:
         print(f"{prog}: error: {exc}; nothing was replaced", file=sys.stderr)

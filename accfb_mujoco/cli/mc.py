@@ -1,7 +1,6 @@
-"""``accfb-mc`` and ``accfb-sweep``: Monte Carlo statistics of the closed loop over noise draws.
+"""``accfb-mc``: Monte Carlo statistics of the closed loop over noise draws (``accfb-sweep``'s options too).
 
 Run:  accfb-mc --runs 1000 --noise-snr 25 --seed 1 --out recordings/mc.rrd
-      accfb-sweep --snr 10 15 20 25 30 40 --runs 200 --equations paper integral
       rerun --bind 127.0.0.1 recordings/mc.rrd
 
 All N runs of ``accfb-mc`` step together in one MuJoCo model holding N sliders, generated from
@@ -13,11 +12,8 @@ of the chain in blocks, bands per cart.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from .. import recording
@@ -30,12 +26,12 @@ from ..numerics.statistics import SIGNALS, rms_table
 from ..simulation import messages
 from ..simulation.montecarlo import run_monte_carlo
 from ..simulation.scenario import MAX_WINDOWS
-from ..simulation.sweep import sweep_setting, sweep_table
 from .common import (
     Parser,
     UsageError,
     add_memory_budget,
     check_memory_mc,
+    check_memory_split_mc,
     check_scenarios,
     check_writable,
     finite,
@@ -54,24 +50,28 @@ from .inputs import (
 )
 from .progress import ProgressBar
 
-MAX_RUNS = 100_000
+MAX_RUNS = 100_000  # in one process: the per-run RMS (and --keep-runs, --identify) keep N values
+MAX_SPLIT_RUNS = 10**9  # accfb-mc --scheduler: statistics merged from histograms, memory bounded in N
 RMS_SPAN = f"{RMS_WINDOW[0]:g}-{RMS_WINDOW[1]:g} s"
-SWEEP_EQUATIONS = ["paper", "integral"]  # the paper's set against the recommended one
-SWEEP_SNR_DB = [10, 15, 20, 25, 30, 40]
 
 
 def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
     add = p.add_argument
-    add("--runs", metavar="N", type=whole("--runs", 1, MAX_RUNS), default=runs,
-        help=f"number of runs (1 to {MAX_RUNS}), each with its own noise stream")  # fmt: skip
+    if sweep:
+        add("--runs", metavar="N", type=whole("--runs", 1, MAX_RUNS), default=runs,
+            help=f"runs per setting (1 to {MAX_RUNS}), each with its own noise stream")  # fmt: skip
+    else:
+        add("--runs", metavar="N", type=whole("--runs", 1, MAX_SPLIT_RUNS), default=runs,
+            help=f"number of runs, each with its own noise stream: 1 to {MAX_RUNS} in this process, up to "
+                 f"{MAX_SPLIT_RUNS:.0e} with --scheduler")  # fmt: skip
     add("--seed", metavar="S", type=whole("--seed", 0), default=default("seed"), help="seed of run 0; run k uses S + k")
     if sweep:
         add(
             "--equations",
-            choices=list(EQUATION_SETS),
+            choices=[*EQUATION_SETS, GENERAL],
             nargs="+",
-            default=SWEEP_EQUATIONS,
-            help="equation sets to compare, in the table's order",
+            default=None,
+            help="equation sets to sweep: the same as --grid equations=...",
         )
     else:
         add("--equations", choices=[*EQUATION_SETS, GENERAL], default=default("equations"),
@@ -136,8 +136,38 @@ def mc_parser() -> argparse.ArgumentParser:
         help="also keep every run's trace in memory (N x T) and record each run's position estimation error",
     )
     add_identification(p)
+    p.add_argument("--scheduler", metavar="ADDRESS", default="none",
+                   help="run the blocks of runs as tasks on Dask, with memory bounded whatever --runs: local (a "
+                        "cluster on this machine's cores, on 127.0.0.1) or tcp://HOST:PORT; the percentiles then "
+                        "come from merged histograms, each with its error bound in the configuration")  # fmt: skip
+    p.add_argument("--workers", metavar="N", type=whole("--workers", 1, 1024), default=None,
+                   help="with --scheduler local: worker processes (default: the cores this process may use)")
     p.add_argument("--out", metavar="FILE.rrd", default="recordings/mc.rrd", help="the recording to write")
     return p
+
+
+def _check_split(args, split: bool) -> None:
+    """The options of accfb-mc --scheduler: N beyond one process' reach only there; no per-run data there."""
+    if not split:
+        if args.workers is not None:
+            raise UsageError("--workers sets up --scheduler local's cluster: not without it")
+        if args.runs > MAX_RUNS:
+            raise UsageError(f"--runs: at most {MAX_RUNS:,} in this process (per-run data grow with N); up to "
+                             f"{MAX_SPLIT_RUNS:.0e} with --scheduler local or tcp://HOST:PORT")  # fmt: skip
+        return
+    if args.scheduler != "local":
+        from ..sweeps.engine import EngineError, check_address
+
+        try:
+            check_address(args.scheduler)
+        except EngineError as exc:
+            raise UsageError(str(exc)) from None
+        if args.workers is not None:
+            raise UsageError("--workers sets up --scheduler local's cluster: not with an address")
+    for option, given in (("--keep-runs", args.keep_runs), ("--identify", args.identify)):
+        if given:
+            raise UsageError(f"{option} keeps N values per run, against --scheduler's memory bounded in N: "
+                             "use one of the two")  # fmt: skip
 
 
 def mc_main(argv: list[str] | None = None) -> int:
@@ -146,18 +176,38 @@ def mc_main(argv: list[str] | None = None) -> int:
     messages.install("accfb-mc")
 
     def body() -> str:
-        if is_general(args.model):  # not a single slider: chains of carts take the general path
+        split = args.scheduler != "none"
+        if is_general(args.model):  # not a single slider: chains of carts take the general path (no --scheduler)
+            if not split:
+                _check_split(args, split)
             return run_general_mc(args, parser, argv)
+        _check_split(args, split)
         check_seed_range(args.seed, args.runs)
         sc = _scenario(args, noise_snr_db=args.noise_snr, **identification_fields(args))
         check_runs("accfb-mc", [sc], args.model)  # a bad model or setting is reported before anything runs
         timestep = check_scenarios([sc], args.model)
-        check_memory_mc(sc, args.runs, timestep, args.memory_budget, keep_runs=args.keep_runs)
+        if split:
+            workers = args.workers or len(os.sched_getaffinity(0)) if args.scheduler == "local" else 0
+            check_memory_split_mc(sc, timestep, args.memory_budget, workers)
+        else:
+            check_memory_mc(sc, args.runs, timestep, args.memory_budget, keep_runs=args.keep_runs)
         out = Path(args.out)
         check_out_name(out)
         check_writable(out)
         bar = ProgressBar(f"{args.runs} runs")
-        result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
+        if split:
+            from ..sweeps.engine import EngineError, open_engine
+            from ..sweeps.large_mc import run_split_monte_carlo
+
+            try:
+                with open_engine(args.scheduler, args.workers) as engine:
+                    result, traces = run_split_monte_carlo(engine, sc, args.runs, args.model, progress=bar), None
+            except EngineError as exc:
+                raise UsageError(str(exc)) from None
+            finally:
+                bar.close()
+        else:
+            result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
         bar.close()
         note = diverged_note(result.config)
         if note:
@@ -172,77 +222,6 @@ def mc_main(argv: list[str] | None = None) -> int:
         return f"wrote {out}\n\n{table}"
 
     return run_command("accfb-mc", body)
-
-
-def sweep_parser() -> argparse.ArgumentParser:
-    p = Parser(
-        prog="accfb-sweep",
-        description="Monte Carlo at several SNRs and equation sets: the median and p95 of the per-run RMS "
-        f"errors over {RMS_SPAN} for each setting, printed (rows in the order typed) and recorded as plots "
-        "against the SNR. Independent settings run in parallel processes.",
-    )
-    p.add_argument("--snr", metavar="DB", type=finite("--snr"), nargs="+", default=SWEEP_SNR_DB,
-                   help="SNRs in whole dB, in the table's order")  # fmt: skip
-    _common(p, runs=200, sweep=True)
-    p.add_argument("--jobs", metavar="J", type=whole("--jobs", 1), default=2,
-                   help=f"worker processes (this machine has {os.cpu_count()} cores)")  # fmt: skip
-    p.add_argument("--out", metavar="FILE.rrd", default="recordings/sweep.rrd", help="the recording to write")
-    return p
-
-
-def _worker_init() -> None:
-    messages.install("accfb-sweep")
-
-
-def sweep_main(argv: list[str] | None = None) -> int:
-    args = sweep_parser().parse_args(argv)
-    messages.install("accfb-sweep")
-
-    def body() -> str:
-        check_seed_range(args.seed, args.runs)
-        if any(snr != math.floor(snr) for snr in args.snr):
-            raise UsageError("--snr values must be whole dB (they index the plot's axis)")
-        for option, values in (("--snr", args.snr), ("--equations", args.equations)):
-            twice = sorted({v for v in values if values.count(v) > 1}, key=str)
-            if twice:
-                raise UsageError(f"{option} lists {', '.join(f'{v:g}' if option == '--snr' else v for v in twice)} "
-                                 "more than once: each setting once")  # fmt: skip
-        options = {"noise_snr_db": "--snr"}
-        settings = [_scenario(args, options, equations=eq, noise_snr_db=float(snr))
-                    for eq in args.equations for snr in args.snr]  # fmt: skip
-        check_runs("accfb-sweep", settings, args.model, options)
-        timestep = check_scenarios(settings, args.model)
-        check_memory_mc(settings[0], args.runs, timestep, args.memory_budget, parallel=min(args.jobs, len(settings)))
-        out = Path(args.out)
-        check_out_name(out)
-        check_writable(out)
-        tasks = [(sc.as_dict(), args.runs, args.model) for sc in settings]
-        bar = ProgressBar(f"{len(tasks)} settings")
-        rows = []
-        try:
-            with ProcessPoolExecutor(max_workers=min(args.jobs, len(tasks)), initializer=_worker_init) as pool:
-                for row in pool.map(sweep_setting, tasks):  # in the order of the settings: as typed
-                    rows.append(row)
-                    bar(len(rows) / len(tasks))
-        except BrokenProcessPool:
-            bar.close()
-            raise UsageError(
-                "a worker process died (killed, or out of memory) before the sweep finished: nothing was "
-                "written; try fewer --jobs or --runs"
-            ) from None
-        bar.close()
-        diverged = sum(r.get("diverged_runs", 0) for r in rows)
-        if diverged:
-            print(f"accfb-sweep: warning: {diverged} of {args.runs * len(rows)} runs diverged "
-                  "(column 'diverged runs')", file=sys.stderr)  # fmt: skip
-        table = sweep_table(rows)
-        config = {"runs": args.runs, "seed": args.seed, "snr_db": args.snr, "equations": args.equations,
-                  "scenario": settings[0].as_dict(), "diverged_runs": diverged,
-                  "mujoco_warnings": sum(r.get("mujoco_warnings", 0) for r in rows)}  # fmt: skip
-        recording.write_sweep(rows, out, SIGNALS, table, config)
-        return f"wrote {out}\n\n{table}"
-
-    return run_command("accfb-sweep", body)
 
 
 if __name__ == "__main__":

@@ -65,6 +65,54 @@ class McResult:
     true: dict[str, float]
     config: dict
     identification: dict[str, np.ndarray] | None = None
+    # a Monte Carlo split over processes keeps no per-run arrays (``rms`` is None): per signal, the
+    # (median, p5, p95, mean) of its per-run RMS from merged histograms (see ``config["rms_error_bound"]``)
+    rms_summary: dict[str, tuple[float, float, float, float]] | None = None
+
+    def rms_statistics(self, signal: str) -> tuple[float, float, float, float]:
+        """(median, p5, p95, mean) of the per-run RMS of ``signal``: exact from ``rms``, else ``rms_summary``."""
+        if self.rms is None:
+            return self.rms_summary[signal]
+        r = self.rms[signal]
+        return float(np.median(r)), float(np.percentile(r, 5)), float(np.percentile(r, 95)), float(np.mean(r))
+
+
+def slider_truths(x0: float | None, xdot0: float | None) -> dict[str, float]:
+    """What each slider signal's RMS is taken against: the true initial state for x0_hat, xdot0_hat, else 0."""
+    known = {"x0": x0, "xdot0": xdot0}
+    return {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
+
+
+class RunRms:
+    """Each run's RMS of every signal over the RMS window: call with each step, then :meth:`result`.
+
+    The per-run half of :class:`StreamingStats`, alone: what a sweep keeps of a run. Run j's RMS
+    depends on run j's samples only, so it is the same in any batch or block of runs. ``signals``
+    maps each name to what its RMS is taken against (default: the slider's, from x0 and xdot0).
+    """
+
+    def __init__(self, n_runs: int, x0: float | None = None, xdot0: float | None = None, *,
+                 signals: dict[str, float] | None = None) -> None:  # fmt: skip
+        self._truth = dict(slider_truths(x0, xdot0) if signals is None else signals)
+        self._sq = {name: np.zeros(n_runs) for name in self._truth}
+        self.count = 0  # instants in the RMS window that had an estimate
+
+    def add(self, signals: dict[str, np.ndarray], runs: slice = slice(None), count: bool = True) -> None:
+        """Add one instant of the RMS window: ``signals`` (from :func:`step_signals`) of the runs ``runs``."""
+        if count:
+            self.count += 1
+        for name, values in signals.items():
+            self._sq[name][runs] += (values - self._truth[name]) ** 2
+
+    def __call__(self, step) -> None:
+        """The slider's observer: the instants of ``metrics.RMS_WINDOW`` that have an estimate."""
+        if in_rms_window(step.t) and step.est is not None:
+            self.add(step_signals(step))
+
+    def result(self) -> dict[str, np.ndarray]:
+        """Per signal, (n_runs,) RMS over the instants added."""
+        count = max(self.count, 1)
+        return {name: np.sqrt(sq / count) for name, sq in self._sq.items()}
 
 
 class StreamingStats:
@@ -80,16 +128,18 @@ class StreamingStats:
     ``signals`` maps each name to the value its RMS is taken against (0 for an error, the truth for
     an estimated initial state), ``extract(step)`` returns each signal's (n_runs,) values at a step
     (NaN for all runs where it has none), and ``rms_window`` is the RMS interval (lo, hi) in s.
+
+    ``histograms`` asks for the histogram method even for one block: one block of a Monte Carlo
+    split over processes, whose edges (``edges``, per signal) come from its first block.
     """
 
     def __init__(self, n_runs: int, n_samples: int, x0: float | None = None, xdot0: float | None = None,
                  block: int = 64, *, signals: dict[str, float] | None = None, extract=None,
-                 rms_window: tuple[float, float] | None = None) -> None:  # fmt: skip
+                 rms_window: tuple[float, float] | None = None, histograms: bool = False,
+                 edges: dict[str, np.ndarray] | None = None) -> None:  # fmt: skip
         self.n_runs, self.x0, self.xdot0 = n_runs, x0, xdot0
         if signals is None:
-            # what each signal's RMS is taken against: the true initial state for x0_hat, xdot0_hat
-            known = {"x0": x0, "xdot0": xdot0}
-            signals = {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
+            signals = slider_truths(x0, xdot0)
             self._true = {"x0": x0, "xdot0": xdot0}
         else:
             self._true = dict(signals)
@@ -102,14 +152,16 @@ class StreamingStats:
         self.rms_window = rms_window
         self.t = np.zeros(n_samples)
         self.bands = {name: np.full((4, n_samples), np.nan) for name in signals}
-        self._sq = {name: np.zeros(n_runs) for name in signals}
-        self._truth = dict(signals)
-        self._count = 0
+        self._rms = RunRms(n_runs, signals=signals)
         self._block = block
         self._first, self._size, self._index = 0, n_runs, 0  # the current block of runs
         self._buf: dict[str, np.ndarray] = {}
         self._rows: list[int] = []
-        self._merged = None  # per signal: sums, min, max, edges, counts over blocks (several blocks only)
+        # per signal: sums, min, max, edges, counts over blocks (several blocks, or asked for)
+        self._merged = new_histograms(n_samples, self.bands) if histograms else None
+        self._set_edges = edges is None
+        for name, e in (edges or {}).items():
+            self._merged[name]["edges"][:] = e
 
     @staticmethod
     def bytes_needed(
@@ -125,13 +177,7 @@ class StreamingStats:
         """The next steps are those of runs ``first`` to ``first + size - 1``."""
         self._flush()
         if self._index == 0 and size < self.n_runs and self._merged is None:
-            T = self.t.size
-            self._merged = {
-                name: dict(sum=np.zeros(T), lo=np.full(T, np.inf), hi=np.full(T, -np.inf),
-                           edges=np.zeros((T, EDGE_GRID.size), np.float32),
-                           counts=np.zeros((T, EDGE_GRID.size + 1), np.int32))
-                for name in self.bands
-            }  # fmt: skip
+            self._merged = new_histograms(self.t.size, self.bands)
         if first > 0:
             self._index += 1
         self._first, self._size = first, size
@@ -146,12 +192,8 @@ class StreamingStats:
         for name, values in signals.items():
             self._buf[name][j] = values
         self._rows.append(step.k)
-        if self._in_window(step.t) and step.est is not None:
-            if self._index == 0:
-                self._count += 1  # every block sees the same instants
-            runs = slice(self._first, self._first + self._size)
-            for name, values in signals.items():
-                self._sq[name][runs] += (values - self._truth[name]) ** 2
+        if self._in_window(step.t) and step.est is not None:  # every block sees the same instants: count once
+            self._rms.add(signals, slice(self._first, self._first + self._size), count=self._index == 0)
         if len(self._rows) == self._block:
             self._flush()
 
@@ -169,37 +211,26 @@ class StreamingStats:
                 self.bands[name][0, at] = b.mean(axis=1)
                 self.bands[name][1:, at] = np.percentile(b, QUANTILES, axis=1)
                 continue
-            m = self._merged[name]
-            m["sum"][at] += b.sum(axis=1)
-            m["lo"][at] = np.minimum(m["lo"][at], b.min(axis=1))
-            m["hi"][at] = np.maximum(m["hi"][at], b.max(axis=1))
-            if self._index == 0:
-                m["edges"][at] = np.quantile(b, EDGE_GRID, axis=1).T.astype(np.float32)
-            edges = m["edges"][at].astype(float)
-            for r, k in enumerate(at):
-                idx = np.searchsorted(edges[r], b[r], side="right")
-                m["counts"][k] += np.bincount(idx, minlength=EDGE_GRID.size + 1).astype(np.int32)
+            add_to_histogram(self._merged[name], at, b, set_edges=self._index == 0 and self._set_edges)
         self._rows = []
+
+    def histograms(self) -> dict:
+        """The merged histograms (after the last step): what a block of a split Monte Carlo hands on."""
+        self._flush()
+        return self._merged
+
+    def per_run_rms(self) -> dict[str, np.ndarray]:
+        """Each run's RMS, (n_runs,) per signal."""
+        self._flush()
+        return self._rms.result()
 
     def _merge(self) -> dict:
         """Fill the bands from the merged histograms; return the largest error bound per signal and row."""
-        bounds = {}
-        n = self.n_runs
-        for name, m in self._merged.items():
-            have = np.flatnonzero(m["counts"].sum(axis=1) == n)
-            band = self.bands[name]
-            band[0, have] = m["sum"][have] / n
-            bounds[name] = {}
-            for row, q in enumerate(QUANTILES, start=1):
-                value, bound = _histogram_quantile(m, have, q, n)
-                band[row, have] = value
-                bounds[name][f"p{q:g}"] = float(bound.max()) if bound.size else 0.0
-        return bounds
+        return histogram_bands(self._merged, self.n_runs, self.bands)
 
     def result(self, config: dict) -> McResult:
         self._flush()
-        count = max(self._count, 1)
-        rms = {name: np.sqrt(sq / count) for name, sq in self._sq.items()}
+        rms = self._rms.result()
         config = dict(config)
         if self._merged is not None:
             config["band_error_bound"] = self._merge()
@@ -207,6 +238,58 @@ class StreamingStats:
         else:
             config["band_method"] = "exact percentiles across all runs"
         return McResult(t=self.t, bands=self.bands, rms=rms, true=self._true, config=config)
+
+
+def new_histograms(n_samples: int, names=SIGNALS) -> dict:
+    """Empty merged histograms of ``n_samples`` instants per signal: sum, min, max, bin edges, counts."""
+    T, E = n_samples, EDGE_GRID.size
+    return {name: dict(sum=np.zeros(T), lo=np.full(T, np.inf), hi=np.full(T, -np.inf),
+                       edges=np.zeros((T, E), np.float32), counts=np.zeros((T, E + 1), np.int32))
+            for name in names}  # fmt: skip
+
+
+def add_to_histogram(m: dict, at: np.ndarray, b: np.ndarray, set_edges: bool) -> None:
+    """Count ``b`` (instants ``at`` x runs) into the histograms ``m``; the first block sets the edges."""
+    m["sum"][at] += b.sum(axis=1)
+    m["lo"][at] = np.minimum(m["lo"][at], b.min(axis=1))
+    m["hi"][at] = np.maximum(m["hi"][at], b.max(axis=1))
+    if set_edges:
+        m["edges"][at] = np.quantile(b, EDGE_GRID, axis=1).T.astype(np.float32)
+    edges = m["edges"][at].astype(float)
+    for r, k in enumerate(at):
+        idx = np.searchsorted(edges[r], b[r], side="right")
+        m["counts"][k] += np.bincount(idx, minlength=EDGE_GRID.size + 1).astype(np.int32)
+
+
+def merge_histograms(into: dict, part: dict, sums: bool = True) -> None:
+    """Add the histograms of another block of runs (same edges) to ``into``.
+
+    Counts, minima and maxima merge exactly in any order. The sums (``sums``) are added as the
+    calls come: in block order, as one process adds its blocks, the mean does not depend on
+    where the blocks ran; a caller whose blocks come in another order adds them itself.
+    """
+    for name, m in into.items():
+        p = part[name]
+        if sums:
+            m["sum"] += p["sum"]
+        np.minimum(m["lo"], p["lo"], out=m["lo"])
+        np.maximum(m["hi"], p["hi"], out=m["hi"])
+        m["counts"] += p["counts"]
+
+
+def histogram_bands(merged: dict, n: int, bands: dict[str, np.ndarray]) -> dict:
+    """Fill ``bands`` (rows mean, p5, p50, p95) from merged histograms of ``n`` runs; the error bound of each."""
+    bounds = {}
+    for name, m in merged.items():
+        have = np.flatnonzero(m["counts"].sum(axis=1) == n)
+        band = bands[name]
+        band[0, have] = m["sum"][have] / n
+        bounds[name] = {}
+        for row, q in enumerate(QUANTILES, start=1):
+            value, bound = _histogram_quantile(m, have, q, n)
+            band[row, have] = value
+            bounds[name][f"p{q:g}"] = float(bound.max()) if bound.size else 0.0
+    return bounds
 
 
 def _histogram_quantile(m: dict, rows: np.ndarray, q: float, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -255,7 +338,7 @@ def rms_table(results: dict[str, McResult]) -> str:
         text = rms_label(signal)
         cells = []
         for n in names:
-            r = results[n].rms[signal]
-            cells += [f"{np.median(r):.2e}", f"{np.percentile(r, 95):.2e}", f"{np.mean(r):.2e}"]
+            median, _, p95, mean = results[n].rms_statistics(signal)
+            cells += [f"{median:.2e}", f"{p95:.2e}", f"{mean:.2e}"]
         lines.append(f"| {text} ({unit}) | " + " | ".join(cells) + " |")
     return "\n".join(lines)
