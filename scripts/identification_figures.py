@@ -55,7 +55,7 @@ def closed_loop(sc: Scenario, seeds, prior=PRIOR, sigma=None, every_sample=True,
         adopt=adopt,
     )
     st = SelfTuningEstimator(p.mass * prior[0], p.damping * prior[1], p.stiffness * prior[2], cfg, len(seeds))
-    rec = {name: [] for name in ("t", "x", "est_x", "m", "c", "k", "b", "excited", "identified", "cond")}
+    rec = {name: [] for name in ("t", "x", "est_x", "m", "c", "k", "b", "excited", "identified", "cond", "sig", "rel")}
 
     def on_step(step) -> None:
         ident = st.identifier.last
@@ -69,6 +69,8 @@ def closed_loop(sc: Scenario, seeds, prior=PRIOR, sigma=None, every_sample=True,
         rec["b"].append(nan if ident is None or ident.bias is None else ident.bias)
         rec["excited"].append(np.zeros(len(seeds), bool) if ident is None else ident.excited)
         rec["cond"].append(nan if ident is None else ident.condition)
+        rec["sig"].append(nan if ident is None else ident.noise_std)
+        rec["rel"].append(nan if ident is None else ident.rel_std)
         rec["identified"].append(st.identified.copy())
 
     config = run_batch(plant, sc, seeds, sigma, on_step, estimator=NormalisedInput(st, p.mass))

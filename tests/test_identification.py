@@ -89,7 +89,7 @@ def test_windows_restart_and_keep_the_information_of_the_ended_ones():
     m, c, k = PLANTS[0]
     t, y, held, _ = samples(m, c, k, duration=3.0)
     out = identify(t, y, held, IdentifierConfig(window=1.0), every=25)
-    starts = {r.window_start for r in out.values()}
+    starts = {float(r.window_start[0]) for r in out.values()}
     assert starts == {0.0, 1.0, 2.0}
     for i, r in out.items():
         if t[i] >= 0.5:  # right after each restart too: the ended windows carry the estimate
@@ -194,8 +194,12 @@ def test_bad_settings_and_inputs_are_refused():
     ident.update(0.0, 0.0, 0.0)
     with pytest.raises(ValueError, match="increasing time"):
         ident.update(0.0, 0.0, 0.0)
-    with pytest.raises(ValueError, match="finite"):
-        ident.update(0.001, np.nan, 0.0)
+    with pytest.raises(ValueError, match="finite forces"):
+        ident.update(0.001, 0.0, np.nan)
+    with pytest.raises(ValueError, match="first sample"):  # a dropped read needs a read one before it
+        Identifier().update(0.0, np.nan, 0.0)
+    with pytest.raises(ValueError, match="first sample"):
+        SelfTuningEstimator(1.0, 2.0, 4.0).update(0.0, np.nan, 0.0)
 
 
 def test_closed_loop_self_tuning_from_a_wrong_prior():

@@ -47,7 +47,6 @@ def _one_line_error(capsys, code: int, *words: str) -> str:
         (["--identify", "--prior-damping", "inf"], ["--prior-damping", "finite"]),
         (["--identify", "--prior-mass", "heavy"], ["--prior-mass", "number"]),
         (["--prior-mass", "2"], ["--prior-mass", "identifying"]),  # a prior without --identify
-        (["--identify", "--drop-rate", "0.1"], ["--drop-rate", "every sample"]),
     ],
 )
 def test_bad_priors_get_one_line_and_exit_2(main, args, words, capsys, tmp_path):
@@ -112,9 +111,9 @@ def test_the_bias_variant_records_the_identified_bias(tmp_path):
 
 
 def test_an_identification_never_trusted_is_a_warning_not_an_error(capsys, tmp_path):
-    """25 dB over 0.5 s: too little data to trust; the run completes with the prior and says so."""
+    """25 dB over 0.3 s: too little data to trust; the run completes with the prior and says so."""
     out = tmp_path / "short.rrd"
-    assert sim_cli.main(["--identify", "--noise-snr", "25", "--duration", "0.5", "--out", str(out)]) == 0
+    assert sim_cli.main(["--identify", "--noise-snr", "25", "--duration", "0.3", "--out", str(out)]) == 0
     err = capsys.readouterr().err
     assert "warning" in err and "never trusted" in err and "Traceback" not in err
     assert np.all(load(out).series["identification/excited"][1] == 0.0)

@@ -63,7 +63,8 @@ def add_identification(parser: argparse.ArgumentParser) -> None:
         "--identify",
         action="store_true",
         help="identify m, c and k from the same samples and estimate the state with the identified model "
-        "(self-tuning estimator; it uses the prior until the identification is trusted; no --drop-rate)",
+        "(self-tuning estimator: it keeps the prior until a trusted identification rejects it; dropped samples "
+        "are joined over)",
     )
     for name, unit, metavar, low in (
         ("mass", "kg", "KG", "> 0"),

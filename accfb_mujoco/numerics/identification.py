@@ -16,54 +16,87 @@ integrals and the known force fixes the scale. With a constant accelerometer bia
 (y = xddot + b_a) the same equation holds with alpha' = alpha - m b_a, beta' = beta - c b_a and
 one more regressor s^3/6 with coefficient gamma' = -k b_a.                                  (ID-2)
 
+m, c, k and gamma' are the same in every window (they are *shared*); alpha, beta belong to one
+window (*nuisance* unknowns).
+
 **Exact regressors under a zero-order hold.** The force u_(k-1) is held over [t_(k-1), t_k] and
 the sample y_k read at t_k was taken under it (the pairing of docs/equations.md, section 6).
 y jumps by Delta u / m at every switch, and m is unknown, so y itself cannot be interpolated
 across an interval. z = y - u/m can: it equals -(c xdot + k x)/m, continuous. Its sampled values
-are z_(k-1) = y_(k-1) - u_(k-2)/m and z_k = y_k - u_(k-1)/m, and on the interval y = z + u_(k-1)/m.
-With the local kernels K_n(sigma) = (h - sigma)^n / n! (n = 0, 1, 2) and the linear interpolant
-of z (weights w_n0, w_n1 on z_(k-1), z_k), every increment of I_(n+1) splits into a part from the
-samples and a part from the forces divided by m:
+are z_a = y_a - u_(a-1)/m and z_b = y_b - u_(b-1)/m at two consecutive read samples a, b, and
+y = z + u/m in between. With the local kernels K_n(sigma) = (H - sigma)^n / n! (n = 0, 1, 2) over
+the H = t_b - t_a between them and the linear interpolant of z (weights w_n0, w_n1 on z_a, z_b),
+every increment of I_(n+1) splits into a part from the samples and a part from the forces
+divided by m:
 
 .. math::
-    \int_0^h K_n y = w_{n0} y_{k-1} + w_{n1} y_k
-        + \frac{1}{m}\Big(u_{k-1}\int_0^h K_n - w_{n0} u_{k-2} - w_{n1} u_{k-1}\Big).   (ID-3)
+    \int_0^H K_n y = w_{n0} y_a + w_{n1} y_b
+        + \frac{1}{m}\Big(\int_0^H K_n u - w_{n0} u_{a-1} - w_{n1} u_{b-1}\Big).        (ID-3)
 
+The force integral is exact for the held forces, however many intervals lie between a and b.
 So I_n = S_n + J_n / m, where S_n (samples) and J_n (forces) follow the same exact recursion
-I(s + h) = E(h) I(s) + increment. Substituted into (ID-1):
+I(s + H) = E(H) I(s) + increment. Substituted into (ID-1):
 
 .. math::
     m S_1 + c S_2 + k S_3 + \alpha s + \beta s^2/2
         = (U_1 - J_1) - \rho_c J_2 - \rho_k J_3, \qquad \rho_c = c/m, \ \rho_k = k/m.    (ID-4)
 
 The J terms are O(h) corrections. With rho fixed, (ID-4) is linear in theta, and its normal
-equations are linear in [1, -rho_c, -rho_k]: the code accumulates Sum phi phi^T, Sum phi R^T and
-Sum R R^T with R = [U_1 - J_1, J_2, J_3], O(1) per sample, and solves with rho from the previous
-solution (3 fixed-point steps; each gains a factor of order h max|Delta u| / |signal|, about 1e-3
-at 1 kHz). Noise-free, the only error left is the trapezoid's on the smooth z, O(h^2).
-A higher-order rule through samples on both sides of t_(k-1) does worse: z is continuous but its
+equations are linear in [1, -rho_c, -rho_k]: the code accumulates Sum phi phi^T and Sum phi R^T
+with R = [U_1 - J_1, J_2, J_3], O(1) per sample, and solves with rho from the previous solution
+(3 fixed-point steps; each gains a factor of order h max|Delta u| / |signal|, about 1e-3 at
+1 kHz). Noise-free, the only error left is the trapezoid's on the smooth z, O(h^2). A
+higher-order rule through samples on both sides of t_(k-1) does worse: z is continuous but its
 slope jumps by -(c/m) Delta u/m at every sample, so a quadratic through three samples straddles a
 kink (measured: errors up to 4e-4 instead of 4e-6 on the plants of the tests).
 
-**Windows.** Each window restarts every ``IdentifierConfig.window`` seconds of its own time. The
-nuisance unknowns (alpha, beta[, gamma']) belong to one window; m, c, k are shared. A window that
-ends is reduced to the information on m, c, k alone (the Schur complement that eliminates its
-nuisance unknowns) and added to a running total, discounted by ``memory`` at each later window
-end (1: keep all; < 1: forget, to track a slowly changing plant). The estimate at any sample
-combines that total with the current window (from ``min_age`` on), so it never restarts from
-nothing. Per window, O(1) amortised.
+**Dropped samples.** A non-finite y is a dropped read. It adds no equation, and the next read
+sample b is joined to the last read one a by (ID-3) over the whole gap H: the linear interpolant
+of z spans the gap (model-free; its error grows as H^2 z''), the forces are integrated exactly. A
+window restarts at its first read sample from its scheduled age on, so each run has its own
+window start.
+
+**Windows.** Each window restarts every ``IdentifierConfig.window`` seconds of its own time. A
+window that ends is reduced to the information on the shared unknowns alone (the Schur
+complement that eliminates its nuisance unknowns, the map M = [I, -B C^-1] on its normal
+equations) and added to a running total, discounted by ``memory`` at each later window end (1:
+keep all; < 1: forget, to track a slowly changing plant). The estimate at any sample combines
+that total with the current window (from ``min_age`` on), so it never restarts from nothing:
+in particular the bias, a shared unknown, keeps the information of the ended windows.
+
+**The error of the estimate, from the noise.** White noise n_j of variance sigma^2 on the
+samples enters the regressors through W = (the sample part of I1, I2, I3 of the noise), a linear
+recursion of the noise (the same as S's). To first order the residual of (ID-4) at a sample is
+-[m, c, k] . W there, and the least-squares error is
+
+.. math::
+    \hat\theta - \theta = -N^{-1} D, \quad D = \sum_k \varphi_k\, [m, c, k] \cdot W_k,
+    \quad \operatorname{Cov}(\hat\theta) = \sigma^2 N^{-1} \Big(\sum_{i,i'} \theta_i \theta_{i'}
+    P^{(ii')}\Big) N^{-1},                                                                  (ID-5)
+
+with P^(ii') = Cov(D^(i), D^(i')) / sigma^2 and D^(i) = Sum_k phi_k W_(i,k). The residuals of
+integrated equations are strongly correlated (W is a random walk and its integrals), so the usual
+"residual sum of squares over the degrees of freedom" underestimates the error by an order of
+magnitude. P is propagated exactly instead, O(1) per sample: with the noise state xi = [W, n_last]
+(xi' = A xi + c n'), Cov(xi), Cov(D^(i), xi) and P^(ii') follow their own recursions
+(:meth:`Identifier._advance`). The window's P is reduced by the same M as its normal equations,
+and windows add up (their noises are independent; discounted by ``memory`` squared).
+
+sigma is estimated from the samples themselves: the second difference of z removes the smooth
+motion (what is left is O(h^2)), so the second difference of y, regressed on that of the held
+force (which carries the unknown 1/m), leaves the noise's, of variance sigma^2 (1/h_1^2 + (1/h_0 +
+1/h_1)^2 + 1/h_0^2). An unmodelled disturbance (a bias the set does not estimate, a nonlinearity)
+is not in sigma: the figures are the noise's share of the error.
 
 **Trust.** Two figures come with every estimate:
 
-* ``condition``: the condition number of the reduced information matrix on (m, c, k), after
+* ``condition``: the condition number of the reduced information on the shared unknowns, after
   scaling it to unit diagonal. Infinite when the data say nothing about one direction (a plant
   at rest under a constant force).
-* ``rel_std``: the largest standard error, from the residual (Sum of squared equation errors over
-  their degrees of freedom, times the inverse information), relative to the parameter: m and k
-  relative to themselves, c relative to the critical damping 2 sqrt(m k) (so that a lightly
-  damped plant is not refused for its small c). Noise, or too little excitation for the noise
-  present, makes it large. The residuals of integrated equations are correlated, so this is an
-  indicator, not a calibrated confidence.
+* ``rel_std``: the largest standard error (ID-5), relative to the parameter: m and k relative to
+  themselves, c relative to the critical damping 2 sqrt(m k) (so that a lightly damped plant is
+  not refused for its small c). Checked against the spread of the estimates over seeds in the
+  tests.
 
 ``excited`` is True where every estimate is finite, m > 0 and k > 0, ``condition`` is below
 ``max_condition`` and ``rel_std`` below ``max_rel_std``.
@@ -79,7 +112,13 @@ import numpy as np
 
 from .estimator import per_run
 
-_N_THETA = 3  # m, c, k
+_N_PLANT = 3  # m, c, k
+_N_NUISANCE = 2  # alpha, beta of each window
+_MIN_DIFFERENCES = 8  # divided differences before sigma is estimated
+# the pairs (i, i') of noise kernels, i <= i', for which P^(ii') is kept (P^(i'i) is its transpose)
+_PAIR_I = np.array([0, 0, 0, 1, 1, 2])
+_PAIR_J = np.array([0, 1, 2, 1, 2, 2])
+_PAIR_WEIGHT = np.array([0.5, 1.0, 1.0, 0.5, 1.0, 0.5])
 
 
 @dataclass(frozen=True)
@@ -105,7 +144,7 @@ class IdentifierConfig:
     max_condition : float
         ``excited`` needs the scaled reduced information's condition number below this.
     max_rel_std : float
-        ``excited`` needs the relative standard error below this.
+        ``excited`` needs the relative standard error (ID-5) below this.
     iterations : int
         Fixed-point steps on rho = (c/m, k/m) in (ID-4) per solve.
     """
@@ -115,7 +154,7 @@ class IdentifierConfig:
     min_age: float = 0.04
     bias: bool = False
     max_condition: float = 1e8
-    max_rel_std: float = 2e-3
+    max_rel_std: float = 0.2
     iterations: int = 3
 
     def __post_init__(self) -> None:
@@ -131,8 +170,9 @@ class IdentifierConfig:
             raise ValueError(f"iterations must be a whole number >= 1, got {self.iterations}")
 
     @property
-    def n_nuisance(self) -> int:
-        return 3 if self.bias else 2
+    def n_shared(self) -> int:
+        """Unknowns shared by every window: m, c, k (and gamma' = -k b_a with ``bias``)."""
+        return _N_PLANT + (1 if self.bias else 0)
 
 
 @dataclass(frozen=True)
@@ -145,10 +185,13 @@ class Identification:
     x0, xdot0 : the current window's state at ``window_start``, in m and m/s (NaN while the
         window is younger than ``min_age``).
     bias : accelerometer bias in m/s^2 for the bias variant, else None.
-    window_start : time in s at which the current window began.
-    condition : condition number of the scaled reduced information on (m, c, k).
-    rel_std : largest relative standard error (see the module docstring).
+    window_start : time in s at which each run's current window began.
+    condition : condition number of the scaled reduced information on the shared unknowns.
+    rel_std : largest relative standard error from the noise (ID-5).
     excited : bool, the estimate is trusted.
+    covariance : (n_runs, 3, 3), the covariance of (m, c, k) from the noise (ID-5), SI units squared.
+    bias_std : standard error of ``bias`` in m/s^2 (bias variant), else None.
+    noise_std : the samples' noise sigma in m/s^2, as estimated (NaN until enough samples).
     """
 
     mass: np.ndarray
@@ -157,35 +200,60 @@ class Identification:
     x0: np.ndarray
     xdot0: np.ndarray
     bias: np.ndarray | None
-    window_start: float
+    window_start: np.ndarray
     condition: np.ndarray
     rel_std: np.ndarray
     excited: np.ndarray
+    covariance: np.ndarray
+    bias_std: np.ndarray | None
+    noise_std: np.ndarray
 
 
-def _kernel_weights(h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(w0, w1, total) of int_0^h (h - sigma)^n / n! f(sigma) for n = 0, 1, 2, f linear from f(0), f(h)."""
-    w0 = np.array([h / 2, h * h / 3, h**3 / 8])
-    w1 = np.array([h / 2, h * h / 6, h**3 / 24])
-    return w0, w1, w0 + w1
+def _integral_weights(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(w0, w1), each (n_runs, 3): int_0^H (H - sigma)^n / n! f(sigma) for n = 0, 1, 2, f linear from f(0), f(H)."""
+    H2 = H * H
+    w0, w1 = np.empty((H.size, 3)), np.empty((H.size, 3))
+    w0[:, 0] = w1[:, 0] = H / 2
+    w0[:, 1], w1[:, 1] = H2 / 3, H2 / 6
+    w0[:, 2], w1[:, 2] = H2 * H / 8, H2 * H / 24
+    return w0, w1
 
 
-def _propagator(h: float) -> np.ndarray:
-    """E(h): [I1, I2, I3](s + h) = E(h) [I1, I2, I3](s) + the interval's own share."""
-    return np.array([[1.0, 0.0, 0.0], [h, 1.0, 0.0], [h * h / 2, h, 1.0]])
+def _propagate(integrals: np.ndarray, H) -> np.ndarray:
+    """E(H) I for I = [I1, I2, I3] along axis 1 (n_runs, 3, ...): carried over H s (per run, or shared)."""
+    if np.ndim(H) and integrals.ndim > 2:
+        H = H.reshape((-1,) + (1,) * (integrals.ndim - 2))
+    out = np.empty_like(integrals)
+    out[:, 0] = integrals[:, 0]
+    out[:, 1] = integrals[:, 1] + H * integrals[:, 0]
+    out[:, 2] = integrals[:, 2] + H * integrals[:, 1] + (H * H / 2) * integrals[:, 0]
+    return out
 
 
 class _Window:
-    def __init__(self, t_start: float, n_runs: int, p: int) -> None:
-        self.t_start = t_start
-        self.s = 0.0
-        self.S = np.zeros((n_runs, 3))  # sample parts of I1, I2, I3
-        self.J = np.zeros((n_runs, 3))  # force parts (divided by m in the true I)
-        self.U1 = np.zeros(n_runs)  # int u, exact under the hold
+    """One identification window per run: regressor integrals, normal equations, noise propagation."""
+
+    def __init__(self, n_runs: int, p: int) -> None:
+        self.t_start = np.zeros(n_runs)
+        self.S = np.zeros((n_runs, 3))  # sample parts of I1, I2, I3 (at each run's last read sample)
+        self.J = np.zeros((n_runs, 3))  # force parts (divided by m in the true I), likewise
+        self.U1 = np.zeros(n_runs)  # int u, exact under the hold, up to the latest sample
         self.N = np.zeros((n_runs, p, p))  # Sum phi phi^T
         self.G = np.zeros((n_runs, p, 3))  # Sum phi R^T
-        self.Q = np.zeros((n_runs, 3, 3))  # Sum R R^T
-        self.count = 0
+        self.count = np.zeros(n_runs)  # equations (read samples after the start)
+        # (ID-5), for unit noise variance, xi = [W1, W2, W3, n_last]: Cov(W) (Cov(W, n_last) is the last
+        # step's w1, Var(n_last) is 1), Cov(D^(i), xi), and P^(ii') (see Identifier._advance)
+        self.SWW = np.zeros((n_runs, 3, 3))
+        self.SWn = np.zeros((n_runs, 3))
+        self.K = np.zeros((n_runs, 3, p, 4))
+        self.P = np.zeros((n_runs, 6, p, p))  # the pairs _PAIR_I, _PAIR_J
+
+    def restart(self, mask: np.ndarray, t: float) -> None:
+        """Start a new window at t in the runs of ``mask`` (their sample at t was read)."""
+        for name in ("S", "J", "U1", "N", "G", "count", "SWW", "SWn", "K", "P"):
+            arr = getattr(self, name)
+            arr[mask] = 0.0
+        self.t_start[mask] = t
 
 
 class _SpdInverse:
@@ -222,112 +290,227 @@ class Identifier:
     -----
     Call :meth:`update` once per sample, in time order, with the force u in N held over the
     interval that ends at t (the force under which y was read). The first sample's force is the
-    one acting before the first sample (zero in the closed loop).
+    one acting before the first sample (zero in the closed loop). A non-finite y is a dropped
+    read (the first sample of a run must be read); the force must always be finite.
     """
 
     def __init__(self, config: IdentifierConfig | None = None, n_runs: int = 1) -> None:
         if not (isinstance(n_runs, (int, np.integer)) and n_runs >= 1):
             raise ValueError(f"n_runs must be a whole number >= 1, got {n_runs}")
         self.config = config or IdentifierConfig()
-        self.n_runs = int(n_runs)
-        self._p = _N_THETA + self.config.n_nuisance
+        self.n_runs = n = int(n_runs)
+        self._ns = ns = self.config.n_shared
+        self._p = ns + _N_NUISANCE
         self._window: _Window | None = None
-        # information on (m, c, k) of the ended windows: reduced N, G, Q, and their sample count
-        self._N = np.zeros((n_runs, 3, 3))
-        self._G = np.zeros((n_runs, 3, 3))
-        self._Q = np.zeros((n_runs, 3, 3))
-        self._count = 0.0
-        self._windows_done = 0.0  # discounted number of ended windows (their nuisance unknowns)
+        # information on the shared unknowns of the ended windows: reduced N, G, P (ID-5)
+        self._N = np.zeros((n, ns, ns))
+        self._G = np.zeros((n, ns, 3))
+        self._P = np.zeros((n, 6, ns, ns))
+        self._windows_done = np.zeros(n)  # discounted number of ended windows
         self._t_prev: float | None = None
-        self._y_prev: np.ndarray | None = None
-        self._u_prev: np.ndarray | None = None  # the force under which y_prev was read
-        self._rho = np.zeros((n_runs, 2))  # c/m, k/m for the O(h) force terms
+        # the last read sample of each run: its time, y, the force under which it was read, and
+        # the exact force integrals (E-propagated) held since
+        self._t_last = np.zeros(n)
+        self._y_last = np.zeros(n)
+        self._u_last = np.zeros(n)
+        self._F = np.zeros((n, 3))
+        # the noise level, from divided differences of y regressed on those of the held force
+        self._buf = (np.zeros((n, 5)), np.zeros((n, 5)), np.zeros((n, 5)))  # the last five read t, y, held u
+        self._streak = np.zeros(n, dtype=np.int64)  # consecutive read samples up to now
+        self._Z = np.zeros((n, 4, 4))  # Sum x x^T of the rows of Identifier._noise_sample
+        self._nz = np.zeros(n)
+        self._rho = np.zeros((n, 2))  # c/m, k/m for the O(h) force terms
         self.last: Identification | None = None
 
     def update(self, t: float, y, u, solve: bool = True) -> Identification | None:
-        """Take the sample y (m/s^2) read at t (s) under the force u (N) held over the interval ending at t.
+        """Take the sample y (m/s^2, NaN if dropped) read at t (s) under the force u (N) held until t.
 
         Returns the estimate with every sample in the data so far; with ``solve=False`` only
         accumulates (O(1), cheaper) and returns None.
         """
         t = float(t)
         y, u = per_run(y, self.n_runs), per_run(u, self.n_runs)
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(u))):
-            raise ValueError("the identifier needs finite samples and forces (dropped samples are not supported)")
-        if self._t_prev is not None and not t > self._t_prev:
-            raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
+        if not np.all(np.isfinite(u)):
+            raise ValueError("the identifier needs finite forces")
+        read = np.isfinite(y)
         cfg = self.config
         if self._window is None:
-            self._window = _Window(t, self.n_runs, self._p)
+            if not read.all():
+                raise ValueError("the first sample of a run must be finite: nothing to join a dropped one to")
+            self._window = _Window(self.n_runs, self._p)
+            self._window.t_start[:] = t
+            self._t_last[:] = t
+            self._y_last, self._u_last = y.copy(), u.copy()
+            self._noise_sample(t, y, u, read)
         else:
-            self._advance(t - self._t_prev, y, u)
-        self._t_prev, self._y_prev, self._u_prev = t, y, u
+            if not t > self._t_prev:
+                raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
+            self._advance(t, t - self._t_prev, y, u, read)
+        self._t_prev = t
         result = None
         if solve:
-            result = self.last = self._solve()
-        if self._window.s >= cfg.window - 1e-9 * cfg.window:
-            self._close_window()
-            self._window = _Window(t, self.n_runs, self._p)
+            result = self.last = self._solve(t)
+        restart = read & (t - self._window.t_start >= cfg.window - 1e-9 * cfg.window)
+        if restart.any():
+            self._close_window(restart)
+            self._window.restart(restart, t)
         return result
 
-    def _advance(self, h: float, y: np.ndarray, u: np.ndarray) -> None:
+    def _advance(self, t: float, h: float, y: np.ndarray, u: np.ndarray, read: np.ndarray) -> None:
         w = self._window
-        w0, w1, total = _kernel_weights(h)
-        E = _propagator(h)
-        # (ID-3): samples y_(k-1), y_k; forces u_(k-2) (self._u_prev) and u_(k-1) (u). einsum, not
-        # matmul: BLAS picks kernels by batch size, and a run alone must be the batch of one, bit for bit
-        w.S = np.einsum("rj,ij->ri", w.S, E) + self._y_prev[:, None] * w0 + y[:, None] * w1
-        w.J = np.einsum("rj,ij->ri", w.J, E) + u[:, None] * (total - w1) - self._u_prev[:, None] * w0
+        everywhere = bool(read.all())
+        # the held force over the interval that ends at t: exact, whether the sample is read or not
+        self._F = _propagate(self._F, h) + u[:, None] * np.array([h, h * h / 2, h**3 / 6])
         w.U1 = w.U1 + u * h
-        w.s += h
-        s = w.s
-        cols = [w.S[:, 0], w.S[:, 1], w.S[:, 2], np.full(self.n_runs, s), np.full(self.n_runs, s * s / 2)]
+        self._noise_sample(t, y, u, read)
+        if not read.any():
+            return
+        H = t - self._t_last  # from each run's last read sample: h, or a gap
+        yr = y if everywhere else np.where(read, y, 0.0)
+        w0, w1 = _integral_weights(H)
+        # (ID-3), the samples' and the forces' parts over [t_a, t_b]. Elementwise and einsum only:
+        # a run alone must be the batch of one, bit for bit
+        S = _propagate(w.S, H) + self._y_last[:, None] * w0 + yr[:, None] * w1
+        J = _propagate(w.J, H) + self._F - self._u_last[:, None] * w0 - u[:, None] * w1
+        s = t - w.t_start
+        ns = self._ns
+        phi = np.empty((self.n_runs, self._p))
+        phi[:, :3] = S
         if self.config.bias:
-            cols.append(np.full(self.n_runs, s**3 / 6))
-        phi = np.stack(cols, axis=1)
-        R = np.stack([w.U1 - w.J[:, 0], w.J[:, 1], w.J[:, 2]], axis=1)
+            phi[:, 3] = s**3 / 6
+        phi[:, ns], phi[:, ns + 1] = s, s * s / 2
+        if not everywhere:
+            phi = phi * read[:, None]  # a dropped sample adds no equation
+        R = J.copy()
+        R[:, 0] = w.U1 - J[:, 0]
         w.N += phi[:, :, None] * phi[:, None, :]
         w.G += phi[:, :, None] * R[:, None, :]
-        w.Q += R[:, :, None] * R[:, None, :]
-        w.count += 1
+        w.count += read
+        # (ID-5): xi' = A xi + c n', A = [[E(H), w0], [0, 0]], c = [w1, 1], written out elementwise:
+        # W' = E W + w0 n_last + w1 n', so Cov(W') = E Cov(W) E^T + E SWn w0^T + w0 SWn^T E^T + w0 w0^T + w1 w1^T
+        n = self.n_runs
+        V = _propagate(w.SWW, H)  # E Cov(W), then (E Cov(W)) E^T:
+        EW = _propagate(np.swapaxes(V, 1, 2), H)
+        Ep = _propagate(w.SWn, H)
+        SWW = EW + Ep[:, :, None] * w0[:, None, :] + w0[:, :, None] * Ep[:, None, :]
+        SWW += w0[:, :, None] * w0[:, None, :] + w1[:, :, None] * w1[:, None, :]
+        # Cov(D^(i), xi') before this sample's row: K A^T
+        K0, K1, K2, K3 = w.K[..., 0], w.K[..., 1], w.K[..., 2], w.K[..., 3]
+        Hb = H[:, None, None]
+        K = np.zeros_like(w.K)  # becomes Cov(D^(i)', xi')
+        K[..., 0] = K0 + w0[:, None, None, 0] * K3
+        K[..., 1] = K1 + Hb * K0 + w0[:, None, None, 1] * K3
+        K[..., 2] = K2 + Hb * K1 + (Hb * Hb / 2) * K0 + w0[:, None, None, 2] * K3
+        Lw = K[..., :3]
+        # P^(ii') += Cov(D^(i), W'_i') phi^T + phi Cov(W'_i, D^(i')) + Cov(W'_i, W'_i') phi phi^T. Only
+        # P + P^T is ever used (the solve symmetrises), so P keeps (Cov(D^(i), W'_i') + Cov(D^(i'), W'_i)
+        # + Cov(W'_i, W'_i') phi) phi^T: one outer product per pair; zero where phi is (a dropped sample)
+        B = Lw[:, _PAIR_I, :, _PAIR_J].swapaxes(0, 1) + Lw[:, _PAIR_J, :, _PAIR_I].swapaxes(0, 1)
+        B += SWW[:, _PAIR_I, _PAIR_J][:, :, None] * phi[:, None, :]
+        w.P += B[:, :, :, None] * phi[:, None, None, :]
+        K[..., :3] += phi[:, None, :, None] * SWW[:, :, None, :]
+        K[..., 3] += phi[:, None, :] * w1[:, :, None]
+        if everywhere:
+            w.S, w.J, w.SWW, w.SWn, w.K = S, J, SWW, w1, K
+            self._t_last = np.full(n, t)
+            self._y_last, self._u_last = y, u
+            self._F = np.zeros((n, 3))
+        else:
+            r1, r2, r3 = read[:, None], read[:, None, None], read[:, None, None, None]
+            w.S, w.J = np.where(r1, S, w.S), np.where(r1, J, w.J)
+            w.SWW, w.SWn, w.K = np.where(r2, SWW, w.SWW), np.where(r1, w1, w.SWn), np.where(r3, K, w.K)
+            self._t_last = np.where(read, t, self._t_last)
+            self._y_last, self._u_last = np.where(read, y, self._y_last), np.where(read, u, self._u_last)
+            self._F = np.where(r1, 0.0, self._F)
+
+    def _noise_sample(self, t: float, y: np.ndarray, u: np.ndarray, read: np.ndarray) -> None:
+        """Add the 4th divided difference of the last five read samples to the noise's regression.
+
+        z = y - u/m is smooth between samples, but its first derivatives jump at every force switch
+        by constants times the switch (-c/m^2, (c^2/m - k)/m^2). The divided difference of y is
+        regressed on that of the held force (the 1/m part) and on the switches' shares in the divided
+        differences of (t - t_j)_+^r / r!, r = 1, 2 (the jumps): what is left is the noise's, plus
+        h^4 times the 4th derivative of z (about 1e-10 m/s^2 noise-free). Five consecutive read
+        samples are needed.
+        """
+        self._streak = np.where(read, self._streak + 1, 0)
+        Tb, Yb, Ub = self._buf
+        Tb[read] = np.roll(Tb[read], -1, axis=1)
+        Yb[read] = np.roll(Yb[read], -1, axis=1)
+        Ub[read] = np.roll(Ub[read], -1, axis=1)
+        Tb[read, -1], Yb[read, -1], Ub[read, -1] = t, y[read], u[read]
+        ok = self._streak >= 5
+        if not ok.any():
+            return
+        T = Tb - Tb[:, 2:3]  # about the middle sample, for conditioning
+        D = T[:, :, None] - T[:, None, :] + np.eye(5)
+        w = 1.0 / np.prod(D, axis=2)  # the divided difference's weights
+        norm = 1.0 / np.sqrt(np.einsum("ri,ri->r", w, w))  # each row's noise then has variance sigma^2
+        switch = Ub[:, 2:] - Ub[:, 1:-1]  # at the interior samples 1, 2, 3 the held force changes
+        after = np.clip(T[:, :, None] - T[:, None, 1:4], 0.0, None)  # (t_i - t_j)_+, (n, 5, 3)
+        x = np.empty((self.n_runs, 4))
+        x[:, 0] = np.einsum("ri,ri->r", w, Yb)
+        x[:, 1] = np.einsum("ri,ri->r", w, Ub)
+        x[:, 2] = np.einsum("ri,rij,rj->r", w, after, switch)
+        x[:, 3] = np.einsum("ri,rij,rj->r", w, after * after / 2, switch)
+        x *= (norm * ok)[:, None]
+        self._Z += x[:, :, None] * x[:, None, :]
+        self._nz += ok
+
+    def noise_variance(self) -> np.ndarray:
+        """sigma^2 of the samples' noise in (m/s^2)^2 per run, as estimated; NaN before enough samples."""
+        Z, n = self._Z, self._nz
+        d = np.sqrt(np.einsum("rii->ri", Z[:, 1:, 1:]))
+        d = np.where(d > 0, d, 1.0)
+        lam, V = np.linalg.eigh(Z[:, 1:, 1:] / (d[:, :, None] * d[:, None, :]))
+        top = np.maximum(lam[:, -1:], 1e-300)
+        inv_lam = np.where(lam > 1e-12 * top, 1.0 / np.where(lam > 0, lam, 1.0), 0.0)  # null directions left out
+        proj = np.einsum("rji,rj->ri", V, Z[:, 1:, 0] / d)
+        explained = np.einsum("ri,ri->r", proj * proj, inv_lam)  # the regressors' share
+        var = np.clip(Z[:, 0, 0] - explained, 0.0, None) / np.maximum(n - 3, 1)
+        return np.where(n >= _MIN_DIFFERENCES, var, np.nan)
 
     def _reduce(self, w: _Window) -> tuple[np.ndarray, ...]:
-        """The window's information on (m, c, k) alone, its nuisance unknowns eliminated (Schur complement)."""
-        A, B, C = w.N[:, :3, :3], w.N[:, :3, 3:], w.N[:, 3:, 3:]
-        G1, G2 = w.G[:, :3], w.G[:, 3:]
-        Cinv_Bt = np.linalg.solve(C, np.swapaxes(B, 1, 2))
-        Cinv_G2 = np.linalg.solve(C, G2)
-        N = A - B @ Cinv_Bt
-        G = G1 - B @ Cinv_G2
-        Q = w.Q - np.swapaxes(G2, 1, 2) @ Cinv_G2
-        return N, G, Q
+        """The window's (N, G) on the shared unknowns, its nuisance eliminated by M = [I, -B C^-1]; M and C^-1."""
+        ns = self._ns
+        B, C = w.N[:, :ns, ns:], w.N[:, ns:, ns:]
+        det = C[:, 0, 0] * C[:, 1, 1] - C[:, 0, 1] * C[:, 1, 0]
+        good = det > 1e-14 * (C[:, 0, 0] * C[:, 1, 1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            Cinv = np.stack([np.stack([C[:, 1, 1], -C[:, 0, 1]], 1), np.stack([-C[:, 1, 0], C[:, 0, 0]], 1)], 1)
+            Cinv = Cinv / np.where(good, det, 1.0)[:, None, None]
+        Cinv = np.where(good[:, None, None], Cinv, 0.0)  # a window too young to fix its nuisance: no information
+        M = np.concatenate([np.broadcast_to(np.eye(ns), (self.n_runs, ns, ns)), -np.einsum("rij,rjk->rik", B, Cinv)], 2)
+        M = np.where(good[:, None, None], M, 0.0)
+        N = np.einsum("rai,rbi->rab", np.einsum("rai,rij->raj", M, w.N), M)
+        G = np.einsum("rai,rij->raj", M, w.G)
+        return N, G, M, Cinv
 
-    def _close_window(self) -> None:
+    def _close_window(self, ending: np.ndarray) -> None:
         w = self._window
-        if w.s < self.config.min_age:
-            return
-        N, G, Q = self._reduce(w)
+        N, G, M, _ = self._reduce(w)
+        P = np.einsum("rqai,rbi->rqab", np.einsum("rai,rqij->rqaj", M, w.P), M)
         lam = self.config.memory
-        self._N = lam * self._N + N
-        self._G = lam * self._G + G
-        self._Q = lam * self._Q + Q
-        self._count = lam * self._count + w.count
-        self._windows_done = lam * self._windows_done + 1
+        e1, e2, e3 = ending[:, None, None], ending[:, None, None], ending[:, None, None, None]
+        self._N = np.where(e1, lam * self._N + N, self._N)
+        self._G = np.where(e2, lam * self._G + G, self._G)
+        self._P = np.where(e3, lam * lam * self._P + P, self._P)
+        self._windows_done = np.where(ending, lam * self._windows_done + 1, self._windows_done)
 
-    def _solve(self) -> Identification:
-        cfg, w, n = self.config, self._window, self.n_runs
-        N, G, Q = self._N.copy(), self._G.copy(), self._Q.copy()
-        count, nuisance_sets = self._count, self._windows_done
-        current = w.s >= cfg.min_age
-        if current:
-            Nw, Gw, Qw = self._reduce(w)
-            N, G, Q = N + Nw, G + Gw, Q + Qw
-            count += w.count
-            nuisance_sets += 1
+    def _solve(self, t: float) -> Identification:
+        cfg, w, n, ns = self.config, self._window, self.n_runs, self._ns
+        current = t - w.t_start >= cfg.min_age
+        Nw, Gw, Mw, Cinv = self._reduce(w)
+        c1 = current[:, None, None]
+        N = self._N + np.where(c1, Nw, 0.0)
+        sigma2 = self.noise_variance()
+        G = self._G + np.where(c1, Gw, 0.0)
         nan = np.full(n, np.nan)
-        if nuisance_sets == 0:
-            return Identification(nan, nan, nan, nan, nan, nan.copy() if cfg.bias else None, w.t_start,
-                                  np.full(n, np.inf), np.full(n, np.inf), np.zeros(n, dtype=bool))  # fmt: skip
+        if not (current.any() or self._windows_done.any()):
+            return Identification(nan, nan, nan, nan, nan, nan.copy() if cfg.bias else None, w.t_start.copy(),
+                                  np.full(n, np.inf), np.full(n, np.inf), np.zeros(n, dtype=bool),
+                                  np.full((n, 3, 3), np.nan), nan.copy() if cfg.bias else None,
+                                  np.sqrt(self.noise_variance()))  # fmt: skip
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = _SpdInverse(N)
             cond = inv.condition
@@ -335,31 +518,44 @@ class Identifier:
                 weights = np.concatenate([np.ones((n, 1)), -self._rho], axis=1)  # [1, -rho_c, -rho_k]
                 g = np.einsum("rij,rj->ri", G, weights)
                 theta = inv.solve(g)
-                rho = theta[:, 1:] / theta[:, :1]
+                rho = theta[:, 1:3] / theta[:, :1]
                 ok = np.all(np.isfinite(rho), axis=1)
                 self._rho = np.where(ok[:, None], rho, self._rho)
             m, c, k = theta[:, 0], theta[:, 1], theta[:, 2]
-            # RSS = w^T Q w - theta^T g at the least-squares solution, over the degrees of freedom
-            rss = np.clip(np.einsum("ri,rij,rj->r", weights, Q, weights) - np.einsum("ri,ri->r", theta, g), 0, None)
-            dof = max(count - 3 - cfg.n_nuisance * nuisance_sets, 1.0)
-            var = np.einsum("rii->ri", inv.inverse) * (rss / dof)[:, None]
+            # (ID-5): Cov = sigma^2 N^-1 (Sum theta_i theta_i' P^(ii')) N^-1
+            # Sum over i, i' of theta_i theta_i' P^(ii') = X + X^T, X over the kept pairs, the diagonal ones halved
+            pair = theta[:, _PAIR_I] * theta[:, _PAIR_J] * _PAIR_WEIGHT
+            X = np.einsum("rq,rqab->rab", pair, self._P)
+            Xw = np.einsum("rq,rqab->rab", pair, w.P)
+            X = X + np.where(c1, np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", Mw, Xw), Mw), 0.0)
+            Ptheta = X + np.swapaxes(X, 1, 2)  # P^(ii') + P^(i'i), as kept by _advance
+            cov = np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", inv.inverse, Ptheta), inv.inverse)
+            cov = sigma2[:, None, None] * cov
+            var = np.einsum("rii->ri", cov)
             std = np.sqrt(np.clip(var, 0, None))
             scale = np.stack([np.abs(m), 2 * np.sqrt(np.abs(m * k)), np.abs(k)], axis=1)
-            rel_std = np.max(std / scale, axis=1)
+            rel_std = np.max(std[:, :3] / scale, axis=1)
             rel_std = np.where(np.isfinite(rel_std), rel_std, np.inf)
-            x0, xdot0 = nan, nan
-            bias = nan.copy() if cfg.bias else None
-            if current:
-                Bt = np.swapaxes(w.N[:, :3, 3:], 1, 2)
-                gw = np.einsum("rij,rj->ri", w.G[:, 3:], weights)
-                eta = np.linalg.solve(w.N[:, 3:, 3:], (gw - np.einsum("rij,rj->ri", Bt, theta))[:, :, None])[:, :, 0]
-                if cfg.bias:
-                    bias = -eta[:, 2] / k
-                    xdot0 = (eta[:, 1] + c * bias) / k
-                    x0 = (eta[:, 0] + m * bias - c * xdot0) / k
-                else:
-                    xdot0 = eta[:, 1] / k
-                    x0 = (eta[:, 0] - c * xdot0) / k
-        finite = np.isfinite(m) & np.isfinite(c) & np.isfinite(k)
-        excited = finite & (m > 0) & (k > 0) & (cond < cfg.max_condition) & (rel_std < cfg.max_rel_std)
-        return Identification(m, c, k, x0, xdot0, bias, w.t_start, cond, rel_std, excited)
+            bias = bias_std = None
+            if cfg.bias:
+                gamma = theta[:, 3]
+                bias = -gamma / k
+                # b = -gamma/k: its gradient in (k, gamma) is (gamma/k^2, -1/k)
+                grad = np.stack([gamma / (k * k), -1.0 / k], axis=1)
+                sub = cov[:, [2, 3]][:, :, [2, 3]]
+                bias_std = np.sqrt(np.clip(np.einsum("ri,rij,rj->r", grad, sub, grad), 0, None))
+            # the current window's nuisance given the shared unknowns: eta = C^-1 (G2 w - B^T theta)
+            Bt = np.swapaxes(w.N[:, :ns, ns:], 1, 2)
+            gw = np.einsum("rij,rj->ri", w.G[:, ns:], weights)
+            eta = np.einsum("rij,rj->ri", Cinv, gw - np.einsum("rij,rj->ri", Bt, theta))
+            if cfg.bias:
+                xdot0 = (eta[:, 1] + c * bias) / k
+                x0 = (eta[:, 0] + m * bias - c * xdot0) / k
+            else:
+                xdot0 = eta[:, 1] / k
+                x0 = (eta[:, 0] - c * xdot0) / k
+            x0, xdot0 = np.where(current, x0, np.nan), np.where(current, xdot0, np.nan)
+            finite = np.isfinite(m) & np.isfinite(c) & np.isfinite(k)
+            excited = finite & (m > 0) & (k > 0) & (cond < cfg.max_condition) & (rel_std < cfg.max_rel_std)
+        return Identification(m, c, k, x0, xdot0, bias, w.t_start.copy(), cond, rel_std, excited,
+                              cov[:, :3, :3], bias_std, np.sqrt(sigma2))  # fmt: skip

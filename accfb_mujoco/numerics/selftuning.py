@@ -8,11 +8,21 @@ but takes the **force u in N**, not the normalised v = u/m: with m unknown, v ca
 
 **The model in use.** It starts from a prior (m, c, k). Every sample also feeds an
 :class:`~accfb_mujoco.numerics.identification.Identifier`. Every ``update_period`` seconds the
-identifier is solved; each run whose identification is ``excited`` (trusted: finite, m > 0, k > 0,
+identifier is solved. Where its identification is ``excited`` (trusted: finite, m > 0, k > 0,
 condition number and relative standard error below their bounds, see
-:mod:`accfb_mujoco.numerics.identification`) switches to the identified model. A run that is not
-excited keeps the model it has: the prior until the first trusted identification (reported by
-``identified``, False), then the last trusted one. A plant at rest under a constant force is
+:mod:`accfb_mujoco.numerics.identification`), the prior is tested against it: with d the
+difference of the identified and the prior (m, c, k) and Sigma the identification's covariance
+from the noise (ID-5), the run uses
+
+.. math::
+    \text{the identified model if } d^T \Sigma^{-1} d > \chi^2, \text{ else the prior}  (ST-1)
+
+(``SelfTuningConfig.prior_chi2``; the default 16.27 is the 0.1 % point of the chi-square law of
+3 degrees of freedom). The identified model is only as good as the data's information, and every
+error in it goes straight into the state estimate (x is off by about x dk/k); a prior the data
+cannot tell from the identified model is at least as good, so it is kept. ``identified`` says
+which is in use. A run that is not excited keeps the model it has: the prior until the first
+trusted identification, then the last one it chose. A plant at rest under a constant force is
 never excited, so it keeps the prior.
 
 **Re-solving, not rebuilding.** The state estimate solves the same equation sets as the
@@ -28,8 +38,13 @@ apart, so that
 and P(t) and q(t) are affine in a = -c/m and b = -k/m. Every sample solves each live window with
 each run's current model: a model change takes effect at once, on the whole window's data, with
 O(1) work per sample and no history kept. The quadrature is the linear interpolant of z
-(model-free, O(h^2); the algebraic estimator's ``quadrature`` setting is not used). Dropped
-(non-finite) samples are not supported.
+(model-free, O(h^2); the algebraic estimator's ``quadrature`` setting is not used).
+
+**Dropped samples.** A non-finite y is a dropped read. The identifier joins the read samples
+around it (model-free, see :mod:`accfb_mujoco.numerics.identification`). The state estimate
+replaces it, as the algebraic estimator does (:mod:`accfb_mujoco.numerics.dropout`), by the
+prediction of the model in use from the latest estimate over the interval; before the first
+estimate (the first eps seconds) z is held instead.
 """
 
 from __future__ import annotations
@@ -41,9 +56,10 @@ import numpy as np
 from .equations import EquationSet, Moments, exact_constant_moments
 from .estimator import Estimate, EstimatorConfig, per_run
 from .identification import Identification, Identifier, IdentifierConfig
-from .quadrature import shift
+from .quadrature import shift, zoh_step
 
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
+CERTAIN = 1e4  # a rejection of the prior beyond this many times SelfTuningConfig.prior_chi2 acts at once
 
 
 def check_prior(mass: float, damping: float, stiffness: float) -> tuple[float, float, float]:
@@ -96,16 +112,31 @@ class SelfTuningConfig:
     adopt : bool
         Switch to the identified model when it is trusted (default). False keeps the prior for
         good while the identifier still runs: the same estimator with a fixed model, for comparisons.
+    prior_chi2 : float
+        (ST-1): the prior is kept while the squared Mahalanobis distance of the identified model
+        from it is at most this. 16.27: the 0.1 % point of chi-square with 3 degrees of freedom; 0
+        adopts every trusted identification.
+    prior_rejections : int
+        The prior gives way once (ST-1) has rejected it at this many refreshes in a row (and
+        returns when a refresh accepts it again); at once when the distance exceeds
+        ``CERTAIN * prior_chi2`` (noise-free data). In the closed loop at 25 dB a single refresh
+        rejected a prior equal to the plant in 1 % of 200 runs, for one refresh.
     """
 
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig.recommended)
     identifier: IdentifierConfig | None = None
     update_period: float = 0.05
     adopt: bool = True
+    prior_chi2: float = 16.27
+    prior_rejections: int = 3
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.update_period) and self.update_period > 0):
             raise ValueError(f"update_period must be a finite time > 0 s, got {self.update_period}")
+        if not (np.isfinite(self.prior_chi2) and self.prior_chi2 >= 0):
+            raise ValueError(f"prior_chi2 must be a finite number >= 0, got {self.prior_chi2}")
+        if not (isinstance(self.prior_rejections, int) and self.prior_rejections >= 1):
+            raise ValueError(f"prior_rejections must be a whole number >= 1, got {self.prior_rejections}")
 
     def identifier_config(self) -> IdentifierConfig:
         if self.identifier is not None:
@@ -199,6 +230,8 @@ class SelfTuningEstimator:
         self.prior = (m, c, k)
         self.mass, self.damping, self.stiffness = (np.full(n_runs, v) for v in (m, c, k))
         self.identified = np.zeros(n_runs, dtype=bool)
+        self.prior_distance = np.full(n_runs, np.nan)  # d^T Sigma^-1 d of (ST-1) at the latest refresh
+        self._rejections = np.zeros(n_runs, dtype=np.int64)  # refreshes in a row at which (ST-1) rejected the prior
         self.identifier = Identifier(self.config.identifier_config(), n_runs)
         self.identification: Identification | None = None
         eq = self.config.estimator.equations
@@ -210,13 +243,17 @@ class SelfTuningEstimator:
         self._t_prev: float | None = None
         self._y_prev = self._u_prev = None
         self._next_refresh = -np.inf
+        self._last: SelfTuningEstimate | None = None
 
     def update(self, t: float, y, u) -> SelfTuningEstimate | None:
-        """Take the sample y (m/s^2) read at t (s) under the force u (N); the estimate, or None before eps."""
+        """Take the sample y (m/s^2, NaN if dropped) read at t (s) under the force u (N); the estimate or None."""
         t = float(t)
         y, u = per_run(y, self.n_runs), per_run(u, self.n_runs)
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(u))):
-            raise ValueError("the self-tuning estimator needs finite samples and forces (no dropped samples)")
+        if not np.all(np.isfinite(u)):
+            raise ValueError("the self-tuning estimator needs finite forces")
+        read = np.isfinite(y)
+        if self._t_prev is None and not read.all():
+            raise ValueError("the first sample of a run must be finite: nothing to predict a dropped one from")
         if self._t_prev is not None and not t > self._t_prev:
             raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
         cfg = self.config.estimator
@@ -226,6 +263,8 @@ class SelfTuningEstimator:
         if refresh:
             self._next_refresh = t + self.config.update_period
             self._adopt(ident)
+        if not read.all():
+            y = self._predict(t, y, u, ~read)
         if self._t_prev is None:
             self._windows[0] = _Window(t, self.n_runs, self._eq.n, np.zeros(self.n_runs))
             self._t0 = t
@@ -233,7 +272,7 @@ class SelfTuningEstimator:
             return None
         self._advance(t - self._t_prev, y, u)
         self._t_prev, self._y_prev, self._u_prev = t, y, u
-        estimate = self._estimate(tol)
+        estimate = self._last = self._estimate(tol)
         for j, w in enumerate(self._windows):
             if w is not None and w.s >= cfg.t_max - tol:
                 ending = self._solution(w)
@@ -246,14 +285,37 @@ class SelfTuningEstimator:
         return estimate
 
     def _adopt(self, ident: Identification) -> None:
-        """Switch the excited runs to their identified model; the others keep theirs."""
+        """(ST-1): the excited runs use their identified model where it rejects the prior, else the prior."""
         self.identification = ident
         ok = ident.excited if self.config.adopt else np.zeros(self.n_runs, dtype=bool)
-        if ok.any():
-            self.mass = np.where(ok, ident.mass, self.mass)
-            self.damping = np.where(ok, np.clip(ident.damping, 0.0, None), self.damping)
-            self.stiffness = np.where(ok, ident.stiffness, self.stiffness)
-            self.identified |= ok
+        if not ok.any():
+            return
+        identified = np.stack([ident.mass, ident.damping, ident.stiffness], axis=1)
+        self.prior_distance = distance = _mahalanobis2(identified - np.array(self.prior), ident.covariance)
+        rejected = distance > self.config.prior_chi2
+        self._rejections = np.where(ok, np.where(rejected, self._rejections + 1, 0), self._rejections)
+        certain = distance > CERTAIN * self.config.prior_chi2  # noise-free data: the covariance all but vanishes
+        use = ok & ((self._rejections >= self.config.prior_rejections) | certain)
+        keep = ok & ~rejected
+        for name, j in (("mass", 0), ("damping", 1), ("stiffness", 2)):
+            value = identified[:, j] if name != "damping" else np.clip(identified[:, j], 0.0, None)
+            current = np.where(keep, self.prior[j], getattr(self, name))
+            setattr(self, name, np.where(use, value, current))
+        self.identified = np.where(ok, use, self.identified)
+
+    def _predict(self, t: float, y: np.ndarray, u: np.ndarray, dropped: np.ndarray) -> np.ndarray:
+        """y with its dropped samples replaced by the model in use's prediction from the latest estimate."""
+        m, c, k = self.mass, self.damping, self.stiffness
+        z = self._y_prev - self._u_prev / m  # held, before the first estimate
+        last = self._last
+        if last is not None:
+            z = z.copy()
+            for r in np.flatnonzero(dropped):
+                a, b = -c[r] / m[r], -k[r] / m[r]
+                Phi, Gamma = zoh_step(a, b, t - self._t_prev)
+                x, xdot = Phi @ np.array([last.x[r], last.xdot[r]]) + Gamma * (u[r] / m[r])
+                z[r] = b * x + a * xdot + (0.0 if last.bias is None else last.bias[r])
+        return np.where(dropped, z + u / m, y)
 
     def _advance(self, h: float, y: np.ndarray, u: np.ndarray) -> None:
         n = self._eq.n
@@ -325,6 +387,20 @@ class SelfTuningEstimator:
             window_start=dominant.window_start, mass=old.mass, damping=old.damping, stiffness=old.stiffness,
             identified=old.identified, **mixed,
         )  # fmt: skip
+
+
+def _mahalanobis2(d: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """d^T cov^-1 d per run (d (n_runs, 3), cov (n_runs, 3, 3)); infinite where cov says d is impossible."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.sqrt(np.clip(np.einsum("rii->ri", cov), 0.0, None))
+        scaled = d / s  # on the scale of each standard error: inf where it is 0 and d is not
+        corr = cov / (s[:, :, None] * s[:, None, :])
+        corr = np.where(np.isfinite(corr), corr, 0.0) + np.where(s > 0, 0.0, 1.0)[:, :, None] * np.eye(3)
+        lam, V = np.linalg.eigh(corr)
+        proj = np.einsum("rji,rj->ri", V, np.where(np.isfinite(scaled), scaled, 0.0))
+        out = np.einsum("ri,ri->r", proj * proj, np.where(lam > 1e-12, 1.0 / lam, np.inf))
+        out = np.where(np.isnan(out), np.inf, out)
+    return np.where(np.isinf(scaled).any(axis=1), np.inf, out)
 
 
 class NormalisedInput:

@@ -53,7 +53,7 @@ class Scenario:
     drop_rate : probability that a sample is dropped (read as NaN).
     x0, xdot0 : initial state in m and m/s; None takes the model's keyframe.
     identify : identify m, c, k from the samples and estimate the state with the identified model
-        (the self-tuning estimator of accfb_mujoco.numerics.selftuning); no dropped samples.
+        (the self-tuning estimator of accfb_mujoco.numerics.selftuning).
     prior_mass, prior_damping, prior_stiffness : its prior model in kg, N*s/m, N/m; None takes the
         plant's own value. Only with ``identify``.
     """
@@ -130,8 +130,6 @@ class Scenario:
                 raise SettingError(f"prior_{name}", f"a prior {name} is used only when identifying m, c, k")
             given = {n: 1.0 for n in priors} | {name: value}  # check this one alone
             _wrap(f"prior_{name}", check_prior, given["mass"], given["damping"], given["stiffness"])
-        if self.identify and self.drop_rate > 0:
-            raise SettingError("drop_rate", "identification needs every sample: a drop rate > 0 is not supported")
 
     def prior(self, params: PlantParams) -> tuple[float, float, float]:
         """The prior (m, c, k) of the self-tuning estimator: the given values, else the plant's own."""
