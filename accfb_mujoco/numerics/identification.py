@@ -107,6 +107,7 @@ Everything is vectorised over independent runs: y, u and every output have shape
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -119,6 +120,8 @@ _MIN_DIFFERENCES = 8  # divided differences before sigma is estimated
 _PAIR_I = np.array([0, 0, 0, 1, 1, 2])
 _PAIR_J = np.array([0, 1, 2, 1, 2, 2])
 _PAIR_WEIGHT = np.array([0.5, 1.0, 1.0, 0.5, 1.0, 0.5])
+_COV_ROWS = 8  # read samples per row of the error's recursion (ID-5)
+_NOISE_STRIDE = 5  # samples between the divided differences of the noise level (they do not overlap)
 
 
 @dataclass(frozen=True)
@@ -209,14 +212,35 @@ class Identification:
     noise_std: np.ndarray
 
 
-def _integral_weights(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(w0, w1), each (n_runs, 3): int_0^H (H - sigma)^n / n! f(sigma) for n = 0, 1, 2, f linear from f(0), f(H)."""
+def _integral_weights(H) -> tuple[np.ndarray, np.ndarray]:
+    """(w0, w1), each (3,) or (n_runs, 3): int_0^H (H - sigma)^n / n! f(sigma), n = 0, 1, 2, f linear from f(0), f(H).
+
+    H is one interval for every run, or one per run; the arithmetic is the same either way.
+    """
     H2 = H * H
+    if np.ndim(H) == 0:
+        return np.array([H / 2, H2 / 3, H2 * H / 8]), np.array([H / 2, H2 / 6, H2 * H / 24])
     w0, w1 = np.empty((H.size, 3)), np.empty((H.size, 3))
     w0[:, 0] = w1[:, 0] = H / 2
     w0[:, 1], w1[:, 1] = H2 / 3, H2 / 6
     w0[:, 2], w1[:, 2] = H2 * H / 8, H2 * H / 24
     return w0, w1
+
+
+@lru_cache(maxsize=64)
+def _held_weights(h: float) -> np.ndarray:
+    """int_0^h (h - sigma)^n / n! d sigma for n = 0, 1, 2: a force held over h in I1, I2, I3."""
+    return np.array([h, h * h / 2, h**3 / 6])
+
+
+def _propagate_last(K: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """K E(H)^T: E(H) applied along the last axis of K (n_runs, ..., 3), H per run."""
+    H = H.reshape((-1,) + (1,) * (K.ndim - 2))
+    out = np.empty_like(K)
+    out[..., 0] = K[..., 0]
+    out[..., 1] = K[..., 1] + H * K[..., 0]
+    out[..., 2] = K[..., 2] + H * K[..., 1] + (H * H / 2) * K[..., 0]
+    return out
 
 
 def _propagate(integrals: np.ndarray, H) -> np.ndarray:
@@ -241,19 +265,26 @@ class _Window:
         self.N = np.zeros((n_runs, p, p))  # Sum phi phi^T
         self.G = np.zeros((n_runs, p, 3))  # Sum phi R^T
         self.count = np.zeros(n_runs)  # equations (read samples after the start)
-        # (ID-5), for unit noise variance, xi = [W1, W2, W3, n_last]: Cov(W) (Cov(W, n_last) is the last
-        # step's w1, Var(n_last) is 1), Cov(D^(i), xi), and P^(ii') (see Identifier._advance)
+        # (ID-5), for unit noise variance (Identifier._cov_row): Cov(W) at the latest row, Cov(D^(i)_a, W_j)
+        # as K[r, a, i, j], and P^(ii') as P[r, a, b, pair]; the rows since then and the time of the latest
         self.SWW = np.zeros((n_runs, 3, 3))
-        self.SWn = np.zeros((n_runs, 3))
-        self.K = np.zeros((n_runs, 3, p, 4))
-        self.P = np.zeros((n_runs, 6, p, p))  # the pairs _PAIR_I, _PAIR_J
+        self.K = np.zeros((n_runs, p, 3, 3))
+        self.P = np.zeros((n_runs, p, p, 6))  # the pairs _PAIR_I, _PAIR_J
+        self.pending = np.zeros(n_runs, dtype=np.int64)  # rows read since the latest fold
+        self.t_row = np.zeros(n_runs)  # time of the latest fold (W_0 there)
+        self.rows = np.zeros((n_runs, _COV_ROWS, p))  # the rows since: phi, time, interval before it
+        self.row_t = np.zeros((n_runs, _COV_ROWS))
+        self.row_h = np.zeros((n_runs, _COV_ROWS))
+        self.aligned = True  # every run has as many rows pending (none has dropped a sample)
 
     def restart(self, mask: np.ndarray, t: float) -> None:
         """Start a new window at t in the runs of ``mask`` (their sample at t was read)."""
-        for name in ("S", "J", "U1", "N", "G", "count", "SWW", "SWn", "K", "P"):
+        for name in ("S", "J", "U1", "N", "G", "count", "SWW", "K", "P", "pending", "rows"):
             arr = getattr(self, name)
             arr[mask] = 0.0
         self.t_start[mask] = t
+        self.t_row[mask] = t
+        self.aligned = bool(np.all(self.pending == self.pending[0]))
 
 
 class _SpdInverse:
@@ -305,7 +336,7 @@ class Identifier:
         # information on the shared unknowns of the ended windows: reduced N, G, P (ID-5)
         self._N = np.zeros((n, ns, ns))
         self._G = np.zeros((n, ns, 3))
-        self._P = np.zeros((n, 6, ns, ns))
+        self._P = np.zeros((n, ns, ns, 6))
         self._windows_done = np.zeros(n)  # discounted number of ended windows
         self._t_prev: float | None = None
         # the last read sample of each run: its time, y, the force under which it was read, and
@@ -315,11 +346,15 @@ class Identifier:
         self._u_last = np.zeros(n)
         self._F = np.zeros((n, 3))
         # the noise level, from divided differences of y regressed on those of the held force
-        self._buf = (np.zeros((n, 5)), np.zeros((n, 5)), np.zeros((n, 5)))  # the last five read t, y, held u
+        self._buf = (np.zeros((n, 5)), np.zeros((n, 5)))  # the last five y and held u (NaN: dropped)
         self._streak = np.zeros(n, dtype=np.int64)  # consecutive read samples up to now
+        self._times = np.full(5, np.nan)  # the last five sample times (the read ones of a run on a streak)
+        self._synced = True  # every run's last read sample is the latest sample
+        self._samples = 0
         self._Z = np.zeros((n, 4, 4))  # Sum x x^T of the rows of Identifier._noise_sample
         self._nz = np.zeros(n)
         self._rho = np.zeros((n, 2))  # c/m, k/m for the O(h) force terms
+        self._phi = np.zeros((n, self._p))  # each run's latest row of the normal equations
         self.last: Identification | None = None
 
     def update(self, t: float, y, u, solve: bool = True) -> Identification | None:
@@ -339,6 +374,7 @@ class Identifier:
                 raise ValueError("the first sample of a run must be finite: nothing to join a dropped one to")
             self._window = _Window(self.n_runs, self._p)
             self._window.t_start[:] = t
+            self._window.t_row[:] = t
             self._t_last[:] = t
             self._y_last, self._u_last = y.copy(), u.copy()
             self._noise_sample(t, y, u, read)
@@ -360,12 +396,13 @@ class Identifier:
         w = self._window
         everywhere = bool(read.all())
         # the held force over the interval that ends at t: exact, whether the sample is read or not
-        self._F = _propagate(self._F, h) + u[:, None] * np.array([h, h * h / 2, h**3 / 6])
+        self._F = _propagate(self._F, h) + u[:, None] * _held_weights(h)
         w.U1 = w.U1 + u * h
         self._noise_sample(t, y, u, read)
         if not read.any():
             return
-        H = t - self._t_last  # from each run's last read sample: h, or a gap
+        # from each run's last read sample: h (the same for all when none has a gap pending), or a gap
+        H = h if self._synced else t - self._t_last
         yr = y if everywhere else np.where(read, y, 0.0)
         w0, w1 = _integral_weights(H)
         # (ID-3), the samples' and the forces' parts over [t_a, t_b]. Elementwise and einsum only:
@@ -379,6 +416,7 @@ class Identifier:
         if self.config.bias:
             phi[:, 3] = s**3 / 6
         phi[:, ns], phi[:, ns + 1] = s, s * s / 2
+        self._phi = phi if everywhere else np.where(read[:, None], phi, self._phi)  # each run's latest row
         if not everywhere:
             phi = phi * read[:, None]  # a dropped sample adds no equation
         R = J.copy()
@@ -386,42 +424,101 @@ class Identifier:
         w.N += phi[:, :, None] * phi[:, None, :]
         w.G += phi[:, :, None] * R[:, None, :]
         w.count += read
-        # (ID-5): xi' = A xi + c n', A = [[E(H), w0], [0, 0]], c = [w1, 1], written out elementwise:
-        # W' = E W + w0 n_last + w1 n', so Cov(W') = E Cov(W) E^T + E SWn w0^T + w0 SWn^T E^T + w0 w0^T + w1 w1^T
-        n = self.n_runs
-        V = _propagate(w.SWW, H)  # E Cov(W), then (E Cov(W)) E^T:
-        EW = _propagate(np.swapaxes(V, 1, 2), H)
-        Ep = _propagate(w.SWn, H)
-        SWW = EW + Ep[:, :, None] * w0[:, None, :] + w0[:, :, None] * Ep[:, None, :]
-        SWW += w0[:, :, None] * w0[:, None, :] + w1[:, :, None] * w1[:, None, :]
-        # Cov(D^(i), xi') before this sample's row: K A^T
-        K0, K1, K2, K3 = w.K[..., 0], w.K[..., 1], w.K[..., 2], w.K[..., 3]
-        Hb = H[:, None, None]
-        K = np.zeros_like(w.K)  # becomes Cov(D^(i)', xi')
-        K[..., 0] = K0 + w0[:, None, None, 0] * K3
-        K[..., 1] = K1 + Hb * K0 + w0[:, None, None, 1] * K3
-        K[..., 2] = K2 + Hb * K1 + (Hb * Hb / 2) * K0 + w0[:, None, None, 2] * K3
-        Lw = K[..., :3]
-        # P^(ii') += Cov(D^(i), W'_i') phi^T + phi Cov(W'_i, D^(i')) + Cov(W'_i, W'_i') phi phi^T. Only
-        # P + P^T is ever used (the solve symmetrises), so P keeps (Cov(D^(i), W'_i') + Cov(D^(i'), W'_i)
-        # + Cov(W'_i, W'_i') phi) phi^T: one outer product per pair; zero where phi is (a dropped sample)
-        B = Lw[:, _PAIR_I, :, _PAIR_J].swapaxes(0, 1) + Lw[:, _PAIR_J, :, _PAIR_I].swapaxes(0, 1)
-        B += SWW[:, _PAIR_I, _PAIR_J][:, :, None] * phi[:, None, :]
-        w.P += B[:, :, :, None] * phi[:, None, None, :]
-        K[..., :3] += phi[:, None, :, None] * SWW[:, :, None, :]
-        K[..., 3] += phi[:, None, :] * w1[:, :, None]
-        if everywhere:
-            w.S, w.J, w.SWW, w.SWn, w.K = S, J, SWW, w1, K
-            self._t_last = np.full(n, t)
-            self._y_last, self._u_last = y, u
-            self._F = np.zeros((n, 3))
+        # keep the row for the error's recursion, folded in every _COV_ROWS rows (_fold)
+        if everywhere and w.aligned:  # every run at the same row of its fold
+            slot = int(w.pending[0])
+            w.rows[:, slot], w.row_t[:, slot], w.row_h[:, slot] = phi, t, H
+            w.pending += 1
         else:
-            r1, r2, r3 = read[:, None], read[:, None, None], read[:, None, None, None]
+            w.aligned = False
+            runs = np.flatnonzero(read)
+            slot = w.pending[runs]
+            w.rows[runs, slot] = phi[runs]
+            w.row_t[runs, slot] = t
+            w.row_h[runs, slot] = H if np.ndim(H) == 0 else H[runs]
+            w.pending[runs] += 1
+        self._synced = everywhere
+        full = w.pending >= _COV_ROWS
+        if full.any():
+            self._commit_fold(w, t, full)
+        if everywhere:
+            w.S, w.J = S, J
+            self._t_last = np.full(self.n_runs, t)
+            self._y_last, self._u_last = y, u
+            self._F = np.zeros((self.n_runs, 3))
+        else:
+            r1 = read[:, None]
             w.S, w.J = np.where(r1, S, w.S), np.where(r1, J, w.J)
-            w.SWW, w.SWn, w.K = np.where(r2, SWW, w.SWW), np.where(r1, w1, w.SWn), np.where(r3, K, w.K)
             self._t_last = np.where(read, t, self._t_last)
             self._y_last, self._u_last = np.where(read, y, self._y_last), np.where(read, u, self._u_last)
             self._F = np.where(r1, 0.0, self._F)
+
+    def _fold(self, w: _Window, t_end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(P, K, Cov(W)) with the rows kept since the latest fold added, every run (ID-5).
+
+        Rows j since the fold at t_0 (W = W_0 there) add Delta^(i) = Sum_j phi_j W_(j,i) to D^(i), with
+        W_j = E(tau_j) W_0 + Sum_(l <= j) E(t_j - t_l) g_l n_l, tau_j = t_j - t_0 and g_l = [H, H^2/2,
+        H^3/6] (a sample's unit noise in the three integrals, H the interval before it). With the
+        moments Phi_d = Sum_j phi_j tau_j^d / d! and Psi_l = Sum_(j >= l) phi_j E(t_j - t_l) g_l:
+        Cov(D^(i)_a, Delta^(i')_b) = Sum_l K[a, i, l] Phi_(i'-l)[b]; Cov(Delta^(i), Delta^(i')) =
+        Sum_(l,l') Cov(W_0)[l, l'] Phi_(i-l) Phi_(i'-l')^T + Sum_l Psi_(l,i) Psi_(l,i')^T; and for
+        the next fold K' = K E(tau)^T + Cov(Delta, W_end), Cov(W_end) = E Cov(W_0) E^T + Sum_l e_l e_l^T.
+        """
+        n, p = self.n_runs, self._p
+        live = np.arange(_COV_ROWS)[None, :] < w.pending[:, None]  # (n, rows)
+        rows = w.rows * live[:, :, None]
+        tau_j = np.where(live, w.row_t - w.t_row[:, None], 0.0)
+        tau = t_end - w.t_row
+        # M[r, l, i, b] = Phi_(i - l)[b] for l <= i, so that Sum_j phi_j E(tau_j)[i, l] = M[l, i]. Products of
+        # small matrices per run are batched matmul (each run's own product, whatever the batch size)
+        M = np.zeros((n, 3, 3, p))
+        for d in range(3):
+            Phi_d = np.einsum("rj,rja->ra", tau_j**d / (1.0, 1.0, 2.0)[d], rows)
+            for k in range(3 - d):
+                M[:, k, k + d] = Phi_d
+        M = M.reshape(n, 3, 3 * p)  # [l, (i, b)]
+        # Psi[r, i, l, a] = Sum_(j >= l) phi_j[a] (E(t_j - t_l) g_l)[i]
+        dt = w.row_t[:, None, :] - w.row_t[:, :, None]  # t_j - t_l
+        H = w.row_h[:, :, None]
+        later = (dt >= 0) & live[:, None, :] & live[:, :, None]
+        T = np.zeros((n, 3, _COV_ROWS, _COV_ROWS))
+        T[:, 0] = H
+        T[:, 1] = H * dt + H * H / 2
+        T[:, 2] = H * dt * dt / 2 + H * H * dt / 2 + H**3 / 6
+        T *= later[:, None]
+        Psi = np.matmul(T, rows[:, None])  # (n, i, l, a)
+        end = np.clip(t_end[:, None] - w.row_t, 0.0, None) * live  # each row's noise seen from the end
+        Hl = w.row_h * live
+        e = np.stack([Hl, Hl * end + Hl * Hl / 2, Hl * end * end / 2 + Hl * Hl * end / 2 + Hl**3 / 6], axis=2)
+        # X[(a, i), (i', b)] = Cov(D^(i)_a, Delta^(i')_b) = Sum_l K[a, i, l] M[l, (i', b)]
+        X = np.matmul(w.K.reshape(n, 3 * p, 3), M).reshape(n, p, 3, 3, p)
+        # V[(i, a), (i', b)] = Cov(Delta^(i)_a, Delta^(i')_b) = M^T Cov(W_0) M + Sum_l Psi_l Psi_l^T
+        Q = np.swapaxes(Psi, 1, 2).reshape(n, _COV_ROWS, 3 * p)  # [l, (i, a)]
+        V = np.matmul(np.swapaxes(M, 1, 2), np.matmul(w.SWW, M)) + np.matmul(np.swapaxes(Q, 1, 2), Q)
+        V = V.reshape(n, 3, p, 3, p)
+        XI, XJ = X[:, :, _PAIR_I, _PAIR_J, :], X[:, :, _PAIR_J, _PAIR_I, :]  # (n, a, pair, b)
+        VP = V[:, _PAIR_I, :, _PAIR_J, :]  # (pair, n, a, b): the advanced indices move to the front
+        dP = np.swapaxes(XI + XJ, 2, 3) + np.moveaxis(VP, 0, 3)
+        P = w.P + dP
+        # the next fold: K' = K E(tau)^T + M^T Cov(W_0) E(tau)^T + Sum_l Psi_l e_l^T; Cov(W_end)
+        S0E = _propagate_last(w.SWW, tau)  # Cov(W_0) E(tau)^T
+        K = _propagate_last(w.K, tau)
+        K += np.matmul(np.swapaxes(M, 1, 2), S0E).reshape(n, 3, p, 3).swapaxes(1, 2)
+        K += np.matmul(np.swapaxes(Psi, 2, 3), e[:, None]).swapaxes(1, 2)  # (n, i, a, k) -> (n, a, i, k)
+        SWW = _propagate(S0E, tau) + np.matmul(np.swapaxes(e, 1, 2), e)
+        return P, K, SWW
+
+    def _commit_fold(self, w: _Window, t: float, which: np.ndarray) -> None:
+        P, K, SWW = self._fold(w, np.full(self.n_runs, t))
+        if which.all():
+            w.P, w.K, w.SWW = P, K, SWW
+            w.t_row = np.full(self.n_runs, t)
+        else:
+            w.P = np.where(which[:, None, None, None], P, w.P)
+            w.K = np.where(which[:, None, None, None], K, w.K)
+            w.SWW = np.where(which[:, None, None], SWW, w.SWW)
+            w.t_row = np.where(which, t, w.t_row)
+        w.pending = np.where(which, 0, w.pending)
 
     def _noise_sample(self, t: float, y: np.ndarray, u: np.ndarray, read: np.ndarray) -> None:
         """Add the 4th divided difference of the last five read samples to the noise's regression.
@@ -433,27 +530,33 @@ class Identifier:
         h^4 times the 4th derivative of z (about 1e-10 m/s^2 noise-free). Five consecutive read
         samples are needed.
         """
-        self._streak = np.where(read, self._streak + 1, 0)
-        Tb, Yb, Ub = self._buf
-        Tb[read] = np.roll(Tb[read], -1, axis=1)
-        Yb[read] = np.roll(Yb[read], -1, axis=1)
-        Ub[read] = np.roll(Ub[read], -1, axis=1)
-        Tb[read, -1], Yb[read, -1], Ub[read, -1] = t, y[read], u[read]
-        ok = self._streak >= 5
-        if not ok.any():
+        if read.all():
+            self._streak += 1
+        else:
+            self._streak = np.where(read, self._streak + 1, 0)
+        Yb, Ub = self._buf
+        Yb[:, :-1], Ub[:, :-1] = Yb[:, 1:], Ub[:, 1:]
+        Yb[:, -1], Ub[:, -1] = y, u
+        self._times[:-1] = self._times[1:]
+        self._times[-1] = t
+        self._samples += 1
+        ok = self._streak >= 5  # then its last five read samples are the last five samples
+        if self._samples % _NOISE_STRIDE or not ok.any():
             return
-        T = Tb - Tb[:, 2:3]  # about the middle sample, for conditioning
-        D = T[:, :, None] - T[:, None, :] + np.eye(5)
-        w = 1.0 / np.prod(D, axis=2)  # the divided difference's weights
-        norm = 1.0 / np.sqrt(np.einsum("ri,ri->r", w, w))  # each row's noise then has variance sigma^2
-        switch = Ub[:, 2:] - Ub[:, 1:-1]  # at the interior samples 1, 2, 3 the held force changes
-        after = np.clip(T[:, :, None] - T[:, None, 1:4], 0.0, None)  # (t_i - t_j)_+, (n, 5, 3)
+        T = self._times - self._times[2]  # about the middle sample, for conditioning
+        w = 1.0 / np.prod(T[:, None] - T[None, :] + np.eye(5), axis=1)  # the divided difference's weights
+        norm = 1.0 / np.sqrt(w @ w)  # each row's noise then has variance sigma^2
+        after = np.clip(T[:, None] - T[None, 1:4], 0.0, None)  # (t_i - t_j)_+ at the switches j = 1, 2, 3
+        kink1, kink2 = w @ after, w @ (after * after / 2)
+        switch = Ub[:, 2:] - Ub[:, 1:-1]  # the held force changes at the interior samples 1, 2, 3
         x = np.empty((self.n_runs, 4))
-        x[:, 0] = np.einsum("ri,ri->r", w, Yb)
-        x[:, 1] = np.einsum("ri,ri->r", w, Ub)
-        x[:, 2] = np.einsum("ri,rij,rj->r", w, after, switch)
-        x[:, 3] = np.einsum("ri,rij,rj->r", w, after * after / 2, switch)
-        x *= (norm * ok)[:, None]
+        x[:, 0] = np.einsum("ri,i->r", Yb, w)
+        x[:, 1] = np.einsum("ri,i->r", Ub, w)
+        x[:, 2] = np.einsum("rj,j->r", switch, kink1)
+        x[:, 3] = np.einsum("rj,j->r", switch, kink2)
+        x *= norm
+        if not ok.all():
+            x = np.where(ok[:, None], x, 0.0)
         self._Z += x[:, :, None] * x[:, None, :]
         self._nz += ok
 
@@ -489,9 +592,11 @@ class Identifier:
     def _close_window(self, ending: np.ndarray) -> None:
         w = self._window
         N, G, M, _ = self._reduce(w)
-        P = np.einsum("rqai,rbi->rqab", np.einsum("rai,rqij->rqaj", M, w.P), M)
         lam = self.config.memory
         e1, e2, e3 = ending[:, None, None], ending[:, None, None], ending[:, None, None, None]
+        # the rows still pending belong to the ending window
+        P_end, _, _ = self._fold(w, self._t_last)
+        P = np.einsum("raiq,rbi->rabq", np.einsum("rai,rijq->rajq", M, P_end), M)
         self._N = np.where(e1, lam * self._N + N, self._N)
         self._G = np.where(e2, lam * self._G + G, self._G)
         self._P = np.where(e3, lam * lam * self._P + P, self._P)
@@ -525,8 +630,8 @@ class Identifier:
             # (ID-5): Cov = sigma^2 N^-1 (Sum theta_i theta_i' P^(ii')) N^-1
             # Sum over i, i' of theta_i theta_i' P^(ii') = X + X^T, X over the kept pairs, the diagonal ones halved
             pair = theta[:, _PAIR_I] * theta[:, _PAIR_J] * _PAIR_WEIGHT
-            X = np.einsum("rq,rqab->rab", pair, self._P)
-            Xw = np.einsum("rq,rqab->rab", pair, w.P)
+            X = np.einsum("rq,rabq->rab", pair, self._P)
+            Xw = np.einsum("rq,rabq->rab", pair, self._fold(w, self._t_last)[0])  # the rows not yet folded too
             X = X + np.where(c1, np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", Mw, Xw), Mw), 0.0)
             Ptheta = X + np.swapaxes(X, 1, 2)  # P^(ii') + P^(i'i), as kept by _advance
             cov = np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", inv.inverse, Ptheta), inv.inverse)
