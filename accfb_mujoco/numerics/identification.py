@@ -147,7 +147,11 @@ class IdentifierConfig:
     max_condition : float
         ``excited`` needs the scaled reduced information's condition number below this.
     max_rel_std : float
-        ``excited`` needs the relative standard error (ID-5) below this.
+        ``excited`` needs the relative standard error (ID-5) below this. (ID-5) is a first-order
+        figure: with errors of 10-20 % the estimates have heavier tails than it says (at 0.2, 0.3 %
+        of the trusted solves of the tests' plants at sigma = 0.1 m/s^2 were off by more than 5 of
+        their standard errors; at 0.1, none but one damping of the lightly damped plant, 0.6 % of its
+        critical damping).
     iterations : int
         Fixed-point steps on rho = (c/m, k/m) in (ID-4) per solve.
     """
@@ -157,7 +161,7 @@ class IdentifierConfig:
     min_age: float = 0.04
     bias: bool = False
     max_condition: float = 1e8
-    max_rel_std: float = 0.2
+    max_rel_std: float = 0.1
     iterations: int = 3
 
     def __post_init__(self) -> None:
@@ -231,6 +235,14 @@ def _integral_weights(H) -> tuple[np.ndarray, np.ndarray]:
 def _held_weights(h: float) -> np.ndarray:
     """int_0^h (h - sigma)^n / n! d sigma for n = 0, 1, 2: a force held over h in I1, I2, I3."""
     return np.array([h, h * h / 2, h**3 / 6])
+
+
+def _pair_sum(weights: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Sum over the pairs q of weights[r, q] P[r, a, b, q], term by term (the same bits for any batch size)."""
+    out = weights[:, 0, None, None] * P[..., 0]
+    for q in range(1, P.shape[-1]):
+        out = out + weights[:, q, None, None] * P[..., q]
+    return out
 
 
 def _propagate_last(K: np.ndarray, H: np.ndarray) -> np.ndarray:
@@ -400,6 +412,7 @@ class Identifier:
         w.U1 = w.U1 + u * h
         self._noise_sample(t, y, u, read)
         if not read.any():
+            self._synced = False
             return
         # from each run's last read sample: h (the same for all when none has a gap pending), or a gap
         H = h if self._synced else t - self._t_last
@@ -630,8 +643,8 @@ class Identifier:
             # (ID-5): Cov = sigma^2 N^-1 (Sum theta_i theta_i' P^(ii')) N^-1
             # Sum over i, i' of theta_i theta_i' P^(ii') = X + X^T, X over the kept pairs, the diagonal ones halved
             pair = theta[:, _PAIR_I] * theta[:, _PAIR_J] * _PAIR_WEIGHT
-            X = np.einsum("rq,rabq->rab", pair, self._P)
-            Xw = np.einsum("rq,rabq->rab", pair, self._fold(w, self._t_last)[0])  # the rows not yet folded too
+            X = _pair_sum(pair, self._P)
+            Xw = _pair_sum(pair, self._fold(w, self._t_last)[0])  # the rows not yet folded too
             X = X + np.where(c1, np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", Mw, Xw), Mw), 0.0)
             Ptheta = X + np.swapaxes(X, 1, 2)  # P^(ii') + P^(i'i), as kept by _advance
             cov = np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", inv.inverse, Ptheta), inv.inverse)

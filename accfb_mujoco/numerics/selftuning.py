@@ -128,7 +128,7 @@ class SelfTuningConfig:
     update_period: float = 0.05
     adopt: bool = True
     prior_chi2: float = 16.27
-    prior_rejections: int = 3
+    prior_rejections: int = 2
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.update_period) and self.update_period > 0):
