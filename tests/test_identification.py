@@ -271,3 +271,93 @@ def test_memory_below_one_tracks_a_plant_that_changes():
     forget = identify(t, y, held, IdentifierConfig(window=0.5, memory=0.01), every=3000)[3000]
     assert abs(forget.stiffness[0] / 6.0 - 1) < 1e-3
     assert abs(keep.stiffness[0] / 6.0 - 1) > 10 * abs(forget.stiffness[0] / 6.0 - 1)
+
+
+def test_the_bias_is_shared_by_the_windows_and_does_not_jump_at_a_restart():
+    """It was a nuisance unknown of the current window alone: 40 samples after a restart fitted it (49 m/s^2)."""
+    m, c, k = PLANTS[0]
+    t, y, held, _ = samples(m, c, k, duration=1.6, bias=0.2)
+    rng = np.random.default_rng(7)
+    Y = np.vstack([y, y + 0.1 * rng.standard_normal((6, y.size))])  # run 0 noise-free
+    out = identify(t, Y, held, IdentifierConfig(bias=True, window=0.5), every=20, n_runs=7)
+    keys = sorted(out)
+    restarts = 0
+    for before, after in zip(keys, keys[1:], strict=False):
+        b, a = out[before], out[after]
+        if t[after] >= 0.3:
+            assert abs(a.bias[0] - 0.2) <= 1e-4, t[after]  # measured 9e-6, right after each restart too
+        if a.window_start[0] != b.window_start[0]:
+            restarts += 1
+            # the ended windows carry the bias: a restart moves it by a small part of its error (measured 0.024)
+            assert np.all(np.abs(a.bias[1:] - b.bias[1:]) <= 0.1 * b.bias_std[1:])
+    assert restarts == 3
+    final = out[keys[-1]]
+    assert np.all(np.abs(final.bias[1:] - 0.2) <= 4 * final.bias_std[1:])  # measured at most 0.73
+
+
+def test_the_error_figures_match_the_spread_of_the_estimates_over_seeds():
+    """(ID-5) against 64 seeds on the lightly damped plant (measured 0.91-0.95 of the predicted spread)."""
+    m, c, k = PLANTS[1]
+    t, y, held, _ = samples(m, c, k, duration=1.0)
+    rng = np.random.default_rng(3)
+    Y = np.vstack([y, y + 0.1 * rng.standard_normal((64, y.size))])  # run 0 noise-free
+    r = identify(t, Y, held, every=1000, n_runs=65)[1000]
+    estimates = np.stack([r.mass, r.damping, r.stiffness], axis=1)[1:]
+    predicted = np.sqrt(np.median(np.einsum("rii->ri", r.covariance[1:]), axis=0))
+    assert np.all(np.abs(np.std(estimates, axis=0) / predicted - 1) < 0.25)
+    # sigma from the samples' 4th differences, the forces' share regressed out
+    assert abs(np.median(r.noise_std[1:]) / 0.1 - 1) < 0.02 and np.all(np.abs(r.noise_std[1:] / 0.1 - 1) < 0.2)
+    assert r.noise_std[0] < 1e-9 and r.rel_std[0] < 1e-9 and r.excited[0]  # noise-free: trusted as exact
+
+
+def test_dropped_samples_are_joined_over_and_a_run_is_the_same_alone():
+    m, c, k = PLANTS[1]  # the lightly damped plant (the slider: test_self_tuning_takes_dropped_samples)
+    t, y, held, _ = samples(m, c, k, duration=0.7)
+    rng = np.random.default_rng(5)
+    dropped = rng.random(y.size) < 0.05
+    dropped[0] = False
+    yd = np.where(dropped, np.nan, y)
+    both = identify(t, np.vstack([yd, y]), held, every=100, n_runs=2)
+    alone = identify(t, yd, held, every=100)
+    clean = identify(t, y, held, every=100)
+    for i, r in both.items():
+        for name in ("mass", "damping", "stiffness"):  # bit for bit, a run with drops or without
+            assert np.array_equal(getattr(r, name)[:1], getattr(alone[i], name), equal_nan=True)
+            assert np.array_equal(getattr(r, name)[1:], getattr(clean[i], name), equal_nan=True)
+        if t[i] >= 0.5:
+            err = max(abs(r.mass[0] / m - 1), abs(r.damping[0] / c - 1), abs(r.stiffness[0] / k - 1))
+            assert err < 1e-3 and r.excited[0]  # measured 2.0e-4: the interpolant of z over each gap
+
+
+def test_self_tuning_takes_dropped_samples():
+    m, c, k = PLANTS[0]
+    t, y, held, X = samples(m, c, k, duration=0.6)
+    rng = np.random.default_rng(3)
+    dropped = rng.random(y.size) < 0.05
+    dropped[0] = False
+    st = SelfTuningEstimator(1.1 * m, 1.2 * c, 1.2 * k)
+    worst = 0.0
+    for i in range(t.size):
+        e = st.update(t[i], np.nan if dropped[i] else y[i], held[i])
+        if e is not None and t[i] >= 0.2:
+            worst = max(worst, abs(e.x[0] - X[i, 1]))
+    assert st.identified[0] and worst < 1e-3  # measured 1.2e-4
+
+
+def test_a_prior_the_data_cannot_reject_is_kept():
+    """(ST-1) at sigma = 0.05 m/s^2, 8 seeds: the plant's own values are never replaced; a prior 20 % off is."""
+    m, c, k = PLANTS[0]
+    t, y, held, _ = samples(m, c, k, duration=1.0)
+    rng = np.random.default_rng(2)
+    Y = y + 0.05 * rng.standard_normal((8, y.size))
+    for prior, replaced in (((m, c, k), False), ((1.1 * m, 1.2 * c, 1.2 * k), True)):
+        st = SelfTuningEstimator(*prior, n_runs=8)
+        ever = np.zeros(8, dtype=bool)
+        for i in range(t.size):
+            st.update(t[i], Y[:, i], held[i])
+            ever |= st.identified
+        assert st.identification.excited.all()
+        if replaced:
+            assert st.identified.all() and np.all(st.prior_distance > st.config.prior_chi2)
+        else:
+            assert not ever.any() and np.all(st.stiffness == k) and np.all(st.mass == m)

@@ -162,3 +162,31 @@ def test_the_api_exports_the_self_tuning_estimator():
     assert est.update(0.0, 0.0, 0.0) is None
     with pytest.raises(ValueError, match="prior mass"):
         accfb_mujoco.SelfTuningEstimator(0.0, 2.0, 4.0)
+
+
+def test_the_memory_budget_counts_the_identification(capsys, tmp_path):
+    """The identifier's state per run, the self-tuning tables and the recorded series are in the estimate."""
+    from accfb_mujoco.simulation import budget
+
+    plain = budget.mc_bytes(5000, 2001, 2.0, 1e-3, block_runs=1000)
+    tuned = budget.mc_bytes(5000, 2001, 2.0, 1e-3, block_runs=1000, identify=True)
+    assert tuned - plain >= 1000 * budget.IDENTIFY_RUN_BYTES + 2000 * budget.IDENTIFY_TABLE_ENTRY_BYTES
+    assert budget.sim_bytes(2001, 2.0, 1e-3, identify=True) - budget.sim_bytes(2001, 2.0, 1e-3) >= (
+        2001 * budget.IDENTIFY_BYTES_PER_SAMPLE
+    )
+    # a run the plain budget admits, refused once identifying: one line, nothing written
+    gib = (budget.sim_bytes(20_001, 2.0, 1e-3) + 2001 * budget.IDENTIFY_BYTES_PER_SAMPLE) / budget.GIB
+    out = tmp_path / "x.rrd"
+    code = sim_cli.main(["--identify", "--duration", "20", "--memory-budget", f"{gib:.6f}", "--out", str(out)])
+    _one_line_error(capsys, code, "memory", "--memory-budget")
+    assert not out.exists()
+
+
+def test_identify_takes_dropped_samples(tmp_path):
+    """--drop-rate with --identify: the recording's estimates converge from a wrong prior, noise-free."""
+    out = tmp_path / "drops.rrd"
+    assert sim_cli.main(["--identify", *WRONG, "--drop-rate", "0.05", "--duration", "0.6", "--out", str(out)]) == 0
+    rec = load(out)
+    for name, true in TRUTH.items():
+        t, est = rec.series[f"identification/{name}/estimate"]
+        assert np.max(np.abs(est[t >= 0.3] / true - 1)) < 1e-3  # measured below 2e-4

@@ -136,7 +136,7 @@ def check_memory_sim(scenarios, timestep: float, gib: float | None) -> None:
 
     for sc in scenarios:
         samples, period = _grid(sc, timestep)
-        need = budget.sim_bytes(samples, sc.t_max, period, sc.windows)
+        need = budget.sim_bytes(samples, sc.t_max, period, sc.windows, identify=sc.identify)
         reduce = f"shorten --duration or lengthen --control-period ({period:g} s)"
         if budget.window_bytes(sc.windows, samples, 1) > need / 2:
             reduce = f"use fewer --windows ({sc.windows:,})"
@@ -149,7 +149,9 @@ def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_ru
     from ..simulation.montecarlo import BLOCK_RUNS
 
     samples, period = _grid(sc, timestep)
-    need = parallel * budget.mc_bytes(n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs, sc.windows)
+    need = parallel * budget.mc_bytes(
+        n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs, sc.windows, identify=getattr(sc, "identify", False)
+    )
     what = f"{n_runs:,} runs of {samples:,} control instants" + (f", {parallel} at a time" if parallel > 1 else "")
     reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if keep_runs else "")
     budget.check(need, gib, what, reduce + (", or fewer --jobs" if parallel > 1 else ""))

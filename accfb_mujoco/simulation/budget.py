@@ -39,8 +39,22 @@ CLEAN_BYTES_PER_SAMPLE = 64
 # the arrays' shapes. The estimator also lists its windows (8 B each) from the start.
 WINDOW_BYTES = 2_000
 WINDOW_RUN_BYTES = 200
-# accfb-compare: six estimators, three errors each, (runs, instants) of float64
-COMPARE_BYTES_PER_RUN_SAMPLE = 6 * 3 * 8
+# accfb-compare: seven estimators (the self-tuning one too), three errors each, (runs, instants) of float64
+COMPARE_BYTES_PER_RUN_SAMPLE = 7 * 3 * 8
+# identification (--identify, and accfb-compare's self-tuning column), per run of a batch: the identifier's
+# state with the bias unknown (about 4.6 kB, from the arrays' shapes: normal equations, the error's
+# recursion and its rows, the noise level's regression) and its temporaries while folding and solving
+# (about 14 kB), and the self-tuning estimator's windows; rounded up
+IDENTIFY_RUN_BYTES = 24_000
+# the self-tuning estimator's tables of P(t) in (a, b) per window age (selftuning._Affine: three matrices
+# of up to 6 x 6 per age, and the dict), and the most it keeps
+IDENTIFY_TABLE_ENTRY_BYTES = 1_500
+IDENTIFY_TABLE_MAX_ENTRIES = 50_000
+# accfb-sim --identify (and a kept run), per instant: the trace's four float and one bool identification
+# columns, and up to nine more recorded series (m, c, k, the bias: estimate and true; excited)
+IDENTIFY_BYTES_PER_SAMPLE = 40 + 9 * FILE_BYTES_PER_POINT
+# accfb-mc --identify: each run's final m, c, k, recorded on the timeline run
+IDENTIFY_POINTS_PER_RUN = 3
 
 
 class MemoryBudgetError(ValueError):
@@ -91,14 +105,29 @@ def window_bytes(windows: int, samples: int, n_runs: int) -> int:
     return int(8 * windows + min(windows, samples) * (WINDOW_BYTES + n_runs * WINDOW_RUN_BYTES))
 
 
-def sim_bytes(samples: int, t_max: float, period: float, windows: int = 2) -> int:
-    """One accfb-sim run of ``samples`` control instants."""
+def identify_bytes(n_runs: int, t_max: float, period: float) -> int:
+    """The identification of ``n_runs`` runs at once: each run's state and the self-tuning estimator's tables."""
+    ages = min(t_max / period + 2, IDENTIFY_TABLE_MAX_ENTRIES)
+    return int(n_runs * IDENTIFY_RUN_BYTES + ages * IDENTIFY_TABLE_ENTRY_BYTES)
+
+
+def sim_bytes(samples: int, t_max: float, period: float, windows: int = 2, identify: bool = False) -> int:
+    """One accfb-sim run of ``samples`` control instants (``identify``: with the self-tuning estimator)."""
     need = samples * (SIM_BYTES_PER_SAMPLE + CLEAN_BYTES_PER_SAMPLE) + window_bytes(windows, samples, 1)
+    if identify:
+        need += samples * IDENTIFY_BYTES_PER_SAMPLE + identify_bytes(1, t_max, period)
     return int(need) + table_bytes(t_max, period)
 
 
 def mc_bytes(
-    n_runs: int, samples: int, t_max: float, period: float, block_runs: int, keep_runs: bool = False, windows: int = 2
+    n_runs: int,
+    samples: int,
+    t_max: float,
+    period: float,
+    block_runs: int,
+    keep_runs: bool = False,
+    windows: int = 2,
+    identify: bool = False,
 ) -> int:
     """One Monte Carlo of ``n_runs`` runs in blocks of ``block_runs``, ``samples`` instants each."""
     from ..numerics.statistics import SIGNALS, StreamingStats
@@ -111,6 +140,11 @@ def mc_bytes(
     if keep_runs:
         need += n_runs * samples * KEPT_BYTES_PER_SAMPLE
         points += n_runs * samples
+    if identify:
+        need += identify_bytes(block, t_max, period) + n_runs * IDENTIFY_POINTS_PER_RUN * 8
+        points += n_runs * IDENTIFY_POINTS_PER_RUN
+        if keep_runs:
+            need += n_runs * samples * IDENTIFY_BYTES_PER_SAMPLE
     return int(need + points * FILE_BYTES_PER_POINT)
 
 
@@ -118,7 +152,9 @@ def compare_bytes(seeds: int, samples: int, t_max: float, period: float, windows
     """accfb-compare: the metrics table's noisy row runs ``seeds`` runs in one batch; the recorded run is one."""
     batch = seeds * (SLIDER_BYTES + 6 * RUN_STATE_BYTES + samples * COMPARE_BYTES_PER_RUN_SAMPLE)
     batch += 2 * window_bytes(windows, samples, seeds)  # two algebraic estimators
-    single = samples * (COMPARE_BYTES_PER_RUN_SAMPLE + 18 * FILE_BYTES_PER_POINT + CLEAN_BYTES_PER_SAMPLE)
+    batch += identify_bytes(seeds, t_max, period)  # and the self-tuning one
+    single = samples * (COMPARE_BYTES_PER_RUN_SAMPLE + 21 * FILE_BYTES_PER_POINT + CLEAN_BYTES_PER_SAMPLE)
+    single += identify_bytes(1, t_max, period)
     return int(max(batch, single) + table_bytes(t_max, period, sets=2))
 
 
