@@ -77,16 +77,19 @@ recursion of the noise (the same as S's). To first order the residual of (ID-4) 
 with P^(ii') = Cov(D^(i), D^(i')) / sigma^2 and D^(i) = Sum_k phi_k W_(i,k). The residuals of
 integrated equations are strongly correlated (W is a random walk and its integrals), so the usual
 "residual sum of squares over the degrees of freedom" underestimates the error by an order of
-magnitude. P is propagated exactly instead, O(1) per sample: with the noise state xi = [W, n_last]
-(xi' = A xi + c n'), Cov(xi), Cov(D^(i), xi) and P^(ii') follow their own recursions
-(:meth:`Identifier._advance`). The window's P is reduced by the same M as its normal equations,
-and windows add up (their noises are independent; discounted by ``memory`` squared).
+magnitude. P is propagated exactly instead, O(1) per sample: the rows of the normal equations are
+kept and folded in every ``_COV_ROWS`` rows through their moments (:meth:`Identifier._fold`), with
+W_j = E(t_j - t_0) W_0 + the new noise, each sample's unit noise entering the three integrals as
+g = [H, H^2/2, H^3/6]. The window's P is reduced by the same M as its normal equations, and windows
+add up (their noises are independent; discounted by ``memory`` squared).
 
-sigma is estimated from the samples themselves: the second difference of z removes the smooth
-motion (what is left is O(h^2)), so the second difference of y, regressed on that of the held
-force (which carries the unknown 1/m), leaves the noise's, of variance sigma^2 (1/h_1^2 + (1/h_0 +
-1/h_1)^2 + 1/h_0^2). An unmodelled disturbance (a bias the set does not estimate, a nonlinearity)
-is not in sigma: the figures are the noise's share of the error.
+sigma is estimated from the samples themselves (:meth:`Identifier._noise_sample`): the 4th
+divided difference of y over five consecutive read samples, regressed on that of the held force
+(the unknown 1/m) and on the force switches' shares in the jumps of the first two derivatives of
+z (-c/m^2 and (c^2/m - k)/m^2 times the switch), leaves the noise's and h^4 times the 4th
+derivative of z (1e-10 m/s^2 noise-free). Noise-free data thus give sigma = 0 and are trusted as
+exact. An unmodelled disturbance (a bias the set does not estimate, a nonlinearity) is not in
+sigma: the figures are the noise's share of the error.
 
 **Trust.** Two figures come with every estimate:
 
@@ -132,9 +135,10 @@ class IdentifierConfig:
     ----------
     window : float
         Length in s of each identification window (it restarts at this age). At 25 dB on the
-        10 s periodic run, the state error with the identified model was 5.6, 2.3, 1.8, 1.9 and 6.2
-        times that with the true model for windows of 1, 2, 3, 4 and 10 s: short windows spend
-        their information on their own alpha, beta; long ones let the integrated noise grow.
+        10 s periodic run (with the earlier trust rule), the state error with the identified model
+        was 5.6, 2.3, 1.8, 1.9 and 6.2 times that with the true model for windows of 1, 2, 3, 4 and
+        10 s: short windows spend their information on their own alpha, beta; long ones let the
+        integrated noise grow.
     memory : float
         Weight in (0, 1] kept by the information of an ended window at each later window end.
     min_age : float
