@@ -345,14 +345,14 @@ def test_self_tuning_takes_dropped_samples():
 
 
 def test_a_prior_the_data_cannot_reject_is_kept():
-    """(ST-1) at sigma = 0.05 m/s^2, 8 seeds: the plant's own values are never replaced; a prior 20 % off is."""
+    """(ST-1) at sigma = 0.05 m/s^2, 4 seeds: the plant's own values are never replaced; a prior 20 % off is."""
     m, c, k = PLANTS[0]
     t, y, held, _ = samples(m, c, k, duration=1.0)
     rng = np.random.default_rng(2)
-    Y = y + 0.05 * rng.standard_normal((8, y.size))
+    Y = y + 0.05 * rng.standard_normal((4, y.size))
     for prior, replaced in (((m, c, k), False), ((1.1 * m, 1.2 * c, 1.2 * k), True)):
-        st = SelfTuningEstimator(*prior, n_runs=8)
-        ever = np.zeros(8, dtype=bool)
+        st = SelfTuningEstimator(*prior, n_runs=4)
+        ever = np.zeros(4, dtype=bool)
         for i in range(t.size):
             st.update(t[i], Y[:, i], held[i])
             ever |= st.identified

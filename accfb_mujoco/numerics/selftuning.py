@@ -18,9 +18,10 @@ from the noise (ID-5), the run uses
     \text{the identified model if } d^T \Sigma^{-1} d > \chi^2, \text{ else the prior}  (ST-1)
 
 at ``SelfTuningConfig.prior_rejections`` (2) refreshes in a row (``prior_chi2``: the default
-16.27 is the 0.1 % point of the chi-square law of 3 degrees of freedom). The identified model is only as good as the data's information, and every
-error in it goes straight into the state estimate (x is off by about x dk/k); a prior the data
-cannot tell from the identified model is at least as good, so it is kept. ``identified`` says
+16.27 is the 0.1 % point of the chi-square law of 3 degrees of freedom). The identified model is
+only as good as the data's information, and every error in it goes straight into the state
+estimate (x is off by about x dk/k); a prior the data cannot tell from the identified model is at
+least as good, so it is kept. ``identified`` says
 which is in use. A run that is not excited keeps the model it has: the prior until the first
 trusted identification, then the last one it chose. A plant at rest under a constant force is
 never excited, so it keeps the prior.
