@@ -144,7 +144,8 @@ def check_memory_sim(scenarios, timestep: float, gib: float | None) -> None:
 
     for sc in scenarios:
         samples, period = _grid(sc, timestep)
-        need = budget.sim_bytes(samples, sc.t_max, period, sc.windows) + _general_tables(sc, period)
+        need = budget.sim_bytes(samples, sc.t_max, period, sc.windows, identify=sc.identify)
+        need += _general_tables(sc, period)
         reduce = f"shorten --duration or lengthen --control-period ({period:g} s)"
         if budget.window_bytes(sc.windows, samples, 1) > need / 2:
             reduce = f"use fewer --windows ({sc.windows:,})"
@@ -157,7 +158,8 @@ def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_ru
     from ..simulation.montecarlo import BLOCK_RUNS
 
     samples, period = _grid(sc, timestep)
-    need = budget.mc_bytes(n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs, sc.windows)
+    identify = getattr(sc, "identify", False)
+    need = budget.mc_bytes(n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs, sc.windows, identify=identify)
     need = parallel * (need + _general_tables(sc, period))
     what = f"{n_runs:,} runs of {samples:,} control instants" + (f", {parallel} at a time" if parallel > 1 else "")
     reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if keep_runs else "")
