@@ -99,3 +99,23 @@ def test_replicated_sliders_step_exactly_like_one():
         x = batch.sense()[1]
         assert x[0] == single_x[0][k] and x[6] == single_x[1][k]
         batch.step(u[k], 1)
+
+
+@pytest.mark.parametrize("n_sliders", [1, 3])
+def test_a_step_after_sense_is_mj_step_bit_for_bit(n_sliders):
+    """sense() then step() skips the stages sense computed: the same trajectory as mj_forward + mj_step."""
+    import mujoco
+
+    fast, plain = load_plant(n_sliders=n_sliders), load_plant(n_sliders=n_sliders)
+    u = np.random.default_rng(2).uniform(-5, 5, (100, n_sliders))
+    for p in (fast, plain):
+        p.reset(0.1, -0.4)
+    for k in range(100):
+        y, x, xdot = fast.sense()
+        mujoco.mj_forward(plain.model, plain.data)
+        assert np.array_equal(x, plain.data.qpos) and np.array_equal(xdot, plain.data.qvel)
+        fast.step(u[k] if n_sliders > 1 else float(u[k, 0]), 1 + k % 2)
+        plain.data.ctrl[:] = u[k]
+        mujoco.mj_step(plain.model, plain.data, nstep=1 + k % 2)
+        for name in ("qpos", "qvel", "qacc", "time"):
+            assert np.array_equal(getattr(fast.data, name), getattr(plain.data, name)), name

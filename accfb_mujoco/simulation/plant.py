@@ -219,6 +219,7 @@ class SliderPlant:
             if abs(float(np.dot(m.opt.gravity, axis))) > 1e-12:
                 raise ModelError(f"{path}: the rail must be horizontal (gravity has a component along it)")
             self._acc_dir[k] = d.site_xmat[site].reshape(3, 3).T @ axis
+        self._bind_arrays()
         mass = d.M[m.dof_Madr[self._vadr]]  # the mass matrix is diagonal: independent sliders
         damping, stiffness = m.dof_damping[self._vadr], m.jnt_stiffness[np.array(joints)]
         for name, values in (("mass", mass), ("damping", damping), ("stiffness", stiffness)):
@@ -248,27 +249,117 @@ class SliderPlant:
         if problem:
             raise ModelError(f"{path}: keyframe '{KEYFRAME}': {problem}")
 
+    def _bind_arrays(self) -> None:
+        """Views of MjData's arrays and the addresses of each slider's values, made once.
+
+        MjData's arrays never move, so the views stay valid; each binding attribute access from
+        Python would otherwise build a new array object per step.
+        """
+        d = self.data
+        self._sensordata, self._qpos, self._qvel, self._ctrl = d.sensordata, d.qpos, d.qvel, d.ctrl
+        self._sensed = False  # sense() has just run mj_forward at the current state
+        # the step without the stages sense() computed (see step()); plain mj_step for anything else
+        m = self.model
+        plain = m.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4 or m.opt.enableflags != 0
+        self._rk4_after_sense = not plain
+        if self.n_sliders == 1:  # plain floats for one slider: addresses as ints, values through memoryviews
+            self._views = tuple(memoryview(a) for a in (d.sensordata, d.qpos, d.qvel, d.ctrl))
+            self._one = (
+                [int(i) for i in self._acc_adr[0]],
+                [float(c) for c in self._acc_dir[0]],
+                None if self._x_adr is None else int(self._x_adr[0]),
+                None if self._xdot_adr is None else int(self._xdot_adr[0]),
+                int(self._qadr[0]),
+                int(self._vadr[0]),
+                int(self._act[0]),
+                float(self._force_per_ctrl[0]),
+            )
+
     def reset(self, x0: float, xdot0: float) -> None:
         """Reset every slider to x(0) in m and xdot(0) in m/s, with no force."""
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self._qadr] = x0
         self.data.qvel[self._vadr] = xdot0
+        self._sensed = False
 
     def sense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Run ``mj_forward`` at the current state with the force still held; return
-        (accelerometer along the rail in m/s^2, true x in m, true xdot in m/s), each (N,)."""
+        (accelerometer along the rail in m/s^2, true x in m, true xdot in m/s), each (N,).
+
+        A state that ``mj_step`` would refuse (``mj_checkPos``, ``mj_checkVel``: NaN or beyond
+        MuJoCo's bound, reset with a warning) is reset here, so that the reading is taken at the
+        state the next step integrates from.
+        """
+        y, x, xdot = self.read()
+        return np.atleast_1d(y), np.atleast_1d(x), np.atleast_1d(xdot)
+
+    def read(self):
+        """:meth:`sense` with per-run values: plain floats for one slider, arrays (N,) for more.
+
+        One slider reads its few sensor values as Python floats: numpy's per-call cost would be
+        most of the work. Both compute y = (a_0 d_0 + a_1 d_1) + a_2 d_2, the accelerometer's
+        three axes a projected on the rail's direction d, in that order: the same bits.
+        """
         m, d = self.model, self.data
         mujoco.mj_forward(m, d)
-        s = d.sensordata
-        y = np.einsum("ij,ij->i", s[self._acc_adr], self._acc_dir)
-        x = s[self._x_adr] if self._x_adr is not None else d.qpos[self._qadr].copy()
-        xdot = s[self._xdot_adr] if self._xdot_adr is not None else d.qvel[self._vadr].copy()
+        if self.n_sliders == 1:
+            (a0, a1, a2), (d0, d1, d2), ix, iv, iq, idof, _, _ = self._one
+            s, qpos, qvel, _ = self._views
+            if not (abs(qpos[iq]) < MAX_VALUE and abs(qvel[idof]) < MAX_VALUE):  # see _sane
+                self._reset_bad_state()
+            self._sensed = True
+            y = (s[a0] * d0 + s[a1] * d1) + s[a2] * d2
+            x = s[ix] if ix is not None else qpos[iq]
+            xdot = s[iv] if iv is not None else qvel[idof]
+            return y, x, xdot
+        if not self._sane():
+            self._reset_bad_state()
+        self._sensed = True
+        s = self._sensordata
+        a, c = self._acc_adr, self._acc_dir
+        y = (s[a[:, 0]] * c[:, 0] + s[a[:, 1]] * c[:, 1]) + s[a[:, 2]] * c[:, 2]
+        x = s[self._x_adr] if self._x_adr is not None else self._qpos[self._qadr]
+        xdot = s[self._xdot_adr] if self._xdot_adr is not None else self._qvel[self._vadr]
         return y, x, xdot
 
-    def step(self, u: np.ndarray, nstep: int) -> None:
-        """Apply the forces u in N (one per slider) and hold them over ``nstep`` physics steps."""
-        self.data.ctrl[self._act] = u / self._force_per_ctrl
-        mujoco.mj_step(self.model, self.data, nstep=nstep)
+    def _reset_bad_state(self) -> None:
+        """What mj_step's checks would reset (with their warnings): let them, and compute again."""
+        m, d = self.model, self.data
+        mujoco.mj_checkPos(m, d)
+        mujoco.mj_checkVel(m, d)
+        mujoco.mj_forward(m, d)
+
+    def _sane(self) -> bool:
+        """Whether qpos and qvel pass mj_checkPos and mj_checkVel (finite, within MuJoCo's bound),
+        tested here rather than by two more calls per step (every degree of freedom is a slider's)."""
+        return bool((np.abs(self._qpos) < MAX_VALUE).all() and (np.abs(self._qvel) < MAX_VALUE).all())
+
+    def step(self, u, nstep: int) -> None:
+        """Apply the forces u in N (one per slider: an array, or a float for one slider) and hold
+        them over ``nstep`` physics steps.
+
+        Right after :meth:`sense`, the first step does not recompute what sense's ``mj_forward``
+        already did at this state: its position and velocity stages, which the force does not
+        enter, and the sensors. It runs the rest of ``mj_step`` (actuation and acceleration with
+        the new force, ``mj_checkAcc``, the RK4 integrator): the same trajectory, bit for bit
+        (tests/test_plant.py), and sense + step then cost about one ``mj_step``, not 1.4 of them.
+        The one difference: ``d.sensordata`` keeps sense's reading, where ``mj_step`` would leave
+        its first stage's (read sensors with :meth:`sense`). Other integrators, and models with
+        optional engine features enabled, take plain ``mj_step``.
+        """
+        m, d = self.model, self.data
+        if self.n_sliders == 1 and not isinstance(u, np.ndarray):
+            self._views[3][self._one[6]] = u / self._one[7]
+        else:
+            self._ctrl[self._act] = u / self._force_per_ctrl
+        if self._sensed and self._rk4_after_sense:
+            mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 1)  # skip the sensors
+            mujoco.mj_checkAcc(m, d)
+            mujoco.mj_RungeKutta(m, d, 4)
+            nstep -= 1
+        self._sensed = False
+        if nstep > 0:
+            mujoco.mj_step(m, d, nstep=nstep)
 
 
 @dataclass(frozen=True)
@@ -515,6 +606,7 @@ def load_plant(path: str | os.PathLike | None = None, n_sliders: int = 1) -> Sli
     if n_sliders == 1:
         return plant
     return SliderPlant(_compile(path, replicate(path, n_sliders)), path)
+
 
 def check_engine_terms(m: mujoco.MjModel, path: str, body: str, model: str) -> None:
     """Refuse MuJoCo options and terms beyond a linear mechanism: disabled springs, dampers, actuation
