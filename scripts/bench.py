@@ -171,9 +171,7 @@ def main() -> None:
     t_sim = time.perf_counter() - t0
     t0 = time.perf_counter()
     for out, tr in traces:
-        recording.write(
-            tr, out, summary=metrics.markdown_table({out.stem: metrics.error_figures(tr)})
-        )
+        recording.write(tr, out, summary=metrics.markdown_table({out.stem: metrics.error_figures(tr)}))
     t_write = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()

@@ -112,8 +112,10 @@ def test_state_does_not_grow_with_the_history():
     est = AlgebraicEstimator(A, B)
     for k in range(200):
         est.update(k * 1e-3, np.ones(1), np.zeros(1))
-    n = max(est.config.equations.n_y_moments, est.config.equations.n_v_moments)
-    assert est._bank.features.shape == (est.config.windows, 1, 2 * n + 1)
+    eq = est.config.equations
+    n = max(eq.n_y_moments, eq.n_v_moments)
+    # two buffers that take turns, each [z0, z1, v | moments | gamma] per window and run
+    assert [b.shape for b in est._bank._bufs] == [(est.config.windows, 3 + 2 * n + len(eq.unknowns), 1)] * 2
 
 
 def test_bad_settings_are_refused():

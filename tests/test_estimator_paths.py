@@ -111,3 +111,28 @@ def test_a_run_alone_is_the_batch_of_one_bit_for_bit():
         for name in ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0"):
             assert np.array_equal(getattr(e, name), np.concatenate([getattr(s, name) for s in singles]), equal_nan=True)
     assert np.array_equal(batch.dropped, [0, 3, 0, 1])
+
+
+def test_one_step_of_the_windows_sums_in_order_for_one_run_and_a_batch():
+    """The bank's product, for a run alone (matmul off BLAS) and a batch (einsum): the sum over k written out."""
+    from accfb_mujoco.numerics.windows import COLUMNS, WindowBank, stored
+
+    rng = np.random.default_rng(3)
+    W, n, u = 2, 4, 6
+    S = rng.standard_normal((W, 2 * n + u, 3 + 2 * n)) * 10.0 ** rng.integers(-6, 6, (W, 2 * n + u, 3 + 2 * n))
+    for R in (1, 3):
+        bank = WindowBank(W, R, n, u)
+        m = rng.standard_normal((W, 2 * n, R)) * 10.0 ** rng.integers(-6, 6, (W, 2 * n, R))
+        bank._bufs[bank._cur][:, 3 : 3 + 2 * n] = m
+        z0, z1, v = (rng.standard_normal(R) for _ in range(3))
+        if R == 1:
+            z0, z1, v = float(z0[0]), float(z1[0]), float(v[0])
+        inputs = np.concatenate([np.broadcast_to(np.array([z0, z1, v]).reshape(1, 3, R), (W, 3, R)), m], axis=1)
+        expected = np.zeros((W, 2 * n + u, R))
+        for k in range(3 + 2 * n):
+            expected = expected + S[:, :, k, None] * inputs[:, None, k, :]
+        bank.step(z0, z1, v, stored(S, R == 1)[..., COLUMNS[R == 1]])
+        got = np.concatenate([bank.moments(j)[None] for j in range(W)])
+        assert np.array_equal(got, expected[:, : 2 * n])
+        for j in range(W):
+            assert np.array_equal(np.asarray(bank.gamma(j)).reshape(u, R), expected[j, 2 * n :])

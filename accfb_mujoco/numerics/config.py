@@ -19,6 +19,11 @@ from .quadrature import QUADRATURES
 FADE_FRACTION = 0.25
 
 
+# The order of an estimate's fields as per-run values (AlgebraicEstimator.update_values); bias is
+# NaN there for sets that do not estimate it.
+ESTIMATE_FIELDS = ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0", "window_start", "bias")
+
+
 @dataclass(frozen=True)
 class Estimate:
     """The estimator's output at one sample time; each array has shape (n_runs,).

@@ -78,7 +78,7 @@ class PidController:
             raise ValueError(f"law must be one of {LAWS}, got {self.law!r}")
 
     def feedforward(self, ref: ReferenceSample) -> np.ndarray:
-        """The force in N applied while no estimate exists."""
+        """The force in N applied while no estimate exists (ref may hold whole arrays of samples)."""
         m, c, k = self.mass, self.damping, self.stiffness
         if self.law == "exact":
             return m * ref.xddot + c * ref.xdot + k * ref.x
@@ -89,18 +89,24 @@ class PidController:
         u_ff = self.feedforward(ref)
         if est is None:
             return np.array(u_ff, dtype=float, ndmin=1)
-        m, c, k, g = self.mass, self.damping, self.stiffness, self.gains
-        if est.x.shape == (1,):
-            # One run: the same operations in the same order on plain floats, so the same bits
-            # (IEEE arithmetic either way), at a fraction of numpy's per-call cost. Floats
-            # overflow to inf without a warning, as the errstate below does for arrays.
-            e1 = float(est.x[0]) - float(ref.x)
-            e_dot1 = float(est.xdot[0]) - float(ref.xdot)
-            E1 = float(est.x_int[0]) - float(ref.x_int)
-            return np.array([float(u_ff) - m * ((g.k2 - c / m) * e_dot1 + (g.k1 - k / m) * e1 + g.k0 * E1)])
-        e = est.x - ref.x
-        e_dot = est.xdot - ref.xdot
-        E = est.x_int - ref.x_int
-        # the feedback of eq. (13): the plant's own c/m and k/m complete k2 and k1
+        if est.x.shape == (1,):  # one run: plain floats, the same bits (see force)
+            u = self.force(float(u_ff), float(ref.x), float(ref.xdot), float(ref.x_int),
+                           float(est.x[0]), float(est.xdot[0]), float(est.x_int[0]))  # fmt: skip
+            return np.array([u])
         with np.errstate(over="ignore", invalid="ignore"):  # a diverging loop shows as inf, not a warning
-            return u_ff - m * ((g.k2 - c / m) * e_dot + (g.k1 - k / m) * e + g.k0 * E)
+            return self.force(u_ff, ref.x, ref.xdot, ref.x_int, est.x, est.xdot, est.x_int)
+
+    def force(self, u_ff, x_ref, xdot_ref, x_int_ref, x, xdot, x_int):
+        """The force u in N from the feed-forward u_ff (N, :meth:`feedforward`), the reference and
+        the estimated x_int (m*s), x (m) and xdot (m/s).
+
+        Per-run values (:mod:`.runs`): plain floats for one run, arrays for a batch. Both run
+        the same operations in the same order, so they give the same bits (IEEE arithmetic either
+        way), and one run skips numpy's per-call cost. A diverging loop shows as inf or NaN: floats
+        overflow to inf silently; for arrays, the caller silences numpy's warning (np.errstate),
+        as :meth:`__call__` and the loop do.
+        """
+        m, c, k, g = self.mass, self.damping, self.stiffness, self.gains
+        e, e_dot, E = x - x_ref, xdot - xdot_ref, x_int - x_int_ref
+        # the feedback of eq. (13): the plant's own c/m and k/m complete k2 and k1
+        return u_ff - m * ((g.k2 - c / m) * e_dot + (g.k1 - k / m) * e + g.k0 * E)

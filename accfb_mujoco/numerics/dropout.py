@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from .quadrature import shift, zoh_step
+from .runs import kept
 from .windows import WindowBank
 
 
@@ -27,6 +28,7 @@ class DropoutRepair:
         self.bad_any = False
         self._none_bad = self.bad
         self._backfill: tuple | None = None  # a held second sample, to correct with the third
+        self.holding = False  # a held second sample waits for the next
         # (z, v, h): the sample before the previous, the force held from it to the previous one,
         # and that interval's length
         self._history: tuple = (None, None, None)
@@ -51,6 +53,7 @@ class DropoutRepair:
             z[bad] = self._predict(t, v, t_prev, z_prev, last)[bad]
             if last is None and self._history[0] is None:  # the second sample: held for now
                 self._backfill = (t, bad.copy(), z.copy(), v.copy(), t - t_prev)
+                self.holding = True
         return z
 
     def clear(self) -> None:
@@ -70,9 +73,9 @@ class DropoutRepair:
         is added once. Returns z at the second sample, corrected where it could be.
         """
         _, bad, z1_held, v01, h1 = self._backfill
-        self._backfill = None
+        self._backfill, self.holding = None, False
         fix = bad & ~self.bad  # the third sample itself must have been read
-        z0, _, _ = self._history
+        z0 = self._history[0]
         if z0 is None or not fix.any():
             return z_prev
         a, b = self.a, self.b
@@ -81,7 +84,7 @@ class DropoutRepair:
         h2 = t - t_prev
         Phi2, Gamma2 = zoh_step(a, b, h2)
         # z2 = C (Phi2 (Phi1 X0 + Gamma1 v01) + Gamma2 v12), with z0 = C X0
-        X0 = state_from_two(C, Phi2 @ Phi1, z0, z - (C @ Phi2 @ Gamma1) * v01 - (C @ Gamma2) * v)
+        X0 = state_from_two(C, Phi2 @ Phi1, np.atleast_1d(z0), z - (C @ Phi2 @ Gamma1) * v01 - (C @ Gamma2) * v)
         z1 = np.einsum("j,jr->r", C @ Phi1, X0) + (C @ Gamma1) * v01
         delta = np.where(fix, z1 - z1_held, 0.0)
         n = self._n
@@ -97,9 +100,14 @@ class DropoutRepair:
             bank.add_to_y(j, delta, share)
         return np.where(fix, z1, z_prev)  # so that later predictions start from it
 
-    def record(self, z_prev: np.ndarray, v: np.ndarray, h: float) -> None:
-        """Keep the previous sample, the force held since, and the interval, for the next prediction."""
-        self._history = (z_prev, v.copy(), h)
+    def record(self, z_prev, v, h: float) -> None:
+        """Keep the previous sample, the force held since, and the interval, for the next prediction.
+
+        z_prev and v are per-run values (:mod:`.runs`): floats for a single run, else arrays. Only
+        a prediction without an estimate, or a held sample's mend, reads them: the caller records
+        after the samples that gave no estimate and while a sample is held.
+        """
+        self._history = (z_prev, kept(v), h)
 
     def _predict(self, t, v, t_prev, z_prev, last) -> np.ndarray:
         a, b = self.a, self.b
@@ -111,6 +119,7 @@ class DropoutRepair:
             z2, v2, h2 = self._history
             if z2 is None:
                 return z_prev  # one sample so far: hold
+            z2, v2 = np.atleast_1d(z2), np.atleast_1d(v2)
             C = np.array([b, a])
             Phi2, Gamma2 = zoh_step(a, b, h2)
             # the state at t_prev - h2 from z there and at t_prev, then at t_prev

@@ -25,28 +25,32 @@ The parts, one module each:
 * :mod:`.config`: the settings (:class:`EstimatorConfig`, its presets and validation) and the output
   (:class:`Estimate`);
 * :mod:`.schedule`: when windows start and restart, which one supplies the estimate, the cross-fade;
-* :mod:`.windows`: the moments of all windows, stacked in one array, updated by one fused product;
-* :mod:`.tables`: the matrices of a step (the interval update K and the solve G), computed for
-  many ages at once, and tabled once per process on a uniform grid (the fast path);
+* :mod:`.windows`: the moments of all windows, stacked in one array; a step of every window,
+  update and solve, is one product with the step matrices;
+* :mod:`.tables`: the matrices of a step (the interval update K, the solve G, and the step matrix
+  that fuses them), computed for many ages at once, and tabled once per process on a uniform
+  grid (the fast path);
 * :mod:`.dropout`: dropped (non-finite) samples predicted through the plant model;
 * this module: :class:`AlgebraicEstimator`, which runs them sample by sample;
 * :mod:`.series`: :func:`~.series.estimate_series`, whole arrays at once, irregular times included.
 
 Everything is vectorised over independent runs: y, v and every estimate have shape (n_runs,).
+Inside, a single run carries its per-run values as plain floats (:mod:`.runs`), with the same bits.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .config import FADE_FRACTION, Estimate, EstimatorConfig, per_run
+from .config import ESTIMATE_FIELDS, FADE_FRACTION, Estimate, EstimatorConfig, per_run
 from .dropout import DropoutRepair
 from .quadrature import make_quadrature
+from .runs import all_finite, array, kept, values
 from .schedule import Schedule
 from .tables import AgeTables, StepMatrices
-from .windows import WindowBank
+from .windows import COLUMNS, WindowBank, stored
 
-__all__ = ["FADE_FRACTION", "AlgebraicEstimator", "Estimate", "EstimatorConfig", "per_run"]
+__all__ = ["ESTIMATE_FIELDS", "FADE_FRACTION", "AlgebraicEstimator", "Estimate", "EstimatorConfig", "per_run"]
 
 
 class AlgebraicEstimator:
@@ -85,25 +89,27 @@ class AlgebraicEstimator:
         self.n_runs = n_runs
         eq = cfg.equations
         self._mats = mats = StepMatrices(eq, self.a, self.b)
-        n, W = mats.n, cfg.windows
+        n, W, u = mats.n, cfg.windows, mats.n_unknowns
         self._quad = make_quadrature(cfg.quadrature, self.a, self.b)
         self._schedule = Schedule(cfg)
-        self._bank = WindowBank(W, n_runs, n)
+        self._bank = WindowBank(W, n_runs, n, u)
         self._repair = DropoutRepair(self.a, self.b, self._quad, n, n_runs)
         self._tabled = tabled  # tables wanted, and the grid uniform so far
         self._tables: AgeTables | None = None
         self._series = None  # a SeriesMatrices while estimate_series runs (:mod:`.series`)
-        self._U = np.zeros((W, n))  # moments of 1 of each slot, off the tables
-        self._K = np.zeros((W, 3, 2 * n))  # the step's matrices off the tables; 0 for empty slots
-        self._zzv = np.empty((n_runs, 3))  # [z0, z1, v] of the interval
-        self._i = {name: eq.index(name) for name in ("x_int", "x", "xdot", "x0", "xdot0")}
+        # off the tables: each slot's moments of 1, and its K and G at the latest sample
+        self._U = np.zeros((W, n))
+        self._K = np.zeros((W, 3, 2 * n))  # 0 for empty slots
+        self._G = np.full((W, u, mats.n_features), np.nan)
+        self._S = np.empty((W, 2 * n + u, (3 + 2 * n) * (2 if self._bank.single else 1)))  # gathered, stored()
+        self._unknowns = tuple(eq.index(name) for name in ("x_int", "x", "xdot", "x0", "xdot0"))
         self._i_bias = eq.index("beta") if "beta" in eq.unknowns else None
-        self._nan = np.full(n_runs, np.nan)
-        self._zeros = np.zeros(n_runs)
-        self._run_x0: tuple[np.ndarray, np.ndarray] | None = None  # frozen when window 0 first ends
-        self._last: Estimate | None = None
+        self._nan = float("nan") if n_runs == 1 else np.full(n_runs, np.nan)
+        self._zero = 0.0 if n_runs == 1 else np.zeros(n_runs)
+        self._run_x0: tuple | None = None  # frozen when window 0 first ends
+        self._last: tuple | None = None  # the latest estimate (per-run values)
         self._t_prev: float | None = None
-        self._z_prev: np.ndarray | None = None
+        self._z_prev = None
 
     @property
     def dropped(self) -> np.ndarray:
@@ -137,72 +143,131 @@ class AlgebraicEstimator:
         ``v`` is the command held over the interval that ends at t, which is also the command
         still acting when y was read. Non-finite entries of y are treated as dropped samples.
         """
-        return self._update(float(t), per_run(y, self.n_runs), per_run(v, self.n_runs), None)
+        y, v = values(per_run(y, self.n_runs)), values(per_run(v, self.n_runs))
+        e = self.update_values(float(t), y, v)
+        return None if e is None else self.as_estimate(e)
 
-    def _update(self, t: float, y: np.ndarray, v: np.ndarray, weights) -> Estimate | None:
-        """:meth:`update`, with the interval's quadrature weights given (or None: computed here)."""
-        if self._t_prev is not None and not t > self._t_prev:
-            raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
+    def as_estimate(self, e: tuple) -> Estimate:
+        """The per-run values of :meth:`update_values` as an :class:`Estimate` of new arrays."""
+        R = self.n_runs
+        x_int, x, xdot, x0, xdot0, wx0, wv0, start, bias = e
+        return Estimate(
+            x_int=array(x_int, R), x=array(x, R), xdot=array(xdot, R), x0=array(x0, R), xdot0=array(xdot0, R),
+            window_x0=array(wx0, R), window_xdot0=array(wv0, R), window_start=start,
+            bias=None if self._i_bias is None else array(bias, R),
+        )  # fmt: skip
+
+    def update_values(self, t: float, y, v) -> tuple | None:
+        """:meth:`update` on per-run values (:mod:`.runs`): floats for a single run, arrays of shape
+        (n_runs,) for a batch. Returns the estimate as per-run values in the order of
+        :data:`ESTIMATE_FIELDS` (bias NaN for sets without one), or None; arrays in it may be
+        views, valid until the next call.
+
+        The closed loop calls this: a single run then never builds an array per sample.
+        """
+        t_prev = self._t_prev
+        if t_prev is not None and not t > t_prev:
+            raise ValueError(f"samples must come in increasing time: got t = {t} s after {t_prev} s")
+        repair = self._repair
         z = y - v
-        if not np.isfinite(z).all():  # a dropped sample, or a bad force
-            if not np.isfinite(v).all():
-                raise ValueError("the force v must be finite: only samples of y may be dropped")
-            z = self._repair.continuous_part(t, y, v, self._t_prev, self._z_prev, self._last)
-        elif self._repair.bad_any:
-            self._repair.clear()
-        sch, bank = self._schedule, self._bank
-        K_series = None if self._series is None else self._series.step()
+        if not all_finite(z):  # a dropped sample, or a bad force
+            z = self._continuous_part(t, y, v)
+        elif repair.bad_any:
+            repair.clear()
+        series = None if self._series is None else self._series.step()
 
-        if self._t_prev is None:  # the first sample starts window 0
-            sch.first(t)
-            bank.open(0, z, self._zeros)
+        if t_prev is None:  # the first sample starts window 0
+            self._schedule.first(t)
+            self._bank.open(0, self._zero)
             self._t_prev, self._z_prev = t, z
             return None
 
-        h = t - self._t_prev
-        tables = self._grid(h, max(sch.index) + 1)
-        active = sch.advance(t, None if tables is None else tables.h)
-        zzv = self._zzv
-        zzv[:, 0], zzv[:, 1], zzv[:, 2] = self._z_prev, z, v
-        if tables is not None:
-            idx = [i if s is not None else 0 for i, s in zip(sch.index, sch.start, strict=True)]
-            tables.ensure(max(idx))
-            bank.advance(zzv, tables.K[idx])
-        elif K_series is not None:
-            bank.advance(zzv, K_series)
-        else:
-            if weights is None:
-                weights = self._quad.weights(h, self._mats.n)
-            s0 = [sch.prev_age[j] for j in active]
-            s1 = [sch.age[j] for j in active]
-            K, dU = self._mats.interval(s0, s1, weights)
-            self._K[active] = K
-            self._U[active] += dU
-            bank.advance(zzv, self._K)
+        h = t - t_prev
         z_prev = self._z_prev
-        if self._repair.pending(t):
-            z_prev = self._repair.mend(t, z, v, self._t_prev, z_prev, bank, sch.start)
+        self._bank.step(z_prev, z, v, self._step_matrices(t, h, series))
+        if repair.holding and repair.pending(t):
+            z_prev = self._mend(t, z, v, t_prev, z_prev)
 
         estimate = self._estimate()
         self._last = estimate
-
         # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
-        for j, restart in sch.resets(t):
+        for j, restart in self._schedule.due:
             if restart:
-                # The ending window, now t_max old, knows int x up to t best: carry its own value.
-                ending = self._solution(j)
-                if j == 0 and self._run_x0 is None:
-                    self._run_x0 = (ending.x0.copy(), ending.xdot0.copy())
-                offset = ending.x_int
+                self._restart(j, t, estimate)
             else:
-                offset = estimate.x_int if estimate is not None else self._zeros
-            bank.open(j, z, offset)
-            sch.open(j, t)
-            self._U[j] = 0.0
-            self._K[j] = 0.0
-        self._repair.record(z_prev, v, h)  # for the next sample's prediction
+                self._open(j, t, estimate)
+        if estimate is None or repair.holding:  # what the next sample's prediction may need (:mod:`.dropout`)
+            repair.record(z_prev, v, h)
         self._t_prev, self._z_prev = t, z
         return estimate
+
+    def _continuous_part(self, t: float, y, v):
+        """z of a sample with dropped reads, predicted through the model (:mod:`.dropout`)."""
+        if not all_finite(v):
+            raise ValueError("the force v must be finite: only samples of y may be dropped")
+        R = self.n_runs
+        last = None if self._last is None else self.as_estimate(self._last)
+        z_prev = None if self._z_prev is None else array(self._z_prev, R)
+        return values(self._repair.continuous_part(t, array(y, R), array(v, R), self._t_prev, z_prev, last))
+
+    def _restart(self, j: int, t: float, estimate) -> None:
+        """Slot j is t_max old: its window restarts at t (the paper's time reset)."""
+        # The ending window, now t_max old, knows int x up to t best: carry its own value.
+        ending = self._solution(j)
+        if j == 0 and self._run_x0 is None:
+            self._run_x0 = (kept(ending[3]), kept(ending[4]))
+        self._open(j, t, estimate, ending[0])
+
+    def _open(self, j: int, t: float, estimate, x_int_offset=None) -> None:
+        """Start a window in slot j at t; without an offset, int x up to t is the estimate's."""
+        if x_int_offset is None:
+            x_int_offset = estimate[0] if estimate is not None else self._zero
+        self._bank.open(j, x_int_offset)
+        self._schedule.open(j, t)
+        self._U[j] = 0.0
+        self._K[j] = 0.0
+        self._G[j] = np.nan
+
+    def _step_matrices(self, t: float, h: float, series) -> np.ndarray:
+        """Age the windows to t; the step matrix of every slot for this interval, in the bank's layout."""
+        sch, tables = self._schedule, self._tables
+        if tables is None or not abs(h - tables.h) <= 1e-9 * tables.h or sch.index[sch.order[0]] + 1 >= tables.MAX_AGES:
+            tables = self._grid(h, sch.index[sch.order[0]] + 1)  # the first interval, or off the grid
+        active = sch.advance(t, None if tables is None else tables.h)
+        if tables is not None:  # a slot with no window has index 0: the zero K
+            ages = sch.index
+            oldest = ages[sch.order[0]]
+            if oldest > tables.top:
+                tables.ensure(oldest)
+            return tables.step_matrices(ages, self._S)
+        if series is not None:
+            return series
+        mats = self._mats
+        s0 = [sch.prev_age[j] for j in active]
+        s1 = [sch.age[j] for j in active]
+        K, dU = mats.interval(s0, s1, self._quad.weights(h, mats.n))
+        self._K[active] = K
+        self._U[active] += dU
+        self._G[active] = mats.solver(np.array(s1), self._U[active])
+        single = self._bank.single
+        return stored(mats.fused(self._K, self._G), single)[..., COLUMNS[single]]
+
+    def _G_of(self, j: int) -> np.ndarray:
+        """G of slot j at the latest sample."""
+        if self._tables is not None:
+            return self._tables.G[self._schedule.index[j]]
+        if self._series is not None:
+            return self._series.G(j)
+        return self._G[j]
+
+    def _mend(self, t: float, z, v, t_prev: float, z_prev):
+        """The held second sample corrected in the moments (:mod:`.dropout`); the windows solved again."""
+        R, sch, bank = self.n_runs, self._schedule, self._bank
+        z_prev = self._repair.mend(t, array(z, R), array(v, R), t_prev, array(z_prev, R), bank, sch.start)
+        for j, start in enumerate(sch.start):
+            if start is not None:
+                bank.solve(j, self._G_of(j), z)
+        return values(z_prev)
 
     def _grid(self, h: float, oldest: int) -> AgeTables | None:
         """The tables while the grid is uniform (and the oldest window within them), else None."""
@@ -210,7 +275,7 @@ class AlgebraicEstimator:
             return None
         tables = self._tables
         if tables is None:
-            self._tables = AgeTables.shared(self._mats, self._quad, h)
+            self._tables = AgeTables.shared(self._mats, self._quad, h, self._bank.single)
             return self._tables
         if abs(h - tables.h) <= 1e-9 * tables.h and tables.fits(oldest):
             return tables
@@ -223,8 +288,8 @@ class AlgebraicEstimator:
         self._tabled, self._tables = False, None
         return None
 
-    def _estimate(self) -> Estimate | None:
-        supply = self._schedule.supply()
+    def _estimate(self) -> tuple | None:
+        supply = self._schedule.supplied
         if supply is None:
             return None
         old_j, new_j, weight = supply
@@ -233,48 +298,24 @@ class AlgebraicEstimator:
         if weight == 1.0:
             return old
         new = self._solution(new_j)
-        mixed = {
-            name: weight * getattr(old, name) + (1.0 - weight) * getattr(new, name) for name in ("x_int", "x", "xdot")
-        }
-        if old.bias is not None:
-            mixed["bias"] = weight * old.bias + (1.0 - weight) * new.bias
+        w, c = weight, 1.0 - weight
+        bias = self._nan if self._i_bias is None else w * old[8] + c * new[8]
         # a window's own initial state belongs to one window: report the dominant one's
         dominant = old if weight >= 0.5 else new
-        return Estimate(
-            x0=old.x0,
-            xdot0=old.xdot0,
-            window_x0=dominant.window_x0,
-            window_xdot0=dominant.window_xdot0,
-            window_start=dominant.window_start,
-            **mixed,
-        )
+        return (w * old[0] + c * new[0], w * old[1] + c * new[1], w * old[2] + c * new[2], old[3], old[4],
+                dominant[5], dominant[6], dominant[7], bias)  # fmt: skip
 
-    def _solution(self, j: int) -> Estimate:
-        """The estimate of the window in slot j alone."""
-        sch = self._schedule
-        if self._tables is not None:
-            G = self._tables.G[sch.index[j]]
-        elif self._series is not None:
-            G = self._series.G(j)
-        else:
-            G = self._mats.solver(sch.age[j], self._U[j])
-        gamma = self._bank.solve(j, G)
-        i = self._i
-        wx0, wv0 = gamma[:, i["x0"]], gamma[:, i["xdot0"]]
+    def _solution(self, j: int) -> tuple:
+        """The estimate of the window in slot j alone, as per-run values (:data:`ESTIMATE_FIELDS`)."""
+        g = self._bank.gamma(j)
+        i_int, i_x, i_xdot, i_x0, i_xdot0 = self._unknowns
+        wx0, wv0 = g[i_x0], g[i_xdot0]
         if self._run_x0 is not None:  # the first window has ended: its final estimate stands
             x0, v0 = self._run_x0
         elif j == 0:  # the first window, still running
             x0, v0 = wx0, wv0
         else:  # a younger window while the first still runs: it never supplies x(0) (see _estimate)
             x0 = v0 = self._nan
-        return Estimate(
-            x_int=self._bank.x_int_offset[j] + gamma[:, i["x_int"]],
-            x=gamma[:, i["x"]],
-            xdot=gamma[:, i["xdot"]],
-            x0=x0,
-            xdot0=v0,
-            window_x0=wx0,
-            window_xdot0=wv0,
-            window_start=sch.start[j],
-            bias=None if self._i_bias is None else gamma[:, self._i_bias],
-        )
+        bias = self._nan if self._i_bias is None else g[self._i_bias]
+        return (self._bank.x_int_offset[j] + g[i_int], g[i_x], g[i_xdot], x0, v0, wx0, wv0,
+                self._schedule.start[j], bias)  # fmt: skip

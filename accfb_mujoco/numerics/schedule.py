@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from .config import EstimatorConfig
 
+_NONE: list = []  # no slot to start (shared, never changed)
+
 
 class Schedule:
     """The windows' slots: start time and age of each, advanced sample by sample.
@@ -26,7 +28,15 @@ class Schedule:
     age : list of float
         Window time in s of each slot at the latest sample.
     index : list of int
-        Age in samples while the grid is uniform (-1 once a window has seen an irregular interval).
+        Age in samples while the grid is uniform (-1 once a window has seen an irregular interval;
+        0 for a slot not started).
+
+    Notes
+    -----
+    The started slots are kept oldest first (:attr:`order`, by start time, the first slot first
+    on a tie). Ages decrease along it, so the live windows (at least eps old) are its first
+    ones, and so are the windows at t_max: each decision of a sample looks at one or two slots,
+    whatever the number of windows.
     """
 
     def __init__(self, config: EstimatorConfig) -> None:
@@ -38,6 +48,13 @@ class Schedule:
         self.age = [0.0] * n
         self.prev_age = [0.0] * n
         self.index = [0] * n
+        self.order: list[int] = []  # started slots, oldest first
+        self.active: list[int] = []  # started slots, in slot order
+        self._waiting = list(range(1, n))  # slots not started yet (slot 0 starts with the run)
+        self._live_from = config.eps - self.tol  # s: a window supplies from this age
+        self._ends_at = config.t_max - self.tol  # s: a window restarts at this age
+        self.supplied: tuple | None = None  # supply() at the latest sample
+        self.due: list = _NONE  # resets() at the latest sample
 
     def first(self, t: float) -> None:
         """The first sample of the run starts slot 0."""
@@ -47,55 +64,51 @@ class Schedule:
     def advance(self, t: float, step: float | None) -> list[int]:
         """Age every started window to t; ``step`` is the grid's h, or None off the grid.
 
-        Returns the started slots.
+        Returns the started slots, in slot order (the list is the schedule's own: do not change
+        it). Then :attr:`supplied` and :attr:`due` hold this sample's decisions.
         """
-        active = []
-        for j, t_start in enumerate(self.start):
-            if t_start is None:
-                continue
-            active.append(j)
-            self.prev_age[j] = self.age[j]
-            if step is not None and self.index[j] >= 0:
-                self.index[j] += 1
-                self.age[j] = self.index[j] * step
+        index, age = self.index, self.age
+        for j in self.active:
+            i = index[j]
+            if step is not None and i >= 0:
+                index[j] = i + 1
+                age[j] = (i + 1) * step
             else:
-                self.index[j] = -1
-                self.age[j] = t - t_start
-        return active
+                self.prev_age[j] = age[j]
+                index[j] = -1
+                age[j] = t - self.start[j]
+        self.supplied = self.supply()
+        self.due = self.resets(t)
+        return self.active
 
     def supply(self) -> tuple[int, int | None, float] | None:
         """(oldest live slot, next oldest or None, the oldest's weight in [0, 1]); None while blind.
 
         A window is live once it is eps old.
         """
-        cfg = self.config
-        floor = cfg.eps - self.tol
-        old = new = None  # the oldest and next oldest live slots (the first slot wins a tie)
-        for j, t_start in enumerate(self.start):
-            if t_start is None or self.age[j] < floor:
-                continue
-            if old is None or self.age[j] > self.age[old]:
-                old, new = j, old
-            elif new is None or self.age[j] > self.age[new]:
-                new = j
-        if old is None:
+        order, age = self.order, self.age
+        if not (order and age[order[0]] >= self._live_from):
             return None
-        if new is None or cfg.fade <= 0:
+        old = order[0]
+        if len(order) < 2 or age[order[1]] < self._live_from or self.config.fade <= 0:
             return old, None, 1.0
-        weight = min(1.0, max(0.0, (cfg.t_max - self.age[old]) / cfg.fade))
-        return old, new, weight
+        weight = (self.config.t_max - age[old]) / self.config.fade  # clipped to [0, 1]
+        return old, order[1], 1.0 if weight >= 1.0 else max(0.0, weight)
 
     def resets(self, t: float) -> list[tuple[int, bool]]:
         """Slots to (re)start after the sample at t: (slot, True) for a restart at t_max, (slot, False)
         for a staggered first start. The caller reads the ending windows, then calls :meth:`open`."""
-        cfg = self.config
+        order, age = self.order, self.age
+        if not (self._waiting or (order and age[order[0]] >= self._ends_at)):
+            return _NONE  # the common case: nothing starts
         out = []
-        for j, t_start in enumerate(self.start):
-            if t_start is not None and self.age[j] >= cfg.t_max - self.tol:
-                out.append((j, True))
-            elif t_start is None and t - self.t0 >= j * cfg.t_max / cfg.windows - self.tol:
-                out.append((j, False))
-        return out
+        for j in order:
+            if age[j] < self._ends_at:
+                break
+            out.append((j, True))
+        cfg = self.config
+        out += [(j, False) for j in self._waiting if t - self.t0 >= j * cfg.t_max / cfg.windows - self.tol]
+        return sorted(out)
 
     def open(self, j: int, t: float) -> None:
         self._open(j, t)
@@ -104,3 +117,11 @@ class Schedule:
         self.start[j] = t
         self.age[j] = self.prev_age[j] = 0.0
         self.index[j] = 0
+        if j in self.order:  # a restart
+            self.order.remove(j)
+        else:  # a first start
+            if j in self._waiting:
+                self._waiting.remove(j)
+            self.active = sorted(self.active + [j])
+        self.order.append(j)  # the youngest; a tie with others started at t: slot order among them
+        self.order.sort(key=lambda i: (self.start[i], i))

@@ -5,8 +5,8 @@ Off it, every interval has its own length, so K and G = P^-1 R would be computed
 Here they depend on the times alone, and the times are known in advance: a shadow
 :class:`.schedule.Schedule` walks the times first, and the weights (:meth:`weights_many`), K, the
 moments of 1 and G of every window at every sample come from a few vectorised calls per block of
-samples. The estimator then runs its one sequential path (:meth:`.AlgebraicEstimator._update`),
-taking the matrices from the block.
+samples. The estimator then runs its one sequential path (:meth:`.AlgebraicEstimator.update_values`),
+taking the step matrices from the block.
 
 Entry point: :func:`estimate_series`.
 """
@@ -15,35 +15,41 @@ from __future__ import annotations
 
 import numpy as np
 
+from .config import ESTIMATE_FIELDS
 from .schedule import Schedule
+from .windows import COLUMNS, stored
 
 FIELDS = ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0")
 
 
 class SeriesMatrices:
-    """K for every interval and G for every solve of one estimator over known sample times."""
+    """K for every interval, G for every solve, and the step matrices of one estimator over known
+    sample times, the step matrices kept as a bank of ``single`` run or a batch multiplies with them
+    (:func:`.windows.stored`)."""
 
-    BLOCK = 2048  # samples per block: about 4 MB of matrices with two windows
+    BLOCK = 2048  # samples per block: about 8 MB of matrices with two windows
 
-    def __init__(self, mats, quadrature, config, t: np.ndarray) -> None:
+    def __init__(self, mats, quadrature, config, t: np.ndarray, single: bool = False) -> None:
         self._mats, self._quad, self._t = mats, quadrature, t
+        self._single = single
         W, n = config.windows, mats.n
         self._shadow = Schedule(config)
         self._U = np.zeros((W, n))  # the moments of 1 of each slot, carried across blocks
         self._base = -1  # sample index of the block's first row
         self._K = np.zeros((0, W, 3, 2 * n))
         self._G = np.zeros((0, W, mats.n_unknowns, mats.n_features))
+        self._S = np.zeros((0, W, 2 * n + mats.n_unknowns, 3 + 2 * n))
         self.k = -1  # the sample being processed
 
-    def step(self) -> np.ndarray:
-        """Move to the next sample; its K for every slot, shape (slots, 3, 2n)."""
+    def step(self) -> np.ndarray | None:
+        """Move to the next sample; the step matrix of every slot (None at the first sample)."""
         self.k += 1
         if self.k == 0:
             self._shadow.first(float(self._t[0]))
-            return self._K[:0]
-        if self.k - self._base >= len(self._K):
+            return None
+        if self.k - self._base >= len(self._S):
             self._build(self.k)
-        return self._K[self.k - self._base]
+        return self._S[self.k - self._base, :, :, COLUMNS[self._single]]
 
     def G(self, j: int) -> np.ndarray:
         """G of slot j at the current sample."""
@@ -63,13 +69,13 @@ class SeriesMatrices:
                 last[j] = len(intervals)
                 intervals.append((row, j, sch.prev_age[j], sch.age[j]))
             need = set()
-            supply = sch.supply()
+            supply = sch.supplied
             if supply is not None:
                 old, new, weight = supply
                 need.add(old)
                 if weight < 1.0:
                     need.add(new)
-            resets = sch.resets(t[row])
+            resets = sch.due
             need.update(j for j, restart in resets if restart)
             solves.extend((row, j, sch.age[j], last[j]) for j in sorted(need))
             for j, _ in resets:
@@ -105,6 +111,7 @@ class SeriesMatrices:
             g_row, g_slot, s, where = zip(*solves, strict=True)
             G = mats.solver(np.array(s), U_at[where_real[list(where)]])
             self._G[list(g_row), list(g_slot)] = G
+        self._S = stored(mats.fused(self._K, self._G), self._single)
         self._base = lo
 
     def _flush(self, j: int, rows: list[int], dU: np.ndarray, U_at: np.ndarray) -> None:
@@ -152,17 +159,22 @@ def estimate_series(estimator, t, y, v) -> dict[str, np.ndarray]:
     uniform = h.size == 0 or bool(np.all(np.abs(h - h[0]) <= 1e-9 * h[0]))
     if not uniform:
         estimator._tabled = False
-        estimator._series = SeriesMatrices(estimator._mats, estimator._quad, estimator.config, t)
-    yT, vT = np.ascontiguousarray(y.T), np.ascontiguousarray(v.T)
+        estimator._series = SeriesMatrices(
+            estimator._mats, estimator._quad, estimator.config, t, estimator._bank.single
+        )
+    # per-run values (:mod:`.runs`): floats for a single run
+    yT, vT = (y[0].tolist(), v[0].tolist()) if R == 1 else (np.ascontiguousarray(y.T), np.ascontiguousarray(v.T))
+    times = t.tolist()
+    where = [(out[name], ESTIMATE_FIELDS.index(name)) for name in names]
     try:
         for k in range(n_samples):
-            e = estimator._update(float(t[k]), yT[k], vT[k], None)
+            e = estimator.update_values(times[k], yT[k], vT[k])
             if e is None:
                 continue
             out["valid"][k] = True
-            out["window_start"][k] = e.window_start
-            for name in names:
-                out[name][:, k] = getattr(e, name)
+            out["window_start"][k] = e[7]
+            for column, i in where:
+                column[:, k] = e[i]
     finally:
         estimator._series = None
     return out

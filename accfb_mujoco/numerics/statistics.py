@@ -1,9 +1,9 @@
 """Monte Carlo statistics of the closed loop, computed while the batch streams by.
 
-:class:`StreamingStats` observes :func:`accfb_mujoco.loop.run_batch` step by step. For each
-signal it keeps, per time, the mean and the 5th, 50th and 95th percentiles across runs, and per
-run the sum of squares over the RMS interval (``metrics.RMS_WINDOW``). Samples are buffered in blocks of a few
-hundred instants, so memory grows with N + T, never with N x T.
+:class:`StreamingStats` observes :func:`accfb_mujoco.loop.run_batch` block by block (the loop
+hands its instants over in blocks of a few dozen). For each signal it keeps, per time, the mean and
+the 5th, 50th and 95th percentiles across runs, and per run the sum of squares over the RMS
+interval (``metrics.RMS_WINDOW``). Memory grows with N + T, never with N x T.
 
 Run:  accfb-mc --runs 1000 --noise-snr 25 --out recordings/mc.rrd
 """
@@ -36,18 +36,17 @@ SIGNALS = {
 RMS_OF = {"x0_hat": "x0", "xdot0_hat": "xdot0"}
 
 
-def step_signals(step) -> dict[str, np.ndarray]:
-    """The signals of one control instant, each (n_runs,); estimate-based ones are NaN before eps."""
-    e = step.est
-    nan = np.full(step.x.shape, np.nan)
-    err = {} if e is None else estimation_errors(step.x, step.xdot, step.x_int, e.x, e.xdot, e.x_int)
+def block_signals(block) -> dict[str, np.ndarray]:
+    """The signals of a block of control instants, each (B, n_runs); estimate-based ones are NaN before eps."""
+    f = block
+    err = estimation_errors(f["x"], f["xdot"], f["x_int"], f["est_x"], f["est_xdot"], f["est_x_int"])
     return {
-        "x_err": err.get("x_err", nan),
-        "xdot_err": err.get("xdot_err", nan),
-        "x_int_err": err.get("x_int_err", nan),
-        "tracking_err": step.x - step.ref.x,
-        "x0_hat": nan if e is None else np.asarray(e.x0, dtype=float),
-        "xdot0_hat": nan if e is None else np.asarray(e.xdot0, dtype=float),
+        "x_err": err["x_err"],
+        "xdot_err": err["xdot_err"],
+        "x_int_err": err["x_int_err"],
+        "tracking_err": f["x"] - block.ref["x"][:, None],
+        "x0_hat": f["est_x0"],
+        "xdot0_hat": f["est_xdot0"],
     }
 
 
@@ -67,7 +66,7 @@ class McResult:
 
 
 class StreamingStats:
-    """The observer: call with each :class:`~accfb_mujoco.loop.Step`; then :meth:`result`.
+    """The observer: give it each block of instants (:meth:`take_block`); then :meth:`result`.
 
     The runs may come in several blocks of runs, each a batch of its own, in order: call
     :meth:`start_block` before each (a single batch of all ``n_runs`` needs no call). With one
@@ -75,7 +74,7 @@ class StreamingStats:
     in the module docstring.
     """
 
-    def __init__(self, n_runs: int, n_samples: int, x0: float, xdot0: float, block: int = 64) -> None:
+    def __init__(self, n_runs: int, n_samples: int, x0: float, xdot0: float) -> None:
         self.n_runs, self.x0, self.xdot0 = n_runs, x0, xdot0
         self.t = np.zeros(n_samples)
         self.bands = {name: np.full((4, n_samples), np.nan) for name in SIGNALS}
@@ -84,23 +83,20 @@ class StreamingStats:
         known = {"x0": x0, "xdot0": xdot0}
         self._truth = {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
         self._count = 0
-        self._block = block
         self._first, self._size, self._index = 0, n_runs, 0  # the current block of runs
-        self._buf: dict[str, np.ndarray] = {}
-        self._rows: list[int] = []
         self._merged = None  # per signal: sums, min, max, edges, counts over blocks (several blocks only)
 
     @staticmethod
     def bytes_needed(n_runs: int, n_samples: int, block_runs: int, block: int = 64) -> int:
-        """Memory of the statistics, in bytes, for ``n_runs`` runs in blocks of ``block_runs``."""
-        per_signal = 4 * 8 * n_samples + 8 * n_runs + 8 * block * block_runs  # bands, RMS sums, buffer
+        """Memory of the statistics, in bytes, for ``n_runs`` runs in blocks of ``block_runs``
+        (``block``: the instants of a block of the loop, whose signals it computes at once)."""
+        per_signal = 4 * 8 * n_samples + 8 * n_runs + 8 * block * block_runs  # bands, RMS sums, a block's signals
         if n_runs > block_runs:
             per_signal += n_samples * (8 * 3 + EDGE_GRID.size * 4 + (EDGE_GRID.size + 1) * 4)
         return len(SIGNALS) * per_signal + 8 * n_samples
 
     def start_block(self, first: int, size: int) -> None:
         """The next steps are those of runs ``first`` to ``first + size - 1``."""
-        self._flush()
         if self._index == 0 and size < self.n_runs and self._merged is None:
             T = self.t.size
             self._merged = {
@@ -112,32 +108,23 @@ class StreamingStats:
         if first > 0:
             self._index += 1
         self._first, self._size = first, size
-        self._buf = {}
 
-    def __call__(self, step) -> None:
-        self.t[step.k] = step.t
-        signals = step_signals(step)
-        if not self._buf:
-            self._buf = {name: np.empty((self._block, self._size)) for name in SIGNALS}
-        j = len(self._rows)
-        for name, values in signals.items():
-            self._buf[name][j] = values
-        self._rows.append(step.k)
-        if in_rms_window(step.t) and step.est is not None:
+    def take_block(self, block) -> None:
+        """Take a :class:`~accfb_mujoco.simulation.loop.StepBlock` of the current block of runs."""
+        rows = block.k0 + np.arange(block.t.size)
+        self.t[rows] = block.t
+        signals = block_signals(block)
+        runs = slice(self._first, self._first + self._size)
+        for i in np.flatnonzero(in_rms_window(block.t) & block.valid):
             if self._index == 0:
-                self._count += 1  # every block sees the same instants
-            runs = slice(self._first, self._first + self._size)
-            for name, values in signals.items():
-                self._sq[name][runs] += (values - self._truth[name]) ** 2
-        if len(self._rows) == self._block:
-            self._flush()
+                self._count += 1  # every block of runs sees the same instants
+            for name, values in signals.items():  # instant by instant: the same sums whatever the blocks
+                self._sq[name][runs] += (values[i] - self._truth[name]) ** 2
+        self._bands(rows, signals)
 
-    def _flush(self) -> None:
-        rows = np.array(self._rows, dtype=int)
-        if rows.size == 0:
-            return
-        for name, buf in self._buf.items():
-            block = buf[: rows.size]
+    def _bands(self, rows: np.ndarray, signals: dict) -> None:
+        """Per instant: the mean and the percentiles across runs (or their merged histograms)."""
+        for name, block in signals.items():
             has = ~np.isnan(block[:, 0])  # estimates exist for all runs or none
             if not has.any():
                 continue
@@ -156,7 +143,6 @@ class StreamingStats:
             for r, k in enumerate(at):
                 idx = np.searchsorted(edges[r], b[r], side="right")
                 m["counts"][k] += np.bincount(idx, minlength=EDGE_GRID.size + 1).astype(np.int32)
-        self._rows = []
 
     def _merge(self) -> dict:
         """Fill the bands from the merged histograms; return the largest error bound per signal and row."""
@@ -174,7 +160,6 @@ class StreamingStats:
         return bounds
 
     def result(self, config: dict) -> McResult:
-        self._flush()
         count = max(self._count, 1)
         rms = {name: np.sqrt(sq / count) for name, sq in self._sq.items()}
         config = dict(config)

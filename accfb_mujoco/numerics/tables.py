@@ -1,16 +1,27 @@
 r"""The matrices of one estimator step: what depends on a window's age and the interval, not on the data.
 
-A window's state is one row of features f = [Y_0.., V_0.., z] per run (:mod:`.windows`). Over an
-interval [s0, s0 + h] of window time, with the held force v and z going from z0 to z1,
+A window's moments are m = [Y_0.., V_0..] per run, and z the continuous part of the latest
+sample (:mod:`.windows`). Over an interval [s0, s0 + h] of window time, with the held force v and
+z going from z0 to z1,
 
 .. math::
-    f_{Y,V} \mathrel{+}= [z_0, z_1, v]\,K(s_0, h), \qquad \gamma = G(s_1)\,f,
+    m \mathrel{+}= [z_0, z_1, v]\,K(s_0, h), \qquad \gamma = G(s_1)\,[m; z_1],
 
 where K holds the quadrature's weights shifted to s0 (:func:`.quadrature.shift`) plus the held
-force's exact moments, and G = P(s1)^-1 R(s1), R the right-hand side's matrix (q = R f). Both are
-linear algebra on the window time alone, so they are computed here for many ages at once
-(:class:`StepMatrices`), and on a uniform grid once per process for every age (:class:`AgeTables`,
-the tabled fast path: a step is then two gathers and two products).
+force's exact moments, and G = P(s1)^-1 R(s1), R the right-hand side's matrix (q = R [m; z]).
+Both are linear algebra on the window time alone, so they are computed here for many ages at
+once (:class:`StepMatrices`), and on a uniform grid once per process for every age
+(:class:`AgeTables`, the tabled fast path).
+
+A step is linear in the inputs [z0, z1, v] and the old moments, so the update and the solve fuse
+into one matrix, the step matrix S (:meth:`StepMatrices.fused`):
+
+.. math::
+    \begin{bmatrix} m' \\ \gamma \end{bmatrix} = S \begin{bmatrix} z_0 \\ z_1 \\ v \\ m \end{bmatrix},
+    \qquad S = \begin{bmatrix} K^T & I \\ G_m K^T + G_z e_1^T & G_m \end{bmatrix},
+
+with G = [G_m, G_z] split into its columns for m and for z, and e_1 picking z1. A step of every
+window is then one product (:meth:`.windows.WindowBank.step`).
 """
 
 from __future__ import annotations
@@ -19,6 +30,7 @@ import numpy as np
 
 from .equations import EquationSet, Moments
 from .quadrature import _shift_tables
+from .windows import COLUMNS, stored
 
 
 class StepMatrices:
@@ -81,25 +93,47 @@ class StepMatrices:
         P = self.eq.matrix(s, self.a, self.b, U)
         return np.linalg.solve(P, np.swapaxes(R, 1, 2))
 
+    def fused(self, K: np.ndarray, G: np.ndarray) -> np.ndarray:
+        """The step matrices S of shape (M, 2n + u, 3 + 2n) from K (M, 3, 2n) and G (M, u, 2n + 1).
+
+        Columns take [z0, z1, v, m]; rows give [m', gamma] (module docstring). A G of NaN (no
+        solve wanted, or age 0) gives NaN rows of gamma and leaves the moments' rows intact.
+        """
+        K, G = np.asarray(K), np.asarray(G)
+        n2 = 2 * self.n
+        Gm, Gz = G[..., :n2], G[..., n2]
+        S = np.zeros((*K.shape[:-2], n2 + self.n_unknowns, 3 + n2))
+        S[..., :n2, :3] = np.swapaxes(K, -1, -2)
+        S[..., :n2, 3:] = np.eye(n2)
+        S[..., n2:, :3] = np.einsum("...uf,...kf->...uk", Gm, K)
+        S[..., n2:, 1] += Gz
+        S[..., n2:, 3:] = Gm
+        return S
+
 
 class AgeTables:
-    """K, U and G for every age i h of a uniform grid of step h, built in blocks as windows age.
+    """K, U, G and the step matrices S for every age i h of a uniform grid of step h, built in
+    blocks as windows age.
 
     Every window of a run sees the same ages 0, h, 2h, ..., so the tables are computed once per
     age and reused by every window and restart. Row 0 of :attr:`K` is zero (a slot with no window);
-    row i + 1 is the interval from age i to i + 1.
+    row i + 1 is the interval from age i to i + 1. :attr:`S` holds the step matrix of each age
+    as a bank of ``single`` run or a batch keeps them (:func:`.windows.stored`).
     """
 
-    MAX_AGES = 20_000  # ages cached at most: about 1 kB each, 20 MB at most per set
+    MAX_AGES = 20_000  # ages cached at most: about 3 kB each (5 kB for a single run), 100 MB at most per set
     BLOCK = 512
 
-    def __init__(self, mats: StepMatrices, weights, h: float) -> None:
+    def __init__(self, mats: StepMatrices, weights, h: float, single: bool = False) -> None:
         self.mats, self.h = mats, h
         self._weights = weights
+        self.single = single
+        self._columns = COLUMNS[single]
         n, u, F = mats.n, mats.n_unknowns, mats.n_features
         self.K = np.zeros((1, 3, 2 * n))
         self.U = np.zeros((1, n))  # U at age i
         self.G = np.full((1, u, F), np.nan)  # G at age i; P(0) is singular
+        self.S = stored(mats.fused(self.K, self.G), single)
         self.top = 0  # the oldest age with U and G
 
     def ensure(self, i: int) -> None:
@@ -109,26 +143,45 @@ class AgeTables:
             ages = np.arange(lo, hi + 1) * self.h
             K, dU = self.mats.interval(ages[:-1], ages[1:], self._weights)
             U = np.cumsum(np.concatenate([self.U[-1:], dU]), axis=0)[1:]  # sequential, as a window adds
+            G = self.mats.solver(ages[1:], U)
             self.K = np.concatenate([self.K, K])
             self.U = np.concatenate([self.U, U])
-            self.G = np.concatenate([self.G, self.mats.solver(ages[1:], U)])
+            self.G = np.concatenate([self.G, G])
+            self.S = np.concatenate([self.S, stored(self.mats.fused(K, G), self.single)])
             self.top = hi
 
     def fits(self, i: int) -> bool:
         return i < self.MAX_AGES
 
+    def step_matrices(self, ages: list[int], out: np.ndarray) -> np.ndarray:
+        """The step matrices of slots at age indices ``ages`` (ensured), stacked: (slots, ...).
+
+        One or two slots need no copy: any two rows of an array are a slice of it, with a step.
+        (A gather costs about as much as the product itself at one run, and two staggered windows
+        are the recommended preset.) More slots are gathered into ``out``.
+        """
+        c = self._columns
+        if len(ages) == 1:
+            i = ages[0]
+            return self.S[i : i + 1, :, c]
+        if len(ages) == 2 and ages[0] != ages[1]:
+            i, j = ages
+            rows = slice(i, j + 1, j - i) if j > i else slice(i, j - 1 if j > 0 else None, j - i)
+            return self.S[rows, :, c]
+        return np.take(self.S, ages, axis=0, out=out, mode="clip")[:, :, c]  # "raise" would buffer the output
+
     _shared: dict[tuple, AgeTables] = {}
 
     @classmethod
-    def shared(cls, mats: StepMatrices, quadrature, h: float) -> AgeTables:
+    def shared(cls, mats: StepMatrices, quadrature, h: float, single: bool = False) -> AgeTables:
         """The tables for this set, plant, quadrature and step, built once per process.
 
         They are deterministic, so every estimator with the same key (every run of a Monte Carlo,
         every figure of accfb-sim) reuses them instead of rebuilding P^-1 age by age.
         """
-        key = (mats.eq.name, mats.a, mats.b, quadrature.name, h)
+        key = (mats.eq.name, mats.a, mats.b, quadrature.name, h, single)
         if key not in cls._shared:
-            if len(cls._shared) >= 4:
+            if len(cls._shared) >= 8:
                 cls._shared.clear()
-            cls._shared[key] = cls(mats, quadrature.weights(h, mats.n), h)
+            cls._shared[key] = cls(mats, quadrature.weights(h, mats.n), h, single)
         return cls._shared[key]

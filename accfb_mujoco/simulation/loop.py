@@ -13,10 +13,16 @@ explicit loop gives exact zero-order-hold semantics and has no global state to u
         hold u_k over the next control period (``nstep`` physics steps of mj_step)
 
 The loop returns a :class:`Trace` of plain numpy arrays; recording and metrics consume it.
+
+Speed. A single run's step costs about three ``mj_step`` (scripts/bench.py): the per-run values
+are plain floats (:mod:`accfb_mujoco.numerics.runs`), the estimator's step is one product, and
+nothing is built per step: each step appends one row of floats, and observers take the rows in
+blocks of :data:`BLOCK` instants (:class:`StepBlock`). A batch runs the same code on arrays.
 """
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 
@@ -25,10 +31,11 @@ import numpy as np
 
 from .. import __version__
 from ..numerics.controller import PidController, PidGains
-from ..numerics.estimator import AlgebraicEstimator, Estimate
+from ..numerics.estimator import ESTIMATE_FIELDS, AlgebraicEstimator, Estimate
 from ..numerics.identification import Identification
 from ..numerics.noise import GaussianNoise, SampleDropper, sigma_for_snr, snr_db
 from ..numerics.reference import ReferenceSample, make_reference
+from ..numerics.runs import array, values
 from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
 from . import messages
 from .plant import SliderPlant, load_plant
@@ -80,7 +87,7 @@ class Trace:
 
 @dataclass(frozen=True)
 class Step:
-    """One control instant of a batch of runs: every array has shape (n_runs,)."""
+    """One control instant of a batch of runs, for observers called at every step: arrays (n_runs,)."""
 
     k: int
     t: float  # s
@@ -97,15 +104,86 @@ class Step:
     ident: Identification | None = None  # the self-tuning estimator's latest identification (identify only)
 
 
+BLOCK = 64  # control instants per block of rows handed to block observers
+# The per-run values of one instant, in the order of a row. est_*: the estimate's fields (NaN
+# where none existed); dropped is 1.0 where the sample was dropped.
+ROW_FIELDS = ("x", "xdot", "x_int", "y_true", "y_meas", "dropped", "u", "u_applied") + tuple(
+    f"est_{name}" for name in ESTIMATE_FIELDS
+)
+# with identification (scenario.identify): the identifier's latest solution, NaN before its first
+ID_FIELDS = ("id_mass", "id_damping", "id_stiffness", "id_bias", "id_excited")
+
+
+class StepBlock:
+    """Control instants k0 .. k0 + B - 1 of a batch, as columns.
+
+    ``block[name]`` has shape (B, n_runs) for each of :data:`ROW_FIELDS` (and :data:`ID_FIELDS`
+    with identification): views of :attr:`data`, (B, fields, n_runs). ``t``, ``valid`` (an
+    estimate existed), ``identified`` (an identification existed) and the reference ``ref[name]``
+    for x, xdot, xddot, x_int have shape (B,).
+    """
+
+    def __init__(self, k0: int, data: np.ndarray, names: dict[str, int], t: np.ndarray, ref: dict) -> None:
+        self.k0, self.data, self.names, self.t, self.ref = k0, data, names, t, ref
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[:, self.names[name]]
+
+    @property
+    def valid(self) -> np.ndarray:
+        return ~np.isnan(self["est_window_start"][:, 0])  # an estimate has a window start
+
+    @property
+    def identified(self) -> np.ndarray:
+        if "id_excited" not in self.names:
+            return np.zeros(self.t.size, dtype=bool)
+        return ~np.isnan(self["id_excited"][:, 0])  # an identification has an excitation flag
+
+
+class _Rows:
+    """The rows of the current block, as the loop makes them: tuples of per-run values.
+
+    A single run's row is a tuple of floats, packed into the block's array as it is (one call,
+    no numpy call per value); a batch's is written field by field.
+    """
+
+    def __init__(self, names: tuple[str, ...], n_runs: int) -> None:
+        self.names = {name: f for f, name in enumerate(names)}
+        self.count = 0
+        self._buf = np.empty((BLOCK, len(names), n_runs))
+        if n_runs == 1:
+            self._row = struct.Struct(f"{len(names)}d")
+            self.put = self._pack
+        else:
+            self.put = self._write
+
+    def _pack(self, row: tuple) -> None:
+        self._row.pack_into(self._buf, self._row.size * self.count, *row)
+        self.count += 1
+
+    def _write(self, row: tuple) -> None:
+        out = self._buf[self.count]
+        for f, value in enumerate(row):
+            out[f] = value
+        self.count += 1
+
+    def take(self, k0: int, t: np.ndarray, ref: dict[str, np.ndarray]) -> StepBlock:
+        """The block so far, starting at instant k0; the rows are emptied."""
+        B, self.count = self.count, 0
+        at = slice(k0, k0 + B)
+        return StepBlock(k0, self._buf[:B].copy(), self.names, t[at], {name: r[at] for name, r in ref.items()})
+
+
 def clean_signal(plant: SliderPlant, scenario: Scenario) -> np.ndarray:
     """The accelerometer samples of the scenario's run without noise or dropouts (one slider), m/s^2.
 
     Nothing random is left in it, so every seed of a batch shares the same signal and sigma.
     """
-    clean = []
     quiet = replace(scenario, noise_snr_db=None, drop_rate=0.0)
-    run_batch(plant, quiet, seeds=[scenario.seed], sigma=0.0, on_step=lambda st: clean.append(st.y_true[0]))
-    return np.array(clean)
+    _, n, _ = control_steps(quiet, plant.params.timestep)
+    recorder = TraceRecorder(1, n + 1)
+    run_batch(plant, quiet, seeds=[scenario.seed], sigma=0.0, on_step=recorder)
+    return recorder.cols["y_true"][0].copy()
 
 
 def noise_sigma(plant: SliderPlant, scenario: Scenario) -> float:
@@ -124,17 +202,20 @@ def run_batch(
     sc: Scenario,
     seeds,
     sigma: float,
-    on_step: Callable[[Step], None],
+    on_step,
     progress: Callable[[float], None] | None = None,
     estimator=None,
 ) -> dict:
     """Run one closed loop per seed, all in the plant's model at once; return the configuration.
 
     The plant must hold exactly ``len(seeds)`` sliders. Run j draws its noise and dropouts from
-    ``seeds[j]`` alone, so it is the same whether it runs alone or in a batch. ``on_step`` sees
-    every control instant. ``estimator`` replaces the algebraic estimator in the loop: any object
-    with its ``update(t, y, v)`` for ``len(seeds)`` runs. Without it, a scenario with ``identify``
-    runs the self-tuning estimator from the scenario's prior, and each step carries its identification.
+    ``seeds[j]`` alone, so it is the same whether it runs alone or in a batch. ``on_step`` observes
+    the run: an object with a ``take_block`` method gets every instant in :class:`StepBlock` s
+    (the fast way: :class:`TraceRecorder`, the Monte Carlo statistics); any other callable gets a
+    :class:`Step` at every instant, as it happens. ``estimator`` replaces the algebraic estimator
+    in the loop: any object with its ``update(t, y, v)`` for ``len(seeds)`` runs. Without it, a
+    scenario with ``identify`` runs the self-tuning estimator from the scenario's prior, and each
+    step carries its identification.
     """
     seeds = np.atleast_1d(np.asarray(seeds, dtype=np.int64))
     n_runs = seeds.size
@@ -150,62 +231,102 @@ def run_batch(
         estimator = NormalisedInput(tuner, p.mass)  # the loop passes u/m with the plant's m: back to u
     elif estimator is None:
         estimator = AlgebraicEstimator(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
+    # Per-run values (accfb_mujoco.numerics.runs): floats for a single run, arrays for a batch.
+    # An estimator of the same kind takes them as they are; any other gets arrays.
+    fast = getattr(estimator, "update_values", None)
     ever_excited = np.zeros(n_runs, dtype=bool)
     controller = PidController(p.mass, p.damping, p.stiffness, PidGains.from_poles(sc.poles), sc.law)
     noise = GaussianNoise(sigma, seeds) if sigma > 0 else None
     dropper = SampleDropper(sc.drop_rate, seeds) if sc.drop_rate > 0 else None
     t = np.arange(n + 1) * h
     ref = make_reference(sc.reference)(t)
+    # the reference and its feed-forward as Python floats, read once per instant
+    times, u_ff = t.tolist(), controller.feedforward(ref).tolist()
+    x_ref, xdot_ref, xddot_ref, x_int_ref = (a.tolist() for a in (ref.x, ref.xdot, ref.xddot, ref.x_int))
+    ref_columns = {"x": ref.x, "xdot": ref.xdot, "xddot": ref.xddot, "x_int": ref.x_int}
     every = max(1, n // 100)
+    blocks = getattr(on_step, "take_block", None)
+    rows = _Rows(ROW_FIELDS + (ID_FIELDS if tuner is not None else ()), n_runs) if blocks else None
+    put = None if rows is None else rows.put
+    nan = float("nan")
+    no_estimate = (nan,) * len(ESTIMATE_FIELDS)
+    no_identification = (nan,) * len(ID_FIELDS)
+    one = n_runs == 1
 
     warnings_before = messages.count()
     plant.reset(x0, xdot0)
-    u_held = np.zeros(n_runs)  # the force acting before the first command
-    x_int = np.zeros(n_runs)
+    zero = 0.0 if one else np.zeros(n_runs)
+    u_held = zero  # the force acting before the first command
+    x_int = zero
     x_prev = xdot_prev = None
     diverged = np.zeros(n_runs, dtype=bool)
     any_diverged = False
-    none_dropped = np.zeros(n_runs, dtype=bool)  # shared by the steps without drops: never written
+    dropped = False if one else np.zeros(n_runs, dtype=bool)  # the steps without drops: never written
     bias = sc.accel_bias
+    mass = p.mass
     half_h, h2_12 = 0.5 * h, h * h / 12  # the same scalars as 0.5 * h * (...) and h * h / 12 * (...)
-    for k in range(n + 1):
-        y, x, xdot = plant.sense()
-        y_meas = y + bias if bias != 0.0 else y
-        if noise is not None:
-            y_meas = y_meas + noise.draw()
-        dropped = dropper.draw() if (dropper is not None and k > 0) else none_dropped
-        if dropper is not None and dropped.any():
-            y_meas = np.where(dropped, np.nan, y_meas)
-        est = estimator.update(t[k], y_meas, u_held / p.mass)
-        ident = None if tuner is None else tuner.identification
-        if ident is not None:
-            ever_excited |= ident.excited
-        ref_k = ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
-        u = controller(ref_k, est)
-        if u.shape != (n_runs,):
-            u = np.broadcast_to(u, (n_runs,))
-        # A loop whose estimate diverged commands a huge or non-finite force. Such a run is unstable: it is
-        # marked, its force reads NaN in the trace from then on, and the plant and the estimator
-        # get no force rather than a NaN (MuJoCo would zero it silently, and NaN would poison the
-        # estimator's integrals).
-        if any_diverged or not (np.abs(u) < mujoco.mjMAXVAL).all():  # MuJoCo's bound on a sane value (1e10)
-            diverged |= ~(np.abs(u) < mujoco.mjMAXVAL)  # NaN too
-            any_diverged = True
-            u = np.where(diverged, np.nan, u)
-            applied = np.where(diverged, 0.0, u)
-        else:
-            applied = u
-        if k > 0:
-            # the true integral of x: trapezoid with its end corrections (exact for the cubic
-            # Hermite interpolant of x and xdot), O(h^4), far below the estimation errors
-            x_int = x_int + half_h * (x_prev + x) + h2_12 * (xdot_prev - xdot)
-        on_step(Step(k, t[k], x, xdot, x_int, y, y_meas, dropped, u, ref_k, est, applied, ident))
-        if k < n:
-            u_held = applied
-            plant.step(u_held, nstep)
-        x_prev, xdot_prev = x, xdot
-        if progress is not None and (k % every == 0 or k == n):
-            progress(k / n)
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging run shows as inf or NaN (see below)
+        for k in range(n + 1):
+            t_k = times[k]
+            y, x, xdot = plant.read()
+            y_meas = y + bias if bias != 0.0 else y
+            if noise is not None:
+                y_meas = y_meas + values(noise.draw())
+            if dropper is not None and k > 0:
+                drops = dropper.draw()
+                if drops.any():
+                    y_meas = values(np.where(drops, np.nan, y_meas))
+                dropped = bool(drops[0]) if one else drops
+            v = u_held / mass
+            if fast is not None:
+                est = fast(t_k, y_meas, v)
+                est_object = None
+            else:
+                est_object = estimator.update(t_k, array(y_meas, n_runs), array(v, n_runs))
+                est = None if est_object is None else _per_run(est_object)
+            ident = None if tuner is None else tuner.identification
+            if ident is not None:
+                ever_excited |= ident.excited
+            if est is None:
+                u = u_ff[k] if one else np.full(n_runs, u_ff[k])
+            else:
+                u = controller.force(u_ff[k], x_ref[k], xdot_ref[k], x_int_ref[k], est[1], est[2], est[0])
+            # A loop whose estimate diverged commands a huge or non-finite force. Such a run is unstable: it is
+            # marked, its force reads NaN in the trace from then on, and the plant and the estimator
+            # get no force rather than a NaN (MuJoCo would zero it silently, and NaN would poison the
+            # estimator's integrals).
+            if any_diverged or not (abs(u) < mujoco.mjMAXVAL if one else _sane(u)):
+                forces = array(u, n_runs)
+                diverged |= ~(np.abs(forces) < mujoco.mjMAXVAL)  # NaN too
+                any_diverged = True
+                u = values(np.where(diverged, np.nan, forces))
+                applied = values(np.where(diverged, 0.0, forces))
+            else:
+                applied = u
+            if k > 0:
+                # the true integral of x: trapezoid with its end corrections (exact for the cubic
+                # Hermite interpolant of x and xdot), O(h^4), far below the estimation errors
+                x_int = x_int + half_h * (x_prev + x) + h2_12 * (xdot_prev - xdot)
+            if rows is not None:
+                row = (x, xdot, x_int, y, y_meas, dropped, u, applied) + (no_estimate if est is None else est)
+                if tuner is not None:
+                    row += no_identification if ident is None else _identification(ident)
+                put(row)
+                if rows.count == BLOCK or k == n:
+                    blocks(rows.take(k + 1 - rows.count, t, ref_columns))
+            else:
+                ref_k = ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
+                if est_object is None and est is not None:
+                    est_object = estimator.as_estimate(est)
+                on_step(Step(k, t_k, array(x, n_runs), array(xdot, n_runs), array(x_int, n_runs), array(y, n_runs),
+                             array(y_meas, n_runs), np.array(dropped, dtype=bool, ndmin=1), array(u, n_runs), ref_k,
+                             est_object, array(applied, n_runs), ident))  # fmt: skip
+            if k < n:
+                u_held = applied
+                plant.step(u_held, nstep)
+            x_prev, xdot_prev = x, xdot
+            if progress is not None and (k % every == 0 or k == n):
+                progress(k / n)
     config = {
         "scenario": sc.as_dict(),
         "plant": asdict(p),
@@ -221,49 +342,75 @@ def run_batch(
     return config
 
 
+def _sane(u) -> bool:
+    """Whether every force is below MuJoCo's bound on a sane value (1e10); NaN is not."""
+    if isinstance(u, float):
+        return abs(u) < mujoco.mjMAXVAL
+    return bool((np.abs(u) < mujoco.mjMAXVAL).all())
+
+
+def _per_run(e: Estimate) -> tuple:
+    """An :class:`Estimate` as per-run values, in the order of ESTIMATE_FIELDS."""
+    return tuple(values(getattr(e, name)) for name in ESTIMATE_FIELDS[:7]) + (
+        e.window_start,
+        float("nan") if e.bias is None else values(e.bias),
+    )
+
+
+def _identification(ident: Identification) -> tuple:
+    """The identification's recorded fields as per-run values, in the order of ID_FIELDS."""
+    bias = float("nan") if ident.bias is None else values(ident.bias)
+    return values(ident.mass), values(ident.damping), values(ident.stiffness), bias, values(ident.excited)
+
+
 class TraceRecorder:
-    """Keeps every sample of every run of a batch: the observer behind :func:`simulate`."""
+    """Keeps every sample of every run of a batch: the block observer behind :func:`simulate`.
+
+    It keeps the blocks as they come; the columns (:attr:`cols` and the rest) are made once, when
+    first read.
+    """
 
     FIELDS = ("x", "xdot", "x_int", "y_true", "y_meas", "u", "est_x", "est_xdot", "est_x_int", "est_x0",
               "est_xdot0", "est_window_start", "est_window_x0", "est_window_xdot0", "est_bias")  # fmt: skip
+    IDENT = {"mass": "id_mass", "damping": "id_damping", "stiffness": "id_stiffness", "bias": "id_bias"}
 
     def __init__(self, n_runs: int, n_samples: int) -> None:
-        self.cols = {name: np.full((n_runs, n_samples), np.nan) for name in self.FIELDS}
-        self.dropped = np.zeros((n_runs, n_samples), dtype=bool)
-        self.valid = np.zeros(n_samples, dtype=bool)
-        self.ref = {name: np.zeros(n_samples) for name in ("x", "xdot", "xddot", "x_int")}
-        self.ident: dict[str, np.ndarray] | None = None  # made at the first identification (identify only)
         self._shape = (n_runs, n_samples)
+        self._blocks: list[StepBlock] = []
+        self._cols: dict[str, np.ndarray] | None = None
 
-    def __call__(self, st: Step) -> None:
-        c, k = self.cols, st.k
-        c["x"][:, k], c["xdot"][:, k], c["x_int"][:, k] = st.x, st.xdot, st.x_int
-        c["y_true"][:, k], c["y_meas"][:, k], c["u"][:, k] = st.y_true, st.y_meas, st.u
-        self.dropped[:, k] = st.dropped
-        for name in self.ref:
-            self.ref[name][k] = getattr(st.ref, name)
-        if st.ident is not None:
-            self._identification(st.ident, k)
-        e = st.est
-        if e is None:
-            return
-        self.valid[k] = True
-        c["est_x"][:, k], c["est_xdot"][:, k], c["est_x_int"][:, k] = e.x, e.xdot, e.x_int
-        c["est_x0"][:, k], c["est_xdot0"][:, k] = e.x0, e.xdot0
-        c["est_window_start"][:, k] = e.window_start
-        c["est_window_x0"][:, k], c["est_window_xdot0"][:, k] = e.window_x0, e.window_xdot0
-        if e.bias is not None:
-            c["est_bias"][:, k] = e.bias
+    def take_block(self, block: StepBlock) -> None:
+        self._blocks.append(block)
+        self._cols = None
 
-    def _identification(self, ident: Identification, k: int) -> None:
-        if self.ident is None:
-            self.ident = {name: np.full(self._shape, np.nan) for name in ("mass", "damping", "stiffness", "bias")}
-            self.ident["excited"] = np.zeros(self._shape, dtype=bool)
-        i = self.ident
-        i["mass"][:, k], i["damping"][:, k], i["stiffness"][:, k] = ident.mass, ident.damping, ident.stiffness
-        i["excited"][:, k] = ident.excited
-        if ident.bias is not None:
-            i["bias"][:, k] = ident.bias
+    @property
+    def cols(self) -> dict[str, np.ndarray]:
+        """Each of :attr:`FIELDS` as (n_runs, n_samples), NaN where no sample came."""
+        if self._cols is None:
+            self._assemble()
+        return self._cols
+
+    def _assemble(self) -> None:
+        n_runs, T = self._shape
+        F = self._blocks[0].data.shape[1] if self._blocks else len(ROW_FIELDS)
+        data = np.full((T, F, n_runs), np.nan)
+        for b in self._blocks:
+            data[b.k0 : b.k0 + b.t.size] = b.data
+        names = self._blocks[0].names if self._blocks else {n: f for f, n in enumerate(ROW_FIELDS)}
+        whole = StepBlock(0, data, names, np.zeros(T), {})
+        self._cols = {name: np.ascontiguousarray(whole[name].T) for name in self.FIELDS}
+        self.dropped = whole["dropped"].T == 1
+        self.valid = np.zeros(T, dtype=bool)
+        self.ref = {name: np.zeros(T) for name in ("x", "xdot", "xddot", "x_int")}
+        self.ident: dict[str, np.ndarray] | None = None  # identify only, and once an identification exists
+        for b in self._blocks:
+            at = slice(b.k0, b.k0 + b.t.size)
+            self.valid[at] = b.valid
+            for name, r in self.ref.items():
+                r[at] = b.ref[name]
+        if any(b.identified.any() for b in self._blocks):
+            self.ident = {name: np.ascontiguousarray(whole[field].T) for name, field in self.IDENT.items()}
+            self.ident["excited"] = whole["id_excited"].T == 1
 
     def trace(self, j: int, t: np.ndarray, x0: float, xdot0: float, config: dict) -> Trace:
         """Run j as a :class:`Trace`."""

@@ -57,18 +57,10 @@ def run_monte_carlo(
         plant = single if size == 1 else load_plant(model, n_sliders=size)
         stats.start_block(first, size)
         keeper = TraceRecorder(size, n + 1) if keep_runs else None
-
-        def on_step(step, keeper=keeper, first=first, size=size) -> None:
-            stats(step)
-            if keeper is not None:
-                keeper(step)
-            if final is not None and step.k == n and step.ident is not None:
-                for name in IDENTIFIED:
-                    final[name][first : first + size] = getattr(step.ident, name)
-
+        observer = _Observer(stats, keeper, final, first, size, n + 1)
         seeds = scenario.seed + first + np.arange(size)
         part = None if progress is None else (lambda f, b=b: progress((b + f) / len(parts)))
-        config = run_batch(plant, scenario, seeds, sigma, on_step, part)
+        config = run_batch(plant, scenario, seeds, sigma, observer, part)
         diverged += config["diverged_runs"]
         excited += config.get("identification", {}).get("excited_runs", 0)
         del plant
@@ -82,3 +74,21 @@ def run_monte_carlo(
     result = stats.result(config)
     result.identification = final
     return result, traces
+
+
+class _Observer:
+    """One block of runs' observer: the statistics, the kept traces, and each run's final identification."""
+
+    def __init__(self, stats: StreamingStats, keeper: TraceRecorder | None, final: dict | None, first: int,
+                 size: int, n_samples: int) -> None:  # fmt: skip
+        self.stats, self.keeper, self.final = stats, keeper, final
+        self.runs, self.n_samples = slice(first, first + size), n_samples
+
+    def take_block(self, block) -> None:
+        self.stats.take_block(block)
+        if self.keeper is not None:
+            self.keeper.take_block(block)
+        last = block.k0 + block.t.size == self.n_samples  # the block that ends the runs
+        if self.final is not None and last and block.identified[-1]:
+            for name in IDENTIFIED:
+                self.final[name][self.runs] = block[f"id_{name}"][-1]
