@@ -76,6 +76,9 @@ class PidController:
     def __post_init__(self) -> None:
         if self.law not in LAWS:
             raise ValueError(f"law must be one of {LAWS}, got {self.law!r}")
+        m, g = self.mass, self.gains
+        # the feedback gains of eq. (13): the plant's own c/m and k/m complete k2 and k1
+        object.__setattr__(self, "_gains", (g.k2 - self.damping / m, g.k1 - self.stiffness / m, g.k0))
 
     def feedforward(self, ref: ReferenceSample) -> np.ndarray:
         """The force in N applied while no estimate exists (ref may hold whole arrays of samples)."""
@@ -106,7 +109,6 @@ class PidController:
         overflow to inf silently; for arrays, the caller silences numpy's warning (np.errstate),
         as :meth:`__call__` and the loop do.
         """
-        m, c, k, g = self.mass, self.damping, self.stiffness, self.gains
-        e, e_dot, E = x - x_ref, xdot - xdot_ref, x_int - x_int_ref
-        # the feedback of eq. (13): the plant's own c/m and k/m complete k2 and k1
-        return u_ff - m * ((g.k2 - c / m) * e_dot + (g.k1 - k / m) * e + g.k0 * E)
+        c2, c1, c0 = self._gains
+        # the feedback of eq. (13) on the errors e_dot, e and E
+        return u_ff - self.mass * (c2 * (xdot - xdot_ref) + c1 * (x - x_ref) + c0 * (x_int - x_int_ref))

@@ -40,6 +40,8 @@ Inside, a single run carries its per-run values as plain floats (:mod:`.runs`), 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .config import ESTIMATE_FIELDS, FADE_FRACTION, Estimate, EstimatorConfig, per_run
@@ -104,6 +106,7 @@ class AlgebraicEstimator:
         self._S = np.empty((W, 2 * n + u, (3 + 2 * n) * (2 if self._bank.single else 1)))  # gathered, stored()
         self._unknowns = tuple(eq.index(name) for name in ("x_int", "x", "xdot", "x0", "xdot0"))
         self._i_bias = eq.index("beta") if "beta" in eq.unknowns else None
+        self._single = n_runs == 1  # per-run values are floats (:mod:`.runs`)
         self._nan = float("nan") if n_runs == 1 else np.full(n_runs, np.nan)
         self._zero = 0.0 if n_runs == 1 else np.zeros(n_runs)
         self._run_x0: tuple | None = None  # frozen when window 0 first ends
@@ -170,7 +173,7 @@ class AlgebraicEstimator:
             raise ValueError(f"samples must come in increasing time: got t = {t} s after {t_prev} s")
         repair = self._repair
         z = y - v
-        if not all_finite(z):  # a dropped sample, or a bad force
+        if not (math.isfinite(z) if self._single else np.isfinite(z).all()):  # a dropped sample, or a bad force
             z = self._continuous_part(t, y, v)
         elif repair.bad_any:
             repair.clear()

@@ -53,6 +53,7 @@ class Schedule:
         self._waiting = list(range(1, n))  # slots not started yet (slot 0 starts with the run)
         self._live_from = config.eps - self.tol  # s: a window supplies from this age
         self._ends_at = config.t_max - self.tol  # s: a window restarts at this age
+        self._fade = config.fade
         self.supplied: tuple | None = None  # supply() at the latest sample
         self.due: list = _NONE  # resets() at the latest sample
 
@@ -90,24 +91,25 @@ class Schedule:
         if not (order and age[order[0]] >= self._live_from):
             return None
         old = order[0]
-        if len(order) < 2 or age[order[1]] < self._live_from or self.config.fade <= 0:
+        if len(order) < 2 or age[order[1]] < self._live_from or self._fade <= 0:
             return old, None, 1.0
-        weight = (self.config.t_max - age[old]) / self.config.fade  # clipped to [0, 1]
+        weight = (self.config.t_max - age[old]) / self._fade  # clipped to [0, 1]
         return old, order[1], 1.0 if weight >= 1.0 else max(0.0, weight)
 
     def resets(self, t: float) -> list[tuple[int, bool]]:
         """Slots to (re)start after the sample at t: (slot, True) for a restart at t_max, (slot, False)
         for a staggered first start. The caller reads the ending windows, then calls :meth:`open`."""
-        order, age = self.order, self.age
-        if not (self._waiting or (order and age[order[0]] >= self._ends_at)):
+        order, age, waiting, cfg = self.order, self.age, self._waiting, self.config
+        # the waiting slots start in slot order: when the first is not due, none is
+        starts = waiting and t - self.t0 >= waiting[0] * cfg.t_max / cfg.windows - self.tol
+        if not (starts or (order and age[order[0]] >= self._ends_at)):
             return _NONE  # the common case: nothing starts
         out = []
         for j in order:
             if age[j] < self._ends_at:
                 break
             out.append((j, True))
-        cfg = self.config
-        out += [(j, False) for j in self._waiting if t - self.t0 >= j * cfg.t_max / cfg.windows - self.tol]
+        out += [(j, False) for j in waiting if t - self.t0 >= j * cfg.t_max / cfg.windows - self.tol]
         return sorted(out)
 
     def open(self, j: int, t: float) -> None:

@@ -134,6 +134,7 @@ class AgeTables:
         self.U = np.zeros((1, n))  # U at age i
         self.G = np.full((1, u, F), np.nan)  # G at age i; P(0) is singular
         self.S = stored(mats.fused(self.K, self.G), single)
+        self._operands = self.S[:, :, self._columns]  # every age's step matrix as the bank takes it (a view)
         self.top = 0  # the oldest age with U and G
 
     def ensure(self, i: int) -> None:
@@ -148,6 +149,7 @@ class AgeTables:
             self.U = np.concatenate([self.U, U])
             self.G = np.concatenate([self.G, G])
             self.S = np.concatenate([self.S, stored(self.mats.fused(K, G), self.single)])
+            self._operands = self.S[:, :, self._columns]
             self.top = hi
 
     def fits(self, i: int) -> bool:
@@ -160,15 +162,14 @@ class AgeTables:
         (A gather costs about as much as the product itself at one run, and two staggered windows
         are the recommended preset.) More slots are gathered into ``out``.
         """
-        c = self._columns
+        S = self._operands
         if len(ages) == 1:
             i = ages[0]
-            return self.S[i : i + 1, :, c]
+            return S[i : i + 1]
         if len(ages) == 2 and ages[0] != ages[1]:
             i, j = ages
-            rows = slice(i, j + 1, j - i) if j > i else slice(i, j - 1 if j > 0 else None, j - i)
-            return self.S[rows, :, c]
-        return np.take(self.S, ages, axis=0, out=out, mode="clip")[:, :, c]  # "raise" would buffer the output
+            return S[i : j + 1 : j - i] if j > i else S[i : (j - 1 if j > 0 else None) : j - i]
+        return np.take(self.S, ages, axis=0, out=out, mode="clip")[:, :, self._columns]  # "raise" would buffer out
 
     _shared: dict[tuple, AgeTables] = {}
 

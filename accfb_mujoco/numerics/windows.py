@@ -64,6 +64,7 @@ class WindowBank:
             # floats, with no numpy call per value (numpy's per-call cost is most of a step).
             self._views = [memoryview(b.reshape(-1)) for b in self._bufs]
             self._rows = rows
+            self._slots = tuple(range(0, W * rows, rows))  # where each slot's inputs start in a view
         else:
             self._inputs = [b[:, :3] for b in self._bufs]  # (W, 3, R) <- (z0, z1, v) arrays
         zero = 0.0 if R == 1 else np.zeros(R)
@@ -87,8 +88,8 @@ class WindowBank:
         c = self._cur
         inputs, out = self._operands[c]
         if self.single:
-            view, rows = self._views[c], self._rows
-            for at in range(0, len(view), rows):  # every slot's inputs, floats
+            view = self._views[c]
+            for at in self._slots:  # every slot's inputs, floats
                 view[at], view[at + 1], view[at + 2] = z0, z1, v
             np.matmul(S, inputs, out=out)  # numpy's own loop: S has no unit stride (module docstring)
         else:

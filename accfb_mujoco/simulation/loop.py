@@ -107,7 +107,7 @@ class Step:
 BLOCK = 64  # control instants per block of rows handed to block observers
 # The per-run values of one instant, in the order of a row. est_*: the estimate's fields (NaN
 # where none existed); dropped is 1.0 where the sample was dropped.
-ROW_FIELDS = ("x", "xdot", "x_int", "y_true", "y_meas", "dropped", "u", "u_applied") + tuple(
+ROW_FIELDS = ("x", "xdot", "x_int", "y_true", "y_meas", "dropped", "u") + tuple(
     f"est_{name}" for name in ESTIMATE_FIELDS
 )
 # with identification (scenario.identify): the identifier's latest solution, NaN before its first
@@ -150,15 +150,17 @@ class _Rows:
     def __init__(self, names: tuple[str, ...], n_runs: int) -> None:
         self.names = {name: f for f, name in enumerate(names)}
         self.count = 0
-        self._buf = np.empty((BLOCK, len(names), n_runs))
         if n_runs == 1:
             self._row = struct.Struct(f"{len(names)}d")
+            self._bytes = bytearray(BLOCK * self._row.size)  # packed into (cheaper than into the array)
+            self._buf = np.frombuffer(self._bytes).reshape(BLOCK, len(names), 1)
             self.put = self._pack
         else:
+            self._buf = np.empty((BLOCK, len(names), n_runs))
             self.put = self._write
 
     def _pack(self, row: tuple) -> None:
-        self._row.pack_into(self._buf, self._row.size * self.count, *row)
+        self._row.pack_into(self._bytes, self._row.size * self.count, *row)
         self.count += 1
 
     def _write(self, row: tuple) -> None:
@@ -248,6 +250,7 @@ def run_batch(
     blocks = getattr(on_step, "take_block", None)
     rows = _Rows(ROW_FIELDS + (ID_FIELDS if tuner is not None else ()), n_runs) if blocks else None
     put = None if rows is None else rows.put
+    in_block = 0  # rows in the current block
     nan = float("nan")
     no_estimate = (nan,) * len(ESTIMATE_FIELDS)
     no_identification = (nan,) * len(ID_FIELDS)
@@ -308,12 +311,14 @@ def run_batch(
                 # Hermite interpolant of x and xdot), O(h^4), far below the estimation errors
                 x_int = x_int + half_h * (x_prev + x) + h2_12 * (xdot_prev - xdot)
             if rows is not None:
-                row = (x, xdot, x_int, y, y_meas, dropped, u, applied) + (no_estimate if est is None else est)
+                row = (x, xdot, x_int, y, y_meas, dropped, u) + (no_estimate if est is None else est)
                 if tuner is not None:
                     row += no_identification if ident is None else _identification(ident)
                 put(row)
-                if rows.count == BLOCK or k == n:
-                    blocks(rows.take(k + 1 - rows.count, t, ref_columns))
+                in_block += 1
+                if in_block == BLOCK or k == n:
+                    blocks(rows.take(k + 1 - in_block, t, ref_columns))
+                    in_block = 0
             else:
                 ref_k = ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
                 if est_object is None and est is not None:

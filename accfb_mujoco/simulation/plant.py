@@ -27,6 +27,7 @@ MAX_VALUE = mujoco.mjMAXVAL  # MuJoCo's bound on a sane value (1e10): beyond it,
 MIN_TIMESTEP = mujoco.mjMINVAL  # s: MuJoCo's smallest meaningful value (1e-15)
 TIMESTEP_RESOLUTION = 0.1  # the timestep times the plant's fastest rate |s| may be at most this
 CONDITION_RATIO_WARN = 100.0  # warn when cond P(t*) exceeds the shipped plant's by this factor
+_VEL = mujoco.mjtStage.mjSTAGE_VEL
 
 
 class ModelError(ValueError):
@@ -263,7 +264,7 @@ class SliderPlant:
         plain = m.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4 or m.opt.enableflags != 0
         self._rk4_after_sense = not plain
         if self.n_sliders == 1:  # plain floats for one slider: addresses as ints, values through memoryviews
-            self._views = tuple(memoryview(a) for a in (d.sensordata, d.qpos, d.qvel, d.ctrl))
+            self._views = tuple(memoryview(a) for a in (d.sensordata, d.qpos, d.qvel, d.ctrl, d.qacc))
             self._one = (
                 [int(i) for i in self._acc_adr[0]],
                 [float(c) for c in self._acc_dir[0]],
@@ -304,7 +305,7 @@ class SliderPlant:
         mujoco.mj_forward(m, d)
         if self.n_sliders == 1:
             (a0, a1, a2), (d0, d1, d2), ix, iv, iq, idof, _, _ = self._one
-            s, qpos, qvel, _ = self._views
+            s, qpos, qvel, _, _ = self._views
             if not (abs(qpos[iq]) < MAX_VALUE and abs(qvel[idof]) < MAX_VALUE):  # see _sane
                 self._reset_bad_state()
             self._sensed = True
@@ -348,13 +349,15 @@ class SliderPlant:
         optional engine features enabled, take plain ``mj_step``.
         """
         m, d = self.model, self.data
-        if self.n_sliders == 1 and not isinstance(u, np.ndarray):
+        one = self.n_sliders == 1 and not isinstance(u, np.ndarray)
+        if one:
             self._views[3][self._one[6]] = u / self._one[7]
         else:
             self._ctrl[self._act] = u / self._force_per_ctrl
         if self._sensed and self._rk4_after_sense:
-            mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 1)  # skip the sensors
-            mujoco.mj_checkAcc(m, d)
+            mujoco.mj_forwardSkip(m, d, _VEL, 1)  # skip the sensors
+            if not (one and abs(self._views[4][0]) < MAX_VALUE):  # one slider: qacc is sane, as mj_checkAcc tests
+                mujoco.mj_checkAcc(m, d)
             mujoco.mj_RungeKutta(m, d, 4)
             nstep -= 1
         self._sensed = False
