@@ -1,11 +1,13 @@
 """Benchmarks of accfb-mujoco, every figure measured in this one invocation.
 
-Run:  python scripts/bench.py [--quick] [--speed-only]
+Run:  python scripts/bench.py [--quick] [--speed-only] [--breakdown] [--check]
 
 Prints each figure and its target. The ratios of the estimator's speed are measured in CPU time
-(single-threaded code, so other processes on a shared machine do not skew one side). Speed is
-never asserted in the test suite: this machine is noisy, so compare the ratios, which are
-measured side by side.
+(single-threaded code, so other processes on a shared machine do not skew one side), the two
+sides of a ratio taking turns, and the fastest of each kept. Speed is never asserted in the
+test suite: this machine is noisy, so compare the ratios, which are measured side by side.
+``--check`` is the benchmark's own check: it exits with status 1 when a speed ratio misses its
+target. ``--breakdown`` splits a single run's step into its parts.
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ from accfb_mujoco import recording
 from accfb_mujoco.numerics import metrics
 from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
 from accfb_mujoco.numerics.series import estimate_series
+from accfb_mujoco.numerics.statistics import StreamingStats
 from accfb_mujoco.simulation.figures import FIGURES
-from accfb_mujoco.simulation.loop import Scenario, run_batch, simulate
+from accfb_mujoco.simulation.loop import Scenario, TraceRecorder, run_batch, simulate
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import default_model_path, load_plant
 
@@ -49,6 +52,22 @@ def cpu(fn, repeat: int = 3) -> float:
     land in one side of a ratio and not the other.
     """
     return best(fn, repeat, time.process_time)
+
+
+def turns(*fns, repeat: int) -> list[float]:
+    """The fastest CPU time of each function, in s, the functions taking turns ``repeat`` times."""
+    best = [float("inf")] * len(fns)
+    for _ in range(repeat):
+        for i, fn in enumerate(fns):
+            best[i] = min(best[i], cpu(fn, 1))
+    return best
+
+
+class Blocks:
+    """A block observer that keeps nothing: the loop alone."""
+
+    def take_block(self, block) -> None:
+        pass
 
 
 def bare_loop(model: mujoco.MjModel, steps: int) -> None:
@@ -98,34 +117,57 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer repetitions and a smaller batch comparison")
     parser.add_argument("--speed-only", action="store_true", help="only the three speed ratios of the estimator")
+    parser.add_argument("--breakdown", action="store_true", help="split a single run's step into its parts")
+    parser.add_argument("--check", action="store_true", help="exit with status 1 when a speed ratio misses its target")
     args = parser.parse_args()
     repeat = 1 if args.quick else 3
     rows = []
 
-    # 1. one closed-loop run against a bare mj_step loop on the same model
+    # 1. one closed-loop run (accfb-sim's loop: the default slider and scenario, the trace's arrays
+    #    recorded) against a bare mj_step loop on the same model
     plant = load_plant()
     sc = Scenario()
-    steps = 2001
+    steps = round(sc.duration / plant.params.timestep) + 1
     simulate(plant, sc)  # the per-process tables of the estimator, built once
-    t_loop = cpu(lambda: simulate(plant, sc), 2 * repeat) / steps
-    t_bare = cpu(lambda: bare_loop(plant.model, steps), 2 * repeat) / steps
+    t_loop, t_bare = turns(lambda: simulate(plant, sc), lambda: bare_loop(plant.model, steps), repeat=5 * repeat)
+    t_loop, t_bare = t_loop / steps, t_bare / steps
     rows.append(("one closed-loop run, CPU µs per control step", f"{t_loop * 1e6:.1f}", ""))
     rows.append(("bare mj_step loop (Python), CPU µs per step", f"{t_bare * 1e6:.1f}", ""))
-    rows.append(("closed loop / bare mj_step", f"{t_loop / t_bare:.1f}×", "≤ 3.0×"))
+    rows.append(("closed loop / bare mj_step", f"{t_loop / t_bare:.2f}×", "≤ 3.0×"))
+    ratios = {"single": (t_loop / t_bare, 3.0)}
+    if args.breakdown:
+        rows += breakdown(plant, sc, steps, t_bare, repeat)
 
-    # 1b. a batch of N closed loops against the bare physics of the same N-slider model
+    # 1b. a batch of N closed loops (accfb-mc's loop and its statistics) against the bare
+    #     physics of the same N-slider model
     n_batch = 200 if args.quick else 1000
     batch_sc = Scenario(duration=0.2)
     batch_plant = load_plant(n_sliders=n_batch)
     batch_steps = round(batch_sc.duration / plant.params.timestep) + 1
     seeds = np.arange(n_batch)
-    t_batch_loop = cpu(lambda: run_batch(batch_plant, batch_sc, seeds, 0.0, lambda st: None), repeat)
-    t_batch_bare = cpu(lambda: bare_loop(batch_plant.model, batch_steps), repeat)
+    p = plant.params
+
+    def mc_loop():
+        stats = StreamingStats(n_batch, batch_steps, p.x0, p.xdot0)
+        run_batch(batch_plant, batch_sc, seeds, 0.0, stats)
+
+    run_batch(batch_plant, batch_sc, seeds, 0.0, Blocks())  # tables built
+    t_mc, t_batch_loop, t_batch_bare = turns(
+        mc_loop,
+        lambda: run_batch(batch_plant, batch_sc, seeds, 0.0, Blocks()),
+        lambda: bare_loop(batch_plant.model, batch_steps),
+        repeat=2 * repeat,
+    )
     per = batch_steps * n_batch
-    rows.append((f"{n_batch} closed loops in one model, µs per slider-step", f"{t_batch_loop / per * 1e6:.2f}", ""))
+    rows.append((f"{n_batch} closed loops in one model, with accfb-mc's statistics, µs per slider-step",
+                 f"{t_mc / per * 1e6:.2f}", ""))  # fmt: skip
+    rows.append((f"the same {n_batch} loops alone (no statistics), µs per slider-step",
+                 f"{t_batch_loop / per * 1e6:.2f}", ""))  # fmt: skip
     rows.append((f"bare mj_step of the {n_batch}-slider model, µs per slider-step", f"{t_batch_bare / per * 1e6:.2f}",
                  ""))  # fmt: skip
-    rows.append(("batched closed loops / bare physics", f"{t_batch_loop / t_batch_bare:.2f}×", "≤ 1.5×"))
+    rows.append(("batched closed loops (accfb-mc) / bare physics", f"{t_mc / t_batch_bare:.2f}×", "≤ 1.5×"))
+    rows.append(("batched closed loops alone / bare physics", f"{t_batch_loop / t_batch_bare:.2f}×", ""))
+    ratios["batch"] = (t_mc / t_batch_bare, 1.5)
 
     # 1c. irregular timestamps against uniform ones, whole arrays
     n_series = 2001 if args.quick else 6001
@@ -134,8 +176,10 @@ def main() -> None:
     rows.append(("estimate_series, uniform 1 kHz, µs per sample", f"{t_uniform * 1e6:.1f}", ""))
     rows.append(("estimate_series, ±20 % jitter, µs per sample", f"{t_jitter * 1e6:.1f}", ""))
     rows.append(("irregular / uniform timestamps", f"{t_jitter / t_uniform:.2f}×", "≤ 2.0×"))
+    ratios["irregular"] = (t_jitter / t_uniform, 2.0)
     if args.speed_only:
         _print(rows)
+        _check(ratios, args.check)
         return
 
     # 2. accfb-mc --runs 1000: wall time and peak memory of the real command
@@ -185,6 +229,55 @@ def main() -> None:
     )
 
     _print(rows)
+    _check(ratios, args.check)
+
+
+def breakdown(plant, sc: Scenario, steps: int, t_bare: float, repeat: int) -> list[tuple[str, str, str]]:
+    """A single run's step in parts, CPU µs per step and in bare mj_step, each part measured alone.
+
+    The parts do not add up to the whole: alone, each keeps the caches to itself.
+    """
+    p = plant.params
+    trace = simulate(plant, sc)
+    times, ys, vs = trace.t.tolist(), trace.y_meas.tolist(), (np.concatenate([[0.0], trace.u[:-1]]) / p.mass).tolist()
+
+    def physics():  # sense and step, the force already known
+        plant.reset(p.x0, p.xdot0)
+        for u in trace.u[:-1].tolist():
+            plant.read()
+            plant.step(u, 1)
+
+    def estimator():  # the estimator alone on the run's samples
+        est = AlgebraicEstimator(p.a, p.b, sc.estimator_config())
+        for t, y, v in zip(times, ys, vs, strict=True):
+            est.update_values(t, y, v)
+
+    class Fixed:  # an estimator that costs nothing: the loop, controller and recording alone
+        values = (0.0,) * 8 + (float("nan"),)
+
+        def update_values(self, t, y, v):
+            return self.values
+
+    def loop_alone():
+        run_batch(plant, sc, [sc.seed], 0.0, TraceRecorder(1, steps), estimator=Fixed())
+
+    out = []
+    for name, fn in (("physics: sense + step (the skipped stages)", physics), ("the estimator alone", estimator),
+                     ("the loop with a free estimator (controller, recording)", loop_alone)):  # fmt: skip
+        t, bare = turns(fn, lambda: bare_loop(plant.model, steps), repeat=3 * repeat)
+        t, bare = t / steps, bare / steps
+        out.append((f"  part: {name}, CPU µs per step", f"{t * 1e6:.1f} = {t / bare:.2f} mj_step", ""))
+    return out
+
+
+def _check(ratios: dict, check: bool) -> None:
+    """With --check, exit with status 1 when a ratio misses its target."""
+    missed = [f"{name} {value:.2f}× > {target}×" for name, (value, target) in ratios.items() if value > target]
+    if check and missed:
+        print("missed: " + "; ".join(missed), file=sys.stderr)
+        sys.exit(1)
+    if check:
+        print("all speed ratios within their targets", file=sys.stderr)
 
 
 def _print(rows) -> None:

@@ -234,6 +234,9 @@ class AlgebraicEstimator:
     def _step_matrices(self, t: float, h: float, series) -> np.ndarray:
         """Age the windows to t; the step matrix of every slot for this interval, in the bank's layout."""
         sch, tables = self._schedule, self._tables
+        if series is not None:  # estimate_series off a uniform grid
+            sch.advance(t, None)
+            return series
         if tables is None or not abs(h - tables.h) <= 1e-9 * tables.h or sch.index[sch.order[0]] + 1 >= tables.MAX_AGES:
             tables = self._grid(h, sch.index[sch.order[0]] + 1)  # the first interval, or off the grid
         active = sch.advance(t, None if tables is None else tables.h)
@@ -243,8 +246,6 @@ class AlgebraicEstimator:
             if oldest > tables.top:
                 tables.ensure(oldest)
             return tables.step_matrices(ages, self._S)
-        if series is not None:
-            return series
         mats = self._mats
         s0 = [sch.prev_age[j] for j in active]
         s1 = [sch.age[j] for j in active]

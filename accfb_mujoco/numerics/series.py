@@ -17,7 +17,7 @@ import numpy as np
 
 from .config import ESTIMATE_FIELDS
 from .schedule import Schedule
-from .windows import COLUMNS, stored
+from .windows import stored_empty
 
 FIELDS = ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0")
 
@@ -27,7 +27,9 @@ class SeriesMatrices:
     sample times, the step matrices kept as a bank of ``single`` run or a batch multiplies with them
     (:func:`.windows.stored`)."""
 
-    BLOCK = 2048  # samples per block: about 8 MB of matrices with two windows
+    # Samples per block: about 1.3 MB of step matrices with two windows, in the caches still when
+    # the samples take them (2048 samples, 10 MB, took twice as long per sample).
+    BLOCK = 256
 
     def __init__(self, mats, quadrature, config, t: np.ndarray, single: bool = False) -> None:
         self._mats, self._quad, self._t = mats, quadrature, t
@@ -38,7 +40,8 @@ class SeriesMatrices:
         self._base = -1  # sample index of the block's first row
         self._K = np.zeros((0, W, 3, 2 * n))
         self._G = np.zeros((0, W, mats.n_unknowns, mats.n_features))
-        self._S = np.zeros((0, W, 2 * n + mats.n_unknowns, 3 + 2 * n))
+        self._S = np.zeros((0, W, 2 * n + mats.n_unknowns, 3 + 2 * n))  # the block's, as the bank takes them
+        self._room = None  # the block's step matrices, as the bank takes them
         self.k = -1  # the sample being processed
 
     def step(self) -> np.ndarray | None:
@@ -49,7 +52,7 @@ class SeriesMatrices:
             return None
         if self.k - self._base >= len(self._S):
             self._build(self.k)
-        return self._S[self.k - self._base, :, :, COLUMNS[self._single]]
+        return self._S[self.k - self._base]
 
     def G(self, j: int) -> np.ndarray:
         """G of slot j at the current sample."""
@@ -61,40 +64,46 @@ class SeriesMatrices:
         t = self._t[lo:hi].tolist()  # Python floats: the schedule's arithmetic is scalar
         W = len(sch.start)
         intervals = []  # (row, slot, s0, s1)
+        real = ([], [], [], [])  # the real intervals' rows, slots, s0 and s1
         solves = []  # (row, slot, s, record index of its last interval)
+        where = []  # for each record, its row in U_at (the real intervals): -1 for a restart mark
+        prev_age, age = sch.prev_age, sch.age
         for row in range(hi - lo):
             active = sch.advance(t[row], None)
             last = {}
             for j in active:
                 last[j] = len(intervals)
-                intervals.append((row, j, sch.prev_age[j], sch.age[j]))
-            need = set()
-            supply = sch.supplied
+                intervals.append((row, j, prev_age[j], age[j]))
+                where.append(len(real[0]))
+                for column, value in zip(real, (row, j, prev_age[j], age[j]), strict=True):
+                    column.append(value)
+            supply, resets = sch.supplied, sch.due
+            need = []
             if supply is not None:
                 old, new, weight = supply
-                need.add(old)
-                if weight < 1.0:
-                    need.add(new)
-            resets = sch.due
-            need.update(j for j, restart in resets if restart)
-            solves.extend((row, j, sch.age[j], last[j]) for j in sorted(need))
+                need = [old] if weight == 1.0 else sorted((old, new))
+            for j, restart in resets:
+                if restart and j not in need:
+                    need = sorted(need + [j])
+            solves += [(row, j, age[j], last[j]) for j in need]
             for j, _ in resets:
                 sch.open(j, t[row])
                 intervals.append((row, j, None, None))  # marks a restart: U starts again from 0
+                where.append(-1)
         rows = hi - lo
         n = mats.n
         self._K = np.zeros((rows, W, 3, 2 * n))
         self._G = np.full((rows, W, mats.n_unknowns, mats.n_features), np.nan)
-        real = [r for r in intervals if r[2] is not None]
         dU = np.zeros((0, n))
-        if real:
-            r_row, r_slot, s0, s1 = (np.array(c) for c in zip(*real, strict=True))
-            h = self._t[lo + r_row] - self._t[lo + r_row - 1]
-            K, dU = mats.interval(s0, s1, self._quad.weights_many(h, n))
+        if real[0]:
+            r_row, r_slot, s0, s1 = (np.array(c) for c in real)
+            # the weights once per interval length: the windows' intervals of a sample share it
+            weights = self._quad.weights_many(self._t[lo : hi] - self._t[lo - 1 : hi - 1], n)
+            K, dU = mats.interval(s0, s1, tuple(w[r_row] for w in weights))
             self._K[r_row, r_slot] = K
         # U after each interval: sequential sums per slot and window life, as the streaming path
         # adds them (np.cumsum accumulates left to right)
-        U_at = np.empty((len(real), n))
+        U_at = np.empty((len(real[0]), n))
         i_real = 0
         by_slot: dict[int, list[int]] = {}
         for _, j, s0, _ in intervals:
@@ -106,12 +115,13 @@ class SeriesMatrices:
                 i_real += 1
         for j, rows_j in by_slot.items():
             self._flush(j, rows_j, dU, U_at)
-        where_real = np.cumsum([r[2] is not None for r in intervals]) - 1  # record -> row of U_at
         if solves:
-            g_row, g_slot, s, where = zip(*solves, strict=True)
-            G = mats.solver(np.array(s), U_at[where_real[list(where)]])
+            g_row, g_slot, s, at = zip(*solves, strict=True)
+            G = mats.solver(np.array(s), U_at[[where[i] for i in at]])
             self._G[list(g_row), list(g_slot)] = G
-        self._S = stored(mats.fused(self._K, self._G), self._single)
+        if self._room is None:  # one room for every block's step matrices
+            self._room = stored_empty((self.BLOCK, W, 2 * n + mats.n_unknowns, 3 + 2 * n), self._single)[1]
+        self._S = mats.fused(self._K, self._G, out=self._room[:rows])
         self._base = lo
 
     def _flush(self, j: int, rows: list[int], dU: np.ndarray, U_at: np.ndarray) -> None:

@@ -49,7 +49,8 @@ class StepMatrices:
         self.n_features = 2 * n + 1
         self.n_unknowns = len(eq.unknowns)
         self._k1 = np.arange(1, n + 1)
-        self._binom, self._power = _shift_tables(n)
+        self._binom, power = _shift_tables(n)
+        self._power = power.astype(int)  # T[m, j] takes s0 to the power m - j: n powers per interval
         F = self.n_features
         basis = np.eye(F)
         self._basis = Moments(Y=basis[:, :n], V=basis[:, n : 2 * n], z=basis[:, 2 * n])
@@ -67,7 +68,7 @@ class StepMatrices:
         s0 = np.asarray(s0, dtype=float).reshape(-1)
         s1 = np.asarray(s1, dtype=float).reshape(-1)
         n = self.n
-        T = self._binom * s0[:, None, None] ** self._power  # (M, n, n): the shift to s0
+        T = self._binom * (s0[:, None] ** np.arange(n, dtype=float))[:, self._power]  # (M, n, n): the shift to s0
         held = (s1[:, None] ** self._k1 - s0[:, None] ** self._k1) / self._k1  # exact on the held force
         alpha, beta, gamma = (np.broadcast_to(w, (s0.size, n)) for w in weights)
         quad = np.stack([alpha, beta, gamma], axis=1)  # (M, 3, n): rows for [z0, z1, v]
@@ -93,19 +94,20 @@ class StepMatrices:
         P = self.eq.matrix(s, self.a, self.b, U)
         return np.linalg.solve(P, np.swapaxes(R, 1, 2))
 
-    def fused(self, K: np.ndarray, G: np.ndarray) -> np.ndarray:
+    def fused(self, K: np.ndarray, G: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """The step matrices S of shape (M, 2n + u, 3 + 2n) from K (M, 3, 2n) and G (M, u, 2n + 1).
 
         Columns take [z0, z1, v, m]; rows give [m', gamma] (module docstring). A G of NaN (no
         solve wanted, or age 0) gives NaN rows of gamma and leaves the moments' rows intact.
+        ``out`` (every entry is written) may be a view, such as a bank's stored layout.
         """
         K, G = np.asarray(K), np.asarray(G)
         n2 = 2 * self.n
         Gm, Gz = G[..., :n2], G[..., n2]
-        S = np.zeros((*K.shape[:-2], n2 + self.n_unknowns, 3 + n2))
+        S = np.empty((*K.shape[:-2], n2 + self.n_unknowns, 3 + n2)) if out is None else out
         S[..., :n2, :3] = np.swapaxes(K, -1, -2)
         S[..., :n2, 3:] = np.eye(n2)
-        S[..., n2:, :3] = np.einsum("...uf,...kf->...uk", Gm, K)
+        np.einsum("...uf,...kf->...uk", Gm, K, out=S[..., n2:, :3])
         S[..., n2:, 1] += Gz
         S[..., n2:, 3:] = Gm
         return S

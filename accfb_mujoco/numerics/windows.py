@@ -43,6 +43,16 @@ def stored(S: np.ndarray, single: bool) -> np.ndarray:
 COLUMNS = {False: slice(None), True: slice(None, None, 2)}  # the step matrices' columns in stored()
 
 
+def stored_empty(shape: tuple[int, ...], single: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Room for step matrices of ``shape`` (..., 2n + u, 3 + 2n) in :func:`stored`'s layout: the
+    kept array, and the view of its step matrices to fill (every entry)."""
+    if not single:
+        out = np.empty(shape)
+        return out, out
+    out = np.zeros((*shape[:-1], 2 * shape[-1]))
+    return out, out[..., ::2]
+
+
 class WindowBank:
     """Moments of ``n_windows`` windows for ``n_runs`` runs, ``n`` moments of y and v, ``n_unknowns`` in gamma.
 

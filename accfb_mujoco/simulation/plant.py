@@ -302,19 +302,22 @@ class SliderPlant:
         three axes a projected on the rail's direction d, in that order: the same bits.
         """
         m, d = self.model, self.data
+        if self.n_sliders > 1:  # mj_step's checks, before the forward pass as there
+            mujoco.mj_checkPos(m, d)
+            mujoco.mj_checkVel(m, d)
         mujoco.mj_forward(m, d)
         if self.n_sliders == 1:
             (a0, a1, a2), (d0, d1, d2), ix, iv, iq, idof, _, _ = self._one
             s, qpos, qvel, _, _ = self._views
-            if not (abs(qpos[iq]) < MAX_VALUE and abs(qvel[idof]) < MAX_VALUE):  # see _sane
+            # mj_step's checks of qpos and qvel (NaN or beyond MuJoCo's bound), tested here rather
+            # than by two more calls per step: when they would reset the state, let them
+            if not (abs(qpos[iq]) < MAX_VALUE and abs(qvel[idof]) < MAX_VALUE):
                 self._reset_bad_state()
             self._sensed = True
             y = (s[a0] * d0 + s[a1] * d1) + s[a2] * d2
             x = s[ix] if ix is not None else qpos[iq]
             xdot = s[iv] if iv is not None else qvel[idof]
             return y, x, xdot
-        if not self._sane():
-            self._reset_bad_state()
         self._sensed = True
         s = self._sensordata
         a, c = self._acc_adr, self._acc_dir
@@ -329,11 +332,6 @@ class SliderPlant:
         mujoco.mj_checkPos(m, d)
         mujoco.mj_checkVel(m, d)
         mujoco.mj_forward(m, d)
-
-    def _sane(self) -> bool:
-        """Whether qpos and qvel pass mj_checkPos and mj_checkVel (finite, within MuJoCo's bound),
-        tested here rather than by two more calls per step (every degree of freedom is a slider's)."""
-        return bool((np.abs(self._qpos) < MAX_VALUE).all() and (np.abs(self._qvel) < MAX_VALUE).all())
 
     def step(self, u, nstep: int) -> None:
         """Apply the forces u in N (one per slider: an array, or a float for one slider) and hold
