@@ -98,7 +98,7 @@ class SeriesMatrices:
         if real[0]:
             r_row, r_slot, s0, s1 = (np.array(c) for c in real)
             # the weights once per interval length: the windows' intervals of a sample share it
-            weights = self._quad.weights_many(self._t[lo : hi] - self._t[lo - 1 : hi - 1], n)
+            weights = self._quad.weights_many(self._t[lo:hi] - self._t[lo - 1 : hi - 1], n)
             K, dU = mats.interval(s0, s1, tuple(w[r_row] for w in weights))
             self._K[r_row, r_slot] = K
         # U after each interval: sequential sums per slot and window life, as the streaming path
