@@ -323,9 +323,9 @@ def run_batch(
                 ref_k = ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
                 if est_object is None and est is not None:
                     est_object = estimator.as_estimate(est)
-                on_step(Step(k, t_k, array(x, n_runs), array(xdot, n_runs), array(x_int, n_runs), array(y, n_runs),
-                             array(y_meas, n_runs), np.array(dropped, dtype=bool, ndmin=1), array(u, n_runs), ref_k,
-                             est_object, array(applied, n_runs), ident))  # fmt: skip
+                on_step(Step(k, t_k, _arr(x), _arr(xdot), _arr(x_int), _arr(y), _arr(y_meas),
+                             np.array(dropped, dtype=bool, ndmin=1), _arr(u), ref_k, est_object, _arr(applied),
+                             ident))  # fmt: skip
             if k < n:
                 u_held = applied
                 plant.step(u_held, nstep)
@@ -345,6 +345,11 @@ def run_batch(
     if tuner is not None:
         config["identification"] = {"prior": list(tuner.prior), "excited_runs": int(ever_excited.sum())}
     return config
+
+
+def _arr(v) -> np.ndarray:
+    """A step's per-run values as an array (n_runs,): a batch's are new arrays of this step already."""
+    return v if isinstance(v, np.ndarray) else np.array([v])
 
 
 def _sane(u) -> bool:
