@@ -115,24 +115,34 @@ class StreamingStats:
         self.t[rows] = block.t
         signals = block_signals(block)
         runs = slice(self._first, self._first + self._size)
-        for i in np.flatnonzero(in_rms_window(block.t) & block.valid):
+        sel = np.flatnonzero(in_rms_window(block.t) & block.valid)
+        if sel.size:
             if self._index == 0:
-                self._count += 1  # every block of runs sees the same instants
-            for name, values in signals.items():  # instant by instant: the same sums whatever the blocks
-                self._sq[name][runs] += (values[i] - self._truth[name]) ** 2
+                self._count += sel.size  # every block of runs sees the same instants
+            for name, values in signals.items():
+                # instant by instant, from the sum so far (cumsum adds in order): the same sums
+                # whatever the blocks of runs or of instants
+                sq = self._sq[name]
+                terms = (values[sel] - self._truth[name]) ** 2
+                sq[runs] = np.cumsum(np.concatenate([sq[None, runs], terms]), axis=0)[-1]
         self._bands(rows, signals)
 
     def _bands(self, rows: np.ndarray, signals: dict) -> None:
-        """Per instant: the mean and the percentiles across runs (or their merged histograms)."""
+        """Per instant: the mean and the percentiles across runs (or their merged histograms).
+
+        Instants without an estimate (NaN) give NaN, as the bands start."""
+        if self._merged is None:  # every signal at once: (signals, B, runs)
+            stacked = np.stack([signals[name] for name in SIGNALS])
+            mean, pct = stacked.mean(axis=2), np.percentile(stacked, QUANTILES, axis=2)
+            for i, name in enumerate(SIGNALS):
+                self.bands[name][0, rows] = mean[i]
+                self.bands[name][1:, rows] = pct[:, i]
+            return
         for name, block in signals.items():
             has = ~np.isnan(block[:, 0])  # estimates exist for all runs or none
             if not has.any():
                 continue
             b, at = block[has], rows[has]
-            if self._merged is None:
-                self.bands[name][0, at] = b.mean(axis=1)
-                self.bands[name][1:, at] = np.percentile(b, QUANTILES, axis=1)
-                continue
             m = self._merged[name]
             m["sum"][at] += b.sum(axis=1)
             m["lo"][at] = np.minimum(m["lo"][at], b.min(axis=1))

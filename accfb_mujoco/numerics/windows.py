@@ -18,8 +18,8 @@ then adding, from zero, as written out:
 * a single run has no runs axis to loop on (einsum would then sum along the contracted axis
   with vector partial sums). It takes matmul on step matrices stored with a zero column after
   each column (:func:`stored`): a matrix with no unit stride is one BLAS cannot take, and numpy
-  then multiplies with its own loop, which sums in order. matmul costs a third of einsum's call
-  at this size, most of a single run's step.
+  then multiplies with its own loop, which sums in order. At this size, matmul's call costs less
+  than half of einsum's, and the product is the largest part of a single run's estimator step.
 
 tests/test_estimator_paths.py checks both products against the sum written out.
 """
@@ -33,11 +33,9 @@ def stored(S: np.ndarray, single: bool) -> np.ndarray:
     """Step matrices (..., 2n + u, 3 + 2n) as a bank of ``single`` run or a batch multiplies
     with them: for a single run, each column followed by a column of zeros (module docstring);
     take the operand as ``stored(S)[..., COLUMNS[single]]``."""
-    if not single:
-        return S
-    out = np.zeros((*S.shape[:-1], 2 * S.shape[-1]))
-    out[..., ::2] = S
-    return out
+    kept, view = stored_empty(S.shape, single)
+    view[...] = S
+    return kept
 
 
 COLUMNS = {False: slice(None), True: slice(None, None, 2)}  # the step matrices' columns in stored()

@@ -158,15 +158,18 @@ class _Rows:
         else:
             self._buf = np.empty((BLOCK, len(names), n_runs))
             self.put = self._write
+            # the leading fields are arrays in every row of a batch: written in one call
+            self._lead = self.names["est_window_start"]
 
     def _pack(self, row: tuple) -> None:
         self._row.pack_into(self._bytes, self._row.size * self.count, *row)
         self.count += 1
 
     def _write(self, row: tuple) -> None:
-        out = self._buf[self.count]
-        for f, value in enumerate(row):
-            out[f] = value
+        out, lead = self._buf[self.count], self._lead
+        out[:lead] = row[:lead]
+        for f in range(lead, len(row)):  # the window start (a float), the bias, the identification
+            out[f] = row[f]
         self.count += 1
 
     def take(self, k0: int, t: np.ndarray, ref: dict[str, np.ndarray]) -> StepBlock:
@@ -251,10 +254,10 @@ def run_batch(
     rows = _Rows(ROW_FIELDS + (ID_FIELDS if tuner is not None else ()), n_runs) if blocks else None
     put = None if rows is None else rows.put
     in_block = 0  # rows in the current block
-    nan = float("nan")
-    no_estimate = (nan,) * len(ESTIMATE_FIELDS)
-    no_identification = (nan,) * len(ID_FIELDS)
     one = n_runs == 1
+    nan = float("nan")
+    no_estimate = (nan if one else np.full(n_runs, nan),) * len(ESTIMATE_FIELDS)
+    no_identification = (nan,) * len(ID_FIELDS)
 
     warnings_before = messages.count()
     plant.reset(x0, xdot0)
@@ -352,11 +355,9 @@ def _arr(v) -> np.ndarray:
     return v if isinstance(v, np.ndarray) else np.array([v])
 
 
-def _sane(u) -> bool:
-    """Whether every force is below MuJoCo's bound on a sane value (1e10); NaN is not."""
-    if isinstance(u, float):
-        return abs(u) < mujoco.mjMAXVAL
-    return bool((np.abs(u) < mujoco.mjMAXVAL).all())
+def _sane(u: np.ndarray) -> bool:
+    """Whether every force is below MuJoCo's bound on a sane value (1e10); NaN is not (max propagates it)."""
+    return bool(np.abs(u).max() < mujoco.mjMAXVAL)
 
 
 def _per_run(e: Estimate) -> tuple:

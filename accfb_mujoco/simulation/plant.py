@@ -263,10 +263,18 @@ class SliderPlant:
         m = self.model
         plain = m.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4 or m.opt.enableflags != 0
         self._rk4_after_sense = not plain
+        # The rail's direction in the accelerometer's frame, when it is one of the frame's axes
+        # (the usual model): y is that axis' reading, the projection's other terms being zeros.
+        unit = np.abs(self._acc_dir) == 1.0
+        self._acc_axis = None
+        if (unit.sum(axis=1) == 1).all() and ((self._acc_dir == 0.0) | unit).all():
+            self._acc_axis = self._acc_adr[unit]  # the address of that axis, per slider
+            self._acc_sign = self._acc_dir[unit]
         if self.n_sliders == 1:  # plain floats for one slider: addresses as ints, values through memoryviews
             self._views = tuple(memoryview(a) for a in (d.sensordata, d.qpos, d.qvel, d.ctrl, d.qacc))
+            axis = None if self._acc_axis is None else (int(self._acc_axis[0]), float(self._acc_sign[0]))
             self._one = (
-                [int(i) for i in self._acc_adr[0]],
+                [int(i) for i in self._acc_adr[0]] if axis is None else axis,
                 [float(c) for c in self._acc_dir[0]],
                 None if self._x_adr is None else int(self._x_adr[0]),
                 None if self._xdot_adr is None else int(self._xdot_adr[0]),
@@ -299,7 +307,9 @@ class SliderPlant:
 
         One slider reads its few sensor values as Python floats: numpy's per-call cost would be
         most of the work. Both compute y = (a_0 d_0 + a_1 d_1) + a_2 d_2, the accelerometer's
-        three axes a projected on the rail's direction d, in that order: the same bits.
+        three axes a projected on the rail's direction d, in that order: the same bits. When d
+        is one of the accelerometer's axes (+-1 there, 0 elsewhere), y is that axis' reading
+        times +-1: the same value, the other terms being zeros.
         """
         m, d = self.model, self.data
         if self.n_sliders > 1:  # mj_step's checks, before the forward pass as there
@@ -307,21 +317,27 @@ class SliderPlant:
             mujoco.mj_checkVel(m, d)
         mujoco.mj_forward(m, d)
         if self.n_sliders == 1:
-            (a0, a1, a2), (d0, d1, d2), ix, iv, iq, idof, _, _ = self._one
+            acc, (d0, d1, d2), ix, iv, iq, idof, _, _ = self._one
             s, qpos, qvel, _, _ = self._views
             # mj_step's checks of qpos and qvel (NaN or beyond MuJoCo's bound), tested here rather
             # than by two more calls per step: when they would reset the state, let them
             if not (abs(qpos[iq]) < MAX_VALUE and abs(qvel[idof]) < MAX_VALUE):
                 self._reset_bad_state()
             self._sensed = True
-            y = (s[a0] * d0 + s[a1] * d1) + s[a2] * d2
+            if len(acc) == 2:  # the rail along one of the accelerometer's axes: (address, sign)
+                y = s[acc[0]] * acc[1]
+            else:
+                y = (s[acc[0]] * d0 + s[acc[1]] * d1) + s[acc[2]] * d2
             x = s[ix] if ix is not None else qpos[iq]
             xdot = s[iv] if iv is not None else qvel[idof]
             return y, x, xdot
         self._sensed = True
         s = self._sensordata
-        a, c = self._acc_adr, self._acc_dir
-        y = (s[a[:, 0]] * c[:, 0] + s[a[:, 1]] * c[:, 1]) + s[a[:, 2]] * c[:, 2]
+        if self._acc_axis is not None:
+            y = s[self._acc_axis] * self._acc_sign
+        else:
+            a, c = self._acc_adr, self._acc_dir
+            y = (s[a[:, 0]] * c[:, 0] + s[a[:, 1]] * c[:, 1]) + s[a[:, 2]] * c[:, 2]
         x = s[self._x_adr] if self._x_adr is not None else self._qpos[self._qadr]
         xdot = s[self._xdot_adr] if self._xdot_adr is not None else self._qvel[self._vadr]
         return y, x, xdot
