@@ -114,12 +114,15 @@ def test_a_run_alone_is_the_batch_of_one_bit_for_bit():
 
 
 def test_one_step_of_the_windows_sums_in_order_for_one_run_and_a_batch():
-    """The bank's product, for a run alone (matmul off BLAS) and a batch (einsum): the sum over k written out."""
+    """The bank's product, for a run alone (matmul off BLAS) and a batch (einsum, in parts): the sum written out."""
+    from accfb_mujoco.numerics.tables import StepMatrices
     from accfb_mujoco.numerics.windows import COLUMNS, WindowBank, stored
 
     rng = np.random.default_rng(3)
-    W, n, u = 2, 4, 6
-    S = rng.standard_normal((W, 2 * n + u, 3 + 2 * n)) * 10.0 ** rng.integers(-6, 6, (W, 2 * n + u, 3 + 2 * n))
+    mats = StepMatrices(EQUATION_SETS["integral"], PLANT.a, PLANT.b)
+    W, n, u = 2, mats.n, mats.n_unknowns
+    scale = 10.0 ** rng.integers(-6, 6, (W, 3, 2 * n))
+    S = mats.fused(rng.standard_normal((W, 3, 2 * n)) * scale, rng.standard_normal((W, u, 2 * n + 1)))
     for R in (1, 3):
         bank = WindowBank(W, R, n, u)
         m = rng.standard_normal((W, 2 * n, R)) * 10.0 ** rng.integers(-6, 6, (W, 2 * n, R))
@@ -129,7 +132,7 @@ def test_one_step_of_the_windows_sums_in_order_for_one_run_and_a_batch():
             z0, z1, v = float(z0[0]), float(z1[0]), float(v[0])
         inputs = np.concatenate([np.broadcast_to(np.array([z0, z1, v]).reshape(1, 3, R), (W, 3, R)), m], axis=1)
         expected = np.zeros((W, 2 * n + u, R))
-        for k in range(3 + 2 * n):
+        for k in range(3 + 2 * n):  # in order, multiplying then adding, from zero
             expected = expected + S[:, :, k, None] * inputs[:, None, k, :]
         bank.step(z0, z1, v, stored(S, R == 1)[..., COLUMNS[R == 1]])
         got = np.concatenate([bank.moments(j)[None] for j in range(W)])

@@ -187,7 +187,8 @@ class AlgebraicEstimator:
 
         h = t - t_prev
         z_prev = self._z_prev
-        self._bank.step(z_prev, z, v, self._step_matrices(t, h, series))
+        S = self._step_matrices(t, h, series)
+        self._bank.step(z_prev, z, v, S, None if self._single else self._read())
         if repair.holding and repair.pending(t):
             z_prev = self._mend(t, z, v, t_prev, z_prev)
 
@@ -255,6 +256,15 @@ class AlgebraicEstimator:
         self._G[active] = mats.solver(np.array(s1), self._U[active])
         single = self._bank.single
         return stored(mats.fused(self._K, self._G), single)[..., COLUMNS[single]]
+
+    def _read(self) -> list[int]:
+        """The slots whose solution this sample reads: the supplying ones, and those that restart."""
+        sch = self._schedule
+        slots = [j for j, restart in sch.due if restart]
+        if sch.supplied is not None:
+            old, new, weight = sch.supplied
+            slots += [old] if weight == 1.0 else [old, new]
+        return slots
 
     def _G_of(self, j: int) -> np.ndarray:
         """G of slot j at the latest sample."""

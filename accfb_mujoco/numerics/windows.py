@@ -14,7 +14,9 @@ batch of one, bit for bit). So every sum over the contracted axis is taken in or
 then adding, from zero, as written out:
 
 * a batch: einsum with the runs as its innermost loop (runs last in memory), which sums over the
-  contracted axis in order;
+  contracted axis in order. It takes the product in two parts that give the same sums: the
+  moments' rows, m' = m + (K^T [z0, z1, v]) (S's identity block adds m in one exact addition,
+  its zeros add nothing), and gamma's rows only for the windows read at this sample;
 * a single run has no runs axis to loop on (einsum would then sum along the contracted axis
   with vector partial sums). It takes matmul on step matrices stored with a zero column after
   each column (:func:`stored`): a matrix with no unit stride is one BLAS cannot take, and numpy
@@ -75,6 +77,7 @@ class WindowBank:
             self._slots = tuple(range(0, W * rows, rows))  # where each slot's inputs start in a view
         else:
             self._inputs = [b[:, :3] for b in self._bufs]  # (W, 3, R) <- (z0, z1, v) arrays
+            self._delta = np.empty((W, 2 * n, R))  # K^T [z0, z1, v] of every slot
         zero = 0.0 if R == 1 else np.zeros(R)
         self.x_int_offset = [zero] * W  # int x from t = 0 to each window's start, m*s (per-run values)
         self._m = slice(3, K)  # the moments' rows
@@ -86,12 +89,13 @@ class WindowBank:
         self._bufs[self._cur][j, self._m] = 0.0
         self.x_int_offset[j] = x_int_offset
 
-    def step(self, z0, z1, v, S: np.ndarray) -> None:
+    def step(self, z0, z1, v, S: np.ndarray, read=None) -> None:
         """Close one interval in every slot: [m', gamma] = S [z0, z1, v, m].
 
         z0, z1: z at the interval's ends; v: the force held over it (per-run values). S: every
         slot's step matrix, (slots, 2n + u, 3 + 2n), a view of :func:`stored` ones. A slot with
-        no window has K = 0 in S, so its moments stay 0.
+        no window has K = 0 in S, so its moments stay 0. ``read``: the slots whose gamma is read
+        at this sample (a batch solves only those; None: every slot).
         """
         c = self._cur
         inputs, out = self._operands[c]
@@ -102,7 +106,11 @@ class WindowBank:
             np.matmul(S, inputs, out=out)  # numpy's own loop: S has no unit stride (module docstring)
         else:
             self._inputs[c][...] = (z0, z1, v)
-            np.einsum("wok,wkr->wor", S, inputs, out=out)
+            n2, nxt = 2 * self.n, self._bufs[1 - c]
+            np.einsum("wfk,wkr->wfr", S[:, :n2, :3], inputs[:, :3], out=self._delta)
+            np.add(inputs[:, 3:], self._delta, out=out[:, :n2])
+            for j in range(len(S)) if read is None else read:
+                np.einsum("ok,kr->or", S[j, n2:], inputs[j], out=nxt[j, self._g])
         self._cur = 1 - c
 
     def moments(self, j: int) -> np.ndarray:
