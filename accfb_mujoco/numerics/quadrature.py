@@ -42,6 +42,17 @@ def expm(M: np.ndarray) -> np.ndarray:
     return E
 
 
+def powers(x: np.ndarray, n: int) -> np.ndarray:
+    """x^0 .. x^(n-1) for each x, shape (len(x), n): one multiplication per power, not pow()
+    (which costs many: whole blocks of irregular intervals take their powers here)."""
+    x = np.asarray(x, dtype=float).reshape(-1)
+    out = np.empty((x.size, n))
+    out[:, 0] = 1.0
+    for k in range(1, n):
+        np.multiply(out[:, k - 1], x, out=out[:, k])
+    return out
+
+
 def zoh_step(a: float, b: float, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact (Phi, Gamma) of d/dt [x, xdot] = [[0, 1], [b, a]] [x, xdot] + [0, 1] v over h s."""
     M = np.zeros((3, 3))
@@ -160,7 +171,6 @@ class MatrixMoments:
         k, j = np.arange(_SERIES_TERMS), np.arange(n)
         coef = 1.0 / (k[:, None] + j[None, :] + 1.0)  # (K, n)
         self._C = (coef[:, :, None] * self._P[:, None, :]).reshape(_SERIES_TERMS, n * d * d)
-        self._k, self._j1 = k, j + 1
         self._binom = _shift_tables(n)[0]
         self._jmi = (j[:, None] - j[None, :]).clip(0)
 
@@ -190,10 +200,10 @@ class MatrixMoments:
 
     def _series(self, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         d, n = self.d, self.n
-        hk = h[:, None] ** self._k  # (N, K)
-        psi = (hk @ self._P).reshape(-1, d, d)
+        hk = powers(h, max(_SERIES_TERMS, n + 1))  # (N, K): h^k
+        psi = (hk[:, :_SERIES_TERMS] @ self._P).reshape(-1, d, d)
         # M_j = sum_k A^k / k! h^(k+j+1) / (k+j+1)
-        m = (hk @ self._C).reshape(-1, n, d * d) * (h[:, None] ** self._j1)[:, :, None]
+        m = (hk[:, :_SERIES_TERMS] @ self._C).reshape(-1, n, d * d) * hk[:, 1 : n + 1, None]
         return psi, m.reshape(-1, n, d, d)
 
 

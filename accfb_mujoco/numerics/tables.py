@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from .equations import EquationSet, Moments
-from .quadrature import _shift_tables
+from .quadrature import _shift_tables, powers
 from .windows import COLUMNS, stored
 
 
@@ -68,8 +68,9 @@ class StepMatrices:
         s0 = np.asarray(s0, dtype=float).reshape(-1)
         s1 = np.asarray(s1, dtype=float).reshape(-1)
         n = self.n
-        T = self._binom * (s0[:, None] ** np.arange(n, dtype=float))[:, self._power]  # (M, n, n): the shift to s0
-        held = (s1[:, None] ** self._k1 - s0[:, None] ** self._k1) / self._k1  # exact on the held force
+        p0, p1 = powers(s0, n + 1), powers(s1, n + 1)
+        T = self._binom * p0[:, self._power]  # (M, n, n): the shift to s0
+        held = (p1[:, 1:] - p0[:, 1:]) / self._k1  # exact on the held force
         alpha, beta, gamma = (np.broadcast_to(w, (s0.size, n)) for w in weights)
         quad = np.stack([alpha, beta, gamma], axis=1)  # (M, 3, n): rows for [z0, z1, v]
         K = np.zeros((s0.size, 3, 2 * n))
