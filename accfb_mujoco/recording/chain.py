@@ -86,11 +86,8 @@ def blueprint(tr, series: dict | None = None) -> rrb.Blueprint:
     hidden = rrb.PlotLegend(visible=False)
 
     def view(name: str, prefixes: list[str], **kwargs) -> rrb.TimeSeriesView:
-        values = [
-            v[np.isfinite(v)]
-            for path, (_, v) in series.items()
-            if any(path == p or path.startswith(p.rstrip("/") + "/") for p in prefixes)
-        ]
+        values = [v[np.isfinite(v)] for path, (_, v) in series.items()
+                  if any(path == p or path.startswith(p.rstrip('/') + '/') for p in prefixes)]
         data = np.concatenate(values) if values else np.empty(0)
         return rrb.TimeSeriesView(name=name, axis_x=axis_x, axis_y=rrb.ScalarAxis(range=data_range(data, 1e-3)),
                                   plot_legend=hidden, **kwargs)  # fmt: skip
