@@ -2,17 +2,19 @@
 panel's data in view, and the 3D scene drawn from the model."""
 
 import subprocess
-import sys
 import unicodedata
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from commands import RERUN
 from rerun.chunk import RrdReader
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli import sim as cli
-from accfb_mujoco.cli.mc import mc_main, sweep_main
+from accfb_mujoco.cli.mc import mc_main
+from accfb_mujoco.cli.sweep import sweep_main
 from accfb_mujoco.numerics import metrics
 from accfb_mujoco.numerics.statistics import SIGNALS
 from accfb_mujoco.recording import viewer
@@ -30,6 +32,23 @@ def bias_path(tmp_path_factory):
     assert (
         cli.main(["--out", str(out), "--equations", "integral-bias", "--accel-bias", "0.2", "--duration", "0.6"]) == 0
     )
+    return out
+
+
+@pytest.fixture(scope="module")
+def mc_path(tmp_path_factory):
+    """accfb-mc, 7 short runs, recorded once."""
+    out = tmp_path_factory.mktemp("mc") / "mc.rrd"
+    assert mc_main(["--runs", "7", "--duration", "0.4", "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def sweep_path(tmp_path_factory):
+    """accfb-sweep over two SNRs, 2 short runs each, recorded once."""
+    out = tmp_path_factory.mktemp("sweep") / "sweep.rrd"
+    assert sweep_main(["--snr", "20", "30", "--runs", "2", "--equations", "paper", "--duration", "0.6",
+                       "--scheduler", "none", "--out", str(out)]) == 0  # fmt: skip
     return out
 
 
@@ -52,7 +71,10 @@ def popen(monkeypatch):
     return FakePopen.calls
 
 
-def test_figures_mode_spawns_one_viewer_on_loopback_for_all_four(tmp_path, popen, capsys):
+def test_figures_mode_spawns_one_viewer_on_loopback_for_all_four(tmp_path, popen, monkeypatch):
+    # the figures themselves are checked from the session's figures_dir: here they only need to exist
+    short = {label: replace(sc, duration=2 * sc.eps) for label, sc in cli.FIGURES.items()}
+    monkeypatch.setattr(cli, "FIGURES", short)
     assert cli.main(["--out-dir", str(tmp_path), "--spawn"]) == 0
     assert len(popen) == 1  # one viewer, not one per recording racing for the port
     argv, kwargs = popen[0]
@@ -92,12 +114,9 @@ def test_each_figure_recording_has_its_own_application_id(figures_dir):
     assert len(set(ids.values())) == len(FIGURES) and all(name in ids[name] for name in FIGURES)
 
 
-def test_mc_sweep_and_compare_have_application_ids_of_their_own(tmp_path):
-    assert mc_main(["--runs", "3", "--duration", "0.3", "--out", str(tmp_path / "mc.rrd")]) == 0
-    assert sweep_main(["--snr", "20", "30", "--runs", "2", "--equations", "paper", "--duration", "0.6",
-                       "--jobs", "1", "--out", str(tmp_path / "sweep.rrd")]) == 0  # fmt: skip
-    ids = {RrdReader(str(tmp_path / f"{n}.rrd")).recordings()[0].application_id for n in ("mc", "sweep")}
-    assert len(ids) == 2 and recording.APP_ID not in ids
+def test_mc_sweep_and_compare_have_application_ids_of_their_own(mc_path, sweep_path, compare_recording):
+    ids = {RrdReader(str(path)).recordings()[0].application_id for path in (mc_path, sweep_path, compare_recording)}
+    assert len(ids) == 3 and recording.APP_ID not in ids
 
 
 # ---- labels the viewer's font draws: one combining mark per letter ------------------------------
@@ -168,9 +187,8 @@ def test_estimator_tab_has_no_empty_bias_panel_and_does_not_magnify_rounding(fig
     assert sum("bias" in (v["name"] or "") for v in _views(bias_path)) == 1
 
 
-def test_mc_per_run_tab_shows_on_the_time_timeline_and_bands_are_filled(tmp_path):
-    out = tmp_path / "mc.rrd"
-    assert mc_main(["--runs", "7", "--duration", "0.4", "--out", str(out)]) == 0
+def test_mc_per_run_tab_shows_on_the_time_timeline_and_bands_are_filled(mc_path):
+    out = mc_path
     layout = recording.blueprint_layout(out)
     assert layout["time_panel"]["timeline"] == "time"
     bars = [v for v in layout["views"].values() if (v["origin"] or "").startswith("rms_chart/")]
@@ -191,7 +209,7 @@ def test_mc_per_run_tab_shows_on_the_time_timeline_and_bands_are_filled(tmp_path
     np.testing.assert_array_equal(np.maximum(band[::2], band[1::2]), p95)
 
 
-def test_compare_draws_log_abs_errors_and_sweep_log_rms(tmp_path, compare_recording):
+def test_compare_draws_log_abs_errors_and_sweep_log_rms(compare_recording, sweep_path):
     out = compare_recording
     rec = recording.load(out)
     t, signed = rec["compare/x_err/algebraic"]
@@ -200,15 +218,13 @@ def test_compare_draws_log_abs_errors_and_sweep_log_rms(tmp_path, compare_record
     np.testing.assert_allclose(logged, np.log10(np.abs(signed)), rtol=1e-15)
     names = [v["name"] for v in _views(out)]
     assert sum(n.startswith("log10 abs(") for n in names) == 3
-    out = tmp_path / "sweep.rrd"
-    assert sweep_main(["--snr", "20", "30", "--runs", "2", "--equations", "paper", "--duration", "0.6",
-                       "--jobs", "1", "--out", str(out)]) == 0  # fmt: skip
+    out = sweep_path
     rec = recording.load(out)
-    _, median = rec["sweep/x_err/paper_median"]
-    snr, logged = rec["sweep_log10/x_err/paper_median"]
+    _, median = rec["sweep/noise_snr_db/x_err/s0/median"]
+    snr, logged = rec["sweep_log10/noise_snr_db/x_err/s0/median"]
     np.testing.assert_array_equal(snr, [20, 30])
     np.testing.assert_allclose(logged, np.log10(median), rtol=1e-15)
-    assert recording.blueprint_layout(out)["time_panel"]["timeline"] == "snr_db"
+    assert recording.blueprint_layout(out)["time_panel"]["timeline"] == "swept value"
 
 
 # ---- metrics on a trace, the same from memory and from the file ---------------------------------
@@ -272,8 +288,12 @@ def test_the_scene_draws_the_models_cart_and_rail(tmp_path):
     )
 
 
-def test_rerun_verifies_every_kind_of_recording(tmp_path):
-    out = tmp_path / "mc.rrd"
-    assert mc_main(["--runs", "3", "--duration", "0.3", "--out", str(out)]) == 0
-    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out)], capture_output=True)
+def test_rerun_verifies_every_kind_of_recording(
+    tmp_path, figures_dir, bias_path, mc_path, sweep_path, compare_recording
+):
+    kinds = [*(figures_dir / f"{n}.rrd" for n in FIGURES), bias_path, mc_path, sweep_path, compare_recording]
+    verify = subprocess.run([*RERUN, "rrd", "verify", *map(str, kinds)], capture_output=True)
     assert verify.returncode == 0, verify.stderr[-2000:]
+    cut = tmp_path / "cut.rrd"  # and the check can fail: a file cut short among good ones
+    cut.write_bytes(mc_path.read_bytes()[:-100])
+    assert subprocess.run([*RERUN, "rrd", "verify", str(mc_path), str(cut)], capture_output=True).returncode != 0

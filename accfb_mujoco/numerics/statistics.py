@@ -1,9 +1,10 @@
 """Monte Carlo statistics of the closed loop, computed while the batch streams by.
 
 :class:`StreamingStats` observes :func:`accfb_mujoco.loop.run_batch` block by block (the loop
-hands its instants over in blocks of a few dozen). For each signal it keeps, per time, the mean and
-the 5th, 50th and 95th percentiles across runs, and per run the sum of squares over the RMS
-interval (``metrics.RMS_WINDOW``). Memory grows with N + T, never with N x T.
+hands its instants over in blocks of a few dozen), or any loop step by step. For each signal it
+keeps, per time, the mean and the 5th, 50th and 95th percentiles across runs, and per run the sum
+of squares over the RMS interval (``metrics.RMS_WINDOW``). Samples are taken in blocks of a few
+dozen instants, so memory grows with N + T, never with N x T.
 
 Run:  accfb-mc --runs 1000 --noise-snr 25 --out recordings/mc.rrd
 """
@@ -36,24 +37,41 @@ SIGNALS = {
 RMS_OF = {"x0_hat": "x0", "xdot0_hat": "xdot0"}
 
 
+def step_signals(step) -> dict[str, np.ndarray]:
+    """The signals of one control instant, each (n_runs,); estimate-based ones are NaN before eps."""
+    e = step.est
+    nan = np.full(step.x.shape, np.nan)
+    err = {} if e is None else estimation_errors(step.x, step.xdot, step.x_int, e.x, e.xdot, e.x_int)
+    return {
+        "x_err": err.get("x_err", nan),
+        "xdot_err": err.get("xdot_err", nan),
+        "x_int_err": err.get("x_int_err", nan),
+        "tracking_err": step.x - step.ref.x,
+        "x0_hat": nan if e is None else np.asarray(e.x0, dtype=float),
+        "xdot0_hat": nan if e is None else np.asarray(e.xdot0, dtype=float),
+    }
+
+
 def block_signals(block) -> dict[str, np.ndarray]:
-    """The signals of a block of control instants, each (B, n_runs); estimate-based ones are NaN before eps."""
-    f = block
-    err = estimation_errors(f["x"], f["xdot"], f["x_int"], f["est_x"], f["est_xdot"], f["est_x_int"])
+    """The slider's signals over a block of instants (a loop's StepBlock), each (B, n_runs);
+    estimate-based ones are NaN before eps. The same values as :func:`step_signals`, instant by instant."""
+    err = estimation_errors(block["x"], block["xdot"], block["x_int"], block["est_x"], block["est_xdot"],
+                            block["est_x_int"])  # fmt: skip
     return {
         "x_err": err["x_err"],
         "xdot_err": err["xdot_err"],
         "x_int_err": err["x_int_err"],
-        "tracking_err": f["x"] - block.ref["x"][:, None],
-        "x0_hat": f["est_x0"],
-        "xdot0_hat": f["est_xdot0"],
+        "tracking_err": block["x"] - block.ref["x"][:, None],
+        "x0_hat": block["est_x0"],
+        "xdot0_hat": block["est_xdot0"],
     }
 
 
 @dataclass
 class McResult:
     """Statistics of a batch. ``bands[name]`` has rows mean, p5, p50, p95, each (T,), NaN where no
-    run had a value; ``rms[name]`` is (n_runs,) over the RMS window; ``true`` holds x(0) and xdot(0).
+    run had a value; ``rms[name]`` is (n_runs,) over the RMS window; ``true`` holds x(0) and xdot(0)
+    (for the slider's signals; for other signals, the value each signal's RMS is taken against).
     ``identification[name]`` (identifying runs only, else None) is each run's final identified
     mass (kg), damping (N*s/m) and stiffness (N/m), (n_runs,), NaN where none existed."""
 
@@ -63,78 +81,179 @@ class McResult:
     true: dict[str, float]
     config: dict
     identification: dict[str, np.ndarray] | None = None
+    # a Monte Carlo split over processes keeps no per-run arrays (``rms`` is None): per signal, the
+    # (median, p5, p95, mean) of its per-run RMS from merged histograms (see ``config["rms_error_bound"]``)
+    rms_summary: dict[str, tuple[float, float, float, float]] | None = None
+
+    def rms_statistics(self, signal: str) -> tuple[float, float, float, float]:
+        """(median, p5, p95, mean) of the per-run RMS of ``signal``: exact from ``rms``, else ``rms_summary``."""
+        if self.rms is None:
+            return self.rms_summary[signal]
+        r = self.rms[signal]
+        return float(np.median(r)), float(np.percentile(r, 5)), float(np.percentile(r, 95)), float(np.mean(r))
+
+
+def slider_truths(x0: float | None, xdot0: float | None) -> dict[str, float]:
+    """What each slider signal's RMS is taken against: the true initial state for x0_hat, xdot0_hat, else 0."""
+    known = {"x0": x0, "xdot0": xdot0}
+    return {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
+
+
+class RunRms:
+    """Each run's RMS of every signal over the RMS window: call with each step, then :meth:`result`.
+
+    The per-run half of :class:`StreamingStats`, alone: what a sweep keeps of a run. Run j's RMS
+    depends on run j's samples only, so it is the same in any batch or block of runs. ``signals``
+    maps each name to what its RMS is taken against (default: the slider's, from x0 and xdot0).
+    """
+
+    def __init__(self, n_runs: int, x0: float | None = None, xdot0: float | None = None, *,
+                 signals: dict[str, float] | None = None) -> None:  # fmt: skip
+        self._truth = dict(slider_truths(x0, xdot0) if signals is None else signals)
+        self._sq = {name: np.zeros(n_runs) for name in self._truth}
+        self.count = 0  # instants in the RMS window that had an estimate
+
+    def add(self, signals: dict[str, np.ndarray], runs: slice = slice(None), count: bool = True) -> None:
+        """Add one instant of the RMS window: ``signals`` (from :func:`step_signals`) of the runs ``runs``."""
+        if count:
+            self.count += 1
+        for name, values in signals.items():
+            self._sq[name][runs] += (values - self._truth[name]) ** 2
+
+    def add_rows(self, signals: dict[str, np.ndarray], rows: np.ndarray, runs: slice = slice(None),
+                 count: bool = True) -> None:  # fmt: skip
+        """:meth:`add` for the instants ``rows`` of a block of ``signals`` (B, runs): the same sums,
+        instant by instant from the sum so far (cumsum adds in order)."""
+        if count:
+            self.count += rows.size
+        for name, values in signals.items():
+            sq = self._sq[name]
+            terms = (values[rows] - self._truth[name]) ** 2
+            sq[runs] = np.cumsum(np.concatenate([sq[None, runs], terms]), axis=0)[-1]
+
+    def __call__(self, step) -> None:
+        """The slider's observer: the instants of ``metrics.RMS_WINDOW`` that have an estimate."""
+        if in_rms_window(step.t) and step.est is not None:
+            self.add(step_signals(step))
+
+    def result(self) -> dict[str, np.ndarray]:
+        """Per signal, (n_runs,) RMS over the instants added."""
+        count = max(self.count, 1)
+        return {name: np.sqrt(sq / count) for name, sq in self._sq.items()}
 
 
 class StreamingStats:
-    """The observer: give it each block of instants (:meth:`take_block`); then :meth:`result`.
+    """The observer: call with each :class:`~accfb_mujoco.simulation.loop.Step` of a loop, or give it
+    the slider loop's blocks (:meth:`take_block`, the same statistics); then :meth:`result`.
 
     The runs may come in several blocks of runs, each a batch of its own, in order: call
     :meth:`start_block` before each (a single batch of all ``n_runs`` needs no call). With one
     block the percentiles are exact; with several they come from the merged histograms described
     in the module docstring.
+
+    By default the signals are the slider's :data:`SIGNALS`, taken from each step by
+    :func:`step_signals`, with the RMS over ``metrics.RMS_WINDOW``. Any other plant passes its own:
+    ``signals`` maps each name to the value its RMS is taken against (0 for an error, the truth for
+    an estimated initial state), ``extract(step)`` returns each signal's (n_runs,) values at a step
+    (NaN for all runs where it has none), and ``rms_window`` is the RMS interval (lo, hi) in s.
+
+    ``histograms`` asks for the histogram method even for one block: one block of a Monte Carlo
+    split over processes, whose edges (``edges``, per signal) come from its first block.
     """
 
-    def __init__(self, n_runs: int, n_samples: int, x0: float, xdot0: float) -> None:
+    def __init__(self, n_runs: int, n_samples: int, x0: float | None = None, xdot0: float | None = None,
+                 block: int = 64, *, signals: dict[str, float] | None = None, extract=None,
+                 rms_window: tuple[float, float] | None = None, histograms: bool = False,
+                 edges: dict[str, np.ndarray] | None = None) -> None:  # fmt: skip
         self.n_runs, self.x0, self.xdot0 = n_runs, x0, xdot0
+        if signals is None:
+            signals = slider_truths(x0, xdot0)
+            self._true = {"x0": x0, "xdot0": xdot0}
+        else:
+            self._true = dict(signals)
+        self._extract = step_signals if extract is None else extract
+        if rms_window is None:
+            self._in_window = in_rms_window
+        else:
+            lo, hi = rms_window
+            self._in_window = lambda t: lo - 1e-12 <= t <= hi + 1e-12
+        self.rms_window = rms_window
         self.t = np.zeros(n_samples)
-        self.bands = {name: np.full((4, n_samples), np.nan) for name in SIGNALS}
-        self._sq = {name: np.zeros(n_runs) for name in SIGNALS}
-        # what each signal's RMS is taken against: the true initial state for x0_hat, xdot0_hat
-        known = {"x0": x0, "xdot0": xdot0}
-        self._truth = {name: known.get(RMS_OF.get(name), 0.0) for name in SIGNALS}
-        self._count = 0
+        self.bands = {name: np.full((4, n_samples), np.nan) for name in signals}
+        self._rms = RunRms(n_runs, signals=signals)
+        self._block = block
         self._first, self._size, self._index = 0, n_runs, 0  # the current block of runs
-        self._merged = None  # per signal: sums, min, max, edges, counts over blocks (several blocks only)
+        self._buf: dict[str, np.ndarray] = {}
+        self._rows: list[int] = []
+        # per signal: sums, min, max, edges, counts over blocks (several blocks, or asked for)
+        self._merged = new_histograms(n_samples, self.bands) if histograms else None
+        self._set_edges = edges is None
+        for name, e in (edges or {}).items():
+            self._merged[name]["edges"][:] = e
 
     @staticmethod
-    def bytes_needed(n_runs: int, n_samples: int, block_runs: int, block: int = 64) -> int:
-        """Memory of the statistics, in bytes, for ``n_runs`` runs in blocks of ``block_runs``
-        (``block``: the instants of a block of the loop, whose signals it computes at once)."""
-        per_signal = 4 * 8 * n_samples + 8 * n_runs + 8 * block * block_runs  # bands, RMS sums, a block's signals
+    def bytes_needed(
+        n_runs: int, n_samples: int, block_runs: int, block: int = 64, n_signals: int = len(SIGNALS)
+    ) -> int:
+        """Memory of the statistics in bytes: ``n_runs`` runs in blocks of ``block_runs``, ``n_signals`` signals."""
+        per_signal = 4 * 8 * n_samples + 8 * n_runs + 8 * block * block_runs  # bands, RMS sums, buffer
         if n_runs > block_runs:
             per_signal += n_samples * (8 * 3 + EDGE_GRID.size * 4 + (EDGE_GRID.size + 1) * 4)
-        return len(SIGNALS) * per_signal + 8 * n_samples
+        return n_signals * per_signal + 8 * n_samples
 
     def start_block(self, first: int, size: int) -> None:
         """The next steps are those of runs ``first`` to ``first + size - 1``."""
+        self._flush()
         if self._index == 0 and size < self.n_runs and self._merged is None:
-            T = self.t.size
-            self._merged = {
-                name: dict(sum=np.zeros(T), lo=np.full(T, np.inf), hi=np.full(T, -np.inf),
-                           edges=np.zeros((T, EDGE_GRID.size), np.float32),
-                           counts=np.zeros((T, EDGE_GRID.size + 1), np.int32))
-                for name in SIGNALS
-            }  # fmt: skip
+            self._merged = new_histograms(self.t.size, self.bands)
         if first > 0:
             self._index += 1
         self._first, self._size = first, size
+        self._buf = {}
+
+    def __call__(self, step) -> None:
+        self.t[step.k] = step.t
+        signals = self._extract(step)
+        if not self._buf:
+            self._buf = {name: np.empty((self._block, self._size)) for name in self.bands}
+        j = len(self._rows)
+        for name, values in signals.items():
+            self._buf[name][j] = values
+        self._rows.append(step.k)
+        if self._in_window(step.t) and step.est is not None:  # every block sees the same instants: count once
+            self._rms.add(signals, slice(self._first, self._first + self._size), count=self._index == 0)
+        if len(self._rows) == self._block:
+            self._flush()
 
     def take_block(self, block) -> None:
-        """Take a :class:`~accfb_mujoco.simulation.loop.StepBlock` of the current block of runs."""
+        """Take a :class:`~accfb_mujoco.simulation.loop.StepBlock` of the current block of runs (the
+        slider's signals): the same statistics as its steps one by one."""
+        if self._extract is not step_signals:
+            raise TypeError("blocks of the slider's loop carry the slider's signals: step this plant's loop instead")
         rows = block.k0 + np.arange(block.t.size)
         self.t[rows] = block.t
         signals = block_signals(block)
+        window = np.array([self._in_window(t) for t in block.t.tolist()], dtype=bool)
         runs = slice(self._first, self._first + self._size)
-        sel = np.flatnonzero(in_rms_window(block.t) & block.valid)
-        if sel.size:
-            if self._index == 0:
-                self._count += sel.size  # every block of runs sees the same instants
-            for name, values in signals.items():
-                # instant by instant, from the sum so far (cumsum adds in order): the same sums
-                # whatever the blocks of runs or of instants
-                sq = self._sq[name]
-                terms = (values[sel] - self._truth[name]) ** 2
-                sq[runs] = np.cumsum(np.concatenate([sq[None, runs], terms]), axis=0)[-1]
+        self._rms.add_rows(signals, np.flatnonzero(window & block.valid), runs, count=self._index == 0)
         self._bands(rows, signals)
 
-    def _bands(self, rows: np.ndarray, signals: dict) -> None:
-        """Per instant: the mean and the percentiles across runs (or their merged histograms).
+    def _flush(self) -> None:
+        rows = np.array(self._rows, dtype=int)
+        if rows.size:
+            self._bands(rows, {name: buf[: rows.size] for name, buf in self._buf.items()})
+        self._rows = []
 
-        Instants without an estimate (NaN) give NaN, as the bands start."""
-        if self._merged is None:  # every signal at once: (signals, B, runs)
-            stacked = np.stack([signals[name] for name in SIGNALS])
+    def _bands(self, rows: np.ndarray, signals: dict[str, np.ndarray]) -> None:
+        """Per instant ``rows``: the mean and the percentiles across runs of each signal (B, runs), or
+        their merged histograms."""
+        if self._merged is None and len(signals) == len(self.bands):
+            # every signal at once, (signals, B, runs); instants without an estimate give NaN, as
+            # the bands start (the same values as signal by signal)
+            names = list(signals)
+            stacked = np.stack([signals[name] for name in names])
             mean, pct = stacked.mean(axis=2), np.percentile(stacked, QUANTILES, axis=2)
-            for i, name in enumerate(SIGNALS):
+            for i, name in enumerate(names):
                 self.bands[name][0, rows] = mean[i]
                 self.bands[name][1:, rows] = pct[:, i]
             return
@@ -143,42 +262,88 @@ class StreamingStats:
             if not has.any():
                 continue
             b, at = block[has], rows[has]
-            m = self._merged[name]
-            m["sum"][at] += b.sum(axis=1)
-            m["lo"][at] = np.minimum(m["lo"][at], b.min(axis=1))
-            m["hi"][at] = np.maximum(m["hi"][at], b.max(axis=1))
-            if self._index == 0:
-                m["edges"][at] = np.quantile(b, EDGE_GRID, axis=1).T.astype(np.float32)
-            edges = m["edges"][at].astype(float)
-            for r, k in enumerate(at):
-                idx = np.searchsorted(edges[r], b[r], side="right")
-                m["counts"][k] += np.bincount(idx, minlength=EDGE_GRID.size + 1).astype(np.int32)
+            if self._merged is None:
+                self.bands[name][0, at] = b.mean(axis=1)
+                self.bands[name][1:, at] = np.percentile(b, QUANTILES, axis=1)
+                continue
+            add_to_histogram(self._merged[name], at, b, set_edges=self._index == 0 and self._set_edges)
+
+    def histograms(self) -> dict:
+        """The merged histograms (after the last step): what a block of a split Monte Carlo hands on."""
+        self._flush()
+        return self._merged
+
+    def per_run_rms(self) -> dict[str, np.ndarray]:
+        """Each run's RMS, (n_runs,) per signal."""
+        self._flush()
+        return self._rms.result()
 
     def _merge(self) -> dict:
         """Fill the bands from the merged histograms; return the largest error bound per signal and row."""
-        bounds = {}
-        n = self.n_runs
-        for name, m in self._merged.items():
-            have = np.flatnonzero(m["counts"].sum(axis=1) == n)
-            band = self.bands[name]
-            band[0, have] = m["sum"][have] / n
-            bounds[name] = {}
-            for row, q in enumerate(QUANTILES, start=1):
-                value, bound = _histogram_quantile(m, have, q, n)
-                band[row, have] = value
-                bounds[name][f"p{q:g}"] = float(bound.max()) if bound.size else 0.0
-        return bounds
+        return histogram_bands(self._merged, self.n_runs, self.bands)
 
     def result(self, config: dict) -> McResult:
-        count = max(self._count, 1)
-        rms = {name: np.sqrt(sq / count) for name, sq in self._sq.items()}
+        self._flush()
+        rms = self._rms.result()
         config = dict(config)
         if self._merged is not None:
             config["band_error_bound"] = self._merge()
             config["band_method"] = "histogram merged over blocks of runs, edges from the first block's quantiles"
         else:
             config["band_method"] = "exact percentiles across all runs"
-        return McResult(t=self.t, bands=self.bands, rms=rms, true={"x0": self.x0, "xdot0": self.xdot0}, config=config)
+        return McResult(t=self.t, bands=self.bands, rms=rms, true=self._true, config=config)
+
+
+def new_histograms(n_samples: int, names=SIGNALS) -> dict:
+    """Empty merged histograms of ``n_samples`` instants per signal: sum, min, max, bin edges, counts."""
+    T, E = n_samples, EDGE_GRID.size
+    return {name: dict(sum=np.zeros(T), lo=np.full(T, np.inf), hi=np.full(T, -np.inf),
+                       edges=np.zeros((T, E), np.float32), counts=np.zeros((T, E + 1), np.int32))
+            for name in names}  # fmt: skip
+
+
+def add_to_histogram(m: dict, at: np.ndarray, b: np.ndarray, set_edges: bool) -> None:
+    """Count ``b`` (instants ``at`` x runs) into the histograms ``m``; the first block sets the edges."""
+    m["sum"][at] += b.sum(axis=1)
+    m["lo"][at] = np.minimum(m["lo"][at], b.min(axis=1))
+    m["hi"][at] = np.maximum(m["hi"][at], b.max(axis=1))
+    if set_edges:
+        m["edges"][at] = np.quantile(b, EDGE_GRID, axis=1).T.astype(np.float32)
+    edges = m["edges"][at].astype(float)
+    for r, k in enumerate(at):
+        idx = np.searchsorted(edges[r], b[r], side="right")
+        m["counts"][k] += np.bincount(idx, minlength=EDGE_GRID.size + 1).astype(np.int32)
+
+
+def merge_histograms(into: dict, part: dict, sums: bool = True) -> None:
+    """Add the histograms of another block of runs (same edges) to ``into``.
+
+    Counts, minima and maxima merge exactly in any order. The sums (``sums``) are added as the
+    calls come: in block order, as one process adds its blocks, the mean does not depend on
+    where the blocks ran; a caller whose blocks come in another order adds them itself.
+    """
+    for name, m in into.items():
+        p = part[name]
+        if sums:
+            m["sum"] += p["sum"]
+        np.minimum(m["lo"], p["lo"], out=m["lo"])
+        np.maximum(m["hi"], p["hi"], out=m["hi"])
+        m["counts"] += p["counts"]
+
+
+def histogram_bands(merged: dict, n: int, bands: dict[str, np.ndarray]) -> dict:
+    """Fill ``bands`` (rows mean, p5, p50, p95) from merged histograms of ``n`` runs; the error bound of each."""
+    bounds = {}
+    for name, m in merged.items():
+        have = np.flatnonzero(m["counts"].sum(axis=1) == n)
+        band = bands[name]
+        band[0, have] = m["sum"][have] / n
+        bounds[name] = {}
+        for row, q in enumerate(QUANTILES, start=1):
+            value, bound = _histogram_quantile(m, have, q, n)
+            band[row, have] = value
+            bounds[name][f"p{q:g}"] = float(bound.max()) if bound.size else 0.0
+    return bounds
 
 
 def _histogram_quantile(m: dict, rows: np.ndarray, q: float, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -227,7 +392,7 @@ def rms_table(results: dict[str, McResult]) -> str:
         text = rms_label(signal)
         cells = []
         for n in names:
-            r = results[n].rms[signal]
-            cells += [f"{np.median(r):.2e}", f"{np.percentile(r, 95):.2e}", f"{np.mean(r):.2e}"]
+            median, _, p95, mean = results[n].rms_statistics(signal)
+            cells += [f"{median:.2e}", f"{p95:.2e}", f"{mean:.2e}"]
         lines.append(f"| {text} ({unit}) | " + " | ".join(cells) + " |")
     return "\n".join(lines)
