@@ -1,9 +1,10 @@
 """Monte Carlo statistics of the closed loop, computed while the batch streams by.
 
-:class:`StreamingStats` observes :func:`accfb_mujoco.loop.run_batch` step by step. For each
-signal it keeps, per time, the mean and the 5th, 50th and 95th percentiles across runs, and per
-run the sum of squares over the RMS interval (``metrics.RMS_WINDOW``). Samples are buffered in blocks of a few
-hundred instants, so memory grows with N + T, never with N x T.
+:class:`StreamingStats` observes :func:`accfb_mujoco.loop.run_batch` block by block (the loop
+hands its instants over in blocks of a few dozen), or any loop step by step. For each signal it
+keeps, per time, the mean and the 5th, 50th and 95th percentiles across runs, and per run the sum
+of squares over the RMS interval (``metrics.RMS_WINDOW``). Samples are taken in blocks of a few
+dozen instants, so memory grows with N + T, never with N x T.
 
 Run:  accfb-mc --runs 1000 --noise-snr 25 --out recordings/mc.rrd
 """
@@ -48,6 +49,21 @@ def step_signals(step) -> dict[str, np.ndarray]:
         "tracking_err": step.x - step.ref.x,
         "x0_hat": nan if e is None else np.asarray(e.x0, dtype=float),
         "xdot0_hat": nan if e is None else np.asarray(e.xdot0, dtype=float),
+    }
+
+
+def block_signals(block) -> dict[str, np.ndarray]:
+    """The slider's signals over a block of instants (a loop's StepBlock), each (B, n_runs);
+    estimate-based ones are NaN before eps. The same values as :func:`step_signals`, instant by instant."""
+    err = estimation_errors(block["x"], block["xdot"], block["x_int"], block["est_x"], block["est_xdot"],
+                            block["est_x_int"])  # fmt: skip
+    return {
+        "x_err": err["x_err"],
+        "xdot_err": err["xdot_err"],
+        "x_int_err": err["x_int_err"],
+        "tracking_err": block["x"] - block.ref["x"][:, None],
+        "x0_hat": block["est_x0"],
+        "xdot0_hat": block["est_xdot0"],
     }
 
 
@@ -104,6 +120,17 @@ class RunRms:
         for name, values in signals.items():
             self._sq[name][runs] += (values - self._truth[name]) ** 2
 
+    def add_rows(self, signals: dict[str, np.ndarray], rows: np.ndarray, runs: slice = slice(None),
+                 count: bool = True) -> None:  # fmt: skip
+        """:meth:`add` for the instants ``rows`` of a block of ``signals`` (B, runs): the same sums,
+        instant by instant from the sum so far (cumsum adds in order)."""
+        if count:
+            self.count += rows.size
+        for name, values in signals.items():
+            sq = self._sq[name]
+            terms = (values[rows] - self._truth[name]) ** 2
+            sq[runs] = np.cumsum(np.concatenate([sq[None, runs], terms]), axis=0)[-1]
+
     def __call__(self, step) -> None:
         """The slider's observer: the instants of ``metrics.RMS_WINDOW`` that have an estimate."""
         if in_rms_window(step.t) and step.est is not None:
@@ -116,7 +143,8 @@ class RunRms:
 
 
 class StreamingStats:
-    """The observer: call with each :class:`~accfb_mujoco.loop.Step`; then :meth:`result`.
+    """The observer: call with each :class:`~accfb_mujoco.simulation.loop.Step` of a loop, or give it
+    the slider loop's blocks (:meth:`take_block`, the same statistics); then :meth:`result`.
 
     The runs may come in several blocks of runs, each a batch of its own, in order: call
     :meth:`start_block` before each (a single batch of all ``n_runs`` needs no call). With one
@@ -197,12 +225,39 @@ class StreamingStats:
         if len(self._rows) == self._block:
             self._flush()
 
+    def take_block(self, block) -> None:
+        """Take a :class:`~accfb_mujoco.simulation.loop.StepBlock` of the current block of runs (the
+        slider's signals): the same statistics as its steps one by one."""
+        if self._extract is not step_signals:
+            raise TypeError("blocks of the slider's loop carry the slider's signals: step this plant's loop instead")
+        rows = block.k0 + np.arange(block.t.size)
+        self.t[rows] = block.t
+        signals = block_signals(block)
+        window = np.array([self._in_window(t) for t in block.t.tolist()], dtype=bool)
+        runs = slice(self._first, self._first + self._size)
+        self._rms.add_rows(signals, np.flatnonzero(window & block.valid), runs, count=self._index == 0)
+        self._bands(rows, signals)
+
     def _flush(self) -> None:
         rows = np.array(self._rows, dtype=int)
-        if rows.size == 0:
+        if rows.size:
+            self._bands(rows, {name: buf[: rows.size] for name, buf in self._buf.items()})
+        self._rows = []
+
+    def _bands(self, rows: np.ndarray, signals: dict[str, np.ndarray]) -> None:
+        """Per instant ``rows``: the mean and the percentiles across runs of each signal (B, runs), or
+        their merged histograms."""
+        if self._merged is None and len(signals) == len(self.bands):
+            # every signal at once, (signals, B, runs); instants without an estimate give NaN, as
+            # the bands start (the same values as signal by signal)
+            names = list(signals)
+            stacked = np.stack([signals[name] for name in names])
+            mean, pct = stacked.mean(axis=2), np.percentile(stacked, QUANTILES, axis=2)
+            for i, name in enumerate(names):
+                self.bands[name][0, rows] = mean[i]
+                self.bands[name][1:, rows] = pct[:, i]
             return
-        for name, buf in self._buf.items():
-            block = buf[: rows.size]
+        for name, block in signals.items():
             has = ~np.isnan(block[:, 0])  # estimates exist for all runs or none
             if not has.any():
                 continue
@@ -212,7 +267,6 @@ class StreamingStats:
                 self.bands[name][1:, at] = np.percentile(b, QUANTILES, axis=1)
                 continue
             add_to_histogram(self._merged[name], at, b, set_edges=self._index == 0 and self._set_edges)
-        self._rows = []
 
     def histograms(self) -> dict:
         """The merged histograms (after the last step): what a block of a split Monte Carlo hands on."""

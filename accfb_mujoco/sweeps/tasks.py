@@ -29,7 +29,8 @@ from dataclasses import replace
 import mujoco
 import numpy as np
 
-from ..numerics.statistics import SIGNALS, RunRms
+from ..numerics.metrics import in_rms_window
+from ..numerics.statistics import SIGNALS, RunRms, block_signals
 from ..simulation import messages
 from ..simulation.loop import noise_sigma, run_batch
 from ..simulation.plant import ModelError, SliderPlant, check_model_files, load_plant
@@ -118,17 +119,23 @@ def slider_block(scenario: Scenario, model: str | None, first: int, size: int) -
     sigma = _sigma(replace(scenario, seed=0), model)  # the noise-free run that sets sigma has no seed
     x0 = p.x0 if scenario.x0 is None else scenario.x0
     xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
-    rms = RunRms(size, x0, xdot0)
-    diverged = np.zeros(size)
+    figures = _Figures(RunRms(size, x0, xdot0), n + 1, size)
+    run_batch(plant, scenario, scenario.seed + first + np.arange(size), sigma, figures)
+    per_signal = figures.rms.result()
+    return np.stack([per_signal[name] for name in SIGNALS] + [figures.diverged])
 
-    def on_step(step) -> None:
-        rms(step)
-        if step.k == n:
-            diverged[:] = np.isnan(step.u)  # a diverged run's force reads NaN from then on
 
-    run_batch(plant, scenario, scenario.seed + first + np.arange(size), sigma, on_step)
-    per_signal = rms.result()
-    return np.stack([per_signal[name] for name in SIGNALS] + [diverged])
+class _Figures:
+    """A block's observer of the loop: each run's RMS (the same sums as step by step), which runs diverged."""
+
+    def __init__(self, rms: RunRms, n_samples: int, n_runs: int) -> None:
+        self.rms, self.n_samples = rms, n_samples
+        self.diverged = np.zeros(n_runs)
+
+    def take_block(self, block) -> None:
+        self.rms.add_rows(block_signals(block), np.flatnonzero(in_rms_window(block.t) & block.valid))
+        if block.k0 + block.t.size == self.n_samples:  # the last instant
+            self.diverged[:] = np.isnan(block["u"][-1])  # a diverged run's force reads NaN from then on
 
 
 RUNNERS: dict[str, Callable] = {"slider": slider_block}  # model kind -> block runner
