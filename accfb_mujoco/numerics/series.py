@@ -59,77 +59,136 @@ class SeriesMatrices:
         return self._G[self.k - self._base, j]
 
     def _build(self, lo: int) -> None:
-        sch, mats = self._shadow, self._mats
+        mats = self._mats
         hi = min(lo + self.BLOCK, len(self._t))
-        t = self._t[lo:hi].tolist()  # Python floats: the schedule's arithmetic is scalar
-        W = len(sch.start)
-        intervals = []  # (row, slot, s0, s1)
-        real = ([], [], [], [])  # the real intervals' rows, slots, s0 and s1
-        solves = []  # (row, slot, s, record index of its last interval)
-        where = []  # for each record, its row in U_at (the real intervals): -1 for a restart mark
-        prev_age, age = sch.prev_age, sch.age
-        for row in range(hi - lo):
-            active = sch.advance(t[row], None)
-            last = {}
-            for j in active:
-                last[j] = len(intervals)
-                intervals.append((row, j, prev_age[j], age[j]))
-                where.append(len(real[0]))
-                for column, value in zip(real, (row, j, prev_age[j], age[j]), strict=True):
-                    column.append(value)
-            supply, resets = sch.supplied, sch.due
-            need = []
-            if supply is not None:
-                old, new, weight = supply
-                need = [old] if weight == 1.0 else sorted((old, new))
-            for j, restart in resets:
-                if restart and j not in need:
-                    need = sorted(need + [j])
-            solves += [(row, j, age[j], last[j]) for j in need]
-            for j, _ in resets:
-                sch.open(j, t[row])
-                intervals.append((row, j, None, None))  # marks a restart: U starts again from 0
-                where.append(-1)
-        rows = hi - lo
-        n = mats.n
+        rows, n = hi - lo, mats.n
+        W = len(self._shadow.start)
+        walk = _Walk(self._shadow, self._t, lo, hi)
+        r_row, r_slot, s0, s1 = walk.intervals()
         self._K = np.zeros((rows, W, 3, 2 * n))
         self._G = np.full((rows, W, mats.n_unknowns, mats.n_features), np.nan)
         dU = np.zeros((0, n))
-        if real[0]:
-            r_row, r_slot, s0, s1 = (np.array(c) for c in real)
+        if r_row.size:
             # the weights once per interval length: the windows' intervals of a sample share it
             weights = self._quad.weights_many(self._t[lo:hi] - self._t[lo - 1 : hi - 1], n)
             K, dU = mats.interval(s0, s1, tuple(w[r_row] for w in weights))
             self._K[r_row, r_slot] = K
         # U after each interval: sequential sums per slot and window life, as the streaming path
-        # adds them (np.cumsum accumulates left to right)
-        U_at = np.empty((len(real[0]), n))
-        i_real = 0
-        by_slot: dict[int, list[int]] = {}
-        for _, j, s0, _ in intervals:
-            if s0 is None:
-                self._flush(j, by_slot.pop(j, []), dU, U_at)
-                self._U[j] = 0.0
-            else:
-                by_slot.setdefault(j, []).append(i_real)
-                i_real += 1
-        for j, rows_j in by_slot.items():
-            self._flush(j, rows_j, dU, U_at)
-        if solves:
-            g_row, g_slot, s, at = zip(*solves, strict=True)
-            G = mats.solver(np.array(s), U_at[[where[i] for i in at]])
-            self._G[list(g_row), list(g_slot)] = G
+        # adds them (np.cumsum accumulates left to right); a (re)start begins a life from U = 0
+        U_at = np.empty((r_row.size, n))
+        for j in range(W):
+            mine = np.flatnonzero(r_slot == j)  # in row order
+            marks = walk.marks[j]
+            life = np.searchsorted(marks, r_row[mine], side="left") if marks else np.zeros(mine.size, int)
+            for g in range(len(marks) + 1):
+                at = mine[life == g] if marks else mine
+                U0 = self._U[j] if g == 0 else np.zeros(n)
+                U = np.cumsum(np.concatenate([U0[None], dU[at]]), axis=0)
+                U_at[at] = U[1:]
+                self._U[j] = U[-1]
+        g_row, g_slot = walk.solves()
+        if g_row.size:
+            at = walk.index[g_row, g_slot]
+            self._G[g_row, g_slot] = mats.solver(s1[at], U_at[at])
         if self._room is None:  # one room for every block's step matrices
             self._room = stored_empty((self.BLOCK, W, 2 * n + mats.n_unknowns, 3 + 2 * n), self._single)[1]
         self._S = mats.fused(self._K, self._G, out=self._room[:rows])
         self._base = lo
 
-    def _flush(self, j: int, rows: list[int], dU: np.ndarray, U_at: np.ndarray) -> None:
-        """U of slot j after each of its intervals ``rows`` (one window life), from its carried U."""
-        if rows:
-            U = np.cumsum(np.concatenate([self._U[j][None], dU[rows]]), axis=0)
-            U_at[rows] = U[1:]
-            self._U[j] = U[-1]
+
+class _Walk:
+    """The shadow schedule walked over the samples lo..hi-1 of a block, with numpy between its events.
+
+    Between two (re)starts the started slots, their start times and their order do not change, so
+    each slot's ages are t - start over the whole stretch and the supplying slots follow from
+    them, computed as :class:`.schedule.Schedule` computes them sample by sample (the same float
+    operations). A sample where a window (re)starts goes through the schedule itself.
+    """
+
+    def __init__(self, sch: Schedule, t_all: np.ndarray, lo: int, hi: int) -> None:
+        self.sch = sch
+        W = len(sch.start)
+        rows = hi - lo
+        t, t_prev = t_all[lo:hi], t_all[lo - 1 : hi - 1]
+        self._chunks: list[tuple] = []  # (rows, slots, s0, s1) of real intervals, in row order
+        self._solve: list[tuple] = []  # (rows, slots) of the solves
+        self.marks: list[list[int]] = [[] for _ in range(W)]  # rows where each slot (re)starts
+        cfg = sch.config
+        r = 0
+        while r < rows:
+            # the next sample where something (re)starts: the schedule's own test (Schedule.resets)
+            due = np.zeros(rows - r, dtype=bool)
+            if sch.order:
+                due |= t[r:] - sch.start[sch.order[0]] >= sch._ends_at
+            if sch._waiting:
+                due |= t[r:] - sch.t0 >= sch._waiting[0] * cfg.t_max / cfg.windows - sch.tol
+            e = r + int(np.argmax(due)) if due.any() else rows
+            if e > r:
+                self._stretch(np.arange(r, e), t[r:e], t_prev[r:e])
+            if e < rows:
+                self._event(e, float(t[e]))
+            r = e + 1
+        parts = list(zip(*self._chunks, strict=True)) if self._chunks else [()] * 4
+        self._real = tuple(
+            np.concatenate(c) if c else np.zeros(0, dtype=int if i < 2 else float) for i, c in enumerate(parts)
+        )
+        self.index = np.full((rows, W), -1)
+        self.index[self._real[0], self._real[1]] = np.arange(self._real[0].size)
+
+    def intervals(self) -> tuple[np.ndarray, ...]:
+        """Rows, slots, s0 and s1 of every real interval (a started window over a sample)."""
+        return self._real
+
+    def solves(self) -> tuple[np.ndarray, np.ndarray]:
+        """Rows and slots of every solve the samples read."""
+        if not self._solve:
+            return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+        g_row, g_slot = zip(*self._solve, strict=True)
+        return np.concatenate(g_row), np.concatenate(g_slot)
+
+    def _stretch(self, rows: np.ndarray, t: np.ndarray, t_prev: np.ndarray) -> None:
+        """Samples where nothing (re)starts: every started slot ages, as Schedule.advance does."""
+        sch = self.sch
+        age = {}
+        for j in sch.active:
+            start = sch.start[j]
+            age[j] = t - start
+            s0 = t_prev - start  # the age at the sample before (0 exactly at the start itself)
+            self._chunks.append((rows, np.full(rows.size, j), s0, age[j]))
+            sch.prev_age[j], sch.age[j], sch.index[j] = float(s0[-1]), float(age[j][-1]), -1
+        order = sch.order
+        if not order:
+            return
+        # Schedule.supply over the stretch
+        old = order[0]
+        live = age[old] >= sch._live_from
+        self._solve.append((rows[live], np.full(int(live.sum()), old)))
+        if len(order) >= 2 and sch._fade > 0:
+            new = order[1]
+            both = live & (age[new] >= sch._live_from)
+            weight = (sch.config.t_max - age[old][both]) / sch._fade
+            faded = np.flatnonzero(both)[weight < 1.0]  # weight 1.0 only when >= 1 (clipped)
+            self._solve.append((rows[faded], np.full(faded.size, new)))
+
+    def _event(self, row: int, t: float) -> None:
+        """A sample where a window (re)starts, through the schedule itself."""
+        sch = self.sch
+        active = sch.advance(t, None)
+        rows = np.array([row])
+        for j in active:
+            self._chunks.append((rows, np.array([j]), np.array([sch.prev_age[j]]), np.array([sch.age[j]])))
+        need = []
+        if sch.supplied is not None:
+            old, new, weight = sch.supplied
+            need = [old] if weight == 1.0 else sorted((old, new))
+        for j, restart in sch.due:
+            if restart and j not in need:
+                need = sorted(need + [j])
+        if need:
+            self._solve.append((np.full(len(need), row), np.array(need)))
+        for j, _ in sch.due:
+            sch.open(j, t)
+            self.marks[j].append(row)
 
 
 def estimate_series(estimator, t, y, v) -> dict[str, np.ndarray]:
