@@ -100,8 +100,8 @@ def physics_only(kind: str, n: int, steps: int) -> float:
     return time.perf_counter() - t0
 
 
-def series_per_sample(jitter: float, n: int, repeat: int) -> float:
-    """s per sample of estimate_series on n samples around 1 kHz with +-jitter, recommended preset."""
+def series_run(jitter: float, n: int):
+    """estimate_series on n samples around 1 kHz with +-jitter, recommended preset: (fn, n)."""
     p = load_plant().params
     rng = np.random.default_rng(0)
     h = 1e-3 * (1.0 + jitter * rng.uniform(-1.0, 1.0, n - 1)) if jitter else np.full(n - 1, 1e-3)
@@ -110,7 +110,7 @@ def series_per_sample(jitter: float, n: int, repeat: int) -> float:
     v = np.zeros(n)
     cfg = EstimatorConfig.recommended()
     estimate_series(AlgebraicEstimator(p.a, p.b, cfg), t[:50], y[:50], v[:50])  # imports, caches
-    return cpu(lambda: estimate_series(AlgebraicEstimator(p.a, p.b, cfg), t, y, v), repeat) / n
+    return lambda: estimate_series(AlgebraicEstimator(p.a, p.b, cfg), t, y, v)
 
 
 def main() -> None:
@@ -179,8 +179,10 @@ def main() -> None:
 
     # 1c. irregular timestamps against uniform ones, whole arrays
     n_series = 2001 if args.quick else 6001
-    t_uniform = series_per_sample(0.0, n_series, repeat)
-    t_jitter = series_per_sample(0.2, n_series, repeat)
+    # the two sides take turns: a change in the machine's load lands in both
+    t_uniform, t_jitter = (
+        t / n_series for t in turns(series_run(0.0, n_series), series_run(0.2, n_series), repeat=repeat + 2)
+    )
     rows.append(("estimate_series, uniform 1 kHz, µs per sample", f"{t_uniform * 1e6:.1f}", ""))
     rows.append(("estimate_series, ±20 % jitter, µs per sample", f"{t_jitter * 1e6:.1f}", ""))
     rows.append(("irregular / uniform timestamps", f"{t_jitter / t_uniform:.2f}×", "≤ 2.0×"))
