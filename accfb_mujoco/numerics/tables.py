@@ -54,6 +54,11 @@ class StepMatrices:
         F = self.n_features
         basis = np.eye(F)
         self._basis = Moments(Y=basis[:, :n], V=basis[:, n : 2 * n], z=basis[:, 2 * n])
+        # the features q takes: R's other columns are zero at every window time (q is a polynomial
+        # of low degree in it, zero at these three times), and so are G's, so the stacked solves
+        # leave them out (a solve's cost grows with its columns: 9 cost 1.3 times 6)
+        R = np.stack([self._R1(s) for s in (0.5, 1.25, 3.0)])
+        self._used = np.flatnonzero(np.any(R != 0.0, axis=(0, 1)))
 
     def _R1(self, s: float) -> np.ndarray:
         """R at one window time s, shape (n_unknowns, n_features)."""
@@ -88,12 +93,14 @@ class StepMatrices:
         if np.ndim(s) == 0:  # one age: the scalar forms of P and q are faster
             return np.linalg.solve(self.eq.matrix(float(s), self.a, self.b, U), self._R1(float(s)))
         s = np.asarray(s, dtype=float).reshape(-1)
-        F = self.n_features
-        basis = np.broadcast_to(np.eye(F), (s.size, F, F))
+        F, used = self.n_features, self._used
+        basis = np.broadcast_to(np.eye(F)[used], (s.size, used.size, F))
         mom = Moments(Y=basis[..., : self.n], V=basis[..., self.n : 2 * self.n], z=basis[..., 2 * self.n])
-        R = self.eq.rhs(s[:, None], self.a, self.b, mom)  # (M, F, u): row f is q for feature f alone
+        R = self.eq.rhs(s[:, None], self.a, self.b, mom)  # (M, used, u): row f is q for feature f alone
         P = self.eq.matrix(s, self.a, self.b, U)
-        return np.linalg.solve(P, np.swapaxes(R, 1, 2))
+        G = np.zeros((s.size, self.n_unknowns, F))
+        G[:, :, used] = np.linalg.solve(P, np.swapaxes(R, 1, 2))
+        return G
 
     def fused(self, K: np.ndarray, G: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """The step matrices S of shape (M, 2n + u, 3 + 2n) from K (M, 3, 2n) and G (M, u, 2n + 1).
