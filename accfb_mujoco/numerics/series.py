@@ -71,7 +71,7 @@ class SeriesMatrices:
         if r_row.size:
             # the weights once per interval length: the windows' intervals of a sample share it
             weights = self._quad.weights_many(self._t[lo:hi] - self._t[lo - 1 : hi - 1], n)
-            K, dU = mats.interval(s0, s1, tuple(w[r_row] for w in weights))
+            K, dU = mats.interval(s0, s1, np.stack(weights, axis=1)[r_row])
             self._K[r_row, r_slot] = K
         # U after each interval: sequential sums per slot and window life, as the streaming path
         # adds them (np.cumsum accumulates left to right); a (re)start begins a life from U = 0

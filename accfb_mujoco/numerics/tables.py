@@ -68,7 +68,8 @@ class StepMatrices:
         """K of shape (M, 3, 2n) and the increment of the moments of 1, shape (M, n), for M intervals.
 
         The intervals run from window time s0 to s1 (each of shape (M,)); ``weights`` are (alpha,
-        beta, gamma) for their lengths, each of shape (n,) or (M, n).
+        beta, gamma) for their lengths, each of shape (n,) or (M, n), or the three stacked in an
+        array of shape (M, 3, n).
         """
         s0 = np.asarray(s0, dtype=float).reshape(-1)
         s1 = np.asarray(s1, dtype=float).reshape(-1)
@@ -76,13 +77,21 @@ class StepMatrices:
         p0, p1 = powers(s0, n + 1), powers(s1, n + 1)
         T = self._binom * p0[:, self._power]  # (M, n, n): the shift to s0
         held = (p1[:, 1:] - p0[:, 1:]) / self._k1  # exact on the held force
-        alpha, beta, gamma = (np.broadcast_to(w, (s0.size, n)) for w in weights)
-        quad = np.stack([alpha, beta, gamma], axis=1)  # (M, 3, n): rows for [z0, z1, v]
-        K = np.zeros((s0.size, 3, 2 * n))
-        np.matmul(quad, np.swapaxes(T, 1, 2), out=K[:, :, :n])  # (a matmul: einsum took twice as long)
+        if isinstance(weights, np.ndarray):
+            quad = weights
+        else:
+            quad = np.stack([np.broadcast_to(w, (s0.size, n)) for w in weights], axis=1)
+        # quad (M, 3, n): rows for [z0, z1, v]. K = quad T^T, summed over j in order (T is lower
+        # triangular: a sum of broadcast products takes half a matmul's time on these small matrices)
+        K = np.empty((s0.size, 3, 2 * n))
+        Kq = K[:, :, :n]
+        np.multiply(quad[:, :, 0, None], T[:, None, :, 0], out=Kq)
+        for j in range(1, n):
+            Kq += quad[:, :, j, None] * T[:, None, :, j]
         K[:, 2, :n] += held
         K[:, 2, n:] = held
-        dU = np.einsum("mij,mj->mi", T, alpha + beta)
+        K[:, :2, n:] = 0.0
+        dU = np.einsum("mij,mj->mi", T, quad[:, 0] + quad[:, 1])
         return K, dU
 
     def solver(self, s: np.ndarray, U: np.ndarray) -> np.ndarray:
