@@ -181,7 +181,7 @@ def main() -> None:
     n_series = 2001 if args.quick else 6001
     # the two sides take turns: a change in the machine's load lands in both
     t_uniform, t_jitter = (
-        t / n_series for t in turns(series_run(0.0, n_series), series_run(0.2, n_series), repeat=repeat + 2)
+        t / n_series for t in turns(series_run(0.0, n_series), series_run(0.2, n_series), repeat=4 * repeat + 1)
     )
     rows.append(("estimate_series, uniform 1 kHz, µs per sample", f"{t_uniform * 1e6:.1f}", ""))
     rows.append(("estimate_series, ±20 % jitter, µs per sample", f"{t_jitter * 1e6:.1f}", ""))
