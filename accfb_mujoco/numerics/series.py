@@ -102,7 +102,10 @@ class _Walk:
     Between two (re)starts the started slots, their start times and their order do not change, so
     each slot's ages are t - start over the whole stretch and the supplying slots follow from
     them, computed as :class:`.schedule.Schedule` computes them sample by sample (the same float
-    operations). A sample where a window (re)starts goes through the schedule itself.
+    operations). A sample where a window (re)starts goes through the schedule itself. It reads the
+    schedule's thresholds (``_ends_at``, ``_live_from``, ``_fade``, ``_waiting``), so a change to
+    :class:`.schedule.Schedule`'s rules must be made here too (the irregular-grid tests compare the
+    two paths).
     """
 
     def __init__(self, sch: Schedule, t_all: np.ndarray, lo: int, hi: int) -> None:
