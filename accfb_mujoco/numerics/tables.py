@@ -54,6 +54,11 @@ class StepMatrices:
         F = self.n_features
         basis = np.eye(F)
         self._basis = Moments(Y=basis[:, :n], V=basis[:, n : 2 * n], z=basis[:, 2 * n])
+        # the features q takes: R's other columns are zero at every window time (q is a polynomial
+        # of low degree in it, zero at these three times), and so are G's, so the stacked solves
+        # leave them out (a solve's cost grows with its columns: 9 cost 1.3 times 6)
+        R = np.stack([self._R1(s) for s in (0.5, 1.25, 3.0)])
+        self._used = np.flatnonzero(np.any(R != 0.0, axis=(0, 1)))
 
     def _R1(self, s: float) -> np.ndarray:
         """R at one window time s, shape (n_unknowns, n_features)."""
@@ -63,7 +68,8 @@ class StepMatrices:
         """K of shape (M, 3, 2n) and the increment of the moments of 1, shape (M, n), for M intervals.
 
         The intervals run from window time s0 to s1 (each of shape (M,)); ``weights`` are (alpha,
-        beta, gamma) for their lengths, each of shape (n,) or (M, n).
+        beta, gamma) for their lengths, each of shape (n,) or (M, n), or the three stacked in an
+        array of shape (M, 3, n).
         """
         s0 = np.asarray(s0, dtype=float).reshape(-1)
         s1 = np.asarray(s1, dtype=float).reshape(-1)
@@ -71,13 +77,21 @@ class StepMatrices:
         p0, p1 = powers(s0, n + 1), powers(s1, n + 1)
         T = self._binom * p0[:, self._power]  # (M, n, n): the shift to s0
         held = (p1[:, 1:] - p0[:, 1:]) / self._k1  # exact on the held force
-        alpha, beta, gamma = (np.broadcast_to(w, (s0.size, n)) for w in weights)
-        quad = np.stack([alpha, beta, gamma], axis=1)  # (M, 3, n): rows for [z0, z1, v]
-        K = np.zeros((s0.size, 3, 2 * n))
-        K[:, :, :n] = np.einsum("mkj,mij->mki", quad, T)
+        if isinstance(weights, np.ndarray):
+            quad = weights
+        else:
+            quad = np.stack([np.broadcast_to(w, (s0.size, n)) for w in weights], axis=1)
+        # quad (M, 3, n): rows for [z0, z1, v]. K = quad T^T, summed over j in order (T is lower
+        # triangular: a sum of broadcast products takes half a matmul's time on these small matrices)
+        K = np.empty((s0.size, 3, 2 * n))
+        Kq = K[:, :, :n]
+        np.multiply(quad[:, :, 0, None], T[:, None, :, 0], out=Kq)
+        for j in range(1, n):
+            Kq += quad[:, :, j, None] * T[:, None, :, j]
         K[:, 2, :n] += held
         K[:, 2, n:] = held
-        dU = np.einsum("mij,mj->mi", T, alpha + beta)
+        K[:, :2, n:] = 0.0
+        dU = np.einsum("mij,mj->mi", T, quad[:, 0] + quad[:, 1])
         return K, dU
 
     def solver(self, s: np.ndarray, U: np.ndarray) -> np.ndarray:
@@ -88,12 +102,14 @@ class StepMatrices:
         if np.ndim(s) == 0:  # one age: the scalar forms of P and q are faster
             return np.linalg.solve(self.eq.matrix(float(s), self.a, self.b, U), self._R1(float(s)))
         s = np.asarray(s, dtype=float).reshape(-1)
-        F = self.n_features
-        basis = np.broadcast_to(np.eye(F), (s.size, F, F))
+        F, used = self.n_features, self._used
+        basis = np.broadcast_to(np.eye(F)[used], (s.size, used.size, F))
         mom = Moments(Y=basis[..., : self.n], V=basis[..., self.n : 2 * self.n], z=basis[..., 2 * self.n])
-        R = self.eq.rhs(s[:, None], self.a, self.b, mom)  # (M, F, u): row f is q for feature f alone
+        R = self.eq.rhs(s[:, None], self.a, self.b, mom)  # (M, used, u): row f is q for feature f alone
         P = self.eq.matrix(s, self.a, self.b, U)
-        return np.linalg.solve(P, np.swapaxes(R, 1, 2))
+        G = np.zeros((s.size, self.n_unknowns, F))
+        G[:, :, used] = np.linalg.solve(P, np.swapaxes(R, 1, 2))
+        return G
 
     def fused(self, K: np.ndarray, G: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """The step matrices S of shape (M, 2n + u, 3 + 2n) from K (M, 3, 2n) and G (M, u, 2n + 1).
@@ -108,7 +124,7 @@ class StepMatrices:
         S = np.empty((*K.shape[:-2], n2 + self.n_unknowns, 3 + n2)) if out is None else out
         S[..., :n2, :3] = np.swapaxes(K, -1, -2)
         S[..., :n2, 3:] = np.eye(n2)
-        np.einsum("...uf,...kf->...uk", Gm, K, out=S[..., n2:, :3])
+        np.matmul(Gm, np.swapaxes(K, -1, -2), out=S[..., n2:, :3])  # G_m K^T (einsum took three times as long)
         S[..., n2:, 1] += Gz
         S[..., n2:, 3:] = Gm
         return S
