@@ -209,7 +209,8 @@ BAD = [
     (["--grid", "windows=2.5"], ["--grid windows=2.5: windows must be a whole number"]),
     (["--grid", "noise_snr_db=10", "--snr", "20"], ["--snr and --grid noise_snr_db=... sweep the same field"]),
     (["--grid", f"seed={2**63}"], ["--grid seed=9223372036854775808: the seed must be a whole number from 0 to"]),
-    (["--grid", "drop_rate=0.1", "identify=true"], ["--grid drop_rate=0.1: identification needs every sample"]),
+    (["--grid", "identify=false", "prior_stiffness=4.8"],
+     ["--grid prior_stiffness=4.8: a prior stiffness is used only when identifying m, c, k"]),
     (["--scheduler", "http://x"], ["--scheduler must be none, local or a scheduler address tcp://HOST:PORT"]),
     (["--resume"], ["--resume needs --results"]),
 ]
