@@ -13,16 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from .metrics import X_HAT, X_INT_HAT, XDOT_HAT
+from .statistics import SIGNALS
 
-# signal -> (label, unit)
-CHAIN_SIGNALS = {
-    "x_err": (f"position estimation error x − {X_HAT}", "m"),
-    "xdot_err": (f"velocity estimation error ẋ − {XDOT_HAT}", "m/s"),
-    "x_int_err": (f"integral estimation error ∫x − {X_INT_HAT}", "m·s"),
-    "tracking_err": ("position tracking error x − x*", "m"),
-    "x0_hat": (f"estimated initial position {X_HAT}(0)", "m"),
-    "xdot0_hat": (f"estimated initial velocity {XDOT_HAT}(0)", "m/s"),
-}
+CHAIN_SIGNALS = SIGNALS  # per cart, the slider's signals: signal -> (label, unit)
 # the estimated initial state: what its RMS is of, and which half of x = [q; qdot] is its truth
 RMS_LABELS = {"x0_hat": f"initial position error {X_HAT}(0) − x(0)",
               "xdot0_hat": f"initial velocity error {XDOT_HAT}(0) − ẋ(0)"}  # fmt: skip

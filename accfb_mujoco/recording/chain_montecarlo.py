@@ -27,7 +27,7 @@ import rerun.blueprint as rrb
 
 from ..numerics.chain_signals import CHAIN_SIGNALS, RMS_LABELS, RMS_SYMBOLS, SYMBOLS, is_initial
 from .figure import data_range, time_axis, time_panel
-from .montecarlo import BAND_NAMES, BAND_ROWS, BAND_STYLE, KEY, band_zigzag
+from .montecarlo import KEY, log_band
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
 PER_RUN = {  # per_run/<name>: (title, unit); {cart} and {end} are the controlled cart and the run's end
@@ -90,24 +90,11 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
 def write(result, path: str | os.PathLike, summary: str, traces=None, active_tab: int = 0) -> Path:
     """Write a :class:`~accfb_mujoco.simulation.chain_montecarlo.ChainMcResult` (and, with ``traces``,
     every kept run's position errors) to an .rrd file, atomically; return the path."""
-    def style(rec: rr.RecordingStream, entity: str, row: str) -> None:
-        color, width = BAND_STYLE[row]
-        policy = "minmax" if row == "band" else None
-        rec.log(entity, rr.SeriesLines(names=BAND_NAMES[row], colors=color, widths=width, aggregation_policy=policy),
-                static=True)  # fmt: skip
-
     def log(rec: rr.RecordingStream) -> None:
         log_config(rec, result.config, summary)
         for name, band in result.bands.items():
-            ok = np.isfinite(band[0])
-            for row, values in zip(BAND_ROWS, band, strict=True):
-                style(rec, f"mc/{name}/{row}", row)
-                log_scalars(rec, f"mc/{name}/{row}", result.t[ok], values[ok])
-            style(rec, f"mc/{name}/band", "band")
-            log_scalars(rec, f"mc/{name}/band", *band_zigzag(result.t[ok], band[1][ok], band[3][ok]))
-            if is_initial(name):  # an estimated initial state: its truth too
-                style(rec, f"mc/{name}/true", "true")
-                log_scalars(rec, f"mc/{name}/true", result.t, np.full(result.t.size, result.true[name]))
+            truth = result.true[name] if is_initial(name) else None  # an estimated initial state: its truth too
+            log_band(rec, f"mc/{name}", result.t, band, truth)
             rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name], color=(214, 39, 40)), static=True)
             log_scalars(rec, f"rms/{name}", np.arange(result.rms[name].size), result.rms[name], timeline="run")
         per_run = {"tracking_end": result.final["tracking_end_m"], "stable": result.final["stable"].astype(float)}

@@ -105,28 +105,35 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
     return rrb.Blueprint(rrb.Tabs(*tabs, table, active_tab=active_tab), time_panel(), collapse_panels=True)
 
 
+def style_band_row(rec: rr.RecordingStream, entity: str, row: str) -> None:
+    """The static line style of one row of a band (mean, p5, ..., the filled band, the truth)."""
+    color, width = BAND_STYLE[row]
+    policy = "minmax" if row == "band" else None
+    rec.log(entity, rr.SeriesLines(names=BAND_NAMES[row], colors=color, widths=width, aggregation_policy=policy),
+            static=True)  # fmt: skip
+
+
+def log_band(rec: rr.RecordingStream, entity: str, t: np.ndarray, band: np.ndarray, truth=None) -> None:
+    """One signal's band at ``entity/{row}`` and ``entity/band`` (where it exists), and its truth if given."""
+    ok = np.isfinite(band[0])
+    for row, values in zip(BAND_ROWS, band, strict=True):
+        style_band_row(rec, f"{entity}/{row}", row)
+        log_scalars(rec, f"{entity}/{row}", t[ok], values[ok])
+    style_band_row(rec, f"{entity}/band", "band")
+    log_scalars(rec, f"{entity}/band", *band_zigzag(t[ok], band[1][ok], band[3][ok]))
+    if truth is not None:
+        style_band_row(rec, f"{entity}/true", "true")
+        log_scalars(rec, f"{entity}/true", t, np.full(t.size, truth))
+
+
 def write_mc(result, path: str | os.PathLike, signals: dict, summary: str, traces=None, active_tab: int = 0) -> Path:
     """Write Monte Carlo statistics (and, with ``traces``, every run's errors) to an .rrd file."""
-
-    def style(rec: rr.RecordingStream, entity: str, row: str) -> None:
-        color, width = BAND_STYLE[row]
-        policy = "minmax" if row == "band" else None
-        rec.log(entity, rr.SeriesLines(names=BAND_NAMES[row], colors=color, widths=width, aggregation_policy=policy),
-                static=True)  # fmt: skip
 
     def log(rec: rr.RecordingStream) -> None:
         log_config(rec, result.config, summary)
         for name, band in result.bands.items():
-            ok = np.isfinite(band[0])
-            for row, values in zip(BAND_ROWS, band, strict=True):
-                style(rec, f"mc/{name}/{row}", row)
-                log_scalars(rec, f"mc/{name}/{row}", result.t[ok], values[ok])
-            style(rec, f"mc/{name}/band", "band")
-            log_scalars(rec, f"mc/{name}/band", *band_zigzag(result.t[ok], band[1][ok], band[3][ok]))
             truth = {"x0_hat": result.true["x0"], "xdot0_hat": result.true["xdot0"]}.get(name)
-            if truth is not None:
-                style(rec, f"mc/{name}/true", "true")
-                log_scalars(rec, f"mc/{name}/true", result.t, np.full(result.t.size, truth))
+            log_band(rec, f"mc/{name}", result.t, band, truth)
             if result.rms is None:  # a Monte Carlo split over processes: the table holds the RMS statistics
                 continue
             rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name], color=(214, 39, 40)), static=True)
