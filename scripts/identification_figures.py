@@ -9,7 +9,8 @@ v = u/m with the model's m; :class:`NormalisedInput` multiplies it back to the f
 1. noise-free, prior m +10 %, c and k +20 %: max relative error of m, c, k over t >= 0.5 s (2 s run)
 2. 25 dB, seeds 1..N, same prior: median and p95 of the relative errors at t = 1 s and t = 2 s
 3. 10 s periodic reference, integral set, same prior: RMS of x - x_hat over 2-10 s, noise-free and
-   25 dB (seeds 1-20), against the integral set given the true model on the same seeds
+   25 dB (seeds 1-20), against the integral set given the true model on the same seeds; then the
+   same at 25 dB with a probe (--probe-rms 0.3) added to the reference
 4. 25 dB, seeds 1..N, priors c and k at +20 % and at -20 %: diverged runs and the worst RMS error
 5. accelerometer bias 0.2 m/s^2, integral-bias set, noise-free: max errors from t >= 1 s
 6. no excitation: the plant at rest (x0 = 0, xdot0 = 0), reference held at 0, 25 dB noise of the
@@ -37,6 +38,7 @@ from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
 
 PRIOR = (1.10, 1.20, 1.20)  # factors on m, c, k
+PROBE_RMS = 0.3  # m: the probe of figure 3b's second table
 
 
 def closed_loop(sc: Scenario, seeds, prior=PRIOR, sigma=None, every_sample=True, bias=False, adopt=True):
@@ -166,6 +168,20 @@ def figure3() -> None:
     err = rel_errors(out)
     print(f"final relative errors (median): m {np.median(err['m'][:, -1]):.2%}, c {np.median(err['c'][:, -1]):.2%}, "
           f"k {np.median(err['k'][:, -1]):.2%}")  # fmt: skip
+    probed = replace(noisy, probe_rms=PROBE_RMS)
+    print(f"\n3b with a probe: --probe-rms {PROBE_RMS} (m, {probed.probe_min_hz}-{probed.probe_max_hz} Hz) added "
+          "to the periodic reference, same seeds and span")  # fmt: skip
+    print("| noise | RMS x - x_hat, self-tuning | integral set with the true model | ratio (target <= 1.5) |")
+    print("|---|---:|---:|---:|")
+    sigmas = (("25 dB of the probed run", noise_sigma(load_plant(), probed)), ("the unprobed run's sigma", sigma))
+    for label, s in sigmas:
+        out = closed_loop(probed, seeds, sigma=s, every_sample=False)
+        rms = np.sqrt(np.mean((out["x"][:, sel] - out["est_x"][:, sel]) ** 2, axis=1))
+        true = _true_model_rms(probed, seeds, s, (2.0, 10.0))
+        err = rel_errors(out)
+        print(f"| {label} (sigma {s:.3g} m/s^2) | {np.median(rms):.2e} m | {np.median(true):.2e} m | "
+              f"{np.median(rms) / np.median(true):.2f} |  final k, c, m error (median): "
+              + ", ".join(f"{np.median(err[name][:, -1]):.2%}" for name in "kcm"))  # fmt: skip
 
 
 def figure4(n_seeds: int) -> None:

@@ -12,8 +12,10 @@ import pytest
 import accfb_mujoco
 from accfb_mujoco.cli import mc as mc_cli
 from accfb_mujoco.cli import sim as sim_cli
+from accfb_mujoco.numerics.identification import Identifier
 from accfb_mujoco.recording import blueprint_layout, load
 from accfb_mujoco.simulation.compare import AVAILABLE, COLORS, ESTIMATORS, compare
+from accfb_mujoco.simulation.loop import TraceRecorder, control_steps, run_batch
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
@@ -190,3 +192,64 @@ def test_identify_takes_dropped_samples(tmp_path):
     for name, true in TRUTH.items():
         t, est = rec.series[f"identification/{name}/estimate"]
         assert np.max(np.abs(est[t >= 0.3] / true - 1)) < 1e-3  # measured below 2e-4
+
+
+NYQUIST_HZ = 0.5 / PARAMS.timestep  # the probe's top frequency must stay below it (one control step per timestep)
+
+
+@pytest.mark.parametrize("main", [sim_cli.main, mc_cli.mc_main], ids=["sim", "mc"])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--probe-rms", "-0.1"], ["--probe-rms", "from 0"]),
+        (["--probe-rms", "nan"], ["--probe-rms", "finite"]),
+        (["--probe-rms", "0.1", "--probe-min-hz", "0"], ["--probe-min-hz", "> 0 Hz"]),
+        (["--probe-rms", "0.1", "--probe-min-hz", "2", "--probe-max-hz", "1"], ["--probe-max-hz", "go up"]),
+        (["--probe-rms", "0.1", "--probe-max-hz", str(1.2 * NYQUIST_HZ)], ["--probe-max-hz", "half the control rate"]),
+    ],
+)
+def test_bad_probes_get_one_line_and_exit_2(main, args, words, capsys, tmp_path):
+    out = tmp_path / "x.rrd"
+    try:
+        code = main([*args, "--duration", "0.2", "--out", str(out)])
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    _one_line_error(capsys, code, *words)
+    assert not out.exists()
+
+
+def test_the_probe_is_added_to_the_recorded_reference(tmp_path):
+    out = tmp_path / "probe.rrd"
+    assert sim_cli.main(["--probe-rms", "0.2", "--probe-max-hz", "4", "--duration", "0.5", "--out", str(out)]) == 0
+    rec = load(out)
+    sc = Scenario(**{k: tuple(v) if k == "poles" else v for k, v in rec.config["scenario"].items()})
+    assert (sc.probe_rms, sc.probe_max_hz) == (0.2, 4.0)
+    t, x_ref = rec.series["panels/04_position/reference"]
+    np.testing.assert_allclose(x_ref, sc.reference_trajectory()(t).x, rtol=0, atol=1e-12)
+    plain = Scenario(duration=0.5).reference_trajectory()(t).x
+    assert np.max(np.abs(x_ref - plain)) > 0.05  # the probe moves the reference by a visible amount
+
+
+def test_a_probe_adds_information_on_m_and_c_in_the_closed_loop():
+    """Identifier on the closed loop's own samples (fixed noise sigma): the probe shrinks the standard errors.
+
+    Measured on a 2 s periodic run, sigma 0.05 m/s^2: relative standard errors m 7.6e-4 -> 4.1e-5,
+    c 1.0e-3 -> 2.9e-4, k 3.1e-3 -> 1.3e-3. k gains least: its information comes from slow motion.
+    """
+    plant = load_plant()
+    p = plant.params
+    stds = []
+    for rms in (0.0, 0.3):
+        sc = Scenario(duration=2.0, reference="periodic", probe_rms=rms)
+        _, n, h = control_steps(sc, p.timestep)
+        recorder = TraceRecorder(1, n + 1)
+        run_batch(plant, sc, [1], 0.05, recorder)
+        t, y, u = np.arange(n + 1) * h, recorder.cols["y_meas"][0], recorder.cols["u"][0]
+        held = np.concatenate([[0.0], u[:-1]])  # row k's sample was read under row k - 1's force
+        ident = Identifier(n_runs=1)
+        for i in range(n + 1):
+            result = ident.update(t[i], y[i], held[i], solve=(i == n))
+        assert result.excited[0]
+        stds.append(np.sqrt(np.diagonal(result.covariance[0])) / [p.mass, p.damping, p.stiffness])
+    without, probed = stds
+    assert probed[0] < 0.1 * without[0] and probed[1] < 0.5 * without[1] and probed[2] < 0.6 * without[2]

@@ -26,6 +26,7 @@ OPTION_OF = {
     "reference": "--reference", "noise_snr_db": "--noise-snr", "seed": "--seed", "accel_bias": "--accel-bias",
     "drop_rate": "--drop-rate", "x0": "--x0", "xdot0": "--v0", "poles": "poles", "identify": "--identify",
     "prior_mass": "--prior-mass", "prior_damping": "--prior-damping", "prior_stiffness": "--prior-stiffness",
+    "probe_rms": "--probe-rms", "probe_min_hz": "--probe-min-hz", "probe_max_hz": "--probe-max-hz",
 }  # fmt: skip
 
 EXIT_DIVERGED = 3  # accfb-sim: the closed loop diverged (the recording is written all the same)
@@ -57,7 +58,8 @@ def whole(option: str, low: int = 0, high: int | None = None) -> Callable[[str],
 
 
 def add_identification(parser: argparse.ArgumentParser) -> None:
-    """``--identify`` and its prior, ``--prior-mass``, ``--prior-damping``, ``--prior-stiffness``."""
+    """``--identify``, its prior (``--prior-mass``, ``--prior-damping``, ``--prior-stiffness``) and
+    the probe that excites the plant for it (``--probe-rms``, ``--probe-min-hz``, ``--probe-max-hz``)."""
     add = parser.add_argument
     add(
         "--identify",
@@ -74,12 +76,23 @@ def add_identification(parser: argparse.ArgumentParser) -> None:
         add(f"--prior-{name}", metavar=metavar, type=finite(f"--prior-{name}"), default=default(f"prior_{name}"),
             help=f"with --identify: the prior {name} in {unit}, {low} and at most {MAX_PRIOR:g} "
                  "(default: the model's own)")  # fmt: skip
+    add("--probe-rms", metavar="M", type=finite("--probe-rms"), default=default("probe_rms"),
+        help="add a probing signal of this RMS in m to the reference: sinusoids over --probe-min-hz to "
+             "--probe-max-hz that excite the plant, so that --identify learns m, c, k better (default: "
+             "%(default)s, none)")  # fmt: skip
+    add("--probe-min-hz", metavar="HZ", type=finite("--probe-min-hz"), default=default("probe_min_hz"),
+        help="with --probe-rms: the probe's lowest frequency in Hz (default: %(default)s; choose the band from "
+             "about half the plant's natural frequency sqrt(k/m)/2pi to ten times it)")  # fmt: skip
+    add("--probe-max-hz", metavar="HZ", type=finite("--probe-max-hz"), default=default("probe_max_hz"),
+        help="with --probe-rms: the probe's highest frequency in Hz, below half the control rate "
+             "(default: %(default)s)")  # fmt: skip
 
 
 def identification_fields(args) -> dict:
     """The Scenario fields of :func:`add_identification`'s options."""
     return dict(identify=args.identify, prior_mass=args.prior_mass, prior_damping=args.prior_damping,
-                prior_stiffness=args.prior_stiffness)  # fmt: skip
+                prior_stiffness=args.prior_stiffness, probe_rms=args.probe_rms, probe_min_hz=args.probe_min_hz,
+                probe_max_hz=args.probe_max_hz)  # fmt: skip
 
 
 def scenario(options: dict[str, str] | None = None, **fields) -> Scenario:

@@ -124,13 +124,81 @@ class PeriodicRestToRest:
         return ReferenceSample(x=x, xdot=xdot, xddot=xddot, x_int=x_int)
 
 
+PROBE_FREQUENCIES = 8  # sinusoids in a probe: an even number, so that their offsets cancel
+
+
+@dataclass(frozen=True)
+class Multisine:
+    r"""A probing signal for identification: sinusoids spread over a band, added to a reference.
+
+    .. math::
+        p(t) = a \sum_{i=1}^{n} (-1)^i \bigl(1 - \cos(\omega_i t)\bigr), \qquad
+        a = r \sqrt{2 / n}
+
+    with n = ``PROBE_FREQUENCIES`` frequencies :math:`\omega_i / 2\pi` spaced geometrically from
+    ``f_min`` to ``f_max``. It starts at rest (p(0) = 0, p'(0) = 0), the alternating signs cancel
+    the offsets 1 (n is even), so it oscillates about 0 with RMS r over a long span (the
+    frequencies are not commensurate: it does not repeat). Every quantity is in closed form.
+
+    A reference that the loop tracks well excites the plant in one frequency band only: the
+    identification of m, c, k then has little information, and every error in the identified
+    model goes into the state estimate. The probe adds excitation across the band; choose it
+    around the plant's natural frequency :math:`\sqrt{k/m}/2\pi`, from about half of it to ten
+    times it (README, "When you don't know m, c, k").
+
+    Parameters
+    ----------
+    rms : float
+        r, the probe's RMS in m (>= 0; 0 is no probe).
+    f_min, f_max : float
+        The band in Hz, 0 < f_min < f_max.
+    """
+
+    rms: float
+    f_min: float
+    f_max: float
+
+    def __post_init__(self) -> None:
+        _check(rms=self.rms, f_min=self.f_min, f_max=self.f_max)
+        if not self.rms >= 0:
+            raise ValueError(f"the probe RMS must be a length >= 0 m, got {self.rms}")
+        if not 0 < self.f_min < self.f_max:
+            raise ValueError(f"the probe band needs 0 < f_min < f_max in Hz, got {self.f_min} to {self.f_max}")
+
+    def __call__(self, t: float | np.ndarray) -> ReferenceSample:
+        t = np.asarray(t, dtype=float)[..., None]
+        w = 2 * np.pi * np.geomspace(self.f_min, self.f_max, PROBE_FREQUENCIES)
+        a = self.rms * np.sqrt(2 / PROBE_FREQUENCIES) * (-1.0) ** np.arange(1, PROBE_FREQUENCIES + 1)
+        cos, sin = np.cos(w * t), np.sin(w * t)
+        return ReferenceSample(
+            x=np.sum(a * (1 - cos), axis=-1),
+            xdot=np.sum(a * w * sin, axis=-1),
+            xddot=np.sum(a * w**2 * cos, axis=-1),
+            x_int=np.sum(a * (t - sin / w), axis=-1),
+        )
+
+
+@dataclass(frozen=True)
+class Probed:
+    """A reference with a probe added: x*, its derivatives and its integral are the sums."""
+
+    base: RestToRest | PeriodicRestToRest
+    probe: Multisine
+
+    def __call__(self, t: float | np.ndarray) -> ReferenceSample:
+        r, p = self.base(t), self.probe(t)
+        return ReferenceSample(x=r.x + p.x, xdot=r.xdot + p.xdot, xddot=r.xddot + p.xddot, x_int=r.x_int + p.x_int)
+
+
 REFERENCES = ("step", "periodic")
 
 
-def make_reference(kind: str):
-    """The reference named ``kind``: "step" (one 0 -> 1 m move over 1 s) or "periodic"."""
+def make_reference(kind: str, probe: Multisine | None = None):
+    """The reference named ``kind``: "step" (one 0 -> 1 m move over 1 s) or "periodic", plus ``probe`` if given."""
     if kind == "step":
-        return RestToRest()
-    if kind == "periodic":
-        return PeriodicRestToRest()
-    raise ValueError(f"reference must be one of {REFERENCES}, got {kind!r}")
+        base = RestToRest()
+    elif kind == "periodic":
+        base = PeriodicRestToRest()
+    else:
+        raise ValueError(f"reference must be one of {REFERENCES}, got {kind!r}")
+    return base if probe is None or probe.rms == 0 else Probed(base, probe)

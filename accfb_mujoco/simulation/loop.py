@@ -35,7 +35,7 @@ from ..numerics.estimator import ESTIMATE_FIELDS, AlgebraicEstimator, Estimate
 from ..numerics.general_slider import GENERAL, GeneralSliderEstimator
 from ..numerics.identification import Identification
 from ..numerics.noise import GaussianNoise, SampleDropper, sigma_for_snr, snr_db
-from ..numerics.reference import ReferenceSample, make_reference
+from ..numerics.reference import ReferenceSample
 from ..numerics.runs import array, values
 from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
 from . import messages
@@ -248,7 +248,7 @@ def run_batch(
     noise = GaussianNoise(sigma, seeds) if sigma > 0 else None
     dropper = SampleDropper(sc.drop_rate, seeds) if sc.drop_rate > 0 else None
     t = np.arange(n + 1) * h
-    ref = make_reference(sc.reference)(t)
+    ref = sc.reference_trajectory()(t)
     # the reference and its feed-forward as Python floats, read once per instant
     times, u_ff = t.tolist(), controller.feedforward(ref).tolist()
     x_ref, xdot_ref, xddot_ref, x_int_ref = (a.tolist() for a in (ref.x, ref.xdot, ref.xddot, ref.x_int))

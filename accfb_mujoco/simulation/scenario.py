@@ -18,7 +18,7 @@ from ..numerics.estimator import EstimatorConfig
 from ..numerics.general_estimator import GeneralEstimatorConfig
 from ..numerics.general_slider import GENERAL
 from ..numerics.noise import SEED_MAX, check_snr
-from ..numerics.reference import make_reference
+from ..numerics.reference import Multisine, make_reference
 from ..numerics.selftuning import check_prior
 from .plant import MAX_VALUE, PlantParams, initial_state_problem
 
@@ -50,6 +50,9 @@ class Scenario:
     law : "exact" or "paper" (see controller).
     poles : closed-loop poles in 1/s.
     reference : "step" (0 -> 1 m over 1 s, then hold) or "periodic" (0 -> 1 -> 0 m every 4 s).
+    probe_rms : RMS in m of a probing signal added to the reference (0: none), to excite the plant
+        for identification; probe_min_hz, probe_max_hz : its band in Hz
+        (:class:`~accfb_mujoco.numerics.reference.Multisine`).
     noise_snr_db : requested SNR in dB; None for a noise-free run.
     seed : seed of the noise and dropout streams.
     accel_bias : constant accelerometer offset in m/s^2, unknown to the estimator.
@@ -71,6 +74,9 @@ class Scenario:
     law: str = "exact"
     poles: tuple[float, float, float] = (-5.0, -5.0, -5.0)
     reference: str = "step"
+    probe_rms: float = 0.0
+    probe_min_hz: float = 0.2
+    probe_max_hz: float = 3.0
     noise_snr_db: float | None = None
     seed: int = 1
     accel_bias: float = 0.0
@@ -125,6 +131,7 @@ class Scenario:
         else:
             _wrap("windows", self.estimator_config)  # the windows' stagger against eps, the quadrature
         _wrap("reference", make_reference, self.reference)
+        self._check_probe()
         _wrap("poles", PidGains.from_poles, self.poles)
 
     def _check_identification(self) -> None:
@@ -138,6 +145,30 @@ class Scenario:
                 raise SettingError(f"prior_{name}", f"a prior {name} is used only when identifying m, c, k")
             given = {n: 1.0 for n in priors} | {name: value}  # check this one alone
             _wrap(f"prior_{name}", check_prior, given["mass"], given["damping"], given["stiffness"])
+
+    def _check_probe(self) -> None:
+        if not (np.isfinite(self.probe_rms) and 0 <= self.probe_rms <= MAX_VALUE):
+            raise SettingError(
+                "probe_rms", f"the probe RMS must be a finite length from 0 to {MAX_VALUE:g} m, got {self.probe_rms}"
+            )
+        for name in ("probe_min_hz", "probe_max_hz"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise SettingError(name, f"the probe band's ends must be finite frequencies > 0 Hz, got {value}")
+        if not self.probe_min_hz < self.probe_max_hz:
+            raise SettingError(
+                "probe_max_hz", f"the probe band must go up: {self.probe_min_hz} Hz to {self.probe_max_hz} Hz"
+            )
+
+    def probe(self) -> Multisine | None:
+        """The probing signal added to the reference, or None without one (``probe_rms`` 0)."""
+        if self.probe_rms == 0:
+            return None
+        return Multisine(self.probe_rms, self.probe_min_hz, self.probe_max_hz)
+
+    def reference_trajectory(self):
+        """The reference x*(t) of the run: the named ``reference`` plus the probe, if any."""
+        return make_reference(self.reference, self.probe())
 
     def _check_general(self) -> None:
         if self.quadrature != "exact-zoh":
@@ -238,6 +269,13 @@ def check_scenario(scenario: Scenario, params: PlantParams) -> tuple[int, int, f
             f"{scenario.windows} windows start t_max/N = {scenario.t_max / scenario.windows:g} s apart, less than "
             f"one control period {period:g} s: at most {int(scenario.t_max / period)} windows for t_max = "
             f"{scenario.t_max:g} s",
+        )
+    nyquist = 0.5 / period
+    if scenario.probe_rms > 0 and not scenario.probe_max_hz < nyquist:
+        raise SettingError(
+            "probe_max_hz",
+            f"the probe's top frequency {scenario.probe_max_hz:g} Hz must be below half the control rate, "
+            f"{nyquist:g} Hz, or the samples alias it",
         )
     x0 = params.x0 if scenario.x0 is None else scenario.x0
     xdot0 = params.xdot0 if scenario.xdot0 is None else scenario.xdot0
