@@ -40,7 +40,8 @@ Inside, a single run carries its per-run values as plain floats (:mod:`.runs`), 
 
 from __future__ import annotations
 
-import math
+import operator
+from math import isfinite
 
 import numpy as np
 
@@ -105,6 +106,7 @@ class AlgebraicEstimator:
         self._G = np.full((W, u, mats.n_features), np.nan)
         self._S = np.empty((W, 2 * n + u, (3 + 2 * n) * (2 if self._bank.single else 1)))  # gathered, stored()
         self._unknowns = tuple(eq.index(name) for name in ("x_int", "x", "xdot", "x0", "xdot0"))
+        self._pick = operator.itemgetter(*self._unknowns)  # gamma's rows of those unknowns, in one call
         self._i_bias = eq.index("beta") if "beta" in eq.unknowns else None
         self._single = n_runs == 1  # per-run values are floats (:mod:`.runs`)
         self._nan = float("nan") if n_runs == 1 else np.full(n_runs, np.nan)
@@ -173,11 +175,13 @@ class AlgebraicEstimator:
             raise ValueError(f"samples must come in increasing time: got t = {t} s after {t_prev} s")
         repair = self._repair
         z = y - v
-        if not (math.isfinite(z) if self._single else np.isfinite(z).all()):  # a dropped sample, or a bad force
+        if not (isfinite(z) if self._single else np.isfinite(z).all()):  # a dropped sample, or a bad force
             z = self._continuous_part(t, y, v)
         elif repair.bad_any:
             repair.clear()
-        series = None if self._series is None else self._series.step()
+        series = self._series
+        if series is not None:
+            series = series.step()
 
         if t_prev is None:  # the first sample starts window 0
             self._schedule.first(t)
@@ -194,12 +198,13 @@ class AlgebraicEstimator:
 
         estimate = self._estimate()
         self._last = estimate
-        # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
-        for j, restart in self._schedule.due:
-            if restart:
-                self._restart(j, t, estimate)
-            else:
-                self._open(j, t, estimate)
+        due = self._schedule.due
+        if due:  # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
+            for j, restart in due:
+                if restart:
+                    self._restart(j, t, estimate)
+                else:
+                    self._open(j, t, estimate)
         if estimate is None or repair.holding:  # what the next sample's prediction may need (:mod:`.dropout`)
             repair.record(z_prev, v, h)
         self._t_prev, self._z_prev = t, z
@@ -235,6 +240,14 @@ class AlgebraicEstimator:
     def _step_matrices(self, t: float, h: float, series) -> np.ndarray:
         """Age the windows to t; the step matrix of every slot for this interval, in the bank's layout."""
         sch, tables = self._schedule, self._tables
+        if series is None and tables is not None and abs(h - tables.h) <= tables.tolerance:  # on the grid
+            ages = sch.index
+            oldest = sch.order[0]
+            if ages[oldest] + 1 < tables.MAX_AGES:  # the tables' usual step: no check below can fail
+                sch.advance(t, tables.h)
+                if ages[oldest] > tables.top:
+                    tables.ensure(ages[oldest])
+                return tables.step_matrices(ages, self._S)
         if series is not None:  # estimate_series off a uniform grid
             sch.advance(t, None)
             return series
@@ -321,9 +334,9 @@ class AlgebraicEstimator:
 
     def _solution(self, j: int) -> tuple:
         """The estimate of the window in slot j alone, as per-run values (:data:`ESTIMATE_FIELDS`)."""
-        g = self._bank.gamma(j)
-        i_int, i_x, i_xdot, i_x0, i_xdot0 = self._unknowns
-        wx0, wv0 = g[i_x0], g[i_xdot0]
+        bank = self._bank
+        g = bank.gamma(j)
+        x_int, x, xdot, wx0, wv0 = self._pick(g)
         if self._run_x0 is not None:  # the first window has ended: its final estimate stands
             x0, v0 = self._run_x0
         elif j == 0:  # the first window, still running
@@ -331,5 +344,4 @@ class AlgebraicEstimator:
         else:  # a younger window while the first still runs: it never supplies x(0) (see _estimate)
             x0 = v0 = self._nan
         bias = self._nan if self._i_bias is None else g[self._i_bias]
-        return (self._bank.x_int_offset[j] + g[i_int], g[i_x], g[i_xdot], x0, v0, wx0, wv0,
-                self._schedule.start[j], bias)  # fmt: skip
+        return bank.x_int_offset[j] + x_int, x, xdot, x0, v0, wx0, wv0, self._schedule.start[j], bias

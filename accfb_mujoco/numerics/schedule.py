@@ -54,7 +54,10 @@ class Schedule:
         self._live_from = config.eps - self.tol  # s: a window supplies from this age
         self._ends_at = config.t_max - self.tol  # s: a window restarts at this age
         self._fade = config.fade
-        self.supplied: tuple | None = None  # supply() at the latest sample
+        self._t_max = config.t_max
+        self._next_start = float("inf")  # s after t0: the next waiting slot starts (resets())
+        self._alone = [(j, None, 1.0) for j in range(n)]  # supplied: slot j alone
+        self.supplied: tuple | None = None  # what supplies the latest sample's estimate (advance())
         self.due: list = _NONE  # resets() at the latest sample
 
     def first(self, t: float) -> None:
@@ -66,51 +69,52 @@ class Schedule:
         """Age every started window to t; ``step`` is the grid's h, or None off the grid.
 
         Returns the started slots, in slot order (the list is the schedule's own: do not change
-        it). Then :attr:`supplied` and :attr:`due` hold this sample's decisions.
+        it). Then :attr:`supplied` and :attr:`due` (:meth:`resets`) hold this sample's decisions.
+
+        What supplies: the oldest window, once it is live (eps old); alone until the next oldest
+        is live too, and over the last ``fade`` of its life with a weight falling linearly from 1
+        to 0, the next oldest taking the rest. :attr:`supplied` is (oldest live slot, next oldest
+        or None, the oldest's weight in [0, 1]), or None while blind.
         """
         index, age = self.index, self.age
         for j in self.active:
-            i = index[j]
-            if step is not None and i >= 0:
-                index[j] = i + 1
-                age[j] = (i + 1) * step
+            i = index[j] + 1
+            if step is not None and i > 0:
+                index[j] = i
+                age[j] = i * step
             else:
                 self.prev_age[j] = age[j]
                 index[j] = -1
                 age[j] = t - self.start[j]
-        self.supplied = self.supply()
-        self.due = self.resets(t)
+        # supply() and resets() inline: this runs at every sample
+        order, live_from = self.order, self._live_from
+        old = order[0] if order else None
+        if old is None or age[old] < live_from:  # blind
+            self.supplied = None
+        elif len(order) < 2 or age[order[1]] < live_from or self._fade <= 0:
+            self.supplied = self._alone[old]
+        else:
+            weight = (self._t_max - age[old]) / self._fade  # clipped to [0, 1]
+            self.supplied = old, order[1], 1.0 if weight >= 1.0 else max(0.0, weight)
+        # the waiting slots start in slot order (when the first is not due, none is), and the
+        # oldest window ends first: the common case, where nothing starts, takes two tests
+        if t - self.t0 >= self._next_start or (old is not None and age[old] >= self._ends_at):
+            self.due = self.resets(t)
+        else:
+            self.due = _NONE
         return self.active
-
-    def supply(self) -> tuple[int, int | None, float] | None:
-        """(oldest live slot, next oldest or None, the oldest's weight in [0, 1]); None while blind.
-
-        A window is live once it is eps old.
-        """
-        order, age = self.order, self.age
-        if not (order and age[order[0]] >= self._live_from):
-            return None
-        old = order[0]
-        if len(order) < 2 or age[order[1]] < self._live_from or self._fade <= 0:
-            return old, None, 1.0
-        weight = (self.config.t_max - age[old]) / self._fade  # clipped to [0, 1]
-        return old, order[1], 1.0 if weight >= 1.0 else max(0.0, weight)
 
     def resets(self, t: float) -> list[tuple[int, bool]]:
         """Slots to (re)start after the sample at t: (slot, True) for a restart at t_max, (slot, False)
         for a staggered first start. The caller reads the ending windows, then calls :meth:`open`."""
-        order, age, waiting, cfg = self.order, self.age, self._waiting, self.config
-        # the waiting slots start in slot order: when the first is not due, none is
-        starts = waiting and t - self.t0 >= waiting[0] * cfg.t_max / cfg.windows - self.tol
-        if not (starts or (order and age[order[0]] >= self._ends_at)):
-            return _NONE  # the common case: nothing starts
+        age, waiting, cfg = self.age, self._waiting, self.config
         out = []
-        for j in order:
+        for j in self.order:
             if age[j] < self._ends_at:
                 break
             out.append((j, True))
         out += [(j, False) for j in waiting if t - self.t0 >= j * cfg.t_max / cfg.windows - self.tol]
-        return sorted(out)
+        return sorted(out) if out else _NONE
 
     def open(self, j: int, t: float) -> None:
         self._open(j, t)
@@ -125,5 +129,7 @@ class Schedule:
             if j in self._waiting:
                 self._waiting.remove(j)
             self.active = sorted(self.active + [j])
+            cfg = self.config  # when the next waiting slot starts: the threshold resets() compares with
+            self._next_start = self._waiting[0] * cfg.t_max / cfg.windows - self.tol if self._waiting else float("inf")
         self.order.append(j)  # the youngest; a tie with others started at t: slot order among them
         self.order.sort(key=lambda i: (self.start[i], i))

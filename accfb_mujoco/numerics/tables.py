@@ -145,6 +145,7 @@ class AgeTables:
 
     def __init__(self, mats: StepMatrices, weights, h: float, single: bool = False) -> None:
         self.mats, self.h = mats, h
+        self.tolerance = 1e-9 * h  # s: an interval within this of h is on the grid
         self._weights = weights
         self.single = single
         self._columns = COLUMNS[single]

@@ -74,7 +74,8 @@ class WindowBank:
             # floats, with no numpy call per value (numpy's per-call cost is most of a step).
             self._views = [memoryview(b.reshape(-1)) for b in self._bufs]
             self._rows = rows
-            self._slots = tuple(range(0, W * rows, rows))  # where each slot's inputs start in a view
+            self._slots = tuple((at, at + 1, at + 2) for at in range(0, W * rows, rows))  # each slot's inputs in a view
+            self._gammas = tuple(slice(at + K, at + rows) for at in range(0, W * rows, rows))  # and its gamma
         else:
             self._inputs = [b[:, :3] for b in self._bufs]  # (W, 3, R) <- (z0, z1, v) arrays
             self._delta = np.empty((W, 2 * n, R))  # K^T [z0, z1, v] of every slot
@@ -101,8 +102,8 @@ class WindowBank:
         inputs, out = self._operands[c]
         if self.single:
             view = self._views[c]
-            for at in self._slots:  # every slot's inputs, floats
-                view[at], view[at + 1], view[at + 2] = z0, z1, v
+            for a0, a1, a2 in self._slots:  # every slot's inputs, floats
+                view[a0], view[a1], view[a2] = z0, z1, v
             np.matmul(S, inputs, out=out)  # numpy's own loop: S has no unit stride (module docstring)
         else:
             self._inputs[c][...] = (z0, z1, v)
@@ -124,8 +125,7 @@ class WindowBank:
         the step after next.
         """
         if self.single:
-            at = j * self._rows + self._g.start
-            return self._views[self._cur][at : at + self.n_unknowns].tolist()
+            return self._views[self._cur][self._gammas[j]].tolist()
         return self._bufs[self._cur][j, self._g]
 
     def solve(self, j: int, G: np.ndarray, z) -> None:

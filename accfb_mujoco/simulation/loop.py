@@ -142,18 +142,21 @@ class StepBlock:
 
 
 class _Rows:
-    """The rows of the current block, as the loop makes them: tuples of per-run values.
+    """The rows of the current block, as the loop makes them: per-run values, in two tuples.
 
-    A single run's row is a tuple of floats, packed into the block's array as it is (one call,
-    no numpy call per value); a batch's is written field by field.
+    ``put(head, tail)`` takes a row: the loop's own values (the fields up to the estimate's),
+    then the estimate's (and the identification's). A single run's row, floats, is packed into
+    the block's array as it is (one call, no numpy call per value); a batch's is written field by
+    field.
     """
 
     def __init__(self, names: tuple[str, ...], n_runs: int) -> None:
         self.names = {name: f for f, name in enumerate(names)}
         self.count = 0
         if n_runs == 1:
-            self._row = struct.Struct(f"{len(names)}d")
-            self._bytes = bytearray(BLOCK * self._row.size)  # packed into (cheaper than into the array)
+            row = struct.Struct(f"{len(names)}d")
+            self._pack_into, self._at = row.pack_into, [row.size * i for i in range(BLOCK)]
+            self._bytes = bytearray(BLOCK * row.size)  # packed into (cheaper than into the array)
             self._buf = np.frombuffer(self._bytes).reshape(BLOCK, len(names), 1)
             self.put = self._pack
         else:
@@ -162,11 +165,12 @@ class _Rows:
             # the leading fields are arrays in every row of a batch: written in one call
             self._lead = self.names["est_window_start"]
 
-    def _pack(self, row: tuple) -> None:
-        self._row.pack_into(self._bytes, self._row.size * self.count, *row)
+    def _pack(self, head: tuple, tail: tuple) -> None:
+        self._pack_into(self._bytes, self._at[self.count], *head, *tail)
         self.count += 1
 
-    def _write(self, row: tuple) -> None:
+    def _write(self, head: tuple, tail: tuple) -> None:
+        row = head + tail
         out, lead = self._buf[self.count], self._lead
         out[:lead] = row[:lead]
         for f in range(lead, len(row)):  # the window start (a float), the bias, the identification
@@ -275,18 +279,24 @@ def run_batch(
     bias = sc.accel_bias
     mass = p.mass
     half_h, h2_12 = 0.5 * h, h * h / 12  # the same scalars as 0.5 * h * (...) and h * h / 12 * (...)
+    read, step, force, max_value = plant.read, plant.step, controller.force, mujoco.mjMAXVAL  # looked up once
+    corrupted = bias != 0.0 or noise is not None or dropper is not None  # the sample is not the reading
+    ident = None
     with np.errstate(over="ignore", invalid="ignore"):  # a diverging run shows as inf or NaN (see below)
-        for k in range(n + 1):
-            t_k = times[k]
-            y, x, xdot = plant.read()
-            y_meas = y + bias if bias != 0.0 else y
-            if noise is not None:
-                y_meas = y_meas + values(noise.draw())
-            if dropper is not None and k > 0:
-                drops = dropper.draw()
-                if drops.any():
-                    y_meas = values(np.where(drops, np.nan, y_meas))
-                dropped = bool(drops[0]) if one else drops
+        instants = zip(times, u_ff, x_ref, xdot_ref, x_int_ref, strict=True)
+        for k, (t_k, u_ff_k, x_ref_k, xdot_ref_k, x_int_ref_k) in enumerate(instants):
+            y, x, xdot = read()
+            y_meas = y
+            if corrupted:
+                if bias != 0.0:
+                    y_meas = y + bias
+                if noise is not None:
+                    y_meas = y_meas + values(noise.draw())
+                if dropper is not None and k > 0:
+                    drops = dropper.draw()
+                    if drops.any():
+                        y_meas = values(np.where(drops, np.nan, y_meas))
+                    dropped = bool(drops[0]) if one else drops
             v = u_held / mass
             if fast is not None:
                 est = fast(t_k, y_meas, v)
@@ -294,20 +304,21 @@ def run_batch(
             else:
                 est_object = estimator.update(t_k, array(y_meas, n_runs), array(v, n_runs))
                 est = None if est_object is None else _per_run(est_object)
-            ident = None if tuner is None else tuner.identification
-            if ident is not None:
-                ever_excited |= ident.excited
+            if tuner is not None:
+                ident = tuner.identification
+                if ident is not None:
+                    ever_excited |= ident.excited
             if est is None:
-                u = u_ff[k] if one else np.full(n_runs, u_ff[k])
+                u = u_ff_k if one else np.full(n_runs, u_ff_k)
             else:
-                u = controller.force(u_ff[k], x_ref[k], xdot_ref[k], x_int_ref[k], est[1], est[2], est[0])
+                u = force(u_ff_k, x_ref_k, xdot_ref_k, x_int_ref_k, est[1], est[2], est[0])
             # A loop whose estimate diverged commands a huge or non-finite force. Such a run is unstable: it is
             # marked, its force reads NaN in the trace from then on, and the plant and the estimator
             # get no force rather than a NaN (MuJoCo would zero it silently, and NaN would poison the
             # estimator's integrals).
-            if any_diverged or not (abs(u) < mujoco.mjMAXVAL if one else _sane(u)):
+            if any_diverged or not (abs(u) < max_value if one else _sane(u)):
                 forces = array(u, n_runs)
-                diverged |= ~(np.abs(forces) < mujoco.mjMAXVAL)  # NaN too
+                diverged |= ~(np.abs(forces) < max_value)  # NaN too
                 any_diverged = True
                 u = values(np.where(diverged, np.nan, forces))
                 applied = values(np.where(diverged, 0.0, forces))
@@ -318,10 +329,10 @@ def run_batch(
                 # Hermite interpolant of x and xdot), O(h^4), far below the estimation errors
                 x_int = x_int + half_h * (x_prev + x) + h2_12 * (xdot_prev - xdot)
             if rows is not None:
-                row = (x, xdot, x_int, y, y_meas, dropped, u) + (no_estimate if est is None else est)
+                tail = no_estimate if est is None else est
                 if tuner is not None:
-                    row += no_identification if ident is None else _identification(ident)
-                put(row)
+                    tail += no_identification if ident is None else _identification(ident)
+                put((x, xdot, x_int, y, y_meas, dropped, u), tail)
                 in_block += 1
                 if in_block == BLOCK or k == n:
                     blocks(rows.take(k + 1 - in_block, t, ref_columns))
@@ -335,7 +346,7 @@ def run_batch(
                              ident))  # fmt: skip
             if k < n:
                 u_held = applied
-                plant.step(u_held, nstep)
+                step(u_held, nstep)
             x_prev, xdot_prev = x, xdot
             if progress is not None and (k % every == 0 or k == n):
                 progress(k / n)

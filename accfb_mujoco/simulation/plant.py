@@ -27,7 +27,7 @@ MAX_VALUE = mujoco.mjMAXVAL  # MuJoCo's bound on a sane value (1e10): beyond it,
 MIN_TIMESTEP = mujoco.mjMINVAL  # s: MuJoCo's smallest meaningful value (1e-15)
 TIMESTEP_RESOLUTION = 0.1  # the timestep times the plant's fastest rate |s| may be at most this
 CONDITION_RATIO_WARN = 100.0  # warn when cond P(t*) exceeds the shipped plant's by this factor
-_VEL = mujoco.mjtStage.mjSTAGE_VEL
+_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)  # an int: MuJoCo's binding converts an enum at every call
 
 
 class ModelError(ValueError):
@@ -283,6 +283,50 @@ class SliderPlant:
                 int(self._act[0]),
                 float(self._force_per_ctrl[0]),
             )
+            # read() and step() of one slider: closures over the addresses and views, which a
+            # closed-loop step calls once each (attribute lookups would be a tenth of their cost)
+            self.read, self.step = self._one_slider_calls()
+
+    def _one_slider_calls(self):
+        """:meth:`read` and :meth:`step` of one slider, on plain floats (the same operations)."""
+        m, d = self.model, self.data
+        forward, forward_skip, check_acc = mujoco.mj_forward, mujoco.mj_forwardSkip, mujoco.mj_checkAcc
+        runge_kutta, mj_step = mujoco.mj_RungeKutta, mujoco.mj_step
+        acc, (d0, d1, d2), ix, iv, iq, idof, act, per_ctrl = self._one
+        s, qpos, qvel, ctrl, qacc = self._views
+        x_from, ix = (s, ix) if ix is not None else (qpos, iq)
+        xdot_from, iv = (s, iv) if iv is not None else (qvel, idof)
+        rk4_after_sense = self._rk4_after_sense
+        on_axis = len(acc) == 2  # the rail along one of the accelerometer's axes: (address, sign)
+        a0, a1, a2 = (acc[0], acc[1], None) if on_axis else acc
+        generic_step = functools.partial(SliderPlant.step, self)  # forces as an array
+
+        def read():
+            forward(m, d)
+            # mj_step's checks of qpos and qvel (NaN or beyond MuJoCo's bound), tested here rather
+            # than by two more calls per step: when they would reset the state, let them
+            if not (abs(qpos[iq]) < MAX_VALUE and abs(qvel[idof]) < MAX_VALUE):
+                self._reset_bad_state()
+            self._sensed = True
+            y = s[a0] * a1 if on_axis else (s[a0] * d0 + s[a1] * d1) + s[a2] * d2
+            return y, x_from[ix], xdot_from[iv]
+
+        def step(u, nstep):
+            if isinstance(u, np.ndarray):
+                return generic_step(u, nstep)
+            ctrl[act] = u / per_ctrl
+            if self._sensed and rk4_after_sense:
+                forward_skip(m, d, _VEL, 1)  # skip the sensors
+                if not abs(qacc[0]) < MAX_VALUE:  # qacc is sane, as mj_checkAcc tests
+                    check_acc(m, d)
+                runge_kutta(m, d, 4)
+                nstep -= 1
+            self._sensed = False
+            if nstep > 0:
+                mj_step(m, d, nstep=nstep)
+
+        read.__doc__, step.__doc__ = self.read.__doc__, self.step.__doc__
+        return read, step
 
     def reset(self, x0: float, xdot0: float) -> None:
         """Reset every slider to x(0) in m and xdot(0) in m/s, with no force."""
@@ -305,32 +349,16 @@ class SliderPlant:
     def read(self):
         """:meth:`sense` with per-run values: plain floats for one slider, arrays (N,) for more.
 
-        One slider reads its few sensor values as Python floats: numpy's per-call cost would be
-        most of the work. Both compute y = (a_0 d_0 + a_1 d_1) + a_2 d_2, the accelerometer's
-        three axes a projected on the rail's direction d, in that order: the same bits. When d
-        is one of the accelerometer's axes (+-1 there, 0 elsewhere), y is that axis' reading
-        times +-1: the same value, the other terms being zeros.
+        One slider reads its few sensor values as Python floats (:meth:`_one_slider_calls`):
+        numpy's per-call cost would be most of the work. Both compute y = (a_0 d_0 + a_1 d_1) +
+        a_2 d_2, the accelerometer's three axes a projected on the rail's direction d, in that
+        order: the same bits. When d is one of the accelerometer's axes (+-1 there, 0 elsewhere),
+        y is that axis' reading times +-1: the same value, the other terms being zeros.
         """
         m, d = self.model, self.data
-        if self.n_sliders > 1:  # mj_step's checks, before the forward pass as there
-            mujoco.mj_checkPos(m, d)
-            mujoco.mj_checkVel(m, d)
+        mujoco.mj_checkPos(m, d)  # mj_step's checks, before the forward pass as there
+        mujoco.mj_checkVel(m, d)
         mujoco.mj_forward(m, d)
-        if self.n_sliders == 1:
-            acc, (d0, d1, d2), ix, iv, iq, idof, _, _ = self._one
-            s, qpos, qvel, _, _ = self._views
-            # mj_step's checks of qpos and qvel (NaN or beyond MuJoCo's bound), tested here rather
-            # than by two more calls per step: when they would reset the state, let them
-            if not (abs(qpos[iq]) < MAX_VALUE and abs(qvel[idof]) < MAX_VALUE):
-                self._reset_bad_state()
-            self._sensed = True
-            if len(acc) == 2:  # the rail along one of the accelerometer's axes: (address, sign)
-                y = s[acc[0]] * acc[1]
-            else:
-                y = (s[acc[0]] * d0 + s[acc[1]] * d1) + s[acc[2]] * d2
-            x = s[ix] if ix is not None else qpos[iq]
-            xdot = s[iv] if iv is not None else qvel[idof]
-            return y, x, xdot
         self._sensed = True
         s = self._sensordata
         if self._acc_axis is not None:
@@ -363,15 +391,10 @@ class SliderPlant:
         optional engine features enabled, take plain ``mj_step``.
         """
         m, d = self.model, self.data
-        one = self.n_sliders == 1 and not isinstance(u, np.ndarray)
-        if one:
-            self._views[3][self._one[6]] = u / self._one[7]
-        else:
-            self._ctrl[self._act] = u / self._force_per_ctrl
+        self._ctrl[self._act] = u / self._force_per_ctrl
         if self._sensed and self._rk4_after_sense:
             mujoco.mj_forwardSkip(m, d, _VEL, 1)  # skip the sensors
-            if not (one and abs(self._views[4][0]) < MAX_VALUE):  # one slider: qacc is sane, as mj_checkAcc tests
-                mujoco.mj_checkAcc(m, d)
+            mujoco.mj_checkAcc(m, d)
             mujoco.mj_RungeKutta(m, d, 4)
             nstep -= 1
         self._sensed = False
