@@ -109,6 +109,7 @@ class AlgebraicEstimator:
         self._pick = operator.itemgetter(*self._unknowns)  # gamma's rows of those unknowns, in one call
         self._i_bias = eq.index("beta") if "beta" in eq.unknowns else None
         self._single = n_runs == 1  # per-run values are floats (:mod:`.runs`)
+        self._finite = isfinite if n_runs == 1 else all_finite
         self._nan = float("nan") if n_runs == 1 else np.full(n_runs, np.nan)
         self._zero = 0.0 if n_runs == 1 else np.zeros(n_runs)
         self._run_x0: tuple | None = None  # frozen when window 0 first ends
@@ -175,7 +176,7 @@ class AlgebraicEstimator:
             raise ValueError(f"samples must come in increasing time: got t = {t} s after {t_prev} s")
         repair = self._repair
         z = y - v
-        if not (isfinite(z) if self._single else np.isfinite(z).all()):  # a dropped sample, or a bad force
+        if not self._finite(z):  # a dropped sample, or a bad force
             z = self._continuous_part(t, y, v)
         elif repair.bad_any:
             repair.clear()
@@ -191,7 +192,11 @@ class AlgebraicEstimator:
 
         h = t - t_prev
         z_prev = self._z_prev
-        S = self._step_matrices(t, h, series)
+        tables = self._tables
+        if series is None and tables is not None and abs(h - tables.h) <= tables.tolerance:  # on the grid
+            S = self._on_grid(t, tables)
+        else:
+            S = self._step_matrices(t, h, series)
         self._bank.step(z_prev, z, v, S, None if self._single else self._read())
         if repair.holding and repair.pending(t):
             z_prev = self._mend(t, z, v, t_prev, z_prev)
@@ -237,17 +242,21 @@ class AlgebraicEstimator:
         self._K[j] = 0.0
         self._G[j] = np.nan
 
+    def _on_grid(self, t: float, tables: AgeTables) -> np.ndarray:
+        """:meth:`_step_matrices` for an interval of the tables' grid (the usual step, tabled)."""
+        sch = self._schedule
+        ages = sch.index
+        oldest = sch.order[0]
+        if ages[oldest] + 1 >= tables.MAX_AGES:  # the oldest window outgrows the tables
+            return self._step_matrices(t, tables.h, None)
+        sch.advance(t, tables.h)
+        if ages[oldest] > tables.top:
+            tables.ensure(ages[oldest])
+        return tables.step_matrices(ages, self._S)
+
     def _step_matrices(self, t: float, h: float, series) -> np.ndarray:
         """Age the windows to t; the step matrix of every slot for this interval, in the bank's layout."""
         sch, tables = self._schedule, self._tables
-        if series is None and tables is not None and abs(h - tables.h) <= tables.tolerance:  # on the grid
-            ages = sch.index
-            oldest = sch.order[0]
-            if ages[oldest] + 1 < tables.MAX_AGES:  # the tables' usual step: no check below can fail
-                sch.advance(t, tables.h)
-                if ages[oldest] > tables.top:
-                    tables.ensure(ages[oldest])
-                return tables.step_matrices(ages, self._S)
         if series is not None:  # estimate_series off a uniform grid
             sch.advance(t, None)
             return series

@@ -78,8 +78,8 @@ class Schedule:
         """
         index, age = self.index, self.age
         for j in self.active:
-            i = index[j] + 1
-            if step is not None and i > 0:
+            i = index[j] + 1 if step is not None else 0
+            if i > 0:  # on the grid
                 index[j] = i
                 age[j] = i * step
             else:

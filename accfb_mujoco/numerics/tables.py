@@ -183,12 +183,15 @@ class AgeTables:
         are the recommended preset.) More slots are gathered into ``out``.
         """
         S = self._operands
-        if len(ages) == 1:
+        if len(ages) == 2:
+            i, j = ages
+            if j > i:
+                return S[i : j + 1 : j - i]
+            if j < i:
+                return S[i : (j - 1 if j > 0 else None) : j - i]
+        elif len(ages) == 1:
             i = ages[0]
             return S[i : i + 1]
-        if len(ages) == 2 and ages[0] != ages[1]:
-            i, j = ages
-            return S[i : j + 1 : j - i] if j > i else S[i : (j - 1 if j > 0 else None) : j - i]
         return np.take(self.S, ages, axis=0, out=out, mode="clip")[:, :, self._columns]  # "raise" would buffer out
 
     _shared: dict[tuple, AgeTables] = {}

@@ -73,6 +73,7 @@ class WindowBank:
             # A single run's scalars go in and out through memoryviews of the buffers: Python
             # floats, with no numpy call per value (numpy's per-call cost is most of a step).
             self._views = [memoryview(b.reshape(-1)) for b in self._bufs]
+            self._single_ops = [(view, *ops) for view, ops in zip(self._views, self._operands, strict=True)]
             self._rows = rows
             self._slots = tuple((at, at + 1, at + 2) for at in range(0, W * rows, rows))  # each slot's inputs in a view
             self._gammas = tuple(slice(at + K, at + rows) for at in range(0, W * rows, rows))  # and its gamma
@@ -99,13 +100,13 @@ class WindowBank:
         at this sample (a batch solves only those; None: every slot).
         """
         c = self._cur
-        inputs, out = self._operands[c]
         if self.single:
-            view = self._views[c]
+            view, inputs, out = self._single_ops[c]
             for a0, a1, a2 in self._slots:  # every slot's inputs, floats
                 view[a0], view[a1], view[a2] = z0, z1, v
-            np.matmul(S, inputs, out=out)  # numpy's own loop: S has no unit stride (module docstring)
+            np.matmul(S, inputs, out)  # numpy's own loop: S has no unit stride (module docstring)
         else:
+            inputs, out = self._operands[c]
             self._inputs[c][...] = (z0, z1, v)
             n2, nxt = 2 * self.n, self._bufs[1 - c]
             np.einsum("wfk,wkr->wfr", S[:, :n2, :3], inputs[:, :3], out=self._delta)

@@ -145,9 +145,9 @@ class _Rows:
     """The rows of the current block, as the loop makes them: per-run values, in two tuples.
 
     ``put(head, tail)`` takes a row: the loop's own values (the fields up to the estimate's),
-    then the estimate's (and the identification's). A single run's row, floats, is packed into
-    the block's array as it is (one call, no numpy call per value); a batch's is written field by
-    field.
+    then the estimate's (and the identification's); it returns whether the block is full. A
+    single run's row, floats, is packed into the block's array as it is (one call, no numpy call
+    per value); a batch's is written field by field.
     """
 
     def __init__(self, names: tuple[str, ...], n_runs: int) -> None:
@@ -165,17 +165,19 @@ class _Rows:
             # the leading fields are arrays in every row of a batch: written in one call
             self._lead = self.names["est_window_start"]
 
-    def _pack(self, head: tuple, tail: tuple) -> None:
+    def _pack(self, head: tuple, tail: tuple) -> bool:
         self._pack_into(self._bytes, self._at[self.count], *head, *tail)
         self.count += 1
+        return self.count == BLOCK
 
-    def _write(self, head: tuple, tail: tuple) -> None:
+    def _write(self, head: tuple, tail: tuple) -> bool:
         row = head + tail
         out, lead = self._buf[self.count], self._lead
         out[:lead] = row[:lead]
         for f in range(lead, len(row)):  # the window start (a float), the bias, the identification
             out[f] = row[f]
         self.count += 1
+        return self.count == BLOCK
 
     def take(self, k0: int, t: np.ndarray, ref: dict[str, np.ndarray]) -> StepBlock:
         """The block so far, starting at instant k0; the rows are emptied."""
@@ -261,7 +263,6 @@ def run_batch(
     blocks = getattr(on_step, "take_block", None)
     rows = _Rows(ROW_FIELDS + (ID_FIELDS if tuner is not None else ()), n_runs) if blocks else None
     put = None if rows is None else rows.put
-    in_block = 0  # rows in the current block
     one = n_runs == 1
     nan = float("nan")
     no_estimate = (nan if one else np.full(n_runs, nan),) * len(ESTIMATE_FIELDS)
@@ -332,11 +333,8 @@ def run_batch(
                 tail = no_estimate if est is None else est
                 if tuner is not None:
                     tail += no_identification if ident is None else _identification(ident)
-                put((x, xdot, x_int, y, y_meas, dropped, u), tail)
-                in_block += 1
-                if in_block == BLOCK or k == n:
-                    blocks(rows.take(k + 1 - in_block, t, ref_columns))
-                    in_block = 0
+                if put((x, xdot, x_int, y, y_meas, dropped, u), tail) or k == n:
+                    blocks(rows.take(k + 1 - rows.count, t, ref_columns))
             else:
                 ref_k = ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
                 if est_object is None and est is not None:

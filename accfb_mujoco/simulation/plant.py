@@ -300,24 +300,25 @@ class SliderPlant:
         on_axis = len(acc) == 2  # the rail along one of the accelerometer's axes: (address, sign)
         a0, a1, a2 = (acc[0], acc[1], None) if on_axis else acc
         generic_step = functools.partial(SliderPlant.step, self)  # forces as an array
+        ndarray, vel, top = np.ndarray, _VEL, MAX_VALUE
 
         def read():
             forward(m, d)
             # mj_step's checks of qpos and qvel (NaN or beyond MuJoCo's bound), tested here rather
             # than by two more calls per step: when they would reset the state, let them
-            if not (abs(qpos[iq]) < MAX_VALUE and abs(qvel[idof]) < MAX_VALUE):
+            if not (-top < qpos[iq] < top and -top < qvel[idof] < top):  # |q| < top: False for NaN too
                 self._reset_bad_state()
             self._sensed = True
             y = s[a0] * a1 if on_axis else (s[a0] * d0 + s[a1] * d1) + s[a2] * d2
             return y, x_from[ix], xdot_from[iv]
 
         def step(u, nstep):
-            if isinstance(u, np.ndarray):
+            if isinstance(u, ndarray):
                 return generic_step(u, nstep)
             ctrl[act] = u / per_ctrl
             if self._sensed and rk4_after_sense:
-                forward_skip(m, d, _VEL, 1)  # skip the sensors
-                if not abs(qacc[0]) < MAX_VALUE:  # qacc is sane, as mj_checkAcc tests
+                forward_skip(m, d, vel, 1)  # skip the sensors
+                if not -top < qacc[0] < top:  # qacc is sane, as mj_checkAcc tests (False for NaN too)
                     check_acc(m, d)
                 runge_kutta(m, d, 4)
                 nstep -= 1
