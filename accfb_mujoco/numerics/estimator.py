@@ -194,7 +194,7 @@ class AlgebraicEstimator:
         z_prev = self._z_prev
         tables = self._tables
         if series is None and tables is not None and abs(h - tables.h) <= tables.tolerance:  # on the grid
-            S = self._on_grid(t, tables)
+            S = self._on_grid(t, h, tables)
         else:
             S = self._step_matrices(t, h, series)
         self._bank.step(z_prev, z, v, S, None if self._single else self._read())
@@ -242,13 +242,13 @@ class AlgebraicEstimator:
         self._K[j] = 0.0
         self._G[j] = np.nan
 
-    def _on_grid(self, t: float, tables: AgeTables) -> np.ndarray:
-        """:meth:`_step_matrices` for an interval of the tables' grid (the usual step, tabled)."""
+    def _on_grid(self, t: float, h: float, tables: AgeTables) -> np.ndarray:
+        """:meth:`_step_matrices` for an interval h of the tables' grid (the usual step, tabled)."""
         sch = self._schedule
         ages = sch.index
         oldest = sch.order[0]
         if ages[oldest] + 1 >= tables.MAX_AGES:  # the oldest window outgrows the tables
-            return self._step_matrices(t, tables.h, None)
+            return self._step_matrices(t, h, None)
         sch.advance(t, tables.h)
         if ages[oldest] > tables.top:
             tables.ensure(ages[oldest])

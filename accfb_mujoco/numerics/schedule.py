@@ -86,7 +86,7 @@ class Schedule:
                 self.prev_age[j] = age[j]
                 index[j] = -1
                 age[j] = t - self.start[j]
-        # supply() and resets() inline: this runs at every sample
+        # the decisions, inline: this runs at every sample
         order, live_from = self.order, self._live_from
         old = order[0] if order else None
         if old is None or age[old] < live_from:  # blind

@@ -74,7 +74,6 @@ class WindowBank:
             # floats, with no numpy call per value (numpy's per-call cost is most of a step).
             self._views = [memoryview(b.reshape(-1)) for b in self._bufs]
             self._single_ops = [(view, *ops) for view, ops in zip(self._views, self._operands, strict=True)]
-            self._rows = rows
             self._slots = tuple((at, at + 1, at + 2) for at in range(0, W * rows, rows))  # each slot's inputs in a view
             self._gammas = tuple(slice(at + K, at + rows) for at in range(0, W * rows, rows))  # and its gamma
         else:

@@ -14,7 +14,7 @@ explicit loop gives exact zero-order-hold semantics and has no global state to u
 
 The loop returns a :class:`Trace` of plain numpy arrays; recording and metrics consume it.
 
-Speed. A single run's step costs about three ``mj_step`` (scripts/bench.py): the per-run values
+Speed. A single run's step costs about 2.5 ``mj_step`` (scripts/bench.py): the per-run values
 are plain floats (:mod:`accfb_mujoco.numerics.runs`), the estimator's step is one product, and
 nothing is built per step: each step appends one row of floats, and observers take the rows in
 blocks of :data:`BLOCK` instants (:class:`StepBlock`). A batch runs the same code on arrays.
