@@ -123,8 +123,8 @@ _MIN_DIFFERENCES = 8  # divided differences before sigma is estimated
 _PAIR_I = np.array([0, 0, 0, 1, 1, 2])
 _PAIR_J = np.array([0, 1, 2, 1, 2, 2])
 _PAIR_WEIGHT = np.array([0.5, 1.0, 1.0, 0.5, 1.0, 0.5])
-_COV_ROWS = 8  # read samples per row of the error's recursion (ID-5)
-_NOISE_STRIDE = 5  # samples between the divided differences of the noise level (they do not overlap)
+_COV_ROWS = 16  # read samples per row of the error's recursion (ID-5): 8 costs more per sample, 32 more at 200 runs
+_NOISE_STRIDE = 5  # samples between the divided differences of the noise level (they do not overlap; = 5, the ring)
 
 
 @dataclass(frozen=True)
@@ -236,9 +236,29 @@ def _integral_weights(H) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=64)
+def _interval_weights(h: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_integral_weights` of one interval h shared by every run, cached (read only)."""
+    return _integral_weights(h)
+
+
+@lru_cache(maxsize=64)
 def _held_weights(h: float) -> np.ndarray:
     """int_0^h (h - sigma)^n / n! d sigma for n = 0, 1, 2: a force held over h in I1, I2, I3."""
     return np.array([h, h * h / 2, h**3 / 6])
+
+
+@lru_cache(maxsize=64)
+def _difference_weights(T: tuple[float, ...]) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """The 4th divided difference over five sample times T (s, about the middle one; read only), cached.
+
+    Its weights w, the factor that gives its noise unit variance, and its weights on the jumps of the
+    first two derivatives at the interior samples 1, 2, 3 (see :meth:`Identifier._noise_sample`).
+    """
+    T = np.array(T)
+    w = 1.0 / np.prod(T[:, None] - T[None, :] + np.eye(5), axis=1)  # the divided difference's weights
+    norm = 1.0 / np.sqrt(w @ w)  # each row's noise then has variance sigma^2
+    after = np.clip(T[:, None] - T[None, 1:4], 0.0, None)  # (t_i - t_j)_+ at the switches j = 1, 2, 3
+    return w, norm, w @ after, w @ (after * after / 2)
 
 
 def _pair_sum(weights: np.ndarray, P: np.ndarray) -> np.ndarray:
@@ -275,11 +295,11 @@ class _Window:
 
     def __init__(self, n_runs: int, p: int) -> None:
         self.t_start = np.zeros(n_runs)
-        self.S = np.zeros((n_runs, 3))  # sample parts of I1, I2, I3 (at each run's last read sample)
-        self.J = np.zeros((n_runs, 3))  # force parts (divided by m in the true I), likewise
+        # the sample parts of I1, I2, I3 (SJ[..., 0]) and the force parts (SJ[..., 1], divided by m in the
+        # true I), at each run's last read sample
+        self.SJ = np.zeros((n_runs, 3, 2))
         self.U1 = np.zeros(n_runs)  # int u, exact under the hold, up to the latest sample
-        self.N = np.zeros((n_runs, p, p))  # Sum phi phi^T
-        self.G = np.zeros((n_runs, p, 3))  # Sum phi R^T
+        self.NG = np.zeros((n_runs, p, p + 3))  # [Sum phi phi^T | Sum phi R^T], one array: one update per sample
         self.count = np.zeros(n_runs)  # equations (read samples after the start)
         # (ID-5), for unit noise variance (Identifier._cov_row): Cov(W) at the latest row, Cov(D^(i)_a, W_j)
         # as K[r, a, i, j], and P^(ii') as P[r, a, b, pair]; the rows since then and the time of the latest
@@ -295,12 +315,20 @@ class _Window:
 
     def restart(self, mask: np.ndarray, t: float) -> None:
         """Start a new window at t in the runs of ``mask`` (their sample at t was read)."""
-        for name in ("S", "J", "U1", "N", "G", "count", "SWW", "K", "P", "pending", "rows"):
+        for name in ("SJ", "U1", "NG", "count", "SWW", "K", "P", "pending", "rows"):
             arr = getattr(self, name)
             arr[mask] = 0.0
         self.t_start[mask] = t
         self.t_row[mask] = t
         self.aligned = bool(np.all(self.pending == self.pending[0]))
+
+    @property
+    def N(self) -> np.ndarray:
+        return self.NG[:, :, :-3]
+
+    @property
+    def G(self) -> np.ndarray:
+        return self.NG[:, :, -3:]
 
 
 class _SpdInverse:
@@ -358,13 +386,15 @@ class Identifier:
         # the last read sample of each run: its time, y, the force under which it was read, and
         # the exact force integrals (E-propagated) held since
         self._t_last = np.zeros(n)
-        self._y_last = np.zeros(n)
-        self._u_last = np.zeros(n)
-        self._F = np.zeros((n, 3))
+        self._last_yu = np.zeros((n, 2))  # [y, -u] of the last read sample (u: the force it was read under)
+        self._F = np.zeros((n, 3))  # zero while _synced
         # the noise level, from divided differences of y regressed on those of the held force
-        self._buf = (np.zeros((n, 5)), np.zeros((n, 5)))  # the last five y and held u (NaN: dropped)
+        # the last five y and held u (NaN: dropped) and sample times (the read ones of a run on a streak); a
+        # ring written at sample % 5, in time order whenever it is used (every _NOISE_STRIDE = 5 samples)
+        self._buf = (np.zeros((n, 5)), np.zeros((n, 5)))
         self._streak = np.zeros(n, dtype=np.int64)  # consecutive read samples up to now
-        self._times = np.full(5, np.nan)  # the last five sample times (the read ones of a run on a streak)
+        self._times = np.full(5, np.nan)
+        self._restart_from = np.inf  # no window restarts before this time (s)
         self._synced = True  # every run's last read sample is the latest sample
         self._samples = 0
         self._Z = np.zeros((n, 4, 4))  # Sum x x^T of the rows of Identifier._noise_sample
@@ -381,71 +411,82 @@ class Identifier:
         """
         t = float(t)
         y, u = per_run(y, self.n_runs), per_run(u, self.n_runs)
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             raise ValueError("the identifier needs finite forces")
         read = np.isfinite(y)
+        everywhere = bool(read.all())
         cfg = self.config
+        age = cfg.window - 1e-9 * cfg.window  # a window restarts at this age
         if self._window is None:
-            if not read.all():
+            if not everywhere:
                 raise ValueError("the first sample of a run must be finite: nothing to join a dropped one to")
             self._window = _Window(self.n_runs, self._p)
             self._window.t_start[:] = t
             self._window.t_row[:] = t
             self._t_last[:] = t
-            self._y_last, self._u_last = y.copy(), u.copy()
-            self._noise_sample(t, y, u, read)
+            self._last_yu[:, 0], self._last_yu[:, 1] = y, -u
+            self._noise_sample(t, y, u, read, everywhere)
+            self._restart_from = t
         else:
             if not t > self._t_prev:
                 raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
-            self._advance(t, t - self._t_prev, y, u, read)
+            self._advance(t, t - self._t_prev, y, u, read, everywhere)
         self._t_prev = t
         result = None
         if solve:
             result = self.last = self._solve(t)
-        restart = read & (t - self._window.t_start >= cfg.window - 1e-9 * cfg.window)
-        if restart.any():
-            self._close_window(restart)
-            self._window.restart(restart, t)
+        if t - self._restart_from >= age:  # the earliest start's age: t - t_start is no larger for any run
+            restart = read & (t - self._window.t_start >= age)
+            if restart.any():
+                self._close_window(restart)
+                self._window.restart(restart, t)
+                self._restart_from = float(self._window.t_start.min())
         return result
 
-    def _advance(self, t: float, h: float, y: np.ndarray, u: np.ndarray, read: np.ndarray) -> None:
+    def _advance(self, t: float, h: float, y: np.ndarray, u: np.ndarray, read: np.ndarray, everywhere: bool) -> None:
         w = self._window
-        everywhere = bool(read.all())
-        # the held force over the interval that ends at t: exact, whether the sample is read or not
-        self._F = _propagate(self._F, h) + u[:, None] * _held_weights(h)
+        # the held force over the interval that ends at t: exact, whether the sample is read or not. While
+        # synced, the force integrals since each run's last read sample are zero before this interval
+        F = u[:, None] * _held_weights(h)
+        if not self._synced:
+            F = _propagate(self._F, h) + F
         w.U1 = w.U1 + u * h
-        self._noise_sample(t, y, u, read)
-        if not read.any():
-            self._synced = False
+        self._noise_sample(t, y, u, read, everywhere)
+        if not everywhere and not read.any():
+            self._F, self._synced = F, False
             return
         # from each run's last read sample: h (the same for all when none has a gap pending), or a gap
         H = h if self._synced else t - self._t_last
-        yr = y if everywhere else np.where(read, y, 0.0)
-        w0, w1 = _integral_weights(H)
-        # (ID-3), the samples' and the forces' parts over [t_a, t_b]. Elementwise and einsum only:
-        # a run alone must be the batch of one, bit for bit
-        S = _propagate(w.S, H) + self._y_last[:, None] * w0 + yr[:, None] * w1
-        J = _propagate(w.J, H) + self._F - self._u_last[:, None] * w0 - u[:, None] * w1
+        w0, w1 = _interval_weights(H) if np.ndim(H) == 0 else _integral_weights(H)
+        # (ID-3), the samples' and the forces' parts over [t_a, t_b] at once: SJ[..., 0] takes y, SJ[..., 1]
+        # takes -u (and the held force F). Elementwise only: a run alone must be the batch of one, bit for bit
+        yu = np.empty((self.n_runs, 2))  # [y, -u] of this sample
+        yu[:, 0] = y if everywhere else np.where(read, y, 0.0)
+        np.negative(u, out=yu[:, 1])
+        SJ = _propagate(w.SJ, H) + w0[..., None] * self._last_yu[:, None, :] + w1[..., None] * yu[:, None, :]
+        SJ[:, :, 1] += F
+        ns, p = self._ns, self._p
         s = t - w.t_start
-        ns = self._ns
-        phi = np.empty((self.n_runs, self._p))
-        phi[:, :3] = S
+        X = np.empty((self.n_runs, p + 3))  # [phi | R], R = [U_1 - J_1, J_2, J_3]
+        X[:, :3] = SJ[:, :, 0]
         if self.config.bias:
-            phi[:, 3] = s**3 / 6
-        phi[:, ns], phi[:, ns + 1] = s, s * s / 2
+            X[:, 3] = s**3 / 6
+        X[:, ns], X[:, ns + 1] = s, s * s / 2
+        X[:, p:] = SJ[:, :, 1]
+        X[:, p] = w.U1 - X[:, p]
+        phi = X[:, :p]
         self._phi = phi if everywhere else np.where(read[:, None], phi, self._phi)  # each run's latest row
         if not everywhere:
-            phi = phi * read[:, None]  # a dropped sample adds no equation
-        R = J.copy()
-        R[:, 0] = w.U1 - J[:, 0]
-        w.N += phi[:, :, None] * phi[:, None, :]
-        w.G += phi[:, :, None] * R[:, None, :]
+            X = X * read[:, None]  # a dropped sample adds no equation
+            phi = X[:, :p]
+        w.NG += phi[:, :, None] * X[:, None, :]
         w.count += read
         # keep the row for the error's recursion, folded in every _COV_ROWS rows (_fold)
         if everywhere and w.aligned:  # every run at the same row of its fold
             slot = int(w.pending[0])
             w.rows[:, slot], w.row_t[:, slot], w.row_h[:, slot] = phi, t, H
             w.pending += 1
+            full = np.full(self.n_runs, True) if slot + 1 >= _COV_ROWS else None
         else:
             w.aligned = False
             runs = np.flatnonzero(read)
@@ -454,21 +495,21 @@ class Identifier:
             w.row_t[runs, slot] = t
             w.row_h[runs, slot] = H if np.ndim(H) == 0 else H[runs]
             w.pending[runs] += 1
+            full = w.pending >= _COV_ROWS
+            full = full if full.any() else None
         self._synced = everywhere
-        full = w.pending >= _COV_ROWS
-        if full.any():
+        if full is not None:
             self._commit_fold(w, t, full)
         if everywhere:
-            w.S, w.J = S, J
-            self._t_last = np.full(self.n_runs, t)
-            self._y_last, self._u_last = y, u
-            self._F = np.zeros((self.n_runs, 3))
+            w.SJ = SJ
+            self._t_last[:] = t
+            self._last_yu = yu
         else:
             r1 = read[:, None]
-            w.S, w.J = np.where(r1, S, w.S), np.where(r1, J, w.J)
+            w.SJ = np.where(read[:, None, None], SJ, w.SJ)
             self._t_last = np.where(read, t, self._t_last)
-            self._y_last, self._u_last = np.where(read, y, self._y_last), np.where(read, u, self._u_last)
-            self._F = np.where(r1, 0.0, self._F)
+            self._last_yu = np.where(r1, yu, self._last_yu)
+            self._F = np.where(r1, 0.0, F)
 
     def _fold(self, w: _Window, t_end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(P, K, Cov(W)) with the rows kept since the latest fold added, every run (ID-5).
@@ -537,7 +578,7 @@ class Identifier:
             w.t_row = np.where(which, t, w.t_row)
         w.pending = np.where(which, 0, w.pending)
 
-    def _noise_sample(self, t: float, y: np.ndarray, u: np.ndarray, read: np.ndarray) -> None:
+    def _noise_sample(self, t: float, y: np.ndarray, u: np.ndarray, read: np.ndarray, everywhere: bool) -> None:
         """Add the 4th divided difference of the last five read samples to the noise's regression.
 
         z = y - u/m is smooth between samples, but its first derivatives jump at every force switch
@@ -547,24 +588,22 @@ class Identifier:
         h^4 times the 4th derivative of z (about 1e-10 m/s^2 noise-free). Five consecutive read
         samples are needed.
         """
-        if read.all():
+        if everywhere:
             self._streak += 1
         else:
             self._streak = np.where(read, self._streak + 1, 0)
         Yb, Ub = self._buf
-        Yb[:, :-1], Ub[:, :-1] = Yb[:, 1:], Ub[:, 1:]
-        Yb[:, -1], Ub[:, -1] = y, u
-        self._times[:-1] = self._times[1:]
-        self._times[-1] = t
+        slot = self._samples % _NOISE_STRIDE  # the ring is in time order when it is used, below
+        Yb[:, slot], Ub[:, slot] = y, u
+        self._times[slot] = t
         self._samples += 1
+        if self._samples % _NOISE_STRIDE:
+            return
         ok = self._streak >= 5  # then its last five read samples are the last five samples
-        if self._samples % _NOISE_STRIDE or not ok.any():
+        if not ok.any():
             return
         T = self._times - self._times[2]  # about the middle sample, for conditioning
-        w = 1.0 / np.prod(T[:, None] - T[None, :] + np.eye(5), axis=1)  # the divided difference's weights
-        norm = 1.0 / np.sqrt(w @ w)  # each row's noise then has variance sigma^2
-        after = np.clip(T[:, None] - T[None, 1:4], 0.0, None)  # (t_i - t_j)_+ at the switches j = 1, 2, 3
-        kink1, kink2 = w @ after, w @ (after * after / 2)
+        w, norm, kink1, kink2 = _difference_weights(tuple(T.tolist()))  # exact times: no rounding here
         switch = Ub[:, 2:] - Ub[:, 1:-1]  # the held force changes at the interior samples 1, 2, 3
         x = np.empty((self.n_runs, 4))
         x[:, 0] = np.einsum("ri,i->r", Yb, w)

@@ -57,7 +57,7 @@ import numpy as np
 from .equations import EquationSet, Moments, exact_constant_moments
 from .estimator import Estimate, EstimatorConfig, per_run
 from .identification import Identification, Identifier, IdentifierConfig
-from .quadrature import shift, zoh_step
+from .quadrature import _shift_tables, zoh_step
 
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
 CERTAIN = 1e4  # a rejection of the prior beyond this many times SelfTuningConfig.prior_chi2 acts at once
@@ -145,57 +145,114 @@ class SelfTuningConfig:
         return IdentifierConfig(bias="beta" in self.estimator.equations.unknowns)
 
 
-class _Window:
-    """Model-free running moments over one window (time from its start)."""
+class _Tables:
+    r"""Model-free tables per window age s, cached: every window sees the same ages on a uniform grid.
 
-    def __init__(self, t_start: float, n_runs: int, n: int, x_int_offset: np.ndarray) -> None:
-        self.t_start = t_start
-        self.s = 0.0
-        self.Ys = np.zeros((n_runs, n))  # sample part of int s^j y
-        self.Ju = np.zeros((n_runs, n))  # force part of int s^j y, times m
-        self.Uu = np.zeros((n_runs, n))  # int s^j u, exact under the hold
-        self.x_int_offset = x_int_offset.copy()
+    **The step.** Over [s0, s0 + h] the linear interpolant of z between the interval's samples and
+    the held force add to the moments weights that depend on s0 and h alone: with T the binomial
+    shift of :func:`~accfb_mujoco.numerics.quadrature.shift` and wa, wb, held the interval's own
+    weights of its start and end values and of a constant,
 
+    .. math::
+        \int_{s_0}^{s_0+h} \tau^j y = y_{\rm prev} A_j + y B_j + \text{(force part)},
+        \qquad A = T w_a, \quad B = T w_b, \quad H = T\,\text{held},
 
-class _Affine:
-    """P(t) and q(t) of an equation set as affine functions of (a, b), evaluated per run.
+    kept as the rows [A, B, H], shape (3, n), per (s0, h).
 
-    The three matrices of P at a window age are cached (every window sees the same ages on a
-    uniform grid); q's dependence on a and b is probed once, so that sets whose right-hand side
-    holds moments only (the integral sets) evaluate it once per solve.
+    **The solve.** q(s) is linear in mu = [Y_0..Y_(n-1), V_0..V_(n-1), z]: probed on the unit
+    moments, q = Q(s) mu. P and Q are affine in (a, b), so the augmented [P | Q] is the sum of
+    three matrices per age (a piece that is zero for the set is left out).
+
+    **In blocks.** A run of t_max or less never meets an age twice, so each table is made for
+    ``BLOCK`` ages ahead at once (s, s + h, ..., vectorised) while the grid is uniform (the same h
+    as the interval before), one age at a time otherwise. The values of an age depend only on the
+    sequence of sample times, never on the number of runs.
     """
 
-    MAX_CACHED = 50_000  # ages, about 1 kB each
+    MAX_CACHED = 20_000  # ages, up to about 4.5 kB each with the bias set (simulation/budget.py counts them)
+    BLOCK = 128
 
     def __init__(self, eq: EquationSet) -> None:
         self.eq = eq
         self.n = n = max(eq.n_y_moments, eq.n_v_moments)
-        self._P: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        rng = np.random.default_rng(0)
-        probe = Moments(Y=rng.standard_normal((2, n)), V=rng.standard_normal((2, n)), z=rng.standard_normal(2))
-        q0 = eq.rhs(1.3, 0.0, 0.0, probe)
-        self._q_uses = tuple(not np.array_equal(eq.rhs(1.3, *ab, probe), q0) for ab in ((1.0, 0.0), (0.0, 1.0)))
+        self.n_eq = len(eq.unknowns)
+        self._unit = np.eye(2 * n + 1)
+        self._steps: dict[tuple[float, float], np.ndarray] = {}
+        self._augmented: dict[float, tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = {}
+        self._h_prev: float | None = None
+        self._uses: tuple[bool, bool] | None = None  # whether [P | Q] depends on a, on b at all
 
-    def _matrices(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        key = round(s, 12)
-        if key not in self._P:
-            if len(self._P) >= self.MAX_CACHED:
-                self._P.clear()
-            U = exact_constant_moments(s, self.n)  # the linear interpolant integrates constants exactly
-            P0 = self.eq.matrix(s, 0.0, 0.0, U)
-            self._P[key] = (P0, self.eq.matrix(s, 1.0, 0.0, U) - P0, self.eq.matrix(s, 0.0, 1.0, U) - P0)
-        return self._P[key]
+    def interval(self, h: float) -> None:
+        """Tell the tables the latest interval h (s): blocks ahead only while it repeats."""
+        self._block = self.BLOCK if self._h_prev is not None and round(h, 15) == round(self._h_prev, 15) else 1
+        self._h_prev, self._h = h, h
 
-    def solve(self, s: float, a: np.ndarray, b: np.ndarray, mom: Moments) -> np.ndarray:
-        eq = self.eq
-        P0, Pa, Pb = self._matrices(s)
-        P = P0 + a[:, None, None] * Pa + b[:, None, None] * Pb
-        q = q0 = eq.rhs(s, 0.0, 0.0, mom)
-        if self._q_uses[0]:
-            q = q + a[:, None] * (eq.rhs(s, 1.0, 0.0, mom) - q0)
-        if self._q_uses[1]:
-            q = q + b[:, None] * (eq.rhs(s, 0.0, 1.0, mom) - q0)
-        return np.linalg.solve(P, q[:, :, None])[:, :, 0]
+    def _ages(self, s: float) -> np.ndarray:
+        return s + self._h * np.arange(self._block)
+
+    def step(self, s0: float) -> np.ndarray:
+        """[A, B, H] (3, n) of the latest interval h from age s0."""
+        h = self._h
+        key = (round(s0, 12), round(h, 15))
+        rows = self._steps.get(key)
+        if rows is None:
+            if len(self._steps) >= self.MAX_CACHED:
+                self._steps.clear()
+            n, s = self.n, self._ages(s0)
+            j1 = np.arange(1, n + 1)
+            held = h**j1 / j1  # int_0^h sigma^j
+            wb = h**j1 / (j1 + 1)  # linear interpolant: weight of the interval's end value
+            binom, power = _shift_tables(n)
+            T = binom * s[:, None, None] ** power  # (block, n, n), as quadrature.shift
+            block = np.einsum("kij,pj->kpi", T, np.stack([held - wb, wb, held]))
+            for sk, rows_k in zip(s.tolist(), block, strict=True):
+                self._steps[(round(sk, 12), round(h, 15))] = rows_k
+            rows = block[0]
+        return rows
+
+    def augmented(self, s: float) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """[P | Q] at age s as its pieces at (a, b) = (0, 0), and per unit a and unit b (None: zero)."""
+        pieces = self._augmented.get(round(s, 12))
+        if pieces is None:
+            if len(self._augmented) >= self.MAX_CACHED:
+                self._augmented.clear()
+            eq, n, unit = self.eq, self.n, self._unit
+            t = self._ages(s)
+            U = exact_constant_moments(t[:, None], n)  # the linear interpolant integrates constants exactly
+            unit = np.broadcast_to(unit, (t.size, *unit.shape))  # the unit moments at every age
+            mom = Moments(Y=unit[..., :n], V=unit[..., n : 2 * n], z=unit[..., 2 * n])
+            A0, Aa, Ab = (
+                np.concatenate(
+                    [
+                        np.broadcast_to(eq.matrix(t, a, b, U), (t.size, self.n_eq, self.n_eq)),
+                        np.swapaxes(eq.rhs(t[:, None], a, b, mom), 1, 2),
+                    ],
+                    axis=2,
+                )
+                for a, b in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0))
+            )
+            Aa, Ab = Aa - A0, Ab - A0
+            if self._uses is None:
+                self._uses = (bool(Aa.any()), bool(Ab.any()))
+            for k, tk in enumerate(t.tolist()):
+                self._augmented[round(tk, 12)] = (
+                    A0[k],
+                    Aa[k] if self._uses[0] else None,
+                    Ab[k] if self._uses[1] else None,
+                )
+            pieces = (A0[0], Aa[0] if self._uses[0] else None, Ab[0] if self._uses[1] else None)
+        return pieces
+
+    def solve(self, s: float, a3: np.ndarray, b3: np.ndarray, mu: np.ndarray) -> np.ndarray:
+        """gamma (n_runs, n_eq) from P(s) gamma = Q(s) mu, with a3, b3 (n_runs, 1, 1) and mu (n_runs, 2n + 1)."""
+        A0, Aa, Ab = self.augmented(s)
+        A = A0 if Aa is None else A0 + a3 * Aa
+        A = A if Ab is None else A + b3 * Ab
+        if A.ndim == 2:
+            A = np.broadcast_to(A, (mu.shape[0], *A0.shape))
+        ne = self.n_eq
+        q = np.einsum("rij,rj->ri", A[:, :, ne:], mu)
+        return np.linalg.solve(A[:, :, :ne], q[:, :, None])[:, :, 0]
 
 
 class SelfTuningEstimator:
@@ -213,6 +270,10 @@ class SelfTuningEstimator:
     -----
     Call :meth:`update` once per sample with the force u in N held over the interval that ends at
     t (the force under which y was read); the first sample's force is the one acting before it.
+
+    The windows are stacked: their model-free moments are one array, advanced by one product per
+    sample. Per sample only the window that supplies the estimate is solved (two in the
+    cross-fade), with the model in use, whose derived arrays change only at a refresh.
     """
 
     def __init__(
@@ -229,6 +290,7 @@ class SelfTuningEstimator:
         self.config = config or SelfTuningConfig()
         self.n_runs = n_runs = int(n_runs)
         self.prior = (m, c, k)
+        # the model in use; replaced at a refresh, never changed in place (the estimates share them)
         self.mass, self.damping, self.stiffness = (np.full(n_runs, v) for v in (m, c, k))
         self.identified = np.zeros(n_runs, dtype=bool)
         self.prior_distance = np.full(n_runs, np.nan)  # d^T Sigma^-1 d of (ST-1) at the latest refresh
@@ -236,24 +298,42 @@ class SelfTuningEstimator:
         self.identifier = Identifier(self.config.identifier_config(), n_runs)
         self.identification: Identification | None = None
         eq = self.config.estimator.equations
-        self._eq = _Affine(eq)
+        self._tables = _Tables(eq)
         self._i = {name: eq.index(name) for name in ("x_int", "x", "xdot", "x0", "xdot0")}
         self._i_bias = eq.index("beta") if "beta" in eq.unknowns else None
-        self._windows: list[_Window | None] = [None] * self.config.estimator.windows
+        n, n_windows = self._tables.n, self.config.estimator.windows
+        # per window: its age (None before it starts), start time, x_int offset, and model-free moments
+        # [sample part of int s^j y, force part of int s^j y times m, int s^j u] (exact under the hold)
+        self._age: list[float | None] = [None] * n_windows
+        self._start = [0.0] * n_windows
+        self._offset = np.zeros((n_windows, n_runs))
+        self._moments = np.zeros((n_windows, n_runs, 3, n))
+        self._weights = np.zeros((n_windows, 3, n))  # the step's [A, B, H] per window (zero: not started)
+        self._values = np.zeros((n_runs, 3, 3))  # what multiplies A, B, H in each of the three moments
+        self._mu = np.empty((n_runs, 2 * n + 1))
         self._run_x0: tuple[np.ndarray, np.ndarray] | None = None
         self._t_prev: float | None = None
         self._y_prev = self._u_prev = None
         self._next_refresh = -np.inf
         self._last: SelfTuningEstimate | None = None
+        self._set_model()
+
+    def _set_model(self) -> None:
+        """The arrays derived from the model in use, for the solves until the next change."""
+        m = self.mass
+        self._m2 = m[:, None]
+        self._a3 = (-self.damping / m)[:, None, None]
+        self._b3 = (-self.stiffness / m)[:, None, None]
 
     def update(self, t: float, y, u) -> SelfTuningEstimate | None:
         """Take the sample y (m/s^2, NaN if dropped) read at t (s) under the force u (N); the estimate or None."""
         t = float(t)
         y, u = per_run(y, self.n_runs), per_run(u, self.n_runs)
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             raise ValueError("the self-tuning estimator needs finite forces")
         read = np.isfinite(y)
-        if self._t_prev is None and not read.all():
+        all_read = bool(read.all())
+        if self._t_prev is None and not all_read:
             raise ValueError("the first sample of a run must be finite: nothing to predict a dropped one from")
         if self._t_prev is not None and not t > self._t_prev:
             raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
@@ -264,26 +344,32 @@ class SelfTuningEstimator:
         if refresh:
             self._next_refresh = t + self.config.update_period
             self._adopt(ident)
-        if not read.all():
+        if not all_read:
             y = self._predict(t, y, u, ~read)
         if self._t_prev is None:
-            self._windows[0] = _Window(t, self.n_runs, self._eq.n, np.zeros(self.n_runs))
+            self._begin(0, t, np.zeros(self.n_runs))
             self._t0 = t
             self._t_prev, self._y_prev, self._u_prev = t, y, u
             return None
         self._advance(t - self._t_prev, y, u)
         self._t_prev, self._y_prev, self._u_prev = t, y, u
         estimate = self._last = self._estimate(tol)
-        for j, w in enumerate(self._windows):
-            if w is not None and w.s >= cfg.t_max - tol:
-                ending = self._solution(w)
+        i = self._i
+        for j, s in enumerate(self._age):
+            if s is not None and s >= cfg.t_max - tol:
+                gamma = self._solve(j)
                 if j == 0 and self._run_x0 is None:
-                    self._run_x0 = (ending.x0.copy(), ending.xdot0.copy())
-                self._windows[j] = _Window(t, self.n_runs, self._eq.n, ending.x_int)
-            elif w is None and t - self._t0 >= j * cfg.t_max / cfg.windows - tol:
-                offset = estimate.x_int if estimate is not None else np.zeros(self.n_runs)
-                self._windows[j] = _Window(t, self.n_runs, self._eq.n, offset)
+                    self._run_x0 = (gamma[:, i["x0"]].copy(), gamma[:, i["xdot0"]].copy())
+                self._begin(j, t, self._offset[j] + gamma[:, i["x_int"]])
+            elif s is None and t - self._t0 >= j * cfg.t_max / cfg.windows - tol:
+                self._begin(j, t, estimate.x_int if estimate is not None else np.zeros(self.n_runs))
         return estimate
+
+    def _begin(self, j: int, t: float, offset: np.ndarray) -> None:
+        """Start window j at t (empty moments), its x_int offset given."""
+        self._age[j], self._start[j] = 0.0, t
+        self._offset[j] = offset
+        self._moments[j] = 0.0
 
     def _adopt(self, ident: Identification) -> None:
         """(ST-1): the excited runs use their identified model where it rejects the prior, else the prior."""
@@ -303,6 +389,7 @@ class SelfTuningEstimator:
             current = np.where(keep, self.prior[j], getattr(self, name))
             setattr(self, name, np.where(use, value, current))
         self.identified = np.where(ok, use, self.identified)
+        self._set_model()
 
     def _predict(self, t: float, y: np.ndarray, u: np.ndarray, dropped: np.ndarray) -> np.ndarray:
         """y with its dropped samples replaced by the model in use's prediction from the latest estimate."""
@@ -319,74 +406,60 @@ class SelfTuningEstimator:
         return np.where(dropped, z + u / m, y)
 
     def _advance(self, h: float, y: np.ndarray, u: np.ndarray) -> None:
-        n = self._eq.n
-        j1 = np.arange(1, n + 1)
-        held = h**j1 / j1  # int_0^h sigma^j
-        wb = h**j1 / (j1 + 1)  # linear interpolant: weight of the interval's end value
-        wa = held - wb  # and of its start value
-        local_s = self._y_prev[:, None] * wa + y[:, None] * wb
-        local_j = u[:, None] * (held - wb) - self._u_prev[:, None] * wa
-        for w in self._windows:
-            if w is None:
-                continue
-            s0, s1 = w.s, w.s + h
-            T = shift(s0, n)
-            w.Ys += np.einsum("rj,ij->ri", local_s, T)  # einsum, not matmul: the same bits for any batch size
-            w.Ju += np.einsum("rj,ij->ri", local_j, T)
-            w.Uu += u[:, None] * ((s1**j1 - s0**j1) / j1)
-            w.s = s1
+        """Every started window's moments over the interval of h s that ends at this sample: one product."""
+        self._tables.interval(h)
+        for j, s in enumerate(self._age):
+            if s is not None:
+                self._weights[j] = self._tables.step(s)
+                self._age[j] = s + h
+        V = self._values  # rows: Ys, Ju, Uu; columns: the factors of A, B, H
+        V[:, 0, 0], V[:, 0, 1] = self._y_prev, y
+        V[:, 1, 0], V[:, 1, 1], V[:, 1, 2] = -self._u_prev, -u, u
+        V[:, 2, 2] = u
+        # einsum, not matmul: the same bits for any batch size
+        self._moments += np.einsum("rkp,wpj->wrkj", V, self._weights)
 
-    def _solution(self, w: _Window) -> SelfTuningEstimate:
-        m = self.mass
-        a, b = -self.damping / m, -self.stiffness / m
-        mom = Moments(Y=w.Ys + w.Ju / m[:, None], V=w.Uu / m[:, None], z=self._y_prev - self._u_prev / m)
-        gamma = self._eq.solve(w.s, a, b, mom)
-        i = self._i
-        wx0, wv0 = gamma[:, i["x0"]], gamma[:, i["xdot0"]]
-        if self._run_x0 is not None:
-            x0, v0 = self._run_x0
-        elif w is self._windows[0]:
-            x0, v0 = wx0, wv0
-        else:
-            x0 = v0 = np.full(self.n_runs, np.nan)
-        return SelfTuningEstimate(
-            x_int=w.x_int_offset + gamma[:, i["x_int"]],
-            x=gamma[:, i["x"]],
-            xdot=gamma[:, i["xdot"]],
-            x0=x0,
-            xdot0=v0,
-            window_x0=wx0,
-            window_xdot0=wv0,
-            window_start=w.t_start,
-            bias=None if self._i_bias is None else gamma[:, self._i_bias],
-            mass=self.mass.copy(),
-            damping=self.damping.copy(),
-            stiffness=self.stiffness.copy(),
-            identified=self.identified.copy(),
-        )
+    def _solve(self, j: int) -> np.ndarray:
+        """gamma (n_runs, n_eq) of window j with each run's model in use."""
+        n, m2, M = self._tables.n, self._m2, self._moments[j]
+        mu = self._mu
+        np.add(M[:, 0], M[:, 1] / m2, out=mu[:, :n])
+        np.divide(M[:, 2], m2, out=mu[:, n : 2 * n])
+        mu[:, 2 * n] = self._y_prev - self._u_prev / self.mass
+        return self._tables.solve(self._age[j], self._a3, self._b3, mu)
 
     def _estimate(self, tol: float) -> SelfTuningEstimate | None:
-        cfg = self.config.estimator
-        live = sorted(
-            (w for w in self._windows if w is not None and w.s >= cfg.eps - tol), key=lambda w: w.s, reverse=True
-        )
+        cfg, age, i = self.config.estimator, self._age, self._i
+        live = sorted((j for j, s in enumerate(age) if s is not None and s >= cfg.eps - tol), key=age.__getitem__)
         if not live:
             return None
-        old = self._solution(live[0])
+        oldest = live[-1]
+        old = self._solve(oldest)
+        if self._run_x0 is not None:
+            x0, v0 = self._run_x0
+        elif oldest == 0:
+            x0, v0 = old[:, i["x0"]], old[:, i["xdot0"]]
+        else:
+            x0 = v0 = np.full(self.n_runs, np.nan)
         weight = 1.0
         if len(live) > 1 and cfg.fade > 0:
-            weight = min(1.0, max(0.0, (cfg.t_max - live[0].s) / cfg.fade))
-        if weight == 1.0:
-            return old
-        new = self._solution(live[1])
-        mixed = {n: weight * getattr(old, n) + (1 - weight) * getattr(new, n) for n in ("x_int", "x", "xdot")}
-        if old.bias is not None:
-            mixed["bias"] = weight * old.bias + (1 - weight) * new.bias
-        dominant = old if weight >= 0.5 else new
+            weight = min(1.0, max(0.0, (cfg.t_max - age[oldest]) / cfg.fade))
+        columns = [i["x"], i["xdot"]] + ([] if self._i_bias is None else [self._i_bias])
+        x_int = self._offset[oldest] + old[:, i["x_int"]]
+        values = [old[:, c] for c in columns]
+        dominant, gamma = oldest, old
+        if weight != 1.0:
+            nxt = live[-2]
+            new = self._solve(nxt)
+            x_int = weight * x_int + (1 - weight) * (self._offset[nxt] + new[:, i["x_int"]])
+            values = [weight * v + (1 - weight) * new[:, c] for v, c in zip(values, columns, strict=True)]
+            if weight < 0.5:
+                dominant, gamma = nxt, new
         return SelfTuningEstimate(
-            x0=old.x0, xdot0=old.xdot0, window_x0=dominant.window_x0, window_xdot0=dominant.window_xdot0,
-            window_start=dominant.window_start, mass=old.mass, damping=old.damping, stiffness=old.stiffness,
-            identified=old.identified, **mixed,
+            x_int=x_int, x=values[0], xdot=values[1], x0=x0, xdot0=v0, window_x0=gamma[:, i["x0"]],
+            window_xdot0=gamma[:, i["xdot0"]], window_start=self._start[dominant],
+            bias=None if self._i_bias is None else values[2], mass=self.mass, damping=self.damping,
+            stiffness=self.stiffness, identified=self.identified,
         )  # fmt: skip
 
 

@@ -42,14 +42,16 @@ WINDOW_RUN_BYTES = 200
 # accfb-compare: seven estimators (the self-tuning one too), three errors each, (runs, instants) of float64
 COMPARE_BYTES_PER_RUN_SAMPLE = 7 * 3 * 8
 # identification (--identify, and accfb-compare's self-tuning column), per run of a batch: the identifier's
-# state with the bias unknown (about 4.6 kB, from the arrays' shapes: normal equations, the error's
-# recursion and its rows, the noise level's regression) and its temporaries while folding and solving
-# (about 14 kB), and the self-tuning estimator's windows; rounded up
-IDENTIFY_RUN_BYTES = 24_000
-# the self-tuning estimator's tables of P(t) in (a, b) per window age (selftuning._Affine: three matrices
-# of up to 6 x 6 per age, and the dict), and the most it keeps
-IDENTIFY_TABLE_ENTRY_BYTES = 1_500
-IDENTIFY_TABLE_MAX_ENTRIES = 50_000
+# state with the bias unknown (normal equations, the error's recursion and its 16 rows, the noise level's
+# regression), its temporaries while folding and solving, and the self-tuning estimator's windows: measured
+# (tracemalloc) at a peak of 40 kB per run over 400 runs of the bias set; rounded up
+IDENTIFY_RUN_BYTES = 48_000
+# the self-tuning estimator's tables per window age (selftuning._Tables: the three pieces of [P | Q] in
+# (a, b), up to 8 x 19 each with the bias set, the step's weights, and the dicts), the most it keeps,
+# and the ages it makes ahead of the one in use (a block)
+IDENTIFY_TABLE_ENTRY_BYTES = 4_500
+IDENTIFY_TABLE_MAX_ENTRIES = 20_000
+IDENTIFY_TABLE_AHEAD = 128
 # accfb-sim --identify (and a kept run), per instant: the trace's four float and one bool identification
 # columns, and up to nine more recorded series (m, c, k, the bias: estimate and true; excited)
 IDENTIFY_BYTES_PER_SAMPLE = 40 + 9 * FILE_BYTES_PER_POINT
@@ -107,7 +109,7 @@ def window_bytes(windows: int, samples: int, n_runs: int) -> int:
 
 def identify_bytes(n_runs: int, t_max: float, period: float) -> int:
     """The identification of ``n_runs`` runs at once: each run's state and the self-tuning estimator's tables."""
-    ages = min(t_max / period + 2, IDENTIFY_TABLE_MAX_ENTRIES)
+    ages = min(t_max / period + 2 + IDENTIFY_TABLE_AHEAD, IDENTIFY_TABLE_MAX_ENTRIES)
     return int(n_runs * IDENTIFY_RUN_BYTES + ages * IDENTIFY_TABLE_ENTRY_BYTES)
 
 
