@@ -77,20 +77,27 @@ def slug(name: str) -> str:
 
 
 class Errors:
-    """Collects each estimator's errors per run and time: (n_runs, T) arrays."""
+    """Collects each estimator's errors per run and time: ``err[name][quantity]``, (n_runs, T) arrays."""
 
     def __init__(self, names, n_runs: int, n: int) -> None:
         self.t = np.zeros(n)
-        self.err = {e: {q: np.full((n_runs, n), np.nan) for q in QUANTITIES} for e in names}
+        self._all = {e: np.full((len(QUANTITIES), n_runs, n), np.nan) for e in names}  # x, xdot, int x
+        self.err = {e: dict(zip(QUANTITIES, a, strict=True)) for e, a in self._all.items()}
+        self._truth: tuple | None = None  # (step, k, its x, xdot, int x with NaN where the loop is lost)
 
     def put(self, name: str, step, est) -> None:
         self.t[step.k] = step.t
         if est is None:
             return
-        e = self.err[name]
-        lost = ~np.isfinite(step.u)  # an unstable loop (see run_batch): its errors are no longer errors
-        for q, values in estimation_errors(step.x, step.xdot, step.x_int, est.x, est.xdot, est.x_int).items():
-            e[q][:, step.k] = np.where(lost, np.nan, values)
+        if self._truth is None or self._truth[0] is not step or self._truth[1] != step.k:  # once per step of a loop
+            truth = (step.x, step.xdot, step.x_int)
+            lost = ~np.isfinite(step.u)  # an unstable loop (see run_batch): its errors are no longer errors
+            if lost.any():
+                truth = tuple(np.where(lost, np.nan, v) for v in truth)
+            self._truth = (step, step.k, *truth)
+        errors = estimation_errors(*self._truth[2:], est.x, est.xdot, est.x_int)
+        now = self._all[name][:, :, step.k]
+        now[0], now[1], now[2] = errors["x_err"], errors["xdot_err"], errors["x_int_err"]
 
 
 def compare(sc: Scenario, seeds, model=None, mismatch: float = 0.0, closed_loop_each: bool = False) -> Errors:
