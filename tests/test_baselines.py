@@ -51,10 +51,19 @@ def test_kalman_gain_converges_to_the_riccati_solution():
 
 
 @pytest.mark.parametrize("each", [False, True], ids=["shared-loop", "closed-loop-each"])
-def test_comparison_recording_holds_every_estimators_series(tmp_path, each, compare_recording):
+def test_comparison_recording_holds_every_estimators_series(tmp_path, monkeypatch, each, compare_recording):
+    """The recorded run's series; with --closed-loop-each the recorded run has a loop per estimator.
+
+    The metrics table (five fixed 2 s comparisons) is the shared fixture's; here, where it would
+    be made once more in the other mode, the CLI's call of it is checked instead."""
     if each:
+        from accfb_mujoco.cli import compare as compare_cli
+
+        asked = []
+        monkeypatch.setattr(compare_cli, "metrics_table", lambda each, *a, **k: asked.append(each) or "(table)")
         out = tmp_path / "compare.rrd"
         assert main(["--noise-snr", "25", "--seeds", "2", "--out", str(out), "--closed-loop-each"]) == 0
+        assert asked == [True]
     else:
         out = compare_recording
     rec = recording.load(out)
@@ -68,8 +77,10 @@ def test_comparison_recording_holds_every_estimators_series(tmp_path, each, comp
 
 def test_a_diverging_loop_is_reported_unstable_not_a_traceback():
     """c and k 90 % too small in every estimator: the loops blow up, and the table says so."""
+    from accfb_mujoco.numerics.metrics import RMS_WINDOW
     from accfb_mujoco.simulation.compare import compare, rms
     from accfb_mujoco.simulation.loop import Scenario
 
-    errors = compare(Scenario(equations="integral"), [1], mismatch=-0.9)
+    # the loops diverge within 0.13 s: a run just past the start of the RMS window shows it
+    errors = compare(Scenario(equations="integral", duration=RMS_WINDOW[0] + 0.1), [1], mismatch=-0.9)
     assert np.isinf(rms(errors, "algebraic")[0])

@@ -22,6 +22,7 @@ from accfb_mujoco.cli import mc as mc_cli
 from accfb_mujoco.cli import sim as sim_cli
 from accfb_mujoco.cli import sweep as sweep_cli
 from accfb_mujoco.cli.inputs import EXIT_DIVERGED
+from accfb_mujoco.numerics.metrics import RMS_WINDOW
 from accfb_mujoco.numerics.noise import SEED_MAX, SNR_LIMIT_DB
 from accfb_mujoco.simulation import messages
 from accfb_mujoco.simulation.loop import run_batch
@@ -326,6 +327,9 @@ def test_mc_counts_and_marks_diverged_runs(tmp_path, capsys):
 def test_an_unstable_baseline_in_closed_loop_each_is_a_result(tmp_path, monkeypatch, capsys):
     """c and k 90 % low in every estimator: some loops diverge; the command still succeeds and says which."""
     monkeypatch.setattr(compare_cli, "metrics_table", lambda *args, **kwargs: "(table)")
+    # the loops diverge within 0.13 s: a recorded run just past the start of the RMS window shows it
+    short = compare_cli.scenario
+    monkeypatch.setattr(compare_cli, "scenario", lambda **fields: short(duration=RMS_WINDOW[0] + 0.1, **fields))
     out = tmp_path / "c.rrd"
     code, text, err = call(compare_cli.main, ["--closed-loop-each", "--mismatch", "-0.9", "--out", str(out)], capsys)
     assert code == 0 and out.is_file()
