@@ -566,11 +566,13 @@ class Identifier:
         SWW = _propagate(S0E, tau) + np.matmul(np.swapaxes(e, 1, 2), e)
         return P, K, SWW
 
-    def _commit_fold(self, w: _Window, t: float, which: np.ndarray) -> None:
-        P, K, SWW = self._fold(w, np.full(self.n_runs, t))
+    def _commit_fold(self, w: _Window, t, which: np.ndarray) -> None:
+        """Fold the pending rows of the runs ``which`` at t (s: one time, or each run's)."""
+        t = np.full(self.n_runs, t) if np.ndim(t) == 0 else t
+        P, K, SWW = self._fold(w, t)
         if which.all():
             w.P, w.K, w.SWW = P, K, SWW
-            w.t_row = np.full(self.n_runs, t)
+            w.t_row = t.copy()
         else:
             w.P = np.where(which[:, None, None, None], P, w.P)
             w.K = np.where(which[:, None, None, None], K, w.K)
@@ -661,6 +663,9 @@ class Identifier:
     def _solve(self, t: float) -> Identification:
         cfg, w, n, ns = self.config, self._window, self.n_runs, self._ns
         current = t - w.t_start >= cfg.min_age
+        pending = w.pending > 0
+        if pending.any():  # the rows since the latest fold, folded now: the error (ID-5) needs them
+            self._commit_fold(w, self._t_last, pending)
         Nw, Gw, Mw, Cinv = self._reduce(w)
         c1 = current[:, None, None]
         N = self._N + np.where(c1, Nw, 0.0)
@@ -687,7 +692,7 @@ class Identifier:
             # Sum over i, i' of theta_i theta_i' P^(ii') = X + X^T, X over the kept pairs, the diagonal ones halved
             pair = theta[:, _PAIR_I] * theta[:, _PAIR_J] * _PAIR_WEIGHT
             X = _pair_sum(pair, self._P)
-            Xw = _pair_sum(pair, self._fold(w, self._t_last)[0])  # the rows not yet folded too
+            Xw = _pair_sum(pair, w.P)  # the rows not yet folded were folded above
             X = X + np.where(c1, np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", Mw, Xw), Mw), 0.0)
             Ptheta = X + np.swapaxes(X, 1, 2)  # P^(ii') + P^(i'i), as kept by _advance
             cov = np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", inv.inverse, Ptheta), inv.inverse)
