@@ -51,21 +51,25 @@ def test_kalman_gain_converges_to_the_riccati_solution():
 
 
 @pytest.mark.parametrize("each", [False, True], ids=["shared-loop", "closed-loop-each"])
-def test_comparison_recording_holds_every_estimators_series(tmp_path, monkeypatch, each, compare_recording):
+def test_comparison_recording_holds_every_estimators_series(tmp_path, monkeypatch, request, each):
     """The recorded run's series; with --closed-loop-each the recorded run has a loop per estimator.
 
     The metrics table (five fixed 2 s comparisons) is the shared fixture's; here, where it would
-    be made once more in the other mode, the CLI's call of it is checked instead."""
+    be made once more in the other mode, the CLI's call of it is checked instead, and the
+    recorded run (seven loops) ends just past the start of the RMS window."""
     if each:
         from accfb_mujoco.cli import compare as compare_cli
+        from accfb_mujoco.numerics.metrics import RMS_WINDOW
 
         asked = []
         monkeypatch.setattr(compare_cli, "metrics_table", lambda each, *a, **k: asked.append(each) or "(table)")
+        short = compare_cli.scenario
+        monkeypatch.setattr(compare_cli, "scenario", lambda **fields: short(duration=RMS_WINDOW[0] + 0.1, **fields))
         out = tmp_path / "compare.rrd"
         assert main(["--noise-snr", "25", "--seeds", "2", "--out", str(out), "--closed-loop-each"]) == 0
         assert asked == [True]
     else:
-        out = compare_recording
+        out = request.getfixturevalue("compare_recording")  # only here: the other case need not wait for it
     rec = recording.load(out)
     duration = rec.config["scenario"]["duration"]
     for q in QUANTITIES:
