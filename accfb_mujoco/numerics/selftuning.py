@@ -179,13 +179,14 @@ class _Tables:
         self._unit = np.eye(2 * n + 1)
         self._steps: dict[tuple[float, float], np.ndarray] = {}
         self._augmented: dict[float, tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = {}
-        self._h_prev: float | None = None
+        self._h_key: float | None = None  # the latest interval, rounded: the key of the step tables
         self._uses: tuple[bool, bool] | None = None  # whether [P | Q] depends on a, on b at all
 
     def interval(self, h: float) -> None:
         """Tell the tables the latest interval h (s): blocks ahead only while it repeats."""
-        self._block = self.BLOCK if self._h_prev is not None and round(h, 15) == round(self._h_prev, 15) else 1
-        self._h_prev, self._h = h, h
+        key = round(h, 15)
+        self._block = self.BLOCK if key == self._h_key else 1
+        self._h, self._h_key = h, key
 
     def _ages(self, s: float) -> np.ndarray:
         return s + self._h * np.arange(self._block)
@@ -193,8 +194,7 @@ class _Tables:
     def step(self, s0: float) -> np.ndarray:
         """[A, B, H] (3, n) of the latest interval h from age s0."""
         h = self._h
-        key = (round(s0, 12), round(h, 15))
-        rows = self._steps.get(key)
+        rows = self._steps.get((round(s0, 12), self._h_key))
         if rows is None:
             if len(self._steps) >= self.MAX_CACHED:
                 self._steps.clear()
@@ -206,7 +206,7 @@ class _Tables:
             T = binom * s[:, None, None] ** power  # (block, n, n), as quadrature.shift
             block = np.einsum("kij,pj->kpi", T, np.stack([held - wb, wb, held]))
             for sk, rows_k in zip(s.tolist(), block, strict=True):
-                self._steps[(round(sk, 12), round(h, 15))] = rows_k
+                self._steps[(round(sk, 12), self._h_key)] = rows_k
             rows = block[0]
         return rows
 
