@@ -36,9 +36,11 @@ apart, so that
 .. math::
     Y_n = Y^{\rm samples}_n + J_n / m, \qquad V_n = \frac{1}{m} \int_0^t \tau^n u\,d\tau,
 
-and P(t) and q(t) are affine in a = -c/m and b = -k/m. Every sample solves each live window with
-each run's current model: a model change takes effect at once, on the whole window's data, with
-O(1) work per sample and no history kept. The quadrature is the linear interpolant of z
+and P(t) and q(t) are affine in a = -c/m and b = -k/m. Every sample solves the window that
+supplies the estimate (two in the cross-fade) with each run's current model: a model change takes
+effect at once, on the whole window's data, with O(1) work per sample and no history kept. The
+model changes only at a refresh, so gamma = P(s)^-1 Q(s) mu is computed as G(s) mu with
+G = P^-1 Q made in one solve for the window's ages until the next refresh. The quadrature is the linear interpolant of z
 (model-free, O(h^2); the algebraic estimator's ``quadrature`` setting is not used).
 
 **Dropped samples.** A non-finite y is a dropped read. The identifier joins the read samples
@@ -60,6 +62,7 @@ from .identification import Identification, Identifier, IdentifierConfig
 from .quadrature import _shift_tables, zoh_step
 
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
+PLAN_MATRICES = 1024  # the most matrices (runs times ages) of one plan of SelfTuningEstimator._plan
 CERTAIN = 1e4  # a rejection of the prior beyond this many times SelfTuningConfig.prior_chi2 acts at once
 
 
@@ -159,7 +162,7 @@ class _Tables:
 
     kept as the rows [A, B, H], shape (3, n), per (s0, h).
 
-    **The solve.** q(s) is linear in mu = [Y_0..Y_(n-1), V_0..V_(n-1), z]: probed on the unit
+    **The solve.** q(s) is linear in mu = [Y_0..Y_(ny-1), V_0..V_(nv-1), z (if used)]: probed on the unit
     moments, q = Q(s) mu. P and Q are affine in (a, b), so the augmented [P | Q] is the sum of
     three matrices per age (a piece that is zero for the set is left out).
 
@@ -174,12 +177,18 @@ class _Tables:
 
     def __init__(self, eq: EquationSet) -> None:
         self.eq = eq
-        self.n = n = max(eq.n_y_moments, eq.n_v_moments)
+        self.n = max(eq.n_y_moments, eq.n_v_moments)
         self.n_eq = len(eq.unknowns)
-        self._unit = np.eye(2 * n + 1)
+        # mu holds the moments the right-hand side uses: Y_0..Y_(ny-1), V_0..V_(nv-1), and z if it is used
+        self.ny, self.nv = eq.n_y_moments, eq.n_v_moments
+        probe = Moments(Y=np.zeros((1, self.ny)), V=np.zeros((1, self.nv)), z=np.ones(1))
+        self.uses_z = bool(np.any(eq.rhs(1.3, 0.5, 0.5, probe)))
+        self.n_mu = self.ny + self.nv + int(self.uses_z)
+        self._unit = np.eye(self.n_mu)
         self._steps: dict[tuple[float, float], np.ndarray] = {}
         self._augmented: dict[float, tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = {}
         self._h_key: float | None = None  # the latest interval, rounded: the key of the step tables
+        self._h, self._block = float("nan"), 1
         self._uses: tuple[bool, bool] | None = None  # whether [P | Q] depends on a, on b at all
 
     def interval(self, h: float) -> None:
@@ -187,6 +196,16 @@ class _Tables:
         key = round(h, 15)
         self._block = self.BLOCK if key == self._h_key else 1
         self._h, self._h_key = h, key
+
+    @property
+    def h(self) -> float:
+        """The latest interval in s."""
+        return self._h
+
+    @property
+    def block(self) -> int:
+        """How many ages ahead the tables are made: ``BLOCK`` on a uniform grid, else 1."""
+        return self._block
 
     def _ages(self, s: float) -> np.ndarray:
         return s + self._h * np.arange(self._block)
@@ -220,7 +239,9 @@ class _Tables:
             t = self._ages(s)
             U = exact_constant_moments(t[:, None], n)  # the linear interpolant integrates constants exactly
             unit = np.broadcast_to(unit, (t.size, *unit.shape))  # the unit moments at every age
-            mom = Moments(Y=unit[..., :n], V=unit[..., n : 2 * n], z=unit[..., 2 * n])
+            ny, nv = self.ny, self.nv
+            z = unit[..., ny + nv] if self.uses_z else np.zeros(unit.shape[:-1])
+            mom = Moments(Y=unit[..., :ny], V=unit[..., ny : ny + nv], z=z)
             A0, Aa, Ab = (
                 np.concatenate(
                     [
@@ -243,17 +264,6 @@ class _Tables:
             pieces = (A0[0], Aa[0] if self._uses[0] else None, Ab[0] if self._uses[1] else None)
         return pieces
 
-    def solve(self, s: float, a3: np.ndarray, b3: np.ndarray, mu: np.ndarray) -> np.ndarray:
-        """gamma (n_runs, n_eq) from P(s) gamma = Q(s) mu, with a3, b3 (n_runs, 1, 1) and mu (n_runs, 2n + 1)."""
-        A0, Aa, Ab = self.augmented(s)
-        A = A0 if Aa is None else A0 + a3 * Aa
-        A = A if Ab is None else A + b3 * Ab
-        if A.ndim == 2:
-            A = np.broadcast_to(A, (mu.shape[0], *A0.shape))
-        ne = self.n_eq
-        q = np.einsum("rij,rj->ri", A[:, :, ne:], mu)
-        return np.linalg.solve(A[:, :, :ne], q[:, :, None])[:, :, 0]
-
 
 class SelfTuningEstimator:
     """The algebraic state estimate with an identified model; see the module docstring.
@@ -272,8 +282,8 @@ class SelfTuningEstimator:
     t (the force under which y was read); the first sample's force is the one acting before it.
 
     The windows are stacked: their model-free moments are one array, advanced by one product per
-    sample. Per sample only the window that supplies the estimate is solved (two in the
-    cross-fade), with the model in use, whose derived arrays change only at a refresh.
+    sample. Per sample only the window that supplies the estimate is evaluated (two in the
+    cross-fade), one product with its plan G = P^-1 Q for the model in use (:meth:`_plan`).
     """
 
     def __init__(
@@ -310,7 +320,8 @@ class SelfTuningEstimator:
         self._moments = np.zeros((n_windows, n_runs, 3, n))
         self._weights = np.zeros((n_windows, 3, n))  # the step's [A, B, H] per window (zero: not started)
         self._values = np.zeros((n_runs, 3, 3))  # what multiplies A, B, H in each of the three moments
-        self._mu = np.empty((n_runs, 2 * n + 1))
+        self._mu = np.empty((n_runs, self._tables.n_mu))  # a window's mu = [Y, V, z] with the model's m
+        self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
         self._run_x0: tuple[np.ndarray, np.ndarray] | None = None
         self._t_prev: float | None = None
         self._y_prev = self._u_prev = None
@@ -322,8 +333,9 @@ class SelfTuningEstimator:
         """The arrays derived from the model in use, for the solves until the next change."""
         m = self.mass
         self._m2 = m[:, None]
-        self._a3 = (-self.damping / m)[:, None, None]
-        self._b3 = (-self.stiffness / m)[:, None, None]
+        self._a4 = (-self.damping / m)[:, None, None, None]
+        self._b4 = (-self.stiffness / m)[:, None, None, None]
+        self._plans = [None] * len(self._plans)
 
     def update(self, t: float, y, u) -> SelfTuningEstimate | None:
         """Take the sample y (m/s^2, NaN if dropped) read at t (s) under the force u (N); the estimate or None."""
@@ -370,6 +382,7 @@ class SelfTuningEstimator:
         self._age[j], self._start[j] = 0.0, t
         self._offset[j] = offset
         self._moments[j] = 0.0
+        self._plans[j] = None
 
     def _adopt(self, ident: Identification) -> None:
         """(ST-1): the excited runs use their identified model where it rejects the prior, else the prior."""
@@ -420,13 +433,43 @@ class SelfTuningEstimator:
         self._moments += np.einsum("rkp,wpj->wrkj", V, self._weights)
 
     def _solve(self, j: int) -> np.ndarray:
-        """gamma (n_runs, n_eq) of window j with each run's model in use."""
-        n, m2, M = self._tables.n, self._m2, self._moments[j]
-        mu = self._mu
-        np.add(M[:, 0], M[:, 1] / m2, out=mu[:, :n])
-        np.divide(M[:, 2], m2, out=mu[:, n : 2 * n])
-        mu[:, 2 * n] = self._y_prev - self._u_prev / self.mass
-        return self._tables.solve(self._age[j], self._a3, self._b3, mu)
+        """gamma (n_runs, n_eq) of window j with each run's model in use: one product with its plan."""
+        key = round(self._age[j], 12)
+        plan = self._plans[j]
+        if plan is None or key not in plan[0]:
+            plan = self._plans[j] = self._plan(self._age[j])
+        tables, m2, M = self._tables, self._m2, self._moments[j]
+        ny, nv, mu = tables.ny, tables.nv, self._mu
+        np.add(M[:, 0, :ny], M[:, 1, :ny] / m2, out=mu[:, :ny])
+        np.divide(M[:, 2, :nv], m2, out=mu[:, ny : ny + nv])
+        if tables.uses_z:
+            mu[:, ny + nv] = self._y_prev - self._u_prev / self.mass
+        return np.einsum("rij,rj->ri", plan[1][:, plan[0][key]], mu)
+
+    def _plan(self, s: float) -> tuple[dict[float, int], np.ndarray]:
+        r"""G(s) = P(s)^-1 Q(s) (gamma = G mu) with the model in use, at a window's ages from s on.
+
+        Made for the ages of the samples until the next refresh, when the model can change (at most
+        ``_Tables.BLOCK`` ages, and at most ``PLAN_MATRICES`` matrices for all runs), in one solve;
+        each matrix is solved on its own, so the numbers do not depend on how many runs or ages
+        share the solve.
+        """
+        tables = self._tables
+        h = tables.h
+        steps = int(np.ceil((self._next_refresh - self._t_prev) / h - 1e-6)) if np.isfinite(self._next_refresh) else 1
+        count = max(1, min(steps, tables.block, PLAN_MATRICES // self.n_runs))
+        ages = (s + h * np.arange(count)).tolist()
+        ages[0] = s
+        pieces = [tables.augmented(a) for a in ages]
+        A = np.stack([p[0] for p in pieces])  # (ages, n_eq, n_eq + n_mu)
+        if pieces[0][1] is not None:
+            A = A + self._a4 * np.stack([p[1] for p in pieces])
+        if pieces[0][2] is not None:
+            A = A + self._b4 * np.stack([p[2] for p in pieces])
+        A = np.broadcast_to(A, (self.n_runs, *A.shape[-3:]))
+        ne = tables.n_eq
+        G = np.linalg.solve(A[..., :ne], A[..., ne:])  # (runs, ages, n_eq, n_mu)
+        return {round(a, 12): k for k, a in enumerate(ages)}, G
 
     def _estimate(self, tol: float) -> SelfTuningEstimate | None:
         cfg, age, i = self.config.estimator, self._age, self._i
