@@ -149,6 +149,17 @@ def test_a_stop_keeps_what_finished_and_resume_completes_it(tmp_path, capsys, mo
     assert table.equals(reference[0], check_metadata=True)
 
 
+def test_the_local_cluster_keeps_its_housekeeping_slow_and_its_profiler_off(dask_cluster):
+    """The workers get the cluster's settings (through their nannies): what keeps Dask's own CPU small."""
+    import dask
+    from distributed import Client
+
+    keys = [*engine_mod.HOUSEKEEPING, "distributed.worker.profile.enabled"]
+    with Client(dask_cluster, set_as_default=False) as client:
+        seen = client.run(lambda: [dask.config.get(k) for k in keys])
+    assert len(seen) == 2 and all(v == [*engine_mod.HOUSEKEEPING.values(), False] for v in seen.values())
+
+
 # ---- faults and bad input --------------------------------------------------------------------------
 
 

@@ -39,6 +39,18 @@ ADDRESS = re.compile(r"^tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):(\d{1,5})$")
 CONNECT_TIMEOUT_S = 20  # an external scheduler that does not answer by then is reported
 TASKS = "accfb_mujoco.sweeps.tasks"  # what the workers import
 IN_FLIGHT_PER_THREAD = 3  # tasks submitted ahead per worker thread: enough to keep them busy
+# Dask's periodic housekeeping on a local cluster, made less frequent: by default every server
+# (scheduler, nanny, worker) checks its event loop's health every 20 ms (for a warning of a loop
+# blocked for 3 s), reads the machine's CPU, memory, network and disk counters every 0.5 s (for
+# the dashboard's plots) and its process' memory every 0.1 s (to pause, or restart, a worker near
+# its memory limit, which a sweep's check of its memory budget keeps it far from). On a sweep of
+# tasks of about a second, that was about 10 % of a core (1 s of CPU on a 10 s sweep, bench.py).
+HOUSEKEEPING = {
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.system-monitor.disk": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+}
 
 
 class EngineError(RuntimeError):
@@ -270,9 +282,11 @@ def local_cluster(workers: int | None = None, dashboard: int | None = None):
 
     quiet()
     count = workers or len(os.sched_getaffinity(0))
-    config = {"distributed.worker.multiprocessing-method": _start_method()}  # for the nannies' restarts too
-    if dashboard is None:
-        config |= {"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}
+    config = {"distributed.worker.multiprocessing-method": _start_method()} | HOUSEKEEPING  # restarts too
+    if dashboard is None:  # no pages, and no statistical profiler: it samples the running task's stack
+        # every 10 ms for the dashboard's profile page, about 5 % of a worker's core
+        config |= {"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": [],
+                   "distributed.worker.profile.enabled": False}  # fmt: skip
     with dask.config.set(config):
         cluster = LocalCluster(
             n_workers=count, threads_per_worker=1, processes=True, host="127.0.0.1",
