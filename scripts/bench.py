@@ -120,11 +120,7 @@ def main() -> None:
     parser.add_argument("--breakdown", action="store_true", help="split a single run's step into its parts")
     parser.add_argument("--check", action="store_true", help="exit with status 1 when a speed ratio misses its target")
     parser.add_argument("--sweep-only", action="store_true", help="only accfb-sweep on Dask: overhead, scaling, memory")
-    parser.add_argument("--sweep-child", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.sweep_child is not None:
-        sweep_child(args.sweep_child)
-        return
     if args.sweep_only:
         _print(sweep_rows(args.quick))
         return
@@ -296,58 +292,16 @@ def _check(ratios: dict, check: bool) -> None:
 SWEEP_GRID = ["--grid", "noise_snr_db=20,30", "equations=paper,integral"]  # 4 settings
 
 
-def sweep_child(argv: list[str]) -> None:
-    """Run accfb-sweep ARGV in this fresh process; print JSON: CPU s of this process and of every process the
-    cluster started (read just before it closes), this process' peak RSS, the tasks' hosts."""
-    import json
-    import os
-
-    import psutil
-
-    from accfb_mujoco.cli import sweep as cli
-    from accfb_mujoco.sweeps import engine as engine_mod
-
-    seen = {"workers_cpu": 0.0, "hosts": []}
-    real = engine_mod.open_engine
-
-    class Spy:
-        def __init__(self, *a, **k):
-            self.context = real(*a, **k)
-
-        def __enter__(self):
-            self.engine = self.context.__enter__()
-            return self.engine
-
-        def __exit__(self, *exc):
-            total = 0.0
-            for p in psutil.Process().children(recursive=True):  # fork server, workers (and what they reaped)
-                try:
-                    t = p.cpu_times()
-                    total += t.user + t.system + t.children_user + t.children_system
-                except psutil.Error:
-                    pass
-            seen["workers_cpu"] = total
-            if self.engine.client is not None:
-                seen["hosts"] = sorted({w.split("//")[1].split(":")[0] for w in self.engine.client.nthreads()})
-            return self.context.__exit__(*exc)
-
-    cli.open_engine = Spy
-    with open(os.devnull, "w") as null:
-        stdout, sys.stdout = sys.stdout, null
-        try:
-            code = cli.sweep_main(argv)
-        finally:
-            sys.stdout = stdout
-    me = resource.getrusage(resource.RUSAGE_SELF)
-    print(json.dumps(dict(seen, code=code, driver_cpu=me.ru_utime + me.ru_stime, driver_rss_mib=me.ru_maxrss / 1024)))
-
-
 def sweep_command(argv: list[str]) -> dict:
-    """accfb-sweep ARGV in a fresh process (startup, imports and cluster included): wall s and its JSON report."""
+    """accfb-sweep ARGV in a fresh process (startup, imports and cluster included): wall s and its JSON report.
+
+    The process is scripts/sweep_child.py, whose ``__main__`` is as light as the console script's.
+    """
     import json
 
+    child = str(Path(__file__).with_name("sweep_child.py"))
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, __file__, "--sweep-child", *argv], check=True, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, child, *argv], check=True, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     report = json.loads(out.stdout.strip().splitlines()[-1])
     assert report["code"] == 0, out.stderr
