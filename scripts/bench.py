@@ -311,21 +311,31 @@ def sweep_command(argv: list[str]) -> dict:
 def sweep_rows(quick: bool) -> list[tuple[str, str, str]]:
     """The figures of issue 12: overhead per core against in-process batched runs, scaling, driver memory.
 
-    Each command runs in a fresh process (imports, cluster start and stop included), in turns, and
-    the best of ``repeat`` turns counts: on a shared machine the slowest turns measure the others.
+    Each command runs in a fresh process (imports, cluster start and stop included), in turns (in
+    the reverse order every other turn), and the best of ``repeat`` turns counts: on a shared
+    machine the slowest turns measure the others. The CPU ratios are given turn by turn too, each
+    against the in-process run of its own turn.
     """
     rows = []
-    runs, repeat = (125, 1) if quick else (500, 3)  # per setting: 4 settings, 2,000 runs
+    runs, repeat = (125, 1) if quick else (500, 5)  # per setting: 4 settings, 2,000 runs
     base = [*SWEEP_GRID, "--runs", str(runs), "--out", str(Path(tempfile.mkdtemp()) / "s.rrd")]
     configs = {0: ["--scheduler", "none"], 1: ["--workers", "1"], 2: ["--workers", "2"]}
     best_of: dict[int, dict] = {}
-    for _ in range(repeat):
-        for workers, extra in configs.items():
+    turn_ratios: dict[int, list[float]] = {1: [], 2: []}  # CPU against the in-process run of the same turn
+    for turn in range(repeat):
+        # every other turn in the reverse order: a drift in the machine's load lands on both sides
+        order = list(configs.items()) if turn % 2 == 0 else list(configs.items())[::-1]
+        cpu = {}
+        for workers, extra in order:
             r = sweep_command([*base, *extra])
             assert workers == 0 or r["hosts"] == ["127.0.0.1"], r["hosts"]
+            cpu[workers] = r["cpu"]
             old = best_of.get(workers)
-            best_of[workers] = r if old is None else dict(r, wall=min(r["wall"], old["wall"]),
-                                                              cpu=min(r["cpu"], old["cpu"]))  # fmt: skip
+            least = r if old is None or r["cpu"] < old["cpu"] else old["least"]
+            best_of[workers] = dict(r, least=r) if old is None else dict(r, wall=min(r["wall"], old["wall"]),
+                                                                         cpu=least["cpu"], least=least)  # fmt: skip
+        for workers in (1, 2):
+            turn_ratios[workers].append(cpu[workers] / cpu[0])
     here, total = best_of[0], 4 * runs
     rows.append((f"accfb-sweep, {total:,} runs in process (--scheduler none): wall s / CPU s, best of {repeat}",
                  f"{here['wall']:.1f} / {here['cpu']:.1f}", ""))  # fmt: skip
@@ -337,6 +347,12 @@ def sweep_rows(quick: bool) -> list[tuple[str, str, str]]:
                      f"{r['wall'] * workers / here['wall']:.2f}×", "≤ 1.3×"))  # fmt: skip
         rows.append((f"  {workers} worker(s): CPU of all processes / in-process CPU", f"{r['cpu'] / here['cpu']:.2f}×",
                      "≤ 1.3×"))  # fmt: skip
+        ratios = ", ".join(f"{x:.2f}" for x in turn_ratios[workers])
+        rows.append((f"  {workers} worker(s): the same, turn by turn (median)",
+                     f"{ratios} ({np.median(turn_ratios[workers]):.2f}×)", ""))  # fmt: skip
+        rows.append((f"  {workers} worker(s): CPU s by process, driver / fork server / worker(s) (least-CPU turn)",
+                     f"{r['least']['driver_cpu']:.1f} / {r['least']['roles'].get('forkserver', 0):.1f} / "
+                     f"{r['least']['roles'].get('worker', 0):.1f}", ""))  # fmt: skip
         rows.append((f"  {workers} worker(s): runs per second per core (wall x workers)",
                      f"{total / (r['wall'] * workers):.0f}", ""))  # fmt: skip
     # the cluster's fixed cost, alone: a sweep of one run, on a cluster against in process (median of 3)

@@ -3,8 +3,9 @@
 Run:  python scripts/sweep_child.py ARGV...   (bench.py --sweep-only runs it)
 
 The report: the CPU s of this process (the driver: the command, and on a local cluster its
-scheduler and nannies) and of every process the cluster started (fork server, workers), read just
-before the cluster closes; this process' peak RSS; the hosts that ran tasks.
+scheduler and nannies) and of every process the cluster started (fork server, workers), in
+all and by role, read just before the cluster closes; this process' peak RSS; the hosts that
+ran tasks.
 
 This file is the ``__main__`` of the command, as the ``accfb-sweep`` console script is: a local
 cluster's worker processes import the ``__main__`` of the process that started them, so its
@@ -28,7 +29,7 @@ def sweep_child(argv: list[str]) -> dict:
     from accfb_mujoco.cli import sweep as cli
     from accfb_mujoco.sweeps import engine as engine_mod
 
-    seen = {"workers_cpu": 0.0, "hosts": []}
+    seen = {"workers_cpu": 0.0, "roles": {}, "hosts": []}
     real = engine_mod.open_engine
 
     class Spy:
@@ -40,14 +41,19 @@ def sweep_child(argv: list[str]) -> dict:
             return self.engine
 
         def __exit__(self, *exc):
-            total = 0.0
+            total, roles, me = 0.0, {}, os.getpid()
             for p in psutil.Process().children(recursive=True):  # fork server, workers (and what they reaped)
                 try:
-                    t = p.cpu_times()
-                    total += t.user + t.system + t.children_user + t.children_system
+                    t, line, parent = p.cpu_times(), " ".join(p.cmdline()), p.ppid()
                 except psutil.Error:
-                    pass
-            seen["workers_cpu"] = total
+                    continue
+                cpu = t.user + t.system + t.children_user + t.children_system
+                total += cpu
+                # the fork server and the resource tracker are this process' children; the workers, forked
+                # from the fork server (so with its command line), its children
+                role = next((r for r in ("forkserver", "resource_tracker") if r in line and parent == me), "worker")
+                roles[role] = roles.get(role, 0.0) + cpu
+            seen["workers_cpu"], seen["roles"] = total, roles
             if self.engine.client is not None:
                 seen["hosts"] = sorted({w.split("//")[1].split(":")[0] for w in self.engine.client.nthreads()})
             return self.context.__exit__(*exc)
