@@ -44,7 +44,8 @@ IN_FLIGHT_PER_THREAD = 3  # tasks submitted ahead per worker thread: enough to k
 # blocked for 3 s), reads the machine's CPU, memory, network and disk counters every 0.5 s (for
 # the dashboard's plots) and its process' memory every 0.1 s (to pause, or restart, a worker near
 # its memory limit, which a sweep's check of its memory budget keeps it far from). On a sweep of
-# tasks of about a second, that was about 10 % of a core (1 s of CPU on a 10 s sweep, bench.py).
+# tasks of about a second, that was about 10 % of a core: 1.5 s of CPU in the event loops of a
+# worker and of the driver over a 15 s sweep on 1 worker, 0.3 s with these (and the profiler off).
 HOUSEKEEPING = {
     "distributed.admin.tick.interval": "1s",
     "distributed.admin.system-monitor.interval": "5s",
@@ -275,7 +276,9 @@ def local_cluster(workers: int | None = None, dashboard: int | None = None):
     pages. Without ``dashboard`` they serve no page at all (no routes), on ports of their own
     on 127.0.0.1; with it, the scheduler serves the dashboard on 127.0.0.1:``dashboard``. The
     workers start from a fork server that has imported the tasks (see :func:`_start_method`).
-    Closed on exit, its worker processes with it.
+    Dask's periodic checks run less often (:data:`HOUSEKEEPING`), and without ``dashboard`` the
+    workers' statistical profiler, which only feeds it, is off. Closed on exit, its worker
+    processes with it.
     """
     import dask
     from distributed import LocalCluster
