@@ -233,8 +233,8 @@ def test_the_probe_is_added_to_the_recorded_reference(tmp_path):
 def test_a_probe_adds_information_on_m_and_c_in_the_closed_loop():
     """Identifier on the closed loop's own samples (fixed noise sigma): the probe shrinks the standard errors.
 
-    Measured on a 2 s periodic run, sigma 0.05 m/s^2: relative standard errors m 7.6e-4 -> 4.1e-5,
-    c 1.0e-3 -> 2.9e-4, k 3.1e-3 -> 1.3e-3. k gains least: its information comes from slow motion.
+    Measured on a 2 s periodic run, sigma 0.05 m/s^2: relative standard errors m 7.6e-4 -> 4.4e-5,
+    c 1.0e-3 -> 3.3e-4, k 3.1e-3 -> 1.4e-3. k gains least: its information comes from slow motion.
     """
     plant = load_plant()
     p = plant.params

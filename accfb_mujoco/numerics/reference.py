@@ -124,7 +124,7 @@ class PeriodicRestToRest:
         return ReferenceSample(x=x, xdot=xdot, xddot=xddot, x_int=x_int)
 
 
-PROBE_FREQUENCIES = 8  # sinusoids in a probe: an even number, so that their offsets cancel
+PROBE_FREQUENCIES = 8  # sinusoids in a probe: with Schroeder's phases their sines at t = 0 sum to 0
 
 
 @dataclass(frozen=True)
@@ -132,13 +132,17 @@ class Multisine:
     r"""A probing signal for identification: sinusoids spread over a band, added to a reference.
 
     .. math::
-        p(t) = a \sum_{i=1}^{n} (-1)^i \bigl(1 - \cos(\omega_i t)\bigr), \qquad
-        a = r \sqrt{2 / n}
+        p(t) = a \sum_{i=1}^{n} \bigl(\sin(\omega_i t + \varphi_i) - \sin\varphi_i\bigr), \qquad
+        \varphi_i = -\pi\,i\,(i - 1) / n, \qquad a = r \sqrt{2 / n}
 
     with n = ``PROBE_FREQUENCIES`` frequencies :math:`\omega_i / 2\pi` spaced geometrically from
-    ``f_min`` to ``f_max``. It starts at rest (p(0) = 0, p'(0) = 0), the alternating signs cancel
-    the offsets 1 (n is even), so it oscillates about 0 with RMS r over a long span (the
-    frequencies are not commensurate: it does not repeat). Every quantity is in closed form.
+    ``f_min`` to ``f_max``. Schroeder's phases :math:`\varphi_i` keep the peaks low (the
+    sinusoids do not line up), and for n = 8 their sines sum to 0, so the constant
+    :math:`-a \sum \sin\varphi_i` (there only to make p(0) = 0 exactly, not to rounding) is
+    zero: p oscillates about 0 with RMS r over a long span (the frequencies are not commensurate:
+    it does not repeat). It starts at p(0) = 0 with the velocity :math:`a \sum \omega_i
+    \cos\varphi_i`, which the loop takes up as an initial tracking error. Every quantity is in
+    closed form.
 
     A reference that the loop tracks well excites the plant in one frequency band only: the
     identification of m, c, k then has little information, and every error in the identified
@@ -167,14 +171,17 @@ class Multisine:
 
     def __call__(self, t: float | np.ndarray) -> ReferenceSample:
         t = np.asarray(t, dtype=float)[..., None]
-        w = 2 * np.pi * np.geomspace(self.f_min, self.f_max, PROBE_FREQUENCIES)
-        a = self.rms * np.sqrt(2 / PROBE_FREQUENCIES) * (-1.0) ** np.arange(1, PROBE_FREQUENCIES + 1)
-        cos, sin = np.cos(w * t), np.sin(w * t)
+        n = PROBE_FREQUENCIES
+        i = np.arange(1, n + 1)
+        w = 2 * np.pi * np.geomspace(self.f_min, self.f_max, n)
+        phase = -np.pi * i * (i - 1) / n
+        a = self.rms * np.sqrt(2 / n)
+        sin, cos = np.sin(w * t + phase), np.cos(w * t + phase)
         return ReferenceSample(
-            x=np.sum(a * (1 - cos), axis=-1),
-            xdot=np.sum(a * w * sin, axis=-1),
-            xddot=np.sum(a * w**2 * cos, axis=-1),
-            x_int=np.sum(a * (t - sin / w), axis=-1),
+            x=a * np.sum(sin - np.sin(phase), axis=-1),
+            xdot=a * np.sum(w * cos, axis=-1),
+            xddot=-a * np.sum(w**2 * sin, axis=-1),
+            x_int=a * np.sum((np.cos(phase) - cos) / w - np.sin(phase) * t, axis=-1),
         )
 
 
