@@ -25,6 +25,7 @@ TRUTH = {"mass": PARAMS.mass, "damping": PARAMS.damping, "stiffness": PARAMS.sti
 WRONG = ["--prior-mass", str(1.1 * PARAMS.mass), "--prior-damping", str(1.2 * PARAMS.damping),
          "--prior-stiffness", str(1.2 * PARAMS.stiffness)]  # fmt: skip
 SELF_TUNING = "algebraic, self-tuning"
+NYQUIST_HZ = 0.5 / PARAMS.timestep  # a probe's top frequency must stay below it (one control step per timestep)
 
 
 def _one_line_error(capsys, code: int, *words: str) -> str:
@@ -49,9 +50,14 @@ def _one_line_error(capsys, code: int, *words: str) -> str:
         (["--identify", "--prior-damping", "inf"], ["--prior-damping", "finite"]),
         (["--identify", "--prior-mass", "heavy"], ["--prior-mass", "number"]),
         (["--prior-mass", "2"], ["--prior-mass", "identifying"]),  # a prior without --identify
+        (["--probe-rms", "-0.1"], ["--probe-rms", "from 0"]),
+        (["--probe-rms", "nan"], ["--probe-rms", "finite"]),
+        (["--probe-rms", "0.1", "--probe-min-hz", "0"], ["--probe-min-hz", "> 0 Hz"]),
+        (["--probe-rms", "0.1", "--probe-min-hz", "2", "--probe-max-hz", "1"], ["--probe-max-hz", "go up"]),
+        (["--probe-rms", "0.1", "--probe-max-hz", str(1.2 * NYQUIST_HZ)], ["--probe-max-hz", "half the control rate"]),
     ],
 )
-def test_bad_priors_get_one_line_and_exit_2(main, args, words, capsys, tmp_path):
+def test_bad_priors_and_probes_get_one_line_and_exit_2(main, args, words, capsys, tmp_path):
     out = tmp_path / "x.rrd"
     try:
         code = main([*args, "--duration", "0.2", "--out", str(out)])
@@ -193,29 +199,6 @@ def test_identify_takes_dropped_samples(tmp_path):
         t, est = rec.series[f"identification/{name}/estimate"]
         assert np.max(np.abs(est[t >= 0.3] / true - 1)) < 1e-3  # measured below 2e-4
 
-
-NYQUIST_HZ = 0.5 / PARAMS.timestep  # the probe's top frequency must stay below it (one control step per timestep)
-
-
-@pytest.mark.parametrize("main", [sim_cli.main, mc_cli.mc_main], ids=["sim", "mc"])
-@pytest.mark.parametrize(
-    "args, words",
-    [
-        (["--probe-rms", "-0.1"], ["--probe-rms", "from 0"]),
-        (["--probe-rms", "nan"], ["--probe-rms", "finite"]),
-        (["--probe-rms", "0.1", "--probe-min-hz", "0"], ["--probe-min-hz", "> 0 Hz"]),
-        (["--probe-rms", "0.1", "--probe-min-hz", "2", "--probe-max-hz", "1"], ["--probe-max-hz", "go up"]),
-        (["--probe-rms", "0.1", "--probe-max-hz", str(1.2 * NYQUIST_HZ)], ["--probe-max-hz", "half the control rate"]),
-    ],
-)
-def test_bad_probes_get_one_line_and_exit_2(main, args, words, capsys, tmp_path):
-    out = tmp_path / "x.rrd"
-    try:
-        code = main([*args, "--duration", "0.2", "--out", str(out)])
-    except SystemExit as exc:  # argparse's own errors
-        code = exc.code
-    _one_line_error(capsys, code, *words)
-    assert not out.exists()
 
 
 def test_the_probe_is_added_to_the_recorded_reference(tmp_path):
