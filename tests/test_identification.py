@@ -361,3 +361,27 @@ def test_a_prior_the_data_cannot_reject_is_kept():
             assert st.identified.all() and np.all(st.prior_distance > st.config.prior_chi2)
         else:
             assert not ever.any() and np.all(st.stiffness == k) and np.all(st.mass == m)
+
+
+def test_a_self_tuning_run_is_the_same_alone_as_in_a_batch_of_forty():
+    """Bit for bit, with drops and a model adopted at a refresh: no table may depend on the batch size.
+
+    A plan length that shrank with the number of runs once made a run in a batch of 40 differ from
+    itself alone in its last bits from 0.43 s on.
+    """
+    m, c, k = PLANTS[0]
+    t, y, held, _ = samples(m, c, k, duration=1.0)
+    rng = np.random.default_rng(3)
+    n_runs = 40  # more than PLAN_RUNS and than the runs at which the old plan length began to shrink
+    Y = y + 0.01 * rng.standard_normal((n_runs, y.size))
+    Y[rng.random(Y.shape) < 0.02] = np.nan
+    Y[:, 0] = y[0]
+    alone = SelfTuningEstimator(1.1 * m, 1.2 * c, 1.2 * k, SelfTuningConfig(), n_runs=1)
+    batch = SelfTuningEstimator(1.1 * m, 1.2 * c, 1.2 * k, SelfTuningConfig(), n_runs=n_runs)
+    for i in range(t.size):
+        a, b = alone.update(t[i], Y[0, i], held[i]), batch.update(t[i], Y[:, i], held[i])
+        assert (a is None) == (b is None)
+        if a is not None:
+            for name in ("x", "xdot", "x_int", "mass", "damping", "stiffness"):
+                assert getattr(a, name)[0] == getattr(b, name)[0], (name, t[i])
+    assert alone.identified[0]  # the model in use changed on the way: the plans were rebuilt with it

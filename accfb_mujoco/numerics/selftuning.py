@@ -62,7 +62,8 @@ from .identification import Identification, Identifier, IdentifierConfig
 from .quadrature import _shift_tables, zoh_step
 
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
-PLAN_MATRICES = 1024  # the most matrices (runs times ages) of one plan of SelfTuningEstimator._plan
+PLAN_AGES = 16  # ages per plan of SelfTuningEstimator._plan: a constant, so that no table depends on the runs
+PLAN_RUNS = 64  # runs per solve of a plan: bounds its temporaries whatever the batch
 CERTAIN = 1e4  # a rejection of the prior beyond this many times SelfTuningConfig.prior_chi2 acts at once
 
 
@@ -449,26 +450,33 @@ class SelfTuningEstimator:
     def _plan(self, s: float) -> tuple[dict[float, int], np.ndarray]:
         r"""G(s) = P(s)^-1 Q(s) (gamma = G mu) with the model in use, at a window's ages from s on.
 
-        Made for the ages of the samples until the next refresh, when the model can change (at most
-        ``_Tables.BLOCK`` ages, and at most ``PLAN_MATRICES`` matrices for all runs), in one solve;
-        each matrix is solved on its own, so the numbers do not depend on how many runs or ages
-        share the solve.
+        Made for the ages of the samples until the next refresh, when the model can change, at most
+        ``PLAN_AGES`` of them (and ``_Tables.BLOCK``). Their number must not depend on the number
+        of runs: the tables' blocks start at the ages asked for first, and their values at an age
+        carry the rounding of that start, so a plan of another length would give a run other bits
+        alone than in a batch (tested against a batch of 40). The runs are solved ``PLAN_RUNS`` at
+        a time, each matrix on its own, so the numbers do not depend on how they share a solve.
         """
         tables = self._tables
         h = tables.h
         steps = int(np.ceil((self._next_refresh - self._t_prev) / h - 1e-6)) if np.isfinite(self._next_refresh) else 1
-        count = max(1, min(steps, tables.block, PLAN_MATRICES // self.n_runs))
+        count = max(1, min(steps, tables.block, PLAN_AGES))
         ages = (s + h * np.arange(count)).tolist()
-        ages[0] = s
         pieces = [tables.augmented(a) for a in ages]
-        A = np.stack([p[0] for p in pieces])  # (ages, n_eq, n_eq + n_mu)
-        if pieces[0][1] is not None:
-            A = A + self._a4 * np.stack([p[1] for p in pieces])
-        if pieces[0][2] is not None:
-            A = A + self._b4 * np.stack([p[2] for p in pieces])
-        A = np.broadcast_to(A, (self.n_runs, *A.shape[-3:]))
+        base = np.stack([p[0] for p in pieces])  # (ages, n_eq, n_eq + n_mu)
+        by_a = None if pieces[0][1] is None else np.stack([p[1] for p in pieces])
+        by_b = None if pieces[0][2] is None else np.stack([p[2] for p in pieces])
         ne = tables.n_eq
-        G = np.linalg.solve(A[..., :ne], A[..., ne:])  # (runs, ages, n_eq, n_mu)
+        G = np.empty((self.n_runs, count, ne, base.shape[-1] - ne))  # (runs, ages, n_eq, n_mu)
+        for lo in range(0, self.n_runs, PLAN_RUNS):
+            runs = slice(lo, min(lo + PLAN_RUNS, self.n_runs))
+            A = base
+            if by_a is not None:
+                A = A + self._a4[runs] * by_a
+            if by_b is not None:
+                A = A + self._b4[runs] * by_b
+            A = np.broadcast_to(A, (runs.stop - runs.start, *A.shape[-3:]))
+            G[runs] = np.linalg.solve(A[..., :ne], A[..., ne:])
         return {round(a, 12): k for k, a in enumerate(ages)}, G
 
     def _estimate(self, tol: float) -> SelfTuningEstimate | None:

@@ -52,9 +52,11 @@ IDENTIFY_RUN_BYTES = 48_000
 IDENTIFY_TABLE_ENTRY_BYTES = 4_500
 IDENTIFY_TABLE_MAX_ENTRIES = 20_000
 IDENTIFY_TABLE_AHEAD = 128
-# and its plans (selftuning.SelfTuningEstimator._plan: up to 1024 matrices [P | Q] and P^-1 Q, 8 x 16 and
-# 8 x 8 with the bias set, per window, two windows in the cross-fade), with their temporaries; rounded up
-IDENTIFY_PLAN_BYTES = 4_000_000
+# and its plans (selftuning.SelfTuningEstimator._plan): per run, P^-1 Q at PLAN_AGES = 16 ages, 8 x 16 with
+# the bias set, for each of two windows in the cross-fade; and, whatever the batch, the temporaries of
+# PLAN_RUNS = 64 runs' [P | Q] (8 x 24) while they are solved; rounded up
+IDENTIFY_PLAN_RUN_BYTES = 34_000
+IDENTIFY_PLAN_BYTES = 5_000_000
 # accfb-sim --identify (and a kept run), per instant: the trace's four float and one bool identification
 # columns, and up to nine more recorded series (m, c, k, the bias: estimate and true; excited)
 IDENTIFY_BYTES_PER_SAMPLE = 40 + 9 * FILE_BYTES_PER_POINT
@@ -113,7 +115,8 @@ def window_bytes(windows: int, samples: int, n_runs: int) -> int:
 def identify_bytes(n_runs: int, t_max: float, period: float) -> int:
     """The identification of ``n_runs`` runs at once: each run's state and the self-tuning estimator's tables."""
     ages = min(t_max / period + 2 + IDENTIFY_TABLE_AHEAD, IDENTIFY_TABLE_MAX_ENTRIES)
-    return int(n_runs * IDENTIFY_RUN_BYTES + ages * IDENTIFY_TABLE_ENTRY_BYTES + IDENTIFY_PLAN_BYTES)
+    return int(n_runs * (IDENTIFY_RUN_BYTES + IDENTIFY_PLAN_RUN_BYTES) + ages * IDENTIFY_TABLE_ENTRY_BYTES
+               + IDENTIFY_PLAN_BYTES)  # fmt: skip
 
 
 def sim_bytes(samples: int, t_max: float, period: float, windows: int = 2, identify: bool = False) -> int:
