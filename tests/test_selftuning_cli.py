@@ -55,6 +55,7 @@ def _one_line_error(capsys, code: int, *words: str) -> str:
         (["--probe-rms", "0.1", "--probe-min-hz", "0"], ["--probe-min-hz", "> 0 Hz"]),
         (["--probe-rms", "0.1", "--probe-min-hz", "2", "--probe-max-hz", "1"], ["--probe-max-hz", "go up"]),
         (["--probe-rms", "0.1", "--probe-max-hz", str(1.2 * NYQUIST_HZ)], ["--probe-max-hz", "half the control rate"]),
+        (["--probe-min-hz", "0.5"], ["--probe-min-hz", "only with a probe"]),  # a band without --probe-rms
     ],
 )
 def test_bad_priors_and_probes_get_one_line_and_exit_2(main, args, words, capsys, tmp_path):

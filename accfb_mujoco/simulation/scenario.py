@@ -26,6 +26,9 @@ MAX_PHYSICS_STEPS = 10**9  # physics steps in one run: about an hour of mj_step,
 MAX_WINDOWS = 1000  # every window is updated at every sample: a step's cost grows with their number
 
 
+_PROBE_BAND = {"probe_min_hz": 0.2, "probe_max_hz": 3.0}  # Hz: the probe's default band (Scenario's defaults)
+
+
 class SettingError(ValueError):
     """A setting out of its range; ``field`` names the Scenario field."""
 
@@ -75,8 +78,8 @@ class Scenario:
     poles: tuple[float, float, float] = (-5.0, -5.0, -5.0)
     reference: str = "step"
     probe_rms: float = 0.0
-    probe_min_hz: float = 0.2
-    probe_max_hz: float = 3.0
+    probe_min_hz: float = _PROBE_BAND["probe_min_hz"]
+    probe_max_hz: float = _PROBE_BAND["probe_max_hz"]
     noise_snr_db: float | None = None
     seed: int = 1
     accel_bias: float = 0.0
@@ -151,6 +154,11 @@ class Scenario:
             raise SettingError(
                 "probe_rms", f"the probe RMS must be a finite length from 0 to {MAX_VALUE:g} m, got {self.probe_rms}"
             )
+        if self.probe_rms == 0:  # no probe: a band of its own is a mistake, as a prior without identify
+            for name in ("probe_min_hz", "probe_max_hz"):
+                if getattr(self, name) != _PROBE_BAND[name]:
+                    raise SettingError(name, "a probe band is used only with a probe (probe_rms > 0)")
+            return
         for name in ("probe_min_hz", "probe_max_hz"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):

@@ -33,7 +33,7 @@ MAX_VALUES = 10_000  # values on one axis
 UNITS = {
     "duration": "s", "control_period": "s", "eps": "s", "t_max": "s", "noise_snr_db": "dB", "accel_bias": "m/s^2",
     "drop_rate": "", "x0": "m", "xdot0": "m/s", "poles": "1/s", "prior_mass": "kg", "prior_damping": "N*s/m",
-    "prior_stiffness": "N/m", "windows": "", "seed": "",
+    "prior_stiffness": "N/m", "windows": "", "seed": "", "probe_rms": "m", "probe_min_hz": "Hz", "probe_max_hz": "Hz",
 }  # fmt: skip
 CHOICES = {"equations": (*EQUATION_SETS, GENERAL), "quadrature": QUADRATURES, "law": LAWS, "reference": REFERENCES}
 TRUE, FALSE = ("true", "yes", "1"), ("false", "no", "0")
