@@ -243,7 +243,11 @@ class AlgebraicEstimator:
         self._G[j] = np.nan
 
     def _on_grid(self, t: float, h: float, tables: AgeTables) -> np.ndarray:
-        """:meth:`_step_matrices` for an interval h of the tables' grid (the usual step, tabled)."""
+        """:meth:`_step_matrices` for an interval h of the tables' grid (the usual step, tabled).
+
+        It repeats the tabled branch of :meth:`_step_matrices` on purpose: a call layer less on the
+        single run's step, the commonest path.
+        """
         sch = self._schedule
         ages = sch.index
         oldest = sch.order[0]
@@ -260,8 +264,9 @@ class AlgebraicEstimator:
         if series is not None:  # estimate_series off a uniform grid
             sch.advance(t, None)
             return series
-        if tables is None or not abs(h - tables.h) <= 1e-9 * tables.h or sch.index[sch.order[0]] + 1 >= tables.MAX_AGES:
-            tables = self._grid(h, sch.index[sch.order[0]] + 1)  # the first interval, or off the grid
+        oldest_next = sch.index[sch.order[0]] + 1
+        if tables is None or not abs(h - tables.h) <= tables.tolerance or oldest_next >= tables.MAX_AGES:
+            tables = self._grid(h, oldest_next)  # the first interval, or off the grid
         active = sch.advance(t, None if tables is None else tables.h)
         if tables is not None:  # a slot with no window has index 0: the zero K
             ages = sch.index
@@ -313,7 +318,7 @@ class AlgebraicEstimator:
         if tables is None:
             self._tables = AgeTables.shared(self._mats, self._quad, h, self._bank.single)
             return self._tables
-        if abs(h - tables.h) <= 1e-9 * tables.h and tables.fits(oldest):
+        if abs(h - tables.h) <= tables.tolerance and tables.fits(oldest):
             return tables
         # an irregular interval, or a window older than the tables: compute directly from now on
         sch = self._schedule
