@@ -387,7 +387,7 @@ class Identifier:
         # the exact force integrals (E-propagated) held since
         self._t_last = np.zeros(n)
         self._last_yu = np.zeros((n, 2))  # [y, -u] of the last read sample (u: the force it was read under)
-        self._F = np.zeros((n, 3))  # zero while _synced
+        self._F = np.zeros((n, 3))  # the held force integrals; stale (never read) while _synced
         # the noise level, from divided differences of y regressed on those of the held force
         # the last five y and held u (NaN: dropped) and sample times (the read ones of a run on a streak); a
         # ring written at sample % 5, in time order whenever it is used (every _NOISE_STRIDE = 5 samples)

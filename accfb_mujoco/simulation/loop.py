@@ -257,7 +257,7 @@ def run_batch(
     ref = sc.reference_trajectory()(t)
     # the reference and its feed-forward as Python floats, read once per instant
     times, u_ff = t.tolist(), controller.feedforward(ref).tolist()
-    x_ref, xdot_ref, xddot_ref, x_int_ref = (a.tolist() for a in (ref.x, ref.xdot, ref.xddot, ref.x_int))
+    x_ref, xdot_ref, x_int_ref = (a.tolist() for a in (ref.x, ref.xdot, ref.x_int))
     ref_columns = {"x": ref.x, "xdot": ref.xdot, "xddot": ref.xddot, "x_int": ref.x_int}
     every = max(1, n // 100)
     blocks = getattr(on_step, "take_block", None)

@@ -348,10 +348,11 @@ class SliderPlant:
         return np.atleast_1d(y), np.atleast_1d(x), np.atleast_1d(xdot)
 
     def read(self):
-        """:meth:`sense` with per-run values: plain floats for one slider, arrays (N,) for more.
+        """:meth:`sense` with per-run values: arrays (N,), the path of N > 1 sliders.
 
-        One slider reads its few sensor values as Python floats (:meth:`_one_slider_calls`):
-        numpy's per-call cost would be most of the work. Both compute y = (a_0 d_0 + a_1 d_1) +
+        A plant of one slider replaces this method on its instance by a closure that reads its few
+        sensor values as Python floats (:meth:`_one_slider_calls`): numpy's per-call cost would be
+        most of the work. Both compute y = (a_0 d_0 + a_1 d_1) +
         a_2 d_2, the accelerometer's three axes a projected on the rail's direction d, in that
         order: the same bits. When d is one of the accelerometer's axes (+-1 there, 0 elsewhere),
         y is that axis' reading times +-1: the same value, the other terms being zeros.
