@@ -219,9 +219,14 @@ def make_quadrature(name: str, a: float, b: float):
     raise ValueError(f"quadrature must be one of {QUADRATURES}, got {name!r}")
 
 
-def shift(s0: float, n: int) -> np.ndarray:
-    """T with T[m, j] = C(m, j) s0^(m - j): int_{s0}^{s0+h} s^m f = sum_j T[m, j] mu_j."""
+def shift(s0: float | np.ndarray, n: int) -> np.ndarray:
+    """T with T[m, j] = C(m, j) s0^(m - j): int_{s0}^{s0+h} s^m f = sum_j T[m, j] mu_j.
+
+    ``s0`` a float gives T (n, n); an array of ages (k,) gives one T per age, (k, n, n).
+    """
     binom, power = _shift_tables(n)
+    if np.ndim(s0):
+        return binom * np.asarray(s0, dtype=float)[:, None, None] ** power
     return binom * float(s0) ** power
 
 

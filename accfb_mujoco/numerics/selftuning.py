@@ -59,7 +59,7 @@ import numpy as np
 from .equations import EquationSet, Moments, exact_constant_moments
 from .estimator import Estimate, EstimatorConfig, per_run
 from .identification import Identification, Identifier, IdentifierConfig
-from .quadrature import _shift_tables, zoh_step
+from .quadrature import shift, zoh_step
 
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
 PLAN_AGES = 16  # ages per plan of SelfTuningEstimator._plan: a constant, so that no table depends on the runs
@@ -222,8 +222,7 @@ class _Tables:
             j1 = np.arange(1, n + 1)
             held = h**j1 / j1  # int_0^h sigma^j
             wb = h**j1 / (j1 + 1)  # linear interpolant: weight of the interval's end value
-            binom, power = _shift_tables(n)
-            T = binom * s[:, None, None] ** power  # (block, n, n), as quadrature.shift
+            T = shift(s, n)  # (block, n, n)
             block = np.einsum("kij,pj->kpi", T, np.stack([held - wb, wb, held]))
             for sk, rows_k in zip(s.tolist(), block, strict=True):
                 self._steps[(round(sk, 12), self._h_key)] = rows_k
