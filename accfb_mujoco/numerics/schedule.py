@@ -107,14 +107,19 @@ class Schedule:
     def resets(self, t: float) -> list[tuple[int, bool]]:
         """Slots to (re)start after the sample at t: (slot, True) for a restart at t_max, (slot, False)
         for a staggered first start. The caller reads the ending windows, then calls :meth:`open`."""
-        age, waiting, cfg = self.age, self._waiting, self.config
+        age, waiting = self.age, self._waiting
         out = []
         for j in self.order:
             if age[j] < self._ends_at:
                 break
             out.append((j, True))
-        out += [(j, False) for j in waiting if t - self.t0 >= j * cfg.t_max / cfg.windows - self.tol]
+        out += [(j, False) for j in waiting if t - self.t0 >= self.start_threshold(j)]
         return sorted(out) if out else _NONE
+
+    def start_threshold(self, j: int) -> float:
+        """The time since t0 (s) from which waiting slot j starts: j t_max / N, less the tolerance."""
+        cfg = self.config
+        return j * cfg.t_max / cfg.windows - self.tol
 
     def open(self, j: int, t: float) -> None:
         self._open(j, t)
@@ -129,7 +134,7 @@ class Schedule:
             if j in self._waiting:
                 self._waiting.remove(j)
             self.active = sorted(self.active + [j])
-            cfg = self.config  # when the next waiting slot starts: the threshold resets() compares with
-            self._next_start = self._waiting[0] * cfg.t_max / cfg.windows - self.tol if self._waiting else float("inf")
+            # when the next waiting slot starts: the threshold resets() compares with
+            self._next_start = self.start_threshold(self._waiting[0]) if self._waiting else float("inf")
         self.order.append(j)  # the youngest; a tie with others started at t: slot order among them
         self.order.sort(key=lambda i: (self.start[i], i))

@@ -103,7 +103,7 @@ class _Walk:
     each slot's ages are t - start over the whole stretch and the supplying slots follow from
     them, computed as :class:`.schedule.Schedule` computes them sample by sample (the same float
     operations). A sample where a window (re)starts goes through the schedule itself. It reads the
-    schedule's thresholds (``_ends_at``, ``_live_from``, ``_fade``, ``_waiting``), so a change to
+    schedule's thresholds (``_ends_at``, ``_live_from``, ``_fade``, ``start_threshold``), so a change to
     :class:`.schedule.Schedule`'s rules must be made here too (the irregular-grid tests compare the
     two paths).
     """
@@ -116,7 +116,6 @@ class _Walk:
         self._chunks: list[tuple] = []  # (rows, slots, s0, s1) of real intervals, in row order
         self._solve: list[tuple] = []  # (rows, slots) of the solves
         self.marks: list[list[int]] = [[] for _ in range(W)]  # rows where each slot (re)starts
-        cfg = sch.config
         r = 0
         while r < rows:
             # the next sample where something (re)starts: the schedule's own test (Schedule.resets)
@@ -124,7 +123,7 @@ class _Walk:
             if sch.order:
                 due |= t[r:] - sch.start[sch.order[0]] >= sch._ends_at
             if sch._waiting:
-                due |= t[r:] - sch.t0 >= sch._waiting[0] * cfg.t_max / cfg.windows - sch.tol
+                due |= t[r:] - sch.t0 >= sch.start_threshold(sch._waiting[0])
             e = r + int(np.argmax(due)) if due.any() else rows
             if e > r:
                 self._stretch(np.arange(r, e), t[r:e], t_prev[r:e])
