@@ -29,8 +29,24 @@ from .numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEs
 __version__ = "0.1.0"
 
 __all__ = [
-    "EQUATION_SETS", "INTEGRAL", "INTEGRAL_BIAS", "PAPER", "AlgebraicEstimator", "EquationSet", "Estimate",
-    "EstimationResult", "EstimatorConfig", "Identification", "Identifier", "IdentifierConfig", "NormalisedInput",
-    "PidController", "PidGains", "SelfTuningConfig", "SelfTuningEstimate", "SelfTuningEstimator", "estimate",
+    "EQUATION_SETS",
+    "INTEGRAL",
+    "INTEGRAL_BIAS",
+    "PAPER",
+    "AlgebraicEstimator",
+    "EquationSet",
+    "Estimate",
+    "EstimationResult",
+    "EstimatorConfig",
+    "Identification",
+    "Identifier",
+    "IdentifierConfig",
+    "NormalisedInput",
+    "PidController",
+    "PidGains",
+    "SelfTuningConfig",
+    "SelfTuningEstimate",
+    "SelfTuningEstimator",
+    "estimate",
     "__version__",
-]  # fmt: skip
+]

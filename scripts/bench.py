@@ -163,12 +163,19 @@ def main() -> None:
         repeat=2 * repeat,
     )
     per = batch_steps * n_batch
-    rows.append((f"{n_batch} closed loops in one model, with accfb-mc's statistics, µs per slider-step",
-                 f"{t_mc / per * 1e6:.2f}", ""))  # fmt: skip
-    rows.append((f"the same {n_batch} loops alone (no statistics), µs per slider-step",
-                 f"{t_batch_loop / per * 1e6:.2f}", ""))  # fmt: skip
-    rows.append((f"bare mj_step of the {n_batch}-slider model, µs per slider-step", f"{t_batch_bare / per * 1e6:.2f}",
-                 ""))  # fmt: skip
+    rows.append(
+        (
+            f"{n_batch} closed loops in one model, with accfb-mc's statistics, µs per slider-step",
+            f"{t_mc / per * 1e6:.2f}",
+            "",
+        )
+    )
+    rows.append(
+        (f"the same {n_batch} loops alone (no statistics), µs per slider-step", f"{t_batch_loop / per * 1e6:.2f}", "")
+    )
+    rows.append(
+        (f"bare mj_step of the {n_batch}-slider model, µs per slider-step", f"{t_batch_bare / per * 1e6:.2f}", "")
+    )
     rows.append(("batched closed loops / bare physics", f"{t_batch_loop / t_batch_bare:.2f}×", "≤ 1.5×"))
     rows.append(("batched closed loops with accfb-mc's statistics / bare physics", f"{t_mc / t_batch_bare:.2f}×", ""))
     ratios["batch"] = (t_batch_loop / t_batch_bare, 1.5)
@@ -190,8 +197,17 @@ def main() -> None:
 
     # 2. accfb-mc --runs 1000: wall time and peak memory of the real command
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "accfb_mujoco.cli.mc", "--runs", "1000", "--noise-snr", "25",
-               "--out", str(Path(tmp) / "mc.rrd")]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "accfb_mujoco.cli.mc",
+            "--runs",
+            "1000",
+            "--noise-snr",
+            "25",
+            "--out",
+            str(Path(tmp) / "mc.rrd"),
+        ]
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
         wall = time.perf_counter() - t0
@@ -269,8 +285,11 @@ def breakdown(plant, sc: Scenario, steps: int, t_bare: float, repeat: int) -> li
         run_batch(plant, sc, [sc.seed], 0.0, TraceRecorder(1, steps), estimator=Fixed())
 
     out = []
-    for name, fn in (("physics: sense + step (the skipped stages)", physics), ("the estimator alone", estimator),
-                     ("the loop with a free estimator (controller, recording)", loop_alone)):  # fmt: skip
+    for name, fn in (
+        ("physics: sense + step (the skipped stages)", physics),
+        ("the estimator alone", estimator),
+        ("the loop with a free estimator (controller, recording)", loop_alone),
+    ):
         t, bare = turns(fn, lambda: bare_loop(plant.model, steps), repeat=3 * repeat)
         t, bare = t / steps, bare / steps
         out.append((f"  part: {name}, CPU µs per step", f"{t * 1e6:.1f} = {t / bare:.2f} mj_step", ""))
@@ -332,29 +351,67 @@ def sweep_rows(quick: bool) -> list[tuple[str, str, str]]:
             cpu[workers] = r["cpu"]
             old = best_of.get(workers)
             least = r if old is None or r["cpu"] < old["cpu"] else old["least"]
-            best_of[workers] = dict(r, least=r) if old is None else dict(r, wall=min(r["wall"], old["wall"]),
-                                                                         cpu=least["cpu"], least=least)  # fmt: skip
+            best_of[workers] = (
+                dict(r, least=r)
+                if old is None
+                else dict(r, wall=min(r["wall"], old["wall"]), cpu=least["cpu"], least=least)
+            )
         for workers in (1, 2):
             turn_ratios[workers].append(cpu[workers] / cpu[0])
     here, total = best_of[0], 4 * runs
-    rows.append((f"accfb-sweep, {total:,} runs in process (--scheduler none): wall s / CPU s, best of {repeat}",
-                 f"{here['wall']:.1f} / {here['cpu']:.1f}", ""))  # fmt: skip
+    rows.append(
+        (
+            f"accfb-sweep, {total:,} runs in process (--scheduler none): wall s / CPU s, best of {repeat}",
+            f"{here['wall']:.1f} / {here['cpu']:.1f}",
+            "",
+        )
+    )
     for workers in (1, 2):
         r = best_of[workers]
-        rows.append((f"the same on a local cluster of {workers} worker(s): wall s / CPU s of all processes",
-                     f"{r['wall']:.1f} / {r['cpu']:.1f}", ""))  # fmt: skip
-        rows.append((f"  {workers} worker(s): wall x workers / in-process wall (per core used)",
-                     f"{r['wall'] * workers / here['wall']:.2f}×", "≤ 1.3×"))  # fmt: skip
-        rows.append((f"  {workers} worker(s): CPU of all processes / in-process CPU", f"{r['cpu'] / here['cpu']:.2f}×",
-                     "≤ 1.3×"))  # fmt: skip
+        rows.append(
+            (
+                f"the same on a local cluster of {workers} worker(s): wall s / CPU s of all processes",
+                f"{r['wall']:.1f} / {r['cpu']:.1f}",
+                "",
+            )
+        )
+        rows.append(
+            (
+                f"  {workers} worker(s): wall x workers / in-process wall (per core used)",
+                f"{r['wall'] * workers / here['wall']:.2f}×",
+                "≤ 1.3×",
+            )
+        )
+        rows.append(
+            (
+                f"  {workers} worker(s): CPU of all processes / in-process CPU",
+                f"{r['cpu'] / here['cpu']:.2f}×",
+                "≤ 1.3×",
+            )
+        )
         ratios = ", ".join(f"{x:.2f}" for x in turn_ratios[workers])
-        rows.append((f"  {workers} worker(s): the same, turn by turn (median)",
-                     f"{ratios} ({np.median(turn_ratios[workers]):.2f}×)", ""))  # fmt: skip
-        rows.append((f"  {workers} worker(s): CPU s by process, driver / fork server / worker(s) (least-CPU turn)",
-                     f"{r['least']['driver_cpu']:.1f} / {r['least']['roles'].get('forkserver', 0):.1f} / "
-                     f"{r['least']['roles'].get('worker', 0):.1f}", ""))  # fmt: skip
-        rows.append((f"  {workers} worker(s): runs per second per core (wall x workers)",
-                     f"{total / (r['wall'] * workers):.0f}", ""))  # fmt: skip
+        rows.append(
+            (
+                f"  {workers} worker(s): the same, turn by turn (median)",
+                f"{ratios} ({np.median(turn_ratios[workers]):.2f}×)",
+                "",
+            )
+        )
+        rows.append(
+            (
+                f"  {workers} worker(s): CPU s by process, driver / fork server / worker(s) (least-CPU turn)",
+                f"{r['least']['driver_cpu']:.1f} / {r['least']['roles'].get('forkserver', 0):.1f} / "
+                f"{r['least']['roles'].get('worker', 0):.1f}",
+                "",
+            )
+        )
+        rows.append(
+            (
+                f"  {workers} worker(s): runs per second per core (wall x workers)",
+                f"{total / (r['wall'] * workers):.0f}",
+                "",
+            )
+        )
     # the cluster's fixed cost, alone: a sweep of one run, on a cluster against in process (median of 3)
     tiny_run = ["--grid", "noise_snr_db=20", "--runs", "1", "--duration", "0.6", "--out", base[-1]]
     fixed = {}
@@ -363,10 +420,16 @@ def sweep_rows(quick: bool) -> list[tuple[str, str, str]]:
     steady = total / here["cpu"]  # runs per CPU second in process (imports and recording included)
     for workers in (1, 2):
         cost = fixed[workers] - fixed[0]
-        rows.append((f"the cluster's fixed CPU s, {workers} worker(s) (a one-run sweep against in process)",
-                     f"{cost:.1f}", ""))  # fmt: skip
-        rows.append((f"  so {total:,} runs on {workers} worker(s), CPU against in process",
-                     f"{(here['cpu'] + cost) / here['cpu']:.2f}×", "≤ 1.3×"))  # fmt: skip
+        rows.append(
+            (f"the cluster's fixed CPU s, {workers} worker(s) (a one-run sweep against in process)", f"{cost:.1f}", "")
+        )
+        rows.append(
+            (
+                f"  so {total:,} runs on {workers} worker(s), CPU against in process",
+                f"{(here['cpu'] + cost) / here['cpu']:.2f}×",
+                "≤ 1.3×",
+            )
+        )
     rows.append(("batched runs per CPU second, in process", f"{steady:.0f}", ""))
     study = 1e7 / (64 * steady)
     rows.append(("10⁷ runs on 64 cores at that rate (+ the fixed cost, seconds)", f"{study / 60:.0f} min", ""))
@@ -375,8 +438,13 @@ def sweep_rows(quick: bool) -> list[tuple[str, str, str]]:
     for n_runs, settings in ((10_000, 10), (100_000 if quick else 1_000_000, 100)):
         grid = ["--grid", "noise_snr_db=" + ",".join(str(20 + i / 10) for i in range(settings))]
         r = sweep_command([*grid, *tiny, "--runs", str(n_runs // settings), "--out", base[-1]])
-        rows.append((f"driver peak RSS, {n_runs:,} runs ({settings} settings, local cluster), MiB",
-                     f"{r['driver_rss_mib']:.0f}", "independent of runs, < 500"))  # fmt: skip
+        rows.append(
+            (
+                f"driver peak RSS, {n_runs:,} runs ({settings} settings, local cluster), MiB",
+                f"{r['driver_rss_mib']:.0f}",
+                "independent of runs, < 500",
+            )
+        )
     return rows
 
 

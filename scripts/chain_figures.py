@@ -61,14 +61,18 @@ def main() -> None:
         print(f"eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s, {cfg.windows} windows ({cfg.weights} weights)")
         print(f"observability: relative smallest singular value {plant.observability.relative_sigma_min:.2e}")
         for a, cp, g in zip(AGES, cond, gain, strict=False):
-            print(f"  window age {a:g} s: cond P = {cp:.2e}, position noise gain (worst cart) "
-                  f"{g[: sys.n // 2].max():.3g} m per m/s^2")  # fmt: skip
+            print(
+                f"  window age {a:g} s: cond P = {cp:.2e}, position noise gain (worst cart) "
+                f"{g[: sys.n // 2].max():.3g} m per m/s^2"
+            )
         t0 = time.perf_counter()
         clean = run_chain(plant, ChainScenario())
         s = summary(clean)
-        print(f"noise-free: max position error {s['position_max_m'][0]:.2e} m, velocity {s['velocity_max_m_s'][0]:.2e}"
-              f" m/s, integral {s['integral_max_m_s'][0]:.2e} m*s over t >= eps; tracking at 6 s "
-              f"{s['tracking_end_m'][0]:+.2e} m ({time.perf_counter() - t0:.1f} s)")  # fmt: skip
+        print(
+            f"noise-free: max position error {s['position_max_m'][0]:.2e} m, velocity {s['velocity_max_m_s'][0]:.2e}"
+            f" m/s, integral {s['integral_max_m_s'][0]:.2e} m*s over t >= eps; tracking at 6 s "
+            f"{s['tracking_end_m'][0]:+.2e} m ({time.perf_counter() - t0:.1f} s)"
+        )
         c = sys.n // 2
         sigma = np.sqrt(np.mean(clean.y_true[0] ** 2, axis=0)) / 10 ** (args.snr / 20)
         t0 = time.perf_counter()
@@ -79,13 +83,19 @@ def main() -> None:
         rms_carts = np.sqrt(np.mean(err**2, axis=(0, 1)))
         end = noisy.x[:, -1, noisy.controlled] - 1.0
         stable = np.all(np.isfinite(noisy.u), axis=1) & (np.max(np.abs(noisy.x[:, :, :c]), axis=(1, 2)) < 100)
-        print(f"{args.snr:g} dB (sigma {', '.join(f'{v:.3g}' for v in sigma)} m/s^2), seeds 1-{len(seeds)} "
-              f"({time.perf_counter() - t0:.1f} s):")  # fmt: skip
-        print(f"  RMS position error over 3-6 s, all carts and seeds: {np.sqrt(np.mean(err**2)):.2e} m "
-              f"(per cart {', '.join(f'{v:.2e}' for v in rms_carts)}; worst seed {rms_runs.max():.2e})")  # fmt: skip
+        print(
+            f"{args.snr:g} dB (sigma {', '.join(f'{v:.3g}' for v in sigma)} m/s^2), seeds 1-{len(seeds)} "
+            f"({time.perf_counter() - t0:.1f} s):"
+        )
+        print(
+            f"  RMS position error over 3-6 s, all carts and seeds: {np.sqrt(np.mean(err**2)):.2e} m "
+            f"(per cart {', '.join(f'{v:.2e}' for v in rms_carts)}; worst seed {rms_runs.max():.2e})"
+        )
         within = int(np.sum(np.abs(end) <= 0.05))
-        print(f"  stable: {int(stable.sum())}/{len(seeds)}; controlled cart at 6 s minus 1 m: worst "
-              f"{np.max(np.abs(end)):.2e} m, within 0.05 m: {within}/{len(seeds)}")  # fmt: skip
+        print(
+            f"  stable: {int(stable.sum())}/{len(seeds)}; controlled cart at 6 s minus 1 m: worst "
+            f"{np.max(np.abs(end)):.2e} m, within 0.05 m: {within}/{len(seeds)}"
+        )
 
         if args.variants:
             variants(path, seeds, args.snr)
@@ -113,10 +123,12 @@ def variants(path: str, seeds: list[int], snr: float) -> None:
             rms = np.sqrt(np.mean((tr.x[:, sel, :c] - tr.est_x[:, sel, :c]) ** 2))
             end = np.abs(tr.x[:, -1, tr.controlled] - 1.0)
             bias_err = np.nanmax(np.abs(tr.est_bias[:, -1] - bias)) if bias else float("nan")
-            print(f"  {label}, {'noise-free' if noise is None else f'{noise:g} dB'}: max position error over t >= eps "
-                  f"{s['position_max_m'].max():.2e} m, RMS over 3-6 s {rms:.2e} m, |bias error| at 6 s "
-                  f"{bias_err:.2e} m/s^2, controlled cart within 0.05 m at 6 s: {int(np.sum(end <= 0.05))}/"
-                  f"{len(seeds)}")  # fmt: skip
+            print(
+                f"  {label}, {'noise-free' if noise is None else f'{noise:g} dB'}: max position error over t >= eps "
+                f"{s['position_max_m'].max():.2e} m, RMS over 3-6 s {rms:.2e} m, |bias error| at 6 s "
+                f"{bias_err:.2e} m/s^2, controlled cart within 0.05 m at 6 s: {int(np.sum(end <= 0.05))}/"
+                f"{len(seeds)}"
+            )
 
 
 def mc_cost(runs: int) -> None:
@@ -131,8 +143,10 @@ def mc_cost(runs: int) -> None:
     t0 = time.process_time()
     run_chain_monte_carlo(sc, runs, path)
     chain = (time.process_time() - t0) / (runs * 2000 * 2)
-    print(f"## Monte Carlo ({runs} runs of 2 s, 25 dB, bands streamed): slider {slider * 1e6:.2f} us per cart-step, "
-          f"chain2 {chain * 1e6:.2f} us per cart-step: ratio {chain / slider:.2f} (target <= 2)")  # fmt: skip
+    print(
+        f"## Monte Carlo ({runs} runs of 2 s, 25 dB, bands streamed): slider {slider * 1e6:.2f} us per cart-step, "
+        f"chain2 {chain * 1e6:.2f} us per cart-step: ratio {chain / slider:.2f} (target <= 2)"
+    )
 
 
 def batch_cost(runs: int) -> None:
@@ -149,8 +163,10 @@ def batch_cost(runs: int) -> None:
     t0 = time.perf_counter()
     run_chain(chain, ChainScenario(duration=2.0, estimator=cfg), seeds=seeds)
     per_cart = (time.perf_counter() - t0) / (runs * 2000 * chain.n_carts)
-    print(f"## batched cost, {runs} runs of 2 s: slider {slider * 1e6:.2f} us per cart-step, chain2 "
-          f"{per_cart * 1e6:.2f} us per cart-step: ratio {per_cart / slider:.2f} (target <= 2)")  # fmt: skip
+    print(
+        f"## batched cost, {runs} runs of 2 s: slider {slider * 1e6:.2f} us per cart-step, chain2 "
+        f"{per_cart * 1e6:.2f} us per cart-step: ratio {per_cart / slider:.2f} (target <= 2)"
+    )
 
 
 def slider_comparison(seeds: list[int], snr: float) -> None:
@@ -167,8 +183,10 @@ def slider_comparison(seeds: list[int], snr: float) -> None:
         clean = simulate_batch(load_plant(path), Scenario(equations=eq), [1])[0]
         v = clean.est_valid
         px, pv = np.max(np.abs(clean.x[v] - clean.est_x[v])), np.max(np.abs(clean.xdot[v] - clean.est_xdot[v]))
-        print(f"{eq:>9}: x {np.sqrt(np.mean(ex**2)):.3e} m, xdot {np.sqrt(np.mean(ev**2)):.3e} m/s; noise-free max "
-              f"{px:.1e} m, {pv:.1e} m/s ({time.perf_counter() - t0:.1f} s)")  # fmt: skip
+        print(
+            f"{eq:>9}: x {np.sqrt(np.mean(ex**2)):.3e} m, xdot {np.sqrt(np.mean(ev**2)):.3e} m/s; noise-free max "
+            f"{px:.1e} m, {pv:.1e} m/s ({time.perf_counter() - t0:.1f} s)"
+        )
 
 
 if __name__ == "__main__":

@@ -102,8 +102,10 @@ def figure1() -> None:
     for name in "mck":
         print(f"| {name} | {np.nanmax(err[name][0, sel]):.1e} | {err[name][0, 100]:.1e} | 1e-4 |")
     first = t[np.argmax(out["excited"][0])] if out["excited"][0].any() else np.nan
-    print(f"excited from t = {first:.3f} s; state error max |x - x_hat| over 0.5-2 s: "
-          f"{np.nanmax(np.abs(out['x'][0, sel] - out['est_x'][0, sel])):.1e} m")  # fmt: skip
+    print(
+        f"excited from t = {first:.3f} s; state error max |x - x_hat| over 0.5-2 s: "
+        f"{np.nanmax(np.abs(out['x'][0, sel] - out['est_x'][0, sel])):.1e} m"
+    )
 
 
 def figure2(n_seeds: int) -> None:
@@ -117,12 +119,16 @@ def figure2(n_seeds: int) -> None:
     i1, i2 = int(np.argmin(np.abs(t - 1.0))), int(np.argmin(np.abs(t - 2.0)))
     for name in "mck":
         e1, e2 = 100 * err[name][:, i1], 100 * err[name][:, i2]
-        print(f"| {name} | {np.median(e1):.2f} | {np.percentile(e1, 95):.2f} | {np.median(e2):.2f} | "
-              f"{np.percentile(e2, 95):.2f} | {targets[name][0]} / {targets[name][1]} |")  # fmt: skip
+        print(
+            f"| {name} | {np.median(e1):.2f} | {np.percentile(e1, 95):.2f} | {np.median(e2):.2f} | "
+            f"{np.percentile(e2, 95):.2f} | {targets[name][0]} / {targets[name][1]} |"
+        )
     exc = out["excited"]
-    print(f"excited at 1 s: {exc[:, i1].mean():.0%} of runs, at 2 s: {exc[:, i2].mean():.0%}; "
-          f"identified model in use at 2 s: {out['identified'][:, i2].mean():.0%}; "
-          f"median condition at 2 s {np.median(out['cond'][:, i2]):.0f}")  # fmt: skip
+    print(
+        f"excited at 1 s: {exc[:, i1].mean():.0%} of runs, at 2 s: {exc[:, i2].mean():.0%}; "
+        f"identified model in use at 2 s: {out['identified'][:, i2].mean():.0%}; "
+        f"median condition at 2 s {np.median(out['cond'][:, i2]):.0f}"
+    )
 
 
 def _true_model_rms(sc: Scenario, seeds, sigma: float, span) -> np.ndarray:
@@ -158,19 +164,25 @@ def figure3() -> None:
     out = closed_loop(noisy, seeds, sigma=sigma, every_sample=False)
     rms = np.sqrt(np.mean((out["x"][:, sel] - out["est_x"][:, sel]) ** 2, axis=1))
     true = _true_model_rms(noisy, seeds, sigma, (2.0, 10.0))
-    print(f"| 25 dB, seeds 1-20 (median of runs) | {np.median(rms):.2e} m | {np.median(true):.2e} m | "
-          f"ratio {np.median(rms) / np.median(true):.2f} (target <= 1.5) |")  # fmt: skip
+    print(
+        f"| 25 dB, seeds 1-20 (median of runs) | {np.median(rms):.2e} m | {np.median(true):.2e} m | "
+        f"ratio {np.median(rms) / np.median(true):.2f} (target <= 1.5) |"
+    )
     fixed = closed_loop(noisy, seeds, prior=(1.0, 1.0, 1.0), sigma=sigma, every_sample=False, adopt=False)
     rms_fixed = np.sqrt(np.mean((fixed["x"][:, sel] - fixed["est_x"][:, sel]) ** 2, axis=1))
     label = "25 dB, the self-tuning estimator held at the true model (its own quadrature)"
     print(f"| {label} | {np.median(rms_fixed):.2e} m | | |")
     print(f"ratio of the RMS over all 20 runs together: {np.sqrt(np.mean(rms**2)) / np.sqrt(np.mean(true**2)):.2f}")
     err = rel_errors(out)
-    print(f"final relative errors (median): m {np.median(err['m'][:, -1]):.2%}, c {np.median(err['c'][:, -1]):.2%}, "
-          f"k {np.median(err['k'][:, -1]):.2%}")  # fmt: skip
+    print(
+        f"final relative errors (median): m {np.median(err['m'][:, -1]):.2%}, c {np.median(err['c'][:, -1]):.2%}, "
+        f"k {np.median(err['k'][:, -1]):.2%}"
+    )
     probed = replace(noisy, probe_rms=PROBE_RMS)
-    print(f"\n3b with a probe: --probe-rms {PROBE_RMS} (m, {probed.probe_min_hz}-{probed.probe_max_hz} Hz) added "
-          "to the periodic reference, same seeds and span")  # fmt: skip
+    print(
+        f"\n3b with a probe: --probe-rms {PROBE_RMS} (m, {probed.probe_min_hz}-{probed.probe_max_hz} Hz) added "
+        "to the periodic reference, same seeds and span"
+    )
     print("| noise | RMS x - x_hat, self-tuning | integral set with the true model | ratio (target <= 1.5) |")
     print("|---|---:|---:|---:|")
     sigmas = (("25 dB of the probed run", noise_sigma(load_plant(), probed)), ("the unprobed run's sigma", sigma))
@@ -179,9 +191,11 @@ def figure3() -> None:
         rms = np.sqrt(np.mean((out["x"][:, sel] - out["est_x"][:, sel]) ** 2, axis=1))
         true = _true_model_rms(probed, seeds, s, (2.0, 10.0))
         err = rel_errors(out)
-        print(f"| {label} (sigma {s:.3g} m/s^2) | {np.median(rms):.2e} m | {np.median(true):.2e} m | "
-              f"{np.median(rms) / np.median(true):.2f} |  final k, c, m error (median): "
-              + ", ".join(f"{np.median(err[name][:, -1]):.2%}" for name in "kcm"))  # fmt: skip
+        print(
+            f"| {label} (sigma {s:.3g} m/s^2) | {np.median(rms):.2e} m | {np.median(true):.2e} m | "
+            f"{np.median(rms) / np.median(true):.2f} |  final k, c, m error (median): "
+            + ", ".join(f"{np.median(err[name][:, -1]):.2%}" for name in "kcm")
+        )
 
 
 def figure4(n_seeds: int) -> None:
@@ -272,8 +286,10 @@ def figure7() -> None:
         plain = AlgebraicEstimator.from_physical(*model, sc.estimator_config(), n_runs=len(seeds))
         fed = NormalisedInput(plain, p.mass / model[0])  # the loop passes u/m_true; the estimator gets u/prior m
         config = run_batch(plant, sc, seeds, sigma, lambda step: None, estimator=fed)
-        print(f"| {prior[0]:g}, {prior[1]:g}, {prior[2]:g} | {out['config']['diverged_runs']} of {len(seeds)} "
-              f"| {config['diverged_runs']} of {len(seeds)} |")  # fmt: skip
+        print(
+            f"| {prior[0]:g}, {prior[1]:g}, {prior[2]:g} | {out['config']['diverged_runs']} of {len(seeds)} "
+            f"| {config['diverged_runs']} of {len(seeds)} |"
+        )
 
 
 def main() -> None:
@@ -283,8 +299,15 @@ def main() -> None:
     args = parser.parse_args()
     assert "integral-bias" in EQUATION_SETS
     chosen = {int(s) for s in args.only.split(",")}
-    for number, fig in ((1, figure1), (2, lambda: figure2(args.seeds)), (3, figure3), (4, lambda: figure4(args.seeds)),
-                        (5, figure5), (6, lambda: figure6(min(args.seeds, 50))), (7, figure7)):  # fmt: skip
+    for number, fig in (
+        (1, figure1),
+        (2, lambda: figure2(args.seeds)),
+        (3, figure3),
+        (4, lambda: figure4(args.seeds)),
+        (5, figure5),
+        (6, lambda: figure6(min(args.seeds, 50))),
+        (7, figure7),
+    ):
         if number in chosen:
             start = time.perf_counter()
             fig()

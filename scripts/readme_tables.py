@@ -43,8 +43,13 @@ def table_figures() -> str:
 
 def table_integral_vs_paper() -> str:
     paper, integral = (_figures(FIGURES[k]) for k in ("fig3_snr25", "fig3_integral_snr25"))
-    rows = [("x − x̂ (m)", "rms_x_err"), ("ẋ − v̂ (m/s)", "rms_xdot_err"), ("∫x − ∫x̂ (m·s)", "rms_x_int_err"),
-            ("x̂(0) − x(0) (m)", "rms_x0_err"), ("v̂(0) − ẋ(0) (m/s)", "rms_xdot0_err")]  # fmt: skip
+    rows = [
+        ("x − x̂ (m)", "rms_x_err"),
+        ("ẋ − v̂ (m/s)", "rms_xdot_err"),
+        ("∫x − ∫x̂ (m·s)", "rms_x_int_err"),
+        ("x̂(0) − x(0) (m)", "rms_x0_err"),
+        ("v̂(0) − ẋ(0) (m/s)", "rms_xdot0_err"),
+    ]
     lines = ["| RMS, 0.5–2 s | paper's set | integral set | ratio |", "|---|---:|---:|---:|"]
     for label, key in rows:
         p, i = getattr(paper, key), getattr(integral, key)
@@ -70,9 +75,11 @@ def table_bias() -> str:
         "paper's set": Scenario(equations="paper", accel_bias=0.2),
     }
     figs = {name: _figures(sc) for name, sc in cases.items()}
-    rows = [("max abs(x − x̂), t ≥ 0.5 s (m)", "max_x_err_settled", "{:.1e}"),
-            ("max abs(β̂ − β), t ≥ 0.5 s (m/s²)", "max_bias_err_settled", "{:.1e}"),
-            ("abs(x − x̂) < 1 mm from t = (s)", "settle_time", "{:.3f}")]  # fmt: skip
+    rows = [
+        ("max abs(x − x̂), t ≥ 0.5 s (m)", "max_x_err_settled", "{:.1e}"),
+        ("max abs(β̂ − β), t ≥ 0.5 s (m/s²)", "max_bias_err_settled", "{:.1e}"),
+        ("abs(x − x̂) < 1 mm from t = (s)", "settle_time", "{:.3f}"),
+    ]
     lines = ["| β = 0.2 m/s², noise-free | " + " | ".join(figs) + " |", "|---|" + "---:|" * len(figs)]
     for label, key, fmt in rows:
         cells = []
@@ -103,11 +110,13 @@ def table_long_runs() -> str:
         step = np.abs(np.diff(e))
         cells[3].append(f"{step[switches - 1].max():.1e} / {np.percentile(step, 99.9):.1e}")
         cells[4].append(f"{abs(noisy.x_int[-1] - noisy.est_x_int[-1]):.1e}")
-    labels = ["noise-free: max abs(x − x̂) (m), max abs(ẋ − v̂) (m/s)",
-              "noise-free: worst abs(x − x̂), first 10 s / last 10 s (m)",
-              "25 dB: RMS x − x̂ over 2–12 s / last 10 s (m)",
-              "25 dB: largest hand-over step / 99.9th percentile of all steps of x − x̂ (m)",
-              "25 dB: abs(∫x − ∫x̂) at 60 s (m·s)"]  # fmt: skip
+    labels = [
+        "noise-free: max abs(x − x̂) (m), max abs(ẋ − v̂) (m/s)",
+        "noise-free: worst abs(x − x̂), first 10 s / last 10 s (m)",
+        "25 dB: RMS x − x̂ over 2–12 s / last 10 s (m)",
+        "25 dB: largest hand-over step / 99.9th percentile of all steps of x − x̂ (m)",
+        "25 dB: abs(∫x − ∫x̂) at 60 s (m·s)",
+    ]
     lines += [f"| {label} | {cells[i][0]} | {cells[i][1]} |" for i, label in enumerate(labels)]
     return "\n".join(lines)
 

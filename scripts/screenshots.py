@@ -52,27 +52,44 @@ def recordings(work: Path, only: set[str] | None = None) -> dict[str, Path]:
         table = metrics.markdown_table({"bias": metrics.error_figures(bias)})
         out["estimator_tab"] = recording.write(bias, work / "estimator_tab.rrd", summary=table, active_tab=2)
     if want("identification_tab"):
-        identify = Scenario(duration=4.0, noise_snr_db=25.0, seed=1, equations="integral-bias", accel_bias=0.2,
-                            identify=True, prior_damping=2.4, prior_stiffness=4.8)  # fmt: skip
+        identify = Scenario(
+            duration=4.0,
+            noise_snr_db=25.0,
+            seed=1,
+            equations="integral-bias",
+            accel_bias=0.2,
+            identify=True,
+            prior_damping=2.4,
+            prior_stiffness=4.8,
+        )
         ident = simulate(plant, identify)
         table = metrics.markdown_table({"identify": metrics.error_figures(ident)})
-        out["identification_tab"] = recording.write(ident, work / "identification_tab.rrd", summary=table,
-                                                    active_tab=3)  # fmt: skip
+        out["identification_tab"] = recording.write(ident, work / "identification_tab.rrd", summary=table, active_tab=3)
     if want("mc_integral_bands"):
         mc = ["--runs", "200", "--noise-snr", "25", "--equations", "integral", "--out", str(work / "mc.rrd")]
         assert mc_main(mc) == 0
         out["mc_integral_bands"] = work / "mc.rrd"
     if want("mc_per_run"):
         result, _ = run_monte_carlo(Scenario(noise_snr_db=25.0, equations="integral"), 200)
-        out["mc_per_run"] = recording.write_mc(result, work / "mc_per_run.rrd", SIGNALS,
-                                               rms_table({"integral, 25 dB": result}), active_tab=1)  # fmt: skip
+        out["mc_per_run"] = recording.write_mc(
+            result, work / "mc_per_run.rrd", SIGNALS, rms_table({"integral, 25 dB": result}), active_tab=1
+        )
     if want("compare"):
         compare = ["--noise-snr", "25", "--seed", "1", "--seeds", "20", "--out", str(work / "compare.rrd")]
         assert compare_main(compare) == 0
         out["compare"] = work / "compare.rrd"
     if want("sweep"):
-        sweep = ["--grid", "noise_snr_db=10,20,30,40", "equations=paper,integral,integral-bias", "--runs", "50",
-                 "--scheduler", "none", "--out", str(work / "sweep.rrd")]  # fmt: skip
+        sweep = [
+            "--grid",
+            "noise_snr_db=10,20,30,40",
+            "equations=paper,integral,integral-bias",
+            "--runs",
+            "50",
+            "--scheduler",
+            "none",
+            "--out",
+            str(work / "sweep.rrd"),
+        ]
         assert sweep_main(sweep) == 0
         out["sweep"] = work / "sweep.rrd"
     chain2 = str(Path(__file__).resolve().parents[1] / "models" / "chain2.xml")
@@ -80,8 +97,12 @@ def recordings(work: Path, only: set[str] | None = None) -> dict[str, Path]:
         assert sim.main(["--model", chain2, "--noise-snr", "25", "--out", str(work / "chain2_snr25.rrd")]) == 0
         out["chain2_snr25"] = work / "chain2_snr25.rrd"
     if want("chain2_bias"):
-        assert sim.main(["--model", chain2, "--noise-snr", "25", "--accel-bias", "0.2", "--out",
-                         str(work / "chain2_bias.rrd")]) == 0  # fmt: skip
+        assert (
+            sim.main(
+                ["--model", chain2, "--noise-snr", "25", "--accel-bias", "0.2", "--out", str(work / "chain2_bias.rrd")]
+            )
+            == 0
+        )
         out["chain2_bias"] = work / "chain2_bias.rrd"
     if want("chain2_mc_bands", "chain2_mc_per_run"):
         assert mc_main(["--model", chain2, "--runs", "100", "--out", str(work / "chain2_mc.rrd")]) == 0
@@ -92,8 +113,9 @@ def recordings(work: Path, only: set[str] | None = None) -> dict[str, Path]:
             from accfb_mujoco.simulation.chain_montecarlo import run_chain_monte_carlo
 
             result, _ = run_chain_monte_carlo(ChainScenario(noise_snr_db=25.0), 100, chain2)
-            out["chain2_mc_per_run"] = chain_montecarlo.write(result, work / "chain2_mc_per_run.rrd",
-                                                              "per-run RMS", active_tab=1)  # fmt: skip
+            out["chain2_mc_per_run"] = chain_montecarlo.write(
+                result, work / "chain2_mc_per_run.rrd", "per-run RMS", active_tab=1
+            )
     return out
 
 
@@ -105,9 +127,24 @@ def free_port() -> int:
 
 def screenshot(rrd: Path, png: Path) -> None:
     w, h = SIZE
-    command = ["xvfb-run", "-a", "-s", f"-screen 0 {w}x{h}x24", sys.executable, "-m", "rerun",
-               "--bind", "127.0.0.1", "--port", str(free_port()), str(rrd.absolute()),
-               "--screenshot-to", str(png.absolute()), "--window-size", f"{w}x{h}"]  # fmt: skip
+    command = [
+        "xvfb-run",
+        "-a",
+        "-s",
+        f"-screen 0 {w}x{h}x24",
+        sys.executable,
+        "-m",
+        "rerun",
+        "--bind",
+        "127.0.0.1",
+        "--port",
+        str(free_port()),
+        str(rrd.absolute()),
+        "--screenshot-to",
+        str(png.absolute()),
+        "--window-size",
+        f"{w}x{h}",
+    ]
     subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:  # the viewer renders at twice the logical size: keep the pictures small
         from PIL import Image

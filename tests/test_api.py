@@ -57,9 +57,17 @@ def _errors(result, truth, x0, xdot0):
 
 def test_root_exports_the_api():
     names = {
-        "AlgebraicEstimator", "EstimatorConfig", "Estimate", "PAPER", "INTEGRAL", "INTEGRAL_BIAS",
-        "EQUATION_SETS", "PidController", "PidGains", "estimate",
-    }  # fmt: skip
+        "AlgebraicEstimator",
+        "EstimatorConfig",
+        "Estimate",
+        "PAPER",
+        "INTEGRAL",
+        "INTEGRAL_BIAS",
+        "EQUATION_SETS",
+        "PidController",
+        "PidGains",
+        "estimate",
+    }
     assert names <= set(accfb_mujoco.__all__)
     for name in accfb_mujoco.__all__:
         assert getattr(accfb_mujoco, name) is not None
@@ -220,15 +228,24 @@ def test_docs_equations_names_code_that_exists_and_no_outside_document():
     for outside in ("SPEC" + ".md", "API" + "-NOTES", ".." + "/shared", "STYLE" + ".md"):
         assert outside not in text
     names = {
-        "equations": ["_paper_matrix", "_paper_rhs", "_integral_matrix", "_integral_rhs", "_bias_matrix", "_bias_rhs",
-                      "PAPER", "INTEGRAL", "INTEGRAL_BIAS"],
+        "equations": [
+            "_paper_matrix",
+            "_paper_rhs",
+            "_integral_matrix",
+            "_integral_rhs",
+            "_bias_matrix",
+            "_bias_rhs",
+            "PAPER",
+            "INTEGRAL",
+            "INTEGRAL_BIAS",
+        ],
         "quadrature": ["Trapezoid", "ExactZoh", "shift", "zoh_step"],
         "estimator": ["AlgebraicEstimator", "EstimatorConfig"],
         "api": ["estimate"],
         "controller": ["PidController", "PidGains"],
         "statespace": ["zoh", "check_observability"],
         "general_estimator": ["recommended_config", "choose_config"],
-    }  # fmt: skip
+    }
     for module, attributes in names.items():
         mod = importlib.import_module(f"accfb_mujoco.numerics.{module}")
         for name in attributes:

@@ -153,11 +153,20 @@ def test_flat_tracking_on_the_slider_is_the_exact_law_of_eq13():
     for j in range(t.size):
         x_hat, int_hat = rng.normal(size=(4, 2)), rng.normal(size=4)
         r = ReferenceSample(x=quintic.x[j], xdot=quintic.xdot[j], xddot=quintic.xddot[j], x_int=quintic.x_int[j])
-        e = Estimate(x_int=int_hat, x=x_hat[:, 0], xdot=x_hat[:, 1], x0=int_hat, xdot0=int_hat,
-                     window_x0=int_hat, window_xdot0=int_hat, window_start=0.0)  # fmt: skip
+        e = Estimate(
+            x_int=int_hat,
+            x=x_hat[:, 0],
+            xdot=x_hat[:, 1],
+            x0=int_hat,
+            xdot0=int_hat,
+            window_x0=int_hat,
+            window_xdot0=int_hat,
+            window_start=0.0,
+        )
         expected = pid(r, e)
-        np.testing.assert_allclose(track.control(ref.x[j], ref.u[j], ref.q_int[j], x_hat, int_hat), expected,
-                                   rtol=1e-12, atol=1e-11)  # fmt: skip
+        np.testing.assert_allclose(
+            track.control(ref.x[j], ref.u[j], ref.q_int[j], x_hat, int_hat), expected, rtol=1e-12, atol=1e-11
+        )
 
 
 def test_rest_to_rest_polynomial_and_pole_placement():

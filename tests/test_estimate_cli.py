@@ -203,8 +203,19 @@ def test_help_explains_every_option_with_units():
     out = subprocess.run(
         [sys.executable, "-m", "accfb_mujoco.cli.estimate", "--help"], capture_output=True, text=True, check=True
     ).stdout
-    for option in ("--mass", "--damping", "--stiffness", "--model", "--out-csv", "--out", "--equations", "--eps",
-                   "--t-max", "--windows", "--quadrature"):  # fmt: skip
+    for option in (
+        "--mass",
+        "--damping",
+        "--stiffness",
+        "--model",
+        "--out-csv",
+        "--out",
+        "--equations",
+        "--eps",
+        "--t-max",
+        "--windows",
+        "--quadrature",
+    ):
         assert option in out
     for unit in ("kg", "N*s/m", "N/m", "m/s^2", "in s"):
         assert unit in out

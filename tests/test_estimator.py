@@ -63,9 +63,12 @@ def test_free_response_is_reconstructed(name, quadrature):
     first = round(cfg.eps / h)
     assert all(e is None for e in out[:first]) and all(e is not None for e in out[first:])
     errors = np.array(
-        [[abs(e.x[0] - x[k]), abs(e.xdot[0] - xdot[k]), abs(e.x0[0] - X0), abs(e.xdot0[0] - V0)]
-         for k, e in enumerate(out) if e is not None]
-    )  # fmt: skip
+        [
+            [abs(e.x[0] - x[k]), abs(e.xdot[0] - xdot[k]), abs(e.x0[0] - X0), abs(e.xdot0[0] - V0)]
+            for k, e in enumerate(out)
+            if e is not None
+        ]
+    )
     assert errors.max() < FREE_BOUNDS[name, quadrature]
     if name == "integral-bias" and quadrature == "trapezoid":
         assert errors[round(0.5 / h) - first :].max() < 2e-4  # t >= 0.5 s

@@ -20,8 +20,9 @@ def test_a_closed_loop_run_alone_equals_its_run_in_a_batch_bit_for_bit():
 
 def test_a_self_tuning_run_alone_equals_its_run_in_a_batch_bit_for_bit():
     """--identify: the identifier's and the self-tuning estimator's products must not depend on the batch size."""
-    sc = Scenario(noise_snr_db=25.0, seed=20, duration=0.6, identify=True, prior_mass=1.1, prior_damping=2.4,
-                  prior_stiffness=4.8)  # fmt: skip
+    sc = Scenario(
+        noise_snr_db=25.0, seed=20, duration=0.6, identify=True, prior_mass=1.1, prior_damping=2.4, prior_stiffness=4.8
+    )
     seeds = [20, 21, 22]
     batch = simulate_batch(load_plant(n_sliders=len(seeds)), sc, seeds=seeds)
     for j in (0, 2):

@@ -45,8 +45,15 @@ def forced_errors(a, b, cfg, duration, h=H):
     return worst
 
 
-@pytest.mark.parametrize("a, b, h", [(*coefficients(*WEAK_SPRING), H), (*coefficients(*LIGHTLY_DAMPED), H),
-                                     (*coefficients(*HEAVY), 0.05), (*coefficients(*HEAVY), 0.5)])  # fmt: skip
+@pytest.mark.parametrize(
+    "a, b, h",
+    [
+        (*coefficients(*WEAK_SPRING), H),
+        (*coefficients(*LIGHTLY_DAMPED), H),
+        (*coefficients(*HEAVY), 0.05),
+        (*coefficients(*HEAVY), 0.5),
+    ],
+)
 def test_exact_zoh_weights_integrate_the_plants_own_motion(a, b, h):
     """mu_j = alpha_j z0 + beta_j z1 + gamma_j v on a closed-form trajectory, to rounding, for any spring."""
     n = INTEGRAL.n_y_moments + 1

@@ -53,8 +53,10 @@ def test_equations_general_on_the_slider_at_25_db_is_no_noisier_than_the_integra
     """25 dB, seeds 1-10 (the same noise draws: the loops are the same until the estimates differ):
     RMS of x - x_hat over 0.5-2 s over all seeds, general at most the integral set's (1.69e-3 m against
     1.75e-3 m; README: seeds 1-20, 1.50e-3 against 1.56e-3, and 1000 seeds)."""
-    rms = {eq: run_monte_carlo(Scenario(noise_snr_db=25.0, equations=eq), 10)[0].rms["x_err"]
-           for eq in ("integral", "general")}  # fmt: skip
+    rms = {
+        eq: run_monte_carlo(Scenario(noise_snr_db=25.0, equations=eq), 10)[0].rms["x_err"]
+        for eq in ("integral", "general")
+    }
     pooled = {eq: float(np.sqrt(np.mean(r**2))) for eq, r in rms.items()}
     assert pooled["general"] <= pooled["integral"]
     assert pooled["general"] > 0.5 * pooled["integral"]  # the same noise: the same order
@@ -62,9 +64,12 @@ def test_equations_general_on_the_slider_at_25_db_is_no_noisier_than_the_integra
 
 @pytest.mark.parametrize(
     ("args", "option"),
-    [(["--quadrature", "trapezoid"], "--quadrature"), (["--identify"], "--identify"),
-     (["--windows", "3", "--t-max", "0.1"], "--windows")],
-)  # fmt: skip
+    [
+        (["--quadrature", "trapezoid"], "--quadrature"),
+        (["--identify"], "--identify"),
+        (["--windows", "3", "--t-max", "0.1"], "--windows"),
+    ],
+)
 def test_equations_general_refuses_what_it_does_not_do(args, option, tmp_path, capsys):
     out = tmp_path / "x.rrd"
     assert sim_main(["--equations", "general", *args, "--out", str(out)]) == 2
@@ -79,8 +84,9 @@ def test_chain_sim_with_dropped_samples_stays_exact_noise_free(tmp_path, capsys)
     """5 % of chain2's samples dropped from the start, noise-free: predicted through the model (before
     eps, by the first window's own young solution), so the estimate stays exact (README: 6e-9 m)."""
     out = tmp_path / "drop.rrd"
-    assert sim_main(["--model", CHAIN2, "--drop-rate", "0.05", "--duration", "1.2", "--seed", "4",
-                     "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        sim_main(["--model", CHAIN2, "--drop-rate", "0.05", "--duration", "1.2", "--seed", "4", "--out", str(out)]) == 0
+    )
     text = capsys.readouterr().out
     assert "dropped samples:" in text
     rec = recording.load(out)
@@ -96,8 +102,12 @@ def test_chain_sim_with_a_bias_estimates_it(tmp_path, capsys):
     eps follows the conditioning of the plant with its bias state (2.3 s at 1 kHz; at 10 ms per
     sample, to keep the test short, 2.8 s)."""
     out = tmp_path / "bias.rrd"
-    assert sim_main(["--model", CHAIN2, "--accel-bias", "0.2", "--duration", "3", "--control-period", "0.01",
-                     "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        sim_main(
+            ["--model", CHAIN2, "--accel-bias", "0.2", "--duration", "3", "--control-period", "0.01", "--out", str(out)]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "estimated accelerometer bias at the end: 0.2 m/s^2" in text and "eps = 2.8 s" in text
     rec = recording.load(out)
@@ -179,8 +189,9 @@ def test_chain_mc_statistics_are_those_of_the_kept_runs(chain_mc):
     np.testing.assert_allclose(result.rms["slide2/x_err"], np.sqrt(np.mean(err[:, w] ** 2, axis=1)), rtol=1e-12)
     x0 = np.stack([tr.est_x0[0, :, 2] for tr in traces])  # slide1's initial velocity
     truth = traces[0].x[0, 0, 2]
-    np.testing.assert_allclose(result.rms["slide1/xdot0_hat"], np.sqrt(np.mean((x0[:, w] - truth) ** 2, axis=1)),
-                               rtol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        result.rms["slide1/xdot0_hat"], np.sqrt(np.mean((x0[:, w] - truth) ** 2, axis=1)), rtol=1e-12
+    )
     end = np.array([tr.x[0, -1, 1] - tr.x_ref[-1, 1] for tr in traces])
     np.testing.assert_allclose(result.final["tracking_end_m"], end, rtol=0, atol=0)
     assert result.final["stable"].all()
@@ -189,8 +200,26 @@ def test_chain_mc_statistics_are_those_of_the_kept_runs(chain_mc):
 
 def test_accfb_mc_on_a_chain_records_bands_per_cart(tmp_path, capsys):
     out = tmp_path / "chain_mc.rrd"
-    assert mc_main(["--model", CHAIN2, "--runs", "2", "--duration", "1.2", "--drop-rate", "0.1", "--keep-runs",
-                    "--seed", "3", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        mc_main(
+            [
+                "--model",
+                CHAIN2,
+                "--runs",
+                "2",
+                "--duration",
+                "1.2",
+                "--drop-rate",
+                "0.1",
+                "--keep-runs",
+                "--seed",
+                "3",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "RMS over 0.6–1.2 s, general, 25 dB, drop rate 0.1" in text and "stable runs: 2 of 2" in text
     rec = recording.load(out)
@@ -253,9 +282,14 @@ def test_an_unobservable_chain_is_refused_naming_the_direction(tmp_path, capsys)
 
 
 def test_a_model_that_is_not_a_linear_horizontal_chain_is_refused(tmp_path, capsys):
-    for old, new, says in [('<joint name="slide2"/>', '<joint name="slide2" type="hinge" axis="0 0 1"/>',
-                            "every joint must be a cart's slide joint"),
-                           ('axis="1 0 0"', 'axis="0 0 1"', "the rail must be horizontal")]:  # fmt: skip
+    for old, new, says in [
+        (
+            '<joint name="slide2"/>',
+            '<joint name="slide2" type="hinge" axis="0 0 1"/>',
+            "every joint must be a cart's slide joint",
+        ),
+        ('axis="1 0 0"', 'axis="0 0 1"', "the rail must be horizontal"),
+    ]:
         assert sim_main(["--model", _edited(tmp_path, old, new), "--out", str(tmp_path / "x.rrd")]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and says in err

@@ -155,7 +155,7 @@ BAD_MODELS = {
             '<tendon><fixed name="t" stiffness="1"><joint joint="slide" coef="1"/></fixed></tendon><actuator>',
         ),
         "tendon",
-    ),  # fmt: skip
+    ),
 }
 
 
@@ -232,7 +232,7 @@ FILES = {
     "symlink-loop": (
         lambda d: (os.symlink(d / "b", d / "a"), os.symlink(d / "a", d / "b"), str(d / "a"))[2],
         "symbolic links",
-    ),  # fmt: skip
+    ),
     "empty": (lambda d: ((d / "e.xml").write_text(""), str(d / "e.xml"))[1], "cannot compile"),
 }
 
@@ -299,7 +299,9 @@ def test_a_diverging_closed_loop_warns_and_exits_3(tmp_path, capsys):
     assert out.is_file() and "wrote" in text
     assert any("nearly unobservable" in line and "cond P" in line for line in err), err
     assert any("run x (seed 1) diverged at t =" in line for line in err), err
-    assert len(err) == 2
+    # MuJoCo 4.0.1 also reports the blow-up itself, in one line, before the loop sees it (4.0.0 did not)
+    others = [line for line in err if "MuJoCo warning" not in line]
+    assert len(others) == 2 and len(err) - len(others) <= 1, err
 
 
 def test_a_run_mujoco_warned_about_counts_as_diverged():
@@ -366,8 +368,17 @@ def test_the_repository_tracks_no_mujoco_log():
 # figures mode, defaults, help, tables
 
 
-@pytest.mark.parametrize("argv", [["--seed", "3"], ["--accel-bias", "0.2"], ["--duration", "3"], ["--equations",
-                                  "paper"], ["--law", "paper"], ["--windows", "3"]])  # fmt: skip
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--seed", "3"],
+        ["--accel-bias", "0.2"],
+        ["--duration", "3"],
+        ["--equations", "paper"],
+        ["--law", "paper"],
+        ["--windows", "3"],
+    ],
+)
 def test_figures_mode_refuses_options_it_does_not_honour(tmp_path, capsys, argv):
     code, _, err = call(sim_cli.main, ["--out-dir", str(tmp_path), *argv], capsys)
     one_line(code, err, argv[0], "--out")
@@ -375,8 +386,12 @@ def test_figures_mode_refuses_options_it_does_not_honour(tmp_path, capsys, argv)
 
 
 def _parsers():
-    return {"sim": sim_cli.build_parser(), "mc": mc_cli.mc_parser(), "sweep": sweep_cli.sweep_parser(),
-            "compare": compare_cli.parser()}  # fmt: skip
+    return {
+        "sim": sim_cli.build_parser(),
+        "mc": mc_cli.mc_parser(),
+        "sweep": sweep_cli.sweep_parser(),
+        "compare": compare_cli.parser(),
+    }
 
 
 def test_defaults_come_from_the_scenario_dataclass():
@@ -429,8 +444,13 @@ def test_help_reads_the_model_instead_of_hard_coding_it():
 # ---------------------------------------------------------------------------------------------
 # the README's commands parse as pasted
 
-PARSER_OF = {"accfb-sim": sim_cli.build_parser, "accfb-mc": mc_cli.mc_parser, "accfb-sweep": sweep_cli.sweep_parser,
-             "accfb-compare": compare_cli.parser, "accfb-estimate": estimate_cli.build_parser}  # fmt: skip
+PARSER_OF = {
+    "accfb-sim": sim_cli.build_parser,
+    "accfb-mc": mc_cli.mc_parser,
+    "accfb-sweep": sweep_cli.sweep_parser,
+    "accfb-compare": compare_cli.parser,
+    "accfb-estimate": estimate_cli.build_parser,
+}
 
 
 def readme_commands() -> list[str]:
@@ -472,8 +492,14 @@ def test_figures_mode_guard_is_not_tripped_by_the_defaults(tmp_path):
 
 
 def test_scenario_refuses_huge_values_without_a_model():
-    for field, value in (("accel_bias", 1e308), ("x0", 1e308), ("xdot0", -1e308), ("noise_snr_db", 1e308),
-                         ("seed", SEED_MAX + 1), ("windows", MAX_WINDOWS + 1)):  # fmt: skip
+    for field, value in (
+        ("accel_bias", 1e308),
+        ("x0", 1e308),
+        ("xdot0", -1e308),
+        ("noise_snr_db", 1e308),
+        ("seed", SEED_MAX + 1),
+        ("windows", MAX_WINDOWS + 1),
+    ):
         with pytest.raises(ValueError) as info:
             Scenario(**{field: value})
         assert info.value.field == field

@@ -63,8 +63,9 @@ def test_a_diverging_loop_is_marked_and_never_sends_nan_to_the_plant():
 
     plant = load_plant()
     forces, states = [], []
-    config = run_batch(plant, Scenario(), [1], 0.0,
-                       lambda st: (forces.append(st.u[0]), states.append(st.x[0])), estimator=Exploding())  # fmt: skip
+    config = run_batch(
+        plant, Scenario(), [1], 0.0, lambda st: (forces.append(st.u[0]), states.append(st.x[0])), estimator=Exploding()
+    )
     forces, states = np.array(forces), np.array(states)
     assert config["diverged_runs"] == 1
     first = np.argmax(np.isnan(forces))

@@ -145,8 +145,7 @@ def test_load_refuses_several_scalars_at_one_time(tmp_path):
 def test_load_refuses_two_recordings_in_one_file_unless_one_is_chosen(tmp_path, figures_dir):
     a, b = figures_dir / "fig2_noise_free.rrd", figures_dir / "fig3_snr25.rrd"
     merged = tmp_path / "merged.rrd"
-    out = subprocess.run([*RERUN, "rrd", "merge", str(a), str(b), "-o", str(merged)],
-                         capture_output=True)  # fmt: skip
+    out = subprocess.run([*RERUN, "rrd", "merge", str(a), str(b), "-o", str(merged)], capture_output=True)
     assert out.returncode == 0, out.stderr[-2000:]
     with pytest.raises(recording.RecordingError, match="holds 2 recordings"):
         recording.load(merged)
@@ -176,8 +175,11 @@ def test_load_reads_other_timelines_explicitly_and_refuses_ambiguous_ones(tmp_pa
     np.testing.assert_array_equal(rec["over_time"][0], [0.0, 0.5])
 
     def two_without_time(rec):
-        rec.send_columns("a", indexes=[rr.TimeColumn("run", sequence=[0, 1]), rr.TimeColumn("step", sequence=[5, 6])],
-                         columns=rr.Scalars.columns(scalars=[1.0, 2.0]))  # fmt: skip
+        rec.send_columns(
+            "a",
+            indexes=[rr.TimeColumn("run", sequence=[0, 1]), rr.TimeColumn("step", sequence=[5, 6])],
+            columns=rr.Scalars.columns(scalars=[1.0, 2.0]),
+        )
 
     with pytest.raises(recording.RecordingError, match="several timelines"):
         recording.load(_rrd(tmp_path / "two.rrd", two_without_time))

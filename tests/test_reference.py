@@ -92,9 +92,14 @@ def test_a_probed_reference_is_the_sum_and_no_probe_is_the_reference_itself():
 
 @pytest.mark.parametrize(
     "rms, f_min, f_max, words",
-    [(-0.1, 0.2, 3.0, "RMS"), (np.nan, 0.2, 3.0, "finite"), (0.1, 0.0, 3.0, "0 < f_min"),
-     (0.1, 3.0, 1.0, "f_min < f_max"), (0.1, 0.2, np.inf, "finite")],
-)  # fmt: skip
+    [
+        (-0.1, 0.2, 3.0, "RMS"),
+        (np.nan, 0.2, 3.0, "finite"),
+        (0.1, 0.0, 3.0, "0 < f_min"),
+        (0.1, 3.0, 1.0, "f_min < f_max"),
+        (0.1, 0.2, np.inf, "finite"),
+    ],
+)
 def test_a_bad_probe_is_refused(rms, f_min, f_max, words):
     with pytest.raises(ValueError, match=words):
         Multisine(rms, f_min, f_max)

@@ -147,19 +147,26 @@ def test_a_full_disk_fails_the_write_and_keeps_the_old_file(old_file, new_size, 
     out = mnt / "out.rrd"
     fill = tmp_path / "fill.py"
     fill.write_text(FILL)
-    script = "\n".join([
-        "set -e",
-        f"mount -t tmpfs -o size=3000k tmpfs {mnt}",
-        f"cp {old_file} {out}",
-        f"{sys.executable} {fill} {mnt} {free}",
-        "set +e",
-        f"{shlex.join(sim)} --out {out} {shlex.join(RUN)}",
-        "echo rc=$?",
-        f"ls -A {mnt}",
-        f"cmp {out} {old_file} && echo UNCHANGED",
-    ])  # fmt: skip
-    done = subprocess.run(["unshare", "-m", "--propagation", "private", "bash", "-c", script],
-                          capture_output=True, text=True, env=ENV, timeout=TIMEOUT)  # fmt: skip
+    script = "\n".join(
+        [
+            "set -e",
+            f"mount -t tmpfs -o size=3000k tmpfs {mnt}",
+            f"cp {old_file} {out}",
+            f"{sys.executable} {fill} {mnt} {free}",
+            "set +e",
+            f"{shlex.join(sim)} --out {out} {shlex.join(RUN)}",
+            "echo rc=$?",
+            f"ls -A {mnt}",
+            f"cmp {out} {old_file} && echo UNCHANGED",
+        ]
+    )
+    done = subprocess.run(
+        ["unshare", "-m", "--propagation", "private", "bash", "-c", script],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=TIMEOUT,
+    )
     lines = done.stdout.split()
     rc = int(next(w for w in lines if w.startswith("rc="))[3:])
     assert rc == 1, done.stdout + done.stderr
@@ -190,8 +197,13 @@ def test_a_signal_during_the_write_keeps_the_old_file_and_leaves_no_part(old_fil
     out = tmp_path / "out.rrd"
     for attempt in range(3):  # the write must still be going on when the signal arrives
         shutil.copy(old_file, out)
-        proc = subprocess.Popen([*entry("accfb-sim"), "--out", str(out), "--duration", str(2.0 * 4**attempt)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)  # fmt: skip
+        proc = subprocess.Popen(
+            [*entry("accfb-sim"), "--out", str(out), "--duration", str(2.0 * 4**attempt)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=ENV,
+        )
         if _stop_during_write(proc, tmp_path, time.monotonic() + TIMEOUT):
             break
         proc.communicate(timeout=TIMEOUT)
@@ -223,8 +235,9 @@ builtins.__import__ = hook
 def test_ctrl_c_during_the_imports_prints_one_line(tmp_path, command):
     wrapper = entry(command)
     wrapper[-1] = HOOK + wrapper[-1].replace("; ", "\n")
-    out = subprocess.run([*wrapper, "--out", str(tmp_path / "x.rrd")], capture_output=True, text=True,
-                         env=ENV, timeout=TIMEOUT)  # fmt: skip
+    out = subprocess.run(
+        [*wrapper, "--out", str(tmp_path / "x.rrd")], capture_output=True, text=True, env=ENV, timeout=TIMEOUT
+    )
     assert out.returncode == 130, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "SIGINT" in lines[0] and "Traceback" not in out.stderr, out.stderr
@@ -236,9 +249,15 @@ def test_ctrl_c_during_the_imports_prints_one_line(tmp_path, command):
 
 def test_two_writers_of_the_same_file_leave_one_complete_recording(tmp_path):
     out = tmp_path / "same.rrd"
-    procs = [subprocess.Popen([*entry("accfb-sim"), "--out", str(out), "--duration", "0.5", "--seed", str(seed),
-                               "--noise-snr", "30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV)
-             for seed in (3, 4)]  # fmt: skip
+    procs = [
+        subprocess.Popen(
+            [*entry("accfb-sim"), "--out", str(out), "--duration", "0.5", "--seed", str(seed), "--noise-snr", "30"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env=ENV,
+        )
+        for seed in (3, 4)
+    ]
     for proc in procs:
         proc.communicate(timeout=TIMEOUT)
         assert proc.returncode == 0
@@ -267,8 +286,11 @@ def _model_with_timestep(tmp_path: Path, timestep: str) -> str:
         ("accfb-sim", ["--model", "TINY", "--duration", "0.5"], "--control-period"),
         ("accfb-mc", ["--runs", "100000", "--keep-runs"], "--runs"),
         ("accfb-mc", ["--runs", "100000", "--memory-budget", "0.01"], "--runs"),
-        ("accfb-sweep", ["--runs-per-task", "1000", "--runs", "1000", "--duration", "100", "--memory-budget", "0.1"],
-         "--runs-per-task"),
+        (
+            "accfb-sweep",
+            ["--runs-per-task", "1000", "--runs", "1000", "--duration", "100", "--memory-budget", "0.1"],
+            "--runs-per-task",
+        ),
         # --seeds 1000000000 is past the option's range (1 to 100 000), refused in one line by the option check
         ("accfb-compare", ["--seeds", "100000", "--memory-budget", "1"], "--seeds"),
     ],
@@ -311,8 +333,13 @@ def test_mc_accepts_a_raised_budget():
 
 def test_a_closed_stdout_is_no_traceback_and_the_recording_is_complete(tmp_path):
     out = tmp_path / "x.rrd"
-    proc = subprocess.Popen([*entry("accfb-sim"), "--out", str(out), *RUN], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=ENV)  # fmt: skip
+    proc = subprocess.Popen(
+        [*entry("accfb-sim"), "--out", str(out), *RUN],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
     proc.stdout.close()  # the reader went away (`accfb-sim | head -1`) before anything was printed
     stderr = proc.stderr.read()
     proc.wait(timeout=TIMEOUT)

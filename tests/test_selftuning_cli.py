@@ -22,8 +22,14 @@ from accfb_mujoco.simulation.scenario import Scenario
 
 PARAMS = load_plant().params
 TRUTH = {"mass": PARAMS.mass, "damping": PARAMS.damping, "stiffness": PARAMS.stiffness}
-WRONG = ["--prior-mass", str(1.1 * PARAMS.mass), "--prior-damping", str(1.2 * PARAMS.damping),
-         "--prior-stiffness", str(1.2 * PARAMS.stiffness)]  # fmt: skip
+WRONG = [
+    "--prior-mass",
+    str(1.1 * PARAMS.mass),
+    "--prior-damping",
+    str(1.2 * PARAMS.damping),
+    "--prior-stiffness",
+    str(1.2 * PARAMS.stiffness),
+]
 SELF_TUNING = "algebraic, self-tuning"
 NYQUIST_HZ = 0.5 / PARAMS.timestep  # a probe's top frequency must stay below it (one control step per timestep)
 
@@ -110,8 +116,9 @@ def test_a_recording_without_identify_has_no_identification(tmp_path):
 
 def test_the_bias_variant_records_the_identified_bias(tmp_path):
     out = tmp_path / "bias.rrd"
-    code = sim_cli.main(["--identify", "--equations", "integral-bias", "--accel-bias", "0.2", "--duration", "1.5",
-                         "--out", str(out)])  # fmt: skip
+    code = sim_cli.main(
+        ["--identify", "--equations", "integral-bias", "--accel-bias", "0.2", "--duration", "1.5", "--out", str(out)]
+    )
     assert code == 0
     rec = load(out)
     t, est = rec.series["identification/bias/estimate"]
@@ -130,8 +137,9 @@ def test_an_identification_never_trusted_is_a_warning_not_an_error(capsys, tmp_p
 
 def test_mc_identify_records_each_runs_final_estimates_on_the_run_timeline(tmp_path):
     out = tmp_path / "mc.rrd"
-    code = mc_cli.mc_main(["--identify", *WRONG, "--runs", "3", "--noise-snr", "60", "--duration", "1.0",
-                           "--out", str(out)])  # fmt: skip
+    code = mc_cli.mc_main(
+        ["--identify", *WRONG, "--runs", "3", "--noise-snr", "60", "--duration", "1.0", "--out", str(out)]
+    )
     assert code == 0
     rec = load(out)
     for name, true in TRUTH.items():
@@ -199,7 +207,6 @@ def test_identify_takes_dropped_samples(tmp_path):
     for name, true in TRUTH.items():
         t, est = rec.series[f"identification/{name}/estimate"]
         assert np.max(np.abs(est[t >= 0.3] / true - 1)) < 1e-3  # measured below 2e-4
-
 
 
 def test_the_probe_is_added_to_the_recorded_reference(tmp_path):

@@ -53,8 +53,17 @@ def reference(tmp_path_factory):
     """The grid in this process, blocks of 2 runs: the table, the Markdown, the recording's series."""
     folder = tmp_path_factory.mktemp("reference")
     out = folder / "ref.rrd"
-    argv = [*GRID, "--runs-per-task", "2", "--scheduler", "none", "--results", str(folder / "ref.parquet"),
-            "--out", str(out)]  # fmt: skip
+    argv = [
+        *GRID,
+        "--runs-per-task",
+        "2",
+        "--scheduler",
+        "none",
+        "--results",
+        str(folder / "ref.parquet"),
+        "--out",
+        str(out),
+    ]
     assert sweep_cli.sweep_main(argv) == 0
     return pq.read_table(folder / "ref.parquet"), sweep_series(out), out
 
@@ -77,8 +86,9 @@ def descendants() -> set[int]:
 
 def test_an_external_cluster_of_two_workers_gives_the_same_bits(tmp_path, capsys, reference, dask_cluster):
     table, series, ref_out = reference
-    code, theirs, text, _ = run(tmp_path, "ext", "--runs-per-task", "3", "--scheduler", dask_cluster.scheduler_address,
-                                capsys=capsys)  # fmt: skip
+    code, theirs, text, _ = run(
+        tmp_path, "ext", "--runs-per-task", "3", "--scheduler", dask_cluster.scheduler_address, capsys=capsys
+    )
     assert code == 0
     assert theirs.equals(table, check_metadata=True)  # every statistic, bit for bit (other blocks, other workers)
     assert sweep_series(tmp_path / "ext.rrd").keys() == series.keys()
@@ -92,10 +102,17 @@ def test_a_setting_equals_accfb_mc_of_the_same_runs(reference):
     rows = reference[0].to_pylist()
     result, _ = run_monte_carlo(Scenario(noise_snr_db=30.0, equations="integral", duration=0.6), 5)
     for name, rms in result.rms.items():
-        row = next(r for r in rows if r["noise_snr_db"] == 30.0 and r["equations"] == "integral"
-                   and r["figure"].startswith(f"{name} RMS"))  # fmt: skip
+        row = next(
+            r
+            for r in rows
+            if r["noise_snr_db"] == 30.0 and r["equations"] == "integral" and r["figure"].startswith(f"{name} RMS")
+        )
         assert (row["median"], row["p5"], row["p95"], row["mean"]) == (
-            np.median(rms), np.percentile(rms, 5), np.percentile(rms, 95), np.mean(rms))
+            np.median(rms),
+            np.percentile(rms, 5),
+            np.percentile(rms, 95),
+            np.mean(rms),
+        )
 
 
 def test_a_stop_keeps_what_finished_and_resume_completes_it(tmp_path, capsys, monkeypatch, reference, dask_cluster):
@@ -143,8 +160,9 @@ def test_a_stop_keeps_what_finished_and_resume_completes_it(tmp_path, capsys, mo
     assert seen["status"] == 404
 
     monkeypatch.undo()
-    code, table, _, err = run(tmp_path, "stop", "--resume", "--scheduler", dask_cluster.scheduler_address,
-                              capsys=capsys)  # fmt: skip
+    code, table, _, err = run(
+        tmp_path, "stop", "--resume", "--scheduler", dask_cluster.scheduler_address, capsys=capsys
+    )
     assert code == 0 and any("2 settings already in" in line for line in err), err
     assert table.equals(reference[0], check_metadata=True)
 
@@ -180,8 +198,21 @@ def test_a_failing_setting_is_one_line_and_the_rest_complete(tmp_path, capsys, m
 
 
 def test_a_refused_setting_is_one_line_and_the_rest_complete(tmp_path, capsys):
-    argv = ["--grid", "eps=0.05,0.2", "t_max=0.25,0.6", "--runs", "2", "--duration", "1", "--scheduler", "none",
-            "--results", str(tmp_path / "r.parquet"), "--out", str(tmp_path / "r.rrd")]  # fmt: skip
+    argv = [
+        "--grid",
+        "eps=0.05,0.2",
+        "t_max=0.25,0.6",
+        "--runs",
+        "2",
+        "--duration",
+        "1",
+        "--scheduler",
+        "none",
+        "--results",
+        str(tmp_path / "r.parquet"),
+        "--out",
+        str(tmp_path / "r.rrd"),
+    ]
     assert sweep_cli.sweep_main(argv) == sweep_cli.EXIT_SOME_FAILED
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("accfb-sweep: setting eps=0.2 t_max=0.25 refused: "), err
@@ -194,8 +225,20 @@ def test_the_model_is_an_axis_like_any_field(tmp_path, capsys):
 
     stiff = tmp_path / "stiff.xml"
     stiff.write_text(default_model_path().read_text().replace('stiffness="4"', 'stiffness="9"', 1))
-    argv = ["--grid", f"model={default_model_path()},{stiff}", "--runs", "2", "--duration", "0.6", "--scheduler",
-            "none", "--results", str(tmp_path / "m.parquet"), "--out", str(tmp_path / "m.rrd")]  # fmt: skip
+    argv = [
+        "--grid",
+        f"model={default_model_path()},{stiff}",
+        "--runs",
+        "2",
+        "--duration",
+        "0.6",
+        "--scheduler",
+        "none",
+        "--results",
+        str(tmp_path / "m.parquet"),
+        "--out",
+        str(tmp_path / "m.rrd"),
+    ]
     assert sweep_cli.sweep_main(argv) == 0
     rows = pq.read_table(tmp_path / "m.parquet").to_pylist()
     assert [r["model"] for r in rows[:: len(FIGURES)]] == [str(default_model_path()), str(stiff)]
@@ -206,22 +249,28 @@ def test_the_model_is_an_axis_like_any_field(tmp_path, capsys):
 
 BAD = [
     (["--grid", "eps=abc"], ["--grid eps=abc: eps must be a number in s"]),
-    (["--grid", "eps=-1,0.05,x", "drop_rate=2", "nosuch=1"],
-     ["--grid eps=x", "--grid nosuch: no such field", "--grid eps=-1: eps must be", "--grid drop_rate=2: the drop"]),
+    (
+        ["--grid", "eps=-1,0.05,x", "drop_rate=2", "nosuch=1"],
+        ["--grid eps=x", "--grid nosuch: no such field", "--grid eps=-1: eps must be", "--grid drop_rate=2: the drop"],
+    ),
     (["--grid", "equations=paper,foo"], ["--grid equations=foo: equations must be one of"]),
     (["--grid", "eps=0.02,0.02"], ["--grid eps lists 0.02 more than once"]),
     (["--grid", "eps"], ["--grid eps: an axis is FIELD=V1,V2"]),
     (["--grid", "eps=0.02", "eps=0.05"], ["--grid eps is given more than once"]),
-    (["--grid", "model=models/chain2.xml"],
-     [["--grid model=models/chain2.xml: a chain model: sweeps run single-slider", "accfb-mc"]]),
+    (
+        ["--grid", "model=models/chain2.xml"],
+        [["--grid model=models/chain2.xml: a chain model: sweeps run single-slider", "accfb-mc"]],
+    ),
     (["--grid", "model=no/such.xml"], [["--grid model=no/such.xml", "not found"]]),
     (["--grid", "poles=-5:-5"], ["--grid poles=-5:-5: poles must be three numbers"]),
     (["--grid", "identify=maybe"], ["--grid identify=maybe: identify must be true or false"]),
     (["--grid", "windows=2.5"], ["--grid windows=2.5: windows must be a whole number"]),
     (["--grid", "noise_snr_db=10", "--snr", "20"], ["--snr and --grid noise_snr_db=... sweep the same field"]),
     (["--grid", f"seed={2**63}"], ["--grid seed=9223372036854775808: the seed must be a whole number from 0 to"]),
-    (["--grid", "identify=false", "prior_stiffness=4.8"],
-     ["--grid prior_stiffness=4.8: a prior stiffness is used only when identifying m, c, k"]),
+    (
+        ["--grid", "identify=false", "prior_stiffness=4.8"],
+        ["--grid prior_stiffness=4.8: a prior stiffness is used only when identifying m, c, k"],
+    ),
     (["--scheduler", "http://x"], ["--scheduler must be none, local or a scheduler address tcp://HOST:PORT"]),
     (["--resume"], ["--resume needs --results"]),
 ]
@@ -256,11 +305,18 @@ def test_the_parquet_table_is_tidy_and_typed(reference):
     assert all(r["runs"] == 5 and r["p5"] <= r["median"] <= r["p95"] for r in rows)
     meta = json.loads(table.schema.metadata[b"accfb_sweep"])
     assert meta["runs"] == 5 and meta["fields"]["duration"] == 0.6 and meta["axes"] == ["noise_snr_db", "equations"]
-    every = grid.parse_grid(["eps=0.05", "windows=2", "identify=false", "poles=-5:-5:-5", "model=a.xml",
-                             "prior_mass=none,1"])  # fmt: skip
+    every = grid.parse_grid(
+        ["eps=0.05", "windows=2", "identify=false", "poles=-5:-5:-5", "model=a.xml", "prior_mass=none,1"]
+    )
     types = dict(zip(schema(every, {}).names, schema(every, {}).types, strict=True))
     assert [types[f] for f in ("eps", "windows", "identify", "poles", "model", "prior_mass")] == [
-        pa.float64(), pa.int64(), pa.bool_(), pa.string(), pa.string(), pa.float64()]
+        pa.float64(),
+        pa.int64(),
+        pa.bool_(),
+        pa.string(),
+        pa.string(),
+        pa.float64(),
+    ]
 
 
 def test_the_recording_draws_each_figure_against_each_swept_field(reference):
@@ -277,23 +333,28 @@ def test_the_recording_draws_each_figure_against_each_swept_field(reference):
     np.testing.assert_array_equal(x, [0, 1])
     layout = recording.blueprint_layout(out)
     tabs = sorted(c["name"] for c in layout["containers"].values() if c["kind"] == 4)
-    assert tabs == ["equations, x 0 paper, 1 integral; noise_snr_db: red 20, blue 30",
-                    "noise_snr_db, x in dB; equations: red paper, blue integral"]  # fmt: skip
+    assert tabs == [
+        "equations, x 0 paper, 1 integral; noise_snr_db: red 20, blue 30",
+        "noise_snr_db, x in dB; equations: red paper, blue integral",
+    ]
     names = {v["name"] for v in layout["views"].values() if v.get("name")}
     assert "position estimation error x − x̂: RMS (log10 m); median line, p5 ▼, p95 ▲" in names
     assert "position estimation error x − x̂: RMS (log10 m); median dots, p5 ▼, p95 ▲" in names
     assert layout["time_panel"]["timeline"] == "swept value"
 
 
-@pytest.mark.parametrize("numbers, unit, places, caption", [
-    ((0.02, 0.05, 0.1), "s", [20, 50, 100], "in ms"),
-    ((0.0005, 0.001), "s", [500, 1000], "in µs"),
-    ((10.0, 25.0), "dB", [10, 25], "in dB"),
-    ((12.5, 20.0), "dB", [125, 200], "in 0.1 dB"),
-    ((0.0, 0.001, 0.01), "", [0, 1, 10], "in 0.001"),
-    ((None, 20.0), "dB", [None, 20], "in dB; none not drawn"),
-    ((1, 2, 4), "", [1, 2, 4], "as it is"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "numbers, unit, places, caption",
+    [
+        ((0.02, 0.05, 0.1), "s", [20, 50, 100], "in ms"),
+        ((0.0005, 0.001), "s", [500, 1000], "in µs"),
+        ((10.0, 25.0), "dB", [10, 25], "in dB"),
+        ((12.5, 20.0), "dB", [125, 200], "in 0.1 dB"),
+        ((0.0, 0.001, 0.01), "", [0, 1, 10], "in 0.001"),
+        ((None, 20.0), "dB", [None, 20], "in dB; none not drawn"),
+        ((1, 2, 4), "", [1, 2, 4], "as it is"),
+    ],
+)
 def test_swept_numbers_sit_on_whole_steps_named_in_the_title(numbers, unit, places, caption):
     field = recording.SweptField("eps", unit, tuple(str(n) for n in numbers), numbers)
     assert recording.sweep.positions(field) == (places, caption)
@@ -343,8 +404,9 @@ def test_a_killed_worker_changes_nothing(tmp_path, capsys, monkeypatch, referenc
                 killed.append(pid)
 
     monkeypatch.setattr(sweep_cli, "ProgressBar", KillOne)
-    code, table, _, _ = run(tmp_path, "killed", "--runs-per-task", "2", "--scheduler", dask_cluster.scheduler_address,
-                            capsys=capsys)  # fmt: skip
+    code, table, _, _ = run(
+        tmp_path, "killed", "--runs-per-task", "2", "--scheduler", dask_cluster.scheduler_address, capsys=capsys
+    )
     assert code == 0 and killed
     assert table.equals(reference[0], check_metadata=True)  # its tasks ran again elsewhere: the same bits
     with Client(dask_cluster.scheduler_address, set_as_default=False) as client:

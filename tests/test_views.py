@@ -47,8 +47,26 @@ def mc_path(tmp_path_factory):
 def sweep_path(tmp_path_factory):
     """accfb-sweep over two SNRs, 2 short runs each, recorded once."""
     out = tmp_path_factory.mktemp("sweep") / "sweep.rrd"
-    assert sweep_main(["--snr", "20", "30", "--runs", "2", "--equations", "paper", "--duration", "0.6",
-                       "--scheduler", "none", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        sweep_main(
+            [
+                "--snr",
+                "20",
+                "30",
+                "--runs",
+                "2",
+                "--equations",
+                "paper",
+                "--duration",
+                "0.6",
+                "--scheduler",
+                "none",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     return out
 
 

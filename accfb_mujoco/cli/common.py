@@ -177,8 +177,12 @@ def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int) 
     histograms = StreamingStats.bytes_needed(2 * BLOCK_RUNS, samples, BLOCK_RUNS)  # one block's, merged
     driver = 3 * histograms
     need = driver + workers * budget.mc_bytes(BLOCK_RUNS, samples, sc.t_max, period, BLOCK_RUNS, windows=sc.windows)
-    budget.check(need, gib, f"blocks of {BLOCK_RUNS:,} runs of {samples:,} control instants",
-                 "use a shorter --duration or fewer --workers")  # fmt: skip
+    budget.check(
+        need,
+        gib,
+        f"blocks of {BLOCK_RUNS:,} runs of {samples:,} control instants",
+        "use a shorter --duration or fewer --workers",
+    )
 
 
 def check_memory_sweep(sc, block: int, timestep: float, gib: float | None, parallel: int = 1) -> None:
@@ -196,8 +200,12 @@ def check_memory_compare(sc, seeds: int, timestep: float, gib: float | None) -> 
     from ..simulation import budget
 
     samples, period = _grid(sc, timestep)
-    budget.check(budget.compare_bytes(seeds, samples, sc.t_max, period, sc.windows), gib,
-                 f"a metrics table over {seeds:,} seeds", "use fewer --seeds")  # fmt: skip
+    budget.check(
+        budget.compare_bytes(seeds, samples, sc.t_max, period, sc.windows),
+        gib,
+        f"a metrics table over {seeds:,} seeds",
+        "use fewer --seeds",
+    )
 
 
 def run_command(prog: str, body: Callable[[], str]) -> int:

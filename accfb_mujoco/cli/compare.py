@@ -79,9 +79,7 @@ def mismatch_limit(a: float, b: float, period: float) -> float:
 
 def write(errors: Errors, path: Path, table: str, config: dict) -> Path:
     """Each estimator's errors (run 0), overlaid per quantity, with the table and configuration."""
-    series = {
-        (q, slug(name)): (errors.t, errors.err[name][q][0]) for name in ESTIMATORS for q in QUANTITIES
-    }  # fmt: skip
+    series = {(q, slug(name)): (errors.t, errors.err[name][q][0]) for name in ESTIMATORS for q in QUANTITIES}
     styles = {slug(name): (name, color) for name, color in zip(ESTIMATORS, COLORS, strict=True)}
     return recording.write_comparison(series, styles, QUANTITIES, path, table, config)
 
@@ -98,8 +96,13 @@ def parser() -> argparse.ArgumentParser:
         "errors and prints a metrics table under stated conditions.",
     )
     add = p.add_argument
-    add("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=default("noise_snr_db"),
-        help="noise SNR in dB (absent: none)")  # fmt: skip
+    add(
+        "--noise-snr",
+        metavar="DB",
+        type=finite("--noise-snr"),
+        default=default("noise_snr_db"),
+        help="noise SNR in dB (absent: none)",
+    )
     add(
         "--seed",
         metavar="S",
@@ -140,7 +143,7 @@ def parser() -> argparse.ArgumentParser:
     add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
     add("--out", metavar="FILE.rrd", default="recordings/compare.rrd", help="the recording to write")
     add_memory_budget(p)
-    return p  # fmt: skip
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -156,8 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             )
         if not args.mismatch > -1:
             raise UsageError(f"--mismatch must be greater than -1 (c and k stay positive), got {args.mismatch}")
-        sc = scenario(noise_snr_db=args.noise_snr, seed=args.seed, accel_bias=args.accel_bias,
-                      equations=args.equations)  # fmt: skip
+        sc = scenario(noise_snr_db=args.noise_snr, seed=args.seed, accel_bias=args.accel_bias, equations=args.equations)
         plant = check_runs(PROG, [sc], args.model)
         check_scenarios([sc], args.model)
         p = plant.params
@@ -187,19 +189,25 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
         cells = " | ".join(_fmt(recorded[n]) for n in ESTIMATORS)
-        this_run = "\n".join([
-            "| recorded run | " + " | ".join(ESTIMATORS) + " |",
-            "|---|" + "---:|" * len(ESTIMATORS),
-            f"| RMS x − {X_HAT}, {RMS_LABEL} (m) | {cells} |",
-        ])  # fmt: skip
+        this_run = "\n".join(
+            [
+                "| recorded run | " + " | ".join(ESTIMATORS) + " |",
+                "|---|" + "---:|" * len(ESTIMATORS),
+                f"| RMS x − {X_HAT}, {RMS_LABEL} (m) | {cells} |",
+            ]
+        )
         bar = ProgressBar("metrics table")
         summary = metrics_table(args.closed_loop_each, args.model, args.seeds, progress=bar) + "\n\n" + this_run
         bar.close()
         config = {
-            "scenario": sc.as_dict(), "mismatch": args.mismatch, "closed_loop_each": args.closed_loop_each,
-            "estimators": list(ESTIMATORS), "kalman": {"q": KF_Q, "P0": KF_P0}, "observer_poles": list(OBSERVER_POLES),
+            "scenario": sc.as_dict(),
+            "mismatch": args.mismatch,
+            "closed_loop_each": args.closed_loop_each,
+            "estimators": list(ESTIMATORS),
+            "kalman": {"q": KF_Q, "P0": KF_P0},
+            "observer_poles": list(OBSERVER_POLES),
             "mujoco_warnings": messages.count(),  # every run of this command, the table's included
-        }  # fmt: skip
+        }
         write(errors, out, summary, config)
         return f"wrote {out}\n\n{summary}"
 

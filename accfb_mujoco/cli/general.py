@@ -36,10 +36,31 @@ from ..simulation.scenario import MAX_PHYSICS_STEPS
 from .common import UsageError, check_writable
 from .progress import ProgressBar
 
-SIM_OPTIONS = ("model", "out", "out_dir", "duration", "noise_snr", "seed", "accel_bias", "drop_rate",
-               "control_period", "spawn", "memory_budget")  # fmt: skip
-MC_OPTIONS = ("model", "out", "runs", "seed", "noise_snr", "duration", "accel_bias", "drop_rate", "keep_runs",
-              "memory_budget")  # fmt: skip
+SIM_OPTIONS = (
+    "model",
+    "out",
+    "out_dir",
+    "duration",
+    "noise_snr",
+    "seed",
+    "accel_bias",
+    "drop_rate",
+    "control_period",
+    "spawn",
+    "memory_budget",
+)
+MC_OPTIONS = (
+    "model",
+    "out",
+    "runs",
+    "seed",
+    "noise_snr",
+    "duration",
+    "accel_bias",
+    "drop_rate",
+    "keep_runs",
+    "memory_budget",
+)
 DURATION = 6.0  # s: the chains' default run (the reference moves over 0-2 s)
 
 
@@ -91,8 +112,9 @@ def _scenario(prog: str, args, parser, argv, plant: LinearPlant, nstep: int = 1)
         raise UsageError(f"--duration must be > 0 s, got {duration:g}")
     count = duration / h
     if not count * nstep <= MAX_PHYSICS_STEPS:
-        raise UsageError(f"--duration {duration:g} s is more than {MAX_PHYSICS_STEPS:g} physics steps of "
-                         f"{plant.params.timestep:g} s")  # fmt: skip
+        raise UsageError(
+            f"--duration {duration:g} s is more than {MAX_PHYSICS_STEPS:g} physics steps of {plant.params.timestep:g} s"
+        )
     if abs(round(count) * h - duration) > 1e-9 * duration:
         raise UsageError(f"--duration must be a whole number of control periods of {h:g} s, got {duration:g}")
     if args.noise_snr is not None:
@@ -106,8 +128,9 @@ def _scenario(prog: str, args, parser, argv, plant: LinearPlant, nstep: int = 1)
         raise UsageError(f"--drop-rate must be a probability in [0, 1), got {args.drop_rate:g}")
     s = plant.system
     probe = budget.general_table_bytes(s.n + (s.p if args.accel_bias else 0), s.c, s.p, 0.0, h)
-    budget.check(probe, args.memory_budget, f"choosing eps by conditioning at {h:g} s per sample",
-                 "lengthen --control-period")  # fmt: skip
+    budget.check(
+        probe, args.memory_budget, f"choosing eps by conditioning at {h:g} s per sample", "lengthen --control-period"
+    )
     try:
         cfg, warning = choose_config(plant.system, h, bias=bool(args.accel_bias))
     except ValueError as exc:
@@ -117,10 +140,19 @@ def _scenario(prog: str, args, parser, argv, plant: LinearPlant, nstep: int = 1)
     if warning:
         print(f"{prog}: warning: {args.model}: {warning}", file=sys.stderr)
     if not duration > cfg.eps:
-        raise UsageError(f"--duration must exceed eps = {cfg.eps:g} s (chosen by conditioning for {args.model}, "
-                         f"at {h:g} s per sample), got {duration:g}")  # fmt: skip
-    return ChainScenario(duration=duration, nstep=nstep, noise_snr_db=args.noise_snr, accel_bias=args.accel_bias,
-                         drop_rate=args.drop_rate, seed=args.seed, estimator=cfg)  # fmt: skip
+        raise UsageError(
+            f"--duration must exceed eps = {cfg.eps:g} s (chosen by conditioning for {args.model}, "
+            f"at {h:g} s per sample), got {duration:g}"
+        )
+    return ChainScenario(
+        duration=duration,
+        nstep=nstep,
+        noise_snr_db=args.noise_snr,
+        accel_bias=args.accel_bias,
+        drop_rate=args.drop_rate,
+        seed=args.seed,
+        estimator=cfg,
+    )
 
 
 def _build_estimator(args, plant: LinearPlant, sc: ChainScenario) -> None:
@@ -140,8 +172,9 @@ def _tables(plant: LinearPlant, sc: ChainScenario) -> int:
 def _bias_line(est_bias: np.ndarray, valid: np.ndarray, true: float) -> str | None:
     if not np.any(np.isfinite(est_bias[valid])):
         return None
-    return (f"estimated accelerometer bias at the end: {', '.join(f'{b:.6g}' for b in est_bias[-1])} m/s^2 "
-            f"(true {true:g})")  # fmt: skip
+    return (
+        f"estimated accelerometer bias at the end: {', '.join(f'{b:.6g}' for b in est_bias[-1])} m/s^2 (true {true:g})"
+    )
 
 
 def run_general(args, parser, argv) -> tuple[Path, str, bool]:
@@ -156,18 +189,26 @@ def run_general(args, parser, argv) -> tuple[Path, str, bool]:
     if args.control_period is not None:
         nstep = int(round(args.control_period / h)) if 0 < args.control_period / h < 2**62 else 0
         if nstep < 1 or abs(nstep * h - args.control_period) > 1e-9 * max(h, 1.0):
-            raise UsageError(f"--control-period must be a whole multiple of the model's timestep {h:g} s, "
-                             f"got {args.control_period:g}")  # fmt: skip
+            raise UsageError(
+                f"--control-period must be a whole multiple of the model's timestep {h:g} s, "
+                f"got {args.control_period:g}"
+            )
         rate = float(np.max(np.abs(np.linalg.eigvals(plant.system.A))))
         if rate * nstep * h > TIMESTEP_RESOLUTION:  # the model timestep's own rule (linear_plant)
-            raise UsageError(f"--control-period {args.control_period:g} s is too long for the plant: its fastest "
-                             f"mode (|s| = {rate:.3g} 1/s) needs a period of at most "
-                             f"{TIMESTEP_RESOLUTION / rate:.3g} s")  # fmt: skip
+            raise UsageError(
+                f"--control-period {args.control_period:g} s is too long for the plant: its fastest "
+                f"mode (|s| = {rate:.3g} 1/s) needs a period of at most "
+                f"{TIMESTEP_RESOLUTION / rate:.3g} s"
+            )
     sc = _scenario("accfb-sim", args, parser, argv, plant, nstep)
     samples = sc.samples(plant)
     need = budget.chain_sim_bytes(samples, plant.system.n, plant.system.p, sc.estimator.windows, _tables(plant, sc))
-    budget.check(need, args.memory_budget, f"a run of {samples:,} control instants",
-                 f"shorten --duration or lengthen --control-period ({nstep * h:g} s)")  # fmt: skip
+    budget.check(
+        need,
+        args.memory_budget,
+        f"a run of {samples:,} control instants",
+        f"shorten --duration or lengthen --control-period ({nstep * h:g} s)",
+    )
     _build_estimator(args, plant, sc)
     out = Path(args.out) if args.out else Path(args.out_dir) / f"{Path(args.model).stem}.rrd"
     check_writable(out)
@@ -184,10 +225,10 @@ def run_general(args, parser, argv) -> tuple[Path, str, bool]:
         f"eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)",
         f"max position error over t >= eps: {s['position_max_m'][0]:.3g} m",
         f"max velocity error over t >= eps: {s['velocity_max_m_s'][0]:.3g} m/s",
-        f"RMS position error over {lo:g}-{hi:g} s: " + ", ".join(
-            f"{j} {v:.3g} m" for j, v in zip(tr.config["joints"], rms, strict=True)),
+        f"RMS position error over {lo:g}-{hi:g} s: "
+        + ", ".join(f"{j} {v:.3g} m" for j, v in zip(tr.config["joints"], rms, strict=True)),
         f"tracking error of {tr.config['joints'][tr.controlled]} at {tr.t[-1]:g} s: {s['tracking_end_m'][0]:+.3g} m",
-    ]  # fmt: skip
+    ]
     if sc.drop_rate:
         lines.append(f"dropped samples: {tr.config['dropped_samples'][0]} of {tr.t.size}")
     bias = _bias_line(tr.est_bias[0], tr.est_valid, sc.accel_bias)
@@ -197,8 +238,11 @@ def run_general(args, parser, argv) -> tuple[Path, str, bool]:
     if diverged:
         lost = np.flatnonzero(~np.isfinite(tr.u[0]))
         when = f" at t = {tr.t[lost[0]]:.6g} s" if lost.size else ""
-        print(f"accfb-sim: warning: run general (seed {sc.seed}) diverged{when}: the commanded force left "
-              "MuJoCo's range; the recording is written, exit status 3", file=sys.stderr)  # fmt: skip
+        print(
+            f"accfb-sim: warning: run general (seed {sc.seed}) diverged{when}: the commanded force left "
+            "MuJoCo's range; the recording is written, exit status 3",
+            file=sys.stderr,
+        )
     return out, "\n".join(lines), diverged
 
 
@@ -212,8 +256,9 @@ def run_general_mc(args, parser, argv) -> str:
     plant = load_linear_plant(args.model)
     sc = _scenario("accfb-mc", args, parser, argv, plant)
     samples = sc.samples(plant)
-    need = budget.chain_mc_bytes(args.runs, samples, plant.system.n, plant.system.p, BLOCK_RUNS, _tables(plant, sc),
-                                 args.keep_runs)  # fmt: skip
+    need = budget.chain_mc_bytes(
+        args.runs, samples, plant.system.n, plant.system.p, BLOCK_RUNS, _tables(plant, sc), args.keep_runs
+    )
     reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if args.keep_runs else "")
     budget.check(need, args.memory_budget, f"{args.runs:,} runs of {samples:,} control instants", reduce)
     _build_estimator(args, plant, sc)
@@ -224,10 +269,16 @@ def run_general_mc(args, parser, argv) -> str:
     bar.close()
     unstable = result.config["unstable_runs"]
     if unstable:
-        print(f"accfb-mc: warning: {unstable} of {args.runs} runs diverged (force out of range or a cart past "
-              "100 m); they count in the table", file=sys.stderr)  # fmt: skip
-    label = f"{GENERAL}, {args.noise_snr:g} dB" + (f", bias {sc.accel_bias:g} m/s²" if sc.accel_bias else "") + (
-        f", drop rate {sc.drop_rate:g}" if sc.drop_rate else "")  # fmt: skip
+        print(
+            f"accfb-mc: warning: {unstable} of {args.runs} runs diverged (force out of range or a cart past "
+            "100 m); they count in the table",
+            file=sys.stderr,
+        )
+    label = (
+        f"{GENERAL}, {args.noise_snr:g} dB"
+        + (f", bias {sc.accel_bias:g} m/s²" if sc.accel_bias else "")
+        + (f", drop rate {sc.drop_rate:g}" if sc.drop_rate else "")
+    )
     table = rms_table(result, label)
     cfg = sc.estimator
     seeds = f"{args.runs} runs of {Path(args.model).name}, seeds {args.seed}–{args.seed + args.runs - 1}"

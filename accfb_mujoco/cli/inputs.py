@@ -21,13 +21,30 @@ from .common import UsageError, finite
 
 # The command-line option of each Scenario field (accfb-sweep names its SNR option --snr).
 OPTION_OF = {
-    "duration": "--duration", "control_period": "--control-period", "eps": "--eps", "t_max": "--t-max",
-    "windows": "--windows", "equations": "--equations", "quadrature": "--quadrature", "law": "--law",
-    "reference": "--reference", "noise_snr_db": "--noise-snr", "seed": "--seed", "accel_bias": "--accel-bias",
-    "drop_rate": "--drop-rate", "x0": "--x0", "xdot0": "--v0", "poles": "poles", "identify": "--identify",
-    "prior_mass": "--prior-mass", "prior_damping": "--prior-damping", "prior_stiffness": "--prior-stiffness",
-    "probe_rms": "--probe-rms", "probe_min_hz": "--probe-min-hz", "probe_max_hz": "--probe-max-hz",
-}  # fmt: skip
+    "duration": "--duration",
+    "control_period": "--control-period",
+    "eps": "--eps",
+    "t_max": "--t-max",
+    "windows": "--windows",
+    "equations": "--equations",
+    "quadrature": "--quadrature",
+    "law": "--law",
+    "reference": "--reference",
+    "noise_snr_db": "--noise-snr",
+    "seed": "--seed",
+    "accel_bias": "--accel-bias",
+    "drop_rate": "--drop-rate",
+    "x0": "--x0",
+    "xdot0": "--v0",
+    "poles": "poles",
+    "identify": "--identify",
+    "prior_mass": "--prior-mass",
+    "prior_damping": "--prior-damping",
+    "prior_stiffness": "--prior-stiffness",
+    "probe_rms": "--probe-rms",
+    "probe_min_hz": "--probe-min-hz",
+    "probe_max_hz": "--probe-max-hz",
+}
 
 EXIT_DIVERGED = 3  # accfb-sim: the closed loop diverged (the recording is written all the same)
 
@@ -73,26 +90,52 @@ def add_identification(parser: argparse.ArgumentParser) -> None:
         ("damping", "N*s/m", "N_S_PER_M", ">= 0"),
         ("stiffness", "N/m", "N_PER_M", "> 0"),
     ):
-        add(f"--prior-{name}", metavar=metavar, type=finite(f"--prior-{name}"), default=default(f"prior_{name}"),
+        add(
+            f"--prior-{name}",
+            metavar=metavar,
+            type=finite(f"--prior-{name}"),
+            default=default(f"prior_{name}"),
             help=f"with --identify: the prior {name} in {unit}, {low} and at most {MAX_PRIOR:g} "
-                 "(default: the model's own)")  # fmt: skip
-    add("--probe-rms", metavar="M", type=finite("--probe-rms"), default=default("probe_rms"),
+            "(default: the model's own)",
+        )
+    add(
+        "--probe-rms",
+        metavar="M",
+        type=finite("--probe-rms"),
+        default=default("probe_rms"),
         help="add a probing signal of this RMS in m to the reference: sinusoids over --probe-min-hz to "
-             "--probe-max-hz that excite the plant, so that --identify learns m, c, k better (default: "
-             "%(default)s, none)")  # fmt: skip
-    add("--probe-min-hz", metavar="HZ", type=finite("--probe-min-hz"), default=default("probe_min_hz"),
+        "--probe-max-hz that excite the plant, so that --identify learns m, c, k better (default: "
+        "%(default)s, none)",
+    )
+    add(
+        "--probe-min-hz",
+        metavar="HZ",
+        type=finite("--probe-min-hz"),
+        default=default("probe_min_hz"),
         help="with --probe-rms: the probe's lowest frequency in Hz (default: %(default)s; choose the band from "
-             "about half the plant's natural frequency sqrt(k/m)/2pi to ten times it)")  # fmt: skip
-    add("--probe-max-hz", metavar="HZ", type=finite("--probe-max-hz"), default=default("probe_max_hz"),
+        "about half the plant's natural frequency sqrt(k/m)/2pi to ten times it)",
+    )
+    add(
+        "--probe-max-hz",
+        metavar="HZ",
+        type=finite("--probe-max-hz"),
+        default=default("probe_max_hz"),
         help="with --probe-rms: the probe's highest frequency in Hz, below half the control rate "
-             "(default: %(default)s)")  # fmt: skip
+        "(default: %(default)s)",
+    )
 
 
 def identification_fields(args) -> dict:
     """The Scenario fields of :func:`add_identification`'s options."""
-    return dict(identify=args.identify, prior_mass=args.prior_mass, prior_damping=args.prior_damping,
-                prior_stiffness=args.prior_stiffness, probe_rms=args.probe_rms, probe_min_hz=args.probe_min_hz,
-                probe_max_hz=args.probe_max_hz)  # fmt: skip
+    return dict(
+        identify=args.identify,
+        prior_mass=args.prior_mass,
+        prior_damping=args.prior_damping,
+        prior_stiffness=args.prior_stiffness,
+        probe_rms=args.probe_rms,
+        probe_min_hz=args.probe_min_hz,
+        probe_max_hz=args.probe_max_hz,
+    )
 
 
 def scenario(options: dict[str, str] | None = None, **fields) -> Scenario:

@@ -58,12 +58,22 @@ RMS_SPAN = f"{RMS_WINDOW[0]:g}-{RMS_WINDOW[1]:g} s"
 def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
     add = p.add_argument
     if sweep:
-        add("--runs", metavar="N", type=whole("--runs", 1, MAX_RUNS), default=runs,
-            help=f"runs per setting (1 to {MAX_RUNS}), each with its own noise stream")  # fmt: skip
+        add(
+            "--runs",
+            metavar="N",
+            type=whole("--runs", 1, MAX_RUNS),
+            default=runs,
+            help=f"runs per setting (1 to {MAX_RUNS}), each with its own noise stream",
+        )
     else:
-        add("--runs", metavar="N", type=whole("--runs", 1, MAX_SPLIT_RUNS), default=runs,
+        add(
+            "--runs",
+            metavar="N",
+            type=whole("--runs", 1, MAX_SPLIT_RUNS),
+            default=runs,
             help=f"number of runs, each with its own noise stream: 1 to {MAX_RUNS} in this process, up to "
-                 f"{MAX_SPLIT_RUNS:.0e} with --scheduler")  # fmt: skip
+            f"{MAX_SPLIT_RUNS:.0e} with --scheduler",
+        )
     add("--seed", metavar="S", type=whole("--seed", 0), default=default("seed"), help="seed of run 0; run k uses S + k")
     if sweep:
         add(
@@ -74,13 +84,26 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
             help="equation sets to sweep: the same as --grid equations=...",
         )
     else:
-        add("--equations", choices=[*EQUATION_SETS, GENERAL], default=default("equations"),
-            help="equation set ('general': the estimator of any linear plant, on the slider)")  # fmt: skip
-    add("--law", choices=LAWS, default=default("law"),
-        help="control law: 'exact' pre-compensation or 'paper' (eq. (13))")  # fmt: skip
+        add(
+            "--equations",
+            choices=[*EQUATION_SETS, GENERAL],
+            default=default("equations"),
+            help="equation set ('general': the estimator of any linear plant, on the slider)",
+        )
+    add(
+        "--law",
+        choices=LAWS,
+        default=default("law"),
+        help="control law: 'exact' pre-compensation or 'paper' (eq. (13))",
+    )
     add("--quadrature", choices=QUADRATURES, default=default("quadrature"), help="integration of the samples")
-    add("--windows", metavar="N", type=whole("--windows", 1, MAX_WINDOWS), default=default("windows"),
-        help="staggered estimation windows (1: the paper's)")  # fmt: skip
+    add(
+        "--windows",
+        metavar="N",
+        type=whole("--windows", 1, MAX_WINDOWS),
+        default=default("windows"),
+        help="staggered estimation windows (1: the paper's)",
+    )
     add("--duration", metavar="S", type=finite("--duration"), default=default("duration"), help="run length in s")
     add("--eps", metavar="S", type=finite("--eps"), default=default("eps"), help="epsilon in s")
     add("--t-max", metavar="S", type=finite("--t-max"), default=default("t_max"), help="window length in s")
@@ -103,9 +126,18 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
 
 
 def _scenario(args, options=None, **overrides):
-    fields = dict(duration=args.duration, eps=args.eps, t_max=args.t_max, windows=args.windows,
-                  equations=args.equations, quadrature=args.quadrature, law=args.law, seed=args.seed,
-                  accel_bias=args.accel_bias, drop_rate=args.drop_rate)  # fmt: skip
+    fields = dict(
+        duration=args.duration,
+        eps=args.eps,
+        t_max=args.t_max,
+        windows=args.windows,
+        equations=args.equations,
+        quadrature=args.quadrature,
+        law=args.law,
+        seed=args.seed,
+        accel_bias=args.accel_bias,
+        drop_rate=args.drop_rate,
+    )
     fields.update(overrides)
     return scenario(options, **fields)
 
@@ -127,8 +159,13 @@ def mc_parser() -> argparse.ArgumentParser:
         "half of the run (default 6 s), honouring --runs, --seed, --noise-snr, --duration, --accel-bias "
         "(then estimated), --drop-rate, --keep-runs, --memory-budget and --out.",
     )
-    p.add_argument("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=25.0,
-                   help="accelerometer noise SNR in dB, against the noise-free run's signal")  # fmt: skip
+    p.add_argument(
+        "--noise-snr",
+        metavar="DB",
+        type=finite("--noise-snr"),
+        default=25.0,
+        help="accelerometer noise SNR in dB, against the noise-free run's signal",
+    )
     _common(p, runs=1000)
     p.add_argument(
         "--keep-runs",
@@ -136,12 +173,21 @@ def mc_parser() -> argparse.ArgumentParser:
         help="also keep every run's trace in memory (N x T) and record each run's position estimation error",
     )
     add_identification(p)
-    p.add_argument("--scheduler", metavar="ADDRESS", default="none",
-                   help="run the blocks of runs as tasks on Dask, with memory bounded whatever --runs: local (a "
-                        "cluster on this machine's cores, on 127.0.0.1) or tcp://HOST:PORT; the percentiles then "
-                        "come from merged histograms, each with its error bound in the configuration")  # fmt: skip
-    p.add_argument("--workers", metavar="N", type=whole("--workers", 1, 1024), default=None,
-                   help="with --scheduler local: worker processes (default: the cores this process may use)")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        default="none",
+        help="run the blocks of runs as tasks on Dask, with memory bounded whatever --runs: local (a "
+        "cluster on this machine's cores, on 127.0.0.1) or tcp://HOST:PORT; the percentiles then "
+        "come from merged histograms, each with its error bound in the configuration",
+    )
+    p.add_argument(
+        "--workers",
+        metavar="N",
+        type=whole("--workers", 1, 1024),
+        default=None,
+        help="with --scheduler local: worker processes (default: the cores this process may use)",
+    )
     p.add_argument("--out", metavar="FILE.rrd", default="recordings/mc.rrd", help="the recording to write")
     return p
 
@@ -152,8 +198,10 @@ def _check_split(args, split: bool) -> None:
         if args.workers is not None:
             raise UsageError("--workers sets up --scheduler local's cluster: not without it")
         if args.runs > MAX_RUNS:
-            raise UsageError(f"--runs: at most {MAX_RUNS:,} in this process (per-run data grow with N); up to "
-                             f"{MAX_SPLIT_RUNS:.0e} with --scheduler local or tcp://HOST:PORT")  # fmt: skip
+            raise UsageError(
+                f"--runs: at most {MAX_RUNS:,} in this process (per-run data grow with N); up to "
+                f"{MAX_SPLIT_RUNS:.0e} with --scheduler local or tcp://HOST:PORT"
+            )
         return
     if args.scheduler != "local":
         from ..sweeps.engine import EngineError, check_address
@@ -166,8 +214,9 @@ def _check_split(args, split: bool) -> None:
             raise UsageError("--workers sets up --scheduler local's cluster: not with an address")
     for option, given in (("--keep-runs", args.keep_runs), ("--identify", args.identify)):
         if given:
-            raise UsageError(f"{option} keeps N values per run, against --scheduler's memory bounded in N: "
-                             "use one of the two")  # fmt: skip
+            raise UsageError(
+                f"{option} keeps N values per run, against --scheduler's memory bounded in N: use one of the two"
+            )
 
 
 def mc_main(argv: list[str] | None = None) -> int:
@@ -214,8 +263,11 @@ def mc_main(argv: list[str] | None = None) -> int:
             print(f"accfb-mc: warning: {note[2:]}; their RMS is inf in the table", file=sys.stderr)
         info = result.config.get("identification")
         if info is not None and info["excited_runs"] < args.runs:
-            print(f"accfb-mc: warning: --identify: {args.runs - info['excited_runs']} of {args.runs} runs never "
-                  "trusted their identification of m, c, k and kept the prior", file=sys.stderr)  # fmt: skip
+            print(
+                f"accfb-mc: warning: --identify: {args.runs - info['excited_runs']} of {args.runs} runs never "
+                "trusted their identification of m, c, k and kept the prior",
+                file=sys.stderr,
+            )
         table = rms_table({f"{args.equations}, {args.noise_snr:g} dB{note}": result})
         seeds = f"{args.runs} runs, seeds {args.seed}–{args.seed + args.runs - 1}"
         recording.write_mc(result, out, SIGNALS, f"{seeds}\n\n{table}", traces)

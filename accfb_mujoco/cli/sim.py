@@ -85,8 +85,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="Gaussian accelerometer noise at this signal-to-noise ratio in dB, against the noise-free "
         f"run's signal, within ±{SNR_LIMIT_DB:.0f} dB (absent: noise-free)",
     )
-    add("--seed", metavar="S", type=whole("--seed", 0, SEED_MAX), default=default("seed"),
-        help="seed of the noise and dropout streams")  # fmt: skip
+    add(
+        "--seed",
+        metavar="S",
+        type=whole("--seed", 0, SEED_MAX),
+        default=default("seed"),
+        help="seed of the noise and dropout streams",
+    )
     add("--duration", metavar="S", type=finite("--duration"), default=default("duration"), help="run length in s")
     add(
         "--control-period",
@@ -183,16 +188,28 @@ def build_parser() -> argparse.ArgumentParser:
         help="open the recording(s) in one Rerun viewer, listening on 127.0.0.1 only, when done (needs a display)",
     )
     add_memory_budget(p)
-    return p  # fmt: skip
+    return p
 
 
 def _scenario(args, **overrides) -> Scenario:
     fields = dict(
-        duration=args.duration, control_period=args.control_period, eps=args.eps, t_max=args.t_max,
-        windows=args.windows, equations=args.equations, quadrature=args.quadrature, law=args.law,
-        reference=args.reference, noise_snr_db=args.noise_snr, seed=args.seed, accel_bias=args.accel_bias,
-        drop_rate=args.drop_rate, x0=args.x0, xdot0=args.v0, **identification_fields(args),
-    )  # fmt: skip
+        duration=args.duration,
+        control_period=args.control_period,
+        eps=args.eps,
+        t_max=args.t_max,
+        windows=args.windows,
+        equations=args.equations,
+        quadrature=args.quadrature,
+        law=args.law,
+        reference=args.reference,
+        noise_snr_db=args.noise_snr,
+        seed=args.seed,
+        accel_bias=args.accel_bias,
+        drop_rate=args.drop_rate,
+        x0=args.x0,
+        xdot0=args.v0,
+        **identification_fields(args),
+    )
     fields.update(overrides)
     return scenario(**fields)
 
@@ -247,8 +264,10 @@ def identification_line(label: str, trace) -> str | None:
     info = trace.config.get("identification")
     if info is None or info.get("excited_runs"):
         return None
-    return (f"{PROG}: warning: run {label}: the identification of m, c, k was never trusted (not excited enough): "
-            "the estimator kept its prior throughout")  # fmt: skip
+    return (
+        f"{PROG}: warning: run {label}: the identification of m, c, k was never trusted (not excited enough): "
+        "the estimator kept its prior throughout"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

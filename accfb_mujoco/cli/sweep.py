@@ -51,29 +51,72 @@ def sweep_parser() -> argparse.ArgumentParser:
         "the others' results were written.",
     )
     add = p.add_argument
-    add("--grid", metavar="FIELD=V1,V2", nargs="+", action="extend", default=None,
+    add(
+        "--grid",
+        metavar="FIELD=V1,V2",
+        nargs="+",
+        action="extend",
+        default=None,
         help=f"axes of the grid, first axis slowest; FIELD is one of {fields}; numbers in SI units, none for "
-             "an unset value (noise-free, the model's own), true/false, poles as a:b:c (default, without "
-             "--grid, --snr or --equations: equations=" + ",".join(SWEEP_EQUATIONS) + " noise_snr_db="
-             + ",".join(f"{v:g}" for v in SWEEP_SNR_DB) + ")")  # fmt: skip
-    add("--snr", metavar="DB", type=finite("--snr"), nargs="+", default=None,
-        help="SNRs in dB to sweep: the same as --grid noise_snr_db=...")  # fmt: skip
-    add("--noise-snr", metavar="DB", type=finite("--noise-snr"), default=NOISE_SNR_DB,
-        help="accelerometer noise SNR in dB of every setting when noise_snr_db is not swept")  # fmt: skip
+        "an unset value (noise-free, the model's own), true/false, poles as a:b:c (default, without "
+        "--grid, --snr or --equations: equations="
+        + ",".join(SWEEP_EQUATIONS)
+        + " noise_snr_db="
+        + ",".join(f"{v:g}" for v in SWEEP_SNR_DB)
+        + ")",
+    )
+    add(
+        "--snr",
+        metavar="DB",
+        type=finite("--snr"),
+        nargs="+",
+        default=None,
+        help="SNRs in dB to sweep: the same as --grid noise_snr_db=...",
+    )
+    add(
+        "--noise-snr",
+        metavar="DB",
+        type=finite("--noise-snr"),
+        default=NOISE_SNR_DB,
+        help="accelerometer noise SNR in dB of every setting when noise_snr_db is not swept",
+    )
     _common(p, runs=200, sweep=True)
     add_identification(p)
-    add("--scheduler", metavar="ADDRESS", default="local",
+    add(
+        "--scheduler",
+        metavar="ADDRESS",
+        default="local",
         help="where the tasks run: local (a cluster started and stopped by the command, on 127.0.0.1), "
-             "tcp://HOST:PORT for a running Dask scheduler, or none for this process")  # fmt: skip
-    add("--workers", metavar="N", type=whole("--workers", 1, 1024), default=None,
-        help="worker processes of the local cluster (default: the cores this process may use)")  # fmt: skip
-    add("--dashboard", metavar="PORT", type=whole("--dashboard", 1, 65535), default=None,
-        help="serve the local cluster's dashboard on 127.0.0.1:PORT (needs bokeh; default: no dashboard)")  # fmt: skip
-    add("--runs-per-task", metavar="N", type=whole("--runs-per-task", 1, BLOCK_RUNS), default=None,
+        "tcp://HOST:PORT for a running Dask scheduler, or none for this process",
+    )
+    add(
+        "--workers",
+        metavar="N",
+        type=whole("--workers", 1, 1024),
+        default=None,
+        help="worker processes of the local cluster (default: the cores this process may use)",
+    )
+    add(
+        "--dashboard",
+        metavar="PORT",
+        type=whole("--dashboard", 1, 65535),
+        default=None,
+        help="serve the local cluster's dashboard on 127.0.0.1:PORT (needs bokeh; default: no dashboard)",
+    )
+    add(
+        "--runs-per-task",
+        metavar="N",
+        type=whole("--runs-per-task", 1, BLOCK_RUNS),
+        default=None,
         help="runs simulated together in one task (default: about a second and a half of work, "
-             f"at most {BLOCK_RUNS}); the results do not depend on it")  # fmt: skip
-    add("--results", metavar="FILE.parquet", default=None,
-        help="write the tidy table (one row per setting and figure) here, as settings finish")  # fmt: skip
+        f"at most {BLOCK_RUNS}); the results do not depend on it",
+    )
+    add(
+        "--results",
+        metavar="FILE.parquet",
+        default=None,
+        help="write the tidy table (one row per setting and figure) here, as settings finish",
+    )
     add("--resume", action="store_true", help="skip the settings already in --results, keep them in it")
     add("--out", metavar="FILE.rrd", default="recordings/sweep.rrd", help="the recording to write")
     return p
@@ -110,10 +153,20 @@ def _seed_problem(seed: int, runs: int) -> str | None:
 
 def _base(args, axes) -> dict:
     """The Scenario fields of the options, for every setting; the swept ones are replaced per setting."""
-    fields = dict(duration=args.duration, eps=args.eps, t_max=args.t_max, windows=args.windows,
-                  equations=default("equations"), quadrature=args.quadrature,
-                  law=args.law, seed=args.seed, accel_bias=args.accel_bias, drop_rate=args.drop_rate,
-                  noise_snr_db=args.noise_snr, **identification_fields(args))  # fmt: skip
+    fields = dict(
+        duration=args.duration,
+        eps=args.eps,
+        t_max=args.t_max,
+        windows=args.windows,
+        equations=default("equations"),
+        quadrature=args.quadrature,
+        law=args.law,
+        seed=args.seed,
+        accel_bias=args.accel_bias,
+        drop_rate=args.drop_rate,
+        noise_snr_db=args.noise_snr,
+        **identification_fields(args),
+    )
     swept = {a.field for a in axes}
     if "seed" not in swept and (problem := _seed_problem(args.seed, args.runs)):
         raise UsageError(f"--seed: {problem}")
@@ -151,12 +204,17 @@ def _record(axes: list[grid_.Axis], table: ResultsTable, out: Path, text: str, c
         labels = tuple(grid_.format_value(a.field, v) for v in a.values)
         fields.append(recording.SweptField(a.field, grid_.UNITS.get(a.field, ""), labels, numbers))
     index = [{v: i for i, v in enumerate(a.values)} for a in axes]
-    settings = [(tuple(index[i][v] for i, v in enumerate(values)), table.rows[values]["figures"])
-                for values in table.settings() if all(v in index[i] for i, v in enumerate(values))]  # fmt: skip
-    panels = [recording.SweepPanel(name, figure, f"{rms_label(name)}: RMS (log10 {SIGNALS[name][1]})", True)
-              for figure, name in FIGURES.items() if name is not None]  # fmt: skip
-    panels.append(recording.SweepPanel("diverged", DIVERGED, "share of the setting's runs that diverged (mean)",
-                                       False))  # fmt: skip
+    settings = [
+        (tuple(index[i][v] for i, v in enumerate(values)), table.rows[values]["figures"])
+        for values in table.settings()
+        if all(v in index[i] for i, v in enumerate(values))
+    ]
+    panels = [
+        recording.SweepPanel(name, figure, f"{rms_label(name)}: RMS (log10 {SIGNALS[name][1]})", True)
+        for figure, name in FIGURES.items()
+        if name is not None
+    ]
+    panels.append(recording.SweepPanel("diverged", DIVERGED, "share of the setting's runs that diverged (mean)", False))
     recording.write_sweep(fields, settings, panels, out, text, config)
 
 
@@ -278,10 +336,14 @@ def sweep_main(argv: list[str] | None = None) -> int:
         if diverged:
             print(f"accfb-sweep: warning: {diverged} runs diverged (column 'diverged runs')", file=sys.stderr)
         text = markdown(axes, table)
-        config = {"runs": args.runs, "axes": {a.field: [grid_.format_value(a.field, v) for v in a.values]
-                                             for a in axes},
-                  "shared": table.meta["fields"], "model": table.meta.get("model"), "diverged_runs": diverged,
-                  "failed_settings": len(failed)}  # fmt: skip
+        config = {
+            "runs": args.runs,
+            "axes": {a.field: [grid_.format_value(a.field, v) for v in a.values] for a in axes},
+            "shared": table.meta["fields"],
+            "model": table.meta.get("model"),
+            "diverged_runs": diverged,
+            "failed_settings": len(failed),
+        }
         _record(axes, table, out, text, config)
         wrote = f"wrote {out}" + (f" and {results_path}" if results_path is not None else "")
         return f"{wrote}\n\n{text}"
@@ -292,4 +354,3 @@ def sweep_main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(sweep_main())
-

@@ -164,8 +164,18 @@ class KalmanFilter(_Filter):
 
     name = "Kalman filter"
 
-    def __init__(self, a, b, h: float, sigma: float, q: float = 0.01, P0=(0.25, 1.0), n_runs: int = 1,
-                 x0_guess=0.0, xdot0_guess=0.0):  # fmt: skip
+    def __init__(
+        self,
+        a,
+        b,
+        h: float,
+        sigma: float,
+        q: float = 0.01,
+        P0=(0.25, 1.0),
+        n_runs: int = 1,
+        x0_guess=0.0,
+        xdot0_guess=0.0,
+    ):
         super().__init__(a, b, n_runs, x0_guess, xdot0_guess)
         _, Gamma = zoh_step(a, b, h)
         self.R = max(float(sigma), 1e-6) ** 2

@@ -17,12 +17,20 @@ from .statistics import SIGNALS
 
 CHAIN_SIGNALS = SIGNALS  # per cart, the slider's signals: signal -> (label, unit)
 # the estimated initial state: what its RMS is of, and which half of x = [q; qdot] is its truth
-RMS_LABELS = {"x0_hat": f"initial position error {X_HAT}(0) − x(0)",
-              "xdot0_hat": f"initial velocity error {XDOT_HAT}(0) − ẋ(0)"}  # fmt: skip
+RMS_LABELS = {
+    "x0_hat": f"initial position error {X_HAT}(0) − x(0)",
+    "xdot0_hat": f"initial velocity error {XDOT_HAT}(0) − ẋ(0)",
+}
 INITIAL = {"x0_hat": 0, "xdot0_hat": 1}
 # short symbols, first in a view's title: six views to a row leave room for about twenty characters
-SYMBOLS = {"x_err": f"x − {X_HAT}", "xdot_err": f"ẋ − {XDOT_HAT}", "x_int_err": f"∫x − {X_INT_HAT}",
-           "tracking_err": "x − x*", "x0_hat": f"{X_HAT}(0)", "xdot0_hat": f"{XDOT_HAT}(0)"}  # fmt: skip
+SYMBOLS = {
+    "x_err": f"x − {X_HAT}",
+    "xdot_err": f"ẋ − {XDOT_HAT}",
+    "x_int_err": f"∫x − {X_INT_HAT}",
+    "tracking_err": "x − x*",
+    "x0_hat": f"{X_HAT}(0)",
+    "xdot0_hat": f"{XDOT_HAT}(0)",
+}
 RMS_SYMBOLS = SYMBOLS | {"x0_hat": f"{X_HAT}(0) − x(0)", "xdot0_hat": f"{XDOT_HAT}(0) − ẋ(0)"}
 
 
@@ -39,8 +47,11 @@ def is_initial(name: str) -> bool:
 def truths(joints, x0: np.ndarray) -> dict[str, float]:
     """What each signal's RMS is taken against: 0 for an error, the true initial state for x̂(0), v̂(0)."""
     c = len(joints)
-    return {f"{j}/{name}": (float(x0[k + c * INITIAL[name]]) if name in INITIAL else 0.0)
-            for k, j in enumerate(joints) for name in CHAIN_SIGNALS}  # fmt: skip
+    return {
+        f"{j}/{name}": (float(x0[k + c * INITIAL[name]]) if name in INITIAL else 0.0)
+        for k, j in enumerate(joints)
+        for name in CHAIN_SIGNALS
+    }
 
 
 def rms_window(duration: float) -> tuple[float, float]:
@@ -77,9 +88,14 @@ def rms_table(result, label: str) -> str:
     for j in result.joints:
         for name, (text, unit) in CHAIN_SIGNALS.items():
             r = result.rms[f"{j}/{name}"]
-            lines.append(f"| {j}: {RMS_LABELS.get(name, text)} ({unit}) | {np.median(r):.2e} | "
-                         f"{np.percentile(r, 95):.2e} | {np.mean(r):.2e} |")  # fmt: skip
+            lines.append(
+                f"| {j}: {RMS_LABELS.get(name, text)} ({unit}) | {np.median(r):.2e} | "
+                f"{np.percentile(r, 95):.2e} | {np.mean(r):.2e} |"
+            )
     end = np.abs(result.final["tracking_end_m"])
-    lines += ["", f"stable runs: {int(np.sum(result.final['stable']))} of {end.size}; controlled cart at the end, "
-                  f"|x − x*|: median {np.median(end):.2e} m, max {np.max(end):.2e} m"]  # fmt: skip
+    lines += [
+        "",
+        f"stable runs: {int(np.sum(result.final['stable']))} of {end.size}; controlled cart at the end, "
+        f"|x − x*|: median {np.median(end):.2e} m, max {np.max(end):.2e} m",
+    ]
     return "\n".join(lines)

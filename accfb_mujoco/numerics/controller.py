@@ -93,8 +93,15 @@ class PidController:
         if est is None:
             return np.array(u_ff, dtype=float, ndmin=1)
         if est.x.shape == (1,):  # one run: plain floats, the same bits (see force)
-            u = self.force(float(u_ff), float(ref.x), float(ref.xdot), float(ref.x_int),
-                           float(est.x[0]), float(est.xdot[0]), float(est.x_int[0]))  # fmt: skip
+            u = self.force(
+                float(u_ff),
+                float(ref.x),
+                float(ref.xdot),
+                float(ref.x_int),
+                float(est.x[0]),
+                float(est.xdot[0]),
+                float(est.x_int[0]),
+            )
             return np.array([u])
         with np.errstate(over="ignore", invalid="ignore"):  # a diverging loop shows as inf, not a warning
             return self.force(u_ff, ref.x, ref.xdot, ref.x_int, est.x, est.xdot, est.x_int)

@@ -79,8 +79,9 @@ class AlgebraicEstimator:
     samples of y are dropped reads (:mod:`.dropout`); the force v must be finite.
     """
 
-    def __init__(self, a: float, b: float, config: EstimatorConfig | None = None, n_runs: int = 1,
-                 *, tabled: bool = True):  # fmt: skip
+    def __init__(
+        self, a: float, b: float, config: EstimatorConfig | None = None, n_runs: int = 1, *, tabled: bool = True
+    ):
         if not (np.isfinite(a) and np.isfinite(b)):
             raise ValueError(f"plant coefficients must be finite, got a={a}, b={b}")
         if b == 0:
@@ -158,10 +159,16 @@ class AlgebraicEstimator:
         R = self.n_runs
         x_int, x, xdot, x0, xdot0, wx0, wv0, start, bias = e
         return Estimate(
-            x_int=array(x_int, R), x=array(x, R), xdot=array(xdot, R), x0=array(x0, R), xdot0=array(xdot0, R),
-            window_x0=array(wx0, R), window_xdot0=array(wv0, R), window_start=start,
+            x_int=array(x_int, R),
+            x=array(x, R),
+            xdot=array(xdot, R),
+            x0=array(x0, R),
+            xdot0=array(xdot0, R),
+            window_x0=array(wx0, R),
+            window_xdot0=array(wv0, R),
+            window_start=start,
             bias=None if self._i_bias is None else array(bias, R),
-        )  # fmt: skip
+        )
 
     def update_values(self, t: float, y, v) -> tuple | None:
         """:meth:`update` on per-run values (:mod:`.runs`): floats for a single run, arrays of shape
@@ -343,8 +350,17 @@ class AlgebraicEstimator:
         bias = self._nan if self._i_bias is None else w * old[8] + c * new[8]
         # a window's own initial state belongs to one window: report the dominant one's
         dominant = old if weight >= 0.5 else new
-        return (w * old[0] + c * new[0], w * old[1] + c * new[1], w * old[2] + c * new[2], old[3], old[4],
-                dominant[5], dominant[6], dominant[7], bias)  # fmt: skip
+        return (
+            w * old[0] + c * new[0],
+            w * old[1] + c * new[1],
+            w * old[2] + c * new[2],
+            old[3],
+            old[4],
+            dominant[5],
+            dominant[6],
+            dominant[7],
+            bias,
+        )
 
     def _solution(self, j: int) -> tuple:
         """The estimate of the window in slot j alone, as per-run values (:data:`ESTIMATE_FIELDS`)."""

@@ -131,8 +131,17 @@ class FlatTracking:
         Aa = np.zeros((n + 1, n + 1))
         Aa[:n, :n], Aa[n, c] = A, 1.0
         Ka = place(Aa, np.concatenate([B, [0.0]]), poles)
-        for name, value in (("A", A), ("B", B), ("controlled", c), ("poles", poles), ("lam", lam), ("T_inv", T_inv),
-                            ("scale", self.distance / T_inv[c, 0]), ("K", Ka[:n]), ("k_I", float(Ka[n]))):  # fmt: skip
+        for name, value in (
+            ("A", A),
+            ("B", B),
+            ("controlled", c),
+            ("poles", poles),
+            ("lam", lam),
+            ("T_inv", T_inv),
+            ("scale", self.distance / T_inv[c, 0]),
+            ("K", Ka[:n]),
+            ("k_I", float(Ka[n])),
+        ):
             object.__setattr__(self, name, value)
 
     def flat(self, t) -> np.ndarray:

@@ -349,8 +349,15 @@ class GeneralEstimator:
         else:
             x0 = np.full_like(wx0, np.nan)
         bias = xa[:, npl:n] if n > npl else None
-        return GeneralEstimate(x=xa[:, :npl], q_int=w.offset + xa[:, n:], x0=x0, window_x0=wx0,
-                               window_start=w.t_start, bias=bias, full=xa[:, :n])  # fmt: skip
+        return GeneralEstimate(
+            x=xa[:, :npl],
+            q_int=w.offset + xa[:, n:],
+            x0=x0,
+            window_x0=wx0,
+            window_start=w.t_start,
+            bias=bias,
+            full=xa[:, :n],
+        )
 
     def _estimate(self) -> GeneralEstimate | None:
         cfg = self.config
@@ -420,14 +427,20 @@ def _probe(sys: LinearSystem, h: float, weights: str, bias: bool) -> tuple[np.nd
 
 def _config(age: float, span: float, windows: int, weights: str, bias: bool) -> GeneralEstimatorConfig:
     eps = round(float(np.ceil(age / EPS_STEP - 1e-9) * EPS_STEP), 12)
-    return GeneralEstimatorConfig(eps=eps, t_max=max(span * eps, T_MAX_MIN), windows=windows, weights=weights,
-                                  bias=bias)  # fmt: skip
+    return GeneralEstimatorConfig(
+        eps=eps, t_max=max(span * eps, T_MAX_MIN), windows=windows, weights=weights, bias=bias
+    )
 
 
 def recommended_config(
-    sys: LinearSystem, h: float, gain_max: float = GAIN_MAX, span: float = SPAN, windows: int = 2,
-    weights: str = "polynomial", bias: bool = False,
-) -> GeneralEstimatorConfig:  # fmt: skip
+    sys: LinearSystem,
+    h: float,
+    gain_max: float = GAIN_MAX,
+    span: float = SPAN,
+    windows: int = 2,
+    weights: str = "polynomial",
+    bias: bool = False,
+) -> GeneralEstimatorConfig:
     """eps and t_max chosen by conditioning: eps = the first age at which every position's noise gain
     is at most ``gain_max`` and cond P at most COND_MAX (rounded up to EPS_STEP), t_max = max(``span``
     eps, T_MAX_MIN). With ``bias`` the rule applies to the system with a bias state per accelerometer,
@@ -452,9 +465,14 @@ def recommended_config(
 
 
 def choose_config(
-    sys: LinearSystem, h: float, gain_max: float = GAIN_MAX, span: float = SPAN, windows: int = 2,
-    weights: str = "polynomial", bias: bool = False,
-) -> tuple[GeneralEstimatorConfig, str | None]:  # fmt: skip
+    sys: LinearSystem,
+    h: float,
+    gain_max: float = GAIN_MAX,
+    span: float = SPAN,
+    windows: int = 2,
+    weights: str = "polynomial",
+    bias: bool = False,
+) -> tuple[GeneralEstimatorConfig, str | None]:
     """:func:`recommended_config` and None; for a nearly unobservable plant, a fallback and its warning.
 
     When no age up to SEARCH_HORIZON meets ``gain_max``, eps is the first age whose noise gain is

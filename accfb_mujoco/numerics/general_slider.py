@@ -41,8 +41,9 @@ class GeneralSliderEstimator:
     n_runs : int
     """
 
-    def __init__(self, mass: float, damping: float, stiffness: float, h: float, config: GeneralEstimatorConfig,
-                 n_runs: int = 1) -> None:  # fmt: skip
+    def __init__(
+        self, mass: float, damping: float, stiffness: float, h: float, config: GeneralEstimatorConfig, n_runs: int = 1
+    ) -> None:
         if not (np.isfinite(mass) and mass > 0):
             raise ValueError(f"the mass must be a finite value > 0 kg, got {mass}")
         self.mass = float(mass)
@@ -60,6 +61,13 @@ class GeneralSliderEstimator:
         e = self._est.update(t, y, np.asarray(v, dtype=float).reshape(-1) * self.mass)
         if e is None:
             return None
-        return Estimate(x_int=e.q_int[:, 0], x=e.x[:, 0], xdot=e.x[:, 1], x0=e.x0[:, 0], xdot0=e.x0[:, 1],
-                        window_x0=e.window_x0[:, 0], window_xdot0=e.window_x0[:, 1],
-                        window_start=e.window_start)  # fmt: skip
+        return Estimate(
+            x_int=e.q_int[:, 0],
+            x=e.x[:, 0],
+            xdot=e.x[:, 1],
+            x0=e.x0[:, 0],
+            xdot0=e.x0[:, 1],
+            window_x0=e.window_x0[:, 0],
+            window_xdot0=e.window_x0[:, 1],
+            window_start=e.window_start,
+        )

@@ -673,10 +673,21 @@ class Identifier:
         G = self._G + np.where(c1, Gw, 0.0)
         nan = np.full(n, np.nan)
         if not (current.any() or self._windows_done.any()):
-            return Identification(nan, nan, nan, nan, nan, nan.copy() if cfg.bias else None, w.t_start.copy(),
-                                  np.full(n, np.inf), np.full(n, np.inf), np.zeros(n, dtype=bool),
-                                  np.full((n, 3, 3), np.nan), nan.copy() if cfg.bias else None,
-                                  np.sqrt(self.noise_variance()))  # fmt: skip
+            return Identification(
+                nan,
+                nan,
+                nan,
+                nan,
+                nan,
+                nan.copy() if cfg.bias else None,
+                w.t_start.copy(),
+                np.full(n, np.inf),
+                np.full(n, np.inf),
+                np.zeros(n, dtype=bool),
+                np.full((n, 3, 3), np.nan),
+                nan.copy() if cfg.bias else None,
+                np.sqrt(self.noise_variance()),
+            )
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = _SpdInverse(N)
             cond = inv.condition
@@ -723,5 +734,18 @@ class Identifier:
             x0, xdot0 = np.where(current, x0, np.nan), np.where(current, xdot0, np.nan)
             finite = np.isfinite(m) & np.isfinite(c) & np.isfinite(k)
             excited = finite & (m > 0) & (k > 0) & (cond < cfg.max_condition) & (rel_std < cfg.max_rel_std)
-        return Identification(m, c, k, x0, xdot0, bias, w.t_start.copy(), cond, rel_std, excited,
-                              cov[:, :3, :3], bias_std, np.sqrt(sigma2))  # fmt: skip
+        return Identification(
+            m,
+            c,
+            k,
+            x0,
+            xdot0,
+            bias,
+            w.t_start.copy(),
+            cond,
+            rel_std,
+            excited,
+            cov[:, :3, :3],
+            bias_std,
+            np.sqrt(sigma2),
+        )

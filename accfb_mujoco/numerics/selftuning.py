@@ -506,11 +506,20 @@ class SelfTuningEstimator:
             if weight < 0.5:
                 dominant, gamma = nxt, new
         return SelfTuningEstimate(
-            x_int=x_int, x=values[0], xdot=values[1], x0=x0, xdot0=v0, window_x0=gamma[:, i["x0"]],
-            window_xdot0=gamma[:, i["xdot0"]], window_start=self._start[dominant],
-            bias=None if self._i_bias is None else values[2], mass=self.mass, damping=self.damping,
-            stiffness=self.stiffness, identified=self.identified,
-        )  # fmt: skip
+            x_int=x_int,
+            x=values[0],
+            xdot=values[1],
+            x0=x0,
+            xdot0=v0,
+            window_x0=gamma[:, i["x0"]],
+            window_xdot0=gamma[:, i["xdot0"]],
+            window_start=self._start[dominant],
+            bias=None if self._i_bias is None else values[2],
+            mass=self.mass,
+            damping=self.damping,
+            stiffness=self.stiffness,
+            identified=self.identified,
+        )
 
 
 def _mahalanobis2(d: np.ndarray, cov: np.ndarray) -> np.ndarray:

@@ -21,9 +21,15 @@ QUANTILES = (5.0, 50.0, 95.0)
 # The probabilities at which the first block's values set the histogram's bin edges: every 2 %,
 # and every 0.1 % within 2.5 % of each wanted quantile (the first block's quantiles scatter by
 # about sqrt(p (1 - p) / n) around the true ones: 0.7 % for p95 and 1000 runs).
-EDGE_GRID = np.unique(np.clip(np.concatenate(
-    [np.linspace(0.0, 1.0, 51)] + [np.linspace(q / 100 - 0.025, q / 100 + 0.025, 51) for q in QUANTILES]
-), 0.0, 1.0))  # fmt: skip
+EDGE_GRID = np.unique(
+    np.clip(
+        np.concatenate(
+            [np.linspace(0.0, 1.0, 51)] + [np.linspace(q / 100 - 0.025, q / 100 + 0.025, 51) for q in QUANTILES]
+        ),
+        0.0,
+        1.0,
+    )
+)
 # signal name -> (label, unit)
 SIGNALS = {
     "x_err": (f"position estimation error x − {X_HAT}", "m"),
@@ -55,8 +61,9 @@ def step_signals(step) -> dict[str, np.ndarray]:
 def block_signals(block) -> dict[str, np.ndarray]:
     """The slider's signals over a block of instants (a loop's StepBlock), each (B, n_runs);
     estimate-based ones are NaN before eps. The same values as :func:`step_signals`, instant by instant."""
-    err = estimation_errors(block["x"], block["xdot"], block["x_int"], block["est_x"], block["est_xdot"],
-                            block["est_x_int"])  # fmt: skip
+    err = estimation_errors(
+        block["x"], block["xdot"], block["x_int"], block["est_x"], block["est_xdot"], block["est_x_int"]
+    )
     return {
         "x_err": err["x_err"],
         "xdot_err": err["xdot_err"],
@@ -107,8 +114,14 @@ class RunRms:
     maps each name to what its RMS is taken against (default: the slider's, from x0 and xdot0).
     """
 
-    def __init__(self, n_runs: int, x0: float | None = None, xdot0: float | None = None, *,
-                 signals: dict[str, float] | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        n_runs: int,
+        x0: float | None = None,
+        xdot0: float | None = None,
+        *,
+        signals: dict[str, float] | None = None,
+    ) -> None:
         self._truth = dict(slider_truths(x0, xdot0) if signals is None else signals)
         self._sq = {name: np.zeros(n_runs) for name in self._truth}
         self.count = 0  # instants in the RMS window that had an estimate
@@ -120,8 +133,9 @@ class RunRms:
         for name, values in signals.items():
             self._sq[name][runs] += (values - self._truth[name]) ** 2
 
-    def add_rows(self, signals: dict[str, np.ndarray], rows: np.ndarray, runs: slice = slice(None),
-                 count: bool = True) -> None:  # fmt: skip
+    def add_rows(
+        self, signals: dict[str, np.ndarray], rows: np.ndarray, runs: slice = slice(None), count: bool = True
+    ) -> None:
         """:meth:`add` for the instants ``rows`` of a block of ``signals`` (B, runs): the same sums,
         instant by instant from the sum so far (cumsum adds in order)."""
         if count:
@@ -161,10 +175,20 @@ class StreamingStats:
     split over processes, whose edges (``edges``, per signal) come from its first block.
     """
 
-    def __init__(self, n_runs: int, n_samples: int, x0: float | None = None, xdot0: float | None = None,
-                 block: int = 64, *, signals: dict[str, float] | None = None, extract=None,
-                 rms_window: tuple[float, float] | None = None, histograms: bool = False,
-                 edges: dict[str, np.ndarray] | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        n_runs: int,
+        n_samples: int,
+        x0: float | None = None,
+        xdot0: float | None = None,
+        block: int = 64,
+        *,
+        signals: dict[str, float] | None = None,
+        extract=None,
+        rms_window: tuple[float, float] | None = None,
+        histograms: bool = False,
+        edges: dict[str, np.ndarray] | None = None,
+    ) -> None:
         self.n_runs, self.x0, self.xdot0 = n_runs, x0, xdot0
         if signals is None:
             signals = slider_truths(x0, xdot0)
@@ -297,9 +321,16 @@ class StreamingStats:
 def new_histograms(n_samples: int, names=SIGNALS) -> dict:
     """Empty merged histograms of ``n_samples`` instants per signal: sum, min, max, bin edges, counts."""
     T, E = n_samples, EDGE_GRID.size
-    return {name: dict(sum=np.zeros(T), lo=np.full(T, np.inf), hi=np.full(T, -np.inf),
-                       edges=np.zeros((T, E), np.float32), counts=np.zeros((T, E + 1), np.int32))
-            for name in names}  # fmt: skip
+    return {
+        name: dict(
+            sum=np.zeros(T),
+            lo=np.full(T, np.inf),
+            hi=np.full(T, -np.inf),
+            edges=np.zeros((T, E), np.float32),
+            counts=np.zeros((T, E + 1), np.int32),
+        )
+        for name in names
+    }
 
 
 def add_to_histogram(m: dict, at: np.ndarray, b: np.ndarray, set_edges: bool) -> None:

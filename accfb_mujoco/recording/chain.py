@@ -92,11 +92,15 @@ def blueprint(tr, series: dict | None = None) -> rrb.Blueprint:
     hidden = rrb.PlotLegend(visible=False)
 
     def view(name: str, prefixes: list[str], **kwargs) -> rrb.TimeSeriesView:
-        values = [v[np.isfinite(v)] for path, (_, v) in series.items()
-                  if any(path == p or path.startswith(p.rstrip('/') + '/') for p in prefixes)]
+        values = [
+            v[np.isfinite(v)]
+            for path, (_, v) in series.items()
+            if any(path == p or path.startswith(p.rstrip("/") + "/") for p in prefixes)
+        ]
         data = np.concatenate(values) if values else np.empty(0)
-        return rrb.TimeSeriesView(name=name, axis_x=axis_x, axis_y=rrb.ScalarAxis(range=data_range(data, 1e-3)),
-                                  plot_legend=hidden, **kwargs)  # fmt: skip
+        return rrb.TimeSeriesView(
+            name=name, axis_x=axis_x, axis_y=rrb.ScalarAxis(range=data_range(data, 1e-3)), plot_legend=hidden, **kwargs
+        )
 
     views = []
     for k, j in enumerate(joints):
@@ -106,19 +110,40 @@ def blueprint(tr, series: dict | None = None) -> rrb.Blueprint:
             if entity == "position" and k == ci:
                 contents.append(f"reference/{j}/position")
                 colours = "reference grey, " + colours
-            views.append(view(f"{j}: {title} ({unit}): {colours}", [c.removesuffix("/**") for c in contents],
-                              origin="/", contents=contents))  # fmt: skip
+            views.append(
+                view(
+                    f"{j}: {title} ({unit}): {colours}",
+                    [c.removesuffix("/**") for c in contents],
+                    origin="/",
+                    contents=contents,
+                )
+            )
     biased = any(p.endswith("/bias/estimate") for p in series)
-    views.append(view(f"accelerometers {', '.join(sensors)} (m/s²): measured orange, true blue"
-                      + ("; bias: estimate red, true grey" if biased else ""), ["measurement/"],
-                      origin="measurement"))  # fmt: skip
+    views.append(
+        view(
+            f"accelerometers {', '.join(sensors)} (m/s²): measured orange, true blue"
+            + ("; bias: estimate red, true grey" if biased else ""),
+            ["measurement/"],
+            origin="measurement",
+        )
+    )
     views.append(view("force u (N)", ["control/"], origin="control"))
-    views.append(view("window's initial positions x̂(t₀) (m): true blue, estimate red",
-                      [f"state/{j}/initial_position" for j in joints], origin="/",
-                      contents=[f"state/{j}/initial_position/**" for j in joints]))  # fmt: skip
-    views.append(view("window's initial velocities v̂(t₀) (m/s): true blue, estimate red",
-                      [f"state/{j}/initial_velocity" for j in joints], origin="/",
-                      contents=[f"state/{j}/initial_velocity/**" for j in joints]))  # fmt: skip
+    views.append(
+        view(
+            "window's initial positions x̂(t₀) (m): true blue, estimate red",
+            [f"state/{j}/initial_position" for j in joints],
+            origin="/",
+            contents=[f"state/{j}/initial_position/**" for j in joints],
+        )
+    )
+    views.append(
+        view(
+            "window's initial velocities v̂(t₀) (m/s): true blue, estimate red",
+            [f"state/{j}/initial_velocity" for j in joints],
+            origin="/",
+            contents=[f"state/{j}/initial_velocity/**" for j in joints],
+        )
+    )
     views.append(rrb.TextDocumentView(origin=CONFIG_ENTITY, name="configuration"))
     grid = rrb.Grid(*views, grid_columns=len(COLUMNS), name="Figure: a row per cart")
     rest = tr.config["geometry"]["rest_m"]
@@ -141,8 +166,11 @@ def write(tr, path: str | os.PathLike) -> Path:
         for entity, (t, values) in series.items():
             role = entity.rsplit("/", 1)[-1]
             role = "reference" if entity.startswith("reference/") else role
-            rec.log(entity, rr.SeriesLines(names=role, colors=COLORS.get(role, COLORS["true"]),
-                                           widths=WIDTHS.get(role, 1.5)), static=True)  # fmt: skip
+            rec.log(
+                entity,
+                rr.SeriesLines(names=role, colors=COLORS.get(role, COLORS["true"]), widths=WIDTHS.get(role, 1.5)),
+                static=True,
+            )
             log_scalars(rec, entity, t, values)
         _log_scene(rec, tr)
 
@@ -160,10 +188,16 @@ def _log_scene(rec: rr.RecordingStream, tr) -> None:
     wall = rest[0] - _WALL_GAP
     hz = float(half[:, 2].max())
     end = float(np.nanmax(rest + tr.x[0, :, :c].max(axis=0))) + 0.6
-    rec.log("world/rail", rr.LineStrips3D([[[wall, 0, -hz], [end, 0, -hz]]], colors=(90, 90, 90), radii=0.005),
-            static=True)  # fmt: skip
-    rec.log("world/wall", rr.Boxes3D(centers=[[wall - 0.02, 0, 0]], half_sizes=[[0.02, 0.15, 0.15]],
-                                     colors=(90, 90, 90), fill_mode="solid"), static=True)  # fmt: skip
+    rec.log(
+        "world/rail", rr.LineStrips3D([[[wall, 0, -hz], [end, 0, -hz]]], colors=(90, 90, 90), radii=0.005), static=True
+    )
+    rec.log(
+        "world/wall",
+        rr.Boxes3D(
+            centers=[[wall - 0.02, 0, 0]], half_sizes=[[0.02, 0.15, 0.15]], colors=(90, 90, 90), fill_mode="solid"
+        ),
+        static=True,
+    )
     time = [rr.TimeColumn(TIMELINE, duration=tr.t[keep])]
     pos = rest[None, :] + tr.x[0][keep][:, :c]  # world x of each cart, (K', c)
 
@@ -171,20 +205,31 @@ def _log_scene(rec: rr.RecordingStream, tr) -> None:
         rec.log(entity, rr.Boxes3D.from_fields(half_sizes=half, colors=COLORS[role], fill_mode=fill), static=True)
         centers = np.zeros((x.shape[0], c, 3))
         centers[:, :, 0] = x
-        rec.send_columns(entity, indexes=index, columns=rr.Boxes3D.columns(centers=centers.reshape(-1, 3))
-                         .partition([c] * x.shape[0]))  # fmt: skip
+        rec.send_columns(
+            entity,
+            indexes=index,
+            columns=rr.Boxes3D.columns(centers=centers.reshape(-1, 3)).partition([c] * x.shape[0]),
+        )
 
     boxes("world/carts", "true", pos, time, "solid")
     ci = tr.controlled
     ref = np.zeros((int(keep.sum()), 1, 3))
     ref[:, 0, 0] = rest[ci] + tr.x_ref[keep, ci]
-    rec.log("world/reference", rr.Boxes3D.from_fields(half_sizes=half[ci : ci + 1], colors=COLORS["reference"],
-                                                      fill_mode="majorwireframe"), static=True)  # fmt: skip
+    rec.log(
+        "world/reference",
+        rr.Boxes3D.from_fields(half_sizes=half[ci : ci + 1], colors=COLORS["reference"], fill_mode="majorwireframe"),
+        static=True,
+    )
     rec.send_columns("world/reference", indexes=time, columns=rr.Boxes3D.columns(centers=ref.reshape(-1, 3)))
     v = tr.est_valid & keep
     if v.any():
-        boxes("world/estimate", "estimate", rest[None, :] + tr.est_x[0][v][:, :c],
-              [rr.TimeColumn(TIMELINE, duration=tr.t[v])], "majorwireframe")  # fmt: skip
+        boxes(
+            "world/estimate",
+            "estimate",
+            rest[None, :] + tr.est_x[0][v][:, :c],
+            [rr.TimeColumn(TIMELINE, duration=tr.t[v])],
+            "majorwireframe",
+        )
     # springs: zigzags between the wall or a cart's right face and the next cart's left face
     n = _SPRING_POINTS
     frac = np.linspace(0.0, 1.0, n)
@@ -201,8 +246,13 @@ def _log_scene(rec: rr.RecordingStream, tr) -> None:
     if strips:
         all_strips = np.stack(strips, axis=1)  # (K', springs, n, 3)
         rec.log("world/springs", rr.LineStrips3D.from_fields(colors=(160, 160, 60), radii=0.004), static=True)
-        rec.send_columns("world/springs", indexes=time, columns=rr.LineStrips3D.columns(
-            strips=list(all_strips.reshape(-1, n, 3))).partition([len(strips)] * pos.shape[0]))  # fmt: skip
+        rec.send_columns(
+            "world/springs",
+            indexes=time,
+            columns=rr.LineStrips3D.columns(strips=list(all_strips.reshape(-1, n, 3))).partition(
+                [len(strips)] * pos.shape[0]
+            ),
+        )
 
 
 def main(argv=None) -> int:

@@ -51,45 +51,64 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
         return rrb.ScalarAxis(range=data_range(values, 1e-12))
 
     bands = rrb.Grid(
-        *[rrb.TimeSeriesView(origin=f"mc/{j}/{s}", name=f"{j} {SYMBOLS[s]} ({unit}): {label}: {KEY}"
-                             + (", true blue" if s in RMS_LABELS else ""), axis_x=axis,
-                             axis_y=y_axis(f"{j}/{s}"), plot_legend=hidden)
-          for j in joints for s, (label, unit) in CHAIN_SIGNALS.items()],
+        *[
+            rrb.TimeSeriesView(
+                origin=f"mc/{j}/{s}",
+                name=f"{j} {SYMBOLS[s]} ({unit}): {label}: {KEY}" + (", true blue" if s in RMS_LABELS else ""),
+                axis_x=axis,
+                axis_y=y_axis(f"{j}/{s}"),
+                plot_legend=hidden,
+            )
+            for j in joints
+            for s, (label, unit) in CHAIN_SIGNALS.items()
+        ],
         grid_columns=len(CHAIN_SIGNALS),
         name="Bands over time: a row per cart",
-    )  # fmt: skip
+    )
     n = result.final["stable"].size
     lo, hi = result.config["rms_window_s"]
     cart = joints[result.config["controlled"]]
     end = float(result.t[-1]) if result.t.size else 0.0
     rms = rrb.Grid(
-        *[rrb.BarChartView(origin=f"rms_chart/{j}/{s}", plot_legend=hidden,
-                           name=f"{j} {RMS_SYMBOLS[s]} ({unit}): RMS over {lo:g}–{hi:g} s of each run "
-                                f"(0–{n - 1}): {RMS_LABELS.get(s, label)}")
-          for j in joints for s, (label, unit) in CHAIN_SIGNALS.items()],
+        *[
+            rrb.BarChartView(
+                origin=f"rms_chart/{j}/{s}",
+                plot_legend=hidden,
+                name=f"{j} {RMS_SYMBOLS[s]} ({unit}): RMS over {lo:g}–{hi:g} s of each run "
+                f"(0–{n - 1}): {RMS_LABELS.get(s, label)}",
+            )
+            for j in joints
+            for s, (label, unit) in CHAIN_SIGNALS.items()
+        ],
         grid_columns=len(CHAIN_SIGNALS),
         name="Per-run RMS",
-    )  # fmt: skip
+    )
     figures = rrb.Grid(
-        *[rrb.BarChartView(origin=f"per_run_chart/{name}", plot_legend=hidden,
-                           name=title.format(cart=cart, end=end) + (f" ({unit})" if unit else "")
-                                + f", each run (0–{n - 1})")
-          for name, (title, unit) in PER_RUN.items()],
+        *[
+            rrb.BarChartView(
+                origin=f"per_run_chart/{name}",
+                plot_legend=hidden,
+                name=title.format(cart=cart, end=end) + (f" ({unit})" if unit else "") + f", each run (0–{n - 1})",
+            )
+            for name, (title, unit) in PER_RUN.items()
+        ],
         grid_columns=2,
         name="Per-run figures",
-    )  # fmt: skip
+    )
     table = rrb.Horizontal(
         rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="RMS distribution"),
         rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
         name="Table",
     )
-    return rrb.Blueprint(rrb.Tabs(bands, rms, figures, table, active_tab=active_tab), time_panel(),
-                         collapse_panels=True)  # fmt: skip
+    return rrb.Blueprint(
+        rrb.Tabs(bands, rms, figures, table, active_tab=active_tab), time_panel(), collapse_panels=True
+    )
 
 
 def write(result, path: str | os.PathLike, summary: str, traces=None, active_tab: int = 0) -> Path:
     """Write a :class:`~accfb_mujoco.simulation.chain_montecarlo.ChainMcResult` (and, with ``traces``,
     every kept run's position errors) to an .rrd file, atomically; return the path."""
+
     def log(rec: rr.RecordingStream) -> None:
         log_config(rec, result.config, summary)
         for name, band in result.bands.items():

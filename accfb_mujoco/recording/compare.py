@@ -17,8 +17,14 @@ import rerun.blueprint as rrb
 from .figure import time_axis, time_panel
 from .writer import SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
-COLOR_NAMES = {(214, 39, 40): "red", (227, 119, 194): "pink", (44, 160, 44): "green", (152, 223, 138): "light green",
-               (255, 127, 14): "orange", (31, 119, 180): "blue"}  # fmt: skip
+COLOR_NAMES = {
+    (214, 39, 40): "red",
+    (227, 119, 194): "pink",
+    (44, 160, 44): "green",
+    (152, 223, 138): "light green",
+    (255, 127, 14): "orange",
+    (31, 119, 180): "blue",
+}
 
 
 def write_comparison(series: dict, styles: dict, quantities: dict, path, summary: str, config: dict) -> Path:
@@ -53,7 +59,7 @@ def write_comparison(series: dict, styles: dict, quantities: dict, path, summary
             ),
             rrb.Vertical(*signed, name="Signed errors"),
             rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Table"),
-        ),  # fmt: skip
+        ),
         time_panel(),
         collapse_panels=True,
     )

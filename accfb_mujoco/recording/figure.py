@@ -38,26 +38,53 @@ class Panel:
 
 
 PANELS = (
-    Panel("panels/01_position_integral", "I", "Position integral ∫x (m·s)", (-0.5, 1.5),
-          ("reference", "true", "estimate")),
-    Panel("panels/02_integral_estimation_error", "II", f"Integral estimation error ∫x − {X_INT_HAT} (m·s)",
-          (-0.01, 0.01), ("error",)),
-    Panel("panels/03_integral_tracking_error", "III", "Integral tracking error ∫x − ∫x* (m·s)", (-0.01, 0.01),
-          ("error",)),
+    Panel(
+        "panels/01_position_integral", "I", "Position integral ∫x (m·s)", (-0.5, 1.5), ("reference", "true", "estimate")
+    ),
+    Panel(
+        "panels/02_integral_estimation_error",
+        "II",
+        f"Integral estimation error ∫x − {X_INT_HAT} (m·s)",
+        (-0.01, 0.01),
+        ("error",),
+    ),
+    Panel(
+        "panels/03_integral_tracking_error", "III", "Integral tracking error ∫x − ∫x* (m·s)", (-0.01, 0.01), ("error",)
+    ),
     Panel("panels/04_position", "IV", "Position x (m)", (-0.5, 1.5), ("reference", "true", "estimate")),
-    Panel("panels/05_position_estimation_error", "V", f"Position estimation error x − {X_HAT} (m)", (-0.05, 0.05),
-          ("error",)),
+    Panel(
+        "panels/05_position_estimation_error",
+        "V",
+        f"Position estimation error x − {X_HAT} (m)",
+        (-0.05, 0.05),
+        ("error",),
+    ),
     Panel("panels/06_position_tracking_error", "VI", "Position tracking error x − x* (m)", (-0.1, 0.1), ("error",)),
     Panel("panels/07_velocity", "VII", "Velocity ẋ (m/s)", (-2.0, 2.0), ("reference", "true", "estimate")),
-    Panel("panels/08_velocity_estimation_error", "VIII", f"Velocity estimation error ẋ − {XDOT_HAT} (m/s)",
-          (-0.05, 0.05), ("error",)),
+    Panel(
+        "panels/08_velocity_estimation_error",
+        "VIII",
+        f"Velocity estimation error ẋ − {XDOT_HAT} (m/s)",
+        (-0.05, 0.05),
+        ("error",),
+    ),
     Panel("panels/09_velocity_tracking_error", "IX", "Velocity tracking error ẋ − ẋ* (m/s)", (-2.0, 2.0), ("error",)),
     Panel("panels/10_acceleration", "X", "Acceleration y = ẍ (m/s²)", (-20.0, 20.0), ("measured", "true")),
-    Panel("panels/11_initial_position_estimate", "XI", f"Estimated initial position {X_HAT}(0) (m)", (0.0, 0.2),
-          ("estimate", "true")),
-    Panel("panels/12_initial_velocity_estimate", "XII", f"Estimated initial velocity {XDOT_HAT}(0) (m/s)",
-          (-0.5, -0.3), ("estimate", "true")),
-)  # fmt: skip
+    Panel(
+        "panels/11_initial_position_estimate",
+        "XI",
+        f"Estimated initial position {X_HAT}(0) (m)",
+        (0.0, 0.2),
+        ("estimate", "true"),
+    ),
+    Panel(
+        "panels/12_initial_velocity_estimate",
+        "XII",
+        f"Estimated initial velocity {XDOT_HAT}(0) (m/s)",
+        (-0.5, -0.3),
+        ("estimate", "true"),
+    ),
+)
 CONTROL = "control/u"
 ESTIMATOR_PANELS = {  # entity: (title, unit, the least y span shown)
     "estimator/window_initial_position": (f"Supplying window's {X_HAT} at its start", "m", 0.02),

@@ -65,13 +65,19 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
         return rrb.ScalarAxis(range=data_range(values, 1e-12))
 
     bands = rrb.Grid(
-        *[rrb.TimeSeriesView(origin=f"mc/{name}", name=f"{label} ({unit}): {KEY}" + (", true blue" if
-                             name.endswith("0_hat") else ""), axis_x=axis, axis_y=y_axis(name),
-                             plot_legend=rrb.PlotLegend(visible=False))
-          for name, (label, unit) in signals.items()],
+        *[
+            rrb.TimeSeriesView(
+                origin=f"mc/{name}",
+                name=f"{label} ({unit}): {KEY}" + (", true blue" if name.endswith("0_hat") else ""),
+                axis_x=axis,
+                axis_y=y_axis(name),
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+            for name, (label, unit) in signals.items()
+        ],
         grid_columns=2,
         name="Bands over time",
-    )  # fmt: skip
+    )
     n_runs = next(iter(result.rms.values())).size if result is not None and result.rms else None
     runs = f" (runs 0–{n_runs - 1})" if n_runs else ""
     hidden = rrb.PlotLegend(visible=False)
@@ -90,13 +96,20 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
     tabs = [bands] if result is not None and result.rms is None else [bands, rms]  # split: no per-run arrays
     if result is not None and result.identification is not None:
         true, nan = (result.config or {}).get("plant") or {}, float("nan")
-        tabs.append(rrb.Grid(
-            *[rrb.BarChartView(origin=f"per_run_chart/identification/{name}", plot_legend=hidden,
-                               name=f"Final identified {name} of each run{runs} ({unit}; true {true.get(name, nan):g})")
-              for name, unit in IDENTIFIED_UNITS.items()],
-            grid_columns=2,
-            name="Per-run identification",
-        ))  # fmt: skip
+        tabs.append(
+            rrb.Grid(
+                *[
+                    rrb.BarChartView(
+                        origin=f"per_run_chart/identification/{name}",
+                        plot_legend=hidden,
+                        name=f"Final identified {name} of each run{runs} ({unit}; true {true.get(name, nan):g})",
+                    )
+                    for name, unit in IDENTIFIED_UNITS.items()
+                ],
+                grid_columns=2,
+                name="Per-run identification",
+            )
+        )
     table = rrb.Horizontal(
         rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="RMS distribution"),
         rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
@@ -109,8 +122,11 @@ def style_band_row(rec: rr.RecordingStream, entity: str, row: str) -> None:
     """The static line style of one row of a band (mean, p5, ..., the filled band, the truth)."""
     color, width = BAND_STYLE[row]
     policy = "minmax" if row == "band" else None
-    rec.log(entity, rr.SeriesLines(names=BAND_NAMES[row], colors=color, widths=width, aggregation_policy=policy),
-            static=True)  # fmt: skip
+    rec.log(
+        entity,
+        rr.SeriesLines(names=BAND_NAMES[row], colors=color, widths=width, aggregation_policy=policy),
+        static=True,
+    )
 
 
 def log_band(rec: rr.RecordingStream, entity: str, t: np.ndarray, band: np.ndarray, truth=None) -> None:

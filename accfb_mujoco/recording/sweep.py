@@ -27,8 +27,18 @@ from .writer import SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomic
 
 TIMELINE = "swept value"
 # Tableau's ten colours, named for the titles
-PALETTE = [(214, 39, 40), (31, 119, 180), (44, 160, 44), (148, 103, 189), (255, 127, 14), (140, 86, 75),
-           (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]  # fmt: skip
+PALETTE = [
+    (214, 39, 40),
+    (31, 119, 180),
+    (44, 160, 44),
+    (148, 103, 189),
+    (255, 127, 14),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
+    (188, 189, 34),
+    (23, 190, 207),
+]
 PALETTE_NAMES = ["red", "blue", "green", "purple", "orange", "brown", "pink", "grey", "olive", "cyan"]
 SI_PREFIXES = {0: "", 3: "m", 6: "µ", 9: "n"}
 LIMIT = 2**62  # a position must fit the timeline's int64
@@ -72,8 +82,9 @@ def positions(field: SweptField) -> tuple[list[int | None], str]:
         power = min(p for p in SI_PREFIXES if p >= power)
     while power > 0 and any(abs(v) * 10**power >= LIMIT for v in finite):
         power -= 1
-    places = [None if v is None else int(round(v * 10**power)) if abs(v) * 10**power < LIMIT else None
-              for v in field.numbers]  # fmt: skip
+    places = [
+        None if v is None else int(round(v * 10**power)) if abs(v) * 10**power < LIMIT else None for v in field.numbers
+    ]
     if field.unit == "s":
         step = f"{SI_PREFIXES.get(power, f'1e-{power} ')}s"
     elif power == 0:
@@ -91,8 +102,11 @@ def _view_range(places: list[int]) -> rrb.TimeAxis | None:
         return None
     lo, hi = min(places), max(places)
     margin = max(1, math.ceil(0.05 * (hi - lo)))
-    return rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(seq=lo - margin),
-                                                  end=rrb.TimeRangeBoundary.absolute(seq=hi + margin)))  # fmt: skip
+    return rrb.TimeAxis(
+        view_range=rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.absolute(seq=lo - margin), end=rrb.TimeRangeBoundary.absolute(seq=hi + margin)
+        )
+    )
 
 
 def write_sweep(
@@ -125,8 +139,10 @@ def write_sweep(
         places, caption = positions(field)
         others = [i for i in range(len(fields)) if i != f_index]
         combos = sorted({tuple(ix[i] for i in others) for ix, _ in settings})
-        names = [" ".join(f"{fields[i].name}={fields[i].labels[c]}" for i, c in zip(others, combo, strict=True))
-                 for combo in combos]  # fmt: skip
+        names = [
+            " ".join(f"{fields[i].name}={fields[i].labels[c]}" for i, c in zip(others, combo, strict=True))
+            for combo in combos
+        ]
         # the tab's title: the field, its axis, and the colour of each combination of the others' values
         values = ["/".join(fields[i].labels[c] for i, c in zip(others, combo, strict=True)) for combo in combos]
         key = ", ".join(f"{PALETTE_NAMES[j % 10]} {v}" for j, v in enumerate(values))
@@ -160,8 +176,17 @@ def write_sweep(
                 color = PALETTE[j % len(PALETTE)]
                 label = names[j] or field.name
                 for panel in panels:
-                    _log_panel(rec, panel, field, j, x, [figs[panel.figure] for _, figs in mine], color, label,
-                               field.numbers is not None)  # fmt: skip
+                    _log_panel(
+                        rec,
+                        panel,
+                        field,
+                        j,
+                        x,
+                        [figs[panel.figure] for _, figs in mine],
+                        color,
+                        label,
+                        field.numbers is not None,
+                    )
 
     return save_atomically(path, blueprint_, log, app_id("sweep", path))
 
@@ -177,17 +202,21 @@ def _log_panel(rec, panel: SweepPanel, field: SweptField, j: int, x, stats, colo
         log_scalars(rec, f"{raw}/{stat}", x, stats[:, column], timeline=TIMELINE)
     shown = f"{_shown(panel)}/{field.name}/{panel.key}/s{j}"
     if not panel.log:  # the share of runs that diverged: the mean of a 0/1 figure, drawn as it is
-        style = rr.SeriesLines(names=f"{label} mean", colors=color, widths=2.5) if lines else rr.SeriesPoints(
-            names=f"{label} mean", colors=color, markers="circle", marker_sizes=4.0)
+        style = (
+            rr.SeriesLines(names=f"{label} mean", colors=color, widths=2.5)
+            if lines
+            else rr.SeriesPoints(names=f"{label} mean", colors=color, markers="circle", marker_sizes=4.0)
+        )
         rec.log(f"{shown}/mean", style, static=True)
         log_scalars(rec, f"{shown}/mean", x, stats[:, 3], timeline=TIMELINE)
         return
     styles = {
-        "median": rr.SeriesLines(names=f"{label} median", colors=color, widths=2.5) if lines
+        "median": rr.SeriesLines(names=f"{label} median", colors=color, widths=2.5)
+        if lines
         else rr.SeriesPoints(names=f"{label} median", colors=color, markers="circle", marker_sizes=4.0),
         "p5": rr.SeriesPoints(names=f"{label} p5", colors=color, markers="down", marker_sizes=5.0),
         "p95": rr.SeriesPoints(names=f"{label} p95", colors=color, markers="up", marker_sizes=5.0),
-    }  # fmt: skip
+    }
     for column, stat in enumerate(("median", "p5", "p95")):
         rec.log(f"{shown}/{stat}", styles[stat], static=True)
         with np.errstate(divide="ignore", invalid="ignore"):

@@ -115,8 +115,11 @@ def window_bytes(windows: int, samples: int, n_runs: int) -> int:
 def identify_bytes(n_runs: int, t_max: float, period: float) -> int:
     """The identification of ``n_runs`` runs at once: each run's state and the self-tuning estimator's tables."""
     ages = min(t_max / period + 2 + IDENTIFY_TABLE_AHEAD, IDENTIFY_TABLE_MAX_ENTRIES)
-    return int(n_runs * (IDENTIFY_RUN_BYTES + IDENTIFY_PLAN_RUN_BYTES) + ages * IDENTIFY_TABLE_ENTRY_BYTES
-               + IDENTIFY_PLAN_BYTES)  # fmt: skip
+    return int(
+        n_runs * (IDENTIFY_RUN_BYTES + IDENTIFY_PLAN_RUN_BYTES)
+        + ages * IDENTIFY_TABLE_ENTRY_BYTES
+        + IDENTIFY_PLAN_BYTES
+    )
 
 
 def sim_bytes(samples: int, t_max: float, period: float, windows: int = 2, identify: bool = False) -> int:
@@ -194,8 +197,9 @@ CHAIN_CART_BYTES = 60_000
 GENERAL_TABLE_BYTES_PER_ENTRY = 16
 
 
-def general_table_bytes(states: int, positions: int, outputs: int, t_max: float, period: float,
-                        probe: bool = True) -> int:  # fmt: skip
+def general_table_bytes(
+    states: int, positions: int, outputs: int, t_max: float, period: float, probe: bool = True
+) -> int:
     """The general estimator's per-age tables, up to age t_max at the sample period, for a plant of
     ``states`` states (with any bias states), ``positions`` positions and ``outputs`` accelerometers
     (m = n polynomial weights per output); with ``probe``, plus the probe that chose eps (8 s)."""
@@ -232,8 +236,9 @@ def chain_sim_bytes(samples: int, n: int, p: int, windows: int, tables: int) -> 
     return int(samples * per_sample + window_bytes(windows, samples, 1) + tables)
 
 
-def chain_mc_bytes(n_runs: int, samples: int, n: int, p: int, block_runs: int, tables: int,
-                   keep_runs: bool = False) -> int:  # fmt: skip
+def chain_mc_bytes(
+    n_runs: int, samples: int, n: int, p: int, block_runs: int, tables: int, keep_runs: bool = False
+) -> int:
     """accfb-mc on a chain: one batched block of copies, the streamed statistics, the recording."""
     from ..numerics.statistics import StreamingStats
 

@@ -68,8 +68,9 @@ class ChainScenario:
         if self.noise_snr_db is not None:
             check_snr(self.noise_snr_db)
         if not (np.isfinite(self.accel_bias) and abs(self.accel_bias) <= MAX_VALUE):
-            raise ValueError(f"accel_bias must be finite and at most {MAX_VALUE:g} m/s^2 in magnitude, "
-                             f"got {self.accel_bias}")  # fmt: skip
+            raise ValueError(
+                f"accel_bias must be finite and at most {MAX_VALUE:g} m/s^2 in magnitude, got {self.accel_bias}"
+            )
         if not (np.isfinite(self.drop_rate) and 0 <= self.drop_rate < 1):
             raise ValueError(f"the drop rate must be a probability in [0, 1), got {self.drop_rate}")
         if not (isinstance(self.seed, (int, np.integer)) and 0 <= self.seed <= SEED_MAX):
@@ -212,8 +213,9 @@ def run_chain_batch(
             if lost.any():
                 y_meas = np.where(lost, np.nan, y_meas)
         e = est.update(t[k], y_meas, u_held)
-        u = track.control(ref.x[k], ref.u[k], ref.q_int[k], None if e is None else e.x,
-                          None if e is None else e.q_int[:, ci])  # fmt: skip
+        u = track.control(
+            ref.x[k], ref.u[k], ref.q_int[k], None if e is None else e.x, None if e is None else e.q_int[:, ci]
+        )
         u = np.array(u, dtype=float).reshape(-1)
         if u.size != R:
             u = np.full(R, u[0])
@@ -229,14 +231,26 @@ def run_chain_batch(
         if progress is not None and (k % every == 0 or k == K):
             progress(k / max(K, 1))
     return {
-        "model": plant.path, "control_period_s": h, "estimator": asdict(cfg), "noise_sigma": sigma.tolist(),
-        "seeds": seeds, "diverged_runs": int(diverged.sum()), "dropped_samples": est.dropped.tolist(),
-        "K": track.K.tolist(), "k_I": track.k_I, "observability_warning": plant.observability.warning,
-        "joints": list(plant.params.joint_names), "sensors": list(plant.params.sensor_names),
-        "geometry": plant.geometry, "controlled": ci, "accel_bias": sc.accel_bias, "drop_rate": sc.drop_rate,
-        "noise_snr_db": sc.noise_snr_db, "duration_s": sc.duration,
+        "model": plant.path,
+        "control_period_s": h,
+        "estimator": asdict(cfg),
+        "noise_sigma": sigma.tolist(),
+        "seeds": seeds,
+        "diverged_runs": int(diverged.sum()),
+        "dropped_samples": est.dropped.tolist(),
+        "K": track.K.tolist(),
+        "k_I": track.k_I,
+        "observability_warning": plant.observability.warning,
+        "joints": list(plant.params.joint_names),
+        "sensors": list(plant.params.sensor_names),
+        "geometry": plant.geometry,
+        "controlled": ci,
+        "accel_bias": sc.accel_bias,
+        "drop_rate": sc.drop_rate,
+        "noise_snr_db": sc.noise_snr_db,
+        "duration_s": sc.duration,
         "mujoco_warnings": messages.count() - warnings_before,
-    }  # fmt: skip
+    }
 
 
 class ChainRecorder:
@@ -245,11 +259,16 @@ class ChainRecorder:
     def __init__(self, R: int, samples: int, n: int, p: int) -> None:
         c = n // 2
         self.out = {
-            "x": np.zeros((R, samples, n)), "q_int": np.zeros((R, samples, c)), "y_true": np.zeros((R, samples, p)),
-            "y_meas": np.zeros((R, samples, p)), "u": np.zeros((R, samples)),
-            "est_x": np.full((R, samples, n), np.nan), "est_q_int": np.full((R, samples, c), np.nan),
-            "est_x0": np.full((R, samples, n), np.nan), "est_bias": np.full((R, samples, p), np.nan),
-        }  # fmt: skip
+            "x": np.zeros((R, samples, n)),
+            "q_int": np.zeros((R, samples, c)),
+            "y_true": np.zeros((R, samples, p)),
+            "y_meas": np.zeros((R, samples, p)),
+            "u": np.zeros((R, samples)),
+            "est_x": np.full((R, samples, n), np.nan),
+            "est_q_int": np.full((R, samples, c), np.nan),
+            "est_x0": np.full((R, samples, n), np.nan),
+            "est_bias": np.full((R, samples, p), np.nan),
+        }
         self.ref = {"x_ref": np.zeros((samples, n)), "u_ref": np.zeros(samples), "q_int_ref": np.zeros(samples)}
         self.valid = np.zeros(samples, dtype=bool)
 
@@ -266,8 +285,13 @@ class ChainRecorder:
                 o["est_bias"][:, k] = e.bias
 
 
-def run_chain(plant: LinearPlant, sc: ChainScenario, seeds=None, sigma: np.ndarray | None = None,
-              progress: Callable[[float], None] | None = None) -> ChainTrace:  # fmt: skip
+def run_chain(
+    plant: LinearPlant,
+    sc: ChainScenario,
+    seeds=None,
+    sigma: np.ndarray | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> ChainTrace:
     """Run one closed loop per seed (default: the scenario's seed; the plant must hold ``len(seeds)``
     runs) and keep every instant; return the trace.
 

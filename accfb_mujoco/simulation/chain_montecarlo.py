@@ -68,8 +68,9 @@ def run_chain_monte_carlo(
     x0 = single.params.x0
     samples = scenario.samples(single)
     window = rms_window(scenario.duration)
-    stats = StreamingStats(n_runs, samples, signals=truths(joints, x0), extract=lambda st: step_signals(st, joints),
-                           rms_window=window)  # fmt: skip
+    stats = StreamingStats(
+        n_runs, samples, signals=truths(joints, x0), extract=lambda st: step_signals(st, joints), rms_window=window
+    )
     final = {"tracking_end_m": np.full(n_runs, np.nan), "stable": np.ones(n_runs, dtype=bool)}
     traces: list[ChainTrace] | None = [] if keep_runs else None
     config: dict = {}
@@ -101,16 +102,32 @@ def run_chain_monte_carlo(
             t = np.arange(samples) * config["control_period_s"]
             for r, s in enumerate(seeds):
                 one = {k: v[r : r + 1].copy() for k, v in keeper.out.items()}
-                traces.append(ChainTrace(t=t, est_valid=keeper.valid.copy(), controlled=config["controlled"],
-                                         config=dict(config, seeds=[int(s)]), **one, **keeper.ref))  # fmt: skip
+                traces.append(
+                    ChainTrace(
+                        t=t,
+                        est_valid=keeper.valid.copy(),
+                        controlled=config["controlled"],
+                        config=dict(config, seeds=[int(s)]),
+                        **one,
+                        **keeper.ref,
+                    )
+                )
         del plant
-    config.update(n_runs=n_runs, seeds=[scenario.seed, scenario.seed + n_runs - 1], diverged_runs=diverged,
-                  mujoco_warnings=warnings, dropped_samples=int(np.sum(dropped)), blocks_of_runs=len(parts),
-                  block_runs=max(size for _, size in parts), rms_window_s=list(window),
-                  unstable_runs=int(np.sum(~final["stable"])))  # fmt: skip
+    config.update(
+        n_runs=n_runs,
+        seeds=[scenario.seed, scenario.seed + n_runs - 1],
+        diverged_runs=diverged,
+        mujoco_warnings=warnings,
+        dropped_samples=int(np.sum(dropped)),
+        blocks_of_runs=len(parts),
+        block_runs=max(size for _, size in parts),
+        rms_window_s=list(window),
+        unstable_runs=int(np.sum(~final["stable"])),
+    )
     base = stats.result(config)
-    result = ChainMcResult(t=base.t, bands=base.bands, rms=base.rms, true=base.true, config=base.config,
-                           final=final, joints=tuple(joints))  # fmt: skip
+    result = ChainMcResult(
+        t=base.t, bands=base.bands, rms=base.rms, true=base.true, config=base.config, final=final, joints=tuple(joints)
+    )
     return result, traces
 
 

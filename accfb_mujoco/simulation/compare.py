@@ -21,8 +21,15 @@ from .loop import noise_sigma, run_batch
 from .plant import load_plant
 from .scenario import Scenario, control_steps
 
-ESTIMATORS = ("algebraic", "algebraic, bias-aware", "algebraic, self-tuning", "double integration (true x(0))",
-              "double integration (from 0)", "Luenberger", "Kalman")  # fmt: skip
+ESTIMATORS = (
+    "algebraic",
+    "algebraic, bias-aware",
+    "algebraic, self-tuning",
+    "double integration (true x(0))",
+    "double integration (from 0)",
+    "Luenberger",
+    "Kalman",
+)
 AVAILABLE = {  # integral of x, initial state: what each estimator gives, and how
     "algebraic": ("yes (estimated)", "yes (estimated)"),
     "algebraic, bias-aware": ("yes (estimated)", "yes (estimated)"),
@@ -170,19 +177,29 @@ def metrics_table(closed_loop_each: bool = False, model=None, seeds: int = 200, 
             progress((i + 1) / len(cases))
     clean, noisy, plus, minus, bias = (done[k] for k in cases)
     rows = [
-        (f"convergence time: abs(x − {X_HAT}) < {SETTLE_LABEL} from t = (s), noise-free",
-         [f"{convergence_time(clean, n):.3f}" for n in ESTIMATORS]),
-        (f"RMS x − {X_HAT}, {RMS_LABEL} (m), 25 dB, {seeds} seeds: median / p95",
-         [f"{fmt(np.median(rms(noisy, n)))} / {fmt(np.percentile(rms(noisy, n), 95))}" + _unstable(rms(noisy, n))
-          for n in ESTIMATORS]),
-        (f"RMS x − {X_HAT}, {RMS_LABEL} (m), noise-free, c and k +20 % in the estimators",
-         [fmt(rms(plus, n)[0]) for n in ESTIMATORS]),
+        (
+            f"convergence time: abs(x − {X_HAT}) < {SETTLE_LABEL} from t = (s), noise-free",
+            [f"{convergence_time(clean, n):.3f}" for n in ESTIMATORS],
+        ),
+        (
+            f"RMS x − {X_HAT}, {RMS_LABEL} (m), 25 dB, {seeds} seeds: median / p95",
+            [
+                f"{fmt(np.median(rms(noisy, n)))} / {fmt(np.percentile(rms(noisy, n), 95))}" + _unstable(rms(noisy, n))
+                for n in ESTIMATORS
+            ],
+        ),
+        (
+            f"RMS x − {X_HAT}, {RMS_LABEL} (m), noise-free, c and k +20 % in the estimators",
+            [fmt(rms(plus, n)[0]) for n in ESTIMATORS],
+        ),
         (f"RMS x − {X_HAT}, {RMS_LABEL} (m), noise-free, c and k −20 %", [fmt(rms(minus, n)[0]) for n in ESTIMATORS]),
-        (f"RMS x − {X_HAT}, {RMS_LABEL} (m), noise-free, accelerometer bias 0.2 m/s²",
-         [fmt(rms(bias, n)[0]) for n in ESTIMATORS]),
+        (
+            f"RMS x − {X_HAT}, {RMS_LABEL} (m), noise-free, accelerometer bias 0.2 m/s²",
+            [fmt(rms(bias, n)[0]) for n in ESTIMATORS],
+        ),
         ("∫x available", [AVAILABLE[n][0] for n in ESTIMATORS]),
         ("x(0), ẋ(0) available", [AVAILABLE[n][1] for n in ESTIMATORS]),
-    ]  # fmt: skip
+    ]
     lines = ["| figure | " + " | ".join(ESTIMATORS) + " |", "|---|" + "---:|" * len(ESTIMATORS)]
     lines += [f"| {label} | " + " | ".join(cells) + " |" for label, cells in rows]
     mode = "each estimator drives its own loop" if closed_loop_each else "the algebraic estimator drives the loop"

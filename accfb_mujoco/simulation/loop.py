@@ -339,9 +339,23 @@ def run_batch(
                 ref_k = ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
                 if est_object is None and est is not None:
                     est_object = estimator.as_estimate(est)
-                on_step(Step(k, t_k, _arr(x), _arr(xdot), _arr(x_int), _arr(y), _arr(y_meas),
-                             np.array(dropped, dtype=bool, ndmin=1), _arr(u), ref_k, est_object, _arr(applied),
-                             ident))  # fmt: skip
+                on_step(
+                    Step(
+                        k,
+                        t_k,
+                        _arr(x),
+                        _arr(xdot),
+                        _arr(x_int),
+                        _arr(y),
+                        _arr(y_meas),
+                        np.array(dropped, dtype=bool, ndmin=1),
+                        _arr(u),
+                        ref_k,
+                        est_object,
+                        _arr(applied),
+                        ident,
+                    )
+                )
             if k < n:
                 u_held = applied
                 step(u_held, nstep)
@@ -394,8 +408,23 @@ class TraceRecorder:
     first read.
     """
 
-    FIELDS = ("x", "xdot", "x_int", "y_true", "y_meas", "u", "est_x", "est_xdot", "est_x_int", "est_x0",
-              "est_xdot0", "est_window_start", "est_window_x0", "est_window_xdot0", "est_bias")  # fmt: skip
+    FIELDS = (
+        "x",
+        "xdot",
+        "x_int",
+        "y_true",
+        "y_meas",
+        "u",
+        "est_x",
+        "est_xdot",
+        "est_x_int",
+        "est_x0",
+        "est_xdot0",
+        "est_window_start",
+        "est_window_x0",
+        "est_window_xdot0",
+        "est_bias",
+    )
     IDENT = {"mass": "id_mass", "damping": "id_damping", "stiffness": "id_stiffness", "bias": "id_bias"}
 
     def __init__(self, n_runs: int, n_samples: int) -> None:
@@ -441,14 +470,33 @@ class TraceRecorder:
         c = {name: values[j].copy() for name, values in self.cols.items()}
         ids = {f"id_{name}": values[j].copy() for name, values in (self.ident or {}).items()}
         return Trace(
-            t=t, x=c["x"], xdot=c["xdot"], x_int=c["x_int"], y_true=c["y_true"], y_meas=c["y_meas"],
-            dropped=self.dropped[j].copy(), u=c["u"], x_ref=self.ref["x"], xdot_ref=self.ref["xdot"],
-            xddot_ref=self.ref["xddot"], x_int_ref=self.ref["x_int"], est_valid=self.valid.copy(),
-            est_x=c["est_x"], est_xdot=c["est_xdot"], est_x_int=c["est_x_int"], est_x0=c["est_x0"],
-            est_xdot0=c["est_xdot0"], est_window_start=c["est_window_start"], est_window_x0=c["est_window_x0"],
-            est_window_xdot0=c["est_window_xdot0"], est_bias=c["est_bias"], x0=x0, xdot0=xdot0,
-            config=dict(config, dropped_samples=int(self.dropped[j].sum())), **ids,
-        )  # fmt: skip
+            t=t,
+            x=c["x"],
+            xdot=c["xdot"],
+            x_int=c["x_int"],
+            y_true=c["y_true"],
+            y_meas=c["y_meas"],
+            dropped=self.dropped[j].copy(),
+            u=c["u"],
+            x_ref=self.ref["x"],
+            xdot_ref=self.ref["xdot"],
+            xddot_ref=self.ref["xddot"],
+            x_int_ref=self.ref["x_int"],
+            est_valid=self.valid.copy(),
+            est_x=c["est_x"],
+            est_xdot=c["est_xdot"],
+            est_x_int=c["est_x_int"],
+            est_x0=c["est_x0"],
+            est_xdot0=c["est_xdot0"],
+            est_window_start=c["est_window_start"],
+            est_window_x0=c["est_window_x0"],
+            est_window_xdot0=c["est_window_xdot0"],
+            est_bias=c["est_bias"],
+            x0=x0,
+            xdot0=xdot0,
+            config=dict(config, dropped_samples=int(self.dropped[j].sum())),
+            **ids,
+        )
 
 
 def simulate_batch(

@@ -67,8 +67,13 @@ def run_monte_carlo(
         if keeper is not None:
             t = np.arange(n + 1) * config["control_period_s"]
             traces += [keeper.trace(j, t, x0, xdot0, dict(config, seed=int(s))) for j, s in enumerate(seeds)]
-    config.update(n_runs=n_runs, seeds=[scenario.seed, scenario.seed + n_runs - 1], diverged_runs=diverged,
-                  blocks_of_runs=len(parts), block_runs=max(size for _, size in parts))  # fmt: skip
+    config.update(
+        n_runs=n_runs,
+        seeds=[scenario.seed, scenario.seed + n_runs - 1],
+        diverged_runs=diverged,
+        blocks_of_runs=len(parts),
+        block_runs=max(size for _, size in parts),
+    )
     if "identification" in config:
         config["identification"] = dict(config["identification"], excited_runs=excited)
     result = stats.result(config)
@@ -79,8 +84,15 @@ def run_monte_carlo(
 class _Observer:
     """One block of runs' observer: the statistics, the kept traces, and each run's final identification."""
 
-    def __init__(self, stats: StreamingStats, keeper: TraceRecorder | None, final: dict | None, first: int,
-                 size: int, n_samples: int) -> None:  # fmt: skip
+    def __init__(
+        self,
+        stats: StreamingStats,
+        keeper: TraceRecorder | None,
+        final: dict | None,
+        first: int,
+        size: int,
+        n_samples: int,
+    ) -> None:
         self.stats, self.keeper, self.final = stats, keeper, final
         self.runs, self.n_samples = slice(first, first + size), n_samples
 

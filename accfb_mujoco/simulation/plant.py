@@ -672,8 +672,12 @@ def check_engine_terms(m: mujoco.MjModel, path: str, body: str, model: str) -> N
     plugins. ``body`` names what slides ("slider", "cart"), ``model`` what would ignore the term."""
     o = m.opt
     D, E = mujoco.mjtDisableBit, mujoco.mjtEnableBit
-    for bit, what in ((D.mjDSBL_SPRING, "springs"), (D.mjDSBL_DAMPER, "dampers"), (D.mjDSBL_ACTUATION, "actuation"),
-                      (D.mjDSBL_SENSOR, "sensors")):  # fmt: skip
+    for bit, what in (
+        (D.mjDSBL_SPRING, "springs"),
+        (D.mjDSBL_DAMPER, "dampers"),
+        (D.mjDSBL_ACTUATION, "actuation"),
+        (D.mjDSBL_SENSOR, "sensors"),
+    ):
         if o.disableflags & bit:
             raise ModelError(f"{path}: the model disables {what}, which {model} assumes")
     if o.enableflags & E.mjENBL_SLEEP:

@@ -180,12 +180,18 @@ class Scenario:
 
     def _check_general(self) -> None:
         if self.quadrature != "exact-zoh":
-            raise SettingError("quadrature", f"the '{GENERAL}' estimator integrates through the plant's exact "
-                               f"zero-order hold: quadrature {self.quadrature!r} applies to the slider's equation "
-                               "sets only")  # fmt: skip
+            raise SettingError(
+                "quadrature",
+                f"the '{GENERAL}' estimator integrates through the plant's exact "
+                f"zero-order hold: quadrature {self.quadrature!r} applies to the slider's equation "
+                "sets only",
+            )
         if self.identify:
-            raise SettingError("identify", f"the identification of m, c, k runs with the slider's equation sets "
-                               f"{list(EQUATION_SETS)}, not '{GENERAL}'")  # fmt: skip
+            raise SettingError(
+                "identify",
+                f"the identification of m, c, k runs with the slider's equation sets "
+                f"{list(EQUATION_SETS)}, not '{GENERAL}'",
+            )
         _wrap("windows", self.general_config)  # the windows' stagger against eps
 
     def prior(self, params: PlantParams) -> tuple[float, float, float]:

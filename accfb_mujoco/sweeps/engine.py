@@ -149,8 +149,9 @@ class Engine:
             submit()
             yield i, result
 
-    def run(self, jobs: Iterator[Job], on_outcome: Callable[[Outcome], None],
-            on_task: Callable[[], None] | None = None) -> None:  # fmt: skip
+    def run(
+        self, jobs: Iterator[Job], on_outcome: Callable[[Outcome], None], on_task: Callable[[], None] | None = None
+    ) -> None:
         """Run every job; ``on_outcome`` gets each setting as it finishes, ``on_task`` each finished task."""
         if self.client is None:
             self._run_here(jobs, on_outcome, on_task or (lambda: None))
@@ -188,9 +189,12 @@ class Engine:
                 if job is None:
                     return
                 s = job.setting
-                parts = [client.submit(run_block, s.scenario, s.model, first, size, pure=False,
-                                       key=f"accfb-block-{tag}-{s.index}-{b}")
-                         for b, (first, size) in enumerate(job.blocks)]  # fmt: skip
+                parts = [
+                    client.submit(
+                        run_block, s.scenario, s.model, first, size, pure=False, key=f"accfb-block-{tag}-{s.index}-{b}"
+                    )
+                    for b, (first, size) in enumerate(job.blocks)
+                ]
                 summary = client.submit(summarise, *parts, pure=False, key=f"accfb-summary-{tag}-{s.index}")
                 for f in parts:
                     kinds[f.key] = ("block", job)
@@ -224,8 +228,9 @@ def check_address(address: str) -> str:
 
 
 @contextlib.contextmanager
-def open_engine(scheduler: str | None = None, workers: int | None = None,
-                dashboard: int | None = None) -> Iterator[Engine]:  # fmt: skip
+def open_engine(
+    scheduler: str | None = None, workers: int | None = None, dashboard: int | None = None
+) -> Iterator[Engine]:
     """The engine of ``--scheduler`` (None or "local": a local cluster of ``workers`` processes), closed on exit.
 
     ``dashboard`` is the local cluster's dashboard port on 127.0.0.1 (None: no dashboard).
@@ -288,14 +293,21 @@ def local_cluster(workers: int | None = None, dashboard: int | None = None):
     config = {"distributed.worker.multiprocessing-method": _start_method()} | HOUSEKEEPING  # restarts too
     if dashboard is None:  # no pages, and no statistical profiler: it samples the running task's stack
         # every 10 ms for the dashboard's profile page, about 5 % of a worker's core
-        config |= {"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": [],
-                   "distributed.worker.profile.enabled": False}  # fmt: skip
+        config |= {
+            "distributed.scheduler.http.routes": [],
+            "distributed.worker.http.routes": [],
+            "distributed.worker.profile.enabled": False,
+        }
     with dask.config.set(config):
         cluster = LocalCluster(
-            n_workers=count, threads_per_worker=1, processes=True, host="127.0.0.1",
-            dashboard_address=f"127.0.0.1:{dashboard or 0}", scheduler_kwargs={"dashboard": dashboard is not None},
+            n_workers=count,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=f"127.0.0.1:{dashboard or 0}",
+            scheduler_kwargs={"dashboard": dashboard is not None},
             silence_logs=logging.CRITICAL,
-        )  # fmt: skip
+        )
         try:
             yield cluster
         finally:

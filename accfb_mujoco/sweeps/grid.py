@@ -31,10 +31,25 @@ MODEL = "model"  # the axis over MJCF files; every other axis is a Scenario fiel
 MAX_SETTINGS = 100_000  # settings in one sweep: each is a row group of the results and a point of the plots
 MAX_VALUES = 10_000  # values on one axis
 UNITS = {
-    "duration": "s", "control_period": "s", "eps": "s", "t_max": "s", "noise_snr_db": "dB", "accel_bias": "m/s^2",
-    "drop_rate": "", "x0": "m", "xdot0": "m/s", "poles": "1/s", "prior_mass": "kg", "prior_damping": "N*s/m",
-    "prior_stiffness": "N/m", "windows": "", "seed": "", "probe_rms": "m", "probe_min_hz": "Hz", "probe_max_hz": "Hz",
-}  # fmt: skip
+    "duration": "s",
+    "control_period": "s",
+    "eps": "s",
+    "t_max": "s",
+    "noise_snr_db": "dB",
+    "accel_bias": "m/s^2",
+    "drop_rate": "",
+    "x0": "m",
+    "xdot0": "m/s",
+    "poles": "1/s",
+    "prior_mass": "kg",
+    "prior_damping": "N*s/m",
+    "prior_stiffness": "N/m",
+    "windows": "",
+    "seed": "",
+    "probe_rms": "m",
+    "probe_min_hz": "Hz",
+    "probe_max_hz": "Hz",
+}
 CHOICES = {"equations": (*EQUATION_SETS, GENERAL), "quadrature": QUADRATURES, "law": LAWS, "reference": REFERENCES}
 TRUE, FALSE = ("true", "yes", "1"), ("false", "no", "0")
 
@@ -273,8 +288,9 @@ def _alone(axes: list[Axis], base: dict, model, params: dict) -> dict[tuple[int,
             continue
         for v in a.values:
             try:
-                check_scenario(Scenario(**(base | {a.field: v})), params[model] if model in params else
-                               next(iter(params.values())))  # fmt: skip
+                check_scenario(
+                    Scenario(**(base | {a.field: v})), params[model] if model in params else next(iter(params.values()))
+                )
             except SettingError as exc:
                 if exc.field == a.field:
                     bad[i, v] = str(exc)

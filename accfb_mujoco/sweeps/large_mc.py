@@ -97,8 +97,10 @@ def run_split_monte_carlo(
 
     ((_, head),) = list(engine.unordered(mc_block, [(scenario, model, *parts[0], None)]))
     tick()
-    edges = {"bands": {k: m["edges"] for k, m in head["bands"].items()},
-             "rms": {k: m["edges"] for k, m in head["rms"].items()}}  # fmt: skip
+    edges = {
+        "bands": {k: m["edges"] for k, m in head["bands"].items()},
+        "rms": {k: m["edges"] for k, m in head["rms"].items()},
+    }
     bands_total, rms_total = head["bands"], head["rms"]
     diverged = head["config"]["diverged_runs"]
     warnings = head["config"].get("mujoco_warnings", 0)
@@ -109,8 +111,10 @@ def run_split_monte_carlo(
     for i, part in engine.unordered(mc_block, calls):
         for total, histograms in ((bands_total, part["bands"]), (rms_total, part["rms"])):
             merge_histograms(total, histograms, sums=False)  # counts, minima, maxima: exact in any order
-        sums[i] = {"bands": {k: m["sum"] for k, m in part["bands"].items()},
-                   "rms": {k: m["sum"] for k, m in part["rms"].items()}}  # fmt: skip
+        sums[i] = {
+            "bands": {k: m["sum"] for k, m in part["bands"].items()},
+            "rms": {k: m["sum"] for k, m in part["rms"].items()},
+        }
         while following in sums:
             block = sums.pop(following)
             for name in SIGNALS:
@@ -128,13 +132,19 @@ def run_split_monte_carlo(
     summary = {name: (float(r[2, 0]), float(r[1, 0]), float(r[3, 0]), float(r[0, 0])) for name, r in rms_rows.items()}
     config = dict(head["config"])
     config.update(
-        n_runs=n_runs, seeds=[scenario.seed, scenario.seed + n_runs - 1], diverged_runs=diverged,
-        mujoco_warnings=warnings, blocks_of_runs=len(parts), block_runs=max(size for _, size in parts),
-        band_error_bound=band_bounds, rms_error_bound=rms_bounds, engine=engine.description,
+        n_runs=n_runs,
+        seeds=[scenario.seed, scenario.seed + n_runs - 1],
+        diverged_runs=diverged,
+        mujoco_warnings=warnings,
+        blocks_of_runs=len(parts),
+        block_runs=max(size for _, size in parts),
+        band_error_bound=band_bounds,
+        rms_error_bound=rms_bounds,
+        engine=engine.description,
         rms_summary={name: dict(zip(("median", "p5", "p95", "mean"), v, strict=True)) for name, v in summary.items()},
         band_method="histogram merged over blocks of runs run as tasks, edges from the first block's quantiles",
         rms_method="median, p5, p95 from a histogram of the per-run RMS (edges from the first block), mean exact",
-    )  # fmt: skip
+    )
     p = head["config"]["plant"]
     x0 = p["x0"] if scenario.x0 is None else scenario.x0
     xdot0 = p["xdot0"] if scenario.xdot0 is None else scenario.xdot0

@@ -87,23 +87,30 @@ class ResultsTable:
             raise ResultsError(f"--resume: {self.path} is not a readable Parquet file: {_first(exc)}") from None
         raw = (table.schema.metadata or {}).get(META_KEY)
         if raw is None:
-            raise ResultsError(f"--resume: {self.path} is not an accfb-sweep results file (no {META_KEY.decode()} "
-                               "metadata)")  # fmt: skip
+            raise ResultsError(
+                f"--resume: {self.path} is not an accfb-sweep results file (no {META_KEY.decode()} metadata)"
+            )
         theirs = json.loads(raw)
         if theirs != self.meta:
             diff = sorted(k for k in set(theirs) | set(self.meta) if theirs.get(k) != self.meta.get(k))
             shown = "; ".join(f"{k}: file {theirs.get(k)!r}, now {self.meta.get(k)!r}" for k in diff[:3])
-            raise ResultsError(f"--resume: {self.path} was made with other settings ({shown}): give the same "
-                               "options, or another --results file")  # fmt: skip
+            raise ResultsError(
+                f"--resume: {self.path} was made with other settings ({shown}): give the same "
+                "options, or another --results file"
+            )
         fields = [a.field for a in self.axes]
         expected = schema(self.axes, self.meta)
         if table.schema.names != expected.names or table.schema.types != expected.types:
-            raise ResultsError(f"--resume: {self.path} sweeps {', '.join(table.schema.names[:-6])}, this command "
-                               f"{', '.join(fields)}: the same axes are needed")  # fmt: skip
+            raise ResultsError(
+                f"--resume: {self.path} sweeps {', '.join(table.schema.names[:-6])}, this command "
+                f"{', '.join(fields)}: the same axes are needed"
+            )
         data = table.to_pylist()
         for row in data:
-            values = tuple(parse_value(f, row[f]) if isinstance(row[f], str) and _arrow_type(f) == pa.string()
-                           else row[f] for f in fields)  # fmt: skip
+            values = tuple(
+                parse_value(f, row[f]) if isinstance(row[f], str) and _arrow_type(f) == pa.string() else row[f]
+                for f in fields
+            )
             entry = self.rows.get(values)
             if entry is None:
                 entry = self.rows[values] = {"runs": row["runs"], "figures": {}}

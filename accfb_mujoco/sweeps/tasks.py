@@ -48,7 +48,7 @@ BLOCK_RUNS = 1000  # at most, as accfb-mc: a model's memory grows faster than it
 
 
 def model_kind(path: str | os.PathLike | None) -> str:
-    """"slider" for a model of one joint (the slider path checks it further), "chain" for more joints."""
+    """ "slider" for a model of one joint (the slider path checks it further), "chain" for more joints."""
     if path is None:
         return "slider"
     path = os.fsdecode(path)
@@ -156,6 +156,10 @@ def summarise(*parts: np.ndarray) -> dict:
     stats = {}
     for i, figure in enumerate(FIGURES):
         r = runs[i]
-        stats[figure] = (float(np.median(r)), float(np.percentile(r, 5)), float(np.percentile(r, 95)),
-                         float(np.mean(r)))  # fmt: skip
+        stats[figure] = (
+            float(np.median(r)),
+            float(np.percentile(r, 5)),
+            float(np.percentile(r, 95)),
+            float(np.mean(r)),
+        )
     return {"runs": int(runs.shape[1]), "figures": stats}
