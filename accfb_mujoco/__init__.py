@@ -19,12 +19,14 @@ Examples
 x(0.499 s) = 0.054198 m, true 0.054198 m
 """
 
-from .numerics.api import EstimationResult, estimate
+from .numerics.api import EstimationResult, estimate, identify
 from .numerics.controller import PidController, PidGains
 from .numerics.equations import EQUATION_SETS, INTEGRAL, INTEGRAL_BIAS, PAPER, EquationSet
 from .numerics.estimator import AlgebraicEstimator, Estimate, EstimatorConfig
+from .numerics.general_estimator import GeneralEstimate, GeneralEstimator, GeneralEstimatorConfig
 from .numerics.identification import Identification, Identifier, IdentifierConfig
-from .numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimate, SelfTuningEstimator
+from .numerics.selftuning import SelfTuningConfig, SelfTuningEstimate, SelfTuningEstimator
+from .numerics.statespace import LinearSystem, from_mechanical
 
 __version__ = "0.1.0"
 
@@ -38,15 +40,20 @@ __all__ = [
     "Estimate",
     "EstimationResult",
     "EstimatorConfig",
+    "GeneralEstimate",
+    "GeneralEstimator",
+    "GeneralEstimatorConfig",
     "Identification",
     "Identifier",
     "IdentifierConfig",
-    "NormalisedInput",
+    "LinearSystem",
     "PidController",
     "PidGains",
     "SelfTuningConfig",
     "SelfTuningEstimate",
     "SelfTuningEstimator",
     "estimate",
+    "from_mechanical",
+    "identify",
     "__version__",
 ]

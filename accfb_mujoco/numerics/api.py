@@ -1,4 +1,4 @@
-"""The estimator over whole arrays: :func:`estimate`.
+"""The estimator and the identifier over whole arrays: :func:`estimate`, :func:`identify`.
 
 The pairing of samples with forces (zero-order hold), used everywhere in this project:
 
@@ -13,11 +13,13 @@ at 1 kHz, 1.7e-2 m instead of 1.3e-14 m (docs/equations.md, "The pairing of samp
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .estimator import AlgebraicEstimator, EstimatorConfig
+from .identification import Identification, Identifier, IdentifierConfig
 from .logdata import check_samples
 from .series import estimate_series
 
@@ -153,29 +155,7 @@ def estimate(
     """
     probe = AlgebraicEstimator.from_physical(mass, damping, stiffness, config)  # checks m, c, k and config
     config = probe.config if config is None else config
-    t_arr = np.asarray(t, dtype=float)
-    acc = np.asarray(acceleration, dtype=float)
-    f = np.asarray(force, dtype=float)
-    names = ("t", "acceleration", "force")
-    for name, a in zip(names, (t_arr, acc, f), strict=True):
-        if a.ndim not in (1, 2):
-            raise ValueError(f"{name} must have shape (n_samples,) or (n_runs, n_samples), got {a.shape}")
-    try:
-        shape = np.broadcast_shapes(t_arr.shape, acc.shape, f.shape)
-    except ValueError:
-        raise ValueError(
-            f"t, acceleration and force have shapes {t_arr.shape}, {acc.shape}, {f.shape}: "
-            "they must agree, (n_samples,) or (n_runs, n_samples)"
-        ) from None
-    if 0 in shape:
-        raise ValueError(f"need at least 2 samples and 1 run, got shape {shape}")
-
-    def where(column: str, index: tuple) -> str:
-        given = {"t": t_arr, "acceleration": acc, "force": f}[column]
-        own = tuple(i if n > 1 else 0 for i, n in zip(index[-given.ndim :], given.shape, strict=True))
-        return f"{column}[{', '.join(str(int(i)) for i in own)}]"
-
-    check_samples(np.broadcast_to(t_arr, shape), np.broadcast_to(acc, shape), np.broadcast_to(f, shape), where)
+    t_arr, acc, f, shape = _samples(t, acceleration, force)
 
     runs = (1, shape[0]) if len(shape) == 1 else shape
     t2 = np.broadcast_to(t_arr, runs)
@@ -205,6 +185,61 @@ def estimate(
     )
 
 
+def _real_array(name: str, a) -> np.ndarray:
+    """``a`` as a float array, or a ValueError naming the argument for what cannot be read faithfully.
+
+    A ``timedelta64`` array is converted to seconds (its unit is in its dtype); complex, object,
+    string and masked arrays, and objects that are not arrays (a generator), are refused.
+    """
+    if isinstance(a, np.ma.MaskedArray):
+        raise ValueError(f"{name}: a masked array is not accepted; fill it first (NaN marks a dropped acceleration)")
+    try:
+        arr = np.asarray(a)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be an array of real numbers: {exc}") from None
+    if arr.dtype.kind == "m":  # timedelta64: its unit says how many seconds a count is
+        return arr / np.timedelta64(1, "s")
+    if arr.dtype.kind not in "biuf":
+        what = type(a).__name__ if arr.dtype.kind == "O" else f"dtype {arr.dtype}"
+        raise ValueError(f"{name} must be an array of real numbers, got {what}")
+    return arr.astype(float, copy=False)
+
+
+def _samples(t, acceleration, force) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, ...]]:
+    """The three sample arrays as floats, checked; and the shape of the estimates.
+
+    Each is (n_samples,) or (n_runs, n_samples), with one n_samples for all three and one n_runs
+    for those that are 2-D: a 1-D array serves every run. Nothing else is broadcast (an
+    (n_samples, 1) column would otherwise become n_samples x n_samples runs).
+    """
+    names = ("t", "acceleration", "force")
+    arrays = []
+    for name, a in zip(names, (t, acceleration, force), strict=True):
+        arr = _real_array(name, a)
+        if arr.ndim not in (1, 2):
+            raise ValueError(f"{name} must have shape (n_samples,) or (n_runs, n_samples), got {arr.shape}")
+        arrays.append(arr)
+    t_arr, acc, f = arrays
+    samples = {a.shape[-1] for a in arrays}
+    runs = {a.shape[0] for a in arrays if a.ndim == 2}
+    if len(samples) > 1 or len(runs) > 1:
+        raise ValueError(
+            f"t, acceleration and force have shapes {t_arr.shape}, {acc.shape}, {f.shape}: "
+            "each must be (n_samples,) or (n_runs, n_samples), with the same n_samples and n_runs"
+        )
+    shape = (*runs, *samples)
+    if 0 in shape:
+        raise ValueError(f"need at least 2 samples and 1 run, got shape {shape}")
+
+    def where(column: str, index: tuple) -> str:
+        given = {"t": t_arr, "acceleration": acc, "force": f}[column]
+        own = tuple(i if n > 1 else 0 for i, n in zip(index[-given.ndim :], given.shape, strict=True))
+        return f"{column}[{', '.join(str(int(i)) for i in own)}]"
+
+    check_samples(np.broadcast_to(t_arr, shape), np.broadcast_to(acc, shape), np.broadcast_to(f, shape), where)
+    return t_arr, acc, f, shape
+
+
 def _run(t, acc, v, mass, damping, stiffness, config, rows, out, bias) -> None:
     """Estimate one clock's runs over whole arrays, with the force held over the interval before each sample."""
     est = AlgebraicEstimator.from_physical(mass, damping, stiffness, config, n_runs=len(rows))
@@ -214,3 +249,92 @@ def _run(t, acc, v, mass, damping, stiffness, config, rows, out, bias) -> None:
         out[name][rows] = series[name]
     if bias is not None:
         bias[rows] = series["bias"]
+
+
+def identify(t, acceleration, force, *, config: IdentifierConfig | None = None) -> Identification:
+    r"""Identify m, c, k (and an accelerometer bias) from acceleration samples and the known force.
+
+    The plant is m xddot + c xdot + k x = u, the force u held constant between samples, paired
+    with the samples as in :func:`estimate` (row k's force acts from t_k until t_(k+1)). Every
+    sample is used; the result is the identification with all of them
+    (:class:`~accfb_mujoco.numerics.identification.Identifier`, equations (ID-1) to (ID-5) in its
+    module). The force must excite the plant: with u = 0 the scale of (m, c, k) is not in the data.
+
+    Parameters
+    ----------
+    t : array_like, shape (n_samples,) or (n_runs, n_samples)
+        Sample times in s, strictly increasing along the last axis; irregular steps are allowed.
+    acceleration : array_like, shape (n_samples,) or (n_runs, n_samples)
+        Measured acceleration in m/s^2 at each t_k. NaN is a dropped sample (not the first).
+    force : array_like, shape (n_samples,) or (n_runs, n_samples)
+        Force in N applied from t_k until t_(k+1); finite.
+    config : IdentifierConfig, optional
+        Window, memory, whether to identify a bias (``IdentifierConfig(bias=True)``), trust bounds.
+
+    Returns
+    -------
+    Identification
+        ``mass`` (kg), ``damping`` (N*s/m), ``stiffness`` (N/m), their standard errors
+        ``mass_std``, ``damping_std``, ``stiffness_std`` and ``covariance`` (3 x 3, from the noise,
+        (ID-5)), ``bias`` and ``bias_std`` (m/s^2) with a bias, ``noise_std`` (the samples' sigma in
+        m/s^2, estimated from them), ``condition`` and ``excited`` (whether the estimate is
+        trusted). Each is a scalar for 1-D inputs and has shape (n_runs,) for 2-D ones
+        (``covariance`` (n_runs, 3, 3)).
+
+    Raises
+    ------
+    ValueError
+        As :func:`estimate`, naming the first bad entry.
+
+    Examples
+    --------
+    A forced slider (m = 1 kg, c = 2 N*s/m, k = 4 N/m) sampled at 1 kHz for 3 s, simulated exactly
+    with :class:`~accfb_mujoco.numerics.statespace.LinearSystem`:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import from_mechanical, identify
+    >>> sys = from_mechanical([[1.0]], [[2.0]], [[4.0]], [1.0], [[1.0]])
+    >>> h = 1e-3
+    >>> t = np.arange(3001) * h
+    >>> u = np.sin(3.0 * t) + 0.5 * np.sin(7.0 * t)  # held from t_k to t_(k+1)
+    >>> Phi, Gamma = sys.zoh(h)
+    >>> x, acc = np.zeros(2), np.empty_like(t)
+    >>> for k in range(t.size):
+    ...     acc[k] = sys.C[0] @ x + sys.Dy[0] * (u[k - 1] if k else 0.0)  # read under the force before t_k
+    ...     x = Phi @ x + Gamma * u[k]
+    >>> found = identify(t, acc, u)
+    >>> print(f"m = {found.mass:.5f} kg, c = {found.damping:.5f} N*s/m, k = {found.stiffness:.5f} N/m")
+    m = 1.00000 kg, c = 2.00000 N*s/m, k = 4.00000 N/m
+    >>> bool(found.excited)
+    True
+    """
+    t_arr, acc, f, shape = _samples(t, acceleration, force)
+    config = config if config is not None else IdentifierConfig()
+    if not isinstance(config, IdentifierConfig):
+        raise TypeError(f"config must be an IdentifierConfig, got {type(config).__name__}")
+    runs = (1, shape[0]) if len(shape) == 1 else shape
+    t2 = np.broadcast_to(t_arr, runs)
+    a2 = np.broadcast_to(acc, runs)
+    f2 = np.broadcast_to(f, runs)
+    held = np.concatenate([np.zeros((runs[0], 1)), f2[:, :-1]], axis=1)  # row 0 was read under no force
+    if (t2 == t2[:1]).all():  # one clock for every run: identify them together
+        groups = [np.arange(runs[0])]
+    else:
+        groups = [np.array([r]) for r in range(runs[0])]
+    parts = []
+    for rows in groups:
+        ident = Identifier(config, n_runs=len(rows))
+        times, last = t2[rows[0]], runs[1] - 1
+        for k in range(runs[1]):
+            found = ident.update(times[k], a2[rows, k], held[rows, k], solve=k == last)
+        parts.append((rows, found))
+    order = np.concatenate([rows for rows, _ in parts])
+    merged = {}
+    for item in dataclasses.fields(Identification):
+        values = [getattr(found, item.name) for _, found in parts]
+        if values[0] is None:
+            merged[item.name] = None
+            continue
+        stacked = np.concatenate(values)[np.argsort(order)]
+        merged[item.name] = stacked[0] if len(shape) == 1 else stacked
+    return Identification(**merged)

@@ -219,6 +219,21 @@ class Identification:
     bias_std: np.ndarray | None
     noise_std: np.ndarray
 
+    @property
+    def mass_std(self) -> np.ndarray:
+        """The standard error of ``mass`` in kg, from the noise (ID-5)."""
+        return np.sqrt(np.clip(self.covariance[..., 0, 0], 0, None))
+
+    @property
+    def damping_std(self) -> np.ndarray:
+        """The standard error of ``damping`` in N*s/m, from the noise (ID-5)."""
+        return np.sqrt(np.clip(self.covariance[..., 1, 1], 0, None))
+
+    @property
+    def stiffness_std(self) -> np.ndarray:
+        """The standard error of ``stiffness`` in N/m, from the noise (ID-5)."""
+        return np.sqrt(np.clip(self.covariance[..., 2, 2], 0, None))
+
 
 def _integral_weights(H) -> tuple[np.ndarray, np.ndarray]:
     """(w0, w1), each (3,) or (n_runs, 3): int_0^H (H - sigma)^n / n! f(sigma), n = 0, 1, 2, f linear from f(0), f(H).
