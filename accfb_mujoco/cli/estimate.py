@@ -19,7 +19,8 @@ from ..numerics.equations import EQUATION_SETS
 from ..numerics.estimator import AlgebraicEstimator, EstimatorConfig
 from ..numerics.logdata import LogError, integral_of_position, read_log, write_csv_atomically
 from ..numerics.quadrature import QUADRATURES
-from .common import HelpFormatter, Parser, UsageError, checked, finite, run_command
+from ..simulation.budget import budget_bytes
+from .common import HelpFormatter, Parser, UsageError, add_memory_budget, checked, finite, run_command
 
 PROG = "accfb-estimate"
 DEFAULTS = EstimatorConfig.recommended()
@@ -106,6 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="integration of the samples over each interval: 'exact-zoh' interpolates by the plant's own "
         "motion under the held force (exact for the model), 'trapezoid' is model-free and O(h^2)",
     )
+    add_memory_budget(p)
     return p
 
 
@@ -201,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         m, c, k, source = _plant(args)
         try:
-            log = read_log(data)
+            log = read_log(data, max_bytes=checked(budget_bytes, args.memory_budget)[0])
         except LogError as exc:
             raise UsageError(str(exc)) from None
         duration = float(log.t[-1] - log.t[0])

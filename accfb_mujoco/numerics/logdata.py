@@ -100,13 +100,17 @@ class Log:
         return self.t.size
 
 
-def read_log(path: str | os.PathLike) -> Log:
+def read_log(path: str | os.PathLike, max_bytes: int | None = None) -> Log:
     """Read a CSV or NPZ log (told apart by content, not by name) and check it.
 
     Parameters
     ----------
     path : str or path-like
         The file. A zip archive is read as NPZ, any other text file as CSV.
+    max_bytes : int, optional
+        Memory budget in bytes for reading the log and estimating over it: a log whose cost
+        (:func:`csv_bytes`, or its NPZ arrays' declared shapes) exceeds it is refused before it is
+        parsed, and a pipe or device that sends more than it could hold is refused while reading.
 
     Returns
     -------
@@ -133,16 +137,86 @@ def read_log(path: str | os.PathLike) -> Log:
     DIR/bad.csv line 3 (row 1), column 'force': not a number: 'x'
     """
     path = Path(path)
+    limit = None if max_bytes is None else int(max_bytes)
     try:
         with open(path, "rb") as f:
-            raw = f.read()  # once: the file may be a pipe (a shell's process substitution)
+            raw = _read_bounded(path, f, limit)  # once: the file may be a pipe (a shell's process substitution)
     except OSError as exc:
         raise LogError(f"cannot read {path}: {exc.strerror or exc}") from None
     if not raw:
         raise LogError(f"{path} is empty: expected a CSV or NPZ log with columns {', '.join(REQUIRED)}")
-    if raw.startswith(b"PK"):
-        return _read_npz(path, raw)
+    if raw.startswith(_ZIP_MAGIC):
+        return _read_npz(path, raw, limit)
+    if limit is not None and (need := csv_bytes(len(raw), raw.count(b"\n") + 1)) > limit:
+        raise LogError(
+            f"{path}: a CSV log of {_human(len(raw))} needs about {_human(need)} of memory to read and estimate, "
+            f"over the budget of {_human(limit)}; split the log, or raise --memory-budget GIB if the memory is there"
+        )
     return _read_csv(path, raw)
+
+
+# A zip archive's first local header (NPZ files are zip archives); a CSV header that merely starts
+# with "PK" is still read as CSV.
+_ZIP_MAGIC = b"PK\x03\x04"
+
+# Memory to read a log and estimate over it. A CSV file is held as bytes and as text (2 bytes per
+# byte, and room for a third while it is decoded); per row, the parsed columns, the estimates, the
+# output table (its CSV text, and its recording when one is asked for) and the estimator's blocks.
+# Measured peak resident memory (accfb-estimate, CSV and .rrd out): 790 B per row from 10^5 to 10^6
+# rows (534 B without the recording), over a fixed 150 MB of the interpreter and its imports.
+LOG_BYTES_PER_FILE_BYTE = 3
+LOG_BYTES_PER_ROW = 1_000
+LOG_FIXED_BYTES = 200 << 20
+READ_CHUNK = 1 << 20
+
+
+def csv_bytes(file_bytes: int, rows: int) -> int:
+    """Peak memory in bytes to read a CSV log of ``file_bytes`` and ``rows`` rows and estimate over it (high side)."""
+    return LOG_BYTES_PER_FILE_BYTE * int(file_bytes) + LOG_BYTES_PER_ROW * int(rows) + LOG_FIXED_BYTES
+
+
+def _human(n: float) -> str:
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("kiB", 2**10)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{int(n)} B"
+
+
+def _read_bounded(path: Path, f, limit: int | None) -> bytes:
+    """The whole file, refusing one larger than the budget could hold before reading it.
+
+    A regular file's size is known; a pipe or device (``/dev/zero``) is read in chunks and refused
+    as soon as what it sent would not fit.
+    """
+    cap = None if limit is None else max(1, (limit - LOG_FIXED_BYTES) // LOG_BYTES_PER_FILE_BYTE)
+    try:
+        size = os.fstat(f.fileno()).st_size if os.path.isfile(path) else None
+    except OSError:
+        size = None
+    if size is not None and cap is not None and size > cap and not _is_zip_file(f):
+        raise LogError(
+            f"{path}: a log of {_human(size)} needs more memory to read and estimate than the budget of "
+            f"{_human(limit)}; split the log, or raise --memory-budget GIB if the memory is there"
+        )
+    if size is not None:
+        return f.read()
+    chunks, total = [], 0
+    while chunk := f.read(READ_CHUNK):
+        chunks.append(chunk)
+        total += len(chunk)
+        if cap is not None and total > cap:
+            raise LogError(
+                f"{path} sent more than {_human(cap)} and had not ended: over what the memory budget of "
+                f"{_human(limit)} can read and estimate; split the log, or raise --memory-budget GIB"
+            )
+    return b"".join(chunks)
+
+
+def _is_zip_file(f) -> bool:
+    """Whether the open file starts as a zip archive (its size is then checked from its declared arrays)."""
+    head = f.read(len(_ZIP_MAGIC))
+    f.seek(0)
+    return head == _ZIP_MAGIC
 
 
 def _column_name(cell: str, where: str) -> str:
@@ -179,10 +253,31 @@ def _read_csv(path: Path, raw: bytes) -> Log:
     except UnicodeDecodeError as exc:
         line = raw[: exc.start].count(b"\n") + 1
         raise LogError(f"{path} line {line}: not UTF-8 text, so neither a CSV nor an NPZ file") from None
-    lines = [(n, s) for n, s in enumerate(text.splitlines(), start=1) if s.strip() and not s.lstrip().startswith("#")]
-    if not lines:
+    del raw
+    old_limit = csv.field_size_limit()
+    csv.field_size_limit(max(old_limit, len(text) + 1))  # a long cell (an ignored column) is still a cell
+    try:
+        return _parse_csv(path, text)
+    except csv.Error as exc:
+        raise LogError(f"{path}: not a readable CSV file: {exc}") from None
+    finally:
+        csv.field_size_limit(old_limit)
+
+
+def _lines(text: str):
+    """(line number, line) of every line that is neither blank nor a ``#`` comment, without building a list."""
+    for n, s in enumerate(io.StringIO(text, newline=None), start=1):
+        s = s.rstrip("\r\n")
+        if s.strip() and not s.lstrip().startswith("#"):
+            yield n, s
+
+
+def _parse_csv(path: Path, text: str) -> Log:
+    lines = _lines(text)
+    first = next(lines, None)
+    if first is None:
         raise LogError(f"{path} is empty: expected a header line with columns {', '.join(REQUIRED)}")
-    header_line, header_text = lines[0]
+    header_line, header_text = first
     header = [_column_name(h.strip(), f"{path} line {header_line}") for h in next(csv.reader([header_text]))]
     if len(header) == 1 and any(sep in header_text for sep in ";\t"):
         raise LogError(f"{path} line {header_line}: columns must be separated by commas, got {header_text!r}")
@@ -200,13 +295,21 @@ def _read_csv(path: Path, raw: bytes) -> Log:
         )
     wanted = [c for c in REQUIRED + TRUTH if c in seen]
     col = {c: header.index(c) for c in wanted}
-    rows = lines[1:]
-    if not rows:
-        raise LogError(f"{path}: no data rows after the header")
-    values = {c: np.empty(len(rows)) for c in wanted}
+    capacity = text.count("\n") + 1  # at least the number of data rows
+    values = {c: np.empty(capacity) for c in wanted}
+    line_numbers = np.empty(capacity, dtype=np.int64)
     may_be_empty = {"acceleration", "position", "velocity"}  # a dropped sample, or missing truth
-    for k, (line, s) in enumerate(rows):
-        cells = next(csv.reader([s]))
+    numbered = []  # the current line's number, read by the generator that feeds csv.reader
+
+    def rows():
+        for n, s in lines:
+            numbered[:] = [n]
+            yield s
+
+    k = -1
+    for k, cells in enumerate(csv.reader(rows())):
+        line = numbered[0]
+        line_numbers[k] = line
         if len(cells) != len(header):
             raise LogError(f"{path} line {line} (row {k}): {len(cells)} cells, the header has {len(header)}")
         for c in wanted:
@@ -215,20 +318,42 @@ def _read_csv(path: Path, raw: bytes) -> Log:
                 values[c][k] = math.nan
                 continue
             try:
+                if "_" in cell:  # float() reads "1_000" as 1000: not how a log writes a number
+                    raise ValueError
                 values[c][k] = float(cell)
             except ValueError:
                 what = "empty" if not cell else f"not a number: {cell!r}"
                 raise LogError(f"{path} line {line} (row {k}), column {c!r}: {what}") from None
-    lines_of = [n for n, _ in rows]
+    n_rows = k + 1
+    if not n_rows:
+        raise LogError(f"{path}: no data rows after the header")
+    values = {c: a[:n_rows].copy() for c, a in values.items()}
+    line_numbers = line_numbers[:n_rows]
 
     def where(column: str, index: tuple) -> str:
         k = int(index[-1])
-        return f"{path} line {lines_of[k]} (row {k}), column {column!r}"
+        return f"{path} line {line_numbers[k]} (row {k}), column {column!r}"
 
     return _checked(path, values, where, ignored=tuple(h for h in header if h not in wanted))
 
 
-def _read_npz(path: Path, raw: bytes) -> Log:
+def _read_npz(path: Path, raw: bytes, limit: int | None = None) -> Log:
+    try:
+        declared = _npz_declared(raw)
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as exc:
+        raise LogError(f"{path} is neither a CSV file nor a readable NPZ file: {exc}") from None
+    for name, (_, dtype) in declared.items():
+        if dtype is None:
+            raise LogError(f"{path}: member {name!r} is not a numpy array (.npy): an NPZ log holds arrays only")
+    rows = max((math.prod(shape) for shape, _ in declared.values()), default=0)
+    need = len(raw) + sum(8 * math.prod(shape) for shape, _ in declared.values()) + LOG_BYTES_PER_ROW * rows
+    need += LOG_FIXED_BYTES
+    if limit is not None and need > limit:
+        sizes = ", ".join(f"{name} {shape}" for name, (shape, _) in declared.items())
+        raise LogError(
+            f"{path}: its arrays ({sizes}) need about {_human(need)} of memory to read and estimate, over the "
+            f"budget of {_human(limit)}; split the log, or raise --memory-budget GIB if the memory is there"
+        )
     try:
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
             arrays = {name: npz[name] for name in npz.files}
@@ -246,7 +371,12 @@ def _read_npz(path: Path, raw: bytes) -> Log:
         a = arrays[c]
         if a.ndim != 1:
             raise LogError(f"{path}: array {c!r} must be 1-D (one value per row), got shape {a.shape}")
-        if not (np.issubdtype(a.dtype, np.number) or a.dtype == bool) or np.iscomplexobj(a):
+        if a.dtype.kind == "m":  # timedelta64: its unit is in the dtype
+            if c != "t":
+                raise LogError(f"{path}: array {c!r} holds durations ({a.dtype}), not {UNITS[c]}")
+            values[c] = a / np.timedelta64(1, "s")
+            continue
+        if a.dtype.kind not in "biuf":
             raise LogError(f"{path}: array {c!r} must hold real numbers, got dtype {a.dtype}")
         values[c] = a.astype(float)
     n = values["t"].size
@@ -260,6 +390,30 @@ def _read_npz(path: Path, raw: bytes) -> Log:
         return f"{path} array {column!r}, row {int(index[-1])}"
 
     return _checked(path, values, where, ignored=tuple(n for n in arrays if n not in wanted))
+
+
+def _npz_declared(raw: bytes) -> dict[str, tuple[tuple[int, ...], np.dtype | None]]:
+    """Each member's declared (shape, dtype) from its .npy header, read without loading the data.
+
+    A member that is not a .npy file gets dtype None.
+    """
+    out = {}
+    with zipfile.ZipFile(io.BytesIO(raw)) as archive:
+        for info in archive.infolist():
+            name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            if not info.filename.endswith(".npy"):
+                out[name] = ((), None)
+                continue
+            with archive.open(info) as f:
+                version = np.lib.format.read_magic(f)
+                if version == (1, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+                elif version == (2, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+                else:
+                    raise ValueError(f"member {name!r}: .npy format version {version} is not supported")
+            out[name] = (tuple(int(d) for d in shape), dtype)
+    return out
 
 
 def _checked(path: Path, values: dict, where, ignored: tuple[str, ...]) -> Log:

@@ -17,6 +17,7 @@ import math
 GIB = 2**30
 DEFAULT_FRACTION = 0.5  # of MemAvailable: leaves room for the interpreter, the OS and other programs
 FALLBACK_AVAILABLE = 4 * GIB  # when /proc/meminfo cannot be read
+MAX_GIB = 2.0**33  # a budget above this (8 EiB, past any machine's memory) is taken as this
 
 # accfb-sim, per control instant of one run: the trace, its series, the 3D scene and the encoded
 # recording. Measured: 3.2 kB from 2 to 20 s of run, 2.5 kB from 20 to 60 s.
@@ -85,7 +86,7 @@ def budget_bytes(gib: float | None = None) -> tuple[int, str]:
     if gib is not None:
         if not (math.isfinite(gib) and gib > 0):
             raise MemoryBudgetError(f"--memory-budget must be a positive number of GiB, got {gib}")
-        return int(gib * GIB), "--memory-budget"
+        return int(min(gib, MAX_GIB) * GIB), "--memory-budget"  # 1e308 GiB is "no limit", not an overflow
     available = available_bytes()
     if available is None:
         assumed = f"{DEFAULT_FRACTION:.0%} of an assumed {human(FALLBACK_AVAILABLE)}"

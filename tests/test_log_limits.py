@@ -1,0 +1,116 @@
+"""accfb-estimate and read_log(): logs that are too large, damaged or ambiguous get one line, before memory is spent."""
+
+import io
+import struct
+import zipfile
+
+import numpy as np
+import pytest
+from commands import call
+
+from accfb_mujoco.cli.estimate import main
+from accfb_mujoco.numerics import logdata
+from accfb_mujoco.numerics.logdata import LogError, read_log
+
+PLANT = ["--mass", "1", "--damping", "2", "--stiffness", "4"]
+
+
+def csv_log(path, rows=200, extra=""):
+    t = (np.arange(rows) * 1e-3).tolist()
+    lines = ["t,acceleration,force" + (",note" if extra else "")]
+    lines += [f"{ti!r},{-0.4 * np.cos(2 * ti):.17g},0" + (f",{extra}" if extra else "") for ti in t]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def npy_header(shape, dtype="<f8") -> bytes:
+    """A version 1.0 .npy header declaring ``shape`` (the data may be missing)."""
+    text = f"{{'descr': '{dtype}', 'fortran_order': False, 'shape': {tuple(shape)!r}, }}"
+    text += " " * ((64 - (10 + len(text) + 1) % 64) % 64) + "\n"
+    return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(text)) + text.encode()
+
+
+def zip_with(path, members: dict[str, bytes]):
+    with zipfile.ZipFile(path, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return path
+
+
+def test_the_declared_size_of_an_npz_is_checked_before_it_is_loaded(tmp_path):
+    # 1e9 float64 rows declared (7.5 GiB per array), 64 bytes stored: refused from the headers alone
+    huge = {f"{c}.npy": npy_header((10**9,)) for c in ("t", "acceleration", "force")}
+    path = zip_with(tmp_path / "huge.npz", huge)
+    with pytest.raises(LogError, match=r"t \(1000000000,\).*need about .* of memory.*budget of 1 GiB"):
+        read_log(path, max_bytes=2**30)
+
+
+def test_a_pipe_or_device_that_never_ends_is_refused_within_the_budget():
+    with pytest.raises(LogError, match="/dev/zero sent more than .* and had not ended"):
+        read_log("/dev/zero", max_bytes=logdata.LOG_FIXED_BYTES + 3 * 2**20)
+
+
+def test_a_large_csv_is_refused_from_its_size_and_rows(tmp_path):
+    path = csv_log(tmp_path / "log.csv", rows=20_000)
+    need = logdata.csv_bytes(path.stat().st_size, 20_002)
+    assert read_log(path, max_bytes=need).t.size == 20_000
+    with pytest.raises(LogError, match="needs about .* of memory to read and estimate, over the budget"):
+        read_log(path, max_bytes=need - 2_000_000)
+
+
+def test_long_cells_are_read_or_refused_in_one_line(tmp_path):
+    long = "x" * 200_000  # past the csv module's default 131072-character field limit
+    log = read_log(csv_log(tmp_path / "ignored.csv", extra=long))
+    assert log.ignored == ("note",) and log.t.size == 200
+    path = tmp_path / "data.csv"
+    path.write_text("t,acceleration,force\n0,0,0\n0.001," + "1" * 200_000 + ",0\n")
+    with pytest.raises(LogError, match="acceleration must be finite"):
+        read_log(path)
+
+
+def test_ambiguous_cells_and_headers(tmp_path):
+    path = tmp_path / "under.csv"
+    path.write_text("t,acceleration,force\n0,0,0\n0.001,1_000,0\n")
+    with pytest.raises(LogError, match=r"line 3 \(row 1\), column 'acceleration': not a number: '1_000'"):
+        read_log(path)
+    pk = tmp_path / "pk.csv"  # a header that starts with "PK" is CSV, not a zip archive
+    pk.write_text("PKG,t,acceleration,force\n1,0,0,0\n1,0.001,0.1,0\n")
+    assert read_log(pk).ignored == ("PKG",)
+
+
+def test_npz_members_must_be_arrays_and_durations_have_units(tmp_path):
+    with pytest.raises(LogError, match="member 'readme.txt' is not a numpy array"):
+        read_log(zip_with(tmp_path / "text.npz", {"readme.txt": b"hello", "t.npy": npy_header((0,))}))
+    t = np.arange(200) * 1e-3
+    a = -0.4 * np.cos(2 * t)
+    buffer = io.BytesIO()
+    np.savez(buffer, t=np.round(t * 1000).astype("timedelta64[ms]"), acceleration=a, force=np.zeros_like(t))
+    (tmp_path / "ms.npz").write_bytes(buffer.getvalue())
+    assert np.array_equal(read_log(tmp_path / "ms.npz").t, np.round(t * 1000) / 1000)
+    buffer = io.BytesIO()
+    np.savez(buffer, t=t, acceleration=a.astype("timedelta64[s]"), force=np.zeros_like(t))
+    (tmp_path / "bad.npz").write_bytes(buffer.getvalue())
+    with pytest.raises(LogError, match="'acceleration' holds durations"):
+        read_log(tmp_path / "bad.npz")
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--memory-budget", "0.001"], "than the budget of 1.02 MiB"),
+        (["--memory-budget", "-1"], "--memory-budget must be a positive number"),
+    ],
+)
+def test_the_command_refuses_in_one_line(tmp_path, capsys, extra, message):
+    out = tmp_path / "est.csv"
+    code, _, err = call(main, [str(csv_log(tmp_path / "log.csv")), *PLANT, "--out-csv", str(out), *extra], capsys)
+    assert code == 2 and len(err) == 1 and message in err[0], err
+    assert not out.exists()
+
+
+def test_a_budget_past_any_machine_is_no_limit(tmp_path, capsys):
+    out = tmp_path / "est.csv"
+    code, text, err = call(
+        main, [str(csv_log(tmp_path / "log.csv")), *PLANT, "--out-csv", str(out), "--memory-budget", "1e308"], capsys
+    )
+    assert code == 0 and out.is_file() and not err, err
