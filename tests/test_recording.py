@@ -205,3 +205,30 @@ def test_load_refuses_a_file_that_is_not_a_recording(tmp_path):
         recording.load(bad)
     with pytest.raises(recording.RecordingError, match="no such file"):
         recording.load(tmp_path / "missing.rrd")
+
+
+def test_load_refuses_damaged_and_self_joined_files_in_its_own_error(tmp_path, figures_dir):
+    import struct
+
+    good = (figures_dir / "fig2_noise_free.rrd").read_bytes()
+    cases = {
+        "self_joined": (good + good, "holds chunk .* twice"),  # cat a.rrd a.rrd
+        "huge_length": (good[:20] + struct.pack("<Q", 2**62) + good[28:], "a damaged Rerun recording"),
+        "empty_2gb": (good[:20] + struct.pack("<Q", 2**31) + good[28:], "holds no data"),
+        "flipped_bit": (good[:20] + bytes([good[20] ^ 0x10]) + good[21:], "a damaged Rerun recording"),
+        "bad_crc": (good[:-100] + bytes([good[-100] ^ 0x10]) + good[-99:], "CRC check failed"),
+    }
+    for name, (data, message) in cases.items():
+        path = tmp_path / f"{name}.rrd"
+        path.write_bytes(data)
+        with pytest.raises(recording.RecordingError, match=message):
+            recording.load(path)
+
+
+def test_load_refuses_a_configuration_nested_too_deeply(tmp_path):
+    import rerun as rr
+
+    deep = "[" * 100_000 + "]" * 100_000
+    path = _rrd(tmp_path / "d.rrd", lambda rec: rec.log("config", rr.TextDocument(deep), static=True))
+    with pytest.raises(recording.RecordingError, match="nested too deeply"):
+        recording.load(path)

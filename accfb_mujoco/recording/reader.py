@@ -130,17 +130,30 @@ def load(path: str | os.PathLike, recording_id: str | None = None) -> Recording:
     Raises
     ------
     RecordingError
-        A file that is missing, cut short or joined from several files; several recordings and
+        A file that is missing, damaged (Rerun's or Arrow's decoder fails, or it holds no data), cut
+        short or joined from several files (a chunk id seen twice); several recordings and
         no ``recording_id``; a stored configuration that is not JSON; several scalars at one
         time; static scalars; a series on more than one timeline, or on several at once
         without ``time``.
     """
     reader = _reader(path)
+    try:
+        return _load(reader, path, recording_id)
+    except (RuntimeError, OSError, pa.ArrowException) as exc:  # Rerun's and Arrow's decoders on a damaged file
+        text = " ".join(str(exc).split())
+        raise RecordingError(f"{path}: a damaged Rerun recording: {text}") from None
+
+
+def _load(reader: RrdReader, path, recording_id: str | None) -> Recording:
     store = _store(reader, path, recording_id)
     parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     timelines: dict[str, str] = {}
     texts: dict[str, str] = {}
+    seen: set[str] = set()
     for chunk in reader.stream(store=store):
+        if chunk.id in seen:  # every chunk has its own id: a repeated one is a file joined to itself or a copy
+            raise RecordingError(f"{path}: holds chunk {chunk.id} twice: joined from several files (cat a.rrd b.rrd)")
+        seen.add(chunk.id)
         batch = chunk.to_record_batch()
         names = batch.schema.names
         entity = str(chunk.entity_path).lstrip("/")
@@ -154,6 +167,8 @@ def load(path: str | os.PathLike, recording_id: str | None = None) -> Recording:
             parts.setdefault(entity, []).append((index[ok], values[ok]))
         elif TEXT in names:
             texts[entity] = pc.list_flatten(batch.column(TEXT)).to_pylist()[-1]
+    if not seen:
+        raise RecordingError(f"{path}: holds no data: a damaged recording, or one that was never finished")
     series = {}
     for entity, chunks in parts.items():
         t = np.concatenate([c[0] for c in chunks])
@@ -167,6 +182,8 @@ def load(path: str | os.PathLike, recording_id: str | None = None) -> Recording:
         except json.JSONDecodeError as exc:
             where = f"{exc.msg}, line {exc.lineno}"
             raise RecordingError(f"{path}: the stored configuration is not JSON ({where})") from None
+        except RecursionError:
+            raise RecordingError(f"{path}: the stored configuration is nested too deeply to read") from None
         if not isinstance(config, dict):
             raise RecordingError(f"{path}: the stored configuration is JSON but not an object")
     return Recording(
@@ -187,6 +204,14 @@ def blueprint_layout(path: str | os.PathLike) -> dict:
     ContainerKind (1 tabs, 4 a grid), play states its PlayState (3 following).
     """
     reader = _reader(path)
+    try:
+        return _blueprint_layout(reader)
+    except (RuntimeError, OSError, pa.ArrowException) as exc:
+        text = " ".join(str(exc).split())
+        raise RecordingError(f"{path}: a damaged Rerun recording: {text}") from None
+
+
+def _blueprint_layout(reader: RrdReader) -> dict:
     views: dict[str, dict] = {}
     containers: dict[str, dict] = {}
     panel: dict = {}
