@@ -13,6 +13,7 @@ the same bits whether it ran in process, on a local cluster of any size or on a 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -26,6 +27,7 @@ from ..simulation import messages
 from ..sweeps import grid as grid_
 from ..sweeps.engine import EngineError, Job, open_engine
 from ..sweeps.results import ResultsError, ResultsTable
+from ..sweeps.results import owned as owned_results
 from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs, blocks
 from .common import Parser, UsageError, check_memory_sweep, check_writable, finite, run_command
 from .inputs import OPTION_OF, add_identification, check_out_name, check_runs, default, identification_fields, whole
@@ -315,41 +317,51 @@ def sweep_main(argv: list[str] | None = None) -> int:
         results_path = None if args.results is None else Path(args.results)
         if results_path is not None:
             check_writable(results_path, ".parquet", "--results")
-        order = {s.values: s.index for s in settings}
-        table = ResultsTable(results_path, axes, _meta(base, axes, args.model, args.runs), order)
-        if args.resume:
+        with contextlib.ExitStack() as stack:
             try:
-                kept = table.load()
+                stack.enter_context(owned_results(results_path))  # a second sweep on the same file: one line
             except ResultsError as exc:
                 raise UsageError(str(exc)) from None
-            if kept:
-                print(f"accfb-sweep: --resume: {kept} settings already in {results_path}, skipped", file=sys.stderr)
-        for s, message in refused:
-            failed.append(f"accfb-sweep: setting {s.label(axes)} refused: {message}")
-            print(failed[-1], file=sys.stderr)
-        jobs = [Job(s, blocks(args.runs, sizes[s.index])) for s in settings if s.values not in table]
-        if jobs:
-            _run(args, jobs, axes, table, failed)
-        if not table.rows:
-            raise UsageError("no setting finished: nothing to record")
-        diverged = sum(round(e["figures"][DIVERGED][3] * e["runs"]) for e in table.rows.values())
-        if diverged:
-            print(f"accfb-sweep: warning: {diverged} runs diverged (column 'diverged runs')", file=sys.stderr)
-        text = markdown(axes, table)
-        config = {
-            "runs": args.runs,
-            "axes": {a.field: [grid_.format_value(a.field, v) for v in a.values] for a in axes},
-            "shared": table.meta["fields"],
-            "model": table.meta.get("model"),
-            "diverged_runs": diverged,
-            "failed_settings": len(failed),
-        }
-        _record(axes, table, out, text, config)
-        wrote = f"wrote {out}" + (f" and {results_path}" if results_path is not None else "")
-        return f"{wrote}\n\n{text}"
+            return _sweep(args, axes, base, settings, refused, sizes, out, results_path, failed)
 
     code = run_command("accfb-sweep", body)
     return EXIT_SOME_FAILED if code == 0 and failed else code
+
+
+def _sweep(args, axes, base, settings, refused, sizes, out: Path, results_path: Path | None, failed) -> str:
+    """Run the sweep with its results file owned (:func:`~accfb_mujoco.sweeps.results.owned`); the text to print."""
+    order = {s.values: s.index for s in settings}
+    table = ResultsTable(results_path, axes, _meta(base, axes, args.model, args.runs), order)
+    if args.resume:
+        try:
+            kept = table.load()
+        except ResultsError as exc:
+            raise UsageError(str(exc)) from None
+        if kept:
+            print(f"accfb-sweep: --resume: {kept} settings already in {results_path}, skipped", file=sys.stderr)
+    for s, message in refused:
+        failed.append(f"accfb-sweep: setting {s.label(axes)} refused: {message}")
+        print(failed[-1], file=sys.stderr)
+    jobs = [Job(s, blocks(args.runs, sizes[s.index])) for s in settings if s.values not in table]
+    if jobs:
+        _run(args, jobs, axes, table, failed)
+    if not table.rows:
+        raise UsageError("no setting finished: nothing to record")
+    diverged = sum(round(e["figures"][DIVERGED][3] * e["runs"]) for e in table.rows.values())
+    if diverged:
+        print(f"accfb-sweep: warning: {diverged} runs diverged (column 'diverged runs')", file=sys.stderr)
+    text = markdown(axes, table)
+    config = {
+        "runs": args.runs,
+        "axes": {a.field: [grid_.format_value(a.field, v) for v in a.values] for a in axes},
+        "shared": table.meta["fields"],
+        "model": table.meta.get("model"),
+        "diverged_runs": diverged,
+        "failed_settings": len(failed),
+    }
+    _record(axes, table, out, text, config)
+    wrote = f"wrote {out}" + (f" and {results_path}" if results_path is not None else "")
+    return f"{wrote}\n\n{text}"
 
 
 if __name__ == "__main__":

@@ -14,6 +14,8 @@ file at the path is always a complete table of the settings finished so far.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import tempfile
@@ -32,7 +34,62 @@ WRITE_EVERY_S = 1.0  # a sweep of many short settings rewrites its table at most
 
 
 class ResultsError(ValueError):
-    """A results file that ``--resume`` cannot continue; one line."""
+    """A results file that ``--resume`` cannot continue, or that another sweep owns; one line."""
+
+
+def lock_path(path: Path) -> Path:
+    """The lock file of a results file: ``.NAME.lock`` beside it."""
+    return path.with_name(f".{path.name}.lock")
+
+
+@contextlib.contextmanager
+def owned(path: Path | None):
+    """Own the results file ``path`` for the block: a second sweep on the same file is refused in one line.
+
+    The lock is an advisory ``flock`` on :func:`lock_path`, which the kernel releases when the
+    process ends however it ends (SIGKILL included), so a stale lock never blocks a later sweep. The
+    lock file is removed at the end of the block; a sweep that finds the file it locked replaced or
+    removed meanwhile locks the new one instead.
+    """
+    if path is None:
+        yield
+        return
+    lock = lock_path(path)
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            owner = _owner(lock)
+            raise ResultsError(
+                f"--results {path} is being written by another accfb-sweep{owner}: wait for it to finish "
+                "(then --resume continues its file), or give another --results file"
+            ) from None
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the file was removed by its previous owner after we opened it: lock the new one
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(lock)
+        os.close(fd)
+
+
+def _owner(lock: Path) -> str:
+    try:
+        pid = int(lock.read_text().strip())
+    except (OSError, ValueError):
+        return ""
+    return f" (process {pid})"
 
 
 def _arrow_type(field: str) -> pa.DataType:
@@ -90,7 +147,15 @@ class ResultsTable:
             raise ResultsError(
                 f"--resume: {self.path} is not an accfb-sweep results file (no {META_KEY.decode()} metadata)"
             )
-        theirs = json.loads(raw)
+        try:
+            theirs = json.loads(raw)
+        except (ValueError, RecursionError):  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+            theirs = None
+        if not isinstance(theirs, dict):
+            raise ResultsError(
+                f"--resume: {self.path} has damaged {META_KEY.decode()} metadata (not a JSON object): "
+                "it cannot be continued; give another --results file"
+            )
         if theirs != self.meta:
             diff = sorted(k for k in set(theirs) | set(self.meta) if theirs.get(k) != self.meta.get(k))
             shown = "; ".join(f"{k}: file {theirs.get(k)!r}, now {self.meta.get(k)!r}" for k in diff[:3])
