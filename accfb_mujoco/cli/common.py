@@ -166,6 +166,36 @@ def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_ru
     budget.check(need, gib, what, reduce + (", or fewer --workers" if parallel > 1 else ""))
 
 
+def add_connect_timeout(parser: argparse.ArgumentParser) -> None:
+    """``--connect-timeout S``: how long an external Dask scheduler has to answer (accfb-sweep, accfb-mc)."""
+    from ..sweeps.engine import CONNECT_TIMEOUT_S
+
+    parser.add_argument(
+        "--connect-timeout",
+        metavar="S",
+        type=finite("--connect-timeout"),
+        default=CONNECT_TIMEOUT_S,
+        help="with --scheduler tcp://HOST:PORT: seconds for the scheduler to answer as a Dask scheduler before "
+        "the command gives up in one line (Ctrl-C and SIGTERM stop the wait at once)",
+    )
+
+
+def check_connect_timeout(seconds: float) -> None:
+    if not 0 < seconds <= 3600:
+        raise UsageError(f"--connect-timeout must be a time in (0, 3600] s, got {seconds:g}")
+
+
+def check_workers(workers: int | None) -> int:
+    """The local cluster's worker count: at most the usable cores (one thread each, CPU-bound tasks)."""
+    cores = len(os.sched_getaffinity(0))
+    if workers is not None and workers > cores:
+        raise UsageError(
+            f"--workers {workers}: this process may use {cores} core{'s' if cores > 1 else ''}; each worker runs one "
+            "CPU-bound task at a time, so more workers than cores only add processes and memory"
+        )
+    return workers or cores
+
+
 def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int) -> None:
     """accfb-mc --scheduler: this process' histograms (the totals, the edges, the block being merged) and, on
     a local cluster, ``workers`` blocks of runs at once must fit the memory budget."""
@@ -176,7 +206,10 @@ def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int) 
     samples, period = _grid(sc, timestep)
     histograms = StreamingStats.bytes_needed(2 * BLOCK_RUNS, samples, BLOCK_RUNS)  # one block's, merged
     driver = 3 * histograms
-    need = driver + workers * budget.mc_bytes(BLOCK_RUNS, samples, sc.t_max, period, BLOCK_RUNS, windows=sc.windows)
+    per_worker = budget.WORKER_PROCESS_BYTES + budget.mc_bytes(
+        BLOCK_RUNS, samples, sc.t_max, period, BLOCK_RUNS, windows=sc.windows
+    )
+    need = driver + workers * per_worker
     budget.check(
         need,
         gib,
@@ -185,12 +218,15 @@ def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int) 
     )
 
 
-def check_memory_sweep(sc, block: int, timestep: float, gib: float | None, parallel: int = 1) -> None:
-    """accfb-sweep: ``parallel`` tasks of ``block`` runs at once on this machine must fit the memory budget."""
+def check_memory_sweep(sc, block: int, timestep: float, gib: float | None, parallel: int = 1, workers: int = 0) -> None:
+    """accfb-sweep: ``parallel`` tasks of ``block`` runs at once on this machine, and ``workers`` local worker
+    processes, must fit the memory budget."""
     from ..simulation import budget
 
     samples, period = _grid(sc, timestep)
     need = parallel * budget.sweep_task_bytes(block, samples, sc.t_max, period, sc.windows)
+    if workers:  # a local cluster: its worker processes (and their nannies) are on this machine too
+        need += workers * budget.WORKER_PROCESS_BYTES
     what = f"tasks of {block:,} runs of {samples:,} control instants, {parallel} at a time"
     budget.check(need, gib, what, "use a smaller --runs-per-task, a shorter --duration or fewer --workers")
 

@@ -29,10 +29,13 @@ from ..simulation.scenario import MAX_WINDOWS
 from .common import (
     Parser,
     UsageError,
+    add_connect_timeout,
     add_memory_budget,
+    check_connect_timeout,
     check_memory_mc,
     check_memory_split_mc,
     check_scenarios,
+    check_workers,
     check_writable,
     finite,
     run_command,
@@ -181,12 +184,13 @@ def mc_parser() -> argparse.ArgumentParser:
         "cluster on this machine's cores, on 127.0.0.1) or tcp://HOST:PORT; the percentiles then "
         "come from merged histograms, each with its error bound in the configuration",
     )
+    add_connect_timeout(p)
     p.add_argument(
         "--workers",
         metavar="N",
         type=whole("--workers", 1, 1024),
         default=None,
-        help="with --scheduler local: worker processes (default: the cores this process may use)",
+        help="with --scheduler local: worker processes, at most the cores this process may use (default: all of them)",
     )
     p.add_argument("--out", metavar="FILE.rrd", default="recordings/mc.rrd", help="the recording to write")
     return p
@@ -203,6 +207,9 @@ def _check_split(args, split: bool) -> None:
                 f"{MAX_SPLIT_RUNS:.0e} with --scheduler local or tcp://HOST:PORT"
             )
         return
+    check_connect_timeout(args.connect_timeout)
+    if args.scheduler == "local":
+        check_workers(args.workers)
     if args.scheduler != "local":
         from ..sweeps.engine import EngineError, check_address
 
@@ -249,7 +256,7 @@ def mc_main(argv: list[str] | None = None) -> int:
             from ..sweeps.large_mc import run_split_monte_carlo
 
             try:
-                with open_engine(args.scheduler, args.workers) as engine:
+                with open_engine(args.scheduler, args.workers, connect_timeout=args.connect_timeout) as engine:
                     result, traces = run_split_monte_carlo(engine, sc, args.runs, args.model, progress=bar), None
             except EngineError as exc:
                 raise UsageError(str(exc)) from None

@@ -29,7 +29,17 @@ from ..sweeps.engine import EngineError, Job, open_engine
 from ..sweeps.results import ResultsError, ResultsTable
 from ..sweeps.results import owned as owned_results
 from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs, blocks
-from .common import Parser, UsageError, check_memory_sweep, check_writable, finite, run_command
+from .common import (
+    Parser,
+    UsageError,
+    add_connect_timeout,
+    check_connect_timeout,
+    check_memory_sweep,
+    check_workers,
+    check_writable,
+    finite,
+    run_command,
+)
 from .inputs import OPTION_OF, add_identification, check_out_name, check_runs, default, identification_fields, whole
 from .mc import _common
 from .progress import ProgressBar
@@ -91,12 +101,13 @@ def sweep_parser() -> argparse.ArgumentParser:
         help="where the tasks run: local (a cluster started and stopped by the command, on 127.0.0.1), "
         "tcp://HOST:PORT for a running Dask scheduler, or none for this process",
     )
+    add_connect_timeout(p)
     add(
         "--workers",
         metavar="N",
         type=whole("--workers", 1, 1024),
         default=None,
-        help="worker processes of the local cluster (default: the cores this process may use)",
+        help="worker processes of the local cluster, at most the cores this process may use (default: all of them)",
     )
     add(
         "--dashboard",
@@ -225,6 +236,9 @@ def _check_engine_options(args) -> None:
         raise UsageError("--resume needs --results FILE.parquet: the file whose settings are skipped")
     if args.scheduler != "local" and (args.workers is not None or args.dashboard is not None):
         raise UsageError("--workers and --dashboard set up the local cluster: not with --scheduler")
+    check_connect_timeout(args.connect_timeout)
+    if args.scheduler == "local":
+        check_workers(args.workers)
     if args.dashboard is not None:
         try:
             import bokeh  # noqa: F401  (Dask's dashboard is drawn with it)
@@ -259,7 +273,8 @@ def _plan(args):
     if args.scheduler in ("local", "none") and settings:  # the tasks run on this machine: its memory
         big = max(settings, key=lambda s: sizes[s.index])
         parallel = 1 if args.scheduler == "none" else (args.workers or len(os.sched_getaffinity(0)))
-        check_memory_sweep(big.scenario, sizes[big.index], timesteps[big.model], args.memory_budget, parallel)
+        workers = 0 if args.scheduler == "none" else parallel
+        check_memory_sweep(big.scenario, sizes[big.index], timesteps[big.model], args.memory_budget, parallel, workers)
     return axes, base, settings, refused, sizes
 
 
@@ -288,7 +303,7 @@ def _run(args, jobs: list[Job], axes, table: ResultsTable, failed: list[str]) ->
         draw()
 
     try:
-        with open_engine(args.scheduler, args.workers, args.dashboard) as engine:
+        with open_engine(args.scheduler, args.workers, args.dashboard, args.connect_timeout) as engine:
             bar(0.0, f"0/{todo} settings on {engine.description}")
             engine.run(iter(jobs), on_outcome, on_task)
     except EngineError as exc:

@@ -32,6 +32,9 @@ TABLE_ENTRY_BYTES = 1_500
 TABLE_MAX_ENTRIES = 20_000
 # one kept run (accfb-mc --keep-runs), per instant: the recorder's 15 float columns and a copy per trace
 KEPT_BYTES_PER_SAMPLE = 300
+# one worker process of a local Dask cluster and its nanny: measured 64 MiB resident each, idle, after the
+# fork server's imports (Dask, numpy, MuJoCo); rounded up for what a task leaves allocated
+WORKER_PROCESS_BYTES = 200_000_000
 # one scalar point of a recording, encoded in memory before it is written (the file holds about 16 B)
 FILE_BYTES_PER_POINT = 48
 # the noise-free run that sets sigma: a Python list of floats and its array

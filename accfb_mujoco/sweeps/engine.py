@@ -36,7 +36,12 @@ from .grid import Setting
 from .tasks import run_block, summarise
 
 ADDRESS = re.compile(r"^tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):(\d{1,5})$")
-CONNECT_TIMEOUT_S = 20  # an external scheduler that does not answer by then is reported
+CONNECT_TIMEOUT_S = 20.0  # an external scheduler that has not answered as one by then is reported (--connect-timeout)
+# A worker that has sent no heartbeat for this long is removed by the scheduler and its tasks run
+# elsewhere (Dask's default is 5 minutes): a worker stopped (SIGSTOP, a hung machine) no longer
+# holds its tasks for ever. Heartbeats go from the worker's event loop, every second or so, also
+# while a task runs.
+WORKER_TTL = "60s"
 TASKS = "accfb_mujoco.sweeps.tasks"  # what the workers import
 IN_FLIGHT_PER_THREAD = 3  # tasks submitted ahead per worker thread: enough to keep them busy
 # Dask's periodic housekeeping on a local cluster, made less frequent: by default every server
@@ -47,6 +52,7 @@ IN_FLIGHT_PER_THREAD = 3  # tasks submitted ahead per worker thread: enough to k
 # tasks of about a second, that was about 10 % of a core: 1.5 s of CPU in the event loops of a
 # worker and of the driver over a 15 s sweep on 1 worker, 0.3 s with these (and the profiler off).
 HOUSEKEEPING = {
+    "distributed.scheduler.worker-ttl": WORKER_TTL,
     "distributed.admin.tick.interval": "1s",
     "distributed.admin.system-monitor.interval": "5s",
     "distributed.admin.system-monitor.disk": False,
@@ -173,6 +179,13 @@ class Engine:
             on_outcome(outcome)
 
     def _run_dask(self, jobs, on_outcome, on_task) -> None:
+        """Submit blocks in waves: at most ``IN_FLIGHT_PER_THREAD`` per worker thread are waiting or running.
+
+        A setting's summary is submitted once its last block is; the blocks of a large setting
+        (100,000 runs) are thus submitted a few at a time as the workers take them, never all at
+        once, so the driver's and the scheduler's memory stay bounded, and a stop has few tasks to
+        cancel.
+        """
         from distributed import as_completed
 
         client, tag = self.client, uuid.uuid4().hex[:12]
@@ -181,27 +194,31 @@ class Engine:
         kinds: dict[str, tuple[str, Job]] = {}  # future key -> ("block" | "summary", job)
         in_flight = 0
         jobs = iter(jobs)
+        current = None  # (job, its blocks still to submit, its submitted block futures)
 
         def submit_more() -> None:
-            nonlocal in_flight
+            nonlocal in_flight, current
             while in_flight < limit:
-                job = next(jobs, None)
-                if job is None:
-                    return
+                if current is None:
+                    job = next(jobs, None)
+                    if job is None:
+                        return
+                    current = (job, list(enumerate(job.blocks)), [])
+                job, todo, parts = current
                 s = job.setting
-                parts = [
-                    client.submit(
-                        run_block, s.scenario, s.model, first, size, pure=False, key=f"accfb-block-{tag}-{s.index}-{b}"
-                    )
-                    for b, (first, size) in enumerate(job.blocks)
-                ]
-                summary = client.submit(summarise, *parts, pure=False, key=f"accfb-summary-{tag}-{s.index}")
-                for f in parts:
-                    kinds[f.key] = ("block", job)
-                    queue.add(f)
-                kinds[summary.key] = ("summary", job)
-                queue.add(summary)
-                in_flight += len(parts)
+                if todo:
+                    b, (first, size) = todo.pop(0)
+                    key = f"accfb-block-{tag}-{s.index}-{b}"
+                    future = client.submit(run_block, s.scenario, s.model, first, size, pure=False, key=key)
+                    kinds[future.key] = ("block", job)
+                    queue.add(future)
+                    parts.append(future)
+                    in_flight += 1
+                if not todo:
+                    summary = client.submit(summarise, *parts, pure=False, key=f"accfb-summary-{tag}-{s.index}")
+                    kinds[summary.key] = ("summary", job)
+                    queue.add(summary)
+                    current = None
 
         submit_more()
         for future in queue:
@@ -227,13 +244,57 @@ def check_address(address: str) -> str:
     return address
 
 
+def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
+    """Ask the scheduler at ``address`` who it is, in at most ``timeout`` seconds; its identity, or EngineError.
+
+    Dask's ``Client(address, timeout=...)`` bounds the TCP connection but not the handshake that
+    follows: at a port where something listens that never speaks Dask (a silent socket, an HTTP
+    server) it waits for ever. This asks for the scheduler's identity over Dask's own protocol,
+    every step under one deadline, before any client is made. It runs in the main thread with no
+    signal held, so Ctrl-C and SIGTERM stop it at once.
+    """
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def identity() -> object:
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    try:
+        answer = asyncio.run(asyncio.wait_for(identity(), timeout))
+    except (TimeoutError, asyncio.TimeoutError):
+        raise EngineError(
+            f"--scheduler {address}: no Dask scheduler answered within {timeout:g} s (something that never "
+            "speaks Dask listens there, or the network is slow: --connect-timeout S waits longer)"
+        ) from None
+    except OSError as exc:
+        raise EngineError(f"--scheduler {address}: cannot reach the scheduler: {_one_line(exc)}") from None
+    except Exception:  # what it sent was not Dask's protocol (garbage can read as a frame of exabytes)
+        raise EngineError(
+            f"--scheduler {address}: what listens there answers, but not as a Dask scheduler "
+            "(what it sent does not decode as Dask's protocol)"
+        ) from None
+    if not (isinstance(answer, dict) and answer.get("type") == "Scheduler"):
+        raise EngineError(f"--scheduler {address}: what listens there answers, but not as a Dask scheduler")
+    return answer
+
+
 @contextlib.contextmanager
 def open_engine(
-    scheduler: str | None = None, workers: int | None = None, dashboard: int | None = None
+    scheduler: str | None = None,
+    workers: int | None = None,
+    dashboard: int | None = None,
+    connect_timeout: float = CONNECT_TIMEOUT_S,
 ) -> Iterator[Engine]:
     """The engine of ``--scheduler`` (None or "local": a local cluster of ``workers`` processes), closed on exit.
 
-    ``dashboard`` is the local cluster's dashboard port on 127.0.0.1 (None: no dashboard).
+    ``dashboard`` is the local cluster's dashboard port on 127.0.0.1 (None: no dashboard). An
+    external scheduler must answer as one within ``connect_timeout`` s (:func:`probe_scheduler`).
     What this starts is closed however the block ends, Ctrl-C included.
     """
     if scheduler == "none":
@@ -242,22 +303,23 @@ def open_engine(
     cluster = client = None
     with contextlib.ExitStack() as stack:
         try:
-            with held():  # a Ctrl-C while the cluster starts waits for it, so that it is stopped whole
-                from distributed import Client
+            from distributed import Client
 
-                if scheduler in (None, "local"):
+            if scheduler in (None, "local"):
+                with held():  # a Ctrl-C while the cluster starts waits for it, so that it is stopped whole
                     cluster = stack.enter_context(local_cluster(workers, dashboard))
                     client = Client(cluster, set_as_default=False)
-                    count = len(cluster.workers)
-                    description = f"a local cluster of {count} worker process{'es' if count > 1 else ''}"
-                else:
-                    quiet()
-                    try:
-                        client = Client(check_address(scheduler), timeout=CONNECT_TIMEOUT_S, set_as_default=False)
-                    except OSError as exc:
-                        reason = _one_line(exc)
-                        raise EngineError(f"--scheduler {scheduler}: cannot reach the scheduler: {reason}") from None
-                    description = f"the cluster at {scheduler}"
+                count = len(cluster.workers)
+                description = f"a local cluster of {count} worker process{'es' if count > 1 else ''}"
+            else:
+                quiet()
+                probe_scheduler(check_address(scheduler), connect_timeout)  # bounded; signals stop it
+                try:
+                    client = Client(scheduler, timeout=connect_timeout, set_as_default=False)
+                except OSError as exc:
+                    reason = _one_line(exc)
+                    raise EngineError(f"--scheduler {scheduler}: cannot reach the scheduler: {reason}") from None
+                description = f"the cluster at {scheduler}"
             engine = Engine(client, description)
             if scheduler not in (None, "local"):
                 _check_workers(client, scheduler)
