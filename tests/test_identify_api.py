@@ -109,3 +109,29 @@ def test_timedelta_times_are_converted_by_their_unit():
     a = ab.estimate(ms, acc, u, mass=1.0, damping=2.0, stiffness=4.0)
     b = ab.estimate(t, acc, u, mass=1.0, damping=2.0, stiffness=4.0)
     assert np.array_equal(a.x, b.x, equal_nan=True)
+
+
+@pytest.mark.parametrize(
+    ("change", "error", "message"),
+    [
+        (dict(stiffness=1e308), ValueError, "overflowed double precision"),
+        (dict(scale=1e308), ValueError, r"overflowed double precision.*\|acceleration\| up to 4e\+307"),
+        (dict(step=1e6), ValueError, r"t\[1\]: the step of 1e\+06 s from the sample before is not shorter than t_max"),
+        (dict(mass=np.array([1.0, 2.0])), ValueError, "mass must be one real number"),
+        (dict(damping="2"), ValueError, "damping must be an array of real numbers"),
+        (dict(config={"eps": 0.1}), TypeError, "config must be an EstimatorConfig"),
+    ],
+)
+def test_estimate_refuses_what_would_be_meaningless(change, error, message):
+    t = np.arange(2000) * change.pop("step", 1e-3)
+    acc = -0.4 * np.cos(2e-3 * np.arange(2000)) * change.pop("scale", 1.0)
+    plant = dict(mass=1.0, damping=2.0, stiffness=4.0) | change
+    with np.errstate(all="raise"):  # numpy's warnings are not how the error is told
+        with pytest.raises(error, match=message):
+            ab.estimate(t, acc, np.zeros_like(t), **plant)
+
+
+def test_a_heavy_plant_is_not_an_overflow():
+    t = np.arange(2000) * 1e-3
+    result = ab.estimate(t, -0.4 * np.cos(2 * t), np.ones_like(t), mass=1e300, damping=2.0, stiffness=4.0)
+    assert np.isfinite(result.x[t >= 0.05]).all()

@@ -114,3 +114,20 @@ def test_a_budget_past_any_machine_is_no_limit(tmp_path, capsys):
         main, [str(csv_log(tmp_path / "log.csv")), *PLANT, "--out-csv", str(out), "--memory-budget", "1e308"], capsys
     )
     assert code == 0 and out.is_file() and not err, err
+
+
+@pytest.mark.parametrize(
+    ("plant", "message"),
+    [
+        (["--mass", "1", "--damping", "2", "--stiffness", "1e308"], "overflowed double precision"),
+        (["--mass", "1", "--damping", "2", "--stiffness", "4", "--t-max", "0.2", "--eps", "0.05"], None),
+    ],
+)
+def test_meaningless_estimates_are_refused_not_written(tmp_path, capsys, plant, message):
+    out = tmp_path / "est.csv"
+    code, _, err = call(main, [str(csv_log(tmp_path / "log.csv")), *plant, "--out-csv", str(out)], capsys)
+    if message is None:  # the control: the same log with a sane plant is written, and no numpy warning shows
+        assert code == 0 and out.is_file() and not err, err
+        return
+    assert code == 2 and len(err) == 1 and message in err[0], err
+    assert not out.exists()

@@ -125,8 +125,12 @@ def estimate(
     ------
     ValueError
         Inputs of incompatible shapes, fewer than 2 samples, non-finite or non-increasing time,
-        non-finite force, infinite acceleration or a dropped first sample, or a plant with
-        m <= 0 or k = 0. The message names the first bad entry, for example ``force[1, 17]``.
+        a sample interval not shorter than t_max, non-finite force, infinite acceleration or a
+        dropped first sample, a plant with m <= 0 or k = 0, or estimates that overflow double
+        precision (an extreme plant or extreme samples). The message names the first bad entry,
+        for example ``force[1, 17]``.
+    TypeError
+        A ``config`` that is not an :class:`EstimatorConfig`.
 
     Examples
     --------
@@ -153,9 +157,13 @@ def estimate(
     >>> np.round(runs.x0[:, -1], 6)
     array([0.1, 0.2])
     """
+    mass, damping, stiffness = (_real("mass", mass), _real("damping", damping), _real("stiffness", stiffness))
+    if config is not None and not isinstance(config, EstimatorConfig):
+        raise TypeError(f"config must be an EstimatorConfig, got {type(config).__name__}")
     probe = AlgebraicEstimator.from_physical(mass, damping, stiffness, config)  # checks m, c, k and config
     config = probe.config if config is None else config
     t_arr, acc, f, shape = _samples(t, acceleration, force)
+    _check_steps(np.broadcast_to(t_arr, shape), config)
 
     runs = (1, shape[0]) if len(shape) == 1 else shape
     t2 = np.broadcast_to(t_arr, runs)
@@ -167,8 +175,10 @@ def estimate(
         groups = [np.arange(runs[0])]
     else:
         groups = [np.array([r]) for r in range(runs[0])]
-    for rows in groups:
-        _run(t2[rows[0]], a2[rows], v2[rows], mass, damping, stiffness, config, rows, out, bias)
+    with np.errstate(all="ignore"):  # an overflow is reported below, in one error, not as numpy's warnings
+        for rows in groups:
+            _run(t2[rows[0]], a2[rows], v2[rows], mass, damping, stiffness, config, rows, out, bias)
+    _check_finite(t2, out, config, (mass, damping, stiffness), a2)
 
     def shaped(a: np.ndarray) -> np.ndarray:
         a = a.reshape(shape)
@@ -183,6 +193,49 @@ def estimate(
         dropped=shaped(np.isnan(np.broadcast_to(acc, shape)).copy()),
         config=config,
     )
+
+
+def _real(name: str, value) -> float:
+    """A plant coefficient as a float: a real scalar (one plant for every run), or a ValueError naming it."""
+    arr = _real_array(name, value)
+    if arr.ndim != 0:
+        raise ValueError(f"{name} must be one real number (one plant for every run), got an array of shape {arr.shape}")
+    return float(arr)
+
+
+def _check_steps(t: np.ndarray, config: EstimatorConfig) -> None:
+    """Every sample interval must be shorter than t_max: a window must hold at least two samples."""
+    steps = np.diff(t, axis=-1)
+    long = np.argwhere(steps >= config.t_max)
+    if long.size:
+        i = tuple(long[0])
+        where = ", ".join(str(int(j)) for j in i[:-1]) + (", " if len(i) > 1 else "")
+        raise ValueError(
+            f"t[{where}{i[-1] + 1}]: the step of {steps[i]:.6g} s from the sample before is not shorter than "
+            f"t_max = {config.t_max:g} s: a window would end before its next sample (raise t_max)"
+        )
+
+
+def _check_finite(t: np.ndarray, out: dict, config: EstimatorConfig, plant: tuple, acc: np.ndarray) -> None:
+    """Refuse estimates that overflowed: an infinite value anywhere, or no value where the first window has one.
+
+    From eps to t_max after the first sample every run has an estimate (dropped samples are
+    predicted), so a NaN there is an overflow too, never "no estimate yet".
+    """
+    age = t - t[:, :1]
+    first = (age >= config.eps * (1 + 1e-9)) & (age < config.t_max * (1 - 1e-9))
+    for name in FIELDS:
+        a = out[name]
+        bad = np.isinf(a) | (np.isnan(a) & first)
+        if bad.any():
+            r, k = np.argwhere(bad)[0]
+            m, c, k_ = plant
+            worst = np.nanmax(np.abs(acc)) if np.isfinite(acc).any() else np.nan
+            raise ValueError(
+                f"the estimate of {name} is not a finite number at t = {t[r, k]:g} s (run {r}): it overflowed double "
+                f"precision; the plant (m = {m:g} kg, c = {c:g} N*s/m, k = {k_:g} N/m) or the samples "
+                f"(|acceleration| up to {worst:.3g} m/s^2) are beyond the estimator's range"
+            )
 
 
 def _real_array(name: str, a) -> np.ndarray:

@@ -254,11 +254,19 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
     signal held, so Ctrl-C and SIGTERM stop it at once.
     """
     import asyncio
+    import socket
 
     from distributed.comm import connect
 
+    host, port = ADDRESS.match(address).groups()
+    try:  # first the TCP connection alone, so that a closed port is told apart from a silent one
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        reason = "nothing accepted a connection in time" if isinstance(exc, TimeoutError) else _one_line(exc)
+        raise EngineError(f"--scheduler {address}: cannot reach the scheduler: {reason}") from None
+
     async def identity() -> object:
-        comm = await connect(address, timeout=timeout)
+        comm = await connect(address, timeout=timeout)  # Dask's handshake: a silent server never completes it
         try:
             await comm.write({"op": "identity", "reply": True})
             return await comm.read()
