@@ -15,13 +15,12 @@ The blueprint generalises the paper's figure: a row per cart with its position, 
 velocity, velocity error and position integral, then a row with the measurements, the force and
 the estimated initial state; a second tab holds the 3D view.
 
-Run:  python -m accfb_mujoco.recording.chain models/chain2.xml chain2.rrd
+Run:  accfb-sim --model models/chain2.xml
 """
 
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -253,19 +252,3 @@ def _log_scene(rec: rr.RecordingStream, tr) -> None:
                 [len(strips)] * pos.shape[0]
             ),
         )
-
-
-def main(argv=None) -> int:
-    from ..simulation.chain_loop import ChainScenario, run_chain
-    from ..simulation.linear_plant import load_linear_plant
-
-    args = sys.argv[1:] if argv is None else argv
-    model, out = (args + ["models/chain2.xml", "chain2.rrd"][len(args) :])[:2]
-    snr = float(args[2]) if len(args) > 2 else None
-    tr = run_chain(load_linear_plant(model), ChainScenario(noise_snr_db=snr))
-    print(write(tr, out))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -10,12 +10,11 @@ An explicit stepping loop with exact zero-order-hold semantics, as the slider's
         u_k = u*(t_k) - K (x_hat - x*) - k_I int(q_c_hat - q_c*)    (u* alone before eps)
         hold u_k over the next control period
 
-Run:  python -m accfb_mujoco.simulation.chain_loop models/chain2.xml
+Run:  accfb-sim --model models/chain2.xml
 """
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 
@@ -319,16 +318,3 @@ def summary(tr: ChainTrace, after: float | None = None) -> dict:
         "integral_max_m_s": np.max(np.abs(tr.q_int[:, sel] - tr.est_q_int[:, sel]), axis=(1, 2)),
         "tracking_end_m": tr.x[:, -1, tr.controlled] - tr.x_ref[-1, tr.controlled],
     }
-
-
-def main(argv=None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    path = args[0] if args else "models/chain2.xml"
-    tr = run_chain(load_linear_plant(path), ChainScenario())
-    for name, value in summary(tr).items():
-        print(f"{name}: {value[0]:.3g}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

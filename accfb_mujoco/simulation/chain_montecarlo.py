@@ -9,17 +9,16 @@ grows with N + T, not N x T, unless every run is kept.
 The signals (per cart) and the RMS interval (the second half of the run) are those of
 :mod:`accfb_mujoco.numerics.chain_signals`.
 
-Run:  python -m accfb_mujoco.simulation.chain_montecarlo models/chain2.xml 20
+Run:  accfb-mc --model models/chain2.xml
 """
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..numerics.chain_signals import rms_table, rms_window, step_signals, truths
+from ..numerics.chain_signals import rms_window, step_signals, truths
 from ..numerics.flatness import FlatTracking
 from ..numerics.statistics import McResult, StreamingStats
 from .chain_loop import ChainRecorder, ChainScenario, ChainStep, ChainTrace, noise_sigma, run_chain_batch
@@ -129,16 +128,3 @@ def run_chain_monte_carlo(
         t=base.t, bands=base.bands, rms=base.rms, true=base.true, config=base.config, final=final, joints=tuple(joints)
     )
     return result, traces
-
-
-def main(argv=None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    path = args[0] if args else "models/chain2.xml"
-    runs = int(args[1]) if len(args) > 1 else 20
-    result, _ = run_chain_monte_carlo(ChainScenario(noise_snr_db=25.0), runs, path)
-    print(rms_table(result, "25 dB"))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
