@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from commands import call
 
 from accfb_mujoco import EstimatorConfig, estimate, recording
 from accfb_mujoco.cli.estimate import main
@@ -176,9 +177,8 @@ def test_npz_with_bad_arrays_names_them(tmp_path, capsys):
 def test_bad_options_get_one_line(tmp_path, capsys, monkeypatch, args, message):
     monkeypatch.chdir(tmp_path)
     log = head(tmp_path / "LOG.csv", 100) if message != "cannot read" else tmp_path / "absent.csv"
-    assert main([str(log), *args]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and message in err, err
+    code, _, err = call(main, [str(log), *args], capsys)  # refused by main, or by the option's type (--windows)
+    assert code == 2 and len(err) == 1 and message in err[0], err
     assert not (tmp_path / "o.csv").exists() and not (tmp_path / "o.rrd").exists()
 
 

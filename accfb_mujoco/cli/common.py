@@ -21,10 +21,15 @@ class UsageError(Exception):
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Shows each option's default, unless there is none or the help text already says it."""
+    """Shows each option's default, unless there is none or the help text already says it.
+
+    A default of None is shown as the option's ``absent`` phrase when it has one (see :mod:`.options`)."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
+        absent = getattr(action, "absent", None)
+        if action.default is None and absent:
+            return f"{text} (default: {absent})"
         if action.default is None or action.default is False or "default:" in text:
             return text
         return super()._get_help_string(action)

@@ -25,7 +25,6 @@ from .. import recording
 from ..numerics.baselines import LuenbergerObserver
 from ..numerics.equations import EQUATION_SETS
 from ..numerics.metrics import RMS_LABEL, X_HAT
-from ..numerics.noise import SEED_MAX
 from ..simulation import messages
 from ..simulation.compare import (
     COLORS,
@@ -42,6 +41,7 @@ from ..simulation.compare import (
 from ..simulation.compare import fmt as _fmt
 from ..simulation.plant import TIMESTEP_RESOLUTION, conditioning, fastest_rate
 from ..simulation.scenario import control_steps
+from . import options
 from .common import (
     Parser,
     UsageError,
@@ -53,7 +53,7 @@ from .common import (
     run_command,
 )
 from .general import is_general
-from .inputs import check_out_name, check_runs, default, scenario, whole
+from .inputs import check_out_name, check_runs, scenario, whole
 from .mc import MAX_RUNS
 from .progress import ProgressBar
 
@@ -93,30 +93,13 @@ def parser() -> argparse.ArgumentParser:
         f"initial state), a Luenberger observer (poles at {' and '.join(f'{p:g}' for p in OBSERVER_POLES)} 1/s) "
         "and a Kalman filter (R from the noise, "
         f"Q = {KF_Q} (m/s^2)^2 Gamma Gamma^T, P0 = diag{KF_P0}) on the same data. Records every estimator's "
-        "errors and prints a metrics table under stated conditions.",
+        "errors and prints a metrics table under stated conditions. --equations is the set of the algebraic "
+        "estimator that drives the loop; a bias-aware one always follows.",
     )
     add = p.add_argument
-    add(
-        "--noise-snr",
-        metavar="DB",
-        type=finite("--noise-snr"),
-        default=default("noise_snr_db"),
-        help="noise SNR in dB (absent: none)",
-    )
-    add(
-        "--seed",
-        metavar="S",
-        type=whole("--seed", 0, SEED_MAX),
-        default=default("seed"),
-        help="seed of the noise stream",
-    )
-    add(
-        "--accel-bias",
-        metavar="M_PER_S2",
-        type=finite("--accel-bias"),
-        default=default("accel_bias"),
-        help="constant accelerometer offset in m/s^2, unknown to the estimators",
-    )
+    options.add(p, "--noise-snr", absent="noise-free")
+    options.add(p, "--seed")
+    options.add(p, "--accel-bias")
     add(
         "--mismatch",
         metavar="FRAC",
@@ -126,21 +109,16 @@ def parser() -> argparse.ArgumentParser:
         "+20 %%: above -1, and small "
         "enough that the control period still resolves the estimators' plant",
     )
-    add(
-        "--equations",
-        default=default("equations"),
-        choices=list(EQUATION_SETS),
-        help="the equation set of the algebraic estimator that drives the loop (a bias-aware one always follows)",
-    )
+    options.add(p, "--equations", choices=list(EQUATION_SETS))
     add("--closed-loop-each", action="store_true", help="let each estimator drive its own closed loop")
     add(
         "--seeds",
         metavar="N",
         type=whole("--seeds", 1, MAX_RUNS),
         default=200,
-        help="seeds behind the table's noisy row",
+        help="seeds behind the table's noisy row: 1 to N, whatever --seed (which is the recorded run's)",
     )
-    add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
+    options.add_model(p)
     add("--out", metavar="FILE.rrd", default="recordings/compare.rrd", help="the recording to write")
     add_memory_budget(p)
     return p

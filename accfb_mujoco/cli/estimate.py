@@ -18,7 +18,7 @@ from ..numerics.api import estimate
 from ..numerics.equations import EQUATION_SETS
 from ..numerics.estimator import AlgebraicEstimator, EstimatorConfig
 from ..numerics.logdata import LogError, integral_of_position, read_log, write_csv_atomically
-from ..numerics.quadrature import QUADRATURES
+from . import options
 from .common import HelpFormatter, Parser, UsageError, checked, finite, run_command
 
 PROG = "accfb-estimate"
@@ -63,49 +63,12 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument("--mass", metavar="KG", type=finite("--mass"), help="m in kg, > 0")
     plant.add_argument("--damping", metavar="N_S_PER_M", type=finite("--damping"), help="c in N*s/m")
     plant.add_argument("--stiffness", metavar="N_PER_M", type=finite("--stiffness"), help="k in N/m, nonzero")
-    plant.add_argument(
-        "--model", metavar="PATH", help="read m, c and k from this MJCF model (for example models/slider.xml)"
-    )
+    options.add_model(plant, absent=None)
     out = p.add_argument_group("output (at least one)")
     out.add_argument("--out-csv", metavar="FILE.csv", help="write the estimates to this CSV file")
     out.add_argument("--out", metavar="FILE.rrd", help="write a Rerun recording of the estimates to this file")
     e = p.add_argument_group("estimator (defaults: the recommended configuration)")
-    e.add_argument(
-        "--equations",
-        choices=sorted(EQUATION_SETS),
-        default=DEFAULTS.equations.name,
-        help="equation set: 'paper' (eqs. (1)-(11)), 'integral' (y only inside integrals, noise-robust), "
-        "'integral-bias' (also estimates a constant accelerometer bias)",
-    )
-    e.add_argument(
-        "--eps",
-        metavar="S",
-        type=finite("--eps"),
-        default=DEFAULTS.eps,
-        help="epsilon in s: window time from which estimates exist (0 < eps < t_max)",
-    )
-    e.add_argument(
-        "--t-max",
-        metavar="S",
-        type=finite("--t-max"),
-        default=DEFAULTS.t_max,
-        help="window length in s: each estimation window restarts (time reset) at t_max",
-    )
-    e.add_argument(
-        "--windows",
-        metavar="N",
-        type=int,
-        default=DEFAULTS.windows,
-        help="staggered estimation windows, t_max/N s apart: with N >= 2 an estimate exists at every sample "
-        "after eps; N = 1 is the paper's single window, blind for eps after each restart",
-    )
-    e.add_argument(
-        "--quadrature",
-        choices=QUADRATURES,
-        default=DEFAULTS.quadrature,
-        help="integration of the samples over each interval: 'exact-zoh' interpolates by the plant's own "
-        "motion under the held force (exact for the model), 'trapezoid' is model-free and O(h^2)",
-    )
+    options.add_estimator(e, equations=EQUATION_SETS)
     return p
 
 

@@ -17,15 +17,12 @@ import sys
 from pathlib import Path
 
 from .. import recording
-from ..numerics.controller import LAWS
-from ..numerics.equations import EQUATION_SETS
-from ..numerics.general_slider import GENERAL
 from ..numerics.metrics import RMS_WINDOW
-from ..numerics.quadrature import QUADRATURES
 from ..numerics.statistics import SIGNALS, rms_table
 from ..simulation import messages
+from ..simulation.figures import FIG3_SNR_DB
 from ..simulation.montecarlo import run_monte_carlo
-from ..simulation.scenario import MAX_WINDOWS
+from . import options
 from .common import (
     Parser,
     UsageError,
@@ -34,7 +31,6 @@ from .common import (
     check_memory_split_mc,
     check_scenarios,
     check_writable,
-    finite,
     run_command,
 )
 from .general import is_general, run_general_mc
@@ -43,7 +39,6 @@ from .inputs import (
     check_out_name,
     check_runs,
     check_seed_range,
-    default,
     identification_fields,
     scenario,
     whole,
@@ -53,6 +48,8 @@ from .progress import ProgressBar
 MAX_RUNS = 100_000  # in one process: the per-run RMS (and --keep-runs, --identify) keep N values
 MAX_SPLIT_RUNS = 10**9  # accfb-mc --scheduler: statistics merged from histograms, memory bounded in N
 RMS_SPAN = f"{RMS_WINDOW[0]:g}-{RMS_WINDOW[1]:g} s"
+NOISE_SNR_DB = FIG3_SNR_DB  # accfb-mc and accfb-sweep: the noise of Fig. 3 unless told
+WORKERS = "the cores this process may use"  # --workers absent
 
 
 def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
@@ -74,54 +71,14 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
             help=f"number of runs, each with its own noise stream: 1 to {MAX_RUNS} in this process, up to "
             f"{MAX_SPLIT_RUNS:.0e} with --scheduler",
         )
-    add("--seed", metavar="S", type=whole("--seed", 0), default=default("seed"), help="seed of run 0; run k uses S + k")
-    if sweep:
-        add(
-            "--equations",
-            choices=[*EQUATION_SETS, GENERAL],
-            nargs="+",
-            default=None,
-            help="equation sets to sweep: the same as --grid equations=...",
-        )
-    else:
-        add(
-            "--equations",
-            choices=[*EQUATION_SETS, GENERAL],
-            default=default("equations"),
-            help="equation set ('general': the estimator of any linear plant, on the slider)",
-        )
-    add(
-        "--law",
-        choices=LAWS,
-        default=default("law"),
-        help="control law: 'exact' pre-compensation or 'paper' (eq. (13))",
-    )
-    add("--quadrature", choices=QUADRATURES, default=default("quadrature"), help="integration of the samples")
-    add(
-        "--windows",
-        metavar="N",
-        type=whole("--windows", 1, MAX_WINDOWS),
-        default=default("windows"),
-        help="staggered estimation windows (1: the paper's)",
-    )
-    add("--duration", metavar="S", type=finite("--duration"), default=default("duration"), help="run length in s")
-    add("--eps", metavar="S", type=finite("--eps"), default=default("eps"), help="epsilon in s")
-    add("--t-max", metavar="S", type=finite("--t-max"), default=default("t_max"), help="window length in s")
-    add(
-        "--accel-bias",
-        metavar="M_PER_S2",
-        type=finite("--accel-bias"),
-        default=default("accel_bias"),
-        help="constant accelerometer offset in m/s^2, unknown to the estimator",
-    )
-    add(
-        "--drop-rate",
-        metavar="P",
-        type=finite("--drop-rate"),
-        default=default("drop_rate"),
-        help="probability in [0, 1) that a sample is dropped",
-    )
-    add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
+    options.add(p, "--seed")
+    # accfb-sweep: several equation sets are swept, as --grid equations=... (default: see SWEEP_EQUATIONS)
+    options.add_estimator(p, **({"--equations": {"nargs": "+", "default": None}} if sweep else {}))
+    options.add(p, "--law")
+    options.add(p, "--duration")
+    options.add(p, "--accel-bias")
+    options.add(p, "--drop-rate")
+    options.add_model(p)
     add_memory_budget(p)
 
 
@@ -159,13 +116,7 @@ def mc_parser() -> argparse.ArgumentParser:
         "half of the run (default 6 s), honouring --runs, --seed, --noise-snr, --duration, --accel-bias "
         "(then estimated), --drop-rate, --keep-runs, --memory-budget and --out.",
     )
-    p.add_argument(
-        "--noise-snr",
-        metavar="DB",
-        type=finite("--noise-snr"),
-        default=25.0,
-        help="accelerometer noise SNR in dB, against the noise-free run's signal",
-    )
+    options.add(p, "--noise-snr", default=NOISE_SNR_DB)
     _common(p, runs=1000)
     p.add_argument(
         "--keep-runs",
@@ -181,13 +132,7 @@ def mc_parser() -> argparse.ArgumentParser:
         "cluster on this machine's cores, on 127.0.0.1) or tcp://HOST:PORT; the percentiles then "
         "come from merged histograms, each with its error bound in the configuration",
     )
-    p.add_argument(
-        "--workers",
-        metavar="N",
-        type=whole("--workers", 1, 1024),
-        default=None,
-        help="with --scheduler local: worker processes (default: the cores this process may use)",
-    )
+    options.add(p, "--workers", absent=WORKERS)
     p.add_argument("--out", metavar="FILE.rrd", default="recordings/mc.rrd", help="the recording to write")
     return p
 

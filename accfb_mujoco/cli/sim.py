@@ -16,16 +16,11 @@ import numpy as np
 
 from .. import recording
 from ..numerics import metrics
-from ..numerics.controller import LAWS
-from ..numerics.equations import EQUATION_SETS
-from ..numerics.general_slider import GENERAL
-from ..numerics.noise import SEED_MAX, SNR_LIMIT_DB
-from ..numerics.quadrature import QUADRATURES
 from ..numerics.reference import REFERENCES
 from ..simulation import messages
 from ..simulation.figures import FIG3_SEED, FIG3_SNR_DB, FIGURES
 from ..simulation.loop import Scenario, control_steps, simulate
-from ..simulation.scenario import MAX_WINDOWS
+from . import options
 from .common import (
     Parser,
     UsageError,
@@ -46,7 +41,6 @@ from .inputs import (
     identification_fields,
     model_facts,
     scenario,
-    whole,
 )
 from .progress import ProgressBar
 
@@ -77,22 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     add = p.add_argument
     add("--out", metavar="FILE.rrd", help="write one run to this recording (default: the figures)")
     add("--out-dir", metavar="DIR", default="recordings", help="folder for the figures' recordings")
-    add(
-        "--noise-snr",
-        metavar="DB",
-        type=finite("--noise-snr"),
-        default=default("noise_snr_db"),
-        help="Gaussian accelerometer noise at this signal-to-noise ratio in dB, against the noise-free "
-        f"run's signal, within ±{SNR_LIMIT_DB:.0f} dB (absent: noise-free)",
-    )
-    add(
-        "--seed",
-        metavar="S",
-        type=whole("--seed", 0, SEED_MAX),
-        default=default("seed"),
-        help="seed of the noise and dropout streams",
-    )
-    add("--duration", metavar="S", type=finite("--duration"), default=default("duration"), help="run length in s")
+    options.add(p, "--noise-snr", absent="noise-free")
+    options.add(p, "--seed")
+    options.add(p, "--duration")
     add(
         "--control-period",
         metavar="S",
@@ -101,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="sample and control period in s, a whole multiple of the model timestep "
         f"(default: the timestep{facts['timestep']})",
     )
-    add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
+    options.add_model(p)
     add(
         "--x0",
         metavar="M",
@@ -116,71 +97,16 @@ def build_parser() -> argparse.ArgumentParser:
         default=default("xdot0"),
         help=f"initial velocity in m/s (default: the model's keyframe 'initial'{facts['xdot0']})",
     )
-    add(
-        "--eps",
-        metavar="S",
-        type=finite("--eps"),
-        default=default("eps"),
-        help="epsilon in s: window time from which estimates exist (one control period <= eps < t_max)",
-    )
-    add(
-        "--t-max",
-        metavar="S",
-        type=finite("--t-max"),
-        default=default("t_max"),
-        help="window length in s: each estimation window restarts (time reset) at t_max; the default keeps "
-        "the supplying window at an age where P(t) is well conditioned for the shipped plant (README)",
-    )
-    add(
-        "--windows",
-        metavar="N",
-        type=whole("--windows", 1, MAX_WINDOWS),
-        default=default("windows"),
-        help=f"staggered estimation windows (1 to {MAX_WINDOWS}), t_max/N apart: with N >= 2 a window older "
-        "than eps always supplies the estimate, and hand-overs are cross-faded; N = 1 is the paper's single "
-        "window, blind for eps after each reset (the paper's figures always use N = 1)",
-    )
-    add(
-        "--equations",
-        choices=[*EQUATION_SETS, GENERAL],
-        default=default("equations"),
-        help="equation set: 'paper' (eqs. (1)-(11)), 'integral' (y only inside integrals, noise-robust), "
-        "'integral-bias' (also estimates a constant accelerometer bias), or 'general': the estimator of any "
-        "linear plant (chains of carts), here on the slider (exact-zoh only)",
-    )
-    add(
-        "--quadrature",
-        choices=QUADRATURES,
-        default=default("quadrature"),
-        help="integration of the samples over each interval: 'exact-zoh' interpolates by the plant's own "
-        "motion under the held force (exact for the model), 'trapezoid' is model-free and O(h^2)",
-    )
-    add(
-        "--law",
-        choices=LAWS,
-        default=default("law"),
-        help="control law: 'exact' pre-compensation, or 'paper' for eq. (13) as printed",
-    )
+    options.add_estimator(p)
+    options.add(p, "--law")
     add(
         "--reference",
         choices=REFERENCES,
         default=default("reference"),
         help="'step': a quintic move from 0 and then a hold; 'periodic': out and back, repeated (README)",
     )
-    add(
-        "--accel-bias",
-        metavar="M_PER_S2",
-        type=finite("--accel-bias"),
-        default=default("accel_bias"),
-        help="constant offset in m/s^2 added to the accelerometer, unknown to the estimator",
-    )
-    add(
-        "--drop-rate",
-        metavar="P",
-        type=finite("--drop-rate"),
-        default=default("drop_rate"),
-        help="probability in [0, 1) that a sample is dropped (read as NaN), drawn with --seed",
-    )
+    options.add(p, "--accel-bias")
+    options.add(p, "--drop-rate")
     add_identification(p)
     add(
         "--spawn",

@@ -27,14 +27,14 @@ from ..sweeps import grid as grid_
 from ..sweeps.engine import EngineError, Job, open_engine
 from ..sweeps.results import ResultsError, ResultsTable
 from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs, blocks
+from . import options
 from .common import Parser, UsageError, check_memory_sweep, check_writable, finite, run_command
 from .inputs import OPTION_OF, add_identification, check_out_name, check_runs, default, identification_fields, whole
-from .mc import _common
+from .mc import NOISE_SNR_DB, WORKERS, _common
 from .progress import ProgressBar
 
 SWEEP_EQUATIONS = ("paper", "integral")  # the default grid: the paper's set against the recommended one
 SWEEP_SNR_DB = (10.0, 15.0, 20.0, 25.0, 30.0, 40.0)
-NOISE_SNR_DB = 25.0  # the noise of every setting when the SNR is not swept
 EXIT_SOME_FAILED = 3  # settings were refused or failed (one line each); the others' results are written
 RMS_SPAN = f"{RMS_WINDOW[0]:g}-{RMS_WINDOW[1]:g} s"
 
@@ -46,7 +46,9 @@ def sweep_parser() -> argparse.ArgumentParser:
         description="A Monte Carlo at every point of a grid of settings: the median, p5, p95 and mean of each "
         f"run's RMS errors over {RMS_SPAN} (and of whether it diverged), printed as a table, stored as a tidy "
         "Parquet table and recorded as plots against each swept field. The tasks (a setting x a block of "
-        "seeds) run on a Dask cluster: by default a local one on this machine's cores.",
+        "seeds) run on a Dask cluster: by default a local one on this machine's cores. --equations and --snr "
+        "take several values, each an axis of the grid (as --grid equations=... noise_snr_db=...); a swept "
+        "field replaces its single-valued option, such as --noise-snr, in every setting.",
         epilog=f"Exit status {EXIT_SOME_FAILED}: some settings were refused or failed (one line each on stderr); "
         "the others' results were written.",
     )
@@ -73,13 +75,7 @@ def sweep_parser() -> argparse.ArgumentParser:
         default=None,
         help="SNRs in dB to sweep: the same as --grid noise_snr_db=...",
     )
-    add(
-        "--noise-snr",
-        metavar="DB",
-        type=finite("--noise-snr"),
-        default=NOISE_SNR_DB,
-        help="accelerometer noise SNR in dB of every setting when noise_snr_db is not swept",
-    )
+    options.add(p, "--noise-snr", default=NOISE_SNR_DB)  # of every setting, unless noise_snr_db is swept
     _common(p, runs=200, sweep=True)
     add_identification(p)
     add(
@@ -89,13 +85,7 @@ def sweep_parser() -> argparse.ArgumentParser:
         help="where the tasks run: local (a cluster started and stopped by the command, on 127.0.0.1), "
         "tcp://HOST:PORT for a running Dask scheduler, or none for this process",
     )
-    add(
-        "--workers",
-        metavar="N",
-        type=whole("--workers", 1, 1024),
-        default=None,
-        help="worker processes of the local cluster (default: the cores this process may use)",
-    )
+    options.add(p, "--workers", absent=WORKERS)
     add(
         "--dashboard",
         metavar="PORT",

@@ -1,0 +1,163 @@
+"""The options several commands share, each defined once: its type, range, units and help text.
+
+A command adds them with :func:`add` (or :func:`add_estimator` for the estimator's five); it may
+change an option's default or choices, never its help, so that ``accfb-sim --help``,
+``accfb-mc --help``, ``accfb-sweep --help``, ``accfb-compare --help`` and ``accfb-estimate --help``
+describe a shared option in the same words (a test checks it). A default is shown by the help
+formatter after the text: the value, or for a default of None the ``absent`` phrase the command
+gives (``noise-free``, ``the shipped slider.xml``). The defaults themselves come from
+:class:`~accfb_mujoco.simulation.scenario.Scenario` (:func:`.inputs.default`), whose estimator
+settings are :meth:`EstimatorConfig.recommended <accfb_mujoco.numerics.estimator.EstimatorConfig.recommended>`.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from ..numerics.controller import LAWS
+from ..numerics.equations import EQUATION_SETS
+from ..numerics.general_slider import GENERAL
+from ..numerics.noise import SEED_MAX, SNR_LIMIT_DB
+from ..numerics.quadrature import QUADRATURES
+from ..simulation.scenario import MAX_WINDOWS
+from .common import finite
+from .inputs import default, whole
+
+SHIPPED_MODEL = "the shipped slider.xml"  # what --model means when it is not given (the commands that run the slider)
+ESTIMATOR = ("--equations", "--eps", "--t-max", "--windows", "--quadrature")
+
+# flag: (the Scenario field of its default or None, the add_argument keywords). No "default" here: see add().
+SHARED: dict[str, tuple[str | None, dict]] = {
+    "--model": (
+        None,
+        dict(
+            metavar="PATH",
+            help="the plant's MJCF model file: its masses in kg, damping in N*s/m, stiffness in N/m and timestep "
+            "in s are read from it",
+        ),
+    ),
+    "--equations": (
+        "equations",
+        dict(
+            choices=[*EQUATION_SETS, GENERAL],
+            help="equation set: 'paper' (eqs. (1)-(11)), 'integral' (y only inside integrals, noise-robust), "
+            "'integral-bias' (also estimates a constant accelerometer bias in m/s^2) and, where listed, "
+            "'general': the estimator of any linear plant (chains of carts), here on the slider (exact-zoh only)",
+        ),
+    ),
+    "--eps": (
+        "eps",
+        dict(
+            metavar="S",
+            type=finite("--eps"),
+            help="epsilon in s: the window age from which estimates exist, at least one sample period and below "
+            "--t-max",
+        ),
+    ),
+    "--t-max": (
+        "t_max",
+        dict(
+            metavar="S",
+            type=finite("--t-max"),
+            help="window length in s: each estimation window restarts (time reset) at this age; the default keeps "
+            "the supplying window at an age where P(t) is well conditioned for the shipped plant",
+        ),
+    ),
+    "--windows": (
+        "windows",
+        dict(
+            metavar="N",
+            type=whole("--windows", 1, MAX_WINDOWS),
+            help=f"staggered estimation windows (1 to {MAX_WINDOWS}), t_max/N s apart: with N >= 2 a window older "
+            "than eps always supplies the estimate, and hand-overs are cross-faded; N = 1 is the paper's single "
+            "window, blind for eps after each restart (the paper's figures use N = 1)",
+        ),
+    ),
+    "--quadrature": (
+        "quadrature",
+        dict(
+            choices=QUADRATURES,
+            help="integration of the samples over each interval: 'exact-zoh' interpolates by the plant's own "
+            "motion under the held force (exact for the model), 'trapezoid' is model-free and O(h^2)",
+        ),
+    ),
+    "--noise-snr": (
+        "noise_snr_db",
+        dict(
+            metavar="DB",
+            type=finite("--noise-snr"),
+            help="Gaussian accelerometer noise at this signal-to-noise ratio in dB, against the noise-free run's "
+            f"signal, within ±{SNR_LIMIT_DB:.0f} dB",
+        ),
+    ),
+    "--seed": (
+        "seed",
+        dict(
+            metavar="S",
+            type=whole("--seed", 0, SEED_MAX),
+            help="seed of the noise and dropout streams; of run 0 when there are several runs (run k uses S + k)",
+        ),
+    ),
+    "--duration": ("duration", dict(metavar="S", type=finite("--duration"), help="run length in s")),
+    "--law": (
+        "law",
+        dict(choices=LAWS, help="control law: 'exact' pre-compensation, or 'paper' for eq. (13) as printed"),
+    ),
+    "--accel-bias": (
+        "accel_bias",
+        dict(
+            metavar="M_PER_S2",
+            type=finite("--accel-bias"),
+            help="constant offset in m/s^2 added to the accelerometer, unknown to the estimators",
+        ),
+    ),
+    "--drop-rate": (
+        "drop_rate",
+        dict(
+            metavar="P",
+            type=finite("--drop-rate"),
+            help="probability in [0, 1) that a sample is dropped (read as NaN), drawn with --seed",
+        ),
+    ),
+    "--workers": (
+        None,
+        dict(
+            metavar="N",
+            type=whole("--workers", 1, 1024),
+            help="worker processes of the local Dask cluster (--scheduler local), 1 to 1024",
+        ),
+    ),
+}
+
+
+def add(parser, flag: str, *, absent: str | None = None, **changes) -> argparse.Action:
+    """Add the shared option ``flag`` to ``parser`` (or an argument group).
+
+    ``changes`` may set its ``default`` (else the Scenario field's), ``choices`` or ``nargs``; never
+    its help. ``absent`` is what a default of None means, shown as the default in ``--help``.
+    """
+    if "help" in changes or set(changes) - {"default", "choices", "nargs"}:
+        raise TypeError(f"{flag}: a shared option's help, type and metavar are the same in every command")
+    field, keywords = SHARED[flag]
+    changes.setdefault("default", default(field) if field else None)
+    action = parser.add_argument(flag, **{**keywords, **changes})
+    action.absent = absent
+    return action
+
+
+def add_estimator(parser, equations=None, **changes) -> None:
+    """The estimator's options --equations, --eps, --t-max, --windows and --quadrature.
+
+    ``equations``: the equation sets this command offers (default: all, 'general' too);
+    ``changes``: per flag, the changes :func:`add` takes, as ``{"--equations": {"nargs": "+"}}``.
+    """
+    for flag in ESTIMATOR:
+        extra = dict(changes.get(flag, {}))
+        if flag == "--equations" and equations is not None:
+            extra["choices"] = list(equations)
+        add(parser, flag, **extra)
+
+
+def add_model(parser, absent: str | None = SHIPPED_MODEL) -> argparse.Action:
+    """``--model PATH``; ``absent``: the model a command runs without it (None: it needs one or --mass ...)."""
+    return add(parser, "--model", absent=absent)
