@@ -1,6 +1,10 @@
-"""Closed-form truth for the tests: the spring-damper's free response and exact ZOH samples."""
+"""Closed-form truth for the tests: the spring-damper's free response and exact ZOH samples.
+
+Nothing here comes from the package: the exponential is SciPy's, the free response the eigenbasis form.
+"""
 
 import numpy as np
+import scipy.linalg
 
 
 def free_response(a: float, b: float, x0: float, xdot0: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -24,17 +28,18 @@ def zoh_discretisation(a: float, b: float, h: float) -> tuple[np.ndarray, np.nda
 
 
 def expm(A: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring of a 20-term Taylor series (for test truth)."""
-    norm = np.linalg.norm(A, 1)
-    s = max(0, int(np.ceil(np.log2(norm))) + 1) if norm > 0.5 else 0
-    X = A / 2**s
-    E, term = np.eye(len(A)), np.eye(len(A))
-    for n in range(1, 21):
-        term = term @ X / n
-        E = E + term
-    for _ in range(s):
-        E = E @ E
-    return E
+    """The matrix exponential of SciPy (Pade approximation): independent of the package's own (Taylor)."""
+    return scipy.linalg.expm(A)
+
+
+def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact (Phi, Gamma) of x' = A x + B u, one input u held over h: the blocks of the exponential of
+    [[A, B], [0, 0]] h (Van Loan), Phi = e^(A h) and Gamma = int_0^h e^(A s) ds B."""
+    n = len(A)
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n] = A, np.ravel(B)
+    E = expm(M * h)
+    return E[:n, :n], E[:n, n]
 
 
 def zoh_samples(a: float, b: float, h: float, v: np.ndarray, x0: float, xdot0: float) -> np.ndarray:

@@ -132,7 +132,7 @@ def test_pairing_each_sample_with_its_own_rows_force_costs_accuracy():
     wrong = estimate(t, acceleration, np.concatenate([force[1:], force[-1:]]), mass=m, damping=c, stiffness=k)
     e_right = np.abs(right.x - truth[:, 1])[right.valid].max()
     e_wrong = np.abs(wrong.x - truth[:, 1])[wrong.valid].max()
-    assert e_right <= 1e-11
+    assert e_right <= 1e-13
     assert e_wrong > 1e3 * e_right and e_wrong > 1e-6
 
 
@@ -181,7 +181,7 @@ def test_a_dropped_sample_is_predicted():
     acceleration[[3, 120, 121]] = np.nan
     result = estimate(t, acceleration, force, mass=m, damping=c, stiffness=k)
     assert np.flatnonzero(result.dropped).tolist() == [3, 120, 121]
-    assert np.abs(result.x - truth[:, 1])[result.valid].max() <= 1e-9
+    assert np.abs(result.x - truth[:, 1])[result.valid].max() <= 1e-13
 
 
 GOOD = np.arange(5) * 1e-3

@@ -2,12 +2,11 @@
 
 import numpy as np
 import pytest
-from analytic import zoh_samples
+from analytic import zoh_discretisation, zoh_samples
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli.compare import ESTIMATORS, QUANTITIES, main, slug
 from accfb_mujoco.numerics.baselines import DoubleIntegrator, KalmanFilter, LuenbergerObserver
-from accfb_mujoco.numerics.quadrature import zoh_step
 
 A, B, H = -2.0, -4.0, 1e-3
 
@@ -30,9 +29,10 @@ def test_double_integration_is_exact_from_the_true_initial_state():
 
 def test_observer_error_decays_at_its_placed_rate():
     obs = LuenbergerObserver(A, B, H, poles=(-20.0, -24.0))
-    Phi, _ = zoh_step(A, B, H)
+    Phi, _ = zoh_discretisation(A, B, H)
     closed = Phi - np.outer(obs.L, obs.C @ Phi)
-    np.testing.assert_allclose(np.sort(np.linalg.eigvals(closed).real), np.exp(np.array([-24.0, -20.0]) * H), rtol=1e-9)
+    placed = np.exp(np.array([-24.0, -20.0]) * H)
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(closed).real), placed, rtol=2e-12)
     t, truth, est = _feed(obs)
     err = np.hypot(*(est[:, 1:] - truth[:, 1:]).T)
     i, j = np.searchsorted(t, [0.4, 0.7])
@@ -44,10 +44,10 @@ def test_kalman_gain_converges_to_the_riccati_solution():
     scipy_linalg = pytest.importorskip("scipy.linalg")
     kf = KalmanFilter(A, B, H, sigma=0.2, q=0.01)
     _feed(kf, duration=10.0)  # the gain does not depend on the data; by 10 s it is within 1e-9 of the limit
-    Phi, _ = zoh_step(A, B, H)
+    Phi, _ = zoh_discretisation(A, B, H)
     C = np.array([B, A])
     P = scipy_linalg.solve_discrete_are(Phi.T, C[:, None], kf.Q, np.array([[kf.R]]))  # a priori covariance
-    np.testing.assert_allclose(kf.K, P @ C / (C @ P @ C + kf.R), rtol=1e-6)
+    np.testing.assert_allclose(kf.K, P @ C / (C @ P @ C + kf.R), rtol=2e-8)
 
 
 @pytest.mark.parametrize("each", [False, True], ids=["shared-loop", "closed-loop-each"])

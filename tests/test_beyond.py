@@ -39,11 +39,11 @@ def test_integral_set_at_25db_meets_its_bounds_and_beats_the_paper_set(fig3, fig
 
 def test_integral_set_noise_free(record):
     f = error_figures(record("integral_clean", "--equations", "integral").trace())
-    # claimed: exact to rounding (about 1e-13) with exact-ZOH; bounds within 100x
-    assert f.max_x_err <= 2e-11
-    assert f.max_xdot_err <= 6e-11
-    assert f.max_x_int_err <= 2e-11
-    assert f.max_x0_err <= 6e-11 and f.max_xdot0_err <= 6e-11
+    # claimed: exact to rounding (about 1e-13) with exact-ZOH; bounds 10x the measured
+    assert f.max_x_err <= 2e-12
+    assert f.max_xdot_err <= 5e-12
+    assert f.max_x_int_err <= 2e-12
+    assert f.max_x0_err <= 1e-11 and f.max_xdot0_err <= 1e-11
 
 
 def test_default_t_max_keeps_the_supplying_window_where_p_is_best_conditioned():
@@ -74,13 +74,13 @@ def test_long_run_has_no_gap_and_no_growth(long_clean):
     h = long_clean.config["control_period_s"]
     assert t[0] == pytest.approx(long_clean.config["scenario"]["eps"]) and t[-1] == pytest.approx(DURATION)
     np.testing.assert_allclose(np.diff(t), h, atol=2e-9)  # an estimate at every sample (ns timestamps)
-    # README (long runs, integral set): 1.6e-13 m and 3.2e-13 m/s; bounds within 100x
-    assert np.abs(ex).max() <= 1.6e-11 and np.abs(ev).max() <= 3.2e-11
+    # README (long runs, integral set): 1.6e-13 m and 3.2e-13 m/s; bounds 10x the measured
+    assert np.abs(ex).max() <= 2e-12 and np.abs(ev).max() <= 5e-12
     for e in (ex, ev):
         assert np.abs(e[t >= DURATION - 5 * T_MAX]).max() <= 2 * np.abs(e[t < 5 * T_MAX]).max()
     _, ei = _err(long_clean, "02_integral_estimation_error")
     # int x_hat stays the integral since t = 0 across every reset (README: errors of order 1e-13)
-    assert np.abs(ei).max() <= 1e-11
+    assert np.abs(ei).max() <= 2e-12
 
 
 def test_long_run_windows_hand_over_without_a_jump(long_clean):
@@ -89,15 +89,15 @@ def test_long_run_windows_hand_over_without_a_jump(long_clean):
     windows = long_clean.config["scenario"]["windows"]
     assert len(switches) >= windows * DURATION / T_MAX - windows  # a hand-over every t_max / windows
     _, ex = _err(long_clean, "05_position_estimation_error")
-    assert np.abs(np.diff(ex)[switches - 1]).max() <= 1e-10
+    assert np.abs(np.diff(ex)[switches - 1]).max() <= 2e-13
     # each window's own initial state is exposed, against the true state at its start
     _, w_est = long_clean["estimator/window_initial_position/estimate"]
     _, w_true = long_clean["estimator/window_initial_position/true"]
-    np.testing.assert_allclose(w_est, w_true, atol=1e-10)
+    np.testing.assert_allclose(w_est, w_true, atol=5e-12)
     # x_hat(0) still means the run's initial state, long after the first window ended
     _, x0_hat = long_clean[P + "11_initial_position_estimate/estimate"]
     x0 = long_clean[P + "11_initial_position_estimate/true"][1][0]
-    assert np.abs(x0_hat - x0).max() <= 1e-10
+    assert np.abs(x0_hat - x0).max() <= 5e-12
 
 
 @pytest.mark.parametrize("equations", ["paper", "integral"])
@@ -121,11 +121,12 @@ def test_long_run_at_25db_is_stationary(record, equations):
 def test_bias_aware_set_recovers_state_and_bias(record):
     rec = record("bias", "--equations", "integral-bias", "--accel-bias", "0.2")
     f = error_figures(rec.trace())
-    # README (bias table, exact-zoh): 3.2e-13 m and 2.9e-12 m/s^2; bounds within 100x
-    assert f.max_x_err_settled <= 3.2e-11
-    assert f.max_bias_err_settled <= 2.9e-10
+    # README (bias table, exact-zoh): 3.2e-13 m and 2.9e-12 m/s^2; bounds 10x the measured, which varies
+    # with the machine (4.3e-13 m and 4.2e-12 m/s^2 here)
+    assert f.max_x_err_settled <= 1e-11
+    assert f.max_bias_err_settled <= 5e-11
     t, beta = rec["estimator/bias_estimate"]
-    assert t[0] == pytest.approx(rec.config["scenario"]["eps"]) and np.abs(beta[t >= 0.5] - 0.2).max() <= 2.9e-10
+    assert t[0] == pytest.approx(rec.config["scenario"]["eps"]) and np.abs(beta[t >= 0.5] - 0.2).max() <= 5e-11
     assert f.settle_time <= 0.5
 
 
@@ -149,6 +150,6 @@ def test_dropped_samples_are_skipped_marked_and_harmless(record):
     _, u = rec["control/u"]
     assert np.all(np.isfinite(u))
     f = error_figures(rec.trace())
-    # claimed: the errors stay at 1e-13 with exact-ZOH at P = 0.01; bounds within 100x
-    assert f.max_x_err <= 2e-11 and f.max_xdot_err <= 6e-11 and f.max_x_int_err <= 2e-11
-    assert f.max_x0_err <= 6e-11 and f.max_xdot0_err <= 6e-11
+    # claimed: the errors stay at 1e-13 with exact-ZOH at P = 0.01; bounds 10x the measured
+    assert f.max_x_err <= 2e-12 and f.max_xdot_err <= 5e-12 and f.max_x_int_err <= 2e-12
+    assert f.max_x0_err <= 1e-11 and f.max_xdot0_err <= 1e-11

@@ -49,6 +49,6 @@ def test_for_the_shipped_plant_the_error_is_minus_beta_t_over_6():
 def test_the_integral_sets_int_x_ignores_a_bias_only_when_a2_plus_b_is_zero(a, b):
     _, _, x_int_err = _errors(a, b, INTEGRAL)
     if a * a + b == 0:
-        assert np.abs(x_int_err).max() < 1e-11
+        assert np.abs(x_int_err).max() < 2e-13
     else:
         assert np.abs(x_int_err).max() > 1e-2

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from analytic import zoh as exact_zoh
 
 from accfb_mujoco.numerics.controller import PidController, PidGains
 from accfb_mujoco.numerics.estimator import Estimate
@@ -28,9 +29,10 @@ CHAINS = ("chain2.xml", "chain3.xml")
 
 @pytest.mark.parametrize("name", CHAINS)
 def test_linear_model_reproduces_mujoco_under_a_held_force(name):
-    """The model read from the compiled MJCF follows MuJoCo's own trajectory to 1e-9 m over 3 s."""
+    """The model read from the compiled MJCF follows MuJoCo's own trajectory to 5e-12 m over 3 s
+    (measured 3.4e-13 m against SciPy's exponential)."""
     plant = load_linear_plant(MODELS / name)
-    Phi, Gamma = plant.system.zoh(plant.params.timestep)
+    Phi, Gamma = exact_zoh(plant.system.A, plant.system.B, plant.params.timestep)
     plant.reset()
     x = plant.params.x0.copy()
     worst = worst_y = 0.0
@@ -42,8 +44,8 @@ def test_linear_model_reproduces_mujoco_under_a_held_force(name):
         worst_y = max(worst_y, float(np.max(np.abs(y[0] - plant.system.C @ x - plant.system.Dy * u_prev))))
         plant.step(u, 1)
         x, u_prev = Phi @ x + Gamma * u, u
-    assert worst <= 1e-9
-    assert worst_y <= 1e-9
+    assert worst <= 5e-12
+    assert worst_y <= 1e-11
 
 
 def test_chain2_matrices_are_read_from_the_model():
@@ -118,7 +120,7 @@ def test_general_estimator_is_exact_on_a_noise_free_open_loop_with_two_accelerom
     M, Kc = np.diag([1.0, 0.7, 0.4]), np.array([[5.0, -2, 0], [-2, 3, -1], [0, -1, 1]])
     sys = from_mechanical(M, 0.1 * Kc, Kc, [0, 1, 0], [[0, 1, 0], [0, 0, 1]])
     h, runs = 2e-3, 3
-    Phi, Gamma = sys.zoh(h)
+    Phi, Gamma = exact_zoh(sys.A, sys.B, h)
     rng = np.random.default_rng(5)
     x = rng.normal(size=(runs, 6))
     cfg = GeneralEstimatorConfig(eps=0.3, t_max=1.2, windows=2)
@@ -183,10 +185,10 @@ def test_rest_to_rest_polynomial_and_pole_placement():
     Aa[:6, :6], Aa[6, track.controlled_index] = sys.A, 1.0
     Ka = place(Aa, np.concatenate([sys.B, [0.0]]), [-5.0] * 7)
     closed = Aa - np.outer(np.concatenate([sys.B, [0.0]]), Ka)
-    np.testing.assert_allclose(np.poly(closed), np.poly([-5.0] * 7), rtol=1e-9)
+    np.testing.assert_allclose(np.poly(closed), np.poly([-5.0] * 7), rtol=2e-13)
     end = track(np.array([2.0, 5.0]))
-    np.testing.assert_allclose(end.x[:, :3], 1.0, atol=1e-12)  # every cart at rest at 1 m
-    np.testing.assert_allclose(end.x[:, 3:], 0.0, atol=1e-12)
+    np.testing.assert_allclose(end.x[:, :3], 1.0, atol=2e-14)  # every cart at rest at 1 m
+    np.testing.assert_allclose(end.x[:, 3:], 0.0, atol=1e-14)
 
 
 @pytest.fixture(scope="module", params=CHAINS)
@@ -196,15 +198,15 @@ def noise_free(request):
 
 
 def test_noise_free_closed_loop_bounds(noise_free):
-    """Chain2 and chain3, 1 kHz, 6 s: positions <= 1e-9 m, velocities <= 1e-8 m/s over t >= eps;
+    """Chain2 and chain3, 1 kHz, 6 s: positions <= 5e-10 m, velocities <= 1e-9 m/s over t >= eps;
     the controlled (last) cart within 1e-3 m of 1 m at 6 s."""
     name, tr = noise_free
     s = summary(tr)
     eps = tr.config["estimator"]["eps"]
     assert abs(tr.t[np.argmax(tr.est_valid)] - eps) < 1e-9
-    assert s["position_max_m"][0] <= 1e-9
-    assert s["velocity_max_m_s"][0] <= 1e-8
-    assert s["integral_max_m_s"][0] <= 1e-8
+    assert s["position_max_m"][0] <= 5e-10
+    assert s["velocity_max_m_s"][0] <= 1e-9
+    assert s["integral_max_m_s"][0] <= 2e-9
     assert abs(s["tracking_end_m"][0]) <= 1e-3
     assert tr.config["diverged_runs"] == 0
 
@@ -217,11 +219,11 @@ def test_eps_and_t_max_follow_the_conditioning_rule():
 
 
 def test_general_estimator_on_the_slider_is_exact():
-    """The slider as a linear plant of order 2 through the general path: noise-free error <= 1e-11."""
+    """The slider as a linear plant of order 2 through the general path: noise-free error <= 1e-12 m."""
     tr = run_chain(load_linear_plant(MODELS / "slider.xml"), ChainScenario(duration=3.0, move_duration=1.0))
     s = summary(tr)
-    assert s["position_max_m"][0] <= 1e-11
-    assert s["velocity_max_m_s"][0] <= 1e-11
+    assert s["position_max_m"][0] <= 1e-12
+    assert s["velocity_max_m_s"][0] <= 2e-12
 
 
 def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
@@ -229,7 +231,7 @@ def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
     so the estimate stays exact; drops are counted per run."""
     sys = load_linear_plant(MODELS / "chain2.xml").system
     h, runs = 1e-3, 2
-    Phi, Gamma = sys.zoh(h)
+    Phi, Gamma = exact_zoh(sys.A, sys.B, h)
     rng = np.random.default_rng(11)
     x = np.tile([0.1, -0.05, -0.4, 0.2], (runs, 1))
     est = GeneralEstimator(sys, h, GeneralEstimatorConfig(eps=0.5, t_max=2.0), runs)
@@ -247,7 +249,7 @@ def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
         x, u_prev = x @ Phi.T + u[:, None] * Gamma, u
     np.testing.assert_array_equal(est.dropped, dropped)
     assert dropped.min() > 50
-    assert worst <= 1e-9
+    assert worst <= 5e-11
 
 
 def test_a_run_is_the_same_alone_or_in_a_batch():
@@ -265,7 +267,7 @@ def test_accelerometer_bias_is_estimated_exactly_noise_free():
     """chain2 with a bias of 0.3 m/s^2 on its accelerometer: with bias=True, x and the bias are exact."""
     sys = load_linear_plant(MODELS / "chain2.xml").system
     h, runs, beta = 1e-3, 2, np.array([[0.3], [-0.2]])
-    Phi, Gamma = sys.zoh(h)
+    Phi, Gamma = exact_zoh(sys.A, sys.B, h)
     x = np.tile([0.1, -0.05, -0.4, 0.2], (runs, 1))
     plain = GeneralEstimator(sys, h, GeneralEstimatorConfig(eps=1.0, t_max=3.0), runs)
     est = GeneralEstimator(sys, h, GeneralEstimatorConfig(eps=1.0, t_max=3.0, bias=True), runs)
@@ -279,7 +281,7 @@ def test_accelerometer_bias_is_estimated_exactly_noise_free():
             plain_err = max(plain_err, float(np.max(np.abs(p.x[:, :2] - x[:, :2]))))
         u = np.cos(2 * k * h) * np.ones(runs)
         x, u_prev = x @ Phi.T + u[:, None] * Gamma, u
-    assert worst <= 1e-8 and worst_bias <= 1e-9
+    assert worst <= 5e-10 and worst_bias <= 1e-9
     assert plain_err > 1e-2  # without the bias states, a 0.3 m/s^2 bias is read as a displacement
 
 
@@ -288,5 +290,5 @@ def test_closed_loop_with_an_accelerometer_bias():
     cfg = GeneralEstimatorConfig(eps=1.05, t_max=4.2, bias=True)
     tr = run_chain(load_linear_plant(MODELS / "chain2.xml"), ChainScenario(duration=3.0, estimator=cfg, accel_bias=0.2))
     s = summary(tr)
-    assert s["position_max_m"][0] <= 1e-9 and s["velocity_max_m_s"][0] <= 1e-8
+    assert s["position_max_m"][0] <= 5e-10 and s["velocity_max_m_s"][0] <= 1e-10
     np.testing.assert_allclose(tr.est_bias[0, tr.est_valid], 0.2, rtol=0, atol=1e-9)

@@ -47,7 +47,7 @@ def test_accfb_sim_takes_the_general_path_for_a_chain(tmp_path, capsys):
     assert f"wrote {out}" in text and "eps = 1.05 s" in text
     rec = load(out)
     assert "state/slide2/position_error/error" in rec.series
-    assert np.max(np.abs(rec["state/slide2/position_error/error"][1])) <= 1e-9
+    assert np.max(np.abs(rec["state/slide2/position_error/error"][1])) <= 5e-11
     assert main(["--model", str(MODELS / "chain2.xml"), "--eps", "0.1", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "does not honour --eps" in err

@@ -30,7 +30,7 @@ def test_closed_loop_poles_are_the_placed_ones(law):
     gains = [ctrl(_ref(), _est(*np.eye(3)[i]))[0] for i in range(3)]
     # d/dt [int x, x, xdot] = [x, xdot, (u - c xdot - k x) / m]
     A = np.array([[0, 1, 0], [0, 0, 1], [gains[0] / M, (gains[1] - K) / M, (gains[2] - C) / M]])
-    np.testing.assert_allclose(np.sort(np.linalg.eigvals(A).real), sorted(poles), atol=1e-9)
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(A).real), sorted(poles), atol=2e-13)
 
 
 def test_exact_law_tracks_perfectly_and_the_printed_law_leaves_a_residual():

@@ -149,7 +149,7 @@ def test_staggered_windows_have_no_gap_and_carry_the_integral(quadrature):
     first = round(cfg.eps / h)
     assert all(r is None for r in rows[:first]) and all(r is not None for r in rows[first:])
     out = np.array(rows[first:])
-    bound = 1e-11 if quadrature == "exact-zoh" else 2e-5
+    bound = 5e-13 if quadrature == "exact-zoh" else 2e-5
     np.testing.assert_allclose(out[:, :3], truth[first:], atol=bound)
     np.testing.assert_allclose(out[:, 3], X0, atol=bound)
     assert sorted(set(out[:, 4])) == pytest.approx(np.arange(0.0, 4.51, 0.5))  # starts every t_max / 2
@@ -171,7 +171,7 @@ def test_dropped_samples_are_predicted_and_counted():
             assert np.isfinite(e.x[0]) and np.isfinite(e.xdot[0])
             worst = max(worst, abs(e.x[0] - truth[k, 1]))
     assert est.dropped[0] == drop.sum()
-    assert worst < 1e-10
+    assert worst < 5e-14
     with pytest.raises(ValueError, match="first sample"):
         AlgebraicEstimator(A, B).update(0.0, np.array([np.nan]), np.zeros(1))
     with pytest.raises(ValueError, match="force"):
@@ -191,4 +191,4 @@ def test_a_held_second_sample_is_mended_in_every_window_that_saw_it():
         a = clean.update(k * h, np.array([y]), np.array([u]))
         b = held.update(k * h, np.array([np.nan if k == 1 else y]), np.array([u]))
         if k >= 2 and a is not None:
-            np.testing.assert_allclose(b.x, a.x, atol=1e-9)
+            np.testing.assert_allclose(b.x, a.x, atol=1e-11)

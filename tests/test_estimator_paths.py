@@ -88,7 +88,7 @@ def test_irregular_grid_with_drops_and_the_paper_preset():
     assert not ok[t < cfg.eps - tol].any() and ok[(t >= cfg.eps - tol) & (t <= t_restart)].all()
     after = t - t_restart
     assert not ok[(after > 0) & (after < cfg.eps - tol)].any() and ok[after >= cfg.eps - tol].all()
-    assert np.abs(out["x"][0, ok] - truth[ok, 1]).max() <= 1e-10
+    assert np.abs(out["x"][0, ok] - truth[ok, 1]).max() <= 5e-14
 
 
 def test_a_run_alone_is_the_batch_of_one_bit_for_bit():

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from analytic import zoh as exact_zoh
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli.compare import main as compare_main
@@ -94,7 +95,7 @@ def test_chain_sim_with_dropped_samples_stays_exact_noise_free(tmp_path, capsys)
     _, y = rec["measurement/accel2/measured"]
     assert np.isnan(y).sum() == rec.config["dropped_samples"][0]
     for j in ("slide1", "slide2"):
-        assert np.max(np.abs(rec[f"state/{j}/position_error/error"][1])) <= 1e-7
+        assert np.max(np.abs(rec[f"state/{j}/position_error/error"][1])) <= 2e-8
 
 
 def test_chain_sim_with_a_bias_estimates_it(tmp_path, capsys):
@@ -112,8 +113,8 @@ def test_chain_sim_with_a_bias_estimates_it(tmp_path, capsys):
     assert "estimated accelerometer bias at the end: 0.2 m/s^2" in text and "eps = 2.8 s" in text
     rec = recording.load(out)
     _, b = rec["measurement/accel2/bias/estimate"]
-    np.testing.assert_allclose(b, 0.2, rtol=0, atol=1e-9)
-    assert np.max(np.abs(rec["state/slide1/position_error/error"][1])) <= 1e-9
+    np.testing.assert_allclose(b, 0.2, rtol=0, atol=2e-11)
+    assert np.max(np.abs(rec["state/slide1/position_error/error"][1])) <= 5e-12
     assert rec.config["estimator"]["bias"] is True
 
 
@@ -135,7 +136,7 @@ def test_drops_before_the_first_estimate_are_predicted_through_the_young_window(
     M, Kc = np.diag([1.0, 0.7, 0.4]), np.array([[5.0, -2, 0], [-2, 3, -1], [0, -1, 1]])
     sys = from_mechanical(M, 0.1 * Kc, Kc, [1, 0, 0], [[0, 1, 0], [0, 0, 1]])
     h, runs = 2e-3, 2
-    Phi, Gamma = sys.zoh(h)
+    Phi, Gamma = exact_zoh(sys.A, sys.B, h)
     rng = np.random.default_rng(9)
     x = rng.normal(size=(runs, 6))
     est = GeneralEstimator(sys, h, GeneralEstimatorConfig(eps=0.4, t_max=1.6), runs)
@@ -170,12 +171,12 @@ def test_chain_mc_run_k_is_the_single_run_with_seed_s_plus_k(chain_mc):
     and the same per-run figures. So a sweep may split its seeds into blocks of its own."""
     result, traces, (alone, kept) = chain_mc
     assert result.config["blocks_of_runs"] == 2 and [tr.config["seeds"] for tr in traces] == [[5], [6], [7]]
-    np.testing.assert_allclose(traces[2].x, kept[0].x, rtol=0, atol=1e-11)
-    np.testing.assert_allclose(traces[2].est_x, kept[0].est_x, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(traces[2].x, kept[0].x)  # bit for bit: a block of one run either way
+    np.testing.assert_array_equal(traces[2].est_x, kept[0].est_x)
     np.testing.assert_array_equal(np.isnan(traces[2].y_meas), np.isnan(kept[0].y_meas))
     for name in ("slide1/x_err", "slide2/tracking_err", "slide2/x0_hat"):
-        np.testing.assert_allclose(result.rms[name][2], alone.rms[name][0], rtol=1e-9, atol=1e-13)
-    assert result.final["tracking_end_m"][2] == pytest.approx(alone.final["tracking_end_m"][0], abs=1e-11)
+        np.testing.assert_array_equal(result.rms[name][2], alone.rms[name][0])
+    assert result.final["tracking_end_m"][2] == alone.final["tracking_end_m"][0]
 
 
 def test_chain_mc_statistics_are_those_of_the_kept_runs(chain_mc):

@@ -48,15 +48,15 @@ def test_noise_free_identification_is_exact_to_1e4_from_half_a_second(plant):
     out = identify(t, y, held, every=20)
     for i, r in out.items():
         if t[i] >= 0.5:
-            assert abs(r.mass[0] / m - 1) <= 1e-4, t[i]
-            assert abs(r.damping[0] / c - 1) <= 1e-4, t[i]
-            assert abs(r.stiffness[0] / k - 1) <= 1e-4, t[i]
+            assert abs(r.mass[0] / m - 1) <= 5e-5, t[i]
+            assert abs(r.damping[0] / c - 1) <= 5e-5, t[i]
+            assert abs(r.stiffness[0] / k - 1) <= 5e-5, t[i]
             assert r.excited[0]
     last = out[max(out)]
     # the window's own initial state: the run's, since the first window (3 s) covers the whole run
     r = out[1500]
     assert r.window_start == 0.0
-    assert abs(r.x0[0] - X0) < 1e-4 and abs(r.xdot0[0] - XDOT0) < 1e-4
+    assert abs(r.x0[0] - X0) < 2e-5 and abs(r.xdot0[0] - XDOT0) < 2e-5
     assert np.isfinite(last.condition[0]) and last.condition[0] < 1e8
 
 
@@ -77,9 +77,9 @@ def test_bias_variant_identifies_the_bias_and_the_plant():
     out = identify(t, y, held, IdentifierConfig(bias=True))
     for i, r in out.items():
         if t[i] >= 1.0:
-            assert abs(r.mass[0] / m - 1) <= 1e-4 and abs(r.damping[0] / c - 1) <= 1e-3
-            assert abs(r.stiffness[0] / k - 1) <= 1e-4
-            assert abs(r.bias[0] - 0.2) <= 1e-4
+            assert abs(r.mass[0] / m - 1) <= 5e-5 and abs(r.damping[0] / c - 1) <= 5e-5
+            assert abs(r.stiffness[0] / k - 1) <= 5e-5
+            assert abs(r.bias[0] - 0.2) <= 1e-6
     # without the bias unknown, the same data give a biased plant
     plain = identify(t[:1001], y[:1001], held[:1001], every=1000)[1000]
     assert abs(plain.stiffness[0] / k - 1) > 1e-3
@@ -93,7 +93,7 @@ def test_windows_restart_and_keep_the_information_of_the_ended_ones():
     assert starts == {0.0, 1.0, 2.0}
     for i, r in out.items():
         if t[i] >= 0.5:  # right after each restart too: the ended windows carry the estimate
-            assert abs(r.stiffness[0] / k - 1) <= 1e-4 and r.excited[0], t[i]
+            assert abs(r.stiffness[0] / k - 1) <= 1e-5 and r.excited[0], t[i]
 
 
 def test_batched_runs_are_the_runs_alone():
@@ -104,7 +104,7 @@ def test_batched_runs_are_the_runs_alone():
     both = identify(t, y, held, n_runs=2)[600]
     alone = identify(t, y[1], held)[600]
     assert np.allclose(both.stiffness[1], alone.stiffness[0], rtol=1e-10)
-    assert abs(both.stiffness[0] / k - 1) < 1e-4
+    assert abs(both.stiffness[0] / k - 1) < 5e-5
 
 
 def test_no_excitation_is_reported_and_never_garbage():
@@ -159,8 +159,8 @@ def test_self_tuning_bias_set_estimates_the_bias():
     st = SelfTuningEstimator(1.1, 2.4, 4.8, cfg)
     for i in range(t.size):
         e = st.update(t[i], y[i], held[i])
-    assert abs(e.bias[0] - 0.2) < 1e-5 and abs(e.x[0] - X[-1, 1]) < 1e-5
-    assert abs(st.identification.bias[0] - 0.2) < 1e-5
+    assert abs(e.bias[0] - 0.2) < 5e-6 and abs(e.x[0] - X[-1, 1]) < 5e-6
+    assert abs(st.identification.bias[0] - 0.2) < 5e-6
 
 
 @pytest.mark.parametrize(
@@ -228,7 +228,7 @@ def test_closed_loop_self_tuning_from_a_wrong_prior():
         ident = st.identifier.last
         rel = np.abs(np.stack([ident.mass / p.mass, ident.damping / p.damping, ident.stiffness / p.stiffness]) - 1)
         if s == 0.0:
-            assert st.identified.all() and rel.max() < 1e-4 and np.max(errors) < 1e-5
+            assert st.identified.all() and rel.max() < 1e-5 and np.max(errors) < 2e-6
         else:
             # at 25 dB the prior serves until about 2 s (the trust criterion), then the identified model
             assert st.identified.all() and rel.max() < 0.05 and np.max(errors[-1]) < 0.02

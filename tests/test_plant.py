@@ -23,7 +23,7 @@ def test_parameters_come_from_the_model_file():
 
 
 def test_trajectory_follows_the_exact_zoh_solution():
-    """2 s of a seeded random piecewise-constant force: worst position error <= 1e-6 m."""
+    """2 s of a seeded random piecewise-constant force: worst position error <= 5e-13 m (measured 2.6e-14 m)."""
     plant = load_plant()
     p = plant.params
     n = round(2.0 / p.timestep)
@@ -35,7 +35,7 @@ def test_trajectory_follows_the_exact_zoh_solution():
         x[k] = plant.sense()[1][0]
         if k < n:
             plant.step(u[k], 1)
-    assert np.max(np.abs(x - exact[:, 1])) <= 1e-6
+    assert np.max(np.abs(x - exact[:, 1])) <= 5e-13
 
 
 def test_accelerometer_reads_the_acceleration_with_the_held_force():

@@ -44,8 +44,8 @@ def test_periodic_reference_is_consistent_and_repeats():
     for knot in np.arange(0.0, 12.5, 1.0):
         kinks |= np.abs(t - knot) <= 2 * h
     smooth = ~kinks & (t > 2 * h) & (t < t[-1] - h)
-    np.testing.assert_allclose(np.gradient(r.x, h)[smooth], r.xdot[smooth], atol=1e-7)
-    np.testing.assert_allclose(np.gradient(r.xdot, h)[smooth], r.xddot[smooth], atol=1e-6)
+    np.testing.assert_allclose(np.gradient(r.x, h)[smooth], r.xdot[smooth], atol=2e-8)
+    np.testing.assert_allclose(np.gradient(r.xdot, h)[smooth], r.xddot[smooth], atol=1e-7)
     trap = np.concatenate([[0.0], np.cumsum(0.5 * h * (r.x[1:] + r.x[:-1]))])
     np.testing.assert_allclose(trap, r.x_int, atol=1e-9)
     # a whole period adds D (move + hold) = 2 m*s

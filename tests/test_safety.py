@@ -14,7 +14,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -180,41 +179,31 @@ def test_a_full_disk_fails_the_write_and_keeps_the_old_file(old_file, new_size, 
 # --- signals -------------------------------------------------------------------------------------
 
 
-def _stop_during_write(proc: subprocess.Popen, folder: Path, deadline: float) -> bool:
-    """Freeze ``proc`` while its temporary file exists; False if it finished first."""
-    while time.monotonic() < deadline and proc.poll() is None:
-        if parts(folder):
-            os.kill(proc.pid, signal.SIGSTOP)
-            if parts(folder):
-                return True
-            os.kill(proc.pid, signal.SIGCONT)
-        time.sleep(0.001)
-    return False
+WRITE_HOOK = """
+import os, signal
+import accfb_mujoco.recording.writer as writer
+real = writer._write_all
+def write_all(fd, data):  # the signal arrives halfway through writing the temporary file
+    real(fd, data[: len(data) // 2])
+    os.kill(os.getpid(), signal.{name})
+    real(fd, data[len(data) // 2 :])
+writer._write_all = write_all
+"""
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
 def test_a_signal_during_the_write_keeps_the_old_file_and_leaves_no_part(old_file, tmp_path, sig):
+    """The signal is sent by a hook inside the write itself, after half the temporary file is written:
+    no sleep and no race with the clock, whatever the machine's speed."""
     out = tmp_path / "out.rrd"
-    for attempt in range(3):  # the write must still be going on when the signal arrives
-        shutil.copy(old_file, out)
-        proc = subprocess.Popen(
-            [*entry("accfb-sim"), "--out", str(out), "--duration", str(2.0 * 4**attempt)],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=ENV,
-        )
-        if _stop_during_write(proc, tmp_path, time.monotonic() + TIMEOUT):
-            break
-        proc.communicate(timeout=TIMEOUT)
-    else:
-        pytest.fail("the write never lasted long enough to be interrupted")
-    os.kill(proc.pid, sig)
-    os.kill(proc.pid, signal.SIGCONT)
-    stdout, stderr = proc.communicate(timeout=TIMEOUT)
-    assert proc.returncode == 128 + sig, stderr
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1 and signal.Signals(sig).name in lines[0] and "Traceback" not in stderr, stderr
+    shutil.copy(old_file, out)
+    wrapper = entry("accfb-sim")
+    wrapper[-1] = WRITE_HOOK.format(name=signal.Signals(sig).name) + wrapper[-1].replace("; ", "\n")
+    done = subprocess.run([*wrapper, "--out", str(out), *RUN], capture_output=True, text=True, env=ENV, timeout=TIMEOUT)
+    assert done.returncode == 128 + sig, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and signal.Signals(sig).name in lines[0] and "Traceback" not in done.stderr, done.stderr
+    assert "wrote" not in done.stdout
     assert parts(tmp_path) == [] and sorted(p.name for p in tmp_path.iterdir()) == ["out.rrd"]
     assert out.read_bytes() == old_file.read_bytes()
 

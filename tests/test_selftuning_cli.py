@@ -95,7 +95,7 @@ def test_a_recording_with_identify_converges_noise_free_from_a_wrong_prior(tmp_p
         assert np.all(np.isfinite(est)) and 0 < t[0] <= 0.1  # from the first time it exists, not before
         late = t >= 0.5
         assert late.sum() > 400
-        assert np.max(np.abs(est[late] / true - 1)) <= 1e-4, name
+        assert np.max(np.abs(est[late] / true - 1)) <= 1e-5, name
         t_true, values = rec.series[f"identification/{name}/true"]
         assert np.all(values == true) and t_true[0] == 0.0
     t, excited = rec.series["identification/excited"]
@@ -122,7 +122,7 @@ def test_the_bias_variant_records_the_identified_bias(tmp_path):
     assert code == 0
     rec = load(out)
     t, est = rec.series["identification/bias/estimate"]
-    assert np.max(np.abs(est[t >= 1.0] - 0.2)) <= 1e-3
+    assert np.max(np.abs(est[t >= 1.0] - 0.2)) <= 1e-5
     assert np.all(rec.series["identification/bias/true"][1] == 0.2)
 
 
@@ -169,7 +169,7 @@ def test_compare_has_a_self_tuning_column_that_removes_the_mismatch():
     wrong = np.max(np.abs(errors.err["algebraic"]["x_err"][0, late]))
     tuned = np.max(np.abs(errors.err[SELF_TUNING]["x_err"][0, late]))
     assert wrong > 1e-3
-    assert tuned < 1e-5
+    assert tuned < 2e-6
 
 
 def test_the_api_exports_the_self_tuning_estimator():
@@ -216,7 +216,7 @@ def test_the_probe_is_added_to_the_recorded_reference(tmp_path):
     sc = Scenario(**{k: tuple(v) if k == "poles" else v for k, v in rec.config["scenario"].items()})
     assert (sc.probe_rms, sc.probe_max_hz) == (0.2, 4.0)
     t, x_ref = rec.series["panels/04_position/reference"]
-    np.testing.assert_allclose(x_ref, sc.reference_trajectory()(t).x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(x_ref, sc.reference_trajectory()(t).x, rtol=0, atol=5e-15)
     plain = Scenario(duration=0.5).reference_trajectory()(t).x
     assert np.max(np.abs(x_ref - plain)) > 0.05  # the probe moves the reference by a visible amount
 
