@@ -21,7 +21,7 @@ from accfb_mujoco.cli import estimate as estimate_cli
 from accfb_mujoco.cli import mc as mc_cli
 from accfb_mujoco.cli import sim as sim_cli
 from accfb_mujoco.cli import sweep as sweep_cli
-from accfb_mujoco.cli.inputs import EXIT_DIVERGED
+from accfb_mujoco.cli.common import EXIT_DIVERGED
 from accfb_mujoco.numerics.metrics import RMS_WINDOW
 from accfb_mujoco.numerics.noise import SEED_MAX, SNR_LIMIT_DB
 from accfb_mujoco.simulation import messages

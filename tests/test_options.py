@@ -116,3 +116,23 @@ def test_a_command_cannot_change_a_shared_help_or_type():
     for changes in ({"help": "other words"}, {"type": int}, {"metavar": "SECONDS"}):
         with pytest.raises(TypeError, match="--eps"):
             options.add(parser, "--eps", **changes)
+
+
+def test_the_exit_statuses_are_named_in_one_place():
+    """Every command returns the EXIT_ constants of cli/common.py, never a number of its own."""
+    import ast
+    from pathlib import Path
+
+    from accfb_mujoco.cli import common
+
+    literal = []
+    for path in sorted(Path(common.__file__).parent.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            value = node.value if isinstance(node, ast.Return) else None
+            if isinstance(node, ast.Call) and getattr(node.func, "attr", None) in ("exit", "_exit") and node.args:
+                value = node.args[0]
+            if isinstance(value, ast.Constant) and isinstance(value.value, int) and not isinstance(value.value, bool):
+                literal.append(f"{path.name}:{node.lineno}")
+    assert literal == []
+    assert (common.EXIT_DONE, common.EXIT_WRITE_FAILED, common.EXIT_USAGE) == (0, 1, 2)
+    assert common.EXIT_DIVERGED == common.EXIT_SOME_FAILED == 3 and common.EXIT_CLOSED_STDOUT == 141

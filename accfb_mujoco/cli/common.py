@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import signal
 import sys
 import tempfile
 from collections.abc import Callable
@@ -14,6 +15,14 @@ from .. import interrupts as signals
 from ..recording.writer import OutputError
 from ..simulation.budget import MemoryBudgetError
 from ..simulation.plant import ModelError
+
+# The commands' exit statuses, in one place (their --help and the docs name them from here).
+EXIT_DONE = 0
+EXIT_WRITE_FAILED = 1  # a recording could not be written: the old file is kept
+EXIT_USAGE = 2  # a user's mistake, or a run over the memory budget: one line on stderr
+EXIT_DIVERGED = 3  # accfb-sim: the closed loop diverged (the recording is written all the same)
+EXIT_SOME_FAILED = 3  # accfb-sweep: settings were refused or failed (one line each); the others' results are written
+EXIT_CLOSED_STDOUT = 128 + signal.SIGPIPE  # stdout was closed (``| head``); a signal N that ends a command: 128 + N
 
 
 class UsageError(Exception):
@@ -43,7 +52,7 @@ class Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
     def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def finite(option: str) -> Callable[[str], float]:
@@ -216,9 +225,10 @@ def check_memory_compare(sc, seeds: int, timestep: float, gib: float | None) -> 
 def run_command(prog: str, body: Callable[[], str]) -> int:
     """Run a command's body; print what it returns.
 
-    Exit status: 0 done; 1 a recording could not be written (the old file is kept); 2 a user's
-    mistake or a run over the memory budget (one line on stderr); 128 + N a signal N ended it
-    (SIGINT 130, SIGTERM 143, SIGHUP 129), leaving no partial recording; 141 stdout was closed (SIGPIPE).
+    Exit status (the EXIT_ constants above): 0 done; 1 a recording could not be written (the old
+    file is kept); 2 a user's mistake or a run over the memory budget (one line on stderr); 128 + N
+    a signal N ended it (SIGINT 130, SIGTERM 143, SIGHUP 129), leaving no partial recording; 141
+    stdout was closed (SIGPIPE).
     """
     restore = signals.install()
     try:
@@ -229,26 +239,26 @@ def run_command(prog: str, body: Callable[[], str]) -> int:
     except (UsageError, ModelError, MemoryBudgetError) as exc:
         for line in str(exc).splitlines():  # one line per bad value
             print(f"{prog}: error: {line}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except OutputError as exc:
         print(f"{prog}: error: {exc}; nothing was replaced", file=sys.stderr)
-        return 1
+        return EXIT_WRITE_FAILED
     except OSError as exc:  # a path the file system refuses (too long, not a folder, ...): the user's input
         name = str(exc.filename or "")
         name = name if len(name) <= 80 else name[:40] + "…" + name[-20:]
         print(f"{prog}: error: {name + ': ' if name else ''}{exc.strerror or exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except MemoryError:
         print(f"{prog}: error: out of memory: fewer runs, a shorter run or fewer windows need less", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except (signals.Interrupted, KeyboardInterrupt) as exc:
         return signals.as_exit(prog, exc)
     finally:
         restore()
-    return 0
+    return EXIT_DONE
 
 
 def _closed_stdout() -> int:
     """Exit status 128 + SIGPIPE, quietly: stdout is redirected so that the exit's flush cannot fail again."""
     os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-    return 128 + 13
+    return EXIT_CLOSED_STDOUT

@@ -46,8 +46,6 @@ OPTION_OF = {
     "probe_max_hz": "--probe-max-hz",
 }
 
-EXIT_DIVERGED = 3  # accfb-sim: the closed loop diverged (the recording is written all the same)
-
 
 def default(field: str):
     """The default of a :class:`Scenario` field: the single source of every command's defaults."""

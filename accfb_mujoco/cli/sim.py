@@ -22,6 +22,9 @@ from ..simulation.figures import FIG3_SEED, FIG3_SNR_DB, FIGURES
 from ..simulation.loop import Scenario, control_steps, simulate
 from . import options
 from .common import (
+    EXIT_DIVERGED,
+    EXIT_DONE,
+    EXIT_USAGE,
     Parser,
     UsageError,
     add_memory_budget,
@@ -33,7 +36,6 @@ from .common import (
 )
 from .general import is_general, run_general
 from .inputs import (
-    EXIT_DIVERGED,
     add_identification,
     check_out_name,
     check_runs,
@@ -64,8 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
             "rerun --bind 127.0.0.1 recordings/*.rrd. A model that is not a single slider (--model "
             "models/chain2.xml: a chain of carts) takes the general path: one 6 s closed loop with eps and t_max "
             "chosen by conditioning, honouring --out, --out-dir, --duration, --noise-snr, --seed, --accel-bias "
-            "(then estimated), --drop-rate, --control-period, --spawn and --memory-budget. Exit status: 0 done, "
-            f"2 a bad input, {EXIT_DIVERGED} the closed loop diverged (the recording is still written)."
+            "(then estimated), --drop-rate, --control-period, --spawn and --memory-budget. Exit status: "
+            f"{EXIT_DONE} done, {EXIT_USAGE} a bad input, {EXIT_DIVERGED} the closed loop diverged (the recording "
+            "is still written)."
         ),
     )
     add = p.add_argument
@@ -247,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
             recording.open_viewer([out for _, out, _ in jobs])  # one viewer for every recording
         except recording.ViewerError as exc:
             print(f"{PROG}: error: {exc}", file=sys.stderr)
-            return 2
+            return EXIT_USAGE
     return EXIT_DIVERGED if code == 0 and diverged else code
 
 

@@ -28,14 +28,13 @@ from ..sweeps.engine import EngineError, Job, open_engine
 from ..sweeps.results import ResultsError, ResultsTable
 from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs, blocks
 from . import options
-from .common import Parser, UsageError, check_memory_sweep, check_writable, finite, run_command
+from .common import EXIT_SOME_FAILED, Parser, UsageError, check_memory_sweep, check_writable, finite, run_command
 from .inputs import OPTION_OF, add_identification, check_out_name, check_runs, default, identification_fields, whole
 from .mc import NOISE_SNR_DB, WORKERS, _common
 from .progress import ProgressBar
 
 SWEEP_EQUATIONS = ("paper", "integral")  # the default grid: the paper's set against the recommended one
 SWEEP_SNR_DB = (10.0, 15.0, 20.0, 25.0, 30.0, 40.0)
-EXIT_SOME_FAILED = 3  # settings were refused or failed (one line each); the others' results are written
 RMS_SPAN = f"{RMS_WINDOW[0]:g}-{RMS_WINDOW[1]:g} s"
 
 

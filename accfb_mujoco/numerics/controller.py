@@ -36,6 +36,10 @@ from .reference import ReferenceSample
 LAWS = ("exact", "paper")
 
 
+DEFAULT_POLE = -5.0  # 1/s: every closed-loop pole unless told (the PID's three, a chain's n + 1)
+DEFAULT_POLES = (DEFAULT_POLE,) * 3  # 1/s: the PID's
+
+
 @dataclass(frozen=True)
 class PidGains:
     """Gains of the closed-loop polynomial s^3 + k2 s^2 + k1 s + k0 (k0 in 1/s^3, k1 in 1/s^2, k2 in 1/s)."""
@@ -45,7 +49,7 @@ class PidGains:
     k2: float
 
     @classmethod
-    def from_poles(cls, poles: tuple[float, ...] = (-5.0, -5.0, -5.0)) -> PidGains:
+    def from_poles(cls, poles: tuple[float, ...] = DEFAULT_POLES) -> PidGains:
         """Gains that place the three closed-loop poles (in 1/s, real and negative)."""
         poles = tuple(float(p) for p in poles)
         if len(poles) != 3 or not all(np.isfinite(p) and p < 0 for p in poles):

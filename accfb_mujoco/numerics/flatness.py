@@ -34,9 +34,8 @@ from math import comb
 import numpy as np
 from numpy.polynomial import Polynomial
 
+from .controller import DEFAULT_POLE
 from .statespace import controllability_matrix
-
-DEFAULT_POLE = -5.0  # 1/s
 
 
 def flat_output(A, B) -> np.ndarray:

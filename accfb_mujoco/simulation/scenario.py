@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..numerics.controller import PidGains
+from ..numerics.controller import DEFAULT_POLES, PidGains
 from ..numerics.equations import EQUATION_SETS
 from ..numerics.estimator import EstimatorConfig
 from ..numerics.general_estimator import GeneralEstimatorConfig
@@ -75,7 +75,7 @@ class Scenario:
     equations: str = _DEFAULT.equations.name
     quadrature: str = _DEFAULT.quadrature
     law: str = "exact"
-    poles: tuple[float, float, float] = (-5.0, -5.0, -5.0)
+    poles: tuple[float, float, float] = DEFAULT_POLES
     reference: str = "step"
     probe_rms: float = 0.0
     probe_min_hz: float = _PROBE_BAND["probe_min_hz"]

@@ -33,6 +33,7 @@ from ..numerics.metrics import in_rms_window
 from ..numerics.statistics import SIGNALS, RunRms, block_signals
 from ..simulation import messages
 from ..simulation.loop import noise_sigma, run_batch
+from ..simulation.montecarlo import BLOCK_RUNS  # a task's runs at most, as accfb-mc's blocks
 from ..simulation.plant import ModelError, SliderPlant, check_model_files, load_plant
 from ..simulation.scenario import Scenario, control_steps
 
@@ -44,7 +45,6 @@ STATISTICS = ("median", "p5", "p95", "mean")
 # scripts/bench.py (about 1.7 µs per slider-step): what sizes the blocks
 SECONDS_PER_RUN_SAMPLE = 1.7e-6
 TASK_SECONDS = 1.5  # a task's aim: long enough that scheduling (a few ms a task) stays small
-BLOCK_RUNS = 1000  # at most, as accfb-mc: a model's memory grows faster than its sliders
 
 
 def model_kind(path: str | os.PathLike | None) -> str:
