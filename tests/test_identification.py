@@ -103,7 +103,8 @@ def test_batched_runs_are_the_runs_alone():
     y = np.stack([y1, y1 + 0.05 * rng.standard_normal(y1.size)])
     both = identify(t, y, held, n_runs=2)[600]
     alone = identify(t, y[1], held)[600]
-    assert np.allclose(both.stiffness[1], alone.stiffness[0], rtol=1e-10)
+    for name in ("mass", "damping", "stiffness"):  # bit for bit: no table depends on the batch size
+        assert getattr(both, name)[1] == getattr(alone, name)[0], name
     assert abs(both.stiffness[0] / k - 1) < 5e-5
 
 
@@ -140,7 +141,7 @@ def test_self_tuning_state_is_exact_once_identified_from_a_wrong_prior(plant):
         if e is not None and t[i] >= 0.2:
             errors.append((abs(e.x[0] - X[i, 1]), abs(e.xdot[0] - X[i, 2]), abs(e.x_int[0] - X[i, 0])))
     assert st.identified.all()
-    assert np.allclose([st.mass[0], st.damping[0], st.stiffness[0]], plant, rtol=1e-4)
+    assert np.allclose([st.mass[0], st.damping[0], st.stiffness[0]], plant, rtol=5e-5, atol=0)  # measured 3.4e-6
     assert np.max(errors) < 1e-5
     # the prior alone is far off: the same estimator that never identifies
     frozen = SelfTuningEstimator(1.1 * m, 1.2 * c, 1.2 * k, SelfTuningConfig(adopt=False))
