@@ -111,6 +111,20 @@ def test_numerics_import_the_standard_library_and_numpy_only():
     assert sorted(bad) == []
 
 
+def test_the_package_root_imports_the_standard_library_numpy_and_the_numerics_only():
+    """The public API at the root needs numpy only (its docstring says so); interrupts.py is stdlib only."""
+    allowed = set(sys.stdlib_module_names) | {"numpy"}
+    bad = {
+        f"{path.name}: {name}"
+        for path in sorted(PACKAGE.glob("*.py"))
+        for name in imported_names(path)
+        if name.split(".")[0] not in allowed | {"accfb_mujoco"}
+        or (name.startswith("accfb_mujoco.") and name.split(".")[1] not in ("numerics", "interrupts"))
+    }
+    assert sorted(bad) == []
+    assert {"__init__.py", "interrupts.py"} <= {p.name for p in PACKAGE.glob("*.py")}
+
+
 def test_the_rules_catch_what_they_forbid():
     """The checks can fail: a lazy import of the recording in the sweeps, rerun in the numerics."""
     assert breaks("accfb_mujoco.recording.figure", "sweeps")
