@@ -24,7 +24,7 @@ def _feed(est, duration=2.0):
 
 def test_double_integration_is_exact_from_the_true_initial_state():
     _, truth, est = _feed(DoubleIntegrator(A, B, 0.1, -0.4))
-    np.testing.assert_allclose(est, truth, atol=1e-12)
+    np.testing.assert_allclose(est, truth, atol=5e-13)
 
 
 def test_observer_error_decays_at_its_placed_rate():

@@ -148,9 +148,9 @@ def test_flat_tracking_on_the_slider_is_the_exact_law_of_eq13():
     t = np.linspace(-0.2, 1.6, 19)
     ref, quintic = track(t), RestToRest()(t)
     np.testing.assert_allclose(ref.x[:, 0], quintic.x, atol=1e-14)
-    np.testing.assert_allclose(ref.x[:, 1], quintic.xdot, atol=1e-13)
-    np.testing.assert_allclose(ref.q_int, quintic.x_int, atol=1e-14)
-    np.testing.assert_allclose(ref.u, m * quintic.xddot + c * quintic.xdot + k * quintic.x, atol=1e-12)
+    np.testing.assert_allclose(ref.x[:, 1], quintic.xdot, atol=5e-14)
+    np.testing.assert_allclose(ref.q_int, quintic.x_int, atol=2e-15)
+    np.testing.assert_allclose(ref.u, m * quintic.xddot + c * quintic.xdot + k * quintic.x, atol=5e-13)
     rng = np.random.default_rng(3)
     for j in range(t.size):
         x_hat, int_hat = rng.normal(size=(4, 2)), rng.normal(size=4)
@@ -167,7 +167,7 @@ def test_flat_tracking_on_the_slider_is_the_exact_law_of_eq13():
         )
         expected = pid(r, e)
         np.testing.assert_allclose(
-            track.control(ref.x[j], ref.u[j], ref.q_int[j], x_hat, int_hat), expected, rtol=1e-12, atol=1e-11
+            track.control(ref.x[j], ref.u[j], ref.q_int[j], x_hat, int_hat), expected, rtol=0, atol=5e-12
         )
 
 

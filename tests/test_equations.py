@@ -47,7 +47,7 @@ def test_equations_hold_on_the_true_state(eq):
     for t in (0.05, 0.4, 1.7):
         mom, truth = _exact_moments(t, eq.n_y_moments, eq.n_v_moments, bias)
         gamma = np.array([truth[name] for name in eq.unknowns])
-        np.testing.assert_allclose(eq.exact_matrix(t, A, B) @ gamma, eq.rhs(t, A, B, mom)[0], atol=1e-13)
+        np.testing.assert_allclose(eq.exact_matrix(t, A, B) @ gamma, eq.rhs(t, A, B, mom)[0], atol=2e-14)
         solved = np.linalg.solve(eq.exact_matrix(t, A, B), eq.rhs(t, A, B, mom)[0])
         np.testing.assert_allclose(solved, gamma, atol=2e-14 / min(t, 1.0) ** 4)
 
@@ -86,4 +86,4 @@ def test_paper_set_matches_its_closed_form_solution():
         x_int = t * x - F / B
         x0 = Y[0, 1] + x - t * xdot
         xdot0 = xdot - Y[0, 0]
-        np.testing.assert_allclose(gamma, [x_int, x, xdot, x0, xdot0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(gamma, [x_int, x, xdot, x0, xdot0], rtol=0, atol=2e-13)

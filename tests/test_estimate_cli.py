@@ -62,7 +62,7 @@ def test_example_log_is_estimated_to_rounding(tmp_path, capsys):
     for panel in ERRORS:
         t, e = rec[f"panels/{panel}/error"]
         assert t[0] >= eps - 1e-9 and t.size == np.isfinite(expected.x).sum()
-        assert np.abs(e).max() <= 1e-11  # the example is noise-free: rounding only (1e-13 measured)
+        assert np.abs(e).max() <= 5e-12  # the example is noise-free: rounding only (3.3e-13 measured)
     assert rec.config["plant"]["stiffness"] == PARAMS.stiffness and rec.config["truth"] == ["position", "velocity"]
     origins = {v["origin"] for v in recording.blueprint_layout(out_rrd)["views"].values()}
     assert {f"panels/{p}" for p in ERRORS} <= origins

@@ -45,9 +45,9 @@ def test_equations_general_on_the_slider_is_exact_noise_free(record):
     tr = rec.trace()
     v = tr.est_valid
     assert tr.t[v][0] == pytest.approx(Scenario().eps)
-    assert np.max(np.abs(tr.x[v] - tr.est_x[v])) <= 5e-12
-    assert np.max(np.abs(tr.xdot[v] - tr.est_xdot[v])) <= 1e-11
-    assert np.max(np.abs(tr.x_int[v] - tr.est_x_int[v])) <= 5e-12
+    assert np.max(np.abs(tr.x[v] - tr.est_x[v])) <= 1e-12
+    assert np.max(np.abs(tr.xdot[v] - tr.est_xdot[v])) <= 2e-12
+    assert np.max(np.abs(tr.x_int[v] - tr.est_x_int[v])) <= 1e-12
 
 
 def test_equations_general_on_the_slider_at_25_db_is_no_noisier_than_the_integral_set():

@@ -23,7 +23,7 @@ def test_derivatives_and_integral_are_consistent():
     # central differences of the closed forms, O(h^2), away from the jerk's steps at 0 and T
     smooth = (np.abs(t - 1.3) > 2 * h) & (t > 2 * h) & (t < t[-1] - h)
     np.testing.assert_allclose(np.gradient(r.x, h)[smooth], r.xdot[smooth], atol=1e-8)
-    np.testing.assert_allclose(np.gradient(r.xdot, h)[smooth], r.xddot[smooth], atol=1e-7)
+    np.testing.assert_allclose(np.gradient(r.xdot, h)[smooth], r.xddot[smooth], atol=5e-8)
     # trapezoidal integral of x against the closed-form integral
     trap = np.concatenate([[0.0], np.cumsum(0.5 * h * (r.x[1:] + r.x[:-1]))])
     np.testing.assert_allclose(trap, r.x_int, atol=1e-10)
