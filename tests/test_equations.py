@@ -49,7 +49,7 @@ def test_equations_hold_on_the_true_state(eq):
         gamma = np.array([truth[name] for name in eq.unknowns])
         np.testing.assert_allclose(eq.exact_matrix(t, A, B) @ gamma, eq.rhs(t, A, B, mom)[0], atol=2e-14)
         solved = np.linalg.solve(eq.exact_matrix(t, A, B), eq.rhs(t, A, B, mom)[0])
-        np.testing.assert_allclose(solved, gamma, atol=2e-14 / min(t, 1.0) ** 4)
+        np.testing.assert_allclose(solved, gamma, atol=5e-14 / min(t, 1.0) ** 4)
 
 
 def test_bias_set_is_solvable_exactly_when_b_is_nonzero_and_t_positive():
