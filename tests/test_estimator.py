@@ -108,7 +108,7 @@ def test_window_restart_follows_the_paper():
     np.testing.assert_allclose(est[ok, :3], truth[ok], atol=2e-5)
     # x_hat(0) keeps the first window's value once it has ended
     first = est[ok & (t > t_max)][:, 3]
-    np.testing.assert_allclose(first, est[np.argmin(np.abs(t - t_max)), 3])
+    np.testing.assert_array_equal(first, est[np.argmin(np.abs(t - t_max)), 3])  # kept: the same bits
 
 
 def test_state_does_not_grow_with_the_history():
