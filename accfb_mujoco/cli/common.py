@@ -123,20 +123,6 @@ def check_scenarios(scenarios, model) -> float:
     return timestep
 
 
-def add_memory_budget(parser: argparse.ArgumentParser) -> None:
-    """The ``--memory-budget`` option, shared by every command (see :mod:`accfb_mujoco.simulation.budget`)."""
-    from ..simulation.budget import DEFAULT_FRACTION
-
-    parser.add_argument(
-        "--memory-budget",
-        metavar="GIB",
-        type=finite("--memory-budget"),
-        default=None,
-        help="refuse a run whose estimated memory exceeds this many GiB "
-        f"(default: {100 * DEFAULT_FRACTION:.0f} %% of the memory available at start, from /proc/meminfo)",
-    )
-
-
 def _grid(sc, timestep: float) -> tuple[int, float]:
     from ..simulation.scenario import control_steps
 

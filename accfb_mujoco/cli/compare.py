@@ -45,7 +45,6 @@ from . import options
 from .common import (
     Parser,
     UsageError,
-    add_memory_budget,
     check_memory_compare,
     check_scenarios,
     check_writable,
@@ -120,7 +119,7 @@ def parser() -> argparse.ArgumentParser:
     )
     options.add_model(p)
     add("--out", metavar="FILE.rrd", default="recordings/compare.rrd", help="the recording to write")
-    add_memory_budget(p)
+    options.add_memory_budget(p)
     return p
 
 

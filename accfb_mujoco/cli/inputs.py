@@ -14,10 +14,9 @@ import sys
 from collections.abc import Callable
 
 from ..numerics.noise import check_seeds
-from ..numerics.selftuning import MAX_PRIOR
 from ..simulation.plant import SliderPlant, conditioning, load_plant
 from ..simulation.scenario import Scenario, SettingError, check_scenario
-from .common import UsageError, finite
+from .common import UsageError
 
 # The command-line option of each Scenario field (accfb-sweep names its SNR option --snr).
 OPTION_OF = {
@@ -72,59 +71,8 @@ def whole(option: str, low: int = 0, high: int | None = None) -> Callable[[str],
     return parse
 
 
-def add_identification(parser: argparse.ArgumentParser) -> None:
-    """``--identify``, its prior (``--prior-mass``, ``--prior-damping``, ``--prior-stiffness``) and
-    the probe that excites the plant for it (``--probe-rms``, ``--probe-min-hz``, ``--probe-max-hz``)."""
-    add = parser.add_argument
-    add(
-        "--identify",
-        action="store_true",
-        help="identify m, c and k from the same samples and estimate the state with the identified model "
-        "(self-tuning estimator: it keeps the prior until a trusted identification rejects it; dropped samples "
-        "are joined over)",
-    )
-    for name, unit, metavar, low in (
-        ("mass", "kg", "KG", "> 0"),
-        ("damping", "N*s/m", "N_S_PER_M", ">= 0"),
-        ("stiffness", "N/m", "N_PER_M", "> 0"),
-    ):
-        add(
-            f"--prior-{name}",
-            metavar=metavar,
-            type=finite(f"--prior-{name}"),
-            default=default(f"prior_{name}"),
-            help=f"with --identify: the prior {name} in {unit}, {low} and at most {MAX_PRIOR:g} "
-            "(default: the model's own)",
-        )
-    add(
-        "--probe-rms",
-        metavar="M",
-        type=finite("--probe-rms"),
-        default=default("probe_rms"),
-        help="add a probing signal of this RMS in m to the reference: sinusoids over --probe-min-hz to "
-        "--probe-max-hz that excite the plant, so that --identify learns m, c, k better (default: "
-        "%(default)s, none)",
-    )
-    add(
-        "--probe-min-hz",
-        metavar="HZ",
-        type=finite("--probe-min-hz"),
-        default=default("probe_min_hz"),
-        help="with --probe-rms: the probe's lowest frequency in Hz (default: %(default)s; choose the band from "
-        "about half the plant's natural frequency sqrt(k/m)/2pi to ten times it)",
-    )
-    add(
-        "--probe-max-hz",
-        metavar="HZ",
-        type=finite("--probe-max-hz"),
-        default=default("probe_max_hz"),
-        help="with --probe-rms: the probe's highest frequency in Hz, below half the control rate "
-        "(default: %(default)s)",
-    )
-
-
 def identification_fields(args) -> dict:
-    """The Scenario fields of :func:`add_identification`'s options."""
+    """The Scenario fields of the identification options (:func:`.options.add_identification`)."""
     return dict(
         identify=args.identify,
         prior_mass=args.prior_mass,

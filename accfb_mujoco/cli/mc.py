@@ -26,7 +26,6 @@ from . import options
 from .common import (
     Parser,
     UsageError,
-    add_memory_budget,
     check_memory_mc,
     check_memory_split_mc,
     check_scenarios,
@@ -35,7 +34,6 @@ from .common import (
 )
 from .general import is_general, run_general_mc
 from .inputs import (
-    add_identification,
     check_out_name,
     check_runs,
     check_seed_range,
@@ -79,7 +77,7 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
     options.add(p, "--accel-bias")
     options.add(p, "--drop-rate")
     options.add_model(p)
-    add_memory_budget(p)
+    options.add_memory_budget(p)
 
 
 def _scenario(args, options=None, **overrides):
@@ -123,7 +121,7 @@ def mc_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also keep every run's trace in memory (N x T) and record each run's position estimation error",
     )
-    add_identification(p)
+    options.add_identification(p)
     p.add_argument(
         "--scheduler",
         metavar="ADDRESS",

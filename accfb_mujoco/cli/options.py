@@ -1,7 +1,8 @@
 """The options several commands share, each defined once: its type, range, units and help text.
 
-A command adds them with :func:`add` (or :func:`add_estimator` for the estimator's five); it may
-change an option's default or choices, never its help, so that ``accfb-sim --help``,
+A command adds them with :func:`add` (or :func:`add_estimator` for the estimator's five,
+:func:`add_model`, :func:`add_identification` for --identify and its prior and probe, and
+:func:`add_memory_budget`); it may change an option's default or choices, never its help, so that ``accfb-sim --help``,
 ``accfb-mc --help``, ``accfb-sweep --help``, ``accfb-compare --help`` and ``accfb-estimate --help``
 describe a shared option in the same words (a test checks it). A default is shown by the help
 formatter after the text: the value, or for a default of None the ``absent`` phrase the command
@@ -19,6 +20,7 @@ from ..numerics.equations import EQUATION_SETS
 from ..numerics.general_slider import GENERAL
 from ..numerics.noise import SEED_MAX, SNR_LIMIT_DB
 from ..numerics.quadrature import QUADRATURES
+from ..numerics.selftuning import MAX_PRIOR
 from ..simulation.scenario import MAX_WINDOWS
 from .common import finite
 from .inputs import default, whole
@@ -161,3 +163,68 @@ def add_estimator(parser, equations=None, **changes) -> None:
 def add_model(parser, absent: str | None = SHIPPED_MODEL) -> argparse.Action:
     """``--model PATH``; ``absent``: the model a command runs without it (None: it needs one or --mass ...)."""
     return add(parser, "--model", absent=absent)
+
+
+def add_memory_budget(parser: argparse.ArgumentParser) -> None:
+    """The ``--memory-budget`` option, shared by every command (see :mod:`accfb_mujoco.simulation.budget`)."""
+    from ..simulation.budget import DEFAULT_FRACTION
+
+    parser.add_argument(
+        "--memory-budget",
+        metavar="GIB",
+        type=finite("--memory-budget"),
+        default=None,
+        help="refuse a run whose estimated memory exceeds this many GiB "
+        f"(default: {100 * DEFAULT_FRACTION:.0f} %% of the memory available at start, from /proc/meminfo)",
+    )
+
+
+def add_identification(parser: argparse.ArgumentParser) -> None:
+    """``--identify``, its prior (``--prior-mass``, ``--prior-damping``, ``--prior-stiffness``) and
+    the probe that excites the plant for it (``--probe-rms``, ``--probe-min-hz``, ``--probe-max-hz``)."""
+    add = parser.add_argument
+    add(
+        "--identify",
+        action="store_true",
+        help="identify m, c and k from the same samples and estimate the state with the identified model "
+        "(self-tuning estimator: it keeps the prior until a trusted identification rejects it; dropped samples "
+        "are joined over)",
+    )
+    for name, unit, metavar, low in (
+        ("mass", "kg", "KG", "> 0"),
+        ("damping", "N*s/m", "N_S_PER_M", ">= 0"),
+        ("stiffness", "N/m", "N_PER_M", "> 0"),
+    ):
+        add(
+            f"--prior-{name}",
+            metavar=metavar,
+            type=finite(f"--prior-{name}"),
+            default=default(f"prior_{name}"),
+            help=f"with --identify: the prior {name} in {unit}, {low} and at most {MAX_PRIOR:g} "
+            "(default: the model's own)",
+        )
+    add(
+        "--probe-rms",
+        metavar="M",
+        type=finite("--probe-rms"),
+        default=default("probe_rms"),
+        help="add a probing signal of this RMS in m to the reference: sinusoids over --probe-min-hz to "
+        "--probe-max-hz that excite the plant, so that --identify learns m, c, k better (default: "
+        "%(default)s, none)",
+    )
+    add(
+        "--probe-min-hz",
+        metavar="HZ",
+        type=finite("--probe-min-hz"),
+        default=default("probe_min_hz"),
+        help="with --probe-rms: the probe's lowest frequency in Hz (default: %(default)s; choose the band from "
+        "about half the plant's natural frequency sqrt(k/m)/2pi to ten times it)",
+    )
+    add(
+        "--probe-max-hz",
+        metavar="HZ",
+        type=finite("--probe-max-hz"),
+        default=default("probe_max_hz"),
+        help="with --probe-rms: the probe's highest frequency in Hz, below half the control rate "
+        "(default: %(default)s)",
+    )

@@ -27,7 +27,6 @@ from .common import (
     EXIT_USAGE,
     Parser,
     UsageError,
-    add_memory_budget,
     check_memory_sim,
     check_scenarios,
     check_writable,
@@ -36,7 +35,6 @@ from .common import (
 )
 from .general import is_general, run_general
 from .inputs import (
-    add_identification,
     check_out_name,
     check_runs,
     default,
@@ -110,13 +108,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     options.add(p, "--accel-bias")
     options.add(p, "--drop-rate")
-    add_identification(p)
+    options.add_identification(p)
     add(
         "--spawn",
         action="store_true",
         help="open the recording(s) in one Rerun viewer, listening on 127.0.0.1 only, when done (needs a display)",
     )
-    add_memory_budget(p)
+    options.add_memory_budget(p)
     return p
 
 

@@ -29,7 +29,7 @@ from ..sweeps.results import ResultsError, ResultsTable
 from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs, blocks
 from . import options
 from .common import EXIT_SOME_FAILED, Parser, UsageError, check_memory_sweep, check_writable, finite, run_command
-from .inputs import OPTION_OF, add_identification, check_out_name, check_runs, default, identification_fields, whole
+from .inputs import OPTION_OF, check_out_name, check_runs, default, identification_fields, whole
 from .mc import NOISE_SNR_DB, WORKERS, _common
 from .progress import ProgressBar
 
@@ -76,7 +76,7 @@ def sweep_parser() -> argparse.ArgumentParser:
     )
     options.add(p, "--noise-snr", default=NOISE_SNR_DB)  # of every setting, unless noise_snr_db is swept
     _common(p, runs=200, sweep=True)
-    add_identification(p)
+    options.add_identification(p)
     add(
         "--scheduler",
         metavar="ADDRESS",
