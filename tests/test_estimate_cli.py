@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from commands import call
 
 from accfb_mujoco import EstimatorConfig, estimate, recording
 from accfb_mujoco.cli.estimate import main
@@ -61,7 +62,7 @@ def test_example_log_is_estimated_to_rounding(tmp_path, capsys):
     for panel in ERRORS:
         t, e = rec[f"panels/{panel}/error"]
         assert t[0] >= eps - 1e-9 and t.size == np.isfinite(expected.x).sum()
-        assert np.abs(e).max() <= 1e-11  # the example is noise-free: rounding only (1e-13 measured)
+        assert np.abs(e).max() <= 5e-12  # the example is noise-free: rounding only (3.3e-13 measured)
     assert rec.config["plant"]["stiffness"] == PARAMS.stiffness and rec.config["truth"] == ["position", "velocity"]
     origins = {v["origin"] for v in recording.blueprint_layout(out_rrd)["views"].values()}
     assert {f"panels/{p}" for p in ERRORS} <= origins
@@ -176,9 +177,8 @@ def test_npz_with_bad_arrays_names_them(tmp_path, capsys):
 def test_bad_options_get_one_line(tmp_path, capsys, monkeypatch, args, message):
     monkeypatch.chdir(tmp_path)
     log = head(tmp_path / "LOG.csv", 100) if message != "cannot read" else tmp_path / "absent.csv"
-    assert main([str(log), *args]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and message in err, err
+    code, _, err = call(main, [str(log), *args], capsys)  # refused by main, or by the option's type (--windows)
+    assert code == 2 and len(err) == 1 and message in err[0], err
     assert not (tmp_path / "o.csv").exists() and not (tmp_path / "o.rrd").exists()
 
 
