@@ -11,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from .. import interrupts as signals
+from ..model_files import model_file, shipped_models
 from ..recording.writer import OutputError
 from ..simulation.budget import MemoryBudgetError
 from ..simulation.plant import ModelError
@@ -54,6 +55,22 @@ def finite(option: str) -> Callable[[str], float]:
         return value
 
     return parse
+
+
+def model_option(text: str) -> str:
+    """An argparse type for ``--model``: a shipped model's name (``chain2``) or a file path, as a file path."""
+    try:
+        return model_file(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def model_help(what: str = "MJCF model of the plant", default: bool = True) -> str:
+    """``--model``'s help, naming the shipped models (the same text in every command)."""
+    names = ", ".join(shipped_models())
+    return f"{what}: a shipped model's name ({names}) or an MJCF file's path" + (
+        " (default: slider)" if default else ""
+    )
 
 
 def _existing_ancestor(folder: Path) -> Path:

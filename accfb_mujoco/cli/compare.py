@@ -50,6 +50,8 @@ from .common import (
     check_scenarios,
     check_writable,
     finite,
+    model_help,
+    model_option,
     run_command,
 )
 from .general import is_general
@@ -140,7 +142,7 @@ def parser() -> argparse.ArgumentParser:
         default=200,
         help="seeds behind the table's noisy row",
     )
-    add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
+    add("--model", metavar="MODEL", type=model_option, default=None, help=model_help())
     add("--out", metavar="FILE.rrd", default="recordings/compare.rrd", help="the recording to write")
     add_memory_budget(p)
     return p

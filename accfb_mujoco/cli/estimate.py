@@ -1,7 +1,7 @@
 """``accfb-estimate``: the algebraic estimator on your own log of acceleration and force.
 
 Run:  accfb-estimate docs/example/slider_log.csv --mass 1 --damping 2 --stiffness 4 --out-csv est.csv
-      accfb-estimate docs/example/slider_log.csv --model models/slider.xml --out recordings/est.rrd
+      accfb-estimate docs/example/slider_log.csv --model slider --out recordings/est.rrd
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from ..numerics.equations import EQUATION_SETS
 from ..numerics.estimator import AlgebraicEstimator, EstimatorConfig
 from ..numerics.logdata import LogError, integral_of_position, read_log, write_csv_atomically
 from ..numerics.quadrature import QUADRATURES
-from .common import HelpFormatter, Parser, UsageError, checked, finite, run_command
+from .common import HelpFormatter, Parser, UsageError, checked, finite, model_help, model_option, run_command
 
 PROG = "accfb-estimate"
 DEFAULTS = EstimatorConfig.recommended()
@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument("--damping", metavar="N_S_PER_M", type=finite("--damping"), help="c in N*s/m")
     plant.add_argument("--stiffness", metavar="N_PER_M", type=finite("--stiffness"), help="k in N/m, nonzero")
     plant.add_argument(
-        "--model", metavar="PATH", help="read m, c and k from this MJCF model (for example models/slider.xml)"
+        "--model", metavar="MODEL", type=model_option, help=model_help("read m, c and k from this model", default=False)
     )
     out = p.add_argument_group("output (at least one)")
     out.add_argument("--out-csv", metavar="FILE.csv", help="write the estimates to this CSV file")

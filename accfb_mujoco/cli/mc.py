@@ -35,6 +35,8 @@ from .common import (
     check_scenarios,
     check_writable,
     finite,
+    model_help,
+    model_option,
     run_command,
 )
 from .general import is_general, run_general_mc
@@ -121,7 +123,7 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
         default=default("drop_rate"),
         help="probability in [0, 1) that a sample is dropped",
     )
-    add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
+    add("--model", metavar="MODEL", type=model_option, default=None, help=model_help())
     add_memory_budget(p)
 
 
@@ -155,7 +157,7 @@ def mc_parser() -> argparse.ArgumentParser:
         "of the estimation and tracking errors over time (mean, p5, p50, p95) and of their per-run RMS "
         f"over {RMS_SPAN}. Memory grows with N + T unless --keep-runs keeps every trace. Runs whose loop "
         "diverged are counted on stderr and in the table's label. A model that is not a single slider "
-        "(--model models/chain2.xml) takes the general path: the same for every cart, RMS over the second "
+        "(--model chain2) takes the general path: the same for every cart, RMS over the second "
         "half of the run (default 6 s), honouring --runs, --seed, --noise-snr, --duration, --accel-bias "
         "(then estimated), --drop-rate, --keep-runs, --memory-budget and --out.",
     )

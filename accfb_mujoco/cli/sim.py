@@ -34,6 +34,8 @@ from .common import (
     check_scenarios,
     check_writable,
     finite,
+    model_help,
+    model_option,
     run_command,
 )
 from .general import is_general, run_general
@@ -68,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
             f"Fig. 3 ({FIG3_SNR_DB:g} dB, seed {FIG3_SEED}) with the paper's equations and single window, "
             "and Fig. 3 again with the integral set; that mode takes no other option. Open them with: "
             "rerun --bind 127.0.0.1 recordings/*.rrd. A model that is not a single slider (--model "
-            "models/chain2.xml: a chain of carts) takes the general path: one 6 s closed loop with eps and t_max "
+            "chain2: a chain of carts) takes the general path: one 6 s closed loop with eps and t_max "
             "chosen by conditioning, honouring --out, --out-dir, --duration, --noise-snr, --seed, --accel-bias "
             "(then estimated), --drop-rate, --control-period, --spawn and --memory-budget. Exit status: 0 done, "
             f"2 a bad input, {EXIT_DIVERGED} the closed loop diverged (the recording is still written)."
@@ -101,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="sample and control period in s, a whole multiple of the model timestep "
         f"(default: the timestep{facts['timestep']})",
     )
-    add("--model", metavar="PATH", default=None, help="MJCF model of the plant (default: the shipped slider.xml)")
+    add("--model", metavar="MODEL", type=model_option, default=None, help=model_help())
     add(
         "--x0",
         metavar="M",

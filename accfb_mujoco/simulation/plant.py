@@ -14,12 +14,12 @@ import os
 import stat
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from ..model_files import default_model_file
 from . import messages
 
 KEYFRAME = "initial"
@@ -35,11 +35,8 @@ class ModelError(ValueError):
 
 
 def default_model_path() -> Path:
-    """The shipped ``slider.xml``: inside the installed package, or ``models/`` of a checkout."""
-    shipped = resources.files("accfb_mujoco") / "models" / "slider.xml"
-    if shipped.is_file():
-        return Path(str(shipped))
-    return Path(__file__).resolve().parents[2] / "models" / "slider.xml"
+    """The shipped ``slider.xml`` (see :mod:`accfb_mujoco.model_files`)."""
+    return default_model_file()
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The grid of a sweep: ``FIELD=V1,V2,...`` axes over :class:`Scenario` fields and the model, and their settings.
 
 Every field of :class:`~accfb_mujoco.simulation.scenario.Scenario` can be an axis, and so can
-``model`` (an MJCF file). Values are parsed by the field's type (a finite number, a whole
+``model`` (a shipped model's name or an MJCF file). Values are parsed by the field's type (a finite number, a whole
 number, a name among the allowed ones, ``true``/``false``, ``none`` where the field may be unset,
 ``a:b:c`` for the three poles), then every setting of the product is made a Scenario and
 checked against its model, as a single run's options are. A value refused in every setting that
@@ -18,6 +18,7 @@ import os
 import typing
 from dataclasses import dataclass
 
+from ..model_files import model_file
 from ..numerics.controller import LAWS
 from ..numerics.equations import EQUATION_SETS
 from ..numerics.general_slider import GENERAL
@@ -27,7 +28,7 @@ from ..simulation.plant import ModelError, PlantParams, load_plant
 from ..simulation.scenario import Scenario, SettingError, check_scenario
 from .tasks import model_kind, runner_for
 
-MODEL = "model"  # the axis over MJCF files; every other axis is a Scenario field
+MODEL = "model"  # the axis over models (names or MJCF files); every other axis is a Scenario field
 MAX_SETTINGS = 100_000  # settings in one sweep: each is a row group of the results and a point of the plots
 MAX_VALUES = 10_000  # values on one axis
 UNITS = {
@@ -250,9 +251,16 @@ def expand(
     params: dict = {}
     lines = []
     models = next((a.values for a in axes if a.field == MODEL), (model,))
+    files = {None: None}  # each model as typed (a shipped model's name or a path) -> its file
     for m in models:
+        option = f"--grid model={m}" if any(a.field == MODEL for a in axes) else "--model"
         try:
-            params[m] = check_model(m, f"--grid model={m}" if any(a.field == MODEL for a in axes) else "--model")
+            files[m] = None if m is None else model_file(m)
+        except ValueError as exc:  # a name no shipped model has
+            lines.append(f"{option}: {exc}")
+            continue
+        try:
+            params[files[m]] = check_model(files[m], option)
         except ValueError as exc:
             lines.append(str(exc))
     if lines:
@@ -260,10 +268,10 @@ def expand(
     good, refused = [], []
     for index, values in enumerate(itertools.product(*(a.values for a in axes))):
         fields = dict(base)
-        m = model
+        m = files.get(model, model)
         for a, v in zip(axes, values, strict=True):
             if a.field == MODEL:
-                m = v
+                m = files[v]
             else:
                 fields[a.field] = v
         try:
