@@ -1,13 +1,14 @@
-"""Recompute every results table of README.md from the code, and write them in place.
+"""Recompute every results table of README.md and of the pages in docs/ from the code, and write them in place.
 
-Run:  python scripts/readme_tables.py            # rewrite README.md's tables
-      python scripts/readme_tables.py --check    # exit 1 if any table in README.md differs
+Run:  python scripts/readme_tables.py            # rewrite the tables of README.md and docs/*.md
+      python scripts/readme_tables.py --check    # exit 1 if any table differs
       python scripts/readme_tables.py --only bias conditioning
 
-Each table sits in README.md between ``<!-- table: NAME -->`` and ``<!-- /table -->``; this script
-owns what lies between the two markers. Every figure comes from a run of the library made here,
-with the same settings as the commands the README shows, so no number in a table is typed by hand.
-The speed table is measured by ``python scripts/bench.py`` and is not rewritten here (machine-bound).
+Each table sits in a page between ``<!-- table: NAME -->`` and ``<!-- /table -->``, once in all
+the pages; this script owns what lies between the two markers. Every figure comes from a run of
+the library made here, with the same settings as the commands the pages show, so no number in a
+table is typed by hand. The speed tables (docs/speed.md) are measured by ``python scripts/bench.py``
+and are not rewritten here (machine-bound).
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]  # every page that may hold a table
 MARK = re.compile(r"(<!-- table: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /table -->)", re.S)
 
 
@@ -158,30 +160,43 @@ def main() -> int:
     parser.add_argument("--check", action="store_true", help="compare only; exit 1 if a table differs")
     parser.add_argument("--only", nargs="+", choices=sorted(TABLES), help="recompute only these tables")
     args = parser.parse_args()
-    text = README.read_text(encoding="utf-8")
-    found = {m.group("name") for m in MARK.finditer(text)}
-    unknown = found - set(TABLES)
+    texts = {page: page.read_text(encoding="utf-8") for page in PAGES}
+    where: dict[str, list[str]] = {}  # table -> the pages holding it
+    bodies: dict[str, str] = {}  # table -> what its page holds between the markers
+    for page, text in texts.items():
+        for m in MARK.finditer(text):
+            where.setdefault(m.group("name"), []).append(page.relative_to(ROOT).as_posix())
+            bodies[m.group("name")] = m.group("body")
+    unknown = sorted(set(where) - set(TABLES))
     if unknown:
-        print(f"README.md has tables this script does not know: {sorted(unknown)}", file=sys.stderr)
+        print(f"the pages have tables this script does not know: {unknown} (in {where})", file=sys.stderr)
         return 2
-    wanted = [n for n in TABLES if n in found and (args.only is None or n in args.only)]
+    twice = {name: pages for name, pages in where.items() if len(pages) > 1}
+    if twice:
+        print(f"a table sits in one place only, these are in several: {twice}", file=sys.stderr)
+        return 2
+    wanted = [n for n in TABLES if n in where and (args.only is None or n in args.only)]
     fresh = {}
     for name in wanted:
-        print(f"computing {name} ...", file=sys.stderr)
+        print(f"computing {name} ({where[name][0]}) ...", file=sys.stderr)
         fresh[name] = TABLES[name]().strip() + "\n"
 
     def swap(m: re.Match) -> str:
         name = m.group("name")
         return m.group(1) + fresh.get(name, m.group("body")) + m.group(4)
 
-    new = MARK.sub(swap, text)
     if args.check:
-        stale = [n for n in wanted if re.search(re.escape(fresh[n]), text) is None]
+        stale = [n for n in wanted if bodies[n] != fresh[n]]
         for n in stale:
-            print(f"table {n} differs from the code's", file=sys.stderr)
+            print(f"table {n} ({where[n][0]}) differs from the code's", file=sys.stderr)
         return 1 if stale else 0
-    README.write_text(new, encoding="utf-8")
-    print(f"rewrote {len(fresh)} tables in {README}", file=sys.stderr)
+    rewritten = 0
+    for page, text in texts.items():
+        new = MARK.sub(swap, text)
+        if new != text:
+            page.write_text(new, encoding="utf-8")
+            rewritten += 1
+    print(f"recomputed {len(fresh)} tables; rewrote {rewritten} pages", file=sys.stderr)
     return 0
 
 

@@ -1,4 +1,5 @@
-"""The commands as the tests run them: ``main(argv)`` in-process, or the console script in a subprocess.
+"""The commands as the tests run them: ``main(argv)`` in-process, or the console script in a subprocess;
+and the commands the docs show (README.md and docs/*.md), as a user would paste them.
 
 In-process is the default (a subprocess costs about a second of imports); the subprocess form is
 kept for what only a process shows: signals, a closed stdout, the imports, the exit status itself.
@@ -13,6 +14,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]  # every page a user reads
+COMMAND = re.compile(r"accfb-(sim|mc|sweep|compare|estimate)(\s|$)")
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 # Rerun's command line (``rerun rrd verify``, ``rerun rrd merge``): ``python -m rerun`` runs the same binary
 # but imports the whole SDK first, a second per call; rerun_cli ships with rerun-sdk and imports nothing.
@@ -46,3 +49,25 @@ def call(main, argv, capsys):
         code = exc.code
     out = capsys.readouterr()
     return code, out.out, out.err.strip().splitlines()
+
+
+def documented_commands(pages=PAGES) -> list[tuple[str, str]]:
+    """(page, command) for every ``accfb-*`` command the pages show, as a user would paste it.
+
+    A command is a line of an indented block (four spaces or a tab) or of a fenced block that starts
+    with the command's name (an optional ``$ `` prompt first); a trailing ``# comment`` is dropped.
+    Prose that names a command inline (```accfb-sim --spawn```) is not a command.
+    """
+    found = []
+    for page in pages:
+        name = page.relative_to(ROOT).as_posix()
+        text = page.read_text(encoding="utf-8")
+        fenced = re.findall(r"```[a-z]*\n(.*?)```", text, flags=re.S)
+        outside = re.sub(r"```[a-z]*\n.*?```", "", text, flags=re.S)
+        lines = [line for line in outside.splitlines() if line.startswith(("    ", "\t"))]
+        lines += [line for block in fenced for line in block.splitlines()]
+        for line in lines:
+            stripped = line.strip().removeprefix("$ ")
+            if COMMAND.match(stripped):
+                found.append((name, re.split(r"\s+# ", stripped)[0].strip()))
+    return found

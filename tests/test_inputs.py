@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import re
-import shlex
 from pathlib import Path
 
 import mujoco
@@ -17,7 +15,6 @@ import pytest
 from commands import call
 
 from accfb_mujoco.cli import compare as compare_cli
-from accfb_mujoco.cli import estimate as estimate_cli
 from accfb_mujoco.cli import mc as mc_cli
 from accfb_mujoco.cli import sim as sim_cli
 from accfb_mujoco.cli import sweep as sweep_cli
@@ -439,50 +436,6 @@ def test_help_reads_the_model_instead_of_hard_coding_it():
     source = (Path(sim_cli.__file__)).read_text()
     for literal in ("1 ms", "0.1 m", "-0.4 m/s", "0 -> 1 m"):
         assert literal not in source
-
-
-# ---------------------------------------------------------------------------------------------
-# the README's commands parse as pasted
-
-PARSER_OF = {
-    "accfb-sim": sim_cli.build_parser,
-    "accfb-mc": mc_cli.mc_parser,
-    "accfb-sweep": sweep_cli.sweep_parser,
-    "accfb-compare": compare_cli.parser,
-    "accfb-estimate": estimate_cli.build_parser,
-}
-
-
-def readme_commands() -> list[str]:
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    found = []
-    for line in text.splitlines():
-        stripped = line.strip().removeprefix("$ ")
-        if re.match(r"(accfb-(sim|mc|sweep|compare|estimate))(\s|$)", stripped) and (
-            line.startswith("    ") or line.startswith("\t")
-        ):
-            found.append(stripped.split("  #")[0].split(" # ")[0].strip())
-    for block in re.findall(r"```[a-z]*\n(.*?)```", text, flags=re.S):
-        for line in block.splitlines():
-            stripped = line.strip().removeprefix("$ ")
-            if re.match(r"accfb-(sim|mc|sweep|compare|estimate)(\s|$)", stripped):
-                found.append(stripped.split(" # ")[0].strip())
-    return found
-
-
-def test_readme_has_commands():
-    assert len(readme_commands()) >= 8
-
-
-@pytest.mark.parametrize("command", readme_commands())
-def test_readme_command_parses(command):
-    words = shlex.split(command.split("&&")[0])
-    prog = words[0]
-    assert prog in PARSER_OF, f"README names a command the tests do not know: {prog}"
-    parser = PARSER_OF[prog]()
-    args = parser.parse_args(words[1:])  # an error would exit
-    if prog == "accfb-sim":  # and its settings pass every check that needs no run (figures mode too)
-        sim_cli._jobs(args, parser)
 
 
 def test_figures_mode_guard_is_not_tripped_by_the_defaults(tmp_path):

@@ -77,7 +77,12 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     add = p.add_argument
-    add("--out", metavar="FILE.rrd", help="write one run to this recording (default: the figures)")
+    add(
+        "--out",
+        metavar="FILE.rrd",
+        help="write one run to this recording (default: with --noise-snr, run.rrd in --out-dir; with a chain "
+        "model, MODEL.rrd there, e.g. chain2.rrd; otherwise the figures)",
+    )
     add("--out-dir", metavar="DIR", default="recordings", help="folder for the figures' recordings")
     add(
         "--noise-snr",
@@ -131,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=finite("--t-max"),
         default=default("t_max"),
         help="window length in s: each estimation window restarts (time reset) at t_max; the default keeps "
-        "the supplying window at an age where P(t) is well conditioned for the shipped plant (README)",
+        "the supplying window at an age where P(t) is well conditioned for the shipped plant (docs/estimator.md)",
     )
     add(
         "--windows",
@@ -167,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--reference",
         choices=REFERENCES,
         default=default("reference"),
-        help="'step': a quintic move from 0 and then a hold; 'periodic': out and back, repeated (README)",
+        help="'step': a quintic move from 0 and then a hold; 'periodic': out and back, repeated (docs/estimator.md)",
     )
     add(
         "--accel-bias",
