@@ -1,5 +1,5 @@
 """The docs as a user reads them: README.md is a front page, every page's commands parse as pasted and
-write distinct files, every link lands, and the README's Python example prints what it shows."""
+write distinct files, every link lands, and the pages' Python examples print what they show."""
 
 from __future__ import annotations
 
@@ -120,13 +120,26 @@ def test_no_page_points_at_models_by_path_from_a_command():
         assert "models/" not in command, command
 
 
-def test_the_readme_python_example_prints_what_it_shows(tmp_path, monkeypatch):
-    text = README.read_text(encoding="utf-8")
-    code, shown = re.search(r"```python\n(.*?)```\s*```\n(.*?)```", text, flags=re.S).groups()
-    monkeypatch.chdir(tmp_path)  # it needs no file of the checkout
+EXAMPLES = [  # (page, code, the output the page shows after it)
+    (page, code, shown)
+    for page in PAGES
+    for code, shown in re.findall(r"```python\n(.*?)```\s*```\n(.*?)```", page.read_text(encoding="utf-8"), flags=re.S)
+]
+
+
+def test_the_readme_has_a_python_example_with_its_output():
+    assert [page for page, _, _ in EXAMPLES].count(README) == 1
+
+
+@pytest.mark.parametrize(
+    "page, code, shown", EXAMPLES, ids=[f"{p.relative_to(ROOT).as_posix()}:{i}" for i, (p, _, _) in enumerate(EXAMPLES)]
+)
+def test_a_python_example_prints_what_its_page_shows(page, code, shown, tmp_path, monkeypatch):
+    # the README's runs from an empty folder (an installed wheel); a page's may read the checkout's files
+    monkeypatch.chdir(tmp_path if page == README else ROOT)
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
-        exec(compile(code, "README.md", "exec"), {})
+        exec(compile(code, str(page), "exec"), {})
     lines, expected = printed.getvalue().splitlines(), shown.splitlines()
     assert [NUMBER.sub("#", s) for s in lines] == [NUMBER.sub("#", s) for s in expected]
     for got, want in zip(lines, expected, strict=True):
