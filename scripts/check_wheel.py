@@ -1,6 +1,6 @@
 """A newcomer's install: build the wheel, install it in a fresh virtual environment, and run every
-command of README.md and docs/*.md, and the README's Python example, from an empty folder outside
-the checkout.
+command of README.md and docs/*.md, and every Python example of those pages, from an empty folder
+outside the checkout.
 
 Run:  python scripts/check_wheel.py                 # runs capped at 2000 per command (about 5 minutes)
       python scripts/check_wheel.py --full          # every command exactly as written (1e6 runs: hours)
@@ -36,7 +36,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
-from commands import documented_commands  # noqa: E402  (the same reading of the docs as the tests)
+from commands import PAGES, documented_commands  # noqa: E402  (the same reading of the docs as the tests)
 
 CAP = 2000  # runs per command unless --full
 MY_SLIDER = re.compile(r"^\s+(sed .*> my_slider\.xml)$", re.M)
@@ -153,11 +153,13 @@ def main() -> int:
         failed.append("accfb-sim --model chain9 (one line, exit 2)")
     print(f"{'ok' if code == 2 else 'FAILED'}: an unknown model name: {output}")
 
-    example = re.search(r"```python\n(.*?)```", (ROOT / "README.md").read_text(encoding="utf-8"), re.S).group(1)
-    code, seconds, output = run([python, "-c", example], work, env)
-    print(f"{'ok' if code == 0 else 'FAILED'} ({seconds:.0f} s): the README's Python example\n    {output}")
-    if code != 0:
-        failed.append("the README's Python example")
+    for page in PAGES:  # every Python example, after the commands that wrote the recordings it reads
+        for k, example in enumerate(re.findall(r"```python\n(.*?)```", page.read_text(encoding="utf-8"), re.S)):
+            what = f"the Python example {k + 1} of {page.relative_to(ROOT)}"
+            code, seconds, output = run([python, "-c", example], work, env)
+            print(f"{'ok' if code == 0 else 'FAILED'} ({seconds:.0f} s): {what}\n    " + output.replace("\n", "\n    "))
+            if code != 0:
+                failed.append(what)
 
     total = time.perf_counter() - started
     print(f"\n{len(times)} commands in {sum(times):.0f} s, {total:.0f} s in all")
