@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from .. import interrupts as signals
+from ..model_files import model_file
 from ..recording.writer import OutputError
 from ..simulation.budget import MemoryBudgetError
 from ..simulation.plant import ModelError
@@ -68,6 +69,14 @@ def finite(option: str) -> Callable[[str], float]:
         return value
 
     return parse
+
+
+def model_option(text: str) -> str:
+    """An argparse type for ``--model``: a shipped model's name (``chain2``) or a file path, as a file path."""
+    try:
+        return model_file(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _existing_ancestor(folder: Path) -> Path:

@@ -1,7 +1,7 @@
 """``accfb-estimate``: the algebraic estimator on your own log of acceleration and force.
 
 Run:  accfb-estimate docs/example/slider_log.csv --mass 1 --damping 2 --stiffness 4 --out-csv est.csv
-      accfb-estimate docs/example/slider_log.csv --model models/slider.xml --out recordings/est.rrd
+      accfb-estimate docs/example/slider_log.csv --model slider --out recordings/est.rrd
 """
 
 from __future__ import annotations

@@ -112,7 +112,7 @@ def mc_parser() -> argparse.ArgumentParser:
         "of the estimation and tracking errors over time (mean, p5, p50, p95) and of their per-run RMS "
         f"over {RMS_SPAN}. Memory grows with N + T unless --keep-runs keeps every trace. Runs whose loop "
         "diverged are counted on stderr and in the table's label. A model that is not a single slider "
-        "(--model models/chain2.xml) takes the general path: the same for every cart, RMS over the second "
+        "(--model chain2) takes the general path: the same for every cart, RMS over the second "
         "half of the run (default 6 s), honouring --runs, --seed, --noise-snr, --duration, --accel-bias "
         "(then estimated), --drop-rate, --keep-runs, --memory-budget and --out.",
     )

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 
+from ..model_files import shipped_models
 from ..numerics.controller import LAWS
 from ..numerics.equations import EQUATION_SETS
 from ..numerics.general_slider import GENERAL
@@ -22,10 +23,12 @@ from ..numerics.noise import SEED_MAX, SNR_LIMIT_DB
 from ..numerics.quadrature import QUADRATURES
 from ..numerics.selftuning import MAX_PRIOR
 from ..simulation.scenario import MAX_WINDOWS
-from .common import finite
+from .common import finite, model_option
 from .inputs import default, whole
 
-SHIPPED_MODEL = "the shipped slider.xml"  # what --model means when it is not given (the commands that run the slider)
+SHIPPED_MODEL = (
+    "slider, the shipped slider"  # what --model means when it is not given (the commands that run the slider)
+)
 ESTIMATOR = ("--equations", "--eps", "--t-max", "--windows", "--quadrature")
 
 # flag: (the Scenario field of its default or None, the add_argument keywords). No "default" here: see add().
@@ -33,9 +36,10 @@ SHARED: dict[str, tuple[str | None, dict]] = {
     "--model": (
         None,
         dict(
-            metavar="PATH",
-            help="the plant's MJCF model file: its masses in kg, damping in N*s/m, stiffness in N/m and timestep "
-            "in s are read from it",
+            metavar="MODEL",
+            type=model_option,
+            help=f"the plant's MJCF model: a shipped model's name ({', '.join(shipped_models())}) or a file's path; "
+            "its masses in kg, damping in N*s/m, stiffness in N/m and timestep in s are read from it",
         ),
     ),
     "--equations": (

@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
             f"Fig. 3 ({FIG3_SNR_DB:g} dB, seed {FIG3_SEED}) with the paper's equations and single window, "
             "and Fig. 3 again with the integral set; that mode takes no other option. Open them with: "
             "rerun --bind 127.0.0.1 recordings/*.rrd. A model that is not a single slider (--model "
-            "models/chain2.xml: a chain of carts) takes the general path: one 6 s closed loop with eps and t_max "
+            "chain2: a chain of carts) takes the general path: one 6 s closed loop with eps and t_max "
             "chosen by conditioning, honouring --out, --out-dir, --duration, --noise-snr, --seed, --accel-bias "
             "(then estimated), --drop-rate, --control-period, --spawn and --memory-budget. Exit status: "
             f"{EXIT_DONE} done, {EXIT_USAGE} a bad input, {EXIT_DIVERGED} the closed loop diverged (the recording "
@@ -70,7 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     add = p.add_argument
-    add("--out", metavar="FILE.rrd", help="write one run to this recording (default: the figures)")
+    add(
+        "--out",
+        metavar="FILE.rrd",
+        help="write one run to this recording (default: with --noise-snr, run.rrd in --out-dir; with a chain "
+        "model, MODEL.rrd there, e.g. chain2.rrd; otherwise the figures)",
+    )
     add("--out-dir", metavar="DIR", default="recordings", help="folder for the figures' recordings")
     options.add(p, "--noise-snr", absent="noise-free")
     options.add(p, "--seed")
@@ -104,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--reference",
         choices=REFERENCES,
         default=default("reference"),
-        help="'step': a quintic move from 0 and then a hold; 'periodic': out and back, repeated (README)",
+        help="'step': a quintic move from 0 and then a hold; 'periodic': out and back, repeated (docs/estimator.md)",
     )
     options.add(p, "--accel-bias")
     options.add(p, "--drop-rate")
