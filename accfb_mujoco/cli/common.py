@@ -79,6 +79,31 @@ def model_option(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _same_file(a, b) -> bool:
+    """Whether two paths name the same file: the same inode where both exist (links too), else the same real path."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def check_not_inputs(outputs: dict[str, object], inputs: dict[str, object]) -> None:
+    """Refuse an output that names one of the command's inputs, or the same file as another output.
+
+    ``outputs`` and ``inputs`` map an option (``"--out"``, ``"--model"``, ``"DATA"``) to its path,
+    or to None where it was not given. Nothing a command reads may be written over by it.
+    """
+    given_out = [(o, p) for o, p in outputs.items() if p is not None]
+    for option, path in given_out:
+        for source, read in inputs.items():
+            if read is not None and _same_file(path, read):
+                raise UsageError(f"{option} {path} is the {source} input: it would be overwritten by the output")
+    for i, (option, path) in enumerate(given_out):
+        for other, second in given_out[i + 1 :]:
+            if _same_file(path, second):
+                raise UsageError(f"{option} and {other} name the same file, {path}: give each its own")
+
+
 def _existing_ancestor(folder: Path) -> Path:
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent

@@ -46,6 +46,7 @@ from .common import (
     Parser,
     UsageError,
     check_memory_compare,
+    check_not_inputs,
     check_scenarios,
     check_writable,
     finite,
@@ -156,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out)
         check_out_name(out)
         check_writable(out)
+        check_not_inputs({"--out": out}, {"--model": args.model})
         errors = compare(sc, [args.seed], args.model, args.mismatch, args.closed_loop_each)
         recorded = {n: rms(errors, n)[0] for n in ESTIMATORS}
         lost = [n for n in ESTIMATORS if not np.isfinite(recorded[n])]

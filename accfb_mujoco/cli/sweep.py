@@ -36,6 +36,7 @@ from .common import (
     UsageError,
     check_connect_timeout,
     check_memory_sweep,
+    check_not_inputs,
     check_workers,
     check_writable,
     finite,
@@ -321,6 +322,10 @@ def sweep_main(argv: list[str] | None = None) -> int:
         results_path = None if args.results is None else Path(args.results)
         if results_path is not None:
             check_writable(results_path, ".parquet", "--results")
+        models = {"--model": args.model} | {
+            f"--grid model={s.model}": s.model for s in settings if s.model != args.model
+        }
+        check_not_inputs({"--out": out, "--results": results_path}, models)
         with contextlib.ExitStack() as stack:
             try:
                 stack.enter_context(owned_results(results_path))  # a second sweep on the same file: one line

@@ -1,0 +1,41 @@
+"""No command writes over one of its own inputs: the model, the log, or another output of the same run."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+from commands import call, entry_main
+
+from accfb_mujoco.simulation.plant import default_model_path
+
+# (command, extra arguments, the output option, the input it names: "model" or "data")
+CASES = [
+    ("accfb-sweep", ["--snr", "20", "--runs", "2", "--duration", "0.3", "--scheduler", "none"], "--out", "model"),
+    ("accfb-sweep", ["--snr", "20", "--runs", "2", "--duration", "0.3", "--scheduler", "none"], "--results", "model"),
+    ("accfb-compare", ["--seeds", "2"], "--out", "model"),
+]
+
+
+@pytest.mark.parametrize(("command", "extra", "option", "source"), CASES, ids=[f"{c[0]} {c[2]}" for c in CASES])
+def test_an_output_naming_an_input_is_refused_and_the_input_kept(tmp_path, capsys, command, extra, option, source):
+    suffix = ".parquet" if option == "--results" else ".rrd"
+    model = tmp_path / f"model{suffix}"  # an MJCF file named like an output: MuJoCo reads it by content
+    shutil.copy(default_model_path(), model)
+    before = model.read_bytes()
+    argv = [*extra, "--model", str(model), option, str(model)]
+    if option != "--out":
+        argv += ["--out", str(tmp_path / "other.rrd")]
+    code, _, err = call(entry_main(command), argv, capsys)
+    assert code == 2 and len(err) == 1 and "is the --model input" in err[0], err
+    assert model.read_bytes() == before
+
+
+def test_two_outputs_naming_one_file_are_refused(tmp_path, capsys):
+    out = tmp_path / "same.rrd"
+    code, _, err = call(
+        entry_main("accfb-sweep"),
+        ["--snr", "20", "--runs", "2", "--scheduler", "none", "--out", str(out), "--results", str(out)],
+        capsys,
+    )
+    assert code == 2 and len(err) == 1, err
