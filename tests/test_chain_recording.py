@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from viewer_layout import cut_titles
 
 from accfb_mujoco.numerics.general_estimator import GeneralEstimatorConfig
 from accfb_mujoco.recording import chain as chain_rec
@@ -32,10 +33,14 @@ def test_chain_recording_reads_back(tmp_path):
     assert "reference/slide3/position" in rec.series and "control/u" in rec.series
     assert rec.config["joints"] == ["slide1", "slide2", "slide3"]
     layout = blueprint_layout(out)
-    grids = [c for c in layout["containers"].values() if c["grid_columns"] == len(chain_rec.COLUMNS)]
-    assert len(grids) == 1 and len(grids[0]["contents"]) == 3 * len(chain_rec.COLUMNS) + 5  # a row per cart + 1
+    grids = {c["name"]: c for c in layout["containers"].values() if c["kind"] == 4}
+    figure = grids["Figure: a column per cart"]
+    assert figure["grid_columns"] == 3 and len(figure["contents"]) == 3 * len(chain_rec.COLUMNS)  # a column per cart
+    assert len(grids["Accelerometers, force, initial state"]["contents"]) == 4
     kinds = {v["kind"] for v in layout["views"].values()}
     assert "3D" in kinds
+    assert cut_titles(layout) == []  # every title, and so every colour key, shows whole
+    assert all(v["legend_visible"] is False for v in layout["views"].values() if v["kind"] == "TimeSeries")
 
 
 def test_accfb_sim_takes_the_general_path_for_a_chain(tmp_path, capsys):

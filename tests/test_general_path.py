@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from viewer_layout import cut_titles
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli.compare import main as compare_main
@@ -235,8 +236,10 @@ def test_accfb_mc_on_a_chain_records_bands_per_cart(tmp_path, capsys):
         assert np.all(truth == truth[0])
     assert "per_run/tracking_end" in rec.series and "per_run/stable" in rec.series
     assert rec.config["seeds"] == [3, 4] and rec.config["drop_rate"] == 0.1 and rec.config["dropped_samples"] > 100
-    grids = [c for c in blueprint_layout(out)["containers"].values() if c["grid_columns"] == len(CHAIN_SIGNALS)]
-    assert len(grids) == 2 and all(len(g["contents"]) == 2 * len(CHAIN_SIGNALS) for g in grids)  # bands, RMS
+    grids = {c["name"]: c for c in blueprint_layout(out)["containers"].values()}
+    for name in ("Bands over time: a column per cart", "Per-run RMS"):  # a column per cart, a row per signal
+        assert grids[name]["grid_columns"] == 2 and len(grids[name]["contents"]) == 2 * len(CHAIN_SIGNALS)
+    assert cut_titles(blueprint_layout(out)) == []
 
 
 # --- bad input on the general path ----------------------------------------------------------------

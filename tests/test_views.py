@@ -315,3 +315,45 @@ def test_rerun_verifies_every_kind_of_recording(
     cut = tmp_path / "cut.rrd"  # and the check can fail: a file cut short among good ones
     cut.write_bytes(mc_path.read_bytes()[:-100])
     assert subprocess.run([*RERUN, "rrd", "verify", str(mc_path), str(cut)], capture_output=True).returncode != 0
+
+
+# ---- axes the viewer labels ----------------------------------------------------------------------
+
+
+def _labelled_ticks(lo: float, hi: float) -> int:
+    """How many ticks of the power of ten the viewer labels on a short panel lie in [lo, hi]."""
+    from accfb_mujoco.recording.axes import labelled_step
+
+    step = labelled_step(hi - lo)
+    return int(np.floor(hi / step + 1e-9) - np.ceil(lo / step - 1e-9) + 1)
+
+
+@pytest.mark.parametrize(
+    ("lo", "hi"), [(-0.05, 0.05), (-1e-13, 1e-13), (-44.0, 56.0), (0.0, 5.1), (-0.4, 0.4), (0.99, 1.01), (3.0, 3.0001)]
+)
+def test_a_readable_range_holds_its_data_and_two_labelled_ticks(lo, hi):
+    from accfb_mujoco.recording.axes import readable
+
+    a, b = readable(lo, hi)
+    assert a < lo and hi < b  # the data and its end ticks' labels inside the frame
+    assert _labelled_ticks(a, b) >= 2
+
+
+def test_no_figure_panel_reads_only_zero(figures_dir, mc_path):
+    """Fig. 2's panels V and VIII (errors of 1e-13 in a range of ±0.05), Fig. 3's X, the velocity band."""
+    for path in (figures_dir / "fig2_noise_free.rrd", figures_dir / "fig3_snr25.rrd", mc_path):
+        for view in _views(path):
+            if view.get("y_range"):
+                assert _labelled_ticks(*view["y_range"]) >= 2, (path.name, view["name"], view["y_range"])
+
+
+def test_an_isolated_spike_does_not_set_a_panels_range():
+    t = np.linspace(0.0, 2.0, 2001)
+    error = 0.02 * np.sin(7 * t)
+    error[60] = 10.0  # one sample, 10 m, just after the start
+    panel = next(p for p in recording.PANELS if p.numeral == "V")
+    lo, hi = recording.panel_range(panel, {f"{panel.path}/error": (t, error)})
+    assert hi < 1.0 and lo < -0.02 and hi > 0.02  # the spike runs off the panel; the rest fills it
+    error[60:160] = 0.5  # a transient of 0.1 s is data, not a spike: it is shown
+    lo, hi = recording.panel_range(panel, {f"{panel.path}/error": (t, error)})
+    assert hi > 0.5

@@ -11,9 +11,9 @@ Entity paths, on timeline ``time``, with <joint> the joint's name in the MJCF:
   bias, m/s^2)
 * ``world/...``: the rail, the wall, the carts, the springs, ghosts of x* and x̂ (3D)
 
-The blueprint generalises the paper's figure: a row per cart with its position, position error,
-velocity, velocity error and position integral, then a row with the measurements, the force and
-the estimated initial state; a second tab holds the 3D view.
+The blueprint generalises the paper's figure: a column per cart with its position, position error,
+velocity, velocity error and position integral; a second tab holds the measurements, the force and
+the estimated initial state, a third the 3D view and the configuration.
 
 Run:  python -m accfb_mujoco.recording.chain models/chain2.xml chain2.rrd
 """
@@ -28,9 +28,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .figure import data_range, time_axis, time_panel
+from .axes import data_range, time_axis
+from .figure import time_panel
 from .scene import SCENE_RATE_HZ
-from .styles import COLORS, WIDTHS
+from .styles import COLORS, WIDTHS, key
 from .writer import CONFIG_ENTITY, TIMELINE, app_id, log_config, log_scalars, save_atomically
 
 _WALL_GAP = 0.8  # m: the wall sits this far before the first cart's rest position
@@ -78,11 +79,14 @@ def series_of(tr) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def blueprint(tr, series: dict | None = None) -> rrb.Blueprint:
-    """A row per cart (the paper's columns), a row of measurements and force, and a 3D tab.
+def blueprint(tr, series: dict | None = None, active_tab: int = 0) -> rrb.Blueprint:
+    """A column per cart (a row per quantity of the paper's figure), a tab of the measurements, the
+    force and the estimated initial state, and a 3D tab with the configuration.
 
-    As in the slider's figure: no legends (each title names its colours), y-ranges that fit the
-    data with a margin, the time axis a little past the run, and the cursor at the end.
+    As in the slider's figure: no legends (each title names its colours, in a title short enough
+    to show whole), readable y-ranges that fit the data, the time axis a little past the run, and
+    the cursor at the end. A column per cart leaves each panel wide enough for the time axis to
+    label its seconds (the viewer labels a tick about 60 points from the next).
     """
     joints, sensors = tr.config["joints"], tr.config["sensors"]
     ci = tr.controlled
@@ -102,62 +106,60 @@ def blueprint(tr, series: dict | None = None) -> rrb.Blueprint:
             name=name, axis_x=axis_x, axis_y=rrb.ScalarAxis(range=data_range(data, 1e-3)), plot_legend=hidden, **kwargs
         )
 
-    views = []
-    for k, j in enumerate(joints):
-        for entity, title, unit in COLUMNS:
+    carts = []
+    for entity, title, unit in COLUMNS:
+        for k, j in enumerate(joints):
             contents = [f"state/{j}/{entity}/**"]
-            colours = "error green" if entity.endswith("_error") else "true blue, estimate red"
+            roles = ("true", "estimate") if not entity.endswith("_error") else ()
             if entity == "position" and k == ci:
                 contents.append(f"reference/{j}/position")
-                colours = "reference grey, " + colours
-            views.append(
-                view(
-                    f"{j}: {title} ({unit}): {colours}",
-                    [c.removesuffix("/**") for c in contents],
-                    origin="/",
-                    contents=contents,
-                )
-            )
+                roles = ("reference", *roles)
+            name = f"{j}: {title} ({unit})" + (f": {key(roles)}" if roles else "")
+            carts.append(view(name, [c.removesuffix("/**") for c in contents], origin="/", contents=contents))
     biased = any(p.endswith("/bias/estimate") for p in series)
-    views.append(
+    shared = [
         view(
-            f"accelerometers {', '.join(sensors)} (m/s²): measured orange, true blue"
+            f"accelerometers {', '.join(sensors)} (m/s²): {key(('measured', 'true'))}"
             + ("; bias: estimate red, true grey" if biased else ""),
             ["measurement/"],
             origin="measurement",
-        )
-    )
-    views.append(view("force u (N)", ["control/"], origin="control"))
-    views.append(
+        ),
+        view("force u (N)", ["control/"], origin="control"),
         view(
-            "window's initial positions x̂(t₀) (m): true blue, estimate red",
+            f"window's initial positions x̂(t₀) (m), every cart: {key(('true', 'estimate'))}",
             [f"state/{j}/initial_position" for j in joints],
             origin="/",
             contents=[f"state/{j}/initial_position/**" for j in joints],
-        )
-    )
-    views.append(
+        ),
         view(
-            "window's initial velocities v̂(t₀) (m/s): true blue, estimate red",
+            f"window's initial velocities v̂(t₀) (m/s), every cart: {key(('true', 'estimate'))}",
             [f"state/{j}/initial_velocity" for j in joints],
             origin="/",
             contents=[f"state/{j}/initial_velocity/**" for j in joints],
-        )
-    )
-    views.append(rrb.TextDocumentView(origin=CONFIG_ENTITY, name="configuration"))
-    grid = rrb.Grid(*views, grid_columns=len(COLUMNS), name="Figure: a row per cart")
+        ),
+    ]
+    figure = rrb.Grid(*carts, grid_columns=len(joints), name="Figure: a column per cart")
+    measurements = rrb.Grid(*shared, grid_columns=2, name="Accelerometers, force, initial state")
     rest = tr.config["geometry"]["rest_m"]
     mid = 0.5 * (rest[0] + rest[-1]) + 0.5
-    scene = rrb.Spatial3DView(
-        origin="world",
-        name="Carts in 3D: true (solid), x* (grey frame), x̂ (red frame)",
-        eye_controls=rrb.EyeControls3D(position=(mid, -2.6, 1.2), look_target=(mid, 0.0, 0.0), eye_up=(0, 0, 1)),
+    scene = rrb.Horizontal(
+        rrb.Spatial3DView(
+            origin="world",
+            name="Carts in 3D: true (solid), x* (grey frame), x̂ (red frame)",
+            eye_controls=rrb.EyeControls3D(position=(mid, -2.6, 1.2), look_target=(mid, 0.0, 0.0), eye_up=(0, 0, 1)),
+        ),
+        rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
+        column_shares=[2, 1],
+        name="Carts in 3D",
     )
-    return rrb.Blueprint(rrb.Tabs(grid, scene), time_panel(), collapse_panels=True)
+    return rrb.Blueprint(
+        rrb.Tabs(figure, measurements, scene, active_tab=active_tab), time_panel(), collapse_panels=True
+    )
 
 
-def write(tr, path: str | os.PathLike) -> Path:
-    """Write run 0 of the chain trace to ``path`` as an .rrd file (atomically); return the path."""
+def write(tr, path: str | os.PathLike, active_tab: int = 0) -> Path:
+    """Write run 0 of the chain trace to ``path`` as an .rrd file (atomically), opening on tab
+    ``active_tab``; return the path."""
     series = series_of(tr)
 
     def log(rec: rr.RecordingStream) -> None:
@@ -174,7 +176,7 @@ def write(tr, path: str | os.PathLike) -> Path:
             log_scalars(rec, entity, t, values)
         _log_scene(rec, tr)
 
-    return save_atomically(path, blueprint(tr, series), log, application_id=app_id("chain", path))
+    return save_atomically(path, blueprint(tr, series, active_tab), log, application_id=app_id("chain", path))
 
 
 def _log_scene(rec: rr.RecordingStream, tr) -> None:
@@ -202,13 +204,16 @@ def _log_scene(rec: rr.RecordingStream, tr) -> None:
     pos = rest[None, :] + tr.x[0][keep][:, :c]  # world x of each cart, (K', c)
 
     def boxes(entity: str, role: str, x: np.ndarray, index: list, fill: str) -> None:
-        rec.log(entity, rr.Boxes3D.from_fields(half_sizes=half, colors=COLORS[role], fill_mode=fill), static=True)
+        # only the style is static: static half-sizes would draw the boxes at the origin before
+        # their first centres (the estimate's before eps)
+        rec.log(entity, rr.Boxes3D.from_fields(colors=COLORS[role], fill_mode=fill), static=True)
         centers = np.zeros((x.shape[0], c, 3))
         centers[:, :, 0] = x
+        sizes = np.broadcast_to(half, centers.shape).reshape(-1, 3)
         rec.send_columns(
             entity,
             indexes=index,
-            columns=rr.Boxes3D.columns(centers=centers.reshape(-1, 3)).partition([c] * x.shape[0]),
+            columns=rr.Boxes3D.columns(centers=centers.reshape(-1, 3), half_sizes=sizes).partition([c] * x.shape[0]),
         )
 
     boxes("world/carts", "true", pos, time, "solid")
@@ -217,10 +222,13 @@ def _log_scene(rec: rr.RecordingStream, tr) -> None:
     ref[:, 0, 0] = rest[ci] + tr.x_ref[keep, ci]
     rec.log(
         "world/reference",
-        rr.Boxes3D.from_fields(half_sizes=half[ci : ci + 1], colors=COLORS["reference"], fill_mode="majorwireframe"),
+        rr.Boxes3D.from_fields(colors=COLORS["reference"], fill_mode="majorwireframe"),
         static=True,
     )
-    rec.send_columns("world/reference", indexes=time, columns=rr.Boxes3D.columns(centers=ref.reshape(-1, 3)))
+    ref_sizes = np.broadcast_to(half[ci], (ref.shape[0], 3))
+    rec.send_columns(
+        "world/reference", indexes=time, columns=rr.Boxes3D.columns(centers=ref.reshape(-1, 3), half_sizes=ref_sizes)
+    )
     v = tr.est_valid & keep
     if v.any():
         boxes(

@@ -1,6 +1,6 @@
 """A chain's Monte Carlo in Rerun: bands over time, a row per cart, and every run's figures.
 
-The chain recording's layout (:mod:`.chain`: a row per cart) with the slider Monte Carlo's bands
+The chain recording's layout (:mod:`.chain`: a column per cart) with the slider Monte Carlo's bands
 (:mod:`.montecarlo`: the p5–p95 band filled, the mean gold, the median red, the truth blue).
 Entity paths, with <joint> the joint's name in the MJCF and <signal> one of
 :data:`~accfb_mujoco.numerics.chain_signals.CHAIN_SIGNALS`:
@@ -26,7 +26,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..numerics.chain_signals import CHAIN_SIGNALS, RMS_LABELS, RMS_SYMBOLS, SYMBOLS, is_initial
-from .figure import data_range, time_axis, time_panel
+from .axes import data_range, time_axis
+from .figure import time_panel
 from .montecarlo import KEY, log_band
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
@@ -37,8 +38,9 @@ PER_RUN = {  # per_run/<name>: (title, unit); {cart} and {end} are the controlle
 
 
 def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
-    """Band views in a row per cart (a column per signal), per-run RMS in the same grid, per-run
-    figures and the table. y-ranges hold each band and its truth, with a margin."""
+    """Band views in a column per cart (a row per signal), per-run RMS in the same grid, per-run
+    figures and the table. y-ranges hold each band and its truth, readably; a column per cart
+    leaves each panel wide enough for its time axis to label the seconds."""
     joints = result.joints
     axis = time_axis(float(result.t[-1])) if result.t.size else None
     hidden = rrb.PlotLegend(visible=False)
@@ -54,16 +56,16 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
         *[
             rrb.TimeSeriesView(
                 origin=f"mc/{j}/{s}",
-                name=f"{j} {SYMBOLS[s]} ({unit}): {label}: {KEY}" + (", true blue" if s in RMS_LABELS else ""),
+                name=f"{j} {SYMBOLS[s]} ({unit}): {KEY}" + (", true blue" if s in RMS_LABELS else ""),
                 axis_x=axis,
                 axis_y=y_axis(f"{j}/{s}"),
                 plot_legend=hidden,
             )
+            for s, (_, unit) in CHAIN_SIGNALS.items()
             for j in joints
-            for s, (label, unit) in CHAIN_SIGNALS.items()
         ],
-        grid_columns=len(CHAIN_SIGNALS),
-        name="Bands over time: a row per cart",
+        grid_columns=len(joints),
+        name="Bands over time: a column per cart",
     )
     n = result.final["stable"].size
     lo, hi = result.config["rms_window_s"]
@@ -74,13 +76,12 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
             rrb.BarChartView(
                 origin=f"rms_chart/{j}/{s}",
                 plot_legend=hidden,
-                name=f"{j} {RMS_SYMBOLS[s]} ({unit}): RMS over {lo:g}–{hi:g} s of each run "
-                f"(0–{n - 1}): {RMS_LABELS.get(s, label)}",
+                name=f"{j} {RMS_SYMBOLS[s]} ({unit}): RMS over {lo:g}–{hi:g} s of each run (0–{n - 1})",
             )
+            for s, (_, unit) in CHAIN_SIGNALS.items()
             for j in joints
-            for s, (label, unit) in CHAIN_SIGNALS.items()
         ],
-        grid_columns=len(CHAIN_SIGNALS),
+        grid_columns=len(joints),
         name="Per-run RMS",
     )
     figures = rrb.Grid(

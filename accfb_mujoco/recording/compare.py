@@ -14,7 +14,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .figure import time_axis, time_panel
+from .axes import time_axis
+from .figure import time_panel
 from .writer import SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
 COLOR_NAMES = {

@@ -11,13 +11,13 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..numerics.metrics import X_HAT, X_INT_HAT, XDOT_HAT, run_errors
+from .axes import body_extent, data_range, readable, time_axis
 from .scene import log_scene
 from .styles import COLORS, WIDTHS, key
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, TIMELINE, app_id, log_config, log_scalars, save_atomically
 
 BIAS = "estimator/bias_estimate"
 BIAS_TRUE = "estimator/bias_true"
-PAD = 0.1  # of a panel's y span, above and below: the end ticks' labels are not cut by the frame
 
 
 @dataclass(frozen=True)
@@ -283,40 +283,18 @@ def _values(series: dict, paths) -> np.ndarray:
     return got[np.isfinite(got)]
 
 
-def _padded(lo: float, hi: float) -> tuple[float, float]:
-    pad = PAD * (hi - lo)
-    return float(lo - pad), float(hi + pad)
-
-
 def panel_range(panel: Panel, series: dict[str, tuple[np.ndarray, np.ndarray]] | None) -> tuple[float, float]:
-    """The paper's printed y-range, widened where the data would be clipped, and padded by :data:`PAD`."""
+    """The paper's printed y-range, widened where the data would be clipped, readable (:func:`readable`).
+
+    The data's extent is that of its body (:func:`body_extent`): an isolated early spike runs off
+    the panel rather than squashing every other curve flat.
+    """
     lo, hi = panel.y_range
     values = _values(series or {}, [f"{panel.path}/{s}" for s in panel.series])
-    if values.size and (values.min() < lo or values.max() > hi):
-        lo, hi = min(lo, values.min()), max(hi, values.max())
-    return _padded(lo, hi)
-
-
-def data_range(values: np.ndarray, least_span: float) -> tuple[float, float]:
-    """A y-range around ``values``, at least ``least_span`` wide, so that values that agree to
-    rounding (1e-13) are drawn as one line rather than magnified into noise."""
-    if not values.size:
-        return _padded(-0.5 * least_span, 0.5 * least_span)
-    lo, hi = float(values.min()), float(values.max())
-    mid, half = 0.5 * (lo + hi), 0.5 * max(hi - lo, least_span)
-    return _padded(mid - half, mid + half)
-
-
-def time_axis(end: float | None) -> rrb.TimeAxis | None:
-    """A run of ``end`` s on the x-axis, with a margin so that the last tick's label is not cut."""
-    if end is None or not end > 0:
-        return None
-    return rrb.TimeAxis(
-        view_range=rrb.TimeRange(
-            start=rrb.TimeRangeBoundary.absolute(seconds=-0.02 * end),
-            end=rrb.TimeRangeBoundary.absolute(seconds=1.04 * end),
-        )
-    )
+    if values.size:
+        body_lo, body_hi = body_extent(values)
+        lo, hi = min(lo, body_lo), max(hi, body_hi)
+    return readable(lo, hi)
 
 
 def _time_axis(series: dict) -> rrb.TimeAxis | None:
@@ -408,7 +386,7 @@ def _identification_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
                 origin=EXCITED,
                 name="Identification trusted (excited): 1 yes, 0 no (the prior or the last trusted model in use)",
                 axis_x=time_axis,
-                axis_y=rrb.ScalarAxis(range=_padded(0.0, 1.0)),
+                axis_y=rrb.ScalarAxis(range=readable(0.0, 1.0)),
                 plot_legend=rrb.PlotLegend(visible=False),
             )
         )

@@ -20,7 +20,8 @@ import rerun.blueprint as rrb
 
 from ..numerics.metrics import RMS_LABEL, run_errors
 from ..numerics.statistics import rms_label
-from .figure import data_range, time_axis, time_panel
+from .axes import data_range, time_axis
+from .figure import time_panel
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
 BAND_ROWS = ("mean", "p5", "p50", "p95")

@@ -52,10 +52,13 @@ def log_scene(rec: rr.RecordingStream, trace) -> None:
     time = [rr.TimeColumn(TIMELINE, duration=trace.t[keep])]
 
     def cart(entity: str, role: str, x: np.ndarray, t: list, fill: str) -> None:
-        rec.log(entity, rr.Boxes3D(half_sizes=[[hx, hy, hz]], colors=COLORS[role], fill_mode=fill), static=True)
+        # only the style is static: a static half-size would draw the box at the origin before its
+        # first centre (the estimate's before eps)
+        rec.log(entity, rr.Boxes3D.from_fields(colors=COLORS[role], fill_mode=fill), static=True)
         centers = np.tile([ox, oy, oz], (x.size, 1))
         centers[:, 0] += x
-        rec.send_columns(entity, indexes=t, columns=rr.Boxes3D.columns(centers=centers))
+        sizes = np.tile([hx, hy, hz], (x.size, 1))
+        rec.send_columns(entity, indexes=t, columns=rr.Boxes3D.columns(centers=centers, half_sizes=sizes))
 
     cart("world/cart", "true", trace.x[keep], time, "solid")
     cart("world/reference", "reference", trace.x_ref[keep], time, "majorwireframe")

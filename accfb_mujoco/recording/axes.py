@@ -1,0 +1,86 @@
+"""Axis ranges that the viewer labels readably: y-ranges with at least two labelled ticks, a time
+axis a little past the run, and ranges that an isolated early spike does not set.
+
+The viewer's plots put ticks at powers of ten only, on the y-axis as on the time axis, and label a
+tick only when its neighbours are far enough away (about 20 points apart on the y-axis, 60 on the
+time axis). A panel about 140 points tall therefore labels a power of ten only when the range spans
+at most :data:`MAX_STEPS` of it; a range of ±0.06, say, spans 12 steps of 0.01 (too close to be
+labelled) and holds one multiple of 0.1: the axis reads "0" only. :func:`readable` widens such a
+range to the multiples of its power of ten (±0.06 becomes ±0.1, padded), so that the axis always
+reads at least two values.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import rerun.blueprint as rrb
+
+PAD = 0.1  # of a panel's y span, above and below: the end ticks' labels are not cut by the frame
+MAX_STEPS = 5  # the most steps of a power of ten that a short panel still labels
+SPIKE_QUANTILES = (0.005, 0.995)  # the body of a panel's values: what an isolated spike does not move
+SPIKE_FACTOR = 3.0  # the full extent is shown unless it is more than this many times the body's
+
+
+def padded(lo: float, hi: float) -> tuple[float, float]:
+    """``[lo, hi]`` widened by :data:`PAD` of its span on each side."""
+    pad = PAD * (hi - lo)
+    return float(lo - pad), float(hi + pad)
+
+
+def labelled_step(span: float) -> float:
+    """The smallest power of ten that a range of ``span`` spans at most :data:`MAX_STEPS` times."""
+    step = 10.0 ** math.floor(math.log10(span))
+    while span / step > MAX_STEPS:
+        step *= 10.0
+    return step
+
+
+def readable(lo: float, hi: float) -> tuple[float, float]:
+    """The padded range ``[lo, hi]``, widened where needed so that the axis labels two ticks or more.
+
+    Where the padded range holds fewer than two multiples of :func:`labelled_step`, it is widened
+    to the multiples of that step around ``[lo, hi]`` and padded again.
+    """
+    a, b = padded(lo, hi)
+    if not (np.isfinite(a) and np.isfinite(b) and b > a):
+        return a, b
+    step = labelled_step(b - a)
+    if math.floor(b / step) - math.ceil(a / step) + 1 >= 2:
+        return a, b
+    return padded(math.floor(lo / step) * step, math.ceil(hi / step) * step)
+
+
+def body_extent(values: np.ndarray) -> tuple[float, float]:
+    """``(min, max)`` of ``values``, or of their body (:data:`SPIKE_QUANTILES`) where a few outliers
+    stretch the extent more than :data:`SPIKE_FACTOR` times: a spike runs off the panel instead of
+    squashing every other curve flat."""
+    lo, hi = float(values.min()), float(values.max())
+    q_lo, q_hi = (float(q) for q in np.quantile(values, SPIKE_QUANTILES))
+    if hi - lo > SPIKE_FACTOR * (q_hi - q_lo):
+        return q_lo, q_hi
+    return lo, hi
+
+
+def data_range(values: np.ndarray, least_span: float) -> tuple[float, float]:
+    """A readable y-range around the body of ``values`` (:func:`body_extent`), at least ``least_span``
+    wide, so that values that agree to rounding (1e-13) are drawn as one line rather than magnified
+    into noise."""
+    if not values.size:
+        return readable(-0.5 * least_span, 0.5 * least_span)
+    lo, hi = body_extent(values)
+    mid, half = 0.5 * (lo + hi), 0.5 * max(hi - lo, least_span)
+    return readable(mid - half, mid + half)
+
+
+def time_axis(end: float | None) -> rrb.TimeAxis | None:
+    """A run of ``end`` s on the x-axis, with a margin so that the last tick's label is not cut."""
+    if end is None or not end > 0:
+        return None
+    return rrb.TimeAxis(
+        view_range=rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.absolute(seconds=-0.02 * end),
+            end=rrb.TimeRangeBoundary.absolute(seconds=1.04 * end),
+        )
+    )
