@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from viewer_layout import cut_titles
 
 from accfb_mujoco import EstimatorConfig, estimate, recording
 from accfb_mujoco.cli.estimate import main
@@ -63,9 +64,11 @@ def test_example_log_is_estimated_to_rounding(tmp_path, capsys):
         assert t[0] >= eps - 1e-9 and t.size == np.isfinite(expected.x).sum()
         assert np.abs(e).max() <= 1e-11  # the example is noise-free: rounding only (1e-13 measured)
     assert rec.config["plant"]["stiffness"] == PARAMS.stiffness and rec.config["truth"] == ["position", "velocity"]
-    origins = {v["origin"] for v in recording.blueprint_layout(out_rrd)["views"].values()}
+    layout = recording.blueprint_layout(out_rrd)
+    origins = {v["origin"] for v in layout["views"].values()}
     assert {f"panels/{p}" for p in ERRORS} <= origins
     assert not any("tracking" in o for o in origins)  # a log has no reference
+    _titles_name_only_what_the_log_has(layout, log.t[-1])
 
 
 def test_model_and_physical_options_agree(tmp_path):
@@ -107,8 +110,22 @@ def test_irregular_log_without_truth_records_only_what_it_allows(tmp_path):
     assert not any(p.endswith(("/true", "/error")) for p in rec.series)
     assert "estimator/bias_estimate" in rec.series and "panels/04_position/estimate" in rec.series
     assert rec["panels/10_acceleration/measured"][0].size == t.size - 1  # the dropped sample is not drawn
-    origins = {v["origin"] for v in recording.blueprint_layout(out_rrd)["views"].values()}
+    layout = recording.blueprint_layout(out_rrd)
+    origins = {v["origin"] for v in layout["views"].values()}
     assert not origins & {f"panels/{p}" for p in ERRORS}
+    _titles_name_only_what_the_log_has(layout, t[-1])
+    assert not any("true" in (v["name"] or "") for v in layout["views"].values())  # no truth in this log
+
+
+def _titles_name_only_what_the_log_has(layout: dict, end: float) -> None:
+    """No reference, no true acceleration, no legend; the time axis past the log's end, the cursor at the end."""
+    series = [v for v in layout["views"].values() if v["kind"] == "TimeSeries"]
+    assert series and not any("reference" in v["name"] for v in series)
+    assert not any("true" in v["name"] for v in series if v["origin"].lstrip("/") == "panels/10_acceleration")
+    assert all(v["legend_visible"] is False for v in series)
+    assert all(v["x_range"][0] < 0 and v["x_range"][1] > 1.02 * end for v in series)  # the last tick's label fits
+    assert layout["time_panel"] == {"timeline": "time", "play_state": 3}
+    assert cut_titles(layout) == []
 
 
 HEADER = "t,acceleration,force\n"

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from rerun.chunk import RrdReader
 
 import accfb_mujoco
 from accfb_mujoco.cli import mc as mc_cli
@@ -148,7 +149,15 @@ def test_mc_identify_records_each_runs_final_estimates_on_the_run_timeline(tmp_p
         assert np.array_equal(runs, [0, 1, 2])
         assert np.max(np.abs(values / true - 1)) < 0.02, (name, values)  # 60 dB, 1 s
         assert np.unique(values).size == 3  # three noise streams, three estimates
+        bars = next(  # the bar chart draws each run's deviation from the truth: bars start at 0
+            np.array(chunk.to_record_batch().column("BarChart:values").to_pylist()[-1][0]["buffer"])
+            for chunk in RrdReader(str(out)).stream()
+            if str(chunk.entity_path) == f"/per_run_chart/identification/{name}"
+        )
+        np.testing.assert_array_equal(bars, values - true)
     assert "rms/x_err" in rec.series  # beside the per-run RMS
+    titles = [v["name"] for v in blueprint_layout(out)["views"].values() if v["kind"] == "BarChart"]
+    assert "Final identified mass − true 1 kg, each run (runs 0–2) (kg)" in titles
 
 
 def test_mc_per_run_identification_does_not_depend_on_the_blocks():

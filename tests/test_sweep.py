@@ -17,6 +17,8 @@ import psutil
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from rerun.chunk import RrdReader
+from viewer_layout import cut_titles
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli import sweep as sweep_cli
@@ -333,10 +335,18 @@ def test_the_recording_draws_each_figure_against_each_swept_field(reference):
     np.testing.assert_array_equal(x, [0, 1])
     layout = recording.blueprint_layout(out)
     tabs = sorted(c["name"] for c in layout["containers"].values() if c["kind"] == 4)
-    assert tabs == [
-        "equations, x 0 paper, 1 integral; noise_snr_db: red 20, blue 30",
-        "noise_snr_db, x in dB; equations: red paper, blue integral",
-    ]
+    assert tabs == ["equations", "noise_snr_db"]  # short: every tab shows in the row; the key is a text view
+    assert cut_titles(layout) == []
+    keys = {v["origin"].lstrip("/"): v["name"] for v in layout["views"].values() if v["kind"] == "TextDocument"}
+    assert keys.get("sweep_key/noise_snr_db") == keys.get("sweep_key/equations") == "Axis and colours"
+    texts = {}
+    for chunk in RrdReader(str(out)).stream():
+        batch = chunk.to_record_batch()
+        if str(chunk.entity_path).startswith("/sweep_key/") and "TextDocument:text" in batch.schema.names:
+            texts[str(chunk.entity_path).lstrip("/")] = batch.column("TextDocument:text").to_pylist()[-1][0]
+    assert "noise_snr_db, in dB" in texts["sweep_key/noise_snr_db"]
+    assert "(equations): red paper, blue integral" in texts["sweep_key/noise_snr_db"]
+    assert "0 paper, 1 integral" in texts["sweep_key/equations"] and "red 20, blue 30" in texts["sweep_key/equations"]
     names = {v["name"] for v in layout["views"].values() if v.get("name")}
     assert "position estimation error x − x̂: RMS (log10 m); median line, p5 ▼, p95 ▲" in names
     assert "position estimation error x − x̂: RMS (log10 m); median dots, p5 ▼, p95 ▲" in names

@@ -1,6 +1,7 @@
 """What the viewer shows: one viewer on loopback, a layout per recording, labels it can draw, every
 panel's data in view, and the 3D scene drawn from the model."""
 
+import re
 import subprocess
 import unicodedata
 from dataclasses import replace
@@ -236,6 +237,21 @@ def test_compare_draws_log_abs_errors_and_sweep_log_rms(compare_recording, sweep
     np.testing.assert_allclose(logged, np.log10(np.abs(signed)), rtol=1e-15)
     names = [v["name"] for v in _views(out)]
     assert sum(n.startswith("log10 abs(") for n in names) == 3
+    keys = [v for v in _views(out) if (v["origin"] or "").lstrip("/") == "compare_key"]
+    assert len(keys) == 2  # the colour key on both tabs, the log10 and the signed errors
+    key = next(
+        chunk.to_record_batch().column("TextDocument:text").to_pylist()[-1][0]
+        for chunk in RrdReader(str(out)).stream()
+        if str(chunk.entity_path) == "/compare_key"
+    )
+    from accfb_mujoco.recording.styles import PALETTE
+    from accfb_mujoco.simulation.compare import COLORS, ESTIMATORS
+
+    assert not re.search(r"\(\d+, \d+, \d+\)", key)  # colours by name, never as (140, 86, 75)
+    for name, color in zip(ESTIMATORS, COLORS, strict=True):
+        assert f"{name} {PALETTE[tuple(color)]}" in key
+    with pytest.raises(ValueError, match="no name"):
+        recording.styles.color_name((1, 2, 3))
     out = sweep_path
     rec = recording.load(out)
     _, median = rec["sweep/noise_snr_db/x_err/s0/median"]

@@ -16,16 +16,8 @@ import rerun.blueprint as rrb
 
 from .axes import time_axis
 from .figure import time_panel
+from .styles import color_name
 from .writer import SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
-
-COLOR_NAMES = {
-    (214, 39, 40): "red",
-    (227, 119, 194): "pink",
-    (44, 160, 44): "green",
-    (152, 223, 138): "light green",
-    (255, 127, 14): "orange",
-    (31, 119, 180): "blue",
-}
 
 
 def write_comparison(series: dict, styles: dict, quantities: dict, path, summary: str, config: dict) -> Path:
@@ -34,7 +26,7 @@ def write_comparison(series: dict, styles: dict, quantities: dict, path, summary
     ``styles`` is drawn wide, so that it shows around an estimator whose errors equal its own."""
     ends = [t[-1] for t, _ in series.values() if t.size]
     axis = time_axis(float(max(ends))) if ends else None
-    key = ", ".join(f"{name} {COLOR_NAMES.get(tuple(color), str(tuple(color)))}" for name, color in styles.values())
+    key = ", ".join(f"{name} {color_name(color)}" for name, color in styles.values())
     key += " (the first drawn wide: where another equals it, it shows as a halo)"
 
     def log_name(label: str) -> str:  # "x − x̂ (m)" -> "log10 abs(x − x̂) (log10 m)"
@@ -55,10 +47,15 @@ def write_comparison(series: dict, styles: dict, quantities: dict, path, summary
             rrb.Vertical(
                 *logs,
                 rrb.TextDocumentView(origin="compare_key", name="Colours"),
-                row_shares=[3, 3, 3, 1],
+                row_shares=[3] * len(quantities) + [1],
                 name="abs(error), log10",
             ),
-            rrb.Vertical(*signed, name="Signed errors"),
+            rrb.Vertical(
+                *signed,
+                rrb.TextDocumentView(origin="compare_key", name="Colours"),
+                row_shares=[3] * len(quantities) + [1],
+                name="Signed errors",
+            ),
             rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Table"),
         ),
         time_panel(),

@@ -16,7 +16,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..numerics.logdata import integral_of_position
-from .figure import BIAS, CONTROL, PANELS, panel_range
+from .axes import data_range, time_axis
+from .figure import BIAS, CONTROL, PANELS, panel_range, time_panel
 from .styles import COLORS, WIDTHS
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
@@ -65,26 +66,45 @@ def series_of_estimate(log, result) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 
 def estimate_blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]]) -> rrb.Blueprint:
-    """The figure's grid with only the panels that have data, then the force and the configuration."""
+    """The figure's grid with only the panels that have data, then the force and the configuration.
+
+    As in the figure: titles that name the colours of the series the log has (no reference, a
+    truth only where the log holds one), no legends, readable y-ranges, the time axis a little
+    past the log's end (so that its last tick's label is not cut), and the cursor at the end.
+    """
     panels = [p for p in PANELS if any(f"{p.path}/{role}" in series for role in p.series)]
+    ends = [t[-1] for t, _ in series.values() if t.size]
+    axis_x = time_axis(float(max(ends))) if ends else None
+    hidden = rrb.PlotLegend(visible=False)
     views = [
         rrb.TimeSeriesView(
             origin=p.path,
-            name=p.name,
+            name=p.name_with([role for role in p.series if f"{p.path}/{role}" in series]),
+            axis_x=axis_x,
             axis_y=rrb.ScalarAxis(range=panel_range(p, series)),
-            plot_legend=rrb.PlotLegend(corner=rrb.components.Corner2D.RightBottom),
+            plot_legend=hidden,
         )
         for p in panels
     ]
     grid = rrb.Grid(*views, grid_columns=3, name="Figure (the panels the log allows)")
-    side = [rrb.TimeSeriesView(origin="control", name="Force u (N)")]
+    side = [rrb.TimeSeriesView(origin="control", name="Force u (N)", axis_x=axis_x, plot_legend=hidden)]
     if BIAS in series:
-        side.append(rrb.TimeSeriesView(origin="estimator", contents=[BIAS], name="Accelerometer bias β (m/s²)"))
+        side.append(
+            rrb.TimeSeriesView(
+                origin="estimator",
+                contents=[BIAS],
+                name="Accelerometer bias β̂ (m/s²)",
+                axis_x=axis_x,
+                axis_y=rrb.ScalarAxis(range=data_range(series[BIAS][1], 0.02)),
+                plot_legend=hidden,
+            )
+        )
     side += [
         rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Error figures"),
         rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
     ]
-    return rrb.Blueprint(rrb.Tabs(grid, rrb.Vertical(*side, name="Force and configuration")), collapse_panels=True)
+    tabs = rrb.Tabs(grid, rrb.Vertical(*side, name="Force and configuration"))
+    return rrb.Blueprint(tabs, time_panel(), collapse_panels=True)
 
 
 def write_estimate(

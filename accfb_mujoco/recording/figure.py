@@ -33,8 +33,13 @@ class Panel:
     @property
     def name(self) -> str:
         """The title the viewer shows: numeral, quantity and, with several series, their colours."""
+        return self.name_with(self.series)
+
+    def name_with(self, roles) -> str:
+        """The title of the panel showing only the series ``roles`` (a log's has no reference)."""
         text = f"{self.numeral}. {self.title}"
-        return f"{text}: {key(self.series)}" if len(self.series) > 1 else text
+        roles = [r for r in self.series if r in roles]
+        return f"{text}: {key(roles)}" if len(roles) > 1 else text
 
 
 PANELS = (

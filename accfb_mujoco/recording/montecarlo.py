@@ -96,14 +96,16 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
     )
     tabs = [bands] if result is not None and result.rms is None else [bands, rms]  # split: no per-run arrays
     if result is not None and result.identification is not None:
-        true, nan = (result.config or {}).get("plant") or {}, float("nan")
+        true = (result.config or {}).get("plant") or {}
         tabs.append(
             rrb.Grid(
                 *[
                     rrb.BarChartView(
                         origin=f"per_run_chart/identification/{name}",
                         plot_legend=hidden,
-                        name=f"Final identified {name} of each run{runs} ({unit}; true {true.get(name, nan):g})",
+                        name=f"Final identified {name} − true {true[name]:g} {unit}, each run{runs} ({unit})"
+                        if name in true
+                        else f"Final identified {name} of each run{runs} ({unit})",
                     )
                     for name, unit in IDENTIFIED_UNITS.items()
                 ],
@@ -156,8 +158,12 @@ def write_mc(result, path: str | os.PathLike, signals: dict, summary: str, trace
             rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name], color=(214, 39, 40)), static=True)
             runs = np.arange(result.rms[name].size)
             log_scalars(rec, f"rms/{name}", runs, result.rms[name], timeline="run")
+        truth = (result.config or {}).get("plant") or {}
         for name, values in (result.identification or {}).items():
-            rec.log(f"per_run_chart/identification/{name}", rr.BarChart(values, color=(214, 39, 40)), static=True)
+            # bars start at 0: drawn as the deviation from the true value, the spread shows (the
+            # values themselves stay on per_run/identification/<name>)
+            deviation = values - truth[name] if name in truth else values
+            rec.log(f"per_run_chart/identification/{name}", rr.BarChart(deviation, color=(214, 39, 40)), static=True)
             log_scalars(rec, f"per_run/identification/{name}", np.arange(values.size), values, timeline="run")
         for k, tr in enumerate(traces or []):
             e = run_errors(tr)

@@ -181,10 +181,12 @@ def load(path: str | os.PathLike, recording_id: str | None = None) -> Recording:
 def blueprint_layout(path: str | os.PathLike) -> dict:
     """The default blueprint stored in an .rrd file, as plain data.
 
-    Returns ``{"views": {id: {"kind", "name", "origin", "contents", "y_range", "legend_visible"}},
+    Returns ``{"views": {id: {"kind", "name", "origin", "contents", "y_range", "x_range",
+    "legend_visible"}},
     "containers": {id: {"kind", "contents", "grid_columns", "name", "active_tab"}}, "time_panel":
     {"timeline", "play_state"}, "application_id": str}``; container kinds follow Rerun's
-    ContainerKind (1 tabs, 4 a grid), play states its PlayState (3 following).
+    ContainerKind (1 tabs, 4 a grid), play states its PlayState (3 following). ``x_range`` is a
+    time axis's fixed range in s (on the ``time`` timeline), where the blueprint sets one.
     """
     reader = _reader(path)
     views: dict[str, dict] = {}
@@ -215,6 +217,16 @@ def blueprint_layout(path: str | os.PathLike) -> dict:
                 )
             elif entity.startswith("view/") and entity.endswith("/ScalarAxis"):
                 views.setdefault("/".join(entity.split("/")[:2]), {})["y_range"] = first(batch, "ScalarAxis:range")
+            elif (
+                entity.startswith("view/")
+                and entity.endswith("/TimeAxis")
+                and "TimeAxis:view_range" in batch.schema.names
+            ):
+                span = first(batch, "TimeAxis:view_range") or {}
+                ends = [span.get(k) for k in ("start", "end")]
+                views.setdefault("/".join(entity.split("/")[:2]), {})["x_range"] = (
+                    tuple(e * 1e-9 for e in ends) if None not in ends else None
+                )
             elif entity.startswith("view/") and entity.endswith("/PlotLegend"):
                 views.setdefault("/".join(entity.split("/")[:2]), {})["legend_visible"] = first(
                     batch, "PlotLegend:visible"

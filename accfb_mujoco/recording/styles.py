@@ -37,3 +37,27 @@ WIDTHS = {"estimate": 5.0, "measured": 3.5, "reference": 2.0, "true": 1.2, "bias
 def key(roles) -> str:
     """The colour key of a panel's series, for its title: "reference grey, true blue, estimate red"."""
     return ", ".join(f"{role.removeprefix('bias_')} {COLOR_NAMES[role]}" for role in roles if role in COLOR_NAMES)
+
+
+# Tableau's ten colours and the light green of the comparison, by name, for the titles and keys
+PALETTE = {
+    (214, 39, 40): "red",
+    (31, 119, 180): "blue",
+    (44, 160, 44): "green",
+    (148, 103, 189): "purple",
+    (255, 127, 14): "orange",
+    (140, 86, 75): "brown",
+    (227, 119, 194): "pink",
+    (127, 127, 127): "grey",
+    (188, 189, 34): "olive",
+    (23, 190, 207): "cyan",
+    (152, 223, 138): "light green",
+}
+
+
+def color_name(color) -> str:
+    """The name of an RGB colour of :data:`PALETTE`; ``ValueError`` for another, which a key could not name."""
+    rgb = tuple(int(c) for c in color)[:3]
+    if rgb not in PALETTE:
+        raise ValueError(f"the colour {rgb} has no name in recording.styles.PALETTE: add it there")
+    return PALETTE[rgb]

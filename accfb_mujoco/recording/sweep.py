@@ -3,8 +3,8 @@
 Rerun's plots draw against the active timeline, and a recording has one at a time, so every tab
 shares the sequence timeline ``swept value``: in the tab of a field, its values sit there scaled
 to whole numbers (eps of 0.02 and 0.05 s at 20 and 50, "eps in ms"; a field of names at 0, 1, 2,
-... in the order typed), as each tab's title says. The other swept fields give the series: one
-colour per combination of their values, named in the title (no legends, as in the other
+... in the order typed), as each tab's text view ("Axis and colours") says. The other swept fields give the series: one
+colour per combination of their values, named in that view (no legends, as in the other
 recordings). Each RMS is drawn as log10 (Rerun's plots have no log axis): the median a line
 (points for a field of names), p5 down-triangles and p95 up-triangles in the same colour; the
 share of runs that diverged is drawn as it is. The values themselves are stored under
@@ -23,23 +23,13 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from .styles import PALETTE as STYLE_PALETTE
 from .writer import SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
 TIMELINE = "swept value"
-# Tableau's ten colours, named for the titles
-PALETTE = [
-    (214, 39, 40),
-    (31, 119, 180),
-    (44, 160, 44),
-    (148, 103, 189),
-    (255, 127, 14),
-    (140, 86, 75),
-    (227, 119, 194),
-    (127, 127, 127),
-    (188, 189, 34),
-    (23, 190, 207),
-]
-PALETTE_NAMES = ["red", "blue", "green", "purple", "orange", "brown", "pink", "grey", "olive", "cyan"]
+KEY_ENTITY = "sweep_key"  # sweep_key/<field>: the axis and colours of the field's tab
+PALETTE = list(STYLE_PALETTE)[:10]  # Tableau's ten colours
+PALETTE_NAMES = [STYLE_PALETTE[c] for c in PALETTE]
 SI_PREFIXES = {0: "", 3: "m", 6: "µ", 9: "n"}
 LIMIT = 2**62  # a position must fit the timeline's int64
 
@@ -146,7 +136,12 @@ def write_sweep(
         # the tab's title: the field, its axis, and the colour of each combination of the others' values
         values = ["/".join(fields[i].labels[c] for i, c in zip(others, combo, strict=True)) for combo in combos]
         key = ", ".join(f"{PALETTE_NAMES[j % 10]} {v}" for j, v in enumerate(values))
-        title = f"{field.name}, x {caption}" + (f"; {'/'.join(fields[i].name for i in others)}: {key}" if key else "")
+        # the tab's title is the field alone (several tabs share one row); its axis and colours
+        # are told in a text view of the tab
+        title = field.name
+        text = f"**x axis:** {field.name}, {caption}."
+        if key:
+            text += f"\n\n**colours** ({'/'.join(fields[i].name for i in others)}): {key}."
         shown = [p for p in places if p is not None]
         axis_x = _view_range(shown)
         legend = rrb.PlotLegend(visible=len(combos) > len(PALETTE))  # colours repeat: then the legend tells
@@ -157,8 +152,11 @@ def write_sweep(
             name = f"{panel.title}; {marks}, p5 ▼, p95 ▲" if panel.log else panel.title
             axis_y = None if panel.log else rrb.ScalarAxis(range=(-0.05, 1.05))  # a share of runs
             views.append(rrb.TimeSeriesView(origin=root, name=name, axis_x=axis_x, axis_y=axis_y, plot_legend=legend))
+        marks_text = "median line" if field.numbers is not None else "median dots"
+        text += f"\n\n**marks:** {marks_text}, p5 ▼, p95 ▲ (log10 of each RMS); the share that diverged as it is."
+        views.append(rrb.TextDocumentView(origin=f"{KEY_ENTITY}/{field.name}", name="Axis and colours"))
         tabs.append(rrb.Grid(*views, grid_columns=2, name=title))
-        drawn.append((field, places, others, combos, names))
+        drawn.append((field, places, others, combos, names, text))
     blueprint_ = rrb.Blueprint(
         rrb.Tabs(*tabs, rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Table"), active_tab=active_tab),
         rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed"),
@@ -167,7 +165,8 @@ def write_sweep(
 
     def log(rec: rr.RecordingStream) -> None:
         log_config(rec, config, summary)
-        for field, places, others, combos, names in drawn:
+        for field, places, others, combos, names, text in drawn:
+            rec.log(f"{KEY_ENTITY}/{field.name}", rr.TextDocument(text, media_type="text/markdown"), static=True)
             for j, combo in enumerate(combos):
                 mine = [(ix, figs) for ix, figs in settings if tuple(ix[i] for i in others) == combo]
                 mine = [(places[ix[fields.index(field)]], figs) for ix, figs in mine]
