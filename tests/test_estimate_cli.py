@@ -184,6 +184,8 @@ def test_npz_with_bad_arrays_names_them(tmp_path, capsys):
         ([*PLANT, "--out-csv", "LOG.csv"], "is the input file"),
         (["--mass", "0", "--damping", "1", "--stiffness", "1", "--out-csv", "o.csv"], "mass must be"),
         (["--mass", "1", "--damping", "1", "--stiffness", "0", "--out-csv", "o.csv"], "unobservable"),
+        (["--mass", "1", "--damping", "-1", "--stiffness", "4", "--out-csv", "o.csv"], "--damping must be >= 0"),
+        (["--mass", "1", "--damping", "2", "--stiffness", "-4", "--out-csv", "o.csv"], "--stiffness must be > 0"),
         ([*PLANT, "--eps", "0", "--out-csv", "o.csv"], "eps must be"),
         ([*PLANT, "--windows", "0", "--out-csv", "o.csv"], "windows must be"),
         (["--model", "missing.xml", "--out-csv", "o.csv"], "missing.xml"),
@@ -210,9 +212,9 @@ def test_a_failed_recording_write_leaves_no_output(tmp_path, capsys, monkeypatch
     log = head(tmp_path / "log.csv", 100)
     out_csv = tmp_path / "est.csv"
     out_csv.write_text("old\n")
-    assert main([str(log), *PLANT, "--out-csv", str(out_csv), "--out", str(tmp_path / "est.rrd")]) == 2
+    assert main([str(log), *PLANT, "--out-csv", str(out_csv), "--out", str(tmp_path / "est.rrd")]) == 1  # as accfb-sim
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "No space left on device" in err
+    assert err.count("\n") == 1 and err.count("No space left on device") == 1 and err.count("cannot write") == 1, err
     assert out_csv.read_text() == "old\n" and sorted(p.name for p in tmp_path.iterdir()) == ["est.csv", "log.csv"]
 
 
@@ -292,7 +294,19 @@ def test_a_failed_csv_write_keeps_the_old_file_and_creates_no_folder(tmp_path, c
     monkeypatch.setattr(logdata.os, "fsync", full)
     out = tmp_path / "est.csv"
     out.write_text("old\n")
-    assert main([str(log), *PLANT, "--out-csv", str(out)]) == 2
-    assert "No space left on device" in capsys.readouterr().err
-    assert main([str(log), *PLANT, "--out-csv", str(tmp_path / "new" / "deeper" / "est.csv")]) == 2
+    assert main([str(log), *PLANT, "--out-csv", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err == f"accfb-estimate: error: cannot write {out}: No space left on device; nothing was replaced\n"
+    assert main([str(log), *PLANT, "--out-csv", str(tmp_path / "new" / "deeper" / "est.csv")]) == 1
     assert out.read_text() == "old\n" and sorted(os.listdir(tmp_path)) == ["est.csv", "log.csv"]
+
+
+def test_a_nearly_unobservable_plant_is_warned_of_as_in_accfb_sim(tmp_path, capsys):
+    """The same check (simulation.plant.conditioning) and the same line as accfb-sim's."""
+    log, out = head(tmp_path / "log.csv", 1100), str(tmp_path / "o.csv")
+    assert main([str(log), "--mass", "100", "--damping", "0", "--stiffness", "0.01", "--out-csv", out]) == 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("accfb-estimate: warning: the plant (m = 100 kg, c = 0 N*s/m")
+    assert "nearly unobservable from acceleration" in err
+    assert main([str(log), *PLANT, "--out-csv", str(tmp_path / "p.csv")]) == 0
+    assert capsys.readouterr().err == ""  # the shipped plant: no warning

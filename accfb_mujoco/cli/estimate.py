@@ -10,7 +10,9 @@ import argparse
 import contextlib
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -19,6 +21,7 @@ from ..numerics.equations import EQUATION_SETS
 from ..numerics.estimator import AlgebraicEstimator, EstimatorConfig
 from ..numerics.logdata import LogError, integral_of_position, read_log, write_csv_atomically
 from ..numerics.quadrature import QUADRATURES
+from ..recording.writer import OutputError
 from .common import HelpFormatter, Parser, UsageError, checked, finite, run_command
 
 PROG = "accfb-estimate"
@@ -46,7 +49,9 @@ nan acceleration cell is a dropped sample.
 output: --out-csv writes the columns t, x_int (m*s), x (m), xdot (m/s), x0 (m), xdot0 (m/s), and
 bias (m/s^2) for the integral-bias set, with empty cells where no estimate exists (before eps).
 --out writes a Rerun recording with the figure's panels that the log allows. Files are written
-whole or not at all. Exit status 2 on a mistake in the input or the options, or a failed write.
+whole or not at all. Exit status 2 on a mistake in the input or the options; 1 when an output
+cannot be written (then neither is). A plant nearly unobservable from acceleration (its
+estimate far more sensitive to noise than the shipped plant's) gets a warning, as in accfb-sim.
 """
 
 
@@ -61,8 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     add("data", metavar="DATA", help="the log: a CSV or NPZ file (see input below)")
     plant = p.add_argument_group("plant (either all three of --mass, --damping, --stiffness, or --model)")
     plant.add_argument("--mass", metavar="KG", type=finite("--mass"), help="m in kg, > 0")
-    plant.add_argument("--damping", metavar="N_S_PER_M", type=finite("--damping"), help="c in N*s/m")
-    plant.add_argument("--stiffness", metavar="N_PER_M", type=finite("--stiffness"), help="k in N/m, nonzero")
+    plant.add_argument("--damping", metavar="N_S_PER_M", type=finite("--damping"), help="c in N*s/m, >= 0")
+    plant.add_argument("--stiffness", metavar="N_PER_M", type=finite("--stiffness"), help="k in N/m, > 0")
     plant.add_argument(
         "--model", metavar="PATH", help="read m, c and k from this MJCF model (for example models/slider.xml)"
     )
@@ -130,7 +135,22 @@ def _plant(args) -> tuple[float, float, float, str]:
     if missing:
         raise UsageError(f"missing {', '.join(missing)}: give all three of --mass, --damping, --stiffness")
     checked(AlgebraicEstimator.from_physical, args.mass, args.damping, args.stiffness)
+    if args.damping < 0:
+        raise UsageError(f"--damping must be >= 0 N*s/m (a damper dissipates energy), got {args.damping:g}")
+    if args.stiffness < 0:
+        raise UsageError(f"--stiffness must be > 0 N/m (a spring pulls the mass back), got {args.stiffness:g}")
     return args.mass, args.damping, args.stiffness, "options"
+
+
+def _conditioning_warning(m: float, c: float, k: float, model, config: EstimatorConfig, duration: float) -> str | None:
+    """The warning every command gives for a nearly unobservable plant (cond P far above the shipped one), or None."""
+    from ..simulation.plant import conditioning, load_plant
+
+    params = replace(load_plant(model).params, mass=m, damping=c, stiffness=k)
+    run = SimpleNamespace(
+        equations=config.equations.name, eps=config.eps, t_max=config.t_max, windows=config.windows, duration=duration
+    )
+    return conditioning(params, run).warning
 
 
 def _check_output(option: str, path: Path, suffix: str, data: Path) -> None:
@@ -209,6 +229,9 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(
                 f"{data}: the log lasts {duration:g} s, shorter than eps = {config.eps:g} s: no estimate would exist"
             )
+        warning = _conditioning_warning(m, c, k, args.model, config, duration)
+        if warning:
+            print(f"{PROG}: warning: {warning}", file=sys.stderr)
         result = checked(estimate, log.t, log.acceleration, log.force, mass=m, damping=c, stiffness=k, config=config)
 
         lines = [_describe(data, log)]
@@ -250,10 +273,10 @@ def main(argv: list[str] | None = None) -> int:
             for folder in created:
                 with contextlib.suppress(OSError):
                     folder.rmdir()  # only if still empty
-            if not isinstance(exc, OSError):
-                raise
-            where = exc.filename or " and ".join(str(p) for p in (out_csv, out_rrd) if p is not None)
-            raise UsageError(f"cannot write {where}: {exc.strerror or exc}; no output was written") from None
+            if not isinstance(exc, OSError) or isinstance(exc, OutputError):
+                raise  # OutputError: exit status 1, its message once, as accfb-sim
+            where = exc.filename or out_csv
+            raise OutputError(f"cannot write {where}: {exc.strerror or exc}") from None
         lines += [f"wrote {p}" for p in (out_csv, out_rrd) if p is not None]
         if summary:
             lines += ["", summary]
