@@ -336,11 +336,11 @@ def test_rerun_verifies_every_kind_of_recording(
 # ---- axes the viewer labels ----------------------------------------------------------------------
 
 
-def _labelled_ticks(lo: float, hi: float) -> int:
-    """How many ticks of the power of ten the viewer labels on a short panel lie in [lo, hi]."""
+def _labelled_ticks(lo: float, hi: float, rows: int = 4) -> int:
+    """How many ticks of the power of ten the viewer labels in a grid of ``rows`` rows lie in [lo, hi]."""
     from accfb_mujoco.recording.axes import labelled_step
 
-    step = labelled_step(hi - lo)
+    step = labelled_step(hi - lo, rows)
     return int(np.floor(hi / step + 1e-9) - np.ceil(lo / step - 1e-9) + 1)
 
 
@@ -357,10 +357,10 @@ def test_a_readable_range_holds_its_data_and_two_labelled_ticks(lo, hi):
 
 def test_no_figure_panel_reads_only_zero(figures_dir, mc_path):
     """Fig. 2's panels V and VIII (errors of 1e-13 in a range of ±0.05), Fig. 3's X, the velocity band."""
-    for path in (figures_dir / "fig2_noise_free.rrd", figures_dir / "fig3_snr25.rrd", mc_path):
+    for path, rows in ((figures_dir / "fig2_noise_free.rrd", 4), (figures_dir / "fig3_snr25.rrd", 4), (mc_path, 3)):
         for view in _views(path):
             if view.get("y_range"):
-                assert _labelled_ticks(*view["y_range"]) >= 2, (path.name, view["name"], view["y_range"])
+                assert _labelled_ticks(*view["y_range"], rows) >= 2, (path.name, view["name"], view["y_range"])
 
 
 def test_an_isolated_spike_does_not_set_a_panels_range():

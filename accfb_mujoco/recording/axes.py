@@ -2,12 +2,12 @@
 axis a little past the run, and ranges that an isolated early spike does not set.
 
 The viewer's plots put ticks at powers of ten only, on the y-axis as on the time axis, and label a
-tick only when its neighbours are far enough away (about 20 points apart on the y-axis, 60 on the
-time axis). A panel about 140 points tall therefore labels a power of ten only when the range spans
-at most :data:`MAX_STEPS` of it; a range of ±0.06, say, spans 12 steps of 0.01 (too close to be
-labelled) and holds one multiple of 0.1: the axis reads "0" only. :func:`readable` widens such a
-range to the multiples of its power of ten (±0.06 becomes ±0.1, padded), so that the axis always
-reads at least two values.
+tick only when its neighbours are far enough away (from about 20 points apart on the y-axis, 60 on
+the time axis). A panel in a grid of ``rows`` rows of a 1000-point window labels a power of ten
+only when the range spans at most :func:`max_steps` of it; a range of ±0.06 in the paper's 4 x 3
+grid, say, spans 12 steps of 0.01 (too close to be labelled) and holds one multiple of 0.1: the
+axis reads "0" only. :func:`readable` widens such a range to the multiples of its power of ten
+(±0.06 becomes ±0.1, padded), so that the axis always reads at least two values.
 """
 
 from __future__ import annotations
@@ -18,7 +18,10 @@ import numpy as np
 import rerun.blueprint as rrb
 
 PAD = 0.1  # of a panel's y span, above and below: the end ticks' labels are not cut by the frame
-MAX_STEPS = 5  # the most steps of a power of ten that a short panel still labels
+WINDOW_HEIGHT = 1000  # points: the docs' screenshots (1600 x 1000)
+WINDOW_CHROME = 110  # points: the viewer's top bar, the row of tabs and the collapsed time panel
+VIEW_CHROME = 45  # points: a view's title bar and its time axis
+TICK_SPACING = 25  # points between two labelled ticks (the viewer fades labels in from 20 to 30)
 SPIKE_QUANTILES = (0.005, 0.995)  # the body of a panel's values: what an isolated spike does not move
 SPIKE_FACTOR = 3.0  # the full extent is shown unless it is more than this many times the body's
 
@@ -29,16 +32,23 @@ def padded(lo: float, hi: float) -> tuple[float, float]:
     return float(lo - pad), float(hi + pad)
 
 
-def labelled_step(span: float) -> float:
-    """The smallest power of ten that a range of ``span`` spans at most :data:`MAX_STEPS` times."""
+def max_steps(rows: int = 4) -> int:
+    """The most steps of a power of ten that a panel in a grid of ``rows`` rows still labels."""
+    height = (WINDOW_HEIGHT - WINDOW_CHROME) / max(1, rows) - VIEW_CHROME
+    return max(2, int(height // TICK_SPACING))
+
+
+def labelled_step(span: float, rows: int = 4) -> float:
+    """The smallest power of ten that a range of ``span`` spans at most :func:`max_steps` times."""
     step = 10.0 ** math.floor(math.log10(span))
-    while span / step > MAX_STEPS:
+    while span / step > max_steps(rows):
         step *= 10.0
     return step
 
 
-def readable(lo: float, hi: float) -> tuple[float, float]:
-    """The padded range ``[lo, hi]``, widened where needed so that the axis labels two ticks or more.
+def readable(lo: float, hi: float, rows: int = 4) -> tuple[float, float]:
+    """The padded range ``[lo, hi]``, widened where needed so that the axis labels two ticks or more
+    in a panel of a grid of ``rows`` rows.
 
     Where the padded range holds fewer than two multiples of :func:`labelled_step`, it is widened
     to the multiples of that step around ``[lo, hi]`` and padded again.
@@ -46,7 +56,7 @@ def readable(lo: float, hi: float) -> tuple[float, float]:
     a, b = padded(lo, hi)
     if not (np.isfinite(a) and np.isfinite(b) and b > a):
         return a, b
-    step = labelled_step(b - a)
+    step = labelled_step(b - a, rows)
     if math.floor(b / step) - math.ceil(a / step) + 1 >= 2:
         return a, b
     return padded(math.floor(lo / step) * step, math.ceil(hi / step) * step)
@@ -63,15 +73,15 @@ def body_extent(values: np.ndarray) -> tuple[float, float]:
     return lo, hi
 
 
-def data_range(values: np.ndarray, least_span: float) -> tuple[float, float]:
+def data_range(values: np.ndarray, least_span: float, rows: int = 4) -> tuple[float, float]:
     """A readable y-range around the body of ``values`` (:func:`body_extent`), at least ``least_span``
     wide, so that values that agree to rounding (1e-13) are drawn as one line rather than magnified
-    into noise."""
+    into noise; readable in a grid of ``rows`` rows."""
     if not values.size:
-        return readable(-0.5 * least_span, 0.5 * least_span)
+        return readable(-0.5 * least_span, 0.5 * least_span, rows)
     lo, hi = body_extent(values)
     mid, half = 0.5 * (lo + hi), 0.5 * max(hi - lo, least_span)
-    return readable(mid - half, mid + half)
+    return readable(mid - half, mid + half, rows)
 
 
 def time_axis(end: float | None) -> rrb.TimeAxis | None:

@@ -95,7 +95,7 @@ def blueprint(tr, series: dict | None = None, active_tab: int = 0) -> rrb.Bluepr
     axis_x = time_axis(float(max(ends))) if ends else None
     hidden = rrb.PlotLegend(visible=False)
 
-    def view(name: str, prefixes: list[str], **kwargs) -> rrb.TimeSeriesView:
+    def view(name: str, prefixes: list[str], rows: int, **kwargs) -> rrb.TimeSeriesView:
         values = [
             v[np.isfinite(v)]
             for path, (_, v) in series.items()
@@ -103,7 +103,11 @@ def blueprint(tr, series: dict | None = None, active_tab: int = 0) -> rrb.Bluepr
         ]
         data = np.concatenate(values) if values else np.empty(0)
         return rrb.TimeSeriesView(
-            name=name, axis_x=axis_x, axis_y=rrb.ScalarAxis(range=data_range(data, 1e-3)), plot_legend=hidden, **kwargs
+            name=name,
+            axis_x=axis_x,
+            axis_y=rrb.ScalarAxis(range=data_range(data, 1e-3, rows)),
+            plot_legend=hidden,
+            **kwargs,
         )
 
     carts = []
@@ -115,25 +119,30 @@ def blueprint(tr, series: dict | None = None, active_tab: int = 0) -> rrb.Bluepr
                 contents.append(f"reference/{j}/position")
                 roles = ("reference", *roles)
             name = f"{j}: {title} ({unit})" + (f": {key(roles)}" if roles else "")
-            carts.append(view(name, [c.removesuffix("/**") for c in contents], origin="/", contents=contents))
+            carts.append(
+                view(name, [c.removesuffix("/**") for c in contents], len(COLUMNS), origin="/", contents=contents)
+            )
     biased = any(p.endswith("/bias/estimate") for p in series)
     shared = [
         view(
             f"accelerometers {', '.join(sensors)} (m/s²): {key(('measured', 'true'))}"
             + ("; bias: estimate red, true grey" if biased else ""),
             ["measurement/"],
+            2,
             origin="measurement",
         ),
-        view("force u (N)", ["control/"], origin="control"),
+        view("force u (N)", ["control/"], 2, origin="control"),
         view(
             f"window's initial positions x̂(t₀) (m), every cart: {key(('true', 'estimate'))}",
             [f"state/{j}/initial_position" for j in joints],
+            2,
             origin="/",
             contents=[f"state/{j}/initial_position/**" for j in joints],
         ),
         view(
             f"window's initial velocities v̂(t₀) (m/s), every cart: {key(('true', 'estimate'))}",
             [f"state/{j}/initial_velocity" for j in joints],
+            2,
             origin="/",
             contents=[f"state/{j}/initial_velocity/**" for j in joints],
         ),

@@ -50,7 +50,7 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
         values = band[1:][np.isfinite(band[1:])]
         if is_initial(name):
             values = np.append(values, [result.true[name]])
-        return rrb.ScalarAxis(range=data_range(values, 1e-12))
+        return rrb.ScalarAxis(range=data_range(values, 1e-12, rows=len(CHAIN_SIGNALS)))
 
     bands = rrb.Grid(
         *[

@@ -14,7 +14,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .axes import time_axis
+from .axes import data_range, time_axis
 from .figure import time_panel
 from .styles import color_name
 from .writer import SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
@@ -34,8 +34,17 @@ def write_comparison(series: dict, styles: dict, quantities: dict, path, summary
         return f"log10 abs({quantity}) (log10 {unit.rstrip(')')})"
 
     hidden = rrb.PlotLegend(visible=False)
+
+    def log_range(quantity: str) -> rrb.ScalarAxis:  # every estimator's log10 abs(error), readably
+        with np.errstate(divide="ignore", invalid="ignore"):
+            values = [np.log10(np.abs(v)) for (q, _), (_, v) in series.items() if q == quantity]
+        values = np.concatenate(values) if values else np.empty(0)
+        return rrb.ScalarAxis(range=data_range(values[np.isfinite(values)], 1.0, rows=len(quantities)))
+
     logs = [
-        rrb.TimeSeriesView(origin=f"compare_log10/{q}", name=log_name(label), axis_x=axis, plot_legend=hidden)
+        rrb.TimeSeriesView(
+            origin=f"compare_log10/{q}", name=log_name(label), axis_x=axis, axis_y=log_range(q), plot_legend=hidden
+        )
         for q, label in quantities.items()
     ]
     signed = [

@@ -81,7 +81,7 @@ def estimate_blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]]) -> rrb.
             origin=p.path,
             name=p.name_with([role for role in p.series if f"{p.path}/{role}" in series]),
             axis_x=axis_x,
-            axis_y=rrb.ScalarAxis(range=panel_range(p, series)),
+            axis_y=rrb.ScalarAxis(range=panel_range(p, series, rows=-(-len(panels) // 3))),
             plot_legend=hidden,
         )
         for p in panels
@@ -95,7 +95,7 @@ def estimate_blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]]) -> rrb.
                 contents=[BIAS],
                 name="Accelerometer bias β̂ (m/s²)",
                 axis_x=axis_x,
-                axis_y=rrb.ScalarAxis(range=data_range(series[BIAS][1], 0.02)),
+                axis_y=rrb.ScalarAxis(range=data_range(series[BIAS][1], 0.02, rows=4)),
                 plot_legend=hidden,
             )
         )

@@ -288,18 +288,21 @@ def _values(series: dict, paths) -> np.ndarray:
     return got[np.isfinite(got)]
 
 
-def panel_range(panel: Panel, series: dict[str, tuple[np.ndarray, np.ndarray]] | None) -> tuple[float, float]:
+def panel_range(
+    panel: Panel, series: dict[str, tuple[np.ndarray, np.ndarray]] | None, rows: int = 4
+) -> tuple[float, float]:
     """The paper's printed y-range, widened where the data would be clipped, readable (:func:`readable`).
 
     The data's extent is that of its body (:func:`body_extent`): an isolated early spike runs off
-    the panel rather than squashing every other curve flat.
+    the panel rather than squashing every other curve flat. ``rows``: the rows of the panel's grid
+    (the paper's 4).
     """
     lo, hi = panel.y_range
     values = _values(series or {}, [f"{panel.path}/{s}" for s in panel.series])
     if values.size:
         body_lo, body_hi = body_extent(values)
         lo, hi = min(lo, body_lo), max(hi, body_hi)
-    return readable(lo, hi)
+    return readable(lo, hi, rows)
 
 
 def _time_axis(series: dict) -> rrb.TimeAxis | None:
@@ -346,7 +349,7 @@ def _estimator_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
                 contents=contents,
                 name=name,
                 axis_x=time_axis,
-                axis_y=rrb.ScalarAxis(range=data_range(_values(series, paths), least)),
+                axis_y=rrb.ScalarAxis(range=data_range(_values(series, paths), least, rows=2)),
                 plot_legend=rrb.PlotLegend(visible=False),
             )
         )
@@ -381,7 +384,7 @@ def _identification_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
                 origin=path,
                 name=f"{title} ({unit}): {key(('estimate', 'true'))}" + agreement,
                 axis_x=time_axis,
-                axis_y=rrb.ScalarAxis(range=data_range(_values(shown, paths), least)),
+                axis_y=rrb.ScalarAxis(range=data_range(_values(shown, paths), least, rows=3)),
                 plot_legend=rrb.PlotLegend(visible=False),
             )
         )
@@ -391,7 +394,7 @@ def _identification_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
                 origin=EXCITED,
                 name="Identification trusted (excited): 1 yes, 0 no (the prior or the last trusted model in use)",
                 axis_x=time_axis,
-                axis_y=rrb.ScalarAxis(range=readable(0.0, 1.0)),
+                axis_y=rrb.ScalarAxis(range=readable(0.0, 1.0, rows=3)),
                 plot_legend=rrb.PlotLegend(visible=False),
             )
         )

@@ -63,7 +63,7 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
         values = band[1:][np.isfinite(band[1:])]
         truth = {"x0_hat": result.true["x0"], "xdot0_hat": result.true["xdot0"]}.get(name)
         values = np.append(values, [] if truth is None else [truth])
-        return rrb.ScalarAxis(range=data_range(values, 1e-12))
+        return rrb.ScalarAxis(range=data_range(values, 1e-12, rows=-(-len(signals) // 2)))
 
     bands = rrb.Grid(
         *[
