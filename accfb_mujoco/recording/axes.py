@@ -51,7 +51,8 @@ def readable(lo: float, hi: float, rows: int = 4) -> tuple[float, float]:
     in a panel of a grid of ``rows`` rows.
 
     Where the padded range holds fewer than two multiples of :func:`labelled_step`, it is widened
-    to the multiples of that step around ``[lo, hi]`` and padded again.
+    as little as possible to take in two consecutive multiples of that step (both pairs where two
+    widen it equally, as ±0.05 widens to ±0.1), and padded again.
     """
     a, b = padded(lo, hi)
     if not (np.isfinite(a) and np.isfinite(b) and b > a):
@@ -59,7 +60,10 @@ def readable(lo: float, hi: float, rows: int = 4) -> tuple[float, float]:
     step = labelled_step(b - a, rows)
     if math.floor(b / step) - math.ceil(a / step) + 1 >= 2:
         return a, b
-    return padded(math.floor(lo / step) * step, math.ceil(hi / step) * step)
+    pairs = [(n * step, (n + 1) * step) for n in range(math.floor(lo / step) - 1, math.ceil(hi / step) + 1)]
+    spans = [max(hi, m1) - min(lo, m0) for m0, m1 in pairs]
+    best = [pair for pair, span in zip(pairs, spans, strict=True) if span <= min(spans) * (1 + 1e-9)]
+    return padded(min(lo, *(m0 for m0, _ in best)), max(hi, *(m1 for _, m1 in best)))
 
 
 def body_extent(values: np.ndarray) -> tuple[float, float]:
