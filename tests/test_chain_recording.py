@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+from rerun.chunk import RrdReader
 from viewer_layout import cut_titles
 
 from accfb_mujoco.numerics.general_estimator import GeneralEstimatorConfig
@@ -56,3 +58,55 @@ def test_accfb_sim_takes_the_general_path_for_a_chain(tmp_path, capsys):
     assert main(["--model", str(MODELS / "chain2.xml"), "--eps", "0.1", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "does not honour --eps" in err
+
+
+def _boxes(path, entity: str) -> tuple[list[str], np.ndarray]:
+    """The components logged static at ``entity``, and the times (s) of its temporal box centres."""
+    static, times = [], []
+    for chunk in RrdReader(str(path)).stream():
+        if str(chunk.entity_path) != f"/{entity}":
+            continue
+        batch = chunk.to_record_batch()
+        if "time" in batch.schema.names:
+            if "Boxes3D:centers" in batch.schema.names:
+                assert "Boxes3D:half_sizes" in batch.schema.names  # sent with the centres
+                times += (batch.column("time").cast(pa.int64()).to_numpy() * 1e-9).tolist()
+        else:
+            static += [n for n in batch.schema.names if n.startswith("Boxes3D:")]
+    return static, np.array(times)
+
+
+def test_no_estimate_frame_is_drawn_before_the_first_estimate(tmp_path):
+    """A static half-size drew the x̂ frame at the origin until the first estimate (eps = 1.05 s)."""
+    from accfb_mujoco.cli.sim import main
+
+    out = tmp_path / "chain2.rrd"
+    assert main(["--model", str(MODELS / "chain2.xml"), "--duration", "1.5", "--out", str(out)]) == 0
+    first = recording_first_estimate(out)
+    static, times = _boxes(out, "world/estimate")
+    assert "Boxes3D:half_sizes" not in static and "Boxes3D:centers" not in static
+    assert times.size and times.min() >= first - 1e-9
+    slider = tmp_path / "slider.rrd"
+    assert main(["--duration", "0.5", "--out", str(slider)]) == 0
+    static, times = _boxes(slider, "world/estimate")
+    assert (
+        "Boxes3D:half_sizes" not in static and times.min() >= load(slider)["panels/04_position/estimate"][0][0] - 1e-9
+    )
+
+
+def recording_first_estimate(path) -> float:
+    return float(load(path)["state/slide1/position/estimate"][0][0])
+
+
+def test_every_chain_panel_labels_two_ticks_or_more(tmp_path):
+    from accfb_mujoco.recording.axes import labelled_step
+
+    tr = run_chain(load_linear_plant(MODELS / "chain2.xml"), ChainScenario(duration=1.5, noise_snr_db=25.0))
+    layout = blueprint_layout(chain_rec.write(tr, tmp_path / "c.rrd"))
+    grids = {c["name"]: c for c in layout["containers"].values() if c["kind"] == 4}
+    rows = {"Figure: a column per cart": len(chain_rec.COLUMNS), "Accelerometers, force, initial state": 2}
+    for name, n in rows.items():
+        for view in grids[name]["contents"]:
+            lo, hi = layout["views"][view]["y_range"]
+            step = labelled_step(hi - lo, n)
+            assert np.floor(hi / step) - np.ceil(lo / step) + 1 >= 2, (layout["views"][view]["name"], lo, hi)
