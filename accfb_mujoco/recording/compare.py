@@ -35,20 +35,26 @@ def write_comparison(series: dict, styles: dict, quantities: dict, path, summary
 
     hidden = rrb.PlotLegend(visible=False)
 
-    def log_range(quantity: str) -> rrb.ScalarAxis:  # every estimator's log10 abs(error), readably
+    def y_range(quantity: str, log: bool, least: float) -> rrb.ScalarAxis:  # every estimator's, readably
         with np.errstate(divide="ignore", invalid="ignore"):
-            values = [np.log10(np.abs(v)) for (q, _), (_, v) in series.items() if q == quantity]
+            values = [np.log10(np.abs(v)) if log else v for (q, _), (_, v) in series.items() if q == quantity]
         values = np.concatenate(values) if values else np.empty(0)
-        return rrb.ScalarAxis(range=data_range(values[np.isfinite(values)], 1.0, rows=len(quantities)))
+        return rrb.ScalarAxis(range=data_range(values[np.isfinite(values)], least, rows=len(quantities)))
 
     logs = [
         rrb.TimeSeriesView(
-            origin=f"compare_log10/{q}", name=log_name(label), axis_x=axis, axis_y=log_range(q), plot_legend=hidden
+            origin=f"compare_log10/{q}",
+            name=log_name(label),
+            axis_x=axis,
+            axis_y=y_range(q, True, 1.0),
+            plot_legend=hidden,
         )
         for q, label in quantities.items()
     ]
     signed = [
-        rrb.TimeSeriesView(origin=f"compare/{q}", name=label, axis_x=axis, plot_legend=rrb.PlotLegend(visible=False))
+        rrb.TimeSeriesView(  # an isolated early spike (an estimator's first window) runs off the panel
+            origin=f"compare/{q}", name=label, axis_x=axis, axis_y=y_range(q, False, 1e-3), plot_legend=hidden
+        )
         for q, label in quantities.items()
     ]
     bp = rrb.Blueprint(

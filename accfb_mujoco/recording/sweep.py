@@ -23,6 +23,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from .axes import data_range
 from .styles import PALETTE as STYLE_PALETTE
 from .writer import SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
@@ -150,7 +151,12 @@ def write_sweep(
         for panel in panels:
             root = f"{_shown(panel)}/{field.name}/{panel.key}"
             name = f"{panel.title}; {marks}, p5 ▼, p95 ▲" if panel.log else panel.title
-            axis_y = None if panel.log else rrb.ScalarAxis(range=(-0.05, 1.05))  # a share of runs
+            if panel.log:  # every setting's log10 median, p5 and p95, readably (the marks inside the frame)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    logs = np.log10(np.array([figs[panel.figure][:3] for _, figs in settings], dtype=float))
+                axis_y = rrb.ScalarAxis(range=data_range(logs[np.isfinite(logs)], 0.5, rows=4))
+            else:
+                axis_y = rrb.ScalarAxis(range=(-0.05, 1.05))  # a share of runs
             views.append(rrb.TimeSeriesView(origin=root, name=name, axis_x=axis_x, axis_y=axis_y, plot_legend=legend))
         marks_text = "median line" if field.numbers is not None else "median dots"
         text += f"\n\n**marks:** {marks_text}, p5 ▼, p95 ▲ (log10 of each RMS); the share that diverged as it is."
