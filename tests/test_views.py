@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from commands import RERUN
 from rerun.chunk import RrdReader
+from viewer_layout import cut_titles
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli import sim as cli
@@ -373,3 +374,12 @@ def test_an_isolated_spike_does_not_set_a_panels_range():
     error[60:160] = 0.5  # a transient of 0.1 s is data, not a spike: it is shown
     lo, hi = recording.panel_range(panel, {f"{panel.path}/error": (t, error)})
     assert hi > 0.5
+
+
+def test_no_title_or_row_of_tabs_is_cut_at_the_docs_size(
+    figures_dir, bias_path, mc_path, sweep_path, compare_recording
+):
+    """Every title shows whole at 1600 points, so every colour key can be read (tests/viewer_layout.py)."""
+    paths = [*(figures_dir / f"{name}.rrd" for name in FIGURES), bias_path, mc_path, sweep_path, compare_recording]
+    for path in paths:
+        assert cut_titles(recording.blueprint_layout(path)) == [], path.name
