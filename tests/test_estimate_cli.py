@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from commands import call
+from viewer_layout import cut_titles
 
 from accfb_mujoco import EstimatorConfig, estimate, recording
 from accfb_mujoco.cli.estimate import main
@@ -64,9 +65,11 @@ def test_example_log_is_estimated_to_rounding(tmp_path, capsys):
         assert t[0] >= eps - 1e-9 and t.size == np.isfinite(expected.x).sum()
         assert np.abs(e).max() <= 5e-12  # the example is noise-free: rounding only (3.3e-13 measured)
     assert rec.config["plant"]["stiffness"] == PARAMS.stiffness and rec.config["truth"] == ["position", "velocity"]
-    origins = {v["origin"] for v in recording.blueprint_layout(out_rrd)["views"].values()}
+    layout = recording.blueprint_layout(out_rrd)
+    origins = {v["origin"] for v in layout["views"].values()}
     assert {f"panels/{p}" for p in ERRORS} <= origins
     assert not any("tracking" in o for o in origins)  # a log has no reference
+    _titles_name_only_what_the_log_has(layout, log.t[-1])
 
 
 def test_model_and_physical_options_agree(tmp_path):
@@ -108,8 +111,22 @@ def test_irregular_log_without_truth_records_only_what_it_allows(tmp_path):
     assert not any(p.endswith(("/true", "/error")) for p in rec.series)
     assert "estimator/bias_estimate" in rec.series and "panels/04_position/estimate" in rec.series
     assert rec["panels/10_acceleration/measured"][0].size == t.size - 1  # the dropped sample is not drawn
-    origins = {v["origin"] for v in recording.blueprint_layout(out_rrd)["views"].values()}
+    layout = recording.blueprint_layout(out_rrd)
+    origins = {v["origin"] for v in layout["views"].values()}
     assert not origins & {f"panels/{p}" for p in ERRORS}
+    _titles_name_only_what_the_log_has(layout, t[-1])
+    assert not any("true" in (v["name"] or "") for v in layout["views"].values())  # no truth in this log
+
+
+def _titles_name_only_what_the_log_has(layout: dict, end: float) -> None:
+    """No reference, no true acceleration, no legend; the time axis past the log's end, the cursor at the end."""
+    series = [v for v in layout["views"].values() if v["kind"] == "TimeSeries"]
+    assert series and not any("reference" in v["name"] for v in series)
+    assert not any("true" in v["name"] for v in series if v["origin"].lstrip("/") == "panels/10_acceleration")
+    assert all(v["legend_visible"] is False for v in series)
+    assert all(v["x_range"][0] < 0 and v["x_range"][1] > 1.02 * end for v in series)  # the last tick's label fits
+    assert layout["time_panel"] == {"timeline": "time", "play_state": 3}
+    assert cut_titles(layout) == []
 
 
 HEADER = "t,acceleration,force\n"
@@ -168,6 +185,8 @@ def test_npz_with_bad_arrays_names_them(tmp_path, capsys):
         ([*PLANT, "--out-csv", "LOG.csv"], "is the input file"),
         (["--mass", "0", "--damping", "1", "--stiffness", "1", "--out-csv", "o.csv"], "mass must be"),
         (["--mass", "1", "--damping", "1", "--stiffness", "0", "--out-csv", "o.csv"], "unobservable"),
+        (["--mass", "1", "--damping", "-1", "--stiffness", "4", "--out-csv", "o.csv"], "--damping must be >= 0"),
+        (["--mass", "1", "--damping", "2", "--stiffness", "-4", "--out-csv", "o.csv"], "--stiffness must be > 0"),
         ([*PLANT, "--eps", "0", "--out-csv", "o.csv"], "eps must be"),
         ([*PLANT, "--windows", "0", "--out-csv", "o.csv"], "windows must be"),
         (["--model", "missing.xml", "--out-csv", "o.csv"], "missing.xml"),
@@ -193,9 +212,9 @@ def test_a_failed_recording_write_leaves_no_output(tmp_path, capsys, monkeypatch
     log = head(tmp_path / "log.csv", 100)
     out_csv = tmp_path / "est.csv"
     out_csv.write_text("old\n")
-    assert main([str(log), *PLANT, "--out-csv", str(out_csv), "--out", str(tmp_path / "est.rrd")]) == 2
+    assert main([str(log), *PLANT, "--out-csv", str(out_csv), "--out", str(tmp_path / "est.rrd")]) == 1  # as accfb-sim
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "No space left on device" in err
+    assert err.count("\n") == 1 and err.count("No space left on device") == 1 and err.count("cannot write") == 1, err
     assert out_csv.read_text() == "old\n" and sorted(p.name for p in tmp_path.iterdir()) == ["est.csv", "log.csv"]
 
 
@@ -275,7 +294,19 @@ def test_a_failed_csv_write_keeps_the_old_file_and_creates_no_folder(tmp_path, c
     monkeypatch.setattr(logdata.os, "fsync", full)
     out = tmp_path / "est.csv"
     out.write_text("old\n")
-    assert main([str(log), *PLANT, "--out-csv", str(out)]) == 2
-    assert "No space left on device" in capsys.readouterr().err
-    assert main([str(log), *PLANT, "--out-csv", str(tmp_path / "new" / "deeper" / "est.csv")]) == 2
+    assert main([str(log), *PLANT, "--out-csv", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err == f"accfb-estimate: error: cannot write {out}: No space left on device; nothing was replaced\n"
+    assert main([str(log), *PLANT, "--out-csv", str(tmp_path / "new" / "deeper" / "est.csv")]) == 1
     assert out.read_text() == "old\n" and sorted(os.listdir(tmp_path)) == ["est.csv", "log.csv"]
+
+
+def test_a_nearly_unobservable_plant_is_warned_of_as_in_accfb_sim(tmp_path, capsys):
+    """The same check (simulation.plant.conditioning) and the same line as accfb-sim's."""
+    log, out = head(tmp_path / "log.csv", 1100), str(tmp_path / "o.csv")
+    assert main([str(log), "--mass", "100", "--damping", "0", "--stiffness", "0.01", "--out-csv", out]) == 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("accfb-estimate: warning: the plant (m = 100 kg, c = 0 N*s/m")
+    assert "nearly unobservable from acceleration" in err
+    assert main([str(log), *PLANT, "--out-csv", str(tmp_path / "p.csv")]) == 0
+    assert capsys.readouterr().err == ""  # the shipped plant: no warning

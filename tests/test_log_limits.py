@@ -129,5 +129,6 @@ def test_meaningless_estimates_are_refused_not_written(tmp_path, capsys, plant, 
     if message is None:  # the control: the same log with a sane plant is written, and no numpy warning shows
         assert code == 0 and out.is_file() and not err, err
         return
-    assert code == 2 and len(err) == 1 and message in err[0], err
+    # the conditioning check may warn first (k = 1e308 is also nearly unobservable); the error is the last line
+    assert code == 2 and message in err[-1] and all("Traceback" not in line for line in err), err
     assert not out.exists()

@@ -1,6 +1,7 @@
 """What the viewer shows: one viewer on loopback, a layout per recording, labels it can draw, every
 panel's data in view, and the 3D scene drawn from the model."""
 
+import re
 import subprocess
 import unicodedata
 from dataclasses import replace
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 from commands import RERUN
 from rerun.chunk import RrdReader
+from viewer_layout import cut_titles
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli import sim as cli
@@ -236,6 +238,21 @@ def test_compare_draws_log_abs_errors_and_sweep_log_rms(compare_recording, sweep
     np.testing.assert_allclose(logged, np.log10(np.abs(signed)), rtol=1e-15)
     names = [v["name"] for v in _views(out)]
     assert sum(n.startswith("log10 abs(") for n in names) == 3
+    keys = [v for v in _views(out) if (v["origin"] or "").lstrip("/") == "compare_key"]
+    assert len(keys) == 2  # the colour key on both tabs, the log10 and the signed errors
+    key = next(
+        chunk.to_record_batch().column("TextDocument:text").to_pylist()[-1][0]
+        for chunk in RrdReader(str(out)).stream()
+        if str(chunk.entity_path) == "/compare_key"
+    )
+    from accfb_mujoco.recording.styles import PALETTE
+    from accfb_mujoco.simulation.compare import COLORS, ESTIMATORS
+
+    assert not re.search(r"\(\d+, \d+, \d+\)", key)  # colours by name, never as (140, 86, 75)
+    for name, color in zip(ESTIMATORS, COLORS, strict=True):
+        assert f"{name} {PALETTE[tuple(color)]}" in key
+    with pytest.raises(ValueError, match="no name"):
+        recording.styles.color_name((1, 2, 3))
     out = sweep_path
     rec = recording.load(out)
     _, median = rec["sweep/noise_snr_db/x_err/s0/median"]
@@ -315,3 +332,54 @@ def test_rerun_verifies_every_kind_of_recording(
     cut = tmp_path / "cut.rrd"  # and the check can fail: a file cut short among good ones
     cut.write_bytes(mc_path.read_bytes()[:-100])
     assert subprocess.run([*RERUN, "rrd", "verify", str(mc_path), str(cut)], capture_output=True).returncode != 0
+
+
+# ---- axes the viewer labels ----------------------------------------------------------------------
+
+
+def _labelled_ticks(lo: float, hi: float, rows: int = 4) -> int:
+    """How many ticks of the power of ten the viewer labels in a grid of ``rows`` rows lie in [lo, hi]."""
+    from accfb_mujoco.recording.axes import labelled_step
+
+    step = labelled_step(hi - lo, rows)
+    return int(np.floor(hi / step + 1e-9) - np.ceil(lo / step - 1e-9) + 1)
+
+
+@pytest.mark.parametrize(
+    ("lo", "hi"), [(-0.05, 0.05), (-1e-13, 1e-13), (-44.0, 56.0), (0.0, 5.1), (-0.4, 0.4), (0.99, 1.01), (3.0, 3.0001)]
+)
+def test_a_readable_range_holds_its_data_and_two_labelled_ticks(lo, hi):
+    from accfb_mujoco.recording.axes import readable
+
+    a, b = readable(lo, hi)
+    assert a < lo and hi < b  # the data and its end ticks' labels inside the frame
+    assert _labelled_ticks(a, b) >= 2
+
+
+def test_no_figure_panel_reads_only_zero(figures_dir, mc_path):
+    """Fig. 2's panels V and VIII (errors of 1e-13 in a range of ±0.05), Fig. 3's X, the velocity band."""
+    for path, rows in ((figures_dir / "fig2_noise_free.rrd", 4), (figures_dir / "fig3_snr25.rrd", 4), (mc_path, 3)):
+        for view in _views(path):
+            if view.get("y_range"):
+                assert _labelled_ticks(*view["y_range"], rows) >= 2, (path.name, view["name"], view["y_range"])
+
+
+def test_an_isolated_spike_does_not_set_a_panels_range():
+    t = np.linspace(0.0, 2.0, 2001)
+    error = 0.02 * np.sin(7 * t)
+    error[60] = 10.0  # one sample, 10 m, just after the start
+    panel = next(p for p in recording.PANELS if p.numeral == "V")
+    lo, hi = recording.panel_range(panel, {f"{panel.path}/error": (t, error)})
+    assert hi < 1.0 and lo < -0.02 and hi > 0.02  # the spike runs off the panel; the rest fills it
+    error[60:160] = 0.5  # a transient of 0.1 s is data, not a spike: it is shown
+    lo, hi = recording.panel_range(panel, {f"{panel.path}/error": (t, error)})
+    assert hi > 0.5
+
+
+def test_no_title_or_row_of_tabs_is_cut_at_the_docs_size(
+    figures_dir, bias_path, mc_path, sweep_path, compare_recording
+):
+    """Every title shows whole at 1600 points, so every colour key can be read (tests/viewer_layout.py)."""
+    paths = [*(figures_dir / f"{name}.rrd" for name in FIGURES), bias_path, mc_path, sweep_path, compare_recording]
+    for path in paths:
+        assert cut_titles(recording.blueprint_layout(path)) == [], path.name

@@ -14,17 +14,10 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .figure import time_axis, time_panel
+from .axes import data_range, time_axis
+from .figure import time_panel
+from .styles import color_name
 from .writer import SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
-
-COLOR_NAMES = {
-    (214, 39, 40): "red",
-    (227, 119, 194): "pink",
-    (44, 160, 44): "green",
-    (152, 223, 138): "light green",
-    (255, 127, 14): "orange",
-    (31, 119, 180): "blue",
-}
 
 
 def write_comparison(series: dict, styles: dict, quantities: dict, path, summary: str, config: dict) -> Path:
@@ -33,7 +26,7 @@ def write_comparison(series: dict, styles: dict, quantities: dict, path, summary
     ``styles`` is drawn wide, so that it shows around an estimator whose errors equal its own."""
     ends = [t[-1] for t, _ in series.values() if t.size]
     axis = time_axis(float(max(ends))) if ends else None
-    key = ", ".join(f"{name} {COLOR_NAMES.get(tuple(color), str(tuple(color)))}" for name, color in styles.values())
+    key = ", ".join(f"{name} {color_name(color)}" for name, color in styles.values())
     key += " (the first drawn wide: where another equals it, it shows as a halo)"
 
     def log_name(label: str) -> str:  # "x − x̂ (m)" -> "log10 abs(x − x̂) (log10 m)"
@@ -41,12 +34,27 @@ def write_comparison(series: dict, styles: dict, quantities: dict, path, summary
         return f"log10 abs({quantity}) (log10 {unit.rstrip(')')})"
 
     hidden = rrb.PlotLegend(visible=False)
+
+    def y_range(quantity: str, log: bool, least: float) -> rrb.ScalarAxis:  # every estimator's, readably
+        with np.errstate(divide="ignore", invalid="ignore"):
+            values = [np.log10(np.abs(v)) if log else v for (q, _), (_, v) in series.items() if q == quantity]
+        values = np.concatenate(values) if values else np.empty(0)
+        return rrb.ScalarAxis(range=data_range(values[np.isfinite(values)], least, rows=len(quantities)))
+
     logs = [
-        rrb.TimeSeriesView(origin=f"compare_log10/{q}", name=log_name(label), axis_x=axis, plot_legend=hidden)
+        rrb.TimeSeriesView(
+            origin=f"compare_log10/{q}",
+            name=log_name(label),
+            axis_x=axis,
+            axis_y=y_range(q, True, 1.0),
+            plot_legend=hidden,
+        )
         for q, label in quantities.items()
     ]
     signed = [
-        rrb.TimeSeriesView(origin=f"compare/{q}", name=label, axis_x=axis, plot_legend=rrb.PlotLegend(visible=False))
+        rrb.TimeSeriesView(  # an isolated early spike (an estimator's first window) runs off the panel
+            origin=f"compare/{q}", name=label, axis_x=axis, axis_y=y_range(q, False, 1e-3), plot_legend=hidden
+        )
         for q, label in quantities.items()
     ]
     bp = rrb.Blueprint(
@@ -54,10 +62,15 @@ def write_comparison(series: dict, styles: dict, quantities: dict, path, summary
             rrb.Vertical(
                 *logs,
                 rrb.TextDocumentView(origin="compare_key", name="Colours"),
-                row_shares=[3, 3, 3, 1],
+                row_shares=[3] * len(quantities) + [1],
                 name="abs(error), log10",
             ),
-            rrb.Vertical(*signed, name="Signed errors"),
+            rrb.Vertical(
+                *signed,
+                rrb.TextDocumentView(origin="compare_key", name="Colours"),
+                row_shares=[3] * len(quantities) + [1],
+                name="Signed errors",
+            ),
             rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Table"),
         ),
         time_panel(),
