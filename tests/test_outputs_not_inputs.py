@@ -3,17 +3,22 @@
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 
 import pytest
 from commands import call, entry_main
 
 from accfb_mujoco.simulation.plant import default_model_path
 
+EXAMPLE = Path(__file__).resolve().parents[1] / "docs" / "example" / "slider_log.csv"
+
 # (command, extra arguments, the output option, the input it names: "model" or "data")
 CASES = [
     ("accfb-sweep", ["--snr", "20", "--runs", "2", "--duration", "0.3", "--scheduler", "none"], "--out", "model"),
     ("accfb-sweep", ["--snr", "20", "--runs", "2", "--duration", "0.3", "--scheduler", "none"], "--results", "model"),
     ("accfb-compare", ["--seeds", "2"], "--out", "model"),
+    ("accfb-estimate", ["LOG"], "--out", "model"),
+    ("accfb-estimate", ["LOG"], "--out-csv", "model"),
 ]
 
 
@@ -23,8 +28,11 @@ def test_an_output_naming_an_input_is_refused_and_the_input_kept(tmp_path, capsy
     model = tmp_path / f"model{suffix}"  # an MJCF file named like an output: MuJoCo reads it by content
     shutil.copy(default_model_path(), model)
     before = model.read_bytes()
+    if option == "--out-csv":
+        model = model.rename(tmp_path / "model.csv")
+    extra = [str(EXAMPLE) if a == "LOG" else a for a in extra]
     argv = [*extra, "--model", str(model), option, str(model)]
-    if option != "--out":
+    if option == "--results":
         argv += ["--out", str(tmp_path / "other.rrd")]
     code, _, err = call(entry_main(command), argv, capsys)
     assert code == 2 and len(err) == 1 and "is the --model input" in err[0], err

@@ -23,7 +23,7 @@ from ..numerics.logdata import LogError, integral_of_position, read_log, write_c
 from ..recording.writer import OutputError
 from ..simulation.budget import budget_bytes
 from . import options
-from .common import HelpFormatter, Parser, UsageError, checked, finite, run_command
+from .common import HelpFormatter, Parser, UsageError, check_not_inputs, checked, finite, run_command
 
 PROG = "accfb-estimate"
 DEFAULTS = EstimatorConfig.recommended()
@@ -176,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         for option, path, suffix in (("--out-csv", args.out_csv, ".csv"), ("--out", args.out, ".rrd")):
             if path is not None:
                 _check_output(option, Path(path), suffix, data)
+        check_not_inputs({"--out-csv": args.out_csv, "--out": args.out}, {"DATA": data, "--model": args.model})
         config = checked(
             EstimatorConfig.recommended,
             equations=EQUATION_SETS[args.equations],
