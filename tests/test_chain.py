@@ -251,13 +251,13 @@ def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
 
 
 def test_a_run_is_the_same_alone_or_in_a_batch():
-    """Copies of chain2 stepped in one model (plant.replicate): run 2 of seeds 1-3 matches seed 3 alone."""
+    """Copies of chain2 stepped in one model (plant.replicate): run 2 of seeds 1-3 equals seed 3 alone, bit for bit."""
     sc = ChainScenario(duration=1.2, noise_snr_db=25.0, estimator=GeneralEstimatorConfig(eps=0.5, t_max=2.0))
     alone = run_chain(load_linear_plant(MODELS / "chain2.xml"), sc, seeds=[3])
     batch = run_chain(load_linear_plant(MODELS / "chain2.xml", n_runs=3), sc, seeds=[1, 2, 3])
     np.testing.assert_array_equal(batch.config["noise_sigma"], alone.config["noise_sigma"])
-    np.testing.assert_allclose(batch.x[2], alone.x[0], rtol=0, atol=1e-11)
-    np.testing.assert_allclose(batch.est_x[2], alone.est_x[0], rtol=0, atol=1e-10)
+    for name in ("x", "q_int", "y_true", "y_meas", "u", "est_x", "est_q_int", "est_x0", "est_bias"):
+        np.testing.assert_array_equal(getattr(batch, name)[2], getattr(alone, name)[0], err_msg=name)  # bit for bit
     assert np.max(np.abs(batch.x[0] - batch.x[2])) > 1e-6  # different seeds, different runs
 
 

@@ -180,4 +180,11 @@ class FlatTracking:
         if x_hat is None:
             return np.atleast_1d(np.asarray(u_ref, dtype=float))
         with np.errstate(over="ignore", invalid="ignore"):
-            return u_ref - (x_hat - x_ref) @ self.K - self.k_I * (q_int_hat - q_int_ref)
+            # K (x_hat - x*) one state at a time, in a fixed order: a matrix-vector product goes
+            # through BLAS, whose kernels sum in an order that depends on the number of runs, so
+            # a run alone would differ from its run in a batch (by 1e-11 N on chain2)
+            e = x_hat - x_ref
+            feedback = e[:, 0] * self.K[0]
+            for j in range(1, e.shape[1]):
+                feedback = feedback + e[:, j] * self.K[j]
+            return u_ref - feedback - self.k_I * (q_int_hat - q_int_ref)
