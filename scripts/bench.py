@@ -79,11 +79,11 @@ def bare_loop(model: mujoco.MjModel, steps: int) -> None:
 def physics_only(kind: str, n: int, steps: int) -> float:
     """s for `steps` control steps of n sliders (forward + step), with no estimator."""
     if kind == "mjspec":
-        plant = load_plant(n_sliders=n)
+        plant = load_plant(n_runs=n)
         plant.reset(0.1, -0.4)
         t0 = time.perf_counter()
         for _ in range(steps):
-            y, _, _ = plant.sense()
+            y, _, _ = plant.read()
             plant.step(-y, 1)
         return time.perf_counter() - t0
     model = mujoco.MjModel.from_xml_path(str(default_model_path()))
@@ -146,7 +146,7 @@ def main() -> None:
     #     against the bare physics of the same N-slider model
     n_batch = 200 if args.quick else 1000
     batch_sc = Scenario(duration=0.2)
-    batch_plant = load_plant(n_sliders=n_batch)
+    batch_plant = load_plant(n_runs=n_batch)
     batch_steps = round(batch_sc.duration / plant.params.timestep) + 1
     seeds = np.arange(n_batch)
     p = plant.params

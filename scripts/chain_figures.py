@@ -24,7 +24,6 @@ import numpy as np
 from accfb_mujoco.numerics.general_estimator import noise_gain, recommended_config
 from accfb_mujoco.simulation.chain_loop import ChainScenario, run_chain, summary
 from accfb_mujoco.simulation.chain_montecarlo import run_chain_monte_carlo
-from accfb_mujoco.simulation.linear_plant import load_linear_plant
 from accfb_mujoco.simulation.loop import simulate_batch
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import load_plant
@@ -52,7 +51,7 @@ def main() -> None:
     seeds = list(range(1, args.seeds + 1))
     for path in args.models:
         name = Path(path).name
-        plant = load_linear_plant(path)
+        plant = load_plant(path)
         sys = plant.system
         h = plant.params.timestep
         cfg = recommended_config(sys, h)
@@ -76,7 +75,7 @@ def main() -> None:
         c = sys.n // 2
         sigma = np.sqrt(np.mean(clean.y_true[0] ** 2, axis=0)) / 10 ** (args.snr / 20)
         t0 = time.perf_counter()
-        noisy = run_chain(load_linear_plant(path, n_runs=len(seeds)), ChainScenario(), seeds=seeds, sigma=sigma)
+        noisy = run_chain(load_plant(path, n_runs=len(seeds)), ChainScenario(), seeds=seeds, sigma=sigma)
         sel = (noisy.t >= 3.0 - 1e-9) & noisy.est_valid
         err = noisy.x[:, sel, :c] - noisy.est_x[:, sel, :c]
         rms_runs = np.sqrt(np.mean(err**2, axis=(1, 2)))
@@ -110,14 +109,14 @@ def main() -> None:
 def variants(path: str, seeds: list[int], snr: float) -> None:
     """The same model with an accelerometer bias (estimated), with 5 % dropped samples, and both,
     noise-free and at ``snr``: what accfb-sim and accfb-mc print for --accel-bias and --drop-rate."""
-    system = load_linear_plant(path).system
+    system = load_plant(path).system
     c = system.c
     for label, bias, drop in (("bias 0.2 m/s^2", 0.2, 0.0), ("5 % dropped", 0.0, 0.05), ("both", 0.2, 0.05)):
         est = recommended_config(system, 1e-3, bias=bool(bias))
         print(f"  {label}: eps = {est.eps:g} s, t_max = {est.t_max:g} s")
         for noise in (None, snr):
             sc = ChainScenario(noise_snr_db=noise, accel_bias=bias, drop_rate=drop, estimator=est)
-            tr = run_chain(load_linear_plant(path, n_runs=len(seeds)), sc, seeds=seeds)
+            tr = run_chain(load_plant(path, n_runs=len(seeds)), sc, seeds=seeds)
             s = summary(tr)
             sel = (tr.t >= 3.0 - 1e-9) & tr.est_valid
             rms = np.sqrt(np.mean((tr.x[:, sel, :c] - tr.est_x[:, sel, :c]) ** 2))
@@ -134,7 +133,7 @@ def variants(path: str, seeds: list[int], snr: float) -> None:
 def mc_cost(runs: int) -> None:
     """CPU time per cart-step of the Monte Carlo libraries (statistics streamed), slider vs chain2, 2 s runs."""
     path = ROOT / "models" / "chain2.xml"
-    cfg = recommended_config(load_linear_plant(path).system, 1e-3)
+    cfg = recommended_config(load_plant(path).system, 1e-3)
     sc = ChainScenario(duration=2.0, noise_snr_db=25.0, estimator=cfg)
     run_chain_monte_carlo(replace(sc, duration=1.1), 1, path)  # the tables, once
     t0 = time.process_time()
@@ -152,14 +151,14 @@ def mc_cost(runs: int) -> None:
 def batch_cost(runs: int) -> None:
     """Wall time per cart-step of ``runs`` batched noise-free runs of 2 s: the slider's loop vs chain2's."""
     seeds = list(range(runs))
-    plant = load_plant(ROOT / "models" / "slider.xml", n_sliders=runs)
+    plant = load_plant(ROOT / "models" / "slider.xml", n_runs=runs)
     t0 = time.perf_counter()
     simulate_batch(plant, Scenario(duration=2.0), seeds)
     slider = (time.perf_counter() - t0) / (runs * 2000)
     path = ROOT / "models" / "chain2.xml"
-    chain = load_linear_plant(path, n_runs=runs)
+    chain = load_plant(path, n_runs=runs)
     cfg = recommended_config(chain.system, chain.params.timestep)
-    run_chain(load_linear_plant(path), ChainScenario(duration=1.1, estimator=cfg))  # the tables, once
+    run_chain(load_plant(path), ChainScenario(duration=1.1, estimator=cfg))  # the tables, once
     t0 = time.perf_counter()
     run_chain(chain, ChainScenario(duration=2.0, estimator=cfg), seeds=seeds)
     per_cart = (time.perf_counter() - t0) / (runs * 2000 * chain.n_carts)
@@ -176,7 +175,7 @@ def slider_comparison(seeds: list[int], snr: float) -> None:
     print(f"## slider.xml at {snr:g} dB, seeds {seeds[0]}-{seeds[-1]}, RMS over 0.5-2 s, all seeds")
     for eq in ("integral", "general"):
         t0 = time.perf_counter()
-        traces = simulate_batch(load_plant(path, n_sliders=len(seeds)), Scenario(noise_snr_db=snr, equations=eq), seeds)
+        traces = simulate_batch(load_plant(path, n_runs=len(seeds)), Scenario(noise_snr_db=snr, equations=eq), seeds)
         sel = (traces[0].t >= 0.5 - 1e-9) & (traces[0].t <= 2.0 + 1e-9)
         ex = np.concatenate([tr.x[sel] - tr.est_x[sel] for tr in traces])
         ev = np.concatenate([tr.xdot[sel] - tr.est_xdot[sel] for tr in traces])

@@ -48,7 +48,7 @@ def closed_loop(sc: Scenario, seeds, prior=PRIOR, sigma=None, every_sample=True,
     p = single.params
     if sigma is None:
         sigma = noise_sigma(single, sc)
-    plant = load_plant(n_sliders=len(seeds))
+    plant = load_plant(n_runs=len(seeds))
     est_cfg = sc.estimator_config()
     cfg = SelfTuningConfig(
         estimator=est_cfg,
@@ -132,7 +132,7 @@ def figure2(n_seeds: int) -> None:
 
 
 def _true_model_rms(sc: Scenario, seeds, sigma: float, span) -> np.ndarray:
-    plant = load_plant(n_sliders=len(seeds))
+    plant = load_plant(n_runs=len(seeds))
     p = plant.params
     est = AlgebraicEstimator(p.a, p.b, sc.estimator_config(), n_runs=len(seeds))
     xs, es, ts = [], [], []
@@ -234,7 +234,7 @@ def figure6(n_seeds: int) -> None:
     print("| estimator | excited ever (runs) | prior kept | NaN | max abs x - x_hat, t >= 0.5 s | max abs x |")
     print("|---|---:|---|---|---:|---:|")
     for kind in ("self-tuning", "algebraic, prior model"):
-        plant = load_plant(n_sliders=len(seeds))
+        plant = load_plant(n_runs=len(seeds))
         p = plant.params
         prior = (p.mass * PRIOR[0], p.damping * PRIOR[1], p.stiffness * PRIOR[2])
         if kind == "self-tuning":
@@ -253,7 +253,7 @@ def figure6(n_seeds: int) -> None:
         any_nan = False
         worst = worst_x = 0.0
         for k in range(n + 1):
-            y, x, _ = plant.sense()
+            y, x, _ = plant.read()
             e = est.update(k * h, y + noise.draw(), u)
             if st is not None:
                 ever_excited |= st.identifier.last.excited
@@ -280,7 +280,7 @@ def figure7() -> None:
     print("|---|---:|---:|")
     for prior in ((1.0, 1.2, 1.2), (1.0, 0.8, 0.8), (1.1, 1.2, 1.2)):
         out = closed_loop(sc, seeds, prior=prior, sigma=sigma, every_sample=False, bias=True)
-        plant = load_plant(n_sliders=len(seeds))
+        plant = load_plant(n_runs=len(seeds))
         p = plant.params
         model = (p.mass * prior[0], p.damping * prior[1], p.stiffness * prior[2])
         plain = AlgebraicEstimator.from_physical(*model, sc.estimator_config(), n_runs=len(seeds))

@@ -19,8 +19,7 @@ from accfb_mujoco.numerics.statespace import (
     zoh,
 )
 from accfb_mujoco.simulation.chain_loop import ChainScenario, run_chain, summary
-from accfb_mujoco.simulation.linear_plant import load_linear_plant
-from accfb_mujoco.simulation.plant import ModelError
+from accfb_mujoco.simulation.plant import ModelError, load_plant
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 CHAINS = ("chain2.xml", "chain3.xml")
@@ -29,10 +28,10 @@ CHAINS = ("chain2.xml", "chain3.xml")
 @pytest.mark.parametrize("name", CHAINS)
 def test_linear_model_reproduces_mujoco_under_a_held_force(name):
     """The model read from the compiled MJCF follows MuJoCo's own trajectory to 1e-9 m over 3 s."""
-    plant = load_linear_plant(MODELS / name)
+    plant = load_plant(MODELS / name)
     Phi, Gamma = plant.system.zoh(plant.params.timestep)
     plant.reset()
-    x = plant.params.x0.copy()
+    x = plant.params.initial_state
     worst = worst_y = 0.0
     u_prev = 0.0
     for k in range(3000):
@@ -48,13 +47,13 @@ def test_linear_model_reproduces_mujoco_under_a_held_force(name):
 
 def test_chain2_matrices_are_read_from_the_model():
     """M, K, D and b of chain2.xml, against the values its comments give."""
-    p = load_linear_plant(MODELS / "chain2.xml").params
-    np.testing.assert_allclose(p.M, np.diag([1.0, 0.5]), atol=1e-12)
-    np.testing.assert_allclose(p.K, [[6.0, -2.0], [-2.0, 2.0]], atol=1e-12)
-    np.testing.assert_allclose(p.D, [[2.3, -0.3], [-0.3, 0.3]], atol=1e-12)
-    np.testing.assert_allclose(p.b, [1.0, 0.0])
-    np.testing.assert_allclose(p.S, [[0.0, 1.0]])
-    np.testing.assert_allclose(p.x0, [0.1, -0.05, -0.4, 0.2])
+    p = load_plant(MODELS / "chain2.xml").params
+    np.testing.assert_allclose(p.mass_matrix, np.diag([1.0, 0.5]), atol=1e-12)
+    np.testing.assert_allclose(p.stiffness_matrix, [[6.0, -2.0], [-2.0, 2.0]], atol=1e-12)
+    np.testing.assert_allclose(p.damping_matrix, [[2.3, -0.3], [-0.3, 0.3]], atol=1e-12)
+    np.testing.assert_array_equal(p.input_gain, [1.0, 0.0])
+    np.testing.assert_allclose(p.sensor_gain, [[0.0, 1.0]])
+    np.testing.assert_array_equal(p.initial_state, [0.1, -0.05, -0.4, 0.2])
 
 
 def _edit(name: str, old: str, new: str, tmp_path) -> Path:
@@ -78,7 +77,7 @@ def _edit(name: str, old: str, new: str, tmp_path) -> Path:
 )
 def test_the_plant_check_refuses_in_one_line(old, new, message, tmp_path):
     with pytest.raises(ModelError, match=message) as info:
-        load_linear_plant(_edit("chain2.xml", old, new, tmp_path))
+        load_plant(_edit("chain2.xml", old, new, tmp_path))
     assert "\n" not in str(info.value)
 
 
@@ -98,7 +97,7 @@ def test_nearly_unobservable_gets_a_warning():
     assert obs.rank == 4 and obs.relative_sigma_min < 1e-6
     assert obs.warning is not None and "nearly unobservable" in obs.warning and "8.5e+06 times" in obs.warning
     for name in CHAINS:  # the shipped chains are well observable
-        assert load_linear_plant(MODELS / name).observability.warning is None
+        assert load_plant(MODELS / name).observability.warning is None
 
 
 def test_zoh_matches_the_closed_form_of_a_spring_damper():
@@ -177,7 +176,7 @@ def test_rest_to_rest_polynomial_and_pole_placement():
         for _ in range(n):
             d = d.deriv()
             assert abs(d(0)) < 1e-12 and abs(d(1)) < 1e-9
-    sys = load_linear_plant(MODELS / "chain3.xml").system
+    sys = load_plant(MODELS / "chain3.xml").system
     track = FlatTracking(sys.A, sys.B)
     Aa = np.zeros((7, 7))
     Aa[:6, :6], Aa[6, track.controlled_index] = sys.A, 1.0
@@ -191,7 +190,7 @@ def test_rest_to_rest_polynomial_and_pole_placement():
 
 @pytest.fixture(scope="module", params=CHAINS)
 def noise_free(request):
-    plant = load_linear_plant(MODELS / request.param)
+    plant = load_plant(MODELS / request.param)
     return request.param, run_chain(plant, ChainScenario())
 
 
@@ -212,13 +211,13 @@ def test_noise_free_closed_loop_bounds(noise_free):
 def test_eps_and_t_max_follow_the_conditioning_rule():
     """chain2: eps 1.05 s, t_max 4.2 s; chain3 (a cart further from the measurement) needs 2.7 s."""
     for name, eps in (("chain2.xml", 1.05), ("chain3.xml", 2.7)):
-        cfg = recommended_config(load_linear_plant(MODELS / name).system, 1e-3)
+        cfg = recommended_config(load_plant(MODELS / name).system, 1e-3)
         assert abs(cfg.eps - eps) < 1e-9 and abs(cfg.t_max - 4 * eps) < 1e-9
 
 
 def test_general_estimator_on_the_slider_is_exact():
     """The slider as a linear plant of order 2 through the general path: noise-free error <= 1e-11."""
-    tr = run_chain(load_linear_plant(MODELS / "slider.xml"), ChainScenario(duration=3.0, move_duration=1.0))
+    tr = run_chain(load_plant(MODELS / "slider.xml"), ChainScenario(duration=3.0, move_duration=1.0))
     s = summary(tr)
     assert s["position_max_m"][0] <= 1e-11
     assert s["velocity_max_m_s"][0] <= 1e-11
@@ -227,7 +226,7 @@ def test_general_estimator_on_the_slider_is_exact():
 def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
     """Noise-free, 5 % of samples dropped (NaN) after the first estimate: predicted through the model,
     so the estimate stays exact; drops are counted per run."""
-    sys = load_linear_plant(MODELS / "chain2.xml").system
+    sys = load_plant(MODELS / "chain2.xml").system
     h, runs = 1e-3, 2
     Phi, Gamma = sys.zoh(h)
     rng = np.random.default_rng(11)
@@ -253,8 +252,8 @@ def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
 def test_a_run_is_the_same_alone_or_in_a_batch():
     """Copies of chain2 stepped in one model (plant.replicate): run 2 of seeds 1-3 equals seed 3 alone, bit for bit."""
     sc = ChainScenario(duration=1.2, noise_snr_db=25.0, estimator=GeneralEstimatorConfig(eps=0.5, t_max=2.0))
-    alone = run_chain(load_linear_plant(MODELS / "chain2.xml"), sc, seeds=[3])
-    batch = run_chain(load_linear_plant(MODELS / "chain2.xml", n_runs=3), sc, seeds=[1, 2, 3])
+    alone = run_chain(load_plant(MODELS / "chain2.xml"), sc, seeds=[3])
+    batch = run_chain(load_plant(MODELS / "chain2.xml", n_runs=3), sc, seeds=[1, 2, 3])
     np.testing.assert_array_equal(batch.config["noise_sigma"], alone.config["noise_sigma"])
     for name in ("x", "q_int", "y_true", "y_meas", "u", "est_x", "est_q_int", "est_x0", "est_bias"):
         np.testing.assert_array_equal(getattr(batch, name)[2], getattr(alone, name)[0], err_msg=name)  # bit for bit
@@ -263,7 +262,7 @@ def test_a_run_is_the_same_alone_or_in_a_batch():
 
 def test_accelerometer_bias_is_estimated_exactly_noise_free():
     """chain2 with a bias of 0.3 m/s^2 on its accelerometer: with bias=True, x and the bias are exact."""
-    sys = load_linear_plant(MODELS / "chain2.xml").system
+    sys = load_plant(MODELS / "chain2.xml").system
     h, runs, beta = 1e-3, 2, np.array([[0.3], [-0.2]])
     Phi, Gamma = sys.zoh(h)
     x = np.tile([0.1, -0.05, -0.4, 0.2], (runs, 1))
@@ -286,7 +285,7 @@ def test_accelerometer_bias_is_estimated_exactly_noise_free():
 def test_closed_loop_with_an_accelerometer_bias():
     """chain2, 0.2 m/s^2 bias, bias estimated: noise-free errors stay at rounding level, bias exact."""
     cfg = GeneralEstimatorConfig(eps=1.05, t_max=4.2, bias=True)
-    tr = run_chain(load_linear_plant(MODELS / "chain2.xml"), ChainScenario(duration=3.0, estimator=cfg, accel_bias=0.2))
+    tr = run_chain(load_plant(MODELS / "chain2.xml"), ChainScenario(duration=3.0, estimator=cfg, accel_bias=0.2))
     s = summary(tr)
     assert s["position_max_m"][0] <= 1e-9 and s["velocity_max_m_s"][0] <= 1e-8
     np.testing.assert_allclose(tr.est_bias[0, tr.est_valid], 0.2, rtol=0, atol=1e-9)

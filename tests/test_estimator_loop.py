@@ -10,7 +10,7 @@ def test_a_closed_loop_run_alone_equals_its_run_in_a_batch_bit_for_bit():
     """Noise, drops and the controller's one-run float path: == on every estimate, not a tolerance."""
     sc = Scenario(noise_snr_db=25.0, seed=20, drop_rate=0.01, duration=2 * Scenario().t_max)
     seeds = [20, 21, 22]
-    batch = simulate_batch(load_plant(n_sliders=len(seeds)), sc, seeds=seeds)
+    batch = simulate_batch(load_plant(n_runs=len(seeds)), sc, seeds=seeds)
     for j in (0, 2):
         single = simulate(load_plant(), Scenario(**{**sc.as_dict(), "seed": seeds[j]}))
         for name in ("x", "xdot", "u", "y_meas", "dropped", "est_x", "est_xdot", "est_x_int", "est_x0", "est_xdot0"):
@@ -24,7 +24,7 @@ def test_a_self_tuning_run_alone_equals_its_run_in_a_batch_bit_for_bit():
         noise_snr_db=25.0, seed=20, duration=0.6, identify=True, prior_mass=1.1, prior_damping=2.4, prior_stiffness=4.8
     )
     seeds = [20, 21, 22]
-    batch = simulate_batch(load_plant(n_sliders=len(seeds)), sc, seeds=seeds)
+    batch = simulate_batch(load_plant(n_runs=len(seeds)), sc, seeds=seeds)
     for j in (0, 2):
         single = simulate(load_plant(), Scenario(**{**sc.as_dict(), "seed": seeds[j]}))
         for name in ("x", "u", "est_x", "est_xdot", "id_mass", "id_damping", "id_stiffness", "id_excited"):

@@ -24,8 +24,8 @@ from accfb_mujoco.numerics.statespace import from_mechanical
 from accfb_mujoco.recording.reader import blueprint_layout
 from accfb_mujoco.simulation.chain_loop import ChainScenario
 from accfb_mujoco.simulation.chain_montecarlo import run_chain_monte_carlo
-from accfb_mujoco.simulation.linear_plant import load_linear_plant
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
+from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -300,7 +300,7 @@ def test_a_nearly_unobservable_chain_runs_with_a_warning(tmp_path, capsys):
     where the gain is within 1.5 times its best (2.05 s), with one warning line; noise-free it still runs
     (at 10 ms per sample, to keep the test short)."""
     model = _edited(tmp_path, 'stiffness="4" damping="2"/>', 'stiffness="1e-5" damping="1e-5"/>')
-    sys = load_linear_plant(model).system
+    sys = load_plant(model).system
     with pytest.raises(ValueError, match="too nearly unobservable"):
         recommended_config(sys, 1e-2)
     cfg, warning = choose_config(sys, 1e-2)

@@ -212,7 +212,7 @@ def test_closed_loop_self_tuning_from_a_wrong_prior():
     noisy = Scenario(noise_snr_db=25.0, duration=2.0)
     sigma = 0.18  # m/s^2: 25 dB of the default run (noise_sigma gives 0.18), without running it here
     for s, sc in ((0.0, Scenario(duration=0.6)), (sigma, noisy)):
-        plant = load_plant(n_sliders=len(seeds))
+        plant = load_plant(n_runs=len(seeds))
         p = plant.params
         cfg = SelfTuningConfig(update_period=0.1)
         st = SelfTuningEstimator(1.1 * p.mass, 1.2 * p.damping, 1.2 * p.stiffness, cfg, n_runs=len(seeds))

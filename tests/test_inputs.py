@@ -149,14 +149,22 @@ BAD_MODELS = {
     "contacts": (('contype="0" conaffinity="0"\n', 'contype="1" conaffinity="1"\n'), "contact"),
     "accel-cutoff": (('site="imu"/>', 'site="imu" cutoff="1"/>'), "cutoff"),
     "position-actuator": (("</actuator>", '<position name="p" joint="slide" kp="1"/></actuator>'), "actuator"),
-    "tendon": (
+    "tendon-springlength": (
         (
             "<actuator>",
-            '<tendon><fixed name="t" stiffness="1"><joint joint="slide" coef="1"/></fixed></tendon><actuator>',
+            '<tendon><fixed name="t" stiffness="1" springlength="0.2"><joint joint="slide" coef="1"/></fixed>'
+            "</tendon><actuator>",
         ),
-        "tendon",
+        "springlength",
     ),
 }
+
+
+def test_a_tendon_spring_on_the_slider_adds_to_its_stiffness(tmp_path):
+    """The slider is the chain of one cart: a fixed tendon over its joint is a spring, as on a chain."""
+    tendon = '<tendon><fixed name="t" stiffness="1.5"><joint joint="slide" coef="1"/></fixed></tendon><actuator>'
+    p = load_plant(model(tmp_path, "<actuator>", tendon)).params
+    assert p.stiffness == PARAMS.stiffness + 1.5 and p.mass == PARAMS.mass and p.damping == PARAMS.damping
 
 
 @pytest.mark.parametrize("case", list(BAD_MODELS))
@@ -171,6 +179,28 @@ def test_bad_models_get_one_line(tmp_path, capsys, case):
     with pytest.raises(ModelError, match=words):
         load_plant(path)
     code, _, err = call(sim_cli.main, ["--model", path, "--out", str(tmp_path / "x.rrd")], capsys)
+    one_line(code, err, words)
+
+
+CHAIN_EDITS = {  # the slider's model checks, on a chain of two carts (once a traceback each)
+    "timestep-zero": (('timestep="0.001"', 'timestep="0"'), "timestep"),
+    "timestep-nan": (('timestep="0.001"', 'timestep="nan"'), "timestep"),
+    "keyframe-huge": (('qpos="0.1 -0.05"', 'qpos="1e300 -0.05"'), "keyframe"),
+    "keyframe-reset": (('qpos="0.1 -0.05"', 'qpos="5e9 -0.05"'), "reset"),
+}
+
+
+@pytest.mark.parametrize("command", ["sim", "mc"])
+@pytest.mark.parametrize("case", list(CHAIN_EDITS))
+def test_a_chain_model_gets_the_sliders_one_line_refusals(tmp_path, capsys, case, command):
+    (old, new), words = CHAIN_EDITS[case]
+    text = (default_model_path().parent / "chain2.xml").read_text()
+    assert old in text
+    path = tmp_path / "chain.xml"
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(ModelError, match=words):
+        load_plant(path)
+    code, _, err = call(MAINS[command], ["--model", str(path), "--out", str(tmp_path / "x.rrd")], capsys)
     one_line(code, err, words)
 
 
@@ -192,14 +222,14 @@ COMPILED_EDITS = {  # MuJoCo terms beyond m xddot + c xdot + k x = u, set on the
 
 @pytest.mark.parametrize("case", list(COMPILED_EDITS))
 def test_terms_the_estimator_ignores_are_refused(case):
-    from accfb_mujoco.simulation.plant import SliderPlant
+    from accfb_mujoco.simulation.plant import Plant
 
     edit, words = COMPILED_EDITS[case]
     m = mujoco.MjModel.from_xml_path(str(default_model_path()))
-    SliderPlant(m, "shipped")  # accepted as shipped
+    Plant(m, "shipped")  # accepted as shipped
     edit(m)
     with pytest.raises(ModelError, match=words):
-        SliderPlant(m, "edited")
+        Plant(m, "edited")
 
 
 def test_contacts_only_between_non_colliding_geoms_are_accepted(tmp_path):
@@ -281,10 +311,10 @@ def test_conditioning_criterion_flags_the_weak_spring_only():
     sc = Scenario(equations="integral-bias")
     shipped = conditioning(PARAMS, sc)
     assert shipped.ratio == pytest.approx(1.0) and shipped.warning is None
-    weak = conditioning(dataclasses.replace(PARAMS, stiffness=1e-3), sc)
+    weak = conditioning(PARAMS.with_coefficients(stiffness=1e-3), sc)
     assert weak.ratio > 1e9 and "cond P" in weak.warning and "nearly unobservable" in weak.warning
     # a moderately different plant stays below the threshold
-    assert conditioning(dataclasses.replace(PARAMS, damping=0.5), sc).ratio < CONDITION_RATIO_WARN
+    assert conditioning(PARAMS.with_coefficients(damping=0.5), sc).ratio < CONDITION_RATIO_WARN
 
 
 def test_a_diverging_closed_loop_warns_and_exits_3(tmp_path, capsys):

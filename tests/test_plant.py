@@ -32,7 +32,7 @@ def test_trajectory_follows_the_exact_zoh_solution():
     plant.reset(p.x0, p.xdot0)
     x = np.empty(n + 1)
     for k in range(n + 1):
-        x[k] = plant.sense()[1][0]
+        x[k] = plant.sense()[1][0, 0]
         if k < n:
             plant.step(u[k], 1)
     assert np.max(np.abs(x - exact[:, 1])) <= 1e-6
@@ -43,8 +43,8 @@ def test_accelerometer_reads_the_acceleration_with_the_held_force():
     p = plant.params
     plant.reset(p.x0, p.xdot0)
     plant.step(3.0, 5)  # hold 3 N for five steps; sense before the next command
-    y, x, xdot = plant.sense()
-    assert y[0] == pytest.approx(p.b * x[0] + p.a * xdot[0] + 3.0 / p.mass, abs=1e-12)
+    y, x, xdot = plant.read()
+    assert y == pytest.approx(p.b * x + p.a * xdot + 3.0 / p.mass, abs=1e-12)
 
 
 GOOD = open(default_model_path()).read()
@@ -83,39 +83,82 @@ def test_missing_model_file(tmp_path):
 
 def test_replicated_sliders_step_exactly_like_one():
     """N copies generated with MjSpec from the same file: each follows the single model bit for bit."""
-    single, batch = load_plant(), load_plant(n_sliders=7)
-    assert batch.n_sliders == 7 and batch.params == single.params
+    single, batch = load_plant(), load_plant(n_runs=7)
+    assert batch.n_runs == 7 and batch.params == single.params
     u = np.random.default_rng(1).uniform(-5, 5, (200, 7))
     single_x = []
     for j in (0, 6):
         single.reset(0.1, -0.4)
         xs = []
         for k in range(200):
-            xs.append(single.sense()[1][0])
+            xs.append(single.sense()[1][0, 0])
             single.step(u[k, j], 1)
         single_x.append(xs)
     batch.reset(0.1, -0.4)
     for k in range(200):
-        x = batch.sense()[1]
+        x = batch.sense()[1][:, 0]
         assert x[0] == single_x[0][k] and x[6] == single_x[1][k]
         batch.step(u[k], 1)
 
 
-@pytest.mark.parametrize("n_sliders", [1, 3])
-def test_a_step_after_sense_is_mj_step_bit_for_bit(n_sliders):
+@pytest.mark.parametrize("n_runs", [1, 3])
+def test_a_step_after_sense_is_mj_step_bit_for_bit(n_runs):
     """sense() then step() skips the stages sense computed: the same trajectory as mj_forward + mj_step."""
     import mujoco
 
-    fast, plain = load_plant(n_sliders=n_sliders), load_plant(n_sliders=n_sliders)
-    u = np.random.default_rng(2).uniform(-5, 5, (100, n_sliders))
+    fast, plain = load_plant(n_runs=n_runs), load_plant(n_runs=n_runs)
+    u = np.random.default_rng(2).uniform(-5, 5, (100, n_runs))
     for p in (fast, plain):
         p.reset(0.1, -0.4)
     for k in range(100):
-        y, x, xdot = fast.sense()
+        y, x, xdot = (np.atleast_1d(v) for v in fast.read())
         mujoco.mj_forward(plain.model, plain.data)
         assert np.array_equal(x, plain.data.qpos) and np.array_equal(xdot, plain.data.qvel)
-        fast.step(u[k] if n_sliders > 1 else float(u[k, 0]), 1 + k % 2)
+        fast.step(u[k] if n_runs > 1 else float(u[k, 0]), 1 + k % 2)
         plain.data.ctrl[:] = u[k]
         mujoco.mj_step(plain.model, plain.data, nstep=1 + k % 2)
         for name in ("qpos", "qvel", "qacc", "time"):
             assert np.array_equal(getattr(fast.data, name), getattr(plain.data, name)), name
+
+
+@pytest.mark.parametrize("model", ["slider.xml", "chain2.xml"])
+def test_the_one_run_fast_path_is_the_generic_path_bit_for_bit(model):
+    """One run of one cart reads and steps through closures on plain floats: the same bits as
+    sense() and the array step; a chain has only the generic path, and the slider is its one-cart case."""
+    path = default_model_path().parent / model
+    fast, generic = load_plant(path), load_plant(path)
+    u = np.random.default_rng(3).uniform(-5, 5, 300)
+    fast.reset()
+    generic.reset()
+    for k in range(300):
+        y, state = generic.sense()
+        if fast.n_carts == 1:
+            assert fast.read() == (y[0, 0], state[0, 0], state[0, 1])  # floats, ==
+            fast.step(float(u[k]), 1 + k % 3)
+        else:
+            with pytest.raises(ValueError, match="use sense"):
+                fast.read()
+            y_fast, state_fast = fast.sense()
+            assert np.array_equal(y_fast, y) and np.array_equal(state_fast, state)
+            fast.step(np.array([u[k]]), 1 + k % 3)
+        generic.step(np.array([u[k]]), 1 + k % 3)
+        for name in ("qpos", "qvel", "qacc", "ctrl", "time"):
+            assert np.array_equal(getattr(fast.data, name), getattr(generic.data, name)), name
+
+
+@pytest.mark.parametrize("model", [None, "chain2.xml"])
+def test_a_command_compiles_its_model_file_once(tmp_path, monkeypatch, capsys, model):
+    """accfb-sim reads its model in several places (option checks, the noise-free run, the run): one compile."""
+    import mujoco
+
+    from accfb_mujoco.cli import sim as sim_cli
+    from accfb_mujoco.simulation import plant as plant_module
+
+    path = str(default_model_path() if model is None else default_model_path().parent / model)
+    compiled = []
+    real = mujoco.MjModel.from_xml_path
+    monkeypatch.setattr(plant_module, "_COMPILED", {})
+    monkeypatch.setattr(mujoco.MjModel, "from_xml_path", lambda p, *a: compiled.append(p) or real(p, *a))
+    argv = ["--model", path, "--noise-snr", "25", "--duration", "2.5", "--out", str(tmp_path / "x.rrd")]
+    assert sim_cli.main(argv) == 0
+    assert compiled.count(path) == 1, compiled

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import inspect
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -172,7 +171,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"(c, k times 1 + mismatch) is too fast for the control period {period:g} s, got {args.mismatch:g}"
             )
         if args.mismatch:
-            scaled = replace(p, damping=p.damping * (1 + args.mismatch), stiffness=p.stiffness * (1 + args.mismatch))
+            scaled = p.with_coefficients(
+                damping=p.damping * (1 + args.mismatch), stiffness=p.stiffness * (1 + args.mismatch)
+            )
             c = conditioning(scaled, sc)
             if c.warning:
                 print(f"{PROG}: warning: the estimators' model: {c.warning}", file=sys.stderr)

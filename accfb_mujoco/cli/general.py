@@ -17,7 +17,6 @@ import os
 import sys
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from ..numerics.chain_signals import rms_table, rms_window
@@ -29,9 +28,16 @@ from ..recording import chain_montecarlo as chain_mc_recording
 from ..simulation import budget, messages
 from ..simulation.chain_loop import ChainScenario, run_chain, summary
 from ..simulation.chain_montecarlo import run_chain_monte_carlo
-from ..simulation.linear_plant import LinearPlant, load_linear_plant
 from ..simulation.montecarlo import BLOCK_RUNS
-from ..simulation.plant import MAX_VALUE, TIMESTEP_RESOLUTION, ModelError, check_model_files
+from ..simulation.plant import (
+    MAX_VALUE,
+    TIMESTEP_RESOLUTION,
+    ModelError,
+    Plant,
+    check_model_files,
+    compiled_model,
+    load_plant,
+)
 from ..simulation.scenario import MAX_PHYSICS_STEPS
 from .common import UsageError, check_writable
 from .progress import ProgressBar
@@ -66,21 +72,13 @@ DURATION = 6.0  # s: the chains' default run (the reference moves over 0-2 s)
 
 def is_general(path) -> bool:
     """True when the MJCF file compiles to more than one joint (not a single slider)."""
-    joints = 0
     try:
         path = os.fsdecode(path)
         check_model_files(path)
-        with messages.held():  # dropped when the block raises: the chosen path compiles again and shows them
-            joints = mujoco.MjModel.from_xml_path(path).njnt
-            raise _Probed
-    except _Probed:
-        return joints > 1
+        with messages.held():  # MuJoCo's remarks shown once: the chosen path reuses the compiled model
+            return compiled_model(path).njnt > 1
     except Exception:  # the slider path reports a bad file
         return False
-
-
-class _Probed(Exception):
-    """Ends the probe's block, so that MuJoCo's remarks while probing are not shown twice."""
 
 
 def _refuse_others(args, parser, honoured: tuple[str, ...]) -> None:
@@ -103,7 +101,7 @@ def _duration(parser, argv) -> float | None:
         parser.set_defaults(duration=default)
 
 
-def _scenario(prog: str, args, parser, argv, plant: LinearPlant, nstep: int = 1) -> ChainScenario:
+def _scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) -> ChainScenario:
     """The chain scenario of the options, every value checked against the model before anything runs."""
     h = nstep * plant.params.timestep
     typed = _duration(parser, argv)
@@ -155,7 +153,7 @@ def _scenario(prog: str, args, parser, argv, plant: LinearPlant, nstep: int = 1)
     )
 
 
-def _build_estimator(args, plant: LinearPlant, sc: ChainScenario) -> None:
+def _build_estimator(args, plant: Plant, sc: ChainScenario) -> None:
     """Build (and keep, for the run) the estimator's tables once the budget allows them; refuse an unobservable bias."""
     try:
         GeneralEstimator(plant.system, sc.nstep * plant.params.timestep, sc.estimator, 1)
@@ -163,7 +161,7 @@ def _build_estimator(args, plant: LinearPlant, sc: ChainScenario) -> None:
         raise ModelError(f"{args.model}: {exc}") from None
 
 
-def _tables(plant: LinearPlant, sc: ChainScenario) -> int:
+def _tables(plant: Plant, sc: ChainScenario) -> int:
     s = plant.system
     states = s.n + (s.p if sc.estimator.bias else 0)
     return budget.general_table_bytes(states, s.c, s.p, sc.estimator.t_max, sc.nstep * plant.params.timestep)
@@ -183,7 +181,7 @@ def run_general(args, parser, argv) -> tuple[Path, str, bool]:
     ``argv`` is the command line that gave ``args`` (an unset --duration means the chains' 6 s).
     """
     _refuse_others(args, parser, SIM_OPTIONS)
-    plant = load_linear_plant(args.model)
+    plant = load_plant(args.model)
     h = plant.params.timestep
     nstep = 1
     if args.control_period is not None:
@@ -194,7 +192,7 @@ def run_general(args, parser, argv) -> tuple[Path, str, bool]:
                 f"got {args.control_period:g}"
             )
         rate = float(np.max(np.abs(np.linalg.eigvals(plant.system.A))))
-        if rate * nstep * h > TIMESTEP_RESOLUTION:  # the model timestep's own rule (linear_plant)
+        if rate * nstep * h > TIMESTEP_RESOLUTION:  # the model timestep's own rule (plant)
             raise UsageError(
                 f"--control-period {args.control_period:g} s is too long for the plant: its fastest "
                 f"mode (|s| = {rate:.3g} 1/s) needs a period of at most "
@@ -253,7 +251,7 @@ def run_general_mc(args, parser, argv) -> str:
         check_seeds(args.seed, args.runs)
     except ValueError as exc:
         raise UsageError(f"--seed: {exc}") from None
-    plant = load_linear_plant(args.model)
+    plant = load_plant(args.model)
     sc = _scenario("accfb-mc", args, parser, argv, plant)
     samples = sc.samples(plant)
     need = budget.chain_mc_bytes(

@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 from ..numerics.noise import check_seeds
 from ..numerics.selftuning import MAX_PRIOR
-from ..simulation.plant import SliderPlant, conditioning, load_plant
+from ..simulation.plant import Plant, conditioning, load_plant
 from ..simulation.scenario import Scenario, SettingError, check_scenario
 from .common import UsageError, finite
 
@@ -168,7 +168,7 @@ def check_out_name(path) -> None:
         raise UsageError(f"--out path is not valid UTF-8, which the recorder needs: {str(path)!r}") from None
 
 
-def check_runs(prog: str, scenarios: list[Scenario], model, options: dict[str, str] | None = None) -> SliderPlant:
+def check_runs(prog: str, scenarios: list[Scenario], model, options: dict[str, str] | None = None) -> Plant:
     """Load and check the model, check every scenario against it, warn of poor conditioning.
 
     Returns the plant. Warnings (one line each, on stderr) do not stop the run.

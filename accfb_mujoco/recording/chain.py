@@ -257,12 +257,12 @@ def _log_scene(rec: rr.RecordingStream, tr) -> None:
 
 def main(argv=None) -> int:
     from ..simulation.chain_loop import ChainScenario, run_chain
-    from ..simulation.linear_plant import load_linear_plant
+    from ..simulation.plant import load_plant
 
     args = sys.argv[1:] if argv is None else argv
     model, out = (args + ["models/chain2.xml", "chain2.rrd"][len(args) :])[:2]
     snr = float(args[2]) if len(args) > 2 else None
-    tr = run_chain(load_linear_plant(model), ChainScenario(noise_snr_db=snr))
+    tr = run_chain(load_plant(model), ChainScenario(noise_snr_db=snr))
     print(write(tr, out))
     return 0
 

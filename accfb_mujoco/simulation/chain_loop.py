@@ -26,8 +26,7 @@ from ..numerics.flatness import FlatTracking
 from ..numerics.general_estimator import GeneralEstimate, GeneralEstimator, GeneralEstimatorConfig, recommended_config
 from ..numerics.noise import SEED_MAX, GaussianNoise, SampleDropper, check_snr
 from . import messages
-from .linear_plant import LinearPlant, load_linear_plant
-from .plant import MAX_VALUE
+from .plant import MAX_VALUE, Plant, load_plant
 
 
 @dataclass(frozen=True)
@@ -76,13 +75,13 @@ class ChainScenario:
         if not (isinstance(self.seed, (int, np.integer)) and 0 <= self.seed <= SEED_MAX):
             raise ValueError(f"seed must be a whole number from 0 to {SEED_MAX}, got {self.seed}")
 
-    def config(self, plant: LinearPlant) -> GeneralEstimatorConfig:
+    def config(self, plant: Plant) -> GeneralEstimatorConfig:
         """The estimator's tunables: the scenario's, else chosen by conditioning for the plant and period
         (estimating a bias per accelerometer when the scenario has one)."""
         h = self.nstep * plant.params.timestep
         return self.estimator or recommended_config(plant.system, h, bias=bool(self.accel_bias))
 
-    def samples(self, plant: LinearPlant) -> int:
+    def samples(self, plant: Plant) -> int:
         """The number of control instants of a run, K + 1 (samples at 0, h, ..., duration)."""
         return int(round(self.duration / (self.nstep * plant.params.timestep))) + 1
 
@@ -139,13 +138,13 @@ class ChainStep:
     est: GeneralEstimate | None
 
 
-def clean_power(plant: LinearPlant, sc: ChainScenario) -> np.ndarray:
+def clean_power(plant: Plant, sc: ChainScenario) -> np.ndarray:
     """The mean square (p,) in (m/s^2)^2 of each accelerometer's samples in the scenario's noise-free run.
 
     No noise and no dropped samples: nothing random is left, so every seed shares it (and sigma).
     ``plant`` may hold any number of runs; the noise-free run is a single one of the same model.
     """
-    single = plant if plant.n_runs == 1 else load_linear_plant(plant.path)
+    single = plant if plant.n_runs == 1 else Plant(plant.single_model, plant.path)
     acc = np.zeros(plant.system.p)
 
     def on_step(st: ChainStep) -> None:
@@ -156,7 +155,7 @@ def clean_power(plant: LinearPlant, sc: ChainScenario) -> np.ndarray:
     return acc / sc.samples(plant)
 
 
-def noise_sigma(plant: LinearPlant, sc: ChainScenario) -> np.ndarray:
+def noise_sigma(plant: Plant, sc: ChainScenario) -> np.ndarray:
     """sigma (p,) in m/s^2 per accelerometer for the scenario's SNR (zeros without noise): SPEC's SNR per row."""
     if sc.noise_snr_db is None:
         return np.zeros(plant.system.p)
@@ -164,7 +163,7 @@ def noise_sigma(plant: LinearPlant, sc: ChainScenario) -> np.ndarray:
 
 
 def run_chain_batch(
-    plant: LinearPlant,
+    plant: Plant,
     sc: ChainScenario,
     seeds,
     sigma: np.ndarray,
@@ -243,7 +242,7 @@ def run_chain_batch(
         "observability_warning": plant.observability.warning,
         "joints": list(plant.params.joint_names),
         "sensors": list(plant.params.sensor_names),
-        "geometry": plant.geometry,
+        "geometry": plant.layout,
         "controlled": ci,
         "accel_bias": sc.accel_bias,
         "drop_rate": sc.drop_rate,
@@ -286,7 +285,7 @@ class ChainRecorder:
 
 
 def run_chain(
-    plant: LinearPlant,
+    plant: Plant,
     sc: ChainScenario,
     seeds=None,
     sigma: np.ndarray | None = None,
@@ -324,7 +323,7 @@ def summary(tr: ChainTrace, after: float | None = None) -> dict:
 def main(argv=None) -> int:
     args = sys.argv[1:] if argv is None else argv
     path = args[0] if args else "models/chain2.xml"
-    tr = run_chain(load_linear_plant(path), ChainScenario())
+    tr = run_chain(load_plant(path), ChainScenario())
     for name, value in summary(tr).items():
         print(f"{name}: {value[0]:.3g}")
     return 0

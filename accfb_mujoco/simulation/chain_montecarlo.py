@@ -23,8 +23,8 @@ from ..numerics.chain_signals import rms_table, rms_window, step_signals, truths
 from ..numerics.flatness import FlatTracking
 from ..numerics.statistics import McResult, StreamingStats
 from .chain_loop import ChainRecorder, ChainScenario, ChainStep, ChainTrace, noise_sigma, run_chain_batch
-from .linear_plant import load_linear_plant
 from .montecarlo import BLOCK_RUNS, blocks
+from .plant import load_plant
 
 STABLE_BOUND_M = 100.0  # a run whose any cart went further than this from the rail's origin is called unstable
 
@@ -59,13 +59,13 @@ def run_chain_monte_carlo(
     """
     if not (isinstance(n_runs, (int, np.integer)) and n_runs >= 1):
         raise ValueError(f"n_runs must be a whole number >= 1, got {n_runs}")
-    single = load_linear_plant(model)
+    single = load_plant(model)
     cfg = scenario.config(single)
     scenario = replace(scenario, estimator=cfg)  # chosen once, for every block
     sigma = noise_sigma(single, scenario)
     joints = single.params.joint_names
     c = len(joints)
-    x0 = single.params.x0
+    x0 = single.params.initial_state
     samples = scenario.samples(single)
     window = rms_window(scenario.duration)
     stats = StreamingStats(
@@ -79,7 +79,7 @@ def run_chain_monte_carlo(
     ci = FlatTracking(single.system.A, single.system.B).controlled_index
     parts = blocks(n_runs, block_runs)
     for b, (first, size) in enumerate(parts):
-        plant = single if size == 1 else load_linear_plant(model, n_runs=size)
+        plant = single if size == 1 else load_plant(model, n_runs=size)
         stats.start_block(first, size)
         keeper = ChainRecorder(size, samples, single.system.n, single.system.p) if keep_runs else None
         runs = slice(first, first + size)

@@ -112,7 +112,7 @@ def compare(sc: Scenario, seeds, model=None, mismatch: float = 0.0, closed_loop_
     single = load_plant(model)
     sigma = noise_sigma(single, sc)
     seeds = np.atleast_1d(seeds)
-    plant = single if seeds.size == 1 else load_plant(model, n_sliders=seeds.size)
+    plant = single if seeds.size == 1 else load_plant(model, n_runs=seeds.size)
     _, n, _ = control_steps(sc, plant.params.timestep)
     errors = Errors(ESTIMATORS, seeds.size, n + 1)
     if not closed_loop_each:

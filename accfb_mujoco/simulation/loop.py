@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -39,7 +39,7 @@ from ..numerics.reference import ReferenceSample
 from ..numerics.runs import array, values
 from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
 from . import messages
-from .plant import SliderPlant, load_plant
+from .plant import Plant
 from .scenario import Scenario, control_steps
 
 
@@ -186,7 +186,7 @@ class _Rows:
         return StepBlock(k0, self._buf[:B].copy(), self.names, t[at], {name: r[at] for name, r in ref.items()})
 
 
-def clean_signal(plant: SliderPlant, scenario: Scenario) -> np.ndarray:
+def clean_signal(plant: Plant, scenario: Scenario) -> np.ndarray:
     """The accelerometer samples of the scenario's run without noise or dropouts (one slider), m/s^2.
 
     Nothing random is left in it, so every seed of a batch shares the same signal and sigma.
@@ -198,7 +198,7 @@ def clean_signal(plant: SliderPlant, scenario: Scenario) -> np.ndarray:
     return recorder.cols["y_true"][0].copy()
 
 
-def noise_sigma(plant: SliderPlant, scenario: Scenario) -> float:
+def noise_sigma(plant: Plant, scenario: Scenario) -> float:
     """sigma in m/s^2 for the scenario's SNR, from its noise-free run (0 for a noise-free scenario).
 
     The paper's SNR (docs/equations.md, section 8) compares the noise with the accelerometer signal; the
@@ -210,7 +210,7 @@ def noise_sigma(plant: SliderPlant, scenario: Scenario) -> float:
 
 
 def run_batch(
-    plant: SliderPlant,
+    plant: Plant,
     sc: Scenario,
     seeds,
     sigma: float,
@@ -232,8 +232,8 @@ def run_batch(
     """
     seeds = np.atleast_1d(np.asarray(seeds, dtype=np.int64))
     n_runs = seeds.size
-    if plant.n_sliders != n_runs:
-        raise ValueError(f"the plant holds {plant.n_sliders} sliders for {n_runs} runs")
+    if plant.n_runs != n_runs:
+        raise ValueError(f"the plant holds {plant.n_runs} sliders for {n_runs} runs")
     p = plant.params
     nstep, n, h = control_steps(sc, p.timestep)
     x0 = p.x0 if sc.x0 is None else sc.x0
@@ -364,7 +364,7 @@ def run_batch(
                 progress(k / n)
     config = {
         "scenario": sc.as_dict(),
-        "plant": asdict(p),
+        "plant": p.as_dict(),
         "control_period_s": h,
         "physics_steps_per_control": nstep,
         "noise_sigma": sigma,
@@ -500,11 +500,11 @@ class TraceRecorder:
 
 
 def simulate_batch(
-    plant: SliderPlant, scenario: Scenario, seeds, progress: Callable[[float], None] | None = None
+    plant: Plant, scenario: Scenario, seeds, progress: Callable[[float], None] | None = None
 ) -> list[Trace]:
     """One :class:`Trace` per seed, all runs in one batched simulation (the plant holds one slider per seed)."""
     seeds = list(np.atleast_1d(seeds))
-    single = plant if plant.n_sliders == 1 else load_plant(plant.params.model_path)
+    single = plant if plant.n_runs == 1 else Plant(plant.single_model, plant.params.model_path)
     clean = clean_signal(single, scenario) if scenario.noise_snr_db is not None else None
     sigma = 0.0 if clean is None else sigma_for_snr(clean, scenario.noise_snr_db)
     _, n, _ = control_steps(scenario, plant.params.timestep)
@@ -526,7 +526,7 @@ def simulate_batch(
     return traces
 
 
-def simulate(plant: SliderPlant, scenario: Scenario, progress: Callable[[float], None] | None = None) -> Trace:
+def simulate(plant: Plant, scenario: Scenario, progress: Callable[[float], None] | None = None) -> Trace:
     """Run the closed loop once: the batch of one run with the scenario's seed.
 
     A noisy scenario first runs noise-free: sigma is set from that run's accelerometer power and

@@ -54,7 +54,7 @@ def run_monte_carlo(
     # each run's final identification (identify only): three (n_runs,) arrays, filled block by block
     final = {name: np.full(n_runs, np.nan) for name in IDENTIFIED} if scenario.identify else None
     for b, (first, size) in enumerate(parts):
-        plant = single if size == 1 else load_plant(model, n_sliders=size)
+        plant = single if size == 1 else load_plant(model, n_runs=size)
         stats.start_block(first, size)
         keeper = TraceRecorder(size, n + 1) if keep_runs else None
         observer = _Observer(stats, keeper, final, first, size, n + 1)

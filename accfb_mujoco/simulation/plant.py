@@ -1,10 +1,20 @@
-"""The MuJoCo plant: a slider on a spring and damper, read from an MJCF file.
+"""The MuJoCo plant: a linear chain of carts on a horizontal rail, from an MJCF file; the slider is one cart.
 
-The MJCF file is the single source of the plant's parameters. :func:`load_plant` compiles it,
-checks that it is the linear plant the estimator assumes, and reads m, c, k, the timestep and
-the initial state (keyframe ``initial``) from the compiled model.
+The MJCF file is the single source of the plant. :func:`load_plant` compiles it, checks that it
+is a linear mechanism the estimators can model (slide joints along one horizontal rail, no
+limits, friction or contact, springs and dampers on the joints and on fixed tendons, exactly one
+plain motor, at least one accelerometer), and reads from the compiled model:
+
+* M from ``mj_fullM`` (masses and armature), constant for slide joints;
+* K and D from ``jnt_stiffness`` and ``dof_damping`` plus, for every fixed tendon L = a^T q,
+  its stiffness and damping times a a^T;
+* b, the joint force per N of command, 1 on the motor's joint (the motor's gear times gain
+  converts N to MuJoCo's ctrl);
+* S, each accelerometer's reading per joint acceleration, from its site's Jacobian along the rail;
+* the timestep and the initial state (keyframe ``initial``).
 
 Run:  python -c "from accfb_mujoco.simulation.plant import load_plant; print(load_plant().params)"
+      python -c "from accfb_mujoco.simulation.plant import load_plant; print(load_plant('models/chain2.xml').system)"
 """
 
 from __future__ import annotations
@@ -13,13 +23,20 @@ import functools
 import os
 import stat
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, replace
 from importlib import resources
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
+from ..numerics.statespace import (
+    LinearSystem,
+    Observability,
+    UnobservableError,
+    check_observability,
+    from_mechanical,
+)
 from . import messages
 
 KEYFRAME = "initial"
@@ -96,210 +113,275 @@ def scene_geometry(m: mujoco.MjModel, d: mujoco.MjData, joint: int, x: float) ->
 
 @dataclass(frozen=True)
 class PlantParams:
-    """Parameters read from the compiled model (SI units).
+    """The linear model read from the compiled MJCF file (SI units): M q'' + D q' + K q = b u.
 
-    mass in kg (with armature), damping c in N*s/m, stiffness k in N/m, timestep in s,
-    x0 in m and xdot0 in m/s from the keyframe, integrator as MuJoCo names it, and what a 3D
-    view draws (:class:`SceneGeometry`, of the first slider).
+    ``mass_matrix`` M in kg, ``damping_matrix`` D in N*s/m and ``stiffness_matrix`` K in N/m are
+    (c, c) over the c carts' slide joints (in joint order, named ``joint_names``); ``input_gain``
+    b (c,) is the joint force per N of the motor's command u (1 on the motor's joint);
+    ``sensor_gain`` S (p, c) is each of the p accelerometers' reading per joint acceleration,
+    along the rail (named ``sensor_names``). ``q0`` in m and ``qdot0`` in m/s (c,) are the
+    keyframe's initial state, ``timestep`` in s, ``integrator`` as MuJoCo names it, ``geometry``
+    what a 3D view of the first cart draws (:class:`SceneGeometry`). Matrices are tuples (rows of
+    floats): the parameters compare, hash and serialise as values.
+
+    The slider is the chain of one cart: ``mass``, ``damping``, ``stiffness``, ``x0``, ``xdot0``,
+    ``a`` and ``b`` are its scalars (one-cart models only).
     """
 
     model_path: str
-    mass: float
-    damping: float
-    stiffness: float
     timestep: float
-    x0: float
-    xdot0: float
     integrator: str
+    joint_names: tuple[str, ...]
+    sensor_names: tuple[str, ...]
+    mass_matrix: tuple[tuple[float, ...], ...]
+    damping_matrix: tuple[tuple[float, ...], ...]
+    stiffness_matrix: tuple[tuple[float, ...], ...]
+    input_gain: tuple[float, ...]
+    sensor_gain: tuple[tuple[float, ...], ...]
+    q0: tuple[float, ...]
+    qdot0: tuple[float, ...]
     geometry: SceneGeometry | None = None
 
     @property
+    def n_carts(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def initial_state(self) -> np.ndarray:
+        """The keyframe's state [q0; qdot0], (2c,), m and m/s."""
+        return np.array(self.q0 + self.qdot0)
+
+    def _one(self, value):
+        if self.n_carts != 1:
+            raise ValueError(f"{self.model_path}: a chain of {self.n_carts} carts has no single cart's scalars")
+        return value
+
+    @property
+    def mass(self) -> float:
+        """m in kg (with armature), one cart."""
+        return self._one(self.mass_matrix[0][0])
+
+    @property
+    def damping(self) -> float:
+        """c in N*s/m, one cart."""
+        return self._one(self.damping_matrix[0][0])
+
+    @property
+    def stiffness(self) -> float:
+        """k in N/m, one cart."""
+        return self._one(self.stiffness_matrix[0][0])
+
+    @property
+    def x0(self) -> float:
+        """x(0) in m from the keyframe, one cart."""
+        return self._one(self.q0[0])
+
+    @property
+    def xdot0(self) -> float:
+        """xdot(0) in m/s from the keyframe, one cart."""
+        return self._one(self.qdot0[0])
+
+    @property
     def a(self) -> float:
-        """a = -c/m in 1/s."""
+        """a = -c/m in 1/s, one cart."""
         return -self.damping / self.mass
 
     @property
     def b(self) -> float:
-        """b = -k/m in 1/s^2."""
+        """b = -k/m in 1/s^2, one cart."""
         return -self.stiffness / self.mass
 
+    def with_coefficients(self, mass=None, damping=None, stiffness=None) -> PlantParams:
+        """A copy of a one-cart model with m in kg, c in N*s/m or k in N/m replaced (None: kept)."""
+        m, c, k = (
+            self.mass if mass is None else mass,
+            self.damping if damping is None else damping,
+            self.stiffness if stiffness is None else stiffness,
+        )
+        return replace(self, mass_matrix=((float(m),),), damping_matrix=((float(c),),), stiffness_matrix=((float(k),),))
 
-def _one(ids: list[int], what: str, path: str) -> int:
-    if len(ids) != 1:
-        found = "none" if not ids else f"{len(ids)}"
-        raise ModelError(f"{path}: the model needs exactly one {what}, found {found}")
-    return ids[0]
+    def as_dict(self) -> dict:
+        """Every field (matrices as nested lists), and a cart's scalars for a one-cart model."""
+        out = asdict(self)
+        if self.n_carts == 1:
+            out.update(mass=self.mass, damping=self.damping, stiffness=self.stiffness, x0=self.x0, xdot0=self.xdot0)
+        return out
 
 
-class SliderPlant:
-    """A compiled model of one or more identical sliders and its data, addresses resolved once.
+def _rows(a: np.ndarray) -> tuple:
+    return tuple(tuple(float(v) for v in row) for row in np.atleast_2d(a))
 
-    Use :meth:`reset`, then per control step :meth:`sense` (which runs ``mj_forward``) and
-    :meth:`step`. The force command is held over the ``nstep`` physics steps of :meth:`step`:
-    a zero-order hold. With N sliders (see :func:`load_plant`), every array has shape (N,),
-    slider k in the order of its slide joint.
+
+class Plant:
+    """A compiled linear chain of carts on one horizontal rail, and ``n_runs`` copies of it stepped together.
+
+    The slider is the chain of one cart. Per control step: :meth:`sense` (``mj_forward`` with
+    the force still held) returns the accelerometer readings along the rail (n_runs, p) and the
+    true state [q; qdot] (n_runs, 2c); :meth:`step` holds the forces in N (n_runs,) over
+    ``nstep`` physics steps: a zero-order hold. A model of one cart and one accelerometer also has
+    :meth:`read`, the same reading as per-run values (y, x, xdot): the slider loop's path; with
+    one run it is a closure over plain floats (an optimisation, tested ``==`` against
+    :meth:`sense`).
+
+    ``model`` is the compiled model stepped: ``batch``, the model of ``n_runs`` copies
+    (:func:`replicate`), whose copy r's joints, motor and sensors are the r-th block of the single
+    model's, in order; else the single model, ``single_model``, from which the plant is read.
     """
 
-    def __init__(self, model: mujoco.MjModel, path: str) -> None:
-        m = self.model = model
-        self.data = mujoco.MjData(m)
-        S, J = mujoco.mjtSensor, mujoco.mjtJoint
-
-        joints = [j for j in range(m.njnt) if m.jnt_type[j] == J.mjJNT_SLIDE]
-        if not joints:
-            raise ModelError(f"{path}: the model needs a slide joint, found none")
-        if m.nv != len(joints) or m.njnt != len(joints):
-            raise ModelError(f"{path}: every degree of freedom must be a slider's slide joint")
-        self.n_sliders = len(joints)
-        _check_forces(m, joints, path)
-        # Pair each slide joint with its motor, accelerometer and truth sensors, once.
-        motors_of: dict[int, list[int]] = {}
-        for i in range(m.nu):
-            if (
-                m.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_JOINT
-                and m.actuator_dyntype[i] == mujoco.mjtDyn.mjDYN_NONE
-                and m.actuator_gaintype[i] == mujoco.mjtGain.mjGAIN_FIXED
-                and m.actuator_biastype[i] == mujoco.mjtBias.mjBIAS_NONE
-            ):
-                motors_of.setdefault(int(m.actuator_trnid[i, 0]), []).append(i)
-        accels_of: dict[int, list[int]] = {}
-        truth_of: dict[tuple[int, int], int] = {}
-        for i in range(m.nsensor):
-            kind, obj = int(m.sensor_type[i]), int(m.sensor_objid[i])
-            if kind == S.mjSENS_ACCELEROMETER:
-                accels_of.setdefault(int(m.site_bodyid[obj]), []).append(i)
-            elif kind in (S.mjSENS_JOINTPOS, S.mjSENS_JOINTVEL):
-                truth_of.setdefault((kind, obj), int(m.sensor_adr[i]))
-        qadr, vadr, acts, accs, xs, xdots, dirs = [], [], [], [], [], [], []
-        for jnt in joints:
-            q, v = int(m.jnt_qposadr[jnt]), int(m.jnt_dofadr[jnt])
-            if m.jnt_limited[jnt] or m.dof_frictionloss[v] > 0:
-                raise ModelError(f"{path}: the slide joint must have no limits and no friction loss")
-            if m.qpos_spring[q] != 0:
-                raise ModelError(f"{path}: the slide joint's springref must be 0 m")
-            act = _one(motors_of.get(jnt, []), "motor actuator on the slide joint", path)
-            if m.actuator_ctrllimited[act] or m.actuator_forcelimited[act]:
-                raise ModelError(f"{path}: the motor must have no control or force limit")
-            accels = accels_of.get(int(m.jnt_bodyid[jnt]), [])
-            if not accels and accels_of:
-                raise ModelError(f"{path}: the accelerometer's site must be on the sliding body")
-            acc = _one(accels, "accelerometer sensor", path)
-            qadr.append(q)
-            vadr.append(v)
-            acts.append(act)
-            accs.append(int(m.sensor_adr[acc]))
-            xs.append(truth_of.get((S.mjSENS_JOINTPOS, jnt)))
-            xdots.append(truth_of.get((S.mjSENS_JOINTVEL, jnt)))
-            dirs.append((jnt, int(m.sensor_objid[acc])))
-        self._qadr, self._vadr, self._act = np.array(qadr), np.array(vadr), np.array(acts)
-        self._acc_adr = np.array(accs)[:, None] + np.arange(3)  # (N, 3)
-        # truth from the position and velocity sensors where the model has them
-        self._x_adr = np.array(xs) if None not in xs else None
-        self._xdot_adr = np.array(xdots) if None not in xdots else None
-
-        gear = m.actuator_gear[self._act, 0] * m.actuator_gainprm[self._act, 0]  # joint force per ctrl
-        if np.any(gear == 0):
+    def __init__(self, model: mujoco.MjModel, path: str, n_runs: int = 1, batch: mujoco.MjModel | None = None) -> None:
+        self.single_model = m = model
+        self.path = path
+        axis, joints = _check(m, path)
+        self.n_carts = c = len(joints)
+        qadr = np.array([m.jnt_qposadr[j] for j in joints])
+        vadr = np.array([m.jnt_dofadr[j] for j in joints])
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)  # at qpos0: M, the axes and the Jacobians of slide joints do not depend on q
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, M)
+        M = M[np.ix_(vadr, vadr)]
+        K = np.diag(m.jnt_stiffness[joints].astype(float))
+        D = np.diag(m.dof_damping[vadr].astype(float))
+        col = {int(j): k for k, j in enumerate(joints)}
+        for t in range(m.ntendon):
+            a = np.zeros(c)
+            for w in range(m.tendon_adr[t], m.tendon_adr[t] + m.tendon_num[t]):
+                a[col[int(m.wrap_objid[w])]] += m.wrap_prm[w]
+            K += m.tendon_stiffness[t] * np.outer(a, a)  # force -k L dL/dq = -k a a^T q
+            D += m.tendon_damping[t] * np.outer(a, a)
+        self._act = 0
+        force_per_ctrl = float(m.actuator_gear[0, 0] * m.actuator_gainprm[0, 0])  # joint force per ctrl
+        if force_per_ctrl == 0:
             raise ModelError(f"{path}: the motor's gear times gain is 0: it applies no force")
-        self._force_per_ctrl = gear
-
+        b = np.zeros(c)
+        b[col[int(m.actuator_trnid[0, 0])]] = 1.0  # u is the joint force in N
+        sensors = [i for i in range(m.nsensor) if m.sensor_type[i] == mujoco.mjtSensor.mjSENS_ACCELEROMETER]
+        S, dirs, names = np.zeros((len(sensors), c)), [], []
+        jac = np.zeros((3, m.nv))
+        for r, i in enumerate(sensors):
+            site = int(m.sensor_objid[i])
+            mujoco.mj_jacSite(m, d, jac, None, site)
+            S[r] = (axis @ jac)[vadr]  # acceleration of the site along the rail per qddot
+            dirs.append(d.site_xmat[site].reshape(3, 3).T @ axis)  # the rail in the site's frame
+            names.append(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SENSOR, i) or f"accelerometer{r}")
+        if not np.any(S):
+            raise ModelError(f"{path}: no accelerometer is on a moving cart")
         key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, KEYFRAME)
         if key < 0:
             raise ModelError(f"{path}: the model has no keyframe named '{KEYFRAME}' for the initial state")
-        x0, xdot0 = float(m.key_qpos[key, qadr[0]]), float(m.key_qvel[key, vadr[0]])
         if not (np.isfinite(m.opt.timestep) and m.opt.timestep >= MIN_TIMESTEP):
             raise ModelError(
                 f"{path}: the timestep must be a finite time >= {MIN_TIMESTEP:g} s, got {m.opt.timestep:g} s"
             )
-        mujoco.mj_resetData(m, self.data)  # at qpos0: a slide joint's mass and axes do not depend on x
-        mujoco.mj_forward(m, self.data)
-        d = self.data
-        # The accelerometer reads in its site's frame; project onto the rail's direction there.
-        self._acc_dir = np.zeros((self.n_sliders, 3))
-        for k, (jnt, site) in enumerate(dirs):
-            axis = d.xaxis[jnt].copy()
-            if abs(float(np.dot(m.opt.gravity, axis))) > 1e-12:
-                raise ModelError(f"{path}: the rail must be horizontal (gravity has a component along it)")
-            self._acc_dir[k] = d.site_xmat[site].reshape(3, 3).T @ axis
-        self._bind_arrays()
-        mass = d.M[m.dof_Madr[self._vadr]]  # the mass matrix is diagonal: independent sliders
-        damping, stiffness = m.dof_damping[self._vadr], m.jnt_stiffness[np.array(joints)]
-        for name, values in (("mass", mass), ("damping", damping), ("stiffness", stiffness)):
-            if np.ptp(values) != 0:
-                raise ModelError(f"{path}: the sliders differ in {name}")
+        if not np.all(np.diag(M) > 0):
+            raise ModelError(f"{path}: a sliding body has no mass")
+        jnames = tuple(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}" for j in joints)
         self.params = PlantParams(
             model_path=path,
-            mass=float(mass[0]),
-            damping=float(damping[0]),
-            stiffness=float(stiffness[0]),
             timestep=float(m.opt.timestep),
-            x0=x0,
-            xdot0=xdot0,
             integrator=mujoco.mjtIntegrator(m.opt.integrator).name.removeprefix("mjINT_"),
+            joint_names=jnames,
+            sensor_names=tuple(names),
+            mass_matrix=_rows(M),
+            damping_matrix=_rows(D),
+            stiffness_matrix=_rows(K),
+            input_gain=tuple(float(v) for v in b),
+            sensor_gain=_rows(S),
+            q0=tuple(float(v) for v in m.key_qpos[key, qadr]),
+            qdot0=tuple(float(v) for v in m.key_qvel[key, vadr]),
             geometry=scene_geometry(m, d, joints[0], float(d.qpos[qadr[0]])),  # d is at qpos0 here
         )
-        if not self.params.mass > 0:
-            raise ModelError(f"{path}: the sliding body has no mass")
-        p = self.params
-        rate = fastest_rate(p.a, p.b)
-        if rate * p.timestep > TIMESTEP_RESOLUTION:
+        self.system: LinearSystem = from_mechanical(M, D, K, b, S, jnames, names)
+        try:
+            self.observability = check_observability(self.system)
+        except UnobservableError as exc:
+            if c != 1 or K[0, 0] == 0:
+                raise ModelError(f"{path}: {exc}") from None
+            # One cart: the observability matrix of y = (-k x - c xdot + u) / m has determinant
+            # (k/m)^2, so the state is observable exactly when k != 0; a weak spring is then only
+            # badly conditioned (the conditioning criterion says how badly), not refused.
+            self.observability = Observability(2, 0.0, "", f"the plant is nearly unobservable: {exc}")
+        rate = float(np.max(np.abs(np.linalg.eigvals(self.system.A))))
+        if rate * m.opt.timestep > TIMESTEP_RESOLUTION:
             raise ModelError(
-                f"{path}: the timestep {p.timestep:g} s is too large for the plant: its fastest mode "
+                f"{path}: the timestep {m.opt.timestep:g} s is too large for the plant: its fastest mode "
                 f"(|s| = {rate:.3g} 1/s) needs a timestep of at most {TIMESTEP_RESOLUTION / rate:.3g} s"
             )
-        problem = initial_state_problem(p, x0, xdot0)
+        problem = initial_state_problem(self.params, self.params.q0, self.params.qdot0)
         if problem:
             raise ModelError(f"{path}: keyframe '{KEYFRAME}': {problem}")
+        self.layout = _layout(m, d, joints, axis, col)
+        self._bind(m if batch is None else batch, n_runs, sensors, np.array(dirs), force_per_ctrl)
 
-    def _bind_arrays(self) -> None:
-        """Views of MjData's arrays and the addresses of each slider's values, made once.
+    def _bind(self, bm, n_runs: int, sensors: list[int], dirs: np.ndarray, force_per_ctrl: float) -> None:
+        """Views of MjData's arrays and each copy's addresses in the model ``bm`` of ``n_runs`` copies, made once.
 
-        MjData's arrays never move, so the views stay valid; each binding attribute access from
-        Python would otherwise build a new array object per step.
+        Copy r holds the r-th block of the single model's joints, actuators and sensors
+        (:func:`replicate` attaches whole copies in order), so its addresses are the single
+        model's offset by r blocks. MjData's arrays never move, so the views stay valid; each
+        binding attribute access from Python would otherwise build a new array object per step.
         """
-        d = self.data
+        m = self.single_model
+        if not (bm.njnt == n_runs * m.njnt and bm.nu == n_runs * m.nu and bm.nsensor == n_runs * m.nsensor):
+            raise ModelError(f"{self.path}: the batched model does not hold {n_runs} copies of the mechanism")
+        self.model, self.n_runs = bm, n_runs  # the model stepped: the copies' (the single model for one run)
+        self.data = d = mujoco.MjData(bm)
+        runs = np.arange(n_runs)
+        jid = runs[:, None] * m.njnt + np.arange(m.njnt)  # every joint is a cart's (see _check)
+        sid = runs[:, None] * m.nsensor + np.array(sensors, dtype=int)
+        self._bq, self._bv = bm.jnt_qposadr[jid], bm.jnt_dofadr[jid]  # (R, c)
+        self._bact = runs * m.nu + self._act  # (R,)
+        self._bacc = bm.sensor_adr[sid][:, :, None] + np.arange(3)  # (R, p, 3)
+        self._acc_dir = dirs  # (p, 3)
+        self._force_per_ctrl = force_per_ctrl
         self._sensordata, self._qpos, self._qvel, self._ctrl = d.sensordata, d.qpos, d.qvel, d.ctrl
         self._sensed = False  # sense() has just run mj_forward at the current state
         # the step without the stages sense() computed (see step()); plain mj_step for anything else
-        m = self.model
-        plain = m.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4 or m.opt.enableflags != 0
-        self._rk4_after_sense = not plain
-        # The rail's direction in the accelerometer's frame, when it is one of the frame's axes
-        # (the usual model): y is that axis' reading, the projection's other terms being zeros.
-        unit = np.abs(self._acc_dir) == 1.0
-        self._acc_axis = None
-        if (unit.sum(axis=1) == 1).all() and ((self._acc_dir == 0.0) | unit).all():
-            self._acc_axis = self._acc_adr[unit]  # the address of that axis, per slider
-            self._acc_sign = self._acc_dir[unit]
-        if self.n_sliders == 1:  # plain floats for one slider: addresses as ints, values through memoryviews
-            self._views = tuple(memoryview(a) for a in (d.sensordata, d.qpos, d.qvel, d.ctrl, d.qacc))
-            axis = None if self._acc_axis is None else (int(self._acc_axis[0]), float(self._acc_sign[0]))
-            self._one = (
-                [int(i) for i in self._acc_adr[0]] if axis is None else axis,
-                [float(c) for c in self._acc_dir[0]],
-                None if self._x_adr is None else int(self._x_adr[0]),
-                None if self._xdot_adr is None else int(self._xdot_adr[0]),
-                int(self._qadr[0]),
-                int(self._vadr[0]),
-                int(self._act[0]),
-                float(self._force_per_ctrl[0]),
-            )
-            # read() and step() of one slider: closures over the addresses and views, which a
-            # closed-loop step calls once each (attribute lookups would be a tenth of their cost)
-            self.read, self.step = self._one_slider_calls()
+        self._rk4_after_sense = bm.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4 and bm.opt.enableflags == 0
+        if self.n_carts == 1 and len(sensors) == 1:
+            # one cart, one accelerometer: the slider's per-run reading (read), addresses as (R,)
+            self._qadr, self._vadr, self._acc_adr = self._bq[:, 0], self._bv[:, 0], self._bacc[:, 0]
+            # The rail's direction in the accelerometer's frame, when it is one of the frame's axes
+            # (the usual model): y is that axis' reading, the projection's other terms being zeros.
+            unit = np.abs(dirs[0]) == 1.0
+            self._acc_axis = None
+            if unit.sum() == 1 and ((dirs[0] == 0.0) | unit).all():
+                self._acc_axis = self._acc_adr[:, unit][:, 0]  # the address of that axis, per run
+                self._acc_sign = float(dirs[0][unit][0])
+            if n_runs == 1:  # plain floats: addresses as ints, values through memoryviews
+                self._views = tuple(memoryview(a) for a in (d.sensordata, d.qpos, d.qvel, d.ctrl, d.qacc))
+                axis = None if self._acc_axis is None else (int(self._acc_axis[0]), self._acc_sign)
+                self._one = (
+                    [int(i) for i in self._acc_adr[0]] if axis is None else axis,
+                    [float(v) for v in dirs[0]],
+                    int(self._qadr[0]),
+                    int(self._vadr[0]),
+                    int(self._bact[0]),
+                    force_per_ctrl,
+                )
+                # read() and step() of one run: closures over the addresses and views, which a
+                # closed-loop step calls once each (attribute lookups would be a tenth of their cost)
+                self.read, self.step = self._one_run_calls()
+        else:
+            self.read = self._no_read
 
-    def _one_slider_calls(self):
-        """:meth:`read` and :meth:`step` of one slider, on plain floats (the same operations)."""
+    def _no_read(self):
+        raise ValueError(
+            f"{self.path}: read() gives one cart's one accelerometer; this model has "
+            f"{self.n_carts} carts and {self.system.p} accelerometers: use sense()"
+        )
+
+    def _one_run_calls(self):
+        """:meth:`read` and :meth:`step` of one run of one cart, on plain floats (the same operations)."""
         m, d = self.model, self.data
         forward, forward_skip, check_acc = mujoco.mj_forward, mujoco.mj_forwardSkip, mujoco.mj_checkAcc
         runge_kutta, mj_step = mujoco.mj_RungeKutta, mujoco.mj_step
-        acc, (d0, d1, d2), ix, iv, iq, idof, act, per_ctrl = self._one
+        acc, (d0, d1, d2), iq, idof, act, per_ctrl = self._one
         s, qpos, qvel, ctrl, qacc = self._views
-        x_from, ix = (s, ix) if ix is not None else (qpos, iq)
-        xdot_from, iv = (s, iv) if iv is not None else (qvel, idof)
         rk4_after_sense = self._rk4_after_sense
         on_axis = len(acc) == 2  # the rail along one of the accelerometer's axes: (address, sign)
         a0, a1, a2 = (acc[0], acc[1], None) if on_axis else acc
-        generic_step = functools.partial(SliderPlant.step, self)  # forces as an array
+        generic_step = functools.partial(Plant.step, self)  # forces as an array
         ndarray, vel, top = np.ndarray, _VEL, MAX_VALUE
 
         def read():
@@ -310,7 +392,7 @@ class SliderPlant:
                 self._reset_bad_state()
             self._sensed = True
             y = s[a0] * a1 if on_axis else (s[a0] * d0 + s[a1] * d1) + s[a2] * d2
-            return y, x_from[ix], xdot_from[iv]
+            return y, qpos[iq], qvel[idof]
 
         def step(u, nstep):
             if isinstance(u, ndarray):
@@ -326,62 +408,66 @@ class SliderPlant:
             if nstep > 0:
                 mj_step(m, d, nstep=nstep)
 
-        read.__doc__, step.__doc__ = self.read.__doc__, self.step.__doc__
+        read.__doc__, step.__doc__ = Plant.read.__doc__, Plant.step.__doc__
         return read, step
 
-    def reset(self, x0: float, xdot0: float) -> None:
-        """Reset every slider to x(0) in m and xdot(0) in m/s, with no force."""
+    def reset(self, q0=None, qdot0=None) -> None:
+        """Reset every run to positions q0 in m and velocities qdot0 in m/s (each (c,) or one value
+        for every cart; None: the keyframe's), with no force."""
+        p = self.params
         mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[self._qadr] = x0
-        self.data.qvel[self._vadr] = xdot0
+        self.data.qpos[self._bq] = p.q0 if q0 is None else q0
+        self.data.qvel[self._bv] = p.qdot0 if qdot0 is None else qdot0
         self._sensed = False
 
-    def sense(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Run ``mj_forward`` at the current state with the force still held; return
-        (accelerometer along the rail in m/s^2, true x in m, true xdot in m/s), each (N,).
+    def _forward(self) -> None:
+        """``mj_step``'s checks of the state (``mj_checkPos``, ``mj_checkVel``: NaN or beyond MuJoCo's
+        bound, reset with a warning), then ``mj_forward``: the reading is taken at the state the
+        next step integrates from."""
+        bm, d = self.model, self.data
+        mujoco.mj_checkPos(bm, d)
+        mujoco.mj_checkVel(bm, d)
+        mujoco.mj_forward(bm, d)  # every copy at once
+        self._sensed = True
 
-        A state that ``mj_step`` would refuse (``mj_checkPos``, ``mj_checkVel``: NaN or beyond
-        MuJoCo's bound, reset with a warning) is reset here, so that the reading is taken at the
-        state the next step integrates from.
+    def _projected(self) -> np.ndarray:
+        """Each accelerometer's three axes a projected on the rail's direction d, (a_0 d_0 + a_1 d_1) + a_2 d_2."""
+        a, c = self._sensordata[self._bacc], self._acc_dir
+        return (a[..., 0] * c[:, 0] + a[..., 1] * c[:, 1]) + a[..., 2] * c[:, 2]
+
+    def sense(self) -> tuple[np.ndarray, np.ndarray]:
+        """(accelerometer readings along the rail in m/s^2, (n_runs, p); true state [q; qdot] in m, m/s, (n_runs, 2c)).
+
+        Runs ``mj_forward`` at the current state with the force still held (after ``mj_step``'s
+        state checks).
         """
-        y, x, xdot = self.read()
-        return np.atleast_1d(y), np.atleast_1d(x), np.atleast_1d(xdot)
+        self._forward()
+        return self._projected(), np.concatenate([self._qpos[self._bq], self._qvel[self._bv]], axis=1)
 
     def read(self):
-        """:meth:`sense` with per-run values: arrays (N,), the path of N > 1 sliders.
+        """One cart's reading as per-run values (y in m/s^2, x in m, xdot in m/s): arrays (n_runs,).
 
-        A plant of one slider replaces this method on its instance by a closure that reads its few
-        sensor values as Python floats (:meth:`_one_slider_calls`): numpy's per-call cost would be
-        most of the work. Both compute y = (a_0 d_0 + a_1 d_1) +
-        a_2 d_2, the accelerometer's three axes a projected on the rail's direction d, in that
+        A plant of one run replaces this method on its instance by a closure that reads its few
+        sensor values as Python floats (:meth:`_one_run_calls`): numpy's per-call cost would be
+        most of the work. Both compute :meth:`sense`'s y = (a_0 d_0 + a_1 d_1) + a_2 d_2, in that
         order: the same bits. When d is one of the accelerometer's axes (+-1 there, 0 elsewhere),
         y is that axis' reading times +-1: the same value, the other terms being zeros.
         """
-        m, d = self.model, self.data
-        mujoco.mj_checkPos(m, d)  # mj_step's checks, before the forward pass as there
-        mujoco.mj_checkVel(m, d)
-        mujoco.mj_forward(m, d)
-        self._sensed = True
+        self._forward()
         s = self._sensordata
         if self._acc_axis is not None:
             y = s[self._acc_axis] * self._acc_sign
         else:
-            a, c = self._acc_adr, self._acc_dir
-            y = (s[a[:, 0]] * c[:, 0] + s[a[:, 1]] * c[:, 1]) + s[a[:, 2]] * c[:, 2]
-        x = s[self._x_adr] if self._x_adr is not None else self._qpos[self._qadr]
-        xdot = s[self._xdot_adr] if self._xdot_adr is not None else self._qvel[self._vadr]
-        return y, x, xdot
+            y = self._projected()[:, 0]
+        return y, self._qpos[self._qadr], self._qvel[self._vadr]
 
     def _reset_bad_state(self) -> None:
         """What mj_step's checks would reset (with their warnings): let them, and compute again."""
-        m, d = self.model, self.data
-        mujoco.mj_checkPos(m, d)
-        mujoco.mj_checkVel(m, d)
-        mujoco.mj_forward(m, d)
+        self._forward()
 
     def step(self, u, nstep: int) -> None:
-        """Apply the forces u in N (one per slider: an array, or a float for one slider) and hold
-        them over ``nstep`` physics steps.
+        """Apply the forces u in N (one per run: an array, or a float for one run) and hold them over
+        ``nstep`` physics steps.
 
         Right after :meth:`sense`, the first step does not recompute what sense's ``mj_forward``
         already did at this state: its position and velocity stages, which the force does not
@@ -392,16 +478,114 @@ class SliderPlant:
         its first stage's (read sensors with :meth:`sense`). Other integrators, and models with
         optional engine features enabled, take plain ``mj_step``.
         """
-        m, d = self.model, self.data
-        self._ctrl[self._act] = u / self._force_per_ctrl
+        bm, d = self.model, self.data
+        if isinstance(u, np.ndarray) and u.size not in (1, self.n_runs):
+            raise ValueError(f"expected {self.n_runs} forces, one per run, got {u.size}")
+        self._ctrl[self._bact] = u / self._force_per_ctrl
         if self._sensed and self._rk4_after_sense:
-            mujoco.mj_forwardSkip(m, d, _VEL, 1)  # skip the sensors
-            mujoco.mj_checkAcc(m, d)
-            mujoco.mj_RungeKutta(m, d, 4)
+            mujoco.mj_forwardSkip(bm, d, _VEL, 1)  # skip the sensors
+            mujoco.mj_checkAcc(bm, d)
+            mujoco.mj_RungeKutta(bm, d, 4)
             nstep -= 1
         self._sensed = False
         if nstep > 0:
-            mujoco.mj_step(m, d, nstep=nstep)
+            mujoco.mj_step(bm, d, nstep=nstep)
+
+
+def _layout(m: mujoco.MjModel, d: mujoco.MjData, joints: list[int], axis: np.ndarray, col: dict) -> dict:
+    """For drawing a chain: each cart's position along the rail at q = 0 (m), its box half sizes (m),
+    and the springs as pairs of cart indices (-1 for the wall), all from the compiled model."""
+    rest, half = [], []
+    for j in joints:
+        body = int(m.jnt_bodyid[j])
+        rest.append(float(d.xpos[body] @ axis))
+        boxes = [g for g in range(m.ngeom) if m.geom_bodyid[g] == body and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX]
+        half.append(m.geom_size[boxes[0]].tolist() if boxes else [0.05, 0.05, 0.05])
+    springs = [(-1, k) for k, j in enumerate(joints) if m.jnt_stiffness[j] > 0 or m.dof_damping[m.jnt_dofadr[j]] > 0]
+    for t in range(m.ntendon):
+        ends = [col[int(m.wrap_objid[w])] for w in range(m.tendon_adr[t], m.tendon_adr[t] + m.tendon_num[t])]
+        if len(ends) == 2:
+            springs.append((min(ends), max(ends)))
+    return {"rest_m": rest, "half_size_m": half, "springs": springs}
+
+
+def _plain_motor(m: mujoco.MjModel, i: int) -> bool:
+    return (
+        m.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_JOINT
+        and m.actuator_dyntype[i] == mujoco.mjtDyn.mjDYN_NONE
+        and m.actuator_gaintype[i] == mujoco.mjtGain.mjGAIN_FIXED
+        and m.actuator_biastype[i] == mujoco.mjtBias.mjBIAS_NONE
+    )
+
+
+def _check(m: mujoco.MjModel, path: str) -> tuple[np.ndarray, list[int]]:
+    """Refuse anything but a linear chain of carts on one horizontal rail; return the rail's world
+    axis and the joint ids. Every model, the slider included, passes the same checks."""
+    J = mujoco.mjtJoint
+    joints = list(range(m.njnt))
+    if not joints or any(m.jnt_type[j] != J.mjJNT_SLIDE for j in joints) or m.nv != m.njnt:
+        raise ModelError(f"{path}: every joint must be a cart's slide joint (found other joint types or none)")
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    axis = d.xaxis[joints[0]].copy()
+    for j in joints:
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint {j}"
+        if np.linalg.norm(np.cross(d.xaxis[j], axis)) > 1e-12:
+            raise ModelError(f"{path}: slide joint '{name}' is not along the rail of the first joint")
+        if m.jnt_limited[j] or m.dof_frictionloss[m.jnt_dofadr[j]] > 0:
+            raise ModelError(f"{path}: slide joint '{name}' must have no limits and no friction loss")
+        if m.qpos_spring[m.jnt_qposadr[j]] != 0:
+            raise ModelError(f"{path}: slide joint '{name}' must have springref 0 m")
+    if abs(float(np.dot(m.opt.gravity, axis))) > 1e-12:
+        raise ModelError(f"{path}: the rail must be horizontal (gravity has a component along it)")
+    o = m.opt
+    if o.viscosity != 0 or o.density != 0 or np.any(o.wind != 0):
+        raise ModelError(
+            f"{path}: the model has fluid forces (viscosity {o.viscosity:g}, density {o.density:g}, "
+            f"wind {' '.join(f'{w:g}' for w in o.wind)} m/s) that the linear model ignores: set them to 0"
+        )
+    if m.neq:
+        raise ModelError(f"{path}: the model has equality constraints, which the linear model ignores")
+    if m.npair:
+        raise ModelError(f"{path}: the model has explicit contact pairs, which the linear model ignores")
+    if not o.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT:
+        ct, ca, body = m.geom_contype, m.geom_conaffinity, m.geom_bodyid
+        for g in range(m.ngeom):
+            for h in range(g + 1, m.ngeom):
+                if body[g] != body[h] and (body[g] or body[h]) and (ct[g] & ca[h] or ct[h] & ca[g]):
+                    raise ModelError(
+                        f"{path}: geoms {g} and {h} can touch: contacts are forces the linear model ignores "
+                        "(set contype and conaffinity to 0, or disable contacts)"
+                    )
+    for t in range(m.ntendon):
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_TENDON, t) or f"tendon {t}"
+        wraps = range(m.tendon_adr[t], m.tendon_adr[t] + m.tendon_num[t])
+        if any(m.wrap_type[w] != mujoco.mjtWrap.mjWRAP_JOINT for w in wraps):
+            raise ModelError(f"{path}: tendon '{name}' is not a fixed tendon over joints")
+        if np.any(m.tendon_lengthspring[t] != 0):
+            raise ModelError(f"{path}: tendon '{name}' must have springlength 0 m (a spring between carts)")
+        if m.tendon_limited[t] or m.tendon_frictionloss[t] > 0 or m.tendon_armature[t] != 0:
+            raise ModelError(f"{path}: tendon '{name}' must have no limits, friction loss or armature")
+        if np.any(m.tendon_stiffnesspoly[t] != 0) or np.any(m.tendon_dampingpoly[t] != 0):
+            raise ModelError(f"{path}: tendon '{name}' has nonlinear stiffness or damping")
+    for i in range(m.nu):
+        if not _plain_motor(m, i):
+            raise ModelError(
+                f"{path}: actuator {i} is not a plain motor on a joint (it has dynamics, a bias or a "
+                "non-fixed gain): its force is not the commanded u the linear model assumes"
+            )
+    if m.nu != 1:
+        raise ModelError(f"{path}: the model needs exactly one plain motor on a slide joint, found {m.nu} actuators")
+    if m.actuator_ctrllimited[0] or m.actuator_forcelimited[0]:
+        raise ModelError(f"{path}: the motor must have no control or force limit")
+    acc = [i for i in range(m.nsensor) if m.sensor_type[i] == mujoco.mjtSensor.mjSENS_ACCELEROMETER]
+    if not acc:
+        raise ModelError(f"{path}: the model needs at least one accelerometer, found none")
+    for i in acc:
+        if m.sensor_cutoff[i] > 0:
+            raise ModelError(f"{path}: the accelerometer has a cutoff of {m.sensor_cutoff[i]:g}: it would clip y")
+    check_engine_terms(m, path, "cart", "the linear model")
+    return axis, joints
 
 
 @dataclass(frozen=True)
@@ -485,60 +669,26 @@ def fastest_rate(a: float, b: float) -> float:
     return float(np.max(np.abs(np.roots([1.0, -a, -b]))))
 
 
-def initial_state_problem(params: PlantParams, x0: float, xdot0: float) -> str | None:
-    """Why MuJoCo could not start from x0 in m, xdot0 in m/s (it resets a state past ``MAX_VALUE``), or None."""
-    for name, value, unit in (("x0", x0, "m"), ("xdot0", xdot0, "m/s")):
-        if not (np.isfinite(value) and abs(value) <= MAX_VALUE):
-            return f"{name} must be a finite value of at most {MAX_VALUE:g} {unit} in magnitude, got {value:g} {unit}"
-    accel = params.b * x0 + params.a * xdot0
-    if not abs(accel) <= MAX_VALUE:
+def initial_state_problem(params: PlantParams, q0, qdot0) -> str | None:
+    """Why MuJoCo could not start from positions q0 in m and velocities qdot0 in m/s (each (c,), or one
+    value for a one-cart model): it resets a state past ``MAX_VALUE``. None when it can."""
+    q, qdot = np.atleast_1d(np.asarray(q0, dtype=float)), np.atleast_1d(np.asarray(qdot0, dtype=float))
+    for name, values, unit in (("x0", q, "m"), ("xdot0", qdot, "m/s")):
+        for value in values:
+            if not (np.isfinite(value) and abs(value) <= MAX_VALUE):
+                return (
+                    f"{name} must be a finite value of at most {MAX_VALUE:g} {unit} in magnitude, got {value:g} {unit}"
+                )
+    M, D, K = (np.array(a) for a in (params.mass_matrix, params.damping_matrix, params.stiffness_matrix))
+    with np.errstate(over="ignore", invalid="ignore"):
+        accel = np.linalg.solve(M, -(K @ q) - D @ qdot)
+    if not np.all(np.abs(accel) <= MAX_VALUE):
+        state = ", ".join(f"{v:g}" for v in q), ", ".join(f"{v:g}" for v in qdot)
         return (
-            f"the initial state x0 = {x0:g} m, xdot0 = {xdot0:g} m/s gives an acceleration of {accel:.3g} m/s^2, "
-            f"past MuJoCo's bound of {MAX_VALUE:g}: it would reset the state"
+            f"the initial state x0 = {state[0]} m, xdot0 = {state[1]} m/s gives an acceleration of "
+            f"{np.max(np.abs(accel)):.3g} m/s^2, past MuJoCo's bound of {MAX_VALUE:g}: it would reset the state"
         )
     return None
-
-
-def _check_forces(m: mujoco.MjModel, joints: list[int], path: str) -> None:
-    """Refuse forces and constraints the estimator's model m xddot + c xdot + k x = u does not have."""
-    o = m.opt
-    if o.viscosity != 0 or o.density != 0 or np.any(o.wind != 0):
-        raise ModelError(
-            f"{path}: the model has fluid forces (viscosity {o.viscosity:g}, density {o.density:g}, "
-            f"wind {' '.join(f'{w:g}' for w in o.wind)} m/s) that the estimator ignores: set them to 0"
-        )
-    if m.neq or m.ntendon:
-        raise ModelError(f"{path}: the model has equality constraints or tendons, which the estimator ignores")
-    if m.npair:
-        raise ModelError(f"{path}: the model has explicit contact pairs, which the estimator ignores")
-    if not o.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT:
-        sliding = {int(m.jnt_bodyid[j]) for j in joints}
-        body, ct, ca = m.geom_bodyid, m.geom_contype, m.geom_conaffinity
-        for g in range(m.ngeom):
-            if body[g] not in sliding or not (ct[g] or ca[g]):
-                continue
-            for h in range(m.ngeom):
-                if body[h] != body[g] and (ct[g] & ca[h] or ct[h] & ca[g]):
-                    raise ModelError(
-                        f"{path}: geom {g} of a sliding body can touch geom {h}: contacts are forces the "
-                        "estimator ignores (set contype and conaffinity to 0, or disable contacts)"
-                    )
-    for i in range(m.nu):
-        motor = (
-            m.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_JOINT
-            and m.actuator_dyntype[i] == mujoco.mjtDyn.mjDYN_NONE
-            and m.actuator_gaintype[i] == mujoco.mjtGain.mjGAIN_FIXED
-            and m.actuator_biastype[i] == mujoco.mjtBias.mjBIAS_NONE
-        )
-        if not motor:
-            raise ModelError(
-                f"{path}: actuator {i} is not a plain motor on a joint (it has dynamics, a bias or a "
-                "non-fixed gain): its force is not the commanded u the estimator assumes"
-            )
-    for i in range(m.nsensor):
-        if m.sensor_type[i] == mujoco.mjtSensor.mjSENS_ACCELEROMETER and m.sensor_cutoff[i] > 0:
-            raise ModelError(f"{path}: the accelerometer has a cutoff of {m.sensor_cutoff[i]:g}: it would clip y")
-    check_engine_terms(m, path, "slider", "the estimator")
 
 
 def check_model_files(path: str, _seen: frozenset = frozenset()) -> None:
@@ -612,6 +762,33 @@ def _compile(path: str, spec_or_none=None) -> mujoco.MjModel:
         raise ModelError(f"{path}: cannot compile the model: {first}") from None
 
 
+_COMPILED: dict[tuple, mujoco.MjModel] = {}  # a few files' compiled models, keyed by _file_key
+_COMPILED_KEPT = 4
+
+
+def _file_key(path: str) -> tuple:
+    """The file's identity and version: its real path, inode, size and modification time (ns)."""
+    info = os.stat(path)
+    return os.path.realpath(path), info.st_ino, info.st_size, info.st_mtime_ns
+
+
+def compiled_model(path: str) -> mujoco.MjModel:
+    """The compiled model of the MJCF file at ``path``, compiled once per process while the file is unchanged.
+
+    A command reads its model in several places (the checks of its options, the noise-free run
+    that sets sigma, the runs); they share the one compiled model, which no caller modifies (a
+    :class:`Plant` binds its own ``MjData``). A file that does not compile is not kept.
+    """
+    key = _file_key(path)
+    model = _COMPILED.get(key)
+    if model is None:
+        model = _compile(path)
+        _COMPILED[key] = model
+        while len(_COMPILED) > _COMPILED_KEPT:
+            del _COMPILED[next(iter(_COMPILED))]
+    return model
+
+
 def replicate(path: str, n: int) -> mujoco.MjSpec:
     """An MjSpec holding ``n`` independent copies of the slider of the MJCF file at ``path``.
 
@@ -644,26 +821,22 @@ def replicate(path: str, n: int) -> mujoco.MjSpec:
     return parent
 
 
-def load_plant(path: str | os.PathLike | None = None, n_sliders: int = 1) -> SliderPlant:
-    """Compile the MJCF file at ``path`` (default: the shipped slider) and check it.
+def load_plant(path: str | os.PathLike | None = None, n_runs: int = 1) -> Plant:
+    """Compile the MJCF file at ``path`` (default: the shipped slider), check it and read its linear model.
 
-    With ``n_sliders`` > 1 the model holds that many independent copies (see :func:`replicate`),
-    stepped together by one ``mj_step``.
+    With ``n_runs`` > 1 the plant steps that many independent copies together (see
+    :func:`replicate`), each run's alone equal to the plant of one run. The file is compiled once
+    per process while unchanged (:func:`compiled_model`); the model of the copies is compiled from them.
     """
     path = os.fsdecode(default_model_path() if path is None else path)
+    if not (isinstance(n_runs, (int, np.integer)) and n_runs >= 1):
+        raise ValueError(f"n_runs must be a whole number >= 1, got {n_runs}")
     check_model_files(path)
     with messages.held():  # a refused model gets its one error line, not MuJoCo's remarks too
-        plant = SliderPlant(_compile(path), path)
-        if plant.n_sliders != 1:
-            raise ModelError(f"{path}: the model must hold one slider, found {plant.n_sliders}")
-        if plant.params.stiffness == 0:
-            raise ModelError(
-                f"{path}: the slide joint has no spring (stiffness k = 0): position is then "
-                "unobservable from acceleration, so the estimator cannot work"
-            )
-    if n_sliders == 1:
-        return plant
-    return SliderPlant(_compile(path, replicate(path, n_sliders)), path)
+        plant = Plant(compiled_model(path), path)
+        if n_runs == 1:
+            return plant
+        return Plant(plant.model, path, n_runs, _compile(path, replicate(path, n_runs)))
 
 
 def check_engine_terms(m: mujoco.MjModel, path: str, body: str, model: str) -> None:

@@ -33,7 +33,7 @@ from ..numerics.metrics import in_rms_window
 from ..numerics.statistics import SIGNALS, RunRms, block_signals
 from ..simulation import messages
 from ..simulation.loop import noise_sigma, run_batch
-from ..simulation.plant import ModelError, SliderPlant, check_model_files, load_plant
+from ..simulation.plant import ModelError, Plant, check_model_files, load_plant
 from ..simulation.scenario import Scenario, control_steps
 
 DIVERGED = "diverged (1 = yes)"
@@ -88,7 +88,7 @@ def blocks(runs: int, size: int) -> list[tuple[int, int]]:
 
 
 @functools.lru_cache(maxsize=8)
-def _single(model: str | None) -> SliderPlant:
+def _single(model: str | None) -> Plant:
     return load_plant(model)
 
 
@@ -100,13 +100,13 @@ def _sigma(scenario: Scenario, model: str | None) -> float:
 _batch: dict = {}  # the last batched plant, by (model, size): blocks of a setting share one size
 
 
-def _plant(model: str | None, size: int) -> SliderPlant:
+def _plant(model: str | None, size: int) -> Plant:
     if size == 1:
         return _single(model)
     key = (model, size)
     if key not in _batch:
         _batch.clear()  # one at a time: a model of 1000 sliders holds about 150 MB
-        _batch[key] = load_plant(model, n_sliders=size)
+        _batch[key] = load_plant(model, n_runs=size)
     return _batch[key]
 
 
