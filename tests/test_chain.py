@@ -289,3 +289,38 @@ def test_closed_loop_with_an_accelerometer_bias():
     s = summary(tr)
     assert s["position_max_m"][0] <= 1e-9 and s["velocity_max_m_s"][0] <= 1e-8
     np.testing.assert_allclose(tr.est_bias[0, tr.est_valid], 0.2, rtol=0, atol=1e-9)
+
+
+def test_one_noise_definition_on_every_model(tmp_path):
+    """sigma per accelerometer is sigma_for_snr of its own noise-free samples: on the slider, the
+    slider loop's sigma bit for bit; on a chain with two accelerometers, each at the requested SNR
+    against its own signal."""
+    from accfb_mujoco.numerics.noise import sigma_for_snr
+    from accfb_mujoco.simulation import chain_loop, loop
+    from accfb_mujoco.simulation.scenario import Scenario
+
+    slider = load_plant(MODELS / "slider.xml")
+    sc = ChainScenario(duration=3.0, move_duration=1.0, noise_snr_db=25.0)
+    clean = chain_loop.clean_signal(slider, sc)
+    assert chain_loop.noise_sigma(slider, sc)[0] == sigma_for_snr(clean[:, 0], 25.0)
+    s = Scenario(noise_snr_db=25.0)
+    assert loop.noise_sigma(slider, s) == sigma_for_snr(loop.clean_signal(slider, s), 25.0)
+    two = (
+        (MODELS / "chain2.xml")
+        .read_text()
+        .replace(
+            '<accelerometer name="accel2" site="imu2"/>',
+            '<accelerometer name="accel1" site="cart1_site"/><accelerometer name="accel2" site="imu2"/>',
+        )
+    )
+    path = tmp_path / "chain2_two_accelerometers.xml"
+    path.write_text(two)
+    chain = load_plant(path)
+    assert chain.system.p == 2
+    sc = ChainScenario(duration=3.0, noise_snr_db=20.0)
+    clean = chain_loop.clean_signal(chain, sc)
+    sigma = chain_loop.noise_sigma(chain, sc)
+    assert clean.shape == (sc.samples(chain), chain.system.p) and sigma.shape == (chain.system.p,)
+    for j in range(chain.system.p):
+        assert 20 * np.log10(np.sqrt(np.mean(clean[:, j] ** 2)) / sigma[j]) == pytest.approx(20.0, abs=1e-12)
+    assert abs(np.log10(sigma[0] / sigma[1])) > 0.05  # two signals of different power, two levels

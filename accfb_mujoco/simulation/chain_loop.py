@@ -24,7 +24,7 @@ import numpy as np
 
 from ..numerics.flatness import FlatTracking
 from ..numerics.general_estimator import GeneralEstimate, GeneralEstimator, GeneralEstimatorConfig, recommended_config
-from ..numerics.noise import SEED_MAX, GaussianNoise, SampleDropper, check_snr
+from ..numerics.noise import SEED_MAX, GaussianNoise, SampleDropper, check_snr, sigma_for_snr
 from . import messages
 from .plant import MAX_VALUE, Plant, load_plant
 
@@ -37,7 +37,8 @@ class ChainScenario:
     ----------
     duration : run length in s.
     nstep : physics steps per control period (the control period is nstep times the model's timestep).
-    noise_snr_db : accelerometer SNR in dB (each row's sigma from the noise-free run's power), or None.
+    noise_snr_db : accelerometer SNR in dB (each accelerometer's sigma from its noise-free samples, see
+        :func:`noise_sigma`), or None.
     distance, move_duration : the controlled cart goes 0 -> distance m over 0 -> move_duration s.
     poles : the n + 1 closed-loop poles in 1/s, or None for all at -5.
     estimator : the estimator's tunables, or None for :func:`recommended_config` (by conditioning).
@@ -138,28 +139,33 @@ class ChainStep:
     est: GeneralEstimate | None
 
 
-def clean_power(plant: Plant, sc: ChainScenario) -> np.ndarray:
-    """The mean square (p,) in (m/s^2)^2 of each accelerometer's samples in the scenario's noise-free run.
+def clean_signal(plant: Plant, sc: ChainScenario) -> np.ndarray:
+    """The accelerometer samples (K+1, p) in m/s^2 of the scenario's run without noise or dropped samples.
 
-    No noise and no dropped samples: nothing random is left, so every seed shares it (and sigma).
-    ``plant`` may hold any number of runs; the noise-free run is a single one of the same model.
+    Nothing random is left, so every seed shares it (and sigma). ``plant`` may hold any number of
+    runs; the noise-free run is a single one of the same model.
     """
     single = plant if plant.n_runs == 1 else Plant(plant.single_model, plant.path)
-    acc = np.zeros(plant.system.p)
-
-    def on_step(st: ChainStep) -> None:
-        acc[:] += st.y_true[0] ** 2
-
+    rows = []
     quiet = replace(sc, noise_snr_db=None, drop_rate=0.0, estimator=sc.config(plant))
-    run_chain_batch(single, quiet, [sc.seed], np.zeros(plant.system.p), on_step)
-    return acc / sc.samples(plant)
+    run_chain_batch(single, quiet, [sc.seed], np.zeros(plant.system.p), lambda st: rows.append(st.y_true[0]))
+    return np.array(rows)
 
 
 def noise_sigma(plant: Plant, sc: ChainScenario) -> np.ndarray:
-    """sigma (p,) in m/s^2 per accelerometer for the scenario's SNR (zeros without noise): SPEC's SNR per row."""
+    """sigma (p,) in m/s^2 per accelerometer for the scenario's SNR (zeros without noise).
+
+    One definition of the noise level for every model (docs/equations.md, section 8): accelerometer
+    j's sigma is :func:`~accfb_mujoco.numerics.noise.sigma_for_snr` of its own samples in the
+    scenario's noise-free closed-loop run, RMS / 10^(SNR/20). On the slider's one accelerometer
+    this is the slider loop's sigma (:func:`accfb_mujoco.simulation.loop.noise_sigma`), bit for
+    bit, so its figures at 25 dB do not move; on a chain every accelerometer has the requested SNR
+    against its own signal, so a weak row is not drowned by a level set from a strong one.
+    """
     if sc.noise_snr_db is None:
         return np.zeros(plant.system.p)
-    return np.sqrt(clean_power(plant, sc)) / 10 ** (sc.noise_snr_db / 20)
+    clean = clean_signal(plant, sc)
+    return np.array([sigma_for_snr(clean[:, j], sc.noise_snr_db) for j in range(clean.shape[1])])
 
 
 def run_chain_batch(
@@ -295,7 +301,7 @@ def run_chain(
     runs) and keep every instant; return the trace.
 
     ``sigma`` (p,) in m/s^2 overrides the noise level; by default it comes from ``sc.noise_snr_db``
-    and the noise-free run's accelerometer power (SPEC section 4's SNR, per accelerometer).
+    and the noise-free run's samples (:func:`noise_sigma`).
     """
     seeds = [sc.seed] if seeds is None else [int(s) for s in np.atleast_1d(seeds)]
     sigma = noise_sigma(plant, sc) if sigma is None else sigma
