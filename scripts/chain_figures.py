@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from accfb_mujoco.numerics.general_estimator import noise_gain, recommended_config
-from accfb_mujoco.simulation.chain_loop import ChainScenario, run_chain, summary
+from accfb_mujoco.simulation.chain_loop import run_chain, summary
 from accfb_mujoco.simulation.chain_montecarlo import run_chain_monte_carlo
 from accfb_mujoco.simulation.loop import simulate_batch
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
@@ -65,7 +65,7 @@ def main() -> None:
                 f"{g[: sys.n // 2].max():.3g} m per m/s^2"
             )
         t0 = time.perf_counter()
-        clean = run_chain(plant, ChainScenario())
+        clean = run_chain(plant, Scenario.for_chain())
         s = summary(clean)
         print(
             f"noise-free: max position error {s['position_max_m'][0]:.2e} m, velocity {s['velocity_max_m_s'][0]:.2e}"
@@ -75,7 +75,7 @@ def main() -> None:
         c = sys.n // 2
         sigma = np.sqrt(np.mean(clean.y_true[0] ** 2, axis=0)) / 10 ** (args.snr / 20)
         t0 = time.perf_counter()
-        noisy = run_chain(load_plant(path, n_runs=len(seeds)), ChainScenario(), seeds=seeds, sigma=sigma)
+        noisy = run_chain(load_plant(path, n_runs=len(seeds)), Scenario.for_chain(), seeds=seeds, sigma=sigma)
         sel = (noisy.t >= 3.0 - 1e-9) & noisy.est_valid
         err = noisy.x[:, sel, :c] - noisy.est_x[:, sel, :c]
         rms_runs = np.sqrt(np.mean(err**2, axis=(1, 2)))
@@ -115,7 +115,9 @@ def variants(path: str, seeds: list[int], snr: float) -> None:
         est = recommended_config(system, 1e-3, bias=bool(bias))
         print(f"  {label}: eps = {est.eps:g} s, t_max = {est.t_max:g} s")
         for noise in (None, snr):
-            sc = ChainScenario(noise_snr_db=noise, accel_bias=bias, drop_rate=drop, estimator=est)
+            sc = Scenario.for_chain(
+                noise_snr_db=noise, accel_bias=bias, drop_rate=drop, eps=est.eps, t_max=est.t_max, windows=est.windows
+            )
             tr = run_chain(load_plant(path, n_runs=len(seeds)), sc, seeds=seeds)
             s = summary(tr)
             sel = (tr.t >= 3.0 - 1e-9) & tr.est_valid
@@ -134,7 +136,7 @@ def mc_cost(runs: int) -> None:
     """CPU time per cart-step of the Monte Carlo libraries (statistics streamed), slider vs chain2, 2 s runs."""
     path = ROOT / "models" / "chain2.xml"
     cfg = recommended_config(load_plant(path).system, 1e-3)
-    sc = ChainScenario(duration=2.0, noise_snr_db=25.0, estimator=cfg)
+    sc = Scenario.for_chain(duration=2.0, noise_snr_db=25.0, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
     run_chain_monte_carlo(replace(sc, duration=1.1), 1, path)  # the tables, once
     t0 = time.process_time()
     run_monte_carlo(Scenario(duration=2.0, noise_snr_db=25.0), runs)
@@ -158,9 +160,11 @@ def batch_cost(runs: int) -> None:
     path = ROOT / "models" / "chain2.xml"
     chain = load_plant(path, n_runs=runs)
     cfg = recommended_config(chain.system, chain.params.timestep)
-    run_chain(load_plant(path), ChainScenario(duration=1.1, estimator=cfg))  # the tables, once
+    run_chain(
+        load_plant(path), Scenario.for_chain(duration=1.1, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
+    )  # the tables, once
     t0 = time.perf_counter()
-    run_chain(chain, ChainScenario(duration=2.0, estimator=cfg), seeds=seeds)
+    run_chain(chain, Scenario.for_chain(duration=2.0, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows), seeds=seeds)
     per_cart = (time.perf_counter() - t0) / (runs * 2000 * chain.n_carts)
     print(
         f"## batched cost, {runs} runs of 2 s: slider {slider * 1e6:.2f} us per cart-step, chain2 "

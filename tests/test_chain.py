@@ -18,8 +18,9 @@ from accfb_mujoco.numerics.statespace import (
     from_mechanical,
     zoh,
 )
-from accfb_mujoco.simulation.chain_loop import ChainScenario, run_chain, summary
+from accfb_mujoco.simulation.chain_loop import run_chain, summary
 from accfb_mujoco.simulation.plant import ModelError, load_plant
+from accfb_mujoco.simulation.scenario import Scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 CHAINS = ("chain2.xml", "chain3.xml")
@@ -191,7 +192,7 @@ def test_rest_to_rest_polynomial_and_pole_placement():
 @pytest.fixture(scope="module", params=CHAINS)
 def noise_free(request):
     plant = load_plant(MODELS / request.param)
-    return request.param, run_chain(plant, ChainScenario())
+    return request.param, run_chain(plant, Scenario.for_chain())
 
 
 def test_noise_free_closed_loop_bounds(noise_free):
@@ -217,7 +218,7 @@ def test_eps_and_t_max_follow_the_conditioning_rule():
 
 def test_general_estimator_on_the_slider_is_exact():
     """The slider as a linear plant of order 2 through the general path: noise-free error <= 1e-11."""
-    tr = run_chain(load_plant(MODELS / "slider.xml"), ChainScenario(duration=3.0, move_duration=1.0))
+    tr = run_chain(load_plant(MODELS / "slider.xml"), Scenario.for_chain(duration=3.0, move_duration=1.0))
     s = summary(tr)
     assert s["position_max_m"][0] <= 1e-11
     assert s["velocity_max_m_s"][0] <= 1e-11
@@ -251,7 +252,7 @@ def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
 
 def test_a_run_is_the_same_alone_or_in_a_batch():
     """Copies of chain2 stepped in one model (plant.replicate): run 2 of seeds 1-3 equals seed 3 alone, bit for bit."""
-    sc = ChainScenario(duration=1.2, noise_snr_db=25.0, estimator=GeneralEstimatorConfig(eps=0.5, t_max=2.0))
+    sc = Scenario.for_chain(duration=1.2, noise_snr_db=25.0, eps=0.5, t_max=2.0, windows=2)
     alone = run_chain(load_plant(MODELS / "chain2.xml"), sc, seeds=[3])
     batch = run_chain(load_plant(MODELS / "chain2.xml", n_runs=3), sc, seeds=[1, 2, 3])
     np.testing.assert_array_equal(batch.config["noise_sigma"], alone.config["noise_sigma"])
@@ -285,7 +286,10 @@ def test_accelerometer_bias_is_estimated_exactly_noise_free():
 def test_closed_loop_with_an_accelerometer_bias():
     """chain2, 0.2 m/s^2 bias, bias estimated: noise-free errors stay at rounding level, bias exact."""
     cfg = GeneralEstimatorConfig(eps=1.05, t_max=4.2, bias=True)
-    tr = run_chain(load_plant(MODELS / "chain2.xml"), ChainScenario(duration=3.0, estimator=cfg, accel_bias=0.2))
+    tr = run_chain(
+        load_plant(MODELS / "chain2.xml"),
+        Scenario.for_chain(duration=3.0, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows, accel_bias=0.2),
+    )
     s = summary(tr)
     assert s["position_max_m"][0] <= 1e-9 and s["velocity_max_m_s"][0] <= 1e-8
     np.testing.assert_allclose(tr.est_bias[0, tr.est_valid], 0.2, rtol=0, atol=1e-9)
@@ -297,10 +301,9 @@ def test_one_noise_definition_on_every_model(tmp_path):
     against its own signal."""
     from accfb_mujoco.numerics.noise import sigma_for_snr
     from accfb_mujoco.simulation import chain_loop, loop
-    from accfb_mujoco.simulation.scenario import Scenario
 
     slider = load_plant(MODELS / "slider.xml")
-    sc = ChainScenario(duration=3.0, move_duration=1.0, noise_snr_db=25.0)
+    sc = Scenario.for_chain(duration=3.0, move_duration=1.0, noise_snr_db=25.0)
     clean = chain_loop.clean_signal(slider, sc)
     assert chain_loop.noise_sigma(slider, sc)[0] == sigma_for_snr(clean[:, 0], 25.0)
     s = Scenario(noise_snr_db=25.0)
@@ -317,10 +320,30 @@ def test_one_noise_definition_on_every_model(tmp_path):
     path.write_text(two)
     chain = load_plant(path)
     assert chain.system.p == 2
-    sc = ChainScenario(duration=3.0, noise_snr_db=20.0)
+    sc = Scenario.for_chain(duration=3.0, noise_snr_db=20.0)
     clean = chain_loop.clean_signal(chain, sc)
     sigma = chain_loop.noise_sigma(chain, sc)
-    assert clean.shape == (sc.samples(chain), chain.system.p) and sigma.shape == (chain.system.p,)
+    assert clean.shape == (chain_loop.samples(chain, sc), chain.system.p) and sigma.shape == (chain.system.p,)
     for j in range(chain.system.p):
         assert 20 * np.log10(np.sqrt(np.mean(clean[:, j] ** 2)) / sigma[j]) == pytest.approx(20.0, abs=1e-12)
     assert abs(np.log10(sigma[0] / sigma[1])) > 0.05  # two signals of different power, two levels
+
+
+def test_one_scenario_for_every_model():
+    """A chain runs on the slider's Scenario: its defaults from for_chain, settings it does not honour refused."""
+    from accfb_mujoco.simulation.chain_loop import estimator_config, samples
+    from accfb_mujoco.simulation.scenario import CHAIN_DURATION, SettingError
+
+    plant = load_plant(MODELS / "chain2.xml")
+    sc = Scenario.for_chain()
+    assert sc.duration == CHAIN_DURATION and sc.equations == "general" and sc.eps is None is sc.t_max
+    assert estimator_config(plant, sc) == recommended_config(plant.system, plant.params.timestep)
+    assert estimator_config(plant, Scenario.for_chain(accel_bias=0.1)).bias
+    assert samples(plant, Scenario.for_chain(duration=1.0, control_period=0.002)) == 501
+    with pytest.raises(SettingError, match="together"):
+        Scenario(eps=None, t_max=None)  # the slider's equation sets need their windows
+    for field, value in (("law", "paper"), ("identify", True), ("equations", "integral"), ("poles", (-5, -4, -5))):
+        settings = {field: value} | ({"eps": 1.0, "t_max": 4.0} if field == "equations" else {})
+        with pytest.raises(SettingError) as info:  # by the Scenario itself, or by the chain's loop
+            run_chain(plant, Scenario.for_chain(**settings))
+        assert info.value.field == field

@@ -6,17 +6,17 @@ from pathlib import Path
 
 import numpy as np
 
-from accfb_mujoco.numerics.general_estimator import GeneralEstimatorConfig
 from accfb_mujoco.recording import chain as chain_rec
 from accfb_mujoco.recording.reader import blueprint_layout, load
-from accfb_mujoco.simulation.chain_loop import ChainScenario, run_chain
+from accfb_mujoco.simulation.chain_loop import run_chain
 from accfb_mujoco.simulation.plant import load_plant
+from accfb_mujoco.simulation.scenario import Scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
 
 def test_chain_recording_reads_back(tmp_path):
-    sc = ChainScenario(duration=1.0, estimator=GeneralEstimatorConfig(eps=0.5, t_max=2.0), noise_snr_db=40.0)
+    sc = Scenario.for_chain(duration=1.0, eps=0.5, t_max=2.0, windows=2, noise_snr_db=40.0)
     tr = run_chain(load_plant(MODELS / "chain3.xml"), sc)
     out = chain_rec.write(tr, tmp_path / "chain3.rrd")
     rec = load(out)

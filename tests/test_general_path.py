@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,6 @@ from accfb_mujoco.numerics.general_estimator import (
 from accfb_mujoco.numerics.noise import GaussianNoise, SampleDropper
 from accfb_mujoco.numerics.statespace import from_mechanical
 from accfb_mujoco.recording.reader import blueprint_layout
-from accfb_mujoco.simulation.chain_loop import ChainScenario
 from accfb_mujoco.simulation.chain_montecarlo import run_chain_monte_carlo
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import load_plant
@@ -159,9 +159,11 @@ def test_drops_before_the_first_estimate_are_predicted_through_the_young_window(
 @pytest.fixture(scope="module")
 def chain_mc():
     """chain2, 25 dB, 5 % drops, 3 runs from seed 5 in blocks of 2 runs, kept; and seed 7 alone."""
-    sc = ChainScenario(duration=1.0, noise_snr_db=25.0, drop_rate=0.05, seed=5, estimator=SHORT)
+    sc = Scenario.for_chain(
+        duration=1.0, noise_snr_db=25.0, drop_rate=0.05, seed=5, eps=SHORT.eps, t_max=SHORT.t_max, windows=SHORT.windows
+    )
     result, traces = run_chain_monte_carlo(sc, 3, CHAIN2, keep_runs=True, block_runs=2)
-    alone = run_chain_monte_carlo(ChainScenario(**{**sc.__dict__, "seed": 7}), 1, CHAIN2, keep_runs=True)
+    alone = run_chain_monte_carlo(replace(sc, seed=7), 1, CHAIN2, keep_runs=True)
     return result, traces, alone
 
 

@@ -26,7 +26,7 @@ from ..numerics.noise import check_seeds, check_snr
 from ..recording import chain as chain_recording
 from ..recording import chain_montecarlo as chain_mc_recording
 from ..simulation import budget, messages
-from ..simulation.chain_loop import ChainScenario, run_chain, summary
+from ..simulation.chain_loop import estimator_config, run_chain, samples, summary
 from ..simulation.chain_montecarlo import run_chain_monte_carlo
 from ..simulation.montecarlo import BLOCK_RUNS
 from ..simulation.plant import (
@@ -38,7 +38,7 @@ from ..simulation.plant import (
     compiled_model,
     load_plant,
 )
-from ..simulation.scenario import MAX_PHYSICS_STEPS
+from ..simulation.scenario import CHAIN_DURATION, MAX_PHYSICS_STEPS, Scenario, control_steps
 from .common import UsageError, check_writable
 from .progress import ProgressBar
 
@@ -67,7 +67,6 @@ MC_OPTIONS = (
     "keep_runs",
     "memory_budget",
 )
-DURATION = 6.0  # s: the chains' default run (the reference moves over 0-2 s)
 
 
 def is_general(path) -> bool:
@@ -101,11 +100,11 @@ def _duration(parser, argv) -> float | None:
         parser.set_defaults(duration=default)
 
 
-def _scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) -> ChainScenario:
+def _scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) -> Scenario:
     """The chain scenario of the options, every value checked against the model before anything runs."""
     h = nstep * plant.params.timestep
     typed = _duration(parser, argv)
-    duration = DURATION if typed is None else typed
+    duration = CHAIN_DURATION if typed is None else typed
     if not duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {duration:g}")
     count = duration / h
@@ -142,29 +141,36 @@ def _scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) -> Ch
             f"--duration must exceed eps = {cfg.eps:g} s (chosen by conditioning for {args.model}, "
             f"at {h:g} s per sample), got {duration:g}"
         )
-    return ChainScenario(
+    return Scenario(
         duration=duration,
-        nstep=nstep,
+        control_period=None if nstep == 1 else h,
         noise_snr_db=args.noise_snr,
         accel_bias=args.accel_bias,
         drop_rate=args.drop_rate,
         seed=args.seed,
-        estimator=cfg,
+        equations=GENERAL,
+        eps=cfg.eps,
+        t_max=cfg.t_max,
+        windows=cfg.windows,
     )
 
 
-def _build_estimator(args, plant: Plant, sc: ChainScenario) -> None:
+def _period(plant: Plant, sc: Scenario) -> float:
+    return control_steps(sc, plant.params.timestep)[2]
+
+
+def _build_estimator(args, plant: Plant, sc: Scenario) -> None:
     """Build (and keep, for the run) the estimator's tables once the budget allows them; refuse an unobservable bias."""
     try:
-        GeneralEstimator(plant.system, sc.nstep * plant.params.timestep, sc.estimator, 1)
+        GeneralEstimator(plant.system, _period(plant, sc), estimator_config(plant, sc), 1)
     except ValueError as exc:
         raise ModelError(f"{args.model}: {exc}") from None
 
 
-def _tables(plant: Plant, sc: ChainScenario) -> int:
-    s = plant.system
-    states = s.n + (s.p if sc.estimator.bias else 0)
-    return budget.general_table_bytes(states, s.c, s.p, sc.estimator.t_max, sc.nstep * plant.params.timestep)
+def _tables(plant: Plant, sc: Scenario) -> int:
+    s, cfg = plant.system, estimator_config(plant, sc)
+    states = s.n + (s.p if cfg.bias else 0)
+    return budget.general_table_bytes(states, s.c, s.p, cfg.t_max, _period(plant, sc))
 
 
 def _bias_line(est_bias: np.ndarray, valid: np.ndarray, true: float) -> str | None:
@@ -199,12 +205,12 @@ def run_general(args, parser, argv) -> tuple[Path, str, bool]:
                 f"{TIMESTEP_RESOLUTION / rate:.3g} s"
             )
     sc = _scenario("accfb-sim", args, parser, argv, plant, nstep)
-    samples = sc.samples(plant)
-    need = budget.chain_sim_bytes(samples, plant.system.n, plant.system.p, sc.estimator.windows, _tables(plant, sc))
+    n_samples = samples(plant, sc)
+    need = budget.chain_sim_bytes(n_samples, plant.system.n, plant.system.p, sc.windows, _tables(plant, sc))
     budget.check(
         need,
         args.memory_budget,
-        f"a run of {samples:,} control instants",
+        f"a run of {n_samples:,} control instants",
         f"shorten --duration or lengthen --control-period ({nstep * h:g} s)",
     )
     _build_estimator(args, plant, sc)
@@ -213,7 +219,7 @@ def run_general(args, parser, argv) -> tuple[Path, str, bool]:
     tr = run_chain(plant, sc)
     chain_recording.write(tr, out)
     s = summary(tr)
-    cfg = sc.estimator
+    cfg = estimator_config(plant, sc)
     c = plant.system.c
     lo, hi = rms_window(sc.duration)
     sel = (tr.t >= max(lo, cfg.eps) - 1e-12) & tr.est_valid
@@ -253,12 +259,12 @@ def run_general_mc(args, parser, argv) -> str:
         raise UsageError(f"--seed: {exc}") from None
     plant = load_plant(args.model)
     sc = _scenario("accfb-mc", args, parser, argv, plant)
-    samples = sc.samples(plant)
+    n_samples = samples(plant, sc)
     need = budget.chain_mc_bytes(
-        args.runs, samples, plant.system.n, plant.system.p, BLOCK_RUNS, _tables(plant, sc), args.keep_runs
+        args.runs, n_samples, plant.system.n, plant.system.p, BLOCK_RUNS, _tables(plant, sc), args.keep_runs
     )
     reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if args.keep_runs else "")
-    budget.check(need, args.memory_budget, f"{args.runs:,} runs of {samples:,} control instants", reduce)
+    budget.check(need, args.memory_budget, f"{args.runs:,} runs of {n_samples:,} control instants", reduce)
     _build_estimator(args, plant, sc)
     out = Path(args.out)
     check_writable(out)
@@ -278,7 +284,7 @@ def run_general_mc(args, parser, argv) -> str:
         + (f", drop rate {sc.drop_rate:g}" if sc.drop_rate else "")
     )
     table = rms_table(result, label)
-    cfg = sc.estimator
+    cfg = estimator_config(plant, sc)
     seeds = f"{args.runs} runs of {Path(args.model).name}, seeds {args.seed}–{args.seed + args.runs - 1}"
     head = f"{seeds}; eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)"
     chain_mc_recording.write(result, out, f"{head}\n\n{table}", traces)

@@ -256,13 +256,14 @@ def _log_scene(rec: rr.RecordingStream, tr) -> None:
 
 
 def main(argv=None) -> int:
-    from ..simulation.chain_loop import ChainScenario, run_chain
+    from ..simulation.chain_loop import run_chain
     from ..simulation.plant import load_plant
+    from ..simulation.scenario import Scenario
 
     args = sys.argv[1:] if argv is None else argv
     model, out = (args + ["models/chain2.xml", "chain2.rrd"][len(args) :])[:2]
     snr = float(args[2]) if len(args) > 2 else None
-    tr = run_chain(load_plant(model), ChainScenario(noise_snr_db=snr))
+    tr = run_chain(load_plant(model), Scenario.for_chain(noise_snr_db=snr))
     print(write(tr, out))
     return 0
 

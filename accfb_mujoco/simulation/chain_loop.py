@@ -24,67 +24,41 @@ import numpy as np
 
 from ..numerics.flatness import FlatTracking
 from ..numerics.general_estimator import GeneralEstimate, GeneralEstimator, GeneralEstimatorConfig, recommended_config
-from ..numerics.noise import SEED_MAX, GaussianNoise, SampleDropper, check_snr, sigma_for_snr
+from ..numerics.general_slider import GENERAL
+from ..numerics.noise import GaussianNoise, SampleDropper, sigma_for_snr
 from . import messages
-from .plant import MAX_VALUE, Plant, load_plant
+from .plant import Plant, load_plant
+from .scenario import Scenario, SettingError, control_steps
 
 
-@dataclass(frozen=True)
-class ChainScenario:
-    """One closed-loop experiment on a linear mechanism (SI units).
+def estimator_config(plant: Plant, sc: Scenario) -> GeneralEstimatorConfig:
+    """The general estimator's tunables of a run on ``plant``: the scenario's eps, t_max and windows,
+    or, with both None, chosen by conditioning for the plant at the control period; a bias per
+    accelerometer is estimated when the scenario has ``accel_bias``."""
+    _, _, h = control_steps(sc, plant.params.timestep)
+    if sc.eps is None:
+        return recommended_config(plant.system, h, bias=bool(sc.accel_bias))
+    return sc.general_config(bias=bool(sc.accel_bias))
 
-    Parameters
-    ----------
-    duration : run length in s.
-    nstep : physics steps per control period (the control period is nstep times the model's timestep).
-    noise_snr_db : accelerometer SNR in dB (each accelerometer's sigma from its noise-free samples, see
-        :func:`noise_sigma`), or None.
-    distance, move_duration : the controlled cart goes 0 -> distance m over 0 -> move_duration s.
-    poles : the n + 1 closed-loop poles in 1/s, or None for all at -5.
-    estimator : the estimator's tunables, or None for :func:`recommended_config` (by conditioning).
-    accel_bias : a constant bias in m/s^2 added to every accelerometer sample; with ``estimator``
-        None the estimator then estimates it (``GeneralEstimatorConfig(bias=True)``).
-    drop_rate : probability in [0, 1) that an accelerometer's sample is dropped (read as NaN); each
-        accelerometer of each run draws on its own, and a run's first sample is always read.
-    seed : seed of run 0's noise and dropout streams; a Monte Carlo's run k uses seed + k.
-    """
 
-    duration: float = 6.0
-    nstep: int = 1
-    noise_snr_db: float | None = None
-    distance: float = 1.0
-    move_duration: float = 2.0
-    poles: tuple[float, ...] | None = None
-    estimator: GeneralEstimatorConfig | None = None
-    accel_bias: float = 0.0
-    drop_rate: float = 0.0
-    seed: int = 1
+def samples(plant: Plant, sc: Scenario) -> int:
+    """The number of control instants of a run, K + 1 (samples at 0, h, ..., duration)."""
+    return control_steps(sc, plant.params.timestep)[1] + 1
 
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"duration must be a finite time > 0 s, got {self.duration}")
-        if not (isinstance(self.nstep, int) and self.nstep >= 1):
-            raise ValueError(f"nstep must be a whole number >= 1, got {self.nstep}")
-        if self.noise_snr_db is not None:
-            check_snr(self.noise_snr_db)
-        if not (np.isfinite(self.accel_bias) and abs(self.accel_bias) <= MAX_VALUE):
-            raise ValueError(
-                f"accel_bias must be finite and at most {MAX_VALUE:g} m/s^2 in magnitude, got {self.accel_bias}"
-            )
-        if not (np.isfinite(self.drop_rate) and 0 <= self.drop_rate < 1):
-            raise ValueError(f"the drop rate must be a probability in [0, 1), got {self.drop_rate}")
-        if not (isinstance(self.seed, (int, np.integer)) and 0 <= self.seed <= SEED_MAX):
-            raise ValueError(f"seed must be a whole number from 0 to {SEED_MAX}, got {self.seed}")
 
-    def config(self, plant: Plant) -> GeneralEstimatorConfig:
-        """The estimator's tunables: the scenario's, else chosen by conditioning for the plant and period
-        (estimating a bias per accelerometer when the scenario has one)."""
-        h = self.nstep * plant.params.timestep
-        return self.estimator or recommended_config(plant.system, h, bias=bool(self.accel_bias))
-
-    def samples(self, plant: Plant) -> int:
-        """The number of control instants of a run, K + 1 (samples at 0, h, ..., duration)."""
-        return int(round(self.duration / (self.nstep * plant.params.timestep))) + 1
+def _check(plant: Plant, sc: Scenario) -> None:
+    """Refuse the scenario's settings that a chain's loop does not honour (they must keep their defaults)."""
+    if sc.equations != GENERAL:
+        raise SettingError("equations", f"a chain of carts runs the '{GENERAL}' estimator, not {sc.equations!r}")
+    if len(set(sc.poles)) != 1:
+        raise SettingError(
+            "poles", "a chain's flat-output tracking places its n + 1 poles at one value: give equal poles"
+        )
+    defaults = Scenario(equations=GENERAL)
+    ignored = ("law", "reference", "probe_rms", "x0", "xdot0", "identify")
+    changed = [name for name in ignored if getattr(sc, name) != getattr(defaults, name)]
+    if changed:
+        raise SettingError(changed[0], f"a chain's loop does not honour {', '.join(changed)}")
 
 
 @dataclass
@@ -139,7 +113,7 @@ class ChainStep:
     est: GeneralEstimate | None
 
 
-def clean_signal(plant: Plant, sc: ChainScenario) -> np.ndarray:
+def clean_signal(plant: Plant, sc: Scenario) -> np.ndarray:
     """The accelerometer samples (K+1, p) in m/s^2 of the scenario's run without noise or dropped samples.
 
     Nothing random is left, so every seed shares it (and sigma). ``plant`` may hold any number of
@@ -147,12 +121,13 @@ def clean_signal(plant: Plant, sc: ChainScenario) -> np.ndarray:
     """
     single = plant if plant.n_runs == 1 else Plant(plant.single_model, plant.path)
     rows = []
-    quiet = replace(sc, noise_snr_db=None, drop_rate=0.0, estimator=sc.config(plant))
+    cfg = estimator_config(plant, sc)
+    quiet = replace(sc, noise_snr_db=None, drop_rate=0.0, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
     run_chain_batch(single, quiet, [sc.seed], np.zeros(plant.system.p), lambda st: rows.append(st.y_true[0]))
     return np.array(rows)
 
 
-def noise_sigma(plant: Plant, sc: ChainScenario) -> np.ndarray:
+def noise_sigma(plant: Plant, sc: Scenario) -> np.ndarray:
     """sigma (p,) in m/s^2 per accelerometer for the scenario's SNR (zeros without noise).
 
     One definition of the noise level for every model (docs/equations.md, section 8): accelerometer
@@ -170,7 +145,7 @@ def noise_sigma(plant: Plant, sc: ChainScenario) -> np.ndarray:
 
 def run_chain_batch(
     plant: Plant,
-    sc: ChainScenario,
+    sc: Scenario,
     seeds,
     sigma: np.ndarray,
     on_step: Callable[[ChainStep], None],
@@ -188,15 +163,16 @@ def run_chain_batch(
         raise ValueError(f"the plant holds {plant.n_runs} runs for {R} seeds")
     system = plant.system
     c, p = system.c, system.p
-    h = sc.nstep * plant.params.timestep
-    K = sc.samples(plant) - 1
-    cfg = sc.config(plant)
+    _check(plant, sc)
+    nstep, K, h = control_steps(sc, plant.params.timestep)
+    cfg = estimator_config(plant, sc)
     if not sc.duration > cfg.eps:
         raise ValueError(f"duration {sc.duration:g} s must exceed eps = {cfg.eps:g} s, or no estimate would exist")
     sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (p,))
     noise = [GaussianNoise(float(s_), seeds, stream=j) for j, s_ in enumerate(sigma)] if np.any(sigma > 0) else None
     drops = [SampleDropper(sc.drop_rate, seeds, stream=j) for j in range(p)] if sc.drop_rate > 0 else None
-    track = FlatTracking(system.A, system.B, distance=sc.distance, duration=sc.move_duration, poles=sc.poles)
+    poles = (sc.poles[0],) * (system.n + 1)
+    track = FlatTracking(system.A, system.B, distance=sc.distance, duration=sc.move_duration, poles=poles)
     ci = track.controlled_index
     est = GeneralEstimator(system, h, cfg, R)
     t = np.arange(K + 1) * h
@@ -231,7 +207,7 @@ def run_chain_batch(
         on_step(ChainStep(k, float(t[k]), x, q_int, y, y_meas, u, ref.x[k], float(ref.u[k]), float(ref.q_int[k]), e))
         if k < K:
             u_held = np.where(diverged, 0.0, u)
-            plant.step(u_held, sc.nstep)
+            plant.step(u_held, nstep)
         x_prev = x
         if progress is not None and (k % every == 0 or k == K):
             progress(k / max(K, 1))
@@ -292,7 +268,7 @@ class ChainRecorder:
 
 def run_chain(
     plant: Plant,
-    sc: ChainScenario,
+    sc: Scenario,
     seeds=None,
     sigma: np.ndarray | None = None,
     progress: Callable[[float], None] | None = None,
@@ -305,9 +281,9 @@ def run_chain(
     """
     seeds = [sc.seed] if seeds is None else [int(s) for s in np.atleast_1d(seeds)]
     sigma = noise_sigma(plant, sc) if sigma is None else sigma
-    rec = ChainRecorder(len(seeds), sc.samples(plant), plant.system.n, plant.system.p)
+    rec = ChainRecorder(len(seeds), samples(plant, sc), plant.system.n, plant.system.p)
     config = run_chain_batch(plant, sc, seeds, sigma, rec, progress)
-    t = np.arange(sc.samples(plant)) * config["control_period_s"]
+    t = np.arange(samples(plant, sc)) * config["control_period_s"]
     return ChainTrace(t=t, est_valid=rec.valid, controlled=config["controlled"], config=config, **rec.out, **rec.ref)
 
 
@@ -329,7 +305,7 @@ def summary(tr: ChainTrace, after: float | None = None) -> dict:
 def main(argv=None) -> int:
     args = sys.argv[1:] if argv is None else argv
     path = args[0] if args else "models/chain2.xml"
-    tr = run_chain(load_plant(path), ChainScenario())
+    tr = run_chain(load_plant(path), Scenario.for_chain())
     for name, value in summary(tr).items():
         print(f"{name}: {value[0]:.3g}")
     return 0

@@ -22,9 +22,10 @@ import numpy as np
 from ..numerics.chain_signals import rms_table, rms_window, step_signals, truths
 from ..numerics.flatness import FlatTracking
 from ..numerics.statistics import McResult, StreamingStats
-from .chain_loop import ChainRecorder, ChainScenario, ChainStep, ChainTrace, noise_sigma, run_chain_batch
+from .chain_loop import ChainRecorder, ChainStep, ChainTrace, estimator_config, noise_sigma, run_chain_batch, samples
 from .montecarlo import BLOCK_RUNS, blocks
 from .plant import load_plant
+from .scenario import Scenario
 
 STABLE_BOUND_M = 100.0  # a run whose any cart went further than this from the rail's origin is called unstable
 
@@ -41,7 +42,7 @@ class ChainMcResult(McResult):
 
 
 def run_chain_monte_carlo(
-    scenario: ChainScenario,
+    scenario: Scenario,
     n_runs: int,
     model,
     keep_runs: bool = False,
@@ -60,16 +61,16 @@ def run_chain_monte_carlo(
     if not (isinstance(n_runs, (int, np.integer)) and n_runs >= 1):
         raise ValueError(f"n_runs must be a whole number >= 1, got {n_runs}")
     single = load_plant(model)
-    cfg = scenario.config(single)
-    scenario = replace(scenario, estimator=cfg)  # chosen once, for every block
+    cfg = estimator_config(single, scenario)
+    scenario = replace(scenario, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)  # chosen once, for every block
     sigma = noise_sigma(single, scenario)
     joints = single.params.joint_names
     c = len(joints)
     x0 = single.params.initial_state
-    samples = scenario.samples(single)
+    n_samples = samples(single, scenario)
     window = rms_window(scenario.duration)
     stats = StreamingStats(
-        n_runs, samples, signals=truths(joints, x0), extract=lambda st: step_signals(st, joints), rms_window=window
+        n_runs, n_samples, signals=truths(joints, x0), extract=lambda st: step_signals(st, joints), rms_window=window
     )
     final = {"tracking_end_m": np.full(n_runs, np.nan), "stable": np.ones(n_runs, dtype=bool)}
     traces: list[ChainTrace] | None = [] if keep_runs else None
@@ -81,7 +82,7 @@ def run_chain_monte_carlo(
     for b, (first, size) in enumerate(parts):
         plant = single if size == 1 else load_plant(model, n_runs=size)
         stats.start_block(first, size)
-        keeper = ChainRecorder(size, samples, single.system.n, single.system.p) if keep_runs else None
+        keeper = ChainRecorder(size, n_samples, single.system.n, single.system.p) if keep_runs else None
         runs = slice(first, first + size)
 
         def on_step(st: ChainStep, keeper=keeper, runs=runs) -> None:
@@ -89,7 +90,7 @@ def run_chain_monte_carlo(
             if keeper is not None:
                 keeper(st)
             final["stable"][runs] &= np.all(np.abs(st.x[:, :c]) < STABLE_BOUND_M, axis=1) & np.isfinite(st.u)
-            if st.k == samples - 1:
+            if st.k == n_samples - 1:
                 final["tracking_end_m"][runs] = st.x[:, ci] - st.x_ref[ci]
 
         seeds = scenario.seed + first + np.arange(size)
@@ -99,7 +100,7 @@ def run_chain_monte_carlo(
         warnings += config["mujoco_warnings"]
         dropped += config["dropped_samples"]
         if keeper is not None:
-            t = np.arange(samples) * config["control_period_s"]
+            t = np.arange(n_samples) * config["control_period_s"]
             for r, s in enumerate(seeds):
                 one = {k: v[r : r + 1].copy() for k, v in keeper.out.items()}
                 traces.append(
@@ -135,7 +136,8 @@ def main(argv=None) -> int:
     args = sys.argv[1:] if argv is None else argv
     path = args[0] if args else "models/chain2.xml"
     runs = int(args[1]) if len(args) > 1 else 20
-    result, _ = run_chain_monte_carlo(ChainScenario(noise_snr_db=25.0), runs, path)
+    sc = Scenario.for_chain(noise_snr_db=25.0)
+    result, _ = run_chain_monte_carlo(sc, runs, path)
     print(rms_table(result, "25 dB"))
     return 0
 

@@ -23,6 +23,7 @@ from ..numerics.selftuning import check_prior
 from .plant import MAX_VALUE, PlantParams, initial_state_problem
 
 MAX_PHYSICS_STEPS = 10**9  # physics steps in one run: about an hour of mj_step, the ceiling of a sane run
+CHAIN_DURATION = 6.0  # s: a chain's default run (its reference moves over 0-2 s)
 MAX_WINDOWS = 1000  # every window is updated at every sample: a step's cost grows with their number
 
 
@@ -42,17 +43,24 @@ _DEFAULT = EstimatorConfig.recommended()  # the estimator settings of a scenario
 
 @dataclass(frozen=True)
 class Scenario:
-    """One closed-loop run (SI units).
+    """One closed-loop run on any model, the slider or a chain of carts (SI units).
 
     duration : run length in s; samples at 0, T, 2T, ..., duration.
     control_period : T in s, a whole multiple of the model timestep (None: the timestep).
     eps, t_max, windows : estimator window settings (see EstimatorConfig; defaults: its recommended preset).
+        With ``equations="general"``, eps and t_max may both be None: chosen by conditioning for the
+        plant at the control period (:func:`~accfb_mujoco.numerics.general_estimator.recommended_config`).
     equations : name of the equation set, or "general" for the general estimator of any linear plant
-        (:mod:`accfb_mujoco.numerics.general_slider`; exact-zoh only, no identification).
+        (:mod:`accfb_mujoco.numerics.general_slider`; exact-zoh only, no identification). A chain of
+        more than one cart runs the general estimator, estimating a bias per accelerometer when the
+        scenario has ``accel_bias``.
     quadrature : "exact-zoh" or "trapezoid" (see accfb_mujoco.numerics.quadrature).
     law : "exact" or "paper" (see controller).
-    poles : closed-loop poles in 1/s.
+    poles : closed-loop poles in 1/s: the slider's PID; a chain's flat-output tracking places its
+        n + 1 poles all at the one value these share (they must then be equal).
     reference : "step" (0 -> 1 m over 1 s, then hold) or "periodic" (0 -> 1 -> 0 m every 4 s).
+    distance, move_duration : a chain's reference: its controlled cart goes 0 -> distance m over
+        0 -> move_duration s (:class:`~accfb_mujoco.numerics.flatness.FlatTracking`).
     probe_rms : RMS in m of a probing signal added to the reference (0: none), to excite the plant
         for identification; probe_min_hz, probe_max_hz : its band in Hz
         (:class:`~accfb_mujoco.numerics.reference.Multisine`).
@@ -69,8 +77,8 @@ class Scenario:
 
     duration: float = 2.0
     control_period: float | None = None
-    eps: float = _DEFAULT.eps
-    t_max: float = _DEFAULT.t_max
+    eps: float | None = _DEFAULT.eps
+    t_max: float | None = _DEFAULT.t_max
     windows: int = _DEFAULT.windows
     equations: str = _DEFAULT.equations.name
     quadrature: str = _DEFAULT.quadrature
@@ -90,11 +98,24 @@ class Scenario:
     prior_mass: float | None = None
     prior_damping: float | None = None
     prior_stiffness: float | None = None
+    distance: float = 1.0
+    move_duration: float = 2.0
+
+    @classmethod
+    def for_chain(cls, **fields) -> Scenario:
+        """A scenario with a chain's defaults: ``CHAIN_DURATION`` s, the general estimator, eps and
+        t_max chosen by conditioning for the plant (each overridden by ``fields``)."""
+        return cls(**({"duration": CHAIN_DURATION, "equations": GENERAL, "eps": None, "t_max": None} | fields))
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.duration) and self.duration > 0):
             raise SettingError("duration", f"duration must be a finite time > 0 s, got {self.duration}")
-        if self.duration <= self.eps:
+        if self.eps is None or self.t_max is None:
+            if not (self.eps is None and self.t_max is None and self.equations == GENERAL):
+                raise SettingError(
+                    "eps", f"eps and t_max may be left to the conditioning (None) together, with '{GENERAL}' only"
+                )
+        elif self.duration <= self.eps:
             raise SettingError(
                 "duration", f"duration {self.duration} s must exceed eps = {self.eps} s, or no estimate would exist"
             )
@@ -124,10 +145,14 @@ class Scenario:
                 raise SettingError(name, f"{name} must be finite and at most {MAX_VALUE:g} in magnitude, got {value}")
         if not (isinstance(self.windows, (int, np.integer)) and 1 <= self.windows <= MAX_WINDOWS):
             raise SettingError("windows", f"windows must be a whole number from 1 to {MAX_WINDOWS}, got {self.windows}")
-        if not (np.isfinite(self.eps) and self.eps > 0):
+        if self.eps is not None and not (np.isfinite(self.eps) and self.eps > 0):
             raise SettingError("eps", f"eps must be a finite time > 0 s, got {self.eps}")
-        if not (np.isfinite(self.t_max) and self.t_max > self.eps):
+        if self.eps is not None and not (np.isfinite(self.t_max) and self.t_max > self.eps):
             raise SettingError("t_max", f"t_max must be a finite time > eps = {self.eps} s, got {self.t_max}")
+        if not (np.isfinite(self.move_duration) and self.move_duration > 0):
+            raise SettingError("move_duration", f"move_duration must be a finite time > 0 s, got {self.move_duration}")
+        if not (np.isfinite(self.distance) and abs(self.distance) <= MAX_VALUE):
+            raise SettingError("distance", f"distance must be finite, at most {MAX_VALUE:g} m, got {self.distance}")
         self._check_identification()
         if self.equations == GENERAL:
             self._check_general()
@@ -192,7 +217,8 @@ class Scenario:
                 f"the identification of m, c, k runs with the slider's equation sets "
                 f"{list(EQUATION_SETS)}, not '{GENERAL}'",
             )
-        _wrap("windows", self.general_config)  # the windows' stagger against eps
+        if self.eps is not None:
+            _wrap("windows", self.general_config)  # the windows' stagger against eps
 
     def prior(self, params: PlantParams) -> tuple[float, float, float]:
         """The prior (m, c, k) of the self-tuning estimator: the given values, else the plant's own."""
@@ -214,9 +240,13 @@ class Scenario:
             windows=self.windows,
         )
 
-    def general_config(self) -> GeneralEstimatorConfig:
-        """The general estimator's settings for ``equations="general"``: eps, t_max and windows as given."""
-        return GeneralEstimatorConfig(eps=self.eps, t_max=self.t_max, windows=self.windows)
+    def general_config(self, bias: bool = False) -> GeneralEstimatorConfig:
+        """The general estimator's settings for ``equations="general"``: eps, t_max and windows as given
+        (not chosen by conditioning: see :func:`~accfb_mujoco.simulation.chain_loop.estimator_config`),
+        estimating a bias per accelerometer if ``bias``."""
+        if self.eps is None:
+            raise ValueError("eps and t_max are chosen by conditioning for a plant: see chain_loop.estimator_config")
+        return GeneralEstimatorConfig(eps=self.eps, t_max=self.t_max, windows=self.windows, bias=bias)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -275,6 +305,8 @@ def check_scenario(scenario: Scenario, params: PlantParams) -> tuple[int, int, f
     sample), and the initial state must be one MuJoCo keeps (see ``plant.initial_state_problem``).
     """
     nstep, n, period = control_steps(scenario, params.timestep)
+    if scenario.eps is None:
+        raise SettingError("eps", "the slider loop needs eps and t_max: only a chain's are chosen by conditioning")
     if scenario.eps < period * (1 - 1e-9):
         raise SettingError("eps", f"eps = {scenario.eps:g} s must be at least one control period, {period:g} s")
     if scenario.t_max / scenario.windows < period * (1 - 1e-9):
