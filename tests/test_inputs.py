@@ -426,8 +426,9 @@ def _parsers():
 
 def test_defaults_come_from_the_scenario_dataclass():
     from accfb_mujoco.cli.inputs import OPTION_OF
+    from accfb_mujoco.simulation.scenario import setting_defaults
 
-    fields = {f.name: f.default for f in dataclasses.fields(Scenario)}
+    fields = setting_defaults()
     for name, parser in _parsers().items():
         for action in parser._actions:
             field = next((f for f, o in OPTION_OF.items() if o in action.option_strings), None)

@@ -71,3 +71,22 @@ def test_a_diverging_loop_is_marked_and_never_sends_nan_to_the_plant():
     first = np.argmax(np.isnan(forces))
     assert first > 0 and np.all(np.isnan(forces[first:])) and np.all(np.isfinite(forces[:first]))
     assert np.all(np.isfinite(states))  # the plant never received the non-finite force
+
+
+def test_the_scenario_nests_one_estimator_configuration():
+    """The estimator's settings live in Scenario.estimator; flat keywords (commands, sweeps, recordings) fill it."""
+    import dataclasses
+
+    from accfb_mujoco.simulation.scenario import EstimatorSettings, SettingError, setting_defaults
+
+    nested = Scenario(estimator=EstimatorSettings(eps=0.3, t_max=1.2, windows=3, equations="integral-bias"), seed=4)
+    flat = Scenario(eps=0.3, t_max=1.2, windows=3, equations="integral-bias", seed=4)
+    assert nested == flat and hash(nested) == hash(flat) and flat.estimator.windows == flat.windows == 3
+    assert Scenario(**flat.as_dict()) == flat and "estimator" not in flat.as_dict()
+    assert dataclasses.replace(flat, eps=0.25).estimator == EstimatorSettings(0.25, 1.2, 3, "integral-bias")
+    assert Scenario(estimator=flat.estimator, eps=0.2).eps == 0.2  # a flat setting replaces the nested one
+    assert setting_defaults()["eps"] == Scenario().eps and set(flat.as_dict()) == set(setting_defaults())
+    with pytest.raises(TypeError, match="unexpected settings"):
+        Scenario(epsilon=0.3)
+    with pytest.raises(SettingError, match="t_max"):
+        Scenario(estimator=EstimatorSettings(eps=0.3, t_max=0.2))  # checked as the flat settings are

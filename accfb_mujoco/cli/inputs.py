@@ -9,14 +9,13 @@ one line naming the option, exit status 2 (see ``common.run_command``).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from collections.abc import Callable
 
 from ..numerics.noise import check_seeds
 from ..numerics.selftuning import MAX_PRIOR
 from ..simulation.plant import Plant, conditioning, load_plant
-from ..simulation.scenario import Scenario, SettingError, check_scenario
+from ..simulation.scenario import Scenario, SettingError, check_scenario, setting_defaults
 from .common import UsageError, finite
 
 # The command-line option of each Scenario field (accfb-sweep names its SNR option --snr).
@@ -51,10 +50,7 @@ EXIT_DIVERGED = 3  # accfb-sim: the closed loop diverged (the recording is writt
 
 def default(field: str):
     """The default of a :class:`Scenario` field: the single source of every command's defaults."""
-    for f in dataclasses.fields(Scenario):
-        if f.name == field:
-            return f.default
-    raise KeyError(field)
+    return setting_defaults()[field]
 
 
 def whole(option: str, low: int = 0, high: int | None = None) -> Callable[[str], int]:

@@ -8,7 +8,8 @@ field, so that a command can name its own option.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import typing
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
@@ -42,12 +43,10 @@ _DEFAULT = EstimatorConfig.recommended()  # the estimator settings of a scenario
 
 
 @dataclass(frozen=True)
-class Scenario:
-    """One closed-loop run on any model, the slider or a chain of carts (SI units).
+class EstimatorSettings:
+    """The estimator of a run, one nested configuration for every model (SI units).
 
-    duration : run length in s; samples at 0, T, 2T, ..., duration.
-    control_period : T in s, a whole multiple of the model timestep (None: the timestep).
-    eps, t_max, windows : estimator window settings (see EstimatorConfig; defaults: its recommended preset).
+    eps, t_max, windows : the window settings (see EstimatorConfig; defaults: its recommended preset).
         With ``equations="general"``, eps and t_max may both be None: chosen by conditioning for the
         plant at the control period (:func:`~accfb_mujoco.numerics.general_estimator.recommended_config`).
     equations : name of the equation set, or "general" for the general estimator of any linear plant
@@ -55,6 +54,33 @@ class Scenario:
         more than one cart runs the general estimator, estimating a bias per accelerometer when the
         scenario has ``accel_bias``.
     quadrature : "exact-zoh" or "trapezoid" (see accfb_mujoco.numerics.quadrature).
+
+    :class:`Scenario` checks these settings with the rest (some depend on the run's duration).
+    """
+
+    eps: float | None = _DEFAULT.eps
+    t_max: float | None = _DEFAULT.t_max
+    windows: int = _DEFAULT.windows
+    equations: str = _DEFAULT.equations.name
+    quadrature: str = _DEFAULT.quadrature
+
+
+ESTIMATOR_FIELDS = tuple(f.name for f in fields(EstimatorSettings))
+
+
+@dataclass(frozen=True, init=False)
+class Scenario:
+    """One closed-loop run on any model, the slider or a chain of carts (SI units).
+
+    Made from keywords: every field below, and the estimator's settings either nested
+    (``estimator=EstimatorSettings(...)``) or flat (``eps=...``, ``equations=...``: they replace the
+    nested ones). :meth:`as_dict` and :func:`setting_defaults` give the flat settings, as commands,
+    sweeps and recordings name them.
+
+    duration : run length in s; samples at 0, T, 2T, ..., duration.
+    control_period : T in s, a whole multiple of the model timestep (None: the timestep).
+    estimator : the estimator and its windows (:class:`EstimatorSettings`); read its settings as
+        ``scenario.eps``, ``scenario.equations``, ... too.
     law : "exact" or "paper" (see controller).
     poles : closed-loop poles in 1/s: the slider's PID; a chain's flat-output tracking places its
         n + 1 poles all at the one value these share (they must then be equal).
@@ -77,11 +103,7 @@ class Scenario:
 
     duration: float = 2.0
     control_period: float | None = None
-    eps: float | None = _DEFAULT.eps
-    t_max: float | None = _DEFAULT.t_max
-    windows: int = _DEFAULT.windows
-    equations: str = _DEFAULT.equations.name
-    quadrature: str = _DEFAULT.quadrature
+    estimator: EstimatorSettings = EstimatorSettings()
     law: str = "exact"
     poles: tuple[float, float, float] = (-5.0, -5.0, -5.0)
     reference: str = "step"
@@ -100,6 +122,25 @@ class Scenario:
     prior_stiffness: float | None = None
     distance: float = 1.0
     move_duration: float = 2.0
+
+    def __init__(self, **settings) -> None:
+        flat = {name: settings.pop(name) for name in ESTIMATOR_FIELDS if name in settings}
+        estimator = settings.pop("estimator", None) or EstimatorSettings()
+        if not isinstance(estimator, EstimatorSettings):
+            raise TypeError(f"estimator must be an EstimatorSettings, got {type(estimator).__name__}")
+        unknown = sorted(set(settings) - set(_OWN_DEFAULTS))
+        if unknown:
+            raise TypeError(f"Scenario got unexpected settings {unknown}")
+        for name, default in _OWN_DEFAULTS.items():
+            object.__setattr__(self, name, settings.get(name, default))
+        object.__setattr__(self, "estimator", replace(estimator, **flat) if flat else estimator)
+        self.__post_init__()
+
+    eps = property(lambda self: self.estimator.eps, doc="the estimator's eps in s (None: by conditioning)")
+    t_max = property(lambda self: self.estimator.t_max, doc="the estimator's t_max in s (None: by conditioning)")
+    windows = property(lambda self: self.estimator.windows, doc="the estimator's number of windows")
+    equations = property(lambda self: self.estimator.equations, doc="the estimator's equation set, by name")
+    quadrature = property(lambda self: self.estimator.quadrature, doc="the estimator's quadrature")
 
     @classmethod
     def for_chain(cls, **fields) -> Scenario:
@@ -249,7 +290,25 @@ class Scenario:
         return GeneralEstimatorConfig(eps=self.eps, t_max=self.t_max, windows=self.windows, bias=bias)
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        """The flat settings (the estimator's among them), as a recording's configuration keeps them:
+        ``Scenario(**scenario.as_dict())`` is the scenario again."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "estimator"}
+        return out | asdict(self.estimator)
+
+
+_OWN_DEFAULTS = {f.name: f.default for f in fields(Scenario) if f.name != "estimator"}
+
+
+def setting_defaults() -> dict:
+    """Every setting of a scenario by its flat name, with its default: the single source of every
+    command's defaults."""
+    return _OWN_DEFAULTS | {f.name: f.default for f in fields(EstimatorSettings)}
+
+
+def setting_hints() -> dict:
+    """Every setting of a scenario by its flat name, with its type."""
+    own = {k: v for k, v in typing.get_type_hints(Scenario).items() if k != "estimator"}
+    return own | typing.get_type_hints(EstimatorSettings)
 
 
 def _wrap(field: str, check, *args):

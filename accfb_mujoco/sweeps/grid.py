@@ -11,7 +11,6 @@ its values works elsewhere (``eps=0.3`` with ``t_max=0.25``) is reported in one 
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import math
 import os
@@ -24,7 +23,7 @@ from ..numerics.general_slider import GENERAL
 from ..numerics.quadrature import QUADRATURES
 from ..numerics.reference import REFERENCES
 from ..simulation.plant import ModelError, PlantParams, load_plant
-from ..simulation.scenario import Scenario, SettingError, check_scenario
+from ..simulation.scenario import Scenario, SettingError, check_scenario, setting_hints
 from .tasks import model_kind, runner_for
 
 MODEL = "model"  # the axis over MJCF files; every other axis is a Scenario field
@@ -63,25 +62,23 @@ class GridError(ValueError):
 
 
 def _kinds() -> dict[str, str]:
-    hints = typing.get_type_hints(Scenario)
     kinds = {}
-    for f in dataclasses.fields(Scenario):
-        hint = hints[f.name]
+    for name, hint in setting_hints().items():  # the flat settings: the estimator's among them
         args = typing.get_args(hint)
         if hint is bool:
-            kinds[f.name] = "bool"
+            kinds[name] = "bool"
         elif hint is int:
-            kinds[f.name] = "int"
+            kinds[name] = "int"
         elif hint is float:
-            kinds[f.name] = "float"
+            kinds[name] = "float"
         elif hint is str:
-            kinds[f.name] = "str"
+            kinds[name] = "str"
         elif float in args and type(None) in args:
-            kinds[f.name] = "float or none"
+            kinds[name] = "float or none"
         elif typing.get_origin(hint) is tuple:
-            kinds[f.name] = "poles"
+            kinds[name] = "poles"
         else:  # a new Scenario field of another type must be taught here
-            raise TypeError(f"Scenario.{f.name}: no grid parser for {hint}")
+            raise TypeError(f"Scenario.{name}: no grid parser for {hint}")
     kinds[MODEL] = "model"
     return kinds
 
