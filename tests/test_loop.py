@@ -90,3 +90,44 @@ def test_the_scenario_nests_one_estimator_configuration():
         Scenario(epsilon=0.3)
     with pytest.raises(SettingError, match="t_max"):
         Scenario(estimator=EstimatorSettings(eps=0.3, t_max=0.2))  # checked as the flat settings are
+
+
+@pytest.mark.parametrize(
+    "sc, seeds",
+    [
+        (Scenario(noise_snr_db=20.0, drop_rate=0.02, seed=4), [4, 5, 6]),
+        (Scenario(equations="integral-bias", accel_bias=0.2, drop_rate=0.02), [1]),
+        (Scenario(equations="general", noise_snr_db=30.0, windows=1), [2]),
+    ],
+    ids=["batch-noise-drops", "bias-drops", "general"],
+)
+def test_the_per_step_adaptor_sees_the_blocks_bit_for_bit(sc, seeds):
+    """One observer protocol: a callable gets each instant through PerStep, the very values of the blocks."""
+    from accfb_mujoco.simulation.loop import TraceRecorder, noise_sigma, run_batch
+
+    sigma = noise_sigma(load_plant(), sc)
+    steps = []
+    run_batch(load_plant(n_runs=len(seeds)), sc, seeds, sigma, steps.append)
+    blocks = TraceRecorder(len(seeds), len(steps))
+    run_batch(load_plant(n_runs=len(seeds)), sc, seeds, sigma, blocks)
+    assert [st.k for st in steps] == list(range(len(steps)))
+    for name in ("x", "xdot", "x_int", "y_true", "y_meas", "u"):
+        assert np.array_equal(np.array([getattr(st, name) for st in steps]).T, blocks.cols[name], equal_nan=True), name
+    assert np.array_equal(np.array([st.dropped for st in steps]).T, blocks.dropped)
+    valid = np.array([st.est is not None for st in steps])
+    assert np.array_equal(valid, blocks.valid) and valid.any() and not valid.all()
+    for name in ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0"):
+        got = np.array([getattr(st.est, name) for st in steps if st.est is not None]).T
+        assert np.array_equal(got, blocks.cols[f"est_{name}"][:, valid], equal_nan=True), name
+    starts = [st.est.window_start for st in steps if st.est is not None]
+    assert np.array_equal(starts, blocks.cols["est_window_start"][0, valid])
+    has_bias = sc.equations == "integral-bias"
+    assert all((st.est.bias is not None) == has_bias for st in steps if st.est is not None)
+    if has_bias:
+        got = np.array([st.est.bias for st in steps if st.est is not None]).T
+        assert np.array_equal(got, blocks.cols["est_bias"][:, valid])
+    applied = np.array([st.u_applied for st in steps]).T
+    assert np.array_equal(applied, np.where(np.isnan(blocks.cols["u"]), 0.0, blocks.cols["u"]))
+    assert [st.ref.x for st in steps] == blocks.ref["x"].tolist() and [st.t for st in steps] == [
+        float(k) * load_plant().params.timestep for k in range(len(steps))
+    ]

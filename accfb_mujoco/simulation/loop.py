@@ -102,7 +102,6 @@ class Step:
     ref: ReferenceSample  # scalars
     est: Estimate | None
     u_applied: np.ndarray  # the force the plant holds until the next instant (0 once diverged), N
-    ident: Identification | None = None  # the self-tuning estimator's latest identification (identify only)
 
 
 BLOCK = 64  # control instants per block of rows handed to block observers
@@ -139,6 +138,59 @@ class StepBlock:
         if "id_excited" not in self.names:
             return np.zeros(self.t.size, dtype=bool)
         return ~np.isnan(self["id_excited"][:, 0])  # an identification has an excitation flag
+
+
+class PerStep:
+    """The per-step adaptor on the block protocol: hands each instant of every block to ``on_step``
+    as a :class:`Step`, in order.
+
+    Every value is the block's, bit for bit (tests/test_loop.py): the estimate is an
+    :class:`~accfb_mujoco.numerics.estimator.Estimate` of the block's ``est_*`` columns (None where
+    no estimate existed; its bias None where no run has one), ``u_applied`` the commanded force,
+    0 where a diverged run's reads NaN. The identification reaches observers in the blocks only
+    (``id_*`` columns).
+    """
+
+    def __init__(self, on_step: Callable[[Step], None]) -> None:
+        self.on_step = on_step
+
+    def take_block(self, block: StepBlock) -> None:
+        cols = {name: block[name] for name in ROW_FIELDS}
+        valid = block.valid
+        for i in range(block.t.size):
+            row = {name: c[i].copy() for name, c in cols.items()}
+            est = None
+            if valid[i]:
+                bias = row["est_bias"]
+                est = Estimate(
+                    x_int=row["est_x_int"],
+                    x=row["est_x"],
+                    xdot=row["est_xdot"],
+                    x0=row["est_x0"],
+                    xdot0=row["est_xdot0"],
+                    window_x0=row["est_window_x0"],
+                    window_xdot0=row["est_window_xdot0"],
+                    window_start=float(row["est_window_start"][0]),
+                    bias=None if np.isnan(bias).all() else bias,
+                )
+            u = row["u"]
+            ref = ReferenceSample(**{name: r[i] for name, r in block.ref.items()})
+            self.on_step(
+                Step(
+                    block.k0 + i,
+                    float(block.t[i]),
+                    row["x"],
+                    row["xdot"],
+                    row["x_int"],
+                    row["y_true"],
+                    row["y_meas"],
+                    row["dropped"] == 1.0,
+                    u,
+                    ref,
+                    est,
+                    np.where(np.isnan(u), 0.0, u),
+                )
+            )
 
 
 class _Rows:
@@ -223,12 +275,13 @@ def run_batch(
     The plant must hold exactly ``len(seeds)`` sliders. Run j draws its noise and dropouts from
     ``seeds[j]`` alone, so it is the same whether it runs alone or in a batch. ``on_step`` observes
     the run: an object with a ``take_block`` method gets every instant in :class:`StepBlock` s
-    (the fast way: :class:`TraceRecorder`, the Monte Carlo statistics); any other callable gets a
-    :class:`Step` at every instant, as it happens. ``estimator`` replaces the algebraic estimator
-    in the loop: any object with its ``update(t, y, v)`` for ``len(seeds)`` runs. Without it, a
-    scenario with ``identify`` runs the self-tuning estimator from the scenario's prior, and each
-    step carries its identification; one with ``equations="general"`` runs the general estimator of
-    any linear plant on the slider.
+    (:class:`TraceRecorder`, the Monte Carlo statistics); any other callable gets a :class:`Step`
+    of every instant, in order, through the :class:`PerStep` adaptor of the blocks (a block's
+    instants once the block is full: observers see the run, they do not steer it). ``estimator``
+    replaces the algebraic estimator in the loop: any object with its ``update(t, y, v)`` for
+    ``len(seeds)`` runs. Without it, a scenario with ``identify`` runs the self-tuning estimator
+    from the scenario's prior, and each block carries its identification; one with
+    ``equations="general"`` runs the general estimator of any linear plant on the slider.
     """
     seeds = np.atleast_1d(np.asarray(seeds, dtype=np.int64))
     n_runs = seeds.size
@@ -260,9 +313,9 @@ def run_batch(
     x_ref, xdot_ref, x_int_ref = (a.tolist() for a in (ref.x, ref.xdot, ref.x_int))
     ref_columns = {"x": ref.x, "xdot": ref.xdot, "xddot": ref.xddot, "x_int": ref.x_int}
     every = max(1, n // 100)
-    blocks = getattr(on_step, "take_block", None)
-    rows = _Rows(ROW_FIELDS + (ID_FIELDS if tuner is not None else ()), n_runs) if blocks else None
-    put = None if rows is None else rows.put
+    blocks = getattr(on_step, "take_block", None) or PerStep(on_step).take_block  # the one protocol: blocks
+    rows = _Rows(ROW_FIELDS + (ID_FIELDS if tuner is not None else ()), n_runs)
+    put = rows.put
     one = n_runs == 1
     nan = float("nan")
     no_estimate = (nan if one else np.full(n_runs, nan),) * len(ESTIMATE_FIELDS)
@@ -301,7 +354,6 @@ def run_batch(
             v = u_held / mass
             if fast is not None:
                 est = fast(t_k, y_meas, v)
-                est_object = None
             else:
                 est_object = estimator.update(t_k, array(y_meas, n_runs), array(v, n_runs))
                 est = None if est_object is None else _per_run(est_object)
@@ -329,33 +381,11 @@ def run_batch(
                 # the true integral of x: trapezoid with its end corrections (exact for the cubic
                 # Hermite interpolant of x and xdot), O(h^4), far below the estimation errors
                 x_int = x_int + half_h * (x_prev + x) + h2_12 * (xdot_prev - xdot)
-            if rows is not None:
-                tail = no_estimate if est is None else est
-                if tuner is not None:
-                    tail += no_identification if ident is None else _identification(ident)
-                if put((x, xdot, x_int, y, y_meas, dropped, u), tail) or k == n:
-                    blocks(rows.take(k + 1 - rows.count, t, ref_columns))
-            else:
-                ref_k = ReferenceSample(x=ref.x[k], xdot=ref.xdot[k], xddot=ref.xddot[k], x_int=ref.x_int[k])
-                if est_object is None and est is not None:
-                    est_object = estimator.as_estimate(est)
-                on_step(
-                    Step(
-                        k,
-                        t_k,
-                        _arr(x),
-                        _arr(xdot),
-                        _arr(x_int),
-                        _arr(y),
-                        _arr(y_meas),
-                        np.array(dropped, dtype=bool, ndmin=1),
-                        _arr(u),
-                        ref_k,
-                        est_object,
-                        _arr(applied),
-                        ident,
-                    )
-                )
+            tail = no_estimate if est is None else est
+            if tuner is not None:
+                tail += no_identification if ident is None else _identification(ident)
+            if put((x, xdot, x_int, y, y_meas, dropped, u), tail) or k == n:
+                blocks(rows.take(k + 1 - rows.count, t, ref_columns))
             if k < n:
                 u_held = applied
                 step(u_held, nstep)
@@ -375,11 +405,6 @@ def run_batch(
     if tuner is not None:
         config["identification"] = {"prior": list(tuner.prior), "excited_runs": int(ever_excited.sum())}
     return config
-
-
-def _arr(v) -> np.ndarray:
-    """A step's per-run values as an array (n_runs,): a batch's are new arrays of this step already."""
-    return v if isinstance(v, np.ndarray) else np.array([v])
 
 
 def _sane(u: np.ndarray) -> bool:
