@@ -311,3 +311,17 @@ def test_a_nearly_unobservable_chain_runs_with_a_warning(tmp_path, capsys):
     assert sim_main(["--model", model, "--duration", "2.2", "--control-period", "0.01", "--out", str(out)]) == 0
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "accfb-sim: warning:" in err and "eps = 2.05 s" in err
+
+
+def test_the_command_dispatches_on_the_loaded_plant(tmp_path, capsys):
+    """accfb-sim loads the model once; one cart with two accelerometers is not the slider loop's
+    one reading, so it takes the general path, as a chain does (no probe of the file beforehand)."""
+    text = (MODELS / "slider.xml").read_text()
+    old = '<accelerometer name="accel" site="imu"/>'
+    assert old in text
+    path = tmp_path / "two_accelerometers.xml"
+    path.write_text(text.replace(old, old + '<accelerometer name="accel_b" site="imu"/>'))
+    out = tmp_path / "x.rrd"
+    assert sim_main(["--model", str(path), "--duration", "3", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert out.is_file() and "chosen by conditioning" in text and "max position error" in text

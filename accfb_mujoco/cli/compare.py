@@ -39,7 +39,7 @@ from ..simulation.compare import (
     slug,
 )
 from ..simulation.compare import fmt as _fmt
-from ..simulation.plant import TIMESTEP_RESOLUTION, conditioning, fastest_rate
+from ..simulation.plant import TIMESTEP_RESOLUTION, conditioning, fastest_rate, load_plant
 from ..simulation.scenario import control_steps
 from .common import (
     Parser,
@@ -51,7 +51,6 @@ from .common import (
     finite,
     run_command,
 )
-from .general import is_general
 from .inputs import check_out_name, check_runs, default, scenario, whole
 from .mc import MAX_RUNS
 from .progress import ProgressBar
@@ -150,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     messages.install(PROG)
 
     def body() -> str:
-        if is_general(args.model):
+        if not load_plant(args.model).scalar:
             raise UsageError(
                 f"{args.model} is not a single slider: accfb-compare's estimators (double integration, Luenberger, "
                 "Kalman, the slider's equation sets) model one slider only; for a chain of carts use accfb-sim "

@@ -1,8 +1,7 @@
 """``accfb-sim`` and ``accfb-mc`` on a model that is not a single slider: the general path (chains of carts).
 
-:func:`is_general` tells such a model apart (more than one joint) without failing on a bad file:
-the slider path then gives its usual error (a one-joint model stays on the slider path, which
-refuses what it does not model, a tendon included). :func:`run_general` runs one closed loop of
+``accfb-sim`` and ``accfb-mc`` load the model once and take this path for a plant that is not one
+cart with one accelerometer (``Plant.scalar`` False). :func:`run_general` runs one closed loop of
 :mod:`accfb_mujoco.simulation.chain_loop` and writes the chain recording; :func:`run_general_mc`
 runs a Monte Carlo of :mod:`accfb_mujoco.simulation.chain_montecarlo` and writes its recording.
 Each honours the options that apply (``SIM_OPTIONS``, ``MC_OPTIONS``; ``--equations general``,
@@ -13,7 +12,6 @@ with ``--accel-bias`` the estimator also estimates a bias per accelerometer.
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
@@ -25,7 +23,7 @@ from ..numerics.general_slider import GENERAL
 from ..numerics.noise import check_seeds, check_snr
 from ..recording import chain as chain_recording
 from ..recording import chain_montecarlo as chain_mc_recording
-from ..simulation import budget, messages
+from ..simulation import budget
 from ..simulation.chain_loop import estimator_config, run_chain, samples, summary
 from ..simulation.chain_montecarlo import run_chain_monte_carlo
 from ..simulation.montecarlo import BLOCK_RUNS
@@ -34,9 +32,6 @@ from ..simulation.plant import (
     TIMESTEP_RESOLUTION,
     ModelError,
     Plant,
-    check_model_files,
-    compiled_model,
-    load_plant,
 )
 from ..simulation.scenario import CHAIN_DURATION, MAX_PHYSICS_STEPS, Scenario, control_steps
 from .common import UsageError, check_writable
@@ -67,17 +62,6 @@ MC_OPTIONS = (
     "keep_runs",
     "memory_budget",
 )
-
-
-def is_general(path) -> bool:
-    """True when the MJCF file compiles to more than one joint (not a single slider)."""
-    try:
-        path = os.fsdecode(path)
-        check_model_files(path)
-        with messages.held():  # MuJoCo's remarks shown once: the chosen path reuses the compiled model
-            return compiled_model(path).njnt > 1
-    except Exception:  # the slider path reports a bad file
-        return False
 
 
 def _refuse_others(args, parser, honoured: tuple[str, ...]) -> None:
@@ -181,13 +165,12 @@ def _bias_line(est_bias: np.ndarray, valid: np.ndarray, true: float) -> str | No
     )
 
 
-def run_general(args, parser, argv) -> tuple[Path, str, bool]:
+def run_general(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
     """Run and record one closed loop on the general path; return (output path, figures text, diverged).
 
     ``argv`` is the command line that gave ``args`` (an unset --duration means the chains' 6 s).
     """
     _refuse_others(args, parser, SIM_OPTIONS)
-    plant = load_plant(args.model)
     h = plant.params.timestep
     nstep = 1
     if args.control_period is not None:
@@ -250,14 +233,13 @@ def run_general(args, parser, argv) -> tuple[Path, str, bool]:
     return out, "\n".join(lines), diverged
 
 
-def run_general_mc(args, parser, argv) -> str:
+def run_general_mc(args, parser, argv, plant: Plant) -> str:
     """accfb-mc on the general path: a batched Monte Carlo of the chain, its recording; returns the text."""
     _refuse_others(args, parser, MC_OPTIONS)
     try:
         check_seeds(args.seed, args.runs)
     except ValueError as exc:
         raise UsageError(f"--seed: {exc}") from None
-    plant = load_plant(args.model)
     sc = _scenario("accfb-mc", args, parser, argv, plant)
     n_samples = samples(plant, sc)
     need = budget.chain_mc_bytes(

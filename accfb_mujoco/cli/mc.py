@@ -25,6 +25,7 @@ from ..numerics.quadrature import QUADRATURES
 from ..numerics.statistics import SIGNALS, rms_table
 from ..simulation import messages
 from ..simulation.montecarlo import run_monte_carlo
+from ..simulation.plant import load_plant
 from ..simulation.scenario import MAX_WINDOWS
 from .common import (
     Parser,
@@ -37,7 +38,7 @@ from .common import (
     finite,
     run_command,
 )
-from .general import is_general, run_general_mc
+from .general import run_general_mc
 from .inputs import (
     add_identification,
     check_out_name,
@@ -226,10 +227,11 @@ def mc_main(argv: list[str] | None = None) -> int:
 
     def body() -> str:
         split = args.scheduler != "none"
-        if is_general(args.model):  # not a single slider: chains of carts take the general path (no --scheduler)
+        plant = load_plant(args.model)  # compiled once for the command (plant.compiled_model)
+        if not plant.scalar:  # not one cart with one accelerometer: chains take the general path (no --scheduler)
             if not split:
                 _check_split(args, split)
-            return run_general_mc(args, parser, argv)
+            return run_general_mc(args, parser, argv, plant)
         _check_split(args, split)
         check_seed_range(args.seed, args.runs)
         sc = _scenario(args, noise_snr_db=args.noise_snr, **identification_fields(args))

@@ -25,6 +25,7 @@ from ..numerics.reference import REFERENCES
 from ..simulation import messages
 from ..simulation.figures import FIG3_SEED, FIG3_SNR_DB, FIGURES
 from ..simulation.loop import Scenario, control_steps, simulate
+from ..simulation.plant import load_plant
 from ..simulation.scenario import MAX_WINDOWS
 from .common import (
     Parser,
@@ -36,7 +37,7 @@ from .common import (
     finite,
     run_command,
 )
-from .general import is_general, run_general
+from .general import run_general
 from .inputs import (
     EXIT_DIVERGED,
     add_identification,
@@ -278,10 +279,11 @@ def main(argv: list[str] | None = None) -> int:
     diverged: list[str] = []
 
     def body() -> str:
-        if is_general(args.model):  # not a single slider: chains of carts take the general path
+        plant = load_plant(args.model)  # compiled once for the command (plant.compiled_model)
+        if not plant.scalar:  # not one cart with one accelerometer: chains of carts take the general path
             if args.spawn:
                 _check_display()
-            out, text, lost = run_general(args, parser, argv)
+            out, text, lost = run_general(args, parser, argv, plant)
             jobs.append(("general", out, None))
             if lost:
                 diverged.append("general")

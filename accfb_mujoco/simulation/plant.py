@@ -219,7 +219,9 @@ class Plant:
     the force still held) returns the accelerometer readings along the rail (n_runs, p) and the
     true state [q; qdot] (n_runs, 2c); :meth:`step` holds the forces in N (n_runs,) over
     ``nstep`` physics steps: a zero-order hold. A model of one cart and one accelerometer also has
-    :meth:`read`, the same reading as per-run values (y, x, xdot): the slider loop's path; with
+    :meth:`read`, the same reading as per-run values (y, x, xdot), and ``scalar`` True: the slider
+    loop's path (:mod:`~accfb_mujoco.simulation.loop`; any other model runs
+    :mod:`~accfb_mujoco.simulation.chain_loop`'s); with
     one run it is a closure over plain floats (an optimisation, tested ``==`` against
     :meth:`sense`).
 
@@ -338,7 +340,8 @@ class Plant:
         self._sensed = False  # sense() has just run mj_forward at the current state
         # the step without the stages sense() computed (see step()); plain mj_step for anything else
         self._rk4_after_sense = bm.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4 and bm.opt.enableflags == 0
-        if self.n_carts == 1 and len(sensors) == 1:
+        self.scalar = self.n_carts == 1 and len(sensors) == 1
+        if self.scalar:
             # one cart, one accelerometer: the slider's per-run reading (read), addresses as (R,)
             self._qadr, self._vadr, self._acc_adr = self._bq[:, 0], self._bv[:, 0], self._bacc[:, 0]
             # The rail's direction in the accelerometer's frame, when it is one of the frame's axes
