@@ -331,7 +331,8 @@ def test_one_noise_definition_on_every_model(tmp_path):
 
 def test_one_scenario_for_every_model():
     """A chain runs on the slider's Scenario: its defaults from for_chain, settings it does not honour refused."""
-    from accfb_mujoco.simulation.chain_loop import estimator_config, samples
+    from accfb_mujoco.simulation.chain_loop import samples
+    from accfb_mujoco.simulation.estimators import estimator_config
     from accfb_mujoco.simulation.scenario import CHAIN_DURATION, SettingError
 
     plant = load_plant(MODELS / "chain2.xml")

@@ -131,3 +131,17 @@ def test_the_per_step_adaptor_sees_the_blocks_bit_for_bit(sc, seeds):
     assert [st.ref.x for st in steps] == blocks.ref["x"].tolist() and [st.t for st in steps] == [
         float(k) * load_plant().params.timestep for k in range(len(steps))
     ]
+
+
+def test_the_estimator_factory_lives_outside_the_loop():
+    """run_batch with no estimator runs make_estimator's: passing the factory's own gives the same bits."""
+    from accfb_mujoco.simulation.estimators import make_estimator
+    from accfb_mujoco.simulation.loop import TraceRecorder, run_batch
+
+    for sc in (Scenario(noise_snr_db=25.0, seed=2), Scenario(equations="general")):
+        plant = load_plant()
+        default, given = TraceRecorder(1, 2001), TraceRecorder(1, 2001)
+        run_batch(plant, sc, [sc.seed], 0.01, default)
+        run_batch(plant, sc, [sc.seed], 0.01, given, estimator=make_estimator(plant, sc, 1))
+        for name, values in default.cols.items():
+            assert np.array_equal(values, given.cols[name], equal_nan=True), name

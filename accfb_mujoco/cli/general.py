@@ -24,8 +24,9 @@ from ..numerics.noise import check_seeds, check_snr
 from ..recording import chain as chain_recording
 from ..recording import chain_montecarlo as chain_mc_recording
 from ..simulation import budget
-from ..simulation.chain_loop import estimator_config, run_chain, samples, summary
+from ..simulation.chain_loop import run_chain, samples, summary
 from ..simulation.chain_montecarlo import run_chain_monte_carlo
+from ..simulation.estimators import estimator_config
 from ..simulation.montecarlo import BLOCK_RUNS
 from ..simulation.plant import (
     MAX_VALUE,

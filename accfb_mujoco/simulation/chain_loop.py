@@ -23,22 +23,13 @@ import mujoco
 import numpy as np
 
 from ..numerics.flatness import FlatTracking
-from ..numerics.general_estimator import GeneralEstimate, GeneralEstimator, GeneralEstimatorConfig, recommended_config
+from ..numerics.general_estimator import GeneralEstimate
 from ..numerics.general_slider import GENERAL
 from ..numerics.noise import GaussianNoise, SampleDropper, sigma_for_snr
 from . import messages
+from .estimators import estimator_config, make_chain_estimator
 from .plant import Plant, load_plant
 from .scenario import Scenario, SettingError, control_steps
-
-
-def estimator_config(plant: Plant, sc: Scenario) -> GeneralEstimatorConfig:
-    """The general estimator's tunables of a run on ``plant``: the scenario's eps, t_max and windows,
-    or, with both None, chosen by conditioning for the plant at the control period; a bias per
-    accelerometer is estimated when the scenario has ``accel_bias``."""
-    _, _, h = control_steps(sc, plant.params.timestep)
-    if sc.eps is None:
-        return recommended_config(plant.system, h, bias=bool(sc.accel_bias))
-    return sc.general_config(bias=bool(sc.accel_bias))
 
 
 def samples(plant: Plant, sc: Scenario) -> int:
@@ -150,9 +141,12 @@ def run_chain_batch(
     sigma: np.ndarray,
     on_step: Callable[[ChainStep], None],
     progress: Callable[[float], None] | None = None,
+    estimator=None,
 ) -> dict:
     """Run one closed loop per seed, all in the plant's batched model; ``on_step`` sees every instant.
 
+    ``estimator`` (default: :func:`~accfb_mujoco.simulation.estimators.make_chain_estimator`'s) is
+    any object with the general estimator's ``update(t, y, u)`` and ``dropped`` for the runs.
     The plant must hold ``len(seeds)`` runs. Run r draws its noise and dropouts from ``seeds[r]``
     alone (accelerometer j > 0 from the seed's stream j), so it is the same alone or in a batch.
     Returns the configuration of the runs.
@@ -174,7 +168,7 @@ def run_chain_batch(
     poles = (sc.poles[0],) * (system.n + 1)
     track = FlatTracking(system.A, system.B, distance=sc.distance, duration=sc.move_duration, poles=poles)
     ci = track.controlled_index
-    est = GeneralEstimator(system, h, cfg, R)
+    est = make_chain_estimator(plant, sc, R) if estimator is None else estimator
     t = np.arange(K + 1) * h
     ref = track(t)
     every = max(1, K // 100)

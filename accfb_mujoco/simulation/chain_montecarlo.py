@@ -22,7 +22,8 @@ import numpy as np
 from ..numerics.chain_signals import rms_table, rms_window, step_signals, truths
 from ..numerics.flatness import FlatTracking
 from ..numerics.statistics import McResult, StreamingStats
-from .chain_loop import ChainRecorder, ChainStep, ChainTrace, estimator_config, noise_sigma, run_chain_batch, samples
+from .chain_loop import ChainRecorder, ChainStep, ChainTrace, noise_sigma, run_chain_batch, samples
+from .estimators import estimator_config
 from .montecarlo import BLOCK_RUNS, blocks
 from .plant import load_plant
 from .scenario import Scenario

@@ -31,14 +31,13 @@ import numpy as np
 
 from .. import __version__
 from ..numerics.controller import PidController, PidGains
-from ..numerics.estimator import ESTIMATE_FIELDS, AlgebraicEstimator, Estimate
-from ..numerics.general_slider import GENERAL, GeneralSliderEstimator
+from ..numerics.estimator import ESTIMATE_FIELDS, Estimate
 from ..numerics.identification import Identification
 from ..numerics.noise import GaussianNoise, SampleDropper, sigma_for_snr, snr_db
 from ..numerics.reference import ReferenceSample
 from ..numerics.runs import array, values
-from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
 from . import messages
+from .estimators import identifier, make_estimator
 from .plant import Plant
 from .scenario import Scenario, control_steps
 
@@ -292,13 +291,9 @@ def run_batch(
     x0 = p.x0 if sc.x0 is None else sc.x0
     xdot0 = p.xdot0 if sc.xdot0 is None else sc.xdot0
     tuner = None
-    if estimator is None and sc.identify:
-        tuner = SelfTuningEstimator(*sc.prior(p), SelfTuningConfig(estimator=sc.estimator_config()), n_runs=n_runs)
-        estimator = NormalisedInput(tuner, p.mass)  # the loop passes u/m with the plant's m: back to u
-    elif estimator is None and sc.equations == GENERAL:
-        estimator = GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs)
-    elif estimator is None:
-        estimator = AlgebraicEstimator(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
+    if estimator is None:  # the scenario's, from the factory outside the loop
+        estimator = make_estimator(plant, sc, n_runs)
+        tuner = identifier(estimator)  # its identification is recorded (identify only)
     # Per-run values (accfb_mujoco.numerics.runs): floats for a single run, arrays for a batch.
     # An estimator of the same kind takes them as they are; any other gets arrays.
     fast = getattr(estimator, "update_values", None)
