@@ -250,11 +250,13 @@ def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
     assert worst <= 1e-9
 
 
-def test_a_run_is_the_same_alone_or_in_a_batch():
-    """Copies of chain2 stepped in one model (plant.replicate): run 2 of seeds 1-3 equals seed 3 alone, bit for bit."""
-    sc = Scenario.for_chain(duration=1.2, noise_snr_db=25.0, eps=0.5, t_max=2.0, windows=2)
-    alone = run_chain(load_plant(MODELS / "chain2.xml"), sc, seeds=[3])
-    batch = run_chain(load_plant(MODELS / "chain2.xml", n_runs=3), sc, seeds=[1, 2, 3])
+@pytest.mark.parametrize("name", [*CHAINS, "slider.xml"])
+def test_a_run_is_the_same_alone_or_in_a_batch(name):
+    """Copies of a model stepped in one model (plant.replicate): run 2 of seeds 1-3 equals seed 3
+    alone, bit for bit, on every model (with bias and dropped samples too)."""
+    sc = Scenario.for_chain(duration=1.2, noise_snr_db=25.0, eps=0.5, t_max=2.0, accel_bias=0.1, drop_rate=0.01)
+    alone = run_chain(load_plant(MODELS / name), sc, seeds=[3])
+    batch = run_chain(load_plant(MODELS / name, n_runs=3), sc, seeds=[1, 2, 3])
     np.testing.assert_array_equal(batch.config["noise_sigma"], alone.config["noise_sigma"])
     for name in ("x", "q_int", "y_true", "y_meas", "u", "est_x", "est_q_int", "est_x0", "est_bias"):
         np.testing.assert_array_equal(getattr(batch, name)[2], getattr(alone, name)[0], err_msg=name)  # bit for bit
