@@ -168,7 +168,7 @@ def run_chain_batch(
     poles = (sc.poles[0],) * (system.n + 1)
     track = FlatTracking(system.A, system.B, distance=sc.distance, duration=sc.move_duration, poles=poles)
     ci = track.controlled_index
-    est = make_chain_estimator(plant, sc, R) if estimator is None else estimator
+    est = make_chain_estimator(plant, sc, R, cfg) if estimator is None else estimator
     t = np.arange(K + 1) * h
     ref = track(t)
     every = max(1, K // 100)

@@ -56,8 +56,11 @@ def estimator_config(plant: Plant, sc: Scenario) -> GeneralEstimatorConfig:
     return sc.general_config(bias=bool(sc.accel_bias))
 
 
-def make_chain_estimator(plant: Plant, sc: Scenario, n_runs: int) -> GeneralEstimator:
-    """The chain loop's estimator: the general estimator of ``plant``'s linear model, :func:`estimator_config`'s
-    tunables, for ``n_runs`` runs; ``update(t, y, u)`` takes the readings (n_runs, p) and the force in N."""
+def make_chain_estimator(
+    plant: Plant, sc: Scenario, n_runs: int, config: GeneralEstimatorConfig | None = None
+) -> GeneralEstimator:
+    """The chain loop's estimator: the general estimator of ``plant``'s linear model, for ``n_runs`` runs,
+    with ``config`` (default: :func:`estimator_config`'s, which may cost a conditioning search);
+    ``update(t, y, u)`` takes the readings (n_runs, p) and the force in N."""
     _, _, h = control_steps(sc, plant.params.timestep)
-    return GeneralEstimator(plant.system, h, estimator_config(plant, sc), n_runs)
+    return GeneralEstimator(plant.system, h, estimator_config(plant, sc) if config is None else config, n_runs)
