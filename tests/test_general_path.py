@@ -248,9 +248,10 @@ def test_accfb_mc_on_a_chain_records_bands_per_cart(tmp_path, capsys):
     ("main", "args", "says"),
     [
         (sim_main, ["--duration", "0.5"], "--duration must exceed eps = 1.05 s"),
-        (sim_main, ["--duration", "1.2345"], "--duration must be a whole number of control periods"),
+        (sim_main, ["--duration", "1.2345"], "--duration: duration 1.2345 s is not a whole number of control periods"),
         (sim_main, ["--noise-snr", "400"], "--noise-snr: the SNR must be"),
-        (sim_main, ["--drop-rate", "1"], "--drop-rate must be a probability in [0, 1)"),
+        (sim_main, ["--drop-rate", "1"], "--drop-rate: the drop rate must be a probability in [0, 1)"),
+        (sim_main, ["--accel-bias", "1e11"], "--accel-bias: the accelerometer bias must be finite and at most"),
         (sim_main, ["--control-period", "0.5"], "--control-period 0.5 s is too long for the plant"),
         (sim_main, ["--memory-budget", "0.0001"], "would need about"),
         (mc_main, ["--runs", "2", "--eps", "0.2"], "the general path does not honour --eps"),
@@ -260,6 +261,7 @@ def test_accfb_mc_on_a_chain_records_bands_per_cart(tmp_path, capsys):
     ],
 )
 def test_the_general_path_refuses_bad_input_in_one_line(main, args, says, tmp_path, capsys):
+    """The same one-line refusals as the slider's, from the library's checks of the Scenario."""
     out = tmp_path / "bad.rrd"
     assert main(["--model", CHAIN2, *args, "--out", str(out)]) == 2
     err = capsys.readouterr().err

@@ -13,6 +13,7 @@ with ``--accel-bias`` the estimator also estimates a bias per accelerometer.
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ import numpy as np
 from ..numerics.chain_signals import rms_table, rms_window
 from ..numerics.general_estimator import GeneralEstimator, choose_config
 from ..numerics.general_slider import GENERAL
-from ..numerics.noise import check_seeds, check_snr
+from ..numerics.noise import check_seeds
 from ..recording import chain as chain_recording
 from ..recording import chain_montecarlo as chain_mc_recording
 from ..simulation import budget
@@ -29,13 +30,13 @@ from ..simulation.chain_montecarlo import run_chain_monte_carlo
 from ..simulation.estimators import estimator_config
 from ..simulation.montecarlo import BLOCK_RUNS
 from ..simulation.plant import (
-    MAX_VALUE,
     TIMESTEP_RESOLUTION,
     ModelError,
     Plant,
 )
-from ..simulation.scenario import CHAIN_DURATION, MAX_PHYSICS_STEPS, Scenario, control_steps
+from ..simulation.scenario import CHAIN_DURATION, Scenario, SettingError, control_steps
 from .common import UsageError, check_writable
+from .inputs import option_of, scenario
 from .progress import ProgressBar
 
 SIM_OPTIONS = (
@@ -90,24 +91,22 @@ def _scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) -> Sc
     h = nstep * plant.params.timestep
     typed = _duration(parser, argv)
     duration = CHAIN_DURATION if typed is None else typed
-    if not duration > 0:
-        raise UsageError(f"--duration must be > 0 s, got {duration:g}")
-    count = duration / h
-    if not count * nstep <= MAX_PHYSICS_STEPS:
-        raise UsageError(
-            f"--duration {duration:g} s is more than {MAX_PHYSICS_STEPS:g} physics steps of {plant.params.timestep:g} s"
-        )
-    if abs(round(count) * h - duration) > 1e-9 * duration:
-        raise UsageError(f"--duration must be a whole number of control periods of {h:g} s, got {duration:g}")
-    if args.noise_snr is not None:
-        try:
-            check_snr(args.noise_snr)
-        except ValueError as exc:
-            raise UsageError(f"--noise-snr: {exc}") from None
-    if not abs(args.accel_bias) <= MAX_VALUE:
-        raise UsageError(f"--accel-bias must be at most {MAX_VALUE:g} m/s^2 in magnitude, got {args.accel_bias:g}")
-    if not 0 <= args.drop_rate < 1:
-        raise UsageError(f"--drop-rate must be a probability in [0, 1), got {args.drop_rate:g}")
+    # the library's checks of every setting, as for the slider (a refusal names its option)
+    sc = scenario(
+        duration=duration,
+        control_period=None if nstep == 1 else h,
+        noise_snr_db=args.noise_snr,
+        accel_bias=args.accel_bias,
+        drop_rate=args.drop_rate,
+        seed=args.seed,
+        equations=GENERAL,
+        eps=None,
+        t_max=None,
+    )
+    try:
+        control_steps(sc, plant.params.timestep)
+    except SettingError as exc:
+        raise UsageError(f"{option_of(exc.field)}: {exc}") from None
     s = plant.system
     probe = budget.general_table_bytes(s.n + (s.p if args.accel_bias else 0), s.c, s.p, 0.0, h)
     budget.check(
@@ -126,18 +125,7 @@ def _scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) -> Sc
             f"--duration must exceed eps = {cfg.eps:g} s (chosen by conditioning for {args.model}, "
             f"at {h:g} s per sample), got {duration:g}"
         )
-    return Scenario(
-        duration=duration,
-        control_period=None if nstep == 1 else h,
-        noise_snr_db=args.noise_snr,
-        accel_bias=args.accel_bias,
-        drop_rate=args.drop_rate,
-        seed=args.seed,
-        equations=GENERAL,
-        eps=cfg.eps,
-        t_max=cfg.t_max,
-        windows=cfg.windows,
-    )
+    return replace(sc, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
 
 
 def _period(plant: Plant, sc: Scenario) -> float:

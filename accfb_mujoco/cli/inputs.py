@@ -139,12 +139,13 @@ def scenario(options: dict[str, str] | None = None, **fields) -> Scenario:
     try:
         return Scenario(**fields)
     except SettingError as exc:
-        raise UsageError(f"{_option(exc.field, options)}: {exc}") from None
+        raise UsageError(f"{option_of(exc.field, options)}: {exc}") from None
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 
 
-def _option(field: str, options: dict[str, str] | None) -> str:
+def option_of(field: str, options: dict[str, str] | None = None) -> str:
+    """The command-line option of a Scenario setting (``options`` overriding a command's own names)."""
     return (options or {}).get(field, OPTION_OF.get(field, field))
 
 
@@ -174,7 +175,7 @@ def check_runs(prog: str, scenarios: list[Scenario], model, options: dict[str, s
         try:
             check_scenario(sc, plant.params)
         except SettingError as exc:
-            raise UsageError(f"{_option(exc.field, options)}: {exc}") from None
+            raise UsageError(f"{option_of(exc.field, options)}: {exc}") from None
     seen = set()
     for sc in scenarios:
         key = (sc.equations, sc.eps, sc.t_max, sc.windows, min(sc.duration, sc.t_max))
