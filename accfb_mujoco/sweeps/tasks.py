@@ -26,14 +26,13 @@ import os
 from collections.abc import Callable
 from dataclasses import replace
 
-import mujoco
 import numpy as np
 
 from ..numerics.metrics import in_rms_window
 from ..numerics.statistics import SIGNALS, RunRms, block_signals
 from ..simulation import messages
 from ..simulation.loop import noise_sigma, run_batch
-from ..simulation.plant import ModelError, Plant, check_model_files, load_plant
+from ..simulation.plant import ModelError, Plant, load_plant
 from ..simulation.scenario import Scenario, control_steps
 
 DIVERGED = "diverged (1 = yes)"
@@ -48,17 +47,15 @@ BLOCK_RUNS = 1000  # at most, as accfb-mc: a model's memory grows faster than it
 
 
 def model_kind(path: str | os.PathLike | None) -> str:
-    """ "slider" for a model of one joint (the slider path checks it further), "chain" for more joints."""
-    if path is None:
+    """ "slider" for a plant of one cart with one accelerometer (``Plant.scalar``), "chain" for any other.
+
+    A model that is refused is called "slider": the slider path gives its one-line refusal (the
+    same model checks for every model; the file is compiled once, see ``plant.compiled_model``).
+    """
+    try:
+        return "slider" if load_plant(path).scalar else "chain"
+    except ModelError:
         return "slider"
-    path = os.fsdecode(path)
-    check_model_files(path)
-    with messages.held():
-        try:
-            joints = mujoco.MjModel.from_xml_path(path).njnt
-        except Exception:  # the slider path gives its own message for a file that does not compile
-            return "slider"
-    return "slider" if joints <= 1 else "chain"
 
 
 def runner_for(kind: str, path) -> Callable:
