@@ -23,10 +23,11 @@ from ..numerics.metrics import RMS_WINDOW
 from ..numerics.noise import check_seeds
 from ..numerics.statistics import SIGNALS, rms_label
 from ..simulation import messages
+from ..simulation.montecarlo import blocks
 from ..sweeps import grid as grid_
 from ..sweeps.engine import EngineError, Job, open_engine
 from ..sweeps.results import ResultsError, ResultsTable
-from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs, blocks
+from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs
 from .common import Parser, UsageError, check_memory_sweep, check_writable, finite, run_command
 from .inputs import OPTION_OF, add_identification, check_out_name, check_runs, default, identification_fields, whole
 from .mc import _common

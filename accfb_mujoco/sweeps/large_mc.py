@@ -33,11 +33,10 @@ from ..numerics.statistics import (
     new_histograms,
 )
 from ..simulation.loop import run_batch
+from ..simulation.montecarlo import BLOCK_RUNS, blocks  # as accfb-mc in one process
 from ..simulation.scenario import Scenario, control_steps
 from .engine import Engine
-from .tasks import _plant, _sigma, blocks
-
-BLOCK_RUNS = 1000  # as accfb-mc in one process: a model's memory grows faster than its sliders
+from .tasks import _plant, _sigma
 
 
 def mc_block(scenario: Scenario, model: str | None, first: int, size: int, edges: dict | None) -> dict:

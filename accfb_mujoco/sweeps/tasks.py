@@ -32,6 +32,7 @@ from ..numerics.metrics import in_rms_window
 from ..numerics.statistics import SIGNALS, RunRms, block_signals
 from ..simulation import messages
 from ..simulation.loop import noise_sigma, run_batch
+from ..simulation.montecarlo import BLOCK_RUNS  # a model of at most BLOCK_RUNS runs, as accfb-mc
 from ..simulation.plant import ModelError, Plant, load_plant
 from ..simulation.scenario import Scenario, control_steps
 
@@ -43,7 +44,6 @@ STATISTICS = ("median", "p5", "p95", "mean")
 # scripts/bench.py (about 1.7 µs per slider-step): what sizes the blocks
 SECONDS_PER_RUN_SAMPLE = 1.7e-6
 TASK_SECONDS = 1.5  # a task's aim: long enough that scheduling (a few ms a task) stays small
-BLOCK_RUNS = 1000  # at most, as accfb-mc: a model's memory grows faster than its sliders
 
 
 def model_kind(path: str | os.PathLike | None) -> str:
@@ -74,14 +74,6 @@ def block_runs(scenario: Scenario, timestep: float, runs: int) -> int:
     _, n, _ = control_steps(scenario, timestep)
     per_run = SECONDS_PER_RUN_SAMPLE * (n + 1) * max(1.0, scenario.windows / 2)  # the presets use 2 windows
     return int(min(runs, BLOCK_RUNS, max(1, np.ceil(TASK_SECONDS / per_run))))
-
-
-def blocks(runs: int, size: int) -> list[tuple[int, int]]:
-    """(first run, number of runs) of each block of at most ``size`` runs, as even as possible."""
-    count = -(-runs // size)
-    sizes = [runs // count + (1 if i < runs % count else 0) for i in range(count)]
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
-    return [(int(f), s) for f, s in zip(starts, sizes, strict=True)]
 
 
 @functools.lru_cache(maxsize=8)
