@@ -271,8 +271,9 @@ def run_batch(
 ) -> dict:
     """Run one closed loop per seed, all in the plant's model at once; return the configuration.
 
-    The plant must hold exactly ``len(seeds)`` sliders. Run j draws its noise and dropouts from
-    ``seeds[j]`` alone, so it is the same whether it runs alone or in a batch. ``on_step`` observes
+    The plant (one cart with one accelerometer) must hold exactly ``len(seeds)`` runs. Run j draws
+    its noise and dropouts from ``seeds[j]`` alone, so it is the same whether it runs alone or in a
+    batch. ``on_step`` observes
     the run: an object with a ``take_block`` method gets every instant in :class:`StepBlock` s
     (:class:`TraceRecorder`, the Monte Carlo statistics); any other callable gets a :class:`Step`
     of every instant, in order, through the :class:`PerStep` adaptor of the blocks (a block's
@@ -285,7 +286,12 @@ def run_batch(
     seeds = np.atleast_1d(np.asarray(seeds, dtype=np.int64))
     n_runs = seeds.size
     if plant.n_runs != n_runs:
-        raise ValueError(f"the plant holds {plant.n_runs} sliders for {n_runs} runs")
+        raise ValueError(f"the plant holds {plant.n_runs} runs for {n_runs} seeds")
+    if not plant.scalar:
+        raise ValueError(
+            f"{plant.path}: this loop runs one cart with one accelerometer, the slider; a model of "
+            f"{plant.n_carts} carts and {plant.system.p} accelerometers runs in chain_loop.run_chain"
+        )
     p = plant.params
     nstep, n, h = control_steps(sc, p.timestep)
     x0 = p.x0 if sc.x0 is None else sc.x0
@@ -522,7 +528,7 @@ class TraceRecorder:
 def simulate_batch(
     plant: Plant, scenario: Scenario, seeds, progress: Callable[[float], None] | None = None
 ) -> list[Trace]:
-    """One :class:`Trace` per seed, all runs in one batched simulation (the plant holds one slider per seed)."""
+    """One :class:`Trace` per seed, all runs in one batched simulation (the plant holds one run per seed)."""
     seeds = list(np.atleast_1d(seeds))
     single = plant if plant.n_runs == 1 else Plant(plant.single_model, plant.params.model_path)
     clean = clean_signal(single, scenario) if scenario.noise_snr_db is not None else None
