@@ -19,9 +19,9 @@ from accfb_mujoco.numerics.statespace import (
     from_mechanical,
     zoh,
 )
-from accfb_mujoco.simulation.chain_loop import ChainScenario, run_chain, summary
-from accfb_mujoco.simulation.linear_plant import load_linear_plant
-from accfb_mujoco.simulation.plant import ModelError
+from accfb_mujoco.simulation.chain_loop import run_chain, summary
+from accfb_mujoco.simulation.plant import ModelError, load_plant
+from accfb_mujoco.simulation.scenario import Scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 CHAINS = ("chain2.xml", "chain3.xml")
@@ -31,10 +31,10 @@ CHAINS = ("chain2.xml", "chain3.xml")
 def test_linear_model_reproduces_mujoco_under_a_held_force(name):
     """The model read from the compiled MJCF follows MuJoCo's own trajectory to 5e-12 m over 3 s
     (measured 3.4e-13 m against SciPy's exponential)."""
-    plant = load_linear_plant(MODELS / name)
+    plant = load_plant(MODELS / name)
     Phi, Gamma = exact_zoh(plant.system.A, plant.system.B, plant.params.timestep)
     plant.reset()
-    x = plant.params.x0.copy()
+    x = plant.params.initial_state
     worst = worst_y = 0.0
     u_prev = 0.0
     for k in range(3000):
@@ -50,13 +50,13 @@ def test_linear_model_reproduces_mujoco_under_a_held_force(name):
 
 def test_chain2_matrices_are_read_from_the_model():
     """M, K, D and b of chain2.xml, against the values its comments give."""
-    p = load_linear_plant(MODELS / "chain2.xml").params
-    np.testing.assert_allclose(p.M, np.diag([1.0, 0.5]), atol=1e-12)
-    np.testing.assert_allclose(p.K, [[6.0, -2.0], [-2.0, 2.0]], atol=1e-12)
-    np.testing.assert_allclose(p.D, [[2.3, -0.3], [-0.3, 0.3]], atol=1e-12)
-    np.testing.assert_allclose(p.b, [1.0, 0.0])
-    np.testing.assert_allclose(p.S, [[0.0, 1.0]])
-    np.testing.assert_allclose(p.x0, [0.1, -0.05, -0.4, 0.2])
+    p = load_plant(MODELS / "chain2.xml").params
+    np.testing.assert_allclose(p.mass_matrix, np.diag([1.0, 0.5]), atol=1e-12)
+    np.testing.assert_allclose(p.stiffness_matrix, [[6.0, -2.0], [-2.0, 2.0]], atol=1e-12)
+    np.testing.assert_allclose(p.damping_matrix, [[2.3, -0.3], [-0.3, 0.3]], atol=1e-12)
+    np.testing.assert_array_equal(p.input_gain, [1.0, 0.0])
+    np.testing.assert_allclose(p.sensor_gain, [[0.0, 1.0]])
+    np.testing.assert_array_equal(p.initial_state, [0.1, -0.05, -0.4, 0.2])
 
 
 def _edit(name: str, old: str, new: str, tmp_path) -> Path:
@@ -80,7 +80,7 @@ def _edit(name: str, old: str, new: str, tmp_path) -> Path:
 )
 def test_the_plant_check_refuses_in_one_line(old, new, message, tmp_path):
     with pytest.raises(ModelError, match=message) as info:
-        load_linear_plant(_edit("chain2.xml", old, new, tmp_path))
+        load_plant(_edit("chain2.xml", old, new, tmp_path))
     assert "\n" not in str(info.value)
 
 
@@ -100,7 +100,7 @@ def test_nearly_unobservable_gets_a_warning():
     assert obs.rank == 4 and obs.relative_sigma_min < 1e-6
     assert obs.warning is not None and "nearly unobservable" in obs.warning and "8.5e+06 times" in obs.warning
     for name in CHAINS:  # the shipped chains are well observable
-        assert load_linear_plant(MODELS / name).observability.warning is None
+        assert load_plant(MODELS / name).observability.warning is None
 
 
 def test_zoh_matches_the_closed_form_of_a_spring_damper():
@@ -179,7 +179,7 @@ def test_rest_to_rest_polynomial_and_pole_placement():
         for _ in range(n):
             d = d.deriv()
             assert abs(d(0)) < 1e-12 and abs(d(1)) < 1e-9
-    sys = load_linear_plant(MODELS / "chain3.xml").system
+    sys = load_plant(MODELS / "chain3.xml").system
     track = FlatTracking(sys.A, sys.B)
     Aa = np.zeros((7, 7))
     Aa[:6, :6], Aa[6, track.controlled_index] = sys.A, 1.0
@@ -193,8 +193,8 @@ def test_rest_to_rest_polynomial_and_pole_placement():
 
 @pytest.fixture(scope="module", params=CHAINS)
 def noise_free(request):
-    plant = load_linear_plant(MODELS / request.param)
-    return request.param, run_chain(plant, ChainScenario())
+    plant = load_plant(MODELS / request.param)
+    return request.param, run_chain(plant, Scenario.for_chain())
 
 
 def test_noise_free_closed_loop_bounds(noise_free):
@@ -214,13 +214,13 @@ def test_noise_free_closed_loop_bounds(noise_free):
 def test_eps_and_t_max_follow_the_conditioning_rule():
     """chain2: eps 1.05 s, t_max 4.2 s; chain3 (a cart further from the measurement) needs 2.7 s."""
     for name, eps in (("chain2.xml", 1.05), ("chain3.xml", 2.7)):
-        cfg = recommended_config(load_linear_plant(MODELS / name).system, 1e-3)
+        cfg = recommended_config(load_plant(MODELS / name).system, 1e-3)
         assert abs(cfg.eps - eps) < 1e-9 and abs(cfg.t_max - 4 * eps) < 1e-9
 
 
 def test_general_estimator_on_the_slider_is_exact():
     """The slider as a linear plant of order 2 through the general path: noise-free error <= 1e-12 m."""
-    tr = run_chain(load_linear_plant(MODELS / "slider.xml"), ChainScenario(duration=3.0, move_duration=1.0))
+    tr = run_chain(load_plant(MODELS / "slider.xml"), Scenario.for_chain(duration=3.0, move_duration=1.0))
     s = summary(tr)
     assert s["position_max_m"][0] <= 1e-12
     assert s["velocity_max_m_s"][0] <= 2e-12
@@ -229,7 +229,7 @@ def test_general_estimator_on_the_slider_is_exact():
 def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
     """Noise-free, 5 % of samples dropped (NaN) after the first estimate: predicted through the model,
     so the estimate stays exact; drops are counted per run."""
-    sys = load_linear_plant(MODELS / "chain2.xml").system
+    sys = load_plant(MODELS / "chain2.xml").system
     h, runs = 1e-3, 2
     Phi, Gamma = exact_zoh(sys.A, sys.B, h)
     rng = np.random.default_rng(11)
@@ -252,20 +252,22 @@ def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
     assert worst <= 5e-11
 
 
-def test_a_run_is_the_same_alone_or_in_a_batch():
-    """Copies of chain2 stepped in one model (plant.replicate): run 2 of seeds 1-3 matches seed 3 alone."""
-    sc = ChainScenario(duration=1.2, noise_snr_db=25.0, estimator=GeneralEstimatorConfig(eps=0.5, t_max=2.0))
-    alone = run_chain(load_linear_plant(MODELS / "chain2.xml"), sc, seeds=[3])
-    batch = run_chain(load_linear_plant(MODELS / "chain2.xml", n_runs=3), sc, seeds=[1, 2, 3])
+@pytest.mark.parametrize("name", [*CHAINS, "slider.xml"])
+def test_a_run_is_the_same_alone_or_in_a_batch(name):
+    """Copies of a model stepped in one model (plant.replicate): run 2 of seeds 1-3 equals seed 3
+    alone, bit for bit, on every model (with bias and dropped samples too)."""
+    sc = Scenario.for_chain(duration=1.2, noise_snr_db=25.0, eps=0.5, t_max=2.0, accel_bias=0.1, drop_rate=0.01)
+    alone = run_chain(load_plant(MODELS / name), sc, seeds=[3])
+    batch = run_chain(load_plant(MODELS / name, n_runs=3), sc, seeds=[1, 2, 3])
     np.testing.assert_array_equal(batch.config["noise_sigma"], alone.config["noise_sigma"])
-    np.testing.assert_allclose(batch.x[2], alone.x[0], rtol=0, atol=1e-11)
-    np.testing.assert_allclose(batch.est_x[2], alone.est_x[0], rtol=0, atol=1e-10)
+    for name in ("x", "q_int", "y_true", "y_meas", "u", "est_x", "est_q_int", "est_x0", "est_bias"):
+        np.testing.assert_array_equal(getattr(batch, name)[2], getattr(alone, name)[0], err_msg=name)  # bit for bit
     assert np.max(np.abs(batch.x[0] - batch.x[2])) > 1e-6  # different seeds, different runs
 
 
 def test_accelerometer_bias_is_estimated_exactly_noise_free():
     """chain2 with a bias of 0.3 m/s^2 on its accelerometer: with bias=True, x and the bias are exact."""
-    sys = load_linear_plant(MODELS / "chain2.xml").system
+    sys = load_plant(MODELS / "chain2.xml").system
     h, runs, beta = 1e-3, 2, np.array([[0.3], [-0.2]])
     Phi, Gamma = exact_zoh(sys.A, sys.B, h)
     x = np.tile([0.1, -0.05, -0.4, 0.2], (runs, 1))
@@ -288,7 +290,65 @@ def test_accelerometer_bias_is_estimated_exactly_noise_free():
 def test_closed_loop_with_an_accelerometer_bias():
     """chain2, 0.2 m/s^2 bias, bias estimated: noise-free errors stay at rounding level, bias exact."""
     cfg = GeneralEstimatorConfig(eps=1.05, t_max=4.2, bias=True)
-    tr = run_chain(load_linear_plant(MODELS / "chain2.xml"), ChainScenario(duration=3.0, estimator=cfg, accel_bias=0.2))
+    tr = run_chain(
+        load_plant(MODELS / "chain2.xml"),
+        Scenario.for_chain(duration=3.0, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows, accel_bias=0.2),
+    )
     s = summary(tr)
     assert s["position_max_m"][0] <= 5e-10 and s["velocity_max_m_s"][0] <= 1e-10
     np.testing.assert_allclose(tr.est_bias[0, tr.est_valid], 0.2, rtol=0, atol=1e-9)
+
+
+def test_one_noise_definition_on_every_model(tmp_path):
+    """sigma per accelerometer is sigma_for_snr of its own noise-free samples: on the slider, the
+    slider loop's sigma bit for bit; on a chain with two accelerometers, each at the requested SNR
+    against its own signal."""
+    from accfb_mujoco.numerics.noise import sigma_for_snr
+    from accfb_mujoco.simulation import chain_loop, loop
+
+    slider = load_plant(MODELS / "slider.xml")
+    sc = Scenario.for_chain(duration=3.0, move_duration=1.0, noise_snr_db=25.0)
+    clean = chain_loop.clean_signal(slider, sc)
+    assert chain_loop.noise_sigma(slider, sc)[0] == sigma_for_snr(clean[:, 0], 25.0)
+    s = Scenario(noise_snr_db=25.0)
+    assert loop.noise_sigma(slider, s) == sigma_for_snr(loop.clean_signal(slider, s), 25.0)
+    two = (
+        (MODELS / "chain2.xml")
+        .read_text()
+        .replace(
+            '<accelerometer name="accel2" site="imu2"/>',
+            '<accelerometer name="accel1" site="cart1_site"/><accelerometer name="accel2" site="imu2"/>',
+        )
+    )
+    path = tmp_path / "chain2_two_accelerometers.xml"
+    path.write_text(two)
+    chain = load_plant(path)
+    assert chain.system.p == 2
+    sc = Scenario.for_chain(duration=3.0, noise_snr_db=20.0)
+    clean = chain_loop.clean_signal(chain, sc)
+    sigma = chain_loop.noise_sigma(chain, sc)
+    assert clean.shape == (chain_loop.samples(chain, sc), chain.system.p) and sigma.shape == (chain.system.p,)
+    for j in range(chain.system.p):
+        assert 20 * np.log10(np.sqrt(np.mean(clean[:, j] ** 2)) / sigma[j]) == pytest.approx(20.0, abs=1e-12)
+    assert abs(np.log10(sigma[0] / sigma[1])) > 0.05  # two signals of different power, two levels
+
+
+def test_one_scenario_for_every_model():
+    """A chain runs on the slider's Scenario: its defaults from for_chain, settings it does not honour refused."""
+    from accfb_mujoco.simulation.chain_loop import samples
+    from accfb_mujoco.simulation.estimators import estimator_config
+    from accfb_mujoco.simulation.scenario import CHAIN_DURATION, SettingError
+
+    plant = load_plant(MODELS / "chain2.xml")
+    sc = Scenario.for_chain()
+    assert sc.duration == CHAIN_DURATION and sc.equations == "general" and sc.eps is None is sc.t_max
+    assert estimator_config(plant, sc) == recommended_config(plant.system, plant.params.timestep)
+    assert estimator_config(plant, Scenario.for_chain(accel_bias=0.1)).bias
+    assert samples(plant, Scenario.for_chain(duration=1.0, control_period=0.002)) == 501
+    with pytest.raises(SettingError, match="together"):
+        Scenario(eps=None, t_max=None)  # the slider's equation sets need their windows
+    for field, value in (("law", "paper"), ("identify", True), ("equations", "integral"), ("poles", (-5, -4, -5))):
+        settings = {field: value} | ({"eps": 1.0, "t_max": 4.0} if field == "equations" else {})
+        with pytest.raises(SettingError) as info:  # by the Scenario itself, or by the chain's loop
+            run_chain(plant, Scenario.for_chain(**settings))
+        assert info.value.field == field

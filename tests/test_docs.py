@@ -18,7 +18,7 @@ from accfb_mujoco.cli import estimate as estimate_cli
 from accfb_mujoco.cli import mc as mc_cli
 from accfb_mujoco.cli import sim as sim_cli
 from accfb_mujoco.cli import sweep as sweep_cli
-from accfb_mujoco.cli.general import is_general
+from accfb_mujoco.simulation.plant import load_plant
 
 README = ROOT / "README.md"
 MAX_README_LINES = 250
@@ -35,6 +35,11 @@ NUMBER = re.compile(r"[-+]?\d+\.\d+e[-+]\d+")
 ROUNDING = 1e-12  # a figure below this is rounding, whose last digits vary with the machine
 
 
+def is_chain(model) -> bool:
+    """Whether --model names a model that is not one cart with one accelerometer (the chains' path)."""
+    return model is not None and not load_plant(model).scalar
+
+
 def parsed(command: str):
     words = shlex.split(command)
     parser = PARSER_OF[words[0]]()
@@ -45,7 +50,7 @@ def written(prog: str, args) -> set[str]:
     """The files a command writes, as its help promises them."""
     out = {getattr(args, name) for name in ("out", "results", "out_csv") if getattr(args, name, None)}
     if prog == "accfb-sim" and args.out is None:
-        if args.model is not None and is_general(args.model):
+        if is_chain(args.model):
             out.add(f"{args.out_dir}/{Path(args.model).stem}.rrd")
         elif args.noise_snr is not None:
             out.add(f"{args.out_dir}/run.rrd")
@@ -75,7 +80,7 @@ def test_every_command_page_has_commands():
 @pytest.mark.parametrize("page, command", COMMANDS, ids=[f"{p}:{i}" for i, (p, _) in enumerate(COMMANDS)])
 def test_documented_command_parses(page, command):
     prog, parser, args = parsed(command)
-    if prog == "accfb-sim" and not (args.model and is_general(args.model)):
+    if prog == "accfb-sim" and not is_chain(args.model):
         sim_cli._jobs(args, parser)  # its settings pass every check that needs no run (figures mode too)
 
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +25,9 @@ from accfb_mujoco.numerics.general_estimator import (
 from accfb_mujoco.numerics.noise import GaussianNoise, SampleDropper
 from accfb_mujoco.numerics.statespace import from_mechanical
 from accfb_mujoco.recording.reader import blueprint_layout
-from accfb_mujoco.simulation.chain_loop import ChainScenario
 from accfb_mujoco.simulation.chain_montecarlo import run_chain_monte_carlo
-from accfb_mujoco.simulation.linear_plant import load_linear_plant
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
+from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -161,9 +161,11 @@ def test_drops_before_the_first_estimate_are_predicted_through_the_young_window(
 @pytest.fixture(scope="module")
 def chain_mc():
     """chain2, 25 dB, 5 % drops, 3 runs from seed 5 in blocks of 2 runs, kept; and seed 7 alone."""
-    sc = ChainScenario(duration=1.0, noise_snr_db=25.0, drop_rate=0.05, seed=5, estimator=SHORT)
+    sc = Scenario.for_chain(
+        duration=1.0, noise_snr_db=25.0, drop_rate=0.05, seed=5, eps=SHORT.eps, t_max=SHORT.t_max, windows=SHORT.windows
+    )
     result, traces = run_chain_monte_carlo(sc, 3, CHAIN2, keep_runs=True, block_runs=2)
-    alone = run_chain_monte_carlo(ChainScenario(**{**sc.__dict__, "seed": 7}), 1, CHAIN2, keep_runs=True)
+    alone = run_chain_monte_carlo(replace(sc, seed=7), 1, CHAIN2, keep_runs=True)
     return result, traces, alone
 
 
@@ -250,9 +252,10 @@ def test_accfb_mc_on_a_chain_records_bands_per_cart(tmp_path, capsys):
     ("main", "args", "says"),
     [
         (sim_main, ["--duration", "0.5"], "--duration must exceed eps = 1.05 s"),
-        (sim_main, ["--duration", "1.2345"], "--duration must be a whole number of control periods"),
+        (sim_main, ["--duration", "1.2345"], "--duration: duration 1.2345 s is not a whole number of control periods"),
         (sim_main, ["--noise-snr", "400"], "--noise-snr: the SNR must be"),
-        (sim_main, ["--drop-rate", "1"], "--drop-rate must be a probability in [0, 1)"),
+        (sim_main, ["--drop-rate", "1"], "--drop-rate: the drop rate must be a probability in [0, 1)"),
+        (sim_main, ["--accel-bias", "1e11"], "--accel-bias: the accelerometer bias must be finite and at most"),
         (sim_main, ["--control-period", "0.5"], "--control-period 0.5 s is too long for the plant"),
         (sim_main, ["--memory-budget", "0.0001"], "would need about"),
         (mc_main, ["--runs", "2", "--eps", "0.2"], "the general path does not honour --eps"),
@@ -262,6 +265,7 @@ def test_accfb_mc_on_a_chain_records_bands_per_cart(tmp_path, capsys):
     ],
 )
 def test_the_general_path_refuses_bad_input_in_one_line(main, args, says, tmp_path, capsys):
+    """The same one-line refusals as the slider's, from the library's checks of the Scenario."""
     out = tmp_path / "bad.rrd"
     assert main(["--model", CHAIN2, *args, "--out", str(out)]) == 2
     err = capsys.readouterr().err
@@ -304,7 +308,7 @@ def test_a_nearly_unobservable_chain_runs_with_a_warning(tmp_path, capsys):
     where the gain is within 1.5 times its best (2.05 s), with one warning line; noise-free it still runs
     (at 10 ms per sample, to keep the test short)."""
     model = _edited(tmp_path, 'stiffness="4" damping="2"/>', 'stiffness="1e-5" damping="1e-5"/>')
-    sys = load_linear_plant(model).system
+    sys = load_plant(model).system
     with pytest.raises(ValueError, match="too nearly unobservable"):
         recommended_config(sys, 1e-2)
     cfg, warning = choose_config(sys, 1e-2)
@@ -313,3 +317,17 @@ def test_a_nearly_unobservable_chain_runs_with_a_warning(tmp_path, capsys):
     assert sim_main(["--model", model, "--duration", "2.2", "--control-period", "0.01", "--out", str(out)]) == 0
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "accfb-sim: warning:" in err and "eps = 2.05 s" in err
+
+
+def test_the_command_dispatches_on_the_loaded_plant(tmp_path, capsys):
+    """accfb-sim loads the model once; one cart with two accelerometers is not the slider loop's
+    one reading, so it takes the general path, as a chain does (no probe of the file beforehand)."""
+    text = (MODELS / "slider.xml").read_text()
+    old = '<accelerometer name="accel" site="imu"/>'
+    assert old in text
+    path = tmp_path / "two_accelerometers.xml"
+    path.write_text(text.replace(old, old + '<accelerometer name="accel_b" site="imu"/>'))
+    out = tmp_path / "x.rrd"
+    assert sim_main(["--model", str(path), "--duration", "3", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert out.is_file() and "chosen by conditioning" in text and "max position error" in text

@@ -71,3 +71,77 @@ def test_a_diverging_loop_is_marked_and_never_sends_nan_to_the_plant():
     first = np.argmax(np.isnan(forces))
     assert first > 0 and np.all(np.isnan(forces[first:])) and np.all(np.isfinite(forces[:first]))
     assert np.all(np.isfinite(states))  # the plant never received the non-finite force
+
+
+def test_the_scenario_nests_one_estimator_configuration():
+    """The estimator's settings live in Scenario.estimator; flat keywords (commands, sweeps, recordings) fill it."""
+    import dataclasses
+
+    from accfb_mujoco.simulation.scenario import EstimatorSettings, SettingError, setting_defaults
+
+    nested = Scenario(estimator=EstimatorSettings(eps=0.3, t_max=1.2, windows=3, equations="integral-bias"), seed=4)
+    flat = Scenario(eps=0.3, t_max=1.2, windows=3, equations="integral-bias", seed=4)
+    assert nested == flat and hash(nested) == hash(flat) and flat.estimator.windows == flat.windows == 3
+    assert Scenario(**flat.as_dict()) == flat and "estimator" not in flat.as_dict()
+    assert dataclasses.replace(flat, eps=0.25).estimator == EstimatorSettings(0.25, 1.2, 3, "integral-bias")
+    assert Scenario(estimator=flat.estimator, eps=0.2).eps == 0.2  # a flat setting replaces the nested one
+    assert setting_defaults()["eps"] == Scenario().eps and set(flat.as_dict()) == set(setting_defaults())
+    with pytest.raises(TypeError, match="unexpected settings"):
+        Scenario(epsilon=0.3)
+    with pytest.raises(SettingError, match="t_max"):
+        Scenario(estimator=EstimatorSettings(eps=0.3, t_max=0.2))  # checked as the flat settings are
+
+
+@pytest.mark.parametrize(
+    "sc, seeds",
+    [
+        (Scenario(noise_snr_db=20.0, drop_rate=0.02, seed=4), [4, 5, 6]),
+        (Scenario(equations="integral-bias", accel_bias=0.2, drop_rate=0.02), [1]),
+        (Scenario(equations="general", noise_snr_db=30.0, windows=1), [2]),
+    ],
+    ids=["batch-noise-drops", "bias-drops", "general"],
+)
+def test_the_per_step_adaptor_sees_the_blocks_bit_for_bit(sc, seeds):
+    """One observer protocol: a callable gets each instant through PerStep, the very values of the blocks."""
+    from accfb_mujoco.simulation.loop import TraceRecorder, noise_sigma, run_batch
+
+    sigma = noise_sigma(load_plant(), sc)
+    steps = []
+    run_batch(load_plant(n_runs=len(seeds)), sc, seeds, sigma, steps.append)
+    blocks = TraceRecorder(len(seeds), len(steps))
+    run_batch(load_plant(n_runs=len(seeds)), sc, seeds, sigma, blocks)
+    assert [st.k for st in steps] == list(range(len(steps)))
+    for name in ("x", "xdot", "x_int", "y_true", "y_meas", "u"):
+        assert np.array_equal(np.array([getattr(st, name) for st in steps]).T, blocks.cols[name], equal_nan=True), name
+    assert np.array_equal(np.array([st.dropped for st in steps]).T, blocks.dropped)
+    valid = np.array([st.est is not None for st in steps])
+    assert np.array_equal(valid, blocks.valid) and valid.any() and not valid.all()
+    for name in ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0"):
+        got = np.array([getattr(st.est, name) for st in steps if st.est is not None]).T
+        assert np.array_equal(got, blocks.cols[f"est_{name}"][:, valid], equal_nan=True), name
+    starts = [st.est.window_start for st in steps if st.est is not None]
+    assert np.array_equal(starts, blocks.cols["est_window_start"][0, valid])
+    has_bias = sc.equations == "integral-bias"
+    assert all((st.est.bias is not None) == has_bias for st in steps if st.est is not None)
+    if has_bias:
+        got = np.array([st.est.bias for st in steps if st.est is not None]).T
+        assert np.array_equal(got, blocks.cols["est_bias"][:, valid])
+    applied = np.array([st.u_applied for st in steps]).T
+    assert np.array_equal(applied, np.where(np.isnan(blocks.cols["u"]), 0.0, blocks.cols["u"]))
+    assert [st.ref.x for st in steps] == blocks.ref["x"].tolist() and [st.t for st in steps] == [
+        float(k) * load_plant().params.timestep for k in range(len(steps))
+    ]
+
+
+def test_the_estimator_factory_lives_outside_the_loop():
+    """run_batch with no estimator runs make_estimator's: passing the factory's own gives the same bits."""
+    from accfb_mujoco.simulation.estimators import make_estimator
+    from accfb_mujoco.simulation.loop import TraceRecorder, run_batch
+
+    for sc in (Scenario(noise_snr_db=25.0, seed=2), Scenario(equations="general")):
+        plant = load_plant()
+        default, given = TraceRecorder(1, 2001), TraceRecorder(1, 2001)
+        run_batch(plant, sc, [sc.seed], 0.01, default)
+        run_batch(plant, sc, [sc.seed], 0.01, given, estimator=make_estimator(plant, sc, 1))
+        for name, values in default.cols.items():
+            assert np.array_equal(values, given.cols[name], equal_nan=True), name

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import inspect
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +38,7 @@ from ..simulation.compare import (
     slug,
 )
 from ..simulation.compare import fmt as _fmt
-from ..simulation.plant import TIMESTEP_RESOLUTION, conditioning, fastest_rate
+from ..simulation.plant import TIMESTEP_RESOLUTION, conditioning, fastest_rate, load_plant
 from ..simulation.scenario import control_steps
 from . import options
 from .common import (
@@ -52,7 +51,6 @@ from .common import (
     finite,
     run_command,
 )
-from .general import is_general
 from .inputs import check_out_name, check_runs, scenario, whole
 from .mc import MAX_RUNS
 from .progress import ProgressBar
@@ -129,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     messages.install(PROG)
 
     def body() -> str:
-        if is_general(args.model):
+        if not load_plant(args.model).scalar:
             raise UsageError(
                 f"{args.model} is not a single slider: accfb-compare's estimators (double integration, Luenberger, "
                 "Kalman, the slider's equation sets) model one slider only; for a chain of carts use accfb-sim "
@@ -150,7 +148,9 @@ def main(argv: list[str] | None = None) -> int:
                 f"(c, k times 1 + mismatch) is too fast for the control period {period:g} s, got {args.mismatch:g}"
             )
         if args.mismatch:
-            scaled = replace(p, damping=p.damping * (1 + args.mismatch), stiffness=p.stiffness * (1 + args.mismatch))
+            scaled = p.with_coefficients(
+                damping=p.damping * (1 + args.mismatch), stiffness=p.stiffness * (1 + args.mismatch)
+            )
             c = conditioning(scaled, sc)
             if c.warning:
                 print(f"{PROG}: warning: the estimators' model: {c.warning}", file=sys.stderr)

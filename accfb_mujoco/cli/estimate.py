@@ -10,7 +10,6 @@ import argparse
 import contextlib
 import os
 import sys
-from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -111,7 +110,7 @@ def _conditioning_warning(m: float, c: float, k: float, model, config: Estimator
     """The warning every command gives for a nearly unobservable plant (cond P far above the shipped one), or None."""
     from ..simulation.plant import conditioning, load_plant
 
-    params = replace(load_plant(model).params, mass=m, damping=c, stiffness=k)
+    params = load_plant(model).params.with_coefficients(mass=m, damping=c, stiffness=k)
     run = SimpleNamespace(
         equations=config.equations.name, eps=config.eps, t_max=config.t_max, windows=config.windows, duration=duration
     )

@@ -1,8 +1,7 @@
 """``accfb-sim`` and ``accfb-mc`` on a model that is not a single slider: the general path (chains of carts).
 
-:func:`is_general` tells such a model apart (more than one joint) without failing on a bad file:
-the slider path then gives its usual error (a one-joint model stays on the slider path, which
-refuses what it does not model, a tendon included). :func:`run_general` runs one closed loop of
+``accfb-sim`` and ``accfb-mc`` load the model once and take this path for a plant that is not one
+cart with one accelerometer (``Plant.scalar`` False). :func:`run_general` runs one closed loop of
 :mod:`accfb_mujoco.simulation.chain_loop` and writes the chain recording; :func:`run_general_mc`
 runs a Monte Carlo of :mod:`accfb_mujoco.simulation.chain_montecarlo` and writes its recording.
 Each honours the options that apply (``SIM_OPTIONS``, ``MC_OPTIONS``; ``--equations general``,
@@ -13,27 +12,31 @@ with ``--accel-bias`` the estimator also estimates a bias per accelerometer.
 
 from __future__ import annotations
 
-import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from ..numerics.chain_signals import rms_table, rms_window
 from ..numerics.general_estimator import GeneralEstimator, choose_config
 from ..numerics.general_slider import GENERAL
-from ..numerics.noise import check_seeds, check_snr
+from ..numerics.noise import check_seeds
 from ..recording import chain as chain_recording
 from ..recording import chain_montecarlo as chain_mc_recording
-from ..simulation import budget, messages
-from ..simulation.chain_loop import ChainScenario, run_chain, summary
+from ..simulation import budget
+from ..simulation.chain_loop import run_chain, samples, summary
 from ..simulation.chain_montecarlo import run_chain_monte_carlo
-from ..simulation.linear_plant import LinearPlant, load_linear_plant
+from ..simulation.estimators import estimator_config
 from ..simulation.montecarlo import BLOCK_RUNS
-from ..simulation.plant import MAX_VALUE, TIMESTEP_RESOLUTION, ModelError, check_model_files
-from ..simulation.scenario import MAX_PHYSICS_STEPS
+from ..simulation.plant import (
+    TIMESTEP_RESOLUTION,
+    ModelError,
+    Plant,
+)
+from ..simulation.scenario import CHAIN_DURATION, Scenario, SettingError, control_steps
 from .common import UsageError, check_writable
+from .inputs import option_of, scenario
 from .progress import ProgressBar
 
 SIM_OPTIONS = (
@@ -61,26 +64,6 @@ MC_OPTIONS = (
     "keep_runs",
     "memory_budget",
 )
-DURATION = 6.0  # s: the chains' default run (the reference moves over 0-2 s)
-
-
-def is_general(path) -> bool:
-    """True when the MJCF file compiles to more than one joint (not a single slider)."""
-    joints = 0
-    try:
-        path = os.fsdecode(path)
-        check_model_files(path)
-        with messages.held():  # dropped when the block raises: the chosen path compiles again and shows them
-            joints = mujoco.MjModel.from_xml_path(path).njnt
-            raise _Probed
-    except _Probed:
-        return joints > 1
-    except Exception:  # the slider path reports a bad file
-        return False
-
-
-class _Probed(Exception):
-    """Ends the probe's block, so that MuJoCo's remarks while probing are not shown twice."""
 
 
 def _refuse_others(args, parser, honoured: tuple[str, ...]) -> None:
@@ -103,29 +86,27 @@ def _duration(parser, argv) -> float | None:
         parser.set_defaults(duration=default)
 
 
-def _scenario(prog: str, args, parser, argv, plant: LinearPlant, nstep: int = 1) -> ChainScenario:
+def _scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) -> Scenario:
     """The chain scenario of the options, every value checked against the model before anything runs."""
     h = nstep * plant.params.timestep
     typed = _duration(parser, argv)
-    duration = DURATION if typed is None else typed
-    if not duration > 0:
-        raise UsageError(f"--duration must be > 0 s, got {duration:g}")
-    count = duration / h
-    if not count * nstep <= MAX_PHYSICS_STEPS:
-        raise UsageError(
-            f"--duration {duration:g} s is more than {MAX_PHYSICS_STEPS:g} physics steps of {plant.params.timestep:g} s"
-        )
-    if abs(round(count) * h - duration) > 1e-9 * duration:
-        raise UsageError(f"--duration must be a whole number of control periods of {h:g} s, got {duration:g}")
-    if args.noise_snr is not None:
-        try:
-            check_snr(args.noise_snr)
-        except ValueError as exc:
-            raise UsageError(f"--noise-snr: {exc}") from None
-    if not abs(args.accel_bias) <= MAX_VALUE:
-        raise UsageError(f"--accel-bias must be at most {MAX_VALUE:g} m/s^2 in magnitude, got {args.accel_bias:g}")
-    if not 0 <= args.drop_rate < 1:
-        raise UsageError(f"--drop-rate must be a probability in [0, 1), got {args.drop_rate:g}")
+    duration = CHAIN_DURATION if typed is None else typed
+    # the library's checks of every setting, as for the slider (a refusal names its option)
+    sc = scenario(
+        duration=duration,
+        control_period=None if nstep == 1 else h,
+        noise_snr_db=args.noise_snr,
+        accel_bias=args.accel_bias,
+        drop_rate=args.drop_rate,
+        seed=args.seed,
+        equations=GENERAL,
+        eps=None,
+        t_max=None,
+    )
+    try:
+        control_steps(sc, plant.params.timestep)
+    except SettingError as exc:
+        raise UsageError(f"{option_of(exc.field)}: {exc}") from None
     s = plant.system
     probe = budget.general_table_bytes(s.n + (s.p if args.accel_bias else 0), s.c, s.p, 0.0, h)
     budget.check(
@@ -144,29 +125,25 @@ def _scenario(prog: str, args, parser, argv, plant: LinearPlant, nstep: int = 1)
             f"--duration must exceed eps = {cfg.eps:g} s (chosen by conditioning for {args.model}, "
             f"at {h:g} s per sample), got {duration:g}"
         )
-    return ChainScenario(
-        duration=duration,
-        nstep=nstep,
-        noise_snr_db=args.noise_snr,
-        accel_bias=args.accel_bias,
-        drop_rate=args.drop_rate,
-        seed=args.seed,
-        estimator=cfg,
-    )
+    return replace(sc, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
 
 
-def _build_estimator(args, plant: LinearPlant, sc: ChainScenario) -> None:
+def _period(plant: Plant, sc: Scenario) -> float:
+    return control_steps(sc, plant.params.timestep)[2]
+
+
+def _build_estimator(args, plant: Plant, sc: Scenario) -> None:
     """Build (and keep, for the run) the estimator's tables once the budget allows them; refuse an unobservable bias."""
     try:
-        GeneralEstimator(plant.system, sc.nstep * plant.params.timestep, sc.estimator, 1)
+        GeneralEstimator(plant.system, _period(plant, sc), estimator_config(plant, sc), 1)
     except ValueError as exc:
         raise ModelError(f"{args.model}: {exc}") from None
 
 
-def _tables(plant: LinearPlant, sc: ChainScenario) -> int:
-    s = plant.system
-    states = s.n + (s.p if sc.estimator.bias else 0)
-    return budget.general_table_bytes(states, s.c, s.p, sc.estimator.t_max, sc.nstep * plant.params.timestep)
+def _tables(plant: Plant, sc: Scenario) -> int:
+    s, cfg = plant.system, estimator_config(plant, sc)
+    states = s.n + (s.p if cfg.bias else 0)
+    return budget.general_table_bytes(states, s.c, s.p, cfg.t_max, _period(plant, sc))
 
 
 def _bias_line(est_bias: np.ndarray, valid: np.ndarray, true: float) -> str | None:
@@ -177,13 +154,12 @@ def _bias_line(est_bias: np.ndarray, valid: np.ndarray, true: float) -> str | No
     )
 
 
-def run_general(args, parser, argv) -> tuple[Path, str, bool]:
+def run_general(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
     """Run and record one closed loop on the general path; return (output path, figures text, diverged).
 
     ``argv`` is the command line that gave ``args`` (an unset --duration means the chains' 6 s).
     """
     _refuse_others(args, parser, SIM_OPTIONS)
-    plant = load_linear_plant(args.model)
     h = plant.params.timestep
     nstep = 1
     if args.control_period is not None:
@@ -194,19 +170,19 @@ def run_general(args, parser, argv) -> tuple[Path, str, bool]:
                 f"got {args.control_period:g}"
             )
         rate = float(np.max(np.abs(np.linalg.eigvals(plant.system.A))))
-        if rate * nstep * h > TIMESTEP_RESOLUTION:  # the model timestep's own rule (linear_plant)
+        if rate * nstep * h > TIMESTEP_RESOLUTION:  # the model timestep's own rule (plant)
             raise UsageError(
                 f"--control-period {args.control_period:g} s is too long for the plant: its fastest "
                 f"mode (|s| = {rate:.3g} 1/s) needs a period of at most "
                 f"{TIMESTEP_RESOLUTION / rate:.3g} s"
             )
     sc = _scenario("accfb-sim", args, parser, argv, plant, nstep)
-    samples = sc.samples(plant)
-    need = budget.chain_sim_bytes(samples, plant.system.n, plant.system.p, sc.estimator.windows, _tables(plant, sc))
+    n_samples = samples(plant, sc)
+    need = budget.chain_sim_bytes(n_samples, plant.system.n, plant.system.p, sc.windows, _tables(plant, sc))
     budget.check(
         need,
         args.memory_budget,
-        f"a run of {samples:,} control instants",
+        f"a run of {n_samples:,} control instants",
         f"shorten --duration or lengthen --control-period ({nstep * h:g} s)",
     )
     _build_estimator(args, plant, sc)
@@ -215,7 +191,7 @@ def run_general(args, parser, argv) -> tuple[Path, str, bool]:
     tr = run_chain(plant, sc)
     chain_recording.write(tr, out)
     s = summary(tr)
-    cfg = sc.estimator
+    cfg = estimator_config(plant, sc)
     c = plant.system.c
     lo, hi = rms_window(sc.duration)
     sel = (tr.t >= max(lo, cfg.eps) - 1e-12) & tr.est_valid
@@ -246,21 +222,20 @@ def run_general(args, parser, argv) -> tuple[Path, str, bool]:
     return out, "\n".join(lines), diverged
 
 
-def run_general_mc(args, parser, argv) -> str:
+def run_general_mc(args, parser, argv, plant: Plant) -> str:
     """accfb-mc on the general path: a batched Monte Carlo of the chain, its recording; returns the text."""
     _refuse_others(args, parser, MC_OPTIONS)
     try:
         check_seeds(args.seed, args.runs)
     except ValueError as exc:
         raise UsageError(f"--seed: {exc}") from None
-    plant = load_linear_plant(args.model)
     sc = _scenario("accfb-mc", args, parser, argv, plant)
-    samples = sc.samples(plant)
+    n_samples = samples(plant, sc)
     need = budget.chain_mc_bytes(
-        args.runs, samples, plant.system.n, plant.system.p, BLOCK_RUNS, _tables(plant, sc), args.keep_runs
+        args.runs, n_samples, plant.system.n, plant.system.p, BLOCK_RUNS, _tables(plant, sc), args.keep_runs
     )
     reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if args.keep_runs else "")
-    budget.check(need, args.memory_budget, f"{args.runs:,} runs of {samples:,} control instants", reduce)
+    budget.check(need, args.memory_budget, f"{args.runs:,} runs of {n_samples:,} control instants", reduce)
     _build_estimator(args, plant, sc)
     out = Path(args.out)
     check_writable(out)
@@ -280,7 +255,7 @@ def run_general_mc(args, parser, argv) -> str:
         + (f", drop rate {sc.drop_rate:g}" if sc.drop_rate else "")
     )
     table = rms_table(result, label)
-    cfg = sc.estimator
+    cfg = estimator_config(plant, sc)
     seeds = f"{args.runs} runs of {Path(args.model).name}, seeds {args.seed}–{args.seed + args.runs - 1}"
     head = f"{seeds}; eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)"
     chain_mc_recording.write(result, out, f"{head}\n\n{table}", traces)

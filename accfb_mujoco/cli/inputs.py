@@ -9,13 +9,12 @@ one line naming the option, exit status 2 (see ``common.run_command``).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from collections.abc import Callable
 
 from ..numerics.noise import check_seeds
-from ..simulation.plant import SliderPlant, conditioning, load_plant
-from ..simulation.scenario import Scenario, SettingError, check_scenario
+from ..simulation.plant import Plant, conditioning, load_plant
+from ..simulation.scenario import Scenario, SettingError, check_scenario, setting_defaults
 from .common import UsageError
 
 # The command-line option of each Scenario field (accfb-sweep names its SNR option --snr).
@@ -48,10 +47,7 @@ OPTION_OF = {
 
 def default(field: str):
     """The default of a :class:`Scenario` field: the single source of every command's defaults."""
-    for f in dataclasses.fields(Scenario):
-        if f.name == field:
-            return f.default
-    raise KeyError(field)
+    return setting_defaults()[field]
 
 
 def whole(option: str, low: int = 0, high: int | None = None) -> Callable[[str], int]:
@@ -89,12 +85,13 @@ def scenario(options: dict[str, str] | None = None, **fields) -> Scenario:
     try:
         return Scenario(**fields)
     except SettingError as exc:
-        raise UsageError(f"{_option(exc.field, options)}: {exc}") from None
+        raise UsageError(f"{option_of(exc.field, options)}: {exc}") from None
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 
 
-def _option(field: str, options: dict[str, str] | None) -> str:
+def option_of(field: str, options: dict[str, str] | None = None) -> str:
+    """The command-line option of a Scenario setting (``options`` overriding a command's own names)."""
     return (options or {}).get(field, OPTION_OF.get(field, field))
 
 
@@ -114,7 +111,7 @@ def check_out_name(path) -> None:
         raise UsageError(f"--out path is not valid UTF-8, which the recorder needs: {str(path)!r}") from None
 
 
-def check_runs(prog: str, scenarios: list[Scenario], model, options: dict[str, str] | None = None) -> SliderPlant:
+def check_runs(prog: str, scenarios: list[Scenario], model, options: dict[str, str] | None = None) -> Plant:
     """Load and check the model, check every scenario against it, warn of poor conditioning.
 
     Returns the plant. Warnings (one line each, on stderr) do not stop the run.
@@ -124,7 +121,7 @@ def check_runs(prog: str, scenarios: list[Scenario], model, options: dict[str, s
         try:
             check_scenario(sc, plant.params)
         except SettingError as exc:
-            raise UsageError(f"{_option(exc.field, options)}: {exc}") from None
+            raise UsageError(f"{option_of(exc.field, options)}: {exc}") from None
     seen = set()
     for sc in scenarios:
         key = (sc.equations, sc.eps, sc.t_max, sc.windows, min(sc.duration, sc.t_max))

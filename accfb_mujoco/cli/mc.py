@@ -22,6 +22,7 @@ from ..numerics.statistics import SIGNALS, rms_table
 from ..simulation import messages
 from ..simulation.figures import FIG3_SNR_DB
 from ..simulation.montecarlo import run_monte_carlo
+from ..simulation.plant import load_plant
 from . import options
 from .common import (
     Parser,
@@ -34,7 +35,7 @@ from .common import (
     check_writable,
     run_command,
 )
-from .general import is_general, run_general_mc
+from .general import run_general_mc
 from .inputs import (
     check_out_name,
     check_runs,
@@ -175,10 +176,11 @@ def mc_main(argv: list[str] | None = None) -> int:
 
     def body() -> str:
         split = args.scheduler != "none"
-        if is_general(args.model):  # not a single slider: chains of carts take the general path (no --scheduler)
+        plant = load_plant(args.model)  # compiled once for the command (plant.compiled_model)
+        if not plant.scalar:  # not one cart with one accelerometer: chains take the general path (no --scheduler)
             if not split:
                 _check_split(args, split)
-            return run_general_mc(args, parser, argv)
+            return run_general_mc(args, parser, argv, plant)
         _check_split(args, split)
         check_seed_range(args.seed, args.runs)
         sc = _scenario(args, noise_snr_db=args.noise_snr, **identification_fields(args))

@@ -20,6 +20,7 @@ from ..numerics.reference import REFERENCES
 from ..simulation import messages
 from ..simulation.figures import FIG3_SEED, FIG3_SNR_DB, FIGURES
 from ..simulation.loop import Scenario, control_steps, simulate
+from ..simulation.plant import load_plant
 from . import options
 from .common import (
     EXIT_DIVERGED,
@@ -33,7 +34,7 @@ from .common import (
     finite,
     run_command,
 )
-from .general import is_general, run_general
+from .general import run_general
 from .inputs import (
     check_out_name,
     check_runs,
@@ -210,10 +211,11 @@ def main(argv: list[str] | None = None) -> int:
     diverged: list[str] = []
 
     def body() -> str:
-        if is_general(args.model):  # not a single slider: chains of carts take the general path
+        plant = load_plant(args.model)  # compiled once for the command (plant.compiled_model)
+        if not plant.scalar:  # not one cart with one accelerometer: chains of carts take the general path
             if args.spawn:
                 _check_display()
-            out, text, lost = run_general(args, parser, argv)
+            out, text, lost = run_general(args, parser, argv, plant)
             jobs.append(("general", out, None))
             if lost:
                 diverged.append("general")

@@ -24,11 +24,12 @@ from ..numerics.metrics import RMS_WINDOW
 from ..numerics.noise import check_seeds
 from ..numerics.statistics import SIGNALS, rms_label
 from ..simulation import messages
+from ..simulation.montecarlo import blocks
 from ..sweeps import grid as grid_
 from ..sweeps.engine import EngineError, Job, open_engine
 from ..sweeps.results import ResultsError, ResultsTable
 from ..sweeps.results import owned as owned_results
-from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs, blocks
+from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs
 from . import options
 from .common import (
     EXIT_SOME_FAILED,

@@ -22,68 +22,33 @@ import mujoco
 import numpy as np
 
 from ..numerics.flatness import FlatTracking
-from ..numerics.general_estimator import GeneralEstimate, GeneralEstimator, GeneralEstimatorConfig, recommended_config
-from ..numerics.noise import SEED_MAX, GaussianNoise, SampleDropper, check_snr
+from ..numerics.general_estimator import GeneralEstimate
+from ..numerics.general_slider import GENERAL
+from ..numerics.noise import GaussianNoise, SampleDropper, sigma_for_snr
 from . import messages
-from .linear_plant import LinearPlant, load_linear_plant
-from .plant import MAX_VALUE
+from .estimators import estimator_config, make_chain_estimator
+from .plant import Plant
+from .scenario import Scenario, SettingError, control_steps
 
 
-@dataclass(frozen=True)
-class ChainScenario:
-    """One closed-loop experiment on a linear mechanism (SI units).
+def samples(plant: Plant, sc: Scenario) -> int:
+    """The number of control instants of a run, K + 1 (samples at 0, h, ..., duration)."""
+    return control_steps(sc, plant.params.timestep)[1] + 1
 
-    Parameters
-    ----------
-    duration : run length in s.
-    nstep : physics steps per control period (the control period is nstep times the model's timestep).
-    noise_snr_db : accelerometer SNR in dB (each row's sigma from the noise-free run's power), or None.
-    distance, move_duration : the controlled cart goes 0 -> distance m over 0 -> move_duration s.
-    poles : the n + 1 closed-loop poles in 1/s, or None for all at -5.
-    estimator : the estimator's tunables, or None for :func:`recommended_config` (by conditioning).
-    accel_bias : a constant bias in m/s^2 added to every accelerometer sample; with ``estimator``
-        None the estimator then estimates it (``GeneralEstimatorConfig(bias=True)``).
-    drop_rate : probability in [0, 1) that an accelerometer's sample is dropped (read as NaN); each
-        accelerometer of each run draws on its own, and a run's first sample is always read.
-    seed : seed of run 0's noise and dropout streams; a Monte Carlo's run k uses seed + k.
-    """
 
-    duration: float = 6.0
-    nstep: int = 1
-    noise_snr_db: float | None = None
-    distance: float = 1.0
-    move_duration: float = 2.0
-    poles: tuple[float, ...] | None = None
-    estimator: GeneralEstimatorConfig | None = None
-    accel_bias: float = 0.0
-    drop_rate: float = 0.0
-    seed: int = 1
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.duration) and self.duration > 0):
-            raise ValueError(f"duration must be a finite time > 0 s, got {self.duration}")
-        if not (isinstance(self.nstep, int) and self.nstep >= 1):
-            raise ValueError(f"nstep must be a whole number >= 1, got {self.nstep}")
-        if self.noise_snr_db is not None:
-            check_snr(self.noise_snr_db)
-        if not (np.isfinite(self.accel_bias) and abs(self.accel_bias) <= MAX_VALUE):
-            raise ValueError(
-                f"accel_bias must be finite and at most {MAX_VALUE:g} m/s^2 in magnitude, got {self.accel_bias}"
-            )
-        if not (np.isfinite(self.drop_rate) and 0 <= self.drop_rate < 1):
-            raise ValueError(f"the drop rate must be a probability in [0, 1), got {self.drop_rate}")
-        if not (isinstance(self.seed, (int, np.integer)) and 0 <= self.seed <= SEED_MAX):
-            raise ValueError(f"seed must be a whole number from 0 to {SEED_MAX}, got {self.seed}")
-
-    def config(self, plant: LinearPlant) -> GeneralEstimatorConfig:
-        """The estimator's tunables: the scenario's, else chosen by conditioning for the plant and period
-        (estimating a bias per accelerometer when the scenario has one)."""
-        h = self.nstep * plant.params.timestep
-        return self.estimator or recommended_config(plant.system, h, bias=bool(self.accel_bias))
-
-    def samples(self, plant: LinearPlant) -> int:
-        """The number of control instants of a run, K + 1 (samples at 0, h, ..., duration)."""
-        return int(round(self.duration / (self.nstep * plant.params.timestep))) + 1
+def _check(plant: Plant, sc: Scenario) -> None:
+    """Refuse the scenario's settings that a chain's loop does not honour (they must keep their defaults)."""
+    if sc.equations != GENERAL:
+        raise SettingError("equations", f"a chain of carts runs the '{GENERAL}' estimator, not {sc.equations!r}")
+    if len(set(sc.poles)) != 1:
+        raise SettingError(
+            "poles", "a chain's flat-output tracking places its n + 1 poles at one value: give equal poles"
+        )
+    defaults = Scenario(equations=GENERAL)
+    ignored = ("law", "reference", "probe_rms", "x0", "xdot0", "identify")
+    changed = [name for name in ignored if getattr(sc, name) != getattr(defaults, name)]
+    if changed:
+        raise SettingError(changed[0], f"a chain's loop does not honour {', '.join(changed)}")
 
 
 @dataclass
@@ -138,40 +103,49 @@ class ChainStep:
     est: GeneralEstimate | None
 
 
-def clean_power(plant: LinearPlant, sc: ChainScenario) -> np.ndarray:
-    """The mean square (p,) in (m/s^2)^2 of each accelerometer's samples in the scenario's noise-free run.
+def clean_signal(plant: Plant, sc: Scenario) -> np.ndarray:
+    """The accelerometer samples (K+1, p) in m/s^2 of the scenario's run without noise or dropped samples.
 
-    No noise and no dropped samples: nothing random is left, so every seed shares it (and sigma).
-    ``plant`` may hold any number of runs; the noise-free run is a single one of the same model.
+    Nothing random is left, so every seed shares it (and sigma). ``plant`` may hold any number of
+    runs; the noise-free run is a single one of the same model.
     """
-    single = plant if plant.n_runs == 1 else load_linear_plant(plant.path)
-    acc = np.zeros(plant.system.p)
-
-    def on_step(st: ChainStep) -> None:
-        acc[:] += st.y_true[0] ** 2
-
-    quiet = replace(sc, noise_snr_db=None, drop_rate=0.0, estimator=sc.config(plant))
-    run_chain_batch(single, quiet, [sc.seed], np.zeros(plant.system.p), on_step)
-    return acc / sc.samples(plant)
+    single = plant if plant.n_runs == 1 else Plant(plant.single_model, plant.path)
+    rows = []
+    cfg = estimator_config(plant, sc)
+    quiet = replace(sc, noise_snr_db=None, drop_rate=0.0, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
+    run_chain_batch(single, quiet, [sc.seed], np.zeros(plant.system.p), lambda st: rows.append(st.y_true[0]))
+    return np.array(rows)
 
 
-def noise_sigma(plant: LinearPlant, sc: ChainScenario) -> np.ndarray:
-    """sigma (p,) in m/s^2 per accelerometer for the scenario's SNR (zeros without noise): SPEC's SNR per row."""
+def noise_sigma(plant: Plant, sc: Scenario) -> np.ndarray:
+    """sigma (p,) in m/s^2 per accelerometer for the scenario's SNR (zeros without noise).
+
+    One definition of the noise level for every model (docs/equations.md, section 8): accelerometer
+    j's sigma is :func:`~accfb_mujoco.numerics.noise.sigma_for_snr` of its own samples in the
+    scenario's noise-free closed-loop run, RMS / 10^(SNR/20). On the slider's one accelerometer
+    this is the slider loop's sigma (:func:`accfb_mujoco.simulation.loop.noise_sigma`), bit for
+    bit, so its figures at 25 dB do not move; on a chain every accelerometer has the requested SNR
+    against its own signal, so a weak row is not drowned by a level set from a strong one.
+    """
     if sc.noise_snr_db is None:
         return np.zeros(plant.system.p)
-    return np.sqrt(clean_power(plant, sc)) / 10 ** (sc.noise_snr_db / 20)
+    clean = clean_signal(plant, sc)
+    return np.array([sigma_for_snr(clean[:, j], sc.noise_snr_db) for j in range(clean.shape[1])])
 
 
 def run_chain_batch(
-    plant: LinearPlant,
-    sc: ChainScenario,
+    plant: Plant,
+    sc: Scenario,
     seeds,
     sigma: np.ndarray,
     on_step: Callable[[ChainStep], None],
     progress: Callable[[float], None] | None = None,
+    estimator=None,
 ) -> dict:
     """Run one closed loop per seed, all in the plant's batched model; ``on_step`` sees every instant.
 
+    ``estimator`` (default: :func:`~accfb_mujoco.simulation.estimators.make_chain_estimator`'s) is
+    any object with the general estimator's ``update(t, y, u)`` and ``dropped`` for the runs.
     The plant must hold ``len(seeds)`` runs. Run r draws its noise and dropouts from ``seeds[r]``
     alone (accelerometer j > 0 from the seed's stream j), so it is the same alone or in a batch.
     Returns the configuration of the runs.
@@ -182,17 +156,18 @@ def run_chain_batch(
         raise ValueError(f"the plant holds {plant.n_runs} runs for {R} seeds")
     system = plant.system
     c, p = system.c, system.p
-    h = sc.nstep * plant.params.timestep
-    K = sc.samples(plant) - 1
-    cfg = sc.config(plant)
+    _check(plant, sc)
+    nstep, K, h = control_steps(sc, plant.params.timestep)
+    cfg = estimator_config(plant, sc)
     if not sc.duration > cfg.eps:
         raise ValueError(f"duration {sc.duration:g} s must exceed eps = {cfg.eps:g} s, or no estimate would exist")
     sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (p,))
     noise = [GaussianNoise(float(s_), seeds, stream=j) for j, s_ in enumerate(sigma)] if np.any(sigma > 0) else None
     drops = [SampleDropper(sc.drop_rate, seeds, stream=j) for j in range(p)] if sc.drop_rate > 0 else None
-    track = FlatTracking(system.A, system.B, distance=sc.distance, duration=sc.move_duration, poles=sc.poles)
+    poles = (sc.poles[0],) * (system.n + 1)
+    track = FlatTracking(system.A, system.B, distance=sc.distance, duration=sc.move_duration, poles=poles)
     ci = track.controlled_index
-    est = GeneralEstimator(system, h, cfg, R)
+    est = make_chain_estimator(plant, sc, R, cfg) if estimator is None else estimator
     t = np.arange(K + 1) * h
     ref = track(t)
     every = max(1, K // 100)
@@ -225,7 +200,7 @@ def run_chain_batch(
         on_step(ChainStep(k, float(t[k]), x, q_int, y, y_meas, u, ref.x[k], float(ref.u[k]), float(ref.q_int[k]), e))
         if k < K:
             u_held = np.where(diverged, 0.0, u)
-            plant.step(u_held, sc.nstep)
+            plant.step(u_held, nstep)
         x_prev = x
         if progress is not None and (k % every == 0 or k == K):
             progress(k / max(K, 1))
@@ -242,7 +217,7 @@ def run_chain_batch(
         "observability_warning": plant.observability.warning,
         "joints": list(plant.params.joint_names),
         "sensors": list(plant.params.sensor_names),
-        "geometry": plant.geometry,
+        "geometry": plant.layout,
         "controlled": ci,
         "accel_bias": sc.accel_bias,
         "drop_rate": sc.drop_rate,
@@ -285,8 +260,8 @@ class ChainRecorder:
 
 
 def run_chain(
-    plant: LinearPlant,
-    sc: ChainScenario,
+    plant: Plant,
+    sc: Scenario,
     seeds=None,
     sigma: np.ndarray | None = None,
     progress: Callable[[float], None] | None = None,
@@ -295,13 +270,13 @@ def run_chain(
     runs) and keep every instant; return the trace.
 
     ``sigma`` (p,) in m/s^2 overrides the noise level; by default it comes from ``sc.noise_snr_db``
-    and the noise-free run's accelerometer power (SPEC section 4's SNR, per accelerometer).
+    and the noise-free run's samples (:func:`noise_sigma`).
     """
     seeds = [sc.seed] if seeds is None else [int(s) for s in np.atleast_1d(seeds)]
     sigma = noise_sigma(plant, sc) if sigma is None else sigma
-    rec = ChainRecorder(len(seeds), sc.samples(plant), plant.system.n, plant.system.p)
+    rec = ChainRecorder(len(seeds), samples(plant, sc), plant.system.n, plant.system.p)
     config = run_chain_batch(plant, sc, seeds, sigma, rec, progress)
-    t = np.arange(sc.samples(plant)) * config["control_period_s"]
+    t = np.arange(samples(plant, sc)) * config["control_period_s"]
     return ChainTrace(t=t, est_valid=rec.valid, controlled=config["controlled"], config=config, **rec.out, **rec.ref)
 
 

@@ -14,7 +14,7 @@ Each kind of model has its block runner (:data:`RUNNERS`), looked up by :func:`m
 slider today. Another kind is one more entry, a function of (scenario, model, first, size) that
 returns the block's :data:`FIGURES`. Chains of carts have a batched runner
 (:func:`accfb_mujoco.simulation.chain_montecarlo.run_chain_monte_carlo`), but not yet that
-function: their runs take a ChainScenario (eps and t_max chosen by conditioning, 6 s by default),
+function: their runs take ``Scenario.for_chain`` (eps and t_max chosen by conditioning, 6 s),
 their figures are per cart and their RMS is over the second half of the run, so their entry must
 first say which cart's figures a setting reports and refuse the fields a chain does not honour.
 """
@@ -26,15 +26,14 @@ import os
 from collections.abc import Callable
 from dataclasses import replace
 
-import mujoco
 import numpy as np
 
 from ..numerics.metrics import in_rms_window
 from ..numerics.statistics import SIGNALS, RunRms, block_signals
 from ..simulation import messages
 from ..simulation.loop import noise_sigma, run_batch
-from ..simulation.montecarlo import BLOCK_RUNS  # a task's runs at most, as accfb-mc's blocks
-from ..simulation.plant import ModelError, SliderPlant, check_model_files, load_plant
+from ..simulation.montecarlo import BLOCK_RUNS  # a model of at most BLOCK_RUNS runs, as accfb-mc
+from ..simulation.plant import ModelError, Plant, load_plant
 from ..simulation.scenario import Scenario, control_steps
 
 DIVERGED = "diverged (1 = yes)"
@@ -48,17 +47,15 @@ TASK_SECONDS = 1.5  # a task's aim: long enough that scheduling (a few ms a task
 
 
 def model_kind(path: str | os.PathLike | None) -> str:
-    """ "slider" for a model of one joint (the slider path checks it further), "chain" for more joints."""
-    if path is None:
+    """ "slider" for a plant of one cart with one accelerometer (``Plant.scalar``), "chain" for any other.
+
+    A model that is refused is called "slider": the slider path gives its one-line refusal (the
+    same model checks for every model; the file is compiled once, see ``plant.compiled_model``).
+    """
+    try:
+        return "slider" if load_plant(path).scalar else "chain"
+    except ModelError:
         return "slider"
-    path = os.fsdecode(path)
-    check_model_files(path)
-    with messages.held():
-        try:
-            joints = mujoco.MjModel.from_xml_path(path).njnt
-        except Exception:  # the slider path gives its own message for a file that does not compile
-            return "slider"
-    return "slider" if joints <= 1 else "chain"
 
 
 def runner_for(kind: str, path) -> Callable:
@@ -79,16 +76,8 @@ def block_runs(scenario: Scenario, timestep: float, runs: int) -> int:
     return int(min(runs, BLOCK_RUNS, max(1, np.ceil(TASK_SECONDS / per_run))))
 
 
-def blocks(runs: int, size: int) -> list[tuple[int, int]]:
-    """(first run, number of runs) of each block of at most ``size`` runs, as even as possible."""
-    count = -(-runs // size)
-    sizes = [runs // count + (1 if i < runs % count else 0) for i in range(count)]
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int)
-    return [(int(f), s) for f, s in zip(starts, sizes, strict=True)]
-
-
 @functools.lru_cache(maxsize=8)
-def _single(model: str | None) -> SliderPlant:
+def _single(model: str | None) -> Plant:
     return load_plant(model)
 
 
@@ -100,13 +89,13 @@ def _sigma(scenario: Scenario, model: str | None) -> float:
 _batch: dict = {}  # the last batched plant, by (model, size): blocks of a setting share one size
 
 
-def _plant(model: str | None, size: int) -> SliderPlant:
+def _plant(model: str | None, size: int) -> Plant:
     if size == 1:
         return _single(model)
     key = (model, size)
     if key not in _batch:
         _batch.clear()  # one at a time: a model of 1000 sliders holds about 150 MB
-        _batch[key] = load_plant(model, n_sliders=size)
+        _batch[key] = load_plant(model, n_runs=size)
     return _batch[key]
 
 
