@@ -8,12 +8,17 @@ from pathlib import Path
 import pytest
 from commands import call, entry_main
 
+from accfb_mujoco.model_files import model_file
 from accfb_mujoco.simulation.plant import default_model_path
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "docs" / "example" / "slider_log.csv"
 
 # (command, extra arguments, the output option, the input it names: "model" or "data")
 CASES = [
+    ("accfb-sim", ["--duration", "0.3"], "--out", "model"),
+    ("accfb-mc", ["--runs", "2", "--duration", "0.3"], "--out", "model"),
+    ("accfb-sim", ["--duration", "1.2", "--chain"], "--out", "model"),
+    ("accfb-mc", ["--runs", "2", "--duration", "1.2", "--chain"], "--out", "model"),
     ("accfb-sweep", ["--snr", "20", "--runs", "2", "--duration", "0.3", "--scheduler", "none"], "--out", "model"),
     ("accfb-sweep", ["--snr", "20", "--runs", "2", "--duration", "0.3", "--scheduler", "none"], "--results", "model"),
     ("accfb-compare", ["--seeds", "2"], "--out", "model"),
@@ -26,7 +31,8 @@ CASES = [
 def test_an_output_naming_an_input_is_refused_and_the_input_kept(tmp_path, capsys, command, extra, option, source):
     suffix = ".parquet" if option == "--results" else ".rrd"
     model = tmp_path / f"model{suffix}"  # an MJCF file named like an output: MuJoCo reads it by content
-    shutil.copy(default_model_path(), model)
+    shutil.copy(model_file("chain2") if "--chain" in extra else default_model_path(), model)
+    extra = [a for a in extra if a != "--chain"]
     before = model.read_bytes()
     if option == "--out-csv":
         model = model.rename(tmp_path / "model.csv")
@@ -47,3 +53,15 @@ def test_two_outputs_naming_one_file_are_refused(tmp_path, capsys):
         capsys,
     )
     assert code == 2 and len(err) == 1, err
+
+
+@pytest.mark.parametrize("command", ["accfb-mc", "accfb-compare"])
+def test_a_model_not_named_xml_runs_everywhere(tmp_path, capsys, command):
+    """MjSpec.from_file picks its decoder by the suffix; the batched models are built from the text instead."""
+    model = tmp_path / "slider.mjcf"
+    shutil.copy(default_model_path(), model)
+    extra = ["--runs", "2", "--duration", "0.3"] if command == "accfb-mc" else ["--seeds", "2"]
+    code, text, err = call(
+        entry_main(command), [*extra, "--model", str(model), "--out", str(tmp_path / "o.rrd")], capsys
+    )
+    assert code == 0 and "wrote" in text and not err, err

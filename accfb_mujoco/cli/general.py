@@ -35,7 +35,7 @@ from ..simulation.plant import (
     Plant,
 )
 from ..simulation.scenario import CHAIN_DURATION, Scenario, SettingError, control_steps
-from .common import UsageError, check_writable
+from .common import UsageError, check_not_inputs, check_writable
 from .inputs import option_of, scenario
 from .progress import ProgressBar
 
@@ -188,6 +188,7 @@ def run_general(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
     _build_estimator(args, plant, sc)
     out = Path(args.out) if args.out else Path(args.out_dir) / f"{Path(args.model).stem}.rrd"
     check_writable(out)
+    check_not_inputs({"--out": out}, {"--model": args.model})
     tr = run_chain(plant, sc)
     chain_recording.write(tr, out)
     s = summary(tr)
@@ -239,6 +240,7 @@ def run_general_mc(args, parser, argv, plant: Plant) -> str:
     _build_estimator(args, plant, sc)
     out = Path(args.out)
     check_writable(out)
+    check_not_inputs({"--out": out}, {"--model": args.model})
     bar = ProgressBar(f"{args.runs} runs")
     result, traces = run_chain_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
     bar.close()

@@ -30,6 +30,7 @@ from .common import (
     check_connect_timeout,
     check_memory_mc,
     check_memory_split_mc,
+    check_not_inputs,
     check_scenarios,
     check_workers,
     check_writable,
@@ -194,6 +195,7 @@ def mc_main(argv: list[str] | None = None) -> int:
         out = Path(args.out)
         check_out_name(out)
         check_writable(out)
+        check_not_inputs({"--out": out}, {"--model": args.model})
         bar = ProgressBar(f"{args.runs} runs")
         if split:
             from ..sweeps.engine import EngineError, open_engine

@@ -29,6 +29,7 @@ from .common import (
     Parser,
     UsageError,
     check_memory_sim,
+    check_not_inputs,
     check_scenarios,
     check_writable,
     finite,
@@ -230,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
         for _, out, _ in jobs:
             check_out_name(out)
             check_writable(out)
+        outs = {("--out" if len(jobs) == 1 else f"--out-dir file {out.name}"): out for _, out, _ in jobs}
+        check_not_inputs(outs, {"--model": args.model})
         results = {}
         for label, out, sc in jobs:
             _, steps, _ = control_steps(sc, plant.params.timestep)

@@ -705,7 +705,8 @@ def check_model_files(path: str, _seen: frozenset = frozenset()) -> None:
         raise ModelError(f"{path}: an <include> includes itself, directly or through other files")
     _seen = _seen | {real}
     try:
-        root = ET.parse(path).getroot()
+        with open(path, "rb") as f:
+            root = ET.fromstring(f.read())  # one feed: ET.parse's 64 kB feeds are quadratic on one huge token
     except (ET.ParseError, OSError, ValueError):
         return  # MuJoCo's parser gives the clearer message
     folder = os.path.dirname(path)
@@ -789,6 +790,21 @@ def compiled_model(path: str) -> mujoco.MjModel:
     return model
 
 
+def _spec(path: str) -> mujoco.MjSpec:
+    """The MjSpec of the MJCF file at ``path``, whatever its name ends with.
+
+    ``MjSpec.from_file`` picks its decoder by the suffix and refuses a file not named ``.xml``
+    that ``MjModel.from_xml_path`` compiles; such a file is parsed from its text, with its folder
+    as the model's folder (for its assets).
+    """
+    if path.lower().endswith(".xml"):
+        return mujoco.MjSpec.from_file(path)
+    with open(path, encoding="utf-8") as f:
+        spec = mujoco.MjSpec.from_string(f.read())
+    spec.modelfiledir = os.path.dirname(os.path.abspath(path))
+    return spec
+
+
 def replicate(path: str, n: int) -> mujoco.MjSpec:
     """An MjSpec holding ``n`` independent copies of the slider of the MJCF file at ``path``.
 
@@ -799,9 +815,9 @@ def replicate(path: str, n: int) -> mujoco.MjSpec:
     """
     if n < 1:
         raise ValueError(f"need at least one slider, got {n}")
-    parent = mujoco.MjSpec.from_file(path)
+    parent = _spec(path)
     parent.copy_during_attach = True
-    block = mujoco.MjSpec.from_file(path)
+    block = _spec(path)
     for key in list(block.keys):
         block.delete(key)
     for element in list(block.worldbody.geoms) + list(block.worldbody.lights):
