@@ -82,7 +82,8 @@ def test_equations_general_refuses_what_it_does_not_do(args, option, tmp_path, c
 
 def test_chain_sim_with_dropped_samples_stays_exact_noise_free(tmp_path, capsys):
     """5 % of chain2's samples dropped from the start, noise-free: predicted through the model (before
-    eps, by the first window's own young solution), so the estimate stays exact (README: 6e-9 m)."""
+    eps, from a fit to the read samples, numerics/dropout.py), so the estimate stays exact: 1.9e-12 m
+    (9.2e-10 m with the first window's young solution, before)."""
     out = tmp_path / "drop.rrd"
     assert (
         sim_main(["--model", CHAIN2, "--drop-rate", "0.05", "--duration", "1.2", "--seed", "4", "--out", str(out)]) == 0
@@ -94,7 +95,7 @@ def test_chain_sim_with_dropped_samples_stays_exact_noise_free(tmp_path, capsys)
     _, y = rec["measurement/accel2/measured"]
     assert np.isnan(y).sum() == rec.config["dropped_samples"][0]
     for j in ("slide1", "slide2"):
-        assert np.max(np.abs(rec[f"state/{j}/position_error/error"][1])) <= 1e-7
+        assert np.max(np.abs(rec[f"state/{j}/position_error/error"][1])) <= 2e-11
 
 
 def test_chain_sim_with_a_bias_estimates_it(tmp_path, capsys):
@@ -127,11 +128,10 @@ def test_noise_streams_of_several_accelerometers_are_independent():
     assert not np.array_equal([d0.draw()[0] for _ in range(40)], [d1.draw()[0] for _ in range(40)])
 
 
-def test_drops_before_the_first_estimate_are_predicted_through_the_young_window():
+def test_drops_before_the_first_estimate_are_predicted_through_the_model():
     """Open loop, two accelerometers on three carts, random held forces, 10 % drops from sample 1 on:
-    the first window's own young solution predicts them. Its rounding (cond P up to 1e28 at a few
-    samples old) limits this to 9e-7 m here; from sample 100 on, 9e-10 m. A held sample costs
-    about 1e-3 m (chain2's closed loop: 8e-4 m)."""
+    predicted from a fit to the read samples (numerics/dropout.py; the few samples of the run's start
+    are held, then found exactly). Measured 2.3e-10 m (the first window's young solution: 7.4e-7 m)."""
     M, Kc = np.diag([1.0, 0.7, 0.4]), np.array([[5.0, -2, 0], [-2, 3, -1], [0, -1, 1]])
     sys = from_mechanical(M, 0.1 * Kc, Kc, [1, 0, 0], [[0, 1, 0], [0, 0, 1]])
     h, runs = 2e-3, 2
@@ -150,7 +150,7 @@ def test_drops_before_the_first_estimate_are_predicted_through_the_young_window(
         u = rng.normal(size=runs)
         x, u_prev = x @ Phi.T + u[:, None] * Gamma, u
     assert est.dropped.min() > 100
-    assert worst <= 1e-5
+    assert worst <= 2.5e-9
 
 
 # --- chains: the Monte Carlo ------------------------------------------------------------------------

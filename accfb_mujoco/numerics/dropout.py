@@ -1,139 +1,243 @@
-"""Dropped samples: a non-finite y is never integrated; its z is predicted through the plant model.
+r"""Dropped samples: one repair, from the plant model, for every estimator.
 
-From the latest estimate when there is one; before the first estimate, from the two previous
-samples. The second sample of a run, with one sample before it, is held and then corrected in
-the moments once the third arrives (if the third is dropped too, the hold stays uncorrected: a
-limitation, of probability P^2 at drop rate P). Drops are counted per run in
+A non-finite sample is never integrated: it is predicted through the model. Every estimator works
+on the continuous part of its samples, z = y - D u (the sample less the force it feeds straight
+through), and z = C X with X the state the estimator knows, a constant accelerometer bias
+included when it estimates one. Sampled with the force held over each interval,
+
+.. math::
+    X_{i+1} = \Phi(h_i) X_i + \Gamma(h_i) u_i, \qquad z_i = C X_i .
+
+A dropped z is predicted
+
+* from the latest estimate of X (bias included), propagated over the intervals since it;
+* before the first estimate, from the read samples so far: X is fitted to them by least squares,
+  exact for the model. While they do not determine it yet (the second sample of a run; with a
+  bias state, the second and third), the dropped sample holds the previous value and is marked
+  pending. As soon as the read samples determine X, every pending sample is found exactly and its
+  correction handed to the estimator (:meth:`DropoutRepair.record` returns them), which adds its
+  share to its moments.
+
+So noise-free, a dropped sample costs nothing but rounding, with or without a bias state.
+
+The estimator calls :meth:`DropoutRepair.fill` at a sample with non-finite entries, and
+:meth:`DropoutRepair.record` at every sample that gives no estimate (and while a sample is
+pending); :meth:`DropoutRepair.clear` once it has an estimate again. Drops are counted per run in
 :attr:`DropoutRepair.dropped`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
-from .quadrature import shift, zoh_step
-from .runs import kept
-from .windows import WindowBank
+# The status of a kept sample's outputs: read; dropped and found from the read ones (exact for the
+# model); dropped and held (pending); dropped and predicted from an estimate. Only read outputs
+# enter a fit.
+READ, EXACT, HELD, PREDICTED = 0, 1, 2, 3
+MAX_KEPT = 100_000  # samples kept while one is pending; past this the pending ones stay as held
+# The state is fitted only to read samples whose rows are at most this badly conditioned (a young
+# run's few samples are not: its dropped samples are then held). A sample's rounding then costs
+# at most about 1e-16 COND_MAX relative.
+COND_MAX = 1e8
+LS_SAMPLES = 256  # the latest read samples a prediction fits (more cost more, predict no better)
 
 
 class DropoutRepair:
-    """Replaces dropped samples of ``n_runs`` runs of the plant (a, b); weights from ``quadrature``."""
+    """Predicts the dropped samples of ``n_runs`` runs of X' = A X + B u, z = C X.
 
-    def __init__(self, a: float, b: float, quadrature, n: int, n_runs: int) -> None:
-        self.a, self.b = a, b
-        self._quad = quadrature
-        self._n = n
-        self.dropped = np.zeros(n_runs, dtype=int)  # non-finite samples replaced, per run
-        self.bad = np.zeros(n_runs, dtype=bool)  # the latest sample was dropped
-        self.bad_any = False
-        self._none_bad = self.bad
-        self._backfill: tuple | None = None  # a held second sample, to correct with the third
-        self.holding = False  # a held second sample waits for the next
-        # (z, v, h): the sample before the previous, the force held from it to the previous one,
-        # and that interval's length
-        self._history: tuple = (None, None, None)
+    Parameters
+    ----------
+    step : callable
+        ``step(h)`` -> (Phi, Gamma) of the zero-order hold over h s, shapes (nx, nx) and (nx,).
+    C : array, shape (p, nx)
+        The continuous part of the p outputs, z = C X.
+    n_runs : int
+        Runs estimated at once; every array here has them along its first axis.
+    """
 
-    def continuous_part(self, t, y, v, t_prev, z_prev, last) -> np.ndarray:
-        """z = y - v, with dropped (non-finite) samples predicted through the plant model.
+    def __init__(self, step: Callable[[float], tuple[np.ndarray, np.ndarray]], C, n_runs: int) -> None:
+        self._step = step
+        self.C = np.atleast_2d(np.asarray(C, dtype=float))
+        self.p, self.nx = self.C.shape
+        self.n_runs = n_runs
+        self.dropped = np.zeros(n_runs, dtype=int)  # samples with a non-finite entry, per run
+        self.pending = False  # a held sample waits to be found exactly
+        self.kept = False  # samples are kept (call clear() once an estimate exists and nothing is pending)
+        self._zoh: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        # the kept samples, in time order: (t, h since the previous sample, z (R, p), u (R,), status (R, p))
+        self._samples: list[tuple] = []
+        self._status: tuple | None = None  # (t, status) of the sample fill() took last
 
-        With an estimate (``last``), its state is propagated over the interval. Before the first
-        estimate, the state at the previous sample is reconstructed from the two previous values
-        of z (exact for the model, like the exact-zoh quadrature) and propagated; after a single
-        previous sample, z is held.
+    def zoh(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Phi, Gamma) over h s, computed once per interval length."""
+        got = self._zoh.get(h)
+        if got is None:
+            if len(self._zoh) >= 256:  # irregular times: keep the memory bounded
+                self._zoh.clear()
+            got = self._zoh[h] = self._step(h)
+        return got
+
+    def fill(self, t: float, h: float | None, z: np.ndarray, u: np.ndarray, anchor: tuple | None) -> np.ndarray:
+        """z (n_runs, p) at t with its non-finite entries predicted; a new array.
+
+        ``h``: s since the previous sample (None at the first); ``u``: (n_runs,) force held over
+        that interval. ``anchor``: (t_a, X_a) the latest estimate of the state, X_a of shape
+        (nx, n_runs) at time t_a, or None before the first.
         """
-        z = y - v
         bad = ~np.isfinite(z)
-        self.bad = bad
-        self.bad_any = bool(bad.any())
-        if self.bad_any:
-            if z_prev is None:
-                raise ValueError("the first sample of a run must be finite: nothing to hold or predict from")
-            self.dropped += bad
-            z = z.copy()
-            z[bad] = self._predict(t, v, t_prev, z_prev, last)[bad]
-            if last is None and self._history[0] is None:  # the second sample: held for now
-                self._backfill = (t, bad.copy(), z.copy(), v.copy(), t - t_prev)
-                self.holding = True
+        if h is None:
+            raise ValueError("the first sample of a run must be finite: nothing to hold or predict from")
+        self.dropped += bad.any(axis=1)
+        z = np.array(z, dtype=float)
+        status = np.where(bad, PREDICTED, READ)
+        if anchor is not None:
+            z[bad] = self._from_anchor(anchor, t, h, u)[bad]
+        else:
+            for r in np.flatnonzero(bad.any(axis=1)):
+                got = self._reconstruct(r, h, u[r])
+                if got is None:  # the read samples do not determine X yet: hold, find it later
+                    z[r, bad[r]] = self._samples[-1][2][r, bad[r]]
+                    status[r, bad[r]] = HELD
+                    self.pending = True
+                else:
+                    z[r, bad[r]] = got[bad[r]]
+                    status[r, bad[r]] = EXACT
+        self._status = (t, status)
         return z
 
+    def record(self, t: float, h: float | None, z: np.ndarray, u: np.ndarray) -> list[tuple]:
+        """Keep the sample at t (z (n_runs, p) as filled, u (n_runs,) held over the h s before it).
+
+        Returns the corrections of pending samples that this one resolves: a list of
+        (t_before, t_i, t_after, delta), delta of shape (n_runs, p) the exact z at t_i less the
+        held one (0 in the other runs), t_before and t_after the neighbouring sample times.
+        """
+        filled, self._status = self._status, None
+        status = filled[1] if filled is not None and filled[0] == t else np.full(z.shape, READ)
+        self._samples.append((t, h, np.array(z, dtype=float), np.array(u, dtype=float).reshape(-1), status))
+        self.kept = True
+        if not self.pending or not (status == READ).any():
+            return []
+        if len(self._samples) > MAX_KEPT:  # give up: the held samples stay as they are
+            self.pending = False
+            return []
+        return self._resolve()
+
     def clear(self) -> None:
-        """The latest sample was read in every run (the caller checked): nothing to replace."""
-        self.bad, self.bad_any = self._none_bad, False
+        """An estimate exists and nothing is pending: the kept samples are no longer needed."""
+        if not self.pending:
+            self._samples = []
+            self.kept = False
 
-    def pending(self, t: float) -> bool:
-        """A held second sample waits for this, the sample after it."""
-        return self._backfill is not None and self._backfill[0] < t
+    def _from_anchor(self, anchor: tuple, t: float, h: float, u: np.ndarray) -> np.ndarray:
+        """C X at t, X propagated from the anchor over the kept intervals after it and the latest one."""
+        t_a, X = anchor
+        for t_i, h_i, _, u_i, _ in self._samples:
+            if t_i > t_a:
+                Phi, Gamma = self.zoh(h_i)
+                X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * u_i
+        Phi, Gamma = self.zoh(h)
+        X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * u
+        return self._output(X)
 
-    def mend(self, t, z, v, t_prev, z_prev, bank: WindowBank, starts) -> np.ndarray:
-        """The second sample of a run was held; with the third, find it exactly and mend the moments.
+    def _output(self, X: np.ndarray) -> np.ndarray:
+        """C X, (n_runs, p) from X (nx, n_runs), summed over the states in order."""
+        C = self.C
+        z = C[:, 0, None] * X[0]
+        for j in range(1, self.nx):
+            z = z + C[:, j, None] * X[j]
+        return z.T
 
-        From z at the first and third samples and the two held forces, the model gives the state
-        at the first sample, hence the true z at the second. Its share in each window's moments
-        is linear (right end of the first interval, left end of the second), so the difference
-        is added once. Returns z at the second sample, corrected where it could be.
+    def _rows(self, r: int, used: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """obs X_origin = zfree for run r, origin = used[0]: the rows C Phi(origin -> i) of the read
+        outputs of the kept samples ``used`` (ascending), and their z less the forced response from
+        zero at the origin under the held forces."""
+        origin = used[0]
+        P, xf = np.eye(self.nx), np.zeros(self.nx)  # Phi(origin -> i) and the forced response at i
+        obs, zfree, wanted = [], [], set(used)
+        for i in range(origin, used[-1] + 1):
+            if i > origin:
+                _, h_i, _, u_i, _ = self._samples[i]
+                Phi, Gamma = self.zoh(h_i)
+                P, xf = Phi @ P, Phi @ xf + Gamma * u_i[r]
+            if i in wanted:
+                rows = self._samples[i][4][r] == READ
+                obs.append(self.C[rows] @ P)
+                zfree.append(self._samples[i][2][r, rows] - self.C[rows] @ xf)
+        return np.concatenate(obs), np.concatenate(zfree)
+
+    def _state(self, r: int, before: int | None = None) -> tuple[int, np.ndarray] | None:
+        """(origin, X at the origin sample, shape (nx, 1)) for run r, the least-squares fit of the
+        model to the latest LS_SAMPLES read samples (all of them back to one before sample
+        ``before``, when given); None while they do not determine X well (cond > COND_MAX).
+
+        Exact noise-free. Under noise, a fit to many samples predicts a dropped one within about
+        the noise; an exact solve from the fewest (two, or three with a bias state) would
+        extrapolate it, amplified several times, and predicted samples would compound it.
         """
-        _, bad, z1_held, v01, h1 = self._backfill
-        self._backfill, self.holding = None, False
-        fix = bad & ~self.bad  # the third sample itself must have been read
-        z0 = self._history[0]
-        if z0 is None or not fix.any():
-            return z_prev
-        a, b = self.a, self.b
-        C = np.array([b, a])
-        Phi1, Gamma1 = zoh_step(a, b, h1)
-        h2 = t - t_prev
-        Phi2, Gamma2 = zoh_step(a, b, h2)
-        # z2 = C (Phi2 (Phi1 X0 + Gamma1 v01) + Gamma2 v12), with z0 = C X0
-        X0 = state_from_two(C, Phi2 @ Phi1, np.atleast_1d(z0), z - (C @ Phi2 @ Gamma1) * v01 - (C @ Gamma2) * v)
-        z1 = np.einsum("j,jr->r", C @ Phi1, X0) + (C @ Gamma1) * v01
-        delta = np.where(fix, z1 - z1_held, 0.0)
-        n = self._n
-        _, beta1, _ = self._quad.weights(h1, n)
-        alpha2, _, _ = self._quad.weights(h2, n)
-        for j, t_start in enumerate(starts):
-            if t_start is None:
+        read = [i for i, s in enumerate(self._samples) if (s[4][r] == READ).any()]
+        first = max(0, len(read) - LS_SAMPLES)
+        if before is not None:
+            earlier = [j for j, i in enumerate(read) if i < before]
+            if not earlier:
+                return None
+            first = min(first, earlier[-1])
+        used = read[first:]
+        if sum(int((self._samples[i][4][r] == READ).sum()) for i in used) < self.nx:
+            return None
+        obs, zfree = self._rows(r, used)
+        sv = np.linalg.svd(obs, compute_uv=False)
+        if not (sv[-1] > 0 and sv[0] <= COND_MAX * sv[-1]):
+            return None
+        return used[0], np.linalg.lstsq(obs, zfree, rcond=None)[0][:, None]
+
+    def _propagate(self, r: int, origin: int, X: np.ndarray, to: int) -> np.ndarray:
+        """X (nx, 1) at sample ``origin`` of run r carried to kept sample ``to``."""
+        for m in range(origin + 1, to + 1):
+            _, h_m, _, u_m, _ = self._samples[m]
+            Phi, Gamma = self.zoh(h_m)
+            X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * u_m[r]
+        return X
+
+    def _reconstruct(self, r: int, h: float, u_r: float) -> np.ndarray | None:
+        """z (p,) of run r at the sample after the kept ones, exact for the model; None if undetermined."""
+        got = self._state(r)
+        if got is None:
+            return None
+        origin, X = got
+        X = self._propagate(r, origin, X, len(self._samples) - 1)
+        Phi, Gamma = self.zoh(h)
+        X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * u_r
+        return self._output(X)[0]
+
+    def _resolve(self) -> list[tuple]:
+        """Find the held samples of every run whose read samples now determine X."""
+        samples = self._samples
+        deltas: dict[int, np.ndarray] = {}
+        still = False
+        for r in range(self.n_runs):
+            # held outputs of earlier samples (one of the latest stays pending until the next)
+            held = [i for i, s in enumerate(samples[:-1]) if (s[4][r] == HELD).any()]
+            still |= bool((samples[-1][4][r] == HELD).any())
+            if not held:
                 continue
-            if t_start < t_prev:  # z1 closed its first interval and opened its second
-                share = shift(t_prev - h1 - t_start, n) @ beta1 + shift(t_prev - t_start, n) @ alpha2
-            else:  # a window that started at the held sample: z1 opened its first interval
-                share = shift(0.0, n) @ alpha2
-            bank.add_to_y(j, delta, share)
-        return np.where(fix, z1, z_prev)  # so that later predictions start from it
-
-    def record(self, z_prev, v, h: float) -> None:
-        """Keep the previous sample, the force held since, and the interval, for the next prediction.
-
-        z_prev and v are per-run values (:mod:`.runs`): floats for a single run, else arrays. Only
-        a prediction without an estimate, or a held sample's mend, reads them: the caller records
-        after the samples that gave no estimate and while a sample is held.
-        """
-        self._history = (z_prev, kept(v), h)
-
-    def _predict(self, t, v, t_prev, z_prev, last) -> np.ndarray:
-        a, b = self.a, self.b
-        Phi, Gamma = zoh_step(a, b, t - t_prev)
-        if last is not None:
-            X = np.stack([last.x, last.xdot])  # the latest estimate, at t_prev
-            offset = last.bias if last.bias is not None else 0.0
-        else:
-            z2, v2, h2 = self._history
-            if z2 is None:
-                return z_prev  # one sample so far: hold
-            z2, v2 = np.atleast_1d(z2), np.atleast_1d(v2)
-            C = np.array([b, a])
-            Phi2, Gamma2 = zoh_step(a, b, h2)
-            # the state at t_prev - h2 from z there and at t_prev, then at t_prev
-            X2 = state_from_two(C, Phi2, z2, z_prev - (C @ Gamma2) * v2)
-            X = np.einsum("ij,jr->ir", Phi2, X2) + Gamma2[:, None] * v2
-            offset = 0.0
-        X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * v
-        return b * X[0] + a * X[1] + offset
-
-
-def state_from_two(C: np.ndarray, Phi: np.ndarray, z_a: np.ndarray, z_b_free: np.ndarray) -> np.ndarray:
-    """[x, xdot] at sample a, shape (2, n_runs), from z_a = C X and z_b_free = C Phi X.
-
-    ``z_b_free`` is z at a later sample less the held forces' share, and Phi propagates the state
-    from a to b. einsum keeps each run's arithmetic independent of the batch size.
-    """
-    return np.einsum("ij,jr->ir", np.linalg.inv(np.array([C, C @ Phi])), np.stack([z_a, z_b_free]))
+            got = self._state(r, before=held[0])
+            if got is None:
+                still = True
+                continue
+            origin, X = got
+            at = origin
+            for i in held:
+                X = self._propagate(r, at, X, i)
+                at = i
+                status = samples[i][4][r]
+                mask = status == HELD
+                exact = self._output(X)[0]
+                delta = deltas.setdefault(i, np.zeros((self.n_runs, self.p)))
+                delta[r, mask] = exact[mask] - samples[i][2][r, mask]
+                samples[i][2][r, mask] = exact[mask]
+                status[mask] = EXACT
+        self.pending = still
+        return [(samples[i - 1][0], samples[i][0], samples[i + 1][0], d) for i, d in sorted(deltas.items())]

@@ -47,7 +47,7 @@ import numpy as np
 
 from .config import ESTIMATE_FIELDS, FADE_FRACTION, Estimate, EstimatorConfig, per_run
 from .dropout import DropoutRepair
-from .quadrature import make_quadrature
+from .quadrature import make_quadrature, shift, zoh_step
 from .runs import all_finite, array, kept, values
 from .schedule import Schedule
 from .tables import AgeTables, StepMatrices
@@ -93,11 +93,12 @@ class AlgebraicEstimator:
         self.n_runs = n_runs
         eq = cfg.equations
         self._mats = mats = StepMatrices(eq, self.a, self.b)
+        self._i_bias = eq.index("beta") if "beta" in eq.unknowns else None
         n, W, u = mats.n, cfg.windows, mats.n_unknowns
         self._quad = make_quadrature(cfg.quadrature, self.a, self.b)
         self._schedule = Schedule(cfg)
         self._bank = WindowBank(W, n_runs, n, u)
-        self._repair = DropoutRepair(self.a, self.b, self._quad, n, n_runs)
+        self._repair = slider_repair(self.a, self.b, self._i_bias is not None, n_runs)
         self._tabled = tabled  # tables wanted, and the grid uniform so far
         self._tables: AgeTables | None = None
         self._series = None  # a SeriesMatrices while estimate_series runs (:mod:`.series`)
@@ -108,13 +109,13 @@ class AlgebraicEstimator:
         self._S = np.empty((W, 2 * n + u, (3 + 2 * n) * (2 if self._bank.single else 1)))  # gathered, stored()
         self._unknowns = tuple(eq.index(name) for name in ("x_int", "x", "xdot", "x0", "xdot0"))
         self._pick = operator.itemgetter(*self._unknowns)  # gamma's rows of those unknowns, in one call
-        self._i_bias = eq.index("beta") if "beta" in eq.unknowns else None
         self._single = n_runs == 1  # per-run values are floats (:mod:`.runs`)
         self._finite = isfinite if n_runs == 1 else all_finite
         self._nan = float("nan") if n_runs == 1 else np.full(n_runs, np.nan)
         self._zero = 0.0 if n_runs == 1 else np.zeros(n_runs)
         self._run_x0: tuple | None = None  # frozen when window 0 first ends
-        self._last: tuple | None = None  # the latest estimate (per-run values)
+        self._last: tuple | None = None  # the latest estimate (per-run values), at time _t_last
+        self._t_last: float | None = None
         self._t_prev: float | None = None
         self._z_prev = None
 
@@ -185,8 +186,6 @@ class AlgebraicEstimator:
         z = y - v
         if not self._finite(z):  # a dropped sample, or a bad force
             z = self._continuous_part(t, y, v)
-        elif repair.bad_any:
-            repair.clear()
         series = self._series
         if series is not None:
             series = series.step()
@@ -194,6 +193,7 @@ class AlgebraicEstimator:
         if t_prev is None:  # the first sample starts window 0
             self._schedule.first(t)
             self._bank.open(0, self._zero)
+            repair.record(t, None, self._column(z), array(v, self.n_runs))
             self._t_prev, self._z_prev = t, z
             return None
 
@@ -205,11 +205,16 @@ class AlgebraicEstimator:
         else:
             S = self._step_matrices(t, h, series)
         self._bank.step(z_prev, z, v, S, None if self._single else self._read())
-        if repair.holding and repair.pending(t):
-            z_prev = self._mend(t, z, v, t_prev, z_prev)
+        if repair.pending or self._schedule.supplied is None:  # what predictions may need (:mod:`.dropout`)
+            mends = repair.record(t, h, self._column(z), array(v, self.n_runs))
+            if mends:
+                self._mend(mends, z)
+        elif repair.kept:
+            repair.clear()
 
         estimate = self._estimate()
-        self._last = estimate
+        if estimate is not None:
+            self._last, self._t_last = estimate, t
         due = self._schedule.due
         if due:  # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
             for j, restart in due:
@@ -217,8 +222,6 @@ class AlgebraicEstimator:
                     self._restart(j, t, estimate)
                 else:
                     self._open(j, t, estimate)
-        if estimate is None or repair.holding:  # what the next sample's prediction may need (:mod:`.dropout`)
-            repair.record(z_prev, v, h)
         self._t_prev, self._z_prev = t, z
         return estimate
 
@@ -226,10 +229,18 @@ class AlgebraicEstimator:
         """z of a sample with dropped reads, predicted through the model (:mod:`.dropout`)."""
         if not all_finite(v):
             raise ValueError("the force v must be finite: only samples of y may be dropped")
-        R = self.n_runs
-        last = None if self._last is None else self.as_estimate(self._last)
-        z_prev = None if self._z_prev is None else array(self._z_prev, R)
-        return values(self._repair.continuous_part(t, array(y, R), array(v, R), self._t_prev, z_prev, last))
+        R, last = self.n_runs, self._last
+        anchor = None
+        if last is not None:  # the latest estimate of the state [x, xdot(, bias)]
+            state = [last[1], last[2]] + ([last[8]] if self._i_bias is not None else [])
+            anchor = (self._t_last, np.stack([array(s, R) for s in state]))
+        h = None if self._t_prev is None else t - self._t_prev
+        z = self._repair.fill(t, h, self._column(array(y, R) - array(v, R)), array(v, R), anchor)
+        return values(z[:, 0])
+
+    def _column(self, z) -> np.ndarray:
+        """Per-run values of z as the repair takes them, (n_runs, 1)."""
+        return array(z, self.n_runs)[:, None]
 
     def _restart(self, j: int, t: float, estimate) -> None:
         """Slot j is t_max old: its window restarts at t (the paper's time reset)."""
@@ -308,14 +319,29 @@ class AlgebraicEstimator:
             return self._series.G(j)
         return self._G[j]
 
-    def _mend(self, t: float, z, v, t_prev: float, z_prev):
-        """The held second sample corrected in the moments (:mod:`.dropout`); the windows solved again."""
-        R, sch, bank = self.n_runs, self._schedule, self._bank
-        z_prev = self._repair.mend(t, array(z, R), array(v, R), t_prev, array(z_prev, R), bank, sch.start)
+    def _mend(self, mends: list, z) -> None:
+        """Held samples found exactly (:mod:`.dropout`): their corrections added to the moments, the
+        windows solved again.
+
+        z_i enters a window's moments through the quadrature of the interval it closes (its beta
+        weights) and of the one it opens (alpha), each shifted to the window's time: linear in z_i,
+        so the correction delta adds share * delta once.
+        """
+        sch, bank, n = self._schedule, self._bank, self._mats.n
+        for t_before, t_i, t_after, delta in mends:
+            _, beta, _ = self._quad.weights(t_i - t_before, n)
+            alpha, _, _ = self._quad.weights(t_after - t_i, n)
+            for j, t_start in enumerate(sch.start):
+                if t_start is None or t_start > t_i:  # started after the sample
+                    continue
+                if t_start < t_i:  # z_i closed an interval of this window and opened the next
+                    share = shift(t_before - t_start, n) @ beta + shift(t_i - t_start, n) @ alpha
+                else:  # the window started at the sample: z_i opened its first interval
+                    share = shift(0.0, n) @ alpha
+                bank.add_to_y(j, delta[:, 0], share)
         for j, start in enumerate(sch.start):
             if start is not None:
                 bank.solve(j, self._G_of(j), z)
-        return values(z_prev)
 
     def _grid(self, h: float, oldest: int) -> AgeTables | None:
         """The tables while the grid is uniform (and the oldest window within them), else None."""
@@ -375,3 +401,21 @@ class AlgebraicEstimator:
             x0 = v0 = self._nan
         bias = self._nan if self._i_bias is None else g[self._i_bias]
         return bank.x_int_offset[j] + x_int, x, xdot, x0, v0, wx0, wv0, self._schedule.start[j], bias
+
+
+def slider_repair(a: float, b: float, bias: bool, n_runs: int) -> DropoutRepair:
+    """The dropout repair of the slider x'' = a x' + b x + v, z = y - v = b x + a x' (+ beta).
+
+    The state is [x, xdot], with the bias beta (beta' = 0) when the equation set estimates it.
+    """
+    C = [b, a, 1.0] if bias else [b, a]
+
+    def step(h: float) -> tuple[np.ndarray, np.ndarray]:
+        Phi, Gamma = zoh_step(a, b, h)
+        if not bias:
+            return Phi, Gamma
+        Phi3 = np.eye(3)
+        Phi3[:2, :2] = Phi
+        return Phi3, np.append(Gamma, 0.0)
+
+    return DropoutRepair(step, [C], n_runs)

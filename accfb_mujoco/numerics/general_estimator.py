@@ -37,10 +37,10 @@ the next oldest over the last FADE_FRACTION t_max / windows of its life. A young
 conditioned (its P_k nearly singular): eps and t_max are chosen from :func:`noise_gain` (see
 :class:`GeneralEstimatorConfig`).
 
-Dropped samples (non-finite y) are replaced by the prediction C x̂ + D_y u from the latest estimate
-propagated over the interval, and counted. Before the first estimate the first window's own young
-solution predicts (its state is poorly conditioned, its prediction of the next sample is not); a
-drop at the second sample, with one sample before it, repeats that sample.
+Dropped samples (non-finite y) are predicted through the model, bias state included, by the
+repair every estimator shares (:mod:`accfb_mujoco.numerics.dropout`): from the latest estimate
+propagated over the interval; before the first estimate, exactly from the read samples (a sample
+dropped before they determine the state is held, then corrected in the windows' moments).
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .dropout import DropoutRepair
 from .estimator import FADE_FRACTION
 from .statespace import LinearSystem, observability_matrix, with_bias, zoh
 
@@ -255,11 +256,15 @@ class GeneralEstimator:
         self._windows: list[_Window | None] = [None] * cfg.windows
         self._k = 0
         self._t0: float | None = None
-        self._u_prev: np.ndarray | None = None
-        self._last: GeneralEstimate | None = None
-        self._y_prev: np.ndarray | None = None
+        self._last: GeneralEstimate | None = None  # the latest estimate, at time _t_last
+        self._t_last: float | None = None
         self._run_x0: np.ndarray | None = None
-        self.dropped = np.zeros(n_runs, dtype=int)
+        self._repair = DropoutRepair(system.zoh, system.C, n_runs)
+
+    @property
+    def dropped(self) -> np.ndarray:
+        """Samples with a non-finite entry so far, per run."""
+        return self._repair.dropped
 
     def update(self, t: float, y: np.ndarray, u_prev: np.ndarray) -> GeneralEstimate | None:
         """Take the samples y in m/s^2, (n_runs, p) or (p,) for one run, read at t in s while u_prev in N acted."""
@@ -276,7 +281,13 @@ class GeneralEstimator:
             self._t0 = float(t)
         elif abs(float(t) - (self._t0 + self._k * self.h)) > 1e-6 * self.h:
             raise ValueError(f"samples must come every {self.h:g} s: got t = {t} s for sample {self._k}")
-        y = self._mend(y, u)
+        repair, h = self._repair, None if self._k == 0 else self.h
+        bad = ~np.isfinite(y)
+        if bad.any():
+            Dy = u[:, None] * sys.Dy
+            last = self._last
+            anchor = None if last is None else (self._t_last, last.full.T)
+            y = np.where(bad, repair.fill(float(t), h, y - Dy, u, anchor) + Dy, y)
         for w in self._windows:
             if w is None:
                 continue
@@ -286,8 +297,15 @@ class GeneralEstimator:
             self._take(w, y, u)
         if self._k == 0:
             self._windows[0] = self._start(float(t), np.zeros((self.n_runs, sys.c)), y, u)
+        if repair.pending or not any(w is not None and w.i >= self._i_eps for w in self._windows):
+            # no estimate at this sample: what predictions may need (:mod:`.dropout`)
+            for _, t_i, _, delta in repair.record(float(t), h, y - u[:, None] * sys.Dy, u):
+                self._mend(t_i, delta)
+        elif repair.kept:
+            repair.clear()
         est = self._estimate()
-        self._last = est
+        if est is not None:
+            self._last, self._t_last = est, float(t)
         # restarts (at age t_max) and the staggered first starts, after this sample's estimate
         for j, w in enumerate(self._windows):
             if w is not None and w.i >= tab.L:
@@ -299,7 +317,6 @@ class GeneralEstimator:
                 offset = est.q_int if est is not None else np.zeros((self.n_runs, sys.c))
                 self._windows[j] = self._start(float(t), offset, y, u)
         self._k += 1
-        self._u_prev, self._y_prev = u, y
         return est
 
     def _start(self, t: float, offset: np.ndarray, y: np.ndarray, u: np.ndarray) -> _Window:
@@ -316,27 +333,15 @@ class GeneralEstimator:
         z = y - np.einsum("pj,rj->rp", tab.Ca, w.xf) - u[:, None] * self.sys.Dy
         w.q += self.h * np.einsum("mp,rp->rm", tab.W[w.i], z)
 
-    def _mend(self, y: np.ndarray, u: np.ndarray) -> np.ndarray:
-        bad = ~np.isfinite(y)
-        if not bad.any():
-            return y
-        if self._y_prev is None:
-            raise ValueError("the first sample of a run must be finite: nothing to predict it from")
-        self.dropped += bad.any(axis=1)
-        last = self._last
-        first = self._windows[0]
-        if last is None and first is not None and first.i >= 1:
-            # before eps: the first window's own young solution. Its state is poorly conditioned, but
-            # the prediction C x of the next sample is not (measured: noise-free error 6e-9 m on chain2
-            # with 5 % drops, against 8e-4 m when the previous sample is held; at 25 dB no change)
-            last = self._solution(first)
-        if last is not None:
-            tab = self.tables
-            x = np.einsum("ij,rj->ri", tab.Phi, last.full) + u[:, None] * tab.Gamma
-            pred = np.einsum("pj,rj->rp", self.sys.C, x) + u[:, None] * self.sys.Dy
-        else:
-            pred = self._y_prev
-        return np.where(bad, pred, y)
+    def _mend(self, t_i: float, delta: np.ndarray) -> None:
+        """A held sample at t_i found exactly (:mod:`.dropout`): its correction delta (n_runs, p) of
+        z is added to the moments q of every window that took it (q is linear in z: q += h W_i z_i)."""
+        for w in self._windows:
+            if w is None:
+                continue
+            age = int(round((t_i - w.t_start) / self.h))
+            if 0 <= age <= w.i:
+                w.q += self.h * np.einsum("mp,rp->rm", self.tables.W[age], delta)
 
     def _solution(self, w: _Window) -> GeneralEstimate:
         tab, n, npl = self.tables, self.sys.n, self.n_plant
