@@ -31,6 +31,7 @@ import numpy as np
 
 from .estimator import Estimate, per_run
 from .quadrature import expm, make_quadrature, zoh_step
+from .samples import FIRST_SAMPLE
 
 
 def _nan(n: int) -> np.ndarray:
@@ -87,7 +88,7 @@ class DoubleIntegrator(_ModelEstimator):
             self.x = self.x + h * self.xdot + twice
             self.xdot = self.xdot + once
         elif not np.all(np.isfinite(z)):
-            raise ValueError("the first sample of a run must be finite")
+            raise ValueError(FIRST_SAMPLE)
         self._t_prev, self._z = t, z
         n = _nan(self.n_runs)
         return Estimate(self.x_int.copy(), self.x.copy(), self.xdot.copy(), n, n, n, n, 0.0)

@@ -95,25 +95,39 @@ class EstimatorConfig:
         return cls(**{"equations": PAPER, "windows": 1, **changes})
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.eps) and self.eps > 0):
-            raise ValueError(f"eps must be a finite time > 0 s, got {self.eps}")
-        if not (np.isfinite(self.t_max) and self.t_max > self.eps):
-            raise ValueError(f"t_max must be a finite time > eps = {self.eps} s, got {self.t_max}")
+        check_windows(self.eps, self.t_max, self.windows)
         if self.quadrature not in QUADRATURES:
             raise ValueError(f"quadrature must be one of {QUADRATURES}, got {self.quadrature!r}")
-        if not (isinstance(self.windows, int) and self.windows >= 1):
-            raise ValueError(f"windows must be a whole number >= 1, got {self.windows}")
-        if self.windows > 1 and (1 - FADE_FRACTION) * self.t_max / self.windows < self.eps:
-            raise ValueError(
-                f"with {self.windows} windows, t_max = {self.t_max:g} s is too short for eps = {self.eps:g} s: "
-                f"the next window must be past eps when a hand-over starts, "
-                f"so t_max must be at least {self.eps * self.windows / (1 - FADE_FRACTION):g} s"
-            )
 
     @property
     def fade(self) -> float:
         """Duration in s of the cross-fade at the end of a window's life (0 with one window)."""
-        return FADE_FRACTION * self.t_max / self.windows if self.windows > 1 else 0.0
+        return window_fade(self.t_max, self.windows)
+
+
+def check_windows(eps: float, t_max: float, windows: int) -> None:
+    """Refuse window settings the schedule (:mod:`.schedule`) cannot run, for every estimator.
+
+    eps > 0 s, t_max > eps, a whole number of windows >= 1; with N >= 2 windows, the next window
+    must be past eps when a hand-over starts: (1 - FADE_FRACTION) t_max / N >= eps.
+    """
+    if not (np.isfinite(eps) and eps > 0):
+        raise ValueError(f"eps must be a finite time > 0 s, got {eps}")
+    if not (np.isfinite(t_max) and t_max > eps):
+        raise ValueError(f"t_max must be a finite time > eps = {eps} s, got {t_max}")
+    if not (isinstance(windows, int) and windows >= 1):
+        raise ValueError(f"windows must be a whole number >= 1, got {windows}")
+    if windows > 1 and (1 - FADE_FRACTION) * t_max / windows < eps:
+        raise ValueError(
+            f"with {windows} windows, t_max = {t_max:g} s is too short for eps = {eps:g} s: "
+            f"the next window must be past eps when a hand-over starts, "
+            f"so t_max must be at least {eps * windows / (1 - FADE_FRACTION):g} s"
+        )
+
+
+def window_fade(t_max: float, windows: int) -> float:
+    """The cross-fade in s at the end of a window's life: FADE_FRACTION t_max / N (0 with one window)."""
+    return FADE_FRACTION * t_max / windows if windows > 1 else 0.0
 
 
 def per_run(value, n_runs: int) -> np.ndarray:

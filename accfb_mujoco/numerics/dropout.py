@@ -32,6 +32,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from .samples import FIRST_SAMPLE
+
 # The status of a kept sample's outputs: read; dropped and found from the read ones (exact for the
 # model); dropped and held (pending); dropped and predicted from an estimate. Only read outputs
 # enter a fit.
@@ -88,7 +90,7 @@ class DropoutRepair:
         """
         bad = ~np.isfinite(z)
         if h is None:
-            raise ValueError("the first sample of a run must be finite: nothing to hold or predict from")
+            raise ValueError(FIRST_SAMPLE)
         self.dropped += bad.any(axis=1)
         z = np.array(z, dtype=float)
         status = np.where(bad, PREDICTED, READ)

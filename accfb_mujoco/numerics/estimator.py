@@ -49,6 +49,7 @@ from .config import ESTIMATE_FIELDS, FADE_FRACTION, Estimate, EstimatorConfig, p
 from .dropout import DropoutRepair
 from .quadrature import make_quadrature, shift, zoh_step
 from .runs import all_finite, array, kept, values
+from .samples import check_force, check_time
 from .schedule import Schedule
 from .tables import AgeTables, StepMatrices
 from .windows import COLUMNS, WindowBank, stored
@@ -180,8 +181,7 @@ class AlgebraicEstimator:
         The closed loop calls this: a single run then never builds an array per sample.
         """
         t_prev = self._t_prev
-        if t_prev is not None and not t > t_prev:
-            raise ValueError(f"samples must come in increasing time: got t = {t} s after {t_prev} s")
+        check_time(t, t_prev)
         repair = self._repair
         z = y - v
         if not self._finite(z):  # a dropped sample, or a bad force
@@ -227,8 +227,7 @@ class AlgebraicEstimator:
 
     def _continuous_part(self, t: float, y, v):
         """z of a sample with dropped reads, predicted through the model (:mod:`.dropout`)."""
-        if not all_finite(v):
-            raise ValueError("the force v must be finite: only samples of y may be dropped")
+        check_force(v)
         R, last = self.n_runs, self._last
         anchor = None
         if last is not None:  # the latest estimate of the state [x, xdot(, bias)]

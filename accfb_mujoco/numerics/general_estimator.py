@@ -31,9 +31,10 @@ Cost: P_k, its pseudo-inverse and Phi_a^k depend on the age only, so they are ta
 (uniform grid); per sample and window, a run costs the forced-response update and two small
 matrix products: O(1). Everything is vectorised over runs: y has shape (n_runs, p), u (n_runs,).
 
-Windows: as the slider's estimator (:mod:`accfb_mujoco.numerics.estimator`): ``windows`` staggered
-windows restarted at age t_max, the oldest window past eps supplies the estimate, cross-faded into
-the next oldest over the last FADE_FRACTION t_max / windows of its life. A young window is poorly
+Windows: the slider estimator's schedule itself (:class:`accfb_mujoco.numerics.schedule.Schedule`):
+``windows`` staggered windows restarted at age t_max, the oldest window past eps supplies the
+estimate, cross-faded into the next oldest over the last FADE_FRACTION t_max / windows of its life;
+x(0) is the first window's, frozen when it ends. A young window is poorly
 conditioned (its P_k nearly singular): eps and t_max are chosen from :func:`noise_gain` (see
 :class:`GeneralEstimatorConfig`).
 
@@ -49,8 +50,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .config import check_windows, window_fade
 from .dropout import DropoutRepair
-from .estimator import FADE_FRACTION
+from .samples import check_force
+from .schedule import Schedule
 from .statespace import LinearSystem, observability_matrix, with_bias, zoh
 
 WEIGHTS = ("polynomial", "gramian")
@@ -90,17 +93,7 @@ class GeneralEstimatorConfig:
     bias: bool = False
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.eps) and self.eps > 0):
-            raise ValueError(f"eps must be a finite time > 0 s, got {self.eps}")
-        if not (np.isfinite(self.t_max) and self.t_max > self.eps):
-            raise ValueError(f"t_max must be a finite time > eps = {self.eps} s, got {self.t_max}")
-        if not (isinstance(self.windows, int) and self.windows >= 1):
-            raise ValueError(f"windows must be a whole number >= 1, got {self.windows}")
-        if self.windows > 1 and (1 - FADE_FRACTION) * self.t_max / self.windows < self.eps:
-            raise ValueError(
-                f"with {self.windows} windows, t_max = {self.t_max:g} s is too short for eps = {self.eps:g} s: "
-                f"t_max must be at least {self.eps * self.windows / (1 - FADE_FRACTION):g} s"
-            )
+        check_windows(self.eps, self.t_max, self.windows)
         if self.weights not in WEIGHTS:
             raise ValueError(f"weights must be one of {WEIGHTS}, got {self.weights!r}")
         if self.n_weights is not None and not (isinstance(self.n_weights, int) and self.n_weights >= 1):
@@ -109,7 +102,7 @@ class GeneralEstimatorConfig:
     @property
     def fade(self) -> float:
         """Duration in s of the cross-fade at the end of a window's life (0 with one window)."""
-        return FADE_FRACTION * self.t_max / self.windows if self.windows > 1 else 0.0
+        return window_fade(self.t_max, self.windows)
 
 
 @dataclass(frozen=True)
@@ -252,7 +245,7 @@ class GeneralEstimator:
                 raise ValueError("the accelerometer bias is not observable: A has an eigenvalue at 0 (no wall spring)")
         self.sys = system
         self.tables = _shared_tables(system, cfg, self.h)
-        self._i_eps = int(np.ceil(cfg.eps / self.h - 1e-9))
+        self._schedule = Schedule(cfg)  # the windows' starts, restarts and cross-fade
         self._windows: list[_Window | None] = [None] * cfg.windows
         self._k = 0
         self._t0: float | None = None
@@ -268,15 +261,14 @@ class GeneralEstimator:
 
     def update(self, t: float, y: np.ndarray, u_prev: np.ndarray) -> GeneralEstimate | None:
         """Take the samples y in m/s^2, (n_runs, p) or (p,) for one run, read at t in s while u_prev in N acted."""
-        sys, tab, cfg = self.sys, self.tables, self.config
+        sys, tab, sch = self.sys, self.tables, self._schedule
         y = np.array(y, dtype=float).reshape(self.n_runs, sys.p)
         u = np.array(u_prev, dtype=float).reshape(-1)
         if u.size != self.n_runs:
             if u.size != 1:
                 raise ValueError(f"expected {self.n_runs} forces, one per run, got {u.size}")
             u = np.full(self.n_runs, u[0])
-        if not np.all(np.isfinite(u)):
-            raise ValueError("the force must be finite: only samples of y may be dropped")
+        check_force(u)
         if self._t0 is None:
             self._t0 = float(t)
         elif abs(float(t) - (self._t0 + self._k * self.h)) > 1e-6 * self.h:
@@ -288,6 +280,8 @@ class GeneralEstimator:
             last = self._last
             anchor = None if last is None else (self._t_last, last.full.T)
             y = np.where(bad, repair.fill(float(t), h, y - Dy, u, anchor) + Dy, y)
+        if self._k > 0:
+            sch.advance(float(t), self.h)  # every started window one sample older
         for w in self._windows:
             if w is None:
                 continue
@@ -296,8 +290,9 @@ class GeneralEstimator:
             w.i += 1
             self._take(w, y, u)
         if self._k == 0:
+            sch.first(float(t))
             self._windows[0] = self._start(float(t), np.zeros((self.n_runs, sys.c)), y, u)
-        if repair.pending or not any(w is not None and w.i >= self._i_eps for w in self._windows):
+        if repair.pending or sch.supplied is None:
             # no estimate at this sample: what predictions may need (:mod:`.dropout`)
             for _, t_i, _, delta in repair.record(float(t), h, y - u[:, None] * sys.Dy, u):
                 self._mend(t_i, delta)
@@ -307,15 +302,16 @@ class GeneralEstimator:
         if est is not None:
             self._last, self._t_last = est, float(t)
         # restarts (at age t_max) and the staggered first starts, after this sample's estimate
-        for j, w in enumerate(self._windows):
-            if w is not None and w.i >= tab.L:
-                ending = self._solution(w)
+        for j, restart in sch.due if self._k > 0 else ():
+            if restart:
+                ending = self._solution(self._windows[j])
                 if j == 0 and self._run_x0 is None:
                     self._run_x0 = ending.window_x0.copy()
-                self._windows[j] = self._start(float(t), ending.q_int, y, u)
-            elif w is None and self._k * self.h >= j * cfg.t_max / cfg.windows - 1e-9:
+                offset = ending.q_int
+            else:
                 offset = est.q_int if est is not None else np.zeros((self.n_runs, sys.c))
-                self._windows[j] = self._start(float(t), offset, y, u)
+            sch.open(j, float(t))
+            self._windows[j] = self._start(float(t), offset, y, u)
         self._k += 1
         return est
 
@@ -365,17 +361,15 @@ class GeneralEstimator:
         )
 
     def _estimate(self) -> GeneralEstimate | None:
-        cfg = self.config
-        live = sorted((w for w in self._windows if w is not None and w.i >= self._i_eps), key=lambda w: -w.i)
-        if not live:
+        """The supplying window's estimate, cross-faded into the next oldest (:class:`.schedule.Schedule`)."""
+        supply = self._schedule.supplied
+        if supply is None:
             return None
-        old = self._solution(live[0])
-        weight = 1.0
-        if len(live) > 1 and cfg.fade > 0:
-            weight = min(1.0, max(0.0, (cfg.t_max - live[0].i * self.h) / cfg.fade))
+        old_j, new_j, weight = supply
+        old = self._solution(self._windows[old_j])
         if weight == 1.0:
             return old
-        new = self._solution(live[1])
+        new = self._solution(self._windows[new_j])
         dominant = old if weight >= 0.5 else new
         return GeneralEstimate(
             x=weight * old.x + (1 - weight) * new.x,

@@ -115,6 +115,7 @@ from functools import lru_cache
 import numpy as np
 
 from .estimator import per_run
+from .samples import FIRST_SAMPLE, check_force, check_time
 
 _N_PLANT = 3  # m, c, k
 _N_NUISANCE = 2  # alpha, beta of each window
@@ -411,15 +412,14 @@ class Identifier:
         """
         t = float(t)
         y, u = per_run(y, self.n_runs), per_run(u, self.n_runs)
-        if not np.isfinite(u).all():
-            raise ValueError("the identifier needs finite forces")
+        check_force(u)
         read = np.isfinite(y)
         everywhere = bool(read.all())
         cfg = self.config
         age = cfg.window - 1e-9 * cfg.window  # a window restarts at this age
         if self._window is None:
             if not everywhere:
-                raise ValueError("the first sample of a run must be finite: nothing to join a dropped one to")
+                raise ValueError(FIRST_SAMPLE)
             self._window = _Window(self.n_runs, self._p)
             self._window.t_start[:] = t
             self._window.t_row[:] = t
@@ -428,8 +428,7 @@ class Identifier:
             self._noise_sample(t, y, u, read, everywhere)
             self._restart_from = t
         else:
-            if not t > self._t_prev:
-                raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
+            check_time(t, self._t_prev)
             self._advance(t, t - self._t_prev, y, u, read, everywhere)
         self._t_prev = t
         result = None

@@ -60,6 +60,7 @@ from .equations import EquationSet, Moments, exact_constant_moments
 from .estimator import Estimate, EstimatorConfig, per_run
 from .identification import Identification, Identifier, IdentifierConfig
 from .quadrature import shift, zoh_step
+from .samples import FIRST_SAMPLE, check_force, check_time
 
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
 PLAN_AGES = 16  # ages per plan of SelfTuningEstimator._plan: a constant, so that no table depends on the runs
@@ -341,14 +342,12 @@ class SelfTuningEstimator:
         """Take the sample y (m/s^2, NaN if dropped) read at t (s) under the force u (N); the estimate or None."""
         t = float(t)
         y, u = per_run(y, self.n_runs), per_run(u, self.n_runs)
-        if not np.isfinite(u).all():
-            raise ValueError("the self-tuning estimator needs finite forces")
+        check_force(u)
         read = np.isfinite(y)
         all_read = bool(read.all())
         if self._t_prev is None and not all_read:
-            raise ValueError("the first sample of a run must be finite: nothing to predict a dropped one from")
-        if self._t_prev is not None and not t > self._t_prev:
-            raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
+            raise ValueError(FIRST_SAMPLE)
+        check_time(t, self._t_prev)
         cfg = self.config.estimator
         tol = 1e-9 * max(cfg.t_max, 1.0)
         refresh = t >= self._next_refresh - tol
