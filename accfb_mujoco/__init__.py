@@ -24,7 +24,7 @@ from .numerics.controller import PidController, PidGains
 from .numerics.equations import EQUATION_SETS, INTEGRAL, INTEGRAL_BIAS, PAPER, EquationSet
 from .numerics.estimator import AlgebraicEstimator, Estimate, EstimatorConfig
 from .numerics.identification import Identification, Identifier, IdentifierConfig
-from .numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimate, SelfTuningEstimator
+from .numerics.selftuning import SelfTuningConfig, SelfTuningEstimate, SelfTuningEstimator
 
 __version__ = "0.1.0"
 
@@ -41,7 +41,6 @@ __all__ = [
     "Identification",
     "Identifier",
     "IdentifierConfig",
-    "NormalisedInput",
     "PidController",
     "PidGains",
     "SelfTuningConfig",

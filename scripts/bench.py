@@ -109,8 +109,8 @@ def series_run(jitter: float, n: int):
     y = np.sin(3.0 * t)
     v = np.zeros(n)
     cfg = EstimatorConfig.recommended()
-    estimate_series(AlgebraicEstimator(p.a, p.b, cfg), t[:50], y[:50], v[:50])  # imports, caches
-    return lambda: estimate_series(AlgebraicEstimator(p.a, p.b, cfg), t, y, v)
+    estimate_series(AlgebraicEstimator.normalised(p.a, p.b, cfg), t[:50], y[:50], v[:50])  # imports, caches
+    return lambda: estimate_series(AlgebraicEstimator.normalised(p.a, p.b, cfg), t, y, v)
 
 
 def main() -> None:
@@ -271,7 +271,7 @@ def breakdown(plant, sc: Scenario, steps: int, t_bare: float, repeat: int) -> li
             plant.step(u, 1)
 
     def estimator():  # the estimator alone on the run's samples
-        est = AlgebraicEstimator(p.a, p.b, sc.estimator_config())
+        est = AlgebraicEstimator.normalised(p.a, p.b, sc.estimator_config())
         for t, y, v in zip(times, ys, vs, strict=True):
             est.update_values(t, y, v)
 

@@ -134,7 +134,7 @@ def figure2(n_seeds: int) -> None:
 def _true_model_rms(sc: Scenario, seeds, sigma: float, span) -> np.ndarray:
     plant = load_plant(n_sliders=len(seeds))
     p = plant.params
-    est = AlgebraicEstimator(p.a, p.b, sc.estimator_config(), n_runs=len(seeds))
+    est = AlgebraicEstimator.normalised(p.a, p.b, sc.estimator_config(), n_runs=len(seeds))
     xs, es, ts = [], [], []
 
     def on_step(step) -> None:
@@ -242,7 +242,7 @@ def figure6(n_seeds: int) -> None:
             est = st
         else:
             st = None
-            est = NormalisedInput(AlgebraicEstimator.from_physical(*prior, n_runs=len(seeds)), 1.0 / prior[0])
+            est = AlgebraicEstimator(*prior, n_runs=len(seeds))  # update() takes the force in N
         controller = PidController(p.mass, p.damping, p.stiffness, PidGains.from_poles((-5.0, -5.0, -5.0)), "exact")
         noise = GaussianNoise(sigma, seeds)
         zero = ReferenceSample(x=0.0, xdot=0.0, xddot=0.0, x_int=0.0)
@@ -284,7 +284,7 @@ def figure7() -> None:
         p = plant.params
         model = (p.mass * prior[0], p.damping * prior[1], p.stiffness * prior[2])
         plain = AlgebraicEstimator.from_physical(*model, sc.estimator_config(), n_runs=len(seeds))
-        fed = NormalisedInput(plain, p.mass / model[0])  # the loop passes u/m_true; the estimator gets u/prior m
+        fed = NormalisedInput(plain, p.mass)  # the loop passes u/m_true; the estimator takes u
         config = run_batch(plant, sc, seeds, sigma, lambda step: None, estimator=fed)
         print(
             f"| {prior[0]:g}, {prior[1]:g}, {prior[2]:g} | {out['config']['diverged_runs']} of {len(seeds)} "

@@ -23,7 +23,7 @@ PLANTS = [(-2.0, -4.0), (-1.0, -4.0), (-0.5, -9.0)]  # (a, b): the shipped one, 
 def _errors(a, b, equations):
     v = 3.0 * np.sin(4.0 * np.arange(2000) * H) + 1.0
     truth = zoh_samples(a, b, H, v, 0.1, -0.4)
-    est = AlgebraicEstimator(a, b, EstimatorConfig.paper(equations=equations))
+    est = AlgebraicEstimator.normalised(a, b, EstimatorConfig.paper(equations=equations))
     rows = []
     for k in range(len(truth)):
         held = v[k - 1] if k else 0.0

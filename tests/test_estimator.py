@@ -23,7 +23,7 @@ def _run(h, v, equations=PAPER, pairing_lag=1, **changes):
     """Feed exact samples of the forced plant; return (t, truth [int x, x, xdot], estimates)."""
     truth = zoh_samples(A, B, h, v, X0, V0)
     cfg = EstimatorConfig.paper(equations=equations, quadrature="trapezoid", **changes)
-    est = AlgebraicEstimator(A, B, cfg)
+    est = AlgebraicEstimator.normalised(A, B, cfg)
     rows = []
     for k in range(len(truth)):
         held = v[k - 1] if k >= 1 else 0.0  # the force acting when sample k was read
@@ -58,7 +58,7 @@ def test_free_response_is_reconstructed(name, quadrature):
     t = np.arange(round(cfg.t_max / h) + 1) * h
     x, xdot = free_response(A, B, X0, V0, t)
     y = A * xdot + B * x
-    est = AlgebraicEstimator(A, B, cfg)
+    est = AlgebraicEstimator.normalised(A, B, cfg)
     out = [est.update(tk, np.array([yk]), np.zeros(1)) for tk, yk in zip(t, y, strict=True)]
     first = round(cfg.eps / h)
     assert all(e is None for e in out[:first]) and all(e is not None for e in out[first:])
@@ -112,7 +112,7 @@ def test_window_restart_follows_the_paper():
 
 
 def test_state_does_not_grow_with_the_history():
-    est = AlgebraicEstimator(A, B)
+    est = AlgebraicEstimator.normalised(A, B)
     for k in range(200):
         est.update(k * 1e-3, np.ones(1), np.zeros(1))
     eq = est.config.equations
@@ -123,12 +123,12 @@ def test_state_does_not_grow_with_the_history():
 
 def test_bad_settings_are_refused():
     with pytest.raises(ValueError, match="unobservable"):
-        AlgebraicEstimator(A, 0.0)
+        AlgebraicEstimator.normalised(A, 0.0)
     with pytest.raises(ValueError, match="eps"):
         EstimatorConfig(eps=0.0)
     with pytest.raises(ValueError, match="t_max"):
         EstimatorConfig(eps=0.1, t_max=0.1)
-    est = AlgebraicEstimator(A, B)
+    est = AlgebraicEstimator.normalised(A, B)
     est.update(0.0, np.zeros(1), np.zeros(1))
     with pytest.raises(ValueError, match="increasing"):
         est.update(0.0, np.zeros(1), np.zeros(1))
@@ -140,7 +140,7 @@ def test_staggered_windows_have_no_gap_and_carry_the_integral(quadrature):
     v = _input(h, duration=5.0)
     truth = zoh_samples(A, B, h, v, X0, V0)
     cfg = EstimatorConfig.paper(t_max=1.0, windows=2, quadrature=quadrature)
-    est = AlgebraicEstimator(A, B, cfg)
+    est = AlgebraicEstimator.normalised(A, B, cfg)
     rows = []
     for k in range(len(truth)):
         held = v[k - 1] if k else 0.0
@@ -161,7 +161,7 @@ def test_dropped_samples_are_predicted_and_counted():
     truth = zoh_samples(A, B, h, v, X0, V0)
     drop = np.zeros(len(truth), dtype=bool)
     drop[[1, 3, 4, 30, 400, 401, 1500]] = True  # the second sample, before the first estimate, after
-    est = AlgebraicEstimator(A, B, EstimatorConfig.paper(quadrature="exact-zoh", windows=2))
+    est = AlgebraicEstimator.normalised(A, B, EstimatorConfig.paper(quadrature="exact-zoh", windows=2))
     worst = 0.0
     for k in range(len(truth)):
         held = v[k - 1] if k else 0.0
@@ -173,9 +173,9 @@ def test_dropped_samples_are_predicted_and_counted():
     assert est.dropped[0] == drop.sum()
     assert worst < 1e-10
     with pytest.raises(ValueError, match="first sample"):
-        AlgebraicEstimator(A, B).update(0.0, np.array([np.nan]), np.zeros(1))
+        AlgebraicEstimator.normalised(A, B).update(0.0, np.array([np.nan]), np.zeros(1))
     with pytest.raises(ValueError, match="force"):
-        AlgebraicEstimator(A, B).update(0.0, np.zeros(1), np.array([np.inf]))
+        AlgebraicEstimator.normalised(A, B).update(0.0, np.zeros(1), np.array([np.inf]))
 
 
 def test_a_held_second_sample_is_mended_in_every_window_that_saw_it():
@@ -184,7 +184,7 @@ def test_a_held_second_sample_is_mended_in_every_window_that_saw_it():
     v = _input(h, duration=0.05)
     truth = zoh_samples(A, B, h, v, X0, V0)
     cfg = EstimatorConfig.paper(eps=0.0005, t_max=0.002, windows=2, quadrature="exact-zoh")
-    clean, held = AlgebraicEstimator(A, B, cfg), AlgebraicEstimator(A, B, cfg)
+    clean, held = AlgebraicEstimator.normalised(A, B, cfg), AlgebraicEstimator.normalised(A, B, cfg)
     for k in range(len(truth)):
         u = v[k - 1] if k else 0.0
         y = B * truth[k, 1] + A * truth[k, 2] + u

@@ -52,8 +52,8 @@ def test_tabled_fast_path_equals_the_direct_path(name, quad):
     cfg = config(name, quad)
     t = np.arange(round(1.5 * cfg.t_max / H) + 1) * H  # past a restart and a hand-over
     y, v, _ = samples(t)
-    tabled = stream(AlgebraicEstimator(PLANT.a, PLANT.b, cfg), t, y, v)
-    direct = stream(AlgebraicEstimator(PLANT.a, PLANT.b, cfg, tabled=False), t, y, v)
+    tabled = stream(AlgebraicEstimator.normalised(PLANT.a, PLANT.b, cfg), t, y, v)
+    direct = stream(AlgebraicEstimator.normalised(PLANT.a, PLANT.b, cfg, tabled=False), t, y, v)
     np.testing.assert_array_equal(np.isnan(tabled), np.isnan(direct))
     ok = ~np.isnan(tabled[:, 0])
     assert np.abs(tabled[ok] - direct[ok]).max() <= 2e-11  # measured at most 3.6e-12
@@ -64,8 +64,8 @@ def test_series_on_an_irregular_grid_equals_the_stream(name, quad):
     cfg = config(name, quad)
     t = jittered_times(round(1.5 * cfg.t_max / H) + 1, H, JITTER, seed=2)
     y, v, truth = samples(t, seed=2)
-    streamed = stream(AlgebraicEstimator(PLANT.a, PLANT.b, cfg), t, y, v)
-    series = estimate_series(AlgebraicEstimator(PLANT.a, PLANT.b, cfg), t, y, v)
+    streamed = stream(AlgebraicEstimator.normalised(PLANT.a, PLANT.b, cfg), t, y, v)
+    series = estimate_series(AlgebraicEstimator.normalised(PLANT.a, PLANT.b, cfg), t, y, v)
     ok = series["valid"]
     np.testing.assert_array_equal(ok, ~np.isnan(streamed[:, 0]))
     got = np.stack([series["x_int"][0], series["x"][0], series["xdot"][0]], axis=1)
@@ -80,7 +80,7 @@ def test_irregular_grid_with_drops_and_the_paper_preset():
     y, v, truth = samples(t, seed=4)
     n = t.size
     y[[1, 7, n // 10, n // 10 + 1, 2 * n // 5]] = np.nan  # the second sample, before eps, after
-    out = estimate_series(AlgebraicEstimator(PLANT.a, PLANT.b, cfg), t, y, v)
+    out = estimate_series(AlgebraicEstimator.normalised(PLANT.a, PLANT.b, cfg), t, y, v)
     ok = out["valid"]
     # blind before eps and for eps after the restart, at the first sample at least t_max old
     tol = 1e-9
@@ -100,8 +100,8 @@ def test_a_run_alone_is_the_batch_of_one_bit_for_bit():
     v = np.stack([d[1] for d in data])
     y[1, [1, 40, 41]] = np.nan
     y[3, 3 * t.size // 4] = np.nan
-    batch = AlgebraicEstimator(PLANT.a, PLANT.b, cfg, n_runs=4)
-    alone = [AlgebraicEstimator(PLANT.a, PLANT.b, cfg) for _ in range(4)]
+    batch = AlgebraicEstimator.normalised(PLANT.a, PLANT.b, cfg, n_runs=4)
+    alone = [AlgebraicEstimator.normalised(PLANT.a, PLANT.b, cfg) for _ in range(4)]
     for k in range(t.size):
         e = batch.update(t[k], y[:, k], v[:, k])
         singles = [est.update(t[k], y[j, k], v[j, k]) for j, est in enumerate(alone)]

@@ -35,7 +35,7 @@ def forced_errors(a, b, cfg, duration, h=H):
     t = np.arange(round(duration / h)) * h
     v = 3.0 * np.sin(4.0 * t) + 2.0 * (t > 0.3 * duration)
     truth = zoh_samples(a, b, h, v, X0, V0)
-    est = AlgebraicEstimator(a, b, cfg)
+    est = AlgebraicEstimator.normalised(a, b, cfg)
     worst = np.zeros(2)
     for k in range(len(truth)):
         held = v[k - 1] if k else 0.0

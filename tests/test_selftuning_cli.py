@@ -173,8 +173,9 @@ def test_compare_has_a_self_tuning_column_that_removes_the_mismatch():
 
 
 def test_the_api_exports_the_self_tuning_estimator():
-    for name in ("SelfTuningEstimator", "Identifier", "NormalisedInput"):
+    for name in ("SelfTuningEstimator", "Identifier"):
         assert name in accfb_mujoco.__all__ and hasattr(accfb_mujoco, name)
+    assert "NormalisedInput" not in accfb_mujoco.__all__  # the loop's adapter (numerics.selftuning), not the API
     est = accfb_mujoco.SelfTuningEstimator(1.0, 2.0, 4.0)
     assert est.update(0.0, 0.0, 0.0) is None
     with pytest.raises(ValueError, match="prior mass"):

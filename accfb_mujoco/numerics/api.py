@@ -7,6 +7,10 @@ The pairing of samples with forces (zero-order hold), used everywhere in this pr
   zero force; the force of the last row is never used;
 * the t_k may be irregular; a NaN acceleration is a dropped sample.
 
+The streaming estimators take the same pairing one sample at a time: ``update(t, y, u)`` with y
+the acceleration read at t and u the force in N held over the interval that ends at t, that is
+row k - 1's force with row k's sample (zero, or the force acting before it, with the first).
+
 Pairing a sample with the force that starts at its own time instead is wrong by O(h): noise-free
 at 1 kHz, 1.7e-2 m instead of 1.3e-14 m (docs/equations.md, "The pairing of samples and forces").
 """

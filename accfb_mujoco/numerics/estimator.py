@@ -62,9 +62,13 @@ class AlgebraicEstimator:
 
     Parameters
     ----------
-    a, b : float
-        The plant's normalised coefficients, a = -c/m in 1/s and b = -k/m in 1/s^2. b must be
-        nonzero: without a spring the position is unobservable from acceleration.
+    plant : float or LinearSystem
+        The mass m in kg (> 0), with ``damping`` c in N*s/m and ``stiffness`` k in N/m (finite,
+        k nonzero: without a spring the position is unobservable from acceleration); or the
+        one-cart :class:`~accfb_mujoco.numerics.statespace.LinearSystem` of m xddot + c xdot +
+        k x = u read by an accelerometer on the cart (``from_mechanical(m, c, k, [1], [1])``).
+    damping, stiffness : float
+        c and k, with a mass; None with a LinearSystem.
     config : EstimatorConfig
         epsilon, t_max, the equation set, the quadrature and the number of windows.
     n_runs : int
@@ -75,21 +79,66 @@ class AlgebraicEstimator:
 
     Notes
     -----
-    Call :meth:`update` once per sample, in time order. It returns ``None`` while no estimate
-    exists: before eps, and with a single window for eps after each restart at t_max. Non-finite
-    samples of y are dropped reads (:mod:`.dropout`); the force v must be finite.
+    Call :meth:`update` once per sample, in time order, with the force in N held over the
+    interval that ends at t (the pairing of :mod:`accfb_mujoco.numerics.api`). It returns
+    ``None`` while no estimate exists: before eps, and with a single window for eps after each
+    restart at t_max. Non-finite samples of y are dropped reads (:mod:`.dropout`); the force must
+    be finite. :meth:`normalised` builds it from a = -c/m and b = -k/m, fed v = u/m.
+
+    Examples
+    --------
+    x = 0.1 cos(2t) of m = 1 kg, c = 0, k = 4 N/m, no force, one sample at a time:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import AlgebraicEstimator
+    >>> est = AlgebraicEstimator(1.0, 0.0, 4.0)
+    >>> for t in np.arange(0.0, 0.5, 1e-3):
+    ...     e = est.update(t, -0.4 * np.cos(2 * t), 0.0)  # y in m/s^2 read at t, u in N held until t
+    >>> print(e.x.shape, f"x({t:g} s) = {e.x[0]:.6f} m, true {0.1 * np.cos(2 * t):.6f} m")
+    (1,) x(0.499 s) = 0.054198 m, true 0.054198 m
     """
 
     def __init__(
-        self, a: float, b: float, config: EstimatorConfig | None = None, n_runs: int = 1, *, tabled: bool = True
+        self,
+        plant,
+        damping: float | None = None,
+        stiffness: float | None = None,
+        config: EstimatorConfig | None = None,
+        n_runs: int = 1,
+        *,
+        tabled: bool = True,
     ):
+        mass, damping, stiffness = _physical(plant, damping, stiffness)
+        self._setup(-damping / mass, -stiffness / mass, mass, config, n_runs, tabled)
+
+    @classmethod
+    def normalised(
+        cls, a: float, b: float, config: EstimatorConfig | None = None, n_runs: int = 1, *, tabled: bool = True
+    ) -> AlgebraicEstimator:
+        """The estimator of x'' = a x' + b x + v from a = -c/m in 1/s and b = -k/m in 1/s^2 (nonzero).
+
+        Its mass is 1: :meth:`update` takes the normalised force v = u/m in m/s^2 (the closed
+        loop's own form).
+        """
+        est = cls.__new__(cls)
+        est._setup(a, b, 1.0, config, n_runs, tabled)
+        return est
+
+    @classmethod
+    def from_physical(
+        cls, mass: float, damping: float, stiffness: float, config: EstimatorConfig | None = None, n_runs: int = 1
+    ) -> AlgebraicEstimator:
+        """``AlgebraicEstimator(mass, damping, stiffness, config, n_runs)``."""
+        return cls(mass, damping, stiffness, config, n_runs)
+
+    def _setup(self, a: float, b: float, mass: float, config, n_runs: int, tabled: bool) -> None:
         if not (np.isfinite(a) and np.isfinite(b)):
             raise ValueError(f"plant coefficients must be finite, got a={a}, b={b}")
         if b == 0:
             raise ValueError("b = -k/m is 0: without a spring, position is unobservable from acceleration")
         if n_runs < 1:
             raise ValueError(f"n_runs must be >= 1, got {n_runs}")
-        self.a, self.b = float(a), float(b)
+        self.a, self.b, self.mass = float(a), float(b), float(mass)
         self.config = cfg = config or EstimatorConfig()
         self.n_runs = n_runs
         eq = cfg.equations
@@ -125,41 +174,26 @@ class AlgebraicEstimator:
         """Non-finite samples replaced so far, per run."""
         return self._repair.dropped
 
-    @classmethod
-    def from_physical(
-        cls, mass: float, damping: float, stiffness: float, config: EstimatorConfig | None = None, n_runs: int = 1
-    ) -> AlgebraicEstimator:
-        """The estimator for the plant m xddot + c xdot + k x = u, from m in kg, c in N*s/m, k in N/m.
+    def update(self, t: float, y, u) -> Estimate | None:
+        """Take the samples y (m/s^2, NaN: dropped) read at time t (s), with the force u (N) held over
+        the interval that ends at t, the one acting when y was read (see :mod:`.api`).
 
-        Feed it the normalised force v = u/m (m/s^2) in :meth:`update`. m must be > 0 and k
-        nonzero; all three finite.
+        y and u: one value per run (a scalar serves every run). Returns the estimate, or None.
         """
-        m, c, k = float(mass), float(damping), float(stiffness)
-        if not (np.isfinite(m) and m > 0):
-            raise ValueError(f"mass must be a finite mass > 0 kg, got {mass}")
-        if not np.isfinite(c):
-            raise ValueError(f"damping must be a finite value in N*s/m, got {damping}")
-        if not (np.isfinite(k) and k != 0):
-            raise ValueError(
-                f"stiffness must be finite and nonzero in N/m, got {stiffness}: "
-                "without a spring, position is unobservable from acceleration"
-            )
-        return cls(-c / m, -k / m, config, n_runs)
-
-    def update(self, t: float, y: np.ndarray, v: np.ndarray) -> Estimate | None:
-        """Take the sample y (m/s^2) read at time t (s), while the normalised force v (m/s^2) acted.
-
-        ``v`` is the command held over the interval that ends at t, which is also the command
-        still acting when y was read. Non-finite entries of y are treated as dropped samples.
-        """
-        y, v = values(per_run(y, self.n_runs)), values(per_run(v, self.n_runs))
-        e = self.update_values(float(t), y, v)
+        R = self.n_runs
+        if R == 1 and isinstance(y, float) and isinstance(u, (float, int)):  # a single run's numbers: no arrays
+            e = self.update_values(float(t), float(y), float(u) / self.mass)
+        else:
+            e = self.update_values(float(t), values(per_run(y, R)), values(per_run(u, R) / self.mass))
         return None if e is None else self.as_estimate(e)
 
     def as_estimate(self, e: tuple) -> Estimate:
         """The per-run values of :meth:`update_values` as an :class:`Estimate` of new arrays."""
         R = self.n_runs
         x_int, x, xdot, x0, xdot0, wx0, wv0, start, bias = e
+        if self._single:  # one array of the floats, its rows the fields (one numpy call, not eight)
+            rows = np.array((x_int, x, xdot, x0, xdot0, wx0, wv0, bias))[:, None]
+            return Estimate(*rows[:7], window_start=start, bias=None if self._i_bias is None else rows[7])
         return Estimate(
             x_int=array(x_int, R),
             x=array(x, R),
@@ -173,10 +207,10 @@ class AlgebraicEstimator:
         )
 
     def update_values(self, t: float, y, v) -> tuple | None:
-        """:meth:`update` on per-run values (:mod:`.runs`): floats for a single run, arrays of shape
-        (n_runs,) for a batch. Returns the estimate as per-run values in the order of
-        :data:`ESTIMATE_FIELDS` (bias NaN for sets without one), or None; arrays in it may be
-        views, valid until the next call.
+        """:meth:`update` on per-run values (:mod:`.runs`) and the normalised force v = u/m (m/s^2):
+        floats for a single run, arrays of shape (n_runs,) for a batch. Returns the estimate as
+        per-run values in the order of :data:`ESTIMATE_FIELDS` (bias NaN for sets without one), or
+        None; arrays in it may be views, valid until the next call.
 
         The closed loop calls this: a single run then never builds an array per sample.
         """
@@ -418,3 +452,32 @@ def slider_repair(a: float, b: float, bias: bool, n_runs: int) -> DropoutRepair:
         return Phi3, np.append(Gamma, 0.0)
 
     return DropoutRepair(step, [C], n_runs)
+
+
+def _physical(plant, damping, stiffness) -> tuple[float, float, float]:
+    """(m, c, k) from a mass with its damping and stiffness, or from a one-cart LinearSystem; checked."""
+    if hasattr(plant, "A"):  # a LinearSystem
+        if damping is not None or stiffness is not None:
+            raise ValueError("give either a LinearSystem or (mass, damping, stiffness), not both")
+        A, B, C, Dy = (np.asarray(getattr(plant, f), dtype=float) for f in ("A", "B", "C", "Dy"))
+        one_cart = A.shape == (2, 2) and C.shape == (1, 2) and B[0] == 0 and B[1] > 0
+        if not (one_cart and np.allclose(C[0], A[1], rtol=1e-12, atol=0) and np.isclose(Dy[0], B[1], rtol=1e-12)):
+            raise ValueError(
+                "AlgebraicEstimator takes the one-cart plant m x'' + c x' + k x = u read by an accelerometer "
+                "on the cart (from_mechanical(m, c, k, [1], [1])); use GeneralEstimator for other systems"
+            )
+        m = 1.0 / B[1]
+        return m, -A[1, 1] * m, -A[1, 0] * m
+    if damping is None or stiffness is None:
+        raise ValueError("give the mass (kg) with the damping (N*s/m) and the stiffness (N/m), or a LinearSystem")
+    m, c, k = float(plant), float(damping), float(stiffness)
+    if not (np.isfinite(m) and m > 0):
+        raise ValueError(f"mass must be a finite mass > 0 kg, got {plant}")
+    if not np.isfinite(c):
+        raise ValueError(f"damping must be a finite value in N*s/m, got {damping}")
+    if not (np.isfinite(k) and k != 0):
+        raise ValueError(
+            f"stiffness must be finite and nonzero in N/m, got {stiffness}: "
+            "without a spring, position is unobservable from acceleration"
+        )
+    return m, c, k

@@ -223,9 +223,10 @@ class GeneralEstimator:
 
     Notes
     -----
-    Call :meth:`update` once per sample, at t = t_first + k h: y (n_runs, p) read at t, while
-    the force u_prev (n_runs,) held since the previous sample acted (for the first sample, the
-    force acting before it). Returns None while no window is eps old.
+    Call :meth:`update` once per sample, at t = t_first + k h: y (n_runs, p) read at t, with the
+    force u (n_runs,) in N held over the interval that ends at t (for the first sample, the force
+    acting before it: the pairing of :mod:`accfb_mujoco.numerics.api`). Returns None while no
+    window is eps old.
     """
 
     def __init__(
@@ -259,11 +260,12 @@ class GeneralEstimator:
         """Samples with a non-finite entry so far, per run."""
         return self._repair.dropped
 
-    def update(self, t: float, y: np.ndarray, u_prev: np.ndarray) -> GeneralEstimate | None:
-        """Take the samples y in m/s^2, (n_runs, p) or (p,) for one run, read at t in s while u_prev in N acted."""
+    def update(self, t: float, y: np.ndarray, u: np.ndarray) -> GeneralEstimate | None:
+        """Take the samples y in m/s^2, (n_runs, p) or (p,) for one run, read at t in s, with the force u
+        in N held over the interval that ends at t."""
         sys, tab, sch = self.sys, self.tables, self._schedule
         y = np.array(y, dtype=float).reshape(self.n_runs, sys.p)
-        u = np.array(u_prev, dtype=float).reshape(-1)
+        u = np.array(u, dtype=float).reshape(-1)
         if u.size != self.n_runs:
             if u.size != 1:
                 raise ValueError(f"expected {self.n_runs} forces, one per run, got {u.size}")

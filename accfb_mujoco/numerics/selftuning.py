@@ -280,7 +280,8 @@ class SelfTuningEstimator:
     Notes
     -----
     Call :meth:`update` once per sample with the force u in N held over the interval that ends at
-    t (the force under which y was read); the first sample's force is the one acting before it.
+    t (the force under which y was read; the pairing of :mod:`accfb_mujoco.numerics.api`); the
+    first sample's force is the one acting before it.
 
     The windows are stacked: their model-free moments are one array, advanced by one product per
     sample. Per sample only the window that supplies the estimate is evaluated (two in the

@@ -59,8 +59,8 @@ def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: fl
     xdot0 = p.xdot0 if sc.xdot0 is None else sc.xdot0
     bias_aware = replace(sc, equations="integral-bias").estimator_config()
     return {
-        "algebraic": AlgebraicEstimator(a, b, sc.estimator_config(), n_runs=n_runs),
-        "algebraic, bias-aware": AlgebraicEstimator(a, b, bias_aware, n_runs=n_runs),
+        "algebraic": AlgebraicEstimator.normalised(a, b, sc.estimator_config(), n_runs=n_runs),
+        "algebraic, bias-aware": AlgebraicEstimator.normalised(a, b, bias_aware, n_runs=n_runs),
         "algebraic, self-tuning": NormalisedInput(
             SelfTuningEstimator(
                 p.mass,

@@ -245,7 +245,7 @@ def run_batch(
     elif estimator is None and sc.equations == GENERAL:
         estimator = GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs)
     elif estimator is None:
-        estimator = AlgebraicEstimator(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
+        estimator = AlgebraicEstimator.normalised(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
     # Per-run values (accfb_mujoco.numerics.runs): floats for a single run, arrays for a batch.
     # An estimator of the same kind takes them as they are; any other gets arrays.
     fast = getattr(estimator, "update_values", None)
