@@ -24,12 +24,12 @@ def _feed(est, duration=2.0):
 
 
 def test_double_integration_is_exact_from_the_true_initial_state():
-    _, truth, est = _feed(DoubleIntegrator(A, B, 0.1, -0.4))
+    _, truth, est = _feed(DoubleIntegrator.normalised(A, B, 0.1, -0.4))
     np.testing.assert_allclose(est, truth, atol=1e-12)
 
 
 def test_observer_error_decays_at_its_placed_rate():
-    obs = LuenbergerObserver(A, B, H, poles=(-20.0, -24.0))
+    obs = LuenbergerObserver.normalised(A, B, H, poles=(-20.0, -24.0))
     Phi, _ = zoh_step(A, B, H)
     closed = Phi - np.outer(obs.L, obs.C @ Phi)
     np.testing.assert_allclose(np.sort(np.linalg.eigvals(closed).real), np.exp(np.array([-24.0, -20.0]) * H), rtol=1e-9)
@@ -42,7 +42,7 @@ def test_observer_error_decays_at_its_placed_rate():
 
 def test_kalman_gain_converges_to_the_riccati_solution():
     scipy_linalg = pytest.importorskip("scipy.linalg")
-    kf = KalmanFilter(A, B, H, sigma=0.2, q=0.01)
+    kf = KalmanFilter.normalised(A, B, H, sigma=0.2, q=0.01)
     _feed(kf, duration=10.0)  # the gain does not depend on the data; by 10 s it is within 1e-9 of the limit
     Phi, _ = zoh_step(A, B, H)
     C = np.array([B, A])

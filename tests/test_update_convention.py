@@ -9,6 +9,7 @@ from test_dropout import slider_log
 
 import accfb_mujoco
 from accfb_mujoco import INTEGRAL_BIAS, AlgebraicEstimator, EstimatorConfig, SelfTuningEstimator, estimate
+from accfb_mujoco.numerics.baselines import DoubleIntegrator, KalmanFilter, LuenbergerObserver
 from accfb_mujoco.numerics.general_estimator import GeneralEstimator, GeneralEstimatorConfig
 from accfb_mujoco.numerics.statespace import from_mechanical
 
@@ -92,3 +93,17 @@ def test_every_streaming_estimator_takes_the_force_in_newtons():
 
 def test_the_loop_adapter_is_not_public():
     assert "NormalisedInput" not in accfb_mujoco.__all__ and not hasattr(accfb_mujoco, "NormalisedInput")
+
+
+@pytest.mark.parametrize(
+    "cls, args, kwargs",
+    [(DoubleIntegrator, (0.1, -0.2), {}), (LuenbergerObserver, (1e-3,), {}), (KalmanFilter, (1e-3,), {"sigma": 0.1})],
+    ids=["double integration", "Luenberger", "Kalman"],
+)
+def test_the_baselines_take_the_force_in_newtons(cls, args, kwargs):
+    """Each baseline from (m, c, k), fed u in N, equals its normalised form fed v = u/m bit for bit."""
+    by_force, by_v = cls(M, C, K, *args, **kwargs), cls.normalised(-C / M, -K / M, *args, **kwargs)
+    t, acc, force, _ = log(600)
+    for k, u in enumerate(held(force)):
+        e, f = by_force.update(t[k], acc[k], u), by_v.update(t[k], acc[k], u / M)
+        assert e.x[0] == f.x[0] and e.xdot[0] == f.xdot[0] and e.x_int[0] == f.x_int[0]

@@ -1,8 +1,9 @@
-r"""Baseline estimators, behind the algebraic estimator's interface ``update(t, y, v) -> Estimate``.
+r"""Baseline estimators, behind the algebraic estimator's interface ``update(t, y, u) -> Estimate``.
 
 All three see exactly what the algebraic estimator sees: the accelerometer sample y read at t and
-the normalised force v = u/m acting when it was read (held over the interval that ends at t).
-They use the zero-order-hold model of the plant
+the force u in N acting when it was read, held over the interval that ends at t (the pairing of
+:mod:`accfb_mujoco.numerics.api`). Their constructors take the plant's m, c, k (``normalised(a, b,
+...)``: the closed loop's form, fed v = u/m). They use the zero-order-hold model of the plant
 
 .. math::
     X_{k} = \Phi X_{k-1} + \Gamma v, \qquad y_k = C X_k + v, \qquad
@@ -29,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .estimator import Estimate, per_run
+from .estimator import Estimate, _physical, per_run
 from .quadrature import expm, make_quadrature, zoh_step
 from .samples import FIRST_SAMPLE
 
@@ -41,13 +42,23 @@ def _nan(n: int) -> np.ndarray:
 class _ModelEstimator:
     """Shared bookkeeping: time, the interval model, and the integral of the estimate."""
 
-    def __init__(self, a: float, b: float, n_runs: int) -> None:
-        if b == 0:
-            raise ValueError("b = -k/m is 0: without a spring, position is unobservable from acceleration")
-        self.a, self.b, self.n_runs = float(a), float(b), n_runs
+    def __init__(self, mass: float, damping: float, stiffness: float, n_runs: int) -> None:
+        m, c, k = _physical(mass, damping, stiffness)
+        a, b = -c / m, -k / m
+        self.mass, self.a, self.b, self.n_runs = m, a, b, n_runs
         self.C = np.array([b, a])
         self._t_prev: float | None = None
         self._model: tuple | None = None
+
+    @classmethod
+    def normalised(cls, a: float, b: float, *args, **kwargs):
+        """The estimator of x'' = a x' + b x + v (a = -c/m in 1/s, b = -k/m in 1/s^2), mass 1: its
+        :meth:`update` takes v = u/m in m/s^2. The other arguments are the constructor's."""
+        return cls(1.0, -a, -b, *args, **kwargs)
+
+    def _forces(self, y, u) -> tuple[np.ndarray, np.ndarray]:
+        """y and the normalised force v = u/m, one value per run."""
+        return per_run(y, self.n_runs), per_run(u, self.n_runs) / self.mass
 
     def _interval(self, h: float):
         """(Phi, Gamma, r) over h, where int x over the interval = r[:2] @ X + r[2] v."""
@@ -64,16 +75,17 @@ class DoubleIntegrator(_ModelEstimator):
 
     name = "double integration"
 
-    def __init__(self, a, b, x0, xdot0, n_runs: int = 1, quadrature: str = "exact-zoh") -> None:
-        super().__init__(a, b, n_runs)
+    def __init__(self, mass, damping, stiffness, x0, xdot0, n_runs: int = 1, quadrature: str = "exact-zoh") -> None:
+        super().__init__(mass, damping, stiffness, n_runs)
         self.x = per_run(x0, n_runs).copy()
         self.xdot = per_run(xdot0, n_runs).copy()
         self.x_int = np.zeros(n_runs)
-        self._quad = make_quadrature(quadrature, a, b)
+        self._quad = make_quadrature(quadrature, self.a, self.b)
         self._z: np.ndarray | None = None
 
-    def update(self, t: float, y, v) -> Estimate:
-        y, v = per_run(y, self.n_runs), per_run(v, self.n_runs)
+    def update(self, t: float, y, u) -> Estimate:
+        """y (m/s^2, NaN: dropped) read at t (s), u (N) held over the interval that ends at t."""
+        y, v = self._forces(y, u)
         z = y - v
         if self._t_prev is not None:
             h = t - self._t_prev
@@ -105,13 +117,14 @@ def observer_gain(Phi: np.ndarray, CPhi: np.ndarray, z_poles) -> np.ndarray:
 class _Filter(_ModelEstimator):
     """Predictor-corrector on [x, xdot] with a gain from :meth:`_gain`; int x of the estimate."""
 
-    def __init__(self, a, b, n_runs: int, x0_guess=0.0, xdot0_guess=0.0) -> None:
-        super().__init__(a, b, n_runs)
+    def __init__(self, mass, damping, stiffness, n_runs: int, x0_guess=0.0, xdot0_guess=0.0) -> None:
+        super().__init__(mass, damping, stiffness, n_runs)
         self.X = np.stack([per_run(x0_guess, n_runs), per_run(xdot0_guess, n_runs)])  # (2, N)
         self.x_int = np.zeros(n_runs)
 
-    def update(self, t: float, y, v) -> Estimate:
-        y, v = per_run(y, self.n_runs), per_run(v, self.n_runs)
+    def update(self, t: float, y, u) -> Estimate:
+        """y (m/s^2, NaN: dropped) read at t (s), u (N) held over the interval that ends at t."""
+        y, v = self._forces(y, u)
         if self._t_prev is not None:
             h = t - self._t_prev
             Phi, Gamma, iPhi = self._interval(h)
@@ -142,9 +155,11 @@ class LuenbergerObserver(_Filter):
 
     name = "Luenberger observer"
 
-    def __init__(self, a, b, h: float, poles=(-20.0, -24.0), n_runs: int = 1, x0_guess=0.0, xdot0_guess=0.0):
-        super().__init__(a, b, n_runs, x0_guess, xdot0_guess)
-        Phi, _ = zoh_step(a, b, h)
+    def __init__(
+        self, mass, damping, stiffness, h: float, poles=(-20.0, -24.0), n_runs: int = 1, x0_guess=0.0, xdot0_guess=0.0
+    ):
+        super().__init__(mass, damping, stiffness, n_runs, x0_guess, xdot0_guess)
+        Phi, _ = zoh_step(self.a, self.b, h)
         self.poles = tuple(poles)
         self.L = observer_gain(Phi, self.C @ Phi, np.exp(np.array(poles) * h))
 
@@ -167,8 +182,9 @@ class KalmanFilter(_Filter):
 
     def __init__(
         self,
-        a,
-        b,
+        mass,
+        damping,
+        stiffness,
         h: float,
         sigma: float,
         q: float = 0.01,
@@ -177,8 +193,8 @@ class KalmanFilter(_Filter):
         x0_guess=0.0,
         xdot0_guess=0.0,
     ):
-        super().__init__(a, b, n_runs, x0_guess, xdot0_guess)
-        _, Gamma = zoh_step(a, b, h)
+        super().__init__(mass, damping, stiffness, n_runs, x0_guess, xdot0_guess)
+        _, Gamma = zoh_step(self.a, self.b, h)
         self.R = max(float(sigma), 1e-6) ** 2
         self.Q = q * np.outer(Gamma, Gamma)
         self.P = np.diag(np.asarray(P0, dtype=float))

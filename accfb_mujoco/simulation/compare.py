@@ -71,10 +71,10 @@ def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: fl
             ),
             p.mass,
         ),
-        "double integration (true x(0))": DoubleIntegrator(a, b, x0, xdot0, n_runs, sc.quadrature),
-        "double integration (from 0)": DoubleIntegrator(a, b, 0.0, 0.0, n_runs, sc.quadrature),
-        "Luenberger": LuenbergerObserver(a, b, h, n_runs=n_runs),
-        "Kalman": KalmanFilter(a, b, h, sigma=sigma, q=KF_Q, P0=KF_P0, n_runs=n_runs),
+        "double integration (true x(0))": DoubleIntegrator.normalised(a, b, x0, xdot0, n_runs, sc.quadrature),
+        "double integration (from 0)": DoubleIntegrator.normalised(a, b, 0.0, 0.0, n_runs, sc.quadrature),
+        "Luenberger": LuenbergerObserver.normalised(a, b, h, n_runs=n_runs),
+        "Kalman": KalmanFilter.normalised(a, b, h, sigma=sigma, q=KF_Q, P0=KF_P0, n_runs=n_runs),
     }
 
 
