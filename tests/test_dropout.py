@@ -85,6 +85,22 @@ def test_random_drops_from_the_second_sample_on_cost_only_rounding_on_another_pl
         assert np.nanmax(np.abs(r.bias - bias)) <= 4e-10
 
 
+@pytest.mark.parametrize("dropped", [[1], [1, 2], [2]])
+def test_a_nearly_unobservable_plant_finds_its_held_samples_too(dropped):
+    """k = 1e-3 N/m with a bias: the estimate is so sensitive that a held second sample (3e-7 m/s^2
+    off) cost 187 m at eps when the repair asked for cond <= 1e8 before finding it. It is found once
+    the read samples determine X numerically; the run then equals the run without drops (1.8e-5 m)."""
+    m, c, k = 1.0, 0.05, 1e-3
+    t = np.arange(3000) * 1e-3
+    force = np.sin(3 * t)
+    X, acc = slider_log(m, c, k, t, force, bias=0.2)
+    cfg = EstimatorConfig.recommended(equations=INTEGRAL_BIAS)
+    clean = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg)
+    acc[dropped] = np.nan
+    holes = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg)
+    assert np.nanmax(np.abs(holes.x - X[:, 0])) <= 2 * np.nanmax(np.abs(clean.x - X[:, 0]))
+
+
 def test_drops_before_the_first_estimate_no_longer_depend_on_a_bias_free_model():
     """The slider's old repair rebuilt the state before the first estimate as [x, xdot] alone, which a
     bias breaks (4.5e-7 m). With the bias state, the same run equals the run without drops to 1e-11."""

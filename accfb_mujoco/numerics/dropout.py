@@ -38,12 +38,15 @@ from .samples import FIRST_SAMPLE
 # model); dropped and held (pending); dropped and predicted from an estimate. Only read outputs
 # enter a fit.
 READ, EXACT, HELD, PREDICTED = 0, 1, 2, 3
-MAX_KEPT = 100_000  # samples kept while one is pending; past this the pending ones stay as held
-# The state is fitted only to read samples whose rows are at most this badly conditioned (a young
-# run's few samples are not: its dropped samples are then held). A sample's rounding then costs
-# at most about 1e-16 COND_MAX relative.
-COND_MAX = 1e8
+# The read samples determine X when their rows are at most this badly conditioned (a young run's
+# two samples, with a bias state, are not: its dropped samples are then held). A least-squares fit
+# predicts the samples near its rows well even when X itself is ill-determined: 1e8 kept a weak
+# spring's held second sample (k = 1e-3 N/m with a bias) from ever being found, 187 m at eps.
+COND_MAX = 1e12
 LS_SAMPLES = 256  # the latest read samples a prediction fits (more cost more, predict no better)
+# A held sample not found within this many samples after it stays held (the read samples never
+# determined X well: a nearly unobservable plant), so that the kept samples stay few.
+MAX_PENDING = LS_SAMPLES
 
 
 class DropoutRepair:
@@ -121,9 +124,6 @@ class DropoutRepair:
         self._samples.append((t, h, np.array(z, dtype=float), np.array(u, dtype=float).reshape(-1), status))
         self.kept = True
         if not self.pending or not (status == READ).any():
-            return []
-        if len(self._samples) > MAX_KEPT:  # give up: the held samples stay as they are
-            self.pending = False
             return []
         return self._resolve()
 
@@ -227,7 +227,12 @@ class DropoutRepair:
                 continue
             got = self._state(r, before=held[0])
             if got is None:
-                still = True
+                if len(samples) - held[0] <= MAX_PENDING:
+                    still = True
+                else:  # give up: they stay as held
+                    for i in held:
+                        status = samples[i][4][r]
+                        status[status == HELD] = PREDICTED
                 continue
             origin, X = got
             at = origin
