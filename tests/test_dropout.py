@@ -117,9 +117,11 @@ def test_drops_before_the_first_estimate_no_longer_depend_on_a_bias_free_model()
     assert np.nanmax(np.abs(holes.x - X[:, 0])) <= 1e-11
 
 
-def test_a_run_with_drops_alone_equals_its_run_in_a_batch():
+@pytest.mark.parametrize("windows", [1, 2])
+def test_a_run_with_drops_alone_equals_its_run_in_a_batch(windows):
     """Three runs with different drops (one with the second and third samples dropped), bias set:
-    each run alone gives the same bits as in the batch."""
+    each run alone gives the same bits as in the batch (one window: drops in the blind spells after
+    each restart, predicted from the estimate before the spell)."""
     m, c, k = 0.8, 1.1, 6.0
     t = np.arange(1500) * 1e-3
     rng = np.random.default_rng(2)
@@ -129,7 +131,7 @@ def test_a_run_with_drops_alone_equals_its_run_in_a_batch():
     acc[1, rng.random(t.size) < 0.05] = np.nan
     acc[1, 0] = 0.0
     acc[2, 10] = np.nan
-    cfg = EstimatorConfig.recommended(equations=INTEGRAL_BIAS)
+    cfg = EstimatorConfig.recommended(equations=INTEGRAL_BIAS, windows=windows, t_max=0.5)
     batch = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg)
     for r in range(3):
         alone = estimate(t, acc[r], force[r], mass=m, damping=c, stiffness=k, config=cfg)

@@ -164,8 +164,8 @@ class AlgebraicEstimator:
         self._nan = float("nan") if n_runs == 1 else np.full(n_runs, np.nan)
         self._zero = 0.0 if n_runs == 1 else np.zeros(n_runs)
         self._run_x0: tuple | None = None  # frozen when window 0 first ends
-        self._last: tuple | None = None  # the latest estimate (per-run values), at time _t_last
-        self._t_last: float | None = None
+        self._last: tuple | None = None  # the estimate at the latest sample (per-run values)
+        self._anchor: tuple | None = None  # (t, estimate) the latest estimate before a blind spell
         self._t_prev: float | None = None
         self._z_prev = None
 
@@ -215,7 +215,8 @@ class AlgebraicEstimator:
         The closed loop calls this: a single run then never builds an array per sample.
         """
         t_prev = self._t_prev
-        check_time(t, t_prev)
+        if t_prev is not None and not t > t_prev:
+            check_time(t, t_prev)  # raises
         repair = self._repair
         z = y - v
         if not self._finite(z):  # a dropped sample, or a bad force
@@ -239,16 +240,18 @@ class AlgebraicEstimator:
         else:
             S = self._step_matrices(t, h, series)
         self._bank.step(z_prev, z, v, S, None if self._single else self._read())
-        if repair.pending or self._schedule.supplied is None:  # what predictions may need (:mod:`.dropout`)
+
+        estimate = self._estimate()
+        if estimate is None or repair.pending:  # what predictions may need (:mod:`.dropout`)
+            if estimate is None and self._last is not None:  # a blind spell starts: predict from its last estimate
+                self._anchor = (t_prev, tuple(kept(v) for v in self._last))  # its arrays may be views
             mends = repair.record(t, h, self._column(z), array(v, self.n_runs))
             if mends:
                 self._mend(mends, z)
+                estimate = self._estimate()  # from the mended moments
         elif repair.kept:
             repair.clear()
-
-        estimate = self._estimate()
-        if estimate is not None:
-            self._last, self._t_last = estimate, t
+        self._last = estimate
         due = self._schedule.due
         if due:  # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
             for j, restart in due:
@@ -262,11 +265,12 @@ class AlgebraicEstimator:
     def _continuous_part(self, t: float, y, v):
         """z of a sample with dropped reads, predicted through the model (:mod:`.dropout`)."""
         check_force(v)
-        R, last = self.n_runs, self._last
+        R = self.n_runs
+        t_last, last = (self._t_prev, self._last) if self._last is not None else (self._anchor or (None, None))
         anchor = None
         if last is not None:  # the latest estimate of the state [x, xdot(, bias)]
             state = [last[1], last[2]] + ([last[8]] if self._i_bias is not None else [])
-            anchor = (self._t_last, np.stack([array(s, R) for s in state]))
+            anchor = (t_last, np.stack([array(s, R) for s in state]))
         h = None if self._t_prev is None else t - self._t_prev
         z = self._repair.fill(t, h, self._column(array(y, R) - array(v, R)), array(v, R), anchor)
         return values(z[:, 0])
