@@ -197,3 +197,32 @@ def test_chains_with_drops_are_as_exact_as_without(bias):
     assert clean <= (1e-9 if bias else 5e-10)
     assert _chain_run(bias, 0.01) <= 2 * clean
     assert _chain_run(bias, 0.1) <= (2.5e-8 if bias else 2.5e-9)
+
+
+@pytest.mark.parametrize("equations", [INTEGRAL, INTEGRAL_BIAS], ids=lambda e: e.name)
+@pytest.mark.parametrize("dropped", [[1], [1, 2], [5, 20]])
+def test_the_self_tuning_estimator_shares_the_repair(equations, dropped):
+    """Its state estimate with its model in use (here the true one, not adopting): drops before the
+    first estimate were held (1.1e-4 m for sample 1 without a bias, 1.3e-2 m with it; 3.4e-2 m for
+    samples 1 and 2); now the run equals the run without drops (7.8e-8 / 1.5e-7 m)."""
+    from accfb_mujoco import SelfTuningConfig, SelfTuningEstimator
+
+    m, c, k = 0.8, 1.1, 6.0
+    t = np.arange(2000) * 1e-3
+    force = np.sin(3 * t)
+    bias = 0.2 if "beta" in equations.unknowns else 0.0
+    X, acc = slider_log(m, c, k, t, force, bias=bias)
+    held = np.concatenate([[0.0], force[:-1]])
+    cfg = SelfTuningConfig(estimator=EstimatorConfig.recommended(equations=equations), adopt=False)
+
+    def worst(a):
+        st, err = SelfTuningEstimator(m, c, k, cfg), 0.0
+        for i in range(t.size):
+            e = st.update(t[i], a[i], held[i])
+            if e is not None:
+                err = max(err, abs(e.x[0] - X[i, 0]))
+        return err
+
+    holes = acc.copy()
+    holes[dropped] = np.nan
+    assert worst(holes) <= 1.1 * worst(acc)

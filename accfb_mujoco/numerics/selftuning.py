@@ -45,9 +45,9 @@ G = P^-1 Q made in one solve for the window's ages until the next refresh. The q
 
 **Dropped samples.** A non-finite y is a dropped read. The identifier joins the read samples
 around it (model-free, see :mod:`accfb_mujoco.numerics.identification`). The state estimate
-replaces it, as the algebraic estimator does (:mod:`accfb_mujoco.numerics.dropout`), by the
-prediction of the model in use from the latest estimate over the interval; before the first
-estimate (the first eps seconds) z is held instead.
+predicts it with the repair every estimator shares (:mod:`accfb_mujoco.numerics.dropout`), one per
+run with its model in use (rebuilt when the model changes): from the latest estimate, or before
+the first from a fit to the read samples (a held sample is corrected in the moments once found).
 """
 
 from __future__ import annotations
@@ -57,9 +57,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .equations import EquationSet, Moments, exact_constant_moments
-from .estimator import Estimate, EstimatorConfig, per_run
+from .estimator import Estimate, EstimatorConfig, per_run, slider_repair
 from .identification import Identification, Identifier, IdentifierConfig
-from .quadrature import shift, zoh_step
+from .quadrature import shift
 from .samples import FIRST_SAMPLE, check_force, check_time
 
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
@@ -220,11 +220,8 @@ class _Tables:
             if len(self._steps) >= self.MAX_CACHED:
                 self._steps.clear()
             n, s = self.n, self._ages(s0)
-            j1 = np.arange(1, n + 1)
-            held = h**j1 / j1  # int_0^h sigma^j
-            wb = h**j1 / (j1 + 1)  # linear interpolant: weight of the interval's end value
             T = shift(s, n)  # (block, n, n)
-            block = np.einsum("kij,pj->kpi", T, np.stack([held - wb, wb, held]))
+            block = np.einsum("kij,pj->kpi", T, _local_weights(h, n))
             for sk, rows_k in zip(s.tolist(), block, strict=True):
                 self._steps[(round(sk, 12), self._h_key)] = rows_k
             rows = block[0]
@@ -328,7 +325,12 @@ class SelfTuningEstimator:
         self._t_prev: float | None = None
         self._y_prev = self._u_prev = None
         self._next_refresh = -np.inf
-        self._last: SelfTuningEstimate | None = None
+        self._last: SelfTuningEstimate | None = None  # the estimate at the latest sample
+        self._anchor: tuple | None = None  # (t, estimate) the latest estimate before a blind spell
+        self._repairs: list = [None] * n_runs  # each run's dropout repair, with its model in use (_set_model)
+        self._repaired: list = [None] * n_runs  # the (a, b) of each run's repair
+        self._pending = False  # a repair holds a sample to find later (any run)
+        self._kept = False  # a repair keeps samples (any run)
         self._set_model()
 
     def _set_model(self) -> None:
@@ -338,6 +340,10 @@ class SelfTuningEstimator:
         self._a4 = (-self.damping / m)[:, None, None, None]
         self._b4 = (-self.stiffness / m)[:, None, None, None]
         self._plans = [None] * len(self._plans)
+        bias = self._i_bias is not None
+        for r, (a, b) in enumerate(zip((-self.damping / m).tolist(), (-self.stiffness / m).tolist(), strict=True)):
+            if self._repaired[r] != (a, b):  # the model changed: a repair of the new one
+                self._repairs[r], self._repaired[r] = slider_repair(a, b, bias, 1), (a, b)
 
     def update(self, t: float, y, u) -> SelfTuningEstimate | None:
         """Take the sample y (m/s^2, NaN if dropped) read at t (s) under the force u (N); the estimate or None."""
@@ -356,16 +362,29 @@ class SelfTuningEstimator:
         if refresh:
             self._next_refresh = t + self.config.update_period
             self._adopt(ident)
+        t_prev = self._t_prev
+        h = None if t_prev is None else t - t_prev
         if not all_read:
-            y = self._predict(t, y, u, ~read)
-        if self._t_prev is None:
+            y = self._predict(t, h, y, u, ~read)
+        if t_prev is None:
             self._begin(0, t, np.zeros(self.n_runs))
             self._t0 = t
             self._t_prev, self._y_prev, self._u_prev = t, y, u
+            self._record(t, h, y, u)
             return None
-        self._advance(t - self._t_prev, y, u)
+        self._advance(h, y, u)
         self._t_prev, self._y_prev, self._u_prev = t, y, u
-        estimate = self._last = self._estimate(tol)
+        estimate = self._estimate(tol)
+        if estimate is None or self._pending:
+            if estimate is None and self._last is not None:  # a blind spell starts: predict from its last estimate
+                self._anchor = (t_prev, self._last)
+            if self._record(t, h, y, u):
+                estimate = self._estimate(tol)  # from the mended moments
+        elif self._kept:
+            for repair in self._repairs:
+                repair.clear()
+            self._kept = False
+        self._last = estimate
         i = self._i
         for j, s in enumerate(self._age):
             if s is not None and s >= cfg.t_max - tol:
@@ -404,19 +423,50 @@ class SelfTuningEstimator:
         self.identified = np.where(ok, use, self.identified)
         self._set_model()
 
-    def _predict(self, t: float, y: np.ndarray, u: np.ndarray, dropped: np.ndarray) -> np.ndarray:
-        """y with its dropped samples replaced by the model in use's prediction from the latest estimate."""
-        m, c, k = self.mass, self.damping, self.stiffness
-        z = self._y_prev - self._u_prev / m  # held, before the first estimate
-        last = self._last
-        if last is not None:
-            z = z.copy()
-            for r in np.flatnonzero(dropped):
-                a, b = -c[r] / m[r], -k[r] / m[r]
-                Phi, Gamma = zoh_step(a, b, t - self._t_prev)
-                x, xdot = Phi @ np.array([last.x[r], last.xdot[r]]) + Gamma * (u[r] / m[r])
-                z[r] = b * x + a * xdot + (0.0 if last.bias is None else last.bias[r])
-        return np.where(dropped, z + u / m, y)
+    def _predict(self, t: float, h: float | None, y: np.ndarray, u: np.ndarray, dropped: np.ndarray) -> np.ndarray:
+        """y with its dropped samples predicted through each run's model in use (:mod:`.dropout`): from
+        the latest estimate, or before the first from its read samples."""
+        t_last, last = (self._t_prev, self._last) if self._last is not None else (self._anchor or (None, None))
+        v = u / self.mass
+        y = y.copy()
+        for r in np.flatnonzero(dropped):
+            anchor = None
+            if last is not None:  # the state [x, xdot(, bias)] of run r
+                state = [last.x[r], last.xdot[r]] + ([] if last.bias is None else [last.bias[r]])
+                anchor = (t_last, np.array(state)[:, None])
+            z = self._repairs[r].fill(t, h, np.array([[y[r] - v[r]]]), v[r : r + 1], anchor)
+            y[r] = z[0, 0] + v[r]
+            self._pending |= self._repairs[r].pending
+        return y
+
+    def _record(self, t: float, h: float | None, y: np.ndarray, u: np.ndarray) -> bool:
+        """Keep the sample for each run's repair; add the corrections of held samples it resolves to the
+        moments. Whether any was corrected."""
+        v = u / self.mass
+        mended = False
+        for r, repair in enumerate(self._repairs):
+            for t_before, t_i, t_after, delta in repair.record(t, h, np.array([[y[r] - v[r]]]), v[r : r + 1]):
+                self._mend(r, t_before, t_i, t_after, float(delta[0, 0]))
+                mended = True
+        self._pending = any(repair.pending for repair in self._repairs)
+        self._kept = True
+        return mended
+
+    def _mend(self, r: int, t_before: float, t_i: float, t_after: float, delta: float) -> None:
+        """Run r's sample at t_i was held, and is delta (m/s^2) off: its share in every window's moments.
+
+        y_i enters the sample part of int s^j y through the B row of the interval it closes and the A
+        row of the one it opens (:class:`_Tables`), linearly.
+        """
+        n = self._tables.n
+        for j, s in enumerate(self._age):
+            start = self._start[j]
+            if s is None or start > t_i:  # not started, or started after the sample
+                continue
+            share = _rows(t_i - start, t_after - t_i, n)[0]  # A: the interval the sample opens
+            if start < t_i:
+                share = share + _rows(t_before - start, t_i - t_before, n)[1]  # B: the one it closes
+            self._moments[j, r, 0] += delta * share
 
     def _advance(self, h: float, y: np.ndarray, u: np.ndarray) -> None:
         """Every started window's moments over the interval of h s that ends at this sample: one product."""
@@ -520,6 +570,20 @@ class SelfTuningEstimator:
             stiffness=self.stiffness,
             identified=self.identified,
         )
+
+
+def _local_weights(h: float, n: int) -> np.ndarray:
+    """The weights (3, n) of the interval's start value, end value and held force in int_0^h sigma^j
+    (the linear interpolant of z; the force exactly), j = 0 .. n-1."""
+    j1 = np.arange(1, n + 1)
+    held = h**j1 / j1  # int_0^h sigma^j
+    wb = h**j1 / (j1 + 1)  # linear interpolant: weight of the interval's end value
+    return np.stack([held - wb, wb, held])
+
+
+def _rows(s0: float, h: float, n: int) -> np.ndarray:
+    """[A, B, H] (3, n) of the interval of h s from window age s0 (:meth:`_Tables.step`, one age)."""
+    return np.einsum("ij,pj->pi", shift(s0, n), _local_weights(h, n))
 
 
 def _mahalanobis2(d: np.ndarray, cov: np.ndarray) -> np.ndarray:
