@@ -61,6 +61,7 @@ from .estimator import Estimate, EstimatorConfig, per_run, slider_repair
 from .identification import Identification, Identifier, IdentifierConfig
 from .quadrature import shift
 from .samples import FIRST_SAMPLE, check_force, check_time
+from .schedule import Schedule
 
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
 PLAN_AGES = 16  # ages per plan of SelfTuningEstimator._plan: a constant, so that no table depends on the runs
@@ -313,7 +314,8 @@ class SelfTuningEstimator:
         n, n_windows = self._tables.n, self.config.estimator.windows
         # per window: its age (None before it starts), start time, x_int offset, and model-free moments
         # [sample part of int s^j y, force part of int s^j y times m, int s^j u] (exact under the hold)
-        self._age: list[float | None] = [None] * n_windows
+        self._schedule = Schedule(self.config.estimator)  # the windows' starts, restarts and cross-fade
+        self._age: list[float | None] = [None] * n_windows  # each window's age for its tables (None: not started)
         self._start = [0.0] * n_windows
         self._offset = np.zeros((n_windows, n_runs))
         self._moments = np.zeros((n_windows, n_runs, 3, n))
@@ -367,33 +369,35 @@ class SelfTuningEstimator:
         if not all_read:
             y = self._predict(t, h, y, u, ~read)
         if t_prev is None:
+            self._schedule.first(t)
             self._begin(0, t, np.zeros(self.n_runs))
-            self._t0 = t
             self._t_prev, self._y_prev, self._u_prev = t, y, u
             self._record(t, h, y, u)
             return None
         self._advance(h, y, u)
+        self._schedule.advance(t, None)
         self._t_prev, self._y_prev, self._u_prev = t, y, u
-        estimate = self._estimate(tol)
+        estimate = self._estimate()
         if estimate is None or self._pending:
             if estimate is None and self._last is not None:  # a blind spell starts: predict from its last estimate
                 self._anchor = (t_prev, self._last)
             if self._record(t, h, y, u):
-                estimate = self._estimate(tol)  # from the mended moments
+                estimate = self._estimate()  # from the mended moments
         elif self._kept:
             for repair in self._repairs:
                 repair.clear()
             self._kept = False
         self._last = estimate
         i = self._i
-        for j, s in enumerate(self._age):
-            if s is not None and s >= cfg.t_max - tol:
+        for j, restart in self._schedule.due:  # restarts at t_max and the staggered first starts
+            if restart:
                 gamma = self._solve(j)
                 if j == 0 and self._run_x0 is None:
                     self._run_x0 = (gamma[:, i["x0"]].copy(), gamma[:, i["xdot0"]].copy())
                 self._begin(j, t, self._offset[j] + gamma[:, i["x_int"]])
-            elif s is None and t - self._t0 >= j * cfg.t_max / cfg.windows - tol:
+            else:
                 self._begin(j, t, estimate.x_int if estimate is not None else np.zeros(self.n_runs))
+            self._schedule.open(j, t)
         return estimate
 
     def _begin(self, j: int, t: float, offset: np.ndarray) -> None:
@@ -528,12 +532,12 @@ class SelfTuningEstimator:
             G[runs] = np.linalg.solve(A[..., :ne], A[..., ne:])
         return {round(a, 12): k for k, a in enumerate(ages)}, G
 
-    def _estimate(self, tol: float) -> SelfTuningEstimate | None:
-        cfg, age, i = self.config.estimator, self._age, self._i
-        live = sorted((j for j, s in enumerate(age) if s is not None and s >= cfg.eps - tol), key=age.__getitem__)
-        if not live:
+    def _estimate(self) -> SelfTuningEstimate | None:
+        """The supplying window's estimate, cross-faded into the next oldest (:class:`.schedule.Schedule`)."""
+        supply, i = self._schedule.supplied, self._i
+        if supply is None:
             return None
-        oldest = live[-1]
+        oldest, nxt, weight = supply
         old = self._solve(oldest)
         if self._run_x0 is not None:
             x0, v0 = self._run_x0
@@ -541,15 +545,11 @@ class SelfTuningEstimator:
             x0, v0 = old[:, i["x0"]], old[:, i["xdot0"]]
         else:
             x0 = v0 = np.full(self.n_runs, np.nan)
-        weight = 1.0
-        if len(live) > 1 and cfg.fade > 0:
-            weight = min(1.0, max(0.0, (cfg.t_max - age[oldest]) / cfg.fade))
         columns = [i["x"], i["xdot"]] + ([] if self._i_bias is None else [self._i_bias])
         x_int = self._offset[oldest] + old[:, i["x_int"]]
         values = [old[:, c] for c in columns]
         dominant, gamma = oldest, old
         if weight != 1.0:
-            nxt = live[-2]
             new = self._solve(nxt)
             x_int = weight * x_int + (1 - weight) * (self._offset[nxt] + new[:, i["x_int"]])
             values = [weight * v + (1 - weight) * new[:, c] for v, c in zip(values, columns, strict=True)]
