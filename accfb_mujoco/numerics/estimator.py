@@ -47,8 +47,9 @@ import numpy as np
 
 from .config import ESTIMATE_FIELDS, FADE_FRACTION, Estimate, EstimatorConfig, per_run
 from .dropout import DropoutRepair
-from .quadrature import make_quadrature
+from .quadrature import make_quadrature, shift, zoh_step
 from .runs import all_finite, array, kept, values
+from .samples import check_force, check_time
 from .schedule import Schedule
 from .tables import AgeTables, StepMatrices
 from .windows import COLUMNS, WindowBank, stored
@@ -61,9 +62,13 @@ class AlgebraicEstimator:
 
     Parameters
     ----------
-    a, b : float
-        The plant's normalised coefficients, a = -c/m in 1/s and b = -k/m in 1/s^2. b must be
-        nonzero: without a spring the position is unobservable from acceleration.
+    plant : float or LinearSystem
+        The mass m in kg (> 0), with ``damping`` c in N*s/m and ``stiffness`` k in N/m (finite,
+        k nonzero: without a spring the position is unobservable from acceleration); or the
+        one-cart :class:`~accfb_mujoco.numerics.statespace.LinearSystem` of m xddot + c xdot +
+        k x = u read by an accelerometer on the cart (``from_mechanical(m, c, k, [1], [1])``).
+    damping, stiffness : float
+        c and k, with a mass; None with a LinearSystem.
     config : EstimatorConfig
         epsilon, t_max, the equation set, the quadrature and the number of windows.
     n_runs : int
@@ -74,30 +79,76 @@ class AlgebraicEstimator:
 
     Notes
     -----
-    Call :meth:`update` once per sample, in time order. It returns ``None`` while no estimate
-    exists: before eps, and with a single window for eps after each restart at t_max. Non-finite
-    samples of y are dropped reads (:mod:`.dropout`); the force v must be finite.
+    Call :meth:`update` once per sample, in time order, with the force in N held over the
+    interval that ends at t (the pairing of :mod:`accfb_mujoco.numerics.api`). It returns
+    ``None`` while no estimate exists: before eps, and with a single window for eps after each
+    restart at t_max. Non-finite samples of y are dropped reads (:mod:`.dropout`); the force must
+    be finite. :meth:`normalised` builds it from a = -c/m and b = -k/m, fed v = u/m.
+
+    Examples
+    --------
+    x = 0.1 cos(2t) of m = 1 kg, c = 0, k = 4 N/m, no force, one sample at a time:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import AlgebraicEstimator
+    >>> est = AlgebraicEstimator(1.0, 0.0, 4.0)
+    >>> for t in np.arange(0.0, 0.5, 1e-3):
+    ...     e = est.update(t, -0.4 * np.cos(2 * t), 0.0)  # y in m/s^2 read at t, u in N held until t
+    >>> print(e.x.shape, f"x({t:g} s) = {e.x[0]:.6f} m, true {0.1 * np.cos(2 * t):.6f} m")
+    (1,) x(0.499 s) = 0.054198 m, true 0.054198 m
     """
 
     def __init__(
-        self, a: float, b: float, config: EstimatorConfig | None = None, n_runs: int = 1, *, tabled: bool = True
+        self,
+        plant,
+        damping: float | None = None,
+        stiffness: float | None = None,
+        config: EstimatorConfig | None = None,
+        n_runs: int = 1,
+        *,
+        tabled: bool = True,
     ):
+        mass, damping, stiffness = _physical(plant, damping, stiffness)
+        self._setup(-damping / mass, -stiffness / mass, mass, config, n_runs, tabled)
+
+    @classmethod
+    def normalised(
+        cls, a: float, b: float, config: EstimatorConfig | None = None, n_runs: int = 1, *, tabled: bool = True
+    ) -> AlgebraicEstimator:
+        """The estimator of x'' = a x' + b x + v from a = -c/m in 1/s and b = -k/m in 1/s^2 (nonzero).
+
+        Its mass is 1: :meth:`update` takes the normalised force v = u/m in m/s^2 (the closed
+        loop's own form).
+        """
+        est = cls.__new__(cls)
+        est._setup(a, b, 1.0, config, n_runs, tabled)
+        return est
+
+    @classmethod
+    def from_physical(
+        cls, mass: float, damping: float, stiffness: float, config: EstimatorConfig | None = None, n_runs: int = 1
+    ) -> AlgebraicEstimator:
+        """``AlgebraicEstimator(mass, damping, stiffness, config, n_runs)``."""
+        return cls(mass, damping, stiffness, config, n_runs)
+
+    def _setup(self, a: float, b: float, mass: float, config, n_runs: int, tabled: bool) -> None:
         if not (np.isfinite(a) and np.isfinite(b)):
             raise ValueError(f"plant coefficients must be finite, got a={a}, b={b}")
         if b == 0:
             raise ValueError("b = -k/m is 0: without a spring, position is unobservable from acceleration")
         if n_runs < 1:
             raise ValueError(f"n_runs must be >= 1, got {n_runs}")
-        self.a, self.b = float(a), float(b)
+        self.a, self.b, self.mass = float(a), float(b), float(mass)
         self.config = cfg = config or EstimatorConfig()
         self.n_runs = n_runs
         eq = cfg.equations
         self._mats = mats = StepMatrices(eq, self.a, self.b)
+        self._i_bias = eq.index("beta") if "beta" in eq.unknowns else None
         n, W, u = mats.n, cfg.windows, mats.n_unknowns
         self._quad = make_quadrature(cfg.quadrature, self.a, self.b)
         self._schedule = Schedule(cfg)
         self._bank = WindowBank(W, n_runs, n, u)
-        self._repair = DropoutRepair(self.a, self.b, self._quad, n, n_runs)
+        self._repair = slider_repair(self.a, self.b, self._i_bias is not None, n_runs)
         self._tabled = tabled  # tables wanted, and the grid uniform so far
         self._tables: AgeTables | None = None
         self._series = None  # a SeriesMatrices while estimate_series runs (:mod:`.series`)
@@ -108,13 +159,13 @@ class AlgebraicEstimator:
         self._S = np.empty((W, 2 * n + u, (3 + 2 * n) * (2 if self._bank.single else 1)))  # gathered, stored()
         self._unknowns = tuple(eq.index(name) for name in ("x_int", "x", "xdot", "x0", "xdot0"))
         self._pick = operator.itemgetter(*self._unknowns)  # gamma's rows of those unknowns, in one call
-        self._i_bias = eq.index("beta") if "beta" in eq.unknowns else None
         self._single = n_runs == 1  # per-run values are floats (:mod:`.runs`)
         self._finite = isfinite if n_runs == 1 else all_finite
         self._nan = float("nan") if n_runs == 1 else np.full(n_runs, np.nan)
         self._zero = 0.0 if n_runs == 1 else np.zeros(n_runs)
         self._run_x0: tuple | None = None  # frozen when window 0 first ends
-        self._last: tuple | None = None  # the latest estimate (per-run values)
+        self._last: tuple | None = None  # the estimate at the latest sample (per-run values)
+        self._anchor: tuple | None = None  # (t, estimate) the latest estimate before a blind spell
         self._t_prev: float | None = None
         self._z_prev = None
 
@@ -123,41 +174,26 @@ class AlgebraicEstimator:
         """Non-finite samples replaced so far, per run."""
         return self._repair.dropped
 
-    @classmethod
-    def from_physical(
-        cls, mass: float, damping: float, stiffness: float, config: EstimatorConfig | None = None, n_runs: int = 1
-    ) -> AlgebraicEstimator:
-        """The estimator for the plant m xddot + c xdot + k x = u, from m in kg, c in N*s/m, k in N/m.
+    def update(self, t: float, y, u) -> Estimate | None:
+        """Take the samples y (m/s^2, NaN: dropped) read at time t (s), with the force u (N) held over
+        the interval that ends at t, the one acting when y was read (see :mod:`.api`).
 
-        Feed it the normalised force v = u/m (m/s^2) in :meth:`update`. m must be > 0 and k
-        nonzero; all three finite.
+        y and u: one value per run (a scalar serves every run). Returns the estimate, or None.
         """
-        m, c, k = float(mass), float(damping), float(stiffness)
-        if not (np.isfinite(m) and m > 0):
-            raise ValueError(f"mass must be a finite mass > 0 kg, got {mass}")
-        if not np.isfinite(c):
-            raise ValueError(f"damping must be a finite value in N*s/m, got {damping}")
-        if not (np.isfinite(k) and k != 0):
-            raise ValueError(
-                f"stiffness must be finite and nonzero in N/m, got {stiffness}: "
-                "without a spring, position is unobservable from acceleration"
-            )
-        return cls(-c / m, -k / m, config, n_runs)
-
-    def update(self, t: float, y: np.ndarray, v: np.ndarray) -> Estimate | None:
-        """Take the sample y (m/s^2) read at time t (s), while the normalised force v (m/s^2) acted.
-
-        ``v`` is the command held over the interval that ends at t, which is also the command
-        still acting when y was read. Non-finite entries of y are treated as dropped samples.
-        """
-        y, v = values(per_run(y, self.n_runs)), values(per_run(v, self.n_runs))
-        e = self.update_values(float(t), y, v)
+        R = self.n_runs
+        if R == 1 and isinstance(y, float) and isinstance(u, (float, int)):  # a single run's numbers: no arrays
+            e = self.update_values(float(t), float(y), float(u) / self.mass)
+        else:
+            e = self.update_values(float(t), values(per_run(y, R)), values(per_run(u, R) / self.mass))
         return None if e is None else self.as_estimate(e)
 
     def as_estimate(self, e: tuple) -> Estimate:
         """The per-run values of :meth:`update_values` as an :class:`Estimate` of new arrays."""
         R = self.n_runs
         x_int, x, xdot, x0, xdot0, wx0, wv0, start, bias = e
+        if self._single:  # one array of the floats, its rows the fields (one numpy call, not eight)
+            rows = np.array((x_int, x, xdot, x0, xdot0, wx0, wv0, bias))[:, None]
+            return Estimate(*rows[:7], window_start=start, bias=None if self._i_bias is None else rows[7])
         return Estimate(
             x_int=array(x_int, R),
             x=array(x, R),
@@ -171,22 +207,20 @@ class AlgebraicEstimator:
         )
 
     def update_values(self, t: float, y, v) -> tuple | None:
-        """:meth:`update` on per-run values (:mod:`.runs`): floats for a single run, arrays of shape
-        (n_runs,) for a batch. Returns the estimate as per-run values in the order of
-        :data:`ESTIMATE_FIELDS` (bias NaN for sets without one), or None; arrays in it may be
-        views, valid until the next call.
+        """:meth:`update` on per-run values (:mod:`.runs`) and the normalised force v = u/m (m/s^2):
+        floats for a single run, arrays of shape (n_runs,) for a batch. Returns the estimate as
+        per-run values in the order of :data:`ESTIMATE_FIELDS` (bias NaN for sets without one), or
+        None; arrays in it may be views, valid until the next call.
 
         The closed loop calls this: a single run then never builds an array per sample.
         """
         t_prev = self._t_prev
         if t_prev is not None and not t > t_prev:
-            raise ValueError(f"samples must come in increasing time: got t = {t} s after {t_prev} s")
+            check_time(t, t_prev)  # raises
         repair = self._repair
         z = y - v
         if not self._finite(z):  # a dropped sample, or a bad force
             z = self._continuous_part(t, y, v)
-        elif repair.bad_any:
-            repair.clear()
         series = self._series
         if series is not None:
             series = series.step()
@@ -194,6 +228,7 @@ class AlgebraicEstimator:
         if t_prev is None:  # the first sample starts window 0
             self._schedule.first(t)
             self._bank.open(0, self._zero)
+            repair.record(t, None, self._column(z), array(v, self.n_runs))
             self._t_prev, self._z_prev = t, z
             return None
 
@@ -205,10 +240,17 @@ class AlgebraicEstimator:
         else:
             S = self._step_matrices(t, h, series)
         self._bank.step(z_prev, z, v, S, None if self._single else self._read())
-        if repair.holding and repair.pending(t):
-            z_prev = self._mend(t, z, v, t_prev, z_prev)
 
         estimate = self._estimate()
+        if estimate is None or repair.pending:  # what predictions may need (:mod:`.dropout`)
+            if estimate is None and self._last is not None:  # a blind spell starts: predict from its last estimate
+                self._anchor = (t_prev, tuple(kept(v) for v in self._last))  # its arrays may be views
+            mends = repair.record(t, h, self._column(z), array(v, self.n_runs))
+            if mends:
+                self._mend(mends, z)
+                estimate = self._estimate()  # from the mended moments
+        elif repair.kept:
+            repair.clear()
         self._last = estimate
         due = self._schedule.due
         if due:  # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
@@ -217,19 +259,25 @@ class AlgebraicEstimator:
                     self._restart(j, t, estimate)
                 else:
                     self._open(j, t, estimate)
-        if estimate is None or repair.holding:  # what the next sample's prediction may need (:mod:`.dropout`)
-            repair.record(z_prev, v, h)
         self._t_prev, self._z_prev = t, z
         return estimate
 
     def _continuous_part(self, t: float, y, v):
         """z of a sample with dropped reads, predicted through the model (:mod:`.dropout`)."""
-        if not all_finite(v):
-            raise ValueError("the force v must be finite: only samples of y may be dropped")
+        check_force(v)
         R = self.n_runs
-        last = None if self._last is None else self.as_estimate(self._last)
-        z_prev = None if self._z_prev is None else array(self._z_prev, R)
-        return values(self._repair.continuous_part(t, array(y, R), array(v, R), self._t_prev, z_prev, last))
+        t_last, last = (self._t_prev, self._last) if self._last is not None else (self._anchor or (None, None))
+        anchor = None
+        if last is not None:  # the latest estimate of the state [x, xdot(, bias)]
+            state = [last[1], last[2]] + ([last[8]] if self._i_bias is not None else [])
+            anchor = (t_last, np.stack([array(s, R) for s in state]))
+        h = None if self._t_prev is None else t - self._t_prev
+        z = self._repair.fill(t, h, self._column(array(y, R) - array(v, R)), array(v, R), anchor)
+        return values(z[:, 0])
+
+    def _column(self, z) -> np.ndarray:
+        """Per-run values of z as the repair takes them, (n_runs, 1)."""
+        return array(z, self.n_runs)[:, None]
 
     def _restart(self, j: int, t: float, estimate) -> None:
         """Slot j is t_max old: its window restarts at t (the paper's time reset)."""
@@ -308,14 +356,29 @@ class AlgebraicEstimator:
             return self._series.G(j)
         return self._G[j]
 
-    def _mend(self, t: float, z, v, t_prev: float, z_prev):
-        """The held second sample corrected in the moments (:mod:`.dropout`); the windows solved again."""
-        R, sch, bank = self.n_runs, self._schedule, self._bank
-        z_prev = self._repair.mend(t, array(z, R), array(v, R), t_prev, array(z_prev, R), bank, sch.start)
+    def _mend(self, mends: list, z) -> None:
+        """Held samples found exactly (:mod:`.dropout`): their corrections added to the moments, the
+        windows solved again.
+
+        z_i enters a window's moments through the quadrature of the interval it closes (its beta
+        weights) and of the one it opens (alpha), each shifted to the window's time: linear in z_i,
+        so the correction delta adds share * delta once.
+        """
+        sch, bank, n = self._schedule, self._bank, self._mats.n
+        for t_before, t_i, t_after, delta in mends:
+            _, beta, _ = self._quad.weights(t_i - t_before, n)
+            alpha, _, _ = self._quad.weights(t_after - t_i, n)
+            for j, t_start in enumerate(sch.start):
+                if t_start is None or t_start > t_i:  # started after the sample
+                    continue
+                if t_start < t_i:  # z_i closed an interval of this window and opened the next
+                    share = shift(t_before - t_start, n) @ beta + shift(t_i - t_start, n) @ alpha
+                else:  # the window started at the sample: z_i opened its first interval
+                    share = shift(0.0, n) @ alpha
+                bank.add_to_y(j, delta[:, 0], share)
         for j, start in enumerate(sch.start):
             if start is not None:
                 bank.solve(j, self._G_of(j), z)
-        return values(z_prev)
 
     def _grid(self, h: float, oldest: int) -> AgeTables | None:
         """The tables while the grid is uniform (and the oldest window within them), else None."""
@@ -375,3 +438,50 @@ class AlgebraicEstimator:
             x0 = v0 = self._nan
         bias = self._nan if self._i_bias is None else g[self._i_bias]
         return bank.x_int_offset[j] + x_int, x, xdot, x0, v0, wx0, wv0, self._schedule.start[j], bias
+
+
+def slider_repair(a: float, b: float, bias: bool, n_runs: int) -> DropoutRepair:
+    """The dropout repair of the slider x'' = a x' + b x + v, z = y - v = b x + a x' (+ beta).
+
+    The state is [x, xdot], with the bias beta (beta' = 0) when the equation set estimates it.
+    """
+    C = [b, a, 1.0] if bias else [b, a]
+
+    def step(h: float) -> tuple[np.ndarray, np.ndarray]:
+        Phi, Gamma = zoh_step(a, b, h)
+        if not bias:
+            return Phi, Gamma
+        Phi3 = np.eye(3)
+        Phi3[:2, :2] = Phi
+        return Phi3, np.append(Gamma, 0.0)
+
+    return DropoutRepair(step, [C], n_runs)
+
+
+def _physical(plant, damping, stiffness) -> tuple[float, float, float]:
+    """(m, c, k) from a mass with its damping and stiffness, or from a one-cart LinearSystem; checked."""
+    if hasattr(plant, "A"):  # a LinearSystem
+        if damping is not None or stiffness is not None:
+            raise ValueError("give either a LinearSystem or (mass, damping, stiffness), not both")
+        A, B, C, Dy = (np.asarray(getattr(plant, f), dtype=float) for f in ("A", "B", "C", "Dy"))
+        one_cart = A.shape == (2, 2) and C.shape == (1, 2) and B[0] == 0 and B[1] > 0
+        if not (one_cart and np.allclose(C[0], A[1], rtol=1e-12, atol=0) and np.isclose(Dy[0], B[1], rtol=1e-12)):
+            raise ValueError(
+                "AlgebraicEstimator takes the one-cart plant m x'' + c x' + k x = u read by an accelerometer "
+                "on the cart (from_mechanical(m, c, k, [1], [1])); use GeneralEstimator for other systems"
+            )
+        m = 1.0 / B[1]
+        return m, -A[1, 1] * m, -A[1, 0] * m
+    if damping is None or stiffness is None:
+        raise ValueError("give the mass (kg) with the damping (N*s/m) and the stiffness (N/m), or a LinearSystem")
+    m, c, k = float(plant), float(damping), float(stiffness)
+    if not (np.isfinite(m) and m > 0):
+        raise ValueError(f"mass must be a finite mass > 0 kg, got {plant}")
+    if not np.isfinite(c):
+        raise ValueError(f"damping must be a finite value in N*s/m, got {damping}")
+    if not (np.isfinite(k) and k != 0):
+        raise ValueError(
+            f"stiffness must be finite and nonzero in N/m, got {stiffness}: "
+            "without a spring, position is unobservable from acceleration"
+        )
+    return m, c, k

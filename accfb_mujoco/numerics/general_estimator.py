@@ -31,16 +31,17 @@ Cost: P_k, its pseudo-inverse and Phi_a^k depend on the age only, so they are ta
 (uniform grid); per sample and window, a run costs the forced-response update and two small
 matrix products: O(1). Everything is vectorised over runs: y has shape (n_runs, p), u (n_runs,).
 
-Windows: as the slider's estimator (:mod:`accfb_mujoco.numerics.estimator`): ``windows`` staggered
-windows restarted at age t_max, the oldest window past eps supplies the estimate, cross-faded into
-the next oldest over the last FADE_FRACTION t_max / windows of its life. A young window is poorly
+Windows: the slider estimator's schedule itself (:class:`accfb_mujoco.numerics.schedule.Schedule`):
+``windows`` staggered windows restarted at age t_max, the oldest window past eps supplies the
+estimate, cross-faded into the next oldest over the last FADE_FRACTION t_max / windows of its life;
+x(0) is the first window's, frozen when it ends. A young window is poorly
 conditioned (its P_k nearly singular): eps and t_max are chosen from :func:`noise_gain` (see
 :class:`GeneralEstimatorConfig`).
 
-Dropped samples (non-finite y) are replaced by the prediction C x̂ + D_y u from the latest estimate
-propagated over the interval, and counted. Before the first estimate the first window's own young
-solution predicts (its state is poorly conditioned, its prediction of the next sample is not); a
-drop at the second sample, with one sample before it, repeats that sample.
+Dropped samples (non-finite y) are predicted through the model, bias state included, by the
+repair every estimator shares (:mod:`accfb_mujoco.numerics.dropout`): from the latest estimate
+propagated over the interval; before the first estimate, exactly from the read samples (a sample
+dropped before they determine the state is held, then corrected in the windows' moments).
 """
 
 from __future__ import annotations
@@ -49,7 +50,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .estimator import FADE_FRACTION
+from .config import check_windows, window_fade
+from .dropout import DropoutRepair
+from .samples import check_force
+from .schedule import Schedule
 from .statespace import LinearSystem, observability_matrix, with_bias, zoh
 
 WEIGHTS = ("polynomial", "gramian")
@@ -89,17 +93,7 @@ class GeneralEstimatorConfig:
     bias: bool = False
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.eps) and self.eps > 0):
-            raise ValueError(f"eps must be a finite time > 0 s, got {self.eps}")
-        if not (np.isfinite(self.t_max) and self.t_max > self.eps):
-            raise ValueError(f"t_max must be a finite time > eps = {self.eps} s, got {self.t_max}")
-        if not (isinstance(self.windows, int) and self.windows >= 1):
-            raise ValueError(f"windows must be a whole number >= 1, got {self.windows}")
-        if self.windows > 1 and (1 - FADE_FRACTION) * self.t_max / self.windows < self.eps:
-            raise ValueError(
-                f"with {self.windows} windows, t_max = {self.t_max:g} s is too short for eps = {self.eps:g} s: "
-                f"t_max must be at least {self.eps * self.windows / (1 - FADE_FRACTION):g} s"
-            )
+        check_windows(self.eps, self.t_max, self.windows)
         if self.weights not in WEIGHTS:
             raise ValueError(f"weights must be one of {WEIGHTS}, got {self.weights!r}")
         if self.n_weights is not None and not (isinstance(self.n_weights, int) and self.n_weights >= 1):
@@ -108,7 +102,7 @@ class GeneralEstimatorConfig:
     @property
     def fade(self) -> float:
         """Duration in s of the cross-fade at the end of a window's life (0 with one window)."""
-        return FADE_FRACTION * self.t_max / self.windows if self.windows > 1 else 0.0
+        return window_fade(self.t_max, self.windows)
 
 
 @dataclass(frozen=True)
@@ -229,9 +223,10 @@ class GeneralEstimator:
 
     Notes
     -----
-    Call :meth:`update` once per sample, at t = t_first + k h: y (n_runs, p) read at t, while
-    the force u_prev (n_runs,) held since the previous sample acted (for the first sample, the
-    force acting before it). Returns None while no window is eps old.
+    Call :meth:`update` once per sample, at t = t_first + k h: y (n_runs, p) read at t, with the
+    force u (n_runs,) in N held over the interval that ends at t (for the first sample, the force
+    acting before it: the pairing of :mod:`accfb_mujoco.numerics.api`). Returns None while no
+    window is eps old.
     """
 
     def __init__(
@@ -251,32 +246,44 @@ class GeneralEstimator:
                 raise ValueError("the accelerometer bias is not observable: A has an eigenvalue at 0 (no wall spring)")
         self.sys = system
         self.tables = _shared_tables(system, cfg, self.h)
-        self._i_eps = int(np.ceil(cfg.eps / self.h - 1e-9))
+        self._schedule = Schedule(cfg)  # the windows' starts, restarts and cross-fade
         self._windows: list[_Window | None] = [None] * cfg.windows
         self._k = 0
         self._t0: float | None = None
-        self._u_prev: np.ndarray | None = None
-        self._last: GeneralEstimate | None = None
-        self._y_prev: np.ndarray | None = None
+        self._last: GeneralEstimate | None = None  # the latest estimate, at time _t_last
+        self._t_last: float | None = None
         self._run_x0: np.ndarray | None = None
-        self.dropped = np.zeros(n_runs, dtype=int)
+        self._repair = DropoutRepair(system.zoh, system.C, n_runs)
 
-    def update(self, t: float, y: np.ndarray, u_prev: np.ndarray) -> GeneralEstimate | None:
-        """Take the samples y in m/s^2, (n_runs, p) or (p,) for one run, read at t in s while u_prev in N acted."""
-        sys, tab, cfg = self.sys, self.tables, self.config
+    @property
+    def dropped(self) -> np.ndarray:
+        """Samples with a non-finite entry so far, per run."""
+        return self._repair.dropped
+
+    def update(self, t: float, y: np.ndarray, u: np.ndarray) -> GeneralEstimate | None:
+        """Take the samples y in m/s^2, (n_runs, p) or (p,) for one run, read at t in s, with the force u
+        in N held over the interval that ends at t."""
+        sys, tab, sch = self.sys, self.tables, self._schedule
         y = np.array(y, dtype=float).reshape(self.n_runs, sys.p)
-        u = np.array(u_prev, dtype=float).reshape(-1)
+        u = np.array(u, dtype=float).reshape(-1)
         if u.size != self.n_runs:
             if u.size != 1:
                 raise ValueError(f"expected {self.n_runs} forces, one per run, got {u.size}")
             u = np.full(self.n_runs, u[0])
-        if not np.all(np.isfinite(u)):
-            raise ValueError("the force must be finite: only samples of y may be dropped")
+        check_force(u)
         if self._t0 is None:
             self._t0 = float(t)
         elif abs(float(t) - (self._t0 + self._k * self.h)) > 1e-6 * self.h:
             raise ValueError(f"samples must come every {self.h:g} s: got t = {t} s for sample {self._k}")
-        y = self._mend(y, u)
+        repair, h = self._repair, None if self._k == 0 else self.h
+        bad = ~np.isfinite(y)
+        if bad.any():
+            Dy = u[:, None] * sys.Dy
+            last = self._last
+            anchor = None if last is None else (self._t_last, last.full.T)
+            y = np.where(bad, repair.fill(float(t), h, y - Dy, u, anchor) + Dy, y)
+        if self._k > 0:
+            sch.advance(float(t), self.h)  # every started window one sample older
         for w in self._windows:
             if w is None:
                 continue
@@ -285,21 +292,29 @@ class GeneralEstimator:
             w.i += 1
             self._take(w, y, u)
         if self._k == 0:
+            sch.first(float(t))
             self._windows[0] = self._start(float(t), np.zeros((self.n_runs, sys.c)), y, u)
+        if repair.pending or sch.supplied is None:
+            # no estimate at this sample: what predictions may need (:mod:`.dropout`)
+            for _, t_i, _, delta in repair.record(float(t), h, y - u[:, None] * sys.Dy, u):
+                self._mend(t_i, delta)
+        elif repair.kept:
+            repair.clear()
         est = self._estimate()
-        self._last = est
+        if est is not None:
+            self._last, self._t_last = est, float(t)
         # restarts (at age t_max) and the staggered first starts, after this sample's estimate
-        for j, w in enumerate(self._windows):
-            if w is not None and w.i >= tab.L:
-                ending = self._solution(w)
+        for j, restart in sch.due if self._k > 0 else ():
+            if restart:
+                ending = self._solution(self._windows[j])
                 if j == 0 and self._run_x0 is None:
                     self._run_x0 = ending.window_x0.copy()
-                self._windows[j] = self._start(float(t), ending.q_int, y, u)
-            elif w is None and self._k * self.h >= j * cfg.t_max / cfg.windows - 1e-9:
+                offset = ending.q_int
+            else:
                 offset = est.q_int if est is not None else np.zeros((self.n_runs, sys.c))
-                self._windows[j] = self._start(float(t), offset, y, u)
+            sch.open(j, float(t))
+            self._windows[j] = self._start(float(t), offset, y, u)
         self._k += 1
-        self._u_prev, self._y_prev = u, y
         return est
 
     def _start(self, t: float, offset: np.ndarray, y: np.ndarray, u: np.ndarray) -> _Window:
@@ -316,27 +331,15 @@ class GeneralEstimator:
         z = y - np.einsum("pj,rj->rp", tab.Ca, w.xf) - u[:, None] * self.sys.Dy
         w.q += self.h * np.einsum("mp,rp->rm", tab.W[w.i], z)
 
-    def _mend(self, y: np.ndarray, u: np.ndarray) -> np.ndarray:
-        bad = ~np.isfinite(y)
-        if not bad.any():
-            return y
-        if self._y_prev is None:
-            raise ValueError("the first sample of a run must be finite: nothing to predict it from")
-        self.dropped += bad.any(axis=1)
-        last = self._last
-        first = self._windows[0]
-        if last is None and first is not None and first.i >= 1:
-            # before eps: the first window's own young solution. Its state is poorly conditioned, but
-            # the prediction C x of the next sample is not (measured: noise-free error 6e-9 m on chain2
-            # with 5 % drops, against 8e-4 m when the previous sample is held; at 25 dB no change)
-            last = self._solution(first)
-        if last is not None:
-            tab = self.tables
-            x = np.einsum("ij,rj->ri", tab.Phi, last.full) + u[:, None] * tab.Gamma
-            pred = np.einsum("pj,rj->rp", self.sys.C, x) + u[:, None] * self.sys.Dy
-        else:
-            pred = self._y_prev
-        return np.where(bad, pred, y)
+    def _mend(self, t_i: float, delta: np.ndarray) -> None:
+        """A held sample at t_i found exactly (:mod:`.dropout`): its correction delta (n_runs, p) of
+        z is added to the moments q of every window that took it (q is linear in z: q += h W_i z_i)."""
+        for w in self._windows:
+            if w is None:
+                continue
+            age = int(round((t_i - w.t_start) / self.h))
+            if 0 <= age <= w.i:
+                w.q += self.h * np.einsum("mp,rp->rm", self.tables.W[age], delta)
 
     def _solution(self, w: _Window) -> GeneralEstimate:
         tab, n, npl = self.tables, self.sys.n, self.n_plant
@@ -360,17 +363,15 @@ class GeneralEstimator:
         )
 
     def _estimate(self) -> GeneralEstimate | None:
-        cfg = self.config
-        live = sorted((w for w in self._windows if w is not None and w.i >= self._i_eps), key=lambda w: -w.i)
-        if not live:
+        """The supplying window's estimate, cross-faded into the next oldest (:class:`.schedule.Schedule`)."""
+        supply = self._schedule.supplied
+        if supply is None:
             return None
-        old = self._solution(live[0])
-        weight = 1.0
-        if len(live) > 1 and cfg.fade > 0:
-            weight = min(1.0, max(0.0, (cfg.t_max - live[0].i * self.h) / cfg.fade))
+        old_j, new_j, weight = supply
+        old = self._solution(self._windows[old_j])
         if weight == 1.0:
             return old
-        new = self._solution(live[1])
+        new = self._solution(self._windows[new_j])
         dominant = old if weight >= 0.5 else new
         return GeneralEstimate(
             x=weight * old.x + (1 - weight) * new.x,

@@ -45,9 +45,9 @@ G = P^-1 Q made in one solve for the window's ages until the next refresh. The q
 
 **Dropped samples.** A non-finite y is a dropped read. The identifier joins the read samples
 around it (model-free, see :mod:`accfb_mujoco.numerics.identification`). The state estimate
-replaces it, as the algebraic estimator does (:mod:`accfb_mujoco.numerics.dropout`), by the
-prediction of the model in use from the latest estimate over the interval; before the first
-estimate (the first eps seconds) z is held instead.
+predicts it with the repair every estimator shares (:mod:`accfb_mujoco.numerics.dropout`), one per
+run with its model in use (rebuilt when the model changes): from the latest estimate, or before
+the first from a fit to the read samples (a held sample is corrected in the moments once found).
 """
 
 from __future__ import annotations
@@ -57,9 +57,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .equations import EquationSet, Moments, exact_constant_moments
-from .estimator import Estimate, EstimatorConfig, per_run
+from .estimator import Estimate, EstimatorConfig, per_run, slider_repair
 from .identification import Identification, Identifier, IdentifierConfig
-from .quadrature import shift, zoh_step
+from .quadrature import shift
+from .samples import FIRST_SAMPLE, check_force, check_time
+from .schedule import Schedule
 
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
 PLAN_AGES = 16  # ages per plan of SelfTuningEstimator._plan: a constant, so that no table depends on the runs
@@ -219,11 +221,8 @@ class _Tables:
             if len(self._steps) >= self.MAX_CACHED:
                 self._steps.clear()
             n, s = self.n, self._ages(s0)
-            j1 = np.arange(1, n + 1)
-            held = h**j1 / j1  # int_0^h sigma^j
-            wb = h**j1 / (j1 + 1)  # linear interpolant: weight of the interval's end value
             T = shift(s, n)  # (block, n, n)
-            block = np.einsum("kij,pj->kpi", T, np.stack([held - wb, wb, held]))
+            block = np.einsum("kij,pj->kpi", T, _local_weights(h, n))
             for sk, rows_k in zip(s.tolist(), block, strict=True):
                 self._steps[(round(sk, 12), self._h_key)] = rows_k
             rows = block[0]
@@ -279,7 +278,8 @@ class SelfTuningEstimator:
     Notes
     -----
     Call :meth:`update` once per sample with the force u in N held over the interval that ends at
-    t (the force under which y was read); the first sample's force is the one acting before it.
+    t (the force under which y was read; the pairing of :mod:`accfb_mujoco.numerics.api`); the
+    first sample's force is the one acting before it.
 
     The windows are stacked: their model-free moments are one array, advanced by one product per
     sample. Per sample only the window that supplies the estimate is evaluated (two in the
@@ -314,7 +314,8 @@ class SelfTuningEstimator:
         n, n_windows = self._tables.n, self.config.estimator.windows
         # per window: its age (None before it starts), start time, x_int offset, and model-free moments
         # [sample part of int s^j y, force part of int s^j y times m, int s^j u] (exact under the hold)
-        self._age: list[float | None] = [None] * n_windows
+        self._schedule = Schedule(self.config.estimator)  # the windows' starts, restarts and cross-fade
+        self._age: list[float | None] = [None] * n_windows  # each window's age for its tables (None: not started)
         self._start = [0.0] * n_windows
         self._offset = np.zeros((n_windows, n_runs))
         self._moments = np.zeros((n_windows, n_runs, 3, n))
@@ -326,7 +327,12 @@ class SelfTuningEstimator:
         self._t_prev: float | None = None
         self._y_prev = self._u_prev = None
         self._next_refresh = -np.inf
-        self._last: SelfTuningEstimate | None = None
+        self._last: SelfTuningEstimate | None = None  # the estimate at the latest sample
+        self._anchor: tuple | None = None  # (t, estimate) the latest estimate before a blind spell
+        self._repairs: list = [None] * n_runs  # each run's dropout repair, with its model in use (_set_model)
+        self._repaired: list = [None] * n_runs  # the (a, b) of each run's repair
+        self._pending = False  # a repair holds a sample to find later (any run)
+        self._kept = False  # a repair keeps samples (any run)
         self._set_model()
 
     def _set_model(self) -> None:
@@ -336,19 +342,21 @@ class SelfTuningEstimator:
         self._a4 = (-self.damping / m)[:, None, None, None]
         self._b4 = (-self.stiffness / m)[:, None, None, None]
         self._plans = [None] * len(self._plans)
+        bias = self._i_bias is not None
+        for r, (a, b) in enumerate(zip((-self.damping / m).tolist(), (-self.stiffness / m).tolist(), strict=True)):
+            if self._repaired[r] != (a, b):  # the model changed: a repair of the new one
+                self._repairs[r], self._repaired[r] = slider_repair(a, b, bias, 1), (a, b)
 
     def update(self, t: float, y, u) -> SelfTuningEstimate | None:
         """Take the sample y (m/s^2, NaN if dropped) read at t (s) under the force u (N); the estimate or None."""
         t = float(t)
         y, u = per_run(y, self.n_runs), per_run(u, self.n_runs)
-        if not np.isfinite(u).all():
-            raise ValueError("the self-tuning estimator needs finite forces")
+        check_force(u)
         read = np.isfinite(y)
         all_read = bool(read.all())
         if self._t_prev is None and not all_read:
-            raise ValueError("the first sample of a run must be finite: nothing to predict a dropped one from")
-        if self._t_prev is not None and not t > self._t_prev:
-            raise ValueError(f"samples must come in increasing time: got t = {t} s after {self._t_prev} s")
+            raise ValueError(FIRST_SAMPLE)
+        check_time(t, self._t_prev)
         cfg = self.config.estimator
         tol = 1e-9 * max(cfg.t_max, 1.0)
         refresh = t >= self._next_refresh - tol
@@ -356,25 +364,40 @@ class SelfTuningEstimator:
         if refresh:
             self._next_refresh = t + self.config.update_period
             self._adopt(ident)
+        t_prev = self._t_prev
+        h = None if t_prev is None else t - t_prev
         if not all_read:
-            y = self._predict(t, y, u, ~read)
-        if self._t_prev is None:
+            y = self._predict(t, h, y, u, ~read)
+        if t_prev is None:
+            self._schedule.first(t)
             self._begin(0, t, np.zeros(self.n_runs))
-            self._t0 = t
             self._t_prev, self._y_prev, self._u_prev = t, y, u
+            self._record(t, h, y, u)
             return None
-        self._advance(t - self._t_prev, y, u)
+        self._advance(h, y, u)
+        self._schedule.advance(t, None)
         self._t_prev, self._y_prev, self._u_prev = t, y, u
-        estimate = self._last = self._estimate(tol)
+        estimate = self._estimate()
+        if estimate is None or self._pending:
+            if estimate is None and self._last is not None:  # a blind spell starts: predict from its last estimate
+                self._anchor = (t_prev, self._last)
+            if self._record(t, h, y, u):
+                estimate = self._estimate()  # from the mended moments
+        elif self._kept:
+            for repair in self._repairs:
+                repair.clear()
+            self._kept = False
+        self._last = estimate
         i = self._i
-        for j, s in enumerate(self._age):
-            if s is not None and s >= cfg.t_max - tol:
+        for j, restart in self._schedule.due:  # restarts at t_max and the staggered first starts
+            if restart:
                 gamma = self._solve(j)
                 if j == 0 and self._run_x0 is None:
                     self._run_x0 = (gamma[:, i["x0"]].copy(), gamma[:, i["xdot0"]].copy())
                 self._begin(j, t, self._offset[j] + gamma[:, i["x_int"]])
-            elif s is None and t - self._t0 >= j * cfg.t_max / cfg.windows - tol:
+            else:
                 self._begin(j, t, estimate.x_int if estimate is not None else np.zeros(self.n_runs))
+            self._schedule.open(j, t)
         return estimate
 
     def _begin(self, j: int, t: float, offset: np.ndarray) -> None:
@@ -404,19 +427,50 @@ class SelfTuningEstimator:
         self.identified = np.where(ok, use, self.identified)
         self._set_model()
 
-    def _predict(self, t: float, y: np.ndarray, u: np.ndarray, dropped: np.ndarray) -> np.ndarray:
-        """y with its dropped samples replaced by the model in use's prediction from the latest estimate."""
-        m, c, k = self.mass, self.damping, self.stiffness
-        z = self._y_prev - self._u_prev / m  # held, before the first estimate
-        last = self._last
-        if last is not None:
-            z = z.copy()
-            for r in np.flatnonzero(dropped):
-                a, b = -c[r] / m[r], -k[r] / m[r]
-                Phi, Gamma = zoh_step(a, b, t - self._t_prev)
-                x, xdot = Phi @ np.array([last.x[r], last.xdot[r]]) + Gamma * (u[r] / m[r])
-                z[r] = b * x + a * xdot + (0.0 if last.bias is None else last.bias[r])
-        return np.where(dropped, z + u / m, y)
+    def _predict(self, t: float, h: float | None, y: np.ndarray, u: np.ndarray, dropped: np.ndarray) -> np.ndarray:
+        """y with its dropped samples predicted through each run's model in use (:mod:`.dropout`): from
+        the latest estimate, or before the first from its read samples."""
+        t_last, last = (self._t_prev, self._last) if self._last is not None else (self._anchor or (None, None))
+        v = u / self.mass
+        y = y.copy()
+        for r in np.flatnonzero(dropped):
+            anchor = None
+            if last is not None:  # the state [x, xdot(, bias)] of run r
+                state = [last.x[r], last.xdot[r]] + ([] if last.bias is None else [last.bias[r]])
+                anchor = (t_last, np.array(state)[:, None])
+            z = self._repairs[r].fill(t, h, np.array([[y[r] - v[r]]]), v[r : r + 1], anchor)
+            y[r] = z[0, 0] + v[r]
+            self._pending |= self._repairs[r].pending
+        return y
+
+    def _record(self, t: float, h: float | None, y: np.ndarray, u: np.ndarray) -> bool:
+        """Keep the sample for each run's repair; add the corrections of held samples it resolves to the
+        moments. Whether any was corrected."""
+        v = u / self.mass
+        mended = False
+        for r, repair in enumerate(self._repairs):
+            for t_before, t_i, t_after, delta in repair.record(t, h, np.array([[y[r] - v[r]]]), v[r : r + 1]):
+                self._mend(r, t_before, t_i, t_after, float(delta[0, 0]))
+                mended = True
+        self._pending = any(repair.pending for repair in self._repairs)
+        self._kept = True
+        return mended
+
+    def _mend(self, r: int, t_before: float, t_i: float, t_after: float, delta: float) -> None:
+        """Run r's sample at t_i was held, and is delta (m/s^2) off: its share in every window's moments.
+
+        y_i enters the sample part of int s^j y through the B row of the interval it closes and the A
+        row of the one it opens (:class:`_Tables`), linearly.
+        """
+        n = self._tables.n
+        for j, s in enumerate(self._age):
+            start = self._start[j]
+            if s is None or start > t_i:  # not started, or started after the sample
+                continue
+            share = _rows(t_i - start, t_after - t_i, n)[0]  # A: the interval the sample opens
+            if start < t_i:
+                share = share + _rows(t_before - start, t_i - t_before, n)[1]  # B: the one it closes
+            self._moments[j, r, 0] += delta * share
 
     def _advance(self, h: float, y: np.ndarray, u: np.ndarray) -> None:
         """Every started window's moments over the interval of h s that ends at this sample: one product."""
@@ -478,12 +532,12 @@ class SelfTuningEstimator:
             G[runs] = np.linalg.solve(A[..., :ne], A[..., ne:])
         return {round(a, 12): k for k, a in enumerate(ages)}, G
 
-    def _estimate(self, tol: float) -> SelfTuningEstimate | None:
-        cfg, age, i = self.config.estimator, self._age, self._i
-        live = sorted((j for j, s in enumerate(age) if s is not None and s >= cfg.eps - tol), key=age.__getitem__)
-        if not live:
+    def _estimate(self) -> SelfTuningEstimate | None:
+        """The supplying window's estimate, cross-faded into the next oldest (:class:`.schedule.Schedule`)."""
+        supply, i = self._schedule.supplied, self._i
+        if supply is None:
             return None
-        oldest = live[-1]
+        oldest, nxt, weight = supply
         old = self._solve(oldest)
         if self._run_x0 is not None:
             x0, v0 = self._run_x0
@@ -491,15 +545,11 @@ class SelfTuningEstimator:
             x0, v0 = old[:, i["x0"]], old[:, i["xdot0"]]
         else:
             x0 = v0 = np.full(self.n_runs, np.nan)
-        weight = 1.0
-        if len(live) > 1 and cfg.fade > 0:
-            weight = min(1.0, max(0.0, (cfg.t_max - age[oldest]) / cfg.fade))
         columns = [i["x"], i["xdot"]] + ([] if self._i_bias is None else [self._i_bias])
         x_int = self._offset[oldest] + old[:, i["x_int"]]
         values = [old[:, c] for c in columns]
         dominant, gamma = oldest, old
         if weight != 1.0:
-            nxt = live[-2]
             new = self._solve(nxt)
             x_int = weight * x_int + (1 - weight) * (self._offset[nxt] + new[:, i["x_int"]])
             values = [weight * v + (1 - weight) * new[:, c] for v, c in zip(values, columns, strict=True)]
@@ -520,6 +570,20 @@ class SelfTuningEstimator:
             stiffness=self.stiffness,
             identified=self.identified,
         )
+
+
+def _local_weights(h: float, n: int) -> np.ndarray:
+    """The weights (3, n) of the interval's start value, end value and held force in int_0^h sigma^j
+    (the linear interpolant of z; the force exactly), j = 0 .. n-1."""
+    j1 = np.arange(1, n + 1)
+    held = h**j1 / j1  # int_0^h sigma^j
+    wb = h**j1 / (j1 + 1)  # linear interpolant: weight of the interval's end value
+    return np.stack([held - wb, wb, held])
+
+
+def _rows(s0: float, h: float, n: int) -> np.ndarray:
+    """[A, B, H] (3, n) of the interval of h s from window age s0 (:meth:`_Tables.step`, one age)."""
+    return np.einsum("ij,pj->pi", shift(s0, n), _local_weights(h, n))
 
 
 def _mahalanobis2(d: np.ndarray, cov: np.ndarray) -> np.ndarray:

@@ -36,7 +36,7 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int):
         return NormalisedInput(tuner, p.mass)  # the loop passes u/m with the plant's m: back to u
     if sc.equations == GENERAL:
         return GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs)
-    return AlgebraicEstimator(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
+    return AlgebraicEstimator.normalised(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
 
 
 def identifier(estimator) -> SelfTuningEstimator | None:
