@@ -14,7 +14,14 @@ from pathlib import Path
 from .. import interrupts as signals
 from ..model_files import model_file
 from ..recording.writer import OutputError
-from ..simulation.budget import MemoryBudgetError
+from ..simulation.budget import (  # noqa: F401  (the checks live in the library; the commands import them here)
+    MemoryBudgetError,
+    check_memory_compare,
+    check_memory_mc,
+    check_memory_sim,
+    check_memory_split_mc,
+    check_memory_sweep,
+)
 from ..simulation.plant import ModelError
 
 # The commands' exit statuses, in one place (their --help and the docs name them from here).
@@ -157,49 +164,6 @@ def check_scenarios(scenarios, model) -> float:
     return timestep
 
 
-def _grid(sc, timestep: float) -> tuple[int, float]:
-    from ..simulation.scenario import control_steps
-
-    _, n, period = control_steps(sc, timestep)
-    return n + 1, period
-
-
-def _general_tables(sc, period: float) -> int:
-    """With --equations general, the general estimator's tables (every age up to t_max: no cap)."""
-    from ..numerics.general_slider import GENERAL
-    from ..simulation import budget
-
-    return budget.general_table_bytes(2, 1, 1, sc.t_max, period, probe=False) if sc.equations == GENERAL else 0
-
-
-def check_memory_sim(scenarios, timestep: float, gib: float | None) -> None:
-    """accfb-sim: each run (they run one after the other) must fit the memory budget."""
-    from ..simulation import budget
-
-    for sc in scenarios:
-        samples, period = _grid(sc, timestep)
-        need = budget.sim_bytes(samples, sc.t_max, period, sc.windows, identify=sc.identify)
-        need += _general_tables(sc, period)
-        reduce = f"shorten --duration or lengthen --control-period ({period:g} s)"
-        if budget.window_bytes(sc.windows, samples, 1) > need / 2:
-            reduce = f"use fewer --windows ({sc.windows:,})"
-        budget.check(need, gib, f"a run of {samples:,} control instants", reduce)
-
-
-def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_runs=False, parallel: int = 1) -> None:
-    """accfb-mc / accfb-sweep: ``parallel`` Monte Carlos of ``n_runs`` at once must fit the memory budget."""
-    from ..simulation import budget
-    from ..simulation.montecarlo import BLOCK_RUNS
-
-    samples, period = _grid(sc, timestep)
-    identify = getattr(sc, "identify", False)
-    need = budget.mc_bytes(n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs, sc.windows, identify=identify)
-    need = parallel * (need + _general_tables(sc, period))
-    what = f"{n_runs:,} runs of {samples:,} control instants" + (f", {parallel} at a time" if parallel > 1 else "")
-    reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if keep_runs else "")
-    budget.check(need, gib, what, reduce + (", or fewer --workers" if parallel > 1 else ""))
-
-
 def check_connect_timeout(seconds: float) -> None:
     if not 0 < seconds <= 3600:
         raise UsageError(f"--connect-timeout must be a time in (0, 3600] s, got {seconds:g}")
@@ -214,54 +178,6 @@ def check_workers(workers: int | None) -> int:
             "CPU-bound task at a time, so more workers than cores only add processes and memory"
         )
     return workers or cores
-
-
-def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int) -> None:
-    """accfb-mc --scheduler: this process' histograms (the totals, the edges, the block being merged) and, on
-    a local cluster, ``workers`` blocks of runs at once must fit the memory budget."""
-    from ..numerics.statistics import StreamingStats
-    from ..simulation import budget
-    from ..sweeps.large_mc import BLOCK_RUNS
-
-    samples, period = _grid(sc, timestep)
-    histograms = StreamingStats.bytes_needed(2 * BLOCK_RUNS, samples, BLOCK_RUNS)  # one block's, merged
-    driver = 3 * histograms
-    per_worker = budget.WORKER_PROCESS_BYTES + budget.mc_bytes(
-        BLOCK_RUNS, samples, sc.t_max, period, BLOCK_RUNS, windows=sc.windows
-    )
-    need = driver + workers * per_worker
-    budget.check(
-        need,
-        gib,
-        f"blocks of {BLOCK_RUNS:,} runs of {samples:,} control instants",
-        "use a shorter --duration or fewer --workers",
-    )
-
-
-def check_memory_sweep(sc, block: int, timestep: float, gib: float | None, parallel: int = 1, workers: int = 0) -> None:
-    """accfb-sweep: ``parallel`` tasks of ``block`` runs at once on this machine, and ``workers`` local worker
-    processes, must fit the memory budget."""
-    from ..simulation import budget
-
-    samples, period = _grid(sc, timestep)
-    need = parallel * budget.sweep_task_bytes(block, samples, sc.t_max, period, sc.windows)
-    if workers:  # a local cluster: its worker processes (and their nannies) are on this machine too
-        need += workers * budget.WORKER_PROCESS_BYTES
-    what = f"tasks of {block:,} runs of {samples:,} control instants, {parallel} at a time"
-    budget.check(need, gib, what, "use a smaller --runs-per-task, a shorter --duration or fewer --workers")
-
-
-def check_memory_compare(sc, seeds: int, timestep: float, gib: float | None) -> None:
-    """accfb-compare: the metrics table's batch of ``seeds`` runs must fit the memory budget."""
-    from ..simulation import budget
-
-    samples, period = _grid(sc, timestep)
-    budget.check(
-        budget.compare_bytes(seeds, samples, sc.t_max, period, sc.windows),
-        gib,
-        f"a metrics table over {seeds:,} seeds",
-        "use fewer --seeds",
-    )
 
 
 def run_command(prog: str, body: Callable[[], str]) -> int:

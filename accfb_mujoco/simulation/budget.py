@@ -256,3 +256,88 @@ def chain_mc_bytes(
         need += n_runs * samples * 2 * chain_run_bytes(n, p)  # the recorder's block and the kept copies
         points += n_runs * samples * c
     return int(need + points * FILE_BYTES_PER_POINT)
+
+
+# The checks of each command, from its scenario and the model's timestep (the commands call them
+# before anything runs; their messages name the options to change).
+def _grid(sc, timestep: float) -> tuple[int, float]:
+    from .scenario import control_steps
+
+    _, n, period = control_steps(sc, timestep)
+    return n + 1, period
+
+
+def _general_tables(sc, period: float) -> int:
+    """With --equations general, the general estimator's tables (every age up to t_max: no cap)."""
+    from ..numerics.general_slider import GENERAL
+
+    return general_table_bytes(2, 1, 1, sc.t_max, period, probe=False) if sc.equations == GENERAL else 0
+
+
+def check_memory_sim(scenarios, timestep: float, gib: float | None) -> None:
+    """accfb-sim: each run (they run one after the other) must fit the memory"""
+
+    for sc in scenarios:
+        samples, period = _grid(sc, timestep)
+        need = sim_bytes(samples, sc.t_max, period, sc.windows, identify=sc.identify)
+        need += _general_tables(sc, period)
+        reduce = f"shorten --duration or lengthen --control-period ({period:g} s)"
+        if window_bytes(sc.windows, samples, 1) > need / 2:
+            reduce = f"use fewer --windows ({sc.windows:,})"
+        check(need, gib, f"a run of {samples:,} control instants", reduce)
+
+
+def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_runs=False, parallel: int = 1) -> None:
+    """accfb-mc / accfb-sweep: ``parallel`` Monte Carlos of ``n_runs`` at once must fit the memory"""
+    from .montecarlo import BLOCK_RUNS
+
+    samples, period = _grid(sc, timestep)
+    identify = getattr(sc, "identify", False)
+    need = mc_bytes(n_runs, samples, sc.t_max, period, BLOCK_RUNS, keep_runs, sc.windows, identify=identify)
+    need = parallel * (need + _general_tables(sc, period))
+    what = f"{n_runs:,} runs of {samples:,} control instants" + (f", {parallel} at a time" if parallel > 1 else "")
+    reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if keep_runs else "")
+    check(need, gib, what, reduce + (", or fewer --workers" if parallel > 1 else ""))
+
+
+def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int) -> None:
+    """accfb-mc --scheduler: this process' histograms (the totals, the edges, the block being merged) and, on
+    a local cluster, ``workers`` blocks of runs at once must fit the memory"""
+    from ..numerics.statistics import StreamingStats
+    from .montecarlo import BLOCK_RUNS  # accfb-mc --scheduler runs blocks of this size too (sweeps.large_mc)
+
+    samples, period = _grid(sc, timestep)
+    histograms = StreamingStats.bytes_needed(2 * BLOCK_RUNS, samples, BLOCK_RUNS)  # one block's, merged
+    driver = 3 * histograms
+    per_worker = WORKER_PROCESS_BYTES + mc_bytes(BLOCK_RUNS, samples, sc.t_max, period, BLOCK_RUNS, windows=sc.windows)
+    need = driver + workers * per_worker
+    check(
+        need,
+        gib,
+        f"blocks of {BLOCK_RUNS:,} runs of {samples:,} control instants",
+        "use a shorter --duration or fewer --workers",
+    )
+
+
+def check_memory_sweep(sc, block: int, timestep: float, gib: float | None, parallel: int = 1, workers: int = 0) -> None:
+    """accfb-sweep: ``parallel`` tasks of ``block`` runs at once on this machine, and ``workers`` local worker
+    processes, must fit the memory"""
+
+    samples, period = _grid(sc, timestep)
+    need = parallel * sweep_task_bytes(block, samples, sc.t_max, period, sc.windows)
+    if workers:  # a local cluster: its worker processes (and their nannies) are on this machine too
+        need += workers * WORKER_PROCESS_BYTES
+    what = f"tasks of {block:,} runs of {samples:,} control instants, {parallel} at a time"
+    check(need, gib, what, "use a smaller --runs-per-task, a shorter --duration or fewer --workers")
+
+
+def check_memory_compare(sc, seeds: int, timestep: float, gib: float | None) -> None:
+    """accfb-compare: the metrics table's batch of ``seeds`` runs must fit the memory"""
+
+    samples, period = _grid(sc, timestep)
+    check(
+        compare_bytes(seeds, samples, sc.t_max, period, sc.windows),
+        gib,
+        f"a metrics table over {seeds:,} seeds",
+        "use fewer --seeds",
+    )
