@@ -274,7 +274,7 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
             comm.abort()
 
     try:
-        answer = asyncio.run(asyncio.wait_for(identity(), timeout))
+        answer = _run_quietly_interrupted(asyncio.wait_for(identity(), timeout))
     except (TimeoutError, asyncio.TimeoutError):
         raise EngineError(
             f"--scheduler {address}: no Dask scheduler answered within {timeout:g} s (something that never "
@@ -290,6 +290,31 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
     if not (isinstance(answer, dict) and answer.get("type") == "Scheduler"):
         raise EngineError(f"--scheduler {address}: what listens there answers, but not as a Dask scheduler")
     return answer
+
+
+def _run_quietly_interrupted(coroutine):
+    """``asyncio.run(coroutine)``; a signal that stops it leaves no "Exception ignored in __del__" behind.
+
+    A stop (Ctrl-C, SIGTERM) raised inside the event loop leaves Dask's half-open comm and its
+    transport to the garbage collector, whose finalisers would print tracebacks on stderr as the
+    command exits. They are collected here, with such reports silenced, before the stop goes on.
+    """
+    import asyncio
+    import gc
+    import sys
+
+    try:
+        return asyncio.run(coroutine)
+    except BaseException as exc:
+        if isinstance(exc, Exception):
+            raise
+        hook = sys.unraisablehook
+        sys.unraisablehook = lambda _: None
+        try:
+            gc.collect()
+        finally:
+            sys.unraisablehook = hook
+        raise
 
 
 @contextlib.contextmanager
