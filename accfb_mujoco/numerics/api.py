@@ -23,9 +23,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .estimator import AlgebraicEstimator, EstimatorConfig
+from .general_estimator import GeneralEstimator, GeneralEstimatorConfig, recommended_config
 from .identification import Identification, Identifier, IdentifierConfig
 from .logdata import check_samples
 from .series import estimate_series
+from .statespace import LinearSystem
 
 FIELDS = ("x_int", "x", "xdot", "x0", "xdot0")
 
@@ -88,16 +90,21 @@ def estimate(
     acceleration,
     force,
     *,
-    mass: float,
-    damping: float,
-    stiffness: float,
-    config: EstimatorConfig | None = None,
-) -> EstimationResult:
+    mass: float | None = None,
+    damping: float | None = None,
+    stiffness: float | None = None,
+    system: LinearSystem | None = None,
+    config: EstimatorConfig | GeneralEstimatorConfig | None = None,
+) -> EstimationResult | GeneralEstimationResult:
     r"""Estimate int x, x, xdot and the initial state from acceleration samples and the known force.
 
     The plant is m xddot + c xdot + k x = u, the force u held constant between samples. Row k of
     the inputs is (t_k, acceleration read at t_k, force applied from t_k until t_(k+1)): the
     acceleration of row k was read under the force of row k - 1, that of row 0 under zero force.
+
+    With ``system`` instead of ``mass``, ``damping`` and ``stiffness``, the plant is any linear
+    chain of carts read by p accelerometers, estimated by the general estimator: see
+    :func:`estimate_system`, which this call is, and its shapes.
 
     Parameters
     ----------
@@ -114,9 +121,12 @@ def estimate(
         c in N*s/m.
     stiffness : float
         k in N/m, nonzero (without a spring the position is unobservable).
+    system : LinearSystem, optional
+        A chain of carts instead of m, c, k: see :func:`estimate_system`.
     config : EstimatorConfig, optional
         Equation set, eps, t_max, windows and quadrature; default
         :meth:`EstimatorConfig.recommended() <accfb_mujoco.numerics.estimator.EstimatorConfig.recommended>`.
+        With ``system``, a :class:`GeneralEstimatorConfig`.
 
     Returns
     -------
@@ -134,7 +144,7 @@ def estimate(
         precision (an extreme plant or extreme samples). The message names the first bad entry,
         for example ``force[1, 17]``.
     TypeError
-        A ``config`` that is not an :class:`EstimatorConfig`.
+        A ``config`` that is not an :class:`EstimatorConfig`; no plant, or both a plant and ``system``.
 
     Examples
     --------
@@ -161,6 +171,16 @@ def estimate(
     >>> np.round(runs.x0[:, -1], 6)
     array([0.1, 0.2])
     """
+    given = [name for name, v in (("mass", mass), ("damping", damping), ("stiffness", stiffness)) if v is not None]
+    if system is not None:
+        if given:
+            raise TypeError(f"give either system or mass, damping and stiffness, not both (got system and {given[0]})")
+        return estimate_system(t, acceleration, force, system=system, config=config)
+    if len(given) < 3:
+        missing = [name for name in ("mass", "damping", "stiffness") if name not in given]
+        raise TypeError(
+            f"estimate() needs the plant: mass, damping and stiffness (missing {', '.join(missing)}), or system"
+        )
     mass, damping, stiffness = (_real("mass", mass), _real("damping", damping), _real("stiffness", stiffness))
     if config is not None and not isinstance(config, EstimatorConfig):
         raise TypeError(f"config must be an EstimatorConfig, got {type(config).__name__}")
@@ -197,6 +217,258 @@ def estimate(
         dropped=shaped(np.isnan(np.broadcast_to(acc, shape)).copy()),
         config=config,
     )
+
+
+@dataclass(frozen=True, eq=False)
+class GeneralEstimationResult:
+    """The general estimator's estimates at every sample, per cart: :func:`estimate_system`'s result.
+
+    The field names are the slider's (:class:`EstimationResult`), with a last axis of c carts:
+    arrays (n_samples, c), or (n_runs, n_samples, c) for several runs; ``bias`` has a last axis of
+    p accelerometers instead. Every array is NaN where no estimate exists (before eps). The arrays
+    are read-only. ``result["x"]`` is ``result.x``.
+
+    Attributes
+    ----------
+    t : ndarray, shape (n_samples,) or (n_runs, n_samples)
+        Sample times in s, as given (broadcast to the runs).
+    x_int : ndarray, shape (..., n_samples, c)
+        Integral of each cart's position from the first sample, in m*s.
+    x : ndarray, shape (..., n_samples, c)
+        Positions q in m.
+    xdot : ndarray, shape (..., n_samples, c)
+        Velocities in m/s.
+    x0, xdot0 : ndarray, shape (..., n_samples, c)
+        The state at the first sample, in m and m/s, as estimated so far (the first window's,
+        frozen once it restarts).
+    bias : ndarray, shape (..., n_samples, p), or None
+        Each accelerometer's constant bias in m/s^2, with ``config.bias``; otherwise None.
+    dropped : ndarray of bool, shape (..., n_samples, p)
+        True where an acceleration was NaN (a dropped sample, predicted through the model).
+    joints : tuple of str
+        The c carts' names (from the system's state names, ``"<joint> position"``).
+    sensors : tuple of str
+        The p accelerometers' names (the system's output names).
+    config : GeneralEstimatorConfig
+        The configuration used.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from accfb_mujoco import GeneralEstimatorConfig, estimate, from_mechanical
+    >>> sys = from_mechanical([[1.0, 0.0], [0.0, 0.5]], np.zeros((2, 2)), [[6.0, -2.0], [-2.0, 2.0]], [1.0, 0.0],
+    ...                       [[0.0, 1.0]], joint_names=["slide1", "slide2"], output_names=["accel2"])
+    >>> t = np.arange(0.0, 1.0, 1e-3)
+    >>> result = estimate(t, np.zeros((t.size, 1)), np.zeros_like(t), system=sys,
+    ...                   config=GeneralEstimatorConfig(eps=0.5, t_max=2.0, windows=1))
+    >>> result.x.shape, result.joints
+    ((1000, 2), ('slide1', 'slide2'))
+    >>> list(result.columns())[:5]
+    ['t', 'x_int:slide1', 'x_int:slide2', 'x:slide1', 'x:slide2']
+    """
+
+    t: np.ndarray
+    x_int: np.ndarray
+    x: np.ndarray
+    xdot: np.ndarray
+    x0: np.ndarray
+    xdot0: np.ndarray
+    bias: np.ndarray | None
+    dropped: np.ndarray
+    joints: tuple[str, ...]
+    sensors: tuple[str, ...]
+    config: GeneralEstimatorConfig = field(repr=False)
+
+    @property
+    def valid(self) -> np.ndarray:
+        """True where an estimate exists, shape (n_samples,) or (n_runs, n_samples)."""
+        return np.isfinite(self.x).all(axis=-1)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The output table's columns, in order: ``t``, then ``<field>:<joint>`` for x_int, x, xdot, x0 and
+        xdot0 (every joint in turn), then ``bias:<sensor>`` with a bias; each (n_samples,) for one run,
+        (n_runs, n_samples) for several."""
+        out = {"t": self.t}
+        for name in FIELDS:
+            a = getattr(self, name)
+            out |= {f"{name}:{j}": a[..., k] for k, j in enumerate(self.joints)}
+        if self.bias is not None:
+            out |= {f"bias:{s}": self.bias[..., r] for r, s in enumerate(self.sensors)}
+        return out
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in (*FIELDS, "t", "bias", "dropped") or (name == "bias" and self.bias is None):
+            raise KeyError(name)
+        return getattr(self, name)
+
+
+def joint_names(system: LinearSystem) -> tuple[str, ...]:
+    """The c carts' names of ``system``: its first c state names without their " position" suffix."""
+    return tuple(name.removesuffix(" position") for name in system.state_names[: system.c])
+
+
+def estimate_system(
+    t, acceleration, force, *, system: LinearSystem, config: GeneralEstimatorConfig | None = None
+) -> GeneralEstimationResult:
+    r"""Estimate every cart's position, velocity, position integral and initial state of a linear chain.
+
+    The plant is x' = A x + B u, y = C x + D_y u (``system``, a :class:`LinearSystem` with
+    x = [q; qdot] over c carts and p accelerometers), the force u held constant between samples
+    and paired with the samples as by :func:`estimate` (row k's force acts from t_k until
+    t_(k+1)). The estimator is :class:`~accfb_mujoco.numerics.general_estimator.GeneralEstimator`,
+    exact noise-free at any sample rate. ``estimate(t, acceleration, force, system=system)`` is
+    this call.
+
+    A MuJoCo model becomes a :class:`LinearSystem` in the simulation layer, which reads M, D, K,
+    the motor and the accelerometers from the compiled file:
+    ``accfb_mujoco.simulation.plant.load_plant("models/chain2.xml").system`` (its ``params`` hold
+    the joint and sensor names and the timestep); :func:`from_mechanical` builds one from the
+    matrices.
+
+    Parameters
+    ----------
+    t : array_like, shape (n_samples,) or (n_runs, n_samples)
+        Sample times in s, evenly spaced (the general estimator's tables are per age on a uniform
+        grid: irregular timestamps are refused; resample them first). One row may serve every run.
+    acceleration : array_like, shape (n_samples, p) or (n_runs, n_samples, p)
+        Each accelerometer's reading in m/s^2 at each t_k, in the order of ``system.output_names``.
+        NaN is a dropped sample (not in the first row), predicted through the model.
+    force : array_like, shape (n_samples,) or (n_runs, n_samples)
+        Force in N applied from t_k until t_(k+1); finite.
+    system : LinearSystem
+    config : GeneralEstimatorConfig, optional
+        Windows and weights, and ``bias=True`` to estimate each accelerometer's bias. Default: eps
+        and t_max chosen by conditioning for the system at the sample period
+        (:func:`~accfb_mujoco.numerics.general_estimator.recommended_config`; for a bias,
+        ``recommended_config(system, h, bias=True)``), for the first run's period.
+
+    Returns
+    -------
+    GeneralEstimationResult
+        ``x_int`` (m*s), ``x`` (m), ``xdot`` (m/s), ``x0`` (m), ``xdot0`` (m/s), each
+        (n_samples, c) or (n_runs, n_samples, c); ``bias`` (m/s^2, (..., n_samples, p)) with a
+        bias; NaN before eps.
+
+    Raises
+    ------
+    ValueError
+        As :func:`estimate` (the message names the first bad entry, as ``acceleration[1, 17, 0]``),
+        and for unevenly spaced times, or a system so nearly unobservable that no eps is chosen
+        (give a ``config``).
+    TypeError
+        A ``system`` that is not a :class:`LinearSystem`, a ``config`` that is not a
+        :class:`GeneralEstimatorConfig`.
+
+    Examples
+    --------
+    Two carts (1 kg and 0.5 kg, springs of 4 N/m to the wall and 2 N/m between them), pushed on
+    the first, one accelerometer on the second; noise-free samples at 1 kHz for 2 s:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import estimate, from_mechanical
+    >>> sys = from_mechanical([[1.0, 0.0], [0.0, 0.5]], [[2.3, -0.3], [-0.3, 0.3]], [[6.0, -2.0], [-2.0, 2.0]],
+    ...                       [1.0, 0.0], [[0.0, 1.0]], joint_names=["slide1", "slide2"], output_names=["accel2"])
+    >>> h, n = 1e-3, 2000
+    >>> t = np.arange(n) * h
+    >>> u = np.sin(3.0 * t)  # held from t_k to t_(k+1)
+    >>> Phi, Gamma = sys.zoh(h)
+    >>> x, acc, truth = np.array([0.1, -0.05, 0.0, 0.0]), np.empty((n, 1)), np.empty((n, 4))
+    >>> for k in range(n):
+    ...     truth[k] = x
+    ...     acc[k] = sys.C @ x + sys.Dy * (u[k - 1] if k else 0.0)  # read under the force before t_k
+    ...     x = Phi @ x + Gamma * u[k]
+    >>> result = estimate(t, acc, u, system=sys)  # eps = 1.05 s, chosen by conditioning
+    >>> result.x.shape, result.x0.shape
+    ((2000, 2), (2000, 2))
+    >>> bool(np.isnan(result.x[t < 1.0]).all()), bool(np.abs(result.x[-1] - truth[-1, :2]).max() < 1e-9)
+    (True, True)
+    >>> np.round(result.x0[-1], 9)
+    array([ 0.1 , -0.05])
+    """
+    if not isinstance(system, LinearSystem):
+        raise TypeError(f"system must be a LinearSystem, got {type(system).__name__}")
+    if config is not None and not isinstance(config, GeneralEstimatorConfig):
+        raise TypeError(f"config must be a GeneralEstimatorConfig, got {type(config).__name__}")
+    t_arr, acc, f, shape = _samples(t, acceleration, force, outputs=system.p)
+    runs = (1, shape[0]) if len(shape) == 1 else shape
+    R, n_samples = runs
+    t2 = np.broadcast_to(t_arr, runs)
+    a2 = np.broadcast_to(acc, (*runs, system.p))
+    f2 = np.broadcast_to(f, runs)
+    if (t2 == t2[:1]).all():  # one clock for every run: estimate them together
+        groups = [np.arange(R)]
+    else:
+        groups = [np.array([r]) for r in range(R)]
+    periods = [_period(t2, rows[0], t_arr.ndim == 2) for rows in groups]
+    if config is None:
+        try:
+            config = recommended_config(system, periods[0])
+        except ValueError as exc:
+            raise ValueError(f"{exc}: give a config (general_estimator.choose_config has a fallback)") from None
+    _check_steps(t2, config)
+    c, n, p = system.c, system.n, system.p
+    out = {name: np.full((R, n_samples, c), np.nan) for name in FIELDS}
+    bias = np.full((R, n_samples, p), np.nan) if config.bias else None
+    held = np.concatenate([np.zeros((R, 1)), f2[:, :-1]], axis=1)  # row 0 was read under no force
+    with np.errstate(all="ignore"):  # an overflow is reported below, in one error
+        for rows, h in zip(groups, periods, strict=True):
+            est = GeneralEstimator(system, h, config, n_runs=len(rows))
+            times, a_rows, u_rows = t2[rows[0]], a2[rows], held[rows]
+            for k in range(n_samples):
+                e = est.update(float(times[k]), a_rows[:, k], u_rows[:, k])
+                if e is None:
+                    continue
+                out["x"][rows, k], out["xdot"][rows, k] = e.x[:, :c], e.x[:, c:n]
+                out["x0"][rows, k], out["xdot0"][rows, k] = e.x0[:, :c], e.x0[:, c:n]
+                out["x_int"][rows, k] = e.q_int
+                if bias is not None:
+                    bias[rows, k] = e.bias
+    for name, a in [*out.items(), ("bias", bias)]:
+        if a is not None and np.isinf(a).any():
+            r, k, _ = np.argwhere(np.isinf(a))[0]
+            raise ValueError(
+                f"the estimate of {name} is not a finite number at t = {t2[r, k]:g} s (run {r}): it overflowed "
+                "double precision; the system or the samples are beyond the estimator's range"
+            )
+
+    def shaped(a: np.ndarray) -> np.ndarray:
+        a = a.reshape((*shape, a.shape[-1]))
+        a.setflags(write=False)
+        return a
+
+    t_out = np.array(np.broadcast_to(t_arr, shape))
+    t_out.setflags(write=False)
+    dropped = np.isnan(np.broadcast_to(acc, (*shape, p))).copy()
+    dropped.setflags(write=False)
+    return GeneralEstimationResult(
+        t=t_out,
+        **{name: shaped(out[name]) for name in FIELDS},
+        bias=None if bias is None else shaped(bias),
+        dropped=dropped,
+        joints=joint_names(system),
+        sensors=tuple(system.output_names),
+        config=config,
+    )
+
+
+# Evenly spaced: every t_k within this fraction of a period of t_0 + k h (the general estimator's own tolerance)
+UNIFORM = 1e-6
+
+
+def _period(t: np.ndarray, r: int, per_run: bool) -> float:
+    """The sample period in s of run r's times, evenly spaced (else a ValueError names the first that is not)."""
+    row = t[r]
+    h = float(row[-1] - row[0]) / (row.size - 1)
+    off = np.abs(row - (row[0] + h * np.arange(row.size)))
+    bad = np.flatnonzero(off > UNIFORM * h)
+    if bad.size:
+        k = int(bad[0])
+        where = f"t[{r}, {k}]" if per_run else f"t[{k}]"
+        raise ValueError(
+            f"{where}: the general estimator needs evenly spaced samples (every {h:.6g} s on average here), "
+            f"but t = {row[k]:.9g} s is {off[k]:.3g} s off that grid: resample the log to a uniform clock"
+        )
+    return h
 
 
 def _real(name: str, value) -> float:
@@ -262,27 +534,39 @@ def _real_array(name: str, a) -> np.ndarray:
     return arr.astype(float, copy=False)
 
 
-def _samples(t, acceleration, force) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, ...]]:
-    """The three sample arrays as floats, checked; and the shape of the estimates.
+def _samples(
+    t, acceleration, force, outputs: int | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, ...]]:
+    """The three sample arrays as floats, checked; and the shape (n_samples,) or (n_runs, n_samples) of the runs.
 
     Each is (n_samples,) or (n_runs, n_samples), with one n_samples for all three and one n_runs
     for those that are 2-D: a 1-D array serves every run. Nothing else is broadcast (an
-    (n_samples, 1) column would otherwise become n_samples x n_samples runs).
+    (n_samples, 1) column would otherwise become n_samples x n_samples runs). With ``outputs`` = p,
+    the acceleration has a last axis of p accelerometers: (n_samples, p) or (n_runs, n_samples, p).
     """
     names = ("t", "acceleration", "force")
     arrays = []
     for name, a in zip(names, (t, acceleration, force), strict=True):
         arr = _real_array(name, a)
-        if arr.ndim not in (1, 2):
+        extra = 1 if name == "acceleration" and outputs is not None else 0
+        if arr.ndim - extra not in (1, 2) or (extra and arr.shape[-1] != outputs):
+            if extra:
+                raise ValueError(
+                    f"acceleration must have shape (n_samples, {outputs}) or (n_runs, n_samples, {outputs}): "
+                    f"a column per accelerometer of the system, got {arr.shape}"
+                )
             raise ValueError(f"{name} must have shape (n_samples,) or (n_runs, n_samples), got {arr.shape}")
         arrays.append(arr)
     t_arr, acc, f = arrays
-    samples = {a.shape[-1] for a in arrays}
-    runs = {a.shape[0] for a in arrays if a.ndim == 2}
+    core = [t_arr.shape, acc.shape[:-1] if outputs is not None else acc.shape, f.shape]
+    samples = {c[-1] for c in core}
+    runs = {c[0] for c in core if len(c) == 2}
     if len(samples) > 1 or len(runs) > 1:
+        p = f", {outputs}" if outputs is not None else ""
         raise ValueError(
-            f"t, acceleration and force have shapes {t_arr.shape}, {acc.shape}, {f.shape}: "
-            "each must be (n_samples,) or (n_runs, n_samples), with the same n_samples and n_runs"
+            f"t, acceleration and force have shapes {t_arr.shape}, {acc.shape}, {f.shape}: each must be "
+            f"(n_samples,) or (n_runs, n_samples) (acceleration (n_samples{p}) or (n_runs, n_samples{p})), "
+            "with the same n_samples and n_runs"
         )
     shape = (*runs, *samples)
     if 0 in shape:
@@ -290,10 +574,16 @@ def _samples(t, acceleration, force) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
     def where(column: str, index: tuple) -> str:
         given = {"t": t_arr, "acceleration": acc, "force": f}[column]
+        if column == "acceleration" and outputs is not None:  # checked with the samples last: (..., p, n)
+            index = (*index[:-2], index[-1], index[-2])
         own = tuple(i if n > 1 else 0 for i, n in zip(index[-given.ndim :], given.shape, strict=True))
         return f"{column}[{', '.join(str(int(i)) for i in own)}]"
 
-    check_samples(np.broadcast_to(t_arr, shape), np.broadcast_to(acc, shape), np.broadcast_to(f, shape), where)
+    if outputs is None:
+        acc_checked = np.broadcast_to(acc, shape)
+    else:
+        acc_checked = np.moveaxis(np.broadcast_to(acc, (*shape, outputs)), -1, -2)
+    check_samples(np.broadcast_to(t_arr, shape), acc_checked, np.broadcast_to(f, shape), where)
     return t_arr, acc, f, shape
 
 

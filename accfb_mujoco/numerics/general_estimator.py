@@ -107,7 +107,12 @@ class GeneralEstimatorConfig:
 
 @dataclass(frozen=True)
 class GeneralEstimate:
-    """The estimate at one sample time.
+    """The estimate at one sample time, for n_runs runs of a plant of c carts and p accelerometers.
+
+    The per-cart quantities also have the slider's names (:class:`~accfb_mujoco.numerics.estimator.Estimate`):
+    ``xdot``, ``x_int``, ``xdot0``, each (n_runs, c), and ``bias``. Here ``x`` and ``x0`` are the
+    whole state [q; qdot] (the state-space convention, as :class:`LinearSystem` names it), also
+    named ``state`` and ``state0``: the positions are ``x[:, :c]`` (``positions``, ``positions0``).
 
     Attributes
     ----------
@@ -117,6 +122,21 @@ class GeneralEstimate:
     window_x0 : (n_runs, n) the supplying window's own initial state, at ``window_start``.
     window_start : time in s at which the supplying window began.
     bias : (n_runs, p) accelerometer bias in m/s^2 when estimated, else None.
+
+    Examples
+    --------
+    One cart (m = 1 kg, c = 0, k = 4 N/m) at rest 0.1 m from its spring's rest, read at 1 kHz:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import GeneralEstimator, GeneralEstimatorConfig, from_mechanical
+    >>> sys = from_mechanical([[1.0]], [[0.0]], [[4.0]], [1.0], [[1.0]])
+    >>> est = GeneralEstimator(sys, 1e-3, GeneralEstimatorConfig(eps=0.2, t_max=1.0, windows=1), n_runs=1)
+    >>> for k in range(301):
+    ...     e = est.update(k * 1e-3, [[-0.4 * np.cos(2e-3 * k)]], 0.0)  # x = 0.1 cos(2t)
+    >>> e.x.shape, e.xdot.shape, e.x_int.shape, e.state is e.x
+    ((1, 2), (1, 1), (1, 1), True)
+    >>> print(f"x = {e.positions[0, 0]:.6f} m, x(0) = {e.positions0[0, 0]:.6f} m")
+    x = 0.082534 m, x(0) = 0.100000 m
     """
 
     x: np.ndarray
@@ -126,6 +146,41 @@ class GeneralEstimate:
     window_start: float
     bias: np.ndarray | None = None
     full: np.ndarray | None = None  # the whole estimated state (with bias), for predictions
+
+    @property
+    def state(self) -> np.ndarray:
+        """(n_runs, n) the state [q; qdot] in m and m/s: ``x``."""
+        return self.x
+
+    @property
+    def state0(self) -> np.ndarray:
+        """(n_runs, n) the run's initial state [q(0); qdot(0)] in m and m/s: ``x0``."""
+        return self.x0
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(n_runs, c) each cart's position q in m."""
+        return self.x[:, : self.q_int.shape[1]]
+
+    @property
+    def xdot(self) -> np.ndarray:
+        """(n_runs, c) each cart's velocity in m/s."""
+        return self.x[:, self.q_int.shape[1] :]
+
+    @property
+    def x_int(self) -> np.ndarray:
+        """(n_runs, c) the integral of each cart's position since the run's first sample, in m*s: ``q_int``."""
+        return self.q_int
+
+    @property
+    def positions0(self) -> np.ndarray:
+        """(n_runs, c) each cart's initial position in m."""
+        return self.x0[:, : self.q_int.shape[1]]
+
+    @property
+    def xdot0(self) -> np.ndarray:
+        """(n_runs, c) each cart's initial velocity in m/s."""
+        return self.x0[:, self.q_int.shape[1] :]
 
 
 def augmented(sys: LinearSystem) -> tuple[np.ndarray, np.ndarray]:
