@@ -2,6 +2,7 @@
 
 Run:  accfb-estimate docs/example/slider_log.csv --mass 1 --damping 2 --stiffness 4 --out-csv est.csv
       accfb-estimate docs/example/slider_log.csv --model slider --out recordings/est.rrd
+      accfb-estimate docs/example/chain2_log.csv --model chain2 --out-csv chain2_est.csv
 """
 
 from __future__ import annotations
@@ -31,7 +32,9 @@ DESCRIPTION = """\
 Estimate the position x, the velocity xdot, the integral of x and the initial state of a
 mass-spring-damper m xddot + c xdot + k x = u from a log of its acceleration and the known force u,
 with the algebraic estimator of Delpoux, Sira-Ramirez and Floquet (CDC 2013). Give the plant as
---mass, --damping and --stiffness, or as an MJCF model with --model.
+--mass, --damping and --stiffness, or as an MJCF model with --model. A chain of carts (--model
+chain2, or any model of several carts or accelerometers) is estimated cart by cart by the
+general estimator, from one acceleration column per accelerometer (see chains below).
 """
 
 EPILOG = """\
@@ -52,6 +55,17 @@ bias (m/s^2) for the integral-bias set, with empty cells where no estimate exist
 whole or not at all. Exit status 2 on a mistake in the input or the options; 1 when an output
 cannot be written (then neither is). A plant nearly unobservable from acceleration (its
 estimate far more sensitive to noise than the shipped plant's) gets a warning, as in accfb-sim.
+
+chains: with a model of several carts or accelerometers, the log has the columns t (s), force (N)
+and acceleration:<sensor> (m/s^2) for every accelerometer of the model, named as in the MJCF file
+(chain2: acceleration:accel2; chain3: acceleration:accel3), and optionally the truth
+position:<joint> (m) and velocity:<joint> (m/s) for any of its joints (chain2: slide1, slide2).
+Time must be evenly spaced. --out-csv writes t, then x_int:<joint>, x:<joint>, xdot:<joint>,
+x0:<joint>, xdot0:<joint> for every joint in turn (and bias:<sensor> with --equations
+integral-bias); --out a recording with the chain recording's entity paths, state/<joint>/...
+eps and t_max are chosen by conditioning for the model at the log's sample period, as in
+accfb-sim; of the estimator options only --equations integral-bias (also estimate each
+accelerometer's bias) applies.
 """
 
 
@@ -86,9 +100,7 @@ def _plant(args) -> tuple[float, float, float, str]:
     """(m, c, k, source) from --model or from the three physical options."""
     physical = {"--mass": args.mass, "--damping": args.damping, "--stiffness": args.stiffness}
     given = [name for name, value in physical.items() if value is not None]
-    if args.model is not None:
-        if given:
-            raise UsageError(f"--model and {', '.join(given)} are alternatives: give the model or m, c, k, not both")
+    if args.model is not None:  # a one-cart model (_chain_plant has refused --model with m, c or k)
         from ..simulation.plant import load_plant  # MuJoCo, only when a model is asked for
 
         params = load_plant(args.model).params
@@ -184,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
             windows=args.windows,
             quadrature=args.quadrature,
         )
+        chain = _chain_plant(args)
+        if chain is not None:
+            return _estimate_chain(args, data, chain)
         m, c, k, source = _plant(args)
         try:
             log = read_log(data, max_bytes=checked(budget_bytes, args.memory_budget)[0])
@@ -226,28 +241,166 @@ def main(argv: list[str] | None = None) -> int:
 
             write_estimate(out_rrd, series_of_estimate(log, result), run_config, summary)
 
-        # all or nothing: the CSV's temporary file is renamed only once the recording is written,
-        # and folders created for the outputs are removed again if the write fails
-        created = _missing_folders([p for p in (out_csv, out_rrd) if p is not None])
-        try:
-            if out_csv is not None:
-                write_csv_atomically(out_csv, result.columns(), before_rename=write_rrd if out_rrd else None)
-            else:
-                write_rrd()
-        except BaseException as exc:
-            for folder in created:
-                with contextlib.suppress(OSError):
-                    folder.rmdir()  # only if still empty
-            if not isinstance(exc, OSError) or isinstance(exc, OutputError):
-                raise  # OutputError: exit status 1, its message once, as accfb-sim
-            where = exc.filename or out_csv
-            raise OutputError(f"cannot write {where}: {exc.strerror or exc}") from None
+        _write(out_csv, out_rrd, result.columns(), write_rrd)
         lines += [f"wrote {p}" for p in (out_csv, out_rrd) if p is not None]
         if summary:
             lines += ["", summary]
         return "\n".join(lines)
 
     return run_command(PROG, body)
+
+
+def _write(out_csv: Path | None, out_rrd: Path | None, columns: dict, write_rrd) -> None:
+    """Write the CSV and the recording all or nothing: the CSV's temporary file is renamed only once the
+    recording is written, and folders created for the outputs are removed again if the write fails."""
+    created = _missing_folders([p for p in (out_csv, out_rrd) if p is not None])
+    try:
+        if out_csv is not None:
+            write_csv_atomically(out_csv, columns, before_rename=write_rrd if out_rrd else None)
+        else:
+            write_rrd()
+    except BaseException as exc:
+        for folder in created:
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only if still empty
+        if not isinstance(exc, OSError) or isinstance(exc, OutputError):
+            raise  # OutputError: exit status 1, its message once, as accfb-sim
+        where = exc.filename or out_csv
+        raise OutputError(f"cannot write {where}: {exc.strerror or exc}") from None
+
+
+def _chain_plant(args):
+    """The plant of --model when it is a chain (several carts or accelerometers), else None (the slider's path)."""
+    if args.model is None:
+        return None
+    given = [f"--{name}" for name in ("mass", "damping", "stiffness") if getattr(args, name) is not None]
+    if given:
+        raise UsageError(f"--model and {', '.join(given)} are alternatives: give the model or m, c, k, not both")
+    from ..simulation.plant import load_plant  # MuJoCo, only when a model is asked for
+
+    plant = load_plant(args.model)
+    return None if plant.scalar else plant
+
+
+BIAS_SET = "integral-bias"  # the --equations value that makes the chain's estimator estimate each accelerometer's bias
+
+
+def _chain_config(args, plant, h: float, duration: float):
+    """The general estimator's tunables for a chain log: chosen by conditioning at the log's period ``h`` in s."""
+    from ..numerics.general_estimator import choose_config
+    from ..simulation import budget
+
+    defaults = build_parser().parse_args([args.data])
+    changed = [
+        f
+        for f in options.ESTIMATOR
+        if getattr(args, f[2:].replace("-", "_")) != getattr(defaults, f[2:].replace("-", "_"))
+    ]
+    changed = [f for f in changed if not (f == "--equations" and args.equations == BIAS_SET)]
+    if changed:
+        raise UsageError(
+            f"{args.model} is a chain: eps and t_max are chosen by conditioning, and of the estimator options only "
+            f"--equations {BIAS_SET} applies; {', '.join(changed)} does not"
+        )
+    bias = args.equations == BIAS_SET
+    s = plant.system
+    probe = budget.general_table_bytes(s.n + (s.p if bias else 0), s.c, s.p, 0.0, h)
+    budget.check(probe, args.memory_budget, f"choosing eps by conditioning at {h:g} s per sample", "resample the log")
+    try:
+        config, warning = choose_config(s, h, bias=bias)
+    except ValueError as exc:
+        raise UsageError(f"{args.model}: {exc} at the log's {h:g} s per sample") from None
+    warning = warning or plant.observability.warning
+    if warning:
+        print(f"{PROG}: warning: {args.model}: {warning}", file=sys.stderr)
+    tables = budget.general_table_bytes(s.n + (s.p if bias else 0), s.c, s.p, config.t_max, h, probe=False)
+    budget.check(tables, args.memory_budget, f"the estimator's tables at {h:g} s per sample", "resample the log")
+    if duration < config.eps:
+        raise UsageError(
+            f"{args.data}: the log lasts {duration:g} s, shorter than eps = {config.eps:g} s (chosen by "
+            f"conditioning for {args.model} at {h:g} s per sample): no estimate would exist"
+        )
+    return config
+
+
+def _estimate_chain(args, data: Path, plant) -> str:
+    """accfb-estimate on a chain's log: read it by the model's sensor and joint names, estimate, write, summarise."""
+    p = plant.params
+    try:
+        log = read_log(
+            data,
+            max_bytes=checked(budget_bytes, args.memory_budget)[0],
+            sensors=p.sensor_names,
+            joints=p.joint_names,
+        )
+    except LogError as exc:
+        raise UsageError(str(exc)) from None
+    duration = float(log.t[-1] - log.t[0])
+    h = duration / (len(log) - 1)
+    config = _chain_config(args, plant, h, duration)
+    result = checked(estimate, log.t, log.acceleration, log.force, system=plant.system, config=config)
+    figures = _chain_figures(log, result)
+    summary = _table(figures)
+    run_config = {
+        "command": PROG,
+        "input": str(data),
+        "rows": len(log),
+        "dropped_samples": int(result.dropped.sum()),
+        "truth": [
+            f"{q}:{j}"
+            for q in ("position", "velocity")
+            for k, j in enumerate(p.joint_names)
+            if getattr(log, q) is not None and np.isfinite(getattr(log, q)[:, k]).any()
+        ],
+        "plant": {"model": str(args.model), "joints": list(p.joint_names), "sensors": list(p.sensor_names)},
+        "estimator": {
+            "eps": config.eps,
+            "t_max": config.t_max,
+            "windows": config.windows,
+            "weights": config.weights,
+            "bias": config.bias,
+            "chosen_by": "conditioning",
+        },
+        "errors": {label: {"max": mx, "rms": rms, "unit": unit} for label, mx, rms, unit in figures},
+    }
+    out_csv = Path(args.out_csv) if args.out_csv is not None else None
+    out_rrd = Path(args.out) if args.out is not None else None
+
+    def write_rrd() -> None:
+        from ..recording.estimate import write_chain_estimate  # Rerun, only when asked for
+
+        write_chain_estimate(out_rrd, log, result, run_config, summary)
+
+    _write(out_csv, out_rrd, result.columns(), write_rrd)
+    lines = [
+        _describe(data, log),
+        f"{args.model}: {len(p.joint_names)} carts ({', '.join(p.joint_names)}), accelerometers "
+        f"{', '.join(p.sensor_names)}; eps = {config.eps:g} s, t_max = {config.t_max:g} s (chosen by conditioning)",
+    ]
+    lines += [f"wrote {q}" for q in (out_csv, out_rrd) if q is not None]
+    if summary:
+        lines += ["", summary]
+    return "\n".join(lines)
+
+
+def _chain_figures(log, result) -> list[tuple[str, float, float, str]]:
+    """(quantity and joint, max |error|, RMS error, unit) for each cart's quantity the log has the truth of."""
+    rows = []
+    for k, j in enumerate(result.joints):
+        truth = []
+        if log.position is not None and np.isfinite(log.position[:, k]).any():
+            x = log.position[:, k]
+            xdot = None if log.velocity is None else log.velocity[:, k]
+            truth += [("int x", integral_of_position(log.t, x, xdot), result.x_int[:, k], "m*s")]
+            truth += [("x", x, result.x[:, k], "m"), ("x(0)", x[0], result.x0[:, k], "m")]
+        if log.velocity is not None and np.isfinite(log.velocity[:, k]).any():
+            v = log.velocity[:, k]
+            truth += [("xdot", v, result.xdot[:, k], "m/s"), ("xdot(0)", v[0], result.xdot0[:, k], "m/s")]
+        for label, true, est, unit in truth:
+            e = (true - est)[result.valid & np.isfinite(true)]
+            if e.size:
+                rows.append((f"{label} {j}", float(np.max(np.abs(e))), float(np.sqrt(np.mean(e**2))), unit))
+    return rows
 
 
 def _describe(data: Path, log) -> str:

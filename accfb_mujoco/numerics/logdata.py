@@ -10,6 +10,10 @@ A log holds one row per sample. Row k holds
 So the acceleration of row k was read under the force of row k - 1, and that of row 0 under zero
 force; the force of the last row is never used. Time must increase, not necessarily evenly.
 
+A chain's log (a model of several carts or accelerometers) has one acceleration column per
+accelerometer, ``acceleration:<sensor>`` with the sensor's name in the model, and optionally the
+truth per cart, ``position:<joint>`` and ``velocity:<joint>``; ``t`` and ``force`` as above.
+
 A CSV file has a header line naming its columns, in any order and any case, optionally with the
 unit in brackets (``t (s)``, ``acceleration [m/s^2]``; another unit is refused). Other columns are
 ignored, and lines that start with ``#`` are comments. An NPZ file holds one 1-D array per column, with the
@@ -86,7 +90,9 @@ class Log:
     """One run's samples, each a 1-D float array (see the module docstring for the pairing).
 
     ``position`` and ``velocity`` are None when the file has no such column; ``ignored`` names the
-    file's other columns.
+    file's other columns. A chain's log (read with ``sensors``) has ``acceleration`` (n, p) in the
+    order of ``sensors``, and ``position``, ``velocity`` (n, c) in the order of ``joints``, NaN in
+    the columns of the joints the file has no truth for.
     """
 
     t: np.ndarray
@@ -95,12 +101,19 @@ class Log:
     position: np.ndarray | None = None
     velocity: np.ndarray | None = None
     ignored: tuple[str, ...] = ()
+    sensors: tuple[str, ...] = ()
+    joints: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return self.t.size
 
 
-def read_log(path: str | os.PathLike, max_bytes: int | None = None) -> Log:
+def read_log(
+    path: str | os.PathLike,
+    max_bytes: int | None = None,
+    sensors: tuple[str, ...] | None = None,
+    joints: tuple[str, ...] = (),
+) -> Log:
     """Read a CSV or NPZ log (told apart by content, not by name) and check it.
 
     Parameters
@@ -111,6 +124,11 @@ def read_log(path: str | os.PathLike, max_bytes: int | None = None) -> Log:
         Memory budget in bytes for reading the log and estimating over it: a log whose cost
         (:func:`csv_bytes`, or its NPZ arrays' declared shapes) exceeds it is refused before it is
         parsed, and a pipe or device that sends more than it could hold is refused while reading.
+    sensors : tuple of str, optional
+        A chain's accelerometers: the log must have a column ``acceleration:<sensor>`` for each
+        (instead of ``acceleration``), read in this order.
+    joints : tuple of str
+        A chain's joints: the optional truth columns ``position:<joint>`` and ``velocity:<joint>``.
 
     Returns
     -------
@@ -145,14 +163,47 @@ def read_log(path: str | os.PathLike, max_bytes: int | None = None) -> Log:
         raise LogError(f"cannot read {path}: {exc.strerror or exc}") from None
     if not raw:
         raise LogError(f"{path} is empty: expected a CSV or NPZ log with columns {', '.join(REQUIRED)}")
+    scheme = _Scheme(sensors, tuple(joints))
     if raw.startswith(_ZIP_MAGIC):
-        return _read_npz(path, raw, limit)
+        return _read_npz(path, raw, limit, scheme)
     if limit is not None and (need := csv_bytes(len(raw), raw.count(b"\n") + 1)) > limit:
         raise LogError(
             f"{path}: a CSV log of {_human(len(raw))} needs about {_human(need)} of memory to read and estimate, "
             f"over the budget of {_human(limit)}; split the log, or raise --memory-budget GIB if the memory is there"
         )
-    return _read_csv(path, raw)
+    return _read_csv(path, raw, scheme)
+
+
+@dataclass(frozen=True)
+class _Scheme:
+    """The columns a log must have and may have: the slider's (``sensors`` None), or a chain's."""
+
+    sensors: tuple[str, ...] | None = None
+    joints: tuple[str, ...] = ()
+
+    @property
+    def required(self) -> tuple[str, ...]:
+        if self.sensors is None:
+            return REQUIRED
+        return ("t", *(f"acceleration:{s}" for s in self.sensors), "force")
+
+    @property
+    def truth(self) -> tuple[str, ...]:
+        if self.sensors is None:
+            return TRUTH
+        return tuple(f"{q}:{j}" for q in TRUTH for j in self.joints)
+
+    def missing(self, where: str, missing: list[str], present: list[str], what: str) -> LogError:
+        """The one-line error for missing required columns (or arrays), with a hint for a chain's log."""
+        s = "s" if len(missing) > 1 else ""
+        text = (
+            f"{where}: missing {what}{s} {', '.join(repr(c) for c in missing)} "
+            f"(the {'header' if what == 'column' else 'file'} has {', '.join(repr(h) for h in present) or 'none'}; "
+            f"required: {', '.join(self.required)})"
+        )
+        if self.sensors is not None:
+            text += ": one acceleration column per accelerometer of the model, named acceleration:<sensor>"
+        return LogError(text)
 
 
 # A zip archive's first local header (NPZ files are zip archives); a CSV header that merely starts
@@ -219,23 +270,27 @@ def _is_zip_file(f) -> bool:
     return head == _ZIP_MAGIC
 
 
-def _column_name(cell: str, where: str) -> str:
+def _column_name(cell: str, where: str, qualified: bool = False) -> str:
     """A header cell as a column name: case is ignored, and a unit in brackets must be the SI one.
 
     ``"t (s)"``, ``"T [s]"`` and ``"acceleration (m/s^2)"`` are accepted; ``"t (ms)"`` is refused,
     since the values would be read in the wrong unit. Cells that name no known column are kept.
+    With ``qualified`` (a chain's log), ``acceleration:<sensor>``, ``position:<joint>`` and
+    ``velocity:<joint>`` are known columns too (the name after the colon as written).
     """
-    m = _UNIT_CELL.match(cell)
+    m = (_QUALIFIED_CELL if qualified else _UNIT_CELL).match(cell)
     name, unit = (m.group(1), m.group(2).strip()) if m else (cell, None)
-    key = name.strip().lower()
+    base, colon, qualifier = name.strip().partition(":") if qualified else (name, "", "")
+    key = base.strip().lower()
     if key not in UNITS:
         return cell
     if unit is not None and unit.replace(" ", "").replace("²", "^2") not in _UNIT_SPELLINGS[key]:
         raise LogError(f"{where}: column {cell!r} must be in {UNITS[key]}, not {unit}: convert it, or rename it")
-    return key
+    return f"{key}:{qualifier.strip()}" if colon else key
 
 
 _UNIT_CELL = re.compile(r"^\s*([A-Za-z_]+)\s*[(\[]([^)\]]*)[)\]]\s*$")
+_QUALIFIED_CELL = re.compile(r"^\s*([A-Za-z_]+(?:\s*:[^()\[\]]*?)?)\s*[(\[]([^)\]]*)[)\]]\s*$")
 _UNIT_SPELLINGS = {
     "t": {"s"},
     "acceleration": {"m/s^2", "m/s2", "ms^-2", "m*s^-2"},
@@ -245,7 +300,7 @@ _UNIT_SPELLINGS = {
 }
 
 
-def _read_csv(path: Path, raw: bytes) -> Log:
+def _read_csv(path: Path, raw: bytes, scheme: _Scheme) -> Log:
     if b"\0" in raw:
         raise LogError(f"{path} is neither a CSV (text) nor an NPZ (zip) file")
     try:
@@ -257,7 +312,7 @@ def _read_csv(path: Path, raw: bytes) -> Log:
     old_limit = csv.field_size_limit()
     csv.field_size_limit(max(old_limit, len(text) + 1))  # a long cell (an ignored column) is still a cell
     try:
-        return _parse_csv(path, text)
+        return _parse_csv(path, text, scheme)
     except csv.Error as exc:
         raise LogError(f"{path}: not a readable CSV file: {exc}") from None
     finally:
@@ -272,13 +327,15 @@ def _lines(text: str):
             yield n, s
 
 
-def _parse_csv(path: Path, text: str) -> Log:
+def _parse_csv(path: Path, text: str, scheme: _Scheme) -> Log:
+    required, truth = scheme.required, scheme.truth
     lines = _lines(text)
     first = next(lines, None)
     if first is None:
-        raise LogError(f"{path} is empty: expected a header line with columns {', '.join(REQUIRED)}")
+        raise LogError(f"{path} is empty: expected a header line with columns {', '.join(required)}")
     header_line, header_text = first
-    header = [_column_name(h.strip(), f"{path} line {header_line}") for h in next(csv.reader([header_text]))]
+    chain = scheme.sensors is not None
+    header = [_column_name(h.strip(), f"{path} line {header_line}", chain) for h in next(csv.reader([header_text]))]
     if len(header) == 1 and any(sep in header_text for sep in ";\t"):
         raise LogError(f"{path} line {header_line}: columns must be separated by commas, got {header_text!r}")
     seen = set()
@@ -286,19 +343,15 @@ def _parse_csv(path: Path, text: str) -> Log:
         if name in seen:
             raise LogError(f"{path} line {header_line}: column {name!r} appears twice")
         seen.add(name)
-    missing = [c for c in REQUIRED if c not in seen]
+    missing = [c for c in required if c not in seen]
     if missing:
-        raise LogError(
-            f"{path} line {header_line}: missing column{'s' if len(missing) > 1 else ''} "
-            f"{', '.join(repr(c) for c in missing)} (the header has {', '.join(repr(h) for h in header)}; "
-            f"required: {', '.join(REQUIRED)})"
-        )
-    wanted = [c for c in REQUIRED + TRUTH if c in seen]
+        raise scheme.missing(f"{path} line {header_line}", missing, header, "column")
+    wanted = [c for c in required + truth if c in seen]
     col = {c: header.index(c) for c in wanted}
     capacity = text.count("\n") + 1  # at least the number of data rows
     values = {c: np.empty(capacity) for c in wanted}
     line_numbers = np.empty(capacity, dtype=np.int64)
-    may_be_empty = {"acceleration", "position", "velocity"}  # a dropped sample, or missing truth
+    may_be_empty = {c for c in wanted if c.partition(":")[0] in _MAY_BE_EMPTY}  # a dropped sample, or no truth
     numbered = []  # the current line's number, read by the generator that feeds csv.reader
 
     def rows():
@@ -334,10 +387,13 @@ def _parse_csv(path: Path, text: str) -> Log:
         k = int(index[-1])
         return f"{path} line {line_numbers[k]} (row {k}), column {column!r}"
 
-    return _checked(path, values, where, ignored=tuple(h for h in header if h not in wanted))
+    return _checked(path, values, where, tuple(h for h in header if h not in wanted), scheme)
 
 
-def _read_npz(path: Path, raw: bytes, limit: int | None = None) -> Log:
+_MAY_BE_EMPTY = ("acceleration", "position", "velocity")
+
+
+def _read_npz(path: Path, raw: bytes, limit: int | None = None, scheme: _Scheme = _Scheme()) -> Log:
     try:
         declared = _npz_declared(raw)
     except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as exc:
@@ -359,13 +415,10 @@ def _read_npz(path: Path, raw: bytes, limit: int | None = None) -> Log:
             arrays = {name: npz[name] for name in npz.files}
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
         raise LogError(f"{path} is neither a CSV file nor a readable NPZ file: {exc}") from None
-    missing = [c for c in REQUIRED if c not in arrays]
+    missing = [c for c in scheme.required if c not in arrays]
     if missing:
-        raise LogError(
-            f"{path}: missing array{'s' if len(missing) > 1 else ''} {', '.join(repr(c) for c in missing)} "
-            f"(the file has {', '.join(repr(n) for n in arrays) or 'none'}; required: {', '.join(REQUIRED)})"
-        )
-    wanted = [c for c in REQUIRED + TRUTH if c in arrays]
+        raise scheme.missing(str(path), missing, list(arrays), "array")
+    wanted = [c for c in scheme.required + scheme.truth if c in arrays]
     values = {}
     for c in wanted:
         a = arrays[c]
@@ -373,7 +426,7 @@ def _read_npz(path: Path, raw: bytes, limit: int | None = None) -> Log:
             raise LogError(f"{path}: array {c!r} must be 1-D (one value per row), got shape {a.shape}")
         if a.dtype.kind == "m":  # timedelta64: its unit is in the dtype
             if c != "t":
-                raise LogError(f"{path}: array {c!r} holds durations ({a.dtype}), not {UNITS[c]}")
+                raise LogError(f"{path}: array {c!r} holds durations ({a.dtype}), not {UNITS[c.partition(':')[0]]}")
             values[c] = a / np.timedelta64(1, "s")
             continue
         if a.dtype.kind not in "biuf":
@@ -389,7 +442,7 @@ def _read_npz(path: Path, raw: bytes, limit: int | None = None) -> Log:
     def where(column: str, index: tuple) -> str:
         return f"{path} array {column!r}, row {int(index[-1])}"
 
-    return _checked(path, values, where, ignored=tuple(n for n in arrays if n not in wanted))
+    return _checked(path, values, where, tuple(n for n in arrays if n not in wanted), scheme)
 
 
 def _npz_declared(raw: bytes) -> dict[str, tuple[tuple[int, ...], np.dtype | None]]:
@@ -416,25 +469,53 @@ def _npz_declared(raw: bytes) -> dict[str, tuple[tuple[int, ...], np.dtype | Non
     return out
 
 
-def _checked(path: Path, values: dict, where, ignored: tuple[str, ...]) -> Log:
+def _checked(path: Path, values: dict, where, ignored: tuple[str, ...], scheme: _Scheme = _Scheme()) -> Log:
     if values["t"].size < 2:
         raise LogError(f"{path}: only one data row; the estimator needs at least 2")
+    if scheme.sensors is None:
+        acceleration, check_where = values["acceleration"], where
+    else:  # one row per accelerometer, the samples last, as check_samples takes them
+        acceleration = np.stack([values[f"acceleration:{s}"] for s in scheme.sensors])
+
+        def check_where(column: str, index: tuple) -> str:
+            if column == "acceleration":
+                column = f"acceleration:{scheme.sensors[int(index[0])]}"
+            return where(column, index)
+
     try:
-        check_samples(values["t"], values["acceleration"], values["force"], where)
+        check_samples(values["t"], acceleration, values["force"], check_where)
     except ValueError as exc:
         raise LogError(str(exc)) from None
-    for c in TRUTH:
+    for c in scheme.truth:
         if c in values:
             bad = np.flatnonzero(np.isinf(values[c]))
             if bad.size:
                 raise LogError(f"{where(c, (bad[0],))}: must be finite, or empty where unknown")
+    if scheme.sensors is None:
+        return Log(
+            t=values["t"],
+            acceleration=values["acceleration"],
+            force=values["force"],
+            position=values.get("position"),
+            velocity=values.get("velocity"),
+            ignored=ignored,
+        )
+
+    def per_joint(q: str) -> np.ndarray | None:
+        if not any(f"{q}:{j}" in values for j in scheme.joints):
+            return None
+        nan = np.full(values["t"].size, np.nan)
+        return np.stack([values.get(f"{q}:{j}", nan) for j in scheme.joints], axis=1)
+
     return Log(
         t=values["t"],
-        acceleration=values["acceleration"],
+        acceleration=np.ascontiguousarray(acceleration.T),
         force=values["force"],
-        position=values.get("position"),
-        velocity=values.get("velocity"),
+        position=per_joint("position"),
+        velocity=per_joint("velocity"),
         ignored=ignored,
+        sensors=scheme.sensors,
+        joints=scheme.joints,
     )
 
 

@@ -4,6 +4,12 @@ A log has no reference, so the tracking panels (III, VI, IX) never appear; the e
 panels (II, V, VIII) and the true curves appear only when the log has the truth (``position``,
 ``velocity``). Entity paths, titles, colours and ranges are the figure's
 (:data:`accfb_mujoco.recording.PANELS`).
+
+A chain's log (:func:`series_of_chain_estimate`, :func:`write_chain_estimate`) is recorded under
+the chain recording's entity paths (:mod:`accfb_mujoco.recording.chain`):
+``state/<joint>/{position,velocity,position_integral,initial_position,initial_velocity}/{estimate,true}``,
+``state/<joint>/{position_error,velocity_error}/error``, ``measurement/<sensor>/measured``,
+``measurement/<sensor>/bias/estimate`` and ``control/u``; a column of panels per cart.
 """
 
 from __future__ import annotations
@@ -17,8 +23,9 @@ import rerun.blueprint as rrb
 
 from ..numerics.logdata import integral_of_position
 from .axes import data_range, time_axis
+from .chain import COLUMNS
 from .figure import BIAS, CONTROL, PANELS, panel_range, time_panel
-from .styles import COLORS, WIDTHS
+from .styles import COLORS, WIDTHS, key
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
 P = "panels/"
@@ -108,9 +115,14 @@ def estimate_blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]]) -> rrb.
 
 
 def write_estimate(
-    path: str | os.PathLike, series: dict[str, tuple[np.ndarray, np.ndarray]], config: dict, summary: str = ""
+    path: str | os.PathLike,
+    series: dict[str, tuple[np.ndarray, np.ndarray]],
+    config: dict,
+    summary: str = "",
+    blueprint: rrb.Blueprint | None = None,
 ) -> Path:
-    """Write the series (:func:`series_of_estimate`) to ``path`` as an .rrd file (see :func:`save_atomically`)."""
+    """Write the series (:func:`series_of_estimate`) to ``path`` as an .rrd file (see :func:`save_atomically`),
+    laid out by ``blueprint`` (default: :func:`estimate_blueprint`)."""
 
     def log(rec: rr.RecordingStream) -> None:
         log_config(rec, config, summary)
@@ -119,4 +131,118 @@ def write_estimate(
             rec.log(entity, rr.SeriesLines(names=role, colors=COLORS[role], widths=WIDTHS.get(role, 1.5)), static=True)
             log_scalars(rec, entity, t, values)
 
-    return save_atomically(path, estimate_blueprint(series), log, application_id=app_id("estimate", path))
+    layout = estimate_blueprint(series) if blueprint is None else blueprint
+    return save_atomically(path, layout, log, application_id=app_id("estimate", path))
+
+
+def series_of_chain_estimate(log, result) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every scalar series of a chain log's recording, as {entity path: (t in s, values)}.
+
+    ``log`` is a chain's :class:`~accfb_mujoco.numerics.logdata.Log` (read with its sensors and
+    joints), ``result`` the :class:`~accfb_mujoco.numerics.api.GeneralEstimationResult` of its
+    samples. Errors are true minus estimate where both exist; the truth only where the log has it.
+    """
+    t, v = log.t, result.valid
+    tv = t[v]
+    s: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    position = log.position if log.position is not None else np.full(result.x.shape, np.nan)
+    velocity = log.velocity if log.velocity is not None else np.full(result.x.shape, np.nan)
+    for k, j in enumerate(result.joints):
+        base = f"state/{j}"
+        x_int = integral_of_position(t, position[:, k], None if log.velocity is None else velocity[:, k])
+        for entity, est, true in (
+            ("position", result.x, position[:, k]),
+            ("velocity", result.xdot, velocity[:, k]),
+            ("position_integral", result.x_int, x_int),
+            ("initial_position", result.x0, np.full(t.size, position[0, k])),
+            ("initial_velocity", result.xdot0, np.full(t.size, velocity[0, k])),
+        ):
+            s[f"{base}/{entity}/estimate"] = (tv, est[v, k])
+            known = np.isfinite(true)
+            if known.any():
+                s[f"{base}/{entity}/true"] = (t[known], true[known])
+        for entity, est, true in (
+            ("position_error", result.x, position[:, k]),
+            ("velocity_error", result.xdot, velocity[:, k]),
+        ):
+            both = v & np.isfinite(true)
+            if both.any():
+                s[f"{base}/{entity}/error"] = (t[both], true[both] - est[both, k])
+    for r, name in enumerate(result.sensors):
+        got = ~np.isnan(log.acceleration[:, r])
+        s[f"measurement/{name}/measured"] = (t[got], log.acceleration[got, r])
+        if result.bias is not None:
+            s[f"measurement/{name}/bias/estimate"] = (tv, result.bias[v, r])
+    s["control/u"] = (t, log.force)
+    return {path: (np.ascontiguousarray(a), np.ascontiguousarray(b)) for path, (a, b) in s.items()}
+
+
+def chain_estimate_blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]], joints, sensors) -> rrb.Blueprint:
+    """A column per cart with the rows of the chain recording's figure that have data, then a tab of the
+    accelerometers, the force and the estimated initial state, and one of the error figures and the
+    configuration. Titles name their colours, no legends, readable y-ranges, as in the chain's recording."""
+    ends = [t[-1] for t, _ in series.values() if t.size]
+    axis_x = time_axis(float(max(ends))) if ends else None
+    hidden = rrb.PlotLegend(visible=False)
+
+    def view(name: str, prefixes: list[str], rows: int, **kwargs) -> rrb.TimeSeriesView:
+        values = [v[np.isfinite(v)] for path, (_, v) in series.items() if any(path.startswith(p) for p in prefixes)]
+        data = np.concatenate(values) if values else np.empty(0)
+        return rrb.TimeSeriesView(
+            name=name,
+            axis_x=axis_x,
+            axis_y=rrb.ScalarAxis(range=data_range(data, 1e-3, rows)),
+            plot_legend=hidden,
+            **kwargs,
+        )
+
+    rows = [(entity, title, unit) for entity, title, unit in COLUMNS if any(f"/{entity}/" in p for p in series)]
+    carts = []
+    for entity, title, unit in rows:
+        for j in joints:
+            roles = [r for r in ("true", "estimate") if f"state/{j}/{entity}/{r}" in series]
+            name = f"{j}: {title} ({unit})" + (f": {key(roles)}" if roles else "")
+            carts.append(view(name, [f"state/{j}/{entity}/"], len(rows), origin=f"state/{j}/{entity}"))
+    biased = any(p.endswith("/bias/estimate") for p in series)
+    initial = [
+        (q, label, unit)
+        for q, label, unit in (
+            ("initial_position", "initial positions x̂(0)", "m"),
+            ("initial_velocity", "initial velocities v̂(0)", "m/s"),
+        )
+    ]
+    truth = any(p.endswith("/true") for p in series)
+    shared = [
+        view(
+            f"accelerometers {', '.join(sensors)} (m/s²): {key(('measured',))}"
+            + ("; bias estimate red" if biased else ""),
+            ["measurement/"],
+            2,
+            origin="measurement",
+        ),
+        view("force u (N)", ["control/"], 2, origin="control"),
+    ] + [
+        view(
+            f"{label} ({unit}), every cart: {key(('true', 'estimate') if truth else ('estimate',))}",
+            [f"state/{j}/{q}/" for j in joints],
+            2,
+            origin="/",
+            contents=[f"state/{j}/{q}/**" for j in joints],
+        )
+        for q, label, unit in initial
+    ]
+    figure = rrb.Grid(*carts, grid_columns=len(joints), name="Estimates: a column per cart")
+    measurements = rrb.Grid(*shared, grid_columns=2, name="Accelerometers, force, initial state")
+    text = rrb.Vertical(
+        rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Error figures"),
+        rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
+        name="Errors and configuration",
+    )
+    return rrb.Blueprint(rrb.Tabs(figure, measurements, text), time_panel(), collapse_panels=True)
+
+
+def write_chain_estimate(path: str | os.PathLike, log, result, config: dict, summary: str = "") -> Path:
+    """Write a chain log's estimates (:func:`series_of_chain_estimate`) to ``path`` as an .rrd file."""
+    series = series_of_chain_estimate(log, result)
+    layout = chain_estimate_blueprint(series, result.joints, result.sensors)
+    return write_estimate(path, series, config, summary, blueprint=layout)

@@ -1,0 +1,151 @@
+"""``accfb-estimate --model chain2 LOG``: a chain's log, one acceleration column per accelerometer."""
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_estimate_system import run_of
+from viewer_layout import cut_titles
+
+from accfb_mujoco import estimate, recording
+from accfb_mujoco.cli.estimate import main
+from accfb_mujoco.model_files import model_file
+from accfb_mujoco.numerics.general_estimator import recommended_config
+from accfb_mujoco.numerics.logdata import format_csv
+from accfb_mujoco.simulation.plant import load_plant
+
+PLANT = load_plant(model_file("chain2"))
+JOINTS, SENSORS = PLANT.params.joint_names, PLANT.params.sensor_names  # ("slide1", "slide2"), ("accel2",)
+
+
+def chain_log(path, duration=1.6, truth=True, drop=(), bias=0.0, columns=None):
+    """An exact noise-free log of chain2 (SciPy's ZOH, independent of the package), written as CSV."""
+    t, u, acc, x, _ = run_of(PLANT.system, PLANT.params, duration, bias=bias)
+    acc = acc.copy()
+    acc[list(drop)] = np.nan
+    cols = {"t": t, "force": u} | {f"acceleration:{s}": acc[:, r] for r, s in enumerate(SENSORS)}
+    if truth:
+        c = len(JOINTS)
+        cols |= {f"position:{j}": x[:, k] for k, j in enumerate(JOINTS)}
+        cols |= {f"velocity:{j}": x[:, c + k] for k, j in enumerate(JOINTS)}
+    if columns is not None:
+        cols = columns(cols)
+    path.write_text(format_csv(cols))
+    return path, t, u, acc, x
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    return rows[0], rows[1:]
+
+
+def test_a_chain_log_is_estimated_per_cart(tmp_path, capsys):
+    log, t, u, acc, x = chain_log(tmp_path / "chain.csv", drop=(5, 400))
+    out_csv, out_rrd = tmp_path / "est.csv", tmp_path / "est.rrd"
+    assert main([str(log), "--model", "chain2", "--out-csv", str(out_csv), "--out", str(out_rrd)]) == 0
+    printed = capsys.readouterr().out
+    assert "2 dropped samples" in printed and "eps = 1.05 s" in printed and "| x slide1 |" in printed
+    header, rows = read_csv(out_csv)
+    fields = ("x_int", "x", "xdot", "x0", "xdot0")
+    assert header == ["t", *(f"{f}:{j}" for f in fields for j in JOINTS)]
+    expected = estimate(t, acc, u, system=PLANT.system, config=recommended_config(PLANT.system, 1e-3))
+    cols = expected.columns()
+    for k, row in enumerate(rows):
+        assert float(row[0]) == t[k]
+        got = [float(v) if v else np.nan for v in row[1:]]
+        assert np.array_equal(got, [cols[name][k] for name in header[1:]], equal_nan=True)  # round trip, exactly
+    c = len(JOINTS)
+    v = expected.valid
+    assert np.abs(expected.x[v] - x[v, :c]).max() < 3e-11  # noise-free, exact (7e-14 measured)
+
+    rec = recording.load(out_rrd)
+    for k, j in enumerate(JOINTS):
+        t_e, e = rec[f"state/{j}/position_error/error"]
+        assert t_e.size == v.sum() and np.abs(e).max() < 3e-11
+        t_x, est = rec[f"state/{j}/position/estimate"]
+        assert (est == expected.x[v, k]).all()
+        assert f"state/{j}/velocity/true" in rec.series
+    t_a, a = rec[f"measurement/{SENSORS[0]}/measured"]
+    assert t_a.size == t.size - 2  # the dropped samples are not drawn
+    assert rec.config["plant"]["joints"] == list(JOINTS) and rec.config["estimator"]["eps"] == 1.05
+    layout = recording.blueprint_layout(out_rrd)
+    assert not cut_titles(layout)
+
+
+def test_a_chain_log_without_truth_and_with_a_bias(tmp_path, capsys):
+    log, t, u, acc, _ = chain_log(tmp_path / "chain.csv", duration=2.5, truth=False, bias=0.2)
+    out_csv = tmp_path / "est.csv"
+    assert main([str(log), "--model", "chain2", "--equations", "integral-bias", "--out-csv", str(out_csv)]) == 0
+    assert "|" not in capsys.readouterr().out  # no truth, no error table
+    header, rows = read_csv(out_csv)
+    assert header[-1] == "bias:accel2"
+    assert abs(float(rows[-1][-1]) - 0.2) < 1e-9
+
+
+def test_a_slider_log_keeps_its_scheme(tmp_path, capsys):
+    """--model slider is the one-cart path: its columns and output are the slider's (test_estimate_cli has the rest)."""
+    log, *_ = chain_log(tmp_path / "chain.csv", truth=False)
+    assert main([str(log), "--model", "slider", "--out-csv", str(tmp_path / "o.csv")]) == 2
+    assert "missing column 'acceleration'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("columns", "extra", "message"),
+    [
+        (
+            lambda c: {"t": c["t"], "force": c["force"], "acceleration": c["acceleration:accel2"]},  # a slider's
+            [],
+            "missing column 'acceleration:accel2' (the header has 't', 'force', 'acceleration'; required: t, "
+            "acceleration:accel2, force): one acceleration column per accelerometer of the model, named "
+            "acceleration:<sensor>",
+        ),
+        (lambda c: c | {"t": c["t"] * (1 + 1e-3 * (np.arange(c["t"].size) == 7))}, [], "evenly spaced"),
+        (lambda c: c, ["--eps", "0.5"], "only --equations integral-bias applies; --eps does not"),
+        (lambda c: c, ["--mass", "1"], "--model and --mass are alternatives"),
+        (lambda c: {k: v[:500] for k, v in c.items()}, [], "shorter than eps = 1.05 s"),
+    ],
+)
+def test_bad_chain_logs_get_one_line(tmp_path, capsys, columns, extra, message):
+    log, *_ = chain_log(tmp_path / "chain.csv", columns=columns)
+    out = tmp_path / "o.csv"
+    assert main([str(log), "--model", "chain2", "--out-csv", str(out), *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def test_units_in_a_chain_header(tmp_path, capsys):
+    def rename(c):
+        return {("acceleration:accel2 (m/s^2)" if k == "acceleration:accel2" else k): v for k, v in c.items()}
+
+    log, *_ = chain_log(tmp_path / "chain.csv", columns=rename)
+    assert main([str(log), "--model", "chain2", "--out-csv", str(tmp_path / "o.csv")]) == 0
+    capsys.readouterr()
+
+    def wrong(c):
+        return {("position:slide1 (mm)" if k == "position:slide1" else k): v for k, v in c.items()}
+
+    log, *_ = chain_log(tmp_path / "chain.csv", columns=wrong)
+    assert main([str(log), "--model", "chain2", "--out-csv", str(tmp_path / "o.csv")]) == 2
+    assert "column 'position:slide1 (mm)' must be in m, not mm" in capsys.readouterr().err
+
+
+def test_help_names_the_column_scheme(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "acceleration:<sensor>" in text and "state/<joint>/" in text and "x:<joint>" in text
+
+
+def test_the_shipped_chain_log_is_estimated_to_rounding(tmp_path, capsys):
+    """docs/example/chain2_log.csv (MuJoCo, open loop, scripts/make_chain_log.py): exact to rounding."""
+    example = Path(__file__).resolve().parents[1] / "docs" / "example" / "chain2_log.csv"
+    out = tmp_path / "est.csv"
+    assert main([str(example), "--model", "chain2", "--out-csv", str(out)]) == 0
+    rows = [
+        line.split(" | ") for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "e-" in line
+    ]
+    assert len(rows) == 10  # five quantities of each of the two carts
+    assert max(float(r[1]) for r in rows) < 1e-11  # measured 1.2e-12 (x(0) slide2)
