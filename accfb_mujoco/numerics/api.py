@@ -57,6 +57,19 @@ class EstimationResult:
         True where the acceleration was NaN (a dropped sample, predicted through the model).
     config : EstimatorConfig
         The configuration used.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from accfb_mujoco import estimate
+    >>> t = np.arange(0.0, 0.2, 1e-3)
+    >>> result = estimate(t, -0.4 * np.cos(2 * t), np.zeros_like(t), mass=1.0, damping=0.0, stiffness=4.0)
+    >>> result.x.shape, result.valid.sum(), result.bias is None
+    ((200,), np.int64(150), True)
+    >>> list(result.columns())
+    ['t', 'x_int', 'x', 'xdot', 'x0', 'xdot0']
+    >>> round(float(result["x0"][-1]), 6)
+    0.1
     """
 
     t: np.ndarray

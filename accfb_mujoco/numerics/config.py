@@ -38,6 +38,20 @@ class Estimate:
     window_x0, window_xdot0 : the supplying window's own initial state, at ``window_start``.
     window_start : time in s at which the supplying window began.
     bias : accelerometer bias in m/s^2, for sets that estimate it; otherwise None.
+
+    Examples
+    --------
+    Two runs at once (x = 0.1 cos(2t) and 0.2 cos(2t) of m = 1 kg, c = 0, k = 4 N/m, no force):
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import AlgebraicEstimator
+    >>> est = AlgebraicEstimator(1.0, 0.0, 4.0, n_runs=2)
+    >>> for k in range(101):
+    ...     e = est.update(k * 1e-3, -0.4 * np.cos(2e-3 * k) * np.array([1.0, 2.0]), 0.0)
+    >>> e.x.shape, e.bias is None
+    ((2,), True)
+    >>> np.round(e.x0, 6), np.round(e.x, 6)
+    (array([0.1, 0.2]), array([0.098007, 0.196013]))
     """
 
     x_int: np.ndarray
@@ -71,6 +85,22 @@ class EstimatorConfig:
     windows : int
         Number of staggered windows; 1 is the paper's single restarting window. With N >= 2,
         0.75 t_max / N (the next window's age when a hand-over starts) must be at least eps.
+
+    Examples
+    --------
+    >>> from accfb_mujoco import EstimatorConfig
+    >>> cfg = EstimatorConfig.recommended()
+    >>> cfg.equations.name, cfg.eps, cfg.t_max, cfg.windows, cfg.quadrature
+    ('integral', 0.05, 2.0, 2, 'exact-zoh')
+    >>> EstimatorConfig.paper().equations.name, EstimatorConfig.paper().windows
+    ('paper', 1)
+    >>> EstimatorConfig.recommended(eps=0.1).eps  # a preset with one setting changed
+    0.1
+    >>> try:
+    ...     EstimatorConfig(eps=0.0)
+    ... except ValueError as exc:
+    ...     print("refused:", str(exc)[:40])
+    refused: eps must be a finite time > 0 s, got 0.0
     """
 
     eps: float = 0.05

@@ -42,7 +42,14 @@ DEFAULT_POLES = (DEFAULT_POLE,) * 3  # 1/s: the PID's
 
 @dataclass(frozen=True)
 class PidGains:
-    """Gains of the closed-loop polynomial s^3 + k2 s^2 + k1 s + k0 (k0 in 1/s^3, k1 in 1/s^2, k2 in 1/s)."""
+    """Gains of the closed-loop polynomial s^3 + k2 s^2 + k1 s + k0 (k0 in 1/s^3, k1 in 1/s^2, k2 in 1/s).
+
+    Examples
+    --------
+    >>> from accfb_mujoco import PidGains
+    >>> PidGains.from_poles((-1.0, -2.0, -3.0))  # (s + 1)(s + 2)(s + 3) = s^3 + 6 s^2 + 11 s + 6
+    PidGains(k0=6.0, k1=11.0, k2=6.0)
+    """
 
     k0: float
     k1: float
@@ -69,6 +76,23 @@ class PidController:
         m in kg, c in N*s/m, k in N/m (read from the model by the caller).
     gains : PidGains
     law : {"exact", "paper"}
+
+    Examples
+    --------
+    The force for two runs, each 1 cm short of a reference at rest at x* = 0.1 m:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import AlgebraicEstimator, PidController, PidGains
+    >>> from accfb_mujoco.numerics.reference import ReferenceSample
+    >>> pid = PidController(1.0, 2.0, 4.0, PidGains.from_poles((-1.0, -2.0, -3.0)))
+    >>> ref = ReferenceSample(x=0.1, xdot=0.0, xddot=0.0, x_int=0.0)
+    >>> pid(ref, None)  # no estimate yet: the feed-forward k x* alone
+    array([0.4])
+    >>> est = AlgebraicEstimator(1.0, 2.0, 4.0, n_runs=2)
+    >>> for k in range(60):  # at rest at x = 0.09 m: y = (u - k x) / m with u = k x
+    ...     e = est.update(k * 1e-3, np.zeros(2), 0.36)
+    >>> np.round(pid(ref, e), 4)  # u_ff - m (c2 (xdot - xdot*) + c1 (x - x*) + c0 (int x - int x*))
+    array([0.4381, 0.4381])
     """
 
     mass: float

@@ -69,6 +69,19 @@ class EquationSet:
         q(t), one row per run. Moments may carry leading axes (Y[..., j]); t broadcasts against z.
     determinant : callable (t, a, b) -> float
         det P(t) in closed form (with the exact moments of 1), for the solvability check.
+
+    Examples
+    --------
+    The three sets, and P(t) of the integral set at t = 0.5 s for a = -c/m = -2 1/s and
+    b = -k/m = -4 1/s^2:
+
+    >>> from accfb_mujoco import EQUATION_SETS, INTEGRAL, INTEGRAL_BIAS
+    >>> list(EQUATION_SETS)
+    ['paper', 'integral', 'integral-bias']
+    >>> INTEGRAL.unknowns, INTEGRAL_BIAS.unknowns[-1]
+    (('x_int', 'W', 'x', 'xdot', 'x0', 'xdot0'), 'beta')
+    >>> INTEGRAL.exact_matrix(0.5, -2.0, -4.0).shape  # one row and column per unknown
+    (6, 6)
     """
 
     name: str

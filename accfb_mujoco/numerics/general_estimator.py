@@ -83,6 +83,27 @@ class GeneralEstimatorConfig:
     bias : bool
         Also estimate a constant bias per accelerometer (in m/s^2), as extra states with
         beta' = 0 and y = C x + beta + D_y u.
+
+    Examples
+    --------
+    >>> from accfb_mujoco import GeneralEstimatorConfig
+    >>> cfg = GeneralEstimatorConfig(eps=0.5, t_max=2.0, windows=2)
+    >>> cfg.fade  # s of cross-fade at the end of a window's life
+    0.25
+    >>> try:
+    ...     GeneralEstimatorConfig(weights="cubic")
+    ... except ValueError as exc:
+    ...     print(exc)
+    weights must be one of ('polynomial', 'gramian'), got 'cubic'
+
+    The configuration chosen by conditioning for a plant at a sample period:
+
+    >>> from accfb_mujoco import from_mechanical
+    >>> from accfb_mujoco.numerics.general_estimator import recommended_config
+    >>> sys = from_mechanical([[1.0, 0.0], [0.0, 0.5]], [[2.3, -0.3], [-0.3, 0.3]], [[6.0, -2.0], [-2.0, 2.0]],
+    ...                       [1.0, 0.0], [[0.0, 1.0]])
+    >>> recommended_config(sys, 1e-3)
+    GeneralEstimatorConfig(eps=1.05, t_max=4.2, windows=2, weights='polynomial', n_weights=None, bias=False)
     """
 
     eps: float = 1.0
@@ -281,7 +302,30 @@ class GeneralEstimator:
     Call :meth:`update` once per sample, at t = t_first + k h: y (n_runs, p) read at t, with the
     force u (n_runs,) in N held over the interval that ends at t (for the first sample, the force
     acting before it: the pairing of :mod:`accfb_mujoco.numerics.api`). Returns None while no
-    window is eps old.
+    window is eps old. Over whole arrays, ``estimate(t, acceleration, force, system=system)``
+    (:func:`accfb_mujoco.numerics.api.estimate_system`) runs it.
+
+    Examples
+    --------
+    Two carts, the force on the first, one accelerometer on the second; three runs at once from
+    different initial states, no force, 1 kHz:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import GeneralEstimator, GeneralEstimatorConfig, from_mechanical
+    >>> sys = from_mechanical([[1.0, 0.0], [0.0, 0.5]], [[2.3, -0.3], [-0.3, 0.3]], [[6.0, -2.0], [-2.0, 2.0]],
+    ...                       [1.0, 0.0], [[0.0, 1.0]])
+    >>> h = 1e-3
+    >>> est = GeneralEstimator(sys, h, GeneralEstimatorConfig(eps=0.5, t_max=2.0, windows=1), n_runs=3)
+    >>> Phi, _ = sys.zoh(h)
+    >>> x0 = np.array([[0.1, -0.05, 0.0, 0.0], [0.0, 0.1, 0.0, 0.0], [0.0, 0.0, 0.2, 0.0]])  # (3, n)
+    >>> x = x0
+    >>> for k in range(601):
+    ...     x = x @ Phi.T if k else x  # the free motion to k h
+    ...     e = est.update(k * h, x @ sys.C.T, np.zeros(3))  # y (3, p) read at k h
+    >>> e.x.shape, e.xdot.shape, e.x_int.shape  # the state [q; qdot], the velocities, int q
+    ((3, 4), (3, 2), (3, 2))
+    >>> bool(np.abs(e.x0 - x0).max() < 1e-9), bool(np.abs(e.x - x).max() < 1e-9)  # x0 and x, noise-free
+    (True, True)
     """
 
     def __init__(

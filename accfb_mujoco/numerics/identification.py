@@ -159,6 +159,13 @@ class IdentifierConfig:
         critical damping).
     iterations : int
         Fixed-point steps on rho = (c/m, k/m) in (ID-4) per solve.
+
+    Examples
+    --------
+    >>> from accfb_mujoco import IdentifierConfig
+    >>> cfg = IdentifierConfig(bias=True)
+    >>> cfg.window, cfg.bias, cfg.n_shared  # m, c, k and the bias term
+    (3.0, True, 4)
     """
 
     window: float = 3.0
@@ -204,6 +211,26 @@ class Identification:
     covariance : (n_runs, 3, 3), the covariance of (m, c, k) from the noise (ID-5), SI units squared.
     bias_std : standard error of ``bias`` in m/s^2 (bias variant), else None.
     noise_std : the samples' noise sigma in m/s^2, as estimated (NaN until enough samples).
+
+    Examples
+    --------
+    Two runs of a forced slider (m = 1 kg, c = 2 N*s/m, k = 4 N/m) at 1 kHz for 2 s:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import from_mechanical, identify
+    >>> sys = from_mechanical([[1.0]], [[2.0]], [[4.0]], [1.0], [[1.0]])
+    >>> t = np.arange(2001) * 1e-3
+    >>> u = np.stack([np.sin(3.0 * t), np.cos(5.0 * t)])  # (2, 2001), held from t_k to t_(k+1)
+    >>> Phi, Gamma = sys.zoh(1e-3)
+    >>> x, acc = np.zeros((2, 2)), np.empty((2, t.size))
+    >>> for k in range(t.size):
+    ...     acc[:, k] = x @ sys.C[0] + sys.Dy[0] * (u[:, k - 1] if k else 0.0)
+    ...     x = x @ Phi.T + np.outer(u[:, k], Gamma)
+    >>> found = identify(t, acc, u)
+    >>> found.mass.shape, found.covariance.shape
+    ((2,), (2, 3, 3))
+    >>> np.round(found.stiffness, 5), bool(found.excited.all())
+    (array([4., 4.]), True)
     """
 
     mass: np.ndarray
@@ -383,6 +410,24 @@ class Identifier:
     interval that ends at t (the force under which y was read). The first sample's force is the
     one acting before the first sample (zero in the closed loop). A non-finite y is a dropped
     read (the first sample of a run must be read); the force must always be finite.
+
+    Examples
+    --------
+    One sample at a time, a forced slider (m = 1 kg, c = 2 N*s/m, k = 4 N/m) at 1 kHz:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import Identifier, from_mechanical
+    >>> sys = from_mechanical([[1.0]], [[2.0]], [[4.0]], [1.0], [[1.0]])
+    >>> Phi, Gamma = sys.zoh(1e-3)
+    >>> ident, x, u_held = Identifier(n_runs=1), np.zeros(2), 0.0
+    >>> for k in range(2001):
+    ...     t = k * 1e-3
+    ...     y = sys.C[0] @ x + sys.Dy[0] * u_held  # read at t under the force held until t
+    ...     found = ident.update(t, y, u_held, solve=k == 2000)
+    ...     u_held = np.sin(3.0 * t)  # the force from t on
+    ...     x = Phi @ x + Gamma * u_held
+    >>> print(f"m = {found.mass[0]:.5f} kg, c = {found.damping[0]:.5f} N*s/m, k = {found.stiffness[0]:.5f} N/m")
+    m = 1.00000 kg, c = 2.00000 N*s/m, k = 4.00000 N/m
     """
 
     def __init__(self, config: IdentifierConfig | None = None, n_runs: int = 1) -> None:

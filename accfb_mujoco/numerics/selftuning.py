@@ -97,6 +97,16 @@ class SelfTuningEstimate(Estimate):
 
     mass, damping, stiffness : the model in use, kg, N*s/m, N/m.
     identified : bool, the model in use is an identified one (False: still the prior).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from accfb_mujoco import SelfTuningEstimator
+    >>> est = SelfTuningEstimator(1.0, 2.0, 4.0, n_runs=2)
+    >>> for k in range(101):  # at rest: no force, no acceleration
+    ...     e = est.update(k * 1e-3, np.zeros(2), 0.0)
+    >>> e.x.shape, e.mass, e.identified
+    ((2,), array([1., 1.]), array([False, False]))
     """
 
     mass: np.ndarray | None = field(default=None, repr=False)
@@ -128,6 +138,13 @@ class SelfTuningConfig:
         returns when a refresh accepts it again); at once when the distance exceeds
         ``CERTAIN * prior_chi2`` (noise-free data). In the closed loop at 25 dB a single refresh
         rejected a prior equal to the plant in 1 % of 200 runs, for one refresh.
+
+    Examples
+    --------
+    >>> from accfb_mujoco import EstimatorConfig, SelfTuningConfig
+    >>> cfg = SelfTuningConfig(estimator=EstimatorConfig.recommended(), update_period=0.1)
+    >>> cfg.update_period, cfg.adopt, cfg.estimator.equations.name
+    (0.1, True, 'integral')
     """
 
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig.recommended)
@@ -284,6 +301,27 @@ class SelfTuningEstimator:
     The windows are stacked: their model-free moments are one array, advanced by one product per
     sample. Per sample only the window that supplies the estimate is evaluated (two in the
     cross-fade), one product with its plan G = P^-1 Q for the model in use (:meth:`_plan`).
+
+    Examples
+    --------
+    A forced slider (m = 1 kg, c = 2 N*s/m, k = 4 N/m) from a prior 20 % heavy and 12 % soft,
+    noise-free at 1 kHz for 1.5 s (simulated exactly with :class:`~accfb_mujoco.LinearSystem`):
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import SelfTuningEstimator, from_mechanical
+    >>> sys = from_mechanical([[1.0]], [[2.0]], [[4.0]], [1.0], [[1.0]])
+    >>> Phi, Gamma = sys.zoh(1e-3)
+    >>> est, x, u_held = SelfTuningEstimator(1.2, 2.0, 3.5), np.zeros(2), 0.0
+    >>> for k in range(1501):
+    ...     t = k * 1e-3
+    ...     e = est.update(t, sys.C[0] @ x + sys.Dy[0] * u_held, u_held)  # y read at t, u (N) held until t
+    ...     true_x = x[0]
+    ...     u_held = np.sin(3.0 * t) + 0.5 * np.sin(7.0 * t)  # the force from t on
+    ...     x = Phi @ x + Gamma * u_held
+    >>> print(f"model in use: m = {e.mass[0]:.4f} kg, c = {e.damping[0]:.4f} N*s/m, k = {e.stiffness[0]:.4f} N/m")
+    model in use: m = 1.0000 kg, c = 2.0000 N*s/m, k = 4.0000 N/m
+    >>> bool(e.identified[0]), bool(abs(e.x[0] - true_x) < 1e-6)
+    (True, True)
     """
 
     def __init__(

@@ -44,6 +44,24 @@ class LinearSystem:
     A : (n, n) array, B : (n,) array, C : (p, n) array, Dy : (p,) array.
     state_names : names of the n states (positions first, then velocities).
     output_names : names of the p outputs.
+
+    Examples
+    --------
+    The slider m = 1 kg, c = 2 N*s/m, k = 4 N/m read by an accelerometer on the cart, and its
+    zero-order hold at 1 kHz:
+
+    >>> from accfb_mujoco import from_mechanical
+    >>> sys = from_mechanical([[1.0]], [[2.0]], [[4.0]], [1.0], [[1.0]])
+    >>> sys.n, sys.c, sys.p, sys.state_names
+    (2, 1, 1, ('q1 position', 'q1 velocity'))
+    >>> sys.A
+    array([[ 0.,  1.],
+           [-4., -2.]])
+    >>> sys.C, sys.Dy  # y = -k/m x - c/m xdot + u/m
+    (array([[-4., -2.]]), array([1.]))
+    >>> Phi, Gamma = sys.zoh(1e-3)
+    >>> Phi.shape, Gamma.shape
+    ((2, 2), (2,))
     """
 
     A: np.ndarray
@@ -84,6 +102,26 @@ def from_mechanical(M, D, K, b, S, joint_names=None, output_names=None) -> Linea
     S : (p, c) array
         Each accelerometer's reading per joint acceleration (its projection on the rail).
     joint_names, output_names : names of the joints and of the accelerometers.
+
+    Returns
+    -------
+    LinearSystem
+        n = 2c states [q; qdot], one input u, p outputs.
+
+    Examples
+    --------
+    Two carts (1 kg and 0.5 kg; springs of 4 N/m to the wall and 2 N/m between them), the force on
+    the first, one accelerometer on the second:
+
+    >>> from accfb_mujoco import from_mechanical
+    >>> sys = from_mechanical([[1.0, 0.0], [0.0, 0.5]], [[0.0, 0.0], [0.0, 0.0]], [[6.0, -2.0], [-2.0, 2.0]],
+    ...                       [1.0, 0.0], [[0.0, 1.0]], joint_names=["slide1", "slide2"], output_names=["accel2"])
+    >>> sys.A.shape, sys.B.shape, sys.C.shape, sys.Dy.shape
+    ((4, 4), (4,), (1, 4), (1,))
+    >>> sys.C  # the second cart's acceleration: (2 q1 - 2 q2) / 0.5
+    array([[ 4., -4.,  0.,  0.]])
+    >>> sys.output_names, sys.state_names[:2]
+    (('accel2',), ('slide1 position', 'slide2 position'))
     """
     M, D, K = (np.atleast_2d(np.asarray(X, dtype=float)) for X in (M, D, K))
     b = np.asarray(b, dtype=float).reshape(-1)
