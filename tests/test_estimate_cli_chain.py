@@ -149,3 +149,30 @@ def test_the_shipped_chain_log_is_estimated_to_rounding(tmp_path, capsys):
     ]
     assert len(rows) == 10  # five quantities of each of the two carts
     assert max(float(r[1]) for r in rows) < 1e-11  # measured 1.2e-12 (x(0) slide2)
+
+
+def test_an_npz_chain_log_equals_its_csv(tmp_path, capsys):
+    log, t, u, acc, x = chain_log(tmp_path / "chain.csv", duration=1.2)
+    arrays = {"t": t, "force": u, "acceleration:accel2": acc[:, 0], "position:slide2": x[:, 1]}
+    np.savez(tmp_path / "chain.npz", **arrays)
+    out_csv, out_npz = tmp_path / "from_csv.csv", tmp_path / "from_npz.csv"
+    assert main([str(log), "--model", "chain2", "--out-csv", str(out_csv)]) == 0
+    assert main([str(tmp_path / "chain.npz"), "--model", "chain2", "--out-csv", str(out_npz)]) == 0
+    assert out_csv.read_bytes() == out_npz.read_bytes()
+    printed = capsys.readouterr().out
+    assert "| x slide2 |" in printed and "| x slide1 |" not in printed.split("wrote")[-1]  # truth of slide2 only
+
+
+def test_a_nearly_unobservable_chain_is_warned_of_and_other_sets_refused(tmp_path, capsys):
+    text = Path(model_file("chain2")).read_text()
+    old = 'name="slide1" stiffness="4" damping="2"'
+    assert old in text
+    weak = tmp_path / "weak.xml"
+    weak.write_text(text.replace(old, 'name="slide1" stiffness="4e-5" damping="2e-5"'))
+    log, *_ = chain_log(tmp_path / "chain.csv", duration=1.2)
+    code = main([str(log), "--model", str(weak), "--out-csv", str(tmp_path / "o.csv")])
+    err = capsys.readouterr().err
+    assert "warning" in err and "nearly unobservable" in err and err.count("\n") <= 2, err
+    assert code == 2 and "shorter than eps" in err  # eps by the fallback rule is longer than the log
+    assert main([str(log), "--model", "chain2", "--equations", "paper", "--out-csv", str(tmp_path / "o.csv")]) == 2
+    assert "--equations does not" in capsys.readouterr().err
