@@ -3,8 +3,10 @@
 A reproduction of Delpoux, Sira-Ramirez and Floquet, "Acceleration Feedback via an algebraic
 state estimation method" (IEEE CDC 2013). The package root holds the public API, which needs
 numpy only: the estimator (:func:`estimate` over whole arrays, :class:`AlgebraicEstimator` one
-sample at a time), its configuration and equation sets, the identifier of m, c, k and the
-self-tuning estimator built on it (:class:`SelfTuningEstimator`), and the PID controller. MuJoCo lives in
+sample at a time), its configuration and equation sets, the estimator of any linear chain of
+carts (:class:`GeneralEstimator`, or :func:`estimate` with ``system=`` a :class:`LinearSystem`),
+the identifier of m, c, k and the self-tuning estimator built on it
+(:class:`SelfTuningEstimator`), and the PID controller. MuJoCo lives in
 :mod:`accfb_mujoco.simulation`, Rerun in :mod:`accfb_mujoco.recording`, the commands in
 :mod:`accfb_mujoco.cli`; importing the root loads neither.
 

@@ -183,6 +183,18 @@ def estimate(
     (2, 1001)
     >>> np.round(runs.x0[:, -1], 6)
     array([0.1, 0.2])
+
+    A chain of two carts read by one accelerometer, from its :class:`LinearSystem` (the general
+    estimator; :func:`estimate_system` has the details): one column per accelerometer in, one
+    column per cart out:
+
+    >>> from accfb_mujoco import GeneralEstimatorConfig, from_mechanical
+    >>> chain = from_mechanical([[1.0, 0.0], [0.0, 0.5]], [[2.3, -0.3], [-0.3, 0.3]], [[6.0, -2.0], [-2.0, 2.0]],
+    ...                         [1.0, 0.0], [[0.0, 1.0]], joint_names=["slide1", "slide2"], output_names=["accel2"])
+    >>> carts = estimate(t, np.zeros((t.size, 1)), np.zeros_like(t), system=chain,
+    ...                  config=GeneralEstimatorConfig(eps=0.2, t_max=1.0, windows=1))
+    >>> carts.x.shape, carts.xdot0.shape, carts.joints
+    ((1001, 2), (1001, 2), ('slide1', 'slide2'))
     """
     given = [name for name, v in (("mass", mass), ("damping", damping), ("stiffness", stiffness)) if v is not None]
     if system is not None:
