@@ -83,6 +83,27 @@ class GeneralEstimatorConfig:
     bias : bool
         Also estimate a constant bias per accelerometer (in m/s^2), as extra states with
         beta' = 0 and y = C x + beta + D_y u.
+
+    Examples
+    --------
+    >>> from accfb_mujoco import GeneralEstimatorConfig
+    >>> cfg = GeneralEstimatorConfig(eps=0.5, t_max=2.0, windows=2)
+    >>> cfg.fade  # s of cross-fade at the end of a window's life
+    0.25
+    >>> try:
+    ...     GeneralEstimatorConfig(weights="cubic")
+    ... except ValueError as exc:
+    ...     print(exc)
+    weights must be one of ('polynomial', 'gramian'), got 'cubic'
+
+    The configuration chosen by conditioning for a plant at a sample period:
+
+    >>> from accfb_mujoco import from_mechanical
+    >>> from accfb_mujoco.numerics.general_estimator import recommended_config
+    >>> sys = from_mechanical([[1.0, 0.0], [0.0, 0.5]], [[2.3, -0.3], [-0.3, 0.3]], [[6.0, -2.0], [-2.0, 2.0]],
+    ...                       [1.0, 0.0], [[0.0, 1.0]])
+    >>> recommended_config(sys, 1e-3)
+    GeneralEstimatorConfig(eps=1.05, t_max=4.2, windows=2, weights='polynomial', n_weights=None, bias=False)
     """
 
     eps: float = 1.0
@@ -107,7 +128,12 @@ class GeneralEstimatorConfig:
 
 @dataclass(frozen=True)
 class GeneralEstimate:
-    """The estimate at one sample time.
+    """The estimate at one sample time, for n_runs runs of a plant of c carts and p accelerometers.
+
+    The per-cart quantities also have the slider's names (:class:`~accfb_mujoco.numerics.estimator.Estimate`):
+    ``xdot``, ``x_int``, ``xdot0``, each (n_runs, c), and ``bias``. Here ``x`` and ``x0`` are the
+    whole state [q; qdot] (the state-space convention, as :class:`LinearSystem` names it), also
+    named ``state`` and ``state0``: the positions are ``x[:, :c]`` (``positions``, ``positions0``).
 
     Attributes
     ----------
@@ -117,6 +143,21 @@ class GeneralEstimate:
     window_x0 : (n_runs, n) the supplying window's own initial state, at ``window_start``.
     window_start : time in s at which the supplying window began.
     bias : (n_runs, p) accelerometer bias in m/s^2 when estimated, else None.
+
+    Examples
+    --------
+    One cart (m = 1 kg, c = 0, k = 4 N/m) at rest 0.1 m from its spring's rest, read at 1 kHz:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import GeneralEstimator, GeneralEstimatorConfig, from_mechanical
+    >>> sys = from_mechanical([[1.0]], [[0.0]], [[4.0]], [1.0], [[1.0]])
+    >>> est = GeneralEstimator(sys, 1e-3, GeneralEstimatorConfig(eps=0.2, t_max=1.0, windows=1), n_runs=1)
+    >>> for k in range(301):
+    ...     e = est.update(k * 1e-3, [[-0.4 * np.cos(2e-3 * k)]], 0.0)  # x = 0.1 cos(2t)
+    >>> e.x.shape, e.xdot.shape, e.x_int.shape, e.state is e.x
+    ((1, 2), (1, 1), (1, 1), True)
+    >>> print(f"x = {e.positions[0, 0]:.6f} m, x(0) = {e.positions0[0, 0]:.6f} m")
+    x = 0.082534 m, x(0) = 0.100000 m
     """
 
     x: np.ndarray
@@ -126,6 +167,41 @@ class GeneralEstimate:
     window_start: float
     bias: np.ndarray | None = None
     full: np.ndarray | None = None  # the whole estimated state (with bias), for predictions
+
+    @property
+    def state(self) -> np.ndarray:
+        """(n_runs, n) the state [q; qdot] in m and m/s: ``x``."""
+        return self.x
+
+    @property
+    def state0(self) -> np.ndarray:
+        """(n_runs, n) the run's initial state [q(0); qdot(0)] in m and m/s: ``x0``."""
+        return self.x0
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(n_runs, c) each cart's position q in m."""
+        return self.x[:, : self.q_int.shape[1]]
+
+    @property
+    def xdot(self) -> np.ndarray:
+        """(n_runs, c) each cart's velocity in m/s."""
+        return self.x[:, self.q_int.shape[1] :]
+
+    @property
+    def x_int(self) -> np.ndarray:
+        """(n_runs, c) the integral of each cart's position since the run's first sample, in m*s: ``q_int``."""
+        return self.q_int
+
+    @property
+    def positions0(self) -> np.ndarray:
+        """(n_runs, c) each cart's initial position in m."""
+        return self.x0[:, : self.q_int.shape[1]]
+
+    @property
+    def xdot0(self) -> np.ndarray:
+        """(n_runs, c) each cart's initial velocity in m/s."""
+        return self.x0[:, self.q_int.shape[1] :]
 
 
 def augmented(sys: LinearSystem) -> tuple[np.ndarray, np.ndarray]:
@@ -226,7 +302,30 @@ class GeneralEstimator:
     Call :meth:`update` once per sample, at t = t_first + k h: y (n_runs, p) read at t, with the
     force u (n_runs,) in N held over the interval that ends at t (for the first sample, the force
     acting before it: the pairing of :mod:`accfb_mujoco.numerics.api`). Returns None while no
-    window is eps old.
+    window is eps old. Over whole arrays, ``estimate(t, acceleration, force, system=system)``
+    (:func:`accfb_mujoco.numerics.api.estimate_system`) runs it.
+
+    Examples
+    --------
+    Two carts, the force on the first, one accelerometer on the second; three runs at once from
+    different initial states, no force, 1 kHz:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import GeneralEstimator, GeneralEstimatorConfig, from_mechanical
+    >>> sys = from_mechanical([[1.0, 0.0], [0.0, 0.5]], [[2.3, -0.3], [-0.3, 0.3]], [[6.0, -2.0], [-2.0, 2.0]],
+    ...                       [1.0, 0.0], [[0.0, 1.0]])
+    >>> h = 1e-3
+    >>> est = GeneralEstimator(sys, h, GeneralEstimatorConfig(eps=0.5, t_max=2.0, windows=1), n_runs=3)
+    >>> Phi, _ = sys.zoh(h)
+    >>> x0 = np.array([[0.1, -0.05, 0.0, 0.0], [0.0, 0.1, 0.0, 0.0], [0.0, 0.0, 0.2, 0.0]])  # (3, n)
+    >>> x = x0
+    >>> for k in range(601):
+    ...     x = x @ Phi.T if k else x  # the free motion to k h
+    ...     e = est.update(k * h, x @ sys.C.T, np.zeros(3))  # y (3, p) read at k h
+    >>> e.x.shape, e.xdot.shape, e.x_int.shape  # the state [q; qdot], the velocities, int q
+    ((3, 4), (3, 2), (3, 2))
+    >>> bool(np.abs(e.x0 - x0).max() < 1e-9), bool(np.abs(e.x - x).max() < 1e-9)  # x0 and x, noise-free
+    (True, True)
     """
 
     def __init__(
