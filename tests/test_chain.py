@@ -22,6 +22,7 @@ from accfb_mujoco.numerics.statespace import (
 from accfb_mujoco.simulation.chain_loop import run_chain, summary
 from accfb_mujoco.simulation.plant import ModelError, load_plant
 from accfb_mujoco.simulation.scenario import Scenario
+from accfb_mujoco.simulation.trace import PER_RUN as TRACE_ARRAYS
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 CHAINS = ("chain2.xml", "chain3.xml")
@@ -260,7 +261,7 @@ def test_a_run_is_the_same_alone_or_in_a_batch(name):
     alone = run_chain(load_plant(MODELS / name), sc, seeds=[3])
     batch = run_chain(load_plant(MODELS / name, n_runs=3), sc, seeds=[1, 2, 3])
     np.testing.assert_array_equal(batch.config["noise_sigma"], alone.config["noise_sigma"])
-    for name in ("x", "q_int", "y_true", "y_meas", "u", "est_x", "est_q_int", "est_x0", "est_bias"):
+    for name in TRACE_ARRAYS:
         np.testing.assert_array_equal(getattr(batch, name)[2], getattr(alone, name)[0], err_msg=name)  # bit for bit
     assert np.max(np.abs(batch.x[0] - batch.x[2])) > 1e-6  # different seeds, different runs
 

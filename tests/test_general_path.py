@@ -191,8 +191,8 @@ def test_chain_mc_statistics_are_those_of_the_kept_runs(chain_mc):
     assert (lo, hi) == (0.5, 1.0)
     w = v & (t >= lo - 1e-12) & (t <= hi + 1e-12)
     np.testing.assert_allclose(result.rms["slide2/x_err"], np.sqrt(np.mean(err[:, w] ** 2, axis=1)), rtol=1e-12)
-    x0 = np.stack([tr.est_x0[0, :, 2] for tr in traces])  # slide1's initial velocity
-    truth = traces[0].x[0, 0, 2]
+    x0 = np.stack([tr.est_xdot0[0, :, 0] for tr in traces])  # slide1's initial velocity
+    truth = traces[0].xdot[0, 0, 0]
     np.testing.assert_allclose(
         result.rms["slide1/xdot0_hat"], np.sqrt(np.mean((x0[:, w] - truth) ** 2, axis=1)), rtol=1e-12
     )

@@ -193,10 +193,9 @@ def run_general(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
     chain_recording.write(tr, out)
     s = summary(tr)
     cfg = estimator_config(plant, sc)
-    c = plant.system.c
     lo, hi = rms_window(sc.duration)
     sel = (tr.t >= max(lo, cfg.eps) - 1e-12) & tr.est_valid
-    rms = np.sqrt(np.mean((tr.x[0, sel, :c] - tr.est_x[0, sel, :c]) ** 2, axis=0))
+    rms = np.sqrt(np.mean((tr.x[0, sel] - tr.est_x[0, sel]) ** 2, axis=0))
     lines = [
         f"wrote {out}",
         f"eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)",
@@ -211,7 +210,7 @@ def run_general(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
     bias = _bias_line(tr.est_bias[0], tr.est_valid, sc.accel_bias)
     if bias:
         lines.append(bias)
-    diverged = bool(tr.config["diverged_runs"]) or not np.all(np.isfinite(tr.x))
+    diverged = bool(tr.config["diverged_runs"]) or not (np.all(np.isfinite(tr.x)) and np.all(np.isfinite(tr.xdot)))
     if diverged:
         lost = np.flatnonzero(~np.isfinite(tr.u[0]))
         when = f" at t = {tr.t[lost[0]]:.6g} s" if lost.size else ""

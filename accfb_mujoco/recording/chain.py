@@ -46,25 +46,24 @@ COLUMNS = (  # (entity under state/<joint>, panel title, unit)
 
 
 def series_of(tr) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Every time series of run 0 of a :class:`~accfb_mujoco.simulation.chain_loop.ChainTrace`, by entity path."""
+    """Every time series of run 0 of a chain's :class:`~accfb_mujoco.simulation.trace.Trace`, every cart, by entity."""
     joints, sensors = tr.config["joints"], tr.config["sensors"]
-    c = len(joints)
     t, v = tr.t, tr.est_valid
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for k, j in enumerate(joints):
         base = f"state/{j}"
         out[f"{base}/position/true"] = (t, tr.x[0, :, k])
         out[f"{base}/position/estimate"] = (t[v], tr.est_x[0, v, k])
-        out[f"{base}/velocity/true"] = (t, tr.x[0, :, c + k])
-        out[f"{base}/velocity/estimate"] = (t[v], tr.est_x[0, v, c + k])
-        out[f"{base}/position_integral/true"] = (t, tr.q_int[0, :, k])
-        out[f"{base}/position_integral/estimate"] = (t[v], tr.est_q_int[0, v, k])
+        out[f"{base}/velocity/true"] = (t, tr.xdot[0, :, k])
+        out[f"{base}/velocity/estimate"] = (t[v], tr.est_xdot[0, v, k])
+        out[f"{base}/position_integral/true"] = (t, tr.x_int[0, :, k])
+        out[f"{base}/position_integral/estimate"] = (t[v], tr.est_x_int[0, v, k])
         out[f"{base}/initial_position/true"] = (t, np.full(t.size, tr.x[0, 0, k]))
         out[f"{base}/initial_position/estimate"] = (t[v], tr.est_x0[0, v, k])
-        out[f"{base}/initial_velocity/true"] = (t, np.full(t.size, tr.x[0, 0, c + k]))
-        out[f"{base}/initial_velocity/estimate"] = (t[v], tr.est_x0[0, v, c + k])
+        out[f"{base}/initial_velocity/true"] = (t, np.full(t.size, tr.xdot[0, 0, k]))
+        out[f"{base}/initial_velocity/estimate"] = (t[v], tr.est_xdot0[0, v, k])
         out[f"{base}/position_error/error"] = (t[v], tr.x[0, v, k] - tr.est_x[0, v, k])
-        out[f"{base}/velocity_error/error"] = (t[v], tr.x[0, v, c + k] - tr.est_x[0, v, c + k])
+        out[f"{base}/velocity_error/error"] = (t[v], tr.xdot[0, v, k] - tr.est_xdot[0, v, k])
     ci = tr.controlled
     out[f"reference/{joints[ci]}/position"] = (t, tr.x_ref[:, ci])
     out["control/u"] = (t, tr.u[0])

@@ -16,7 +16,7 @@ Run:  accfb-sim --model models/chain2.xml
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 
 import mujoco
 import numpy as np
@@ -29,6 +29,7 @@ from . import messages
 from .estimators import estimator_config, make_chain_estimator
 from .plant import Plant
 from .scenario import Scenario, SettingError, control_steps
+from .trace import Trace
 
 
 def samples(plant: Plant, sc: Scenario) -> int:
@@ -51,41 +52,13 @@ def _check(plant: Plant, sc: Scenario) -> None:
         raise SettingError(changed[0], f"a chain's loop does not honour {', '.join(changed)}")
 
 
-@dataclass
-class ChainTrace:
-    """A batch of runs, sample k at t[k]; run r in the first axis of every per-run array.
-
-    x, est_x: (R, K+1, n) state [q; qdot] in m, m/s; q_int, est_q_int: (R, K+1, c) in m*s;
-    y_true, y_meas: (R, K+1, p) in m/s^2 (y_meas NaN where dropped); u: (R, K+1) in N (held from
-    t[k] to t[k+1]); x_ref (K+1, n), u_ref (K+1,), q_int_ref (K+1,) of the controlled cart;
-    est_valid (K+1,); est_x0 (R, K+1, n): the run's initial state as estimated; est_bias
-    (R, K+1, p) in m/s^2 (NaN unless the estimator estimates the bias).
-    """
-
-    t: np.ndarray
-    x: np.ndarray
-    q_int: np.ndarray
-    y_true: np.ndarray
-    y_meas: np.ndarray
-    u: np.ndarray
-    x_ref: np.ndarray
-    u_ref: np.ndarray
-    q_int_ref: np.ndarray
-    est_valid: np.ndarray
-    est_x: np.ndarray
-    est_q_int: np.ndarray
-    est_x0: np.ndarray
-    est_bias: np.ndarray
-    controlled: int
-    config: dict = field(default_factory=dict)
-
-
 @dataclass(frozen=True)
 class ChainStep:
     """One control instant of a batch of R runs (n states, c carts, p accelerometers).
 
     x (R, n) true state [q; qdot] in m, m/s; q_int (R, c) its position integrals since t = 0 in m*s;
-    y_true, y_meas (R, p) in m/s^2 (y_meas NaN where dropped); u (R,) the force commanded now in N
+    y_true, y_meas (R, p) in m/s^2 (y_meas NaN where dropped), dropped (R, p) bool or None (no
+    sample dropped); u (R,) the force commanded now in N
     (NaN once a run diverged); x_ref (n,), u_ref, q_int_ref: the reference and the controlled
     cart's integral of it; est: the estimate, or None before eps.
     """
@@ -96,6 +69,7 @@ class ChainStep:
     q_int: np.ndarray
     y_true: np.ndarray
     y_meas: np.ndarray
+    dropped: np.ndarray | None
     u: np.ndarray
     x_ref: np.ndarray
     u_ref: float
@@ -182,6 +156,7 @@ def run_chain_batch(
         y_meas = y + sc.accel_bias if sc.accel_bias else y
         if noise is not None:
             y_meas = y_meas + np.stack([g.draw() for g in noise], axis=1)
+        lost = None
         if drops is not None and k > 0:
             lost = np.stack([d.draw() for d in drops], axis=1)
             if lost.any():
@@ -197,7 +172,9 @@ def run_chain_batch(
         u[diverged] = np.nan
         if k > 0:  # the true integral: trapezoid with end corrections, O(h^4)
             q_int = q_int + 0.5 * h * (x_prev[:, :c] + x[:, :c]) + h * h / 12 * (x_prev[:, c:] - x[:, c:])
-        on_step(ChainStep(k, float(t[k]), x, q_int, y, y_meas, u, ref.x[k], float(ref.u[k]), float(ref.q_int[k]), e))
+        on_step(
+            ChainStep(k, float(t[k]), x, q_int, y, y_meas, lost, u, ref.x[k], float(ref.u[k]), float(ref.q_int[k]), e)
+        )
         if k < K:
             u_held = np.where(diverged, 0.0, u)
             plant.step(u_held, nstep)
@@ -228,35 +205,77 @@ def run_chain_batch(
 
 
 class ChainRecorder:
-    """Keeps every instant of every run of a batch: the observer behind :func:`run_chain`."""
+    """Keeps every instant of every run of a batch: the observer behind :func:`run_chain`; :meth:`trace`
+    makes the :class:`~accfb_mujoco.simulation.trace.Trace` (runs, instants, carts)."""
 
     def __init__(self, R: int, samples: int, n: int, p: int) -> None:
-        c = n // 2
+        c = self.c = n // 2
         self.out = {
-            "x": np.zeros((R, samples, n)),
-            "q_int": np.zeros((R, samples, c)),
+            "x": np.zeros((R, samples, c)),
+            "xdot": np.zeros((R, samples, c)),
+            "x_int": np.zeros((R, samples, c)),
             "y_true": np.zeros((R, samples, p)),
             "y_meas": np.zeros((R, samples, p)),
+            "dropped": np.zeros((R, samples, p), dtype=bool),
             "u": np.zeros((R, samples)),
-            "est_x": np.full((R, samples, n), np.nan),
-            "est_q_int": np.full((R, samples, c), np.nan),
-            "est_x0": np.full((R, samples, n), np.nan),
+            "est_x": np.full((R, samples, c), np.nan),
+            "est_xdot": np.full((R, samples, c), np.nan),
+            "est_x_int": np.full((R, samples, c), np.nan),
+            "est_x0": np.full((R, samples, c), np.nan),
+            "est_xdot0": np.full((R, samples, c), np.nan),
+            "est_window_start": np.full((R, samples), np.nan),
+            "est_window_x0": np.full((R, samples, c), np.nan),
+            "est_window_xdot0": np.full((R, samples, c), np.nan),
             "est_bias": np.full((R, samples, p), np.nan),
         }
-        self.ref = {"x_ref": np.zeros((samples, n)), "u_ref": np.zeros(samples), "q_int_ref": np.zeros(samples)}
+        self.ref_state = np.zeros((samples, n))  # the reference x* [q*; qdot*]
+        self.ref_u = np.zeros(samples)  # its force u*, N
+        self.ref_q_int = np.zeros(samples)  # the controlled cart's integral of q*, m*s
         self.valid = np.zeros(samples, dtype=bool)
 
     def __call__(self, st: ChainStep) -> None:
-        o, k = self.out, st.k
-        o["x"][:, k], o["q_int"][:, k], o["y_true"][:, k], o["y_meas"][:, k] = st.x, st.q_int, st.y_true, st.y_meas
+        o, k, c = self.out, st.k, self.c
+        o["x"][:, k], o["xdot"][:, k], o["x_int"][:, k] = st.x[:, :c], st.x[:, c:], st.q_int
+        o["y_true"][:, k], o["y_meas"][:, k] = st.y_true, st.y_meas
+        if st.dropped is not None:
+            o["dropped"][:, k] = st.dropped
         o["u"][:, k] = st.u
-        self.ref["x_ref"][k], self.ref["u_ref"][k], self.ref["q_int_ref"][k] = st.x_ref, st.u_ref, st.q_int_ref
+        self.ref_state[k], self.ref_u[k], self.ref_q_int[k] = st.x_ref, st.u_ref, st.q_int_ref
         e = st.est
         if e is not None:
             self.valid[k] = True
-            o["est_x"][:, k], o["est_q_int"][:, k], o["est_x0"][:, k] = e.x, e.q_int, e.x0
+            o["est_x"][:, k], o["est_xdot"][:, k], o["est_x_int"][:, k] = e.x[:, :c], e.x[:, c:], e.q_int
+            o["est_x0"][:, k], o["est_xdot0"][:, k] = e.x0[:, :c], e.x0[:, c:]
+            o["est_window_start"][:, k] = e.window_start
+            o["est_window_x0"][:, k], o["est_window_xdot0"][:, k] = e.window_x0[:, :c], e.window_x0[:, c:]
             if e.bias is not None:
                 o["est_bias"][:, k] = e.bias
+
+    def trace(self, t: np.ndarray, plant: Plant, config: dict, runs: list[dict], select=slice(None)) -> Trace:
+        """The runs ``select`` of the batch as a :class:`~accfb_mujoco.simulation.trace.Trace`; ``runs``
+        their own entries (one dict each)."""
+        c, ci = self.c, config["controlled"]
+        A, B = plant.system.A, plant.system.B
+        # the controlled cart's reference acceleration: x*' = A x* + B u* (the flat reference obeys the model)
+        xddot_ref = self.ref_state @ A[c + ci] + B[c + ci] * self.ref_u
+        x0 = plant.params.initial_state
+        out = {name: a[select] for name, a in self.out.items()}
+        if not isinstance(select, slice):
+            out = {name: a.copy() for name, a in out.items()}
+        return Trace(
+            t=t,
+            x_ref=self.ref_state[:, :c],
+            xdot_ref=self.ref_state[:, c:],
+            xddot_ref=xddot_ref,
+            x_int_ref=self.ref_q_int,
+            est_valid=self.valid,
+            x0=np.asarray(x0[:c], dtype=float),
+            xdot0=np.asarray(x0[c:], dtype=float),
+            controlled=ci,
+            config=config,
+            runs=runs,
+            **out,
+        )
 
 
 def run_chain(
@@ -265,9 +284,9 @@ def run_chain(
     seeds=None,
     sigma: np.ndarray | None = None,
     progress: Callable[[float], None] | None = None,
-) -> ChainTrace:
+) -> Trace:
     """Run one closed loop per seed (default: the scenario's seed; the plant must hold ``len(seeds)``
-    runs) and keep every instant; return the trace.
+    runs) and keep every instant; return the :class:`~accfb_mujoco.simulation.trace.Trace`.
 
     ``sigma`` (p,) in m/s^2 overrides the noise level; by default it comes from ``sc.noise_snr_db``
     and the noise-free run's samples (:func:`noise_sigma`).
@@ -277,19 +296,17 @@ def run_chain(
     rec = ChainRecorder(len(seeds), samples(plant, sc), plant.system.n, plant.system.p)
     config = run_chain_batch(plant, sc, seeds, sigma, rec, progress)
     t = np.arange(samples(plant, sc)) * config["control_period_s"]
-    return ChainTrace(t=t, est_valid=rec.valid, controlled=config["controlled"], config=config, **rec.out, **rec.ref)
+    return rec.trace(t, plant, config, [{"seed": s} for s in seeds])
 
 
-def summary(tr: ChainTrace, after: float | None = None) -> dict:
+def summary(tr: Trace, after: float | None = None) -> dict:
     """Max estimation errors over t >= ``after`` (default: the first estimate), per run, and the
     controlled cart's tracking error at the end."""
-    c = tr.x.shape[2] // 2
     start = tr.t[np.argmax(tr.est_valid)] if after is None else after
     sel = (tr.t >= start - 1e-12) & tr.est_valid
-    err = tr.x[:, sel] - tr.est_x[:, sel]
     return {
-        "position_max_m": np.max(np.abs(err[:, :, :c]), axis=(1, 2)),
-        "velocity_max_m_s": np.max(np.abs(err[:, :, c:]), axis=(1, 2)),
-        "integral_max_m_s": np.max(np.abs(tr.q_int[:, sel] - tr.est_q_int[:, sel]), axis=(1, 2)),
+        "position_max_m": np.max(np.abs(tr.x[:, sel] - tr.est_x[:, sel]), axis=(1, 2)),
+        "velocity_max_m_s": np.max(np.abs(tr.xdot[:, sel] - tr.est_xdot[:, sel]), axis=(1, 2)),
+        "integral_max_m_s": np.max(np.abs(tr.x_int[:, sel] - tr.est_x_int[:, sel]), axis=(1, 2)),
         "tracking_end_m": tr.x[:, -1, tr.controlled] - tr.x_ref[-1, tr.controlled],
     }

@@ -21,11 +21,12 @@ import numpy as np
 from ..numerics.chain_signals import rms_window, step_signals, truths
 from ..numerics.flatness import FlatTracking
 from ..numerics.statistics import McResult, StreamingStats
-from .chain_loop import ChainRecorder, ChainStep, ChainTrace, noise_sigma, run_chain_batch, samples
+from .chain_loop import ChainRecorder, ChainStep, noise_sigma, run_chain_batch, samples
 from .estimators import estimator_config
 from .montecarlo import BLOCK_RUNS, blocks
 from .plant import load_plant
 from .scenario import Scenario
+from .trace import Trace
 
 STABLE_BOUND_M = 100.0  # a run whose any cart went further than this from the rail's origin is called unstable
 
@@ -48,7 +49,7 @@ def run_chain_monte_carlo(
     keep_runs: bool = False,
     progress=None,
     block_runs: int = BLOCK_RUNS,
-) -> tuple[ChainMcResult, list[ChainTrace] | None]:
+) -> tuple[ChainMcResult, list[Trace] | None]:
     """N closed loops of the chain in ``model`` with seeds seed, seed + 1, ...: streamed statistics,
     per-run figures (and every run's trace if asked).
 
@@ -73,7 +74,7 @@ def run_chain_monte_carlo(
         n_runs, n_samples, signals=truths(joints, x0), extract=lambda st: step_signals(st, joints), rms_window=window
     )
     final = {"tracking_end_m": np.full(n_runs, np.nan), "stable": np.ones(n_runs, dtype=bool)}
-    traces: list[ChainTrace] | None = [] if keep_runs else None
+    traces: list[Trace] | None = [] if keep_runs else None
     config: dict = {}
     diverged = warnings = 0
     dropped: list[int] = []
@@ -102,17 +103,8 @@ def run_chain_monte_carlo(
         if keeper is not None:
             t = np.arange(n_samples) * config["control_period_s"]
             for r, s in enumerate(seeds):
-                one = {k: v[r : r + 1].copy() for k, v in keeper.out.items()}
-                traces.append(
-                    ChainTrace(
-                        t=t,
-                        est_valid=keeper.valid.copy(),
-                        controlled=config["controlled"],
-                        config=dict(config, seeds=[int(s)]),
-                        **one,
-                        **keeper.ref,
-                    )
-                )
+                run_config = dict(config, seeds=[int(s)])
+                traces.append(keeper.trace(t, single, run_config, [{"seed": int(s)}], slice(r, r + 1)))
         del plant
     config.update(
         n_runs=n_runs,

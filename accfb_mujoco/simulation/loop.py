@@ -12,7 +12,8 @@ explicit loop gives exact zero-order-hold semantics and has no global state to u
         u_k = controller(x*(t_k), estimate)
         hold u_k over the next control period (``nstep`` physics steps of mj_step)
 
-The loop returns a :class:`Trace` of plain numpy arrays; recording and metrics consume it.
+The loop's observers record a :class:`~accfb_mujoco.simulation.trace.Trace` of plain numpy arrays,
+(runs, instants, carts); recording and metrics consume it or its one-cart views.
 
 Speed. A single run's step costs about 2.5 ``mj_step`` (scripts/bench.py): the per-run values
 are plain floats (:mod:`accfb_mujoco.numerics.runs`), the estimator's step is one product, and
@@ -40,49 +41,7 @@ from . import messages
 from .estimators import identifier, make_estimator
 from .plant import Plant
 from .scenario import Scenario, control_steps
-
-
-@dataclass
-class Trace:
-    """Everything one run produced, sample k at time t[k] (arrays of shape (K+1,)).
-
-    Estimates are NaN where none existed (``est_valid`` False): before epsilon, and with a single
-    window after each restart until it is epsilon old again. ``y_meas`` is NaN where the sample
-    was dropped (``dropped`` True).
-    """
-
-    t: np.ndarray  # s
-    x: np.ndarray  # true position, m
-    xdot: np.ndarray  # true velocity, m/s
-    x_int: np.ndarray  # true integral of x since t = 0, m*s
-    y_true: np.ndarray  # the true acceleration, the noise-free and bias-free sample, m/s^2
-    y_meas: np.ndarray  # sample given to the estimator, m/s^2
-    dropped: np.ndarray  # bool: the sample was dropped
-    u: np.ndarray  # force computed at t[k] and held until t[k+1], N
-    x_ref: np.ndarray
-    xdot_ref: np.ndarray
-    xddot_ref: np.ndarray
-    x_int_ref: np.ndarray
-    est_valid: np.ndarray  # bool
-    est_x: np.ndarray
-    est_xdot: np.ndarray
-    est_x_int: np.ndarray
-    est_x0: np.ndarray  # the run's initial state, as estimated
-    est_xdot0: np.ndarray
-    est_window_start: np.ndarray  # s: start of the window that supplied the estimate
-    est_window_x0: np.ndarray  # that window's own initial state, as estimated
-    est_window_xdot0: np.ndarray
-    est_bias: np.ndarray  # m/s^2, NaN for sets that do not estimate it
-    x0: float  # true initial state
-    xdot0: float
-    config: dict  # scenario, plant parameters, noise level, versions
-    # identification of m, c, k (scenario.identify only, else None): the identifier's latest solution,
-    # NaN before its first estimate; bias NaN unless the equation set estimates one
-    id_mass: np.ndarray | None = None  # kg
-    id_damping: np.ndarray | None = None  # N*s/m
-    id_stiffness: np.ndarray | None = None  # N/m
-    id_bias: np.ndarray | None = None  # m/s^2
-    id_excited: np.ndarray | None = None  # bool: the identification is trusted
+from .trace import CartView, Trace
 
 
 @dataclass(frozen=True)
@@ -491,10 +450,14 @@ class TraceRecorder:
             self.ident = {name: np.ascontiguousarray(whole[field].T) for name, field in self.IDENT.items()}
             self.ident["excited"] = whole["id_excited"].T == 1
 
-    def trace(self, j: int, t: np.ndarray, x0: float, xdot0: float, config: dict) -> Trace:
-        """Run j as a :class:`Trace`."""
-        c = {name: values[j].copy() for name, values in self.cols.items()}
-        ids = {f"id_{name}": values[j].copy() for name, values in (self.ident or {}).items()}
+    def trace(self, t: np.ndarray, x0: float, xdot0: float, config: dict, runs: list[dict]) -> Trace:
+        """The batch as a :class:`~accfb_mujoco.simulation.trace.Trace` of one cart (arrays (R, K+1, 1)).
+
+        ``runs[j]`` holds what belongs to run j alone (its seed); its dropped samples are added.
+        """
+        c = {name: values[:, :, None] for name, values in self.cols.items()}
+        ids = {f"id_{name}": values for name, values in (self.ident or {}).items()}
+        dropped = self.dropped
         return Trace(
             t=t,
             x=c["x"],
@@ -502,33 +465,33 @@ class TraceRecorder:
             x_int=c["x_int"],
             y_true=c["y_true"],
             y_meas=c["y_meas"],
-            dropped=self.dropped[j].copy(),
-            u=c["u"],
-            x_ref=self.ref["x"],
-            xdot_ref=self.ref["xdot"],
+            dropped=dropped[:, :, None],
+            u=self.cols["u"],
+            x_ref=self.ref["x"][:, None],
+            xdot_ref=self.ref["xdot"][:, None],
             xddot_ref=self.ref["xddot"],
             x_int_ref=self.ref["x_int"],
-            est_valid=self.valid.copy(),
+            est_valid=self.valid,
             est_x=c["est_x"],
             est_xdot=c["est_xdot"],
             est_x_int=c["est_x_int"],
             est_x0=c["est_x0"],
             est_xdot0=c["est_xdot0"],
-            est_window_start=c["est_window_start"],
+            est_window_start=self.cols["est_window_start"],
             est_window_x0=c["est_window_x0"],
             est_window_xdot0=c["est_window_xdot0"],
             est_bias=c["est_bias"],
-            x0=x0,
-            xdot0=xdot0,
-            config=dict(config, dropped_samples=int(self.dropped[j].sum())),
+            x0=np.array([x0]),
+            xdot0=np.array([xdot0]),
+            config=config,
+            runs=[dict(run, dropped_samples=int(dropped[j].sum())) for j, run in enumerate(runs)],
             **ids,
         )
 
 
-def simulate_batch(
-    plant: Plant, scenario: Scenario, seeds, progress: Callable[[float], None] | None = None
-) -> list[Trace]:
-    """One :class:`Trace` per seed, all runs in one batched simulation (the plant holds one run per seed)."""
+def simulate_trace(plant: Plant, scenario: Scenario, seeds, progress: Callable[[float], None] | None = None) -> Trace:
+    """The :class:`~accfb_mujoco.simulation.trace.Trace` of one run per seed, all runs in one batched
+    simulation (the plant holds one run per seed)."""
     seeds = list(np.atleast_1d(seeds))
     single = plant if plant.n_runs == 1 else Plant(plant.single_model, plant.params.model_path)
     clean = clean_signal(single, scenario) if scenario.noise_snr_db is not None else None
@@ -540,22 +503,30 @@ def simulate_batch(
     x0 = p.x0 if scenario.x0 is None else scenario.x0
     xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
     t = np.arange(n + 1) * config["control_period_s"]
-    traces = [recorder.trace(j, t, x0, xdot0, dict(config, seed=int(s))) for j, s in enumerate(seeds)]
+    trace = recorder.trace(t, x0, xdot0, config, [{"seed": int(s)} for s in seeds])
     if clean is not None:
-        for tr in traces:
-            noise = tr.y_meas - tr.y_true - scenario.accel_bias
-            ok = ~tr.dropped
+        for j, run in enumerate(trace.runs):
+            y_meas, y_true = trace.y_meas[j, :, 0], trace.y_true[j, :, 0]
+            noise = y_meas - y_true - scenario.accel_bias
+            ok = ~trace.dropped[j, :, 0]
             # Against the noise-free run's signal this is the requested SNR, up to the draw. Against
             # the noisy run's own acceleration it is higher: the noisy force feeds through into y.
-            tr.config["realised_snr_db"] = snr_db(clean[ok], noise[ok])
-            tr.config["closed_loop_snr_db"] = snr_db(tr.y_true[ok], noise[ok])
-    return traces
+            run["realised_snr_db"] = snr_db(clean[ok], noise[ok])
+            run["closed_loop_snr_db"] = snr_db(y_true[ok], noise[ok])
+    return trace
 
 
-def simulate(plant: Plant, scenario: Scenario, progress: Callable[[float], None] | None = None) -> Trace:
-    """Run the closed loop once: the batch of one run with the scenario's seed.
+def simulate_batch(
+    plant: Plant, scenario: Scenario, seeds, progress: Callable[[float], None] | None = None
+) -> list[CartView]:
+    """One run per seed, all in one batched simulation: the trace's view of each run (:func:`simulate_trace`)."""
+    return simulate_trace(plant, scenario, seeds, progress).views()
+
+
+def simulate(plant: Plant, scenario: Scenario, progress: Callable[[float], None] | None = None) -> CartView:
+    """Run the closed loop once: the batch of one run with the scenario's seed, as its view.
 
     A noisy scenario first runs noise-free: sigma is set from that run's accelerometer power and
     the requested SNR (docs/equations.md, section 8), and the same sigma then drives the noisy run.
     """
-    return simulate_batch(plant, scenario, [scenario.seed], progress)[0]
+    return simulate_trace(plant, scenario, [scenario.seed], progress).view()

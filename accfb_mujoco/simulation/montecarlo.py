@@ -66,7 +66,7 @@ def run_monte_carlo(
         del plant
         if keeper is not None:
             t = np.arange(n + 1) * config["control_period_s"]
-            traces += [keeper.trace(j, t, x0, xdot0, dict(config, seed=int(s))) for j, s in enumerate(seeds)]
+            traces += keeper.trace(t, x0, xdot0, config, [{"seed": int(s)} for s in seeds]).views()
     config.update(
         n_runs=n_runs,
         seeds=[scenario.seed, scenario.seed + n_runs - 1],
