@@ -353,3 +353,44 @@ def test_one_scenario_for_every_model():
         with pytest.raises(SettingError) as info:  # by the Scenario itself, or by the chain's loop
             run_chain(plant, Scenario.for_chain(**settings))
         assert info.value.field == field
+
+
+@pytest.mark.parametrize("name", [*CHAINS, "slider.xml"])
+def test_the_chain_per_step_adaptor_sees_the_blocks_bit_for_bit(name):
+    """One observer protocol on every model: a callable gets each instant through ChainPerStep, the very
+    values of the blocks a block observer (the recorder) keeps."""
+    from accfb_mujoco.simulation.chain_loop import ChainRecorder, noise_sigma, run_chain_batch, samples
+
+    sc = Scenario.for_chain(duration=1.2, noise_snr_db=25.0, eps=0.5, t_max=2.0, accel_bias=0.1, drop_rate=0.05)
+    plant = load_plant(MODELS / name, n_runs=2)
+    sigma = noise_sigma(plant, sc)
+    steps = []
+    run_chain_batch(plant, sc, [4, 5], sigma, steps.append)
+    rec = ChainRecorder(2, samples(plant, sc), plant.system.n, plant.system.p)
+    run_chain_batch(load_plant(MODELS / name, n_runs=2), sc, [4, 5], sigma, rec)
+    c = plant.system.c
+    assert [st.k for st in steps] == list(range(samples(plant, sc)))
+    o = rec.out
+
+    def stacked(get) -> np.ndarray:
+        return np.stack([get(st) for st in steps], axis=1)  # (R, K+1, ...)
+
+    assert np.array_equal(stacked(lambda st: st.x[:, :c]), o["x"]) and np.array_equal(
+        stacked(lambda st: st.x[:, c:]), o["xdot"]
+    )
+    assert np.array_equal(stacked(lambda st: st.q_int), o["x_int"])
+    for field in ("y_true", "y_meas", "dropped", "u"):
+        assert np.array_equal(stacked(lambda st, f=field: getattr(st, f)), o[field], equal_nan=True), field
+    assert o["dropped"].any()
+    valid = np.array([st.est is not None for st in steps])
+    assert np.array_equal(valid, rec.valid) and valid.any() and not valid.all()
+    est = [st.est for st in steps if st.est is not None]
+    got = np.stack([e.x for e in est], axis=1)
+    assert np.array_equal(got[:, :, :c], o["est_x"][:, valid]) and np.array_equal(
+        got[:, :, c:], o["est_xdot"][:, valid]
+    )
+    assert np.array_equal(np.stack([e.q_int for e in est], axis=1), o["est_x_int"][:, valid])
+    assert np.array_equal(np.stack([e.x0 for e in est], axis=1)[:, :, :c], o["est_x0"][:, valid])
+    assert np.array_equal(np.stack([e.bias for e in est], axis=1), o["est_bias"][:, valid])
+    assert [e.window_start for e in est] == o["est_window_start"][0, valid].tolist()
+    assert np.array_equal(np.stack([st.x_ref for st in steps]), rec.ref_state)

@@ -27,6 +27,7 @@ from ..numerics.general_slider import GENERAL
 from ..numerics.noise import GaussianNoise, SampleDropper, sigma_for_snr
 from . import messages
 from .estimators import estimator_config, make_chain_estimator
+from .loop import BLOCK
 from .plant import Plant
 from .scenario import Scenario, SettingError, control_steps
 from .trace import Trace
@@ -57,8 +58,8 @@ class ChainStep:
     """One control instant of a batch of R runs (n states, c carts, p accelerometers).
 
     x (R, n) true state [q; qdot] in m, m/s; q_int (R, c) its position integrals since t = 0 in m*s;
-    y_true, y_meas (R, p) in m/s^2 (y_meas NaN where dropped), dropped (R, p) bool or None (no
-    sample dropped); u (R,) the force commanded now in N
+    y_true, y_meas (R, p) in m/s^2 (y_meas NaN where dropped), dropped (R, p) bool; u (R,) the
+    force commanded now in N
     (NaN once a run diverged); x_ref (n,), u_ref, q_int_ref: the reference and the controlled
     cart's integral of it; est: the estimate, or None before eps.
     """
@@ -69,12 +70,110 @@ class ChainStep:
     q_int: np.ndarray
     y_true: np.ndarray
     y_meas: np.ndarray
-    dropped: np.ndarray | None
+    dropped: np.ndarray
     u: np.ndarray
     x_ref: np.ndarray
     u_ref: float
     q_int_ref: float
     est: GeneralEstimate | None
+
+
+class ChainBlock:
+    """Control instants k0 .. k0 + B - 1 of a chain's batch of R runs (n states, c carts, p accelerometers).
+
+    ``block[name]`` has shape (B, R, width) for each field of :meth:`fields` (``u`` (B, R)): the
+    state ``x`` [q; qdot] and ``q_int``, the readings ``y_true``, ``y_meas`` and ``dropped``, the
+    estimate's ``est_x``, ``est_q_int``, ``est_x0``, ``est_window_x0``, ``est_window_start`` and
+    ``est_bias`` (NaN where no estimate existed; the bias NaN unless estimated, ``has_bias``).
+    ``t``, ``valid`` (an estimate existed), ``u_ref`` and ``q_int_ref`` have shape (B,), ``x_ref`` (B, n).
+    """
+
+    def __init__(self, k0: int, data: dict, t: np.ndarray, ref: dict, has_bias: bool) -> None:
+        self.k0, self.data, self.t, self.ref, self.has_bias = k0, data, t, ref, has_bias
+
+    @staticmethod
+    def fields(R: int, n: int, p: int) -> dict[str, tuple]:
+        """The shape of one instant of each field."""
+        c = n // 2
+        return {
+            "x": (R, n),
+            "q_int": (R, c),
+            "y_true": (R, p),
+            "y_meas": (R, p),
+            "dropped": (R, p),
+            "u": (R,),
+            "est_x": (R, n),
+            "est_q_int": (R, c),
+            "est_x0": (R, n),
+            "est_window_x0": (R, n),
+            "est_window_start": (R,),
+            "est_bias": (R, p),
+        }
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[name]
+
+    @property
+    def valid(self) -> np.ndarray:
+        return ~np.isnan(self.data["est_window_start"][:, 0])  # an estimate has a window start
+
+
+class ChainPerStep:
+    """The per-step adaptor on the block protocol: hands each instant of every :class:`ChainBlock` to
+    ``on_step`` as a :class:`ChainStep`, in order, every value the block's (tests/test_chain.py)."""
+
+    def __init__(self, on_step: Callable[[ChainStep], None]) -> None:
+        self.on_step = on_step
+
+    def take_block(self, block: ChainBlock) -> None:
+        d, valid, ref = block.data, block.valid, block.ref
+        for i in range(block.t.size):
+            est = None
+            if valid[i]:
+                est = GeneralEstimate(
+                    x=d["est_x"][i],
+                    q_int=d["est_q_int"][i],
+                    x0=d["est_x0"][i],
+                    window_x0=d["est_window_x0"][i],
+                    window_start=float(d["est_window_start"][i, 0]),
+                    bias=d["est_bias"][i] if block.has_bias else None,
+                )
+            self.on_step(
+                ChainStep(
+                    block.k0 + i,
+                    float(block.t[i]),
+                    d["x"][i],
+                    d["q_int"][i],
+                    d["y_true"][i],
+                    d["y_meas"][i],
+                    d["dropped"][i],
+                    d["u"][i],
+                    ref["x_ref"][i],
+                    float(ref["u_ref"][i]),
+                    float(ref["q_int_ref"][i]),
+                    est,
+                )
+            )
+
+
+class _ChainRows:
+    """The instants of the current block, as the loop makes them: one row of every field per instant."""
+
+    def __init__(self, R: int, n: int, p: int) -> None:
+        shapes = ChainBlock.fields(R, n, p)
+        self.data = {
+            name: np.zeros((BLOCK, *shape), dtype=bool if name == "dropped" else float)
+            for name, shape in shapes.items()
+        }
+        self.count = 0
+
+    def take(self, k0: int, t: np.ndarray, ref, has_bias: bool) -> ChainBlock:
+        """The block so far, starting at instant k0; the rows are emptied."""
+        B, self.count = self.count, 0
+        at = slice(k0, k0 + B)
+        data = {name: a[:B].copy() for name, a in self.data.items()}
+        refs = {"x_ref": ref.x[at], "u_ref": ref.u[at], "q_int_ref": ref.q_int[at]}
+        return ChainBlock(k0, data, t[at], refs, has_bias)
 
 
 def clean_signal(plant: Plant, sc: Scenario) -> np.ndarray:
@@ -146,6 +245,11 @@ def run_chain_batch(
     ref = track(t)
     every = max(1, K // 100)
     warnings_before = messages.count()
+    blocks = getattr(on_step, "take_block", None) or ChainPerStep(on_step).take_block  # the one protocol: blocks
+    rows = _ChainRows(R, system.n, p)
+    row = rows.data
+    has_bias = False  # an estimate came with a bias
+    no_drops = np.zeros((R, p), dtype=bool)
     plant.reset()
     u_held = np.zeros(R)
     q_int = np.zeros((R, c))
@@ -156,7 +260,7 @@ def run_chain_batch(
         y_meas = y + sc.accel_bias if sc.accel_bias else y
         if noise is not None:
             y_meas = y_meas + np.stack([g.draw() for g in noise], axis=1)
-        lost = None
+        lost = no_drops
         if drops is not None and k > 0:
             lost = np.stack([d.draw() for d in drops], axis=1)
             if lost.any():
@@ -172,9 +276,22 @@ def run_chain_batch(
         u[diverged] = np.nan
         if k > 0:  # the true integral: trapezoid with end corrections, O(h^4)
             q_int = q_int + 0.5 * h * (x_prev[:, :c] + x[:, :c]) + h * h / 12 * (x_prev[:, c:] - x[:, c:])
-        on_step(
-            ChainStep(k, float(t[k]), x, q_int, y, y_meas, lost, u, ref.x[k], float(ref.u[k]), float(ref.q_int[k]), e)
-        )
+        i = rows.count
+        row["x"][i], row["q_int"][i], row["y_true"][i], row["y_meas"][i] = x, q_int, y, y_meas
+        row["dropped"][i], row["u"][i] = lost, u
+        if e is None:
+            for name in ("est_x", "est_q_int", "est_x0", "est_window_x0", "est_window_start", "est_bias"):
+                row[name][i] = np.nan
+        else:
+            row["est_x"][i], row["est_q_int"][i], row["est_x0"][i] = e.x, e.q_int, e.x0
+            row["est_window_x0"][i], row["est_window_start"][i] = e.window_x0, e.window_start
+            if e.bias is None:
+                row["est_bias"][i] = np.nan
+            else:
+                row["est_bias"][i], has_bias = e.bias, True
+        rows.count += 1
+        if rows.count == BLOCK or k == K:
+            blocks(rows.take(k + 1 - rows.count, t, ref, has_bias))
         if k < K:
             u_held = np.where(diverged, 0.0, u)
             plant.step(u_held, nstep)
@@ -205,7 +322,7 @@ def run_chain_batch(
 
 
 class ChainRecorder:
-    """Keeps every instant of every run of a batch: the observer behind :func:`run_chain`; :meth:`trace`
+    """Keeps every instant of every run of a batch, a block observer: the one behind :func:`run_chain`; :meth:`trace`
     makes the :class:`~accfb_mujoco.simulation.trace.Trace` (runs, instants, carts)."""
 
     def __init__(self, R: int, samples: int, n: int, p: int) -> None:
@@ -233,23 +350,32 @@ class ChainRecorder:
         self.ref_q_int = np.zeros(samples)  # the controlled cart's integral of q*, m*s
         self.valid = np.zeros(samples, dtype=bool)
 
-    def __call__(self, st: ChainStep) -> None:
-        o, k, c = self.out, st.k, self.c
-        o["x"][:, k], o["xdot"][:, k], o["x_int"][:, k] = st.x[:, :c], st.x[:, c:], st.q_int
-        o["y_true"][:, k], o["y_meas"][:, k] = st.y_true, st.y_meas
-        if st.dropped is not None:
-            o["dropped"][:, k] = st.dropped
-        o["u"][:, k] = st.u
-        self.ref_state[k], self.ref_u[k], self.ref_q_int[k] = st.x_ref, st.u_ref, st.q_int_ref
-        e = st.est
-        if e is not None:
-            self.valid[k] = True
-            o["est_x"][:, k], o["est_xdot"][:, k], o["est_x_int"][:, k] = e.x[:, :c], e.x[:, c:], e.q_int
-            o["est_x0"][:, k], o["est_xdot0"][:, k] = e.x0[:, :c], e.x0[:, c:]
-            o["est_window_start"][:, k] = e.window_start
-            o["est_window_x0"][:, k], o["est_window_xdot0"][:, k] = e.window_x0[:, :c], e.window_x0[:, c:]
-            if e.bias is not None:
-                o["est_bias"][:, k] = e.bias
+    def take_block(self, block: ChainBlock) -> None:
+        o, c, d = self.out, self.c, block.data
+        at = slice(block.k0, block.k0 + block.t.size)
+
+        def put(name: str, values: np.ndarray) -> None:
+            o[name][:, at] = values.swapaxes(0, 1)  # (B, R, ...) to (R, B, ...)
+
+        x, est_x, est_x0, window_x0 = d["x"], d["est_x"], d["est_x0"], d["est_window_x0"]
+        put("x", x[:, :, :c])
+        put("xdot", x[:, :, c:])
+        put("x_int", d["q_int"])
+        for name in ("y_true", "y_meas", "dropped", "u", "est_window_start", "est_bias"):
+            put(name, d[name])
+        put("est_x", est_x[:, :, :c])
+        put("est_xdot", est_x[:, :, c:])
+        put("est_x_int", d["est_q_int"])
+        put("est_x0", est_x0[:, :, :c])
+        put("est_xdot0", est_x0[:, :, c:])
+        put("est_window_x0", window_x0[:, :, :c])
+        put("est_window_xdot0", window_x0[:, :, c:])
+        self.ref_state[at], self.ref_u[at], self.ref_q_int[at] = (
+            block.ref["x_ref"],
+            block.ref["u_ref"],
+            block.ref["q_int_ref"],
+        )
+        self.valid[at] = block.valid
 
     def trace(self, t: np.ndarray, plant: Plant, config: dict, runs: list[dict], select=slice(None)) -> Trace:
         """The runs ``select`` of the batch as a :class:`~accfb_mujoco.simulation.trace.Trace`; ``runs``

@@ -21,7 +21,7 @@ import numpy as np
 from ..numerics.chain_signals import rms_window, step_signals, truths
 from ..numerics.flatness import FlatTracking
 from ..numerics.statistics import McResult, StreamingStats
-from .chain_loop import ChainRecorder, ChainStep, noise_sigma, run_chain_batch, samples
+from .chain_loop import ChainBlock, ChainPerStep, ChainRecorder, noise_sigma, run_chain_batch, samples
 from .estimators import estimator_config
 from .montecarlo import BLOCK_RUNS, blocks
 from .plant import load_plant
@@ -86,17 +86,10 @@ def run_chain_monte_carlo(
         keeper = ChainRecorder(size, n_samples, single.system.n, single.system.p) if keep_runs else None
         runs = slice(first, first + size)
 
-        def on_step(st: ChainStep, keeper=keeper, runs=runs) -> None:
-            stats(st)
-            if keeper is not None:
-                keeper(st)
-            final["stable"][runs] &= np.all(np.abs(st.x[:, :c]) < STABLE_BOUND_M, axis=1) & np.isfinite(st.u)
-            if st.k == n_samples - 1:
-                final["tracking_end_m"][runs] = st.x[:, ci] - st.x_ref[ci]
-
+        observer = _Observer(stats, keeper, final, runs, n_samples, c, ci)
         seeds = scenario.seed + first + np.arange(size)
         part = None if progress is None else (lambda f, b=b: progress((b + f) / len(parts)))
-        config = run_chain_batch(plant, scenario, seeds, sigma, on_step, part)
+        config = run_chain_batch(plant, scenario, seeds, sigma, observer, part)
         diverged += config["diverged_runs"]
         warnings += config["mujoco_warnings"]
         dropped += config["dropped_samples"]
@@ -122,3 +115,30 @@ def run_chain_monte_carlo(
         t=base.t, bands=base.bands, rms=base.rms, true=base.true, config=base.config, final=final, joints=tuple(joints)
     )
     return result, traces
+
+
+class _Observer:
+    """One block of runs' block observer: the statistics (per step), the kept traces, and the per-run figures."""
+
+    def __init__(
+        self,
+        stats: StreamingStats,
+        keeper: ChainRecorder | None,
+        final: dict,
+        runs: slice,
+        n_samples: int,
+        c: int,
+        ci: int,
+    ) -> None:
+        self.per_step, self.keeper, self.final = ChainPerStep(stats), keeper, final
+        self.runs, self.n_samples, self.c, self.ci = runs, n_samples, c, ci
+
+    def take_block(self, block: ChainBlock) -> None:
+        self.per_step.take_block(block)
+        if self.keeper is not None:
+            self.keeper.take_block(block)
+        x, u = block["x"], block["u"]
+        inside = np.all(np.abs(x[:, :, : self.c]) < STABLE_BOUND_M, axis=(0, 2))
+        self.final["stable"][self.runs] &= inside & np.all(np.isfinite(u), axis=0)
+        if block.k0 + block.t.size == self.n_samples:  # the block that ends the runs
+            self.final["tracking_end_m"][self.runs] = x[-1][:, self.ci] - block.ref["x_ref"][-1][self.ci]
