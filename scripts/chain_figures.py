@@ -23,7 +23,6 @@ import numpy as np
 
 from accfb_mujoco.numerics.general_estimator import noise_gain, recommended_config
 from accfb_mujoco.simulation.chain_loop import run_chain, summary
-from accfb_mujoco.simulation.chain_montecarlo import run_chain_monte_carlo
 from accfb_mujoco.simulation.loop import simulate_batch
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import load_plant
@@ -137,12 +136,12 @@ def mc_cost(runs: int) -> None:
     path = ROOT / "models" / "chain2.xml"
     cfg = recommended_config(load_plant(path).system, 1e-3)
     sc = Scenario.for_chain(duration=2.0, noise_snr_db=25.0, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
-    run_chain_monte_carlo(replace(sc, duration=1.1), 1, path)  # the tables, once
+    run_monte_carlo(replace(sc, duration=1.1), 1, path)  # the tables, once
     t0 = time.process_time()
     run_monte_carlo(Scenario(duration=2.0, noise_snr_db=25.0), runs)
     slider = (time.process_time() - t0) / (runs * 2000)
     t0 = time.process_time()
-    run_chain_monte_carlo(sc, runs, path)
+    run_monte_carlo(sc, runs, path)
     chain = (time.process_time() - t0) / (runs * 2000 * 2)
     print(
         f"## Monte Carlo ({runs} runs of 2 s, 25 dB, bands streamed): slider {slider * 1e6:.2f} us per cart-step, "

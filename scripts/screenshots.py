@@ -109,9 +109,8 @@ def recordings(work: Path, only: set[str] | None = None) -> dict[str, Path]:
         out["chain2_mc_bands"] = work / "chain2_mc.rrd"
         if want("chain2_mc_per_run"):
             from accfb_mujoco.recording import chain_montecarlo
-            from accfb_mujoco.simulation.chain_montecarlo import run_chain_monte_carlo
 
-            result, _ = run_chain_monte_carlo(Scenario.for_chain(noise_snr_db=25.0), 100, chain2)
+            result, _ = run_monte_carlo(Scenario.for_chain(noise_snr_db=25.0), 100, chain2)
             out["chain2_mc_per_run"] = chain_montecarlo.write(
                 result, work / "chain2_mc_per_run.rrd", "per-run RMS", active_tab=1
             )

@@ -25,7 +25,6 @@ from accfb_mujoco.numerics.general_estimator import (
 from accfb_mujoco.numerics.noise import GaussianNoise, SampleDropper
 from accfb_mujoco.numerics.statespace import from_mechanical
 from accfb_mujoco.recording.reader import blueprint_layout
-from accfb_mujoco.simulation.chain_montecarlo import run_chain_monte_carlo
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
@@ -164,8 +163,8 @@ def chain_mc():
     sc = Scenario.for_chain(
         duration=1.0, noise_snr_db=25.0, drop_rate=0.05, seed=5, eps=SHORT.eps, t_max=SHORT.t_max, windows=SHORT.windows
     )
-    result, traces = run_chain_monte_carlo(sc, 3, CHAIN2, keep_runs=True, block_runs=2)
-    alone = run_chain_monte_carlo(replace(sc, seed=7), 1, CHAIN2, keep_runs=True)
+    result, traces = run_monte_carlo(sc, 3, CHAIN2, keep_runs=True, block_runs=2)
+    alone = run_monte_carlo(replace(sc, seed=7), 1, CHAIN2, keep_runs=True)
     return result, traces, alone
 
 

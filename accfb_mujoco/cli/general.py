@@ -3,7 +3,7 @@
 ``accfb-sim`` and ``accfb-mc`` load the model once and take this path for a plant that is not one
 cart with one accelerometer (``Plant.scalar`` False). :func:`run_general` runs one closed loop of
 :mod:`accfb_mujoco.simulation.chain_loop` and writes the chain recording; :func:`run_general_mc`
-runs a Monte Carlo of :mod:`accfb_mujoco.simulation.chain_montecarlo` and writes its recording.
+runs a Monte Carlo of :mod:`accfb_mujoco.simulation.montecarlo` and writes its recording.
 Each honours the options that apply (``SIM_OPTIONS``, ``MC_OPTIONS``; ``--equations general``,
 the estimator this path runs, is accepted too); any other option changed from its default is
 refused in one line. eps and t_max are chosen by conditioning for the model (not options here);
@@ -26,9 +26,8 @@ from ..recording import chain as chain_recording
 from ..recording import chain_montecarlo as chain_mc_recording
 from ..simulation import budget
 from ..simulation.chain_loop import run_chain, samples, summary
-from ..simulation.chain_montecarlo import run_chain_monte_carlo
 from ..simulation.estimators import estimator_config
-from ..simulation.montecarlo import BLOCK_RUNS
+from ..simulation.montecarlo import BLOCK_RUNS, run_monte_carlo
 from ..simulation.plant import (
     TIMESTEP_RESOLUTION,
     ModelError,
@@ -241,7 +240,7 @@ def run_general_mc(args, parser, argv, plant: Plant) -> str:
     check_writable(out)
     check_not_inputs({"--out": out}, {"--model": args.model})
     bar = ProgressBar(f"{args.runs} runs")
-    result, traces = run_chain_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
+    result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
     bar.close()
     unstable = result.config["unstable_runs"]
     if unstable:

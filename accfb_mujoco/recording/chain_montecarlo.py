@@ -107,7 +107,7 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
 
 
 def write(result, path: str | os.PathLike, summary: str, traces=None, active_tab: int = 0) -> Path:
-    """Write a :class:`~accfb_mujoco.simulation.chain_montecarlo.ChainMcResult` (and, with ``traces``,
+    """Write a :class:`~accfb_mujoco.simulation.montecarlo.ChainMcResult` (and, with ``traces``,
     every kept run's position errors) to an .rrd file, atomically; return the path."""
 
     def log(rec: rr.RecordingStream) -> None:

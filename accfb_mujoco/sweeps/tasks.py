@@ -13,7 +13,7 @@ per-run figures until it is summarised costs at most 7 x 8 bytes per run, on one
 Each kind of model has its block runner (:data:`RUNNERS`), looked up by :func:`model_kind`: a
 slider today. Another kind is one more entry, a function of (scenario, model, first, size) that
 returns the block's :data:`FIGURES`. Chains of carts have a batched runner
-(:func:`accfb_mujoco.simulation.chain_montecarlo.run_chain_monte_carlo`), but not yet that
+(:func:`accfb_mujoco.simulation.montecarlo.run_monte_carlo` runs them), but not yet that
 function: their runs take ``Scenario.for_chain`` (eps and t_max chosen by conditioning, 6 s),
 their figures are per cart and their RMS is over the second half of the run, so their entry must
 first say which cart's figures a setting reports and refuse the fields a chain does not honour.
