@@ -11,10 +11,22 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
+from dataclasses import replace
 
+from ..numerics.general_estimator import GeneralEstimator, choose_config
+from ..numerics.general_slider import GENERAL
 from ..numerics.noise import check_seeds
-from ..simulation.plant import Plant, conditioning, load_plant
-from ..simulation.scenario import Scenario, SettingError, check_scenario, setting_defaults
+from ..simulation import budget
+from ..simulation.estimators import estimator_config
+from ..simulation.plant import ModelError, Plant, conditioning, load_plant
+from ..simulation.scenario import (
+    CHAIN_DURATION,
+    Scenario,
+    SettingError,
+    check_scenario,
+    control_steps,
+    setting_defaults,
+)
 from .common import UsageError
 
 # The command-line option of each Scenario field (accfb-sweep names its SNR option --snr).
@@ -145,3 +157,91 @@ def model_facts() -> dict[str, str]:
         "x0": f", {p.x0:g} m in the shipped model",
         "xdot0": f", {p.xdot0:g} m/s in the shipped model",
     }
+
+
+# --- a model that is not a single slider (a chain of carts): accfb-sim's and accfb-mc's shared inputs ---
+
+
+def refuse_unhonoured(args, parser, honoured: tuple[str, ...]) -> None:
+    """Refuse every option changed from its default that a chain's run does not honour (``honoured``).
+
+    ``--equations general``, the estimator a chain runs, is accepted too.
+    """
+    defaults = parser.parse_args([])
+    changed = [k for k, v in vars(args).items() if k not in honoured and v != getattr(defaults, k)]
+    if getattr(args, "equations", None) == GENERAL and "equations" in changed:
+        changed.remove("equations")  # the general estimator is what this path runs
+    if changed:
+        refused = ", ".join("--" + k.replace("_", "-") for k in changed)
+        raise UsageError(f"{args.model} is not a single slider: the general path does not honour {refused}")
+
+
+def _typed_duration(parser, argv) -> float | None:
+    """The --duration typed on the command line (abbreviated or not), or None: the chains' default then differs."""
+    default = parser.get_default("duration")
+    parser.set_defaults(duration=None)
+    try:
+        return parser.parse_args(argv).duration
+    finally:
+        parser.set_defaults(duration=default)
+
+
+def chain_scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) -> Scenario:
+    """The chain scenario of the options, every value checked against the model before anything runs."""
+    h = nstep * plant.params.timestep
+    typed = _typed_duration(parser, argv)
+    duration = CHAIN_DURATION if typed is None else typed
+    # the library's checks of every setting, as for the slider (a refusal names its option)
+    sc = scenario(
+        duration=duration,
+        control_period=None if nstep == 1 else h,
+        noise_snr_db=args.noise_snr,
+        accel_bias=args.accel_bias,
+        drop_rate=args.drop_rate,
+        seed=args.seed,
+        equations=GENERAL,
+        eps=None,
+        t_max=None,
+    )
+    try:
+        control_steps(sc, plant.params.timestep)
+    except SettingError as exc:
+        raise UsageError(f"{option_of(exc.field)}: {exc}") from None
+    s = plant.system
+    probe = budget.general_table_bytes(s.n + (s.p if args.accel_bias else 0), s.c, s.p, 0.0, h)
+    budget.check(
+        probe, args.memory_budget, f"choosing eps by conditioning at {h:g} s per sample", "lengthen --control-period"
+    )
+    try:
+        cfg, warning = choose_config(plant.system, h, bias=bool(args.accel_bias))
+    except ValueError as exc:
+        why = f" at --control-period {h:g} s (a shorter period samples more)" if nstep > 1 else ""
+        raise ModelError(f"{args.model}: {exc}{why}") from None
+    warning = warning or plant.observability.warning  # one line: the conditioning's, which says more
+    if warning:
+        print(f"{prog}: warning: {args.model}: {warning}", file=sys.stderr)
+    if not duration > cfg.eps:
+        raise UsageError(
+            f"--duration must exceed eps = {cfg.eps:g} s (chosen by conditioning for {args.model}, "
+            f"at {h:g} s per sample), got {duration:g}"
+        )
+    return replace(sc, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
+
+
+def _chain_period(plant: Plant, sc: Scenario) -> float:
+    return control_steps(sc, plant.params.timestep)[2]
+
+
+def build_chain_estimator(args, plant: Plant, sc: Scenario) -> None:
+    """Build (and keep, for the run) the estimator's tables once the budget allows them; refuse an unobservable bias."""
+    try:
+        GeneralEstimator(plant.system, _chain_period(plant, sc), estimator_config(plant, sc), 1)
+    except ValueError as exc:
+        raise ModelError(f"{args.model}: {exc}") from None
+
+
+def chain_table_bytes(plant: Plant, sc: Scenario) -> int:
+    """Bytes of the general estimator's tables of a chain's run (its memory budget)."""
+    s, cfg = plant.system, estimator_config(plant, sc)
+    states = s.n + (s.p if cfg.bias else 0)
+    return budget.general_table_bytes(states, s.c, s.p, cfg.t_max, _chain_period(plant, sc))

@@ -5,7 +5,7 @@ Run:  accfb-mc --runs 1000 --noise-snr 25 --seed 1 --out recordings/mc.rrd
 
 All N runs of ``accfb-mc`` step together in one MuJoCo model holding N sliders, generated from
 the MJCF file with MjSpec; run k uses seed S + k and equals the single run with that seed. A model
-that is not a single slider (a chain of carts) takes the general path (:mod:`.general`): N copies
+that is not a single slider (a chain of carts) takes the general path (:func:`run_chain_mc`): N copies
 of the chain in blocks, bands per cart.
 """
 
@@ -17,12 +17,18 @@ import sys
 from pathlib import Path
 
 from .. import recording
+from ..numerics.chain_signals import rms_table as chain_rms_table
+from ..numerics.general_slider import GENERAL
 from ..numerics.metrics import RMS_WINDOW
+from ..numerics.noise import check_seeds
 from ..numerics.statistics import SIGNALS, rms_table
-from ..simulation import messages
+from ..recording import chain_montecarlo as chain_mc_recording
+from ..simulation import budget, messages
+from ..simulation.chain_loop import samples
+from ..simulation.estimators import estimator_config
 from ..simulation.figures import FIG3_SNR_DB
-from ..simulation.montecarlo import run_monte_carlo
-from ..simulation.plant import load_plant
+from ..simulation.montecarlo import BLOCK_RUNS, run_monte_carlo
+from ..simulation.plant import Plant, load_plant
 from . import options
 from .common import (
     Parser,
@@ -36,12 +42,15 @@ from .common import (
     check_writable,
     run_command,
 )
-from .general import run_general_mc
 from .inputs import (
+    build_chain_estimator,
+    chain_scenario,
+    chain_table_bytes,
     check_out_name,
     check_runs,
     check_seed_range,
     identification_fields,
+    refuse_unhonoured,
     scenario,
     whole,
 )
@@ -52,6 +61,19 @@ MAX_SPLIT_RUNS = 10**9  # accfb-mc --scheduler: statistics merged from histogram
 RMS_SPAN = f"{RMS_WINDOW[0]:g}-{RMS_WINDOW[1]:g} s"
 NOISE_SNR_DB = FIG3_SNR_DB  # accfb-mc and accfb-sweep: the noise of Fig. 3 unless told
 WORKERS = "the cores this process may use"  # --workers absent
+# the options a chain's Monte Carlo honours (any other changed from its default is refused in one line)
+CHAIN_OPTIONS = (
+    "model",
+    "out",
+    "runs",
+    "seed",
+    "noise_snr",
+    "duration",
+    "accel_bias",
+    "drop_rate",
+    "keep_runs",
+    "memory_budget",
+)
 
 
 def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
@@ -181,7 +203,7 @@ def mc_main(argv: list[str] | None = None) -> int:
         if not plant.scalar:  # not one cart with one accelerometer: chains take the general path (no --scheduler)
             if not split:
                 _check_split(args, split)
-            return run_general_mc(args, parser, argv, plant)
+            return run_chain_mc(args, parser, argv, plant)
         _check_split(args, split)
         check_seed_range(args.seed, args.runs)
         sc = _scenario(args, noise_snr_db=args.noise_snr, **identification_fields(args))
@@ -227,6 +249,48 @@ def mc_main(argv: list[str] | None = None) -> int:
         return f"wrote {out}\n\n{table}"
 
     return run_command("accfb-mc", body)
+
+
+def run_chain_mc(args, parser, argv, plant: Plant) -> str:
+    """accfb-mc on a model that is not a single slider: a batched Monte Carlo of the chain, its recording;
+    returns the text."""
+    refuse_unhonoured(args, parser, CHAIN_OPTIONS)
+    try:
+        check_seeds(args.seed, args.runs)
+    except ValueError as exc:
+        raise UsageError(f"--seed: {exc}") from None
+    sc = chain_scenario("accfb-mc", args, parser, argv, plant)
+    n_samples = samples(plant, sc)
+    need = budget.chain_mc_bytes(
+        args.runs, n_samples, plant.system.n, plant.system.p, BLOCK_RUNS, chain_table_bytes(plant, sc), args.keep_runs
+    )
+    reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if args.keep_runs else "")
+    budget.check(need, args.memory_budget, f"{args.runs:,} runs of {n_samples:,} control instants", reduce)
+    build_chain_estimator(args, plant, sc)
+    out = Path(args.out)
+    check_writable(out)
+    check_not_inputs({"--out": out}, {"--model": args.model})
+    bar = ProgressBar(f"{args.runs} runs")
+    result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
+    bar.close()
+    unstable = result.config["unstable_runs"]
+    if unstable:
+        print(
+            f"accfb-mc: warning: {unstable} of {args.runs} runs diverged (force out of range or a cart past "
+            "100 m); they count in the table",
+            file=sys.stderr,
+        )
+    label = (
+        f"{GENERAL}, {args.noise_snr:g} dB"
+        + (f", bias {sc.accel_bias:g} m/s²" if sc.accel_bias else "")
+        + (f", drop rate {sc.drop_rate:g}" if sc.drop_rate else "")
+    )
+    table = chain_rms_table(result, label)
+    cfg = estimator_config(plant, sc)
+    seeds = f"{args.runs} runs of {Path(args.model).name}, seeds {args.seed}–{args.seed + args.runs - 1}"
+    head = f"{seeds}; eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)"
+    chain_mc_recording.write(result, out, f"{head}\n\n{table}", traces)
+    return f"wrote {out}\n{head}\n\n{table}"
 
 
 if __name__ == "__main__":

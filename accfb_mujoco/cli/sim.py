@@ -16,11 +16,15 @@ import numpy as np
 
 from .. import recording
 from ..numerics import metrics
+from ..numerics.chain_signals import rms_window
 from ..numerics.reference import REFERENCES
-from ..simulation import messages
+from ..recording import chain as chain_recording
+from ..simulation import budget, messages
+from ..simulation.chain_loop import run_chain, samples, summary
+from ..simulation.estimators import estimator_config
 from ..simulation.figures import FIG3_SEED, FIG3_SNR_DB, FIGURES
 from ..simulation.loop import Scenario, control_steps, simulate
-from ..simulation.plant import load_plant
+from ..simulation.plant import TIMESTEP_RESOLUTION, Plant, load_plant
 from . import options
 from .common import (
     EXIT_DIVERGED,
@@ -35,13 +39,16 @@ from .common import (
     finite,
     run_command,
 )
-from .general import run_general
 from .inputs import (
+    build_chain_estimator,
+    chain_scenario,
+    chain_table_bytes,
     check_out_name,
     check_runs,
     default,
     identification_fields,
     model_facts,
+    refuse_unhonoured,
     scenario,
 )
 from .progress import ProgressBar
@@ -49,6 +56,20 @@ from .progress import ProgressBar
 PROG = "accfb-sim"
 FIGURES_OPTIONS = ("out", "out_dir", "noise_snr", "spawn")  # the only options figures mode honours
 PROGRESS_FROM_STEPS = 20_000  # control steps: shorter runs take well under a second
+# the options a chain's run honours (any other changed from its default is refused in one line)
+CHAIN_OPTIONS = (
+    "model",
+    "out",
+    "out_dir",
+    "duration",
+    "noise_snr",
+    "seed",
+    "accel_bias",
+    "drop_rate",
+    "control_period",
+    "spawn",
+    "memory_budget",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -216,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         if not plant.scalar:  # not one cart with one accelerometer: chains of carts take the general path
             if args.spawn:
                 _check_display()
-            out, text, lost = run_general(args, parser, argv, plant)
+            out, text, lost = run_chain_sim(args, parser, argv, plant)
             jobs.append(("general", out, None))
             if lost:
                 diverged.append("general")
@@ -260,6 +281,83 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{PROG}: error: {exc}", file=sys.stderr)
             return EXIT_USAGE
     return EXIT_DIVERGED if code == 0 and diverged else code
+
+
+def _bias_line(est_bias: np.ndarray, valid: np.ndarray, true: float) -> str | None:
+    if not np.any(np.isfinite(est_bias[valid])):
+        return None
+    return (
+        f"estimated accelerometer bias at the end: {', '.join(f'{b:.6g}' for b in est_bias[-1])} m/s^2 (true {true:g})"
+    )
+
+
+def run_chain_sim(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
+    """A model that is not a single slider (a chain of carts): run and record one closed loop; return
+    (output path, figures text, diverged).
+
+    ``argv`` is the command line that gave ``args`` (an unset --duration means the chains' 6 s).
+    """
+    refuse_unhonoured(args, parser, CHAIN_OPTIONS)
+    h = plant.params.timestep
+    nstep = 1
+    if args.control_period is not None:
+        nstep = int(round(args.control_period / h)) if 0 < args.control_period / h < 2**62 else 0
+        if nstep < 1 or abs(nstep * h - args.control_period) > 1e-9 * max(h, 1.0):
+            raise UsageError(
+                f"--control-period must be a whole multiple of the model's timestep {h:g} s, "
+                f"got {args.control_period:g}"
+            )
+        rate = float(np.max(np.abs(np.linalg.eigvals(plant.system.A))))
+        if rate * nstep * h > TIMESTEP_RESOLUTION:  # the model timestep's own rule (plant)
+            raise UsageError(
+                f"--control-period {args.control_period:g} s is too long for the plant: its fastest "
+                f"mode (|s| = {rate:.3g} 1/s) needs a period of at most "
+                f"{TIMESTEP_RESOLUTION / rate:.3g} s"
+            )
+    sc = chain_scenario(PROG, args, parser, argv, plant, nstep)
+    n_samples = samples(plant, sc)
+    need = budget.chain_sim_bytes(n_samples, plant.system.n, plant.system.p, sc.windows, chain_table_bytes(plant, sc))
+    budget.check(
+        need,
+        args.memory_budget,
+        f"a run of {n_samples:,} control instants",
+        f"shorten --duration or lengthen --control-period ({nstep * h:g} s)",
+    )
+    build_chain_estimator(args, plant, sc)
+    out = Path(args.out) if args.out else Path(args.out_dir) / f"{Path(args.model).stem}.rrd"
+    check_writable(out)
+    check_not_inputs({"--out": out}, {"--model": args.model})
+    tr = run_chain(plant, sc)
+    chain_recording.write(tr, out)
+    s = summary(tr)
+    cfg = estimator_config(plant, sc)
+    lo, hi = rms_window(sc.duration)
+    sel = (tr.t >= max(lo, cfg.eps) - 1e-12) & tr.est_valid
+    rms = np.sqrt(np.mean((tr.x[0, sel] - tr.est_x[0, sel]) ** 2, axis=0))
+    lines = [
+        f"wrote {out}",
+        f"eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)",
+        f"max position error over t >= eps: {s['position_max_m'][0]:.3g} m",
+        f"max velocity error over t >= eps: {s['velocity_max_m_s'][0]:.3g} m/s",
+        f"RMS position error over {lo:g}-{hi:g} s: "
+        + ", ".join(f"{j} {v:.3g} m" for j, v in zip(tr.config["joints"], rms, strict=True)),
+        f"tracking error of {tr.config['joints'][tr.controlled]} at {tr.t[-1]:g} s: {s['tracking_end_m'][0]:+.3g} m",
+    ]
+    if sc.drop_rate:
+        lines.append(f"dropped samples: {tr.config['dropped_samples'][0]} of {tr.t.size}")
+    bias = _bias_line(tr.est_bias[0], tr.est_valid, sc.accel_bias)
+    if bias:
+        lines.append(bias)
+    diverged = bool(tr.config["diverged_runs"]) or not (np.all(np.isfinite(tr.x)) and np.all(np.isfinite(tr.xdot)))
+    if diverged:
+        lost = np.flatnonzero(~np.isfinite(tr.u[0]))
+        when = f" at t = {tr.t[lost[0]]:.6g} s" if lost.size else ""
+        print(
+            f"accfb-sim: warning: run general (seed {sc.seed}) diverged{when}: the commanded force left "
+            "MuJoCo's range; the recording is written, exit status 3",
+            file=sys.stderr,
+        )
+    return out, "\n".join(lines), diverged
 
 
 def _check_display() -> None:
