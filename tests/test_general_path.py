@@ -25,7 +25,6 @@ from accfb_mujoco.numerics.general_estimator import (
 from accfb_mujoco.numerics.noise import GaussianNoise, SampleDropper
 from accfb_mujoco.numerics.statespace import from_mechanical
 from accfb_mujoco.recording.reader import blueprint_layout
-from accfb_mujoco.simulation.chain_montecarlo import run_chain_monte_carlo
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
@@ -164,8 +163,8 @@ def chain_mc():
     sc = Scenario.for_chain(
         duration=1.0, noise_snr_db=25.0, drop_rate=0.05, seed=5, eps=SHORT.eps, t_max=SHORT.t_max, windows=SHORT.windows
     )
-    result, traces = run_chain_monte_carlo(sc, 3, CHAIN2, keep_runs=True, block_runs=2)
-    alone = run_chain_monte_carlo(replace(sc, seed=7), 1, CHAIN2, keep_runs=True)
+    result, traces = run_monte_carlo(sc, 3, CHAIN2, keep_runs=True, block_runs=2)
+    alone = run_monte_carlo(replace(sc, seed=7), 1, CHAIN2, keep_runs=True)
     return result, traces, alone
 
 
@@ -191,8 +190,8 @@ def test_chain_mc_statistics_are_those_of_the_kept_runs(chain_mc):
     assert (lo, hi) == (0.5, 1.0)
     w = v & (t >= lo - 1e-12) & (t <= hi + 1e-12)
     np.testing.assert_allclose(result.rms["slide2/x_err"], np.sqrt(np.mean(err[:, w] ** 2, axis=1)), rtol=1e-12)
-    x0 = np.stack([tr.est_x0[0, :, 2] for tr in traces])  # slide1's initial velocity
-    truth = traces[0].x[0, 0, 2]
+    x0 = np.stack([tr.est_xdot0[0, :, 0] for tr in traces])  # slide1's initial velocity
+    truth = traces[0].xdot[0, 0, 0]
     np.testing.assert_allclose(
         result.rms["slide1/xdot0_hat"], np.sqrt(np.mean((x0[:, w] - truth) ** 2, axis=1)), rtol=1e-12
     )
