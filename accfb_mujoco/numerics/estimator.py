@@ -25,6 +25,7 @@ The parts, one module each:
 * :mod:`.config`: the settings (:class:`EstimatorConfig`, its presets and validation) and the output
   (:class:`Estimate`);
 * :mod:`.schedule`: when windows start and restart, which one supplies the estimate, the cross-fade;
+* :mod:`.handover`: the estimate from the windows' solutions: the cross-fade's blend, the x(0) freeze;
 * :mod:`.windows`: the moments of all windows, stacked in one array; a step of every window,
   update and solve, is one product with the step matrices;
 * :mod:`.tables`: the matrices of a step (the interval update K, the solve G, and the step matrix
@@ -47,6 +48,7 @@ import numpy as np
 
 from .config import ESTIMATE_FIELDS, FADE_FRACTION, Estimate, EstimatorConfig, per_run
 from .dropout import DropoutRepair
+from .handover import CrossFade, InitialState
 from .quadrature import make_quadrature, shift, zoh_step
 from .runs import all_finite, array, kept, values
 from .samples import check_force, check_time
@@ -163,7 +165,10 @@ class AlgebraicEstimator:
         self._finite = isfinite if n_runs == 1 else all_finite
         self._nan = float("nan") if n_runs == 1 else np.full(n_runs, np.nan)
         self._zero = 0.0 if n_runs == 1 else np.zeros(n_runs)
-        self._run_x0: tuple | None = None  # frozen when window 0 first ends
+        self._x0 = InitialState((self._nan, self._nan))  # x(0) of the run: frozen when window 0 first ends
+        # the hand-over blends int x, x, xdot (and the bias); a window's own x(0) and start are the dominant's
+        self._x0_of = self._x0.of  # bound once: _solution runs at every sample
+        self._fade = CrossFade(self._solution, (0, 1, 2) + (() if self._i_bias is None else (8,)), (5, 6, 7))
         self._last: tuple | None = None  # the estimate at the latest sample (per-run values)
         self._anchor: tuple | None = None  # (t, estimate) the latest estimate before a blind spell
         self._t_prev: float | None = None
@@ -241,7 +246,7 @@ class AlgebraicEstimator:
             S = self._step_matrices(t, h, series)
         self._bank.step(z_prev, z, v, S, None if self._single else self._read())
 
-        estimate = self._estimate()
+        estimate = self._fade.estimate(self._schedule.supplied)  # _estimate(), a call less
         if estimate is None or repair.pending:  # what predictions may need (:mod:`.dropout`)
             if estimate is None and self._last is not None:  # a blind spell starts: predict from its last estimate
                 self._anchor = (t_prev, tuple(kept(v) for v in self._last))  # its arrays may be views
@@ -283,8 +288,7 @@ class AlgebraicEstimator:
         """Slot j is t_max old: its window restarts at t (the paper's time reset)."""
         # The ending window, now t_max old, knows int x up to t best: carry its own value.
         ending = self._solution(j)
-        if j == 0 and self._run_x0 is None:
-            self._run_x0 = (kept(ending[3]), kept(ending[4]))
+        self._x0.window_ends(j, ending[3:5])
         self._open(j, t, estimate, ending[0])
 
     def _open(self, j: int, t: float, estimate, x_int_offset=None) -> None:
@@ -400,42 +404,15 @@ class AlgebraicEstimator:
         return None
 
     def _estimate(self) -> tuple | None:
-        supply = self._schedule.supplied
-        if supply is None:
-            return None
-        old_j, new_j, weight = supply
-        old = self._solution(old_j)
-        # the oldest supplies the estimate; near its end it fades into the next oldest
-        if weight == 1.0:
-            return old
-        new = self._solution(new_j)
-        w, c = weight, 1.0 - weight
-        bias = self._nan if self._i_bias is None else w * old[8] + c * new[8]
-        # a window's own initial state belongs to one window: report the dominant one's
-        dominant = old if weight >= 0.5 else new
-        return (
-            w * old[0] + c * new[0],
-            w * old[1] + c * new[1],
-            w * old[2] + c * new[2],
-            old[3],
-            old[4],
-            dominant[5],
-            dominant[6],
-            dominant[7],
-            bias,
-        )
+        """The estimate at the latest sample: the supplying window's, cross-faded in a hand-over (:mod:`.handover`)."""
+        return self._fade.estimate(self._schedule.supplied)
 
     def _solution(self, j: int) -> tuple:
         """The estimate of the window in slot j alone, as per-run values (:data:`ESTIMATE_FIELDS`)."""
         bank = self._bank
         g = bank.gamma(j)
         x_int, x, xdot, wx0, wv0 = self._pick(g)
-        if self._run_x0 is not None:  # the first window has ended: its final estimate stands
-            x0, v0 = self._run_x0
-        elif j == 0:  # the first window, still running
-            x0, v0 = wx0, wv0
-        else:  # a younger window while the first still runs: it never supplies x(0) (see _estimate)
-            x0 = v0 = self._nan
+        x0, v0 = self._x0_of(j, (wx0, wv0))
         bias = self._nan if self._i_bias is None else g[self._i_bias]
         return bank.x_int_offset[j] + x_int, x, xdot, x0, v0, wx0, wv0, self._schedule.start[j], bias
 

@@ -34,7 +34,7 @@ matrix products: O(1). Everything is vectorised over runs: y has shape (n_runs, 
 Windows: the slider estimator's schedule itself (:class:`accfb_mujoco.numerics.schedule.Schedule`):
 ``windows`` staggered windows restarted at age t_max, the oldest window past eps supplies the
 estimate, cross-faded into the next oldest over the last FADE_FRACTION t_max / windows of its life;
-x(0) is the first window's, frozen when it ends. A young window is poorly
+x(0) is the first window's, frozen when it ends (both in :mod:`.handover`). A young window is poorly
 conditioned (its P_k nearly singular): eps and t_max are chosen from :func:`noise_gain` (see
 :class:`GeneralEstimatorConfig`).
 
@@ -52,6 +52,7 @@ import numpy as np
 
 from .config import check_windows, window_fade
 from .dropout import DropoutRepair
+from .handover import CrossFade, InitialState
 from .samples import check_force
 from .schedule import Schedule
 from .statespace import LinearSystem, observability_matrix, with_bias, zoh
@@ -252,7 +253,10 @@ class GeneralEstimator:
         self._t0: float | None = None
         self._last: GeneralEstimate | None = None  # the latest estimate, at time _t_last
         self._t_last: float | None = None
-        self._run_x0: np.ndarray | None = None
+        # x(0) of the run, frozen when window 0 first ends; the hand-over blends x, int q, the bias and the
+        # full state, a window's own x(0) and start are the dominant's (fields: those of GeneralEstimate)
+        self._x0 = InitialState((np.full((n_runs, self.n_plant), np.nan),))
+        self._fade = CrossFade(self._solution, (0, 1, 5, 6) if cfg.bias else (0, 1, 6), (3, 4))
         self._repair = DropoutRepair(system.zoh, system.C, n_runs)
 
     @property
@@ -306,10 +310,9 @@ class GeneralEstimator:
         # restarts (at age t_max) and the staggered first starts, after this sample's estimate
         for j, restart in sch.due if self._k > 0 else ():
             if restart:
-                ending = self._solution(self._windows[j])
-                if j == 0 and self._run_x0 is None:
-                    self._run_x0 = ending.window_x0.copy()
-                offset = ending.q_int
+                ending = self._solution(j)
+                self._x0.window_ends(j, ending[3:4])
+                offset = ending[1]
             else:
                 offset = est.q_int if est is not None else np.zeros((self.n_runs, sys.c))
             sch.open(j, float(t))
@@ -341,47 +344,20 @@ class GeneralEstimator:
             if 0 <= age <= w.i:
                 w.q += self.h * np.einsum("mp,rp->rm", self.tables.W[age], delta)
 
-    def _solution(self, w: _Window) -> GeneralEstimate:
+    def _solution(self, j: int) -> tuple:
+        """The fields of GeneralEstimate of the window in slot j alone."""
+        w = self._windows[j]
         tab, n, npl = self.tables, self.sys.n, self.n_plant
         xa = np.einsum("am,rm->ra", tab.H[w.i], w.q) + w.xf
         wx0 = np.einsum("nm,rm->rn", tab.G[w.i], w.q)[:, :npl]
-        if self._run_x0 is not None:
-            x0 = self._run_x0
-        elif w is self._windows[0]:
-            x0 = wx0
-        else:
-            x0 = np.full_like(wx0, np.nan)
+        (x0,) = self._x0.of(j, (wx0,))
         bias = xa[:, npl:n] if n > npl else None
-        return GeneralEstimate(
-            x=xa[:, :npl],
-            q_int=w.offset + xa[:, n:],
-            x0=x0,
-            window_x0=wx0,
-            window_start=w.t_start,
-            bias=bias,
-            full=xa[:, :n],
-        )
+        return xa[:, :npl], w.offset + xa[:, n:], x0, wx0, w.t_start, bias, xa[:, :n]
 
     def _estimate(self) -> GeneralEstimate | None:
-        """The supplying window's estimate, cross-faded into the next oldest (:class:`.schedule.Schedule`)."""
-        supply = self._schedule.supplied
-        if supply is None:
-            return None
-        old_j, new_j, weight = supply
-        old = self._solution(self._windows[old_j])
-        if weight == 1.0:
-            return old
-        new = self._solution(self._windows[new_j])
-        dominant = old if weight >= 0.5 else new
-        return GeneralEstimate(
-            x=weight * old.x + (1 - weight) * new.x,
-            q_int=weight * old.q_int + (1 - weight) * new.q_int,
-            x0=old.x0,
-            window_x0=dominant.window_x0,
-            window_start=dominant.window_start,
-            bias=None if old.bias is None else weight * old.bias + (1 - weight) * new.bias,
-            full=weight * old.full + (1 - weight) * new.full,
-        )
+        """The supplying window's estimate, cross-faded in a hand-over (:mod:`.handover`)."""
+        e = self._fade.estimate(self._schedule.supplied)
+        return None if e is None else GeneralEstimate(*e)
 
 
 _cache: dict[tuple, Tables] = {}

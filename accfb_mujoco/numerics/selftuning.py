@@ -58,6 +58,7 @@ import numpy as np
 
 from .equations import EquationSet, Moments, exact_constant_moments
 from .estimator import Estimate, EstimatorConfig, per_run, slider_repair
+from .handover import CrossFade, InitialState
 from .identification import Identification, Identifier, IdentifierConfig
 from .quadrature import shift
 from .samples import FIRST_SAMPLE, check_force, check_time
@@ -323,7 +324,11 @@ class SelfTuningEstimator:
         self._values = np.zeros((n_runs, 3, 3))  # what multiplies A, B, H in each of the three moments
         self._mu = np.empty((n_runs, self._tables.n_mu))  # a window's mu = [Y, V, z] with the model's m
         self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
-        self._run_x0: tuple[np.ndarray, np.ndarray] | None = None
+        nan = np.full(n_runs, np.nan)
+        self._x0 = InitialState((nan, nan))  # x(0) of the run: frozen when window 0 first ends
+        # fields of a window's solution as the algebraic estimator's (ESTIMATE_FIELDS): int x, x, xdot (and the
+        # bias) blended in a hand-over; a window's own x(0) and start the dominant's
+        self._fade = CrossFade(self._solution, (0, 1, 2) + (() if self._i_bias is None else (8,)), (5, 6, 7))
         self._t_prev: float | None = None
         self._y_prev = self._u_prev = None
         self._next_refresh = -np.inf
@@ -392,8 +397,7 @@ class SelfTuningEstimator:
         for j, restart in self._schedule.due:  # restarts at t_max and the staggered first starts
             if restart:
                 gamma = self._solve(j)
-                if j == 0 and self._run_x0 is None:
-                    self._run_x0 = (gamma[:, i["x0"]].copy(), gamma[:, i["xdot0"]].copy())
+                self._x0.window_ends(j, (gamma[:, i["x0"]], gamma[:, i["xdot0"]]))
                 self._begin(j, t, self._offset[j] + gamma[:, i["x_int"]])
             else:
                 self._begin(j, t, estimate.x_int if estimate is not None else np.zeros(self.n_runs))
@@ -533,43 +537,35 @@ class SelfTuningEstimator:
         return {round(a, 12): k for k, a in enumerate(ages)}, G
 
     def _estimate(self) -> SelfTuningEstimate | None:
-        """The supplying window's estimate, cross-faded into the next oldest (:class:`.schedule.Schedule`)."""
-        supply, i = self._schedule.supplied, self._i
-        if supply is None:
+        """The supplying window's estimate, cross-faded in a hand-over (:mod:`.handover`)."""
+        e = self._fade.estimate(self._schedule.supplied)
+        if e is None:
             return None
-        oldest, nxt, weight = supply
-        old = self._solve(oldest)
-        if self._run_x0 is not None:
-            x0, v0 = self._run_x0
-        elif oldest == 0:
-            x0, v0 = old[:, i["x0"]], old[:, i["xdot0"]]
-        else:
-            x0 = v0 = np.full(self.n_runs, np.nan)
-        columns = [i["x"], i["xdot"]] + ([] if self._i_bias is None else [self._i_bias])
-        x_int = self._offset[oldest] + old[:, i["x_int"]]
-        values = [old[:, c] for c in columns]
-        dominant, gamma = oldest, old
-        if weight != 1.0:
-            new = self._solve(nxt)
-            x_int = weight * x_int + (1 - weight) * (self._offset[nxt] + new[:, i["x_int"]])
-            values = [weight * v + (1 - weight) * new[:, c] for v, c in zip(values, columns, strict=True)]
-            if weight < 0.5:
-                dominant, gamma = nxt, new
+        x_int, x, xdot, x0, v0, wx0, wv0, start, bias = e
         return SelfTuningEstimate(
             x_int=x_int,
-            x=values[0],
-            xdot=values[1],
+            x=x,
+            xdot=xdot,
             x0=x0,
             xdot0=v0,
-            window_x0=gamma[:, i["x0"]],
-            window_xdot0=gamma[:, i["xdot0"]],
-            window_start=self._start[dominant],
-            bias=None if self._i_bias is None else values[2],
+            window_x0=wx0,
+            window_xdot0=wv0,
+            window_start=start,
+            bias=bias,
             mass=self.mass,
             damping=self.damping,
             stiffness=self.stiffness,
             identified=self.identified,
         )
+
+    def _solution(self, j: int) -> tuple:
+        """The fields of window j's estimate alone, in the order of ESTIMATE_FIELDS (bias None without one)."""
+        i, gamma = self._i, self._solve(j)
+        wx0, wv0 = gamma[:, i["x0"]], gamma[:, i["xdot0"]]
+        x0, v0 = self._x0.of(j, (wx0, wv0))
+        bias = None if self._i_bias is None else gamma[:, self._i_bias]
+        x_int = self._offset[j] + gamma[:, i["x_int"]]
+        return x_int, gamma[:, i["x"]], gamma[:, i["xdot"]], x0, v0, wx0, wv0, self._start[j], bias
 
 
 def _local_weights(h: float, n: int) -> np.ndarray:
