@@ -364,6 +364,25 @@ def test_a_prior_the_data_cannot_reject_is_kept():
             assert not ever.any() and np.all(st.stiffness == k) and np.all(st.mass == m)
 
 
+@pytest.mark.parametrize("bias", [False, True])
+def test_a_run_alone_on_its_float_path_is_the_run_in_a_batch(bias):
+    """A run alone takes Identifier._advance_one (Python floats) while every sample is read; in a batch of
+    3 the same run takes the array path. Every figure is the same bit for bit, through window restarts,
+    the error's folds and the noise level, and after a drop (the run alone then leaves the float path)."""
+    m, c, k = PLANTS[1]
+    t, y, held, _ = samples(m, c, k, duration=1.2, bias=0.3 if bias else 0.0)
+    rng = np.random.default_rng(11)
+    Y = y + 0.01 * rng.standard_normal((3, y.size))
+    Y[1, 900] = np.nan  # the run alone, run 1: a drop late in the run
+    config = IdentifierConfig(bias=bias, window=0.4)
+    alone = identify(t, Y[1], held, config, every=7)
+    batch = identify(t, Y, held, config, every=7, n_runs=3)
+    assert alone.keys() == batch.keys() and len(alone) > 100
+    for i in alone:
+        for name in ("mass", "damping", "stiffness", "x0", "xdot0", "covariance", "noise_std") + (("bias",) * bias):
+            assert np.array_equal(getattr(alone[i], name)[0], getattr(batch[i], name)[1], equal_nan=True), (name, i)
+
+
 def test_a_self_tuning_run_is_the_same_alone_as_in_a_batch_of_forty():
     """Bit for bit, with drops and a model adopted at a refresh: no table may depend on the batch size.
 

@@ -264,6 +264,18 @@ def _held_weights(h: float) -> np.ndarray:
 
 
 @lru_cache(maxsize=64)
+def _interval_lists(h: float) -> tuple[list, list]:
+    """:func:`_interval_weights` as lists of floats (one run's :meth:`Identifier._advance_one`), cached."""
+    return tuple(v.tolist() for v in _interval_weights(h))
+
+
+@lru_cache(maxsize=64)
+def _held_lists(h: float) -> list:
+    """:func:`_held_weights` as a list of floats, cached."""
+    return _held_weights(h).tolist()
+
+
+@lru_cache(maxsize=64)
 def _difference_weights(T: tuple[float, ...]) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
     """The 4th divided difference over five sample times T (s, about the middle one; read only), cached.
 
@@ -303,6 +315,19 @@ def _propagate(integrals: np.ndarray, H) -> np.ndarray:
     out[:, 0] = integrals[:, 0]
     out[:, 1] = integrals[:, 1] + H * integrals[:, 0]
     out[:, 2] = integrals[:, 2] + H * integrals[:, 1] + (H * H / 2) * integrals[:, 0]
+    return out
+
+
+def _propagated(integrals: np.ndarray, H) -> np.ndarray:
+    """:func:`_propagate` of SJ (n_runs, 3, 2), the same operations in place on a copy (fewer calls per sample)."""
+    out = integrals.copy()
+    if np.ndim(H):
+        H = H[:, None, None]
+        out[:, 1:] += H * integrals[:, :2]
+        out[:, 2] += (H[:, 0] * H[:, 0] / 2) * integrals[:, 0]
+    else:
+        out[:, 1:] += H * integrals[:, :2]  # I2 + H I1 and I1 + H I0 at once
+        out[:, 2] += (H * H / 2) * integrals[:, 0]
     return out
 
 
@@ -408,7 +433,8 @@ class Identifier:
         # the last five y and held u (NaN: dropped) and sample times (the read ones of a run on a streak); a
         # ring written at sample % 5, in time order whenever it is used (every _NOISE_STRIDE = 5 samples)
         self._buf = (np.zeros((n, 5)), np.zeros((n, 5)))
-        self._streak = np.zeros(n, dtype=np.int64)  # consecutive read samples up to now
+        self._streak = np.zeros(n, dtype=np.int64)  # consecutive read samples up to now (with _streak_all)
+        self._streak_all = 0  # samples read by every run since _streak was last brought up to date
         self._times = np.full(5, np.nan)
         self._restart_from = np.inf  # no window restarts before this time (s)
         self._synced = True  # every run's last read sample is the latest sample
@@ -430,11 +456,19 @@ class Identifier:
         check_force(u)
         read = np.isfinite(y)
         everywhere = bool(read.all())
+        if self._window is None and not everywhere:
+            raise ValueError(FIRST_SAMPLE)
+        if self._t_prev is not None:
+            check_time(t, self._t_prev)
+        return self.take(t, y, u, read, everywhere, solve)
+
+    def take(self, t: float, y: np.ndarray, u: np.ndarray, read: np.ndarray, everywhere: bool, solve: bool):
+        """:meth:`update` on samples already checked: t a float after the latest sample, y and u arrays
+        (n_runs,) of floats, u finite, ``read`` = isfinite(y) and ``everywhere`` = read.all() (the first
+        sample read). :class:`~.selftuning.SelfTuningEstimator` checks them once for both."""
         cfg = self.config
         age = cfg.window - 1e-9 * cfg.window  # a window restarts at this age
         if self._window is None:
-            if not everywhere:
-                raise ValueError(FIRST_SAMPLE)
             self._window = _Window(self.n_runs, self._p)
             self._window.t_start[:] = t
             self._window.t_row[:] = t
@@ -443,7 +477,6 @@ class Identifier:
             self._noise_sample(t, y, u, read, everywhere)
             self._restart_from = t
         else:
-            check_time(t, self._t_prev)
             self._advance(t, t - self._t_prev, y, u, read, everywhere)
         self._t_prev = t
         result = None
@@ -459,6 +492,9 @@ class Identifier:
 
     def _advance(self, t: float, h: float, y: np.ndarray, u: np.ndarray, read: np.ndarray, everywhere: bool) -> None:
         w = self._window
+        if self.n_runs == 1 and everywhere and self._synced and w.aligned:  # the common case of a run alone
+            self._advance_one(t, h, y, u, read)
+            return
         # the held force over the interval that ends at t: exact, whether the sample is read or not. While
         # synced, the force integrals since each run's last read sample are zero before this interval
         F = u[:, None] * _held_weights(h)
@@ -477,7 +513,9 @@ class Identifier:
         yu = np.empty((self.n_runs, 2))  # [y, -u] of this sample
         yu[:, 0] = y if everywhere else np.where(read, y, 0.0)
         np.negative(u, out=yu[:, 1])
-        SJ = _propagate(w.SJ, H) + w0[..., None] * self._last_yu[:, None, :] + w1[..., None] * yu[:, None, :]
+        SJ = _propagated(w.SJ, H)
+        SJ += w0[..., None] * self._last_yu[:, None, :]
+        SJ += w1[..., None] * yu[:, None, :]
         SJ[:, :, 1] += F
         ns, p = self._ns, self._p
         s = t - w.t_start
@@ -494,7 +532,7 @@ class Identifier:
             X = X * read[:, None]  # a dropped sample adds no equation
             phi = X[:, :p]
         w.NG += phi[:, :, None] * X[:, None, :]
-        w.count += read
+        w.count += 1.0 if everywhere else read
         # keep the row for the error's recursion, folded in every _COV_ROWS rows (_fold)
         if everywhere and w.aligned:  # every run at the same row of its fold
             slot = int(w.pending[0])
@@ -524,6 +562,50 @@ class Identifier:
             self._t_last = np.where(read, t, self._t_last)
             self._last_yu = np.where(r1, yu, self._last_yu)
             self._F = np.where(r1, 0.0, F)
+
+    def _advance_one(self, t: float, h: float, y: np.ndarray, u: np.ndarray, read: np.ndarray) -> None:
+        """:meth:`_advance` of a single run whose samples were all read so far in the window (synced, aligned).
+
+        The same operations in the same order on Python floats (:mod:`.runs`: the same IEEE operations as
+        numpy's elementwise ones, so the same bits as the run in a batch, tested), the products of the normal
+        equations and the folds in numpy as in the batch: a few numpy calls per sample instead of about forty.
+        """
+        w = self._window
+        yv, uv = float(y[0]), float(u[0])
+        hw0, hw1, hw2 = _held_lists(h)
+        F = (uv * hw0, uv * hw1, uv * hw2)  # u[:, None] * _held_weights(h)
+        U1 = float(w.U1[0]) + uv * h
+        w.U1[0] = U1
+        self._noise_sample(t, y, u, read, True)
+        H = h
+        w0, w1 = _interval_lists(H)
+        ly, lu = self._last_yu[0].tolist()  # [y, -u] of the latest sample
+        nu = -uv
+        (o00, o01), (o10, o11), (o20, o21) = w.SJ[0].tolist()
+        half = H * H / 2
+        # _propagated, then + w0 [y, -u]_last + w1 [y, -u], then the held force on the force parts
+        S00 = (o00 + w0[0] * ly) + w1[0] * yv
+        S10 = ((o10 + H * o00) + w0[1] * ly) + w1[1] * yv
+        S20 = (((o20 + H * o10) + half * o00) + w0[2] * ly) + w1[2] * yv
+        S01 = ((o01 + w0[0] * lu) + w1[0] * nu) + F[0]
+        S11 = (((o11 + H * o01) + w0[1] * lu) + w1[1] * nu) + F[1]
+        S21 = ((((o21 + H * o11) + half * o01) + w0[2] * lu) + w1[2] * nu) + F[2]
+        sv = t - float(w.t_start[0])
+        X = np.array([[S00, S10, S20] + ([0.0] if self.config.bias else []) + [sv, sv * sv / 2, U1 - S01, S11, S21]])
+        if self.config.bias:
+            X[:, 3] = (t - w.t_start) ** 3 / 6  # numpy's power, as the batch computes it
+        phi = X[:, : self._p]
+        self._phi = phi
+        w.NG += phi[:, :, None] * X[:, None, :]
+        w.count[0] += 1.0
+        slot = int(w.pending[0])
+        w.rows[0, slot], w.row_t[0, slot], w.row_h[0, slot] = phi[0], t, H
+        w.pending[0] = slot + 1
+        if slot + 1 >= _COV_ROWS:
+            self._commit_fold(w, t, np.full(1, True))
+        w.SJ = np.array([[[S00, S01], [S10, S11], [S20, S21]]])
+        self._t_last[0] = t
+        self._last_yu = np.array([[yv, nu]])
 
     def _fold(self, w: _Window, t_end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(P, K, Cov(W)) with the rows kept since the latest fold added, every run (ID-5).
@@ -604,10 +686,11 @@ class Identifier:
         h^4 times the 4th derivative of z (about 1e-10 m/s^2 noise-free). Five consecutive read
         samples are needed.
         """
-        if everywhere:
-            self._streak += 1
+        if everywhere:  # every run read: counted here, added to the streaks where they are used
+            self._streak_all += 1
         else:
-            self._streak = np.where(read, self._streak + 1, 0)
+            self._streak = np.where(read, self._streak + (self._streak_all + 1), 0)
+            self._streak_all = 0
         Yb, Ub = self._buf
         slot = self._samples % _NOISE_STRIDE  # the ring is in time order when it is used, below
         Yb[:, slot], Ub[:, slot] = y, u
@@ -615,6 +698,9 @@ class Identifier:
         self._samples += 1
         if self._samples % _NOISE_STRIDE:
             return
+        if self._streak_all:
+            self._streak += self._streak_all
+            self._streak_all = 0
         ok = self._streak >= 5  # then its last five read samples are the last five samples
         if not ok.any():
             return

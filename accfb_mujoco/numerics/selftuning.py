@@ -356,16 +356,17 @@ class SelfTuningEstimator:
         """Take the sample y (m/s^2, NaN if dropped) read at t (s) under the force u (N); the estimate or None."""
         t = float(t)
         y, u = per_run(y, self.n_runs), per_run(u, self.n_runs)
-        check_force(u)
+        single = self.n_runs == 1
+        check_force(float(u[0]) if single else u)  # a run alone: a float, no numpy reduction
         read = np.isfinite(y)
-        all_read = bool(read.all())
+        all_read = bool(read[0] if single else read.all())
         if self._t_prev is None and not all_read:
             raise ValueError(FIRST_SAMPLE)
         check_time(t, self._t_prev)
         cfg = self.config.estimator
         tol = 1e-9 * max(cfg.t_max, 1.0)
         refresh = t >= self._next_refresh - tol
-        ident = self.identifier.update(t, y, u, solve=refresh)
+        ident = self.identifier.take(t, y, u, read, all_read, refresh)  # the samples checked above
         if refresh:
             self._next_refresh = t + self.config.update_period
             self._adopt(ident)
@@ -483,10 +484,15 @@ class SelfTuningEstimator:
             if s is not None:
                 self._weights[j] = self._tables.step(s)
                 self._age[j] = s + h
-        V = self._values  # rows: Ys, Ju, Uu; columns: the factors of A, B, H
-        V[:, 0, 0], V[:, 0, 1] = self._y_prev, y
-        V[:, 1, 0], V[:, 1, 1], V[:, 1, 2] = -self._u_prev, -u, u
-        V[:, 2, 2] = u
+        # rows: Ys, Ju, Uu; columns: the factors of A, B, H
+        if self.n_runs == 1:  # one array of its numbers
+            yp, up, yv, uv = float(self._y_prev[0]), float(self._u_prev[0]), float(y[0]), float(u[0])
+            V = np.array([[[yp, yv, 0.0], [-up, -uv, uv], [0.0, 0.0, uv]]])
+        else:
+            V = self._values
+            V[:, 0, 0], V[:, 0, 1] = self._y_prev, y
+            V[:, 1, 0], V[:, 1, 1], V[:, 1, 2] = -self._u_prev, -u, u
+            V[:, 2, 2] = u
         # einsum, not matmul: the same bits for any batch size
         self._moments += np.einsum("rkp,wpj->wrkj", V, self._weights)
 
