@@ -300,10 +300,9 @@ def _pair_sum(weights: np.ndarray, P: np.ndarray) -> np.ndarray:
 def _propagate_last(K: np.ndarray, H: np.ndarray) -> np.ndarray:
     """K E(H)^T: E(H) applied along the last axis of K (n_runs, ..., 3), H per run."""
     H = H.reshape((-1,) + (1,) * (K.ndim - 2))
-    out = np.empty_like(K)
-    out[..., 0] = K[..., 0]
-    out[..., 1] = K[..., 1] + H * K[..., 0]
-    out[..., 2] = K[..., 2] + H * K[..., 1] + (H * H / 2) * K[..., 0]
+    out = K.copy()  # in place on the copy: K_2 + H K_1 + H^2/2 K_0 summed in that order, fewer calls
+    out[..., 1:] += H[..., None] * K[..., :2]
+    out[..., 2] += (H * H / 2) * K[..., 0]
     return out
 
 
@@ -311,23 +310,9 @@ def _propagate(integrals: np.ndarray, H) -> np.ndarray:
     """E(H) I for I = [I1, I2, I3] along axis 1 (n_runs, 3, ...): carried over H s (per run, or shared)."""
     if np.ndim(H) and integrals.ndim > 2:
         H = H.reshape((-1,) + (1,) * (integrals.ndim - 2))
-    out = np.empty_like(integrals)
-    out[:, 0] = integrals[:, 0]
-    out[:, 1] = integrals[:, 1] + H * integrals[:, 0]
-    out[:, 2] = integrals[:, 2] + H * integrals[:, 1] + (H * H / 2) * integrals[:, 0]
-    return out
-
-
-def _propagated(integrals: np.ndarray, H) -> np.ndarray:
-    """:func:`_propagate` of SJ (n_runs, 3, 2), the same operations in place on a copy (fewer calls per sample)."""
-    out = integrals.copy()
-    if np.ndim(H):
-        H = H[:, None, None]
-        out[:, 1:] += H * integrals[:, :2]
-        out[:, 2] += (H[:, 0] * H[:, 0] / 2) * integrals[:, 0]
-    else:
-        out[:, 1:] += H * integrals[:, :2]  # I2 + H I1 and I1 + H I0 at once
-        out[:, 2] += (H * H / 2) * integrals[:, 0]
+    out = integrals.copy()  # in place on the copy: I_3 + H I_2 + H^2/2 I_1 summed in that order, fewer calls
+    out[:, 1:] += (H[:, None] if np.ndim(H) else H) * integrals[:, :2]
+    out[:, 2] += (H * H / 2) * integrals[:, 0]
     return out
 
 
@@ -437,6 +422,7 @@ class Identifier:
         self._streak_all = 0  # samples read by every run since _streak was last brought up to date
         self._times = np.full(5, np.nan)
         self._restart_from = np.inf  # no window restarts before this time (s)
+        self._restart_age = self.config.window - 1e-9 * self.config.window  # s: a window restarts at this age
         self._synced = True  # every run's last read sample is the latest sample
         self._samples = 0
         self._Z = np.zeros((n, 4, 4))  # Sum x x^T of the rows of Identifier._noise_sample
@@ -466,8 +452,7 @@ class Identifier:
         """:meth:`update` on samples already checked: t a float after the latest sample, y and u arrays
         (n_runs,) of floats, u finite, ``read`` = isfinite(y) and ``everywhere`` = read.all() (the first
         sample read). :class:`~.selftuning.SelfTuningEstimator` checks them once for both."""
-        cfg = self.config
-        age = cfg.window - 1e-9 * cfg.window  # a window restarts at this age
+        age = self._restart_age
         if self._window is None:
             self._window = _Window(self.n_runs, self._p)
             self._window.t_start[:] = t
@@ -513,7 +498,7 @@ class Identifier:
         yu = np.empty((self.n_runs, 2))  # [y, -u] of this sample
         yu[:, 0] = y if everywhere else np.where(read, y, 0.0)
         np.negative(u, out=yu[:, 1])
-        SJ = _propagated(w.SJ, H)
+        SJ = _propagate(w.SJ, H)
         SJ += w0[..., None] * self._last_yu[:, None, :]
         SJ += w1[..., None] * yu[:, None, :]
         SJ[:, :, 1] += F
@@ -583,7 +568,7 @@ class Identifier:
         nu = -uv
         (o00, o01), (o10, o11), (o20, o21) = w.SJ[0].tolist()
         half = H * H / 2
-        # _propagated, then + w0 [y, -u]_last + w1 [y, -u], then the held force on the force parts
+        # _propagate, then + w0 [y, -u]_last + w1 [y, -u], then the held force on the force parts
         S00 = (o00 + w0[0] * ly) + w1[0] * yv
         S10 = ((o10 + H * o00) + w0[1] * ly) + w1[1] * yv
         S20 = (((o20 + H * o10) + half * o00) + w0[2] * ly) + w1[2] * yv
@@ -637,13 +622,15 @@ class Identifier:
         later = (dt >= 0) & live[:, None, :] & live[:, :, None]
         T = np.zeros((n, 3, _COV_ROWS, _COV_ROWS))
         T[:, 0] = H
-        T[:, 1] = H * dt + H * H / 2
-        T[:, 2] = H * dt * dt / 2 + H * H * dt / 2 + H**3 / 6
+        Hdt, HH = H * dt, H * H  # shared by the two rows: the same products, made once
+        T[:, 1] = Hdt + HH / 2
+        T[:, 2] = Hdt * dt / 2 + HH * dt / 2 + H**3 / 6
         T *= later[:, None]
         Psi = np.matmul(T, rows[:, None])  # (n, i, l, a)
-        end = np.clip(t_end[:, None] - w.row_t, 0.0, None) * live  # each row's noise seen from the end
+        end = np.maximum(t_end[:, None] - w.row_t, 0.0) * live  # each row's noise seen from the end
         Hl = w.row_h * live
-        e = np.stack([Hl, Hl * end + Hl * Hl / 2, Hl * end * end / 2 + Hl * Hl * end / 2 + Hl**3 / 6], axis=2)
+        HE, HH = Hl * end, Hl * Hl
+        e = np.stack([Hl, HE + HH / 2, HE * end / 2 + HH * end / 2 + Hl**3 / 6], axis=2)
         # X[(a, i), (i', b)] = Cov(D^(i)_a, Delta^(i')_b) = Sum_l K[a, i, l] M[l, (i', b)]
         X = np.matmul(w.K.reshape(n, 3 * p, 3), M).reshape(n, p, 3, 3, p)
         # V[(i, a), (i', b)] = Cov(Delta^(i)_a, Delta^(i')_b) = M^T Cov(W_0) M + Sum_l Psi_l Psi_l^T
@@ -652,7 +639,7 @@ class Identifier:
         V = V.reshape(n, 3, p, 3, p)
         XI, XJ = X[:, :, _PAIR_I, _PAIR_J, :], X[:, :, _PAIR_J, _PAIR_I, :]  # (n, a, pair, b)
         VP = V[:, _PAIR_I, :, _PAIR_J, :]  # (pair, n, a, b): the advanced indices move to the front
-        dP = np.swapaxes(XI + XJ, 2, 3) + np.moveaxis(VP, 0, 3)
+        dP = (XI + XJ).swapaxes(2, 3) + VP.transpose(1, 2, 3, 0)  # the pair axis last
         P = w.P + dP
         # the next fold: K' = K E(tau)^T + M^T Cov(W_0) E(tau)^T + Sum_l Psi_l e_l^T; Cov(W_end)
         S0E = _propagate_last(w.SWW, tau)  # Cov(W_0) E(tau)^T

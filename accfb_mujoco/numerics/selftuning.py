@@ -190,7 +190,7 @@ class _Tables:
         self.n_mu = self.ny + self.nv + int(self.uses_z)
         self._unit = np.eye(self.n_mu)
         self._steps: dict[tuple[float, float], np.ndarray] = {}
-        self._augmented: dict[float, tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = {}
+        self._augmented: dict[float, np.ndarray] = {}  # [P | Q]'s three pieces per age (augmented())
         self._h_key: float | None = None  # the latest interval, rounded: the key of the step tables
         self._h, self._block = float("nan"), 1
         self._uses: tuple[bool, bool] | None = None  # whether [P | Q] depends on a, on b at all
@@ -229,8 +229,9 @@ class _Tables:
             rows = block[0]
         return rows
 
-    def augmented(self, s: float) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """[P | Q] at age s as its pieces at (a, b) = (0, 0), and per unit a and unit b (None: zero)."""
+    def augmented(self, s: float) -> np.ndarray:
+        """[P | Q] at age s as its three pieces (3, n_eq, n_eq + n_mu): at (a, b) = (0, 0), per unit a and
+        per unit b (:attr:`uses` says which of the last two are not zero)."""
         pieces = self._augmented.get(round(s, 12))
         if pieces is None:
             if len(self._augmented) >= self.MAX_CACHED:
@@ -255,14 +256,26 @@ class _Tables:
             Aa, Ab = Aa - A0, Ab - A0
             if self._uses is None:
                 self._uses = (bool(Aa.any()), bool(Ab.any()))
+            stacked = np.stack([A0, Aa, Ab], axis=1)  # (ages, 3, n_eq, n_eq + n_mu)
             for k, tk in enumerate(t.tolist()):
-                self._augmented[round(tk, 12)] = (
-                    A0[k],
-                    Aa[k] if self._uses[0] else None,
-                    Ab[k] if self._uses[1] else None,
-                )
-            pieces = (A0[0], Aa[0] if self._uses[0] else None, Ab[0] if self._uses[1] else None)
+                self._augmented[round(tk, 12)] = stacked[k]
+            pieces = stacked[0]
         return pieces
+
+    def stacked(self, ages: list[float], keys: list[float]) -> np.ndarray:
+        """:meth:`augmented` at every age, in order, as one array (ages, 3, n_eq, n_eq + n_mu); ``keys`` the
+        ages rounded as the cache keys them. A missing age makes a block that may replace later ages'
+        entries, so each is read after the ones before it are made."""
+        get, out = self._augmented.get, []
+        for age, key in zip(ages, keys, strict=True):
+            p = get(key)
+            out.append(self.augmented(age) if p is None else p)
+        return np.array(out)
+
+    @property
+    def uses(self) -> tuple[bool, bool]:
+        """Whether [P | Q] depends on a, and on b (after the first :meth:`augmented`)."""
+        return self._uses
 
 
 class SelfTuningEstimator:
@@ -311,11 +324,13 @@ class SelfTuningEstimator:
         eq = self.config.estimator.equations
         self._tables = _Tables(eq)
         self._i = {name: eq.index(name) for name in ("x_int", "x", "xdot", "x0", "xdot0")}
+        self._columns = tuple(self._i.values())  # gamma's columns of those unknowns, in that order
         self._i_bias = eq.index("beta") if "beta" in eq.unknowns else None
         n, n_windows = self._tables.n, self.config.estimator.windows
         # per window: its age (None before it starts), start time, x_int offset, and model-free moments
         # [sample part of int s^j y, force part of int s^j y times m, int s^j u] (exact under the hold)
         self._schedule = Schedule(self.config.estimator)  # the windows' starts, restarts and cross-fade
+        self._tol = 1e-9 * max(self.config.estimator.t_max, 1.0)  # s: times closer than this are equal
         self._age: list[float | None] = [None] * n_windows  # each window's age for its tables (None: not started)
         self._start = [0.0] * n_windows
         self._offset = np.zeros((n_windows, n_runs))
@@ -363,9 +378,7 @@ class SelfTuningEstimator:
         if self._t_prev is None and not all_read:
             raise ValueError(FIRST_SAMPLE)
         check_time(t, self._t_prev)
-        cfg = self.config.estimator
-        tol = 1e-9 * max(cfg.t_max, 1.0)
-        refresh = t >= self._next_refresh - tol
+        refresh = t >= self._next_refresh - self._tol
         ident = self.identifier.take(t, y, u, read, all_read, refresh)  # the samples checked above
         if refresh:
             self._next_refresh = t + self.config.update_period
@@ -504,10 +517,18 @@ class SelfTuningEstimator:
             plan = self._plans[j] = self._plan(self._age[j])
         tables, m2, M = self._tables, self._m2, self._moments[j]
         ny, nv, mu = tables.ny, tables.nv, self._mu
-        np.add(M[:, 0, :ny], M[:, 1, :ny] / m2, out=mu[:, :ny])
-        np.divide(M[:, 2, :nv], m2, out=mu[:, ny : ny + nv])
-        if tables.uses_z:
-            mu[:, ny + nv] = self._y_prev - self._u_prev / self.mass
+        if self.n_runs == 1:  # mu of one run from its numbers: the same operations on floats (:mod:`.runs`)
+            m = float(self.mass[0])
+            Ys, Ju, Uu = M[0].tolist()
+            mu = [a + b / m for a, b in zip(Ys[:ny], Ju[:ny], strict=True)] + [v / m for v in Uu[:nv]]
+            if tables.uses_z:
+                mu.append(float(self._y_prev[0]) - float(self._u_prev[0]) / m)
+            mu = np.array([mu])
+        else:
+            np.add(M[:, 0, :ny], M[:, 1, :ny] / m2, out=mu[:, :ny])
+            np.divide(M[:, 2, :nv], m2, out=mu[:, ny : ny + nv])
+            if tables.uses_z:
+                mu[:, ny + nv] = self._y_prev - self._u_prev / self.mass
         return np.einsum("rij,rj->ri", plan[1][:, plan[0][key]], mu)
 
     def _plan(self, s: float) -> tuple[dict[float, int], np.ndarray]:
@@ -525,10 +546,11 @@ class SelfTuningEstimator:
         steps = int(np.ceil((self._next_refresh - self._t_prev) / h - 1e-6)) if np.isfinite(self._next_refresh) else 1
         count = max(1, min(steps, tables.block, PLAN_AGES))
         ages = (s + h * np.arange(count)).tolist()
-        pieces = [tables.augmented(a) for a in ages]
-        base = np.stack([p[0] for p in pieces])  # (ages, n_eq, n_eq + n_mu)
-        by_a = None if pieces[0][1] is None else np.stack([p[1] for p in pieces])
-        by_b = None if pieces[0][2] is None else np.stack([p[2] for p in pieces])
+        keys = [round(a, 12) for a in ages]
+        pieces = tables.stacked(ages, keys)  # (ages, 3, n_eq, n_eq + n_mu)
+        base = pieces[:, 0]
+        by_a = pieces[:, 1] if tables.uses[0] else None
+        by_b = pieces[:, 2] if tables.uses[1] else None
         ne = tables.n_eq
         G = np.empty((self.n_runs, count, ne, base.shape[-1] - ne))  # (runs, ages, n_eq, n_mu)
         for lo in range(0, self.n_runs, PLAN_RUNS):
@@ -540,7 +562,7 @@ class SelfTuningEstimator:
                 A = A + self._b4[runs] * by_b
             A = np.broadcast_to(A, (runs.stop - runs.start, *A.shape[-3:]))
             G[runs] = np.linalg.solve(A[..., :ne], A[..., ne:])
-        return {round(a, 12): k for k, a in enumerate(ages)}, G
+        return dict(zip(keys, range(count), strict=True)), G
 
     def _estimate(self) -> SelfTuningEstimate | None:
         """The supplying window's estimate, cross-faded in a hand-over (:mod:`.handover`)."""
@@ -566,12 +588,12 @@ class SelfTuningEstimator:
 
     def _solution(self, j: int) -> tuple:
         """The fields of window j's estimate alone, in the order of ESTIMATE_FIELDS (bias None without one)."""
-        i, gamma = self._i, self._solve(j)
-        wx0, wv0 = gamma[:, i["x0"]], gamma[:, i["xdot0"]]
+        gamma = self._solve(j)
+        c_int, c_x, c_v, c_x0, c_v0 = self._columns
+        wx0, wv0 = gamma[:, c_x0], gamma[:, c_v0]
         x0, v0 = self._x0.of(j, (wx0, wv0))
         bias = None if self._i_bias is None else gamma[:, self._i_bias]
-        x_int = self._offset[j] + gamma[:, i["x_int"]]
-        return x_int, gamma[:, i["x"]], gamma[:, i["xdot"]], x0, v0, wx0, wv0, self._start[j], bias
+        return self._offset[j] + gamma[:, c_int], gamma[:, c_x], gamma[:, c_v], x0, v0, wx0, wv0, self._start[j], bias
 
 
 def _local_weights(h: float, n: int) -> np.ndarray:
