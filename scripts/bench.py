@@ -27,6 +27,7 @@ import numpy as np
 from accfb_mujoco import recording
 from accfb_mujoco.numerics import metrics
 from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
+from accfb_mujoco.numerics.selftuning import SelfTuningEstimator
 from accfb_mujoco.numerics.series import estimate_series
 from accfb_mujoco.numerics.statistics import StreamingStats
 from accfb_mujoco.simulation.figures import FIGURES
@@ -190,6 +191,15 @@ def main() -> None:
     rows.append(("estimate_series, ±20 % jitter, µs per sample", f"{t_jitter * 1e6:.1f}", ""))
     rows.append(("irregular / uniform timestamps", f"{t_jitter / t_uniform:.2f}×", "≤ 2.0×"))
     ratios["irregular"] = (t_jitter / t_uniform, 2.0)
+    # 1d. the self-tuning estimator's step against the plain estimator's, on the same samples
+    for n_runs in (1, 40):
+        t_plain, t_st = selftuning_step(plant, n_runs, repeat=3 * repeat)
+        rows.append((f"AlgebraicEstimator.update, N = {n_runs}, CPU µs per sample", f"{t_plain * 1e6:.1f}", ""))
+        rows.append((f"SelfTuningEstimator.update, N = {n_runs}, CPU µs per sample", f"{t_st * 1e6:.1f}", ""))
+        target = "≤ 10×" if n_runs == 1 else ""
+        rows.append((f"self-tuning / plain estimator step, N = {n_runs}", f"{t_st / t_plain:.1f}×", target))
+        if n_runs == 1:
+            ratios["self-tuning"] = (t_st / t_plain, 10.0)
     if args.speed_only:
         _print(rows)
         _check(ratios, args.check)
@@ -253,6 +263,33 @@ def main() -> None:
     rows += sweep_rows(args.quick)
     _print(rows)
     _check(ratios, args.check)
+
+
+def selftuning_step(plant, n_runs: int, repeat: int) -> tuple[float, float]:
+    """CPU s per sample of AlgebraicEstimator.update and SelfTuningEstimator.update (the prior the model),
+    fed the same samples: the default run's at 25 dB, the same for each of ``n_runs`` runs."""
+    p = plant.params
+    trace = simulate(plant, Scenario(noise_snr_db=25.0, duration=2.0))
+    held = np.concatenate([[0.0], trace.u[:-1]])  # the force held over the interval that ends at each sample
+    if n_runs == 1:
+        samples = list(zip(trace.t.tolist(), trace.y_meas.tolist(), held.tolist(), strict=True))
+    else:
+        rows = zip(trace.t, trace.y_meas, held, strict=True)
+        samples = [(t, np.full(n_runs, y), np.full(n_runs, u)) for t, y, u in rows]
+
+    def feed(make):
+        def run():
+            est = make()
+            for t, y, u in samples:
+                est.update(t, y, u)
+
+        return run
+
+    plain = feed(lambda: AlgebraicEstimator(p.mass, p.damping, p.stiffness, n_runs=n_runs))
+    st = feed(lambda: SelfTuningEstimator(p.mass, p.damping, p.stiffness, n_runs=n_runs))
+    st()  # the tables, once per process
+    t_plain, t_st = turns(plain, st, repeat=repeat)
+    return t_plain / len(samples), t_st / len(samples)
 
 
 def breakdown(plant, sc: Scenario, steps: int, t_bare: float, repeat: int) -> list[tuple[str, str, str]]:
