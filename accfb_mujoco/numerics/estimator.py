@@ -48,7 +48,7 @@ import numpy as np
 
 from .config import ESTIMATE_FIELDS, FADE_FRACTION, Estimate, EstimatorConfig, per_run
 from .dropout import DropoutRepair
-from .handover import CrossFade, InitialState
+from .handover import Handover
 from .quadrature import make_quadrature, shift, zoh_step
 from .runs import all_finite, array, kept, values
 from .samples import check_force, check_time
@@ -165,10 +165,11 @@ class AlgebraicEstimator:
         self._finite = isfinite if n_runs == 1 else all_finite
         self._nan = float("nan") if n_runs == 1 else np.full(n_runs, np.nan)
         self._zero = 0.0 if n_runs == 1 else np.zeros(n_runs)
-        self._x0 = InitialState((self._nan, self._nan))  # x(0) of the run: frozen when window 0 first ends
-        # the hand-over blends int x, x, xdot (and the bias); a window's own x(0) and start are the dominant's
-        self._x0_of = self._x0.of  # bound once: _solution runs at every sample
-        self._fade = CrossFade(self._solution, (0, 1, 2) + (() if self._i_bias is None else (8,)), (5, 6, 7))
+        # the hand-over (ESTIMATE_FIELDS) blends int x, x, xdot (and the bias); a window's own x(0) and start
+        # are the dominant's; x(0) of the run is frozen when window 0 first ends; int x goes into new windows
+        mixed = (0, 1, 2) + (() if self._i_bias is None else (8,))
+        self._handover = Handover(self._solution, mixed, (5, 6, 7), (3, 4), 0, (self._nan, self._nan))
+        self._x0_of = self._handover.initial.of  # bound once: _solution runs at every sample
         self._last: tuple | None = None  # the estimate at the latest sample (per-run values)
         self._anchor: tuple | None = None  # (t, estimate) the latest estimate before a blind spell
         self._t_prev: float | None = None
@@ -246,7 +247,7 @@ class AlgebraicEstimator:
             S = self._step_matrices(t, h, series)
         self._bank.step(z_prev, z, v, S, None if self._single else self._read())
 
-        estimate = self._fade.estimate(self._schedule.supplied)  # _estimate(), a call less
+        estimate = self._handover.estimate(self._schedule.supplied)  # _estimate(), a call less
         if estimate is None or repair.pending:  # what predictions may need (:mod:`.dropout`)
             if estimate is None and self._last is not None:  # a blind spell starts: predict from its last estimate
                 self._anchor = (t_prev, tuple(kept(v) for v in self._last))  # its arrays may be views
@@ -259,11 +260,7 @@ class AlgebraicEstimator:
         self._last = estimate
         due = self._schedule.due
         if due:  # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
-            for j, restart in due:
-                if restart:
-                    self._restart(j, t, estimate)
-                else:
-                    self._open(j, t, estimate)
+            self._handover.start(due, t, estimate, self._zero, self._open)
         self._t_prev, self._z_prev = t, z
         return estimate
 
@@ -284,17 +281,8 @@ class AlgebraicEstimator:
         """Per-run values of z as the repair takes them, (n_runs, 1)."""
         return array(z, self.n_runs)[:, None]
 
-    def _restart(self, j: int, t: float, estimate) -> None:
-        """Slot j is t_max old: its window restarts at t (the paper's time reset)."""
-        # The ending window, now t_max old, knows int x up to t best: carry its own value.
-        ending = self._solution(j)
-        self._x0.window_ends(j, ending[3:5])
-        self._open(j, t, estimate, ending[0])
-
-    def _open(self, j: int, t: float, estimate, x_int_offset=None) -> None:
-        """Start a window in slot j at t; without an offset, int x up to t is the estimate's."""
-        if x_int_offset is None:
-            x_int_offset = estimate[0] if estimate is not None else self._zero
+    def _open(self, j: int, t: float, x_int_offset) -> None:
+        """Start a window in slot j at t, int x up to t given (:meth:`.handover.Handover.start`)."""
         self._bank.open(j, x_int_offset)
         self._schedule.open(j, t)
         self._U[j] = 0.0
@@ -405,7 +393,7 @@ class AlgebraicEstimator:
 
     def _estimate(self) -> tuple | None:
         """The estimate at the latest sample: the supplying window's, cross-faded in a hand-over (:mod:`.handover`)."""
-        return self._fade.estimate(self._schedule.supplied)
+        return self._handover.estimate(self._schedule.supplied)
 
     def _solution(self, j: int) -> tuple:
         """The estimate of the window in slot j alone, as per-run values (:data:`ESTIMATE_FIELDS`)."""

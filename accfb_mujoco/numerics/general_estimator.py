@@ -52,7 +52,7 @@ import numpy as np
 
 from .config import check_windows, window_fade
 from .dropout import DropoutRepair
-from .handover import CrossFade, InitialState
+from .handover import Handover
 from .samples import check_force
 from .schedule import Schedule
 from .statespace import LinearSystem, observability_matrix, with_bias, zoh
@@ -253,10 +253,11 @@ class GeneralEstimator:
         self._t0: float | None = None
         self._last: GeneralEstimate | None = None  # the latest estimate, at time _t_last
         self._t_last: float | None = None
-        # x(0) of the run, frozen when window 0 first ends; the hand-over blends x, int q, the bias and the
-        # full state, a window's own x(0) and start are the dominant's (fields: those of GeneralEstimate)
-        self._x0 = InitialState((np.full((n_runs, self.n_plant), np.nan),))
-        self._fade = CrossFade(self._solution, (0, 1, 5, 6) if cfg.bias else (0, 1, 6), (3, 4))
+        # the hand-over (fields: those of GeneralEstimate) blends x, int q, the bias and the full state; a
+        # window's own x(0) and start are the dominant's; x(0) of the run is frozen when window 0 first ends
+        mixed = (0, 1, 5, 6) if cfg.bias else (0, 1, 6)
+        self._handover = Handover(self._solution, mixed, (3, 4), (2,), 1, (np.full((n_runs, self.n_plant), np.nan),))
+        self._x0 = self._handover.initial
         self._repair = DropoutRepair(system.zoh, system.C, n_runs)
 
     @property
@@ -304,19 +305,17 @@ class GeneralEstimator:
                 self._mend(t_i, delta)
         elif repair.kept:
             repair.clear()
-        est = self._estimate()
+        fields = self._handover.estimate(sch.supplied)  # the supplying windows' (:mod:`.handover`)
+        est = None if fields is None else GeneralEstimate(*fields)
         if est is not None:
             self._last, self._t_last = est, float(t)
-        # restarts (at age t_max) and the staggered first starts, after this sample's estimate
-        for j, restart in sch.due if self._k > 0 else ():
-            if restart:
-                ending = self._solution(j)
-                self._x0.window_ends(j, ending[3:4])
-                offset = ending[1]
-            else:
-                offset = est.q_int if est is not None else np.zeros((self.n_runs, sys.c))
-            sch.open(j, float(t))
-            self._windows[j] = self._start(float(t), offset, y, u)
+        if self._k > 0 and sch.due:  # restarts (at age t_max) and the staggered first starts, after the estimate
+
+            def open_window(j: int, t: float, offset: np.ndarray) -> None:
+                sch.open(j, t)
+                self._windows[j] = self._start(t, offset, y, u)
+
+            self._handover.start(sch.due, float(t), fields, np.zeros((self.n_runs, sys.c)), open_window)
         self._k += 1
         return est
 
@@ -353,11 +352,6 @@ class GeneralEstimator:
         (x0,) = self._x0.of(j, (wx0,))
         bias = xa[:, npl:n] if n > npl else None
         return xa[:, :npl], w.offset + xa[:, n:], x0, wx0, w.t_start, bias, xa[:, :n]
-
-    def _estimate(self) -> GeneralEstimate | None:
-        """The supplying window's estimate, cross-faded in a hand-over (:mod:`.handover`)."""
-        e = self._fade.estimate(self._schedule.supplied)
-        return None if e is None else GeneralEstimate(*e)
 
 
 _cache: dict[tuple, Tables] = {}

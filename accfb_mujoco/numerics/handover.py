@@ -1,4 +1,4 @@
-"""From the windows' own solutions to the estimate: the cross-fade of a hand-over and the x(0) freeze.
+"""From the windows' own solutions to the estimate and the next windows: the cross-fade, the x(0) freeze, restarts.
 
 The window driver (:class:`~.schedule.Schedule`) decides, at every sample, which windows supply
 the estimate: the oldest live one alone, or over the last ``fade`` of its life the oldest and the
@@ -7,12 +7,14 @@ algebraic estimator's sets, the general order-n estimator, the self-tuning estim
 windows one at a time, as a tuple of fields; this module turns those solutions into the estimate,
 the same way for all of them:
 
-* :class:`CrossFade`: the state, the integral of the position and the bias are blended,
+* :class:`Handover`: the state, the integral of the position and the bias are blended,
   w old + (1 - w) new; what belongs to one window (its own initial state and start time) is the
   dominant window's (the oldest while w >= 0.5); the run's x(0) is the oldest's;
 * :class:`InitialState`: x(0) of the run is the first window's own initial state while it runs,
   and its final value, frozen, once it ends (its restart at t_max). A younger window while the
-  first still runs cannot know the state at the run's start: it reports a missing value (NaN).
+  first still runs cannot know the state at the run's start: it reports a missing value (NaN);
+* :meth:`Handover.start`: the windows that (re)start after a sample, the integral of the position
+  carried into them.
 
 Everything here is elementwise on per-run values (floats for a single run, arrays for a batch,
 :mod:`.runs`), so a run alone has the bits of its batch.
@@ -23,8 +25,8 @@ from __future__ import annotations
 import numpy as np
 
 
-class CrossFade:
-    """The estimate of the schedule's decision from the windows' solutions (tuples of fields).
+class Handover:
+    """The schedule's decisions made into the estimate and into new windows, from the windows' solutions.
 
     Parameters
     ----------
@@ -34,14 +36,22 @@ class CrossFade:
         The fields blended in a hand-over: w old + (1 - w) new.
     own : sequence of int
         The fields that belong to one window: the new window's once its weight is above 1/2.
+    x0 : sequence of int
+        The run's x(0) fields (the oldest window's in a hand-over; :attr:`initial` freezes them).
+    integral : int
+        The field of the integral of the position, carried into the windows that start.
+    missing : tuple
+        What a younger window reports as x(0) while the first still runs (NaN per-run values).
 
-    Every other field is the oldest window's (the run's x(0)).
+    Every field not in ``mixed`` or ``own`` is the oldest window's.
     """
 
-    __slots__ = ("solution", "mixed", "own")
+    __slots__ = ("solution", "mixed", "own", "x0", "integral", "initial")
 
-    def __init__(self, solution, mixed, own) -> None:
+    def __init__(self, solution, mixed, own, x0, integral: int, missing: tuple) -> None:
         self.solution, self.mixed, self.own = solution, tuple(mixed), tuple(own)
+        self.x0, self.integral = tuple(x0), integral
+        self.initial = InitialState(missing)
 
     def estimate(self, supplied: tuple | None) -> tuple | None:
         """The estimate for :attr:`Schedule.supplied <.schedule.Schedule.supplied>` (None: blind)."""
@@ -62,6 +72,24 @@ class CrossFade:
             for i in self.own:
                 out[i] = new[i]
         return tuple(out)
+
+    def start(self, due: list, t: float, estimate: tuple | None, zero, open_window) -> None:
+        """Open the windows due after the sample at t (s) (:attr:`Schedule.due <.schedule.Schedule.due>`),
+        ``estimate`` the sample's (None while blind).
+
+        A restart at t_max carries the ending window's own integral of the position (it knows it up
+        to t best) and, at the first window's end, freezes x(0); a staggered first start takes the
+        estimate's integral (``zero`` while blind). ``open_window(j, t, integral)`` opens slot j: the
+        estimator's empty moments, and the schedule's slot.
+        """
+        for j, restart in due:
+            if restart:
+                ending = self.solution(j)
+                self.initial.window_ends(j, tuple(ending[i] for i in self.x0))
+                integral = ending[self.integral]
+            else:
+                integral = zero if estimate is None else estimate[self.integral]
+            open_window(j, t, integral)
 
 
 class InitialState:

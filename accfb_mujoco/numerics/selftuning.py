@@ -58,7 +58,7 @@ import numpy as np
 
 from .equations import EquationSet, Moments, exact_constant_moments
 from .estimator import Estimate, EstimatorConfig, per_run, slider_repair
-from .handover import CrossFade, InitialState
+from .handover import Handover
 from .identification import Identification, Identifier, IdentifierConfig
 from .quadrature import shift
 from .samples import FIRST_SAMPLE, check_force, check_time
@@ -340,10 +340,12 @@ class SelfTuningEstimator:
         self._mu = np.empty((n_runs, self._tables.n_mu))  # a window's mu = [Y, V, z] with the model's m
         self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
         nan = np.full(n_runs, np.nan)
-        self._x0 = InitialState((nan, nan))  # x(0) of the run: frozen when window 0 first ends
         # fields of a window's solution as the algebraic estimator's (ESTIMATE_FIELDS): int x, x, xdot (and the
-        # bias) blended in a hand-over; a window's own x(0) and start the dominant's
-        self._fade = CrossFade(self._solution, (0, 1, 2) + (() if self._i_bias is None else (8,)), (5, 6, 7))
+        # bias) blended in a hand-over; a window's own x(0) and start the dominant's; x(0) of the run frozen
+        # when window 0 first ends; int x carried into new windows
+        mixed = (0, 1, 2) + (() if self._i_bias is None else (8,))
+        self._handover = Handover(self._solution, mixed, (5, 6, 7), (3, 4), 0, (nan, nan))
+        self._x0 = self._handover.initial
         self._t_prev: float | None = None
         self._y_prev = self._u_prev = None
         self._next_refresh = -np.inf
@@ -396,27 +398,26 @@ class SelfTuningEstimator:
         self._advance(h, y, u)
         self._schedule.advance(t, None)
         self._t_prev, self._y_prev, self._u_prev = t, y, u
-        estimate = self._estimate()
-        if estimate is None or self._pending:
-            if estimate is None and self._last is not None:  # a blind spell starts: predict from its last estimate
+        fields = self._handover.estimate(self._schedule.supplied)  # the supplying windows' (:mod:`.handover`)
+        if fields is None or self._pending:
+            if fields is None and self._last is not None:  # a blind spell starts: predict from its last estimate
                 self._anchor = (t_prev, self._last)
             if self._record(t, h, y, u):
-                estimate = self._estimate()  # from the mended moments
+                fields = self._handover.estimate(self._schedule.supplied)  # from the mended moments
         elif self._kept:
             for repair in self._repairs:
                 repair.clear()
             self._kept = False
-        self._last = estimate
-        i = self._i
-        for j, restart in self._schedule.due:  # restarts at t_max and the staggered first starts
-            if restart:
-                gamma = self._solve(j)
-                self._x0.window_ends(j, (gamma[:, i["x0"]], gamma[:, i["xdot0"]]))
-                self._begin(j, t, self._offset[j] + gamma[:, i["x_int"]])
-            else:
-                self._begin(j, t, estimate.x_int if estimate is not None else np.zeros(self.n_runs))
-            self._schedule.open(j, t)
+        self._last = estimate = None if fields is None else self._as_estimate(fields)
+        due = self._schedule.due
+        if due:  # restarts at t_max and the staggered first starts
+            self._handover.start(due, t, fields, np.zeros(self.n_runs), self._open)
         return estimate
+
+    def _open(self, j: int, t: float, offset: np.ndarray) -> None:
+        """Start window j at t, its x_int offset given, in the schedule too (:meth:`.handover.Handover.start`)."""
+        self._begin(j, t, offset)
+        self._schedule.open(j, t)
 
     def _begin(self, j: int, t: float, offset: np.ndarray) -> None:
         """Start window j at t (empty moments), its x_int offset given."""
@@ -564,12 +565,9 @@ class SelfTuningEstimator:
             G[runs] = np.linalg.solve(A[..., :ne], A[..., ne:])
         return dict(zip(keys, range(count), strict=True)), G
 
-    def _estimate(self) -> SelfTuningEstimate | None:
-        """The supplying window's estimate, cross-faded in a hand-over (:mod:`.handover`)."""
-        e = self._fade.estimate(self._schedule.supplied)
-        if e is None:
-            return None
-        x_int, x, xdot, x0, v0, wx0, wv0, start, bias = e
+    def _as_estimate(self, fields: tuple) -> SelfTuningEstimate:
+        """The estimate of the fields of :meth:`_solution` (blended), with the model in use."""
+        x_int, x, xdot, x0, v0, wx0, wv0, start, bias = fields
         return SelfTuningEstimate(
             x_int=x_int,
             x=x,
