@@ -611,8 +611,8 @@ class Identifier:
         # M[r, l, i, b] = Phi_(i - l)[b] for l <= i, so that Sum_j phi_j E(tau_j)[i, l] = M[l, i]. Products of
         # small matrices per run are batched matmul (each run's own product, whatever the batch size)
         M = np.zeros((n, 3, 3, p))
-        for d in range(3):
-            Phi_d = np.einsum("rj,rja->ra", tau_j**d / (1.0, 1.0, 2.0)[d], rows)
+        for d, tau_d in enumerate((np.ones_like(tau_j), tau_j, tau_j**2 / 2.0)):  # tau_j^d / d!
+            Phi_d = np.einsum("rj,rja->ra", tau_d, rows)
             for k in range(3 - d):
                 M[:, k, k + d] = Phi_d
         M = M.reshape(n, 3, 3 * p)  # [l, (i, b)]
@@ -689,7 +689,8 @@ class Identifier:
             self._streak += self._streak_all
             self._streak_all = 0
         ok = self._streak >= 5  # then its last five read samples are the last five samples
-        if not ok.any():
+        every = bool(ok[0]) if self.n_runs == 1 else bool(ok.all())
+        if not every and not ok.any():
             return
         T = self._times - self._times[2]  # about the middle sample, for conditioning
         w, norm, kink1, kink2 = _difference_weights(tuple(T.tolist()))  # exact times: no rounding here
@@ -700,7 +701,7 @@ class Identifier:
         x[:, 2] = np.einsum("rj,j->r", switch, kink1)
         x[:, 3] = np.einsum("rj,j->r", switch, kink2)
         x *= norm
-        if not ok.all():
+        if not every:
             x = np.where(ok[:, None], x, 0.0)
         self._Z += x[:, :, None] * x[:, None, :]
         self._nz += ok

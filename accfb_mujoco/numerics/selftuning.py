@@ -214,10 +214,10 @@ class _Tables:
     def _ages(self, s: float) -> np.ndarray:
         return s + self._h * np.arange(self._block)
 
-    def step(self, s0: float) -> np.ndarray:
-        """[A, B, H] (3, n) of the latest interval h from age s0."""
+    def step(self, s0: float, key: float | None = None) -> np.ndarray:
+        """[A, B, H] (3, n) of the latest interval h from age s0 (``key``: s0 rounded as the tables key it)."""
         h = self._h
-        rows = self._steps.get((round(s0, 12), self._h_key))
+        rows = self._steps.get((round(s0, 12) if key is None else key, self._h_key))
         if rows is None:
             if len(self._steps) >= self.MAX_CACHED:
                 self._steps.clear()
@@ -333,6 +333,7 @@ class SelfTuningEstimator:
         self._tol = 1e-9 * max(self.config.estimator.t_max, 1.0)  # s: times closer than this are equal
         self._age: list[float | None] = [None] * n_windows  # each window's age for its tables (None: not started)
         self._start = [0.0] * n_windows
+        self._age_keys: list[float | None] = [None] * n_windows  # round(age, 12): the tables' and plans' key
         self._offset = np.zeros((n_windows, n_runs))
         self._moments = np.zeros((n_windows, n_runs, 3, n))
         self._weights = np.zeros((n_windows, 3, n))  # the step's [A, B, H] per window (zero: not started)
@@ -422,6 +423,7 @@ class SelfTuningEstimator:
     def _begin(self, j: int, t: float, offset: np.ndarray) -> None:
         """Start window j at t (empty moments), its x_int offset given."""
         self._age[j], self._start[j] = 0.0, t
+        self._age_keys[j] = 0.0  # round(0.0, 12)
         self._offset[j] = offset
         self._moments[j] = 0.0
         self._plans[j] = None
@@ -494,10 +496,12 @@ class SelfTuningEstimator:
     def _advance(self, h: float, y: np.ndarray, u: np.ndarray) -> None:
         """Every started window's moments over the interval of h s that ends at this sample: one product."""
         self._tables.interval(h)
+        keys = self._age_keys
         for j, s in enumerate(self._age):
             if s is not None:
-                self._weights[j] = self._tables.step(s)
-                self._age[j] = s + h
+                self._weights[j] = self._tables.step(s, keys[j])
+                self._age[j] = s = s + h
+                keys[j] = round(s, 12)  # the key of the tables at the new age, made once
         # rows: Ys, Ju, Uu; columns: the factors of A, B, H
         if self.n_runs == 1:  # one array of its numbers
             yp, up, yv, uv = float(self._y_prev[0]), float(self._u_prev[0]), float(y[0]), float(u[0])
@@ -512,7 +516,7 @@ class SelfTuningEstimator:
 
     def _solve(self, j: int) -> np.ndarray:
         """gamma (n_runs, n_eq) of window j with each run's model in use: one product with its plan."""
-        key = round(self._age[j], 12)
+        key = self._age_keys[j]
         plan = self._plans[j]
         if plan is None or key not in plan[0]:
             plan = self._plans[j] = self._plan(self._age[j])
