@@ -25,6 +25,7 @@ The parts, one module each:
 * :mod:`.config`: the settings (:class:`EstimatorConfig`, its presets and validation) and the output
   (:class:`Estimate`);
 * :mod:`.schedule`: when windows start and restart, which one supplies the estimate, the cross-fade;
+* :mod:`.handover`: the estimate from the windows' solutions: the cross-fade's blend, the x(0) freeze;
 * :mod:`.windows`: the moments of all windows, stacked in one array; a step of every window,
   update and solve, is one product with the step matrices;
 * :mod:`.tables`: the matrices of a step (the interval update K, the solve G, and the step matrix
@@ -47,6 +48,7 @@ import numpy as np
 
 from .config import ESTIMATE_FIELDS, FADE_FRACTION, Estimate, EstimatorConfig, per_run
 from .dropout import DropoutRepair
+from .handover import Handover
 from .quadrature import make_quadrature, shift, zoh_step
 from .runs import all_finite, array, kept, values
 from .samples import check_force, check_time
@@ -163,7 +165,11 @@ class AlgebraicEstimator:
         self._finite = isfinite if n_runs == 1 else all_finite
         self._nan = float("nan") if n_runs == 1 else np.full(n_runs, np.nan)
         self._zero = 0.0 if n_runs == 1 else np.zeros(n_runs)
-        self._run_x0: tuple | None = None  # frozen when window 0 first ends
+        # the hand-over (ESTIMATE_FIELDS) blends int x, x, xdot (and the bias); a window's own x(0) and start
+        # are the dominant's; x(0) of the run is frozen when window 0 first ends; int x goes into new windows
+        mixed = (0, 1, 2) + (() if self._i_bias is None else (8,))
+        self._handover = Handover(self._solution, mixed, (5, 6, 7), (3, 4), 0, (self._nan, self._nan))
+        self._x0_of = self._handover.initial.of  # bound once: _solution runs at every sample
         self._last: tuple | None = None  # the estimate at the latest sample (per-run values)
         self._anchor: tuple | None = None  # (t, estimate) the latest estimate before a blind spell
         self._t_prev: float | None = None
@@ -241,7 +247,7 @@ class AlgebraicEstimator:
             S = self._step_matrices(t, h, series)
         self._bank.step(z_prev, z, v, S, None if self._single else self._read())
 
-        estimate = self._estimate()
+        estimate = self._handover.estimate(self._schedule.supplied)  # _estimate(), a call less
         if estimate is None or repair.pending:  # what predictions may need (:mod:`.dropout`)
             if estimate is None and self._last is not None:  # a blind spell starts: predict from its last estimate
                 self._anchor = (t_prev, tuple(kept(v) for v in self._last))  # its arrays may be views
@@ -254,11 +260,7 @@ class AlgebraicEstimator:
         self._last = estimate
         due = self._schedule.due
         if due:  # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
-            for j, restart in due:
-                if restart:
-                    self._restart(j, t, estimate)
-                else:
-                    self._open(j, t, estimate)
+            self._handover.start(due, t, estimate, self._zero, self._open)
         self._t_prev, self._z_prev = t, z
         return estimate
 
@@ -279,18 +281,8 @@ class AlgebraicEstimator:
         """Per-run values of z as the repair takes them, (n_runs, 1)."""
         return array(z, self.n_runs)[:, None]
 
-    def _restart(self, j: int, t: float, estimate) -> None:
-        """Slot j is t_max old: its window restarts at t (the paper's time reset)."""
-        # The ending window, now t_max old, knows int x up to t best: carry its own value.
-        ending = self._solution(j)
-        if j == 0 and self._run_x0 is None:
-            self._run_x0 = (kept(ending[3]), kept(ending[4]))
-        self._open(j, t, estimate, ending[0])
-
-    def _open(self, j: int, t: float, estimate, x_int_offset=None) -> None:
-        """Start a window in slot j at t; without an offset, int x up to t is the estimate's."""
-        if x_int_offset is None:
-            x_int_offset = estimate[0] if estimate is not None else self._zero
+    def _open(self, j: int, t: float, x_int_offset) -> None:
+        """Start a window in slot j at t, int x up to t given (:meth:`.handover.Handover.start`)."""
         self._bank.open(j, x_int_offset)
         self._schedule.open(j, t)
         self._U[j] = 0.0
@@ -400,42 +392,15 @@ class AlgebraicEstimator:
         return None
 
     def _estimate(self) -> tuple | None:
-        supply = self._schedule.supplied
-        if supply is None:
-            return None
-        old_j, new_j, weight = supply
-        old = self._solution(old_j)
-        # the oldest supplies the estimate; near its end it fades into the next oldest
-        if weight == 1.0:
-            return old
-        new = self._solution(new_j)
-        w, c = weight, 1.0 - weight
-        bias = self._nan if self._i_bias is None else w * old[8] + c * new[8]
-        # a window's own initial state belongs to one window: report the dominant one's
-        dominant = old if weight >= 0.5 else new
-        return (
-            w * old[0] + c * new[0],
-            w * old[1] + c * new[1],
-            w * old[2] + c * new[2],
-            old[3],
-            old[4],
-            dominant[5],
-            dominant[6],
-            dominant[7],
-            bias,
-        )
+        """The estimate at the latest sample: the supplying window's, cross-faded in a hand-over (:mod:`.handover`)."""
+        return self._handover.estimate(self._schedule.supplied)
 
     def _solution(self, j: int) -> tuple:
         """The estimate of the window in slot j alone, as per-run values (:data:`ESTIMATE_FIELDS`)."""
         bank = self._bank
         g = bank.gamma(j)
         x_int, x, xdot, wx0, wv0 = self._pick(g)
-        if self._run_x0 is not None:  # the first window has ended: its final estimate stands
-            x0, v0 = self._run_x0
-        elif j == 0:  # the first window, still running
-            x0, v0 = wx0, wv0
-        else:  # a younger window while the first still runs: it never supplies x(0) (see _estimate)
-            x0 = v0 = self._nan
+        x0, v0 = self._x0_of(j, (wx0, wv0))
         bias = self._nan if self._i_bias is None else g[self._i_bias]
         return bank.x_int_offset[j] + x_int, x, xdot, x0, v0, wx0, wv0, self._schedule.start[j], bias
 

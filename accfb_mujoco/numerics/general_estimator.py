@@ -34,7 +34,7 @@ matrix products: O(1). Everything is vectorised over runs: y has shape (n_runs, 
 Windows: the slider estimator's schedule itself (:class:`accfb_mujoco.numerics.schedule.Schedule`):
 ``windows`` staggered windows restarted at age t_max, the oldest window past eps supplies the
 estimate, cross-faded into the next oldest over the last FADE_FRACTION t_max / windows of its life;
-x(0) is the first window's, frozen when it ends. A young window is poorly
+x(0) is the first window's, frozen when it ends (both in :mod:`.handover`). A young window is poorly
 conditioned (its P_k nearly singular): eps and t_max are chosen from :func:`noise_gain` (see
 :class:`GeneralEstimatorConfig`).
 
@@ -52,6 +52,7 @@ import numpy as np
 
 from .config import check_windows, window_fade
 from .dropout import DropoutRepair
+from .handover import Handover
 from .samples import check_force
 from .schedule import Schedule
 from .statespace import LinearSystem, observability_matrix, with_bias, zoh
@@ -351,7 +352,11 @@ class GeneralEstimator:
         self._t0: float | None = None
         self._last: GeneralEstimate | None = None  # the latest estimate, at time _t_last
         self._t_last: float | None = None
-        self._run_x0: np.ndarray | None = None
+        # the hand-over (fields: those of GeneralEstimate) blends x, int q, the bias and the full state; a
+        # window's own x(0) and start are the dominant's; x(0) of the run is frozen when window 0 first ends
+        mixed = (0, 1, 5, 6) if cfg.bias else (0, 1, 6)
+        self._handover = Handover(self._solution, mixed, (3, 4), (2,), 1, (np.full((n_runs, self.n_plant), np.nan),))
+        self._x0 = self._handover.initial
         self._repair = DropoutRepair(system.zoh, system.C, n_runs)
 
     @property
@@ -399,20 +404,17 @@ class GeneralEstimator:
                 self._mend(t_i, delta)
         elif repair.kept:
             repair.clear()
-        est = self._estimate()
+        fields = self._handover.estimate(sch.supplied)  # the supplying windows' (:mod:`.handover`)
+        est = None if fields is None else GeneralEstimate(*fields)
         if est is not None:
             self._last, self._t_last = est, float(t)
-        # restarts (at age t_max) and the staggered first starts, after this sample's estimate
-        for j, restart in sch.due if self._k > 0 else ():
-            if restart:
-                ending = self._solution(self._windows[j])
-                if j == 0 and self._run_x0 is None:
-                    self._run_x0 = ending.window_x0.copy()
-                offset = ending.q_int
-            else:
-                offset = est.q_int if est is not None else np.zeros((self.n_runs, sys.c))
-            sch.open(j, float(t))
-            self._windows[j] = self._start(float(t), offset, y, u)
+        if self._k > 0 and sch.due:  # restarts (at age t_max) and the staggered first starts, after the estimate
+
+            def open_window(j: int, t: float, offset: np.ndarray) -> None:
+                sch.open(j, t)
+                self._windows[j] = self._start(t, offset, y, u)
+
+            self._handover.start(sch.due, float(t), fields, np.zeros((self.n_runs, sys.c)), open_window)
         self._k += 1
         return est
 
@@ -440,47 +442,15 @@ class GeneralEstimator:
             if 0 <= age <= w.i:
                 w.q += self.h * np.einsum("mp,rp->rm", self.tables.W[age], delta)
 
-    def _solution(self, w: _Window) -> GeneralEstimate:
+    def _solution(self, j: int) -> tuple:
+        """The fields of GeneralEstimate of the window in slot j alone."""
+        w = self._windows[j]
         tab, n, npl = self.tables, self.sys.n, self.n_plant
         xa = np.einsum("am,rm->ra", tab.H[w.i], w.q) + w.xf
         wx0 = np.einsum("nm,rm->rn", tab.G[w.i], w.q)[:, :npl]
-        if self._run_x0 is not None:
-            x0 = self._run_x0
-        elif w is self._windows[0]:
-            x0 = wx0
-        else:
-            x0 = np.full_like(wx0, np.nan)
+        (x0,) = self._x0.of(j, (wx0,))
         bias = xa[:, npl:n] if n > npl else None
-        return GeneralEstimate(
-            x=xa[:, :npl],
-            q_int=w.offset + xa[:, n:],
-            x0=x0,
-            window_x0=wx0,
-            window_start=w.t_start,
-            bias=bias,
-            full=xa[:, :n],
-        )
-
-    def _estimate(self) -> GeneralEstimate | None:
-        """The supplying window's estimate, cross-faded into the next oldest (:class:`.schedule.Schedule`)."""
-        supply = self._schedule.supplied
-        if supply is None:
-            return None
-        old_j, new_j, weight = supply
-        old = self._solution(self._windows[old_j])
-        if weight == 1.0:
-            return old
-        new = self._solution(self._windows[new_j])
-        dominant = old if weight >= 0.5 else new
-        return GeneralEstimate(
-            x=weight * old.x + (1 - weight) * new.x,
-            q_int=weight * old.q_int + (1 - weight) * new.q_int,
-            x0=old.x0,
-            window_x0=dominant.window_x0,
-            window_start=dominant.window_start,
-            bias=None if old.bias is None else weight * old.bias + (1 - weight) * new.bias,
-            full=weight * old.full + (1 - weight) * new.full,
-        )
+        return xa[:, :npl], w.offset + xa[:, n:], x0, wx0, w.t_start, bias, xa[:, :n]
 
 
 _cache: dict[tuple, Tables] = {}

@@ -291,6 +291,18 @@ def _held_weights(h: float) -> np.ndarray:
 
 
 @lru_cache(maxsize=64)
+def _interval_lists(h: float) -> tuple[list, list]:
+    """:func:`_interval_weights` as lists of floats (one run's :meth:`Identifier._advance_one`), cached."""
+    return tuple(v.tolist() for v in _interval_weights(h))
+
+
+@lru_cache(maxsize=64)
+def _held_lists(h: float) -> list:
+    """:func:`_held_weights` as a list of floats, cached."""
+    return _held_weights(h).tolist()
+
+
+@lru_cache(maxsize=64)
 def _difference_weights(T: tuple[float, ...]) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
     """The 4th divided difference over five sample times T (s, about the middle one; read only), cached.
 
@@ -315,10 +327,9 @@ def _pair_sum(weights: np.ndarray, P: np.ndarray) -> np.ndarray:
 def _propagate_last(K: np.ndarray, H: np.ndarray) -> np.ndarray:
     """K E(H)^T: E(H) applied along the last axis of K (n_runs, ..., 3), H per run."""
     H = H.reshape((-1,) + (1,) * (K.ndim - 2))
-    out = np.empty_like(K)
-    out[..., 0] = K[..., 0]
-    out[..., 1] = K[..., 1] + H * K[..., 0]
-    out[..., 2] = K[..., 2] + H * K[..., 1] + (H * H / 2) * K[..., 0]
+    out = K.copy()  # in place on the copy: K_2 + H K_1 + H^2/2 K_0 summed in that order, fewer calls
+    out[..., 1:] += H[..., None] * K[..., :2]
+    out[..., 2] += (H * H / 2) * K[..., 0]
     return out
 
 
@@ -326,10 +337,9 @@ def _propagate(integrals: np.ndarray, H) -> np.ndarray:
     """E(H) I for I = [I1, I2, I3] along axis 1 (n_runs, 3, ...): carried over H s (per run, or shared)."""
     if np.ndim(H) and integrals.ndim > 2:
         H = H.reshape((-1,) + (1,) * (integrals.ndim - 2))
-    out = np.empty_like(integrals)
-    out[:, 0] = integrals[:, 0]
-    out[:, 1] = integrals[:, 1] + H * integrals[:, 0]
-    out[:, 2] = integrals[:, 2] + H * integrals[:, 1] + (H * H / 2) * integrals[:, 0]
+    out = integrals.copy()  # in place on the copy: I_3 + H I_2 + H^2/2 I_1 summed in that order, fewer calls
+    out[:, 1:] += (H[:, None] if np.ndim(H) else H) * integrals[:, :2]
+    out[:, 2] += (H * H / 2) * integrals[:, 0]
     return out
 
 
@@ -453,9 +463,11 @@ class Identifier:
         # the last five y and held u (NaN: dropped) and sample times (the read ones of a run on a streak); a
         # ring written at sample % 5, in time order whenever it is used (every _NOISE_STRIDE = 5 samples)
         self._buf = (np.zeros((n, 5)), np.zeros((n, 5)))
-        self._streak = np.zeros(n, dtype=np.int64)  # consecutive read samples up to now
+        self._streak = np.zeros(n, dtype=np.int64)  # consecutive read samples up to now (with _streak_all)
+        self._streak_all = 0  # samples read by every run since _streak was last brought up to date
         self._times = np.full(5, np.nan)
         self._restart_from = np.inf  # no window restarts before this time (s)
+        self._restart_age = self.config.window - 1e-9 * self.config.window  # s: a window restarts at this age
         self._synced = True  # every run's last read sample is the latest sample
         self._samples = 0
         self._Z = np.zeros((n, 4, 4))  # Sum x x^T of the rows of Identifier._noise_sample
@@ -475,11 +487,18 @@ class Identifier:
         check_force(u)
         read = np.isfinite(y)
         everywhere = bool(read.all())
-        cfg = self.config
-        age = cfg.window - 1e-9 * cfg.window  # a window restarts at this age
+        if self._window is None and not everywhere:
+            raise ValueError(FIRST_SAMPLE)
+        if self._t_prev is not None:
+            check_time(t, self._t_prev)
+        return self.take(t, y, u, read, everywhere, solve)
+
+    def take(self, t: float, y: np.ndarray, u: np.ndarray, read: np.ndarray, everywhere: bool, solve: bool):
+        """:meth:`update` on samples already checked: t a float after the latest sample, y and u arrays
+        (n_runs,) of floats, u finite, ``read`` = isfinite(y) and ``everywhere`` = read.all() (the first
+        sample read). :class:`~.selftuning.SelfTuningEstimator` checks them once for both."""
+        age = self._restart_age
         if self._window is None:
-            if not everywhere:
-                raise ValueError(FIRST_SAMPLE)
             self._window = _Window(self.n_runs, self._p)
             self._window.t_start[:] = t
             self._window.t_row[:] = t
@@ -488,7 +507,6 @@ class Identifier:
             self._noise_sample(t, y, u, read, everywhere)
             self._restart_from = t
         else:
-            check_time(t, self._t_prev)
             self._advance(t, t - self._t_prev, y, u, read, everywhere)
         self._t_prev = t
         result = None
@@ -504,6 +522,9 @@ class Identifier:
 
     def _advance(self, t: float, h: float, y: np.ndarray, u: np.ndarray, read: np.ndarray, everywhere: bool) -> None:
         w = self._window
+        if self.n_runs == 1 and everywhere and self._synced and w.aligned:  # the common case of a run alone
+            self._advance_one(t, h, y, u, read)
+            return
         # the held force over the interval that ends at t: exact, whether the sample is read or not. While
         # synced, the force integrals since each run's last read sample are zero before this interval
         F = u[:, None] * _held_weights(h)
@@ -522,7 +543,9 @@ class Identifier:
         yu = np.empty((self.n_runs, 2))  # [y, -u] of this sample
         yu[:, 0] = y if everywhere else np.where(read, y, 0.0)
         np.negative(u, out=yu[:, 1])
-        SJ = _propagate(w.SJ, H) + w0[..., None] * self._last_yu[:, None, :] + w1[..., None] * yu[:, None, :]
+        SJ = _propagate(w.SJ, H)
+        SJ += w0[..., None] * self._last_yu[:, None, :]
+        SJ += w1[..., None] * yu[:, None, :]
         SJ[:, :, 1] += F
         ns, p = self._ns, self._p
         s = t - w.t_start
@@ -539,7 +562,7 @@ class Identifier:
             X = X * read[:, None]  # a dropped sample adds no equation
             phi = X[:, :p]
         w.NG += phi[:, :, None] * X[:, None, :]
-        w.count += read
+        w.count += 1.0 if everywhere else read
         # keep the row for the error's recursion, folded in every _COV_ROWS rows (_fold)
         if everywhere and w.aligned:  # every run at the same row of its fold
             slot = int(w.pending[0])
@@ -570,6 +593,50 @@ class Identifier:
             self._last_yu = np.where(r1, yu, self._last_yu)
             self._F = np.where(r1, 0.0, F)
 
+    def _advance_one(self, t: float, h: float, y: np.ndarray, u: np.ndarray, read: np.ndarray) -> None:
+        """:meth:`_advance` of a single run whose samples were all read so far in the window (synced, aligned).
+
+        The same operations in the same order on Python floats (:mod:`.runs`: the same IEEE operations as
+        numpy's elementwise ones, so the same bits as the run in a batch, tested), the products of the normal
+        equations and the folds in numpy as in the batch: a few numpy calls per sample instead of about forty.
+        """
+        w = self._window
+        yv, uv = float(y[0]), float(u[0])
+        hw0, hw1, hw2 = _held_lists(h)
+        F = (uv * hw0, uv * hw1, uv * hw2)  # u[:, None] * _held_weights(h)
+        U1 = float(w.U1[0]) + uv * h
+        w.U1[0] = U1
+        self._noise_sample(t, y, u, read, True)
+        H = h
+        w0, w1 = _interval_lists(H)
+        ly, lu = self._last_yu[0].tolist()  # [y, -u] of the latest sample
+        nu = -uv
+        (o00, o01), (o10, o11), (o20, o21) = w.SJ[0].tolist()
+        half = H * H / 2
+        # _propagate, then + w0 [y, -u]_last + w1 [y, -u], then the held force on the force parts
+        S00 = (o00 + w0[0] * ly) + w1[0] * yv
+        S10 = ((o10 + H * o00) + w0[1] * ly) + w1[1] * yv
+        S20 = (((o20 + H * o10) + half * o00) + w0[2] * ly) + w1[2] * yv
+        S01 = ((o01 + w0[0] * lu) + w1[0] * nu) + F[0]
+        S11 = (((o11 + H * o01) + w0[1] * lu) + w1[1] * nu) + F[1]
+        S21 = ((((o21 + H * o11) + half * o01) + w0[2] * lu) + w1[2] * nu) + F[2]
+        sv = t - float(w.t_start[0])
+        X = np.array([[S00, S10, S20] + ([0.0] if self.config.bias else []) + [sv, sv * sv / 2, U1 - S01, S11, S21]])
+        if self.config.bias:
+            X[:, 3] = (t - w.t_start) ** 3 / 6  # numpy's power, as the batch computes it
+        phi = X[:, : self._p]
+        self._phi = phi
+        w.NG += phi[:, :, None] * X[:, None, :]
+        w.count[0] += 1.0
+        slot = int(w.pending[0])
+        w.rows[0, slot], w.row_t[0, slot], w.row_h[0, slot] = phi[0], t, H
+        w.pending[0] = slot + 1
+        if slot + 1 >= _COV_ROWS:
+            self._commit_fold(w, t, np.full(1, True))
+        w.SJ = np.array([[[S00, S01], [S10, S11], [S20, S21]]])
+        self._t_last[0] = t
+        self._last_yu = np.array([[yv, nu]])
+
     def _fold(self, w: _Window, t_end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(P, K, Cov(W)) with the rows kept since the latest fold added, every run (ID-5).
 
@@ -589,8 +656,8 @@ class Identifier:
         # M[r, l, i, b] = Phi_(i - l)[b] for l <= i, so that Sum_j phi_j E(tau_j)[i, l] = M[l, i]. Products of
         # small matrices per run are batched matmul (each run's own product, whatever the batch size)
         M = np.zeros((n, 3, 3, p))
-        for d in range(3):
-            Phi_d = np.einsum("rj,rja->ra", tau_j**d / (1.0, 1.0, 2.0)[d], rows)
+        for d, tau_d in enumerate((np.ones_like(tau_j), tau_j, tau_j**2 / 2.0)):  # tau_j^d / d!
+            Phi_d = np.einsum("rj,rja->ra", tau_d, rows)
             for k in range(3 - d):
                 M[:, k, k + d] = Phi_d
         M = M.reshape(n, 3, 3 * p)  # [l, (i, b)]
@@ -600,13 +667,15 @@ class Identifier:
         later = (dt >= 0) & live[:, None, :] & live[:, :, None]
         T = np.zeros((n, 3, _COV_ROWS, _COV_ROWS))
         T[:, 0] = H
-        T[:, 1] = H * dt + H * H / 2
-        T[:, 2] = H * dt * dt / 2 + H * H * dt / 2 + H**3 / 6
+        Hdt, HH = H * dt, H * H  # shared by the two rows: the same products, made once
+        T[:, 1] = Hdt + HH / 2
+        T[:, 2] = Hdt * dt / 2 + HH * dt / 2 + H**3 / 6
         T *= later[:, None]
         Psi = np.matmul(T, rows[:, None])  # (n, i, l, a)
-        end = np.clip(t_end[:, None] - w.row_t, 0.0, None) * live  # each row's noise seen from the end
+        end = np.maximum(t_end[:, None] - w.row_t, 0.0) * live  # each row's noise seen from the end
         Hl = w.row_h * live
-        e = np.stack([Hl, Hl * end + Hl * Hl / 2, Hl * end * end / 2 + Hl * Hl * end / 2 + Hl**3 / 6], axis=2)
+        HE, HH = Hl * end, Hl * Hl
+        e = np.stack([Hl, HE + HH / 2, HE * end / 2 + HH * end / 2 + Hl**3 / 6], axis=2)
         # X[(a, i), (i', b)] = Cov(D^(i)_a, Delta^(i')_b) = Sum_l K[a, i, l] M[l, (i', b)]
         X = np.matmul(w.K.reshape(n, 3 * p, 3), M).reshape(n, p, 3, 3, p)
         # V[(i, a), (i', b)] = Cov(Delta^(i)_a, Delta^(i')_b) = M^T Cov(W_0) M + Sum_l Psi_l Psi_l^T
@@ -615,7 +684,7 @@ class Identifier:
         V = V.reshape(n, 3, p, 3, p)
         XI, XJ = X[:, :, _PAIR_I, _PAIR_J, :], X[:, :, _PAIR_J, _PAIR_I, :]  # (n, a, pair, b)
         VP = V[:, _PAIR_I, :, _PAIR_J, :]  # (pair, n, a, b): the advanced indices move to the front
-        dP = np.swapaxes(XI + XJ, 2, 3) + np.moveaxis(VP, 0, 3)
+        dP = (XI + XJ).swapaxes(2, 3) + VP.transpose(1, 2, 3, 0)  # the pair axis last
         P = w.P + dP
         # the next fold: K' = K E(tau)^T + M^T Cov(W_0) E(tau)^T + Sum_l Psi_l e_l^T; Cov(W_end)
         S0E = _propagate_last(w.SWW, tau)  # Cov(W_0) E(tau)^T
@@ -649,10 +718,11 @@ class Identifier:
         h^4 times the 4th derivative of z (about 1e-10 m/s^2 noise-free). Five consecutive read
         samples are needed.
         """
-        if everywhere:
-            self._streak += 1
+        if everywhere:  # every run read: counted here, added to the streaks where they are used
+            self._streak_all += 1
         else:
-            self._streak = np.where(read, self._streak + 1, 0)
+            self._streak = np.where(read, self._streak + (self._streak_all + 1), 0)
+            self._streak_all = 0
         Yb, Ub = self._buf
         slot = self._samples % _NOISE_STRIDE  # the ring is in time order when it is used, below
         Yb[:, slot], Ub[:, slot] = y, u
@@ -660,8 +730,12 @@ class Identifier:
         self._samples += 1
         if self._samples % _NOISE_STRIDE:
             return
+        if self._streak_all:
+            self._streak += self._streak_all
+            self._streak_all = 0
         ok = self._streak >= 5  # then its last five read samples are the last five samples
-        if not ok.any():
+        every = bool(ok[0]) if self.n_runs == 1 else bool(ok.all())
+        if not every and not ok.any():
             return
         T = self._times - self._times[2]  # about the middle sample, for conditioning
         w, norm, kink1, kink2 = _difference_weights(tuple(T.tolist()))  # exact times: no rounding here
@@ -672,7 +746,7 @@ class Identifier:
         x[:, 2] = np.einsum("rj,j->r", switch, kink1)
         x[:, 3] = np.einsum("rj,j->r", switch, kink2)
         x *= norm
-        if not ok.all():
+        if not every:
             x = np.where(ok[:, None], x, 0.0)
         self._Z += x[:, :, None] * x[:, None, :]
         self._nz += ok

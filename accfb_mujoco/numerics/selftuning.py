@@ -58,6 +58,7 @@ import numpy as np
 
 from .equations import EquationSet, Moments, exact_constant_moments
 from .estimator import Estimate, EstimatorConfig, per_run, slider_repair
+from .handover import Handover
 from .identification import Identification, Identifier, IdentifierConfig
 from .quadrature import shift
 from .samples import FIRST_SAMPLE, check_force, check_time
@@ -206,7 +207,7 @@ class _Tables:
         self.n_mu = self.ny + self.nv + int(self.uses_z)
         self._unit = np.eye(self.n_mu)
         self._steps: dict[tuple[float, float], np.ndarray] = {}
-        self._augmented: dict[float, tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = {}
+        self._augmented: dict[float, np.ndarray] = {}  # [P | Q]'s three pieces per age (augmented())
         self._h_key: float | None = None  # the latest interval, rounded: the key of the step tables
         self._h, self._block = float("nan"), 1
         self._uses: tuple[bool, bool] | None = None  # whether [P | Q] depends on a, on b at all
@@ -230,10 +231,10 @@ class _Tables:
     def _ages(self, s: float) -> np.ndarray:
         return s + self._h * np.arange(self._block)
 
-    def step(self, s0: float) -> np.ndarray:
-        """[A, B, H] (3, n) of the latest interval h from age s0."""
+    def step(self, s0: float, key: float | None = None) -> np.ndarray:
+        """[A, B, H] (3, n) of the latest interval h from age s0 (``key``: s0 rounded as the tables key it)."""
         h = self._h
-        rows = self._steps.get((round(s0, 12), self._h_key))
+        rows = self._steps.get((round(s0, 12) if key is None else key, self._h_key))
         if rows is None:
             if len(self._steps) >= self.MAX_CACHED:
                 self._steps.clear()
@@ -245,8 +246,9 @@ class _Tables:
             rows = block[0]
         return rows
 
-    def augmented(self, s: float) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """[P | Q] at age s as its pieces at (a, b) = (0, 0), and per unit a and unit b (None: zero)."""
+    def augmented(self, s: float) -> np.ndarray:
+        """[P | Q] at age s as its three pieces (3, n_eq, n_eq + n_mu): at (a, b) = (0, 0), per unit a and
+        per unit b (:attr:`uses` says which of the last two are not zero)."""
         pieces = self._augmented.get(round(s, 12))
         if pieces is None:
             if len(self._augmented) >= self.MAX_CACHED:
@@ -271,14 +273,26 @@ class _Tables:
             Aa, Ab = Aa - A0, Ab - A0
             if self._uses is None:
                 self._uses = (bool(Aa.any()), bool(Ab.any()))
+            stacked = np.stack([A0, Aa, Ab], axis=1)  # (ages, 3, n_eq, n_eq + n_mu)
             for k, tk in enumerate(t.tolist()):
-                self._augmented[round(tk, 12)] = (
-                    A0[k],
-                    Aa[k] if self._uses[0] else None,
-                    Ab[k] if self._uses[1] else None,
-                )
-            pieces = (A0[0], Aa[0] if self._uses[0] else None, Ab[0] if self._uses[1] else None)
+                self._augmented[round(tk, 12)] = stacked[k]
+            pieces = stacked[0]
         return pieces
+
+    def stacked(self, ages: list[float], keys: list[float]) -> np.ndarray:
+        """:meth:`augmented` at every age, in order, as one array (ages, 3, n_eq, n_eq + n_mu); ``keys`` the
+        ages rounded as the cache keys them. A missing age makes a block that may replace later ages'
+        entries, so each is read after the ones before it are made."""
+        get, out = self._augmented.get, []
+        for age, key in zip(ages, keys, strict=True):
+            p = get(key)
+            out.append(self.augmented(age) if p is None else p)
+        return np.array(out)
+
+    @property
+    def uses(self) -> tuple[bool, bool]:
+        """Whether [P | Q] depends on a, and on b (after the first :meth:`augmented`)."""
+        return self._uses
 
 
 class SelfTuningEstimator:
@@ -348,20 +362,29 @@ class SelfTuningEstimator:
         eq = self.config.estimator.equations
         self._tables = _Tables(eq)
         self._i = {name: eq.index(name) for name in ("x_int", "x", "xdot", "x0", "xdot0")}
+        self._columns = tuple(self._i.values())  # gamma's columns of those unknowns, in that order
         self._i_bias = eq.index("beta") if "beta" in eq.unknowns else None
         n, n_windows = self._tables.n, self.config.estimator.windows
         # per window: its age (None before it starts), start time, x_int offset, and model-free moments
         # [sample part of int s^j y, force part of int s^j y times m, int s^j u] (exact under the hold)
         self._schedule = Schedule(self.config.estimator)  # the windows' starts, restarts and cross-fade
+        self._tol = 1e-9 * max(self.config.estimator.t_max, 1.0)  # s: times closer than this are equal
         self._age: list[float | None] = [None] * n_windows  # each window's age for its tables (None: not started)
         self._start = [0.0] * n_windows
+        self._age_keys: list[float | None] = [None] * n_windows  # round(age, 12): the tables' and plans' key
         self._offset = np.zeros((n_windows, n_runs))
         self._moments = np.zeros((n_windows, n_runs, 3, n))
         self._weights = np.zeros((n_windows, 3, n))  # the step's [A, B, H] per window (zero: not started)
         self._values = np.zeros((n_runs, 3, 3))  # what multiplies A, B, H in each of the three moments
         self._mu = np.empty((n_runs, self._tables.n_mu))  # a window's mu = [Y, V, z] with the model's m
         self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
-        self._run_x0: tuple[np.ndarray, np.ndarray] | None = None
+        nan = np.full(n_runs, np.nan)
+        # fields of a window's solution as the algebraic estimator's (ESTIMATE_FIELDS): int x, x, xdot (and the
+        # bias) blended in a hand-over; a window's own x(0) and start the dominant's; x(0) of the run frozen
+        # when window 0 first ends; int x carried into new windows
+        mixed = (0, 1, 2) + (() if self._i_bias is None else (8,))
+        self._handover = Handover(self._solution, mixed, (5, 6, 7), (3, 4), 0, (nan, nan))
+        self._x0 = self._handover.initial
         self._t_prev: float | None = None
         self._y_prev = self._u_prev = None
         self._next_refresh = -np.inf
@@ -389,16 +412,15 @@ class SelfTuningEstimator:
         """Take the sample y (m/s^2, NaN if dropped) read at t (s) under the force u (N); the estimate or None."""
         t = float(t)
         y, u = per_run(y, self.n_runs), per_run(u, self.n_runs)
-        check_force(u)
+        single = self.n_runs == 1
+        check_force(float(u[0]) if single else u)  # a run alone: a float, no numpy reduction
         read = np.isfinite(y)
-        all_read = bool(read.all())
+        all_read = bool(read[0] if single else read.all())
         if self._t_prev is None and not all_read:
             raise ValueError(FIRST_SAMPLE)
         check_time(t, self._t_prev)
-        cfg = self.config.estimator
-        tol = 1e-9 * max(cfg.t_max, 1.0)
-        refresh = t >= self._next_refresh - tol
-        ident = self.identifier.update(t, y, u, solve=refresh)
+        refresh = t >= self._next_refresh - self._tol
+        ident = self.identifier.take(t, y, u, read, all_read, refresh)  # the samples checked above
         if refresh:
             self._next_refresh = t + self.config.update_period
             self._adopt(ident)
@@ -415,32 +437,31 @@ class SelfTuningEstimator:
         self._advance(h, y, u)
         self._schedule.advance(t, None)
         self._t_prev, self._y_prev, self._u_prev = t, y, u
-        estimate = self._estimate()
-        if estimate is None or self._pending:
-            if estimate is None and self._last is not None:  # a blind spell starts: predict from its last estimate
+        fields = self._handover.estimate(self._schedule.supplied)  # the supplying windows' (:mod:`.handover`)
+        if fields is None or self._pending:
+            if fields is None and self._last is not None:  # a blind spell starts: predict from its last estimate
                 self._anchor = (t_prev, self._last)
             if self._record(t, h, y, u):
-                estimate = self._estimate()  # from the mended moments
+                fields = self._handover.estimate(self._schedule.supplied)  # from the mended moments
         elif self._kept:
             for repair in self._repairs:
                 repair.clear()
             self._kept = False
-        self._last = estimate
-        i = self._i
-        for j, restart in self._schedule.due:  # restarts at t_max and the staggered first starts
-            if restart:
-                gamma = self._solve(j)
-                if j == 0 and self._run_x0 is None:
-                    self._run_x0 = (gamma[:, i["x0"]].copy(), gamma[:, i["xdot0"]].copy())
-                self._begin(j, t, self._offset[j] + gamma[:, i["x_int"]])
-            else:
-                self._begin(j, t, estimate.x_int if estimate is not None else np.zeros(self.n_runs))
-            self._schedule.open(j, t)
+        self._last = estimate = None if fields is None else self._as_estimate(fields)
+        due = self._schedule.due
+        if due:  # restarts at t_max and the staggered first starts
+            self._handover.start(due, t, fields, np.zeros(self.n_runs), self._open)
         return estimate
+
+    def _open(self, j: int, t: float, offset: np.ndarray) -> None:
+        """Start window j at t, its x_int offset given, in the schedule too (:meth:`.handover.Handover.start`)."""
+        self._begin(j, t, offset)
+        self._schedule.open(j, t)
 
     def _begin(self, j: int, t: float, offset: np.ndarray) -> None:
         """Start window j at t (empty moments), its x_int offset given."""
         self._age[j], self._start[j] = 0.0, t
+        self._age_keys[j] = 0.0  # round(0.0, 12)
         self._offset[j] = offset
         self._moments[j] = 0.0
         self._plans[j] = None
@@ -513,29 +534,44 @@ class SelfTuningEstimator:
     def _advance(self, h: float, y: np.ndarray, u: np.ndarray) -> None:
         """Every started window's moments over the interval of h s that ends at this sample: one product."""
         self._tables.interval(h)
+        keys = self._age_keys
         for j, s in enumerate(self._age):
             if s is not None:
-                self._weights[j] = self._tables.step(s)
-                self._age[j] = s + h
-        V = self._values  # rows: Ys, Ju, Uu; columns: the factors of A, B, H
-        V[:, 0, 0], V[:, 0, 1] = self._y_prev, y
-        V[:, 1, 0], V[:, 1, 1], V[:, 1, 2] = -self._u_prev, -u, u
-        V[:, 2, 2] = u
+                self._weights[j] = self._tables.step(s, keys[j])
+                self._age[j] = s = s + h
+                keys[j] = round(s, 12)  # the key of the tables at the new age, made once
+        # rows: Ys, Ju, Uu; columns: the factors of A, B, H
+        if self.n_runs == 1:  # one array of its numbers
+            yp, up, yv, uv = float(self._y_prev[0]), float(self._u_prev[0]), float(y[0]), float(u[0])
+            V = np.array([[[yp, yv, 0.0], [-up, -uv, uv], [0.0, 0.0, uv]]])
+        else:
+            V = self._values
+            V[:, 0, 0], V[:, 0, 1] = self._y_prev, y
+            V[:, 1, 0], V[:, 1, 1], V[:, 1, 2] = -self._u_prev, -u, u
+            V[:, 2, 2] = u
         # einsum, not matmul: the same bits for any batch size
         self._moments += np.einsum("rkp,wpj->wrkj", V, self._weights)
 
     def _solve(self, j: int) -> np.ndarray:
         """gamma (n_runs, n_eq) of window j with each run's model in use: one product with its plan."""
-        key = round(self._age[j], 12)
+        key = self._age_keys[j]
         plan = self._plans[j]
         if plan is None or key not in plan[0]:
             plan = self._plans[j] = self._plan(self._age[j])
         tables, m2, M = self._tables, self._m2, self._moments[j]
         ny, nv, mu = tables.ny, tables.nv, self._mu
-        np.add(M[:, 0, :ny], M[:, 1, :ny] / m2, out=mu[:, :ny])
-        np.divide(M[:, 2, :nv], m2, out=mu[:, ny : ny + nv])
-        if tables.uses_z:
-            mu[:, ny + nv] = self._y_prev - self._u_prev / self.mass
+        if self.n_runs == 1:  # mu of one run from its numbers: the same operations on floats (:mod:`.runs`)
+            m = float(self.mass[0])
+            Ys, Ju, Uu = M[0].tolist()
+            mu = [a + b / m for a, b in zip(Ys[:ny], Ju[:ny], strict=True)] + [v / m for v in Uu[:nv]]
+            if tables.uses_z:
+                mu.append(float(self._y_prev[0]) - float(self._u_prev[0]) / m)
+            mu = np.array([mu])
+        else:
+            np.add(M[:, 0, :ny], M[:, 1, :ny] / m2, out=mu[:, :ny])
+            np.divide(M[:, 2, :nv], m2, out=mu[:, ny : ny + nv])
+            if tables.uses_z:
+                mu[:, ny + nv] = self._y_prev - self._u_prev / self.mass
         return np.einsum("rij,rj->ri", plan[1][:, plan[0][key]], mu)
 
     def _plan(self, s: float) -> tuple[dict[float, int], np.ndarray]:
@@ -553,10 +589,11 @@ class SelfTuningEstimator:
         steps = int(np.ceil((self._next_refresh - self._t_prev) / h - 1e-6)) if np.isfinite(self._next_refresh) else 1
         count = max(1, min(steps, tables.block, PLAN_AGES))
         ages = (s + h * np.arange(count)).tolist()
-        pieces = [tables.augmented(a) for a in ages]
-        base = np.stack([p[0] for p in pieces])  # (ages, n_eq, n_eq + n_mu)
-        by_a = None if pieces[0][1] is None else np.stack([p[1] for p in pieces])
-        by_b = None if pieces[0][2] is None else np.stack([p[2] for p in pieces])
+        keys = [round(a, 12) for a in ages]
+        pieces = tables.stacked(ages, keys)  # (ages, 3, n_eq, n_eq + n_mu)
+        base = pieces[:, 0]
+        by_a = pieces[:, 1] if tables.uses[0] else None
+        by_b = pieces[:, 2] if tables.uses[1] else None
         ne = tables.n_eq
         G = np.empty((self.n_runs, count, ne, base.shape[-1] - ne))  # (runs, ages, n_eq, n_mu)
         for lo in range(0, self.n_runs, PLAN_RUNS):
@@ -568,46 +605,35 @@ class SelfTuningEstimator:
                 A = A + self._b4[runs] * by_b
             A = np.broadcast_to(A, (runs.stop - runs.start, *A.shape[-3:]))
             G[runs] = np.linalg.solve(A[..., :ne], A[..., ne:])
-        return {round(a, 12): k for k, a in enumerate(ages)}, G
+        return dict(zip(keys, range(count), strict=True)), G
 
-    def _estimate(self) -> SelfTuningEstimate | None:
-        """The supplying window's estimate, cross-faded into the next oldest (:class:`.schedule.Schedule`)."""
-        supply, i = self._schedule.supplied, self._i
-        if supply is None:
-            return None
-        oldest, nxt, weight = supply
-        old = self._solve(oldest)
-        if self._run_x0 is not None:
-            x0, v0 = self._run_x0
-        elif oldest == 0:
-            x0, v0 = old[:, i["x0"]], old[:, i["xdot0"]]
-        else:
-            x0 = v0 = np.full(self.n_runs, np.nan)
-        columns = [i["x"], i["xdot"]] + ([] if self._i_bias is None else [self._i_bias])
-        x_int = self._offset[oldest] + old[:, i["x_int"]]
-        values = [old[:, c] for c in columns]
-        dominant, gamma = oldest, old
-        if weight != 1.0:
-            new = self._solve(nxt)
-            x_int = weight * x_int + (1 - weight) * (self._offset[nxt] + new[:, i["x_int"]])
-            values = [weight * v + (1 - weight) * new[:, c] for v, c in zip(values, columns, strict=True)]
-            if weight < 0.5:
-                dominant, gamma = nxt, new
+    def _as_estimate(self, fields: tuple) -> SelfTuningEstimate:
+        """The estimate of the fields of :meth:`_solution` (blended), with the model in use."""
+        x_int, x, xdot, x0, v0, wx0, wv0, start, bias = fields
         return SelfTuningEstimate(
             x_int=x_int,
-            x=values[0],
-            xdot=values[1],
+            x=x,
+            xdot=xdot,
             x0=x0,
             xdot0=v0,
-            window_x0=gamma[:, i["x0"]],
-            window_xdot0=gamma[:, i["xdot0"]],
-            window_start=self._start[dominant],
-            bias=None if self._i_bias is None else values[2],
+            window_x0=wx0,
+            window_xdot0=wv0,
+            window_start=start,
+            bias=bias,
             mass=self.mass,
             damping=self.damping,
             stiffness=self.stiffness,
             identified=self.identified,
         )
+
+    def _solution(self, j: int) -> tuple:
+        """The fields of window j's estimate alone, in the order of ESTIMATE_FIELDS (bias None without one)."""
+        gamma = self._solve(j)
+        c_int, c_x, c_v, c_x0, c_v0 = self._columns
+        wx0, wv0 = gamma[:, c_x0], gamma[:, c_v0]
+        x0, v0 = self._x0.of(j, (wx0, wv0))
+        bias = None if self._i_bias is None else gamma[:, self._i_bias]
+        return self._offset[j] + gamma[:, c_int], gamma[:, c_x], gamma[:, c_v], x0, v0, wx0, wv0, self._start[j], bias
 
 
 def _local_weights(h: float, n: int) -> np.ndarray:
