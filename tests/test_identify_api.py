@@ -135,3 +135,10 @@ def test_a_heavy_plant_is_not_an_overflow():
     t = np.arange(2000) * 1e-3
     result = ab.estimate(t, -0.4 * np.cos(2 * t), np.ones_like(t), mass=1e300, damping=2.0, stiffness=4.0)
     assert np.isfinite(result.x[t >= 0.05]).all()
+
+
+def test_identify_refuses_an_overflow_in_one_error():
+    t = np.arange(3001) * 1e-3
+    with np.errstate(all="raise"):  # no numpy warning is how it is told
+        with pytest.raises(ValueError, match=r"overflowed double precision.*\|acceleration\| up to 1e\+200"):
+            ab.identify(t, np.cos(t) * 1e200, np.sin(3 * t) * 1e200)

@@ -132,3 +132,37 @@ def test_meaningless_estimates_are_refused_not_written(tmp_path, capsys, plant, 
     # the conditioning check may warn first (k = 1e308 is also nearly unobservable); the error is the last line
     assert code == 2 and message in err[-1] and all("Traceback" not in line for line in err), err
     assert not out.exists()
+
+
+def test_cr_only_lines_are_rows(tmp_path):
+    path = tmp_path / "cr.csv"
+    lines = ["t,acceleration,force"] + [f"{k * 1e-3!r},0.1,0" for k in range(200)]
+    path.write_bytes("\r".join(lines).encode() + b"\r")  # old Mac line endings
+    assert read_log(path).t.size == 200
+
+
+def test_a_damaged_compressed_npz_is_one_line(tmp_path):
+    t = np.arange(2000) * 1e-3
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, t=t, acceleration=np.cos(t), force=np.zeros_like(t))
+    data = bytearray(buffer.getvalue())
+    data[200:220] = bytes(20)  # inside the first member's deflated stream
+    (tmp_path / "bad.npz").write_bytes(bytes(data))
+    with pytest.raises(LogError, match="nor a readable NPZ file: Error -3 while decompressing"):
+        read_log(tmp_path / "bad.npz")
+
+
+def test_an_ignored_npz_member_is_not_loaded_and_item_sizes_count(tmp_path):
+    t = np.arange(200) * 1e-3
+    big = {"t": t, "acceleration": np.cos(t), "force": np.zeros_like(t), "junk": np.zeros(300, dtype="S1000000")}
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **big)  # 300 MB declared, a few kB stored
+    (tmp_path / "junk.npz").write_bytes(buffer.getvalue())
+    log = read_log(tmp_path / "junk.npz", max_bytes=logdata.LOG_FIXED_BYTES + 5 * 2**20)
+    assert log.ignored == ("junk",) and log.t.size == 200
+    budget = int(10.1 * 2**30)  # between the cost of 1e7 float64 rows (9.96 GiB) and of complex128 (10.2 GiB)
+    for dtype, message in (("<c16", "need about 10.2 GiB"), ("<f8", "nor a readable NPZ file")):
+        path = tmp_path / f"wide{dtype[1:]}.npz"  # headers only: the data is missing
+        zip_with(path, {f"{c}.npy": npy_header((10**7,), dtype) for c in ("t", "acceleration", "force")})
+        with pytest.raises(LogError, match=message):
+            read_log(path, max_bytes=budget)

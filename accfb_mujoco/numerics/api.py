@@ -694,12 +694,24 @@ def identify(t, acceleration, force, *, config: IdentifierConfig | None = None) 
     else:
         groups = [np.array([r]) for r in range(runs[0])]
     parts = []
-    for rows in groups:
-        ident = Identifier(config, n_runs=len(rows))
-        times, last = t2[rows[0]], runs[1] - 1
-        for k in range(runs[1]):
-            found = ident.update(times[k], a2[rows, k], held[rows, k], solve=k == last)
-        parts.append((rows, found))
+    scale = (
+        f"|acceleration| up to {np.nanmax(np.abs(a2)):.3g} m/s^2, |force| up to {np.max(np.abs(f2)):.3g} N, "
+        f"t up to {np.max(np.abs(t2)):.3g} s"
+    )
+    with np.errstate(all="ignore"):  # an overflow is one error below, not a flood of numpy's warnings
+        for rows in groups:
+            ident = Identifier(config, n_runs=len(rows))
+            times, last = t2[rows[0]], runs[1] - 1
+            try:
+                for k in range(runs[1]):
+                    found = ident.update(times[k], a2[rows, k], held[rows, k], solve=k == last)
+            except np.linalg.LinAlgError:
+                raise ValueError(
+                    f"the identification overflowed double precision: the samples ({scale}) are beyond its range"
+                ) from None
+            if np.isinf(np.concatenate([found.mass, found.damping, found.stiffness])).any():
+                raise ValueError(f"the identified m, c or k is infinite: the samples ({scale}) are beyond its range")
+            parts.append((rows, found))
     order = np.concatenate([rows for rows, _ in parts])
     merged = {}
     for item in dataclasses.fields(Identification):

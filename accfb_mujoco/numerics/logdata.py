@@ -32,6 +32,7 @@ import os
 import re
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -166,7 +167,7 @@ def read_log(
     scheme = _Scheme(sensors, tuple(joints))
     if raw.startswith(_ZIP_MAGIC):
         return _read_npz(path, raw, limit, scheme)
-    if limit is not None and (need := csv_bytes(len(raw), raw.count(b"\n") + 1)) > limit:
+    if limit is not None and (need := csv_bytes(len(raw), max(raw.count(b"\n"), raw.count(b"\r")) + 1)) > limit:
         raise LogError(
             f"{path}: a CSV log of {_human(len(raw))} needs about {_human(need)} of memory to read and estimate, "
             f"over the budget of {_human(limit)}; split the log, or raise --memory-budget GIB if the memory is there"
@@ -244,7 +245,13 @@ def _read_bounded(path: Path, f, limit: int | None) -> bytes:
         size = os.fstat(f.fileno()).st_size if os.path.isfile(path) else None
     except OSError:
         size = None
-    if size is not None and cap is not None and size > cap and not _is_zip_file(f):
+    zipped = size is not None and cap is not None and _is_zip_file(f)
+    if zipped and size + LOG_FIXED_BYTES > limit:  # an NPZ is read whole before its headers are checked
+        raise LogError(
+            f"{path}: an NPZ log of {_human(size)} does not fit the memory budget of {_human(limit)}; "
+            "split the log, or raise --memory-budget GIB if the memory is there"
+        )
+    if size is not None and cap is not None and size > cap and not zipped:
         raise LogError(
             f"{path}: a log of {_human(size)} needs more memory to read and estimate than the budget of "
             f"{_human(limit)}; split the log, or raise --memory-budget GIB if the memory is there"
@@ -348,7 +355,7 @@ def _parse_csv(path: Path, text: str, scheme: _Scheme) -> Log:
         raise scheme.missing(f"{path} line {header_line}", missing, header, "column")
     wanted = [c for c in required + truth if c in seen]
     col = {c: header.index(c) for c in wanted}
-    capacity = text.count("\n") + 1  # at least the number of data rows
+    capacity = text.count("\n") + text.count("\r") + 1  # at least the number of data rows (CR-only lines too)
     values = {c: np.empty(capacity) for c in wanted}
     line_numbers = np.empty(capacity, dtype=np.int64)
     may_be_empty = {c for c in wanted if c.partition(":")[0] in _MAY_BE_EMPTY}  # a dropped sample, or no truth
@@ -396,29 +403,30 @@ _MAY_BE_EMPTY = ("acceleration", "position", "velocity")
 def _read_npz(path: Path, raw: bytes, limit: int | None = None, scheme: _Scheme = _Scheme()) -> Log:
     try:
         declared = _npz_declared(raw)
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as exc:
+    except (zipfile.BadZipFile, zlib.error, NotImplementedError, OSError, ValueError, EOFError, KeyError) as exc:
         raise LogError(f"{path} is neither a CSV file nor a readable NPZ file: {exc}") from None
     for name, (_, dtype) in declared.items():
         if dtype is None:
             raise LogError(f"{path}: member {name!r} is not a numpy array (.npy): an NPZ log holds arrays only")
-    rows = max((math.prod(shape) for shape, _ in declared.values()), default=0)
-    need = len(raw) + sum(8 * math.prod(shape) for shape, _ in declared.values()) + LOG_BYTES_PER_ROW * rows
-    need += LOG_FIXED_BYTES
+    wanted = [c for c in scheme.required + scheme.truth if c in declared]
+    # only the wanted members are loaded: each as declared (its own item size) and as float64
+    rows = max((math.prod(declared[c][0]) for c in wanted), default=0)
+    arrays_bytes = sum((declared[c][1].itemsize + 8) * math.prod(declared[c][0]) for c in wanted)
+    need = len(raw) + arrays_bytes + LOG_BYTES_PER_ROW * rows + LOG_FIXED_BYTES
     if limit is not None and need > limit:
-        sizes = ", ".join(f"{name} {shape}" for name, (shape, _) in declared.items())
+        sizes = ", ".join(f"{name} {declared[name][0]}" for name in wanted)
         raise LogError(
             f"{path}: its arrays ({sizes}) need about {_human(need)} of memory to read and estimate, over the "
             f"budget of {_human(limit)}; split the log, or raise --memory-budget GIB if the memory is there"
         )
     try:
         with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
-            arrays = {name: npz[name] for name in npz.files}
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+            arrays = {name: npz[name] for name in npz.files if name in wanted}
+    except (zipfile.BadZipFile, zlib.error, NotImplementedError, OSError, ValueError, EOFError) as exc:
         raise LogError(f"{path} is neither a CSV file nor a readable NPZ file: {exc}") from None
     missing = [c for c in scheme.required if c not in arrays]
     if missing:
-        raise scheme.missing(str(path), missing, list(arrays), "array")
-    wanted = [c for c in scheme.required + scheme.truth if c in arrays]
+        raise scheme.missing(str(path), missing, list(declared), "array")
     values = {}
     for c in wanted:
         a = arrays[c]
@@ -442,7 +450,7 @@ def _read_npz(path: Path, raw: bytes, limit: int | None = None, scheme: _Scheme 
     def where(column: str, index: tuple) -> str:
         return f"{path} array {column!r}, row {int(index[-1])}"
 
-    return _checked(path, values, where, tuple(n for n in arrays if n not in wanted), scheme)
+    return _checked(path, values, where, tuple(n for n in declared if n not in wanted), scheme)
 
 
 def _npz_declared(raw: bytes) -> dict[str, tuple[tuple[int, ...], np.dtype | None]]:

@@ -12,17 +12,23 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import threading
 
 import mujoco
 
-_state = {"prog": "mujoco", "count": 0, "installed": False, "held": None}
+_state = {"prog": "mujoco", "count": 0, "installed": False}
+_local = threading.local()  # each thread's held warnings (a Dask worker runs tasks on several threads)
+
+
+def _held() -> list | None:
+    return getattr(_local, "held", None)
 
 
 def _show(message: str) -> None:
     _state["count"] += 1
     text = " ".join(str(message).split())  # one line, whatever MuJoCo sent
-    if _state["held"] is not None:
-        _state["held"].append(text)
+    if _held() is not None:
+        _held().append(text)
         return
     print(f"{_state['prog']}: MuJoCo warning: {text}", file=sys.stderr, flush=True)
 
@@ -33,14 +39,16 @@ def held():
 
     A model that is refused gets one error line; MuJoCo's remarks while compiling it would only
     repeat it (for example "XML contains a 'NaN'" before the check that names the bad value).
+    Each thread holds its own (MuJoCo calls the hook on the thread that compiles).
     """
-    outer, _state["held"] = _state["held"], []
+    outer = _held()
+    _local.held = []
     try:
         yield
     except BaseException:
-        _state["held"] = outer
+        _local.held = outer
         raise
-    texts, _state["held"] = _state["held"], outer
+    texts, _local.held = _local.held, outer
     for text in texts:
         if outer is not None:
             outer.append(text)

@@ -22,7 +22,6 @@ from __future__ import annotations
 import functools
 import os
 import stat
-import xml.etree.ElementTree as ET
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -704,30 +703,48 @@ def check_model_files(path: str, _seen: frozenset = frozenset()) -> None:
     if real in _seen:
         raise ModelError(f"{path}: an <include> includes itself, directly or through other files")
     _seen = _seen | {real}
-    try:
-        with open(path, "rb") as f:
-            root = ET.fromstring(f.read())  # one feed: ET.parse's 64 kB feeds are quadratic on one huge token
-    except (ET.ParseError, OSError, ValueError):
+    elements = _elements(path)
+    if elements is None:
         return  # MuJoCo's parser gives the clearer message
     folder = os.path.dirname(path)
-    compiler = root.find("compiler")
     dirs = [folder]
-    if compiler is not None:
-        for attr in ("assetdir", "meshdir", "texturedir"):
-            if compiler.get(attr):
-                dirs.append(os.path.join(folder, compiler.get(attr)))
-    for element in root.iter():
-        for attr, value in element.attrib.items():
+    for tag, attrib in elements:
+        if tag == "compiler":
+            for attr in ("assetdir", "meshdir", "texturedir"):
+                if attrib.get(attr):
+                    dirs.append(os.path.join(folder, attrib[attr]))
+    for tag, attrib in elements:
+        for attr, value in attrib.items():
             if not attr.startswith("file") or not value:
                 continue
-            places = [folder] if element.tag == "include" else dirs
+            places = [folder] if tag == "include" else dirs
             for place in places:
                 candidate = os.path.join(place, value)
                 if os.path.lexists(candidate):
-                    _check_file(candidate, f"{path}: the file of <{element.tag} {attr}>")
-                    if element.tag == "include":
+                    _check_file(candidate, f"{path}: the file of <{tag} {attr}>")
+                    if tag == "include":
                         check_model_files(candidate, _seen)
                     break
+
+
+def _elements(path: str) -> list[tuple[str, dict]] | None:
+    """Every element's (tag, attributes) of an XML file, in document order; None if it is not XML.
+
+    Only the start tags are kept, from one feed of the whole file to expat: no tree, no text, no
+    comments. ElementTree's parse was quadratic in the file's comments (a 100 MB file of short
+    comments ran for minutes; MuJoCo compiles it in half a second).
+    """
+    from xml.parsers import expat
+
+    out: list[tuple[str, dict]] = []
+    parser = expat.ParserCreate()
+    parser.StartElementHandler = lambda tag, attrib: out.append((tag, attrib))
+    try:
+        with open(path, "rb") as f:
+            parser.Parse(f.read(), True)
+    except (expat.ExpatError, OSError, ValueError):
+        return None
+    return out
 
 
 def _check_file(path: str, what: str) -> None:
@@ -799,8 +816,18 @@ def _spec(path: str) -> mujoco.MjSpec:
     """
     if path.lower().endswith(".xml"):
         return mujoco.MjSpec.from_file(path)
-    with open(path, encoding="utf-8") as f:
-        spec = mujoco.MjSpec.from_string(f.read())
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except UnicodeDecodeError:
+        raise ModelError(f"{path}: the model file is not UTF-8 text, which MuJoCo's MJCF parser needs") from None
+    if any(tag == "include" for tag, _ in _elements(path) or ()):
+        # from_string would resolve the include from the current folder, not the model's
+        raise ModelError(
+            f"{path}: a model that <include>s other files must be named .xml for batched runs "
+            "(MuJoCo finds its includes only then); rename it"
+        )
+    spec = mujoco.MjSpec.from_string(text)
     spec.modelfiledir = os.path.dirname(os.path.abspath(path))
     return spec
 
