@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import socket
 import subprocess
@@ -101,3 +102,26 @@ def test_sigterm_stops_the_wait_for_a_silent_scheduler(tmp_path, silent):
         child.kill()
     assert child.returncode == 128 + signal.SIGTERM, err
     assert "Traceback" not in err and "stopped by SIGTERM" in err, err
+
+
+def test_a_stopped_worker_does_not_hold_its_tasks_for_ever(monkeypatch):
+    """kill -STOP one of two local workers: the scheduler drops it after the worker TTL (60 s in use,
+    2 s here) and its tasks run on the other; every result comes back."""
+    import os
+
+    from accfb_mujoco.sweeps import engine
+
+    monkeypatch.setitem(engine.HOUSEKEEPING, "distributed.scheduler.worker-ttl", "2s")
+    with engine.open_engine("local", 2) as eng:
+        pids = sorted(eng.worker_pids().values())
+        os.kill(pids[0], signal.SIGSTOP)
+        results: dict = {}
+        collect = threading.Thread(target=lambda: results.update(eng.unordered(abs, [(-k,) for k in range(12)])))
+        try:
+            collect.start()
+            collect.join(timeout=120)  # without the TTL this waits for ever (a bound, not a speed)
+            assert not collect.is_alive(), "the stopped worker's tasks were never rerun"
+        finally:
+            with contextlib.suppress(ProcessLookupError):  # its nanny may have replaced it by then
+                os.kill(pids[0], signal.SIGCONT)
+    assert results == {k: k for k in range(12)}
