@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import warnings
 from dataclasses import dataclass, field
 
@@ -57,6 +58,7 @@ class Recording:
 def _reader(path: str | os.PathLike) -> RrdReader:
     if not os.path.isfile(path):
         raise RecordingError(f"{path}: no such file")
+    _check_payloads(path)
     try:
         with warnings.catch_warnings():
             # Rerun only warns of a file without a footer (cut short, or files joined): refuse it
@@ -67,6 +69,293 @@ def _reader(path: str | os.PathLike) -> RrdReader:
         raise RecordingError(
             f"{path}: not a complete Rerun recording (truncated, joined from several files, or another format): {text}"
         ) from None
+
+
+# The .rrd framing (Rerun 0.41): a 12-byte file header ("RRF2", version, options), then messages,
+# each a header of two little-endian u64 (kind, length) and a protobuf body; kind 0 ends the
+# stream (a footer with its own CRC follows). An ArrowMsg (kind 2) holds compression (field 2:
+# 1 none, 2 LZ4 block), the uncompressed size (3) and an Arrow IPC stream (5).
+_FILE_HEADER = 12
+_ARROW_MSG = 2
+_END = 0
+_LZ4 = 2
+_LZ4_MAX_RATIO = 255  # an LZ4 block never expands data more than this
+
+
+def _check_payloads(path) -> None:
+    """Refuse, as a RecordingError, a file whose Arrow payloads do not decode and validate.
+
+    Rerun decodes payloads on a thread of its own, where a damaged one (a flipped bit that makes
+    a buffer's declared offset exceed its data) panics and aborts the whole process instead of
+    raising; pyarrow checks every buffer against its data and raises. Only the framing is read
+    here: a file cut short, or one that is not an .rrd file, is left to Rerun's reader to name.
+    """
+    with open(path, "rb") as f:
+        raw = f.read()
+    if raw[:4] != b"RRF2":
+        return
+    offset = _FILE_HEADER
+    while offset + 16 <= len(raw):
+        kind, length = struct.unpack_from("<QQ", raw, offset)
+        offset += 16
+        if kind == _END or offset + length > len(raw):
+            return
+        if kind == _ARROW_MSG:
+            try:
+                _check_arrow_msg(memoryview(raw)[offset : offset + length])
+            except (ValueError, IndexError, OSError, struct.error, pa.ArrowException) as exc:
+                text = " ".join(str(exc).split())
+                where = f"the Arrow message at byte {offset - 16}"
+                raise RecordingError(f"{path}: a damaged Rerun recording: {where} does not decode: {text}") from None
+        offset += length
+
+
+def _varint(body: memoryview, i: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        byte = body[i]
+        i += 1
+        value |= (byte & 0x7F) << shift
+        shift += 7
+        if byte < 0x80:
+            return value, i
+        if shift > 63:
+            raise ValueError("a protobuf varint longer than 64 bits")
+
+
+def _check_arrow_msg(body: memoryview) -> None:
+    fields: dict[int, object] = {}
+    i = 0
+    while i < len(body):
+        key, i = _varint(body, i)
+        number, wire = key >> 3, key & 7
+        if wire == 0:
+            fields[number], i = _varint(body, i)
+        elif wire == 2:
+            size, i = _varint(body, i)
+            if i + size > len(body):
+                raise ValueError(f"field {number} declares {size} bytes, past the end of its message")
+            fields[number], i = body[i : i + size], i + size
+        else:
+            raise ValueError(f"protobuf wire type {wire} is not one Rerun writes")
+    payload = fields.get(5)
+    if not isinstance(payload, memoryview):
+        raise ValueError("no payload")
+    data: object = payload
+    if fields.get(2) == _LZ4:
+        size = fields.get(3)
+        if not isinstance(size, int) or size > _LZ4_MAX_RATIO * len(payload) + 64:
+            raise ValueError(f"an uncompressed size of {size} bytes from {len(payload)} compressed")
+        data = pa.Codec("lz4_raw").decompress(payload, decompressed_size=size)
+    _check_ipc(pa.py_buffer(data))
+
+
+def _check_ipc(data: pa.Buffer) -> None:
+    """Every message's buffers inside its body, every name free of NUL, every batch valid.
+
+    pyarrow skips what Arrow's Rust reader does not (a validity buffer where no value is null),
+    and Rust's export of a schema to Python panics on a name with a NUL in it: both are checked
+    here from the bytes.
+    """
+    source = pa.BufferReader(data)
+    schema = None
+    while True:
+        start = source.tell()
+        try:
+            message = pa.ipc.read_message(source)
+        except EOFError:  # the end-of-stream marker, or the end of the bytes
+            break
+        if message.type == "schema":
+            _check_schema_types(data, start)
+            schema = pa.ipc.read_schema(message)
+        if message.type == "record batch":
+            buffers = _ipc_buffers(data, start)
+            if schema is not None:
+                _check_widths(schema, buffers)
+            for offset, length in buffers:
+                if offset < 0 or length < 0 or offset + length > message.body.size:
+                    raise ValueError(
+                        f"a buffer of {length} bytes at {offset} lies outside its message's {message.body.size} bytes"
+                    )
+                if length and offset % 8:  # Arrow aligns buffers to 8 bytes; Rust's reader asserts it
+                    raise ValueError(f"a buffer of {length} bytes at {offset}, not aligned to 8 bytes")
+    with pa.ipc.open_stream(data) as stream:
+        _check_names(stream.schema)
+        for batch in stream:
+            batch.validate(full=True)
+
+
+class _Flat:
+    """Just enough of a flatbuffer reader for an Arrow IPC message's metadata (Arrow's Message.fbs, Schema.fbs).
+
+    Positions are byte offsets into the metadata; struct.error (a ValueError here: see the caller)
+    or IndexError for one that points outside it.
+    """
+
+    def __init__(self, data: pa.Buffer, start: int) -> None:
+        raw = memoryview(data)
+        continuation, size = struct.unpack_from("<Ii", raw, start)
+        self.meta = (
+            raw[start + 8 : start + 8 + size]
+            if continuation == 0xFFFFFFFF
+            else raw[start + 4 : start + 4 + continuation]
+        )
+        self.message = self.table(0)
+
+    def table(self, at: int) -> int:
+        """The table (or vector) that the offset stored at ``at`` points to."""
+        return at + struct.unpack_from("<I", self.meta, at)[0]
+
+    def field(self, t: int, index: int) -> int | None:
+        """Where field ``index`` of table ``t`` is stored, or None if absent (its default)."""
+        vtable = t - struct.unpack_from("<i", self.meta, t)[0]
+        vsize = struct.unpack_from("<H", self.meta, vtable)[0]
+        if 4 + 2 * index + 2 > vsize:
+            return None
+        rel = struct.unpack_from("<H", self.meta, vtable + 4 + 2 * index)[0]
+        return t + rel if rel else None
+
+    def scalar(self, t: int, index: int, fmt: str, default: int) -> int:
+        at = self.field(t, index)
+        return default if at is None else struct.unpack_from("<" + fmt, self.meta, at)[0]
+
+    def vector(self, t: int, index: int, size: int) -> tuple[int, int]:
+        """(first element's position, count) of a vector field of ``size``-byte elements; (0, 0) if absent."""
+        at = self.field(t, index)
+        if at is None:
+            return 0, 0
+        v = self.table(at)
+        count = struct.unpack_from("<I", self.meta, v)[0]
+        if v + 4 + size * count > len(self.meta):
+            raise ValueError(f"a vector of {count} elements declared past the end of the message's metadata")
+        return v + 4, count
+
+    def header(self) -> int | None:
+        """The message's header table (field 2 of Message: a Schema or a RecordBatch)."""
+        at = self.field(self.message, 2)
+        return None if at is None else self.table(at)
+
+
+def _ipc_buffers(data: pa.Buffer, start: int) -> list[tuple[int, int]]:
+    """The (offset, length) of every buffer that the record batch message at ``start`` declares.
+
+    A RecordBatch table's field 2 is a vector of Buffer structs (two little-endian int64).
+    """
+    flat = _Flat(data, start)
+    batch = flat.header()
+    if batch is None:
+        return []
+    first, count = flat.vector(batch, 2, 16)
+    return [struct.unpack_from("<qq", flat.meta, first + 16 * i) for i in range(count)]
+
+
+# Schema.fbs's Type union: what Arrow's Rust reader panics on rather than refuses, checked before it
+# reads a schema: an unknown type, a type without its table, a list without its child, and enum
+# values outside their range. (type number: (field index, format, default, allowed values))
+_TYPES = 26  # Null = 1 ... LargeListView = 26
+_LISTS = {12, 16, 17, 21, 25, 26}  # List, FixedSizeList, Map, LargeList, ListView, LargeListView: one child
+_ENUMS = {
+    2: [(0, "i", 0, {8, 16, 32, 64})],  # Int.bitWidth
+    3: [(0, "h", 0, {0, 1, 2})],  # FloatingPoint.precision: HALF, SINGLE, DOUBLE
+    7: [(2, "i", 128, {32, 64, 128, 256})],  # Decimal.bitWidth
+    8: [(0, "h", 1, {0, 1})],  # Date.unit: DAY, MILLISECOND
+    10: [(0, "h", 0, {0, 1, 2, 3})],  # Timestamp.unit
+    11: [(0, "h", 0, {0, 1, 2})],  # Interval.unit
+    14: [(0, "h", 0, {0, 1})],  # Union.mode
+    18: [(0, "h", 1, {0, 1, 2, 3})],  # Duration.unit
+}
+_TIME = {(0, 32), (1, 32), (2, 64), (3, 64)}  # Time (9): (unit, bitWidth) pairs that exist
+
+
+def _check_schema_types(data: pa.Buffer, start: int) -> None:
+    """Refuse a schema message whose field types Arrow's Rust reader cannot convert (see _TYPES)."""
+    flat = _Flat(data, start)
+    schema = flat.header()
+    if schema is None:
+        raise ValueError("a schema message without its schema")
+
+    def fields(t: int, index: int, depth: int) -> None:
+        if depth > 64:
+            raise ValueError("fields nested more than 64 deep")
+        first, count = flat.vector(t, index, 4)
+        for i in range(count):
+            check(flat.table(first + 4 * i), depth)
+
+    def check(f: int, depth: int) -> None:
+        kind = flat.scalar(f, 2, "B", 0)
+        at = flat.field(f, 3)
+        if not 1 <= kind <= _TYPES or at is None:
+            raise ValueError(f"a field of type {kind}, which Arrow does not define, or without its parameters")
+        t = flat.table(at)
+        for index, fmt, default, allowed in _ENUMS.get(kind, ()):
+            if (value := flat.scalar(t, index, fmt, default)) not in allowed:
+                raise ValueError(f"a field of Arrow type {kind} with parameter {value}, not one of {sorted(allowed)}")
+        if kind == 9 and (flat.scalar(t, 0, "h", 1), flat.scalar(t, 1, "i", 32)) not in _TIME:
+            raise ValueError("a time field whose unit and bit width do not go together")
+        if kind in _LISTS and flat.vector(f, 5, 4)[1] != 1:
+            raise ValueError(f"a list field of Arrow type {kind} without exactly one child")
+        fields(f, 5, depth + 1)
+
+    fields(schema, 1, 0)
+
+
+def _check_widths(schema: pa.Schema, buffers: list[tuple[int, int]]) -> None:
+    """Every buffer of fixed-width values (offsets, numbers) a whole number of values long.
+
+    Rust's reader asserts it (pyarrow only needs enough bytes). The buffers follow the schema
+    depth first: a validity bitmap per field, then the type's own (Arrow's columnar format). A
+    type not listed here ends the check, rather than guess its layout.
+    """
+    widths: list[int | None] = []  # per buffer: its value width in bytes, None for bits or bytes
+
+    def walk(t: pa.DataType) -> bool:
+        widths.append(None)  # validity
+        if pa.types.is_struct(t):
+            return all(walk(t.field(i).type) for i in range(t.num_fields))
+        if pa.types.is_list(t) or pa.types.is_large_list(t):
+            widths.append(4 if pa.types.is_list(t) else 8)
+            return walk(t.value_type)
+        if pa.types.is_fixed_size_list(t):
+            return walk(t.value_type)
+        if pa.types.is_string(t) or pa.types.is_binary(t):
+            widths.extend([4, None])
+            return True
+        if pa.types.is_large_string(t) or pa.types.is_large_binary(t):
+            widths.extend([8, None])
+            return True
+        if pa.types.is_boolean(t):
+            widths.append(None)
+            return True
+        if pa.types.is_fixed_size_binary(t):
+            widths.append(t.byte_width)
+            return True
+        if pa.types.is_primitive(t) and t.bit_width % 8 == 0:
+            widths.append(t.bit_width // 8)
+            return True
+        return False
+
+    for f in schema:
+        if not walk(f.type):
+            break
+    for (offset, length), width in zip(buffers, widths, strict=False):
+        if width and length % width:
+            raise ValueError(f"a buffer of {length} bytes at {offset} holds values of {width} bytes")
+
+
+def _check_names(schema: pa.Schema) -> None:
+    def fields(fs):
+        for f in fs:
+            yield f
+            yield from fields(f.flatten()) if pa.types.is_struct(f.type) else ()
+            if pa.types.is_list(f.type) or pa.types.is_large_list(f.type) or pa.types.is_fixed_size_list(f.type):
+                yield from fields([f.type.value_field])
+
+    texts = [*(schema.metadata or {}).items()]
+    for f in fields(schema):
+        texts += [(f.name.encode(), b""), *(f.metadata or {}).items()]
+    for key, value in texts:
+        if b"\0" in key or b"\0" in value:
+            raise ValueError(f"a name or metadata entry holds a NUL character: {key[:40]!r}")
 
 
 def _store(reader: RrdReader, path, recording_id: str | None):
