@@ -273,8 +273,11 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
         finally:
             comm.abort()
 
+    async def bounded() -> object:  # identity() is made only once this runs: never left un-awaited
+        return await asyncio.wait_for(identity(), timeout)
+
     try:
-        answer = asyncio.run(asyncio.wait_for(identity(), timeout))
+        answer = _run_stoppable(bounded)
     except (TimeoutError, asyncio.TimeoutError):
         raise EngineError(
             f"--scheduler {address}: no Dask scheduler answered within {timeout:g} s (something that never "
@@ -290,6 +293,32 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
     if not (isinstance(answer, dict) and answer.get("type") == "Scheduler"):
         raise EngineError(f"--scheduler {address}: what listens there answers, but not as a Dask scheduler")
     return answer
+
+
+def _run_stoppable(make: Callable[[], object]) -> object:
+    """Run the coroutine that ``make()`` returns on an event loop of its own; a stopping signal ends it at any point.
+
+    The loop and its task are built under :func:`held`: a signal that arrives while asyncio builds
+    a loop leaves it half-made (its clean-up then prints a traceback), and one that arrives before
+    a coroutine first runs leaves it "never awaited". While the task runs, the signal raises at
+    once; the task is then cancelled and the loop closed, also under :func:`held`.
+    """
+    import asyncio
+
+    loop = task = None
+    try:
+        with held():
+            loop = asyncio.new_event_loop()
+            task = loop.create_task(make())
+        return loop.run_until_complete(task)
+    finally:
+        with held():
+            if task is not None and not task.done():
+                task.cancel()
+                with contextlib.suppress(BaseException):  # its cancellation, or what it raised meanwhile
+                    loop.run_until_complete(task)
+            if loop is not None:
+                loop.close()
 
 
 @contextlib.contextmanager
