@@ -18,6 +18,8 @@ import contextlib
 import fcntl
 import json
 import os
+import re
+import stat
 import tempfile
 import time
 from pathlib import Path
@@ -57,7 +59,11 @@ def owned(path: Path | None):
     lock = lock_path(path)
     lock.parent.mkdir(parents=True, exist_ok=True)
     while True:
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:  # never through a symbolic link: the lock file is truncated and removed
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as exc:
+            why = "a symbolic link" if lock.is_symlink() else (exc.strerror or str(exc))
+            raise _not_a_lock(path, lock, why) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -75,13 +81,41 @@ def owned(path: Path | None):
             break
         os.close(fd)  # the file was removed by its previous owner after we opened it: lock the new one
     try:
+        _check_lock_file(path, lock, fd)
+    except BaseException:
+        os.close(fd)
+        raise
+    try:
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
         yield
     finally:
         with contextlib.suppress(OSError):
-            os.unlink(lock)
+            if os.stat(lock, follow_symlinks=False).st_ino == os.fstat(fd).st_ino:  # still ours
+                os.unlink(lock)
         os.close(fd)
+
+
+_LOCK_TEXT = re.compile(rb"\A(\d{1,20}\n)?\Z")  # what a sweep writes in its lock file: its process id, or nothing yet
+
+
+def _check_lock_file(path: Path, lock: Path, fd: int) -> None:
+    """Refuse a lock file that this command did not make (a hard link, another file, a device): it would be emptied."""
+    info = os.fstat(fd)
+    if not stat.S_ISREG(info.st_mode):
+        raise _not_a_lock(path, lock, "not a regular file")
+    if info.st_nlink != 1:
+        raise _not_a_lock(path, lock, f"a hard link: one of {info.st_nlink} names of a file")
+    head = os.pread(fd, 64, 0)
+    if not _LOCK_TEXT.match(head):
+        raise _not_a_lock(path, lock, f"it holds {head[:20]!r}..., not a process id")
+
+
+def _not_a_lock(path: Path, lock: Path, why: str) -> ResultsError:
+    return ResultsError(
+        f"--results {path}: its lock file {lock} exists and is not one accfb-sweep made ({why}); the sweep "
+        "would empty and remove it: move it away, or give another --results file"
+    )
 
 
 def _owner(lock: Path) -> str:
