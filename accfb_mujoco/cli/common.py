@@ -61,9 +61,13 @@ def finite(option: str) -> Callable[[str], float]:
 
     def parse(text: str) -> float:
         try:
+            if "_" in text or not text.isascii():  # float() reads "1_000" as 1000 and "１" or "١" as 1
+                raise ValueError
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
+            raise argparse.ArgumentTypeError(
+                f"{option} must be a number in digits 0-9 (no _ between them), got {text!r}"
+            ) from None
         if not math.isfinite(value):
             raise argparse.ArgumentTypeError(f"{option} must be finite, got {text!r}")
         return value
