@@ -39,16 +39,37 @@ def check_seeds(first: int, n_runs: int = 1) -> None:
         )
 
 
+# Within these magnitudes the squares of the samples neither overflow nor underflow (1e150^2 = 1e300).
+_SQUARES_SAFE = (1e-150, 1e150)
+
+
 def sigma_for_snr(y_clean: np.ndarray, snr_db: float) -> float:
-    """Standard deviation in m/s^2 that gives ``snr_db`` against the clean samples ``y_clean``."""
+    """Standard deviation in m/s^2 that gives ``snr_db`` against the clean samples ``y_clean``.
+
+    Raises ValueError for no samples, a sample that is not finite, or a signal of zero power (an
+    SNR then sets no noise level at all). Samples too large or too small to square in double
+    precision are scaled by the largest first, so the level is still exact to rounding.
+    """
     check_snr(snr_db)
     y_clean = np.asarray(y_clean, dtype=float)
-    return float(np.sqrt(np.mean(y_clean**2)) / 10 ** (snr_db / 20))
+    if y_clean.size == 0:
+        raise ValueError("no noise-free samples to set the noise level from")
+    if not np.isfinite(y_clean).all():
+        raise ValueError("the noise-free signal is not finite (the run diverged): an SNR sets no noise level from it")
+    scale = float(np.max(np.abs(y_clean)))
+    if scale == 0:
+        raise ValueError("the noise-free signal is zero at every sample: an SNR sets no noise level from it")
+    if _SQUARES_SAFE[0] <= scale <= _SQUARES_SAFE[1]:  # as always: the same bits as before the scaled path
+        rms = float(np.sqrt(np.mean(y_clean**2)))
+    else:
+        rms = scale * float(np.sqrt(np.mean((y_clean / scale) ** 2)))
+    return rms / 10 ** (snr_db / 20)
 
 
 def snr_db(y_clean: np.ndarray, noise: np.ndarray) -> float:
-    """The realised SNR in dB of noise samples against clean samples."""
-    return float(10 * np.log10(np.sum(np.square(y_clean)) / np.sum(np.square(noise))))
+    """The realised SNR in dB of noise samples against clean samples (inf for no noise, with no numpy warning)."""
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        return float(10 * np.log10(np.sum(np.square(y_clean)) / np.sum(np.square(noise))))
 
 
 class GaussianNoise:
