@@ -206,7 +206,7 @@ def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_ru
 
 def check_connect_timeout(seconds: float) -> None:
     if not 0 < seconds <= 3600:
-        raise UsageError(f"--connect-timeout must be a time in (0, 3600] s, got {seconds:g}")
+        raise UsageError(f"--connect-timeout must be a time in (0, 3600] s, got {seconds!r}")
 
 
 def check_workers(workers: int | None) -> int:
@@ -220,24 +220,27 @@ def check_workers(workers: int | None) -> int:
     return workers or cores
 
 
-def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int) -> None:
+def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int, n_runs: int | None = None) -> None:
     """accfb-mc --scheduler: this process' histograms (the totals, the edges, the block being merged) and, on
-    a local cluster, ``workers`` blocks of runs at once must fit the memory budget."""
+    a local cluster, ``workers`` blocks of runs at once must fit the memory budget.
+
+    A block holds ``BLOCK_RUNS`` runs, or all ``n_runs`` when there are fewer (one block)."""
     from ..numerics.statistics import StreamingStats
     from ..simulation import budget
     from ..sweeps.large_mc import BLOCK_RUNS
 
+    block = BLOCK_RUNS if n_runs is None else max(1, min(BLOCK_RUNS, int(n_runs)))
     samples, period = _grid(sc, timestep)
-    histograms = StreamingStats.bytes_needed(2 * BLOCK_RUNS, samples, BLOCK_RUNS)  # one block's, merged
+    histograms = StreamingStats.bytes_needed(2 * block, samples, block)  # one block's, merged
     driver = 3 * histograms
     per_worker = budget.WORKER_PROCESS_BYTES + budget.mc_bytes(
-        BLOCK_RUNS, samples, sc.t_max, period, BLOCK_RUNS, windows=sc.windows
+        block, samples, sc.t_max, period, block, windows=sc.windows
     )
     need = driver + workers * per_worker
     budget.check(
         need,
         gib,
-        f"blocks of {BLOCK_RUNS:,} runs of {samples:,} control instants",
+        f"blocks of {block:,} runs of {samples:,} control instants",
         "use a shorter --duration or fewer --workers",
     )
 
