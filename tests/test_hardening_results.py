@@ -75,3 +75,73 @@ def test_a_lock_file_replaced_meanwhile_is_not_removed(tmp_path):
         lock.unlink()
         lock.write_bytes(b"someone else's\n")  # not ours any more: left alone at the end
     assert lock.read_bytes() == b"someone else's\n"
+
+
+# --resume on a results file whose cells accfb-sweep never writes. Before: empty cells in a
+# statistic or in runs ended in a TypeError traceback (the summary's format); a NaN swept value,
+# or a figure this version does not compute, made every setting look incomplete, so they were
+# silently dropped and the file rewritten without them; a negative run count was taken as it was.
+SWEEP = ["--snr", "10", "20", "--runs", "2", "--duration", "0.6", "--scheduler", "none"]
+
+
+@pytest.fixture(scope="module")
+def results_file(tmp_path_factory):
+    from accfb_mujoco.cli import sweep as sweep_cli
+
+    folder = tmp_path_factory.mktemp("results")
+    assert sweep_cli.sweep_main([*SWEEP, "--results", str(folder / "r.parquet"), "--out", str(folder / "r.rrd")]) == 0
+    return folder / "r.parquet"
+
+
+def _column(table, name, values):
+    import pyarrow as pa
+
+    return table.set_column(
+        table.schema.get_field_index(name), table.schema.field(name), pa.array(values, table.schema.field(name).type)
+    )
+
+
+DAMAGE = {
+    "empty median": (lambda t: _column(t, "median", [None] * t.num_rows), "column 'median' has 14 empty cells"),
+    "empty runs": (lambda t: _column(t, "runs", [None] * t.num_rows), "column 'runs' has 14 empty cells"),
+    "empty swept value": (lambda t: _column(t, "noise_snr_db", [None] * t.num_rows), "'noise_snr_db' has 14 empty"),
+    "NaN swept value": (lambda t: _column(t, "noise_snr_db", [float("nan")] * t.num_rows), "holds NaN in row 0"),
+    "unknown figure": (lambda t: _column(t, "figure", ["bogus"] * t.num_rows), "holds figure 'bogus'"),
+    "negative runs": (lambda t: _column(t, "runs", [-5] * t.num_rows), "row 0 counts -5 runs"),
+    "figure as large_string": (
+        lambda t: t.set_column(t.schema.get_field_index("figure"), "figure", t.column("figure").cast("large_string")),
+        "column 'figure' holds large_string where accfb-sweep writes string",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(DAMAGE))
+def test_resume_refuses_cells_accfb_sweep_never_writes_and_keeps_the_file(results_file, tmp_path, capsys, case):
+    import pyarrow.parquet as pq
+
+    from accfb_mujoco.cli import sweep as sweep_cli
+
+    damage, message = DAMAGE[case]
+    good = pq.read_table(results_file)
+    path = tmp_path / "damaged.parquet"
+    pq.write_table(damage(good).replace_schema_metadata(good.schema.metadata), path)
+    before = path.read_bytes()
+    capsys.readouterr()
+    code = sweep_cli.sweep_main([*SWEEP, "--resume", "--results", str(path), "--out", str(tmp_path / "o.rrd")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and message in err[0] and "give another --results file" in err[0], err
+    assert path.read_bytes() == before and not (tmp_path / "o.rrd").exists()
+
+
+def test_resume_still_continues_a_file_as_accfb_sweep_writes_it(results_file, tmp_path, capsys):
+    import shutil
+
+    from accfb_mujoco.cli import sweep as sweep_cli
+
+    path = tmp_path / "kept.parquet"
+    shutil.copy(results_file, path)
+    before = path.read_bytes()
+    capsys.readouterr()
+    code = sweep_cli.sweep_main([*SWEEP, "--resume", "--results", str(path), "--out", str(tmp_path / "o.rrd")])
+    assert code == 0 and "2 settings already in" in capsys.readouterr().err
+    assert path.read_bytes() == before

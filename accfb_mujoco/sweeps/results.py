@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from ..interrupts import held
@@ -199,11 +200,15 @@ class ResultsTable:
             )
         fields = [a.field for a in self.axes]
         expected = schema(self.axes, self.meta)
-        if table.schema.names != expected.names or table.schema.types != expected.types:
+        if table.schema.names != expected.names:
             raise ResultsError(
                 f"--resume: {self.path} sweeps {', '.join(table.schema.names[:-6])}, this command "
                 f"{', '.join(fields)}: the same axes are needed"
             )
+        for name, theirs_type, ours in zip(expected.names, table.schema.types, expected.types, strict=True):
+            if theirs_type != ours:
+                raise _damaged(self.path, f"column {name!r} holds {theirs_type} where accfb-sweep writes {ours}")
+        self._check_cells(table, fields)
         data = table.to_pylist()
         for row in data:
             values = tuple(
@@ -220,6 +225,29 @@ class ResultsTable:
         self.rows = {v: e for v, e in self.rows.items() if v in complete}
         self._foreign = [v for v in self._foreign if v in complete]
         return len(self.rows)
+
+    def _check_cells(self, table: pa.Table, fields: list[str]) -> None:
+        """Refuse, naming the column and row, cells that accfb-sweep never writes: empty cells (nulls), a NaN
+        swept value (no setting is NaN, and NaN matches no setting), a figure this version does not compute."""
+        for name in table.schema.names:
+            column = table.column(name)
+            if column.null_count:
+                row = pc.index(pc.is_null(column), True).as_py()
+                raise _damaged(
+                    self.path, f"column {name!r} has {column.null_count} empty cells (the first in row {row})"
+                )
+            if name in fields and pa.types.is_floating(column.type) and pc.any(pc.is_nan(column)).as_py():
+                row = pc.index(pc.is_nan(column), True).as_py()
+                raise _damaged(self.path, f"swept column {name!r} holds NaN in row {row}")
+        runs = table.column("runs")
+        if len(runs) and pc.min(runs).as_py() < 1:
+            row = pc.index(pc.less(runs, 1), True).as_py()
+            raise _damaged(self.path, f"row {row} counts {runs[row].as_py()} runs")
+        unknown = pc.invert(pc.is_in(table.column("figure"), value_set=pa.array(list(FIGURES), pa.string())))
+        if pc.any(unknown).as_py():
+            row = pc.index(unknown, True).as_py()
+            figure = table.column("figure")[row].as_py()
+            raise _damaged(self.path, f"row {row} holds figure {figure!r}, which accfb-sweep does not compute")
 
     def __contains__(self, values: tuple) -> bool:
         return values in self.rows
@@ -257,6 +285,10 @@ class ResultsTable:
                     cols[s].append(x)
                 cols["runs"].append(entry["runs"])
         return pa.Table.from_pydict(cols, schema=schema(self.axes, self.meta))
+
+
+def _damaged(path: Path, what: str) -> ResultsError:
+    return ResultsError(f"--resume: {path}: {what}: not as accfb-sweep writes it; give another --results file")
 
 
 def write_atomically(path: Path, table: pa.Table) -> None:
