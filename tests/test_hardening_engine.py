@@ -65,3 +65,23 @@ def test_an_address_without_a_usable_port_is_refused_in_one_line(address):
     with pytest.raises(EngineError, match="tcp://HOST:PORT") as info:
         check_address(address)
     assert "\n" not in str(info.value)
+
+
+class _NoWorkers:
+    """A client of a scheduler that no worker ever joins: wait_for_workers times out."""
+
+    def __init__(self) -> None:
+        self.waited = []
+
+    def wait_for_workers(self, n, timeout):
+        self.waited.append(timeout)
+        raise TimeoutError
+
+
+def test_the_wait_for_a_worker_is_the_connect_timeout():
+    from accfb_mujoco.sweeps.engine import _check_workers
+
+    client = _NoWorkers()
+    with pytest.raises(EngineError, match=r"no worker joined within 2\.5 s \(--connect-timeout S waits longer\)"):
+        _check_workers(client, "tcp://127.0.0.1:8786", 2.5)
+    assert client.waited == [2.5]  # was the fixed 20 s whatever --connect-timeout said

@@ -359,7 +359,7 @@ def open_engine(
                 description = f"the cluster at {scheduler}"
             engine = Engine(client, description)
             if scheduler not in (None, "local"):
-                _check_workers(client, scheduler)
+                _check_workers(client, scheduler, connect_timeout)
             yield engine
         finally:
             with held():
@@ -432,11 +432,14 @@ def _start_method() -> str:
     return "forkserver"
 
 
-def _check_workers(client, scheduler: str) -> None:
+def _check_workers(client, scheduler: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
+    """At least one worker within ``timeout`` s (--connect-timeout), all of them running this package's version."""
     try:
-        client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+        client.wait_for_workers(1, timeout=timeout)
     except Exception:
-        raise EngineError(f"--scheduler {scheduler}: no worker joined within {CONNECT_TIMEOUT_S} s") from None
+        raise EngineError(
+            f"--scheduler {scheduler}: no worker joined within {timeout:g} s (--connect-timeout S waits longer)"
+        ) from None
     try:
         versions = client.run(_version)
     except Exception as exc:
