@@ -6,6 +6,7 @@ Run:  python -c "from accfb_mujoco.recording import load; print(sorted(load('rec
 from __future__ import annotations
 
 import json
+import mmap
 import os
 import struct
 import warnings
@@ -91,23 +92,32 @@ def _check_payloads(path) -> None:
     here: a file cut short, or one that is not an .rrd file, is left to Rerun's reader to name.
     """
     with open(path, "rb") as f:
-        raw = f.read()
+        if os.fstat(f.fileno()).st_size < _FILE_HEADER:
+            return
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mapped:  # read where needed, not copied whole
+            damage = _damage(mapped)  # returns only once no view of the mapping is left (it can then close)
+    if damage is not None:
+        raise RecordingError(f"{path}: a damaged Rerun recording: {damage}")
+
+
+def _damage(mapped: mmap.mmap) -> str | None:
+    """What is damaged in the mapped file's Arrow messages (see :func:`_check_payloads`), or None."""
+    raw = memoryview(mapped)
     if raw[:4] != b"RRF2":
-        return
+        return None
     offset = _FILE_HEADER
     while offset + 16 <= len(raw):
         kind, length = struct.unpack_from("<QQ", raw, offset)
         offset += 16
         if kind == _END or offset + length > len(raw):
-            return
+            return None
         if kind == _ARROW_MSG:
             try:
-                _check_arrow_msg(memoryview(raw)[offset : offset + length])
+                _check_arrow_msg(raw[offset : offset + length])
             except (ValueError, IndexError, OSError, struct.error, pa.ArrowException) as exc:
-                text = " ".join(str(exc).split())
-                where = f"the Arrow message at byte {offset - 16}"
-                raise RecordingError(f"{path}: a damaged Rerun recording: {where} does not decode: {text}") from None
+                return f"the Arrow message at byte {offset - 16} does not decode: {' '.join(str(exc).split())}"
         offset += length
+    return None
 
 
 def _varint(body: memoryview, i: int) -> tuple[int, int]:
