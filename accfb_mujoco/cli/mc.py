@@ -211,7 +211,7 @@ def mc_main(argv: list[str] | None = None) -> int:
         timestep = check_scenarios([sc], args.model)
         if split:
             workers = args.workers or len(os.sched_getaffinity(0)) if args.scheduler == "local" else 0
-            check_memory_split_mc(sc, timestep, args.memory_budget, workers)
+            check_memory_split_mc(sc, timestep, args.memory_budget, workers, n_runs=args.runs)
         else:
             check_memory_mc(sc, args.runs, timestep, args.memory_budget, keep_runs=args.keep_runs)
         out = Path(args.out)

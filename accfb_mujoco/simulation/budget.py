@@ -300,21 +300,24 @@ def check_memory_mc(sc, n_runs: int, timestep: float, gib: float | None, keep_ru
     check(need, gib, what, reduce + (", or fewer --workers" if parallel > 1 else ""))
 
 
-def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int) -> None:
+def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int, n_runs: int | None = None) -> None:
     """accfb-mc --scheduler: this process' histograms (the totals, the edges, the block being merged) and, on
-    a local cluster, ``workers`` blocks of runs at once must fit the memory"""
+    a local cluster, ``workers`` blocks of runs at once must fit the memory budget.
+
+    A block holds ``BLOCK_RUNS`` runs, or all ``n_runs`` when there are fewer (one block)."""
     from ..numerics.statistics import StreamingStats
     from .montecarlo import BLOCK_RUNS  # accfb-mc --scheduler runs blocks of this size too (sweeps.large_mc)
 
+    block = BLOCK_RUNS if n_runs is None else max(1, min(BLOCK_RUNS, int(n_runs)))
     samples, period = _grid(sc, timestep)
-    histograms = StreamingStats.bytes_needed(2 * BLOCK_RUNS, samples, BLOCK_RUNS)  # one block's, merged
+    histograms = StreamingStats.bytes_needed(2 * block, samples, block)  # one block's, merged
     driver = 3 * histograms
-    per_worker = WORKER_PROCESS_BYTES + mc_bytes(BLOCK_RUNS, samples, sc.t_max, period, BLOCK_RUNS, windows=sc.windows)
+    per_worker = WORKER_PROCESS_BYTES + mc_bytes(block, samples, sc.t_max, period, block, windows=sc.windows)
     need = driver + workers * per_worker
     check(
         need,
         gib,
-        f"blocks of {BLOCK_RUNS:,} runs of {samples:,} control instants",
+        f"blocks of {block:,} runs of {samples:,} control instants",
         "use a shorter --duration or fewer --workers",
     )
 

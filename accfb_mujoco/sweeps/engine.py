@@ -273,8 +273,11 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
         finally:
             comm.abort()
 
+    async def bounded() -> object:  # identity() is made only once this runs: never left un-awaited
+        return await asyncio.wait_for(identity(), timeout)
+
     try:
-        answer = _run_quietly_interrupted(asyncio.wait_for(identity(), timeout))
+        answer = _run_stoppable(bounded)
     except (TimeoutError, asyncio.TimeoutError):
         raise EngineError(
             f"--scheduler {address}: no Dask scheduler answered within {timeout:g} s (something that never "
@@ -292,29 +295,30 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
     return answer
 
 
-def _run_quietly_interrupted(coroutine):
-    """``asyncio.run(coroutine)``; a signal that stops it leaves no "Exception ignored in __del__" behind.
+def _run_stoppable(make: Callable[[], object]) -> object:
+    """Run the coroutine that ``make()`` returns on an event loop of its own; a stopping signal ends it at any point.
 
-    A stop (Ctrl-C, SIGTERM) raised inside the event loop leaves Dask's half-open comm and its
-    transport to the garbage collector, whose finalisers would print tracebacks on stderr as the
-    command exits. They are collected here, with such reports silenced, before the stop goes on.
+    The loop and its task are built under :func:`held`: a signal that arrives while asyncio builds
+    a loop leaves it half-made (its clean-up then prints a traceback), and one that arrives before
+    a coroutine first runs leaves it "never awaited". While the task runs, the signal raises at
+    once; the task is then cancelled and the loop closed, also under :func:`held`.
     """
     import asyncio
-    import gc
-    import sys
 
+    loop = task = None
     try:
-        return asyncio.run(coroutine)
-    except BaseException as exc:
-        if isinstance(exc, Exception):
-            raise
-        hook = sys.unraisablehook
-        sys.unraisablehook = lambda _: None
-        try:
-            gc.collect()
-        finally:
-            sys.unraisablehook = hook
-        raise
+        with held():
+            loop = asyncio.new_event_loop()
+            task = loop.create_task(make())
+        return loop.run_until_complete(task)
+    finally:
+        with held():
+            if task is not None and not task.done():
+                task.cancel()
+                with contextlib.suppress(BaseException):  # its cancellation, or what it raised meanwhile
+                    loop.run_until_complete(task)
+            if loop is not None:
+                loop.close()
 
 
 @contextlib.contextmanager
@@ -355,7 +359,7 @@ def open_engine(
                 description = f"the cluster at {scheduler}"
             engine = Engine(client, description)
             if scheduler not in (None, "local"):
-                _check_workers(client, scheduler)
+                _check_workers(client, scheduler, connect_timeout)
             yield engine
         finally:
             with held():
@@ -428,11 +432,14 @@ def _start_method() -> str:
     return "forkserver"
 
 
-def _check_workers(client, scheduler: str) -> None:
+def _check_workers(client, scheduler: str, timeout: float = CONNECT_TIMEOUT_S) -> None:
+    """At least one worker within ``timeout`` s (--connect-timeout), all of them running this package's version."""
     try:
-        client.wait_for_workers(1, timeout=CONNECT_TIMEOUT_S)
+        client.wait_for_workers(1, timeout=timeout)
     except Exception:
-        raise EngineError(f"--scheduler {scheduler}: no worker joined within {CONNECT_TIMEOUT_S} s") from None
+        raise EngineError(
+            f"--scheduler {scheduler}: no worker joined within {timeout:g} s (--connect-timeout S waits longer)"
+        ) from None
     try:
         versions = client.run(_version)
     except Exception as exc:

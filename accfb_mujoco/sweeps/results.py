@@ -18,11 +18,14 @@ import contextlib
 import fcntl
 import json
 import os
+import re
+import stat
 import tempfile
 import time
 from pathlib import Path
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from ..interrupts import held
@@ -57,7 +60,11 @@ def owned(path: Path | None):
     lock = lock_path(path)
     lock.parent.mkdir(parents=True, exist_ok=True)
     while True:
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:  # never through a symbolic link: the lock file is truncated and removed
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as exc:
+            why = "a symbolic link" if lock.is_symlink() else (exc.strerror or str(exc))
+            raise _not_a_lock(path, lock, why) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -75,13 +82,41 @@ def owned(path: Path | None):
             break
         os.close(fd)  # the file was removed by its previous owner after we opened it: lock the new one
     try:
+        _check_lock_file(path, lock, fd)
+    except BaseException:
+        os.close(fd)
+        raise
+    try:
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
         yield
     finally:
         with contextlib.suppress(OSError):
-            os.unlink(lock)
+            if os.stat(lock, follow_symlinks=False).st_ino == os.fstat(fd).st_ino:  # still ours
+                os.unlink(lock)
         os.close(fd)
+
+
+_LOCK_TEXT = re.compile(rb"\A(\d{1,20}\n)?\Z")  # what a sweep writes in its lock file: its process id, or nothing yet
+
+
+def _check_lock_file(path: Path, lock: Path, fd: int) -> None:
+    """Refuse a lock file that this command did not make (a hard link, another file, a device): it would be emptied."""
+    info = os.fstat(fd)
+    if not stat.S_ISREG(info.st_mode):
+        raise _not_a_lock(path, lock, "not a regular file")
+    if info.st_nlink != 1:
+        raise _not_a_lock(path, lock, f"a hard link: one of {info.st_nlink} names of a file")
+    head = os.pread(fd, 64, 0)
+    if not _LOCK_TEXT.match(head):
+        raise _not_a_lock(path, lock, f"it holds {head[:20]!r}..., not a process id")
+
+
+def _not_a_lock(path: Path, lock: Path, why: str) -> ResultsError:
+    return ResultsError(
+        f"--results {path}: its lock file {lock} exists and is not one accfb-sweep made ({why}); the sweep "
+        "would empty and remove it: move it away, or give another --results file"
+    )
 
 
 def _owner(lock: Path) -> str:
@@ -165,11 +200,15 @@ class ResultsTable:
             )
         fields = [a.field for a in self.axes]
         expected = schema(self.axes, self.meta)
-        if table.schema.names != expected.names or table.schema.types != expected.types:
+        if table.schema.names != expected.names:
             raise ResultsError(
                 f"--resume: {self.path} sweeps {', '.join(table.schema.names[:-6])}, this command "
                 f"{', '.join(fields)}: the same axes are needed"
             )
+        for name, theirs_type, ours in zip(expected.names, table.schema.types, expected.types, strict=True):
+            if theirs_type != ours:
+                raise _damaged(self.path, f"column {name!r} holds {theirs_type} where accfb-sweep writes {ours}")
+        self._check_cells(table, fields)
         data = table.to_pylist()
         for row in data:
             values = tuple(
@@ -186,6 +225,29 @@ class ResultsTable:
         self.rows = {v: e for v, e in self.rows.items() if v in complete}
         self._foreign = [v for v in self._foreign if v in complete]
         return len(self.rows)
+
+    def _check_cells(self, table: pa.Table, fields: list[str]) -> None:
+        """Refuse, naming the column and row, cells that accfb-sweep never writes: empty cells (nulls), a NaN
+        swept value (no setting is NaN, and NaN matches no setting), a figure this version does not compute."""
+        for name in table.schema.names:
+            column = table.column(name)
+            if column.null_count:
+                row = pc.index(pc.is_null(column), True).as_py()
+                raise _damaged(
+                    self.path, f"column {name!r} has {column.null_count} empty cells (the first in row {row})"
+                )
+            if name in fields and pa.types.is_floating(column.type) and pc.any(pc.is_nan(column)).as_py():
+                row = pc.index(pc.is_nan(column), True).as_py()
+                raise _damaged(self.path, f"swept column {name!r} holds NaN in row {row}")
+        runs = table.column("runs")
+        if len(runs) and pc.min(runs).as_py() < 1:
+            row = pc.index(pc.less(runs, 1), True).as_py()
+            raise _damaged(self.path, f"row {row} counts {runs[row].as_py()} runs")
+        unknown = pc.invert(pc.is_in(table.column("figure"), value_set=pa.array(list(FIGURES), pa.string())))
+        if pc.any(unknown).as_py():
+            row = pc.index(unknown, True).as_py()
+            figure = table.column("figure")[row].as_py()
+            raise _damaged(self.path, f"row {row} holds figure {figure!r}, which accfb-sweep does not compute")
 
     def __contains__(self, values: tuple) -> bool:
         return values in self.rows
@@ -223,6 +285,10 @@ class ResultsTable:
                     cols[s].append(x)
                 cols["runs"].append(entry["runs"])
         return pa.Table.from_pydict(cols, schema=schema(self.axes, self.meta))
+
+
+def _damaged(path: Path, what: str) -> ResultsError:
+    return ResultsError(f"--resume: {path}: {what}: not as accfb-sweep writes it; give another --results file")
 
 
 def write_atomically(path: Path, table: pa.Table) -> None:
