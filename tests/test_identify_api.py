@@ -142,3 +142,14 @@ def test_identify_refuses_an_overflow_in_one_error():
     with np.errstate(all="raise"):  # no numpy warning is how it is told
         with pytest.raises(ValueError, match=r"overflowed double precision.*\|acceleration\| up to 1e\+200"):
             ab.identify(t, np.cos(t) * 1e200, np.sin(3 * t) * 1e200)
+
+
+def test_arrays_that_are_not_measurements_are_refused():
+    t = np.arange(100) * 1e-3
+    for args, message in (
+        ((np.arange(100).astype("timedelta64"), t, t), "durations with no unit"),
+        ((t, t > 0.05, t), "acceleration must be an array of real numbers, got booleans"),
+        ((np.arange(100, dtype=np.int64) + 2**62, t, t), "beyond 2\\^53"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            ab.estimate(*args, mass=1.0, damping=2.0, stiffness=4.0)

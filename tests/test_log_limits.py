@@ -2,6 +2,7 @@
 
 import io
 import struct
+import warnings
 import zipfile
 
 import numpy as np
@@ -166,3 +167,28 @@ def test_an_ignored_npz_member_is_not_loaded_and_item_sizes_count(tmp_path):
         zip_with(path, {f"{c}.npy": npy_header((10**7,), dtype) for c in ("t", "acceleration", "force")})
         with pytest.raises(LogError, match=message):
             read_log(path, max_bytes=budget)
+
+
+def test_npz_members_twice_unitless_durations_bools_and_huge_integers_are_refused(tmp_path):
+    t = np.arange(200) * 1e-3
+    a = np.cos(t)
+    twice = tmp_path / "twice.npz"
+    with zipfile.ZipFile(twice, "w") as z, warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # zipfile's own "Duplicate name": the damage made here
+        for name, arr in (("t", t), ("t", t * 2), ("acceleration", a), ("force", 0 * t)):
+            buffer = io.BytesIO()
+            np.save(buffer, arr)
+            z.writestr(f"{name}.npy", buffer.getvalue())
+    with pytest.raises(LogError, match="'t.npy' appears twice"):
+        read_log(twice)
+    cases = {
+        "generic": (dict(t=np.arange(200).astype("timedelta64")), "durations with no unit"),
+        "bool": (dict(acceleration=a > 0), "must hold real numbers"),
+        "huge": (dict(t=np.arange(200, dtype=np.int64) + 2**62), "beyond 2\\^53"),
+    }
+    for name, (change, message) in cases.items():
+        buffer = io.BytesIO()
+        np.savez(buffer, **({"t": t, "acceleration": a, "force": 0 * t} | change))
+        (tmp_path / f"{name}.npz").write_bytes(buffer.getvalue())
+        with pytest.raises(LogError, match=message):
+            read_log(tmp_path / f"{name}.npz")

@@ -60,7 +60,7 @@ def test_a_model_not_named_xml_runs_everywhere(tmp_path, capsys, command):
     """MjSpec.from_file picks its decoder by the suffix; the batched models are built from the text instead."""
     model = tmp_path / "slider.mjcf"
     shutil.copy(default_model_path(), model)
-    extra = ["--runs", "2", "--duration", "0.3"] if command == "accfb-mc" else ["--seeds", "2"]
+    extra = ["--runs", "2", "--duration", "0.6"] if command == "accfb-mc" else ["--seeds", "2"]
     code, text, err = call(
         entry_main(command), [*extra, "--model", str(model), "--out", str(tmp_path / "o.rrd")], capsys
     )

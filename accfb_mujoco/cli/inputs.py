@@ -68,9 +68,13 @@ def whole(option: str, low: int = 0, high: int | None = None) -> Callable[[str],
     def parse(text: str) -> int:
         shown = text if len(text) <= 40 else f"{text[:20]}…({len(text)} characters)"
         try:
+            if "_" in text or not text.isascii():  # int() reads "1_0" as 10 and "２" as 2
+                raise ValueError
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be a whole number, got {shown!r}") from None
+            raise argparse.ArgumentTypeError(
+                f"{option} must be a whole number in digits 0-9 (no _ between them), got {shown!r}"
+            ) from None
         if value < low or (high is not None and value > high):
             allowed = f"from {low} to {high}" if high is not None else f"at least {low}"
             raise argparse.ArgumentTypeError(f"{option} must be a whole number {allowed}, got {shown}")

@@ -19,7 +19,7 @@ from pathlib import Path
 from .. import recording
 from ..numerics.chain_signals import rms_table as chain_rms_table
 from ..numerics.general_slider import GENERAL
-from ..numerics.metrics import RMS_WINDOW
+from ..numerics.metrics import RMS_WINDOW, rms_window_note
 from ..numerics.noise import check_seeds
 from ..numerics.statistics import SIGNALS, rms_table
 from ..recording import chain_montecarlo as chain_mc_recording
@@ -246,6 +246,8 @@ def mc_main(argv: list[str] | None = None) -> int:
         table = rms_table({f"{args.equations}, {args.noise_snr:g} dB{note}": result})
         seeds = f"{args.runs} runs, seeds {args.seed}–{args.seed + args.runs - 1}"
         recording.write_mc(result, out, SIGNALS, f"{seeds}\n\n{table}", traces)
+        if (note := rms_window_note(sc.duration)) is not None:  # after the run: errors come first
+            print(f"accfb-mc: warning: {note}", file=sys.stderr)
         return f"wrote {out}\n\n{table}"
 
     return run_command("accfb-mc", body)

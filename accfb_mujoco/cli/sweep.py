@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from .. import __version__, recording
-from ..numerics.metrics import RMS_WINDOW
+from ..numerics.metrics import RMS_WINDOW, rms_window_note
 from ..numerics.noise import check_seeds
 from ..numerics.statistics import SIGNALS, rms_label
 from ..simulation import messages
@@ -371,6 +371,9 @@ def _sweep(args, axes, base, settings, refused, sizes, out: Path, results_path: 
     }
     _record(axes, table, out, text, config)
     wrote = f"wrote {out}" + (f" and {results_path}" if results_path is not None else "")
+    for duration in sorted({s.scenario.duration for s in settings}):  # after the run: errors come first
+        if (note := rms_window_note(duration)) is not None:
+            print(f"accfb-sweep: warning: {note}", file=sys.stderr)
     return f"{wrote}\n\n{text}"
 
 

@@ -552,7 +552,15 @@ def _real_array(name: str, a) -> np.ndarray:
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name} must be an array of real numbers: {exc}") from None
     if arr.dtype.kind == "m":  # timedelta64: its unit says how many seconds a count is
+        if np.datetime_data(arr.dtype)[0] == "generic":
+            raise ValueError(
+                f"{name}: durations with no unit ({arr.dtype}) cannot be read as seconds: give them a unit"
+            )
         return arr / np.timedelta64(1, "s")
+    if arr.dtype.kind == "b":
+        raise ValueError(f"{name} must be an array of real numbers, got booleans")
+    if arr.dtype.kind in "iu" and arr.size and np.max(np.abs(arr.astype(float))) > 2.0**53:
+        raise ValueError(f"{name} holds integers beyond 2^53, which a float64 cannot tell apart")
     if arr.dtype.kind not in "biuf":
         what = type(a).__name__ if arr.dtype.kind == "O" else f"dtype {arr.dtype}"
         raise ValueError(f"{name} must be an array of real numbers, got {what}")

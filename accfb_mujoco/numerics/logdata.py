@@ -432,13 +432,19 @@ def _read_npz(path: Path, raw: bytes, limit: int | None = None, scheme: _Scheme 
         a = arrays[c]
         if a.ndim != 1:
             raise LogError(f"{path}: array {c!r} must be 1-D (one value per row), got shape {a.shape}")
+        if a.dtype.kind == "m" and np.datetime_data(a.dtype)[0] == "generic":
+            raise LogError(
+                f"{path}: array {c!r} holds durations with no unit ({a.dtype}): give them a unit, or seconds"
+            )
         if a.dtype.kind == "m":  # timedelta64: its unit is in the dtype
             if c != "t":
                 raise LogError(f"{path}: array {c!r} holds durations ({a.dtype}), not {UNITS[c.partition(':')[0]]}")
             values[c] = a / np.timedelta64(1, "s")
             continue
-        if a.dtype.kind not in "biuf":
+        if a.dtype.kind not in "iuf":  # not bool: True is no acceleration
             raise LogError(f"{path}: array {c!r} must hold real numbers, got dtype {a.dtype}")
+        if a.dtype.kind in "iu" and a.size and np.max(np.abs(a.astype(float))) > 2.0**53:
+            raise LogError(f"{path}: array {c!r} holds integers beyond 2^53, which a float64 cannot tell apart")
         values[c] = a.astype(float)
     n = values["t"].size
     for c in wanted:
@@ -462,6 +468,8 @@ def _npz_declared(raw: bytes) -> dict[str, tuple[tuple[int, ...], np.dtype | Non
     with zipfile.ZipFile(io.BytesIO(raw)) as archive:
         for info in archive.infolist():
             name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            if name in out:  # np.load would silently keep the last of the two
+                raise ValueError(f"member {info.filename!r} appears twice in the archive")
             if not info.filename.endswith(".npy"):
                 out[name] = ((), None)
                 continue

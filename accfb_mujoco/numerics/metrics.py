@@ -209,3 +209,13 @@ def markdown_table(runs: dict[str, ErrorFigures]) -> str:
         cells = ["—" if np.isnan(v) else f"{v:.3f}" if key == "settle_time" else f"{v:.2e}" for v in values]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def rms_window_note(duration: float) -> str | None:
+    """A warning when a run of ``duration`` s ends before the RMS interval starts (its RMS figures are NaN)."""
+    if duration > RMS_WINDOW[0]:
+        return None
+    return (
+        f"the runs last {duration:g} s and end before the RMS interval ({RMS_LABEL}) starts: "
+        "the RMS figures are NaN (run longer than the interval's start for them)"
+    )

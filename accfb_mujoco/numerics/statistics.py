@@ -151,9 +151,10 @@ class RunRms:
             self.add(step_signals(step))
 
     def result(self) -> dict[str, np.ndarray]:
-        """Per signal, (n_runs,) RMS over the instants added."""
-        count = max(self.count, 1)
-        return {name: np.sqrt(sq / count) for name, sq in self._sq.items()}
+        """Per signal, (n_runs,) RMS over the instants added; NaN when none was (a run shorter than the window)."""
+        if self.count == 0:  # not 0: the figure does not exist (a zero would read as a perfect estimate)
+            return {name: np.full_like(sq, np.nan) for name, sq in self._sq.items()}
+        return {name: np.sqrt(sq / self.count) for name, sq in self._sq.items()}
 
 
 class StreamingStats:

@@ -91,9 +91,11 @@ NUMERIC = {"float", "float or none", "int"}  # fields plotted on a numeric axis;
 def _number(field: str, text: str) -> float:
     unit = f" in {UNITS[field]}" if UNITS.get(field) else ""
     try:
+        if "_" in text or not text.isascii():  # float() reads "1_0" as 10 and "２" as 2
+            raise ValueError
         value = float(text)
     except ValueError:
-        raise ValueError(f"{field} must be a number{unit}, got {text!r}") from None
+        raise ValueError(f"{field} must be a number{unit} in digits 0-9, got {text!r}") from None
     if not math.isfinite(value):
         raise ValueError(f"{field} must be finite, got {text!r}")
     return value
@@ -109,9 +111,11 @@ def parse_value(field: str, text: str):
         return None if text.lower() == "none" else _number(field, text)
     if kind == "int":
         try:
+            if "_" in text or not text.isascii():  # int() reads "1_0" as 10 and "２" as 2
+                raise ValueError
             return int(text)
         except ValueError:
-            raise ValueError(f"{field} must be a whole number, got {text!r}") from None
+            raise ValueError(f"{field} must be a whole number in digits 0-9, got {text!r}") from None
     if kind == "bool":
         if text.lower() in TRUE:
             return True
