@@ -67,3 +67,24 @@ def test_resume_refuses_damaged_metadata_in_one_line(tmp_path, capsys, meta):
     code = sweep_cli.sweep_main([*ARGS, "--resume", "--results", str(results), "--out", str(tmp_path / "b.rrd")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "damaged accfb_sweep metadata" in err[0], err
+
+
+def test_two_names_of_one_results_file_share_one_lock(tmp_path):
+    real = tmp_path / "r1.parquet"
+    real.write_bytes(b"")
+    alias = tmp_path / "alias.parquet"
+    alias.symlink_to(real)
+    with owned(real):
+        with pytest.raises(ResultsError, match="being written by another accfb-sweep"):
+            with owned(alias):
+                pass
+
+
+def test_folders_made_for_the_lock_are_removed_when_nothing_was_written(tmp_path):
+    with pytest.raises(KeyboardInterrupt):
+        with owned(tmp_path / "nd1" / "nd2" / "r.parquet"):
+            raise KeyboardInterrupt  # a stop before the first write
+    assert list(tmp_path.iterdir()) == []
+    with owned(tmp_path / "kept" / "r.parquet"):
+        (tmp_path / "kept" / "r.parquet").write_bytes(b"a finished setting")
+    assert sorted(p.name for p in (tmp_path / "kept").iterdir()) == ["r.parquet"]

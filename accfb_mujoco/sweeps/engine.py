@@ -255,18 +255,22 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
     """
     import asyncio
     import socket
+    import time
 
     from distributed.comm import connect
 
     host, port = ADDRESS.match(address).groups()
+    deadline = time.monotonic() + timeout  # one deadline for both steps
     try:  # first the TCP connection alone, so that a closed port is told apart from a silent one
         socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
     except OSError as exc:
         reason = "nothing accepted a connection in time" if isinstance(exc, TimeoutError) else _one_line(exc)
         raise EngineError(f"--scheduler {address}: cannot reach the scheduler: {reason}") from None
 
+    left = max(deadline - time.monotonic(), 1e-3)  # what the TCP step left of the deadline
+
     async def identity() -> object:
-        comm = await connect(address, timeout=timeout)  # Dask's handshake: a silent server never completes it
+        comm = await connect(address, timeout=left)  # Dask's handshake: a silent server never completes it
         try:
             await comm.write({"op": "identity", "reply": True})
             return await comm.read()
@@ -274,7 +278,7 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
             comm.abort()
 
     async def bounded() -> object:  # identity() is made only once this runs: never left un-awaited
-        return await asyncio.wait_for(identity(), timeout)
+        return await asyncio.wait_for(identity(), left)
 
     try:
         answer = _run_stoppable(bounded)

@@ -57,8 +57,25 @@ def owned(path: Path | None):
     if path is None:
         yield
         return
-    lock = lock_path(path)
+    # the file itself, not a link's name: two names of one results file share one lock
+    lock = lock_path(Path(os.path.realpath(path)))
+    created = []  # folders made for the lock, removed again at the end if still empty
+    folder = lock.parent
+    while not folder.exists():
+        created.append(folder)
+        folder = folder.parent
     lock.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with _locked(path, lock):
+            yield
+    finally:
+        for made in created:  # the deepest first
+            with contextlib.suppress(OSError):
+                made.rmdir()  # only if empty: the results file, once written, keeps its folder
+
+
+@contextlib.contextmanager
+def _locked(path: Path, lock: Path):
     while True:
         try:  # never through a symbolic link: the lock file is truncated and removed
             fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
