@@ -260,8 +260,8 @@ BAD = [
     (["--grid", "eps"], ["--grid eps: an axis is FIELD=V1,V2"]),
     (["--grid", "eps=0.02", "eps=0.05"], ["--grid eps is given more than once"]),
     (
-        ["--grid", "model=models/chain2.xml"],
-        [["--grid model=models/chain2.xml: a chain model: sweeps run single-slider", "accfb-mc"]],
+        ["--grid", "model=models/chain2.xml,slider"],
+        [["--grid model: slider and chain models in one grid", "sweep each alone"]],
     ),
     (["--grid", "model=no/such.xml"], [["--grid model=no/such.xml", "not found"]]),
     (["--grid", "poles=-5:-5"], ["--grid poles=-5:-5: poles must be three numbers"]),

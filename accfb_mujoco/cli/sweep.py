@@ -8,6 +8,8 @@ Run:  accfb-sweep --grid noise_snr_db=10,20,30 eps=0.02,0.05,0.1 equations=paper
 Every setting runs ``--runs`` closed loops with seeds S, S + 1, ... as ``accfb-mc`` does; the
 per-run figures of a setting are summarised exactly (median, p5, p95, mean), so the table is
 the same bits whether it ran in process, on a local cluster of any size or on a remote one.
+A chain model (``--model chain2``) runs ``accfb-mc --model``'s Monte Carlo at each setting, with
+per-cart figures (``<joint>/<figure>``); the options a chain does not honour are refused.
 """
 
 from __future__ import annotations
@@ -20,16 +22,19 @@ import sys
 from pathlib import Path
 
 from .. import __version__, recording
+from ..model_files import model_file
 from ..numerics.metrics import RMS_WINDOW, rms_window_note
 from ..numerics.noise import check_seeds
 from ..numerics.statistics import SIGNALS, rms_label
-from ..simulation import messages
+from ..simulation import budget, messages
+from ..simulation.chain_loop import samples as chain_samples
 from ..simulation.montecarlo import blocks
+from ..simulation.plant import load_plant
 from ..sweeps import grid as grid_
 from ..sweeps.engine import EngineError, Job, open_engine
 from ..sweeps.results import ResultsError, ResultsTable
 from ..sweeps.results import owned as owned_results
-from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs
+from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs, chain_fields, model_kind
 from . import options
 from .common import (
     EXIT_SOME_FAILED,
@@ -43,13 +48,36 @@ from .common import (
     finite,
     run_command,
 )
-from .inputs import OPTION_OF, check_out_name, check_runs, default, identification_fields, whole
-from .mc import NOISE_SNR_DB, WORKERS, _common
+from .inputs import (
+    OPTION_OF,
+    _typed_duration,
+    chain_table_bytes,
+    check_out_name,
+    check_runs,
+    default,
+    identification_fields,
+    refuse_unhonoured,
+    whole,
+)
+from .mc import CHAIN_OPTIONS, NOISE_SNR_DB, WORKERS, _common
 from .progress import ProgressBar
 
 SWEEP_EQUATIONS = ("paper", "integral")  # the default grid: the paper's set against the recommended one
 SWEEP_SNR_DB = (10.0, 15.0, 20.0, 25.0, 30.0, 40.0)
 RMS_SPAN = f"{RMS_WINDOW[0]:g}-{RMS_WINDOW[1]:g} s"
+# the options a chain's sweep honours: accfb-mc's for a chain, and the sweep's own
+CHAIN_SWEEP_OPTIONS = (
+    *CHAIN_OPTIONS,
+    "grid",
+    "snr",
+    "scheduler",
+    "connect_timeout",
+    "workers",
+    "dashboard",
+    "runs_per_task",
+    "results",
+    "resume",
+)
 
 
 def sweep_parser() -> argparse.ArgumentParser:
@@ -61,7 +89,10 @@ def sweep_parser() -> argparse.ArgumentParser:
         "Parquet table and recorded as plots against each swept field. The tasks (a setting x a block of "
         "seeds) run on a Dask cluster: by default a local one on this machine's cores. --equations and --snr "
         "take several values, each an axis of the grid (as --grid equations=... noise_snr_db=...); a swept "
-        "field replaces its single-valued option, such as --noise-snr, in every setting.",
+        "field replaces its single-valued option, such as --noise-snr, in every setting. A chain model (--model "
+        "chain2) runs accfb-mc --model chain2's Monte Carlo at each setting: figures per cart (<joint>/<figure>), "
+        "RMS over the second half of each run, eps and t_max chosen by conditioning; it sweeps duration, "
+        "noise_snr_db, accel_bias, drop_rate and seed.",
         epilog=f"Exit status {EXIT_SOME_FAILED}: some settings were refused or failed (one line each on stderr); "
         "the others' results were written.",
     )
@@ -126,8 +157,19 @@ def sweep_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _axes(args) -> tuple[list[grid_.Axis], list[str]]:
-    """The axes of --grid, --equations and --snr (default: equations x SNR), and one line per bad value."""
+def _chain_models(args, axes: list[grid_.Axis]) -> str | None:
+    """The models as typed if every model of the sweep (--model or --grid model=...) is a chain, else None."""
+    models = next((a.values for a in axes if a.field == grid_.MODEL), (args.model,))
+    try:
+        chains = all(m is not None and model_kind(model_file(m)) == "chain" for m in models)
+    except ValueError:  # a name no shipped model has: the grid's checks report it
+        return None
+    return ", ".join(models) if chains else None
+
+
+def _axes(args, chain: bool = False) -> tuple[list[grid_.Axis], list[str]]:
+    """The axes of --grid, --equations and --snr (default: equations x SNR; SNR for a chain), and one line
+    per bad value."""
     axes, lines = grid_.read_grid(args.grid or [])
     for option, field, values in (("--equations", "equations", args.equations), ("--snr", "noise_snr_db", args.snr)):
         if values is None:
@@ -139,6 +181,8 @@ def _axes(args) -> tuple[list[grid_.Axis], list[str]]:
         if twice:
             lines.append(f"{option} lists {', '.join(twice)} more than once: each setting once")
         axes.append(grid_.Axis(field, tuple(dict.fromkeys(values)), option))
+    if chain and not any(a.field != grid_.MODEL for a in axes) and not lines:
+        axes.append(grid_.Axis("noise_snr_db", SWEEP_SNR_DB))  # a chain runs one estimator
     if not axes and not lines:
         axes = [grid_.Axis("equations", SWEEP_EQUATIONS), grid_.Axis("noise_snr_db", SWEEP_SNR_DB)]
     for a in axes:
@@ -155,8 +199,12 @@ def _seed_problem(seed: int, runs: int) -> str | None:
     return None
 
 
-def _base(args, axes) -> dict:
-    """The Scenario fields of the options, for every setting; the swept ones are replaced per setting."""
+def _base(args, axes, duration: float | None = None, chain: bool = False) -> dict:
+    """The Scenario fields of the options, for every setting; the swept ones are replaced per setting.
+
+    A chain's: the fields it honours (:func:`~accfb_mujoco.sweeps.tasks.chain_fields`), ``duration``
+    as typed (None: the chains' default).
+    """
     fields = dict(
         duration=args.duration,
         eps=args.eps,
@@ -174,7 +222,7 @@ def _base(args, axes) -> dict:
     swept = {a.field for a in axes}
     if "seed" not in swept and (problem := _seed_problem(args.seed, args.runs)):
         raise UsageError(f"--seed: {problem}")
-    return fields
+    return chain_fields(fields | {"duration": duration}) if chain else fields
 
 
 def _meta(base: dict, axes, model, runs: int) -> dict:
@@ -187,8 +235,11 @@ def _meta(base: dict, axes, model, runs: int) -> dict:
 
 
 def markdown(axes: list[grid_.Axis], table: ResultsTable) -> str:
-    """One row per finished setting (grid order): swept values, median / p95 of each RMS, diverged runs."""
-    rms = [f for f in FIGURES if f != DIVERGED]
+    """One row per finished setting (grid order): swept values, median / p95 of each RMS, diverged runs.
+
+    The RMS columns are the settings' figures: the slider's :data:`FIGURES`, or a chain's per cart.
+    """
+    rms = [f for f in _figures(table) if f != DIVERGED]
     head = [a.field for a in axes] + [f"{f} median / p95" for f in rms] + ["diverged runs"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(axes) + "---:|" * (len(rms) + 1)]
     for values in table.settings():
@@ -198,6 +249,12 @@ def markdown(axes: list[grid_.Axis], table: ResultsTable) -> str:
         cells.append(str(round(entry["figures"][DIVERGED][3] * entry["runs"])))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _figures(table: ResultsTable) -> list[str]:
+    """The figures of the table's settings, in order (one kind of model per sweep): the first setting's."""
+    first = next(iter(table.rows.values()), None)
+    return list(FIGURES) if first is None else list(first["figures"])
 
 
 def _record(axes: list[grid_.Axis], table: ResultsTable, out: Path, text: str, config: dict) -> None:
@@ -213,11 +270,18 @@ def _record(axes: list[grid_.Axis], table: ResultsTable, out: Path, text: str, c
         for values in table.settings()
         if all(v in index[i] for i, v in enumerate(values))
     ]
-    panels = [
-        recording.SweepPanel(name, figure, f"{rms_label(name)}: RMS (log10 {SIGNALS[name][1]})", True)
-        for figure, name in FIGURES.items()
-        if name is not None
-    ]
+    panels = []
+    for figure in _figures(table):
+        if figure == DIVERGED:
+            continue
+        joint, rest = ("", figure) if figure in FIGURES else figure.split("/", 1)  # a chain's <joint>/<figure>
+        name = FIGURES[rest]
+        title = f"{rms_label(name)}: RMS (log10 {SIGNALS[name][1]})"
+        panels.append(
+            recording.SweepPanel(
+                f"{joint}/{name}" if joint else name, figure, f"{joint}: {title}" if joint else title, True
+            )
+        )
     panels.append(recording.SweepPanel("diverged", DIVERGED, "share of the setting's runs that diverged (mean)", False))
     recording.write_sweep(fields, settings, panels, out, text, config)
 
@@ -244,10 +308,13 @@ def _check_engine_options(args) -> None:
             raise UsageError(str(exc)) from None
 
 
-def _plan(args):
+def _plan(args, parser=None, argv=None):
     """The axes, the settings to run and those refused, and the runs per task of each; every check first."""
-    axes, lines = _axes(args)
-    base = _base(args, axes)
+    chain = _chain_models(args, grid_.read_grid(args.grid or [])[0])
+    if chain is not None:  # the options a chain's Monte Carlo does not honour: one line, as accfb-mc
+        refuse_unhonoured(argparse.Namespace(**(vars(args) | {"model": chain})), parser, CHAIN_SWEEP_OPTIONS)
+    axes, lines = _axes(args, chain is not None)
+    base = _base(args, axes, _typed_duration(parser, argv) if chain else None, chain is not None)
     settings = refused = []
     try:
         settings, refused = grid_.expand(axes, base, args.model, OPTION_OF)
@@ -259,6 +326,8 @@ def _plan(args):
     by_model: dict = {}
     for s in settings:
         by_model.setdefault(s.model, []).append(s.scenario)
+    if chain is not None:
+        return axes, base, settings, refused, _chain_sizes(args, settings)
     timesteps = {m: check_runs("accfb-sweep", scs, m).params.timestep for m, scs in by_model.items()}
     sizes = {s.index: args.runs_per_task or block_runs(s.scenario, timesteps[s.model], args.runs) for s in settings}
     if args.scheduler in ("local", "none") and settings:  # the tasks run on this machine: its memory
@@ -267,6 +336,25 @@ def _plan(args):
         workers = 0 if args.scheduler == "none" else parallel
         check_memory_sweep(big.scenario, sizes[big.index], timesteps[big.model], args.memory_budget, parallel, workers)
     return axes, base, settings, refused, sizes
+
+
+def _chain_sizes(args, settings) -> dict[int, int]:
+    """A chain sweep's runs per task of each setting, within the memory budget of the tasks run at once here."""
+    sizes = {}
+    for s in settings:
+        plant = load_plant(s.model)
+        sizes[s.index] = args.runs_per_task or block_runs(s.scenario, plant.params.timestep, args.runs, s.model)
+    if args.scheduler in ("local", "none") and settings:  # the tasks run on this machine: its memory
+        parallel = 1 if args.scheduler == "none" else (args.workers or len(os.sched_getaffinity(0)))
+        for s in settings:
+            plant, size = load_plant(s.model), sizes[s.index]
+            n_samples = chain_samples(plant, s.scenario)
+            one = budget.chain_mc_bytes(
+                size, n_samples, plant.system.n, plant.system.p, size, chain_table_bytes(plant, s.scenario)
+            )
+            what = f"{parallel} tasks of {size:,} runs of {n_samples:,} control instants at once"
+            budget.check(parallel * one, args.memory_budget, what, "use a smaller --runs-per-task or fewer --workers")
+    return sizes
 
 
 def _run(args, jobs: list[Job], axes, table: ResultsTable, failed: list[str]) -> None:
@@ -310,13 +398,14 @@ def _run(args, jobs: list[Job], axes, table: ResultsTable, failed: list[str]) ->
 
 
 def sweep_main(argv: list[str] | None = None) -> int:
-    args = sweep_parser().parse_args(argv)
+    parser = sweep_parser()
+    args = parser.parse_args(argv)
     messages.install("accfb-sweep")
     failed: list[str] = []
 
     def body() -> str:
         _check_engine_options(args)
-        axes, base, settings, refused, sizes = _plan(args)
+        axes, base, settings, refused, sizes = _plan(args, parser, argv)
         out = Path(args.out)
         check_out_name(out)
         check_writable(out)
@@ -371,7 +460,8 @@ def _sweep(args, axes, base, settings, refused, sizes, out: Path, results_path: 
     }
     _record(axes, table, out, text, config)
     wrote = f"wrote {out}" + (f" and {results_path}" if results_path is not None else "")
-    for duration in sorted({s.scenario.duration for s in settings}):  # after the run: errors come first
+    chain = any(f != DIVERGED and "/" in f for f in _figures(table))  # a chain's RMS window is its second half
+    for duration in [] if chain else sorted({s.scenario.duration for s in settings}):  # after the run: errors first
         if (note := rms_window_note(duration)) is not None:
             print(f"accfb-sweep: warning: {note}", file=sys.stderr)
     return f"{wrote}\n\n{text}"

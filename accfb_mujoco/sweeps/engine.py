@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from .. import __version__
 from ..interrupts import held
 from .grid import Setting
-from .tasks import run_block, summarise
+from .tasks import figures_of, run_block, summarise
 
 ADDRESS = re.compile(r"^tcp://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.\-]+):(\d{1,5})$")
 CONNECT_TIMEOUT_S = 20.0  # an external scheduler that has not answered as one by then is reported (--connect-timeout)
@@ -173,7 +173,7 @@ class Engine:
                 for first, size in job.blocks:
                     parts.append(run_block(sc, model, first, size))
                     on_task()
-                outcome = Outcome(job.setting, summarise(*parts))
+                outcome = Outcome(job.setting, summarise(*parts, figures=tuple(figures_of(model))))
             except Exception as exc:  # a setting that fails is reported; the others go on
                 outcome = Outcome(job.setting, None, _one_line(exc))
             on_outcome(outcome)
@@ -215,7 +215,13 @@ class Engine:
                     parts.append(future)
                     in_flight += 1
                 if not todo:
-                    summary = client.submit(summarise, *parts, pure=False, key=f"accfb-summary-{tag}-{s.index}")
+                    summary = client.submit(
+                        summarise,
+                        *parts,
+                        figures=tuple(figures_of(s.model)),
+                        pure=False,
+                        key=f"accfb-summary-{tag}-{s.index}",
+                    )
                     kinds[summary.key] = ("summary", job)
                     queue.add(summary)
                     current = None

@@ -7,6 +7,11 @@ number, a name among the allowed ones, ``true``/``false``, ``none`` where the fi
 checked against its model, as a single run's options are. A value refused in every setting that
 holds it is a bad value: one line each, and nothing runs. A setting refused although each of
 its values works elsewhere (``eps=0.3`` with ``t_max=0.25``) is reported in one line and skipped.
+
+A chain model's settings are those of ``accfb-mc --model``: only the fields of
+:data:`~accfb_mujoco.sweeps.tasks.CHAIN_FIELDS` may be swept (any other axis is refused in one
+line), eps and t_max are chosen by conditioning for each setting (:func:`~.tasks.chain_scenario`).
+A grid over models of both kinds is refused in one line: their settings and figures differ.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from ..numerics.quadrature import QUADRATURES
 from ..numerics.reference import REFERENCES
 from ..simulation.plant import ModelError, PlantParams, load_plant
 from ..simulation.scenario import Scenario, SettingError, check_scenario, setting_hints
-from .tasks import model_kind, runner_for
+from .tasks import CHAIN_FIELDS, chain_scenario, model_kind, runner_for
 
 MODEL = "model"  # the axis over models (names or MJCF files); every other axis is a Scenario field
 MAX_SETTINGS = 100_000  # settings in one sweep: each is a row group of the results and a point of the plots
@@ -266,6 +271,21 @@ def expand(
             lines.append(str(exc))
     if lines:
         raise GridError(lines)
+    kinds = {model_kind(f) for f in params}
+    if len(kinds) > 1:
+        raise GridError(
+            ["--grid model: slider and chain models in one grid: their settings and figures differ, sweep each alone"]
+        )
+    chain = kinds == {"chain"}
+    if chain:
+        lines = [
+            f"{a.where(a.values[0]).split('=')[0]}: a chain model's settings sweep only "
+            f"{', '.join(CHAIN_FIELDS)} (eps and t_max are chosen by conditioning, as accfb-mc --model does)"
+            for a in axes
+            if a.field != MODEL and a.field not in CHAIN_FIELDS
+        ]
+        if lines:
+            raise GridError(lines)
     good, refused = [], []
     for index, values in enumerate(itertools.product(*(a.values for a in axes))):
         fields = dict(base)
@@ -277,13 +297,17 @@ def expand(
                 fields[a.field] = v
         try:
             sc = Scenario(**fields)
-            check_scenario(sc, params[m])
+            if chain:
+                sc = chain_scenario(sc, m)  # eps, t_max and windows chosen by conditioning
+            else:
+                check_scenario(sc, params[m])
         except ValueError as exc:  # SettingError and the checks' own ValueErrors
             field = exc.field if isinstance(exc, SettingError) else None
             refused.append((Setting(index, values, None, m), field, str(exc)))
             continue
         good.append(Setting(index, values, sc, None if m is None else os.path.abspath(m)))  # workers elsewhere
-    lines = _bad_values(axes, good, refused, options or {}, _alone(axes, base, model, params))
+    alone = {} if chain else _alone(axes, base, model, params)
+    lines = _bad_values(axes, good, refused, options or {}, alone)
     if lines:
         raise GridError(lines)
     return good, [(s, msg) for s, _, msg in refused]

@@ -30,7 +30,8 @@ import pyarrow.parquet as pq
 
 from ..interrupts import held
 from .grid import KINDS, Axis, format_value, parse_value
-from .tasks import FIGURES, STATISTICS
+from .tasks import STATISTICS, known_figure
+from .tasks import complete as complete_figures
 
 META_KEY = b"accfb_sweep"
 WRITE_EVERY_S = 1.0  # a sweep of many short settings rewrites its table at most this often
@@ -238,7 +239,7 @@ class ResultsTable:
                 if values not in self.order:
                     self._foreign.append(values)
             entry["figures"][row["figure"]] = tuple(row[s] for s in STATISTICS)
-        complete = {v for v, e in self.rows.items() if set(e["figures"]) == set(FIGURES)}
+        complete = {v for v, e in self.rows.items() if complete_figures(e["figures"])}
         self.rows = {v: e for v, e in self.rows.items() if v in complete}
         self._foreign = [v for v in self._foreign if v in complete]
         return len(self.rows)
@@ -260,10 +261,12 @@ class ResultsTable:
         if len(runs) and pc.min(runs).as_py() < 1:
             row = pc.index(pc.less(runs, 1), True).as_py()
             raise _damaged(self.path, f"row {row} counts {runs[row].as_py()} runs")
-        unknown = pc.invert(pc.is_in(table.column("figure"), value_set=pa.array(list(FIGURES), pa.string())))
+        figures = table.column("figure")
+        names = [f for f in pc.unique(figures).to_pylist() if known_figure(f)]  # a slider's, a chain's per cart
+        unknown = pc.invert(pc.is_in(figures, value_set=pa.array(names, pa.string())))
         if pc.any(unknown).as_py():
             row = pc.index(unknown, True).as_py()
-            figure = table.column("figure")[row].as_py()
+            figure = figures[row].as_py()
             raise _damaged(self.path, f"row {row} holds figure {figure!r}, which accfb-sweep does not compute")
 
     def __contains__(self, values: tuple) -> bool:
@@ -294,7 +297,7 @@ class ResultsTable:
         cols: dict[str, list] = {name: [] for name in schema(self.axes, self.meta).names}
         for values in self.settings():
             entry = self.rows[values]
-            for figure in FIGURES:
+            for figure in entry["figures"]:  # summarise's order: FIGURES for a slider, per cart for a chain
                 for a, v in zip(self.axes, values, strict=True):
                     cols[a.field].append(_cell(a.field, v))
                 cols["figure"].append(figure)

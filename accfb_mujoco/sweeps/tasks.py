@@ -11,12 +11,13 @@ wherever they ran. A setting's runs are bounded (``MAX_RUNS`` of the command), s
 per-run figures until it is summarised costs at most 7 x 8 bytes per run, on one worker.
 
 Each kind of model has its block runner (:data:`RUNNERS`), looked up by :func:`model_kind`: a
-slider today. Another kind is one more entry, a function of (scenario, model, first, size) that
-returns the block's :data:`FIGURES`. Chains of carts have a batched runner
-(:func:`accfb_mujoco.simulation.montecarlo.run_monte_carlo` runs them), but not yet that
-function: their runs take ``Scenario.for_chain`` (eps and t_max chosen by conditioning, 6 s),
-their figures are per cart and their RMS is over the second half of the run, so their entry must
-first say which cart's figures a setting reports and refuse the fields a chain does not honour.
+slider's (:func:`slider_block`) and a chain's (:func:`chain_block`). A chain's runs are those of
+``accfb-mc --model``: the general estimator with eps and t_max chosen by conditioning
+(:func:`chain_scenario` makes them explicit before the settings run, 6 s unless a duration is
+given), RMS over the second half of the run, and its figures are per cart (:func:`chain_figures`):
+``<joint>/<signal> RMS (<unit>)`` for each joint of the model in order, then :data:`DIVERGED` (a run
+that is not stable: a diverged force or a cart past 100 m). The slider's figures are
+:data:`FIGURES`, unchanged.
 """
 
 from __future__ import annotations
@@ -28,18 +29,24 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..numerics.general_slider import GENERAL
 from ..numerics.metrics import in_rms_window
 from ..numerics.statistics import SIGNALS, RunRms, block_signals
 from ..simulation import messages
+from ..simulation.chain_loop import samples as chain_samples
+from ..simulation.estimators import estimator_config
 from ..simulation.loop import noise_sigma, run_batch
-from ..simulation.montecarlo import BLOCK_RUNS  # a model of at most BLOCK_RUNS runs, as accfb-mc
+from ..simulation.montecarlo import BLOCK_RUNS, run_monte_carlo  # a model of at most BLOCK_RUNS runs, as accfb-mc
 from ..simulation.plant import ModelError, Plant, load_plant
-from ..simulation.scenario import Scenario, control_steps
+from ..simulation.scenario import CHAIN_DURATION, Scenario, SettingError, control_steps
 
 DIVERGED = "diverged (1 = yes)"
 # figure name with unit -> signal; a run's figures, in this order, then DIVERGED
 FIGURES = {f"{name} RMS ({unit})": name for name, (_, unit) in SIGNALS.items()} | {DIVERGED: None}
 STATISTICS = ("median", "p5", "p95", "mean")
+RMS_FIGURES = {f: name for f, name in FIGURES.items() if name is not None}  # the RMS figures, also per cart
+# the Scenario fields a chain's setting honours (as accfb-mc --model): any other is refused
+CHAIN_FIELDS = ("duration", "noise_snr_db", "accel_bias", "drop_rate", "seed")
 # CPU seconds per run and control instant of a batched run with the recommended estimator, measured by
 # scripts/bench.py (about 1.7 µs per slider-step): what sizes the blocks
 SECONDS_PER_RUN_SAMPLE = 1.7e-6
@@ -69,8 +76,59 @@ def runner_for(kind: str, path) -> Callable:
         ) from None
 
 
-def block_runs(scenario: Scenario, timestep: float, runs: int) -> int:
-    """Runs per task for a setting: about :data:`TASK_SECONDS` of work, at most :data:`BLOCK_RUNS` and ``runs``."""
+def chain_figures(joints) -> dict[str, str | None]:
+    """A chain's figures: ``<joint>/<figure>`` -> its signal ``<joint>/<signal>``, joints in order, then DIVERGED."""
+    return {f"{j}/{figure}": f"{j}/{name}" for j in joints for figure, name in RMS_FIGURES.items()} | {DIVERGED: None}
+
+
+def figures_of(model: str | None) -> dict[str, str | None]:
+    """The figures of a model's settings, in their order: :data:`FIGURES`, or a chain's :func:`chain_figures`."""
+    plant = _single(model)
+    return FIGURES if plant.scalar else chain_figures(plant.params.joint_names)
+
+
+def known_figure(figure: str) -> bool:
+    """A figure some model's sweep computes: the slider's, or ``<joint>/<RMS figure>`` of a chain."""
+    return figure in FIGURES or figure.partition("/")[2] in RMS_FIGURES
+
+
+def complete(figures) -> bool:
+    """Whether a setting's figures are every one of its model's (the slider's, or a chain's of its joints)."""
+    names = set(figures)
+    joints = dict.fromkeys(f.partition("/")[0] for f in figures if f not in FIGURES)
+    return names == set(FIGURES) or (bool(joints) and names == set(chain_figures(joints)))
+
+
+def chain_scenario(sc: Scenario, model: str | None) -> Scenario:
+    """A chain's setting made explicit: eps, t_max and windows chosen by conditioning (as accfb-mc --model),
+    or :class:`SettingError` naming the field (a control grid the model refuses, a duration not above eps)."""
+    plant = _single(model)
+    control_steps(sc, plant.params.timestep)
+    cfg = estimator_config(plant, sc)
+    if not sc.duration > cfg.eps:
+        raise SettingError(
+            "duration", f"duration must exceed eps = {cfg.eps:g} s (chosen by conditioning), got {sc.duration:g}"
+        )
+    return replace(sc, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
+
+
+def chain_fields(base: dict) -> dict:
+    """The Scenario fields of a chain's settings from the command's (``duration`` None: the chains' 6 s)."""
+    fields = {k: base[k] for k in CHAIN_FIELDS if k in base}
+    if fields.get("duration") is None:
+        fields["duration"] = CHAIN_DURATION
+    return fields | {"equations": GENERAL, "eps": None, "t_max": None}
+
+
+def block_runs(scenario: Scenario, timestep: float, runs: int, model: str | None = None) -> int:
+    """Runs per task for a setting: about :data:`TASK_SECONDS` of work, at most :data:`BLOCK_RUNS` and ``runs``.
+
+    A chain's run costs its carts' steps (at most twice the slider's per cart-step, scripts/bench.py).
+    """
+    if model is not None and not _single(model).scalar:
+        plant = _single(model)
+        per_run = 2 * SECONDS_PER_RUN_SAMPLE * chain_samples(plant, scenario) * plant.system.c
+        return int(min(runs, BLOCK_RUNS, max(1, np.ceil(TASK_SECONDS / per_run))))
     _, n, _ = control_steps(scenario, timestep)
     per_run = SECONDS_PER_RUN_SAMPLE * (n + 1) * max(1.0, scenario.windows / 2)  # the presets use 2 windows
     return int(min(runs, BLOCK_RUNS, max(1, np.ceil(TASK_SECONDS / per_run))))
@@ -127,7 +185,19 @@ class _Figures:
             self.diverged[:] = np.isnan(block["u"][-1])  # a diverged run's force reads NaN from then on
 
 
-RUNNERS: dict[str, Callable] = {"slider": slider_block}  # model kind -> block runner
+def chain_block(scenario: Scenario, model: str | None, first: int, size: int) -> np.ndarray:
+    """The figures of runs ``first`` .. ``first + size - 1`` of a chain setting: (len(chain_figures), size).
+
+    The runs of :func:`~accfb_mujoco.simulation.montecarlo.run_monte_carlo` with seeds ``seed + first``, ...
+    (its sigma comes from the noise-free run, so they equal those runs of the whole Monte Carlo).
+    """
+    messages.install("accfb-sweep")
+    result, _ = run_monte_carlo(replace(scenario, seed=scenario.seed + first), size, model, block_runs=size)
+    rms = [result.rms[name] for name in chain_figures(result.joints).values() if name is not None]
+    return np.stack([*rms, (~result.final["stable"]).astype(float)])
+
+
+RUNNERS: dict[str, Callable] = {"slider": slider_block, "chain": chain_block}  # model kind -> block runner
 
 
 def run_block(scenario: Scenario, model: str | None, first: int, size: int) -> np.ndarray:
@@ -135,15 +205,16 @@ def run_block(scenario: Scenario, model: str | None, first: int, size: int) -> n
     return runner_for(model_kind(model), model)(scenario, model, first, size)
 
 
-def summarise(*parts: np.ndarray) -> dict:
+def summarise(*parts: np.ndarray, figures=None) -> dict:
     """A setting's statistics from its blocks in seed order: per figure (median, p5, p95, mean), and runs.
 
     numpy's median, percentiles (linear interpolation) and mean of the whole setting's per-run
-    figures: exact, and the same bits as ``accfb-mc``'s table of the same runs.
+    figures: exact, and the same bits as ``accfb-mc``'s table of the same runs. ``figures`` names the
+    parts' rows: :data:`FIGURES` (a slider's, the default) or a chain's (:func:`figures_of`).
     """
     runs = np.concatenate(parts, axis=1)
     stats = {}
-    for i, figure in enumerate(FIGURES):
+    for i, figure in enumerate(FIGURES if figures is None else figures):
         r = runs[i]
         stats[figure] = (
             float(np.median(r)),
