@@ -123,6 +123,11 @@ def test_the_slider_s_markdown_is_unchanged(tmp_path, capsys):
         + ["--out", str(tmp_path / "s.rrd")]
     )
     assert code == 0
+    shown = {"/".join(p.split("/")[:3]) for p in recording.load(tmp_path / "s.rrd").series}
+    fields = ("equations", "noise_snr_db")
+    rms = {f"{root}/{f}/{name}" for root in ("sweep", "sweep_log10") for f in fields for name in SIGNALS}
+    diverged = {f"{root}/{f}/diverged" for root in ("sweep", "sweep_linear") for f in fields}
+    assert shown == rms | diverged  # the slider's recording keeps its entity paths (no joint in them)
     head = capsys.readouterr().out.split("\n\n", 1)[1].splitlines()[:2]
     assert head == [
         "| equations | noise_snr_db | x_err RMS (m) median / p95 | xdot_err RMS (m/s) median / p95 | "

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from .. import __version__, recording
 from ..model_files import model_file
+from ..numerics.general_estimator import choose_config
 from ..numerics.metrics import RMS_WINDOW, rms_window_note
 from ..numerics.noise import check_seeds
 from ..numerics.statistics import SIGNALS, rms_label
@@ -30,6 +31,7 @@ from ..simulation import budget, messages
 from ..simulation.chain_loop import samples as chain_samples
 from ..simulation.montecarlo import blocks
 from ..simulation.plant import load_plant
+from ..simulation.scenario import control_steps
 from ..sweeps import grid as grid_
 from ..sweeps.engine import EngineError, Job, open_engine
 from ..sweeps.results import ResultsError, ResultsTable
@@ -340,9 +342,15 @@ def _plan(args, parser=None, argv=None):
 
 def _chain_sizes(args, settings) -> dict[int, int]:
     """A chain sweep's runs per task of each setting, within the memory budget of the tasks run at once here."""
-    sizes = {}
+    sizes, warned = {}, set()
     for s in settings:
         plant = load_plant(s.model)
+        key = (s.model, control_steps(s.scenario, plant.params.timestep)[2], bool(s.scenario.accel_bias))
+        if key not in warned:  # the conditioning's warning, once a model and estimator, as accfb-mc gives it
+            warned.add(key)
+            warning = choose_config(plant.system, key[1], bias=key[2])[1] or plant.observability.warning
+            if warning:
+                print(f"accfb-sweep: warning: {s.model}: {warning}", file=sys.stderr)
         sizes[s.index] = args.runs_per_task or block_runs(s.scenario, plant.params.timestep, args.runs, s.model)
     if args.scheduler in ("local", "none") and settings:  # the tasks run on this machine: its memory
         parallel = 1 if args.scheduler == "none" else (args.workers or len(os.sched_getaffinity(0)))
