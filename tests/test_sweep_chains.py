@@ -135,3 +135,19 @@ def test_the_slider_s_markdown_is_unchanged(tmp_path, capsys):
         "xdot0_hat RMS (m/s) median / p95 | diverged runs |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
+
+
+def test_chains_of_different_carts_share_a_grid(tmp_path, capsys):
+    """chain3 and chain2 in one grid: each setting has its own carts' figures; a cart a chain lacks is – ."""
+    argv = ["--grid", "model=chain3,chain2", "--runs", "1", "--duration", "3", "--snr", "30", "--scheduler", "none"]
+    results = tmp_path / "r.parquet"
+    argv += ["--results", str(results), "--out", str(tmp_path / "r.rrd")]
+    assert sweep_cli.sweep_main(argv) == 0
+    rows = pq.read_table(results).to_pylist()
+    three = list(chain_figures(("slide1", "slide2", "slide3")))
+    assert [r["figure"] for r in rows] == three + list(chain_figures(JOINTS))
+    table = capsys.readouterr().out.split("\n\n", 1)[1].splitlines()
+    assert "slide3/x_err RMS (m) median / p95" in table[0] and table[2].startswith("| chain3 | 30 |")
+    assert table[3].startswith("| chain2 | 30 |") and table[3].count("| – ") == len(SIGNALS)
+    assert sweep_cli.sweep_main([*argv, "--resume"]) == 0  # both settings complete: nothing runs again
+    assert "2 settings already in" in capsys.readouterr().err

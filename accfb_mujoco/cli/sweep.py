@@ -21,6 +21,8 @@ import os
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from .. import __version__, recording
 from ..model_files import model_file
 from ..numerics.general_estimator import choose_config
@@ -36,7 +38,7 @@ from ..sweeps import grid as grid_
 from ..sweeps.engine import EngineError, Job, open_engine
 from ..sweeps.results import ResultsError, ResultsTable
 from ..sweeps.results import owned as owned_results
-from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, block_runs, chain_fields, model_kind
+from ..sweeps.tasks import BLOCK_RUNS, DIVERGED, FIGURES, STATISTICS, block_runs, chain_fields, model_kind
 from . import options
 from .common import (
     EXIT_SOME_FAILED,
@@ -247,16 +249,18 @@ def markdown(axes: list[grid_.Axis], table: ResultsTable) -> str:
     for values in table.settings():
         entry = table.rows[values]
         cells = [grid_.format_value(a.field, v) for a, v in zip(axes, values, strict=True)]
-        cells += [f"{entry['figures'][f][0]:.2e} / {entry['figures'][f][2]:.2e}" for f in rms]
+        figs = entry["figures"]
+        cells += [f"{figs[f][0]:.2e} / {figs[f][2]:.2e}" if f in figs else "–" for f in rms]  # – : not its carts
         cells.append(str(round(entry["figures"][DIVERGED][3] * entry["runs"])))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def _figures(table: ResultsTable) -> list[str]:
-    """The figures of the table's settings, in order (one kind of model per sweep): the first setting's."""
-    first = next(iter(table.rows.values()), None)
-    return list(FIGURES) if first is None else list(first["figures"])
+    """The figures of the table's settings in order of appearance (one kind of model per sweep; chains of
+    different carts in one grid have different figures)."""
+    names = dict.fromkeys(f for entry in table.rows.values() for f in entry["figures"])
+    return list(names) if names else list(FIGURES)
 
 
 def _record(axes: list[grid_.Axis], table: ResultsTable, out: Path, text: str, config: dict) -> None:
@@ -267,8 +271,9 @@ def _record(axes: list[grid_.Axis], table: ResultsTable, out: Path, text: str, c
         labels = tuple(grid_.format_value(a.field, v) for v in a.values)
         fields.append(recording.SweptField(a.field, grid_.UNITS.get(a.field, ""), labels, numbers))
     index = [{v: i for i, v in enumerate(a.values)} for a in axes]
+    missing = dict.fromkeys(_figures(table), (np.nan,) * len(STATISTICS))  # a chain's figure of carts it lacks
     settings = [
-        (tuple(index[i][v] for i, v in enumerate(values)), table.rows[values]["figures"])
+        (tuple(index[i][v] for i, v in enumerate(values)), missing | table.rows[values]["figures"])
         for values in table.settings()
         if all(v in index[i] for i, v in enumerate(values))
     ]
