@@ -29,12 +29,12 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..numerics.general_estimator import choose_config
 from ..numerics.general_slider import GENERAL
 from ..numerics.metrics import in_rms_window
 from ..numerics.statistics import SIGNALS, RunRms, block_signals
 from ..simulation import messages
 from ..simulation.chain_loop import samples as chain_samples
-from ..simulation.estimators import estimator_config
 from ..simulation.loop import noise_sigma, run_batch
 from ..simulation.montecarlo import BLOCK_RUNS, run_monte_carlo  # a model of at most BLOCK_RUNS runs, as accfb-mc
 from ..simulation.plant import ModelError, Plant, load_plant
@@ -102,14 +102,20 @@ def complete(figures) -> bool:
 def chain_scenario(sc: Scenario, model: str | None) -> Scenario:
     """A chain's setting made explicit: eps, t_max and windows chosen by conditioning (as accfb-mc --model),
     or :class:`SettingError` naming the field (a control grid the model refuses, a duration not above eps)."""
-    plant = _single(model)
-    control_steps(sc, plant.params.timestep)
-    cfg = estimator_config(plant, sc)
+    _, _, h = control_steps(sc, _single(model).params.timestep)
+    cfg = _conditioned(model, h, bool(sc.accel_bias))
     if not sc.duration > cfg.eps:
         raise SettingError(
             "duration", f"duration must exceed eps = {cfg.eps:g} s (chosen by conditioning), got {sc.duration:g}"
         )
     return replace(sc, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
+
+
+@functools.lru_cache(maxsize=64)
+def _conditioned(model: str | None, h: float, bias: bool):
+    """accfb-mc --model's choice of eps and t_max (``choose_config``: its fallback for a nearly unobservable plant
+    too), once per model, control period and bias."""
+    return choose_config(_single(model).system, h, bias=bias)[0]
 
 
 def chain_fields(base: dict) -> dict:
