@@ -141,8 +141,10 @@ def write_sweep(
         # are told in a text view of the tab
         title = field.name
         text = f"**x axis:** {field.name}, {caption}."
-        if key:
+        if others:
             text += f"\n\n**colours** ({'/'.join(fields[i].name for i in others)}): {key}."
+        else:  # one swept field: one series, no key to give
+            text += f"\n\n**colour:** {PALETTE_NAMES[0]}, the only series (one field is swept)."
         shown = [p for p in places if p is not None]
         axis_x = _view_range(shown)
         legend = rrb.PlotLegend(visible=len(combos) > len(PALETTE))  # colours repeat: then the legend tells
