@@ -41,7 +41,7 @@ from . import messages
 from .estimators import identifier, make_estimator
 from .plant import Plant
 from .scenario import Scenario, control_steps
-from .trace import CartView, Trace
+from .trace import PER_RUN, CartView, Trace
 
 
 @dataclass(frozen=True)
@@ -393,23 +393,7 @@ class TraceRecorder:
     first read.
     """
 
-    FIELDS = (
-        "x",
-        "xdot",
-        "x_int",
-        "y_true",
-        "y_meas",
-        "u",
-        "est_x",
-        "est_xdot",
-        "est_x_int",
-        "est_x0",
-        "est_xdot0",
-        "est_window_start",
-        "est_window_x0",
-        "est_window_xdot0",
-        "est_bias",
-    )
+    FIELDS = tuple(name for name in PER_RUN if name != "dropped")  # the Trace's per-run arrays; dropped: its own
     IDENT = {"mass": "id_mass", "damping": "id_damping", "stiffness": "id_stiffness", "bias": "id_bias"}
 
     def __init__(self, n_runs: int, n_samples: int) -> None:
