@@ -106,21 +106,8 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
     options.add_memory_budget(p)
 
 
-def _scenario(args, options=None, **overrides):
-    fields = dict(
-        duration=args.duration,
-        eps=args.eps,
-        t_max=args.t_max,
-        windows=args.windows,
-        equations=args.equations,
-        quadrature=args.quadrature,
-        law=args.law,
-        seed=args.seed,
-        accel_bias=args.accel_bias,
-        drop_rate=args.drop_rate,
-    )
-    fields.update(overrides)
-    return scenario(options, **fields)
+def _scenario(args, **overrides):
+    return scenario(**(options.scenario_fields(args) | overrides))
 
 
 def diverged_note(config: dict) -> str:

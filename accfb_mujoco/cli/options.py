@@ -136,6 +136,15 @@ SHARED: dict[str, tuple[str | None, dict]] = {
 }
 
 
+# the shared options every slider run reads into its Scenario (accfb-sim, accfb-mc)
+RUN = ("--duration", *ESTIMATOR, "--law", "--seed", "--accel-bias", "--drop-rate")
+
+
+def scenario_fields(args, flags: tuple[str, ...] = RUN) -> dict:
+    """The Scenario fields of the shared options ``flags``, read from the parsed ``args`` (field: value)."""
+    return {SHARED[flag][0]: getattr(args, flag[2:].replace("-", "_")) for flag in flags}
+
+
 def add(parser, flag: str, *, absent: str | None = None, **changes) -> argparse.Action:
     """Add the shared option ``flag`` to ``parser`` (or an argument group).
 

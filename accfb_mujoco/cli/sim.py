@@ -147,26 +147,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _scenario(args, **overrides) -> Scenario:
-    fields = dict(
-        duration=args.duration,
+    fields = options.scenario_fields(args) | dict(
         control_period=args.control_period,
-        eps=args.eps,
-        t_max=args.t_max,
-        windows=args.windows,
-        equations=args.equations,
-        quadrature=args.quadrature,
-        law=args.law,
         reference=args.reference,
         noise_snr_db=args.noise_snr,
-        seed=args.seed,
-        accel_bias=args.accel_bias,
-        drop_rate=args.drop_rate,
         x0=args.x0,
         xdot0=args.v0,
         **identification_fields(args),
     )
-    fields.update(overrides)
-    return scenario(**fields)
+    return scenario(**(fields | overrides))
 
 
 def _figures_mode_refusals(args, parser: argparse.ArgumentParser) -> list[str]:
