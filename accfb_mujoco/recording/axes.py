@@ -98,3 +98,22 @@ def time_axis(end: float | None) -> rrb.TimeAxis | None:
             end=rrb.TimeRangeBoundary.absolute(seconds=1.04 * end),
         )
     )
+
+
+def series_view(series: dict, name: str, prefixes: list[str], rows: int, *, axis_x, **kwargs) -> rrb.TimeSeriesView:
+    """A time-series view with no legend and a readable y-range (:func:`data_range`, readable in ``rows``
+    rows) over the finite values of the ``series`` under ``prefixes``: an entity path, or a folder
+    (``state/slide1/``). ``kwargs`` go to the view (origin, contents)."""
+    values = [
+        v[np.isfinite(v)]
+        for path, (_, v) in series.items()
+        if any(path == p or path.startswith(p.rstrip("/") + "/") for p in prefixes)
+    ]
+    data = np.concatenate(values) if values else np.empty(0)
+    return rrb.TimeSeriesView(
+        name=name,
+        axis_x=axis_x,
+        axis_y=rrb.ScalarAxis(range=data_range(data, 1e-3, rows)),
+        plot_legend=rrb.PlotLegend(visible=False),
+        **kwargs,
+    )

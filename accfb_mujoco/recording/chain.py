@@ -21,13 +21,14 @@ Run:  accfb-sim --model models/chain2.xml
 from __future__ import annotations
 
 import os
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .axes import data_range, time_axis
+from .axes import series_view, time_axis
 from .figure import time_panel
 from .scene import SCENE_RATE_HZ
 from .styles import COLORS, WIDTHS, key
@@ -91,22 +92,8 @@ def blueprint(tr, series: dict | None = None, active_tab: int = 0) -> rrb.Bluepr
     series = series_of(tr) if series is None else series
     ends = [t[-1] for t, _ in series.values() if t.size]
     axis_x = time_axis(float(max(ends))) if ends else None
-    hidden = rrb.PlotLegend(visible=False)
 
-    def view(name: str, prefixes: list[str], rows: int, **kwargs) -> rrb.TimeSeriesView:
-        values = [
-            v[np.isfinite(v)]
-            for path, (_, v) in series.items()
-            if any(path == p or path.startswith(p.rstrip("/") + "/") for p in prefixes)
-        ]
-        data = np.concatenate(values) if values else np.empty(0)
-        return rrb.TimeSeriesView(
-            name=name,
-            axis_x=axis_x,
-            axis_y=rrb.ScalarAxis(range=data_range(data, 1e-3, rows)),
-            plot_legend=hidden,
-            **kwargs,
-        )
+    view = partial(series_view, series, axis_x=axis_x)  # no legend, a readable y-range
 
     carts = []
     for entity, title, unit in COLUMNS:

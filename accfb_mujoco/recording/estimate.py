@@ -15,6 +15,7 @@ the chain recording's entity paths (:mod:`accfb_mujoco.recording.chain`):
 from __future__ import annotations
 
 import os
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..numerics.logdata import integral_of_position
-from .axes import data_range, time_axis
+from .axes import data_range, series_view, time_axis
 from .chain import COLUMNS
 from .figure import BIAS, CONTROL, PANELS, panel_range, time_panel
 from .styles import COLORS, WIDTHS, key
@@ -183,18 +184,8 @@ def chain_estimate_blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]], j
     configuration. Titles name their colours, no legends, readable y-ranges, as in the chain's recording."""
     ends = [t[-1] for t, _ in series.values() if t.size]
     axis_x = time_axis(float(max(ends))) if ends else None
-    hidden = rrb.PlotLegend(visible=False)
 
-    def view(name: str, prefixes: list[str], rows: int, **kwargs) -> rrb.TimeSeriesView:
-        values = [v[np.isfinite(v)] for path, (_, v) in series.items() if any(path.startswith(p) for p in prefixes)]
-        data = np.concatenate(values) if values else np.empty(0)
-        return rrb.TimeSeriesView(
-            name=name,
-            axis_x=axis_x,
-            axis_y=rrb.ScalarAxis(range=data_range(data, 1e-3, rows)),
-            plot_legend=hidden,
-            **kwargs,
-        )
+    view = partial(series_view, series, axis_x=axis_x)  # no legend, a readable y-range
 
     rows = [(entity, title, unit) for entity, title, unit in COLUMNS if any(f"/{entity}/" in p for p in series)]
     carts = []
