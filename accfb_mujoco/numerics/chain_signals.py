@@ -82,20 +82,24 @@ def step_signals(step, joints) -> dict[str, np.ndarray]:
 
 def rms_table(result, label: str) -> str:
     """Markdown: median, p95 and mean of the per-run RMS of every cart's signals, one row each, then
-    how many runs stayed stable and the controlled cart's distance from its reference at the end."""
+    how many runs stayed stable and the controlled cart's distance from its reference at the end.
+
+    A Monte Carlo split over processes (``result.rms`` None, ``sweeps.large_mc``) gives its statistics
+    from histograms: the median of that distance is then the histogram's, its maximum exact."""
     lo, hi = result.config["rms_window_s"]
     lines = [f"| RMS over {lo:g}–{hi:g} s, {label} | median | p95 | mean |", "|---|---:|---:|---:|"]
     for j in result.joints:
         for name, (text, unit) in CHAIN_SIGNALS.items():
-            r = result.rms[f"{j}/{name}"]
-            lines.append(
-                f"| {j}: {RMS_LABELS.get(name, text)} ({unit}) | {np.median(r):.2e} | "
-                f"{np.percentile(r, 95):.2e} | {np.mean(r):.2e} |"
-            )
-    end = np.abs(result.final["tracking_end_m"])
+            median, _, p95, mean = result.rms_statistics(f"{j}/{name}")
+            lines.append(f"| {j}: {RMS_LABELS.get(name, text)} ({unit}) | {median:.2e} | {p95:.2e} | {mean:.2e} |")
+    if result.final is not None:
+        end = np.abs(result.final["tracking_end_m"])
+        stable, n, median, top = int(np.sum(result.final["stable"])), end.size, np.median(end), np.max(end)
+    else:
+        n, end = result.config["n_runs"], result.config["tracking_end_abs_m"]
+        stable, median, top = n - result.config["unstable_runs"], end["median"], end["max"]
     lines += [
         "",
-        f"stable runs: {int(np.sum(result.final['stable']))} of {end.size}; controlled cart at the end, "
-        f"|x − x*|: median {np.median(end):.2e} m, max {np.max(end):.2e} m",
+        f"stable runs: {stable} of {n}; controlled cart at the end, |x − x*|: median {median:.2e} m, max {top:.2e} m",
     ]
     return "\n".join(lines)

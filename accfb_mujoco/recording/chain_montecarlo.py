@@ -13,6 +13,9 @@ Entity paths, with <joint> the joint's name in the MJCF and <signal> one of
   (1 or 0) on timeline ``run``, with bar charts at ``per_run_chart/...``;
 * with kept runs, ``runs/<k>/<joint>/x_err`` on timeline ``time``: run k's position error.
 
+A Monte Carlo split over processes (``accfb-mc --scheduler``, ``result.rms`` None) keeps no per-run
+arrays: it has the bands and the table (which holds the RMS statistics), no per-run tabs.
+
 Run:  accfb-mc --model models/chain2.xml --runs 100 --out recordings/chain2_mc.rrd
 """
 
@@ -67,6 +70,13 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
         grid_columns=len(joints),
         name="Bands over time: a column per cart",
     )
+    table = rrb.Horizontal(
+        rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="RMS distribution"),
+        rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
+        name="Table",
+    )
+    if result.rms is None:  # split over processes: no per-run arrays
+        return rrb.Blueprint(rrb.Tabs(bands, table, active_tab=active_tab), time_panel(), collapse_panels=True)
     n = result.final["stable"].size
     lo, hi = result.config["rms_window_s"]
     cart = joints[result.config["controlled"]]
@@ -96,11 +106,6 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
         grid_columns=2,
         name="Per-run figures",
     )
-    table = rrb.Horizontal(
-        rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="RMS distribution"),
-        rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
-        name="Table",
-    )
     return rrb.Blueprint(
         rrb.Tabs(bands, rms, figures, table, active_tab=active_tab), time_panel(), collapse_panels=True
     )
@@ -115,8 +120,12 @@ def write(result, path: str | os.PathLike, summary: str, traces=None, active_tab
         for name, band in result.bands.items():
             truth = result.true[name] if is_initial(name) else None  # an estimated initial state: its truth too
             log_band(rec, f"mc/{name}", result.t, band, truth)
+            if result.rms is None:  # split over processes: the table holds the RMS statistics
+                continue
             rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name], color=(214, 39, 40)), static=True)
             log_scalars(rec, f"rms/{name}", np.arange(result.rms[name].size), result.rms[name], timeline="run")
+        if result.final is None:
+            return
         per_run = {"tracking_end": result.final["tracking_end_m"], "stable": result.final["stable"].astype(float)}
         for name, values in per_run.items():
             rec.log(f"per_run_chart/{name}", rr.BarChart(values, color=(214, 39, 40)), static=True)

@@ -77,19 +77,15 @@ def run_monte_carlo(
     """
     if not (isinstance(n_runs, (int, np.integer)) and n_runs >= 1):
         raise ValueError(f"n_runs must be a whole number >= 1, got {n_runs}")
-    single = load_plant(model)
-    kind = _Slider(single, scenario, n_runs) if single.scalar else _Chain(single, scenario, n_runs)
+    kind = model_runs(scenario, n_runs, model)
+    single = kind.single
     traces: list | None = [] if keep_runs else None
     config: dict = {}
     parts = blocks(n_runs, block_runs)
     for b, (first, size) in enumerate(parts):
         plant = single if size == 1 else load_plant(model, n_runs=size)
-        kind.stats.start_block(first, size)
-        observer = kind.observer(first, size, keep_runs)
-        seeds = kind.scenario.seed + first + np.arange(size)
         part = None if progress is None else (lambda f, b=b: progress((b + f) / len(parts)))
-        config = kind.run(plant, seeds, observer, part)
-        kind.add(config)
+        config, observer, seeds = run_block(kind, plant, first, size, keep_runs, part)
         del plant
         if keep_runs:
             traces += kind.kept(observer.keeper, config, seeds)
@@ -102,10 +98,28 @@ def run_monte_carlo(
     return kind.result(config), traces
 
 
+def model_runs(scenario: Scenario, n_runs: int, model: str | None = None, **stats) -> _Slider | _Chain:
+    """The runs of :func:`run_monte_carlo` on ``model``: the slider's or a chain's; ``stats`` are passed to
+    their :class:`~accfb_mujoco.numerics.statistics.StreamingStats` (``sweeps.large_mc``: histograms)."""
+    single = load_plant(model)
+    return (_Slider if single.scalar else _Chain)(single, scenario, n_runs, **stats)
+
+
+def run_block(kind: _Slider | _Chain, plant: Plant, first: int, size: int, keep_runs: bool = False, progress=None):
+    """Runs ``first`` .. ``first + size - 1`` of ``kind`` on ``plant`` (a model of ``size`` runs), into
+    ``kind``'s statistics: the loop's configuration, the block's observer and its seeds."""
+    kind.stats.start_block(first, size)
+    observer = kind.observer(first, size, keep_runs)
+    seeds = kind.scenario.seed + first + np.arange(size)
+    config = kind.run(plant, seeds, observer, progress)
+    kind.add(config)
+    return config, observer, seeds
+
+
 class _Slider:
     """The slider's runs: its loop, signals and identification."""
 
-    def __init__(self, single: Plant, scenario: Scenario, n_runs: int) -> None:
+    def __init__(self, single: Plant, scenario: Scenario, n_runs: int, **stats) -> None:
         self.single, self.scenario = single, scenario
         self.sigma = loop.noise_sigma(single, scenario)
         p = single.params
@@ -113,7 +127,7 @@ class _Slider:
         self.n_samples = n + 1
         self.x0 = p.x0 if scenario.x0 is None else scenario.x0
         self.xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
-        self.stats = StreamingStats(n_runs, n + 1, self.x0, self.xdot0)
+        self.stats = StreamingStats(n_runs, n + 1, self.x0, self.xdot0, **stats)
         self.diverged = self.excited = 0
         # each run's final identification (identify only): three (n_runs,) arrays, filled block by block
         self.final = {name: np.full(n_runs, np.nan) for name in IDENTIFIED} if scenario.identify else None
@@ -170,7 +184,7 @@ class _SliderObserver:
 class _Chain:
     """A chain's runs: its loop, per-cart signals over the second half of the run, per-run figures."""
 
-    def __init__(self, single: Plant, scenario: Scenario, n_runs: int) -> None:
+    def __init__(self, single: Plant, scenario: Scenario, n_runs: int, **stats) -> None:
         self.single = single
         cfg = estimator_config(single, scenario)
         # chosen once, for every block
@@ -185,6 +199,7 @@ class _Chain:
             signals=truths(joints, single.params.initial_state),
             extract=lambda st: step_signals(st, joints),
             rms_window=self.window,
+            **stats,
         )
         self.final = {"tracking_end_m": np.full(n_runs, np.nan), "stable": np.ones(n_runs, dtype=bool)}
         self.controlled = FlatTracking(single.system.A, single.system.B).controlled_index

@@ -1,5 +1,11 @@
 """One very large Monte Carlo (``accfb-mc --scheduler``): its blocks of runs as tasks, memory bounded in N.
 
+A block is run by :func:`~accfb_mujoco.simulation.montecarlo.run_block`, as ``accfb-mc`` runs its
+blocks in one process, for every model: the slider's signals, or a chain's per cart
+(``<joint>/<signal>``, RMS over the second half of the run), whose per-run figures become a count
+(``unstable_runs``, exact) and a histogram (``tracking_end_abs_m``: the controlled cart's |x − x*|
+at the end, its median from the histogram, its maximum exact).
+
 The first block of runs runs first, alone, and sets the histograms' bin edges from its
 quantiles: per instant for the bands over time, and for the per-run RMS of each signal, as
 :class:`~accfb_mujoco.numerics.statistics.StreamingStats` does for blocks in one process. Every
@@ -20,57 +26,67 @@ not depend on the number of workers or on where a block ran.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
 from ..numerics.statistics import (
-    SIGNALS,
     McResult,
-    StreamingStats,
     add_to_histogram,
     histogram_bands,
     merge_histograms,
     new_histograms,
 )
-from ..simulation.loop import run_batch
-from ..simulation.montecarlo import BLOCK_RUNS, blocks  # as accfb-mc in one process
-from ..simulation.scenario import Scenario, control_steps
+from ..simulation.montecarlo import BLOCK_RUNS, ChainMcResult, blocks, model_runs, run_block  # as accfb-mc
+from ..simulation.scenario import Scenario
 from .engine import Engine
-from .tasks import _plant, _sigma
+from .tasks import _plant
+
+# the per-block figures that add up over blocks (each present in a block's configuration or not)
+COUNTS = ("diverged_runs", "mujoco_warnings", "dropped_samples", "unstable_runs")
+TRACKING_END = "tracking_end_abs_m"  # a chain's per-run |x − x*| of the controlled cart at the end (m)
 
 
 def mc_block(scenario: Scenario, model: str | None, first: int, size: int, edges: dict | None) -> dict:
     """One task: runs ``first`` .. ``first + size - 1`` counted into histograms (edges given, or set here).
 
-    Returns the instants ``t``, the histograms of the bands (``bands``) and of the per-run RMS
-    (``rms``, one row per signal), each without its edges when they were given, and the run's
-    configuration.
+    Returns the instants ``t``, the histograms of the bands (``bands``), of the per-run RMS (``rms``,
+    one row per signal) and of a chain's per-run figures (``final``: :data:`TRACKING_END`; empty for
+    the slider), each without its edges when they were given, the value each signal's RMS is taken
+    against (``true``) and the block's configuration (its counts: :data:`COUNTS`).
     """
-    from dataclasses import replace
-
     from ..simulation import messages
 
     messages.install("accfb-mc")
-    plant = _plant(model, size)
-    p = plant.params
-    _, n, _ = control_steps(scenario, p.timestep)
-    x0 = p.x0 if scenario.x0 is None else scenario.x0
-    xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
-    stats = StreamingStats(size, n + 1, x0, xdot0, histograms=True, edges=None if edges is None else edges["bands"])
-    sigma = _sigma(replace(scenario, seed=0), model)
-    config = run_batch(plant, scenario, scenario.seed + first + np.arange(size), sigma, stats)
-    bands = stats.histograms()
-    per_run = stats.per_run_rms()
-    rms = new_histograms(1)
-    for name in SIGNALS:
-        if edges is not None:
-            rms[name]["edges"][:] = edges["rms"][name]
-        add_to_histogram(rms[name], np.array([0]), per_run[name][None, :], set_edges=edges is None)
+    # runs first, first + 1, ... are the runs 0, 1, ... of the same scenario from seed + first (sigma
+    # comes from the noise-free run: the same for every block)
+    kind = model_runs(
+        replace(scenario, seed=scenario.seed + first),
+        size,
+        model,
+        histograms=True,
+        edges=None if edges is None else edges["bands"],
+    )
+    config, _, _ = run_block(kind, _plant(model, size), 0, size)
+    result = kind.result(config)
+    config = result.config
+    for key in ("band_error_bound", "band_method"):  # this block's alone: the driver sets the merged ones
+        config.pop(key, None)
+    bands = kind.stats.histograms()
+    final = getattr(result, "final", None)  # a chain's per-run figures
+    per_run = {"rms": result.rms, "final": {} if final is None else {TRACKING_END: np.abs(final["tracking_end_m"])}}
+    counted = {}
+    for part, values in per_run.items():
+        counted[part] = new_histograms(1, values)
+        for name, v in values.items():
+            if edges is not None:
+                counted[part][name]["edges"][:] = edges[part][name]
+            add_to_histogram(counted[part][name], np.array([0]), v[None, :], set_edges=edges is None)
     if edges is not None:  # the driver has them: hand on the counts only
-        for part in (bands, rms):
+        for part in (bands, counted["rms"], counted["final"]):
             for m in part.values():
                 m["edges"] = None
-    return {"t": stats.t, "bands": bands, "rms": rms, "config": config}
+    return {"t": result.t, "bands": bands, **counted, "true": result.true, "config": config}
 
 
 def run_split_monte_carlo(
@@ -83,8 +99,10 @@ def run_split_monte_carlo(
 ) -> McResult:
     """N closed loops with seeds seed, seed + 1, ... as tasks of ``engine``: statistics in bounded memory.
 
-    The same runs as :func:`~accfb_mujoco.simulation.montecarlo.run_monte_carlo`; the statistics
-    as the module docstring says. ``progress`` gets the fraction of blocks done.
+    The same runs as :func:`~accfb_mujoco.simulation.montecarlo.run_monte_carlo`, on any model; the
+    statistics as the module docstring says (a chain's: a
+    :class:`~accfb_mujoco.simulation.montecarlo.ChainMcResult` without per-run arrays). ``progress``
+    gets the fraction of blocks done.
     """
     parts = blocks(n_runs, block_runs)
     done = [0]
@@ -96,45 +114,40 @@ def run_split_monte_carlo(
 
     ((_, head),) = list(engine.unordered(mc_block, [(scenario, model, *parts[0], None)]))
     tick()
-    edges = {
-        "bands": {k: m["edges"] for k, m in head["bands"].items()},
-        "rms": {k: m["edges"] for k, m in head["rms"].items()},
-    }
-    bands_total, rms_total = head["bands"], head["rms"]
-    diverged = head["config"]["diverged_runs"]
-    warnings = head["config"].get("mujoco_warnings", 0)
+    merged = ("bands", "rms", "final")
+    edges = {part: {k: m["edges"] for k, m in head[part].items()} for part in merged}
+    totals = {part: head[part] for part in merged}
+    counts = {key: head["config"].get(key, 0) for key in COUNTS}
     shared = engine.share(edges)
     sums: dict[int, dict] = {}  # the sums of blocks that finished before an earlier one: added in block order
     following = 0
     calls = [(scenario, model, first, size, shared) for first, size in parts[1:]]
     for i, part in engine.unordered(mc_block, calls):
-        for total, histograms in ((bands_total, part["bands"]), (rms_total, part["rms"])):
-            merge_histograms(total, histograms, sums=False)  # counts, minima, maxima: exact in any order
-        sums[i] = {
-            "bands": {k: m["sum"] for k, m in part["bands"].items()},
-            "rms": {k: m["sum"] for k, m in part["rms"].items()},
-        }
+        for name in merged:
+            merge_histograms(totals[name], part[name], sums=False)  # counts, minima, maxima: exact in any order
+        sums[i] = {name: {k: m["sum"] for k, m in part[name].items()} for name in merged}
         while following in sums:
             block = sums.pop(following)
-            for name in SIGNALS:
-                bands_total[name]["sum"] += block["bands"][name]
-                rms_total[name]["sum"] += block["rms"][name]
+            for name in merged:
+                for k, total in totals[name].items():
+                    total["sum"] += block[name][k]
             following += 1
-        diverged += part["config"]["diverged_runs"]
-        warnings += part["config"].get("mujoco_warnings", 0)
+        for key in COUNTS:
+            counts[key] += part["config"].get(key, 0)
         tick()
     t = head["t"]
-    bands = {name: np.full((4, t.size), np.nan) for name in SIGNALS}
-    band_bounds = histogram_bands(bands_total, n_runs, bands)
-    rms_rows = {name: np.full((4, 1), np.nan) for name in SIGNALS}
-    rms_bounds = histogram_bands(rms_total, n_runs, rms_rows)
-    summary = {name: (float(r[2, 0]), float(r[1, 0]), float(r[3, 0]), float(r[0, 0])) for name, r in rms_rows.items()}
+    bands = {name: np.full((4, t.size), np.nan) for name in totals["bands"]}
+    band_bounds = histogram_bands(totals["bands"], n_runs, bands)
+    rows = {part: {name: np.full((4, 1), np.nan) for name in totals[part]} for part in ("rms", "final")}
+    rms_bounds = histogram_bands(totals["rms"], n_runs, rows["rms"])
+    final_bounds = histogram_bands(totals["final"], n_runs, rows["final"])
+    summary = {n: (float(r[2, 0]), float(r[1, 0]), float(r[3, 0]), float(r[0, 0])) for n, r in rows["rms"].items()}
     config = dict(head["config"])
     config.update(
         n_runs=n_runs,
         seeds=[scenario.seed, scenario.seed + n_runs - 1],
-        diverged_runs=diverged,
-        mujoco_warnings=warnings,
+        diverged_runs=counts["diverged_runs"],
+        mujoco_warnings=counts["mujoco_warnings"],
         blocks_of_runs=len(parts),
         block_runs=max(size for _, size in parts),
         band_error_bound=band_bounds,
@@ -144,7 +157,23 @@ def run_split_monte_carlo(
         band_method="histogram merged over blocks of runs run as tasks, edges from the first block's quantiles",
         rms_method="median, p5, p95 from a histogram of the per-run RMS (edges from the first block), mean exact",
     )
-    p = head["config"]["plant"]
-    x0 = p["x0"] if scenario.x0 is None else scenario.x0
-    xdot0 = p["xdot0"] if scenario.xdot0 is None else scenario.xdot0
-    return McResult(t=t, bands=bands, rms=None, true={"x0": x0, "xdot0": xdot0}, config=config, rms_summary=summary)
+    for key in COUNTS[2:]:  # a chain's
+        if key in config:
+            config[key] = counts[key]
+    if TRACKING_END in totals["final"]:
+        end, m = rows["final"][TRACKING_END], totals["final"][TRACKING_END]
+        config[TRACKING_END] = {
+            "median": float(end[2, 0]),
+            "max": float(m["hi"][0]),
+            "mean": float(end[0, 0]),
+            "median_error_bound": final_bounds[TRACKING_END]["p50"],
+        }
+        return ChainMcResult(
+            t=t, bands=bands, rms=None, true=head["true"], config=config, rms_summary=summary, joints=_joints(bands)
+        )
+    return McResult(t=t, bands=bands, rms=None, true=head["true"], config=config, rms_summary=summary)
+
+
+def _joints(bands: dict) -> tuple[str, ...]:
+    """A chain's joints, in the model's order, from its signals' names ``<joint>/<signal>``."""
+    return tuple(dict.fromkeys(name.partition("/")[0] for name in bands))

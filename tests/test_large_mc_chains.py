@@ -1,0 +1,86 @@
+"""accfb-mc's large path (``sweeps.large_mc``: blocks of runs as tasks, histograms merged) on a chain.
+
+The same blocks as ``run_monte_carlo`` in one process, through the same block function: the bands
+are the same bits as the one-process merge, the counts add up exactly, the per-run RMS' mean is the
+sum of each block's sum in block order, and the percentiles from histograms lie within their bound.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from accfb_mujoco import recording
+from accfb_mujoco.model_files import model_file
+from accfb_mujoco.numerics.chain_signals import rms_table
+from accfb_mujoco.numerics.general_slider import GENERAL
+from accfb_mujoco.recording import chain_montecarlo
+from accfb_mujoco.simulation.montecarlo import ChainMcResult, blocks, run_monte_carlo
+from accfb_mujoco.simulation.scenario import Scenario
+from accfb_mujoco.sweeps import engine as engine_mod
+from accfb_mujoco.sweeps.large_mc import TRACKING_END, run_split_monte_carlo
+
+pytestmark = pytest.mark.xdist_group("dask")
+RUNS, BLOCK = 5, 2  # three blocks: 2, 2, 1 runs
+CHAIN2 = model_file("chain2")
+SC = Scenario(noise_snr_db=25.0, seed=3, duration=1.5, equations=GENERAL, eps=None, t_max=None)
+
+
+@pytest.fixture(scope="module")
+def here():
+    return run_monte_carlo(SC, RUNS, CHAIN2, block_runs=BLOCK)[0]
+
+
+@pytest.fixture(scope="module")
+def split(dask_cluster):
+    from distributed import Client
+
+    with Client(dask_cluster.scheduler_address, set_as_default=False) as client:
+        return run_split_monte_carlo(engine_mod.Engine(client), SC, RUNS, CHAIN2, block_runs=BLOCK)
+
+
+def test_a_chain_split_over_processes_is_the_one_process_merge(here, split):
+    assert isinstance(split, ChainMcResult) and split.joints == here.joints == ("slide1", "slide2")
+    assert split.rms is None and split.final is None
+    assert list(split.bands) == list(here.bands)
+    for name, band in here.bands.items():
+        np.testing.assert_array_equal(split.bands[name], band, err_msg=name)  # the same bits
+    for key in ("diverged_runs", "mujoco_warnings", "dropped_samples", "unstable_runs", "rms_window_s"):
+        assert split.config[key] == here.config[key], key
+    assert split.config["n_runs"] == RUNS and split.config["blocks_of_runs"] == 3
+    parts = blocks(RUNS, BLOCK)
+    for name, exact in here.rms.items():
+        median, p5, p95, mean = split.rms_summary[name]
+        in_order = 0.0
+        for first, size in parts:  # each block's sum, added in block order
+            in_order += exact[first : first + size].sum()
+        assert mean == in_order / RUNS, name
+        bound = split.config["rms_error_bound"][name]
+        assert abs(median - np.median(exact)) <= bound["p50"], name
+        assert abs(p95 - np.percentile(exact, 95)) <= bound["p95"], name
+        assert split.true[name] == here.true[name]
+    end, exact_end = split.config[TRACKING_END], np.abs(here.final["tracking_end_m"])
+    assert end["max"] == np.max(exact_end)  # a histogram's maximum is tracked exactly
+    assert abs(end["median"] - np.median(exact_end)) <= end["median_error_bound"]
+
+
+def test_it_does_not_depend_on_where_the_blocks_ran(split):
+    alone = run_split_monte_carlo(engine_mod.Engine(), SC, RUNS, CHAIN2, block_runs=BLOCK)
+    for name, band in split.bands.items():
+        np.testing.assert_array_equal(alone.bands[name], band, err_msg=name)
+    assert alone.rms_summary == split.rms_summary and alone.config[TRACKING_END] == split.config[TRACKING_END]
+
+
+def test_its_table_and_recording_hold_the_statistics_without_per_run_arrays(here, split, tmp_path):
+    table = rms_table(split, "general, 25 dB")
+    assert f"stable runs: {RUNS} of {RUNS}" in table and "| slide2: position estimation error" in table
+    exact = rms_table(here, "general, 25 dB").splitlines()
+    assert table.splitlines()[:2] == exact[:2] and len(table.splitlines()) == len(exact)
+    out = chain_montecarlo.write(split, tmp_path / "split.rrd", table)
+    paths = set(recording.load(out).series)
+    assert "mc/slide2/x_err/p50" in paths and "mc/slide1/x0_hat/true" in paths
+    assert not any(p.startswith(("rms", "per_run")) for p in paths)
+    layout = recording.blueprint_layout(out)
+    (tabs,) = [c for c in layout["containers"].values() if c["kind"] == 1]
+    names = {c["name"] for c in layout["containers"].values()} | {v["name"] for v in layout["views"].values()}
+    assert len(tabs["contents"]) == 2 and "Table" in names and "Per-run RMS" not in names
