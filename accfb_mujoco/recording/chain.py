@@ -9,7 +9,8 @@ Entity paths, on timeline ``time``, with <joint> the joint's name in the MJCF:
 * ``measurement/<sensor>/{measured,true}`` for every accelerometer, and when the estimator estimates
   its bias, ``measurement/<sensor>/bias/estimate`` and ``measurement/<sensor>/bias/reference`` (the true
   bias, m/s^2)
-* ``world/...``: the rail, the wall, the carts, the springs, ghosts of x* and x̂ (3D)
+* ``world/{rail,wall,carts,springs,reference,estimate}``: the 3D scene (:mod:`.scene`, the slider's
+  drawing for c carts): the rail, the wall, the carts, the springs, ghosts of x* and x̂
 
 The blueprint generalises the paper's figure: a column per cart with its position, position error,
 velocity, velocity error and position integral; a second tab holds the measurements, the force and
@@ -30,12 +31,9 @@ import rerun.blueprint as rrb
 
 from .axes import series_view, time_axis
 from .figure import time_panel
-from .scene import SCENE_RATE_HZ
+from .scene import camera, chain_scene, log_chain_scene, view_title
 from .styles import COLORS, WIDTHS, key
-from .writer import CONFIG_ENTITY, TIMELINE, app_id, log_config, log_scalars, save_atomically
-
-_WALL_GAP = 0.8  # m: the wall sits this far before the first cart's rest position
-_SPRING_POINTS = 24
+from .writer import CONFIG_ENTITY, app_id, log_config, log_scalars, save_atomically
 
 COLUMNS = (  # (entity under state/<joint>, panel title, unit)
     ("position", "position", "m"),
@@ -134,13 +132,12 @@ def blueprint(tr, series: dict | None = None, active_tab: int = 0) -> rrb.Bluepr
     ]
     figure = rrb.Grid(*carts, grid_columns=len(joints), name="Figure: a column per cart")
     measurements = rrb.Grid(*shared, grid_columns=2, name="Accelerometers, force, initial state")
-    rest = tr.config["geometry"]["rest_m"]
-    mid = 0.5 * (rest[0] + rest[-1]) + 0.5
+    start, end, _ = chain_scene(tr).rail  # the camera sees the whole rail, the wall included
     scene = rrb.Horizontal(
         rrb.Spatial3DView(
             origin="world",
-            name="Carts in 3D: true (solid), x* (grey frame), x̂ (red frame)",
-            eye_controls=rrb.EyeControls3D(position=(mid, -2.6, 1.2), look_target=(mid, 0.0, 0.0), eye_up=(0, 0, 1)),
+            name=view_title("Carts", "true carts"),
+            eye_controls=camera(start, end),
         ),
         rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
         column_shares=[2, 1],
@@ -168,90 +165,6 @@ def write(tr, path: str | os.PathLike, active_tab: int = 0) -> Path:
                 static=True,
             )
             log_scalars(rec, entity, t, values)
-        _log_scene(rec, tr)
+        log_chain_scene(rec, tr)
 
     return save_atomically(path, blueprint(tr, series, active_tab), log, application_id=app_id("chain", path))
-
-
-def _log_scene(rec: rr.RecordingStream, tr) -> None:
-    geo = tr.config["geometry"]
-    rest, half = np.array(geo["rest_m"]), np.array(geo["half_size_m"])
-    c = rest.size
-    step = max(1, int(round(1.0 / (SCENE_RATE_HZ * np.median(np.diff(tr.t)))))) if tr.t.size > 1 else 1
-    keep = np.zeros(tr.t.size, dtype=bool)
-    keep[::step] = True
-    keep[-1] = True
-    wall = rest[0] - _WALL_GAP
-    hz = float(half[:, 2].max())
-    end = float(np.nanmax(rest + tr.x[0, :, :c].max(axis=0))) + 0.6
-    rec.log(
-        "world/rail", rr.LineStrips3D([[[wall, 0, -hz], [end, 0, -hz]]], colors=(90, 90, 90), radii=0.005), static=True
-    )
-    rec.log(
-        "world/wall",
-        rr.Boxes3D(
-            centers=[[wall - 0.02, 0, 0]], half_sizes=[[0.02, 0.15, 0.15]], colors=(90, 90, 90), fill_mode="solid"
-        ),
-        static=True,
-    )
-    time = [rr.TimeColumn(TIMELINE, duration=tr.t[keep])]
-    pos = rest[None, :] + tr.x[0][keep][:, :c]  # world x of each cart, (K', c)
-
-    def boxes(entity: str, role: str, x: np.ndarray, index: list, fill: str) -> None:
-        # only the style is static: static half-sizes would draw the boxes at the origin before
-        # their first centres (the estimate's before eps)
-        rec.log(entity, rr.Boxes3D.from_fields(colors=COLORS[role], fill_mode=fill), static=True)
-        centers = np.zeros((x.shape[0], c, 3))
-        centers[:, :, 0] = x
-        sizes = np.broadcast_to(half, centers.shape).reshape(-1, 3)
-        rec.send_columns(
-            entity,
-            indexes=index,
-            columns=rr.Boxes3D.columns(centers=centers.reshape(-1, 3), half_sizes=sizes).partition([c] * x.shape[0]),
-        )
-
-    boxes("world/carts", "true", pos, time, "solid")
-    ci = tr.controlled
-    ref = np.zeros((int(keep.sum()), 1, 3))
-    ref[:, 0, 0] = rest[ci] + tr.x_ref[keep, ci]
-    rec.log(
-        "world/reference",
-        rr.Boxes3D.from_fields(colors=COLORS["reference"], fill_mode="majorwireframe"),
-        static=True,
-    )
-    ref_sizes = np.broadcast_to(half[ci], (ref.shape[0], 3))
-    rec.send_columns(
-        "world/reference", indexes=time, columns=rr.Boxes3D.columns(centers=ref.reshape(-1, 3), half_sizes=ref_sizes)
-    )
-    v = tr.est_valid & keep
-    if v.any():
-        boxes(
-            "world/estimate",
-            "estimate",
-            rest[None, :] + tr.est_x[0][v][:, :c],
-            [rr.TimeColumn(TIMELINE, duration=tr.t[v])],
-            "majorwireframe",
-        )
-    # springs: zigzags between the wall or a cart's right face and the next cart's left face
-    n = _SPRING_POINTS
-    frac = np.linspace(0.0, 1.0, n)
-    zig = np.where(np.arange(n) % 2 == 0, -1.0, 1.0) * 0.04
-    zig[[0, -1]] = 0.0
-    strips = []
-    for a, b in geo["springs"]:
-        left = np.full(pos.shape[0], wall) if a < 0 else pos[:, a] + half[a, 0]
-        right = pos[:, b] - half[b, 0]
-        s = np.zeros((pos.shape[0], n, 3))
-        s[:, :, 0] = left[:, None] + frac[None, :] * (right - left)[:, None]
-        s[:, :, 2] = zig[None, :]
-        strips.append(s)
-    if strips:
-        all_strips = np.stack(strips, axis=1)  # (K', springs, n, 3)
-        rec.log("world/springs", rr.LineStrips3D.from_fields(colors=(160, 160, 60), radii=0.004), static=True)
-        rec.send_columns(
-            "world/springs",
-            indexes=time,
-            columns=rr.LineStrips3D.columns(strips=list(all_strips.reshape(-1, n, 3))).partition(
-                [len(strips)] * pos.shape[0]
-            ),
-        )

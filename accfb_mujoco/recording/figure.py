@@ -12,7 +12,7 @@ import rerun.blueprint as rrb
 
 from ..numerics.metrics import X_HAT, X_INT_HAT, XDOT_HAT, run_errors
 from .axes import body_extent, data_range, readable, time_axis
-from .scene import log_scene
+from .scene import camera, log_scene, view_title
 from .styles import COLORS, WIDTHS, key
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, TIMELINE, app_id, log_config, log_scalars, save_atomically
 
@@ -407,10 +407,7 @@ def eye(geometry: dict | None) -> rrb.EyeControls3D:
         start, end = np.array(geometry["rail_start"]), np.array(geometry["rail_end"])
     else:
         start, end = np.array([-1.0, 0.0, 0.0]), np.array([2.0, 0.0, 0.0])
-    target, length = 0.5 * (start + end), float(np.linalg.norm(end - start))
-    return rrb.EyeControls3D(
-        position=tuple(target + [0.0, -0.9 * length, 0.35 * length]), look_target=tuple(target), eye_up=(0, 0, 1)
-    )
+    return camera(start, end)
 
 
 def blueprint(
@@ -441,7 +438,7 @@ def blueprint(
     scene = rrb.Horizontal(
         rrb.Spatial3DView(
             origin="world",
-            name=f"Slider in 3D: true cart (blue), x* (grey frame), {X_HAT} (red frame)",
+            name=view_title("Slider", "true cart"),
             eye_controls=eye(geometry),
         ),
         rrb.Vertical(
