@@ -203,26 +203,19 @@ def _seed_problem(seed: int, runs: int) -> str | None:
     return None
 
 
+# the shared options every setting reads into its Scenario: a slider run's (as accfb-sim and accfb-mc) and
+# --noise-snr; --equations, which takes several values here, is an axis
+SETTING = (*options.RUN, "--noise-snr")
+
+
 def _base(args, axes, duration: float | None = None, chain: bool = False) -> dict:
     """The Scenario fields of the options, for every setting; the swept ones are replaced per setting.
 
     A chain's: the fields it honours (:func:`~accfb_mujoco.sweeps.tasks.chain_fields`), ``duration``
     as typed (None: the chains' default).
     """
-    fields = dict(
-        duration=args.duration,
-        eps=args.eps,
-        t_max=args.t_max,
-        windows=args.windows,
-        equations=default("equations"),
-        quadrature=args.quadrature,
-        law=args.law,
-        seed=args.seed,
-        accel_bias=args.accel_bias,
-        drop_rate=args.drop_rate,
-        noise_snr_db=args.noise_snr,
-        **identification_fields(args),
-    )
+    fields = options.scenario_fields(args, SETTING) | identification_fields(args)
+    fields["equations"] = default("equations")  # several values here: an axis (each setting's own)
     swept = {a.field for a in axes}
     if "seed" not in swept and (problem := _seed_problem(args.seed, args.runs)):
         raise UsageError(f"--seed: {problem}")
