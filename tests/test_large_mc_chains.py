@@ -84,3 +84,22 @@ def test_its_table_and_recording_hold_the_statistics_without_per_run_arrays(here
     (tabs,) = [c for c in layout["containers"].values() if c["kind"] == 1]
     names = {c["name"] for c in layout["containers"].values()} | {v["name"] for v in layout["views"].values()}
     assert len(tabs["contents"]) == 2 and "Table" in names and "Per-run RMS" not in names
+
+
+def test_the_memory_of_a_split_chain_monte_carlo_does_not_grow_with_the_runs(monkeypatch):
+    from accfb_mujoco.simulation import budget
+    from accfb_mujoco.simulation.plant import load_plant
+
+    plant = load_plant(CHAIN2)
+    n, p, samples = plant.system.n, plant.system.p, 6001
+    seen = []
+    monkeypatch.setattr(budget, "check", lambda need, gib, what, reduce: seen.append((need, what, reduce)))
+    for runs in (4, 1000, 10**6, 10**9):
+        budget.check_memory_split_chain_mc(runs, samples, n, p, 0, None, workers=2)
+    needs = [need for need, _, _ in seen]
+    assert needs[0] < needs[1] == needs[2] == needs[3]  # blocks of at most 1000 runs, whatever N
+    assert seen[3][1] == "blocks of 1,000 runs of 6,001 control instants" and "--workers" in seen[3][2]
+    monkeypatch.undo()
+    with pytest.raises(budget.MemoryBudgetError, match="blocks of 1,000 runs"):
+        budget.check_memory_split_chain_mc(10**9, samples, n, p, 0, 0.05, workers=2)
+    budget.check_memory_split_chain_mc(10**9, samples, n, p, 0, 64.0, workers=2)  # fits 64 GiB

@@ -322,6 +322,29 @@ def check_memory_split_mc(sc, timestep: float, gib: float | None, workers: int, 
     )
 
 
+def check_memory_split_chain_mc(
+    n_runs: int, samples: int, n: int, p: int, tables: int, gib: float | None, workers: int
+) -> None:
+    """accfb-mc --scheduler on a chain (state dimension ``n``, ``p`` accelerometers): this process' histograms
+    of the 6 c signals (the totals, the edges, the block being merged) and its recording of the bands, and on
+    a local cluster ``workers`` blocks of runs at once (:func:`chain_mc_bytes` of a block, ``tables`` its
+    estimator's tables), must fit the memory budget. A block holds ``BLOCK_RUNS`` runs, or all ``n_runs``."""
+    from ..numerics.statistics import StreamingStats
+    from .montecarlo import BLOCK_RUNS  # the blocks of sweeps.large_mc
+
+    block = max(1, min(BLOCK_RUNS, int(n_runs)))
+    signals = 6 * (n // 2)
+    histograms = StreamingStats.bytes_needed(2 * block, samples, block, n_signals=signals)  # one block's, merged
+    driver = 3 * histograms + signals * 7 * samples * FILE_BYTES_PER_POINT  # and the bands' recording
+    per_worker = WORKER_PROCESS_BYTES + chain_mc_bytes(block, samples, n, p, block, tables)
+    check(
+        driver + workers * per_worker,
+        gib,
+        f"blocks of {block:,} runs of {samples:,} control instants",
+        "use a shorter --duration or fewer --workers",
+    )
+
+
 def check_memory_sweep(sc, block: int, timestep: float, gib: float | None, parallel: int = 1, workers: int = 0) -> None:
     """accfb-sweep: ``parallel`` tasks of ``block`` runs at once on this machine, and ``workers`` local worker
     processes, must fit the memory"""
