@@ -64,6 +64,14 @@ keep all; < 1: forget, to track a slowly changing plant). The estimate at any sa
 that total with the current window (from ``min_age`` on), so it never restarts from nothing:
 in particular the bias, a shared unknown, keeps the information of the ended windows.
 
+These windows keep their own clock, not the state estimators' driver (:class:`~.schedule.Schedule`):
+that driver's decisions are the same for every run (a slot's start is shared), while a window here
+can only start at a read sample, so a run whose sample at the restart is dropped starts its window
+later, and its later windows keep that run's own time. Nothing is handed over either: an ended
+window's information is summed, not cross-faded. (Driven by a one-window Schedule, measured: the
+same bits without drops; with drops at 5 %, 2 of 20 runs, after a deferred restart, restart on the
+shared clock, one sample before their own, moving m, c, k by up to 2e-5 relative.)
+
 **The error of the estimate, from the noise.** White noise n_j of variance sigma^2 on the
 samples enters the regressors through W = (the sample part of I1, I2, I3 of the noise), a linear
 recursion of the noise (the same as S's). To first order the residual of (ID-4) at a sample is
