@@ -103,3 +103,58 @@ def test_the_memory_of_a_split_chain_monte_carlo_does_not_grow_with_the_runs(mon
     with pytest.raises(budget.MemoryBudgetError, match="blocks of 1,000 runs"):
         budget.check_memory_split_chain_mc(10**9, samples, n, p, 0, 0.05, workers=2)
     budget.check_memory_split_chain_mc(10**9, samples, n, p, 0, 64.0, workers=2)  # fits 64 GiB
+
+
+def former_slider_block(scenario, model, first, size, edges):
+    """sweeps.large_mc.mc_block before it ran every model: run_batch into StreamingStats, for the slider only."""
+    from dataclasses import replace
+
+    from accfb_mujoco.numerics.statistics import SIGNALS, StreamingStats, add_to_histogram, new_histograms
+    from accfb_mujoco.simulation.loop import run_batch
+    from accfb_mujoco.simulation.scenario import control_steps
+    from accfb_mujoco.sweeps.tasks import _plant, _sigma
+
+    plant = _plant(model, size)
+    p = plant.params
+    _, n, _ = control_steps(scenario, p.timestep)
+    x0 = p.x0 if scenario.x0 is None else scenario.x0
+    xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
+    stats = StreamingStats(size, n + 1, x0, xdot0, histograms=True, edges=None if edges is None else edges["bands"])
+    sigma = _sigma(replace(scenario, seed=0), model)
+    config = run_batch(plant, scenario, scenario.seed + first + np.arange(size), sigma, stats)
+    bands, per_run = stats.histograms(), stats.per_run_rms()
+    rms = new_histograms(1)
+    for name in SIGNALS:
+        if edges is not None:
+            rms[name]["edges"][:] = edges["rms"][name]
+        add_to_histogram(rms[name], np.array([0]), per_run[name][None, :], set_edges=edges is None)
+    if edges is not None:
+        for part in (bands, rms):
+            for m in part.values():
+                m["edges"] = None
+    return {"t": stats.t, "bands": bands, "rms": rms, "config": config}
+
+
+def test_the_sliders_blocks_are_what_they_were():
+    """Each task of the slider's large path hands on what it did before it ran every model: the same
+    histograms (sums, minima, maxima, edges, counts), t and configuration, keys in the same order (a
+    later block's scenario now has its own first seed; the driver reads the first block's only)."""
+    import json
+
+    from accfb_mujoco.sweeps.large_mc import mc_block
+
+    sc = Scenario(noise_snr_db=25.0, seed=4, duration=0.6, equations="integral-bias", accel_bias=0.1, drop_rate=0.01)
+    head = mc_block(sc, None, 0, 3, None)
+    before = former_slider_block(sc, None, 0, 3, None)
+    edges = {part: {k: m["edges"] for k, m in head[part].items()} for part in ("bands", "rms")}
+    later = mc_block(sc, None, 3, 3, edges), former_slider_block(sc, None, 3, 3, edges)
+    later[1]["config"]["scenario"]["seed"] += 3  # a block's configuration names its own first seed now
+    for now, was in ((head, before), later):
+        assert now["t"].tobytes() == was["t"].tobytes() and now["final"] == {}
+        for part in ("bands", "rms"):
+            assert list(now[part]) == list(was[part])
+            for name, m in was[part].items():
+                for key, value in m.items():
+                    mine = now[part][name][key]
+                    assert (mine is None and value is None) or mine.tobytes() == value.tobytes(), (part, name, key)
+        assert json.dumps(now["config"]) == json.dumps(was["config"])
