@@ -30,6 +30,7 @@ from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
 from accfb_mujoco.numerics.selftuning import SelfTuningEstimator
 from accfb_mujoco.numerics.series import estimate_series
 from accfb_mujoco.numerics.statistics import StreamingStats
+from accfb_mujoco.simulation.estimators import LoopEstimator
 from accfb_mujoco.simulation.figures import FIGURES
 from accfb_mujoco.simulation.loop import Scenario, TraceRecorder, run_batch, simulate
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
@@ -312,10 +313,10 @@ def breakdown(plant, sc: Scenario, steps: int, t_bare: float, repeat: int) -> li
         for t, y, v in zip(times, ys, vs, strict=True):
             est.update_values(t, y, v)
 
-    class Fixed:  # an estimator that costs nothing: the loop, controller and recording alone
+    class Fixed(LoopEstimator):  # an estimator that costs nothing: the loop, controller and recording alone
         values = (0.0,) * 8 + (float("nan"),)
 
-        def update_values(self, t, y, v):
+        def step(self, t, y, u):
             return self.values
 
     def loop_alone():

@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from accfb_mujoco.numerics.general_estimator import noise_gain, recommended_config
-from accfb_mujoco.simulation.chain_loop import run_chain, summary
-from accfb_mujoco.simulation.loop import simulate_batch
+from accfb_mujoco.simulation.loop import simulate_batch, simulate_trace
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
+from accfb_mujoco.simulation.trace import summary
 
 ROOT = Path(__file__).resolve().parents[1]
 AGES = (0.2, 0.5, 1.0, 2.0, 3.0)  # s
@@ -64,7 +64,7 @@ def main() -> None:
                 f"{g[: sys.n // 2].max():.3g} m per m/s^2"
             )
         t0 = time.perf_counter()
-        clean = run_chain(plant, Scenario.for_chain())
+        clean = simulate_trace(plant, Scenario.for_chain())
         s = summary(clean)
         print(
             f"noise-free: max position error {s['position_max_m'][0]:.2e} m, velocity {s['velocity_max_m_s'][0]:.2e}"
@@ -74,7 +74,7 @@ def main() -> None:
         c = sys.n // 2
         sigma = np.sqrt(np.mean(clean.y_true[0] ** 2, axis=0)) / 10 ** (args.snr / 20)
         t0 = time.perf_counter()
-        noisy = run_chain(load_plant(path, n_runs=len(seeds)), Scenario.for_chain(), seeds=seeds, sigma=sigma)
+        noisy = simulate_trace(load_plant(path, n_runs=len(seeds)), Scenario.for_chain(), seeds=seeds, sigma=sigma)
         sel = (noisy.t >= 3.0 - 1e-9) & noisy.est_valid
         err = noisy.x[:, sel, :c] - noisy.est_x[:, sel, :c]
         rms_runs = np.sqrt(np.mean(err**2, axis=(1, 2)))
@@ -117,7 +117,7 @@ def variants(path: str, seeds: list[int], snr: float) -> None:
             sc = Scenario.for_chain(
                 noise_snr_db=noise, accel_bias=bias, drop_rate=drop, eps=est.eps, t_max=est.t_max, windows=est.windows
             )
-            tr = run_chain(load_plant(path, n_runs=len(seeds)), sc, seeds=seeds)
+            tr = simulate_trace(load_plant(path, n_runs=len(seeds)), sc, seeds=seeds)
             s = summary(tr)
             sel = (tr.t >= 3.0 - 1e-9) & tr.est_valid
             rms = np.sqrt(np.mean((tr.x[:, sel, :c] - tr.est_x[:, sel, :c]) ** 2))
@@ -159,11 +159,13 @@ def batch_cost(runs: int) -> None:
     path = ROOT / "models" / "chain2.xml"
     chain = load_plant(path, n_runs=runs)
     cfg = recommended_config(chain.system, chain.params.timestep)
-    run_chain(
+    simulate_trace(
         load_plant(path), Scenario.for_chain(duration=1.1, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
     )  # the tables, once
     t0 = time.perf_counter()
-    run_chain(chain, Scenario.for_chain(duration=2.0, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows), seeds=seeds)
+    simulate_trace(
+        chain, Scenario.for_chain(duration=2.0, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows), seeds=seeds
+    )
     per_cart = (time.perf_counter() - t0) / (runs * 2000 * chain.n_carts)
     print(
         f"## batched cost, {runs} runs of 2 s: slider {slider * 1e6:.2f} us per cart-step, chain2 "

@@ -41,13 +41,18 @@ PRIOR = (1.10, 1.20, 1.20)  # factors on m, c, k
 PROBE_RMS = 0.3  # m: the probe of figure 3b's second table
 
 
+def _sigma(plant, sc: Scenario) -> float:
+    """The noise sigma in m/s^2 of the slider's one accelerometer (loop.noise_sigma's only entry)."""
+    return float(noise_sigma(plant, sc)[0])
+
+
 def closed_loop(sc: Scenario, seeds, prior=PRIOR, sigma=None, every_sample=True, bias=False, adopt=True):
     """Run the loop with the self-tuning estimator; return per-sample arrays (n_runs, n_samples)."""
     seeds = list(seeds)
     single = load_plant()
     p = single.params
     if sigma is None:
-        sigma = noise_sigma(single, sc)
+        sigma = _sigma(single, sc)
     plant = load_plant(n_runs=len(seeds))
     est_cfg = sc.estimator_config()
     cfg = SelfTuningConfig(
@@ -62,8 +67,8 @@ def closed_loop(sc: Scenario, seeds, prior=PRIOR, sigma=None, every_sample=True,
     def on_step(step) -> None:
         ident = st.identifier.last
         rec["t"].append(step.t)
-        rec["x"].append(step.x)
-        rec["est_x"].append(np.full(len(seeds), np.nan) if step.est is None else step.est.x)
+        rec["x"].append(step.x[:, 0])  # the slider's one cart
+        rec["est_x"].append(np.full(len(seeds), np.nan) if step.est is None else step.est.x[:, 0])
         nan = np.full(len(seeds), np.nan)
         rec["m"].append(nan if ident is None else ident.mass)
         rec["c"].append(nan if ident is None else ident.damping)
@@ -139,8 +144,8 @@ def _true_model_rms(sc: Scenario, seeds, sigma: float, span) -> np.ndarray:
 
     def on_step(step) -> None:
         ts.append(step.t)
-        xs.append(step.x)
-        es.append(np.full(len(seeds), np.nan) if step.est is None else step.est.x)
+        xs.append(step.x[:, 0])  # the slider's one cart
+        es.append(np.full(len(seeds), np.nan) if step.est is None else step.est.x[:, 0])
 
     run_batch(plant, sc, seeds, sigma, on_step, estimator=est)
     t, x, e = np.array(ts), np.array(xs).T, np.array(es).T
@@ -159,7 +164,7 @@ def figure3() -> None:
     true = _true_model_rms(sc, [1], 0.0, (2.0, 10.0))[0]
     print(f"| noise-free | {rms:.1e} m | {true:.1e} m | 1e-4 m |")
     noisy = replace(sc, noise_snr_db=25.0)
-    sigma = noise_sigma(load_plant(), noisy)
+    sigma = _sigma(load_plant(), noisy)
     seeds = list(range(1, 21))
     out = closed_loop(noisy, seeds, sigma=sigma, every_sample=False)
     rms = np.sqrt(np.mean((out["x"][:, sel] - out["est_x"][:, sel]) ** 2, axis=1))
@@ -185,7 +190,7 @@ def figure3() -> None:
     )
     print("| noise | RMS x - x_hat, self-tuning | integral set with the true model | ratio (target <= 1.5) |")
     print("|---|---:|---:|---:|")
-    sigmas = (("25 dB of the probed run", noise_sigma(load_plant(), probed)), ("the unprobed run's sigma", sigma))
+    sigmas = (("25 dB of the probed run", _sigma(load_plant(), probed)), ("the unprobed run's sigma", sigma))
     for label, s in sigmas:
         out = closed_loop(probed, seeds, sigma=s, every_sample=False)
         rms = np.sqrt(np.mean((out["x"][:, sel] - out["est_x"][:, sel]) ** 2, axis=1))
@@ -228,7 +233,7 @@ def figure5() -> None:
 
 def figure6(n_seeds: int) -> None:
     """The plant at rest, reference 0, the PID on the self-tuning estimate, noise at the default run's sigma."""
-    sigma = noise_sigma(load_plant(), Scenario(noise_snr_db=25.0))
+    sigma = _sigma(load_plant(), Scenario(noise_snr_db=25.0))
     seeds = list(range(1, n_seeds + 1))
     print(f"\n### 6. no excitation (at rest, reference 0, sigma {sigma:.3g} m/s^2, seeds 1-{n_seeds}, 2 s)")
     print("| estimator | excited ever (runs) | prior kept | NaN | max abs x - x_hat, t >= 0.5 s | max abs x |")
@@ -273,7 +278,7 @@ def figure6(n_seeds: int) -> None:
 def figure7() -> None:
     """The integral-bias set at 25 dB from wrong priors: self-tuning against the plain estimator with the prior."""
     sc = Scenario(accel_bias=0.2, equations="integral-bias", noise_snr_db=25.0)
-    sigma = noise_sigma(load_plant(), replace(sc, accel_bias=0.0, equations="integral"))
+    sigma = _sigma(load_plant(), replace(sc, accel_bias=0.0, equations="integral"))
     seeds = list(range(1, 21))
     print("\n### 7. bias 0.2 m/s^2, integral-bias set, 25 dB, seeds 1-20: diverged runs")
     print("| prior (m, c, k factors) | self-tuning | algebraic estimator with the prior (fed u / prior m) |")

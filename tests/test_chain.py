@@ -19,10 +19,11 @@ from accfb_mujoco.numerics.statespace import (
     from_mechanical,
     zoh,
 )
-from accfb_mujoco.simulation.chain_loop import run_chain, summary
+from accfb_mujoco.simulation.loop import simulate_trace
 from accfb_mujoco.simulation.plant import ModelError, load_plant
 from accfb_mujoco.simulation.scenario import Scenario
 from accfb_mujoco.simulation.trace import PER_RUN as TRACE_ARRAYS
+from accfb_mujoco.simulation.trace import summary
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 CHAINS = ("chain2.xml", "chain3.xml")
@@ -195,7 +196,7 @@ def test_rest_to_rest_polynomial_and_pole_placement():
 @pytest.fixture(scope="module", params=CHAINS)
 def noise_free(request):
     plant = load_plant(MODELS / request.param)
-    return request.param, run_chain(plant, Scenario.for_chain())
+    return request.param, simulate_trace(plant, Scenario.for_chain())
 
 
 def test_noise_free_closed_loop_bounds(noise_free):
@@ -220,8 +221,16 @@ def test_eps_and_t_max_follow_the_conditioning_rule():
 
 
 def test_general_estimator_on_the_slider_is_exact():
-    """The slider as a linear plant of order 2 through the general path: noise-free error <= 1e-12 m."""
-    tr = run_chain(load_plant(MODELS / "slider.xml"), Scenario.for_chain(duration=3.0, move_duration=1.0))
+    """The slider as a linear plant of order 2 through a chain's estimator and controller (the general
+    estimator, flat-output tracking) in the one loop: noise-free error <= 1e-12 m."""
+    from accfb_mujoco.simulation.controllers import flat_tracking
+    from accfb_mujoco.simulation.estimators import make_chain_estimator
+
+    slider = load_plant(MODELS / "slider.xml")
+    sc = Scenario.for_chain(duration=3.0, move_duration=1.0)
+    est = make_chain_estimator(slider, sc, 1)
+    tr = simulate_trace(slider, sc, controller=flat_tracking(slider, sc), estimator=est)
+    assert tr.config["controlled"] == 0 and tr.config["k_I"] == flat_tracking(slider, sc).track.k_I
     s = summary(tr)
     assert s["position_max_m"][0] <= 1e-12
     assert s["velocity_max_m_s"][0] <= 2e-12
@@ -258,8 +267,8 @@ def test_a_run_is_the_same_alone_or_in_a_batch(name):
     """Copies of a model stepped in one model (plant.replicate): run 2 of seeds 1-3 equals seed 3
     alone, bit for bit, on every model (with bias and dropped samples too)."""
     sc = Scenario.for_chain(duration=1.2, noise_snr_db=25.0, eps=0.5, t_max=2.0, accel_bias=0.1, drop_rate=0.01)
-    alone = run_chain(load_plant(MODELS / name), sc, seeds=[3])
-    batch = run_chain(load_plant(MODELS / name, n_runs=3), sc, seeds=[1, 2, 3])
+    alone = simulate_trace(load_plant(MODELS / name), sc, seeds=[3])
+    batch = simulate_trace(load_plant(MODELS / name, n_runs=3), sc, seeds=[1, 2, 3])
     np.testing.assert_array_equal(batch.config["noise_sigma"], alone.config["noise_sigma"])
     for name in TRACE_ARRAYS:
         np.testing.assert_array_equal(getattr(batch, name)[2], getattr(alone, name)[0], err_msg=name)  # bit for bit
@@ -291,7 +300,7 @@ def test_accelerometer_bias_is_estimated_exactly_noise_free():
 def test_closed_loop_with_an_accelerometer_bias():
     """chain2, 0.2 m/s^2 bias, bias estimated: noise-free errors stay at rounding level, bias exact."""
     cfg = GeneralEstimatorConfig(eps=1.05, t_max=4.2, bias=True)
-    tr = run_chain(
+    tr = simulate_trace(
         load_plant(MODELS / "chain2.xml"),
         Scenario.for_chain(duration=3.0, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows, accel_bias=0.2),
     )
@@ -305,14 +314,14 @@ def test_one_noise_definition_on_every_model(tmp_path):
     slider loop's sigma bit for bit; on a chain with two accelerometers, each at the requested SNR
     against its own signal."""
     from accfb_mujoco.numerics.noise import sigma_for_snr
-    from accfb_mujoco.simulation import chain_loop, loop
+    from accfb_mujoco.simulation import loop
 
     slider = load_plant(MODELS / "slider.xml")
-    sc = Scenario.for_chain(duration=3.0, move_duration=1.0, noise_snr_db=25.0)
-    clean = chain_loop.clean_signal(slider, sc)
-    assert chain_loop.noise_sigma(slider, sc)[0] == sigma_for_snr(clean[:, 0], 25.0)
     s = Scenario(noise_snr_db=25.0)
-    assert loop.noise_sigma(slider, s) == sigma_for_snr(loop.clean_signal(slider, s), 25.0)
+    clean = loop.clean_signal(slider, s)
+    assert clean.shape == (2001, 1) and loop.noise_sigma(slider, s).shape == (1,)
+    assert loop.noise_sigma(slider, s)[0] == sigma_for_snr(clean[:, 0], 25.0)
+    assert loop.simulate_trace(slider, s).config["noise_sigma"] == sigma_for_snr(clean[:, 0], 25.0)
     two = (
         (MODELS / "chain2.xml")
         .read_text()
@@ -326,9 +335,9 @@ def test_one_noise_definition_on_every_model(tmp_path):
     chain = load_plant(path)
     assert chain.system.p == 2
     sc = Scenario.for_chain(duration=3.0, noise_snr_db=20.0)
-    clean = chain_loop.clean_signal(chain, sc)
-    sigma = chain_loop.noise_sigma(chain, sc)
-    assert clean.shape == (chain_loop.samples(chain, sc), chain.system.p) and sigma.shape == (chain.system.p,)
+    clean = loop.clean_signal(chain, sc)
+    sigma = loop.noise_sigma(chain, sc)
+    assert clean.shape == (loop.samples(chain, sc), chain.system.p) and sigma.shape == (chain.system.p,)
     for j in range(chain.system.p):
         assert 20 * np.log10(np.sqrt(np.mean(clean[:, j] ** 2)) / sigma[j]) == pytest.approx(20.0, abs=1e-12)
     assert abs(np.log10(sigma[0] / sigma[1])) > 0.05  # two signals of different power, two levels
@@ -336,8 +345,8 @@ def test_one_noise_definition_on_every_model(tmp_path):
 
 def test_one_scenario_for_every_model():
     """A chain runs on the slider's Scenario: its defaults from for_chain, settings it does not honour refused."""
-    from accfb_mujoco.simulation.chain_loop import samples
     from accfb_mujoco.simulation.estimators import estimator_config
+    from accfb_mujoco.simulation.loop import samples
     from accfb_mujoco.simulation.scenario import CHAIN_DURATION, SettingError
 
     plant = load_plant(MODELS / "chain2.xml")
@@ -351,46 +360,17 @@ def test_one_scenario_for_every_model():
     for field, value in (("law", "paper"), ("identify", True), ("equations", "integral"), ("poles", (-5, -4, -5))):
         settings = {field: value} | ({"eps": 1.0, "t_max": 4.0} if field == "equations" else {})
         with pytest.raises(SettingError) as info:  # by the Scenario itself, or by the chain's loop
-            run_chain(plant, Scenario.for_chain(**settings))
+            simulate_trace(plant, Scenario.for_chain(**settings))
         assert info.value.field == field
 
 
-@pytest.mark.parametrize("name", [*CHAINS, "slider.xml"])
-def test_the_chain_per_step_adaptor_sees_the_blocks_bit_for_bit(name):
-    """One observer protocol on every model: a callable gets each instant through ChainPerStep, the very
-    values of the blocks a block observer (the recorder) keeps."""
-    from accfb_mujoco.simulation.chain_loop import ChainRecorder, noise_sigma, run_chain_batch, samples
+def test_the_former_chain_loop_names_are_aliases_of_the_one_loop():
+    """chain_loop.run_chain (named by docs before the one loop) is simulate_trace, bit for bit."""
+    from accfb_mujoco.simulation import chain_loop
 
-    sc = Scenario.for_chain(duration=1.2, noise_snr_db=25.0, eps=0.5, t_max=2.0, accel_bias=0.1, drop_rate=0.05)
-    plant = load_plant(MODELS / name, n_runs=2)
-    sigma = noise_sigma(plant, sc)
-    steps = []
-    run_chain_batch(plant, sc, [4, 5], sigma, steps.append)
-    rec = ChainRecorder(2, samples(plant, sc), plant.system.n, plant.system.p)
-    run_chain_batch(load_plant(MODELS / name, n_runs=2), sc, [4, 5], sigma, rec)
-    c = plant.system.c
-    assert [st.k for st in steps] == list(range(samples(plant, sc)))
-    o = rec.out
-
-    def stacked(get) -> np.ndarray:
-        return np.stack([get(st) for st in steps], axis=1)  # (R, K+1, ...)
-
-    assert np.array_equal(stacked(lambda st: st.x[:, :c]), o["x"]) and np.array_equal(
-        stacked(lambda st: st.x[:, c:]), o["xdot"]
-    )
-    assert np.array_equal(stacked(lambda st: st.q_int), o["x_int"])
-    for field in ("y_true", "y_meas", "dropped", "u"):
-        assert np.array_equal(stacked(lambda st, f=field: getattr(st, f)), o[field], equal_nan=True), field
-    assert o["dropped"].any()
-    valid = np.array([st.est is not None for st in steps])
-    assert np.array_equal(valid, rec.valid) and valid.any() and not valid.all()
-    est = [st.est for st in steps if st.est is not None]
-    got = np.stack([e.x for e in est], axis=1)
-    assert np.array_equal(got[:, :, :c], o["est_x"][:, valid]) and np.array_equal(
-        got[:, :, c:], o["est_xdot"][:, valid]
-    )
-    assert np.array_equal(np.stack([e.q_int for e in est], axis=1), o["est_x_int"][:, valid])
-    assert np.array_equal(np.stack([e.x0 for e in est], axis=1)[:, :, :c], o["est_x0"][:, valid])
-    assert np.array_equal(np.stack([e.bias for e in est], axis=1), o["est_bias"][:, valid])
-    assert [e.window_start for e in est] == o["est_window_start"][0, valid].tolist()
-    assert np.array_equal(np.stack([st.x_ref for st in steps]), rec.ref_state)
+    sc = Scenario.for_chain(duration=1.2, noise_snr_db=25.0, eps=0.5, t_max=2.0)
+    old = chain_loop.run_chain(load_plant(MODELS / "chain2.xml", n_runs=2), sc, seeds=[1, 2])
+    new = simulate_trace(load_plant(MODELS / "chain2.xml", n_runs=2), sc, [1, 2])
+    for name in TRACE_ARRAYS:
+        np.testing.assert_array_equal(getattr(old, name), getattr(new, name), err_msg=name)
+    assert chain_loop.summary is summary

@@ -11,7 +11,7 @@ from viewer_layout import cut_titles
 
 from accfb_mujoco.recording import chain as chain_rec
 from accfb_mujoco.recording.reader import blueprint_layout, load
-from accfb_mujoco.simulation.chain_loop import run_chain
+from accfb_mujoco.simulation.loop import simulate_trace
 from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
 
@@ -20,7 +20,7 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 
 def test_chain_recording_reads_back(tmp_path):
     sc = Scenario.for_chain(duration=1.0, eps=0.5, t_max=2.0, windows=2, noise_snr_db=40.0)
-    tr = run_chain(load_plant(MODELS / "chain3.xml"), sc)
+    tr = simulate_trace(load_plant(MODELS / "chain3.xml"), sc)
     out = chain_rec.write(tr, tmp_path / "chain3.rrd")
     rec = load(out)
     for j in ("slide1", "slide2", "slide3"):
@@ -101,7 +101,7 @@ def recording_first_estimate(path) -> float:
 def test_every_chain_panel_labels_two_ticks_or_more(tmp_path):
     from accfb_mujoco.recording.axes import labelled_step
 
-    tr = run_chain(load_plant(MODELS / "chain2.xml"), Scenario.for_chain(duration=1.5, noise_snr_db=25.0))
+    tr = simulate_trace(load_plant(MODELS / "chain2.xml"), Scenario.for_chain(duration=1.5, noise_snr_db=25.0))
     layout = blueprint_layout(chain_rec.write(tr, tmp_path / "c.rrd"))
     grids = {c["name"]: c for c in layout["containers"].values() if c["kind"] == 4}
     rows = {"Figure: a column per cart": len(chain_rec.COLUMNS), "Accelerometers, force, initial state": 2}

@@ -1,10 +1,13 @@
 """The closed loop as a whole, in memory."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from accfb_mujoco.simulation.loop import Scenario, simulate
 from accfb_mujoco.simulation.plant import load_plant
+from accfb_mujoco.simulation.trace import IDENTIFICATION, PER_RUN
 
 NOISY = Scenario(noise_snr_db=25.0, seed=4)
 
@@ -92,45 +95,116 @@ def test_the_scenario_nests_one_estimator_configuration():
         Scenario(estimator=EstimatorSettings(eps=0.3, t_max=0.2))  # checked as the flat settings are
 
 
-@pytest.mark.parametrize(
-    "sc, seeds",
-    [
-        (Scenario(noise_snr_db=20.0, drop_rate=0.02, seed=4), [4, 5, 6]),
-        (Scenario(equations="integral-bias", accel_bias=0.2, drop_rate=0.02), [1]),
-        (Scenario(equations="general", noise_snr_db=30.0, windows=1), [2]),
-    ],
-    ids=["batch-noise-drops", "bias-drops", "general"],
-)
-def test_the_per_step_adaptor_sees_the_blocks_bit_for_bit(sc, seeds):
-    """One observer protocol: a callable gets each instant through PerStep, the very values of the blocks."""
-    from accfb_mujoco.simulation.loop import TraceRecorder, noise_sigma, run_batch
+MODELS = Path(__file__).resolve().parent.parent / "models"
+CHAIN = dict(duration=1.2, eps=0.5, t_max=2.0)
+CASES = {  # model, scenario, seeds: every model, with noise, drops and bias
+    "batch-noise-drops": ("slider.xml", Scenario(noise_snr_db=20.0, drop_rate=0.02, seed=4), [4, 5, 6]),
+    "bias-drops": ("slider.xml", Scenario(equations="integral-bias", accel_bias=0.2, drop_rate=0.02), [1]),
+    "general": ("slider.xml", Scenario(equations="general", noise_snr_db=30.0, windows=1), [2]),
+    "identify": ("slider.xml", Scenario(identify=True, noise_snr_db=25.0, duration=1.0), [1, 2]),
+    "chain2": ("chain2.xml", Scenario.for_chain(noise_snr_db=25.0, accel_bias=0.1, drop_rate=0.05, **CHAIN), [4, 5]),
+    "chain3": ("chain3.xml", Scenario.for_chain(noise_snr_db=25.0, drop_rate=0.05, **CHAIN), [7]),
+}
 
-    sigma = noise_sigma(load_plant(), sc)
+
+def _recorded(model: str, sc, seeds, **options):
+    """A recorder of the run of ``seeds`` (one batch), and its sigma and configuration."""
+    from accfb_mujoco.simulation.loop import TraceRecorder, noise_sigma, run_batch, samples
+
+    plant = load_plant(MODELS / model, n_runs=len(seeds))
+    sigma = noise_sigma(plant, sc)
+    recorder = TraceRecorder(len(seeds), samples(plant, sc))
+    config = run_batch(plant, sc, seeds, sigma, recorder, **options)
+    return recorder, sigma, config
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_the_per_step_adaptor_sees_the_blocks_bit_for_bit(case):
+    """One observer protocol on every model: a callable gets each instant through PerStep, the very
+    values of the blocks (the recorder's arrays, (R, K+1, carts))."""
+    from accfb_mujoco.simulation.loop import run_batch
+
+    model, sc, seeds = CASES[case]
+    blocks, sigma, _ = _recorded(model, sc, seeds)
     steps = []
-    run_batch(load_plant(n_runs=len(seeds)), sc, seeds, sigma, steps.append)
-    blocks = TraceRecorder(len(seeds), len(steps))
-    run_batch(load_plant(n_runs=len(seeds)), sc, seeds, sigma, blocks)
+    run_batch(load_plant(MODELS / model, n_runs=len(seeds)), sc, seeds, sigma, steps.append)
     assert [st.k for st in steps] == list(range(len(steps)))
+    cols = blocks.cols
+
+    def stacked(values) -> np.ndarray:
+        return np.stack(values, axis=1)  # (R, instants, ...)
+
     for name in ("x", "xdot", "x_int", "y_true", "y_meas", "u"):
-        assert np.array_equal(np.array([getattr(st, name) for st in steps]).T, blocks.cols[name], equal_nan=True), name
-    assert np.array_equal(np.array([st.dropped for st in steps]).T, blocks.dropped)
+        got = stacked([getattr(st, name) for st in steps])
+        assert got.shape == cols[name].shape and np.array_equal(got, cols[name], equal_nan=True), name
+    assert np.array_equal(stacked([st.dropped for st in steps]), blocks.dropped)
+    assert blocks.dropped.any() == (sc.drop_rate > 0)
     valid = np.array([st.est is not None for st in steps])
     assert np.array_equal(valid, blocks.valid) and valid.any() and not valid.all()
     for name in ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0"):
-        got = np.array([getattr(st.est, name) for st in steps if st.est is not None]).T
-        assert np.array_equal(got, blocks.cols[f"est_{name}"][:, valid], equal_nan=True), name
+        got = stacked([getattr(st.est, name) for st in steps if st.est is not None])
+        assert np.array_equal(got, cols[f"est_{name}"][:, valid], equal_nan=True), name
     starts = [st.est.window_start for st in steps if st.est is not None]
-    assert np.array_equal(starts, blocks.cols["est_window_start"][0, valid])
-    has_bias = sc.equations == "integral-bias"
+    assert np.array_equal(starts, cols["est_window_start"][0, valid])
+    has_bias = sc.equations == "integral-bias" or (sc.equations == "general" and bool(sc.accel_bias))
     assert all((st.est.bias is not None) == has_bias for st in steps if st.est is not None)
     if has_bias:
-        got = np.array([st.est.bias for st in steps if st.est is not None]).T
-        assert np.array_equal(got, blocks.cols["est_bias"][:, valid])
-    applied = np.array([st.u_applied for st in steps]).T
-    assert np.array_equal(applied, np.where(np.isnan(blocks.cols["u"]), 0.0, blocks.cols["u"]))
-    assert [st.ref.x for st in steps] == blocks.ref["x"].tolist() and [st.t for st in steps] == [
-        float(k) * load_plant().params.timestep for k in range(len(steps))
-    ]
+        got = stacked([st.est.bias for st in steps if st.est is not None])
+        assert np.array_equal(got, cols["est_bias"][:, valid])
+    applied = stacked([st.u_applied for st in steps])
+    assert np.array_equal(applied, np.where(np.isnan(cols["u"]), 0.0, cols["u"]))
+    for name in ("x", "xdot", "xddot", "x_int"):
+        assert np.array_equal(np.array([getattr(st.ref, name) for st in steps]), blocks.ref[name]), name
+    h = load_plant(MODELS / model).params.timestep  # every case at the model's own timestep
+    assert [st.t for st in steps] == [float(k) * h for k in range(len(steps))]
+
+
+@pytest.mark.parametrize("case", ["batch-noise-drops", "identify", "chain2"])
+def test_a_run_alone_is_its_run_in_a_batch(case):
+    """Run j of a batch equals the run of its seed alone, bit for bit, on every model (the trace's arrays)."""
+    from accfb_mujoco.simulation.loop import simulate_trace
+
+    model, sc, seeds = CASES[case]
+    batch = simulate_trace(load_plant(MODELS / model, n_runs=len(seeds)), sc, seeds)
+    alone = simulate_trace(load_plant(MODELS / model), sc, [seeds[-1]])
+    for name in PER_RUN + IDENTIFICATION:
+        if getattr(batch, name) is not None:
+            assert np.array_equal(getattr(batch, name)[-1], getattr(alone, name)[0], equal_nan=True), name
+    assert batch.runs[-1] == alone.runs[0]
+
+
+@pytest.mark.parametrize("case", ["batch-noise-drops", "identify", "chain2"])
+def test_the_observers_block_size_and_the_pace_hook_change_nothing(case):
+    """Blocks of 16 instants (a live viewer's) and a pace hook give the same arrays as blocks of 64;
+    pace is called at every instant k with t_k, in order, before the plant is read."""
+    model, sc, seeds = CASES[case]
+    default, _, config = _recorded(model, sc, seeds)
+    paced = []
+    small, _, small_config = _recorded(model, sc, seeds, block=16, pace=lambda k, t: paced.append((k, t)))
+    for name, values in default.cols.items():
+        assert np.array_equal(values, small.cols[name], equal_nan=True), name
+    assert np.array_equal(default.dropped, small.dropped) and np.array_equal(default.valid, small.valid)
+    assert all(np.array_equal(default.ref[name], small.ref[name]) for name in default.ref)
+    assert (default.ident is None) == (small.ident is None)
+    for name, values in (default.ident or {}).items():
+        assert np.array_equal(values, small.ident[name], equal_nan=True), name
+    h = config["control_period_s"]
+    assert paced == [(k, k * h) for k in range(default.cols["u"].shape[1])] and config == small_config
+    sizes = [b.t.size for b in small._blocks]
+    assert sizes[:-1] == [16] * (len(sizes) - 1) and 1 <= sizes[-1] <= 16
+
+
+def test_pace_runs_before_the_plant_is_read():
+    """pace(k, t_k) sees the plant at t_k with the force u_(k-1) still acting: the physics clock reads t_k."""
+    from accfb_mujoco.simulation.loop import run_batch
+
+    plant = load_plant()
+    clock = []
+    sc = Scenario(duration=0.1)
+    run_batch(plant, sc, [1], 0.0, lambda step: None, pace=lambda k, t: clock.append(plant.data.time - t))
+    assert len(clock) == 101 and max(abs(c) for c in clock) < 1e-15
+    with pytest.raises(ValueError, match="block"):
+        run_batch(plant, sc, [1], 0.0, lambda step: None, block=0)
 
 
 def test_the_estimator_factory_lives_outside_the_loop():

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 
-from accfb_mujoco.simulation.chain_loop import run_chain
 from accfb_mujoco.simulation.loop import simulate, simulate_batch, simulate_trace
 from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
@@ -35,7 +34,7 @@ def test_the_slider_and_a_chain_give_the_same_trace():
     sc = Scenario(duration=0.5, noise_snr_db=25.0, drop_rate=0.05)
     slider = simulate_trace(load_plant(n_runs=2), sc, [1, 2])
     _shapes(slider, 2, 1, 1)
-    chain = run_chain(
+    chain = simulate_trace(
         load_plant(MODELS / "chain3.xml", n_runs=2),
         Scenario.for_chain(duration=1.0, eps=0.5, t_max=2.0, noise_snr_db=25.0, drop_rate=0.05),
         seeds=[1, 2],
@@ -66,7 +65,7 @@ def test_the_slider_figure_is_the_view_of_one_cart():
 
 
 def test_a_chain_view_is_one_cart_of_the_trace():
-    tr = run_chain(load_plant(MODELS / "chain2.xml"), Scenario.for_chain(duration=1.5, eps=0.5, t_max=2.0))
+    tr = simulate_trace(load_plant(MODELS / "chain2.xml"), Scenario.for_chain(duration=1.5, eps=0.5, t_max=2.0))
     for cart in range(tr.n_carts):
         v = tr.view(0, cart)
         np.testing.assert_array_equal(v.x, tr.x[0, :, cart])

@@ -24,9 +24,9 @@ from ..numerics.noise import check_seeds
 from ..numerics.statistics import SIGNALS, rms_table
 from ..recording import chain_montecarlo as chain_mc_recording
 from ..simulation import budget, messages
-from ..simulation.chain_loop import samples
 from ..simulation.estimators import estimator_config
 from ..simulation.figures import FIG3_SNR_DB
+from ..simulation.loop import samples
 from ..simulation.montecarlo import BLOCK_RUNS, run_monte_carlo
 from ..simulation.plant import Plant, load_plant
 from . import options

@@ -20,11 +20,11 @@ from ..numerics.chain_signals import rms_window
 from ..numerics.reference import REFERENCES
 from ..recording import chain as chain_recording
 from ..simulation import budget, messages
-from ..simulation.chain_loop import run_chain, samples, summary
 from ..simulation.estimators import estimator_config
 from ..simulation.figures import FIG3_SEED, FIG3_SNR_DB, FIGURES
-from ..simulation.loop import Scenario, control_steps, simulate
+from ..simulation.loop import Scenario, control_steps, samples, simulate, simulate_trace
 from ..simulation.plant import TIMESTEP_RESOLUTION, Plant, load_plant
+from ..simulation.trace import summary
 from . import options
 from .common import (
     EXIT_DIVERGED,
@@ -316,7 +316,7 @@ def run_chain_sim(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
     out = Path(args.out) if args.out else Path(args.out_dir) / f"{Path(args.model).stem}.rrd"
     check_writable(out)
     check_not_inputs({"--out": out}, {"--model": args.model})
-    tr = run_chain(plant, sc)
+    tr = simulate_trace(plant, sc)
     chain_recording.write(tr, out)
     s = summary(tr)
     cfg = estimator_config(plant, sc)

@@ -30,7 +30,7 @@ from ..numerics.metrics import RMS_WINDOW, rms_window_note
 from ..numerics.noise import check_seeds
 from ..numerics.statistics import SIGNALS, rms_label
 from ..simulation import budget, messages
-from ..simulation.chain_loop import samples as chain_samples
+from ..simulation.loop import samples as chain_samples
 from ..simulation.montecarlo import blocks
 from ..simulation.plant import load_plant
 from ..simulation.scenario import control_steps

@@ -59,27 +59,6 @@ def rms_window(duration: float) -> tuple[float, float]:
     return (0.5 * duration, duration)
 
 
-def step_signals(step, joints) -> dict[str, np.ndarray]:
-    """The signals of one instant of a batch, each (n_runs,); those of the estimate are NaN before eps.
-
-    ``step`` has ``x`` (n_runs, n), ``q_int`` (n_runs, c), ``x_ref`` (n,) and ``est`` (None, or with
-    ``x``, ``q_int`` and ``x0`` of the same shapes), as
-    :class:`~accfb_mujoco.simulation.chain_loop.ChainStep`.
-    """
-    c = len(joints)
-    e = step.est
-    nan = np.full(step.x.shape[0], np.nan)
-    out = {}
-    for k, j in enumerate(joints):
-        out[f"{j}/x_err"] = nan if e is None else step.x[:, k] - e.x[:, k]
-        out[f"{j}/xdot_err"] = nan if e is None else step.x[:, c + k] - e.x[:, c + k]
-        out[f"{j}/x_int_err"] = nan if e is None else step.q_int[:, k] - e.q_int[:, k]
-        out[f"{j}/tracking_err"] = step.x[:, k] - step.x_ref[k]
-        out[f"{j}/x0_hat"] = nan if e is None else e.x0[:, k]
-        out[f"{j}/xdot0_hat"] = nan if e is None else e.x0[:, c + k]
-    return out
-
-
 def rms_table(result, label: str) -> str:
     """Markdown: median, p95 and mean of the per-run RMS of every cart's signals, one row each, then
     how many runs stayed stable and the controlled cart's distance from its reference at the end."""

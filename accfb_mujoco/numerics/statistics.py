@@ -1,6 +1,6 @@
 """Monte Carlo statistics of the closed loop, computed while the batch streams by.
 
-:class:`StreamingStats` observes :func:`accfb_mujoco.loop.run_batch` block by block (the loop
+:class:`StreamingStats` observes :func:`accfb_mujoco.simulation.loop.run_batch` block by block (the loop
 hands its instants over in blocks of a few dozen), or any loop step by step. For each signal it
 keeps, per time, the mean and the 5th, 50th and 95th percentiles across runs, and per run the sum
 of squares over the RMS interval (``metrics.RMS_WINDOW``). Samples are taken in blocks of a few
@@ -43,12 +43,22 @@ SIGNALS = {
 RMS_OF = {"x0_hat": "x0", "xdot0_hat": "xdot0"}
 
 
-def step_signals(step) -> dict[str, np.ndarray]:
-    """The signals of one control instant, each (n_runs,); estimate-based ones are NaN before eps."""
+def _named(per_cart: dict[str, np.ndarray], joints) -> dict[str, np.ndarray]:
+    """Per-cart signals (..., c) by name: the slider's names of cart 0 (``joints`` None), else
+    ``<joint>/<signal>`` for every cart, carts in the model's order."""
+    if joints is None:
+        return {name: values[..., 0] for name, values in per_cart.items()}
+    return {f"{j}/{name}": per_cart[name][..., k] for k, j in enumerate(joints) for name in SIGNALS}
+
+
+def step_signals(step, joints=None) -> dict[str, np.ndarray]:
+    """The signals of one control instant (a loop's Step), each (n_runs,); estimate-based ones are
+    NaN before eps. ``joints`` None: the slider's :data:`SIGNALS` of its one cart; else every
+    cart's, named ``<joint>/<signal>``."""
     e = step.est
     nan = np.full(step.x.shape, np.nan)
     err = {} if e is None else estimation_errors(step.x, step.xdot, step.x_int, e.x, e.xdot, e.x_int)
-    return {
+    per_cart = {
         "x_err": err.get("x_err", nan),
         "xdot_err": err.get("xdot_err", nan),
         "x_int_err": err.get("x_int_err", nan),
@@ -56,22 +66,23 @@ def step_signals(step) -> dict[str, np.ndarray]:
         "x0_hat": nan if e is None else np.asarray(e.x0, dtype=float),
         "xdot0_hat": nan if e is None else np.asarray(e.xdot0, dtype=float),
     }
+    return _named(per_cart, joints)
 
 
-def block_signals(block) -> dict[str, np.ndarray]:
-    """The slider's signals over a block of instants (a loop's StepBlock), each (B, n_runs);
-    estimate-based ones are NaN before eps. The same values as :func:`step_signals`, instant by instant."""
-    err = estimation_errors(
-        block["x"], block["xdot"], block["x_int"], block["est_x"], block["est_xdot"], block["est_x_int"]
-    )
-    return {
+def block_signals(block, joints=None) -> dict[str, np.ndarray]:
+    """The signals over a block of instants (a loop's StepBlock), each (B, n_runs); estimate-based
+    ones are NaN before eps. The same values as :func:`step_signals`, instant by instant."""
+    x = block["x"]
+    err = estimation_errors(x, block["xdot"], block["x_int"], block["est_x"], block["est_xdot"], block["est_x_int"])
+    per_cart = {
         "x_err": err["x_err"],
         "xdot_err": err["xdot_err"],
         "x_int_err": err["x_int_err"],
-        "tracking_err": block["x"] - block.ref["x"][:, None],
+        "tracking_err": x - block.ref["x"][:, None, :],
         "x0_hat": block["est_x0"],
         "xdot0_hat": block["est_xdot0"],
     }
+    return _named(per_cart, joints)
 
 
 @dataclass
@@ -167,10 +178,12 @@ class StreamingStats:
     in the module docstring.
 
     By default the signals are the slider's :data:`SIGNALS`, taken from each step by
-    :func:`step_signals`, with the RMS over ``metrics.RMS_WINDOW``. Any other plant passes its own:
+    :func:`step_signals`, with the RMS over ``metrics.RMS_WINDOW``. A chain passes its own:
     ``signals`` maps each name to the value its RMS is taken against (0 for an error, the truth for
-    an estimated initial state), ``extract(step)`` returns each signal's (n_runs,) values at a step
-    (NaN for all runs where it has none), and ``rms_window`` is the RMS interval (lo, hi) in s.
+    an estimated initial state), ``joints`` its carts' names (the signals ``<joint>/<signal>`` of
+    :func:`step_signals` and :func:`block_signals`), and ``rms_window`` the RMS interval (lo, hi)
+    in s. ``extract(step)``, instead, returns each signal's (n_runs,) values at a step (NaN for all
+    runs where it has none): such statistics take steps only.
 
     ``histograms`` asks for the histogram method even for one block: one block of a Monte Carlo
     split over processes, whose edges (``edges``, per signal) come from its first block.
@@ -186,6 +199,7 @@ class StreamingStats:
         *,
         signals: dict[str, float] | None = None,
         extract=None,
+        joints=None,
         rms_window: tuple[float, float] | None = None,
         histograms: bool = False,
         edges: dict[str, np.ndarray] | None = None,
@@ -196,7 +210,9 @@ class StreamingStats:
             self._true = {"x0": x0, "xdot0": xdot0}
         else:
             self._true = dict(signals)
-        self._extract = step_signals if extract is None else extract
+        self._joints = None if joints is None else tuple(joints)
+        self._extract = extract or (step_signals if joints is None else (lambda step: step_signals(step, self._joints)))
+        self._custom = extract is not None
         if rms_window is None:
             self._in_window = in_rms_window
         else:
@@ -251,13 +267,13 @@ class StreamingStats:
             self._flush()
 
     def take_block(self, block) -> None:
-        """Take a :class:`~accfb_mujoco.simulation.loop.StepBlock` of the current block of runs (the
-        slider's signals): the same statistics as its steps one by one."""
-        if self._extract is not step_signals:
-            raise TypeError("blocks of the slider's loop carry the slider's signals: step this plant's loop instead")
+        """Take a :class:`~accfb_mujoco.simulation.loop.StepBlock` of the current block of runs: the
+        same statistics as its steps one by one."""
+        if self._custom:
+            raise TypeError("statistics of a custom extract take the loop's steps, not its blocks")
         rows = block.k0 + np.arange(block.t.size)
         self.t[rows] = block.t
-        signals = block_signals(block)
+        signals = block_signals(block, self._joints)
         window = np.array([self._in_window(t) for t in block.t.tolist()], dtype=bool)
         runs = slice(self._first, self._first + self._size)
         self._rms.add_rows(signals, np.flatnonzero(window & block.valid), runs, count=self._index == 0)

@@ -93,16 +93,17 @@ class Errors:
         self._truth: tuple | None = None  # (step, k, its x, xdot, int x with NaN where the loop is lost)
 
     def put(self, name: str, step, est) -> None:
+        """Take an estimator's estimate (one cart's, arrays (n_runs,) or (n_runs, 1)) at a loop's step."""
         self.t[step.k] = step.t
         if est is None:
             return
         if self._truth is None or self._truth[0] is not step or self._truth[1] != step.k:  # once per step of a loop
-            truth = (step.x, step.xdot, step.x_int)
+            truth = (step.x[:, 0], step.xdot[:, 0], step.x_int[:, 0])  # the slider's one cart
             lost = ~np.isfinite(step.u)  # an unstable loop (see run_batch): its errors are no longer errors
             if lost.any():
                 truth = tuple(np.where(lost, np.nan, v) for v in truth)
             self._truth = (step, step.k, *truth)
-        errors = estimation_errors(*self._truth[2:], est.x, est.xdot, est.x_int)
+        errors = estimation_errors(*self._truth[2:], *(np.reshape(v, -1) for v in (est.x, est.xdot, est.x_int)))
         now = self._all[name][:, :, step.k]
         now[0], now[1], now[2] = errors["x_err"], errors["xdot_err"], errors["x_int_err"]
 
@@ -110,7 +111,7 @@ class Errors:
 def compare(sc: Scenario, seeds, model=None, mismatch: float = 0.0, closed_loop_each: bool = False) -> Errors:
     """Run the comparison for every seed (one batch) and return every estimator's errors."""
     single = load_plant(model)
-    sigma = noise_sigma(single, sc)
+    sigma = float(noise_sigma(single, sc)[0])  # the slider's one accelerometer
     seeds = np.atleast_1d(seeds)
     plant = single if seeds.size == 1 else load_plant(model, n_runs=seeds.size)
     _, n, _ = control_steps(sc, plant.params.timestep)
@@ -123,7 +124,7 @@ def compare(sc: Scenario, seeds, model=None, mismatch: float = 0.0, closed_loop_
         def on_step(step) -> None:
             errors.put("algebraic", step, step.est)
             for name, est in followers.items():  # the same sample, with the same held force
-                errors.put(name, step, est.update(step.t, step.y_meas, held["v"]))
+                errors.put(name, step, est.update(step.t, step.y_meas[:, 0], held["v"]))
             held["v"] = step.u_applied / plant.params.mass  # what the plant got, finite even if diverged
 
         run_batch(plant, sc, seeds, sigma, on_step, estimator=ests["algebraic"])

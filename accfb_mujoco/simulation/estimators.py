@@ -1,12 +1,23 @@
-"""The estimator of a run, made from its scenario and plant: one factory, outside the loops that run it.
+"""The estimator of a run, made from its scenario and plant: one factory, outside the loop that runs it.
 
-:func:`make_estimator` builds what the slider loop (:func:`~accfb_mujoco.simulation.loop.run_batch`)
-runs on a one-cart plant: the algebraic estimator of the scenario's equation set, the general
-estimator of any linear plant (``equations="general"``), or the self-tuning estimator
-(``identify``). :func:`make_chain_estimator` builds what the chain loop
-(:func:`~accfb_mujoco.simulation.chain_loop.run_chain_batch`) runs: the general estimator of the
-plant's linear model, with the tunables of :func:`estimator_config`. A loop given no estimator
-calls its factory; a caller may pass any object with the same ``update`` instead.
+The closed loop (:func:`~accfb_mujoco.simulation.loop.run_batch`) runs any estimator through one
+protocol, :class:`LoopEstimator`: ``step(t, y, u)`` takes the samples y read at t and the force u
+in N held over the interval that ends at t, and returns the estimate as the loop records it, per
+run and in the order of :data:`~accfb_mujoco.simulation.loop.ESTIMATE_ROW` (x_int, x, xdot, x0,
+xdot0, window_x0, window_xdot0 each one value per cart, window_start, bias one per
+accelerometer), or None before the first estimate. :func:`loop_estimator` wraps an estimator in
+it:
+
+- on a one-cart plant (the slider), any object with the slider estimators' ``update(t, y, v)``,
+  v = u/m with the plant's m, arrays (n_runs,) (the algebraic estimator through its
+  ``update_values``: plain floats for a single run);
+- on a chain (or a :class:`~accfb_mujoco.numerics.general_estimator.GeneralEstimator` on any
+  plant), any object with the general estimator's ``update(t, y, u)``, y (n_runs, p), u in N.
+
+:func:`make_estimator` builds the scenario's: on a one-cart plant, the algebraic estimator of the
+scenario's equation set, the general estimator of any linear plant (``equations="general"``), or
+the self-tuning estimator (``identify``, whose identification the loop records); on a chain, the
+general estimator of the plant's linear model with the tunables of :func:`estimator_config`.
 
 Run:  python -c "from accfb_mujoco.simulation import estimators as e, plant, scenario as s
       print(e.make_estimator(plant.load_plant(), s.Scenario(), 1))"
@@ -14,36 +25,142 @@ Run:  python -c "from accfb_mujoco.simulation import estimators as e, plant, sce
 
 from __future__ import annotations
 
-from ..numerics.estimator import AlgebraicEstimator
+import numpy as np
+
+from ..numerics.estimator import AlgebraicEstimator, Estimate
 from ..numerics.general_estimator import GeneralEstimator, GeneralEstimatorConfig, recommended_config
 from ..numerics.general_slider import GENERAL, GeneralSliderEstimator
+from ..numerics.identification import Identification
+from ..numerics.runs import array, values
 from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
 from .plant import Plant
-from .scenario import Scenario, control_steps
+from .scenario import Scenario, SettingError, control_steps
 
 
-def make_estimator(plant: Plant, sc: Scenario, n_runs: int):
-    """The slider loop's estimator of ``sc`` on the one-cart ``plant``, for ``n_runs`` runs.
+class LoopEstimator:
+    """The loop's estimator protocol: ``step(t, y, u)`` -> the estimate's row values, or None.
 
-    Its ``update(t, y, v)`` takes the force held before t divided by the plant's m; the self-tuning
-    estimator, which takes newtons, is wrapped in ``NormalisedInput`` with that m (see
-    :func:`identifier`).
+    ``tuner`` is the self-tuning estimator behind it (whose identification the loop records), or
+    None; ``dropped`` the samples each run's estimator replaced (chains: recorded in the run's
+    configuration). Subclasses: one per estimator convention (see the module docstring).
     """
+
+    tuner: SelfTuningEstimator | None = None
+
+    def step(self, t: float, y, u) -> tuple | None:  # pragma: no cover - the protocol
+        raise NotImplementedError
+
+    def identification(self) -> tuple | None:
+        """The tuner's latest solution as per-run values (mass, damping, stiffness, bias, excited), or None."""
+        ident = self.tuner.identification
+        return None if ident is None else _identification(ident)
+
+    @property
+    def dropped(self) -> np.ndarray:
+        return self.estimator.dropped
+
+
+class _Values(LoopEstimator):
+    """The algebraic estimator of one cart, through ``update_values(t, y, v)`` on per-run values."""
+
+    def __init__(self, estimator, mass: float) -> None:
+        self.estimator, self._update, self._mass = estimator, estimator.update_values, mass
+
+    def step(self, t: float, y, u) -> tuple | None:
+        return self._update(t, y, u / self._mass)
+
+
+class _Normalised(LoopEstimator):
+    """Any one-cart estimator with ``update(t, y, v)`` on arrays (n_runs,), v = u/m."""
+
+    def __init__(self, estimator, mass: float, n_runs: int) -> None:
+        self.estimator, self._mass, self._n = estimator, mass, n_runs
+        self.tuner = identifier(estimator)
+
+    def step(self, t: float, y, u) -> tuple | None:
+        n = self._n
+        e = self.estimator.update(t, array(y, n), array(u / self._mass, n))
+        return None if e is None else _per_run(e)
+
+
+class _General(LoopEstimator):
+    """An estimator of a chain of c carts with the general estimator's ``update(t, y, u)``.
+
+    On a one-cart plant (``scalar``) it takes and gives the slider's per-run values (floats for a
+    single run), as the loop carries them there.
+    """
+
+    def __init__(self, estimator, c: int, scalar: bool, n_runs: int) -> None:
+        self.estimator, self._c, self._scalar, self._n = estimator, c, scalar, n_runs
+
+    def step(self, t: float, y, u) -> tuple | None:
+        if self._scalar:
+            y, u = array(y, self._n)[:, None], array(u, self._n)
+        e = self.estimator.update(t, y, u)
+        if e is None:
+            return None
+        c, x, x0, w0 = self._c, e.x, e.x0, e.window_x0
+        bias = np.nan if e.bias is None else e.bias
+        row = (e.q_int, x[:, :c], x[:, c:], x0[:, :c], x0[:, c:], w0[:, :c], w0[:, c:])
+        if not self._scalar:
+            return (*row, e.window_start, bias)
+        bias = bias if e.bias is None else values(bias[:, 0])
+        return (*(values(a[:, 0]) for a in row), e.window_start, bias)
+
+
+def loop_estimator(plant: Plant, estimator, n_runs: int) -> LoopEstimator:
+    """``estimator`` in the loop's protocol on ``plant`` (as it is if it already has it)."""
+    if isinstance(estimator, LoopEstimator):
+        return estimator
+    if not plant.scalar or isinstance(estimator, GeneralEstimator):
+        return _General(estimator, plant.system.c, plant.scalar, n_runs)
+    if isinstance(estimator, AlgebraicEstimator):  # its per-run values: floats for a single run
+        return _Values(estimator, plant.params.mass)
+    return _Normalised(estimator, plant.params.mass, n_runs)
+
+
+def make_estimator(plant: Plant, sc: Scenario, n_runs: int) -> LoopEstimator:
+    """The loop's estimator of ``sc`` on ``plant``, for ``n_runs`` runs (see the module docstring).
+
+    On a one-cart plant the self-tuning estimator, which takes newtons, is fed through
+    ``NormalisedInput`` with the plant's m, as the other slider estimators are fed v = u/m.
+    """
+    if not plant.scalar:
+        check_chain(sc)
+        return loop_estimator(plant, make_chain_estimator(plant, sc, n_runs), n_runs)
     p = plant.params
     _, _, h = control_steps(sc, p.timestep)
     if sc.identify:
         tuner = SelfTuningEstimator(*sc.prior(p), SelfTuningConfig(estimator=sc.estimator_config()), n_runs=n_runs)
-        return NormalisedInput(tuner, p.mass)  # the loop passes u/m with the plant's m: back to u
-    if sc.equations == GENERAL:
-        return GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs)
-    return AlgebraicEstimator.normalised(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
+        est = NormalisedInput(tuner, p.mass)  # the loop passes u/m with the plant's m: back to u
+    elif sc.equations == GENERAL:
+        est = GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs)
+    else:
+        est = AlgebraicEstimator.normalised(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
+    return loop_estimator(plant, est, n_runs)
 
 
 def identifier(estimator) -> SelfTuningEstimator | None:
-    """The self-tuning estimator behind one :func:`make_estimator` made (whose identification a run
-    records), or None."""
+    """The self-tuning estimator behind ``estimator`` (whose identification a run records), or None."""
+    if isinstance(estimator, LoopEstimator):
+        return estimator.tuner
     inner = getattr(estimator, "estimator", None)
     return inner if isinstance(inner, SelfTuningEstimator) else None
+
+
+def check_chain(sc: Scenario) -> None:
+    """Refuse the scenario's settings that a chain's loop does not honour (they must keep their defaults)."""
+    if sc.equations != GENERAL:
+        raise SettingError("equations", f"a chain of carts runs the '{GENERAL}' estimator, not {sc.equations!r}")
+    if len(set(sc.poles)) != 1:
+        raise SettingError(
+            "poles", "a chain's flat-output tracking places its n + 1 poles at one value: give equal poles"
+        )
+    defaults = Scenario(equations=GENERAL)
+    ignored = ("law", "reference", "probe_rms", "x0", "xdot0", "identify")
+    changed = [name for name in ignored if getattr(sc, name) != getattr(defaults, name)]
+    if changed:
+        raise SettingError(changed[0], f"a chain's loop does not honour {', '.join(changed)}")
 
 
 def estimator_config(plant: Plant, sc: Scenario) -> GeneralEstimatorConfig:
@@ -59,8 +176,27 @@ def estimator_config(plant: Plant, sc: Scenario) -> GeneralEstimatorConfig:
 def make_chain_estimator(
     plant: Plant, sc: Scenario, n_runs: int, config: GeneralEstimatorConfig | None = None
 ) -> GeneralEstimator:
-    """The chain loop's estimator: the general estimator of ``plant``'s linear model, for ``n_runs`` runs,
-    with ``config`` (default: :func:`estimator_config`'s, which may cost a conditioning search);
-    ``update(t, y, u)`` takes the readings (n_runs, p) and the force in N."""
+    """The general estimator of ``plant``'s linear model, for ``n_runs`` runs, with ``config``
+    (default: :func:`estimator_config`'s, which may cost a conditioning search); ``update(t, y, u)``
+    takes the readings (n_runs, p) and the force in N."""
     _, _, h = control_steps(sc, plant.params.timestep)
-    return GeneralEstimator(plant.system, h, estimator_config(plant, sc) if config is None else config, n_runs)
+    cfg = estimator_config(plant, sc) if config is None else config
+    if not sc.duration > cfg.eps:
+        raise ValueError(f"duration {sc.duration:g} s must exceed eps = {cfg.eps:g} s, or no estimate would exist")
+    return GeneralEstimator(plant.system, h, cfg, n_runs)
+
+
+def _per_run(e: Estimate) -> tuple:
+    """An :class:`Estimate` of one cart as per-run values, in the order of the loop's row."""
+    return tuple(
+        values(getattr(e, name)) for name in ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0")
+    ) + (
+        e.window_start,
+        float("nan") if e.bias is None else values(e.bias),
+    )
+
+
+def _identification(ident: Identification) -> tuple:
+    """The identification's recorded fields as per-run values (mass, damping, stiffness, bias, excited)."""
+    bias = float("nan") if ident.bias is None else values(ident.bias)
+    return values(ident.mass), values(ident.damping), values(ident.stiffness), bias, values(ident.excited)

@@ -1,4 +1,4 @@
-"""The closed loop: MuJoCo plant, accelerometer sample, algebraic estimator, PID force.
+"""The closed loop of every model: MuJoCo plant, accelerometer samples, an estimator, a controller.
 
 An explicit stepping loop, not ``mjcb_control``. The model integrates with RK4, under which
 ``mjcb_control`` runs four times per step at the intermediate stage states; the force would then
@@ -6,86 +6,124 @@ not be held over the step, and the callback's accelerometer value is stale (docs
 explicit loop gives exact zero-order-hold semantics and has no global state to uninstall:
 
     for each control instant t_k:
+        pace(k, t_k)                    (optional: a live run's wall-clock pacing)
         mj_forward                      sensors at t_k, force u_{k-1} still acting
-        y_k = accelerometer + bias + noise (or NaN when the read is dropped)
-        estimate = estimator(t_k, y_k, u_{k-1}/m)
-        u_k = controller(x*(t_k), estimate)
+        y_k = accelerometers + bias + noise (one per accelerometer; NaN where the read is dropped)
+        estimate = estimator.step(t_k, y_k, u_{k-1})          (:mod:`.estimators`)
+        u_k = controller.force(reference at t_k, estimate)      (:mod:`.controllers`)
         hold u_k over the next control period (``nstep`` physics steps of mj_step)
 
-The loop's observers record a :class:`~accfb_mujoco.simulation.trace.Trace` of plain numpy arrays,
-(runs, instants, carts); recording and metrics consume it or its one-cart views.
+One loop for every plant: the slider (one cart, one accelerometer) runs the PID of eq. (13) on
+the algebraic estimator, a chain flat-output tracking on the general estimator; both are the
+scenario's defaults of the two factories, and any estimator and controller of the protocols may
+replace them. The loop's observers take its instants in blocks (:class:`StepBlock`, the trace's
+arrays with the instant axis first), or one by one through :class:`PerStep`;
+:class:`TraceRecorder` keeps them as a :class:`~accfb_mujoco.simulation.trace.Trace` of arrays
+(runs, instants, carts). :func:`simulate_trace` runs a scenario on any model.
 
-Speed. A single run's step costs about 2.5 ``mj_step`` (scripts/bench.py): the per-run values
-are plain floats (:mod:`accfb_mujoco.numerics.runs`), the estimator's step is one product, and
-nothing is built per step: each step appends one row of floats, and observers take the rows in
-blocks of :data:`BLOCK` instants (:class:`StepBlock`). A batch runs the same code on arrays.
+Speed. A single run of the slider carries its per-run values as plain floats
+(:mod:`accfb_mujoco.numerics.runs`) and packs each row of the record with one ``struct`` call;
+a batch runs the same code on arrays (and the slider's per-run values are (n_runs,) arrays, one
+call per row's leading fields). A single run's step costs about two ``mj_step`` (scripts/bench.py).
 """
 
 from __future__ import annotations
 
 import struct
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 import mujoco
 import numpy as np
 
 from .. import __version__
-from ..numerics.controller import PidController, PidGains
-from ..numerics.estimator import ESTIMATE_FIELDS, Estimate
-from ..numerics.identification import Identification
+from ..numerics.estimator import Estimate
 from ..numerics.noise import GaussianNoise, SampleDropper, sigma_for_snr, snr_db
 from ..numerics.reference import ReferenceSample
 from ..numerics.runs import array, values
 from . import messages
-from .estimators import identifier, make_estimator
+from .controllers import LoopController, make_controller
+from .estimators import estimator_config, loop_estimator, make_estimator
 from .plant import Plant
 from .scenario import Scenario, control_steps
-from .trace import PER_RUN, CartView, Trace
+from .trace import CartView, Trace
+
+BLOCK = 64  # control instants per block of rows handed to block observers (run_batch's default)
+# The fields of a row, in order: per cart (c values), per accelerometer (p values), per run (one).
+CART_FIELDS = ("x", "xdot", "x_int")
+SENSOR_FIELDS = ("y_true", "y_meas", "dropped")
+# the estimate's fields, in the order of the estimators' row values (NaN where no estimate existed)
+ESTIMATE_ROW = (
+    "est_x_int",
+    "est_x",
+    "est_xdot",
+    "est_x0",
+    "est_xdot0",
+    "est_window_x0",
+    "est_window_xdot0",
+    "est_window_start",
+    "est_bias",
+)
+ROW_FIELDS = CART_FIELDS + SENSOR_FIELDS + ("u",) + ESTIMATE_ROW
+# with identification (the self-tuning estimator): the identifier's latest solution, NaN before its first
+ID_FIELDS = ("id_mass", "id_damping", "id_stiffness", "id_bias", "id_excited")
+PER_RUN_FIELDS = ("u", "est_window_start") + ID_FIELDS  # one value per run, no cart or accelerometer axis
+
+
+def row_layout(c: int, p: int, identify: bool = False) -> dict[str, tuple[int, int, bool]]:
+    """Each field's columns lo:hi in a row of c carts and p accelerometers, and whether it has a
+    cart or accelerometer axis (False: one value per run)."""
+    layout, lo = {}, 0
+    for name in ROW_FIELDS + (ID_FIELDS if identify else ()):
+        per_run = name in PER_RUN_FIELDS
+        width = 1 if per_run else p if name in SENSOR_FIELDS or name == "est_bias" else c
+        layout[name] = (lo, lo + width, not per_run)
+        lo += width
+    return layout
 
 
 @dataclass(frozen=True)
 class Step:
-    """One control instant of a batch of runs, for observers called at every step: arrays (n_runs,)."""
+    """One control instant of a batch of R runs of c carts with p accelerometers (the slider: c = p = 1).
+
+    x, xdot, x_int (R, c) in m, m/s, m*s (x_int the true integral since t = 0); y_true, y_meas
+    (R, p) in m/s^2 (y_meas NaN where dropped), dropped (R, p); u (R,) the force commanded now in N
+    (NaN once a run has diverged), u_applied (R,) the force the plant holds until the next instant
+    (0 once diverged); ref the reference (x, xdot (c,); xddot, x_int of the controlled cart); est
+    the estimate, fields (R, c) (bias (R, p) or None), or None before the first.
+    """
 
     k: int
     t: float  # s
-    x: np.ndarray  # m
-    xdot: np.ndarray  # m/s
-    x_int: np.ndarray  # true integral of x since t = 0, m*s
-    y_true: np.ndarray  # the true acceleration, m/s^2
-    y_meas: np.ndarray  # the sample given to the estimator (NaN if dropped), m/s^2
-    dropped: np.ndarray  # bool
-    u: np.ndarray  # the force commanded now (NaN once a run has diverged), N
-    ref: ReferenceSample  # scalars
+    x: np.ndarray
+    xdot: np.ndarray
+    x_int: np.ndarray
+    y_true: np.ndarray
+    y_meas: np.ndarray
+    dropped: np.ndarray
+    u: np.ndarray
+    ref: ReferenceSample
     est: Estimate | None
-    u_applied: np.ndarray  # the force the plant holds until the next instant (0 once diverged), N
-
-
-BLOCK = 64  # control instants per block of rows handed to block observers
-# The per-run values of one instant, in the order of a row. est_*: the estimate's fields (NaN
-# where none existed); dropped is 1.0 where the sample was dropped.
-ROW_FIELDS = ("x", "xdot", "x_int", "y_true", "y_meas", "dropped", "u") + tuple(
-    f"est_{name}" for name in ESTIMATE_FIELDS
-)
-# with identification (scenario.identify): the identifier's latest solution, NaN before its first
-ID_FIELDS = ("id_mass", "id_damping", "id_stiffness", "id_bias", "id_excited")
+    u_applied: np.ndarray
 
 
 class StepBlock:
-    """Control instants k0 .. k0 + B - 1 of a batch, as columns.
+    """Control instants k0 .. k0 + B - 1 of a batch of R runs: the trace's arrays, instant axis first.
 
-    ``block[name]`` has shape (B, n_runs) for each of :data:`ROW_FIELDS` (and :data:`ID_FIELDS`
-    with identification): views of :attr:`data`, (B, fields, n_runs). ``t``, ``valid`` (an
-    estimate existed), ``identified`` (an identification existed) and the reference ``ref[name]``
-    for x, xdot, xddot, x_int have shape (B,).
+    ``block[name]`` for each field of :data:`ROW_FIELDS` (and :data:`ID_FIELDS` with
+    identification) has shape (B, R, c) for a cart's field, (B, R, p) for an accelerometer's,
+    (B, R) for ``u``, ``est_window_start`` and the identification: views of :attr:`data`,
+    (B, columns, R). ``t``, ``valid`` (an estimate existed) and ``identified`` (an identification
+    existed) have shape (B,); the reference ``ref["x"]``, ``ref["xdot"]`` (B, c), ``ref["xddot"]``,
+    ``ref["x_int"]`` (B,).
     """
 
-    def __init__(self, k0: int, data: np.ndarray, names: dict[str, int], t: np.ndarray, ref: dict) -> None:
-        self.k0, self.data, self.names, self.t, self.ref = k0, data, names, t, ref
+    def __init__(self, k0: int, data: np.ndarray, layout: dict, t: np.ndarray, ref: dict) -> None:
+        self.k0, self.data, self.layout, self.t, self.ref = k0, data, layout, t, ref
 
     def __getitem__(self, name: str) -> np.ndarray:
-        return self.data[:, self.names[name]]
+        lo, hi, wide = self.layout[name]
+        return self.data[:, lo:hi].swapaxes(1, 2) if wide else self.data[:, lo]
 
     @property
     def valid(self) -> np.ndarray:
@@ -93,7 +131,7 @@ class StepBlock:
 
     @property
     def identified(self) -> np.ndarray:
-        if "id_excited" not in self.names:
+        if "id_excited" not in self.layout:
             return np.zeros(self.t.size, dtype=bool)
         return ~np.isnan(self["id_excited"][:, 0])  # an identification has an excitation flag
 
@@ -103,10 +141,9 @@ class PerStep:
     as a :class:`Step`, in order.
 
     Every value is the block's, bit for bit (tests/test_loop.py): the estimate is an
-    :class:`~accfb_mujoco.numerics.estimator.Estimate` of the block's ``est_*`` columns (None where
-    no estimate existed; its bias None where no run has one), ``u_applied`` the commanded force,
-    0 where a diverged run's reads NaN. The identification reaches observers in the blocks only
-    (``id_*`` columns).
+    :class:`~accfb_mujoco.numerics.estimator.Estimate` of the block's ``est_*`` (None where no
+    estimate existed; its bias None where no run has one), ``u_applied`` the commanded force, 0
+    where a diverged run's reads NaN. The identification reaches observers in the blocks only.
     """
 
     def __init__(self, on_step: Callable[[Step], None]) -> None:
@@ -114,7 +151,7 @@ class PerStep:
 
     def take_block(self, block: StepBlock) -> None:
         cols = {name: block[name] for name in ROW_FIELDS}
-        valid = block.valid
+        valid, ref = block.valid, block.ref
         for i in range(block.t.size):
             row = {name: c[i].copy() for name, c in cols.items()}
             est = None
@@ -132,7 +169,6 @@ class PerStep:
                     bias=None if np.isnan(bias).all() else bias,
                 )
             u = row["u"]
-            ref = ReferenceSample(**{name: r[i] for name, r in block.ref.items()})
             self.on_step(
                 Step(
                     block.k0 + i,
@@ -144,7 +180,7 @@ class PerStep:
                     row["y_meas"],
                     row["dropped"] == 1.0,
                     u,
-                    ref,
+                    ReferenceSample(**{name: r[i] for name, r in ref.items()}),
                     est,
                     np.where(np.isnan(u), 0.0, u),
                 )
@@ -154,31 +190,36 @@ class PerStep:
 class _Rows:
     """The rows of the current block, as the loop makes them: per-run values, in two tuples.
 
-    ``put(head, tail)`` takes a row: the loop's own values (the fields up to the estimate's),
-    then the estimate's (and the identification's); it returns whether the block is full. A
-    single run's row, floats, is packed into the block's array as it is (one call, no numpy call
-    per value); a batch's is written field by field.
+    ``put(head, tail)`` takes a row: the loop's own values (the fields up to the estimate's), then
+    the estimate's (and the identification's); it returns whether the block is full. A single run
+    of one cart, floats, is packed into the block's array as it is (one call, no numpy call per
+    value); a batch of one cart writes its leading fields, arrays (R,), in one call; a chain writes
+    field by field, each (R, width) into its columns.
     """
 
-    def __init__(self, names: tuple[str, ...], n_runs: int) -> None:
-        self.names = {name: f for f, name in enumerate(names)}
-        self.count = 0
-        if n_runs == 1:
-            row = struct.Struct(f"{len(names)}d")
-            self._pack_into, self._at = row.pack_into, [row.size * i for i in range(BLOCK)]
-            self._bytes = bytearray(BLOCK * row.size)  # packed into (cheaper than into the array)
-            self._buf = np.frombuffer(self._bytes).reshape(BLOCK, len(names), 1)
+    def __init__(self, layout: dict, n_runs: int, floats: bool, block: int) -> None:
+        self.layout, self.count, self.size = layout, 0, block
+        F = max(hi for _, hi, _ in layout.values())
+        if floats:
+            row = struct.Struct(f"{F}d")
+            self._pack_into, self._at = row.pack_into, [row.size * i for i in range(block)]
+            self._bytes = bytearray(block * row.size)  # packed into (cheaper than into the array)
+            self._buf = np.frombuffer(self._bytes).reshape(block, F, 1)
             self.put = self._pack
         else:
-            self._buf = np.empty((BLOCK, len(names), n_runs))
-            self.put = self._write
-            # the leading fields are arrays in every row of a batch: written in one call
-            self._lead = self.names["est_window_start"]
+            self._buf = np.empty((block, F, n_runs))
+            if F == len(layout):  # one cart, one accelerometer: a column per field
+                self.put = self._write
+                # the leading fields are arrays in every row of a batch: written in one call
+                self._lead = layout["est_window_start"][0]
+            else:
+                self._slots = [(lo, hi, wide) for lo, hi, wide in layout.values()]
+                self.put = self._write_wide
 
     def _pack(self, head: tuple, tail: tuple) -> bool:
         self._pack_into(self._bytes, self._at[self.count], *head, *tail)
         self.count += 1
-        return self.count == BLOCK
+        return self.count == self.size
 
     def _write(self, head: tuple, tail: tuple) -> bool:
         row = head + tail
@@ -187,144 +228,212 @@ class _Rows:
         for f in range(lead, len(row)):  # the window start (a float), the bias, the identification
             out[f] = row[f]
         self.count += 1
-        return self.count == BLOCK
+        return self.count == self.size
+
+    def _write_wide(self, head: tuple, tail: tuple) -> bool:
+        out = self._buf[self.count]
+        for value, (lo, hi, wide) in zip(head + tail, self._slots, strict=True):
+            out[lo:hi] = value.T if wide and isinstance(value, np.ndarray) else value
+        self.count += 1
+        return self.count == self.size
 
     def take(self, k0: int, t: np.ndarray, ref: dict[str, np.ndarray]) -> StepBlock:
         """The block so far, starting at instant k0; the rows are emptied."""
         B, self.count = self.count, 0
         at = slice(k0, k0 + B)
-        return StepBlock(k0, self._buf[:B].copy(), self.names, t[at], {name: r[at] for name, r in ref.items()})
+        return StepBlock(k0, self._buf[:B].copy(), self.layout, t[at], {name: r[at] for name, r in ref.items()})
 
 
-def clean_signal(plant: Plant, scenario: Scenario) -> np.ndarray:
-    """The accelerometer samples of the scenario's run without noise or dropouts (one slider), m/s^2.
+def samples(plant: Plant, sc: Scenario) -> int:
+    """The number of control instants of a run, K + 1 (samples at 0, h, ..., duration)."""
+    return control_steps(sc, plant.params.timestep)[1] + 1
+
+
+def initial_state(plant: Plant, sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The run's true initial positions and velocities (c,) each: the scenario's, else the model's keyframe."""
+    p = plant.params
+    q0, qdot0 = np.asarray(p.q0, dtype=float).reshape(-1), np.asarray(p.qdot0, dtype=float).reshape(-1)
+    if sc.x0 is not None:
+        q0 = np.full_like(q0, sc.x0)
+    if sc.xdot0 is not None:
+        qdot0 = np.full_like(qdot0, sc.xdot0)
+    return q0, qdot0
+
+
+def _single(plant: Plant) -> Plant:
+    """A plant of one run of the same model."""
+    return plant if plant.n_runs == 1 else Plant(plant.single_model, plant.path)
+
+
+def clean_signal(plant: Plant, sc: Scenario) -> np.ndarray:
+    """The accelerometer samples (K+1, p) in m/s^2 of the scenario's run without noise or dropped samples.
 
     Nothing random is left in it, so every seed of a batch shares the same signal and sigma.
+    ``plant`` may hold any number of runs; the noise-free run is a single one of the same model.
     """
-    quiet = replace(scenario, noise_snr_db=None, drop_rate=0.0)
-    _, n, _ = control_steps(quiet, plant.params.timestep)
-    recorder = TraceRecorder(1, n + 1)
-    run_batch(plant, quiet, seeds=[scenario.seed], sigma=0.0, on_step=recorder)
+    single = _single(plant)
+    quiet = replace(sc, noise_snr_db=None, drop_rate=0.0)
+    if not plant.scalar:  # the general estimator's tunables, chosen once
+        cfg = estimator_config(plant, sc)
+        quiet = replace(quiet, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
+    recorder = TraceRecorder(1, samples(single, quiet))
+    run_batch(single, quiet, [sc.seed], 0.0, recorder)
     return recorder.cols["y_true"][0].copy()
 
 
-def noise_sigma(plant: Plant, scenario: Scenario) -> float:
-    """sigma in m/s^2 for the scenario's SNR, from its noise-free run (0 for a noise-free scenario).
+def noise_sigma(plant: Plant, sc: Scenario) -> np.ndarray:
+    """sigma (p,) in m/s^2 of each accelerometer's noise (zeros for a noise-free scenario).
 
-    The paper's SNR (docs/equations.md, section 8) compares the noise with the accelerometer signal; the
-    closed loop's signal depends on the noise, so the noise-free run of the same scenario sets it.
+    One definition for every model (docs/equations.md, section 8): accelerometer j's sigma is
+    :func:`~accfb_mujoco.numerics.noise.sigma_for_snr` of its own samples in the scenario's
+    noise-free closed-loop run (:func:`clean_signal`), RMS / 10^(SNR/20). The paper's SNR compares
+    the noise with the accelerometer signal; the closed loop's signal depends on the noise, so the
+    noise-free run of the same scenario sets it. On a chain every accelerometer then has the
+    requested SNR against its own signal, so a weak row is not drowned by a level set from a
+    strong one.
     """
-    if scenario.noise_snr_db is None:
-        return 0.0
-    return sigma_for_snr(clean_signal(plant, scenario), scenario.noise_snr_db)
+    p = plant.system.p
+    if sc.noise_snr_db is None:
+        return np.zeros(p)
+    clean = clean_signal(plant, sc)
+    return np.array([sigma_for_snr(clean[:, j], sc.noise_snr_db) for j in range(clean.shape[1])])
 
 
 def run_batch(
     plant: Plant,
     sc: Scenario,
     seeds,
-    sigma: float,
+    sigma,
     on_step,
     progress: Callable[[float], None] | None = None,
     estimator=None,
+    controller: LoopController | None = None,
+    *,
+    pace: Callable[[int, float], None] | None = None,
+    block: int = BLOCK,
 ) -> dict:
     """Run one closed loop per seed, all in the plant's model at once; return the configuration.
 
-    The plant (one cart with one accelerometer) must hold exactly ``len(seeds)`` runs. Run j draws
-    its noise and dropouts from ``seeds[j]`` alone, so it is the same whether it runs alone or in a
-    batch. ``on_step`` observes
-    the run: an object with a ``take_block`` method gets every instant in :class:`StepBlock` s
-    (:class:`TraceRecorder`, the Monte Carlo statistics); any other callable gets a :class:`Step`
-    of every instant, in order, through the :class:`PerStep` adaptor of the blocks (a block's
-    instants once the block is full: observers see the run, they do not steer it). ``estimator``
-    replaces the algebraic estimator in the loop: any object with its ``update(t, y, v)`` for
-    ``len(seeds)`` runs. Without it, a scenario with ``identify`` runs the self-tuning estimator
-    from the scenario's prior, and each block carries its identification; one with
-    ``equations="general"`` runs the general estimator of any linear plant on the slider.
+    The plant (any model of :mod:`.plant`) must hold exactly ``len(seeds)`` runs. Run j draws its
+    noise and dropouts from ``seeds[j]`` alone (accelerometer i > 0 from the seed's stream i), so
+    it is the same whether it runs alone or in a batch. ``sigma`` is each accelerometer's noise
+    sigma in m/s^2, (p,) or one value for all (:func:`noise_sigma`).
+
+    ``on_step`` observes the run: an object with a ``take_block`` method gets every instant in
+    :class:`StepBlock` s of ``block`` instants (:class:`TraceRecorder`, the Monte Carlo
+    statistics); any other callable gets a :class:`Step` of every instant, in order, through the
+    :class:`PerStep` adaptor of the blocks (a block's instants once the block is full: observers
+    see the run, they do not steer it). ``pace(k, t_k)``, if given, is called at each control
+    instant just before the plant is read (a live run's wall-clock pacing).
+
+    ``estimator`` replaces the scenario's (:func:`~accfb_mujoco.simulation.estimators.make_estimator`):
+    any estimator :func:`~accfb_mujoco.simulation.estimators.loop_estimator` takes, for
+    ``len(seeds)`` runs; ``controller`` replaces the scenario's
+    (:func:`~accfb_mujoco.simulation.controllers.make_controller`). Without an estimator, a
+    scenario with ``identify`` runs the self-tuning estimator, and each block carries its
+    identification.
     """
     seeds = np.atleast_1d(np.asarray(seeds, dtype=np.int64))
     n_runs = seeds.size
     if plant.n_runs != n_runs:
         raise ValueError(f"the plant holds {plant.n_runs} runs for {n_runs} seeds")
-    if not plant.scalar:
-        raise ValueError(
-            f"{plant.path}: this loop runs one cart with one accelerometer, the slider; a model of "
-            f"{plant.n_carts} carts and {plant.system.p} accelerometers runs in chain_loop.run_chain"
-        )
+    if not (isinstance(block, (int, np.integer)) and block >= 1):
+        raise ValueError(f"the observers' block must be a whole number of instants >= 1, got {block}")
     p = plant.params
+    system = plant.system
+    c, n_acc = system.c, system.p
+    scalar = plant.scalar  # one cart, one accelerometer: per-run values, floats for a single run
+    one = scalar and n_runs == 1
+    per_run = values if scalar else _same  # a batch's array as the loop's per-run values
     nstep, n, h = control_steps(sc, p.timestep)
-    x0 = p.x0 if sc.x0 is None else sc.x0
-    xdot0 = p.xdot0 if sc.xdot0 is None else sc.xdot0
     tuner = None
     if estimator is None:  # the scenario's, from the factory outside the loop
         estimator = make_estimator(plant, sc, n_runs)
-        tuner = identifier(estimator)  # its identification is recorded (identify only)
-    # Per-run values (accfb_mujoco.numerics.runs): floats for a single run, arrays for a batch.
-    # An estimator of the same kind takes them as they are; any other gets arrays.
-    fast = getattr(estimator, "update_values", None)
-    ever_excited = np.zeros(n_runs, dtype=bool)
-    controller = PidController(p.mass, p.damping, p.stiffness, PidGains.from_poles(sc.poles), sc.law)
-    noise = GaussianNoise(sigma, seeds) if sigma > 0 else None
-    dropper = SampleDropper(sc.drop_rate, seeds) if sc.drop_rate > 0 else None
+        tuner = estimator.tuner  # its identification is recorded (identify only)
+    else:
+        estimator = loop_estimator(plant, estimator, n_runs)
+    estimate = estimator.step
+    controller = make_controller(plant, sc) if controller is None else controller
     t = np.arange(n + 1) * h
-    ref = sc.reference_trajectory()(t)
-    # the reference and its feed-forward as Python floats, read once per instant
-    times, u_ff = t.tolist(), controller.feedforward(ref).tolist()
-    x_ref, xdot_ref, x_int_ref = (a.tolist() for a in (ref.x, ref.xdot, ref.x_int))
-    ref_columns = {"x": ref.x, "xdot": ref.xdot, "xddot": ref.xddot, "x_int": ref.x_int}
+    ref_columns, ref_instants = controller.plan(t, n_runs)
+    force = controller.force
+    ever_excited = np.zeros(n_runs, dtype=bool)
+
+    sigma = np.broadcast_to(np.asarray(sigma, dtype=float).reshape(-1), (n_acc,))
+    draw_noise = draw_drops = None
+    if np.any(sigma > 0):
+        if scalar:
+            draw_noise = GaussianNoise(float(sigma[0]), seeds).draw
+        else:
+            noises = [GaussianNoise(float(s), seeds, stream=j) for j, s in enumerate(sigma)]
+            draw_noise = lambda: np.stack([g.draw() for g in noises], axis=1)  # noqa: E731
+    if sc.drop_rate > 0:
+        if scalar:
+            draw_drops = SampleDropper(sc.drop_rate, seeds).draw
+        else:
+            droppers = [SampleDropper(sc.drop_rate, seeds, stream=j) for j in range(n_acc)]
+            draw_drops = lambda: np.stack([d.draw() for d in droppers], axis=1)  # noqa: E731
+    if scalar:
+        read = plant.read  # (y, x, xdot) as per-run values
+    else:
+        sense = plant.sense
+
+        def read():
+            y, state = sense()
+            return y, state[:, :c], state[:, c:]
+
     every = max(1, n // 100)
     blocks = getattr(on_step, "take_block", None) or PerStep(on_step).take_block  # the one protocol: blocks
-    rows = _Rows(ROW_FIELDS + (ID_FIELDS if tuner is not None else ()), n_runs)
+    layout = row_layout(c, n_acc, tuner is not None)
+    rows = _Rows(layout, n_runs, one, block)
     put = rows.put
-    one = n_runs == 1
     nan = float("nan")
-    no_estimate = (nan if one else np.full(n_runs, nan),) * len(ESTIMATE_FIELDS)
+    no_estimate = (nan if one else np.full(n_runs, nan),) * len(ESTIMATE_ROW)
+    if not scalar:
+        no_estimate = (nan,) * len(ESTIMATE_ROW)
     no_identification = (nan,) * len(ID_FIELDS)
 
     warnings_before = messages.count()
-    plant.reset(x0, xdot0)
-    zero = 0.0 if one else np.zeros(n_runs)
-    u_held = zero  # the force acting before the first command
+    q0, qdot0 = initial_state(plant, sc)
+    if scalar:
+        plant.reset(float(q0[0]), float(qdot0[0]))
+    else:
+        plant.reset()
+    zero = 0.0 if one else np.zeros(n_runs) if scalar else np.zeros((n_runs, c))
+    u_held = 0.0 if one else np.zeros(n_runs)  # the force acting before the first command
     x_int = zero
     x_prev = xdot_prev = None
     diverged = np.zeros(n_runs, dtype=bool)
     any_diverged = False
-    dropped = False if one else np.zeros(n_runs, dtype=bool)  # the steps without drops: never written
+    # the steps without drops: never written
+    dropped = False if one else np.zeros(n_runs, dtype=bool) if scalar else np.zeros((n_runs, n_acc), dtype=bool)
     bias = sc.accel_bias
-    mass = p.mass
     half_h, h2_12 = 0.5 * h, h * h / 12  # the same scalars as 0.5 * h * (...) and h * h / 12 * (...)
-    read, step, force, max_value = plant.read, plant.step, controller.force, mujoco.mjMAXVAL  # looked up once
-    corrupted = bias != 0.0 or noise is not None or dropper is not None  # the sample is not the reading
+    step, max_value = plant.step, mujoco.mjMAXVAL  # looked up once
+    corrupted = bias != 0.0 or draw_noise is not None or draw_drops is not None  # the sample is not the reading
     ident = None
     with np.errstate(over="ignore", invalid="ignore"):  # a diverging run shows as inf or NaN (see below)
-        instants = zip(times, u_ff, x_ref, xdot_ref, x_int_ref, strict=True)
-        for k, (t_k, u_ff_k, x_ref_k, xdot_ref_k, x_int_ref_k) in enumerate(instants):
+        for k, (t_k, ref_k) in enumerate(zip(t.tolist(), ref_instants, strict=True)):
+            if pace is not None:
+                pace(k, t_k)
             y, x, xdot = read()
             y_meas = y
             if corrupted:
                 if bias != 0.0:
                     y_meas = y + bias
-                if noise is not None:
-                    y_meas = y_meas + values(noise.draw())
-                if dropper is not None and k > 0:
-                    drops = dropper.draw()
+                if draw_noise is not None:
+                    y_meas = y_meas + per_run(draw_noise())
+                if draw_drops is not None and k > 0:
+                    drops = draw_drops()
                     if drops.any():
-                        y_meas = values(np.where(drops, np.nan, y_meas))
+                        y_meas = per_run(np.where(drops, np.nan, y_meas))
                     dropped = bool(drops[0]) if one else drops
-            v = u_held / mass
-            if fast is not None:
-                est = fast(t_k, y_meas, v)
-            else:
-                est_object = estimator.update(t_k, array(y_meas, n_runs), array(v, n_runs))
-                est = None if est_object is None else _per_run(est_object)
+            est = estimate(t_k, y_meas, u_held)
             if tuner is not None:
                 ident = tuner.identification
                 if ident is not None:
                     ever_excited |= ident.excited
-            if est is None:
-                u = u_ff_k if one else np.full(n_runs, u_ff_k)
-            else:
-                u = force(u_ff_k, x_ref_k, xdot_ref_k, x_int_ref_k, est[1], est[2], est[0])
+            u = force(ref_k, est)
             # A loop whose estimate diverged commands a huge or non-finite force. Such a run is unstable: it is
             # marked, its force reads NaN in the trace from then on, and the plant and the estimator
             # get no force rather than a NaN (MuJoCo would zero it silently, and NaN would poison the
@@ -333,8 +442,8 @@ def run_batch(
                 forces = array(u, n_runs)
                 diverged |= ~(np.abs(forces) < max_value)  # NaN too
                 any_diverged = True
-                u = values(np.where(diverged, np.nan, forces))
-                applied = values(np.where(diverged, 0.0, forces))
+                u = per_run(np.where(diverged, np.nan, forces))
+                applied = per_run(np.where(diverged, 0.0, forces))
             else:
                 applied = u
             if k > 0:
@@ -343,7 +452,7 @@ def run_batch(
                 x_int = x_int + half_h * (x_prev + x) + h2_12 * (xdot_prev - xdot)
             tail = no_estimate if est is None else est
             if tuner is not None:
-                tail += no_identification if ident is None else _identification(ident)
+                tail += no_identification if ident is None else estimator.identification()
             if put((x, xdot, x_int, y, y_meas, dropped, u), tail) or k == n:
                 blocks(rows.take(k + 1 - rows.count, t, ref_columns))
             if k < n:
@@ -351,20 +460,49 @@ def run_batch(
                 step(u_held, nstep)
             x_prev, xdot_prev = x, xdot
             if progress is not None and (k % every == 0 or k == n):
-                progress(k / n)
-    config = {
-        "scenario": sc.as_dict(),
-        "plant": p.as_dict(),
+                progress(k / max(n, 1))
+    warnings = messages.count() - warnings_before
+    if scalar:
+        config = {
+            "scenario": sc.as_dict(),
+            "plant": p.as_dict(),
+            "control_period_s": h,
+            "physics_steps_per_control": nstep,
+            "noise_sigma": float(sigma[0]),
+            "diverged_runs": int(diverged.sum()),
+            "mujoco_warnings": warnings,  # shown on stderr once messages.install() ran
+            "versions": {"mujoco": mujoco.__version__, "accfb_mujoco": __version__},
+        } | controller.config()
+        if tuner is not None:
+            config["identification"] = {"prior": list(tuner.prior), "excited_runs": int(ever_excited.sum())}
+        return config
+    cfg = getattr(estimator.estimator, "config", None) or estimator_config(plant, sc)
+    control = controller.config()
+    return {
+        "model": plant.path,
         "control_period_s": h,
-        "physics_steps_per_control": nstep,
-        "noise_sigma": sigma,
+        "estimator": asdict(cfg),
+        "noise_sigma": sigma.tolist(),
+        "seeds": [int(s) for s in seeds],
         "diverged_runs": int(diverged.sum()),
-        "mujoco_warnings": messages.count() - warnings_before,  # shown on stderr once messages.install() ran
-        "versions": {"mujoco": mujoco.__version__, "accfb_mujoco": __version__},
+        "dropped_samples": estimator.dropped.tolist(),
+        "K": control.get("K"),
+        "k_I": control.get("k_I"),
+        "observability_warning": plant.observability.warning,
+        "joints": list(p.joint_names),
+        "sensors": list(p.sensor_names),
+        "geometry": plant.layout,
+        "controlled": control.get("controlled", 0),
+        "accel_bias": sc.accel_bias,
+        "drop_rate": sc.drop_rate,
+        "noise_snr_db": sc.noise_snr_db,
+        "duration_s": sc.duration,
+        "mujoco_warnings": warnings,
     }
-    if tuner is not None:
-        config["identification"] = {"prior": list(tuner.prior), "excited_runs": int(ever_excited.sum())}
-    return config
+
+
+def _same(a):
+    return a
 
 
 def _sane(u: np.ndarray) -> bool:
@@ -372,28 +510,16 @@ def _sane(u: np.ndarray) -> bool:
     return bool(np.abs(u).max() < mujoco.mjMAXVAL)
 
 
-def _per_run(e: Estimate) -> tuple:
-    """An :class:`Estimate` as per-run values, in the order of ESTIMATE_FIELDS."""
-    return tuple(values(getattr(e, name)) for name in ESTIMATE_FIELDS[:7]) + (
-        e.window_start,
-        float("nan") if e.bias is None else values(e.bias),
-    )
-
-
-def _identification(ident: Identification) -> tuple:
-    """The identification's recorded fields as per-run values, in the order of ID_FIELDS."""
-    bias = float("nan") if ident.bias is None else values(ident.bias)
-    return values(ident.mass), values(ident.damping), values(ident.stiffness), bias, values(ident.excited)
-
-
 class TraceRecorder:
-    """Keeps every sample of every run of a batch: the block observer behind :func:`simulate`.
+    """Keeps every instant of every run of a batch: the block observer behind :func:`simulate_trace`.
 
     It keeps the blocks as they come; the columns (:attr:`cols` and the rest) are made once, when
-    first read.
+    first read. ``cols[name]`` has the :class:`~accfb_mujoco.simulation.trace.Trace`'s shape:
+    (R, K+1, c) for a cart's field, (R, K+1, p) for an accelerometer's, (R, K+1) for ``u`` and
+    ``est_window_start``.
     """
 
-    FIELDS = tuple(name for name in PER_RUN if name != "dropped")  # the Trace's per-run arrays; dropped: its own
+    FIELDS = tuple(name for name in ROW_FIELDS if name != "dropped")  # the Trace's per-run arrays; dropped: its own
     IDENT = {"mass": "id_mass", "damping": "id_damping", "stiffness": "id_stiffness", "bias": "id_bias"}
 
     def __init__(self, n_runs: int, n_samples: int) -> None:
@@ -407,23 +533,35 @@ class TraceRecorder:
 
     @property
     def cols(self) -> dict[str, np.ndarray]:
-        """Each of :attr:`FIELDS` as (n_runs, n_samples), NaN where no sample came."""
+        """Each of :attr:`FIELDS` in the trace's shape, NaN where no sample came."""
         if self._cols is None:
             self._assemble()
         return self._cols
 
     def _assemble(self) -> None:
         n_runs, T = self._shape
-        F = self._blocks[0].data.shape[1] if self._blocks else len(ROW_FIELDS)
+        layout = self._blocks[0].layout if self._blocks else row_layout(1, 1)
+        F = max(hi for _, hi, _ in layout.values())
         data = np.full((T, F, n_runs), np.nan)
         for b in self._blocks:
             data[b.k0 : b.k0 + b.t.size] = b.data
-        names = self._blocks[0].names if self._blocks else {n: f for f, n in enumerate(ROW_FIELDS)}
-        whole = StepBlock(0, data, names, np.zeros(T), {})
-        self._cols = {name: np.ascontiguousarray(whole[name].T) for name in self.FIELDS}
-        self.dropped = whole["dropped"].T == 1
+        whole = StepBlock(0, data, layout, np.zeros(T), {})
+
+        def column(name: str) -> np.ndarray:  # (R, T, width) or (R, T)
+            a = whole[name]
+            return np.ascontiguousarray(a.transpose(1, 0, 2) if a.ndim == 3 else a.T)
+
+        self._cols = {name: column(name) for name in self.FIELDS}
+        self.dropped = column("dropped") == 1
         self.valid = np.zeros(T, dtype=bool)
-        self.ref = {name: np.zeros(T) for name in ("x", "xdot", "xddot", "x_int")}
+        c = layout["x"][1] - layout["x"][0]
+        first = self._blocks[0].ref if self._blocks else {}
+        self.ref = {name: np.zeros((T, *np.shape(r)[1:])) for name, r in first.items()} or {
+            "x": np.zeros((T, c)),
+            "xdot": np.zeros((T, c)),
+            "xddot": np.zeros(T),
+            "x_int": np.zeros(T),
+        }
         self.ident: dict[str, np.ndarray] | None = None  # identify only, and once an identification exists
         for b in self._blocks:
             at = slice(b.k0, b.k0 + b.t.size)
@@ -431,73 +569,88 @@ class TraceRecorder:
             for name, r in self.ref.items():
                 r[at] = b.ref[name]
         if any(b.identified.any() for b in self._blocks):
-            self.ident = {name: np.ascontiguousarray(whole[field].T) for name, field in self.IDENT.items()}
-            self.ident["excited"] = whole["id_excited"].T == 1
+            self.ident = {name: column(field) for name, field in self.IDENT.items()}
+            self.ident["excited"] = column("id_excited") == 1
 
-    def trace(self, t: np.ndarray, x0: float, xdot0: float, config: dict, runs: list[dict]) -> Trace:
-        """The batch as a :class:`~accfb_mujoco.simulation.trace.Trace` of one cart (arrays (R, K+1, 1)).
-
-        ``runs[j]`` holds what belongs to run j alone (its seed); its dropped samples are added.
-        """
-        c = {name: values[:, :, None] for name, values in self.cols.items()}
-        ids = {f"id_{name}": values for name, values in (self.ident or {}).items()}
-        dropped = self.dropped
+    def trace(
+        self,
+        t: np.ndarray,
+        x0,
+        xdot0,
+        config: dict,
+        runs: list[dict],
+        select: slice | np.ndarray = slice(None),
+    ) -> Trace:
+        """The runs ``select`` of the batch as a :class:`~accfb_mujoco.simulation.trace.Trace`
+        (arrays (R, K+1, c)); ``x0``, ``xdot0`` the true initial state (c,), ``runs`` the selected
+        runs' own entries (their seeds): their dropped samples are added."""
+        out = {name: a[select] for name, a in self.cols.items()}
+        dropped = self.dropped[select]
+        if not isinstance(select, slice) or select != slice(None):
+            out = {name: a.copy() for name, a in out.items()}
+            dropped = dropped.copy()
+        ids = {f"id_{name}": v[select] for name, v in (self.ident or {}).items()}
         return Trace(
             t=t,
-            x=c["x"],
-            xdot=c["xdot"],
-            x_int=c["x_int"],
-            y_true=c["y_true"],
-            y_meas=c["y_meas"],
-            dropped=dropped[:, :, None],
-            u=self.cols["u"],
-            x_ref=self.ref["x"][:, None],
-            xdot_ref=self.ref["xdot"][:, None],
+            dropped=dropped,
+            x_ref=self.ref["x"],
+            xdot_ref=self.ref["xdot"],
             xddot_ref=self.ref["xddot"],
             x_int_ref=self.ref["x_int"],
             est_valid=self.valid,
-            est_x=c["est_x"],
-            est_xdot=c["est_xdot"],
-            est_x_int=c["est_x_int"],
-            est_x0=c["est_x0"],
-            est_xdot0=c["est_xdot0"],
-            est_window_start=self.cols["est_window_start"],
-            est_window_x0=c["est_window_x0"],
-            est_window_xdot0=c["est_window_xdot0"],
-            est_bias=c["est_bias"],
-            x0=np.array([x0]),
-            xdot0=np.array([xdot0]),
+            x0=np.atleast_1d(np.asarray(x0, dtype=float)),
+            xdot0=np.atleast_1d(np.asarray(xdot0, dtype=float)),
+            controlled=int(config.get("controlled", 0)),
             config=config,
             runs=[dict(run, dropped_samples=int(dropped[j].sum())) for j, run in enumerate(runs)],
+            **out,
             **ids,
         )
 
 
-def simulate_trace(plant: Plant, scenario: Scenario, seeds, progress: Callable[[float], None] | None = None) -> Trace:
-    """The :class:`~accfb_mujoco.simulation.trace.Trace` of one run per seed, all runs in one batched
-    simulation (the plant holds one run per seed)."""
-    seeds = list(np.atleast_1d(seeds))
-    single = plant if plant.n_runs == 1 else Plant(plant.single_model, plant.params.model_path)
-    clean = clean_signal(single, scenario) if scenario.noise_snr_db is not None else None
-    sigma = 0.0 if clean is None else sigma_for_snr(clean, scenario.noise_snr_db)
-    _, n, _ = control_steps(scenario, plant.params.timestep)
-    recorder = TraceRecorder(len(seeds), n + 1)
-    config = run_batch(plant, scenario, seeds, sigma, recorder, progress)
-    p = plant.params
-    x0 = p.x0 if scenario.x0 is None else scenario.x0
-    xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
-    t = np.arange(n + 1) * config["control_period_s"]
-    trace = recorder.trace(t, x0, xdot0, config, [{"seed": int(s)} for s in seeds])
-    if clean is not None:
+def simulate_trace(
+    plant: Plant,
+    scenario: Scenario,
+    seeds=None,
+    progress: Callable[[float], None] | None = None,
+    *,
+    sigma=None,
+    estimator=None,
+    controller: LoopController | None = None,
+    pace: Callable[[int, float], None] | None = None,
+    block: int = BLOCK,
+) -> Trace:
+    """The :class:`~accfb_mujoco.simulation.trace.Trace` of one run per seed (default: the scenario's
+    seed) on any model, all runs in one batched simulation (the plant holds one run per seed).
+
+    ``sigma`` (p,) in m/s^2 overrides the noise level; by default it comes from the scenario
+    (:func:`noise_sigma`). On the slider each run records its realised SNR. ``estimator``,
+    ``controller``, ``pace`` and ``block`` are :func:`run_batch`'s.
+    """
+    seeds = [scenario.seed] if seeds is None else [int(s) for s in np.atleast_1d(seeds)]
+    snr = scenario.noise_snr_db is not None and sigma is None
+    clean = clean_signal(plant, scenario) if snr else None
+    if sigma is None:
+        sigma = noise_sigma(plant, scenario) if clean is None else _sigmas(clean, scenario.noise_snr_db)
+    recorder = TraceRecorder(len(seeds), samples(plant, scenario))
+    config = run_batch(plant, scenario, seeds, sigma, recorder, progress, estimator, controller, pace=pace, block=block)
+    t = np.arange(samples(plant, scenario)) * config["control_period_s"]
+    q0, qdot0 = initial_state(plant, scenario)
+    trace = recorder.trace(t, q0, qdot0, config, [{"seed": s} for s in seeds])
+    if clean is not None and plant.scalar:
         for j, run in enumerate(trace.runs):
             y_meas, y_true = trace.y_meas[j, :, 0], trace.y_true[j, :, 0]
             noise = y_meas - y_true - scenario.accel_bias
             ok = ~trace.dropped[j, :, 0]
             # Against the noise-free run's signal this is the requested SNR, up to the draw. Against
             # the noisy run's own acceleration it is higher: the noisy force feeds through into y.
-            run["realised_snr_db"] = snr_db(clean[ok], noise[ok])
+            run["realised_snr_db"] = snr_db(clean[:, 0][ok], noise[ok])
             run["closed_loop_snr_db"] = snr_db(y_true[ok], noise[ok])
     return trace
+
+
+def _sigmas(clean: np.ndarray, snr: float) -> np.ndarray:
+    return np.array([sigma_for_snr(clean[:, j], snr) for j in range(clean.shape[1])])
 
 
 def simulate_batch(

@@ -22,10 +22,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..numerics.chain_signals import rms_window, step_signals, truths
+from ..numerics.chain_signals import rms_window, truths
 from ..numerics.flatness import FlatTracking
 from ..numerics.statistics import McResult, StreamingStats
-from . import chain_loop, loop
+from . import loop
 from .estimators import estimator_config
 from .plant import Plant, load_plant
 from .scenario import Scenario, control_steps
@@ -64,10 +64,9 @@ def run_monte_carlo(
 ) -> tuple[McResult, list | None]:
     """N closed loops with seeds seed, seed + 1, ...: streamed statistics (and every run if asked).
 
-    The model decides the loop (``Plant.scalar``: the slider's PID loop of
-    :func:`~accfb_mujoco.simulation.loop.run_batch`; any other chain: its flat-output loop of
-    :func:`~accfb_mujoco.simulation.chain_loop.run_chain_batch`, returning a
-    :class:`ChainMcResult`). The runs are simulated in blocks of at most ``block_runs``; with more
+    One loop for every model (:func:`~accfb_mujoco.simulation.loop.run_batch`); the model decides
+    what a run measures (``Plant.scalar``: the slider's signals; any other chain: every cart's,
+    returning a :class:`ChainMcResult`). The runs are simulated in blocks of at most ``block_runs``; with more
     than one block the percentile bands are merged as :mod:`accfb_mujoco.numerics.statistics`
     describes (the RMS, the per-run figures and the mean stay exact). sigma comes from the
     scenario's noise-free run, so a block of seeds run alone (``scenario.seed`` its first) gives
@@ -175,40 +174,41 @@ class _Chain:
         cfg = estimator_config(single, scenario)
         # chosen once, for every block
         self.scenario = scenario = replace(scenario, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
-        self.sigma = chain_loop.noise_sigma(single, scenario)
+        self.sigma = loop.noise_sigma(single, scenario)
         self.joints = joints = single.params.joint_names
-        self.n_samples = chain_loop.samples(single, scenario)
+        self.n_samples = loop.samples(single, scenario)
         self.window = rms_window(scenario.duration)
         self.stats = StreamingStats(
             n_runs,
             self.n_samples,
             signals=truths(joints, single.params.initial_state),
-            extract=lambda st: step_signals(st, joints),
+            joints=joints,
             rms_window=self.window,
         )
         self.final = {"tracking_end_m": np.full(n_runs, np.nan), "stable": np.ones(n_runs, dtype=bool)}
         self.controlled = FlatTracking(single.system.A, single.system.B).controlled_index
+        self.x0 = loop.initial_state(single, scenario)  # (positions, velocities) of the carts
         self.diverged = self.warnings = 0
         self.dropped: list[int] = []
 
     def observer(self, first: int, size: int, keep_runs: bool) -> _ChainObserver:
         system = self.single.system
-        keeper = chain_loop.ChainRecorder(size, self.n_samples, system.n, system.p) if keep_runs else None
+        keeper = loop.TraceRecorder(size, self.n_samples) if keep_runs else None
         runs = slice(first, first + size)
         return _ChainObserver(self.stats, keeper, self.final, runs, self.n_samples, system.c, self.controlled)
 
     def run(self, plant: Plant, seeds, observer, progress) -> dict:
-        return chain_loop.run_chain_batch(plant, self.scenario, seeds, self.sigma, observer, progress)
+        return loop.run_batch(plant, self.scenario, seeds, self.sigma, observer, progress)
 
     def add(self, config: dict) -> None:
         self.diverged += config["diverged_runs"]
         self.warnings += config["mujoco_warnings"]
         self.dropped += config["dropped_samples"]
 
-    def kept(self, keeper: chain_loop.ChainRecorder, config: dict, seeds) -> list[Trace]:
+    def kept(self, keeper: loop.TraceRecorder, config: dict, seeds) -> list[Trace]:
         t = np.arange(self.n_samples) * config["control_period_s"]
         return [
-            keeper.trace(t, self.single, dict(config, seeds=[int(s)]), [{"seed": int(s)}], slice(r, r + 1))
+            keeper.trace(t, *self.x0, dict(config, seeds=[int(s)]), [{"seed": int(s)}], slice(r, r + 1))
             for r, s in enumerate(seeds)
         ]
 
@@ -239,22 +239,22 @@ class _ChainObserver:
     def __init__(
         self,
         stats: StreamingStats,
-        keeper: chain_loop.ChainRecorder | None,
+        keeper: loop.TraceRecorder | None,
         final: dict,
         runs: slice,
         n_samples: int,
         c: int,
         ci: int,
     ) -> None:
-        self.per_step, self.keeper, self.final = chain_loop.ChainPerStep(stats), keeper, final
+        self.stats, self.keeper, self.final = stats, keeper, final
         self.runs, self.n_samples, self.c, self.ci = runs, n_samples, c, ci
 
-    def take_block(self, block: chain_loop.ChainBlock) -> None:
-        self.per_step.take_block(block)
+    def take_block(self, block: loop.StepBlock) -> None:
+        self.stats.take_block(block)
         if self.keeper is not None:
             self.keeper.take_block(block)
-        x, u = block["x"], block["u"]
-        inside = np.all(np.abs(x[:, :, : self.c]) < STABLE_BOUND_M, axis=(0, 2))
+        x, u = block["x"], block["u"]  # (B, R, c), (B, R)
+        inside = np.all(np.abs(x) < STABLE_BOUND_M, axis=(0, 2))
         self.final["stable"][self.runs] &= inside & np.all(np.isfinite(u), axis=0)
         if block.k0 + block.t.size == self.n_samples:  # the block that ends the runs
-            self.final["tracking_end_m"][self.runs] = x[-1][:, self.ci] - block.ref["x_ref"][-1][self.ci]
+            self.final["tracking_end_m"][self.runs] = x[-1][:, self.ci] - block.ref["x"][-1][self.ci]

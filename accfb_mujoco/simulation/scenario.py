@@ -283,10 +283,12 @@ class Scenario:
 
     def general_config(self, bias: bool = False) -> GeneralEstimatorConfig:
         """The general estimator's settings for ``equations="general"``: eps, t_max and windows as given
-        (not chosen by conditioning: see :func:`~accfb_mujoco.simulation.chain_loop.estimator_config`),
+        (not chosen by conditioning: see :func:`~accfb_mujoco.simulation.estimators.estimator_config`),
         estimating a bias per accelerometer if ``bias``."""
         if self.eps is None:
-            raise ValueError("eps and t_max are chosen by conditioning for a plant: see chain_loop.estimator_config")
+            raise ValueError(
+                "eps and t_max are chosen by conditioning for a plant: see simulation.estimators.estimator_config"
+            )
         return GeneralEstimatorConfig(eps=self.eps, t_max=self.t_max, windows=self.windows, bias=bias)
 
     def as_dict(self) -> dict:

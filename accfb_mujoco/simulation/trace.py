@@ -194,3 +194,16 @@ class CartView:
     id_stiffness: np.ndarray | None = None  # N/m
     id_bias: np.ndarray | None = None  # m/s^2
     id_excited: np.ndarray | None = None  # bool: the identification is trusted
+
+
+def summary(tr: Trace, after: float | None = None) -> dict:
+    """Max estimation errors over t >= ``after`` (default: the first estimate), per run (R,), over
+    every cart, and the controlled cart's tracking error at the end."""
+    start = tr.t[np.argmax(tr.est_valid)] if after is None else after
+    sel = (tr.t >= start - 1e-12) & tr.est_valid
+    return {
+        "position_max_m": np.max(np.abs(tr.x[:, sel] - tr.est_x[:, sel]), axis=(1, 2)),
+        "velocity_max_m_s": np.max(np.abs(tr.xdot[:, sel] - tr.est_xdot[:, sel]), axis=(1, 2)),
+        "integral_max_m_s": np.max(np.abs(tr.x_int[:, sel] - tr.est_x_int[:, sel]), axis=(1, 2)),
+        "tracking_end_m": tr.x[:, -1, tr.controlled] - tr.x_ref[-1, tr.controlled],
+    }

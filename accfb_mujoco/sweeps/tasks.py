@@ -34,8 +34,8 @@ from ..numerics.general_slider import GENERAL
 from ..numerics.metrics import in_rms_window
 from ..numerics.statistics import SIGNALS, RunRms, block_signals
 from ..simulation import messages
-from ..simulation.chain_loop import samples as chain_samples
 from ..simulation.loop import noise_sigma, run_batch
+from ..simulation.loop import samples as chain_samples
 from ..simulation.montecarlo import BLOCK_RUNS, run_monte_carlo  # a model of at most BLOCK_RUNS runs, as accfb-mc
 from ..simulation.plant import ModelError, Plant, load_plant
 from ..simulation.scenario import CHAIN_DURATION, Scenario, SettingError, control_steps
@@ -146,7 +146,7 @@ def _single(model: str | None) -> Plant:
 
 
 @functools.lru_cache(maxsize=256)
-def _sigma(scenario: Scenario, model: str | None) -> float:
+def _sigma(scenario: Scenario, model: str | None) -> np.ndarray:
     return noise_sigma(_single(model), scenario)
 
 

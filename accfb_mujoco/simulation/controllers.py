@@ -1,0 +1,124 @@
+"""The controller of a run, made from its scenario and plant: one protocol, outside the loop that runs it.
+
+The closed loop (:func:`~accfb_mujoco.simulation.loop.run_batch`) drives the plant through
+:class:`LoopController`: ``plan(t, n_runs)`` gives the reference at the control instants (the
+columns the trace records, and per instant what ``force`` needs of it), and ``force(ref_k, est)``
+the force in N of every run from the instant's reference and the estimate (the loop's row values
+of :mod:`.estimators`, or None before the first estimate).
+
+- :class:`PidTracking`: the PID of eq. (13) on one cart (:mod:`accfb_mujoco.numerics.controller`),
+  plain floats for a single run;
+- :class:`FlatControl`: flat-output tracking of any chain (:mod:`accfb_mujoco.numerics.flatness`);
+  on one cart it is eq. (13)'s exact law.
+
+:func:`make_controller` builds the scenario's: the PID on a one-cart plant, flat-output tracking
+on a chain.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..numerics.controller import PidController, PidGains
+from ..numerics.flatness import FlatTracking
+from ..numerics.runs import values
+from .plant import Plant
+from .scenario import Scenario
+
+
+class LoopController:
+    """The loop's controller protocol (see the module docstring)."""
+
+    def plan(self, t: np.ndarray, n_runs: int) -> tuple[dict[str, np.ndarray], list]:  # pragma: no cover
+        """(the reference recorded: ``x``, ``xdot`` (K+1, c) of every cart, ``xddot``, ``x_int`` (K+1,)
+        of the controlled cart; per instant, the reference ``force`` takes)."""
+        raise NotImplementedError
+
+    def force(self, ref_k, est):  # pragma: no cover
+        """The force in N of every run (per-run values) at an instant of the plan."""
+        raise NotImplementedError
+
+    def config(self) -> dict:
+        """What the run's configuration records of the controller."""
+        return {}
+
+
+class PidTracking(LoopController):
+    """The PID of eq. (13) tracking ``reference`` (a callable of t giving a ReferenceSample) on one cart."""
+
+    def __init__(self, pid: PidController, reference) -> None:
+        self.pid, self.reference, self._force = pid, reference, pid.force
+
+    def plan(self, t: np.ndarray, n_runs: int) -> tuple[dict, list]:
+        ref = self.reference(t)
+        self._n = n_runs
+        columns = {"x": ref.x[:, None], "xdot": ref.xdot[:, None], "xddot": ref.xddot, "x_int": ref.x_int}
+        # the reference and its feed-forward as Python floats, read once per instant
+        per_instant = zip(
+            self.pid.feedforward(ref).tolist(), ref.x.tolist(), ref.xdot.tolist(), ref.x_int.tolist(), strict=True
+        )
+        return columns, list(per_instant)
+
+    def force(self, ref_k, est):
+        u_ff, x_ref, xdot_ref, x_int_ref = ref_k
+        if est is None:
+            return u_ff if self._n == 1 else np.full(self._n, u_ff)
+        return self._force(u_ff, x_ref, xdot_ref, x_int_ref, est[1], est[2], est[0])
+
+
+class FlatControl(LoopController):
+    """Flat-output tracking of a chain (``track``), on the estimated state.
+
+    ``scalar``: on a one-cart plant, the loop's per-run values are the slider's (floats for a
+    single run): the force is given as those too.
+    """
+
+    def __init__(self, track: FlatTracking, scalar: bool = False) -> None:
+        self.track, self.scalar = track, scalar
+
+    def plan(self, t: np.ndarray, n_runs: int) -> tuple[dict, list]:
+        track = self.track
+        ref = track(t)
+        A, B = track.A, track.B
+        c, ci = A.shape[0] // 2, track.controlled_index
+        x = np.ascontiguousarray(ref.x)  # (K+1, n) [q*; qdot*], in rows
+        # the controlled cart's reference acceleration: x*' = A x* + B u* (the flat reference obeys the model)
+        xddot = x @ A[c + ci] + B[c + ci] * ref.u
+        self._n, self._c, self._ci = n_runs, c, ci
+        columns = {"x": x[:, :c], "xdot": x[:, c:], "xddot": xddot, "x_int": ref.q_int}
+        return columns, list(zip(ref.x, ref.u, ref.q_int, strict=True))
+
+    def force(self, ref_k, est):
+        x_ref, u_ref, q_int_ref = ref_k
+        if est is None:
+            u = np.atleast_1d(np.asarray(u_ref, dtype=float))
+        else:
+            x_hat = np.column_stack([est[1], est[2]])  # [q; qdot], (n_runs, n)
+            q_int = np.reshape(est[0], (self._n, -1))[:, self._ci]
+            u = self.track.control(x_ref, u_ref, q_int_ref, x_hat, q_int)
+        u = np.array(u, dtype=float).reshape(-1)
+        u = u if u.size == self._n else np.full(self._n, u[0])
+        return values(u) if self.scalar else u
+
+    def config(self) -> dict:
+        return {"K": self.track.K.tolist(), "k_I": self.track.k_I, "controlled": self._ci}
+
+
+def pid_tracking(plant: Plant, sc: Scenario) -> PidTracking:
+    """The scenario's PID on the one-cart ``plant`` (its m, c, k from the model)."""
+    p = plant.params
+    pid = PidController(p.mass, p.damping, p.stiffness, PidGains.from_poles(sc.poles), sc.law)
+    return PidTracking(pid, sc.reference_trajectory())
+
+
+def flat_tracking(plant: Plant, sc: Scenario) -> FlatControl:
+    """The scenario's flat-output tracking of ``plant``'s linear model: its n + 1 poles at ``sc.poles[0]``."""
+    system = plant.system
+    poles = (sc.poles[0],) * (system.n + 1)
+    track = FlatTracking(system.A, system.B, distance=sc.distance, duration=sc.move_duration, poles=poles)
+    return FlatControl(track, plant.scalar)
+
+
+def make_controller(plant: Plant, sc: Scenario) -> LoopController:
+    """The scenario's controller: the PID on a one-cart plant, flat-output tracking on a chain."""
+    return pid_tracking(plant, sc) if plant.scalar else flat_tracking(plant, sc)
