@@ -178,12 +178,17 @@ class FlatTracking:
         """
         if x_hat is None:
             return np.atleast_1d(np.asarray(u_ref, dtype=float))
-        with np.errstate(over="ignore", invalid="ignore"):
-            # K (x_hat - x*) one state at a time, in a fixed order: a matrix-vector product goes
-            # through BLAS, whose kernels sum in an order that depends on the number of runs, so
-            # a run alone would differ from its run in a batch (by 1e-11 N on chain2)
-            e = x_hat - x_ref
-            feedback = e[:, 0] * self.K[0]
-            for j in range(1, e.shape[1]):
-                feedback = feedback + e[:, j] * self.K[j]
-            return u_ref - feedback - self.k_I * (q_int_hat - q_int_ref)
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging loop shows as inf, not a warning
+            return self.law(x_ref, u_ref, q_int_ref, x_hat, q_int_hat)
+
+    def law(self, x_ref: np.ndarray, u_ref: float, q_int_ref: float, x_hat, q_int_hat) -> np.ndarray:
+        """:meth:`control` given an estimate, without its np.errstate: for a caller that silences
+        numpy's overflow warnings itself (the closed loop, once for the whole run)."""
+        # K (x_hat - x*) one state at a time, in a fixed order: a matrix-vector product goes
+        # through BLAS, whose kernels sum in an order that depends on the number of runs, so
+        # a run alone would differ from its run in a batch (by 1e-11 N on chain2)
+        e = x_hat - x_ref
+        feedback = e[:, 0] * self.K[0]
+        for j in range(1, e.shape[1]):
+            feedback = feedback + e[:, j] * self.K[j]
+        return u_ref - feedback - self.k_I * (q_int_hat - q_int_ref)

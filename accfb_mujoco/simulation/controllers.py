@@ -95,7 +95,7 @@ class FlatControl(LoopController):
         else:
             x_hat = np.column_stack([est[1], est[2]])  # [q; qdot], (n_runs, n)
             q_int = np.reshape(est[0], (self._n, -1))[:, self._ci]
-            u = self.track.control(x_ref, u_ref, q_int_ref, x_hat, q_int)
+            u = self.track.law(x_ref, u_ref, q_int_ref, x_hat, q_int)  # the loop silences overflow itself
         u = np.array(u, dtype=float).reshape(-1)
         u = u if u.size == self._n else np.full(self._n, u[0])
         return values(u) if self.scalar else u

@@ -193,13 +193,16 @@ class _Rows:
     ``put(head, tail)`` takes a row: the loop's own values (the fields up to the estimate's), then
     the estimate's (and the identification's); it returns whether the block is full. A single run
     of one cart, floats, is packed into the block's array as it is (one call, no numpy call per
-    value); a batch of one cart writes its leading fields, arrays (R,), in one call; a chain writes
-    field by field, each (R, width) into its columns.
+    value); a batch of one cart writes its leading fields, arrays (R,), in one call; a chain's row,
+    arrays (R, width), is one concatenate into a row (R, columns), the block transposed once when taken.
     """
 
     def __init__(self, layout: dict, n_runs: int, floats: bool, block: int) -> None:
         self.layout, self.count, self.size = layout, 0, block
         F = max(hi for _, hi, _ in layout.values())
+        nan = float("nan")
+        self.no_estimate = (nan if floats else np.full(n_runs, nan),) * len(ESTIMATE_ROW)  # the tail before one
+        self._wide = False
         if floats:
             row = struct.Struct(f"{F}d")
             self._pack_into, self._at = row.pack_into, [row.size * i for i in range(block)]
@@ -212,8 +215,14 @@ class _Rows:
                 self.put = self._write
                 # the leading fields are arrays in every row of a batch: written in one call
                 self._lead = layout["est_window_start"][0]
-            else:
-                self._slots = [(lo, hi, wide) for lo, hi, wide in layout.values()]
+            else:  # a chain: rows (R, F), one concatenate of the (R, width) values, transposed per block
+                self._wide = True
+                self._buf = np.empty((block, n_runs, F))
+                self.no_estimate = (nan,) * len(ESTIMATE_ROW)
+                self._est = layout["est_x_int"][0]  # the estimate's first column
+                self._start = layout["est_window_start"][0]
+                self._bias = slice(*layout["est_bias"][:2])
+                self._ids = [layout[name][0] for name in ID_FIELDS if name in layout]
                 self.put = self._write_wide
 
     def _pack(self, head: tuple, tail: tuple) -> bool:
@@ -231,9 +240,19 @@ class _Rows:
         return self.count == self.size
 
     def _write_wide(self, head: tuple, tail: tuple) -> bool:
-        out = self._buf[self.count]
-        for value, (lo, hi, wide) in zip(head + tail, self._slots, strict=True):
-            out[lo:hi] = value.T if wide and isinstance(value, np.ndarray) else value
+        out = self._buf[self.count]  # (R, F)
+        x, xdot, x_int, y, y_meas, dropped, u = head
+        if tail is self.no_estimate:
+            np.concatenate((x, xdot, x_int, y, y_meas, dropped, u[:, None]), axis=1, out=out[:, : self._est])
+            out[:, self._est :] = np.nan
+        else:
+            x_int_e, x_e, xdot_e, x0_e, xdot0_e, wx0, wxdot0, start, bias = tail[:9]
+            pieces = (x, xdot, x_int, y, y_meas, dropped, u[:, None], x_int_e, x_e, xdot_e, x0_e, xdot0_e, wx0, wxdot0)
+            np.concatenate(pieces, axis=1, out=out[:, : self._start])
+            out[:, self._start] = start
+            out[:, self._bias] = bias
+            for lo, value in zip(self._ids, tail[9:], strict=True):
+                out[:, lo] = value
         self.count += 1
         return self.count == self.size
 
@@ -241,7 +260,8 @@ class _Rows:
         """The block so far, starting at instant k0; the rows are emptied."""
         B, self.count = self.count, 0
         at = slice(k0, k0 + B)
-        return StepBlock(k0, self._buf[:B].copy(), self.layout, t[at], {name: r[at] for name, r in ref.items()})
+        data = (self._buf[:B].transpose(0, 2, 1) if self._wide else self._buf[:B]).copy()  # a new array
+        return StepBlock(k0, data, self.layout, t[at], {name: r[at] for name, r in ref.items()})
 
 
 def samples(plant: Plant, sc: Scenario) -> int:
@@ -388,9 +408,7 @@ def run_batch(
     rows = _Rows(layout, n_runs, one, block)
     put = rows.put
     nan = float("nan")
-    no_estimate = (nan if one else np.full(n_runs, nan),) * len(ESTIMATE_ROW)
-    if not scalar:
-        no_estimate = (nan,) * len(ESTIMATE_ROW)
+    no_estimate = rows.no_estimate
     no_identification = (nan,) * len(ID_FIELDS)
 
     warnings_before = messages.count()
