@@ -154,7 +154,7 @@ def test_a_python_example_prints_what_its_page_shows(page, code, shown, tmp_path
 
 def test_sim_names_the_file_of_a_noisy_run_without_out(tmp_path, capsys):
     help_text = " ".join(sim_cli.build_parser().format_help().split())
-    assert "with --noise-snr, run.rrd in --out-dir" in help_text
+    assert "with --noise-snr or --noise-std, run.rrd in --out-dir" in help_text
     code, out, err = call(sim_cli.main, ["--noise-snr", "30", "--duration", "0.2", "--out-dir", str(tmp_path)], capsys)
     assert code == 0, err
     assert [p.name for p in tmp_path.iterdir()] == ["run.rrd"] and f"wrote {tmp_path / 'run.rrd'}" in out

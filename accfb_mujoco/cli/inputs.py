@@ -41,6 +41,7 @@ OPTION_OF = {
     "law": "--law",
     "reference": "--reference",
     "noise_snr_db": "--noise-snr",
+    "noise_std": "--noise-std",
     "seed": "--seed",
     "accel_bias": "--accel-bias",
     "drop_rate": "--drop-rate",
@@ -190,6 +191,32 @@ def _typed_duration(parser, argv) -> float | None:
         parser.set_defaults(duration=default)
 
 
+def noise_fields(args, parser=None, argv=None, std_given: bool | None = None) -> dict:
+    """The Scenario's ``noise_snr_db`` and ``noise_std`` of --noise-snr and --noise-std.
+
+    Where --noise-snr has a default (accfb-mc, accfb-sweep: 25 dB), a standard deviation (--noise-std,
+    or ``std_given``: a sweep's axis of noise_std) replaces it unless --noise-snr was typed too (both:
+    the Scenario refuses them in one line).
+    """
+    snr, std = args.noise_snr, getattr(args, "noise_std", None)
+    given = std is not None if std_given is None else std_given
+    if given and snr is not None and parser is not None and parser.get_default("noise_snr") is not None:
+        default = parser.get_default("noise_snr")
+        parser.set_defaults(noise_snr=None)
+        try:
+            snr = parser.parse_args(argv).noise_snr  # as typed (abbreviated or not), or None
+        finally:
+            parser.set_defaults(noise_snr=default)
+    return {"noise_snr_db": snr, "noise_std": std}
+
+
+def noise_label(sc: Scenario) -> str:
+    """The noise of a run as a table's label names it: "25 dB", "σ = 0.1 m/s²" or "noise-free"."""
+    if sc.noise_std is not None:
+        return f"σ = {sc.noise_std:g} m/s²"
+    return "noise-free" if sc.noise_snr_db is None else f"{sc.noise_snr_db:g} dB"
+
+
 def chain_scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) -> Scenario:
     """The chain scenario of the options, every value checked against the model before anything runs."""
     h = nstep * plant.params.timestep
@@ -199,7 +226,7 @@ def chain_scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) 
     sc = scenario(
         duration=duration,
         control_period=None if nstep == 1 else h,
-        noise_snr_db=args.noise_snr,
+        **noise_fields(args, parser, argv),
         accel_bias=args.accel_bias,
         drop_rate=args.drop_rate,
         seed=args.seed,

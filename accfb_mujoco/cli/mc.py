@@ -50,6 +50,8 @@ from .inputs import (
     check_runs,
     check_seed_range,
     identification_fields,
+    noise_fields,
+    noise_label,
     refuse_unhonoured,
     scenario,
     whole,
@@ -68,6 +70,7 @@ CHAIN_OPTIONS = (
     "runs",
     "seed",
     "noise_snr",
+    "noise_std",
     "duration",
     "accel_bias",
     "drop_rate",
@@ -77,6 +80,7 @@ CHAIN_OPTIONS = (
 
 
 def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
+    options.add(p, "--noise-std", absent="--noise-snr's noise")
     add = p.add_argument
     if sweep:
         add(
@@ -124,7 +128,7 @@ def mc_parser() -> argparse.ArgumentParser:
         f"over {RMS_SPAN}. Memory grows with N + T unless --keep-runs keeps every trace. Runs whose loop "
         "diverged are counted on stderr and in the table's label. A model that is not a single slider "
         "(--model chain2) takes the general path: the same for every cart, RMS over the second "
-        "half of the run (default 6 s), honouring --runs, --seed, --noise-snr, --duration, --accel-bias "
+        "half of the run (default 6 s), honouring --runs, --seed, --noise-snr, --noise-std, --duration, --accel-bias "
         "(then estimated), --drop-rate, --keep-runs, --memory-budget and --out.",
     )
     options.add(p, "--noise-snr", default=NOISE_SNR_DB)
@@ -193,7 +197,7 @@ def mc_main(argv: list[str] | None = None) -> int:
             return run_chain_mc(args, parser, argv, plant)
         _check_split(args, split)
         check_seed_range(args.seed, args.runs)
-        sc = _scenario(args, noise_snr_db=args.noise_snr, **identification_fields(args))
+        sc = _scenario(args, **noise_fields(args, parser, argv), **identification_fields(args))
         check_runs("accfb-mc", [sc], args.model)  # a bad model or setting is reported before anything runs
         timestep = check_scenarios([sc], args.model)
         if split:
@@ -230,7 +234,7 @@ def mc_main(argv: list[str] | None = None) -> int:
                 "trusted their identification of m, c, k and kept the prior",
                 file=sys.stderr,
             )
-        table = rms_table({f"{args.equations}, {args.noise_snr:g} dB{note}": result})
+        table = rms_table({f"{args.equations}, {noise_label(sc)}{note}": result})
         seeds = f"{args.runs} runs, seeds {args.seed}–{args.seed + args.runs - 1}"
         recording.write_mc(result, out, SIGNALS, f"{seeds}\n\n{table}", traces)
         if (note := rms_window_note(sc.duration)) is not None:  # after the run: errors come first
@@ -270,7 +274,7 @@ def run_chain_mc(args, parser, argv, plant: Plant) -> str:
             file=sys.stderr,
         )
     label = (
-        f"{GENERAL}, {args.noise_snr:g} dB"
+        f"{GENERAL}, {noise_label(sc)}"
         + (f", bias {sc.accel_bias:g} m/s²" if sc.accel_bias else "")
         + (f", drop rate {sc.drop_rate:g}" if sc.drop_rate else "")
     )

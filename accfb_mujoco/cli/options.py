@@ -96,6 +96,15 @@ SHARED: dict[str, tuple[str | None, dict]] = {
             f"signal, within ±{SNR_LIMIT_DB:.0f} dB",
         ),
     ),
+    "--noise-std": (
+        "noise_std",
+        dict(
+            metavar="M_PER_S2",
+            type=finite("--noise-std"),
+            help="instead of --noise-snr: Gaussian accelerometer noise of this standard deviation in m/s^2 "
+            "(>= 0), the same for every accelerometer: a real sensor's noise does not scale with the signal",
+        ),
+    ),
     "--seed": (
         "seed",
         dict(

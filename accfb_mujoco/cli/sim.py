@@ -48,13 +48,14 @@ from .inputs import (
     default,
     identification_fields,
     model_facts,
+    noise_fields,
     refuse_unhonoured,
     scenario,
 )
 from .progress import ProgressBar
 
 PROG = "accfb-sim"
-FIGURES_OPTIONS = ("out", "out_dir", "noise_snr", "spawn")  # the only options figures mode honours
+FIGURES_OPTIONS = ("out", "out_dir", "noise_snr", "noise_std", "spawn")  # the only options figures mode honours
 PROGRESS_FROM_STEPS = 20_000  # control steps: shorter runs take well under a second
 # the options a chain's run honours (any other changed from its default is refused in one line)
 CHAIN_OPTIONS = (
@@ -63,6 +64,7 @@ CHAIN_OPTIONS = (
     "out_dir",
     "duration",
     "noise_snr",
+    "noise_std",
     "seed",
     "accel_bias",
     "drop_rate",
@@ -80,13 +82,14 @@ def build_parser() -> argparse.ArgumentParser:
             "Simulate the slider of Delpoux, Sira-Ramirez and Floquet (CDC 2013) in MuJoCo: the "
             "algebraic estimator recovers x, xdot, the integral of x and the initial state from the "
             "accelerometer alone, and a PID tracks the reference on those estimates. Writes Rerun "
-            "recordings (.rrd) and prints their error figures. With neither --out nor --noise-snr it "
+            "recordings (.rrd) and prints their error figures. With none of --out, --noise-snr, --noise-std it "
             "reproduces the paper's figures into --out-dir: Fig. 2 (noise-free, both control laws), "
             f"Fig. 3 ({FIG3_SNR_DB:g} dB, seed {FIG3_SEED}) with the paper's equations and single window, "
             "and Fig. 3 again with the integral set; that mode takes no other option. Open them with: "
             "rerun --bind 127.0.0.1 recordings/*.rrd. A model that is not a single slider (--model "
             "chain2: a chain of carts) takes the general path: one 6 s closed loop with eps and t_max "
-            "chosen by conditioning, honouring --out, --out-dir, --duration, --noise-snr, --seed, --accel-bias "
+            "chosen by conditioning, honouring --out, --out-dir, --duration, --noise-snr, --noise-std, --seed, "
+            "--accel-bias "
             "(then estimated), --drop-rate, --control-period, --spawn and --memory-budget. Exit status: "
             f"{EXIT_DONE} done, {EXIT_USAGE} a bad input, {EXIT_DIVERGED} the closed loop diverged (the recording "
             "is still written)."
@@ -96,11 +99,13 @@ def build_parser() -> argparse.ArgumentParser:
     add(
         "--out",
         metavar="FILE.rrd",
-        help="write one run to this recording (default: with --noise-snr, run.rrd in --out-dir; with a chain "
+        help="write one run to this recording (default: with --noise-snr or --noise-std, run.rrd in --out-dir; "
+        "with a chain "
         "model, MODEL.rrd there, e.g. chain2.rrd; otherwise the figures)",
     )
     add("--out-dir", metavar="DIR", default="recordings", help="folder for the figures' recordings")
     options.add(p, "--noise-snr", absent="noise-free")
+    options.add(p, "--noise-std", absent="noise-free")
     options.add(p, "--seed")
     options.add(p, "--duration")
     add(
@@ -150,7 +155,7 @@ def _scenario(args, **overrides) -> Scenario:
     fields = options.scenario_fields(args) | dict(
         control_period=args.control_period,
         reference=args.reference,
-        noise_snr_db=args.noise_snr,
+        **noise_fields(args),
         x0=args.x0,
         xdot0=args.v0,
         **identification_fields(args),
@@ -170,13 +175,13 @@ def _figures_mode_refusals(args, parser: argparse.ArgumentParser) -> list[str]:
 
 def _jobs(args, parser) -> list[tuple[str, Path, Scenario]]:
     """(label, output path, scenario) for every run asked for."""
-    if args.out is not None or args.noise_snr is not None:
+    if args.out is not None or args.noise_snr is not None or args.noise_std is not None:
         out = Path(args.out) if args.out else Path(args.out_dir) / "run.rrd"
         return [(out.stem, out, _scenario(args))]
     refused = _figures_mode_refusals(args, parser)
     if refused:
         raise UsageError(
-            f"the figures (no --out, no --noise-snr) use the paper's fixed settings and do not honour "
+            f"the figures (no --out, --noise-snr or --noise-std) use the paper's fixed settings and do not honour "
             f"{', '.join(refused)}: add --out FILE.rrd to run with them"
         )
     folder = Path(args.out_dir)

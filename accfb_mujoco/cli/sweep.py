@@ -60,6 +60,7 @@ from .inputs import (
     check_runs,
     default,
     identification_fields,
+    noise_fields,
     refuse_unhonoured,
     whole,
 )
@@ -185,10 +186,12 @@ def _axes(args, chain: bool = False) -> tuple[list[grid_.Axis], list[str]]:
         if twice:
             lines.append(f"{option} lists {', '.join(twice)} more than once: each setting once")
         axes.append(grid_.Axis(field, tuple(dict.fromkeys(values)), option))
+    # the SNR's default axis, unless a standard deviation sets the noise (--noise-snr then None)
+    snr = [] if args.noise_snr is None else [grid_.Axis("noise_snr_db", SWEEP_SNR_DB)]
     if chain and not any(a.field != grid_.MODEL for a in axes) and not lines:
-        axes.append(grid_.Axis("noise_snr_db", SWEEP_SNR_DB))  # a chain runs one estimator
+        axes += snr  # a chain runs one estimator
     if not axes and not lines:
-        axes = [grid_.Axis("equations", SWEEP_EQUATIONS), grid_.Axis("noise_snr_db", SWEEP_SNR_DB)]
+        axes = [grid_.Axis("equations", SWEEP_EQUATIONS), *snr]
     for a in axes:
         if a.field == "seed":
             lines += [f"{a.where(s)}: {e}" for s in a.values if (e := _seed_problem(s, args.runs))]
@@ -221,6 +224,7 @@ def _base(args, axes, duration: float | None = None, chain: bool = False) -> dic
         accel_bias=args.accel_bias,
         drop_rate=args.drop_rate,
         noise_snr_db=args.noise_snr,
+        noise_std=args.noise_std,
         **identification_fields(args),
     )
     swept = {a.field for a in axes}
@@ -320,6 +324,10 @@ def _plan(args, parser=None, argv=None):
     chain = _chain_models(args, grid_.read_grid(args.grid or [])[0])
     if chain is not None:  # the options a chain's Monte Carlo does not honour: one line, as accfb-mc
         refuse_unhonoured(argparse.Namespace(**(vars(args) | {"model": chain})), parser, CHAIN_SWEEP_OPTIONS)
+    # --noise-std replaces --noise-snr's default (not a typed --noise-snr: the settings refuse both)
+    std = args.noise_std is not None or any(a.field == "noise_std" for a in grid_.read_grid(args.grid or [])[0])
+    snr = noise_fields(args, parser, argv, std_given=std)["noise_snr_db"]
+    args = argparse.Namespace(**(vars(args) | {"noise_snr": snr}))
     axes, lines = _axes(args, chain is not None)
     base = _base(args, axes, _typed_duration(parser, argv) if chain else None, chain is not None)
     settings = refused = []

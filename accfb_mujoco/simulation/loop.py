@@ -292,7 +292,7 @@ def clean_signal(plant: Plant, sc: Scenario) -> np.ndarray:
     ``plant`` may hold any number of runs; the noise-free run is a single one of the same model.
     """
     single = _single(plant)
-    quiet = replace(sc, noise_snr_db=None, drop_rate=0.0)
+    quiet = replace(sc, noise_snr_db=None, noise_std=None, drop_rate=0.0)
     if not plant.scalar:  # the general estimator's tunables, chosen once
         cfg = estimator_config(plant, sc)
         quiet = replace(quiet, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
@@ -304,7 +304,8 @@ def clean_signal(plant: Plant, sc: Scenario) -> np.ndarray:
 def noise_sigma(plant: Plant, sc: Scenario) -> np.ndarray:
     """sigma (p,) in m/s^2 of each accelerometer's noise (zeros for a noise-free scenario).
 
-    One definition for every model (docs/equations.md, section 8): accelerometer j's sigma is
+    One definition for every model (docs/equations.md, section 8): with ``noise_std``, that
+    absolute sigma for every accelerometer; with ``noise_snr_db``, accelerometer j's sigma is
     :func:`~accfb_mujoco.numerics.noise.sigma_for_snr` of its own samples in the scenario's
     noise-free closed-loop run (:func:`clean_signal`), RMS / 10^(SNR/20). The paper's SNR compares
     the noise with the accelerometer signal; the closed loop's signal depends on the noise, so the
@@ -313,6 +314,8 @@ def noise_sigma(plant: Plant, sc: Scenario) -> np.ndarray:
     strong one.
     """
     p = plant.system.p
+    if sc.noise_std is not None:
+        return np.full(p, float(sc.noise_std))
     if sc.noise_snr_db is None:
         return np.zeros(p)
     clean = clean_signal(plant, sc)

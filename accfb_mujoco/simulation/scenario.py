@@ -91,6 +91,9 @@ class Scenario:
         for identification; probe_min_hz, probe_max_hz : its band in Hz
         (:class:`~accfb_mujoco.numerics.reference.Multisine`).
     noise_snr_db : requested SNR in dB; None for a noise-free run.
+    noise_std : instead, the accelerometer noise's absolute standard deviation in m/s^2, the same
+        for every accelerometer (a real sensor's sigma does not scale with the signal); None: none,
+        or the SNR's. Not both.
     seed : seed of the noise and dropout streams.
     accel_bias : constant accelerometer offset in m/s^2, unknown to the estimator.
     drop_rate : probability that a sample is dropped (read as NaN).
@@ -111,6 +114,7 @@ class Scenario:
     probe_min_hz: float = _PROBE_BAND["probe_min_hz"]
     probe_max_hz: float = _PROBE_BAND["probe_max_hz"]
     noise_snr_db: float | None = None
+    noise_std: float | None = None
     seed: int = 1
     accel_bias: float = 0.0
     drop_rate: float = 0.0
@@ -172,6 +176,18 @@ class Scenario:
             )
         if self.noise_snr_db is not None:
             _wrap("noise_snr_db", check_snr, self.noise_snr_db)
+        if self.noise_std is not None:
+            if self.noise_snr_db is not None:
+                raise SettingError(
+                    "noise_std",
+                    "the noise is set either by its SNR in dB or by its standard deviation in m/s^2: give one",
+                )
+            if not (np.isfinite(self.noise_std) and 0 <= self.noise_std <= MAX_VALUE):
+                raise SettingError(
+                    "noise_std",
+                    f"the noise's standard deviation must be a finite value from 0 to {MAX_VALUE:g} m/s^2, "
+                    f"got {self.noise_std}",
+                )
         if not (np.isfinite(self.accel_bias) and abs(self.accel_bias) <= MAX_VALUE):
             raise SettingError(
                 "accel_bias",

@@ -41,6 +41,7 @@ UNITS = {
     "eps": "s",
     "t_max": "s",
     "noise_snr_db": "dB",
+    "noise_std": "m/s^2",
     "accel_bias": "m/s^2",
     "drop_rate": "",
     "x0": "m",

@@ -46,7 +46,7 @@ FIGURES = {f"{name} RMS ({unit})": name for name, (_, unit) in SIGNALS.items()} 
 STATISTICS = ("median", "p5", "p95", "mean")
 RMS_FIGURES = {f: name for f, name in FIGURES.items() if name is not None}  # the RMS figures, also per cart
 # the Scenario fields a chain's setting honours (as accfb-mc --model): any other is refused
-CHAIN_FIELDS = ("duration", "noise_snr_db", "accel_bias", "drop_rate", "seed")
+CHAIN_FIELDS = ("duration", "noise_snr_db", "noise_std", "accel_bias", "drop_rate", "seed")
 # CPU seconds per run and control instant of a batched run with the recommended estimator, measured by
 # scripts/bench.py (about 1.7 µs per slider-step): what sizes the blocks
 SECONDS_PER_RUN_SAMPLE = 1.7e-6
