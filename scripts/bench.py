@@ -182,6 +182,28 @@ def main() -> None:
     rows.append(("batched closed loops with accfb-mc's statistics / bare physics", f"{t_mc / t_batch_bare:.2f}×", ""))
     ratios["batch"] = (t_batch_loop / t_batch_bare, 1.5)
 
+    # 1b'. a chain's closed loops against the slider's, per cart-step: the same loop, batched runs of
+    #      chain2 (two carts, the general estimator, flat-output tracking) and of the slider
+    n_chain = 20 if args.quick else 50
+    chain_steps = 1001
+    chain_seeds = np.arange(n_chain)
+    chain_sc = Scenario.for_chain(duration=1.0, eps=0.5, t_max=2.0)
+    chain_plant = load_plant(default_model_path().parent / "chain2.xml", n_runs=n_chain)
+    slider_sc, slider_plant = Scenario(duration=1.0), load_plant(n_runs=n_chain)
+    run_batch(chain_plant, chain_sc, chain_seeds, 0.0, Blocks())  # tables built
+    run_batch(slider_plant, slider_sc, chain_seeds, 0.0, Blocks())
+    t_chain, t_slider = turns(
+        lambda: run_batch(chain_plant, chain_sc, chain_seeds, 0.0, Blocks()),
+        lambda: run_batch(slider_plant, slider_sc, chain_seeds, 0.0, Blocks()),
+        repeat=2 * repeat,
+    )
+    per_chain = t_chain / (chain_steps * n_chain * chain_plant.n_carts)
+    per_slider = t_slider / (chain_steps * n_chain)
+    rows.append((f"chain2, {n_chain} closed loops in one model, CPU µs per cart-step", f"{per_chain * 1e6:.2f}", ""))
+    rows.append((f"the slider, {n_chain} closed loops, CPU µs per cart-step", f"{per_slider * 1e6:.2f}", ""))
+    rows.append(("chain / slider, per cart-step", f"{per_chain / per_slider:.2f}×", "≤ 2.0×"))
+    ratios["chain"] = (per_chain / per_slider, 2.0)
+
     # 1c. irregular timestamps against uniform ones, whole arrays
     n_series = 2001 if args.quick else 6001
     # the two sides take turns: a change in the machine's load lands in both

@@ -71,18 +71,26 @@ def step_signals(step, joints=None) -> dict[str, np.ndarray]:
 
 def block_signals(block, joints=None) -> dict[str, np.ndarray]:
     """The signals over a block of instants (a loop's StepBlock), each (B, n_runs); estimate-based
-    ones are NaN before eps. The same values as :func:`step_signals`, instant by instant."""
-    x = block["x"]
-    err = estimation_errors(x, block["xdot"], block["x_int"], block["est_x"], block["est_xdot"], block["est_x_int"])
-    per_cart = {
-        "x_err": err["x_err"],
-        "xdot_err": err["xdot_err"],
-        "x_int_err": err["x_int_err"],
-        "tracking_err": x - block.ref["x"][:, None, :],
-        "x0_hat": block["est_x0"],
-        "xdot0_hat": block["est_xdot0"],
-    }
-    return _named(per_cart, joints)
+    ones are NaN before eps. The same values as :func:`step_signals`, instant by instant.
+
+    Cart by cart, on the block's columns (B, n_runs) of that cart (``block.column``)."""
+    out = {}
+    for k, prefix in [(0, "")] if joints is None else [(k, f"{j}/") for k, j in enumerate(joints)]:
+
+        def col(name: str, k=k) -> np.ndarray:
+            return block.column(name, k)
+
+        x = col("x")
+        err = estimation_errors(x, col("xdot"), col("x_int"), col("est_x"), col("est_xdot"), col("est_x_int"))
+        out |= {
+            f"{prefix}x_err": err["x_err"],
+            f"{prefix}xdot_err": err["xdot_err"],
+            f"{prefix}x_int_err": err["x_int_err"],
+            f"{prefix}tracking_err": x - block.ref["x"][:, k, None],
+            f"{prefix}x0_hat": col("est_x0"),
+            f"{prefix}xdot0_hat": col("est_xdot0"),
+        }
+    return out
 
 
 @dataclass

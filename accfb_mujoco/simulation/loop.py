@@ -125,6 +125,14 @@ class StepBlock:
         lo, hi, wide = self.layout[name]
         return self.data[:, lo:hi].swapaxes(1, 2) if wide else self.data[:, lo]
 
+    def column(self, name: str, j: int = 0) -> np.ndarray:
+        """Cart (or accelerometer) j's values of a field, (B, R): ``block[name][:, :, j]``, the
+        block's own column."""
+        lo, hi, _ = self.layout[name]
+        if not 0 <= j < hi - lo:
+            raise IndexError(f"{name} has {hi - lo} columns, not {j + 1}")
+        return self.data[:, lo + j]
+
     @property
     def valid(self) -> np.ndarray:
         return ~np.isnan(self["est_window_start"][:, 0])  # an estimate has a window start
