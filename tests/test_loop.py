@@ -190,8 +190,22 @@ def test_the_observers_block_size_and_the_pace_hook_change_nothing(case):
         assert np.array_equal(values, small.ident[name], equal_nan=True), name
     h = config["control_period_s"]
     assert paced == [(k, k * h) for k in range(default.cols["u"].shape[1])] and config == small_config
-    sizes = [b.t.size for b in small._blocks]
-    assert sizes[:-1] == [16] * (len(sizes) - 1) and 1 <= sizes[-1] <= 16
+    from accfb_mujoco.simulation.loop import run_batch
+
+    class Sizes:
+        sizes: list[int] = []
+
+        def take_block(self, block) -> None:
+            self.sizes.append((block.k0, block.t.size))
+
+    sizes = Sizes()
+    plant = load_plant(MODELS / model, n_runs=len(seeds))
+    run_batch(plant, sc, seeds, np.zeros(plant.system.p), sizes, block=16)
+    n = default.cols["u"].shape[1]
+    assert [k0 for k0, _ in sizes.sizes] == list(range(0, n, 16)) and [b for _, b in sizes.sizes][:-1] == [16] * (
+        len(sizes.sizes) - 1
+    )
+    assert sum(b for _, b in sizes.sizes) == n
 
 
 def test_pace_runs_before_the_plant_is_read():

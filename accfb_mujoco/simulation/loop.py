@@ -542,10 +542,12 @@ def _sane(u: np.ndarray) -> bool:
 class TraceRecorder:
     """Keeps every instant of every run of a batch: the block observer behind :func:`simulate_trace`.
 
-    It keeps the blocks as they come; the columns (:attr:`cols` and the rest) are made once, when
-    first read. ``cols[name]`` has the :class:`~accfb_mujoco.simulation.trace.Trace`'s shape:
-    (R, K+1, c) for a cart's field, (R, K+1, p) for an accelerometer's, (R, K+1) for ``u`` and
-    ``est_window_start``.
+    Each block is written into the trace's arrays as it comes (allocated from the first block's
+    layout; NaN where no instant came): one value per field, instant and run, as a Trace holds
+    them. ``cols[name]`` has the :class:`~accfb_mujoco.simulation.trace.Trace`'s shape: (R, K+1, c)
+    for a cart's field, (R, K+1, p) for an accelerometer's, (R, K+1) for ``u`` and
+    ``est_window_start``; ``dropped`` (R, K+1, p) bool, ``valid`` (K+1,), ``ref`` the reference,
+    ``ident`` the identification (None unless one existed).
     """
 
     FIELDS = tuple(name for name in ROW_FIELDS if name != "dropped")  # the Trace's per-run arrays; dropped: its own
@@ -553,53 +555,52 @@ class TraceRecorder:
 
     def __init__(self, n_runs: int, n_samples: int) -> None:
         self._shape = (n_runs, n_samples)
-        self._blocks: list[StepBlock] = []
-        self._cols: dict[str, np.ndarray] | None = None
+        self._arrays: dict[str, np.ndarray] | None = None
+        self._identified = False
+
+    def _allocate(self, layout: dict, ref_shapes: dict[str, tuple]) -> None:
+        R, T = self._shape
+        self._arrays = {
+            name: np.full((R, T, hi - lo) if wide else (R, T), np.nan) for name, (lo, hi, wide) in layout.items()
+        }
+        self._arrays["dropped"] = np.zeros(self._arrays["dropped"].shape, dtype=bool)
+        self.valid = np.zeros(T, dtype=bool)
+        self.ref = {name: np.zeros((T, *shape)) for name, shape in ref_shapes.items()}
 
     def take_block(self, block: StepBlock) -> None:
-        self._blocks.append(block)
-        self._cols = None
+        if self._arrays is None:
+            self._allocate(block.layout, {name: np.shape(r)[1:] for name, r in block.ref.items()})
+        at = slice(block.k0, block.k0 + block.t.size)
+        for name, a in self._arrays.items():
+            values = block[name].swapaxes(0, 1)  # (R, B, ...)
+            a[:, at] = values == 1.0 if name == "dropped" else values
+        self.valid[at] = block.valid
+        for name, r in self.ref.items():
+            r[at] = block.ref[name]
+        self._identified = self._identified or bool(block.identified.any())
+
+    def _arrays_or_empty(self) -> dict[str, np.ndarray]:
+        if self._arrays is None:  # no block came: every field NaN, of one cart
+            self._allocate(row_layout(1, 1), {"x": (1,), "xdot": (1,), "xddot": (), "x_int": ()})
+        return self._arrays
 
     @property
     def cols(self) -> dict[str, np.ndarray]:
         """Each of :attr:`FIELDS` in the trace's shape, NaN where no sample came."""
-        if self._cols is None:
-            self._assemble()
-        return self._cols
+        arrays = self._arrays_or_empty()
+        return {name: arrays[name] for name in self.FIELDS}
 
-    def _assemble(self) -> None:
-        n_runs, T = self._shape
-        layout = self._blocks[0].layout if self._blocks else row_layout(1, 1)
-        F = max(hi for _, hi, _ in layout.values())
-        data = np.full((T, F, n_runs), np.nan)
-        for b in self._blocks:
-            data[b.k0 : b.k0 + b.t.size] = b.data
-        whole = StepBlock(0, data, layout, np.zeros(T), {})
+    @property
+    def dropped(self) -> np.ndarray:
+        return self._arrays_or_empty()["dropped"]
 
-        def column(name: str) -> np.ndarray:  # (R, T, width) or (R, T)
-            a = whole[name]
-            return np.ascontiguousarray(a.transpose(1, 0, 2) if a.ndim == 3 else a.T)
-
-        self._cols = {name: column(name) for name in self.FIELDS}
-        self.dropped = column("dropped") == 1
-        self.valid = np.zeros(T, dtype=bool)
-        c = layout["x"][1] - layout["x"][0]
-        first = self._blocks[0].ref if self._blocks else {}
-        self.ref = {name: np.zeros((T, *np.shape(r)[1:])) for name, r in first.items()} or {
-            "x": np.zeros((T, c)),
-            "xdot": np.zeros((T, c)),
-            "xddot": np.zeros(T),
-            "x_int": np.zeros(T),
-        }
-        self.ident: dict[str, np.ndarray] | None = None  # identify only, and once an identification exists
-        for b in self._blocks:
-            at = slice(b.k0, b.k0 + b.t.size)
-            self.valid[at] = b.valid
-            for name, r in self.ref.items():
-                r[at] = b.ref[name]
-        if any(b.identified.any() for b in self._blocks):
-            self.ident = {name: column(field) for name, field in self.IDENT.items()}
-            self.ident["excited"] = column("id_excited") == 1
+    @property
+    def ident(self) -> dict[str, np.ndarray] | None:
+        """The identification's arrays (R, K+1) (``excited`` bool), or None unless one existed."""
+        if not self._identified:
+            return None
+        arrays = self._arrays
+        return {name: arrays[field] for name, field in self.IDENT.items()} | {"excited": arrays["id_excited"] == 1}
 
     def trace(
         self,
@@ -615,7 +616,7 @@ class TraceRecorder:
         runs' own entries (their seeds): their dropped samples are added."""
         out = {name: a[select] for name, a in self.cols.items()}
         dropped = self.dropped[select]
-        if not isinstance(select, slice) or select != slice(None):
+        if not isinstance(select, slice):  # a slice selects views (the batch's arrays stay one)
             out = {name: a.copy() for name, a in out.items()}
             dropped = dropped.copy()
         ids = {f"id_{name}": v[select] for name, v in (self.ident or {}).items()}
