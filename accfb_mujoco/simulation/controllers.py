@@ -47,23 +47,25 @@ class PidTracking(LoopController):
     """The PID of eq. (13) tracking ``reference`` (a callable of t giving a ReferenceSample) on one cart."""
 
     def __init__(self, pid: PidController, reference) -> None:
-        self.pid, self.reference, self._force = pid, reference, pid.force
+        self.pid, self.reference = pid, reference
 
     def plan(self, t: np.ndarray, n_runs: int) -> tuple[dict, list]:
         ref = self.reference(t)
-        self._n = n_runs
+        pid_force, full = self.pid.force, np.full
+
+        def force(ref_k, est):  # a closure: a single run's step has few calls to spare
+            u_ff, x_ref, xdot_ref, x_int_ref = ref_k
+            if est is None:
+                return u_ff if n_runs == 1 else full(n_runs, u_ff)
+            return pid_force(u_ff, x_ref, xdot_ref, x_int_ref, est[1], est[2], est[0])
+
+        self.force = force
         columns = {"x": ref.x[:, None], "xdot": ref.xdot[:, None], "xddot": ref.xddot, "x_int": ref.x_int}
         # the reference and its feed-forward as Python floats, read once per instant
         per_instant = zip(
             self.pid.feedforward(ref).tolist(), ref.x.tolist(), ref.xdot.tolist(), ref.x_int.tolist(), strict=True
         )
         return columns, list(per_instant)
-
-    def force(self, ref_k, est):
-        u_ff, x_ref, xdot_ref, x_int_ref = ref_k
-        if est is None:
-            return u_ff if self._n == 1 else np.full(self._n, u_ff)
-        return self._force(u_ff, x_ref, xdot_ref, x_int_ref, est[1], est[2], est[0])
 
 
 class FlatControl(LoopController):

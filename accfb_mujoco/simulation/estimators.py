@@ -64,10 +64,13 @@ class _Values(LoopEstimator):
     """The algebraic estimator of one cart, through ``update_values(t, y, v)`` on per-run values."""
 
     def __init__(self, estimator, mass: float) -> None:
-        self.estimator, self._update, self._mass = estimator, estimator.update_values, mass
+        self.estimator = estimator
+        update = estimator.update_values
 
-    def step(self, t: float, y, u) -> tuple | None:
-        return self._update(t, y, u / self._mass)
+        def step(t: float, y, u) -> tuple | None:  # a closure: a single run's step has few calls to spare
+            return update(t, y, u / mass)
+
+        self.step = step
 
 
 class _Normalised(LoopEstimator):

@@ -571,8 +571,10 @@ class TraceRecorder:
         if self._arrays is None:
             self._allocate(block.layout, {name: np.shape(r)[1:] for name, r in block.ref.items()})
         at = slice(block.k0, block.k0 + block.t.size)
+        data, layout = block.data, block.layout  # (B, columns, R)
         for name, a in self._arrays.items():
-            values = block[name].swapaxes(0, 1)  # (R, B, ...)
+            lo, hi, wide = layout[name]
+            values = data[:, lo:hi].transpose(2, 0, 1) if wide else data[:, lo].T  # (R, B, ...)
             a[:, at] = values == 1.0 if name == "dropped" else values
         self.valid[at] = block.valid
         for name, r in self.ref.items():
