@@ -30,7 +30,7 @@ from ..numerics.metrics import RMS_WINDOW, rms_window_note
 from ..numerics.noise import check_seeds
 from ..numerics.statistics import SIGNALS, rms_label
 from ..simulation import budget, messages
-from ..simulation.chain_loop import samples as chain_samples
+from ..simulation.loop import samples as chain_samples
 from ..simulation.montecarlo import blocks
 from ..simulation.plant import load_plant
 from ..simulation.scenario import control_steps
@@ -60,6 +60,7 @@ from .inputs import (
     check_runs,
     default,
     identification_fields,
+    noise_fields,
     refuse_unhonoured,
     whole,
 )
@@ -185,10 +186,12 @@ def _axes(args, chain: bool = False) -> tuple[list[grid_.Axis], list[str]]:
         if twice:
             lines.append(f"{option} lists {', '.join(twice)} more than once: each setting once")
         axes.append(grid_.Axis(field, tuple(dict.fromkeys(values)), option))
+    # the SNR's default axis, unless a standard deviation sets the noise (--noise-snr then None)
+    snr = [] if args.noise_snr is None else [grid_.Axis("noise_snr_db", SWEEP_SNR_DB)]
     if chain and not any(a.field != grid_.MODEL for a in axes) and not lines:
-        axes.append(grid_.Axis("noise_snr_db", SWEEP_SNR_DB))  # a chain runs one estimator
+        axes += snr  # a chain runs one estimator
     if not axes and not lines:
-        axes = [grid_.Axis("equations", SWEEP_EQUATIONS), grid_.Axis("noise_snr_db", SWEEP_SNR_DB)]
+        axes = [grid_.Axis("equations", SWEEP_EQUATIONS), *snr]
     for a in axes:
         if a.field == "seed":
             lines += [f"{a.where(s)}: {e}" for s in a.values if (e := _seed_problem(s, args.runs))]
@@ -204,8 +207,8 @@ def _seed_problem(seed: int, runs: int) -> str | None:
 
 
 # the shared options every setting reads into its Scenario: a slider run's (as accfb-sim and accfb-mc) and
-# --noise-snr; --equations, which takes several values here, is an axis
-SETTING = (*options.RUN, "--noise-snr")
+# --noise-snr, --noise-std; --equations, which takes several values here, is an axis
+SETTING = (*options.RUN, "--noise-snr", "--noise-std")
 
 
 def _base(args, axes, duration: float | None = None, chain: bool = False) -> dict:
@@ -313,6 +316,10 @@ def _plan(args, parser=None, argv=None):
     chain = _chain_models(args, grid_.read_grid(args.grid or [])[0])
     if chain is not None:  # the options a chain's Monte Carlo does not honour: one line, as accfb-mc
         refuse_unhonoured(argparse.Namespace(**(vars(args) | {"model": chain})), parser, CHAIN_SWEEP_OPTIONS)
+    # --noise-std replaces --noise-snr's default (not a typed --noise-snr: the settings refuse both)
+    std = args.noise_std is not None or any(a.field == "noise_std" for a in grid_.read_grid(args.grid or [])[0])
+    snr = noise_fields(args, parser, argv, std_given=std)["noise_snr_db"]
+    args = argparse.Namespace(**(vars(args) | {"noise_snr": snr}))
     axes, lines = _axes(args, chain is not None)
     base = _base(args, axes, _typed_duration(parser, argv) if chain else None, chain is not None)
     settings = refused = []

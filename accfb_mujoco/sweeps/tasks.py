@@ -34,8 +34,8 @@ from ..numerics.general_slider import GENERAL
 from ..numerics.metrics import in_rms_window
 from ..numerics.statistics import SIGNALS, RunRms, block_signals
 from ..simulation import messages
-from ..simulation.chain_loop import samples as chain_samples
 from ..simulation.loop import noise_sigma, run_batch
+from ..simulation.loop import samples as chain_samples
 from ..simulation.montecarlo import BLOCK_RUNS, run_monte_carlo  # a model of at most BLOCK_RUNS runs, as accfb-mc
 from ..simulation.plant import ModelError, Plant, load_plant
 from ..simulation.scenario import CHAIN_DURATION, Scenario, SettingError, control_steps
@@ -46,7 +46,7 @@ FIGURES = {f"{name} RMS ({unit})": name for name, (_, unit) in SIGNALS.items()} 
 STATISTICS = ("median", "p5", "p95", "mean")
 RMS_FIGURES = {f: name for f, name in FIGURES.items() if name is not None}  # the RMS figures, also per cart
 # the Scenario fields a chain's setting honours (as accfb-mc --model): any other is refused
-CHAIN_FIELDS = ("duration", "noise_snr_db", "accel_bias", "drop_rate", "seed")
+CHAIN_FIELDS = ("duration", "noise_snr_db", "noise_std", "accel_bias", "drop_rate", "seed")
 # CPU seconds per run and control instant of a batched run with the recommended estimator, measured by
 # scripts/bench.py (about 1.7 µs per slider-step): what sizes the blocks
 SECONDS_PER_RUN_SAMPLE = 1.7e-6
@@ -146,7 +146,7 @@ def _single(model: str | None) -> Plant:
 
 
 @functools.lru_cache(maxsize=256)
-def _sigma(scenario: Scenario, model: str | None) -> float:
+def _sigma(scenario: Scenario, model: str | None) -> np.ndarray:
     return noise_sigma(_single(model), scenario)
 
 
