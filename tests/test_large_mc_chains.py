@@ -158,3 +158,17 @@ def test_the_sliders_blocks_are_what_they_were():
                     mine = now[part][name][key]
                     assert (mine is None and value is None) or mine.tobytes() == value.tobytes(), (part, name, key)
         assert json.dumps(now["config"]) == json.dumps(was["config"])
+
+
+def test_accfb_mc_runs_a_chain_on_a_scheduler(dask_cluster, tmp_path, capsys):
+    from accfb_mujoco.cli.mc import mc_main
+
+    common = ["--model", "chain2", "--runs", "3", "--duration", "1.5", "--seed", "3"]
+    assert mc_main([*common, "--scheduler", dask_cluster.scheduler_address, "--out", str(tmp_path / "s.rrd")]) == 0
+    assert mc_main([*common, "--out", str(tmp_path / "one.rrd")]) == 0
+    split, one = recording.load(tmp_path / "s.rrd").series, recording.load(tmp_path / "one.rrd").series
+    bands = [p for p in one if p.startswith("mc/") and p.endswith("/mean")]
+    assert bands and all(p in split for p in bands)
+    for p in bands:
+        np.testing.assert_array_equal(split[p][1], one[p][1], err_msg=p)  # the same bits, wherever the blocks ran
+    assert "stable runs: 3 of 3" in capsys.readouterr().out

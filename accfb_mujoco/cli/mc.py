@@ -76,6 +76,9 @@ CHAIN_OPTIONS = (
     "drop_rate",
     "keep_runs",
     "memory_budget",
+    "scheduler",
+    "workers",
+    "connect_timeout",
 )
 
 
@@ -191,10 +194,8 @@ def mc_main(argv: list[str] | None = None) -> int:
     def body() -> str:
         split = args.scheduler != "none"
         plant = load_plant(args.model)  # compiled once for the command (plant.compiled_model)
-        if not plant.scalar:  # not one cart with one accelerometer: chains take the general path (no --scheduler)
-            if not split:
-                _check_split(args, split)
-            return run_chain_mc(args, parser, argv, plant)
+        if not plant.scalar:  # not one cart with one accelerometer: chains take the general path
+            return run_chain_mc(args, parser, argv, plant, split)
         _check_split(args, split)
         check_seed_range(args.seed, args.runs)
         sc = _scenario(args, **noise_fields(args, parser, argv), **identification_fields(args))
@@ -244,27 +245,43 @@ def mc_main(argv: list[str] | None = None) -> int:
     return run_command("accfb-mc", body)
 
 
-def run_chain_mc(args, parser, argv, plant: Plant) -> str:
-    """accfb-mc on a model that is not a single slider: a batched Monte Carlo of the chain, its recording;
-    returns the text."""
+def run_chain_mc(args, parser, argv, plant: Plant, split: bool = False) -> str:
+    """accfb-mc on a model that is not a single slider: a batched Monte Carlo of the chain (its blocks as
+    tasks of --scheduler's engine when ``split``), its recording; returns the text."""
     refuse_unhonoured(args, parser, CHAIN_OPTIONS)
+    _check_split(args, split)
     try:
         check_seeds(args.seed, args.runs)
     except ValueError as exc:
         raise UsageError(f"--seed: {exc}") from None
     sc = chain_scenario("accfb-mc", args, parser, argv, plant)
     n_samples = samples(plant, sc)
-    need = budget.chain_mc_bytes(
-        args.runs, n_samples, plant.system.n, plant.system.p, BLOCK_RUNS, chain_table_bytes(plant, sc), args.keep_runs
-    )
-    reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if args.keep_runs else "")
-    budget.check(need, args.memory_budget, f"{args.runs:,} runs of {n_samples:,} control instants", reduce)
+    n, p, tables = plant.system.n, plant.system.p, chain_table_bytes(plant, sc)
+    if split:
+        workers = args.workers or len(os.sched_getaffinity(0)) if args.scheduler == "local" else 0
+        budget.check_memory_split_chain_mc(args.runs, n_samples, n, p, tables, args.memory_budget, workers)
+    else:
+        need = budget.chain_mc_bytes(args.runs, n_samples, n, p, BLOCK_RUNS, tables, args.keep_runs)
+        reduce = "use fewer --runs or a shorter --duration" + (", or drop --keep-runs" if args.keep_runs else "")
+        budget.check(need, args.memory_budget, f"{args.runs:,} runs of {n_samples:,} control instants", reduce)
     build_chain_estimator(args, plant, sc)
     out = Path(args.out)
     check_writable(out)
     check_not_inputs({"--out": out}, {"--model": args.model})
     bar = ProgressBar(f"{args.runs} runs")
-    result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
+    if split:
+        from ..sweeps.engine import EngineError, open_engine
+        from ..sweeps.large_mc import run_split_monte_carlo
+
+        try:
+            with open_engine(args.scheduler, args.workers, connect_timeout=args.connect_timeout) as engine:
+                result, traces = run_split_monte_carlo(engine, sc, args.runs, args.model, progress=bar), None
+        except EngineError as exc:
+            raise UsageError(str(exc)) from None
+        finally:
+            bar.close()
+    else:
+        result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
     bar.close()
     unstable = result.config["unstable_runs"]
     if unstable:
