@@ -54,6 +54,7 @@ from .runs import all_finite, array, kept, values
 from .samples import check_force, check_time
 from .schedule import Schedule
 from .tables import AgeTables, StepMatrices
+from .uncertainty import EstimateStd, NoiseCovariance
 from .windows import COLUMNS, WindowBank, stored
 
 __all__ = ["ESTIMATE_FIELDS", "FADE_FRACTION", "AlgebraicEstimator", "Estimate", "EstimatorConfig", "per_run"]
@@ -78,6 +79,10 @@ class AlgebraicEstimator:
     tabled : bool
         Use the tables of a uniform grid while the samples are uniform (the fast path). False
         computes every step directly, as irregular timestamps do; the results agree to rounding.
+    noise_std : float or array of shape (n_runs,), optional
+        The accelerometer's white-noise standard deviation sigma in m/s^2. Given, the estimator
+        carries the exact standard deviation of every estimate (:mod:`.uncertainty`), read as
+        :attr:`std` after each :meth:`update`. None (the default): off, at no cost.
 
     Notes
     -----
@@ -109,13 +114,21 @@ class AlgebraicEstimator:
         n_runs: int = 1,
         *,
         tabled: bool = True,
+        noise_std=None,
     ):
         mass, damping, stiffness = _physical(plant, damping, stiffness)
-        self._setup(-damping / mass, -stiffness / mass, mass, config, n_runs, tabled)
+        self._setup(-damping / mass, -stiffness / mass, mass, config, n_runs, tabled, noise_std)
 
     @classmethod
     def normalised(
-        cls, a: float, b: float, config: EstimatorConfig | None = None, n_runs: int = 1, *, tabled: bool = True
+        cls,
+        a: float,
+        b: float,
+        config: EstimatorConfig | None = None,
+        n_runs: int = 1,
+        *,
+        tabled: bool = True,
+        noise_std=None,
     ) -> AlgebraicEstimator:
         """The estimator of x'' = a x' + b x + v from a = -c/m in 1/s and b = -k/m in 1/s^2 (nonzero).
 
@@ -123,7 +136,7 @@ class AlgebraicEstimator:
         loop's own form).
         """
         est = cls.__new__(cls)
-        est._setup(a, b, 1.0, config, n_runs, tabled)
+        est._setup(a, b, 1.0, config, n_runs, tabled, noise_std)
         return est
 
     @classmethod
@@ -133,7 +146,7 @@ class AlgebraicEstimator:
         """``AlgebraicEstimator(mass, damping, stiffness, config, n_runs)``."""
         return cls(mass, damping, stiffness, config, n_runs)
 
-    def _setup(self, a: float, b: float, mass: float, config, n_runs: int, tabled: bool) -> None:
+    def _setup(self, a: float, b: float, mass: float, config, n_runs: int, tabled: bool, noise_std=None) -> None:
         if not (np.isfinite(a) and np.isfinite(b)):
             raise ValueError(f"plant coefficients must be finite, got a={a}, b={b}")
         if b == 0:
@@ -174,6 +187,14 @@ class AlgebraicEstimator:
         self._anchor: tuple | None = None  # (t, estimate) the latest estimate before a blind spell
         self._t_prev: float | None = None
         self._z_prev = None
+        self._variance: NoiseCovariance | None = None  # the noise state's covariance, when asked for
+        self.std: EstimateStd | None = None  # the latest sample's standard deviations (None: off)
+        if noise_std is not None:
+            sigma = per_run(noise_std, n_runs)
+            if not np.all(np.isfinite(sigma) & (sigma >= 0)):
+                raise ValueError(f"noise_std must be a finite sigma >= 0 m/s^2, got {noise_std}")
+            self._sigma = sigma
+            self._variance = NoiseCovariance(W, n, (*self._unknowns, self._i_bias), n_runs)
 
     @property
     def dropped(self) -> np.ndarray:
@@ -225,8 +246,13 @@ class AlgebraicEstimator:
             check_time(t, t_prev)  # raises
         repair = self._repair
         z = y - v
+        var, dropped = self._variance, None
         if not self._finite(z):  # a dropped sample, or a bad force
+            if var is not None:
+                dropped = ~np.isfinite(array(z, self.n_runs))
             z = self._continuous_part(t, y, v)
+            if var is not None:
+                dropped = self._dropped_noise(t, dropped)
         series = self._series
         if series is not None:
             series = series.step()
@@ -236,6 +262,9 @@ class AlgebraicEstimator:
             self._bank.open(0, self._zero)
             repair.record(t, None, self._column(z), array(v, self.n_runs))
             self._t_prev, self._z_prev = t, z
+            if var is not None:
+                var.first()
+                self.std = var.std(None, self._G_of, self._sigma, self._i_bias is not None)
             return None
 
         h = t - t_prev
@@ -246,6 +275,9 @@ class AlgebraicEstimator:
         else:
             S = self._step_matrices(t, h, series)
         self._bank.step(z_prev, z, v, S, None if self._single else self._read())
+        if var is not None:
+            new, mask = dropped if dropped is not None else (None, None)
+            var.step(self._interval_matrices(series), self._schedule.active, new, mask)
 
         estimate = self._handover.estimate(self._schedule.supplied)  # _estimate(), a call less
         if estimate is None or repair.pending:  # what predictions may need (:mod:`.dropout`)
@@ -259,6 +291,11 @@ class AlgebraicEstimator:
             repair.clear()
         self._last = estimate
         due = self._schedule.due
+        if var is not None:
+            supplied = None if estimate is None else self._schedule.supplied
+            self.std = var.std(supplied, self._G_of, self._sigma, self._i_bias is not None)
+            if due:
+                var.start(due, supplied, self._G_of)
         if due:  # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
             self._handover.start(due, t, estimate, self._zero, self._open)
         self._t_prev, self._z_prev = t, z
@@ -276,6 +313,40 @@ class AlgebraicEstimator:
         h = None if self._t_prev is None else t - self._t_prev
         z = self._repair.fill(t, h, self._column(array(y, R) - array(v, R)), array(v, R), anchor)
         return values(z[:, 0])
+
+    def _dropped_noise(self, t: float, dropped: np.ndarray) -> tuple:
+        """The noise of a sample with dropped reads as a row of the noise state (:mod:`.uncertainty`),
+        as :meth:`_continuous_part` predicted it: (row, dropped runs).
+
+        From the latest estimate over the latest interval, or in a blind spell from the estimate
+        that began it over every interval since; before the first estimate the read samples were
+        fitted (not covered: those runs' standard deviations are NaN from then on).
+        """
+        var, repair = self._variance, self._repair
+        h = t - self._t_prev
+        Phi = repair.zoh(h)[0]
+        if self._last is not None:
+            if not var.opened_last:  # the state the latest estimate left (a restart left it already)
+                var.anchor_from(self._schedule.supplied, self._G_of)
+        elif self._anchor is not None:
+            t_a = self._anchor[0]
+            Phi_total = np.eye(len(Phi))
+            for t_i, h_i, *_ in repair._samples:
+                if t_i > t_a:
+                    Phi_total = repair.zoh(h_i)[0] @ Phi_total
+            Phi = Phi @ Phi_total
+        else:
+            var.lost |= dropped
+            return np.zeros(var.d), dropped
+        return var.predicted(Phi, repair.C), dropped
+
+    def _interval_matrices(self, series) -> np.ndarray:
+        """K of every slot for the interval just closed, (n_windows, 3, 2n), from where the step took it."""
+        if series is not None:
+            return self._series.K()
+        if self._tables is not None:
+            return self._tables.K[self._schedule.index]
+        return self._K
 
     def _column(self, z) -> np.ndarray:
         """Per-run values of z as the repair takes them, (n_runs, 1)."""

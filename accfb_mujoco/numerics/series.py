@@ -17,6 +17,7 @@ import numpy as np
 
 from .config import ESTIMATE_FIELDS
 from .schedule import Schedule
+from .uncertainty import FIELDS as STD_FIELDS
 from .windows import stored_empty
 
 FIELDS = ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0")
@@ -53,6 +54,10 @@ class SeriesMatrices:
         if self.k - self._base >= len(self._S):
             self._build(self.k)
         return self._S[self.k - self._base]
+
+    def K(self) -> np.ndarray:
+        """K of every slot for the current sample's interval, (n_windows, 3, 2n)."""
+        return self._K[self.k - self._base]
 
     def G(self, j: int) -> np.ndarray:
         """G of slot j at the current sample."""
@@ -211,7 +216,10 @@ def estimate_series(estimator, t, y, v) -> dict[str, np.ndarray]:
     dict
         ``valid`` (K,) bool; ``x_int``, ``x``, ``xdot``, ``x0``, ``xdot0``, ``window_x0``,
         ``window_xdot0`` and, for sets with a bias, ``bias``, each (R, K), NaN where no estimate
-        exists; ``window_start`` (K,).
+        exists; ``window_start`` (K,). With an estimator made with ``noise_std``, also their
+        standard deviations ``x_int_std``, ``x_std``, ``xdot_std``, ``x0_std``, ``xdot0_std`` (and
+        ``bias_std``) and the covariance ``cov_x_xdot``, each (R, K), NaN where no estimate exists
+        (:mod:`.uncertainty`).
     """
     if estimator._t_prev is not None:
         raise ValueError("estimate_series needs a fresh estimator")
@@ -226,6 +234,10 @@ def estimate_series(estimator, t, y, v) -> dict[str, np.ndarray]:
     out = {name: np.full((R, n_samples), np.nan) for name in names}
     out["window_start"] = np.full(n_samples, np.nan)
     out["valid"] = np.zeros(n_samples, dtype=bool)
+    stds = ()
+    if estimator._variance is not None:
+        stds = tuple(f"{name}_std" for name in STD_FIELDS if name != "bias" or "bias" in names) + ("cov_x_xdot",)
+        out.update({name: np.full((R, n_samples), np.nan) for name in stds})
     h = np.diff(t)
     uniform = h.size == 0 or bool(np.all(np.abs(h - h[0]) <= 1e-9 * h[0]))
     if not uniform:
@@ -242,6 +254,10 @@ def estimate_series(estimator, t, y, v) -> dict[str, np.ndarray]:
             e = estimator.update_values(times[k], yT[k], vT[k])
             if e is None:
                 continue
+            if stds:
+                s = estimator.std
+                for name in stds:
+                    out[name][:, k] = getattr(s, name.removesuffix("_std"))
             out["valid"][k] = True
             out["window_start"][k] = e[7]
             for column, i in where:

@@ -1,0 +1,260 @@
+r"""The variance that travels with the estimate: the exact standard deviation of every estimate.
+
+Every estimate of the algebraic estimator is linear in the samples (m, c, k known, the forces
+given). Its noise part is therefore a linear function of the samples' noise, and for white noise
+of standard deviation sigma its covariance is exact. It is carried here as the covariance of a
+small *noise state* X, the noise part of everything the estimator keeps between samples
+(docs/equations.md, "The variance of every estimate", eqs. (V1)-(V7)):
+
+* each window's moments of y, Y_j (the moments of the force carry no noise);
+* the latest sample's noise e_k (it enters the next interval's quadrature, as z0);
+* each window's offset of the integral of x (carried into it at its start);
+* x(0) and xdot(0) of the run once frozen, and the state an estimate left for dropped samples.
+
+A step adds the new interval to every window, m' = m + K^T [z0, z1, v] (:mod:`.tables`), so
+
+.. math::
+    X' = (I + k_0 e_p^T + k_1 e_q^T) X, \qquad \mathrm{Cov}\, X' = A\,\mathrm{Cov}\, X\,A^T
+    \quad \text{(V2)}
+
+with e_p the previous sample's noise and e_q the new one (fresh: unit variance, independent; a
+dropped sample: the model's prediction from an earlier estimate, a row of X). Each window's
+solution gamma_j = G_m Y_j + G_z e_k is a row L_j of X (V3); the estimate is one window's, or the
+cross-fade w L_old + (1 - w) L_new (V4), and its covariance L Cov X L^T (V5). Restarts, the
+staggered starts, the x(0) freeze and the dropout anchor assign new rows of X from old ones (V6).
+
+Everything is in units of sigma = 1: the standard deviations scale with each run's sigma. The
+covariance is the same for every run of a batch while they drop the same samples (one matrix);
+once they differ, each run has its own.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+FIELDS = ("x_int", "x", "xdot", "x0", "xdot0", "bias")
+
+
+@dataclass(frozen=True)
+class EstimateStd:
+    """The standard deviation of each estimate at one sample, per run, shape (n_runs,).
+
+    NaN where no estimate exists (before eps, a single window's blind spell after a restart, x(0)
+    from a window that does not know it), and for runs whose dropped samples were reconstructed
+    before their first estimate (not covered).
+
+    Attributes
+    ----------
+    x_int : std of the integral of x, m*s.
+    x : std of the position, m.
+    xdot : std of the velocity, m/s.
+    x0, xdot0 : std of the run's initial state x(0) in m and xdot(0) in m/s.
+    bias : std of the accelerometer bias in m/s^2, for sets that estimate it; otherwise None.
+    cov_x_xdot : covariance of (x, xdot) in m^2/s.
+    """
+
+    x_int: np.ndarray
+    x: np.ndarray
+    xdot: np.ndarray
+    x0: np.ndarray
+    xdot0: np.ndarray
+    bias: np.ndarray | None
+    cov_x_xdot: np.ndarray
+
+
+class NoiseCovariance:
+    """The covariance of the noise state of ``n_windows`` windows of ``n`` moments each (unit sigma).
+
+    Parameters
+    ----------
+    n_windows, n : int
+        Windows, and moments of y per window.
+    unknowns : sequence of int
+        gamma's rows of x_int, x, xdot, x0, xdot0 and the bias (None without one).
+    n_runs : int
+        Runs of the estimator (the covariance is shared while they drop the same samples).
+    """
+
+    def __init__(self, n_windows: int, n: int, unknowns, n_runs: int) -> None:
+        W = n_windows
+        self.W, self.n, self.n_runs = W, n, n_runs
+        self.rows = tuple(unknowns)  # gamma's rows, in the order of FIELDS (bias None without one)
+        self.d = d = W * n + W + 7
+        self.offset = [W * n + j for j in range(W)]  # the integral of x carried into each window
+        self._p, self._q = W * n + W, W * n + W + 1  # the latest sample's noise, and room for the next
+        self.frozen = (W * n + W + 2, W * n + W + 3)  # x(0), xdot(0) of the run once frozen
+        self.anchor = (W * n + W + 4, W * n + W + 5, W * n + W + 6)  # x, xdot, bias an estimate left
+        self.is_frozen = False
+        self.opened_last = False  # windows (re)started after the latest sample (its anchor is kept)
+        self.P = np.zeros((1, d, d))
+        self.lost = np.zeros(n_runs, dtype=bool)  # runs not covered (dropped before their first estimate)
+
+    def Y(self, j: int) -> slice:
+        return slice(j * self.n, (j + 1) * self.n)
+
+    # -- the noise state's moves ------------------------------------------------------------------
+    def first(self) -> None:
+        """The run's first sample: its noise, unit variance."""
+        self._fresh(self._p)
+
+    def step(self, K: np.ndarray, slots, new=None, dropped=None) -> None:
+        """Close one interval in every started slot (V2).
+
+        K: (n_windows, 3, 2n) the interval matrices; ``slots`` the started ones. ``new``: the new
+        sample's noise as a row of X (B, d) for dropped samples, used where ``dropped`` (n_runs,)
+        is True; fresh unit noise elsewhere.
+        """
+        q = self._q
+        if dropped is None or not dropped.any():
+            self._fresh(q)
+        else:
+            if not dropped.all():
+                self._per_run()
+            self._assign(q, new, where=dropped if not dropped.all() else None)
+        n, p = self.n, self._p
+        B = np.zeros((self.d, 2))
+        for j in slots:
+            B[self.Y(j), 0] = K[j, 0, :n]
+            B[self.Y(j), 1] = K[j, 1, :n]
+        P = self.P
+        PE = P[:, :, [p, q]]  # (B, d, 2)
+        EPE = PE[:, [p, q], :]  # (B, 2, 2)
+        BPE = B @ np.swapaxes(PE, 1, 2)  # (B, d, d)
+        self.P = P + BPE + np.swapaxes(BPE, 1, 2) + B @ EPE @ B.T
+        self._p, self._q = q, p
+        self.opened_last = False
+
+    def window(self, j: int, G: np.ndarray) -> np.ndarray:
+        """Slot j's solution as rows of X (V3): (n_unknowns, d), with the offset on x_int's row."""
+        n = self.n
+        L = np.zeros((G.shape[0], self.d))
+        L[:, self.Y(j)] = G[:, :n]
+        L[:, self._p] = G[:, 2 * n]
+        L[self.rows[0], self.offset[j]] = 1.0
+        return L
+
+    def estimate(self, supplied, G_of) -> np.ndarray:
+        """The estimate's rows of X in the order of FIELDS (V4): (6, d), NaN rows where none exists."""
+        old, new, w = supplied
+        Lo = self.window(old, G_of(old))
+        L = np.full((6, self.d), np.nan)
+        mixed = [0, 1, 2] + ([5] if self.rows[5] is not None else [])
+        rows = [self.rows[i] for i in mixed]
+        if w == 1.0:
+            L[mixed] = Lo[rows]
+        else:
+            L[mixed] = w * Lo[rows] + (1.0 - w) * self.window(new, G_of(new))[rows]
+        if self.is_frozen:
+            L[3:5] = 0.0
+            L[3, self.frozen[0]] = L[4, self.frozen[1]] = 1.0
+        elif old == 0:
+            L[3:5] = Lo[list(self.rows[3:5])]
+        return L
+
+    def start(self, due, supplied, G_of) -> None:
+        """Windows (re)started after this sample (V6): the offsets, the x(0) freeze, the anchor."""
+        L = None if supplied is None else self.estimate(supplied, G_of)
+        if L is not None:  # the state this estimate leaves for dropped samples in a blind spell
+            self._anchor_from(L)
+        assigned = []
+        for j, restart in due:
+            if restart:
+                Lj = self.window(j, G_of(j))
+                if j == 0 and not self.is_frozen:
+                    assigned += [(self.frozen[0], Lj[self.rows[3]]), (self.frozen[1], Lj[self.rows[4]])]
+                assigned.append((self.offset[j], Lj[self.rows[0]]))
+            else:
+                assigned.append((self.offset[j], None if L is None else L[0]))
+        self._assign_many([c for c, _ in assigned], [np.zeros(self.d) if ell is None else ell for _, ell in assigned])
+        if any(restart for j, restart in due if j == 0):
+            self.is_frozen = True
+        for j, _ in due:
+            self._zero(range(j * self.n, (j + 1) * self.n))
+        self.opened_last = L is not None
+
+    def anchor_from(self, supplied, G_of) -> None:
+        """The latest estimate's state as the anchor of a dropped sample."""
+        self._anchor_from(self.estimate(supplied, G_of))
+
+    def predicted(self, Phi: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """A dropped sample's noise as a row of X: C Phi times the anchor's state (B rows)."""
+        ell = np.zeros(self.d)
+        row = (C @ Phi).reshape(-1)
+        ell[list(self.anchor[: row.size])] = row
+        return ell
+
+    # -- the covariance of the estimate -------------------------------------------------------------
+    def covariance(self, L: np.ndarray) -> np.ndarray:
+        """L Cov X L^T (V5), (B, rows, rows); NaN rows of L give NaN."""
+        Lz = np.nan_to_num(L)
+        C = Lz @ self.P @ Lz.T
+        bad = np.isnan(L).any(axis=1)
+        C[:, bad, :] = np.nan
+        C[:, :, bad] = np.nan
+        return C
+
+    def std(self, supplied, G_of, sigma: np.ndarray, has_bias: bool) -> EstimateStd:
+        """The standard deviations (V5) for ``sigma`` (n_runs,) in m/s^2 (None supplied: all NaN)."""
+        R = self.n_runs
+        if supplied is None:
+            nan = np.full(R, np.nan)
+            return EstimateStd(nan, nan, nan, nan, nan, nan if has_bias else None, nan)
+        C = self.covariance(self.estimate(supplied, G_of))
+        var = np.einsum("bii->bi", C)  # (B, 6)
+        s = np.sqrt(np.maximum(var, 0.0)) * sigma[:, None]
+        cov = C[:, 1, 2] * sigma * sigma
+        s[self.lost] = np.nan
+        cov = np.where(self.lost, np.nan, cov)
+        return EstimateStd(*s.T[:5], bias=s[:, 5] if has_bias else None, cov_x_xdot=cov)
+
+    # -- the algebra of (V6) --------------------------------------------------------------------------
+    def _anchor_from(self, L: np.ndarray) -> None:
+        m = 3 if self.rows[5] is not None else 2
+        self._assign_many(self.anchor[:m], L[[1, 2, 5][:m]])
+
+    def _assign_many(self, cs, ells) -> None:
+        """Components cs := ells X, all from the old X (ells (m, d), NaN-free)."""
+        cs, L = list(cs), np.asarray(ells)
+        R = L @ self.P  # (B, m, d): their covariance with the old components
+        cross = R @ L.T  # (B, m, m): with each other
+        self.P[:, cs, :] = R
+        self.P[:, :, cs] = np.swapaxes(R, 1, 2)
+        for a, c in enumerate(cs):
+            self.P[:, c, cs] = cross[:, a]
+
+    def _per_run(self) -> None:
+        if self.P.shape[0] == 1 and self.n_runs > 1:
+            self.P = np.repeat(self.P, self.n_runs, axis=0)
+
+    def _fresh(self, c: int) -> None:
+        """Component c := new noise, unit variance, independent of the rest."""
+        self._zero([c])
+        self.P[:, c, c] = 1.0
+
+    def _zero(self, cs) -> None:
+        cs = list(cs)
+        self.P[:, cs, :] = 0.0
+        self.P[:, :, cs] = 0.0
+
+    def _assign(self, c: int, ell: np.ndarray, where=None) -> None:
+        """Component c := ell X (ell (d,) or (B, d)), in the runs ``where`` (all: None)."""
+        ell = np.broadcast_to(ell, (self.P.shape[0], self.d))
+        r = np.einsum("bd,bde->be", ell, self.P)
+        dd = np.einsum("be,be->b", r, ell)
+        if where is None:
+            self._set(c, r, dd)
+            return
+        old = self.P.copy()
+        self._set(c, r, dd)
+        keep = ~where
+        self.P[keep] = old[keep]
+        self.P[keep, c, :] = 0.0
+        self.P[keep, :, c] = 0.0
+        self.P[keep, c, c] = 1.0
+
+    def _set(self, c: int, r: np.ndarray, dd: np.ndarray) -> None:
+        self.P[:, c, :] = r
+        self.P[:, :, c] = r
+        self.P[:, c, c] = dd

@@ -1,0 +1,161 @@
+"""The standard deviation that travels with the estimate (numerics/uncertainty.py), exact.
+
+The oracle: every estimate is linear in the samples, so feeding unit impulses as the runs of one
+batch (noise-free otherwise, zero force) gives each sample's weight in each estimate, and the exact
+standard deviation sigma * sqrt(sum of squared weights) by brute force. The tracker must match it to
+rounding at every instant, NaN exactly where no estimate exists, for every equation set, both
+quadratures, 1 to 3 windows (cross-fade, restarts, x(0) freeze, int x carried across restarts),
+dropped samples (predicted from an estimate, in a blind spell too) and irregular timestamps.
+"""
+
+import numpy as np
+import pytest
+
+from accfb_mujoco.numerics.equations import EQUATION_SETS
+from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
+from accfb_mujoco.numerics.quadrature import QUADRATURES
+from accfb_mujoco.numerics.series import estimate_series
+from accfb_mujoco.simulation.plant import load_plant
+
+A, B = -0.3, -20.0  # 1/s, 1/s^2: a plant other than the shipped one
+H = 0.01  # s
+T = np.arange(0.0, 1.6, H)  # past two restarts at t_max = 0.6 s
+NAMES = ("x_int", "x", "xdot", "x0", "xdot0")
+RTOL = 1e-10  # measured worst 3.3e-11 (integral set, one window, drops), most cases below 1e-12
+DROPS = [20, 21, 60, 61, 62, 100, 121, 122]  # after eps, at and after restarts (blind spells with one window)
+
+
+def irregular_times(n=160, seed=3):
+    rng = np.random.default_rng(seed)
+    return np.cumsum(np.concatenate([[0.0], rng.uniform(0.6 * H, 1.4 * H, n - 1)]))
+
+
+def impulse_weights(cfg, t, drop=(), a=A, b=B):
+    """Each sample's weight in each estimate, (K, fields, samples), NaN rows where none exists."""
+    K = t.size
+    y = np.zeros((K + 1, K))
+    y[np.arange(1, K + 1), np.arange(K)] = 1.0
+    y[:, list(drop)] = np.nan
+    est = AlgebraicEstimator.normalised(a, b, cfg, n_runs=K + 1)
+    out = np.full((K, 6, K), np.nan)
+    for k in range(K):
+        e = est.update(t[k], y[:, k], 0.0)
+        if e is None:
+            continue
+        fields = [getattr(e, name) for name in NAMES] + ([e.bias] if e.bias is not None else [])
+        for i, f in enumerate(fields):
+            out[k, i] = f[1:] - f[0]
+    return out
+
+
+def tracked(cfg, t, drop=(), sigma=1.0, a=A, b=B):
+    """The tracker's std of each field (K, 6) and cov(x, xdot) (K,), one run fed zeros (NaN dropped)."""
+    est = AlgebraicEstimator.normalised(a, b, cfg, noise_std=sigma)
+    std, cov = np.full((t.size, 6), np.nan), np.full(t.size, np.nan)
+    for k in range(t.size):
+        est.update(t[k], np.nan if k in drop else 0.0, 0.0)
+        s = est.std
+        std[k] = [getattr(s, name)[0] for name in NAMES] + [np.nan if s.bias is None else s.bias[0]]
+        cov[k] = s.cov_x_xdot[0]
+    return std, cov
+
+
+def assert_exact(cfg, t, drop=(), sigma=1.0):
+    W = impulse_weights(cfg, t, drop)
+    want = sigma * np.sqrt(np.sum(W * W, axis=2))
+    want_cov = sigma**2 * np.sum(W[:, 1] * W[:, 2], axis=1)
+    got, cov = tracked(cfg, t, drop, sigma)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))  # NaN exactly where no estimate exists
+    assert np.isfinite(got[:, 1]).sum() > 0.8 * t.size
+    np.testing.assert_allclose(got, want, rtol=RTOL, atol=0)
+    np.testing.assert_allclose(cov, want_cov, rtol=RTOL, atol=1e-300)
+
+
+@pytest.mark.parametrize("windows", [1, 2, 3])
+@pytest.mark.parametrize("quad", QUADRATURES)
+@pytest.mark.parametrize("name", list(EQUATION_SETS))
+def test_std_equals_the_impulse_oracle(name, quad, windows):
+    cfg = EstimatorConfig(eps=0.05, t_max=0.6, equations=EQUATION_SETS[name], quadrature=quad, windows=windows)
+    assert_exact(cfg, T, sigma=0.7)
+
+
+@pytest.mark.parametrize("windows", [1, 2])
+@pytest.mark.parametrize("name", list(EQUATION_SETS))
+def test_std_with_dropped_samples_and_irregular_times(name, windows):
+    cfg = EstimatorConfig(eps=0.05, t_max=0.6, equations=EQUATION_SETS[name], windows=windows)
+    assert_exact(cfg, T, drop=DROPS)
+    assert_exact(cfg, irregular_times())
+    assert_exact(cfg, irregular_times(), drop=DROPS)
+
+
+def test_std_of_the_recommended_preset_on_the_shipped_slider():
+    plant = load_plant().params
+    t = np.arange(0.0, 2.6, 5e-3)  # past the first window's restart at t_max = 2 s (x(0) frozen)
+    W = impulse_weights(EstimatorConfig.recommended(), t, a=plant.a, b=plant.b)
+    want = np.sqrt(np.sum(W * W, axis=2))
+    est = AlgebraicEstimator.normalised(plant.a, plant.b, EstimatorConfig.recommended(), noise_std=1.0)
+    got = np.full_like(want, np.nan)
+    for k in range(t.size):
+        est.update(t[k], 0.0, 0.0)
+        got[k, :5] = [getattr(est.std, name)[0] for name in NAMES]
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got, want, rtol=RTOL)
+
+
+def test_a_batch_dropping_different_samples_has_each_runs_std():
+    """Runs that drop different samples part ways: each keeps its own covariance, as if alone."""
+    cfg = EstimatorConfig(eps=0.05, t_max=0.6, windows=1)
+    y = np.zeros((3, T.size))
+    y[1, [30, 61, 62]] = np.nan
+    y[2, [90]] = np.nan
+    sigma = np.array([0.5, 1.0, 2.0])
+    batch = AlgebraicEstimator.normalised(A, B, cfg, n_runs=3, noise_std=sigma)
+    alone = [AlgebraicEstimator.normalised(A, B, cfg, noise_std=s) for s in sigma]
+    for k in range(T.size):
+        batch.update(T[k], y[:, k], 0.0)
+        for r, est in enumerate(alone):
+            est.update(T[k], y[r, k], 0.0)
+            for name in NAMES:
+                np.testing.assert_allclose(getattr(batch.std, name)[r], getattr(est.std, name)[0], rtol=1e-12)
+
+
+def test_series_gives_the_streams_std_on_an_irregular_grid():
+    cfg = EstimatorConfig(eps=0.05, t_max=0.6, windows=2)
+    t = irregular_times()
+    out = estimate_series(AlgebraicEstimator.normalised(A, B, cfg, noise_std=0.3), t, np.zeros(t.size), 0.0)
+    got, cov = tracked(cfg, t, sigma=0.3)
+    for i, name in enumerate(NAMES):
+        np.testing.assert_allclose(out[f"{name}_std"][0], got[:, i], rtol=1e-12)
+    np.testing.assert_allclose(out["cov_x_xdot"][0], cov, rtol=1e-12)
+    assert "bias_std" not in out
+
+
+def test_dropped_before_the_first_estimate_is_not_covered_and_says_nan():
+    cfg = EstimatorConfig(eps=0.05, t_max=0.6, windows=2)
+    got, _ = tracked(cfg, T, drop=[2])
+    assert np.isnan(got).all()
+
+
+def test_off_by_default_and_bit_identical_when_on():
+    cfg = EstimatorConfig.paper(t_max=0.6)
+    rng = np.random.default_rng(1)
+    y = rng.normal(size=(2, T.size))
+    y[1, 40] = np.nan
+    plain = AlgebraicEstimator.normalised(A, B, cfg, n_runs=2)
+    assert plain.std is None
+    with_std = AlgebraicEstimator.normalised(A, B, cfg, n_runs=2, noise_std=0.1)
+    for k in range(T.size):
+        e0, e1 = plain.update(T[k], y[:, k], 0.0), with_std.update(T[k], y[:, k], 0.0)
+        assert (e0 is None) == (e1 is None)
+        if e0 is not None:
+            for name in NAMES:
+                assert np.array_equal(getattr(e0, name), getattr(e1, name), equal_nan=True)
+
+
+def test_noise_free_sigma_gives_zero_std_and_a_bad_sigma_is_refused():
+    est = AlgebraicEstimator.normalised(A, B, EstimatorConfig(), noise_std=0.0)
+    for k in range(20):
+        est.update(k * H, 0.0, 0.0)
+    assert est.std.x[0] == 0.0 and est.std.xdot[0] == 0.0
+    with pytest.raises(ValueError, match="noise_std"):
+        AlgebraicEstimator.normalised(A, B, EstimatorConfig(), noise_std=-1.0)
