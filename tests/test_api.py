@@ -118,7 +118,15 @@ def test_irregular_zoh_data_with_a_bias_are_estimated_exactly():
     errors = _errors(result, truth, 0.1, -0.4)
     errors["bias"] = np.abs(result.bias - bias)[result.valid].max()
     assert max(errors.values()) <= EXACT, errors
-    assert list(result.columns()) == ["t", "x_int", "x", "xdot", "x0", "xdot0", "bias"]
+    assert list(result.columns()) == ["t", "x_int", "x", "xdot", "x0", "xdot0", "bias"] + [
+        "x_int_std",
+        "x_std",
+        "xdot_std",
+        "x0_std",
+        "xdot0_std",
+        "bias_std",
+        "cov_x_xdot",
+    ]
 
 
 def test_pairing_each_sample_with_its_own_rows_force_costs_accuracy():

@@ -46,7 +46,8 @@ def test_example_log_is_estimated_to_rounding(tmp_path, capsys):
     assert f"wrote {out_csv}" in printed and f"wrote {out_rrd}" in printed and "| x |" in printed
 
     header, rows = read_csv(out_csv)
-    assert header == ["t", "x_int", "x", "xdot", "x0", "xdot0"]
+    stds = ["x_int_std", "x_std", "xdot_std", "x0_std", "xdot0_std", "cov_x_xdot"]
+    assert header == ["t", "x_int", "x", "xdot", "x0", "xdot0", *stds]
     log = read_log(EXAMPLE)
     expected = estimate(
         log.t, log.acceleration, log.force, mass=PARAMS.mass, damping=PARAMS.damping, stiffness=PARAMS.stiffness
@@ -55,7 +56,7 @@ def test_example_log_is_estimated_to_rounding(tmp_path, capsys):
     for k, row in enumerate(rows):
         assert float(row[0]) == log.t[k]
         if log.t[k] < eps - 1e-9:
-            assert row[1:] == [""] * 5  # empty before eps
+            assert row[1:] == [""] * 11  # empty before eps
         else:
             assert [float(v) for v in row[1:]] == [expected[n][k] for n in header[1:]]  # round trip, exactly
 
@@ -106,7 +107,8 @@ def test_irregular_log_without_truth_records_only_what_it_allows(tmp_path):
     args = [str(log), "--mass", str(m), "--damping", str(c), "--stiffness", str(k), "--equations", "integral-bias"]
     assert main([*args, "--t-max", "0.3", "--out-csv", str(out_csv), "--out", str(out_rrd)]) == 0
     header, rows = read_csv(out_csv)
-    assert header[-1] == "bias" and [float(r[0]) for r in rows] == t.tolist()
+    assert header[6] == "bias" and header[-2:] == ["bias_std", "cov_x_xdot"]
+    assert [float(r[0]) for r in rows] == t.tolist()
     rec = recording.load(out_rrd)
     assert not any(p.endswith(("/true", "/error")) for p in rec.series)
     assert "estimator/bias_estimate" in rec.series and "panels/04_position/estimate" in rec.series
@@ -310,3 +312,28 @@ def test_a_nearly_unobservable_plant_is_warned_of_as_in_accfb_sim(tmp_path, caps
     assert "nearly unobservable from acceleration" in err
     assert main([str(log), *PLANT, "--out-csv", str(tmp_path / "p.csv")]) == 0
     assert capsys.readouterr().err == ""  # the shipped plant: no warning
+
+
+def test_noise_std_option_sets_the_sigma_of_the_std_columns(tmp_path, capsys):
+    out_csv, given_csv = tmp_path / "est.csv", tmp_path / "given.csv"
+    base = [str(EXAMPLE), "--model", str(default_model_path())]
+    assert main([*base, "--out-csv", str(out_csv)]) == 0
+    assert "estimated from the log" in capsys.readouterr().out
+    assert main([*base, "--out-csv", str(given_csv), "--noise-std", "0.02"]) == 0
+    assert "given accelerometer noise sigma = 0.02 m/s^2" in capsys.readouterr().out
+    header, rows = read_csv(given_csv)
+    log = read_log(EXAMPLE)
+    expected = estimate(
+        log.t,
+        log.acceleration,
+        log.force,
+        mass=PARAMS.mass,
+        damping=PARAMS.damping,
+        stiffness=PARAMS.stiffness,
+        noise_std=0.02,
+    )
+    i = header.index("x_std")
+    got = np.array([float(r[i]) if r[i] else np.nan for r in rows])
+    np.testing.assert_array_equal(got, expected.x_std)
+    code, _, err = call(main, [*base, "--out-csv", str(given_csv), "--noise-std", "-1"], capsys)
+    assert code == 2 and len(err) == 1 and "--noise-std" in err[0]

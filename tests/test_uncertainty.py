@@ -159,3 +159,91 @@ def test_noise_free_sigma_gives_zero_std_and_a_bad_sigma_is_refused():
     assert est.std.x[0] == 0.0 and est.std.xdot[0] == 0.0
     with pytest.raises(ValueError, match="noise_std"):
         AlgebraicEstimator.normalised(A, B, EstimatorConfig(), noise_std=-1.0)
+
+
+# -- estimate(): the standard deviations and the sigma they use -----------------------------------------
+
+
+def forced_slider_log(sigma, runs, seed, m=1.0, c=2.0, k=4.0, h=1e-3, duration=2.0):
+    """Exact ZOH samples of m x'' + c x' + k x = u under a stepped and sinusoidal force, plus white noise."""
+    from accfb_mujoco import from_mechanical
+
+    s = from_mechanical([[m]], [[c]], [[k]], [1.0], [[1.0]])
+    t = np.arange(int(round(duration / h)) + 1) * h
+    u = np.where((t > 0.3) & (t < 1.2), 1.0, 0.0) + 0.5 * np.sin(3.0 * t)
+    Phi, Gamma = s.zoh(h)
+    x, X, acc = np.array([0.1, -0.4]), np.zeros((t.size, 2)), np.empty(t.size)
+    for i in range(t.size):
+        X[i] = x
+        acc[i] = s.C[0] @ x + s.Dy[0] * (u[i - 1] if i else 0.0)
+        x = Phi @ x + Gamma * u[i]
+    y = acc + sigma * np.random.default_rng(seed).standard_normal((runs, t.size))
+    return t, y, np.broadcast_to(u, (runs, t.size)), X
+
+
+def test_estimate_carries_the_streams_std_for_a_given_sigma():
+    from accfb_mujoco import estimate
+
+    t, y, u, _ = forced_slider_log(0.05, 2, seed=4)
+    cfg = EstimatorConfig.recommended(equations=EQUATION_SETS["integral-bias"])
+    result = estimate(t, y, u, mass=1.0, damping=2.0, stiffness=4.0, config=cfg, noise_std=[0.05, 0.1])
+    est = AlgebraicEstimator(1.0, 2.0, 4.0, cfg, noise_std=1.0)
+    for k in range(t.size):
+        est.update(t[k], y[0, k], u[0, k - 1] if k else 0.0)
+        for name in NAMES + ("bias",):
+            want = getattr(est.std, name)[0]
+            np.testing.assert_allclose(getattr(result, f"{name}_std")[:, k], [0.05 * want, 0.1 * want], rtol=1e-12)
+    np.testing.assert_array_equal(result.noise_std, [0.05, 0.1])
+    assert np.isnan(result.x_std[:, t < 0.049]).all() and np.isfinite(result.x_std[:, t > 0.051]).all()
+
+
+def test_estimate_estimates_sigma_with_the_identifiers_estimator():
+    """sigma-hat over 200 seeds at sigma = 0.05 m/s^2, 2001 samples: mean within 1 %, spread about
+    1/sqrt(2 * 400 differences) = 3.5 % (measured 1.0034 and 3.5 % at 300 seeds)."""
+    from accfb_mujoco import Identifier, estimate
+
+    sigma, runs = 0.05, 200
+    t, y, u, _ = forced_slider_log(sigma, runs, seed=5)
+    result = estimate(t, y, u, mass=1.0, damping=2.0, stiffness=4.0)
+    ident = Identifier(n_runs=runs)
+    for k in range(t.size):
+        ident.update(t[k], y[:, k], u[:, k - 1] if k else 0.0, solve=False)
+    np.testing.assert_array_equal(result.noise_std, np.sqrt(ident.noise_variance()))  # one implementation
+    ratio = result.noise_std / sigma
+    assert abs(ratio.mean() - 1) < 0.01 and 0.025 < ratio.std() < 0.045, (ratio.mean(), ratio.std())
+    given = estimate(t, y, u, mass=1.0, damping=2.0, stiffness=4.0, noise_std=result.noise_std)
+    np.testing.assert_array_equal(given.x_std, result.x_std)
+
+
+def test_noise_free_data_gives_std_near_zero_not_nan_and_short_logs_nan():
+    from accfb_mujoco import estimate
+
+    t, y, u, _ = forced_slider_log(0.0, 1, seed=0, duration=1.0)
+    result = estimate(t, y[0], u[0], mass=1.0, damping=2.0, stiffness=4.0)
+    assert 0 <= result.noise_std < 1e-9
+    assert np.isfinite(result.x_std[t > 0.051]).all() and np.nanmax(result.x_std) < 1e-9
+    short = estimate(t[:30], y[0, :30], u[0, :30], mass=1.0, damping=2.0, stiffness=4.0)
+    assert np.isnan(short.noise_std) and np.isnan(short.x_std).all()
+    with pytest.raises(ValueError, match="noise_std"):
+        estimate(t, y[0], u[0], mass=1.0, damping=2.0, stiffness=4.0, noise_std=-0.1)
+
+
+@pytest.mark.parametrize("drop", [(), (70,)])
+def test_the_shared_table_gives_the_carried_covariances_bits(drop):
+    """On a uniform grid the standard deviations come from a per-process table (a lookup per sample);
+    they are the bits the covariance carried sample by sample gives, also after a drop leaves the table."""
+    cfg = EstimatorConfig(eps=0.05, t_max=0.6, windows=2, equations=EQUATION_SETS["integral-bias"])
+    sigma = np.array([0.3, 0.7])
+    tabled = AlgebraicEstimator.normalised(A, B, cfg, n_runs=2, noise_std=sigma)
+    carried = AlgebraicEstimator.normalised(A, B, cfg, n_runs=2, noise_std=sigma)
+    carried._std_tabled = False
+    for k in range(T.size):
+        y = np.nan if k in drop else 0.0
+        tabled.update(T[k], y, 0.0)
+        carried.update(T[k], y, 0.0)
+        assert (tabled._std_table is not None) == (k > 0 and (not drop or k < drop[0]))
+        for name in (*NAMES, "bias", "cov_x_xdot"):
+            assert np.array_equal(getattr(tabled.std, name), getattr(carried.std, name), equal_nan=True), (k, name)
+    y = np.where(np.isin(np.arange(T.size), drop), np.nan, 0.0)
+    out = estimate_series(AlgebraicEstimator.normalised(A, B, cfg, n_runs=2, noise_std=sigma), T, y, 0.0)
+    assert np.array_equal(out["x_std"][:, -1], tabled.std.x) and np.array_equal(out["x_std"][:, -1], carried.std.x)

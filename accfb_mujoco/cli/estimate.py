@@ -50,7 +50,10 @@ and that of row 0 under zero force. Time must increase; irregular steps are allo
 nan acceleration cell is a dropped sample.
 
 output: --out-csv writes the columns t, x_int (m*s), x (m), xdot (m/s), x0 (m), xdot0 (m/s), and
-bias (m/s^2) for the integral-bias set, with empty cells where no estimate exists (before eps).
+bias (m/s^2) for the integral-bias set, then the standard deviation of each, x_int_std ...
+xdot0_std (and bias_std), and cov_x_xdot (m^2/s), with empty cells where no estimate exists
+(before eps). The standard deviations are exact for white accelerometer noise of the sigma
+--noise-std gives, or (by default) of the sigma estimated from the log; the command says which.
 --out writes a Rerun recording with the figure's panels that the log allows. Files are written
 whole or not at all. Exit status 2 on a mistake in the input or the options; 1 when an output
 cannot be written (then neither is). A plant nearly unobservable from acceleration (its
@@ -88,6 +91,14 @@ def build_parser() -> argparse.ArgumentParser:
     out.add_argument("--out", metavar="FILE.rrd", help="write a Rerun recording of the estimates to this file")
     e = p.add_argument_group("estimator (defaults: the recommended configuration)")
     options.add_estimator(e, equations=EQUATION_SETS)
+    e.add_argument(
+        "--noise-std",
+        metavar="M_PER_S2",
+        type=finite("--noise-std"),
+        default=None,
+        help="the accelerometer's white-noise standard deviation in m/s^2 (>= 0), for the estimates' "
+        "standard deviations (default: estimated from the log)",
+    )
     options.add_memory_budget(p)
     return p
 
@@ -212,9 +223,21 @@ def main(argv: list[str] | None = None) -> int:
         warning = _conditioning_warning(m, c, k, args.model, config, duration)
         if warning:
             print(f"{PROG}: warning: {warning}", file=sys.stderr)
-        result = checked(estimate, log.t, log.acceleration, log.force, mass=m, damping=c, stiffness=k, config=config)
+        if args.noise_std is not None and args.noise_std < 0:
+            raise UsageError(f"--noise-std must be a standard deviation >= 0 m/s^2, got {args.noise_std:g}")
+        result = checked(
+            estimate,
+            log.t,
+            log.acceleration,
+            log.force,
+            mass=m,
+            damping=c,
+            stiffness=k,
+            config=config,
+            noise_std=args.noise_std,
+        )
 
-        lines = [_describe(data, log)]
+        lines = [_describe(data, log), _noise_line(args.noise_std, result.noise_std)]
         figures = _figures(log, result)
         summary = _table(figures)
         run_config = {
@@ -248,6 +271,15 @@ def main(argv: list[str] | None = None) -> int:
         return "\n".join(lines)
 
     return run_command(PROG, body)
+
+
+def _noise_line(given: float | None, used: float) -> str:
+    """Which sigma the standard deviations use, in one line."""
+    if given is not None:
+        return f"standard deviations for the given accelerometer noise sigma = {used:.4g} m/s^2"
+    if not np.isfinite(used):
+        return "standard deviations: none (too few samples to estimate the noise sigma; give --noise-std)"
+    return f"standard deviations for the accelerometer noise sigma = {used:.4g} m/s^2, estimated from the log"
 
 
 def _write(out_csv: Path | None, out_rrd: Path | None, columns: dict, write_rrd) -> None:
@@ -297,6 +329,8 @@ def _chain_config(args, plant, h: float, duration: float):
         if getattr(args, f[2:].replace("-", "_")) != getattr(defaults, f[2:].replace("-", "_"))
     ]
     changed = [f for f in changed if not (f == "--equations" and args.equations == BIAS_SET)]
+    if args.noise_std is not None:
+        changed.append("--noise-std")  # the chain's standard deviations are not computed yet
     if changed:
         raise UsageError(
             f"{args.model} is a chain: eps and t_max are chosen by conditioning, and of the estimator options only "

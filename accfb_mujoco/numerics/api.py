@@ -30,6 +30,7 @@ from .series import estimate_series
 from .statespace import LinearSystem
 
 FIELDS = ("x_int", "x", "xdot", "x0", "xdot0")
+STD_FIELDS = tuple(f"{name}_std" for name in FIELDS)  # their standard deviations (:mod:`.uncertainty`)
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,6 +56,18 @@ class EstimationResult:
         Constant accelerometer bias in m/s^2, for the integral-bias set; otherwise None.
     dropped : ndarray of bool
         True where the acceleration was NaN (a dropped sample, predicted through the model).
+    x_int_std, x_std, xdot_std, x0_std, xdot0_std : ndarray
+        The exact standard deviation of each estimate from the accelerometer's white noise of
+        standard deviation ``noise_std`` (m*s, m, m/s, m, m/s); NaN where the estimate is, and for
+        a run whose samples were dropped before its first estimate (docs/equations.md, "The
+        variance of every estimate").
+    bias_std : ndarray or None
+        The standard deviation of ``bias`` in m/s^2, for the integral-bias set; otherwise None.
+    cov_x_xdot : ndarray
+        The covariance of (x, xdot) in m^2/s.
+    noise_std : float or ndarray
+        The sigma in m/s^2 these use, per run (a float for 1-D inputs): given, or estimated from
+        the samples.
     config : EstimatorConfig
         The configuration used.
 
@@ -66,8 +79,10 @@ class EstimationResult:
     >>> result = estimate(t, -0.4 * np.cos(2 * t), np.zeros_like(t), mass=1.0, damping=0.0, stiffness=4.0)
     >>> result.x.shape, result.valid.sum(), result.bias is None
     ((200,), np.int64(150), True)
-    >>> list(result.columns())
+    >>> list(result.columns())[:6]
     ['t', 'x_int', 'x', 'xdot', 'x0', 'xdot0']
+    >>> list(result.columns())[6:]
+    ['x_int_std', 'x_std', 'xdot_std', 'x0_std', 'xdot0_std', 'cov_x_xdot']
     >>> round(float(result["x0"][-1]), 6)
     0.1
     """
@@ -80,6 +95,14 @@ class EstimationResult:
     xdot0: np.ndarray
     bias: np.ndarray | None
     dropped: np.ndarray
+    x_int_std: np.ndarray
+    x_std: np.ndarray
+    xdot_std: np.ndarray
+    x0_std: np.ndarray
+    xdot0_std: np.ndarray
+    bias_std: np.ndarray | None
+    cov_x_xdot: np.ndarray
+    noise_std: float | np.ndarray
     config: EstimatorConfig = field(repr=False)
 
     @property
@@ -88,9 +111,11 @@ class EstimationResult:
         return np.isfinite(self.x)
 
     def columns(self) -> dict[str, np.ndarray]:
-        """``{"t", "x_int", "x", "xdot", "x0", "xdot0"[, "bias"]}``: the output table's columns, in order."""
-        names = ("t", *FIELDS) + (("bias",) if self.bias is not None else ())
-        return {name: getattr(self, name) for name in names}
+        """``{"t", "x_int", "x", "xdot", "x0", "xdot0"[, "bias"], "x_int_std", ..., "xdot0_std"[, "bias_std"],
+        "cov_x_xdot"}``: the output table's columns, in order."""
+        bias = self.bias is not None
+        names = ("t", *FIELDS) + (("bias",) if bias else ()) + STD_FIELDS + (("bias_std",) if bias else ())
+        return {name: getattr(self, name) for name in (*names, "cov_x_xdot")}
 
     def __getitem__(self, name: str) -> np.ndarray:
         if name not in self.columns():
@@ -108,6 +133,7 @@ def estimate(
     stiffness: float | None = None,
     system: LinearSystem | None = None,
     config: EstimatorConfig | GeneralEstimatorConfig | None = None,
+    noise_std=None,
 ) -> EstimationResult | GeneralEstimationResult:
     r"""Estimate int x, x, xdot and the initial state from acceleration samples and the known force.
 
@@ -140,13 +166,22 @@ def estimate(
         Equation set, eps, t_max, windows and quadrature; default
         :meth:`EstimatorConfig.recommended() <accfb_mujoco.numerics.estimator.EstimatorConfig.recommended>`.
         With ``system``, a :class:`GeneralEstimatorConfig`.
+    noise_std : float or array_like of shape (n_runs,), optional
+        The accelerometer's white-noise standard deviation sigma in m/s^2 (>= 0), for the standard
+        deviations of the estimates. None (the default): estimated from the samples, per run, by
+        the identifier's noise estimator (:meth:`Identifier.noise_variance
+        <accfb_mujoco.numerics.identification.Identifier.noise_variance>`: 4th divided differences
+        of the acceleration, the force's share regressed out); NaN with fewer than 40 samples.
+        Not used with ``system``.
 
     Returns
     -------
     EstimationResult
         Arrays ``x_int`` (m*s), ``x`` (m), ``xdot`` (m/s), ``x0`` (m), ``xdot0`` (m/s), and ``bias``
         (m/s^2) for the integral-bias set, of the broadcast shape of the inputs; NaN where no
-        estimate exists (before eps).
+        estimate exists (before eps). Their exact standard deviations ``x_int_std``, ``x_std``,
+        ``xdot_std``, ``x0_std``, ``xdot0_std`` (and ``bias_std``), ``cov_x_xdot``, and
+        ``noise_std``, the sigma used.
 
     Raises
     ------
@@ -200,6 +235,8 @@ def estimate(
     if system is not None:
         if given:
             raise TypeError(f"give either system or mass, damping and stiffness, not both (got system and {given[0]})")
+        if noise_std is not None:
+            raise TypeError("noise_std is not used with system (the chain's standard deviations are not computed)")
         return estimate_system(t, acceleration, force, system=system, config=config)
     if len(given) < 3:
         missing = [name for name in ("mass", "damping", "stiffness") if name not in given]
@@ -218,15 +255,18 @@ def estimate(
     t2 = np.broadcast_to(t_arr, runs)
     a2 = np.broadcast_to(acc, runs)
     v2 = np.broadcast_to(f, runs) / float(mass)
-    out = {name: np.full(runs, np.nan) for name in FIELDS}
-    bias = np.full(runs, np.nan) if "beta" in config.equations.unknowns else None
+    sigma = _noise_std(noise_std, runs[0])
+    has_bias = "beta" in config.equations.unknowns
+    names = FIELDS + STD_FIELDS + ("cov_x_xdot",) + (("bias", "bias_std") if has_bias else ())
+    out = {name: np.full(runs, np.nan) for name in names}
+    used = np.full(runs[0], np.nan) if sigma is None else sigma
     if (t2 == t2[:1]).all():  # one clock for every run: estimate them together
         groups = [np.arange(runs[0])]
     else:
         groups = [np.array([r]) for r in range(runs[0])]
     with np.errstate(all="ignore"):  # an overflow is reported below, in one error, not as numpy's warnings
         for rows in groups:
-            _run(t2[rows[0]], a2[rows], v2[rows], mass, damping, stiffness, config, rows, out, bias)
+            _run(t2[rows[0]], a2[rows], v2[rows], (mass, damping, stiffness), config, rows, out, sigma, used)
     _check_finite(t2, out, config, (mass, damping, stiffness), a2)
 
     def shaped(a: np.ndarray) -> np.ndarray:
@@ -237,9 +277,11 @@ def estimate(
     t_out = np.array(np.broadcast_to(t_arr, shape))
     return EstimationResult(
         t=shaped(t_out),
-        **{name: shaped(out[name]) for name in FIELDS},
-        bias=None if bias is None else shaped(bias),
+        **{name: shaped(out[name]) for name in FIELDS + STD_FIELDS + ("cov_x_xdot",)},
+        bias=shaped(out["bias"]) if has_bias else None,
+        bias_std=shaped(out["bias_std"]) if has_bias else None,
         dropped=shaped(np.isnan(np.broadcast_to(acc, shape)).copy()),
+        noise_std=float(used[0]) if len(shape) == 1 else used,
         config=config,
     )
 
@@ -620,15 +662,46 @@ def _samples(
     return t_arr, acc, f, shape
 
 
-def _run(t, acc, v, mass, damping, stiffness, config, rows, out, bias) -> None:
-    """Estimate one clock's runs over whole arrays, with the force held over the interval before each sample."""
-    est = AlgebraicEstimator.from_physical(mass, damping, stiffness, config, n_runs=len(rows))
+def _run(t, acc, v, plant, config, rows, out, sigma, used) -> None:
+    """Estimate one clock's runs over whole arrays, with the force held over the interval before each sample.
+
+    ``sigma``: the noise's sigma per run (m/s^2), or None: estimated here, into ``used``.
+    """
+    mass, damping, stiffness = plant
     held = np.concatenate([np.zeros((len(rows), 1)), v[:, :-1]], axis=1)  # row 0 was read under no force
+    if sigma is None:
+        used[rows] = estimated_noise_std(t, acc, held * mass)
+    est = AlgebraicEstimator(mass, damping, stiffness, config, n_runs=len(rows), noise_std=used[rows])
     series = estimate_series(est, t, acc, held)
-    for name in FIELDS:
+    for name in out:
         out[name][rows] = series[name]
-    if bias is not None:
-        bias[rows] = series["bias"]
+
+
+def estimated_noise_std(t: np.ndarray, acceleration: np.ndarray, held_force: np.ndarray) -> np.ndarray:
+    """The white noise's sigma in m/s^2 of each run's samples, (n_runs,), as the identifier estimates it.
+
+    One implementation for both: the samples go through an :class:`Identifier` that only
+    accumulates, and its :meth:`~.identification.Identifier.noise_variance` is read (4th divided
+    differences of y every 5 samples, regressed on those of the held force and its switches; NaN
+    with fewer than 40 samples). ``held_force`` (n_runs, n_samples): the force in N each sample
+    was read under.
+    """
+    ident = Identifier(n_runs=acceleration.shape[0])
+    for k in range(t.size):
+        ident.update(t[k], acceleration[:, k], held_force[:, k], solve=False)
+    return np.sqrt(ident.noise_variance())
+
+
+def _noise_std(noise_std, n_runs: int) -> np.ndarray | None:
+    """The given sigma per run (m/s^2), checked; None to estimate it."""
+    if noise_std is None:
+        return None
+    sigma = _real_array("noise_std", noise_std).reshape(-1)
+    if sigma.size == 1:
+        sigma = np.full(n_runs, sigma[0])
+    if sigma.size != n_runs or not np.all(np.isfinite(sigma) & (sigma >= 0)):
+        raise ValueError(f"noise_std must be one sigma >= 0 m/s^2, or one per run ({n_runs}), got {noise_std!r}")
+    return sigma
 
 
 def identify(t, acceleration, force, *, config: IdentifierConfig | None = None) -> Identification:

@@ -54,7 +54,7 @@ from .runs import all_finite, array, kept, values
 from .samples import check_force, check_time
 from .schedule import Schedule
 from .tables import AgeTables, StepMatrices
-from .uncertainty import EstimateStd, NoiseCovariance
+from .uncertainty import EstimateStd, NoiseCovariance, StdTable, from_row
 from .windows import COLUMNS, WindowBank, stored
 
 __all__ = ["ESTIMATE_FIELDS", "FADE_FRACTION", "AlgebraicEstimator", "Estimate", "EstimatorConfig", "per_run"]
@@ -82,7 +82,8 @@ class AlgebraicEstimator:
     noise_std : float or array of shape (n_runs,), optional
         The accelerometer's white-noise standard deviation sigma in m/s^2. Given, the estimator
         carries the exact standard deviation of every estimate (:mod:`.uncertainty`), read as
-        :attr:`std` after each :meth:`update`. None (the default): off, at no cost.
+        :attr:`std` after each :meth:`update` (NaN sigma: unknown, NaN std). None (the default):
+        off, at no cost.
 
     Notes
     -----
@@ -188,13 +189,50 @@ class AlgebraicEstimator:
         self._t_prev: float | None = None
         self._z_prev = None
         self._variance: NoiseCovariance | None = None  # the noise state's covariance, when asked for
-        self.std: EstimateStd | None = None  # the latest sample's standard deviations (None: off)
+        self._std: EstimateStd | None = None  # the latest sample's standard deviations (None: off)
+        self._std_table: StdTable | None = None  # while the grid is uniform and nothing dropped: the tabled ones
+        self._std_index = -1  # the latest sample's index in the run
+        self._std_tabled = True  # may use the tables (False: this is their reference run)
+        self._left_table: StdTable | None = None  # the table left at a drop or an irregular interval
         if noise_std is not None:
             sigma = per_run(noise_std, n_runs)
-            if not np.all(np.isfinite(sigma) & (sigma >= 0)):
+            if np.any((sigma < 0) | np.isinf(sigma)):  # NaN: unknown (its standard deviations are NaN)
                 raise ValueError(f"noise_std must be a finite sigma >= 0 m/s^2, got {noise_std}")
             self._sigma = sigma
             self._variance = NoiseCovariance(W, n, (*self._unknowns, self._i_bias), n_runs)
+
+    @property
+    def std(self) -> EstimateStd | None:
+        """The standard deviations of the latest sample's estimate, per run (:mod:`.uncertainty`):
+        NaN where no estimate exists; None without ``noise_std``."""
+        table = self._std_table
+        if table is None:
+            return self._std
+        k = self._std_index
+        if k >= table.values.shape[0]:
+            table.ensure(k)
+        return from_row(table.values[k], self._sigma, self._i_bias is not None)
+
+    def _tabled_std(self) -> StdTable:
+        """The shared table of standard deviations for this grid (the fast path)."""
+        cfg, h = self.config, self._tables.h
+        key = (cfg.equations.name, self.a, self.b, self._quad.name, h, cfg.eps, cfg.t_max, cfg.windows)
+        return StdTable.shared(key, self._std_reference, h)
+
+    def _std_reference(self) -> AlgebraicEstimator:
+        """A fresh estimator of the same plant and settings that carries its covariance itself (unit sigma)."""
+        ref = AlgebraicEstimator.normalised(self.a, self.b, self.config, noise_std=1.0)
+        ref._std_tabled = False
+        return ref
+
+    def _untabled_std(self) -> NoiseCovariance:
+        """Leave the tables: the covariance as the run had it at the previous sample, carried from now on."""
+        table, self._std_table = self._std_table, None
+        self._left_table = table  # the samples before this one had their values there
+        var = table.state_at(self._std_index - 1)._variance
+        var.n_runs, var.lost = self.n_runs, np.zeros(self.n_runs, dtype=bool)
+        self._variance = var
+        return var
 
     @property
     def dropped(self) -> np.ndarray:
@@ -247,7 +285,11 @@ class AlgebraicEstimator:
         repair = self._repair
         z = y - v
         var, dropped = self._variance, None
+        if var is not None:
+            self._std_index += 1
         if not self._finite(z):  # a dropped sample, or a bad force
+            if self._std_table is not None:
+                var = self._untabled_std()
             if var is not None:
                 dropped = ~np.isfinite(array(z, self.n_runs))
             z = self._continuous_part(t, y, v)
@@ -264,7 +306,7 @@ class AlgebraicEstimator:
             self._t_prev, self._z_prev = t, z
             if var is not None:
                 var.first()
-                self.std = var.std(None, self._G_of, self._sigma, self._i_bias is not None)
+                self._std = var.std(None, self._G_of, self._sigma, self._i_bias is not None)
             return None
 
         h = t - t_prev
@@ -276,8 +318,22 @@ class AlgebraicEstimator:
             S = self._step_matrices(t, h, series)
         self._bank.step(z_prev, z, v, S, None if self._single else self._read())
         if var is not None:
-            new, mask = dropped if dropped is not None else (None, None)
-            var.step(self._interval_matrices(series), self._schedule.active, new, mask)
+            table = self._std_table
+            if (
+                table is None
+                and self._std_index == 1
+                and dropped is None
+                and self._std_tabled
+                and self._tables is not None
+            ):
+                table = self._std_table = self._tabled_std()
+            if table is not None and (self._tables is None or self._std_index >= table.MAX):
+                table, var = None, self._untabled_std()
+            if table is None:
+                new, mask = dropped if dropped is not None else (None, None)
+                var.step(self._interval_matrices(series), self._schedule.active, new, mask)
+            else:
+                var = None  # the tabled standard deviations (:attr:`std`)
 
         estimate = self._handover.estimate(self._schedule.supplied)  # _estimate(), a call less
         if estimate is None or repair.pending:  # what predictions may need (:mod:`.dropout`)
@@ -293,7 +349,7 @@ class AlgebraicEstimator:
         due = self._schedule.due
         if var is not None:
             supplied = None if estimate is None else self._schedule.supplied
-            self.std = var.std(supplied, self._G_of, self._sigma, self._i_bias is not None)
+            self._std = var.std(supplied, self._G_of, self._sigma, self._i_bias is not None)
             if due:
                 var.start(due, supplied, self._G_of)
         if due:  # restarts (the paper's time reset) and the staggered starts, after this sample's estimate

@@ -249,19 +249,30 @@ def estimate_series(estimator, t, y, v) -> dict[str, np.ndarray]:
     yT, vT = (y[0].tolist(), v[0].tolist()) if R == 1 else (np.ascontiguousarray(y.T), np.ascontiguousarray(v.T))
     times = t.tolist()
     where = [(out[name], ESTIMATE_FIELDS.index(name)) for name in names]
+    tabled: list[int] = []  # samples whose standard deviations the shared table holds (:class:`.uncertainty.StdTable`)
     try:
         for k in range(n_samples):
             e = estimator.update_values(times[k], yT[k], vT[k])
             if e is None:
                 continue
-            if stds:
-                s = estimator.std
-                for name in stds:
-                    out[name][:, k] = getattr(s, name.removesuffix("_std"))
             out["valid"][k] = True
             out["window_start"][k] = e[7]
             for column, i in where:
                 column[:, k] = e[i]
+            if stds:
+                if estimator._std_table is not None:  # tabled: filled below, all at once
+                    tabled.append(k)
+                    continue
+                s = estimator.std
+                for name in stds:
+                    out[name][:, k] = getattr(s, name.removesuffix("_std"))
     finally:
         estimator._series = None
+    if tabled:
+        table, sigma = estimator._std_table or estimator._left_table, estimator._sigma[:, None]
+        table.ensure(tabled[-1])
+        rows = table.values[tabled]
+        for name in stds:
+            i = 6 if name == "cov_x_xdot" else STD_FIELDS.index(name.removesuffix("_std"))
+            out[name][:, tabled] = rows[:, i] * (sigma * sigma if i == 6 else sigma)
     return out

@@ -258,3 +258,75 @@ class NoiseCovariance:
         self.P[:, c, :] = r
         self.P[:, :, c] = r
         self.P[:, c, c] = dd
+
+
+class StdTable:
+    """The unit-sigma standard deviations of every estimate per sample index of a uniform grid,
+    shared per process (the fast path: a lookup per sample, nothing per run).
+
+    On a uniform grid with no dropped sample the covariance depends on the sample index alone (the
+    windows' ages, the schedule, the cross-fade), so one reference run, fed zeros at t = i h, gives
+    it for every run and every estimator of the same set, plant, quadrature, windows and h. Its
+    rows are [x_int, x, xdot, x0, xdot0, bias, cov(x, xdot)], NaN where no estimate exists.
+
+    Parameters
+    ----------
+    reference : callable
+        ``reference()``: a fresh estimator that carries its covariance itself (unit sigma, one run).
+    h : float
+        The grid's step in s.
+    """
+
+    MAX = 200_000  # samples tabled at most (11 MB); a longer run carries its covariance itself
+    BLOCK = 1024
+
+    def __init__(self, reference, h: float) -> None:
+        self.reference, self.h = reference, h
+        self.values = np.zeros((0, 7))
+        self._ref = None
+
+    def ensure(self, k: int) -> None:
+        """Rows up to sample index k."""
+        while self.values.shape[0] <= k:
+            if self._ref is None:
+                self._ref = self.reference()
+            lo = self.values.shape[0]
+            rows = np.empty((self.BLOCK, 7))
+            for i in range(self.BLOCK):
+                rows[i] = row_of(feed_zero(self._ref, (lo + i) * self.h))
+            self.values = np.concatenate([self.values, rows])
+
+    def state_at(self, k: int):
+        """A reference estimator that has taken the samples 0 .. k (its covariance is a run's at k)."""
+        ref = self.reference()
+        for i in range(k + 1):
+            feed_zero(ref, i * self.h)
+        return ref
+
+    _shared: dict[tuple, StdTable] = {}
+
+    @classmethod
+    def shared(cls, key: tuple, reference, h: float) -> StdTable:
+        if key not in cls._shared:
+            if len(cls._shared) >= 8:
+                cls._shared.clear()
+            cls._shared[key] = cls(reference, h)
+        return cls._shared[key]
+
+
+def feed_zero(estimator, t: float) -> EstimateStd:
+    """A zero sample at t into a reference estimator; its standard deviations there."""
+    estimator.update_values(t, 0.0, 0.0)
+    return estimator.std
+
+
+def row_of(s: EstimateStd) -> list[float]:
+    """The table's row of one run's standard deviations."""
+    bias = np.nan if s.bias is None else s.bias[0]
+    return [s.x_int[0], s.x[0], s.xdot[0], s.x0[0], s.xdot0[0], bias, s.cov_x_xdot[0]]
+
+
+def from_row(row: np.ndarray, sigma: np.ndarray, has_bias: bool) -> EstimateStd:
+    """The standard deviations of every run at sigma from a table's row."""
+    s = row[:6, None] * sigma
+    return EstimateStd(*s[:5], bias=s[5] if has_bias else None, cov_x_xdot=row[6] * sigma * sigma)
