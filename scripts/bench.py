@@ -200,6 +200,17 @@ def main() -> None:
         rows.append((f"self-tuning / plain estimator step, N = {n_runs}", f"{t_st / t_plain:.1f}×", target))
         if n_runs == 1:
             ratios["self-tuning"] = (t_st / t_plain, 10.0)
+    # 1e. the standard deviations (noise_std given) against none, on the same samples
+    for n_runs in (1, 200 if args.quick else 1000):
+        t_plain, t_var, t_read = variance_step(plant, n_runs, repeat=3 * repeat)
+        rows.append(
+            (f"AlgebraicEstimator.update with noise_std, N = {n_runs}, CPU µs per sample", f"{t_var * 1e6:.1f}", "")
+        )
+        rows.append((f"with noise_std / without, N = {n_runs}", f"{t_var / t_plain:.2f}×", "≤ 1.3×"))
+        rows.append(
+            (f"with noise_std and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", "")
+        )
+        ratios[f"variance, N = {n_runs}"] = (t_var / t_plain, 1.3)
     if args.speed_only:
         _print(rows)
         _check(ratios, args.check)
@@ -290,6 +301,34 @@ def selftuning_step(plant, n_runs: int, repeat: int) -> tuple[float, float]:
     st()  # the tables, once per process
     t_plain, t_st = turns(plain, st, repeat=repeat)
     return t_plain / len(samples), t_st / len(samples)
+
+
+def variance_step(plant, n_runs: int, repeat: int) -> tuple[float, float, float]:
+    """CPU s per sample of AlgebraicEstimator.update without and with noise_std (the standard deviations
+    from the shared table of a uniform grid), and with them read every sample; the default run's
+    samples at 25 dB, the same for each of ``n_runs`` runs."""
+    p = plant.params
+    trace = simulate(plant, Scenario(noise_snr_db=25.0, duration=2.0))
+    held = np.concatenate([[0.0], trace.u[:-1]])
+    if n_runs == 1:
+        samples = list(zip(trace.t.tolist(), trace.y_meas.tolist(), held.tolist(), strict=True))
+    else:
+        rows = zip(trace.t, trace.y_meas, held, strict=True)
+        samples = [(t, np.full(n_runs, y), np.full(n_runs, u)) for t, y, u in rows]
+
+    def feed(noise_std, read=False):
+        def run():
+            est = AlgebraicEstimator(p.mass, p.damping, p.stiffness, n_runs=n_runs, noise_std=noise_std)
+            for t, y, u in samples:
+                est.update(t, y, u)
+                if read:
+                    est.std  # noqa: B018 (the read is what is timed)
+
+        return run
+
+    feed(0.05, read=True)()  # the tables, once per process
+    times = turns(feed(None), feed(0.05), feed(0.05, read=True), repeat=repeat)
+    return tuple(t / len(samples) for t in times)
 
 
 def breakdown(plant, sc: Scenario, steps: int, t_bare: float, repeat: int) -> list[tuple[str, str, str]]:
