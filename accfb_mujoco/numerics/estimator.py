@@ -190,6 +190,7 @@ class AlgebraicEstimator:
         self._z_prev = None
         self._variance: NoiseCovariance | None = None  # the noise state's covariance, when asked for
         self._std: EstimateStd | None = None  # the latest sample's standard deviations (None: off)
+        self._std_supplied = None  # what supplied the latest estimate, for its standard deviations when read
         self._std_table: StdTable | None = None  # while the grid is uniform and nothing dropped: the tabled ones
         self._std_index = -1  # the latest sample's index in the run
         self._std_tabled = True  # may use the tables (False: this is their reference run)
@@ -207,6 +208,8 @@ class AlgebraicEstimator:
         NaN where no estimate exists; None without ``noise_std``."""
         table = self._std_table
         if table is None:
+            if self._std is None and self._variance is not None:
+                self._std = self._variance.std(self._std_supplied, self._G_of, self._sigma, self._i_bias is not None)
             return self._std
         k = self._std_index
         if k >= table.values.shape[0]:
@@ -349,9 +352,11 @@ class AlgebraicEstimator:
         due = self._schedule.due
         if var is not None:
             supplied = None if estimate is None else self._schedule.supplied
-            self._std = var.std(supplied, self._G_of, self._sigma, self._i_bias is not None)
-            if due:
+            if due:  # computed now, before the windows restart
+                self._std = var.std(supplied, self._G_of, self._sigma, self._i_bias is not None)
                 var.start(due, supplied, self._G_of)
+            else:  # when read (:attr:`std`)
+                self._std, self._std_supplied = None, supplied
         if due:  # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
             self._handover.start(due, t, estimate, self._zero, self._open)
         self._t_prev, self._z_prev = t, z

@@ -81,6 +81,7 @@ class NoiseCovariance:
         W = n_windows
         self.W, self.n, self.n_runs = W, n, n_runs
         self.rows = tuple(unknowns)  # gamma's rows, in the order of FIELDS (bias None without one)
+        self._sel = list(self.rows[:5]) + [self.rows[0] if self.rows[5] is None else self.rows[5]]
         self.d = d = W * n + W + 7
         self.offset = [W * n + j for j in range(W)]  # the integral of x carried into each window
         self._p, self._q = W * n + W, W * n + W + 1  # the latest sample's noise, and room for the next
@@ -89,6 +90,7 @@ class NoiseCovariance:
         self.is_frozen = False
         self.opened_last = False  # windows (re)started after the latest sample (its anchor is kept)
         self.P = np.zeros((1, d, d))
+        self._B = np.zeros((d, 2))  # a step's columns of A - I (V2), rows past the moments zero
         self.lost = np.zeros(n_runs, dtype=bool)  # runs not covered (dropped before their first estimate)
 
     def Y(self, j: int) -> slice:
@@ -113,16 +115,24 @@ class NoiseCovariance:
             if not dropped.all():
                 self._per_run()
             self._assign(q, new, where=dropped if not dropped.all() else None)
-        n, p = self.n, self._p
-        B = np.zeros((self.d, 2))
-        for j in slots:
-            B[self.Y(j), 0] = K[j, 0, :n]
-            B[self.Y(j), 1] = K[j, 1, :n]
+        n, p, Wn = self.n, self._p, self.W * self.n
+        # the columns of A - I on the moments (slots not started have K = 0): k0 on e_p, k1 on e_q
+        B = self._B
+        B[:Wn] = np.swapaxes(K[:, :2, :n], 1, 2).reshape(Wn, 2)
         P = self.P
-        PE = P[:, :, [p, q]]  # (B, d, 2)
-        EPE = PE[:, [p, q], :]  # (B, 2, 2)
-        BPE = B @ np.swapaxes(PE, 1, 2)  # (B, d, d)
-        self.P = P + BPE + np.swapaxes(BPE, 1, 2) + B @ EPE @ B.T
+        if P.shape[0] == 1:  # one covariance for every run: plain matrices
+            P2 = P[0]
+            PE = P2[:, [p, q]]  # (d, 2)
+            T = B @ PE.T  # (d, d)
+            T += (0.5 * B) @ (PE[[p, q]] @ B.T)  # A P A^T = P + T + T^T, with half of B M B^T in each
+            P2 += T
+            P2 += T.T
+        else:
+            PE = P[:, :, [p, q]]  # (runs, d, 2)
+            T = B @ np.swapaxes(PE, 1, 2)
+            T += (0.5 * B) @ (PE[:, [p, q], :] @ B.T)
+            P += T
+            P += np.swapaxes(T, 1, 2)
         self._p, self._q = q, p
         self.opened_last = False
 
@@ -186,28 +196,52 @@ class NoiseCovariance:
         return ell
 
     # -- the covariance of the estimate -------------------------------------------------------------
-    def covariance(self, L: np.ndarray) -> np.ndarray:
-        """L Cov X L^T (V5), (B, rows, rows); NaN rows of L give NaN."""
-        Lz = np.nan_to_num(L)
-        C = Lz @ self.P @ Lz.T
-        bad = np.isnan(L).any(axis=1)
-        C[:, bad, :] = np.nan
-        C[:, :, bad] = np.nan
-        return C
-
     def std(self, supplied, G_of, sigma: np.ndarray, has_bias: bool) -> EstimateStd:
         """The standard deviations (V5) for ``sigma`` (n_runs,) in m/s^2 (None supplied: all NaN)."""
-        R = self.n_runs
         if supplied is None:
-            nan = np.full(R, np.nan)
+            nan = np.full(self.n_runs, np.nan)
             return EstimateStd(nan, nan, nan, nan, nan, nan if has_bias else None, nan)
-        C = self.covariance(self.estimate(supplied, G_of))
-        var = np.einsum("bii->bi", C)  # (B, 6)
-        s = np.sqrt(np.maximum(var, 0.0)) * sigma[:, None]
-        cov = C[:, 1, 2] * sigma * sigma
-        s[self.lost] = np.nan
-        cov = np.where(self.lost, np.nan, cov)
+        L, known = self._rows_of(supplied, G_of)
+        LP = L @ self.P  # (B, 6, d)
+        var = np.einsum("bfd,fd->bf", LP, L)  # the diagonal of L P L^T
+        cov = LP[:, 1] @ L[2]
+        if not known:  # x(0) from a window that does not know it
+            var[:, 3:5] = np.nan
+        s = np.sqrt(np.maximum(var, 0.0)) * sigma[:, None]  # (runs, 6)
+        cov = cov * sigma * sigma
+        if self.lost.any():
+            s[self.lost] = np.nan
+            cov = np.where(self.lost, np.nan, cov)
         return EstimateStd(*s.T[:5], bias=s[:, 5] if has_bias else None, cov_x_xdot=cov)
+
+    def _rows_of(self, supplied, G_of) -> tuple[np.ndarray, bool]:
+        """:meth:`estimate` for reading: (6, d) without NaN (a set without a bias has x_int's row in
+        the bias's place), and whether x(0) is known."""
+        old, new, w = supplied
+        n, p = self.n, self._p
+        sel = self._sel
+        L = np.zeros((6, self.d))
+        Go = G_of(old)[sel]
+        if w == 1.0:
+            L[:, self.Y(old)] = Go[:, :n]
+            L[:, p] = Go[:, 2 * n]
+            L[0, self.offset[old]] = 1.0
+        else:
+            Gn = G_of(new)[sel]
+            c = 1.0 - w
+            L[:, self.Y(old)] = w * Go[:, :n]
+            L[:, self.Y(new)] = c * Gn[:, :n]
+            L[:, p] = w * Go[:, 2 * n] + c * Gn[:, 2 * n]
+            L[0, self.offset[old]] = w
+            L[0, self.offset[new]] = c
+            L[3:5] = 0.0  # x(0) is the oldest window's alone
+            L[3:5, self.Y(old)] = Go[3:5, :n]
+            L[3:5, p] = Go[3:5, 2 * n]
+        if self.is_frozen:
+            L[3:5] = 0.0
+            L[3, self.frozen[0]] = L[4, self.frozen[1]] = 1.0
+            return L, True
+        return L, old == 0
 
     # -- the algebra of (V6) --------------------------------------------------------------------------
     def _anchor_from(self, L: np.ndarray) -> None:
@@ -230,8 +264,10 @@ class NoiseCovariance:
 
     def _fresh(self, c: int) -> None:
         """Component c := new noise, unit variance, independent of the rest."""
-        self._zero([c])
-        self.P[:, c, c] = 1.0
+        P = self.P
+        P[:, c, :] = 0.0
+        P[:, :, c] = 0.0
+        P[:, c, c] = 1.0
 
     def _zero(self, cs) -> None:
         cs = list(cs)
