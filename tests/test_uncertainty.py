@@ -107,7 +107,7 @@ def test_a_batch_dropping_different_samples_has_each_runs_std():
     cfg = EstimatorConfig(eps=0.05, t_max=0.6, windows=1)
     y = np.zeros((3, T.size))
     y[1, [30, 61, 62]] = np.nan
-    y[2, [90]] = np.nan
+    y[2, [2, 3, 90]] = np.nan  # held, found by the fit before the first estimate, then after it
     sigma = np.array([0.5, 1.0, 2.0])
     batch = AlgebraicEstimator.normalised(A, B, cfg, n_runs=3, noise_std=sigma)
     alone = [AlgebraicEstimator.normalised(A, B, cfg, noise_std=s) for s in sigma]
@@ -130,10 +130,14 @@ def test_series_gives_the_streams_std_on_an_irregular_grid():
     assert "bias_std" not in out
 
 
-def test_dropped_before_the_first_estimate_is_not_covered_and_says_nan():
-    cfg = EstimatorConfig(eps=0.05, t_max=0.6, windows=2)
-    got, _ = tracked(cfg, T, drop=[2])
-    assert np.isnan(got).all()
+@pytest.mark.parametrize("name", list(EQUATION_SETS))
+@pytest.mark.parametrize("drop", [(1,), (2,), (1, 2, 3), (10, 30, 60), (3, 4, 41, 90)])
+def test_std_with_samples_dropped_before_the_first_estimate(name, drop):
+    """The repair fits those to the read samples (held at the second and third, found later): covered
+    by a shadow batch of impulses at the first estimate."""
+    cfg = EstimatorConfig(eps=0.05, t_max=0.6, equations=EQUATION_SETS[name], windows=2)
+    assert_exact(cfg, T, drop=drop)
+    assert_exact(cfg, irregular_times(), drop=drop)
 
 
 def test_off_by_default_and_bit_identical_when_on():

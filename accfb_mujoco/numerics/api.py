@@ -58,9 +58,8 @@ class EstimationResult:
         True where the acceleration was NaN (a dropped sample, predicted through the model).
     x_int_std, x_std, xdot_std, x0_std, xdot0_std : ndarray
         The exact standard deviation of each estimate from the accelerometer's white noise of
-        standard deviation ``noise_std`` (m*s, m, m/s, m, m/s); NaN where the estimate is, and for
-        a run whose samples were dropped before its first estimate (docs/equations.md, "The
-        variance of every estimate").
+        standard deviation ``noise_std`` (m*s, m, m/s, m, m/s); NaN where the estimate is
+        (docs/equations.md, "The variance of every estimate").
     bias_std : ndarray or None
         The standard deviation of ``bias`` in m/s^2, for the integral-bias set; otherwise None.
     cov_x_xdot : ndarray

@@ -190,6 +190,8 @@ class AlgebraicEstimator:
         self._z_prev = None
         self._variance: NoiseCovariance | None = None  # the noise state's covariance, when asked for
         self._std: EstimateStd | None = None  # the latest sample's standard deviations (None: off)
+        self._early: list | None = []  # (t, dropped runs or None) of each sample before the first estimate
+        self._early_fit = np.zeros(n_runs, dtype=bool)  # runs whose dropped samples were fitted (least squares)
         self._std_supplied = None  # what supplied the latest estimate, for its standard deviations when read
         self._std_table: StdTable | None = None  # while the grid is uniform and nothing dropped: the tabled ones
         self._std_index = -1  # the latest sample's index in the run
@@ -290,14 +292,19 @@ class AlgebraicEstimator:
         var, dropped = self._variance, None
         if var is not None:
             self._std_index += 1
+            early = self._early
         if not self._finite(z):  # a dropped sample, or a bad force
             if self._std_table is not None:
                 var = self._untabled_std()
             if var is not None:
                 dropped = ~np.isfinite(array(z, self.n_runs))
+                if early is not None:
+                    early.append((t, dropped))
             z = self._continuous_part(t, y, v)
             if var is not None:
                 dropped = self._dropped_noise(t, dropped)
+        elif var is not None and early is not None:
+            early.append((t, None))
         series = self._series
         if series is not None:
             series = series.step()
@@ -350,6 +357,10 @@ class AlgebraicEstimator:
             repair.clear()
         self._last = estimate
         due = self._schedule.due
+        if var is not None and self._early is not None and estimate is not None and not repair.pending:
+            if self._early_fit.any():
+                self._cover_early(bool(due))
+            self._early = None
         if var is not None:
             supplied = None if estimate is None else self._schedule.supplied
             if due:  # computed now, before the windows restart
@@ -381,7 +392,7 @@ class AlgebraicEstimator:
 
         From the latest estimate over the latest interval, or in a blind spell from the estimate
         that began it over every interval since; before the first estimate the read samples were
-        fitted (not covered: those runs' standard deviations are NaN from then on).
+        fitted (:meth:`_cover_early` finds those runs' covariance at the first estimate).
         """
         var, repair = self._variance, self._repair
         h = t - self._t_prev
@@ -396,10 +407,48 @@ class AlgebraicEstimator:
                 if t_i > t_a:
                     Phi_total = repair.zoh(h_i)[0] @ Phi_total
             Phi = Phi @ Phi_total
-        else:
+        else:  # the least-squares fit: covered once the run has its first estimate (_cover_early)
             var.lost |= dropped
+            self._early_fit |= dropped
             return np.zeros(var.d), dropped
         return var.predicted(Phi, repair.C), dropped
+
+    def _cover_early(self, due: bool) -> None:
+        """The covariance of the runs whose samples were dropped before their first estimate, exactly.
+
+        The repair fitted those samples to the read ones by least squares: linear in their noise,
+        whose individual terms the noise state does not hold. So, once (at the first estimate), a
+        shadow estimator takes unit impulses as its runs, one per sample so far, with each run's
+        drops: its moments, offsets and latest z are the sensitivities S of the noise state to
+        every sample's noise, and the run's covariance is S S^T (unit sigma).
+        """
+        var = self._variance
+        runs = np.flatnonzero(self._early_fit)
+        if due:  # windows restart at this very sample (not met in practice): not covered
+            return
+        times = [t for t, _ in self._early]
+        K = len(times)
+        y = np.zeros((runs.size, K, K))
+        y[:, np.arange(K), np.arange(K)] = 1.0
+        for k, (_, dropped) in enumerate(self._early):
+            if dropped is not None:
+                y[dropped[runs], :, k] = np.nan
+        y = y.reshape(runs.size * K, K)
+        shadow = AlgebraicEstimator.normalised(self.a, self.b, self.config, n_runs=runs.size * K)
+        zero = np.zeros(runs.size * K)
+        for k in range(K):
+            shadow.update_values(times[k], y[:, k].copy(), zero)
+        bank, n = shadow._bank, self._mats.n
+        var._per_run()
+        for b, r in enumerate(runs):
+            block = slice(b * K, (b + 1) * K)
+            S = np.zeros((var.d, K))
+            for j in range(self.config.windows):
+                S[var.Y(j)] = bank.moments(j)[:n, block]
+                S[var.offset[j]] = np.broadcast_to(bank.x_int_offset[j], (runs.size * K,))[block]
+            S[var.p] = np.asarray(shadow._z_prev)[block]
+            var.P[r] = S @ S.T
+        var.lost[runs] = False
 
     def _interval_matrices(self, series) -> np.ndarray:
         """K of every slot for the interval just closed, (n_windows, 3, 2n), from where the step took it."""

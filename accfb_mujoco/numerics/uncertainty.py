@@ -42,8 +42,7 @@ class EstimateStd:
     """The standard deviation of each estimate at one sample, per run, shape (n_runs,).
 
     NaN where no estimate exists (before eps, a single window's blind spell after a restart, x(0)
-    from a window that does not know it), and for runs whose dropped samples were reconstructed
-    before their first estimate (not covered).
+    from a window that does not know it).
 
     Attributes
     ----------
@@ -91,7 +90,12 @@ class NoiseCovariance:
         self.opened_last = False  # windows (re)started after the latest sample (its anchor is kept)
         self.P = np.zeros((1, d, d))
         self._B = np.zeros((d, 2))  # a step's columns of A - I (V2), rows past the moments zero
-        self.lost = np.zeros(n_runs, dtype=bool)  # runs not covered (dropped before their first estimate)
+        self.lost = np.zeros(n_runs, dtype=bool)  # runs not covered (dropped before their first estimate, until it)
+
+    @property
+    def p(self) -> int:
+        """The component of the latest sample's noise."""
+        return self._p
 
     def Y(self, j: int) -> slice:
         return slice(j * self.n, (j + 1) * self.n)
