@@ -211,6 +211,11 @@ def main() -> None:
             (f"with noise_std and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", "")
         )
         ratios[f"variance, N = {n_runs}"] = (t_var / t_plain, 1.3)
+        t_plain, t_var, t_read = variance_step(plant, n_runs, repeat=3 * repeat, drop_every=100)
+        rows.append(
+            (f"the same with 1 % of the samples dropped / without, N = {n_runs}", f"{t_var / t_plain:.2f}×", "")
+        )
+        rows.append((f"  and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", ""))
     if args.speed_only:
         _print(rows)
         _check(ratios, args.check)
@@ -303,17 +308,21 @@ def selftuning_step(plant, n_runs: int, repeat: int) -> tuple[float, float]:
     return t_plain / len(samples), t_st / len(samples)
 
 
-def variance_step(plant, n_runs: int, repeat: int) -> tuple[float, float, float]:
+def variance_step(plant, n_runs: int, repeat: int, drop_every: int = 0) -> tuple[float, float, float]:
     """CPU s per sample of AlgebraicEstimator.update without and with noise_std (the standard deviations
     from the shared table of a uniform grid), and with them read every sample; the default run's
-    samples at 25 dB, the same for each of ``n_runs`` runs."""
+    samples at 25 dB, the same for each of ``n_runs`` runs; with ``drop_every`` = k, every k-th sample
+    dropped (the covariance then carried by the run itself after the first drop)."""
     p = plant.params
     trace = simulate(plant, Scenario(noise_snr_db=25.0, duration=2.0))
     held = np.concatenate([[0.0], trace.u[:-1]])
+    y_meas = np.array(trace.y_meas, dtype=float)
+    if drop_every:
+        y_meas[drop_every::drop_every] = np.nan
     if n_runs == 1:
-        samples = list(zip(trace.t.tolist(), trace.y_meas.tolist(), held.tolist(), strict=True))
+        samples = list(zip(trace.t.tolist(), y_meas.tolist(), held.tolist(), strict=True))
     else:
-        rows = zip(trace.t, trace.y_meas, held, strict=True)
+        rows = zip(trace.t, y_meas, held, strict=True)
         samples = [(t, np.full(n_runs, y), np.full(n_runs, u)) for t, y, u in rows]
 
     def feed(noise_std, read=False):
