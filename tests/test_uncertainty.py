@@ -21,7 +21,7 @@ A, B = -0.3, -20.0  # 1/s, 1/s^2: a plant other than the shipped one
 H = 0.01  # s
 T = np.arange(0.0, 1.6, H)  # past two restarts at t_max = 0.6 s
 NAMES = ("x_int", "x", "xdot", "x0", "xdot0")
-RTOL = 1e-10  # measured worst 3.3e-11 (integral set, one window, drops), most cases below 1e-12
+RTOL = 1e-12  # measured worst 7.2e-14 (integral-bias set, irregular times with drops), median 8e-15
 DROPS = [20, 21, 60, 61, 62, 100, 121, 122]  # after eps, at and after restarts (blind spells with one window)
 
 
@@ -68,7 +68,11 @@ def assert_exact(cfg, t, drop=(), sigma=1.0):
     np.testing.assert_array_equal(np.isnan(got), np.isnan(want))  # NaN exactly where no estimate exists
     assert np.isfinite(got[:, 1]).sum() > 0.8 * t.size
     np.testing.assert_allclose(got, want, rtol=RTOL, atol=0)
-    np.testing.assert_allclose(cov, want_cov, rtol=RTOL, atol=1e-300)
+    # a covariance crosses zero: relative to its scale std(x) std(xdot) (the correlation to RTOL)
+    scale = want[:, 1] * want[:, 2]
+    bad = np.abs(cov - want_cov) > RTOL * (np.abs(want_cov) + scale)
+    assert not bad.any(), (cov[bad], want_cov[bad])
+    np.testing.assert_array_equal(np.isnan(cov), np.isnan(want_cov))
 
 
 @pytest.mark.parametrize("windows", [1, 2, 3])
