@@ -24,7 +24,7 @@ import numpy as np
 
 from .estimator import AlgebraicEstimator, EstimatorConfig
 from .general_estimator import GeneralEstimator, GeneralEstimatorConfig, recommended_config
-from .identification import Identification, Identifier, IdentifierConfig
+from .identification import Identification, Identifier, IdentifierConfig, NoiseLevel
 from .logdata import check_samples
 from .series import estimate_series
 from .statespace import LinearSystem
@@ -679,16 +679,17 @@ def _run(t, acc, v, plant, config, rows, out, sigma, used) -> None:
 def estimated_noise_std(t: np.ndarray, acceleration: np.ndarray, held_force: np.ndarray) -> np.ndarray:
     """The white noise's sigma in m/s^2 of each run's samples, (n_runs,), as the identifier estimates it.
 
-    One implementation for both: the samples go through an :class:`Identifier` that only
-    accumulates, and its :meth:`~.identification.Identifier.noise_variance` is read (4th divided
-    differences of y every 5 samples, regressed on those of the held force and its switches; NaN
-    with fewer than 40 samples). ``held_force`` (n_runs, n_samples): the force in N each sample
+    One implementation for both: :class:`~.identification.NoiseLevel` (4th divided differences of y
+    every 5 samples, regressed on those of the held force and its switches; NaN with fewer than 40
+    samples), the identifier's own. ``held_force`` (n_runs, n_samples): the force in N each sample
     was read under.
     """
-    ident = Identifier(n_runs=acceleration.shape[0])
+    noise = NoiseLevel(acceleration.shape[0])
+    read_all = np.isfinite(acceleration)
+    everywhere = read_all.all(axis=0)
     for k in range(t.size):
-        ident.update(t[k], acceleration[:, k], held_force[:, k], solve=False)
-    return np.sqrt(ident.noise_variance())
+        noise.take(float(t[k]), acceleration[:, k], held_force[:, k], read_all[:, k], bool(everywhere[k]))
+    return np.sqrt(noise.variance())
 
 
 def _noise_std(noise_std, n_runs: int) -> np.ndarray | None:

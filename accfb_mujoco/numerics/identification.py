@@ -405,6 +405,86 @@ class _SpdInverse:
         return np.einsum("rij,rj->ri", self.inverse, rhs)
 
 
+class NoiseLevel:
+    """The samples' white-noise level sigma, from the samples themselves (one estimator, for the
+    identifier and for the state estimates' standard deviations, :func:`~.api.estimate`).
+
+    Every 5 samples, the 4th divided difference of the last five read samples of y is regressed on
+    those of the held force (the 1/m part) and of its switches (the jumps of z' and z''); what is
+    left is the noise's (:meth:`take`), and :meth:`variance` its variance, unbiased for white noise.
+    O(1) per sample, on ``n_runs`` runs at once.
+    """
+
+    def __init__(self, n_runs: int) -> None:
+        n = self.n_runs = n_runs
+        # the noise level, from divided differences of y regressed on those of the held force
+        # the last five y and held u (NaN: dropped) and sample times (the read ones of a run on a streak); a
+        # ring written at sample % 5, in time order whenever it is used (every _NOISE_STRIDE = 5 samples)
+        self._buf = (np.zeros((n, 5)), np.zeros((n, 5)))
+        self._streak = np.zeros(n, dtype=np.int64)  # consecutive read samples up to now (with _streak_all)
+        self._streak_all = 0  # samples read by every run since _streak was last brought up to date
+        self._times = np.full(5, np.nan)
+        self._samples = 0
+        self._Z = np.zeros((n, 4, 4))  # Sum x x^T of the rows of NoiseLevel.take
+        self._nz = np.zeros(n)
+
+    def take(self, t: float, y: np.ndarray, u: np.ndarray, read: np.ndarray, everywhere: bool) -> None:
+        """Add the 4th divided difference of the last five read samples to the noise's regression.
+
+        z = y - u/m is smooth between samples, but its first derivatives jump at every force switch
+        by constants times the switch (-c/m^2, (c^2/m - k)/m^2). The divided difference of y is
+        regressed on that of the held force (the 1/m part) and on the switches' shares in the divided
+        differences of (t - t_j)_+^r / r!, r = 1, 2 (the jumps): what is left is the noise's, plus
+        h^4 times the 4th derivative of z (about 1e-10 m/s^2 noise-free). Five consecutive read
+        samples are needed.
+        """
+        if everywhere:  # every run read: counted here, added to the streaks where they are used
+            self._streak_all += 1
+        else:
+            self._streak = np.where(read, self._streak + (self._streak_all + 1), 0)
+            self._streak_all = 0
+        Yb, Ub = self._buf
+        slot = self._samples % _NOISE_STRIDE  # the ring is in time order when it is used, below
+        Yb[:, slot], Ub[:, slot] = y, u
+        self._times[slot] = t
+        self._samples += 1
+        if self._samples % _NOISE_STRIDE:
+            return
+        if self._streak_all:
+            self._streak += self._streak_all
+            self._streak_all = 0
+        ok = self._streak >= 5  # then its last five read samples are the last five samples
+        every = bool(ok[0]) if self.n_runs == 1 else bool(ok.all())
+        if not every and not ok.any():
+            return
+        T = self._times - self._times[2]  # about the middle sample, for conditioning
+        w, norm, kink1, kink2 = _difference_weights(tuple(T.tolist()))  # exact times: no rounding here
+        switch = Ub[:, 2:] - Ub[:, 1:-1]  # the held force changes at the interior samples 1, 2, 3
+        x = np.empty((self.n_runs, 4))
+        x[:, 0] = np.einsum("ri,i->r", Yb, w)
+        x[:, 1] = np.einsum("ri,i->r", Ub, w)
+        x[:, 2] = np.einsum("rj,j->r", switch, kink1)
+        x[:, 3] = np.einsum("rj,j->r", switch, kink2)
+        x *= norm
+        if not every:
+            x = np.where(ok[:, None], x, 0.0)
+        self._Z += x[:, :, None] * x[:, None, :]
+        self._nz += ok
+
+    def variance(self) -> np.ndarray:
+        """sigma^2 of the samples' noise in (m/s^2)^2 per run, as estimated; NaN before enough samples."""
+        Z, n = self._Z, self._nz
+        d = np.sqrt(np.einsum("rii->ri", Z[:, 1:, 1:]))
+        d = np.where(d > 0, d, 1.0)
+        lam, V = np.linalg.eigh(Z[:, 1:, 1:] / (d[:, :, None] * d[:, None, :]))
+        top = np.maximum(lam[:, -1:], 1e-300)
+        inv_lam = np.where(lam > 1e-12 * top, 1.0 / np.where(lam > 0, lam, 1.0), 0.0)  # null directions left out
+        proj = np.einsum("rji,rj->ri", V, Z[:, 1:, 0] / d)
+        explained = np.einsum("ri,ri->r", proj * proj, inv_lam)  # the regressors' share
+        var = np.clip(Z[:, 0, 0] - explained, 0.0, None) / np.maximum(n - 3, 1)
+        return np.where(n >= _MIN_DIFFERENCES, var, np.nan)
+
+
 class Identifier:
     """Identifies m, c, k (and b_a) from acceleration samples and the known force; see the module docstring.
 
@@ -459,19 +539,10 @@ class Identifier:
         self._t_last = np.zeros(n)
         self._last_yu = np.zeros((n, 2))  # [y, -u] of the last read sample (u: the force it was read under)
         self._F = np.zeros((n, 3))  # the held force integrals; stale (never read) while _synced
-        # the noise level, from divided differences of y regressed on those of the held force
-        # the last five y and held u (NaN: dropped) and sample times (the read ones of a run on a streak); a
-        # ring written at sample % 5, in time order whenever it is used (every _NOISE_STRIDE = 5 samples)
-        self._buf = (np.zeros((n, 5)), np.zeros((n, 5)))
-        self._streak = np.zeros(n, dtype=np.int64)  # consecutive read samples up to now (with _streak_all)
-        self._streak_all = 0  # samples read by every run since _streak was last brought up to date
-        self._times = np.full(5, np.nan)
         self._restart_from = np.inf  # no window restarts before this time (s)
         self._restart_age = self.config.window - 1e-9 * self.config.window  # s: a window restarts at this age
         self._synced = True  # every run's last read sample is the latest sample
-        self._samples = 0
-        self._Z = np.zeros((n, 4, 4))  # Sum x x^T of the rows of Identifier._noise_sample
-        self._nz = np.zeros(n)
+        self._noise = NoiseLevel(n)  # the noise level (sigma), from the same samples
         self._rho = np.zeros((n, 2))  # c/m, k/m for the O(h) force terms
         self._phi = np.zeros((n, self._p))  # each run's latest row of the normal equations
         self.last: Identification | None = None
@@ -504,7 +575,7 @@ class Identifier:
             self._window.t_row[:] = t
             self._t_last[:] = t
             self._last_yu[:, 0], self._last_yu[:, 1] = y, -u
-            self._noise_sample(t, y, u, read, everywhere)
+            self._noise.take(t, y, u, read, everywhere)
             self._restart_from = t
         else:
             self._advance(t, t - self._t_prev, y, u, read, everywhere)
@@ -531,7 +602,7 @@ class Identifier:
         if not self._synced:
             F = _propagate(self._F, h) + F
         w.U1 = w.U1 + u * h
-        self._noise_sample(t, y, u, read, everywhere)
+        self._noise.take(t, y, u, read, everywhere)
         if not everywhere and not read.any():
             self._F, self._synced = F, False
             return
@@ -606,7 +677,7 @@ class Identifier:
         F = (uv * hw0, uv * hw1, uv * hw2)  # u[:, None] * _held_weights(h)
         U1 = float(w.U1[0]) + uv * h
         w.U1[0] = U1
-        self._noise_sample(t, y, u, read, True)
+        self._noise.take(t, y, u, read, True)
         H = h
         w0, w1 = _interval_lists(H)
         ly, lu = self._last_yu[0].tolist()  # [y, -u] of the latest sample
@@ -708,61 +779,10 @@ class Identifier:
             w.t_row = np.where(which, t, w.t_row)
         w.pending = np.where(which, 0, w.pending)
 
-    def _noise_sample(self, t: float, y: np.ndarray, u: np.ndarray, read: np.ndarray, everywhere: bool) -> None:
-        """Add the 4th divided difference of the last five read samples to the noise's regression.
-
-        z = y - u/m is smooth between samples, but its first derivatives jump at every force switch
-        by constants times the switch (-c/m^2, (c^2/m - k)/m^2). The divided difference of y is
-        regressed on that of the held force (the 1/m part) and on the switches' shares in the divided
-        differences of (t - t_j)_+^r / r!, r = 1, 2 (the jumps): what is left is the noise's, plus
-        h^4 times the 4th derivative of z (about 1e-10 m/s^2 noise-free). Five consecutive read
-        samples are needed.
-        """
-        if everywhere:  # every run read: counted here, added to the streaks where they are used
-            self._streak_all += 1
-        else:
-            self._streak = np.where(read, self._streak + (self._streak_all + 1), 0)
-            self._streak_all = 0
-        Yb, Ub = self._buf
-        slot = self._samples % _NOISE_STRIDE  # the ring is in time order when it is used, below
-        Yb[:, slot], Ub[:, slot] = y, u
-        self._times[slot] = t
-        self._samples += 1
-        if self._samples % _NOISE_STRIDE:
-            return
-        if self._streak_all:
-            self._streak += self._streak_all
-            self._streak_all = 0
-        ok = self._streak >= 5  # then its last five read samples are the last five samples
-        every = bool(ok[0]) if self.n_runs == 1 else bool(ok.all())
-        if not every and not ok.any():
-            return
-        T = self._times - self._times[2]  # about the middle sample, for conditioning
-        w, norm, kink1, kink2 = _difference_weights(tuple(T.tolist()))  # exact times: no rounding here
-        switch = Ub[:, 2:] - Ub[:, 1:-1]  # the held force changes at the interior samples 1, 2, 3
-        x = np.empty((self.n_runs, 4))
-        x[:, 0] = np.einsum("ri,i->r", Yb, w)
-        x[:, 1] = np.einsum("ri,i->r", Ub, w)
-        x[:, 2] = np.einsum("rj,j->r", switch, kink1)
-        x[:, 3] = np.einsum("rj,j->r", switch, kink2)
-        x *= norm
-        if not every:
-            x = np.where(ok[:, None], x, 0.0)
-        self._Z += x[:, :, None] * x[:, None, :]
-        self._nz += ok
-
     def noise_variance(self) -> np.ndarray:
-        """sigma^2 of the samples' noise in (m/s^2)^2 per run, as estimated; NaN before enough samples."""
-        Z, n = self._Z, self._nz
-        d = np.sqrt(np.einsum("rii->ri", Z[:, 1:, 1:]))
-        d = np.where(d > 0, d, 1.0)
-        lam, V = np.linalg.eigh(Z[:, 1:, 1:] / (d[:, :, None] * d[:, None, :]))
-        top = np.maximum(lam[:, -1:], 1e-300)
-        inv_lam = np.where(lam > 1e-12 * top, 1.0 / np.where(lam > 0, lam, 1.0), 0.0)  # null directions left out
-        proj = np.einsum("rji,rj->ri", V, Z[:, 1:, 0] / d)
-        explained = np.einsum("ri,ri->r", proj * proj, inv_lam)  # the regressors' share
-        var = np.clip(Z[:, 0, 0] - explained, 0.0, None) / np.maximum(n - 3, 1)
-        return np.where(n >= _MIN_DIFFERENCES, var, np.nan)
+        """sigma^2 of the samples' noise in (m/s^2)^2 per run, as estimated; NaN before enough samples
+        (:meth:`NoiseLevel.variance`)."""
+        return self._noise.variance()
 
     def _reduce(self, w: _Window) -> tuple[np.ndarray, ...]:
         """The window's (N, G) on the shared unknowns, its nuisance eliminated by M = [I, -B C^-1]; M and C^-1."""
