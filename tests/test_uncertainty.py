@@ -255,3 +255,11 @@ def test_the_shared_table_gives_the_carried_covariances_bits(drop):
     y = np.where(np.isin(np.arange(T.size), drop), np.nan, 0.0)
     out = estimate_series(AlgebraicEstimator.normalised(A, B, cfg, n_runs=2, noise_std=sigma), T, y, 0.0)
     assert np.array_equal(out["x_std"][:, -1], tabled.std.x) and np.array_equal(out["x_std"][:, -1], carried.std.x)
+
+
+def test_the_samples_kept_for_early_drops_are_let_go_at_the_first_estimate():
+    for drop in ((), (2,)):
+        est = AlgebraicEstimator.normalised(A, B, EstimatorConfig(eps=0.05, t_max=0.6), noise_std=1.0)
+        for k in range(T.size):
+            est.update(T[k], np.nan if k in drop else 0.0, 0.0)
+        assert est._early is None

@@ -357,8 +357,8 @@ class AlgebraicEstimator:
             repair.clear()
         self._last = estimate
         due = self._schedule.due
-        if var is not None and self._early is not None and estimate is not None and not repair.pending:
-            if self._early_fit.any():
+        if self._early is not None and estimate is not None and not repair.pending and self._variance is not None:
+            if self._early_fit.any():  # (never while tabled: a drop leaves the table)
                 self._cover_early(bool(due))
             self._early = None
         if var is not None:
