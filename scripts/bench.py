@@ -202,7 +202,7 @@ def main() -> None:
             ratios["self-tuning"] = (t_st / t_plain, 10.0)
     # 1e. the standard deviations (noise_std given) against none, on the same samples
     for n_runs in (1, 200 if args.quick else 1000):
-        t_plain, t_var, t_read = variance_step(plant, n_runs, repeat=3 * repeat)
+        t_plain, t_var, t_read, t_values = variance_step(plant, n_runs, repeat=3 * repeat)
         rows.append(
             (f"AlgebraicEstimator.update with noise_std, N = {n_runs}, CPU µs per sample", f"{t_var * 1e6:.1f}", "")
         )
@@ -210,8 +210,9 @@ def main() -> None:
         rows.append(
             (f"with noise_std and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", "")
         )
+        rows.append((f"  .std_values() read every sample / without, N = {n_runs}", f"{t_values / t_plain:.2f}×", ""))
         ratios[f"variance, N = {n_runs}"] = (t_var / t_plain, 1.3)
-        t_plain, t_var, t_read = variance_step(plant, n_runs, repeat=3 * repeat, drop_every=100)
+        t_plain, t_var, t_read, _ = variance_step(plant, n_runs, repeat=3 * repeat, drop_every=100)
         rows.append(
             (f"the same with 1 % of the samples dropped / without, N = {n_runs}", f"{t_var / t_plain:.2f}×", "")
         )
@@ -308,9 +309,10 @@ def selftuning_step(plant, n_runs: int, repeat: int) -> tuple[float, float]:
     return t_plain / len(samples), t_st / len(samples)
 
 
-def variance_step(plant, n_runs: int, repeat: int, drop_every: int = 0) -> tuple[float, float, float]:
+def variance_step(plant, n_runs: int, repeat: int, drop_every: int = 0) -> tuple[float, float, float, float]:
     """CPU s per sample of AlgebraicEstimator.update without and with noise_std (the standard deviations
-    from the shared table of a uniform grid), and with them read every sample; the default run's
+    from the shared table of a uniform grid), and with them read every sample as .std and as
+    .std_values() (the loop's per-run values); the default run's
     samples at 25 dB, the same for each of ``n_runs`` runs; with ``drop_every`` = k, every k-th sample
     dropped (the covariance then carried by the run itself after the first drop)."""
     p = plant.params
@@ -325,18 +327,20 @@ def variance_step(plant, n_runs: int, repeat: int, drop_every: int = 0) -> tuple
         rows = zip(trace.t, y_meas, held, strict=True)
         samples = [(t, np.full(n_runs, y), np.full(n_runs, u)) for t, y, u in rows]
 
-    def feed(noise_std, read=False):
+    def feed(noise_std, read=None):
         def run():
             est = AlgebraicEstimator(p.mass, p.damping, p.stiffness, n_runs=n_runs, noise_std=noise_std)
             for t, y, u in samples:
                 est.update(t, y, u)
-                if read:
+                if read == "std":
                     est.std  # noqa: B018 (the read is what is timed)
+                elif read == "values":
+                    est.std_values()
 
         return run
 
-    feed(0.05, read=True)()  # the tables, once per process
-    times = turns(feed(None), feed(0.05), feed(0.05, read=True), repeat=repeat)
+    feed(0.05, read="std")()  # the tables, once per process
+    times = turns(feed(None), feed(0.05), feed(0.05, "std"), feed(0.05, "values"), repeat=repeat)
     return tuple(t / len(samples) for t in times)
 
 

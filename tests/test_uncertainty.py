@@ -263,3 +263,21 @@ def test_the_samples_kept_for_early_drops_are_let_go_at_the_first_estimate():
         for k in range(T.size):
             est.update(T[k], np.nan if k in drop else 0.0, 0.0)
         assert est._early is None
+
+
+@pytest.mark.parametrize("n_runs", [1, 2])
+@pytest.mark.parametrize("drop", [(), (70,)])
+def test_std_values_are_the_numbers_of_std(n_runs, drop):
+    """The loop's per-run values (floats for a single run): the same numbers as .std, tabled or carried."""
+    for name in ("integral", "integral-bias"):
+        cfg = EstimatorConfig(eps=0.05, t_max=0.6, equations=EQUATION_SETS[name])
+        est = AlgebraicEstimator.normalised(A, B, cfg, n_runs=n_runs, noise_std=0.4)
+        assert AlgebraicEstimator.normalised(A, B, cfg).std_values() is None
+        for k in range(T.size):
+            est.update(T[k], np.nan if k in drop else 0.0, 0.0)
+            got, s = est.std_values(), est.std
+            bias = s.bias if s.bias is not None else np.full(n_runs, np.nan)
+            for g, want in zip(got, (s.x_int, s.x, s.xdot, s.x0, s.xdot0, bias, s.cov_x_xdot), strict=True):
+                if n_runs == 1:
+                    assert isinstance(g, float)
+                assert np.array_equal(np.atleast_1d(g), want, equal_nan=True), (k, g, want)

@@ -202,6 +202,7 @@ class AlgebraicEstimator:
             if np.any((sigma < 0) | np.isinf(sigma)):  # NaN: unknown (its standard deviations are NaN)
                 raise ValueError(f"noise_std must be a finite sigma >= 0 m/s^2, got {noise_std}")
             self._sigma = sigma
+            self._sigma_float = float(sigma[0])  # a single run's, as a float (std_values)
             self._variance = NoiseCovariance(W, n, (*self._unknowns, self._i_bias), n_runs)
 
     @property
@@ -217,6 +218,30 @@ class AlgebraicEstimator:
         if k >= table.values.shape[0]:
             table.ensure(k)
         return from_row(table.values[k], self._sigma, self._i_bias is not None)
+
+    def std_values(self) -> tuple | None:
+        """:attr:`std` as per-run values (:mod:`.runs`), for a loop that reads them every sample:
+        (x_int, x, xdot, x0, xdot0, bias, cov_x_xdot), floats for a single run (bias NaN without
+        one); None without ``noise_std``. The same numbers as :attr:`std`, without its arrays."""
+        table = self._std_table
+        if table is None:
+            s = self.std
+            if s is None:
+                return None
+            bias = s.bias if s.bias is not None else np.full(self.n_runs, np.nan)
+            return tuple(values(v) for v in (s.x_int, s.x, s.xdot, s.x0, s.xdot0, bias, s.cov_x_xdot))
+        k = self._std_index
+        if k >= table.values.shape[0]:
+            table.ensure(k)
+        row = table.values[k]
+        if self._single:
+            sg = self._sigma_float
+            r = row.tolist()
+            bias = r[5] * sg if self._i_bias is not None else float("nan")
+            return r[0] * sg, r[1] * sg, r[2] * sg, r[3] * sg, r[4] * sg, bias, r[6] * sg * sg
+        s = from_row(row, self._sigma, self._i_bias is not None)
+        bias = s.bias if s.bias is not None else np.full(self.n_runs, np.nan)
+        return s.x_int, s.x, s.xdot, s.x0, s.xdot0, bias, s.cov_x_xdot
 
     def _tabled_std(self) -> StdTable:
         """The shared table of standard deviations for this grid (the fast path)."""
