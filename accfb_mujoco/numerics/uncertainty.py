@@ -90,6 +90,8 @@ class NoiseCovariance:
         self.opened_last = False  # windows (re)started after the latest sample (its anchor is kept)
         self.P = np.zeros((1, d, d))
         self._B = np.zeros((d, 2))  # a step's columns of A - I (V2), rows past the moments zero
+        self._B_moments = self._B[: W * n].reshape(W, n, 2)  # its rows on the moments, slot by slot (a view)
+        self._V = np.zeros((d, 2))
         self.lost = np.zeros(n_runs, dtype=bool)  # runs not covered (dropped before their first estimate, until it)
 
     @property
@@ -112,17 +114,35 @@ class NoiseCovariance:
         sample's noise as a row of X (B, d) for dropped samples, used where ``dropped`` (n_runs,)
         is True; fresh unit noise elsewhere.
         """
-        q = self._q
+        q, n, p = self._q, self.n, self._p
+        # the columns of A - I on the moments (slots not started have K = 0): k0 on e_p, k1 on e_q
+        B = self._B
+        np.copyto(self._B_moments, np.swapaxes(K[:, :2, :n], 1, 2))
+        P = self.P
+        if P.shape[0] == 1 and (dropped is None or not dropped.any()):  # one covariance, the new noise fresh
+            # e_q fresh: Cov(X, [e_p, e_q]) = [c, e_q] with c = P[:, p], so A P A^T = P + B V^T + V B^T with
+            # V = [c + P_pp k0 / 2, e_q + k1 / 2] (B V^T + V B^T holds B [[P_pp, 0], [0, 1]] B^T once)
+            P2 = P[0]
+            P2[q, :] = 0.0
+            P2[:, q] = 0.0
+            P2[q, q] = 1.0
+            V = self._V
+            np.multiply(B, 0.5, out=V)
+            V[:, 0] *= P2[p, p]
+            V[:, 0] += P2[:, p]
+            V[q, 1] += 1.0
+            T = B @ V.T
+            P2 += T
+            P2 += T.T
+            self._p, self._q = q, p
+            self.opened_last = False
+            return
         if dropped is None or not dropped.any():
             self._fresh(q)
         else:
             if not dropped.all():
                 self._per_run()
             self._assign(q, new, where=dropped if not dropped.all() else None)
-        n, p, Wn = self.n, self._p, self.W * self.n
-        # the columns of A - I on the moments (slots not started have K = 0): k0 on e_p, k1 on e_q
-        B = self._B
-        B[:Wn] = np.swapaxes(K[:, :2, :n], 1, 2).reshape(Wn, 2)
         P = self.P
         if P.shape[0] == 1:  # one covariance for every run: plain matrices
             P2 = P[0]
