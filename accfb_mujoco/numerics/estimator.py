@@ -54,6 +54,7 @@ from .runs import all_finite, array, kept, values
 from .samples import check_force, check_time
 from .schedule import Schedule
 from .tables import AgeTables, StepMatrices
+from .uncertainty import EstimateStd, NoiseCovariance, StdTable, from_row
 from .windows import COLUMNS, WindowBank, stored
 
 __all__ = ["ESTIMATE_FIELDS", "FADE_FRACTION", "AlgebraicEstimator", "Estimate", "EstimatorConfig", "per_run"]
@@ -78,6 +79,11 @@ class AlgebraicEstimator:
     tabled : bool
         Use the tables of a uniform grid while the samples are uniform (the fast path). False
         computes every step directly, as irregular timestamps do; the results agree to rounding.
+    noise_std : float or array of shape (n_runs,), optional
+        The accelerometer's white-noise standard deviation sigma in m/s^2. Given, the estimator
+        carries the exact standard deviation of every estimate (:mod:`.uncertainty`), read as
+        :attr:`std` after each :meth:`update` (NaN sigma: unknown, NaN std). None (the default):
+        off, at no cost.
 
     Notes
     -----
@@ -109,13 +115,21 @@ class AlgebraicEstimator:
         n_runs: int = 1,
         *,
         tabled: bool = True,
+        noise_std=None,
     ):
         mass, damping, stiffness = _physical(plant, damping, stiffness)
-        self._setup(-damping / mass, -stiffness / mass, mass, config, n_runs, tabled)
+        self._setup(-damping / mass, -stiffness / mass, mass, config, n_runs, tabled, noise_std)
 
     @classmethod
     def normalised(
-        cls, a: float, b: float, config: EstimatorConfig | None = None, n_runs: int = 1, *, tabled: bool = True
+        cls,
+        a: float,
+        b: float,
+        config: EstimatorConfig | None = None,
+        n_runs: int = 1,
+        *,
+        tabled: bool = True,
+        noise_std=None,
     ) -> AlgebraicEstimator:
         """The estimator of x'' = a x' + b x + v from a = -c/m in 1/s and b = -k/m in 1/s^2 (nonzero).
 
@@ -123,7 +137,7 @@ class AlgebraicEstimator:
         loop's own form).
         """
         est = cls.__new__(cls)
-        est._setup(a, b, 1.0, config, n_runs, tabled)
+        est._setup(a, b, 1.0, config, n_runs, tabled, noise_std)
         return est
 
     @classmethod
@@ -133,7 +147,7 @@ class AlgebraicEstimator:
         """``AlgebraicEstimator(mass, damping, stiffness, config, n_runs)``."""
         return cls(mass, damping, stiffness, config, n_runs)
 
-    def _setup(self, a: float, b: float, mass: float, config, n_runs: int, tabled: bool) -> None:
+    def _setup(self, a: float, b: float, mass: float, config, n_runs: int, tabled: bool, noise_std=None) -> None:
         if not (np.isfinite(a) and np.isfinite(b)):
             raise ValueError(f"plant coefficients must be finite, got a={a}, b={b}")
         if b == 0:
@@ -174,6 +188,81 @@ class AlgebraicEstimator:
         self._anchor: tuple | None = None  # (t, estimate) the latest estimate before a blind spell
         self._t_prev: float | None = None
         self._z_prev = None
+        self._variance: NoiseCovariance | None = None  # the noise state's covariance, when asked for
+        self._std: EstimateStd | None = None  # the latest sample's standard deviations (None: off)
+        self._early: list | None = []  # (t, dropped runs or None) of each sample before the first estimate
+        self._early_fit = np.zeros(n_runs, dtype=bool)  # runs whose dropped samples were fitted (least squares)
+        self._std_supplied = None  # what supplied the latest estimate, for its standard deviations when read
+        self._std_table: StdTable | None = None  # while the grid is uniform and nothing dropped: the tabled ones
+        self._std_index = -1  # the latest sample's index in the run
+        self._std_tabled = True  # may use the tables (False: this is their reference run)
+        self._left_table: StdTable | None = None  # the table left at a drop or an irregular interval
+        if noise_std is not None:
+            sigma = per_run(noise_std, n_runs)
+            if np.any((sigma < 0) | np.isinf(sigma)):  # NaN: unknown (its standard deviations are NaN)
+                raise ValueError(f"noise_std must be a finite sigma >= 0 m/s^2, got {noise_std}")
+            self._sigma = sigma
+            self._sigma_float = float(sigma[0])  # a single run's, as a float (std_values)
+            self._variance = NoiseCovariance(W, n, (*self._unknowns, self._i_bias), n_runs)
+
+    @property
+    def std(self) -> EstimateStd | None:
+        """The standard deviations of the latest sample's estimate, per run (:mod:`.uncertainty`):
+        NaN where no estimate exists; None without ``noise_std``."""
+        table = self._std_table
+        if table is None:
+            if self._std is None and self._variance is not None:
+                self._std = self._variance.std(self._std_supplied, self._G_of, self._sigma, self._i_bias is not None)
+            return self._std
+        k = self._std_index
+        if k >= table.values.shape[0]:
+            table.ensure(k)
+        return from_row(table.values[k], self._sigma, self._i_bias is not None)
+
+    def std_values(self) -> tuple | None:
+        """:attr:`std` as per-run values (:mod:`.runs`), for a loop that reads them every sample:
+        (x_int, x, xdot, x0, xdot0, bias, cov_x_xdot), floats for a single run (bias NaN without
+        one); None without ``noise_std``. The same numbers as :attr:`std`, without its arrays."""
+        table = self._std_table
+        if table is None:
+            s = self.std
+            if s is None:
+                return None
+            bias = s.bias if s.bias is not None else np.full(self.n_runs, np.nan)
+            return tuple(values(v) for v in (s.x_int, s.x, s.xdot, s.x0, s.xdot0, bias, s.cov_x_xdot))
+        k = self._std_index
+        if k >= table.values.shape[0]:
+            table.ensure(k)
+        row = table.values[k]
+        if self._single:
+            sg = self._sigma_float
+            r = row.tolist()
+            bias = r[5] * sg if self._i_bias is not None else float("nan")
+            return r[0] * sg, r[1] * sg, r[2] * sg, r[3] * sg, r[4] * sg, bias, r[6] * sg * sg
+        s = from_row(row, self._sigma, self._i_bias is not None)
+        bias = s.bias if s.bias is not None else np.full(self.n_runs, np.nan)
+        return s.x_int, s.x, s.xdot, s.x0, s.xdot0, bias, s.cov_x_xdot
+
+    def _tabled_std(self) -> StdTable:
+        """The shared table of standard deviations for this grid (the fast path)."""
+        cfg, h = self.config, self._tables.h
+        key = (cfg.equations.name, self.a, self.b, self._quad.name, h, cfg.eps, cfg.t_max, cfg.windows)
+        return StdTable.shared(key, self._std_reference, h)
+
+    def _std_reference(self) -> AlgebraicEstimator:
+        """A fresh estimator of the same plant and settings that carries its covariance itself (unit sigma)."""
+        ref = AlgebraicEstimator.normalised(self.a, self.b, self.config, noise_std=1.0)
+        ref._std_tabled = False
+        return ref
+
+    def _untabled_std(self) -> NoiseCovariance:
+        """Leave the tables: the covariance as the run had it at the previous sample, carried from now on."""
+        table, self._std_table = self._std_table, None
+        self._left_table = table  # the samples before this one had their values there
+        var = table.state_at(self._std_index - 1)._variance
+        var.n_runs, var.lost = self.n_runs, np.zeros(self.n_runs, dtype=bool)
+        self._variance = var
+        return var
 
     @property
     def dropped(self) -> np.ndarray:
@@ -225,8 +314,22 @@ class AlgebraicEstimator:
             check_time(t, t_prev)  # raises
         repair = self._repair
         z = y - v
+        var, dropped = self._variance, None
+        if var is not None:
+            self._std_index += 1
+            early = self._early
         if not self._finite(z):  # a dropped sample, or a bad force
+            if self._std_table is not None:
+                var = self._untabled_std()
+            if var is not None:
+                dropped = ~np.isfinite(array(z, self.n_runs))
+                if early is not None:
+                    early.append((t, dropped))
             z = self._continuous_part(t, y, v)
+            if var is not None:
+                dropped = self._dropped_noise(t, dropped)
+        elif var is not None and early is not None:
+            early.append((t, None))
         series = self._series
         if series is not None:
             series = series.step()
@@ -236,6 +339,9 @@ class AlgebraicEstimator:
             self._bank.open(0, self._zero)
             repair.record(t, None, self._column(z), array(v, self.n_runs))
             self._t_prev, self._z_prev = t, z
+            if var is not None:
+                var.first()
+                self._std = var.std(None, self._G_of, self._sigma, self._i_bias is not None)
             return None
 
         h = t - t_prev
@@ -246,6 +352,23 @@ class AlgebraicEstimator:
         else:
             S = self._step_matrices(t, h, series)
         self._bank.step(z_prev, z, v, S, None if self._single else self._read())
+        if var is not None:
+            table = self._std_table
+            if (
+                table is None
+                and self._std_index == 1
+                and dropped is None
+                and self._std_tabled
+                and self._tables is not None
+            ):
+                table = self._std_table = self._tabled_std()
+            if table is not None and (self._tables is None or self._std_index >= table.MAX):
+                table, var = None, self._untabled_std()
+            if table is None:
+                new, mask = dropped if dropped is not None else (None, None)
+                var.step(self._interval_matrices(series), self._schedule.active, new, mask)
+            else:
+                var = None  # the tabled standard deviations (:attr:`std`)
 
         estimate = self._handover.estimate(self._schedule.supplied)  # _estimate(), a call less
         if estimate is None or repair.pending:  # what predictions may need (:mod:`.dropout`)
@@ -259,6 +382,17 @@ class AlgebraicEstimator:
             repair.clear()
         self._last = estimate
         due = self._schedule.due
+        if self._early is not None and estimate is not None and not repair.pending and self._variance is not None:
+            if self._early_fit.any():  # (never while tabled: a drop leaves the table)
+                self._cover_early(bool(due))
+            self._early = None
+        if var is not None:
+            supplied = None if estimate is None else self._schedule.supplied
+            if due:  # computed now, before the windows restart
+                self._std = var.std(supplied, self._G_of, self._sigma, self._i_bias is not None)
+                var.start(due, supplied, self._G_of)
+            else:  # when read (:attr:`std`)
+                self._std, self._std_supplied = None, supplied
         if due:  # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
             self._handover.start(due, t, estimate, self._zero, self._open)
         self._t_prev, self._z_prev = t, z
@@ -276,6 +410,78 @@ class AlgebraicEstimator:
         h = None if self._t_prev is None else t - self._t_prev
         z = self._repair.fill(t, h, self._column(array(y, R) - array(v, R)), array(v, R), anchor)
         return values(z[:, 0])
+
+    def _dropped_noise(self, t: float, dropped: np.ndarray) -> tuple:
+        """The noise of a sample with dropped reads as a row of the noise state (:mod:`.uncertainty`),
+        as :meth:`_continuous_part` predicted it: (row, dropped runs).
+
+        From the latest estimate over the latest interval, or in a blind spell from the estimate
+        that began it over every interval since; before the first estimate the read samples were
+        fitted (:meth:`_cover_early` finds those runs' covariance at the first estimate).
+        """
+        var, repair = self._variance, self._repair
+        h = t - self._t_prev
+        Phi = repair.zoh(h)[0]
+        if self._last is not None:
+            if not var.opened_last:  # the state the latest estimate left (a restart left it already)
+                var.anchor_from(self._schedule.supplied, self._G_of)
+        elif self._anchor is not None:
+            t_a = self._anchor[0]
+            Phi_total = np.eye(len(Phi))
+            for t_i, h_i, *_ in repair._samples:
+                if t_i > t_a:
+                    Phi_total = repair.zoh(h_i)[0] @ Phi_total
+            Phi = Phi @ Phi_total
+        else:  # the least-squares fit: covered once the run has its first estimate (_cover_early)
+            var.lost |= dropped
+            self._early_fit |= dropped
+            return np.zeros(var.d), dropped
+        return var.predicted(Phi, repair.C), dropped
+
+    def _cover_early(self, due: bool) -> None:
+        """The covariance of the runs whose samples were dropped before their first estimate, exactly.
+
+        The repair fitted those samples to the read ones by least squares: linear in their noise,
+        whose individual terms the noise state does not hold. So, once (at the first estimate), a
+        shadow estimator takes unit impulses as its runs, one per sample so far, with each run's
+        drops: its moments, offsets and latest z are the sensitivities S of the noise state to
+        every sample's noise, and the run's covariance is S S^T (unit sigma).
+        """
+        var = self._variance
+        runs = np.flatnonzero(self._early_fit)
+        if due:  # windows restart at this very sample (not met in practice): not covered
+            return
+        times = [t for t, _ in self._early]
+        K = len(times)
+        y = np.zeros((runs.size, K, K))
+        y[:, np.arange(K), np.arange(K)] = 1.0
+        for k, (_, dropped) in enumerate(self._early):
+            if dropped is not None:
+                y[dropped[runs], :, k] = np.nan
+        y = y.reshape(runs.size * K, K)
+        shadow = AlgebraicEstimator.normalised(self.a, self.b, self.config, n_runs=runs.size * K)
+        zero = np.zeros(runs.size * K)
+        for k in range(K):
+            shadow.update_values(times[k], y[:, k].copy(), zero)
+        bank, n = shadow._bank, self._mats.n
+        var._per_run()
+        for b, r in enumerate(runs):
+            block = slice(b * K, (b + 1) * K)
+            S = np.zeros((var.d, K))
+            for j in range(self.config.windows):
+                S[var.Y(j)] = bank.moments(j)[:n, block]
+                S[var.offset[j]] = np.broadcast_to(bank.x_int_offset[j], (runs.size * K,))[block]
+            S[var.p] = np.asarray(shadow._z_prev)[block]
+            var.P[r] = S @ S.T
+        var.lost[runs] = False
+
+    def _interval_matrices(self, series) -> np.ndarray:
+        """K of every slot for the interval just closed, (n_windows, 3, 2n), from where the step took it."""
+        if series is not None:
+            return self._series.K()
+        if self._tables is not None:
+            return self._tables.K[self._schedule.index]
+        return self._K
 
     def _column(self, z) -> np.ndarray:
         """Per-run values of z as the repair takes them, (n_runs, 1)."""
