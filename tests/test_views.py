@@ -173,6 +173,8 @@ def _views(path) -> list[dict]:
 
 
 def test_figure_views_open_at_the_end_without_legends_and_with_uncut_ranges(figures_dir, fig3):
+    from accfb_mujoco.recording.styles import key
+
     layout = recording.blueprint_layout(figures_dir / "fig3_snr25.rrd")
     assert layout["time_panel"] == {"timeline": "time", "play_state": 3}  # following: the cursor at the end
     series = [v for v in layout["views"].values() if v["kind"] == "TimeSeries"]
@@ -181,11 +183,15 @@ def test_figure_views_open_at_the_end_without_legends_and_with_uncut_ranges(figu
     for panel in recording.PANELS:
         lo, hi = by_origin[panel.path]["y_range"]
         assert lo < panel.y_range[0] and hi > panel.y_range[1]  # the end ticks lie inside the frame
-        for role in panel.series:  # every series of the panel lies inside its range
+        roles = [r for r in panel.series if f"{panel.path}/{r}" in fig3.series]
+        assert set(panel.series) - set(roles) <= set(recording.figure.BAND)  # only a band may be missing
+        for role in roles:  # every series of the panel lies inside its range
+            if role in recording.figure.BAND:
+                continue  # the band runs off the panel near eps, where it is wide
             values = fig3[f"{panel.path}/{role}"][1]
             assert lo < values.min() and values.max() < hi, (panel.path, role)
-        if len(panel.series) > 1:
-            assert all(r in by_origin[panel.path]["name"] for r in panel.series)  # the title is the key
+        if len(roles) > 1:
+            assert by_origin[panel.path]["name"].endswith(key(roles))  # the title is the key
 
 
 def test_measured_acceleration_is_drawn_as_a_band_around_the_true_one():

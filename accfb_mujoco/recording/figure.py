@@ -18,6 +18,7 @@ from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, TIMELINE, app_id, log_config,
 
 BIAS = "estimator/bias_estimate"
 BIAS_TRUE = "estimator/bias_true"
+BAND = ("plus_2sigma", "minus_2sigma")  # the predicted ±2 standard deviations, where they exist
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,7 @@ PANELS = (
         "II",
         f"Integral estimation error ∫x − {X_INT_HAT} (m·s)",
         (-0.01, 0.01),
-        ("error",),
+        ("error", *BAND),
     ),
     Panel(
         "panels/03_integral_tracking_error", "III", "Integral tracking error ∫x − ∫x* (m·s)", (-0.01, 0.01), ("error",)
@@ -62,7 +63,7 @@ PANELS = (
         "V",
         f"Position estimation error x − {X_HAT} (m)",
         (-0.05, 0.05),
-        ("error",),
+        ("error", *BAND),
     ),
     Panel("panels/06_position_tracking_error", "VI", "Position tracking error x − x* (m)", (-0.1, 0.1), ("error",)),
     Panel("panels/07_velocity", "VII", "Velocity ẋ (m/s)", (-2.0, 2.0), ("reference", "true", "estimate")),
@@ -71,7 +72,7 @@ PANELS = (
         "VIII",
         f"Velocity estimation error ẋ − {XDOT_HAT} (m/s)",
         (-0.05, 0.05),
-        ("error",),
+        ("error", *BAND),
     ),
     Panel("panels/09_velocity_tracking_error", "IX", "Velocity tracking error ẋ − ẋ* (m/s)", (-2.0, 2.0), ("error",)),
     Panel("panels/10_acceleration", "X", "Acceleration y = ẍ (m/s²)", (-20.0, 20.0), ("measured", "true")),
@@ -80,14 +81,14 @@ PANELS = (
         "XI",
         f"Estimated initial position {X_HAT}(0) (m)",
         (0.0, 0.2),
-        ("estimate", "true"),
+        ("estimate", "true", *BAND),
     ),
     Panel(
         "panels/12_initial_velocity_estimate",
         "XII",
         f"Estimated initial velocity {XDOT_HAT}(0) (m/s)",
         (-0.5, -0.3),
-        ("estimate", "true"),
+        ("estimate", "true", *BAND),
     ),
 )
 CONTROL = "control/u"
@@ -107,6 +108,15 @@ IDENTIFIED = {  # Trace field: (entity under identification/, title, unit, the l
     "id_bias": ("bias", "Accelerometer bias b̂ₐ", "m/s²", 0.02),
 }
 EXCITED = f"{IDENTIFICATION}/excited"
+# The panels that draw the predicted ±2σ: the trace's standard deviation field, and the estimate the
+# band is centred on (None: on zero, the band of an error)
+BANDS = {
+    "panels/02_integral_estimation_error": ("est_x_int_std", None),
+    "panels/05_position_estimation_error": ("est_x_std", None),
+    "panels/08_velocity_estimation_error": ("est_xdot_std", None),
+    "panels/11_initial_position_estimate": ("est_x0_std", "est_x0"),
+    "panels/12_initial_velocity_estimate": ("est_xdot0_std", "est_xdot0"),
+}
 
 
 def identification_series(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -190,7 +200,30 @@ def series_of(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     if has_bias.any():
         s[BIAS] = (t[has_bias], tr.est_bias[has_bias])
         s[BIAS_TRUE] = (t, (tr.config or {}).get("scenario", {}).get("accel_bias", 0.0) * ones)
+    s.update(band_series(tr))
     s.update(identification_series(tr))
+    return s
+
+
+def band_series(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The predicted ±2σ lines of panels II, V, VIII (around zero) and XI, XII (around the estimate).
+
+    From the trace's standard deviations (``est_x_std`` and the rest), where an estimate exists and
+    its standard deviation is finite and positive: a noise-free run, or one without them, draws none.
+    """
+    v, s = np.asarray(trace.est_valid, dtype=bool), {}
+    for path, (field, centre) in BANDS.items():
+        std = getattr(trace, field, None)
+        if std is None:
+            continue
+        std = np.asarray(std, dtype=float)
+        with np.errstate(invalid="ignore"):
+            ok = v & np.isfinite(std) & (std > 0)
+        if not ok.any():
+            continue
+        mid = 0.0 if centre is None else np.asarray(getattr(trace, centre), dtype=float)[ok]
+        s[f"{path}/plus_2sigma"] = (trace.t[ok], mid + 2.0 * std[ok])
+        s[f"{path}/minus_2sigma"] = (trace.t[ok], mid - 2.0 * std[ok])
     return s
 
 
@@ -225,6 +258,12 @@ class RecordedTrace:
     x0: float
     xdot0: float
     config: dict
+    # the predicted standard deviations, read back from the ±2σ lines (None where none was drawn)
+    est_x_std: np.ndarray | None = None
+    est_xdot_std: np.ndarray | None = None
+    est_x_int_std: np.ndarray | None = None
+    est_x0_std: np.ndarray | None = None
+    est_xdot0_std: np.ndarray | None = None
 
 
 def trace_of(series: dict[str, tuple[np.ndarray, np.ndarray]], config: dict) -> RecordedTrace:
@@ -279,6 +318,11 @@ def trace_of(series: dict[str, tuple[np.ndarray, np.ndarray]], config: dict) -> 
         x0=float(on_t(p + "11_initial_position_estimate/true")[0]),
         xdot0=float(on_t(p + "12_initial_velocity_estimate/true")[0]),
         config=config,
+        **{
+            field: 0.25 * (on_t(f"{path}/plus_2sigma") - on_t(f"{path}/minus_2sigma"))
+            for path, (field, _) in BANDS.items()
+            if f"{path}/plus_2sigma" in series
+        },
     )
 
 
@@ -303,6 +347,13 @@ def panel_range(
         body_lo, body_hi = body_extent(values)
         lo, hi = min(lo, body_lo), max(hi, body_hi)
     return readable(lo, hi, rows)
+
+
+def _roles(series: dict, panel: Panel) -> tuple[str, ...]:
+    """The panel's roles that have a series (all of them for an empty recording's blueprint)."""
+    if not series:
+        return tuple(r for r in panel.series if r not in BAND)
+    return tuple(r for r in panel.series if f"{panel.path}/{r}" in series)
 
 
 def _time_axis(series: dict) -> rrb.TimeAxis | None:
@@ -428,7 +479,7 @@ def blueprint(
         *[
             rrb.TimeSeriesView(
                 origin=p.path,
-                name=p.name,
+                name=p.name_with(_roles(series, p)),
                 axis_x=time_axis,
                 axis_y=rrb.ScalarAxis(range=panel_range(p, series)),
                 plot_legend=rrb.PlotLegend(visible=False),

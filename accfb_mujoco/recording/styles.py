@@ -15,6 +15,8 @@ COLORS = {
     "bias_estimate": (214, 39, 40),
     "bias_true": (31, 119, 180),
     "excited": (44, 160, 44),
+    "plus_2sigma": (127, 127, 127),
+    "minus_2sigma": (127, 127, 127),
 }
 # The colours as the panel titles name them: the titles carry the key, so that no legend box
 # covers the curves.
@@ -26,17 +28,33 @@ COLOR_NAMES = {
     "dropped": "yellow crosses",
     "bias_estimate": "red",
     "bias_true": "blue",
+    "error": "green",
+    "plus_2sigma": "grey",
 }
+# How a title names a role where its entity name would not read: the band's two lines are one entry
+ROLE_NAMES = {"plus_2sigma": "±2σ predicted"}
 # Line widths in points. Rerun draws a panel's series in name order (estimate, measured,
 # reference, true), so a series drawn early is wide and the ones drawn over it thin: the
 # estimate is a wide band under a thin true line (where they agree, the truth shows inside a red
 # halo), and the noisy measured acceleration is an orange band around the thin true one.
-WIDTHS = {"estimate": 5.0, "measured": 3.5, "reference": 2.0, "true": 1.2, "bias_estimate": 5.0}
+WIDTHS = {
+    "estimate": 5.0,
+    "measured": 3.5,
+    "reference": 2.0,
+    "true": 1.2,
+    "bias_estimate": 5.0,
+    "plus_2sigma": 1.0,
+    "minus_2sigma": 1.0,
+}
 
 
 def key(roles) -> str:
     """The colour key of a panel's series, for its title: "reference grey, true blue, estimate red"."""
-    return ", ".join(f"{role.removeprefix('bias_')} {COLOR_NAMES[role]}" for role in roles if role in COLOR_NAMES)
+    return ", ".join(
+        f"{ROLE_NAMES.get(role, role.removeprefix('bias_'))} {COLOR_NAMES[role]}"
+        for role in roles
+        if role in COLOR_NAMES
+    )
 
 
 # Tableau's ten colours and the light green of the comparison, by name, for the titles and keys

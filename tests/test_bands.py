@@ -1,0 +1,73 @@
+"""The predicted ±2σ lines of the figure: drawn where a standard deviation exists, read back exactly."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from accfb_mujoco import recording
+from accfb_mujoco.recording.figure import BAND, BANDS, band_series, series_of, trace_of
+from accfb_mujoco.simulation.loop import Scenario, simulate
+from accfb_mujoco.simulation.plant import load_plant
+
+STD = ("est_x_int_std", "est_x_std", "est_xdot_std", "est_x0_std", "est_xdot0_std")
+
+
+@pytest.fixture(scope="module")
+def run():
+    return simulate(load_plant(), Scenario(duration=0.4, noise_snr_db=25.0, seed=3))
+
+
+def with_std(view, scale: float):
+    """The run with made-up standard deviations: scale / (1 + t) in every field, NaN before eps."""
+    std = np.where(view.est_valid, scale / (1.0 + view.t), np.nan)
+    return SimpleNamespace(**asdict(view), **{name: std * (1 + i) for i, name in enumerate(STD)})
+
+
+def test_a_run_without_standard_deviations_draws_no_band(run):
+    assert band_series(run) == {}
+    assert not any(path.endswith(BAND) for path in series_of(run))
+
+
+def test_a_noise_free_run_draws_no_band(run):
+    assert band_series(with_std(run, 0.0)) == {}  # std 0: nothing to draw
+
+
+def test_the_band_is_two_sigma_around_zero_or_the_estimate(run):
+    tr = with_std(run, 1e-3)
+    s = band_series(tr)
+    v = run.est_valid
+    assert len(s) == 2 * len(BANDS)
+    for path, (field, centre) in BANDS.items():
+        t, hi = s[f"{path}/plus_2sigma"]
+        _, lo = s[f"{path}/minus_2sigma"]
+        np.testing.assert_array_equal(t, run.t[v])
+        mid = 0.0 if centre is None else getattr(run, centre)[v]
+        np.testing.assert_allclose(hi - mid, 2 * getattr(tr, field)[v], rtol=1e-12)
+        np.testing.assert_allclose(mid - lo, 2 * getattr(tr, field)[v], rtol=1e-12)
+
+
+def test_the_band_is_recorded_named_in_the_titles_and_read_back(run, tmp_path):
+    tr = with_std(run, 1e-3)
+    path = recording.write(tr, tmp_path / "bands.rrd")
+    back = recording.load(path)
+    for p in BANDS:
+        assert f"{p}/plus_2sigma" in back.series and f"{p}/minus_2sigma" in back.series
+    titles = {v["origin"]: v["name"] for v in recording.blueprint_layout(path)["views"].values()}
+    assert titles["panels/05_position_estimation_error"].endswith("error green, ±2σ predicted grey")
+    assert titles["panels/11_initial_position_estimate"].endswith("estimate red, true blue, ±2σ predicted grey")
+    old = trace_of(back.series, {})
+    v = run.est_valid
+    for field, _ in BANDS.values():
+        np.testing.assert_allclose(getattr(old, field)[v], getattr(tr, field)[v], rtol=1e-6)
+        assert np.isnan(getattr(old, field)[~v]).all()
+
+
+def test_without_a_band_the_titles_do_not_name_one(run, tmp_path):
+    path = recording.write(run, tmp_path / "plain.rrd")
+    titles = [v["name"] for v in recording.blueprint_layout(path)["views"].values()]
+    assert not any("2σ" in t for t in titles)
+    assert trace_of(recording.load(path).series, {}).est_x_std is None
