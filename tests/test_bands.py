@@ -71,3 +71,32 @@ def test_without_a_band_the_titles_do_not_name_one(run, tmp_path):
     titles = [v["name"] for v in recording.blueprint_layout(path)["views"].values()]
     assert not any("2σ" in t for t in titles)
     assert trace_of(recording.load(path).series, {}).est_x_std is None
+
+
+def test_monte_carlo_draws_the_mean_predicted_band_and_the_coverage(tmp_path):
+    from dataclasses import replace
+
+    from accfb_mujoco.numerics.statistics import SIGNALS
+    from accfb_mujoco.recording.montecarlo import write_mc
+    from accfb_mujoco.simulation.montecarlo import run_monte_carlo
+
+    result, _ = run_monte_carlo(Scenario(duration=0.3, noise_snr_db=25.0), 4)
+    t = result.t
+    std = np.where(t >= 0.05, 1e-2 / (1 + t), np.nan)
+    inside = np.where(t >= 0.05, 0.75 + 0.2 * (t > 0.1), np.nan)
+    banded = replace(result, predicted_std={"x_err": std, "x0_hat": std}, coverage={"x_err": inside})
+    path = write_mc(banded, tmp_path / "mc.rrd", SIGNALS, "summary")
+    back = recording.load(path).series
+    ok = np.isfinite(std)
+    np.testing.assert_allclose(back["mc/x_err/plus_2sigma"][1], 2 * std[ok])
+    np.testing.assert_allclose(back["mc/x0_hat/minus_2sigma"][1], result.true["x0"] - 2 * std[ok])
+    np.testing.assert_allclose(back["coverage/x_err/inside"][1], inside[ok])
+    assert (back["coverage/x_err/nominal"][1] == 0.95).all()
+    layout = recording.blueprint_layout(path)
+    names = {v["origin"]: v["name"] for v in layout["views"].values()}
+    assert names["mc/x_err"].endswith("mean predicted ±2σ grey")
+    assert "±2σ" not in names["mc/xdot_err"]  # no prediction given for it
+    lo, hi = next(v for v in layout["views"].values() if v["origin"] == "coverage/x_err")["y_range"]
+    assert lo < 0.75 and 1.0 < hi  # the lowest fraction and 1 show
+    plain = write_mc(result, tmp_path / "plain.rrd", SIGNALS, "summary")
+    assert not any("overage" in (c["name"] or "") for c in recording.blueprint_layout(plain)["containers"].values())

@@ -91,6 +91,11 @@ class McResult:
     # a Monte Carlo split over processes keeps no per-run arrays (``rms`` is None): per signal, the
     # (median, p5, p95, mean) of its per-run RMS from merged histograms (see ``config["rms_error_bound"]``)
     rms_summary: dict[str, tuple[float, float, float, float]] | None = None
+    # with error bars: per signal that has one, the predicted standard deviation averaged over the
+    # runs, and the fraction of the runs inside their own ±2 predicted sigma, each (T,), NaN where no
+    # run had an estimate
+    predicted_std: dict[str, np.ndarray] | None = None
+    coverage: dict[str, np.ndarray] | None = None
 
     def rms_statistics(self, signal: str) -> tuple[float, float, float, float]:
         """(median, p5, p95, mean) of the per-run RMS of ``signal``: exact from ``rms``, else ``rms_summary``."""

@@ -20,7 +20,7 @@ import rerun.blueprint as rrb
 
 from ..numerics.metrics import RMS_LABEL, run_errors
 from ..numerics.statistics import rms_label
-from .axes import data_range, time_axis
+from .axes import data_range, readable, time_axis
 from .figure import time_panel
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
@@ -33,9 +33,23 @@ BAND_STYLE = {
     "p50": ((214, 39, 40), 1.5),
     "p95": ((240, 150, 150), 1.0),
     "true": ((31, 119, 180), 1.5),
+    "plus_2sigma": ((127, 127, 127), 1.0),
+    "minus_2sigma": ((127, 127, 127), 1.0),
 }
-BAND_NAMES = {"band": "p5–p95", "mean": "mean", "p5": "p5", "p50": "median", "p95": "p95", "true": "true"}
+BAND_NAMES = {
+    "band": "p5–p95",
+    "mean": "mean",
+    "p5": "p5",
+    "p50": "median",
+    "p95": "p95",
+    "true": "true",
+    "plus_2sigma": "+2σ predicted",
+    "minus_2sigma": "−2σ predicted",
+}
 KEY = "p5–p95 pink band, mean gold, median red"
+PREDICTED_KEY = ", mean predicted ±2σ grey"
+NOMINAL_COVERAGE = 0.95  # of ±2σ for a Gaussian error: 95.45 %, the 95 % line the coverage is read against
+COVERAGE_STYLE = {"inside": ((44, 160, 44), 2.0), "nominal": ((127, 127, 127), 1.0)}
 IDENTIFIED_UNITS = {"mass": "kg", "damping": "N·s/m", "stiffness": "N/m"}  # McResult.identification
 
 
@@ -63,13 +77,20 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
         values = band[1:][np.isfinite(band[1:])]
         truth = {"x0_hat": result.true["x0"], "xdot0_hat": result.true["xdot0"]}.get(name)
         values = np.append(values, [] if truth is None else [truth])
+        std = (result.predicted_std or {}).get(name)
+        if std is not None:  # the predicted ±2σ lines too (an early spike of them runs off the panel)
+            std = std[np.isfinite(std)]
+            values = np.concatenate([values, (truth or 0.0) + 2 * std, (truth or 0.0) - 2 * std])
         return rrb.ScalarAxis(range=data_range(values, 1e-12, rows=-(-len(signals) // 2)))
 
+    predicted = (result.predicted_std or {}) if result is not None else {}
     bands = rrb.Grid(
         *[
             rrb.TimeSeriesView(
                 origin=f"mc/{name}",
-                name=f"{label} ({unit}): {KEY}" + (", true blue" if name.endswith("0_hat") else ""),
+                name=f"{label} ({unit}): {KEY}"
+                + (", true blue" if name.endswith("0_hat") else "")
+                + (PREDICTED_KEY if name in predicted else ""),
                 axis_x=axis,
                 axis_y=y_axis(name),
                 plot_legend=rrb.PlotLegend(visible=False),
@@ -95,6 +116,26 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
         name="Per-run RMS",
     )
     tabs = [bands] if result is not None and result.rms is None else [bands, rms]  # split: no per-run arrays
+    coverage = (result.coverage or {}) if result is not None else {}
+    if coverage:
+        tabs.append(
+            rrb.Grid(
+                *[
+                    rrb.TimeSeriesView(
+                        origin=f"coverage/{name}",
+                        name=f"Runs inside their ±2σ predicted: {signals[name][0]} (fraction): "
+                        f"inside green, {NOMINAL_COVERAGE:.0%} grey",
+                        axis_x=axis,
+                        axis_y=rrb.ScalarAxis(range=_coverage_range(values)),
+                        plot_legend=hidden,
+                    )
+                    for name, values in coverage.items()
+                    if name in signals
+                ],
+                grid_columns=2,
+                name="Coverage of ±2σ",
+            )
+        )
     if result is not None and result.identification is not None:
         true = (result.config or {}).get("plant") or {}
         tabs.append(
@@ -119,6 +160,30 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
         name="Table",
     )
     return rrb.Blueprint(rrb.Tabs(*tabs, table, active_tab=active_tab), time_panel(), collapse_panels=True)
+
+
+def _coverage_range(values: np.ndarray) -> tuple[float, float]:
+    """From below the lowest fraction (at most 0.8) to just above 1, so that the 95 % line and 1 show."""
+    ok = values[np.isfinite(values)]
+    lo = min(0.8, float(ok.min())) if ok.size else 0.8
+    return readable(lo - 0.02, 1.02, rows=3)
+
+
+def log_predicted(rec: rr.RecordingStream, entity: str, t: np.ndarray, std: np.ndarray, centre: float = 0.0) -> None:
+    """The mean predicted ±2σ around ``centre`` (0 for an error, the true value for an estimate)."""
+    ok = np.isfinite(std)
+    for row, sign in (("plus_2sigma", 1.0), ("minus_2sigma", -1.0)):
+        style_band_row(rec, f"{entity}/{row}", row)
+        log_scalars(rec, f"{entity}/{row}", t[ok], centre + sign * 2.0 * std[ok])
+
+
+def log_coverage(rec: rr.RecordingStream, entity: str, t: np.ndarray, inside: np.ndarray) -> None:
+    """The fraction of runs inside their ±2σ over time, with the nominal 95 % line."""
+    ok = np.isfinite(inside)
+    for row, values in (("inside", inside[ok]), ("nominal", np.full(ok.sum(), NOMINAL_COVERAGE))):
+        color, width = COVERAGE_STYLE[row]
+        rec.log(f"{entity}/{row}", rr.SeriesLines(names=row, colors=color, widths=width), static=True)
+        log_scalars(rec, f"{entity}/{row}", t[ok], values)
 
 
 def style_band_row(rec: rr.RecordingStream, entity: str, row: str) -> None:
@@ -153,6 +218,10 @@ def write_mc(result, path: str | os.PathLike, signals: dict, summary: str, trace
         for name, band in result.bands.items():
             truth = {"x0_hat": result.true["x0"], "xdot0_hat": result.true["xdot0"]}.get(name)
             log_band(rec, f"mc/{name}", result.t, band, truth)
+            if name in (result.predicted_std or {}):
+                log_predicted(rec, f"mc/{name}", result.t, result.predicted_std[name], truth or 0.0)
+            if name in (result.coverage or {}):
+                log_coverage(rec, f"coverage/{name}", result.t, result.coverage[name])
             if result.rms is None:  # a Monte Carlo split over processes: the table holds the RMS statistics
                 continue
             rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name], color=(214, 39, 40)), static=True)
