@@ -100,3 +100,23 @@ def test_monte_carlo_draws_the_mean_predicted_band_and_the_coverage(tmp_path):
     assert lo < 0.75 and 1.0 < hi  # the lowest fraction and 1 show
     plain = write_mc(result, tmp_path / "plain.rrd", SIGNALS, "summary")
     assert not any("overage" in (c["name"] or "") for c in recording.blueprint_layout(plain)["containers"].values())
+
+
+def test_the_identification_tab_draws_the_standard_errors(tmp_path):
+    sc = Scenario(duration=1.0, noise_snr_db=25.0, seed=1, equations="integral", identify=True)
+    view = simulate(load_plant(), sc)
+    std = {
+        f"{f}_std": np.full(view.t.size, 0.01 * (i + 1))
+        for i, f in enumerate(("id_mass", "id_damping", "id_stiffness"))
+    }
+    tr = SimpleNamespace(**asdict(view), **std)
+    path = recording.write(tr, tmp_path / "id.rrd")
+    back = recording.load(path).series
+    t, est = back["identification/stiffness/estimate"]
+    t2, hi = back["identification/stiffness/plus_2sigma"]
+    np.testing.assert_array_equal(t, t2)
+    np.testing.assert_allclose(hi - est, 0.06, rtol=1e-9)
+    names = [v["name"] for v in recording.blueprint_layout(path)["views"].values()]
+    assert any(n.startswith("Stiffness k̂ (N/m): estimate red, true blue, ±2σ predicted grey") for n in names)
+    plain = recording.write(view, tmp_path / "plain.rrd")
+    assert not any(p.endswith("2sigma") for p in recording.load(plain).series)

@@ -123,7 +123,8 @@ def identification_series(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The identification of m, c, k (and b_a) of an --identify run; {} for other runs.
 
     Each estimate from the first instant it exists, against the true value (the plant's, the
-    scenario's bias); ``identification/excited`` is 1 where the identification is trusted, else 0.
+    scenario's bias), with its ±2 standard errors where the trace has them (``id_mass_std`` and
+    the rest); ``identification/excited`` is 1 where the identification is trusted, else 0.
     """
     if getattr(trace, "id_mass", None) is None:
         return {}
@@ -142,6 +143,13 @@ def identification_series(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         if not ok.any():
             continue  # no bias without the bias variant
         s[f"{IDENTIFICATION}/{name}/estimate"] = (t[ok], values[ok])
+        std = getattr(trace, f"{field}_std", None)  # its standard error, where the trace has one
+        if std is not None:
+            with np.errstate(invalid="ignore"):
+                has = ok & np.isfinite(std) & (std > 0)
+            if has.any():
+                s[f"{IDENTIFICATION}/{name}/plus_2sigma"] = (t[has], values[has] + 2.0 * std[has])
+                s[f"{IDENTIFICATION}/{name}/minus_2sigma"] = (t[has], values[has] - 2.0 * std[has])
         if truth[field] is not None:
             s[f"{IDENTIFICATION}/{name}/true"] = (t, np.full(t.size, float(truth[field])))
     s[EXCITED] = (t, np.asarray(trace.id_excited, dtype=float))
@@ -430,10 +438,11 @@ def _identification_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
         shown = trusted if trusted[f"{path}/estimate"][0].size else series
         paths = [p for p in (f"{path}/estimate", f"{path}/true") if p in shown]
         agreement = _agreement(trusted, path, unit).replace("; max abs", "; while trusted, max abs")
+        roles = ("estimate", "true", "plus_2sigma") if f"{path}/plus_2sigma" in series else ("estimate", "true")
         views.append(
             rrb.TimeSeriesView(
                 origin=path,
-                name=f"{title} ({unit}): {key(('estimate', 'true'))}" + agreement,
+                name=f"{title} ({unit}): {key(roles)}" + agreement,
                 axis_x=time_axis,
                 axis_y=rrb.ScalarAxis(range=data_range(_values(shown, paths), least, rows=3)),
                 plot_legend=rrb.PlotLegend(visible=False),
