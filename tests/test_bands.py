@@ -120,3 +120,27 @@ def test_the_identification_tab_draws_the_standard_errors(tmp_path):
     assert any(n.startswith("Stiffness k̂ (N/m): estimate red, true blue, ±2σ predicted grey") for n in names)
     plain = recording.write(view, tmp_path / "plain.rrd")
     assert not any(p.endswith("2sigma") for p in recording.load(plain).series)
+
+
+def test_a_chain_draws_each_carts_band(tmp_path):
+    from dataclasses import fields, replace
+
+    from accfb_mujoco.model_files import model_file
+    from accfb_mujoco.recording import chain
+    from accfb_mujoco.simulation.chain_loop import run_chain
+
+    plant = load_plant(model_file("chain2"))
+    tr = run_chain(plant, replace(Scenario.for_chain(), duration=2.5))
+    std = np.where(tr.est_valid[None, :, None], 1e-3 / (1 + tr.t)[None, :, None], np.nan) * np.ones_like(tr.est_x)
+    banded = SimpleNamespace(**{f.name: getattr(tr, f.name) for f in fields(tr)}, est_x_std=std, est_xdot_std=2 * std)
+    path = chain.write(banded, tmp_path / "chain.rrd")
+    back = recording.load(path).series
+    joints = tr.config["joints"]
+    for k, j in enumerate(joints):
+        t, hi = back[f"state/{j}/velocity_error/plus_2sigma"]
+        np.testing.assert_allclose(hi, 4 * std[0, tr.est_valid, k])
+        assert f"state/{j}/position_error/minus_2sigma" in back
+    names = [v["name"] for v in recording.blueprint_layout(path)["views"].values()]
+    assert f"{joints[0]}: position error x − x̂ (m): error green, ±2σ predicted grey" in names
+    plain = recording.load(chain.write(tr, tmp_path / "plain.rrd")).series
+    assert not any(p.endswith("2sigma") for p in plain)

@@ -65,6 +65,15 @@ def series_of(tr) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         out[f"{base}/initial_velocity/estimate"] = (t[v], tr.est_xdot0[0, v, k])
         out[f"{base}/position_error/error"] = (t[v], tr.x[0, v, k] - tr.est_x[0, v, k])
         out[f"{base}/velocity_error/error"] = (t[v], tr.xdot[0, v, k] - tr.est_xdot[0, v, k])
+        for entity, field in (("position_error", "est_x_std"), ("velocity_error", "est_xdot_std")):
+            std = getattr(tr, field, None)  # the predicted standard deviation, where the trace has one
+            if std is None:
+                continue
+            with np.errstate(invalid="ignore"):
+                ok = v & np.isfinite(std[0, :, k]) & (std[0, :, k] > 0)  # noise-free: no band
+            if ok.any():
+                out[f"{base}/{entity}/plus_2sigma"] = (t[ok], 2.0 * std[0, ok, k])
+                out[f"{base}/{entity}/minus_2sigma"] = (t[ok], -2.0 * std[0, ok, k])
     ci = tr.controlled
     out[f"reference/{joints[ci]}/position"] = (t, tr.x_ref[:, ci])
     out["control/u"] = (t, tr.u[0])
@@ -100,6 +109,8 @@ def blueprint(tr, series: dict | None = None, active_tab: int = 0) -> rrb.Bluepr
         for k, j in enumerate(joints):
             contents = [f"state/{j}/{entity}/**"]
             roles = ("true", "estimate") if not entity.endswith("_error") else ()
+            if f"state/{j}/{entity}/plus_2sigma" in series:
+                roles = ("error", "plus_2sigma")
             if entity == "position" and k == ci:
                 contents.append(f"reference/{j}/position")
                 roles = ("reference", *roles)
