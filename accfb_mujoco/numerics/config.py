@@ -18,6 +18,15 @@ from .quadrature import QUADRATURES
 # at 1/2, for the integral set).
 FADE_FRACTION = 0.25
 
+# eps="auto" (a window supplies once its predicted position std is at most max_std): the youngest
+# age in s at which a window may supply at all, the guard of a noise-free run (sigma = 0, std 0 from
+# the first sample). Near t = 0 the matrix P(t) inverted by the solve is nearly singular (its
+# entries scale as powers of t). Measured noise-free in the shipped slider's closed loop at
+# h = 1 ms (scripts/eps_auto_figure.py --guard), the worst |x - x_hat| from this age on is
+# 1e-13 m (paper), 8e-12 m (integral), 5e-8 m (integral-bias); from 1 ms on, the integral-bias
+# set's first solves give 2.7 m. Ten samples at 1 kHz, a fifth of the paper's eps.
+AUTO_MIN_AGE = 0.01
+
 
 # The order of an estimate's fields as per-run values (AlgebraicEstimator.update_values); bias is
 # NaN there for sets that do not estimate it.
@@ -85,6 +94,13 @@ class EstimatorConfig:
     windows : int
         Number of staggered windows; 1 is the paper's single restarting window. With N >= 2,
         0.75 t_max / N (the next window's age when a hand-over starts) must be at least eps.
+    max_std : float or None
+        With ``eps="auto"``: the largest predicted standard deviation in m of the position estimate
+        that is used. A window's estimate is returned, per run, from the first instant at which its
+        predicted std is at most max_std (the estimator then needs the noise's sigma, its
+        ``noise_std``); ``eps`` becomes the guard :data:`AUTO_MIN_AGE`, the youngest age at which a
+        window may supply (a numeric eps with max_std sets that guard itself). None (the default):
+        the fixed eps.
 
     Examples
     --------
@@ -101,6 +117,9 @@ class EstimatorConfig:
     ... except ValueError as exc:
     ...     print("refused:", str(exc)[:40])
     refused: eps must be a finite time > 0 s, got 0.0
+    >>> auto = EstimatorConfig.paper(eps="auto", max_std=5e-3)  # eps chosen by the variance
+    >>> auto.auto, auto.eps, auto.max_std
+    (True, 0.01, 0.005)
     """
 
     eps: float = 0.05
@@ -108,6 +127,7 @@ class EstimatorConfig:
     equations: EquationSet = INTEGRAL
     quadrature: str = "exact-zoh"
     windows: int = 2
+    max_std: float | None = None
 
     @classmethod
     def recommended(cls, **changes) -> EstimatorConfig:
@@ -125,14 +145,34 @@ class EstimatorConfig:
         return cls(**{"equations": PAPER, "windows": 1, **changes})
 
     def __post_init__(self) -> None:
+        check_auto(self.eps, self.max_std)
+        if self.eps == "auto":  # the variance decides; the schedule keeps the guard as its eps
+            object.__setattr__(self, "eps", AUTO_MIN_AGE)
         check_windows(self.eps, self.t_max, self.windows)
         if self.quadrature not in QUADRATURES:
             raise ValueError(f"quadrature must be one of {QUADRATURES}, got {self.quadrature!r}")
 
     @property
+    def auto(self) -> bool:
+        """Whether eps is chosen by the variance (``max_std`` given)."""
+        return self.max_std is not None
+
+    @property
     def fade(self) -> float:
         """Duration in s of the cross-fade at the end of a window's life (0 with one window)."""
         return window_fade(self.t_max, self.windows)
+
+
+def check_auto(eps, max_std) -> None:
+    """Refuse eps="auto" without max_std, a max_std that is not a finite length > 0 m, any other string."""
+    if isinstance(eps, str) and eps != "auto":
+        raise ValueError(f"eps must be a time in s or 'auto', got {eps!r}")
+    if eps == "auto" and max_std is None:
+        raise ValueError("eps='auto' needs max_std, the largest predicted position std in m to use")
+    if max_std is not None and not (
+        isinstance(max_std, (int, float, np.floating)) and np.isfinite(max_std) and max_std > 0
+    ):
+        raise ValueError(f"max_std must be a finite length > 0 m, got {max_std}")
 
 
 def check_windows(eps: float, t_max: float, windows: int) -> None:

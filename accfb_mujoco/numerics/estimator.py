@@ -42,6 +42,7 @@ Inside, a single run carries its per-run values as plain floats (:mod:`.runs`), 
 from __future__ import annotations
 
 import operator
+from dataclasses import replace
 from math import isfinite
 
 import numpy as np
@@ -197,6 +198,11 @@ class AlgebraicEstimator:
         self._std_index = -1  # the latest sample's index in the run
         self._std_tabled = True  # may use the tables (False: this is their reference run)
         self._left_table: StdTable | None = None  # the table left at a drop or an irregular interval
+        self._gate: AutoGate | None = None  # eps="auto": which runs' estimates are used (:class:`AutoGate`)
+        if cfg.auto:
+            if noise_std is None:
+                raise ValueError("eps='auto' needs the noise's standard deviation: give noise_std in m/s^2")
+            self._gate = AutoGate(cfg.max_std, n_runs)
         if noise_std is not None:
             sigma = per_run(noise_std, n_runs)
             if np.any((sigma < 0) | np.isinf(sigma)):  # NaN: unknown (its standard deviations are NaN)
@@ -208,7 +214,16 @@ class AlgebraicEstimator:
     @property
     def std(self) -> EstimateStd | None:
         """The standard deviations of the latest sample's estimate, per run (:mod:`.uncertainty`):
-        NaN where no estimate exists; None without ``noise_std``."""
+        NaN where no estimate exists (with eps="auto", where the run's estimate is not used yet);
+        None without ``noise_std``."""
+        s = self._raw_std()
+        gate = self._gate
+        if gate is None or s is None or gate.all_used:
+            return s
+        return EstimateStd(*(None if v is None else np.where(gate.used, v, np.nan) for v in astuple_std(s)))
+
+    def _raw_std(self) -> EstimateStd | None:
+        """:attr:`std` of the supplying windows, whether used or not (eps="auto" decides from it)."""
         table = self._std_table
         if table is None:
             if self._std is None and self._variance is not None:
@@ -223,6 +238,11 @@ class AlgebraicEstimator:
         """:attr:`std` as per-run values (:mod:`.runs`), for a loop that reads them every sample:
         (x_int, x, xdot, x0, xdot0, bias, cov_x_xdot), floats for a single run (bias NaN without
         one); None without ``noise_std``. The same numbers as :attr:`std`, without its arrays."""
+        gate = self._gate
+        if gate is not None and not gate.all_used:  # NaN where the estimate is not used yet
+            s = self.std
+            bias = s.bias if s.bias is not None else np.full(self.n_runs, np.nan)
+            return tuple(values(v) for v in (s.x_int, s.x, s.xdot, s.x0, s.xdot0, bias, s.cov_x_xdot))
         table = self._std_table
         if table is None:
             s = self.std
@@ -251,9 +271,18 @@ class AlgebraicEstimator:
 
     def _std_reference(self) -> AlgebraicEstimator:
         """A fresh estimator of the same plant and settings that carries its covariance itself (unit sigma)."""
-        ref = AlgebraicEstimator.normalised(self.a, self.b, self.config, noise_std=1.0)
+        ref = AlgebraicEstimator.normalised(self.a, self.b, self._plain_config(), noise_std=1.0)
         ref._std_tabled = False
         return ref
+
+    def _plain_config(self) -> EstimatorConfig:
+        """The settings without eps="auto" (its eps the guard): the windows' own estimates, all of them."""
+        return replace(self.config, max_std=None) if self.config.auto else self.config
+
+    def auto_warning(self) -> str | None:
+        """With eps="auto": one line for the runs whose estimate never reached max_std so far (the best
+        predicted position std each reached, and when), or None (all did, or eps is fixed)."""
+        return None if self._gate is None else self._gate.warning()
 
     def _untabled_std(self) -> NoiseCovariance:
         """Leave the tables: the covariance as the run had it at the previous sample, carried from now on."""
@@ -396,7 +425,26 @@ class AlgebraicEstimator:
         if due:  # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
             self._handover.start(due, t, estimate, self._zero, self._open)
         self._t_prev, self._z_prev = t, z
+        if self._gate is not None:
+            return self._gated(t, estimate)
         return estimate
+
+    def _gated(self, t: float, estimate: tuple | None) -> tuple | None:
+        """eps="auto": the estimate of the runs whose supplying window is good enough, NaN elsewhere
+        (None when no run's is); the windows themselves, and everything carried, are unchanged."""
+        gate, sch = self._gate, self._schedule
+        if estimate is None:
+            gate.blind()
+            return None
+        old, _, weight = sch.supplied
+        raw = self._raw_std()
+        used = gate.update(t, (old, sch.start[old]), weight, raw.x)
+        if gate.all_used:
+            return estimate
+        if not gate.any_used:
+            return None
+        nan = self._nan
+        return tuple(f if i == 7 else np.where(used, f, nan) for i, f in enumerate(estimate))
 
     def _continuous_part(self, t: float, y, v):
         """z of a sample with dropped reads, predicted through the model (:mod:`.dropout`)."""
@@ -459,7 +507,7 @@ class AlgebraicEstimator:
             if dropped is not None:
                 y[dropped[runs], :, k] = np.nan
         y = y.reshape(runs.size * K, K)
-        shadow = AlgebraicEstimator.normalised(self.a, self.b, self.config, n_runs=runs.size * K)
+        shadow = AlgebraicEstimator.normalised(self.a, self.b, self._plain_config(), n_runs=runs.size * K)
         zero = np.zeros(runs.size * K)
         for k in range(K):
             shadow.update_values(times[k], y[:, k].copy(), zero)
@@ -609,6 +657,76 @@ class AlgebraicEstimator:
         x0, v0 = self._x0_of(j, (wx0, wv0))
         bias = self._nan if self._i_bias is None else g[self._i_bias]
         return bank.x_int_offset[j] + x_int, x, xdot, x0, v0, wx0, wv0, self._schedule.start[j], bias
+
+
+def astuple_std(s: EstimateStd) -> tuple:
+    """The fields of an :class:`EstimateStd`, in order (its arrays, not copies)."""
+    return tuple(getattr(s, name) for name in ("x_int", "x", "xdot", "x0", "xdot0", "bias", "cov_x_xdot"))
+
+
+class AutoGate:
+    """eps="auto": per run, whether the supplying window's estimate is used (:class:`EstimatorConfig`).
+
+    A window's estimate is used from the first sample at which its predicted position std is at most
+    ``max_std``, until the window stops supplying (a restart, a blind spell, the hand-over's end):
+    the next supplier must reach max_std in its turn. During a cross-fade the blend is used only
+    where its own std is at most max_std (the blend of a good window and a younger one that is not
+    good enough may be worse than either): the supply moves only to estimates that are good enough,
+    and a run whose next window is not good enough when the old one ends is blind until it is.
+
+    It also keeps, per run, the best std reached and when, for :meth:`warning`.
+    """
+
+    def __init__(self, max_std: float, n_runs: int) -> None:
+        self.max_std, self.n_runs = max_std, n_runs
+        self.supplier = None  # (slot, start time) of the window that supplies
+        self.good = np.zeros(n_runs, dtype=bool)  # the supplier has reached max_std, per run
+        self.used = self.good
+        self.all_used = False
+        self.any_used = False
+        self.ever = np.zeros(n_runs, dtype=bool)  # used at least once
+        self.best = np.full(n_runs, np.inf)  # m: the best position std reached (never used runs)
+        self.best_t = np.full(n_runs, np.nan)  # s: when
+
+    def blind(self) -> None:
+        self.supplier = None
+        self.good = self.used = np.zeros(self.n_runs, dtype=bool)
+        self.all_used = self.any_used = False
+
+    def update(self, t: float, supplier: tuple, weight: float, std_x) -> np.ndarray:
+        """The runs used at t: the supplying window (slot, start) ``supplier``, the oldest's weight
+        ``weight`` in a cross-fade, the estimate's predicted position std ``std_x`` (n_runs,) in m."""
+        if supplier != self.supplier:  # a new supplier: it must reach max_std itself
+            self.supplier = supplier
+            self.good = np.zeros(self.n_runs, dtype=bool)
+        ok = np.asarray(std_x) <= self.max_std  # NaN (unknown sigma): never
+        self.good = self.good | ok if weight == 1.0 else self.good
+        used = self.good if weight == 1.0 else self.good & ok
+        if not self.ever.all():
+            self.ever |= used
+            better = ~self.ever & (np.asarray(std_x) < self.best)
+            if better.any():
+                self.best = np.where(better, std_x, self.best)
+                self.best_t = np.where(better, t, self.best_t)
+        self.used = used
+        self.all_used = bool(used.all())
+        self.any_used = self.all_used or bool(used.any())
+        return used
+
+    def warning(self) -> str | None:
+        """One line for the runs never used so far (None: every run was)."""
+        never = np.flatnonzero(~self.ever)
+        if never.size == 0:
+            return None
+        r = never[np.argmin(self.best[never])] if np.isfinite(self.best[never]).any() else never[0]
+        best = (
+            f"the best predicted position std reached is {self.best[r]:.3g} m at {self.best_t[r]:.3g} s"
+            if np.isfinite(self.best[r])
+            else "no predicted position std is known (sigma unknown, or no estimate)"
+        )
+        runs = "the run's estimate" if self.n_runs == 1 else f"{never.size} of {self.n_runs} runs' estimates"
+        where = "" if self.n_runs == 1 else f" (run {r})"
+        return f"eps auto: {runs} never reached max_std = {self.max_std:g} m: {best}{where}"
 
 
 def slider_repair(a: float, b: float, bias: bool, n_runs: int) -> DropoutRepair:

@@ -57,7 +57,12 @@ class PidTracking(LoopController):
             u_ff, x_ref, xdot_ref, x_int_ref = ref_k
             if est is None:
                 return u_ff if n_runs == 1 else full(n_runs, u_ff)
-            return pid_force(u_ff, x_ref, xdot_ref, x_int_ref, est[1], est[2], est[0])
+            u = pid_force(u_ff, x_ref, xdot_ref, x_int_ref, est[1], est[2], est[0])
+            if n_runs > 1:  # a run with no estimate yet (eps "auto": NaN) gets the feed-forward alone
+                none = np.isnan(est[1])
+                if none.any():
+                    u = np.where(none, u_ff, u)
+            return u
 
         self.force = force
         columns = {"x": ref.x[:, None], "xdot": ref.xdot[:, None], "xddot": ref.xddot, "x_int": ref.x_int}

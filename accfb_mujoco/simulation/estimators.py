@@ -122,8 +122,11 @@ def loop_estimator(plant: Plant, estimator, n_runs: int) -> LoopEstimator:
     return _Normalised(estimator, plant.params.mass, n_runs)
 
 
-def make_estimator(plant: Plant, sc: Scenario, n_runs: int) -> LoopEstimator:
+def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopEstimator:
     """The loop's estimator of ``sc`` on ``plant``, for ``n_runs`` runs (see the module docstring).
+
+    ``sigma``: the simulation's noise sigma in m/s^2 (one value, or per accelerometer), which
+    eps="auto" (``sc.estimator.max_std``) needs: it is the estimator's noise_std then.
 
     On a one-cart plant the self-tuning estimator, which takes newtons, is fed through
     ``NormalisedInput`` with the plant's m, as the other slider estimators are fed v = u/m.
@@ -139,7 +142,11 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int) -> LoopEstimator:
     elif sc.equations == GENERAL:
         est = GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs)
     else:
-        est = AlgebraicEstimator.normalised(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
+        cfg = sc.estimator_config()
+        noise_std = None
+        if cfg.auto:
+            noise_std = float(np.max(np.atleast_1d(0.0 if sigma is None else sigma)))
+        est = AlgebraicEstimator.normalised(p.a, p.b, cfg, n_runs=n_runs, noise_std=noise_std)
     return loop_estimator(plant, est, n_runs)
 
 

@@ -379,7 +379,7 @@ def run_batch(
     nstep, n, h = control_steps(sc, p.timestep)
     tuner = None
     if estimator is None:  # the scenario's, from the factory outside the loop
-        estimator = make_estimator(plant, sc, n_runs)
+        estimator = make_estimator(plant, sc, n_runs, sigma)  # eps "auto" needs the noise's sigma
         tuner = estimator.tuner  # its identification is recorded (identify only)
     else:
         estimator = loop_estimator(plant, estimator, n_runs)

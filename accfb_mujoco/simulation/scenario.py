@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
+from ..numerics.config import AUTO_MIN_AGE, check_auto
 from ..numerics.controller import DEFAULT_POLES, PidGains
 from ..numerics.equations import EQUATION_SETS
 from ..numerics.estimator import EstimatorConfig
@@ -54,6 +55,9 @@ class EstimatorSettings:
         more than one cart runs the general estimator, estimating a bias per accelerometer when the
         scenario has ``accel_bias``.
     quadrature : "exact-zoh" or "trapezoid" (see accfb_mujoco.numerics.quadrature).
+    max_std : with ``eps="auto"``, the largest predicted position std in m of a used estimate
+        (EstimatorConfig's max_std; the loop gives the estimator the simulation's sigma); eps then
+        becomes the guard ``AUTO_MIN_AGE``. None: the fixed eps.
 
     :class:`Scenario` checks these settings with the rest (some depend on the run's duration).
     """
@@ -63,6 +67,22 @@ class EstimatorSettings:
     windows: int = _DEFAULT.windows
     equations: str = _DEFAULT.equations.name
     quadrature: str = _DEFAULT.quadrature
+    max_std: float | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.eps, str):
+            try:
+                check_auto(self.eps, self.max_std)
+            except ValueError as exc:
+                raise SettingError("eps", str(exc)) from None
+            object.__setattr__(self, "eps", AUTO_MIN_AGE)  # the guard: the variance decides
+        if self.max_std is not None:
+            try:
+                check_auto(self.eps, self.max_std)
+            except ValueError as exc:
+                raise SettingError("max_std", str(exc)) from None
+            if self.equations == GENERAL:
+                raise SettingError("max_std", f"eps 'auto' runs with the slider's equation sets, not '{GENERAL}'")
 
 
 ESTIMATOR_FIELDS = tuple(f.name for f in fields(EstimatorSettings))
@@ -222,6 +242,10 @@ class Scenario:
     def _check_identification(self) -> None:
         if not isinstance(self.identify, (bool, np.bool_)):
             raise SettingError("identify", f"identify must be True or False, got {self.identify!r}")
+        if self.identify and self.estimator.max_std is not None:
+            raise SettingError(
+                "max_std", "eps 'auto' is not offered with identify (the identified model's std is not carried)"
+            )
         priors = {"mass": self.prior_mass, "damping": self.prior_damping, "stiffness": self.prior_stiffness}
         for name, value in priors.items():
             if value is None:
@@ -295,6 +319,7 @@ class Scenario:
             equations=EQUATION_SETS[self.equations],
             quadrature=self.quadrature,
             windows=self.windows,
+            max_std=self.estimator.max_std,
         )
 
     def general_config(self, bias: bool = False) -> GeneralEstimatorConfig:

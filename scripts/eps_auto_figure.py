@@ -1,0 +1,94 @@
+"""eps chosen by the variance (issue 18, section 3): Fig. 3's run with eps="auto" against the fixed eps.
+
+Fig. 3's run (the paper's set, one window, 25 dB, the exact law) over many seeds, batched through the
+closed loop: the largest |x - x_hat| after each run's estimate starts, the fraction of runs where it
+is at most 5 max_std, and the distribution of the start time; with the fixed eps = 0.05 s for
+comparison, and the same with the default (integral) set.
+
+Run:  PYTHONPATH=. python scripts/eps_auto_figure.py [--runs 1000] [--max-std 0.005]
+      PYTHONPATH=. python scripts/eps_auto_figure.py --guard   (the noise-free error against the age)
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from accfb_mujoco.numerics.config import AUTO_MIN_AGE
+from accfb_mujoco.simulation.loop import noise_sigma, simulate_trace
+from accfb_mujoco.simulation.plant import load_plant
+from accfb_mujoco.simulation.scenario import Scenario
+
+FIG3 = dict(noise_snr_db=25.0, seed=1, equations="paper", windows=1, law="exact")
+
+
+def after_start(tr) -> tuple[np.ndarray, np.ndarray]:
+    """Per run: the largest |x - x_hat| in m from its first estimate on, and that first instant in s."""
+    err = np.abs(tr.est_x[:, :, 0] - tr.x[:, :, 0])
+    has = np.isfinite(tr.est_x[:, :, 0])
+    start = np.where(has.any(axis=1), tr.t[np.argmax(has, axis=1)], np.nan)
+    worst = np.where(has, err, 0.0).max(axis=1)
+    return np.where(has.any(axis=1), worst, np.nan), start
+
+
+def measure(scenario: Scenario, seeds, chunk: int = 250) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`after_start` over ``seeds``, in batches of ``chunk`` runs (one sigma: the scenario's)."""
+    sigma = noise_sigma(load_plant(), scenario)
+    worst, start = [], []
+    for lo in range(0, len(seeds), chunk):
+        part = seeds[lo : lo + chunk]
+        tr = simulate_trace(load_plant(n_runs=len(part)), scenario, part, sigma=sigma)
+        w, s = after_start(tr)
+        worst.append(w)
+        start.append(s)
+    return np.concatenate(worst), np.concatenate(start)
+
+
+def summary(label: str, worst: np.ndarray, start: np.ndarray, bound: float) -> str:
+    ok = np.mean(worst <= bound)
+    q = np.nanpercentile(start, [0, 50, 99, 100])
+    never = int(np.sum(~np.isfinite(start)))
+    return (
+        f"{label:34s} runs <= {bound * 1e3:g} mm: {100 * ok:5.1f} %; "
+        f"max|x - x_hat| median {np.nanmedian(worst):.3g} m, "
+        f"99 % {np.nanpercentile(worst, 99):.3g} m; start min/median/99 %/max {q[0]:.3f}/{q[1]:.3f}/{q[2]:.3f}/"
+        f"{q[3]:.3f} s; never {never}"
+    )
+
+
+def guard() -> None:
+    """The noise-free worst |x - x_hat| of each set from each age on (the guard AUTO_MIN_AGE)."""
+    for eq, windows in (("paper", 1), ("integral", 2), ("integral-bias", 2)):
+        sc = Scenario(equations=eq, windows=windows, eps=0.001, duration=2.0)
+        tr = simulate_trace(load_plant(), sc)
+        err = np.abs(tr.est_x[0, :, 0] - tr.x[0, :, 0])
+        row = []
+        for age in (0.001, 0.002, 0.005, AUTO_MIN_AGE, 0.05):
+            row.append(f"from {age:g} s: {np.nanmax(err[tr.t >= age - 1e-12]):.2g} m")
+        print(f"{eq:14s} noise-free worst |x - x_hat| " + "; ".join(row))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=1000)
+    parser.add_argument("--max-std", type=float, default=5e-3, help="M in m")
+    parser.add_argument("--guard", action="store_true")
+    args = parser.parse_args()
+    if args.guard:
+        guard()
+        return
+    seeds = list(range(1, args.runs + 1))
+    M = args.max_std
+    for eq, windows in (("paper", 1), ("integral", 1), ("integral", 2)):
+        base = FIG3 | dict(equations=eq, windows=windows)
+        label = f"{eq}, {windows} window{'s' if windows > 1 else ''}"
+        for name, extra in (("eps = 0.05 s", {}), (f"eps auto, M = {M * 1e3:g} mm", dict(eps="auto", max_std=M))):
+            t0 = time.perf_counter()
+            worst, start = measure(Scenario(**(base | extra)), seeds)
+            print(summary(f"{label}, {name}", worst, start, 5 * M), f"({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,163 @@
+"""eps chosen by the variance (EstimatorConfig(eps="auto", max_std=M)): issue 18, section 3.
+
+The oracle is the same estimator with the fixed eps = AUTO_MIN_AGE (the guard) and no gate: the gated
+estimator must return exactly its values (==) where it returns any, NaN elsewhere, and start using
+a window's estimate at the first sample where that oracle's predicted position std is <= M.
+"""
+
+import numpy as np
+import pytest
+
+from accfb_mujoco.numerics.config import AUTO_MIN_AGE, EstimatorConfig
+from accfb_mujoco.numerics.estimator import AlgebraicEstimator
+from accfb_mujoco.simulation.loop import noise_sigma, simulate_trace
+from accfb_mujoco.simulation.plant import load_plant
+from accfb_mujoco.simulation.scenario import Scenario, SettingError
+
+A, B = -2.0, -4.0  # 1/s, 1/s^2: the shipped slider's
+H = 1e-3  # s
+M = 5e-3  # m
+
+
+def feed(cfg, sigma, n=2500, seed=4, t_max_restart=None):
+    """The gated estimator and the oracle side by side: (t, gated x, oracle x, oracle std x, weights)."""
+    R = np.size(sigma)
+    gated = AlgebraicEstimator.normalised(A, B, cfg, n_runs=R, noise_std=sigma)
+    plain_cfg = EstimatorConfig(
+        eps=cfg.eps, t_max=cfg.t_max, equations=cfg.equations, quadrature=cfg.quadrature, windows=cfg.windows
+    )
+    plain = AlgebraicEstimator.normalised(A, B, plain_cfg, n_runs=R, noise_std=sigma)
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * H
+    gx, px, ps, gs, weight = (np.full((n, R), np.nan) for _ in range(5))
+    for k, tk in enumerate(t):
+        y = -0.4 * np.cos(2 * tk) + np.asarray(sigma) * rng.standard_normal(R)
+        e, p = gated.update(tk, y, 0.0), plain.update(tk, y, 0.0)
+        if p is not None:
+            px[k], ps[k] = p.x, plain.std.x
+            weight[k] = plain._schedule.supplied[2]
+        if e is not None:
+            gx[k], gs[k] = e.x, gated.std.x
+    return t, gx, px, ps, gs, weight, gated
+
+
+def test_config_auto_and_its_refusals():
+    cfg = EstimatorConfig(eps="auto", max_std=M)
+    assert cfg.auto and cfg.eps == AUTO_MIN_AGE and cfg.max_std == M
+    assert not EstimatorConfig().auto and EstimatorConfig().max_std is None
+    for bad, match in (
+        (dict(eps="auto"), "needs max_std"),
+        (dict(eps="auto", max_std=0.0), "max_std must be"),
+        (dict(eps="auto", max_std=float("nan")), "max_std must be"),
+        (dict(eps="soon"), "or 'auto'"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            EstimatorConfig(**bad)
+    with pytest.raises(ValueError, match="needs the noise's standard deviation"):
+        AlgebraicEstimator.normalised(A, B, cfg)
+
+
+@pytest.mark.parametrize("equations", ["paper", "integral"])
+def test_one_window_starts_where_its_std_reaches_max_std(equations):
+    cfg = EstimatorConfig(eps="auto", max_std=M, equations=EstimatorConfig.paper().equations, windows=1)
+    if equations == "integral":
+        cfg = EstimatorConfig(eps="auto", max_std=M, windows=1)
+    sigma = np.array([0.05, 0.18, 0.3])
+    t, gx, px, ps, gs, _, _ = feed(cfg, sigma, n=1900)
+    for r in range(sigma.size):
+        used = np.isfinite(gx[:, r])
+        first = np.argmax(ps[:, r] <= M)  # the oracle's first good instant
+        assert ps[first, r] <= M and not (ps[:first, r] <= M).any()
+        assert used.any() and np.argmax(used) == first
+        assert used[first:].all()  # from then on (one window, no restart before 1.9 s)
+        assert (gx[used, r] == px[used, r]).all()  # the window's own estimate, bit for bit
+        assert np.isnan(gs[~used, r]).all() and (gs[used, r] == ps[used, r]).all()
+    starts = [np.argmax(np.isfinite(gx[:, r])) for r in range(sigma.size)]
+    assert starts[0] < starts[1] < starts[2]  # a noisier run waits longer
+
+
+def test_restart_gap_lasts_until_the_new_window_is_good():
+    cfg = EstimatorConfig(eps="auto", max_std=M, windows=1, t_max=1.0)
+    t, gx, px, ps, gs, _, _ = feed(cfg, 0.1, n=2600)
+    used = np.isfinite(gx[:, 0])
+    for start in (0.0, 1.0, 2.0):  # the window's starts (its restarts at t_max)
+        span = (t > start + 1e-9) & (t < start + 1.0 + 1e-9)  # its samples (the sample at a restart is the old one's)
+        good = span & (ps[:, 0] <= M)
+        first = np.flatnonzero(good)[0]
+        assert t[first] - start > 0.1  # a real gap, longer than the guard
+        assert not used[span & (t < t[first] - 1e-9)].any()
+        assert used[span & (t >= t[first] - 1e-9)].all()
+        assert ps[first - 1, 0] > M
+    assert (gx[used, 0] == px[used, 0]).all()
+
+
+def test_several_windows_use_only_good_enough_estimates():
+    # t_max = 0.6 s, 3 windows: a hand-over starts at the next window's age 0.15 s, where its std is
+    # above M at this sigma: the blend is used only where its own std is <= M
+    cfg = EstimatorConfig(eps="auto", max_std=M, windows=3, t_max=0.6)
+    t, gx, px, ps, gs, weight, _ = feed(cfg, 0.08, n=2000)
+    used = np.isfinite(gx[:, 0])
+    assert (gx[used, 0] == px[used, 0]).all()
+    fading = weight[:, 0] < 1.0
+    assert (ps[used & fading, 0] <= M).all()
+    assert (fading & ~used & np.isfinite(px[:, 0])).any()  # some fade samples were not good enough: a gap
+    assert used[t > 1.0].mean() > 0.5
+
+
+def test_noise_free_starts_at_the_guard():
+    cfg = EstimatorConfig(eps="auto", max_std=M)
+    est = AlgebraicEstimator.normalised(A, B, cfg, noise_std=0.0)
+    plain = AlgebraicEstimator.normalised(A, B, EstimatorConfig(eps=AUTO_MIN_AGE))
+    first = None
+    for k in range(100):
+        y = -0.4 * np.cos(2 * k * H)
+        e, p = est.update(k * H, y, 0.0), plain.update(k * H, y, 0.0)
+        assert (e is None) == (p is None)
+        if e is not None:
+            first = k * H if first is None else first
+            assert e == p
+    assert first == pytest.approx(AUTO_MIN_AGE)
+    assert est.auto_warning() is None
+
+
+def test_a_run_that_never_reaches_max_std_says_so():
+    cfg = EstimatorConfig(eps="auto", max_std=M, windows=1)
+    *_, gated = feed(cfg, np.array([0.05, 20.0]), n=1500)
+    msg = gated.auto_warning()
+    assert msg is not None and "\n" not in msg
+    assert "1 of 2 runs" in msg and "max_std = 0.005 m" in msg and "(run 1)" in msg
+    best = float(msg.split("reached is ")[1].split(" m")[0])
+    assert 5 * M < best < 1.0  # sigma 20 m/s^2: hundreds of times 0.05's best std
+
+
+def test_scenario_settings():
+    sc = Scenario(eps="auto", max_std=M, equations="paper", windows=1)
+    assert sc.eps == AUTO_MIN_AGE and sc.estimator_config().auto
+    with pytest.raises(SettingError, match="needs max_std"):
+        Scenario(eps="auto")
+    with pytest.raises(SettingError, match="max_std must be"):
+        Scenario(eps="auto", max_std=-1.0)
+    with pytest.raises(SettingError, match="identify"):
+        Scenario(eps="auto", max_std=M, identify=True)
+
+
+def test_fig3_batch_early_spike_gone():
+    """Fig. 3's run on 12 seeds: with the fixed eps the first estimates are off by metres; with eps
+    auto (M = 5 mm) the integral set stays within 5 M and the paper set starts late, far below."""
+    seeds = list(range(1, 13))
+    fig3 = dict(noise_snr_db=25.0, seed=1, windows=1, law="exact")
+    worst = {}
+    for eq in ("paper", "integral"):
+        for auto in (False, True):
+            sc = Scenario(**fig3, equations=eq, **(dict(eps="auto", max_std=M) if auto else {}))
+            sigma = noise_sigma(load_plant(), sc)
+            tr = simulate_trace(load_plant(n_runs=len(seeds)), sc, seeds, sigma=sigma)
+            err = np.abs(tr.est_x[:, :, 0] - tr.x[:, :, 0])
+            has = np.isfinite(err)
+            worst[eq, auto] = np.where(has, err, 0).max(axis=1)
+            start = tr.t[np.argmax(has, axis=1)]
+            if auto:
+                assert (start > 0.3).all()  # measured: 0.433 s (integral), 0.903 s (paper)
+    assert (worst["paper", False] > 0.5).all() and (worst["integral", False] > 0.05).all()
+    assert (worst["integral", True] <= 5 * M).all()  # measured 99 % of 1000 runs: see docs/estimator.md
+    assert (worst["paper", True] < 0.15).all()  # the paper set's std grows again after 1 s (to 22 mm)
