@@ -95,7 +95,7 @@ def test_several_windows_use_only_good_enough_estimates():
     # t_max = 0.6 s, 3 windows: a hand-over starts at the next window's age 0.15 s, where its std is
     # above M at this sigma: the blend is used only where its own std is <= M
     cfg = EstimatorConfig(eps="auto", max_std=M, windows=3, t_max=0.6)
-    t, gx, px, ps, gs, weight, _ = feed(cfg, 0.08, n=2000)
+    t, gx, px, ps, gs, weight, _ = feed(cfg, 0.2, n=2000)
     used = np.isfinite(gx[:, 0])
     assert (gx[used, 0] == px[used, 0]).all()
     fading = weight[:, 0] < 1.0
@@ -161,3 +161,64 @@ def test_fig3_batch_early_spike_gone():
     assert (worst["paper", False] > 0.5).all() and (worst["integral", False] > 0.05).all()
     assert (worst["integral", True] <= 5 * M).all()  # measured 99 % of 1000 runs: see docs/estimator.md
     assert (worst["paper", True] < 0.15).all()  # the paper set's std grows again after 1 s (to 22 mm)
+
+
+def test_a_hand_over_that_ends_keeps_its_good_supplier():
+    """At the last sample of a window's life (weight 0, restarting after it) the latch still holds:
+    the restart must not be read as a new supplier (a regression: the sample at t_max was NaN)."""
+    cfg = EstimatorConfig(eps="auto", max_std=M, windows=2, t_max=2.0)
+    t, gx, px, ps, *_ = feed(cfg, 0.18, n=2300)
+    used = np.isfinite(gx[:, 0])
+    first = np.argmax(used)
+    assert used[first:].all() and (gx[used, 0] == px[used, 0]).all()
+
+
+@pytest.mark.parametrize(
+    "command, argv, message",
+    [
+        ("accfb-sim", ["--eps", "auto", "--out", "x.rrd"], "--eps auto needs --max-std M"),
+        ("accfb-sim", ["--max-std", "0.005", "--out", "x.rrd"], "--max-std 0.005 is used with --eps auto only"),
+        ("accfb-mc", ["--eps", "auto", "--max-std", "0"], "--max-std must be a standard deviation > 0 m"),
+        ("accfb-sweep", ["--max-std", "0.005"], "--max-std 0.005 is used with --eps auto only"),
+        ("accfb-compare", ["--eps", "auto"], "--eps auto needs --max-std M"),
+        ("accfb-estimate", ["log.csv", "--eps", "auto", "--out-csv", "o.csv"], "--eps auto needs --max-std M"),
+        (
+            "accfb-sim",
+            ["--eps", "soon"],
+            "--eps must be a number in digits 0-9 (no _ between them), a time in s, or 'auto'",
+        ),
+    ],
+)
+def test_every_command_refuses_a_bad_pairing_in_one_line(command, argv, message, capsys, tmp_path, monkeypatch):
+    from commands import entry_main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "log.csv").write_text("t,acceleration,force\n0,0,0\n0.001,0,0\n")
+    with pytest.raises(SystemExit) as exit_:
+        code = entry_main(command)(argv)
+        raise SystemExit(code)
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+
+
+def test_estimate_cli_writes_gated_columns_and_warns(tmp_path, capsys):
+    from commands import entry_main
+
+    t = np.arange(0.0, 2.0, H)
+    rng = np.random.default_rng(2)
+    y = -0.4 * np.cos(2 * t) + 0.05 * rng.standard_normal(t.size)
+    log = tmp_path / "log.csv"
+    np.savetxt(log, np.c_[t, y, 0 * t], delimiter=",", header="t,acceleration,force", comments="")
+    plant = ["--mass", "1", "--damping", "0", "--stiffness", "4", "--windows", "1", "--noise-std", "0.05"]
+    out = tmp_path / "o.csv"
+    main = entry_main("accfb-estimate")
+    assert main([str(log), *plant, "--eps", "auto", "--max-std", "0.005", "--out-csv", str(out)]) == 0
+    cols = np.genfromtxt(out, delimiter=",", names=True)
+    used = np.isfinite(cols["x"])
+    assert used.any() and not used[: int(0.015 / H)].any()
+    assert (cols["x_std"][used] <= 0.005).all() and np.isnan(cols["x_std"][~used]).all()
+    assert "warning" not in capsys.readouterr().err
+    assert main([str(log), *plant, "--eps", "auto", "--max-std", "1e-5", "--out-csv", str(out)]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "never reached max_std = 1e-05 m" in err[0]

@@ -55,7 +55,8 @@ def test_every_option_two_commands_share_has_one_help_text(actions):
     for flag in ("--model", "--equations", "--eps", "--t-max", "--windows", "--quadrature", "--noise-snr"):
         assert len(shared[flag]) >= 4, flag
     assert set(shared["--model"]) == set(PARSERS)
-    assert set(shared["--eps"]) == {"accfb-sim", "accfb-mc", "accfb-sweep", "accfb-estimate"}
+    assert set(shared["--eps"]) == {"accfb-sim", "accfb-mc", "accfb-sweep", "accfb-estimate", "accfb-compare"}
+    assert set(shared["--max-std"]) == set(shared["--eps"])  # eps "auto" wherever eps is
     for flag, by in shared.items():
         texts = {prog: action.help for prog, action in by.items()}
         assert len(set(texts.values())) == 1, (flag, texts)
@@ -92,6 +93,7 @@ def test_the_defaults_each_command_shows(actions):
             "--t-max": recommended.t_max,
             "--windows": recommended.windows,
             "--quadrature": recommended.quadrature,
+            "--max-std": recommended.max_std,  # None: the fixed eps
         }, prog
 
 

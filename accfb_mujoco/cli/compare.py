@@ -108,6 +108,8 @@ def parser() -> argparse.ArgumentParser:
         "enough that the control period still resolves the estimators' plant",
     )
     options.add(p, "--equations", choices=list(EQUATION_SETS))
+    options.add(p, "--eps")
+    options.add(p, "--max-std", absent="none: the fixed --eps")
     add("--closed-loop-each", action="store_true", help="let each estimator drive its own closed loop")
     add(
         "--seeds",
@@ -135,7 +137,15 @@ def main(argv: list[str] | None = None) -> int:
             )
         if not args.mismatch > -1:
             raise UsageError(f"--mismatch must be greater than -1 (c and k stay positive), got {args.mismatch}")
-        sc = scenario(noise_snr_db=args.noise_snr, seed=args.seed, accel_bias=args.accel_bias, equations=args.equations)
+        options.check_eps(args)
+        sc = scenario(
+            noise_snr_db=args.noise_snr,
+            seed=args.seed,
+            accel_bias=args.accel_bias,
+            equations=args.equations,
+            eps=args.eps,
+            max_std=args.max_std,
+        )
         plant = check_runs(PROG, [sc], args.model)
         check_scenarios([sc], args.model)
         p = plant.params

@@ -199,10 +199,12 @@ def main(argv: list[str] | None = None) -> int:
             if path is not None:
                 _check_output(option, Path(path), suffix, data)
         check_not_inputs({"--out-csv": args.out_csv, "--out": args.out}, {"DATA": data, "--model": args.model})
+        options.check_eps(args)
         config = checked(
             EstimatorConfig.recommended,
             equations=EQUATION_SETS[args.equations],
             eps=args.eps,
+            max_std=args.max_std,
             t_max=args.t_max,
             windows=args.windows,
             quadrature=args.quadrature,
@@ -237,6 +239,8 @@ def main(argv: list[str] | None = None) -> int:
             noise_std=args.noise_std,
         )
 
+        if result.warning:  # eps auto: the estimate never reached --max-std
+            print(f"{PROG}: warning: {result.warning}", file=sys.stderr)
         lines = [_describe(data, log), _noise_line(args.noise_std, result.noise_std)]
         figures = _figures(log, result)
         summary = _table(figures)
@@ -253,6 +257,7 @@ def main(argv: list[str] | None = None) -> int:
                 "t_max": config.t_max,
                 "windows": config.windows,
                 "quadrature": config.quadrature,
+                **({"eps_auto_max_std": config.max_std} if config.auto else {}),
             },
             "errors": {label: {"max": mx, "rms": rms, "unit": unit} for label, mx, rms, unit in figures},
         }

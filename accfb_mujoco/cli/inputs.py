@@ -34,6 +34,7 @@ OPTION_OF = {
     "duration": "--duration",
     "control_period": "--control-period",
     "eps": "--eps",
+    "max_std": "--max-std",
     "t_max": "--t-max",
     "windows": "--windows",
     "equations": "--equations",

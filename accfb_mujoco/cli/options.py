@@ -1,6 +1,6 @@
 """The options several commands share, each defined once: its type, range, units and help text.
 
-A command adds them with :func:`add` (or :func:`add_estimator` for the estimator's five,
+A command adds them with :func:`add` (or :func:`add_estimator` for the estimator's six,
 :func:`add_model`, :func:`add_identification` for --identify and its prior and probe, and
 :func:`add_memory_budget`); it may change an option's default or choices, never its help, so that ``accfb-sim --help``,
 ``accfb-mc --help``, ``accfb-sweep --help``, ``accfb-compare --help`` and ``accfb-estimate --help``
@@ -23,13 +23,26 @@ from ..numerics.noise import SEED_MAX, SNR_LIMIT_DB
 from ..numerics.quadrature import QUADRATURES
 from ..numerics.selftuning import MAX_PRIOR
 from ..simulation.scenario import MAX_WINDOWS
-from .common import finite, model_option
+from .common import UsageError, finite, model_option
 from .inputs import default, whole
 
 SHIPPED_MODEL = (
     "slider, the shipped slider"  # what --model means when it is not given (the commands that run the slider)
 )
-ESTIMATOR = ("--equations", "--eps", "--t-max", "--windows", "--quadrature")
+ESTIMATOR = ("--equations", "--eps", "--t-max", "--windows", "--quadrature", "--max-std")
+
+
+def eps_option(text: str):
+    """An argparse type for ``--eps``: a finite time in s, or ``auto`` (chosen by the variance)."""
+    if text == "auto":
+        return "auto"
+    try:
+        return finite("--eps")(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"--eps must be a number in digits 0-9 (no _ between them), a time in s, or 'auto', got {text!r}"
+        ) from None
+
 
 # flag: (the Scenario field of its default or None, the add_argument keywords). No "default" here: see add().
 SHARED: dict[str, tuple[str | None, dict]] = {
@@ -55,9 +68,20 @@ SHARED: dict[str, tuple[str | None, dict]] = {
         "eps",
         dict(
             metavar="S",
-            type=finite("--eps"),
+            type=eps_option,
             help="epsilon in s: the window age from which estimates exist, at least one sample period and below "
-            "--t-max",
+            "--t-max; or 'auto' (with --max-std): each run's estimate is used from the first instant at which its "
+            "predicted position standard deviation is at most --max-std m",
+        ),
+    ),
+    "--max-std": (
+        "max_std",
+        dict(
+            metavar="M",
+            type=finite("--max-std"),
+            help="with --eps auto: the largest predicted standard deviation in m of the position estimate that is "
+            "used (> 0), from the accelerometer noise's sigma in m/s^2: the simulation's, or on a log --noise-std "
+            "or the sigma estimated from the samples",
         ),
     ),
     "--t-max": (
@@ -151,7 +175,20 @@ RUN = ("--duration", *ESTIMATOR, "--law", "--seed", "--accel-bias", "--drop-rate
 
 def scenario_fields(args, flags: tuple[str, ...] = RUN) -> dict:
     """The Scenario fields of the shared options ``flags``, read from the parsed ``args`` (field: value)."""
+    if "--eps" in flags:
+        check_eps(args)
     return {SHARED[flag][0]: getattr(args, flag[2:].replace("-", "_")) for flag in flags}
+
+
+def check_eps(args) -> None:
+    """Refuse --max-std without --eps auto, and --eps auto without --max-std, in one line."""
+    auto, max_std = getattr(args, "eps", None) == "auto", getattr(args, "max_std", None)
+    if max_std is not None and not auto:
+        raise UsageError(f"--max-std {max_std:g} is used with --eps auto only (--eps {args.eps:g} is a fixed eps)")
+    if auto and max_std is None:
+        raise UsageError("--eps auto needs --max-std M: the largest predicted position standard deviation in m")
+    if max_std is not None and not max_std > 0:
+        raise UsageError(f"--max-std must be a standard deviation > 0 m, got {max_std:g}")
 
 
 def add(parser, flag: str, *, absent: str | None = None, **changes) -> argparse.Action:
@@ -179,6 +216,8 @@ def add_estimator(parser, equations=None, **changes) -> None:
         extra = dict(changes.get(flag, {}))
         if flag == "--equations" and equations is not None:
             extra["choices"] = list(equations)
+        if flag == "--max-std":
+            extra.setdefault("absent", "none: the fixed --eps")
         add(parser, flag, **extra)
 
 

@@ -261,6 +261,8 @@ def main(argv: list[str] | None = None) -> int:
             untrusted = identification_line(label, trace)
             if untrusted:
                 print(untrusted, file=sys.stderr)
+            if trace.config.get("eps_auto_warning"):  # eps auto: the estimate never reached --max-std
+                print(f"{PROG}: warning: run {label}: {trace.config['eps_auto_warning']}", file=sys.stderr)
             line = divergence_line(label, trace)
             if line:
                 print(line, file=sys.stderr)

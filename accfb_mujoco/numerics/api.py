@@ -18,7 +18,7 @@ at 1 kHz, 1.7e-2 m instead of 1.3e-14 m (docs/equations.md, "The pairing of samp
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -69,6 +69,9 @@ class EstimationResult:
         the samples.
     config : EstimatorConfig
         The configuration used.
+    warning : str or None
+        With ``eps="auto"``: one line for the runs whose estimate never reached ``max_std`` (the best
+        predicted position std reached, and when); otherwise None.
 
     Examples
     --------
@@ -103,6 +106,7 @@ class EstimationResult:
     cov_x_xdot: np.ndarray
     noise_std: float | np.ndarray
     config: EstimatorConfig = field(repr=False)
+    warning: str | None = None
 
     @property
     def valid(self) -> np.ndarray:
@@ -245,7 +249,8 @@ def estimate(
     mass, damping, stiffness = (_real("mass", mass), _real("damping", damping), _real("stiffness", stiffness))
     if config is not None and not isinstance(config, EstimatorConfig):
         raise TypeError(f"config must be an EstimatorConfig, got {type(config).__name__}")
-    probe = AlgebraicEstimator.from_physical(mass, damping, stiffness, config)  # checks m, c, k and config
+    plain = config if config is None or not config.auto else replace(config, max_std=None)  # the probe has no sigma
+    probe = AlgebraicEstimator.from_physical(mass, damping, stiffness, plain)  # checks m, c, k and config
     config = probe.config if config is None else config
     t_arr, acc, f, shape = _samples(t, acceleration, force)
     _check_steps(np.broadcast_to(t_arr, shape), config)
@@ -263,9 +268,10 @@ def estimate(
         groups = [np.arange(runs[0])]
     else:
         groups = [np.array([r]) for r in range(runs[0])]
+    notes: list[str] = []  # eps "auto": the runs that never reached max_std
     with np.errstate(all="ignore"):  # an overflow is reported below, in one error, not as numpy's warnings
         for rows in groups:
-            _run(t2[rows[0]], a2[rows], v2[rows], (mass, damping, stiffness), config, rows, out, sigma, used)
+            _run(t2[rows[0]], a2[rows], v2[rows], (mass, damping, stiffness), config, rows, out, sigma, used, notes)
     _check_finite(t2, out, config, (mass, damping, stiffness), a2)
 
     def shaped(a: np.ndarray) -> np.ndarray:
@@ -282,6 +288,7 @@ def estimate(
         dropped=shaped(np.isnan(np.broadcast_to(acc, shape)).copy()),
         noise_std=float(used[0]) if len(shape) == 1 else used,
         config=config,
+        warning=_auto_warning(notes, groups),
     )
 
 
@@ -562,10 +569,13 @@ def _check_finite(t: np.ndarray, out: dict, config: EstimatorConfig, plant: tupl
     """Refuse estimates that overflowed: an infinite value anywhere, or no value where the first window has one.
 
     From eps to t_max after the first sample every run has an estimate (dropped samples are
-    predicted), so a NaN there is an overflow too, never "no estimate yet".
+    predicted), so a NaN there is an overflow too, never "no estimate yet" (with eps "auto", where the
+    position std is unknown or above max_std, no estimate is one: only infinities count there).
     """
     age = t - t[:, :1]
     first = (age >= config.eps * (1 + 1e-9)) & (age < config.t_max * (1 - 1e-9))
+    if config.auto:
+        first = np.isfinite(out["x_std"]) & first
     for name in FIELDS:
         a = out[name]
         bad = np.isinf(a) | (np.isnan(a) & first)
@@ -661,7 +671,16 @@ def _samples(
     return t_arr, acc, f, shape
 
 
-def _run(t, acc, v, plant, config, rows, out, sigma, used) -> None:
+def _auto_warning(notes: list[str], groups: list) -> str | None:
+    """The eps "auto" warnings of the groups of runs as one line (the first group's, with a count)."""
+    if not notes:
+        return None
+    if len(groups) == 1:
+        return notes[0]
+    return f"{notes[0]} (and in {len(notes) - 1} other clocks' runs)" if len(notes) > 1 else notes[0]
+
+
+def _run(t, acc, v, plant, config, rows, out, sigma, used, notes=None) -> None:
     """Estimate one clock's runs over whole arrays, with the force held over the interval before each sample.
 
     ``sigma``: the noise's sigma per run (m/s^2), or None: estimated here, into ``used``.
@@ -672,6 +691,8 @@ def _run(t, acc, v, plant, config, rows, out, sigma, used) -> None:
         used[rows] = estimated_noise_std(t, acc, held * mass)
     est = AlgebraicEstimator(mass, damping, stiffness, config, n_runs=len(rows), noise_std=used[rows])
     series = estimate_series(est, t, acc, held)
+    if notes is not None and (note := est.auto_warning()):
+        notes.append(note)
     for name in out:
         out[name][rows] = series[name]
 

@@ -422,23 +422,27 @@ class AlgebraicEstimator:
                 var.start(due, supplied, self._G_of)
             else:  # when read (:attr:`std`)
                 self._std, self._std_supplied = None, supplied
+        gate = self._gate
+        if gate is not None and estimate is not None:  # the supplier, before a restart changes its start
+            old = self._schedule.supplied[0]
+            supplier = (old, self._schedule.start[old])
         if due:  # restarts (the paper's time reset) and the staggered starts, after this sample's estimate
             self._handover.start(due, t, estimate, self._zero, self._open)
         self._t_prev, self._z_prev = t, z
-        if self._gate is not None:
-            return self._gated(t, estimate)
+        if gate is not None:
+            return self._gated(t, estimate, supplier if estimate is not None else None)
         return estimate
 
-    def _gated(self, t: float, estimate: tuple | None) -> tuple | None:
-        """eps="auto": the estimate of the runs whose supplying window is good enough, NaN elsewhere
-        (None when no run's is); the windows themselves, and everything carried, are unchanged."""
-        gate, sch = self._gate, self._schedule
+    def _gated(self, t: float, estimate: tuple | None, supplier: tuple | None) -> tuple | None:
+        """eps="auto": the estimate of the runs whose supplying window (``supplier``: its slot and
+        start time) is good enough, NaN elsewhere (None when no run's is); the windows themselves,
+        and everything carried, are unchanged."""
+        gate = self._gate
         if estimate is None:
             gate.blind()
             return None
-        old, _, weight = sch.supplied
         raw = self._raw_std()
-        used = gate.update(t, (old, sch.start[old]), weight, raw.x)
+        used = gate.update(t, supplier, self._schedule.supplied[2], raw.x)
         if gate.all_used:
             return estimate
         if not gate.any_used:

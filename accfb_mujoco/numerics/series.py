@@ -260,7 +260,7 @@ def estimate_series(estimator, t, y, v) -> dict[str, np.ndarray]:
             for column, i in where:
                 column[:, k] = e[i]
             if stds:
-                if estimator._std_table is not None:  # tabled: filled below, all at once
+                if estimator._std_table is not None and estimator._gate is None:  # tabled: filled below, all at once
                     tabled.append(k)
                     continue
                 s = estimator.std

@@ -19,7 +19,7 @@ from ..numerics.metrics import settle_time as _settle_time
 from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
 from .loop import noise_sigma, run_batch
 from .plant import load_plant
-from .scenario import Scenario, control_steps
+from .scenario import EstimatorSettings, Scenario, control_steps
 
 ESTIMATORS = (
     "algebraic",
@@ -58,15 +58,18 @@ def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: fl
     x0 = p.x0 if sc.x0 is None else sc.x0
     xdot0 = p.xdot0 if sc.xdot0 is None else sc.xdot0
     bias_aware = replace(sc, equations="integral-bias").estimator_config()
+    auto = sc.estimator_config().auto  # eps "auto": the algebraic estimators are given sigma; the self-tuning
+    noise_std = float(sigma) if auto else None  # one keeps the fixed eps (its identified model has no std)
+    tuned = replace(sc, eps=EstimatorSettings().eps, max_std=None) if auto else sc
     return {
-        "algebraic": AlgebraicEstimator.normalised(a, b, sc.estimator_config(), n_runs=n_runs),
-        "algebraic, bias-aware": AlgebraicEstimator.normalised(a, b, bias_aware, n_runs=n_runs),
+        "algebraic": AlgebraicEstimator.normalised(a, b, sc.estimator_config(), n_runs=n_runs, noise_std=noise_std),
+        "algebraic, bias-aware": AlgebraicEstimator.normalised(a, b, bias_aware, n_runs=n_runs, noise_std=noise_std),
         "algebraic, self-tuning": NormalisedInput(
             SelfTuningEstimator(
                 p.mass,
                 p.damping * (1 + mismatch),
                 p.stiffness * (1 + mismatch),
-                SelfTuningConfig(estimator=sc.estimator_config()),
+                SelfTuningConfig(estimator=tuned.estimator_config()),
                 n_runs=n_runs,
             ),
             p.mass,

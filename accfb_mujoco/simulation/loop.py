@@ -504,6 +504,9 @@ def run_batch(
         } | controller.config()
         if tuner is not None:
             config["identification"] = {"prior": list(tuner.prior), "excited_runs": int(ever_excited.sum())}
+        auto = getattr(estimator.estimator, "auto_warning", None)  # eps "auto": runs that never reached max_std
+        if auto is not None and auto():
+            config["eps_auto_warning"] = auto()
         return config
     cfg = getattr(estimator.estimator, "config", None) or estimator_config(plant, sc)
     control = controller.config()
