@@ -51,7 +51,7 @@ def summary(label: str, worst: np.ndarray, start: np.ndarray, bound: float) -> s
     q = np.nanpercentile(start, [0, 50, 99, 100])
     never = int(np.sum(~np.isfinite(start)))
     return (
-        f"{label:34s} runs <= {bound * 1e3:g} mm: {100 * ok:5.1f} %; "
+        f"{label:44s} runs <= {bound * 1e3:g} mm: {100 * ok:5.1f} %; "
         f"max|x - x_hat| median {np.nanmedian(worst):.3g} m, "
         f"99 % {np.nanpercentile(worst, 99):.3g} m; start min/median/99 %/max {q[0]:.3f}/{q[1]:.3f}/{q[2]:.3f}/"
         f"{q[3]:.3f} s; never {never}"
@@ -81,9 +81,11 @@ def main() -> None:
         return
     seeds = list(range(1, args.runs + 1))
     M = args.max_std
-    for eq, windows in (("paper", 1), ("integral", 1), ("integral", 2)):
-        base = FIG3 | dict(equations=eq, windows=windows)
-        label = f"{eq}, {windows} window{'s' if windows > 1 else ''}"
+    # the paper set's position std dips to about 1 mm at a window age of 1 s and grows again (22 mm at 2 s):
+    # t_max = 1.1 s restarts its window before that growth
+    for eq, windows, t_max in (("paper", 1, 2.0), ("paper", 1, 1.1), ("integral", 1, 2.0), ("integral", 2, 2.0)):
+        base = FIG3 | dict(equations=eq, windows=windows, t_max=t_max)
+        label = f"{eq}, {windows} window{'s' if windows > 1 else ''}" + (f", t_max {t_max:g} s" if t_max != 2 else "")
         for name, extra in (("eps = 0.05 s", {}), (f"eps auto, M = {M * 1e3:g} mm", dict(eps="auto", max_std=M))):
             t0 = time.perf_counter()
             worst, start = measure(Scenario(**(base | extra)), seeds)
