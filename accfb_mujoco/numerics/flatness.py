@@ -68,6 +68,16 @@ def place(A, B, poles) -> np.ndarray:
     return np.linalg.solve(controllability_matrix(A, B).T, np.eye(n)[-1]) @ phi
 
 
+def _columns_times(M: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """(M @ V).T for V (j, K), summed over j in a fixed order: the same bits for any K, so that x*(t)
+    at one time is its value on a whole grid (a matrix product goes through BLAS, whose kernels
+    sum in an order that depends on the shapes). M (i, j) gives (K, i); M (j,) gives (K,)."""
+    out = V[0][:, None] * M[..., 0]
+    for j in range(1, V.shape[0]):
+        out = out + V[j][:, None] * M[..., j]
+    return out if M.ndim == 2 else out[:, 0]
+
+
 @dataclass(frozen=True)
 class FlatSample:
     """The reference at times t (shape (K,)): x* (K, n), u* (K,) in N, q_int* (K,) the controlled
@@ -161,10 +171,10 @@ class FlatTracking:
         """x*(t) = T^-1 [F*, ..., F*^(n-1)], u*(t) = F*^(n) - lambda^T A^n x*, and int q_c*."""
         n = self.A.shape[0]
         Fs = self.flat(t)
-        x = (self.T_inv @ Fs[:n]).T
-        u = Fs[n] - x @ (self.lam @ np.linalg.matrix_power(self.A, n))
+        x = _columns_times(self.T_inv, Fs[:n])
+        u = Fs[n] - _columns_times(self.lam @ np.linalg.matrix_power(self.A, n), x.T)
         # int_0^t x* = T^-1 [int F*, F*, ..., F*^(n-2)] (every derivative of F* is 0 at t = 0)
-        x_int = (self.T_inv @ np.vstack([Fs[n + 1], Fs[: n - 1]])).T
+        x_int = _columns_times(self.T_inv, np.vstack([Fs[n + 1], Fs[: n - 1]]))
         return FlatSample(x=x, u=u, q_int=x_int[:, self.controlled_index])
 
     @property
