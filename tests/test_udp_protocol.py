@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from commands import ROOT
 
-from accfb_mujoco.udp.protocol import (
+from accfb_mujoco.numerics.udp_protocol import (
     KINDS,
     MAX_GAP,
     REPLY,

@@ -18,6 +18,8 @@ COMMANDS = {
     "accfb-sweep": ("accfb_mujoco.cli.sweep", "sweep_main"),
     "accfb-compare": ("accfb_mujoco.cli.compare", "main"),
     "accfb-estimate": ("accfb_mujoco.cli.estimate", "main"),
+    "accfb-control": ("accfb_mujoco.cli.control", "main"),
+    "accfb-rig": ("accfb_mujoco.cli.rig", "main"),
 }
 
 
@@ -51,3 +53,11 @@ def compare(argv: list[str] | None = None) -> int:
 
 def estimate(argv: list[str] | None = None) -> int:
     return _run("accfb-estimate", argv)
+
+
+def control(argv: list[str] | None = None) -> int:
+    return _run("accfb-control", argv)
+
+
+def rig(argv: list[str] | None = None) -> int:
+    return _run("accfb-rig", argv)

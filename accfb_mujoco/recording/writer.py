@@ -82,9 +82,16 @@ def app_id(kind: str, path: str | os.PathLike) -> str:
 
 
 def save_atomically(
-    path: str | os.PathLike, default_blueprint: rrb.Blueprint, log, application_id: str = APP_ID
+    path: str | os.PathLike,
+    default_blueprint: rrb.Blueprint,
+    log,
+    application_id: str = APP_ID,
+    recording_id: str | None = None,
 ) -> Path:
     """Create a recording at ``path`` whose contents ``log(rec)`` writes, under ``application_id``.
+
+    ``recording_id`` (default: a fresh one) names the recording: files of the same application
+    and recording id open in the viewer as one recording (accfb-control's and accfb-rig's).
 
     The recording is encoded in memory, written next to ``path`` under a temporary name
     (``.NAME.XXXX.rrd.part``), synced, read back and checked complete (:func:`check_complete`),
@@ -103,7 +110,8 @@ def save_atomically(
             created = _make_parents(path.parent)
             fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".rrd.part", dir=path.parent)
             # a signal inside Rerun's constructor would leave a half-built stream that complains at exit
-            rec = rr.RecordingStream(application_id)  # a fresh recording id: runs never merge in the viewer
+            # a fresh recording id unless given: runs never merge in the viewer
+            rec = rr.RecordingStream(application_id, recording_id=recording_id)
             stream = rec.binary_stream()  # in memory: the file I/O below is ours, so its errors raise
         try:
             umask = os.umask(0)

@@ -16,7 +16,7 @@ arrives after a later one, is a dropped sample for the estimator.
 numbers (the last sample's sequence and time, a counter per kind of bad traffic), so that no
 traffic, however much or however malformed, grows it.
 
-Run:  python -c "from accfb_mujoco.udp.protocol import *; print(pack_sample(0, 0.0, (9.81,)).hex())"
+Run:  python -c "from accfb_mujoco.numerics.udp_protocol import *; print(pack_sample(0, 0.0, (9.81,)).hex())"
 """
 
 from __future__ import annotations

@@ -1,0 +1,271 @@
+"""``accfb-control``: the estimator and the controller for a rig on the other end of a UDP socket.
+
+It answers each sample datagram of the rig with the force to hold from the rig's next sample
+(docs/udp.md), until ``--duration`` s of the rig's time or Ctrl-C, then writes what it saw.
+
+Run:  accfb-control --listen 127.0.0.1:5005 --duration 2 --out recordings/udp_control.rrd
+      accfb-rig --connect 127.0.0.1:5005 --duration 2 --lockstep --out recordings/udp_rig.rrd
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import socket
+import sys
+from argparse import Namespace
+from pathlib import Path
+
+from .. import interrupts as signals
+from ..recording import udp as udp_recording
+from ..simulation import messages
+from ..simulation.plant import load_plant
+from ..simulation.scenario import SettingError
+from ..simulation.udp_controller import reference_at, serve, session_for, traffic_lines
+from . import options
+from .common import EXIT_DONE, EXIT_USAGE, Parser, UsageError, check_not_inputs, check_writable, finite, run_command
+from .inputs import chain_scenario, check_out_name, check_runs, default, identification_fields, option_of, scenario
+
+PROG = "accfb-control"
+DEFAULT_TIMEOUT_S = 1.0
+
+
+def address(option: str):
+    """An argparse type: ``HOST:PORT`` or ``PORT`` (host 127.0.0.1), a port 0-65535 (0: any free one)."""
+
+    def parse(text: str) -> tuple[str, int]:
+        host, _, port = text.rpartition(":")
+        host = host.strip("[]") or "127.0.0.1"
+        if not port.isdigit() or not 0 <= int(port) <= 65535:
+            raise argparse.ArgumentTypeError(f"{option} must be HOST:PORT with a port 0-65535, got {text!r}")
+        return host, int(port)
+
+    return parse
+
+
+def loopback(host: str) -> bool:
+    """Whether ``host`` names this machine only (127.0.0.0/8, ::1, localhost)."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(
+        prog=PROG,
+        description=(
+            "Run the estimator and the controller for a rig over UDP (docs/udp.md): each sample datagram "
+            "(uint32 sequence, float64 t in s, float64 acceleration in m/s^2 per accelerometer, little-endian) "
+            "is answered with the force in N to hold from the rig's next sample (uint32 sequence, float64 force). "
+            "Bad traffic (wrong size, non-finite or decreasing t, repeated or late sequence numbers, floods, "
+            "silences) is counted, never fatal. Runs until --duration s of the rig's time or Ctrl-C, then writes "
+            "the recording. accfb-rig stands in for the rig. Exit status: "
+            f"{EXIT_DONE} done (Ctrl-C included), {EXIT_USAGE} a bad input."
+        ),
+    )
+    add = p.add_argument
+    add(
+        "--listen",
+        metavar="HOST:PORT",
+        type=address("--listen"),
+        required=True,
+        help="the UDP address to listen on (a port alone: 127.0.0.1; port 0: any free port, printed on stderr); "
+        "an address other than loopback is reachable from other machines, and the command warns",
+    )
+    add(
+        "--bind",
+        metavar="HOST",
+        help="listen on this host instead of --listen's (0.0.0.0: every interface); it warns, the protocol has "
+        "no authentication",
+    )
+    add("--out", metavar="FILE.rrd", required=True, help="the recording of what the controller saw")
+    add(
+        "--recording-id",
+        metavar="ID",
+        help="the recording id, shared with accfb-rig's so that the two files open as one (default: udp-PORT)",
+    )
+    add(
+        "--timeout",
+        metavar="S",
+        type=finite("--timeout"),
+        default=DEFAULT_TIMEOUT_S,
+        help="a silence of the rig this long, in s, is counted as a timeout (the controller keeps listening)",
+    )
+    options.add_model(p)
+    options.add(p, "--duration", default=None, absent="until Ctrl-C")
+    add(
+        "--control-period",
+        metavar="S",
+        type=finite("--control-period"),
+        default=default("control_period"),
+        help="the rig's sample and control period in s, a whole multiple of the model timestep (default: the timestep)",
+    )
+    options.add_estimator(p)
+    options.add(p, "--law")
+    add(
+        "--reference",
+        choices=("step", "periodic"),
+        default=default("reference"),
+        help="'step': a quintic move from 0 and then a hold; 'periodic': out and back, repeated (docs/estimator.md)",
+    )
+    options.add(p, "--accel-bias")
+    options.add_identification(p)
+    return p
+
+
+# the options a chain's controller honours (any other changed from its default is refused)
+CHAIN_OPTIONS = (
+    "listen",
+    "bind",
+    "out",
+    "recording_id",
+    "timeout",
+    "model",
+    "duration",
+    "control_period",
+    "accel_bias",
+)
+
+
+def _slider_scenario(args, duration: float):
+    fields = options.scenario_fields(args, ("--duration", *options.ESTIMATOR, "--law", "--accel-bias")) | dict(
+        duration=duration,
+        control_period=args.control_period,
+        reference=args.reference,
+        **identification_fields(args),
+    )
+    return scenario(**fields)
+
+
+def _chain_scenario(args, parser, argv, plant):
+    defaults = parser.parse_args(["--listen", "0", "--out", "x.rrd"])
+    changed = [k for k in vars(args) if k not in CHAIN_OPTIONS and getattr(args, k) != getattr(defaults, k)]
+    if args.equations == "general" and "equations" in changed:
+        changed.remove("equations")  # the estimator a chain runs
+    if changed:
+        refused = ", ".join("--" + k.replace("_", "-") for k in changed)
+        raise UsageError(f"{args.model} is not a single slider: a chain's controller does not honour {refused}")
+    h = plant.params.timestep
+    nstep = 1 if args.control_period is None else round(args.control_period / h)
+    if nstep < 1 or abs(nstep * h - (args.control_period or h)) > 1e-9 * h:
+        raise UsageError(f"--control-period must be a whole multiple of the model's timestep {h:g} s")
+    shared = Namespace(**vars(args), noise_snr=None, drop_rate=0.0, seed=default("seed"), memory_budget=None)
+    return chain_scenario(PROG, shared, parser, argv, plant, nstep)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    messages.install(PROG)
+    stopped: list[str] = []
+
+    def body() -> str:
+        host, port = args.listen
+        if args.bind:
+            host = args.bind
+        if args.duration is not None and not args.duration > 0:
+            raise UsageError(f"--duration must be a time > 0 s, got {args.duration:g}")
+        if not 0 < args.timeout <= 3600:
+            raise UsageError(f"--timeout must be a time in (0, 3600] s, got {args.timeout:g}")
+        out = Path(args.out)
+        check_out_name(out)
+        check_writable(out)
+        check_not_inputs({"--out": out}, {"--model": args.model})
+        plant = load_plant(args.model)
+        if plant.scalar:
+            sc = _slider_scenario(args, args.duration if args.duration is not None else default("duration"))
+            check_runs(PROG, [sc], args.model)
+        else:
+            sc = _chain_scenario(args, parser, argv, plant)
+        try:
+            session = session_for(plant, sc, args.duration)
+        except SettingError as exc:
+            raise UsageError(f"{option_of(exc.field)}: {exc}") from None
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        sock = _listen(host, port)
+        with sock:
+            bound = sock.getsockname()[1]
+            where = f"{host}:{bound}"
+            if not loopback(host):
+                print(
+                    f"{PROG}: warning: listening on {where}: reachable from other machines, and the protocol has "
+                    "no authentication",
+                    file=sys.stderr,
+                )
+            print(
+                f"{PROG}: listening on {where} for samples of {session.gate.size} bytes "
+                f"({session.p} accelerometer{'s' if session.p > 1 else ''}, every {session.period:g} s)",
+                file=sys.stderr,
+                flush=True,
+            )
+            try:
+                serve(sock, session, args.timeout)
+            except (signals.Interrupted, KeyboardInterrupt) as exc:
+                stopped.append(exc.name if isinstance(exc, signals.Interrupted) else "SIGINT")
+        return _write(args, plant, sc, session, out, where, bound, stopped)
+
+    return run_command(PROG, body)
+
+
+def _listen(host: str, port: int) -> socket.socket:
+    try:
+        info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+    except socket.gaierror as exc:
+        raise UsageError(f"--listen: cannot resolve {host}: {exc.strerror}") from None
+    sock = socket.socket(info[0], socket.SOCK_DGRAM)
+    try:
+        sock.bind(info[4])
+    except OSError as exc:
+        sock.close()
+        raise UsageError(f"--listen: cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+    return sock
+
+
+def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: list[str]) -> str:
+    record = session.record
+    t = record["t"]
+    lines = traffic_lines(session.counts, session.gate.accepted, record)
+    if stopped:
+        lines.insert(0, f"stopped by {stopped[0]} at t = {t[-1] if t.size else 0:g} s of the rig's time")
+    summary = "\n".join(f"- {line}" for line in lines)
+    config = {
+        "command": PROG,
+        "listen": where,
+        "model": plant.path,
+        "scenario": sc.as_dict(),
+        "control_period_s": session.period,
+        "traffic": dict(session.counts),
+        "samples_taken": session.gate.accepted,
+        "diverged": bool(session.core.diverged),
+    }
+    series = udp_recording.controller_series(
+        record,
+        reference_at(plant, sc, t),
+        plant.scalar,
+        plant.params.joint_names,
+        plant.params.sensor_names,
+        _controlled(plant),
+    )
+    chain = None
+    if not plant.scalar:
+        chain = {
+            "joints": plant.params.joint_names,
+            "sensors": plant.params.sensor_names,
+            "controlled": _controlled(plant),
+            "geometry": plant.layout,
+        }
+    recording_id = args.recording_id or f"udp-{port}"
+    udp_recording.write(out, series, config, recording_id, summary, chain)
+    return "\n".join([f"wrote {out} (recording id {recording_id})", *lines])
+
+
+def _controlled(plant) -> int:
+    return plant.n_carts - 1  # the flat-output tracking's controlled cart: the last
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,174 @@
+"""``accfb-rig``: MuJoCo standing in for a rig, talking to ``accfb-control`` over UDP.
+
+It sends the model's accelerometer samples and applies the forces the controller replies with
+(docs/udp.md), paced by the wall clock or in lock-step, and records the truth.
+
+Run:  accfb-control --listen 127.0.0.1:5005 --duration 2 --out recordings/udp_control.rrd
+      accfb-rig --connect 127.0.0.1:5005 --duration 2 --lockstep --out recordings/udp_rig.rrd
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import sys
+from pathlib import Path
+
+from ..recording import udp as udp_recording
+from ..simulation import messages
+from ..simulation.plant import load_plant
+from ..simulation.scenario import CHAIN_DURATION, Scenario, SettingError, control_steps
+from ..simulation.udp_rig import run_rig
+from . import options
+from .common import EXIT_DONE, EXIT_USAGE, Parser, UsageError, check_not_inputs, check_writable, finite, run_command
+from .control import address
+from .inputs import check_out_name, default, option_of, scenario
+from .progress import ProgressBar
+
+PROG = "accfb-rig"
+DEFAULT_TIMEOUT_S = 1.0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(
+        prog=PROG,
+        description=(
+            "Stand in for a rig over UDP (docs/udp.md): simulate the model in MuJoCo, send its accelerometer "
+            "samples to accfb-control and hold the forces it replies with, from the next sample on (a reply that "
+            "misses its sample leaves the previous force held). Paced by the wall clock, or with --lockstep "
+            "waiting for each reply (as fast as possible, deterministic: the offline run, sample for sample). "
+            f"Records the truth. Exit status: {EXIT_DONE} done, {EXIT_USAGE} a bad input."
+        ),
+    )
+    add = p.add_argument
+    add("--connect", metavar="HOST:PORT", type=address("--connect"), required=True, help="accfb-control's address")
+    add("--out", metavar="FILE.rrd", required=True, help="the recording of the rig's truth")
+    add(
+        "--recording-id",
+        metavar="ID",
+        help="the recording id, shared with accfb-control's so that the two files open as one (default: udp-PORT)",
+    )
+    add(
+        "--lockstep",
+        action="store_true",
+        help="wait for each reply before stepping (up to --timeout), instead of pacing by the wall clock",
+    )
+    add(
+        "--timeout",
+        metavar="S",
+        type=finite("--timeout"),
+        default=DEFAULT_TIMEOUT_S,
+        help="with --lockstep: how long to wait for a reply, in s, before holding the previous force",
+    )
+    options.add_model(p)
+    options.add(
+        p,
+        "--duration",
+        default=None,
+        absent=f"{default('duration'):g} s for the slider, {CHAIN_DURATION:g} s for a chain",
+    )
+    add(
+        "--control-period",
+        metavar="S",
+        type=finite("--control-period"),
+        default=default("control_period"),
+        help="sample and control period in s, a whole multiple of the model timestep (default: the timestep)",
+    )
+    options.add(p, "--accel-bias")
+    options.add(p, "--drop-rate")
+    options.add(p, "--seed")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    messages.install(PROG)
+
+    def body() -> str:
+        host, port = args.connect
+        if port == 0:
+            raise UsageError("--connect needs the controller's port, not 0")
+        if not 0 < args.timeout <= 3600:
+            raise UsageError(f"--timeout must be a time in (0, 3600] s, got {args.timeout:g}")
+        out = Path(args.out)
+        check_out_name(out)
+        check_writable(out)
+        check_not_inputs({"--out": out}, {"--model": args.model})
+        plant = load_plant(args.model)
+        duration = args.duration
+        if duration is None:
+            duration = default("duration") if plant.scalar else CHAIN_DURATION
+        sc = scenario(
+            duration=duration,
+            control_period=args.control_period,
+            accel_bias=args.accel_bias,
+            drop_rate=args.drop_rate,
+            seed=args.seed,
+        )
+        try:
+            nstep, _, _ = control_steps(sc, plant.params.timestep)
+        except SettingError as exc:
+            raise UsageError(f"{option_of(exc.field)}: {exc}") from None
+        sock = _connect(host, port)
+        with sock:
+            bar = ProgressBar("rig", enabled=False if args.lockstep else None)
+            run = run_rig(
+                plant,
+                sc.duration,
+                nstep,
+                sock,
+                lockstep=args.lockstep,
+                timeout=args.timeout,
+                drop_rate=sc.drop_rate,
+                seed=sc.seed,
+                accel_bias=sc.accel_bias,
+                progress=bar,
+            )
+            bar.close()
+        counts = run.counts
+        lines = [
+            f"samples sent: {int(run.sent.sum())} of {run.t.size}; answered in time: {int(run.answered.sum())} of "
+            f"{int(run.sent[:-1].sum())} awaited (the last sample's reply is not)",
+            f"replies late: {counts['late']}, samples unanswered: {counts['unanswered']}, foreign datagrams: "
+            f"{counts['foreign']}, overruns of the schedule: {counts['overruns']}",
+        ]
+        recording_id = args.recording_id or f"udp-{port}"
+        config = dict(run.config, command=PROG, connect=f"{host}:{port}", scenario=_as_dict(sc))
+        series = udp_recording.rig_series(run)
+        chain = None
+        if not plant.scalar:
+            chain = {
+                "joints": plant.params.joint_names,
+                "sensors": plant.params.sensor_names,
+                "controlled": plant.n_carts - 1,
+                "geometry": plant.layout,
+            }
+        summary = "\n".join(f"- {line}" for line in lines)
+        udp_recording.write(out, series, config, recording_id, summary, chain, side="rig")
+        return "\n".join([f"wrote {out} (recording id {recording_id})", *lines])
+
+    return run_command(PROG, body)
+
+
+def _as_dict(sc: Scenario) -> dict:
+    d = sc.as_dict()
+    return {k: d[k] for k in ("duration", "control_period", "accel_bias", "drop_rate", "seed")}
+
+
+def _connect(host: str, port: int) -> socket.socket:
+    try:
+        info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+    except socket.gaierror as exc:
+        raise UsageError(f"--connect: cannot resolve {host}: {exc.strerror}") from None
+    sock = socket.socket(info[0], socket.SOCK_DGRAM)
+    try:
+        sock.connect(info[4])
+    except OSError as exc:
+        sock.close()
+        raise UsageError(f"--connect: cannot reach {host}:{port}: {exc.strerror or exc}") from None
+    return sock
+
+
+if __name__ == "__main__":
+    sys.exit(main())

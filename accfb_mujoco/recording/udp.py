@@ -1,0 +1,201 @@
+"""The two recordings of a rig over UDP: what the controller saw, and the rig's truth, on the figure's paths.
+
+``accfb-control`` records the samples it took, the forces it sent, its estimates and the reference
+on the entity paths of the run's figure (``panels/...`` for the slider, ``state/<joint>/...``
+for a chain), the traffic counts (``udp/traffic/<kind>``, cumulative) and its timing
+(``udp/timing/answer_s``: from a sample's arrival to its reply). ``accfb-rig`` records the
+truth on the same paths (``.../true``) and the force it held (``rig/force_held``). Both carry one
+application id and the recording id both commands are given (``--recording-id``, by default
+``udp-<port>``), so that the viewer opens the two files as one recording: each panel then shows
+the estimate over the truth, as an offline run's does.
+
+Run:  rerun --bind 127.0.0.1 recordings/udp_control.rrd recordings/udp_rig.rrd
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from . import chain as chain_recording
+from .axes import time_axis
+from .figure import BIAS, CONTROL, PANELS, panel_range, time_panel
+from .styles import COLORS, WIDTHS
+from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
+
+APPLICATION_ID = "accfb_mujoco udp"
+TRAFFIC = "udp/traffic"
+TIMING = "udp/timing"
+FORCE_HELD = "rig/force_held"
+RIG_CONFIG = "rig/config"
+RIG_SUMMARY = "rig/summary"
+
+
+def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=(), controlled: int = 0) -> dict:
+    """The controller's series {entity: (t, values)} from its :class:`~accfb_mujoco.simulation.udp_controller.Record`.
+
+    ``reference``: the slider's x*, xdot*, int x* at the record's instants ({"x", "xdot", "x_int"});
+    a chain's x* (rows, n) under "x".
+    """
+    t = record["t"]
+    if not t.size:
+        return {}
+    got = record["dropped"] == 0
+    s: dict[str, tuple[np.ndarray, np.ndarray]] = {CONTROL: (t, record["u"])}
+    if scalar:
+        v = np.isfinite(record["est_window_start"])
+        tv = t[v]
+        s |= {
+            "panels/01_position_integral/reference": (t, reference["x_int"]),
+            "panels/01_position_integral/estimate": (tv, record["est_x_int"][v]),
+            "panels/04_position/reference": (t, reference["x"]),
+            "panels/04_position/estimate": (tv, record["est_x"][v]),
+            "panels/07_velocity/reference": (t, reference["xdot"]),
+            "panels/07_velocity/estimate": (tv, record["est_xdot"][v]),
+            "panels/10_acceleration/measured": (t[got], record["y"][got]),
+            "panels/11_initial_position_estimate/estimate": (tv, record["est_x0"][v]),
+            "panels/12_initial_velocity_estimate/estimate": (tv, record["est_xdot0"][v]),
+            "estimator/window_start": (tv, record["est_window_start"][v]),
+            "estimator/window_initial_position/estimate": (tv, record["est_window_x0"][v]),
+            "estimator/window_initial_velocity/estimate": (tv, record["est_window_xdot0"][v]),
+        }
+        bias = v & np.isfinite(record["est_bias"])
+        if bias.any():
+            s[BIAS] = (t[bias], record["est_bias"][bias])
+    else:
+        v = np.isfinite(record["est_window_start"])
+        tv, c = t[v], len(joints)
+        x, q_int, x0 = record["est_x"], record["est_q_int"], record["est_x0"]
+        for k, j in enumerate(joints):
+            base = f"state/{j}"
+            s[f"{base}/position/estimate"] = (tv, x[v, k])
+            s[f"{base}/velocity/estimate"] = (tv, x[v, c + k])
+            s[f"{base}/position_integral/estimate"] = (tv, q_int[v, k])
+            s[f"{base}/initial_position/estimate"] = (tv, x0[v, k])
+            s[f"{base}/initial_velocity/estimate"] = (tv, x0[v, c + k])
+        s[f"reference/{joints[controlled]}/position"] = (t, reference["x"][:, controlled])
+        y, bias = record["y"].reshape(t.size, -1), record["est_bias"].reshape(t.size, -1)
+        for r, name in enumerate(sensors):
+            ok = np.isfinite(y[:, r])
+            s[f"measurement/{name}/measured"] = (t[ok], y[ok, r])
+            if np.any(np.isfinite(bias[v, r])):
+                s[f"measurement/{name}/bias/estimate"] = (tv, bias[v, r])
+    for name in record.columns:
+        if name.startswith("count_"):
+            s[f"{TRAFFIC}/{name.removeprefix('count_')}"] = (t, record[name])
+    answered = np.isfinite(record["latency_s"])
+    s[f"{TIMING}/answer_s"] = (t[answered], record["latency_s"][answered])
+    return s
+
+
+def rig_series(run) -> dict:
+    """The rig's truth {entity: (t, values)} from its :class:`~accfb_mujoco.simulation.udp_rig.RigRun`, on the
+    controller's paths with the role ``true``."""
+    t = run.t
+    s: dict[str, tuple[np.ndarray, np.ndarray]] = {FORCE_HELD: (t, run.u)}
+    if len(run.joints) == 1 and len(run.sensors) == 1:
+        s |= {
+            "panels/01_position_integral/true": (t, run.q_int[:, 0]),
+            "panels/04_position/true": (t, run.q[:, 0]),
+            "panels/07_velocity/true": (t, run.qdot[:, 0]),
+            "panels/10_acceleration/true": (t, run.y[:, 0]),
+            "panels/11_initial_position_estimate/true": (t, np.full(t.size, run.q[0, 0])),
+            "panels/12_initial_velocity_estimate/true": (t, np.full(t.size, run.qdot[0, 0])),
+        }
+        return s
+    for k, j in enumerate(run.joints):
+        base = f"state/{j}"
+        s[f"{base}/position/true"] = (t, run.q[:, k])
+        s[f"{base}/velocity/true"] = (t, run.qdot[:, k])
+        s[f"{base}/position_integral/true"] = (t, run.q_int[:, k])
+        s[f"{base}/initial_position/true"] = (t, np.full(t.size, run.q[0, k]))
+        s[f"{base}/initial_velocity/true"] = (t, np.full(t.size, run.qdot[0, k]))
+    for r, name in enumerate(run.sensors):
+        s[f"measurement/{name}/true"] = (t, run.y[:, r])
+    return s
+
+
+def slider_blueprint(series: dict) -> rrb.Blueprint:
+    """The paper's 4 x 3 grid of panels, and a tab of the link: force, traffic, timing, configuration."""
+    ends = [t[-1] for t, _ in series.values() if t.size]
+    axis_x = time_axis(float(max(ends))) if ends else None
+    grid = rrb.Grid(
+        *[
+            rrb.TimeSeriesView(
+                origin=p.path,
+                name=p.name,
+                axis_x=axis_x,
+                axis_y=rrb.ScalarAxis(range=panel_range(p, series)),
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+            for p in PANELS
+        ],
+        grid_columns=3,
+        name="Figure (panels I–XII)",
+    )
+    return rrb.Blueprint(rrb.Tabs(grid, _link_tab(axis_x)), time_panel(), collapse_panels=True)
+
+
+def _link_tab(axis_x) -> rrb.Grid:
+    return rrb.Grid(
+        rrb.TimeSeriesView(origin="control", name="Force u sent (N)", axis_x=axis_x),
+        rrb.TimeSeriesView(origin="rig", name="Force held by the rig (N)", axis_x=axis_x),
+        rrb.TimeSeriesView(origin=TRAFFIC, name="Traffic refused or remarked, cumulative counts", axis_x=axis_x),
+        rrb.TimeSeriesView(origin=TIMING, name="Time from a sample's arrival to its reply (s)", axis_x=axis_x),
+        rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Traffic and timing"),
+        rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
+        rrb.TextDocumentView(origin=RIG_SUMMARY, name="The rig's replies"),
+        rrb.TextDocumentView(origin=RIG_CONFIG, name="The rig's configuration"),
+        grid_columns=2,
+        name="UDP link",
+    )
+
+
+def _chain_blueprint(series: dict, joints, sensors, controlled: int, geometry: dict) -> rrb.Blueprint:
+    tr = SimpleNamespace(
+        config={"joints": list(joints), "sensors": list(sensors), "geometry": geometry}, controlled=controlled
+    )
+    return chain_recording.blueprint(tr, series)
+
+
+def write(
+    path: str | os.PathLike,
+    series: dict,
+    config: dict,
+    recording_id: str,
+    summary: str = "",
+    chain: dict | None = None,
+    side: str = "control",
+) -> Path:
+    """Write ``series`` to the .rrd file ``path`` (atomically) under the UDP application id and
+    ``recording_id``; ``chain``: for a chain, its ``joints``, ``sensors``, ``controlled`` and ``geometry``.
+
+    ``side`` "control" keeps the configuration and summary on the figures' entities; "rig" under
+    ``rig/`` (the two files open as one recording: each keeps its own).
+    """
+    if chain is None:
+        layout = slider_blueprint(series)
+    else:
+        layout = _chain_blueprint(series, chain["joints"], chain["sensors"], chain["controlled"], chain["geometry"])
+
+    def log(rec: rr.RecordingStream) -> None:
+        if side == "rig":
+            rec.log(RIG_CONFIG, rr.TextDocument(json.dumps(config, indent=2), media_type="text/plain"), static=True)
+            if summary:
+                rec.log(RIG_SUMMARY, rr.TextDocument(summary, media_type=rr.MediaType.MARKDOWN), static=True)
+        else:
+            log_config(rec, config, summary)
+        for entity, (t, values) in series.items():
+            role = entity.rsplit("/", 1)[-1]
+            role = "reference" if entity.startswith("reference/") else role
+            style = rr.SeriesLines(names=role, colors=COLORS.get(role, COLORS["u"]), widths=WIDTHS.get(role, 1.5))
+            rec.log(entity, style, static=True)
+            log_scalars(rec, entity, np.asarray(t, dtype=float), np.asarray(values, dtype=float))
+
+    return save_atomically(path, layout, log, APPLICATION_ID, recording_id)

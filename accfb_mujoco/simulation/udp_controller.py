@@ -1,0 +1,276 @@
+"""The controller's side of a rig over UDP: each accepted sample through the live core, a reply per sample.
+
+:class:`Session` takes the datagrams of one rig. Each goes through the gate
+(:class:`~accfb_mujoco.numerics.udp_protocol.Gate`); an accepted sample goes to the live core
+(:class:`~accfb_mujoco.numerics.live.LiveController`), whose force is the reply: the force the
+rig holds from its next sample on. A gap in the rig's
+times (samples that never came, or came out of order) is filled with dropped samples, one per
+missing control instant, under the force the rig held meanwhile (the last one sent: no reply
+reached it since). :func:`serve` is the socket loop around a session.
+
+What the session keeps is fixed in size except the record of the accepted samples
+(:class:`Record`): one row per control instant the rig's samples cover, which a run's
+``duration`` bounds. Refused traffic only moves the gate's counters.
+
+Run:  accfb-control --listen 127.0.0.1:5005 --out recordings/udp_control.rrd
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from ..numerics.udp_protocol import KINDS, Gate, pack_reply
+
+BLOCK_ROWS = 4096  # rows per block of the record: it grows a block at a time, with the accepted samples
+
+# The controller's own counts, next to the gate's: a sample the live core refused (the general
+# estimator takes a uniform grid only), a datagram from another address than the rig's.
+SESSION_KINDS = ("refused_by_estimator", "other_sender")
+COUNTS = KINDS + SESSION_KINDS
+
+
+class Record:
+    """The controller's rows, one per control instant it took, in blocks of :data:`BLOCK_ROWS`.
+
+    ``columns`` maps a name to its width; :meth:`append` takes one row (a flat float64 vector in
+    the columns' order); :meth:`__getitem__` gives a column (rows, width) or (rows,) for width 1.
+    """
+
+    def __init__(self, columns: dict[str, int]) -> None:
+        self.columns = dict(columns)
+        self.width = sum(columns.values())
+        self._at, start = {}, 0
+        for name, w in columns.items():
+            self._at[name] = slice(start, start + w)
+            start += w
+        self._blocks: list[np.ndarray] = []
+        self.rows = 0
+
+    def append(self, row: np.ndarray) -> None:
+        i = self.rows % BLOCK_ROWS
+        if i == 0:
+            self._blocks.append(np.empty((BLOCK_ROWS, self.width)))
+        self._blocks[-1][i] = row
+        self.rows += 1
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if not self._blocks:
+            data = np.empty((0, self.width))
+        else:
+            data = np.concatenate(self._blocks)[: self.rows]
+        col = data[:, self._at[name]]
+        return col[:, 0] if self.columns[name] == 1 else col
+
+
+def _slider_estimate(e) -> list[float]:
+    nan = math.nan
+    if e is None:
+        return [nan] * 9
+    bias = nan if e.bias is None else float(np.asarray(e.bias).reshape(-1)[0])
+    head = [float(np.asarray(getattr(e, f)).reshape(-1)[0]) for f in ("x_int", "x", "xdot", "x0", "xdot0")]
+    window = [float(np.asarray(getattr(e, f)).reshape(-1)[0]) for f in ("window_x0", "window_xdot0")]
+    return head + window + [float(e.window_start), bias]
+
+
+SLIDER_ESTIMATE = ("est_x_int", "est_x", "est_xdot", "est_x0", "est_xdot0", "est_window_x0", "est_window_xdot0")
+
+
+def estimate_columns(n: int, c: int, p: int, scalar: bool) -> dict[str, int]:
+    """The estimate's columns of a record: the slider's fields, or a chain's state, integrals, bias."""
+    if scalar:
+        return {name: 1 for name in SLIDER_ESTIMATE} | {"est_window_start": 1, "est_bias": 1}
+    return {"est_x": n, "est_q_int": c, "est_x0": n, "est_window_x0": n, "est_window_start": 1, "est_bias": p}
+
+
+def _chain_estimate(e, n: int, c: int, p: int) -> list[float]:
+    if e is None:
+        return [math.nan] * (3 * n + c + 1 + p)
+    bias = [math.nan] * p if e.bias is None else np.asarray(e.bias).reshape(-1).tolist()
+    parts = (e.x, e.q_int, e.x0, e.window_x0)
+    return [v for a in parts for v in np.asarray(a).reshape(-1).tolist()] + [float(e.window_start)] + bias
+
+
+class Session:
+    """One rig's traffic through the gate and the live core, and the record of what it took.
+
+    Parameters
+    ----------
+    core : LiveController
+        The estimator and controller of one run (``step(t, y) -> u``, ``force``, ``estimate``).
+    p : int
+        Accelerometers per sample.
+    period : float
+        The control period in s (the estimator's sample period).
+    shape : (n, c)
+        States and carts of the plant (a chain's estimate columns); (2, 1) for the slider.
+    scalar : bool
+        The slider (one cart, one accelerometer): its estimate's fields.
+    duration : float or None
+        The run ends with the sample ``duration`` s after the first; None: it never ends by itself.
+    clock : callable
+        Seconds (monotonic) for the timing columns only (how long a sample took to answer).
+    """
+
+    def __init__(
+        self,
+        core,
+        p: int,
+        period: float,
+        shape: tuple[int, int] = (2, 1),
+        scalar: bool = True,
+        duration: float | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.core, self.p, self.period = core, p, period
+        self.gate = Gate(p, period)
+        self.counts = self.gate.counts
+        for kind in SESSION_KINDS:
+            self.counts[kind] = 0
+        n, c = shape
+        self._shape, self._scalar = (n, c, p), scalar
+        cols = {"t": 1, "u": 1, "command": 1, "dropped": 1, "filled": 1, "latency_s": 1, "y": p}
+        cols |= estimate_columns(n, c, p, scalar)
+        cols |= {f"count_{kind}": 1 for kind in COUNTS}
+        self.record = Record(cols)
+        self.duration = duration
+        self.clock = clock
+        self.t0: float | None = None
+        self.done = False
+        self.peer = None
+
+    def handle(self, data, sender=None) -> bytes | None:
+        """The reply to the datagram ``data`` from address ``sender``, or None when there is none to send."""
+        received = self.clock()
+        if self.peer is None:
+            self.peer = sender
+        elif sender != self.peer:
+            self.counts["other_sender"] += 1
+            return None
+        last_t = self.gate.last_t
+        sample = self.gate.admit(data)
+        if sample is None:
+            return None
+        core = self.core
+        if self.t0 is None:
+            self.t0 = sample.t
+        else:
+            gap = sample.t - last_t
+            held = core.force
+            fills = sample.fills
+            for j in range(1, fills + 1):  # the instants no sample came for: dropped samples
+                t_j = last_t + j * gap / (fills + 1)
+                try:
+                    core.step(t_j, [math.nan] * self.p)
+                except ValueError:
+                    self.counts["refused_by_estimator"] += 1
+                    continue
+                if not core.diverged:
+                    core.force = core.command = held  # the rig held the last force sent: no reply reached it
+                self._row(t_j, (math.nan,) * self.p, held, filled=True, latency=math.nan)
+        try:
+            u = core.step(sample.t, sample.y)
+        except ValueError:  # the estimator refuses the sample's time (the general one: off its grid)
+            self.counts["refused_by_estimator"] += 1
+            return None
+        reply = pack_reply(sample.sequence, u)
+        self._row(sample.t, sample.y, u, filled=False, latency=self.clock() - received)
+        if self.duration is not None and sample.t - self.t0 >= self.duration - 1e-9 * self.period:
+            self.done = True
+        return reply
+
+    def timed_out(self) -> None:
+        """The rig has been silent for the timeout (counted once per silence, from its first sample on)."""
+        if self.t0 is not None:
+            self.gate.timed_out()
+
+    def _row(self, t: float, y, u: float, filled: bool, latency: float) -> None:
+        core = self.core
+        dropped = not all(math.isfinite(v) for v in y)
+        est = core.estimate
+        if self._scalar:
+            e = _slider_estimate(est)
+        else:
+            e = _chain_estimate(est, *self._shape)
+        head = [t, u, core.command, float(dropped), float(filled), latency, *y]
+        self.record.append(np.array(head + e + [float(self.counts[k]) for k in COUNTS]))
+
+
+def serve(
+    sock: socket.socket, session: Session, timeout: float = 1.0, stop: Callable[[], bool] = lambda: False
+) -> None:
+    """Answer the rig's datagrams on the bound UDP socket ``sock`` until the session is done or ``stop()``.
+
+    A silence of ``timeout`` s counts one timeout and the loop keeps listening. A datagram larger
+    than a sample is read truncated (one byte more than a sample: refused as the wrong size), so
+    the buffer is the same for any traffic.
+    """
+    buffer = bytearray(session.gate.size + 1)
+    view = memoryview(buffer)
+    sock.settimeout(timeout)
+    silent = False
+    while not session.done and not stop():
+        try:
+            n, sender = sock.recvfrom_into(buffer)
+        except TimeoutError:
+            if not silent:
+                session.timed_out()
+                silent = True
+            continue
+        except ConnectionRefusedError:  # an ICMP error for an earlier reply (the rig's port closed)
+            continue
+        silent = False
+        reply = session.handle(view[:n], sender)
+        if reply is not None:
+            try:
+                sock.sendto(reply, sender)
+            except OSError:  # the rig's address cannot be reached (yet): the reply is lost, as UDP may lose it
+                pass
+
+
+def session_for(plant, sc, duration: float | None = None, clock: Callable[[], float] = time.perf_counter) -> Session:
+    """The :class:`Session` of a run of the scenario ``sc`` on ``plant``'s model: its live core
+    (:func:`~accfb_mujoco.simulation.live.live_controller`: the estimator and controller accfb-sim runs)."""
+    from .live import live_controller
+    from .scenario import control_steps
+
+    _, _, h = control_steps(sc, plant.params.timestep)
+    s = plant.system
+    return Session(live_controller(plant, sc), s.p, h, (s.n, s.c), plant.scalar, duration, clock)
+
+
+def reference_at(plant, sc, t: np.ndarray) -> dict[str, np.ndarray]:
+    """The reference at the instants ``t`` (s): the slider's x*, xdot*, int x* (m, m/s, m*s); a chain's
+    state x* (K, n) under "x"."""
+    if plant.scalar:
+        ref = sc.reference_trajectory()(np.asarray(t, dtype=float))
+        return {"x": ref.x, "xdot": ref.xdot, "x_int": ref.x_int}
+    from ..numerics.flatness import FlatTracking
+
+    system = plant.system
+    poles = (sc.poles[0],) * (system.n + 1)
+    track = FlatTracking(system.A, system.B, distance=sc.distance, duration=sc.move_duration, poles=poles)
+    return {"x": track(np.asarray(t, dtype=float)).x}
+
+
+def traffic_lines(counts: dict[str, int], accepted: int, record: Record) -> list[str]:
+    """The run's traffic and timing, one line each, as the command prints them and the recording keeps them."""
+    lines = [
+        f"samples taken: {accepted} (control instants recorded: {record.rows}, of them filled: "
+        f"{int(record['filled'].sum()) if record.rows else 0})"
+    ]
+    bad = {k: v for k, v in counts.items() if v}
+    lines.append("traffic refused or remarked: " + (", ".join(f"{k} {v}" for k, v in bad.items()) or "none"))
+    answer = record["latency_s"] if record.rows else np.empty(0)
+    answer = answer[np.isfinite(answer)]
+    if answer.size:
+        p50, p99 = np.percentile(answer, [50, 99])
+        lines.append(
+            f"time from a sample's arrival to its reply: median {p50 * 1e6:.0f} µs, 99th percentile "
+            f"{p99 * 1e6:.0f} µs, max {answer.max() * 1e6:.0f} µs"
+        )
+    return lines

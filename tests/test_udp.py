@@ -1,0 +1,321 @@
+"""A rig over UDP: lock-step over loopback reproduces the offline run; bad traffic is counted, never fatal.
+
+The proofs run the controller's socket loop (:func:`accfb_mujoco.simulation.udp_controller.serve`) in a thread and
+the rig (:func:`accfb_mujoco.simulation.udp_rig.run_rig`) in the test's, on an ephemeral port of 127.0.0.1, in
+lock-step: each side blocks on the other's datagram, so the run is deterministic and needs no sleep.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import signal
+import socket
+import subprocess
+import threading
+
+import numpy as np
+import pytest
+from commands import ENV, call, entry, entry_main
+
+from accfb_mujoco import recording
+from accfb_mujoco.cli.control import loopback
+from accfb_mujoco.model_files import model_file
+from accfb_mujoco.numerics.udp_protocol import pack_sample, unpack_reply
+from accfb_mujoco.simulation.chain_loop import run_chain
+from accfb_mujoco.simulation.loop import simulate_trace
+from accfb_mujoco.simulation.plant import load_plant
+from accfb_mujoco.simulation.scenario import Scenario, control_steps
+from accfb_mujoco.simulation.udp_controller import BLOCK_ROWS, COUNTS, Record, Session, serve, session_for
+from accfb_mujoco.simulation.udp_rig import run_rig
+
+EXACT = 1e-12  # m: the issue's bound, noise-free
+
+
+def over_loopback(model, sc: Scenario, duration: float | None = None, **rig):
+    """(session, rig run) of one lock-step run over 127.0.0.1 (the controller's loop in a thread)."""
+    controller_plant, rig_plant = load_plant(model), load_plant(model)
+    session = session_for(controller_plant, sc, sc.duration if duration is None else duration)
+    failed: list[BaseException] = []
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as server,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as client,
+    ):
+        server.bind(("127.0.0.1", 0))
+
+        def answer() -> None:
+            try:
+                serve(server, session, timeout=5.0)
+            except BaseException as exc:  # the rig stops at its next progress call
+                failed.append(exc)
+
+        thread = threading.Thread(target=answer, daemon=True)
+        thread.start()
+        client.connect(server.getsockname())
+
+        def progress(_: float) -> None:
+            if failed:
+                raise failed[0]
+
+        nstep, _, _ = control_steps(sc, rig_plant.params.timestep)
+        run = run_rig(rig_plant, sc.duration, nstep, client, lockstep=True, timeout=5.0, progress=progress, **rig)
+        thread.join(timeout=60)
+    assert not failed and not thread.is_alive()
+    return session, run
+
+
+def test_lockstep_over_loopback_reproduces_the_offline_slider_run():
+    # the issue asks for 1e-12 m; the doubles cross the socket as their 8 bytes and the live core
+    # makes the offline loop's calls in its order, so the run is the offline one bit for bit
+    sc = Scenario()  # accfb-sim's defaults: 2 s at 1 kHz, the recommended estimator
+    session, run = over_loopback(None, sc)
+    offline = simulate_trace(load_plant(), sc, [sc.seed])
+    rec = session.record
+    assert rec.rows == offline.t.size == run.t.size
+    assert np.array_equal(rec["t"], offline.t) and np.array_equal(run.t, offline.t)
+    valid = np.isfinite(rec["est_window_start"])
+    assert np.array_equal(valid, offline.est_valid)
+    for name in ("est_x", "est_xdot", "est_x_int", "est_x0", "est_xdot0", "est_window_x0", "est_window_xdot0"):
+        assert np.array_equal(rec[name][valid], getattr(offline, name)[0, valid, 0]), name
+    assert np.array_equal(rec["u"], offline.u[0])  # N: the forces sent are the offline loop's
+    assert np.array_equal(run.q[:, 0], offline.x[0, :, 0])  # and so the rig's truth is the offline truth
+    assert np.max(np.abs(rec["est_x"][valid] - run.q[valid, 0])) <= EXACT  # exact, noise-free
+    assert run.answered[:-1].all() and run.counts == {"late": 0, "unanswered": 0, "foreign": 0, "overruns": 0}
+    assert {k: v for k, v in session.counts.items() if v} == {}
+
+
+def test_lockstep_over_loopback_reproduces_the_offline_chain2_run():
+    plant = load_plant(model_file("chain2"))
+    sc = Scenario(equations="general", eps=None, t_max=None, duration=3.0)
+    session, run = over_loopback(model_file("chain2"), sc)
+    offline = run_chain(plant, sc)
+    rec = session.record
+    c = plant.n_carts
+    assert rec.rows == offline.t.size and np.array_equal(rec["t"], offline.t)
+    valid = np.isfinite(rec["est_window_start"])
+    assert np.array_equal(valid, offline.est_valid)
+    x = rec["est_x"]
+    assert np.array_equal(x[valid, :c], offline.est_x[0, valid])
+    assert np.array_equal(x[valid, c:], offline.est_xdot[0, valid])
+    assert np.array_equal(rec["est_q_int"][valid], offline.est_x_int[0, valid])
+    assert np.array_equal(rec["u"], offline.u[0]) and np.array_equal(run.q, offline.x[0])
+    assert np.max(np.abs(x[valid, :c] - run.q[valid])) <= 1e-11  # m: chain2's estimates noise-free (1.9e-12)
+
+
+def test_samples_the_rig_never_sends_are_dropped_samples_and_the_estimate_stays_exact():
+    sc = Scenario(duration=1.0)
+    session, run = over_loopback(None, sc, drop_rate=0.05, seed=3)
+    lost = int((~run.sent).sum())
+    assert lost > 10
+    rec = session.record
+    assert rec.rows == run.t.size  # every instant: taken, or filled as a dropped sample
+    assert int(rec["filled"].sum()) == lost == session.counts["missing"]
+    assert np.array_equal(rec["filled"] == 1, ~run.sent)
+    # the rig held the last force sent over a lost sample's interval, and the estimator was told so
+    assert np.array_equal(run.u[:-1][~run.sent[:-1]], run.u[np.flatnonzero(~run.sent[:-1]) - 1])
+    valid = np.isfinite(rec["est_window_start"])
+    gap = np.max(np.abs(rec["est_x"][valid] - run.q[valid, 0]))
+    assert gap <= EXACT, gap  # noise-free, the dropped samples predicted through the model (1.5e-13 m)
+
+
+# --- bad traffic, through the session itself (no socket: every datagram chosen, in order) ---
+
+
+def slider_session(duration=None) -> Session:
+    return session_for(load_plant(), Scenario(), duration)
+
+
+def feed(session: Session, k: int, t: float, y: float = 0.0, sender="rig"):
+    return session.handle(pack_sample(k, t, [y]), sender)
+
+
+@pytest.mark.parametrize(
+    "bad, kind",
+    [
+        (b"\0" * 19, "wrong_size"),
+        (b"\0" * 2000, "wrong_size"),
+        (pack_sample(5, math.nan, [0.0]), "non_finite_t"),
+        (pack_sample(4, 0.0045, [0.0]), "repeated_sequence"),
+        (pack_sample(3, 0.0045, [0.0]), "out_of_order"),
+        (pack_sample(5, 0.003, [0.0]), "decreasing_t"),
+        (pack_sample(5, 0.0042, [0.0]), "flood"),
+        (pack_sample(5, 9.0, [0.0]), "time_jump"),
+    ],
+)
+def test_bad_traffic_is_counted_and_the_controller_keeps_answering(bad, kind):
+    s = slider_session()
+    for k in range(5):
+        assert unpack_reply(feed(s, k, k * 1e-3))[0] == k
+    rows = s.record.rows
+    for _ in range(100):  # a flood of the same bad datagram
+        assert s.handle(bad, "rig") is None
+    assert s.counts[kind] == 100 and sum(s.counts.values()) == 100
+    assert s.record.rows == rows  # refused traffic adds no row
+    assert unpack_reply(feed(s, 5, 5e-3))[0] == 5  # the next good sample is answered
+    assert s.record.rows == rows + 1
+
+
+def test_a_second_sender_is_counted_and_ignored():
+    s = slider_session()
+    feed(s, 0, 0.0, sender=("127.0.0.1", 1))
+    assert feed(s, 1, 1e-3, sender=("127.0.0.1", 2)) is None
+    assert s.counts["other_sender"] == 1 and s.record.rows == 1
+
+
+def test_a_nan_reading_is_a_dropped_read_and_is_answered():
+    s = slider_session()
+    feed(s, 0, 0.0)
+    assert feed(s, 1, 1e-3, math.nan) is not None
+    assert s.counts["non_finite_acceleration"] == 1 and s.record["dropped"][1] == 1
+
+
+def test_the_session_ends_with_the_sample_at_its_duration():
+    s = slider_session(duration=0.01)
+    for k in range(10):
+        feed(s, k, k * 1e-3)
+        assert not s.done
+    feed(s, 10, 0.01)
+    assert s.done
+
+
+class Silence:
+    """A socket that times out ``silences`` times between datagrams, then stops the loop (no clock)."""
+
+    def __init__(self, datagrams, silences: int) -> None:
+        self.script = []
+        for d in datagrams:
+            self.script.append(d)
+            self.script.extend([None] * silences)
+        self.sent = []
+
+    def settimeout(self, _):
+        pass
+
+    def recvfrom_into(self, buffer):
+        if not self.script:
+            raise KeyboardInterrupt  # the end of the script: as Ctrl-C ends the command's loop
+        d = self.script.pop(0)
+        if d is None:
+            raise TimeoutError
+        buffer[: len(d)] = d
+        return len(d), "rig"
+
+    def sendto(self, data, to):
+        self.sent.append(data)
+
+
+def test_a_rig_that_disappears_counts_one_timeout_per_silence_and_the_controller_keeps_listening():
+    s = slider_session()
+    sock = Silence([pack_sample(k, k * 1e-3, [0.0]) for k in range(4)], silences=3)
+    with pytest.raises(KeyboardInterrupt):
+        serve(sock, s, timeout=0.5)
+    assert s.counts["timeouts"] == 4  # one per silence, however long
+    assert [unpack_reply(d)[0] for d in sock.sent] == [0, 1, 2, 3]
+
+
+def test_silence_before_the_first_sample_is_not_a_timeout():
+    s = slider_session()
+    sock = Silence([], silences=0)
+    sock.script = [None, None, pack_sample(0, 0.0, [0.0])]
+    with pytest.raises(KeyboardInterrupt):
+        serve(sock, s, timeout=0.5)
+    assert s.counts["timeouts"] == 0 and len(sock.sent) == 1
+
+
+def test_the_record_grows_by_blocks_of_fixed_size():
+    r = Record({"t": 1, "y": 2})
+    for i in range(BLOCK_ROWS + 1):
+        r.append(np.array([i, i, -i], dtype=float))
+    assert r.rows == BLOCK_ROWS + 1 and len(r._blocks) == 2
+    assert r["t"][-1] == BLOCK_ROWS and r["y"].shape == (BLOCK_ROWS + 1, 2)
+
+
+def test_the_counts_are_recorded_with_every_row():
+    s = slider_session()
+    feed(s, 0, 0.0)
+    s.handle(b"x", "rig")
+    feed(s, 1, 1e-3)
+    assert list(s.record["count_wrong_size"]) == [0, 1]
+    assert set(COUNTS) == {name.removeprefix("count_") for name in s.record.columns if name.startswith("count_")}
+
+
+# --- the two commands, as a user runs them: accfb-control in a process, accfb-rig in this one ---
+
+
+def start_controller(*argv: str) -> tuple[subprocess.Popen, int]:
+    """accfb-control on an ephemeral port of 127.0.0.1; (process, port) once it listens (its first stderr line)."""
+    proc = subprocess.Popen(
+        [*entry("accfb-control"), "--listen", "127.0.0.1:0", *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+    )
+    line = proc.stderr.readline()
+    match = re.search(r"listening on 127\.0\.0\.1:(\d+)", line)
+    assert match, line + proc.stderr.read()
+    return proc, int(match.group(1))
+
+
+def test_the_commands_close_the_loop_and_their_recordings_open_together(tmp_path, capsys):
+    control, rig = tmp_path / "control.rrd", tmp_path / "rig.rrd"
+    proc, port = start_controller("--duration", "0.5", "--out", str(control))
+    code, out, err = call(
+        entry_main("accfb-rig"),
+        ["--connect", f"127.0.0.1:{port}", "--duration", "0.5", "--lockstep", "--out", str(rig)],
+        capsys,
+    )
+    stdout, stderr = proc.communicate(timeout=120)
+    assert code == 0 and proc.returncode == 0, (err, stderr)
+    assert f"recording id udp-{port}" in out and f"recording id udp-{port}" in stdout
+    assert "traffic refused or remarked: none" in stdout
+    c, r = recording.load(control), recording.load(rig)
+    offline = simulate_trace(load_plant(), Scenario(duration=0.5), [Scenario().seed])
+    t, x_hat = c.series["panels/04_position/estimate"]
+    v = offline.est_valid
+    assert np.max(np.abs(t - offline.t[v])) <= 1e-9  # s: the viewer's timeline keeps nanoseconds
+    assert np.array_equal(x_hat, offline.est_x[0, v, 0])
+    assert np.array_equal(r.series["panels/04_position/true"][1], offline.x[0, :, 0])
+    assert "udp/traffic/wrong_size" in c.series and "udp/timing/answer_s" in c.series
+    assert "rig/force_held" in r.series
+
+
+def test_ctrl_c_ends_the_controller_with_its_recording_complete(tmp_path):
+    out = tmp_path / "control.rrd"
+    proc, port = start_controller("--out", str(out))  # no --duration: until Ctrl-C
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rig:
+        rig.connect(("127.0.0.1", port))
+        for k in range(3):
+            rig.send(pack_sample(k, k * 1e-3, [0.0]))
+            assert unpack_reply(rig.recv(64))[0] == k  # answered: the three samples are in
+        rig.send(b"junk")
+        rig.send(pack_sample(3, 3e-3, [0.0]))
+        assert unpack_reply(rig.recv(64))[0] == 3
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 0, stderr
+    assert "stopped by SIGINT" in stdout and "wrong_size 1" in stdout
+    rec = recording.load(out)
+    assert rec.series["control/u"][0].size == 4
+    assert rec.series["udp/traffic/wrong_size"][1][-1] == 1
+
+
+def test_only_loopback_addresses_listen_without_a_warning():
+    # (not run on 0.0.0.0: a test does not open a port to the network; the warning is decided here)
+    assert loopback("127.0.0.1") and loopback("127.0.0.2") and loopback("::1") and loopback("localhost")
+    assert not loopback("0.0.0.0") and not loopback("192.168.1.10") and not loopback("rig.local")
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--listen", "127.0.0.1:99999", "--out", "c.rrd"], "--listen must be HOST:PORT"),
+        (["--listen", "0", "--out", "c.txt"], "--out must name a .rrd file"),
+        (["--listen", "0", "--out", "c.rrd", "--duration", "-1"], "--duration"),
+        (["--listen", "0", "--out", "c.rrd", "--model", "chain2", "--law", "paper"], "does not honour --law"),
+    ],
+)
+def test_the_controller_refuses_a_bad_input_in_one_line(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = call(entry_main("accfb-control"), argv, capsys)
+    assert code == 2 and len(err) == 1 and message in err[0], err
