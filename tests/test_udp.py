@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import re
+import select
 import signal
 import socket
 import subprocess
@@ -21,12 +22,20 @@ from commands import ENV, call, entry, entry_main
 from accfb_mujoco import recording
 from accfb_mujoco.cli.control import loopback
 from accfb_mujoco.model_files import model_file
-from accfb_mujoco.numerics.udp_protocol import pack_sample, unpack_reply
+from accfb_mujoco.numerics.udp_protocol import pack_reply, pack_sample, unpack_reply
 from accfb_mujoco.simulation.chain_loop import run_chain
 from accfb_mujoco.simulation.loop import simulate_trace
 from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario, control_steps
-from accfb_mujoco.simulation.udp_controller import BLOCK_ROWS, COUNTS, Record, Session, serve, session_for
+from accfb_mujoco.simulation.udp_controller import (
+    BLOCK_ROWS,
+    COUNTS,
+    Record,
+    Session,
+    _next_sample_waits,
+    serve,
+    session_for,
+)
 from accfb_mujoco.simulation.udp_rig import run_rig
 
 EXACT = 1e-12  # m: the issue's bound, noise-free
@@ -64,10 +73,20 @@ def over_loopback(model, sc: Scenario, duration: float | None = None, **rig):
     return session, run
 
 
-def test_lockstep_over_loopback_reproduces_the_offline_slider_run():
+SLIDER_RUNS = {
+    "defaults": Scenario(),  # accfb-sim's: 2 s at 1 kHz, the recommended estimator
+    "paper": Scenario(equations="paper", windows=1, law="paper", duration=1.0),
+    "general": Scenario(equations="general", duration=1.0),
+    "identify": Scenario(identify=True, probe_rms=0.05, prior_mass=1.3, duration=1.0),
+    "periodic-2ms": Scenario(reference="periodic", control_period=0.002, duration=1.0),
+}
+
+
+@pytest.mark.parametrize("name", SLIDER_RUNS)
+def test_lockstep_over_loopback_reproduces_the_offline_slider_run(name):
     # the issue asks for 1e-12 m; the doubles cross the socket as their 8 bytes and the live core
     # makes the offline loop's calls in its order, so the run is the offline one bit for bit
-    sc = Scenario()  # accfb-sim's defaults: 2 s at 1 kHz, the recommended estimator
+    sc = SLIDER_RUNS[name]
     session, run = over_loopback(None, sc)
     offline = simulate_trace(load_plant(), sc, [sc.seed])
     rec = session.record
@@ -79,7 +98,8 @@ def test_lockstep_over_loopback_reproduces_the_offline_slider_run():
         assert np.array_equal(rec[name][valid], getattr(offline, name)[0, valid, 0]), name
     assert np.array_equal(rec["u"], offline.u[0])  # N: the forces sent are the offline loop's
     assert np.array_equal(run.q[:, 0], offline.x[0, :, 0])  # and so the rig's truth is the offline truth
-    assert np.max(np.abs(rec["est_x"][valid] - run.q[valid, 0])) <= EXACT  # exact, noise-free
+    if not sc.identify:  # (the identified model is not the plant's until it is trusted)
+        assert np.max(np.abs(rec["est_x"][valid] - run.q[valid, 0])) <= EXACT  # exact, noise-free
     assert run.answered[:-1].all() and run.counts == {"late": 0, "unanswered": 0, "foreign": 0, "overruns": 0}
     assert {k: v for k, v in session.counts.items() if v} == {}
 
@@ -182,6 +202,7 @@ class Silence:
     """A socket that times out ``silences`` times between datagrams, then stops the loop (no clock)."""
 
     def __init__(self, datagrams, silences: int) -> None:
+        self.quiet = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # select() finds nothing queued on it
         self.script = []
         for d in datagrams:
             self.script.append(d)
@@ -190,6 +211,9 @@ class Silence:
 
     def settimeout(self, _):
         pass
+
+    def fileno(self):
+        return self.quiet.fileno()
 
     def recvfrom_into(self, buffer):
         if not self.script:
@@ -209,6 +233,7 @@ def test_a_rig_that_disappears_counts_one_timeout_per_silence_and_the_controller
     sock = Silence([pack_sample(k, k * 1e-3, [0.0]) for k in range(4)], silences=3)
     with pytest.raises(KeyboardInterrupt):
         serve(sock, s, timeout=0.5)
+    sock.quiet.close()
     assert s.counts["timeouts"] == 4  # one per silence, however long
     assert [unpack_reply(d)[0] for d in sock.sent] == [0, 1, 2, 3]
 
@@ -219,7 +244,50 @@ def test_silence_before_the_first_sample_is_not_a_timeout():
     sock.script = [None, None, pack_sample(0, 0.0, [0.0])]
     with pytest.raises(KeyboardInterrupt):
         serve(sock, s, timeout=0.5)
+    sock.quiet.close()
     assert s.counts["timeouts"] == 0 and len(sock.sent) == 1
+
+
+def test_a_reply_marked_late_leaves_the_estimator_told_the_force_the_rig_held():
+    sc = Scenario(duration=0.1)
+    y = simulate_trace(load_plant(), sc, [sc.seed]).y_meas[0, :, 0].tolist()
+    late = 30  # the reply to sample 30 left after sample 31: the rig held reply 29's force over (t_30, t_31]
+    marked, unmarked = slider_session(), slider_session()
+    for k, y_k in enumerate(y):
+        for s in (marked, unmarked):
+            feed(s, k, k * 1e-3, y_k)
+        if k == late:
+            marked.reply_late()
+    assert marked.counts["late_replies"] == 1
+    by_hand = session_for(load_plant(), Scenario()).core
+    forces = []
+    for k, y_k in enumerate(y):
+        if k == late + 1:
+            by_hand.force = forces[late - 1]
+        forces.append(by_hand.step(k * 1e-3, y_k))
+    assert np.array_equal(marked.record["u"], forces)
+    assert not np.array_equal(unmarked.record["u"], forces)  # the mark matters
+
+
+def test_a_later_sample_already_queued_marks_the_reply_late():
+    s = slider_session()
+    buffer = bytearray(s.gate.size + 1)
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as server,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rig,
+    ):
+        server.bind(("127.0.0.1", 0))
+        rig.connect(server.getsockname())
+        assert not _next_sample_waits(server, buffer, s, pack_reply(4, 1.0))  # nothing queued
+        rig.send(b"junk")
+        assert select.select([server], [], [], 5.0)[0]  # delivered (loopback: at once)
+        assert not _next_sample_waits(server, buffer, s, pack_reply(4, 1.0))  # tells nothing
+        server.recv(64)
+        rig.send(pack_sample(5, 5e-3, [0.0]))
+        assert select.select([server], [], [], 5.0)[0]
+        assert _next_sample_waits(server, buffer, s, pack_reply(4, 1.0))  # sample 5 left before reply 4
+        assert not _next_sample_waits(server, buffer, s, pack_reply(5, 1.0))  # reply 5 is not overtaken by it
+        assert server.recv(64) == pack_sample(5, 5e-3, [0.0])  # peeked, not taken
 
 
 def test_the_record_grows_by_blocks_of_fixed_size():
@@ -269,7 +337,9 @@ def test_the_commands_close_the_loop_and_their_recordings_open_together(tmp_path
     assert code == 0 and proc.returncode == 0, (err, stderr)
     assert f"recording id udp-{port}" in out and f"recording id udp-{port}" in stdout
     assert "traffic refused or remarked: none" in stdout
-    c, r = recording.load(control), recording.load(rig)
+    # one application and one recording id: the viewer merges the two files into one recording
+    c, r = (recording.load(path, recording_id=f"udp-{port}") for path in (control, rig))
+    assert c.application_id == r.application_id == "accfb_mujoco udp"
     offline = simulate_trace(load_plant(), Scenario(duration=0.5), [Scenario().seed])
     t, x_hat = c.series["panels/04_position/estimate"]
     v = offline.est_valid

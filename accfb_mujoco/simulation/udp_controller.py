@@ -18,19 +18,22 @@ Run:  accfb-control --listen 127.0.0.1:5005 --out recordings/udp_control.rrd
 from __future__ import annotations
 
 import math
+import select
 import socket
 import time
 from collections.abc import Callable
 
 import numpy as np
 
-from ..numerics.udp_protocol import KINDS, Gate, pack_reply
+from ..numerics.udp_protocol import KINDS, Gate, after, pack_reply
 
 BLOCK_ROWS = 4096  # rows per block of the record: it grows a block at a time, with the accepted samples
 
 # The controller's own counts, next to the gate's: a sample the live core refused (the general
 # estimator takes a uniform grid only), a datagram from another address than the rig's.
-SESSION_KINDS = ("refused_by_estimator", "other_sender")
+# A reply the rig's next sample left before (seen queued when the reply was about to be sent): the
+# rig cannot have held its force, and the estimator is told so.
+SESSION_KINDS = ("refused_by_estimator", "other_sender", "late_replies")
 COUNTS = KINDS + SESSION_KINDS
 
 
@@ -142,6 +145,8 @@ class Session:
         self.t0: float | None = None
         self.done = False
         self.peer = None
+        self.held = 0.0  # N: the force the rig holds, as far as the controller can tell
+        self._reply: float | None = None  # the force of the last reply, until the next sample says it arrived
 
     def handle(self, data, sender=None) -> bytes | None:
         """The reply to the datagram ``data`` from address ``sender``, or None when there is none to send."""
@@ -156,11 +161,15 @@ class Session:
         if sample is None:
             return None
         core = self.core
+        if self._reply is not None:  # not marked late: the rig holds it from its next sample on
+            self.held, self._reply = self._reply, None
         if self.t0 is None:
             self.t0 = sample.t
         else:
             gap = sample.t - last_t
-            held = core.force
+            held = self.held
+            if not core.diverged:
+                core.force = held  # the previous reply's force, or the one before it if that came late
             fills = sample.fills
             for j in range(1, fills + 1):  # the instants no sample came for: dropped samples
                 t_j = last_t + j * gap / (fills + 1)
@@ -178,10 +187,17 @@ class Session:
             self.counts["refused_by_estimator"] += 1
             return None
         reply = pack_reply(sample.sequence, u)
+        self._reply = u
         self._row(sample.t, sample.y, u, filled=False, latency=self.clock() - received)
         if self.duration is not None and sample.t - self.t0 >= self.duration - 1e-9 * self.period:
             self.done = True
         return reply
+
+    def reply_late(self) -> None:
+        """The reply just made leaves after the rig's next sample (already queued): the rig will not hold it."""
+        if self._reply is not None:
+            self._reply = None
+            self.counts["late_replies"] += 1
 
     def timed_out(self) -> None:
         """The rig has been silent for the timeout (counted once per silence, from its first sample on)."""
@@ -211,6 +227,7 @@ def serve(
     """
     buffer = bytearray(session.gate.size + 1)
     view = memoryview(buffer)
+    peeked = bytearray(session.gate.size + 1)
     sock.settimeout(timeout)
     silent = False
     while not session.done and not stop():
@@ -226,10 +243,27 @@ def serve(
         silent = False
         reply = session.handle(view[:n], sender)
         if reply is not None:
+            if _next_sample_waits(sock, peeked, session, reply):
+                session.reply_late()
             try:
                 sock.sendto(reply, sender)
             except OSError:  # the rig's address cannot be reached (yet): the reply is lost, as UDP may lose it
                 pass
+
+
+def _next_sample_waits(sock, buffer: bytearray, session: Session, reply: bytes) -> bool:
+    """Whether a later sample of the rig is already queued, before ``reply`` leaves: the rig sent it
+    without the reply (a datagram that is not such a sample tells nothing)."""
+    if not select.select([sock], [], [], 0)[0]:
+        return False
+    try:
+        n = sock.recv_into(buffer, len(buffer), socket.MSG_PEEK)
+    except OSError:
+        return False
+    if n != session.gate.size:
+        return False
+    sequence = int.from_bytes(buffer[:4], "little")
+    return after(sequence, int.from_bytes(reply[:4], "little"))
 
 
 def session_for(plant, sc, duration: float | None = None, clock: Callable[[], float] = time.perf_counter) -> Session:
