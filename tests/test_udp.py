@@ -41,8 +41,11 @@ from accfb_mujoco.simulation.udp_rig import run_rig
 EXACT = 1e-12  # m: the issue's bound, noise-free
 
 
-def over_loopback(model, sc: Scenario, duration: float | None = None, **rig):
-    """(session, rig run) of one lock-step run over 127.0.0.1 (the controller's loop in a thread)."""
+def over_loopback(model, sc: Scenario, duration: float | None = None, meddle=None, **rig):
+    """(session, rig run) of one lock-step run over 127.0.0.1 (the controller's loop in a thread).
+
+    ``meddle(client, address)``, if given, runs at each of the rig's progress calls before its end
+    (about every 1 % of the run), between a reply and the next sample."""
     controller_plant, rig_plant = load_plant(model), load_plant(model)
     session = session_for(controller_plant, sc, sc.duration if duration is None else duration)
     failed: list[BaseException] = []
@@ -62,9 +65,11 @@ def over_loopback(model, sc: Scenario, duration: float | None = None, **rig):
         thread.start()
         client.connect(server.getsockname())
 
-        def progress(_: float) -> None:
+        def progress(fraction: float) -> None:
             if failed:
                 raise failed[0]
+            if meddle is not None and fraction < 1:
+                meddle(client, server.getsockname())
 
         nstep, _, _ = control_steps(sc, rig_plant.params.timestep)
         run = run_rig(rig_plant, sc.duration, nstep, client, lockstep=True, timeout=5.0, progress=progress, **rig)
@@ -120,6 +125,47 @@ def test_lockstep_over_loopback_reproduces_the_offline_chain2_run():
     assert np.array_equal(rec["est_q_int"][valid], offline.est_x_int[0, valid])
     assert np.array_equal(rec["u"], offline.u[0]) and np.array_equal(run.q, offline.x[0])
     assert np.max(np.abs(x[valid, :c] - run.q[valid])) <= 1e-11  # m: chain2's estimates noise-free (1.9e-12)
+
+
+def test_a_flood_between_the_samples_is_counted_and_changes_nothing():
+    sc = Scenario(duration=0.5)
+    calls = []
+    rng = np.random.default_rng(5)
+    junk = [rng.bytes(int(n)) for n in rng.integers(0, 200, size=40)]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+
+        def meddle(client, address) -> None:
+            calls.append(1)
+            for data in junk:
+                client.send(data)  # the rig's own address: every kind the gate knows
+            client.send(pack_sample(0, 0.0, [0.0]))  # an old sample again
+            stranger.sendto(pack_sample(10**6, 1e3, [0.0]), address)  # another sender
+
+        session, run = over_loopback(None, sc, meddle=meddle)
+    offline = simulate_trace(load_plant(), sc, [sc.seed])
+    rec = session.record
+    assert rec.rows == offline.t.size and np.array_equal(rec["u"], offline.u[0])
+    valid = offline.est_valid
+    assert np.array_equal(rec["est_x"][valid], offline.est_x[0, valid, 0])
+    n = len(calls)
+    assert n >= 50
+    wrong = sum(len(d) != 20 for d in junk) * n
+    assert session.counts["wrong_size"] >= wrong - n  # (a random 20-byte datagram may be a sample's size)
+    assert session.counts["other_sender"] == n
+    refused = sum(
+        session.counts[k]
+        for k in (
+            "wrong_size",
+            "non_finite_t",
+            "repeated_sequence",
+            "out_of_order",
+            "decreasing_t",
+            "flood",
+            "time_jump",
+        )
+    )
+    assert refused == (len(junk) + 1) * n  # every datagram of the rig's address counted once, none taken
+    assert run.counts["foreign"] == 0 and run.answered[:-1].all()
 
 
 def test_samples_the_rig_never_sends_are_dropped_samples_and_the_estimate_stays_exact():
@@ -389,3 +435,17 @@ def test_the_controller_refuses_a_bad_input_in_one_line(argv, message, capsys, t
     monkeypatch.chdir(tmp_path)
     code, _, err = call(entry_main("accfb-control"), argv, capsys)
     assert code == 2 and len(err) == 1 and message in err[0], err
+
+
+def test_the_commands_share_accfb_sims_options_in_its_words():
+    from accfb_mujoco.cli import control, rig, sim
+
+    ours = {"--out", "--duration", "-h"}  # what --out writes and when a run ends: each command's own
+    theirs = {flag: a.help for a in sim.build_parser()._actions for flag in a.option_strings}
+    for make in (control.build_parser, rig.build_parser):
+        actions = {flag: a for a in make()._actions for flag in a.option_strings}
+        shared = set(actions) & set(theirs) - ours
+        assert {flag: actions[flag].help for flag in shared} == {flag: theirs[flag] for flag in shared}
+    controller = {flag for a in control.build_parser()._actions for flag in a.option_strings}
+    for flag in ("--equations", "--eps", "--t-max", "--windows", "--quadrature", "--law", "--reference", "--identify"):
+        assert flag in controller

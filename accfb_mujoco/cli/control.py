@@ -24,7 +24,16 @@ from ..simulation.scenario import SettingError
 from ..simulation.udp_controller import reference_at, serve, session_for, traffic_lines
 from . import options
 from .common import EXIT_DONE, EXIT_USAGE, Parser, UsageError, check_not_inputs, check_writable, finite, run_command
-from .inputs import chain_scenario, check_out_name, check_runs, default, identification_fields, option_of, scenario
+from .inputs import (
+    chain_scenario,
+    check_out_name,
+    check_runs,
+    default,
+    identification_fields,
+    model_facts,
+    option_of,
+    scenario,
+)
 
 PROG = "accfb-control"
 DEFAULT_TIMEOUT_S = 1.0
@@ -101,7 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         type=finite("--control-period"),
         default=default("control_period"),
-        help="the rig's sample and control period in s, a whole multiple of the model timestep (default: the timestep)",
+        help="sample and control period in s, a whole multiple of the model timestep "
+        f"(default: the timestep{model_facts()['timestep']})",
     )
     options.add_estimator(p)
     options.add(p, "--law")

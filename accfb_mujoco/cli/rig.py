@@ -22,7 +22,7 @@ from ..simulation.udp_rig import run_rig
 from . import options
 from .common import EXIT_DONE, EXIT_USAGE, Parser, UsageError, check_not_inputs, check_writable, finite, run_command
 from .control import address
-from .inputs import check_out_name, default, option_of, scenario
+from .inputs import check_out_name, default, model_facts, option_of, scenario
 from .progress import ProgressBar
 
 PROG = "accfb-rig"
@@ -72,7 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         type=finite("--control-period"),
         default=default("control_period"),
-        help="sample and control period in s, a whole multiple of the model timestep (default: the timestep)",
+        help="sample and control period in s, a whole multiple of the model timestep "
+        f"(default: the timestep{model_facts()['timestep']})",
     )
     options.add(p, "--accel-bias")
     options.add(p, "--drop-rate")
