@@ -105,6 +105,14 @@ def test_lockstep_over_loopback_reproduces_the_offline_slider_run(name):
     assert np.array_equal(run.q[:, 0], offline.x[0, :, 0])  # and so the rig's truth is the offline truth
     if not sc.identify:  # (the identified model is not the plant's until it is trusted)
         assert np.max(np.abs(rec["est_x"][valid] - run.q[valid, 0])) <= EXACT  # exact, noise-free
+    else:  # the identification is recorded, the offline run's too
+        for name in ("id_mass", "id_damping", "id_stiffness"):
+            ours, offline_id = rec[name], getattr(offline, name)[0]
+            assert np.array_equal(ours, offline_id, equal_nan=True), name
+        identified = np.isfinite(rec["id_excited"])
+        assert identified.any() and np.array_equal(
+            rec["id_excited"][identified] == 1, offline.id_excited[0][identified]
+        )
     assert run.answered[:-1].all() and run.counts == {"late": 0, "unanswered": 0, "foreign": 0, "overruns": 0}
     assert {k: v for k, v in session.counts.items() if v} == {}
 
@@ -168,9 +176,16 @@ def test_a_flood_between_the_samples_is_counted_and_changes_nothing():
     assert run.counts["foreign"] == 0 and run.answered[:-1].all()
 
 
-def test_samples_the_rig_never_sends_are_dropped_samples_and_the_estimate_stays_exact():
-    sc = Scenario(duration=1.0)
-    session, run = over_loopback(None, sc, drop_rate=0.05, seed=3)
+@pytest.mark.parametrize(
+    "model, sc, bound",
+    [
+        (None, Scenario(duration=1.0), EXACT),  # measured 1.5e-13 m
+        ("chain2", Scenario(equations="general", eps=None, t_max=None, duration=3.0), 1e-11),  # 1.9e-12 m
+    ],
+    ids=["slider", "chain2"],
+)
+def test_samples_the_rig_never_sends_are_dropped_samples_and_the_estimate_stays_exact(model, sc, bound):
+    session, run = over_loopback(model and model_file(model), sc, drop_rate=0.05, seed=3)
     lost = int((~run.sent).sum())
     assert lost > 10
     rec = session.record
@@ -180,8 +195,10 @@ def test_samples_the_rig_never_sends_are_dropped_samples_and_the_estimate_stays_
     # the rig held the last force sent over a lost sample's interval, and the estimator was told so
     assert np.array_equal(run.u[:-1][~run.sent[:-1]], run.u[np.flatnonzero(~run.sent[:-1]) - 1])
     valid = np.isfinite(rec["est_window_start"])
-    gap = np.max(np.abs(rec["est_x"][valid] - run.q[valid, 0]))
-    assert gap <= EXACT, gap  # noise-free, the dropped samples predicted through the model (1.5e-13 m)
+    c = run.q.shape[1]
+    gap = np.max(np.abs(rec["est_x"].reshape(rec.rows, -1)[valid, :c] - run.q[valid]))
+    assert gap <= bound, gap  # noise-free: the dropped samples predicted through the model
+    assert session.counts["refused_by_estimator"] == 0  # the fills lie on the general estimator's grid
 
 
 # --- bad traffic, through the session itself (no socket: every datagram chosen, in order) ---

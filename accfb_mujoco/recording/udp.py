@@ -25,7 +25,7 @@ import rerun.blueprint as rrb
 
 from . import chain as chain_recording
 from .axes import time_axis
-from .figure import BIAS, CONTROL, PANELS, panel_range, time_panel
+from .figure import BIAS, CONTROL, EXCITED, IDENTIFICATION, IDENTIFIED, PANELS, panel_range, time_panel
 from .styles import COLORS, WIDTHS
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
 
@@ -68,6 +68,13 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
         bias = v & np.isfinite(record["est_bias"])
         if bias.any():
             s[BIAS] = (t[bias], record["est_bias"][bias])
+        if "id_excited" in record.columns:  # --identify: the identification of m, c, k (and the bias)
+            ok = np.isfinite(record["id_excited"])
+            for field, (name, *_) in IDENTIFIED.items():
+                values = record[field]
+                if np.isfinite(values[ok]).any():
+                    s[f"{IDENTIFICATION}/{name}/estimate"] = (t[ok], values[ok])
+            s[EXCITED] = (t[ok], record["id_excited"][ok])
     else:
         v = np.isfinite(record["est_window_start"])
         tv, c = t[v], len(joints)
@@ -139,7 +146,20 @@ def slider_blueprint(series: dict) -> rrb.Blueprint:
         grid_columns=3,
         name="Figure (panels I–XII)",
     )
-    return rrb.Blueprint(rrb.Tabs(grid, _link_tab(axis_x)), time_panel(), collapse_panels=True)
+    tabs = [grid, _link_tab(axis_x)]
+    if any(path.startswith(IDENTIFICATION + "/") for path in series):
+        tabs.append(
+            rrb.Grid(
+                *[
+                    rrb.TimeSeriesView(origin=f"{IDENTIFICATION}/{name}", name=f"{title} ({unit})", axis_x=axis_x)
+                    for name, title, unit, _ in IDENTIFIED.values()
+                ],
+                rrb.TimeSeriesView(origin=EXCITED, name="Identification trusted: 1 yes, 0 no", axis_x=axis_x),
+                grid_columns=2,
+                name="Identification of m, c, k",
+            )
+        )
+    return rrb.Blueprint(rrb.Tabs(*tabs), time_panel(), collapse_panels=True)
 
 
 def _link_tab(axis_x) -> rrb.Grid:

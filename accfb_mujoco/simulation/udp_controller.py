@@ -80,6 +80,17 @@ def _slider_estimate(e) -> list[float]:
     return head + window + [float(e.window_start), bias]
 
 
+IDENTIFICATION = ("id_mass", "id_damping", "id_stiffness", "id_bias", "id_excited")
+
+
+def _identification(ident) -> list[float]:
+    """The self-tuning estimator's identification as the record's floats (NaN before the first)."""
+    if ident is None:
+        return [math.nan] * len(IDENTIFICATION)
+    values = [ident.mass, ident.damping, ident.stiffness, math.nan if ident.bias is None else ident.bias]
+    return [float(np.asarray(v).reshape(-1)[0]) for v in values] + [float(np.asarray(ident.excited).reshape(-1)[0])]
+
+
 SLIDER_ESTIMATE = ("est_x_int", "est_x", "est_xdot", "est_x0", "est_xdot0", "est_window_x0", "est_window_xdot0")
 
 
@@ -115,6 +126,9 @@ class Session:
         The slider (one cart, one accelerometer): its estimate's fields.
     duration : float or None
         The run ends with the sample ``duration`` s after the first; None: it never ends by itself.
+    identify : bool
+        The core runs the self-tuning estimator: its identification of m, c, k (and the bias) is
+        recorded too (columns ``id_mass``, ``id_damping``, ``id_stiffness``, ``id_bias``, ``id_excited``).
     clock : callable
         Seconds (monotonic) for the timing columns only (how long a sample took to answer).
     """
@@ -128,8 +142,10 @@ class Session:
         scalar: bool = True,
         duration: float | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        identify: bool = False,
     ) -> None:
         self.core, self.p, self.period = core, p, period
+        self.identify = identify
         self.gate = Gate(p, period)
         self.counts = self.gate.counts
         for kind in SESSION_KINDS:
@@ -138,6 +154,8 @@ class Session:
         self._shape, self._scalar = (n, c, p), scalar
         cols = {"t": 1, "u": 1, "command": 1, "dropped": 1, "filled": 1, "latency_s": 1, "y": p}
         cols |= estimate_columns(n, c, p, scalar)
+        if identify:
+            cols |= {name: 1 for name in IDENTIFICATION}
         cols |= {f"count_{kind}": 1 for kind in COUNTS}
         self.record = Record(cols)
         self.duration = duration
@@ -213,6 +231,8 @@ class Session:
         else:
             e = _chain_estimate(est, *self._shape)
         head = [t, u, core.command, float(dropped), float(filled), latency, *y]
+        if self.identify:
+            e = e + _identification(core.identification)
         self.record.append(np.array(head + e + [float(self.counts[k]) for k in COUNTS]))
 
 
@@ -274,7 +294,8 @@ def session_for(plant, sc, duration: float | None = None, clock: Callable[[], fl
 
     _, _, h = control_steps(sc, plant.params.timestep)
     s = plant.system
-    return Session(live_controller(plant, sc), s.p, h, (s.n, s.c), plant.scalar, duration, clock)
+    core = live_controller(plant, sc)
+    return Session(core, s.p, h, (s.n, s.c), plant.scalar, duration, clock, identify=plant.scalar and sc.identify)
 
 
 def reference_at(plant, sc, t: np.ndarray) -> dict[str, np.ndarray]:
