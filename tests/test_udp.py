@@ -113,7 +113,13 @@ def test_lockstep_over_loopback_reproduces_the_offline_slider_run(name):
         assert identified.any() and np.array_equal(
             rec["id_excited"][identified] == 1, offline.id_excited[0][identified]
         )
-    assert run.answered[:-1].all() and run.counts == {"late": 0, "unanswered": 0, "foreign": 0, "overruns": 0}
+    assert run.answered[:-1].all() and run.counts == {
+        "late": 0,
+        "unanswered": 0,
+        "foreign": 0,
+        "refused": 0,
+        "overruns": 0,
+    }
     assert {k: v for k, v in session.counts.items() if v} == {}
 
 
@@ -466,3 +472,14 @@ def test_the_commands_share_accfb_sims_options_in_its_words():
     controller = {flag for a in control.build_parser()._actions for flag in a.option_strings}
     for flag in ("--equations", "--eps", "--t-max", "--windows", "--quadrature", "--law", "--reference", "--identify"):
         assert flag in controller
+
+
+def test_a_rig_with_nobody_listening_says_so_and_holds_no_force(tmp_path, capsys):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as closed:
+        closed.bind(("127.0.0.1", 0))
+        port = closed.getsockname()[1]  # free once closed: nothing listens there
+    argv = ["--connect", f"127.0.0.1:{port}", "--lockstep", "--timeout", "0.01", "--duration", "0.06"]
+    code, out, err = call(entry_main("accfb-rig"), [*argv, "--out", str(tmp_path / "rig.rrd")], capsys)
+    assert code == 0 and "answered in time: 0 of 60" in out
+    assert len(err) == 1 and "no reply came from" in err[0] and "refused" in err[0]
+    assert np.array_equal(recording.load(tmp_path / "rig.rrd").series["rig/force_held"][1], np.zeros(61))

@@ -134,6 +134,13 @@ def main(argv: list[str] | None = None) -> int:
             f"replies late: {counts['late']}, samples unanswered: {counts['unanswered']}, foreign datagrams: "
             f"{counts['foreign']}, overruns of the schedule: {counts['overruns']}",
         ]
+        if not run.answered.any():
+            why = " (the port refused the samples)" if counts["refused"] else ""
+            print(
+                f"{PROG}: warning: no reply came from {host}:{port}{why}: is accfb-control listening there? "
+                "The rig held 0 N throughout",
+                file=sys.stderr,
+            )
         recording_id = args.recording_id or f"udp-{port}"
         config = dict(run.config, command=PROG, connect=f"{host}:{port}", scenario=_as_dict(sc))
         series = udp_recording.rig_series(run)

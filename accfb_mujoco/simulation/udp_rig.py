@@ -48,7 +48,8 @@ class RigRun:
     long after its instant (start + t_k on the wall clock) sample k left, in s (0 in lock-step: no
     schedule); ``round_trip`` (K+1,) from sending sample k to its reply, in s (NaN: none in time). ``counts``: replies
     ``late`` (after their deadline), ``unanswered`` (no reply in time), ``foreign`` (a reply to no
-    sample the rig is waiting for, or not a reply), ``overruns`` (paced: a sample sent more than a period
+    sample the rig is waiting for, or not a reply), ``refused`` (the controller's port refused a
+    sample: nothing listens there), ``overruns`` (paced: a sample sent more than a period
     after its instant; the wall-clock schedule then slips by as much, instead of sending a burst to
     catch up).
     """
@@ -107,7 +108,7 @@ def run_rig(
     forces = np.zeros(K + 1)
     answered = np.zeros(K + 1, dtype=bool)
     send_late, round_trip = np.zeros(K + 1), np.full(K + 1, np.nan)
-    counts = {"late": 0, "unanswered": 0, "foreign": 0, "overruns": 0}
+    counts = {"late": 0, "unanswered": 0, "foreign": 0, "refused": 0, "overruns": 0}
     dropper = SampleDropper(drop_rate, [seed]) if drop_rate > 0 else None
     buffer = bytearray(64)  # a reply is 12 bytes: anything longer is foreign
     plant.reset()
@@ -220,11 +221,11 @@ def _wait_until(sock, when: float, clock, buffer: bytearray, counts: dict) -> No
 
 
 def _take(sock, buffer: bytearray, counts: dict):
-    """One datagram as a reply (sequence, force), or None (counted foreign); a refused port is foreign too."""
+    """One datagram as a reply (sequence, force), or None (counted foreign, or refused: nothing listens)."""
     try:
         n = sock.recv_into(buffer)
     except ConnectionRefusedError:  # no controller listens (yet): an ICMP error on the connected socket
-        counts["foreign"] += 1
+        counts["refused"] += 1
         return None
     got = unpack_reply(bytes(buffer[:n]))
     if got is None or not np.isfinite(got[1]):
