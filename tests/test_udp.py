@@ -17,12 +17,13 @@ import threading
 
 import numpy as np
 import pytest
-from commands import ENV, call, entry, entry_main
+from commands import ENV, ROOT, call, entry, entry_main
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli.control import loopback
 from accfb_mujoco.model_files import model_file
 from accfb_mujoco.numerics.udp_protocol import pack_reply, pack_sample, unpack_reply
+from accfb_mujoco.recording import udp as udp_recording
 from accfb_mujoco.simulation.chain_loop import run_chain
 from accfb_mujoco.simulation.loop import simulate_trace
 from accfb_mujoco.simulation.plant import load_plant
@@ -33,6 +34,7 @@ from accfb_mujoco.simulation.udp_controller import (
     Record,
     Session,
     _next_sample_waits,
+    reference_at,
     serve,
     session_for,
 )
@@ -483,3 +485,37 @@ def test_a_rig_with_nobody_listening_says_so_and_holds_no_force(tmp_path, capsys
     assert code == 0 and "answered in time: 0 of 60" in out
     assert len(err) == 1 and "no reply came from" in err[0] and "refused" in err[0]
     assert np.array_equal(recording.load(tmp_path / "rig.rrd").series["rig/force_held"][1], np.zeros(61))
+
+
+def test_two_accelerometers_travel_in_the_models_sensor_order(tmp_path):
+    text = (ROOT / "models" / "chain2.xml").read_text()
+    two = '<accelerometer name="accel1" site="cart1_site"/><accelerometer name="accel2" site="imu2"/>'
+    path = tmp_path / "chain2_two_accelerometers.xml"
+    path.write_text(text.replace('<accelerometer name="accel2" site="imu2"/>', two))
+    plant = load_plant(path)
+    assert plant.system.p == 2
+    sc = Scenario(equations="general", eps=None, t_max=None, duration=3.0)
+    session, run = over_loopback(path, sc)
+    offline = run_chain(plant, sc)
+    rec = session.record
+    assert session.gate.size == 12 + 8 * 2 and rec["y"].shape == (offline.t.size, 2)
+    assert np.array_equal(rec["y"], offline.y_meas[0]) and np.array_equal(run.y, offline.y_true[0])
+    valid = offline.est_valid
+    assert np.array_equal(rec["est_x"][valid, :2], offline.est_x[0, valid])
+    assert np.array_equal(rec["u"], offline.u[0])
+    series = udp_recording.controller_series(
+        rec, reference_at(plant, sc, rec["t"]), False, plant.params.joint_names, plant.params.sensor_names, 1
+    )
+    out = udp_recording.write(
+        tmp_path / "control.rrd",
+        series,
+        {},
+        "two",
+        chain=dict(
+            joints=plant.params.joint_names, sensors=plant.params.sensor_names, controlled=1, geometry=plant.layout
+        ),
+    )
+    back = recording.load(out)
+    for r, name in enumerate(plant.params.sensor_names):
+        assert np.array_equal(back.series[f"measurement/{name}/measured"][1], offline.y_meas[0, :, r])
+    assert np.array_equal(back.series["state/slide1/position/estimate"][1], offline.est_x[0, valid, 0])
