@@ -121,6 +121,14 @@ def test_a_flood_of_random_traffic_leaves_the_state_as_small_as_it_was():
     assert sum(g.counts.values()) + g.accepted >= 20_000 - g.counts["missing"]
 
 
+def test_a_long_control_period_fills_its_gaps_too():
+    g = Gate(1, 2.0)  # s: one sample every 2 s
+    g.admit(pack_sample(0, 0.0, [0.0]))
+    assert g.admit(pack_sample(1, 2.0, [0.0])).fills == 0
+    assert g.admit(pack_sample(3, 6.0, [0.0])).fills == 1
+    assert g.admit(pack_sample(20, 27.0, [0.0])) is None and g.counts["time_jump"] == 1  # more than 10 periods
+
+
 def test_the_gate_refuses_a_nonsensical_period():
     with pytest.raises(ValueError, match="control period"):
         Gate(1, 0.0)

@@ -29,7 +29,10 @@ HEADER = struct.Struct("<Id")  # sequence, t (s)
 REPLY = struct.Struct("<Id")  # sequence, force (N)
 SEQUENCE_MODULO = 2**32  # sequence numbers wrap around (serial-number arithmetic, RFC 1982)
 FLOOD_FRACTION = 0.5  # a sample less than this many control periods after the last is flooding
-MAX_GAP = 1.0  # s: the longest gap in the rig's times that is filled with dropped samples
+# The longest gap in the rig's times that is filled with dropped samples: 1 s, or 10 control
+# periods where a period is longer (a gap of more is a time jump, refused)
+MAX_GAP = 1.0  # s
+MAX_GAP_PERIODS = 10
 
 # Each kind of traffic the gate refuses (or accepts with a remark), counted under this name.
 KINDS = (
@@ -39,7 +42,7 @@ KINDS = (
     "out_of_order",  # a sequence number before the last accepted one: too late, a dropped sample
     "decreasing_t",  # t not after the last accepted sample's
     "flood",  # t less than FLOOD_FRACTION control periods after the last accepted sample's
-    "time_jump",  # t more than MAX_GAP s after the last accepted sample's
+    "time_jump",  # t more than max(MAX_GAP, MAX_GAP_PERIODS periods) after the last accepted sample's
     "missing",  # samples skipped by the sequence numbers: dropped samples for the estimator
     "non_finite_acceleration",  # an accepted sample with a NaN or infinite reading: a dropped read
     "timeouts",  # silences of the rig longer than the timeout (counted once per silence)
@@ -120,6 +123,7 @@ class Gate:
         self.size = self.format.size
         self.period = period
         self.min_step = FLOOD_FRACTION * period
+        self.max_gap = max(MAX_GAP, MAX_GAP_PERIODS * period)
         self.counts = dict.fromkeys(KINDS, 0)
         self.accepted = 0
         self.last_sequence: int | None = None
@@ -143,7 +147,7 @@ class Gate:
             gap = t - self.last_t
             if gap < self.min_step:
                 return self._refuse("flood")
-            if gap > MAX_GAP:
+            if gap > self.max_gap:
                 return self._refuse("time_jump")
             fills = max(0, math.floor(gap / self.period + 0.5) - 1)
             missing = (sequence - self.last_sequence - 1) % SEQUENCE_MODULO
