@@ -367,6 +367,9 @@ def test_the_record_grows_by_blocks_of_fixed_size():
         r.append(np.array([i, i, -i], dtype=float))
     assert r.rows == BLOCK_ROWS + 1 and len(r._blocks) == 2
     assert r["t"][-1] == BLOCK_ROWS and r["y"].shape == (BLOCK_ROWS + 1, 2)
+    assert r["t"].base is r["y"].base is not None  # one array behind every column, made once
+    r.append(np.array([-1.0, 0.0, 0.0]))
+    assert r["t"][-2:].tolist() == [BLOCK_ROWS, -1.0] and r.rows == BLOCK_ROWS + 2
 
 
 def test_the_counts_are_recorded_with_every_row():
@@ -418,6 +421,8 @@ def test_the_commands_close_the_loop_and_their_recordings_open_together(tmp_path
     assert np.array_equal(x_hat, offline.est_x[0, v, 0])
     assert np.array_equal(r.series["panels/04_position/true"][1], offline.x[0, :, 0])
     assert "udp/traffic/wrong_size" in c.series and "udp/timing/answer_s" in c.series
+    assert c.series["udp/timing/arrival_interval_s"][1].size == offline.t.size - 1
+    assert "time between samples' arrivals" in stdout
     assert "rig/force_held" in r.series
 
 

@@ -3,7 +3,8 @@
 ``accfb-control`` records the samples it took, the forces it sent, its estimates and the reference
 on the entity paths of the run's figure (``panels/...`` for the slider, ``state/<joint>/...``
 for a chain), the traffic counts (``udp/traffic/<kind>``, cumulative) and its timing
-(``udp/timing/answer_s``: from a sample's arrival to its reply). ``accfb-rig`` records the
+(``udp/timing/answer_s``: from a sample's arrival to its reply; ``udp/timing/arrival_interval_s``:
+the wall-clock time since the previous sample's arrival, the period the rig achieved). ``accfb-rig`` records the
 truth on the same paths (``.../true``) and the force it held (``rig/force_held``). Both carry one
 application id and the recording id both commands are given (``--recording-id``, by default
 ``udp-<port>``), so that the viewer opens the two files as one recording: each panel then shows
@@ -98,6 +99,9 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
             s[f"{TRAFFIC}/{name.removeprefix('count_')}"] = (t, record[name])
     answered = np.isfinite(record["latency_s"])
     s[f"{TIMING}/answer_s"] = (t[answered], record["latency_s"][answered])
+    arrived = record["arrived_s"]
+    if answered.sum() > 1:  # the wall-clock period the rig achieved, at each sample after the first
+        s[f"{TIMING}/arrival_interval_s"] = (t[answered][1:], np.diff(arrived[answered]))
     return s
 
 

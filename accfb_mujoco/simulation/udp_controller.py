@@ -52,6 +52,7 @@ class Record:
             self._at[name] = slice(start, start + w)
             start += w
         self._blocks: list[np.ndarray] = []
+        self._whole: np.ndarray | None = None  # the rows as one array, made once when read
         self.rows = 0
 
     def append(self, row: np.ndarray) -> None:
@@ -60,13 +61,17 @@ class Record:
             self._blocks.append(np.empty((BLOCK_ROWS, self.width)))
         self._blocks[-1][i] = row
         self.rows += 1
+        self._whole = None
 
     def __getitem__(self, name: str) -> np.ndarray:
-        if not self._blocks:
-            data = np.empty((0, self.width))
-        else:
-            data = np.concatenate(self._blocks)[: self.rows]
-        col = data[:, self._at[name]]
+        if self._whole is None:
+            if not self._blocks:
+                self._whole = np.empty((0, self.width))
+            elif len(self._blocks) == 1:
+                self._whole = self._blocks[0][: self.rows]
+            else:
+                self._whole = np.concatenate(self._blocks)[: self.rows]
+        col = self._whole[:, self._at[name]]
         return col[:, 0] if self.columns[name] == 1 else col
 
 
@@ -152,7 +157,7 @@ class Session:
             self.counts[kind] = 0
         n, c = shape
         self._shape, self._scalar = (n, c, p), scalar
-        cols = {"t": 1, "u": 1, "command": 1, "dropped": 1, "filled": 1, "latency_s": 1, "y": p}
+        cols = {"t": 1, "u": 1, "command": 1, "dropped": 1, "filled": 1, "latency_s": 1, "arrived_s": 1, "y": p}
         cols |= estimate_columns(n, c, p, scalar)
         if identify:
             cols |= {name: 1 for name in IDENTIFICATION}
@@ -198,7 +203,7 @@ class Session:
                     continue
                 if not core.diverged:
                     core.force = core.command = held  # the rig held the last force sent: no reply reached it
-                self._row(t_j, (math.nan,) * self.p, held, filled=True, latency=math.nan)
+                self._row(t_j, (math.nan,) * self.p, held, filled=True, latency=math.nan, arrived=math.nan)
         try:
             u = core.step(sample.t, sample.y)
         except ValueError:  # the estimator refuses the sample's time (the general one: off its grid)
@@ -206,7 +211,7 @@ class Session:
             return None
         reply = pack_reply(sample.sequence, u)
         self._reply = u
-        self._row(sample.t, sample.y, u, filled=False, latency=self.clock() - received)
+        self._row(sample.t, sample.y, u, filled=False, latency=self.clock() - received, arrived=received)
         if self.duration is not None and sample.t - self.t0 >= self.duration - 1e-9 * self.period:
             self.done = True
         return reply
@@ -222,7 +227,7 @@ class Session:
         if self.t0 is not None:
             self.gate.timed_out()
 
-    def _row(self, t: float, y, u: float, filled: bool, latency: float) -> None:
+    def _row(self, t: float, y, u: float, filled: bool, latency: float, arrived: float) -> None:
         core = self.core
         dropped = not all(math.isfinite(v) for v in y)
         est = core.estimate
@@ -230,7 +235,7 @@ class Session:
             e = _slider_estimate(est)
         else:
             e = _chain_estimate(est, *self._shape)
-        head = [t, u, core.command, float(dropped), float(filled), latency, *y]
+        head = [t, u, core.command, float(dropped), float(filled), latency, arrived, *y]
         if self.identify:
             e = e + _identification(core.identification)
         self.record.append(np.array(head + e + [float(self.counts[k]) for k in COUNTS]))
@@ -327,5 +332,13 @@ def traffic_lines(counts: dict[str, int], accepted: int, record: Record) -> list
         lines.append(
             f"time from a sample's arrival to its reply: median {p50 * 1e6:.0f} µs, 99th percentile "
             f"{p99 * 1e6:.0f} µs, max {answer.max() * 1e6:.0f} µs"
+        )
+    arrived = record["arrived_s"] if record.rows else np.empty(0)
+    gaps = np.diff(arrived[np.isfinite(arrived)])
+    if gaps.size:
+        p50, p99 = np.percentile(gaps, [50, 99])
+        lines.append(
+            f"time between samples' arrivals: median {p50 * 1e3:.3g} ms, 99th percentile {p99 * 1e3:.3g} ms, "
+            f"max {gaps.max() * 1e3:.3g} ms"
         )
     return lines
