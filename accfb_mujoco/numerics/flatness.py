@@ -28,6 +28,7 @@ Run:  python -c "from accfb_mujoco.numerics.flatness import *; print(flat_output
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from math import comb
 
@@ -52,6 +53,16 @@ def rest_to_rest_polynomial(n: int) -> Polynomial:
     one_minus = Polynomial([1.0, -1.0])
     tail = sum((comb(n + k, k) * one_minus**k for k in range(n + 1)), Polynomial([0.0]))
     return Polynomial([0.0] * (n + 1) + [1.0]) * tail
+
+
+@functools.cache
+def _flat_polynomials(n: int) -> tuple[tuple[Polynomial, ...], Polynomial]:
+    """The rest-to-rest polynomial's derivatives 0 ... n and its integral, made once per order (they
+    cost milliseconds to build: a live loop evaluates the reference at every sample)."""
+    p = [rest_to_rest_polynomial(n)]
+    for _ in range(n):
+        p.append(p[-1].deriv())
+    return tuple(p), p[0].integ()
 
 
 def place(A, B, poles) -> np.ndarray:
@@ -157,14 +168,12 @@ class FlatTracking:
         """F*(t) and its derivatives 0 ... n, shape (n + 1, K); plus its integral as row n + 1."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
         n, Tm = self.A.shape[0], self.duration
-        p = rest_to_rest_polynomial(n)
+        p, integ = _flat_polynomials(n)
         s = np.clip(t / Tm, 0.0, 1.0)
-        rows = [self.scale * p(s)]
-        d = p
+        rows = [self.scale * p[0](s)]
         for j in range(1, n + 1):
-            d = d.deriv()
-            rows.append(np.where((t > 0) & (t < Tm), self.scale * d(s) / Tm**j, 0.0))
-        integral = self.scale * (Tm * p.integ()(s) + np.maximum(t - Tm, 0.0))
+            rows.append(np.where((t > 0) & (t < Tm), self.scale * p[j](s) / Tm**j, 0.0))
+        integral = self.scale * (Tm * integ(s) + np.maximum(t - Tm, 0.0))
         return np.vstack(rows + [integral])
 
     def __call__(self, t) -> FlatSample:
