@@ -120,10 +120,10 @@ def test_the_core_refuses_times_that_do_not_increase_and_the_wrong_number_of_sam
     for bad in (0.0, -1e-3, math.nan, math.inf):
         with pytest.raises(ValueError, match="sample time"):
             live.step(bad, 0.0)
-    with pytest.raises(ValueError, match="one sample"):
+    with pytest.raises(ValueError, match="expected 1 accelerometer sample"):
         live.step(1e-3, [0.0, 0.0])
     chain = live_controller(load_plant("models/chain2.xml"), Scenario.for_chain())
-    with pytest.raises(ValueError, match="expected 1 accelerometer samples"):
+    with pytest.raises(ValueError, match="expected 1 accelerometer sample"):
         chain.step(0.0, [0.0, 0.0])
 
 
@@ -137,11 +137,27 @@ def test_a_dropped_sample_is_nan_and_the_first_force_is_the_feed_forward():
 
 
 def test_a_diverging_force_is_held_at_zero_and_commanded_as_nan_from_then_on():
-    forces = iter([1.0, 2e10, 3.0])
-    live = LiveController(float, lambda t, y, u: None, lambda t, e: next(forces), lambda e: e)
+    class Estimator:  # the loop's protocol: no estimate; records the held force it is given
+        held = []
+
+        def step(self, t, y, u):
+            self.held.append(u)
+
+    class Controller:
+        forces = iter([1.0, 2e10, 3.0])
+
+        def plan(self, t, n_runs):
+            return {}, [None]
+
+        def force(self, ref, est):
+            return next(self.forces)
+
+    est = Estimator()
+    live = LiveController(est, Controller(), 1, True)
     assert live.step(0.0, 0.0) == 1.0 and not live.diverged
     assert live.step(1.0, 0.0) == 0.0 and live.diverged and math.isnan(live.command)
     assert live.step(2.0, 0.0) == 0.0 and math.isnan(live.command)
+    assert est.held == [0.0, 1.0, 0.0]  # each sample paired with the force held before it
     assert MAX_FORCE == mujoco.mjMAXVAL
 
 

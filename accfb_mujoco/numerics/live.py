@@ -15,8 +15,12 @@ closed form (:mod:`.reference`, :mod:`.flatness`), not read from a grid, so the 
 at any strictly increasing times (as far as the estimator takes them: the algebraic estimator
 takes irregular times, the general estimator a uniform grid). A NaN sample is a dropped one.
 
-Fed the offline loop's own samples, it gives the loop's estimates and forces: the same calls in
-the same order on the same values (tests/test_live.py).
+It runs the estimator and the controller through the offline loop's own protocols (the loop's
+``make_estimator`` and ``make_controller`` in :mod:`accfb_mujoco.simulation` build them; this
+module only calls them): ``estimator.step(t, y, u)`` with u the force in N held over the
+interval that ends at t, returning the estimate's row values, and ``controller.plan(t, 1)`` /
+``controller.force(ref, estimate)``. Fed the offline loop's own samples, it gives the loop's
+estimates and forces: the same calls in the same order on the same values (tests/test_live.py).
 
 A force that is not below :data:`MAX_FORCE` in magnitude (or NaN) marks the run as diverged, as the
 offline loop does: from then on the force to hold is 0 and :attr:`LiveController.command` reads NaN.
@@ -29,15 +33,11 @@ Run:  python -c "from accfb_mujoco.simulation.live import live_controller as lc
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 
-from .config import ESTIMATE_FIELDS, Estimate
-from .controller import PidController
-from .flatness import FlatTracking
+from .config import Estimate
 from .general_estimator import GeneralEstimate
-from .reference import ReferenceSample
 
 MAX_FORCE = 1e10  # N: a force beyond this marks the run as diverged (MuJoCo's mjMAXVAL, its bound on a sane value)
 
@@ -45,9 +45,22 @@ MAX_FORCE = 1e10  # N: a force beyond this marks the run as diverged (MuJoCo's m
 class LiveController:
     """The estimator and the controller of one run, one sample per :meth:`step`.
 
-    Made by :meth:`slider` (one cart, one accelerometer, the PID of eq. (13)) or :meth:`chain`
-    (any linear plant, flat-output tracking); ``accfb_mujoco.simulation.live.live_controller``
-    makes either from a model and a scenario.
+    Parameters
+    ----------
+    estimator
+        The loop's estimator of one run: ``step(t, y, u) -> row values or None``, y the loop's
+        sample (a float for one accelerometer on one cart, else (1, p)), u the held force in N (a
+        float, or (1,) on a chain); ``tuner`` the self-tuning estimator behind it, or None.
+    controller
+        The loop's controller: ``plan(t, 1)`` (the reference at the times t) and
+        ``force(ref_k, estimate)``.
+    sensors : int
+        p, the accelerometers (samples per step).
+    scalar : bool
+        One cart with one accelerometer (the slider): per-run values are floats.
+
+    ``accfb_mujoco.simulation.live.live_controller(plant, scenario)`` makes one from a model and a
+    scenario.
 
     Attributes
     ----------
@@ -57,17 +70,18 @@ class LiveController:
         Samples taken so far.
     force : float
         The force in N to hold from :attr:`t` until the next sample (0 before the first sample,
-        and once the run diverged).
+        and once the run diverged). The next step pairs its sample with this force: a caller
+        whose force did not reach the plant may set it to the one that acted.
     command : float
         The force the controller commanded at :attr:`t`, in N: :attr:`force`, or NaN once diverged.
     diverged : bool
         A commanded force was not below :data:`MAX_FORCE` in magnitude.
     """
 
-    def __init__(self, take: Callable, update: Callable, law: Callable, as_estimate: Callable) -> None:
-        # take(y) -> the estimator's sample; update(t, y, u_prev) -> its estimate (raw) or None;
-        # law(t, raw) -> the force; as_estimate(raw) -> the public estimate. (Use slider() or chain().)
-        self._take, self._update, self._law, self._as_estimate = take, update, law, as_estimate
+    def __init__(self, estimator, controller, sensors: int, scalar: bool) -> None:
+        self._estimator, self._controller = estimator, controller
+        self.sensors, self.scalar = int(sensors), bool(scalar)
+        self._c: int | None = None
         self.t: float | None = None
         self.k = 0
         self.force = 0.0
@@ -75,127 +89,79 @@ class LiveController:
         self.diverged = False
         self._raw = None
         self._public = None
-        self._identifier = None
 
-    @classmethod
-    def slider(
-        cls, estimator, controller: PidController, reference: Callable, mass: float, identifier=None
-    ) -> LiveController:
-        """The slider's: ``estimator`` takes v = u/m with this ``mass`` in kg (the offline loop's form:
-        ``update_values(t, y, v)`` or ``update(t, y, v)``); ``controller`` the PID; ``reference``
-        x*(t), a callable returning a :class:`~.reference.ReferenceSample`.
-
-        :attr:`estimate` is an :class:`~.config.Estimate` of arrays (1,) (the self-tuning
-        estimator's own, with its identification, when it runs).
-        """
-        fast = getattr(estimator, "update_values", None)
-        mass = float(mass)
-        force, feedforward = controller.force, controller.feedforward
-        latest = {}
-
-        def update(t: float, y: float, u_prev: float):
-            v = u_prev / mass
-            if fast is not None:
-                return fast(t, y, v)  # per-run floats in the order of ESTIMATE_FIELDS, or None
-            e = estimator.update(t, np.array([y]), np.array([v]))
-            latest["object"] = e
-            return None if e is None else _values(e)
-
-        def law(t: float, est) -> float:
-            # x*(t) on an array of one time: numpy's array arithmetic, as the offline loop's on its
-            # grid (on a numpy scalar, s**3 takes another pow, which may differ in the last bit)
-            ref: ReferenceSample = reference(np.array([t]))
-            u_ff = float(feedforward(ref)[0])
-            if est is None:
-                return u_ff
-            return force(u_ff, float(ref.x[0]), float(ref.xdot[0]), float(ref.x_int[0]), est[1], est[2], est[0])
-
-        def as_estimate(est) -> Estimate:
-            if fast is None:
-                return latest["object"]
-            return estimator.as_estimate(est)
-
-        def take(y) -> float:
-            if type(y) is float:
-                return y
-            y = np.asarray(y, dtype=float).reshape(-1)
-            if y.size != 1:
-                raise ValueError(f"the slider has one accelerometer: expected one sample, got {y.size}")
-            return float(y[0])
-
-        live = cls(take, update, law, as_estimate)
-        live._identifier = identifier
-        return live
-
-    @classmethod
-    def chain(cls, estimator, tracking: FlatTracking, sensors: int) -> LiveController:
-        """A chain's: ``estimator`` the general estimator of one run (``update(t, y, u)``, y (1, p),
-        u in N), ``tracking`` its reference and law, ``sensors`` p, the accelerometers.
-
-        :attr:`estimate` is a :class:`~.general_estimator.GeneralEstimate` of arrays (1, ...).
-        """
-        ci = tracking.controlled_index
-        p = int(sensors)
-
-        def update(t: float, y: np.ndarray, u_prev: float):
-            return estimator.update(t, y, np.array([u_prev]))
-
-        def law(t: float, e: GeneralEstimate | None) -> float:
-            ref = tracking(t)
-            u = tracking.control(
-                ref.x[0], ref.u[0], ref.q_int[0], None if e is None else e.x, None if e is None else e.q_int[:, ci]
-            )
-            return float(np.asarray(u, dtype=float).reshape(-1)[0])
-
-        def take(y) -> np.ndarray:
-            y = np.array(y, dtype=float).reshape(-1)
-            if y.size != p:
-                raise ValueError(f"expected {p} accelerometer samples (one per sensor), got {y.size}")
-            return y.reshape(1, p)
-
-        return cls(take, update, law, lambda e: e)
+    def _take(self, y):
+        """The sample(s) as the loop carries them: a float for the slider, (1, p) for a chain."""
+        if self.scalar and type(y) is float:
+            return y
+        y = np.array(y, dtype=float).reshape(-1)
+        if y.size != self.sensors:
+            raise ValueError(f"expected {self.sensors} accelerometer sample(s), one per sensor, got {y.size}")
+        return float(y[0]) if self.scalar else y.reshape(1, self.sensors)
 
     def step(self, t: float, y) -> float:
         """Take the sample(s) y in m/s^2 read at t in s (NaN: dropped) and return the force in N to
         hold from t until the next sample.
 
-        y was read while the force this returned at the previous call acted (0 before the first
-        call). t must be finite and later than the previous sample's.
+        y was read while :attr:`force` acted (the force this returned at the previous call, 0
+        before the first). t must be finite and later than the previous sample's.
         """
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"the sample time must be finite, got {t} s")
         if self.t is not None and not t > self.t:
             raise ValueError(f"sample times must increase: got t = {t!r} s after {self.t!r} s")
-        raw = self._update(t, self._take(y), self.force)
-        u = self._law(t, raw)
+        y = self._take(y)
+        est = self._estimator.step(t, y, self.force if self.scalar else np.array([self.force]))
+        # the reference at t, in closed form: plan() on an array of one time is its value on the
+        # loop's grid, bit for bit (numpy's array arithmetic, element by element)
+        _, refs = self._controller.plan(np.array([t]), 1)
+        u = self._controller.force(refs[0], est)
+        u = float(u) if self.scalar else float(np.asarray(u, dtype=float).reshape(-1)[0])
         if self.diverged or not abs(u) < MAX_FORCE:  # NaN too
             self.diverged = True
             self.command, self.force = math.nan, 0.0
         else:
             self.command = self.force = u
-        self.t, self._raw, self._public = t, raw, None
+        self.t, self._raw, self._public = t, est, None
         self.k += 1
         return self.force
 
     @property
-    def estimate(self):
+    def estimate(self) -> Estimate | GeneralEstimate | None:
         """The estimate at the latest sample (None before eps): an :class:`~.config.Estimate` for the
         slider, a :class:`~.general_estimator.GeneralEstimate` for a chain; arrays with a run axis of 1."""
         if self._raw is None:
             return None
         if self._public is None:
-            self._public = self._as_estimate(self._raw)
+            self._public = _slider_estimate(self._raw) if self.scalar else _chain_estimate(self._raw)
         return self._public
 
     @property
     def identification(self):
         """The self-tuning estimator's latest :class:`~.identification.Identification` of m, c, k
         (slider with identification only; None before the first, and without)."""
-        return None if self._identifier is None else self._identifier.identification
+        tuner = getattr(self._estimator, "tuner", None)
+        return None if tuner is None else tuner.identification
 
 
-def _values(e: Estimate) -> tuple:
-    """An :class:`~.config.Estimate` of one run as floats, in the order of ESTIMATE_FIELDS (bias NaN if none)."""
-    out = tuple(float(getattr(e, name)[0]) for name in ESTIMATE_FIELDS[:7])
-    return out + (float(e.window_start), math.nan if e.bias is None else float(e.bias[0]))
+def _slider_estimate(row: tuple) -> Estimate:
+    """The loop's row values of one run of one cart (floats) as an :class:`Estimate` of arrays (1,)."""
+    x_int, x, xdot, x0, xdot0, wx0, wv0, start, bias = row
+    one = [np.array([float(v)]) for v in (x_int, x, xdot, x0, xdot0, wx0, wv0)]
+    bias = None if not math.isfinite(float(bias)) else np.array([float(bias)])
+    return Estimate(*one, window_start=float(start), bias=bias)
+
+
+def _chain_estimate(row: tuple) -> GeneralEstimate:
+    """The loop's row values of one run of a chain (arrays (1, c), (1, p)) as a :class:`GeneralEstimate`."""
+    q_int, q, qdot, q0, qdot0, wq0, wqdot0, start, bias = row
+    bias = None if np.ndim(bias) == 0 else np.array(bias, dtype=float)
+    return GeneralEstimate(
+        x=np.hstack([q, qdot]),
+        q_int=np.array(q_int, dtype=float),
+        x0=np.hstack([q0, qdot0]),
+        window_x0=np.hstack([wq0, wqdot0]),
+        window_start=float(start),
+        bias=bias,
+    )

@@ -15,13 +15,11 @@ Run:  python -c "from accfb_mujoco.simulation import live, plant, scenario
 
 from __future__ import annotations
 
-from ..numerics.controller import PidController, PidGains
-from ..numerics.flatness import FlatTracking
 from ..numerics.live import LiveController
-from .chain_loop import _check as check_chain_scenario
-from .estimators import estimator_config, identifier, make_chain_estimator, make_estimator
+from .controllers import make_controller
+from .estimators import check_chain, make_estimator
 from .plant import Plant
-from .scenario import Scenario, SettingError, check_scenario
+from .scenario import Scenario, check_scenario
 
 
 def live_controller(plant: Plant, sc: Scenario) -> LiveController:
@@ -31,19 +29,11 @@ def live_controller(plant: Plant, sc: Scenario) -> LiveController:
     (the settings checked against the plant, :func:`~.scenario.check_scenario`). A chain: the
     general estimator with eps and t_max as ``sc`` gives them or chosen by conditioning, and
     flat-output tracking of ``sc.distance`` over ``sc.move_duration`` with the poles at
-    ``sc.poles[0]``. Refused settings raise :class:`~.scenario.SettingError`.
+    ``sc.poles[0]``. What the offline loop would run (its ``make_estimator``, ``make_controller``).
+    Refused settings raise :class:`~.scenario.SettingError`.
     """
-    p = plant.params
     if plant.scalar:
-        check_scenario(sc, p)
-        estimator = make_estimator(plant, sc, 1)
-        controller = PidController(p.mass, p.damping, p.stiffness, PidGains.from_poles(sc.poles), sc.law)
-        return LiveController.slider(estimator, controller, sc.reference_trajectory(), p.mass, identifier(estimator))
-    check_chain_scenario(plant, sc)
-    system = plant.system
-    cfg = estimator_config(plant, sc)
-    if not sc.duration > cfg.eps:
-        raise SettingError("duration", f"duration {sc.duration:g} s must exceed eps = {cfg.eps:g} s")
-    poles = (sc.poles[0],) * (system.n + 1)
-    tracking = FlatTracking(system.A, system.B, distance=sc.distance, duration=sc.move_duration, poles=poles)
-    return LiveController.chain(make_chain_estimator(plant, sc, 1, cfg), tracking, system.p)
+        check_scenario(sc, plant.params)
+    else:
+        check_chain(sc)
+    return LiveController(make_estimator(plant, sc, 1), make_controller(plant, sc), plant.system.p, plant.scalar)
