@@ -28,6 +28,7 @@ Run:  python -c "from accfb_mujoco.numerics.flatness import *; print(flat_output
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from math import comb
 
@@ -54,6 +55,16 @@ def rest_to_rest_polynomial(n: int) -> Polynomial:
     return Polynomial([0.0] * (n + 1) + [1.0]) * tail
 
 
+@functools.cache
+def _flat_polynomials(n: int) -> tuple[tuple[Polynomial, ...], Polynomial]:
+    """The rest-to-rest polynomial's derivatives 0 ... n and its integral, made once per order (they
+    cost milliseconds to build: a live loop evaluates the reference at every sample)."""
+    p = [rest_to_rest_polynomial(n)]
+    for _ in range(n):
+        p.append(p[-1].deriv())
+    return tuple(p), p[0].integ()
+
+
 def place(A, B, poles) -> np.ndarray:
     """K with eig(A - B K) = poles, by Ackermann's formula (single input)."""
     A = np.atleast_2d(np.asarray(A, dtype=float))
@@ -66,6 +77,16 @@ def place(A, B, poles) -> np.ndarray:
     for c in coeffs:  # Horner: phi(A)
         phi = phi @ A + c * np.eye(n)
     return np.linalg.solve(controllability_matrix(A, B).T, np.eye(n)[-1]) @ phi
+
+
+def _columns_times(M: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """(M @ V).T for V (j, K), summed over j in a fixed order: the same bits for any K, so that x*(t)
+    at one time is its value on a whole grid (a matrix product goes through BLAS, whose kernels
+    sum in an order that depends on the shapes). M (i, j) gives (K, i); M (j,) gives (K,)."""
+    out = V[0][:, None] * M[..., 0]
+    for j in range(1, V.shape[0]):
+        out = out + V[j][:, None] * M[..., j]
+    return out if M.ndim == 2 else out[:, 0]
 
 
 @dataclass(frozen=True)
@@ -147,24 +168,22 @@ class FlatTracking:
         """F*(t) and its derivatives 0 ... n, shape (n + 1, K); plus its integral as row n + 1."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
         n, Tm = self.A.shape[0], self.duration
-        p = rest_to_rest_polynomial(n)
+        p, integ = _flat_polynomials(n)
         s = np.clip(t / Tm, 0.0, 1.0)
-        rows = [self.scale * p(s)]
-        d = p
+        rows = [self.scale * p[0](s)]
         for j in range(1, n + 1):
-            d = d.deriv()
-            rows.append(np.where((t > 0) & (t < Tm), self.scale * d(s) / Tm**j, 0.0))
-        integral = self.scale * (Tm * p.integ()(s) + np.maximum(t - Tm, 0.0))
+            rows.append(np.where((t > 0) & (t < Tm), self.scale * p[j](s) / Tm**j, 0.0))
+        integral = self.scale * (Tm * integ(s) + np.maximum(t - Tm, 0.0))
         return np.vstack(rows + [integral])
 
     def __call__(self, t) -> FlatSample:
         """x*(t) = T^-1 [F*, ..., F*^(n-1)], u*(t) = F*^(n) - lambda^T A^n x*, and int q_c*."""
         n = self.A.shape[0]
         Fs = self.flat(t)
-        x = (self.T_inv @ Fs[:n]).T
-        u = Fs[n] - x @ (self.lam @ np.linalg.matrix_power(self.A, n))
+        x = _columns_times(self.T_inv, Fs[:n])
+        u = Fs[n] - _columns_times(self.lam @ np.linalg.matrix_power(self.A, n), x.T)
         # int_0^t x* = T^-1 [int F*, F*, ..., F*^(n-2)] (every derivative of F* is 0 at t = 0)
-        x_int = (self.T_inv @ np.vstack([Fs[n + 1], Fs[: n - 1]])).T
+        x_int = _columns_times(self.T_inv, np.vstack([Fs[n + 1], Fs[: n - 1]]))
         return FlatSample(x=x, u=u, q_int=x_int[:, self.controlled_index])
 
     @property
