@@ -182,8 +182,16 @@ def _link_tab(axis_x) -> rrb.Grid:
 
 
 def _chain_blueprint(series: dict, joints, sensors, controlled: int, geometry: dict) -> rrb.Blueprint:
+    # the scene's camera frames run 0's travel: the true positions where this side has them (the
+    # rig's), else the estimates (the controller's), else the carts at rest
+    travel = []
+    for j in joints:
+        got = series.get(f"state/{j}/position/true") or series.get(f"state/{j}/position/estimate")
+        travel.append(got[1] if got is not None and got[1].size else np.zeros(1))
+    n = min(a.size for a in travel)
+    x = np.stack([a[:n] for a in travel], axis=1)[None]  # (1, K, c)
     tr = SimpleNamespace(
-        config={"joints": list(joints), "sensors": list(sensors), "geometry": geometry}, controlled=controlled
+        config={"joints": list(joints), "sensors": list(sensors), "geometry": geometry}, controlled=controlled, x=x
     )
     return chain_recording.blueprint(tr, series)
 
