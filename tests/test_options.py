@@ -24,6 +24,9 @@ PARSERS = {
 # Options of the same name whose meaning is the command's own: what --out writes, --runs per setting
 # (accfb-sweep) or in all, and --scheduler's default (none for accfb-mc, local for accfb-sweep).
 OWN = {"-h", "--out", "--runs", "--scheduler"}
+# ... and one command's own meaning of a shared name: on a log, --noise-std states the sensor's sigma
+# that the estimates' standard deviations use; in a simulation it sets the noise it adds.
+OWN_IN = {("accfb-estimate", "--noise-std")}
 # The unit a help text must name, by the option's metavar.
 UNITS = {
     "S": " s",
@@ -57,7 +60,7 @@ def test_every_option_two_commands_share_has_one_help_text(actions):
     assert set(shared["--model"]) == set(PARSERS)
     assert set(shared["--eps"]) == {"accfb-sim", "accfb-mc", "accfb-sweep", "accfb-estimate"}
     for flag, by in shared.items():
-        texts = {prog: action.help for prog, action in by.items()}
+        texts = {prog: action.help for prog, action in by.items() if (prog, flag) not in OWN_IN}
         assert len(set(texts.values())) == 1, (flag, texts)
         if flag in options.SHARED:
             assert next(iter(texts.values())) == options.SHARED[flag][1]["help"], flag
