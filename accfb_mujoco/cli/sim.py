@@ -25,7 +25,7 @@ from ..simulation.figures import FIG3_SEED, FIG3_SNR_DB, FIGURES
 from ..simulation.loop import Scenario, control_steps, samples, simulate, simulate_trace
 from ..simulation.plant import TIMESTEP_RESOLUTION, Plant, load_plant
 from ..simulation.trace import summary
-from . import options
+from . import options, realtime
 from .common import (
     EXIT_DIVERGED,
     EXIT_DONE,
@@ -69,6 +69,8 @@ CHAIN_OPTIONS = (
     "control_period",
     "spawn",
     "memory_budget",
+    "realtime",
+    "connect",
 )
 
 
@@ -143,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="open the recording(s) in one Rerun viewer, listening on 127.0.0.1 only, when done (needs a display)",
     )
     options.add_memory_budget(p)
+    realtime.add_options(add)
     return p
 
 
@@ -223,6 +226,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> str:
         plant = load_plant(args.model)  # compiled once for the command (plant.compiled_model)
+        realtime.check_options(args)
         if not plant.scalar:  # not one cart with one accelerometer: chains of carts take the general path
             if args.spawn:
                 _check_display()
@@ -234,7 +238,10 @@ def main(argv: list[str] | None = None) -> int:
         # everything is checked before anything is simulated or written
         if args.spawn:
             _check_display()
-        jobs.extend(_jobs(args, parser))
+        if args.realtime:  # one run, paced to the wall clock and streamed (cli/realtime.py)
+            jobs.append(("realtime", realtime.default_out(args), _scenario(args)))
+        else:
+            jobs.extend(_jobs(args, parser))
         plant = check_runs(PROG, [sc for _, _, sc in jobs], args.model)
         timestep = check_scenarios([sc for _, _, sc in jobs], args.model)
         check_memory_sim([sc for _, _, sc in jobs], timestep, args.memory_budget)
@@ -243,6 +250,10 @@ def main(argv: list[str] | None = None) -> int:
             check_writable(out)
         outs = {("--out" if len(jobs) == 1 else f"--out-dir file {out.name}"): out for _, out, _ in jobs}
         check_not_inputs(outs, {"--model": args.model})
+        if args.realtime:
+            text, lost = realtime.run(PROG, args, plant, jobs[0][2], jobs[0][1])
+            diverged.extend(["realtime"] if lost else [])
+            return text
         results = {}
         for label, out, sc in jobs:
             _, steps, _ = control_steps(sc, plant.params.timestep)
@@ -263,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
         return "\n" + metrics.markdown_table(results)
 
     code = run_command(PROG, body)
-    if code == 0 and args.spawn:
+    if code == 0 and args.spawn and not args.realtime:  # --realtime streamed to its own viewer
         try:
             recording.open_viewer([out for _, out, _ in jobs])  # one viewer for every recording
         except recording.ViewerError as exc:
@@ -316,7 +327,11 @@ def run_chain_sim(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
     out = Path(args.out) if args.out else Path(args.out_dir) / f"{Path(args.model).stem}.rrd"
     check_writable(out)
     check_not_inputs({"--out": out}, {"--model": args.model})
-    tr = simulate_trace(plant, sc)
+    live_lines = []
+    if args.realtime:  # paced to the wall clock and streamed (cli/realtime.py)
+        tr, live_lines = realtime.run_chain(PROG, args, plant, sc, out)
+    else:
+        tr = simulate_trace(plant, sc)
     chain_recording.write(tr, out)
     s = summary(tr)
     cfg = estimator_config(plant, sc)
@@ -332,6 +347,7 @@ def run_chain_sim(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
         + ", ".join(f"{j} {v:.3g} m" for j, v in zip(tr.config["joints"], rms, strict=True)),
         f"tracking error of {tr.config['joints'][tr.controlled]} at {tr.t[-1]:g} s: {s['tracking_end_m'][0]:+.3g} m",
     ]
+    lines += live_lines
     if sc.drop_rate:
         lines.append(f"dropped samples: {tr.config['dropped_samples'][0]} of {tr.t.size}")
     bias = _bias_line(tr.est_bias[0], tr.est_valid, sc.accel_bias)
