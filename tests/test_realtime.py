@@ -5,11 +5,13 @@ import os
 import re
 import signal
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 import rerun as rr
-from commands import ENV, RERUN, call, entry
+import rerun_cli
+from commands import ENV, call, entry
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli import sim as cli
@@ -217,7 +219,9 @@ def test_ctrl_c_stops_a_realtime_run_with_the_recording_complete_to_that_instant
 def test_sim_realtime_streams_to_a_running_viewer_from_a_process_of_its_own(tmp_path):
     """--connect to a headless Rerun gRPC server on loopback (started here): the views arrive, the file is whole."""
     port = free_port()
-    server = subprocess.Popen([*RERUN, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)], env=ENV)
+    # the binary itself, not rerun_cli's Python wrapper: killing the wrapper would leave the server running
+    binary = Path(rerun_cli.__file__).parent / "rerun"
+    server = subprocess.Popen([str(binary), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)], env=ENV)
     try:
         out = tmp_path / "streamed.rrd"
         done = subprocess.run(
