@@ -27,7 +27,7 @@ import rerun as rr
 
 from . import chain
 from .figure import blueprint, series_of
-from .scene import log_scene
+from .scene import log_chain_scene, log_scene
 from .styles import COLORS, WIDTHS
 from .viewer import BIND, ViewerError, check_display
 from .writer import SUMMARY_ENTITY, log_config, log_scalars
@@ -110,7 +110,7 @@ class LiveSender:
                 self._styled.add(path)
             log_scalars(rec, path, t, values)
         if self.chain:
-            chain._log_scene(rec, tr)
+            log_chain_scene(rec, tr)
         else:
             log_scene(rec, tr.view())
 
