@@ -470,7 +470,9 @@ def test_the_controller_refuses_a_bad_input_in_one_line(argv, message, capsys, t
 def test_the_commands_share_accfb_sims_options_in_its_words():
     from accfb_mujoco.cli import control, rig, sim
 
-    ours = {"--out", "--duration", "-h"}  # what --out writes and when a run ends: each command's own
+    # what --out writes, when a run ends, and what --connect reaches (the controller for the rig, a
+    # viewer for accfb-sim --realtime): each command's own
+    ours = {"--out", "--duration", "-h", "--connect"}
     theirs = {flag: a.help for a in sim.build_parser()._actions for flag in a.option_strings}
     for make in (control.build_parser, rig.build_parser):
         actions = {flag: a for a in make()._actions for flag in a.option_strings}
