@@ -101,7 +101,6 @@ def test_a_slider_log_keeps_its_scheme(tmp_path, capsys):
             "acceleration:accel2, force): one acceleration column per accelerometer of the model, named "
             "acceleration:<sensor>",
         ),
-        (lambda c: c | {"t": c["t"] * (1 + 1e-3 * (np.arange(c["t"].size) == 7))}, [], "evenly spaced"),
         (lambda c: c, ["--eps", "0.5"], "only --equations integral-bias applies; --eps does not"),
         (lambda c: c, ["--mass", "1"], "--model and --mass are alternatives"),
         (lambda c: {k: v[:500] for k, v in c.items()}, [], "shorter than eps = 1.05 s"),

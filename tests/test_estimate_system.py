@@ -204,7 +204,6 @@ def test_columns_are_named_per_joint():
         (lambda t, a, u: (t, np.where(np.arange(t.size)[:, None] == 0, np.nan, a), u), r"acceleration\[0, 0\]: the"),
         (lambda t, a, u: (t, np.where(np.arange(t.size)[:, None] == 5, np.inf, a), u), r"acceleration\[5, 0\]"),
         (lambda t, a, u: (np.where(np.arange(t.size) == 9, t[8], t), a, u), r"t\[9\]: time must increase"),
-        (lambda t, a, u: (t + 2e-4 * (np.arange(t.size) == 30), a, u), r"t\[30\]: the general estimator needs evenly"),
     ],
 )
 def test_bad_inputs_get_one_line(change, message):

@@ -60,7 +60,7 @@ chains: with a model of several carts or accelerometers, the log has the columns
 and acceleration:<sensor> (m/s^2) for every accelerometer of the model, named as in the MJCF file
 (chain2: acceleration:accel2; chain3: acceleration:accel3), and optionally the truth
 position:<joint> (m) and velocity:<joint> (m/s) for any of its joints (chain2: slide1, slide2).
-Time must be evenly spaced. --out-csv writes t, then x_int:<joint>, x:<joint>, xdot:<joint>,
+Time may be irregular, as for the slider. --out-csv writes t, then x_int:<joint>, x:<joint>, xdot:<joint>,
 x0:<joint>, xdot0:<joint> for every joint in turn (and bias:<sensor> with --equations
 integral-bias); --out a recording with the chain recording's entity paths, state/<joint>/...
 eps and t_max are chosen by conditioning for the model at the log's sample period, as in

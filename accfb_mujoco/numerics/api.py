@@ -353,8 +353,9 @@ def estimate_system(
     Parameters
     ----------
     t : array_like, shape (n_samples,) or (n_runs, n_samples)
-        Sample times in s, evenly spaced (the general estimator's tables are per age on a uniform
-        grid: irregular timestamps are refused; resample them first). One row may serve every run.
+        Sample times in s, strictly increasing; irregular steps are allowed (on an even grid the
+        general estimator reads per-age tables, off it each window computes its own step: slower,
+        as exact). One row may serve every run.
     acceleration : array_like, shape (n_samples, p) or (n_runs, n_samples, p)
         Each accelerometer's reading in m/s^2 at each t_k, in the order of ``system.output_names``.
         NaN is a dropped sample (not in the first row), predicted through the model.
@@ -365,7 +366,8 @@ def estimate_system(
         Windows and weights, and ``bias=True`` to estimate each accelerometer's bias. Default: eps
         and t_max chosen by conditioning for the system at the sample period
         (:func:`~accfb_mujoco.numerics.general_estimator.recommended_config`; for a bias,
-        ``recommended_config(system, h, bias=True)``), for the first run's period.
+        ``recommended_config(system, h, bias=True)``), for the first run's period (the median
+        step of irregular times).
 
     Returns
     -------
@@ -378,8 +380,7 @@ def estimate_system(
     ------
     ValueError
         As :func:`estimate` (the message names the first bad entry, as ``acceleration[1, 17, 0]``),
-        and for unevenly spaced times, or a system so nearly unobservable that no eps is chosen
-        (give a ``config``).
+        or a system so nearly unobservable that no eps is chosen (give a ``config``).
     TypeError
         A ``system`` that is not a :class:`LinearSystem`, a ``config`` that is not a
         :class:`GeneralEstimatorConfig`.
@@ -424,7 +425,7 @@ def estimate_system(
         groups = [np.arange(R)]
     else:
         groups = [np.array([r]) for r in range(R)]
-    periods = [_period(t2, rows[0], t_arr.ndim == 2) for rows in groups]
+    periods = [_period(t2, rows[0]) for rows in groups]
     if config is None:
         try:
             config = recommended_config(system, periods[0])
@@ -480,20 +481,17 @@ def estimate_system(
 UNIFORM = 1e-6
 
 
-def _period(t: np.ndarray, r: int, per_run: bool) -> float:
-    """The sample period in s of run r's times, evenly spaced (else a ValueError names the first that is not)."""
+def _period(t: np.ndarray, r: int) -> float:
+    """The tables' sample period in s for run r's times: the period of an even grid, else the median step.
+
+    The general estimator takes any strictly increasing times; on an even grid it reads per-age
+    tables, off it each window computes its own step (slower, as exact).
+    """
     row = t[r]
     h = float(row[-1] - row[0]) / (row.size - 1)
-    off = np.abs(row - (row[0] + h * np.arange(row.size)))
-    bad = np.flatnonzero(off > UNIFORM * h)
-    if bad.size:
-        k = int(bad[0])
-        where = f"t[{r}, {k}]" if per_run else f"t[{k}]"
-        raise ValueError(
-            f"{where}: the general estimator needs evenly spaced samples (every {h:.6g} s on average here), "
-            f"but t = {row[k]:.9g} s is {off[k]:.3g} s off that grid: resample the log to a uniform clock"
-        )
-    return h
+    if np.all(np.abs(row - (row[0] + h * np.arange(row.size))) <= UNIFORM * h):
+        return h
+    return float(np.median(np.diff(row)))
 
 
 def _real(name: str, value) -> float:

@@ -53,7 +53,7 @@ import numpy as np
 from .config import check_windows, window_fade
 from .dropout import DropoutRepair
 from .handover import Handover
-from .samples import check_force
+from .samples import check_force, check_time
 from .schedule import Schedule
 from .statespace import LinearSystem, observability_matrix, with_bias, zoh
 
@@ -220,7 +220,8 @@ class Tables:
     Attributes
     ----------
     W : (L+1, mq, p) weights; H : (L+1, n + c, mq) maps q_k to the augmented state's free part at
-    age k (Phi_a^k[:, :n] pinv(P_k)); G : (L+1, n, mq) maps q_k to x̂(t0); cond : (L+1,) cond P_k.
+    age k (Phi_a^k[:, :n] pinv(P_k)); G : (L+1, n, mq) maps q_k to x̂(t0); cond : (L+1,) cond P_k;
+    Pa : (L+1, n + c, n) Phi_a^k[:, :n]; P : (L+1, mq, n) P_k.
     """
 
     def __init__(self, sys: LinearSystem, config: GeneralEstimatorConfig, h: float) -> None:
@@ -248,6 +249,7 @@ class Tables:
         # P_k = sum_(i <= k) h W_i C Phi^i;  N_k = sum h^2 W_i W_i^T (the covariance of q per unit noise variance)
         P = np.cumsum(h * np.einsum("imp,ipn->imn", self.W, CPhi), axis=0)
         N = np.cumsum(h * h * np.einsum("imp,ikp->imk", self.W, self.W), axis=0)
+        self.Pa, self.P = Pa, P  # a window that leaves the grid continues from its age's (off_grid)
         sv = np.linalg.svd(P, compute_uv=False)
         with np.errstate(divide="ignore", invalid="ignore"):
             self.cond = np.where(sv[:, -1] > 0, sv[:, 0] / sv[:, -1], np.inf)
@@ -279,12 +281,16 @@ def condition_number(sys: LinearSystem, config: GeneralEstimatorConfig, h: float
 
 
 class _Window:
-    def __init__(self, t_start: float, n_runs: int, na: int, mq: int, q_int_offset: np.ndarray) -> None:
+    def __init__(self, t_start: float, n_runs: int, na: int, mq: int, q_int_offset: np.ndarray, log: bool) -> None:
         self.t_start = t_start
         self.i = 0  # age in samples of the latest sample taken
         self.xf = np.zeros((n_runs, na))  # augmented forced response
         self.q = np.zeros((n_runs, mq))
         self.offset = q_int_offset.copy()
+        # off the grid, the window's own (Phi_a(s)[:, :n], P, G, H) at its latest sample (None: the tables')
+        self.own: tuple | None = None
+        # (omega_i, W_i) of each sample taken, by time, while a held sample may still be mended (else None)
+        self.log: dict[float, tuple] | None = {} if log else None
 
 
 class GeneralEstimator:
@@ -294,17 +300,26 @@ class GeneralEstimator:
     ----------
     system : LinearSystem
     h : float
-        Sample period in s (uniform grid).
+        Sample period in s of the tables' grid (per-age tables: the fast path). Samples off it are
+        taken too, at any strictly increasing times.
     config : GeneralEstimatorConfig
     n_runs : int
 
     Notes
     -----
-    Call :meth:`update` once per sample, at t = t_first + k h: y (n_runs, p) read at t, with the
-    force u (n_runs,) in N held over the interval that ends at t (for the first sample, the force
-    acting before it: the pairing of :mod:`accfb_mujoco.numerics.api`). Returns None while no
-    window is eps old. Over whole arrays, ``estimate(t, acceleration, force, system=system)``
+    Call :meth:`update` once per sample: y (n_runs, p) read at t, with the force u (n_runs,) in N
+    held over the interval that ends at t (for the first sample, the force acting before it: the
+    pairing of :mod:`accfb_mujoco.numerics.api`). Returns None while no window is eps old. Over
+    whole arrays, ``estimate(t, acceleration, force, system=system)``
     (:func:`accfb_mujoco.numerics.api.estimate_system`) runs it.
+
+    Irregular times: while the samples come every h (within 1e-6 h of a grid that restarts at the
+    latest sample off it), a window reads its age's tables. A window that sees an interval dt off
+    the grid continues from its age's Phi_a^k and P_k with its own, computed directly: the exact
+    step Phi_a(dt), Gamma_a(dt), the weight W(s) at its age s, the rectangle omega = dt on both
+    sides of P x(t0) = q, and pinv(P) (a few small matrix products and one exponential per sample,
+    so that the estimate stays exact to rounding). A window that restarts on the grid reads the
+    tables again.
 
     Examples
     --------
@@ -350,6 +365,13 @@ class GeneralEstimator:
         self._windows: list[_Window | None] = [None] * cfg.windows
         self._k = 0
         self._t0: float | None = None
+        self._t_now = 0.0
+        self._logging = True  # the windows log their weights until no held sample can be mended any more
+        self._t_prev: float | None = None
+        self._grid = (0.0, 0)  # (t, k): the tables' grid runs t + k h from the latest sample off it
+        self._Aa, self._Ba = augmented(system)
+        self._steps: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # Phi_a(dt), Gamma_a(dt) off the grid
+        self._m = cfg.n_weights or system.n  # polynomial weights per output
         self._last: GeneralEstimate | None = None  # the latest estimate, at time _t_last
         self._t_last: float | None = None
         # the hand-over (fields: those of GeneralEstimate) blends x, int q, the bias and the full state; a
@@ -375,79 +397,138 @@ class GeneralEstimator:
                 raise ValueError(f"expected {self.n_runs} forces, one per run, got {u.size}")
             u = np.full(self.n_runs, u[0])
         check_force(u)
+        t = self._t_now = float(t)
+        on_grid = True
         if self._t0 is None:
-            self._t0 = float(t)
-        elif abs(float(t) - (self._t0 + self._k * self.h)) > 1e-6 * self.h:
-            raise ValueError(f"samples must come every {self.h:g} s: got t = {t} s for sample {self._k}")
-        repair, h = self._repair, None if self._k == 0 else self.h
+            self._t0 = self._t_prev = t
+            self._grid = (t, 0)
+            step = None
+        else:
+            check_time(t, self._t_prev)
+            t_grid, k_grid = self._grid
+            on_grid = abs(t - (t_grid + (k_grid + 1) * self.h)) <= 1e-6 * self.h
+            self._grid = (t_grid, k_grid + 1) if on_grid else (t, 0)
+            step = self.h if on_grid else t - self._t_prev  # s: the interval that ends at t
+        repair = self._repair
         bad = ~np.isfinite(y)
         if bad.any():
             Dy = u[:, None] * sys.Dy
             last = self._last
             anchor = None if last is None else (self._t_last, last.full.T)
-            y = np.where(bad, repair.fill(float(t), h, y - Dy, u, anchor) + Dy, y)
+            y = np.where(bad, repair.fill(t, step, y - Dy, u, anchor) + Dy, y)
         if self._k > 0:
-            sch.advance(float(t), self.h)  # every started window one sample older
-        for w in self._windows:
+            sch.advance(t, self.h if on_grid else None)  # every started window one sample older
+        for j, w in enumerate(self._windows):
             if w is None:
                 continue
-            # the forced response over the interval ending now, with the held u: x_f,i+1 = Phi x_f,i + Gamma u_i
-            w.xf = np.einsum("ij,rj->ri", tab.Phi_a, w.xf) + u[:, None] * tab.Gamma_a
-            w.i += 1
-            self._take(w, y, u)
+            if sch.index[j] > 0:  # on the grid: the tables of its age
+                # the forced response over the interval ending now, with the held u: x_f,i+1 = Phi x_f,i + Gamma u_i
+                w.xf = np.einsum("ij,rj->ri", tab.Phi_a, w.xf) + u[:, None] * tab.Gamma_a
+                w.i += 1
+                self._take(w, y, u, self.h, tab.W[w.i])
+            else:
+                self._take(w, y, u, step, self._off_grid(j, w, step, u))  # step: h on the grid
         if self._k == 0:
-            sch.first(float(t))
-            self._windows[0] = self._start(float(t), np.zeros((self.n_runs, sys.c)), y, u)
+            sch.first(t)
+            self._windows[0] = self._start(t, np.zeros((self.n_runs, sys.c)), y, u)
+        h = step
         if repair.pending or sch.supplied is None:
             # no estimate at this sample: what predictions may need (:mod:`.dropout`)
-            for _, t_i, _, delta in repair.record(float(t), h, y - u[:, None] * sys.Dy, u):
+            for _, t_i, _, delta in repair.record(t, h, y - u[:, None] * sys.Dy, u):
                 self._mend(t_i, delta)
         elif repair.kept:
             repair.clear()
         fields = self._handover.estimate(sch.supplied)  # the supplying windows' (:mod:`.handover`)
         est = None if fields is None else GeneralEstimate(*fields)
         if est is not None:
-            self._last, self._t_last = est, float(t)
+            if self._logging and not repair.pending:  # no held sample is mended from now on (:mod:`.dropout`)
+                self._logging = False
+                for w in self._windows:
+                    if w is not None:
+                        w.log = None
+            self._last, self._t_last = est, t
         if self._k > 0 and sch.due:  # restarts (at age t_max) and the staggered first starts, after the estimate
 
             def open_window(j: int, t: float, offset: np.ndarray) -> None:
                 sch.open(j, t)
                 self._windows[j] = self._start(t, offset, y, u)
 
-            self._handover.start(sch.due, float(t), fields, np.zeros((self.n_runs, sys.c)), open_window)
+            self._handover.start(sch.due, t, fields, np.zeros((self.n_runs, sys.c)), open_window)
         self._k += 1
+        self._t_prev = t
         return est
 
     def _start(self, t: float, offset: np.ndarray, y: np.ndarray, u: np.ndarray) -> _Window:
-        """A window that starts at this sample, which is its age-0 sample (x_f,0 = 0)."""
+        """A window that starts at this sample, which is its age-0 sample (x_f,0 = 0, omega_0 = h)."""
         tab = self.tables
-        w = _Window(t, self.n_runs, tab.H.shape[1], tab.W.shape[1], offset)
+        w = _Window(t, self.n_runs, tab.H.shape[1], tab.W.shape[1], offset, self._logging)
         w.i = 0
-        self._take(w, y, u)
+        self._take(w, y, u, self.h, tab.W[0])
         return w
 
-    def _take(self, w: _Window, y: np.ndarray, u: np.ndarray) -> None:
-        # z_i = y_i - C x_f,i - D_y u_(i-1) = C Phi^i x(t0);  q += h W_i z_i
+    def _take(self, w: _Window, y: np.ndarray, u: np.ndarray, omega: float, W: np.ndarray) -> None:
+        # z_i = y_i - C x_f,i - D_y u_(i-1) = C Phi^i x(t0);  q += omega_i W_i z_i
         tab = self.tables
         z = y - np.einsum("pj,rj->rp", tab.Ca, w.xf) - u[:, None] * self.sys.Dy
-        w.q += self.h * np.einsum("mp,rp->rm", tab.W[w.i], z)
+        w.q += omega * np.einsum("mp,rp->rm", W, z)
+        if w.log is not None:
+            w.log[self._t_now] = (omega, W)
+
+    def _off_grid(self, j: int, w: _Window, dt: float, u: np.ndarray) -> np.ndarray:
+        """Window j's step over an interval dt off the grid: its forced response and its own P, pinv(P),
+        Phi_a(s) and H at its new age s; returns its weight W(s), (mq, p)."""
+        tab = self.tables
+        if w.own is None:  # it leaves the grid at age index w.i: continue from the tables there
+            w.own = (tab.Pa[w.i], tab.P[w.i], None, None)
+        Phi_a, Gamma_a = self._step(dt)
+        w.xf = np.einsum("ij,rj->ri", Phi_a, w.xf) + u[:, None] * Gamma_a
+        w.i += 1
+        Pa = Phi_a @ w.own[0]  # Phi_a(s)[:, :n]
+        CPhi = tab.Ca @ Pa  # C Phi(s)
+        W = self._weights(self._schedule.age[j], CPhi)
+        P = w.own[1] + dt * (W @ CPhi)
+        G = np.linalg.pinv(P, rcond=1e-15)
+        w.own = (Pa, P, G, Pa @ G)
+        return W
+
+    def _weights(self, s: float, CPhi: np.ndarray) -> np.ndarray:
+        """W at age s in s, (mq, p): the polynomial weights (s / t_max)^j per output, or (C Phi(s))^T."""
+        if self.config.weights == "polynomial":
+            w = (s / self.config.t_max) ** np.arange(self._m)
+            return np.kron(w[:, None], np.eye(self.sys.p))  # row j p + r: w_j, output r (as Tables.W)
+        return CPhi.T.copy()
+
+    def _step(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(Phi_a, Gamma_a) of the augmented system over dt s, computed once per interval length."""
+        got = self._steps.get(dt)
+        if got is None:
+            if len(self._steps) >= 256:  # irregular times: keep the memory bounded
+                self._steps.clear()
+            got = self._steps[dt] = zoh(self._Aa, self._Ba, dt)
+        return got
 
     def _mend(self, t_i: float, delta: np.ndarray) -> None:
         """A held sample at t_i found exactly (:mod:`.dropout`): its correction delta (n_runs, p) of
-        z is added to the moments q of every window that took it (q is linear in z: q += h W_i z_i)."""
+        z is added to the moments q of every window that took it (q is linear in z: q += omega_i W_i z_i)."""
         for w in self._windows:
-            if w is None:
+            if w is None or w.log is None or t_i not in w.log:
                 continue
-            age = int(round((t_i - w.t_start) / self.h))
-            if 0 <= age <= w.i:
-                w.q += self.h * np.einsum("mp,rp->rm", self.tables.W[age], delta)
+            omega, W = w.log[t_i]
+            w.q += omega * np.einsum("mp,rp->rm", W, delta)
+
+    def _maps(self, w: _Window) -> tuple[np.ndarray, np.ndarray]:
+        """(H, G) of window w at its latest sample: its age's tables, or its own off the grid."""
+        if w.own is None:
+            return self.tables.H[w.i], self.tables.G[w.i]
+        return w.own[3], w.own[2]
 
     def _solution(self, j: int) -> tuple:
         """The fields of GeneralEstimate of the window in slot j alone."""
         w = self._windows[j]
-        tab, n, npl = self.tables, self.sys.n, self.n_plant
-        xa = np.einsum("am,rm->ra", tab.H[w.i], w.q) + w.xf
-        wx0 = np.einsum("nm,rm->rn", tab.G[w.i], w.q)[:, :npl]
+        n, npl = self.sys.n, self.n_plant
+        H, G = self._maps(w)
+        xa = np.einsum("am,rm->ra", H, w.q) + w.xf
+        wx0 = np.einsum("nm,rm->rn", G, w.q)[:, :npl]
         (x0,) = self._x0.of(j, (wx0,))
         bias = xa[:, npl:n] if n > npl else None
         return xa[:, :npl], w.offset + xa[:, n:], x0, wx0, w.t_start, bias, xa[:, :n]
