@@ -38,6 +38,9 @@ x(0) is the first window's, frozen when it ends (both in :mod:`.handover`). A yo
 conditioned (its P_k nearly singular): eps and t_max are chosen from :func:`noise_gain` (see
 :class:`GeneralEstimatorConfig`).
 
+Error bars: with ``noise_std``, :attr:`GeneralEstimator.std` gives the exact standard deviation of
+every field of the latest estimate under white accelerometer noise (:mod:`.general_uncertainty`).
+
 Dropped samples (non-finite y) are predicted through the model, bias state included, by the
 repair every estimator shares (:mod:`accfb_mujoco.numerics.dropout`): from the latest estimate
 propagated over the interval; before the first estimate, exactly from the read samples (a sample
@@ -52,6 +55,7 @@ import numpy as np
 
 from .config import check_windows, window_fade
 from .dropout import DropoutRepair
+from .general_uncertainty import GeneralEstimateStd, NoiseCovariance, noise_levels
 from .handover import Handover
 from .samples import check_force, check_time
 from .schedule import Schedule
@@ -304,6 +308,11 @@ class GeneralEstimator:
         taken too, at any strictly increasing times.
     config : GeneralEstimatorConfig
     n_runs : int
+    noise_std : float, (p,) or (n_runs, p) array, optional
+        sigma of each accelerometer's white noise in m/s^2. Given, the estimator carries the exact
+        covariance of every estimate (:mod:`.general_uncertainty`), read as :attr:`std` after each
+        :meth:`update`. None (the default): off, with no cost, and the estimates the same bit for bit
+        either way.
 
     Notes
     -----
@@ -345,7 +354,12 @@ class GeneralEstimator:
     """
 
     def __init__(
-        self, system: LinearSystem, h: float, config: GeneralEstimatorConfig | None = None, n_runs: int = 1
+        self,
+        system: LinearSystem,
+        h: float,
+        config: GeneralEstimatorConfig | None = None,
+        n_runs: int = 1,
+        noise_std=None,
     ) -> None:
         if not (np.isfinite(h) and h > 0):
             raise ValueError(f"the sample period must be a finite time > 0 s, got {h}")
@@ -380,6 +394,21 @@ class GeneralEstimator:
         self._handover = Handover(self._solution, mixed, (3, 4), (2,), 1, (np.full((n_runs, self.n_plant), np.nan),))
         self._x0 = self._handover.initial
         self._repair = DropoutRepair(system.zoh, system.C, n_runs)
+        # the estimates' covariance under white noise (:mod:`.general_uncertainty`), only when noise_std is given
+        self._var: NoiseCovariance | None = None
+        if noise_std is not None:
+            self._sigma = noise_levels(noise_std, n_runs, system.p)
+            tab = self.tables
+            self._var = NoiseCovariance(cfg.windows, tab.W.shape[1], system.c, system.n, self.n_plant, system.p, n_runs)
+
+    @property
+    def std(self) -> GeneralEstimateStd | None:
+        """The standard deviation of every field of the latest estimate (:mod:`.general_uncertainty`),
+        NaN where it has none; None without ``noise_std``."""
+        var = self._var
+        if var is None:
+            return None
+        return var.std(self._sigma, self.sys.n > self.n_plant)
 
     @property
     def dropped(self) -> np.ndarray:
@@ -409,8 +438,13 @@ class GeneralEstimator:
             on_grid = abs(t - (t_grid + (k_grid + 1) * self.h)) <= 1e-6 * self.h
             self._grid = (t_grid, k_grid + 1) if on_grid else (t, 0)
             step = self.h if on_grid else t - self._t_prev  # s: the interval that ends at t
-        repair = self._repair
+        repair, var = self._repair, self._var
         bad = ~np.isfinite(y)
+        if var is not None:  # this sample's noise, fresh or (dropped) the anchor's carried to t
+            predict = None
+            if bad.any() and self._last is not None:
+                predict = self.sys.C @ zoh(self.sys.A, self.sys.B, t - self._t_last)[0]
+            var.sample(~bad, predict)
         if bad.any():
             Dy = u[:, None] * sys.Dy
             last = self._last
@@ -425,12 +459,12 @@ class GeneralEstimator:
                 # the forced response over the interval ending now, with the held u: x_f,i+1 = Phi x_f,i + Gamma u_i
                 w.xf = np.einsum("ij,rj->ri", tab.Phi_a, w.xf) + u[:, None] * tab.Gamma_a
                 w.i += 1
-                self._take(w, y, u, self.h, tab.W[w.i])
+                self._take(j, w, y, u, self.h, tab.W[w.i])
             else:
-                self._take(w, y, u, step, self._off_grid(j, w, step, u))  # step: h on the grid
+                self._take(j, w, y, u, step, self._off_grid(j, w, step, u))  # step: h on the grid
         if self._k == 0:
             sch.first(t)
-            self._windows[0] = self._start(t, np.zeros((self.n_runs, sys.c)), y, u)
+            self._windows[0] = self._start(0, t, np.zeros((self.n_runs, sys.c)), y, u)
         h = step
         if repair.pending or sch.supplied is None:
             # no estimate at this sample: what predictions may need (:mod:`.dropout`)
@@ -440,6 +474,8 @@ class GeneralEstimator:
             repair.clear()
         fields = self._handover.estimate(sch.supplied)  # the supplying windows' (:mod:`.handover`)
         est = None if fields is None else GeneralEstimate(*fields)
+        if var is not None:
+            self._estimate_covariance(fields is not None)
         if est is not None:
             if self._logging and not repair.pending:  # no held sample is mended from now on (:mod:`.dropout`)
                 self._logging = False
@@ -451,28 +487,46 @@ class GeneralEstimator:
 
             def open_window(j: int, t: float, offset: np.ndarray) -> None:
                 sch.open(j, t)
-                self._windows[j] = self._start(t, offset, y, u)
+                self._windows[j] = self._start(j, t, offset, y, u)
+
+            if var is not None:
+                endings = {j: self._maps(self._windows[j]) for j, restart in sch.due if restart}
+                var.restart(sch.due, endings, fields is None)
 
             self._handover.start(sch.due, t, fields, np.zeros((self.n_runs, sys.c)), open_window)
         self._k += 1
         self._t_prev = t
         return est
 
-    def _start(self, t: float, offset: np.ndarray, y: np.ndarray, u: np.ndarray) -> _Window:
-        """A window that starts at this sample, which is its age-0 sample (x_f,0 = 0, omega_0 = h)."""
+    def _start(self, j: int, t: float, offset: np.ndarray, y: np.ndarray, u: np.ndarray) -> _Window:
+        """A window in slot j that starts at this sample, its age-0 sample (x_f,0 = 0, omega_0 = h)."""
         tab = self.tables
         w = _Window(t, self.n_runs, tab.H.shape[1], tab.W.shape[1], offset, self._logging)
         w.i = 0
-        self._take(w, y, u, self.h, tab.W[0])
+        self._take(j, w, y, u, self.h, tab.W[0])
         return w
 
-    def _take(self, w: _Window, y: np.ndarray, u: np.ndarray, omega: float, W: np.ndarray) -> None:
+    def _take(self, j: int, w: _Window, y: np.ndarray, u: np.ndarray, omega: float, W: np.ndarray) -> None:
         # z_i = y_i - C x_f,i - D_y u_(i-1) = C Phi^i x(t0);  q += omega_i W_i z_i
         tab = self.tables
         z = y - np.einsum("pj,rj->rp", tab.Ca, w.xf) - u[:, None] * self.sys.Dy
         w.q += omega * np.einsum("mp,rp->rm", W, z)
         if w.log is not None:
             w.log[self._t_now] = (omega, W)
+        if self._var is not None:
+            self._var.take(j, omega, W)
+
+    def _estimate_covariance(self, exists: bool) -> None:
+        """The covariance of this sample's estimate, from the supplying windows' maps (:mod:`.general_uncertainty`)."""
+        var = self._var
+        if not exists:
+            var.cov = None
+            return
+        old, new, weight = self._schedule.supplied
+        E_old = var.window_map(old, *self._maps(self._windows[old]))
+        E_new = None if new is None or weight == 1.0 else var.window_map(new, *self._maps(self._windows[new]))
+        x0 = "frozen" if self._x0.frozen is not None else ("own" if old == 0 else "missing")
+        var.estimate(E_old, E_new, weight, x0)
 
     def _off_grid(self, j: int, w: _Window, dt: float, u: np.ndarray) -> np.ndarray:
         """Window j's step over an interval dt off the grid: its forced response and its own P, pinv(P),

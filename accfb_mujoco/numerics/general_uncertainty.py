@@ -1,0 +1,241 @@
+r"""The exact covariance of the general estimator's estimates under white accelerometer noise.
+
+Every estimate of :class:`~.general_estimator.GeneralEstimator` is linear in the samples' noise:
+a window's moments are q = sum_i omega_i W_i z_i, its estimate J q (J = [H_k; G_k], per-age tables
+on a uniform grid, its own off it), and everything the driver adds is linear too: the integral
+offset a window starts with, the cross-fade w (old) + (1 - w) (new), a dropped sample predicted
+from the latest estimate, x(0) frozen when the first window ends. So with white noise e_i of
+standard deviation sigma_r on accelerometer r, independent of the force (in the closed loop: the
+variance conditional on the applied forces),
+
+.. math::
+    v = [q_1, \dots, q_N,\ o_1, \dots, o_N,\ a,\ e], \qquad
+    \mathrm{Cov}\,\hat\gamma = \sum_r \sigma_r^2\, E\, Q^{(r)} E^T,
+
+with v every noise-dependent quantity the estimator carries: the N windows' moments q_j, their
+integral offsets o_j, the latest estimate a of the full state (the anchor that predicts a dropped
+sample) and the latest sample's noise e; Q^(r) is Cov v per unit variance of accelerometer r, and
+E maps v to the estimate. Each step of the estimator is a linear map T of v, so Q <- T Q T^T:
+
+* a sample: e <- the fresh noise (read outputs: variance 1 on output r of copy r) or, for a
+  dropped output, C_r Phi(t - t_a) a (its weight moves onto the samples of the anchor);
+* a window takes it: q_j <- q_j + omega_i W_i e;
+* the estimate: E = [H_j on q_j, I on o_j for the integral], blended w E_old + (1 - w) E_new in a
+  hand-over; the anchor a <- its full-state rows;
+* a restart of slot j: o_j <- o_j + (its integral rows) q_j, or for a staggered first start the
+  estimate's integral; q_j <- 0 (then it takes the sample).
+
+That is O(D^3) per sample with D = N (mq + c) + n + p (17 on chain2 with two windows), whatever
+the number of samples: exact at every sample, windows, cross-fade, drops and irregular times
+included. Q depends on the sample times and the drops only, never on the data: without drops it
+is one for every run of a batch (its cost does not grow with the runs); from the first drop on it
+is kept per run.
+
+Not exact: a sample dropped before the first estimate is predicted from a least-squares fit of
+the read samples (:mod:`.dropout`); its noise is then counted as zero (a share of a few percent of
+a window's samples at a 1 % drop rate; the calibration tests bound its effect).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class GeneralEstimateStd:
+    """The standard deviation of each field of a :class:`~.general_estimator.GeneralEstimate`, at one sample.
+
+    The names are those of the one-cart :class:`~accfb_mujoco.numerics.uncertainty.EstimateStd`,
+    with a last axis per cart (c) or accelerometer (p). NaN where no estimate exists (before eps, a
+    single window's blind spell after a restart, x(0) of the run from a window other than the first
+    before the first ends).
+
+    Attributes
+    ----------
+    x, xdot, x_int, x0, xdot0 : (n_runs, c) in m, m/s, m*s, m and m/s.
+    bias : (n_runs, p) in m/s^2 with a bias state, else None.
+    cov_x_xdot : (n_runs, c) the covariance of each cart's position and velocity, m^2/s.
+    state : (n_runs, n, n) the covariance of the whole state [q; qdot] (cross-cart terms included).
+    noise_std : (n_runs, p) the sigma of each accelerometer's white noise used, in m/s^2.
+    exact : (n_runs,) bool; False for a run that dropped samples before its first estimate (their
+        noise is counted as zero: the std is then low by about their share of a window's samples).
+    """
+
+    x: np.ndarray
+    xdot: np.ndarray
+    x_int: np.ndarray
+    x0: np.ndarray
+    xdot0: np.ndarray
+    bias: np.ndarray | None
+    cov_x_xdot: np.ndarray
+    state: np.ndarray
+    noise_std: np.ndarray
+    exact: np.ndarray
+
+
+def noise_levels(noise_std, n_runs: int, p: int) -> np.ndarray:
+    """sigma per run and accelerometer, (n_runs, p), from a float, (p,) or (n_runs, p) in m/s^2 (finite, >= 0)."""
+    s = np.asarray(noise_std, dtype=float)
+    if s.ndim == 0 or s.shape == (p,):
+        s = np.broadcast_to(s, (n_runs, p))
+    elif s.shape != (n_runs, p):
+        raise ValueError(
+            f"noise_std must be one number, one per accelerometer ({p}) or (n_runs, p), got shape {s.shape}"
+        )
+    if not (np.isfinite(s).all() and (s >= 0).all()):
+        raise ValueError("noise_std must be finite standard deviations >= 0 m/s^2")
+    return np.array(s)
+
+
+class NoiseCovariance:
+    """Cov v per unit variance of each accelerometer's noise, stepped with the estimator (module docstring).
+
+    Parameters
+    ----------
+    windows, mq, c, n_full, n_plant, p : int
+        Slots, moments per window, positions, the estimated state's size (bias included), the
+        plant's states (2c) and accelerometers.
+    n_runs : int
+    """
+
+    def __init__(self, windows: int, mq: int, c: int, n_full: int, n_plant: int, p: int, n_runs: int) -> None:
+        self.N, self.mq, self.c, self.nf, self.npl, self.p, self.n_runs = windows, mq, c, n_full, n_plant, p, n_runs
+        self.na = n_full + c  # the augmented estimate [x; bias; int q]
+        self._o = windows * mq  # first column of the offsets
+        self._a = self._o + windows * c  # of the anchor
+        self._e = self._a + n_full  # of the latest sample's noise
+        self.D = self._e + p
+        self.Q = np.zeros((1, p, self.D, self.D))  # (1 or n_runs, p, D, D)
+        self.has_anchor = False
+        self.frozen: np.ndarray | None = None  # Cov of x(0) per unit variance, (1 or R, p, npl, npl), once frozen
+        self.cov: np.ndarray | None = (
+            None  # the latest estimate's, (1 or R, p, m, m): [xa; x0 of the window; x0 of run]
+        )
+        self.x0_known = False  # whether the latest estimate's x(0) of the run exists
+        self._eye_p = np.eye(p)
+        self.early_drop = np.zeros(n_runs, dtype=bool)  # runs that dropped a sample before their first estimate
+        self._E: np.ndarray | None = None  # the latest estimate's map (m, D)
+
+    def q(self, j: int) -> slice:
+        return slice(j * self.mq, (j + 1) * self.mq)
+
+    def off(self, j: int) -> slice:
+        return slice(self._o + j * self.c, self._o + (j + 1) * self.c)
+
+    def sample(self, read: np.ndarray, predict: np.ndarray | None) -> None:
+        """The latest sample's noise e: fresh where read ((n_runs, p) bool), ``predict`` (p, n_full) @ a
+        where dropped after the first estimate (C Phi(t - t_a)); zero where dropped before it."""
+        Q, e = self.Q, slice(self._e, self.D)
+        if read.all():
+            Q[:, :, e, :] = 0.0
+            Q[:, :, :, e] = 0.0
+            Q[:, :, e, e] = self._eye_p[:, :, None] * self._eye_p[:, None, :]  # copy r: unit variance on e_r
+            return
+        if Q.shape[0] == 1:  # from the first drop on, one Q per run
+            self.Q = Q = np.repeat(Q, self.n_runs, axis=0)
+        M = np.zeros((self.n_runs, self.p, self.D))  # e of each run as a map of v
+        if predict is not None and self.has_anchor:
+            M[:, :, self._a : self._e] = np.where(read[:, :, None], 0.0, predict[None])
+        else:
+            self.early_drop |= ~read.all(axis=1)
+        rows = M[:, None] @ Q  # (R, copies, p, D)
+        Q[:, :, e, :] = rows
+        Q[:, :, :, e] = np.swapaxes(rows, -1, -2)
+        Q[:, :, e, e] = rows @ np.swapaxes(M, -1, -2)[:, None]
+        fresh = read.astype(float)  # copy s: variance 1 on e_s where read
+        Q[:, :, e, e] += np.einsum("rs,sp,sq->rspq", fresh, self._eye_p, self._eye_p)
+
+    def take(self, j: int, omega: float, W: np.ndarray) -> None:
+        """Window j takes the sample: q_j += omega W e (W of shape (mq, p))."""
+        Q, qj, e = self.Q, self.q(j), slice(self._e, self.D)
+        K = omega * W
+        Q[:, :, qj, :] += K @ Q[:, :, e, :]
+        Q[:, :, :, qj] += Q[:, :, :, e] @ K.T
+
+    def window_map(self, j: int, H: np.ndarray, G: np.ndarray) -> np.ndarray:
+        """E of window j alone: rows [x_a (na): H q_j, + o_j on the integral rows; x0 of the window (npl): G q_j]."""
+        E = np.zeros((self.na + self.npl, self.D))
+        qj = self.q(j)
+        E[: self.na, qj] = H
+        E[self.nf : self.na, self.off(j)] = np.eye(self.c)
+        E[self.na :, qj] = G[: self.npl]
+        return E
+
+    def estimate(self, E_old: np.ndarray, E_new: np.ndarray | None, weight: float, x0: str) -> None:
+        """The estimate's covariance, from the supplying windows' maps and the oldest's weight; ``x0`` is
+        "frozen", "own" (the first window's own, E_old's) or "missing". Then the anchor a <- its state."""
+        na, npl, nf = self.na, self.npl, self.nf
+        if E_new is None or weight == 1.0:
+            E = np.vstack([E_old, E_old[na:]])
+        else:
+            mixed = weight * E_old[:na] + (1.0 - weight) * E_new[:na]
+            own = E_old[na:] if weight >= 0.5 else E_new[na:]
+            E = np.vstack([mixed, own, E_old[na:]])
+        Q = self.Q
+        EQ = E @ Q
+        cov = EQ @ E.T
+        if x0 == "frozen":
+            cov[:, :, na + npl :, :] = np.nan
+            cov[:, :, :, na + npl :] = np.nan
+            cov[:, :, na + npl :, na + npl :] = self.frozen  # (1 or R): Q is never shared again once per run
+        elif x0 == "missing":
+            cov[:, :, na + npl :, :] = np.nan
+            cov[:, :, :, na + npl :] = np.nan
+        self.cov, self._E = cov, E
+        # the anchor: the estimate's full state (its first nf rows)
+        a = slice(self._a, self._e)
+        Q[:, :, a, :] = EQ[:, :, :nf]
+        Q[:, :, :, a] = np.swapaxes(EQ[:, :, :nf], -1, -2)
+        Q[:, :, a, a] = cov[:, :, :nf, :nf]
+        self.has_anchor = True
+
+    def restart(self, due: list, endings: dict, blind: bool) -> None:
+        """Slots (j, restart) open after the sample: o_j <- o_j + (integral rows of H_j) q_j (``endings[j]``
+        = (H, G) of the ending window) or the estimate's integral (zero while ``blind``); q_j <- 0. The
+        first window's x(0) freezes at its first restart."""
+        T = np.eye(self.D)
+        nf, na = self.nf, self.na
+        for j, restart in due:
+            qj, oj = self.q(j), self.off(j)
+            if restart:
+                H, G = endings[j]
+                if j == 0 and self.frozen is None:
+                    Gq = G[: self.npl]
+                    Qq = self.Q[:, :, qj, qj]
+                    self.frozen = np.einsum("am,rsmk,bk->rsab", Gq, Qq, Gq)
+                row = np.zeros((self.c, self.D))
+                row[:, oj] = np.eye(self.c)
+                row[:, qj] = H[nf:na]
+            else:
+                row = np.zeros((self.c, self.D)) if blind else self._E[nf:na]
+            T[oj] = row
+            T[qj] = 0.0
+        self.Q = T @ self.Q @ T.T
+
+    def std(self, sigma: np.ndarray, bias: bool) -> GeneralEstimateStd:
+        """The latest estimate's standard deviations for noise of std ``sigma`` (n_runs, p); NaN without one."""
+        c, npl, nf, na = self.c, self.npl, self.nf, self.na
+        if self.cov is None:
+            cov = np.full((self.n_runs, na + 2 * npl, na + 2 * npl), np.nan)
+        elif self.cov.shape[0] > 1:
+            cov = np.einsum("rs,rsmn->rmn", sigma**2, self.cov)
+        else:
+            cov = np.einsum("rs,smn->rmn", sigma**2, self.cov[0])
+        var = np.einsum("rmm->rm", cov)
+        std = np.sqrt(np.maximum(var, 0.0))
+        std = np.where(np.isnan(var), np.nan, std)
+        x0 = std[:, na + npl :]
+        return GeneralEstimateStd(
+            x=std[:, :c],
+            xdot=std[:, c:npl],
+            x_int=std[:, nf:na],
+            x0=x0[:, :c],
+            xdot0=x0[:, c:npl],
+            bias=std[:, npl:nf] if bias else None,
+            cov_x_xdot=cov[:, np.arange(c), np.arange(c, 2 * c)],
+            state=cov[:, :npl, :npl],
+            noise_std=sigma,
+            exact=~self.early_drop,
+        )
