@@ -258,3 +258,77 @@ def test_drops_before_the_first_estimate_are_flagged():
         assert (got <= std * (1 + 1e-9)).all() and (got >= 0.985 * std).all()
         assert not u.exact[0]
     assert seen > 0
+
+
+# --- estimate(..., system=..., noise_std=...) --------------------------------------------------------------
+
+
+def test_estimate_carries_the_std_fields():
+    """Given sigma: the std fields are the streaming estimator's, bit for bit, NaN exactly where the estimate is."""
+    from accfb_mujoco import estimate
+
+    sys = chain2_two_sensors()
+    t = jittered(1500, 9)
+    noisy, u, _, _ = noisy_batch(sys, t, 2, 25.0, seed=3)
+    cfg = GeneralEstimatorConfig(eps=0.3, t_max=0.8, windows=2)
+    result = estimate(t, noisy, u, system=sys, config=cfg, noise_std=[0.05, 0.2])
+    assert result.x_std.shape == result.x.shape == (2, t.size, 2) and result.bias_std is None
+    assert result.noise_std.shape == (2, 2) and (result.noise_std == [0.05, 0.2]).all() and result.std_exact.all()
+    est = GeneralEstimator(sys, float(np.median(np.diff(t))), cfg, n_runs=2, noise_std=[0.05, 0.2])  # estimate()'s h
+    for k in range(t.size):
+        e = est.update(t[k], noisy[:, k], u[k - 1] if k else 0.0)
+        s = est.std
+        for name in ("x", "xdot", "x_int", "x0", "xdot0"):
+            assert np.array_equal(result[f"{name}_std"][:, k], getattr(s, name), equal_nan=True)
+            assert np.array_equal(np.isnan(result[f"{name}_std"][:, k]), np.isnan(result[name][:, k]))
+        assert np.array_equal(result.cov_x_xdot[:, k], s.cov_x_xdot, equal_nan=True)
+        assert (e is None) == np.isnan(result.x_std[:, k]).all()
+
+
+def test_sigma_from_the_samples():
+    """noise_std=None: sigma per run and accelerometer from second differences of y - D_y u, within 10 % on 1500
+    samples: its relative std is about 1/sqrt(n) = 2.6 % (measured 2.5 % over 4000 draws of pure noise, at most
+    8.6 % off); here 1.1-8.4 % off."""
+    from accfb_mujoco import estimate
+
+    sys = chain2_two_sensors()
+    t = np.arange(1500) * H
+    x0 = load_plant(model_file("chain2")).params.initial_state
+    u = 0.5 * np.sin(2.1 * t) + 0.3 * (t > 0.7)  # a step: y jumps by D_y 0.3, its direct part, removed
+    acc, _, _ = zoh_chain(sys, t, u, x0)
+    sigma = np.array([0.05, 0.2])
+    rng = np.random.default_rng(12)
+    noisy = acc[None] + sigma * rng.standard_normal((3, *acc.shape))
+    cfg = GeneralEstimatorConfig(eps=0.3, t_max=0.8, windows=2)
+    found = estimate(t, noisy, u, system=sys, config=cfg).noise_std
+    assert found.shape == (3, 2)
+    assert np.abs(found / sigma - 1).max() < 0.1, found
+    clean = estimate(t, acc, u, system=sys, config=cfg)
+    assert clean.noise_std.shape == (2,) and clean.noise_std.max() < 1e-5  # the signal's curvature only
+    with pytest.raises(ValueError, match="noise_std must be one number"):
+        estimate(t, acc, u, system=sys, config=cfg, noise_std=[0.1, 0.2, 0.3])
+
+
+def test_calibrated_with_sigma_estimated():
+    """300 seeded runs at 25 dB, sigma estimated per run: the error within +-2 predicted std in 95 +- 2 % of the
+    (run, instant) pairs from eps to 2.5 s (measured 94.5-95.4 % per field), and at each of 1.1, 1.5, 2, 2.5 s within
+    4 binomial std (measured 93.0-97.7 %; the bound is +-5.0 %); sigma itself within 6.4 % in every run."""
+    from accfb_mujoco import estimate
+
+    sys = chain2()
+    runs = 300
+    t = np.arange(2501) * H
+    noisy, u, truth, sigma = noisy_batch(sys, t, runs, 25.0, seed=21)
+    result = estimate(t, noisy, u, system=sys, config=GeneralEstimatorConfig(eps=1.05, t_max=4.2, windows=2))
+    assert np.abs(result.noise_std[:, 0] / sigma[0] - 1).max() < 0.1
+    c = sys.c
+    got = np.concatenate([result.x, result.xdot, result.x_int, result.x0, result.xdot0], axis=-1)
+    std = np.concatenate([result.x_std, result.xdot_std, result.x_int_std, result.x0_std, result.xdot0_std], axis=-1)
+    live = result.valid.all(axis=0)
+    inside = np.abs(got - truth[None, :, : 5 * c]) <= 2 * std
+    every = inside[:, live].mean(axis=(0, 1))
+    assert np.abs(every - 0.95).max() < 0.02, every
+    bound = 4 * np.sqrt(0.95 * 0.05 / runs)
+    for tk in (1.1, 1.5, 2.0, 2.5):
+        each = inside[:, int(round(tk / H))].mean(axis=0)
+        assert np.abs(each - 0.95).max() < bound, (tk, each)

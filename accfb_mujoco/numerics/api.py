@@ -24,12 +24,15 @@ import numpy as np
 
 from .estimator import AlgebraicEstimator, EstimatorConfig
 from .general_estimator import GeneralEstimator, GeneralEstimatorConfig, recommended_config
+from .general_uncertainty import noise_levels
 from .identification import Identification, Identifier, IdentifierConfig
 from .logdata import check_samples
+from .noise import noise_std_from_samples
 from .series import estimate_series
 from .statespace import LinearSystem
 
 FIELDS = ("x_int", "x", "xdot", "x0", "xdot0")
+STD_FIELDS = tuple(f"{name}_std" for name in FIELDS)  # their standard deviations (the chains' result)
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,6 +111,7 @@ def estimate(
     stiffness: float | None = None,
     system: LinearSystem | None = None,
     config: EstimatorConfig | GeneralEstimatorConfig | None = None,
+    noise_std=None,
 ) -> EstimationResult | GeneralEstimationResult:
     r"""Estimate int x, x, xdot and the initial state from acceleration samples and the known force.
 
@@ -140,6 +144,9 @@ def estimate(
         Equation set, eps, t_max, windows and quadrature; default
         :meth:`EstimatorConfig.recommended() <accfb_mujoco.numerics.estimator.EstimatorConfig.recommended>`.
         With ``system``, a :class:`GeneralEstimatorConfig`.
+    noise_std : float or array, optional
+        With ``system``: the accelerometers' noise sigma in m/s^2 for the std fields, None to
+        estimate it from the samples (:func:`estimate_system`).
 
     Returns
     -------
@@ -200,7 +207,9 @@ def estimate(
     if system is not None:
         if given:
             raise TypeError(f"give either system or mass, damping and stiffness, not both (got system and {given[0]})")
-        return estimate_system(t, acceleration, force, system=system, config=config)
+        return estimate_system(t, acceleration, force, system=system, config=config, noise_std=noise_std)
+    if noise_std is not None:
+        raise TypeError("noise_std is taken with system= (a chain's estimate); the one-cart path does not take it here")
     if len(given) < 3:
         missing = [name for name in ("mass", "damping", "stiffness") if name not in given]
         raise TypeError(
@@ -276,6 +285,20 @@ class GeneralEstimationResult:
         The p accelerometers' names (the system's output names).
     config : GeneralEstimatorConfig
         The configuration used.
+    x_std, xdot_std, x_int_std, x0_std, xdot0_std : ndarray, shape (..., n_samples, c)
+        The exact standard deviation of each estimate under white accelerometer noise of std
+        ``noise_std`` (:mod:`~accfb_mujoco.numerics.general_uncertainty`), in the field's unit; NaN
+        where the estimate is NaN.
+    bias_std : ndarray, shape (..., n_samples, p), or None
+        The std of each bias estimate in m/s^2, with ``config.bias``.
+    cov_x_xdot : ndarray, shape (..., n_samples, c)
+        The covariance of each cart's position and velocity estimates, in m^2/s.
+    noise_std : ndarray, shape (p,) or (n_runs, p)
+        The sigma of each accelerometer's noise in m/s^2 that the std fields use: given, or estimated
+        from the samples (:func:`~accfb_mujoco.numerics.noise.noise_std_from_samples`).
+    std_exact : bool or ndarray of bool, shape (n_runs,)
+        False for a run that dropped a sample before its first estimate: that sample's noise is
+        counted as zero, so its std fields are low by about its share of a window's samples.
 
     Examples
     --------
@@ -303,6 +326,15 @@ class GeneralEstimationResult:
     joints: tuple[str, ...]
     sensors: tuple[str, ...]
     config: GeneralEstimatorConfig = field(repr=False)
+    x_std: np.ndarray | None = field(default=None, repr=False)
+    xdot_std: np.ndarray | None = field(default=None, repr=False)
+    x_int_std: np.ndarray | None = field(default=None, repr=False)
+    x0_std: np.ndarray | None = field(default=None, repr=False)
+    xdot0_std: np.ndarray | None = field(default=None, repr=False)
+    bias_std: np.ndarray | None = field(default=None, repr=False)
+    cov_x_xdot: np.ndarray | None = field(default=None, repr=False)
+    noise_std: np.ndarray | None = None
+    std_exact: np.ndarray | bool | None = field(default=None, repr=False)
 
     @property
     def valid(self) -> np.ndarray:
@@ -322,7 +354,8 @@ class GeneralEstimationResult:
         return out
 
     def __getitem__(self, name: str) -> np.ndarray:
-        if name not in (*FIELDS, "t", "bias", "dropped") or (name == "bias" and self.bias is None):
+        known = (*FIELDS, *STD_FIELDS, "t", "bias", "bias_std", "cov_x_xdot", "noise_std", "dropped")
+        if name not in known or getattr(self, name) is None:
             raise KeyError(name)
         return getattr(self, name)
 
@@ -333,7 +366,7 @@ def joint_names(system: LinearSystem) -> tuple[str, ...]:
 
 
 def estimate_system(
-    t, acceleration, force, *, system: LinearSystem, config: GeneralEstimatorConfig | None = None
+    t, acceleration, force, *, system: LinearSystem, config: GeneralEstimatorConfig | None = None, noise_std=None
 ) -> GeneralEstimationResult:
     r"""Estimate every cart's position, velocity, position integral and initial state of a linear chain.
 
@@ -368,13 +401,20 @@ def estimate_system(
         (:func:`~accfb_mujoco.numerics.general_estimator.recommended_config`; for a bias,
         ``recommended_config(system, h, bias=True)``), for the first run's period (the median
         step of irregular times).
+    noise_std : float, (p,) or (n_runs, p) array, optional
+        sigma of each accelerometer's white noise in m/s^2, for the std fields. None (the default):
+        estimated from the samples, per run and accelerometer, from second differences of
+        acceleration less the force's direct part
+        (:func:`~accfb_mujoco.numerics.noise.noise_std_from_samples`: unbiased in sigma^2, about
+        1/sqrt(n_samples) relative, 1.8 % over 3000 samples).
 
     Returns
     -------
     GeneralEstimationResult
         ``x_int`` (m*s), ``x`` (m), ``xdot`` (m/s), ``x0`` (m), ``xdot0`` (m/s), each
         (n_samples, c) or (n_runs, n_samples, c); ``bias`` (m/s^2, (..., n_samples, p)) with a
-        bias; NaN before eps.
+        bias; NaN before eps. The exact standard deviation of each, ``x_int_std`` ... ``xdot0_std``
+        (and ``bias_std``), with ``cov_x_xdot`` per cart and the ``noise_std`` they use.
 
     Raises
     ------
@@ -410,6 +450,17 @@ def estimate_system(
     (True, True)
     >>> np.round(result.x0[-1], 9)
     array([ 0.1 , -0.05])
+
+    With white noise of 0.05 m/s^2 on the accelerometer, each estimate's standard deviation:
+
+    >>> noisy = acc + 0.05 * np.random.default_rng(1).standard_normal(acc.shape)
+    >>> result = estimate(t, noisy, u, system=sys, noise_std=0.05)
+    >>> result.x_std.shape, result.noise_std
+    ((2000, 2), array([0.05]))
+    >>> print(f"x at 2 s: {result.x[-1, 1]:.4f} m +- {result.x_std[-1, 1]:.1e} m (truth {truth[-1, 1]:.4f} m)")
+    x at 2 s: 0.1434 m +- 1.1e-03 m (truth 0.1451 m)
+
+    Without ``noise_std`` sigma is estimated from the samples (here 0.0502 m/s^2).
     """
     if not isinstance(system, LinearSystem):
         raise TypeError(f"system must be a LinearSystem, got {type(system).__name__}")
@@ -433,12 +484,19 @@ def estimate_system(
             raise ValueError(f"{exc}: give a config (general_estimator.choose_config has a fallback)") from None
     _check_steps(t2, config)
     c, n, p = system.c, system.n, system.p
-    out = {name: np.full((R, n_samples, c), np.nan) for name in FIELDS}
+    out = {name: np.full((R, n_samples, c), np.nan) for name in (*FIELDS, *STD_FIELDS, "cov_x_xdot")}
     bias = np.full((R, n_samples, p), np.nan) if config.bias else None
+    bias_std = np.full((R, n_samples, p), np.nan) if config.bias else None
     held = np.concatenate([np.zeros((R, 1)), f2[:, :-1]], axis=1)  # row 0 was read under no force
+    if noise_std is None:  # from the samples: acceleration less the force's direct part, per accelerometer
+        sigma = noise_std_from_samples(t2[:, None, :], np.moveaxis(a2 - held[..., None] * system.Dy, -1, -2))
+    else:
+        sigma = noise_levels(noise_std, R, p)
+    known = np.isfinite(sigma).all(axis=1)  # fewer than 3 samples: no sigma, no std
+    exact = np.ones(R, dtype=bool)
     with np.errstate(all="ignore"):  # an overflow is reported below, in one error
         for rows, h in zip(groups, periods, strict=True):
-            est = GeneralEstimator(system, h, config, n_runs=len(rows))
+            est = GeneralEstimator(system, h, config, n_runs=len(rows), noise_std=np.nan_to_num(sigma[rows]))
             times, a_rows, u_rows = t2[rows[0]], a2[rows], held[rows]
             for k in range(n_samples):
                 e = est.update(float(times[k]), a_rows[:, k], u_rows[:, k])
@@ -447,9 +505,17 @@ def estimate_system(
                 out["x"][rows, k], out["xdot"][rows, k] = e.x[:, :c], e.x[:, c:n]
                 out["x0"][rows, k], out["xdot0"][rows, k] = e.x0[:, :c], e.x0[:, c:n]
                 out["x_int"][rows, k] = e.q_int
+                s = est.std
+                for name in FIELDS:
+                    out[f"{name}_std"][rows, k] = getattr(s, name)
+                out["cov_x_xdot"][rows, k] = s.cov_x_xdot
                 if bias is not None:
-                    bias[rows, k] = e.bias
-    for name, a in [*out.items(), ("bias", bias)]:
+                    bias[rows, k], bias_std[rows, k] = e.bias, s.bias
+            exact[rows] = est.std.exact
+    for a in (*(out[name] for name in (*STD_FIELDS, "cov_x_xdot")), bias_std):
+        if a is not None:
+            a[~known] = np.nan
+    for name, a in [*((f, out[f]) for f in FIELDS), ("bias", bias)]:
         if a is not None and np.isinf(a).any():
             r, k, _ = np.argwhere(np.isinf(a))[0]
             raise ValueError(
@@ -474,7 +540,17 @@ def estimate_system(
         joints=joint_names(system),
         sensors=tuple(system.output_names),
         config=config,
+        **{name: shaped(out[name]) for name in (*STD_FIELDS, "cov_x_xdot")},
+        bias_std=None if bias_std is None else shaped(bias_std),
+        noise_std=_frozen(sigma[0] if len(shape) == 1 else sigma),
+        std_exact=bool(exact[0]) if len(shape) == 1 else _frozen(exact),
     )
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a)
+    a.setflags(write=False)
+    return a
 
 
 # Evenly spaced: every t_k within this fraction of a period of t_0 + k h (the general estimator's own tolerance)

@@ -139,3 +139,54 @@ class SampleDropper:
         d = self._buf[:, self._pos]
         self._pos += 1
         return d
+
+
+def noise_std_from_samples(t, z) -> np.ndarray:
+    r"""sigma of white noise on the samples z = s + e of a smooth signal s, estimated from z alone, per row.
+
+    Every three consecutive samples give
+
+    .. math::
+        d_k = \sum_{j=0}^{2} c_j z_{k+j}, \qquad \sum_j c_j^2 = 1,
+
+    with c the weights of the second divided difference on their own times (any spacing), scaled:
+    d_k is blind to constants and straight lines in t, so for white noise E d_k^2 = sigma^2 exactly,
+    and a smooth signal leaks only its curvature, h^2 s'' / sqrt(6) on a grid of period h (at 1 kHz,
+    1e-5 m/s^2 for s'' = 25 m/s^4). The estimate is sqrt(mean d_k^2) over the stencils whose three
+    samples are finite (NaN marks a dropped sample): unbiased in sigma^2, with a relative standard
+    deviation of about 1 / sqrt(n) for sigma itself over n samples (overlapping stencils counted).
+
+    Feed it the part of the samples that is continuous in time: an accelerometer's reading less
+    the force it feeds straight through (y - D_y u, the force held over the interval before each
+    sample), which jumps wherever the force does.
+
+    Parameters
+    ----------
+    t : array_like, shape (n,) or (..., n)
+        Sample times in s, strictly increasing.
+    z : array_like, shape (..., n)
+
+    Returns
+    -------
+    ndarray, shape z.shape[:-1]
+        sigma in the units of z; NaN for a row without a finite stencil.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from accfb_mujoco.numerics.noise import noise_std_from_samples
+    >>> t = np.arange(5000) * 1e-3
+    >>> z = np.sin(3 * t) + 0.05 * np.random.default_rng(1).standard_normal(t.size)
+    >>> round(float(noise_std_from_samples(t, z)), 3)
+    0.05
+    """
+    z = np.asarray(z, dtype=float)
+    t = np.broadcast_to(np.asarray(t, dtype=float), z.shape)
+    t0, t1, t2 = t[..., :-2], t[..., 1:-1], t[..., 2:]
+    c0, c1, c2 = 1 / ((t1 - t0) * (t2 - t0)), -1 / ((t1 - t0) * (t2 - t1)), 1 / ((t2 - t1) * (t2 - t0))
+    norm = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    d = (c0 * z[..., :-2] + c1 * z[..., 1:-1] + c2 * z[..., 2:]) / norm
+    ok = np.isfinite(d)
+    n = ok.sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sqrt(np.where(ok, d * d, 0.0).sum(axis=-1) / n)
