@@ -215,17 +215,33 @@ class NoiseCovariance:
         self.Q = T @ self.Q @ T.T
 
     def std(self, sigma: np.ndarray, bias: bool) -> GeneralEstimateStd:
-        """The latest estimate's standard deviations for noise of std ``sigma`` (n_runs, p); NaN without one."""
+        """The latest estimate's standard deviations for noise of std ``sigma`` (n_runs, p); NaN without one.
+
+        While every run shares Q and sigma, the arrays are computed once and broadcast to the runs
+        (read-only views)."""
         c, npl, nf, na = self.c, self.npl, self.nf, self.na
+        R = self.n_runs
+        shared = (self.cov is None or self.cov.shape[0] == 1) and (R == 1 or (sigma == sigma[0]).all())
+        var2 = sigma[:1] ** 2 if shared else sigma**2  # (1 or R, p): the copies' weights
+        pos, vel = np.arange(c), np.arange(c, 2 * c)
         if self.cov is None:
-            cov = np.full((self.n_runs, na + 2 * npl, na + 2 * npl), np.nan)
-        elif self.cov.shape[0] > 1:
-            cov = np.einsum("rs,rsmn->rmn", sigma**2, self.cov)
+            var = np.full((len(var2), na + 2 * npl), np.nan)
+            cxv, state = np.full((len(var2), c), np.nan), np.full((len(var2), npl, npl), np.nan)
+        elif self.cov.shape[0] == 1:  # shared by every run: weigh each copy's diagonal, not whole matrices
+            cov = self.cov[0]
+            var = var2 @ np.einsum("smm->sm", cov)
+            cxv = var2 @ cov[:, pos, vel]
+            state = np.tensordot(var2, cov[:, :npl, :npl], axes=1)
         else:
-            cov = np.einsum("rs,smn->rmn", sigma**2, self.cov[0])
-        var = np.einsum("rmm->rm", cov)
-        std = np.sqrt(np.maximum(var, 0.0))
+            cov = self.cov
+            var = np.einsum("rs,rsm->rm", var2, np.einsum("rsmm->rsm", cov))
+            cxv = np.einsum("rs,rsc->rc", var2, cov[:, :, pos, vel])
+            state = np.einsum("rs,rsab->rab", var2, cov[:, :, :npl, :npl])
+        with np.errstate(invalid="ignore"):
+            std = np.sqrt(np.maximum(var, 0.0))
         std = np.where(np.isnan(var), np.nan, std)
+        if shared and R > 1:
+            std, cxv, state = (np.broadcast_to(a, (R, *a.shape[1:])) for a in (std, cxv, state))
         x0 = std[:, na + npl :]
         return GeneralEstimateStd(
             x=std[:, :c],
@@ -234,8 +250,8 @@ class NoiseCovariance:
             x0=x0[:, :c],
             xdot0=x0[:, c:npl],
             bias=std[:, npl:nf] if bias else None,
-            cov_x_xdot=cov[:, np.arange(c), np.arange(c, 2 * c)],
-            state=cov[:, :npl, :npl],
+            cov_x_xdot=cxv,
+            state=state,
             noise_std=sigma,
             exact=~self.early_drop,
         )
