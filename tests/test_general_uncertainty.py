@@ -332,3 +332,31 @@ def test_calibrated_with_sigma_estimated():
     for tk in (1.1, 1.5, 2.0, 2.5):
         each = inside[:, int(round(tk / H))].mean(axis=0)
         assert np.abs(each - 0.95).max() < bound, (tk, each)
+
+
+# chain3 is far less well conditioned (cond P 5e8 at 1.5 s, 1.8e11 with a bias): both the oracle and the
+# recursion round like cond P; at its recommended eps = 2.7 s measured 7.8e-10 (at 1.5 s 1.1e-9, with a bias 4.2e-8)
+ORACLE_CHAIN3 = 1e-8
+
+
+def test_chain3_and_drops():
+    """chain3 at its recommended eps, samples dropped after the first estimate."""
+    sys = load_plant(model_file("chain3")).system
+    n = 3600
+    t = np.arange(n) * H
+    rng = np.random.default_rng(14)
+    dropped = (rng.random((n, 1)) < 0.02) & (t[:, None] > 2.72)
+    cfg = GeneralEstimatorConfig(eps=2.7, t_max=10.8, windows=1)
+    assert compare(sys, t, cfg, 0.05, dropped) < ORACLE_CHAIN3
+
+
+def test_three_windows_and_drops():
+    """chain2 with three staggered windows (starts at 0.4 and 0.8 s, restarts from 1.2 s, hand-overs between
+    each pair) and drops after the first estimate."""
+    sys = chain2()
+    n = 2100
+    t = np.arange(n) * H
+    rng = np.random.default_rng(15)
+    dropped = (rng.random((n, 1)) < 0.02) & (t[:, None] > 0.32)
+    cfg = GeneralEstimatorConfig(eps=0.3, t_max=1.2, windows=3)
+    assert compare(sys, t, cfg, 0.05, dropped) < ORACLE
