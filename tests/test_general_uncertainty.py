@@ -238,26 +238,25 @@ def test_noise_std_shapes_are_checked():
         GeneralEstimator(sys, H, GeneralEstimatorConfig(eps=0.3, t_max=0.8), 2, noise_std=-1.0)
 
 
-def test_drops_before_the_first_estimate_are_flagged():
-    """A sample dropped before the first estimate is predicted by a least-squares fit of the read ones; its
-    noise is counted as zero: the std is then low by about its share (3 of 300 samples here: measured up to
-    0.97 %, 0 once the windows that took it have ended), and ``exact`` says so."""
-    sys = chain2()
-    n = 1300
-    t = np.arange(n) * H
-    dropped = np.zeros((n, 1), bool)
-    dropped[[86, 97, 141, 488]] = True
-    cfg = GeneralEstimatorConfig(eps=0.3, t_max=0.8, windows=2)
-    seen = 0
-    for cov, u in zip(oracle(sys, t, cfg, 1.0, dropped), engine(sys, t, cfg, 1.0, dropped), strict=True):
-        if cov is None:
-            continue
-        seen += 1
-        std = np.sqrt(np.diag(cov))[:6]
-        got = np.concatenate([u.x[0], u.xdot[0], u.x_int[0]])
-        assert (got <= std * (1 + 1e-9)).all() and (got >= 0.985 * std).all()
-        assert not u.exact[0]
-    assert seen > 0
+# One accelerometer: the repair's fits of the state to a young run's few read samples reach cond 1e12 (its
+# COND_MAX), where its values (lstsq) and the weights (pinv) agree to about cond * 1e-16 of the fitted sample's
+# share: measured 2.6e-8 relative. Two accelerometers fit better conditioned: 4.5e-15.
+ORACLE_EARLY = 1e-6
+
+
+@pytest.mark.parametrize(("sensors", "bound"), [(1, ORACLE_EARLY), (2, ORACLE)])
+def test_drops_before_the_first_estimate(sensors, bound):
+    """Samples dropped before the first estimate are predicted by a least-squares fit of the read ones, or held
+    until the read samples determine the state and then found (:mod:`.dropout`): their weights move onto the
+    fit's samples, exactly (no longer counted as noise-free). Samples 1-3 dropped (held), then 3 % of the rest."""
+    sys = chain2() if sensors == 1 else chain2_two_sensors()
+    n = 320 if sensors == 1 else 260
+    t = jittered(n, 8)
+    rng = np.random.default_rng(9)
+    dropped = rng.random((n, sensors)) < 0.03
+    dropped[0], dropped[1:4] = False, True
+    cfg = GeneralEstimatorConfig(eps=0.12, t_max=0.3 if sensors == 1 else 0.2, windows=1)
+    assert compare(sys, t, cfg, [0.05] * sensors, dropped) < bound
 
 
 # --- estimate(..., system=..., noise_std=...) --------------------------------------------------------------

@@ -297,8 +297,8 @@ class GeneralEstimationResult:
         The sigma of each accelerometer's noise in m/s^2 that the std fields use: given, or estimated
         from the samples (:func:`~accfb_mujoco.numerics.noise.noise_std_from_samples`).
     std_exact : bool or ndarray of bool, shape (n_runs,)
-        False for a run that dropped a sample before its first estimate: that sample's noise is
-        counted as zero, so its std fields are low by about its share of a window's samples.
+        False for a run whose held dropped sample was found only after its first estimate (a nearly
+        unobservable plant): that correction is left out of its std fields.
 
     Examples
     --------

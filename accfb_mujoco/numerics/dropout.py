@@ -60,9 +60,14 @@ class DropoutRepair:
         The continuous part of the p outputs, z = C X.
     n_runs : int
         Runs estimated at once; every array here has them along its first axis.
+    track : bool
+        Also keep, in :attr:`predictions`, how each sample predicted from the read ones depends on
+        them (its noise weights), for an estimator's covariance. Off: nothing is computed.
     """
 
-    def __init__(self, step: Callable[[float], tuple[np.ndarray, np.ndarray]], C, n_runs: int) -> None:
+    def __init__(
+        self, step: Callable[[float], tuple[np.ndarray, np.ndarray]], C, n_runs: int, track: bool = False
+    ) -> None:
         self._step = step
         self.C = np.atleast_2d(np.asarray(C, dtype=float))
         self.p, self.nx = self.C.shape
@@ -74,6 +79,12 @@ class DropoutRepair:
         # the kept samples, in time order: (t, h since the previous sample, z (R, p), u (R,), status (R, p))
         self._samples: list[tuple] = []
         self._status: tuple | None = None  # (t, status) of the sample fill() took last
+        # with track: (kind, t, run, outputs (p,) bool, rows, weights) per prediction not from an estimate:
+        # kind "exact" or "found" (a held sample found), z = weights @ [the read z of ``rows``, (t_l, output)
+        # pairs] + terms free of noise; kind "held", rows None and weights the time of the sample it holds
+        self.track = track
+        self.predictions: list[tuple] = []
+        self._fit: tuple | None = None  # (rows, pinv(obs)) of the latest fit, with track
 
     def zoh(self, h: float) -> tuple[np.ndarray, np.ndarray]:
         """(Phi, Gamma) over h s, computed once per interval length."""
@@ -106,9 +117,14 @@ class DropoutRepair:
                     z[r, bad[r]] = self._samples[-1][2][r, bad[r]]
                     status[r, bad[r]] = HELD
                     self.pending = True
+                    if self.track:
+                        self.predictions.append(("held", t, r, bad[r].copy(), None, self._samples[-1][0]))
                 else:
                     z[r, bad[r]] = got[bad[r]]
                     status[r, bad[r]] = EXACT
+                    if self.track:
+                        rows, weights = self._fit
+                        self.predictions.append(("exact", t, r, bad[r].copy(), rows, weights[bad[r]]))
         self._status = (t, status)
         return z
 
@@ -193,6 +209,10 @@ class DropoutRepair:
         sv = np.linalg.svd(obs, compute_uv=False)
         if not (sv[-1] > 0 and sv[0] <= COND_MAX * sv[-1]):
             return None
+        if self.track:  # X's dependence on the read z, in the order _rows stacks them
+            samples = self._samples
+            rows = [(samples[i][0], int(o)) for i in used for o in np.flatnonzero(samples[i][4][r] == READ)]
+            self._fit = (rows, np.linalg.pinv(obs))
         return used[0], np.linalg.lstsq(obs, zfree, rcond=None)[0][:, None]
 
     def _propagate(self, r: int, origin: int, X: np.ndarray, to: int) -> np.ndarray:
@@ -212,7 +232,17 @@ class DropoutRepair:
         X = self._propagate(r, origin, X, len(self._samples) - 1)
         Phi, Gamma = self.zoh(h)
         X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * u_r
+        if self.track:  # the prediction's weights on the read z: C Phi(h) Phi(origin -> latest) pinv(obs)
+            rows, pinv = self._fit
+            self._fit = (rows, self.C @ Phi @ self._transition(origin, len(self._samples) - 1) @ pinv)
         return self._output(X)[0]
+
+    def _transition(self, origin: int, to: int) -> np.ndarray:
+        """The state transition from kept sample ``origin`` to kept sample ``to``, (nx, nx)."""
+        T = np.eye(self.nx)
+        for m in range(origin + 1, to + 1):
+            T = self.zoh(self._samples[m][1])[0] @ T
+        return T
 
     def _resolve(self) -> list[tuple]:
         """Find the held samples of every run whose read samples now determine X."""
@@ -246,5 +276,9 @@ class DropoutRepair:
                 delta[r, mask] = exact[mask] - samples[i][2][r, mask]
                 samples[i][2][r, mask] = exact[mask]
                 status[mask] = EXACT
+                if self.track:
+                    rows, pinv = self._fit
+                    weights = (self.C @ self._transition(origin, i) @ pinv)[mask]
+                    self.predictions.append(("found", samples[i][0], r, mask.copy(), rows, weights))
         self.pending = still
         return [(samples[i - 1][0], samples[i][0], samples[i + 1][0], d) for i, d in sorted(deltas.items())]

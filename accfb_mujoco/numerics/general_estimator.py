@@ -393,7 +393,7 @@ class GeneralEstimator:
         mixed = (0, 1, 5, 6) if cfg.bias else (0, 1, 6)
         self._handover = Handover(self._solution, mixed, (3, 4), (2,), 1, (np.full((n_runs, self.n_plant), np.nan),))
         self._x0 = self._handover.initial
-        self._repair = DropoutRepair(system.zoh, system.C, n_runs)
+        self._repair = DropoutRepair(system.zoh, system.C, n_runs, track=noise_std is not None)
         # the estimates' covariance under white noise (:mod:`.general_uncertainty`), only when noise_std is given
         self._var: NoiseCovariance | None = None
         if noise_std is not None:
@@ -450,6 +450,8 @@ class GeneralEstimator:
             last = self._last
             anchor = None if last is None else (self._t_last, last.full.T)
             y = np.where(bad, repair.fill(t, step, y - Dy, u, anchor) + Dy, y)
+            if var is not None and repair.predictions:
+                self._early_noise()
         if self._k > 0:
             sch.advance(t, self.h if on_grid else None)  # every started window one sample older
         for j, w in enumerate(self._windows):
@@ -470,6 +472,8 @@ class GeneralEstimator:
             # no estimate at this sample: what predictions may need (:mod:`.dropout`)
             for _, t_i, _, delta in repair.record(t, h, y - u[:, None] * sys.Dy, u):
                 self._mend(t_i, delta)
+            if var is not None and repair.predictions:
+                self._early_noise()
         elif repair.kept:
             repair.clear()
         fields = self._handover.estimate(sch.supplied)  # the supplying windows' (:mod:`.handover`)
@@ -482,6 +486,8 @@ class GeneralEstimator:
                 for w in self._windows:
                     if w is not None:
                         w.log = None
+                if var is not None:
+                    var.reps = [{} for _ in range(self.n_runs)]
             self._last, self._t_last = est, t
         if self._k > 0 and sch.due:  # restarts (at age t_max) and the staggered first starts, after the estimate
 
@@ -515,6 +521,29 @@ class GeneralEstimator:
             w.log[self._t_now] = (omega, W)
         if self._var is not None:
             self._var.take(j, omega, W)
+
+    def _early_noise(self) -> None:
+        """The noise of samples the repair predicted from the read ones, or held and found (:mod:`.dropout`),
+        into the covariance: exact before the first estimate; a run mended after it is marked not exact."""
+        var, repair = self._var, self._repair
+        logs = [(j, w.log) for j, w in enumerate(self._windows) if w is not None and w.log is not None]
+        for kind, t, r, mask, rows, weights in repair.predictions:
+            outputs = np.flatnonzero(mask)
+            if kind == "held":  # the held value is the previous sample's
+                reps = [var.rep_of(r, weights, int(o)) for o in outputs]
+            else:
+                reps = [
+                    {row: float(w) for row, w in zip(rows, weights[k], strict=True) if w != 0.0}
+                    for k in range(len(outputs))
+                ]
+            if kind != "found":
+                var.predicted(r, t, outputs, reps, logs)
+            elif self._last is None and self._logging:
+                for k, o in enumerate(outputs):
+                    var.mend(r, t, int(o), reps[k], logs)
+            else:
+                var.inexact[r] = True
+        repair.predictions.clear()
 
     def _estimate_covariance(self, exists: bool) -> None:
         """The covariance of this sample's estimate, from the supplying windows' maps (:mod:`.general_uncertainty`)."""

@@ -31,9 +31,13 @@ included. Q depends on the sample times and the drops only, never on the data: w
 is one for every run of a batch (its cost does not grow with the runs); from the first drop on it
 is kept per run.
 
-Not exact: a sample dropped before the first estimate is predicted from a least-squares fit of
-the read samples (:mod:`.dropout`); its noise is then counted as zero (a share of a few percent of
-a window's samples at a 1 % drop rate; the calibration tests bound its effect).
+Before the first estimate a dropped sample is predicted from a least-squares fit of the read
+samples, or held and found once they determine the state (:mod:`.dropout`, which then reports the
+fit's weights on the read samples): v then holds the windows' moments only, and the dropped
+sample's noise is its weights on the read samples' fresh noises (:meth:`NoiseCovariance.predicted`,
+:meth:`NoiseCovariance.mend`), exact too. Not covered: a held sample found only after the first
+estimate (a nearly unobservable plant whose fits stay ill-conditioned past eps); that run is
+marked ``exact`` False.
 """
 
 from __future__ import annotations
@@ -59,8 +63,8 @@ class GeneralEstimateStd:
     cov_x_xdot : (n_runs, c) the covariance of each cart's position and velocity, m^2/s.
     state : (n_runs, n, n) the covariance of the whole state [q; qdot] (cross-cart terms included).
     noise_std : (n_runs, p) the sigma of each accelerometer's white noise used, in m/s^2.
-    exact : (n_runs,) bool; False for a run that dropped samples before its first estimate (their
-        noise is counted as zero: the std is then low by about their share of a window's samples).
+    exact : (n_runs,) bool; False for a run whose held sample was found only after its first estimate
+        (its correction is then left out of the covariance).
     """
 
     x: np.ndarray
@@ -115,7 +119,10 @@ class NoiseCovariance:
         )
         self.x0_known = False  # whether the latest estimate's x(0) of the run exists
         self._eye_p = np.eye(p)
-        self.early_drop = np.zeros(n_runs, dtype=bool)  # runs that dropped a sample before their first estimate
+        self.inexact = np.zeros(n_runs, dtype=bool)  # runs with a held sample found after the first estimate
+        # before the first estimate: each predicted or held output's noise, per run, as weights on the read
+        # outputs' fresh noises: reps[r][(t, output)] = {(t_l, output_l): weight}
+        self.reps: list[dict] = [{} for _ in range(n_runs)]
         self._E: np.ndarray | None = None  # the latest estimate's map (m, D)
 
     def q(self, j: int) -> slice:
@@ -138,8 +145,7 @@ class NoiseCovariance:
         M = np.zeros((self.n_runs, self.p, self.D))  # e of each run as a map of v
         if predict is not None and self.has_anchor:
             M[:, :, self._a : self._e] = np.where(read[:, :, None], 0.0, predict[None])
-        else:
-            self.early_drop |= ~read.all(axis=1)
+        # else: before the first estimate, predicted() gives the dropped outputs' rows
         rows = M[:, None] @ Q  # (R, copies, p, D)
         Q[:, :, e, :] = rows
         Q[:, :, :, e] = np.swapaxes(rows, -1, -2)
@@ -147,12 +153,87 @@ class NoiseCovariance:
         fresh = read.astype(float)  # copy s: variance 1 on e_s where read
         Q[:, :, e, e] += np.einsum("rs,sp,sq->rspq", fresh, self._eye_p, self._eye_p)
 
-    def take(self, j: int, omega: float, W: np.ndarray) -> None:
-        """Window j takes the sample: q_j += omega W e (W of shape (mq, p))."""
-        Q, qj, e = self.Q, self.q(j), slice(self._e, self.D)
+    def take(self, j: int, omega: float, W: np.ndarray, run: int | None = None) -> None:
+        """Window j takes the sample: q_j += omega W e (W of shape (mq, p)); in one run only with ``run``."""
+        Q, qj, e = self.Q if run is None else self.Q[run : run + 1], self.q(j), slice(self._e, self.D)
         K = omega * W
         Q[:, :, qj, :] += K @ Q[:, :, e, :]
         Q[:, :, :, qj] += Q[:, :, :, e] @ K.T
+
+    # -- samples predicted before the first estimate (:mod:`.dropout`'s least-squares fit) --------------------
+    # Then v holds the windows' moments only, each q_j = sum_i omega_i W_i z_i over the samples it took (their
+    # (omega, W) in its log), and every z_i is a read output's fresh noise or a combination of them (a rep).
+
+    def rep_of(self, r: int, t: float, o: int) -> dict:
+        """The noise of output o of the sample at t of run r, as weights on fresh noises."""
+        got = self.reps[r].get((t, o))
+        return {(t, o): 1.0} if got is None else got
+
+    def _cov_q(self, r: int, rep: dict, logs: list) -> np.ndarray:
+        """Cov(v, z) per copy, (p, D), for z = rep (run r, before the first estimate: the q blocks only)."""
+        out = np.zeros((self.p, self.D))
+        for (t_l, s), w in rep.items():  # the windows that took a fresh noise of the combination
+            for j, log in logs:
+                got = log.get(t_l)
+                if got is not None:
+                    out[s, self.q(j)] += (w * got[0]) * got[1][:, s]
+        for (t_d, o_d), rep_d in self.reps[r].items():  # ... and a predicted sample that shares some
+            overlap = np.zeros(self.p)
+            for key, w in rep.items():
+                w_d = rep_d.get(key)
+                if w_d is not None:
+                    overlap[key[1]] += w * w_d
+            if not overlap.any():
+                continue
+            for j, log in logs:
+                got = log.get(t_d)
+                if got is not None:
+                    out[:, self.q(j)] += overlap[:, None] * (got[0] * got[1][:, o_d])[None]
+        return out
+
+    def _var(self, reps: list) -> np.ndarray:
+        """Cov of the combinations ``reps`` per copy, (p, len, len)."""
+        out = np.zeros((self.p, len(reps), len(reps)))
+        for a, ra in enumerate(reps):
+            for b, rb in enumerate(reps):
+                for key, w in ra.items():
+                    w_b = rb.get(key)
+                    if w_b is not None:
+                        out[key[1], a, b] += w * w_b
+        return out
+
+    def predicted(self, r: int, t: float, outputs, reps: list, logs: list) -> None:
+        """Run r's sample at t has ``outputs`` predicted from the read samples (before the first estimate), their
+        noises ``reps``: the e rows of those outputs (after :meth:`sample`, before the windows take it)."""
+        Q = self.Q[r]  # per run already: sample() saw the drop
+        for k, o in enumerate(outputs):
+            row = self._cov_q(r, reps[k], logs)
+            Q[:, self._e + o, :] = row
+            Q[:, :, self._e + o] = row
+        e = self._e + np.asarray(outputs)
+        Q[:, e[:, None], e[None, :]] = self._var(reps)
+        for k, o in enumerate(outputs):
+            self.reps[r][(t, o)] = reps[k]
+
+    def mend(self, r: int, t: float, o: int, found: dict, logs: list) -> None:
+        """Run r's held output o at t is found (:mod:`.dropout`): each window that took it takes the correction
+        found - held too. Uses the e rows as scratch (before the first estimate nothing else reads them)."""
+        held = self.rep_of(r, t, o)
+        delta = dict(found)
+        for key, w in held.items():
+            delta[key] = delta.get(key, 0.0) - w
+        Q, e = self.Q[r], self._e + o
+        row = self._cov_q(r, delta, logs)
+        Q[:, e, :] = row
+        Q[:, :, e] = row
+        Q[:, e, e] = self._var([delta])[:, 0, 0]
+        for j, log in logs:
+            got = log.get(t)
+            if got is not None:
+                W = np.zeros_like(got[1])
+                W[:, o] = got[1][:, o]
+                self.take(j, got[0], W, run=r)
+        self.reps[r][(t, o)] = found
 
     def window_map(self, j: int, H: np.ndarray, G: np.ndarray) -> np.ndarray:
         """E of window j alone: rows [x_a (na): H q_j, + o_j on the integral rows; x0 of the window (npl): G q_j]."""
@@ -253,5 +334,5 @@ class NoiseCovariance:
             cov_x_xdot=cxv,
             state=state,
             noise_std=sigma,
-            exact=~self.early_drop,
+            exact=~self.inexact,
         )
