@@ -119,6 +119,7 @@ class NoiseCovariance:
         )
         self.x0_known = False  # whether the latest estimate's x(0) of the run exists
         self._eye_p = np.eye(p)
+        self._pos, self._vel = np.arange(c), np.arange(c, 2 * c)
         self.inexact = np.zeros(n_runs, dtype=bool)  # runs with a held sample found after the first estimate
         # before the first estimate: each predicted or held output's noise, per run, as weights on the read
         # outputs' fresh noises: reps[r][(t, output)] = {(t_l, output_l): weight}
@@ -304,7 +305,7 @@ class NoiseCovariance:
         R = self.n_runs
         shared = (self.cov is None or self.cov.shape[0] == 1) and (R == 1 or (sigma == sigma[0]).all())
         var2 = sigma[:1] ** 2 if shared else sigma**2  # (1 or R, p): the copies' weights
-        pos, vel = np.arange(c), np.arange(c, 2 * c)
+        pos, vel = self._pos, self._vel
         if self.cov is None:
             var = np.full((len(var2), na + 2 * npl), np.nan)
             cxv, state = np.full((len(var2), c), np.nan), np.full((len(var2), npl, npl), np.nan)
@@ -312,15 +313,13 @@ class NoiseCovariance:
             cov = self.cov[0]
             var = var2 @ np.einsum("smm->sm", cov)
             cxv = var2 @ cov[:, pos, vel]
-            state = np.tensordot(var2, cov[:, :npl, :npl], axes=1)
+            state = (var2 @ cov[:, :npl, :npl].reshape(self.p, -1)).reshape(-1, npl, npl)
         else:
             cov = self.cov
             var = np.einsum("rs,rsm->rm", var2, np.einsum("rsmm->rsm", cov))
             cxv = np.einsum("rs,rsc->rc", var2, cov[:, :, pos, vel])
             state = np.einsum("rs,rsab->rab", var2, cov[:, :, :npl, :npl])
-        with np.errstate(invalid="ignore"):
-            std = np.sqrt(np.maximum(var, 0.0))
-        std = np.where(np.isnan(var), np.nan, std)
+        std = np.sqrt(np.maximum(var, 0.0))  # NaN stays NaN (x(0) from a younger window, no estimate)
         if shared and R > 1:
             std, cxv, state = (np.broadcast_to(a, (R, *a.shape[1:])) for a in (std, cxv, state))
         x0 = std[:, na + npl :]
