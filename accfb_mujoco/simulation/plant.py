@@ -215,11 +215,10 @@ class Plant:
     the force still held) returns the accelerometer readings along the rail (n_runs, p) and the
     true state [q; qdot] (n_runs, 2c); :meth:`step` holds the forces in N (n_runs,) over
     ``nstep`` physics steps: a zero-order hold. A model of one cart and one accelerometer also has
-    :meth:`read`, the same reading as per-run values (y, x, xdot), and ``scalar`` True: the slider
-    loop's path (:mod:`~accfb_mujoco.simulation.loop`; any other model runs
-    :mod:`~accfb_mujoco.simulation.chain_loop`'s); with
-    one run it is a closure over plain floats (an optimisation, tested ``==`` against
-    :meth:`sense`).
+    :meth:`read`, the same reading as per-run values (y, x, xdot), and ``scalar`` True: the one
+    loop's fast path for one cart (:mod:`~accfb_mujoco.simulation.loop`; any other model goes
+    through :meth:`sense`); with one run it is a closure over plain floats (an optimisation,
+    tested ``==`` against :meth:`sense`).
 
     ``model`` is the compiled model stepped: ``batch``, the model of ``n_runs`` copies
     (:func:`replicate`), whose copy r's joints, motor and sensors are the r-th block of the single
