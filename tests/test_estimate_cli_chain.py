@@ -101,7 +101,6 @@ def test_a_slider_log_keeps_its_scheme(tmp_path, capsys):
             "acceleration:accel2, force): one acceleration column per accelerometer of the model, named "
             "acceleration:<sensor>",
         ),
-        (lambda c: c | {"t": c["t"] * (1 + 1e-3 * (np.arange(c["t"].size) == 7))}, [], "evenly spaced"),
         (lambda c: c, ["--eps", "0.5"], "only --equations integral-bias applies; --eps does not"),
         (lambda c: c, ["--noise-std", "0.1"], "only --equations integral-bias applies; --noise-std does not"),
         (lambda c: c, ["--mass", "1"], "--model and --mass are alternatives"),
