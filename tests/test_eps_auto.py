@@ -183,6 +183,11 @@ def test_a_hand_over_that_ends_keeps_its_good_supplier():
         ("accfb-compare", ["--eps", "auto"], "--eps auto needs --max-std M"),
         ("accfb-estimate", ["log.csv", "--eps", "auto", "--out-csv", "o.csv"], "--eps auto needs --max-std M"),
         (
+            "accfb-control",  # a rig's sigma is not known: refused
+            ["--listen", "127.0.0.1:0", "--out", "c.rrd", "--eps", "auto", "--max-std", "0.005"],
+            "eps 'auto' needs the accelerometer noise's sigma",
+        ),
+        (
             "accfb-sim",
             ["--eps", "soon"],
             "--eps must be a number in digits 0-9 (no _ between them), a time in s, or 'auto'",
@@ -222,3 +227,13 @@ def test_estimate_cli_writes_gated_columns_and_warns(tmp_path, capsys):
     assert main([str(log), *plant, "--eps", "auto", "--max-std", "1e-5", "--out-csv", str(out)]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "never reached max_std = 1e-05 m" in err[0]
+
+
+def test_mc_warns_once_for_runs_that_never_reach_max_std(tmp_path, capsys):
+    from commands import call, entry_main
+
+    argv = ["--runs", "3", "--eps", "auto", "--max-std", "0.0005", "--duration", "1", "--out", str(tmp_path / "m.rrd")]
+    code, _, err = call(entry_main("accfb-mc"), argv, capsys)
+    warned = [line for line in err if "eps auto" in line]
+    assert code == 0 and len(warned) == 1
+    assert warned[0].startswith("accfb-mc: warning: eps auto: 3 of 3 runs' estimates never reached max_std = 0.0005 m")

@@ -228,6 +228,8 @@ def mc_main(argv: list[str] | None = None) -> int:
         note = diverged_note(result.config)
         if note:
             print(f"accfb-mc: warning: {note[2:]}; their RMS is inf in the table", file=sys.stderr)
+        if result.config.get("eps_auto_warning"):  # eps auto: some runs never reached --max-std
+            print(f"accfb-mc: warning: {result.config['eps_auto_warning']}", file=sys.stderr)
         info = result.config.get("identification")
         if info is not None and info["excited_runs"] < args.runs:
             print(

@@ -145,7 +145,11 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
         cfg = sc.estimator_config()
         noise_std = None
         if cfg.auto:
-            noise_std = float(np.max(np.atleast_1d(0.0 if sigma is None else sigma)))
+            if sigma is None:  # a rig's sensor: its sigma is not known here
+                raise SettingError(
+                    "max_std", "eps 'auto' needs the accelerometer noise's sigma in m/s^2, which this run does not know"
+                )
+            noise_std = float(np.max(np.atleast_1d(sigma)))
         est = AlgebraicEstimator.normalised(p.a, p.b, cfg, n_runs=n_runs, noise_std=noise_std)
     return loop_estimator(plant, est, n_runs)
 

@@ -128,6 +128,7 @@ class _Slider:
         self.xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
         self.stats = StreamingStats(n_runs, n + 1, self.x0, self.xdot0, **stats)
         self.diverged = self.excited = 0
+        self.auto_warnings: list[str] = []  # eps auto: each block's line for its runs that never reached max_std
         # each run's final identification (identify only): three (n_runs,) arrays, filled block by block
         self.final = {name: np.full(n_runs, np.nan) for name in IDENTIFIED} if scenario.identify else None
 
@@ -141,6 +142,8 @@ class _Slider:
     def add(self, config: dict) -> None:
         self.diverged += config["diverged_runs"]
         self.excited += config.get("identification", {}).get("excited_runs", 0)
+        if config.get("eps_auto_warning"):  # eps auto: runs of this block never reached max_std
+            self.auto_warnings.append(config["eps_auto_warning"])
 
     def kept(self, keeper: loop.TraceRecorder, config: dict, seeds) -> list[CartView]:
         t = np.arange(self.n_samples) * config["control_period_s"]
@@ -148,6 +151,11 @@ class _Slider:
 
     def result(self, config: dict) -> McResult:
         config["diverged_runs"] = self.diverged
+        config.pop("eps_auto_warning", None)  # the last block's: replaced by every block's
+        notes = self.auto_warnings
+        if notes:
+            more = f" (the first of {len(notes)} blocks of runs with such runs; run numbers within the block)"
+            config["eps_auto_warning"] = notes[0] + (more if len(notes) > 1 else "")
         if "identification" in config:
             config["identification"] = dict(config["identification"], excited_runs=self.excited)
         result = self.stats.result(config)
