@@ -222,6 +222,18 @@ class AlgebraicEstimator:
             return s
         return EstimateStd(*(None if v is None else np.where(gate.used, v, np.nan) for v in astuple_std(s)))
 
+    def _raw_std_x(self):
+        """The supplying windows' position std in m as per-run values (a float for a single run)."""
+        table = self._std_table
+        if table is None:
+            x = self._raw_std().x
+            return float(x[0]) if self._single else x
+        k = self._std_index
+        if k >= table.values.shape[0]:
+            table.ensure(k)
+        unit = table.values[k, 1]
+        return float(unit) * self._sigma_float if self._single else unit * self._sigma
+
     def _raw_std(self) -> EstimateStd | None:
         """:attr:`std` of the supplying windows, whether used or not (eps="auto" decides from it)."""
         table = self._std_table
@@ -441,8 +453,7 @@ class AlgebraicEstimator:
         if estimate is None:
             gate.blind()
             return None
-        raw = self._raw_std()
-        used = gate.update(t, supplier, self._schedule.supplied[2], raw.x)
+        used = gate.update(t, supplier, self._schedule.supplied[2], self._raw_std_x())
         if gate.all_used:
             return estimate
         if not gate.any_used:
@@ -697,9 +708,26 @@ class AutoGate:
         self.good = self.used = np.zeros(self.n_runs, dtype=bool)
         self.all_used = self.any_used = False
 
+    _YES, _NO = np.ones(1, dtype=bool), np.zeros(1, dtype=bool)  # a single run's (never written)
+
     def update(self, t: float, supplier: tuple, weight: float, std_x) -> np.ndarray:
         """The runs used at t: the supplying window (slot, start) ``supplier``, the oldest's weight
-        ``weight`` in a cross-fade, the estimate's predicted position std ``std_x`` (n_runs,) in m."""
+        ``weight`` in a cross-fade, the estimate's predicted position std ``std_x`` in m (per-run
+        values: a float for a single run)."""
+        if isinstance(std_x, float):  # a single run: the same rule on plain bools (it runs every sample)
+            if supplier != self.supplier:
+                self.supplier, self.good = supplier, self._NO
+            ok = std_x <= self.max_std
+            good = bool(self.good[0]) or (ok and weight == 1.0)
+            used = good if weight == 1.0 else good and ok
+            self.good = self._YES if good else self._NO
+            if not self.ever[0]:
+                self.ever[0] = used
+                if not used and std_x < self.best[0]:
+                    self.best[0], self.best_t[0] = std_x, t
+            self.used = self._YES if used else self._NO
+            self.all_used = self.any_used = used
+            return self.used
         if supplier != self.supplier:  # a new supplier: it must reach max_std itself
             self.supplier = supplier
             self.good = np.zeros(self.n_runs, dtype=bool)
