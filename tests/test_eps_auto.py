@@ -237,3 +237,20 @@ def test_mc_warns_once_for_runs_that_never_reach_max_std(tmp_path, capsys):
     warned = [line for line in err if "eps auto" in line]
     assert code == 0 and len(warned) == 1
     assert warned[0].startswith("accfb-mc: warning: eps auto: 3 of 3 runs' estimates never reached max_std = 0.0005 m")
+
+
+def test_a_batch_run_without_an_estimate_gets_the_feed_forward_only_when_gated():
+    from accfb_mujoco.simulation.controllers import PidTracking, pid_tracking
+
+    plant = load_plant()
+    t = np.arange(0.0, 0.01, H)
+    for auto in (False, True):
+        sc = Scenario(**(dict(eps="auto", max_std=M) if auto else {}))
+        ctrl = pid_tracking(plant, sc)
+        assert isinstance(ctrl, PidTracking) and ctrl.gated == auto
+        _, instants = ctrl.plan(t, 2)
+        ref_k = instants[5]
+        est = (np.array([np.nan, 0.01]), np.array([np.nan, 0.1]), np.array([np.nan, 0.2]))
+        u = ctrl.force(ref_k, est)
+        assert np.isfinite(u[1])
+        assert (u[0] == ref_k[0]) if auto else np.isnan(u[0])  # the feed-forward alone, or NaN (diverged)

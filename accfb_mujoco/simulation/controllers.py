@@ -44,21 +44,27 @@ class LoopController:
 
 
 class PidTracking(LoopController):
-    """The PID of eq. (13) tracking ``reference`` (a callable of t giving a ReferenceSample) on one cart."""
+    """The PID of eq. (13) tracking ``reference`` (a callable of t giving a ReferenceSample) on one cart.
 
-    def __init__(self, pid: PidController, reference) -> None:
-        self.pid, self.reference = pid, reference
+    ``gated``: the estimator may leave some runs of a batch without an estimate (eps "auto": NaN);
+    those runs get the feed-forward alone, as every run does before eps. Otherwise a NaN estimate
+    gives a NaN force, and the loop marks the run diverged.
+    """
+
+    def __init__(self, pid: PidController, reference, gated: bool = False) -> None:
+        self.pid, self.reference, self.gated = pid, reference, gated
 
     def plan(self, t: np.ndarray, n_runs: int) -> tuple[dict, list]:
         ref = self.reference(t)
         pid_force, full = self.pid.force, np.full
+        gated = self.gated and n_runs > 1
 
         def force(ref_k, est):  # a closure: a single run's step has few calls to spare
             u_ff, x_ref, xdot_ref, x_int_ref = ref_k
             if est is None:
                 return u_ff if n_runs == 1 else full(n_runs, u_ff)
             u = pid_force(u_ff, x_ref, xdot_ref, x_int_ref, est[1], est[2], est[0])
-            if n_runs > 1:  # a run with no estimate yet (eps "auto": NaN) gets the feed-forward alone
+            if gated:  # a run with no estimate yet (eps "auto": NaN) gets the feed-forward alone
                 none = np.isnan(est[1])
                 if none.any():
                     u = np.where(none, u_ff, u)
@@ -115,7 +121,7 @@ def pid_tracking(plant: Plant, sc: Scenario) -> PidTracking:
     """The scenario's PID on the one-cart ``plant`` (its m, c, k from the model)."""
     p = plant.params
     pid = PidController(p.mass, p.damping, p.stiffness, PidGains.from_poles(sc.poles), sc.law)
-    return PidTracking(pid, sc.reference_trajectory())
+    return PidTracking(pid, sc.reference_trajectory(), gated=sc.estimator.max_std is not None)
 
 
 def flat_tracking(plant: Plant, sc: Scenario) -> FlatControl:
