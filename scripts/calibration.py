@@ -3,13 +3,14 @@
 Run:  python scripts/calibration.py [--runs 1000] [--seed 1] [--plants slider soft stiff chain2]
       python scripts/calibration.py --write docs/calibration.md   # rewrite the page's tables in place
       python scripts/calibration.py --check docs/calibration.md   # exit 1 if a table there differs
+      python scripts/calibration.py --repeat 10                   # a summary over the seeds 1 to 10
 
 The plants, each sampled at 1 kHz, open loop, from the default slider's initial state, under a
 stepped and sinusoidal force, with white noise of the sigma that gives 25 dB against the noise-free
 samples (sigma_for_snr, as the closed loop sets it):
 
 * slider: the default slider, m, c, k and the initial state read from models/slider.xml, 2 s;
-* soft: m = 0.8 kg, c = 1.1 N s/m, k = 6 N/m (damping ratio 0.25), 2 s;
+* soft: m = 0.8 kg, c = 1.1 N s/m, k = 6 N/m (natural frequency 2.7 rad/s, damping ratio 0.25), 2 s;
 * stiff: m = 0.5 kg, c = 0.1 N s/m, k = 50 N/m, lightly damped (natural frequency 10 rad/s, damping
   ratio 0.01), 2 s;
 * chain2: models/chain2.xml (load_plant(...).system, one accelerometer on the second cart), 4 s,
@@ -23,7 +24,7 @@ each equation set and each estimate:
 
 * ratio: the empirical standard deviation of the error over the runs over the predicted one (RMS
   over the runs), at t = 0.1, 0.5, 1 and 2 s on the sliders; on chain2 at instants after its eps
-  (TIMES below); sampling error about 1/sqrt(2 R): 2.2 % at R = 1000;
+  (CHAIN_TIMES below); sampling error about 1/sqrt(2 R): 2.2 % at R = 1000;
 * within 2 sigma: the fraction of (run, instant) pairs from eps to the end with |error| <= 2
   predicted sigma (95.45 % for a Gaussian), sigma given; the lowest and highest single instant; and
   the fraction with sigma estimated;
@@ -290,7 +291,7 @@ def expected_outside(runs: int, tol: float = 0.05) -> float:
 def repeat_table(plants, runs: int, seeds: range) -> str:
     """Over several seeds: how the figures that cross a bound of the issue vary by chance (one row per set)."""
     lines = [
-        f"| plant, set | mean NEES, over {len(seeds)} seeds | instants inside the NEES band: mean (min–max) "
+        f"| plant, set | mean NEES, min–max over {len(seeds)} seeds | instants inside the NEES band: mean (min–max) "
         f"| ratios outside 1 ± 0.05 (expected {100 * expected_outside(runs):.1f} %) "
         "| within 2σ, every pair (min–max) | lowest single instant | σ estimated (min–max) |",
         "|---|---|---|---|---|---|---|",
