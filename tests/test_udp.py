@@ -43,11 +43,12 @@ from accfb_mujoco.simulation.udp_rig import run_rig
 EXACT = 1e-12  # m: the issue's bound, noise-free
 
 
-def over_loopback(model, sc: Scenario, duration: float | None = None, meddle=None, **rig):
+def over_loopback(model, sc: Scenario, duration: float | None = None, meddle=None, observe_controller=None, **rig):
     """(session, rig run) of one lock-step run over 127.0.0.1 (the controller's loop in a thread).
 
     ``meddle(client, address)``, if given, runs at each of the rig's progress calls before its end
-    (about every 1 % of the run), between a reply and the next sample."""
+    (about every 1 % of the run), between a reply and the next sample. ``observe_controller``: the controller
+    loop's (:func:`serve`'s)."""
     controller_plant, rig_plant = load_plant(model), load_plant(model)
     session = session_for(controller_plant, sc, sc.duration if duration is None else duration)
     failed: list[BaseException] = []
@@ -59,7 +60,7 @@ def over_loopback(model, sc: Scenario, duration: float | None = None, meddle=Non
 
         def answer() -> None:
             try:
-                serve(server, session, timeout=5.0)
+                serve(server, session, timeout=5.0, observe=observe_controller)
             except BaseException as exc:  # the rig stops at its next progress call
                 failed.append(exc)
 
@@ -470,9 +471,10 @@ def test_the_controller_refuses_a_bad_input_in_one_line(argv, message, capsys, t
 def test_the_commands_share_accfb_sims_options_in_its_words():
     from accfb_mujoco.cli import control, rig, sim
 
-    # what --out writes, when a run ends, and what --connect reaches (the controller for the rig, a
-    # viewer for accfb-sim --realtime): each command's own
-    ours = {"--out", "--duration", "-h", "--connect"}
+    # what --out writes, when a run ends, what --connect reaches (the controller for the rig, a
+    # viewer for accfb-sim --realtime and accfb-control) and what --spawn's viewer shows (accfb-sim's
+    # the file when done, unless --realtime; these two a live stream): each command's own
+    ours = {"--out", "--duration", "-h", "--connect", "--spawn"}
     theirs = {flag: a.help for a in sim.build_parser()._actions for flag in a.option_strings}
     for make in (control.build_parser, rig.build_parser):
         actions = {flag: a for a in make()._actions for flag in a.option_strings}

@@ -10,18 +10,25 @@ Run:  accfb-control --listen 127.0.0.1:5005 --duration 2 --out recordings/udp_co
 from __future__ import annotations
 
 import argparse
+import functools
 import ipaddress
 import socket
 import sys
 from argparse import Namespace
 from pathlib import Path
 
+import numpy as np
+
 from .. import interrupts as signals
+from ..recording import live
 from ..recording import udp as udp_recording
+from ..recording.viewer import ViewerError
 from ..simulation import messages
 from ..simulation.plant import load_plant
+from ..simulation.realtime import live_every
 from ..simulation.scenario import SettingError
 from ..simulation.udp_controller import reference_at, serve, session_for, traffic_lines
+from ..simulation.udp_live import ControllerViews
 from . import options
 from .common import EXIT_DONE, EXIT_USAGE, Parser, UsageError, check_not_inputs, check_writable, finite, run_command
 from .inputs import (
@@ -123,11 +130,67 @@ def build_parser() -> argparse.ArgumentParser:
     )
     options.add(p, "--accel-bias")
     options.add_identification(p)
+    add_viewer_options(add, ("--connect", "--viewer"))
     return p
+
+
+def add_viewer_options(add, names: tuple[str, ...]) -> None:
+    """--spawn and the option (``names``) that streams to a running viewer: accfb-control's and accfb-rig's."""
+    add(
+        "--spawn",
+        action="store_true",
+        help="stream the recording's panels live to a Rerun viewer started here on 127.0.0.1 (about 60 instants "
+        "per second of the run; the recording keeps every instant); its address is printed on stderr, for the "
+        "other command's --viewer (docs/udp.md)",
+    )
+    add(
+        *names,
+        dest="viewer",
+        metavar="HOST:PORT",
+        help="stream the recording's panels live to the Rerun viewer whose gRPC server listens there (rerun --bind "
+        "127.0.0.1 --port 9876, then 127.0.0.1:9876); the controller's and the rig's streams share its panels",
+    )
+
+
+def open_stream(prog: str, args, period: float, config: dict, recording_id: str, layout, texts=None):
+    """The live stream --spawn or --viewer asks for (or None), and the line that says where it goes."""
+    if args.spawn and args.viewer is not None:
+        raise UsageError(f"{prog} streams to one viewer: give --spawn or --viewer, not both")
+    if not (args.spawn or args.viewer is not None):
+        return None, ""
+    try:
+        url = live.spawn_viewer()[1] if args.spawn else live.grpc_url(args.viewer)
+    except ViewerError as exc:
+        raise UsageError(f"--spawn: {exc}") from None
+    except ValueError as exc:
+        raise UsageError(str(exc).replace("--connect", "--viewer")) from None
+    every = live_every(period)
+    note = live.LIVE_NOTE.format(every=every, rate=1.0 / (every * period))
+    try:
+        stream = live.LiveStream(
+            url, udp_recording.APPLICATION_ID, config, note, recording_id=recording_id, layout=layout, texts=texts
+        )
+    except ViewerError as exc:
+        raise UsageError(str(exc)) from None
+    where = url.removeprefix("rerun+http://").removesuffix("/proxy")
+    return stream, f"{prog}: streaming live to the Rerun viewer at {where} ({note})"
+
+
+def close_stream(prog: str, stream, summary: str) -> list[str]:
+    """Close the live stream with ``summary``; the lines that report it."""
+    if stream is None:
+        return []
+    stream.close(summary)
+    lines = [f"live stream: {stream.sent} views sent"]
+    if stream.error is not None:
+        lines.append(f"{prog}: warning: the live stream failed ({stream.error}); the recording is complete")
+    return lines
 
 
 # the options a chain's controller honours (any other changed from its default is refused)
 CHAIN_OPTIONS = (
+    "spawn",
+    "viewer",
     "listen",
     "bind",
     "out",
@@ -196,10 +259,14 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"{option_of(exc.field)}: {exc}") from None
         except ValueError as exc:
             raise UsageError(str(exc)) from None
+        if args.spawn and args.viewer is not None:
+            raise UsageError(f"{PROG} streams to one viewer: give --spawn or --viewer, not both")
         sock = _listen(host, port)
         with sock:
             bound = sock.getsockname()[1]
             where = f"{host}:{bound}"
+            # started before the rig is told where to send (its samples queue meanwhile)
+            stream, streaming = _stream(args, plant, sc, session, args.recording_id or f"udp-{bound}", where)
             if not loopback(host):
                 print(
                     f"{PROG}: warning: listening on {where}: reachable from other machines, and the protocol has "
@@ -212,11 +279,18 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
                 flush=True,
             )
+            if streaming:
+                print(streaming, file=sys.stderr, flush=True)
+            views = None
+            if stream is not None:
+                views = ControllerViews(stream.put, live_series_of(plant, sc), live_every(session.period))
             try:
-                serve(sock, session, args.timeout)
+                serve(sock, session, args.timeout, observe=views)
             except (signals.Interrupted, KeyboardInterrupt) as exc:
                 stopped.append(exc.name if isinstance(exc, signals.Interrupted) else "SIGINT")
-        return _write(args, plant, sc, session, out, where, bound, stopped)
+            if views is not None:
+                views.flush(session)
+        return _write(args, plant, sc, session, out, where, bound, stopped, stream)
 
     return run_command(PROG, body)
 
@@ -235,7 +309,42 @@ def _listen(host: str, port: int) -> socket.socket:
     return sock
 
 
-def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: list[str]) -> str:
+def live_series_of(plant, sc):
+    """A record -> the controller's series (those its recording holds)."""
+    joints, sensors = plant.params.joint_names, plant.params.sensor_names
+
+    def series_of(record) -> dict:
+        reference = reference_at(plant, sc, record["t"])
+        return udp_recording.controller_series(record, reference, plant.scalar, joints, sensors, _controlled(plant))
+
+    return series_of
+
+
+def _stream(args, plant, sc, session, recording_id: str, where: str):
+    """The live stream of the controller's recording (its layout: the file's, the reference for its ranges)."""
+    if not (args.spawn or args.viewer is not None):
+        return None, ""
+    t = np.arange(round(sc.duration / session.period) + 1) * session.period
+    reference = reference_at(plant, sc, t)
+    if plant.scalar:
+        ref = {
+            "panels/01_position_integral/reference": (t, reference["x_int"]),
+            "panels/04_position/reference": (t, reference["x"]),
+            "panels/07_velocity/reference": (t, reference["xdot"]),
+        }
+        layout = functools.partial(udp_recording.slider_blueprint, ref)
+    else:
+        ci = _controlled(plant)
+        joints = plant.params.joint_names
+        ref = {f"reference/{joints[ci]}/position": (t, reference["x"][:, ci])}
+        layout = functools.partial(
+            udp_recording.chain_blueprint, ref, joints, plant.params.sensor_names, ci, plant.layout
+        )
+    config = {"command": PROG, "listen": where, "scenario": sc.as_dict()}
+    return open_stream(PROG, args, session.period, config, recording_id, layout)
+
+
+def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: list[str], stream=None) -> str:
     record = session.record
     t = record["t"]
     lines = traffic_lines(session.counts, session.gate.accepted, record)
@@ -270,7 +379,8 @@ def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: 
         }
     recording_id = args.recording_id or f"udp-{port}"
     udp_recording.write(out, series, config, recording_id, summary, chain)
-    return "\n".join([f"wrote {out} (recording id {recording_id})", *lines])
+    streamed = close_stream(PROG, stream, summary)
+    return "\n".join([f"wrote {out} (recording id {recording_id})", *lines, *streamed])
 
 
 def _controlled(plant) -> int:

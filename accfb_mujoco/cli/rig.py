@@ -10,18 +10,23 @@ Run:  accfb-control --listen 127.0.0.1:5005 --duration 2 --out recordings/udp_co
 from __future__ import annotations
 
 import argparse
+import functools
 import socket
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from ..recording import udp as udp_recording
 from ..simulation import messages
 from ..simulation.plant import load_plant
+from ..simulation.realtime import live_every
 from ..simulation.scenario import CHAIN_DURATION, Scenario, SettingError, control_steps
+from ..simulation.udp_live import RigViews
 from ..simulation.udp_rig import run_rig
 from . import options
 from .common import EXIT_DONE, EXIT_USAGE, Parser, UsageError, check_not_inputs, check_writable, finite, run_command
-from .control import address
+from .control import add_viewer_options, address, close_stream, open_stream
 from .inputs import check_out_name, default, model_facts, option_of, scenario
 from .progress import ProgressBar
 
@@ -78,6 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     options.add(p, "--accel-bias")
     options.add(p, "--drop-rate")
     options.add(p, "--seed")
+    add_viewer_options(add, ("--viewer",))
     return p
 
 
@@ -111,6 +117,12 @@ def main(argv: list[str] | None = None) -> int:
             nstep, _, _ = control_steps(sc, plant.params.timestep)
         except SettingError as exc:
             raise UsageError(f"{option_of(exc.field)}: {exc}") from None
+        recording_id = args.recording_id or f"udp-{port}"
+        period = nstep * plant.params.timestep
+        stream, streaming = _stream(args, plant, sc.duration, period, recording_id)
+        if streaming:
+            print(streaming, file=sys.stderr, flush=True)
+        views = None if stream is None else RigViews(stream.put, udp_recording.rig_series, live_every(period))
         sock = _connect(host, port)
         with sock:
             bar = ProgressBar("rig", enabled=False if args.lockstep else None)
@@ -125,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
                 seed=sc.seed,
                 accel_bias=sc.accel_bias,
                 progress=bar,
+                observe=views,
             )
             bar.close()
         counts = run.counts
@@ -141,7 +154,6 @@ def main(argv: list[str] | None = None) -> int:
                 "The rig held 0 N throughout",
                 file=sys.stderr,
             )
-        recording_id = args.recording_id or f"udp-{port}"
         config = dict(run.config, command=PROG, connect=f"{host}:{port}", scenario=_as_dict(sc))
         series = udp_recording.rig_series(run)
         chain = None
@@ -154,9 +166,28 @@ def main(argv: list[str] | None = None) -> int:
             }
         summary = "\n".join(f"- {line}" for line in lines)
         udp_recording.write(out, series, config, recording_id, summary, chain, side="rig")
-        return "\n".join([f"wrote {out} (recording id {recording_id})", *lines])
+        streamed = close_stream(PROG, stream, summary)
+        return "\n".join([f"wrote {out} (recording id {recording_id})", *lines, *streamed])
 
     return run_command(PROG, body)
+
+
+def _stream(args, plant, duration: float, period: float, recording_id: str):
+    """The live stream of the rig's truth. Into a running viewer (--viewer) it joins the controller's
+    recording and keeps its layout; a viewer of its own (--spawn) gets the file's (the paper's ranges)."""
+    layout = False
+    if args.spawn:
+        ends = {"rig/force_held": (np.array([0.0, duration]), np.zeros(2))}  # the time axis: the whole run
+        if plant.scalar:
+            layout = functools.partial(udp_recording.slider_blueprint, ends)
+        else:
+            p_ = plant.params
+            layout = functools.partial(
+                udp_recording.chain_blueprint, ends, p_.joint_names, p_.sensor_names, plant.n_carts - 1, plant.layout
+            )
+    config = {"command": PROG, "connect": "{}:{}".format(*args.connect), "duration_s": duration}
+    texts = (udp_recording.RIG_CONFIG, udp_recording.RIG_SUMMARY)
+    return open_stream(PROG, args, period, config, recording_id, layout, texts)
 
 
 def _as_dict(sc: Scenario) -> dict:

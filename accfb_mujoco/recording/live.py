@@ -14,6 +14,7 @@ Run:  accfb-sim --realtime --spawn --duration 10
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import os
 import queue
@@ -30,7 +31,7 @@ from .figure import blueprint, series_of
 from .scene import log_chain_scene, log_scene
 from .styles import COLORS, WIDTHS
 from .viewer import BIND, ViewerError, check_display
-from .writer import SUMMARY_ENTITY, log_config, log_scalars
+from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars
 
 READY_TIMEOUT_S = 60.0  # s the stream's process may take to start (its imports, on a loaded machine)
 LIVE_NOTE = "live stream: every {every}th instant, {rate:.1f} per second of the run (the file has every instant)"
@@ -79,24 +80,49 @@ def spawn_viewer() -> tuple[subprocess.Popen, str]:
 class LiveSender:
     """Sends a run's views to ``rec`` (a RecordingStream connected to a viewer, or any sink).
 
-    :meth:`send` logs a view of some instants (a :class:`~accfb_mujoco.simulation.trace.Trace` of
-    them, what the file writers take): the slider's figure (:mod:`.figure`: ``panels/...``) or a
-    chain's (:mod:`.chain`: ``state/<joint>/...``), under their blueprints (a chain's is made
-    from ``layout_trace``, the run's trace or one like it, for its y-ranges). :meth:`close` logs
-    the closing text (the timing) and ends the stream.
+    :meth:`send` logs a view of some instants: a :class:`~accfb_mujoco.simulation.trace.Trace` of
+    them (what the file writers take), drawn as the slider's figure (:mod:`.figure`:
+    ``panels/...``) or a chain's (:mod:`.chain`: ``state/<joint>/...``), under their blueprints (a
+    chain's is made from ``layout_trace``, the run's trace or one like it, for its y-ranges); or a
+    dict of series {entity: (t, values)} (what a rig's recordings hold: :mod:`.udp`), logged as
+    they are, styled by their role. ``layout``: a blueprint to send instead (a picklable callable
+    of no arguments that makes one, for the stream's own process), or False: none (a stream that
+    joins another's recording, and keeps its layout). ``texts``: the entities of the
+    configuration and of the closing text (the figure's by default; a rig's own). :meth:`close`
+    logs the closing text (the timing) and ends the stream.
     """
 
-    def __init__(self, rec: rr.RecordingStream, config: dict, note: str, layout_trace=None) -> None:
+    def __init__(
+        self,
+        rec: rr.RecordingStream,
+        config: dict,
+        note: str,
+        layout_trace=None,
+        layout=None,
+        texts: tuple[str, str] = (CONFIG_ENTITY, SUMMARY_ENTITY),
+    ) -> None:
         self.rec, self.note, self.chain = rec, note, layout_trace is not None
-        if self.chain:
+        self.texts = texts
+        if layout is False:
+            pass  # it joins another stream's recording, whose layout it keeps
+        elif layout is not None:
+            rec.send_blueprint(layout())
+        elif self.chain:
             rec.send_blueprint(chain.blueprint(layout_trace))
         else:
             rec.send_blueprint(blueprint(None, 0, (config.get("plant") or {}).get("geometry")))
-        log_config(rec, config, f"{note}\n\nrunning ...")
+        if texts == (CONFIG_ENTITY, SUMMARY_ENTITY):
+            log_config(rec, config, f"{note}\n\nrunning ...")
+        else:
+            rec.log(texts[0], rr.TextDocument(json.dumps(config, indent=2), media_type="text/plain"), static=True)
+            self._text(f"{note}\n\nrunning ...")
         self._styled: set[str] = set()
 
     def send(self, tr) -> None:
         rec = self.rec
+        if isinstance(tr, dict):
+            self._series(tr)
+            return
         if self.chain:
             series = chain.series_of(tr)
             for k, j in enumerate(tr.config["joints"]):  # the true initial state, not the view's first instant
@@ -104,30 +130,35 @@ class LiveSender:
                     series[f"state/{j}/{entity}/true"] = (tr.t, np.full(tr.t.size, float(value)))
         else:
             series = series_of(tr.view())
-        for path, (t, values) in series.items():
-            if path not in self._styled:
-                rec.log(path, _style(path), static=True)
-                self._styled.add(path)
-            log_scalars(rec, path, t, values)
+        self._series(series)
         if self.chain:
             log_chain_scene(rec, tr)
         else:
             log_scene(rec, tr.view())
 
+    def _series(self, series: dict) -> None:
+        for path, (t, values) in series.items():
+            if path not in self._styled:
+                self.rec.log(path, _style(path), static=True)
+                self._styled.add(path)
+            log_scalars(self.rec, path, np.asarray(t, dtype=float), np.asarray(values, dtype=float))
+
+    def _text(self, text: str) -> None:
+        self.rec.log(self.texts[1], rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+
     def close(self, summary: str = "") -> None:
-        text = rr.TextDocument(f"{self.note}\n\n{summary}", media_type=rr.MediaType.MARKDOWN)
-        self.rec.log(SUMMARY_ENTITY, text, static=True)
+        self._text(f"{self.note}\n\n{summary}")
         self.rec.flush()
         self.rec.disconnect()
 
 
-def _serve(url: str, application_id: str, config: dict, note: str, layout_trace, views, results) -> None:
+def _serve(url: str, application_id: str, config: dict, note: str, layout_trace, views, results, options) -> None:
     """The stream's own process: connect to the viewer, send each view until ("close", summary)."""
     if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # a real-time parent's priority is not for this
-    rec = rr.RecordingStream(application_id)
+    rec = rr.RecordingStream(application_id, recording_id=options.pop("recording_id", None))
     rec.connect_grpc(url)
-    sender = LiveSender(rec, config, note, layout_trace)
+    sender = LiveSender(rec, config, note, layout_trace, **options)
     results.put("ready")  # imported and connected: the run may start
     sent, error = 0, None
     while True:
@@ -157,13 +188,27 @@ class LiveStream:
     ignores Ctrl-C (SIGINT is blocked when it starts): the command stops the run and closes the
     stream. It is started, and has connected, when the constructor returns. :meth:`close` sends
     the closing ``summary`` and waits for the process: then :attr:`sent` (views sent) and
-    :attr:`error` (None, or why the stream failed) are known.
+    :attr:`error` (None, or why the stream failed) are known. ``recording_id``: the viewer merges
+    the streams (and files) of one recording id into one recording (a rig's two sides);
+    ``layout``, ``texts``: :class:`LiveSender`'s.
     """
 
-    def __init__(self, url: str, application_id: str, config: dict, note: str, layout_trace=None) -> None:
+    def __init__(
+        self,
+        url: str,
+        application_id: str,
+        config: dict,
+        note: str,
+        layout_trace=None,
+        *,
+        recording_id: str | None = None,
+        layout=None,
+        texts: tuple[str, str] | None = None,
+    ) -> None:
         ctx = multiprocessing.get_context("spawn")
         self._views, self._results = ctx.Queue(), ctx.Queue()
-        args = (url, application_id, config, note, layout_trace, self._views, self._results)
+        options = {"recording_id": recording_id, "layout": layout} | ({} if texts is None else {"texts": texts})
+        args = (url, application_id, config, note, layout_trace, self._views, self._results, options)
         self._process = ctx.Process(target=_serve, args=args, name="accfb live stream", daemon=True)
         blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})  # inherited by the process
         try:

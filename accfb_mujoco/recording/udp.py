@@ -105,10 +105,12 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
     return s
 
 
-def rig_series(run) -> dict:
+def rig_series(run, initial=None) -> dict:
     """The rig's truth {entity: (t, values)} from its :class:`~accfb_mujoco.simulation.udp_rig.RigRun`, on the
-    controller's paths with the role ``true``."""
+    controller's paths with the role ``true``. ``initial``: the run's true initial state (q0, qdot0)
+    when ``run`` holds some of its instants only (a live view); by default its first row's."""
     t = run.t
+    q0, qdot0 = (run.q[0], run.qdot[0]) if initial is None else initial
     s: dict[str, tuple[np.ndarray, np.ndarray]] = {FORCE_HELD: (t, run.u)}
     if len(run.joints) == 1 and len(run.sensors) == 1:
         s |= {
@@ -116,8 +118,8 @@ def rig_series(run) -> dict:
             "panels/04_position/true": (t, run.q[:, 0]),
             "panels/07_velocity/true": (t, run.qdot[:, 0]),
             "panels/10_acceleration/true": (t, run.y[:, 0]),
-            "panels/11_initial_position_estimate/true": (t, np.full(t.size, run.q[0, 0])),
-            "panels/12_initial_velocity_estimate/true": (t, np.full(t.size, run.qdot[0, 0])),
+            "panels/11_initial_position_estimate/true": (t, np.full(t.size, q0[0])),
+            "panels/12_initial_velocity_estimate/true": (t, np.full(t.size, qdot0[0])),
         }
         return s
     for k, j in enumerate(run.joints):
@@ -125,8 +127,8 @@ def rig_series(run) -> dict:
         s[f"{base}/position/true"] = (t, run.q[:, k])
         s[f"{base}/velocity/true"] = (t, run.qdot[:, k])
         s[f"{base}/position_integral/true"] = (t, run.q_int[:, k])
-        s[f"{base}/initial_position/true"] = (t, np.full(t.size, run.q[0, k]))
-        s[f"{base}/initial_velocity/true"] = (t, np.full(t.size, run.qdot[0, k]))
+        s[f"{base}/initial_position/true"] = (t, np.full(t.size, q0[k]))
+        s[f"{base}/initial_velocity/true"] = (t, np.full(t.size, qdot0[k]))
     for r, name in enumerate(run.sensors):
         s[f"measurement/{name}/true"] = (t, run.y[:, r])
     return s
@@ -181,7 +183,7 @@ def _link_tab(axis_x) -> rrb.Grid:
     )
 
 
-def _chain_blueprint(series: dict, joints, sensors, controlled: int, geometry: dict) -> rrb.Blueprint:
+def chain_blueprint(series: dict, joints, sensors, controlled: int, geometry: dict) -> rrb.Blueprint:
     # the scene's camera frames run 0's travel: the true positions where this side has them (the
     # rig's), else the estimates (the controller's), else the carts at rest
     travel = []
@@ -214,7 +216,7 @@ def write(
     if chain is None:
         layout = slider_blueprint(series)
     else:
-        layout = _chain_blueprint(series, chain["joints"], chain["sensors"], chain["controlled"], chain["geometry"])
+        layout = chain_blueprint(series, chain["joints"], chain["sensors"], chain["controlled"], chain["geometry"])
 
     def log(rec: rr.RecordingStream) -> None:
         if side == "rig":

@@ -74,6 +74,20 @@ class Record:
         col = self._whole[:, self._at[name]]
         return col[:, 0] if self.columns[name] == 1 else col
 
+    def take(self, start: int, stop: int) -> Record:
+        """A record of the rows ``start`` to ``stop - 1``, copied, to read (the live stream's views)."""
+        part = Record(self.columns)
+        if stop > start:
+            part._blocks, part.rows = [self._rows(start, stop)], stop - start
+        return part
+
+    def _rows(self, start: int, stop: int) -> np.ndarray:
+        first, last = start // BLOCK_ROWS, (stop - 1) // BLOCK_ROWS
+        parts = [self._blocks[b] for b in range(first, last + 1)]
+        rows = parts[0] if len(parts) == 1 else np.concatenate(parts)
+        offset = first * BLOCK_ROWS
+        return rows[start - offset : stop - offset].copy()
+
 
 def _slider_estimate(e) -> list[float]:
     nan = math.nan
@@ -242,13 +256,18 @@ class Session:
 
 
 def serve(
-    sock: socket.socket, session: Session, timeout: float = 1.0, stop: Callable[[], bool] = lambda: False
+    sock: socket.socket,
+    session: Session,
+    timeout: float = 1.0,
+    stop: Callable[[], bool] = lambda: False,
+    observe: Callable[[Session], None] | None = None,
 ) -> None:
     """Answer the rig's datagrams on the bound UDP socket ``sock`` until the session is done or ``stop()``.
 
     A silence of ``timeout`` s counts one timeout and the loop keeps listening. A datagram larger
     than a sample is read truncated (one byte more than a sample: refused as the wrong size), so
-    the buffer is the same for any traffic.
+    the buffer is the same for any traffic. ``observe(session)`` is called after each reply has
+    left (the live stream: :class:`~accfb_mujoco.simulation.udp_live.ControllerViews`).
     """
     buffer = bytearray(session.gate.size + 1)
     view = memoryview(buffer)
@@ -274,6 +293,8 @@ def serve(
                 sock.sendto(reply, sender)
             except OSError:  # the rig's address cannot be reached (yet): the reply is lost, as UDP may lose it
                 pass
+            if observe is not None:
+                observe(session)
 
 
 def _next_sample_waits(sock, buffer: bytearray, session: Session, reply: bytes) -> bool:

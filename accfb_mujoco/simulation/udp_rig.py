@@ -83,12 +83,16 @@ def run_rig(
     accel_bias: float = 0.0,
     clock: Callable[[], float] = time.monotonic,
     progress: Callable[[float], None] | None = None,
+    observe: Callable[[int, RigRun], None] | None = None,
 ) -> RigRun:
     """Run the rig for ``duration`` s at ``nstep`` physics steps per control period over the connected
     UDP socket ``sock``; return its :class:`RigRun`.
 
     ``timeout`` in s: how long lock-step waits for a reply before it holds the previous force.
     ``accel_bias`` in m/s^2 is added to every sample sent (a miscalibrated accelerometer).
+    ``observe(k, run)`` is called once instant k is done (its force held and stepped): ``run``'s
+    arrays are the run's own, filled up to row k (the live stream:
+    :class:`~accfb_mujoco.simulation.udp_live.RigViews`).
     """
     if plant.n_runs != 1:
         raise ValueError("a rig is one plant: load it with n_runs = 1")
@@ -111,6 +115,23 @@ def run_rig(
     counts = {"late": 0, "unanswered": 0, "foreign": 0, "refused": 0, "overruns": 0}
     dropper = SampleDropper(drop_rate, [seed]) if drop_rate > 0 else None
     buffer = bytearray(64)  # a reply is 12 bytes: anything longer is foreign
+    p_ = plant.params
+    run = RigRun(
+        t=t,
+        q=q,
+        qdot=qdot,
+        q_int=q_int,
+        y=y_true,
+        sent=sent,
+        u=forces,
+        answered=answered,
+        send_late=send_late,
+        round_trip=round_trip,
+        joints=p_.joint_names,
+        sensors=p_.sensor_names,
+        lockstep=lockstep,
+        counts=counts,
+    )
     plant.reset()
     u_held = 0.0
     start = clock()
@@ -140,6 +161,8 @@ def run_rig(
                     counts["overruns"] += 1
         if k == K:
             forces[k] = u_held
+            if observe is not None:
+                observe(k, run)
             break
         if sent[k]:
             reply = _reply(sock, k, buffer, counts, timeout if lockstep else None, start + times[k + 1], clock)
@@ -150,43 +173,29 @@ def run_rig(
                 counts["unanswered"] += 1
         forces[k] = u_held
         plant.step(u_held if scalar else np.array([u_held]), nstep)
+        if observe is not None:
+            observe(k, run)
         if progress is not None and (k % every == 0):
             progress(k / K)
     if progress is not None:
         progress(1.0)
-    p_ = plant.params
-    return RigRun(
-        t=t,
-        q=q,
-        qdot=qdot,
-        q_int=q_int,
-        y=y_true,
-        sent=sent,
-        u=forces,
-        answered=answered,
-        send_late=send_late,
-        round_trip=round_trip,
-        joints=p_.joint_names,
-        sensors=p_.sensor_names,
-        lockstep=lockstep,
-        counts=counts,
-        config={
-            "model": plant.path,
-            "control_period_s": h,
-            "duration_s": duration,
-            "lockstep": lockstep,
-            "reply_timeout_s": timeout,
-            "drop_rate": drop_rate,
-            "seed": seed,
-            "accel_bias": accel_bias,
-            "samples_sent": int(sent.sum()),
-            "replies": dict(counts),
-            "joints": list(p_.joint_names),
-            "sensors": list(p_.sensor_names),
-            "geometry": plant.layout,
-            "plant": p_.as_dict(),
-        },
-    )
+    run.config = {
+        "model": plant.path,
+        "control_period_s": h,
+        "duration_s": duration,
+        "lockstep": lockstep,
+        "reply_timeout_s": timeout,
+        "drop_rate": drop_rate,
+        "seed": seed,
+        "accel_bias": accel_bias,
+        "samples_sent": int(sent.sum()),
+        "replies": dict(counts),
+        "joints": list(p_.joint_names),
+        "sensors": list(p_.sensor_names),
+        "geometry": plant.layout,
+        "plant": p_.as_dict(),
+    }
+    return run
 
 
 def _reply(sock, k: int, buffer: bytearray, counts: dict, timeout: float | None, deadline: float, clock):
