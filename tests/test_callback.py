@@ -1,5 +1,6 @@
 """The MuJoCo control callback: the offline loop's estimates and forces, bit for bit, installed or called."""
 
+import re
 import subprocess
 import sys
 
@@ -176,3 +177,39 @@ def test_the_viewer_example_says_in_one_line_that_it_needs_a_display():
         "live_viewer.py: no display (DISPLAY and WAYLAND_DISPLAY are unset): MuJoCo's viewer needs one"
     ]
     assert done.stderr == ""
+
+
+def test_the_viewer_examples_markers_sit_at_the_estimate_and_the_reference():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("live_viewer", ROOT / "scripts" / "live_viewer.py")
+    viewer = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(viewer)
+    m = mujoco.MjModel.from_xml_path(str(ROOT / "models" / "slider.xml"))
+    scn = mujoco.MjvScene(m, maxgeom=10)
+    viewer.draw_markers(scn, 0.25, 0.75)
+    assert scn.ngeom == 2 and scn.geoms[0].pos[0] == 0.75 and scn.geoms[1].pos[0] == 0.25
+    scn.ngeom = 0
+    viewer.draw_markers(scn, None, 0.5)  # before the first estimate: the reference only
+    assert scn.ngeom == 1 and scn.geoms[0].pos[0] == 0.5
+    cam = mujoco.MjvCamera()
+    viewer.frame(cam)
+    assert cam.type == mujoco.mjtCamera.mjCAMERA_FREE and cam.distance == viewer.DISTANCE_M
+
+
+def test_the_viewer_examples_still_renders_the_cart_offscreen(tmp_path):
+    from PIL import Image
+
+    out = tmp_path / "still.png"
+    env = {k: v for k, v in ENV.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")} | {"MUJOCO_GL": "egl"}
+    argv = [sys.executable, str(ROOT / "scripts" / "live_viewer.py"), "--reference", "step", "--duration", "0.6"]
+    done = subprocess.run([*argv, "--still", str(out)], env=env, capture_output=True, text=True, timeout=120)
+    if "cannot render offscreen" in done.stdout:
+        pytest.skip(f"no offscreen OpenGL (EGL) here: {done.stdout.strip()}")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert re.search(r"wrote .*: t = 0\.600 s, x = 0\.66\d+ m, x_hat = 0\.66\d+ m", done.stdout), done.stdout
+    pixels = np.asarray(Image.open(out).convert("RGB")).reshape(-1, 3).astype(int)
+    assert Image.open(out).size == (1280, 720)
+    red = (pixels[:, 0] > 180) & (pixels[:, 1] < 80) & (pixels[:, 2] < 80)  # the estimate's bar
+    orange = (pixels[:, 0] > 150) & (pixels[:, 1] > 70) & (pixels[:, 1] < 140) & (pixels[:, 2] < 60)  # the cart
+    assert red.sum() > 500 and orange.sum() > 500

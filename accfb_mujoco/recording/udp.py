@@ -26,7 +26,7 @@ import rerun.blueprint as rrb
 
 from . import chain as chain_recording
 from .axes import time_axis
-from .figure import BIAS, CONTROL, EXCITED, IDENTIFICATION, IDENTIFIED, PANELS, panel_range, time_panel
+from .figure import BAND, BIAS, CONTROL, EXCITED, IDENTIFICATION, IDENTIFIED, PANELS, panel_range, time_panel
 from .styles import COLORS, WIDTHS
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
 
@@ -134,23 +134,30 @@ def rig_series(run, initial=None) -> dict:
     return s
 
 
+# the figure's panels one side or the other records: the errors (II, III, V, VI, VIII, IX) need
+# the truth (the rig's) and the estimate or reference (the controller's) in one process, and have none
+SIDED_PANELS = tuple(p for p in PANELS if "error" not in p.series)
+
+
 def slider_blueprint(series: dict) -> rrb.Blueprint:
-    """The paper's 4 x 3 grid of panels, and a tab of the link: force, traffic, timing, configuration."""
+    """The figure's panels of quantities (I, IV, VII, X, XI, XII: the truth, the reference, the
+    estimates and the samples, each from its side), and a tab of the link: force, traffic, timing,
+    configuration."""
     ends = [t[-1] for t, _ in series.values() if t.size]
     axis_x = time_axis(float(max(ends))) if ends else None
     grid = rrb.Grid(
         *[
             rrb.TimeSeriesView(
                 origin=p.path,
-                name=p.name,
+                name=p.name_with(tuple(r for r in p.series if r not in BAND)),
                 axis_x=axis_x,
                 axis_y=rrb.ScalarAxis(range=panel_range(p, series)),
                 plot_legend=rrb.PlotLegend(visible=False),
             )
-            for p in PANELS
+            for p in SIDED_PANELS
         ],
         grid_columns=3,
-        name="Figure (panels I–XII)",
+        name="Figure: panels I, IV, VII, X–XII (the errors need both sides in one process)",
     )
     tabs = [grid, _link_tab(axis_x)]
     if any(path.startswith(IDENTIFICATION + "/") for path in series):
