@@ -18,9 +18,10 @@ takes irregular times, the general estimator a uniform grid). A NaN sample is a 
 It runs the estimator and the controller through the offline loop's own protocols (the loop's
 ``make_estimator`` and ``make_controller`` in :mod:`accfb_mujoco.simulation` build them; this
 module only calls them): ``estimator.step(t, y, u)`` with u the force in N held over the
-interval that ends at t, returning the estimate's row values, and ``controller.plan(t, 1)`` /
-``controller.force(ref, estimate)``. Fed the offline loop's own samples, it gives the loop's
-estimates and forces: the same calls in the same order on the same values (tests/test_live.py).
+interval that ends at t, returning the estimate's row values, and ``controller.at(t)`` (or
+``controller.plan(t, 1)`` where it has no ``at``) / ``controller.force(ref, estimate)``. Fed
+the offline loop's own samples, it gives the loop's estimates and forces: the same calls in the
+same order on the same values (tests/test_live.py).
 
 A force that is not below :data:`MAX_FORCE` in magnitude (or NaN) marks the run as diverged, as the
 offline loop does: from then on the force to hold is 0 and :attr:`LiveController.command` reads NaN.
@@ -52,8 +53,8 @@ class LiveController:
         sample (a float for one accelerometer on one cart, else (1, p)), u the held force in N (a
         float, or (1,) on a chain); ``tuner`` the self-tuning estimator behind it, or None.
     controller
-        The loop's controller: ``plan(t, 1)`` (the reference at the times t) and
-        ``force(ref_k, estimate)``.
+        The loop's controller: ``at(t)`` (the reference at the one time t; without it, ``plan(t, 1)``,
+        the reference at the times t) and ``force(ref_k, estimate)``.
     sensors : int
         p, the accelerometers (samples per step).
     scalar : bool
@@ -89,6 +90,8 @@ class LiveController:
         self.diverged = False
         self._raw = None
         self._public = None
+        at = getattr(controller, "at", None)
+        self._at = at if at is not None else (lambda t: controller.plan(np.array([t]), 1)[1][0])
 
     def _take(self, y):
         """The sample(s) as the loop carries them: a float for the slider, (1, p) for a chain."""
@@ -113,10 +116,10 @@ class LiveController:
             raise ValueError(f"sample times must increase: got t = {t!r} s after {self.t!r} s")
         y = self._take(y)
         est = self._estimator.step(t, y, self.force if self.scalar else np.array([self.force]))
-        # the reference at t, in closed form: plan() on an array of one time is its value on the
-        # loop's grid, bit for bit (numpy's array arithmetic, element by element)
-        _, refs = self._controller.plan(np.array([t]), 1)
-        u = self._controller.force(refs[0], est)
+        # the reference at t, in closed form: the controller's at(t) (the slider's reference on plain
+        # floats), or plan() on an array of one time; either is its value on the loop's grid, bit for bit
+        ref_k = self._at(t)  # first: a plan made there gives the force its runs
+        u = self._controller.force(ref_k, est)
         u = float(u) if self.scalar else float(np.asarray(u, dtype=float).reshape(-1)[0])
         if self.diverged or not abs(u) < MAX_FORCE:  # NaN too
             self.diverged = True

@@ -30,6 +30,26 @@ def _quintic(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     return p, dp, ddp, ip
 
 
+def _cube_and_fourth(s: float) -> tuple[float, float]:
+    """s**3 and s**4 as the array code computes them: numpy's power ufunc (its SIMD kernel, whose
+    bits differ from the C library's pow that Python's ``**`` on floats calls, on about 5 % of s)."""
+    powers = np.power(np.array([s, s]), np.array([3.0, 4.0]))
+    return float(powers[0]), float(powers[1])
+
+
+def _quintic_at(s: float) -> tuple[float, float, float, float]:
+    """:func:`_quintic` at one s, on plain floats, bit for bit: the same operations in the same order
+    (numpy's ``s**2`` on an array is ``s * s``)."""
+    s = min(max(s, 0.0), 1.0)
+    s2 = s * s
+    s3, s4 = _cube_and_fourth(s)
+    p = s3 * (10 - 15 * s + 6 * s2)
+    dp = s2 * (30 - 60 * s + 30 * s2)
+    ddp = s * (60 - 180 * s + 120 * s2)
+    ip = s4 * (2.5 - 3 * s + s2)
+    return p, dp, ddp, ip
+
+
 def _check(**values: float) -> None:
     for name, value in values.items():
         if not np.isfinite(value):
@@ -75,6 +95,13 @@ class RestToRest:
             # over the move T D ip(s), then the hold adds D (t - T)
             x_int=self.start * t + T * D * ip + D * np.maximum(t - T, 0.0),
         )
+
+    def at(self, t: float) -> tuple[float, float, float, float]:
+        """(x*, xdot*, xddot*, int x*) at the one time t in s, as floats: :meth:`__call__`'s values bit
+        for bit, without its arrays (a live loop's one sample)."""
+        T, D = self.duration, self.distance
+        p, dp, ddp, ip = _quintic_at(t / T)
+        return self.start + D * p, D / T * dp, D / T**2 * ddp, self.start * t + T * D * ip + D * max(t - T, 0.0)
 
 
 @dataclass(frozen=True)
@@ -122,6 +149,21 @@ class PeriodicRestToRest:
         in_fall = M * D / 2 + D * H + D * np.clip(tau - M - H, 0.0, M) - M * D * down[3]
         x_int = cycles * D * (M + H) + np.where(rising, in_rise, in_fall)
         return ReferenceSample(x=x, xdot=xdot, xddot=xddot, x_int=x_int)
+
+    def at(self, t: float) -> tuple[float, float, float, float]:
+        """(x*, xdot*, xddot*, int x*) at the one time t in s, as floats: :meth:`__call__`'s values bit
+        for bit (the branch it selects, computed alone)."""
+        D, M, H = self.distance, self.move, self.hold
+        cycles, tau = divmod(t, self.period)  # Python's float divmod is numpy's, bit for bit
+        if tau < M + H:
+            p, dp, ddp, ip = _quintic_at(tau / M)
+            x, xdot, xddot = D * p, D / M * dp, D / M**2 * ddp
+            in_cycle = M * D * ip + D * min(max(tau - M, 0.0), H)
+        else:
+            p, dp, ddp, ip = _quintic_at((tau - M - H) / M)
+            x, xdot, xddot = D * (1 - p), -D / M * dp, -D / M**2 * ddp
+            in_cycle = M * D / 2 + D * H + D * min(max(tau - M - H, 0.0), M) - M * D * ip
+        return x, xdot, xddot, cycles * D * (M + H) + in_cycle
 
 
 PROBE_FREQUENCIES = 8  # sinusoids in a probe: with Schroeder's phases their sines at t = 0 sum to 0

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..numerics.controller import PidController, PidGains
 from ..numerics.flatness import FlatTracking
+from ..numerics.reference import ReferenceSample
 from ..numerics.runs import values
 from .plant import Plant
 from .scenario import Scenario
@@ -38,6 +39,10 @@ class LoopController:
         """The force in N of every run (per-run values) at an instant of the plan."""
         raise NotImplementedError
 
+    def at(self, t: float):
+        """The plan's instant at the one time t in s (what :meth:`force` takes), for a live loop of one run."""
+        return self.plan(np.array([t]), 1)[1][0]
+
     def config(self) -> dict:
         """What the run's configuration records of the controller."""
         return {}
@@ -48,8 +53,19 @@ class PidTracking(LoopController):
 
     def __init__(self, pid: PidController, reference) -> None:
         self.pid, self.reference = pid, reference
+        self._runs: int | None = None  # the runs the force is planned for
+
+    def at(self, t: float):
+        """The plan's instant at t for one run, in closed form on floats where the reference has
+        one (``reference.at``: its values bit for bit, without the arrays of a plan)."""
+        at = getattr(self.reference, "at", None)
+        if at is None or self._runs != 1:
+            return super().at(t)  # (and the force planned for one run)
+        x, xdot, xddot, x_int = at(t)
+        return float(self.pid.feedforward(ReferenceSample(x, xdot, xddot, x_int))), x, xdot, x_int
 
     def plan(self, t: np.ndarray, n_runs: int) -> tuple[dict, list]:
+        self._runs = n_runs
         ref = self.reference(t)
         pid_force, full = self.pid.force, np.full
 
