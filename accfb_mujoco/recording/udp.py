@@ -26,7 +26,7 @@ import rerun.blueprint as rrb
 
 from . import chain as chain_recording
 from .axes import time_axis
-from .figure import BIAS, CONTROL, EXCITED, IDENTIFICATION, IDENTIFIED, PANELS, panel_range, time_panel
+from .figure import BAND, BIAS, CONTROL, EXCITED, IDENTIFICATION, IDENTIFIED, PANELS, panel_range, time_panel
 from .styles import COLORS, WIDTHS
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
 
@@ -105,10 +105,12 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
     return s
 
 
-def rig_series(run) -> dict:
+def rig_series(run, initial=None) -> dict:
     """The rig's truth {entity: (t, values)} from its :class:`~accfb_mujoco.simulation.udp_rig.RigRun`, on the
-    controller's paths with the role ``true``."""
+    controller's paths with the role ``true``. ``initial``: the run's true initial state (q0, qdot0)
+    when ``run`` holds some of its instants only (a live view); by default its first row's."""
     t = run.t
+    q0, qdot0 = (run.q[0], run.qdot[0]) if initial is None else initial
     s: dict[str, tuple[np.ndarray, np.ndarray]] = {FORCE_HELD: (t, run.u)}
     if len(run.joints) == 1 and len(run.sensors) == 1:
         s |= {
@@ -116,8 +118,8 @@ def rig_series(run) -> dict:
             "panels/04_position/true": (t, run.q[:, 0]),
             "panels/07_velocity/true": (t, run.qdot[:, 0]),
             "panels/10_acceleration/true": (t, run.y[:, 0]),
-            "panels/11_initial_position_estimate/true": (t, np.full(t.size, run.q[0, 0])),
-            "panels/12_initial_velocity_estimate/true": (t, np.full(t.size, run.qdot[0, 0])),
+            "panels/11_initial_position_estimate/true": (t, np.full(t.size, q0[0])),
+            "panels/12_initial_velocity_estimate/true": (t, np.full(t.size, qdot0[0])),
         }
         return s
     for k, j in enumerate(run.joints):
@@ -125,30 +127,37 @@ def rig_series(run) -> dict:
         s[f"{base}/position/true"] = (t, run.q[:, k])
         s[f"{base}/velocity/true"] = (t, run.qdot[:, k])
         s[f"{base}/position_integral/true"] = (t, run.q_int[:, k])
-        s[f"{base}/initial_position/true"] = (t, np.full(t.size, run.q[0, k]))
-        s[f"{base}/initial_velocity/true"] = (t, np.full(t.size, run.qdot[0, k]))
+        s[f"{base}/initial_position/true"] = (t, np.full(t.size, q0[k]))
+        s[f"{base}/initial_velocity/true"] = (t, np.full(t.size, qdot0[k]))
     for r, name in enumerate(run.sensors):
         s[f"measurement/{name}/true"] = (t, run.y[:, r])
     return s
 
 
+# the figure's panels one side or the other records: the errors (II, III, V, VI, VIII, IX) need
+# the truth (the rig's) and the estimate or reference (the controller's) in one process, and have none
+SIDED_PANELS = tuple(p for p in PANELS if "error" not in p.series)
+
+
 def slider_blueprint(series: dict) -> rrb.Blueprint:
-    """The paper's 4 x 3 grid of panels, and a tab of the link: force, traffic, timing, configuration."""
+    """The figure's panels of quantities (I, IV, VII, X, XI, XII: the truth, the reference, the
+    estimates and the samples, each from its side), and a tab of the link: force, traffic, timing,
+    configuration."""
     ends = [t[-1] for t, _ in series.values() if t.size]
     axis_x = time_axis(float(max(ends))) if ends else None
     grid = rrb.Grid(
         *[
             rrb.TimeSeriesView(
                 origin=p.path,
-                name=p.name,
+                name=p.name_with(tuple(r for r in p.series if r not in BAND)),
                 axis_x=axis_x,
                 axis_y=rrb.ScalarAxis(range=panel_range(p, series)),
                 plot_legend=rrb.PlotLegend(visible=False),
             )
-            for p in PANELS
+            for p in SIDED_PANELS
         ],
         grid_columns=3,
-        name="Figure (panels I–XII)",
+        name="Figure: panels I, IV, VII, X–XII (the errors need both sides in one process)",
     )
     tabs = [grid, _link_tab(axis_x)]
     if any(path.startswith(IDENTIFICATION + "/") for path in series):
@@ -181,7 +190,7 @@ def _link_tab(axis_x) -> rrb.Grid:
     )
 
 
-def _chain_blueprint(series: dict, joints, sensors, controlled: int, geometry: dict) -> rrb.Blueprint:
+def chain_blueprint(series: dict, joints, sensors, controlled: int, geometry: dict) -> rrb.Blueprint:
     # the scene's camera frames run 0's travel: the true positions where this side has them (the
     # rig's), else the estimates (the controller's), else the carts at rest
     travel = []
@@ -214,7 +223,7 @@ def write(
     if chain is None:
         layout = slider_blueprint(series)
     else:
-        layout = _chain_blueprint(series, chain["joints"], chain["sensors"], chain["controlled"], chain["geometry"])
+        layout = chain_blueprint(series, chain["joints"], chain["sensors"], chain["controlled"], chain["geometry"])
 
     def log(rec: rr.RecordingStream) -> None:
         if side == "rig":
