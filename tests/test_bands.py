@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -18,13 +18,14 @@ STD = ("est_x_int_std", "est_x_std", "est_xdot_std", "est_x0_std", "est_xdot0_st
 
 @pytest.fixture(scope="module")
 def run():
-    return simulate(load_plant(), Scenario(duration=0.4, noise_snr_db=25.0, seed=3))
+    # without the loop's own standard deviations (tests/test_error_bars.py has those): made up here
+    return simulate(load_plant(), Scenario(duration=0.4, noise_snr_db=25.0, seed=3, error_bars=False))
 
 
 def with_std(view, scale: float):
     """The run with made-up standard deviations: scale / (1 + t) in every field, NaN before eps."""
     std = np.where(view.est_valid, scale / (1.0 + view.t), np.nan)
-    return SimpleNamespace(**asdict(view), **{name: std * (1 + i) for i, name in enumerate(STD)})
+    return SimpleNamespace(**(asdict(view) | {name: std * (1 + i) for i, name in enumerate(STD)}))
 
 
 def test_a_run_without_standard_deviations_draws_no_band(run):
@@ -57,8 +58,8 @@ def test_the_band_is_recorded_named_in_the_titles_and_read_back(run, tmp_path):
     for p in BANDS:
         assert f"{p}/plus_2sigma" in back.series and f"{p}/minus_2sigma" in back.series
     titles = {v["origin"]: v["name"] for v in recording.blueprint_layout(path)["views"].values()}
-    assert titles["panels/05_position_estimation_error"].endswith("error green, ±2σ predicted grey")
-    assert titles["panels/11_initial_position_estimate"].endswith("estimate red, true blue, ±2σ predicted grey")
+    assert titles["panels/05_position_estimation_error"].endswith("error green, ±2σ grey")
+    assert titles["panels/11_initial_position_estimate"].endswith("estimate red, true blue, ±2σ grey")
     old = trace_of(back.series, {})
     v = run.est_valid
     for field, _ in BANDS.values():
@@ -109,7 +110,7 @@ def test_the_identification_tab_draws_the_standard_errors(tmp_path):
         f"{f}_std": np.full(view.t.size, 0.01 * (i + 1))
         for i, f in enumerate(("id_mass", "id_damping", "id_stiffness"))
     }
-    tr = SimpleNamespace(**asdict(view), **std)
+    tr = SimpleNamespace(**(asdict(view) | std))
     path = recording.write(tr, tmp_path / "id.rrd")
     back = recording.load(path).series
     t, est = back["identification/stiffness/estimate"]
@@ -117,8 +118,9 @@ def test_the_identification_tab_draws_the_standard_errors(tmp_path):
     np.testing.assert_array_equal(t, t2)
     np.testing.assert_allclose(hi - est, 0.06, rtol=1e-9)
     names = [v["name"] for v in recording.blueprint_layout(path)["views"].values()]
-    assert any(n.startswith("Stiffness k̂ (N/m): estimate red, true blue, ±2σ predicted grey") for n in names)
-    plain = recording.write(view, tmp_path / "plain.rrd")
+    assert any(n.startswith("Stiffness k̂ (N/m): estimate red, true blue, ±2σ grey") for n in names)
+    no_errors = {f"{f}_std": None for f in ("id_mass", "id_damping", "id_stiffness", "id_bias")}
+    plain = recording.write(replace(view, **no_errors), tmp_path / "plain.rrd")  # the loop's own removed
     assert not any(p.endswith("2sigma") for p in recording.load(plain).series)
 
 
@@ -132,7 +134,9 @@ def test_a_chain_draws_each_carts_band(tmp_path):
     plant = load_plant(model_file("chain2"))
     tr = run_chain(plant, replace(Scenario.for_chain(), duration=2.5))
     std = np.where(tr.est_valid[None, :, None], 1e-3 / (1 + tr.t)[None, :, None], np.nan) * np.ones_like(tr.est_x)
-    banded = SimpleNamespace(**{f.name: getattr(tr, f.name) for f in fields(tr)}, est_x_std=std, est_xdot_std=2 * std)
+    banded = SimpleNamespace(
+        **({f.name: getattr(tr, f.name) for f in fields(tr)} | {"est_x_std": std, "est_xdot_std": 2 * std})
+    )
     path = chain.write(banded, tmp_path / "chain.rrd")
     back = recording.load(path).series
     joints = tr.config["joints"]
@@ -141,6 +145,6 @@ def test_a_chain_draws_each_carts_band(tmp_path):
         np.testing.assert_allclose(hi, 4 * std[0, tr.est_valid, k])
         assert f"state/{j}/position_error/minus_2sigma" in back
     names = [v["name"] for v in recording.blueprint_layout(path)["views"].values()]
-    assert f"{joints[0]}: position error x − x̂ (m): error green, ±2σ predicted grey" in names
+    assert f"{joints[0]}: position error x − x̂ (m): error green, ±2σ grey" in names
     plain = recording.load(chain.write(tr, tmp_path / "plain.rrd")).series
     assert not any(p.endswith("2sigma") for p in plain)

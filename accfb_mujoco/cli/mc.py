@@ -109,6 +109,7 @@ def _common(p: argparse.ArgumentParser, runs: int, sweep: bool = False) -> None:
     options.add(p, "--duration")
     options.add(p, "--accel-bias")
     options.add(p, "--drop-rate")
+    options.add(p, "--no-error-bars")
     options.add_model(p)
     options.add_memory_budget(p)
 

@@ -134,6 +134,15 @@ SHARED: dict[str, tuple[str | None, dict]] = {
             help="probability in [0, 1) that a sample is dropped (read as NaN), drawn with --seed",
         ),
     ),
+    "--no-error-bars": (
+        "error_bars",  # read as args.no_error_bars: True unless the flag is given (store_false)
+        dict(
+            action="store_false",
+            help="do not compute the predicted standard deviation of every estimate (the ±2σ bands and "
+            "their coverage; a noisy run's closed loop then costs about 6 %% less time per step); a noise-free "
+            "run computes none anyway (default: computed)",
+        ),
+    ),
     "--workers": (
         None,
         dict(
@@ -146,7 +155,7 @@ SHARED: dict[str, tuple[str | None, dict]] = {
 
 
 # the shared options every slider run reads into its Scenario (accfb-sim, accfb-mc)
-RUN = ("--duration", *ESTIMATOR, "--law", "--seed", "--accel-bias", "--drop-rate")
+RUN = ("--duration", *ESTIMATOR, "--law", "--seed", "--accel-bias", "--drop-rate", "--no-error-bars")
 
 
 def scenario_fields(args, flags: tuple[str, ...] = RUN) -> dict:

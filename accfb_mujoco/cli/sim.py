@@ -141,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     options.add(p, "--accel-bias")
     options.add(p, "--drop-rate")
+    options.add(p, "--no-error-bars")
     options.add_identification(p)
     add(
         "--spawn",

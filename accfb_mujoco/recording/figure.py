@@ -79,14 +79,14 @@ PANELS = (
     Panel(
         "panels/11_initial_position_estimate",
         "XI",
-        f"Estimated initial position {X_HAT}(0) (m)",
+        f"Initial position {X_HAT}(0) (m)",
         (0.0, 0.2),
         ("estimate", "true", *BAND),
     ),
     Panel(
         "panels/12_initial_velocity_estimate",
         "XII",
-        f"Estimated initial velocity {XDOT_HAT}(0) (m/s)",
+        f"Initial velocity {XDOT_HAT}(0) (m/s)",
         (-0.5, -0.3),
         ("estimate", "true", *BAND),
     ),
@@ -219,6 +219,9 @@ def band_series(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     From the trace's standard deviations (``est_x_std`` and the rest), where an estimate exists and
     its standard deviation is finite and positive: a noise-free run, or one without them, draws none.
     """
+    recorded = getattr(trace, "band_lines", None)
+    if recorded is not None:  # a run read back from its recording: its lines as recorded, bit for bit
+        return dict(recorded)
     v, s = np.asarray(trace.est_valid, dtype=bool), {}
     for path, (field, centre) in BANDS.items():
         std = getattr(trace, field, None)
@@ -272,6 +275,9 @@ class RecordedTrace:
     est_x_int_std: np.ndarray | None = None
     est_x0_std: np.ndarray | None = None
     est_xdot0_std: np.ndarray | None = None
+    # the ±2σ lines as recorded ({path: (t, values)}; the std above are a quarter of their spread,
+    # which gives a band around an estimate back only to rounding)
+    band_lines: dict | None = None
 
 
 def trace_of(series: dict[str, tuple[np.ndarray, np.ndarray]], config: dict) -> RecordedTrace:
@@ -330,6 +336,12 @@ def trace_of(series: dict[str, tuple[np.ndarray, np.ndarray]], config: dict) -> 
             field: 0.25 * (on_t(f"{path}/plus_2sigma") - on_t(f"{path}/minus_2sigma"))
             for path, (field, _) in BANDS.items()
             if f"{path}/plus_2sigma" in series
+        },
+        band_lines={
+            f"{path}/{line}": series[f"{path}/{line}"]
+            for path in BANDS
+            for line in BAND
+            if f"{path}/plus_2sigma" in series and f"{path}/{line}" in series
         },
     )
 

@@ -77,10 +77,12 @@ def _reader(path: str | os.PathLike) -> RrdReader:
 # stream (a footer with its own CRC follows). An ArrowMsg (kind 2) holds compression (field 2:
 # 1 none, 2 LZ4 block), the uncompressed size (3) and an Arrow IPC stream (5).
 _FILE_HEADER = 12
+_SET_STORE_INFO = 1
 _ARROW_MSG = 2
 _END = 0
 _LZ4 = 2
 _LZ4_MAX_RATIO = 255  # an LZ4 block never expands data more than this
+_KINDS = (0, 1, 2, 3)  # End, SetStoreInfo, ArrowMsg, BlueprintActivationCommand: Rerun stops at another, silently
 
 
 def _check_payloads(path) -> None:
@@ -106,17 +108,26 @@ def _damage(mapped: mmap.mmap) -> str | None:
     if raw[:4] != b"RRF2":
         return None
     offset = _FILE_HEADER
+    infos, stores = [], {}  # the SetStoreInfo bodies; each Arrow message's store id, at its first message
     while offset + 16 <= len(raw):
         kind, length = struct.unpack_from("<QQ", raw, offset)
         offset += 16
+        if kind not in _KINDS:  # Rerun would load the messages before it and drop the rest with a log line
+            return f"the message at byte {offset - 16} has an unknown kind {kind}"
         if kind == _END or offset + length > len(raw):
-            return None
-        if kind == _ARROW_MSG:
+            break
+        if kind == _SET_STORE_INFO:
+            infos.append(bytes(raw[offset : offset + length]))
+        elif kind == _ARROW_MSG:
             try:
-                _check_arrow_msg(raw[offset : offset + length])
+                store = _check_arrow_msg(raw[offset : offset + length])
             except (ValueError, IndexError, OSError, struct.error, pa.ArrowException) as exc:
                 return f"the Arrow message at byte {offset - 16} does not decode: {' '.join(str(exc).split())}"
+            stores.setdefault(store, offset - 16)
         offset += length
+    for store, at in stores.items():  # a chunk of a store the file never declares: Rerun drops it silently
+        if not any(store in info for info in infos):
+            return f"the Arrow message at byte {at} belongs to a recording the file does not declare"
     return None
 
 
@@ -133,7 +144,8 @@ def _varint(body: memoryview, i: int) -> tuple[int, int]:
             raise ValueError("a protobuf varint longer than 64 bits")
 
 
-def _check_arrow_msg(body: memoryview) -> None:
+def _check_arrow_msg(body: memoryview) -> bytes:
+    """Check an ArrowMsg's payload (raises ValueError and the like); return its store id's bytes (field 1)."""
     fields: dict[int, object] = {}
     i = 0
     while i < len(body):
@@ -158,6 +170,8 @@ def _check_arrow_msg(body: memoryview) -> None:
             raise ValueError(f"an uncompressed size of {size} bytes from {len(payload)} compressed")
         data = pa.Codec("lz4_raw").decompress(payload, decompressed_size=size)
     _check_ipc(pa.py_buffer(data))
+    store = fields.get(1)
+    return bytes(store) if isinstance(store, memoryview) else b""
 
 
 def _check_ipc(data: pa.Buffer) -> None:

@@ -31,8 +31,9 @@ COLOR_NAMES = {
     "error": "green",
     "plus_2sigma": "grey",
 }
-# How a title names a role where its entity name would not read: the band's two lines are one entry
-ROLE_NAMES = {"plus_2sigma": "±2σ predicted"}
+# How a title names a role where its entity name would not read: the band's two lines are one entry,
+# the predicted ±2σ (short: the titles must show whole at the docs' size)
+ROLE_NAMES = {"plus_2sigma": "±2σ"}
 # Line widths in points. Rerun draws a panel's series in name order (estimate, measured,
 # reference, true), so a series drawn early is wide and the ones drawn over it thin: the
 # estimate is a wide band under a thin true line (where they agree, the truth shows inside a red

@@ -5,8 +5,10 @@ protocol, :class:`LoopEstimator`: ``step(t, y, u)`` takes the samples y read at 
 in N held over the interval that ends at t, and returns the estimate as the loop records it, per
 run and in the order of :data:`~accfb_mujoco.simulation.loop.ESTIMATE_ROW` (x_int, x, xdot, x0,
 xdot0, window_x0, window_xdot0 each one value per cart, window_start, bias one per
-accelerometer), or None before the first estimate. :func:`loop_estimator` wraps an estimator in
-it:
+accelerometer), or None before the first estimate; an estimator with ``error_bars`` appends its
+predicted standard deviations in the order of :data:`~accfb_mujoco.simulation.loop.STD_ROW`
+(x_int, x, xdot, x0, xdot0 per cart, bias per accelerometer, the covariance of x and xdot per
+cart). :func:`loop_estimator` wraps an estimator in it:
 
 - on a one-cart plant (the slider), any object with the slider estimators' ``update(t, y, v)``,
   v = u/m with the plant's m, arrays (n_runs,) (the algebraic estimator through its
@@ -18,6 +20,9 @@ it:
 scenario's equation set, the general estimator of any linear plant (``equations="general"``), or
 the self-tuning estimator (``identify``, whose identification the loop records); on a chain, the
 general estimator of the plant's linear model with the tunables of :func:`estimator_config`.
+Given the noise sigma (above 0, and the scenario's ``error_bars``), the slider's algebraic
+estimator carries its standard deviations (:mod:`accfb_mujoco.numerics.uncertainty`); the others
+carry none yet (the self-tuning estimator's identification has its standard errors).
 
 Run:  python -c "from accfb_mujoco.simulation import estimators as e, plant, scenario as s
       print(e.make_estimator(plant.load_plant(), s.Scenario(), 1))"
@@ -46,6 +51,7 @@ class LoopEstimator:
     """
 
     tuner: SelfTuningEstimator | None = None
+    error_bars = False  # whether step's row carries the predicted standard deviations after the estimate
 
     def step(self, t: float, y, u) -> tuple | None:  # pragma: no cover - the protocol
         raise NotImplementedError
@@ -61,14 +67,26 @@ class LoopEstimator:
 
 
 class _Values(LoopEstimator):
-    """The algebraic estimator of one cart, through ``update_values(t, y, v)`` on per-run values."""
+    """The algebraic estimator of one cart, through ``update_values(t, y, v)`` on per-run values;
+    with its standard deviations (made with ``noise_std``) appended, through ``std_values()``."""
 
     def __init__(self, estimator, mass: float) -> None:
         self.estimator = estimator
         update = estimator.update_values
+        # made with noise_std: it carries the covariance of its noise state (numerics/uncertainty.py)
+        self.error_bars = getattr(estimator, "_variance", None) is not None
 
-        def step(t: float, y, u) -> tuple | None:  # a closure: a single run's step has few calls to spare
-            return update(t, y, u / mass)
+        if self.error_bars:
+            std = estimator.std_values
+
+            def step(t: float, y, u) -> tuple | None:
+                e = update(t, y, u / mass)
+                return None if e is None else e + std()
+
+        else:
+
+            def step(t: float, y, u) -> tuple | None:  # a closure: a single run's step has few calls to spare
+                return update(t, y, u / mass)
 
         self.step = step
 
@@ -122,11 +140,13 @@ def loop_estimator(plant: Plant, estimator, n_runs: int) -> LoopEstimator:
     return _Normalised(estimator, plant.params.mass, n_runs)
 
 
-def make_estimator(plant: Plant, sc: Scenario, n_runs: int) -> LoopEstimator:
+def make_estimator(plant: Plant, sc: Scenario, n_runs: int, noise_std=None) -> LoopEstimator:
     """The loop's estimator of ``sc`` on ``plant``, for ``n_runs`` runs (see the module docstring).
 
     On a one-cart plant the self-tuning estimator, which takes newtons, is fed through
     ``NormalisedInput`` with the plant's m, as the other slider estimators are fed v = u/m.
+    ``noise_std``: the accelerometer's noise sigma in m/s^2 (one value, or (p,)); above 0, with the
+    scenario's ``error_bars``, the algebraic estimator carries its standard deviations.
     """
     if not plant.scalar:
         check_chain(sc)
@@ -139,8 +159,18 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int) -> LoopEstimator:
     elif sc.equations == GENERAL:
         est = GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs)
     else:
-        est = AlgebraicEstimator.normalised(p.a, p.b, sc.estimator_config(), n_runs=n_runs)
+        sigma = error_bar_sigma(sc, noise_std)
+        est = AlgebraicEstimator.normalised(p.a, p.b, sc.estimator_config(), n_runs=n_runs, noise_std=sigma)
     return loop_estimator(plant, est, n_runs)
+
+
+def error_bar_sigma(sc: Scenario, noise_std) -> float | None:
+    """The sigma in m/s^2 the slider's estimator carries its standard deviations for: the noise's,
+    when above 0 and the scenario has ``error_bars``; None (off: nothing computed) otherwise."""
+    if noise_std is None or not sc.error_bars:
+        return None
+    sigma = float(np.max(np.asarray(noise_std, dtype=float)))
+    return sigma if sigma > 0 else None
 
 
 def identifier(estimator) -> SelfTuningEstimator | None:
@@ -200,6 +230,19 @@ def _per_run(e: Estimate) -> tuple:
 
 
 def _identification(ident: Identification) -> tuple:
-    """The identification's recorded fields as per-run values (mass, damping, stiffness, bias, excited)."""
-    bias = float("nan") if ident.bias is None else values(ident.bias)
-    return values(ident.mass), values(ident.damping), values(ident.stiffness), bias, values(ident.excited)
+    """The identification's recorded fields as per-run values (mass, damping, stiffness, bias,
+    excited, then the standard errors of mass, damping, stiffness and bias: the square roots of its
+    covariance's diagonal, and its bias_std)."""
+    nan = float("nan")
+    bias = nan if ident.bias is None else values(ident.bias)
+    bias_std = nan if ident.bias_std is None else values(ident.bias_std)
+    se = np.sqrt(np.diagonal(ident.covariance, axis1=1, axis2=2))  # (n_runs, 3); NaN before any estimate
+    return (
+        values(ident.mass),
+        values(ident.damping),
+        values(ident.stiffness),
+        bias,
+        values(ident.excited),
+        *(values(se[:, i]) for i in range(3)),
+        bias_std,
+    )

@@ -46,7 +46,7 @@ from .controllers import LoopController, make_controller
 from .estimators import estimator_config, loop_estimator, make_estimator
 from .plant import Plant
 from .scenario import Scenario, control_steps
-from .trace import CartView, Trace
+from .trace import ERROR_BARS, IDENTIFICATION_STD, CartView, Trace
 
 BLOCK = 64  # control instants per block of rows handed to block observers (run_batch's default)
 # The fields of a row, in order: per cart (c values), per accelerometer (p values), per run (one).
@@ -65,18 +65,23 @@ ESTIMATE_ROW = (
     "est_bias",
 )
 ROW_FIELDS = CART_FIELDS + SENSOR_FIELDS + ("u",) + ESTIMATE_ROW
-# with identification (the self-tuning estimator): the identifier's latest solution, NaN before its first
-ID_FIELDS = ("id_mass", "id_damping", "id_stiffness", "id_bias", "id_excited")
+# with error bars (an estimator that carries them): the predicted standard deviations after the
+# estimate, in the order of the estimators' values (NaN where no estimate existed)
+STD_ROW = ERROR_BARS
+# with identification (the self-tuning estimator): the identifier's latest solution, NaN before its
+# first, then its standard errors
+ID_FIELDS = ("id_mass", "id_damping", "id_stiffness", "id_bias", "id_excited") + IDENTIFICATION_STD
 PER_RUN_FIELDS = ("u", "est_window_start") + ID_FIELDS  # one value per run, no cart or accelerometer axis
+PER_SENSOR_FIELDS = SENSOR_FIELDS + ("est_bias", "est_bias_std")  # one value per accelerometer
 
 
-def row_layout(c: int, p: int, identify: bool = False) -> dict[str, tuple[int, int, bool]]:
+def row_layout(c: int, p: int, identify: bool = False, error_bars: bool = False) -> dict[str, tuple[int, int, bool]]:
     """Each field's columns lo:hi in a row of c carts and p accelerometers, and whether it has a
     cart or accelerometer axis (False: one value per run)."""
     layout, lo = {}, 0
-    for name in ROW_FIELDS + (ID_FIELDS if identify else ()):
+    for name in ROW_FIELDS + (STD_ROW if error_bars else ()) + (ID_FIELDS if identify else ()):
         per_run = name in PER_RUN_FIELDS
-        width = 1 if per_run else p if name in SENSOR_FIELDS or name == "est_bias" else c
+        width = 1 if per_run else p if name in PER_SENSOR_FIELDS else c
         layout[name] = (lo, lo + width, not per_run)
         lo += width
     return layout
@@ -110,8 +115,8 @@ class Step:
 class StepBlock:
     """Control instants k0 .. k0 + B - 1 of a batch of R runs: the trace's arrays, instant axis first.
 
-    ``block[name]`` for each field of :data:`ROW_FIELDS` (and :data:`ID_FIELDS` with
-    identification) has shape (B, R, c) for a cart's field, (B, R, p) for an accelerometer's,
+    ``block[name]`` for each field of :data:`ROW_FIELDS` (and :data:`STD_ROW` with error bars,
+    :data:`ID_FIELDS` with identification) has shape (B, R, c) for a cart's field, (B, R, p) for an accelerometer's,
     (B, R) for ``u``, ``est_window_start`` and the identification: views of :attr:`data`,
     (B, columns, R). ``t``, ``valid`` (an estimate existed) and ``identified`` (an identification
     existed) have shape (B,); the reference ``ref["x"]``, ``ref["xdot"]`` (B, c), ``ref["xddot"]``,
@@ -120,6 +125,11 @@ class StepBlock:
 
     def __init__(self, k0: int, data: np.ndarray, layout: dict, t: np.ndarray, ref: dict) -> None:
         self.k0, self.data, self.layout, self.t, self.ref = k0, data, layout, t, ref
+
+    @property
+    def error_bars(self) -> bool:
+        """Whether the block carries the predicted standard deviations (:data:`STD_ROW`)."""
+        return "est_x_std" in self.layout
 
     def __getitem__(self, name: str) -> np.ndarray:
         lo, hi, wide = self.layout[name]
@@ -209,7 +219,8 @@ class _Rows:
         self.layout, self.count, self.size = layout, 0, block
         F = max(hi for _, hi, _ in layout.values())
         nan = float("nan")
-        self.no_estimate = (nan if floats else np.full(n_runs, nan),) * len(ESTIMATE_ROW)  # the tail before one
+        n_tail = len(ESTIMATE_ROW) + (len(STD_ROW) if "est_x_std" in layout else 0)
+        self.no_estimate = (nan if floats else np.full(n_runs, nan),) * n_tail  # the tail before one
         self._wide = False
         if floats:
             row = struct.Struct(f"{F}d")
@@ -226,7 +237,7 @@ class _Rows:
             else:  # a chain: rows (R, F), one concatenate of the (R, width) values, transposed per block
                 self._wide = True
                 self._buf = np.empty((block, n_runs, F))
-                self.no_estimate = (nan,) * len(ESTIMATE_ROW)
+                self.no_estimate = (nan,) * n_tail
                 self._est = layout["est_x_int"][0]  # the estimate's first column
                 self._start = layout["est_window_start"][0]
                 self._bias = slice(*layout["est_bias"][:2])
@@ -378,8 +389,9 @@ def run_batch(
     per_run = values if scalar else _same  # a batch's array as the loop's per-run values
     nstep, n, h = control_steps(sc, p.timestep)
     tuner = None
+    sigma = np.broadcast_to(np.asarray(sigma, dtype=float).reshape(-1), (n_acc,))
     if estimator is None:  # the scenario's, from the factory outside the loop
-        estimator = make_estimator(plant, sc, n_runs)
+        estimator = make_estimator(plant, sc, n_runs, noise_std=sigma)
         tuner = estimator.tuner  # its identification is recorded (identify only)
     else:
         estimator = loop_estimator(plant, estimator, n_runs)
@@ -390,7 +402,6 @@ def run_batch(
     force = controller.force
     ever_excited = np.zeros(n_runs, dtype=bool)
 
-    sigma = np.broadcast_to(np.asarray(sigma, dtype=float).reshape(-1), (n_acc,))
     draw_noise = draw_drops = None
     if np.any(sigma > 0):
         if scalar:
@@ -415,7 +426,7 @@ def run_batch(
 
     every = max(1, n // 100)
     blocks = getattr(on_step, "take_block", None) or PerStep(on_step).take_block  # the one protocol: blocks
-    layout = row_layout(c, n_acc, tuner is not None)
+    layout = row_layout(c, n_acc, tuner is not None, estimator.error_bars)
     rows = _Rows(layout, n_runs, one, block)
     put = rows.put
     nan = float("nan")
@@ -498,6 +509,7 @@ def run_batch(
             "control_period_s": h,
             "physics_steps_per_control": nstep,
             "noise_sigma": float(sigma[0]),
+            "error_bars": _error_bars(sc, sigma, estimator, tuner),
             "diverged_runs": int(diverged.sum()),
             "mujoco_warnings": warnings,  # shown on stderr once messages.install() ran
             "versions": {"mujoco": mujoco.__version__, "accfb_mujoco": __version__},
@@ -530,6 +542,19 @@ def run_batch(
     }
 
 
+def _error_bars(sc: Scenario, sigma: np.ndarray, estimator, tuner) -> str:
+    """What the run's configuration says of its predicted standard deviations."""
+    if estimator.error_bars:
+        return f"predicted standard deviations for sigma = {float(np.max(sigma)):.6g} m/s^2"
+    if not np.any(sigma > 0):
+        return "none: noise-free"
+    if not sc.error_bars:
+        return "none: switched off (error_bars False)"
+    if tuner is not None:
+        return "none: the self-tuning estimator carries no variance (its identification has standard errors)"
+    return "none: this estimator carries no variance"
+
+
 def _same(a):
     return a
 
@@ -552,6 +577,7 @@ class TraceRecorder:
 
     FIELDS = tuple(name for name in ROW_FIELDS if name != "dropped")  # the Trace's per-run arrays; dropped: its own
     IDENT = {"mass": "id_mass", "damping": "id_damping", "stiffness": "id_stiffness", "bias": "id_bias"}
+    IDENT_STD = {f"{name}_std": f"{field}_std" for name, field in IDENT.items()}  # the standard errors
 
     def __init__(self, n_runs: int, n_samples: int) -> None:
         self._shape = (n_runs, n_samples)
@@ -602,7 +628,17 @@ class TraceRecorder:
         if not self._identified:
             return None
         arrays = self._arrays
-        return {name: arrays[field] for name, field in self.IDENT.items()} | {"excited": arrays["id_excited"] == 1}
+        fields = self.IDENT | self.IDENT_STD
+        return {name: arrays[field] for name, field in fields.items()} | {"excited": arrays["id_excited"] == 1}
+
+    @property
+    def error_bars(self) -> dict[str, np.ndarray] | None:
+        """The predicted standard deviations (:data:`STD_ROW`, the trace's shape), or None unless
+        the estimator carried them."""
+        arrays = self._arrays_or_empty()
+        if "est_x_std" not in arrays:
+            return None
+        return {name: arrays[name] for name in STD_ROW}
 
     def trace(
         self,
@@ -622,6 +658,9 @@ class TraceRecorder:
             out = {name: a.copy() for name, a in out.items()}
             dropped = dropped.copy()
         ids = {f"id_{name}": v[select] for name, v in (self.ident or {}).items()}
+        bars = {name: a[select] for name, a in (self.error_bars or {}).items()}
+        if not isinstance(select, slice):
+            bars = {name: a.copy() for name, a in bars.items()}
         return Trace(
             t=t,
             dropped=dropped,
@@ -637,6 +676,7 @@ class TraceRecorder:
             runs=[dict(run, dropped_samples=int(dropped[j].sum())) for j, run in enumerate(runs)],
             **out,
             **ids,
+            **bars,
         )
 
 

@@ -102,6 +102,8 @@ class Scenario:
         (the self-tuning estimator of accfb_mujoco.numerics.selftuning).
     prior_mass, prior_damping, prior_stiffness : its prior model in kg, N*s/m, N/m; None takes the
         plant's own value. Only with ``identify``.
+    error_bars : whether a noisy run's estimator carries the predicted standard deviation of every
+        estimate (the recordings' ±2σ bands; about a fifth more estimator time); noise-free: none.
     """
 
     duration: float = 2.0
@@ -126,6 +128,7 @@ class Scenario:
     prior_stiffness: float | None = None
     distance: float = 1.0
     move_duration: float = 2.0
+    error_bars: bool = True
 
     def __init__(self, **settings) -> None:
         flat = {name: settings.pop(name) for name in ESTIMATOR_FIELDS if name in settings}

@@ -18,8 +18,19 @@ est_window_start                                      (R, K+1)           s
 est_window_x0, est_window_xdot0                       (R, K+1, c)        m, m/s
 est_bias (NaN unless estimated)                       (R, K+1, p)        m/s^2
 id_mass, id_damping, id_stiffness, id_bias, id_excited  (R, K+1) or None  kg, N*s/m, N/m, m/s^2
+id_mass_std, id_damping_std, id_stiffness_std,        (R, K+1) or None  kg, N*s/m, N/m, m/s^2
+id_bias_std (the identification's standard errors)
+est_x_std, est_xdot_std, est_x_int_std, est_x0_std,   (R, K+1, c)        m, m/s, m*s, m, m/s
+est_xdot0_std (predicted standard deviations) or None
+est_bias_std (NaN unless estimated) or None           (R, K+1, p)        m/s^2
+est_cov_x_xdot (predicted covariance of x, xdot)      (R, K+1, c)        m^2/s
 x0, xdot0 (the true initial state)                    (c,)               m, m/s
 ====================================================  =================  =========
+
+The predicted standard deviations (the ``ERROR_BARS`` fields) exist when the run's noise sigma is
+above 0 and the estimator carries them (the slider's algebraic estimator; ``Scenario.error_bars``
+True): NaN where no estimate existed; None when off (noise-free, ``error_bars=False``, or an
+estimator without them: the self-tuning one, whose identification has standard errors instead).
 
 Estimates are NaN where none existed. ``config`` is the batch's configuration and ``runs[r]``
 what belongs to run r alone (its seed, its dropped samples, its realised SNR).
@@ -58,6 +69,18 @@ PER_RUN = (
     "est_bias",
 )
 IDENTIFICATION = ("id_mass", "id_damping", "id_stiffness", "id_bias", "id_excited")
+# the identification's standard errors (with the identification)
+IDENTIFICATION_STD = ("id_mass_std", "id_damping_std", "id_stiffness_std", "id_bias_std")
+# the predicted standard deviations of the estimates, and the covariance of (x, xdot) (None when off)
+ERROR_BARS = (
+    "est_x_int_std",
+    "est_x_std",
+    "est_xdot_std",
+    "est_x0_std",
+    "est_xdot0_std",
+    "est_bias_std",
+    "est_cov_x_xdot",
+)
 
 
 @dataclass
@@ -96,6 +119,17 @@ class Trace:
     id_stiffness: np.ndarray | None = None
     id_bias: np.ndarray | None = None
     id_excited: np.ndarray | None = None
+    id_mass_std: np.ndarray | None = None
+    id_damping_std: np.ndarray | None = None
+    id_stiffness_std: np.ndarray | None = None
+    id_bias_std: np.ndarray | None = None
+    est_x_int_std: np.ndarray | None = None
+    est_x_std: np.ndarray | None = None
+    est_xdot_std: np.ndarray | None = None
+    est_x0_std: np.ndarray | None = None
+    est_xdot0_std: np.ndarray | None = None
+    est_bias_std: np.ndarray | None = None
+    est_cov_x_xdot: np.ndarray | None = None
 
     @property
     def n_runs(self) -> int:
@@ -118,6 +152,12 @@ class Trace:
             )
         r, k, j = run, cart, sensor
         ids = {} if self.id_mass is None else {name: getattr(self, name)[r] for name in IDENTIFICATION}
+        ids |= {name: getattr(self, name)[r] for name in IDENTIFICATION_STD if getattr(self, name) is not None}
+        bars = {
+            name: getattr(self, name)[r, :, j if name == "est_bias_std" else k]
+            for name in ERROR_BARS
+            if getattr(self, name) is not None
+        }
         return CartView(
             t=self.t,
             x=self.x[r, :, k],
@@ -145,6 +185,7 @@ class Trace:
             xdot0=float(self.xdot0[k]),
             config=dict(self.config, **(self.runs[r] if self.runs else {})),
             **ids,
+            **bars,
         )
 
     def views(self, cart: int = 0) -> list[CartView]:
@@ -194,6 +235,19 @@ class CartView:
     id_stiffness: np.ndarray | None = None  # N/m
     id_bias: np.ndarray | None = None  # m/s^2
     id_excited: np.ndarray | None = None  # bool: the identification is trusted
+    # the identification's standard errors (NaN where none; bias NaN without the bias variant)
+    id_mass_std: np.ndarray | None = None  # kg
+    id_damping_std: np.ndarray | None = None  # N*s/m
+    id_stiffness_std: np.ndarray | None = None  # N/m
+    id_bias_std: np.ndarray | None = None  # m/s^2
+    # the predicted standard deviations of the estimates (the Trace's ERROR_BARS; None when off)
+    est_x_int_std: np.ndarray | None = None  # m*s
+    est_x_std: np.ndarray | None = None  # m
+    est_xdot_std: np.ndarray | None = None  # m/s
+    est_x0_std: np.ndarray | None = None  # m
+    est_xdot0_std: np.ndarray | None = None  # m/s
+    est_bias_std: np.ndarray | None = None  # m/s^2
+    est_cov_x_xdot: np.ndarray | None = None  # m^2/s
 
 
 def summary(tr: Trace, after: float | None = None) -> dict:
