@@ -81,7 +81,7 @@ def test_monte_carlo_draws_the_mean_predicted_band_and_the_coverage(tmp_path):
     from accfb_mujoco.recording.montecarlo import write_mc
     from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 
-    result, _ = run_monte_carlo(Scenario(duration=0.3, noise_snr_db=25.0), 4)
+    result, _ = run_monte_carlo(Scenario(duration=0.3, noise_snr_db=25.0, error_bars=False), 4)  # made-up bands
     t = result.t
     std = np.where(t >= 0.05, 1e-2 / (1 + t), np.nan)
     inside = np.where(t >= 0.05, 0.75 + 0.2 * (t > 0.1), np.nan)

@@ -115,3 +115,84 @@ def test_identification_records_its_standard_errors_and_no_state_variance(tmp_pa
     t, hi = back["identification/mass/plus_2sigma"]
     k = np.rint(t / (tr.t[1] - tr.t[0])).astype(int)  # the recording's times are whole ns
     np.testing.assert_array_equal(hi, tr.id_mass[0, k] + 2.0 * tr.id_mass_std[0, k])
+
+
+# ---- accfb-mc: the mean predicted sigma and the coverage of ±2 sigma, streamed ------------------
+
+
+def _stats(block: int, runs: int = 12, block_runs: int | None = None):
+    """The error bars' statistics of a small seeded batch at 25 dB, the loop's blocks of ``block``
+    instants (and, with ``block_runs``, the runs in batches of that many)."""
+    from accfb_mujoco.numerics.statistics import StreamingStats
+    from accfb_mujoco.simulation import loop
+
+    sc = Scenario(duration=0.4, noise_snr_db=25.0, seed=11)
+    single = load_plant()
+    sigma, n = loop.noise_sigma(single, sc), loop.samples(single, sc)
+    p = single.params
+    stats = StreamingStats(runs, n, p.x0, p.xdot0)
+    size = runs if block_runs is None else block_runs
+    for first in range(0, runs, size):
+        stats.start_block(first, size)
+        seeds = sc.seed + first + np.arange(size)
+        loop.run_batch(load_plant(n_runs=size), sc, seeds, sigma, stats, block=block)
+    return stats.result({}), sc, sigma
+
+
+def test_the_error_bar_statistics_are_the_same_whatever_the_blocks():
+    base, sc, sigma = _stats(64)
+    small, _, _ = _stats(7)
+    split, _, _ = _stats(64, block_runs=4)
+    for name in base.coverage:
+        for part in ("predicted_std", "coverage", "empirical_std"):
+            np.testing.assert_array_equal(getattr(small, part)[name], getattr(base, part)[name], err_msg=(part, name))
+        np.testing.assert_array_equal(split.coverage[name], base.coverage[name], err_msg=name)  # counts: exact
+        np.testing.assert_allclose(split.predicted_std[name], base.predicted_std[name], rtol=1e-14, err_msg=name)
+    # against the runs' own traces: the mean predicted sigma and the fraction inside, per instant
+    tr = simulate_trace(load_plant(n_runs=12), sc, sc.seed + np.arange(12))
+    v = tr.est_valid
+    np.testing.assert_allclose(base.predicted_std["x_err"][v], tr.est_x_std[:, v, 0].mean(axis=0), rtol=1e-14)
+    inside = np.abs(tr.x - tr.est_x)[:, v, 0] <= 2.0 * tr.est_x_std[:, v, 0]
+    np.testing.assert_array_equal(base.coverage["x_err"][v], inside.mean(axis=0))
+    assert np.all(np.isnan(base.coverage["x_err"][~v]))
+    err = (tr.est_x0 - tr.x0[0])[:, v, 0]
+    np.testing.assert_allclose(base.empirical_std["x0_hat"][v], err.std(axis=0, ddof=1), rtol=1e-9)
+
+
+def test_the_closed_loop_error_bars_are_calibrated():
+    """The default slider at 25 dB, 1000 seeded closed loops: the force cancels exactly, so the error
+    stays linear in the noise and the predicted sigma is the error's. The bounds are 3 binomial
+    (or chi-square) standard deviations of 1000 runs: a sigma 10 % off fails them."""
+    from accfb_mujoco.numerics.statistics import error_bar_table
+    from accfb_mujoco.simulation.montecarlo import run_monte_carlo
+
+    n = 1000
+    result, _ = run_monte_carlo(Scenario(noise_snr_db=25.0), n)
+    t = result.t
+    span = np.isfinite(result.coverage["x_err"])
+    assert t[span][0] == pytest.approx(0.05) and t[span][-1] == pytest.approx(2.0)
+    nominal = 0.9545
+    bound = 3 * np.sqrt(nominal * (1 - nominal) / n)  # 2.0 %: the instants are correlated, not independent
+    ratio_bound = 3 / np.sqrt(2 * (n - 1))  # 6.7 %: the sample standard deviation of n draws
+    for name, cover in result.coverage.items():
+        assert abs(np.mean(cover[span]) - nominal) < bound, name
+        for at in (0.5, 1.0):
+            k = int(np.argmin(np.abs(t - at)))
+            ratio = result.empirical_std[name][k] / result.predicted_std[name][k]
+            assert abs(ratio - 1) < ratio_bound, (name, at, ratio)
+    table = error_bar_table(result)
+    assert table.count("\n") == 2 + len(result.coverage) - 1 and "0.05–2 s" in table
+
+
+def test_accfb_mc_prints_the_coverage_lines_and_records_them(tmp_path, capsys):
+    from accfb_mujoco.cli.mc import mc_main
+
+    out = tmp_path / "mc.rrd"
+    assert mc_main(["--runs", "20", "--duration", "0.6", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "runs inside, 0.05–0.6 s (%)" in text and "empirical / predicted σ at 0.5 s" in text
+    back = recording.load(out).series
+    assert "mc/x_err/plus_2sigma" in back and "coverage/x_err/inside" in back
+    assert mc_main(["--runs", "20", "--duration", "0.6", "--no-error-bars", "--out", str(out)]) == 0
+    assert "runs inside" not in capsys.readouterr().out
+    assert "coverage/x_err/inside" not in recording.load(out).series

@@ -21,7 +21,7 @@ from ..numerics.chain_signals import rms_table as chain_rms_table
 from ..numerics.general_slider import GENERAL
 from ..numerics.metrics import RMS_WINDOW, rms_window_note
 from ..numerics.noise import check_seeds
-from ..numerics.statistics import SIGNALS, rms_table
+from ..numerics.statistics import SIGNALS, error_bar_table, rms_table
 from ..recording import chain_montecarlo as chain_mc_recording
 from ..simulation import budget, messages
 from ..simulation.estimators import estimator_config
@@ -237,6 +237,14 @@ def mc_main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
         table = rms_table({f"{args.equations}, {noise_label(sc)}{note}": result})
+        bars = error_bar_table(result)
+        if bars is not None:
+            table = f"{table}\n\n{bars}"
+        elif split and sc.error_bars and (sc.noise_snr_db is not None or sc.noise_std) and not sc.identify:
+            print(
+                "accfb-mc: note: --scheduler merges histograms: the predicted ±2σ and its coverage are left out",
+                file=sys.stderr,
+            )
         seeds = f"{args.runs} runs, seeds {args.seed}–{args.seed + args.runs - 1}"
         recording.write_mc(result, out, SIGNALS, f"{seeds}\n\n{table}", traces)
         if (note := rms_window_note(sc.duration)) is not None:  # after the run: errors come first

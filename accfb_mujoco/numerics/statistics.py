@@ -6,6 +6,13 @@ keeps, per time, the mean and the 5th, 50th and 95th percentiles across runs, an
 of squares over the RMS interval (``metrics.RMS_WINDOW``). Samples are taken in blocks of a few
 dozen instants, so memory grows with N + T, never with N x T.
 
+With error bars (blocks that carry the estimator's predicted standard deviations, see
+:data:`ERROR_BARS_OF`), it also sums per instant each signal's predicted sigma over the runs, counts
+the runs whose error lies within their own ±2 sigma, and sums the errors and their squares (the
+empirical standard deviation across runs): :attr:`McResult.predicted_std`, :attr:`McResult.coverage`
+and :attr:`McResult.empirical_std`. Sums per instant over the runs: the same whatever the blocks of
+instants; the counts exact whatever the blocks of runs.
+
 Run:  accfb-mc --runs 1000 --noise-snr 25 --out recordings/mc.rrd
 """
 
@@ -41,6 +48,15 @@ SIGNALS = {
 }
 # the RMS of x0_hat and xdot0_hat is taken of their errors against the true initial state
 RMS_OF = {"x0_hat": "x0", "xdot0_hat": "xdot0"}
+# the signals that have a predicted standard deviation: the loop's field of it (a StepBlock's)
+ERROR_BARS_OF = {
+    "x_err": "est_x_std",
+    "xdot_err": "est_xdot_std",
+    "x_int_err": "est_x_int_std",
+    "x0_hat": "est_x0_std",
+    "xdot0_hat": "est_xdot0_std",
+}
+RATIO_AT = 0.5  # s: the instant of the printed ratio of the empirical to the predicted standard deviation
 
 
 def _named(per_cart: dict[str, np.ndarray], joints) -> dict[str, np.ndarray]:
@@ -115,6 +131,8 @@ class McResult:
     # run had an estimate
     predicted_std: dict[str, np.ndarray] | None = None
     coverage: dict[str, np.ndarray] | None = None
+    # with error bars: the standard deviation of each signal's error across the runs (T,) (ddof 1)
+    empirical_std: dict[str, np.ndarray] | None = None
 
     def rms_statistics(self, signal: str) -> tuple[float, float, float, float]:
         """(median, p5, p95, mean) of the per-run RMS of ``signal``: exact from ``rms``, else ``rms_summary``."""
@@ -244,6 +262,7 @@ class StreamingStats:
         self._set_edges = edges is None
         for name, e in (edges or {}).items():
             self._merged[name]["edges"][:] = e
+        self._bars: dict[str, dict[str, np.ndarray]] | None = None  # the error bars' sums, once a block has them
 
     @staticmethod
     def bytes_needed(
@@ -291,6 +310,32 @@ class StreamingStats:
         runs = slice(self._first, self._first + self._size)
         self._rms.add_rows(signals, np.flatnonzero(window & block.valid), runs, count=self._index == 0)
         self._bands(rows, signals)
+        if self._joints is None and block.error_bars:
+            self._error_bars(rows, signals, block)
+
+    def _error_bars(self, rows: np.ndarray, signals: dict[str, np.ndarray], block) -> None:
+        """Per instant ``rows`` with an estimate, over the block's runs: the sum of each signal's
+        predicted sigma, the count of runs within ±2 sigma, the sums of the error and its square."""
+        T = self.t.size
+        if self._bars is None:
+            self._bars = {
+                name: {key: np.zeros(T) for key in ("std", "sum", "sumsq")} | {"inside": np.zeros(T, np.int64)}
+                for name in ERROR_BARS_OF
+            }
+        valid = block.valid
+        if not valid.any():
+            return
+        at = rows[valid]
+        for name, field in ERROR_BARS_OF.items():
+            std = block.column(field)[valid]  # (b, runs)
+            truth = self._true.get(RMS_OF[name], 0.0) if name in RMS_OF else 0.0
+            err = signals[name][valid] - truth
+            acc = self._bars[name]
+            acc["std"][at] += std.sum(axis=1)
+            with np.errstate(invalid="ignore"):
+                acc["inside"][at] += (np.abs(err) <= 2.0 * std).sum(axis=1)
+            acc["sum"][at] += err.sum(axis=1)
+            acc["sumsq"][at] += (err * err).sum(axis=1)
 
     def _flush(self) -> None:
         rows = np.array(self._rows, dtype=int)
@@ -345,7 +390,16 @@ class StreamingStats:
             config["band_method"] = "histogram merged over blocks of runs, edges from the first block's quantiles"
         else:
             config["band_method"] = "exact percentiles across all runs"
-        return McResult(t=self.t, bands=self.bands, rms=rms, true=self._true, config=config)
+        result = McResult(t=self.t, bands=self.bands, rms=rms, true=self._true, config=config)
+        if self._bars is not None:
+            n, has = self.n_runs, ~np.isnan(self.bands["x_err"][0])  # the instants with an estimate
+            result.predicted_std, result.coverage, result.empirical_std = {}, {}, {}
+            for name, acc in self._bars.items():
+                result.predicted_std[name] = np.where(has, acc["std"] / n, np.nan)
+                result.coverage[name] = np.where(has, acc["inside"] / n, np.nan)
+                var = (acc["sumsq"] - acc["sum"] ** 2 / n) / max(n - 1, 1)
+                result.empirical_std[name] = np.where(has, np.sqrt(np.maximum(var, 0.0)), np.nan)
+        return result
 
 
 def new_histograms(n_samples: int, names=SIGNALS) -> dict:
@@ -442,6 +496,29 @@ def rms_label(signal: str) -> str:
         return label
     label = label.replace("estimated ", "")
     return label.replace(f"{X_HAT}(0)", f"{X_HAT}(0) − x(0)").replace(f"{XDOT_HAT}(0)", f"{XDOT_HAT}(0) − ẋ(0)")
+
+
+def error_bar_table(result: McResult, after: float | None = None) -> str | None:
+    """Markdown, one line per signal with error bars: the fraction of (run, instant) pairs within
+    the runs' own ±2 predicted sigma over ``after`` (default: the first estimate) to the end, in %,
+    and the ratio of the empirical standard deviation across runs to the mean predicted sigma at
+    :data:`RATIO_AT` s; None without error bars."""
+    if result.coverage is None:
+        return None
+    t, has = result.t, np.isfinite(result.coverage["x_err"])
+    if not has.any():
+        return None
+    start = t[np.argmax(has)] if after is None else after
+    span = has & (t >= start - 1e-12)
+    k = int(np.argmin(np.abs(t - RATIO_AT)))
+    head = f"| predicted ±2σ | runs inside, {start:g}–{t[-1]:g} s (%) | empirical / predicted σ at {t[k]:g} s |"
+    lines = [head, "|---|---:|---:|"]
+    for signal in ERROR_BARS_OF:
+        cover = 100.0 * float(np.mean(result.coverage[signal][span]))
+        ratio = result.empirical_std[signal][k] / result.predicted_std[signal][k]
+        unit = SIGNALS[signal][1]
+        lines.append(f"| {rms_label(signal)} ({unit}) | {cover:.2f} | {ratio:.3f} |")
+    return "\n".join(lines)
 
 
 def rms_table(results: dict[str, McResult]) -> str:
