@@ -358,11 +358,12 @@ def panel_range(
     """The paper's printed y-range, widened where the data would be clipped, readable (:func:`readable`).
 
     The data's extent is that of its body (:func:`body_extent`): an isolated early spike runs off
-    the panel rather than squashing every other curve flat. ``rows``: the rows of the panel's grid
-    (the paper's 4).
+    the panel rather than squashing every other curve flat. The predicted ±2σ lines do not widen
+    it: their start, where sigma is largest, runs off the panel as a spike would (the range is the
+    one the panel has without them). ``rows``: the rows of the panel's grid (the paper's 4).
     """
     lo, hi = panel.y_range
-    values = _values(series or {}, [f"{panel.path}/{s}" for s in panel.series])
+    values = _values(series or {}, [f"{panel.path}/{s}" for s in panel.series if s not in BAND])
     if values.size:
         body_lo, body_hi = body_extent(values)
         lo, hi = min(lo, body_lo), max(hi, body_hi)
@@ -451,12 +452,16 @@ def _identification_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
         paths = [p for p in (f"{path}/estimate", f"{path}/true") if p in shown]
         agreement = _agreement(trusted, path, unit).replace("; max abs", "; while trusted, max abs")
         roles = ("estimate", "true", "plus_2sigma") if f"{path}/plus_2sigma" in series else ("estimate", "true")
+        y_range = data_range(_values(shown, paths), least, rows=3)
+        if "plus_2sigma" in roles:  # the final ±2σ shows whole (the early, wide band runs off the panel)
+            ends = [float(series[f"{path}/{line}"][1][-1]) for line in BAND]
+            y_range = readable(min(y_range[0], *ends), max(y_range[1], *ends), rows=3)
         views.append(
             rrb.TimeSeriesView(
                 origin=path,
                 name=f"{title} ({unit}): {key(roles)}" + agreement,
                 axis_x=time_axis,
-                axis_y=rrb.ScalarAxis(range=data_range(_values(shown, paths), least, rows=3)),
+                axis_y=rrb.ScalarAxis(range=y_range),
                 plot_legend=rrb.PlotLegend(visible=False),
             )
         )
