@@ -196,3 +196,39 @@ def test_accfb_mc_prints_the_coverage_lines_and_records_them(tmp_path, capsys):
     assert mc_main(["--runs", "20", "--duration", "0.6", "--no-error-bars", "--out", str(out)]) == 0
     assert "runs inside" not in capsys.readouterr().out
     assert "coverage/x_err/inside" not in recording.load(out).series
+
+
+# ---- accfb-compare: the algebraic sigma and the Kalman filter's own sqrt(P), against the seeds ----
+
+
+def test_compare_sets_each_estimators_own_sigma_against_its_errors():
+    from accfb_mujoco.simulation.compare import compare, error_bar_table, error_bars
+
+    n = 300
+    sc = Scenario(noise_snr_db=25.0, equations="integral")
+    errors = compare(sc, np.arange(1, n + 1))
+    bars = error_bars(errors)
+    t = errors.t
+    span = np.isfinite(bars["algebraic"]["x_err"]["coverage"])
+    assert t[span][0] == pytest.approx(0.05)
+    bound = 3 * np.sqrt(0.9545 * 0.0455 / n)  # 3.6 %
+    for q in ("x_err", "xdot_err"):
+        assert abs(np.mean(bars["algebraic"][q]["coverage"][span]) - 0.9545) < bound, q
+        k = int(np.argmin(np.abs(t - 0.5)))
+        assert abs(bars["algebraic"][q]["actual"][k] / bars["algebraic"][q]["predicted"][k] - 1) < 3 / np.sqrt(2 * n)
+        # the Kalman filter's sigma is its covariance's, the same for every run
+        std = errors.std["Kalman"][q]
+        assert np.all(std[:, span] == std[0, span]) and np.all(np.isfinite(std[:, span]))
+    # the algebraic sigma of the shared loop is the loop's own (the slider's trace of the same seeds)
+    tr = simulate_trace(load_plant(n_runs=3), sc, [1, 2, 3])
+    np.testing.assert_array_equal(
+        compare(sc, [1, 2, 3]).std["algebraic"]["x_err"][:, tr.est_valid], tr.est_x_std[:, tr.est_valid, 0]
+    )
+    table = error_bar_table(bars, t, n, "25 dB, ")
+    assert "| own ±2σ, 25 dB, 300 seeds, 0.05–2 s | algebraic | Kalman |" in table
+
+
+def test_a_noise_free_compare_has_no_error_bars():
+    from accfb_mujoco.simulation.compare import compare, error_bars
+
+    assert error_bars(compare(Scenario(duration=0.5), [1])) is None

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import inspect
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from .. import recording
 from ..numerics.baselines import LuenbergerObserver
 from ..numerics.equations import EQUATION_SETS
 from ..numerics.metrics import RMS_LABEL, X_HAT
+from ..recording.axes import data_range
 from ..simulation import messages
 from ..simulation.compare import (
     COLORS,
@@ -31,8 +33,12 @@ from ..simulation.compare import (
     KF_P0,
     KF_Q,
     QUANTITIES,
+    STD_QUANTITIES,
+    WITH_STD,
     Errors,
     compare,
+    error_bar_table,
+    error_bars,
     metrics_table,
     rms,
     slug,
@@ -75,11 +81,45 @@ def mismatch_limit(a: float, b: float, period: float) -> float:
     return float(np.exp(lo)) - 1
 
 
-def write(errors: Errors, path: Path, table: str, config: dict) -> Path:
-    """Each estimator's errors (run 0), overlaid per quantity, with the table and configuration."""
+# the error bars tab: per estimator with its own sigma, the colours of its predicted and its actual sigma
+BAR_COLORS = {"algebraic": ((214, 39, 40), (227, 119, 194)), "Kalman": ((31, 119, 180), (23, 190, 207))}
+GREY = (127, 127, 127)
+NOISY_ROW_SNR_DB = 25.0  # the metrics table's noisy row (simulation.compare.metrics_table)
+
+
+def bar_views(bars: dict, t: np.ndarray, n_runs: int) -> list:
+    """The views of the tab "Error bars: predicted vs actual" (``recording.write_comparison``):
+    log10 of each estimator's predicted and actual sigma (they fall by decades), and the coverage."""
+    views = []
+    for q in STD_QUANTITIES:
+        quantity, unit = QUANTITIES[q].removesuffix(")").rsplit(" (", 1)
+        lines = {}
+        for e in WITH_STD:
+            predicted, actual = BAR_COLORS[e]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                logs = {kind: np.log10(bars[e][q][kind]) for kind in ("predicted", "actual")}
+            lines[f"{slug(e)}_predicted"] = (t, logs["predicted"], f"{e} predicted σ", predicted, 4.0)
+            lines[f"{slug(e)}_actual"] = (t, logs["actual"], f"{e} actual σ", actual, 1.5)
+        values = np.concatenate([v[np.isfinite(v)] for _, v, *_ in lines.values()])
+        title = f"log10 σ of {quantity} (log10 {unit}): predicted, actual over {n_runs} seeds"
+        views.append((f"error_bars/{q}", title, data_range(values, 1.0, rows=3), lines))
+    lines = {
+        f"{slug(e)}_{q}": (t, bars[e][q]["coverage"], f"{e} {q.removesuffix('_err')}", BAR_COLORS[e][i], 2.0)
+        for e in WITH_STD
+        for i, q in enumerate(STD_QUANTITIES)
+    }
+    shown = np.isfinite(bars["algebraic"]["x_err"]["coverage"])
+    lines["nominal"] = (t, np.where(shown, 0.9545, np.nan), "95.45 %", GREY, 1.0)
+    views.append(("error_bars/coverage", "Seeds inside their own ±2σ (fraction)", (0.8, 1.05), lines))
+    return views
+
+
+def write(errors: Errors, path: Path, table: str, config: dict, views: list | None = None) -> Path:
+    """Each estimator's errors (run 0), overlaid per quantity, with the table and configuration
+    (and the error bars' ``views``, :func:`bar_views`)."""
     series = {(q, slug(name)): (errors.t, errors.err[name][q][0]) for name in ESTIMATORS for q in QUANTITIES}
     styles = {slug(name): (name, color) for name, color in zip(ESTIMATORS, COLORS, strict=True)}
-    return recording.write_comparison(series, styles, QUANTITIES, path, table, config)
+    return recording.write_comparison(series, styles, QUANTITIES, path, table, config, error_bars=views)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -178,6 +218,15 @@ def main(argv: list[str] | None = None) -> int:
         bar = ProgressBar("metrics table")
         summary = metrics_table(args.closed_loop_each, args.model, args.seeds, progress=bar) + "\n\n" + this_run
         bar.close()
+        # the estimators' own error bars over the seeds, at the run's noise (noise-free: the table's 25 dB)
+        noisy = sc if sc.noise_snr_db is not None else replace(sc, noise_snr_db=NOISY_ROW_SNR_DB)
+        seeds = np.arange(1, args.seeds + 1)
+        bars = error_bars(compare(noisy, seeds, args.model, args.mismatch)) if noisy.error_bars else None
+        views = None
+        if bars is not None:
+            condition = f"{noisy.noise_snr_db:g} dB, "
+            summary += "\n\n" + error_bar_table(bars, errors.t, seeds.size, condition)
+            views = bar_views(bars, errors.t, seeds.size)
         config = {
             "scenario": sc.as_dict(),
             "mismatch": args.mismatch,
@@ -187,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             "observer_poles": list(OBSERVER_POLES),
             "mujoco_warnings": messages.count(),  # every run of this command, the table's included
         }
-        write(errors, out, summary, config)
+        write(errors, out, summary, config, views)
         return f"wrote {out}\n\n{summary}"
 
     return run_command(PROG, body)

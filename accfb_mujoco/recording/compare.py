@@ -3,7 +3,9 @@
 The double integrations drift far beyond the other estimators' errors, so the first tab draws
 log10 |error| (``compare_log10/...``: Rerun's plots have no log axis), where every estimator
 stays visible; the second tab draws the signed errors (``compare/...``, also what
-:func:`~accfb_mujoco.recording.load` reads for tests).
+:func:`~accfb_mujoco.recording.load` reads for tests). With error bars, a tab "Error bars:
+predicted vs actual" (``error_bars/...``) draws the estimators' own predicted sigma against the
+actual spread of their errors over the seeds, and the fraction of the seeds inside their ±2σ.
 """
 
 from __future__ import annotations
@@ -20,10 +22,16 @@ from .styles import color_name
 from .writer import SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
 
-def write_comparison(series: dict, styles: dict, quantities: dict, path, summary: str, config: dict) -> Path:
+def write_comparison(
+    series: dict, styles: dict, quantities: dict, path, summary: str, config: dict, error_bars: list | None = None
+) -> Path:
     """Estimators overlaid per quantity: ``series[(quantity, estimator)] = (t, values)``, NaN where
     the estimator had no estimate; ``styles[estimator] = (name, colour)``. The first estimator of
-    ``styles`` is drawn wide, so that it shows around an estimator whose errors equal its own."""
+    ``styles`` is drawn wide, so that it shows around an estimator whose errors equal its own.
+
+    ``error_bars``: the views of the tab "Error bars: predicted vs actual", each ``(origin, title,
+    y_range, lines)`` with ``lines[name] = (t, values, label, colour, width)`` drawn under
+    ``origin/name``; its key text is the ``error_bars_key`` entry of the first view's lines' labels."""
     ends = [t[-1] for t, _ in series.values() if t.size]
     axis = time_axis(float(max(ends))) if ends else None
     key = ", ".join(f"{name} {color_name(color)}" for name, color in styles.values())
@@ -71,6 +79,27 @@ def write_comparison(series: dict, styles: dict, quantities: dict, path, summary
                 row_shares=[3] * len(quantities) + [1],
                 name="Signed errors",
             ),
+            *(
+                [
+                    rrb.Vertical(
+                        *(
+                            rrb.TimeSeriesView(
+                                origin=origin,
+                                name=title,
+                                axis_x=axis,
+                                axis_y=rrb.ScalarAxis(range=y),
+                                plot_legend=hidden,
+                            )
+                            for origin, title, y, _ in error_bars
+                        ),
+                        rrb.TextDocumentView(origin="error_bars_key", name="Colours"),
+                        row_shares=[3] * len(error_bars) + [1],
+                        name="Error bars: predicted vs actual",
+                    )
+                ]
+                if error_bars
+                else []
+            ),
             rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="Table"),
         ),
         time_panel(),
@@ -94,5 +123,15 @@ def write_comparison(series: dict, styles: dict, quantities: dict, path, summary
             log10 = f"compare_log10/{quantity}/{estimator}"
             rec.log(log10, rr.SeriesLines(names=name, colors=color, widths=width), static=True)
             log_scalars(rec, log10, t[ok][shown], magnitude[shown])
+        if error_bars:
+            keys = {}
+            for origin, _, _, lines in error_bars:
+                for name, (t, values, label, color, width) in lines.items():
+                    entity = f"{origin}/{name}"
+                    ok = np.isfinite(values)
+                    rec.log(entity, rr.SeriesLines(names=label, colors=color, widths=width), static=True)
+                    log_scalars(rec, entity, t[ok], values[ok])
+                    keys.setdefault(label, color_name(color))
+            rec.log("error_bars_key", rr.TextDocument(", ".join(f"{k} {c}" for k, c in keys.items())), static=True)
 
     return save_atomically(path, bp, log, app_id("compare", path))

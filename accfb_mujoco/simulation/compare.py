@@ -4,6 +4,11 @@ By default one closed loop is driven by the algebraic estimator and every estima
 same samples and forces, so that all see identical data. With ``closed_loop_each`` each
 estimator drives a loop of its own. ``mismatch`` makes every estimator's c and k wrong by that
 fraction while the MuJoCo plant keeps the true values.
+
+Error bars: in the shared loop of a noisy scenario the algebraic estimator carries its predicted
+standard deviations (``Scenario.error_bars``) and the Kalman filter its own covariance P; both are
+kept per run and instant (:attr:`Errors.std`), and :func:`error_bars` sets them against the
+errors' actual spread over the seeds: which of the two is honest.
 """
 
 from __future__ import annotations
@@ -17,7 +22,8 @@ from ..numerics.estimator import AlgebraicEstimator
 from ..numerics.metrics import RMS_LABEL, SETTLE_LABEL, X_HAT, X_INT_HAT, XDOT_HAT, estimation_errors, in_rms_window
 from ..numerics.metrics import settle_time as _settle_time
 from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
-from .loop import noise_sigma, run_batch
+from .estimators import error_bar_sigma
+from .loop import PerStep, noise_sigma, run_batch
 from .plant import load_plant
 from .scenario import Scenario, control_steps
 
@@ -43,6 +49,10 @@ COLORS = [(214, 39, 40), (227, 119, 194), (140, 86, 75), (44, 160, 44), (152, 22
 QUANTITIES = {"x_err": f"x − {X_HAT} (m)", "xdot_err": f"ẋ − {XDOT_HAT} (m/s)", "x_int_err": f"∫x − {X_INT_HAT} (m·s)"}
 KF_Q = 0.01  # (m/s^2)^2: the Kalman filter's process noise, an unmodelled force of 0.1 m/s^2 rms
 KF_P0 = (0.25, 1.0)  # m^2, (m/s)^2: its initial covariance, around a zero initial guess
+WITH_STD = ("algebraic", "Kalman")  # the estimators that predict their own standard deviation
+STD_QUANTITIES = ("x_err", "xdot_err")  # what both predict: the Kalman filter's state is (x, xdot)
+NOMINAL_COVERAGE = 0.9545  # of ±2 sigma for a Gaussian error
+RATIO_AT = 0.5  # s: the instant of the table's ratio of the actual to the predicted standard deviation
 
 
 def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: float) -> dict:
@@ -59,7 +69,9 @@ def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: fl
     xdot0 = p.xdot0 if sc.xdot0 is None else sc.xdot0
     bias_aware = replace(sc, equations="integral-bias").estimator_config()
     return {
-        "algebraic": AlgebraicEstimator.normalised(a, b, sc.estimator_config(), n_runs=n_runs),
+        "algebraic": AlgebraicEstimator.normalised(
+            a, b, sc.estimator_config(), n_runs=n_runs, noise_std=error_bar_sigma(sc, sigma)
+        ),
         "algebraic, bias-aware": AlgebraicEstimator.normalised(a, b, bias_aware, n_runs=n_runs),
         "algebraic, self-tuning": NormalisedInput(
             SelfTuningEstimator(
@@ -90,6 +102,9 @@ class Errors:
         self.t = np.zeros(n)
         self._all = {e: np.full((len(QUANTITIES), n_runs, n), np.nan) for e in names}  # x, xdot, int x
         self.err = {e: dict(zip(QUANTITIES, a, strict=True)) for e, a in self._all.items()}
+        # the predicted standard deviations of x and xdot (algebraic: its own; Kalman: sqrt of P's
+        # diagonal), (n_runs, T) each, NaN where none (closed_loop_each, a noise-free run)
+        self.std = {e: {q: np.full((n_runs, n), np.nan) for q in STD_QUANTITIES} for e in WITH_STD}
         self._truth: tuple | None = None  # (step, k, its x, xdot, int x with NaN where the loop is lost)
 
     def put(self, name: str, step, est) -> None:
@@ -121,18 +136,83 @@ def compare(sc: Scenario, seeds, model=None, mismatch: float = 0.0, closed_loop_
         followers = {k: e for k, e in ests.items() if k != "algebraic"}
         held = {"v": np.zeros(seeds.size)}
 
+        kalman = ests["Kalman"]
+        kalman_std = errors.std["Kalman"]
+
         def on_step(step) -> None:
             errors.put("algebraic", step, step.est)
             for name, est in followers.items():  # the same sample, with the same held force
                 errors.put(name, step, est.update(step.t, step.y_meas[:, 0], held["v"]))
             held["v"] = step.u_applied / plant.params.mass  # what the plant got, finite even if diverged
+            if sigma > 0:  # its covariance after this sample (the same for every run)
+                kalman_std["x_err"][:, step.k] = np.sqrt(kalman.P[0, 0])
+                kalman_std["xdot_err"][:, step.k] = np.sqrt(kalman.P[1, 1])
 
-        run_batch(plant, sc, seeds, sigma, on_step, estimator=ests["algebraic"])
+        run_batch(plant, sc, seeds, sigma, _WithStd(on_step, errors.std["algebraic"]), estimator=ests["algebraic"])
         return errors
     for name in ESTIMATORS:
         est = make_estimators(plant, sc, seeds.size, sigma, mismatch)[name]
         run_batch(plant, sc, seeds, sigma, lambda step, name=name: errors.put(name, step, step.est), estimator=est)
     return errors
+
+
+class _WithStd:
+    """The shared loop's observer: every step to ``on_step``, and the algebraic estimator's
+    standard deviations of x and xdot from the loop's blocks into ``std`` (when they carry them)."""
+
+    def __init__(self, on_step, std: dict[str, np.ndarray]) -> None:
+        self._steps, self._std = PerStep(on_step).take_block, std
+
+    def take_block(self, block) -> None:
+        if block.error_bars:
+            at = slice(block.k0, block.k0 + block.t.size)
+            self._std["x_err"][:, at] = block.column("est_x_std").T
+            self._std["xdot_err"][:, at] = block.column("est_xdot_std").T
+        self._steps(block)
+
+
+def error_bars(errors: Errors) -> dict | None:
+    """The algebraic estimator's and the Kalman filter's predicted sigma against their errors over
+    the runs: per estimator of :data:`WITH_STD` and quantity of :data:`STD_QUANTITIES`, (T,) arrays
+    ``predicted`` (the mean over the runs), ``actual`` (the errors' standard deviation over the
+    runs, ddof 1) and ``coverage`` (the fraction of runs within their ±2 predicted sigma), NaN
+    before the algebraic estimate (the span both are judged on); None without the algebraic's.
+    """
+    algebraic = errors.std["algebraic"]["x_err"]
+    span = np.isfinite(algebraic).all(axis=0)
+    if not span.any():
+        return None
+    out = {}
+    for name in WITH_STD:
+        out[name] = {}
+        for q in STD_QUANTITIES:
+            err, std = errors.err[name][q], errors.std[name][q]
+            with np.errstate(invalid="ignore"):
+                inside = (np.abs(err) <= 2.0 * std).mean(axis=0)
+            actual = err.std(axis=0, ddof=1) if err.shape[0] > 1 else np.full(err.shape[1], np.nan)
+            out[name][q] = {
+                "predicted": np.where(span, std.mean(axis=0), np.nan),
+                "actual": np.where(span, actual, np.nan),
+                "coverage": np.where(span, inside, np.nan),
+            }
+    return out
+
+
+def error_bar_table(bars: dict, t: np.ndarray, n_runs: int, condition: str = "") -> str:
+    """Markdown: per estimator of :data:`WITH_STD`, the % of (run, instant) pairs inside ±2 predicted
+    sigma from the algebraic estimate's start to the end, and actual / predicted sigma at RATIO_AT s."""
+    span = np.isfinite(bars["algebraic"]["x_err"]["coverage"])
+    k = int(np.argmin(np.abs(t - RATIO_AT)))
+    start, end = float(t[span][0]), float(t[span][-1])
+    head = f"| own ±2σ, {condition}{n_runs} seeds, {start:g}–{end:g} s | " + " | ".join(WITH_STD) + " |"
+    lines = [head, "|---|" + "---:|" * len(WITH_STD)]
+    for q in STD_QUANTITIES:
+        label = QUANTITIES[q].rsplit(" (", 1)[0]
+        cells = [f"{100 * np.mean(bars[e][q]['coverage'][span]):.1f} %" for e in WITH_STD]
+        lines.append(f"| {label} inside ±2σ (nominal 95.4 %) | " + " | ".join(cells) + " |")
+        cells = [f"{bars[e][q]['actual'][k] / bars[e][q]['predicted'][k]:.2f}" for e in WITH_STD]
+        lines.append(f"| {label}: actual / predicted σ at {t[k]:g} s | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def rms(errors: Errors, name: str, quantity: str = "x_err") -> np.ndarray:
