@@ -24,6 +24,7 @@ import numpy as np
 
 from .estimator import AlgebraicEstimator, EstimatorConfig
 from .general_estimator import GeneralEstimator, GeneralEstimatorConfig, recommended_config
+from .general_uncertainty import noise_levels
 from .identification import Identification, Identifier, IdentifierConfig, NoiseLevel
 from .logdata import check_samples
 from .series import estimate_series
@@ -171,7 +172,7 @@ def estimate(
         the identifier's noise estimator (:meth:`Identifier.noise_variance
         <accfb_mujoco.numerics.identification.Identifier.noise_variance>`: 4th divided differences
         of the acceleration, the force's share regressed out); NaN with fewer than 40 samples.
-        Not used with ``system``.
+        With ``system``: one sigma, one per accelerometer (p,) or (n_runs, p) (:func:`estimate_system`).
 
     Returns
     -------
@@ -234,9 +235,7 @@ def estimate(
     if system is not None:
         if given:
             raise TypeError(f"give either system or mass, damping and stiffness, not both (got system and {given[0]})")
-        if noise_std is not None:
-            raise TypeError("noise_std is not used with system (the chain's standard deviations are not computed)")
-        return estimate_system(t, acceleration, force, system=system, config=config)
+        return estimate_system(t, acceleration, force, system=system, config=config, noise_std=noise_std)
     if len(given) < 3:
         missing = [name for name in ("mass", "damping", "stiffness") if name not in given]
         raise TypeError(
@@ -317,6 +316,20 @@ class GeneralEstimationResult:
         The p accelerometers' names (the system's output names).
     config : GeneralEstimatorConfig
         The configuration used.
+    x_std, xdot_std, x_int_std, x0_std, xdot0_std : ndarray, shape (..., n_samples, c)
+        The exact standard deviation of each estimate under white accelerometer noise of std
+        ``noise_std`` (:mod:`~accfb_mujoco.numerics.general_uncertainty`), in the field's unit; NaN
+        where the estimate is NaN.
+    bias_std : ndarray, shape (..., n_samples, p), or None
+        The std of each bias estimate in m/s^2, with ``config.bias``.
+    cov_x_xdot : ndarray, shape (..., n_samples, c)
+        The covariance of each cart's position and velocity estimates, in m^2/s.
+    noise_std : ndarray, shape (p,) or (n_runs, p)
+        The sigma of each accelerometer's noise in m/s^2 that the std fields use: given, or estimated
+        from the samples (:func:`estimated_noise_std`, per accelerometer).
+    std_exact : bool or ndarray of bool, shape (n_runs,)
+        False for a run whose held dropped sample was found only after its first estimate (a nearly
+        unobservable plant): that correction is left out of its std fields.
 
     Examples
     --------
@@ -344,6 +357,15 @@ class GeneralEstimationResult:
     joints: tuple[str, ...]
     sensors: tuple[str, ...]
     config: GeneralEstimatorConfig = field(repr=False)
+    x_std: np.ndarray | None = field(default=None, repr=False)
+    xdot_std: np.ndarray | None = field(default=None, repr=False)
+    x_int_std: np.ndarray | None = field(default=None, repr=False)
+    x0_std: np.ndarray | None = field(default=None, repr=False)
+    xdot0_std: np.ndarray | None = field(default=None, repr=False)
+    bias_std: np.ndarray | None = field(default=None, repr=False)
+    cov_x_xdot: np.ndarray | None = field(default=None, repr=False)
+    noise_std: np.ndarray | None = None
+    std_exact: np.ndarray | bool | None = field(default=None, repr=False)
 
     @property
     def valid(self) -> np.ndarray:
@@ -363,7 +385,8 @@ class GeneralEstimationResult:
         return out
 
     def __getitem__(self, name: str) -> np.ndarray:
-        if name not in (*FIELDS, "t", "bias", "dropped") or (name == "bias" and self.bias is None):
+        known = (*FIELDS, *STD_FIELDS, "t", "bias", "bias_std", "cov_x_xdot", "noise_std", "dropped")
+        if name not in known or getattr(self, name) is None:
             raise KeyError(name)
         return getattr(self, name)
 
@@ -374,7 +397,7 @@ def joint_names(system: LinearSystem) -> tuple[str, ...]:
 
 
 def estimate_system(
-    t, acceleration, force, *, system: LinearSystem, config: GeneralEstimatorConfig | None = None
+    t, acceleration, force, *, system: LinearSystem, config: GeneralEstimatorConfig | None = None, noise_std=None
 ) -> GeneralEstimationResult:
     r"""Estimate every cart's position, velocity, position integral and initial state of a linear chain.
 
@@ -394,8 +417,9 @@ def estimate_system(
     Parameters
     ----------
     t : array_like, shape (n_samples,) or (n_runs, n_samples)
-        Sample times in s, evenly spaced (the general estimator's tables are per age on a uniform
-        grid: irregular timestamps are refused; resample them first). One row may serve every run.
+        Sample times in s, strictly increasing; irregular steps are allowed (on an even grid the
+        general estimator reads per-age tables, off it each window computes its own step: slower,
+        as exact). One row may serve every run.
     acceleration : array_like, shape (n_samples, p) or (n_runs, n_samples, p)
         Each accelerometer's reading in m/s^2 at each t_k, in the order of ``system.output_names``.
         NaN is a dropped sample (not in the first row), predicted through the model.
@@ -406,21 +430,27 @@ def estimate_system(
         Windows and weights, and ``bias=True`` to estimate each accelerometer's bias. Default: eps
         and t_max chosen by conditioning for the system at the sample period
         (:func:`~accfb_mujoco.numerics.general_estimator.recommended_config`; for a bias,
-        ``recommended_config(system, h, bias=True)``), for the first run's period.
+        ``recommended_config(system, h, bias=True)``), for the first run's period (the median
+        step of irregular times).
+    noise_std : float, (p,) or (n_runs, p) array, optional
+        sigma of each accelerometer's white noise in m/s^2, for the std fields. None (the default):
+        estimated from the samples, per run and accelerometer, by the one-cart path's estimator
+        (:func:`estimated_noise_std`, the identifier's: 4th divided differences of each
+        accelerometer's samples, the force's share regressed out; NaN with fewer than 40 samples).
 
     Returns
     -------
     GeneralEstimationResult
         ``x_int`` (m*s), ``x`` (m), ``xdot`` (m/s), ``x0`` (m), ``xdot0`` (m/s), each
         (n_samples, c) or (n_runs, n_samples, c); ``bias`` (m/s^2, (..., n_samples, p)) with a
-        bias; NaN before eps.
+        bias; NaN before eps. The exact standard deviation of each, ``x_int_std`` ... ``xdot0_std``
+        (and ``bias_std``), with ``cov_x_xdot`` per cart and the ``noise_std`` they use.
 
     Raises
     ------
     ValueError
         As :func:`estimate` (the message names the first bad entry, as ``acceleration[1, 17, 0]``),
-        and for unevenly spaced times, or a system so nearly unobservable that no eps is chosen
-        (give a ``config``).
+        or a system so nearly unobservable that no eps is chosen (give a ``config``).
     TypeError
         A ``system`` that is not a :class:`LinearSystem`, a ``config`` that is not a
         :class:`GeneralEstimatorConfig`.
@@ -450,6 +480,17 @@ def estimate_system(
     (True, True)
     >>> np.round(result.x0[-1], 9)
     array([ 0.1 , -0.05])
+
+    With white noise of 0.05 m/s^2 on the accelerometer, each estimate's standard deviation:
+
+    >>> noisy = acc + 0.05 * np.random.default_rng(1).standard_normal(acc.shape)
+    >>> result = estimate(t, noisy, u, system=sys, noise_std=0.05)
+    >>> result.x_std.shape, result.noise_std
+    ((2000, 2), array([0.05]))
+    >>> print(f"x at 2 s: {result.x[-1, 1]:.4f} m +- {result.x_std[-1, 1]:.1e} m (truth {truth[-1, 1]:.4f} m)")
+    x at 2 s: 0.1434 m +- 1.1e-03 m (truth 0.1451 m)
+
+    Without ``noise_std`` sigma is estimated from the samples (here 0.0502 m/s^2).
     """
     if not isinstance(system, LinearSystem):
         raise TypeError(f"system must be a LinearSystem, got {type(system).__name__}")
@@ -465,7 +506,7 @@ def estimate_system(
         groups = [np.arange(R)]
     else:
         groups = [np.array([r]) for r in range(R)]
-    periods = [_period(t2, rows[0], t_arr.ndim == 2) for rows in groups]
+    periods = [_period(t2, rows[0]) for rows in groups]
     if config is None:
         try:
             config = recommended_config(system, periods[0])
@@ -473,12 +514,22 @@ def estimate_system(
             raise ValueError(f"{exc}: give a config (general_estimator.choose_config has a fallback)") from None
     _check_steps(t2, config)
     c, n, p = system.c, system.n, system.p
-    out = {name: np.full((R, n_samples, c), np.nan) for name in FIELDS}
+    out = {name: np.full((R, n_samples, c), np.nan) for name in (*FIELDS, *STD_FIELDS, "cov_x_xdot")}
     bias = np.full((R, n_samples, p), np.nan) if config.bias else None
+    bias_std = np.full((R, n_samples, p), np.nan) if config.bias else None
     held = np.concatenate([np.zeros((R, 1)), f2[:, :-1]], axis=1)  # row 0 was read under no force
+    if noise_std is None:  # from the samples, per accelerometer: the one-cart path's (the identifier's) estimator
+        sigma = np.full((R, p), np.nan)
+        for rows in groups:
+            for j in range(p):
+                sigma[rows, j] = estimated_noise_std(t2[rows[0]], a2[rows][:, :, j], held[rows])
+    else:
+        sigma = noise_levels(noise_std, R, p)
+    known = np.isfinite(sigma).all(axis=1)  # fewer than 40 samples: no sigma, no std
+    exact = np.ones(R, dtype=bool)
     with np.errstate(all="ignore"):  # an overflow is reported below, in one error
         for rows, h in zip(groups, periods, strict=True):
-            est = GeneralEstimator(system, h, config, n_runs=len(rows))
+            est = GeneralEstimator(system, h, config, n_runs=len(rows), noise_std=np.nan_to_num(sigma[rows]))
             times, a_rows, u_rows = t2[rows[0]], a2[rows], held[rows]
             for k in range(n_samples):
                 e = est.update(float(times[k]), a_rows[:, k], u_rows[:, k])
@@ -487,9 +538,17 @@ def estimate_system(
                 out["x"][rows, k], out["xdot"][rows, k] = e.x[:, :c], e.x[:, c:n]
                 out["x0"][rows, k], out["xdot0"][rows, k] = e.x0[:, :c], e.x0[:, c:n]
                 out["x_int"][rows, k] = e.q_int
+                s = est.std
+                for name in FIELDS:
+                    out[f"{name}_std"][rows, k] = getattr(s, name)
+                out["cov_x_xdot"][rows, k] = s.cov_x_xdot
                 if bias is not None:
-                    bias[rows, k] = e.bias
-    for name, a in [*out.items(), ("bias", bias)]:
+                    bias[rows, k], bias_std[rows, k] = e.bias, s.bias
+            exact[rows] = est.std.exact
+    for a in (*(out[name] for name in (*STD_FIELDS, "cov_x_xdot")), bias_std):
+        if a is not None:
+            a[~known] = np.nan
+    for name, a in [*((f, out[f]) for f in FIELDS), ("bias", bias)]:
         if a is not None and np.isinf(a).any():
             r, k, _ = np.argwhere(np.isinf(a))[0]
             raise ValueError(
@@ -514,27 +573,34 @@ def estimate_system(
         joints=joint_names(system),
         sensors=tuple(system.output_names),
         config=config,
+        **{name: shaped(out[name]) for name in (*STD_FIELDS, "cov_x_xdot")},
+        bias_std=None if bias_std is None else shaped(bias_std),
+        noise_std=_frozen(sigma[0] if len(shape) == 1 else sigma),
+        std_exact=bool(exact[0]) if len(shape) == 1 else _frozen(exact),
     )
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a)
+    a.setflags(write=False)
+    return a
 
 
 # Evenly spaced: every t_k within this fraction of a period of t_0 + k h (the general estimator's own tolerance)
 UNIFORM = 1e-6
 
 
-def _period(t: np.ndarray, r: int, per_run: bool) -> float:
-    """The sample period in s of run r's times, evenly spaced (else a ValueError names the first that is not)."""
+def _period(t: np.ndarray, r: int) -> float:
+    """The tables' sample period in s for run r's times: the period of an even grid, else the median step.
+
+    The general estimator takes any strictly increasing times; on an even grid it reads per-age
+    tables, off it each window computes its own step (slower, as exact).
+    """
     row = t[r]
     h = float(row[-1] - row[0]) / (row.size - 1)
-    off = np.abs(row - (row[0] + h * np.arange(row.size)))
-    bad = np.flatnonzero(off > UNIFORM * h)
-    if bad.size:
-        k = int(bad[0])
-        where = f"t[{r}, {k}]" if per_run else f"t[{k}]"
-        raise ValueError(
-            f"{where}: the general estimator needs evenly spaced samples (every {h:.6g} s on average here), "
-            f"but t = {row[k]:.9g} s is {off[k]:.3g} s off that grid: resample the log to a uniform clock"
-        )
-    return h
+    if np.all(np.abs(row - (row[0] + h * np.arange(row.size))) <= UNIFORM * h):
+        return h
+    return float(np.median(np.diff(row)))
 
 
 def _real(name: str, value) -> float:
