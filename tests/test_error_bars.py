@@ -232,3 +232,34 @@ def test_a_noise_free_compare_has_no_error_bars():
     from accfb_mujoco.simulation.compare import compare, error_bars
 
     assert error_bars(compare(Scenario(duration=0.5), [1])) is None
+
+
+# ---- chains: the general estimator's standard deviations through the same loop ---------------------
+
+
+def test_a_chain_records_each_carts_standard_deviations_and_they_are_honest(tmp_path):
+    from accfb_mujoco.simulation.plant import default_model_path
+
+    chain2 = default_model_path().parent / "chain2.xml"
+    n = 150
+    sc = Scenario.for_chain(noise_snr_db=25.0, duration=3.0)
+    tr = simulate_trace(load_plant(chain2, n_runs=n), sc, np.arange(1, n + 1))
+    alone = simulate_trace(load_plant(chain2), sc, [2])
+    v = tr.est_valid
+    assert tr.est_x_std.shape == tr.est_x.shape == (n, tr.t.size, 2) and tr.est_bias_std.shape == (n, tr.t.size, 1)
+    assert np.all(np.isnan(tr.est_x_std[:, ~v])) and np.all(tr.est_x_std[:, v] > 0)
+    for name in ERROR_BARS:
+        np.testing.assert_allclose(getattr(tr, name)[1], getattr(alone, name)[0], rtol=1e-12, err_msg=name)
+    bound = 3 * np.sqrt(0.9545 * 0.0455 / n)  # 5.1 %
+    for est, true, std in ((tr.est_x, tr.x, tr.est_x_std), (tr.est_xdot, tr.xdot, tr.est_xdot_std)):
+        inside = (np.abs(true - est)[:, v] <= 2.0 * std[:, v]).mean(axis=(0, 1))
+        assert np.all(np.abs(inside - 0.9545) < bound), inside
+    off = simulate_trace(load_plant(chain2), Scenario.for_chain(noise_snr_db=25.0, duration=3.0, error_bars=False), [2])
+    assert off.est_x_std is None
+    np.testing.assert_array_equal(off.est_x, alone.est_x)
+    from accfb_mujoco.recording import chain as chain_recording
+
+    back = recording.load(chain_recording.write(alone, tmp_path / "chain.rrd")).series
+    joint = alone.config["joints"][1]
+    _, hi = back[f"state/{joint}/position_error/plus_2sigma"]
+    np.testing.assert_array_equal(hi, 2.0 * alone.est_x_std[0, v, 1])

@@ -21,8 +21,10 @@ scenario's equation set, the general estimator of any linear plant (``equations=
 the self-tuning estimator (``identify``, whose identification the loop records); on a chain, the
 general estimator of the plant's linear model with the tunables of :func:`estimator_config`.
 Given the noise sigma (above 0, and the scenario's ``error_bars``), the slider's algebraic
-estimator carries its standard deviations (:mod:`accfb_mujoco.numerics.uncertainty`); the others
-carry none yet (the self-tuning estimator's identification has its standard errors).
+estimator and a chain's general estimator carry their standard deviations
+(:mod:`accfb_mujoco.numerics.uncertainty`, :mod:`accfb_mujoco.numerics.general_uncertainty`); the
+self-tuning estimator and the general one on the slider (``equations="general"``) carry none (the
+self-tuning estimator's identification has its standard errors).
 
 Run:  python -c "from accfb_mujoco.simulation import estimators as e, plant, scenario as s
       print(e.make_estimator(plant.load_plant(), s.Scenario(), 1))"
@@ -113,6 +115,8 @@ class _General(LoopEstimator):
 
     def __init__(self, estimator, c: int, scalar: bool, n_runs: int) -> None:
         self.estimator, self._c, self._scalar, self._n = estimator, c, scalar, n_runs
+        # made with noise_std (a chain's): its standard deviations follow the estimate (STD_ROW)
+        self.error_bars = not scalar and getattr(estimator, "_var", None) is not None
 
     def step(self, t: float, y, u) -> tuple | None:
         if self._scalar:
@@ -124,6 +128,10 @@ class _General(LoopEstimator):
         bias = np.nan if e.bias is None else e.bias
         row = (e.q_int, x[:, :c], x[:, c:], x0[:, :c], x0[:, c:], w0[:, :c], w0[:, c:])
         if not self._scalar:
+            if self.error_bars:
+                s = self.estimator.std
+                s_bias = np.nan if s.bias is None else s.bias
+                return (*row, e.window_start, bias, s.x_int, s.x, s.xdot, s.x0, s.xdot0, s_bias, s.cov_x_xdot)
             return (*row, e.window_start, bias)
         bias = bias if e.bias is None else values(bias[:, 0])
         return (*(values(a[:, 0]) for a in row), e.window_start, bias)
@@ -150,7 +158,8 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, noise_std=None) -> L
     """
     if not plant.scalar:
         check_chain(sc)
-        return loop_estimator(plant, make_chain_estimator(plant, sc, n_runs), n_runs)
+        sigma = None if error_bar_sigma(sc, noise_std) is None else np.asarray(noise_std, dtype=float)
+        return loop_estimator(plant, make_chain_estimator(plant, sc, n_runs, noise_std=sigma), n_runs)
     p = plant.params
     _, _, h = control_steps(sc, p.timestep)
     if sc.identify:
@@ -207,16 +216,17 @@ def estimator_config(plant: Plant, sc: Scenario) -> GeneralEstimatorConfig:
 
 
 def make_chain_estimator(
-    plant: Plant, sc: Scenario, n_runs: int, config: GeneralEstimatorConfig | None = None
+    plant: Plant, sc: Scenario, n_runs: int, config: GeneralEstimatorConfig | None = None, noise_std=None
 ) -> GeneralEstimator:
     """The general estimator of ``plant``'s linear model, for ``n_runs`` runs, with ``config``
     (default: :func:`estimator_config`'s, which may cost a conditioning search); ``update(t, y, u)``
-    takes the readings (n_runs, p) and the force in N."""
+    takes the readings (n_runs, p) and the force in N. ``noise_std`` (p,) in m/s^2: it carries the
+    standard deviations of its estimates for that noise."""
     _, _, h = control_steps(sc, plant.params.timestep)
     cfg = estimator_config(plant, sc) if config is None else config
     if not sc.duration > cfg.eps:
         raise ValueError(f"duration {sc.duration:g} s must exceed eps = {cfg.eps:g} s, or no estimate would exist")
-    return GeneralEstimator(plant.system, h, cfg, n_runs)
+    return GeneralEstimator(plant.system, h, cfg, n_runs, noise_std=noise_std)
 
 
 def _per_run(e: Estimate) -> tuple:

@@ -242,6 +242,8 @@ class _Rows:
                 self._start = layout["est_window_start"][0]
                 self._bias = slice(*layout["est_bias"][:2])
                 self._ids = [layout[name][0] for name in ID_FIELDS if name in layout]
+                # the standard deviations (error bars), after the bias: their columns, in STD_ROW's order
+                self._std = [slice(*layout[name][:2]) for name in STD_ROW if name in layout]
                 self.put = self._write_wide
 
     def _pack(self, head: tuple, tail: tuple) -> bool:
@@ -270,7 +272,10 @@ class _Rows:
             np.concatenate(pieces, axis=1, out=out[:, : self._start])
             out[:, self._start] = start
             out[:, self._bias] = bias
-            for lo, value in zip(self._ids, tail[9:], strict=True):
+            n_std = len(self._std)
+            for cols, value in zip(self._std, tail[9 : 9 + n_std], strict=True):
+                out[:, cols] = value
+            for lo, value in zip(self._ids, tail[9 + n_std :], strict=True):
                 out[:, lo] = value
         self.count += 1
         return self.count == self.size
