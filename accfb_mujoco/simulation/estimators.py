@@ -72,11 +72,13 @@ class _Values(LoopEstimator):
     """The algebraic estimator of one cart, through ``update_values(t, y, v)`` on per-run values;
     with its standard deviations (made with ``noise_std``) appended, through ``std_values()``."""
 
-    def __init__(self, estimator, mass: float) -> None:
+    def __init__(self, estimator, mass: float, error_bars: bool | None = None) -> None:
         self.estimator = estimator
         update = estimator.update_values
-        # made with noise_std: it carries the covariance of its noise state (numerics/uncertainty.py)
-        self.error_bars = getattr(estimator, "_variance", None) is not None
+        # recorded when asked, or by default when it was made with noise_std (it then carries the
+        # covariance of its noise state, numerics/uncertainty.py)
+        carries = getattr(estimator, "_variance", None) is not None
+        self.error_bars = carries if error_bars is None else error_bars and carries
 
         if self.error_bars:
             std = estimator.std_values
@@ -148,18 +150,21 @@ def loop_estimator(plant: Plant, estimator, n_runs: int) -> LoopEstimator:
     return _Normalised(estimator, plant.params.mass, n_runs)
 
 
-def make_estimator(plant: Plant, sc: Scenario, n_runs: int, noise_std=None) -> LoopEstimator:
+def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopEstimator:
     """The loop's estimator of ``sc`` on ``plant``, for ``n_runs`` runs (see the module docstring).
+
+    ``sigma``: the simulation's noise sigma in m/s^2 (one value, or per accelerometer), which
+    eps="auto" (``sc.estimator.max_std``) needs: it is the estimator's noise_std then.
 
     On a one-cart plant the self-tuning estimator, which takes newtons, is fed through
     ``NormalisedInput`` with the plant's m, as the other slider estimators are fed v = u/m.
-    ``noise_std``: the accelerometer's noise sigma in m/s^2 (one value, or (p,)); above 0, with the
-    scenario's ``error_bars``, the algebraic estimator carries its standard deviations.
+    Above 0, with the scenario's ``error_bars``, ``sigma`` is also the noise the algebraic (and a
+    chain's general) estimator carries its standard deviations for, and the loop records them.
     """
     if not plant.scalar:
         check_chain(sc)
-        sigma = None if error_bar_sigma(sc, noise_std) is None else np.asarray(noise_std, dtype=float)
-        return loop_estimator(plant, make_chain_estimator(plant, sc, n_runs, noise_std=sigma), n_runs)
+        noise_std = None if error_bar_sigma(sc, sigma) is None else np.asarray(sigma, dtype=float)
+        return loop_estimator(plant, make_chain_estimator(plant, sc, n_runs, noise_std=noise_std), n_runs)
     p = plant.params
     _, _, h = control_steps(sc, p.timestep)
     if sc.identify:
@@ -168,8 +173,17 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, noise_std=None) -> L
     elif sc.equations == GENERAL:
         est = GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs)
     else:
-        sigma = error_bar_sigma(sc, noise_std)
-        est = AlgebraicEstimator.normalised(p.a, p.b, sc.estimator_config(), n_runs=n_runs, noise_std=sigma)
+        cfg = sc.estimator_config()
+        bars = error_bar_sigma(sc, sigma)
+        noise_std = bars
+        if cfg.auto:
+            if sigma is None:  # a rig's sensor: its sigma is not known here
+                raise SettingError(
+                    "max_std", "eps 'auto' needs the accelerometer noise's sigma in m/s^2, which this run does not know"
+                )
+            noise_std = float(np.max(np.atleast_1d(sigma)))
+        est = AlgebraicEstimator.normalised(p.a, p.b, cfg, n_runs=n_runs, noise_std=noise_std)
+        return _Values(est, p.mass, error_bars=bars is not None)  # eps "auto" alone: its std not recorded
     return loop_estimator(plant, est, n_runs)
 
 

@@ -396,7 +396,7 @@ def run_batch(
     tuner = None
     sigma = np.broadcast_to(np.asarray(sigma, dtype=float).reshape(-1), (n_acc,))
     if estimator is None:  # the scenario's, from the factory outside the loop
-        estimator = make_estimator(plant, sc, n_runs, noise_std=sigma)
+        estimator = make_estimator(plant, sc, n_runs, sigma)  # eps "auto" and the error bars need the noise's sigma
         tuner = estimator.tuner  # its identification is recorded (identify only)
     else:
         estimator = loop_estimator(plant, estimator, n_runs)
@@ -521,6 +521,9 @@ def run_batch(
         } | controller.config()
         if tuner is not None:
             config["identification"] = {"prior": list(tuner.prior), "excited_runs": int(ever_excited.sum())}
+        auto = getattr(estimator.estimator, "auto_warning", None)  # eps "auto": runs that never reached max_std
+        if auto is not None and auto():
+            config["eps_auto_warning"] = auto()
         return config
     cfg = getattr(estimator.estimator, "config", None) or estimator_config(plant, sc)
     control = controller.config()
