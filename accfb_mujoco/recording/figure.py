@@ -79,14 +79,14 @@ PANELS = (
     Panel(
         "panels/11_initial_position_estimate",
         "XI",
-        f"Estimated initial position {X_HAT}(0) (m)",
+        f"Initial position {X_HAT}(0) (m)",
         (0.0, 0.2),
         ("estimate", "true", *BAND),
     ),
     Panel(
         "panels/12_initial_velocity_estimate",
         "XII",
-        f"Estimated initial velocity {XDOT_HAT}(0) (m/s)",
+        f"Initial velocity {XDOT_HAT}(0) (m/s)",
         (-0.5, -0.3),
         ("estimate", "true", *BAND),
     ),
@@ -219,6 +219,9 @@ def band_series(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     From the trace's standard deviations (``est_x_std`` and the rest), where an estimate exists and
     its standard deviation is finite and positive: a noise-free run, or one without them, draws none.
     """
+    recorded = getattr(trace, "band_lines", None)
+    if recorded is not None:  # a run read back from its recording: its lines as recorded, bit for bit
+        return dict(recorded)
     v, s = np.asarray(trace.est_valid, dtype=bool), {}
     for path, (field, centre) in BANDS.items():
         std = getattr(trace, field, None)
@@ -272,6 +275,9 @@ class RecordedTrace:
     est_x_int_std: np.ndarray | None = None
     est_x0_std: np.ndarray | None = None
     est_xdot0_std: np.ndarray | None = None
+    # the ±2σ lines as recorded ({path: (t, values)}; the std above are a quarter of their spread,
+    # which gives a band around an estimate back only to rounding)
+    band_lines: dict | None = None
 
 
 def trace_of(series: dict[str, tuple[np.ndarray, np.ndarray]], config: dict) -> RecordedTrace:
@@ -331,6 +337,12 @@ def trace_of(series: dict[str, tuple[np.ndarray, np.ndarray]], config: dict) -> 
             for path, (field, _) in BANDS.items()
             if f"{path}/plus_2sigma" in series
         },
+        band_lines={
+            f"{path}/{line}": series[f"{path}/{line}"]
+            for path in BANDS
+            for line in BAND
+            if f"{path}/plus_2sigma" in series and f"{path}/{line}" in series
+        },
     )
 
 
@@ -346,11 +358,12 @@ def panel_range(
     """The paper's printed y-range, widened where the data would be clipped, readable (:func:`readable`).
 
     The data's extent is that of its body (:func:`body_extent`): an isolated early spike runs off
-    the panel rather than squashing every other curve flat. ``rows``: the rows of the panel's grid
-    (the paper's 4).
+    the panel rather than squashing every other curve flat. The predicted ±2σ lines do not widen
+    it: their start, where sigma is largest, runs off the panel as a spike would (the range is the
+    one the panel has without them). ``rows``: the rows of the panel's grid (the paper's 4).
     """
     lo, hi = panel.y_range
-    values = _values(series or {}, [f"{panel.path}/{s}" for s in panel.series])
+    values = _values(series or {}, [f"{panel.path}/{s}" for s in panel.series if s not in BAND])
     if values.size:
         body_lo, body_hi = body_extent(values)
         lo, hi = min(lo, body_lo), max(hi, body_hi)
@@ -439,12 +452,16 @@ def _identification_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
         paths = [p for p in (f"{path}/estimate", f"{path}/true") if p in shown]
         agreement = _agreement(trusted, path, unit).replace("; max abs", "; while trusted, max abs")
         roles = ("estimate", "true", "plus_2sigma") if f"{path}/plus_2sigma" in series else ("estimate", "true")
+        y_range = data_range(_values(shown, paths), least, rows=3)
+        if "plus_2sigma" in roles:  # the final ±2σ shows whole (the early, wide band runs off the panel)
+            ends = [float(series[f"{path}/{line}"][1][-1]) for line in BAND]
+            y_range = readable(min(y_range[0], *ends), max(y_range[1], *ends), rows=3)
         views.append(
             rrb.TimeSeriesView(
                 origin=path,
                 name=f"{title} ({unit}): {key(roles)}" + agreement,
                 axis_x=time_axis,
-                axis_y=rrb.ScalarAxis(range=data_range(_values(shown, paths), least, rows=3)),
+                axis_y=rrb.ScalarAxis(range=y_range),
                 plot_legend=rrb.PlotLegend(visible=False),
             )
         )

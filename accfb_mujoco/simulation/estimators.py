@@ -5,8 +5,10 @@ protocol, :class:`LoopEstimator`: ``step(t, y, u)`` takes the samples y read at 
 in N held over the interval that ends at t, and returns the estimate as the loop records it, per
 run and in the order of :data:`~accfb_mujoco.simulation.loop.ESTIMATE_ROW` (x_int, x, xdot, x0,
 xdot0, window_x0, window_xdot0 each one value per cart, window_start, bias one per
-accelerometer), or None before the first estimate. :func:`loop_estimator` wraps an estimator in
-it:
+accelerometer), or None before the first estimate; an estimator with ``error_bars`` appends its
+predicted standard deviations in the order of :data:`~accfb_mujoco.simulation.loop.STD_ROW`
+(x_int, x, xdot, x0, xdot0 per cart, bias per accelerometer, the covariance of x and xdot per
+cart). :func:`loop_estimator` wraps an estimator in it:
 
 - on a one-cart plant (the slider), any object with the slider estimators' ``update(t, y, v)``,
   v = u/m with the plant's m, arrays (n_runs,) (the algebraic estimator through its
@@ -18,6 +20,11 @@ it:
 scenario's equation set, the general estimator of any linear plant (``equations="general"``), or
 the self-tuning estimator (``identify``, whose identification the loop records); on a chain, the
 general estimator of the plant's linear model with the tunables of :func:`estimator_config`.
+Given the noise sigma (above 0, and the scenario's ``error_bars``), the slider's algebraic
+estimator and a chain's general estimator carry their standard deviations
+(:mod:`accfb_mujoco.numerics.uncertainty`, :mod:`accfb_mujoco.numerics.general_uncertainty`); the
+self-tuning estimator and the general one on the slider (``equations="general"``) carry none (the
+self-tuning estimator's identification has its standard errors).
 
 Run:  python -c "from accfb_mujoco.simulation import estimators as e, plant, scenario as s
       print(e.make_estimator(plant.load_plant(), s.Scenario(), 1))"
@@ -46,6 +53,7 @@ class LoopEstimator:
     """
 
     tuner: SelfTuningEstimator | None = None
+    error_bars = False  # whether step's row carries the predicted standard deviations after the estimate
 
     def step(self, t: float, y, u) -> tuple | None:  # pragma: no cover - the protocol
         raise NotImplementedError
@@ -61,14 +69,28 @@ class LoopEstimator:
 
 
 class _Values(LoopEstimator):
-    """The algebraic estimator of one cart, through ``update_values(t, y, v)`` on per-run values."""
+    """The algebraic estimator of one cart, through ``update_values(t, y, v)`` on per-run values;
+    with its standard deviations (made with ``noise_std``) appended, through ``std_values()``."""
 
-    def __init__(self, estimator, mass: float) -> None:
+    def __init__(self, estimator, mass: float, error_bars: bool | None = None) -> None:
         self.estimator = estimator
         update = estimator.update_values
+        # recorded when asked, or by default when it was made with noise_std (it then carries the
+        # covariance of its noise state, numerics/uncertainty.py)
+        carries = getattr(estimator, "_variance", None) is not None
+        self.error_bars = carries if error_bars is None else error_bars and carries
 
-        def step(t: float, y, u) -> tuple | None:  # a closure: a single run's step has few calls to spare
-            return update(t, y, u / mass)
+        if self.error_bars:
+            std = estimator.std_values
+
+            def step(t: float, y, u) -> tuple | None:
+                e = update(t, y, u / mass)
+                return None if e is None else e + std()
+
+        else:
+
+            def step(t: float, y, u) -> tuple | None:  # a closure: a single run's step has few calls to spare
+                return update(t, y, u / mass)
 
         self.step = step
 
@@ -95,6 +117,8 @@ class _General(LoopEstimator):
 
     def __init__(self, estimator, c: int, scalar: bool, n_runs: int) -> None:
         self.estimator, self._c, self._scalar, self._n = estimator, c, scalar, n_runs
+        # made with noise_std (a chain's): its standard deviations follow the estimate (STD_ROW)
+        self.error_bars = not scalar and getattr(estimator, "_var", None) is not None
 
     def step(self, t: float, y, u) -> tuple | None:
         if self._scalar:
@@ -106,6 +130,10 @@ class _General(LoopEstimator):
         bias = np.nan if e.bias is None else e.bias
         row = (e.q_int, x[:, :c], x[:, c:], x0[:, :c], x0[:, c:], w0[:, :c], w0[:, c:])
         if not self._scalar:
+            if self.error_bars:
+                s = self.estimator.std
+                s_bias = np.nan if s.bias is None else s.bias
+                return (*row, e.window_start, bias, s.x_int, s.x, s.xdot, s.x0, s.xdot0, s_bias, s.cov_x_xdot)
             return (*row, e.window_start, bias)
         bias = bias if e.bias is None else values(bias[:, 0])
         return (*(values(a[:, 0]) for a in row), e.window_start, bias)
@@ -130,10 +158,13 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
 
     On a one-cart plant the self-tuning estimator, which takes newtons, is fed through
     ``NormalisedInput`` with the plant's m, as the other slider estimators are fed v = u/m.
+    Above 0, with the scenario's ``error_bars``, ``sigma`` is also the noise the algebraic (and a
+    chain's general) estimator carries its standard deviations for, and the loop records them.
     """
     if not plant.scalar:
         check_chain(sc)
-        return loop_estimator(plant, make_chain_estimator(plant, sc, n_runs), n_runs)
+        noise_std = None if error_bar_sigma(sc, sigma) is None else np.asarray(sigma, dtype=float)
+        return loop_estimator(plant, make_chain_estimator(plant, sc, n_runs, noise_std=noise_std), n_runs)
     p = plant.params
     _, _, h = control_steps(sc, p.timestep)
     if sc.identify:
@@ -143,7 +174,8 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
         est = GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs)
     else:
         cfg = sc.estimator_config()
-        noise_std = None
+        bars = error_bar_sigma(sc, sigma)
+        noise_std = bars
         if cfg.auto:
             if sigma is None:  # a rig's sensor: its sigma is not known here
                 raise SettingError(
@@ -151,7 +183,17 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
                 )
             noise_std = float(np.max(np.atleast_1d(sigma)))
         est = AlgebraicEstimator.normalised(p.a, p.b, cfg, n_runs=n_runs, noise_std=noise_std)
+        return _Values(est, p.mass, error_bars=bars is not None)  # eps "auto" alone: its std not recorded
     return loop_estimator(plant, est, n_runs)
+
+
+def error_bar_sigma(sc: Scenario, noise_std) -> float | None:
+    """The sigma in m/s^2 the slider's estimator carries its standard deviations for: the noise's,
+    when above 0 and the scenario has ``error_bars``; None (off: nothing computed) otherwise."""
+    if noise_std is None or not sc.error_bars:
+        return None
+    sigma = float(np.max(np.asarray(noise_std, dtype=float)))
+    return sigma if sigma > 0 else None
 
 
 def identifier(estimator) -> SelfTuningEstimator | None:
@@ -188,16 +230,17 @@ def estimator_config(plant: Plant, sc: Scenario) -> GeneralEstimatorConfig:
 
 
 def make_chain_estimator(
-    plant: Plant, sc: Scenario, n_runs: int, config: GeneralEstimatorConfig | None = None
+    plant: Plant, sc: Scenario, n_runs: int, config: GeneralEstimatorConfig | None = None, noise_std=None
 ) -> GeneralEstimator:
     """The general estimator of ``plant``'s linear model, for ``n_runs`` runs, with ``config``
     (default: :func:`estimator_config`'s, which may cost a conditioning search); ``update(t, y, u)``
-    takes the readings (n_runs, p) and the force in N."""
+    takes the readings (n_runs, p) and the force in N. ``noise_std`` (p,) in m/s^2: it carries the
+    standard deviations of its estimates for that noise."""
     _, _, h = control_steps(sc, plant.params.timestep)
     cfg = estimator_config(plant, sc) if config is None else config
     if not sc.duration > cfg.eps:
         raise ValueError(f"duration {sc.duration:g} s must exceed eps = {cfg.eps:g} s, or no estimate would exist")
-    return GeneralEstimator(plant.system, h, cfg, n_runs)
+    return GeneralEstimator(plant.system, h, cfg, n_runs, noise_std=noise_std)
 
 
 def _per_run(e: Estimate) -> tuple:
@@ -211,6 +254,19 @@ def _per_run(e: Estimate) -> tuple:
 
 
 def _identification(ident: Identification) -> tuple:
-    """The identification's recorded fields as per-run values (mass, damping, stiffness, bias, excited)."""
-    bias = float("nan") if ident.bias is None else values(ident.bias)
-    return values(ident.mass), values(ident.damping), values(ident.stiffness), bias, values(ident.excited)
+    """The identification's recorded fields as per-run values (mass, damping, stiffness, bias,
+    excited, then the standard errors of mass, damping, stiffness and bias: the square roots of its
+    covariance's diagonal, and its bias_std)."""
+    nan = float("nan")
+    bias = nan if ident.bias is None else values(ident.bias)
+    bias_std = nan if ident.bias_std is None else values(ident.bias_std)
+    se = np.sqrt(np.diagonal(ident.covariance, axis1=1, axis2=2))  # (n_runs, 3); NaN before any estimate
+    return (
+        values(ident.mass),
+        values(ident.damping),
+        values(ident.stiffness),
+        bias,
+        values(ident.excited),
+        *(values(se[:, i]) for i in range(3)),
+        bias_std,
+    )
