@@ -27,6 +27,7 @@ import numpy as np
 from accfb_mujoco import recording
 from accfb_mujoco.numerics import metrics
 from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
+from accfb_mujoco.numerics.general_estimator import GeneralEstimator, recommended_config
 from accfb_mujoco.numerics.selftuning import SelfTuningEstimator
 from accfb_mujoco.numerics.series import estimate_series
 from accfb_mujoco.numerics.statistics import StreamingStats
@@ -240,6 +241,13 @@ def main() -> None:
             (f"the same with 1 % of the samples dropped / without, N = {n_runs}", f"{t_var / t_plain:.2f}×", "")
         )
         rows.append((f"  and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", ""))
+    # 1f. the same for the general estimator on chain2 (the shared table of a uniform grid, nothing dropped)
+    for n_runs in (1, 200 if args.quick else 1000):
+        t_plain, t_var, t_read = general_variance_step(n_runs, repeat=3 * repeat)
+        rows.append((f"GeneralEstimator.update (chain2), N = {n_runs}, CPU µs per sample", f"{t_plain * 1e6:.1f}", ""))
+        rows.append((f"  with noise_std / without, N = {n_runs}", f"{t_var / t_plain:.2f}×", "≤ 1.3×"))
+        rows.append((f"  and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", ""))
+        ratios[f"chain variance, N = {n_runs}"] = (t_var / t_plain, 1.3)
     if args.speed_only:
         _print(rows)
         _check(ratios, args.check)
@@ -365,6 +373,31 @@ def variance_step(plant, n_runs: int, repeat: int, drop_every: int = 0) -> tuple
     feed(0.05, read="std")()  # the tables, once per process
     times = turns(feed(None), feed(0.05), feed(0.05, "std"), feed(0.05, "values"), repeat=repeat)
     return tuple(t / len(samples) for t in times)
+
+
+def general_variance_step(n_runs: int, repeat: int) -> tuple[float, float, float]:
+    """CPU s per sample of GeneralEstimator.update on chain2 without and with noise_std (the standard
+    deviations from the shared table of a uniform grid), and with .std read every sample; 2 s of white
+    samples at 1 kHz, the same for each of ``n_runs`` runs, the recommended windows."""
+    system = load_plant(default_model_path().parent / "chain2.xml").system
+    h, k = 1e-3, 2001
+    cfg = recommended_config(system, h)
+    y = np.random.default_rng(0).normal(scale=0.05, size=(k, system.p))
+    samples = [(i * h, np.broadcast_to(y[i], (n_runs, system.p))) for i in range(k)]
+
+    def feed(noise_std, read=False):
+        def run():
+            est = GeneralEstimator(system, h, cfg, n_runs=n_runs, noise_std=noise_std)
+            for t, yk in samples:
+                est.update(t, yk, 0.0)
+                if read:
+                    est.std  # noqa: B018 (the read is what is timed)
+
+        return run
+
+    feed(0.05, read=True)()  # the table, once per process
+    times = turns(feed(None), feed(0.05), feed(0.05, True), repeat=repeat)
+    return tuple(t / k for t in times)
 
 
 def breakdown(plant, sc: Scenario, steps: int, t_bare: float, repeat: int) -> list[tuple[str, str, str]]:

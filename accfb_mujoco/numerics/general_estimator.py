@@ -55,7 +55,7 @@ import numpy as np
 
 from .config import check_windows, window_fade
 from .dropout import DropoutRepair
-from .general_uncertainty import GeneralEstimateStd, NoiseCovariance, noise_levels
+from .general_uncertainty import GeneralEstimateStd, NoiseCovariance, StdTable, Weights, noise_levels, std_of
 from .handover import Handover
 from .samples import check_force, check_time
 from .schedule import Schedule
@@ -368,6 +368,7 @@ class GeneralEstimator:
         self.h, self.n_runs = float(h), n_runs
         self.config = cfg = config or GeneralEstimatorConfig()
         self.n_plant = system.n  # the plant's own states; with bias, p bias states follow
+        self._plant = system  # as given (the shared std table's reference is built from it)
         if cfg.bias:
             system = with_bias(system)
             obs = observability_matrix(system.A, system.C)
@@ -395,9 +396,15 @@ class GeneralEstimator:
         self._x0 = self._handover.initial
         self._repair = DropoutRepair(system.zoh, system.C, n_runs, track=noise_std is not None)
         # the estimates' covariance under white noise (:mod:`.general_uncertainty`), only when noise_std is given
+        # (:class:`.general_uncertainty.StdTable`): while the grid is uniform and nothing dropped, a lookup per
+        # sample in the process's shared table instead (then _var is None); a drop or an interval off the grid
+        # leaves it, and the run carries its own covariance from there
         self._var: NoiseCovariance | None = None
+        self._table: StdTable | None = None
+        self._tabled = True  # may use the shared table (False: this is its reference run)
         if noise_std is not None:
             self._sigma = noise_levels(noise_std, n_runs, system.p)
+            self._weights2, self._exact = Weights(self._sigma), np.ones(n_runs, dtype=bool)  # (the tabled std)
             tab = self.tables
             self._var = NoiseCovariance(cfg.windows, tab.W.shape[1], system.c, system.n, self.n_plant, system.p, n_runs)
 
@@ -405,10 +412,34 @@ class GeneralEstimator:
     def std(self) -> GeneralEstimateStd | None:
         """The standard deviation of every field of the latest estimate (:mod:`.general_uncertainty`),
         NaN where it has none; None without ``noise_std``."""
+        table = self._table
+        if table is not None:
+            npl, k = self.n_plant, self._k - 1
+            return std_of(table.at(k), self._weights2, self.sys.n > npl, self.sys.c, npl, self.sys.n, self._exact)
         var = self._var
         if var is None:
             return None
         return var.std(self._sigma, self.sys.n > self.n_plant)
+
+    def _std_table(self) -> StdTable:
+        """The process's shared table of this system, configuration and grid."""
+        sys, cfg, var = self._plant, self.config, self._var
+        key = (sys.A.tobytes(), sys.B.tobytes(), sys.C.tobytes(), sys.Dy.tobytes(), cfg, self.h)
+        row = sys.p * (var.na + 2 * var.npl + var.c + var.npl**2)
+        return StdTable.shared(key, self._std_reference, self.h, row)
+
+    def _std_reference(self) -> GeneralEstimator:
+        """A fresh estimator of the same system and settings that carries its covariance itself (one run)."""
+        ref = GeneralEstimator(self._plant, self.h, self.config, n_runs=1, noise_std=1.0)
+        ref._tabled = False
+        return ref
+
+    def _untabled(self) -> None:
+        """Leave the table: the covariance as the run had it at the previous sample, carried from now on."""
+        var = self._table.state_at(self._k - 1)._var
+        var.n_runs, var.inexact = self.n_runs, np.zeros(self.n_runs, dtype=bool)
+        var.reps = [{} for _ in range(self.n_runs)]
+        self._table, self._var = None, var
 
     @property
     def dropped(self) -> np.ndarray:
@@ -438,8 +469,12 @@ class GeneralEstimator:
             on_grid = abs(t - (t_grid + (k_grid + 1) * self.h)) <= 1e-6 * self.h
             self._grid = (t_grid, k_grid + 1) if on_grid else (t, 0)
             step = self.h if on_grid else t - self._t_prev  # s: the interval that ends at t
-        repair, var = self._repair, self._var
         bad = ~np.isfinite(y)
+        if self._table is not None and (not on_grid or self._k >= self._table.rows or bad.any()):
+            self._untabled()
+        elif self._k == 0 and self._var is not None and self._tabled and not bad.any():
+            self._table, self._var = self._std_table(), None
+        repair, var = self._repair, self._var
         if var is not None:  # this sample's noise, fresh or (dropped) the anchor's carried to t
             predict = None
             if bad.any() and self._last is not None:

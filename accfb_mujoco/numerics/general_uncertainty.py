@@ -29,7 +29,9 @@ That is O(D^3) per sample with D = N (mq + c) + n + p (17 on chain2 with two win
 the number of samples: exact at every sample, windows, cross-fade, drops and irregular times
 included. Q depends on the sample times and the drops only, never on the data: without drops it
 is one for every run of a batch (its cost does not grow with the runs); from the first drop on it
-is kept per run.
+is kept per run. On a uniform grid with nothing dropped it depends on the sample index alone: a
+shared table (:class:`StdTable`) then holds it per index, filled once per process by a reference
+run, and a run carries Q itself only from its first drop or interval off the grid.
 
 Before the first estimate a dropped sample is predicted from a least-squares fit of the read
 samples, or held and found once they determine the state (:mod:`.dropout`, which then reports the
@@ -296,42 +298,136 @@ class NoiseCovariance:
             T[qj] = 0.0
         self.Q = T @ self.Q @ T.T
 
+    def copies(self) -> np.ndarray | None:
+        """The latest estimate's unit-variance moments per copy, while every run shares Q, (p, m + c + npl^2):
+        the variance of every estimated row (m of them), cov(x, xdot) per cart, the state's covariance;
+        None without an estimate. What :class:`StdTable` keeps per sample."""
+        cov = self.cov
+        if cov is None:
+            return None
+        cov = cov[0]
+        npl = self.npl
+        diag = np.einsum("smm->sm", cov)
+        return np.concatenate([diag, cov[:, self._pos, self._vel], cov[:, :npl, :npl].reshape(self.p, -1)], axis=1)
+
     def std(self, sigma: np.ndarray, bias: bool) -> GeneralEstimateStd:
         """The latest estimate's standard deviations for noise of std ``sigma`` (n_runs, p); NaN without one.
 
         While every run shares Q and sigma, the arrays are computed once and broadcast to the runs
         (read-only views)."""
         c, npl, nf, na = self.c, self.npl, self.nf, self.na
-        R = self.n_runs
-        shared = (self.cov is None or self.cov.shape[0] == 1) and (R == 1 or (sigma == sigma[0]).all())
-        var2 = sigma[:1] ** 2 if shared else sigma**2  # (1 or R, p): the copies' weights
+        if self.cov is None or self.cov.shape[0] == 1:
+            return std_of(self.copies(), Weights(sigma), bias, c, npl, nf, ~self.inexact)
+        var2 = sigma**2
+        cov = self.cov
         pos, vel = self._pos, self._vel
-        if self.cov is None:
-            var = np.full((len(var2), na + 2 * npl), np.nan)
-            cxv, state = np.full((len(var2), c), np.nan), np.full((len(var2), npl, npl), np.nan)
-        elif self.cov.shape[0] == 1:  # shared by every run: weigh each copy's diagonal, not whole matrices
-            cov = self.cov[0]
-            var = var2 @ np.einsum("smm->sm", cov)
-            cxv = var2 @ cov[:, pos, vel]
-            state = (var2 @ cov[:, :npl, :npl].reshape(self.p, -1)).reshape(-1, npl, npl)
-        else:
-            cov = self.cov
-            var = np.einsum("rs,rsm->rm", var2, np.einsum("rsmm->rsm", cov))
-            cxv = np.einsum("rs,rsc->rc", var2, cov[:, :, pos, vel])
-            state = np.einsum("rs,rsab->rab", var2, cov[:, :, :npl, :npl])
+        var = np.einsum("rs,rsm->rm", var2, np.einsum("rsmm->rsm", cov))
+        cxv = np.einsum("rs,rsc->rc", var2, cov[:, :, pos, vel])
+        state = np.einsum("rs,rsab->rab", var2, cov[:, :, :npl, :npl])
         std = np.sqrt(np.maximum(var, 0.0))  # NaN stays NaN (x(0) from a younger window, no estimate)
-        if shared and R > 1:
-            std, cxv, state = (np.broadcast_to(a, (R, *a.shape[1:])) for a in (std, cxv, state))
-        x0 = std[:, na + npl :]
-        return GeneralEstimateStd(
-            x=std[:, :c],
-            xdot=std[:, c:npl],
-            x_int=std[:, nf:na],
-            x0=x0[:, :c],
-            xdot0=x0[:, c:npl],
-            bias=std[:, npl:nf] if bias else None,
-            cov_x_xdot=cxv,
-            state=state,
-            noise_std=sigma,
-            exact=~self.inexact,
-        )
+        return _fields(std, cxv, state, sigma, bias, c, npl, nf, na, ~self.inexact)
+
+
+class Weights:
+    """The copies' weights sigma^2 of a noise level ``sigma`` (n_runs, p): one row while every run shares it."""
+
+    def __init__(self, sigma: np.ndarray) -> None:
+        self.sigma, self.n_runs = sigma, sigma.shape[0]
+        self.shared = self.n_runs == 1 or bool((sigma == sigma[0]).all())
+        self.var2 = sigma[:1] ** 2 if self.shared else sigma**2  # (1 or R, p)
+
+
+def std_of(copies, weights: Weights, bias: bool, c: int, npl: int, nf: int, exact: np.ndarray) -> GeneralEstimateStd:
+    """The standard deviations from the unit-variance moments per copy shared by every run
+    (:meth:`NoiseCovariance.copies`, None: no estimate) for the noise level of ``weights``."""
+    na = nf + c
+    m = na + 2 * npl
+    var2, R = weights.var2, weights.n_runs
+    if copies is None:
+        std = np.full((len(var2), m), np.nan)
+        cxv, state = np.full((len(var2), c), np.nan), np.full((len(var2), npl, npl), np.nan)
+    else:  # weigh each copy's diagonal, not whole matrices
+        v = var2 @ copies
+        std = np.sqrt(np.maximum(v[:, :m], 0.0))  # NaN stays NaN (x(0) from a younger window)
+        cxv, state = v[:, m : m + c], v[:, m + c :].reshape(-1, npl, npl)
+    if weights.shared and R > 1:
+        std, cxv, state = (np.broadcast_to(a, (R, *a.shape[1:])) for a in (std, cxv, state))
+    return _fields(std, cxv, state, weights.sigma, bias, c, npl, nf, na, exact)
+
+
+def _fields(std, cxv, state, sigma, bias: bool, c: int, npl: int, nf: int, na: int, exact) -> GeneralEstimateStd:
+    x0 = std[:, na + npl :]
+    return GeneralEstimateStd(
+        x=std[:, :c],
+        xdot=std[:, c:npl],
+        x_int=std[:, nf:na],
+        x0=x0[:, :c],
+        xdot0=x0[:, c:npl],
+        bias=std[:, npl:nf] if bias else None,
+        cov_x_xdot=cxv,
+        state=state,
+        noise_std=sigma,
+        exact=exact,
+    )
+
+
+class StdTable:
+    """The unit-variance moments of every estimate per sample index of a uniform grid, shared per
+    process (the fast path of :class:`~.general_estimator.GeneralEstimator`: a lookup per sample).
+
+    On a uniform grid with no dropped sample Q, and so every estimate's covariance, depends on the
+    sample index alone (the windows' ages, the schedule, the cross-fade), never on the data or the
+    first sample's time; one reference run of one copy, fed zeros at t = i h, gives them for every
+    run and every estimator of the same system, configuration and h. A run leaves the table at its
+    first drop or interval off the grid (or past :attr:`rows` samples) and carries its own Q from
+    there (:meth:`state_at`). Rows are :meth:`NoiseCovariance.copies`, None where no estimate exists.
+
+    Parameters
+    ----------
+    reference : callable
+        ``reference()``: a fresh estimator that carries its covariance itself (one run).
+    h : float
+        The grid's step in s.
+    row_size : int
+        Floats per row (bounds the table's memory to about 32 MB).
+    """
+
+    BLOCK = 1024
+    BYTES = 32e6
+
+    def __init__(self, reference, h: float, row_size: int) -> None:
+        self.reference, self.h = reference, h
+        self.rows = int(min(200_000, max(self.BLOCK, self.BYTES // (8 * row_size))))  # samples tabled at most
+        self.values: list = []
+        self._ref = None
+
+    def at(self, k: int):
+        """Row k (k < :attr:`rows`), filled a block at a time."""
+        values = self.values
+        while len(values) <= k:
+            if self._ref is None:
+                self._ref = self.reference()
+            ref, lo = self._ref, len(values)
+            zero = np.zeros((1, ref.sys.p))
+            for i in range(lo, lo + self.BLOCK):
+                ref.update(i * self.h, zero, 0.0)
+                values.append(ref._var.copies())
+        return values[k]
+
+    def state_at(self, k: int):
+        """A reference estimator that has taken the samples 0 .. k (its covariance is a run's at k)."""
+        ref = self.reference()
+        zero = np.zeros((1, ref.sys.p))
+        for i in range(k + 1):
+            ref.update(i * self.h, zero, 0.0)
+        return ref
+
+    _shared: dict[tuple, StdTable] = {}
+
+    @classmethod
+    def shared(cls, key: tuple, reference, h: float, row_size: int) -> StdTable:
+        if key not in cls._shared:
+            if len(cls._shared) >= 8:
+                cls._shared.clear()
+            cls._shared[key] = cls(reference, h, row_size)
+        return cls._shared[key]
