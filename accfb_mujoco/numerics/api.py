@@ -60,14 +60,14 @@ class EstimationResult:
     x_int_std, x_std, xdot_std, x0_std, xdot0_std : ndarray
         The exact standard deviation of each estimate from the accelerometer's white noise of
         standard deviation ``noise_std`` (m*s, m, m/s, m, m/s); NaN where the estimate is
-        (docs/equations.md, "The variance of every estimate").
+        (docs/equations.md, "The variance of every estimate"); None with ``std=False``.
     bias_std : ndarray or None
         The standard deviation of ``bias`` in m/s^2, for the integral-bias set; otherwise None.
-    cov_x_xdot : ndarray
-        The covariance of (x, xdot) in m^2/s.
-    noise_std : float or ndarray
+    cov_x_xdot : ndarray or None
+        The covariance of (x, xdot) in m^2/s; None with ``std=False``.
+    noise_std : float, ndarray or None
         The sigma in m/s^2 these use, per run (a float for 1-D inputs): given, or estimated from
-        the samples.
+        the samples; None with ``std=False``.
     config : EstimatorConfig
         The configuration used.
 
@@ -95,14 +95,14 @@ class EstimationResult:
     xdot0: np.ndarray
     bias: np.ndarray | None
     dropped: np.ndarray
-    x_int_std: np.ndarray
-    x_std: np.ndarray
-    xdot_std: np.ndarray
-    x0_std: np.ndarray
-    xdot0_std: np.ndarray
+    x_int_std: np.ndarray | None
+    x_std: np.ndarray | None
+    xdot_std: np.ndarray | None
+    x0_std: np.ndarray | None
+    xdot0_std: np.ndarray | None
     bias_std: np.ndarray | None
-    cov_x_xdot: np.ndarray
-    noise_std: float | np.ndarray
+    cov_x_xdot: np.ndarray | None
+    noise_std: float | np.ndarray | None
     config: EstimatorConfig = field(repr=False)
 
     @property
@@ -114,8 +114,10 @@ class EstimationResult:
         """``{"t", "x_int", "x", "xdot", "x0", "xdot0"[, "bias"], "x_int_std", ..., "xdot0_std"[, "bias_std"],
         "cov_x_xdot"}``: the output table's columns, in order."""
         bias = self.bias is not None
-        names = ("t", *FIELDS) + (("bias",) if bias else ()) + STD_FIELDS + (("bias_std",) if bias else ())
-        return {name: getattr(self, name) for name in (*names, "cov_x_xdot")}
+        names = ("t", *FIELDS) + (("bias",) if bias else ())
+        if self.x_std is not None:
+            names += STD_FIELDS + (("bias_std",) if bias else ()) + ("cov_x_xdot",)
+        return {name: getattr(self, name) for name in names}
 
     def __getitem__(self, name: str) -> np.ndarray:
         if name not in self.columns():
@@ -134,6 +136,7 @@ def estimate(
     system: LinearSystem | None = None,
     config: EstimatorConfig | GeneralEstimatorConfig | None = None,
     noise_std=None,
+    std: bool = True,
 ) -> EstimationResult | GeneralEstimationResult:
     r"""Estimate int x, x, xdot and the initial state from acceleration samples and the known force.
 
@@ -173,6 +176,10 @@ def estimate(
         <accfb_mujoco.numerics.identification.Identifier.noise_variance>`: 4th divided differences
         of the acceleration, the force's share regressed out); NaN with fewer than 40 samples.
         With ``system``: one sigma, one per accelerometer (p,) or (n_runs, p) (:func:`estimate_system`).
+    std : bool, optional
+        True (the default): the standard deviations below. False: neither sigma nor the variance is
+        computed (the std fields, ``cov_x_xdot`` and ``noise_std`` are None, ``noise_std`` must be
+        None), at no cost; the estimates are the same bit for bit either way.
 
     Returns
     -------
@@ -235,13 +242,14 @@ def estimate(
     if system is not None:
         if given:
             raise TypeError(f"give either system or mass, damping and stiffness, not both (got system and {given[0]})")
-        return estimate_system(t, acceleration, force, system=system, config=config, noise_std=noise_std)
+        return estimate_system(t, acceleration, force, system=system, config=config, noise_std=noise_std, std=std)
     if len(given) < 3:
         missing = [name for name in ("mass", "damping", "stiffness") if name not in given]
         raise TypeError(
             f"estimate() needs the plant: mass, damping and stiffness (missing {', '.join(missing)}), or system"
         )
     mass, damping, stiffness = (_real("mass", mass), _real("damping", damping), _real("stiffness", stiffness))
+    _check_std(std, noise_std)
     if config is not None and not isinstance(config, EstimatorConfig):
         raise TypeError(f"config must be an EstimatorConfig, got {type(config).__name__}")
     probe = AlgebraicEstimator.from_physical(mass, damping, stiffness, config)  # checks m, c, k and config
@@ -255,9 +263,12 @@ def estimate(
     v2 = np.broadcast_to(f, runs) / float(mass)
     sigma = _noise_std(noise_std, runs[0])
     has_bias = "beta" in config.equations.unknowns
-    names = FIELDS + STD_FIELDS + ("cov_x_xdot",) + (("bias", "bias_std") if has_bias else ())
+    stds = STD_FIELDS + ("cov_x_xdot",) + (("bias_std",) if has_bias else ()) if std else ()
+    names = FIELDS + (("bias",) if has_bias else ()) + stds
     out = {name: np.full(runs, np.nan) for name in names}
     used = np.full(runs[0], np.nan) if sigma is None else sigma
+    if not std:
+        used = None
     if (t2 == t2[:1]).all():  # one clock for every run: estimate them together
         groups = [np.arange(runs[0])]
     else:
@@ -275,13 +286,21 @@ def estimate(
     t_out = np.array(np.broadcast_to(t_arr, shape))
     return EstimationResult(
         t=shaped(t_out),
-        **{name: shaped(out[name]) for name in FIELDS + STD_FIELDS + ("cov_x_xdot",)},
+        **{name: shaped(out[name]) for name in FIELDS},
+        **{name: shaped(out[name]) if std else None for name in (*STD_FIELDS, "cov_x_xdot")},
         bias=shaped(out["bias"]) if has_bias else None,
-        bias_std=shaped(out["bias_std"]) if has_bias else None,
+        bias_std=shaped(out["bias_std"]) if has_bias and std else None,
         dropped=shaped(np.isnan(np.broadcast_to(acc, shape)).copy()),
-        noise_std=float(used[0]) if len(shape) == 1 else used,
+        noise_std=None if used is None else float(used[0]) if len(shape) == 1 else used,
         config=config,
     )
+
+
+def _check_std(std, noise_std) -> None:
+    if not isinstance(std, (bool, np.bool_)):
+        raise TypeError(f"std must be True or False, got {std!r}")
+    if not std and noise_std is not None:
+        raise ValueError("noise_std is for the standard deviations: give std=True with it, or no noise_std")
 
 
 @dataclass(frozen=True, eq=False)
@@ -397,7 +416,14 @@ def joint_names(system: LinearSystem) -> tuple[str, ...]:
 
 
 def estimate_system(
-    t, acceleration, force, *, system: LinearSystem, config: GeneralEstimatorConfig | None = None, noise_std=None
+    t,
+    acceleration,
+    force,
+    *,
+    system: LinearSystem,
+    config: GeneralEstimatorConfig | None = None,
+    noise_std=None,
+    std: bool = True,
 ) -> GeneralEstimationResult:
     r"""Estimate every cart's position, velocity, position integral and initial state of a linear chain.
 
@@ -437,6 +463,9 @@ def estimate_system(
         estimated from the samples, per run and accelerometer, by the one-cart path's estimator
         (:func:`estimated_noise_std`, the identifier's: 4th divided differences of each
         accelerometer's samples, the force's share regressed out; NaN with fewer than 40 samples).
+    std : bool, optional
+        False: no sigma and no variance (the std fields, ``cov_x_xdot``, ``noise_std`` and
+        ``std_exact`` None), at no cost; the estimates the same bit for bit (:func:`estimate`).
 
     Returns
     -------
@@ -513,23 +542,28 @@ def estimate_system(
         except ValueError as exc:
             raise ValueError(f"{exc}: give a config (general_estimator.choose_config has a fallback)") from None
     _check_steps(t2, config)
+    _check_std(std, noise_std)
     c, n, p = system.c, system.n, system.p
-    out = {name: np.full((R, n_samples, c), np.nan) for name in (*FIELDS, *STD_FIELDS, "cov_x_xdot")}
+    names = (*FIELDS, *STD_FIELDS, "cov_x_xdot") if std else FIELDS
+    out = {name: np.full((R, n_samples, c), np.nan) for name in names}
     bias = np.full((R, n_samples, p), np.nan) if config.bias else None
-    bias_std = np.full((R, n_samples, p), np.nan) if config.bias else None
+    bias_std = np.full((R, n_samples, p), np.nan) if config.bias and std else None
     held = np.concatenate([np.zeros((R, 1)), f2[:, :-1]], axis=1)  # row 0 was read under no force
-    if noise_std is None:  # from the samples, per accelerometer: the one-cart path's (the identifier's) estimator
+    if not std:
+        sigma = None
+    elif noise_std is None:  # from the samples, per accelerometer: the one-cart path's (the identifier's) estimator
         sigma = np.full((R, p), np.nan)
         for rows in groups:
             for j in range(p):
                 sigma[rows, j] = estimated_noise_std(t2[rows[0]], a2[rows][:, :, j], held[rows])
     else:
         sigma = noise_levels(noise_std, R, p)
-    known = np.isfinite(sigma).all(axis=1)  # fewer than 40 samples: no sigma, no std
+    known = np.isfinite(sigma).all(axis=1) if std else None  # fewer than 40 samples: no sigma, no std
     exact = np.ones(R, dtype=bool)
     with np.errstate(all="ignore"):  # an overflow is reported below, in one error
         for rows, h in zip(groups, periods, strict=True):
-            est = GeneralEstimator(system, h, config, n_runs=len(rows), noise_std=np.nan_to_num(sigma[rows]))
+            noise = np.nan_to_num(sigma[rows]) if std else None
+            est = GeneralEstimator(system, h, config, n_runs=len(rows), noise_std=noise)
             times, a_rows, u_rows = t2[rows[0]], a2[rows], held[rows]
             for k in range(n_samples):
                 e = est.update(float(times[k]), a_rows[:, k], u_rows[:, k])
@@ -538,16 +572,22 @@ def estimate_system(
                 out["x"][rows, k], out["xdot"][rows, k] = e.x[:, :c], e.x[:, c:n]
                 out["x0"][rows, k], out["xdot0"][rows, k] = e.x0[:, :c], e.x0[:, c:n]
                 out["x_int"][rows, k] = e.q_int
+                if bias is not None:
+                    bias[rows, k] = e.bias
+                if not std:
+                    continue
                 s = est.std
                 for name in FIELDS:
                     out[f"{name}_std"][rows, k] = getattr(s, name)
                 out["cov_x_xdot"][rows, k] = s.cov_x_xdot
                 if bias is not None:
-                    bias[rows, k], bias_std[rows, k] = e.bias, s.bias
-            exact[rows] = est.std.exact
-    for a in (*(out[name] for name in (*STD_FIELDS, "cov_x_xdot")), bias_std):
-        if a is not None:
-            a[~known] = np.nan
+                    bias_std[rows, k] = s.bias
+            if std:
+                exact[rows] = est.std.exact
+    if std:
+        for a in (*(out[name] for name in (*STD_FIELDS, "cov_x_xdot")), bias_std):
+            if a is not None:
+                a[~known] = np.nan
     for name, a in [*((f, out[f]) for f in FIELDS), ("bias", bias)]:
         if a is not None and np.isinf(a).any():
             r, k, _ = np.argwhere(np.isinf(a))[0]
@@ -573,10 +613,10 @@ def estimate_system(
         joints=joint_names(system),
         sensors=tuple(system.output_names),
         config=config,
-        **{name: shaped(out[name]) for name in (*STD_FIELDS, "cov_x_xdot")},
+        **{name: shaped(out[name]) if std else None for name in (*STD_FIELDS, "cov_x_xdot")},
         bias_std=None if bias_std is None else shaped(bias_std),
-        noise_std=_frozen(sigma[0] if len(shape) == 1 else sigma),
-        std_exact=bool(exact[0]) if len(shape) == 1 else _frozen(exact),
+        noise_std=None if not std else _frozen(sigma[0] if len(shape) == 1 else sigma),
+        std_exact=None if not std else bool(exact[0]) if len(shape) == 1 else _frozen(exact),
     )
 
 
@@ -730,13 +770,15 @@ def _samples(
 def _run(t, acc, v, plant, config, rows, out, sigma, used) -> None:
     """Estimate one clock's runs over whole arrays, with the force held over the interval before each sample.
 
-    ``sigma``: the noise's sigma per run (m/s^2), or None: estimated here, into ``used``.
+    ``sigma``: the noise's sigma per run (m/s^2), or None: estimated here, into ``used``; ``used`` None:
+    no standard deviations.
     """
     mass, damping, stiffness = plant
     held = np.concatenate([np.zeros((len(rows), 1)), v[:, :-1]], axis=1)  # row 0 was read under no force
-    if sigma is None:
+    if sigma is None and used is not None:
         used[rows] = estimated_noise_std(t, acc, held * mass)
-    est = AlgebraicEstimator(mass, damping, stiffness, config, n_runs=len(rows), noise_std=used[rows])
+    noise_std = None if used is None else used[rows]
+    est = AlgebraicEstimator(mass, damping, stiffness, config, n_runs=len(rows), noise_std=noise_std)
     series = estimate_series(est, t, acc, held)
     for name in out:
         out[name][rows] = series[name]
