@@ -49,7 +49,9 @@ def test_a_chain_log_is_estimated_per_cart(tmp_path, capsys):
     assert "2 dropped samples" in printed and "eps = 1.05 s" in printed and "| x slide1 |" in printed
     header, rows = read_csv(out_csv)
     fields = ("x_int", "x", "xdot", "x0", "xdot0")
-    assert header == ["t", *(f"{f}:{j}" for f in fields for j in JOINTS)]
+    stds = tuple(f"{f}_std" for f in fields) + ("cov_x_xdot",)
+    assert header == ["t", *(f"{f}:{j}" for f in fields + stds for j in JOINTS)]
+    assert "sigma = " in printed and "(accel2), estimated from the log" in printed
     expected = estimate(t, acc, u, system=PLANT.system, config=recommended_config(PLANT.system, 1e-3))
     cols = expected.columns()
     for k, row in enumerate(rows):
@@ -80,8 +82,13 @@ def test_a_chain_log_without_truth_and_with_a_bias(tmp_path, capsys):
     assert main([str(log), "--model", "chain2", "--equations", "integral-bias", "--out-csv", str(out_csv)]) == 0
     assert "|" not in capsys.readouterr().out  # no truth, no error table
     header, rows = read_csv(out_csv)
-    assert header[-1] == "bias:accel2"
-    assert abs(float(rows[-1][-1]) - 0.2) < 1e-9
+    k = header.index("bias:accel2")
+    assert header[k - 1] == "xdot0:slide2" and header[-3:] == [
+        "bias_std:accel2",
+        "cov_x_xdot:slide1",
+        "cov_x_xdot:slide2",
+    ]
+    assert abs(float(rows[-1][k]) - 0.2) < 1e-9
 
 
 def test_a_slider_log_keeps_its_scheme(tmp_path, capsys):
@@ -102,7 +109,8 @@ def test_a_slider_log_keeps_its_scheme(tmp_path, capsys):
             "acceleration:<sensor>",
         ),
         (lambda c: c, ["--eps", "0.5"], "only --equations integral-bias applies; --eps does not"),
-        (lambda c: c, ["--noise-std", "0.1"], "only --equations integral-bias applies; --noise-std does not"),
+        (lambda c: c, ["--noise-std", "0.1,0.2"], "chain2.xml has one accelerometer: give one value, got 2"),
+        (lambda c: c, ["--noise-std", "-0.1"], "--noise-std must be a standard deviation >= 0 m/s^2, got -0.1"),
         (lambda c: c, ["--mass", "1"], "--model and --mass are alternatives"),
         (lambda c: {k: v[:500] for k, v in c.items()}, [], "shorter than eps = 1.05 s"),
     ],
@@ -176,3 +184,20 @@ def test_a_nearly_unobservable_chain_is_warned_of_and_other_sets_refused(tmp_pat
     assert code == 2 and "shorter than eps" in err  # eps by the fallback rule is longer than the log
     assert main([str(log), "--model", "chain2", "--equations", "paper", "--out-csv", str(tmp_path / "o.csv")]) == 2
     assert "--equations does not" in capsys.readouterr().err
+
+
+def test_a_chain_log_with_noise_std(tmp_path, capsys):
+    """--noise-std on a chain's log: the std columns are estimate(noise_std=)'s, exactly."""
+    log, t, u, acc, x = chain_log(tmp_path / "chain.csv")
+    out_csv = tmp_path / "est.csv"
+    assert main([str(log), "--model", "chain2", "--out-csv", str(out_csv), "--noise-std", "0.05"]) == 0
+    assert "given accelerometer noise sigma = 0.05 m/s^2 (accel2)" in capsys.readouterr().out
+    header, rows = read_csv(out_csv)
+    cfg = recommended_config(PLANT.system, 1e-3)
+    cols = estimate(t, acc, u, system=PLANT.system, config=cfg, noise_std=0.05).columns()
+    assert header == list(cols)
+    got = np.array([[float(v) if v else np.nan for v in row[1:]] for row in rows])
+    want = np.array([cols[name] for name in header[1:]]).T
+    assert np.array_equal(got, want, equal_nan=True)
+    k = header.index("x_std:slide1") - 1
+    assert np.isfinite(got[:, k]).sum() > 100 and (got[np.isfinite(got[:, k]), k] > 1e-5).all()

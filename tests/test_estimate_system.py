@@ -166,7 +166,10 @@ def test_bias_per_accelerometer(chain):
     v = result.valid
     assert np.abs(result.bias[v] - 0.2).max() < EXACT_BIAS / 3
     assert max(worst(result, x, q_int).values()) < EXACT_BIAS
-    assert list(result.columns())[-1] == f"bias:{params.sensor_names[0]}"
+    names = list(result.columns())
+    sensor = params.sensor_names[0]
+    assert names[names.index(f"bias:{sensor}") - 1].startswith("xdot0:")  # after the estimates, before the std
+    assert names[-1 - sys.c] == f"bias_std:{sensor}"  # the last std before cov_x_xdot per cart
 
 
 def test_columns_are_named_per_joint():
@@ -187,8 +190,18 @@ def test_columns_are_named_per_joint():
         system=sys,
         config=GeneralEstimatorConfig(eps=0.1, t_max=0.3, windows=1),
     )
-    names = [f"{f}:{j}" for f in ("x_int", "x", "xdot", "x0", "xdot0") for j in "ab"]
+    fields = ("x_int", "x", "xdot", "x0", "xdot0")
+    names = [f"{f}:{j}" for f in (*fields, *(f"{f}_std" for f in fields), "cov_x_xdot") for j in "ab"]
     assert list(result.columns()) == ["t", *names]
+    off = estimate(
+        t,
+        np.zeros((t.size, 2)),
+        np.zeros(t.size),
+        system=sys,
+        config=GeneralEstimatorConfig(eps=0.1, t_max=0.3, windows=1),
+        std=False,
+    )
+    assert list(off.columns()) == ["t", *names[:10]]
     assert result.columns()["x:b"] is not None and result["xdot0"].shape == (t.size, 2)
     with pytest.raises(KeyError):
         result["bias"]

@@ -65,11 +65,38 @@ and acceleration:<sensor> (m/s^2) for every accelerometer of the model, named as
 position:<joint> (m) and velocity:<joint> (m/s) for any of its joints (chain2: slide1, slide2).
 Time may be irregular, as for the slider. --out-csv writes t, then x_int:<joint>, x:<joint>, xdot:<joint>,
 x0:<joint>, xdot0:<joint> for every joint in turn (and bias:<sensor> with --equations
-integral-bias); --out a recording with the chain recording's entity paths, state/<joint>/...
+integral-bias), then their standard deviations x_int_std:<joint> ... xdot0_std:<joint> (and
+bias_std:<sensor>) and cov_x_xdot:<joint> (m^2/s); --noise-std takes one sigma for every
+accelerometer or one per accelerometer, comma-separated in the model's order (chain2 has one,
+accel2), else each is estimated from its column of the log. --out a recording with the chain
+recording's entity paths, state/<joint>/...
 eps and t_max are chosen by conditioning for the model at the log's sample period, as in
 accfb-sim; of the estimator options only --equations integral-bias (also estimate each
 accelerometer's bias) applies.
 """
+
+
+def _noise_values(text: str) -> tuple[float, ...]:
+    """--noise-std: one number, or several separated by commas (one per accelerometer of a chain)."""
+    parse = finite("--noise-std")
+    return tuple(parse(part.strip()) for part in text.split(","))
+
+
+def _noise_std(args, p: int):
+    """--noise-std for p accelerometers: None, a float (one value), or a (p,) array; one-line errors."""
+    given = args.noise_std
+    if given is None:
+        return None
+    bad = [v for v in given if v < 0]
+    if bad:
+        raise UsageError(f"--noise-std must be a standard deviation >= 0 m/s^2, got {bad[0]:g}")
+    if len(given) == 1:
+        return given[0]
+    if len(given) != p:
+        name = args.model or "the plant"
+        which = f"{name} has one accelerometer: give one value" if p == 1 else f"{name} has {p}: give one or {p}"
+        raise UsageError(f"--noise-std: {which}, got {len(given)}")
+    return np.array(given)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -94,10 +121,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--noise-std",
         metavar="M_PER_S2",
-        type=finite("--noise-std"),
+        type=_noise_values,
         default=None,
         help="the accelerometer's white-noise standard deviation in m/s^2 (>= 0), for the estimates' "
-        "standard deviations (default: estimated from the log)",
+        "standard deviations (default: estimated from the log); for a chain one value, or one per "
+        "accelerometer separated by commas (0.05,0.02)",
     )
     options.add_memory_budget(p)
     return p
@@ -223,8 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         warning = _conditioning_warning(m, c, k, args.model, config, duration)
         if warning:
             print(f"{PROG}: warning: {warning}", file=sys.stderr)
-        if args.noise_std is not None and args.noise_std < 0:
-            raise UsageError(f"--noise-std must be a standard deviation >= 0 m/s^2, got {args.noise_std:g}")
+        noise_std = _noise_std(args, 1)
         result = checked(
             estimate,
             log.t,
@@ -234,10 +261,10 @@ def main(argv: list[str] | None = None) -> int:
             damping=c,
             stiffness=k,
             config=config,
-            noise_std=args.noise_std,
+            noise_std=noise_std,
         )
 
-        lines = [_describe(data, log), _noise_line(args.noise_std, result.noise_std)]
+        lines = [_describe(data, log), _noise_line(noise_std, result.noise_std)]
         figures = _figures(log, result)
         summary = _table(figures)
         run_config = {
@@ -273,13 +300,17 @@ def main(argv: list[str] | None = None) -> int:
     return run_command(PROG, body)
 
 
-def _noise_line(given: float | None, used: float) -> str:
-    """Which sigma the standard deviations use, in one line."""
+def _noise_line(given, used, sensors=None) -> str:
+    """Which sigma the standard deviations use, in one line; ``used`` a float, or (p,) with ``sensors``."""
+    if sensors is None:
+        text = f"sigma = {used:.4g} m/s^2"
+    else:
+        text = "sigma = " + ", ".join(f"{v:.4g} m/s^2 ({name})" for name, v in zip(sensors, used, strict=True))
     if given is not None:
-        return f"standard deviations for the given accelerometer noise sigma = {used:.4g} m/s^2"
-    if not np.isfinite(used):
+        return f"standard deviations for the given accelerometer noise {text}"
+    if not np.isfinite(used).all():
         return "standard deviations: none (too few samples to estimate the noise sigma; give --noise-std)"
-    return f"standard deviations for the accelerometer noise sigma = {used:.4g} m/s^2, estimated from the log"
+    return f"standard deviations for the accelerometer noise {text}, estimated from the log"
 
 
 def _write(out_csv: Path | None, out_rrd: Path | None, columns: dict, write_rrd) -> None:
@@ -329,8 +360,6 @@ def _chain_config(args, plant, h: float, duration: float):
         if getattr(args, f[2:].replace("-", "_")) != getattr(defaults, f[2:].replace("-", "_"))
     ]
     changed = [f for f in changed if not (f == "--equations" and args.equations == BIAS_SET)]
-    if args.noise_std is not None:
-        changed.append("--noise-std")  # the chain's standard deviations are not computed yet
     if changed:
         raise UsageError(
             f"{args.model} is a chain: eps and t_max are chosen by conditioning, and of the estimator options only "
@@ -371,8 +400,11 @@ def _estimate_chain(args, data: Path, plant) -> str:
         raise UsageError(str(exc)) from None
     duration = float(log.t[-1] - log.t[0])
     h = duration / (len(log) - 1)
+    noise_std = _noise_std(args, plant.system.p)
     config = _chain_config(args, plant, h, duration)
-    result = checked(estimate, log.t, log.acceleration, log.force, system=plant.system, config=config)
+    result = checked(
+        estimate, log.t, log.acceleration, log.force, system=plant.system, config=config, noise_std=noise_std
+    )
     figures = _chain_figures(log, result)
     summary = _table(figures)
     run_config = {
@@ -410,6 +442,7 @@ def _estimate_chain(args, data: Path, plant) -> str:
         _describe(data, log),
         f"{args.model}: {len(p.joint_names)} carts ({', '.join(p.joint_names)}), accelerometers "
         f"{', '.join(p.sensor_names)}; eps = {config.eps:g} s, t_max = {config.t_max:g} s (chosen by conditioning)",
+        _noise_line(noise_std, result.noise_std, result.sensors),
     ]
     lines += [f"wrote {q}" for q in (out_csv, out_rrd) if q is not None]
     if summary:

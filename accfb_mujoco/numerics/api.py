@@ -363,6 +363,8 @@ class GeneralEstimationResult:
     ((1000, 2), ('slide1', 'slide2'))
     >>> list(result.columns())[:5]
     ['t', 'x_int:slide1', 'x_int:slide2', 'x:slide1', 'x:slide2']
+    >>> list(result.columns())[11:13], list(result.columns())[-2:]
+    (['x_int_std:slide1', 'x_int_std:slide2'], ['cov_x_xdot:slide1', 'cov_x_xdot:slide2'])
     """
 
     t: np.ndarray
@@ -393,14 +395,21 @@ class GeneralEstimationResult:
 
     def columns(self) -> dict[str, np.ndarray]:
         """The output table's columns, in order: ``t``, then ``<field>:<joint>`` for x_int, x, xdot, x0 and
-        xdot0 (every joint in turn), then ``bias:<sensor>`` with a bias; each (n_samples,) for one run,
-        (n_runs, n_samples) for several."""
+        xdot0 (every joint in turn), then ``bias:<sensor>`` with a bias; then, with the standard deviations,
+        the same for x_int_std ... xdot0_std, ``bias_std:<sensor>`` and ``cov_x_xdot:<joint>`` (the
+        slider's order, :meth:`EstimationResult.columns`); each (n_samples,) for one run, (n_runs,
+        n_samples) for several."""
         out = {"t": self.t}
-        for name in FIELDS:
+        per_joint = (*FIELDS, *STD_FIELDS) if self.x_std is not None else FIELDS
+        for name in per_joint:
             a = getattr(self, name)
             out |= {f"{name}:{j}": a[..., k] for k, j in enumerate(self.joints)}
-        if self.bias is not None:
-            out |= {f"bias:{s}": self.bias[..., r] for r, s in enumerate(self.sensors)}
+            if name == FIELDS[-1] and self.bias is not None:
+                out |= {f"bias:{s}": self.bias[..., r] for r, s in enumerate(self.sensors)}
+        if self.x_std is not None:
+            if self.bias_std is not None:
+                out |= {f"bias_std:{s}": self.bias_std[..., r] for r, s in enumerate(self.sensors)}
+            out |= {f"cov_x_xdot:{j}": self.cov_x_xdot[..., k] for k, j in enumerate(self.joints)}
         return out
 
     def __getitem__(self, name: str) -> np.ndarray:
