@@ -21,7 +21,7 @@ Examples
 x(0.499 s) = 0.054198 m, true 0.054198 m
 """
 
-from .numerics.api import EstimationResult, GeneralEstimationResult, estimate, identify
+from .numerics.api import EstimationResult, estimate, identify
 from .numerics.controller import PidController, PidGains
 from .numerics.equations import EQUATION_SETS, INTEGRAL, INTEGRAL_BIAS, PAPER, EquationSet
 from .numerics.estimator import AlgebraicEstimator, Estimate, EstimatorConfig
@@ -43,7 +43,6 @@ __all__ = [
     "EstimationResult",
     "EstimatorConfig",
     "GeneralEstimate",
-    "GeneralEstimationResult",
     "GeneralEstimator",
     "GeneralEstimatorConfig",
     "Identification",

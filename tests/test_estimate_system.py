@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from analytic import expm
 
-from accfb_mujoco import GeneralEstimationResult, GeneralEstimatorConfig, LinearSystem, estimate, from_mechanical
+from accfb_mujoco import EstimationResult, GeneralEstimatorConfig, LinearSystem, estimate, from_mechanical
 from accfb_mujoco.model_files import model_file
 from accfb_mujoco.numerics.api import estimate_system
 from accfb_mujoco.numerics.general_estimator import GeneralEstimator, recommended_config
@@ -79,7 +79,7 @@ def test_exact_on_chains(chain):
     cfg = recommended_config(sys, H)
     t, u, acc, x, q_int = run_of(sys, params, cfg.eps + 1.5)
     result = estimate(t, acc, u, system=sys)
-    assert isinstance(result, GeneralEstimationResult)
+    assert isinstance(result, EstimationResult) and result.joints is not None  # one result class, a cart axis
     assert result.config == cfg  # the default: chosen by conditioning at the log's period
     c = sys.c
     assert result.x.shape == result.xdot.shape == result.x_int.shape == (t.size, c)

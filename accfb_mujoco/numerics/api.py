@@ -36,15 +36,21 @@ STD_FIELDS = tuple(f"{name}_std" for name in FIELDS)  # their standard deviation
 
 @dataclass(frozen=True, eq=False)
 class EstimationResult:
-    """The estimates at every sample; arrays of the inputs' shape, (n_samples,) or (n_runs, n_samples).
+    """The estimates at every sample: :func:`estimate`'s result, for one cart or a chain of c carts.
 
-    Every array is NaN where no estimate exists: before eps, and with a single window for eps
-    after each restart at t_max. The arrays are read-only. ``result["x"]`` is ``result.x``.
+    One cart (``mass``, ``damping``, ``stiffness``): arrays of the inputs' shape, (n_samples,) or
+    (n_runs, n_samples). A chain (``system=``, :func:`estimate_system`): the same names with a last
+    axis of c carts, (n_samples, c) or (n_runs, n_samples, c); ``bias``, ``bias_std`` and
+    ``dropped`` with a last axis of p accelerometers instead; ``joints`` and ``sensors`` name those
+    axes (None for one cart). Every array is NaN where no estimate exists: before eps, and with a
+    single window for eps after each restart at t_max. The arrays are read-only. ``result["x"]``
+    is ``result.x``.
 
     Attributes
     ----------
     t : ndarray
-        Sample times in s, as given (broadcast to the estimates' shape).
+        Sample times in s, as given (one cart: broadcast to the estimates' shape; a chain: (n_samples,)
+        or (n_runs, n_samples)).
     x_int : ndarray
         Integral of the position from the first sample, in m*s.
     x : ndarray
@@ -52,24 +58,33 @@ class EstimationResult:
     xdot : ndarray
         Velocity in m/s.
     x0, xdot0 : ndarray
-        The state at the first sample, in m and m/s, as estimated so far.
+        The state at the first sample, in m and m/s, as estimated so far (on a chain the first
+        window's, frozen once it restarts).
     bias : ndarray or None
-        Constant accelerometer bias in m/s^2, for the integral-bias set; otherwise None.
+        Constant accelerometer bias in m/s^2, for the integral-bias set (a chain: ``config.bias``,
+        one per accelerometer); otherwise None.
     dropped : ndarray of bool
         True where the acceleration was NaN (a dropped sample, predicted through the model).
-    x_int_std, x_std, xdot_std, x0_std, xdot0_std : ndarray
-        The exact standard deviation of each estimate from the accelerometer's white noise of
+    x_int_std, x_std, xdot_std, x0_std, xdot0_std : ndarray or None
+        The exact standard deviation of each estimate from the accelerometers' white noise of
         standard deviation ``noise_std`` (m*s, m, m/s, m, m/s); NaN where the estimate is
         (docs/equations.md, "The variance of every estimate"); None with ``std=False``.
     bias_std : ndarray or None
-        The standard deviation of ``bias`` in m/s^2, for the integral-bias set; otherwise None.
+        The standard deviation of ``bias`` in m/s^2 with a bias and the std; otherwise None.
     cov_x_xdot : ndarray or None
-        The covariance of (x, xdot) in m^2/s; None with ``std=False``.
+        The covariance of (x, xdot) in m^2/s (per cart); None with ``std=False``.
     noise_std : float, ndarray or None
-        The sigma in m/s^2 these use, per run (a float for 1-D inputs): given, or estimated from
-        the samples; None with ``std=False``.
-    config : EstimatorConfig
+        The sigma in m/s^2 these use: given, or estimated from the samples; one cart: per run (a
+        float for 1-D inputs); a chain: (p,) or (n_runs, p). None with ``std=False``.
+    config : EstimatorConfig or GeneralEstimatorConfig
         The configuration used.
+    joints : tuple of str or None
+        A chain's c carts' names (from the system's state names, ``"<joint> position"``).
+    sensors : tuple of str or None
+        A chain's p accelerometers' names (the system's output names).
+    std_exact : bool, ndarray of bool (n_runs,) or None
+        A chain's: False for a run whose held dropped sample was found only after its first
+        estimate (a nearly unobservable plant), whose std fields leave that correction out.
 
     Examples
     --------
@@ -85,6 +100,22 @@ class EstimationResult:
     ['x_int_std', 'x_std', 'xdot_std', 'x0_std', 'xdot0_std', 'cov_x_xdot']
     >>> round(float(result["x0"][-1]), 6)
     0.1
+
+    A chain of two carts:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import GeneralEstimatorConfig, estimate, from_mechanical
+    >>> sys = from_mechanical([[1.0, 0.0], [0.0, 0.5]], np.zeros((2, 2)), [[6.0, -2.0], [-2.0, 2.0]], [1.0, 0.0],
+    ...                       [[0.0, 1.0]], joint_names=["slide1", "slide2"], output_names=["accel2"])
+    >>> t = np.arange(0.0, 1.0, 1e-3)
+    >>> result = estimate(t, np.zeros((t.size, 1)), np.zeros_like(t), system=sys,
+    ...                   config=GeneralEstimatorConfig(eps=0.5, t_max=2.0, windows=1))
+    >>> result.x.shape, result.joints
+    ((1000, 2), ('slide1', 'slide2'))
+    >>> list(result.columns())[:5]
+    ['t', 'x_int:slide1', 'x_int:slide2', 'x:slide1', 'x:slide2']
+    >>> list(result.columns())[11:13], list(result.columns())[-2:]
+    (['x_int_std:slide1', 'x_int_std:slide2'], ['cov_x_xdot:slide1', 'cov_x_xdot:slide2'])
     """
 
     t: np.ndarray
@@ -103,24 +134,37 @@ class EstimationResult:
     bias_std: np.ndarray | None
     cov_x_xdot: np.ndarray | None
     noise_std: float | np.ndarray | None
-    config: EstimatorConfig = field(repr=False)
+    config: EstimatorConfig | GeneralEstimatorConfig = field(repr=False)
+    joints: tuple[str, ...] | None = None
+    sensors: tuple[str, ...] | None = None
+    std_exact: np.ndarray | bool | None = field(default=None, repr=False)
 
     @property
     def valid(self) -> np.ndarray:
-        """True where an estimate exists."""
-        return np.isfinite(self.x)
+        """True where an estimate exists, of the shape of ``t`` (every cart's, on a chain)."""
+        ok = np.isfinite(self.x)
+        return ok if self.joints is None else ok.all(axis=-1)
 
     def columns(self) -> dict[str, np.ndarray]:
-        """``{"t", "x_int", "x", "xdot", "x0", "xdot0"[, "bias"], "x_int_std", ..., "xdot0_std"[, "bias_std"],
-        "cov_x_xdot"}``: the output table's columns, in order."""
-        bias = self.bias is not None
+        """The output table's columns, in order: ``t``, x_int, x, xdot, x0, xdot0[, bias], then with the
+        standard deviations x_int_std ... xdot0_std[, bias_std], cov_x_xdot. On a chain each per cart
+        ``<field>:<joint>`` (every joint in turn) and the bias's per accelerometer ``bias:<sensor>``; each
+        column (n_samples,) for one run, (n_runs, n_samples) for several."""
+        bias, std = self.bias is not None, self.x_std is not None
         names = ("t", *FIELDS) + (("bias",) if bias else ())
-        if self.x_std is not None:
+        if std:
             names += STD_FIELDS + (("bias_std",) if bias else ()) + ("cov_x_xdot",)
-        return {name: getattr(self, name) for name in names}
+        if self.joints is None:
+            return {name: getattr(self, name) for name in names}
+        out = {"t": self.t}
+        for name in names[1:]:
+            a, labels = getattr(self, name), self.sensors if name.startswith("bias") else self.joints
+            out |= {f"{name}:{j}": a[..., k] for k, j in enumerate(labels)}
+        return out
 
     def __getitem__(self, name: str) -> np.ndarray:
-        if name not in self.columns():
+        known = (*FIELDS, *STD_FIELDS, "t", "bias", "bias_std", "cov_x_xdot", "noise_std", "dropped")
+        if name not in known or getattr(self, name) is None:
             raise KeyError(name)
         return getattr(self, name)
 
@@ -137,7 +181,7 @@ def estimate(
     config: EstimatorConfig | GeneralEstimatorConfig | None = None,
     noise_std=None,
     std: bool = True,
-) -> EstimationResult | GeneralEstimationResult:
+) -> EstimationResult:
     r"""Estimate int x, x, xdot and the initial state from acceleration samples and the known force.
 
     The plant is m xddot + c xdot + k x = u, the force u held constant between samples. Row k of
@@ -303,120 +347,7 @@ def _check_std(std, noise_std) -> None:
         raise ValueError("noise_std is for the standard deviations: give std=True with it, or no noise_std")
 
 
-@dataclass(frozen=True, eq=False)
-class GeneralEstimationResult:
-    """The general estimator's estimates at every sample, per cart: :func:`estimate_system`'s result.
-
-    The field names are the slider's (:class:`EstimationResult`), with a last axis of c carts:
-    arrays (n_samples, c), or (n_runs, n_samples, c) for several runs; ``bias`` has a last axis of
-    p accelerometers instead. Every array is NaN where no estimate exists (before eps). The arrays
-    are read-only. ``result["x"]`` is ``result.x``.
-
-    Attributes
-    ----------
-    t : ndarray, shape (n_samples,) or (n_runs, n_samples)
-        Sample times in s, as given (broadcast to the runs).
-    x_int : ndarray, shape (..., n_samples, c)
-        Integral of each cart's position from the first sample, in m*s.
-    x : ndarray, shape (..., n_samples, c)
-        Positions q in m.
-    xdot : ndarray, shape (..., n_samples, c)
-        Velocities in m/s.
-    x0, xdot0 : ndarray, shape (..., n_samples, c)
-        The state at the first sample, in m and m/s, as estimated so far (the first window's,
-        frozen once it restarts).
-    bias : ndarray, shape (..., n_samples, p), or None
-        Each accelerometer's constant bias in m/s^2, with ``config.bias``; otherwise None.
-    dropped : ndarray of bool, shape (..., n_samples, p)
-        True where an acceleration was NaN (a dropped sample, predicted through the model).
-    joints : tuple of str
-        The c carts' names (from the system's state names, ``"<joint> position"``).
-    sensors : tuple of str
-        The p accelerometers' names (the system's output names).
-    config : GeneralEstimatorConfig
-        The configuration used.
-    x_std, xdot_std, x_int_std, x0_std, xdot0_std : ndarray, shape (..., n_samples, c)
-        The exact standard deviation of each estimate under white accelerometer noise of std
-        ``noise_std`` (:mod:`~accfb_mujoco.numerics.general_uncertainty`), in the field's unit; NaN
-        where the estimate is NaN.
-    bias_std : ndarray, shape (..., n_samples, p), or None
-        The std of each bias estimate in m/s^2, with ``config.bias``.
-    cov_x_xdot : ndarray, shape (..., n_samples, c)
-        The covariance of each cart's position and velocity estimates, in m^2/s.
-    noise_std : ndarray, shape (p,) or (n_runs, p)
-        The sigma of each accelerometer's noise in m/s^2 that the std fields use: given, or estimated
-        from the samples (:func:`estimated_noise_std`, per accelerometer).
-    std_exact : bool or ndarray of bool, shape (n_runs,)
-        False for a run whose held dropped sample was found only after its first estimate (a nearly
-        unobservable plant): that correction is left out of its std fields.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from accfb_mujoco import GeneralEstimatorConfig, estimate, from_mechanical
-    >>> sys = from_mechanical([[1.0, 0.0], [0.0, 0.5]], np.zeros((2, 2)), [[6.0, -2.0], [-2.0, 2.0]], [1.0, 0.0],
-    ...                       [[0.0, 1.0]], joint_names=["slide1", "slide2"], output_names=["accel2"])
-    >>> t = np.arange(0.0, 1.0, 1e-3)
-    >>> result = estimate(t, np.zeros((t.size, 1)), np.zeros_like(t), system=sys,
-    ...                   config=GeneralEstimatorConfig(eps=0.5, t_max=2.0, windows=1))
-    >>> result.x.shape, result.joints
-    ((1000, 2), ('slide1', 'slide2'))
-    >>> list(result.columns())[:5]
-    ['t', 'x_int:slide1', 'x_int:slide2', 'x:slide1', 'x:slide2']
-    >>> list(result.columns())[11:13], list(result.columns())[-2:]
-    (['x_int_std:slide1', 'x_int_std:slide2'], ['cov_x_xdot:slide1', 'cov_x_xdot:slide2'])
-    """
-
-    t: np.ndarray
-    x_int: np.ndarray
-    x: np.ndarray
-    xdot: np.ndarray
-    x0: np.ndarray
-    xdot0: np.ndarray
-    bias: np.ndarray | None
-    dropped: np.ndarray
-    joints: tuple[str, ...]
-    sensors: tuple[str, ...]
-    config: GeneralEstimatorConfig = field(repr=False)
-    x_std: np.ndarray | None = field(default=None, repr=False)
-    xdot_std: np.ndarray | None = field(default=None, repr=False)
-    x_int_std: np.ndarray | None = field(default=None, repr=False)
-    x0_std: np.ndarray | None = field(default=None, repr=False)
-    xdot0_std: np.ndarray | None = field(default=None, repr=False)
-    bias_std: np.ndarray | None = field(default=None, repr=False)
-    cov_x_xdot: np.ndarray | None = field(default=None, repr=False)
-    noise_std: np.ndarray | None = None
-    std_exact: np.ndarray | bool | None = field(default=None, repr=False)
-
-    @property
-    def valid(self) -> np.ndarray:
-        """True where an estimate exists, shape (n_samples,) or (n_runs, n_samples)."""
-        return np.isfinite(self.x).all(axis=-1)
-
-    def columns(self) -> dict[str, np.ndarray]:
-        """The output table's columns, in order: ``t``, then ``<field>:<joint>`` for x_int, x, xdot, x0 and
-        xdot0 (every joint in turn), then ``bias:<sensor>`` with a bias; then, with the standard deviations,
-        the same for x_int_std ... xdot0_std, ``bias_std:<sensor>`` and ``cov_x_xdot:<joint>`` (the
-        slider's order, :meth:`EstimationResult.columns`); each (n_samples,) for one run, (n_runs,
-        n_samples) for several."""
-        out = {"t": self.t}
-        per_joint = (*FIELDS, *STD_FIELDS) if self.x_std is not None else FIELDS
-        for name in per_joint:
-            a = getattr(self, name)
-            out |= {f"{name}:{j}": a[..., k] for k, j in enumerate(self.joints)}
-            if name == FIELDS[-1] and self.bias is not None:
-                out |= {f"bias:{s}": self.bias[..., r] for r, s in enumerate(self.sensors)}
-        if self.x_std is not None:
-            if self.bias_std is not None:
-                out |= {f"bias_std:{s}": self.bias_std[..., r] for r, s in enumerate(self.sensors)}
-            out |= {f"cov_x_xdot:{j}": self.cov_x_xdot[..., k] for k, j in enumerate(self.joints)}
-        return out
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        known = (*FIELDS, *STD_FIELDS, "t", "bias", "bias_std", "cov_x_xdot", "noise_std", "dropped")
-        if name not in known or getattr(self, name) is None:
-            raise KeyError(name)
-        return getattr(self, name)
+GeneralEstimationResult = EstimationResult  # the chains' result, before the two were one class
 
 
 def joint_names(system: LinearSystem) -> tuple[str, ...]:
@@ -433,7 +364,7 @@ def estimate_system(
     config: GeneralEstimatorConfig | None = None,
     noise_std=None,
     std: bool = True,
-) -> GeneralEstimationResult:
+) -> EstimationResult:
     r"""Estimate every cart's position, velocity, position integral and initial state of a linear chain.
 
     The plant is x' = A x + B u, y = C x + D_y u (``system``, a :class:`LinearSystem` with
@@ -478,7 +409,7 @@ def estimate_system(
 
     Returns
     -------
-    GeneralEstimationResult
+    EstimationResult
         ``x_int`` (m*s), ``x`` (m), ``xdot`` (m/s), ``x0`` (m), ``xdot0`` (m/s), each
         (n_samples, c) or (n_runs, n_samples, c); ``bias`` (m/s^2, (..., n_samples, p)) with a
         bias; NaN before eps. The exact standard deviation of each, ``x_int_std`` ... ``xdot0_std``
@@ -614,7 +545,7 @@ def estimate_system(
     t_out.setflags(write=False)
     dropped = np.isnan(np.broadcast_to(acc, (*shape, p))).copy()
     dropped.setflags(write=False)
-    return GeneralEstimationResult(
+    return EstimationResult(
         t=t_out,
         **{name: shaped(out[name]) for name in FIELDS},
         bias=None if bias is None else shaped(bias),

@@ -140,7 +140,7 @@ def series_of_chain_estimate(log, result) -> dict[str, tuple[np.ndarray, np.ndar
     """Every scalar series of a chain log's recording, as {entity path: (t in s, values)}.
 
     ``log`` is a chain's :class:`~accfb_mujoco.numerics.logdata.Log` (read with its sensors and
-    joints), ``result`` the :class:`~accfb_mujoco.numerics.api.GeneralEstimationResult` of its
+    joints), ``result`` the :class:`~accfb_mujoco.numerics.api.EstimationResult` of its
     samples. Errors are true minus estimate where both exist; the truth only where the log has it.
     """
     t, v = log.t, result.valid
