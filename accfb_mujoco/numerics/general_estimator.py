@@ -405,6 +405,7 @@ class GeneralEstimator:
         if noise_std is not None:
             self._sigma = noise_levels(noise_std, n_runs, system.p)
             self._weights2, self._exact = Weights(self._sigma), np.ones(n_runs, dtype=bool)  # (the tabled std)
+            self._exact.setflags(write=False)  # shared by every sample's std
             tab = self.tables
             self._var = NoiseCovariance(cfg.windows, tab.W.shape[1], system.c, system.n, self.n_plant, system.p, n_runs)
 
