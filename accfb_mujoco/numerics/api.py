@@ -36,15 +36,21 @@ STD_FIELDS = tuple(f"{name}_std" for name in FIELDS)  # their standard deviation
 
 @dataclass(frozen=True, eq=False)
 class EstimationResult:
-    """The estimates at every sample; arrays of the inputs' shape, (n_samples,) or (n_runs, n_samples).
+    """The estimates at every sample: :func:`estimate`'s result, for one cart or a chain of c carts.
 
-    Every array is NaN where no estimate exists: before eps, and with a single window for eps
-    after each restart at t_max. The arrays are read-only. ``result["x"]`` is ``result.x``.
+    One cart (``mass``, ``damping``, ``stiffness``): arrays of the inputs' shape, (n_samples,) or
+    (n_runs, n_samples). A chain (``system=``, :func:`estimate_system`): the same names with a last
+    axis of c carts, (n_samples, c) or (n_runs, n_samples, c); ``bias``, ``bias_std`` and
+    ``dropped`` with a last axis of p accelerometers instead; ``joints`` and ``sensors`` name those
+    axes (None for one cart). Every array is NaN where no estimate exists: before eps, and with a
+    single window for eps after each restart at t_max. The arrays are read-only. ``result["x"]``
+    is ``result.x``.
 
     Attributes
     ----------
     t : ndarray
-        Sample times in s, as given (broadcast to the estimates' shape).
+        Sample times in s, as given (one cart: broadcast to the estimates' shape; a chain: (n_samples,)
+        or (n_runs, n_samples)).
     x_int : ndarray
         Integral of the position from the first sample, in m*s.
     x : ndarray
@@ -52,27 +58,36 @@ class EstimationResult:
     xdot : ndarray
         Velocity in m/s.
     x0, xdot0 : ndarray
-        The state at the first sample, in m and m/s, as estimated so far.
+        The state at the first sample, in m and m/s, as estimated so far (on a chain the first
+        window's, frozen once it restarts).
     bias : ndarray or None
-        Constant accelerometer bias in m/s^2, for the integral-bias set; otherwise None.
+        Constant accelerometer bias in m/s^2, for the integral-bias set (a chain: ``config.bias``,
+        one per accelerometer); otherwise None.
     dropped : ndarray of bool
         True where the acceleration was NaN (a dropped sample, predicted through the model).
-    x_int_std, x_std, xdot_std, x0_std, xdot0_std : ndarray
-        The exact standard deviation of each estimate from the accelerometer's white noise of
+    x_int_std, x_std, xdot_std, x0_std, xdot0_std : ndarray or None
+        The exact standard deviation of each estimate from the accelerometers' white noise of
         standard deviation ``noise_std`` (m*s, m, m/s, m, m/s); NaN where the estimate is
-        (docs/equations.md, "The variance of every estimate").
+        (docs/equations.md, "The variance of every estimate"); None with ``std=False``.
     bias_std : ndarray or None
-        The standard deviation of ``bias`` in m/s^2, for the integral-bias set; otherwise None.
-    cov_x_xdot : ndarray
-        The covariance of (x, xdot) in m^2/s.
-    noise_std : float or ndarray
-        The sigma in m/s^2 these use, per run (a float for 1-D inputs): given, or estimated from
-        the samples.
-    config : EstimatorConfig
+        The standard deviation of ``bias`` in m/s^2 with a bias and the std; otherwise None.
+    cov_x_xdot : ndarray or None
+        The covariance of (x, xdot) in m^2/s (per cart); None with ``std=False``.
+    noise_std : float, ndarray or None
+        The sigma in m/s^2 these use: given, or estimated from the samples; one cart: per run (a
+        float for 1-D inputs); a chain: (p,) or (n_runs, p). None with ``std=False``.
+    config : EstimatorConfig or GeneralEstimatorConfig
         The configuration used.
     warning : str or None
         With ``eps="auto"``: one line for the runs whose estimate never reached ``max_std`` (the best
         predicted position std reached, and when); otherwise None.
+    joints : tuple of str or None
+        A chain's c carts' names (from the system's state names, ``"<joint> position"``).
+    sensors : tuple of str or None
+        A chain's p accelerometers' names (the system's output names).
+    std_exact : bool, ndarray of bool (n_runs,) or None
+        A chain's: False for a run whose held dropped sample was found only after its first
+        estimate (a nearly unobservable plant), whose std fields leave that correction out.
 
     Examples
     --------
@@ -88,6 +103,22 @@ class EstimationResult:
     ['x_int_std', 'x_std', 'xdot_std', 'x0_std', 'xdot0_std', 'cov_x_xdot']
     >>> round(float(result["x0"][-1]), 6)
     0.1
+
+    A chain of two carts:
+
+    >>> import numpy as np
+    >>> from accfb_mujoco import GeneralEstimatorConfig, estimate, from_mechanical
+    >>> sys = from_mechanical([[1.0, 0.0], [0.0, 0.5]], np.zeros((2, 2)), [[6.0, -2.0], [-2.0, 2.0]], [1.0, 0.0],
+    ...                       [[0.0, 1.0]], joint_names=["slide1", "slide2"], output_names=["accel2"])
+    >>> t = np.arange(0.0, 1.0, 1e-3)
+    >>> result = estimate(t, np.zeros((t.size, 1)), np.zeros_like(t), system=sys,
+    ...                   config=GeneralEstimatorConfig(eps=0.5, t_max=2.0, windows=1))
+    >>> result.x.shape, result.joints
+    ((1000, 2), ('slide1', 'slide2'))
+    >>> list(result.columns())[:5]
+    ['t', 'x_int:slide1', 'x_int:slide2', 'x:slide1', 'x:slide2']
+    >>> list(result.columns())[11:13], list(result.columns())[-2:]
+    (['x_int_std:slide1', 'x_int_std:slide2'], ['cov_x_xdot:slide1', 'cov_x_xdot:slide2'])
     """
 
     t: np.ndarray
@@ -98,31 +129,46 @@ class EstimationResult:
     xdot0: np.ndarray
     bias: np.ndarray | None
     dropped: np.ndarray
-    x_int_std: np.ndarray
-    x_std: np.ndarray
-    xdot_std: np.ndarray
-    x0_std: np.ndarray
-    xdot0_std: np.ndarray
+    x_int_std: np.ndarray | None
+    x_std: np.ndarray | None
+    xdot_std: np.ndarray | None
+    x0_std: np.ndarray | None
+    xdot0_std: np.ndarray | None
     bias_std: np.ndarray | None
-    cov_x_xdot: np.ndarray
-    noise_std: float | np.ndarray
-    config: EstimatorConfig = field(repr=False)
+    cov_x_xdot: np.ndarray | None
+    noise_std: float | np.ndarray | None
+    config: EstimatorConfig | GeneralEstimatorConfig = field(repr=False)
     warning: str | None = None
+    joints: tuple[str, ...] | None = None
+    sensors: tuple[str, ...] | None = None
+    std_exact: np.ndarray | bool | None = field(default=None, repr=False)
 
     @property
     def valid(self) -> np.ndarray:
-        """True where an estimate exists."""
-        return np.isfinite(self.x)
+        """True where an estimate exists, of the shape of ``t`` (every cart's, on a chain)."""
+        ok = np.isfinite(self.x)
+        return ok if self.joints is None else ok.all(axis=-1)
 
     def columns(self) -> dict[str, np.ndarray]:
-        """``{"t", "x_int", "x", "xdot", "x0", "xdot0"[, "bias"], "x_int_std", ..., "xdot0_std"[, "bias_std"],
-        "cov_x_xdot"}``: the output table's columns, in order."""
-        bias = self.bias is not None
-        names = ("t", *FIELDS) + (("bias",) if bias else ()) + STD_FIELDS + (("bias_std",) if bias else ())
-        return {name: getattr(self, name) for name in (*names, "cov_x_xdot")}
+        """The output table's columns, in order: ``t``, x_int, x, xdot, x0, xdot0[, bias], then with the
+        standard deviations x_int_std ... xdot0_std[, bias_std], cov_x_xdot. On a chain each per cart
+        ``<field>:<joint>`` (every joint in turn) and the bias's per accelerometer ``bias:<sensor>``; each
+        column (n_samples,) for one run, (n_runs, n_samples) for several."""
+        bias, std = self.bias is not None, self.x_std is not None
+        names = ("t", *FIELDS) + (("bias",) if bias else ())
+        if std:
+            names += STD_FIELDS + (("bias_std",) if bias else ()) + ("cov_x_xdot",)
+        if self.joints is None:
+            return {name: getattr(self, name) for name in names}
+        out = {"t": self.t}
+        for name in names[1:]:
+            a, labels = getattr(self, name), self.sensors if name.startswith("bias") else self.joints
+            out |= {f"{name}:{j}": a[..., k] for k, j in enumerate(labels)}
+        return out
 
     def __getitem__(self, name: str) -> np.ndarray:
-        if name not in self.columns():
+        known = (*FIELDS, *STD_FIELDS, "t", "bias", "bias_std", "cov_x_xdot", "noise_std", "dropped")
+        if name not in known or getattr(self, name) is None:
             raise KeyError(name)
         return getattr(self, name)
 
@@ -138,7 +184,8 @@ def estimate(
     system: LinearSystem | None = None,
     config: EstimatorConfig | GeneralEstimatorConfig | None = None,
     noise_std=None,
-) -> EstimationResult | GeneralEstimationResult:
+    std: bool = True,
+) -> EstimationResult:
     r"""Estimate int x, x, xdot and the initial state from acceleration samples and the known force.
 
     The plant is m xddot + c xdot + k x = u, the force u held constant between samples. Row k of
@@ -177,6 +224,10 @@ def estimate(
         <accfb_mujoco.numerics.identification.Identifier.noise_variance>`: 4th divided differences
         of the acceleration, the force's share regressed out); NaN with fewer than 40 samples.
         With ``system``: one sigma, one per accelerometer (p,) or (n_runs, p) (:func:`estimate_system`).
+    std : bool, optional
+        True (the default): the standard deviations below. False: neither sigma nor the variance is
+        computed (the std fields, ``cov_x_xdot`` and ``noise_std`` are None, ``noise_std`` must be
+        None), at no cost; the estimates are the same bit for bit either way.
 
     Returns
     -------
@@ -239,13 +290,16 @@ def estimate(
     if system is not None:
         if given:
             raise TypeError(f"give either system or mass, damping and stiffness, not both (got system and {given[0]})")
-        return estimate_system(t, acceleration, force, system=system, config=config, noise_std=noise_std)
+        return estimate_system(t, acceleration, force, system=system, config=config, noise_std=noise_std, std=std)
     if len(given) < 3:
         missing = [name for name in ("mass", "damping", "stiffness") if name not in given]
         raise TypeError(
             f"estimate() needs the plant: mass, damping and stiffness (missing {', '.join(missing)}), or system"
         )
     mass, damping, stiffness = (_real("mass", mass), _real("damping", damping), _real("stiffness", stiffness))
+    _check_std(std, noise_std)
+    if not std and config is not None and getattr(config, "auto", False):
+        raise ValueError('eps="auto" starts each estimate by its standard deviation: it needs std=True')
     if config is not None and not isinstance(config, EstimatorConfig):
         raise TypeError(f"config must be an EstimatorConfig, got {type(config).__name__}")
     plain = config if config is None or not config.auto else replace(config, max_std=None)  # the probe has no sigma
@@ -260,9 +314,12 @@ def estimate(
     v2 = np.broadcast_to(f, runs) / float(mass)
     sigma = _noise_std(noise_std, runs[0])
     has_bias = "beta" in config.equations.unknowns
-    names = FIELDS + STD_FIELDS + ("cov_x_xdot",) + (("bias", "bias_std") if has_bias else ())
+    stds = STD_FIELDS + ("cov_x_xdot",) + (("bias_std",) if has_bias else ()) if std else ()
+    names = FIELDS + (("bias",) if has_bias else ()) + stds
     out = {name: np.full(runs, np.nan) for name in names}
     used = np.full(runs[0], np.nan) if sigma is None else sigma
+    if not std:
+        used = None
     if (t2 == t2[:1]).all():  # one clock for every run: estimate them together
         groups = [np.arange(runs[0])]
     else:
@@ -281,121 +338,25 @@ def estimate(
     t_out = np.array(np.broadcast_to(t_arr, shape))
     return EstimationResult(
         t=shaped(t_out),
-        **{name: shaped(out[name]) for name in FIELDS + STD_FIELDS + ("cov_x_xdot",)},
+        **{name: shaped(out[name]) for name in FIELDS},
+        **{name: shaped(out[name]) if std else None for name in (*STD_FIELDS, "cov_x_xdot")},
         bias=shaped(out["bias"]) if has_bias else None,
-        bias_std=shaped(out["bias_std"]) if has_bias else None,
+        bias_std=shaped(out["bias_std"]) if has_bias and std else None,
         dropped=shaped(np.isnan(np.broadcast_to(acc, shape)).copy()),
-        noise_std=float(used[0]) if len(shape) == 1 else used,
+        noise_std=None if used is None else float(used[0]) if len(shape) == 1 else used,
         config=config,
         warning=_auto_warning(notes, groups),
     )
 
 
-@dataclass(frozen=True, eq=False)
-class GeneralEstimationResult:
-    """The general estimator's estimates at every sample, per cart: :func:`estimate_system`'s result.
+def _check_std(std, noise_std) -> None:
+    if not isinstance(std, (bool, np.bool_)):
+        raise TypeError(f"std must be True or False, got {std!r}")
+    if not std and noise_std is not None:
+        raise ValueError("noise_std is for the standard deviations: give std=True with it, or no noise_std")
 
-    The field names are the slider's (:class:`EstimationResult`), with a last axis of c carts:
-    arrays (n_samples, c), or (n_runs, n_samples, c) for several runs; ``bias`` has a last axis of
-    p accelerometers instead. Every array is NaN where no estimate exists (before eps). The arrays
-    are read-only. ``result["x"]`` is ``result.x``.
 
-    Attributes
-    ----------
-    t : ndarray, shape (n_samples,) or (n_runs, n_samples)
-        Sample times in s, as given (broadcast to the runs).
-    x_int : ndarray, shape (..., n_samples, c)
-        Integral of each cart's position from the first sample, in m*s.
-    x : ndarray, shape (..., n_samples, c)
-        Positions q in m.
-    xdot : ndarray, shape (..., n_samples, c)
-        Velocities in m/s.
-    x0, xdot0 : ndarray, shape (..., n_samples, c)
-        The state at the first sample, in m and m/s, as estimated so far (the first window's,
-        frozen once it restarts).
-    bias : ndarray, shape (..., n_samples, p), or None
-        Each accelerometer's constant bias in m/s^2, with ``config.bias``; otherwise None.
-    dropped : ndarray of bool, shape (..., n_samples, p)
-        True where an acceleration was NaN (a dropped sample, predicted through the model).
-    joints : tuple of str
-        The c carts' names (from the system's state names, ``"<joint> position"``).
-    sensors : tuple of str
-        The p accelerometers' names (the system's output names).
-    config : GeneralEstimatorConfig
-        The configuration used.
-    x_std, xdot_std, x_int_std, x0_std, xdot0_std : ndarray, shape (..., n_samples, c)
-        The exact standard deviation of each estimate under white accelerometer noise of std
-        ``noise_std`` (:mod:`~accfb_mujoco.numerics.general_uncertainty`), in the field's unit; NaN
-        where the estimate is NaN.
-    bias_std : ndarray, shape (..., n_samples, p), or None
-        The std of each bias estimate in m/s^2, with ``config.bias``.
-    cov_x_xdot : ndarray, shape (..., n_samples, c)
-        The covariance of each cart's position and velocity estimates, in m^2/s.
-    noise_std : ndarray, shape (p,) or (n_runs, p)
-        The sigma of each accelerometer's noise in m/s^2 that the std fields use: given, or estimated
-        from the samples (:func:`estimated_noise_std`, per accelerometer).
-    std_exact : bool or ndarray of bool, shape (n_runs,)
-        False for a run whose held dropped sample was found only after its first estimate (a nearly
-        unobservable plant): that correction is left out of its std fields.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from accfb_mujoco import GeneralEstimatorConfig, estimate, from_mechanical
-    >>> sys = from_mechanical([[1.0, 0.0], [0.0, 0.5]], np.zeros((2, 2)), [[6.0, -2.0], [-2.0, 2.0]], [1.0, 0.0],
-    ...                       [[0.0, 1.0]], joint_names=["slide1", "slide2"], output_names=["accel2"])
-    >>> t = np.arange(0.0, 1.0, 1e-3)
-    >>> result = estimate(t, np.zeros((t.size, 1)), np.zeros_like(t), system=sys,
-    ...                   config=GeneralEstimatorConfig(eps=0.5, t_max=2.0, windows=1))
-    >>> result.x.shape, result.joints
-    ((1000, 2), ('slide1', 'slide2'))
-    >>> list(result.columns())[:5]
-    ['t', 'x_int:slide1', 'x_int:slide2', 'x:slide1', 'x:slide2']
-    """
-
-    t: np.ndarray
-    x_int: np.ndarray
-    x: np.ndarray
-    xdot: np.ndarray
-    x0: np.ndarray
-    xdot0: np.ndarray
-    bias: np.ndarray | None
-    dropped: np.ndarray
-    joints: tuple[str, ...]
-    sensors: tuple[str, ...]
-    config: GeneralEstimatorConfig = field(repr=False)
-    x_std: np.ndarray | None = field(default=None, repr=False)
-    xdot_std: np.ndarray | None = field(default=None, repr=False)
-    x_int_std: np.ndarray | None = field(default=None, repr=False)
-    x0_std: np.ndarray | None = field(default=None, repr=False)
-    xdot0_std: np.ndarray | None = field(default=None, repr=False)
-    bias_std: np.ndarray | None = field(default=None, repr=False)
-    cov_x_xdot: np.ndarray | None = field(default=None, repr=False)
-    noise_std: np.ndarray | None = None
-    std_exact: np.ndarray | bool | None = field(default=None, repr=False)
-
-    @property
-    def valid(self) -> np.ndarray:
-        """True where an estimate exists, shape (n_samples,) or (n_runs, n_samples)."""
-        return np.isfinite(self.x).all(axis=-1)
-
-    def columns(self) -> dict[str, np.ndarray]:
-        """The output table's columns, in order: ``t``, then ``<field>:<joint>`` for x_int, x, xdot, x0 and
-        xdot0 (every joint in turn), then ``bias:<sensor>`` with a bias; each (n_samples,) for one run,
-        (n_runs, n_samples) for several."""
-        out = {"t": self.t}
-        for name in FIELDS:
-            a = getattr(self, name)
-            out |= {f"{name}:{j}": a[..., k] for k, j in enumerate(self.joints)}
-        if self.bias is not None:
-            out |= {f"bias:{s}": self.bias[..., r] for r, s in enumerate(self.sensors)}
-        return out
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        known = (*FIELDS, *STD_FIELDS, "t", "bias", "bias_std", "cov_x_xdot", "noise_std", "dropped")
-        if name not in known or getattr(self, name) is None:
-            raise KeyError(name)
-        return getattr(self, name)
+GeneralEstimationResult = EstimationResult  # the chains' result, before the two were one class
 
 
 def joint_names(system: LinearSystem) -> tuple[str, ...]:
@@ -404,8 +365,15 @@ def joint_names(system: LinearSystem) -> tuple[str, ...]:
 
 
 def estimate_system(
-    t, acceleration, force, *, system: LinearSystem, config: GeneralEstimatorConfig | None = None, noise_std=None
-) -> GeneralEstimationResult:
+    t,
+    acceleration,
+    force,
+    *,
+    system: LinearSystem,
+    config: GeneralEstimatorConfig | None = None,
+    noise_std=None,
+    std: bool = True,
+) -> EstimationResult:
     r"""Estimate every cart's position, velocity, position integral and initial state of a linear chain.
 
     The plant is x' = A x + B u, y = C x + D_y u (``system``, a :class:`LinearSystem` with
@@ -444,10 +412,13 @@ def estimate_system(
         estimated from the samples, per run and accelerometer, by the one-cart path's estimator
         (:func:`estimated_noise_std`, the identifier's: 4th divided differences of each
         accelerometer's samples, the force's share regressed out; NaN with fewer than 40 samples).
+    std : bool, optional
+        False: no sigma and no variance (the std fields, ``cov_x_xdot``, ``noise_std`` and
+        ``std_exact`` None), at no cost; the estimates the same bit for bit (:func:`estimate`).
 
     Returns
     -------
-    GeneralEstimationResult
+    EstimationResult
         ``x_int`` (m*s), ``x`` (m), ``xdot`` (m/s), ``x0`` (m), ``xdot0`` (m/s), each
         (n_samples, c) or (n_runs, n_samples, c); ``bias`` (m/s^2, (..., n_samples, p)) with a
         bias; NaN before eps. The exact standard deviation of each, ``x_int_std`` ... ``xdot0_std``
@@ -520,23 +491,28 @@ def estimate_system(
         except ValueError as exc:
             raise ValueError(f"{exc}: give a config (general_estimator.choose_config has a fallback)") from None
     _check_steps(t2, config)
+    _check_std(std, noise_std)
     c, n, p = system.c, system.n, system.p
-    out = {name: np.full((R, n_samples, c), np.nan) for name in (*FIELDS, *STD_FIELDS, "cov_x_xdot")}
+    names = (*FIELDS, *STD_FIELDS, "cov_x_xdot") if std else FIELDS
+    out = {name: np.full((R, n_samples, c), np.nan) for name in names}
     bias = np.full((R, n_samples, p), np.nan) if config.bias else None
-    bias_std = np.full((R, n_samples, p), np.nan) if config.bias else None
+    bias_std = np.full((R, n_samples, p), np.nan) if config.bias and std else None
     held = np.concatenate([np.zeros((R, 1)), f2[:, :-1]], axis=1)  # row 0 was read under no force
-    if noise_std is None:  # from the samples, per accelerometer: the one-cart path's (the identifier's) estimator
+    if not std:
+        sigma = None
+    elif noise_std is None:  # from the samples, per accelerometer: the one-cart path's (the identifier's) estimator
         sigma = np.full((R, p), np.nan)
         for rows in groups:
             for j in range(p):
                 sigma[rows, j] = estimated_noise_std(t2[rows[0]], a2[rows][:, :, j], held[rows])
     else:
         sigma = noise_levels(noise_std, R, p)
-    known = np.isfinite(sigma).all(axis=1)  # fewer than 40 samples: no sigma, no std
+    known = np.isfinite(sigma).all(axis=1) if std else None  # fewer than 40 samples: no sigma, no std
     exact = np.ones(R, dtype=bool)
     with np.errstate(all="ignore"):  # an overflow is reported below, in one error
         for rows, h in zip(groups, periods, strict=True):
-            est = GeneralEstimator(system, h, config, n_runs=len(rows), noise_std=np.nan_to_num(sigma[rows]))
+            noise = np.nan_to_num(sigma[rows]) if std else None
+            est = GeneralEstimator(system, h, config, n_runs=len(rows), noise_std=noise)
             times, a_rows, u_rows = t2[rows[0]], a2[rows], held[rows]
             for k in range(n_samples):
                 e = est.update(float(times[k]), a_rows[:, k], u_rows[:, k])
@@ -545,16 +521,22 @@ def estimate_system(
                 out["x"][rows, k], out["xdot"][rows, k] = e.x[:, :c], e.x[:, c:n]
                 out["x0"][rows, k], out["xdot0"][rows, k] = e.x0[:, :c], e.x0[:, c:n]
                 out["x_int"][rows, k] = e.q_int
+                if bias is not None:
+                    bias[rows, k] = e.bias
+                if not std:
+                    continue
                 s = est.std
                 for name in FIELDS:
                     out[f"{name}_std"][rows, k] = getattr(s, name)
                 out["cov_x_xdot"][rows, k] = s.cov_x_xdot
                 if bias is not None:
-                    bias[rows, k], bias_std[rows, k] = e.bias, s.bias
-            exact[rows] = est.std.exact
-    for a in (*(out[name] for name in (*STD_FIELDS, "cov_x_xdot")), bias_std):
-        if a is not None:
-            a[~known] = np.nan
+                    bias_std[rows, k] = s.bias
+            if std:
+                exact[rows] = est.std.exact
+    if std:
+        for a in (*(out[name] for name in (*STD_FIELDS, "cov_x_xdot")), bias_std):
+            if a is not None:
+                a[~known] = np.nan
     for name, a in [*((f, out[f]) for f in FIELDS), ("bias", bias)]:
         if a is not None and np.isinf(a).any():
             r, k, _ = np.argwhere(np.isinf(a))[0]
@@ -572,7 +554,7 @@ def estimate_system(
     t_out.setflags(write=False)
     dropped = np.isnan(np.broadcast_to(acc, (*shape, p))).copy()
     dropped.setflags(write=False)
-    return GeneralEstimationResult(
+    return EstimationResult(
         t=t_out,
         **{name: shaped(out[name]) for name in FIELDS},
         bias=None if bias is None else shaped(bias),
@@ -580,10 +562,10 @@ def estimate_system(
         joints=joint_names(system),
         sensors=tuple(system.output_names),
         config=config,
-        **{name: shaped(out[name]) for name in (*STD_FIELDS, "cov_x_xdot")},
+        **{name: shaped(out[name]) if std else None for name in (*STD_FIELDS, "cov_x_xdot")},
         bias_std=None if bias_std is None else shaped(bias_std),
-        noise_std=_frozen(sigma[0] if len(shape) == 1 else sigma),
-        std_exact=bool(exact[0]) if len(shape) == 1 else _frozen(exact),
+        noise_std=None if not std else _frozen(sigma[0] if len(shape) == 1 else sigma),
+        std_exact=None if not std else bool(exact[0]) if len(shape) == 1 else _frozen(exact),
     )
 
 
@@ -749,13 +731,15 @@ def _auto_warning(notes: list[str], groups: list) -> str | None:
 def _run(t, acc, v, plant, config, rows, out, sigma, used, notes=None) -> None:
     """Estimate one clock's runs over whole arrays, with the force held over the interval before each sample.
 
-    ``sigma``: the noise's sigma per run (m/s^2), or None: estimated here, into ``used``.
+    ``sigma``: the noise's sigma per run (m/s^2), or None: estimated here, into ``used``; ``used`` None:
+    no standard deviations.
     """
     mass, damping, stiffness = plant
     held = np.concatenate([np.zeros((len(rows), 1)), v[:, :-1]], axis=1)  # row 0 was read under no force
-    if sigma is None:
+    if sigma is None and used is not None:
         used[rows] = estimated_noise_std(t, acc, held * mass)
-    est = AlgebraicEstimator(mass, damping, stiffness, config, n_runs=len(rows), noise_std=used[rows])
+    noise_std = None if used is None else used[rows]
+    est = AlgebraicEstimator(mass, damping, stiffness, config, n_runs=len(rows), noise_std=noise_std)
     series = estimate_series(est, t, acc, held)
     if notes is not None and (note := est.auto_warning()):
         notes.append(note)
