@@ -51,7 +51,7 @@ def test_bias_with_the_second_and_third_samples_dropped_is_exact_through_estimat
     X, acc = slider_log(m, c, k, t, force, bias=0.2)
     acc[1:3] = np.nan
     cfg = EstimatorConfig.recommended(equations=INTEGRAL_BIAS)
-    r = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg)
+    r = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg, std=False)
     assert np.nanmax(np.abs(r.x - X[:, 0])) <= 4e-10
     assert np.nanmax(np.abs(r.xdot - X[:, 1])) <= 4e-9
     assert np.nanmax(np.abs(r.bias - 0.2)) <= 4e-9
@@ -73,11 +73,11 @@ def test_random_drops_from_the_second_sample_on_cost_only_rounding_on_another_pl
     bias = 0.2 if "beta" in equations.unknowns else 0.0
     X, acc = slider_log(m, c, k, t, force, x0=(-0.05, 0.3), bias=bias)
     cfg = EstimatorConfig.recommended(equations=equations, windows=windows, t_max=1.0)
-    clean = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg)
+    clean = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg, std=False)
     drops = rng.random(t.size) < 0.05
     drops[0], drops[1:4] = False, True
     acc[drops] = np.nan
-    r = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg)
+    r = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg, std=False)
     assert r.dropped.sum() == drops.sum()
     assert np.isfinite(r.x).sum() > 4000
     assert np.nanmax(np.abs(r.x - X[:, 0])) <= 20 * np.nanmax(np.abs(clean.x - X[:, 0])) + 1e-14
@@ -95,9 +95,9 @@ def test_a_nearly_unobservable_plant_finds_its_held_samples_too(dropped):
     force = np.sin(3 * t)
     X, acc = slider_log(m, c, k, t, force, bias=0.2)
     cfg = EstimatorConfig.recommended(equations=INTEGRAL_BIAS)
-    clean = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg)
+    clean = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg, std=False)
     acc[dropped] = np.nan
-    holes = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg)
+    holes = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg, std=False)
     assert np.nanmax(np.abs(holes.x - X[:, 0])) <= 2 * np.nanmax(np.abs(clean.x - X[:, 0]))
 
 
@@ -111,8 +111,8 @@ def test_drops_before_the_first_estimate_no_longer_depend_on_a_bias_free_model()
     dropped = acc.copy()
     dropped[[7, 8, 20, 33, 34, 35, 49]] = np.nan  # all before eps = 0.05 s
     cfg = EstimatorConfig.recommended(equations=INTEGRAL_BIAS)
-    full = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg)
-    holes = estimate(t, dropped, force, mass=m, damping=c, stiffness=k, config=cfg)
+    full = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg, std=False)
+    holes = estimate(t, dropped, force, mass=m, damping=c, stiffness=k, config=cfg, std=False)
     assert np.nanmax(np.abs(holes.x - full.x)) <= 1e-11
     assert np.nanmax(np.abs(holes.x - X[:, 0])) <= 1e-11
 
@@ -132,9 +132,9 @@ def test_a_run_with_drops_alone_equals_its_run_in_a_batch(windows):
     acc[1, 0] = 0.0
     acc[2, 10] = np.nan
     cfg = EstimatorConfig.recommended(equations=INTEGRAL_BIAS, windows=windows, t_max=0.5)
-    batch = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg)
+    batch = estimate(t, acc, force, mass=m, damping=c, stiffness=k, config=cfg, std=False)
     for r in range(3):
-        alone = estimate(t, acc[r], force[r], mass=m, damping=c, stiffness=k, config=cfg)
+        alone = estimate(t, acc[r], force[r], mass=m, damping=c, stiffness=k, config=cfg, std=False)
         for name in ("x", "xdot", "x_int", "x0", "xdot0", "bias"):
             np.testing.assert_array_equal(alone[name], batch[name][r])
 

@@ -78,7 +78,7 @@ def test_exact_on_chains(chain):
     name, sys, params = chain
     cfg = recommended_config(sys, H)
     t, u, acc, x, q_int = run_of(sys, params, cfg.eps + 1.5)
-    result = estimate(t, acc, u, system=sys)
+    result = estimate(t, acc, u, system=sys, std=False)
     assert isinstance(result, EstimationResult) and result.joints is not None  # one result class, a cart axis
     assert result.config == cfg  # the default: chosen by conditioning at the log's period
     c = sys.c
@@ -98,7 +98,7 @@ def test_the_same_as_the_streaming_estimator(chain):
     _, sys, params = chain
     cfg = GeneralEstimatorConfig(eps=0.3, t_max=1.2, windows=2)
     t, u, acc, _, _ = run_of(sys, params, 1.5)
-    result = estimate(t, acc, u, system=sys, config=cfg)
+    result = estimate(t, acc, u, system=sys, config=cfg, std=False)
     est = GeneralEstimator(sys, H, cfg)
     c = sys.c
     for k in range(t.size):
@@ -117,15 +117,15 @@ def test_runs_at_once_and_result_shapes(chain):
     t = runs[0][0]
     u = np.stack([r[1] for r in runs])
     acc = np.stack([r[2] for r in runs])
-    both = estimate(t, acc, u, system=sys, config=cfg)
+    both = estimate(t, acc, u, system=sys, config=cfg, std=False)
     assert both.x.shape == (3, t.size, sys.c) and both.t.shape == (3, t.size) and both.valid.shape == (3, t.size)
     for r, (_, u_r, acc_r, _, _) in enumerate(runs):
-        alone = estimate(t, acc_r, u_r, system=sys, config=cfg)
+        alone = estimate(t, acc_r, u_r, system=sys, config=cfg, std=False)
         for name in ("x", "xdot", "x_int", "x0", "xdot0"):  # measured 0 to 1e-17 apart
             np.testing.assert_allclose(both[name][r], alone[name], rtol=0, atol=1e-14)
     # per-run clocks: each run its own estimator
     t2 = np.stack([t, t + 5.0, t])
-    shifted = estimate(t2, acc, u, system=sys, config=cfg)
+    shifted = estimate(t2, acc, u, system=sys, config=cfg, std=False)
     np.testing.assert_allclose(shifted.x, both.x, rtol=0, atol=1e-12)
     assert all(not a.flags.writeable for a in (both.x, both.xdot, both.x_int, both.x0, both.xdot0, both.t))
 
@@ -151,7 +151,7 @@ def test_dropped_rows_are_predicted(chain):
     drops[0] = False
     drops[[1, 2]] = True  # the second and third samples too
     acc[drops] = np.nan
-    result = estimate(t, acc, u, system=sys)
+    result = estimate(t, acc, u, system=sys, std=False)
     assert (result.dropped[:, 0] == drops).all()
     for field, err in worst(result, x, q_int).items():
         assert err < EXACT, (name, field, err)

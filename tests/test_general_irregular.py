@@ -52,7 +52,7 @@ def test_jittered_times_are_estimated_exactly(chain2, weights, windows):
     u = force_of(t)
     acc, x, q_int = zoh_chain(sys, t, u, x0)
     cfg = GeneralEstimatorConfig(eps=0.6, t_max=1.6, windows=windows, weights=weights)
-    result = estimate(t, acc, u, system=sys, config=cfg)
+    result = estimate(t, acc, u, system=sys, config=cfg, std=False)
     live = (t > 0.6 + 2 * H) if windows == 2 else (t > 0.6 + 2 * H) & (t < 1.6 - 2 * H)  # one window: blind after
     assert result.valid[live].all()
     worst = errors(result, x, q_int)
@@ -70,7 +70,7 @@ def test_jittered_times_with_a_bias_and_drops(chain2):
     drop[0], drop[[3, 17, 40]] = False, True
     acc = np.where(drop[:, None], np.nan, acc)
     cfg = GeneralEstimatorConfig(eps=1.5, t_max=2.5, windows=1, bias=True)
-    result = estimate(t, acc, u, system=sys, config=cfg)
+    result = estimate(t, acc, u, system=sys, config=cfg, std=False)
     worst = errors(result, x, q_int)
     assert max(worst.values()) < EXACT_BIAS, worst
     assert np.abs(result.bias[result.valid] - 0.2).max() < EXACT_BIAS
@@ -85,7 +85,7 @@ def test_a_grid_that_loses_and_regains_its_period(chain2):
     u = force_of(t)
     acc, x, q_int = zoh_chain(sys, t, u, x0)
     cfg = GeneralEstimatorConfig(eps=0.3, t_max=0.8, windows=2)
-    result = estimate(t, acc, u, system=sys, config=cfg)
+    result = estimate(t, acc, u, system=sys, config=cfg, std=False)
     assert max(errors(result, x, q_int).values()) < EXACT
     est = GeneralEstimator(sys, H, cfg)
     assert est.tables.L == 800

@@ -34,11 +34,11 @@ def assert_same(a, b):
             np.testing.assert_array_equal(fa, fb, err_msg=f)  # NaN where NaN, else ==
 
 
-CASES = [
-    ("chain2", GeneralEstimatorConfig(eps=0.5, t_max=1.0, windows=1)),
-    ("chain2", GeneralEstimatorConfig(eps=0.3, t_max=0.9, windows=2)),
-    ("two", GeneralEstimatorConfig(eps=0.25, t_max=1.0, windows=3)),
-    ("chain2", GeneralEstimatorConfig(eps=0.4, t_max=1.1, windows=2, bias=True)),
+CASES = [  # windows short enough that a run of 1.2 s passes t_max twice
+    ("chain2", GeneralEstimatorConfig(eps=0.25, t_max=0.5, windows=1)),
+    ("chain2", GeneralEstimatorConfig(eps=0.15, t_max=0.45, windows=2)),
+    ("two", GeneralEstimatorConfig(eps=0.125, t_max=0.5, windows=3)),
+    ("chain2", GeneralEstimatorConfig(eps=0.2, t_max=0.55, windows=2, bias=True)),
 ]
 
 
@@ -47,21 +47,21 @@ CASES = [
 def test_table_equals_the_carried_covariance(case, cfg, event):
     sys = chain2() if case == "chain2" else chain2_two_sensors()
     rng = np.random.default_rng(7)
-    K, R = 2300, 3  # past t_max twice: restarts (and the cross-fade) are tabled too
+    K, R = 1200, 3  # past t_max twice: restarts (and the cross-fade) are tabled too
     t = 0.25 + H * np.arange(K)  # a first sample off t = 0: the table's rows are by index
     y = rng.normal(scale=0.05, size=(R, K, sys.p))
     if event == "drop":
-        y[1, 300, 0] = np.nan  # before the first estimate
+        y[1, 100, 0] = np.nan  # before the first estimate (every case: eps >= 0.125 s)
     elif event == "late drop":
-        y[:, 1500, 0] = np.nan
+        y[:, 800, 0] = np.nan
     elif event == "off grid":
-        t[1200:] += 0.3 * H
+        t[600:] += 0.3 * H
     sigma = np.array([0.05, 0.02])[: sys.p]
     tabled, est = stds(sys, cfg, y, t, sigma, True, R)
     carried, _ = stds(sys, cfg, y, t, sigma, False, R)
     assert_same(tabled, carried)
     assert (est._table is None) == (event != "none")  # a drop or an interval off the grid left it
-    assert sum(np.isfinite(s.x).all() for s in carried) > 900  # something was compared (one window: 1000)
+    assert sum(np.isfinite(s.x).all() for s in carried) > 450  # something was compared (one window: 500)
 
 
 def test_table_per_run_sigma_and_bounded_memory():
