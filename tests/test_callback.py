@@ -42,9 +42,7 @@ def run(plant: Plant, sc: Scenario, instants: int, mode: str, forward_between: b
     def record():
         e = cb.estimate
         forces.append(cb.force)
-        xs.append(
-            np.full(plant.n_carts, np.nan) if e is None else np.atleast_1d(e.x[0] if plant.scalar else e.positions[0])
-        )
+        xs.append(np.full(plant.n_carts, np.nan) if e is None else np.atleast_1d(e.x[0]))
 
     if mode == "installed":
         with cb.installed():

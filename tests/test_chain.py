@@ -133,7 +133,7 @@ def test_general_estimator_is_exact_on_a_noise_free_open_loop_with_two_accelerom
         e = est.update(k * h, y, u_prev)
         if e is not None:
             first = k if first is None else first
-            worst = max(worst, float(np.max(np.abs(e.x - x))))
+            worst = max(worst, float(np.max(np.abs(e.state - x))))
         u = rng.normal(size=runs)
         x, u_prev = x @ Phi.T + u[:, None] * Gamma, u
     assert first == 150  # eps = 0.3 s
@@ -254,7 +254,7 @@ def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
             y[drop] = np.nan
         e = est.update(k * h, y, u_prev)
         if e is not None:
-            worst = max(worst, float(np.max(np.abs(e.x - x))))
+            worst = max(worst, float(np.max(np.abs(e.state - x))))
         u = np.sin(3 * k * h) * np.ones(runs)
         x, u_prev = x @ Phi.T + u[:, None] * Gamma, u
     np.testing.assert_array_equal(est.dropped, dropped)
@@ -288,7 +288,7 @@ def test_accelerometer_bias_is_estimated_exactly_noise_free():
         y = x @ sys.C.T + u_prev[:, None] * sys.Dy + beta
         e, p = est.update(k * h, y, u_prev), plain.update(k * h, y, u_prev)
         if e is not None:
-            worst = max(worst, float(np.max(np.abs(e.x - x))))
+            worst = max(worst, float(np.max(np.abs(e.state - x))))
             worst_bias = max(worst_bias, float(np.max(np.abs(e.bias - beta))))
             plain_err = max(plain_err, float(np.max(np.abs(p.x[:, :2] - x[:, :2]))))
         u = np.cos(2 * k * h) * np.ones(runs)

@@ -178,7 +178,7 @@ def _chain_run(bias: float, rate: float, n_samples: int = 3000):
             dropped += drop.any(axis=1)
         e = est.update(k * h, y, u_prev)
         if e is not None:
-            worst = max(worst, float(np.max(np.abs(e.x - x))))
+            worst = max(worst, float(np.max(np.abs(e.state - x))))
             if bias:
                 worst = max(worst, float(np.max(np.abs(e.bias - bias))))
         u = rng.normal(size=runs)

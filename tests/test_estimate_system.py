@@ -247,7 +247,7 @@ def test_general_estimate_shares_the_slider_names():
     for k in range(150):
         e = est.update(k * H, np.full((2, 1), 0.1), 0.0)
     c = sys.c
-    assert e.positions.shape == e.xdot.shape == e.x_int.shape == e.xdot0.shape == (2, c)
-    assert (e.positions == e.x[:, :c]).all() and (e.xdot == e.x[:, c:]).all() and e.x_int is e.q_int
-    assert (e.positions0 == e.x0[:, :c]).all() and (e.xdot0 == e.x0[:, c:]).all()
-    assert e.state is e.x and e.state0 is e.x0
+    assert e.x.shape == e.xdot.shape == e.x_int.shape == e.x0.shape == e.xdot0.shape == (2, c)
+    assert (e.x == e.state[:, :c]).all() and (e.xdot == e.state[:, c:]).all()
+    assert (e.x0 == e.state0[:, :c]).all() and (e.xdot0 == e.state0[:, c:]).all()
+    assert (e.window_x0 == e.window_state0[:, :c]).all() and (e.window_xdot0 == e.window_state0[:, c:]).all()

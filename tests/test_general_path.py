@@ -147,7 +147,7 @@ def test_drops_before_the_first_estimate_are_predicted_through_the_model():
             y[rng.random((runs, 2)) < 0.1] = np.nan
         e = est.update(k * h, y, u_prev)
         if e is not None:
-            worst = max(worst, float(np.max(np.abs(e.x - x))))
+            worst = max(worst, float(np.max(np.abs(e.state - x))))
         u = rng.normal(size=runs)
         x, u_prev = x @ Phi.T + u[:, None] * Gamma, u
     assert est.dropped.min() > 100

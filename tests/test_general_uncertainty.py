@@ -35,7 +35,7 @@ def chain2_two_sensors():
 
 def fields_of(e, c):
     """(n_runs, 5 c) of an estimate: x, xdot, x_int, x0, xdot0 per cart, in that order."""
-    return np.concatenate([e.x[:, :c], e.x[:, c:], e.q_int, e.x0[:, :c], e.x0[:, c:]], axis=1)
+    return np.concatenate([e.x, e.xdot, e.x_int, e.x0, e.xdot0], axis=1)
 
 
 def oracle(sys, t, cfg, sigma, dropped):

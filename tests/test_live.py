@@ -78,9 +78,9 @@ def test_the_chain_core_fed_the_loops_samples_gives_its_estimates_and_forces_bit
     assert (forces == tr.u[0]).all()
     valid = np.array([e is not None for e in estimates])
     assert (valid == tr.est_valid).all()
-    for field in ("positions", "xdot", "x_int", "positions0"):
+    for field in ("x", "xdot", "x_int", "x0", "xdot0", "window_x0", "window_xdot0"):  # the slider's names, per cart
         got = np.array([getattr(e, field)[0] for e in estimates if e is not None])
-        want = getattr(tr, {"positions": "est_x", "positions0": "est_x0"}.get(field, f"est_{field}"))[0, valid]
+        want = getattr(tr, f"est_{field}")[0, valid]
         assert (got == want).all(), field
     if sc.accel_bias:
         assert (np.array([e.bias[0] for e in estimates if e is not None]) == tr.est_bias[0, valid]).all()

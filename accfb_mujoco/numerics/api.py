@@ -492,7 +492,7 @@ def estimate_system(
             raise ValueError(f"{exc}: give a config (general_estimator.choose_config has a fallback)") from None
     _check_steps(t2, config)
     _check_std(std, noise_std)
-    c, n, p = system.c, system.n, system.p
+    c, p = system.c, system.p
     names = (*FIELDS, *STD_FIELDS, "cov_x_xdot") if std else FIELDS
     out = {name: np.full((R, n_samples, c), np.nan) for name in names}
     bias = np.full((R, n_samples, p), np.nan) if config.bias else None
@@ -518,9 +518,9 @@ def estimate_system(
                 e = est.update(float(times[k]), a_rows[:, k], u_rows[:, k])
                 if e is None:
                     continue
-                out["x"][rows, k], out["xdot"][rows, k] = e.x[:, :c], e.x[:, c:n]
-                out["x0"][rows, k], out["xdot0"][rows, k] = e.x0[:, :c], e.x0[:, c:n]
-                out["x_int"][rows, k] = e.q_int
+                out["x"][rows, k], out["xdot"][rows, k] = e.x, e.xdot
+                out["x0"][rows, k], out["xdot0"][rows, k] = e.x0, e.xdot0
+                out["x_int"][rows, k] = e.x_int
                 if bias is not None:
                     bias[rows, k] = e.bias
                 if not std:

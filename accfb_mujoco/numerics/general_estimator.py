@@ -135,17 +135,18 @@ class GeneralEstimatorConfig:
 class GeneralEstimate:
     """The estimate at one sample time, for n_runs runs of a plant of c carts and p accelerometers.
 
-    The per-cart quantities also have the slider's names (:class:`~accfb_mujoco.numerics.estimator.Estimate`):
-    ``xdot``, ``x_int``, ``xdot0``, each (n_runs, c), and ``bias``. Here ``x`` and ``x0`` are the
-    whole state [q; qdot] (the state-space convention, as :class:`LinearSystem` names it), also
-    named ``state`` and ``state0``: the positions are ``x[:, :c]`` (``positions``, ``positions0``).
+    Its per-cart fields have the slider's names (:class:`~accfb_mujoco.numerics.estimator.Estimate`),
+    each (n_runs, c): ``x``, ``xdot``, ``x_int``, ``x0``, ``xdot0``, ``window_x0``,
+    ``window_xdot0``; and ``bias``, (n_runs, p). The whole state [q; qdot] (the state-space
+    convention, as :class:`LinearSystem` names it) is ``state``, and ``state0``,
+    ``window_state0`` at the run's and the window's start.
 
     Attributes
     ----------
-    x : (n_runs, n) state [q; qdot] in m and m/s.
-    q_int : (n_runs, c) integral of each position since t = 0 of the run, in m*s.
-    x0 : (n_runs, n) the run's initial state, as estimated by the first window (frozen once it ends).
-    window_x0 : (n_runs, n) the supplying window's own initial state, at ``window_start``.
+    state : (n_runs, n) state [q; qdot] in m and m/s.
+    x_int : (n_runs, c) integral of each position since t = 0 of the run, in m*s.
+    state0 : (n_runs, n) the run's initial state, as estimated by the first window (frozen once it ends).
+    window_state0 : (n_runs, n) the supplying window's own initial state, at ``window_start``.
     window_start : time in s at which the supplying window began.
     bias : (n_runs, p) accelerometer bias in m/s^2 when estimated, else None.
 
@@ -159,54 +160,53 @@ class GeneralEstimate:
     >>> est = GeneralEstimator(sys, 1e-3, GeneralEstimatorConfig(eps=0.2, t_max=1.0, windows=1), n_runs=1)
     >>> for k in range(301):
     ...     e = est.update(k * 1e-3, [[-0.4 * np.cos(2e-3 * k)]], 0.0)  # x = 0.1 cos(2t)
-    >>> e.x.shape, e.xdot.shape, e.x_int.shape, e.state is e.x
-    ((1, 2), (1, 1), (1, 1), True)
-    >>> print(f"x = {e.positions[0, 0]:.6f} m, x(0) = {e.positions0[0, 0]:.6f} m")
+    >>> e.state.shape, e.x.shape, e.xdot.shape, e.x_int.shape
+    ((1, 2), (1, 1), (1, 1), (1, 1))
+    >>> print(f"x = {e.x[0, 0]:.6f} m, x(0) = {e.x0[0, 0]:.6f} m")
     x = 0.082534 m, x(0) = 0.100000 m
     """
 
-    x: np.ndarray
-    q_int: np.ndarray
-    x0: np.ndarray
-    window_x0: np.ndarray
+    state: np.ndarray
+    x_int: np.ndarray
+    state0: np.ndarray
+    window_state0: np.ndarray
     window_start: float
     bias: np.ndarray | None = None
     full: np.ndarray | None = None  # the whole estimated state (with bias), for predictions
 
     @property
-    def state(self) -> np.ndarray:
-        """(n_runs, n) the state [q; qdot] in m and m/s: ``x``."""
-        return self.x
+    def _c(self) -> int:
+        return self.x_int.shape[1]
 
     @property
-    def state0(self) -> np.ndarray:
-        """(n_runs, n) the run's initial state [q(0); qdot(0)] in m and m/s: ``x0``."""
-        return self.x0
-
-    @property
-    def positions(self) -> np.ndarray:
+    def x(self) -> np.ndarray:
         """(n_runs, c) each cart's position q in m."""
-        return self.x[:, : self.q_int.shape[1]]
+        return self.state[:, : self._c]
 
     @property
     def xdot(self) -> np.ndarray:
         """(n_runs, c) each cart's velocity in m/s."""
-        return self.x[:, self.q_int.shape[1] :]
+        return self.state[:, self._c :]
 
     @property
-    def x_int(self) -> np.ndarray:
-        """(n_runs, c) the integral of each cart's position since the run's first sample, in m*s: ``q_int``."""
-        return self.q_int
-
-    @property
-    def positions0(self) -> np.ndarray:
+    def x0(self) -> np.ndarray:
         """(n_runs, c) each cart's initial position in m."""
-        return self.x0[:, : self.q_int.shape[1]]
+        return self.state0[:, : self._c]
 
     @property
     def xdot0(self) -> np.ndarray:
         """(n_runs, c) each cart's initial velocity in m/s."""
-        return self.x0[:, self.q_int.shape[1] :]
+        return self.state0[:, self._c :]
+
+    @property
+    def window_x0(self) -> np.ndarray:
+        """(n_runs, c) each cart's position at the supplying window's start, in m."""
+        return self.window_state0[:, : self._c]
+
+    @property
+    def window_xdot0(self) -> np.ndarray:
+        """(n_runs, c) each cart's velocity at the supplying window's start, in m/s."""
+        return self.window_state0[:, self._c :]
 
 
 def augmented(sys: LinearSystem) -> tuple[np.ndarray, np.ndarray]:
@@ -347,9 +347,9 @@ class GeneralEstimator:
     >>> for k in range(601):
     ...     x = x @ Phi.T if k else x  # the free motion to k h
     ...     e = est.update(k * h, x @ sys.C.T, np.zeros(3))  # y (3, p) read at k h
-    >>> e.x.shape, e.xdot.shape, e.x_int.shape  # the state [q; qdot], the velocities, int q
-    ((3, 4), (3, 2), (3, 2))
-    >>> bool(np.abs(e.x0 - x0).max() < 1e-9), bool(np.abs(e.x - x).max() < 1e-9)  # x0 and x, noise-free
+    >>> e.state.shape, e.x.shape, e.xdot.shape, e.x_int.shape  # the state [q; qdot], per cart: q, qdot, int q
+    ((3, 4), (3, 2), (3, 2), (3, 2))
+    >>> bool(np.abs(e.state0 - x0).max() < 1e-9), bool(np.abs(e.state - x).max() < 1e-9)  # noise-free
     (True, True)
     """
 

@@ -62,12 +62,12 @@ class GeneralSliderEstimator:
         if e is None:
             return None
         return Estimate(
-            x_int=e.q_int[:, 0],
+            x_int=e.x_int[:, 0],
             x=e.x[:, 0],
-            xdot=e.x[:, 1],
+            xdot=e.xdot[:, 0],
             x0=e.x0[:, 0],
-            xdot0=e.x0[:, 1],
+            xdot0=e.xdot0[:, 0],
             window_x0=e.window_x0[:, 0],
-            window_xdot0=e.window_x0[:, 1],
+            window_xdot0=e.window_xdot0[:, 0],
             window_start=e.window_start,
         )

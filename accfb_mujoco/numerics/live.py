@@ -161,10 +161,10 @@ def _chain_estimate(row: tuple) -> GeneralEstimate:
     q_int, q, qdot, q0, qdot0, wq0, wqdot0, start, bias = row
     bias = None if np.ndim(bias) == 0 else np.array(bias, dtype=float)
     return GeneralEstimate(
-        x=np.hstack([q, qdot]),
-        q_int=np.array(q_int, dtype=float),
-        x0=np.hstack([q0, qdot0]),
-        window_x0=np.hstack([wq0, wqdot0]),
+        state=np.hstack([q, qdot]),
+        x_int=np.array(q_int, dtype=float),
+        state0=np.hstack([q0, qdot0]),
+        window_state0=np.hstack([wq0, wqdot0]),
         window_start=float(start),
         bias=bias,
     )

@@ -126,9 +126,9 @@ class _General(LoopEstimator):
         e = self.estimator.update(t, y, u)
         if e is None:
             return None
-        c, x, x0, w0 = self._c, e.x, e.x0, e.window_x0
+        c, x, x0, w0 = self._c, e.state, e.state0, e.window_state0
         bias = np.nan if e.bias is None else e.bias
-        row = (e.q_int, x[:, :c], x[:, c:], x0[:, :c], x0[:, c:], w0[:, :c], w0[:, c:])
+        row = (e.x_int, x[:, :c], x[:, c:], x0[:, :c], x0[:, c:], w0[:, :c], w0[:, c:])
         if not self._scalar:
             if self.error_bars:
                 s = self.estimator.std

@@ -124,7 +124,7 @@ def _chain_estimate(e, n: int, c: int, p: int) -> list[float]:
     if e is None:
         return [math.nan] * (3 * n + c + 1 + p)
     bias = [math.nan] * p if e.bias is None else np.asarray(e.bias).reshape(-1).tolist()
-    parts = (e.x, e.q_int, e.x0, e.window_x0)
+    parts = (e.state, e.x_int, e.state0, e.window_state0)
     return [v for a in parts for v in np.asarray(a).reshape(-1).tolist()] + [float(e.window_start)] + bias
 
 
