@@ -166,3 +166,34 @@ def test_the_factory_refuses_what_a_run_would():
         live_controller(load_plant("models/chain2.xml"), Scenario())
     with pytest.raises(SettingError, match="eps"):
         live_controller(load_plant(), Scenario(eps=1e-4, control_period=0.002))
+
+
+@pytest.mark.parametrize("model", ["models/slider.xml", "models/chain2.xml"])
+def test_the_core_carries_the_standard_deviation_the_offline_estimator_gives(model):
+    """With the sensor's sigma stated (Scenario.noise_std) the live core's std is the estimator's own:
+    the same samples through the same estimator offline (built by the same factory) give the same numbers."""
+    from dataclasses import replace
+
+    from accfb_mujoco.simulation.estimators import make_estimator
+    from accfb_mujoco.simulation.scenario import Scenario as Sc
+
+    plant = load_plant(model)
+    sc = Sc(duration=2.0, noise_std=0.05) if plant.scalar else replace(Sc.for_chain(), duration=2.5, noise_std=0.05)
+    tr = loop.simulate_trace(plant, sc, [3])
+    live = live_controller(plant, sc)
+    assert live_controller(plant, replace(sc, noise_std=None)).std is None
+    offline = make_estimator(plant, sc, 1, sc.noise_std).estimator
+    last = None
+    for k in range(tr.t.size):
+        y = tr.y_meas[0, k]
+        live.step(float(tr.t[k]), y if plant.scalar else y[None])
+        if live.estimate is not None:
+            last = live.std
+    assert last is not None and np.isfinite(last.x).all() and (last.x > 0).all()
+    held = np.concatenate([[0.0], tr.u[0, :-1]])
+    for k in range(tr.t.size):
+        y = tr.y_meas[0, k]
+        offline.update(
+            float(tr.t[k]), np.atleast_2d(y) if not plant.scalar else np.atleast_1d(y), np.atleast_1d(held[k])
+        )
+    np.testing.assert_allclose(np.asarray(offline.std.x).reshape(-1), np.asarray(last.x).reshape(-1), rtol=1e-12)

@@ -141,6 +141,14 @@ class LiveController:
         return self._public
 
     @property
+    def std(self):
+        """The standard deviation of every field of :attr:`estimate` (an ``EstimateStd``, or a chain's
+        ``GeneralEstimateStd``), when the estimator was built with the sensor's noise sigma
+        (``Scenario.noise_std``); None without it, and before eps (NaN fields)."""
+        inner = getattr(self._estimator, "estimator", None)
+        return None if self._raw is None else getattr(inner, "std", None)
+
+    @property
     def identification(self):
         """The self-tuning estimator's latest :class:`~.identification.Identification` of m, c, k
         (slider with identification only; None before the first, and without)."""
@@ -150,7 +158,7 @@ class LiveController:
 
 def _slider_estimate(row: tuple) -> Estimate:
     """The loop's row values of one run of one cart (floats) as an :class:`Estimate` of arrays (1,)."""
-    x_int, x, xdot, x0, xdot0, wx0, wv0, start, bias = row
+    x_int, x, xdot, x0, xdot0, wx0, wv0, start, bias = row[:9]  # (the std fields follow, with error bars)
     one = [np.array([float(v)]) for v in (x_int, x, xdot, x0, xdot0, wx0, wv0)]
     bias = None if not math.isfinite(float(bias)) else np.array([float(bias)])
     return Estimate(*one, window_start=float(start), bias=bias)
@@ -158,7 +166,7 @@ def _slider_estimate(row: tuple) -> Estimate:
 
 def _chain_estimate(row: tuple) -> GeneralEstimate:
     """The loop's row values of one run of a chain (arrays (1, c), (1, p)) as a :class:`GeneralEstimate`."""
-    q_int, q, qdot, q0, qdot0, wq0, wqdot0, start, bias = row
+    q_int, q, qdot, q0, qdot0, wq0, wqdot0, start, bias = row[:9]  # (the std fields follow, with error bars)
     bias = None if np.ndim(bias) == 0 else np.array(bias, dtype=float)
     return GeneralEstimate(
         state=np.hstack([q, qdot]),

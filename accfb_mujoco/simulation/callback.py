@@ -183,6 +183,12 @@ class ControlCallback:
         return self.live.estimate
 
     @property
+    def std(self):
+        """The standard deviation of the latest estimate, with ``Scenario(noise_std=sigma)`` (the
+        accelerometer's noise in m/s^2); None without it: see :attr:`LiveController.std`."""
+        return self.live.std
+
+    @property
     def force(self) -> float:
         """The force in N held until the next control instant."""
         return self.live.force

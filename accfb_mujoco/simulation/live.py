@@ -36,4 +36,6 @@ def live_controller(plant: Plant, sc: Scenario) -> LiveController:
         check_scenario(sc, plant.params)
     else:
         check_chain(sc)
-    return LiveController(make_estimator(plant, sc, 1), make_controller(plant, sc), plant.system.p, plant.scalar)
+    sigma = sc.noise_std  # the sensor's sigma, if the user states it: the estimates then carry their std
+    estimator = make_estimator(plant, sc, 1, sigma)
+    return LiveController(estimator, make_controller(plant, sc), plant.system.p, plant.scalar)
