@@ -6,6 +6,7 @@ import argparse
 import math
 import os
 import signal
+import socket
 import sys
 import tempfile
 from collections.abc import Callable
@@ -224,3 +225,23 @@ def _closed_stdout() -> int:
     """Exit status 128 + SIGPIPE, quietly: stdout is redirected so that the exit's flush cannot fail again."""
     os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return EXIT_CLOSED_STDOUT
+
+
+def udp_socket(option: str, host: str, port: int, *, listen: bool) -> socket.socket:
+    """A UDP socket bound to (``listen``) or connected to host:port; a name that does not resolve, or an
+    address that cannot be taken, is a :class:`UsageError` naming ``option``."""
+    try:
+        info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+    except socket.gaierror as exc:
+        raise UsageError(f"{option}: cannot resolve {host}: {exc.strerror}") from None
+    sock = socket.socket(info[0], socket.SOCK_DGRAM)
+    try:
+        if listen:
+            sock.bind(info[4])
+        else:
+            sock.connect(info[4])
+    except OSError as exc:
+        sock.close()
+        what = "cannot listen on" if listen else "cannot reach"
+        raise UsageError(f"{option}: {what} {host}:{port}: {exc.strerror or exc}") from None
+    return sock

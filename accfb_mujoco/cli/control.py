@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import functools
 import ipaddress
-import socket
 import sys
 from argparse import Namespace
 from pathlib import Path
@@ -30,7 +29,17 @@ from ..simulation.scenario import SettingError
 from ..simulation.udp_controller import reference_at, serve, session_for, traffic_lines
 from ..simulation.udp_live import ControllerViews
 from . import options
-from .common import EXIT_DONE, EXIT_USAGE, Parser, UsageError, check_not_inputs, check_writable, finite, run_command
+from .common import (
+    EXIT_DONE,
+    EXIT_USAGE,
+    Parser,
+    UsageError,
+    check_not_inputs,
+    check_writable,
+    finite,
+    run_command,
+    udp_socket,
+)
 from .inputs import (
     chain_scenario,
     check_out_name,
@@ -261,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(str(exc)) from None
         if args.spawn and args.viewer is not None:
             raise UsageError(f"{PROG} streams to one viewer: give --spawn or --viewer, not both")
-        sock = _listen(host, port)
+        sock = udp_socket("--listen", host, port, listen=True)
         with sock:
             bound = sock.getsockname()[1]
             where = f"{host}:{bound}"
@@ -293,20 +302,6 @@ def main(argv: list[str] | None = None) -> int:
         return _write(args, plant, sc, session, out, where, bound, stopped, stream)
 
     return run_command(PROG, body)
-
-
-def _listen(host: str, port: int) -> socket.socket:
-    try:
-        info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
-    except socket.gaierror as exc:
-        raise UsageError(f"--listen: cannot resolve {host}: {exc.strerror}") from None
-    sock = socket.socket(info[0], socket.SOCK_DGRAM)
-    try:
-        sock.bind(info[4])
-    except OSError as exc:
-        sock.close()
-        raise UsageError(f"--listen: cannot listen on {host}:{port}: {exc.strerror or exc}") from None
-    return sock
 
 
 def live_series_of(plant, sc):

@@ -203,7 +203,7 @@ def mc_main(argv: list[str] | None = None) -> int:
         check_runs("accfb-mc", [sc], args.model)  # a bad model or setting is reported before anything runs
         timestep = check_scenarios([sc], args.model)
         if split:
-            workers = args.workers or len(os.sched_getaffinity(0)) if args.scheduler == "local" else 0
+            workers = _local_workers(args)
             check_memory_split_mc(sc, timestep, args.memory_budget, workers, n_runs=args.runs)
         else:
             check_memory_mc(sc, args.runs, timestep, args.memory_budget, keep_runs=args.keep_runs)
@@ -211,21 +211,7 @@ def mc_main(argv: list[str] | None = None) -> int:
         check_out_name(out)
         check_writable(out)
         check_not_inputs({"--out": out}, {"--model": args.model})
-        bar = ProgressBar(f"{args.runs} runs")
-        if split:
-            from ..sweeps.engine import EngineError, open_engine
-            from ..sweeps.large_mc import run_split_monte_carlo
-
-            try:
-                with open_engine(args.scheduler, args.workers, connect_timeout=args.connect_timeout) as engine:
-                    result, traces = run_split_monte_carlo(engine, sc, args.runs, args.model, progress=bar), None
-            except EngineError as exc:
-                raise UsageError(str(exc)) from None
-            finally:
-                bar.close()
-        else:
-            result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
-        bar.close()
+        result, traces = _monte_carlo(args, sc, split)
         note = diverged_note(result.config)
         if note:
             print(f"accfb-mc: warning: {note[2:]}; their RMS is inf in the table", file=sys.stderr)
@@ -256,6 +242,30 @@ def mc_main(argv: list[str] | None = None) -> int:
     return run_command("accfb-mc", body)
 
 
+def _local_workers(args) -> int:
+    """The worker processes a local cluster starts (--workers, default the usable cores); 0 for a scheduler's."""
+    return (args.workers or len(os.sched_getaffinity(0))) if args.scheduler == "local" else 0
+
+
+def _monte_carlo(args, sc, split: bool):
+    """The Monte Carlo of ``sc`` on --model, with a progress bar: in this process, or its blocks as tasks of
+    --scheduler's engine when ``split`` (no per-run traces then); an engine's failure is a usage error."""
+    bar = ProgressBar(f"{args.runs} runs")
+    try:
+        if not split:
+            return run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
+        from ..sweeps.engine import EngineError, open_engine
+        from ..sweeps.large_mc import run_split_monte_carlo
+
+        try:
+            with open_engine(args.scheduler, args.workers, connect_timeout=args.connect_timeout) as engine:
+                return run_split_monte_carlo(engine, sc, args.runs, args.model, progress=bar), None
+        except EngineError as exc:
+            raise UsageError(str(exc)) from None
+    finally:
+        bar.close()
+
+
 def run_chain_mc(args, parser, argv, plant: Plant, split: bool = False) -> str:
     """accfb-mc on a model that is not a single slider: a batched Monte Carlo of the chain (its blocks as
     tasks of --scheduler's engine when ``split``), its recording; returns the text."""
@@ -269,7 +279,7 @@ def run_chain_mc(args, parser, argv, plant: Plant, split: bool = False) -> str:
     n_samples = samples(plant, sc)
     n, p, tables = plant.system.n, plant.system.p, chain_table_bytes(plant, sc)
     if split:
-        workers = args.workers or len(os.sched_getaffinity(0)) if args.scheduler == "local" else 0
+        workers = _local_workers(args)
         budget.check_memory_split_chain_mc(args.runs, n_samples, n, p, tables, args.memory_budget, workers)
     else:
         need = budget.chain_mc_bytes(args.runs, n_samples, n, p, BLOCK_RUNS, tables, args.keep_runs)
@@ -279,21 +289,7 @@ def run_chain_mc(args, parser, argv, plant: Plant, split: bool = False) -> str:
     out = Path(args.out)
     check_writable(out)
     check_not_inputs({"--out": out}, {"--model": args.model})
-    bar = ProgressBar(f"{args.runs} runs")
-    if split:
-        from ..sweeps.engine import EngineError, open_engine
-        from ..sweeps.large_mc import run_split_monte_carlo
-
-        try:
-            with open_engine(args.scheduler, args.workers, connect_timeout=args.connect_timeout) as engine:
-                result, traces = run_split_monte_carlo(engine, sc, args.runs, args.model, progress=bar), None
-        except EngineError as exc:
-            raise UsageError(str(exc)) from None
-        finally:
-            bar.close()
-    else:
-        result, traces = run_monte_carlo(sc, args.runs, args.model, args.keep_runs, progress=bar)
-    bar.close()
+    result, traces = _monte_carlo(args, sc, split)
     unstable = result.config["unstable_runs"]
     if unstable:
         print(

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import socket
 import sys
 from pathlib import Path
 
@@ -25,7 +24,17 @@ from ..simulation.scenario import CHAIN_DURATION, Scenario, SettingError, contro
 from ..simulation.udp_live import RigViews
 from ..simulation.udp_rig import run_rig
 from . import options
-from .common import EXIT_DONE, EXIT_USAGE, Parser, UsageError, check_not_inputs, check_writable, finite, run_command
+from .common import (
+    EXIT_DONE,
+    EXIT_USAGE,
+    Parser,
+    UsageError,
+    check_not_inputs,
+    check_writable,
+    finite,
+    run_command,
+    udp_socket,
+)
 from .control import add_viewer_options, address, close_stream, open_stream
 from .inputs import check_out_name, default, model_facts, option_of, scenario
 from .progress import ProgressBar
@@ -123,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         if streaming:
             print(streaming, file=sys.stderr, flush=True)
         views = None if stream is None else RigViews(stream.put, udp_recording.rig_series, live_every(period))
-        sock = _connect(host, port)
+        sock = udp_socket("--connect", host, port, listen=False)
         with sock:
             bar = ProgressBar("rig", enabled=False if args.lockstep else None)
             run = run_rig(
@@ -193,20 +202,6 @@ def _stream(args, plant, duration: float, period: float, recording_id: str):
 def _as_dict(sc: Scenario) -> dict:
     d = sc.as_dict()
     return {k: d[k] for k in ("duration", "control_period", "accel_bias", "drop_rate", "seed")}
-
-
-def _connect(host: str, port: int) -> socket.socket:
-    try:
-        info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
-    except socket.gaierror as exc:
-        raise UsageError(f"--connect: cannot resolve {host}: {exc.strerror}") from None
-    sock = socket.socket(info[0], socket.SOCK_DGRAM)
-    try:
-        sock.connect(info[4])
-    except OSError as exc:
-        sock.close()
-        raise UsageError(f"--connect: cannot reach {host}:{port}: {exc.strerror or exc}") from None
-    return sock
 
 
 if __name__ == "__main__":
