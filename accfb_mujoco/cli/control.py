@@ -46,7 +46,6 @@ from .inputs import (
     check_runs,
     default,
     identification_fields,
-    model_facts,
     option_of,
     scenario,
 )
@@ -121,14 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     options.add_model(p)
     options.add(p, "--duration", default=None, absent="until Ctrl-C")
-    add(
-        "--control-period",
-        metavar="S",
-        type=finite("--control-period"),
-        default=default("control_period"),
-        help="sample and control period in s, a whole multiple of the model timestep "
-        f"(default: the timestep{model_facts()['timestep']})",
-    )
+    options.add_control_period(p)
     options.add_estimator(p)
     options.add(p, "--law")
     add(

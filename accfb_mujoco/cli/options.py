@@ -24,7 +24,7 @@ from ..numerics.quadrature import QUADRATURES
 from ..numerics.selftuning import MAX_PRIOR
 from ..simulation.scenario import MAX_WINDOWS
 from .common import UsageError, finite, model_option
-from .inputs import default, whole
+from .inputs import default, model_facts, whole
 
 SHIPPED_MODEL = (
     "slider, the shipped slider"  # what --model means when it is not given (the commands that run the slider)
@@ -233,6 +233,19 @@ def add_estimator(parser, equations=None, **changes) -> None:
 def add_model(parser, absent: str | None = SHIPPED_MODEL) -> argparse.Action:
     """``--model PATH``; ``absent``: the model a command runs without it (None: it needs one or --mass ...)."""
     return add(parser, "--model", absent=absent)
+
+
+def add_control_period(parser) -> argparse.Action:
+    """``--control-period S``: the sample and control period, its default the model's timestep (accfb-sim,
+    accfb-control, accfb-rig: one help text)."""
+    return parser.add_argument(
+        "--control-period",
+        metavar="S",
+        type=finite("--control-period"),
+        default=default("control_period"),
+        help="sample and control period in s, a whole multiple of the model timestep "
+        f"(default: the timestep{model_facts()['timestep']})",
+    )
 
 
 def add_connect_timeout(parser: argparse.ArgumentParser) -> None:

@@ -36,7 +36,7 @@ from .common import (
     udp_socket,
 )
 from .control import add_viewer_options, address, close_stream, open_stream
-from .inputs import check_out_name, default, model_facts, option_of, scenario
+from .inputs import check_out_name, default, option_of, scenario
 from .progress import ProgressBar
 
 PROG = "accfb-rig"
@@ -81,14 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         absent=f"{default('duration'):g} s for the slider, {CHAIN_DURATION:g} s for a chain",
     )
-    add(
-        "--control-period",
-        metavar="S",
-        type=finite("--control-period"),
-        default=default("control_period"),
-        help="sample and control period in s, a whole multiple of the model timestep "
-        f"(default: the timestep{model_facts()['timestep']})",
-    )
+    options.add_control_period(p)
     options.add(p, "--accel-bias")
     options.add(p, "--drop-rate")
     options.add(p, "--seed")

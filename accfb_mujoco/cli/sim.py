@@ -110,14 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     options.add(p, "--noise-std", absent="noise-free")
     options.add(p, "--seed")
     options.add(p, "--duration")
-    add(
-        "--control-period",
-        metavar="S",
-        type=finite("--control-period"),
-        default=default("control_period"),
-        help="sample and control period in s, a whole multiple of the model timestep "
-        f"(default: the timestep{facts['timestep']})",
-    )
+    options.add_control_period(p)
     options.add_model(p)
     add(
         "--x0",
