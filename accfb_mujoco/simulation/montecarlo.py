@@ -18,7 +18,7 @@ Run:  accfb-mc --runs 100;  accfb-mc --model chain2 --runs 20
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -244,14 +244,9 @@ class _Chain:
             unstable_runs=int(np.sum(~self.final["stable"])),
         )
         base = self.stats.result(config)
+        # every field of the statistics' result (none dropped by a hand-written list), and the chain's own
         return ChainMcResult(
-            t=base.t,
-            bands=base.bands,
-            rms=base.rms,
-            true=base.true,
-            config=base.config,
-            final=self.final,
-            joints=tuple(self.joints),
+            **{f.name: getattr(base, f.name) for f in fields(base)}, final=self.final, joints=tuple(self.joints)
         )
 
 
