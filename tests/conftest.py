@@ -14,8 +14,17 @@ from pathlib import Path
 
 import pytest
 
-from accfb_mujoco import recording
-from accfb_mujoco.cli import sim as cli
+# One BLAS thread per pytest worker, as Dask gives each of its worker processes (its nanny's
+# pre-spawn-environ). OpenBLAS otherwise starts a thread per core in each of the two workers, and
+# their small LAPACK calls (SciPy's expm in the tests' exact truths) contend for the two cores:
+# test_general_irregular's first test measured 0.4 s alone and 11 s beside the other worker. Set
+# here, in the process that starts the workers, before any of them imports numpy; a value the
+# caller exported is kept.
+for _threads in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_threads, "1")
+
+from accfb_mujoco import recording  # noqa: E402
+from accfb_mujoco.cli import sim as cli  # noqa: E402
 
 
 @pytest.fixture(scope="session")
