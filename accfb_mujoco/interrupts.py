@@ -39,6 +39,7 @@ class Interrupted(BaseException):
 
 _held = 0
 _pending: int | None = None
+_wakers: list[Callable[[], None]] = []  # what the blocks under held() asked to be told of a signal
 
 
 def _raise(signum: int, frame) -> None:
@@ -47,18 +48,29 @@ def _raise(signum: int, frame) -> None:
         signal.signal(s, signal.SIG_IGN)
     if _held:
         _pending = signum
+        for wake in _wakers:
+            wake()
         return
     raise Interrupted(signum)
 
 
 @contextlib.contextmanager
-def held() -> Iterator[None]:
-    """Run the block whole: an ending signal that arrives meanwhile is raised when it ends."""
+def held(wake: Callable[[], None] | None = None) -> Iterator[None]:
+    """Run the block whole: an ending signal that arrives meanwhile is raised when it ends.
+
+    ``wake``, if given, is called when such a signal arrives, to cut short a wait the block is
+    in (an event loop's: its main task cancelled), so that the block ends soon and the signal is
+    raised then. It runs in the signal handler: it must only ask, not wait.
+    """
     global _held, _pending
     _held += 1
+    if wake is not None:
+        _wakers.append(wake)
     try:
         yield
     finally:
+        if wake is not None:
+            _wakers.remove(wake)
         _held -= 1
         if not _held and _pending is not None:
             signum, _pending = _pending, None

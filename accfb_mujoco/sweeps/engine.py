@@ -256,8 +256,8 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
     Dask's ``Client(address, timeout=...)`` bounds the TCP connection but not the handshake that
     follows: at a port where something listens that never speaks Dask (a silent socket, an HTTP
     server) it waits for ever. This asks for the scheduler's identity over Dask's own protocol,
-    every step under one deadline, before any client is made. It runs in the main thread with no
-    signal held, so Ctrl-C and SIGTERM stop it at once.
+    every step under one deadline, before any client is made. Ctrl-C and SIGTERM stop it at once
+    (:func:`_run_stoppable`).
     """
     import asyncio
     import socket
@@ -308,21 +308,33 @@ def probe_scheduler(address: str, timeout: float = CONNECT_TIMEOUT_S) -> dict:
 def _run_stoppable(make: Callable[[], object]) -> object:
     """Run the coroutine that ``make()`` returns on an event loop of its own; a stopping signal ends it at any point.
 
-    The loop and its task are built under :func:`held`: a signal that arrives while asyncio builds
-    a loop leaves it half-made (its clean-up then prints a traceback), and one that arrives before
-    a coroutine first runs leaves it "never awaited". While the task runs, the signal raises at
-    once; the task is then cancelled and the loop closed, also under :func:`held`.
+    All of it runs under :func:`held`, so the signal never raises inside the loop: raised in one
+    of the loop's callbacks (a socket's read, a future's done-callback) asyncio would only log it
+    and wait on, with every later signal ignored. Instead the signal cancels the task through the
+    loop (``call_soon_threadsafe``, safe in a signal handler: it wakes the loop's wait), the task
+    and the loop end, and the signal is raised when the block does. Built under it too: a signal
+    that arrives while asyncio builds a loop would leave it half-made, and one that arrives before
+    a coroutine first runs leaves it "never awaited".
     """
     import asyncio
 
     loop = task = None
-    try:
-        with held():
+    asked = False  # a signal arrived before the task was made: cancel it once it is
+
+    def cancel() -> None:
+        nonlocal asked
+        asked = True
+        if task is not None:
+            loop.call_soon_threadsafe(task.cancel)
+
+    with held(wake=cancel):
+        try:
             loop = asyncio.new_event_loop()
             task = loop.create_task(make())
-        return loop.run_until_complete(task)
-    finally:
-        with held():
+            if asked:
+                task.cancel()
+            return loop.run_until_complete(task)
+        finally:
             if task is not None and not task.done():
                 task.cancel()
                 with contextlib.suppress(BaseException):  # its cancellation, or what it raised meanwhile
