@@ -83,7 +83,8 @@ def test_its_table_and_recording_hold_the_statistics_without_per_run_arrays(here
     layout = recording.blueprint_layout(out)
     (tabs,) = [c for c in layout["containers"].values() if c["kind"] == 1]
     names = {c["name"] for c in layout["containers"].values()} | {v["name"] for v in layout["views"].values()}
-    assert len(tabs["contents"]) == 2 and "Table" in names and "Per-run RMS" not in names
+    assert len(tabs["contents"]) == 3 and "Per-run RMS" not in names  # the bands, the coverage, the table
+    assert {"Table", "Coverage of ±2σ"} <= names
 
 
 def test_the_memory_of_a_split_chain_monte_carlo_does_not_grow_with_the_runs(monkeypatch):

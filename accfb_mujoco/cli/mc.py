@@ -228,11 +228,6 @@ def mc_main(argv: list[str] | None = None) -> int:
         bars = error_bar_table(result)
         if bars is not None:
             table = f"{table}\n\n{bars}"
-        elif split and sc.error_bars and (sc.noise_snr_db is not None or sc.noise_std) and not sc.identify:
-            print(
-                "accfb-mc: note: --scheduler merges histograms: the predicted ±2σ and its coverage are left out",
-                file=sys.stderr,
-            )
         seeds = f"{args.runs} runs, seeds {args.seed}–{args.seed + args.runs - 1}"
         recording.write_mc(result, out, SIGNALS, f"{seeds}\n\n{table}", traces)
         if (note := rms_window_note(sc.duration)) is not None:  # after the run: errors come first
@@ -303,6 +298,10 @@ def run_chain_mc(args, parser, argv, plant: Plant, split: bool = False) -> str:
         + (f", drop rate {sc.drop_rate:g}" if sc.drop_rate else "")
     )
     table = chain_rms_table(result, label)
+    # the ratio of the empirical to the predicted sigma at the start of the RMS window (after the move)
+    bars = error_bar_table(result, ratio_at=result.config["rms_window_s"][0])
+    if bars is not None:
+        table = f"{table}\n\n{bars}"
     cfg = estimator_config(plant, sc)
     seeds = f"{args.runs} runs of {Path(args.model).name}, seeds {args.seed}–{args.seed + args.runs - 1}"
     head = f"{seeds}; eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)"

@@ -7,11 +7,14 @@ of squares over the RMS interval (``metrics.RMS_WINDOW``). Samples are taken in 
 dozen instants, so memory grows with N + T, never with N x T.
 
 With error bars (blocks that carry the estimator's predicted standard deviations, see
-:data:`ERROR_BARS_OF`), it also sums per instant each signal's predicted sigma over the runs, counts
-the runs whose error lies within their own ±2 sigma, and sums the errors and their squares (the
-empirical standard deviation across runs): :attr:`McResult.predicted_std`, :attr:`McResult.coverage`
-and :attr:`McResult.empirical_std`. Sums per instant over the runs: the same whatever the blocks of
-instants; the counts exact whatever the blocks of runs.
+:data:`ERROR_BARS_OF`; a chain's for every cart), it also sums per instant each signal's predicted
+sigma over the runs, counts the runs whose error lies within their own ±2 sigma and the runs
+counted, and sums the errors and their squares (the empirical standard deviation across runs):
+:attr:`McResult.predicted_std`, :attr:`McResult.coverage` and :attr:`McResult.empirical_std`
+(:func:`bars_result`). Sums per instant over the runs: the same whatever the blocks of instants;
+the counts exact whatever the blocks of runs. A block of runs run elsewhere hands on its sums
+(:meth:`StreamingStats.bars`), which :func:`merge_bars` adds: in block order, the same bits as
+one process running the same blocks.
 
 Run:  accfb-mc --runs 1000 --noise-snr 25 --out recordings/mc.rrd
 """
@@ -262,6 +265,7 @@ class StreamingStats:
         self._set_edges = edges is None
         for name, e in (edges or {}).items():
             self._merged[name]["edges"][:] = e
+        self._truths = dict(signals)  # what each signal's error is taken against (its RMS' truth)
         self._bars: dict[str, dict[str, np.ndarray]] | None = None  # the error bars' sums, once a block has them
 
     @staticmethod
@@ -310,32 +314,37 @@ class StreamingStats:
         runs = slice(self._first, self._first + self._size)
         self._rms.add_rows(signals, np.flatnonzero(window & block.valid), runs, count=self._index == 0)
         self._bands(rows, signals)
-        if self._joints is None and block.error_bars:
+        if block.error_bars:
             self._error_bars(rows, signals, block)
 
     def _error_bars(self, rows: np.ndarray, signals: dict[str, np.ndarray], block) -> None:
-        """Per instant ``rows`` with an estimate, over the block's runs: the sum of each signal's
-        predicted sigma, the count of runs within ±2 sigma, the sums of the error and its square."""
-        T = self.t.size
+        """Per instant ``rows`` with an estimate, over the block's runs, for every cart: the sum of each
+        signal's predicted sigma, the count of runs within ±2 sigma and of the runs, the sums of the
+        error and its square."""
+        carts = [(0, "")] if self._joints is None else [(k, f"{j}/") for k, j in enumerate(self._joints)]
         if self._bars is None:
-            self._bars = {
-                name: {key: np.zeros(T) for key in ("std", "sum", "sumsq")} | {"inside": np.zeros(T, np.int64)}
-                for name in ERROR_BARS_OF
-            }
+            self._bars = new_bars(self.t.size, [p + name for _, p in carts for name in ERROR_BARS_OF])
         valid = block.valid
         if not valid.any():
             return
         at = rows[valid]
-        for name, field in ERROR_BARS_OF.items():
-            std = block.column(field)[valid]  # (b, runs)
-            truth = self._true.get(RMS_OF[name], 0.0) if name in RMS_OF else 0.0
-            err = signals[name][valid] - truth
-            acc = self._bars[name]
-            acc["std"][at] += std.sum(axis=1)
-            with np.errstate(invalid="ignore"):
-                acc["inside"][at] += (np.abs(err) <= 2.0 * std).sum(axis=1)
-            acc["sum"][at] += err.sum(axis=1)
-            acc["sumsq"][at] += (err * err).sum(axis=1)
+        for k, prefix in carts:
+            for signal, field in ERROR_BARS_OF.items():
+                name = prefix + signal
+                std = block.column(field, k)[valid]  # (b, runs)
+                err = signals[name][valid] - self._truths[name]
+                acc = self._bars[name]
+                acc["std"][at] += std.sum(axis=1)
+                with np.errstate(invalid="ignore"):
+                    acc["inside"][at] += (np.abs(err) <= 2.0 * std).sum(axis=1)
+                acc["runs"][at] += std.shape[1]
+                acc["sum"][at] += err.sum(axis=1)
+                acc["sumsq"][at] += (err * err).sum(axis=1)
+
+    def bars(self) -> dict[str, dict[str, np.ndarray]] | None:
+        """The error bars' sums and counts per signal and instant (None without error bars): what a
+        block of a split Monte Carlo hands on, for :func:`merge_bars`."""
+        return self._bars
 
     def _flush(self) -> None:
         rows = np.array(self._rows, dtype=int)
@@ -392,14 +401,43 @@ class StreamingStats:
             config["band_method"] = "exact percentiles across all runs"
         result = McResult(t=self.t, bands=self.bands, rms=rms, true=self._true, config=config)
         if self._bars is not None:
-            n, has = self.n_runs, ~np.isnan(self.bands["x_err"][0])  # the instants with an estimate
-            result.predicted_std, result.coverage, result.empirical_std = {}, {}, {}
-            for name, acc in self._bars.items():
-                result.predicted_std[name] = np.where(has, acc["std"] / n, np.nan)
-                result.coverage[name] = np.where(has, acc["inside"] / n, np.nan)
-                var = (acc["sumsq"] - acc["sum"] ** 2 / n) / max(n - 1, 1)
-                result.empirical_std[name] = np.where(has, np.sqrt(np.maximum(var, 0.0)), np.nan)
+            result.predicted_std, result.coverage, result.empirical_std = bars_result(self._bars, self.n_runs)
         return result
+
+
+def new_bars(n_samples: int, names) -> dict[str, dict[str, np.ndarray]]:
+    """Empty error-bar sums of ``n_samples`` instants per signal: of the predicted sigma (``std``), the
+    error (``sum``) and its square (``sumsq``) over the runs; the runs inside ±2 sigma (``inside``)
+    and the runs counted (``runs``)."""
+    T = n_samples
+    return {
+        name: {key: np.zeros(T) for key in ("std", "sum", "sumsq")}
+        | {key: np.zeros(T, np.int64) for key in ("inside", "runs")}
+        for name in names
+    }
+
+
+def merge_bars(into: dict, part: dict) -> None:
+    """Add the error-bar sums and counts of another block of runs to ``into``. The counts merge exactly
+    in any order; the sums are added as the calls come: in block order, the same bits as
+    :class:`StreamingStats` adding the same blocks of runs in one process."""
+    for name, acc in into.items():
+        for key, values in part[name].items():
+            acc[key] += values
+
+
+def bars_result(bars: dict, n_runs: int) -> tuple[dict, dict, dict]:
+    """(predicted_std, coverage, empirical_std) of :class:`McResult` from the sums of ``n_runs`` runs: per
+    signal (T,), NaN at the instants where not every run had an estimate (or a sigma was NaN)."""
+    n = n_runs
+    predicted, coverage, empirical = {}, {}, {}
+    for name, acc in bars.items():
+        has = (acc["runs"] == n) & np.isfinite(acc["std"])  # the instants with an estimate in every run
+        predicted[name] = np.where(has, acc["std"] / n, np.nan)
+        coverage[name] = np.where(has, acc["inside"] / n, np.nan)
+        var = (acc["sumsq"] - acc["sum"] ** 2 / n) / max(n - 1, 1)
+        empirical[name] = np.where(has, np.sqrt(np.maximum(var, 0.0)), np.nan)
+    return predicted, coverage, empirical
 
 
 def new_histograms(n_samples: int, names=SIGNALS) -> dict:
@@ -498,26 +536,32 @@ def rms_label(signal: str) -> str:
     return label.replace(f"{X_HAT}(0)", f"{X_HAT}(0) − x(0)").replace(f"{XDOT_HAT}(0)", f"{XDOT_HAT}(0) − ẋ(0)")
 
 
-def error_bar_table(result: McResult, after: float | None = None) -> str | None:
-    """Markdown, one line per signal with error bars: the fraction of (run, instant) pairs within
-    the runs' own ±2 predicted sigma over ``after`` (default: the first estimate) to the end, in %,
-    and the ratio of the empirical standard deviation across runs to the mean predicted sigma at
-    :data:`RATIO_AT` s; None without error bars."""
-    if result.coverage is None:
+def error_bar_table(result: McResult, after: float | None = None, ratio_at: float = RATIO_AT) -> str | None:
+    """Markdown, one line per signal with error bars (a chain's: per cart, ``<joint>: ...``): the
+    fraction of (run, instant) pairs within the runs' own ±2 predicted sigma over ``after`` (default:
+    the first estimate) to the end, in %, and the ratio of the empirical standard deviation across
+    runs to the mean predicted sigma at ``ratio_at`` s (or at the first estimate after it, when
+    none exists there); None without error bars."""
+    if not result.coverage:
         return None
-    t, has = result.t, np.isfinite(result.coverage["x_err"])
+    names = list(result.coverage)
+    t, has = result.t, np.isfinite(result.coverage[names[0]])
     if not has.any():
         return None
     start = t[np.argmax(has)] if after is None else after
     span = has & (t >= start - 1e-12)
-    k = int(np.argmin(np.abs(t - RATIO_AT)))
+    k = int(np.argmin(np.abs(t - ratio_at)))
+    if not has[k]:  # no estimate there (a chain's eps may be later): the first instant after it, else the last
+        later = np.flatnonzero(has & (t >= ratio_at))
+        k = int(later[0]) if later.size else int(np.flatnonzero(has)[-1])
     head = f"| predicted ±2σ | runs inside, {start:g}–{t[-1]:g} s (%) | empirical / predicted σ at {t[k]:g} s |"
     lines = [head, "|---|---:|---:|"]
-    for signal in ERROR_BARS_OF:
-        cover = 100.0 * float(np.mean(result.coverage[signal][span]))
-        ratio = result.empirical_std[signal][k] / result.predicted_std[signal][k]
+    for name in names:
+        joint, _, signal = name.rpartition("/")
+        cover = 100.0 * float(np.mean(result.coverage[name][span]))
+        ratio = result.empirical_std[name][k] / result.predicted_std[name][k]
         unit = SIGNALS[signal][1]
-        lines.append(f"| {rms_label(signal)} ({unit}) | {cover:.2f} | {ratio:.3f} |")
+        lines.append(f"| {joint + ': ' if joint else ''}{rms_label(signal)} ({unit}) | {cover:.2f} | {ratio:.3f} |")
     return "\n".join(lines)
 
 

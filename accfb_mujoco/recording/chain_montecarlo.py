@@ -6,7 +6,10 @@ Entity paths, with <joint> the joint's name in the MJCF and <signal> one of
 :data:`~accfb_mujoco.numerics.chain_signals.CHAIN_SIGNALS`:
 
 * ``mc/<joint>/<signal>/{mean,p5,p50,p95,band}`` on timeline ``time`` (and ``.../true`` for the
-  estimated initial state);
+  estimated initial state); with error bars, ``mc/<joint>/<signal>/{plus_2sigma,minus_2sigma}``, the
+  mean predicted ±2σ around 0 (around the truth for x̂(0), v̂(0)), for every signal but the tracking
+  error, and ``coverage/<joint>/<signal>/{inside,nominal}``: the fraction of runs inside their own
+  ±2σ and the 95 % line, in the tab "Coverage of ±2σ";
 * ``rms/<joint>/<signal>`` on timeline ``run``: each run's RMS over the second half of the run,
   and ``rms_chart/<joint>/<signal>`` the same as a bar chart;
 * ``per_run/tracking_end`` (the controlled cart's x − x* at the end, m) and ``per_run/stable``
@@ -29,9 +32,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..numerics.chain_signals import CHAIN_SIGNALS, RMS_LABELS, RMS_SYMBOLS, SYMBOLS, is_initial
+from ..numerics.statistics import ERROR_BARS_OF
 from .axes import data_range, time_axis
 from .figure import time_panel
-from .montecarlo import KEY, log_band
+from .montecarlo import KEY, NOMINAL_COVERAGE, PREDICTED_KEY, coverage_range, log_band, log_coverage, log_predicted
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
 PER_RUN = {  # per_run/<name>: (title, unit); {cart} and {end} are the controlled cart and the run's end
@@ -48,18 +52,26 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
     axis = time_axis(float(result.t[-1])) if result.t.size else None
     hidden = rrb.PlotLegend(visible=False)
 
+    predicted = result.predicted_std or {}
+
     def y_axis(name: str):
         band = result.bands[name]
         values = band[1:][np.isfinite(band[1:])]
+        truth = result.true[name] if is_initial(name) else 0.0
         if is_initial(name):
-            values = np.append(values, [result.true[name]])
+            values = np.append(values, [truth])
+        if name in predicted:  # the predicted ±2σ lines too
+            std = predicted[name][np.isfinite(predicted[name])]
+            values = np.concatenate([values, truth + 2 * std, truth - 2 * std])
         return rrb.ScalarAxis(range=data_range(values, 1e-12, rows=len(CHAIN_SIGNALS)))
 
     bands = rrb.Grid(
         *[
             rrb.TimeSeriesView(
                 origin=f"mc/{j}/{s}",
-                name=f"{j} {SYMBOLS[s]} ({unit}): {KEY}" + (", true blue" if s in RMS_LABELS else ""),
+                name=f"{j} {SYMBOLS[s]} ({unit}): {KEY}"
+                + (", true blue" if s in RMS_LABELS else "")
+                + (PREDICTED_KEY if f"{j}/{s}" in predicted else ""),
                 axis_x=axis,
                 axis_y=y_axis(f"{j}/{s}"),
                 plot_legend=hidden,
@@ -75,8 +87,11 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
         rrb.TextDocumentView(origin=CONFIG_ENTITY, name="Configuration"),
         name="Table",
     )
+    coverage = result.coverage or {}
+    covered = [] if not coverage else [_coverage_tab(coverage, joints, axis)]
     if result.rms is None:  # split over processes: no per-run arrays
-        return rrb.Blueprint(rrb.Tabs(bands, table, active_tab=active_tab), time_panel(), collapse_panels=True)
+        tabs = rrb.Tabs(bands, *covered, table, active_tab=active_tab)
+        return rrb.Blueprint(tabs, time_panel(), collapse_panels=True)
     n = result.final["stable"].size
     lo, hi = result.config["rms_window_s"]
     cart = joints[result.config["controlled"]]
@@ -107,7 +122,28 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
         name="Per-run figures",
     )
     return rrb.Blueprint(
-        rrb.Tabs(bands, rms, figures, table, active_tab=active_tab), time_panel(), collapse_panels=True
+        rrb.Tabs(bands, rms, figures, *covered, table, active_tab=active_tab), time_panel(), collapse_panels=True
+    )
+
+
+def _coverage_tab(coverage: dict[str, np.ndarray], joints, axis) -> rrb.Grid:
+    """The fraction of runs inside their own ±2σ over time: a column per cart, a row per signal with error bars."""
+    return rrb.Grid(
+        *[
+            rrb.TimeSeriesView(
+                origin=f"coverage/{j}/{s}",
+                name=f"{j} {SYMBOLS[s]}: runs inside their ±2σ predicted (fraction): inside green, "
+                f"{NOMINAL_COVERAGE:.0%} grey",
+                axis_x=axis,
+                axis_y=rrb.ScalarAxis(range=coverage_range(coverage[f"{j}/{s}"], rows=len(ERROR_BARS_OF))),
+                plot_legend=rrb.PlotLegend(visible=False),
+            )
+            for s in ERROR_BARS_OF
+            for j in joints
+            if f"{j}/{s}" in coverage
+        ],
+        grid_columns=len(joints),
+        name="Coverage of ±2σ",
     )
 
 
@@ -120,6 +156,10 @@ def write(result, path: str | os.PathLike, summary: str, traces=None, active_tab
         for name, band in result.bands.items():
             truth = result.true[name] if is_initial(name) else None  # an estimated initial state: its truth too
             log_band(rec, f"mc/{name}", result.t, band, truth)
+            if name in (result.predicted_std or {}):
+                log_predicted(rec, f"mc/{name}", result.t, result.predicted_std[name], truth or 0.0)
+            if name in (result.coverage or {}):
+                log_coverage(rec, f"coverage/{name}", result.t, result.coverage[name])
             if result.rms is None:  # split over processes: the table holds the RMS statistics
                 continue
             rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name], color=(214, 39, 40)), static=True)

@@ -126,7 +126,7 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
                         name=f"Runs inside their ±2σ predicted: {signals[name][0]} (fraction): "
                         f"inside green, {NOMINAL_COVERAGE:.0%} grey",
                         axis_x=axis,
-                        axis_y=rrb.ScalarAxis(range=_coverage_range(values)),
+                        axis_y=rrb.ScalarAxis(range=coverage_range(values)),
                         plot_legend=hidden,
                     )
                     for name, values in coverage.items()
@@ -162,11 +162,12 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
     return rrb.Blueprint(rrb.Tabs(*tabs, table, active_tab=active_tab), time_panel(), collapse_panels=True)
 
 
-def _coverage_range(values: np.ndarray) -> tuple[float, float]:
-    """From below the lowest fraction (at most 0.8) to just above 1, so that the 95 % line and 1 show."""
+def coverage_range(values: np.ndarray, rows: int = 3) -> tuple[float, float]:
+    """From below the lowest fraction (at most 0.8) to just above 1, so that the 95 % line and 1 show;
+    readable in a grid of ``rows`` rows."""
     ok = values[np.isfinite(values)]
     lo = min(0.8, float(ok.min())) if ok.size else 0.8
-    return readable(lo - 0.02, 1.02, rows=3)
+    return readable(lo - 0.02, 1.02, rows=rows)
 
 
 def log_predicted(rec: rr.RecordingStream, entity: str, t: np.ndarray, std: np.ndarray, centre: float = 0.0) -> None:

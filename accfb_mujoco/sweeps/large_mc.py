@@ -18,22 +18,29 @@ worker thread are out at a time, so its memory does not grow with the number of 
 
 What comes out: the bands' mean from sums added in block order, their percentiles from the
 merged histograms; the per-run RMS' median, p5 and p95 from their histograms, their mean from
-sums in block order. Each percentile carries the bound of its error (``band_error_bound``,
-``rms_error_bound`` in the configuration): the width of the bin that holds it. The results do
+sums in block order. With error bars, each block also hands on its per-instant sums of the
+predicted sigma, the error and its square, and its counts of runs inside ±2 sigma
+(:meth:`~accfb_mujoco.numerics.statistics.StreamingStats.bars`), added in block order
+(:func:`~accfb_mujoco.numerics.statistics.merge_bars`): the mean predicted ±2 sigma, the coverage and
+the empirical / predicted ratio are the same bits as one process running the same blocks. Each
+percentile carries the bound of its error (``band_error_bound``, ``rms_error_bound`` in the
+configuration): the width of the bin that holds it. The results do
 not depend on the number of workers or on where a block ran.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 
 from ..numerics.statistics import (
     McResult,
     add_to_histogram,
+    bars_result,
     histogram_bands,
+    merge_bars,
     merge_histograms,
     new_histograms,
 )
@@ -53,7 +60,8 @@ def mc_block(scenario: Scenario, model: str | None, first: int, size: int, edges
     Returns the instants ``t``, the histograms of the bands (``bands``), of the per-run RMS (``rms``,
     one row per signal) and of a chain's per-run figures (``final``: :data:`TRACKING_END`; empty for
     the slider), each without its edges when they were given, the value each signal's RMS is taken
-    against (``true``) and the block's configuration (its counts: :data:`COUNTS`).
+    against (``true``), the error bars' sums and counts per instant (``bars``, None without error
+    bars) and the block's configuration (its counts: :data:`COUNTS`).
     """
     from ..simulation import messages
 
@@ -86,7 +94,7 @@ def mc_block(scenario: Scenario, model: str | None, first: int, size: int, edges
         for part in (bands, counted["rms"], counted["final"]):
             for m in part.values():
                 m["edges"] = None
-    return {"t": result.t, "bands": bands, **counted, "true": result.true, "config": config}
+    return {"t": result.t, "bands": bands, **counted, "true": result.true, "bars": kind.stats.bars(), "config": config}
 
 
 def run_split_monte_carlo(
@@ -117,6 +125,7 @@ def run_split_monte_carlo(
     merged = ("bands", "rms", "final")
     edges = {part: {k: m["edges"] for k, m in head[part].items()} for part in merged}
     totals = {part: head[part] for part in merged}
+    bars = head["bars"]  # the error bars' sums and counts (None without), added in block order
     counts = {key: head["config"].get(key, 0) for key in COUNTS}
     shared = engine.share(edges)
     sums: dict[int, dict] = {}  # the sums of blocks that finished before an earlier one: added in block order
@@ -125,12 +134,14 @@ def run_split_monte_carlo(
     for i, part in engine.unordered(mc_block, calls):
         for name in merged:
             merge_histograms(totals[name], part[name], sums=False)  # counts, minima, maxima: exact in any order
-        sums[i] = {name: {k: m["sum"] for k, m in part[name].items()} for name in merged}
+        sums[i] = {name: {k: m["sum"] for k, m in part[name].items()} for name in merged} | {"bars": part["bars"]}
         while following in sums:
             block = sums.pop(following)
             for name in merged:
                 for k, total in totals[name].items():
                     total["sum"] += block[name][k]
+            if bars is not None:
+                merge_bars(bars, block["bars"])
             following += 1
         for key in COUNTS:
             counts[key] += part["config"].get(key, 0)
@@ -168,10 +179,12 @@ def run_split_monte_carlo(
             "mean": float(end[0, 0]),
             "median_error_bound": final_bounds[TRACKING_END]["p50"],
         }
-        return ChainMcResult(
-            t=t, bands=bands, rms=None, true=head["true"], config=config, rms_summary=summary, joints=_joints(bands)
-        )
-    return McResult(t=t, bands=bands, rms=None, true=head["true"], config=config, rms_summary=summary)
+    result = McResult(t=t, bands=bands, rms=None, true=head["true"], config=config, rms_summary=summary)
+    if bars is not None:
+        result.predicted_std, result.coverage, result.empirical_std = bars_result(bars, n_runs)
+    if TRACKING_END in totals["final"]:  # a chain's
+        return ChainMcResult(**{f.name: getattr(result, f.name) for f in fields(result)}, joints=_joints(bands))
+    return result
 
 
 def _joints(bands: dict) -> tuple[str, ...]:
