@@ -166,3 +166,20 @@ def test_accfb_mc_on_a_scheduler_prints_and_records_what_one_process_does(dask_c
         np.testing.assert_array_equal(there[p][1], here[p][1], err_msg=p)
     tabs = {c["name"] for c in recording.blueprint_layout(tmp_path / "s.rrd")["containers"].values()}
     assert "Coverage of ±2σ" in tabs
+
+
+def test_accfb_mc_on_a_chain_honours_no_error_bars(tmp_path, capsys):
+    """--no-error-bars drops the chain's table of ±2σ, its lines and its tab; the estimates stay the same."""
+    from accfb_mujoco.cli.mc import mc_main
+
+    common = ["--model", "chain2", "--runs", "2", "--duration", "1.5", "--seed", "3"]
+    assert mc_main([*common, "--out", str(tmp_path / "bars.rrd")]) == 0
+    with_bars = capsys.readouterr().out
+    assert mc_main([*common, "--no-error-bars", "--out", str(tmp_path / "none.rrd")]) == 0
+    without = capsys.readouterr().out
+    assert "| predicted ±2σ" in with_bars and "| predicted ±2σ" not in without
+    rms = [line for line in without.splitlines() if line.startswith("| ")]
+    assert rms and rms == [line for line in with_bars.splitlines() if line.startswith("| ")][: len(rms)]
+    assert not any(
+        p.startswith("coverage") or p.endswith("2sigma") for p in recording.load(tmp_path / "none.rrd").series
+    )

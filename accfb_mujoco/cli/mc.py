@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from .. import recording
@@ -133,7 +134,7 @@ def mc_parser() -> argparse.ArgumentParser:
         "diverged are counted on stderr and in the table's label. A model that is not a single slider "
         "(--model chain2) takes the general path: the same for every cart, RMS over the second "
         "half of the run (default 6 s), honouring --runs, --seed, --noise-snr, --noise-std, --duration, --accel-bias "
-        "(then estimated), --drop-rate, --keep-runs, --memory-budget and --out.",
+        "(then estimated), --drop-rate, --no-error-bars, --keep-runs, --memory-budget, --scheduler and --out.",
     )
     options.add(p, "--noise-snr", default=NOISE_SNR_DB)
     _common(p, runs=1000)
@@ -264,13 +265,13 @@ def _monte_carlo(args, sc, split: bool):
 def run_chain_mc(args, parser, argv, plant: Plant, split: bool = False) -> str:
     """accfb-mc on a model that is not a single slider: a batched Monte Carlo of the chain (its blocks as
     tasks of --scheduler's engine when ``split``), its recording; returns the text."""
-    refuse_unhonoured(args, parser, CHAIN_OPTIONS)
+    refuse_unhonoured(args, parser, CHAIN_OPTIONS + ("no_error_bars",))
     _check_split(args, split)
     try:
         check_seeds(args.seed, args.runs)
     except ValueError as exc:
         raise UsageError(f"--seed: {exc}") from None
-    sc = chain_scenario("accfb-mc", args, parser, argv, plant)
+    sc = replace(chain_scenario("accfb-mc", args, parser, argv, plant), error_bars=args.no_error_bars)
     n_samples = samples(plant, sc)
     n, p, tables = plant.system.n, plant.system.p, chain_table_bytes(plant, sc)
     if split:
