@@ -60,6 +60,22 @@ def test_accfb_sim_takes_the_general_path_for_a_chain(tmp_path, capsys):
     assert err.count("\n") == 1 and "does not honour --eps" in err
 
 
+def test_accfb_sim_on_a_chain_honours_no_error_bars(tmp_path, capsys):
+    """--no-error-bars on a chain: no ±2σ lines, and the estimates the same bits as with them."""
+    from accfb_mujoco.cli.sim import main
+
+    base = ["--model", str(MODELS / "chain2.xml"), "--duration", "1.3", "--noise-snr", "25"]
+    assert main([*base, "--out", str(tmp_path / "bars.rrd")]) == 0
+    assert main([*base, "--no-error-bars", "--out", str(tmp_path / "none.rrd")]) == 0
+    capsys.readouterr()
+    bars, none = load(tmp_path / "bars.rrd"), load(tmp_path / "none.rrd")
+    assert "state/slide2/position_error/plus_2sigma" in bars.series
+    assert not [k for k in none.series if k.endswith("2sigma")]
+    assert set(none.series) < set(bars.series)
+    for key in none.series:
+        assert np.array_equal(none[key][1], bars[key][1]), key
+
+
 def _boxes(path, entity: str) -> tuple[list[str], np.ndarray]:
     """The components logged static at ``entity``, and the times (s) of its temporal box centres."""
     static, times = [], []

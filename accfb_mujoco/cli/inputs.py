@@ -234,6 +234,7 @@ def chain_scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) 
         equations=GENERAL,
         eps=None,
         t_max=None,
+        error_bars=getattr(args, "no_error_bars", True),  # --no-error-bars (store_false), where a command has it
     )
     try:
         control_steps(sc, plant.params.timestep)

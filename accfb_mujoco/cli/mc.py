@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 from .. import recording
@@ -78,6 +77,7 @@ CHAIN_OPTIONS = (
     "keep_runs",
     "memory_budget",
     "scheduler",
+    "no_error_bars",
     "workers",
     "connect_timeout",
 )
@@ -265,13 +265,13 @@ def _monte_carlo(args, sc, split: bool):
 def run_chain_mc(args, parser, argv, plant: Plant, split: bool = False) -> str:
     """accfb-mc on a model that is not a single slider: a batched Monte Carlo of the chain (its blocks as
     tasks of --scheduler's engine when ``split``), its recording; returns the text."""
-    refuse_unhonoured(args, parser, CHAIN_OPTIONS + ("no_error_bars",))
+    refuse_unhonoured(args, parser, CHAIN_OPTIONS)
     _check_split(args, split)
     try:
         check_seeds(args.seed, args.runs)
     except ValueError as exc:
         raise UsageError(f"--seed: {exc}") from None
-    sc = replace(chain_scenario("accfb-mc", args, parser, argv, plant), error_bars=args.no_error_bars)
+    sc = chain_scenario("accfb-mc", args, parser, argv, plant)
     n_samples = samples(plant, sc)
     n, p, tables = plant.system.n, plant.system.p, chain_table_bytes(plant, sc)
     if split:

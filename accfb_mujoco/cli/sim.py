@@ -68,6 +68,7 @@ CHAIN_OPTIONS = (
     "seed",
     "accel_bias",
     "drop_rate",
+    "no_error_bars",
     "control_period",
     "spawn",
     "memory_budget",
@@ -92,7 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
             "chain2: a chain of carts) takes the general path: one 6 s closed loop with eps and t_max "
             "chosen by conditioning, honouring --out, --out-dir, --duration, --noise-snr, --noise-std, --seed, "
             "--accel-bias "
-            "(then estimated), --drop-rate, --control-period, --spawn and --memory-budget. Exit status: "
+            "(then estimated), --drop-rate, --no-error-bars, --control-period, --realtime, --spawn and "
+            "--memory-budget. Exit status: "
             f"{EXIT_DONE} done, {EXIT_USAGE} a bad input, {EXIT_DIVERGED} the closed loop diverged (the recording "
             "is still written)."
         ),
