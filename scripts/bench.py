@@ -18,6 +18,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import mujoco
@@ -241,6 +242,28 @@ def main() -> None:
             (f"the same with 1 % of the samples dropped / without, N = {n_runs}", f"{t_var / t_plain:.2f}×", "")
         )
         rows.append((f"  and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", ""))
+    # 1e'. the closed loop with error bars (accfb-sim's and accfb-mc's default on a noisy run: the
+    #      loop records est_*_std every sample) against --no-error-bars, single run and batch,
+    #      without and with 1 % of the samples dropped (each run its own drops)
+    for drop_rate in (0.0, 0.01):
+        t_bars, t_none = error_bar_loops(plant, None, drop_rate, repeat=5 * repeat)
+        rows.append(
+            (
+                f"closed loop with error bars / without (--no-error-bars), one run, {drop_rate:.0%} dropped",
+                f"{t_bars / t_none:.2f}×",
+                "≤ 1.3×",
+            )
+        )
+        ratios[f"error bars, one run, {drop_rate:.0%} dropped"] = (t_bars / t_none, 1.3)
+        t_bars, t_none = error_bar_loops(batch_plant, seeds, drop_rate, repeat=2 * repeat)
+        rows.append(
+            (
+                f"  the same, {n_batch} closed loops in one model, {drop_rate:.0%} dropped",
+                f"{t_bars / t_none:.2f}×",
+                "≤ 1.3×",
+            )
+        )
+        ratios[f"error bars, {n_batch} runs, {drop_rate:.0%} dropped"] = (t_bars / t_none, 1.3)
     # 1f. the same for the general estimator on chain2 (the shared table of a uniform grid, nothing dropped)
     for n_runs in (1, 200 if args.quick else 1000):
         t_plain, t_var, t_read = general_variance_step(n_runs, repeat=3 * repeat)
@@ -373,6 +396,27 @@ def variance_step(plant, n_runs: int, repeat: int, drop_every: int = 0) -> tuple
     feed(0.05, read="std")()  # the tables, once per process
     times = turns(feed(None), feed(0.05), feed(0.05, "std"), feed(0.05, "values"), repeat=repeat)
     return tuple(t / len(samples) for t in times)
+
+
+def error_bar_loops(plant, seeds, drop_rate: float, repeat: int) -> tuple[float, float]:
+    """CPU s of the closed loop at 25 dB with error bars and without (``error_bars=False``, the
+    command line's --no-error-bars): one run of the default scenario (``seeds`` None, accfb-sim's
+    loop), or a batch of 0.2 s runs, one per seed (accfb-mc's); ``drop_rate`` of the samples dropped."""
+    if seeds is None:
+        sc = Scenario(noise_snr_db=25.0, drop_rate=drop_rate)
+
+        def loop(bars: bool):
+            return lambda: simulate(plant, replace(sc, error_bars=bars))
+
+    else:
+        sc = Scenario(duration=0.2, drop_rate=drop_rate)
+        sigma = 0.05  # m/s^2: about 25 dB on the default slider
+
+        def loop(bars: bool):
+            return lambda: run_batch(plant, replace(sc, error_bars=bars), seeds, sigma, Blocks())
+
+    loop(True)()  # the tables, once per process
+    return tuple(turns(loop(True), loop(False), repeat=repeat))
 
 
 def general_variance_step(n_runs: int, repeat: int) -> tuple[float, float, float]:

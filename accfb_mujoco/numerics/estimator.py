@@ -165,7 +165,8 @@ class AlgebraicEstimator:
         self._quad = make_quadrature(cfg.quadrature, self.a, self.b)
         self._schedule = Schedule(cfg)
         self._bank = WindowBank(W, n_runs, n, u)
-        self._repair = slider_repair(self.a, self.b, self._i_bias is not None, n_runs)
+        # with noise_std, the repair keeps how it predicted samples before the first estimate (:meth:`_cover_early`)
+        self._repair = slider_repair(self.a, self.b, self._i_bias is not None, n_runs, track=noise_std is not None)
         self._tabled = tabled  # tables wanted, and the grid uniform so far
         self._tables: AgeTables | None = None
         self._series = None  # a SeriesMatrices while estimate_series runs (:mod:`.series`)
@@ -512,15 +513,26 @@ class AlgebraicEstimator:
         """
         var = self._variance
         runs = np.flatnonzero(self._early_fit)
+        predictions, self._repair.predictions = self._repair.predictions, []
         if due:  # windows restart at this very sample (not met in practice): not covered
             return
         times = [t for t, _ in self._early]
         K = len(times)
+        # each sample's noise as weights on the read samples' (K,): a read one its own; a dropped one
+        # as the repair made it (its noise weights, in the order it predicted, held and found them),
+        # so the shadow is fed finite samples and repeats no fit
+        index = {t: k for k, t in enumerate(times)}
+        where = {int(r): b for b, r in enumerate(runs)}
         y = np.zeros((runs.size, K, K))
         y[:, np.arange(K), np.arange(K)] = 1.0
-        for k, (_, dropped) in enumerate(self._early):
-            if dropped is not None:
-                y[dropped[runs], :, k] = np.nan
+        for kind, t, r, _, rows, weights in predictions:
+            b, k = where[r], index[t]
+            if kind == "held":  # the previous sample's value, as it was then
+                y[b, :, k] = y[b, :, index[weights]]
+            else:
+                y[b, :, k] = 0.0
+                for (t_l, _), w in zip(rows, weights[0], strict=True):
+                    y[b, index[t_l], k] += w
         y = y.reshape(runs.size * K, K)
         shadow = AlgebraicEstimator.normalised(self.a, self.b, self._plain_config(), n_runs=runs.size * K)
         zero = np.zeros(runs.size * K)
@@ -761,7 +773,7 @@ class AutoGate:
         return f"eps auto: {runs} never reached max_std = {self.max_std:g} m: {best}{where}"
 
 
-def slider_repair(a: float, b: float, bias: bool, n_runs: int) -> DropoutRepair:
+def slider_repair(a: float, b: float, bias: bool, n_runs: int, track: bool = False) -> DropoutRepair:
     """The dropout repair of the slider x'' = a x' + b x + v, z = y - v = b x + a x' (+ beta).
 
     The state is [x, xdot], with the bias beta (beta' = 0) when the equation set estimates it.
@@ -776,7 +788,7 @@ def slider_repair(a: float, b: float, bias: bool, n_runs: int) -> DropoutRepair:
         Phi3[:2, :2] = Phi
         return Phi3, np.append(Gamma, 0.0)
 
-    return DropoutRepair(step, [C], n_runs)
+    return DropoutRepair(step, [C], n_runs, track)
 
 
 def _physical(plant, damping, stiffness) -> tuple[float, float, float]:
