@@ -191,7 +191,8 @@ class AlgebraicEstimator:
         self._t_prev: float | None = None
         self._z_prev = None
         self._variance: NoiseCovariance | None = None  # the noise state's covariance, when asked for
-        self._std: EstimateStd | None = None  # the latest sample's standard deviations (None: off)
+        self._std: EstimateStd | None = None  # the latest sample's standard deviations (None: off, or not read yet)
+        self._std_rows: np.ndarray | None = None  # off the table: theirs at unit sigma, (1 or n_runs, 7), once read
         self._early: list | None = []  # (t, dropped runs or None) of each sample before the first estimate
         self._early_fit = np.zeros(n_runs, dtype=bool)  # runs whose dropped samples were fitted (least squares)
         self._std_supplied = None  # what supplied the latest estimate, for its standard deviations when read
@@ -240,12 +241,18 @@ class AlgebraicEstimator:
         table = self._std_table
         if table is None:
             if self._std is None and self._variance is not None:
-                self._std = self._variance.std(self._std_supplied, self._G_of, self._sigma, self._i_bias is not None)
+                self._std = from_row(self._unit_rows(), self._sigma, self._i_bias is not None)
             return self._std
         k = self._std_index
         if k >= table.values.shape[0]:
             table.ensure(k)
         return from_row(table.values[k], self._sigma, self._i_bias is not None)
+
+    def _unit_rows(self) -> np.ndarray:
+        """Off the table: the latest sample's standard deviations at unit sigma (computed when first read)."""
+        if self._std_rows is None:
+            self._std_rows = self._variance.unit_rows(self._std_supplied, self._G_of)
+        return self._std_rows
 
     def std_values(self) -> tuple | None:
         """:attr:`std` as per-run values (:mod:`.runs`), for a loop that reads them every sample:
@@ -257,16 +264,17 @@ class AlgebraicEstimator:
             bias = s.bias if s.bias is not None else np.full(self.n_runs, np.nan)
             return tuple(values(v) for v in (s.x_int, s.x, s.xdot, s.x0, s.xdot0, bias, s.cov_x_xdot))
         table = self._std_table
-        if table is None:
-            s = self.std
-            if s is None:
+        if table is None:  # carried by the run itself
+            if self._variance is None:
                 return None
-            bias = s.bias if s.bias is not None else np.full(self.n_runs, np.nan)
-            return tuple(values(v) for v in (s.x_int, s.x, s.xdot, s.x0, s.xdot0, bias, s.cov_x_xdot))
-        k = self._std_index
-        if k >= table.values.shape[0]:
-            table.ensure(k)
-        row = table.values[k]
+            row = self._unit_rows()
+            if self._single:
+                row = row[0]
+        else:
+            k = self._std_index
+            if k >= table.values.shape[0]:
+                table.ensure(k)
+            row = table.values[k]
         if self._single:
             sg = self._sigma_float
             r = row.tolist()
@@ -383,7 +391,7 @@ class AlgebraicEstimator:
             self._t_prev, self._z_prev = t, z
             if var is not None:
                 var.first()
-                self._std = var.std(None, self._G_of, self._sigma, self._i_bias is not None)
+                self._std, self._std_rows = None, var.unit_rows(None, self._G_of)
             return None
 
         h = t - t_prev
@@ -431,10 +439,10 @@ class AlgebraicEstimator:
         if var is not None:
             supplied = None if estimate is None else self._schedule.supplied
             if due:  # computed now, before the windows restart
-                self._std = var.std(supplied, self._G_of, self._sigma, self._i_bias is not None)
+                self._std, self._std_rows = None, var.unit_rows(supplied, self._G_of)
                 var.start(due, supplied, self._G_of)
             else:  # when read (:attr:`std`)
-                self._std, self._std_supplied = None, supplied
+                self._std, self._std_rows, self._std_supplied = None, None, supplied
         gate = self._gate
         if gate is not None and estimate is not None:  # the supplier, before a restart changes its start
             old = self._schedule.supplied[0]
@@ -488,7 +496,7 @@ class AlgebraicEstimator:
         Phi = repair.zoh(h)[0]
         if self._last is not None:
             if not var.opened_last:  # the state the latest estimate left (a restart left it already)
-                var.anchor_from(self._schedule.supplied, self._G_of)
+                var.anchor_from(self._schedule.supplied, self._G_of, dropped)
         elif self._anchor is not None:
             t_a = self._anchor[0]
             Phi_total = np.eye(len(Phi))

@@ -89,9 +89,10 @@ class NoiseCovariance:
         self.is_frozen = False
         self.opened_last = False  # windows (re)started after the latest sample (its anchor is kept)
         self.P = np.zeros((1, d, d))
-        self._B = np.zeros((d, 2))  # a step's columns of A - I (V2), rows past the moments zero
-        self._B_moments = self._B[: W * n].reshape(W, n, 2)  # its rows on the moments, slot by slot (a view)
-        self._V = np.zeros((d, 2))
+        # a step's [B, W reversed] (V2): B = A - I on its columns e_p, e_q (rows past the moments
+        # zero), so that A P A^T = P + B W^T + W B^T = P + H H[:, ::-1]^T
+        self._H = np.zeros((d, 4))
+        self._H_moments = self._H[: W * n, :2].reshape(W, n, 2)  # B's rows on the moments, slot by slot (a view)
         self.lost = np.zeros(n_runs, dtype=bool)  # runs not covered (dropped before their first estimate, until it)
 
     @property
@@ -116,24 +117,20 @@ class NoiseCovariance:
         """
         q, n, p = self._q, self.n, self._p
         # the columns of A - I on the moments (slots not started have K = 0): k0 on e_p, k1 on e_q
-        B = self._B
-        np.copyto(self._B_moments, np.swapaxes(K[:, :2, :n], 1, 2))
+        H = self._H
+        np.copyto(self._H_moments, np.swapaxes(K[:, :2, :n], 1, 2))
         P = self.P
         if P.shape[0] == 1 and (dropped is None or not dropped.any()):  # one covariance, the new noise fresh
-            # e_q fresh: Cov(X, [e_p, e_q]) = [c, e_q] with c = P[:, p], so A P A^T = P + B V^T + V B^T with
-            # V = [c + P_pp k0 / 2, e_q + k1 / 2] (B V^T + V B^T holds B [[P_pp, 0], [0, 1]] B^T once)
+            # e_q fresh: Cov(X, [e_p, e_q]) = [c, e_q] with c = P[:, p], so W = [c + P_pp k0 / 2, e_q + k1 / 2]
             P2 = P[0]
             P2[q, :] = 0.0
             P2[:, q] = 0.0
             P2[q, q] = 1.0
-            V = self._V
-            np.multiply(B, 0.5, out=V)
-            V[:, 0] *= P2[p, p]
-            V[:, 0] += P2[:, p]
-            V[q, 1] += 1.0
-            T = B @ V.T
-            P2 += T
-            P2 += T.T
+            np.multiply(H[:, 1], 0.5, out=H[:, 2])
+            H[q, 2] += 1.0
+            np.multiply(H[:, 0], 0.5 * P2[p, p], out=H[:, 3])
+            H[:, 3] += P2[:, p]
+            P2 += H @ H[:, ::-1].T  # B W^T + W B^T in one product (H = [B, W reversed])
             self._p, self._q = q, p
             self.opened_last = False
             return
@@ -143,20 +140,18 @@ class NoiseCovariance:
             if not dropped.all():
                 self._per_run()
             self._assign(q, new, where=dropped if not dropped.all() else None)
+        # W = P E + B (E^T P E) / 2 with E = [e_p, e_q]; E^T P E is symmetric, so B M = (M B^T)^T,
+        # one product for every run
         P = self.P
-        if P.shape[0] == 1:  # one covariance for every run: plain matrices
-            P2 = P[0]
-            PE = P2[:, [p, q]]  # (d, 2)
-            T = B @ PE.T  # (d, d)
-            T += (0.5 * B) @ (PE[[p, q]] @ B.T)  # A P A^T = P + T + T^T, with half of B M B^T in each
-            P2 += T
-            P2 += T.T
-        else:
-            PE = P[:, :, [p, q]]  # (runs, d, 2)
-            T = B @ np.swapaxes(PE, 1, 2)
-            T += (0.5 * B) @ (PE[:, [p, q], :] @ B.T)
-            P += T
-            P += np.swapaxes(T, 1, 2)
+        R, B = P.shape[0], H[:, :2]
+        PE = P[:, :, [p, q]]  # (runs, d, 2)
+        MB = (PE[:, [p, q], :].reshape(2 * R, 2) @ B.T).reshape(R, 2, self.d)  # (runs, 2, d)
+        Wt = np.swapaxes(PE, 1, 2) + 0.5 * MB  # W^T, (runs, 2, d)
+        HR = np.empty((R, self.d, 4))
+        HR[:, :, :2] = B
+        HR[:, :, 2] = Wt[:, 1]
+        HR[:, :, 3] = Wt[:, 0]
+        P += HR @ np.swapaxes(HR[:, :, ::-1], 1, 2)  # P + B W^T + W B^T
         self._p, self._q = q, p
         self.opened_last = False
 
@@ -208,9 +203,11 @@ class NoiseCovariance:
             self._zero(range(j * self.n, (j + 1) * self.n))
         self.opened_last = L is not None
 
-    def anchor_from(self, supplied, G_of) -> None:
-        """The latest estimate's state as the anchor of a dropped sample."""
-        self._anchor_from(self.estimate(supplied, G_of))
+    def anchor_from(self, supplied, G_of, runs=None) -> None:
+        """The latest estimate's state as the anchor of a dropped sample, in the runs ``runs``
+        (n_runs,) bool, all when None: only a run's own drops read its anchor, each right after
+        this or a restart (:meth:`start`) set it, so the other runs' may stay as they are."""
+        self._anchor_from(self.estimate(supplied, G_of), runs)
 
     def predicted(self, Phi: np.ndarray, C: np.ndarray) -> np.ndarray:
         """A dropped sample's noise as a row of X: C Phi times the anchor's state (B rows)."""
@@ -222,21 +219,29 @@ class NoiseCovariance:
     # -- the covariance of the estimate -------------------------------------------------------------
     def std(self, supplied, G_of, sigma: np.ndarray, has_bias: bool) -> EstimateStd:
         """The standard deviations (V5) for ``sigma`` (n_runs,) in m/s^2 (None supplied: all NaN)."""
+        return from_row(self.unit_rows(supplied, G_of), sigma, has_bias)
+
+    def unit_rows(self, supplied, G_of) -> np.ndarray:
+        """The unit-sigma standard deviations (V5) as a :class:`StdTable`'s rows: (B, 7), one row
+        per covariance (B = 1 while the runs share one, else n_runs); NaN where no estimate
+        exists (None supplied: all), and the bias NaN for a set without one."""
         if supplied is None:
-            nan = np.full(self.n_runs, np.nan)
-            return EstimateStd(nan, nan, nan, nan, nan, nan if has_bias else None, nan)
+            return np.full((1, 7), np.nan)
         L, known = self._rows_of(supplied, G_of)
-        LP = L @ self.P  # (B, 6, d)
-        var = np.einsum("bfd,fd->bf", LP, L)  # the diagonal of L P L^T
-        cov = LP[:, 1] @ L[2]
+        P, d = self.P, self.d
+        B = P.shape[0]
+        LP = (L @ P.reshape(B * d, d).T).reshape(6, B, d)  # L P of every run in one product (P symmetric)
+        rows = np.empty((B, 7))
+        np.sqrt(np.maximum(np.einsum("fbd,fd->bf", LP, L), 0.0), out=rows[:, :6])  # the diagonal of L P L^T
+        rows[:, 6] = LP[1] @ L[2]  # cov(x, xdot)
         if not known:  # x(0) from a window that does not know it
-            var[:, 3:5] = np.nan
-        s = np.sqrt(np.maximum(var, 0.0)) * sigma[:, None]  # (runs, 6)
-        cov = cov * sigma * sigma
+            rows[:, 3:5] = np.nan
+        if self.rows[5] is None:
+            rows[:, 5] = np.nan
         if self.lost.any():
-            s[self.lost] = np.nan
-            cov = np.where(self.lost, np.nan, cov)
-        return EstimateStd(*s.T[:5], bias=s[:, 5] if has_bias else None, cov_x_xdot=cov)
+            rows = np.repeat(rows, self.n_runs, axis=0) if B == 1 else rows
+            rows[self.lost] = np.nan
+        return rows
 
     def _rows_of(self, supplied, G_of) -> tuple[np.ndarray, bool]:
         """:meth:`estimate` for reading: (6, d) without NaN (a set without a bias has x_int's row in
@@ -268,19 +273,25 @@ class NoiseCovariance:
         return L, old == 0
 
     # -- the algebra of (V6) --------------------------------------------------------------------------
-    def _anchor_from(self, L: np.ndarray) -> None:
+    def _anchor_from(self, L: np.ndarray, runs=None) -> None:
         m = 3 if self.rows[5] is not None else 2
-        self._assign_many(self.anchor[:m], L[[1, 2, 5][:m]])
+        self._assign_many(self.anchor[:m], L[[1, 2, 5][:m]], runs)
 
-    def _assign_many(self, cs, ells) -> None:
-        """Components cs := ells X, all from the old X (ells (m, d), NaN-free)."""
+    def _assign_many(self, cs, ells, runs=None) -> None:
+        """Components cs := ells X, all from the old X (ells (m, d), NaN-free), in the runs ``runs``
+        (bool (n_runs,); all when None, or while the runs share one covariance)."""
         cs, L = list(cs), np.asarray(ells)
-        R = L @ self.P  # (B, m, d): their covariance with the old components
+        some = runs is not None and self.P.shape[0] > 1
+        idx = np.flatnonzero(runs) if some else None
+        P = self.P[idx] if some else self.P  # a copy of those runs' (written back), or the covariance itself
+        R = L @ P  # (B, m, d): their covariance with the old components
         cross = R @ L.T  # (B, m, m): with each other
-        self.P[:, cs, :] = R
-        self.P[:, :, cs] = np.swapaxes(R, 1, 2)
+        P[:, cs, :] = R
+        P[:, :, cs] = np.swapaxes(R, 1, 2)
         for a, c in enumerate(cs):
-            self.P[:, c, cs] = cross[:, a]
+            P[:, c, cs] = cross[:, a]
+        if some:
+            self.P[idx] = P
 
     def _per_run(self) -> None:
         if self.P.shape[0] == 1 and self.n_runs > 1:
@@ -299,20 +310,22 @@ class NoiseCovariance:
         self.P[:, :, cs] = 0.0
 
     def _assign(self, c: int, ell: np.ndarray, where=None) -> None:
-        """Component c := ell X (ell (d,) or (B, d)), in the runs ``where`` (all: None)."""
-        ell = np.broadcast_to(ell, (self.P.shape[0], self.d))
-        r = np.einsum("bd,bde->be", ell, self.P)
-        dd = np.einsum("be,be->b", r, ell)
+        """Component c := ell X (ell (d,) or (B, d)), in the runs ``where`` (all: None); fresh unit
+        noise in the others."""
+        P = self.P
+        ell = np.broadcast_to(ell, (P.shape[0], self.d))
         if where is None:
-            self._set(c, r, dd)
+            r = np.einsum("bd,bde->be", ell, P)
+            self._set(c, r, np.einsum("be,be->b", r, ell))
             return
-        old = self.P.copy()
-        self._set(c, r, dd)
-        keep = ~where
-        self.P[keep] = old[keep]
-        self.P[keep, c, :] = 0.0
-        self.P[keep, :, c] = 0.0
-        self.P[keep, c, c] = 1.0
+        runs = np.flatnonzero(where)
+        ell = ell[runs]
+        r = np.einsum("bd,bde->be", ell, P[runs])
+        dd = np.einsum("be,be->b", r, ell)
+        self._fresh(c)
+        P[runs, c, :] = r
+        P[runs, :, c] = r
+        P[runs, c, c] = dd
 
     def _set(self, c: int, r: np.ndarray, dd: np.ndarray) -> None:
         self.P[:, c, :] = r
@@ -387,6 +400,12 @@ def row_of(s: EstimateStd) -> list[float]:
 
 
 def from_row(row: np.ndarray, sigma: np.ndarray, has_bias: bool) -> EstimateStd:
-    """The standard deviations of every run at sigma from a table's row."""
-    s = row[:6, None] * sigma
-    return EstimateStd(*s[:5], bias=s[5] if has_bias else None, cov_x_xdot=row[6] * sigma * sigma)
+    """The standard deviations of every run at sigma from a table's row (7,), or from rows (B, 7)
+    of :meth:`NoiseCovariance.unit_rows` (B = 1 or one per run)."""
+    row = np.asarray(row)
+    if row.ndim == 1:
+        s = row[:6, None] * sigma
+        return EstimateStd(*s[:5], bias=s[5] if has_bias else None, cov_x_xdot=row[6] * sigma * sigma)
+    s = row[:, :6].T * sigma  # (6, n_runs)
+    cov = row[:, 6] * sigma * sigma
+    return EstimateStd(*s[:5], bias=s[5] if has_bias else None, cov_x_xdot=cov)
