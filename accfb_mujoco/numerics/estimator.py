@@ -563,7 +563,11 @@ class AlgebraicEstimator:
         if series is not None:
             return self._series.K()
         if self._tables is not None:
-            return self._tables.K[self._schedule.index]
+            K, ages = self._tables.K, self._schedule.index
+            if len(ages) == 2 and ages[0] != ages[1]:  # two slots: a slice with a step, no copy
+                i, j = ages
+                return K[i : j + 1 : j - i] if j > i else K[i : (j - 1 if j > 0 else None) : j - i]
+            return K[ages]
         return self._K
 
     def _column(self, z) -> np.ndarray:

@@ -94,6 +94,7 @@ class NoiseCovariance:
         self._H = np.zeros((d, 4))
         self._H_moments = self._H[: W * n, :2].reshape(W, n, 2)  # B's rows on the moments, slot by slot (a view)
         self.lost = np.zeros(n_runs, dtype=bool)  # runs not covered (dropped before their first estimate, until it)
+        self._L: dict[tuple, np.ndarray] = {}  # _rows_of's buffers of one window's rows
 
     @property
     def p(self) -> int:
@@ -238,7 +239,8 @@ class NoiseCovariance:
             rows[:, 3:5] = np.nan
         if self.rows[5] is None:
             rows[:, 5] = np.nan
-        if self.lost.any():
+        lost = self.lost
+        if lost[0] if self.n_runs == 1 else lost.any():
             rows = np.repeat(rows, self.n_runs, axis=0) if B == 1 else rows
             rows[self.lost] = np.nan
         return rows
@@ -249,23 +251,34 @@ class NoiseCovariance:
         old, new, w = supplied
         n, p = self.n, self._p
         sel = self._sel
-        L = np.zeros((6, self.d))
         Go = G_of(old)[sel]
-        if w == 1.0:
-            L[:, self.Y(old)] = Go[:, :n]
+        if w == 1.0:  # one window: its rows in a buffer per slot, p and freeze (zero elsewhere), G's columns rewritten
+            key = (old, p, self.is_frozen)
+            L = self._L.get(key)
+            if L is None:
+                L = self._L[key] = np.zeros((6, self.d))
+                L[0, self.offset[old]] = 1.0
+                if self.is_frozen:
+                    L[3, self.frozen[0]] = L[4, self.frozen[1]] = 1.0
+            Y = self.Y(old)
+            L[:, Y] = Go[:, :n]
             L[:, p] = Go[:, 2 * n]
-            L[0, self.offset[old]] = 1.0
-        else:
-            Gn = G_of(new)[sel]
-            c = 1.0 - w
-            L[:, self.Y(old)] = w * Go[:, :n]
-            L[:, self.Y(new)] = c * Gn[:, :n]
-            L[:, p] = w * Go[:, 2 * n] + c * Gn[:, 2 * n]
-            L[0, self.offset[old]] = w
-            L[0, self.offset[new]] = c
-            L[3:5] = 0.0  # x(0) is the oldest window's alone
-            L[3:5, self.Y(old)] = Go[3:5, :n]
-            L[3:5, p] = Go[3:5, 2 * n]
+            if self.is_frozen:  # x(0), xdot(0) are the frozen ones
+                L[3:5, Y] = 0.0
+                L[3:5, p] = 0.0
+                return L, True
+            return L, old == 0
+        L = np.zeros((6, self.d))  # a cross-fade
+        Gn = G_of(new)[sel]
+        c = 1.0 - w
+        L[:, self.Y(old)] = w * Go[:, :n]
+        L[:, self.Y(new)] = c * Gn[:, :n]
+        L[:, p] = w * Go[:, 2 * n] + c * Gn[:, 2 * n]
+        L[0, self.offset[old]] = w
+        L[0, self.offset[new]] = c
+        L[3:5] = 0.0  # x(0) is the oldest window's alone
+        L[3:5, self.Y(old)] = Go[3:5, :n]
+        L[3:5, p] = Go[3:5, 2 * n]
         if self.is_frozen:
             L[3:5] = 0.0
             L[3, self.frozen[0]] = L[4, self.frozen[1]] = 1.0
