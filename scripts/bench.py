@@ -239,8 +239,9 @@ def main() -> None:
         ratios[f"variance, N = {n_runs}"] = (t_var / t_plain, 1.3)
         t_plain, t_var, t_read, _ = variance_step(plant, n_runs, repeat=3 * repeat, drop_every=100)
         rows.append(
-            (f"the same with 1 % of the samples dropped / without, N = {n_runs}", f"{t_var / t_plain:.2f}×", "")
+            (f"the same with 1 % of the samples dropped / without, N = {n_runs}", f"{t_var / t_plain:.2f}×", "≤ 1.3×")
         )
+        ratios[f"variance, 1 % dropped, N = {n_runs}"] = (t_var / t_plain, 1.3)
         rows.append((f"  and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", ""))
     # 1e'. the closed loop with error bars (accfb-sim's and accfb-mc's default on a noisy run: the
     #      loop records est_*_std every sample) against --no-error-bars, single run and batch,
