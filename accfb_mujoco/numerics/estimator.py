@@ -165,7 +165,8 @@ class AlgebraicEstimator:
         self._quad = make_quadrature(cfg.quadrature, self.a, self.b)
         self._schedule = Schedule(cfg)
         self._bank = WindowBank(W, n_runs, n, u)
-        self._repair = slider_repair(self.a, self.b, self._i_bias is not None, n_runs)
+        # with noise_std, the repair keeps how it predicted samples before the first estimate (:meth:`_cover_early`)
+        self._repair = slider_repair(self.a, self.b, self._i_bias is not None, n_runs, track=noise_std is not None)
         self._tabled = tabled  # tables wanted, and the grid uniform so far
         self._tables: AgeTables | None = None
         self._series = None  # a SeriesMatrices while estimate_series runs (:mod:`.series`)
@@ -190,7 +191,8 @@ class AlgebraicEstimator:
         self._t_prev: float | None = None
         self._z_prev = None
         self._variance: NoiseCovariance | None = None  # the noise state's covariance, when asked for
-        self._std: EstimateStd | None = None  # the latest sample's standard deviations (None: off)
+        self._std: EstimateStd | None = None  # the latest sample's standard deviations (None: off, or not read yet)
+        self._std_rows: np.ndarray | None = None  # off the table: theirs at unit sigma, (1 or n_runs, 7), once read
         self._early: list | None = []  # (t, dropped runs or None) of each sample before the first estimate
         self._early_fit = np.zeros(n_runs, dtype=bool)  # runs whose dropped samples were fitted (least squares)
         self._std_supplied = None  # what supplied the latest estimate, for its standard deviations when read
@@ -239,12 +241,18 @@ class AlgebraicEstimator:
         table = self._std_table
         if table is None:
             if self._std is None and self._variance is not None:
-                self._std = self._variance.std(self._std_supplied, self._G_of, self._sigma, self._i_bias is not None)
+                self._std = from_row(self._unit_rows(), self._sigma, self._i_bias is not None)
             return self._std
         k = self._std_index
         if k >= table.values.shape[0]:
             table.ensure(k)
         return from_row(table.values[k], self._sigma, self._i_bias is not None)
+
+    def _unit_rows(self) -> np.ndarray:
+        """Off the table: the latest sample's standard deviations at unit sigma (computed when first read)."""
+        if self._std_rows is None:
+            self._std_rows = self._variance.unit_rows(self._std_supplied, self._G_of)
+        return self._std_rows
 
     def std_values(self) -> tuple | None:
         """:attr:`std` as per-run values (:mod:`.runs`), for a loop that reads them every sample:
@@ -256,16 +264,17 @@ class AlgebraicEstimator:
             bias = s.bias if s.bias is not None else np.full(self.n_runs, np.nan)
             return tuple(values(v) for v in (s.x_int, s.x, s.xdot, s.x0, s.xdot0, bias, s.cov_x_xdot))
         table = self._std_table
-        if table is None:
-            s = self.std
-            if s is None:
+        if table is None:  # carried by the run itself
+            if self._variance is None:
                 return None
-            bias = s.bias if s.bias is not None else np.full(self.n_runs, np.nan)
-            return tuple(values(v) for v in (s.x_int, s.x, s.xdot, s.x0, s.xdot0, bias, s.cov_x_xdot))
-        k = self._std_index
-        if k >= table.values.shape[0]:
-            table.ensure(k)
-        row = table.values[k]
+            row = self._unit_rows()
+            if self._single:
+                row = row[0]
+        else:
+            k = self._std_index
+            if k >= table.values.shape[0]:
+                table.ensure(k)
+            row = table.values[k]
         if self._single:
             sg = self._sigma_float
             r = row.tolist()
@@ -382,7 +391,7 @@ class AlgebraicEstimator:
             self._t_prev, self._z_prev = t, z
             if var is not None:
                 var.first()
-                self._std = var.std(None, self._G_of, self._sigma, self._i_bias is not None)
+                self._std, self._std_rows = None, var.unit_rows(None, self._G_of)
             return None
 
         h = t - t_prev
@@ -430,10 +439,10 @@ class AlgebraicEstimator:
         if var is not None:
             supplied = None if estimate is None else self._schedule.supplied
             if due:  # computed now, before the windows restart
-                self._std = var.std(supplied, self._G_of, self._sigma, self._i_bias is not None)
+                self._std, self._std_rows = None, var.unit_rows(supplied, self._G_of)
                 var.start(due, supplied, self._G_of)
             else:  # when read (:attr:`std`)
-                self._std, self._std_supplied = None, supplied
+                self._std, self._std_rows, self._std_supplied = None, None, supplied
         gate = self._gate
         if gate is not None and estimate is not None:  # the supplier, before a restart changes its start
             old = self._schedule.supplied[0]
@@ -487,7 +496,7 @@ class AlgebraicEstimator:
         Phi = repair.zoh(h)[0]
         if self._last is not None:
             if not var.opened_last:  # the state the latest estimate left (a restart left it already)
-                var.anchor_from(self._schedule.supplied, self._G_of)
+                var.anchor_from(self._schedule.supplied, self._G_of, dropped)
         elif self._anchor is not None:
             t_a = self._anchor[0]
             Phi_total = np.eye(len(Phi))
@@ -512,15 +521,26 @@ class AlgebraicEstimator:
         """
         var = self._variance
         runs = np.flatnonzero(self._early_fit)
+        predictions, self._repair.predictions = self._repair.predictions, []
         if due:  # windows restart at this very sample (not met in practice): not covered
             return
         times = [t for t, _ in self._early]
         K = len(times)
+        # each sample's noise as weights on the read samples' (K,): a read one its own; a dropped one
+        # as the repair made it (its noise weights, in the order it predicted, held and found them),
+        # so the shadow is fed finite samples and repeats no fit
+        index = {t: k for k, t in enumerate(times)}
+        where = {int(r): b for b, r in enumerate(runs)}
         y = np.zeros((runs.size, K, K))
         y[:, np.arange(K), np.arange(K)] = 1.0
-        for k, (_, dropped) in enumerate(self._early):
-            if dropped is not None:
-                y[dropped[runs], :, k] = np.nan
+        for kind, t, r, _, rows, weights in predictions:
+            b, k = where[r], index[t]
+            if kind == "held":  # the previous sample's value, as it was then
+                y[b, :, k] = y[b, :, index[weights]]
+            else:
+                y[b, :, k] = 0.0
+                for (t_l, _), w in zip(rows, weights[0], strict=True):
+                    y[b, index[t_l], k] += w
         y = y.reshape(runs.size * K, K)
         shadow = AlgebraicEstimator.normalised(self.a, self.b, self._plain_config(), n_runs=runs.size * K)
         zero = np.zeros(runs.size * K)
@@ -543,7 +563,11 @@ class AlgebraicEstimator:
         if series is not None:
             return self._series.K()
         if self._tables is not None:
-            return self._tables.K[self._schedule.index]
+            K, ages = self._tables.K, self._schedule.index
+            if len(ages) == 2 and ages[0] != ages[1]:  # two slots: a slice with a step, no copy
+                i, j = ages
+                return K[i : j + 1 : j - i] if j > i else K[i : (j - 1 if j > 0 else None) : j - i]
+            return K[ages]
         return self._K
 
     def _column(self, z) -> np.ndarray:
@@ -761,7 +785,7 @@ class AutoGate:
         return f"eps auto: {runs} never reached max_std = {self.max_std:g} m: {best}{where}"
 
 
-def slider_repair(a: float, b: float, bias: bool, n_runs: int) -> DropoutRepair:
+def slider_repair(a: float, b: float, bias: bool, n_runs: int, track: bool = False) -> DropoutRepair:
     """The dropout repair of the slider x'' = a x' + b x + v, z = y - v = b x + a x' (+ beta).
 
     The state is [x, xdot], with the bias beta (beta' = 0) when the equation set estimates it.
@@ -776,7 +800,7 @@ def slider_repair(a: float, b: float, bias: bool, n_runs: int) -> DropoutRepair:
         Phi3[:2, :2] = Phi
         return Phi3, np.append(Gamma, 0.0)
 
-    return DropoutRepair(step, [C], n_runs)
+    return DropoutRepair(step, [C], n_runs, track)
 
 
 def _physical(plant, damping, stiffness) -> tuple[float, float, float]:
