@@ -24,37 +24,54 @@ from accfb_mujoco.simulation.scenario import Scenario
 FIG3 = dict(noise_snr_db=25.0, seed=1, equations="paper", windows=1, law="exact")
 
 
-def after_start(tr) -> tuple[np.ndarray, np.ndarray]:
-    """Per run: the largest |x - x_hat| in m from its first estimate on, and that first instant in s."""
+def after_start(tr) -> dict[str, np.ndarray]:
+    """Per run: the largest |x - x_hat| in m from its first estimate on (``worst``), that first instant
+    in s (``start``), the fraction of the run's instants with an estimate used (``used``), the longest
+    gap in s after the start (``gap``: instants without one, between or after used estimates) and
+    |x - x*| in m at the run's end (``final``)."""
     err = np.abs(tr.est_x[:, :, 0] - tr.x[:, :, 0])
     has = np.isfinite(tr.est_x[:, :, 0])
-    start = np.where(has.any(axis=1), tr.t[np.argmax(has, axis=1)], np.nan)
-    worst = np.where(has, err, 0.0).max(axis=1)
-    return np.where(has.any(axis=1), worst, np.nan), start
+    some = has.any(axis=1)
+    first = np.argmax(has, axis=1)
+    h = float(tr.t[1] - tr.t[0])
+    gap = np.zeros(has.shape[0])
+    for r in range(has.shape[0]):
+        if some[r]:
+            after = ~has[r, first[r] :]  # the instants without an estimate after the first
+            edges = np.diff(np.concatenate([[0], after.astype(int), [0]]))
+            runs = np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+            gap[r] = runs.max() * h if runs.size else 0.0
+    return dict(
+        worst=np.where(some, np.where(has, err, 0.0).max(axis=1), np.nan),
+        start=np.where(some, tr.t[first], np.nan),
+        used=has.mean(axis=1),
+        gap=np.where(some, gap, np.nan),
+        final=np.abs(tr.x[:, -1, 0] - tr.x_ref[-1, 0]),
+    )
 
 
-def measure(scenario: Scenario, seeds, chunk: int = 250) -> tuple[np.ndarray, np.ndarray]:
+def measure(scenario: Scenario, seeds, chunk: int = 250) -> dict[str, np.ndarray]:
     """:func:`after_start` over ``seeds``, in batches of ``chunk`` runs (one sigma: the scenario's)."""
     sigma = noise_sigma(load_plant(), scenario)
-    worst, start = [], []
+    parts = []
     for lo in range(0, len(seeds), chunk):
         part = seeds[lo : lo + chunk]
         tr = simulate_trace(load_plant(n_runs=len(part)), scenario, part, sigma=sigma)
-        w, s = after_start(tr)
-        worst.append(w)
-        start.append(s)
-    return np.concatenate(worst), np.concatenate(start)
+        parts.append(after_start(tr))
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
 
 
-def summary(label: str, worst: np.ndarray, start: np.ndarray, bound: float) -> str:
-    ok = np.mean(worst <= bound)
-    q = np.nanpercentile(start, [0, 50, 99, 100])
-    never = int(np.sum(~np.isfinite(start)))
+def summary(label: str, m: dict[str, np.ndarray], bound: float) -> str:
+    ok = np.mean(m["worst"] <= bound)
+    q = np.nanpercentile(m["start"], [0, 50, 99, 100])
+    never = int(np.sum(~np.isfinite(m["start"])))
     return (
         f"{label:44s} runs <= {bound * 1e3:g} mm: {100 * ok:5.1f} %; "
-        f"max|x - x_hat| median {np.nanmedian(worst):.3g} m, "
-        f"99 % {np.nanpercentile(worst, 99):.3g} m; start min/median/99 %/max {q[0]:.3f}/{q[1]:.3f}/{q[2]:.3f}/"
-        f"{q[3]:.3f} s; never {never}"
+        f"max|x - x_hat| median {np.nanmedian(m['worst']):.3g} m, "
+        f"99 % {np.nanpercentile(m['worst'], 99):.3g} m; start min/median/99 %/max {q[0]:.3f}/{q[1]:.3f}/{q[2]:.3f}/"
+        f"{q[3]:.3f} s; never {never}; used {100 * np.mean(m['used']):.1f} % of the time; "
+        f"longest gap after the start median/max {np.nanmedian(m['gap']):.3f}/{np.nanmax(m['gap']):.3f} s; "
+        f"final |x - x*| median/max {np.median(m['final']):.2g}/{np.max(m['final']):.2g} m"
     )
 
 
@@ -82,14 +99,26 @@ def main() -> None:
     seeds = list(range(1, args.runs + 1))
     M = args.max_std
     # the paper set's position std dips to about 1 mm at a window age of 1 s and grows again (22 mm at 2 s):
-    # t_max = 1.1 s restarts its window before that growth
-    for eq, windows, t_max in (("paper", 1, 2.0), ("paper", 1, 1.1), ("integral", 1, 2.0), ("integral", 2, 2.0)):
-        base = FIG3 | dict(equations=eq, windows=windows, t_max=t_max)
-        label = f"{eq}, {windows} window{'s' if windows > 1 else ''}" + (f", t_max {t_max:g} s" if t_max != 2 else "")
+    # eps auto gives its estimate up once the std is above M; t_max = 1.1 s restarts its window before that;
+    # 6 s: three windows of the paper set, the loop without an estimate in each gap
+    cases = (
+        ("paper", 1, 2.0, 2.0),
+        ("paper", 1, 1.1, 2.0),
+        ("paper", 1, 2.0, 6.0),
+        ("integral", 1, 2.0, 2.0),
+        ("integral", 2, 2.0, 2.0),
+    )
+    for eq, windows, t_max, duration in cases:
+        base = FIG3 | dict(equations=eq, windows=windows, t_max=t_max, duration=duration)
+        label = (
+            f"{eq}, {windows} window{'s' if windows > 1 else ''}"
+            + (f", t_max {t_max:g} s" if t_max != 2 else "")
+            + (f", {duration:g} s" if duration != 2 else "")
+        )
         for name, extra in (("eps = 0.05 s", {}), (f"eps auto, M = {M * 1e3:g} mm", dict(eps="auto", max_std=M))):
             t0 = time.perf_counter()
-            worst, start = measure(Scenario(**(base | extra)), seeds)
-            print(summary(f"{label}, {name}", worst, start, 5 * M), f"({time.perf_counter() - t0:.0f} s)", flush=True)
+            m = measure(Scenario(**(base | extra)), seeds)
+            print(summary(f"{label}, {name}", m, 5 * M), f"({time.perf_counter() - t0:.0f} s)", flush=True)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from accfb_mujoco.numerics.config import AUTO_MIN_AGE, EstimatorConfig
-from accfb_mujoco.numerics.estimator import AlgebraicEstimator
+from accfb_mujoco.numerics.estimator import AlgebraicEstimator, AutoGate
 from accfb_mujoco.simulation.loop import noise_sigma, simulate_trace
 from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario, SettingError
@@ -69,11 +69,59 @@ def test_one_window_starts_where_its_std_reaches_max_std(equations):
         first = np.argmax(ps[:, r] <= M)  # the oracle's first good instant
         assert ps[first, r] <= M and not (ps[:first, r] <= M).any()
         assert used.any() and np.argmax(used) == first
-        assert used[first:].all()  # from then on (one window, no restart before 1.9 s)
+        above = np.flatnonzero(ps[first:, r] > M)  # the paper set's std grows again after about 1 s
+        until = first + above[0] if above.size else ps.shape[0]  # the first instant above M after that
+        assert used[first:until].all() and not used[until:].any()  # then given up, not reopened
+        if equations == "paper":
+            assert until < ps.shape[0]  # given up before the window restarts (at 2 s)
+        else:
+            assert until == ps.shape[0]  # the integral set's std keeps falling
         assert (gx[used, r] == px[used, r]).all()  # the window's own estimate, bit for bit
         assert np.isnan(gs[~used, r]).all() and (gs[used, r] == ps[used, r]).all()
     starts = [np.argmax(np.isfinite(gx[:, r])) for r in range(sigma.size)]
     assert starts[0] < starts[1] < starts[2]  # a noisier run waits longer
+
+
+@pytest.mark.parametrize("n_runs", [1, 2])
+def test_the_gate_gives_a_supplier_up_once_and_never_reopens_it(n_runs):
+    """The rule itself on a made-up std sequence: used from the first std <= M to the first above M
+    after it, then not even where the std dips again (no flicker), until the next supplier reaches M;
+    in a cross-fade (weight < 1) a supplier may stay used but not start. A single run takes the
+    float path, two runs the array path: the same answers."""
+    gate = AutoGate(M, n_runs)
+    steps = [  # (supplier, weight, std in units of M, used?)
+        ((0, 0.0), 1.0, 3.0, False),
+        ((0, 0.0), 1.0, 0.9, True),
+        ((0, 0.0), 1.0, 1.0, True),  # at most M
+        ((0, 0.0), 1.0, 1.1, False),  # given up
+        ((0, 0.0), 1.0, 0.5, False),  # not reopened
+        ((0, 1.0), 1.0, 2.0, False),  # the next supplier (a restart)
+        ((0, 1.0), 0.5, 0.5, False),  # a fade: it cannot start there
+        ((0, 1.0), 1.0, 0.5, True),
+        ((0, 1.0), 0.5, 0.8, True),  # the fade's blend, good enough
+        ((0, 1.0), 0.4, 1.5, False),  # the blend above M: given up for the rest of the fade
+        ((0, 1.0), 0.3, 0.5, False),
+        ((1, 1.5), 1.0, 0.5, True),  # the next window alone
+    ]
+    for k, (supplier, weight, std, expected) in enumerate(steps):
+        value = std * M if n_runs == 1 else np.array([std * M, np.nan])  # run 1: unknown sigma, never used
+        used = gate.update(0.1 * k, supplier, weight, value)
+        assert bool(used[0]) == expected, k
+        assert n_runs == 1 or not used[1]
+    assert (gate.given_up[:1] == 2).all() and gate.given_up_t[0] == pytest.approx(0.3)
+    msg = gate.warning()
+    assert "\n" not in msg
+    if n_runs == 1:
+        assert msg == (
+            "eps auto: the run's estimate was given up at 0.3 s (2 times), its predicted position std above "
+            "max_std = 0.005 m: none until the next window reaches it"
+        )
+    else:
+        assert msg.startswith("eps auto: 1 of 2 runs' estimates never reached max_std = 0.005 m")
+        assert msg.endswith(
+            "; eps auto: 1 of 2 runs' estimates were given up, their predicted position std above "
+            "max_std = 0.005 m (first at 0.3 s, run 0, 2 times): none until the next window reaches it"
+        )
 
 
 def test_restart_gap_lasts_until_the_new_window_is_good():
@@ -143,10 +191,12 @@ def test_scenario_settings():
 
 def test_fig3_batch_early_spike_gone():
     """Fig. 3's run on 12 seeds: with the fixed eps the first estimates are off by metres; with eps
-    auto (M = 5 mm) the integral set stays within 5 M and the paper set starts late, far below."""
+    auto (M = 5 mm) both sets stay within 5 M from their start on: the paper set's estimate is given
+    up once its std grows above M again (at a window age of about 1.1 s), and the loop then runs on
+    its feed-forward alone, still stable (docs/estimator.md: 1000 seeds)."""
     seeds = list(range(1, 13))
     fig3 = dict(noise_snr_db=25.0, seed=1, windows=1, law="exact")
-    worst = {}
+    worst, used, final = {}, {}, {}
     for eq in ("paper", "integral"):
         for auto in (False, True):
             sc = Scenario(**fig3, equations=eq, **(dict(eps="auto", max_std=M) if auto else {}))
@@ -155,12 +205,22 @@ def test_fig3_batch_early_spike_gone():
             err = np.abs(tr.est_x[:, :, 0] - tr.x[:, :, 0])
             has = np.isfinite(err)
             worst[eq, auto] = np.where(has, err, 0).max(axis=1)
+            used[eq, auto] = has.mean(axis=1)
+            final[eq, auto] = np.abs(tr.x[:, -1, 0] - tr.x_ref[-1, 0])
             start = tr.t[np.argmax(has, axis=1)]
             if auto:
                 assert (start > 0.3).all()  # measured: 0.433 s (integral), 0.903 s (paper)
+                assert (has[:, np.argmax(has[0]) :].all(axis=1) == (eq == "integral")).all()  # paper: given up
+                std = tr.est_x_std[:, :, 0]
+                assert (std[has] <= M).all() and np.isnan(std[~has]).all()
+                if eq == "paper":
+                    assert "given up" in tr.config["eps_auto_warning"]
     assert (worst["paper", False] > 0.5).all() and (worst["integral", False] > 0.05).all()
-    assert (worst["integral", True] <= 5 * M).all()  # measured 99 % of 1000 runs: see docs/estimator.md
-    assert (worst["paper", True] < 0.15).all()  # the paper set's std grows again after 1 s (to 22 mm)
+    assert (worst["integral", True] <= 5 * M).all() and (worst["paper", True] <= 5 * M).all()  # 1000 runs: 100 %
+    assert (used["integral", True] > 0.75).all()  # measured 0.784: from 0.433 s to the end
+    assert (used["paper", True] < 0.15).all()  # measured 0.109: 0.903 s to about 1.12 s
+    assert (final["integral", True] < 5e-3).all()  # measured at most 2.2e-3 m, as the fixed eps's 2.5e-3 m
+    assert (final["paper", True] < 0.1).all()  # the cost of the gap: 0.07-0.08 m at 2 s, against 5e-3 m fixed
 
 
 def test_a_hand_over_that_ends_keeps_its_good_supplier():

@@ -97,7 +97,8 @@ class EstimatorConfig:
     max_std : float or None
         With ``eps="auto"``: the largest predicted standard deviation in m of the position estimate
         that is used. A window's estimate is returned, per run, from the first instant at which its
-        predicted std is at most max_std (the estimator then needs the noise's sigma, its
+        predicted std is at most max_std until the first instant after that at which it is above
+        (then none until the next window reaches it; the estimator needs the noise's sigma, its
         ``noise_std``); ``eps`` becomes the guard :data:`AUTO_MIN_AGE`, the youngest age at which a
         window may supply (a numeric eps with max_std sets that guard itself). None (the default):
         the fixed eps.
