@@ -11,6 +11,7 @@ import argparse
 import contextlib
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -365,10 +366,14 @@ def _chain_config(args, plant, h: float, duration: float):
         if getattr(args, f[2:].replace("-", "_")) != getattr(defaults, f[2:].replace("-", "_"))
     ]
     changed = [f for f in changed if not (f == "--equations" and args.equations == BIAS_SET)]
+    auto = args.eps == "auto"
+    if auto or args.max_std is not None:
+        options.check_eps(args)  # --eps auto with --max-std M, or neither
+        changed = [f for f in changed if f not in ("--eps", "--max-std")]
     if changed:
         raise UsageError(
             f"{args.model} is a chain: eps and t_max are chosen by conditioning, and of the estimator options only "
-            f"--equations {BIAS_SET} applies; {', '.join(changed)} does not"
+            f"--equations {BIAS_SET} applies; {', '.join(changed)} does not (--eps auto with --max-std M does)"
         )
     bias = args.equations == BIAS_SET
     s = plant.system
@@ -383,6 +388,8 @@ def _chain_config(args, plant, h: float, duration: float):
         print(f"{PROG}: warning: {args.model}: {warning}", file=sys.stderr)
     tables = budget.general_table_bytes(s.n + (s.p if bias else 0), s.c, s.p, config.t_max, h, probe=False)
     budget.check(tables, args.memory_budget, f"the estimator's tables at {h:g} s per sample", "resample the log")
+    if auto:  # eps by the variance (from its guard on), t_max and the windows by conditioning
+        return replace(config, eps="auto", max_std=args.max_std)
     if duration < config.eps:
         raise UsageError(
             f"{args.data}: the log lasts {duration:g} s, shorter than eps = {config.eps:g} s (chosen by "
@@ -410,6 +417,8 @@ def _estimate_chain(args, data: Path, plant) -> str:
     result = checked(
         estimate, log.t, log.acceleration, log.force, system=plant.system, config=config, noise_std=noise_std
     )
+    if result.warning:  # eps auto: the estimate never reached --max-std, or was given up
+        print(f"{PROG}: warning: {result.warning}", file=sys.stderr)
     figures = _chain_figures(log, result)
     summary = _table(figures)
     run_config = {
@@ -431,6 +440,7 @@ def _estimate_chain(args, data: Path, plant) -> str:
             "weights": config.weights,
             "bias": config.bias,
             "chosen_by": "conditioning",
+            **({"eps_auto_max_std": config.max_std} if config.auto else {}),
         },
         "errors": {label: {"max": mx, "rms": rms, "unit": unit} for label, mx, rms, unit in figures},
     }
@@ -446,7 +456,9 @@ def _estimate_chain(args, data: Path, plant) -> str:
     lines = [
         _describe(data, log),
         f"{args.model}: {len(p.joint_names)} carts ({', '.join(p.joint_names)}), accelerometers "
-        f"{', '.join(p.sensor_names)}; eps = {config.eps:g} s, t_max = {config.t_max:g} s (chosen by conditioning)",
+        f"{', '.join(p.sensor_names)}; "
+        + (f"eps auto (max_std = {config.max_std:g} m)" if config.auto else f"eps = {config.eps:g} s")
+        + f", t_max = {config.t_max:g} s (chosen by conditioning)",
         _noise_line(noise_std, result.noise_std, result.sensors),
     ]
     lines += [f"wrote {q}" for q in (out_csv, out_rrd) if q is not None]

@@ -223,6 +223,7 @@ def chain_scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) 
     h = nstep * plant.params.timestep
     typed = _typed_duration(parser, argv)
     duration = CHAIN_DURATION if typed is None else typed
+    auto = chain_eps(args, parser)
     # the library's checks of every setting, as for the slider (a refusal names its option)
     sc = scenario(
         duration=duration,
@@ -252,12 +253,31 @@ def chain_scenario(prog: str, args, parser, argv, plant: Plant, nstep: int = 1) 
     warning = warning or plant.observability.warning  # one line: the conditioning's, which says more
     if warning:
         print(f"{prog}: warning: {args.model}: {warning}", file=sys.stderr)
+    if auto:  # t_max and the windows chosen by conditioning, eps by the variance (from the guard on)
+        return replace(sc, eps="auto", max_std=args.max_std, t_max=cfg.t_max, windows=cfg.windows)
     if not duration > cfg.eps:
         raise UsageError(
             f"--duration must exceed eps = {cfg.eps:g} s (chosen by conditioning for {args.model}, "
             f"at {h:g} s per sample), got {duration:g}"
         )
     return replace(sc, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
+
+
+def chain_eps(args, parser) -> bool:
+    """Whether a chain's run has --eps auto (with --max-std, checked as the slider's): a chain's eps is
+    chosen by conditioning, so of --eps only 'auto' is honoured (a number is refused in one line)."""
+    from .options import check_eps  # (options imports this module)
+
+    eps = getattr(args, "eps", None)
+    if eps is None:
+        return False
+    check_eps(args)
+    if eps != "auto" and eps != parser.get_default("eps"):
+        raise UsageError(
+            f"{args.model} is not a single slider: the general path does not honour --eps {eps:g} (its eps is "
+            "chosen by conditioning; --eps auto with --max-std M is honoured)"
+        )
+    return eps == "auto"
 
 
 def _chain_period(plant: Plant, sc: Scenario) -> float:
@@ -267,7 +287,8 @@ def _chain_period(plant: Plant, sc: Scenario) -> float:
 def build_chain_estimator(args, plant: Plant, sc: Scenario) -> None:
     """Build (and keep, for the run) the estimator's tables once the budget allows them; refuse an unobservable bias."""
     try:
-        GeneralEstimator(plant.system, _chain_period(plant, sc), estimator_config(plant, sc), 1)
+        cfg = estimator_config(plant, sc)
+        GeneralEstimator(plant.system, _chain_period(plant, sc), replace(cfg, max_std=None) if cfg.auto else cfg, 1)
     except ValueError as exc:
         raise ModelError(f"{args.model}: {exc}") from None
 

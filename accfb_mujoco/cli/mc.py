@@ -65,6 +65,8 @@ NOISE_SNR_DB = FIG3_SNR_DB  # accfb-mc and accfb-sweep: the noise of Fig. 3 unle
 WORKERS = "the cores this process may use"  # --workers absent
 # the options a chain's Monte Carlo honours (any other changed from its default is refused in one line)
 CHAIN_OPTIONS = (
+    "eps",  # "auto" only, with --max-std (cli/inputs.chain_scenario refuses a number)
+    "max_std",
     "model",
     "out",
     "runs",
@@ -290,6 +292,8 @@ def run_chain_mc(args, parser, argv, plant: Plant, split: bool = False) -> str:
     check_writable(out)
     check_not_inputs({"--out": out}, {"--model": args.model})
     result, traces = _monte_carlo(args, sc, split)
+    if result.config.get("eps_auto_warning"):  # eps auto: some runs never reached --max-std, or were given up
+        print(f"accfb-mc: warning: {result.config['eps_auto_warning']}", file=sys.stderr)
     unstable = result.config["unstable_runs"]
     if unstable:
         print(
@@ -305,7 +309,8 @@ def run_chain_mc(args, parser, argv, plant: Plant, split: bool = False) -> str:
     table = chain_rms_table(result, label)
     cfg = estimator_config(plant, sc)
     seeds = f"{args.runs} runs of {Path(args.model).name}, seeds {args.seed}–{args.seed + args.runs - 1}"
-    head = f"{seeds}; eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)"
+    eps = f"eps auto (max_std = {cfg.max_std:g} m)" if cfg.auto else f"eps = {cfg.eps:g} s"
+    head = f"{seeds}; {eps}, t_max = {cfg.t_max:g} s (chosen by conditioning)"
     chain_mc_recording.write(result, out, f"{head}\n\n{table}", traces)
     return f"wrote {out}\n{head}\n\n{table}"
 

@@ -59,6 +59,8 @@ FIGURES_OPTIONS = ("out", "out_dir", "noise_snr", "noise_std", "spawn")  # the o
 PROGRESS_FROM_STEPS = 20_000  # control steps: shorter runs take well under a second
 # the options a chain's run honours (any other changed from its default is refused in one line)
 CHAIN_OPTIONS = (
+    "eps",  # "auto" only, with --max-std (cli/inputs.chain_scenario refuses a number)
+    "max_std",
     "model",
     "out",
     "out_dir",
@@ -338,12 +340,22 @@ def run_chain_sim(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
     cfg = estimator_config(plant, sc)
     lo, hi = rms_window(sc.duration)
     sel = (tr.t >= max(lo, cfg.eps) - 1e-12) & tr.est_valid
-    rms = np.sqrt(np.mean((tr.x[0, sel] - tr.est_x[0, sel]) ** 2, axis=0))
+    if sel.any():
+        rms = np.sqrt(np.mean((tr.x[0, sel] - tr.est_x[0, sel]) ** 2, axis=0))
+    else:  # no estimate in the window (eps auto that never reached --max-std)
+        rms = np.full(tr.x.shape[2], np.nan)
+    if cfg.auto:  # eps chosen by the variance: from the first estimate used
+        used = np.flatnonzero(tr.est_valid)
+        first = f"first used at {tr.t[used[0]]:g} s" if used.size else "none used"
+        eps_line = f"eps auto (max_std = {cfg.max_std:g} m): {first}, t_max = {cfg.t_max:g} s (chosen by conditioning)"
+        over = "of the used estimates"
+    else:
+        eps_line, over = f"eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)", "over t >= eps"
     lines = [
         f"wrote {out}",
-        f"eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)",
-        f"max position error over t >= eps: {s['position_max_m'][0]:.3g} m",
-        f"max velocity error over t >= eps: {s['velocity_max_m_s'][0]:.3g} m/s",
+        eps_line,
+        f"max position error {over}: {s['position_max_m'][0]:.3g} m",
+        f"max velocity error {over}: {s['velocity_max_m_s'][0]:.3g} m/s",
         f"RMS position error over {lo:g}-{hi:g} s: "
         + ", ".join(f"{j} {v:.3g} m" for j, v in zip(tr.config["joints"], rms, strict=True)),
         f"tracking error of {tr.config['joints'][tr.controlled]} at {tr.t[-1]:g} s: {s['tracking_end_m'][0]:+.3g} m",
@@ -354,6 +366,8 @@ def run_chain_sim(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
     bias = _bias_line(tr.est_bias[0], tr.est_valid, sc.accel_bias)
     if bias:
         lines.append(bias)
+    if tr.config.get("eps_auto_warning"):  # eps auto: the estimate never reached --max-std, or was given up
+        print(f"{PROG}: warning: {tr.config['eps_auto_warning']}", file=sys.stderr)
     diverged = bool(tr.config["diverged_runs"]) or not (np.all(np.isfinite(tr.x)) and np.all(np.isfinite(tr.xdot)))
     if diverged:
         lost = np.flatnonzero(~np.isfinite(tr.u[0]))

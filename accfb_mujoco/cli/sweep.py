@@ -55,6 +55,7 @@ from .common import (
 from .inputs import (
     OPTION_OF,
     _typed_duration,
+    chain_eps,
     chain_table_bytes,
     check_out_name,
     check_runs,
@@ -315,7 +316,9 @@ def _plan(args, parser=None, argv=None):
     """The axes, the settings to run and those refused, and the runs per task of each; every check first."""
     chain = _chain_models(args, grid_.read_grid(args.grid or [])[0])
     if chain is not None:  # the options a chain's Monte Carlo does not honour: one line, as accfb-mc
-        refuse_unhonoured(argparse.Namespace(**(vars(args) | {"model": chain})), parser, CHAIN_SWEEP_OPTIONS)
+        named = argparse.Namespace(**(vars(args) | {"model": chain}))
+        refuse_unhonoured(named, parser, CHAIN_SWEEP_OPTIONS)
+        chain_eps(named, parser)  # of --eps only 'auto' (with --max-std)
     # --noise-std replaces --noise-snr's default (not a typed --noise-snr: the settings refuse both)
     std = args.noise_std is not None or any(a.field == "noise_std" for a in grid_.read_grid(args.grid or [])[0])
     snr = noise_fields(args, parser, argv, std_given=std)["noise_snr_db"]

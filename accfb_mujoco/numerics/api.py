@@ -492,6 +492,8 @@ def estimate_system(
             raise ValueError(f"{exc}: give a config (general_estimator.choose_config has a fallback)") from None
     _check_steps(t2, config)
     _check_std(std, noise_std)
+    if not std and config.auto:
+        raise ValueError('eps="auto" starts each estimate by its standard deviation: it needs std=True')
     c, p = system.c, system.p
     names = (*FIELDS, *STD_FIELDS, "cov_x_xdot") if std else FIELDS
     out = {name: np.full((R, n_samples, c), np.nan) for name in names}
@@ -509,6 +511,7 @@ def estimate_system(
         sigma = noise_levels(noise_std, R, p)
     known = np.isfinite(sigma).all(axis=1) if std else None  # fewer than 40 samples: no sigma, no std
     exact = np.ones(R, dtype=bool)
+    notes: list[str] = []  # eps "auto": the runs that never reached max_std, or whose estimate was given up
     with np.errstate(all="ignore"):  # an overflow is reported below, in one error
         for rows, h in zip(groups, periods, strict=True):
             noise = np.nan_to_num(sigma[rows]) if std else None
@@ -533,10 +536,13 @@ def estimate_system(
                     bias_std[rows, k] = s.bias
             if std:
                 exact[rows] = est.std.exact
+            if note := (est.auto_warning() if config.auto else None):
+                notes.append(note)
     if std:
-        for a in (*(out[name] for name in (*STD_FIELDS, "cov_x_xdot")), bias_std):
+        gated = (*FIELDS, *STD_FIELDS, "cov_x_xdot") if config.auto else (*STD_FIELDS, "cov_x_xdot")
+        for a in (*(out[name] for name in gated), bias_std, bias if config.auto else None):
             if a is not None:
-                a[~known] = np.nan
+                a[~known] = np.nan  # no sigma: no std (and with eps "auto", no estimate used)
     for name, a in [*((f, out[f]) for f in FIELDS), ("bias", bias)]:
         if a is not None and np.isinf(a).any():
             r, k, _ = np.argwhere(np.isinf(a))[0]
@@ -566,6 +572,7 @@ def estimate_system(
         bias_std=None if bias_std is None else shaped(bias_std),
         noise_std=None if not std else _frozen(sigma[0] if len(shape) == 1 else sigma),
         std_exact=None if not std else bool(exact[0]) if len(shape) == 1 else _frozen(exact),
+        warning=_auto_warning(notes, groups),
     )
 
 

@@ -49,11 +49,12 @@ dropped before they determine the state is held, then corrected in the windows' 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .config import check_windows, window_fade
+from .autogate import AutoGate
+from .config import AUTO_MIN_AGE, check_auto, check_windows, window_fade
 from .dropout import DropoutRepair
 from .general_uncertainty import GeneralEstimateStd, NoiseCovariance, StdTable, Weights, noise_levels, std_of
 from .handover import Handover
@@ -88,6 +89,15 @@ class GeneralEstimatorConfig:
     bias : bool
         Also estimate a constant bias per accelerometer (in m/s^2), as extra states with
         beta' = 0 and y = C x + beta + D_y u.
+    max_std : float or None
+        With ``eps="auto"``: the largest predicted standard deviation in m of a used position
+        estimate, the largest over the carts (every cart's position is then within it: the
+        flat-output law feeds back every cart's state). A window's estimate is used per run from the
+        first sample at which that std is at most max_std until the first sample after that at which
+        it is above, as on the slider (:mod:`.autogate`); the estimator then needs ``noise_std``.
+        ``eps`` becomes the guard :data:`~.config.AUTO_MIN_AGE`, raised to the first age whose
+        cond P is at most COND_MAX (:attr:`GeneralEstimator.guard`: a noise-free run starts there).
+        None (the default): the fixed eps.
 
     Examples
     --------
@@ -107,8 +117,9 @@ class GeneralEstimatorConfig:
     >>> from accfb_mujoco.numerics.general_estimator import recommended_config
     >>> sys = from_mechanical([[1.0, 0.0], [0.0, 0.5]], [[2.3, -0.3], [-0.3, 0.3]], [[6.0, -2.0], [-2.0, 2.0]],
     ...                       [1.0, 0.0], [[0.0, 1.0]])
-    >>> recommended_config(sys, 1e-3)
-    GeneralEstimatorConfig(eps=1.05, t_max=4.2, windows=2, weights='polynomial', n_weights=None, bias=False)
+    >>> cfg = recommended_config(sys, 1e-3)
+    >>> cfg.eps, cfg.t_max, cfg.windows, cfg.weights, cfg.bias
+    (1.05, 4.2, 2, 'polynomial', False)
     """
 
     eps: float = 1.0
@@ -117,8 +128,12 @@ class GeneralEstimatorConfig:
     weights: str = "polynomial"
     n_weights: int | None = None
     bias: bool = False
+    max_std: float | None = None
 
     def __post_init__(self) -> None:
+        check_auto(self.eps, self.max_std)
+        if self.eps == "auto":  # the variance decides; the schedule keeps the guard as its eps
+            object.__setattr__(self, "eps", AUTO_MIN_AGE)
         check_windows(self.eps, self.t_max, self.windows)
         if self.weights not in WEIGHTS:
             raise ValueError(f"weights must be one of {WEIGHTS}, got {self.weights!r}")
@@ -129,6 +144,11 @@ class GeneralEstimatorConfig:
     def fade(self) -> float:
         """Duration in s of the cross-fade at the end of a window's life (0 with one window)."""
         return window_fade(self.t_max, self.windows)
+
+    @property
+    def auto(self) -> bool:
+        """Whether eps is chosen by the variance (``max_std`` given)."""
+        return self.max_std is not None
 
 
 @dataclass(frozen=True)
@@ -375,8 +395,15 @@ class GeneralEstimator:
             if np.linalg.matrix_rank(obs) < system.n:
                 raise ValueError("the accelerometer bias is not observable: A has an eigenvalue at 0 (no wall spring)")
         self.sys = system
-        self.tables = _shared_tables(system, cfg, self.h)
-        self._schedule = Schedule(cfg)  # the windows' starts, restarts and cross-fade
+        self.tables = _shared_tables(system, replace(cfg, max_std=None) if cfg.auto else cfg, self.h)
+        self._gate: AutoGate | None = None  # eps="auto": which runs' estimates are used (:mod:`.autogate`)
+        self.guard = cfg.eps  # s: the youngest age at which a window supplies
+        if cfg.auto:
+            if noise_std is None:
+                raise ValueError("eps='auto' needs the noise's standard deviation: give noise_std in m/s^2")
+            self.guard = guard_age(self.tables.cond, cfg.eps, self.h)
+            self._gate = AutoGate(cfg.max_std, n_runs)
+        self._schedule = Schedule(self._plain_config())  # the windows' starts, restarts and cross-fade
         self._windows: list[_Window | None] = [None] * cfg.windows
         self._k = 0
         self._t0: float | None = None
@@ -412,7 +439,31 @@ class GeneralEstimator:
     @property
     def std(self) -> GeneralEstimateStd | None:
         """The standard deviation of every field of the latest estimate (:mod:`.general_uncertainty`),
-        NaN where it has none; None without ``noise_std``."""
+        NaN where it has none (with eps="auto", where the run's estimate is not used); None without
+        ``noise_std``."""
+        s, gate = self._raw_std(), self._gate
+        if gate is None or s is None or gate.all_used:
+            return s
+        used = gate.used
+        fields = {
+            name: None if v is None else np.where(used.reshape((-1,) + (1,) * (v.ndim - 1)), v, np.nan)
+            for name, v in vars(s).items()
+            if name not in ("noise_std", "exact")
+        }
+        return replace(s, **fields)
+
+    def auto_warning(self) -> str | None:
+        """With eps="auto": one line for the runs whose estimate never reached max_std so far, or was
+        given up (:meth:`.autogate.AutoGate.warning`); None otherwise."""
+        return None if self._gate is None else self._gate.warning()
+
+    def _plain_config(self) -> GeneralEstimatorConfig:
+        """The settings without eps="auto", its eps the guard: the windows' own estimates, all of them."""
+        cfg = self.config
+        return replace(cfg, eps=self.guard, max_std=None) if cfg.auto else cfg
+
+    def _raw_std(self) -> GeneralEstimateStd | None:
+        """:attr:`std` of the supplying windows, whether used or not (eps="auto" decides from it)."""
         table = self._table
         if table is not None:
             npl, k = self.n_plant, self._k - 1
@@ -424,14 +475,14 @@ class GeneralEstimator:
 
     def _std_table(self) -> StdTable:
         """The process's shared table of this system, configuration and grid."""
-        sys, cfg, var = self._plant, self.config, self._var
+        sys, cfg, var = self._plant, self._plain_config(), self._var
         key = (sys.A.tobytes(), sys.B.tobytes(), sys.C.tobytes(), sys.Dy.tobytes(), cfg, self.h)
         row = sys.p * (var.na + 2 * var.npl + var.c + var.npl**2)
         return StdTable.shared(key, self._std_reference, self.h, row)
 
     def _std_reference(self) -> GeneralEstimator:
         """A fresh estimator of the same system and settings that carries its covariance itself (one run)."""
-        ref = GeneralEstimator(self._plant, self.h, self.config, n_runs=1, noise_std=1.0)
+        ref = GeneralEstimator(self._plant, self.h, self._plain_config(), n_runs=1, noise_std=1.0)
         ref._tabled = False
         return ref
 
@@ -525,6 +576,10 @@ class GeneralEstimator:
                 if var is not None:
                     var.reps = [{} for _ in range(self.n_runs)]
             self._last, self._t_last = est, t
+        gate = self._gate
+        if gate is not None and est is not None:  # the supplier, before a restart changes its start
+            old, _, weight = sch.supplied
+            supplier, weight = (old, sch.start[old]), weight
         if self._k > 0 and sch.due:  # restarts (at age t_max) and the staggered first starts, after the estimate
 
             def open_window(j: int, t: float, offset: np.ndarray) -> None:
@@ -538,7 +593,29 @@ class GeneralEstimator:
             self._handover.start(sch.due, t, fields, np.zeros((self.n_runs, sys.c)), open_window)
         self._k += 1
         self._t_prev = t
+        if gate is not None:
+            if est is None:
+                gate.blind()
+                return None
+            return self._gated(t, est, supplier, weight)
         return est
+
+    def _gated(self, t: float, est: GeneralEstimate, supplier: tuple, weight: float) -> GeneralEstimate | None:
+        """eps="auto": the estimate of the runs whose supplier is good enough (its largest position std
+        over the carts), NaN elsewhere (None when no run's is); the windows, and everything carried, unchanged."""
+        gate = self._gate
+        used = gate.update(t, supplier, weight, np.max(self._raw_std().x, axis=1))
+        if gate.all_used:
+            return est
+        if not gate.any_used:
+            return None
+        mask = used[:, None]
+        fields = {
+            name: None if v is None else np.where(mask, v, np.nan)
+            for name, v in vars(est).items()
+            if name != "window_start"
+        }
+        return replace(est, **fields)
 
     def _start(self, j: int, t: float, offset: np.ndarray, y: np.ndarray, u: np.ndarray) -> _Window:
         """A window in slot j that starts at this sample, its age-0 sample (x_f,0 = 0, omega_0 = h)."""
@@ -651,6 +728,20 @@ class GeneralEstimator:
         (x0,) = self._x0.of(j, (wx0,))
         bias = xa[:, npl:n] if n > npl else None
         return xa[:, :npl], w.offset + xa[:, n:], x0, wx0, w.t_start, bias, xa[:, :n]
+
+
+def guard_age(cond: np.ndarray, eps: float, h: float) -> float:
+    """eps="auto": the youngest age in s at which a window may supply, the first sample at least ``eps``
+    old (the guard AUTO_MIN_AGE) whose cond P (``cond``, per age index) is at most COND_MAX. A noise-free
+    run's std is 0 from the first sample, but a nearly singular P_k gives a biased solve (chain2: cond
+    P = 9e15 at 20 ms; 1e12 from 93 ms on, 0.48 s with a bias per accelerometer)."""
+    k0 = int(np.ceil(eps / h - 1e-9))
+    ok = np.flatnonzero(cond[k0:] <= COND_MAX)
+    if ok.size == 0:
+        raise ValueError(
+            f"eps 'auto': no window age up to t_max = {(cond.size - 1) * h:g} s has cond P <= {COND_MAX:.0e}"
+        )
+    return round((k0 + int(ok[0])) * h, 12)
 
 
 _cache: dict[tuple, Tables] = {}

@@ -99,11 +99,13 @@ class FlatControl(LoopController):
     """Flat-output tracking of a chain (``track``), on the estimated state.
 
     ``scalar``: on a one-cart plant, the loop's per-run values are the slider's (floats for a
-    single run): the force is given as those too.
+    single run): the force is given as those too. ``gated`` (eps "auto"): a run whose estimate is
+    not used (NaN) gets the reference's force u* alone, as every run does before eps; otherwise a
+    NaN estimate gives a NaN force, and the loop marks the run diverged.
     """
 
-    def __init__(self, track: FlatTracking, scalar: bool = False) -> None:
-        self.track, self.scalar = track, scalar
+    def __init__(self, track: FlatTracking, scalar: bool = False, gated: bool = False) -> None:
+        self.track, self.scalar, self.gated = track, scalar, gated
 
     def plan(self, t: np.ndarray, n_runs: int) -> tuple[dict, list]:
         track = self.track
@@ -125,6 +127,10 @@ class FlatControl(LoopController):
             x_hat = np.column_stack([est[1], est[2]])  # [q; qdot], (n_runs, n)
             q_int = np.reshape(est[0], (self._n, -1))[:, self._ci]
             u = self.track.law(x_ref, u_ref, q_int_ref, x_hat, q_int)  # the loop silences overflow itself
+            if self.gated:  # a run with no estimate used (eps "auto": NaN) gets the feed-forward alone
+                none = np.isnan(x_hat).any(axis=1)
+                if none.any():
+                    u = np.where(none, u_ref, np.broadcast_to(u, none.shape))
         u = np.array(u, dtype=float).reshape(-1)
         u = u if u.size == self._n else np.full(self._n, u[0])
         return values(u) if self.scalar else u
@@ -145,7 +151,7 @@ def flat_tracking(plant: Plant, sc: Scenario) -> FlatControl:
     system = plant.system
     poles = (sc.poles[0],) * (system.n + 1)
     track = FlatTracking(system.A, system.B, distance=sc.distance, duration=sc.move_duration, poles=poles)
-    return FlatControl(track, plant.scalar)
+    return FlatControl(track, plant.scalar, gated=sc.estimator.max_std is not None)
 
 
 def make_controller(plant: Plant, sc: Scenario) -> LoopController:

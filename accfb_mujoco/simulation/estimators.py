@@ -32,6 +32,8 @@ Run:  python -c "from accfb_mujoco.simulation import estimators as e, plant, sce
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ..numerics.estimator import AlgebraicEstimator, Estimate
@@ -41,7 +43,7 @@ from ..numerics.identification import Identification
 from ..numerics.runs import array, values
 from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
 from .plant import Plant
-from .scenario import Scenario, SettingError, control_steps
+from .scenario import SLIDER_GENERAL_AUTO, Scenario, SettingError, control_steps
 
 
 class LoopEstimator:
@@ -164,6 +166,8 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
     if not plant.scalar:
         check_chain(sc)
         noise_std = None if error_bar_sigma(sc, sigma) is None else np.asarray(sigma, dtype=float)
+        if sc.estimator.max_std is not None:  # eps "auto" decides from the std, whatever error_bars says
+            noise_std = _auto_sigma(sigma)
         return loop_estimator(plant, make_chain_estimator(plant, sc, n_runs, noise_std=noise_std), n_runs)
     p = plant.params
     _, _, h = control_steps(sc, p.timestep)
@@ -171,20 +175,27 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
         tuner = SelfTuningEstimator(*sc.prior(p), SelfTuningConfig(estimator=sc.estimator_config()), n_runs=n_runs)
         est = NormalisedInput(tuner, p.mass)  # the loop passes u/m with the plant's m: back to u
     elif sc.equations == GENERAL:
+        if sc.estimator.max_std is not None:
+            raise SettingError("max_std", SLIDER_GENERAL_AUTO)
         est = GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs)
     else:
         cfg = sc.estimator_config()
         bars = error_bar_sigma(sc, sigma)
         noise_std = bars
         if cfg.auto:
-            if sigma is None:  # a rig's sensor: its sigma is not known here
-                raise SettingError(
-                    "max_std", "eps 'auto' needs the accelerometer noise's sigma in m/s^2, which this run does not know"
-                )
-            noise_std = float(np.max(np.atleast_1d(sigma)))
+            noise_std = float(np.max(np.atleast_1d(_auto_sigma(sigma))))
         est = AlgebraicEstimator.normalised(p.a, p.b, cfg, n_runs=n_runs, noise_std=noise_std)
         return _Values(est, p.mass, error_bars=bars is not None)  # eps "auto" alone: its std not recorded
     return loop_estimator(plant, est, n_runs)
+
+
+def _auto_sigma(sigma) -> np.ndarray:
+    """The noise's sigma in m/s^2 that eps "auto" needs, or the one-line refusal of a run that does not know it."""
+    if sigma is None:  # a rig's sensor: its sigma is not known here
+        raise SettingError(
+            "max_std", "eps 'auto' needs the accelerometer noise's sigma in m/s^2, which this run does not know"
+        )
+    return np.asarray(sigma, dtype=float)
 
 
 def error_bar_sigma(sc: Scenario, noise_std) -> float | None:
@@ -224,8 +235,11 @@ def estimator_config(plant: Plant, sc: Scenario) -> GeneralEstimatorConfig:
     or, with both None, chosen by conditioning for the plant at the control period; a bias per
     accelerometer is estimated when the scenario has ``accel_bias``."""
     _, _, h = control_steps(sc, plant.params.timestep)
-    if sc.eps is None:
-        return recommended_config(plant.system, h, bias=bool(sc.accel_bias))
+    if sc.eps is None or sc.t_max is None:
+        cfg = recommended_config(plant.system, h, bias=bool(sc.accel_bias))
+        if sc.estimator.max_std is None:
+            return cfg
+        return replace(cfg, eps=sc.eps, max_std=sc.estimator.max_std)  # eps "auto": its guard, t_max conditioned
     return sc.general_config(bias=bool(sc.accel_bias))
 
 

@@ -527,7 +527,7 @@ def run_batch(
         return config
     cfg = getattr(estimator.estimator, "config", None) or estimator_config(plant, sc)
     control = controller.config()
-    return {
+    config = {
         "model": plant.path,
         "control_period_s": h,
         "estimator": asdict(cfg),
@@ -548,6 +548,10 @@ def run_batch(
         "duration_s": sc.duration,
         "mujoco_warnings": warnings,
     }
+    auto = getattr(estimator.estimator, "auto_warning", None)  # eps "auto": runs that never reached max_std
+    if auto is not None and auto():
+        config["eps_auto_warning"] = auto()
+    return config
 
 
 def _error_bars(sc: Scenario, sigma: np.ndarray, estimator, tuner) -> str:

@@ -25,6 +25,8 @@ from ..numerics.selftuning import check_prior
 from .plant import MAX_VALUE, PlantParams, initial_state_problem
 
 MAX_PHYSICS_STEPS = 10**9  # physics steps in one run: about an hour of mj_step, the ceiling of a sane run
+# eps "auto" on the slider with the general estimator: refused (on a chain the general estimator takes it)
+SLIDER_GENERAL_AUTO = f"eps 'auto' runs on the slider with its equation sets, not '{GENERAL}' (its std is not carried)"
 CHAIN_DURATION = 6.0  # s: a chain's default run (its reference moves over 0-2 s)
 MAX_WINDOWS = 1000  # every window is updated at every sample: a step's cost grows with their number
 
@@ -56,8 +58,9 @@ class EstimatorSettings:
         scenario has ``accel_bias``.
     quadrature : "exact-zoh" or "trapezoid" (see accfb_mujoco.numerics.quadrature).
     max_std : with ``eps="auto"``, the largest predicted position std in m of a used estimate
-        (EstimatorConfig's max_std; the loop gives the estimator the simulation's sigma); eps then
-        becomes the guard ``AUTO_MIN_AGE``. None: the fixed eps.
+        (EstimatorConfig's max_std, on a chain GeneralEstimatorConfig's: the largest over the carts;
+        the loop gives the estimator the simulation's sigma); eps then becomes the guard
+        ``AUTO_MIN_AGE``, and on a chain t_max may be None (chosen by conditioning). None: the fixed eps.
 
     :class:`Scenario` checks these settings with the rest (some depend on the run's duration).
     """
@@ -81,8 +84,6 @@ class EstimatorSettings:
                 check_auto(self.eps, self.max_std)
             except ValueError as exc:
                 raise SettingError("max_std", str(exc)) from None
-            if self.equations == GENERAL:
-                raise SettingError("max_std", f"eps 'auto' runs with the slider's equation sets, not '{GENERAL}'")
 
 
 ESTIMATOR_FIELDS = tuple(f.name for f in fields(EstimatorSettings))
@@ -179,7 +180,8 @@ class Scenario:
         if not (np.isfinite(self.duration) and self.duration > 0):
             raise SettingError("duration", f"duration must be a finite time > 0 s, got {self.duration}")
         if self.eps is None or self.t_max is None:
-            if not (self.eps is None and self.t_max is None and self.equations == GENERAL):
+            auto = self.estimator.max_std is not None  # a chain's eps "auto": its t_max may be left to the conditioning
+            if not ((self.eps is None or auto) and self.t_max is None and self.equations == GENERAL):
                 raise SettingError(
                     "eps", f"eps and t_max may be left to the conditioning (None) together, with '{GENERAL}' only"
                 )
@@ -227,7 +229,7 @@ class Scenario:
             raise SettingError("windows", f"windows must be a whole number from 1 to {MAX_WINDOWS}, got {self.windows}")
         if self.eps is not None and not (np.isfinite(self.eps) and self.eps > 0):
             raise SettingError("eps", f"eps must be a finite time > 0 s, got {self.eps}")
-        if self.eps is not None and not (np.isfinite(self.t_max) and self.t_max > self.eps):
+        if self.eps is not None and self.t_max is not None and not (np.isfinite(self.t_max) and self.t_max > self.eps):
             raise SettingError("t_max", f"t_max must be a finite time > eps = {self.eps} s, got {self.t_max}")
         if not (np.isfinite(self.move_duration) and self.move_duration > 0):
             raise SettingError("move_duration", f"move_duration must be a finite time > 0 s, got {self.move_duration}")
@@ -301,7 +303,7 @@ class Scenario:
                 f"the identification of m, c, k runs with the slider's equation sets "
                 f"{list(EQUATION_SETS)}, not '{GENERAL}'",
             )
-        if self.eps is not None:
+        if self.eps is not None and self.t_max is not None:
             _wrap("windows", self.general_config)  # the windows' stagger against eps
 
     def prior(self, params: PlantParams) -> tuple[float, float, float]:
@@ -329,11 +331,13 @@ class Scenario:
         """The general estimator's settings for ``equations="general"``: eps, t_max and windows as given
         (not chosen by conditioning: see :func:`~accfb_mujoco.simulation.estimators.estimator_config`),
         estimating a bias per accelerometer if ``bias``."""
-        if self.eps is None:
+        if self.eps is None or self.t_max is None:
             raise ValueError(
                 "eps and t_max are chosen by conditioning for a plant: see simulation.estimators.estimator_config"
             )
-        return GeneralEstimatorConfig(eps=self.eps, t_max=self.t_max, windows=self.windows, bias=bias)
+        return GeneralEstimatorConfig(
+            eps=self.eps, t_max=self.t_max, windows=self.windows, bias=bias, max_std=self.estimator.max_std
+        )
 
     def as_dict(self) -> dict:
         """The flat settings (the estimator's among them), as a recording's configuration keeps them:
@@ -410,8 +414,10 @@ def check_scenario(scenario: Scenario, params: PlantParams) -> tuple[int, int, f
     sample), and the initial state must be one MuJoCo keeps (see ``plant.initial_state_problem``).
     """
     nstep, n, period = control_steps(scenario, params.timestep)
-    if scenario.eps is None:
+    if scenario.eps is None or scenario.t_max is None:
         raise SettingError("eps", "the slider loop needs eps and t_max: only a chain's are chosen by conditioning")
+    if scenario.equations == GENERAL and scenario.estimator.max_std is not None:
+        raise SettingError("max_std", SLIDER_GENERAL_AUTO)
     if scenario.eps < period * (1 - 1e-9):
         raise SettingError("eps", f"eps = {scenario.eps:g} s must be at least one control period, {period:g} s")
     if scenario.t_max / scenario.windows < period * (1 - 1e-9):

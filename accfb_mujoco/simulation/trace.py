@@ -255,6 +255,14 @@ def summary(tr: Trace, after: float | None = None) -> dict:
     every cart, and the controlled cart's tracking error at the end."""
     start = tr.t[np.argmax(tr.est_valid)] if after is None else after
     sel = (tr.t >= start - 1e-12) & tr.est_valid
+    if not sel.any():  # no estimate at all (eps "auto" that never reached its max_std)
+        nan = np.full(tr.x.shape[0], np.nan)
+        return {
+            "position_max_m": nan,
+            "velocity_max_m_s": nan,
+            "integral_max_m_s": nan,
+            "tracking_end_m": tr.x[:, -1, tr.controlled] - tr.x_ref[-1, tr.controlled],
+        }
     return {
         "position_max_m": np.max(np.abs(tr.x[:, sel] - tr.est_x[:, sel]), axis=(1, 2)),
         "velocity_max_m_s": np.max(np.abs(tr.xdot[:, sel] - tr.est_xdot[:, sel]), axis=(1, 2)),

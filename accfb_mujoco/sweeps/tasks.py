@@ -104,6 +104,8 @@ def chain_scenario(sc: Scenario, model: str | None) -> Scenario:
     or :class:`SettingError` naming the field (a control grid the model refuses, a duration not above eps)."""
     _, _, h = control_steps(sc, _single(model).params.timestep)
     cfg = _conditioned(model, h, bool(sc.accel_bias))
+    if sc.estimator.max_std is not None:  # eps "auto": t_max and the windows conditioned, eps the guard
+        return replace(sc, t_max=cfg.t_max, windows=cfg.windows)
     if not sc.duration > cfg.eps:
         raise SettingError(
             "duration", f"duration must exceed eps = {cfg.eps:g} s (chosen by conditioning), got {sc.duration:g}"
@@ -123,6 +125,8 @@ def chain_fields(base: dict) -> dict:
     fields = {k: base[k] for k in CHAIN_FIELDS if k in base}
     if fields.get("duration") is None:
         fields["duration"] = CHAIN_DURATION
+    if base.get("max_std") is not None:  # eps "auto" (its max_std): eps by the variance, t_max by conditioning
+        return fields | {"equations": GENERAL, "eps": "auto", "max_std": base["max_std"], "t_max": None}
     return fields | {"equations": GENERAL, "eps": None, "t_max": None}
 
 
