@@ -7,6 +7,7 @@ comparison, and the same with the default (integral) set.
 
 Run:  PYTHONPATH=. python scripts/eps_auto_figure.py [--runs 1000] [--max-std 0.005]
       PYTHONPATH=. python scripts/eps_auto_figure.py --guard   (the noise-free error against the age)
+      PYTHONPATH=. python scripts/eps_auto_figure.py --chain --runs 200   (chain2's closed loop, docs/chains.md)
 """
 
 from __future__ import annotations
@@ -87,14 +88,46 @@ def guard() -> None:
         print(f"{eq:14s} noise-free worst |x - x_hat| " + "; ".join(row))
 
 
+def chain(runs: int) -> None:
+    """chain2's closed loop (6 s) at 25 and 15 dB: the conditioning's fixed eps against eps auto (M = 5, 2 mm)."""
+    from accfb_mujoco.model_files import model_file
+    from accfb_mujoco.sweeps.tasks import chain_scenario
+
+    seeds = list(range(1, runs + 1))
+    for snr in (25.0, 15.0):
+        for name, extra in (
+            ("eps by conditioning", {}),
+            ("eps auto, M = 5 mm", dict(eps="auto", max_std=5e-3)),
+            ("eps auto, M = 2 mm", dict(eps="auto", max_std=2e-3)),
+        ):
+            sc = Scenario.for_chain(noise_snr_db=snr, **extra)
+            sc = sc if extra else chain_scenario(sc, model_file("chain2"))
+            tr = simulate_trace(load_plant(model_file("chain2"), n_runs=runs), sc, seeds)
+            has = np.isfinite(tr.est_x[:, :, 0])
+            worst = np.where(has, np.abs(tr.est_x - tr.x).max(axis=2), 0.0).max(axis=1)  # the largest over the carts
+            final = np.abs(tr.x[:, -1, tr.controlled] - tr.x_ref[-1, tr.controlled])
+            std = tr.est_x_std.max(axis=2)
+            print(
+                f"chain2 {snr:g} dB, {name:20s} start {tr.t[np.argmax(has, axis=1)].min():.3f} s; "
+                f"used {100 * has.mean():.1f} %; max|x - x_hat| (carts) median/99 % {np.median(worst):.2g}/"
+                f"{np.percentile(worst, 99):.3g} m; largest used std {np.nanmax(std[has]):.2g} m; final |x - x*| "
+                f"median/max {np.median(final):.2g}/{final.max():.2g} m; diverged {tr.config['diverged_runs']}",
+                flush=True,
+            )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=1000)
     parser.add_argument("--max-std", type=float, default=5e-3, help="M in m")
     parser.add_argument("--guard", action="store_true")
+    parser.add_argument("--chain", action="store_true")
     args = parser.parse_args()
     if args.guard:
         guard()
+        return
+    if args.chain:
+        chain(args.runs)
         return
     seeds = list(range(1, args.runs + 1))
     M = args.max_std

@@ -73,7 +73,8 @@ accel2), else each is estimated from its column of the log. --out a recording wi
 recording's entity paths, state/<joint>/...
 eps and t_max are chosen by conditioning for the model at the log's sample period, as in
 accfb-sim; of the estimator options only --equations integral-bias (also estimate each
-accelerometer's bias) applies.
+accelerometer's bias) applies, and --eps auto with --max-std M (the largest position std over the
+carts).
 """
 
 

@@ -135,7 +135,8 @@ def mc_parser() -> argparse.ArgumentParser:
         "diverged are counted on stderr and in the table's label. A model that is not a single slider "
         "(--model chain2) takes the general path: the same for every cart, RMS over the second "
         "half of the run (default 6 s), honouring --runs, --seed, --noise-snr, --noise-std, --duration, --accel-bias "
-        "(then estimated), --drop-rate, --keep-runs, --memory-budget and --out.",
+        "(then estimated), --drop-rate, --keep-runs, --memory-budget, --out and --eps auto with --max-std "
+        "(the largest position std over the carts).",
     )
     options.add(p, "--noise-snr", default=NOISE_SNR_DB)
     _common(p, runs=1000)

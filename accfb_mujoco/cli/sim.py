@@ -94,7 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
             "chain2: a chain of carts) takes the general path: one 6 s closed loop with eps and t_max "
             "chosen by conditioning, honouring --out, --out-dir, --duration, --noise-snr, --noise-std, --seed, "
             "--accel-bias "
-            "(then estimated), --drop-rate, --control-period, --spawn and --memory-budget. Exit status: "
+            "(then estimated), --drop-rate, --control-period, --spawn, --memory-budget and --eps auto with "
+            "--max-std (the largest position std over the carts). Exit status: "
             f"{EXIT_DONE} done, {EXIT_USAGE} a bad input, {EXIT_DIVERGED} the closed loop diverged (the recording "
             "is still written)."
         ),
