@@ -121,7 +121,10 @@ def test_the_identification_tab_draws_the_standard_errors(tmp_path):
     assert any(n.startswith("Stiffness k̂ (N/m): estimate red, true blue, ±2σ grey") for n in names)
     no_errors = {f"{f}_std": None for f in ("id_mass", "id_damping", "id_stiffness", "id_bias")}
     plain = recording.write(replace(view, **no_errors), tmp_path / "plain.rrd")  # the loop's own removed
-    assert not any(p.endswith("2sigma") for p in recording.load(plain).series)
+    series = recording.load(plain).series
+    assert not any(p.startswith("identification/") and p.endswith("2sigma") for p in series)
+    # the state estimates of the self-tuning estimator carry their own standard deviations: banded
+    assert "panels/05_position_estimation_error/plus_2sigma" in series
 
 
 def test_a_chain_draws_each_carts_band(tmp_path):

@@ -99,10 +99,12 @@ def test_the_recorded_band_is_twice_the_standard_deviation(noisy, tmp_path):
     np.testing.assert_array_equal(hi, view.est_x0[v] + 2.0 * view.est_x0_std[v])
 
 
-def test_identification_records_its_standard_errors_and_no_state_variance(tmp_path):
+def test_identification_records_its_standard_errors_and_the_state_variance(tmp_path):
     sc = Scenario(duration=1.0, noise_snr_db=25.0, seed=1, identify=True, probe_rms=0.5)
     tr = simulate_trace(load_plant(), sc)
-    assert all(getattr(tr, name) is None for name in ERROR_BARS)
+    assert all(getattr(tr, name) is not None for name in ERROR_BARS)  # the self-tuning estimator's own
+    v = tr.est_valid[0]
+    assert np.all(tr.est_x_std[0, v, 0] > 0) and np.all(np.isnan(tr.est_x_std[0, ~v, 0]))
     assert "self-tuning" in tr.config["error_bars"]
     for name in IDENTIFICATION_STD[:3]:
         se = getattr(tr, name)[0]

@@ -9,6 +9,11 @@ every command, recording and figure of the slider takes it like an equation set.
 
 There is no quadrature to choose (the forced response is the exact zero-order hold) and no bias
 state: like the integral set, it does not know of an accelerometer bias.
+
+Made with ``noise_std``, it carries the exact standard deviation of every estimate, the general
+estimator's (:mod:`.general_uncertainty`), read as the slider's
+:class:`~.uncertainty.EstimateStd` (:attr:`GeneralSliderEstimator.std`), so that the loop, the
+recordings and the Monte Carlo take its error bars as the algebraic estimator's.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import numpy as np
 from .config import Estimate
 from .general_estimator import GeneralEstimator, GeneralEstimatorConfig
 from .statespace import from_mechanical
+from .uncertainty import EstimateStd
 
 GENERAL = "general"  # the name the commands' --equations takes for it
 
@@ -39,16 +45,47 @@ class GeneralSliderEstimator:
     config : GeneralEstimatorConfig
         eps, t_max and windows as the slider's (polynomial weights, m = n = 2).
     n_runs : int
+    noise_std : float or array of shape (n_runs,), optional
+        The accelerometer noise's sigma in m/s^2: the estimates then carry their standard deviations
+        (:attr:`std`). None (the default): none, at no cost.
     """
 
     def __init__(
-        self, mass: float, damping: float, stiffness: float, h: float, config: GeneralEstimatorConfig, n_runs: int = 1
+        self,
+        mass: float,
+        damping: float,
+        stiffness: float,
+        h: float,
+        config: GeneralEstimatorConfig,
+        n_runs: int = 1,
+        noise_std=None,
     ) -> None:
         if not (np.isfinite(mass) and mass > 0):
             raise ValueError(f"the mass must be a finite value > 0 kg, got {mass}")
         self.mass = float(mass)
         self.n_runs = n_runs
-        self._est = GeneralEstimator(slider_system(mass, damping, stiffness), h, config, n_runs)
+        if noise_std is not None:  # one sigma, or one per run: the general estimator's (n_runs, p = 1)
+            noise_std = np.broadcast_to(np.asarray(noise_std, dtype=float).reshape(-1, 1), (n_runs, 1))
+        self._est = GeneralEstimator(slider_system(mass, damping, stiffness), h, config, n_runs, noise_std=noise_std)
+        self.carries_std = noise_std is not None  # whether :attr:`std` has the standard deviations
+
+    @property
+    def std(self) -> EstimateStd | None:
+        """The standard deviations of the latest sample's estimate, per run, as the slider's
+        :class:`~.uncertainty.EstimateStd` (the one cart's column of the general estimator's); NaN
+        where no estimate exists; None without ``noise_std``."""
+        s = self._est.std if self.carries_std else None
+        if s is None:
+            return None
+        return EstimateStd(
+            x_int=s.x_int[:, 0],
+            x=s.x[:, 0],
+            xdot=s.xdot[:, 0],
+            x0=s.x0[:, 0],
+            xdot0=s.xdot0[:, 0],
+            bias=None,
+            cov_x_xdot=s.cov_x_xdot[:, 0],
+        )
 
     @property
     def dropped(self) -> np.ndarray:

@@ -48,6 +48,10 @@ around it (model-free, see :mod:`accfb_mujoco.numerics.identification`). The sta
 predicts it with the repair every estimator shares (:mod:`accfb_mujoco.numerics.dropout`), one per
 run with its model in use (rebuilt when the model changes): from the latest estimate, or before
 the first from a fit to the read samples (a held sample is corrected in the moments once found).
+
+**Error bars.** Made with ``noise_std``, the estimator carries the standard deviation of every
+estimate conditional on the model in use (:mod:`.selftuning_uncertainty`), read as :attr:`std
+<SelfTuningEstimator.std>`; the model's own uncertainty is the identification's standard errors.
 """
 
 from __future__ import annotations
@@ -63,6 +67,8 @@ from .identification import Identification, Identifier, IdentifierConfig
 from .quadrature import shift
 from .samples import FIRST_SAMPLE, check_force, check_time
 from .schedule import Schedule
+from .selftuning_uncertainty import SelfTuningCovariance
+from .uncertainty import EstimateStd
 
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
 PLAN_AGES = 16  # ages per plan of SelfTuningEstimator._plan: a constant, so that no table depends on the runs
@@ -305,6 +311,10 @@ class SelfTuningEstimator:
     config : SelfTuningConfig, optional
     n_runs : int
         Number of independent runs estimated at once; each identifies its own model.
+    noise_std : float or array of shape (n_runs,), optional
+        The accelerometer noise's sigma in m/s^2 (>= 0): the estimates then carry their standard
+        deviations conditional on the model in use (:attr:`std`, :mod:`.selftuning_uncertainty`).
+        None (the default): none, at no cost.
 
     Notes
     -----
@@ -345,6 +355,7 @@ class SelfTuningEstimator:
         prior_stiffness: float,
         config: SelfTuningConfig | None = None,
         n_runs: int = 1,
+        noise_std=None,
     ) -> None:
         m, c, k = check_prior(prior_mass, prior_damping, prior_stiffness)
         if not (isinstance(n_runs, (int, np.integer)) and n_runs >= 1):
@@ -394,7 +405,89 @@ class SelfTuningEstimator:
         self._repaired: list = [None] * n_runs  # the (a, b) of each run's repair
         self._pending = False  # a repair holds a sample to find later (any run)
         self._kept = False  # a repair keeps samples (any run)
+        # the standard deviations conditional on the model in use (:mod:`.selftuning_uncertainty`), with noise_std
+        self._variance: SelfTuningCovariance | None = None
+        self._std_supplied = None  # what supplied the latest estimate (its std computed when read)
+        self._std: EstimateStd | None = None
+        self._model_cov: np.ndarray | None = None  # Cov of the identified model in use, (R, 3, 3); 0 for the prior
+        if noise_std is not None:
+            sigma = per_run(noise_std, n_runs)
+            if not np.all(np.isfinite(sigma) & (sigma >= 0)):
+                raise ValueError(f"noise_std must be a finite sigma >= 0 m/s^2, got {noise_std}")
+            self._sigma = sigma
+            tab = self._tables
+            z = tab.ny + tab.nv if tab.uses_z else None
+            rows = (*self._columns, self._i_bias)
+            self._variance = SelfTuningCovariance(n_windows, n, rows, tab.ny, tab.n_mu, z, n_runs)
         self._set_model()
+
+    @property
+    def carries_std(self) -> bool:
+        """Whether the estimates carry their standard deviations (made with ``noise_std``)."""
+        return self._variance is not None
+
+    @property
+    def std(self) -> EstimateStd | None:
+        """The standard deviations of the latest sample's estimate, per run, conditional on the model
+        in use (:mod:`.selftuning_uncertainty`): NaN where no estimate exists, and for a run from its
+        first dropped sample on; None without ``noise_std``."""
+        if self._variance is None:
+            return None
+        if self._std is None:
+            model = (self._model_jacobian, self._model_cov) if self._model_cov is not None else None
+            self._std = self._variance.std(
+                self._std_supplied, self._G_noise, self._sigma, self._i_bias is not None, model
+            )
+        return self._std
+
+    def _mu_of(self, j: int) -> np.ndarray:
+        """mu = [Y, V, z] of window j with each run's model, (n_runs, n_mu) (:meth:`_solve`'s, as arrays)."""
+        tables, M, m = self._tables, self._moments[j], self.mass[:, None]
+        ny, nv = tables.ny, tables.nv
+        parts = [M[:, 0, :ny] + M[:, 1, :ny] / m, M[:, 2, :nv] / m]
+        if tables.uses_z:
+            parts.append((self._y_prev - self._u_prev / self.mass)[:, None])
+        return np.concatenate(parts, axis=1)
+
+    def _model_jacobian(self, j: int) -> np.ndarray:
+        r"""d gamma / d(m, c, k) of window j at its latest age, per run, (n_runs, n_eq, 3) (V10).
+
+        [P | Q] = A0 + a Aa + b Ab with a = -c/m, b = -k/m and P gamma = Q mu, so
+        P d gamma/da = Aa_Q mu - Aa_P gamma (and b alike), and mu depends on m through its force
+        parts: d mu/dm = -[J/m, V, u_prev/m... ] / m (the force parts' 1/m)."""
+        tables, ne = self._tables, self._tables.n_eq
+        pieces = tables.augmented(self._age[j])  # (3, n_eq, n_eq + n_mu)
+        m, c, k = self.mass, self.damping, self.stiffness
+        a, b = (-c / m)[:, None, None], (-k / m)[:, None, None]
+        A = pieces[0] + a * pieces[1] + b * pieces[2]  # (R, n_eq, n_eq + n_mu)
+        mu = self._mu_of(j)
+        G = self._G_noise(j)
+        gamma = np.einsum("rij,rj->ri", G, mu)
+        rhs = np.stack(
+            [np.einsum("ij,rj->ri", p[:, ne:], mu) - np.einsum("ij,rj->ri", p[:, :ne], gamma) for p in pieces[1:]],
+            axis=2,
+        )  # (R, n_eq, 2): P times d gamma/da, d gamma/db
+        d_ab = np.linalg.solve(A[..., :ne], rhs)
+        M, ny, nv = self._moments[j], tables.ny, tables.nv
+        dmu = [-M[:, 1, :ny], -M[:, 2, :nv]]  # the force parts of mu, times m: d/dm of X/m is -X/m^2
+        if tables.uses_z:
+            dmu.append((self._u_prev)[:, None])
+        dmu_dm = np.concatenate(dmu, axis=1) / (m * m)[:, None]
+        d_m = d_ab[:, :, 0] * (c / m**2)[:, None] + d_ab[:, :, 1] * (k / m**2)[:, None]  # da/dm = c/m^2, db/dm = k/m^2
+        d_m += np.einsum("rij,rj->ri", G, dmu_dm)
+        return np.stack([d_m, -d_ab[:, :, 0] / m[:, None], -d_ab[:, :, 1] / m[:, None]], axis=2)
+
+    def _G_noise(self, j: int) -> np.ndarray:
+        """G(s) = P^-1 Q of window j at its latest age with each run's model, (n_runs, n_eq, n_mu)."""
+        key = self._age_keys[j]
+        plan = self._plans[j]
+        if plan is None or key not in plan[0]:
+            plan = self._plans[j] = self._plan(self._age[j])
+        return plan[1][:, plan[0][key]]
+
+    def _shared_model(self) -> bool:
+        """Whether every run has the same model in use."""
+        return self.n_runs == 1 or all(bool((a == a[0]).all()) for a in (self.mass, self.damping, self.stiffness))
 
     def _set_model(self) -> None:
         """The arrays derived from the model in use, for the solves until the next change."""
@@ -428,13 +521,19 @@ class SelfTuningEstimator:
         h = None if t_prev is None else t - t_prev
         if not all_read:
             y = self._predict(t, h, y, u, ~read)
+        var = self._variance
         if t_prev is None:
             self._schedule.first(t)
             self._begin(0, t, np.zeros(self.n_runs))
             self._t_prev, self._y_prev, self._u_prev = t, y, u
             self._record(t, h, y, u)
+            if var is not None:
+                var.first()
+                self._std, self._std_supplied = None, None
             return None
         self._advance(h, y, u)
+        if var is not None:
+            var.step(self._weights, None if all_read else ~read)
         self._schedule.advance(t, None)
         self._t_prev, self._y_prev, self._u_prev = t, y, u
         fields = self._handover.estimate(self._schedule.supplied)  # the supplying windows' (:mod:`.handover`)
@@ -449,6 +548,12 @@ class SelfTuningEstimator:
             self._kept = False
         self._last = estimate = None if fields is None else self._as_estimate(fields)
         due = self._schedule.due
+        if var is not None:
+            supplied = None if fields is None else self._schedule.supplied
+            self._std, self._std_supplied = None, supplied
+            if due:  # computed now, before the windows restart
+                self.std  # noqa: B018 - computes and keeps it
+                var.start(due, supplied, self._G_noise, self._shared_model(), self._model_jacobian)
         if due:  # restarts at t_max and the staggered first starts
             self._handover.start(due, t, fields, np.zeros(self.n_runs), self._open)
         return estimate
@@ -484,6 +589,11 @@ class SelfTuningEstimator:
             current = np.where(keep, self.prior[j], getattr(self, name))
             setattr(self, name, np.where(use, value, current))
         self.identified = np.where(ok, use, self.identified)
+        if self._variance is not None:  # the covariance of the model in use: the identification's where adopted
+            old = np.zeros((self.n_runs, 3, 3)) if self._model_cov is None else self._model_cov
+            kept = np.where(keep[:, None, None], 0.0, old)  # the prior: 0; a model kept as it was: its own
+            cov = np.where(use[:, None, None], np.nan_to_num(ident.covariance), kept)
+            self._model_cov = cov if self.identified.any() else None
         self._set_model()
 
     def _predict(self, t: float, h: float | None, y: np.ndarray, u: np.ndarray, dropped: np.ndarray) -> np.ndarray:
@@ -677,3 +787,13 @@ class NormalisedInput:
 
     def update(self, t: float, y, v):
         return self.estimator.update(t, y, np.asarray(v, dtype=float) * self.mass)
+
+    @property
+    def carries_std(self) -> bool:
+        """Whether the estimator's estimates carry their standard deviations."""
+        return getattr(self.estimator, "carries_std", False)
+
+    @property
+    def std(self):
+        """The estimator's standard deviations of its latest estimate (None without them)."""
+        return getattr(self.estimator, "std", None)

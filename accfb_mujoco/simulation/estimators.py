@@ -20,11 +20,12 @@ cart). :func:`loop_estimator` wraps an estimator in it:
 scenario's equation set, the general estimator of any linear plant (``equations="general"``), or
 the self-tuning estimator (``identify``, whose identification the loop records); on a chain, the
 general estimator of the plant's linear model with the tunables of :func:`estimator_config`.
-Given the noise sigma (above 0, and the scenario's ``error_bars``), the slider's algebraic
-estimator and a chain's general estimator carry their standard deviations
-(:mod:`accfb_mujoco.numerics.uncertainty`, :mod:`accfb_mujoco.numerics.general_uncertainty`); the
-self-tuning estimator and the general one on the slider (``equations="general"``) carry none (the
-self-tuning estimator's identification has its standard errors).
+Given the noise sigma (above 0, and the scenario's ``error_bars``), every one of them carries its
+standard deviations, and the loop records them: the slider's algebraic estimator
+(:mod:`accfb_mujoco.numerics.uncertainty`), the general estimator on a chain or on the slider
+(``equations="general"``, :mod:`accfb_mujoco.numerics.general_uncertainty`), and the self-tuning
+estimator (:mod:`accfb_mujoco.numerics.selftuning_uncertainty`: the noise's share with the model in
+use, plus the identified model's own uncertainty propagated to first order).
 
 Run:  python -c "from accfb_mujoco.simulation import estimators as e, plant, scenario as s
       print(e.make_estimator(plant.load_plant(), s.Scenario(), 1))"
@@ -96,16 +97,22 @@ class _Values(LoopEstimator):
 
 
 class _Normalised(LoopEstimator):
-    """Any one-cart estimator with ``update(t, y, v)`` on arrays (n_runs,), v = u/m."""
+    """Any one-cart estimator with ``update(t, y, v)`` on arrays (n_runs,), v = u/m; with its
+    standard deviations appended (STD_ROW) when it carries them (``carries_std``, read as ``std``)."""
 
     def __init__(self, estimator, mass: float, n_runs: int) -> None:
         self.estimator, self._mass, self._n = estimator, mass, n_runs
         self.tuner = identifier(estimator)
+        self.error_bars = bool(getattr(estimator, "carries_std", False))
 
     def step(self, t: float, y, u) -> tuple | None:
         n = self._n
         e = self.estimator.update(t, array(y, n), array(u / self._mass, n))
-        return None if e is None else _per_run(e)
+        if e is None:
+            return None
+        if self.error_bars:
+            return _per_run(e) + _std_per_run(self.estimator.std)
+        return _per_run(e)
 
 
 class _General(LoopEstimator):
@@ -168,10 +175,16 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
     p = plant.params
     _, _, h = control_steps(sc, p.timestep)
     if sc.identify:
-        tuner = SelfTuningEstimator(*sc.prior(p), SelfTuningConfig(estimator=sc.estimator_config()), n_runs=n_runs)
+        tuner = SelfTuningEstimator(
+            *sc.prior(p),
+            SelfTuningConfig(estimator=sc.estimator_config()),
+            n_runs=n_runs,
+            noise_std=error_bar_sigma(sc, sigma),
+        )
         est = NormalisedInput(tuner, p.mass)  # the loop passes u/m with the plant's m: back to u
     elif sc.equations == GENERAL:
-        est = GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs)
+        bars = error_bar_sigma(sc, sigma)
+        est = GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs, noise_std=bars)
     else:
         cfg = sc.estimator_config()
         bars = error_bar_sigma(sc, sigma)
@@ -250,6 +263,15 @@ def _per_run(e: Estimate) -> tuple:
     ) + (
         e.window_start,
         float("nan") if e.bias is None else values(e.bias),
+    )
+
+
+def _std_per_run(s) -> tuple:
+    """An ``EstimateStd`` of one cart as per-run values, in the order of the loop's STD_ROW."""
+    bias = float("nan") if s.bias is None else values(s.bias)
+    return tuple(values(getattr(s, name)) for name in ("x_int", "x", "xdot", "x0", "xdot0")) + (
+        bias,
+        values(s.cov_x_xdot),
     )
 
 

@@ -553,13 +553,12 @@ def run_batch(
 def _error_bars(sc: Scenario, sigma: np.ndarray, estimator, tuner) -> str:
     """What the run's configuration says of its predicted standard deviations."""
     if estimator.error_bars:
-        return f"predicted standard deviations for sigma = {float(np.max(sigma)):.6g} m/s^2"
+        which = "" if tuner is None else " (self-tuning: the noise's share with the model in use, plus the model's own)"
+        return f"predicted standard deviations for sigma = {float(np.max(sigma)):.6g} m/s^2{which}"
     if not np.any(sigma > 0):
         return "none: noise-free"
     if not sc.error_bars:
         return "none: switched off (error_bars False)"
-    if tuner is not None:
-        return "none: the self-tuning estimator carries no variance (its identification has standard errors)"
     return "none: this estimator carries no variance"
 
 

@@ -1,0 +1,201 @@
+r"""The standard deviation of the self-tuning estimator's estimates, conditional on the model in use.
+
+With m, c, k identified from the same samples the estimate is no longer linear in the noise. Its
+first-order answer, carried here, is the standard deviation **conditional on the model in use**:
+the noise of the estimate with each run's current (m, c, k) taken as known (docs/equations.md,
+"The self-tuning estimator's standard deviation", eqs. (V8)-(V9)).
+
+It is exact for that conditional question, because the self-tuning estimator's moments are
+model-free (:mod:`.selftuning`): on each interval y = z + u/m, the sample part of every window's
+moments, Y^samples_j, takes the samples through weights that depend on the window's age and the
+step alone, y_prev A + y B (the force part carries no noise), so the noise state of
+:class:`~.uncertainty.NoiseCovariance` (each window's Y^samples, the latest sample's noise, the
+offsets of the integral carried into the windows, x(0) frozen) moves by (V2) with K's rows
+[A; B] and no model at all. The model enters only where a window is solved, gamma = G(s; m, c, k) mu
+with mu = [Y^samples + J/m, V, z]: a window's noise rows are G's columns of Y^samples and of z
+(V8), per run, with the run's model at that sample; the estimate's are their cross-fade, and the
+restarts' offsets and the frozen x(0) are assigned from them as in (V6), with the model of that
+instant. So the covariance follows the model path each run took; it does not count the model's own
+error (the identification's standard errors, :mod:`.identification`): with the model settled,
+that error is a bias of the order of x dk/k, small beside the noise's share where the
+identification is trusted (docs/identification.md has the Monte Carlo).
+
+Not covered: a dropped sample (the repair predicts it through the model, and a held one is mended
+later): from its first dropped sample on, a run's standard deviations are NaN.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .uncertainty import EstimateStd, NoiseCovariance
+
+
+class SelfTuningCovariance:
+    """The noise state's covariance of a self-tuning estimator (unit sigma), with per-run solutions.
+
+    Parameters
+    ----------
+    n_windows, n : int
+        Windows, and sample moments per window (the tables' n).
+    rows : sequence
+        gamma's rows of x_int, x, xdot, x0, xdot0 and the bias (None without one).
+    n_ys, n_mu, z_column : int
+        G's columns of the sample moments Y^samples_0 .. (the first ``n_ys``), their number in all,
+        and the column of z (None when the set does not use it).
+    n_runs : int
+    """
+
+    def __init__(self, n_windows: int, n: int, rows, n_ys: int, n_mu: int, z_column: int | None, n_runs: int) -> None:
+        self.cov = NoiseCovariance(n_windows, n, rows, n_runs)
+        self.rows = tuple(rows)
+        self.n, self.n_ys, self.n_mu, self.z_column, self.n_runs = n, n_ys, n_mu, z_column, n_runs
+        self.lost = np.zeros(n_runs, dtype=bool)  # runs with a dropped sample so far: not covered
+        self._K = np.zeros((n_windows, 3, 2 * n))
+        # d/d(m, c, k) of what was made with the model of an earlier instant (V10): each window's
+        # offset of the integral, and x(0), xdot(0) once frozen
+        self.J_offset = np.zeros((n_runs, n_windows, 3))
+        self.J_frozen = np.zeros((n_runs, 2, 3))
+        # gamma's rows read: x_int, x, xdot, x0, xdot0, and the bias (x_int's again without one)
+        self._sel = list(self.rows[:5]) + [self.rows[0] if self.rows[5] is None else self.rows[5]]
+
+    def first(self) -> None:
+        """The run's first sample: its noise, unit variance."""
+        self.cov.first()
+
+    def step(self, weights: np.ndarray, dropped: np.ndarray | None = None) -> None:
+        """Close one interval (V2): ``weights`` (n_windows, 3, n) the rows [A, B, H] of every window
+        (zero for one not started); ``dropped`` (n_runs,) the runs whose new sample was dropped."""
+        K = self._K
+        K[:, 0, : self.n] = weights[:, 0]  # on the previous sample's noise
+        K[:, 1, : self.n] = weights[:, 1]  # on the new one's
+        self.cov.step(K, None)
+        if dropped is not None:
+            self.lost |= dropped
+
+    def window(self, j: int, G: np.ndarray) -> np.ndarray:
+        """Window j's solution as rows of the noise state, per run (V8): (n_runs, n_eq, d); ``G``
+        (n_runs, n_eq, n_mu) its G(s) = P^-1 Q with each run's model."""
+        cov = self.cov
+        L = np.zeros((G.shape[0], G.shape[1], cov.d))
+        L[:, :, j * self.n : j * self.n + self.n_ys] = G[:, :, : self.n_ys]
+        if self.z_column is not None:
+            L[:, :, cov.p] = G[:, :, self.z_column]
+        L[:, self.rows[0], cov.offset[j]] = 1.0
+        return L
+
+    def estimate(self, supplied, G_of) -> tuple[np.ndarray, bool]:
+        """The estimate's rows in the order of the fields of :class:`~.uncertainty.EstimateStd`
+        (n_runs, 6, d) (x_int's again in the bias's place without one), and whether x(0) is known.
+
+        The cross-fade w old + (1 - w) new on x_int, x, xdot and the bias; x(0) the oldest
+        window's, or the frozen one (V4)."""
+        old, new, w = supplied
+        cov, sel = self.cov, self._sel
+        Lo = self.window(old, G_of(old))[:, sel]
+        if w == 1.0:
+            L = Lo
+        else:
+            L = w * Lo + (1.0 - w) * self.window(new, G_of(new))[:, sel]
+            L[:, 3:5] = Lo[:, 3:5]  # x(0) is the oldest window's alone
+        if cov.is_frozen:
+            L[:, 3:5] = 0.0
+            L[:, 3, cov.frozen[0]] = L[:, 4, cov.frozen[1]] = 1.0
+            return L, True
+        return L, old == 0
+
+    def std(self, supplied, G_of, sigma: np.ndarray, has_bias: bool, model=None) -> EstimateStd:
+        """The standard deviations (V9) for ``sigma`` (n_runs,) in m/s^2; all NaN with none supplied.
+
+        ``model``: None (conditional on the model), or (J_of, Sigma): ``J_of(j)`` window j's
+        d gamma / d(m, c, k) (n_runs, n_eq, 3) and Sigma (n_runs, 3, 3) the model's covariance, whose
+        share J Sigma J^T is added (V10)."""
+        R = self.n_runs
+        if supplied is None:
+            nan = np.full(R, np.nan)
+            return EstimateStd(nan, nan, nan, nan, nan, nan if has_bias else None, nan)
+        L, known = self.estimate(supplied, G_of)
+        LP = L @ self.cov.P  # (R, 6, d): the covariance shared or one per run, broadcast
+        s2 = sigma * sigma
+        var = np.einsum("rfd,rfd->rf", LP, L) * s2[:, None]
+        cov_x_xdot = np.einsum("rd,rd->r", LP[:, 1], L[:, 2]) * s2
+        if model is not None:
+            J = self.model_rows(supplied, model[0])  # (R, 6, 3)
+            JS = J @ model[1]
+            var = var + np.einsum("rfi,rfi->rf", JS, J)
+            cov_x_xdot = cov_x_xdot + np.einsum("ri,ri->r", JS[:, 1], J[:, 2])
+        if not known:  # x(0) from a window that does not know it
+            var[:, 3:5] = np.nan
+        s = np.sqrt(np.maximum(var, 0.0))
+        if self.lost.any():
+            s[self.lost] = np.nan
+            cov_x_xdot = np.where(self.lost, np.nan, cov_x_xdot)
+        return EstimateStd(*s.T[:5], bias=s[:, 5] if has_bias else None, cov_x_xdot=cov_x_xdot)
+
+    def model_rows(self, supplied, J_of) -> np.ndarray:
+        """The estimate's d/d(m, c, k) in the order of :meth:`estimate`'s rows, (n_runs, 6, 3): the
+        cross-fade of the windows' (V10), with the sensitivities of the integral's offsets and of a
+        frozen x(0), made with the model of their instant."""
+        old, new, w = supplied
+        Jo = self._window_rows(old, J_of)
+        if w == 1.0:
+            return Jo
+        J = w * Jo + (1.0 - w) * self._window_rows(new, J_of)
+        J[:, 3:5] = Jo[:, 3:5]
+        return J
+
+    def _window_rows(self, j: int, J_of) -> np.ndarray:
+        """Window j's d/d(m, c, k) in the order of the fields, its offset's included, (n_runs, 6, 3)."""
+        J = J_of(j)[:, self._sel]
+        J[:, 0] += self.J_offset[:, j]
+        if self.cov.is_frozen:
+            J[:, 3:5] = self.J_frozen
+        return J
+
+    def start(self, due, supplied, G_of, shared: bool, J_of) -> None:
+        """Windows (re)started after this sample (V6): a restart carries the ending window's own
+        integral (and at the first window's end freezes x(0)), a staggered start the estimate's;
+        their moments emptied. ``shared``: every run has the same model (the rows are the same).
+        ``J_of``: the windows' d gamma / d(m, c, k), for the sensitivities carried (V10)."""
+        cov = self.cov
+        L = None if supplied is None else self.estimate(supplied, G_of)[0]
+        J = None if supplied is None else self.model_rows(supplied, J_of)
+        cs, ells, J_offset = [], [], self.J_offset.copy()
+        for j, restart in due:
+            if restart:
+                Lj = self.window(j, G_of(j))
+                Jj = self._window_rows(j, J_of)
+                if j == 0 and not cov.is_frozen:
+                    cs += list(cov.frozen)
+                    ells += [Lj[:, self.rows[3]], Lj[:, self.rows[4]]]
+                    self.J_frozen = Jj[:, 3:5].copy()
+                cs.append(cov.offset[j])
+                ells.append(Lj[:, self.rows[0]])
+                J_offset[:, j] = Jj[:, 0]
+            else:
+                cs.append(cov.offset[j])
+                ells.append(np.zeros((self.n_runs, cov.d)) if L is None else L[:, 0])
+                J_offset[:, j] = 0.0 if J is None else J[:, 0]
+        self.J_offset = J_offset
+        E = np.stack(ells, axis=1)  # (R, m, d)
+        if shared:
+            E = E[:1]
+        elif cov.P.shape[0] == 1 and self.n_runs > 1:  # the runs' rows differ: one covariance per run
+            cov.P = np.repeat(cov.P, self.n_runs, axis=0)
+        self._assign(cs, E)
+        if any(restart for j, restart in due if j == 0):
+            cov.is_frozen = True
+        for j, _ in due:
+            cs = slice(j * self.n, (j + 1) * self.n)
+            cov.P[:, cs, :] = 0.0
+            cov.P[:, :, cs] = 0.0
+
+    def _assign(self, cs: list, E: np.ndarray) -> None:
+        """Components cs := E X, all from the old X (E (1 or R, m, d))."""
+        P = self.cov.P
+        R = E @ P  # their covariance with the old components
+        cross = R @ np.swapaxes(E, 1, 2)  # with each other
+        P[:, cs, :] = R
+        P[:, :, cs] = np.swapaxes(R, 1, 2)
+        for a, c in enumerate(cs):
+            P[:, c, cs] = cross[:, a]

@@ -1,0 +1,165 @@
+"""Issue 18: the estimators that carried no standard deviation now do.
+
+* the self-tuning estimator (``--identify``): exact, conditional on the model in use, against the
+  impulse oracle (a fixed model, and a model switched mid-run for every run alike); with the
+  identified model's covariance propagated (V10), calibrated by a seeded Monte Carlo;
+* the general estimator on the slider (``equations="general"``): against the impulse oracle, and
+  through the closed loop into the trace.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from accfb_mujoco import EstimatorConfig, SelfTuningConfig, SelfTuningEstimator, from_mechanical
+from accfb_mujoco.numerics.equations import EQUATION_SETS
+from accfb_mujoco.numerics.general_estimator import GeneralEstimatorConfig
+from accfb_mujoco.numerics.general_slider import GeneralSliderEstimator
+
+H = 1e-3
+FIELDS = ("x_int", "x", "xdot", "x0", "xdot0")
+
+
+def _impulses(K: int) -> np.ndarray:
+    """K + 1 runs of K samples: run i has a unit sample at i, the last run none (the oracle's base)."""
+    y = np.zeros((K + 1, K))
+    y[np.arange(K), np.arange(K)] = 1.0
+    return y
+
+
+def _oracle(update, std, K: int, force, fields=FIELDS):
+    """The impulse oracle of a linear estimator: sqrt(sum_i (response to sample i)^2) per instant and
+    field, and the estimator's own std (unit sigma) of the base run, each (K, n_fields)."""
+    y = _impulses(K)
+    est = np.full((K + 1, K, len(fields)), np.nan)
+    own = np.full((K, len(fields)), np.nan)
+    for k in range(K):
+        e = update(k * H, y[:, k], force[k - 1] if k else 0.0, k)
+        if e is not None:
+            est[:, k] = np.stack([getattr(e, f) for f in fields], axis=1)
+            s = std()
+            own[k] = [getattr(s, f)[K] for f in fields]
+    response = est[:K] - est[K]
+    return np.sqrt(np.sum(response**2, axis=0)), own
+
+
+def _force(K: int) -> np.ndarray:
+    t = np.arange(K) * H
+    return np.sin(3.0 * t) + 0.5 * np.sin(7.0 * t)
+
+
+@pytest.mark.parametrize(("equations", "windows", "switch"), [("integral", 2, False), ("integral-bias", 1, True)])
+def test_selftuning_std_is_the_impulse_oracle_given_the_model(equations, windows, switch):
+    """Conditional on the model in use the self-tuning estimate is linear in the samples: its std is
+    the oracle's, through restarts, the cross-fade (two windows) and a blind spell (one), the x(0)
+    freeze, and a model changed mid-run (the same change for every run: the model path does not
+    depend on the data)."""
+    K = 330
+    eq = EQUATION_SETS[equations]
+    config = SelfTuningConfig(
+        estimator=EstimatorConfig(eps=0.03, t_max=0.12, windows=windows, equations=eq), adopt=False
+    )
+    fields = FIELDS + (("bias",) if equations == "integral-bias" else ())
+    st = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=K + 1, noise_std=1.0)
+
+    def update(t, y, u, k):
+        if switch and k == 170:  # every run to another model, between refreshes
+            st.mass, st.damping, st.stiffness = (np.full(K + 1, v) for v in (1.3, 1.0, 6.0))
+            st._set_model()
+        return st.update(t, y, u)
+
+    oracle, own = _oracle(update, lambda: st.std, K, _force(K), fields)
+    np.testing.assert_array_equal(np.isfinite(oracle), np.isfinite(own))  # NaN where no estimate exists
+    ok = np.isfinite(oracle)
+    assert ok[:, 1].sum() > 200 and ok[:, 3].sum() > 100
+    np.testing.assert_allclose(own[ok], oracle[ok], rtol=1e-9)
+
+
+def test_selftuning_std_scales_with_sigma_and_is_nan_after_a_drop():
+    config = SelfTuningConfig(estimator=EstimatorConfig(eps=0.03, t_max=0.2, windows=1))
+    a = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=2, noise_std=[0.1, 0.3])
+    assert a.carries_std and SelfTuningEstimator(1.0, 2.0, 4.0, config).std is None
+    force = _force(100)
+    for k in range(100):
+        y = np.array([0.0, np.nan if k == 60 else 0.0])
+        a.update(k * H, y, force[k - 1] if k else 0.0)
+        if k == 50:
+            s = a.std
+            np.testing.assert_allclose(s.x[1], 3.0 * s.x[0], rtol=1e-12)
+    s = a.std
+    assert np.isfinite(s.x[0]) and np.isnan(s.x[1])  # run 1 dropped a sample: not covered from then on
+    with pytest.raises(ValueError, match="noise_std"):
+        SelfTuningEstimator(1.0, 2.0, 4.0, config, noise_std=-1.0)
+
+
+def test_selftuning_std_with_the_model_uncertainty_is_calibrated():
+    """A prior 20 % heavy and 12 % soft, identified away at 25 dB-like noise (sigma = 0.05 m/s^2),
+    100 seeded runs of 2.5 s: once a run uses its identified model, its errors of x and xdot lie
+    within ±2 predicted sigma (noise given the model, plus the model's covariance propagated, V10)
+    in 95 +- 3 % of the pairs, and the empirical std over the runs is the predicted one within 20 %
+    at 1.5 s and 2.4 s. Conditional on the model alone (V9), x would be covered in far fewer."""
+    R, K, sigma = 100, 2501, 0.05
+    plant = from_mechanical([[1.0]], [[2.0]], [[4.0]], [1.0], [[1.0]])
+    Phi, Gamma = plant.zoh(H)
+    t = np.arange(K) * H
+    u = 2.0 * np.sin(3.0 * t) + np.sin(7.0 * t) + 0.5 * np.sin(13.0 * t)
+    x, y, truth = np.zeros(2), np.empty(K), np.empty((K, 2))
+    for k in range(K):
+        y[k] = plant.C[0] @ x + plant.Dy[0] * (u[k - 1] if k else 0.0)
+        truth[k] = x
+        x = Phi @ x + Gamma * u[k]
+    Y = y + sigma * np.random.default_rng(1).standard_normal((R, K))
+    est = SelfTuningEstimator(1.2, 2.0, 3.5, n_runs=R, noise_std=sigma)
+    err, std, cond = (np.full((R, K, 2), np.nan) for _ in range(3))
+    used = np.zeros((R, K), dtype=bool)
+    for k in range(K):
+        e = est.update(t[k], Y[:, k], u[k - 1] if k else 0.0)
+        if e is not None:
+            err[:, k] = np.stack([e.x, e.xdot], axis=1) - truth[k]
+            s = est.std
+            std[:, k] = np.stack([s.x, s.xdot], axis=1)
+            used[:, k] = e.identified
+            if k % 50 == 0 and not est._schedule.due:  # the noise's share alone, for comparison (no restart here)
+                c = est._variance.std(est._std_supplied, est._G_noise, est._sigma, False)
+                cond[:, k] = np.stack([c.x, c.xdot], axis=1)
+    assert used[:, -1].all()  # every run identified its model
+    inside = (np.abs(err) <= 2.0 * std)[used]
+    assert np.all(np.abs(inside.mean(axis=0) - 0.95) < 0.03), inside.mean(axis=0)
+    for at in (1.5, 2.4):
+        k = int(round(at / H))
+        ratio = err[:, k].std(axis=0) / np.sqrt(np.mean(std[:, k] ** 2, axis=0))
+        assert np.all(np.abs(ratio - 1.0) < 0.2), (at, ratio)
+    sampled = used & np.isfinite(cond[..., 0])
+    conditional = (np.abs(err) <= 2.0 * cond)[sampled].mean(axis=0)
+    assert conditional[0] < 0.9, conditional  # the model's share matters: without it x is not covered
+
+
+def test_general_estimator_on_the_slider_has_the_impulse_oracle_std():
+    K = 300
+    config = GeneralEstimatorConfig(eps=0.03, t_max=0.12, windows=2)
+    est = GeneralSliderEstimator(1.0, 2.0, 4.0, H, config, n_runs=K + 1, noise_std=1.0)
+    assert est.carries_std
+    oracle, own = _oracle(lambda t, y, u, k: est.update(t, y, u), lambda: est.std, K, _force(K))
+    np.testing.assert_array_equal(np.isfinite(oracle), np.isfinite(own))
+    ok = np.isfinite(oracle)
+    assert ok[:, 1].sum() > 250
+    np.testing.assert_allclose(own[ok], oracle[ok], rtol=1e-7)
+    assert GeneralSliderEstimator(1.0, 2.0, 4.0, H, config).std is None
+
+
+def test_the_loop_records_the_std_of_general_and_self_tuning_runs():
+    from accfb_mujoco.simulation.loop import simulate_trace
+    from accfb_mujoco.simulation.plant import load_plant
+    from accfb_mujoco.simulation.scenario import Scenario
+
+    for kw in ({"equations": "general"}, {"identify": True}):
+        tr = simulate_trace(load_plant(), Scenario(duration=0.3, noise_snr_db=25.0, seed=1, **kw))
+        v = np.isfinite(tr.est_x[0, :, 0])
+        for name in ("est_x_std", "est_xdot_std", "est_x_int_std", "est_cov_x_xdot"):
+            a = getattr(tr, name)[0, :, 0]
+            assert np.all(np.isfinite(a[v])) and np.all(np.isnan(a[~v])), (kw, name)
+        assert tr.config["error_bars"].startswith("predicted standard deviations"), kw
+        quiet = simulate_trace(load_plant(), Scenario(duration=0.3, error_bars=False, noise_snr_db=25.0, seed=1, **kw))
+        assert quiet.est_x_std is None
+        np.testing.assert_array_equal(quiet.est_x, tr.est_x)  # the estimates are the same, bit for bit
