@@ -215,9 +215,11 @@ def test_compare_sets_each_estimators_own_sigma_against_its_errors():
     assert t[span][0] == pytest.approx(0.05)
     bound = 3 * np.sqrt(0.9545 * 0.0455 / n)  # 3.6 %
     for q in ("x_err", "xdot_err"):
-        assert abs(np.mean(bars["algebraic"][q]["coverage"][span]) - 0.9545) < bound, q
         k = int(np.argmin(np.abs(t - 0.5)))
-        assert abs(bars["algebraic"][q]["actual"][k] / bars["algebraic"][q]["predicted"][k] - 1) < 3 / np.sqrt(2 * n)
+        for name in ("algebraic", "algebraic, bias-aware", "algebraic, self-tuning"):  # each its own sigma
+            assert abs(np.mean(bars[name][q]["coverage"][span]) - 0.9545) < bound, (name, q)
+        for name in ("algebraic", "algebraic, bias-aware"):  # linear in the samples: the ratio too
+            assert abs(bars[name][q]["actual"][k] / bars[name][q]["predicted"][k] - 1) < 3 / np.sqrt(2 * n), (name, q)
         # the Kalman filter's sigma is its covariance's, the same for every run
         std = errors.std["Kalman"][q]
         assert np.all(std[:, span] == std[0, span]) and np.all(np.isfinite(std[:, span]))
@@ -227,7 +229,10 @@ def test_compare_sets_each_estimators_own_sigma_against_its_errors():
         compare(sc, [1, 2, 3]).std["algebraic"]["x_err"][:, tr.est_valid], tr.est_x_std[:, tr.est_valid, 0]
     )
     table = error_bar_table(bars, t, n, "25 dB, ")
-    assert "| own ±2σ, 25 dB, 300 seeds, 0.05–2 s | algebraic | Kalman |" in table
+    head = (
+        "| own ±2σ, 25 dB, 300 seeds, 0.05–2 s | algebraic | algebraic, bias-aware | algebraic, self-tuning | Kalman |"
+    )
+    assert head in table
 
 
 def test_a_noise_free_compare_has_no_error_bars():

@@ -163,3 +163,23 @@ def test_the_loop_records_the_std_of_general_and_self_tuning_runs():
         quiet = simulate_trace(load_plant(), Scenario(duration=0.3, error_bars=False, noise_snr_db=25.0, seed=1, **kw))
         assert quiet.est_x_std is None
         np.testing.assert_array_equal(quiet.est_x, tr.est_x)  # the estimates are the same, bit for bit
+
+
+@pytest.mark.parametrize("kw", [{"equations": "general"}, {"identify": True}])
+def test_the_live_core_carries_the_std_of_general_and_self_tuning_runs(kw):
+    """accfb-control / accfb-rig (the live core): with the sensor's sigma stated, the same numbers
+    as the offline loop's trace on the same samples."""
+    from accfb_mujoco.numerics.live import LiveController
+    from accfb_mujoco.simulation.live import live_controller
+    from accfb_mujoco.simulation.loop import simulate_trace
+    from accfb_mujoco.simulation.plant import load_plant
+    from accfb_mujoco.simulation.scenario import Scenario
+
+    plant, sc = load_plant(), Scenario(duration=0.4, noise_std=0.05, seed=2, **kw)
+    tr = simulate_trace(plant, sc)
+    live: LiveController = live_controller(plant, sc)
+    for k in range(tr.t.size):
+        live.step(float(tr.t[k]), tr.y_meas[0, k])
+    assert live.std is not None
+    np.testing.assert_allclose(live.std.x, tr.est_x_std[0, -1], rtol=1e-12)
+    np.testing.assert_allclose(live.std.xdot, tr.est_xdot_std[0, -1], rtol=1e-12)

@@ -82,7 +82,12 @@ def mismatch_limit(a: float, b: float, period: float) -> float:
 
 
 # the error bars tab: per estimator with its own sigma, the colours of its predicted and its actual sigma
-BAR_COLORS = {"algebraic": ((214, 39, 40), (227, 119, 194)), "Kalman": ((31, 119, 180), (23, 190, 207))}
+BAR_COLORS = {
+    "algebraic": ((214, 39, 40), (227, 119, 194)),
+    "algebraic, bias-aware": ((148, 103, 189), (188, 189, 34)),
+    "algebraic, self-tuning": ((140, 86, 75), (255, 127, 14)),
+    "Kalman": ((31, 119, 180), (23, 190, 207)),
+}
 GREY = (127, 127, 127)
 NOISY_ROW_SNR_DB = 25.0  # the metrics table's noisy row (simulation.compare.metrics_table)
 

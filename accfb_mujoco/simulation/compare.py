@@ -5,10 +5,11 @@ same samples and forces, so that all see identical data. With ``closed_loop_each
 estimator drives a loop of its own. ``mismatch`` makes every estimator's c and k wrong by that
 fraction while the MuJoCo plant keeps the true values.
 
-Error bars: in the shared loop of a noisy scenario the algebraic estimator carries its predicted
-standard deviations (``Scenario.error_bars``) and the Kalman filter its own covariance P; both are
-kept per run and instant (:attr:`Errors.std`), and :func:`error_bars` sets them against the
-errors' actual spread over the seeds: which of the two is honest.
+Error bars: in the shared loop of a noisy scenario the algebraic estimators (the plain, the
+bias-aware and the self-tuning one) carry their predicted standard deviations
+(``Scenario.error_bars``) and the Kalman filter its own covariance P; all are kept per run and
+instant (:attr:`Errors.std`), and :func:`error_bars` sets them against the errors' actual spread
+over the seeds: which of them is honest.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ COLORS = [(214, 39, 40), (227, 119, 194), (140, 86, 75), (44, 160, 44), (152, 22
 QUANTITIES = {"x_err": f"x − {X_HAT} (m)", "xdot_err": f"ẋ − {XDOT_HAT} (m/s)", "x_int_err": f"∫x − {X_INT_HAT} (m·s)"}
 KF_Q = 0.01  # (m/s^2)^2: the Kalman filter's process noise, an unmodelled force of 0.1 m/s^2 rms
 KF_P0 = (0.25, 1.0)  # m^2, (m/s)^2: its initial covariance, around a zero initial guess
-WITH_STD = ("algebraic", "Kalman")  # the estimators that predict their own standard deviation
+WITH_STD = ("algebraic", "algebraic, bias-aware", "algebraic, self-tuning", "Kalman")  # those that predict their std
 STD_QUANTITIES = ("x_err", "xdot_err")  # what both predict: the Kalman filter's state is (x, xdot)
 NOMINAL_COVERAGE = 0.9545  # of ±2 sigma for a Gaussian error
 RATIO_AT = 0.5  # s: the instant of the table's ratio of the actual to the predicted standard deviation
@@ -69,17 +70,20 @@ def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: fl
     xdot0 = p.xdot0 if sc.xdot0 is None else sc.xdot0
     bias_aware = replace(sc, equations="integral-bias").estimator_config()
     auto = sc.estimator_config().auto  # eps "auto": the algebraic estimators are given sigma; the self-tuning
-    noise_std = float(sigma) if auto else None  # one keeps the fixed eps (its identified model has no std)
+    noise_std = float(sigma) if auto else None  # one keeps the fixed eps (it is not gated by its std)
     tuned = replace(sc, eps=EstimatorSettings().eps, max_std=None) if auto else sc
+    bars = error_bar_sigma(sc, sigma)  # their error bars' sigma (None: none)
     return {
         "algebraic": AlgebraicEstimator.normalised(
             a,
             b,
             sc.estimator_config(),
             n_runs=n_runs,
-            noise_std=noise_std if noise_std is not None else error_bar_sigma(sc, sigma),
+            noise_std=noise_std if noise_std is not None else bars,
         ),
-        "algebraic, bias-aware": AlgebraicEstimator.normalised(a, b, bias_aware, n_runs=n_runs, noise_std=noise_std),
+        "algebraic, bias-aware": AlgebraicEstimator.normalised(
+            a, b, bias_aware, n_runs=n_runs, noise_std=noise_std if noise_std is not None else bars
+        ),
         "algebraic, self-tuning": NormalisedInput(
             SelfTuningEstimator(
                 p.mass,
@@ -87,6 +91,7 @@ def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: fl
                 p.stiffness * (1 + mismatch),
                 SelfTuningConfig(estimator=tuned.estimator_config()),
                 n_runs=n_runs,
+                noise_std=bars,
             ),
             p.mass,
         ),
@@ -109,8 +114,8 @@ class Errors:
         self.t = np.zeros(n)
         self._all = {e: np.full((len(QUANTITIES), n_runs, n), np.nan) for e in names}  # x, xdot, int x
         self.err = {e: dict(zip(QUANTITIES, a, strict=True)) for e, a in self._all.items()}
-        # the predicted standard deviations of x and xdot (algebraic: its own; Kalman: sqrt of P's
-        # diagonal), (n_runs, T) each, NaN where none (closed_loop_each, a noise-free run)
+        # the predicted standard deviations of x and xdot (the algebraic ones: their own; Kalman: sqrt
+        # of P's diagonal), (n_runs, T) each, NaN where none (closed_loop_each, a noise-free run)
         self.std = {e: {q: np.full((n_runs, n), np.nan) for q in STD_QUANTITIES} for e in WITH_STD}
         self._truth: tuple | None = None  # (step, k, its x, xdot, int x with NaN where the loop is lost)
 
@@ -146,10 +151,16 @@ def compare(sc: Scenario, seeds, model=None, mismatch: float = 0.0, closed_loop_
         kalman = ests["Kalman"]
         kalman_std = errors.std["Kalman"]
 
+        carried = {name for name in WITH_STD if name in followers and name != "Kalman"}  # their own std
+
         def on_step(step) -> None:
             errors.put("algebraic", step, step.est)
             for name, est in followers.items():  # the same sample, with the same held force
-                errors.put(name, step, est.update(step.t, step.y_meas[:, 0], held["v"]))
+                e = est.update(step.t, step.y_meas[:, 0], held["v"])
+                errors.put(name, step, e)
+                if e is not None and name in carried and (s := est.std) is not None:  # made with a sigma
+                    std = errors.std[name]
+                    std["x_err"][:, step.k], std["xdot_err"][:, step.k] = s.x, s.xdot
             held["v"] = step.u_applied / plant.params.mass  # what the plant got, finite even if diverged
             if sigma > 0:  # its covariance after this sample (the same for every run)
                 kalman_std["x_err"][:, step.k] = np.sqrt(kalman.P[0, 0])
