@@ -183,3 +183,42 @@ def test_the_live_core_carries_the_std_of_general_and_self_tuning_runs(kw):
     assert live.std is not None
     np.testing.assert_allclose(live.std.x, tr.est_x_std[0, -1], rtol=1e-12)
     np.testing.assert_allclose(live.std.xdot, tr.est_xdot_std[0, -1], rtol=1e-12)
+
+
+def test_selftuning_std_with_the_identifiers_sigma():
+    """noise_std="estimated": the sigma the identifier estimates from the same samples (NaN std until
+    its first estimate), the standard deviations scaled by it; the live core of a rig whose sigma is
+    not stated uses it."""
+    from accfb_mujoco.simulation.live import live_controller
+    from accfb_mujoco.simulation.plant import load_plant
+    from accfb_mujoco.simulation.scenario import Scenario
+
+    K, sigma = 600, 0.05
+    rng = np.random.default_rng(4)
+    u = _force(K)
+    y = sigma * rng.standard_normal(K)
+    config = SelfTuningConfig(estimator=EstimatorConfig.recommended(eps=0.02))
+    given = SelfTuningEstimator(1.0, 2.0, 4.0, config, noise_std=1.0)
+    est = SelfTuningEstimator(1.0, 2.0, 4.0, config, noise_std="estimated")
+    for k in range(K):
+        given.update(k * H, y[k], u[k - 1] if k else 0.0)
+        e = est.update(k * H, y[k], u[k - 1] if k else 0.0)
+        if k == 30:  # before the refresh at 0.05 s no sigma is estimated yet
+            assert e is not None and np.isnan(est.std.x[0])
+    s_hat = est.identification.noise_std
+    assert abs(s_hat[0] / sigma - 1) < 0.2
+    np.testing.assert_allclose(est.std.x, given.std.x * s_hat, rtol=1e-12)
+    with pytest.raises(ValueError, match="estimated"):
+        SelfTuningEstimator(1.0, 2.0, 4.0, noise_std="guess")
+    live = live_controller(load_plant(), Scenario(identify=True, duration=1.0))  # no noise_std stated
+    assert live._estimator.error_bars
+
+
+def test_accfb_mc_has_the_coverage_of_general_and_self_tuning_runs():
+    from accfb_mujoco.simulation.montecarlo import run_monte_carlo
+    from accfb_mujoco.simulation.scenario import Scenario
+
+    for kw in ({"equations": "general"}, {"identify": True}):
+        result, _ = run_monte_carlo(Scenario(duration=0.3, noise_snr_db=25.0, **kw), 4)
+        assert set(result.predicted_std) == {"x_err", "xdot_err", "x_int_err", "x0_hat", "xdot0_hat"}, kw
+        assert np.nanmean(result.coverage["x_err"]) > 0.5, kw

@@ -311,10 +311,11 @@ class SelfTuningEstimator:
     config : SelfTuningConfig, optional
     n_runs : int
         Number of independent runs estimated at once; each identifies its own model.
-    noise_std : float or array of shape (n_runs,), optional
+    noise_std : float, array of shape (n_runs,) or "estimated", optional
         The accelerometer noise's sigma in m/s^2 (>= 0): the estimates then carry their standard
-        deviations conditional on the model in use (:attr:`std`, :mod:`.selftuning_uncertainty`).
-        None (the default): none, at no cost.
+        deviations (:attr:`std`, :mod:`.selftuning_uncertainty`). "estimated": the sigma the
+        identifier estimates from the same samples (``Identification.noise_std`` at the latest
+        refresh; NaN standard deviations until it has one). None (the default): none, at no cost.
 
     Notes
     -----
@@ -410,9 +411,12 @@ class SelfTuningEstimator:
         self._std_supplied = None  # what supplied the latest estimate (its std computed when read)
         self._std: EstimateStd | None = None
         self._model_cov: np.ndarray | None = None  # Cov of the identified model in use, (R, 3, 3); 0 for the prior
+        self._sigma_estimated = isinstance(noise_std, str)
+        if self._sigma_estimated and noise_std != "estimated":
+            raise ValueError(f'noise_std must be a sigma in m/s^2 or "estimated", got {noise_std!r}')
         if noise_std is not None:
-            sigma = per_run(noise_std, n_runs)
-            if not np.all(np.isfinite(sigma) & (sigma >= 0)):
+            sigma = np.full(n_runs, np.nan) if self._sigma_estimated else per_run(noise_std, n_runs)
+            if not (self._sigma_estimated or np.all(np.isfinite(sigma) & (sigma >= 0))):
                 raise ValueError(f"noise_std must be a finite sigma >= 0 m/s^2, got {noise_std}")
             self._sigma = sigma
             tab = self._tables
@@ -574,6 +578,8 @@ class SelfTuningEstimator:
     def _adopt(self, ident: Identification) -> None:
         """(ST-1): the excited runs use their identified model where it rejects the prior, else the prior."""
         self.identification = ident
+        if self._variance is not None and self._sigma_estimated:  # sigma from the same samples
+            self._sigma = ident.noise_std
         ok = ident.excited if self.config.adopt else np.zeros(self.n_runs, dtype=bool)
         if not ok.any():
             return

@@ -165,8 +165,9 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
 
     On a one-cart plant the self-tuning estimator, which takes newtons, is fed through
     ``NormalisedInput`` with the plant's m, as the other slider estimators are fed v = u/m.
-    Above 0, with the scenario's ``error_bars``, ``sigma`` is also the noise the algebraic (and a
-    chain's general) estimator carries its standard deviations for, and the loop records them.
+    Above 0, with the scenario's ``error_bars``, ``sigma`` is also the noise every estimator carries
+    its standard deviations for, and the loop records them; None (a rig's sensor of unstated sigma):
+    only the self-tuning estimator carries them, for the sigma its identifier estimates.
     """
     if not plant.scalar:
         check_chain(sc)
@@ -175,11 +176,11 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
     p = plant.params
     _, _, h = control_steps(sc, p.timestep)
     if sc.identify:
+        bars = error_bar_sigma(sc, sigma)
+        if sigma is None and sc.error_bars:  # a rig's sensor, its sigma not stated: the identifier's estimate
+            bars = "estimated"
         tuner = SelfTuningEstimator(
-            *sc.prior(p),
-            SelfTuningConfig(estimator=sc.estimator_config()),
-            n_runs=n_runs,
-            noise_std=error_bar_sigma(sc, sigma),
+            *sc.prior(p), SelfTuningConfig(estimator=sc.estimator_config()), n_runs=n_runs, noise_std=bars
         )
         est = NormalisedInput(tuner, p.mass)  # the loop passes u/m with the plant's m: back to u
     elif sc.equations == GENERAL:
