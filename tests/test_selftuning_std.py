@@ -222,3 +222,27 @@ def test_accfb_mc_has_the_coverage_of_general_and_self_tuning_runs():
         result, _ = run_monte_carlo(Scenario(duration=0.3, noise_snr_db=25.0, **kw), 4)
         assert set(result.predicted_std) == {"x_err", "xdot_err", "x_int_err", "x0_hat", "xdot0_hat"}, kw
         assert np.nanmean(result.coverage["x_err"]) > 0.5, kw
+
+
+def test_the_model_jacobian_is_the_derivative_of_the_estimate():
+    """(V10)'s d gamma / d(m, c, k) of a window against central differences of its own solution
+    with the model moved (the moments are model-free: the same samples re-solved)."""
+    K = 400
+    rng = np.random.default_rng(5)
+    u = _force(K)
+    est = SelfTuningEstimator(1.1, 2.2, 3.8, SelfTuningConfig(adopt=False), noise_std=0.05)
+    for k in range(K):
+        est.update(k * H, 0.3 * np.sin(5 * k * H) + 0.05 * rng.standard_normal(), u[k - 1] if k else 0.0)
+    j = est._schedule.supplied[0]
+    J = est._model_jacobian(j)[0]  # (n_eq, 3)
+    base = (est.mass.copy(), est.damping.copy(), est.stiffness.copy())
+    for i, name in enumerate(("mass", "damping", "stiffness")):
+        d = 1e-5 * base[i][0]
+        sides = []
+        for sign in (1.0, -1.0):
+            setattr(est, name, base[i] + sign * d)
+            est._set_model()
+            sides.append(np.einsum("rij,rj->ri", est._G_noise(j), est._mu_of(j))[0])
+            setattr(est, name, base[i])
+        est._set_model()
+        np.testing.assert_allclose(J[:, i], (sides[0] - sides[1]) / (2 * d), rtol=1e-5, atol=1e-9 * np.abs(J).max())
