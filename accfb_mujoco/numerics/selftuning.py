@@ -390,6 +390,7 @@ class SelfTuningEstimator:
         self._values = np.zeros((n_runs, 3, 3))  # what multiplies A, B, H in each of the three moments
         self._mu = np.empty((n_runs, self._tables.n_mu))  # a window's mu = [Y, V, z] with the model's m
         self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
+        self._jplans: list[tuple | None] = [None] * n_windows  # P^-1 [Aa | Ab] per plan, for the error bars (V10)
         nan = np.full(n_runs, np.nan)
         # fields of a window's solution as the algebraic estimator's (ESTIMATE_FIELDS): int x, x, xdot (and the
         # bias) blended in a hand-over; a window's own x(0) and start the dominant's; x(0) of the run frozen
@@ -460,18 +461,32 @@ class SelfTuningEstimator:
         P d gamma/da = Aa_Q mu - Aa_P gamma (and b alike), and mu depends on m through its force
         parts: d mu/dm = -[J/m, V, u_prev/m... ] / m (the force parts' 1/m)."""
         tables, ne = self._tables, self._tables.n_eq
-        pieces = tables.augmented(self._age[j])  # (3, n_eq, n_eq + n_mu)
         m, c, k = self.mass, self.damping, self.stiffness
-        a, b = (-c / m)[:, None, None], (-k / m)[:, None, None]
-        A = pieces[0] + a * pieces[1] + b * pieces[2]  # (R, n_eq, n_eq + n_mu)
         mu = self._mu_of(j)
-        G = self._G_noise(j)
+        G = self._G_noise(j)  # (makes the window's plan if needed)
+        plan = self._plans[j]
+        made = self._jplans[j]
+        if made is None or made[0] is not plan[0]:  # P^-1 [Aa | Ab] at the plan's ages, once per plan
+            keys = list(plan[0])
+            pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
+            P = (
+                pieces[None, :, 0, :, :ne]
+                + self._a4 * pieces[None, :, 1, :, :ne]
+                + self._b4 * pieces[None, :, 2, :, :ne]
+            )
+            rhs = np.concatenate([pieces[:, 1], pieces[:, 2]], axis=2)  # (ages, n_eq, 2 (n_eq + n_mu))
+            made = self._jplans[j] = (plan[0], np.linalg.solve(P, np.broadcast_to(rhs, (self.n_runs, *rhs.shape))))
+        S = made[1][:, plan[0][self._age_keys[j]]]  # (R, n_eq, 2 (n_eq + n_mu))
+        w = S.shape[2] // 2
         gamma = np.einsum("rij,rj->ri", G, mu)
-        rhs = np.stack(
-            [np.einsum("ij,rj->ri", p[:, ne:], mu) - np.einsum("ij,rj->ri", p[:, :ne], gamma) for p in pieces[1:]],
+        d_ab = np.stack(  # d gamma/da, d gamma/db = P^-1 (A_Q mu - A_P gamma), (R, n_eq, 2)
+            [
+                np.einsum("rij,rj->ri", S[:, :, lo + ne : lo + w], mu)
+                - np.einsum("rij,rj->ri", S[:, :, lo : lo + ne], gamma)
+                for lo in (0, w)
+            ],
             axis=2,
-        )  # (R, n_eq, 2): P times d gamma/da, d gamma/db
-        d_ab = np.linalg.solve(A[..., :ne], rhs)
+        )
         M, ny, nv = self._moments[j], tables.ny, tables.nv
         dmu = [-M[:, 1, :ny], -M[:, 2, :nv]]  # the force parts of mu, times m: d/dm of X/m is -X/m^2
         if tables.uses_z:
