@@ -49,12 +49,15 @@ def _force(K: int) -> np.ndarray:
     return np.sin(3.0 * t) + 0.5 * np.sin(7.0 * t)
 
 
-@pytest.mark.parametrize(("equations", "windows", "switch"), [("integral", 2, False), ("integral-bias", 1, True)])
-def test_selftuning_std_is_the_impulse_oracle_given_the_model(equations, windows, switch):
+@pytest.mark.parametrize(
+    ("equations", "windows", "switch", "drops"),
+    [("integral", 2, False, ()), ("integral-bias", 1, True, ()), ("integral", 2, True, (80, 81, 150, 201))],
+)
+def test_selftuning_std_is_the_impulse_oracle_given_the_model(equations, windows, switch, drops):
     """Conditional on the model in use the self-tuning estimate is linear in the samples: its std is
     the oracle's, through restarts, the cross-fade (two windows) and a blind spell (one), the x(0)
-    freeze, and a model changed mid-run (the same change for every run: the model path does not
-    depend on the data)."""
+    freeze, a model changed mid-run (the same change for every run: the model path does not
+    depend on the data), and samples dropped in every run (predicted from the previous estimate)."""
     K = 330
     eq = EQUATION_SETS[equations]
     config = SelfTuningConfig(
@@ -67,7 +70,7 @@ def test_selftuning_std_is_the_impulse_oracle_given_the_model(equations, windows
         if switch and k == 170:  # every run to another model, between refreshes
             st.mass, st.damping, st.stiffness = (np.full(K + 1, v) for v in (1.3, 1.0, 6.0))
             st._set_model()
-        return st.update(t, y, u)
+        return st.update(t, np.full_like(y, np.nan) if k in drops else y, u)
 
     oracle, own = _oracle(update, lambda: st.std, K, _force(K), fields)
     np.testing.assert_array_equal(np.isfinite(oracle), np.isfinite(own))  # NaN where no estimate exists
@@ -76,19 +79,20 @@ def test_selftuning_std_is_the_impulse_oracle_given_the_model(equations, windows
     np.testing.assert_allclose(own[ok], oracle[ok], rtol=1e-9)
 
 
-def test_selftuning_std_scales_with_sigma_and_is_nan_after_a_drop():
+def test_selftuning_std_scales_with_sigma_and_is_nan_after_an_early_drop():
     config = SelfTuningConfig(estimator=EstimatorConfig(eps=0.03, t_max=0.2, windows=1))
-    a = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=2, noise_std=[0.1, 0.3])
+    a = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=3, noise_std=[0.1, 0.3, 0.1])
     assert a.carries_std and SelfTuningEstimator(1.0, 2.0, 4.0, config).std is None
     force = _force(100)
     for k in range(100):
-        y = np.array([0.0, np.nan if k == 60 else 0.0])
+        y = np.array([0.0, np.nan if k == 60 else 0.0, np.nan if k == 10 else 0.0])
         a.update(k * H, y, force[k - 1] if k else 0.0)
         if k == 50:
             s = a.std
             np.testing.assert_allclose(s.x[1], 3.0 * s.x[0], rtol=1e-12)
     s = a.std
-    assert np.isfinite(s.x[0]) and np.isnan(s.x[1])  # run 1 dropped a sample: not covered from then on
+    assert np.isfinite(s.x[:2]).all() and s.x[1] > 3.0 * s.x[0]  # a drop after the first estimate: covered
+    assert np.isnan(s.x[2])  # before its first estimate (fitted to the read samples): not covered
     with pytest.raises(ValueError, match="noise_std"):
         SelfTuningEstimator(1.0, 2.0, 4.0, config, noise_std=-1.0)
 
@@ -246,3 +250,25 @@ def test_the_model_jacobian_is_the_derivative_of_the_estimate():
             setattr(est, name, base[i])
         est._set_model()
         np.testing.assert_allclose(J[:, i], (sides[0] - sides[1]) / (2 * d), rtol=1e-5, atol=1e-9 * np.abs(J).max())
+
+
+def test_selftuning_std_of_a_batch_with_different_drops_is_each_runs_own():
+    """Runs that drop different samples each get their own covariance: a batch gives every run the
+    numbers it has alone."""
+    K, drops = 200, ((), (80,), (90, 91))
+    rng = np.random.default_rng(6)
+    u, y = _force(K), 0.05 * rng.standard_normal((3, K))
+    for r, ks in enumerate(drops):
+        y[r, list(ks)] = np.nan
+    config = SelfTuningConfig(estimator=EstimatorConfig(eps=0.03, t_max=0.12, windows=2))
+    batch = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=3, noise_std=0.05)
+    alone = [SelfTuningEstimator(1.0, 2.0, 4.0, config, noise_std=0.05) for _ in drops]
+    for k in range(K):
+        batch.update(k * H, y[:, k], u[k - 1] if k else 0.0)
+        for r, est in enumerate(alone):
+            est.update(k * H, y[r, k], u[k - 1] if k else 0.0)
+        if k in (85, 95, 150, K - 1):
+            together = batch.std
+            for r, est in enumerate(alone):
+                np.testing.assert_allclose(together.x[r], est.std.x[0], rtol=1e-12)
+                np.testing.assert_allclose(together.x0[r], est.std.x0[0], rtol=1e-12)

@@ -433,9 +433,10 @@ class SelfTuningEstimator:
 
     @property
     def std(self) -> EstimateStd | None:
-        """The standard deviations of the latest sample's estimate, per run, conditional on the model
-        in use (:mod:`.selftuning_uncertainty`): NaN where no estimate exists, and for a run from its
-        first dropped sample on; None without ``noise_std``."""
+        """The standard deviations of the latest sample's estimate, per run: the noise's share with
+        the model in use plus the identified model's own (:mod:`.selftuning_uncertainty`); NaN where
+        no estimate exists, and for a run from a drop it does not cover on (before the first
+        estimate, in a blind spell, after a restart, at a model change); None without ``noise_std``."""
         if self._variance is None:
             return None
         if self._std is None:
@@ -533,14 +534,21 @@ class SelfTuningEstimator:
         check_time(t, self._t_prev)
         refresh = t >= self._next_refresh - self._tol
         ident = self.identifier.take(t, y, u, read, all_read, refresh)  # the samples checked above
+        var = self._variance
         if refresh:
             self._next_refresh = t + self.config.update_period
+            before = (self.mass, self.damping, self.stiffness)
             self._adopt(ident)
         t_prev = self._t_prev
         h = None if t_prev is None else t - t_prev
+        new = None
         if not all_read:
+            if var is not None:  # the predicted sample's noise, before the windows move on
+                changed = np.zeros(self.n_runs, dtype=bool)
+                if refresh:
+                    changed = (before[0] != self.mass) | (before[1] != self.damping) | (before[2] != self.stiffness)
+                new = self._dropped_noise(h, ~read, changed)
             y = self._predict(t, h, y, u, ~read)
-        var = self._variance
         if t_prev is None:
             self._schedule.first(t)
             self._begin(0, t, np.zeros(self.n_runs))
@@ -552,7 +560,7 @@ class SelfTuningEstimator:
             return None
         self._advance(h, y, u)
         if var is not None:
-            var.step(self._weights, None if all_read else ~read)
+            var.step(self._weights, new)
         self._schedule.advance(t, None)
         self._t_prev, self._y_prev, self._u_prev = t, y, u
         fields = self._handover.estimate(self._schedule.supplied)  # the supplying windows' (:mod:`.handover`)
@@ -570,12 +578,32 @@ class SelfTuningEstimator:
         if var is not None:
             supplied = None if fields is None else self._schedule.supplied
             self._std, self._std_supplied = None, supplied
+            self._std_due = bool(due)
             if due:  # computed now, before the windows restart
                 self.std  # noqa: B018 - computes and keeps it
                 var.start(due, supplied, self._G_noise, self._shared_model(), self._model_jacobian)
         if due:  # restarts at t_max and the staggered first starts
             self._handover.start(due, t, fields, np.zeros(self.n_runs), self._open)
         return estimate
+
+    def _dropped_noise(self, h: float | None, dropped: np.ndarray, changed: np.ndarray):
+        """The noise of this sample's dropped reads as rows of the noise state (V7), as :meth:`_predict`
+        predicts them: C Phi(h) times the state the previous sample's estimate left, per run with its
+        model; (rows (R, d), the runs covered). Not covered (lost from now on): a drop before the
+        first estimate or in a blind spell, right after a restart, or when the model just changed."""
+        var = self._variance
+        covered = dropped & ~changed
+        if self._last is None or self._std_supplied is None or h is None or getattr(self, "_std_due", False):
+            covered = np.zeros(self.n_runs, dtype=bool)
+        var.lost |= dropped & ~covered
+        if not covered.any():
+            return None
+        rows = var.anchor(self._std_supplied, self._G_noise, self._shared_model())
+        new = np.zeros((self.n_runs, var.cov.d))
+        for r in np.flatnonzero(covered):
+            repair = self._repairs[r]
+            new[r, rows] = (repair.C @ repair.zoh(h)[0]).reshape(-1)
+        return new, covered
 
     def _open(self, j: int, t: float, offset: np.ndarray) -> None:
         """Start window j at t, its x_int offset given, in the schedule too (:meth:`.handover.Handover.start`)."""

@@ -20,8 +20,11 @@ error (the identification's standard errors, :mod:`.identification`): with the m
 that error is a bias of the order of x dk/k, small beside the noise's share where the
 identification is trusted (docs/identification.md has the Monte Carlo).
 
-Not covered: a dropped sample (the repair predicts it through the model, and a held one is mended
-later): from its first dropped sample on, a run's standard deviations are NaN.
+A dropped sample after the first estimate is predicted by the repair through the run's model from
+the previous sample's estimate: its noise is C Phi(h) times that estimate's rows (V7), exact given
+the model (its own share of the model's error is left out). Not covered (NaN from then on): a drop
+before the run's first estimate (fitted, or held and mended later), in a single window's blind
+spell, at the sample after a restart, or at the refresh that changed the run's model.
 """
 
 from __future__ import annotations
@@ -50,7 +53,7 @@ class SelfTuningCovariance:
         self.cov = NoiseCovariance(n_windows, n, rows, n_runs)
         self.rows = tuple(rows)
         self.n, self.n_ys, self.n_mu, self.z_column, self.n_runs = n, n_ys, n_mu, z_column, n_runs
-        self.lost = np.zeros(n_runs, dtype=bool)  # runs with a dropped sample so far: not covered
+        self.lost = np.zeros(n_runs, dtype=bool)  # runs with a drop not covered so far (NaN from then on)
         self._K = np.zeros((n_windows, 3, 2 * n))
         # d/d(m, c, k) of what was made with the model of an earlier instant (V10): each window's
         # offset of the integral, and x(0), xdot(0) once frozen
@@ -63,15 +66,34 @@ class SelfTuningCovariance:
         """The run's first sample: its noise, unit variance."""
         self.cov.first()
 
-    def step(self, weights: np.ndarray, dropped: np.ndarray | None = None) -> None:
+    def step(self, weights: np.ndarray, new=None) -> None:
         """Close one interval (V2): ``weights`` (n_windows, 3, n) the rows [A, B, H] of every window
-        (zero for one not started); ``dropped`` (n_runs,) the runs whose new sample was dropped."""
+        (zero for one not started); ``new``: None (fresh noise), or (rows (n_runs, d), runs) the
+        predicted noise of the new sample in the runs that dropped it (V7)."""
         K = self._K
         K[:, 0, : self.n] = weights[:, 0]  # on the previous sample's noise
         K[:, 1, : self.n] = weights[:, 1]  # on the new one's
-        self.cov.step(K, None)
-        if dropped is not None:
-            self.lost |= dropped
+        if new is None:
+            self.cov.step(K, None)
+        else:
+            rows, runs = new
+            if self.cov.P.shape[0] == 1 and runs.all():  # one covariance, the same model: one row
+                rows = rows[:1]
+            self.cov.step(K, None, rows, runs)
+
+    def anchor(self, supplied, G_of, shared: bool) -> list:
+        """The state [x, xdot(, bias)] the latest estimate leaves, assigned to the anchor's components
+        (V6), from which a dropped sample is predicted (V7); returns those components."""
+        cov = self.cov
+        m = 3 if self.rows[5] is not None else 2
+        L = self.estimate(supplied, G_of)[0][:, [1, 2, 5][:m]]  # (R, m, d)
+        cs = list(cov.anchor[:m])
+        if shared:
+            L = L[:1]
+        elif cov.P.shape[0] == 1 and self.n_runs > 1:
+            cov.P = np.repeat(cov.P, self.n_runs, axis=0)
+        self._assign(cs, L)
+        return cs
 
     def window(self, j: int, G: np.ndarray) -> np.ndarray:
         """Window j's solution as rows of the noise state, per run (V8): (n_runs, n_eq, d); ``G``
