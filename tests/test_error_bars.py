@@ -99,10 +99,12 @@ def test_the_recorded_band_is_twice_the_standard_deviation(noisy, tmp_path):
     np.testing.assert_array_equal(hi, view.est_x0[v] + 2.0 * view.est_x0_std[v])
 
 
-def test_identification_records_its_standard_errors_and_no_state_variance(tmp_path):
+def test_identification_records_its_standard_errors_and_the_state_variance(tmp_path):
     sc = Scenario(duration=1.0, noise_snr_db=25.0, seed=1, identify=True, probe_rms=0.5)
     tr = simulate_trace(load_plant(), sc)
-    assert all(getattr(tr, name) is None for name in ERROR_BARS)
+    assert all(getattr(tr, name) is not None for name in ERROR_BARS)  # the self-tuning estimator's own
+    v = tr.est_valid[0]
+    assert np.all(tr.est_x_std[0, v, 0] > 0) and np.all(np.isnan(tr.est_x_std[0, ~v, 0]))
     assert "self-tuning" in tr.config["error_bars"]
     for name in IDENTIFICATION_STD[:3]:
         se = getattr(tr, name)[0]
@@ -213,9 +215,11 @@ def test_compare_sets_each_estimators_own_sigma_against_its_errors():
     assert t[span][0] == pytest.approx(0.05)
     bound = 3 * np.sqrt(0.9545 * 0.0455 / n)  # 3.6 %
     for q in ("x_err", "xdot_err"):
-        assert abs(np.mean(bars["algebraic"][q]["coverage"][span]) - 0.9545) < bound, q
         k = int(np.argmin(np.abs(t - 0.5)))
-        assert abs(bars["algebraic"][q]["actual"][k] / bars["algebraic"][q]["predicted"][k] - 1) < 3 / np.sqrt(2 * n)
+        for name in ("algebraic", "algebraic, bias-aware", "algebraic, self-tuning"):  # each its own sigma
+            assert abs(np.mean(bars[name][q]["coverage"][span]) - 0.9545) < bound, (name, q)
+        for name in ("algebraic", "algebraic, bias-aware"):  # linear in the samples: the ratio too
+            assert abs(bars[name][q]["actual"][k] / bars[name][q]["predicted"][k] - 1) < 3 / np.sqrt(2 * n), (name, q)
         # the Kalman filter's sigma is its covariance's, the same for every run
         std = errors.std["Kalman"][q]
         assert np.all(std[:, span] == std[0, span]) and np.all(np.isfinite(std[:, span]))
@@ -225,7 +229,10 @@ def test_compare_sets_each_estimators_own_sigma_against_its_errors():
         compare(sc, [1, 2, 3]).std["algebraic"]["x_err"][:, tr.est_valid], tr.est_x_std[:, tr.est_valid, 0]
     )
     table = error_bar_table(bars, t, n, "25 dB, ")
-    assert "| own ±2σ, 25 dB, 300 seeds, 0.05–2 s | algebraic | Kalman |" in table
+    head = (
+        "| own ±2σ, 25 dB, 300 seeds, 0.05–2 s | algebraic | algebraic, bias-aware | algebraic, self-tuning | Kalman |"
+    )
+    assert head in table
 
 
 def test_a_noise_free_compare_has_no_error_bars():

@@ -48,6 +48,10 @@ around it (model-free, see :mod:`accfb_mujoco.numerics.identification`). The sta
 predicts it with the repair every estimator shares (:mod:`accfb_mujoco.numerics.dropout`), one per
 run with its model in use (rebuilt when the model changes): from the latest estimate, or before
 the first from a fit to the read samples (a held sample is corrected in the moments once found).
+
+**Error bars.** Made with ``noise_std``, the estimator carries the standard deviation of every
+estimate conditional on the model in use (:mod:`.selftuning_uncertainty`), read as :attr:`std
+<SelfTuningEstimator.std>`; the model's own uncertainty is the identification's standard errors.
 """
 
 from __future__ import annotations
@@ -63,6 +67,8 @@ from .identification import Identification, Identifier, IdentifierConfig
 from .quadrature import shift
 from .samples import FIRST_SAMPLE, check_force, check_time
 from .schedule import Schedule
+from .selftuning_uncertainty import SelfTuningCovariance
+from .uncertainty import EstimateStd
 
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
 PLAN_AGES = 16  # ages per plan of SelfTuningEstimator._plan: a constant, so that no table depends on the runs
@@ -305,6 +311,11 @@ class SelfTuningEstimator:
     config : SelfTuningConfig, optional
     n_runs : int
         Number of independent runs estimated at once; each identifies its own model.
+    noise_std : float, array of shape (n_runs,) or "estimated", optional
+        The accelerometer noise's sigma in m/s^2 (>= 0): the estimates then carry their standard
+        deviations (:attr:`std`, :mod:`.selftuning_uncertainty`). "estimated": the sigma the
+        identifier estimates from the same samples (``Identification.noise_std`` at the latest
+        refresh; NaN standard deviations until it has one). None (the default): none, at no cost.
 
     Notes
     -----
@@ -345,6 +356,7 @@ class SelfTuningEstimator:
         prior_stiffness: float,
         config: SelfTuningConfig | None = None,
         n_runs: int = 1,
+        noise_std=None,
     ) -> None:
         m, c, k = check_prior(prior_mass, prior_damping, prior_stiffness)
         if not (isinstance(n_runs, (int, np.integer)) and n_runs >= 1):
@@ -378,6 +390,7 @@ class SelfTuningEstimator:
         self._values = np.zeros((n_runs, 3, 3))  # what multiplies A, B, H in each of the three moments
         self._mu = np.empty((n_runs, self._tables.n_mu))  # a window's mu = [Y, V, z] with the model's m
         self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
+        self._jplans: list[tuple | None] = [None] * n_windows  # P^-1 [Aa | Ab] per plan, for the error bars (V10)
         nan = np.full(n_runs, np.nan)
         # fields of a window's solution as the algebraic estimator's (ESTIMATE_FIELDS): int x, x, xdot (and the
         # bias) blended in a hand-over; a window's own x(0) and start the dominant's; x(0) of the run frozen
@@ -394,7 +407,107 @@ class SelfTuningEstimator:
         self._repaired: list = [None] * n_runs  # the (a, b) of each run's repair
         self._pending = False  # a repair holds a sample to find later (any run)
         self._kept = False  # a repair keeps samples (any run)
+        # the standard deviations conditional on the model in use (:mod:`.selftuning_uncertainty`), with noise_std
+        self._variance: SelfTuningCovariance | None = None
+        self._std_supplied = None  # what supplied the latest estimate (its std computed when read)
+        self._std: EstimateStd | None = None
+        self._model_cov: np.ndarray | None = None  # Cov of the identified model in use, (R, 3, 3); 0 for the prior
+        self._sigma_estimated = isinstance(noise_std, str)
+        if self._sigma_estimated and noise_std != "estimated":
+            raise ValueError(f'noise_std must be a sigma in m/s^2 or "estimated", got {noise_std!r}')
+        if noise_std is not None:
+            sigma = np.full(n_runs, np.nan) if self._sigma_estimated else per_run(noise_std, n_runs)
+            if not (self._sigma_estimated or np.all(np.isfinite(sigma) & (sigma >= 0))):
+                raise ValueError(f"noise_std must be a finite sigma >= 0 m/s^2, got {noise_std}")
+            self._sigma = sigma
+            tab = self._tables
+            z = tab.ny + tab.nv if tab.uses_z else None
+            rows = (*self._columns, self._i_bias)
+            self._variance = SelfTuningCovariance(n_windows, n, rows, tab.ny, tab.n_mu, z, n_runs)
         self._set_model()
+
+    @property
+    def carries_std(self) -> bool:
+        """Whether the estimates carry their standard deviations (made with ``noise_std``)."""
+        return self._variance is not None
+
+    @property
+    def std(self) -> EstimateStd | None:
+        """The standard deviations of the latest sample's estimate, per run: the noise's share with
+        the model in use plus the identified model's own (:mod:`.selftuning_uncertainty`); NaN where
+        no estimate exists, and for a run from a drop it does not cover on (before the first
+        estimate, in a blind spell, after a restart, at a model change); None without ``noise_std``."""
+        if self._variance is None:
+            return None
+        if self._std is None:
+            model = (self._model_jacobian, self._model_cov) if self._model_cov is not None else None
+            self._std = self._variance.std(
+                self._std_supplied, self._G_noise, self._sigma, self._i_bias is not None, model
+            )
+        return self._std
+
+    def _mu_of(self, j: int) -> np.ndarray:
+        """mu = [Y, V, z] of window j with each run's model, (n_runs, n_mu) (:meth:`_solve`'s, as arrays)."""
+        tables, M, m = self._tables, self._moments[j], self.mass[:, None]
+        ny, nv = tables.ny, tables.nv
+        parts = [M[:, 0, :ny] + M[:, 1, :ny] / m, M[:, 2, :nv] / m]
+        if tables.uses_z:
+            parts.append((self._y_prev - self._u_prev / self.mass)[:, None])
+        return np.concatenate(parts, axis=1)
+
+    def _model_jacobian(self, j: int) -> np.ndarray:
+        r"""d gamma / d(m, c, k) of window j at its latest age, per run, (n_runs, n_eq, 3) (V10).
+
+        [P | Q] = A0 + a Aa + b Ab with a = -c/m, b = -k/m and P gamma = Q mu, so
+        P d gamma/da = Aa_Q mu - Aa_P gamma (and b alike), and mu depends on m through its force
+        parts: d mu/dm = -[J/m, V, u_prev/m... ] / m (the force parts' 1/m)."""
+        tables, ne = self._tables, self._tables.n_eq
+        m, c, k = self.mass, self.damping, self.stiffness
+        mu = self._mu_of(j)
+        G = self._G_noise(j)  # (makes the window's plan if needed)
+        plan = self._plans[j]
+        made = self._jplans[j]
+        if made is None or made[0] is not plan[0]:  # P^-1 [Aa | Ab] at the plan's ages, once per plan
+            keys = list(plan[0])
+            pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
+            P = (
+                pieces[None, :, 0, :, :ne]
+                + self._a4 * pieces[None, :, 1, :, :ne]
+                + self._b4 * pieces[None, :, 2, :, :ne]
+            )
+            rhs = np.concatenate([pieces[:, 1], pieces[:, 2]], axis=2)  # (ages, n_eq, 2 (n_eq + n_mu))
+            made = self._jplans[j] = (plan[0], np.linalg.solve(P, np.broadcast_to(rhs, (self.n_runs, *rhs.shape))))
+        S = made[1][:, plan[0][self._age_keys[j]]]  # (R, n_eq, 2 (n_eq + n_mu))
+        w = S.shape[2] // 2
+        gamma = np.einsum("rij,rj->ri", G, mu)
+        d_ab = np.stack(  # d gamma/da, d gamma/db = P^-1 (A_Q mu - A_P gamma), (R, n_eq, 2)
+            [
+                np.einsum("rij,rj->ri", S[:, :, lo + ne : lo + w], mu)
+                - np.einsum("rij,rj->ri", S[:, :, lo : lo + ne], gamma)
+                for lo in (0, w)
+            ],
+            axis=2,
+        )
+        M, ny, nv = self._moments[j], tables.ny, tables.nv
+        dmu = [-M[:, 1, :ny], -M[:, 2, :nv]]  # the force parts of mu, times m: d/dm of X/m is -X/m^2
+        if tables.uses_z:
+            dmu.append((self._u_prev)[:, None])
+        dmu_dm = np.concatenate(dmu, axis=1) / (m * m)[:, None]
+        d_m = d_ab[:, :, 0] * (c / m**2)[:, None] + d_ab[:, :, 1] * (k / m**2)[:, None]  # da/dm = c/m^2, db/dm = k/m^2
+        d_m += np.einsum("rij,rj->ri", G, dmu_dm)
+        return np.stack([d_m, -d_ab[:, :, 0] / m[:, None], -d_ab[:, :, 1] / m[:, None]], axis=2)
+
+    def _G_noise(self, j: int) -> np.ndarray:
+        """G(s) = P^-1 Q of window j at its latest age with each run's model, (n_runs, n_eq, n_mu)."""
+        key = self._age_keys[j]
+        plan = self._plans[j]
+        if plan is None or key not in plan[0]:
+            plan = self._plans[j] = self._plan(self._age[j])
+        return plan[1][:, plan[0][key]]
+
+    def _shared_model(self) -> bool:
+        """Whether every run has the same model in use."""
+        return self.n_runs == 1 or all(bool((a == a[0]).all()) for a in (self.mass, self.damping, self.stiffness))
 
     def _set_model(self) -> None:
         """The arrays derived from the model in use, for the solves until the next change."""
@@ -421,20 +534,33 @@ class SelfTuningEstimator:
         check_time(t, self._t_prev)
         refresh = t >= self._next_refresh - self._tol
         ident = self.identifier.take(t, y, u, read, all_read, refresh)  # the samples checked above
+        var = self._variance
         if refresh:
             self._next_refresh = t + self.config.update_period
+            before = (self.mass, self.damping, self.stiffness)
             self._adopt(ident)
         t_prev = self._t_prev
         h = None if t_prev is None else t - t_prev
+        new = None
         if not all_read:
+            if var is not None:  # the predicted sample's noise, before the windows move on
+                changed = np.zeros(self.n_runs, dtype=bool)
+                if refresh:
+                    changed = (before[0] != self.mass) | (before[1] != self.damping) | (before[2] != self.stiffness)
+                new = self._dropped_noise(h, ~read, changed)
             y = self._predict(t, h, y, u, ~read)
         if t_prev is None:
             self._schedule.first(t)
             self._begin(0, t, np.zeros(self.n_runs))
             self._t_prev, self._y_prev, self._u_prev = t, y, u
             self._record(t, h, y, u)
+            if var is not None:
+                var.first()
+                self._std, self._std_supplied = None, None
             return None
         self._advance(h, y, u)
+        if var is not None:
+            var.step(self._weights, new)
         self._schedule.advance(t, None)
         self._t_prev, self._y_prev, self._u_prev = t, y, u
         fields = self._handover.estimate(self._schedule.supplied)  # the supplying windows' (:mod:`.handover`)
@@ -449,9 +575,35 @@ class SelfTuningEstimator:
             self._kept = False
         self._last = estimate = None if fields is None else self._as_estimate(fields)
         due = self._schedule.due
+        if var is not None:
+            supplied = None if fields is None else self._schedule.supplied
+            self._std, self._std_supplied = None, supplied
+            self._std_due = bool(due)
+            if due:  # computed now, before the windows restart
+                self.std  # noqa: B018 - computes and keeps it
+                var.start(due, supplied, self._G_noise, self._shared_model(), self._model_jacobian)
         if due:  # restarts at t_max and the staggered first starts
             self._handover.start(due, t, fields, np.zeros(self.n_runs), self._open)
         return estimate
+
+    def _dropped_noise(self, h: float | None, dropped: np.ndarray, changed: np.ndarray):
+        """The noise of this sample's dropped reads as rows of the noise state (V7), as :meth:`_predict`
+        predicts them: C Phi(h) times the state the previous sample's estimate left, per run with its
+        model; (rows (R, d), the runs covered). Not covered (lost from now on): a drop before the
+        first estimate or in a blind spell, right after a restart, or when the model just changed."""
+        var = self._variance
+        covered = dropped & ~changed
+        if self._last is None or self._std_supplied is None or h is None or getattr(self, "_std_due", False):
+            covered = np.zeros(self.n_runs, dtype=bool)
+        var.lost |= dropped & ~covered
+        if not covered.any():
+            return None
+        rows = var.anchor(self._std_supplied, self._G_noise, self._shared_model())
+        new = np.zeros((self.n_runs, var.cov.d))
+        for r in np.flatnonzero(covered):
+            repair = self._repairs[r]
+            new[r, rows] = (repair.C @ repair.zoh(h)[0]).reshape(-1)
+        return new, covered
 
     def _open(self, j: int, t: float, offset: np.ndarray) -> None:
         """Start window j at t, its x_int offset given, in the schedule too (:meth:`.handover.Handover.start`)."""
@@ -469,6 +621,8 @@ class SelfTuningEstimator:
     def _adopt(self, ident: Identification) -> None:
         """(ST-1): the excited runs use their identified model where it rejects the prior, else the prior."""
         self.identification = ident
+        if self._variance is not None and self._sigma_estimated:  # sigma from the same samples
+            self._sigma = ident.noise_std
         ok = ident.excited if self.config.adopt else np.zeros(self.n_runs, dtype=bool)
         if not ok.any():
             return
@@ -484,6 +638,11 @@ class SelfTuningEstimator:
             current = np.where(keep, self.prior[j], getattr(self, name))
             setattr(self, name, np.where(use, value, current))
         self.identified = np.where(ok, use, self.identified)
+        if self._variance is not None:  # the covariance of the model in use: the identification's where adopted
+            old = np.zeros((self.n_runs, 3, 3)) if self._model_cov is None else self._model_cov
+            kept = np.where(keep[:, None, None], 0.0, old)  # the prior: 0; a model kept as it was: its own
+            cov = np.where(use[:, None, None], np.nan_to_num(ident.covariance), kept)
+            self._model_cov = cov if self.identified.any() else None
         self._set_model()
 
     def _predict(self, t: float, h: float | None, y: np.ndarray, u: np.ndarray, dropped: np.ndarray) -> np.ndarray:
@@ -677,3 +836,13 @@ class NormalisedInput:
 
     def update(self, t: float, y, v):
         return self.estimator.update(t, y, np.asarray(v, dtype=float) * self.mass)
+
+    @property
+    def carries_std(self) -> bool:
+        """Whether the estimator's estimates carry their standard deviations."""
+        return getattr(self.estimator, "carries_std", False)
+
+    @property
+    def std(self):
+        """The estimator's standard deviations of its latest estimate (None without them)."""
+        return getattr(self.estimator, "std", None)
