@@ -102,7 +102,8 @@ def test_long_run_windows_hand_over_without_a_jump(long_clean):
 
 @pytest.mark.parametrize("equations", ["paper", "integral"])
 def test_long_run_at_25db_is_stationary(record, equations):
-    rec = record(f"long_25db_{equations}", *LONG, "--noise-snr", "25", "--equations", equations)
+    # no standard deviation is read here: --no-error-bars spares its covariance (0.7 s of CPU a run)
+    rec = record(f"long_25db_{equations}", *LONG, "--noise-snr", "25", "--equations", equations, "--no-error-bars")
     t, ex = _err(rec, "05_position_estimation_error")
     early = np.sqrt(np.mean(ex[(t >= 2 * T_MAX) & (t < DURATION / 3)] ** 2))
     late = np.sqrt(np.mean(ex[t >= 2 * DURATION / 3] ** 2))

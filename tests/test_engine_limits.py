@@ -106,12 +106,15 @@ def test_sigterm_stops_the_wait_for_a_silent_scheduler(tmp_path, silent):
 
 def test_a_stopped_worker_does_not_hold_its_tasks_for_ever(monkeypatch):
     """kill -STOP one of two local workers: the scheduler drops it after the worker TTL (60 s in use,
-    2 s here) and its tasks run on the other; every result comes back."""
+    here Dask's floor of ten heartbeats, 5 s, checked every 1 s) and its tasks run on the other; every
+    result comes back. Its nanny then waits 4 s for the stopped worker to close before it kills it."""
     import os
 
     from accfb_mujoco.sweeps import engine
 
-    monkeypatch.setitem(engine.HOUSEKEEPING, "distributed.scheduler.worker-ttl", "2s")
+    # a TTL below Dask's floor (10 x its 0.5 s heartbeat) is the floor; the TTL is also the period of
+    # the scheduler's check, so 1 s finds the silent worker 5-6 s after its last heartbeat, not 5-7 s
+    monkeypatch.setitem(engine.HOUSEKEEPING, "distributed.scheduler.worker-ttl", "1s")
     with engine.open_engine("local", 2) as eng:
         pids = sorted(eng.worker_pids().values())
         os.kill(pids[0], signal.SIGSTOP)

@@ -44,11 +44,12 @@ def oracle(sys, t, cfg, sigma, dropped):
     runs = [(i, r) for i in range(K) for r in range(p) if not dropped[i, r]]
     est = GeneralEstimator(sys, H, cfg, n_runs=len(runs))
     rows, cols = np.arange(len(runs)), np.array([r for _, r in runs])
+    at = np.array([i for i, _ in runs])  # the sample of each run's impulse
     scale = np.broadcast_to(np.asarray(sigma, dtype=float), (p,))[cols]
     out = []
     for k in range(K):
         y = np.zeros((len(runs), p))
-        hit = np.array([i == k for i, _ in runs])
+        hit = at == k
         y[rows[hit], cols[hit]] = 1.0
         y[:, dropped[k]] = np.nan
         e = est.update(t[k], y, 0.0)

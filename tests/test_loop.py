@@ -1,5 +1,6 @@
 """The closed loop as a whole, in memory."""
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -107,15 +108,28 @@ CASES = {  # model, scenario, seeds: every model, with noise, drops and bias
 }
 
 
-def _recorded(model: str, sc, seeds, **options):
-    """A recorder of the run of ``seeds`` (one batch), and its sigma and configuration."""
+def _recorded(model: str, sc, seeds, sizes=None, **options):
+    """A recorder of the run of ``seeds`` (one batch), and its sigma and configuration; ``sizes``, a list, gets
+    each block's (first instant, instants) as the recorder takes it."""
     from accfb_mujoco.simulation.loop import TraceRecorder, noise_sigma, run_batch, samples
 
     plant = load_plant(MODELS / model, n_runs=len(seeds))
     sigma = noise_sigma(plant, sc)
     recorder = TraceRecorder(len(seeds), samples(plant, sc))
-    config = run_batch(plant, sc, seeds, sigma, recorder, **options)
+
+    class Sized:
+        def take_block(self, block) -> None:
+            sizes.append((block.k0, block.t.size))
+            recorder.take_block(block)
+
+    config = run_batch(plant, sc, seeds, sigma, recorder if sizes is None else Sized(), **options)
     return recorder, sigma, config
+
+
+@functools.cache
+def _default(case: str):
+    """``_recorded`` of a case with the default block: one run shared by the tests that only read it."""
+    return _recorded(*CASES[case])
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -125,7 +139,7 @@ def test_the_per_step_adaptor_sees_the_blocks_bit_for_bit(case):
     from accfb_mujoco.simulation.loop import run_batch
 
     model, sc, seeds = CASES[case]
-    blocks, sigma, _ = _recorded(model, sc, seeds)
+    blocks, sigma, _ = _default(case)
     steps = []
     run_batch(load_plant(MODELS / model, n_runs=len(seeds)), sc, seeds, sigma, steps.append)
     assert [st.k for st in steps] == list(range(len(steps)))
@@ -178,9 +192,9 @@ def test_the_observers_block_size_and_the_pace_hook_change_nothing(case):
     """Blocks of 16 instants (a live viewer's) and a pace hook give the same arrays as blocks of 64;
     pace is called at every instant k with t_k, in order, before the plant is read."""
     model, sc, seeds = CASES[case]
-    default, _, config = _recorded(model, sc, seeds)
-    paced = []
-    small, _, small_config = _recorded(model, sc, seeds, block=16, pace=lambda k, t: paced.append((k, t)))
+    default, _, config = _default(case)
+    paced, sizes = [], []
+    small, _, small_config = _recorded(model, sc, seeds, sizes, block=16, pace=lambda k, t: paced.append((k, t)))
     for name, values in default.cols.items():
         assert np.array_equal(values, small.cols[name], equal_nan=True), name
     assert np.array_equal(default.dropped, small.dropped) and np.array_equal(default.valid, small.valid)
@@ -190,22 +204,9 @@ def test_the_observers_block_size_and_the_pace_hook_change_nothing(case):
         assert np.array_equal(values, small.ident[name], equal_nan=True), name
     h = config["control_period_s"]
     assert paced == [(k, k * h) for k in range(default.cols["u"].shape[1])] and config == small_config
-    from accfb_mujoco.simulation.loop import run_batch
-
-    class Sizes:
-        sizes: list[int] = []
-
-        def take_block(self, block) -> None:
-            self.sizes.append((block.k0, block.t.size))
-
-    sizes = Sizes()
-    plant = load_plant(MODELS / model, n_runs=len(seeds))
-    run_batch(plant, sc, seeds, np.zeros(plant.system.p), sizes, block=16)
-    n = default.cols["u"].shape[1]
-    assert [k0 for k0, _ in sizes.sizes] == list(range(0, n, 16)) and [b for _, b in sizes.sizes][:-1] == [16] * (
-        len(sizes.sizes) - 1
-    )
-    assert sum(b for _, b in sizes.sizes) == n
+    n = default.cols["u"].shape[1]  # the blocks the small run's recorder took
+    assert [k0 for k0, _ in sizes] == list(range(0, n, 16)) and [b for _, b in sizes][:-1] == [16] * (len(sizes) - 1)
+    assert sum(b for _, b in sizes) == n
 
 
 def test_pace_runs_before_the_plant_is_read():

@@ -56,12 +56,23 @@ def test_two_outputs_naming_one_file_are_refused(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("command", ["accfb-mc", "accfb-compare"])
-def test_a_model_not_named_xml_runs_everywhere(tmp_path, capsys, command):
+def test_a_model_not_named_xml_runs_everywhere(tmp_path, capsys, monkeypatch, command):
     """MjSpec.from_file picks its decoder by the suffix; the batched models are built from the text instead."""
     model = tmp_path / "slider.mjcf"
     shutil.copy(default_model_path(), model)
     extra = ["--runs", "2", "--duration", "0.6"] if command == "accfb-mc" else ["--seeds", "2"]
+    asked = []
+    if command == "accfb-compare":  # its recorded run (one copy) and its error bars' two seeds (a batch) on
+        # the .mjcf, for 0.6 s; the metrics table (five fixed 2 s comparisons through the same compare()) is
+        # only asked for, with the model
+        from accfb_mujoco.cli import compare as compare_cli
+        from accfb_mujoco.numerics.metrics import RMS_WINDOW
+
+        monkeypatch.setattr(compare_cli, "metrics_table", lambda each, path, *a, **k: asked.append(path) or "(table)")
+        short = compare_cli.scenario
+        monkeypatch.setattr(compare_cli, "scenario", lambda **fields: short(duration=RMS_WINDOW[0] + 0.1, **fields))
     code, text, err = call(
         entry_main(command), [*extra, "--model", str(model), "--out", str(tmp_path / "o.rrd")], capsys
     )
     assert code == 0 and "wrote" in text and not err, err
+    assert asked == ([str(model)] if command == "accfb-compare" else [])
