@@ -20,8 +20,14 @@ MODELS = Path(__file__).resolve().parent.parent / "models"
 @pytest.mark.parametrize(
     "model, sc, sigma",
     [
-        ("slider.xml", Scenario(noise_std=0.1, duration=20.0, seed=3), 0.1),
-        ("chain2.xml", Scenario.for_chain(noise_std=0.05, duration=10.0, eps=0.5, t_max=2.0, seed=4), 0.05),
+        # no standard deviation of the estimates is read: error_bars=False spares its covariance (the
+        # samples are the same bits: 0.8 -> 0.2 s of CPU on the slider, 1.4 -> 0.7 s on chain2)
+        ("slider.xml", Scenario(noise_std=0.1, duration=20.0, seed=3, error_bars=False), 0.1),
+        (
+            "chain2.xml",
+            Scenario.for_chain(noise_std=0.05, duration=10.0, eps=0.5, t_max=2.0, seed=4, error_bars=False),
+            0.05,
+        ),
     ],
     ids=["slider", "chain2"],
 )

@@ -162,9 +162,12 @@ def test_sim_realtime_writes_the_whole_run_with_its_timing(tmp_path, capsys):
 
 def test_sim_realtime_on_a_chain(tmp_path, capsys):
     out = tmp_path / "chain.rrd"
-    code, text, err = call(cli.main, ["--model", "chain2", "--realtime", "--duration", "2", "--out", str(out)], capsys)
+    # paced to the wall clock: 1.2 s, past chain2's eps of 1.05 s (its shortest run), not 2 s
+    code, text, err = call(
+        cli.main, ["--model", "chain2", "--realtime", "--duration", "1.2", "--out", str(out)], capsys
+    )
     assert code == 0, err
-    assert "deadline misses" in text and recording.load(out).config["realtime"]["instants"] == 2001
+    assert "deadline misses" in text and recording.load(out).config["realtime"]["instants"] == 1201
 
 
 @pytest.mark.parametrize(

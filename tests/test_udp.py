@@ -126,9 +126,14 @@ def test_lockstep_over_loopback_reproduces_the_offline_slider_run(name):
     assert {k: v for k, v in session.counts.items() if v} == {}
 
 
+# chain2's eps and t_max by conditioning are 1.05 s and 4.2 s: 2 s hold nearly 1 s of the first window's
+# estimates; its second window starts at 2.1 s and estimates from 3.15 s, so a run of 3 s showed no more
+CHAIN2_RUN = Scenario(equations="general", eps=None, t_max=None, duration=2.0)
+
+
 def test_lockstep_over_loopback_reproduces_the_offline_chain2_run():
     plant = load_plant(model_file("chain2"))
-    sc = Scenario(equations="general", eps=None, t_max=None, duration=3.0)
+    sc = CHAIN2_RUN
     session, run = over_loopback(model_file("chain2"), sc)
     offline = run_chain(plant, sc)
     rec = session.record
@@ -189,7 +194,7 @@ def test_a_flood_between_the_samples_is_counted_and_changes_nothing():
     "model, sc, bound",
     [
         (None, Scenario(duration=1.0), EXACT),  # measured 1.5e-13 m
-        ("chain2", Scenario(equations="general", eps=None, t_max=None, duration=3.0), 1e-11),  # 1.9e-12 m
+        ("chain2", CHAIN2_RUN, 1e-11),  # 1.9e-12 m (85 samples lost, 42 of them after eps)
     ],
     ids=["slider", "chain2"],
 )
