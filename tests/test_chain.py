@@ -266,7 +266,9 @@ def test_dropped_samples_are_predicted_and_the_estimate_stays_exact():
 def test_a_run_is_the_same_alone_or_in_a_batch(name):
     """Copies of a model stepped in one model (plant.replicate): run 2 of seeds 1-3 equals seed 3
     alone, bit for bit, on every model (with bias and dropped samples too)."""
-    sc = Scenario.for_chain(duration=1.2, noise_snr_db=25.0, eps=0.5, t_max=2.0, accel_bias=0.1, drop_rate=0.01)
+    sc = Scenario.for_chain(
+        duration=1.2, noise_snr_db=25.0, eps=0.5, t_max=2.0, accel_bias=0.1, drop_rate=0.01, error_bars=False
+    )  # TRACE_ARRAYS hold no standard deviation: no error bars (their covariance)
     alone = simulate_trace(load_plant(MODELS / name), sc, seeds=[3])
     batch = simulate_trace(load_plant(MODELS / name, n_runs=3), sc, seeds=[1, 2, 3])
     np.testing.assert_array_equal(batch.config["noise_sigma"], alone.config["noise_sigma"])
@@ -321,7 +323,8 @@ def test_one_noise_definition_on_every_model(tmp_path):
     clean = loop.clean_signal(slider, s)
     assert clean.shape == (2001, 1) and loop.noise_sigma(slider, s).shape == (1,)
     assert loop.noise_sigma(slider, s)[0] == sigma_for_snr(clean[:, 0], 25.0)
-    assert loop.simulate_trace(slider, s).config["noise_sigma"] == sigma_for_snr(clean[:, 0], 25.0)
+    no_bars = Scenario(noise_snr_db=25.0, error_bars=False)  # the configuration only is read
+    assert loop.simulate_trace(slider, no_bars).config["noise_sigma"] == sigma_for_snr(clean[:, 0], 25.0)
     two = (
         (MODELS / "chain2.xml")
         .read_text()

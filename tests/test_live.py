@@ -64,7 +64,10 @@ def test_the_slider_core_fed_the_loops_samples_gives_its_estimates_and_forces_bi
 
 CHAIN_SCENARIOS = {
     "noise-free": Scenario.for_chain(),
-    "noise, drops, bias": Scenario.for_chain(noise_snr_db=30.0, drop_rate=0.02, accel_bias=0.1, seed=5),
+    # the core gives no standard deviation: the offline run without error bars (their covariance, 0.5 s of CPU)
+    "noise, drops, bias": Scenario.for_chain(
+        noise_snr_db=30.0, drop_rate=0.02, accel_bias=0.1, seed=5, error_bars=False
+    ),
 }
 
 

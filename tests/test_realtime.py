@@ -67,10 +67,10 @@ def paced_run(path: str, sc: Scenario, work: float, **kwargs):
 
 @pytest.mark.parametrize(
     ("path", "sc"),
-    [
-        ("models/slider.xml", Scenario(noise_snr_db=25.0, drop_rate=0.02, seed=3)),
+    [  # FIELDS hold no standard deviation: the noisy runs without error bars (their covariance)
+        ("models/slider.xml", Scenario(noise_snr_db=25.0, drop_rate=0.02, seed=3, error_bars=False)),
         ("models/slider.xml", Scenario(identify=True, duration=2.0, probe_rms=0.05)),
-        ("models/chain2.xml", Scenario.for_chain(duration=3.0, noise_snr_db=30.0, accel_bias=0.1)),
+        ("models/chain2.xml", Scenario.for_chain(duration=3.0, noise_snr_db=30.0, accel_bias=0.1, error_bars=False)),
     ],
     ids=["slider-noise-drops", "slider-identify", "chain2-noise-bias"],
 )

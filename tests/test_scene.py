@@ -8,6 +8,7 @@ three carts, holds the same values, instant for instant, under the same paths.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -157,6 +158,16 @@ def drawn(tmp_path, name, draw, trace) -> dict[str, list[dict]]:
     return world(save_atomically(tmp_path / f"{name}.rrd", rrb.Blueprint(), lambda rec: draw(rec, trace), name))
 
 
+@functools.cache
+def chain_run(model: str):
+    """A chain's 3.5 s run at 25 dB, made once for the tests that draw it. The scene draws no standard
+    deviation: error_bars=False spares their covariance (the run's states and estimates the same bits)."""
+    return run_chain(
+        load_plant(MODELS / f"{model}.xml"),
+        Scenario.for_chain(duration=3.5, noise_snr_db=25.0, seed=2, error_bars=False),
+    )
+
+
 @pytest.fixture(scope="module")
 def slider_run():
     return simulate(load_plant(), Scenario(noise_snr_db=25.0, seed=1, duration=1.0))
@@ -164,7 +175,7 @@ def slider_run():
 
 @pytest.mark.parametrize("model", ["chain2", "chain3"])
 def test_a_chain_is_drawn_as_before(tmp_path, model):
-    tr = run_chain(load_plant(MODELS / f"{model}.xml"), Scenario.for_chain(duration=3.5, noise_snr_db=25.0, seed=2))
+    tr = chain_run(model)
     now = drawn(tmp_path, "now", scene.log_chain_scene, tr)
     assert set(now) == CHAIN
     assert now == drawn(tmp_path, "before", former_chain_scene, tr)
@@ -181,7 +192,7 @@ def test_the_slider_is_drawn_as_before_as_a_chain_of_one_cart(tmp_path, slider_r
 def test_the_scene_draws_what_each_cart_does(tmp_path):
     """Independently of either drawing: cart k's box at its rest position plus q_k, each spring from
     the face before it (the wall at the rail's start) to the next cart's left face."""
-    tr = run_chain(load_plant(MODELS / "chain3.xml"), Scenario.for_chain(duration=3.5, noise_snr_db=25.0, seed=2))
+    tr = chain_run("chain3")
     chunks = drawn(tmp_path, "now", scene.log_chain_scene, tr)
     rest = np.array(tr.config["geometry"]["rest_m"])
     half = np.array(tr.config["geometry"]["half_size_m"])
@@ -205,7 +216,7 @@ def test_the_scene_draws_what_each_cart_does(tmp_path):
 def test_both_3d_views_name_their_colours(tmp_path, slider_run):
     from accfb_mujoco import recording
 
-    tr = run_chain(load_plant(MODELS / "chain2.xml"), Scenario.for_chain(duration=3.5, noise_snr_db=25.0, seed=2))
+    tr = chain_run("chain2")
     titles = {}
     for name, path in (
         ("slider", recording.write(slider_run, tmp_path / "s.rrd")),

@@ -31,12 +31,12 @@ def _shapes(tr: Trace, runs: int, carts: int, sensors: int) -> None:
 
 
 def test_the_slider_and_a_chain_give_the_same_trace():
-    sc = Scenario(duration=0.5, noise_snr_db=25.0, drop_rate=0.05)
+    sc = Scenario(duration=0.5, noise_snr_db=25.0, drop_rate=0.05, error_bars=False)  # PER_RUN: no std
     slider = simulate_trace(load_plant(n_runs=2), sc, [1, 2])
     _shapes(slider, 2, 1, 1)
     chain = simulate_trace(
         load_plant(MODELS / "chain3.xml", n_runs=2),
-        Scenario.for_chain(duration=1.0, eps=0.5, t_max=2.0, noise_snr_db=25.0, drop_rate=0.05),
+        Scenario.for_chain(duration=1.0, eps=0.5, t_max=2.0, noise_snr_db=25.0, drop_rate=0.05, error_bars=False),
         seeds=[1, 2],
     )
     _shapes(chain, 2, 3, chain.y_true.shape[2])
@@ -48,7 +48,7 @@ def test_the_slider_and_a_chain_give_the_same_trace():
 
 def test_the_slider_figure_is_the_view_of_one_cart():
     """simulate() is run 0 of cart 0 of the trace, every array equal (==); the batch's views are its runs."""
-    sc = Scenario(duration=0.5, noise_snr_db=25.0, drop_rate=0.05, seed=3)
+    sc = Scenario(duration=0.5, noise_snr_db=25.0, drop_rate=0.05, seed=3, error_bars=False)  # PER_RUN: no std
     tr = simulate_trace(load_plant(), sc, [3])
     one = simulate(load_plant(), sc)
     assert isinstance(one, CartView)
