@@ -360,7 +360,9 @@ def test_an_unstable_baseline_in_closed_loop_each_is_a_result(tmp_path, monkeypa
     short = compare_cli.scenario
     monkeypatch.setattr(compare_cli, "scenario", lambda **fields: short(duration=RMS_WINDOW[0] + 0.1, **fields))
     out = tmp_path / "c.rrd"
-    code, text, err = call(compare_cli.main, ["--closed-loop-each", "--mismatch", "-0.9", "--out", str(out)], capsys)
+    # the recorded run (seed 1) is what loses estimators; the error bars' seeds need not be the default 200
+    argv = ["--closed-loop-each", "--mismatch", "-0.9", "--seeds", "2", "--out", str(out)]
+    code, text, err = call(compare_cli.main, argv, capsys)
     assert code == 0 and out.is_file()
     assert "unstable" in text
     assert len(err) == 1 and "estimators lost the recorded run" in err[0] and "Kalman" in err[0]
