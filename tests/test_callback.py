@@ -1,5 +1,6 @@
 """The MuJoCo control callback: the offline loop's estimates and forces, bit for bit, installed or called."""
 
+import functools
 import re
 import subprocess
 import sys
@@ -30,6 +31,17 @@ def plant_with(path: str, integrator=None, **option) -> Plant:
 
 def offline(plant: Plant, sc: Scenario):
     return loop.simulate_trace(plant, sc, [sc.seed]) if plant.scalar else chain_loop.run_chain(plant, sc)
+
+
+def callback_scenario(path: str, period: float | None) -> Scenario:
+    base = Scenario() if path == SLIDER else Scenario.for_chain(duration=3.0)
+    return Scenario(**(base.as_dict() | {"control_period": period}))
+
+
+@functools.cache
+def offline_run(path: str, integrator, period: float | None):
+    """The offline loop of a case, made once for the callback installed and the callback called."""
+    return offline(plant_with(path, integrator), callback_scenario(path, period))
 
 
 def run(plant: Plant, sc: Scenario, instants: int, mode: str, forward_between: bool = False):
@@ -80,9 +92,8 @@ CASES = [
 )
 def test_the_callback_gives_the_offline_loops_forces_and_estimates_bit_for_bit(path, integrator, period, mode):
     plant = plant_with(path, integrator)
-    base = Scenario() if path == SLIDER else Scenario.for_chain(duration=3.0)
-    sc = Scenario(**(base.as_dict() | {"control_period": period}))
-    tr = offline(plant, sc)
+    sc = callback_scenario(path, period)
+    tr = offline_run(path, integrator, period)
     forces, xs, cb = run(plant, sc, tr.t.size, mode)
     assert (forces == tr.u[0]).all()
     valid = ~np.isnan(xs[:, 0])

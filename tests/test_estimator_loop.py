@@ -8,7 +8,8 @@ from accfb_mujoco.simulation.plant import load_plant
 
 def test_a_closed_loop_run_alone_equals_its_run_in_a_batch_bit_for_bit():
     """Noise, drops and the controller's one-run float path: == on every estimate, not a tolerance."""
-    sc = Scenario(noise_snr_db=25.0, seed=20, drop_rate=0.01, duration=2 * Scenario().t_max)
+    # the fields compared hold no standard deviation: no error bars (their covariance, half the CPU here)
+    sc = Scenario(noise_snr_db=25.0, seed=20, drop_rate=0.01, duration=2 * Scenario().t_max, error_bars=False)
     seeds = [20, 21, 22]
     batch = simulate_batch(load_plant(n_runs=len(seeds)), sc, seeds=seeds)
     for j in (0, 2):
