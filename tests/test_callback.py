@@ -87,6 +87,7 @@ CASES = [
 ]
 
 
+@pytest.mark.xdist_group("test_callback_offline_runs")  # one worker: each offline run made once under xdist too
 @pytest.mark.parametrize(
     ("path", "integrator", "period", "mode"), CASES, ids=[f"{p[7:-4]}-{i.name[6:]}-{t}-{m}" for p, i, t, m in CASES]
 )

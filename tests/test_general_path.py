@@ -54,8 +54,8 @@ def test_equations_general_on_the_slider_at_25_db_is_no_noisier_than_the_integra
     """25 dB, seeds 1-10 (the same noise draws: the loops are the same until the estimates differ):
     RMS of x - x_hat over 0.5-2 s over all seeds, general at most the integral set's (1.69e-3 m against
     1.75e-3 m; README: seeds 1-20, 1.50e-3 against 1.56e-3, and 1000 seeds)."""
-    rms = {
-        eq: run_monte_carlo(Scenario(noise_snr_db=25.0, equations=eq), 10)[0].rms["x_err"]
+    rms = {  # the RMS only: no error bars (their covariance)
+        eq: run_monte_carlo(Scenario(noise_snr_db=25.0, equations=eq, error_bars=False), 10)[0].rms["x_err"]
         for eq in ("integral", "general")
     }
     pooled = {eq: float(np.sqrt(np.mean(r**2))) for eq, r in rms.items()}

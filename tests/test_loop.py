@@ -132,6 +132,11 @@ def _default(case: str):
     return _recorded(*CASES[case])
 
 
+# the tests that read _default's runs share one pytest worker, so each run is made once under xdist too
+SHARED = pytest.mark.xdist_group("test_loop_default_runs")
+
+
+@SHARED
 @pytest.mark.parametrize("case", list(CASES))
 def test_the_per_step_adaptor_sees_the_blocks_bit_for_bit(case):
     """One observer protocol on every model: a callable gets each instant through PerStep, the very
@@ -187,6 +192,7 @@ def test_a_run_alone_is_its_run_in_a_batch(case):
     assert batch.runs[-1] == alone.runs[0]
 
 
+@SHARED
 @pytest.mark.parametrize("case", ["batch-noise-drops", "identify", "chain2"])
 def test_the_observers_block_size_and_the_pace_hook_change_nothing(case):
     """Blocks of 16 instants (a live viewer's) and a pace hook give the same arrays as blocks of 64;

@@ -158,6 +158,10 @@ def drawn(tmp_path, name, draw, trace) -> dict[str, list[dict]]:
     return world(save_atomically(tmp_path / f"{name}.rrd", rrb.Blueprint(), lambda rec: draw(rec, trace), name))
 
 
+# the tests that draw chain_run's runs share one pytest worker, so each run is made once under xdist too
+SHARED = pytest.mark.xdist_group("test_scene_chain_runs")
+
+
 @functools.cache
 def chain_run(model: str):
     """A chain's 3.5 s run at 25 dB, made once for the tests that draw it. The scene draws no standard
@@ -173,6 +177,7 @@ def slider_run():
     return simulate(load_plant(), Scenario(noise_snr_db=25.0, seed=1, duration=1.0))
 
 
+@SHARED
 @pytest.mark.parametrize("model", ["chain2", "chain3"])
 def test_a_chain_is_drawn_as_before(tmp_path, model):
     tr = chain_run(model)
@@ -189,6 +194,7 @@ def test_the_slider_is_drawn_as_before_as_a_chain_of_one_cart(tmp_path, slider_r
     assert s.origin.shape == s.half.shape == (1, 3) and s.springs == ((-1, 0),)
 
 
+@SHARED
 def test_the_scene_draws_what_each_cart_does(tmp_path):
     """Independently of either drawing: cart k's box at its rest position plus q_k, each spring from
     the face before it (the wall at the rail's start) to the next cart's left face."""
@@ -213,6 +219,7 @@ def test_the_scene_draws_what_each_cart_does(tmp_path):
     assert min(estimate[TIMELINE]) * 1e-9 >= tr.t[tr.est_valid][0] - 1e-12  # no x̂ frame before the first estimate
 
 
+@SHARED
 def test_both_3d_views_name_their_colours(tmp_path, slider_run):
     from accfb_mujoco import recording
 
