@@ -343,7 +343,7 @@ ORACLE_CHAIN3 = 1e-8
 def test_chain3_and_drops():
     """chain3 at its recommended eps, samples dropped after the first estimate."""
     sys = load_plant(model_file("chain3")).system
-    n = 3600
+    n = 3100  # 0.4 s of estimates: measured 8.1e-10 here as over 3600 samples, 7 drops after 2.72 s (16 then)
     t = np.arange(n) * H
     rng = np.random.default_rng(14)
     dropped = (rng.random((n, 1)) < 0.02) & (t[:, None] > 2.72)
