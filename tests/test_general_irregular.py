@@ -1,5 +1,7 @@
 """The general estimator on irregular timestamps: exact noise-free, against SciPy's exponential of the chain."""
 
+import functools
+
 import numpy as np
 import pytest
 from test_estimate_system import zoh_chain
@@ -43,14 +45,28 @@ def errors(result, x, q_int):
     }
 
 
+@pytest.fixture(scope="module")
+def jittered_truth(chain2):
+    """truth(seed): (t, u, acceleration, state, position integrals) of chain2 on 3400 jittered times, SciPy's
+    exponential per step (3400 of them, 0.7 s of CPU), computed once per seed for both weightings."""
+    sys, x0 = chain2
+
+    @functools.cache
+    def truth(seed: int):
+        t = jittered(3400, seed)
+        u = force_of(t)
+        return (t, u, *zoh_chain(sys, t, u, x0))
+
+    return truth
+
+
+@pytest.mark.xdist_group("test_general_irregular_truths")  # one worker: each truth computed once under xdist too
 @pytest.mark.parametrize("weights", ["polynomial", "gramian"])
 @pytest.mark.parametrize("windows", [1, 2])
-def test_jittered_times_are_estimated_exactly(chain2, weights, windows):
+def test_jittered_times_are_estimated_exactly(chain2, jittered_truth, weights, windows):
     """Every field within EXACT of SciPy's truth over 3 windows' lives, restarts and cross-fades included."""
-    sys, x0 = chain2
-    t = jittered(3400, seed=windows)
-    u = force_of(t)
-    acc, x, q_int = zoh_chain(sys, t, u, x0)
+    sys, _ = chain2
+    t, u, acc, x, q_int = jittered_truth(windows)  # the seed of the times: the number of windows
     cfg = GeneralEstimatorConfig(eps=0.6, t_max=1.6, windows=windows, weights=weights)
     result = estimate(t, acc, u, system=sys, config=cfg, std=False)
     live = (t > 0.6 + 2 * H) if windows == 2 else (t > 0.6 + 2 * H) & (t < 1.6 - 2 * H)  # one window: blind after
