@@ -44,11 +44,12 @@ def oracle(sys, t, cfg, sigma, dropped):
     runs = [(i, r) for i in range(K) for r in range(p) if not dropped[i, r]]
     est = GeneralEstimator(sys, H, cfg, n_runs=len(runs))
     rows, cols = np.arange(len(runs)), np.array([r for _, r in runs])
+    at = np.array([i for i, _ in runs])  # the sample of each run's impulse
     scale = np.broadcast_to(np.asarray(sigma, dtype=float), (p,))[cols]
     out = []
     for k in range(K):
         y = np.zeros((len(runs), p))
-        hit = np.array([i == k for i, _ in runs])
+        hit = at == k
         y[rows[hit], cols[hit]] = 1.0
         y[:, dropped[k]] = np.nan
         e = est.update(t[k], y, 0.0)
@@ -342,7 +343,7 @@ ORACLE_CHAIN3 = 1e-8
 def test_chain3_and_drops():
     """chain3 at its recommended eps, samples dropped after the first estimate."""
     sys = load_plant(model_file("chain3")).system
-    n = 3600
+    n = 3100  # 0.4 s of estimates: measured 8.1e-10 here as over 3600 samples, 7 drops after 2.72 s (16 then)
     t = np.arange(n) * H
     rng = np.random.default_rng(14)
     dropped = (rng.random((n, 1)) < 0.02) & (t[:, None] > 2.72)

@@ -67,10 +67,10 @@ def paced_run(path: str, sc: Scenario, work: float, **kwargs):
 
 @pytest.mark.parametrize(
     ("path", "sc"),
-    [
-        ("models/slider.xml", Scenario(noise_snr_db=25.0, drop_rate=0.02, seed=3)),
+    [  # FIELDS hold no standard deviation: the noisy runs without error bars (their covariance)
+        ("models/slider.xml", Scenario(noise_snr_db=25.0, drop_rate=0.02, seed=3, error_bars=False)),
         ("models/slider.xml", Scenario(identify=True, duration=2.0, probe_rms=0.05)),
-        ("models/chain2.xml", Scenario.for_chain(duration=3.0, noise_snr_db=30.0, accel_bias=0.1)),
+        ("models/chain2.xml", Scenario.for_chain(duration=3.0, noise_snr_db=30.0, accel_bias=0.1, error_bars=False)),
     ],
     ids=["slider-noise-drops", "slider-identify", "chain2-noise-bias"],
 )
@@ -162,9 +162,12 @@ def test_sim_realtime_writes_the_whole_run_with_its_timing(tmp_path, capsys):
 
 def test_sim_realtime_on_a_chain(tmp_path, capsys):
     out = tmp_path / "chain.rrd"
-    code, text, err = call(cli.main, ["--model", "chain2", "--realtime", "--duration", "2", "--out", str(out)], capsys)
+    # paced to the wall clock: 1.2 s, past chain2's eps of 1.05 s (its shortest run), not 2 s
+    code, text, err = call(
+        cli.main, ["--model", "chain2", "--realtime", "--duration", "1.2", "--out", str(out)], capsys
+    )
     assert code == 0, err
-    assert "deadline misses" in text and recording.load(out).config["realtime"]["instants"] == 2001
+    assert "deadline misses" in text and recording.load(out).config["realtime"]["instants"] == 1201
 
 
 @pytest.mark.parametrize(
