@@ -16,9 +16,15 @@ from accfb_mujoco.numerics.general_estimator import GeneralEstimator
 from accfb_mujoco.simulation.plant import load_plant
 
 H = 1e-3
-# max relative difference from the oracle, every field and every sample with an estimate: measured 5e-15 to
-# 4e-11 (a bias state at age 1.5 s, cond P 1e5; at age 1 s, cond P 2.5e6, 9e-10: rounding, falling with age)
+# max relative difference from the oracle, every field and every sample with an estimate, in three tiers of the
+# conditioning (each bound within about 10x of the worst measured in its tier):
+# - a bias state at age 1.5 s (cond P 1e5): measured 4.2e-11 and 5.6e-11 (at age 1 s, cond P 2.5e6, 9e-10: rounding,
+#   falling with age)
 ORACLE = 1e-10
+# - one accelerometer, no bias: 1.9e-12 to 3.2e-12 (two windows, jittered, three windows with drops)
+ORACLE_WELL = 2e-11
+# - two accelerometers, or drops after the first estimate: 4.3e-15 to 2.5e-14
+ORACLE_TIGHT = 1e-13
 FIELDS = ("x", "xdot", "x_int", "x0", "xdot0")
 
 
@@ -124,7 +130,7 @@ def test_against_the_impulse_oracle(case, windows, weights, bias, grid):
     cfg = GeneralEstimatorConfig(
         eps=0.3 if not bias else 1.5, t_max=0.8 if not bias else 1.8, windows=windows, weights=weights, bias=bias
     )
-    assert compare(sys, t, cfg, 0.05, np.zeros((n, 1), bool)) < ORACLE
+    assert compare(sys, t, cfg, 0.05, np.zeros((n, 1), bool)) < (ORACLE if bias else ORACLE_WELL)
 
 
 def test_two_accelerometers_of_different_noise():
@@ -133,7 +139,7 @@ def test_two_accelerometers_of_different_noise():
     n = 1000
     t = np.arange(n) * H
     cfg = GeneralEstimatorConfig(eps=0.2, t_max=0.6, windows=2)
-    assert compare(sys, t, cfg, [0.05, 0.2], np.zeros((n, 2), bool)) < ORACLE
+    assert compare(sys, t, cfg, [0.05, 0.2], np.zeros((n, 2), bool)) < ORACLE_TIGHT
 
 
 @pytest.mark.parametrize("windows", [1, 2])
@@ -147,7 +153,7 @@ def test_drops_after_the_first_estimate(windows):
     dropped = (rng.random((n, 2)) < 0.03) & (t[:, None] > 0.32)
     dropped[900:905] = True  # both at once, in one window's blind spell (windows = 1)
     cfg = GeneralEstimatorConfig(eps=0.3, t_max=0.8, windows=windows)
-    assert compare(sys, t, cfg, [0.05, 0.1], dropped) < ORACLE
+    assert compare(sys, t, cfg, [0.05, 0.1], dropped) < ORACLE_TIGHT
 
 
 def noisy_batch(sys, t, runs, snr_db, seed, drop_rate=0.0):
@@ -241,11 +247,11 @@ def test_noise_std_shapes_are_checked():
 
 # One accelerometer: the repair's fits of the state to a young run's few read samples reach cond 1e12 (its
 # COND_MAX), where its values (lstsq) and the weights (pinv) agree to about cond * 1e-16 of the fitted sample's
-# share: measured 2.6e-8 relative. Two accelerometers fit better conditioned: 4.5e-15.
-ORACLE_EARLY = 1e-6
+# share: measured 2.6e-8 relative (the bound 8x that). Two accelerometers fit better conditioned: 4.4e-15.
+ORACLE_EARLY = 2e-7
 
 
-@pytest.mark.parametrize(("sensors", "bound"), [(1, ORACLE_EARLY), (2, ORACLE)])
+@pytest.mark.parametrize(("sensors", "bound"), [(1, ORACLE_EARLY), (2, ORACLE_TIGHT)])
 def test_drops_before_the_first_estimate(sensors, bound):
     """Samples dropped before the first estimate are predicted by a least-squares fit of the read ones, or held
     until the read samples determine the state and then found (:mod:`.dropout`): their weights move onto the
@@ -360,4 +366,4 @@ def test_three_windows_and_drops():
     rng = np.random.default_rng(15)
     dropped = (rng.random((n, 1)) < 0.02) & (t[:, None] > 0.32)
     cfg = GeneralEstimatorConfig(eps=0.3, t_max=1.2, windows=3)
-    assert compare(sys, t, cfg, 0.05, dropped) < ORACLE
+    assert compare(sys, t, cfg, 0.05, dropped) < ORACLE_WELL
