@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .metrics import X_HAT, X_INT_HAT, XDOT_HAT
-from .statistics import SIGNALS
+from .statistics import NO_FIGURE, SIGNALS, rms_runs_note
 
 CHAIN_SIGNALS = SIGNALS  # per cart, the slider's signals: signal -> (label, unit)
 # the estimated initial state: what its RMS is of, and which half of x = [q; qdot] is its truth
@@ -64,13 +64,20 @@ def rms_table(result, label: str) -> str:
     how many runs stayed stable and the controlled cart's distance from its reference at the end.
 
     A Monte Carlo split over processes (``result.rms`` None, ``sweeps.large_mc``) gives its statistics
-    from histograms: the median of that distance is then the histogram's, its maximum exact."""
+    from histograms: the median of that distance is then the histogram's, its maximum exact.
+
+    The statistics are over the runs that have a per-run RMS (eps "auto": a run without an estimate
+    in the window has none): a line says how many when not all, ``—`` where none has."""
     lo, hi = result.config["rms_window_s"]
     lines = [f"| RMS over {lo:g}–{hi:g} s, {label} | median | p95 | mean |", "|---|---:|---:|---:|"]
+    none = result.rms_runs()[0] == 0
     for j in result.joints:
         for name, (text, unit) in CHAIN_SIGNALS.items():
             median, _, p95, mean = result.rms_statistics(f"{j}/{name}")
-            lines.append(f"| {j}: {RMS_LABELS.get(name, text)} ({unit}) | {median:.2e} | {p95:.2e} | {mean:.2e} |")
+            cells = [NO_FIGURE] * 3 if none else [f"{median:.2e}", f"{p95:.2e}", f"{mean:.2e}"]
+            lines.append(f"| {j}: {RMS_LABELS.get(name, text)} ({unit}) | " + " | ".join(cells) + " |")
+    if (note := rms_runs_note(result)) is not None:
+        lines += ["", note]
     if result.final is not None:
         end = np.abs(result.final["tracking_end_m"])
         stable, n, median, top = int(np.sum(result.final["stable"])), end.size, np.median(end), np.max(end)

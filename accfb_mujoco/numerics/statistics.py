@@ -136,12 +136,41 @@ class McResult:
     coverage: dict[str, np.ndarray] | None = None
     # with error bars: the standard deviation of each signal's error across the runs (T,) (ddof 1)
     empirical_std: dict[str, np.ndarray] | None = None
+    # per run, the instants of the RMS window at which it had an estimate (n_runs,): its RMS is over
+    # them; 0 for a run without a figure (eps "auto"). None when split (``config["rms_runs"]``)
+    rms_counts: np.ndarray | None = None
+
+    def rms_runs(self) -> tuple[int, int]:
+        """(runs with a per-run RMS, runs): a run without an estimate in the RMS window has none."""
+        n = int(self.config.get("n_runs", 0)) if self.rms is None else next(iter(self.rms.values())).size
+        if self.rms_counts is None:
+            return int(self.config.get("rms_runs", n)), n
+        return int(np.count_nonzero(self.rms_counts)), int(self.rms_counts.size)
+
+    def runs_with_rms(self) -> np.ndarray:
+        """The numbers of the runs that have a per-run RMS (in order; every run's when ``rms_counts`` is None)."""
+        if self.rms_counts is None:
+            return np.arange(next(iter(self.rms.values())).size)
+        return np.flatnonzero(self.rms_counts > 0)
+
+    def rms_runs_label(self) -> str:
+        """Which runs a per-run RMS chart shows: ``runs 0–19``, else ``17 of 20 runs: those with an
+        estimate`` in the window (eps "auto"; a run without one has no bar), or ``none of 20 runs has an estimate``."""
+        have, n = self.rms_runs()
+        if have == n:
+            return f"runs 0–{n - 1}"
+        return f"none of {n} runs has an estimate" if have == 0 else f"{have} of {n} runs: those with an estimate"
 
     def rms_statistics(self, signal: str) -> tuple[float, float, float, float]:
-        """(median, p5, p95, mean) of the per-run RMS of ``signal``: exact from ``rms``, else ``rms_summary``."""
+        """(median, p5, p95, mean) of the per-run RMS of ``signal`` over the runs that have one (see
+        :meth:`rms_runs`), NaN when none has: exact from ``rms``, else ``rms_summary``."""
         if self.rms is None:
             return self.rms_summary[signal]
         r = self.rms[signal]
+        if self.rms_counts is not None and not np.all(self.rms_counts > 0):
+            r = r[self.rms_counts > 0]  # a run without an estimate in the window has no figure
+            if r.size == 0:
+                return (np.nan,) * 4
         return float(np.median(r)), float(np.percentile(r, 5)), float(np.percentile(r, 95)), float(np.mean(r))
 
 
@@ -157,6 +186,13 @@ class RunRms:
     The per-run half of :class:`StreamingStats`, alone: what a sweep keeps of a run. Run j's RMS
     depends on run j's samples only, so it is the same in any batch or block of runs. ``signals``
     maps each name to what its RMS is taken against (default: the slider's, from x0 and xdot0).
+
+    Run j's RMS of a signal is over the instants of the RMS window at which run j has an estimate,
+    the tracking error's too: :attr:`count` (n_runs,) counts them per run. With a fixed eps every
+    run has an estimate at the same instants (every instant of the window from eps on). With
+    ``gated`` (eps "auto": the gate withholds a run's estimate, NaN, while its predicted position
+    std is above max_std) a run has an estimate where its estimated position is a number; a run
+    with no such instant has no figure (NaN, :meth:`result`).
     """
 
     def __init__(
@@ -166,40 +202,70 @@ class RunRms:
         xdot0: float | None = None,
         *,
         signals: dict[str, float] | None = None,
+        gated: bool = False,
     ) -> None:
         self._truth = dict(slider_truths(x0, xdot0) if signals is None else signals)
         self._sq = {name: np.zeros(n_runs) for name in self._truth}
-        self.count = 0  # instants in the RMS window that had an estimate
+        self.count = np.zeros(n_runs, dtype=np.int64)  # per run: the instants in the RMS window with an estimate
+        self.gated = gated
 
-    def add(self, signals: dict[str, np.ndarray], runs: slice = slice(None), count: bool = True) -> None:
-        """Add one instant of the RMS window: ``signals`` (from :func:`step_signals`) of the runs ``runs``."""
-        if count:
-            self.count += 1
+    def add(self, signals: dict[str, np.ndarray], runs: slice = slice(None), has: np.ndarray | None = None) -> None:
+        """Add one instant of the RMS window: ``signals`` (from :func:`step_signals`) of the runs
+        ``runs``; ``has`` (runs,) the runs that have an estimate there (None: every run)."""
+        if has is None:
+            self.count[runs] += 1
+            for name, values in signals.items():
+                self._sq[name][runs] += (values - self._truth[name]) ** 2
+            return
+        self.count[runs] += has
         for name, values in signals.items():
-            self._sq[name][runs] += (values - self._truth[name]) ** 2
+            self._sq[name][runs] += np.where(has, (values - self._truth[name]) ** 2, 0.0)  # + 0.0: the same bits
 
     def add_rows(
-        self, signals: dict[str, np.ndarray], rows: np.ndarray, runs: slice = slice(None), count: bool = True
+        self,
+        signals: dict[str, np.ndarray],
+        rows: np.ndarray,
+        runs: slice = slice(None),
+        has: np.ndarray | None = None,
     ) -> None:
         """:meth:`add` for the instants ``rows`` of a block of ``signals`` (B, runs): the same sums,
-        instant by instant from the sum so far (cumsum adds in order)."""
-        if count:
-            self.count += rows.size
+        instant by instant from the sum so far (cumsum adds in order). ``has`` (rows, runs): which
+        runs have an estimate at each of ``rows`` (None: every run); a term without is 0.0, which
+        leaves the sum's bits as they are."""
+        self.count[runs] += rows.size if has is None else has.sum(axis=0)
         for name, values in signals.items():
             sq = self._sq[name]
             terms = (values[rows] - self._truth[name]) ** 2
+            if has is not None:
+                terms = np.where(has, terms, 0.0)
             sq[runs] = np.cumsum(np.concatenate([sq[None, runs], terms]), axis=0)[-1]
 
     def __call__(self, step) -> None:
         """The slider's observer: the instants of ``metrics.RMS_WINDOW`` that have an estimate."""
         if in_rms_window(step.t) and step.est is not None:
-            self.add(step_signals(step))
+            self.add(step_signals(step), has=step_has_estimate(step) if self.gated else None)
 
     def result(self) -> dict[str, np.ndarray]:
-        """Per signal, (n_runs,) RMS over the instants added; NaN when none was (a run shorter than the window)."""
-        if self.count == 0:  # not 0: the figure does not exist (a zero would read as a perfect estimate)
-            return {name: np.full_like(sq, np.nan) for name, sq in self._sq.items()}
-        return {name: np.sqrt(sq / self.count) for name, sq in self._sq.items()}
+        """Per signal, (n_runs,) RMS over each run's instants added; NaN for a run that had none (a
+        run shorter than the window, or eps "auto" without an estimate in it): the figure does not
+        exist (a zero would read as a perfect estimate)."""
+        n = self.count
+        if np.all(n > 0):
+            return {name: np.sqrt(sq / n) for name, sq in self._sq.items()}
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return {name: np.where(n > 0, np.sqrt(sq / n), np.nan) for name, sq in self._sq.items()}
+
+
+def step_has_estimate(step) -> np.ndarray:
+    """eps "auto": the runs (n_runs,) whose estimate the gate used at a step (its position a number)."""
+    x = np.asarray(step.est.x, dtype=float)
+    return ~np.isnan(x if x.ndim == 1 else x[:, 0])
+
+
+def block_has_estimate(block, rows: np.ndarray) -> np.ndarray:
+    """eps "auto": at the instants ``rows`` of a StepBlock, the runs (rows, R) whose estimate the
+    gate used (cart 0's estimated position a number: the gate is one per run, over its carts)."""
+    return ~np.isnan(block.column("est_x", 0)[rows])
 
 
 class StreamingStats:
@@ -221,6 +287,9 @@ class StreamingStats:
 
     ``histograms`` asks for the histogram method even for one block: one block of a Monte Carlo
     split over processes, whose edges (``edges``, per signal) come from its first block.
+
+    ``gated`` (eps "auto"): whether a run has an estimate is read per run (:class:`RunRms`): each
+    run's RMS is over the instants of the window at which it has one.
     """
 
     def __init__(
@@ -237,6 +306,7 @@ class StreamingStats:
         rms_window: tuple[float, float] | None = None,
         histograms: bool = False,
         edges: dict[str, np.ndarray] | None = None,
+        gated: bool = False,
     ) -> None:
         self.n_runs, self.x0, self.xdot0 = n_runs, x0, xdot0
         if signals is None:
@@ -255,7 +325,7 @@ class StreamingStats:
         self.rms_window = rms_window
         self.t = np.zeros(n_samples)
         self.bands = {name: np.full((4, n_samples), np.nan) for name in signals}
-        self._rms = RunRms(n_runs, signals=signals)
+        self._rms = RunRms(n_runs, signals=signals, gated=gated)
         self._block = block
         self._first, self._size, self._index = 0, n_runs, 0  # the current block of runs
         self._buf: dict[str, np.ndarray] = {}
@@ -297,8 +367,9 @@ class StreamingStats:
         for name, values in signals.items():
             self._buf[name][j] = values
         self._rows.append(step.k)
-        if self._in_window(step.t) and step.est is not None:  # every block sees the same instants: count once
-            self._rms.add(signals, slice(self._first, self._first + self._size), count=self._index == 0)
+        if self._in_window(step.t) and step.est is not None:
+            has = step_has_estimate(step) if self._rms.gated else None
+            self._rms.add(signals, slice(self._first, self._first + self._size), has)
         if len(self._rows) == self._block:
             self._flush()
 
@@ -312,7 +383,8 @@ class StreamingStats:
         signals = block_signals(block, self._joints)
         window = np.array([self._in_window(t) for t in block.t.tolist()], dtype=bool)
         runs = slice(self._first, self._first + self._size)
-        self._rms.add_rows(signals, np.flatnonzero(window & block.valid), runs, count=self._index == 0)
+        at = np.flatnonzero(window & block.valid)
+        self._rms.add_rows(signals, at, runs, block_has_estimate(block, at) if self._rms.gated else None)
         self._bands(rows, signals)
         if block.error_bars:
             self._error_bars(rows, signals, block)
@@ -400,6 +472,7 @@ class StreamingStats:
         else:
             config["band_method"] = "exact percentiles across all runs"
         result = McResult(t=self.t, bands=self.bands, rms=rms, true=self._true, config=config)
+        result.rms_counts = self._rms.count.copy()
         if self._bars is not None:
             result.predicted_std, result.coverage, result.empirical_std = bars_result(self._bars, self.n_runs)
         return result
@@ -566,7 +639,9 @@ def error_bar_table(result: McResult, after: float | None = None, ratio_at: floa
 
 
 def rms_table(results: dict[str, McResult]) -> str:
-    """Markdown: median, p95 and mean of the per-run RMS over the RMS window, one column group per result."""
+    """Markdown: median, p95 and mean of the per-run RMS over the RMS window, one column group per
+    result; then, for a result in which not every run has a figure (eps "auto": no estimate in the
+    window), a line saying over how many runs its statistics are (``—`` where none has one)."""
     names = list(results)
     head = f"| RMS over {RMS_LABEL} | " + " | ".join(f"{n}: median | {n}: p95 | {n}: mean" for n in names) + " |"
     lines = [head, "|---|" + "---:|" * (3 * len(names))]
@@ -574,7 +649,24 @@ def rms_table(results: dict[str, McResult]) -> str:
         text = rms_label(signal)
         cells = []
         for n in names:
+            none = results[n].rms_runs()[0] == 0
             median, _, p95, mean = results[n].rms_statistics(signal)
-            cells += [f"{median:.2e}", f"{p95:.2e}", f"{mean:.2e}"]
+            cells += [NO_FIGURE] * 3 if none else [f"{median:.2e}", f"{p95:.2e}", f"{mean:.2e}"]
         lines.append(f"| {text} ({unit}) | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    notes = [line for n in names if (line := rms_runs_note(results[n], n if len(names) > 1 else None))]
+    return "\n".join(lines + ([""] + notes if notes else []))
+
+
+NO_FIGURE = "—"  # a table's cell where no run has a figure
+
+
+def rms_runs_note(result: McResult, name: str | None = None) -> str | None:
+    """One line when not every run has a per-run RMS (eps "auto": some have no estimate in the RMS
+    window): over how many runs the statistics are; None when every run has one."""
+    have, n = result.rms_runs()
+    if have == n:
+        return None
+    which = f"{name}: " if name else ""
+    if have == 0:
+        return f"{which}RMS: none of the {n} runs has an estimate in the RMS window ({NO_FIGURE})"
+    return f"{which}RMS over the {have} of {n} runs with an estimate in the RMS window"

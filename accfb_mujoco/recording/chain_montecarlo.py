@@ -93,6 +93,8 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
         tabs = rrb.Tabs(bands, *covered, table, active_tab=active_tab)
         return rrb.Blueprint(tabs, time_panel(), collapse_panels=True)
     n = result.final["stable"].size
+    have = result.rms_runs()[0]  # eps "auto": a run without an estimate in the window has no bar
+    which = f" (0–{n - 1})" if have == n else f" ({result.rms_runs_label()})"
     lo, hi = result.config["rms_window_s"]
     cart = joints[result.config["controlled"]]
     end = float(result.t[-1]) if result.t.size else 0.0
@@ -101,7 +103,7 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
             rrb.BarChartView(
                 origin=f"rms_chart/{j}/{s}",
                 plot_legend=hidden,
-                name=f"{j} {RMS_SYMBOLS[s]} ({unit}): RMS over {lo:g}–{hi:g} s of each run (0–{n - 1})",
+                name=f"{j} {RMS_SYMBOLS[s]} ({unit}): RMS over {lo:g}–{hi:g} s of each run{which}",
             )
             for s, (_, unit) in CHAIN_SIGNALS.items()
             for j in joints
@@ -162,8 +164,9 @@ def write(result, path: str | os.PathLike, summary: str, traces=None, active_tab
                 log_coverage(rec, f"coverage/{name}", result.t, result.coverage[name])
             if result.rms is None:  # split over processes: the table holds the RMS statistics
                 continue
-            rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name], color=(214, 39, 40)), static=True)
-            log_scalars(rec, f"rms/{name}", np.arange(result.rms[name].size), result.rms[name], timeline="run")
+            runs = result.runs_with_rms()  # a run without an estimate in the window has no bar (no NaN bar)
+            rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name][runs], color=(214, 39, 40)), static=True)
+            log_scalars(rec, f"rms/{name}", runs, result.rms[name][runs], timeline="run")
         if result.final is None:
             return
         per_run = {"tracking_end": result.final["tracking_end_m"], "stable": result.final["stable"].astype(float)}

@@ -101,7 +101,7 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
         name="Bands over time",
     )
     n_runs = next(iter(result.rms.values())).size if result is not None and result.rms else None
-    runs = f" (runs 0–{n_runs - 1})" if n_runs else ""
+    runs = f" ({result.rms_runs_label()})" if n_runs else ""
     hidden = rrb.PlotLegend(visible=False)
     rms = rrb.Grid(
         *[
@@ -225,9 +225,9 @@ def write_mc(result, path: str | os.PathLike, signals: dict, summary: str, trace
                 log_coverage(rec, f"coverage/{name}", result.t, result.coverage[name])
             if result.rms is None:  # a Monte Carlo split over processes: the table holds the RMS statistics
                 continue
-            rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name], color=(214, 39, 40)), static=True)
-            runs = np.arange(result.rms[name].size)
-            log_scalars(rec, f"rms/{name}", runs, result.rms[name], timeline="run")
+            runs = result.runs_with_rms()  # a run without an estimate in the window has no bar (no NaN bar)
+            rec.log(f"rms_chart/{name}", rr.BarChart(result.rms[name][runs], color=(214, 39, 40)), static=True)
+            log_scalars(rec, f"rms/{name}", runs, result.rms[name][runs], timeline="run")
         truth = (result.config or {}).get("plant") or {}
         for name, values in (result.identification or {}).items():
             # bars start at 0: drawn as the deviation from the true value, the spread shows (the

@@ -126,7 +126,8 @@ class _Slider:
         self.n_samples = n + 1
         self.x0 = p.x0 if scenario.x0 is None else scenario.x0
         self.xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
-        self.stats = StreamingStats(n_runs, n + 1, self.x0, self.xdot0, **stats)
+        gated = scenario.estimator.max_std is not None  # eps "auto": a run has an estimate where the gate used it
+        self.stats = StreamingStats(n_runs, n + 1, self.x0, self.xdot0, gated=gated, **stats)
         self.diverged = self.excited = 0
         self.auto_warnings: list[str] = []  # eps auto: each block's line for its runs that never reached max_std
         # each run's final identification (identify only): three (n_runs,) arrays, filled block by block
@@ -206,6 +207,7 @@ class _Chain:
             signals=truths(joints, single.params.initial_state),
             joints=joints,
             rms_window=self.window,
+            gated=scenario.estimator.max_std is not None,  # eps "auto": per run, where the gate used its estimate
             **stats,
         )
         self.final = {"tracking_end_m": np.full(n_runs, np.nan), "stable": np.ones(n_runs, dtype=bool)}

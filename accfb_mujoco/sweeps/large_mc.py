@@ -18,7 +18,9 @@ worker thread are out at a time, so its memory does not grow with the number of 
 
 What comes out: the bands' mean from sums added in block order, their percentiles from the
 merged histograms; the per-run RMS' median, p5 and p95 from their histograms, their mean from
-sums in block order. With error bars, each block also hands on its per-instant sums of the
+sums in block order, over the runs that have a per-run RMS (eps "auto": a run without an
+estimate in the RMS window has none; it is left out, not binned, and ``config["rms_runs"]``
+counts the runs that have one when not all do). With error bars, each block also hands on its per-instant sums of the
 predicted sigma, the error and its square, and its counts of runs inside ±2 sigma
 (:meth:`~accfb_mujoco.numerics.statistics.StreamingStats.bars`), added in block order
 (:func:`~accfb_mujoco.numerics.statistics.merge_bars`): the mean predicted ±2 sigma, the coverage and
@@ -82,19 +84,33 @@ def mc_block(scenario: Scenario, model: str | None, first: int, size: int, edges
         config.pop(key, None)
     bands = kind.stats.histograms()
     final = getattr(result, "final", None)  # a chain's per-run figures
-    per_run = {"rms": result.rms, "final": {} if final is None else {TRACKING_END: np.abs(final["tracking_end_m"])}}
+    has = (
+        result.rms_counts > 0
+    )  # the runs with a per-run RMS (eps "auto": an estimate in the window); the others left out
+    rms = {name: v[has] for name, v in result.rms.items()}
+    per_run = {"rms": rms, "final": {} if final is None else {TRACKING_END: np.abs(final["tracking_end_m"])}}
     counted = {}
     for part, values in per_run.items():
         counted[part] = new_histograms(1, values)
         for name, v in values.items():
             if edges is not None:
                 counted[part][name]["edges"][:] = edges[part][name]
-            add_to_histogram(counted[part][name], np.array([0]), v[None, :], set_edges=edges is None)
+            if v.size:  # none (no run with a figure): no counts; a first block's edges stay 0
+                add_to_histogram(counted[part][name], np.array([0]), v[None, :], set_edges=edges is None)
     if edges is not None:  # the driver has them: hand on the counts only
         for part in (bands, counted["rms"], counted["final"]):
             for m in part.values():
                 m["edges"] = None
-    return {"t": result.t, "bands": bands, **counted, "true": result.true, "bars": kind.stats.bars(), "config": config}
+    bars = kind.stats.bars()
+    return {
+        "t": result.t,
+        "bands": bands,
+        **counted,
+        "rms_runs": int(has.sum()),
+        "true": result.true,
+        "bars": bars,
+        "config": config,
+    }
 
 
 def run_split_monte_carlo(
@@ -127,6 +143,7 @@ def run_split_monte_carlo(
     totals = {part: head[part] for part in merged}
     bars = head["bars"]  # the error bars' sums and counts (None without), added in block order
     counts = {key: head["config"].get(key, 0) for key in COUNTS}
+    rms_runs = head["rms_runs"]  # the runs with a per-run RMS, over the blocks
     shared = engine.share(edges)
     sums: dict[int, dict] = {}  # the sums of blocks that finished before an earlier one: added in block order
     following = 0
@@ -145,12 +162,14 @@ def run_split_monte_carlo(
             following += 1
         for key in COUNTS:
             counts[key] += part["config"].get(key, 0)
+        rms_runs += part["rms_runs"]
         tick()
     t = head["t"]
     bands = {name: np.full((4, t.size), np.nan) for name in totals["bands"]}
     band_bounds = histogram_bands(totals["bands"], n_runs, bands)
     rows = {part: {name: np.full((4, 1), np.nan) for name in totals[part]} for part in ("rms", "final")}
-    rms_bounds = histogram_bands(totals["rms"], n_runs, rows["rms"])
+    # over the runs that have a per-run RMS (NaN, no bound, when none has)
+    rms_bounds = histogram_bands(totals["rms"], rms_runs, rows["rms"]) if rms_runs else {n: {} for n in rows["rms"]}
     final_bounds = histogram_bands(totals["final"], n_runs, rows["final"])
     summary = {n: (float(r[2, 0]), float(r[1, 0]), float(r[3, 0]), float(r[0, 0])) for n, r in rows["rms"].items()}
     config = dict(head["config"])
@@ -168,6 +187,8 @@ def run_split_monte_carlo(
         band_method="histogram merged over blocks of runs run as tasks, edges from the first block's quantiles",
         rms_method="median, p5, p95 from a histogram of the per-run RMS (edges from the first block), mean exact",
     )
+    if rms_runs < n_runs:  # eps "auto": the runs without an estimate in the RMS window have no figure
+        config["rms_runs"] = rms_runs
     for key in COUNTS[2:]:  # a chain's
         if key in config:
             config[key] = counts[key]

@@ -32,7 +32,7 @@ import numpy as np
 from ..numerics.general_estimator import choose_config
 from ..numerics.general_slider import GENERAL
 from ..numerics.metrics import in_rms_window
-from ..numerics.statistics import SIGNALS, RunRms, block_signals
+from ..numerics.statistics import SIGNALS, RunRms, block_has_estimate, block_signals
 from ..simulation import messages
 from ..simulation.loop import noise_sigma, run_batch
 from ..simulation.loop import samples as chain_samples
@@ -176,7 +176,8 @@ def slider_block(scenario: Scenario, model: str | None, first: int, size: int) -
     sigma = _sigma(replace(scenario, seed=0), model)  # the noise-free run that sets sigma has no seed
     x0 = p.x0 if scenario.x0 is None else scenario.x0
     xdot0 = p.xdot0 if scenario.xdot0 is None else scenario.xdot0
-    figures = _Figures(RunRms(size, x0, xdot0), n + 1, size)
+    gated = scenario.estimator.max_std is not None  # eps "auto": per run, the instants with an estimate
+    figures = _Figures(RunRms(size, x0, xdot0, gated=gated), n + 1, size)
     run_batch(plant, scenario, scenario.seed + first + np.arange(size), sigma, figures)
     per_signal = figures.rms.result()
     return np.stack([per_signal[name] for name in SIGNALS] + [figures.diverged])
@@ -190,7 +191,9 @@ class _Figures:
         self.diverged = np.zeros(n_runs)
 
     def take_block(self, block) -> None:
-        self.rms.add_rows(block_signals(block), np.flatnonzero(in_rms_window(block.t) & block.valid))
+        at = np.flatnonzero(in_rms_window(block.t) & block.valid)
+        has = block_has_estimate(block, at) if self.rms.gated else None  # eps "auto": the gate's, per run
+        self.rms.add_rows(block_signals(block), at, has=has)
         if block.k0 + block.t.size == self.n_samples:  # the last instant
             self.diverged[:] = np.isnan(block["u"][-1])  # a diverged run's force reads NaN from then on
 
@@ -221,11 +224,23 @@ def summarise(*parts: np.ndarray, figures=None) -> dict:
     numpy's median, percentiles (linear interpolation) and mean of the whole setting's per-run
     figures: exact, and the same bits as ``accfb-mc``'s table of the same runs. ``figures`` names the
     parts' rows: :data:`FIGURES` (a slider's, the default) or a chain's (:func:`figures_of`).
+
+    A run without a figure (NaN, and not diverged: with eps "auto", no estimate in the RMS window)
+    is left out of that figure's statistics; NaN when no run has one. A diverged run's figure
+    counts, whatever it is (inf or NaN), as in ``accfb-mc``'s table.
     """
     runs = np.concatenate(parts, axis=1)
+    names = list(FIGURES if figures is None else figures)
+    diverged = runs[names.index(DIVERGED)] != 0.0 if DIVERGED in names else np.zeros(runs.shape[1], dtype=bool)
     stats = {}
-    for i, figure in enumerate(FIGURES if figures is None else figures):
+    for i, figure in enumerate(names):
         r = runs[i]
+        keep = diverged | ~np.isnan(r)
+        if not keep.all():
+            r = r[keep]
+        if r.size == 0:
+            stats[figure] = (np.nan,) * 4
+            continue
         stats[figure] = (
             float(np.median(r)),
             float(np.percentile(r, 5)),

@@ -1,0 +1,187 @@
+"""The per-run RMS with eps "auto" (issue 18, section 3): each run's figure over its own instants.
+
+With ``--eps auto --max-std M`` a run has no estimate (NaN) while its predicted position std is
+above M, so the runs of a batch have estimates at different instants. Each run's RMS of a signal,
+the tracking error's too, is over the instants of the RMS window at which that run has an
+estimate (a per-run count); a run with none has no figure (NaN), and the statistics are over the
+runs that have one, the table saying how many. At 25 dB with 20 % of the samples dropped and
+M = 1.02 mm, 3 of the 20 seeded runs never reach M: 17 of 20 have a figure. A fixed eps keeps
+every figure bit for bit (the other tests compare them with ``==``; here: a mask of every run
+gives the same bits as none).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from accfb_mujoco import recording
+from accfb_mujoco.cli.mc import mc_main
+from accfb_mujoco.model_files import model_file
+from accfb_mujoco.numerics.metrics import in_rms_window
+from accfb_mujoco.numerics.statistics import SIGNALS, RunRms, rms_table
+from accfb_mujoco.simulation.montecarlo import run_monte_carlo
+from accfb_mujoco.simulation.scenario import Scenario
+from accfb_mujoco.sweeps import engine as engine_mod
+from accfb_mujoco.sweeps.large_mc import run_split_monte_carlo
+from accfb_mujoco.sweeps.tasks import DIVERGED, FIGURES, summarise
+
+AUTO = Scenario(noise_snr_db=25.0, eps="auto", max_std=0.00102, drop_rate=0.2)  # seeds 1-20: 17 reach M
+RUNS, WITHOUT = 20, [6, 13, 17]  # the runs that never reach max_std
+
+
+@pytest.fixture(scope="module")
+def kept():
+    return run_monte_carlo(AUTO, RUNS, keep_runs=True, block_runs=7)  # three blocks of runs: 7, 7, 6
+
+
+def test_each_runs_rms_is_over_its_own_instants_with_an_estimate(kept):
+    result, traces = kept
+    assert len(traces) == RUNS
+    for j, tr in enumerate(traces):
+        has = in_rms_window(tr.t) & tr.est_valid & ~np.isnan(tr.est_x)
+        assert result.rms_counts[j] == np.count_nonzero(has), j
+        if not has.any():
+            assert j in WITHOUT and all(np.isnan(result.rms[name][j]) for name in SIGNALS)
+            continue
+        # the tracking error needs no estimate, but its RMS is over the same instants: the same sums, in order
+        terms = (tr.x - tr.x_ref)[has] ** 2
+        assert result.rms["tracking_err"][j] == np.sqrt(np.cumsum(terms)[-1] / has.sum()), j
+        assert result.rms["x_err"][j] == np.sqrt(np.cumsum((tr.x - tr.est_x)[has] ** 2)[-1] / has.sum()), j
+    assert sorted(np.flatnonzero(result.rms_counts == 0)) == WITHOUT
+    counts = result.rms_counts[result.rms_counts > 0]
+    assert counts.min() < counts.max()  # the runs reach max_std at different instants (their drops differ)
+
+
+def test_the_statistics_are_over_the_runs_with_a_figure_and_the_table_says_so(kept):
+    result, _ = kept
+    assert result.rms_runs() == (17, 20)
+    have = result.rms_counts > 0
+    for name in SIGNALS:
+        r = result.rms[name][have]
+        assert np.isfinite(r).all()
+        expected = (float(np.median(r)), float(np.percentile(r, 5)), float(np.percentile(r, 95)), float(np.mean(r)))
+        assert result.rms_statistics(name) == expected, name
+    table = rms_table({"auto": result})
+    assert "nan" not in table and "—" not in table
+    assert table.splitlines()[-1] == "RMS over the 17 of 20 runs with an estimate in the RMS window"
+
+
+def test_a_mask_of_every_run_keeps_the_bits_and_a_masked_term_adds_nothing():
+    rng = np.random.default_rng(18)
+    signals = {name: rng.normal(size=(40, 5)) for name in SIGNALS}
+    rows = np.arange(3, 37)
+    plain, masked, partial = RunRms(5, 0.1, 0.2), RunRms(5, 0.1, 0.2), RunRms(5, 0.1, 0.2)
+    has = rng.random((rows.size, 5)) < 0.7
+    for lo, hi in ((0, 20), (20, 40)):  # two blocks of instants: the sums carry on
+        block = {name: v[lo:hi] for name, v in signals.items()}
+        at = rows[(rows >= lo) & (rows < hi)] - lo
+        plain.add_rows(block, at)
+        masked.add_rows(block, at, has=np.ones((at.size, 5), dtype=bool))
+        partial.add_rows(block, at, has=has[(rows >= lo) & (rows < hi)])
+    for name in SIGNALS:
+        np.testing.assert_array_equal(masked.result()[name], plain.result()[name])
+    assert (masked.count == rows.size).all() and (partial.count == has.sum(axis=0)).all()
+    truth = {"x0_hat": 0.1, "xdot0_hat": 0.2}
+    for j in range(5):
+        for name in SIGNALS:
+            terms = (signals[name][rows[has[:, j]], j] - truth.get(name, 0.0)) ** 2
+            assert partial.result()[name][j] == np.sqrt(np.cumsum(terms)[-1] / has[:, j].sum())
+
+
+def test_split_over_blocks_run_as_tasks_leaves_out_the_runs_without_a_figure(kept):
+    here, _ = kept
+    split = run_split_monte_carlo(engine_mod.Engine(), AUTO, RUNS, block_runs=7)
+    assert split.config["rms_runs"] == 17 and split.rms_runs() == (17, 20)
+    have = here.rms_counts > 0
+    for name in SIGNALS:
+        exact = here.rms[name][have]
+        median, p5, p95, mean = split.rms_summary[name]
+        bound = split.config["rms_error_bound"][name]
+        assert np.isfinite([median, p5, p95, mean]).all(), name
+        assert abs(median - np.median(exact)) <= bound["p50"] and abs(p95 - np.percentile(exact, 95)) <= bound["p95"]
+        assert mean == pytest.approx(np.mean(exact), rel=1e-14)
+    assert rms_table({"auto": split}).splitlines()[-1] == rms_table({"auto": here}).splitlines()[-1]
+
+
+def test_accfb_mc_with_eps_auto_prints_finite_figures_and_records_no_nan_bar(tmp_path, capsys):
+    out = tmp_path / "a.rrd"
+    argv = ["--runs", "20", "--noise-snr", "25", "--eps", "auto", "--max-std", "0.00102", "--drop-rate", "0.2"]
+    assert mc_main([*argv, "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "(m" in line and "predicted" not in line]
+    rms_rows = rows[: len(SIGNALS)]
+    assert len(rms_rows) == len(SIGNALS) and not any("nan" in r or "—" in r for r in rms_rows), text
+    assert "RMS over the 17 of 20 runs with an estimate in the RMS window" in text
+    series = recording.load(out).series
+    for name in SIGNALS:
+        runs, values = series[f"rms/{name}"]
+        assert list(runs) == [j for j in range(RUNS) if j not in WITHOUT] and np.isfinite(values).all(), name
+    titles = [v["name"] for v in recording.blueprint_layout(out)["views"].values() if v["name"]]
+    assert any("(17 of 20 runs: those with an estimate)" in t for t in titles)
+
+
+def test_a_chain_without_any_estimate_in_the_window_has_no_figure_and_says_so(tmp_path, capsys):
+    # chain2 at 25 dB never reaches 0.1 mm (its best is 1.05 mm at 3 s): no run has an estimate
+    argv = ["--model", "chain2", "--runs", "4", "--noise-snr", "25", "--eps", "auto", "--max-std", "0.0001"]
+    assert mc_main([*argv, "--duration", "3", "--out", str(tmp_path / "c.rrd")]) == 0
+    text = capsys.readouterr().out
+    rows = [line for line in text.splitlines() if line.startswith("| slide")][:12]
+    assert len(rows) == 12 and all(r.endswith("| — | — | — |") for r in rows), text
+    assert "RMS: none of the 4 runs has an estimate in the RMS window (—)" in text and "nan" not in text
+    assert "stable runs: 4 of 4" in text
+
+
+def test_a_chain_with_eps_auto_has_finite_figures_for_every_cart(tmp_path):
+    sc = Scenario(noise_snr_db=25.0, duration=3.0, equations="general", eps="auto", max_std=0.002, t_max=None)
+    result, _ = run_monte_carlo(sc, 4, model_file("chain2"))
+    assert result.rms_runs() == (4, 4)
+    for name in result.rms:
+        assert np.isfinite(result.rms[name]).all(), name
+    assert (result.rms_counts > 0).all()
+
+
+def test_accfb_sweep_leaves_a_run_without_a_figure_out_but_counts_a_diverged_one():
+    names = list(FIGURES)
+    runs = np.ones((len(names), 4))
+    runs[0] = [1.0, 2.0, np.nan, 4.0]  # run 2: no estimate in the window
+    runs[1] = [1.0, 2.0, 3.0, np.nan]  # run 3 diverged: its NaN counts, as in accfb-mc's table
+    runs[names.index(DIVERGED)] = [0.0, 0.0, 0.0, 1.0]
+    runs[2] = np.nan  # no run has one
+    runs[2, 3] = 0.5  # ... but the diverged run's figure counts
+    stats = summarise(runs[:, :2], runs[:, 2:])["figures"]
+    left = [1.0, 2.0, 4.0]  # run 2 left out
+    assert stats[names[0]] == (np.median(left), np.percentile(left, 5), np.percentile(left, 95), np.mean(left))
+    assert all(np.isnan(stats[names[1]]))
+    assert stats[names[2]] == (0.5, 0.5, 0.5, 0.5)
+    runs[2, 3] = np.nan
+    runs[names.index(DIVERGED), 3] = 0.0
+    stats = summarise(runs)["figures"]
+    assert all(np.isnan(stats[names[2]])) and stats[names[1]][0] == 2.0
+
+
+@pytest.mark.xdist_group("dask")
+def test_accfb_mc_on_a_scheduler_says_over_how_many_runs_as_one_process_does(dask_cluster, tmp_path, capsys):
+    argv = ["--runs", "20", "--noise-snr", "25", "--eps", "auto", "--max-std", "0.00102", "--drop-rate", "0.2"]
+    assert mc_main([*argv, "--scheduler", dask_cluster.scheduler_address, "--out", str(tmp_path / "s.rrd")]) == 0
+    split = capsys.readouterr().out.splitlines()
+    assert mc_main([*argv, "--out", str(tmp_path / "one.rrd")]) == 0
+    one = capsys.readouterr().out.splitlines()
+    note = "RMS over the 17 of 20 runs with an estimate in the RMS window"
+    assert note in split and note in one
+    rms = [line for line in split if line.startswith("| ") and "estimation error" in line][:3]
+    assert len(rms) == 3 and not any("nan" in line or "—" in line for line in rms), split
+    # the median, p5 and p95 come from histograms there (within their bounds, tested above); the rest is the same
+    assert split[split.index(note) :] == one[one.index(note) :]
+
+
+def test_accfb_sweep_s_figures_are_accfb_mc_s_over_the_same_runs(kept):
+    from accfb_mujoco.sweeps.tasks import slider_block
+
+    here, _ = kept
+    parts = [slider_block(AUTO, None, first, size) for first, size in ((0, 8), (8, 12))]
+    stats = summarise(*parts)
+    assert stats["runs"] == RUNS
+    for figure, name in FIGURES.items():
+        if name is not None:
+            assert stats["figures"][figure] == here.rms_statistics(name), figure  # the same bits
