@@ -185,3 +185,27 @@ def test_accfb_sweep_s_figures_are_accfb_mc_s_over_the_same_runs(kept):
     for figure, name in FIGURES.items():
         if name is not None:
             assert stats["figures"][figure] == here.rms_statistics(name), figure  # the same bits
+
+
+def test_step_by_step_the_same_per_run_rms_as_block_by_block():
+    from accfb_mujoco.numerics.statistics import StreamingStats
+    from accfb_mujoco.simulation import loop
+    from accfb_mujoco.simulation.montecarlo import model_runs
+    from accfb_mujoco.simulation.plant import load_plant
+
+    n = 8
+    kind = model_runs(AUTO, n)
+    by_step, by_block = (StreamingStats(n, kind.n_samples, kind.x0, kind.xdot0, gated=True) for _ in range(2))
+    steps = loop.PerStep(by_step)
+
+    class Both:
+        def take_block(self, block) -> None:
+            by_block.take_block(block)
+            steps.take_block(block)
+
+    loop.run_batch(load_plant(None, n_runs=n), AUTO, AUTO.seed + np.arange(n), kind.sigma, Both())
+    counts = by_block.result({}).rms_counts
+    np.testing.assert_array_equal(by_step.result({}).rms_counts, counts)
+    assert counts[6] == 0 and (np.delete(counts, 6) > 0).all()  # run 6 (seed 7) never reaches max_std
+    for name, values in by_block.per_run_rms().items():
+        np.testing.assert_array_equal(by_step.per_run_rms()[name], values, err_msg=name)

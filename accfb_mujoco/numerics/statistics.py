@@ -3,7 +3,8 @@
 :class:`StreamingStats` observes :func:`accfb_mujoco.simulation.loop.run_batch` block by block (the loop
 hands its instants over in blocks of a few dozen), or any loop step by step. For each signal it
 keeps, per time, the mean and the 5th, 50th and 95th percentiles across runs, and per run the sum
-of squares over the RMS interval (``metrics.RMS_WINDOW``). Samples are taken in blocks of a few
+of squares over the instants of the RMS interval (``metrics.RMS_WINDOW``) at which that run has an
+estimate (with eps "auto" they differ from run to run, :class:`RunRms`). Samples are taken in blocks of a few
 dozen instants, so memory grows with N + T, never with N x T.
 
 With error bars (blocks that carry the estimator's predicted standard deviations, see
