@@ -174,8 +174,27 @@ def test_a_run_that_never_reaches_max_std_says_so():
     msg = gated.auto_warning()
     assert msg is not None and "\n" not in msg
     assert "1 of 2 runs" in msg and "max_std = 0.005 m" in msg and "(run 1)" in msg
-    best = float(msg.split("reached is ")[1].split(" m")[0])
+    best = float(msg.split("supplying alone is ")[1].split(" m")[0])
     assert 5 * M < best < 1.0  # sigma 20 m/s^2: hundreds of times 0.05's best std
+
+
+@pytest.mark.parametrize("runs", [1, 3])
+def test_the_best_std_named_is_one_a_window_could_have_started_at(runs):
+    """A blend's std below max_std during a cross-fade cannot start a supplier (it must reach max_std alone):
+    the warning names the best std of a window supplying alone, never one below max_std."""
+    from accfb_mujoco.numerics.autogate import AutoGate
+
+    gate = AutoGate(M, runs)
+
+    def std(value):
+        return value if runs == 1 else np.full(runs, value)
+
+    for k, (supplier, weight, s) in enumerate([("A", 1.0, 2 * M), ("A", 0.5, 0.5 * M), ("B", 1.0, 1.5 * M)]):
+        used = gate.update(0.1 * k, (supplier, 0.0), weight, std(s))
+        assert not np.any(used)
+    msg = gate.warning()
+    best = float(msg.split("supplying alone is ")[1].split(" m")[0])
+    assert best == pytest.approx(1.5 * M, rel=1e-3) and best > M, msg
 
 
 def test_scenario_settings():

@@ -40,7 +40,7 @@ class AutoGate:
         self.all_used = False
         self.any_used = False
         self.ever = np.zeros(n_runs, dtype=bool)  # used at least once
-        self.best = np.full(n_runs, np.inf)  # m: the best position std reached (never used runs)
+        self.best = np.full(n_runs, np.inf)  # m: the best position std alone, where it could start (never used runs)
         self.best_t = np.full(n_runs, np.nan)  # s: when
         self.given_up = np.zeros(n_runs, dtype=int)  # estimates given up (std above max_std), per run
         self.given_up_t = np.full(n_runs, np.nan)  # s: the first time
@@ -69,7 +69,7 @@ class AutoGate:
             self.good = self._YES if used else self._NO
             if not self.ever[0]:
                 self.ever[0] = used
-                if not used and std_x < self.best[0]:
+                if not used and weight == 1.0 and std_x < self.best[0]:  # where it could have started
                     self.best[0], self.best_t[0] = std_x, t
             self.used = self.good
             self.all_used = self.any_used = used
@@ -90,7 +90,7 @@ class AutoGate:
         self.good = used
         if not self.ever.all():
             self.ever |= used
-            better = ~self.ever & (np.asarray(std_x) < self.best)
+            better = ~self.ever & (np.asarray(std_x) < self.best) & (weight == 1.0)  # where it could have started
             if better.any():
                 self.best = np.where(better, std_x, self.best)
                 self.best_t = np.where(better, t, self.best_t)
@@ -115,7 +115,8 @@ class AutoGate:
             return None
         r = never[np.argmin(self.best[never])] if np.isfinite(self.best[never]).any() else never[0]
         best = (
-            f"the best predicted position std reached is {self.best[r]:.3g} m at {self.best_t[r]:.3g} s"
+            f"the best predicted position std of a window supplying alone is {self.best[r]:.4g} m at "
+            f"{self.best_t[r]:.3g} s"
             if np.isfinite(self.best[r])
             else "no predicted position std is known (sigma unknown, or no estimate)"
         )
