@@ -247,10 +247,19 @@ def markdown(axes: list[grid_.Axis], table: ResultsTable) -> str:
         entry = table.rows[values]
         cells = [grid_.format_value(a.field, v) for a, v in zip(axes, values, strict=True)]
         figs = entry["figures"]
-        cells += [f"{figs[f][0]:.2e} / {figs[f][2]:.2e}" if f in figs else "–" for f in rms]  # – : not its carts
+        cells += [_cell(figs[f], entry) if f in figs else "–" for f in rms]  # – : not its carts
         cells.append(str(round(entry["figures"][DIVERGED][3] * entry["runs"])))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _cell(statistics: tuple, entry: dict) -> str:
+    """median / p95 of one figure; "none" where no run has it (eps "auto": no run of the setting had an
+    estimate in the RMS window)."""
+    median, _, p95, _ = statistics
+    if np.isnan(median) and entry.get("no_estimate") == entry["runs"]:
+        return "none"
+    return f"{median:.2e} / {p95:.2e}"
 
 
 def _figures(table: ResultsTable) -> list[str]:
@@ -465,6 +474,13 @@ def _sweep(args, axes, base, settings, refused, sizes, out: Path, results_path: 
     diverged = sum(round(e["figures"][DIVERGED][3] * e["runs"]) for e in table.rows.values())
     if diverged:
         print(f"accfb-sweep: warning: {diverged} runs diverged (column 'diverged runs')", file=sys.stderr)
+    blind = [e["no_estimate"] for e in table.rows.values() if e.get("no_estimate")]
+    if blind:  # eps "auto": runs whose estimate never reached --max-std inside the RMS window
+        print(
+            f"accfb-sweep: warning: eps auto: {sum(blind)} runs in {len(blind)} settings had no estimate in the RMS "
+            "window (their std never at most --max-std there); each figure is over the runs that have one",
+            file=sys.stderr,
+        )
     text = markdown(axes, table)
     config = {
         "runs": args.runs,

@@ -227,7 +227,8 @@ def summarise(*parts: np.ndarray, figures=None) -> dict:
 
     A run without a figure (NaN, and not diverged: with eps "auto", no estimate in the RMS window)
     is left out of that figure's statistics; NaN when no run has one. A diverged run's figure
-    counts, whatever it is (inf or NaN), as in ``accfb-mc``'s table.
+    counts, whatever it is (inf or NaN), as in ``accfb-mc``'s table. Such runs are counted under
+    ``"no_estimate"`` (only when there are some; the results file does not keep it).
     """
     runs = np.concatenate(parts, axis=1)
     names = list(FIGURES if figures is None else figures)
@@ -247,4 +248,9 @@ def summarise(*parts: np.ndarray, figures=None) -> dict:
             float(np.percentile(r, 95)),
             float(np.mean(r)),
         )
-    return {"runs": int(runs.shape[1]), "figures": stats}
+    out = {"runs": int(runs.shape[1]), "figures": stats}
+    first = next((i for i, name in enumerate(names) if name != DIVERGED), None)
+    missing = 0 if first is None else int((~diverged & np.isnan(runs[first])).sum())
+    if missing:
+        out["no_estimate"] = missing
+    return out
