@@ -163,8 +163,10 @@ SHARED: dict[str, tuple[str | None, dict]] = {
         dict(
             action="store_false",
             help="do not compute the predicted standard deviation of every estimate (the ±2σ bands and "
-            "their coverage; a noisy run's closed loop then costs about 6 %% less time per step); a noise-free "
-            "run computes none anyway (default: computed)",
+            "their coverage). Their cost: about 4 %% of a noisy closed loop's step, and a process's first noisy "
+            "run also builds their table, about as long as the run (20 s at 25 dB: 0.93 s of CPU against 0.41 s "
+            "without); more with dropped samples. A noise-free run computes none anyway "
+            "(default: computed)",
         ),
     ),
     "--workers": (
