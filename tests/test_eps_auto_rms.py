@@ -226,3 +226,61 @@ def test_accfb_sweep_says_how_many_runs_had_no_estimate(tmp_path, capsys):
     rows = {line.split(" | ")[0]: line for line in out.splitlines() if line.startswith("| 0.0")}
     assert rows["| 0.0009"].count("| none") == 6 and "nan" not in out
     assert "none" not in rows["| 0.00101"]
+
+
+def test_no_error_bars_is_honoured_on_a_chain_with_eps_auto(tmp_path, capsys):
+    """eps auto needs the std to decide; --no-error-bars still records no ±2σ line and prints no ±2σ table."""
+    from accfb_mujoco.cli.sim import main as sim_main
+
+    base = ["--model", "chain2", "--no-error-bars", "--eps", "auto", "--max-std", "3e-3", "--noise-snr", "25"]
+    assert sim_main([*base, "--duration", "1.5", "--out", str(tmp_path / "s.rrd")]) == 0
+    assert mc_main([*base, "--runs", "2", "--duration", "1.5", "--out", str(tmp_path / "m.rrd")]) == 0
+    out = capsys.readouterr().out
+    assert "predicted ±2σ" not in out
+    for name in ("s", "m"):
+        series = recording.load(tmp_path / f"{name}.rrd").series
+        assert not [k for k in series if "2sigma" in k or k.startswith("coverage/")], name
+
+
+def test_a_sweep_read_back_by_resume_still_says_none(tmp_path, capsys):
+    """A setting whose runs have no estimate in the window reads "none" when --resume reads it from the results."""
+    from commands import call
+
+    from accfb_mujoco.cli.sweep import sweep_main
+
+    argv = ["--equations", "integral", "--snr", "25", "--runs", "3", "--eps", "auto", "--max-std", "1e-3"]
+    argv += ["--grid", "max_std=1e-6,1.14e-3", "--duration", "1.5", "--scheduler", "none"]
+    argv += ["--results", str(tmp_path / "r.parquet"), "--out", str(tmp_path / "s.rrd")]
+    for extra in ([], ["--resume"]):
+        code, out, _ = call(sweep_main, [*argv, *extra], capsys)
+        assert code == 0 and "nan" not in out, extra
+        row = next(line for line in out.splitlines() if line.startswith("| 1e-06"))
+        assert row.count("| none") == 6, (extra, row)
+
+
+def test_sim_and_compare_print_no_nan_when_eps_auto_leaves_runs_without_an_estimate(tmp_path, capsys):
+    from accfb_mujoco.cli.compare import main as compare_main
+    from accfb_mujoco.cli.sim import main as sim_main
+
+    auto = ["--noise-snr", "25", "--eps", "auto"]
+    assert (
+        sim_main(
+            ["--model", "chain2", *auto, "--max-std", "1e-3", "--duration", "1.5", "--out", str(tmp_path / "c.rrd")]
+        )
+        == 0
+    )
+    out = capsys.readouterr().out
+    assert "nan" not in out and "none (no estimate was used)" in out
+    # the bias-aware estimator's std never reaches 1.14 mm in 4 seeds: its figures are "none", not "unstable"
+    assert compare_main([*auto, "--max-std", "1.14e-3", "--seeds", "4", "--out", str(tmp_path / "k.rrd")]) == 0
+    out, err = capsys.readouterr()
+    assert "nan" not in out and "unstable" not in out and "lost the recorded run" not in err
+    recorded = next(line for line in out.splitlines() if line.startswith("| RMS x − x̂, 0.5–2 s (m) |"))
+    assert recorded.split(" | ")[2] == "none", recorded
+
+
+def test_one_run_has_no_spread_to_compare(tmp_path, capsys):
+    assert mc_main(["--runs", "1", "--noise-snr", "25", "--duration", "1.0", "--out", str(tmp_path / "m.rrd")]) == 0
+    out = capsys.readouterr().out
+    table = out[out.index("| predicted ±2σ") :]
+    assert "0.000" not in table and table.count("| — |") == 5

@@ -215,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         check_not_inputs({"--out": out}, {"--model": args.model})
         errors = compare(sc, [args.seed], args.model, args.mismatch, args.closed_loop_each)
         recorded = {n: rms(errors, n)[0] for n in ESTIMATORS}
-        lost = [n for n in ESTIMATORS if not np.isfinite(recorded[n])]
+        lost = [n for n in ESTIMATORS if np.isinf(recorded[n])]
         if lost:
             print(
                 f"{PROG}: note: {len(lost)} of {len(ESTIMATORS)} estimators lost the recorded run (its loop "

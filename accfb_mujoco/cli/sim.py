@@ -344,8 +344,6 @@ def run_chain_sim(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
     sel = (tr.t >= max(lo, cfg.eps) - 1e-12) & tr.est_valid
     if sel.any():
         rms = np.sqrt(np.mean((tr.x[0, sel] - tr.est_x[0, sel]) ** 2, axis=0))
-    else:  # no estimate in the window (eps auto that never reached --max-std)
-        rms = np.full(tr.x.shape[2], np.nan)
     if cfg.auto:  # eps chosen by the variance: from the first estimate used
         used = np.flatnonzero(tr.est_valid)
         first = f"first used at {tr.t[used[0]]:g} s" if used.size else "none used"
@@ -353,15 +351,24 @@ def run_chain_sim(args, parser, argv, plant: Plant) -> tuple[Path, str, bool]:
         over = "of the used estimates"
     else:
         eps_line, over = f"eps = {cfg.eps:g} s, t_max = {cfg.t_max:g} s (chosen by conditioning)", "over t >= eps"
-    lines = [
-        f"wrote {out}",
-        eps_line,
-        f"max position error {over}: {s['position_max_m'][0]:.3g} m",
-        f"max velocity error {over}: {s['velocity_max_m_s'][0]:.3g} m/s",
-        f"RMS position error over {lo:g}-{hi:g} s: "
-        + ", ".join(f"{j} {v:.3g} m" for j, v in zip(tr.config["joints"], rms, strict=True)),
-        f"tracking error of {tr.config['joints'][tr.controlled]} at {tr.t[-1]:g} s: {s['tracking_end_m'][0]:+.3g} m",
-    ]
+    lines = [f"wrote {out}", eps_line]
+    if tr.est_valid.any():
+        lines += [
+            f"max position error {over}: {s['position_max_m'][0]:.3g} m",
+            f"max velocity error {over}: {s['velocity_max_m_s'][0]:.3g} m/s",
+        ]
+    else:  # eps auto that never reached --max-std: no figure, not a NaN
+        lines.append("max position and velocity errors: none (no estimate was used)")
+    if sel.any():
+        lines.append(
+            f"RMS position error over {lo:g}-{hi:g} s: "
+            + ", ".join(f"{j} {v:.3g} m" for j, v in zip(tr.config["joints"], rms, strict=True))
+        )
+    else:
+        lines.append(f"RMS position error over {lo:g}-{hi:g} s: none (no estimate used there)")
+    lines.append(
+        f"tracking error of {tr.config['joints'][tr.controlled]} at {tr.t[-1]:g} s: {s['tracking_end_m'][0]:+.3g} m"
+    )
     lines += live_lines
     if sc.drop_rate:
         lines.append(f"dropped samples: {tr.config['dropped_samples'][0]} of {tr.t.size}")

@@ -257,7 +257,8 @@ def _cell(statistics: tuple, entry: dict) -> str:
     """median / p95 of one figure; "none" where no run has it (eps "auto": no run of the setting had an
     estimate in the RMS window)."""
     median, _, p95, _ = statistics
-    if np.isnan(median) and entry.get("no_estimate") == entry["runs"]:
+    diverged = round(entry["figures"][DIVERGED][3] * entry["runs"]) if DIVERGED in entry["figures"] else 0
+    if np.isnan(median) and not diverged:  # read back by --resume too: the results file keeps no count
         return "none"
     return f"{median:.2e} / {p95:.2e}"
 
@@ -477,7 +478,8 @@ def _sweep(args, axes, base, settings, refused, sizes, out: Path, results_path: 
     blind = [e["no_estimate"] for e in table.rows.values() if e.get("no_estimate")]
     if blind:  # eps "auto": runs whose estimate never reached --max-std inside the RMS window
         print(
-            f"accfb-sweep: warning: eps auto: {sum(blind)} runs in {len(blind)} settings had no estimate in the RMS "
+            f"accfb-sweep: warning: eps auto: {sum(blind)} runs in {len(blind)} "
+            f"setting{'s' if len(blind) > 1 else ''} had no estimate in the RMS "
             "window (their std never at most --max-std there); each figure is over the runs that have one",
             file=sys.stderr,
         )

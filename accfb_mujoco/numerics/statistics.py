@@ -510,7 +510,7 @@ def bars_result(bars: dict, n_runs: int) -> tuple[dict, dict, dict]:
         predicted[name] = np.where(has, acc["std"] / n, np.nan)
         coverage[name] = np.where(has, acc["inside"] / n, np.nan)
         var = (acc["sumsq"] - acc["sum"] ** 2 / n) / max(n - 1, 1)
-        empirical[name] = np.where(has, np.sqrt(np.maximum(var, 0.0)), np.nan)
+        empirical[name] = np.where(has & (n > 1), np.sqrt(np.maximum(var, 0.0)), np.nan)  # one run: no spread
     return predicted, coverage, empirical
 
 
@@ -635,7 +635,8 @@ def error_bar_table(result: McResult, after: float | None = None, ratio_at: floa
         cover = 100.0 * float(np.mean(result.coverage[name][span]))
         ratio = result.empirical_std[name][k] / result.predicted_std[name][k]
         unit = SIGNALS[signal][1]
-        lines.append(f"| {joint + ': ' if joint else ''}{rms_label(signal)} ({unit}) | {cover:.2f} | {ratio:.3f} |")
+        shown = f"{ratio:.3f}" if np.isfinite(ratio) else "—"  # one run: no spread to compare
+        lines.append(f"| {joint + ': ' if joint else ''}{rms_label(signal)} ({unit}) | {cover:.2f} | {shown} |")
     return "\n".join(lines)
 
 

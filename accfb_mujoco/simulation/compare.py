@@ -118,6 +118,7 @@ class Errors:
         # of P's diagonal), (n_runs, T) each, NaN where none (closed_loop_each, a noise-free run)
         self.std = {e: {q: np.full((n_runs, n), np.nan) for q in STD_QUANTITIES} for e in WITH_STD}
         self._truth: tuple | None = None  # (step, k, its x, xdot, int x with NaN where the loop is lost)
+        self.lost = np.zeros(n_runs, dtype=bool)  # runs whose loop went unstable
 
     def put(self, name: str, step, est) -> None:
         """Take an estimator's estimate (one cart's, arrays (n_runs,) or (n_runs, 1)) at a loop's step."""
@@ -129,6 +130,7 @@ class Errors:
             lost = ~np.isfinite(step.u)  # an unstable loop (see run_batch): its errors are no longer errors
             if lost.any():
                 truth = tuple(np.where(lost, np.nan, v) for v in truth)
+                self.lost |= lost
             self._truth = (step, step.k, *truth)
         errors = estimation_errors(*self._truth[2:], *(np.reshape(v, -1) for v in (est.x, est.xdot, est.x_int)))
         now = self._all[name][:, :, step.k]
@@ -208,12 +210,33 @@ def error_bars(errors: Errors) -> dict | None:
             with np.errstate(invalid="ignore"):
                 inside = (np.abs(err) <= 2.0 * std).mean(axis=0)
             actual = err.std(axis=0, ddof=1) if err.shape[0] > 1 else np.full(err.shape[1], np.nan)
+            predicted = std.mean(axis=0)
+            if np.isnan(err[:, span]).any():  # eps "auto": a run without an estimate there is left out there
+                predicted, actual, inside = _over_runs_with_estimate(err, std)
             out[name][q] = {
-                "predicted": np.where(span, std.mean(axis=0), np.nan),
+                "predicted": np.where(span, predicted, np.nan),
                 "actual": np.where(span, actual, np.nan),
                 "coverage": np.where(span, inside, np.nan),
             }
     return out
+
+
+def _over_runs_with_estimate(err: np.ndarray, std: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(predicted, actual, coverage) per instant over the runs that have an estimate and a std there (NaN
+    where none; actual where two or more)."""
+    have = np.isfinite(err) & np.isfinite(std)
+    n = have.sum(axis=0)
+    e, s = np.where(have, err, 0.0), np.where(have, std, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        predicted = np.where(n > 0, s.sum(axis=0) / n, np.nan)
+        mean = e.sum(axis=0) / n
+        actual = np.where(n > 1, np.sqrt((np.where(have, e - mean, 0.0) ** 2).sum(axis=0) / (n - 1)), np.nan)
+        inside = np.where(n > 0, ((np.abs(e) <= 2.0 * s) & have).sum(axis=0) / n, np.nan)
+    return predicted, actual, inside
+
+
+def _cell(value: float, fmt: str) -> str:
+    return fmt.format(value) if np.isfinite(value) else "—"
 
 
 def error_bar_table(bars: dict, t: np.ndarray, n_runs: int, condition: str = "") -> str:
@@ -221,29 +244,54 @@ def error_bar_table(bars: dict, t: np.ndarray, n_runs: int, condition: str = "")
     sigma from the algebraic estimate's start to the end, and actual / predicted sigma at RATIO_AT s."""
     span = np.isfinite(bars["algebraic"]["x_err"]["coverage"])
     k = int(np.argmin(np.abs(t - RATIO_AT)))
+    if not span[k]:  # no estimate there (eps "auto" may start later): the first instant after it with one
+        later = np.flatnonzero(span & (t >= RATIO_AT))
+        k = int(later[0]) if later.size else int(np.flatnonzero(span)[-1])
     start, end = float(t[span][0]), float(t[span][-1])
     head = f"| own ±2σ, {condition}{n_runs} seeds, {start:g}–{end:g} s | " + " | ".join(WITH_STD) + " |"
     lines = [head, "|---|" + "---:|" * len(WITH_STD)]
     for q in STD_QUANTITIES:
         label = QUANTITIES[q].rsplit(" (", 1)[0]
-        cells = [f"{100 * np.mean(bars[e][q]['coverage'][span]):.1f} %" for e in WITH_STD]
+        cover = [bars[e][q]["coverage"][span] for e in WITH_STD]
+        cells = [
+            _cell(100 * (np.nanmean(c) if np.isnan(c).any() and not np.isnan(c).all() else np.mean(c)), "{:.1f} %")
+            for c in cover
+        ]
         lines.append(f"| {label} inside ±2σ (nominal 95.4 %) | " + " | ".join(cells) + " |")
-        cells = [f"{bars[e][q]['actual'][k] / bars[e][q]['predicted'][k]:.2f}" for e in WITH_STD]
+        cells = [_cell(bars[e][q]["actual"][k] / bars[e][q]["predicted"][k], "{:.2f}") for e in WITH_STD]
         lines.append(f"| {label}: actual / predicted σ at {t[k]:g} s | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def rms(errors: Errors, name: str, quantity: str = "x_err") -> np.ndarray:
-    """Per-run RMS over the RMS window; inf for a run whose loop went unstable (non-finite values)."""
+    """Per-run RMS over the RMS window; inf for a run whose loop went unstable (or whose estimate did:
+    an infinite value). With eps "auto" a run's RMS is over the instants it has an estimate (NaN: none)."""
     sel = in_rms_window(errors.t)
     e = errors.err[name][quantity][:, sel]
     with np.errstate(over="ignore", invalid="ignore"):
         out = np.sqrt(np.mean(e**2, axis=1))
-    return np.where(np.isfinite(out), out, np.inf)
+    bad = ~np.isfinite(out)
+    if not bad.any():
+        return out
+    unstable = errors.lost | np.isinf(e).any(axis=1)
+    have = np.isfinite(e)
+    n = have.sum(axis=1)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        own = np.sqrt((np.where(have, e, 0.0) ** 2).sum(axis=1) / n)  # NaN where no estimate at all
+    return np.where(~bad, out, np.where(unstable, np.inf, own))
 
 
 def fmt(value: float) -> str:
+    """An RMS: its value, "unstable" (inf) or "none" (NaN: no estimate in the window)."""
+    if np.isnan(value):
+        return "none"
     return f"{value:.1e}" if np.isfinite(value) else "unstable"
+
+
+def over_runs(values: np.ndarray) -> np.ndarray:
+    """The per-run RMS of the runs that have one (NaN: no estimate in the window, eps "auto"); unstable ones kept."""
+    keep = ~np.isnan(values)
+    return values if keep.all() else values[keep]
 
 
 def convergence_time(errors: Errors, name: str) -> float:
@@ -253,9 +301,15 @@ def convergence_time(errors: Errors, name: str) -> float:
     return _settle_time(errors.t, errors.err[name]["x_err"][0])
 
 
+def _median_p95(values: np.ndarray) -> str:
+    if values.size == 0:
+        return "none"
+    return f"{fmt(np.median(values))} / {fmt(np.percentile(values, 95))}"
+
+
 def _unstable(values: np.ndarray) -> str:
     """ " (K of N unstable)" for the runs whose loop diverged (RMS inf), or ""."""
-    k = int(np.sum(~np.isfinite(values)))
+    k = int(np.sum(np.isinf(values)))
     return f" ({k} of {values.size} unstable)" if k else ""
 
 
@@ -282,10 +336,7 @@ def metrics_table(closed_loop_each: bool = False, model=None, seeds: int = 200, 
         ),
         (
             f"RMS x − {X_HAT}, {RMS_LABEL} (m), 25 dB, {seeds} seeds: median / p95",
-            [
-                f"{fmt(np.median(rms(noisy, n)))} / {fmt(np.percentile(rms(noisy, n), 95))}" + _unstable(rms(noisy, n))
-                for n in ESTIMATORS
-            ],
+            [_median_p95(over_runs(rms(noisy, n))) + _unstable(rms(noisy, n)) for n in ESTIMATORS],
         ),
         (
             f"RMS x − {X_HAT}, {RMS_LABEL} (m), noise-free, c and k +20 % in the estimators",

@@ -173,10 +173,14 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
     """
     if not plant.scalar:
         check_chain(sc)
-        noise_std = None if error_bar_sigma(sc, sigma) is None else np.asarray(sigma, dtype=float)
+        bars = error_bar_sigma(sc, sigma)
+        noise_std = None if bars is None else np.asarray(sigma, dtype=float)
         if sc.estimator.max_std is not None:  # eps "auto" decides from the std, whatever error_bars says
             noise_std = _auto_sigma(sigma)
-        return loop_estimator(plant, make_chain_estimator(plant, sc, n_runs, noise_std=noise_std), n_runs)
+        est = loop_estimator(plant, make_chain_estimator(plant, sc, n_runs, noise_std=noise_std), n_runs)
+        if bars is None:  # eps "auto" alone (--no-error-bars): its std decides, the loop records none
+            est.error_bars = False
+        return est
     p = plant.params
     _, _, h = control_steps(sc, p.timestep)
     if sc.identify:

@@ -26,7 +26,10 @@ from .plant import MAX_VALUE, PlantParams, initial_state_problem
 
 MAX_PHYSICS_STEPS = 10**9  # physics steps in one run: about an hour of mj_step, the ceiling of a sane run
 # eps "auto" on the slider with the general estimator: refused (on a chain the general estimator takes it)
-SLIDER_GENERAL_AUTO = f"eps 'auto' runs on the slider with its equation sets, not '{GENERAL}' (its std is not carried)"
+SLIDER_GENERAL_AUTO = (
+    f"eps 'auto' runs on the slider with its equation sets, not '{GENERAL}' (its std is carried, but not through "
+    "the eps gate)"
+)
 CHAIN_DURATION = 6.0  # s: a chain's default run (its reference moves over 0-2 s)
 MAX_WINDOWS = 1000  # every window is updated at every sample: a step's cost grows with their number
 
@@ -249,7 +252,7 @@ class Scenario:
             raise SettingError("identify", f"identify must be True or False, got {self.identify!r}")
         if self.identify and self.estimator.max_std is not None:
             raise SettingError(
-                "max_std", "eps 'auto' is not offered with identify (the identified model's std is not carried)"
+                "max_std", "eps 'auto' is not offered with identify (its std is carried, but not through the eps gate)"
             )
         priors = {"mass": self.prior_mass, "damping": self.prior_damping, "stiffness": self.prior_stiffness}
         for name, value in priors.items():
