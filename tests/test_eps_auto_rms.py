@@ -259,24 +259,23 @@ def test_a_sweep_read_back_by_resume_still_says_none(tmp_path, capsys):
 
 
 def test_sim_and_compare_print_no_nan_when_eps_auto_leaves_runs_without_an_estimate(tmp_path, capsys):
-    from accfb_mujoco.cli.compare import main as compare_main
     from accfb_mujoco.cli.sim import main as sim_main
+    from accfb_mujoco.simulation import compare as cmp
 
-    auto = ["--noise-snr", "25", "--eps", "auto"]
-    assert (
-        sim_main(
-            ["--model", "chain2", *auto, "--max-std", "1e-3", "--duration", "1.5", "--out", str(tmp_path / "c.rrd")]
-        )
-        == 0
-    )
+    argv = ["--model", "chain2", "--noise-snr", "25", "--eps", "auto", "--max-std", "1e-3", "--duration", "1.5"]
+    assert sim_main([*argv, "--out", str(tmp_path / "c.rrd")]) == 0
     out = capsys.readouterr().out
     assert "nan" not in out and "none (no estimate was used)" in out
-    # the bias-aware estimator's std never reaches 1.14 mm in 4 seeds: its figures are "none", not "unstable"
-    assert compare_main([*auto, "--max-std", "1.14e-3", "--seeds", "4", "--out", str(tmp_path / "k.rrd")]) == 0
-    out, err = capsys.readouterr()
-    assert "nan" not in out and "unstable" not in out and "lost the recorded run" not in err
-    recorded = next(line for line in out.splitlines() if line.startswith("| RMS x − x̂, 0.5–2 s (m) |"))
-    assert recorded.split(" | ")[2] == "none", recorded
+    # accfb-compare's recorded run and its ±2σ table: the bias-aware estimator's std never reaches 1.14 mm in
+    # 4 seeds, the others' do, later than 0.5 s
+    errors = cmp.compare(Scenario(noise_snr_db=25.0, eps="auto", max_std=1.14e-3, equations="integral"), [1, 2, 3, 4])
+    rms = {name: cmp.rms(errors, name) for name in cmp.ESTIMATORS}
+    assert np.isnan(rms["algebraic, bias-aware"]).all() and cmp.fmt(rms["algebraic, bias-aware"][0]) == "none"
+    assert not errors.lost.any() and all(np.isfinite(rms[n]).all() for n in cmp.ESTIMATORS if "bias" not in n)
+    table = cmp.error_bar_table(cmp.error_bars(errors), errors.t, 4, "25 dB, ")
+    assert "nan" not in table and "| 0.0 %" not in table
+    ratio = next(line for line in table.splitlines() if "x − x̂: actual / predicted" in line)
+    assert " at 0.5 s" not in ratio and ratio.split(" | ")[2] == "—", ratio  # the first instant with an estimate
 
 
 def test_one_run_has_no_spread_to_compare(tmp_path, capsys):
