@@ -283,3 +283,13 @@ def test_one_run_has_no_spread_to_compare(tmp_path, capsys):
     out = capsys.readouterr().out
     table = out[out.index("| predicted ±2σ") :]
     assert "0.000" not in table and table.count("| — |") == 5
+
+
+def test_a_table_of_error_bars_left_out_says_why(tmp_path, capsys):
+    """--identify with drops before the first estimate: no instant has a std in every run; one note says so."""
+    from commands import call
+
+    argv = ["--runs", "4", "--identify", "--noise-snr", "25", "--duration", "1", "--drop-rate", "0.05"]
+    code, out, err = call(mc_main, [*argv, "--out", str(tmp_path / "m.rrd")], capsys)
+    assert code == 0 and "predicted ±2σ" not in out
+    assert [line for line in err if "±2σ table and the coverage are left out" in line], err
