@@ -232,7 +232,7 @@ def mc_main(argv: list[str] | None = None) -> int:
         bars = error_bar_table(result)
         if bars is not None:
             table = f"{table}\n\n{bars}"
-        _say_why_no_bars(result, bars)
+        _say_why_no_bars(result, bars, sc)
         seeds = f"{args.runs} runs, seeds {args.seed}–{args.seed + args.runs - 1}"
         recording.write_mc(result, out, SIGNALS, f"{seeds}\n\n{table}", traces)
         if (note := rms_window_note(sc.duration)) is not None:  # after the run: errors come first
@@ -266,14 +266,14 @@ def _monte_carlo(args, sc, split: bool):
         bar.close()
 
 
-def _say_why_no_bars(result, bars: str | None) -> None:
+def _say_why_no_bars(result, bars: str | None, sc) -> None:
     """One line when the error bars were computed but no instant has a predicted σ in every run (the
-    self-tuning estimator's after a sample dropped before its first estimate, eps auto that no run
-    reached): the ±2σ table and the coverage tab are left out, not silently."""
-    if bars is None and result.coverage:
+    self-tuning estimator's after a sample dropped before its first estimate): the ±2σ table and the
+    coverage tab are left out, not silently. With eps auto the never-reached warning says it already."""
+    if bars is None and result.coverage and sc.estimator.max_std is None:
         print(
             "accfb-mc: note: no instant has a predicted standard deviation in every run, so the ±2σ table "
-            "and the coverage are left out (--identify with --drop-rate, or eps auto that no run reached)",
+            "and the coverage are left out (with --identify: a sample dropped before the first estimate)",
             file=sys.stderr,
         )
 
@@ -321,7 +321,7 @@ def run_chain_mc(args, parser, argv, plant: Plant, split: bool = False) -> str:
     bars = error_bar_table(result, ratio_at=result.config["rms_window_s"][0])
     if bars is not None:
         table = f"{table}\n\n{bars}"
-    _say_why_no_bars(result, bars)
+    _say_why_no_bars(result, bars, sc)
     cfg = estimator_config(plant, sc)
     seeds = f"{args.runs} runs of {Path(args.model).name}, seeds {args.seed}–{args.seed + args.runs - 1}"
     eps = f"eps auto (max_std = {cfg.max_std:g} m)" if cfg.auto else f"eps = {cfg.eps:g} s"
