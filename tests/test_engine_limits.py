@@ -106,8 +106,8 @@ def test_sigterm_stops_the_wait_for_a_silent_scheduler(tmp_path, silent):
 
 def test_a_stopped_worker_does_not_hold_its_tasks_for_ever(monkeypatch):
     """kill -STOP one of two local workers: the scheduler drops it after the worker TTL (60 s in use,
-    here Dask's floor of ten heartbeats, 5 s, checked every 1 s) and its tasks run on the other; every
-    result comes back. Its nanny then waits 4 s for the stopped worker to close before it kills it."""
+    here Dask's floor of ten heartbeats, checked every 1 s) and its tasks run on the other; every
+    result comes back. Its nanny then waits for the stopped worker to close before it kills it."""
     import os
 
     from accfb_mujoco.sweeps import engine
@@ -115,6 +115,21 @@ def test_a_stopped_worker_does_not_hold_its_tasks_for_ever(monkeypatch):
     # a TTL below Dask's floor (10 x its 0.5 s heartbeat) is the floor; the TTL is also the period of
     # the scheduler's check, so 1 s finds the silent worker 5-6 s after its last heartbeat, not 5-7 s
     monkeypatch.setitem(engine.HOUSEKEEPING, "distributed.scheduler.worker-ttl", "1s")
+    # Dask's own waits, shortened (test time only; what is tested is that our engine's TTL reruns the
+    # tasks): the local cluster's scheduler and nannies run in this process. The scheduler asks for a
+    # heartbeat every heartbeat_interval(n) s (0.5 s below 11 workers): at 0.1 s the TTL's floor is
+    # 1 s, not 5 s. The nanny asked to restart the stopped worker waits 0.8 x its kill timeout (5 s)
+    # for a graceful close before it kills it: 0.4 s. If Dask renames either, setattr fails loudly.
+    import distributed.nanny
+    import distributed.scheduler
+
+    monkeypatch.setattr(distributed.scheduler, "heartbeat_interval", lambda n: 0.1)
+    kill = distributed.nanny.Nanny.kill
+
+    async def quick_kill(self, timeout: float = 5, reason: str = "nanny-kill") -> None:
+        await kill(self, timeout=min(timeout, 0.5), reason=reason)
+
+    monkeypatch.setattr(distributed.nanny.Nanny, "kill", quick_kill)
     with engine.open_engine("local", 2) as eng:
         pids = sorted(eng.worker_pids().values())
         os.kill(pids[0], signal.SIGSTOP)
