@@ -610,6 +610,16 @@ def rms_label(signal: str) -> str:
     return label.replace(f"{X_HAT}(0)", f"{X_HAT}(0) − x(0)").replace(f"{XDOT_HAT}(0)", f"{XDOT_HAT}(0) − ẋ(0)")
 
 
+def ratio_instant(t: np.ndarray, has: np.ndarray, at: float) -> int:
+    """The index of the instant nearest ``at`` s at which ``has`` (an estimate exists), or the first one after
+    it with one (a chain's eps, or eps "auto", may start later), else the last one with one."""
+    k = int(np.argmin(np.abs(t - at)))
+    if not has[k]:
+        later = np.flatnonzero(has & (t >= at))
+        k = int(later[0]) if later.size else int(np.flatnonzero(has)[-1])
+    return k
+
+
 def error_bar_table(result: McResult, after: float | None = None, ratio_at: float = RATIO_AT) -> str | None:
     """Markdown, one line per signal with error bars (a chain's: per cart, ``<joint>: ...``): the
     fraction of (run, instant) pairs within the runs' own ±2 predicted sigma over ``after`` (default:
@@ -624,10 +634,7 @@ def error_bar_table(result: McResult, after: float | None = None, ratio_at: floa
         return None
     start = t[np.argmax(has)] if after is None else after
     span = has & (t >= start - 1e-12)
-    k = int(np.argmin(np.abs(t - ratio_at)))
-    if not has[k]:  # no estimate there (a chain's eps may be later): the first instant after it, else the last
-        later = np.flatnonzero(has & (t >= ratio_at))
-        k = int(later[0]) if later.size else int(np.flatnonzero(has)[-1])
+    k = ratio_instant(t, has, ratio_at)
     head = f"| predicted ±2σ | runs inside, {start:g}–{t[-1]:g} s (%) | empirical / predicted σ at {t[k]:g} s |"
     lines = [head, "|---|---:|---:|"]
     for name in names:

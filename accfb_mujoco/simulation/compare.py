@@ -23,6 +23,7 @@ from ..numerics.estimator import AlgebraicEstimator
 from ..numerics.metrics import RMS_LABEL, SETTLE_LABEL, X_HAT, X_INT_HAT, XDOT_HAT, estimation_errors, in_rms_window
 from ..numerics.metrics import settle_time as _settle_time
 from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
+from ..numerics.statistics import RATIO_AT, ratio_instant
 from .estimators import error_bar_sigma
 from .loop import PerStep, noise_sigma, run_batch
 from .plant import load_plant
@@ -53,7 +54,6 @@ KF_P0 = (0.25, 1.0)  # m^2, (m/s)^2: its initial covariance, around a zero initi
 WITH_STD = ("algebraic", "algebraic, bias-aware", "algebraic, self-tuning", "Kalman")  # those that predict their std
 STD_QUANTITIES = ("x_err", "xdot_err")  # what both predict: the Kalman filter's state is (x, xdot)
 NOMINAL_COVERAGE = 0.9545  # of ±2 sigma for a Gaussian error
-RATIO_AT = 0.5  # s: the instant of the table's ratio of the actual to the predicted standard deviation
 
 
 def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: float) -> dict:
@@ -235,6 +235,12 @@ def _over_runs_with_estimate(err: np.ndarray, std: np.ndarray) -> tuple[np.ndarr
     return predicted, actual, inside
 
 
+def _mean_of_known(values: np.ndarray) -> float:
+    """The mean of the values that are not NaN (an estimator with no estimate at an instant), NaN if none."""
+    known = values[~np.isnan(values)]
+    return float(np.mean(known)) if known.size else float("nan")
+
+
 def _cell(value: float, fmt: str) -> str:
     return fmt.format(value) if np.isfinite(value) else "—"
 
@@ -243,20 +249,13 @@ def error_bar_table(bars: dict, t: np.ndarray, n_runs: int, condition: str = "")
     """Markdown: per estimator of :data:`WITH_STD`, the % of (run, instant) pairs inside ±2 predicted
     sigma from the algebraic estimate's start to the end, and actual / predicted sigma at RATIO_AT s."""
     span = np.isfinite(bars["algebraic"]["x_err"]["coverage"])
-    k = int(np.argmin(np.abs(t - RATIO_AT)))
-    if not span[k]:  # no estimate there (eps "auto" may start later): the first instant after it with one
-        later = np.flatnonzero(span & (t >= RATIO_AT))
-        k = int(later[0]) if later.size else int(np.flatnonzero(span)[-1])
+    k = ratio_instant(t, span, RATIO_AT)
     start, end = float(t[span][0]), float(t[span][-1])
     head = f"| own ±2σ, {condition}{n_runs} seeds, {start:g}–{end:g} s | " + " | ".join(WITH_STD) + " |"
     lines = [head, "|---|" + "---:|" * len(WITH_STD)]
     for q in STD_QUANTITIES:
         label = QUANTITIES[q].rsplit(" (", 1)[0]
-        cover = [bars[e][q]["coverage"][span] for e in WITH_STD]
-        cells = [
-            _cell(100 * (np.nanmean(c) if np.isnan(c).any() and not np.isnan(c).all() else np.mean(c)), "{:.1f} %")
-            for c in cover
-        ]
+        cells = [_cell(100 * _mean_of_known(bars[e][q]["coverage"][span]), "{:.1f} %") for e in WITH_STD]
         lines.append(f"| {label} inside ±2σ (nominal 95.4 %) | " + " | ".join(cells) + " |")
         cells = [_cell(bars[e][q]["actual"][k] / bars[e][q]["predicted"][k], "{:.2f}") for e in WITH_STD]
         lines.append(f"| {label}: actual / predicted σ at {t[k]:g} s | " + " | ".join(cells) + " |")
