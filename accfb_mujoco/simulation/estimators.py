@@ -124,10 +124,12 @@ class _General(LoopEstimator):
     single run), as the loop carries them there.
     """
 
-    def __init__(self, estimator, c: int, scalar: bool, n_runs: int) -> None:
+    def __init__(self, estimator, c: int, scalar: bool, n_runs: int, error_bars: bool | None = None) -> None:
         self.estimator, self._c, self._scalar, self._n = estimator, c, scalar, n_runs
-        # made with noise_std (a chain's): its standard deviations follow the estimate (STD_ROW)
-        self.error_bars = not scalar and getattr(estimator, "_var", None) is not None
+        # made with noise_std (a chain's): its standard deviations follow the estimate (STD_ROW), unless
+        # error_bars is False (eps "auto" needs the std to decide, --no-error-bars records none)
+        carries = not scalar and getattr(estimator, "_var", None) is not None
+        self.error_bars = carries if error_bars is None else error_bars and carries
 
     def step(self, t: float, y, u) -> tuple | None:
         if self._scalar:
@@ -177,10 +179,8 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
         noise_std = None if bars is None else np.asarray(sigma, dtype=float)
         if sc.estimator.max_std is not None:  # eps "auto" decides from the std, whatever error_bars says
             noise_std = _auto_sigma(sigma)
-        est = loop_estimator(plant, make_chain_estimator(plant, sc, n_runs, noise_std=noise_std), n_runs)
-        if bars is None:  # eps "auto" alone (--no-error-bars): its std decides, the loop records none
-            est.error_bars = False
-        return est
+        chain = make_chain_estimator(plant, sc, n_runs, noise_std=noise_std)
+        return _General(chain, plant.system.c, plant.scalar, n_runs, error_bars=bars is not None)
     p = plant.params
     _, _, h = control_steps(sc, p.timestep)
     if sc.identify:
