@@ -247,24 +247,15 @@ def main() -> None:
     #      loop records est_*_std every sample) against --no-error-bars, single run and batch,
     #      without and with 1 % of the samples dropped (each run its own drops)
     for drop_rate in (0.0, 0.01):
-        t_bars, t_none = error_bar_loops(plant, None, drop_rate, repeat=5 * repeat)
-        rows.append(
-            (
-                f"closed loop with error bars / without (--no-error-bars), one run, {drop_rate:.0%} dropped",
-                f"{t_bars / t_none:.2f}×",
-                "≤ 1.3×",
-            )
-        )
-        ratios[f"error bars, one run, {drop_rate:.0%} dropped"] = (t_bars / t_none, 1.3)
-        t_bars, t_none = error_bar_loops(batch_plant, seeds, drop_rate, repeat=2 * repeat)
-        rows.append(
-            (
-                f"  the same, {n_batch} closed loops in one model, {drop_rate:.0%} dropped",
-                f"{t_bars / t_none:.2f}×",
-                "≤ 1.3×",
-            )
-        )
-        ratios[f"error bars, {n_batch} runs, {drop_rate:.0%} dropped"] = (t_bars / t_none, 1.3)
+        dropped = f"{drop_rate:.0%} dropped"
+        cases = [
+            (f"closed loop with error bars / without (--no-error-bars), one run, {dropped}", "one run", plant, None, 5),
+            (f"  the same, {n_batch} closed loops in one model, {dropped}", f"{n_batch} runs", batch_plant, seeds, 2),
+        ]
+        for label, runs, model, run_seeds, times in cases:
+            t_bars, t_none = error_bar_loops(model, run_seeds, drop_rate, repeat=times * repeat)
+            rows.append((label, f"{t_bars / t_none:.2f}×", "≤ 1.3×"))
+            ratios[f"error bars, {runs}, {dropped}"] = (t_bars / t_none, 1.3)
     # 1f. the same for the general estimator on chain2 (the shared table of a uniform grid, nothing dropped)
     for n_runs in (1, 200 if args.quick else 1000):
         t_plain, t_var, t_read = general_variance_step(n_runs, repeat=3 * repeat)

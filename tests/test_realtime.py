@@ -119,19 +119,24 @@ def test_a_stop_cuts_the_recording_after_its_instant_and_ends_the_views():
     assert max(v.t[-1] for v in views) <= tr.t[700]
 
 
+def streamed(views, config, title: str, closing: str, folder, layout_trace=None):
+    """The views sent through a LiveSender into an in-memory stream, closed with ``closing``, read back."""
+    rec = rr.RecordingStream("accfb_mujoco test live")
+    sink = rec.binary_stream()
+    sender = LiveSender(rec, config, title, layout_trace=layout_trace)
+    for v in views:
+        sender.send(v)
+    sender.close(closing)
+    path = folder / "live.rrd"
+    path.write_bytes(sink.read(flush=False) or b"")
+    return recording.load(path)
+
+
 def test_the_live_stream_sends_the_figures_entities_of_every_view(tmp_path):
     sc = Scenario(duration=1.0)
     views = []
     run = paced_run("models/slider.xml", sc, 1e-5, send=views.append)
-    rec = rr.RecordingStream("accfb_mujoco test live")
-    sink = rec.binary_stream()
-    sender = LiveSender(rec, realtime.view_config(load_plant(), sc), "live stream: test")
-    for v in views:
-        sender.send(v)
-    sender.close("closing text")
-    path = tmp_path / "live.rrd"
-    path.write_bytes(sink.read(flush=False) or b"")
-    got = recording.load(path)
+    got = streamed(views, realtime.view_config(load_plant(), sc), "live stream: test", "closing text", tmp_path)
     t, x = got["panels/04_position/true"]
     sent = np.concatenate([v.t for v in views])
     # times go through Rerun's durations in ns: equal to the nanosecond; the values bit for bit
@@ -249,15 +254,7 @@ def test_a_chains_live_stream_sends_its_entities(tmp_path):
     sc = Scenario.for_chain(duration=2.0)
     views = []
     run = paced_run("models/chain2.xml", sc, 1e-5, send=views.append)
-    rec = rr.RecordingStream("accfb_mujoco test chain live")
-    sink = rec.binary_stream()
-    sender = LiveSender(rec, realtime.view_config(plant, sc), "live stream: chain", layout_trace=run.trace)
-    for v in views:
-        sender.send(v)
-    sender.close("done")
-    path = tmp_path / "chain_live.rrd"
-    path.write_bytes(sink.read(flush=False) or b"")
-    got = recording.load(path)
+    got = streamed(views, realtime.view_config(plant, sc), "live stream: chain", "done", tmp_path, run.trace)
     joint = run.trace.config["joints"][1]
     t, x = got[f"state/{joint}/position/true"]
     assert np.array_equal(x, run.trace.x[0, ::17, 1][: t.size]) and t.size >= 2000 // 17 - 4

@@ -248,17 +248,21 @@ def markdown(axes: list[grid_.Axis], table: ResultsTable) -> str:
         cells = [grid_.format_value(a.field, v) for a, v in zip(axes, values, strict=True)]
         figs = entry["figures"]
         cells += [_cell(figs[f], entry) if f in figs else "–" for f in rms]  # – : not its carts
-        cells.append(str(round(entry["figures"][DIVERGED][3] * entry["runs"])))
+        cells.append(str(_diverged(entry)))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _diverged(entry: dict) -> int:
+    """A finished setting's diverged runs: the mean of its 0/1 figure times its runs."""
+    return round(entry["figures"][DIVERGED][3] * entry["runs"])
 
 
 def _cell(statistics: tuple, entry: dict) -> str:
     """median / p95 of one figure; "none" where no run has it (eps "auto": no run of the setting had an
     estimate in the RMS window)."""
     median, _, p95, _ = statistics
-    diverged = round(entry["figures"][DIVERGED][3] * entry["runs"]) if DIVERGED in entry["figures"] else 0
-    if np.isnan(median) and not diverged:  # read back by --resume too: the results file keeps no count
+    if np.isnan(median) and not _diverged(entry):  # read back by --resume too: the results file keeps no count
         return "none"
     return f"{median:.2e} / {p95:.2e}"
 
@@ -472,7 +476,7 @@ def _sweep(args, axes, base, settings, refused, sizes, out: Path, results_path: 
         _run(args, jobs, axes, table, failed)
     if not table.rows:
         raise UsageError("no setting finished: nothing to record")
-    diverged = sum(round(e["figures"][DIVERGED][3] * e["runs"]) for e in table.rows.values())
+    diverged = sum(_diverged(e) for e in table.rows.values())
     if diverged:
         print(f"accfb-sweep: warning: {diverged} runs diverged (column 'diverged runs')", file=sys.stderr)
     blind = [e["no_estimate"] for e in table.rows.values() if e.get("no_estimate")]
