@@ -79,7 +79,50 @@ def test_selftuning_std_is_the_impulse_oracle_given_the_model(equations, windows
     np.testing.assert_allclose(own[ok], oracle[ok], rtol=1e-9)
 
 
-def test_selftuning_std_scales_with_sigma_and_is_nan_after_an_early_drop():
+@pytest.mark.parametrize(
+    ("equations", "windows", "drops"),
+    [
+        ("integral", 1, (1, 10, 121, 135, 200, 241)),
+        ("integral-bias", 1, (1, 2, 10, 121, 135, 200, 241)),
+        ("integral", 2, (2, 10, 61, 121, 200, 241)),
+        ("paper", 1, (1, 5, 121, 122, 200, 300)),
+    ],
+)
+def test_selftuning_std_after_every_kind_of_drop_is_the_impulse_oracle(equations, windows, drops):
+    """Drops before the first estimate (held at the second sample and found later, or fitted to the
+    read samples), at the sample after a restart or a staggered start, in a single window's blind
+    spell, and at the refresh that changes the model (every run alike, at k = 200): the std is the
+    oracle's at every sample, and finite wherever an estimate exists."""
+    K = 330
+    eq = EQUATION_SETS[equations]
+    config = SelfTuningConfig(
+        estimator=EstimatorConfig(eps=0.03, t_max=0.12, windows=windows, equations=eq), adopt=False
+    )
+    fields = FIELDS + (("bias",) if equations == "integral-bias" else ())
+    st = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=K + 1, noise_std=1.0)
+    adopt, refreshes = st._adopt, []
+
+    def switching(ident):  # the model changed at the refresh of k = 200 (the fifth)
+        adopt(ident)
+        refreshes.append(st._t_prev)
+        if len(refreshes) == 5:
+            st.mass, st.damping, st.stiffness = (np.full(K + 1, v) for v in (1.3, 1.0, 6.0))
+            st._set_model()
+
+    st._adopt = switching
+
+    def update(t, y, u, k):
+        return st.update(t, np.full_like(y, np.nan) if k in drops else y, u)
+
+    oracle, own = _oracle(update, lambda: st.std, K, _force(K), fields)
+    assert round(refreshes[4] / H) == 199  # the switch came at k = 200, with a drop
+    np.testing.assert_array_equal(np.isfinite(oracle), np.isfinite(own))
+    ok = np.isfinite(oracle)
+    assert ok[:, 1].sum() > 240 and ok[:, 3].sum() > 200
+    np.testing.assert_allclose(own[ok], oracle[ok], rtol=1e-9)
+
+
+def test_selftuning_std_scales_with_sigma_and_covers_an_early_drop():
     config = SelfTuningConfig(estimator=EstimatorConfig(eps=0.03, t_max=0.2, windows=1))
     a = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=3, noise_std=[0.1, 0.3, 0.1])
     assert a.carries_std and SelfTuningEstimator(1.0, 2.0, 4.0, config).std is None
@@ -91,8 +134,8 @@ def test_selftuning_std_scales_with_sigma_and_is_nan_after_an_early_drop():
             s = a.std
             np.testing.assert_allclose(s.x[1], 3.0 * s.x[0], rtol=1e-12)
     s = a.std
-    assert np.isfinite(s.x[:2]).all() and s.x[1] > 3.0 * s.x[0]  # a drop after the first estimate: covered
-    assert np.isnan(s.x[2])  # before its first estimate (fitted to the read samples): not covered
+    assert np.isfinite(s.x).all() and s.x[1] > 3.0 * s.x[0]  # a drop after the first estimate: covered
+    assert s.x[2] > s.x[0]  # before its first estimate (fitted to the read samples): covered too
     with pytest.raises(ValueError, match="noise_std"):
         SelfTuningEstimator(1.0, 2.0, 4.0, config, noise_std=-1.0)
 
@@ -254,21 +297,22 @@ def test_the_model_jacobian_is_the_derivative_of_the_estimate():
 
 def test_selftuning_std_of_a_batch_with_different_drops_is_each_runs_own():
     """Runs that drop different samples each get their own covariance: a batch gives every run the
-    numbers it has alone."""
-    K, drops = 200, ((), (80,), (90, 91))
+    numbers it has alone, early drops (fitted, held) included."""
+    K, drops = 200, ((), (80,), (90, 91), (1, 12), (20, 95))
     rng = np.random.default_rng(6)
-    u, y = _force(K), 0.05 * rng.standard_normal((3, K))
+    u, y = _force(K), 0.05 * rng.standard_normal((len(drops), K))
     for r, ks in enumerate(drops):
         y[r, list(ks)] = np.nan
     config = SelfTuningConfig(estimator=EstimatorConfig(eps=0.03, t_max=0.12, windows=2))
-    batch = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=3, noise_std=0.05)
+    batch = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=len(drops), noise_std=0.05)
     alone = [SelfTuningEstimator(1.0, 2.0, 4.0, config, noise_std=0.05) for _ in drops]
     for k in range(K):
         batch.update(k * H, y[:, k], u[k - 1] if k else 0.0)
         for r, est in enumerate(alone):
             est.update(k * H, y[r, k], u[k - 1] if k else 0.0)
-        if k in (85, 95, 150, K - 1):
+        if k in (40, 85, 95, 150, K - 1):
             together = batch.std
+            assert np.isfinite(together.x).all()
             for r, est in enumerate(alone):
                 np.testing.assert_allclose(together.x[r], est.std.x[0], rtol=1e-12)
                 np.testing.assert_allclose(together.x0[r], est.std.x0[0], rtol=1e-12)

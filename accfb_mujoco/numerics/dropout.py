@@ -149,6 +149,15 @@ class DropoutRepair:
             self._samples = []
             self.kept = False
 
+    def transition_since(self, t_a: float, h: float) -> np.ndarray:
+        """Phi (nx, nx) from an anchor's time t_a to the sample h s after the latest kept one: the
+        state's propagation :meth:`fill` applies to an anchor (its forced part aside)."""
+        T = np.eye(self.nx)
+        for t_i, h_i, *_ in self._samples:
+            if t_i > t_a:
+                T = self.zoh(h_i)[0] @ T
+        return self.zoh(h)[0] @ T
+
     def _from_anchor(self, anchor: tuple, t: float, h: float, u: np.ndarray) -> np.ndarray:
         """C X at t, X propagated from the anchor over the kept intervals after it and the latest one."""
         t_a, X = anchor
@@ -282,3 +291,29 @@ class DropoutRepair:
                     self.predictions.append(("found", samples[i][0], r, mask.copy(), rows, weights))
         self.pending = still
         return [(samples[i - 1][0], samples[i][0], samples[i + 1][0], d) for i, d in sorted(deltas.items())]
+
+
+def noise_weights(predictions: list, times: list, runs) -> np.ndarray:
+    """Each sample's noise as weights on the samples' own noise, per run, from a repair's
+    ``predictions`` (``track``): (len(runs), K, K), [b, i, k] the weight of the noise of sample i
+    (at ``times[i]``) in sample k as the estimator took it, for run ``runs[b]``.
+
+    A read sample is its own noise; a dropped one as the repair made it, in the order it predicted,
+    held and found them: fitted (its weights on the read samples), held (the previous sample's, as
+    it was then), or held and found later (the found weights replace the held ones). An estimator
+    fed these columns as samples has, for its noise state, the sensitivities to every sample's noise.
+    """
+    K = len(times)
+    index = {t: k for k, t in enumerate(times)}
+    where = {int(r): b for b, r in enumerate(runs)}
+    y = np.zeros((len(where), K, K))
+    y[:, np.arange(K), np.arange(K)] = 1.0
+    for kind, t, r, _, rows, weights in predictions:
+        b, k = where[r], index[t]
+        if kind == "held":  # the previous sample's value, as it was then
+            y[b, :, k] = y[b, :, index[weights]]
+        else:
+            y[b, :, k] = 0.0
+            for (t_l, _), w in zip(rows, weights[0], strict=True):
+                y[b, index[t_l], k] += w
+    return y

@@ -60,6 +60,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .dropout import noise_weights
 from .equations import EquationSet, Moments, exact_constant_moments
 from .estimator import Estimate, EstimatorConfig, per_run, slider_repair
 from .handover import Handover
@@ -410,6 +411,15 @@ class SelfTuningEstimator:
         # the standard deviations conditional on the model in use (:mod:`.selftuning_uncertainty`), with noise_std
         self._variance: SelfTuningCovariance | None = None
         self._std_supplied = None  # what supplied the latest estimate (its std computed when read)
+        # before the first estimate, with noise_std: each sample's time and step rows, the sample each
+        # window last started at, the runs with a dropped sample fitted, and the repairs' record of
+        # how they predicted them (:meth:`_cover_early`); None once covered
+        self._early: list | None = [] if noise_std is not None else None
+        self._early_weights: list = []
+        self._early_begins: list = [None] * n_windows
+        self._early_fit = np.zeros(n_runs, dtype=bool)
+        self._early_unfit = np.zeros(n_runs, dtype=bool)  # of those, dropped again before covered: not covered
+        self._early_predictions: list = []
         self._std: EstimateStd | None = None
         self._model_cov: np.ndarray | None = None  # Cov of the identified model in use, (R, 3, 3); 0 for the prior
         self._sigma_estimated = isinstance(noise_std, str)
@@ -435,8 +445,8 @@ class SelfTuningEstimator:
     def std(self) -> EstimateStd | None:
         """The standard deviations of the latest sample's estimate, per run: the noise's share with
         the model in use plus the identified model's own (:mod:`.selftuning_uncertainty`); NaN where
-        no estimate exists, and for a run from a drop it does not cover on (before the first
-        estimate, in a blind spell, after a restart, at a model change); None without ``noise_std``."""
+        no estimate exists (and for a run whose sample dropped before its first estimate, while
+        the repair still holds one to find); None without ``noise_std``."""
         if self._variance is None:
             return None
         if self._std is None:
@@ -519,7 +529,16 @@ class SelfTuningEstimator:
         bias = self._i_bias is not None
         for r, (a, b) in enumerate(zip((-self.damping / m).tolist(), (-self.stiffness / m).tolist(), strict=True)):
             if self._repaired[r] != (a, b):  # the model changed: a repair of the new one
-                self._repairs[r], self._repaired[r] = slider_repair(a, b, bias, 1), (a, b)
+                self._keep_predictions(r)
+                track = self._variance is not None and self._early is not None
+                self._repairs[r], self._repaired[r] = slider_repair(a, b, bias, 1, track), (a, b)
+
+    def _keep_predictions(self, r: int) -> None:
+        """Run r's repair's record of its predictions from read samples, kept as run r's (:meth:`_cover_early`)."""
+        repair = self._repairs[r]
+        if repair is not None and repair.predictions:
+            self._early_predictions += [(kind, t, r, *rest) for kind, t, _, *rest in repair.predictions]
+            repair.predictions = []
 
     def update(self, t: float, y, u) -> SelfTuningEstimate | None:
         """Take the sample y (m/s^2, NaN if dropped) read at t (s) under the force u (N); the estimate or None."""
@@ -535,21 +554,22 @@ class SelfTuningEstimator:
         refresh = t >= self._next_refresh - self._tol
         ident = self.identifier.take(t, y, u, read, all_read, refresh)  # the samples checked above
         var = self._variance
+        t_prev = self._t_prev
         if refresh:
             self._next_refresh = t + self.config.update_period
-            before = (self.mass, self.damping, self.stiffness)
+            if var is not None and not all_read:  # the anchor from the previous estimate, with its model
+                self._anchor_noise()
             self._adopt(ident)
-        t_prev = self._t_prev
         h = None if t_prev is None else t - t_prev
         new = None
         if not all_read:
             if var is not None:  # the predicted sample's noise, before the windows move on
-                changed = np.zeros(self.n_runs, dtype=bool)
-                if refresh:
-                    changed = (before[0] != self.mass) | (before[1] != self.damping) | (before[2] != self.stiffness)
-                new = self._dropped_noise(h, ~read, changed)
+                new = self._dropped_noise(h, ~read)
             y = self._predict(t, h, y, u, ~read)
         if t_prev is None:
+            if var is not None:
+                self._early.append(t)
+                self._early_weights.append(np.zeros_like(self._weights))
             self._schedule.first(t)
             self._begin(0, t, np.zeros(self.n_runs))
             self._t_prev, self._y_prev, self._u_prev = t, y, u
@@ -561,6 +581,9 @@ class SelfTuningEstimator:
         self._advance(h, y, u)
         if var is not None:
             var.step(self._weights, new)
+            if self._early is not None:
+                self._early.append(t)
+                self._early_weights.append(self._weights.copy())
         self._schedule.advance(t, None)
         self._t_prev, self._y_prev, self._u_prev = t, y, u
         fields = self._handover.estimate(self._schedule.supplied)  # the supplying windows' (:mod:`.handover`)
@@ -577,33 +600,75 @@ class SelfTuningEstimator:
         due = self._schedule.due
         if var is not None:
             supplied = None if fields is None else self._schedule.supplied
+            if self._early is not None and fields is not None and not self._pending:
+                self._cover_early()
             self._std, self._std_supplied = None, supplied
-            self._std_due = bool(due)
             if due:  # computed now, before the windows restart
                 self.std  # noqa: B018 - computes and keeps it
-                var.start(due, supplied, self._G_noise, self._shared_model(), self._model_jacobian)
+                var.start(due, supplied, self._G_noise, self._shared_model(), self._model_jacobian, t)
         if due:  # restarts at t_max and the staggered first starts
             self._handover.start(due, t, fields, np.zeros(self.n_runs), self._open)
         return estimate
 
-    def _dropped_noise(self, h: float | None, dropped: np.ndarray, changed: np.ndarray):
-        """The noise of this sample's dropped reads as rows of the noise state (V7), as :meth:`_predict`
-        predicts them: C Phi(h) times the state the previous sample's estimate left, per run with its
-        model; (rows (R, d), the runs covered). Not covered (lost from now on): a drop before the
-        first estimate or in a blind spell, right after a restart, or when the model just changed."""
+    def _anchor_noise(self) -> None:
+        """The anchor's components := the state the previous sample's estimate left (V6), with the
+        model that made it (at a refresh, before the model may change; at most once per estimate)."""
         var = self._variance
-        covered = dropped & ~changed
-        if self._last is None or self._std_supplied is None or h is None or getattr(self, "_std_due", False):
-            covered = np.zeros(self.n_runs, dtype=bool)
-        var.lost |= dropped & ~covered
-        if not covered.any():
+        if self._last is not None and self._std_supplied is not None and var.anchored_at != self._t_prev:
+            var.anchor(self._std_supplied, self._G_noise, self._shared_model(), self._t_prev)
+
+    def _dropped_noise(self, h: float, dropped: np.ndarray):
+        """The noise of this sample's dropped reads as rows of the noise state (V7), as :meth:`_predict`
+        predicts them, per run with its model: (rows (R, d), the runs covered), or None.
+
+        From the previous sample's estimate, C Phi(h) times the state it left (the anchor, assigned
+        once per estimate: at a restart or a model change before they act); in a blind spell from
+        the estimate that began it, over every interval since; before the first estimate the read
+        samples were fitted (:meth:`_cover_early` finds those runs' covariance at the first estimate).
+        """
+        var = self._variance
+        if self._last is None and self._anchor is None:  # before the first estimate: covered then
+            var.lost |= dropped
+            self._early_fit |= dropped
             return None
-        rows = var.anchor(self._std_supplied, self._G_noise, self._shared_model())
+        if self._last is not None:
+            if self._early is not None:  # a held sample still pending: the record misses this prediction
+                self._early_unfit |= dropped & self._early_fit
+            self._anchor_noise()
+            t_a = self._t_prev
+        else:  # a blind spell: the anchor the restart assigned, from the estimate that began it
+            t_a = self._anchor[0]
+        if var.anchored_at != t_a:  # (not met: a blind spell begins at a restart) not covered
+            var.lost |= dropped
+            return None
+        rows = var.anchor_components
         new = np.zeros((self.n_runs, var.cov.d))
-        for r in np.flatnonzero(covered):
+        for r in np.flatnonzero(dropped):
             repair = self._repairs[r]
-            new[r, rows] = (repair.C @ repair.zoh(h)[0]).reshape(-1)
-        return new, covered
+            new[r, rows] = (repair.C @ repair.transition_since(t_a, h)).reshape(-1)
+        return new, dropped
+
+    def _cover_early(self) -> None:
+        """The covariance of the runs whose samples were dropped before their first estimate, exactly.
+
+        The repair fitted those samples to the read ones (:mod:`.dropout`): linear in their noise,
+        whose terms the noise state does not hold one by one. The moments are model-free, so at the
+        first estimate the sensitivities of the noise state to every sample's noise so far follow
+        from the steps' rows kept and the repairs' record of their predictions
+        (:func:`~.dropout.noise_weights`); each run's covariance is S S^T (unit sigma).
+        """
+        var, runs = self._variance, np.flatnonzero(self._early_fit & ~self._early_unfit)
+        for r in range(self.n_runs):
+            self._keep_predictions(r)
+            self._repairs[r].track = False
+        predictions, times = self._early_predictions, self._early
+        self._early = None
+        self._early_weights, weights = [], np.array(self._early_weights)
+        self._early_predictions = []
+        if not runs.size:
+            return
+        E = noise_weights(predictions, times, runs)
+        var.cover(runs, var.sensitivities(E, weights, self._early_begins))
 
     def _open(self, j: int, t: float, offset: np.ndarray) -> None:
         """Start window j at t, its x_int offset given, in the schedule too (:meth:`.handover.Handover.start`)."""
@@ -613,6 +678,8 @@ class SelfTuningEstimator:
     def _begin(self, j: int, t: float, offset: np.ndarray) -> None:
         """Start window j at t (empty moments), its x_int offset given."""
         self._age[j], self._start[j] = 0.0, t
+        if self._early is not None:
+            self._early_begins[j] = len(self._early) - 1  # at the latest sample
         self._age_keys[j] = 0.0  # round(0.0, 12)
         self._offset[j] = offset
         self._moments[j] = 0.0

@@ -20,11 +20,19 @@ error (the identification's standard errors, :mod:`.identification`): with the m
 that error is a bias of the order of x dk/k, small beside the noise's share where the
 identification is trusted (docs/identification.md has the Monte Carlo).
 
-A dropped sample after the first estimate is predicted by the repair through the run's model from
-the previous sample's estimate: its noise is C Phi(h) times that estimate's rows (V7), exact given
-the model (its own share of the model's error is left out). Not covered (NaN from then on): a drop
-before the run's first estimate (fitted, or held and mended later), in a single window's blind
-spell, at the sample after a restart, or at the refresh that changed the run's model.
+A dropped sample is predicted by the repair through the run's model (V7), and its noise follows
+it, exact given the model (its own share of the model's error is left out): from the previous
+sample's estimate, C Phi(h) times that estimate's rows (the anchor, assigned from the estimate
+with the model that made it: at a restart before the windows restart, at a refresh before the
+model changes); in a single window's blind spell from the estimate that began it, over every
+interval since; before the run's first estimate the repair fitted it to the read samples (or held
+it and found it later), linear in their noise: at the first estimate the noise state's
+sensitivities to every sample's noise so far are rebuilt from the steps' rows (the moments are
+model-free) and the repair's record (:func:`~.dropout.noise_weights`), and the run's covariance
+is S S^T. Such a run's std is NaN only while the repair still holds a sample to find after the
+first estimate (a held sample is found at the next read ones), and from then on only if it drops
+another sample in that spell (not met in practice: not covered, as its prediction from an
+estimate is not in the record).
 """
 
 from __future__ import annotations
@@ -53,7 +61,8 @@ class SelfTuningCovariance:
         self.cov = NoiseCovariance(n_windows, n, rows, n_runs)
         self.rows = tuple(rows)
         self.n, self.n_ys, self.n_mu, self.z_column, self.n_runs = n, n_ys, n_mu, z_column, n_runs
-        self.lost = np.zeros(n_runs, dtype=bool)  # runs with a drop not covered so far (NaN from then on)
+        self.lost = np.zeros(n_runs, dtype=bool)  # runs whose covariance is not known (NaN until covered)
+        self.anchored_at: float | None = None  # the time of the estimate the anchor's components hold
         self._K = np.zeros((n_windows, 3, 2 * n))
         # d/d(m, c, k) of what was made with the model of an earlier instant (V10): each window's
         # offset of the integral, and x(0), xdot(0) once frozen
@@ -81,19 +90,61 @@ class SelfTuningCovariance:
                 rows = rows[:1]
             self.cov.step(K, None, rows, runs)
 
-    def anchor(self, supplied, G_of, shared: bool) -> list:
-        """The state [x, xdot(, bias)] the latest estimate leaves, assigned to the anchor's components
+    def anchor(self, supplied, G_of, shared: bool, t: float) -> list:
+        """The state [x, xdot(, bias)] the estimate at t leaves, assigned to the anchor's components
         (V6), from which a dropped sample is predicted (V7); returns those components."""
-        cov = self.cov
-        m = 3 if self.rows[5] is not None else 2
-        L = self.estimate(supplied, G_of)[0][:, [1, 2, 5][:m]]  # (R, m, d)
-        cs = list(cov.anchor[:m])
+        self._anchor_from(self.estimate(supplied, G_of)[0], shared)
+        self.anchored_at = t
+        return self.anchor_components
+
+    @property
+    def anchor_components(self) -> list:
+        """The noise state's components of the anchor's state [x, xdot(, bias)]."""
+        return list(self.cov.anchor[: 3 if self.rows[5] is not None else 2])
+
+    def _anchor_from(self, L: np.ndarray, shared: bool) -> None:
+        """The anchor's components := the state rows of the estimate's rows L (R, 6, d)."""
+        L = L[:, [1, 2, 5][: len(self.anchor_components)]]  # (R, m, d)
         if shared:
             L = L[:1]
-        elif cov.P.shape[0] == 1 and self.n_runs > 1:
+        else:
+            self._per_run()
+        self._assign(self.anchor_components, L)
+
+    def _per_run(self) -> None:
+        """One covariance per run from now on (the runs' rows differ)."""
+        cov = self.cov
+        if cov.P.shape[0] == 1 and self.n_runs > 1:
             cov.P = np.repeat(cov.P, self.n_runs, axis=0)
-        self._assign(cs, L)
-        return cs
+
+    def sensitivities(self, E: np.ndarray, weights: np.ndarray, begins: list) -> np.ndarray:
+        """The noise state's sensitivities to every sample's noise so far, (B, d, K), for runs whose
+        samples' noise is ``E`` (B, K, K) in terms of the samples' own (:func:`.dropout.noise_weights`).
+
+        ``weights`` (K, n_windows, 3, n): each sample's step rows [A, B, H] (sample 0 closes no
+        interval); ``begins``: the sample at which each window last started, None if not started.
+        No estimate so far: the offsets and x(0) are not assigned (zero), so only the moments (the
+        sum of A e_(k-1) + B e_k over the window's intervals) and the latest sample's noise have any.
+        """
+        cov, n = self.cov, self.n
+        B, K, _ = E.shape
+        S = np.zeros((B, cov.d, K))
+        for j, k0 in enumerate(begins):
+            if k0 is None or k0 >= K - 1:
+                continue
+            ks = slice(k0 + 1, K)  # the intervals the window has closed
+            A, Bw = weights[ks, j, 0], weights[ks, j, 1]  # (k, n)
+            S[:, j * n : (j + 1) * n] = np.einsum("kn,bik->bni", A, E[:, :, k0 : K - 1]) + np.einsum(
+                "kn,bik->bni", Bw, E[:, :, ks]
+            )
+        S[:, cov.p] = E[:, :, K - 1]
+        return S
+
+    def cover(self, runs: np.ndarray, S: np.ndarray) -> None:
+        """The covariance of runs ``runs`` from their sensitivities S (len(runs), d, K): S S^T."""
+        self._per_run()
+        self.cov.P[runs] = S @ np.swapaxes(S, 1, 2)
+        self.lost[runs] = False
 
     def window(self, j: int, G: np.ndarray) -> np.ndarray:
         """Window j's solution as rows of the noise state, per run (V8): (n_runs, n_eq, d); ``G``
@@ -174,13 +225,17 @@ class SelfTuningCovariance:
             J[:, 3:5] = self.J_frozen
         return J
 
-    def start(self, due, supplied, G_of, shared: bool, J_of) -> None:
-        """Windows (re)started after this sample (V6): a restart carries the ending window's own
+    def start(self, due, supplied, G_of, shared: bool, J_of, t: float) -> None:
+        """Windows (re)started after the sample at t (V6): a restart carries the ending window's own
         integral (and at the first window's end freezes x(0)), a staggered start the estimate's;
-        their moments emptied. ``shared``: every run has the same model (the rows are the same).
-        ``J_of``: the windows' d gamma / d(m, c, k), for the sensitivities carried (V10)."""
+        their moments emptied; the anchor holds the state the estimate leaves (for a drop at the
+        next sample, or in a blind spell). ``shared``: every run has the same model (the rows are
+        the same). ``J_of``: the windows' d gamma / d(m, c, k), for the sensitivities carried (V10)."""
         cov = self.cov
         L = None if supplied is None else self.estimate(supplied, G_of)[0]
+        if L is not None:  # its rows do not read the anchor: assigned first, from the same old state
+            self._anchor_from(L, shared)
+            self.anchored_at = t
         J = None if supplied is None else self.model_rows(supplied, J_of)
         cs, ells, J_offset = [], [], self.J_offset.copy()
         for j, restart in due:
@@ -202,8 +257,8 @@ class SelfTuningCovariance:
         E = np.stack(ells, axis=1)  # (R, m, d)
         if shared:
             E = E[:1]
-        elif cov.P.shape[0] == 1 and self.n_runs > 1:  # the runs' rows differ: one covariance per run
-            cov.P = np.repeat(cov.P, self.n_runs, axis=0)
+        else:  # the runs' rows differ: one covariance per run
+            self._per_run()
         self._assign(cs, E)
         if any(restart for j, restart in due if j == 0):
             cov.is_frozen = True
