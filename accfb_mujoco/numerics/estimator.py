@@ -50,7 +50,7 @@ import numpy as np
 
 from .autogate import AutoGate
 from .config import ESTIMATE_FIELDS, FADE_FRACTION, Estimate, EstimatorConfig, per_run
-from .dropout import DropoutRepair
+from .dropout import DropoutRepair, noise_weights
 from .handover import Handover
 from .quadrature import make_quadrature, shift, zoh_step
 from .runs import all_finite, array, kept, values
@@ -500,12 +500,7 @@ class AlgebraicEstimator:
             if not var.opened_last:  # the state the latest estimate left (a restart left it already)
                 var.anchor_from(self._schedule.supplied, self._G_of, dropped)
         elif self._anchor is not None:
-            t_a = self._anchor[0]
-            Phi_total = np.eye(len(Phi))
-            for t_i, h_i, *_ in repair._samples:
-                if t_i > t_a:
-                    Phi_total = repair.zoh(h_i)[0] @ Phi_total
-            Phi = Phi @ Phi_total
+            Phi = repair.transition_since(self._anchor[0], h)
         else:  # the least-squares fit: covered once the run has its first estimate (_cover_early)
             var.lost |= dropped
             self._early_fit |= dropped
@@ -528,22 +523,9 @@ class AlgebraicEstimator:
             return
         times = [t for t, _ in self._early]
         K = len(times)
-        # each sample's noise as weights on the read samples' (K,): a read one its own; a dropped one
-        # as the repair made it (its noise weights, in the order it predicted, held and found them),
-        # so the shadow is fed finite samples and repeats no fit
-        index = {t: k for k, t in enumerate(times)}
-        where = {int(r): b for b, r in enumerate(runs)}
-        y = np.zeros((runs.size, K, K))
-        y[:, np.arange(K), np.arange(K)] = 1.0
-        for kind, t, r, _, rows, weights in predictions:
-            b, k = where[r], index[t]
-            if kind == "held":  # the previous sample's value, as it was then
-                y[b, :, k] = y[b, :, index[weights]]
-            else:
-                y[b, :, k] = 0.0
-                for (t_l, _), w in zip(rows, weights[0], strict=True):
-                    y[b, index[t_l], k] += w
-        y = y.reshape(runs.size * K, K)
+        # each sample's noise as weights on the read samples' (K,), as the repair made it: the shadow
+        # is fed finite samples and repeats no fit
+        y = noise_weights(predictions, times, runs).reshape(runs.size * K, K)
         shadow = AlgebraicEstimator.normalised(self.a, self.b, self._plain_config(), n_runs=runs.size * K)
         zero = np.zeros(runs.size * K)
         for k in range(K):
