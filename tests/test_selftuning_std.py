@@ -316,3 +316,23 @@ def test_selftuning_std_of_a_batch_with_different_drops_is_each_runs_own():
             for r, est in enumerate(alone):
                 np.testing.assert_allclose(together.x[r], est.std.x[0], rtol=1e-12)
                 np.testing.assert_allclose(together.x0[r], est.std.x0[0], rtol=1e-12)
+
+
+def test_selftuning_std_with_dropped_samples_in_the_closed_loop():
+    """--identify at 25 dB with 1 % of the samples dropped (40 seeded runs of 3 s, probe 0.05 m):
+    every estimate carries its std (48 % did before the drops were covered), and from 1 s on the
+    errors of x and xdot lie within ±2σ in 95 ± 3 % of the (run, instant) pairs."""
+    from accfb_mujoco.simulation.loop import simulate_trace
+    from accfb_mujoco.simulation.plant import load_plant
+    from accfb_mujoco.simulation.scenario import Scenario
+
+    sc = Scenario(identify=True, noise_snr_db=25.0, drop_rate=0.01, duration=3.0, probe_rms=0.05, seed=1)
+    tr = simulate_trace(load_plant(n_runs=40), sc, list(range(1, 41)))
+    assert tr.dropped.sum() > 1000
+    est = np.isfinite(tr.est_x[:, :, 0])
+    assert np.isfinite(tr.est_x_std[:, :, 0])[est].mean() >= 0.99
+    late = est & (tr.t >= 1.0)[None]
+    for q in ("x", "xdot"):
+        error = getattr(tr, f"est_{q}")[:, :, 0] - getattr(tr, q)[:, :, 0]
+        inside = (np.abs(error) <= 2.0 * getattr(tr, f"est_{q}_std")[:, :, 0])[late].mean()
+        assert abs(inside - 0.95) < 0.03, (q, inside)
