@@ -204,8 +204,7 @@ def test_scenario_settings():
         Scenario(eps="auto")
     with pytest.raises(SettingError, match="max_std must be"):
         Scenario(eps="auto", max_std=-1.0)
-    with pytest.raises(SettingError, match="identify"):
-        Scenario(eps="auto", max_std=M, identify=True)
+    assert Scenario(eps="auto", max_std=M, identify=True).estimator_config().auto  # tests/test_selftuning_auto.py
 
 
 def test_fig3_batch_early_spike_gone():

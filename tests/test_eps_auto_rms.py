@@ -286,10 +286,18 @@ def test_one_run_has_no_spread_to_compare(tmp_path, capsys):
 
 
 def test_a_table_of_error_bars_left_out_says_why(tmp_path, capsys):
-    """--identify with drops before the first estimate: no instant has a std in every run; one note says so."""
+    """--identify with drops before the first estimate: their std is covered now, so the ±2σ table is
+    there and no note; a table left out (no instant with a std in every run) says why in one line."""
+    from types import SimpleNamespace
+
     from commands import call
+
+    from accfb_mujoco.cli.mc import _say_why_no_bars
 
     argv = ["--runs", "4", "--identify", "--noise-snr", "25", "--duration", "1", "--drop-rate", "0.05"]
     code, out, err = call(mc_main, [*argv, "--out", str(tmp_path / "m.rrd")], capsys)
-    assert code == 0 and "predicted ±2σ" not in out
-    assert [line for line in err if "±2σ table and the coverage are left out" in line], err
+    assert code == 0 and "predicted ±2σ" in out
+    assert not [line for line in err if "left out" in line], err
+    _say_why_no_bars(SimpleNamespace(coverage={"x_err": np.zeros(3)}), None, Scenario(identify=True))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "±2σ table and the coverage are left out" in err[0], err

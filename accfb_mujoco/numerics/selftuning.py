@@ -56,10 +56,11 @@ estimate conditional on the model in use (:mod:`.selftuning_uncertainty`), read 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .autogate import AutoGate
 from .dropout import noise_weights
 from .equations import EquationSet, Moments, exact_constant_moments
 from .estimator import Estimate, EstimatorConfig, per_run, slider_repair
@@ -71,6 +72,7 @@ from .schedule import Schedule
 from .selftuning_uncertainty import SelfTuningCovariance
 from .uncertainty import EstimateStd
 
+GATED = ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0")  # NaN where eps="auto" does not use them
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
 PLAN_AGES = 16  # ages per plan of SelfTuningEstimator._plan: a constant, so that no table depends on the runs
 PLAN_RUNS = 64  # runs per solve of a plan: bounds its temporaries whatever the batch
@@ -128,7 +130,10 @@ class SelfTuningConfig:
     """Tunables of :class:`SelfTuningEstimator`.
 
     estimator : EstimatorConfig
-        eps, t_max, windows and the equation set of the state estimate (``quadrature`` unused).
+        eps, t_max, windows and the equation set of the state estimate (``quadrature`` unused). With
+        ``eps="auto", max_std=M`` a run's estimate is used from the first sample at which its
+        predicted position std is at most M (m), as the algebraic estimator's (:mod:`.autogate`):
+        the estimator then needs ``noise_std``.
     identifier : IdentifierConfig or None
         The identifier's settings; None: the defaults, with ``bias`` set when the equation set
         estimates a bias.
@@ -434,6 +439,13 @@ class SelfTuningEstimator:
             z = tab.ny + tab.nv if tab.uses_z else None
             rows = (*self._columns, self._i_bias)
             self._variance = SelfTuningCovariance(n_windows, n, rows, tab.ny, tab.n_mu, z, n_runs)
+        self._gate: AutoGate | None = None  # eps="auto": which runs' estimates are used (:class:`~.autogate.AutoGate`)
+        if self.config.estimator.auto:
+            if noise_std is None:
+                raise ValueError(
+                    "eps='auto' needs the noise's standard deviation: give noise_std in m/s^2 (or \"estimated\")"
+                )
+            self._gate = AutoGate(self.config.estimator.max_std, n_runs)
         self._set_model()
 
     @property
@@ -445,8 +457,24 @@ class SelfTuningEstimator:
     def std(self) -> EstimateStd | None:
         """The standard deviations of the latest sample's estimate, per run: the noise's share with
         the model in use plus the identified model's own (:mod:`.selftuning_uncertainty`); NaN where
-        no estimate exists (and for a run whose sample dropped before its first estimate, while
-        the repair still holds one to find); None without ``noise_std``."""
+        no estimate exists (with eps="auto", where the run's estimate is not used yet, and for a run
+        whose sample dropped before its first estimate, while the repair still holds one to find);
+        None without ``noise_std``."""
+        s = self._raw_std()
+        gate = self._gate
+        if gate is None or s is None or gate.all_used:
+            return s
+        used = gate.used
+        return EstimateStd(
+            *(np.where(used, getattr(s, f), np.nan) for f in ("x_int", "x", "xdot", "x0", "xdot0")),
+            bias=None if s.bias is None else np.where(used, s.bias, np.nan),
+            cov_x_xdot=np.where(used, s.cov_x_xdot, np.nan),
+        )
+
+    def _raw_std(self) -> EstimateStd | None:
+        """The standard deviations of the latest sample's estimate, per run: the noise's share with
+        the model in use plus the identified model's own, of the supplying windows whether used or not
+        (eps="auto" decides from it)."""
         if self._variance is None:
             return None
         if self._std is None:
@@ -604,11 +632,41 @@ class SelfTuningEstimator:
                 self._cover_early()
             self._std, self._std_supplied = None, supplied
             if due:  # computed now, before the windows restart
-                self.std  # noqa: B018 - computes and keeps it
+                self._raw_std()
                 var.start(due, supplied, self._G_noise, self._shared_model(), self._model_jacobian, t)
+        if self._gate is not None and fields is not None:  # the supplier, before a restart changes its start
+            old = self._schedule.supplied[0]
+            supplier = (old, self._schedule.start[old])
         if due:  # restarts at t_max and the staggered first starts
             self._handover.start(due, t, fields, np.zeros(self.n_runs), self._open)
+        if self._gate is not None:
+            return self._gated(t, estimate, supplier if fields is not None else None)
         return estimate
+
+    def _gated(self, t: float, estimate: SelfTuningEstimate | None, supplier) -> SelfTuningEstimate | None:
+        """eps="auto" (:class:`~.autogate.AutoGate`): the estimate of the runs whose supplying window
+        (``supplier``: its slot and start time) is good enough by its position std, NaN elsewhere
+        (None when no run's is); the windows, and everything carried, are unchanged."""
+        gate = self._gate
+        if estimate is None:
+            gate.blind()
+            return None
+        x_std = self._raw_std().x
+        used = gate.update(t, supplier, self._schedule.supplied[2], float(x_std[0]) if self.n_runs == 1 else x_std)
+        if gate.all_used:
+            return estimate
+        if not gate.any_used:
+            return None
+        used = np.asarray(used)
+        gated = {name: np.where(used, getattr(estimate, name), np.nan) for name in GATED}
+        if estimate.bias is not None:
+            gated["bias"] = np.where(used, estimate.bias, np.nan)
+        return replace(estimate, **gated)
+
+    def auto_warning(self) -> str | None:
+        """With eps="auto": one line for the runs whose estimate never reached max_std so far, or was
+        given up (:meth:`.autogate.AutoGate.warning`); None otherwise."""
+        return None if self._gate is None else self._gate.warning()
 
     def _anchor_noise(self) -> None:
         """The anchor's components := the state the previous sample's estimate left (V6), with the
@@ -908,6 +966,11 @@ class NormalisedInput:
     def carries_std(self) -> bool:
         """Whether the estimator's estimates carry their standard deviations."""
         return getattr(self.estimator, "carries_std", False)
+
+    def auto_warning(self) -> str | None:
+        """The estimator's eps="auto" warning (None: none, or eps fixed)."""
+        warning = getattr(self.estimator, "auto_warning", None)
+        return None if warning is None else warning()
 
     @property
     def std(self):

@@ -27,7 +27,7 @@ from ..numerics.statistics import RATIO_AT, ratio_instant
 from .estimators import error_bar_sigma
 from .loop import PerStep, noise_sigma, run_batch
 from .plant import load_plant
-from .scenario import EstimatorSettings, Scenario, control_steps
+from .scenario import Scenario, control_steps
 
 ESTIMATORS = (
     "algebraic",
@@ -69,9 +69,8 @@ def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: fl
     x0 = p.x0 if sc.x0 is None else sc.x0
     xdot0 = p.xdot0 if sc.xdot0 is None else sc.xdot0
     bias_aware = replace(sc, equations="integral-bias").estimator_config()
-    auto = sc.estimator_config().auto  # eps "auto": the algebraic estimators are given sigma; the self-tuning
-    noise_std = float(sigma) if auto else None  # one keeps the fixed eps (it is not gated by its std)
-    tuned = replace(sc, eps=EstimatorSettings().eps, max_std=None) if auto else sc
+    auto = sc.estimator_config().auto  # eps "auto": the algebraic estimators (the self-tuning one too) are given sigma
+    noise_std = float(sigma) if auto else None
     bars = error_bar_sigma(sc, sigma)  # their error bars' sigma (None: none)
     return {
         "algebraic": AlgebraicEstimator.normalised(
@@ -89,9 +88,9 @@ def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: fl
                 p.mass,
                 p.damping * (1 + mismatch),
                 p.stiffness * (1 + mismatch),
-                SelfTuningConfig(estimator=tuned.estimator_config()),
+                SelfTuningConfig(estimator=sc.estimator_config()),
                 n_runs=n_runs,
-                noise_std=bars,
+                noise_std=noise_std if noise_std is not None else bars,
             ),
             p.mass,
         ),

@@ -187,11 +187,16 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
         bars = error_bar_sigma(sc, sigma)
         if sigma is None and sc.error_bars:  # a rig's sensor, its sigma not stated: the identifier's estimate
             bars = "estimated"
+        noise_std = bars
+        if sc.estimator.max_std is not None:  # eps "auto" decides from the std, whatever error_bars says
+            noise_std = "estimated" if sigma is None else float(np.max(np.atleast_1d(sigma)))  # a rig: the sigma-hat
         tuner = SelfTuningEstimator(
-            *sc.prior(p), SelfTuningConfig(estimator=sc.estimator_config()), n_runs=n_runs, noise_std=bars
+            *sc.prior(p), SelfTuningConfig(estimator=sc.estimator_config()), n_runs=n_runs, noise_std=noise_std
         )
-        est = NormalisedInput(tuner, p.mass)  # the loop passes u/m with the plant's m: back to u
-    elif sc.equations == GENERAL:
+        looped = loop_estimator(plant, NormalisedInput(tuner, p.mass), n_runs)  # the loop passes u/m: back to u
+        looped.error_bars = looped.error_bars and bars is not None  # eps "auto" alone: its std not recorded
+        return looped
+    if sc.equations == GENERAL:
         if sc.estimator.max_std is not None:
             raise SettingError("max_std", SLIDER_GENERAL_AUTO)
         bars = error_bar_sigma(sc, sigma)

@@ -250,10 +250,6 @@ class Scenario:
     def _check_identification(self) -> None:
         if not isinstance(self.identify, (bool, np.bool_)):
             raise SettingError("identify", f"identify must be True or False, got {self.identify!r}")
-        if self.identify and self.estimator.max_std is not None:
-            raise SettingError(
-                "max_std", "eps 'auto' is not offered with identify (its std is carried, but not through the eps gate)"
-            )
         priors = {"mass": self.prior_mass, "damping": self.prior_damping, "stiffness": self.prior_stiffness}
         for name, value in priors.items():
             if value is None:
