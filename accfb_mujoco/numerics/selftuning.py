@@ -496,44 +496,41 @@ class SelfTuningEstimator:
     def _model_jacobian(self, j: int) -> np.ndarray:
         r"""d gamma / d(m, c, k) of window j at its latest age, per run, (n_runs, n_eq, 3) (V10).
 
-        [P | Q] = A0 + a Aa + b Ab with a = -c/m, b = -k/m and P gamma = Q mu, so
-        P d gamma/da = Aa_Q mu - Aa_P gamma (and b alike), and mu depends on m through its force
-        parts: d mu/dm = -[J/m, V, u_prev/m... ] / m (the force parts' 1/m)."""
-        tables, ne = self._tables, self._tables.n_eq
-        m, c, k = self.mass, self.damping, self.stiffness
+        [P | Q] = A0 + a Aa + b Ab with a = -c/m, b = -k/m and P gamma = Q mu, gamma = G mu, so
+        d gamma/da = P^-1 (Aa_Q - Aa_P G) mu = T_a mu (and b alike), and mu depends on m through its
+        force parts: d mu/dm = -[J/m, V, u_prev/m... ] / m (the force parts' 1/m). With the chain
+        rule (da/dm = c/m^2, da/dc = -1/m; b alike) J = Z mu + [G d mu/dm, 0, 0], Z made once per
+        plan (the model is the plan's) at its ages."""
+        tables = self._tables
+        m = self.mass
         mu = self._mu_of(j)
         G = self._G_noise(j)  # (makes the window's plan if needed)
         plan = self._plans[j]
         made = self._jplans[j]
-        if made is None or made[0] is not plan[0]:  # P^-1 [Aa | Ab] at the plan's ages, once per plan
-            keys = list(plan[0])
-            pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
-            P = (
-                pieces[None, :, 0, :, :ne]
-                + self._a4 * pieces[None, :, 1, :, :ne]
-                + self._b4 * pieces[None, :, 2, :, :ne]
-            )
-            rhs = np.concatenate([pieces[:, 1], pieces[:, 2]], axis=2)  # (ages, n_eq, 2 (n_eq + n_mu))
-            made = self._jplans[j] = (plan[0], np.linalg.solve(P, np.broadcast_to(rhs, (self.n_runs, *rhs.shape))))
-        S = made[1][:, plan[0][self._age_keys[j]]]  # (R, n_eq, 2 (n_eq + n_mu))
-        w = S.shape[2] // 2
-        gamma = np.einsum("rij,rj->ri", G, mu)
-        d_ab = np.stack(  # d gamma/da, d gamma/db = P^-1 (A_Q mu - A_P gamma), (R, n_eq, 2)
-            [
-                np.einsum("rij,rj->ri", S[:, :, lo + ne : lo + w], mu)
-                - np.einsum("rij,rj->ri", S[:, :, lo : lo + ne], gamma)
-                for lo in (0, w)
-            ],
-            axis=2,
-        )
+        if made is None or made[0] is not plan[0]:
+            made = self._jplans[j] = (plan[0], self._jacobian_plan(plan))
+        J = np.einsum("rkij,rj->rik", made[1][:, plan[0][self._age_keys[j]]], mu)  # (R, n_eq, 3)
         M, ny, nv = self._moments[j], tables.ny, tables.nv
         dmu = [-M[:, 1, :ny], -M[:, 2, :nv]]  # the force parts of mu, times m: d/dm of X/m is -X/m^2
         if tables.uses_z:
             dmu.append((self._u_prev)[:, None])
         dmu_dm = np.concatenate(dmu, axis=1) / (m * m)[:, None]
-        d_m = d_ab[:, :, 0] * (c / m**2)[:, None] + d_ab[:, :, 1] * (k / m**2)[:, None]  # da/dm = c/m^2, db/dm = k/m^2
-        d_m += np.einsum("rij,rj->ri", G, dmu_dm)
-        return np.stack([d_m, -d_ab[:, :, 0] / m[:, None], -d_ab[:, :, 1] / m[:, None]], axis=2)
+        J[:, :, 0] += np.einsum("rij,rj->ri", G, dmu_dm)
+        return J
+
+    def _jacobian_plan(self, plan: tuple) -> np.ndarray:
+        """Z (n_runs, ages, 3, n_eq, n_mu) of :meth:`_model_jacobian` at the plan's ages: T_a = P^-1
+        (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m, c and k."""
+        tables, ne = self._tables, self._tables.n_eq
+        m, c, k = (v[:, None, None, None] for v in (self.mass, self.damping, self.stiffness))
+        keys = list(plan[0])
+        pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
+        P = pieces[None, :, 0, :, :ne] + self._a4 * pieces[None, :, 1, :, :ne] + self._b4 * pieces[None, :, 2, :, :ne]
+        rhs = np.concatenate([pieces[:, 1], pieces[:, 2]], axis=2)  # (ages, n_eq, 2 (n_eq + n_mu))
+        S = np.linalg.solve(P, np.broadcast_to(rhs, (self.n_runs, *rhs.shape)))  # P^-1 [Aa | Ab]
+        w = S.shape[-1] // 2
+        T_a, T_b = (S[..., lo + ne : lo + w] - S[..., lo : lo + ne] @ plan[1] for lo in (0, w))
+        return np.stack([T_a * (c / m**2) + T_b * (k / m**2), -T_a / m, -T_b / m], axis=2)
 
     def _G_noise(self, j: int) -> np.ndarray:
         """G(s) = P^-1 Q of window j at its latest age with each run's model, (n_runs, n_eq, n_mu)."""
