@@ -225,6 +225,12 @@ def main() -> None:
         rows.append((f"self-tuning / plain estimator step, N = {n_runs}", f"{t_st / t_plain:.1f}×", target))
         if n_runs == 1:
             ratios["self-tuning"] = (t_st / t_plain, 10.0)
+        t_st, t_std = selftuning_std_step(plant, n_runs, repeat=3 * repeat)
+        rows.append(
+            (f"SelfTuningEstimator.update, model identified, N = {n_runs}, CPU µs per sample", f"{t_st * 1e6:.1f}", "")
+        )
+        rows.append((f"the same with its std read every sample, N = {n_runs}", f"{t_std * 1e6:.1f}", ""))
+        rows.append((f"self-tuning with std / without, N = {n_runs}", f"{t_std / t_st:.2f}×", "≤ 1.3× (not met)"))
     # 1e. the standard deviations (noise_std given) against none, on the same samples
     for n_runs in (1, 200 if args.quick else 1000):
         t_plain, t_var, t_read, t_values = variance_step(plant, n_runs, repeat=3 * repeat)
@@ -353,6 +359,33 @@ def selftuning_step(plant, n_runs: int, repeat: int) -> tuple[float, float]:
     st()  # the tables, once per process
     t_plain, t_st = turns(plain, st, repeat=repeat)
     return t_plain / len(samples), t_st / len(samples)
+
+
+def selftuning_std_step(plant, n_runs: int, repeat: int) -> tuple[float, float]:
+    """CPU s per sample of SelfTuningEstimator.update without and with noise_std (its std read every
+    sample), on the default run's samples at 25 dB with a probe of 0.05 m, from a prior 20 % heavy and
+    12 % soft: the model is identified early, so the std carries the model's share (V10)."""
+    p = plant.params
+    trace = simulate(plant, Scenario(noise_snr_db=25.0, duration=2.0, probe_rms=0.05))
+    held = np.concatenate([[0.0], trace.u[:-1]])
+    if n_runs == 1:
+        samples = list(zip(trace.t.tolist(), trace.y_meas.tolist(), held.tolist(), strict=True))
+    else:
+        rows = zip(trace.t, trace.y_meas, held, strict=True)
+        samples = [(t, np.full(n_runs, y), np.full(n_runs, u)) for t, y, u in rows]
+
+    def feed(noise_std):
+        def run():
+            est = SelfTuningEstimator(1.2 * p.mass, p.damping, 0.88 * p.stiffness, n_runs=n_runs, noise_std=noise_std)
+            for t, y, u in samples:
+                if est.update(t, y, u) is not None and noise_std is not None:
+                    est.std  # noqa: B018 (the read is what is timed)
+
+        return run
+
+    feed(0.43)()  # the tables, once per process
+    t_st, t_std = turns(feed(None), feed(0.43), repeat=repeat)
+    return t_st / len(samples), t_std / len(samples)
 
 
 def variance_step(plant, n_runs: int, repeat: int, drop_every: int = 0) -> tuple[float, float, float, float]:

@@ -499,38 +499,49 @@ class SelfTuningEstimator:
         [P | Q] = A0 + a Aa + b Ab with a = -c/m, b = -k/m and P gamma = Q mu, gamma = G mu, so
         d gamma/da = P^-1 (Aa_Q - Aa_P G) mu = T_a mu (and b alike), and mu depends on m through its
         force parts: d mu/dm = -[J/m, V, u_prev/m... ] / m (the force parts' 1/m). With the chain
-        rule (da/dm = c/m^2, da/dc = -1/m; b alike) J = Z mu + [G d mu/dm, 0, 0], Z made once per
-        plan (the model is the plan's) at its ages."""
-        tables = self._tables
-        m = self.mass
-        mu = self._mu_of(j)
-        G = self._G_noise(j)  # (makes the window's plan if needed)
+        rule (da/dm = c/m^2, da/dc = -1/m; b alike) and mu, d mu/dm linear in the window's moments and
+        the latest sample v = [Ys, Ju, Uu, y_prev, u_prev] for the model in use, J = W v: one product
+        per sample, W made once per plan (:meth:`_jacobian_plan`)."""
+        self._G_noise(j)  # makes the window's plan if needed
         plan = self._plans[j]
         made = self._jplans[j]
         if made is None or made[0] is not plan[0]:
             made = self._jplans[j] = (plan[0], self._jacobian_plan(plan))
-        J = np.einsum("rkij,rj->rik", made[1][:, plan[0][self._age_keys[j]]], mu)  # (R, n_eq, 3)
-        M, ny, nv = self._moments[j], tables.ny, tables.nv
-        dmu = [-M[:, 1, :ny], -M[:, 2, :nv]]  # the force parts of mu, times m: d/dm of X/m is -X/m^2
-        if tables.uses_z:
-            dmu.append((self._u_prev)[:, None])
-        dmu_dm = np.concatenate(dmu, axis=1) / (m * m)[:, None]
-        J[:, :, 0] += np.einsum("rij,rj->ri", G, dmu_dm)
-        return J
+        R = self.n_runs
+        v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
+        return np.einsum("rkiv,rv->rik", made[1][:, plan[0][self._age_keys[j]]], v)
 
     def _jacobian_plan(self, plan: tuple) -> np.ndarray:
-        """Z (n_runs, ages, 3, n_eq, n_mu) of :meth:`_model_jacobian` at the plan's ages: T_a = P^-1
-        (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m, c and k."""
+        """W (n_runs, ages, 3, n_eq, 3 n + 2) of :meth:`_model_jacobian` at the plan's ages: T_a = P^-1
+        (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m, c and k, on
+        mu = A v, plus G d mu/dm = G B v on m's."""
         tables, ne = self._tables, self._tables.n_eq
+        R, n, ny, nv = self.n_runs, tables.n, tables.ny, tables.nv
         m, c, k = (v[:, None, None, None] for v in (self.mass, self.damping, self.stiffness))
         keys = list(plan[0])
         pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
         P = pieces[None, :, 0, :, :ne] + self._a4 * pieces[None, :, 1, :, :ne] + self._b4 * pieces[None, :, 2, :, :ne]
         rhs = np.concatenate([pieces[:, 1], pieces[:, 2]], axis=2)  # (ages, n_eq, 2 (n_eq + n_mu))
-        S = np.linalg.solve(P, np.broadcast_to(rhs, (self.n_runs, *rhs.shape)))  # P^-1 [Aa | Ab]
+        S = np.linalg.solve(P, np.broadcast_to(rhs, (R, *rhs.shape)))  # P^-1 [Aa | Ab]
         w = S.shape[-1] // 2
         T_a, T_b = (S[..., lo + ne : lo + w] - S[..., lo : lo + ne] @ plan[1] for lo in (0, w))
-        return np.stack([T_a * (c / m**2) + T_b * (k / m**2), -T_a / m, -T_b / m], axis=2)
+        Z = np.stack([T_a * (c / m**2) + T_b * (k / m**2), -T_a / m, -T_b / m], axis=2)  # on mu
+        # mu = A v and d mu/dm = B v (the moments' rows Ys, Ju, Uu of n each, then y_prev, u_prev)
+        inv = 1.0 / self.mass
+        A, B = np.zeros((R, tables.n_mu, 3 * n + 2)), np.zeros((R, tables.n_mu, 3 * n + 2))
+        rows = np.arange(ny)
+        A[:, rows, rows] = 1.0
+        A[:, rows, n + rows] = inv[:, None]
+        B[:, rows, n + rows] = -(inv * inv)[:, None]
+        rows_v = np.arange(nv)
+        A[:, ny + rows_v, 2 * n + rows_v] = inv[:, None]
+        B[:, ny + rows_v, 2 * n + rows_v] = -(inv * inv)[:, None]
+        if tables.uses_z:
+            A[:, ny + nv, 3 * n], A[:, ny + nv, 3 * n + 1] = 1.0, -inv
+            B[:, ny + nv, 3 * n + 1] = inv * inv
+        W = Z @ A[:, None, None]
+        W[:, :, 0] += plan[1] @ B[:, None]
+        return W
 
     def _G_noise(self, j: int) -> np.ndarray:
         """G(s) = P^-1 Q of window j at its latest age with each run's model, (n_runs, n_eq, n_mu)."""

@@ -188,15 +188,15 @@ class SelfTuningCovariance:
             nan = np.full(R, np.nan)
             return EstimateStd(nan, nan, nan, nan, nan, nan if has_bias else None, nan)
         L, known = self.estimate(supplied, G_of)
-        LP = L @ self.cov.P  # (R, 6, d): the covariance shared or one per run, broadcast
-        s2 = sigma * sigma
-        var = np.einsum("rfd,rfd->rf", LP, L) * s2[:, None]
-        cov_x_xdot = np.einsum("rd,rd->r", LP[:, 1], L[:, 2]) * s2
+        # the estimates' covariance (R, 6, 6), the covariance shared or one per run (broadcast): a few
+        # products of small matrices cost less than the reductions of the diagonal alone
+        C = L @ self.cov.P @ np.swapaxes(L, 1, 2)
+        C *= (sigma * sigma)[:, None, None]
         if model is not None:
             J = self.model_rows(supplied, model[0])  # (R, 6, 3)
-            JS = J @ model[1]
-            var = var + np.einsum("rfi,rfi->rf", JS, J)
-            cov_x_xdot = cov_x_xdot + np.einsum("ri,ri->r", JS[:, 1], J[:, 2])
+            C += J @ model[1] @ np.swapaxes(J, 1, 2)
+        var = C.reshape(R, 36)[:, ::7]  # the diagonal (a view of C, which is this call's own)
+        cov_x_xdot = C[:, 1, 2]
         if not known:  # x(0) from a window that does not know it
             var[:, 3:5] = np.nan
         s = np.sqrt(np.maximum(var, 0.0))
