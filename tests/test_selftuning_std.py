@@ -122,6 +122,32 @@ def test_selftuning_std_after_every_kind_of_drop_is_the_impulse_oracle(equations
     np.testing.assert_allclose(own[ok], oracle[ok], rtol=1e-9)
 
 
+@pytest.mark.parametrize(
+    ("equations", "drops", "pending"),
+    [("integral", range(1, 32), (30, 31)), ("integral-bias", [*range(1, 33), 40], (30, 31, 32, 33))],
+)
+def test_selftuning_std_while_a_held_sample_is_pending_past_the_first_estimate(equations, drops, pending):
+    """Every sample dropped after the first until past eps (30 samples): the held ones are found only
+    after the first estimate, and samples dropped then are predicted from an estimate. The std is NaN
+    at those samples alone (the covariance is not known until the held ones are found), then the
+    oracle's again (rtol 1e-8), those predictions included."""
+    K = 200
+    config = SelfTuningConfig(
+        estimator=EstimatorConfig(eps=0.03, t_max=0.12, windows=2, equations=EQUATION_SETS[equations]), adopt=False
+    )
+    st = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=K + 1, noise_std=1.0)
+    drops = set(drops)
+
+    def update(t, y, u, k):
+        return st.update(t, np.full_like(y, np.nan) if k in drops else y, u)
+
+    oracle, own = _oracle(update, lambda: st.std, K, _force(K))
+    np.testing.assert_array_equal(np.flatnonzero(np.isfinite(oracle[:, 1]) & np.isnan(own[:, 1])), pending)
+    ok = np.isfinite(own)
+    assert ok[:, 1].sum() == np.isfinite(oracle[:, 1]).sum() - len(pending)
+    np.testing.assert_allclose(own[ok], oracle[ok], rtol=1e-8)
+
+
 def test_selftuning_std_scales_with_sigma_and_covers_an_early_drop():
     config = SelfTuningConfig(estimator=EstimatorConfig(eps=0.03, t_max=0.2, windows=1))
     a = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=3, noise_std=[0.1, 0.3, 0.1])

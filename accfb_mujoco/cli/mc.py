@@ -268,9 +268,9 @@ def _monte_carlo(args, sc, split: bool):
 
 def _say_why_no_bars(result, bars: str | None, sc) -> None:
     """One line when the error bars were computed but no instant has a predicted σ in every run (the
-    self-tuning estimator's after a sample dropped before its first estimate and another while a held
-    one was still pending): the ±2σ table and the coverage tab are left out, not silently. With eps
-    auto the never-reached warning says it already."""
+    self-tuning estimator's while a sample dropped before a run's first estimate is still to be
+    found): the ±2σ table and the coverage tab are left out, not silently. With eps auto the
+    never-reached warning says it already."""
     if bars is None and result.coverage and sc.estimator.max_std is None:
         print(
             "accfb-mc: note: no instant has a predicted standard deviation in every run, so the ±2σ table "

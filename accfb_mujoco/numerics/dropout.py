@@ -296,7 +296,8 @@ class DropoutRepair:
 def noise_weights(predictions: list, times: list, runs) -> np.ndarray:
     """Each sample's noise as weights on the samples' own noise, per run, from a repair's
     ``predictions`` (``track``): (len(runs), K, K), [b, i, k] the weight of the noise of sample i
-    (at ``times[i]``) in sample k as the estimator took it, for run ``runs[b]``.
+    (at ``times[i]``) in sample k as the estimator took it, for run ``runs[b]`` (the other runs'
+    predictions are left out).
 
     A read sample is its own noise; a dropped one as the repair made it, in the order it predicted,
     held and found them: fitted (its weights on the read samples), held (the previous sample's, as
@@ -309,6 +310,8 @@ def noise_weights(predictions: list, times: list, runs) -> np.ndarray:
     y = np.zeros((len(where), K, K))
     y[:, np.arange(K), np.arange(K)] = 1.0
     for kind, t, r, _, rows, weights in predictions:
+        if r not in where:  # another run's
+            continue
         b, k = where[r], index[t]
         if kind == "held":  # the previous sample's value, as it was then
             y[b, :, k] = y[b, :, index[weights]]

@@ -423,7 +423,7 @@ class SelfTuningEstimator:
         self._early_weights: list = []
         self._early_begins: list = [None] * n_windows
         self._early_fit = np.zeros(n_runs, dtype=bool)
-        self._early_unfit = np.zeros(n_runs, dtype=bool)  # of those, dropped again before covered: not covered
+        self._early_unfit = np.zeros(n_runs, dtype=bool)  # of those, a window started before covered: not covered
         self._early_predictions: list = []
         self._std: EstimateStd | None = None
         self._model_cov: np.ndarray | None = None  # Cov of the identified model in use, (R, 3, 3); 0 for the prior
@@ -600,7 +600,7 @@ class SelfTuningEstimator:
         new = None
         if not all_read:
             if var is not None:  # the predicted sample's noise, before the windows move on
-                new = self._dropped_noise(h, ~read)
+                new = self._dropped_noise(t, h, ~read)
             y = self._predict(t, h, y, u, ~read)
         if t_prev is None:
             if var is not None:
@@ -683,7 +683,7 @@ class SelfTuningEstimator:
         if self._last is not None and self._std_supplied is not None and var.anchored_at != self._t_prev:
             var.anchor(self._std_supplied, self._G_noise, self._shared_model(), self._t_prev)
 
-    def _dropped_noise(self, h: float, dropped: np.ndarray):
+    def _dropped_noise(self, t: float, h: float, dropped: np.ndarray):
         """The noise of this sample's dropped reads as rows of the noise state (V7), as :meth:`_predict`
         predicts them, per run with its model: (rows (R, d), the runs covered), or None.
 
@@ -698,8 +698,6 @@ class SelfTuningEstimator:
             self._early_fit |= dropped
             return None
         if self._last is not None:
-            if self._early is not None:  # a held sample still pending: the record misses this prediction
-                self._early_unfit |= dropped & self._early_fit
             self._anchor_noise()
             t_a = self._t_prev
         else:  # a blind spell: the anchor the restart assigned, from the estimate that began it
@@ -712,7 +710,24 @@ class SelfTuningEstimator:
         for r in np.flatnonzero(dropped):
             repair = self._repairs[r]
             new[r, rows] = (repair.C @ repair.transition_since(t_a, h)).reshape(-1)
+        if self._early is not None and (dropped & self._early_fit).any():  # a held sample still pending
+            self._record_predicted(t, new, dropped & self._early_fit)
         return new, dropped
+
+    def _record_predicted(self, t: float, new: np.ndarray, runs: np.ndarray) -> None:
+        """Runs not covered yet (a held sample pending after their first estimate) predicted a dropped
+        sample from an estimate: its noise, as weights on every sample's noise so far (the anchor's
+        rows times the noise state's sensitivities now), joins the repairs' record (:meth:`_cover_early`)."""
+        var = self._variance
+        times = list(self._early)
+        weights = np.array(self._early_weights)
+        for r in np.flatnonzero(runs):
+            self._keep_predictions(r)
+            E = noise_weights(self._early_predictions, times, [r])
+            S = var.sensitivities(E, weights, self._early_begins)[0]  # (d, K)
+            L = var.anchor_rows[r if var.anchor_rows.shape[0] > 1 else 0]  # (m, d): the state it left
+            row = new[r, var.anchor_components] @ L @ S
+            self._early_predictions.append(("exact", t, r, None, [(t_l, 0) for t_l in times], row[None]))
 
     def _cover_early(self) -> None:
         """The covariance of the runs whose samples were dropped before their first estimate, exactly.
@@ -746,6 +761,8 @@ class SelfTuningEstimator:
         self._age[j], self._start[j] = 0.0, t
         if self._early is not None:
             self._early_begins[j] = len(self._early) - 1  # at the latest sample
+            if self._last is not None:  # an offset from an estimate (a pending spell this long is not met)
+                self._early_unfit |= self._early_fit  # not in the record: not covered
         self._age_keys[j] = 0.0  # round(0.0, 12)
         self._offset[j] = offset
         self._moments[j] = 0.0

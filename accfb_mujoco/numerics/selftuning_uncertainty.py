@@ -29,10 +29,11 @@ interval since; before the run's first estimate the repair fitted it to the read
 it and found it later), linear in their noise: at the first estimate the noise state's
 sensitivities to every sample's noise so far are rebuilt from the steps' rows (the moments are
 model-free) and the repair's record (:func:`~.dropout.noise_weights`), and the run's covariance
-is S S^T. Such a run's std is NaN only while the repair still holds a sample to find after the
-first estimate (a held sample is found at the next read ones), and from then on only if it drops
-another sample in that spell (not met in practice: not covered, as its prediction from an
-estimate is not in the record).
+is S S^T. Such a run's std is NaN only at the samples where the repair still holds a sample to
+find after the first estimate (it is found at the next read ones; a sample dropped meanwhile,
+predicted from an estimate, joins the record as its weights on every sample's noise then), and
+from then on only if a window starts in that spell (not met: not covered, its offset is not in
+the record).
 """
 
 from __future__ import annotations
@@ -63,6 +64,7 @@ class SelfTuningCovariance:
         self.n, self.n_ys, self.n_mu, self.z_column, self.n_runs = n, n_ys, n_mu, z_column, n_runs
         self.lost = np.zeros(n_runs, dtype=bool)  # runs whose covariance is not known (NaN until covered)
         self.anchored_at: float | None = None  # the time of the estimate the anchor's components hold
+        self.anchor_rows: np.ndarray | None = None  # (1 or R, m, d): their rows of the noise state then
         self._K = np.zeros((n_windows, 3, 2 * n))
         # d/d(m, c, k) of what was made with the model of an earlier instant (V10): each window's
         # offset of the integral, and x(0), xdot(0) once frozen
@@ -109,6 +111,7 @@ class SelfTuningCovariance:
             L = L[:1]
         else:
             self._per_run()
+        self.anchor_rows = L  # their rows of the noise state they were assigned from
         self._assign(self.anchor_components, L)
 
     def _per_run(self) -> None:
