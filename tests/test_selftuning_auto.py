@@ -106,3 +106,21 @@ def test_accfb_sim_and_mc_take_eps_auto_with_identify(tmp_path, capsys):
                                                  "--out", str(tmp_path / "n.rrd")], capsys)  # fmt: skip
     warned = [line for line in err if "eps auto" in line]
     assert code == 0 and len(warned) == 1 and "never reached max_std = 1e-05 m" in warned[0], err
+
+
+def test_a_rig_with_identify_takes_eps_auto_on_the_identifiers_sigma():
+    """accfb-control / accfb-rig (the live core) with --identify and a sensor of unstated sigma: eps
+    auto gates on the std made with the identifier's sigma-hat, so nothing is used before its first
+    estimate (the first refresh at 0.05 s), and every std returned is at most M."""
+    from accfb_mujoco.simulation.live import live_controller
+
+    plant = load_plant()
+    tr = simulate_trace(plant, Scenario(duration=1.0, noise_std=0.05, seed=2, identify=True))
+    live = live_controller(plant, Scenario(duration=1.0, seed=2, identify=True, eps="auto", max_std=M))
+    used = np.zeros(tr.t.size, dtype=bool)
+    for k in range(tr.t.size):
+        live.step(float(tr.t[k]), tr.y_meas[0, k])
+        s = live.std.x[0] if live.std is not None else np.nan
+        used[k] = np.isfinite(s)
+        assert not used[k] or s <= M
+    assert used.sum() > 500 and not used[tr.t <= 0.05].any()
