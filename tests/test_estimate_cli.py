@@ -92,7 +92,8 @@ def test_npz_input_equals_csv_input(tmp_path):
 
 
 def test_irregular_log_without_truth_records_only_what_it_allows(tmp_path):
-    """No truth: no error panels, no true curves; the bias set adds its column and its series."""
+    """No truth: no error lines, no true curves, the error panels draw the predicted ±2σ alone; the
+    bias set adds its column and its series."""
     m, c, k = 1.3, 0.8, 5.0
     t = np.concatenate([[0.0], np.cumsum(1e-3 * (1 + np.random.default_rng(3).uniform(-0.2, 0.2, 119)))])
     acc = 0.2 * np.cos(3 * t)
@@ -114,10 +115,40 @@ def test_irregular_log_without_truth_records_only_what_it_allows(tmp_path):
     assert "estimator/bias_estimate" in rec.series and "panels/04_position/estimate" in rec.series
     assert rec["panels/10_acceleration/measured"][0].size == t.size - 1  # the dropped sample is not drawn
     layout = recording.blueprint_layout(out_rrd)
-    origins = {v["origin"] for v in layout["views"].values()}
-    assert not origins & {f"panels/{p}" for p in ERRORS}
+    errors = {
+        v["origin"]: v["name"] for v in layout["views"].values() if v["origin"] in {f"panels/{p}" for p in ERRORS}
+    }
+    assert len(errors) == 3 and all(
+        name.endswith("(m·s): ±2σ grey") or name.endswith("): ±2σ grey") for name in errors.values()
+    )
     _titles_name_only_what_the_log_has(layout, t[-1])
     assert not any("true" in (v["name"] or "") for v in layout["views"].values())  # no truth in this log
+
+
+def test_the_recording_draws_the_csvs_standard_deviations_as_bands(tmp_path):
+    """Panels II, V, VIII draw ±2σ around zero and XI, XII around the estimate: the CSV's std columns
+    times two, exactly, where an estimate exists."""
+    out_csv, out_rrd = tmp_path / "est.csv", tmp_path / "est.rrd"
+    args = [str(EXAMPLE), "--model", str(default_model_path()), "--noise-std", "0.02"]
+    assert main([*args, "--out-csv", str(out_csv), "--out", str(out_rrd)]) == 0
+    header, rows = read_csv(out_csv)
+    col = {name: np.array([float(r[i]) if r[i] else np.nan for r in rows]) for i, name in enumerate(header)}
+    rec = recording.load(out_rrd)
+    has = np.isfinite(col["x_std"])
+    for panel, std, centre in (
+        ("02_integral_estimation_error", "x_int_std", None),
+        ("05_position_estimation_error", "x_std", None),
+        ("08_velocity_estimation_error", "xdot_std", None),
+        ("11_initial_position_estimate", "x0_std", "x0"),
+        ("12_initial_velocity_estimate", "xdot0_std", "xdot0"),
+    ):
+        mid = 0.0 if centre is None else col[centre][has]
+        for sign, line in ((1.0, "plus_2sigma"), (-1.0, "minus_2sigma")):
+            t, values = rec[f"panels/{panel}/{line}"]
+            np.testing.assert_allclose(t, col["t"][has], rtol=0, atol=1e-9)  # the recording keeps time in ns
+            np.testing.assert_allclose(values, mid + sign * 2.0 * col[std][has], rtol=1e-15, atol=1e-300)
+    titles = [v["name"] for v in recording.blueprint_layout(out_rrd)["views"].values()]
+    assert sum("±2σ grey" in name for name in titles) == 5
 
 
 def _titles_name_only_what_the_log_has(layout: dict, end: float) -> None:

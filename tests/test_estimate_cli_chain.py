@@ -187,10 +187,14 @@ def test_a_nearly_unobservable_chain_is_warned_of_and_other_sets_refused(tmp_pat
 
 
 def test_a_chain_log_with_noise_std(tmp_path, capsys):
-    """--noise-std on a chain's log: the std columns are estimate(noise_std=)'s, exactly."""
+    """--noise-std on a chain's log: the std columns are estimate(noise_std=)'s, exactly, and the
+    recording draws each cart's position and velocity error with ±2 of them."""
     log, t, u, acc, x = chain_log(tmp_path / "chain.csv")
-    out_csv = tmp_path / "est.csv"
-    assert main([str(log), "--model", "chain2", "--out-csv", str(out_csv), "--noise-std", "0.05"]) == 0
+    out_csv, out_rrd = tmp_path / "est.csv", tmp_path / "est.rrd"
+    assert (
+        main([str(log), "--model", "chain2", "--out-csv", str(out_csv), "--out", str(out_rrd), "--noise-std", "0.05"])
+        == 0
+    )
     assert "given accelerometer noise sigma = 0.05 m/s^2 (accel2)" in capsys.readouterr().out
     header, rows = read_csv(out_csv)
     cfg = recommended_config(PLANT.system, 1e-3)
@@ -201,3 +205,14 @@ def test_a_chain_log_with_noise_std(tmp_path, capsys):
     assert np.array_equal(got, want, equal_nan=True)
     k = header.index("x_std:slide1") - 1
     assert np.isfinite(got[:, k]).sum() > 100 and (got[np.isfinite(got[:, k]), k] > 1e-5).all()
+    rec = recording.load(out_rrd)
+    for j in JOINTS:
+        for entity, name in (("position_error", f"x_std:{j}"), ("velocity_error", f"xdot_std:{j}")):
+            std = got[:, header.index(name) - 1]
+            has = np.isfinite(std)
+            for sign, line in ((1.0, "plus_2sigma"), (-1.0, "minus_2sigma")):
+                times, values = rec[f"state/{j}/{entity}/{line}"]
+                np.testing.assert_allclose(times, t[has], rtol=0, atol=1e-9)  # the recording keeps time in ns
+                assert values.tolist() == (sign * 2.0 * std[has]).tolist()
+    titles = [v["name"] for v in recording.blueprint_layout(out_rrd)["views"].values()]
+    assert sum(name.endswith("error green, ±2σ grey") for name in titles) == 2 * len(JOINTS)

@@ -1,14 +1,16 @@
 """The recording of ``accfb-estimate``: the figure's panels that a log allows, in the figure's layout.
 
-A log has no reference, so the tracking panels (III, VI, IX) never appear; the estimation-error
-panels (II, V, VIII) and the true curves appear only when the log has the truth (``position``,
-``velocity``). Entity paths, titles, colours and ranges are the figure's
-(:data:`accfb_mujoco.recording.PANELS`).
+A log has no reference, so the tracking panels (III, VI, IX) never appear. The estimation-error
+panels (II, V, VIII) show the error only when the log has the truth (``position``, ``velocity``),
+and the predicted ±2σ (``plus_2sigma``, ``minus_2sigma``) whenever the estimates carry standard
+deviations, truth or not; panels XI and XII draw x̂(0) ± 2σ and v̂(0) ± 2σ. Entity paths, titles,
+colours and ranges are the figure's (:data:`accfb_mujoco.recording.PANELS`).
 
 A chain's log (:func:`series_of_chain_estimate`, :func:`write_chain_estimate`) is recorded under
 the chain recording's entity paths (:mod:`accfb_mujoco.recording.chain`):
 ``state/<joint>/{position,velocity,position_integral,initial_position,initial_velocity}/{estimate,true}``,
-``state/<joint>/{position_error,velocity_error}/error``, ``measurement/<sensor>/measured``,
+``state/<joint>/{position_error,velocity_error}/error``, their predicted
+``state/<joint>/{position_error,velocity_error}/{plus_2sigma,minus_2sigma}``, ``measurement/<sensor>/measured``,
 ``measurement/<sensor>/bias/estimate`` and ``control/u``; a column of panels per cart.
 """
 
@@ -25,7 +27,7 @@ import rerun.blueprint as rrb
 from ..numerics.logdata import integral_of_position
 from .axes import data_range, series_view, time_axis
 from .chain import COLUMNS
-from .figure import BIAS, CONTROL, PANELS, panel_range, time_panel
+from .figure import BIAS, CONTROL, PANELS, bands, panel_range, time_panel
 from .styles import COLORS, WIDTHS, key
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
@@ -70,6 +72,9 @@ def series_of_estimate(log, result) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         truth(P + "12_initial_velocity_estimate", np.full(t.size, log.velocity[0]), None, None)
     if result.bias is not None:
         s[BIAS] = (tv, result.bias[v])
+    # the predicted ±2σ, as in the figure (II, V, VIII around zero, with or without the truth; XI, XII
+    # around the estimate), where the result has standard deviations (noise_std given or estimated)
+    s.update(bands(t, v, lambda field: getattr(result, field.removeprefix("est_"), None)))
     return {path: (np.ascontiguousarray(a), np.ascontiguousarray(b)) for path, (a, b) in s.items()}
 
 
@@ -169,6 +174,14 @@ def series_of_chain_estimate(log, result) -> dict[str, tuple[np.ndarray, np.ndar
             both = v & np.isfinite(true)
             if both.any():
                 s[f"{base}/{entity}/error"] = (t[both], true[both] - est[both, k])
+        for entity, std in (("position_error", result.x_std), ("velocity_error", result.xdot_std)):
+            if std is None:  # no standard deviations (noise_std not given nor estimated)
+                continue
+            with np.errstate(invalid="ignore"):
+                ok = v & np.isfinite(std[:, k]) & (std[:, k] > 0)  # noise-free: no band
+            if ok.any():
+                s[f"{base}/{entity}/plus_2sigma"] = (t[ok], 2.0 * std[ok, k])
+                s[f"{base}/{entity}/minus_2sigma"] = (t[ok], -2.0 * std[ok, k])
     for r, name in enumerate(result.sensors):
         got = ~np.isnan(log.acceleration[:, r])
         s[f"measurement/{name}/measured"] = (t[got], log.acceleration[got, r])
@@ -191,7 +204,8 @@ def chain_estimate_blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]], j
     carts = []
     for entity, title, unit in rows:
         for j in joints:
-            roles = [r for r in ("true", "estimate") if f"state/{j}/{entity}/{r}" in series]
+            kinds = ("error", "plus_2sigma") if entity.endswith("_error") else ("true", "estimate")
+            roles = [r for r in kinds if f"state/{j}/{entity}/{r}" in series]
             name = f"{j}: {title} ({unit})" + (f": {key(roles)}" if roles else "")
             carts.append(view(name, [f"state/{j}/{entity}/"], len(rows), origin=f"state/{j}/{entity}"))
     biased = any(p.endswith("/bias/estimate") for p in series)

@@ -222,9 +222,15 @@ def band_series(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     recorded = getattr(trace, "band_lines", None)
     if recorded is not None:  # a run read back from its recording: its lines as recorded, bit for bit
         return dict(recorded)
-    v, s = np.asarray(trace.est_valid, dtype=bool), {}
+    return bands(trace.t, trace.est_valid, lambda field: getattr(trace, field, None))
+
+
+def bands(t: np.ndarray, valid: np.ndarray, field_of) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """:func:`band_series` from ``field_of(name)``: the array of a trace's field (``est_x_std``,
+    ``est_x0`` ...) on the instants ``t``, or None; ``valid`` where an estimate exists."""
+    v, s = np.asarray(valid, dtype=bool), {}
     for path, (field, centre) in BANDS.items():
-        std = getattr(trace, field, None)
+        std = field_of(field)
         if std is None:
             continue
         std = np.asarray(std, dtype=float)
@@ -232,9 +238,9 @@ def band_series(trace) -> dict[str, tuple[np.ndarray, np.ndarray]]:
             ok = v & np.isfinite(std) & (std > 0)
         if not ok.any():
             continue
-        mid = 0.0 if centre is None else np.asarray(getattr(trace, centre), dtype=float)[ok]
-        s[f"{path}/plus_2sigma"] = (trace.t[ok], mid + 2.0 * std[ok])
-        s[f"{path}/minus_2sigma"] = (trace.t[ok], mid - 2.0 * std[ok])
+        mid = 0.0 if centre is None else np.asarray(field_of(centre), dtype=float)[ok]
+        s[f"{path}/plus_2sigma"] = (t[ok], mid + 2.0 * std[ok])
+        s[f"{path}/minus_2sigma"] = (t[ok], mid - 2.0 * std[ok])
     return s
 
 
