@@ -44,6 +44,16 @@ COLUMNS = (  # (entity under state/<joint>, panel title, unit)
 )
 
 
+def error_band(path: str, t: np.ndarray, valid: np.ndarray, std: np.ndarray) -> dict:
+    """An error panel's predicted ±2σ lines, ``path/plus_2sigma`` and ``path/minus_2sigma``, where an
+    estimate exists (``valid``) and its standard deviation is finite and positive (noise-free: none)."""
+    with np.errstate(invalid="ignore"):
+        ok = valid & np.isfinite(std) & (std > 0)
+    if not ok.any():
+        return {}
+    return {f"{path}/plus_2sigma": (t[ok], 2.0 * std[ok]), f"{path}/minus_2sigma": (t[ok], -2.0 * std[ok])}
+
+
 def series_of(tr) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Every time series of run 0 of a chain's :class:`~accfb_mujoco.simulation.trace.Trace`, every cart, by entity."""
     joints, sensors = tr.config["joints"], tr.config["sensors"]
@@ -65,13 +75,8 @@ def series_of(tr) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         out[f"{base}/velocity_error/error"] = (t[v], tr.xdot[0, v, k] - tr.est_xdot[0, v, k])
         for entity, field in (("position_error", "est_x_std"), ("velocity_error", "est_xdot_std")):
             std = getattr(tr, field, None)  # the predicted standard deviation, where the trace has one
-            if std is None:
-                continue
-            with np.errstate(invalid="ignore"):
-                ok = v & np.isfinite(std[0, :, k]) & (std[0, :, k] > 0)  # noise-free: no band
-            if ok.any():
-                out[f"{base}/{entity}/plus_2sigma"] = (t[ok], 2.0 * std[0, ok, k])
-                out[f"{base}/{entity}/minus_2sigma"] = (t[ok], -2.0 * std[0, ok, k])
+            if std is not None:
+                out.update(error_band(f"{base}/{entity}", t, v, std[0, :, k]))
     ci = tr.controlled
     out[f"reference/{joints[ci]}/position"] = (t, tr.x_ref[:, ci])
     out["control/u"] = (t, tr.u[0])
