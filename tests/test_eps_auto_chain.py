@@ -15,7 +15,7 @@ from accfb_mujoco.numerics.config import AUTO_MIN_AGE
 from accfb_mujoco.numerics.general_estimator import COND_MAX, GeneralEstimator, GeneralEstimatorConfig
 from accfb_mujoco.simulation.loop import simulate_trace
 from accfb_mujoco.simulation.plant import load_plant
-from accfb_mujoco.simulation.scenario import Scenario, SettingError
+from accfb_mujoco.simulation.scenario import Scenario
 
 PLANT = load_plant(model_file("chain2"))
 SYS, H = PLANT.system, PLANT.params.timestep
@@ -104,14 +104,6 @@ def test_the_chain_loop_with_eps_auto_is_gated_and_stable():
     assert tr.config["diverged_runs"] == 0  # the flat-output law on its feed-forward before the start
     assert np.abs(tr.x[:, -1, tr.controlled] - tr.x_ref[-1, tr.controlled]).max() < 0.02
     assert tr.config["estimator"]["max_std"] == M
-
-
-def test_the_slider_general_estimator_refuses_eps_auto_in_one_line():
-    from accfb_mujoco.simulation.estimators import make_estimator
-
-    sc = Scenario(equations="general", eps="auto", max_std=M, noise_snr_db=25.0)
-    with pytest.raises(SettingError, match="not 'general'"):
-        make_estimator(load_plant(), sc, 1, sigma=np.array([0.05]))
 
 
 @pytest.mark.parametrize(

@@ -13,7 +13,10 @@ state: like the integral set, it does not know of an accelerometer bias.
 Made with ``noise_std``, it carries the exact standard deviation of every estimate, the general
 estimator's (:mod:`.general_uncertainty`), read as the slider's
 :class:`~.uncertainty.EstimateStd` (:attr:`GeneralSliderEstimator.std`), so that the loop, the
-recordings and the Monte Carlo take its error bars as the algebraic estimator's.
+recordings and the Monte Carlo take its error bars as the algebraic estimator's. With
+``GeneralEstimatorConfig(eps="auto", max_std=M)`` the general estimator's gate
+(:mod:`.autogate`) decides, per run, from which sample the estimate is used, as on the slider's
+equation sets; :meth:`GeneralSliderEstimator.auto_warning` gives its never-reached line.
 """
 
 from __future__ import annotations
@@ -43,11 +46,16 @@ class GeneralSliderEstimator:
     h : float
         Sample period in s (the general estimator needs a uniform grid).
     config : GeneralEstimatorConfig
-        eps, t_max and windows as the slider's (polynomial weights, m = n = 2).
+        eps, t_max and windows as the slider's (polynomial weights, m = n = 2); with eps="auto" and
+        max_std, the estimate is used per run once its predicted position std is at most max_std
+        (``noise_std`` is then needed).
     n_runs : int
     noise_std : float or array of shape (n_runs,), optional
         The accelerometer noise's sigma in m/s^2: the estimates then carry their standard deviations
         (:attr:`std`). None (the default): none, at no cost.
+    error_bars : bool
+        Whether :attr:`std` gives them (``carries_std``); False keeps ``noise_std`` for eps="auto"'s
+        gate alone (a run recorded without error bars).
     """
 
     def __init__(
@@ -59,6 +67,7 @@ class GeneralSliderEstimator:
         config: GeneralEstimatorConfig,
         n_runs: int = 1,
         noise_std=None,
+        error_bars: bool = True,
     ) -> None:
         if not (np.isfinite(mass) and mass > 0):
             raise ValueError(f"the mass must be a finite value > 0 kg, got {mass}")
@@ -67,7 +76,7 @@ class GeneralSliderEstimator:
         if noise_std is not None:  # one sigma, or one per run: the general estimator's (n_runs, p = 1)
             noise_std = np.broadcast_to(np.asarray(noise_std, dtype=float).reshape(-1, 1), (n_runs, 1))
         self._est = GeneralEstimator(slider_system(mass, damping, stiffness), h, config, n_runs, noise_std=noise_std)
-        self.carries_std = noise_std is not None  # whether :attr:`std` has the standard deviations
+        self.carries_std = noise_std is not None and error_bars  # whether :attr:`std` has the standard deviations
 
     @property
     def std(self) -> EstimateStd | None:
@@ -86,6 +95,11 @@ class GeneralSliderEstimator:
             bias=None,
             cov_x_xdot=s.cov_x_xdot[:, 0],
         )
+
+    def auto_warning(self) -> str | None:
+        """With eps="auto": the one line for the runs whose estimate never reached max_std, or was given
+        up (:meth:`.general_estimator.GeneralEstimator.auto_warning`); None otherwise."""
+        return self._est.auto_warning()
 
     @property
     def dropped(self) -> np.ndarray:

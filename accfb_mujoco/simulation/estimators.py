@@ -44,7 +44,7 @@ from ..numerics.identification import Identification
 from ..numerics.runs import array, values
 from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
 from .plant import Plant
-from .scenario import SLIDER_GENERAL_AUTO, Scenario, SettingError, control_steps
+from .scenario import Scenario, SettingError, control_steps
 
 
 class LoopEstimator:
@@ -192,10 +192,20 @@ def make_estimator(plant: Plant, sc: Scenario, n_runs: int, sigma=None) -> LoopE
         )
         est = NormalisedInput(tuner, p.mass)  # the loop passes u/m with the plant's m: back to u
     elif sc.equations == GENERAL:
-        if sc.estimator.max_std is not None:
-            raise SettingError("max_std", SLIDER_GENERAL_AUTO)
         bars = error_bar_sigma(sc, sigma)
-        est = GeneralSliderEstimator(p.mass, p.damping, p.stiffness, h, sc.general_config(), n_runs, noise_std=bars)
+        noise_std = bars
+        if sc.estimator.max_std is not None:  # eps "auto" decides from the std, whatever error_bars says
+            noise_std = float(np.max(np.atleast_1d(_auto_sigma(sigma))))
+        est = GeneralSliderEstimator(
+            p.mass,
+            p.damping,
+            p.stiffness,
+            h,
+            sc.general_config(),
+            n_runs,
+            noise_std=noise_std,
+            error_bars=bars is not None,
+        )
     else:
         cfg = sc.estimator_config()
         bars = error_bar_sigma(sc, sigma)

@@ -25,11 +25,6 @@ from ..numerics.selftuning import check_prior
 from .plant import MAX_VALUE, PlantParams, initial_state_problem
 
 MAX_PHYSICS_STEPS = 10**9  # physics steps in one run: about an hour of mj_step, the ceiling of a sane run
-# eps "auto" on the slider with the general estimator: refused (on a chain the general estimator takes it)
-SLIDER_GENERAL_AUTO = (
-    f"eps 'auto' runs on the slider with its equation sets, not '{GENERAL}' (its std is carried, but not through "
-    "the eps gate)"
-)
 CHAIN_DURATION = 6.0  # s: a chain's default run (its reference moves over 0-2 s)
 MAX_WINDOWS = 1000  # every window is updated at every sample: a step's cost grows with their number
 
@@ -61,8 +56,8 @@ class EstimatorSettings:
         scenario has ``accel_bias``.
     quadrature : "exact-zoh" or "trapezoid" (see accfb_mujoco.numerics.quadrature).
     max_std : with ``eps="auto"``, the largest predicted position std in m of a used estimate
-        (EstimatorConfig's max_std, on a chain GeneralEstimatorConfig's: the largest over the carts;
-        the loop gives the estimator the simulation's sigma); eps then becomes the guard
+        (EstimatorConfig's max_std; with ``equations="general"`` GeneralEstimatorConfig's, on a chain
+        the largest over the carts; the loop gives the estimator the simulation's sigma); eps then becomes the guard
         ``AUTO_MIN_AGE``, and on a chain t_max may be None (chosen by conditioning). None: the fixed eps.
 
     :class:`Scenario` checks these settings with the rest (some depend on the run's duration).
@@ -419,8 +414,6 @@ def check_scenario(scenario: Scenario, params: PlantParams) -> tuple[int, int, f
     nstep, n, period = control_steps(scenario, params.timestep)
     if scenario.eps is None or scenario.t_max is None:
         raise SettingError("eps", "the slider loop needs eps and t_max: only a chain's are chosen by conditioning")
-    if scenario.equations == GENERAL and scenario.estimator.max_std is not None:
-        raise SettingError("max_std", SLIDER_GENERAL_AUTO)
     if scenario.eps < period * (1 - 1e-9):
         raise SettingError("eps", f"eps = {scenario.eps:g} s must be at least one control period, {period:g} s")
     if scenario.t_max / scenario.windows < period * (1 - 1e-9):
