@@ -326,8 +326,33 @@ def _check_engine_options(args) -> None:
             raise UsageError(str(exc)) from None
 
 
+def _auto_axes(args, axes: list[grid_.Axis]):
+    """``args`` for a grid over max_std or eps against --eps auto, refused in one line where incoherent.
+
+    max_std swept is --eps auto's M per setting: with --eps auto it needs no --max-std (each setting's
+    replaces it, as any swept field its option); without it, refused as --max-std is. A swept eps is a
+    fixed eps: not with --eps auto (whose eps is the variance's)."""
+    max_std = next((a for a in axes if a.field == "max_std"), None)
+    eps = next((a for a in axes if a.field == "eps"), None)
+    if eps is not None and args.eps == "auto":
+        raise UsageError("--grid eps=... sweeps a fixed eps: not with --eps auto, whose eps is chosen by the variance")
+    if max_std is None:
+        return args
+    if args.eps != "auto":
+        raise UsageError(
+            f"--grid max_std=... is used with --eps auto only (--eps {args.eps:g} is a fixed eps): "
+            "give --eps auto to sweep its M"
+        )
+    if args.max_std is not None:
+        return args
+    # the base setting's M, replaced in every setting (whose checks name a bad value of the axis)
+    good = next((v for v in max_std.values if v is not None and v > 0), 1.0)
+    return argparse.Namespace(**(vars(args) | {"max_std": good}))
+
+
 def _plan(args, parser=None, argv=None):
     """The axes, the settings to run and those refused, and the runs per task of each; every check first."""
+    args = _auto_axes(args, grid_.read_grid(args.grid or [])[0])
     chain = _chain_models(args, grid_.read_grid(args.grid or [])[0])
     if chain is not None:  # the options a chain's Monte Carlo does not honour: one line, as accfb-mc
         named = argparse.Namespace(**(vars(args) | {"model": chain}))

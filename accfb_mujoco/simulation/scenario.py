@@ -74,8 +74,8 @@ class EstimatorSettings:
         if isinstance(self.eps, str):
             try:
                 check_auto(self.eps, self.max_std)
-            except ValueError as exc:
-                raise SettingError("eps", str(exc)) from None
+            except ValueError as exc:  # eps "auto" is right: its max_std is missing or wrong
+                raise SettingError("max_std" if self.eps == "auto" else "eps", str(exc)) from None
             object.__setattr__(self, "eps", AUTO_MIN_AGE)  # the guard: the variance decides
         if self.max_std is not None:
             try:
