@@ -298,13 +298,13 @@ def test_bad_grid_values_get_one_line_each(tmp_path, monkeypatch, capsys, argv, 
 
 def test_the_parquet_table_is_tidy_and_typed(reference):
     table = reference[0]
-    assert table.schema.names == ["noise_snr_db", "equations", "figure", *STATISTICS, "runs"]
-    assert table.schema.types == [pa.float64(), pa.string(), pa.string()] + [pa.float64()] * 4 + [pa.int64()]
+    assert table.schema.names == ["noise_snr_db", "equations", "figure", *STATISTICS, "runs", "no_estimate"]
+    assert table.schema.types == [pa.float64(), pa.string(), pa.string()] + [pa.float64()] * 4 + [pa.int64()] * 2
     rows = table.to_pylist()
     assert len(rows) == len(SETTINGS) * len(FIGURES)
     assert [(r["noise_snr_db"], r["equations"]) for r in rows[:: len(FIGURES)]] == SETTINGS  # the grid's order
     assert [r["figure"] for r in rows[: len(FIGURES)]] == list(FIGURES) and "x_err RMS (m)" in FIGURES
-    assert all(r["runs"] == 5 and r["p5"] <= r["median"] <= r["p95"] for r in rows)
+    assert all(r["runs"] == 5 and r["no_estimate"] == 0 and r["p5"] <= r["median"] <= r["p95"] for r in rows)
     meta = json.loads(table.schema.metadata[b"accfb_sweep"])
     assert meta["runs"] == 5 and meta["fields"]["duration"] == 0.6 and meta["axes"] == ["noise_snr_db", "equations"]
     every = grid.parse_grid(

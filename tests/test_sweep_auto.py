@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 import pytest
 from commands import call
 
@@ -11,6 +14,11 @@ from accfb_mujoco.cli.sweep import sweep_main
 # do not (tests/test_eps_auto_rms.py measures the same grid)
 AUTO = ["--runs", "6", "--eps", "auto", "--drop-rate", "0.2", "--snr", "25", "--duration", "2", "--scheduler", "none"]
 GRID = ["--grid", "max_std=0.0009,0.00101"]
+
+
+def table_of(out: str) -> str:
+    """The printed table (after the "wrote ..." line)."""
+    return out.split("\n\n", 1)[1]
 
 
 def test_a_grid_over_max_std_needs_no_max_std_option(tmp_path, capsys):
@@ -42,3 +50,56 @@ def test_an_incoherent_max_std_or_eps_axis_is_refused_in_one_line(argv, line, tm
     code, _, err = call(sweep_main, [*argv, "--runs", "2", "--out", str(tmp_path / "x.rrd")], capsys)
     assert code == 2 and len(err) == 1 and err[0].startswith("accfb-sweep: error: ") and line in err[0], err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_resume_keeps_the_no_estimate_count_and_reads_an_older_file(tmp_path, capsys):
+    """The results file keeps each setting's runs without an estimate (its no_estimate column), so a
+    resumed sweep's warning counts every setting; a file written before the column is still read, its
+    settings' count unknown and said so, and written back with the column empty there."""
+    results = tmp_path / "r.parquet"
+    argv = [*AUTO, "--max-std", "0.001", "--results", str(results), "--out", str(tmp_path / "r.rrd")]
+    code, _, err = call(sweep_main, [*argv, "--grid", "max_std=0.0009"], capsys)
+    assert code == 0 and "eps auto: 6 runs in 1 setting had no estimate" in err[-1], err
+    first = pq.read_table(results)
+    assert first.schema.names[-2:] == ["runs", "no_estimate"] and first.column("no_estimate").to_pylist() == [6] * 7
+
+    code, out, err = call(sweep_main, [*argv, *GRID, "--resume"], capsys)
+    assert code == 0 and "1 settings already in" in err[0]
+    assert len(err) == 2 and "eps auto: 9 runs in 2 settings had no estimate in the RMS window" in err[1], err
+    whole = pq.read_table(results)
+    assert whole.column("no_estimate").to_pylist() == [6] * 7 + [3] * 7
+    fresh = tmp_path / "fresh.parquet"
+    code, fresh_out, _ = call(
+        sweep_main, [*argv[:-4], "--results", str(fresh), "--out", str(tmp_path / "f.rrd"), *GRID], capsys
+    )
+    assert code == 0 and table_of(fresh_out) == table_of(out)  # resumed == run at once: the printed table, every column
+    for name in whole.schema.names:  # NaN where no run has a figure: equal as arrays
+        np.testing.assert_array_equal(pq.read_table(fresh).column(name).to_numpy(), whole.column(name).to_numpy())
+
+    pq.write_table(first.drop(["no_estimate"]), results)  # as an older accfb-sweep wrote it (metadata kept)
+    code, out2, err = call(sweep_main, [*argv, *GRID, "--resume"], capsys)
+    assert code == 0 and out2 == out, err
+    assert err[1].endswith(
+        "eps auto: 3 runs in 1 setting had no estimate in the RMS window (their std never at most --max-std there); "
+        "each figure is over the runs that have one; 1 setting read from a results file older than this count is "
+        "not counted"
+    ), err
+    assert pq.read_table(results).column("no_estimate").to_pylist() == [None] * 7 + [3] * 7
+    code, _, err = call(sweep_main, [*argv, *GRID, "--resume"], capsys)  # the empty cells read back as unknown
+    assert (
+        code == 0
+        and "2 settings already in" in err[0]
+        and err[1].endswith("1 setting read from a results file older than this count is not counted")
+    ), err
+
+
+def test_resume_refuses_a_damaged_no_estimate_count_in_one_line(tmp_path, capsys):
+    results = tmp_path / "r.parquet"
+    argv = [*AUTO, "--max-std", "0.001", "--grid", "max_std=0.0009", "--results", str(results)]
+    argv += ["--out", str(tmp_path / "r.rrd")]
+    assert call(sweep_main, argv, capsys)[0] == 0
+    table = pq.read_table(results)
+    bad = table.set_column(table.schema.get_field_index("no_estimate"), "no_estimate", pa.array([7] * 7, pa.int64()))
+    pq.write_table(bad.replace_schema_metadata(table.schema.metadata), results)
+    code, _, err = call(sweep_main, [*argv, "--resume"], capsys)
+    assert code == 2 and len(err) == 1 and "row 0 counts 7 runs without an estimate of 6" in err[0], err

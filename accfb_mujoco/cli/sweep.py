@@ -253,6 +253,27 @@ def markdown(axes: list[grid_.Axis], table: ResultsTable) -> str:
     return "\n".join(lines)
 
 
+def _no_estimate_note(table: ResultsTable, auto: bool) -> str | None:
+    """eps "auto": one line counting the runs without an estimate in the RMS window (their std never at
+    most --max-std there), over every setting of the table, those read back by --resume too; the
+    settings of an older results file, which kept no count, are named as not counted. None: nothing to say."""
+    blind = [e["no_estimate"] for e in table.rows.values() if e.get("no_estimate")]
+    unknown = sum(e.get("no_estimate", 0) is None for e in table.rows.values())
+    if not blind and not (auto and unknown):
+        return None
+    old = (
+        f"{unknown} setting{'s' if unknown > 1 else ''} read from a results file older than this count "
+        f"{'are' if unknown > 1 else 'is'} not counted"
+    )
+    if not blind:
+        return f"eps auto: {old}"
+    line = (
+        f"eps auto: {sum(blind)} runs in {len(blind)} setting{'s' if len(blind) > 1 else ''} had no estimate in the "
+        "RMS window (their std never at most --max-std there); each figure is over the runs that have one"
+    )
+    return f"{line}; {old}" if unknown else line
+
+
 def _diverged(entry: dict) -> int:
     """A finished setting's diverged runs: the mean of its 0/1 figure times its runs."""
     return round(entry["figures"][DIVERGED][3] * entry["runs"])
@@ -262,7 +283,7 @@ def _cell(statistics: tuple, entry: dict) -> str:
     """median / p95 of one figure; "none" where no run has it (eps "auto": no run of the setting had an
     estimate in the RMS window)."""
     median, _, p95, _ = statistics
-    if np.isnan(median) and not _diverged(entry):  # read back by --resume too: the results file keeps no count
+    if np.isnan(median) and not _diverged(entry):  # from the figures alone: an older results file has no count
         return "none"
     return f"{median:.2e} / {p95:.2e}"
 
@@ -504,14 +525,8 @@ def _sweep(args, axes, base, settings, refused, sizes, out: Path, results_path: 
     diverged = sum(_diverged(e) for e in table.rows.values())
     if diverged:
         print(f"accfb-sweep: warning: {diverged} runs diverged (column 'diverged runs')", file=sys.stderr)
-    blind = [e["no_estimate"] for e in table.rows.values() if e.get("no_estimate")]
-    if blind:  # eps "auto": runs whose estimate never reached --max-std inside the RMS window
-        print(
-            f"accfb-sweep: warning: eps auto: {sum(blind)} runs in {len(blind)} "
-            f"setting{'s' if len(blind) > 1 else ''} had no estimate in the RMS "
-            "window (their std never at most --max-std there); each figure is over the runs that have one",
-            file=sys.stderr,
-        )
+    if (note := _no_estimate_note(table, args.eps == "auto")) is not None:
+        print(f"accfb-sweep: warning: {note}", file=sys.stderr)
     text = markdown(axes, table)
     config = {
         "runs": args.runs,

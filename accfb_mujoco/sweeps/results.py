@@ -2,7 +2,10 @@
 
 Columns: the swept fields (typed as the Scenario's: float64, int64, bool or string; the poles
 ``a:b:c`` and the model path as strings), ``figure`` (name with unit), ``median``, ``p5``, ``p95``,
-``mean`` (float64) and ``runs`` (int64). Rows come in the grid's order, first axis slowest. The
+``mean`` (float64), ``runs`` (int64) and ``no_estimate`` (int64: the setting's runs without an
+estimate in the RMS window, with eps "auto"; the same on each of its rows, as ``runs``; empty for a
+setting read from a file written before the column, whose count is unknown). A file without the
+column (an older sweep's) is read, and written back with it. Rows come in the grid's order, first axis slowest. The
 file's metadata (key ``accfb_sweep``, JSON) holds what every setting shares: the fields that are not
 swept, the model, the runs per setting, the package's version; ``--resume`` refuses a file whose
 metadata differ from the command's.
@@ -34,6 +37,7 @@ from .tasks import STATISTICS, known_figure
 from .tasks import complete as complete_figures
 
 META_KEY = b"accfb_sweep"
+NO_ESTIMATE = "no_estimate"  # the column of a setting's runs without an estimate in the RMS window
 WRITE_EVERY_S = 1.0  # a sweep of many short settings rewrites its table at most this often
 
 
@@ -157,10 +161,11 @@ def _cell(field: str, value):
 
 
 def schema(axes: list[Axis], meta: dict) -> pa.Schema:
-    """The table's schema: swept fields, figure, the four statistics, runs; ``meta`` as JSON metadata."""
+    """The table's schema: swept fields, figure, the four statistics, runs, no_estimate; ``meta`` as JSON
+    metadata."""
     columns = [pa.field(a.field, _arrow_type(a.field)) for a in axes]
     columns += [pa.field("figure", pa.string())] + [pa.field(s, pa.float64()) for s in STATISTICS]
-    columns.append(pa.field("runs", pa.int64()))
+    columns += [pa.field("runs", pa.int64()), pa.field(NO_ESTIMATE, pa.int64())]
     return pa.schema(columns, metadata={META_KEY: json.dumps(meta, sort_keys=True).encode()})
 
 
@@ -182,7 +187,9 @@ class ResultsTable:
     def __init__(self, path, axes: list[Axis], meta: dict, order: dict[tuple, int]) -> None:
         self.path = None if path is None else Path(path)
         self.axes, self.meta, self.order = axes, meta, order
-        self.rows: dict[tuple, dict] = {}  # swept values -> {"runs": N, "figures": {figure: 4 statistics}}
+        # swept values -> {"runs": N, "figures": {figure: 4 statistics}}, and "no_estimate" when some runs had
+        # none (None: unknown, a setting read from an older file), as summarise gives it
+        self.rows: dict[tuple, dict] = {}
         self._foreign: list[tuple] = []  # settings read from the file that are not in this grid, in file order
         self._dirty = False
         self._written = 0.0
@@ -218,9 +225,12 @@ class ResultsTable:
             )
         fields = [a.field for a in self.axes]
         expected = schema(self.axes, self.meta)
+        if table.schema.names == expected.names[:-1]:  # an older file, without the no_estimate column
+            expected = expected.remove(len(expected) - 1)
         if table.schema.names != expected.names:
+            tail = 7 if table.schema.names[-1:] == [NO_ESTIMATE] else 6
             raise ResultsError(
-                f"--resume: {self.path} sweeps {', '.join(table.schema.names[:-6])}, this command "
+                f"--resume: {self.path} sweeps {', '.join(table.schema.names[:-tail])}, this command "
                 f"{', '.join(fields)}: the same axes are needed"
             )
         for name, theirs_type, ours in zip(expected.names, table.schema.types, expected.types, strict=True):
@@ -236,6 +246,9 @@ class ResultsTable:
             entry = self.rows.get(values)
             if entry is None:
                 entry = self.rows[values] = {"runs": row["runs"], "figures": {}}
+                missing = row.get(NO_ESTIMATE)  # None: an older file's setting, its count unknown
+                if missing != 0:
+                    entry[NO_ESTIMATE] = missing
                 if values not in self.order:
                     self._foreign.append(values)
             entry["figures"][row["figure"]] = tuple(row[s] for s in STATISTICS)
@@ -249,7 +262,7 @@ class ResultsTable:
         swept value (no setting is NaN, and NaN matches no setting), a figure this version does not compute."""
         for name in table.schema.names:
             column = table.column(name)
-            if column.null_count:
+            if column.null_count and name != NO_ESTIMATE:  # empty there: a count an older file did not keep
                 row = pc.index(pc.is_null(column), True).as_py()
                 raise _damaged(
                     self.path, f"column {name!r} has {column.null_count} empty cells (the first in row {row})"
@@ -261,6 +274,14 @@ class ResultsTable:
         if len(runs) and pc.min(runs).as_py() < 1:
             row = pc.index(pc.less(runs, 1), True).as_py()
             raise _damaged(self.path, f"row {row} counts {runs[row].as_py()} runs")
+        if NO_ESTIMATE in table.schema.names:
+            blind = table.column(NO_ESTIMATE)
+            bad = pc.fill_null(pc.or_(pc.less(blind, 0), pc.greater(blind, runs)), False)
+            if pc.any(bad).as_py():
+                row = pc.index(bad, True).as_py()
+                raise _damaged(
+                    self.path, f"row {row} counts {blind[row].as_py()} runs without an estimate of {runs[row].as_py()}"
+                )
         figures = table.column("figure")
         names = [f for f in pc.unique(figures).to_pylist() if known_figure(f)]  # a slider's, a chain's per cart
         unknown = pc.invert(pc.is_in(figures, value_set=pa.array(names, pa.string())))
@@ -304,6 +325,7 @@ class ResultsTable:
                 for s, x in zip(STATISTICS, entry["figures"][figure], strict=True):
                     cols[s].append(x)
                 cols["runs"].append(entry["runs"])
+                cols[NO_ESTIMATE].append(entry.get(NO_ESTIMATE, 0))  # None (unknown) stays empty
         return pa.Table.from_pydict(cols, schema=schema(self.axes, self.meta))
 
 

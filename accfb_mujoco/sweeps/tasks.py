@@ -228,7 +228,7 @@ def summarise(*parts: np.ndarray, figures=None) -> dict:
     A run without a figure (NaN, and not diverged: with eps "auto", no estimate in the RMS window)
     is left out of that figure's statistics; NaN when no run has one. A diverged run's figure
     counts, whatever it is (inf or NaN), as in ``accfb-mc``'s table. Such runs are counted under
-    ``"no_estimate"`` (only when there are some; the results file does not keep it).
+    ``"no_estimate"`` (only when there are some; the results file keeps it in its column).
     """
     runs = np.concatenate(parts, axis=1)
     names = list(FIGURES if figures is None else figures)
