@@ -341,13 +341,25 @@ class StreamingStats:
 
     @staticmethod
     def bytes_needed(
-        n_runs: int, n_samples: int, block_runs: int, block: int = 64, n_signals: int = len(SIGNALS)
+        n_runs: int,
+        n_samples: int,
+        block_runs: int,
+        block: int = 64,
+        n_signals: int = len(SIGNALS),
+        error_bars: bool = True,
     ) -> int:
-        """Memory of the statistics in bytes: ``n_runs`` runs in blocks of ``block_runs``, ``n_signals`` signals."""
+        """Memory of the statistics in bytes: ``n_runs`` runs in blocks of ``block_runs``, ``n_signals`` signals
+        (the slider's :data:`SIGNALS`, or a chain's, as many per cart); with ``error_bars`` (a noisy run's, by
+        default: an upper bound) the ±2σ sums of :func:`new_bars` too, 40 bytes per instant for each signal
+        with a predicted sigma (:data:`ERROR_BARS_OF`, per cart)."""
         per_signal = 4 * 8 * n_samples + 8 * n_runs + 8 * block * block_runs  # bands, RMS sums, buffer
         if n_runs > block_runs:
             per_signal += n_samples * (8 * 3 + EDGE_GRID.size * 4 + (EDGE_GRID.size + 1) * 4)
-        return n_signals * per_signal + 8 * n_samples
+        need = n_signals * per_signal + 8 * n_samples
+        if error_bars:  # the sums of sigma, the error, its square (float64); inside and runs (int64)
+            carts = -(-n_signals // len(SIGNALS))
+            need += carts * len(ERROR_BARS_OF) * n_samples * (3 * 8 + 2 * 8)
+        return need
 
     def start_block(self, first: int, size: int) -> None:
         """The next steps are those of runs ``first`` to ``first + size - 1``."""
