@@ -5,7 +5,9 @@ hands its instants over in blocks of a few dozen), or any loop step by step. For
 keeps, per time, the mean and the 5th, 50th and 95th percentiles across runs, and per run the sum
 of squares over the instants of the RMS interval (``metrics.RMS_WINDOW``) at which that run has an
 estimate (with eps "auto" they differ from run to run, :class:`RunRms`). Samples are taken in blocks of a few
-dozen instants, so memory grows with N + T, never with N x T.
+dozen instants, so memory grows with N + T, never with N x T. With eps "auto" an instant's bands (and
+error-bar sums) are over the runs with an estimate there, drawn where at least :data:`BAND_MIN_SHARE`
+of the runs have one; a fixed eps gives every run an estimate or none, and its bands are over all.
 
 With error bars (blocks that carry the estimator's predicted standard deviations, see
 :data:`ERROR_BARS_OF`; a chain's for every cart), it also sums per instant each signal's predicted
@@ -61,6 +63,15 @@ ERROR_BARS_OF = {
     "xdot0_hat": "est_xdot0_std",
 }
 RATIO_AT = 0.5  # s: the instant of the printed ratio of the empirical to the predicted standard deviation
+# eps "auto": the bands over time (and the error bars' mean, coverage and spread) at an instant are over the
+# runs that have an estimate there, drawn where at least this share of the runs has one (a fixed eps: all
+# runs have one or none, and the bands are over all of them, as ever)
+BAND_MIN_SHARE = 0.5
+
+
+def band_min_runs(n_runs: int) -> int:
+    """eps "auto": the runs with an estimate an instant needs for its bands, ``BAND_MIN_SHARE`` of ``n_runs``."""
+    return max(1, int(np.ceil(BAND_MIN_SHARE * n_runs)))
 
 
 def _named(per_cart: dict[str, np.ndarray], joints) -> dict[str, np.ndarray]:
@@ -132,7 +143,7 @@ class McResult:
     rms_summary: dict[str, tuple[float, float, float, float]] | None = None
     # with error bars: per signal that has one, the predicted standard deviation averaged over the
     # runs, and the fraction of the runs inside their own ±2 predicted sigma, each (T,), NaN where no
-    # run had an estimate
+    # run had an estimate (eps "auto": over the runs with one, where at least config["band_min_runs"] have)
     predicted_std: dict[str, np.ndarray] | None = None
     coverage: dict[str, np.ndarray] | None = None
     # with error bars: the standard deviation of each signal's error across the runs (T,) (ddof 1)
@@ -140,6 +151,9 @@ class McResult:
     # per run, the instants of the RMS window at which it had an estimate (n_runs,): its RMS is over
     # them; 0 for a run without a figure (eps "auto"). None when split (``config["rms_runs"]``)
     rms_counts: np.ndarray | None = None
+    # eps "auto" with error bars: per signal, the runs with an estimate at each instant (T,), over which
+    # predicted_std, coverage and empirical_std are; None otherwise (every run, where drawn)
+    bar_runs: dict[str, np.ndarray] | None = None
 
     def rms_runs(self) -> tuple[int, int]:
         """(runs with a per-run RMS, runs): a run without an estimate in the RMS window has none."""
@@ -419,10 +433,17 @@ class StreamingStats:
                 std = block.column(field, k)[valid]  # (b, runs)
                 err = signals[name][valid] - self._truths[name]
                 acc = self._bars[name]
+                if self._rms.gated:  # eps "auto": over the runs with an estimate (a sigma) at each instant
+                    has = ~np.isnan(std)
+                    std, err = np.where(has, std, 0.0), np.where(has, err, 0.0)
+                    inside = (np.abs(err) <= 2.0 * std) & has
+                    acc["runs"][at] += has.sum(axis=1)
+                else:
+                    with np.errstate(invalid="ignore"):
+                        inside = np.abs(err) <= 2.0 * std
+                    acc["runs"][at] += std.shape[1]
                 acc["std"][at] += std.sum(axis=1)
-                with np.errstate(invalid="ignore"):
-                    acc["inside"][at] += (np.abs(err) <= 2.0 * std).sum(axis=1)
-                acc["runs"][at] += std.shape[1]
+                acc["inside"][at] += inside.sum(axis=1)
                 acc["sum"][at] += err.sum(axis=1)
                 acc["sumsq"][at] += (err * err).sum(axis=1)
 
@@ -439,7 +460,10 @@ class StreamingStats:
 
     def _bands(self, rows: np.ndarray, signals: dict[str, np.ndarray]) -> None:
         """Per instant ``rows``: the mean and the percentiles across runs of each signal (B, runs), or
-        their merged histograms."""
+        their merged histograms; gated (eps "auto"), over the runs with a value (:meth:`_gated_bands`)."""
+        if self._rms.gated:
+            self._gated_bands(rows, signals)
+            return
         if self._merged is None and len(signals) == len(self.bands):
             # every signal at once, (signals, B, runs); instants without an estimate give NaN, as
             # the bands start (the same values as signal by signal)
@@ -461,6 +485,35 @@ class StreamingStats:
                 continue
             add_to_histogram(self._merged[name], at, b, set_edges=self._index == 0 and self._set_edges)
 
+    def _gated_bands(self, rows: np.ndarray, signals: dict[str, np.ndarray]) -> None:
+        """eps "auto": per instant and signal, the mean and percentiles over the runs with a value there (an
+        estimate: NaN elsewhere), where at least :func:`band_min_runs` of all the runs have one (one block of
+        runs), or those runs counted into the merged histograms (several: the instants are chosen when
+        they are merged, :func:`histogram_bands`). Where every run has one, the same values as a fixed eps's."""
+        need = band_min_runs(self.n_runs)
+        for name, block in signals.items():
+            has = ~np.isnan(block)
+            count = has.sum(axis=1)
+            if self._merged is not None:
+                some = count > 0
+                add_to_histogram(
+                    self._merged[name],
+                    rows[some],
+                    block[some],
+                    set_edges=self._index == 0 and self._set_edges,
+                    has=has[some],
+                )
+                continue
+            full, part = count == block.shape[1], (count >= need) & (count < block.shape[1])
+            if full.any():  # as without the gate
+                b = block[full]
+                self.bands[name][0, rows[full]] = b.mean(axis=1)
+                self.bands[name][1:, rows[full]] = np.percentile(b, QUANTILES, axis=1)
+            if part.any():
+                b = block[part]
+                self.bands[name][0, rows[part]] = np.nanmean(b, axis=1)
+                self.bands[name][1:, rows[part]] = np.nanpercentile(b, QUANTILES, axis=1)
+
     def histograms(self) -> dict:
         """The merged histograms (after the last step): what a block of a split Monte Carlo hands on."""
         self._flush()
@@ -473,7 +526,9 @@ class StreamingStats:
 
     def _merge(self) -> dict:
         """Fill the bands from the merged histograms; return the largest error bound per signal and row."""
-        return histogram_bands(self._merged, self.n_runs, self.bands)
+        return histogram_bands(
+            self._merged, self.n_runs, self.bands, band_min_runs(self.n_runs) if self._rms.gated else None
+        )
 
     def result(self, config: dict) -> McResult:
         self._flush()
@@ -484,10 +539,15 @@ class StreamingStats:
             config["band_method"] = "histogram merged over blocks of runs, edges from the first block's quantiles"
         else:
             config["band_method"] = "exact percentiles across all runs"
+        if self._rms.gated:  # eps "auto": the bands' instants and runs (see _gated_bands)
+            config["band_min_runs"] = band_min_runs(self.n_runs)
         result = McResult(t=self.t, bands=self.bands, rms=rms, true=self._true, config=config)
         result.rms_counts = self._rms.count.copy()
         if self._bars is not None:
-            result.predicted_std, result.coverage, result.empirical_std = bars_result(self._bars, self.n_runs)
+            need = band_min_runs(self.n_runs) if self._rms.gated else None
+            result.predicted_std, result.coverage, result.empirical_std = bars_result(self._bars, self.n_runs, need)
+            if need is not None:
+                result.bar_runs = {name: acc["runs"].copy() for name, acc in self._bars.items()}
         return result
 
 
@@ -512,9 +572,13 @@ def merge_bars(into: dict, part: dict) -> None:
             acc[key] += values
 
 
-def bars_result(bars: dict, n_runs: int) -> tuple[dict, dict, dict]:
+def bars_result(bars: dict, n_runs: int, min_runs: int | None = None) -> tuple[dict, dict, dict]:
     """(predicted_std, coverage, empirical_std) of :class:`McResult` from the sums of ``n_runs`` runs: per
-    signal (T,), NaN at the instants where not every run had an estimate (or a sigma was NaN)."""
+    signal (T,), NaN at the instants where not every run had an estimate (or a sigma was NaN); with
+    ``min_runs`` (eps "auto", whose sums are over the runs with an estimate), over those runs where at
+    least ``min_runs`` have one."""
+    if min_runs is not None:
+        return _gated_bars_result(bars, min_runs)
     n = n_runs
     predicted, coverage, empirical = {}, {}, {}
     for name, acc in bars.items():
@@ -523,6 +587,20 @@ def bars_result(bars: dict, n_runs: int) -> tuple[dict, dict, dict]:
         coverage[name] = np.where(has, acc["inside"] / n, np.nan)
         var = (acc["sumsq"] - acc["sum"] ** 2 / n) / max(n - 1, 1)
         empirical[name] = np.where(has & (n > 1), np.sqrt(np.maximum(var, 0.0)), np.nan)  # one run: no spread
+    return predicted, coverage, empirical
+
+
+def _gated_bars_result(bars: dict, min_runs: int) -> tuple[dict, dict, dict]:
+    """:func:`bars_result` over the runs counted at each instant, where at least ``min_runs`` are."""
+    predicted, coverage, empirical = {}, {}, {}
+    for name, acc in bars.items():
+        n = acc["runs"]
+        has = (n >= min_runs) & np.isfinite(acc["std"])
+        m = np.where(has, n, 1)  # no division by 0 where it is not drawn
+        predicted[name] = np.where(has, acc["std"] / m, np.nan)
+        coverage[name] = np.where(has, acc["inside"] / m, np.nan)
+        var = (acc["sumsq"] - acc["sum"] ** 2 / m) / np.maximum(m - 1, 1)
+        empirical[name] = np.where(has & (n > 1), np.sqrt(np.maximum(var, 0.0)), np.nan)
     return predicted, coverage, empirical
 
 
@@ -541,8 +619,14 @@ def new_histograms(n_samples: int, names=SIGNALS) -> dict:
     }
 
 
-def add_to_histogram(m: dict, at: np.ndarray, b: np.ndarray, set_edges: bool) -> None:
-    """Count ``b`` (instants ``at`` x runs) into the histograms ``m``; the first block sets the edges."""
+def add_to_histogram(m: dict, at: np.ndarray, b: np.ndarray, set_edges: bool, has: np.ndarray | None = None) -> None:
+    """Count ``b`` (instants ``at`` x runs) into the histograms ``m``; the first block sets the edges.
+
+    ``has`` (eps "auto"), the same shape: count only those values (the runs with an estimate; at least one
+    per instant); the first block sets the edges of the instants where it has a value."""
+    if has is not None:
+        _add_some_to_histogram(m, at, b, has, set_edges)
+        return
     m["sum"][at] += b.sum(axis=1)
     m["lo"][at] = np.minimum(m["lo"][at], b.min(axis=1))
     m["hi"][at] = np.maximum(m["hi"][at], b.max(axis=1))
@@ -551,6 +635,18 @@ def add_to_histogram(m: dict, at: np.ndarray, b: np.ndarray, set_edges: bool) ->
     edges = m["edges"][at].astype(float)
     for r, k in enumerate(at):
         idx = np.searchsorted(edges[r], b[r], side="right")
+        m["counts"][k] += np.bincount(idx, minlength=EDGE_GRID.size + 1).astype(np.int32)
+
+
+def _add_some_to_histogram(m: dict, at: np.ndarray, b: np.ndarray, has: np.ndarray, set_edges: bool) -> None:
+    m["sum"][at] += np.where(has, b, 0.0).sum(axis=1)
+    m["lo"][at] = np.minimum(m["lo"][at], np.where(has, b, np.inf).min(axis=1))
+    m["hi"][at] = np.maximum(m["hi"][at], np.where(has, b, -np.inf).max(axis=1))
+    for r, k in enumerate(at):
+        values = b[r][has[r]]
+        if set_edges:
+            m["edges"][k] = np.quantile(values, EDGE_GRID).astype(np.float32)
+        idx = np.searchsorted(m["edges"][k].astype(float), values, side="right")
         m["counts"][k] += np.bincount(idx, minlength=EDGE_GRID.size + 1).astype(np.int32)
 
 
@@ -570,23 +666,29 @@ def merge_histograms(into: dict, part: dict, sums: bool = True) -> None:
         m["counts"] += p["counts"]
 
 
-def histogram_bands(merged: dict, n: int, bands: dict[str, np.ndarray]) -> dict:
-    """Fill ``bands`` (rows mean, p5, p50, p95) from merged histograms of ``n`` runs; the error bound of each."""
+def histogram_bands(merged: dict, n: int, bands: dict[str, np.ndarray], min_runs: int | None = None) -> dict:
+    """Fill ``bands`` (rows mean, p5, p50, p95) from merged histograms of ``n`` runs; the error bound of each.
+
+    ``min_runs`` (eps "auto", whose histograms count the runs with an estimate): the instants where at
+    least that many runs are counted, each over its own count."""
     bounds = {}
     for name, m in merged.items():
-        have = np.flatnonzero(m["counts"].sum(axis=1) == n)
+        counted = m["counts"].sum(axis=1)
+        have = np.flatnonzero(counted == n if min_runs is None else counted >= min_runs)
+        runs = n if min_runs is None else counted[have]
         band = bands[name]
-        band[0, have] = m["sum"][have] / n
+        band[0, have] = m["sum"][have] / runs
         bounds[name] = {}
         for row, q in enumerate(QUANTILES, start=1):
-            value, bound = _histogram_quantile(m, have, q, n)
+            value, bound = _histogram_quantile(m, have, q, runs)
             band[row, have] = value
             bounds[name][f"p{q:g}"] = float(bound.max()) if bound.size else 0.0
     return bounds
 
 
-def _histogram_quantile(m: dict, rows: np.ndarray, q: float, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """numpy's linear-interpolation percentile ``q`` of the n counted values at each row, and its error bound.
+def _histogram_quantile(m: dict, rows: np.ndarray, q: float, n) -> tuple[np.ndarray, np.ndarray]:
+    """numpy's linear-interpolation percentile ``q`` of the n counted values at each row (n: one count, or
+    one per row), and its error bound.
 
     Order statistic j lies in the bin where the cumulative count first exceeds j; within the bin it
     is placed by its rank, uniformly. The true value lies between the bin's edges (the tracked
@@ -597,11 +699,12 @@ def _histogram_quantile(m: dict, rows: np.ndarray, q: float, n: int) -> tuple[np
     lower = np.concatenate([m["lo"][rows, None], edges], axis=1)  # bin i spans [lower[i], upper[i]]
     upper = np.concatenate([edges, m["hi"][rows, None]], axis=1)
     cum = np.cumsum(counts, axis=1)
+    n = np.asarray(n)
     r = q / 100 * (n - 1)
-    j0 = int(np.floor(r))
+    j0 = np.floor(r).astype(np.int64)
     out, width = [], []
-    for j in (j0, min(j0 + 1, n - 1)):
-        b = np.argmax(cum > j, axis=1)  # the bin holding order statistic j
+    for j in (j0, np.minimum(j0 + 1, n - 1)):
+        b = np.argmax(cum > np.reshape(j, (-1, 1)), axis=1)  # the bin holding order statistic j
         pick = np.arange(rows.size)
         c, start = counts[pick, b], cum[pick, b] - counts[pick, b]
         lo, hi = lower[pick, b], upper[pick, b]
@@ -642,6 +745,8 @@ def error_bar_table(result: McResult, after: float | None = None, ratio_at: floa
         return None
     names = list(result.coverage)
     t, has = result.t, np.isfinite(result.coverage[names[0]])
+    if result.bar_runs is not None:  # eps "auto": the instants where every run has an estimate, as ever
+        has &= result.bar_runs[names[0]] == result.rms_runs()[1]
     if not has.any():
         return None
     start = t[np.argmax(has)] if after is None else after

@@ -35,7 +35,16 @@ from ..numerics.chain_signals import CHAIN_SIGNALS, RMS_LABELS, RMS_SYMBOLS, SYM
 from ..numerics.statistics import ERROR_BARS_OF
 from .axes import data_range, time_axis
 from .figure import time_panel
-from .montecarlo import KEY, NOMINAL_COVERAGE, PREDICTED_KEY, coverage_range, log_band, log_coverage, log_predicted
+from .montecarlo import (
+    KEY,
+    NOMINAL_COVERAGE,
+    PREDICTED_KEY,
+    bands_tab,
+    coverage_range,
+    log_band,
+    log_coverage,
+    log_predicted,
+)
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
 
 PER_RUN = {  # per_run/<name>: (title, unit); {cart} and {end} are the controlled cart and the run's end
@@ -80,7 +89,7 @@ def blueprint(result, active_tab: int = 0) -> rrb.Blueprint:
             for j in joints
         ],
         grid_columns=len(joints),
-        name="Bands over time: a column per cart",
+        name=bands_tab("Bands over time: a column per cart", result),
     )
     table = rrb.Horizontal(
         rrb.TextDocumentView(origin=SUMMARY_ENTITY, name="RMS distribution"),

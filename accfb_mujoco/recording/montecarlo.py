@@ -98,7 +98,7 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
             for name, (label, unit) in signals.items()
         ],
         grid_columns=2,
-        name="Bands over time",
+        name=bands_tab("Bands over time", result),
     )
     n_runs = next(iter(result.rms.values())).size if result is not None and result.rms else None
     runs = f" ({result.rms_runs_label()})" if n_runs else ""
@@ -160,6 +160,15 @@ def mc_blueprint(signals: dict[str, tuple[str, str]], result=None, active_tab: i
         name="Table",
     )
     return rrb.Blueprint(rrb.Tabs(*tabs, table, active_tab=active_tab), time_panel(), collapse_panels=True)
+
+
+def bands_tab(name: str, result) -> str:
+    """The bands' tab name; with eps "auto" it says how many runs an instant's bands need (over those
+    with an estimate there: ``band_min_runs`` of the configuration)."""
+    need = ((result.config or {}) if result is not None else {}).get("band_min_runs")
+    if need is None:
+        return name
+    return f"{name} (eps auto: ≥ {need} of {result.config['n_runs']} runs)"
 
 
 def coverage_range(values: np.ndarray, rows: int = 3) -> tuple[float, float]:

@@ -40,6 +40,7 @@ import numpy as np
 from ..numerics.statistics import (
     McResult,
     add_to_histogram,
+    band_min_runs,
     bars_result,
     histogram_bands,
     merge_bars,
@@ -80,7 +81,7 @@ def mc_block(scenario: Scenario, model: str | None, first: int, size: int, edges
     config, _, _ = run_block(kind, _plant(model, size), 0, size)
     result = kind.result(config)
     config = result.config
-    for key in ("band_error_bound", "band_method"):  # this block's alone: the driver sets the merged ones
+    for key in ("band_error_bound", "band_method", "band_min_runs"):  # this block's: the driver sets the merged ones
         config.pop(key, None)
     bands = kind.stats.histograms()
     final = getattr(result, "final", None)  # a chain's per-run figures
@@ -166,7 +167,9 @@ def run_split_monte_carlo(
         tick()
     t = head["t"]
     bands = {name: np.full((4, t.size), np.nan) for name in totals["bands"]}
-    band_bounds = histogram_bands(totals["bands"], n_runs, bands)
+    # eps "auto": an instant's bands over the runs with an estimate there, where enough have one
+    need = band_min_runs(n_runs) if scenario.estimator.max_std is not None else None
+    band_bounds = histogram_bands(totals["bands"], n_runs, bands, need)
     rows = {part: {name: np.full((4, 1), np.nan) for name in totals[part]} for part in ("rms", "final")}
     # over the runs that have a per-run RMS (NaN, no bound, when none has)
     rms_bounds = histogram_bands(totals["rms"], rms_runs, rows["rms"]) if rms_runs else {n: {} for n in rows["rms"]}
@@ -187,6 +190,8 @@ def run_split_monte_carlo(
         band_method="histogram merged over blocks of runs run as tasks, edges from the first block's quantiles",
         rms_method="median, p5, p95 from a histogram of the per-run RMS (edges from the first block), mean exact",
     )
+    if need is not None:
+        config["band_min_runs"] = need
     if rms_runs < n_runs:  # eps "auto": the runs without an estimate in the RMS window have no figure
         config["rms_runs"] = rms_runs
     for key in COUNTS[2:]:  # a chain's
@@ -202,7 +207,9 @@ def run_split_monte_carlo(
         }
     result = McResult(t=t, bands=bands, rms=None, true=head["true"], config=config, rms_summary=summary)
     if bars is not None:
-        result.predicted_std, result.coverage, result.empirical_std = bars_result(bars, n_runs)
+        result.predicted_std, result.coverage, result.empirical_std = bars_result(bars, n_runs, need)
+        if need is not None:
+            result.bar_runs = {name: acc["runs"].copy() for name, acc in bars.items()}
     if TRACKING_END in totals["final"]:  # a chain's
         return ChainMcResult(**{f.name: getattr(result, f.name) for f in fields(result)}, joints=_joints(bands))
     return result
