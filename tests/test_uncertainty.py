@@ -22,6 +22,7 @@ H = 0.01  # s
 T = np.arange(0.0, 1.6, H)  # past two restarts at t_max = 0.6 s
 NAMES = ("x_int", "x", "xdot", "x0", "xdot0")
 RTOL = 1e-12  # measured worst 7.2e-14 (integral-bias set, irregular times with drops), median 8e-15
+LAZY_RTOL = 3e-13  # the table with a constant difference (V8) against the carried covariance: measured worst 3.4e-14
 DROPS = [20, 21, 60, 61, 62, 100, 121, 122]  # after eps, at and after restarts (blind spells with one window)
 
 
@@ -239,7 +240,8 @@ def test_noise_free_data_gives_std_near_zero_not_nan_and_short_logs_nan():
 @pytest.mark.parametrize("drop", [(), (70,)])
 def test_the_shared_table_gives_the_carried_covariances_bits(drop):
     """On a uniform grid the standard deviations come from a per-process table (a lookup per sample);
-    they are the bits the covariance carried sample by sample gives, also after a drop leaves the table."""
+    they are the bits the covariance carried sample by sample gives until a drop, and after it (the
+    table's through a constant difference, (V8)) the same to rounding."""
     cfg = EstimatorConfig(eps=0.05, t_max=0.6, windows=2, equations=EQUATION_SETS["integral-bias"])
     sigma = np.array([0.3, 0.7])
     tabled = AlgebraicEstimator.normalised(A, B, cfg, n_runs=2, noise_std=sigma)
@@ -250,11 +252,71 @@ def test_the_shared_table_gives_the_carried_covariances_bits(drop):
         tabled.update(T[k], y, 0.0)
         carried.update(T[k], y, 0.0)
         assert (tabled._std_table is not None) == (k > 0 and (not drop or k < drop[0]))
+        assert (tabled._home is not None) == bool(drop and k >= drop[0])
         for name in (*NAMES, "bias", "cov_x_xdot"):
-            assert np.array_equal(getattr(tabled.std, name), getattr(carried.std, name), equal_nan=True), (k, name)
+            got, want = getattr(tabled.std, name), getattr(carried.std, name)
+            if not drop or k < drop[0]:
+                assert np.array_equal(got, want, equal_nan=True), (k, name)
+            else:
+                np.testing.assert_allclose(got, want, rtol=LAZY_RTOL, atol=0, err_msg=f"{k} {name}")
     y = np.where(np.isin(np.arange(T.size), drop), np.nan, 0.0)
     out = estimate_series(AlgebraicEstimator.normalised(A, B, cfg, n_runs=2, noise_std=sigma), T, y, 0.0)
-    assert np.array_equal(out["x_std"][:, -1], tabled.std.x) and np.array_equal(out["x_std"][:, -1], carried.std.x)
+    assert np.array_equal(out["x_std"][:, -1], tabled.std.x)
+    np.testing.assert_allclose(out["x_std"][:, -1], carried.std.x, rtol=LAZY_RTOL)
+
+
+def stds(est) -> np.ndarray:
+    """Every standard deviation of an estimator's latest sample, (7, n_runs) (the bias NaN without one)."""
+    s = est.std
+    bias = np.full(est.n_runs, np.nan) if s.bias is None else s.bias
+    return np.array([*(getattr(s, name) for name in NAMES), bias, s.cov_x_xdot])
+
+
+BATCH_DROPS = {  # run -> dropped samples, on T (eps = 5 samples, restarts at 60 and 120)
+    "after eps, two in a row, before, at and after a restart": {0: [20, 21, 59, 60, 61, 100]},
+    "before the first estimate (the second sample, held ones) and later": {0: [1, 2, 3, 40]},
+    "a batch, each run its own": {0: [30, 61, 62], 1: [2, 3, 90, 91], 2: [1, 119, 120, 121], 3: []},
+    "a batch, the same samples": {r: [20, 21, 60, 61, 100] for r in range(3)},
+}
+
+
+# eps="auto" with two windows: with one, a window one sample after its restart is so ill-conditioned that
+# no path gives its std to better than its size (the oracle 7e-4 m, carried 0, the table with Q 4e3)
+@pytest.mark.parametrize(("windows", "auto"), [(1, False), (2, False), (2, True)])
+@pytest.mark.parametrize("case", list(BATCH_DROPS))
+def test_after_a_drop_the_table_and_a_constant_difference_give_the_carried_std(case, windows, auto):
+    """(V8): after a drop a run keeps to the table, its covariance the reference's plus a difference
+    Q that is constant between drops and restarts; the runs in a drop carry their own covariance
+    until their next read sample. Against the run that carries it all along (_std_tabled False),
+    at every sample, for one run and batches (one window: blind spells after each restart)."""
+    drops = BATCH_DROPS[case]
+    R = max(drops) + 1
+    name = "integral-bias" if windows == 1 else "integral"
+    extra = dict(eps="auto", max_std=0.05) if auto else dict(eps=0.05)
+    cfg = EstimatorConfig(t_max=0.6, windows=windows, equations=EQUATION_SETS[name], **extra)
+    y = np.zeros((R, T.size))
+    for r, ks in drops.items():
+        y[r, ks] = np.nan
+    sigma = np.linspace(0.2, 0.6, R)
+    lazy = AlgebraicEstimator.normalised(A, B, cfg, n_runs=R, noise_std=sigma)
+    carried = AlgebraicEstimator.normalised(A, B, cfg, n_runs=R, noise_std=sigma)
+    carried._std_tabled = False
+    kept = 0
+    for k in range(T.size):
+        e, f = lazy.update(T[k], y[:, k], 0.0), carried.update(T[k], y[:, k], 0.0)
+        assert (e is None) == (f is None)
+        if e is not None:
+            np.testing.assert_array_equal(e.x, f.x)  # the estimates themselves do not change
+        got, want = stds(lazy), stds(carried)
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=str(k))
+        close = np.isclose(got, want, rtol=LAZY_RTOL, atol=0, equal_nan=True)
+        close[6] |= np.abs(got[6] - want[6]) <= LAZY_RTOL * got[1] * got[2]  # a covariance crosses zero
+        assert close.all(), (k, got[~close], want[~close])
+        np.testing.assert_array_equal(np.array([np.atleast_1d(v) for v in lazy.std_values()]), got)
+        kept += lazy._home is not None and lazy._n_carried == 0
+    assert kept > 0.8 * T.size  # the lazy path, not the carried one, gave most samples
+    if all(ks == drops[0] for ks in drops.values()):
+        assert lazy._variance.P.shape[0] == 1  # runs that drop the same samples share one Q
 
 
 def test_the_samples_kept_for_early_drops_are_let_go_at_the_first_estimate():

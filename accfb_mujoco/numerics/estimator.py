@@ -202,6 +202,16 @@ class AlgebraicEstimator:
         self._std_index = -1  # the latest sample's index in the run
         self._std_tabled = True  # may use the tables (False: this is their reference run)
         self._left_table: StdTable | None = None  # the table left at a drop or an irregular interval
+        # after a drop, while the grid stays uniform (V8): the table the run's covariance is a constant
+        # difference Q from, self._variance holding Q, or the run's own covariance where ``_carried``
+        # (per covariance: the runs in a drop, until their next read sample)
+        self._home: StdTable | None = None
+        self._carried: np.ndarray | None = None
+        self._n_carried = 0  # how many are
+        self._differs: np.ndarray | None = None  # the covariances whose Q is not zero (they dropped a sample)
+        self._reader = None  # the block's StdTable.reader
+        self._block: np.ndarray | None = None  # the next samples' rows from Q, (1 or n_runs, n, 7)
+        self._block_k = 0  # the sample index of the block's first
         self._gate: AutoGate | None = None  # eps="auto": which runs' estimates are used (:class:`AutoGate`)
         if cfg.auto:
             if noise_std is None:
@@ -230,8 +240,8 @@ class AlgebraicEstimator:
         """The supplying windows' position std in m as per-run values (a float for a single run)."""
         table = self._std_table
         if table is None:
-            x = self._raw_std().x
-            return float(x[0]) if self._single else x
+            unit = self._unit_rows()[:, 1]
+            return float(unit[0]) * self._sigma_float if self._single else unit * self._sigma
         k = self._std_index
         if k >= table.values.shape[0]:
             table.ensure(k)
@@ -253,8 +263,45 @@ class AlgebraicEstimator:
     def _unit_rows(self) -> np.ndarray:
         """Off the table: the latest sample's standard deviations at unit sigma (computed when first read)."""
         if self._std_rows is None:
-            self._std_rows = self._variance.unit_rows(self._std_supplied, self._G_of)
+            self._std_rows = self._rows_now(self._std_supplied)
         return self._std_rows
+
+    def _rows_now(self, supplied) -> np.ndarray:
+        """The latest sample's unit-sigma rows, (1 or n_runs, 7): carried, or the table's with Q (V8)."""
+        var = self._variance
+        carried = self._carried
+        if self._home is None or self._n_carried == carried.size:
+            return var.unit_rows(supplied, self._G_of)
+        k = self._std_index
+        block = self._block
+        if block is None or k - self._block_k >= block.shape[1]:
+            block = self._block_from(k)
+        rows = block[:, k - self._block_k]
+        if not self._n_carried:
+            return rows
+        rows = rows.copy()  # the runs in a drop: their own covariance (one per run here)
+        runs = np.flatnonzero(carried)
+        rows[runs] = var.unit_rows(supplied, self._G_of, runs)
+        rows[var.lost] = np.nan
+        return rows
+
+    def _block_from(self, k: int) -> np.ndarray:
+        """The rows of the next samples from k, while Q holds (V8): the table's where Q is zero."""
+        home = self._home
+        home.ensure(k)
+        n = min(k + self.READ_BLOCK, home.cov_max, home.values.shape[0]) - k
+        self._reader = reader = home.reader(k, n)
+        differs = self._differs & ~self._carried
+        Q = self._variance.P
+        if differs.all():
+            block = home.rows_with(k, reader, Q)
+        else:
+            block = np.repeat(home.values[None, k : k + n], Q.shape[0], axis=0)
+            runs = np.flatnonzero(differs)
+            if runs.size:
+                block[runs] = home.rows_with(k, reader, Q[runs])
+        self._block, self._block_k = block, k
+        return block
 
     def std_values(self) -> tuple | None:
         """:attr:`std` as per-run values (:mod:`.runs`), for a loop that reads them every sample:
@@ -316,6 +363,101 @@ class AlgebraicEstimator:
         self._variance = var
         return var
 
+    READ_BLOCK = 64  # samples whose rows one read computes ahead while Q holds (V8)
+
+    def _leave_table(self) -> NoiseCovariance:
+        """A drop leaves the table: the runs keep to it through a difference Q from the reference's
+        covariance (V8), zero so far, while its covariances reach; else carried from now on."""
+        table, k = self._std_table, self._std_index - 1
+        table.ensure(k)
+        if k >= table.cov_max:
+            return self._untabled_std()
+        self._std_table = None
+        return self._keep_to(table, k)
+
+    def _keep_to(self, table: StdTable, k: int) -> NoiseCovariance:
+        """Keep to ``table`` through Q, zero at sample k (V8)."""
+        self._left_table = self._home = table
+        var = self._variance
+        var.P = np.zeros((1, var.d, var.d))
+        var.set_layout(*table.layout_at(k))
+        self._carried, self._n_carried, self._block = np.zeros(1, dtype=bool), 0, None
+        self._differs = np.zeros(1, dtype=bool)
+        return var
+
+    def _carry(self, dropped: np.ndarray) -> None:
+        """The runs dropping this sample carry their own covariance, P_f + Q at the previous sample (V8)."""
+        var, carried = self._variance, self._carried
+        if var.P.shape[0] == 1 and self.n_runs > 1 and not dropped.all():  # the runs part ways
+            var.P = np.repeat(var.P, self.n_runs, axis=0)
+            carried = self._carried = np.repeat(carried, self.n_runs)
+            self._differs = np.repeat(self._differs, self.n_runs)
+            self._n_carried = int(np.count_nonzero(carried))
+            self._block = None
+        new = (dropped if carried.size > 1 else dropped.any(keepdims=True)) & ~carried
+        if new.any():
+            P_f = self._reference_P(self._std_index - 1)
+            if carried.size == 1:
+                var.P += P_f
+            else:
+                var.P[new] += P_f
+            carried |= new
+            self._differs |= new
+            self._n_carried = int(np.count_nonzero(carried))
+
+    def _reference_P(self, k: int) -> np.ndarray:
+        """The reference run's covariance after sample k (< the table's cov_max)."""
+        home = self._home
+        home.ensure(k)
+        return home.P[k]
+
+    def _carry_all(self) -> None:
+        """Leave the table for good (an irregular interval, or past its covariances): every run
+        carries its own covariance from the previous sample on."""
+        var, lazy = self._variance, ~self._carried
+        if lazy.any():
+            P_f = self._reference_P(self._std_index - 1)
+            if lazy.size == 1:
+                var.P += P_f
+            else:
+                var.P[lazy] += P_f
+        self._home = self._carried = self._differs = self._block = None
+        self._n_carried = 0
+
+    def _step_carried(self, K: np.ndarray, new, mask) -> None:
+        """Step the covariances the runs carry (V2); the differences Q do not move (V8). Nor do
+        the lost runs' (dropped before their first estimate): :meth:`_cover_early` sets them."""
+        var, carried = self._variance, self._carried
+        if self._n_carried == carried.size and not var.lost.any():
+            var.step(K, self._schedule.active, new, mask)
+            return
+        runs = np.flatnonzero(carried & ~var.lost if carried.size > 1 else carried & ~var.lost.any())
+        if runs.size:
+            var.step_some(K, self._schedule.active, runs, new, mask)
+        else:
+            var.hold()
+
+    def _release(self, mask) -> None:
+        """The carried runs that read this sample return to the table: Q = P - P_f (V8)."""
+        var, carried = self._variance, self._carried
+        back = carried & ~var.lost if carried.size > 1 else carried & ~var.lost.any()
+        if mask is not None:
+            back &= ~mask if carried.size > 1 else ~mask.any()
+        if not back.any():
+            return
+        k = self._std_index
+        pq = var.latest  # structurally zero in Q: the latest sample was read, the other is stale
+        runs = np.flatnonzero(back)
+        Q = var.P[runs] - self._reference_P(k)
+        Q[:, pq, :] = 0.0
+        Q[:, :, pq] = 0.0
+        var.P[runs] = Q
+        carried[runs] = False
+        self._n_carried -= runs.size
+        block = self._block
+        if block is not None and k - self._block_k < block.shape[1]:  # their rows from here on
+            block[runs] = self._home.rows_with(self._block_k, self._reader, Q)
+
     @property
     def dropped(self) -> np.ndarray:
         """Non-finite samples replaced so far, per run."""
@@ -372,9 +514,11 @@ class AlgebraicEstimator:
             early = self._early
         if not self._finite(z):  # a dropped sample, or a bad force
             if self._std_table is not None:
-                var = self._untabled_std()
+                var = self._leave_table()
             if var is not None:
                 dropped = ~np.isfinite(array(z, self.n_runs))
+                if self._home is not None:
+                    self._carry(dropped)
                 if early is not None:
                     early.append((t, dropped))
             z = self._continuous_part(t, y, v)
@@ -406,19 +550,30 @@ class AlgebraicEstimator:
         self._bank.step(z_prev, z, v, S, None if self._single else self._read())
         if var is not None:
             table = self._std_table
-            if (
-                table is None
-                and self._std_index == 1
-                and dropped is None
-                and self._std_tabled
-                and self._tables is not None
-            ):
-                table = self._std_table = self._tabled_std()
+            if table is None and self._std_index == 1 and self._std_tabled and self._tables is not None:
+                table = self._tabled_std()
+                if dropped is None:
+                    self._std_table = table
+                else:  # the second sample dropped: no estimate yet, so nothing of P used (V8)
+                    table.ensure(0)
+                    self._keep_to(table, 0)
+                    self._carry(dropped[1])
+                    table = None
             if table is not None and (self._tables is None or self._std_index >= table.MAX):
                 table, var = None, self._untabled_std()
+            home = self._home
+            if home is not None and (self._tables is None or self._std_index >= home.cov_max):
+                self._carry_all()
+                home = None
             if table is None:
                 new, mask = dropped if dropped is not None else (None, None)
-                var.step(self._interval_matrices(series), self._schedule.active, new, mask)
+                if home is None:
+                    var.step(self._interval_matrices(series), self._schedule.active, new, mask)
+                else:
+                    if self._n_carried:
+                        self._step_carried(self._interval_matrices(series), new, mask)
+                    else:
+                        var.hold()  # Q does not move (V8)
             else:
                 var = None  # the tabled standard deviations (:attr:`std`)
 
@@ -434,17 +589,27 @@ class AlgebraicEstimator:
             repair.clear()
         self._last = estimate
         due = self._schedule.due
+        covered = False
         if self._early is not None and estimate is not None and not repair.pending and self._variance is not None:
             if self._early_fit.any():  # (never while tabled: a drop leaves the table)
                 self._cover_early(bool(due))
+                covered = True
+                if self._home is not None and self._carried.size != var.P.shape[0]:  # now one per run
+                    self._carried, self._block = np.repeat(self._carried, self.n_runs), None
+                    self._differs = np.repeat(self._differs, self.n_runs)
+                    self._n_carried = int(np.count_nonzero(self._carried))
             self._early = None
         if var is not None:
             supplied = None if estimate is None else self._schedule.supplied
             if due:  # computed now, before the windows restart
-                self._std, self._std_rows = None, var.unit_rows(supplied, self._G_of)
-                var.start(due, supplied, self._G_of)
+                self._std, self._std_rows = None, self._rows_now(supplied)
+                var.start(due, supplied, self._G_of)  # on Q too: the same assignments (V8)
+                self._block = None
             else:  # when read (:attr:`std`)
                 self._std, self._std_rows, self._std_supplied = None, None, supplied
+                # (not at a cover: this sample's noise is in the fit of the early drops, not only fresh)
+                if self._n_carried and self._home is not None and not covered:
+                    self._release(None if dropped is None else dropped[1])
         gate = self._gate
         if gate is not None and estimate is not None:  # the supplier, before a restart changes its start
             old = self._schedule.supplied[0]

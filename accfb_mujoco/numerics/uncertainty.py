@@ -30,6 +30,7 @@ once they differ, each run has its own.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,11 +96,29 @@ class NoiseCovariance:
         self._H_moments = self._H[: W * n, :2].reshape(W, n, 2)  # B's rows on the moments, slot by slot (a view)
         self.lost = np.zeros(n_runs, dtype=bool)  # runs not covered (dropped before their first estimate, until it)
         self._L: dict[tuple, np.ndarray] = {}  # _rows_of's buffers of one window's rows
+        self.keep_rows = False  # keep the estimate's rows of each read (a StdTable's reference run)
+        self.rows_read: np.ndarray | None = None  # they, (6, d), when kept
 
     @property
     def p(self) -> int:
         """The component of the latest sample's noise."""
         return self._p
+
+    @property
+    def latest(self) -> list[int]:
+        """The components of the latest sample's noise and of the next one's (stale until then)."""
+        return [self._p, self._q]
+
+    def set_layout(self, p: int, opened_last: bool, is_frozen: bool) -> None:
+        """The layout of another run at the same sample (:meth:`StdTable.layout_at`)."""
+        a, b = self.d - 7, self.d - 6
+        self._p, self._q = p, (b if p == a else a)
+        self.opened_last, self.is_frozen = opened_last, is_frozen
+
+    def hold(self) -> None:
+        """A step that moves nothing, as for a difference Q of two runs that read the sample (V8)."""
+        self._p, self._q = self._q, self._p
+        self.opened_last = False
 
     def Y(self, j: int) -> slice:
         return slice(j * self.n, (j + 1) * self.n)
@@ -155,6 +174,15 @@ class NoiseCovariance:
         P += HR @ np.swapaxes(HR[:, :, ::-1], 1, 2)  # P + B W^T + W B^T
         self._p, self._q = q, p
         self.opened_last = False
+
+    def step_some(self, K: np.ndarray, slots, runs: np.ndarray, new=None, dropped=None) -> None:
+        """:meth:`step` of the covariances ``runs`` (indices of P's first axis, one per run) alone:
+        the others hold a difference that does not move (V8)."""
+        sub = copy.copy(self)
+        sub.P, sub.n_runs = self.P[runs], runs.size
+        sub.step(K, slots, new, None if dropped is None else dropped[runs])
+        self.P[runs] = sub.P
+        self._p, self._q, self.opened_last = sub._p, sub._q, sub.opened_last
 
     def window(self, j: int, G: np.ndarray) -> np.ndarray:
         """Slot j's solution as rows of X (V3): (n_unknowns, d), with the offset on x_int's row."""
@@ -222,14 +250,19 @@ class NoiseCovariance:
         """The standard deviations (V5) for ``sigma`` (n_runs,) in m/s^2 (None supplied: all NaN)."""
         return from_row(self.unit_rows(supplied, G_of), sigma, has_bias)
 
-    def unit_rows(self, supplied, G_of) -> np.ndarray:
+    def unit_rows(self, supplied, G_of, runs=None) -> np.ndarray:
         """The unit-sigma standard deviations (V5) as a :class:`StdTable`'s rows: (B, 7), one row
         per covariance (B = 1 while the runs share one, else n_runs); NaN where no estimate
-        exists (None supplied: all), and the bias NaN for a set without one."""
+        exists (None supplied: all), and the bias NaN for a set without one. ``runs``: those
+        covariances alone (indices of P's first axis), the lost runs not set to NaN."""
+        self.rows_read = None
         if supplied is None:
             return np.full((1, 7), np.nan)
         L, known = self._rows_of(supplied, G_of)
-        P, d = self.P, self.d
+        if self.keep_rows:
+            self.rows_read = L.copy()
+        d = self.d
+        P = self.P if runs is None else self.P[runs]
         B = P.shape[0]
         LP = (L @ P.reshape(B * d, d).T).reshape(6, B, d)  # L P of every run in one product (P symmetric)
         rows = np.empty((B, 7))
@@ -239,6 +272,8 @@ class NoiseCovariance:
             rows[:, 3:5] = np.nan
         if self.rows[5] is None:
             rows[:, 5] = np.nan
+        if runs is not None:
+            return rows
         lost = self.lost
         if lost[0] if self.n_runs == 1 else lost.any():
             rows = np.repeat(rows, self.n_runs, axis=0) if B == 1 else rows
@@ -355,6 +390,11 @@ class StdTable:
     it for every run and every estimator of the same set, plant, quadrature, windows and h. Its
     rows are [x_int, x, xdot, x0, xdot0, bias, cov(x, xdot)], NaN where no estimate exists.
 
+    For the runs that drop samples (V8) it also keeps, over the first :attr:`cov_max` samples, the
+    reference's whole covariance P after each sample, the estimate's rows L it was read through
+    (zero where no estimate exists), and the noise state's layout then (the latest sample's
+    component, the anchor just set, x(0) frozen).
+
     Parameters
     ----------
     reference : callable
@@ -365,22 +405,81 @@ class StdTable:
 
     MAX = 200_000  # samples tabled at most (11 MB); a longer run carries its covariance itself
     BLOCK = 1024
+    COV_BYTES = 32 * 2**20  # P and L kept for at most this many bytes (9216 samples at 17 components)
 
     def __init__(self, reference, h: float) -> None:
         self.reference, self.h = reference, h
         self.values = np.zeros((0, 7))
         self._ref = None
+        self.cov_max = 0  # samples whose P and L are kept (known once the reference exists)
+        self.P = self.L = self.layout = None
 
     def ensure(self, k: int) -> None:
         """Rows up to sample index k."""
         while self.values.shape[0] <= k:
             if self._ref is None:
                 self._ref = self.reference()
-            lo = self.values.shape[0]
+                var = self._ref._variance
+                var.keep_rows = True
+                d = var.d
+                self.cov_max = max(self.BLOCK, self.COV_BYTES // (8 * d * (d + 6)) // self.BLOCK * self.BLOCK)
+                self.P, self.L = np.zeros((0, d, d)), np.zeros((0, 6, d))
+                self.layout = np.zeros((0, 3), dtype=np.int64)
+            lo, var = self.values.shape[0], self._ref._variance
             rows = np.empty((self.BLOCK, 7))
+            keep = lo < self.cov_max
+            if keep:
+                P, L = np.empty((self.BLOCK, var.d, var.d)), np.zeros((self.BLOCK, 6, var.d))
+                layout = np.empty((self.BLOCK, 3), dtype=np.int64)
             for i in range(self.BLOCK):
                 rows[i] = row_of(feed_zero(self._ref, (lo + i) * self.h))
+                if keep:
+                    P[i] = var.P[0]
+                    if var.rows_read is not None:
+                        L[i] = var.rows_read
+                    layout[i] = var.p, var.opened_last, var.is_frozen
             self.values = np.concatenate([self.values, rows])
+            if keep:
+                self.P, self.L = np.concatenate([self.P, P]), np.concatenate([self.L, L])
+                self.layout = np.concatenate([self.layout, layout])
+
+    def layout_at(self, k: int) -> tuple[int, bool, bool]:
+        """The noise state's layout after sample k (k < :attr:`cov_max`): the latest sample's
+        component p, whether windows were (re)started at k, and whether x(0) is frozen."""
+        p, opened, frozen = self.layout[k].tolist()
+        return p, bool(opened), bool(frozen)
+
+    def reader(self, k: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What reads the samples k .. k + n - 1 (k + n <= :attr:`cov_max`) through a difference Q
+        (V8), for :meth:`rows_with`: the components the estimate's rows L touch there (bar the
+        latest samples' noise, on which Q is zero), as the pairs (i, j), i <= j, of the upper
+        triangle, and each field's weights on them: (pairs, n * 7), so that the fields' L Q L^T
+        (and L_x Q L_xdot^T) are one product with Q's upper triangles."""
+        L = self.L[k : k + n]
+        touched = np.any(L, axis=(0, 1))
+        touched[-7:-5] = False  # e_p, e_q
+        support = np.flatnonzero(touched)
+        i, j = np.triu_indices(support.size)
+        Ls = L[:, :, support]
+        A = np.concatenate([Ls, Ls[:, 1:2]], axis=1)  # (n, 7, s): the fields, then x for cov(x, xdot)
+        C = np.concatenate([Ls, Ls[:, 2:3]], axis=1)  # the fields, then xdot
+        pairs = A[:, :, i] * C[:, :, j] + A[:, :, j] * C[:, :, i]  # each off-diagonal pair twice
+        pairs[:, :, i == j] *= 0.5
+        return support[i], support[j], np.ascontiguousarray(pairs.reshape(n * 7, i.size).T)
+
+    def rows_with(self, k: int, reader, Q: np.ndarray) -> np.ndarray:
+        """The unit-sigma rows of the samples :meth:`reader` covers from k, of the runs whose
+        covariance differs from the reference's by the constant Q (B, d, d) (V8): (B, n, 7),
+        the table's variances plus L Q L^T."""
+        i, j, pairs = reader
+        n = pairs.shape[1] // 7
+        # numpy's own loop: BLAS would start its threads for this size, slower on a shared machine
+        extra = np.einsum("bm,mf->bf", Q[:, i, j], pairs).reshape(-1, n, 7)  # (B, n, 7)
+        values = self.values[k : k + n]
+        out = np.empty(extra.shape)
+        np.sqrt(np.maximum(values[:, :6] ** 2 + extra[..., :6], 0.0), out=out[..., :6])
+        out[..., 6] = values[:, 6] + extra[..., 6]
+        return out
 
     def state_at(self, k: int):
         """A reference estimator that has taken the samples 0 .. k (its covariance is a run's at k)."""
