@@ -360,7 +360,7 @@ def variance_step(plant, n_runs: int, repeat: int, drop_every: int = 0) -> tuple
     from the shared table of a uniform grid), and with them read every sample as .std and as
     .std_values() (the loop's per-run values); the default run's
     samples at 25 dB, the same for each of ``n_runs`` runs; with ``drop_every`` = k, every k-th sample
-    dropped (the covariance then carried by the run itself after the first drop)."""
+    dropped (the table then read through a run's constant difference from it, carried over each drop)."""
     p = plant.params
     trace = simulate(plant, Scenario(noise_snr_db=25.0, duration=2.0))
     held = np.concatenate([[0.0], trace.u[:-1]])

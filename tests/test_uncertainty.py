@@ -22,7 +22,7 @@ H = 0.01  # s
 T = np.arange(0.0, 1.6, H)  # past two restarts at t_max = 0.6 s
 NAMES = ("x_int", "x", "xdot", "x0", "xdot0")
 RTOL = 1e-12  # measured worst 7.2e-14 (integral-bias set, irregular times with drops), median 8e-15
-LAZY_RTOL = 3e-13  # the table with a constant difference (V8) against the carried covariance: measured worst 3.4e-14
+LAZY_RTOL = 3e-13  # the table with a constant difference (V11) against the carried covariance: measured worst 3.4e-14
 DROPS = [20, 21, 60, 61, 62, 100, 121, 122]  # after eps, at and after restarts (blind spells with one window)
 
 
@@ -241,7 +241,7 @@ def test_noise_free_data_gives_std_near_zero_not_nan_and_short_logs_nan():
 def test_the_shared_table_gives_the_carried_covariances_bits(drop):
     """On a uniform grid the standard deviations come from a per-process table (a lookup per sample);
     they are the bits the covariance carried sample by sample gives until a drop, and after it (the
-    table's through a constant difference, (V8)) the same to rounding."""
+    table's through a constant difference, (V11)) the same to rounding."""
     cfg = EstimatorConfig(eps=0.05, t_max=0.6, windows=2, equations=EQUATION_SETS["integral-bias"])
     sigma = np.array([0.3, 0.7])
     tabled = AlgebraicEstimator.normalised(A, B, cfg, n_runs=2, noise_std=sigma)
@@ -285,7 +285,7 @@ BATCH_DROPS = {  # run -> dropped samples, on T (eps = 5 samples, restarts at 60
 @pytest.mark.parametrize(("windows", "auto"), [(1, False), (2, False), (2, True)])
 @pytest.mark.parametrize("case", list(BATCH_DROPS))
 def test_after_a_drop_the_table_and_a_constant_difference_give_the_carried_std(case, windows, auto):
-    """(V8): after a drop a run keeps to the table, its covariance the reference's plus a difference
+    """(V11): after a drop a run keeps to the table, its covariance the reference's plus a difference
     Q that is constant between drops and restarts; the runs in a drop carry their own covariance
     until their next read sample. Against the run that carries it all along (_std_tabled False),
     at every sample, for one run and batches (one window: blind spells after each restart)."""

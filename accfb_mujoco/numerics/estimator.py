@@ -202,7 +202,7 @@ class AlgebraicEstimator:
         self._std_index = -1  # the latest sample's index in the run
         self._std_tabled = True  # may use the tables (False: this is their reference run)
         self._left_table: StdTable | None = None  # the table left at a drop or an irregular interval
-        # after a drop, while the grid stays uniform (V8): the table the run's covariance is a constant
+        # after a drop, while the grid stays uniform (V11): the table the run's covariance is a constant
         # difference Q from, self._variance holding Q, or the run's own covariance where ``_carried``
         # (per covariance: the runs in a drop, until their next read sample)
         self._home: StdTable | None = None
@@ -267,7 +267,7 @@ class AlgebraicEstimator:
         return self._std_rows
 
     def _rows_now(self, supplied) -> np.ndarray:
-        """The latest sample's unit-sigma rows, (1 or n_runs, 7): carried, or the table's with Q (V8)."""
+        """The latest sample's unit-sigma rows, (1 or n_runs, 7): carried, or the table's with Q (V11)."""
         var = self._variance
         carried = self._carried
         if self._home is None or self._n_carried == carried.size:
@@ -286,7 +286,7 @@ class AlgebraicEstimator:
         return rows
 
     def _block_from(self, k: int) -> np.ndarray:
-        """The rows of the next samples from k, while Q holds (V8): the table's where Q is zero."""
+        """The rows of the next samples from k, while Q holds (V11): the table's where Q is zero."""
         home = self._home
         home.ensure(k)
         n = min(k + self.READ_BLOCK, home.cov_max, home.values.shape[0]) - k
@@ -363,11 +363,11 @@ class AlgebraicEstimator:
         self._variance = var
         return var
 
-    READ_BLOCK = 64  # samples whose rows one read computes ahead while Q holds (V8)
+    READ_BLOCK = 64  # samples whose rows one read computes ahead while Q holds (V11)
 
     def _leave_table(self) -> NoiseCovariance:
         """A drop leaves the table: the runs keep to it through a difference Q from the reference's
-        covariance (V8), zero so far, while its covariances reach; else carried from now on."""
+        covariance (V11), zero so far, while its covariances reach; else carried from now on."""
         table, k = self._std_table, self._std_index - 1
         table.ensure(k)
         if k >= table.cov_max:
@@ -376,7 +376,7 @@ class AlgebraicEstimator:
         return self._keep_to(table, k)
 
     def _keep_to(self, table: StdTable, k: int) -> NoiseCovariance:
-        """Keep to ``table`` through Q, zero at sample k (V8)."""
+        """Keep to ``table`` through Q, zero at sample k (V11)."""
         self._left_table = self._home = table
         var = self._variance
         var.P = np.zeros((1, var.d, var.d))
@@ -386,7 +386,7 @@ class AlgebraicEstimator:
         return var
 
     def _carry(self, dropped: np.ndarray) -> None:
-        """The runs dropping this sample carry their own covariance, P_f + Q at the previous sample (V8)."""
+        """The runs dropping this sample carry their own covariance, P_f + Q at the previous sample (V11)."""
         var, carried = self._variance, self._carried
         if var.P.shape[0] == 1 and self.n_runs > 1 and not dropped.all():  # the runs part ways
             var.P = np.repeat(var.P, self.n_runs, axis=0)
@@ -425,7 +425,7 @@ class AlgebraicEstimator:
         self._n_carried = 0
 
     def _step_carried(self, K: np.ndarray, new, mask) -> None:
-        """Step the covariances the runs carry (V2); the differences Q do not move (V8). Nor do
+        """Step the covariances the runs carry (V2); the differences Q do not move (V11). Nor do
         the lost runs' (dropped before their first estimate): :meth:`_cover_early` sets them."""
         var, carried = self._variance, self._carried
         if self._n_carried == carried.size and not var.lost.any():
@@ -438,7 +438,7 @@ class AlgebraicEstimator:
             var.hold()
 
     def _release(self, mask) -> None:
-        """The carried runs that read this sample return to the table: Q = P - P_f (V8)."""
+        """The carried runs that read this sample return to the table: Q = P - P_f (V11)."""
         var, carried = self._variance, self._carried
         back = carried & ~var.lost if carried.size > 1 else carried & ~var.lost.any()
         if mask is not None:
@@ -554,7 +554,7 @@ class AlgebraicEstimator:
                 table = self._tabled_std()
                 if dropped is None:
                     self._std_table = table
-                else:  # the second sample dropped: no estimate yet, so nothing of P used (V8)
+                else:  # the second sample dropped: no estimate yet, so nothing of P used (V11)
                     table.ensure(0)
                     self._keep_to(table, 0)
                     self._carry(dropped[1])
@@ -573,7 +573,7 @@ class AlgebraicEstimator:
                     if self._n_carried:
                         self._step_carried(self._interval_matrices(series), new, mask)
                     else:
-                        var.hold()  # Q does not move (V8)
+                        var.hold()  # Q does not move (V11)
             else:
                 var = None  # the tabled standard deviations (:attr:`std`)
 
@@ -591,7 +591,7 @@ class AlgebraicEstimator:
         due = self._schedule.due
         covered = False
         if self._early is not None and estimate is not None and not repair.pending and self._variance is not None:
-            if self._early_fit.any():  # (never while tabled: a drop leaves the table)
+            if self._early_fit.any():  # (never from the table alone: a drop keeps to it through Q)
                 self._cover_early(bool(due))
                 covered = True
                 if self._home is not None and self._carried.size != var.P.shape[0]:  # now one per run
@@ -603,7 +603,7 @@ class AlgebraicEstimator:
             supplied = None if estimate is None else self._schedule.supplied
             if due:  # computed now, before the windows restart
                 self._std, self._std_rows = None, self._rows_now(supplied)
-                var.start(due, supplied, self._G_of)  # on Q too: the same assignments (V8)
+                var.start(due, supplied, self._G_of)  # on Q too: the same assignments (V11)
                 self._block = None
             else:  # when read (:attr:`std`)
                 self._std, self._std_rows, self._std_supplied = None, None, supplied

@@ -4,7 +4,7 @@ Every estimate of the algebraic estimator is linear in the samples (m, c, k know
 given). Its noise part is therefore a linear function of the samples' noise, and for white noise
 of standard deviation sigma its covariance is exact. It is carried here as the covariance of a
 small *noise state* X, the noise part of everything the estimator keeps between samples
-(docs/equations.md, "The variance of every estimate", eqs. (V1)-(V7)):
+(docs/equations.md, "The variance of every estimate", eqs. (V1)-(V7) and (V11)):
 
 * each window's moments of y, Y_j (the moments of the force carry no noise);
 * the latest sample's noise e_k (it enters the next interval's quadrature, as z0);
@@ -26,6 +26,11 @@ staggered starts, the x(0) freeze and the dropout anchor assign new rows of X fr
 Everything is in units of sigma = 1: the standard deviations scale with each run's sigma. The
 covariance is the same for every run of a batch while they drop the same samples (one matrix);
 once they differ, each run has its own.
+
+On a uniform grid a run reads its standard deviations from a :class:`StdTable` of a reference run
+that drops nothing, and after a drop through the difference Q between its covariance and the
+reference's, which is constant while the latest sample was read: only the samples of a drop (and
+the one after) carry the covariance itself (V11).
 """
 
 from __future__ import annotations
@@ -116,7 +121,7 @@ class NoiseCovariance:
         self.opened_last, self.is_frozen = opened_last, is_frozen
 
     def hold(self) -> None:
-        """A step that moves nothing, as for a difference Q of two runs that read the sample (V8)."""
+        """A step that moves nothing, as for a difference Q of two runs that read the sample (V11)."""
         self._p, self._q = self._q, self._p
         self.opened_last = False
 
@@ -177,7 +182,7 @@ class NoiseCovariance:
 
     def step_some(self, K: np.ndarray, slots, runs: np.ndarray, new=None, dropped=None) -> None:
         """:meth:`step` of the covariances ``runs`` (indices of P's first axis, one per run) alone:
-        the others hold a difference that does not move (V8)."""
+        the others hold a difference that does not move (V11)."""
         sub = copy.copy(self)
         sub.P, sub.n_runs = self.P[runs], runs.size
         sub.step(K, slots, new, None if dropped is None else dropped[runs])
@@ -390,7 +395,7 @@ class StdTable:
     it for every run and every estimator of the same set, plant, quadrature, windows and h. Its
     rows are [x_int, x, xdot, x0, xdot0, bias, cov(x, xdot)], NaN where no estimate exists.
 
-    For the runs that drop samples (V8) it also keeps, over the first :attr:`cov_max` samples, the
+    For the runs that drop samples (V11) it also keeps, over the first :attr:`cov_max` samples, the
     reference's whole covariance P after each sample, the estimate's rows L it was read through
     (zero where no estimate exists), and the noise state's layout then (the latest sample's
     component, the anchor just set, x(0) frozen).
@@ -451,7 +456,7 @@ class StdTable:
 
     def reader(self, k: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """What reads the samples k .. k + n - 1 (k + n <= :attr:`cov_max`) through a difference Q
-        (V8), for :meth:`rows_with`: the components the estimate's rows L touch there (bar the
+        (V11), for :meth:`rows_with`: the components the estimate's rows L touch there (bar the
         latest samples' noise, on which Q is zero), as the pairs (i, j), i <= j, of the upper
         triangle, and each field's weights on them: (pairs, n * 7), so that the fields' L Q L^T
         (and L_x Q L_xdot^T) are one product with Q's upper triangles."""
@@ -469,7 +474,7 @@ class StdTable:
 
     def rows_with(self, k: int, reader, Q: np.ndarray) -> np.ndarray:
         """The unit-sigma rows of the samples :meth:`reader` covers from k, of the runs whose
-        covariance differs from the reference's by the constant Q (B, d, d) (V8): (B, n, 7),
+        covariance differs from the reference's by the constant Q (B, d, d) (V11): (B, n, 7),
         the table's variances plus L Q L^T."""
         i, j, pairs = reader
         n = pairs.shape[1] // 7
