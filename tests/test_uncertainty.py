@@ -15,6 +15,7 @@ from accfb_mujoco.numerics.equations import EQUATION_SETS
 from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
 from accfb_mujoco.numerics.quadrature import QUADRATURES
 from accfb_mujoco.numerics.series import estimate_series
+from accfb_mujoco.numerics.uncertainty import StdTable
 from accfb_mujoco.simulation.plant import load_plant
 
 A, B = -0.3, -20.0  # 1/s, 1/s^2: a plant other than the shipped one
@@ -317,6 +318,35 @@ def test_after_a_drop_the_table_and_a_constant_difference_give_the_carried_std(c
     assert kept > 0.8 * T.size  # the lazy path, not the carried one, gave most samples
     if all(ks == drops[0] for ks in drops.values()):
         assert lazy._variance.P.shape[0] == 1  # runs that drop the same samples share one Q
+
+
+@pytest.mark.parametrize(
+    ("drop", "irregular"),
+    [((20, 40), None), ((50,), None), ((10,), 25)],
+    ids=["a drop, then past the kept covariances", "the first drop past them", "a drop, then off the grid"],
+)
+def test_past_the_tables_covariances_or_off_the_grid_a_run_carries_its_own(monkeypatch, drop, irregular):
+    """The table keeps its covariances for cov_max samples (here 32): a run past them, or off the
+    grid, carries its own covariance from there on, from the table's plus its Q."""
+    monkeypatch.setattr(StdTable, "_shared", {})  # tables of a small BLOCK, for this test alone
+    monkeypatch.setattr(StdTable, "BLOCK", 32)
+    monkeypatch.setattr(StdTable, "COV_BYTES", 0)
+    cfg = EstimatorConfig(eps=0.05, t_max=0.6, windows=2)
+    t = T.copy()
+    if irregular is not None:
+        t[irregular:] += 0.3 * H
+    lazy = AlgebraicEstimator.normalised(A, B, cfg, noise_std=0.5)
+    carried = AlgebraicEstimator.normalised(A, B, cfg, noise_std=0.5)
+    carried._std_tabled = False
+    for k in range(t.size):
+        y = np.nan if k in drop else 0.0
+        lazy.update(t[k], y, 0.0)
+        carried.update(t[k], y, 0.0)
+        got, want = stds(lazy), stds(carried)
+        np.testing.assert_allclose(got[:6], want[:6], rtol=LAZY_RTOL, atol=0, err_msg=str(k))
+        np.testing.assert_allclose(got[6], want[6], rtol=0, atol=LAZY_RTOL * got[1, 0] * got[2, 0])
+    assert lazy._home is None and lazy._std_table is None  # carried at the end
+    assert lazy._left_table.cov_max == 32
 
 
 def test_the_samples_kept_for_early_drops_are_let_go_at_the_first_estimate():

@@ -682,9 +682,12 @@ class AlgebraicEstimator:
 
         The repair fitted those samples to the read ones by least squares: linear in their noise,
         whose individual terms the noise state does not hold. So, once (at the first estimate), a
-        shadow estimator takes unit impulses as its runs, one per sample so far, with each run's
-        drops: its moments, offsets and latest z are the sensitivities S of the noise state to
-        every sample's noise, and the run's covariance is S S^T (unit sigma).
+        shadow estimator takes unit impulses as its runs, one per sample so far: its moments,
+        offsets and latest z are the sensitivities M of the noise state to each sample's value.
+        The estimator is linear in its samples, so a run's sensitivities to every sample's noise
+        are S = M W^T, with W each sample's value as weights on the samples' noise (a read one
+        its own, a dropped one as the repair made it), and the run's covariance is S S^T (unit
+        sigma). (One shadow of K runs for all the runs, not one of K runs per run.)
         """
         var = self._variance
         runs = np.flatnonzero(self._early_fit)
@@ -693,36 +696,33 @@ class AlgebraicEstimator:
             return
         times = [t for t, _ in self._early]
         K = len(times)
-        # each sample's noise as weights on the read samples' (K,): a read one its own; a dropped one
-        # as the repair made it (its noise weights, in the order it predicted, held and found them),
-        # so the shadow is fed finite samples and repeats no fit
+        # W: each sample's noise as weights on the read samples' (K,): a read one its own; a dropped one
+        # as the repair made it (its noise weights, in the order it predicted, held and found them)
         index = {t: k for k, t in enumerate(times)}
         where = {int(r): b for b, r in enumerate(runs)}
-        y = np.zeros((runs.size, K, K))
-        y[:, np.arange(K), np.arange(K)] = 1.0
+        W = np.zeros((runs.size, K, K))
+        W[:, np.arange(K), np.arange(K)] = 1.0
         for kind, t, r, _, rows, weights in predictions:
             b, k = where[r], index[t]
             if kind == "held":  # the previous sample's value, as it was then
-                y[b, :, k] = y[b, :, index[weights]]
+                W[b, :, k] = W[b, :, index[weights]]
             else:
-                y[b, :, k] = 0.0
+                W[b, :, k] = 0.0
                 for (t_l, _), w in zip(rows, weights[0], strict=True):
-                    y[b, index[t_l], k] += w
-        y = y.reshape(runs.size * K, K)
-        shadow = AlgebraicEstimator.normalised(self.a, self.b, self._plain_config(), n_runs=runs.size * K)
-        zero = np.zeros(runs.size * K)
+                    W[b, index[t_l], k] += w
+        shadow = AlgebraicEstimator.normalised(self.a, self.b, self._plain_config(), n_runs=K)
+        impulses, zero = np.eye(K), np.zeros(K)
         for k in range(K):
-            shadow.update_values(times[k], y[:, k].copy(), zero)
+            shadow.update_values(times[k], impulses[:, k].copy(), zero)
         bank, n = shadow._bank, self._mats.n
+        M = np.zeros((var.d, K))
+        for j in range(self.config.windows):
+            M[var.Y(j)] = bank.moments(j)[:n]
+            M[var.offset[j]] = np.broadcast_to(bank.x_int_offset[j], (K,))
+        M[var.p] = np.asarray(shadow._z_prev)
         var._per_run()
-        for b, r in enumerate(runs):
-            block = slice(b * K, (b + 1) * K)
-            S = np.zeros((var.d, K))
-            for j in range(self.config.windows):
-                S[var.Y(j)] = bank.moments(j)[:n, block]
-                S[var.offset[j]] = np.broadcast_to(bank.x_int_offset[j], (runs.size * K,))[block]
-            S[var.p] = np.asarray(shadow._z_prev)[block]
-            var.P[r] = S @ S.T
+        S = np.einsum("dk,bjk->bdj", M, W)  # each run's M W^T
+        var.P[runs] = S @ np.swapaxes(S, 1, 2)
         var.lost[runs] = False
 
     def _interval_matrices(self, series) -> np.ndarray:
