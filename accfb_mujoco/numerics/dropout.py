@@ -211,17 +211,22 @@ class DropoutRepair:
             return None
         if self.track:  # X's dependence on the read z, in the order _rows stacks them
             samples = self._samples
-            rows = [(samples[i][0], int(o)) for i in used for o in np.flatnonzero(samples[i][4][r] == READ)]
+            at, outputs = np.nonzero(np.array([samples[i][4][r] for i in used]) == READ)  # sample by sample
+            rows = [(samples[used[a]][0], o) for a, o in zip(at.tolist(), outputs.tolist(), strict=True)]
             self._fit = (rows, np.linalg.pinv(obs))
         return used[0], np.linalg.lstsq(obs, zfree, rcond=None)[0][:, None]
 
-    def _propagate(self, r: int, origin: int, X: np.ndarray, to: int) -> np.ndarray:
-        """X (nx, 1) at sample ``origin`` of run r carried to kept sample ``to``."""
+    def _propagate(self, r: int, origin: int, X: np.ndarray, to: int, transition: bool = False):
+        """X (nx, 1) at sample ``origin`` of run r carried to kept sample ``to``; with ``transition``,
+        (X, :meth:`_transition` from origin to to), in the same pass."""
+        T = np.eye(self.nx) if transition else None
         for m in range(origin + 1, to + 1):
             _, h_m, _, u_m, _ = self._samples[m]
             Phi, Gamma = self.zoh(h_m)
             X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * u_m[r]
-        return X
+            if transition:
+                T = Phi @ T
+        return (X, T) if transition else X
 
     def _reconstruct(self, r: int, h: float, u_r: float) -> np.ndarray | None:
         """z (p,) of run r at the sample after the kept ones, exact for the model; None if undetermined."""
@@ -229,12 +234,14 @@ class DropoutRepair:
         if got is None:
             return None
         origin, X = got
-        X = self._propagate(r, origin, X, len(self._samples) - 1)
+        X = self._propagate(r, origin, X, len(self._samples) - 1, transition=self.track)
+        if self.track:
+            X, T = X
         Phi, Gamma = self.zoh(h)
         X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * u_r
         if self.track:  # the prediction's weights on the read z: C Phi(h) Phi(origin -> latest) pinv(obs)
             rows, pinv = self._fit
-            self._fit = (rows, self.C @ Phi @ self._transition(origin, len(self._samples) - 1) @ pinv)
+            self._fit = (rows, self.C @ Phi @ T @ pinv)
         return self._output(X)[0]
 
     def _transition(self, origin: int, to: int) -> np.ndarray:
