@@ -88,3 +88,25 @@ def test_a_diverging_loop_is_reported_unstable_not_a_traceback():
     # the loops diverge within 0.13 s: a run just past the start of the RMS window shows it
     errors = compare(Scenario(equations="integral", duration=RMS_WINDOW[0] + 0.1), [1], mismatch=-0.9)
     assert np.isinf(rms(errors, "algebraic")[0])
+
+
+def test_noise_std_sets_the_compared_runs_sigma_and_its_error_bars(tmp_path, monkeypatch, capsys):
+    """--noise-std: the recorded run and the error bars' seeds use that sigma in m/s^2 (not an SNR), the
+    ±2σ table names it; given with --noise-snr, or negative, one line and exit 2."""
+    from accfb_mujoco.cli import compare as compare_cli
+    from accfb_mujoco.numerics.metrics import RMS_WINDOW
+
+    monkeypatch.setattr(compare_cli, "metrics_table", lambda *a, **k: "(table)")
+    short = compare_cli.scenario
+    monkeypatch.setattr(compare_cli, "scenario", lambda **fields: short(duration=RMS_WINDOW[0] + 0.1, **fields))
+    out = tmp_path / "compare.rrd"
+    assert main(["--noise-std", "0.05", "--seeds", "2", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| own ±2σ, σ = 0.05 m/s², 2 seeds," in printed
+    rec = recording.load(out)
+    assert rec.config["scenario"]["noise_std"] == 0.05 and rec.config["scenario"]["noise_snr_db"] is None
+    for args in (["--noise-std", "0.05", "--noise-snr", "25"], ["--noise-std", "-1"]):
+        assert main([*args, "--out", str(tmp_path / "x.rrd")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("accfb-compare: error: --noise-std")
+    assert not (tmp_path / "x.rrd").exists()

@@ -141,6 +141,7 @@ def parser() -> argparse.ArgumentParser:
     )
     add = p.add_argument
     options.add(p, "--noise-snr", absent="noise-free")
+    options.add(p, "--noise-std", absent="noise-free")
     options.add(p, "--seed")
     options.add(p, "--accel-bias")
     add(
@@ -185,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         options.check_eps(args)
         sc = scenario(
             noise_snr_db=args.noise_snr,
+            noise_std=args.noise_std,
             seed=args.seed,
             accel_bias=args.accel_bias,
             equations=args.equations,
@@ -234,12 +236,16 @@ def main(argv: list[str] | None = None) -> int:
         summary = metrics_table(args.closed_loop_each, args.model, args.seeds, progress=bar) + "\n\n" + this_run
         bar.close()
         # the estimators' own error bars over the seeds, at the run's noise (noise-free: the table's 25 dB)
-        noisy = sc if sc.noise_snr_db is not None else replace(sc, noise_snr_db=NOISY_ROW_SNR_DB)
+        noise_free = sc.noise_snr_db is None and not sc.noise_std
+        noisy = replace(sc, noise_snr_db=NOISY_ROW_SNR_DB, noise_std=None) if noise_free else sc
         seeds = np.arange(1, args.seeds + 1)
         bars = error_bars(compare(noisy, seeds, args.model, args.mismatch)) if noisy.error_bars else None
         views = None
         if bars is not None:
-            condition = f"{noisy.noise_snr_db:g} dB, "
+            if noisy.noise_std is not None:
+                condition = f"σ = {noisy.noise_std:g} m/s², "
+            else:
+                condition = f"{noisy.noise_snr_db:g} dB, "
             summary += "\n\n" + error_bar_table(bars, errors.t, seeds.size, condition)
             views = bar_views(bars, errors.t, seeds.size)
         config = {

@@ -59,8 +59,8 @@ NOMINAL_COVERAGE = 0.9545  # of ±2 sigma for a Gaussian error
 def make_estimators(plant, sc: Scenario, n_runs: int, sigma: float, mismatch: float) -> dict:
     """Every estimator, for the plant's model with c and k scaled by (1 + mismatch).
 
-    The self-tuning one starts from that model as its prior and identifies m, c, k (it needs
-    every sample: a scenario with dropped samples is refused by ``SelfTuningEstimator.update``).
+    The self-tuning one starts from that model as its prior and identifies m, c, k (dropped
+    samples are bridged by its repair, as the plain estimator's).
     """
     p = plant.params
     a = -p.damping * (1 + mismatch) / p.mass

@@ -28,9 +28,9 @@ x0, xdot0 (the true initial state)                    (c,)               m, m/s
 ====================================================  =================  =========
 
 The predicted standard deviations (the ``ERROR_BARS`` fields) exist when the run's noise sigma is
-above 0 and the estimator carries them (the slider's algebraic estimator, a chain's general one;
-``Scenario.error_bars`` True): NaN where no estimate existed; None when off (noise-free, ``error_bars=False``, or an
-estimator without them: the self-tuning one, whose identification has standard errors instead).
+above 0 and ``Scenario.error_bars`` is True (every estimator carries them: the slider's algebraic
+one, the self-tuning one, a chain's general one): NaN where no estimate existed; None when off
+(noise-free, or ``error_bars=False``).
 
 Estimates are NaN where none existed. ``config`` is the batch's configuration and ``runs[r]``
 what belongs to run r alone (its seed, its dropped samples, its realised SNR).
