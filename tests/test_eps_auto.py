@@ -262,9 +262,9 @@ def test_a_hand_over_that_ends_keeps_its_good_supplier():
         ("accfb-compare", ["--eps", "auto"], "--eps auto needs --max-std M"),
         ("accfb-estimate", ["log.csv", "--eps", "auto", "--out-csv", "o.csv"], "--eps auto needs --max-std M"),
         (
-            "accfb-control",  # a rig's sigma is not known: refused
+            "accfb-control",  # a rig's sigma not stated: refused, naming the option that states it
             ["--listen", "127.0.0.1:0", "--out", "c.rrd", "--eps", "auto", "--max-std", "0.005"],
-            "eps 'auto' needs the accelerometer noise's sigma",
+            "--eps auto needs the rig's accelerometer noise sigma: give --noise-std",
         ),
         (
             "accfb-sim",

@@ -160,9 +160,9 @@ def test_a_chain_sweep_takes_eps_auto(tmp_path, capsys):
             "--eps does not (--eps auto with --max-std M does)",
         ),
         (
-            "accfb-control",  # the rig's sigma is not known
+            "accfb-control",  # the rig's sigma not stated (with --noise-std it is honoured)
             ["--model", "chain2", "--listen", "127.0.0.1:0", "--out", "c.rrd", "--eps", "auto", "--max-std", "0.005"],
-            "does not honour --eps, --max-std",
+            "--eps auto needs the rig's accelerometer noise sigma: give --noise-std",
         ),
     ],
 )

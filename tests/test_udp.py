@@ -479,15 +479,19 @@ def test_the_commands_share_accfb_sims_options_in_its_words():
     # what --out writes, when a run ends, what --connect reaches (the controller for the rig, a
     # viewer for accfb-sim --realtime and accfb-control) and what --spawn's viewer shows (accfb-sim's
     # the file when done, unless --realtime; these two a live stream): each command's own
+    # and the controller's --noise-std states the rig's sensor sigma (as accfb-estimate's does a log's),
+    # where the rig's (accfb-sim's) sets the noise it adds
     ours = {"--out", "--duration", "-h", "--connect", "--spawn"}
     theirs = {flag: a.help for a in sim.build_parser()._actions for flag in a.option_strings}
-    for make in (control.build_parser, rig.build_parser):
+    for make, own in ((control.build_parser, {"--noise-std"}), (rig.build_parser, set())):
         actions = {flag: a for a in make()._actions for flag in a.option_strings}
-        shared = set(actions) & set(theirs) - ours
+        shared = set(actions) & set(theirs) - ours - own
         assert {flag: actions[flag].help for flag in shared} == {flag: theirs[flag] for flag in shared}
     controller = {flag for a in control.build_parser()._actions for flag in a.option_strings}
     for flag in ("--equations", "--eps", "--t-max", "--windows", "--quadrature", "--law", "--reference", "--identify"):
         assert flag in controller
+    assert {"--noise-std", "--no-error-bars", "--max-std"} <= controller
+    assert "--noise-std" in {flag for a in rig.build_parser()._actions for flag in a.option_strings}
 
 
 def test_a_rig_with_nobody_listening_says_so_and_holds_no_force(tmp_path, capsys):

@@ -130,6 +130,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="'step': a quintic move from 0 and then a hold; 'periodic': out and back, repeated (docs/estimator.md)",
     )
     options.add(p, "--accel-bias")
+    add(
+        "--noise-std",
+        metavar="M_PER_S2",
+        type=finite("--noise-std"),
+        default=None,
+        help="the rig's accelerometer white-noise standard deviation in m/s^2 (>= 0), as stated for its sensor, "
+        "the same for every accelerometer: the estimates then carry their predicted standard deviations (the "
+        "recording's ±2σ lines) and --eps auto uses them (default: not stated: no standard deviations, except "
+        "with --identify, whose identifier estimates sigma from the samples; --eps auto is refused)",
+    )
+    options.add(p, "--no-error-bars")
     options.add_identification(p)
     add_viewer_options(add, ("--connect", "--viewer"))
     return p
@@ -201,6 +212,10 @@ CHAIN_OPTIONS = (
     "duration",
     "control_period",
     "accel_bias",
+    "noise_std",
+    "no_error_bars",
+    "eps",  # --eps auto with --max-std only (chain_eps refuses a fixed eps: a chain's is chosen by conditioning)
+    "max_std",
 )
 
 
@@ -209,9 +224,21 @@ def _slider_scenario(args, duration: float):
         duration=duration,
         control_period=args.control_period,
         reference=args.reference,
+        noise_std=args.noise_std,
+        error_bars=args.no_error_bars,  # --no-error-bars (store_false)
         **identification_fields(args),
     )
     return scenario(**fields)
+
+
+def _check_sigma(sc) -> None:
+    """Refuse --eps auto without the sensor's sigma: the controller cannot choose eps by a variance it does
+    not know (the samples' own estimate of sigma is the self-tuning estimator's, which --eps auto does not take)."""
+    if sc.estimator.max_std is not None and sc.noise_std is None:
+        raise UsageError(
+            "--eps auto needs the rig's accelerometer noise sigma: give --noise-std M_PER_S2 (its white-noise "
+            "standard deviation in m/s^2)"
+        )
 
 
 def _chain_scenario(args, parser, argv, plant):
@@ -254,6 +281,7 @@ def main(argv: list[str] | None = None) -> int:
             check_runs(PROG, [sc], args.model)
         else:
             sc = _chain_scenario(args, parser, argv, plant)
+        _check_sigma(sc)
         try:
             session = session_for(plant, sc, args.duration)
         except SettingError as exc:
@@ -334,7 +362,7 @@ def _stream(args, plant, sc, session, recording_id: str, where: str):
 def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: list[str], stream=None) -> str:
     record = session.record
     t = record["t"]
-    lines = traffic_lines(session.counts, session.gate.accepted, record)
+    lines = traffic_lines(session.counts, session.gate.accepted, record) + [_error_bars(sc, session)]
     if stopped:
         lines.insert(0, f"stopped by {stopped[0]} at t = {t[-1] if t.size else 0:g} s of the rig's time")
     summary = "\n".join(f"- {line}" for line in lines)
@@ -347,6 +375,7 @@ def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: 
         "traffic": dict(session.counts),
         "samples_taken": session.gate.accepted,
         "diverged": bool(session.core.diverged),
+        "error_bars": lines[-1],
     }
     series = udp_recording.controller_series(
         record,
@@ -368,6 +397,19 @@ def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: 
     udp_recording.write(out, series, config, recording_id, summary, chain)
     streamed = close_stream(PROG, stream, summary)
     return "\n".join([f"wrote {out} (recording id {recording_id})", *lines, *streamed])
+
+
+def _error_bars(sc, session) -> str:
+    """Which sigma the recorded standard deviations (the ±2σ lines) are for, in one line."""
+    if session.error_bars and sc.noise_std is not None:
+        return f"standard deviations for the stated accelerometer noise sigma = {sc.noise_std:g} m/s^2"
+    if session.error_bars:
+        return "standard deviations for the accelerometer noise sigma the identifier estimates from the samples"
+    if sc.noise_std is None:
+        return "standard deviations: none (the sensor's noise sigma is not stated: give --noise-std)"
+    if not sc.error_bars:
+        return "standard deviations: none (--no-error-bars)"
+    return "standard deviations: none (noise sigma 0 stated: the estimates are exact)"
 
 
 def _controlled(plant) -> int:

@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
             "samples to accfb-control and hold the forces it replies with, from the next sample on (a reply that "
             "misses its sample leaves the previous force held). Paced by the wall clock, or with --lockstep "
             "waiting for each reply (as fast as possible, deterministic: the offline run, sample for sample). "
+            "--noise-std adds white Gaussian noise to the samples it sends, drawn with --seed as accfb-sim draws "
+            "it (there is no --noise-snr: an SNR is set against the closed loop's noise-free signal, which "
+            "depends on the controller at the other end). "
             f"Records the truth. Exit status: {EXIT_DONE} done, {EXIT_USAGE} a bad input."
         ),
     )
@@ -83,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     options.add_control_period(p)
     options.add(p, "--accel-bias")
+    options.add(p, "--noise-std", absent="noise-free")
     options.add(p, "--drop-rate")
     options.add(p, "--seed")
     add_viewer_options(add, ("--viewer",))
@@ -112,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
             duration=duration,
             control_period=args.control_period,
             accel_bias=args.accel_bias,
+            noise_std=args.noise_std,
             drop_rate=args.drop_rate,
             seed=args.seed,
         )
@@ -138,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
                 drop_rate=sc.drop_rate,
                 seed=sc.seed,
                 accel_bias=sc.accel_bias,
+                noise_std=sc.noise_std or 0.0,
                 progress=bar,
                 observe=views,
             )
@@ -167,7 +173,8 @@ def main(argv: list[str] | None = None) -> int:
                 "geometry": plant.layout,
             }
         summary = "\n".join(f"- {line}" for line in lines)
-        udp_recording.write(out, series, config, recording_id, summary, chain, side="rig")
+        banded = bool(sc.noise_std)  # its controller, told the sensor's sigma, draws the ±2σ: the same layout
+        udp_recording.write(out, series, config, recording_id, summary, chain, side="rig", banded=banded)
         streamed = close_stream(PROG, stream, summary)
         return "\n".join([f"wrote {out} (recording id {recording_id})", *lines, *streamed])
 
@@ -180,13 +187,18 @@ def _stream(args, plant, duration: float, period: float, recording_id: str):
     layout = False
     if args.spawn:
         ends = {"rig/force_held": (np.array([0.0, duration]), np.zeros(2))}  # the time axis: the whole run
-        if plant.scalar:
+        chain = None
+        if not plant.scalar:
+            p_ = plant.params
+            chain = dict(
+                joints=p_.joint_names, sensors=p_.sensor_names, controlled=plant.n_carts - 1, geometry=plant.layout
+            )
+        if args.noise_std:  # as the file's (udp_recording.write): the controller's ±2σ panels
+            ends |= udp_recording.band_marks(chain)
+        if chain is None:
             layout = functools.partial(udp_recording.slider_blueprint, ends)
         else:
-            p_ = plant.params
-            layout = functools.partial(
-                udp_recording.chain_blueprint, ends, p_.joint_names, p_.sensor_names, plant.n_carts - 1, plant.layout
-            )
+            layout = functools.partial(udp_recording.chain_layout, ends, chain)
     config = {"command": PROG, "connect": "{}:{}".format(*args.connect), "duration_s": duration}
     texts = (udp_recording.RIG_CONFIG, udp_recording.RIG_SUMMARY)
     return open_stream(PROG, args, period, config, recording_id, layout, texts)
@@ -194,7 +206,7 @@ def _stream(args, plant, duration: float, period: float, recording_id: str):
 
 def _as_dict(sc: Scenario) -> dict:
     d = sc.as_dict()
-    return {k: d[k] for k in ("duration", "control_period", "accel_bias", "drop_rate", "seed")}
+    return {k: d[k] for k in ("duration", "control_period", "accel_bias", "noise_std", "drop_rate", "seed")}
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ import numpy as np
 from .config import Estimate
 from .general_estimator import GeneralEstimate
 
+_ESTIMATE_VALUES = 9  # the estimate's values at the head of the loop's row (ESTIMATE_ROW); the std follow
 MAX_FORCE = 1e10  # N: a force beyond this marks the run as diverged (MuJoCo's mjMAXVAL, its bound on a sane value)
 
 
@@ -147,6 +148,21 @@ class LiveController:
         (``Scenario.noise_std``); None without it, and before eps (NaN fields)."""
         inner = getattr(self._estimator, "estimator", None)
         return None if self._raw is None else getattr(inner, "std", None)
+
+    @property
+    def error_bars(self) -> bool:
+        """Whether each step's estimate carries its predicted standard deviations (:attr:`std_row`)."""
+        return bool(getattr(self._estimator, "error_bars", False))
+
+    @property
+    def std_row(self) -> tuple | None:
+        """The predicted standard deviations at the latest sample as the offline loop records them (its
+        ``STD_ROW``: x_int, x, xdot, x0, xdot0, bias, and the covariance of x and xdot, per run: floats
+        for the slider, arrays (1, c) or (1, p) for a chain), when the estimator carries them
+        (:attr:`error_bars`); None without them, and before eps."""
+        if self._raw is None or not self.error_bars:
+            return None
+        return self._raw[_ESTIMATE_VALUES:]
 
     @property
     def identification(self):

@@ -63,15 +63,8 @@ def series_of(tr) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         out[f"{base}/initial_velocity/estimate"] = (t[v], tr.est_xdot0[0, v, k])
         out[f"{base}/position_error/error"] = (t[v], tr.x[0, v, k] - tr.est_x[0, v, k])
         out[f"{base}/velocity_error/error"] = (t[v], tr.xdot[0, v, k] - tr.est_xdot[0, v, k])
-        for entity, field in (("position_error", "est_x_std"), ("velocity_error", "est_xdot_std")):
-            std = getattr(tr, field, None)  # the predicted standard deviation, where the trace has one
-            if std is None:
-                continue
-            with np.errstate(invalid="ignore"):
-                ok = v & np.isfinite(std[0, :, k]) & (std[0, :, k] > 0)  # noise-free: no band
-            if ok.any():
-                out[f"{base}/{entity}/plus_2sigma"] = (t[ok], 2.0 * std[0, ok, k])
-                out[f"{base}/{entity}/minus_2sigma"] = (t[ok], -2.0 * std[0, ok, k])
+    x_std, xdot_std = (getattr(tr, field, None) for field in ("est_x_std", "est_xdot_std"))
+    out |= error_bands(t, v, joints, None if x_std is None else x_std[0], None if xdot_std is None else xdot_std[0])
     ci = tr.controlled
     out[f"reference/{joints[ci]}/position"] = (t, tr.x_ref[:, ci])
     out["control/u"] = (t, tr.u[0])
@@ -82,6 +75,26 @@ def series_of(tr) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         if np.any(np.isfinite(tr.est_bias[0, v, r])):  # the estimator estimates a bias per accelerometer
             out[f"measurement/{s}/bias/estimate"] = (t[v], tr.est_bias[0, v, r])
             out[f"measurement/{s}/bias/reference"] = (t, np.full(t.size, bias))
+    return out
+
+
+def error_bands(t: np.ndarray, valid: np.ndarray, joints, x_std, xdot_std) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The predicted ±2σ lines around zero of every cart's position and velocity errors
+    (``state/<joint>/{position_error,velocity_error}/{plus_2sigma,minus_2sigma}``), from the standard
+    deviations ``x_std`` (m) and ``xdot_std`` (m/s), (instants, carts) on the instants ``t``, or None;
+    where an estimate exists (``valid``) and its standard deviation is finite and positive: a
+    noise-free run draws none."""
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for k, j in enumerate(joints):
+        for entity, std in (("position_error", x_std), ("velocity_error", xdot_std)):
+            if std is None:
+                continue
+            std_k = np.asarray(std, dtype=float)[:, k]
+            with np.errstate(invalid="ignore"):
+                ok = valid & np.isfinite(std_k) & (std_k > 0)
+            if ok.any():
+                out[f"state/{j}/{entity}/plus_2sigma"] = (t[ok], 2.0 * std_k[ok])
+                out[f"state/{j}/{entity}/minus_2sigma"] = (t[ok], -2.0 * std_k[ok])
     return out
 
 
@@ -107,8 +120,8 @@ def blueprint(tr, series: dict | None = None, active_tab: int = 0) -> rrb.Bluepr
         for k, j in enumerate(joints):
             contents = [f"state/{j}/{entity}/**"]
             roles = ("true", "estimate") if not entity.endswith("_error") else ()
-            if f"state/{j}/{entity}/plus_2sigma" in series:
-                roles = ("error", "plus_2sigma")
+            if f"state/{j}/{entity}/plus_2sigma" in series:  # (a rig's controller draws the band alone)
+                roles = tuple(r for r in ("error", "plus_2sigma") if f"state/{j}/{entity}/{r}" in series)
             if entity == "position" and k == ci:
                 contents.append(f"reference/{j}/position")
                 roles = ("reference", *roles)

@@ -26,7 +26,7 @@ import rerun.blueprint as rrb
 
 from ..numerics.logdata import integral_of_position
 from .axes import data_range, series_view, time_axis
-from .chain import COLUMNS
+from .chain import COLUMNS, error_bands
 from .figure import BIAS, CONTROL, PANELS, bands, panel_range, time_panel
 from .styles import COLORS, WIDTHS, key
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
@@ -174,14 +174,9 @@ def series_of_chain_estimate(log, result) -> dict[str, tuple[np.ndarray, np.ndar
             both = v & np.isfinite(true)
             if both.any():
                 s[f"{base}/{entity}/error"] = (t[both], true[both] - est[both, k])
-        for entity, std in (("position_error", result.x_std), ("velocity_error", result.xdot_std)):
-            if std is None:  # no standard deviations (noise_std not given nor estimated)
-                continue
-            with np.errstate(invalid="ignore"):
-                ok = v & np.isfinite(std[:, k]) & (std[:, k] > 0)  # noise-free: no band
-            if ok.any():
-                s[f"{base}/{entity}/plus_2sigma"] = (t[ok], 2.0 * std[ok, k])
-                s[f"{base}/{entity}/minus_2sigma"] = (t[ok], -2.0 * std[ok, k])
+    # the predicted ±2σ of each cart's errors, where the result has standard deviations (noise_std given
+    # or estimated)
+    s |= error_bands(t, v, result.joints, result.x_std, result.xdot_std)
     for r, name in enumerate(result.sensors):
         got = ~np.isnan(log.acceleration[:, r])
         s[f"measurement/{name}/measured"] = (t[got], log.acceleration[got, r])

@@ -26,7 +26,19 @@ import rerun.blueprint as rrb
 
 from . import chain as chain_recording
 from .axes import time_axis
-from .figure import BAND, BIAS, CONTROL, EXCITED, IDENTIFICATION, IDENTIFIED, PANELS, panel_range, time_panel
+from .figure import (
+    BAND,
+    BANDS,
+    BIAS,
+    CONTROL,
+    EXCITED,
+    IDENTIFICATION,
+    IDENTIFIED,
+    PANELS,
+    bands,
+    panel_range,
+    time_panel,
+)
 from .styles import COLORS, WIDTHS
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
 
@@ -69,6 +81,8 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
         bias = v & np.isfinite(record["est_bias"])
         if bias.any():
             s[BIAS] = (t[bias], record["est_bias"][bias])
+        # the predicted ±2σ, as accfb-sim draws them, where the estimates carry their std (--noise-std)
+        s |= bands(t, v, lambda field: record[field] if field in record.columns else None)
         if "id_excited" in record.columns:  # --identify: the identification of m, c, k (and the bias)
             ok = np.isfinite(record["id_excited"])
             for field, (name, *_) in IDENTIFIED.items():
@@ -87,6 +101,9 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
             s[f"{base}/position_integral/estimate"] = (tv, q_int[v, k])
             s[f"{base}/initial_position/estimate"] = (tv, x0[v, k])
             s[f"{base}/initial_velocity/estimate"] = (tv, x0[v, c + k])
+        if "est_x_std" in record.columns:  # the predicted ±2σ of each cart's errors, as accfb-sim draws them
+            x_std, xdot_std = (record[f].reshape(t.size, -1) for f in ("est_x_std", "est_xdot_std"))
+            s |= chain_recording.error_bands(t, v, joints, x_std, xdot_std)
         s[f"reference/{joints[controlled]}/position"] = (t, reference["x"][:, controlled])
         y, bias = record["y"].reshape(t.size, -1), record["est_bias"].reshape(t.size, -1)
         for r, name in enumerate(sensors):
@@ -137,28 +154,46 @@ def rig_series(run, initial=None) -> dict:
 # the figure's panels one side or the other records: the errors (II, III, V, VI, VIII, IX) need
 # the truth (the rig's) and the estimate or reference (the controller's) in one process, and have none
 SIDED_PANELS = tuple(p for p in PANELS if "error" not in p.series)
+# the estimation errors' panels (II, V, VIII), beside their quantity's: the controller's predicted ±2σ
+# around zero, where its estimates carry their standard deviations (the error itself needs both sides)
+BAND_PANELS = tuple(p for p in PANELS if p.path in BANDS and "error" in p.series)
 
 
 def slider_blueprint(series: dict) -> rrb.Blueprint:
     """The figure's panels of quantities (I, IV, VII, X, XI, XII: the truth, the reference, the
-    estimates and the samples, each from its side), and a tab of the link: force, traffic, timing,
-    configuration."""
+    estimates and the samples, each from its side), with the controller's predicted ±2σ where it
+    records them (XI, XII around the estimates, and panels II, V, VIII of the band alone beside I,
+    IV, VII), and a tab of the link: force, traffic, timing, configuration."""
     ends = [t[-1] for t, _ in series.values() if t.size]
     axis_x = time_axis(float(max(ends))) if ends else None
-    grid = rrb.Grid(
-        *[
-            rrb.TimeSeriesView(
-                origin=p.path,
-                name=p.name_with(tuple(r for r in p.series if r not in BAND)),
-                axis_x=axis_x,
-                axis_y=rrb.ScalarAxis(range=panel_range(p, series)),
-                plot_legend=rrb.PlotLegend(visible=False),
-            )
-            for p in SIDED_PANELS
-        ],
-        grid_columns=3,
-        name="Figure: panels I, IV, VII, X–XII (the errors need both sides in one process)",
-    )
+    banded = any(f"{p.path}/plus_2sigma" in series for p in PANELS)
+
+    def view(p):  # titled by the roles either side draws (no side draws an error), the band where it is
+        roles = tuple(r for r in p.series if r not in (*BAND, "error") or (banded and f"{p.path}/{r}" in series))
+        return rrb.TimeSeriesView(
+            origin=p.path,
+            name=p.name_with(roles),
+            axis_x=axis_x,
+            axis_y=rrb.ScalarAxis(range=panel_range(p, series)),
+            plot_legend=rrb.PlotLegend(visible=False),
+        )
+
+    if banded:  # each quantity beside its estimation error's band, as in the paper's rows; then X, XI, XII
+        quantities, bottom = SIDED_PANELS[:3], SIDED_PANELS[3:]  # I, IV, VII; X, XI, XII
+        pairs = [view(p) for quantity, error in zip(quantities, BAND_PANELS, strict=True) for p in (quantity, error)]
+        grid = rrb.Vertical(
+            rrb.Grid(*pairs, grid_columns=2),
+            rrb.Grid(*[view(p) for p in bottom], grid_columns=3),
+            row_shares=[3, 1],
+            name="Figure: panels I, II, IV, V, VII, VIII, X–XII (II, V, VIII: the controller's ±2σ; the errors need "
+            "both sides in one process)",
+        )
+    else:
+        grid = rrb.Grid(
+            *[view(p) for p in SIDED_PANELS],
+            grid_columns=3,
+            name="Figure: panels I, IV, VII, X–XII (the errors need both sides in one process)",
+        )
     tabs = [grid, _link_tab(axis_x)]
     if any(path.startswith(IDENTIFICATION + "/") for path in series):
         tabs.append(
@@ -190,6 +225,23 @@ def _link_tab(axis_x) -> rrb.Grid:
     )
 
 
+def band_marks(chain: dict | None = None) -> dict:
+    """Empty series on the paths of the ±2σ lines the controller draws, for a layout that has their
+    panels and titles without their data: a noisy rig's (``--noise-std``). Opened together, the
+    viewer shows the layout of the file it happens to load last; with these, the rig's is the one
+    of a controller that states the sensor's sigma. ``chain``: a chain's ``joints``, else the slider's."""
+    empty = (np.empty(0), np.empty(0))
+    if chain is None:
+        return {f"{path}/{line}": empty for path in BANDS for line in BAND}
+    entities = ("position_error", "velocity_error")
+    return {f"state/{j}/{e}/{line}": empty for j in chain["joints"] for e in entities for line in BAND}
+
+
+def chain_layout(series: dict, chain: dict) -> rrb.Blueprint:
+    """:func:`chain_blueprint` of a chain's ``joints``, ``sensors``, ``controlled`` and ``geometry``."""
+    return chain_blueprint(series, chain["joints"], chain["sensors"], chain["controlled"], chain["geometry"])
+
+
 def chain_blueprint(series: dict, joints, sensors, controlled: int, geometry: dict) -> rrb.Blueprint:
     # the scene's camera frames run 0's travel: the true positions where this side has them (the
     # rig's), else the estimates (the controller's), else the carts at rest
@@ -213,17 +265,17 @@ def write(
     summary: str = "",
     chain: dict | None = None,
     side: str = "control",
+    banded: bool = False,
 ) -> Path:
     """Write ``series`` to the .rrd file ``path`` (atomically) under the UDP application id and
     ``recording_id``; ``chain``: for a chain, its ``joints``, ``sensors``, ``controlled`` and ``geometry``.
 
     ``side`` "control" keeps the configuration and summary on the figures' entities; "rig" under
-    ``rig/`` (the two files open as one recording: each keeps its own).
+    ``rig/`` (the two files open as one recording: each keeps its own). ``banded``: the layout has
+    the controller's ±2σ panels and titles (:func:`band_marks`), those a noisy rig's controller draws.
     """
-    if chain is None:
-        layout = slider_blueprint(series)
-    else:
-        layout = chain_blueprint(series, chain["joints"], chain["sensors"], chain["controlled"], chain["geometry"])
+    shown = series | band_marks(chain) if banded else series
+    layout = slider_blueprint(shown) if chain is None else chain_layout(shown, chain)
 
     def log(rec: rr.RecordingStream) -> None:
         if side == "rig":

@@ -26,6 +26,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..numerics.udp_protocol import KINDS, Gate, after, pack_reply
+from .trace import ERROR_BARS
 
 BLOCK_ROWS = 4096  # rows per block of the record: it grows a block at a time, with the accepted samples
 
@@ -120,6 +121,25 @@ def estimate_columns(n: int, c: int, p: int, scalar: bool) -> dict[str, int]:
     return {"est_x": n, "est_q_int": c, "est_x0": n, "est_window_x0": n, "est_window_start": 1, "est_bias": p}
 
 
+# the predicted standard deviations, named as the offline trace names them (with --noise-std: error bars)
+STD_COLUMNS = ERROR_BARS
+
+
+def std_columns(n: int, c: int, p: int, scalar: bool) -> dict[str, int]:
+    """The standard deviations' columns of a record (the loop's STD_ROW): one per cart, the bias's one per
+    accelerometer (the slider: one each)."""
+    if scalar:
+        return {name: 1 for name in STD_COLUMNS}
+    return {name: p if name == "est_bias_std" else c for name in STD_COLUMNS}
+
+
+def _std_values(row, width: int) -> list[float]:
+    """The live core's standard deviations (its ``std_row``) as the record's floats; NaN before eps."""
+    if row is None:
+        return [math.nan] * width
+    return [v for a in row for v in np.asarray(a, dtype=float).reshape(-1).tolist()]
+
+
 def _chain_estimate(e, n: int, c: int, p: int) -> list[float]:
     if e is None:
         return [math.nan] * (3 * n + c + 1 + p)
@@ -150,6 +170,10 @@ class Session:
         recorded too (columns ``id_mass``, ``id_damping``, ``id_stiffness``, ``id_bias``, ``id_excited``).
     clock : callable
         Seconds (monotonic) for the timing columns only (how long a sample took to answer).
+
+    The core's predicted standard deviations, when it carries them (the sensor's sigma stated, or
+    estimated by the self-tuning estimator), are recorded after the estimate: the columns of
+    :func:`std_columns`, named as the offline trace's fields (``est_x_std`` and the rest).
     """
 
     def __init__(
@@ -173,6 +197,11 @@ class Session:
         self._shape, self._scalar = (n, c, p), scalar
         cols = {"t": 1, "u": 1, "command": 1, "dropped": 1, "filled": 1, "latency_s": 1, "arrived_s": 1, "y": p}
         cols |= estimate_columns(n, c, p, scalar)
+        self.error_bars = bool(getattr(core, "error_bars", False))  # its estimates carry their std
+        if self.error_bars:
+            std = std_columns(n, c, p, scalar)
+            cols |= std
+            self._std_width = sum(std.values())
         if identify:
             cols |= {name: 1 for name in IDENTIFICATION}
         cols |= {f"count_{kind}": 1 for kind in COUNTS}
@@ -250,6 +279,8 @@ class Session:
         else:
             e = _chain_estimate(est, *self._shape)
         head = [t, u, core.command, float(dropped), float(filled), latency, arrived, *y]
+        if self.error_bars:
+            e = e + _std_values(core.std_row, self._std_width)
         if self.identify:
             e = e + _identification(core.identification)
         self.record.append(np.array(head + e + [float(self.counts[k]) for k in COUNTS]))

@@ -13,7 +13,10 @@ next period the force of the reply to sample k if it came in time, else the forc
   than a period behind its schedule slips it (an overrun) rather than send a burst.
 
 With ``drop_rate`` the rig skips sending a sample with that probability (seeded): the controller
-sees a gap in the sequence numbers, a dropped sample for its estimator.
+sees a gap in the sequence numbers, a dropped sample for its estimator. With ``noise_std`` its
+accelerometers are noisy: white Gaussian noise of that sigma is added to every sample it sends,
+drawn from the seed's streams as the offline loop draws it (so a lock-step run is the offline
+noisy run, sample for sample).
 
 It keeps the truth (:class:`RigRun`): the state, the true acceleration, its integral and the force
 held, which accfb-rig (:mod:`accfb_mujoco.recording.udp`) records for the viewer.
@@ -32,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..numerics.noise import SampleDropper
+from ..numerics.noise import GaussianNoise, SampleDropper
 from ..numerics.udp_protocol import pack_sample, unpack_reply
 from .plant import Plant
 
@@ -81,6 +84,7 @@ def run_rig(
     drop_rate: float = 0.0,
     seed: int = 0,
     accel_bias: float = 0.0,
+    noise_std: float = 0.0,
     clock: Callable[[], float] = time.monotonic,
     progress: Callable[[float], None] | None = None,
     observe: Callable[[int, RigRun], None] | None = None,
@@ -89,7 +93,9 @@ def run_rig(
     UDP socket ``sock``; return its :class:`RigRun`.
 
     ``timeout`` in s: how long lock-step waits for a reply before it holds the previous force.
-    ``accel_bias`` in m/s^2 is added to every sample sent (a miscalibrated accelerometer).
+    ``accel_bias`` in m/s^2 is added to every sample sent (a miscalibrated accelerometer), then
+    white Gaussian noise of standard deviation ``noise_std`` in m/s^2, drawn at every instant (sent or
+    not) from ``seed``'s streams, one per accelerometer, as the offline loop draws it.
     ``observe(k, run)`` is called once instant k is done (its force held and stepped): ``run``'s
     arrays are the run's own, filled up to row k (the live stream:
     :class:`~accfb_mujoco.simulation.udp_live.RigViews`).
@@ -114,6 +120,9 @@ def run_rig(
     send_late, round_trip = np.zeros(K + 1), np.full(K + 1, np.nan)
     counts = {"late": 0, "unanswered": 0, "foreign": 0, "refused": 0, "overruns": 0}
     dropper = SampleDropper(drop_rate, [seed]) if drop_rate > 0 else None
+    if not (np.isfinite(noise_std) and noise_std >= 0):
+        raise ValueError(f"the noise's standard deviation must be a finite value >= 0 m/s^2, got {noise_std}")
+    noises = [GaussianNoise(noise_std, [seed], stream=j) for j in range(p)] if noise_std > 0 else []
     buffer = bytearray(64)  # a reply is 12 bytes: anything longer is foreign
     p_ = plant.params
     run = RigRun(
@@ -141,10 +150,15 @@ def run_rig(
             y, x, xdot = plant.read()
             q[k, 0], qdot[k, 0], y_true[k, 0] = x, xdot, y
             sample = (y + accel_bias,)
+            if noises:
+                sample = (sample[0] + float(noises[0].draw()[0]),)
         else:
             ys, state = plant.sense()
             q[k], qdot[k], y_true[k] = state[0, :c], state[0, c:], ys[0]
-            sample = tuple((ys[0] + accel_bias).tolist())
+            sent_y = ys[0] + accel_bias
+            if noises:
+                sent_y = sent_y + np.array([g.draw()[0] for g in noises])
+            sample = tuple(sent_y.tolist())
         if k > 0:  # the true integral, as the loops compute it (trapezoid with end corrections)
             q_int[k] = q_int[k - 1] + 0.5 * h * (q[k - 1] + q[k]) + h * h / 12 * (qdot[k - 1] - qdot[k])
         if dropper is not None and k > 0 and bool(dropper.draw()[0]):
@@ -188,6 +202,7 @@ def run_rig(
         "drop_rate": drop_rate,
         "seed": seed,
         "accel_bias": accel_bias,
+        "noise_std": noise_std,
         "samples_sent": int(sent.sum()),
         "replies": dict(counts),
         "joints": list(p_.joint_names),

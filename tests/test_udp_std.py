@@ -1,0 +1,182 @@
+"""Error bars over UDP: a noisy rig (accfb-rig --noise-std), the controller told its sensor's sigma
+(accfb-control --noise-std), the predicted standard deviations and their ±2σ lines in its recording.
+
+Lock-step over loopback is the offline noisy run sample for sample: the rig draws its noise from the
+seed's streams as the offline loop does, so the controller's estimates, its standard deviations and
+the instant eps "auto" starts the estimate are accfb-sim's bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from commands import call, entry_main
+from test_udp import CHAIN2_RUN, over_loopback, start_controller
+
+from accfb_mujoco import recording
+from accfb_mujoco.cli import control
+from accfb_mujoco.model_files import model_file
+from accfb_mujoco.recording import udp as udp_recording
+from accfb_mujoco.recording.figure import BANDS
+from accfb_mujoco.simulation.chain_loop import run_chain
+from accfb_mujoco.simulation.loop import simulate_trace
+from accfb_mujoco.simulation.plant import load_plant
+from accfb_mujoco.simulation.scenario import Scenario
+from accfb_mujoco.simulation.udp_controller import STD_COLUMNS, reference_at, session_for
+
+SIGMA, SEED = 0.1, 7  # m/s^2: the rig's sensor (about 24 dB against the default run's signal)
+
+NOISY_SLIDER_RUNS = {
+    "defaults": Scenario(duration=1.0),
+    "paper": Scenario(equations="paper", windows=1, duration=1.0),
+    "integral-bias": Scenario(equations="integral-bias", accel_bias=0.2, duration=1.0),
+    "general": Scenario(equations="general", duration=1.0),
+    "identify": Scenario(identify=True, probe_rms=0.05, duration=1.0),
+    # the paper's single window, eps chosen by the variance: the estimate starts where accfb-sim's does
+    "eps-auto": Scenario(equations="paper", windows=1, eps="auto", max_std=0.005, duration=1.0),
+}
+
+
+def noisy(sc: Scenario) -> Scenario:
+    return replace(sc, noise_std=SIGMA, seed=SEED)
+
+
+@pytest.mark.parametrize("name", NOISY_SLIDER_RUNS)
+def test_a_noisy_lockstep_run_carries_the_offline_runs_standard_deviations_bit_for_bit(name):
+    sc = noisy(NOISY_SLIDER_RUNS[name])
+    session, run = over_loopback(None, sc, noise_std=SIGMA, seed=SEED, accel_bias=sc.accel_bias)
+    offline = simulate_trace(load_plant(), sc, [SEED])
+    rec = session.record
+    assert np.array_equal(rec["y"], offline.y_meas[0, :, 0])  # the rig sent the offline loop's noisy samples
+    assert np.array_equal(run.y[:, 0], offline.y_true[0, :, 0])  # and recorded the truth, without the noise
+    valid = np.isfinite(rec["est_window_start"])
+    assert np.array_equal(valid, offline.est_valid)  # eps auto too: the estimate starts at the same instant
+    assert np.array_equal(rec["est_x"][valid], offline.est_x[0, valid, 0])
+    assert np.array_equal(rec["u"], offline.u[0])
+    assert session.error_bars and offline.est_x_std is not None
+    for field in STD_COLUMNS:
+        ours, theirs = rec[field], getattr(offline, field)[0, :, 0]
+        assert np.array_equal(ours, theirs, equal_nan=True), field
+    assert np.all(rec["est_x_std"][valid] > 0) and np.all(np.isnan(rec["est_x_std"][~valid]))
+    if sc.equations == "integral-bias":
+        assert np.isfinite(rec["est_bias_std"][valid]).all()
+    if sc.estimator.max_std is not None:  # started at a std within M, later than the paper's fixed eps (0.05 s)
+        first = int(np.argmax(valid))
+        assert rec["t"][first] > 0.05 and rec["est_x_std"][first] <= 0.005
+
+
+def chain2_auto() -> Scenario:
+    """chain2 with --eps auto --max-std 3 mm, as accfb-control makes its scenario from the options."""
+    argv = ["--listen", "0", "--out", "x.rrd", "--model", "chain2", "--duration", "2", "--eps", "auto"]
+    argv += ["--max-std", "0.003", "--noise-std", "0.05"]
+    parser = control.build_parser()
+    return control._chain_scenario(parser.parse_args(argv), parser, argv, load_plant(model_file("chain2")))
+
+
+@pytest.mark.parametrize("auto", [False, True], ids=["chain2", "chain2-eps-auto"])
+def test_a_noisy_lockstep_chain_run_carries_the_offline_runs_standard_deviations_bit_for_bit(auto):
+    sc = chain2_auto() if auto else replace(CHAIN2_RUN, noise_std=0.05, seed=SEED)
+    plant = load_plant(model_file("chain2"))
+    session, run = over_loopback(model_file("chain2"), sc, noise_std=0.05, seed=sc.seed)
+    offline = run_chain(plant, sc)
+    rec, c = session.record, plant.n_carts
+    assert np.array_equal(rec["y"], offline.y_meas[0, :, 0]) and np.array_equal(run.y, offline.y_true[0])
+    valid = np.isfinite(rec["est_window_start"])
+    assert np.array_equal(valid, offline.est_valid) and valid.any()
+    assert np.array_equal(rec["est_x"][valid, :c], offline.est_x[0, valid])
+    assert session.error_bars
+    for field in STD_COLUMNS:
+        ours = rec[field].reshape(rec.rows, -1)
+        assert np.array_equal(ours, getattr(offline, field)[0], equal_nan=True), field
+    if auto:  # the first estimate: each cart's position std within 3 mm, after the conditioning's guard
+        first = int(np.argmax(valid))
+        assert np.max(rec["est_x_std"][first]) <= 0.003 and rec["t"][first] > sc.eps
+
+
+def test_the_recorded_bands_are_twice_the_standard_deviations():
+    sc = noisy(Scenario(duration=0.5))
+    session, _ = over_loopback(None, sc, noise_std=SIGMA, seed=SEED)
+    rec, plant = session.record, load_plant()
+    series = udp_recording.controller_series(rec, reference_at(plant, sc, rec["t"]), True)
+    valid = np.isfinite(rec["est_window_start"])
+    t = rec["t"][valid]
+    for path, (field, centre) in BANDS.items():
+        mid = 0.0 if centre is None else rec[centre][valid]
+        for line, sign in (("plus_2sigma", 1.0), ("minus_2sigma", -1.0)):
+            times, values = series[f"{path}/{line}"]
+            assert np.array_equal(times, t) and np.array_equal(values, mid + sign * 2.0 * rec[field][valid]), path
+    layout = udp_recording.slider_blueprint(series)  # the error panels appear, for their band
+    assert layout is not None
+
+
+def test_a_chains_recorded_bands_are_twice_each_carts_standard_deviations(tmp_path):
+    sc = replace(CHAIN2_RUN, noise_std=0.05, seed=SEED)
+    plant = load_plant(model_file("chain2"))
+    session, _ = over_loopback(model_file("chain2"), sc, noise_std=0.05, seed=SEED)
+    rec, joints = session.record, plant.params.joint_names
+    series = udp_recording.controller_series(
+        rec, reference_at(plant, sc, rec["t"]), False, joints, plant.params.sensor_names, 1
+    )
+    valid = np.isfinite(rec["est_window_start"])
+    for k, j in enumerate(joints):
+        for entity, field in (("position_error", "est_x_std"), ("velocity_error", "est_xdot_std")):
+            times, values = series[f"state/{j}/{entity}/plus_2sigma"]
+            assert np.array_equal(times, rec["t"][valid]) and np.array_equal(values, 2.0 * rec[field][valid, k])
+            assert np.array_equal(series[f"state/{j}/{entity}/minus_2sigma"][1], -values)
+
+
+def test_without_the_sensors_sigma_the_controller_carries_no_standard_deviations():
+    plant = load_plant()
+    assert not session_for(plant, Scenario()).error_bars  # not stated: none (no sigma to scale them by)
+    assert not session_for(plant, Scenario(noise_std=0.0)).error_bars  # stated 0: the estimates are exact
+    assert not session_for(plant, Scenario(noise_std=SIGMA, error_bars=False)).error_bars  # --no-error-bars
+    # the self-tuning estimator estimates sigma from the samples itself
+    assert session_for(plant, Scenario(identify=True, probe_rms=0.05)).error_bars
+    sc = Scenario(duration=0.2)
+    session, _ = over_loopback(None, sc, noise_std=SIGMA, seed=SEED)  # a noisy rig, its sigma not stated
+    series = udp_recording.controller_series(session.record, reference_at(plant, sc, session.record["t"]), True)
+    assert not any(path.endswith("2sigma") for path in series)
+    assert not any(name in session.record.columns for name in STD_COLUMNS)
+
+
+@pytest.mark.parametrize(
+    "command, argv, message",
+    [
+        ("accfb-control", ["--noise-std", "-1"], "--noise-std: the noise's standard deviation must be a finite"),
+        ("accfb-control", ["--noise-std", "nan"], "--noise-std must be finite"),
+        ("accfb-control", ["--eps", "auto", "--max-std", "0.005"], "--eps auto needs the rig's accelerometer"),
+        ("accfb-control", ["--model", "chain2", "--eps", "auto", "--max-std", "0.005"], "give --noise-std"),
+        ("accfb-control", ["--model", "chain2", "--noise-std", "-0.1"], "--noise-std: the noise's standard"),
+        ("accfb-rig", ["--noise-std", "-1"], "--noise-std: the noise's standard deviation must be a finite"),
+        ("accfb-rig", ["--noise-std", "nan"], "--noise-std must be finite"),
+        ("accfb-rig", ["--noise-std", "inf"], "--noise-std must be finite"),
+    ],
+)
+def test_a_bad_noise_setting_is_refused_in_one_line(command, argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    where = ["--listen", "0"] if command == "accfb-control" else ["--connect", "127.0.0.1:9"]
+    code, _, err = call(entry_main(command), [*where, "--out", "x.rrd", *argv], capsys)
+    assert code == 2 and len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_the_commands_draw_the_bands_of_the_stated_sigma(tmp_path, capsys):
+    control_rrd, rig_rrd = tmp_path / "control.rrd", tmp_path / "rig.rrd"
+    proc, port = start_controller("--duration", "0.5", "--noise-std", str(SIGMA), "--out", str(control_rrd))
+    argv = ["--connect", f"127.0.0.1:{port}", "--duration", "0.5", "--lockstep", "--noise-std", str(SIGMA)]
+    code, out, err = call(entry_main("accfb-rig"), [*argv, "--seed", str(SEED), "--out", str(rig_rrd)], capsys)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert code == 0 and proc.returncode == 0, (err, stderr)
+    assert f"standard deviations for the stated accelerometer noise sigma = {SIGMA:g} m/s^2" in stdout
+    offline = simulate_trace(load_plant(), noisy(Scenario(duration=0.5)), [SEED])
+    c, r = (recording.load(path, recording_id=f"udp-{port}") for path in (control_rrd, rig_rrd))
+    v = offline.est_valid
+    _, plus = c.series["panels/05_position_estimation_error/plus_2sigma"]
+    assert np.array_equal(plus, 2.0 * offline.est_x_std[0, v, 0])
+    _, minus = c.series["panels/12_initial_velocity_estimate/minus_2sigma"]
+    assert np.array_equal(minus, offline.est_xdot0[0, v, 0] - 2.0 * offline.est_xdot0_std[0, v, 0])
+    assert np.array_equal(r.series["panels/10_acceleration/true"][1], offline.y_true[0, :, 0])  # the truth
+    assert not any(path.endswith("2sigma") for path in r.series)  # the rig has no estimate, no band
+    assert c.config["scenario"]["noise_std"] == SIGMA and c.config["error_bars"].startswith("standard deviations for")
