@@ -44,12 +44,15 @@ def _through_a_sender(views: list[dict], path: Path, recording_id: str, texts=No
     return recording.load(path, recording_id=recording_id)
 
 
-def test_the_live_views_of_both_sides_are_their_recordings_at_every_nth_instant(tmp_path):
-    sc = Scenario(duration=1.0)
+@pytest.mark.parametrize("sigma", [None, 0.1], ids=["noise-free", "noisy"])
+def test_the_live_views_of_both_sides_are_their_recordings_at_every_nth_instant(tmp_path, sigma):
+    # noisy (the rig's sensor, its sigma stated to the controller): the ±2σ lines are streamed too
+    sc = Scenario(duration=1.0, noise_std=sigma, seed=7)
     sent_control, sent_rig = [], []
     controller = ControllerViews(sent_control.append, live_series_of(load_plant(), sc), EVERY)
     rig = RigViews(sent_rig.append, udp_recording.rig_series, EVERY)
-    session, run = over_loopback(None, sc, observe_controller=controller, observe=rig)
+    noise = {} if sigma is None else {"noise_std": sigma, "seed": 7}
+    session, run = over_loopback(None, sc, observe_controller=controller, observe=rig, **noise)
     controller.flush(session)
     assert len(sent_control) >= 1000 // (EVERY * 4) and len(sent_rig) >= 1000 // (EVERY * 4)
     c = _through_a_sender(sent_control, tmp_path / "control_live.rrd", "live-test")
@@ -60,6 +63,7 @@ def test_the_live_views_of_both_sides_are_their_recordings_at_every_nth_instant(
     # the files' series (what accfb-control and accfb-rig write), at the kept instants
     plant = load_plant()
     whole = live_series_of(plant, sc)(rec)
+    assert ("panels/05_position_estimation_error/plus_2sigma" in whole) == (sigma is not None)
     for path, (t, values) in whole.items():
         keep = np.isin(t, rec["t"][at])
         got_t, got = c.series[path]

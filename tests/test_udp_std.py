@@ -60,6 +60,14 @@ def test_a_noisy_lockstep_run_carries_the_offline_runs_standard_deviations_bit_f
         ours, theirs = rec[field], getattr(offline, field)[0, :, 0]
         assert np.array_equal(ours, theirs, equal_nan=True), field
     assert np.all(rec["est_x_std"][valid] > 0) and np.all(np.isnan(rec["est_x_std"][~valid]))
+    if sc.identify:  # the identification and its standard errors, the offline run's; drawn ±2 of them
+        for field in ("id_mass", "id_damping", "id_stiffness", "id_mass_std", "id_damping_std", "id_stiffness_std"):
+            assert np.array_equal(rec[field], getattr(offline, field)[0], equal_nan=True), field
+        series = udp_recording.controller_series(rec, reference_at(load_plant(), sc, rec["t"]), True)
+        has = np.isfinite(rec["id_mass_std"]) & (rec["id_mass_std"] > 0)
+        assert has.any() and np.array_equal(
+            series["identification/mass/plus_2sigma"][1], rec["id_mass"][has] + 2.0 * rec["id_mass_std"][has]
+        )
     if sc.equations == "integral-bias":
         assert np.isfinite(rec["est_bias_std"][valid]).all()
     if sc.estimator.max_std is not None:  # started at a std within M, later than the paper's fixed eps (0.05 s)

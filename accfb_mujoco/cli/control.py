@@ -347,14 +347,17 @@ def _stream(args, plant, sc, session, recording_id: str, where: str):
             "panels/04_position/reference": (t, reference["x"]),
             "panels/07_velocity/reference": (t, reference["xdot"]),
         }
+        if session.error_bars:  # the panels and titles of the ±2σ lines it streams
+            ref |= udp_recording.band_marks()
         layout = functools.partial(udp_recording.slider_blueprint, ref)
     else:
         ci = _controlled(plant)
         joints = plant.params.joint_names
         ref = {f"reference/{joints[ci]}/position": (t, reference["x"][:, ci])}
-        layout = functools.partial(
-            udp_recording.chain_blueprint, ref, joints, plant.params.sensor_names, ci, plant.layout
-        )
+        chain = dict(joints=joints, sensors=plant.params.sensor_names, controlled=ci, geometry=plant.layout)
+        if session.error_bars:
+            ref |= udp_recording.band_marks(chain)
+        layout = functools.partial(udp_recording.chain_layout, ref, chain)
     config = {"command": PROG, "listen": where, "scenario": sc.as_dict()}
     return open_stream(PROG, args, session.period, config, recording_id, layout)
 

@@ -165,6 +165,15 @@ class LiveController:
         return self._raw[_ESTIMATE_VALUES:]
 
     @property
+    def identification_row(self) -> tuple | None:
+        """The identification at the latest sample as the offline loop records it (its ``ID_FIELDS``:
+        mass, damping, stiffness, bias, excited, then the standard errors of mass, damping, stiffness
+        and bias, floats), or None (without the self-tuning estimator, and before its first)."""
+        if self.identification is None:
+            return None
+        return self._estimator.identification()
+
+    @property
     def identification(self):
         """The self-tuning estimator's latest :class:`~.identification.Identification` of m, c, k
         (slider with identification only; None before the first, and without)."""

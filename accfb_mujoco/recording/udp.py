@@ -36,10 +36,11 @@ from .figure import (
     IDENTIFIED,
     PANELS,
     bands,
+    identification_series,
     panel_range,
     time_panel,
 )
-from .styles import COLORS, WIDTHS
+from .styles import COLORS, WIDTHS, key
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
 
 APPLICATION_ID = "accfb_mujoco udp"
@@ -83,13 +84,10 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
             s[BIAS] = (t[bias], record["est_bias"][bias])
         # the predicted ±2σ, as accfb-sim draws them, where the estimates carry their std (--noise-std)
         s |= bands(t, v, lambda field: record[field] if field in record.columns else None)
-        if "id_excited" in record.columns:  # --identify: the identification of m, c, k (and the bias)
-            ok = np.isfinite(record["id_excited"])
-            for field, (name, *_) in IDENTIFIED.items():
-                values = record[field]
-                if np.isfinite(values[ok]).any():
-                    s[f"{IDENTIFICATION}/{name}/estimate"] = (t[ok], values[ok])
-            s[EXCITED] = (t[ok], record["id_excited"][ok])
+        if "id_excited" in record.columns:  # --identify: m, c, k (and the bias) with their ±2 standard errors
+            fields = {name: record[name] for name in record.columns if name.startswith("id_")}
+            # as accfb-sim's, without the truth (the model's m, c, k are not the rig's: it records none)
+            s |= identification_series(SimpleNamespace(t=t, config={"scenario": {"accel_bias": None}}, **fields))
     else:
         v = np.isfinite(record["est_window_start"])
         tv, c = t[v], len(joints)
@@ -199,7 +197,9 @@ def slider_blueprint(series: dict) -> rrb.Blueprint:
         tabs.append(
             rrb.Grid(
                 *[
-                    rrb.TimeSeriesView(origin=f"{IDENTIFICATION}/{name}", name=f"{title} ({unit})", axis_x=axis_x)
+                    rrb.TimeSeriesView(
+                        origin=f"{IDENTIFICATION}/{name}", name=_identified(series, name, title, unit), axis_x=axis_x
+                    )
                     for name, title, unit, _ in IDENTIFIED.values()
                 ],
                 rrb.TimeSeriesView(origin=EXCITED, name="Identification trusted: 1 yes, 0 no", axis_x=axis_x),
@@ -208,6 +208,12 @@ def slider_blueprint(series: dict) -> rrb.Blueprint:
             )
         )
     return rrb.Blueprint(rrb.Tabs(*tabs), time_panel(), collapse_panels=True)
+
+
+def _identified(series: dict, name: str, title: str, unit: str) -> str:
+    """An identified parameter's panel title, naming its ±2 standard errors' lines where it has them."""
+    path = f"{IDENTIFICATION}/{name}"
+    return f"{title} ({unit})" + (f": {key(('estimate', 'plus_2sigma'))}" if f"{path}/plus_2sigma" in series else "")
 
 
 def _link_tab(axis_x) -> rrb.Grid:

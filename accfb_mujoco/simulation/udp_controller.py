@@ -26,7 +26,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..numerics.udp_protocol import KINDS, Gate, after, pack_reply
-from .trace import ERROR_BARS
+from .trace import ERROR_BARS, IDENTIFICATION_STD
 
 BLOCK_ROWS = 4096  # rows per block of the record: it grows a block at a time, with the accepted samples
 
@@ -100,15 +100,15 @@ def _slider_estimate(e) -> list[float]:
     return head + window + [float(e.window_start), bias]
 
 
-IDENTIFICATION = ("id_mass", "id_damping", "id_stiffness", "id_bias", "id_excited")
+# the identification (--identify), as the offline trace names it: the estimates, then their standard errors
+IDENTIFICATION = ("id_mass", "id_damping", "id_stiffness", "id_bias", "id_excited") + IDENTIFICATION_STD
 
 
-def _identification(ident) -> list[float]:
-    """The self-tuning estimator's identification as the record's floats (NaN before the first)."""
-    if ident is None:
+def _identification(row) -> list[float]:
+    """The live core's identification (its ``identification_row``) as the record's floats (NaN before the first)."""
+    if row is None:
         return [math.nan] * len(IDENTIFICATION)
-    values = [ident.mass, ident.damping, ident.stiffness, math.nan if ident.bias is None else ident.bias]
-    return [float(np.asarray(v).reshape(-1)[0]) for v in values] + [float(np.asarray(ident.excited).reshape(-1)[0])]
+    return [float(np.asarray(v).reshape(-1)[0]) for v in row]
 
 
 SLIDER_ESTIMATE = ("est_x_int", "est_x", "est_xdot", "est_x0", "est_xdot0", "est_window_x0", "est_window_xdot0")
@@ -167,7 +167,8 @@ class Session:
         The run ends with the sample ``duration`` s after the first; None: it never ends by itself.
     identify : bool
         The core runs the self-tuning estimator: its identification of m, c, k (and the bias) is
-        recorded too (columns ``id_mass``, ``id_damping``, ``id_stiffness``, ``id_bias``, ``id_excited``).
+        recorded too (columns ``id_mass``, ``id_damping``, ``id_stiffness``, ``id_bias``, ``id_excited``,
+        and their standard errors ``id_mass_std`` ... ``id_bias_std``).
     clock : callable
         Seconds (monotonic) for the timing columns only (how long a sample took to answer).
 
@@ -282,7 +283,7 @@ class Session:
         if self.error_bars:
             e = e + _std_values(core.std_row, self._std_width)
         if self.identify:
-            e = e + _identification(core.identification)
+            e = e + _identification(core.identification_row)
         self.record.append(np.array(head + e + [float(self.counts[k]) for k in COUNTS]))
 
 
