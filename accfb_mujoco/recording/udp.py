@@ -4,11 +4,13 @@
 on the entity paths of the run's figure (``panels/...`` for the slider, ``state/<joint>/...``
 for a chain), the traffic counts (``udp/traffic/<kind>``, cumulative) and its timing
 (``udp/timing/answer_s``: from a sample's arrival to its reply; ``udp/timing/arrival_interval_s``:
-the wall-clock time since the previous sample's arrival, the period the rig achieved). ``accfb-rig`` records the
-truth on the same paths (``.../true``) and the force it held (``rig/force_held``). Both carry one
-application id and the recording id both commands are given (``--recording-id``, by default
-``udp-<port>``), so that the viewer opens the two files as one recording: each panel then shows
-the estimate over the truth, as an offline run's does.
+the wall-clock time since the previous sample's arrival, the period the rig achieved), and where its
+estimates carry their standard deviations (``--noise-std``) their ±2σ lines as accfb-sim draws them
+(``panels/<panel>/{plus_2sigma,minus_2sigma}``, ``state/<joint>/{position_error,velocity_error}/...``).
+``accfb-rig`` records the truth on the same paths (``.../true``) and the force it held
+(``rig/force_held``). Both carry one application id and the recording id both commands are given
+(``--recording-id``, by default ``udp-<port>``), so that the viewer opens the two files as one
+recording: each panel then shows the estimate over the truth, as an offline run's does.
 
 Run:  rerun --bind 127.0.0.1 recordings/udp_control.rrd recordings/udp_rig.rrd
 """
