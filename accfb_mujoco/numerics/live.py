@@ -171,7 +171,8 @@ class LiveController:
         and bias, floats), or None (without the self-tuning estimator, and before its first)."""
         if self.identification is None:
             return None
-        return self._estimator.identification()
+        with np.errstate(invalid="ignore"):  # an unidentified direction's error is NaN, as the offline loop keeps it
+            return self._estimator.identification()
 
     @property
     def identification(self):

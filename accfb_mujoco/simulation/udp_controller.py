@@ -353,7 +353,26 @@ def session_for(plant, sc, duration: float | None = None, clock: Callable[[], fl
     _, _, h = control_steps(sc, plant.params.timestep)
     s = plant.system
     core = live_controller(plant, sc)
+    if core.error_bars:
+        warm_up(live_controller(plant, sc), h, WARM_UP_S if duration is None else duration)
     return Session(core, s.p, h, (s.n, s.c), plant.scalar, duration, clock, identify=plant.scalar and sc.identify)
+
+
+# s of the rig's time whose standard-deviation tables are built before a run without --duration
+WARM_UP_S = 20.0
+
+
+def warm_up(core, period: float, duration: float) -> None:
+    """Step a throwaway live core with zero samples at the instants k ``period`` of ``duration`` s.
+
+    The slider's estimators carry their standard deviations through a table per process, built a
+    block of 1024 samples at a time when a run first needs it (numerics/uncertainty.py, StdTable):
+    about 40 ms each, a stall of the replies that a paced rig sees as tens of late replies, every
+    1.024 s of its time. Built here first, before the controller listens, the run only reads it.
+    """
+    zero = 0.0 if core.scalar else [0.0] * core.sensors
+    for k in range(round(duration / period) + 1):
+        core.step(k * period, zero)
 
 
 def reference_at(plant, sc, t: np.ndarray) -> dict[str, np.ndarray]:
