@@ -13,18 +13,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from commands import call, entry_main
-from test_udp import CHAIN2_RUN, over_loopback, start_controller
+from test_udp import CHAIN2_RUN, feed, over_loopback, start_controller
 
 from accfb_mujoco import recording
 from accfb_mujoco.cli import control
 from accfb_mujoco.model_files import model_file
+from accfb_mujoco.numerics.api import estimated_noise_std
 from accfb_mujoco.recording import udp as udp_recording
 from accfb_mujoco.recording.figure import BANDS
 from accfb_mujoco.simulation.chain_loop import run_chain
 from accfb_mujoco.simulation.loop import simulate_trace
 from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
-from accfb_mujoco.simulation.udp_controller import STD_COLUMNS, reference_at, session_for
+from accfb_mujoco.simulation.udp_controller import STD_COLUMNS, reference_at, session_for, sigma_estimable
 
 SIGMA, SEED = 0.1, 7  # m/s^2: the rig's sensor (about 24 dB against the default run's signal)
 
@@ -188,3 +189,60 @@ def test_the_commands_draw_the_bands_of_the_stated_sigma(tmp_path, capsys):
     assert np.array_equal(r.series["panels/10_acceleration/true"][1], offline.y_true[0, :, 0])  # the truth
     assert not any(path.endswith("2sigma") for path in r.series)  # the rig has no estimate, no band
     assert c.config["scenario"]["noise_std"] == SIGMA and c.config["error_bars"].startswith("standard deviations for")
+
+
+# --- the sensor's sigma not stated: estimated from the samples as they come (the identifier's estimator) ---
+
+
+def estimating_session(sc: Scenario, model=None, duration=None):
+    return session_for(load_plant(model), sc, duration, estimate_sigma=True)
+
+
+def test_without_a_stated_sigma_the_samples_give_it_and_scale_the_unit_standard_deviations(monkeypatch):
+    import test_udp
+
+    sc = Scenario(duration=2.0, seed=SEED)
+    monkeypatch.setattr(test_udp, "session_for", lambda plant, sc, d=None: estimating_session(sc, duration=d))
+    session, run = over_loopback(None, sc, noise_std=SIGMA, seed=SEED)  # a noisy rig, its sigma not stated
+    rec = session.record
+    assert session.noise is not None and session.error_bars
+    # sigma at each row: the identifier's estimator on the samples up to it, as accfb-estimate runs it on a log
+    held = np.concatenate([[0.0], rec["u"][:-1]])  # the force each sample was read under, N
+    for k in (39, 200, rec.rows - 1):
+        whole = estimated_noise_std(rec["t"][: k + 1], rec["y"][None, : k + 1], held[None, : k + 1])
+        assert rec["noise_std"][k] == whole[0]
+    # from 40 samples on (8 divided differences); at 2 s 0.959 sigma here (20 seeds: 0.978 ± 0.033)
+    assert np.isnan(rec["noise_std"][38]) and abs(rec["noise_std"][-1] / SIGMA - 1) < 0.1
+    # the standard deviations: those for unit sigma (the controller told sigma = 1) times that sigma
+    unit = session_for(load_plant(), replace(sc, noise_std=1.0))
+    for k in range(rec.rows):
+        assert feed(unit, k, rec["t"][k], rec["y"][k]) is not None
+    valid = np.isfinite(rec["est_window_start"])
+    assert np.array_equal(valid, np.isfinite(unit.record["est_window_start"]))
+    for field in STD_COLUMNS:
+        scale = rec["noise_std"] ** (2 if field == "est_cov_x_xdot" else 1)
+        assert np.array_equal(rec[field], unit.record[field] * scale, equal_nan=True), field
+    series = udp_recording.controller_series(rec, reference_at(load_plant(), sc, rec["t"]), True)
+    assert np.array_equal(series["panels/05_position_estimation_error/plus_2sigma"][1], 2.0 * rec["est_x_std"][valid])
+    assert np.array_equal(series[udp_recording.NOISE_STD][1], rec["noise_std"][39:])
+
+
+def test_a_noise_free_rig_gives_sigma_zero_and_no_band():
+    s = estimating_session(Scenario(duration=0.5))
+    y = simulate_trace(load_plant(), Scenario(duration=0.5), [SEED]).y_meas[0, :, 0]
+    for k, y_k in enumerate(y):
+        feed(s, k, k * 1e-3, y_k)
+    assert s.sigma == 0.0  # below NOISE_FLOOR at every row: the residue of noise-free samples
+    assert np.nanmax(s.record["noise_std"]) == 0.0
+    series = udp_recording.controller_series(s.record, reference_at(load_plant(), Scenario(), s.record["t"]), True)
+    assert not any(path.endswith("2sigma") for path in series)
+
+
+def test_sigma_is_estimated_only_where_one_sigma_scales_the_unit_standard_deviations():
+    assert sigma_estimable(Scenario(), 1)
+    assert not sigma_estimable(Scenario(noise_std=SIGMA), 1)  # stated
+    assert not sigma_estimable(Scenario(error_bars=False), 1)  # --no-error-bars
+    assert not sigma_estimable(Scenario(), 2)  # two accelerometers: one sigma each
+    assert not sigma_estimable(Scenario(eps="auto", max_std=0.005), 1)  # eps decided before the samples
+    assert not sigma_estimable(Scenario(identify=True), 1)  # the self-tuning estimator estimates its own
+    assert estimating_session(CHAIN2_RUN, model_file("chain2")).noise is not None

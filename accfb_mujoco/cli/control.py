@@ -136,9 +136,10 @@ def build_parser() -> argparse.ArgumentParser:
         type=finite("--noise-std"),
         default=None,
         help="the rig's accelerometer white-noise standard deviation in m/s^2 (>= 0), as stated for its sensor, "
-        "the same for every accelerometer: the estimates then carry their predicted standard deviations (the "
-        "recording's ±2σ lines) and --eps auto uses them (default: not stated: no standard deviations, except "
-        "with --identify, whose identifier estimates sigma from the samples; --eps auto is refused)",
+        "the same for every accelerometer: the estimates carry their predicted standard deviations for it (the "
+        "recording's ±2σ lines) and --eps auto uses them (default: not stated: the standard deviations are for "
+        "the sigma estimated from the samples as they come, as accfb-estimate estimates a log's, with one "
+        "accelerometer; none with several; --eps auto is refused)",
     )
     options.add(p, "--no-error-bars")
     options.add_identification(p)
@@ -232,8 +233,8 @@ def _slider_scenario(args, duration: float):
 
 
 def _check_sigma(sc) -> None:
-    """Refuse --eps auto without the sensor's sigma: the controller cannot choose eps by a variance it does
-    not know (the samples' own estimate of sigma is the self-tuning estimator's, which --eps auto does not take)."""
+    """Refuse --eps auto without the sensor's sigma: eps is chosen by a variance known before the run (the
+    sigma the samples give comes with them, too late to decide the first estimate's instant)."""
     if sc.estimator.max_std is not None and sc.noise_std is None:
         raise UsageError(
             "--eps auto needs the rig's accelerometer noise sigma: give --noise-std M_PER_S2 (its white-noise "
@@ -283,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
             sc = _chain_scenario(args, parser, argv, plant)
         _check_sigma(sc)
         try:
-            session = session_for(plant, sc, args.duration)
+            session = session_for(plant, sc, args.duration, estimate_sigma=True)
         except SettingError as exc:
             raise UsageError(f"{option_of(exc.field)}: {exc}") from None
         except ValueError as exc:
@@ -404,14 +405,23 @@ def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: 
 
 def _error_bars(sc, session) -> str:
     """Which sigma the recorded standard deviations (the ±2σ lines) are for, in one line."""
+    if session.noise is not None:
+        if not np.isfinite(session.sigma):
+            return "standard deviations: none (too few samples to estimate the noise sigma; give --noise-std)"
+        if session.sigma == 0:
+            return "standard deviations: 0 (the samples are noise-free, as the noise sigma estimated from them says)"
+        return (
+            "standard deviations for the accelerometer noise sigma estimated from the samples as they came "
+            f"(the identifier's estimator; {session.sigma:.4g} m/s^2 at the end; --noise-std states it)"
+        )
     if session.error_bars and sc.noise_std is not None:
         return f"standard deviations for the stated accelerometer noise sigma = {sc.noise_std:g} m/s^2"
     if session.error_bars:
         return "standard deviations for the accelerometer noise sigma the identifier estimates from the samples"
-    if sc.noise_std is None:
-        return "standard deviations: none (the sensor's noise sigma is not stated: give --noise-std)"
     if not sc.error_bars:
         return "standard deviations: none (--no-error-bars)"
+    if sc.noise_std is None:  # several accelerometers: one estimated sigma would not scale them
+        return f"standard deviations: none ({session.p} accelerometers, their noise sigma not stated: give --noise-std)"
     return "standard deviations: none (noise sigma 0 stated: the estimates are exact)"
 
 

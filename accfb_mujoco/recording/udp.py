@@ -51,6 +51,7 @@ TIMING = "udp/timing"
 FORCE_HELD = "rig/force_held"
 RIG_CONFIG = "rig/config"
 RIG_SUMMARY = "rig/summary"
+NOISE_STD = "estimator/noise_std"  # the sigma estimated from the samples so far, m/s^2 (without --noise-std)
 
 
 def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=(), controlled: int = 0) -> dict:
@@ -111,6 +112,9 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
             s[f"measurement/{name}/measured"] = (t[ok], y[ok, r])
             if np.any(np.isfinite(bias[v, r])):
                 s[f"measurement/{name}/bias/estimate"] = (tv, bias[v, r])
+    if "noise_std" in record.columns:  # the sensor's sigma as the samples gave it, where it was not stated
+        known = np.isfinite(record["noise_std"])
+        s[NOISE_STD] = (t[known], record["noise_std"][known])
     for name in record.columns:
         if name.startswith("count_"):
             s[f"{TRAFFIC}/{name.removeprefix('count_')}"] = (t, record[name])
@@ -194,7 +198,7 @@ def slider_blueprint(series: dict) -> rrb.Blueprint:
             grid_columns=3,
             name="Figure: panels I, IV, VII, X–XII (the errors need both sides in one process)",
         )
-    tabs = [grid, _link_tab(axis_x)]
+    tabs = [grid, _link_tab(axis_x, NOISE_STD in series)]
     if any(path.startswith(IDENTIFICATION + "/") for path in series):
         tabs.append(
             rrb.Grid(
@@ -218,9 +222,11 @@ def _identified(series: dict, name: str, title: str, unit: str) -> str:
     return f"{title} ({unit})" + (f": {key(('estimate', 'plus_2sigma'))}" if f"{path}/plus_2sigma" in series else "")
 
 
-def _link_tab(axis_x) -> rrb.Grid:
+def _link_tab(axis_x, sigma: bool = False) -> rrb.Grid:
+    noise = [rrb.TimeSeriesView(origin=NOISE_STD, name="Noise σ̂ estimated from the samples (m/s²)", axis_x=axis_x)]
     return rrb.Grid(
         rrb.TimeSeriesView(origin="control", name="Force u sent (N)", axis_x=axis_x),
+        *(noise if sigma else []),
         rrb.TimeSeriesView(origin="rig", name="Force held by the rig (N)", axis_x=axis_x),
         rrb.TimeSeriesView(origin=TRAFFIC, name="Traffic refused or remarked, cumulative counts", axis_x=axis_x),
         rrb.TimeSeriesView(origin=TIMING, name="Time from a sample's arrival to its reply (s)", axis_x=axis_x),

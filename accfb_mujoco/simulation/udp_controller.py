@@ -22,12 +22,18 @@ import select
 import socket
 import time
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
+from ..numerics.identification import NoiseLevel
 from ..numerics.udp_protocol import KINDS, Gate, after, pack_reply
 from .trace import ERROR_BARS, IDENTIFICATION_STD
 
+NOISE_STRIDE = 5  # samples between two updates of NoiseLevel's estimate (a 4th divided difference of five)
+# m/s^2: an estimated sigma below this is the samples' own smoothness, not noise (noise-free, NoiseLevel
+# leaves h^4 times the 4th derivative: up to 1.1e-9 m/s^2 measured on the default run), taken as 0: no band
+NOISE_FLOOR = 1e-6
 BLOCK_ROWS = 4096  # rows per block of the record: it grows a block at a time, with the accepted samples
 
 # The controller's own counts, next to the gate's: a sample the live core refused (the general
@@ -133,11 +139,15 @@ def std_columns(n: int, c: int, p: int, scalar: bool) -> dict[str, int]:
     return {name: p if name == "est_bias_std" else c for name in STD_COLUMNS}
 
 
-def _std_values(row, width: int) -> list[float]:
-    """The live core's standard deviations (its ``std_row``) as the record's floats; NaN before eps."""
+def _std_values(row, width: int, sigma: float = 1.0) -> list[float]:
+    """The live core's standard deviations (its ``std_row``) as the record's floats; NaN before eps.
+
+    ``sigma``: the core's are for unit sigma, scaled here (the six std by sigma, the covariance by
+    sigma^2); 1 where the core was made with the sensor's own."""
     if row is None:
         return [math.nan] * width
-    return [v for a in row for v in np.asarray(a, dtype=float).reshape(-1).tolist()]
+    scale = (sigma,) * (len(row) - 1) + (sigma * sigma,)
+    return [v for a, f in zip(row, scale, strict=True) for v in (np.asarray(a, dtype=float) * f).reshape(-1).tolist()]
 
 
 def _chain_estimate(e, n: int, c: int, p: int) -> list[float]:
@@ -171,6 +181,12 @@ class Session:
         and their standard errors ``id_mass_std`` ... ``id_bias_std``).
     clock : callable
         Seconds (monotonic) for the timing columns only (how long a sample took to answer).
+    noise : NoiseLevel or None
+        The samples' white-noise sigma, estimated as they come by the identifier's estimator
+        (:class:`~accfb_mujoco.numerics.identification.NoiseLevel`): the core's standard deviations
+        are then for unit sigma, and each row's are scaled by the sigma estimated from the samples
+        up to it (recorded as ``noise_std``; NaN, and no standard deviations, before its first; 0
+        below :data:`NOISE_FLOOR`, the residue of noise-free samples).
 
     The core's predicted standard deviations, when it carries them (the sensor's sigma stated, or
     estimated by the self-tuning estimator), are recorded after the estimate: the columns of
@@ -187,6 +203,7 @@ class Session:
         duration: float | None = None,
         clock: Callable[[], float] = time.perf_counter,
         identify: bool = False,
+        noise: NoiseLevel | None = None,
     ) -> None:
         self.core, self.p, self.period = core, p, period
         self.identify = identify
@@ -203,6 +220,9 @@ class Session:
             std = std_columns(n, c, p, scalar)
             cols |= std
             self._std_width = sum(std.values())
+        self.noise, self.sigma, self._taken = noise, math.nan, 0
+        if noise is not None:
+            cols |= {"noise_std": 1}
         if identify:
             cols |= {name: 1 for name in IDENTIFICATION}
         cols |= {f"count_{kind}": 1 for kind in COUNTS}
@@ -241,7 +261,7 @@ class Session:
             for j in range(1, fills + 1):  # the instants no sample came for: dropped samples
                 t_j = last_t + j * gap / (fills + 1)
                 try:
-                    core.step(t_j, [math.nan] * self.p)
+                    self._step(t_j, [math.nan] * self.p)
                 except ValueError:
                     self.counts["refused_by_estimator"] += 1
                     continue
@@ -249,7 +269,7 @@ class Session:
                     core.force = core.command = held  # the rig held the last force sent: no reply reached it
                 self._row(t_j, (math.nan,) * self.p, held, filled=True, latency=math.nan, arrived=math.nan)
         try:
-            u = core.step(sample.t, sample.y)
+            u = self._step(sample.t, sample.y)
         except ValueError:  # the estimator refuses the sample's time (the general one: off its grid)
             self.counts["refused_by_estimator"] += 1
             return None
@@ -271,6 +291,17 @@ class Session:
         if self.t0 is not None:
             self.gate.timed_out()
 
+    def _step(self, t: float, y) -> float:
+        """The live core's step, the sample also taken by the noise's estimator (where sigma is estimated)."""
+        if self.noise is not None:
+            read = np.array([all(math.isfinite(v) for v in y)])
+            self.noise.take(t, np.asarray(y, dtype=float)[:1], np.array([self.core.force]), read, bool(read[0]))
+            self._taken += 1
+            if self._taken % NOISE_STRIDE == 0:  # its estimate moves every 5 samples only
+                sigma = float(np.sqrt(self.noise.variance()[0]))
+                self.sigma = 0.0 if sigma < NOISE_FLOOR else sigma
+        return self.core.step(t, y)
+
     def _row(self, t: float, y, u: float, filled: bool, latency: float, arrived: float) -> None:
         core = self.core
         dropped = not all(math.isfinite(v) for v in y)
@@ -281,7 +312,10 @@ class Session:
             e = _chain_estimate(est, *self._shape)
         head = [t, u, core.command, float(dropped), float(filled), latency, arrived, *y]
         if self.error_bars:
-            e = e + _std_values(core.std_row, self._std_width)
+            if self.noise is None:
+                e = e + _std_values(core.std_row, self._std_width)
+            else:
+                e = e + _std_values(core.std_row, self._std_width, self.sigma) + [self.sigma]
         if self.identify:
             e = e + _identification(core.identification_row)
         self.record.append(np.array(head + e + [float(self.counts[k]) for k in COUNTS]))
@@ -344,18 +378,43 @@ def _next_sample_waits(sock, buffer: bytearray, session: Session, reply: bytes) 
     return after(sequence, int.from_bytes(reply[:4], "little"))
 
 
-def session_for(plant, sc, duration: float | None = None, clock: Callable[[], float] = time.perf_counter) -> Session:
+def session_for(
+    plant,
+    sc,
+    duration: float | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+    estimate_sigma: bool = False,
+) -> Session:
     """The :class:`Session` of a run of the scenario ``sc`` on ``plant``'s model: its live core
-    (:func:`~accfb_mujoco.simulation.live.live_controller`: the estimator and controller accfb-sim runs)."""
+    (:func:`~accfb_mujoco.simulation.live.live_controller`: the estimator and controller accfb-sim runs).
+
+    ``estimate_sigma``: where ``sc`` does not state the sensor's sigma (``noise_std`` None), with
+    error bars, one accelerometer, eps fixed and no identification (the self-tuning estimator
+    estimates its own), the standard deviations are for the sigma the samples give so far
+    (:class:`Session`'s ``noise``).
+    """
     from .live import live_controller
     from .scenario import control_steps
 
     _, _, h = control_steps(sc, plant.params.timestep)
     s = plant.system
+    noise = None
+    if estimate_sigma and sigma_estimable(sc, s.p):
+        sc = replace(sc, noise_std=1.0)  # the core's standard deviations for unit sigma, scaled by the samples'
+        noise = NoiseLevel(1)
     core = live_controller(plant, sc)
     if core.error_bars:
         warm_up(live_controller(plant, sc), h, WARM_UP_S if duration is None else duration)
-    return Session(core, s.p, h, (s.n, s.c), plant.scalar, duration, clock, identify=plant.scalar and sc.identify)
+    identify = plant.scalar and sc.identify
+    return Session(core, s.p, h, (s.n, s.c), plant.scalar, duration, clock, identify=identify, noise=noise)
+
+
+def sigma_estimable(sc, p: int) -> bool:
+    """Whether a run of ``sc`` with ``p`` accelerometers gets its sensor's sigma from its samples: not
+    stated, error bars on, one accelerometer (one sigma scales the unit standard deviations), eps
+    fixed (eps "auto" decides by a sigma known before the run), not identifying (the self-tuning
+    estimator estimates its own)."""
+    return sc.noise_std is None and sc.error_bars and p == 1 and sc.estimator.max_std is None and not sc.identify
 
 
 # s of the rig's time whose standard-deviation tables are built before a run without --duration
