@@ -246,3 +246,18 @@ def test_sigma_is_estimated_only_where_one_sigma_scales_the_unit_standard_deviat
     assert not sigma_estimable(Scenario(eps="auto", max_std=0.005), 1)  # eps decided before the samples
     assert not sigma_estimable(Scenario(identify=True), 1)  # the self-tuning estimator estimates its own
     assert estimating_session(CHAIN2_RUN, model_file("chain2")).noise is not None
+
+
+def test_the_controller_not_told_sigma_draws_the_bands_of_the_sigma_the_samples_give(tmp_path, capsys):
+    control_rrd, rig_rrd = tmp_path / "control.rrd", tmp_path / "rig.rrd"
+    proc, port = start_controller("--duration", "0.5", "--out", str(control_rrd))
+    argv = ["--connect", f"127.0.0.1:{port}", "--duration", "0.5", "--lockstep", "--noise-std", str(SIGMA)]
+    code, _, err = call(entry_main("accfb-rig"), [*argv, "--seed", str(SEED), "--out", str(rig_rrd)], capsys)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert code == 0 and proc.returncode == 0, (err, stderr)
+    assert "standard deviations for the accelerometer noise sigma estimated from the samples as they came" in stdout
+    c = recording.load(control_rrd)
+    _, sigma = c.series[udp_recording.NOISE_STD]
+    _, plus = c.series["panels/05_position_estimation_error/plus_2sigma"]
+    assert plus.size == 451 and sigma.size == 501 - 39  # from eps (0.05 s) on; sigma from its 40th sample
+    assert 0.8 * SIGMA < sigma[-1] < 1.2 * SIGMA
