@@ -350,6 +350,8 @@ def _stream(args, plant, sc, session, recording_id: str, where: str):
         }
         if session.error_bars:  # the panels and titles of the ±2σ lines it streams
             ref |= udp_recording.band_marks()
+        if session.noise is not None:  # and the view of the sigma the samples give
+            ref[udp_recording.NOISE_STD] = (np.empty(0), np.empty(0))
         layout = functools.partial(udp_recording.slider_blueprint, ref)
     else:
         ci = _controlled(plant)
