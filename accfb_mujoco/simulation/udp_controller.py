@@ -12,6 +12,10 @@ What the session keeps is fixed in size except the record of the accepted sample
 (:class:`Record`): one row per control instant the rig's samples cover, which a run's
 ``duration`` bounds. Refused traffic only moves the gate's counters.
 
+With error bars each row also holds the estimates' predicted standard deviations, those of the
+offline loop: for the sensor's sigma as stated (``Scenario.noise_std``), or for unit sigma scaled
+by the sigma the samples give so far (:func:`session_for`'s ``estimate_sigma``).
+
 Run:  accfb-control --listen 127.0.0.1:5005 --out recordings/udp_control.rrd
 """
 
