@@ -150,6 +150,8 @@ def _std_values(row, width: int, sigma: float = 1.0) -> list[float]:
     sigma^2); 1 where the core was made with the sensor's own."""
     if row is None:
         return [math.nan] * width
+    if all(isinstance(a, float) for a in row):  # the slider's, one float each: no array per value (8 µs -> 1)
+        return [a * sigma for a in row[:-1]] + [row[-1] * (sigma * sigma)]
     scale = (sigma,) * (len(row) - 1) + (sigma * sigma,)
     return [v for a, f in zip(row, scale, strict=True) for v in (np.asarray(a, dtype=float) * f).reshape(-1).tolist()]
 
@@ -224,7 +226,8 @@ class Session:
             std = std_columns(n, c, p, scalar)
             cols |= std
             self._std_width = sum(std.values())
-        self.noise, self.sigma, self._taken = noise, math.nan, 0
+        self.noise, self.sigma, self._taken, self._sigma_due = noise, math.nan, 0, False
+        self._pending: tuple | None = None  # the row of the sample last answered, until recorded
         if noise is not None:
             cols |= {"noise_std": 1}
         if identify:
@@ -240,7 +243,17 @@ class Session:
         self._reply: float | None = None  # the force of the last reply, until the next sample says it arrived
 
     def handle(self, data, sender=None) -> bytes | None:
-        """The reply to the datagram ``data`` from address ``sender``, or None when there is none to send."""
+        """The reply to the datagram ``data`` from address ``sender``, or None when there is none to send;
+        the sample's row recorded (:meth:`answer`, then :meth:`record_pending`)."""
+        reply = self.answer(data, sender)
+        self.record_pending()
+        return reply
+
+    def answer(self, data, sender=None) -> bytes | None:
+        """:meth:`handle`, the sample's own row left to :meth:`record_pending`: :func:`serve` records it
+        once the reply has left, so that the reply does not wait for the record (nor for the noise's
+        sigma, estimated every 5 samples, which only the row's standard deviations use)."""
+        self.record_pending()
         received = self.clock()
         if self.peer is None:
             self.peer = sender
@@ -279,10 +292,17 @@ class Session:
             return None
         reply = pack_reply(sample.sequence, u)
         self._reply = u
-        self._row(sample.t, sample.y, u, filled=False, latency=self.clock() - received, arrived=received)
+        self._pending = (sample.t, sample.y, u, self.clock() - received, received)
         if self.duration is not None and sample.t - self.t0 >= self.duration - 1e-9 * self.period:
             self.done = True
         return reply
+
+    def record_pending(self) -> None:
+        """Record the row of the sample last answered, if not yet recorded."""
+        if self._pending is not None:
+            t, y, u, latency, received = self._pending
+            self._pending = None
+            self._row(t, y, u, filled=False, latency=latency, arrived=received)
 
     def reply_late(self) -> None:
         """The reply just made leaves after the rig's next sample (already queued): the rig will not hold it."""
@@ -301,9 +321,7 @@ class Session:
             read = np.array([all(math.isfinite(v) for v in y)])
             self.noise.take(t, np.asarray(y, dtype=float)[:1], np.array([self.core.force]), read, bool(read[0]))
             self._taken += 1
-            if self._taken % NOISE_STRIDE == 0:  # its estimate moves every 5 samples only
-                sigma = float(np.sqrt(self.noise.variance()[0]))
-                self.sigma = 0.0 if sigma < NOISE_FLOOR else sigma
+            self._sigma_due |= self._taken % NOISE_STRIDE == 0  # its estimate moves every 5 samples only
         return self.core.step(t, y)
 
     def _row(self, t: float, y, u: float, filled: bool, latency: float, arrived: float) -> None:
@@ -315,6 +333,9 @@ class Session:
         else:
             e = _chain_estimate(est, *self._shape)
         head = [t, u, core.command, float(dropped), float(filled), latency, arrived, *y]
+        if self._sigma_due:  # the sigma of the samples up to this row's
+            sigma = float(np.sqrt(self.noise.variance()[0]))
+            self.sigma, self._sigma_due = (0.0 if sigma < NOISE_FLOOR else sigma), False
         if self.error_bars:
             if self.noise is None:
                 e = e + _std_values(core.std_row, self._std_width)
@@ -355,14 +376,17 @@ def serve(
         except ConnectionRefusedError:  # an ICMP error for an earlier reply (the rig's port closed)
             continue
         silent = False
-        reply = session.handle(view[:n], sender)
+        reply = session.answer(view[:n], sender)
         if reply is not None:
-            if _next_sample_waits(sock, peeked, session, reply):
-                session.reply_late()
             try:
-                sock.sendto(reply, sender)
-            except OSError:  # the rig's address cannot be reached (yet): the reply is lost, as UDP may lose it
-                pass
+                if _next_sample_waits(sock, peeked, session, reply):
+                    session.reply_late()
+                try:
+                    sock.sendto(reply, sender)
+                except OSError:  # the rig's address cannot be reached (yet): the reply is lost, as UDP may lose it
+                    pass
+            finally:
+                session.record_pending()  # the sample's row, once its reply has left
             if observe is not None:
                 observe(session)
 
