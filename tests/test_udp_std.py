@@ -239,13 +239,14 @@ def test_a_noise_free_rig_gives_sigma_zero_and_no_band():
 
 
 def test_sigma_is_estimated_only_where_one_sigma_scales_the_unit_standard_deviations():
-    assert sigma_estimable(Scenario(), 1)
-    assert not sigma_estimable(Scenario(noise_std=SIGMA), 1)  # stated
-    assert not sigma_estimable(Scenario(error_bars=False), 1)  # --no-error-bars
-    assert not sigma_estimable(Scenario(), 2)  # two accelerometers: one sigma each
-    assert not sigma_estimable(Scenario(eps="auto", max_std=0.005), 1)  # eps decided before the samples
-    assert not sigma_estimable(Scenario(identify=True), 1)  # the self-tuning estimator estimates its own
-    assert estimating_session(CHAIN2_RUN, model_file("chain2")).noise is not None
+    assert sigma_estimable(Scenario(), True)
+    assert not sigma_estimable(Scenario(noise_std=SIGMA), True)  # stated
+    assert not sigma_estimable(Scenario(error_bars=False), True)  # --no-error-bars
+    assert not sigma_estimable(Scenario(), False)  # a chain: its closed loop biases the estimate low
+    assert not sigma_estimable(Scenario(eps="auto", max_std=0.005), True)  # eps decided before the samples
+    assert not sigma_estimable(Scenario(identify=True), True)  # the self-tuning estimator estimates its own
+    chain = estimating_session(CHAIN2_RUN, model_file("chain2"))
+    assert chain.noise is None and not chain.error_bars
 
 
 def test_the_controller_not_told_sigma_draws_the_bands_of_the_sigma_the_samples_give(tmp_path, capsys):
