@@ -69,6 +69,7 @@ def test_a_noisy_lockstep_run_carries_the_offline_runs_standard_deviations_bit_f
         assert has.any() and np.array_equal(
             series["identification/mass/plus_2sigma"][1], rec["id_mass"][has] + 2.0 * rec["id_mass_std"][has]
         )
+        assert "identification/mass/true" not in series  # the controller's model is not the rig's truth
     if sc.equations == "integral-bias":
         assert np.isfinite(rec["est_bias_std"][valid]).all()
     if sc.estimator.max_std is not None:  # started at a std within M, later than the paper's fixed eps (0.05 s)

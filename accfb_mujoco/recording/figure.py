@@ -445,7 +445,7 @@ def _trusted(series: dict, path: str) -> dict:
     return out
 
 
-def _identification_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
+def identification_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
     """One view per identified parameter and one of the trust flag. The y-range and the agreement
     figure in the title are those of the trusted estimates (the raw early ones can be far off)."""
     views = []
@@ -457,7 +457,7 @@ def _identification_views(series: dict, time_axis) -> list[rrb.TimeSeriesView]:
         shown = trusted if trusted[f"{path}/estimate"][0].size else series
         paths = [p for p in (f"{path}/estimate", f"{path}/true") if p in shown]
         agreement = _agreement(trusted, path, unit).replace("; max abs", "; while trusted, max abs")
-        roles = ("estimate", "true", "plus_2sigma") if f"{path}/plus_2sigma" in series else ("estimate", "true")
+        roles = tuple(r for r in ("estimate", "true", "plus_2sigma") if f"{path}/{r}" in series)  # a rig's: no truth
         y_range = data_range(_values(shown, paths), least, rows=3)
         if "plus_2sigma" in roles:  # the final ±2σ shows whole (the early, wide band runs off the panel)
             ends = [float(series[f"{path}/{line}"][1][-1]) for line in BAND]
@@ -536,7 +536,7 @@ def blueprint(
     )
     estimator = rrb.Grid(*_estimator_views(series, time_axis), grid_columns=2, name="Estimator windows and bias")
     tabs = [grid, scene, estimator]
-    identified = _identification_views(series, time_axis)
+    identified = identification_views(series, time_axis)
     if identified:  # --identify runs only
         tabs.append(rrb.Grid(*identified, grid_columns=2, name="Identification of m, c, k"))
     return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=active_tab), time_panel(), collapse_panels=True)

@@ -33,16 +33,14 @@ from .figure import (
     BANDS,
     BIAS,
     CONTROL,
-    EXCITED,
-    IDENTIFICATION,
-    IDENTIFIED,
     PANELS,
     bands,
     identification_series,
+    identification_views,
     panel_range,
     time_panel,
 )
-from .styles import COLORS, WIDTHS, key
+from .styles import COLORS, WIDTHS
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
 
 APPLICATION_ID = "accfb_mujoco udp"
@@ -199,27 +197,10 @@ def slider_blueprint(series: dict) -> rrb.Blueprint:
             name="Figure: panels I, IV, VII, X–XII (the errors need both sides in one process)",
         )
     tabs = [grid, _link_tab(axis_x, NOISE_STD in series)]
-    if any(path.startswith(IDENTIFICATION + "/") for path in series):
-        tabs.append(
-            rrb.Grid(
-                *[
-                    rrb.TimeSeriesView(
-                        origin=f"{IDENTIFICATION}/{name}", name=_identified(series, name, title, unit), axis_x=axis_x
-                    )
-                    for name, title, unit, _ in IDENTIFIED.values()
-                ],
-                rrb.TimeSeriesView(origin=EXCITED, name="Identification trusted: 1 yes, 0 no", axis_x=axis_x),
-                grid_columns=2,
-                name="Identification of m, c, k",
-            )
-        )
+    identified = identification_views(series, axis_x)  # as accfb-sim's tab: ±2σ, trusted ranges
+    if identified:
+        tabs.append(rrb.Grid(*identified, grid_columns=2, name="Identification of m, c, k"))
     return rrb.Blueprint(rrb.Tabs(*tabs), time_panel(), collapse_panels=True)
-
-
-def _identified(series: dict, name: str, title: str, unit: str) -> str:
-    """An identified parameter's panel title, naming its ±2 standard errors' lines where it has them."""
-    path = f"{IDENTIFICATION}/{name}"
-    return f"{title} ({unit})" + (f": {key(('estimate', 'plus_2sigma'))}" if f"{path}/plus_2sigma" in series else "")
 
 
 def _link_tab(axis_x, sigma: bool = False) -> rrb.Grid:
