@@ -130,6 +130,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="'step': a quintic move from 0 and then a hold; 'periodic': out and back, repeated (docs/estimator.md)",
     )
     options.add(p, "--accel-bias")
+    add(
+        "--noise-std",
+        metavar="M_PER_S2",
+        type=finite("--noise-std"),
+        default=None,
+        help="the rig's accelerometer white-noise standard deviation in m/s^2 (>= 0), as stated for its sensor, "
+        "the same for every accelerometer: the estimates carry their predicted standard deviations for it (the "
+        "recording's ±2σ lines) and --eps auto uses them (default: not stated: the standard deviations are for "
+        "the sigma estimated from the samples as they come, as accfb-estimate estimates a log's, on the slider; "
+        "none on a chain; --eps auto is refused)",
+    )
+    options.add(p, "--no-error-bars")
     options.add_identification(p)
     add_viewer_options(add, ("--connect", "--viewer"))
     return p
@@ -201,6 +213,10 @@ CHAIN_OPTIONS = (
     "duration",
     "control_period",
     "accel_bias",
+    "noise_std",
+    "no_error_bars",
+    "eps",  # --eps auto with --max-std only (chain_eps refuses a fixed eps: a chain's is chosen by conditioning)
+    "max_std",
 )
 
 
@@ -209,9 +225,21 @@ def _slider_scenario(args, duration: float):
         duration=duration,
         control_period=args.control_period,
         reference=args.reference,
+        noise_std=args.noise_std,
+        error_bars=args.no_error_bars,  # --no-error-bars (store_false)
         **identification_fields(args),
     )
     return scenario(**fields)
+
+
+def _check_sigma(sc) -> None:
+    """Refuse --eps auto without the sensor's sigma: eps is chosen by a variance known before the run (the
+    sigma the samples give comes with them, too late to decide the first estimate's instant)."""
+    if sc.estimator.max_std is not None and sc.noise_std is None:
+        raise UsageError(
+            "--eps auto needs the rig's accelerometer noise sigma: give --noise-std M_PER_S2 (its white-noise "
+            "standard deviation in m/s^2)"
+        )
 
 
 def _chain_scenario(args, parser, argv, plant):
@@ -254,8 +282,9 @@ def main(argv: list[str] | None = None) -> int:
             check_runs(PROG, [sc], args.model)
         else:
             sc = _chain_scenario(args, parser, argv, plant)
+        _check_sigma(sc)
         try:
-            session = session_for(plant, sc, args.duration)
+            session = session_for(plant, sc, args.duration, estimate_sigma=True)
         except SettingError as exc:
             raise UsageError(f"{option_of(exc.field)}: {exc}") from None
         except ValueError as exc:
@@ -319,14 +348,19 @@ def _stream(args, plant, sc, session, recording_id: str, where: str):
             "panels/04_position/reference": (t, reference["x"]),
             "panels/07_velocity/reference": (t, reference["xdot"]),
         }
+        if session.error_bars:  # the panels and titles of the ±2σ lines it streams
+            ref |= udp_recording.band_marks()
+        if session.noise is not None:  # and the view of the sigma the samples give
+            ref[udp_recording.NOISE_STD] = (np.empty(0), np.empty(0))
         layout = functools.partial(udp_recording.slider_blueprint, ref)
     else:
         ci = _controlled(plant)
         joints = plant.params.joint_names
         ref = {f"reference/{joints[ci]}/position": (t, reference["x"][:, ci])}
-        layout = functools.partial(
-            udp_recording.chain_blueprint, ref, joints, plant.params.sensor_names, ci, plant.layout
-        )
+        chain = dict(joints=joints, sensors=plant.params.sensor_names, controlled=ci, geometry=plant.layout)
+        if session.error_bars:
+            ref |= udp_recording.band_marks(chain)
+        layout = functools.partial(udp_recording.chain_layout, ref, chain)
     config = {"command": PROG, "listen": where, "scenario": sc.as_dict()}
     return open_stream(PROG, args, session.period, config, recording_id, layout)
 
@@ -334,7 +368,7 @@ def _stream(args, plant, sc, session, recording_id: str, where: str):
 def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: list[str], stream=None) -> str:
     record = session.record
     t = record["t"]
-    lines = traffic_lines(session.counts, session.gate.accepted, record)
+    lines = traffic_lines(session.counts, session.gate.accepted, record) + [_error_bars(sc, session)]
     if stopped:
         lines.insert(0, f"stopped by {stopped[0]} at t = {t[-1] if t.size else 0:g} s of the rig's time")
     summary = "\n".join(f"- {line}" for line in lines)
@@ -347,6 +381,7 @@ def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: 
         "traffic": dict(session.counts),
         "samples_taken": session.gate.accepted,
         "diverged": bool(session.core.diverged),
+        "error_bars": lines[-1],
     }
     series = udp_recording.controller_series(
         record,
@@ -368,6 +403,28 @@ def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: 
     udp_recording.write(out, series, config, recording_id, summary, chain)
     streamed = close_stream(PROG, stream, summary)
     return "\n".join([f"wrote {out} (recording id {recording_id})", *lines, *streamed])
+
+
+def _error_bars(sc, session) -> str:
+    """Which sigma the recorded standard deviations (the ±2σ lines) are for, in one line."""
+    if session.noise is not None:
+        if not np.isfinite(session.sigma):
+            return "standard deviations: none (too few samples to estimate the noise sigma; give --noise-std)"
+        if session.sigma == 0:
+            return "standard deviations: 0 (the samples are noise-free, as the noise sigma estimated from them says)"
+        return (
+            "standard deviations for the accelerometer noise sigma estimated from the samples as they came "
+            f"(the identifier's estimator; {session.sigma:.4g} m/s^2 at the end; --noise-std states it)"
+        )
+    if session.error_bars and sc.noise_std is not None:
+        return f"standard deviations for the stated accelerometer noise sigma = {sc.noise_std:g} m/s^2"
+    if session.error_bars:
+        return "standard deviations for the accelerometer noise sigma the identifier estimates from the samples"
+    if not sc.error_bars:
+        return "standard deviations: none (--no-error-bars)"
+    if sc.noise_std is None:  # a chain: the sigma its samples give is biased low in its closed loop
+        return "standard deviations: none (a chain's noise sigma is not estimated from its samples: give --noise-std)"
+    return "standard deviations: none (noise sigma 0 stated: the estimates are exact)"
 
 
 def _controlled(plant) -> int:

@@ -4,11 +4,13 @@
 on the entity paths of the run's figure (``panels/...`` for the slider, ``state/<joint>/...``
 for a chain), the traffic counts (``udp/traffic/<kind>``, cumulative) and its timing
 (``udp/timing/answer_s``: from a sample's arrival to its reply; ``udp/timing/arrival_interval_s``:
-the wall-clock time since the previous sample's arrival, the period the rig achieved). ``accfb-rig`` records the
-truth on the same paths (``.../true``) and the force it held (``rig/force_held``). Both carry one
-application id and the recording id both commands are given (``--recording-id``, by default
-``udp-<port>``), so that the viewer opens the two files as one recording: each panel then shows
-the estimate over the truth, as an offline run's does.
+the wall-clock time since the previous sample's arrival, the period the rig achieved), and where its
+estimates carry their standard deviations (``--noise-std``) their ±2σ lines as accfb-sim draws them
+(``panels/<panel>/{plus_2sigma,minus_2sigma}``, ``state/<joint>/{position_error,velocity_error}/...``).
+``accfb-rig`` records the truth on the same paths (``.../true``) and the force it held
+(``rig/force_held``). Both carry one application id and the recording id both commands are given
+(``--recording-id``, by default ``udp-<port>``), so that the viewer opens the two files as one
+recording: each panel then shows the estimate over the truth, as an offline run's does.
 
 Run:  rerun --bind 127.0.0.1 recordings/udp_control.rrd recordings/udp_rig.rrd
 """
@@ -26,7 +28,18 @@ import rerun.blueprint as rrb
 
 from . import chain as chain_recording
 from .axes import time_axis
-from .figure import BAND, BIAS, CONTROL, EXCITED, IDENTIFICATION, IDENTIFIED, PANELS, panel_range, time_panel
+from .figure import (
+    BAND,
+    BANDS,
+    BIAS,
+    CONTROL,
+    PANELS,
+    bands,
+    identification_series,
+    identification_views,
+    panel_range,
+    time_panel,
+)
 from .styles import COLORS, WIDTHS
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
 
@@ -36,6 +49,7 @@ TIMING = "udp/timing"
 FORCE_HELD = "rig/force_held"
 RIG_CONFIG = "rig/config"
 RIG_SUMMARY = "rig/summary"
+NOISE_STD = "estimator/noise_std"  # the sigma estimated from the samples so far, m/s^2 (without --noise-std)
 
 
 def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=(), controlled: int = 0) -> dict:
@@ -69,13 +83,12 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
         bias = v & np.isfinite(record["est_bias"])
         if bias.any():
             s[BIAS] = (t[bias], record["est_bias"][bias])
-        if "id_excited" in record.columns:  # --identify: the identification of m, c, k (and the bias)
-            ok = np.isfinite(record["id_excited"])
-            for field, (name, *_) in IDENTIFIED.items():
-                values = record[field]
-                if np.isfinite(values[ok]).any():
-                    s[f"{IDENTIFICATION}/{name}/estimate"] = (t[ok], values[ok])
-            s[EXCITED] = (t[ok], record["id_excited"][ok])
+        # the predicted ±2σ, as accfb-sim draws them, where the estimates carry their std (--noise-std)
+        s |= bands(t, v, lambda field: record[field] if field in record.columns else None)
+        if "id_excited" in record.columns:  # --identify: m, c, k (and the bias) with their ±2 standard errors
+            fields = {name: record[name] for name in record.columns if name.startswith("id_")}
+            # as accfb-sim's, without the truth (the model's m, c, k are not the rig's: it records none)
+            s |= identification_series(SimpleNamespace(t=t, config={"scenario": {"accel_bias": None}}, **fields))
     else:
         v = np.isfinite(record["est_window_start"])
         tv, c = t[v], len(joints)
@@ -87,6 +100,9 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
             s[f"{base}/position_integral/estimate"] = (tv, q_int[v, k])
             s[f"{base}/initial_position/estimate"] = (tv, x0[v, k])
             s[f"{base}/initial_velocity/estimate"] = (tv, x0[v, c + k])
+        if "est_x_std" in record.columns:  # the predicted ±2σ of each cart's errors, as accfb-sim draws them
+            x_std, xdot_std = (record[f].reshape(t.size, -1) for f in ("est_x_std", "est_xdot_std"))
+            s |= chain_recording.error_bands(t, v, joints, x_std, xdot_std)
         s[f"reference/{joints[controlled]}/position"] = (t, reference["x"][:, controlled])
         y, bias = record["y"].reshape(t.size, -1), record["est_bias"].reshape(t.size, -1)
         for r, name in enumerate(sensors):
@@ -94,6 +110,9 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
             s[f"measurement/{name}/measured"] = (t[ok], y[ok, r])
             if np.any(np.isfinite(bias[v, r])):
                 s[f"measurement/{name}/bias/estimate"] = (tv, bias[v, r])
+    if "noise_std" in record.columns:  # the sensor's sigma as the samples gave it, where it was not stated
+        known = np.isfinite(record["noise_std"])
+        s[NOISE_STD] = (t[known], record["noise_std"][known])
     for name in record.columns:
         if name.startswith("count_"):
             s[f"{TRAFFIC}/{name.removeprefix('count_')}"] = (t, record[name])
@@ -137,47 +156,58 @@ def rig_series(run, initial=None) -> dict:
 # the figure's panels one side or the other records: the errors (II, III, V, VI, VIII, IX) need
 # the truth (the rig's) and the estimate or reference (the controller's) in one process, and have none
 SIDED_PANELS = tuple(p for p in PANELS if "error" not in p.series)
+# the estimation errors' panels (II, V, VIII), beside their quantity's: the controller's predicted ±2σ
+# around zero, where its estimates carry their standard deviations (the error itself needs both sides)
+BAND_PANELS = tuple(p for p in PANELS if p.path in BANDS and "error" in p.series)
 
 
 def slider_blueprint(series: dict) -> rrb.Blueprint:
     """The figure's panels of quantities (I, IV, VII, X, XI, XII: the truth, the reference, the
-    estimates and the samples, each from its side), and a tab of the link: force, traffic, timing,
-    configuration."""
+    estimates and the samples, each from its side), with the controller's predicted ±2σ where it
+    records them (XI, XII around the estimates, and panels II, V, VIII of the band alone beside I,
+    IV, VII), and a tab of the link: force, traffic, timing, configuration."""
     ends = [t[-1] for t, _ in series.values() if t.size]
     axis_x = time_axis(float(max(ends))) if ends else None
-    grid = rrb.Grid(
-        *[
-            rrb.TimeSeriesView(
-                origin=p.path,
-                name=p.name_with(tuple(r for r in p.series if r not in BAND)),
-                axis_x=axis_x,
-                axis_y=rrb.ScalarAxis(range=panel_range(p, series)),
-                plot_legend=rrb.PlotLegend(visible=False),
-            )
-            for p in SIDED_PANELS
-        ],
-        grid_columns=3,
-        name="Figure: panels I, IV, VII, X–XII (the errors need both sides in one process)",
-    )
-    tabs = [grid, _link_tab(axis_x)]
-    if any(path.startswith(IDENTIFICATION + "/") for path in series):
-        tabs.append(
-            rrb.Grid(
-                *[
-                    rrb.TimeSeriesView(origin=f"{IDENTIFICATION}/{name}", name=f"{title} ({unit})", axis_x=axis_x)
-                    for name, title, unit, _ in IDENTIFIED.values()
-                ],
-                rrb.TimeSeriesView(origin=EXCITED, name="Identification trusted: 1 yes, 0 no", axis_x=axis_x),
-                grid_columns=2,
-                name="Identification of m, c, k",
-            )
+    banded = any(f"{p.path}/plus_2sigma" in series for p in PANELS)
+
+    def view(p):  # titled by the roles either side draws (no side draws an error), the band where it is
+        roles = tuple(r for r in p.series if r not in (*BAND, "error") or (banded and f"{p.path}/{r}" in series))
+        return rrb.TimeSeriesView(
+            origin=p.path,
+            name=p.name_with(roles),
+            axis_x=axis_x,
+            axis_y=rrb.ScalarAxis(range=panel_range(p, series)),
+            plot_legend=rrb.PlotLegend(visible=False),
         )
+
+    if banded:  # each quantity beside its estimation error's band, as in the paper's rows; then X, XI, XII
+        quantities, bottom = SIDED_PANELS[:3], SIDED_PANELS[3:]  # I, IV, VII; X, XI, XII
+        pairs = [view(p) for quantity, error in zip(quantities, BAND_PANELS, strict=True) for p in (quantity, error)]
+        grid = rrb.Vertical(
+            rrb.Grid(*pairs, grid_columns=2),
+            rrb.Grid(*[view(p) for p in bottom], grid_columns=3),
+            row_shares=[3, 1],
+            name="Figure: panels I, II, IV, V, VII, VIII, X–XII (II, V, VIII: the controller's ±2σ; the errors need "
+            "both sides in one process)",
+        )
+    else:
+        grid = rrb.Grid(
+            *[view(p) for p in SIDED_PANELS],
+            grid_columns=3,
+            name="Figure: panels I, IV, VII, X–XII (the errors need both sides in one process)",
+        )
+    tabs = [grid, _link_tab(axis_x, NOISE_STD in series)]
+    identified = identification_views(series, axis_x)  # as accfb-sim's tab: ±2σ, trusted ranges
+    if identified:
+        tabs.append(rrb.Grid(*identified, grid_columns=2, name="Identification of m, c, k"))
     return rrb.Blueprint(rrb.Tabs(*tabs), time_panel(), collapse_panels=True)
 
 
-def _link_tab(axis_x) -> rrb.Grid:
+def _link_tab(axis_x, sigma: bool = False) -> rrb.Grid:
+    noise = [rrb.TimeSeriesView(origin=NOISE_STD, name="Noise σ̂ estimated from the samples (m/s²)", axis_x=axis_x)]
     return rrb.Grid(
         rrb.TimeSeriesView(origin="control", name="Force u sent (N)", axis_x=axis_x),
+        *(noise if sigma else []),
         rrb.TimeSeriesView(origin="rig", name="Force held by the rig (N)", axis_x=axis_x),
         rrb.TimeSeriesView(origin=TRAFFIC, name="Traffic refused or remarked, cumulative counts", axis_x=axis_x),
         rrb.TimeSeriesView(origin=TIMING, name="Time from a sample's arrival to its reply (s)", axis_x=axis_x),
@@ -188,6 +218,23 @@ def _link_tab(axis_x) -> rrb.Grid:
         grid_columns=2,
         name="UDP link",
     )
+
+
+def band_marks(chain: dict | None = None) -> dict:
+    """Empty series on the paths of the ±2σ lines the controller draws, for a layout that has their
+    panels and titles without their data: a noisy rig's (``--noise-std``). Opened together, the
+    viewer shows the layout of the file it happens to load last; with these, the rig's is the one
+    of a controller that states the sensor's sigma. ``chain``: a chain's ``joints``, else the slider's."""
+    empty = (np.empty(0), np.empty(0))
+    if chain is None:
+        return {f"{path}/{line}": empty for path in BANDS for line in BAND}
+    entities = ("position_error", "velocity_error")
+    return {f"state/{j}/{e}/{line}": empty for j in chain["joints"] for e in entities for line in BAND}
+
+
+def chain_layout(series: dict, chain: dict) -> rrb.Blueprint:
+    """:func:`chain_blueprint` of a chain's ``joints``, ``sensors``, ``controlled`` and ``geometry``."""
+    return chain_blueprint(series, chain["joints"], chain["sensors"], chain["controlled"], chain["geometry"])
 
 
 def chain_blueprint(series: dict, joints, sensors, controlled: int, geometry: dict) -> rrb.Blueprint:
@@ -213,17 +260,17 @@ def write(
     summary: str = "",
     chain: dict | None = None,
     side: str = "control",
+    banded: bool = False,
 ) -> Path:
     """Write ``series`` to the .rrd file ``path`` (atomically) under the UDP application id and
     ``recording_id``; ``chain``: for a chain, its ``joints``, ``sensors``, ``controlled`` and ``geometry``.
 
     ``side`` "control" keeps the configuration and summary on the figures' entities; "rig" under
-    ``rig/`` (the two files open as one recording: each keeps its own).
+    ``rig/`` (the two files open as one recording: each keeps its own). ``banded``: the layout has
+    the controller's ±2σ panels and titles (:func:`band_marks`), those a noisy rig's controller draws.
     """
-    if chain is None:
-        layout = slider_blueprint(series)
-    else:
-        layout = chain_blueprint(series, chain["joints"], chain["sensors"], chain["controlled"], chain["geometry"])
+    shown = series | band_marks(chain) if banded else series
+    layout = slider_blueprint(shown) if chain is None else chain_layout(shown, chain)
 
     def log(rec: rr.RecordingStream) -> None:
         if side == "rig":

@@ -12,6 +12,10 @@ What the session keeps is fixed in size except the record of the accepted sample
 (:class:`Record`): one row per control instant the rig's samples cover, which a run's
 ``duration`` bounds. Refused traffic only moves the gate's counters.
 
+With error bars each row also holds the estimates' predicted standard deviations, those of the
+offline loop: for the sensor's sigma as stated (``Scenario.noise_std``), or for unit sigma scaled
+by the sigma the samples give so far (:func:`session_for`'s ``estimate_sigma``).
+
 Run:  accfb-control --listen 127.0.0.1:5005 --out recordings/udp_control.rrd
 """
 
@@ -22,11 +26,18 @@ import select
 import socket
 import time
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
+from ..numerics.identification import NoiseLevel
 from ..numerics.udp_protocol import KINDS, Gate, after, pack_reply
+from .trace import ERROR_BARS, IDENTIFICATION_STD
 
+NOISE_STRIDE = 5  # samples between two updates of NoiseLevel's estimate (a 4th divided difference of five)
+# m/s^2: an estimated sigma below this is the samples' own smoothness, not noise (noise-free, NoiseLevel
+# leaves h^4 times the 4th derivative: up to 1.1e-9 m/s^2 measured on the default run), taken as 0: no band
+NOISE_FLOOR = 1e-6
 BLOCK_ROWS = 4096  # rows per block of the record: it grows a block at a time, with the accepted samples
 
 # The controller's own counts, next to the gate's: a sample the live core refused (the general
@@ -99,15 +110,15 @@ def _slider_estimate(e) -> list[float]:
     return head + window + [float(e.window_start), bias]
 
 
-IDENTIFICATION = ("id_mass", "id_damping", "id_stiffness", "id_bias", "id_excited")
+# the identification (--identify), as the offline trace names it: the estimates, then their standard errors
+IDENTIFICATION = ("id_mass", "id_damping", "id_stiffness", "id_bias", "id_excited") + IDENTIFICATION_STD
 
 
-def _identification(ident) -> list[float]:
-    """The self-tuning estimator's identification as the record's floats (NaN before the first)."""
-    if ident is None:
+def _identification(row) -> list[float]:
+    """The live core's identification (its ``identification_row``) as the record's floats (NaN before the first)."""
+    if row is None:
         return [math.nan] * len(IDENTIFICATION)
-    values = [ident.mass, ident.damping, ident.stiffness, math.nan if ident.bias is None else ident.bias]
-    return [float(np.asarray(v).reshape(-1)[0]) for v in values] + [float(np.asarray(ident.excited).reshape(-1)[0])]
+    return [float(np.asarray(v).reshape(-1)[0]) for v in row]
 
 
 SLIDER_ESTIMATE = ("est_x_int", "est_x", "est_xdot", "est_x0", "est_xdot0", "est_window_x0", "est_window_xdot0")
@@ -118,6 +129,31 @@ def estimate_columns(n: int, c: int, p: int, scalar: bool) -> dict[str, int]:
     if scalar:
         return {name: 1 for name in SLIDER_ESTIMATE} | {"est_window_start": 1, "est_bias": 1}
     return {"est_x": n, "est_q_int": c, "est_x0": n, "est_window_x0": n, "est_window_start": 1, "est_bias": p}
+
+
+# the predicted standard deviations, named as the offline trace names them (with --noise-std: error bars)
+STD_COLUMNS = ERROR_BARS
+
+
+def std_columns(n: int, c: int, p: int, scalar: bool) -> dict[str, int]:
+    """The standard deviations' columns of a record (the loop's STD_ROW): one per cart, the bias's one per
+    accelerometer (the slider: one each)."""
+    if scalar:
+        return {name: 1 for name in STD_COLUMNS}
+    return {name: p if name == "est_bias_std" else c for name in STD_COLUMNS}
+
+
+def _std_values(row, width: int, sigma: float = 1.0) -> list[float]:
+    """The live core's standard deviations (its ``std_row``) as the record's floats; NaN before eps.
+
+    ``sigma``: the core's are for unit sigma, scaled here (the six std by sigma, the covariance by
+    sigma^2); 1 where the core was made with the sensor's own."""
+    if row is None:
+        return [math.nan] * width
+    if all(isinstance(a, float) for a in row):  # the slider's, one float each: no array per value (8 µs -> 1)
+        return [a * sigma for a in row[:-1]] + [row[-1] * (sigma * sigma)]
+    scale = (sigma,) * (len(row) - 1) + (sigma * sigma,)
+    return [v for a, f in zip(row, scale, strict=True) for v in (np.asarray(a, dtype=float) * f).reshape(-1).tolist()]
 
 
 def _chain_estimate(e, n: int, c: int, p: int) -> list[float]:
@@ -147,9 +183,20 @@ class Session:
         The run ends with the sample ``duration`` s after the first; None: it never ends by itself.
     identify : bool
         The core runs the self-tuning estimator: its identification of m, c, k (and the bias) is
-        recorded too (columns ``id_mass``, ``id_damping``, ``id_stiffness``, ``id_bias``, ``id_excited``).
+        recorded too (columns ``id_mass``, ``id_damping``, ``id_stiffness``, ``id_bias``, ``id_excited``,
+        and their standard errors ``id_mass_std`` ... ``id_bias_std``).
     clock : callable
         Seconds (monotonic) for the timing columns only (how long a sample took to answer).
+    noise : NoiseLevel or None
+        The samples' white-noise sigma, estimated as they come by the identifier's estimator
+        (:class:`~accfb_mujoco.numerics.identification.NoiseLevel`): the core's standard deviations
+        are then for unit sigma, and each row's are scaled by the sigma estimated from the samples
+        up to it (recorded as ``noise_std``; NaN, and no standard deviations, before its first; 0
+        below :data:`NOISE_FLOOR`, the residue of noise-free samples).
+
+    The core's predicted standard deviations, when it carries them (the sensor's sigma stated, or
+    estimated by the self-tuning estimator), are recorded after the estimate: the columns of
+    :func:`std_columns`, named as the offline trace's fields (``est_x_std`` and the rest).
     """
 
     def __init__(
@@ -162,6 +209,7 @@ class Session:
         duration: float | None = None,
         clock: Callable[[], float] = time.perf_counter,
         identify: bool = False,
+        noise: NoiseLevel | None = None,
     ) -> None:
         self.core, self.p, self.period = core, p, period
         self.identify = identify
@@ -173,6 +221,15 @@ class Session:
         self._shape, self._scalar = (n, c, p), scalar
         cols = {"t": 1, "u": 1, "command": 1, "dropped": 1, "filled": 1, "latency_s": 1, "arrived_s": 1, "y": p}
         cols |= estimate_columns(n, c, p, scalar)
+        self.error_bars = bool(getattr(core, "error_bars", False))  # its estimates carry their std
+        if self.error_bars:
+            std = std_columns(n, c, p, scalar)
+            cols |= std
+            self._std_width = sum(std.values())
+        self.noise, self.sigma, self._taken, self._sigma_due = noise, math.nan, 0, False
+        self._pending: tuple | None = None  # the row of the sample last answered, until recorded
+        if noise is not None:
+            cols |= {"noise_std": 1}
         if identify:
             cols |= {name: 1 for name in IDENTIFICATION}
         cols |= {f"count_{kind}": 1 for kind in COUNTS}
@@ -186,7 +243,17 @@ class Session:
         self._reply: float | None = None  # the force of the last reply, until the next sample says it arrived
 
     def handle(self, data, sender=None) -> bytes | None:
-        """The reply to the datagram ``data`` from address ``sender``, or None when there is none to send."""
+        """The reply to the datagram ``data`` from address ``sender``, or None when there is none to send;
+        the sample's row recorded (:meth:`answer`, then :meth:`record_pending`)."""
+        reply = self.answer(data, sender)
+        self.record_pending()
+        return reply
+
+    def answer(self, data, sender=None) -> bytes | None:
+        """:meth:`handle`, the sample's own row left to :meth:`record_pending`: :func:`serve` records it
+        once the reply has left, so that the reply does not wait for the record (nor for the noise's
+        sigma, estimated every 5 samples, which only the row's standard deviations use)."""
+        self.record_pending()
         received = self.clock()
         if self.peer is None:
             self.peer = sender
@@ -211,7 +278,7 @@ class Session:
             for j in range(1, fills + 1):  # the instants no sample came for: dropped samples
                 t_j = last_t + j * gap / (fills + 1)
                 try:
-                    core.step(t_j, [math.nan] * self.p)
+                    self._step(t_j, [math.nan] * self.p)
                 except ValueError:
                     self.counts["refused_by_estimator"] += 1
                     continue
@@ -219,16 +286,23 @@ class Session:
                     core.force = core.command = held  # the rig held the last force sent: no reply reached it
                 self._row(t_j, (math.nan,) * self.p, held, filled=True, latency=math.nan, arrived=math.nan)
         try:
-            u = core.step(sample.t, sample.y)
+            u = self._step(sample.t, sample.y)
         except ValueError:  # the estimator refuses the sample's time (the general one: off its grid)
             self.counts["refused_by_estimator"] += 1
             return None
         reply = pack_reply(sample.sequence, u)
         self._reply = u
-        self._row(sample.t, sample.y, u, filled=False, latency=self.clock() - received, arrived=received)
+        self._pending = (sample.t, sample.y, u, self.clock() - received, received)
         if self.duration is not None and sample.t - self.t0 >= self.duration - 1e-9 * self.period:
             self.done = True
         return reply
+
+    def record_pending(self) -> None:
+        """Record the row of the sample last answered, if not yet recorded."""
+        if self._pending is not None:
+            t, y, u, latency, received = self._pending
+            self._pending = None
+            self._row(t, y, u, filled=False, latency=latency, arrived=received)
 
     def reply_late(self) -> None:
         """The reply just made leaves after the rig's next sample (already queued): the rig will not hold it."""
@@ -241,6 +315,15 @@ class Session:
         if self.t0 is not None:
             self.gate.timed_out()
 
+    def _step(self, t: float, y) -> float:
+        """The live core's step, the sample also taken by the noise's estimator (where sigma is estimated)."""
+        if self.noise is not None:
+            read = np.array([all(math.isfinite(v) for v in y)])
+            self.noise.take(t, np.asarray(y, dtype=float)[:1], np.array([self.core.force]), read, bool(read[0]))
+            self._taken += 1
+            self._sigma_due |= self._taken % NOISE_STRIDE == 0  # its estimate moves every 5 samples only
+        return self.core.step(t, y)
+
     def _row(self, t: float, y, u: float, filled: bool, latency: float, arrived: float) -> None:
         core = self.core
         dropped = not all(math.isfinite(v) for v in y)
@@ -250,8 +333,16 @@ class Session:
         else:
             e = _chain_estimate(est, *self._shape)
         head = [t, u, core.command, float(dropped), float(filled), latency, arrived, *y]
+        if self._sigma_due:  # the sigma of the samples up to this row's
+            sigma = float(np.sqrt(self.noise.variance()[0]))
+            self.sigma, self._sigma_due = (0.0 if sigma < NOISE_FLOOR else sigma), False
+        if self.error_bars:
+            if self.noise is None:
+                e = e + _std_values(core.std_row, self._std_width)
+            else:
+                e = e + _std_values(core.std_row, self._std_width, self.sigma) + [self.sigma]
         if self.identify:
-            e = e + _identification(core.identification)
+            e = e + _identification(core.identification_row)
         self.record.append(np.array(head + e + [float(self.counts[k]) for k in COUNTS]))
 
 
@@ -285,14 +376,17 @@ def serve(
         except ConnectionRefusedError:  # an ICMP error for an earlier reply (the rig's port closed)
             continue
         silent = False
-        reply = session.handle(view[:n], sender)
+        reply = session.answer(view[:n], sender)
         if reply is not None:
-            if _next_sample_waits(sock, peeked, session, reply):
-                session.reply_late()
             try:
-                sock.sendto(reply, sender)
-            except OSError:  # the rig's address cannot be reached (yet): the reply is lost, as UDP may lose it
-                pass
+                if _next_sample_waits(sock, peeked, session, reply):
+                    session.reply_late()
+                try:
+                    sock.sendto(reply, sender)
+                except OSError:  # the rig's address cannot be reached (yet): the reply is lost, as UDP may lose it
+                    pass
+            finally:
+                session.record_pending()  # the sample's row, once its reply has left
             if observe is not None:
                 observe(session)
 
@@ -312,16 +406,64 @@ def _next_sample_waits(sock, buffer: bytearray, session: Session, reply: bytes) 
     return after(sequence, int.from_bytes(reply[:4], "little"))
 
 
-def session_for(plant, sc, duration: float | None = None, clock: Callable[[], float] = time.perf_counter) -> Session:
+def session_for(
+    plant,
+    sc,
+    duration: float | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+    estimate_sigma: bool = False,
+) -> Session:
     """The :class:`Session` of a run of the scenario ``sc`` on ``plant``'s model: its live core
-    (:func:`~accfb_mujoco.simulation.live.live_controller`: the estimator and controller accfb-sim runs)."""
+    (:func:`~accfb_mujoco.simulation.live.live_controller`: the estimator and controller accfb-sim runs).
+
+    ``estimate_sigma``: where ``sc`` does not state the sensor's sigma (``noise_std`` None), on the
+    slider with error bars, eps fixed and no identification (:func:`sigma_estimable`), the standard
+    deviations are for the sigma the samples give so far (:class:`Session`'s ``noise``).
+    """
     from .live import live_controller
     from .scenario import control_steps
 
     _, _, h = control_steps(sc, plant.params.timestep)
     s = plant.system
+    noise = None
+    if estimate_sigma and sigma_estimable(sc, plant.scalar):
+        sc = replace(sc, noise_std=1.0)  # the core's standard deviations for unit sigma, scaled by the samples'
+        noise = NoiseLevel(1)
     core = live_controller(plant, sc)
-    return Session(core, s.p, h, (s.n, s.c), plant.scalar, duration, clock, identify=plant.scalar and sc.identify)
+    if core.error_bars:
+        warm_up(live_controller(plant, sc), h, WARM_UP_S if duration is None else duration)
+    identify = plant.scalar and sc.identify
+    return Session(core, s.p, h, (s.n, s.c), plant.scalar, duration, clock, identify=identify, noise=noise)
+
+
+def sigma_estimable(sc, scalar: bool) -> bool:
+    """Whether a run of ``sc`` gets its sensor's sigma from its samples: not stated, error bars on, the
+    slider (``scalar``), eps fixed (eps "auto" decides by a sigma known before the run), not
+    identifying (the self-tuning estimator estimates its own).
+
+    Not a chain: in a chain's closed loop the force answers the noise through the estimates, and
+    NoiseLevel's regression on the held force takes part of the noise for the force's (chain2 at
+    0.05 m/s^2, 10 seeds: sigma-hat/sigma 0.98 at the first estimate, 1.05 s, then 0.81 at 3 s;
+    50 runs' ±2σ held 90 % of the x and 88 % of the xdot errors). On the slider it converges (0.96
+    at 1 s, 0.99 at 3 s, 1.00 at 6 s), and several accelerometers would need a sigma each."""
+    return sc.noise_std is None and sc.error_bars and scalar and sc.estimator.max_std is None and not sc.identify
+
+
+# s of the rig's time whose standard-deviation tables are built before a run without --duration
+WARM_UP_S = 20.0
+
+
+def warm_up(core, period: float, duration: float) -> None:
+    """Step a throwaway live core with zero samples at the instants k ``period`` of ``duration`` s.
+
+    The slider's estimators carry their standard deviations through a table per process, built a
+    block of 1024 samples at a time when a run first needs it (numerics/uncertainty.py, StdTable):
+    about 40 ms each, a stall of the replies that a paced rig sees as tens of late replies, every
+    1.024 s of its time. Built here first, before the controller listens, the run only reads it.
+    """
+    zero = 0.0 if core.scalar else [0.0] * core.sensors
+    for k in range(round(duration / period) + 1):
+        core.step(k * period, zero)
 
 
 def reference_at(plant, sc, t: np.ndarray) -> dict[str, np.ndarray]:
