@@ -263,3 +263,14 @@ def test_the_controller_not_told_sigma_draws_the_bands_of_the_sigma_the_samples_
     _, plus = c.series["panels/05_position_estimation_error/plus_2sigma"]
     assert plus.size == 451 and sigma.size == 501 - 39  # from eps (0.05 s) on; sigma from its 40th sample
     assert 0.8 * SIGMA < sigma[-1] < 1.2 * SIGMA
+
+
+def test_eps_auto_with_identify_needs_no_stated_sigma():
+    """--identify brings the identifier's sigma-hat (the live core's gate on it is tested in
+    test_selftuning_auto.py): accfb-control takes --eps auto without --noise-std then, and only then."""
+    from accfb_mujoco.cli.common import UsageError
+    from accfb_mujoco.cli.control import _check_sigma
+
+    _check_sigma(Scenario(identify=True, eps="auto", max_std=0.005))
+    with pytest.raises(UsageError, match="give --noise-std M_PER_S2"):
+        _check_sigma(Scenario(eps="auto", max_std=0.005))

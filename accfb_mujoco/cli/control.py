@@ -234,11 +234,13 @@ def _slider_scenario(args, duration: float):
 
 def _check_sigma(sc) -> None:
     """Refuse --eps auto without the sensor's sigma: eps is chosen by a variance known before the run (the
-    sigma the samples give comes with them, too late to decide the first estimate's instant)."""
-    if sc.estimator.max_std is not None and sc.noise_std is None:
+    sigma the samples give comes with them, too late to decide the first estimate's instant). With
+    --identify the self-tuning estimator has its own: the identifier's sigma-hat, known from its first
+    estimate on, which gates it (nothing is used before)."""
+    if sc.estimator.max_std is not None and sc.noise_std is None and not sc.identify:
         raise UsageError(
             "--eps auto needs the rig's accelerometer noise sigma: give --noise-std M_PER_S2 (its white-noise "
-            "standard deviation in m/s^2)"
+            "standard deviation in m/s^2), or --identify (the identifier's sigma-hat)"
         )
 
 
