@@ -85,6 +85,7 @@ class DropoutRepair:
         self.track = track
         self.predictions: list[tuple] = []
         self._fit: tuple | None = None  # (rows, pinv(obs)) of the latest fit, with track
+        self._transitions: dict[int, list] = {}  # with track: origin -> the transitions to each kept sample after it
 
     def zoh(self, h: float) -> tuple[np.ndarray, np.ndarray]:
         """(Phi, Gamma) over h s, computed once per interval length."""
@@ -147,6 +148,7 @@ class DropoutRepair:
         """An estimate exists and nothing is pending: the kept samples are no longer needed."""
         if not self.pending:
             self._samples = []
+            self._transitions = {}
             self.kept = False
 
     def transition_since(self, t_a: float, h: float) -> np.ndarray:
@@ -220,22 +222,23 @@ class DropoutRepair:
             return None
         if self.track:  # X's dependence on the read z, in the order _rows stacks them
             samples = self._samples
-            at, outputs = np.nonzero(np.array([samples[i][4][r] for i in used]) == READ)  # sample by sample
-            rows = [(samples[used[a]][0], o) for a, o in zip(at.tolist(), outputs.tolist(), strict=True)]
-            self._fit = (rows, np.linalg.pinv(obs))
+            if self.p == 1:  # a used sample's one output is read
+                rows = [(samples[i][0], 0) for i in used]
+            else:  # sample by sample
+                at, outputs = np.nonzero(np.array([samples[i][4][r] for i in used]) == READ)
+                rows = [(samples[used[a]][0], o) for a, o in zip(at.tolist(), outputs.tolist(), strict=True)]
+            u, s, vt = np.linalg.svd(obs, full_matrices=False)  # np.linalg.pinv's own steps (every s kept)
+            self._fit = (rows, vt.T @ ((1.0 / s)[:, None] * u.T))
         return used[0], np.linalg.lstsq(obs, zfree, rcond=None)[0][:, None]
 
     def _propagate(self, r: int, origin: int, X: np.ndarray, to: int, transition: bool = False):
         """X (nx, 1) at sample ``origin`` of run r carried to kept sample ``to``; with ``transition``,
-        (X, :meth:`_transition` from origin to to), in the same pass."""
-        T = np.eye(self.nx) if transition else None
+        (X, :meth:`_transition` from origin to to)."""
         for m in range(origin + 1, to + 1):
             _, h_m, _, u_m, _ = self._samples[m]
             Phi, Gamma = self.zoh(h_m)
             X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * u_m[r]
-            if transition:
-                T = Phi @ T
-        return (X, T) if transition else X
+        return (X, self._transition(origin, to)) if transition else X
 
     def _reconstruct(self, r: int, h: float, u_r: float) -> np.ndarray | None:
         """z (p,) of run r at the sample after the kept ones, exact for the model; None if undetermined."""
@@ -254,11 +257,15 @@ class DropoutRepair:
         return self._output(X)[0]
 
     def _transition(self, origin: int, to: int) -> np.ndarray:
-        """The state transition from kept sample ``origin`` to kept sample ``to``, (nx, nx)."""
-        T = np.eye(self.nx)
-        for m in range(origin + 1, to + 1):
-            T = self.zoh(self._samples[m][1])[0] @ T
-        return T
+        """The state transition from kept sample ``origin`` to kept sample ``to``, (nx, nx): the
+        product Phi(h_to) ... Phi(h_origin+1), kept per origin and extended (the runs of a batch
+        share their origins: the same products, not one per run and sample)."""
+        chain = self._transitions.get(origin)
+        if chain is None:
+            chain = self._transitions[origin] = [np.eye(self.nx)]
+        for m in range(origin + len(chain), to + 1):
+            chain.append(self.zoh(self._samples[m][1])[0] @ chain[-1])
+        return chain[to - origin]
 
     def _resolve(self) -> list[tuple]:
         """Find the held samples of every run whose read samples now determine X."""

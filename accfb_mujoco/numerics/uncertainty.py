@@ -35,7 +35,6 @@ the one after) carry the covariance itself (V11).
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -183,11 +182,12 @@ class NoiseCovariance:
     def step_some(self, K: np.ndarray, slots, runs: np.ndarray, new=None, dropped=None) -> None:
         """:meth:`step` of the covariances ``runs`` (indices of P's first axis, one per run) alone:
         the others hold a difference that does not move (V11)."""
-        sub = copy.copy(self)
-        sub.P, sub.n_runs = self.P[runs], runs.size
-        sub.step(K, slots, new, None if dropped is None else dropped[runs])
-        self.P[runs] = sub.P
-        self._p, self._q, self.opened_last = sub._p, sub._q, sub.opened_last
+        P, n_runs = self.P, self.n_runs
+        self.P, self.n_runs = P[runs], runs.size  # theirs alone, stepped as a batch of their own
+        try:
+            self.step(K, slots, new, None if dropped is None else dropped[runs])
+        finally:
+            P[runs], self.P, self.n_runs = self.P, P, n_runs
 
     def window(self, j: int, G: np.ndarray) -> np.ndarray:
         """Slot j's solution as rows of X (V3): (n_unknowns, d), with the offset on x_int's row."""
@@ -241,7 +241,7 @@ class NoiseCovariance:
         """The latest estimate's state as the anchor of a dropped sample, in the runs ``runs``
         (n_runs,) bool, all when None: only a run's own drops read its anchor, each right after
         this or a restart (:meth:`start`) set it, so the other runs' may stay as they are."""
-        self._anchor_from(self.estimate(supplied, G_of), runs)
+        self._anchor_from(self._rows_of(supplied, G_of)[0], runs)  # its x, xdot, bias rows: estimate()'s
 
     def predicted(self, Phi: np.ndarray, C: np.ndarray) -> np.ndarray:
         """A dropped sample's noise as a row of X: C Phi times the anchor's state (B rows)."""
