@@ -662,8 +662,8 @@ class AlgebraicEstimator:
         h = t - self._t_prev
         Phi = repair.zoh(h)[0]
         if self._last is not None:
-            if not var.opened_last:  # the state the latest estimate left (a restart left it already)
-                var.anchor_from(self._schedule.supplied, self._G_of, dropped)
+            if not var.opened_last:  # from the state the latest estimate left (a restart left it as the anchor)
+                return var.predicted_now(self._schedule.supplied, self._G_of, Phi, repair.C), dropped
         elif self._anchor is not None:
             Phi = repair.transition_since(self._anchor[0], h)
         else:  # the least-squares fit: covered once the run has its first estimate (_cover_early)

@@ -237,11 +237,15 @@ class NoiseCovariance:
             self._zero(range(j * self.n, (j + 1) * self.n))
         self.opened_last = L is not None
 
-    def anchor_from(self, supplied, G_of, runs=None) -> None:
-        """The latest estimate's state as the anchor of a dropped sample, in the runs ``runs``
-        (n_runs,) bool, all when None: only a run's own drops read its anchor, each right after
-        this or a restart (:meth:`start`) set it, so the other runs' may stay as they are."""
-        self._anchor_from(self._rows_of(supplied, G_of)[0], runs)  # its x, xdot, bias rows: estimate()'s
+    def predicted_now(self, supplied, G_of, Phi: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """A dropped sample's noise as a row of X, predicted from the latest sample's estimate over
+        one interval: C Phi times its x, xdot (bias) rows. The same row, to rounding, as that state
+        made the anchor and then :meth:`predicted`, without setting the anchor (a per-run
+        assignment): nothing but this drop would read it (the next drop predicts from its own
+        latest estimate; a blind spell from the anchor :meth:`start` sets)."""
+        L = self._rows_of(supplied, G_of)[0]
+        m = 3 if self.rows[5] is not None else 2
+        return (C @ Phi).reshape(-1) @ L[[1, 2, 5][:m]]
 
     def predicted(self, Phi: np.ndarray, C: np.ndarray) -> np.ndarray:
         """A dropped sample's noise as a row of X: C Phi times the anchor's state (B rows)."""
