@@ -455,8 +455,9 @@ class AlgebraicEstimator:
         carried[runs] = False
         self._n_carried -= runs.size
         block = self._block
-        if block is not None and k - self._block_k < block.shape[1]:  # their rows from here on
-            block[runs] = self._home.rows_with(self._block_k, self._reader, Q)
+        at = k - self._block_k
+        if block is not None and at < block.shape[1]:  # their rows from here on
+            block[runs, at:] = self._home.rows_with(self._block_k, self._reader, Q, skip=at)
 
     @property
     def dropped(self) -> np.ndarray:

@@ -370,15 +370,24 @@ class NoiseCovariance:
         """Component c := ell X (ell (d,) or (B, d)), in the runs ``where`` (all: None); fresh unit
         noise in the others."""
         P = self.P
-        ell = np.broadcast_to(ell, (P.shape[0], self.d))
-        if where is None:
-            r = np.einsum("bd,bde->be", ell, P)
-            self._set(c, r, np.einsum("be,be->b", r, ell))
-            return
-        runs = np.flatnonzero(where)
-        ell = ell[runs]
-        r = np.einsum("bd,bde->be", ell, P[runs])
-        dd = np.einsum("be,be->b", r, ell)
+        if ell.ndim == 1:  # one row for every run (a prediction over the same interval)
+            if where is None:
+                r = ell @ P  # (B, d), P symmetric
+                self._set(c, r, r @ ell)
+                return
+            runs = np.flatnonzero(where)
+            r = ell @ P[runs]
+            dd = r @ ell
+        else:
+            ell = np.broadcast_to(ell, (P.shape[0], self.d))
+            if where is None:
+                r = np.einsum("bd,bde->be", ell, P)
+                self._set(c, r, np.einsum("be,be->b", r, ell))
+                return
+            runs = np.flatnonzero(where)
+            ell = ell[runs]
+            r = np.einsum("bd,bde->be", ell, P[runs])
+            dd = np.einsum("be,be->b", r, ell)
         self._fresh(c)
         P[runs, c, :] = r
         P[runs, :, c] = r
@@ -476,15 +485,15 @@ class StdTable:
         pairs[:, :, i == j] *= 0.5
         return support[i], support[j], np.ascontiguousarray(pairs.reshape(n * 7, i.size).T)
 
-    def rows_with(self, k: int, reader, Q: np.ndarray) -> np.ndarray:
-        """The unit-sigma rows of the samples :meth:`reader` covers from k, of the runs whose
-        covariance differs from the reference's by the constant Q (B, d, d) (V11): (B, n, 7),
-        the table's variances plus L Q L^T."""
+    def rows_with(self, k: int, reader, Q: np.ndarray, skip: int = 0) -> np.ndarray:
+        """The unit-sigma rows of the samples :meth:`reader` covers from k, bar the first ``skip``,
+        of the runs whose covariance differs from the reference's by the constant Q (B, d, d)
+        (V11): (B, n - skip, 7), the table's variances plus L Q L^T."""
         i, j, pairs = reader
         n = pairs.shape[1] // 7
         # numpy's own loop: BLAS would start its threads for this size, slower on a shared machine
-        extra = np.einsum("bm,mf->bf", Q[:, i, j], pairs).reshape(-1, n, 7)  # (B, n, 7)
-        values = self.values[k : k + n]
+        extra = np.einsum("bm,mf->bf", Q[:, i, j], pairs[:, 7 * skip :]).reshape(-1, n - skip, 7)  # (B, n - skip, 7)
+        values = self.values[k + skip : k + n]
         out = np.empty(extra.shape)
         np.sqrt(np.maximum(values[:, :6] ** 2 + extra[..., :6], 0.0), out=out[..., :6])
         out[..., 6] = values[:, 6] + extra[..., 6]
