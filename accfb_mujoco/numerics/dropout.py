@@ -330,7 +330,9 @@ def noise_weights(predictions: list, times: list, runs) -> np.ndarray:
         if kind == "held":  # the previous sample's value, as it was then
             y[b, :, k] = y[b, :, index[weights]]
         else:
-            y[b, :, k] = 0.0
-            for (t_l, _), w in zip(rows, weights[0], strict=True):
-                y[b, index[t_l], k] += w
+            column = y[b, :, k]  # a view
+            column[:] = 0.0
+            if len(rows) != weights.shape[1]:
+                raise ValueError(f"{len(rows)} rows for {weights.shape[1]} weights")
+            np.add.at(column, [index[t_l] for t_l, _ in rows], weights[0])  # in order, as += one by one
     return y

@@ -695,20 +695,39 @@ class AlgebraicEstimator:
         # W: each sample's noise as weights on the read samples' (K,): a read one its own; a dropped one
         # as the repair made it (its noise weights, in the order it predicted, held and found them)
         W = noise_weights(predictions, times, runs)
-        shadow = AlgebraicEstimator.normalised(self.a, self.b, self._plain_config(), n_runs=K)
-        impulses, zero = np.eye(K), np.zeros(K)
-        for k in range(K):
-            shadow.update_values(times[k], impulses[:, k].copy(), zero)
-        bank, n = shadow._bank, self._mats.n
+        moments, offsets, z_last = self._shadow(times)
         M = np.zeros((var.d, K))
         for j in range(self.config.windows):
-            M[var.Y(j)] = bank.moments(j)[:n]
-            M[var.offset[j]] = np.broadcast_to(bank.x_int_offset[j], (K,))
-        M[var.p] = np.asarray(shadow._z_prev)
+            M[var.Y(j)] = moments[j]
+            M[var.offset[j]] = offsets[j]
+        M[var.p] = z_last
         var._per_run()
-        S = np.einsum("dk,bjk->bdj", M, W)  # each run's M W^T
-        var.P[runs] = S @ np.swapaxes(S, 1, 2)
+        St = W @ M.T  # each run's (M W^T)^T, (runs, K, d)
+        var.P[runs] = np.swapaxes(St, 1, 2) @ St
         var.lost[runs] = False
+
+    _shadows: dict[tuple, tuple] = {}  # _shadow's, shared per process (a few grids' at most)
+
+    def _shadow(self, times: list) -> tuple:
+        """The shadow of :meth:`_cover_early`: an estimator fed a unit impulse per sample at ``times``
+        as its runs (K = len(times)); each window's moments of y (n, K), its offset of the integral
+        of x (K,) and the latest z (K,). The same for every batch of the same settings and times,
+        so computed once per process."""
+        key = (self.a, self.b, self._plain_config(), tuple(times))
+        got = AlgebraicEstimator._shadows.get(key)
+        if got is None:
+            K = len(times)
+            shadow = AlgebraicEstimator.normalised(self.a, self.b, self._plain_config(), n_runs=K)
+            impulses, zero = np.eye(K), np.zeros(K)
+            for k in range(K):
+                shadow.update_values(times[k], impulses[:, k].copy(), zero)
+            bank, n = shadow._bank, self._mats.n
+            moments = [np.array(bank.moments(j)[:n]) for j in range(self.config.windows)]
+            offsets = [np.array(np.broadcast_to(bank.x_int_offset[j], (K,))) for j in range(self.config.windows)]
+            if len(AlgebraicEstimator._shadows) >= 8:
+                AlgebraicEstimator._shadows.clear()
+            got = AlgebraicEstimator._shadows[key] = (moments, offsets, np.array(shadow._z_prev, dtype=float))
+        return got
 
     def _interval_matrices(self, series) -> np.ndarray:
         """K of every slot for the interval just closed, (n_windows, 3, 2n), from where the step took it."""
