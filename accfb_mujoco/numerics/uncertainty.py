@@ -158,24 +158,34 @@ class NoiseCovariance:
             self._p, self._q = q, p
             self.opened_last = False
             return
-        if dropped is None or not dropped.any():
-            self._fresh(q)
-        else:
-            if not dropped.all():
-                self._per_run()
-            self._assign(q, new, where=dropped if not dropped.all() else None)
-        # W = P E + B (E^T P E) / 2 with E = [e_p, e_q]; E^T P E is symmetric, so B M = (M B^T)^T,
-        # one product for every run
+        # every run its own covariance, or the new noise a prediction: X' = M X per run, M = A T, with
+        # A = I + k0 e_p^T + k1 e_q^T and T the new noise's assignment to e_q, as one map: a fresh
+        # one zeroes e_q's row (its unit variance added as a_q a_q^T, a_q = A e_q), a dropped one
+        # sets it to its row ell, so that M = M0 + a_q ell^T with M0 = A less its column q
+        some = dropped is not None and bool(dropped.any())
+        if some and not dropped.all():
+            self._per_run()
         P = self.P
-        R, B = P.shape[0], H[:, :2]
-        PE = P[:, :, [p, q]]  # (runs, d, 2)
-        MB = (PE[:, [p, q], :].reshape(2 * R, 2) @ B.T).reshape(R, 2, self.d)  # (runs, 2, d)
-        Wt = np.swapaxes(PE, 1, 2) + 0.5 * MB  # W^T, (runs, 2, d)
-        HR = np.empty((R, self.d, 4))
-        HR[:, :, :2] = B
-        HR[:, :, 2] = Wt[:, 1]
-        HR[:, :, 3] = Wt[:, 0]
-        P += HR @ np.swapaxes(HR[:, :, ::-1], 1, 2)  # P + B W^T + W B^T
+        A = np.eye(self.d)
+        A[:, p] += H[:, 0]
+        A[:, q] += H[:, 1]
+        a_q = A[:, q].copy()
+        A[:, q] = 0.0  # M0
+        if not some:
+            M, fresh = A, None
+        else:
+            ell = np.asarray(new)
+            Md = A + a_q[:, None] * ell[..., None, :]  # (d, d), or (B, d, d) for rows per run
+            if dropped.all():
+                M, fresh = Md, False
+            else:
+                M, fresh = np.where(dropped[:, None, None], Md, A), ~dropped
+        out = M @ P @ np.swapaxes(M, -1, -2)
+        if fresh is None:
+            out += np.outer(a_q, a_q)
+        elif fresh is not False:
+            out[fresh] += np.outer(a_q, a_q)
+        P[...] = out
         self._p, self._q = q, p
         self.opened_last = False
 
