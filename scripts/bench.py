@@ -262,6 +262,11 @@ def main() -> None:
             t_bars, t_none = error_bar_loops(model, run_seeds, drop_rate, repeat=times * repeat)
             rows.append((label, f"{t_bars / t_none:.2f}×", "≤ 1.3×"))
             ratios[f"error bars, {runs}, {dropped}"] = (t_bars / t_none, 1.3)
+        if drop_rate > 0:  # the same batch at accfb-mc's run length: the drops after the first estimate dominate
+            duration = Scenario().duration
+            t_bars, t_none = error_bar_loops(batch_plant, seeds, drop_rate, repeat=2 * repeat, duration=duration)
+            label = f"  the same, {n_batch} closed loops of {duration:g} s (accfb-mc's default), {dropped}"
+            rows.append((label, f"{t_bars / t_none:.2f}×", "≤ 1.3× (not met)"))
     # 1f. the same for the general estimator on chain2 (the shared table of a uniform grid, nothing dropped)
     for n_runs in (1, 200 if args.quick else 1000):
         t_plain, t_var, t_read = general_variance_step(n_runs, repeat=3 * repeat)
@@ -423,10 +428,11 @@ def variance_step(plant, n_runs: int, repeat: int, drop_every: int = 0) -> tuple
     return tuple(t / len(samples) for t in times)
 
 
-def error_bar_loops(plant, seeds, drop_rate: float, repeat: int) -> tuple[float, float]:
+def error_bar_loops(plant, seeds, drop_rate: float, repeat: int, duration: float = 0.2) -> tuple[float, float]:
     """CPU s of the closed loop at 25 dB with error bars and without (``error_bars=False``, the
     command line's --no-error-bars): one run of the default scenario (``seeds`` None, accfb-sim's
-    loop), or a batch of 0.2 s runs, one per seed (accfb-mc's); ``drop_rate`` of the samples dropped."""
+    loop), or a batch of runs of ``duration`` s, one per seed (accfb-mc's); ``drop_rate`` of the
+    samples dropped."""
     if seeds is None:
         sc = Scenario(noise_snr_db=25.0, drop_rate=drop_rate)
 
@@ -434,7 +440,7 @@ def error_bar_loops(plant, seeds, drop_rate: float, repeat: int) -> tuple[float,
             return lambda: simulate(plant, replace(sc, error_bars=bars))
 
     else:
-        sc = Scenario(duration=0.2, drop_rate=drop_rate)
+        sc = Scenario(duration=duration, drop_rate=drop_rate)
         sigma = 0.05  # m/s^2: about 25 dB on the default slider
 
         def loop(bars: bool):
