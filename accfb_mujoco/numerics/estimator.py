@@ -329,9 +329,11 @@ class AlgebraicEstimator:
             r = row.tolist()
             bias = r[5] * sg if self._i_bias is not None else float("nan")
             return r[0] * sg, r[1] * sg, r[2] * sg, r[3] * sg, r[4] * sg, bias, r[6] * sg * sg
-        s = from_row(row, self._sigma, self._i_bias is not None)
-        bias = s.bias if s.bias is not None else np.full(self.n_runs, np.nan)
-        return s.x_int, s.x, s.xdot, s.x0, s.xdot0, bias, s.cov_x_xdot
+        sigma = self._sigma  # from_row's products, without its EstimateStd
+        s = row[:6, None] * sigma if row.ndim == 1 else row[:, :6].T * sigma
+        cov = row[..., 6] * sigma * sigma
+        bias = s[5] if self._i_bias is not None else np.full(self.n_runs, np.nan)
+        return s[0], s[1], s[2], s[3], s[4], bias, cov
 
     def _tabled_std(self) -> StdTable:
         """The shared table of standard deviations for this grid (the fast path)."""
@@ -446,7 +448,7 @@ class AlgebraicEstimator:
         if not back.any():
             return
         k = self._std_index
-        pq = var.latest  # structurally zero in Q: the latest sample was read, the other is stale
+        pq = var.latest_span  # structurally zero in Q: the latest sample was read, the other is stale
         runs = np.flatnonzero(back)
         Q = var.P[runs] - self._reference_P(k)
         Q[:, pq, :] = 0.0

@@ -113,6 +113,11 @@ class NoiseCovariance:
         """The components of the latest sample's noise and of the next one's (stale until then)."""
         return [self._p, self._q]
 
+    @property
+    def latest_span(self) -> slice:
+        """:attr:`latest` as a slice: the two components are adjacent, in either order."""
+        return slice(self.d - 7, self.d - 5)
+
     def set_layout(self, p: int, opened_last: bool, is_frozen: bool) -> None:
         """The layout of another run at the same sample (:meth:`StdTable.layout_at`)."""
         a, b = self.d - 7, self.d - 6
