@@ -285,13 +285,11 @@ class NoiseCovariance:
         L, known = self._rows_of(supplied, G_of)
         if self.keep_rows:
             self.rows_read = L.copy()
-        d = self.d
         P = self.P if runs is None else self.P[runs]
-        B = P.shape[0]
-        LP = (L @ P.reshape(B * d, d).T).reshape(6, B, d)  # L P of every run in one product (P symmetric)
-        rows = np.empty((B, 7))
-        np.sqrt(np.maximum(np.einsum("fbd,fd->bf", LP, L), 0.0), out=rows[:, :6])  # the diagonal of L P L^T
-        rows[:, 6] = LP[1] @ L[2]  # cov(x, xdot)
+        LPL = L @ P @ L.T  # (B, 6, 6): L P L^T of every run
+        rows = np.empty((P.shape[0], 7))
+        np.sqrt(np.maximum(np.diagonal(LPL, axis1=1, axis2=2), 0.0), out=rows[:, :6])
+        rows[:, 6] = LPL[:, 1, 2]  # cov(x, xdot)
         if not known:  # x(0) from a window that does not know it
             rows[:, 3:5] = np.nan
         if self.rows[5] is None:
@@ -300,7 +298,7 @@ class NoiseCovariance:
             return rows
         lost = self.lost
         if lost[0] if self.n_runs == 1 else lost.any():
-            rows = np.repeat(rows, self.n_runs, axis=0) if B == 1 else rows
+            rows = np.repeat(rows, self.n_runs, axis=0) if rows.shape[0] == 1 else rows
             rows[self.lost] = np.nan
         return rows
 
