@@ -504,8 +504,14 @@ class StdTable:
         (V11): (B, n - skip, 7), the table's variances plus L Q L^T."""
         i, j, pairs = reader
         n = pairs.shape[1] // 7
-        # numpy's own loop: BLAS would start its threads for this size, slower on a shared machine
-        extra = np.einsum("bm,mf->bf", Q[:, i, j], pairs[:, 7 * skip :]).reshape(-1, n - skip, 7)  # (B, n - skip, 7)
+        Qp, weights = Q[:, i, j], pairs[:, 7 * skip :]
+        if Qp.shape[0] <= 2:  # one or two runs (those back from a drop): a matrix-vector product each, 2-3x faster
+            extra = np.empty((Qp.shape[0], weights.shape[1]))
+            for b in range(Qp.shape[0]):
+                np.matmul(weights.T, Qp[b], out=extra[b])
+        else:  # numpy's own loop: BLAS would start its threads for this size, slower on a shared machine
+            extra = np.einsum("bm,mf->bf", Qp, weights)
+        extra = extra.reshape(-1, n - skip, 7)  # (B, n - skip, 7)
         values = self.values[k + skip : k + n]
         out = np.empty(extra.shape)
         np.sqrt(np.maximum(values[:, :6] ** 2 + extra[..., :6], 0.0), out=out[..., :6])
