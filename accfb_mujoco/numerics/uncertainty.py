@@ -379,38 +379,6 @@ class NoiseCovariance:
         self.P[:, cs, :] = 0.0
         self.P[:, :, cs] = 0.0
 
-    def _assign(self, c: int, ell: np.ndarray, where=None) -> None:
-        """Component c := ell X (ell (d,) or (B, d)), in the runs ``where`` (all: None); fresh unit
-        noise in the others."""
-        P = self.P
-        if ell.ndim == 1:  # one row for every run (a prediction over the same interval)
-            if where is None:
-                r = ell @ P  # (B, d), P symmetric
-                self._set(c, r, r @ ell)
-                return
-            runs = np.flatnonzero(where)
-            r = ell @ P[runs]
-            dd = r @ ell
-        else:
-            ell = np.broadcast_to(ell, (P.shape[0], self.d))
-            if where is None:
-                r = np.einsum("bd,bde->be", ell, P)
-                self._set(c, r, np.einsum("be,be->b", r, ell))
-                return
-            runs = np.flatnonzero(where)
-            ell = ell[runs]
-            r = np.einsum("bd,bde->be", ell, P[runs])
-            dd = np.einsum("be,be->b", r, ell)
-        self._fresh(c)
-        P[runs, c, :] = r
-        P[runs, :, c] = r
-        P[runs, c, c] = dd
-
-    def _set(self, c: int, r: np.ndarray, dd: np.ndarray) -> None:
-        self.P[:, c, :] = r
-        self.P[:, :, c] = r
-        self.P[:, c, c] = dd
-
 
 class StdTable:
     """The unit-sigma standard deviations of every estimate per sample index of a uniform grid,
