@@ -329,9 +329,11 @@ class AlgebraicEstimator:
             r = row.tolist()
             bias = r[5] * sg if self._i_bias is not None else float("nan")
             return r[0] * sg, r[1] * sg, r[2] * sg, r[3] * sg, r[4] * sg, bias, r[6] * sg * sg
-        s = from_row(row, self._sigma, self._i_bias is not None)
-        bias = s.bias if s.bias is not None else np.full(self.n_runs, np.nan)
-        return s.x_int, s.x, s.xdot, s.x0, s.xdot0, bias, s.cov_x_xdot
+        sigma = self._sigma  # from_row's products, without its EstimateStd
+        s = row[:6, None] * sigma if row.ndim == 1 else row[:, :6].T * sigma
+        cov = row[..., 6] * sigma * sigma
+        bias = s[5] if self._i_bias is not None else np.full(self.n_runs, np.nan)
+        return s[0], s[1], s[2], s[3], s[4], bias, cov
 
     def _tabled_std(self) -> StdTable:
         """The shared table of standard deviations for this grid (the fast path)."""
@@ -446,7 +448,7 @@ class AlgebraicEstimator:
         if not back.any():
             return
         k = self._std_index
-        pq = var.latest  # structurally zero in Q: the latest sample was read, the other is stale
+        pq = var.latest_span  # structurally zero in Q: the latest sample was read, the other is stale
         runs = np.flatnonzero(back)
         Q = var.P[runs] - self._reference_P(k)
         Q[:, pq, :] = 0.0
@@ -455,8 +457,9 @@ class AlgebraicEstimator:
         carried[runs] = False
         self._n_carried -= runs.size
         block = self._block
-        if block is not None and k - self._block_k < block.shape[1]:  # their rows from here on
-            block[runs] = self._home.rows_with(self._block_k, self._reader, Q)
+        at = k - self._block_k
+        if block is not None and at < block.shape[1]:  # their rows from here on
+            block[runs, at:] = self._home.rows_with(self._block_k, self._reader, Q, skip=at)
 
     @property
     def dropped(self) -> np.ndarray:
@@ -662,8 +665,8 @@ class AlgebraicEstimator:
         h = t - self._t_prev
         Phi = repair.zoh(h)[0]
         if self._last is not None:
-            if not var.opened_last:  # the state the latest estimate left (a restart left it already)
-                var.anchor_from(self._schedule.supplied, self._G_of, dropped)
+            if not var.opened_last:  # from the state the latest estimate left (a restart left it as the anchor)
+                return var.predicted_now(self._schedule.supplied, self._G_of, Phi, repair.C), dropped
         elif self._anchor is not None:
             Phi = repair.transition_since(self._anchor[0], h)
         else:  # the least-squares fit: covered once the run has its first estimate (_cover_early)
@@ -694,20 +697,39 @@ class AlgebraicEstimator:
         # W: each sample's noise as weights on the read samples' (K,): a read one its own; a dropped one
         # as the repair made it (its noise weights, in the order it predicted, held and found them)
         W = noise_weights(predictions, times, runs)
-        shadow = AlgebraicEstimator.normalised(self.a, self.b, self._plain_config(), n_runs=K)
-        impulses, zero = np.eye(K), np.zeros(K)
-        for k in range(K):
-            shadow.update_values(times[k], impulses[:, k].copy(), zero)
-        bank, n = shadow._bank, self._mats.n
+        moments, offsets, z_last = self._shadow(times)
         M = np.zeros((var.d, K))
         for j in range(self.config.windows):
-            M[var.Y(j)] = bank.moments(j)[:n]
-            M[var.offset[j]] = np.broadcast_to(bank.x_int_offset[j], (K,))
-        M[var.p] = np.asarray(shadow._z_prev)
+            M[var.Y(j)] = moments[j]
+            M[var.offset[j]] = offsets[j]
+        M[var.p] = z_last
         var._per_run()
-        S = np.einsum("dk,bjk->bdj", M, W)  # each run's M W^T
-        var.P[runs] = S @ np.swapaxes(S, 1, 2)
+        St = W @ M.T  # each run's (M W^T)^T, (runs, K, d)
+        var.P[runs] = np.swapaxes(St, 1, 2) @ St
         var.lost[runs] = False
+
+    _shadows: dict[tuple, tuple] = {}  # _shadow's, shared per process (a few grids' at most)
+
+    def _shadow(self, times: list) -> tuple:
+        """The shadow of :meth:`_cover_early`: an estimator fed a unit impulse per sample at ``times``
+        as its runs (K = len(times)); each window's moments of y (n, K), its offset of the integral
+        of x (K,) and the latest z (K,). The same for every batch of the same settings and times,
+        so computed once per process."""
+        key = (self.a, self.b, self._plain_config(), tuple(times))
+        got = AlgebraicEstimator._shadows.get(key)
+        if got is None:
+            K = len(times)
+            shadow = AlgebraicEstimator.normalised(self.a, self.b, self._plain_config(), n_runs=K)
+            impulses, zero = np.eye(K), np.zeros(K)
+            for k in range(K):
+                shadow.update_values(times[k], impulses[:, k].copy(), zero)
+            bank, n = shadow._bank, self._mats.n
+            moments = [np.array(bank.moments(j)[:n]) for j in range(self.config.windows)]
+            offsets = [np.array(np.broadcast_to(bank.x_int_offset[j], (K,))) for j in range(self.config.windows)]
+            if len(AlgebraicEstimator._shadows) >= 8:
+                AlgebraicEstimator._shadows.clear()
+            got = AlgebraicEstimator._shadows[key] = (moments, offsets, np.array(shadow._z_prev, dtype=float))
+        return got
 
     def _interval_matrices(self, series) -> np.ndarray:
         """K of every slot for the interval just closed, (n_windows, 3, 2n), from where the step took it."""

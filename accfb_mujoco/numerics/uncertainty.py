@@ -35,7 +35,6 @@ the one after) carry the covariance itself (V11).
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,6 +113,11 @@ class NoiseCovariance:
         """The components of the latest sample's noise and of the next one's (stale until then)."""
         return [self._p, self._q]
 
+    @property
+    def latest_span(self) -> slice:
+        """:attr:`latest` as a slice: the two components are adjacent, in either order."""
+        return slice(self.d - 7, self.d - 5)
+
     def set_layout(self, p: int, opened_last: bool, is_frozen: bool) -> None:
         """The layout of another run at the same sample (:meth:`StdTable.layout_at`)."""
         a, b = self.d - 7, self.d - 6
@@ -159,35 +163,46 @@ class NoiseCovariance:
             self._p, self._q = q, p
             self.opened_last = False
             return
-        if dropped is None or not dropped.any():
-            self._fresh(q)
-        else:
-            if not dropped.all():
-                self._per_run()
-            self._assign(q, new, where=dropped if not dropped.all() else None)
-        # W = P E + B (E^T P E) / 2 with E = [e_p, e_q]; E^T P E is symmetric, so B M = (M B^T)^T,
-        # one product for every run
+        # every run its own covariance, or the new noise a prediction: X' = M X per run, M = A T, with
+        # A = I + k0 e_p^T + k1 e_q^T and T the new noise's assignment to e_q, as one map: a fresh
+        # one zeroes e_q's row (its unit variance added as a_q a_q^T, a_q = A e_q), a dropped one
+        # sets it to its row ell, so that M = M0 + a_q ell^T with M0 = A less its column q
+        some = dropped is not None and bool(dropped.any())
+        if some and not dropped.all():
+            self._per_run()
         P = self.P
-        R, B = P.shape[0], H[:, :2]
-        PE = P[:, :, [p, q]]  # (runs, d, 2)
-        MB = (PE[:, [p, q], :].reshape(2 * R, 2) @ B.T).reshape(R, 2, self.d)  # (runs, 2, d)
-        Wt = np.swapaxes(PE, 1, 2) + 0.5 * MB  # W^T, (runs, 2, d)
-        HR = np.empty((R, self.d, 4))
-        HR[:, :, :2] = B
-        HR[:, :, 2] = Wt[:, 1]
-        HR[:, :, 3] = Wt[:, 0]
-        P += HR @ np.swapaxes(HR[:, :, ::-1], 1, 2)  # P + B W^T + W B^T
+        A = np.eye(self.d)
+        A[:, p] += H[:, 0]
+        A[:, q] += H[:, 1]
+        a_q = A[:, q].copy()
+        A[:, q] = 0.0  # M0
+        if not some:
+            M, fresh = A, None
+        else:
+            ell = np.asarray(new)
+            Md = A + a_q[:, None] * ell[..., None, :]  # (d, d), or (B, d, d) for rows per run
+            if dropped.all():
+                M, fresh = Md, False
+            else:
+                M, fresh = np.where(dropped[:, None, None], Md, A), ~dropped
+        out = M @ P @ np.swapaxes(M, -1, -2)
+        if fresh is None:
+            out += np.outer(a_q, a_q)
+        elif fresh is not False:
+            out[fresh] += np.outer(a_q, a_q)
+        P[...] = out
         self._p, self._q = q, p
         self.opened_last = False
 
     def step_some(self, K: np.ndarray, slots, runs: np.ndarray, new=None, dropped=None) -> None:
         """:meth:`step` of the covariances ``runs`` (indices of P's first axis, one per run) alone:
         the others hold a difference that does not move (V11)."""
-        sub = copy.copy(self)
-        sub.P, sub.n_runs = self.P[runs], runs.size
-        sub.step(K, slots, new, None if dropped is None else dropped[runs])
-        self.P[runs] = sub.P
-        self._p, self._q, self.opened_last = sub._p, sub._q, sub.opened_last
+        P, n_runs = self.P, self.n_runs
+        self.P, self.n_runs = P[runs], runs.size  # theirs alone, stepped as a batch of their own
+        try:
+            self.step(K, slots, new, None if dropped is None else dropped[runs])
+        finally:
+            P[runs], self.P, self.n_runs = self.P, P, n_runs
 
     def window(self, j: int, G: np.ndarray) -> np.ndarray:
         """Slot j's solution as rows of X (V3): (n_unknowns, d), with the offset on x_int's row."""
@@ -237,11 +252,15 @@ class NoiseCovariance:
             self._zero(range(j * self.n, (j + 1) * self.n))
         self.opened_last = L is not None
 
-    def anchor_from(self, supplied, G_of, runs=None) -> None:
-        """The latest estimate's state as the anchor of a dropped sample, in the runs ``runs``
-        (n_runs,) bool, all when None: only a run's own drops read its anchor, each right after
-        this or a restart (:meth:`start`) set it, so the other runs' may stay as they are."""
-        self._anchor_from(self.estimate(supplied, G_of), runs)
+    def predicted_now(self, supplied, G_of, Phi: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """A dropped sample's noise as a row of X, predicted from the latest sample's estimate over
+        one interval: C Phi times its x, xdot (bias) rows. The same row, to rounding, as that state
+        made the anchor and then :meth:`predicted`, without setting the anchor (a per-run
+        assignment): nothing but this drop would read it (the next drop predicts from its own
+        latest estimate; a blind spell from the anchor :meth:`start` sets)."""
+        L = self._rows_of(supplied, G_of)[0]
+        m = 3 if self.rows[5] is not None else 2
+        return (C @ Phi).reshape(-1) @ L[[1, 2, 5][:m]]
 
     def predicted(self, Phi: np.ndarray, C: np.ndarray) -> np.ndarray:
         """A dropped sample's noise as a row of X: C Phi times the anchor's state (B rows)."""
@@ -266,13 +285,11 @@ class NoiseCovariance:
         L, known = self._rows_of(supplied, G_of)
         if self.keep_rows:
             self.rows_read = L.copy()
-        d = self.d
         P = self.P if runs is None else self.P[runs]
-        B = P.shape[0]
-        LP = (L @ P.reshape(B * d, d).T).reshape(6, B, d)  # L P of every run in one product (P symmetric)
-        rows = np.empty((B, 7))
-        np.sqrt(np.maximum(np.einsum("fbd,fd->bf", LP, L), 0.0), out=rows[:, :6])  # the diagonal of L P L^T
-        rows[:, 6] = LP[1] @ L[2]  # cov(x, xdot)
+        LPL = L @ P @ L.T  # (B, 6, 6): L P L^T of every run
+        rows = np.empty((P.shape[0], 7))
+        np.sqrt(np.maximum(np.diagonal(LPL, axis1=1, axis2=2), 0.0), out=rows[:, :6])
+        rows[:, 6] = LPL[:, 1, 2]  # cov(x, xdot)
         if not known:  # x(0) from a window that does not know it
             rows[:, 3:5] = np.nan
         if self.rows[5] is None:
@@ -281,7 +298,7 @@ class NoiseCovariance:
             return rows
         lost = self.lost
         if lost[0] if self.n_runs == 1 else lost.any():
-            rows = np.repeat(rows, self.n_runs, axis=0) if B == 1 else rows
+            rows = np.repeat(rows, self.n_runs, axis=0) if rows.shape[0] == 1 else rows
             rows[self.lost] = np.nan
         return rows
 
@@ -361,29 +378,6 @@ class NoiseCovariance:
         cs = list(cs)
         self.P[:, cs, :] = 0.0
         self.P[:, :, cs] = 0.0
-
-    def _assign(self, c: int, ell: np.ndarray, where=None) -> None:
-        """Component c := ell X (ell (d,) or (B, d)), in the runs ``where`` (all: None); fresh unit
-        noise in the others."""
-        P = self.P
-        ell = np.broadcast_to(ell, (P.shape[0], self.d))
-        if where is None:
-            r = np.einsum("bd,bde->be", ell, P)
-            self._set(c, r, np.einsum("be,be->b", r, ell))
-            return
-        runs = np.flatnonzero(where)
-        ell = ell[runs]
-        r = np.einsum("bd,bde->be", ell, P[runs])
-        dd = np.einsum("be,be->b", r, ell)
-        self._fresh(c)
-        P[runs, c, :] = r
-        P[runs, :, c] = r
-        P[runs, c, c] = dd
-
-    def _set(self, c: int, r: np.ndarray, dd: np.ndarray) -> None:
-        self.P[:, c, :] = r
-        self.P[:, :, c] = r
-        self.P[:, c, c] = dd
 
 
 class StdTable:
@@ -472,15 +466,21 @@ class StdTable:
         pairs[:, :, i == j] *= 0.5
         return support[i], support[j], np.ascontiguousarray(pairs.reshape(n * 7, i.size).T)
 
-    def rows_with(self, k: int, reader, Q: np.ndarray) -> np.ndarray:
-        """The unit-sigma rows of the samples :meth:`reader` covers from k, of the runs whose
-        covariance differs from the reference's by the constant Q (B, d, d) (V11): (B, n, 7),
-        the table's variances plus L Q L^T."""
+    def rows_with(self, k: int, reader, Q: np.ndarray, skip: int = 0) -> np.ndarray:
+        """The unit-sigma rows of the samples :meth:`reader` covers from k, bar the first ``skip``,
+        of the runs whose covariance differs from the reference's by the constant Q (B, d, d)
+        (V11): (B, n - skip, 7), the table's variances plus L Q L^T."""
         i, j, pairs = reader
         n = pairs.shape[1] // 7
-        # numpy's own loop: BLAS would start its threads for this size, slower on a shared machine
-        extra = np.einsum("bm,mf->bf", Q[:, i, j], pairs).reshape(-1, n, 7)  # (B, n, 7)
-        values = self.values[k : k + n]
+        Qp, weights = Q[:, i, j], pairs[:, 7 * skip :]
+        if Qp.shape[0] <= 2:  # one or two runs (those back from a drop): a matrix-vector product each, 2-3x faster
+            extra = np.empty((Qp.shape[0], weights.shape[1]))
+            for b in range(Qp.shape[0]):
+                np.matmul(weights.T, Qp[b], out=extra[b])
+        else:  # numpy's own loop: BLAS would start its threads for this size, slower on a shared machine
+            extra = np.einsum("bm,mf->bf", Qp, weights)
+        extra = extra.reshape(-1, n - skip, 7)  # (B, n - skip, 7)
+        values = self.values[k + skip : k + n]
         out = np.empty(extra.shape)
         np.sqrt(np.maximum(values[:, :6] ** 2 + extra[..., :6], 0.0), out=out[..., :6])
         out[..., 6] = values[:, 6] + extra[..., 6]
