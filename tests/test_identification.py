@@ -327,7 +327,55 @@ def test_dropped_samples_are_joined_over_and_a_run_is_the_same_alone():
             assert np.array_equal(getattr(r, name)[1:], getattr(clean[i], name), equal_nan=True)
         if t[i] >= 0.5:
             err = max(abs(r.mass[0] / m - 1), abs(r.damping[0] / c - 1), abs(r.stiffness[0] / k - 1))
-            assert err < 1e-3 and r.excited[0]  # measured 2.0e-4: the interpolant of z over each gap
+            assert err < 1e-3 and r.excited[0]  # measured 7.6e-5 (2.0e-4 without the kinks, ID-6): the chord of z
+
+
+# the worst relative error of m, c, k from 1 s, noise-free, per gap pattern: (bound, measured) with the kinks of
+# (ID-6); the straight chord of z over each gap alone gave (slider; heavy plant) 9.4e-6, 3.8e-4, 3.1e-4,
+# 5.6e-3, 1.2e-4; 1.4e-4, 5.9e-3, 1.5e-2, 7.0e-2, 1.8e-3 (at least 4 times every bound)
+GAP_BOUNDS = {
+    PLANTS[0]: {"one": 1e-6, "two in a row": 1e-6, "5 %": 2e-6, "every other": 1e-5, "at switches": 2e-6},
+    PLANTS[2]: {"one": 2e-5, "two in a row": 1e-5, "5 %": 3e-4, "at switches": 1e-5},
+}  # measured: 2.5e-7, 2.3e-7, 5.4e-7, 3.2e-6, 5.6e-7 (clean 2.5e-7, steps 5.7e-7); 6.6e-6, 2.6e-6, 9.0e-5, 2.3e-6
+# (clean 2.4e-6, steps 2.6e-6). Every other sample dropped, the heavy plant's fixed point on rho (ID-4) does not
+# contract (the force terms of 2h gaps against a plant that barely moves): 4.9 % with the kinks, 2500 % without
+
+
+@pytest.mark.parametrize("plant", [PLANTS[0], PLANTS[2]])
+def test_a_gap_over_force_switches_leaves_the_noise_free_identification_exact(plant):
+    """(ID-6): a white-noise force switches at every sample, so each dropped one hides a kink of z; a force of
+    steps switches every 0.1 s, and the samples at half of its switches are dropped."""
+    m, c, k = plant
+    rng = np.random.default_rng(7)
+    white = rng.standard_normal(2001)
+    steps = np.repeat(rng.choice([-1.0, 1.0], 21), 100)[:2001] + 0.5
+    bounds = GAP_BOUNDS[plant]
+    for force, patterns in (
+        (
+            white,
+            {
+                "one": [1234],
+                "two in a row": [800, 801],
+                "5 %": rng.random(2001) < 0.05,
+                "every other": slice(1, None, 2),
+            },
+        ),
+        (steps, {"at switches": np.arange(100, 2001, 200)}),
+    ):
+        t, y, held, _ = samples(m, c, k, duration=2.0, force=lambda t, f=force: f[: t.size])
+        for name, dropped in patterns.items():
+            if name not in bounds:
+                continue
+            yd = y.copy()
+            yd[dropped] = np.nan
+            yd[0] = y[0]
+            out = identify(t, yd, held, every=50)
+            err = max(
+                max(abs(r.mass[0] / m - 1), abs(r.damping[0] / c - 1), abs(r.stiffness[0] / k - 1))
+                for i, r in out.items()
+                if t[i] >= 1.0
+            )
+            assert err <= bounds[name], (name, err)
 
 
 def test_self_tuning_takes_dropped_samples():
@@ -342,7 +390,7 @@ def test_self_tuning_takes_dropped_samples():
         e = st.update(t[i], np.nan if dropped[i] else y[i], held[i])
         if e is not None and t[i] >= 0.2:
             worst = max(worst, abs(e.x[0] - X[i, 1]))
-    assert st.identified[0] and worst < 1e-3  # measured 1.2e-4
+    assert st.identified[0] and worst < 1e-3  # measured 1.9e-4 (2.7e-4 without the kinks of ID-6)
 
 
 def test_a_prior_the_data_cannot_reject_is_kept():

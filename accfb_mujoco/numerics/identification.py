@@ -51,10 +51,28 @@ slope jumps by -(c/m) Delta u/m at every sample, so a quadratic through three sa
 kink (measured: errors up to 4e-4 instead of 4e-6 on the plants of the tests).
 
 **Dropped samples.** A non-finite y is a dropped read. It adds no equation, and the next read
-sample b is joined to the last read one a by (ID-3) over the whole gap H: the linear interpolant
-of z spans the gap (model-free; its error grows as H^2 z''), the forces are integrated exactly. A
-window restarts at its first read sample from its scheduled age on, so each run has its own
-window start.
+sample b is joined to the last read one a by (ID-3) over the whole gap H, the forces integrated
+exactly. The chord of z over the gap misses the kinks of z at the dropped samples: at each
+switch du_i of the force at a dropped sample t_i (r_i = t_b - t_i before the gap's end), z'
+jumps by -(c/m) du_i/m, so z = (smooth) - (rho_c/m) Sum_i du_i (t - t_i)_+ + O(du (t - t_i)^2)
+in the gap, and the chord's error in the increment of I_(n+1) is
+
+.. math::
+    -\frac{\rho_c}{m} K_n, \qquad K_n = \sum_i \Delta u_i\,
+        \frac{r_i^{n+2} - r_i H^{n+1}}{(n+2)!},  \quad n = 0, 1, 2.                    (ID-6)
+
+K = [K_0, K_1, K_2] is carried on like S and J (the same E(H)): I_(n+1) = S_n + (J_n - rho_c
+K_n)/m, so m I_1 + c I_2 + k I_3 gains -(rho_c K_0 + rho_c^2 K_1 + rho_c rho_k K_2), and K
+enters (ID-4) as three more right-hand side columns with the weights rho_c, rho_c^2,
+rho_c rho_k of the same fixed-point steps (zero where no gap crossed a switch: the same bits).
+The moments Q_j = Sum_i du_i r_i^j / j! (j <= 4) of the pending gap give K at its end in O(1)
+per sample. What is left is the chord's error on the
+smooth part and the quadratic term of the kinks, O(H^3 z'') per gap (both model-dependent). A
+force that switches at every sample (the closed loop feeds the noise back) makes the kinks the
+chord's largest error: noise-free, white-noise force, 5 % drops, 2 s, the worst relative error
+of m, c, k from 1 s falls from 3.1e-4 to 5.4e-7 on the slider (2.5e-7 without drops) and from
+1.5e-2 to 9.0e-5 on a heavy overdamped plant (2.4e-6) (tests). A window restarts at its first
+read sample from its scheduled age on, so each run has its own window start.
 
 **Windows.** Each window restarts every ``IdentifierConfig.window`` seconds of its own time. A
 window that ends is reduced to the information on the shared unknowns alone (the Schur
@@ -133,6 +151,7 @@ _PAIR_I = np.array([0, 0, 0, 1, 1, 2])
 _PAIR_J = np.array([0, 1, 2, 1, 2, 2])
 _PAIR_WEIGHT = np.array([0.5, 1.0, 1.0, 0.5, 1.0, 0.5])
 _COV_ROWS = 16  # read samples per row of the error's recursion (ID-5): 8 costs more per sample, 32 more at 200 runs
+_FACTORIAL = (1.0, 1.0, 2.0, 6.0, 24.0)
 _NOISE_STRIDE = 5  # samples between the divided differences of the noise level (they do not overlap; = 5, the ring)
 
 
@@ -351,6 +370,35 @@ def _propagate(integrals: np.ndarray, H) -> np.ndarray:
     return out
 
 
+def _propagate_moments(Q: np.ndarray, h: float) -> np.ndarray:
+    """Q_j = Sum_i du_i (t - t_i)^j / j!, j = 0..4 (n_runs, 5), carried over h s: Q_j += Sum_(l<j) h^(j-l)/(j-l)! Q_l"""
+    out = Q.copy()
+    step = 1.0
+    for d in range(1, 5):  # h^d / d!
+        step = step * h / d
+        out[:, d:] += step * Q[:, : 5 - d]
+    return out
+
+
+def _kink_terms(Q: np.ndarray, H) -> np.ndarray:
+    """(n_runs, 3): (ID-6)'s K_n = Sum_i du_i (r_i^(n+2) - r_i H^(n+1)) / (n+2)!, n = 0, 1, 2, in a gap of H s.
+
+    Q are the moments of the gap's switches du_i at r_i s before its end (:func:`_propagate_moments`).
+    """
+    out = np.empty((Q.shape[0], 3))
+    power = np.broadcast_to(np.asarray(H, dtype=float), Q.shape[:1])  # H^(n+1)
+    for n in range(3):
+        out[:, n] = Q[:, n + 2] - Q[:, 1] * (power / _FACTORIAL[n + 2])
+        power = power * H
+    return out
+
+
+def _kink_weights(rho: np.ndarray) -> np.ndarray:
+    """(n_runs, 3): the weights [rho_c, rho_c^2, rho_c rho_k] of the kink columns K_0, K_1, K_2 in (ID-6)."""
+    rc, rk = rho[:, 0], rho[:, 1]
+    return np.stack([rc, rc * rc, rc * rk], axis=1)
+
+
 class _Window:
     """One identification window per run: regressor integrals, normal equations, noise propagation."""
 
@@ -362,6 +410,11 @@ class _Window:
         self.U1 = np.zeros(n_runs)  # int u, exact under the hold, up to the latest sample
         self.NG = np.zeros((n_runs, p, p + 3))  # [Sum phi phi^T | Sum phi R^T], one array: one update per sample
         self.count = np.zeros(n_runs)  # equations (read samples after the start)
+        # (ID-6): the kinks of z at dropped samples, K_n in I1, I2, I3 at the last read sample, and Sum phi K^T
+        # (zero while no run of the window has joined a gap over a force switch)
+        self.KS = np.zeros((n_runs, 3))
+        self.NK = np.zeros((n_runs, p, 3))
+        self.kinked = False
         # (ID-5), for unit noise variance (Identifier._cov_row): Cov(W) at the latest row, Cov(D^(i)_a, W_j)
         # as K[r, a, i, j], and P^(ii') as P[r, a, b, pair]; the rows since then and the time of the latest
         self.SWW = np.zeros((n_runs, 3, 3))
@@ -376,12 +429,13 @@ class _Window:
 
     def restart(self, mask: np.ndarray, t: float) -> None:
         """Start a new window at t in the runs of ``mask`` (their sample at t was read)."""
-        for name in ("SJ", "U1", "NG", "count", "SWW", "K", "P", "pending", "rows"):
+        for name in ("SJ", "U1", "NG", "count", "KS", "NK", "SWW", "K", "P", "pending", "rows"):
             arr = getattr(self, name)
             arr[mask] = 0.0
         self.t_start[mask] = t
         self.t_row[mask] = t
         self.aligned = bool(np.all(self.pending == self.pending[0]))
+        self.kinked = bool(np.any(self.KS != 0.0))
 
     @property
     def N(self) -> np.ndarray:
@@ -539,6 +593,7 @@ class Identifier:
         # information on the shared unknowns of the ended windows: reduced N, G, P (ID-5)
         self._N = np.zeros((n, ns, ns))
         self._G = np.zeros((n, ns, 3))
+        self._GK = np.zeros((n, ns, 3))  # the kink columns of G (ID-6)
         self._P = np.zeros((n, ns, ns, 6))
         self._windows_done = np.zeros(n)  # discounted number of ended windows
         self._t_prev: float | None = None
@@ -547,6 +602,11 @@ class Identifier:
         self._t_last = np.zeros(n)
         self._last_yu = np.zeros((n, 2))  # [y, -u] of the last read sample (u: the force it was read under)
         self._F = np.zeros((n, 3))  # the held force integrals; stale (never read) while _synced
+        # the force switches inside each run's pending gap, as the moments of _propagate_moments (ID-6), and the
+        # runs that dropped the latest sample with its force (its switch is known at the next sample)
+        self._Q = np.zeros((n, 5))
+        self._dropped: np.ndarray | None = None
+        self._u_dropped = np.zeros(n)
         self._restart_from = np.inf  # no window restarts before this time (s)
         self._restart_age = self.config.window - 1e-9 * self.config.window  # s: a window restarts at this age
         self._synced = True  # every run's last read sample is the latest sample
@@ -611,6 +671,14 @@ class Identifier:
             F = _propagate(self._F, h) + F
         w.U1 = w.U1 + u * h
         self._noise.take(t, y, u, read, everywhere)
+        gap = not self._synced  # some run joins this sample to an earlier one: the switches in its gap (ID-6)
+        if gap:
+            if self._dropped is not None:  # the force switched at the latest sample, which these runs dropped
+                self._Q[:, 0] += np.where(self._dropped, u - self._u_dropped, 0.0)
+            self._Q = _propagate_moments(self._Q, h)
+        self._dropped = None if everywhere else ~read
+        if not everywhere:
+            self._u_dropped = u.copy()
         if not everywhere and not read.any():
             self._F, self._synced = F, False
             return
@@ -661,6 +729,18 @@ class Identifier:
         self._synced = everywhere
         if full is not None:
             self._commit_fold(w, t, full)
+        # (ID-6): the kinks of z in the gaps that end here, carried on like S and J; zero until a run of the
+        # window has joined a gap over a force switch (then every later row has them)
+        ends = gap and bool((read & np.any(self._Q != 0.0, axis=1)).any())
+        if ends or w.kinked:
+            KS = _propagate(w.KS, H)
+            if ends:
+                KS += _kink_terms(self._Q, H)
+                w.kinked = True
+            w.KS = KS if everywhere else np.where(read[:, None], KS, w.KS)
+            w.NK += phi[:, :, None] * w.KS[:, None, :]  # phi is zero where the sample is dropped
+        if gap:
+            self._Q = np.where(read[:, None], 0.0, self._Q)
         if everywhere:
             w.SJ = SJ
             self._t_last[:] = t
@@ -706,6 +786,9 @@ class Identifier:
         phi = X[:, : self._p]
         self._phi = phi
         w.NG += phi[:, :, None] * X[:, None, :]
+        if w.kinked:  # (ID-6) after a gap over a force switch: as _advance does, in numpy
+            w.KS = _propagate(w.KS, H)
+            w.NK += phi[:, :, None] * w.KS[:, None, :]
         w.count[0] += 1.0
         slot = int(w.pending[0])
         w.rows[0, slot], w.row_t[0, slot], w.row_h[0, slot] = phi[0], t, H
@@ -806,11 +889,12 @@ class Identifier:
         M = np.where(good[:, None, None], M, 0.0)
         N = np.einsum("rai,rbi->rab", np.einsum("rai,rij->raj", M, w.N), M)
         G = np.einsum("rai,rij->raj", M, w.G)
-        return N, G, M, Cinv
+        GK = np.einsum("rai,rij->raj", M, w.NK)
+        return N, G, GK, M, Cinv
 
     def _close_window(self, ending: np.ndarray) -> None:
         w = self._window
-        N, G, M, _ = self._reduce(w)
+        N, G, GK, M, _ = self._reduce(w)
         lam = self.config.memory
         e1, e2, e3 = ending[:, None, None], ending[:, None, None], ending[:, None, None, None]
         # the rows still pending belong to the ending window
@@ -818,6 +902,7 @@ class Identifier:
         P = np.einsum("raiq,rbi->rabq", np.einsum("rai,rijq->rajq", M, P_end), M)
         self._N = np.where(e1, lam * self._N + N, self._N)
         self._G = np.where(e2, lam * self._G + G, self._G)
+        self._GK = np.where(e2, lam * self._GK + GK, self._GK)
         self._P = np.where(e3, lam * lam * self._P + P, self._P)
         self._windows_done = np.where(ending, lam * self._windows_done + 1, self._windows_done)
 
@@ -827,11 +912,12 @@ class Identifier:
         pending = w.pending > 0
         if pending.any():  # the rows since the latest fold, folded now: the error (ID-5) needs them
             self._commit_fold(w, self._t_last, pending)
-        Nw, Gw, Mw, Cinv = self._reduce(w)
+        Nw, Gw, GKw, Mw, Cinv = self._reduce(w)
         c1 = current[:, None, None]
         N = self._N + np.where(c1, Nw, 0.0)
         sigma2 = self.noise_variance()
         G = self._G + np.where(c1, Gw, 0.0)
+        GK = self._GK + np.where(c1, GKw, 0.0)
         nan = np.full(n, np.nan)
         if not (current.any() or self._windows_done.any()):
             return Identification(
@@ -854,7 +940,9 @@ class Identifier:
             cond = inv.condition
             for _ in range(cfg.iterations):
                 weights = np.concatenate([np.ones((n, 1)), -self._rho], axis=1)  # [1, -rho_c, -rho_k]
-                g = np.einsum("rij,rj->ri", G, weights)
+                kinks = _kink_weights(self._rho)
+                # + 0.0 where no gap crossed a switch: the same bits as without the kink columns
+                g = np.einsum("rij,rj->ri", G, weights) + np.einsum("rij,rj->ri", GK, kinks)
                 theta = inv.solve(g)
                 rho = theta[:, 1:3] / theta[:, :1]
                 ok = np.all(np.isfinite(rho), axis=1)
@@ -884,7 +972,7 @@ class Identifier:
                 bias_std = np.sqrt(np.clip(np.einsum("ri,rij,rj->r", grad, sub, grad), 0, None))
             # the current window's nuisance given the shared unknowns: eta = C^-1 (G2 w - B^T theta)
             Bt = np.swapaxes(w.N[:, :ns, ns:], 1, 2)
-            gw = np.einsum("rij,rj->ri", w.G[:, ns:], weights)
+            gw = np.einsum("rij,rj->ri", w.G[:, ns:], weights) + np.einsum("rij,rj->ri", w.NK[:, ns:], kinks)
             eta = np.einsum("rij,rj->ri", Cinv, gw - np.einsum("rij,rj->ri", Bt, theta))
             if cfg.bias:
                 xdot0 = (eta[:, 1] + c * bias) / k
