@@ -332,13 +332,13 @@ def test_dropped_samples_are_joined_over_and_a_run_is_the_same_alone():
 
 # the worst relative error of m, c, k from 1 s, noise-free, per gap pattern: (bound, measured) with the kinks of
 # (ID-6); the straight chord of z over each gap alone gave (slider; heavy plant) 9.4e-6, 3.8e-4, 3.1e-4,
-# 5.6e-3, 1.2e-4; 1.4e-4, 5.9e-3, 1.5e-2, 7.0e-2, 1.8e-3 (at least 4 times every bound)
+# 5.6e-3, 1.2e-4; 1.4e-4, 5.9e-3, 1.5e-2, 1.8e-3 (at least 4 times every bound). Every other sample dropped, the
+# heavy plant's fixed point on rho did not contract (4.9 % with the kinks, 2500 % without): Newton's steps (ID-7)
 GAP_BOUNDS = {
     PLANTS[0]: {"one": 1e-6, "two in a row": 1e-6, "5 %": 2e-6, "every other": 1e-5, "at switches": 2e-6},
-    PLANTS[2]: {"one": 2e-5, "two in a row": 1e-5, "5 %": 3e-4, "at switches": 1e-5},
-}  # measured: 2.5e-7, 2.3e-7, 5.4e-7, 3.2e-6, 5.6e-7 (clean 2.5e-7, steps 5.7e-7); 6.6e-6, 2.6e-6, 9.0e-5, 2.3e-6
-# (clean 2.4e-6, steps 2.6e-6). Every other sample dropped, the heavy plant's fixed point on rho (ID-4) does not
-# contract (the force terms of 2h gaps against a plant that barely moves): 4.9 % with the kinks, 2500 % without
+    PLANTS[2]: {"one": 2e-5, "two in a row": 1e-5, "5 %": 3e-4, "every other": 3e-3, "at switches": 1e-5},
+}  # measured: 2.5e-7, 2.3e-7, 5.4e-7, 3.8e-6, 5.6e-7 (clean 2.5e-7, steps 5.7e-7); 6.6e-6, 2.6e-6, 9.0e-5, 9.5e-4,
+# 2.3e-6 (clean 2.4e-6, steps 2.6e-6)
 
 
 @pytest.mark.parametrize("plant", [PLANTS[0], PLANTS[2]])
@@ -376,6 +376,23 @@ def test_a_gap_over_force_switches_leaves_the_noise_free_identification_exact(pl
                 if t[i] >= 1.0
             )
             assert err <= bounds[name], (name, err)
+
+
+def test_the_error_is_calibrated_with_drops_under_a_force_that_jumps_at_every_sample():
+    """(ID-5) with (ID-7)'s sensitivity J^-1, 64 seeds: a 300 N white force (the closed loop's, which feeds the
+    noise back), sigma = 1 m/s^2, 2 % dropped. With the fixed point on rho and N^-1 the errors were 11-18 of
+    their standard errors (measured z std 0.89-1.16 now)."""
+    m, c, k = PLANTS[0]
+    rng = np.random.default_rng(11)
+    white = 300.0 * rng.standard_normal(1001)
+    t, y, held, _ = samples(m, c, k, duration=0.5, force=lambda t: white[: t.size])
+    Y = y + 1.0 * rng.standard_normal((64, y.size))
+    Y[:, 1:][rng.random((64, y.size - 1)) < 0.02] = np.nan
+    out = identify(t, Y, held, every=10, n_runs=64)
+    for i in (300, 500):
+        r = out[i]
+        z = (np.stack([r.mass, r.damping, r.stiffness], 1) - [m, c, k]) / np.sqrt(np.einsum("rii->ri", r.covariance))
+        assert np.all(np.abs(z.std(axis=0) - 1) < 0.3), (i, z.std(axis=0))
 
 
 def test_self_tuning_takes_dropped_samples():

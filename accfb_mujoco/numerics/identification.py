@@ -41,11 +41,23 @@ I(s + H) = E(H) I(s) + increment. Substituted into (ID-1):
     m S_1 + c S_2 + k S_3 + \alpha s + \beta s^2/2
         = (U_1 - J_1) - \rho_c J_2 - \rho_k J_3, \qquad \rho_c = c/m, \ \rho_k = k/m.    (ID-4)
 
-The J terms are O(h) corrections. With rho fixed, (ID-4) is linear in theta, and its normal
-equations are linear in [1, -rho_c, -rho_k]: the code accumulates Sum phi phi^T and Sum phi R^T
-with R = [U_1 - J_1, J_2, J_3], O(1) per sample, and solves with rho from the previous solution
-(3 fixed-point steps; each gains a factor of order h max|Delta u| / |signal|, about 1e-3 at
-1 kHz). Noise-free, the only error left is the trapezoid's on the smooth z, O(h^2). A
+With rho fixed, (ID-4) is linear in theta, and its normal equations are linear in
+[1, -rho_c, -rho_k]: the code accumulates N = Sum phi phi^T and G = Sum phi R^T with
+R = [U_1 - J_1, J_2, J_3], O(1) per sample. The solution is the root of
+
+.. math::
+    F(\theta) = N \theta - G\,[1, -\rho_c, -\rho_k]^T = 0, \qquad
+    \rho = (\theta_c, \theta_k)/\theta_m,                                                  (ID-7)
+
+(with the kink columns of (ID-6) when samples drop), found by one solve at the previous
+solution's rho, then Newton's steps (3) with
+J = dF/dtheta = N - (dG/drho)(drho/dtheta), a rank-2 change of N inverted by Woodbury's formula.
+The J terms are O(h) corrections while the force is smooth, and the plain fixed point on rho
+would do (each step gains a factor of order h max|Delta u| / |signal|); in the closed loop under
+noise the force jumps by up to 1e3 N at every sample early on, the terms of a gap no longer
+telescope, and that fixed point wandered (noise-free, 1 % drops: 7 runs of 100 off by more than
+1e-3 at 0.5 s, up to 1.6e5 relative; with Newton, at most 2.5e-6). Noise-free, the only error left
+is the trapezoid's on the smooth z, O(h^2). A
 higher-order rule through samples on both sides of t_(k-1) does worse: z is continuous but its
 slope jumps by -(c/m) Delta u/m at every sample, so a quadratic through three samples straddles a
 kink (measured: errors up to 4e-4 instead of 4e-6 on the plants of the tests).
@@ -64,7 +76,7 @@ in the gap, and the chord's error in the increment of I_(n+1) is
 K = [K_0, K_1, K_2] is carried on like S and J (the same E(H)): I_(n+1) = S_n + (J_n - rho_c
 K_n)/m, so m I_1 + c I_2 + k I_3 gains -(rho_c K_0 + rho_c^2 K_1 + rho_c rho_k K_2), and K
 enters (ID-4) as three more right-hand side columns with the weights rho_c, rho_c^2,
-rho_c rho_k of the same fixed-point steps (zero where no gap crossed a switch: the same bits).
+rho_c rho_k in the same solve (ID-7) (zero where no gap crossed a switch: the same bits).
 The moments Q_j = Sum_i du_i r_i^j / j! (j <= 4) of the pending gap give K at its end in O(1)
 per sample. What is left is the chord's error on the
 smooth part and the quadratic term of the kinks, O(H^3 z'') per gap (both model-dependent). A
@@ -96,11 +108,13 @@ recursion of the noise (the same as S's). To first order the residual of (ID-4) 
 -[m, c, k] . W there, and the least-squares error is
 
 .. math::
-    \hat\theta - \theta = -N^{-1} D, \quad D = \sum_k \varphi_k\, [m, c, k] \cdot W_k,
-    \quad \operatorname{Cov}(\hat\theta) = \sigma^2 N^{-1} \Big(\sum_{i,i'} \theta_i \theta_{i'}
-    P^{(ii')}\Big) N^{-1},                                                                  (ID-5)
+    \hat\theta - \theta = -J^{-1} D, \quad D = \sum_k \varphi_k\, [m, c, k] \cdot W_k,
+    \quad \operatorname{Cov}(\hat\theta) = \sigma^2 J^{-1} \Big(\sum_{i,i'} \theta_i \theta_{i'}
+    P^{(ii')}\Big) J^{-T},                                                                  (ID-5)
 
-with P^(ii') = Cov(D^(i), D^(i')) / sigma^2 and D^(i) = Sum_k phi_k W_(i,k). The residuals of
+with P^(ii') = Cov(D^(i), D^(i')) / sigma^2 and D^(i) = Sum_k phi_k W_(i,k), and J of (ID-7) at the
+solution: rho moves with theta (N^-1 alone, as before, left the errors at 11-18 of their standard
+errors with drops under a jumping force; the test's 300 N white force, 2 % drops). The residuals of
 integrated equations are strongly correlated (W is a random walk and its integrals), so the usual
 "residual sum of squares over the degrees of freedom" underestimates the error by an order of
 magnitude. P is propagated exactly instead, O(1) per sample: the rows of the normal equations are
@@ -185,7 +199,7 @@ class IdentifierConfig:
         their standard errors; at 0.1, none but one damping of the lightly damped plant, 0.6 % of its
         critical damping).
     iterations : int
-        Fixed-point steps on rho = (c/m, k/m) in (ID-4) per solve.
+        Newton's steps on (ID-7) per solve, after one solve at the previous solution's rho.
 
     Examples
     --------
@@ -391,6 +405,43 @@ def _kink_terms(Q: np.ndarray, H) -> np.ndarray:
         out[:, n] = Q[:, n + 2] - Q[:, 1] * (power / _FACTORIAL[n + 2])
         power = power * H
     return out
+
+
+def _right_hand_side(G: np.ndarray, GK: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """(ID-4)'s right-hand side of the normal equations at rho = (c/m, k/m): G [1, -rho_c, -rho_k] + GK (ID-6).
+
+    The kink part is + 0.0 where no gap crossed a force switch: the same bits as without it.
+    """
+    weights = np.concatenate([np.ones((rho.shape[0], 1)), -rho], axis=1)
+    return np.einsum("rij,rj->ri", G, weights) + np.einsum("rij,rj->ri", GK, _kink_weights(rho))
+
+
+def _newton(Ninv: np.ndarray, N: np.ndarray, G: np.ndarray, GK: np.ndarray, theta: np.ndarray):
+    """(step, J^-1): Newton's step on F(theta) = N theta - g(rho(theta)), rho = (theta_1, theta_2)/theta_0 (ID-7).
+
+    J = dF/dtheta = N - A B^T, A = dg/drho (ns, 2), B = (drho/dtheta)^T (ns, 2); by Woodbury,
+    J^-1 = N^-1 + N^-1 A S^-1 B^T N^-1 with S = I - B^T N^-1 A, 2 x 2 (N^-1 as :class:`_SpdInverse` has it).
+    """
+    n, ns = theta.shape
+    t0 = theta[:, 0]
+    rc, rk = theta[:, 1] / t0, theta[:, 2] / t0
+    F = np.einsum("rij,rj->ri", N, theta) - _right_hand_side(G, GK, np.stack([rc, rk], axis=1))
+    A = np.empty((n, ns, 2))
+    A[:, :, 0] = -G[:, :, 1] + GK[:, :, 0] + 2 * rc[:, None] * GK[:, :, 1] + rk[:, None] * GK[:, :, 2]
+    A[:, :, 1] = -G[:, :, 2] + rc[:, None] * GK[:, :, 2]
+    B = np.zeros((n, ns, 2))
+    B[:, 0, 0], B[:, 1, 0] = -rc / t0, 1.0 / t0
+    B[:, 0, 1], B[:, 2, 1] = -rk / t0, 1.0 / t0
+    NA = np.einsum("rij,rjk->rik", Ninv, A)
+    BN = np.einsum("rji,rjk->rik", B, Ninv)  # B^T N^-1
+    S = np.eye(2) - np.einsum("rji,rjk->rik", B, NA)
+    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+    Sinv = (
+        np.stack([np.stack([S[:, 1, 1], -S[:, 0, 1]], 1), np.stack([-S[:, 1, 0], S[:, 0, 0]], 1)], 1)
+        / det[:, None, None]
+    )
+    Jinv = Ninv + np.einsum("rij,rjk,rkl->ril", NA, Sinv, BN)
+    return np.einsum("rij,rj->ri", Jinv, F), Jinv
 
 
 def _kink_weights(rho: np.ndarray) -> np.ndarray:
@@ -938,15 +989,18 @@ class Identifier:
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = _SpdInverse(N)
             cond = inv.condition
+            # (ID-7): one solve at the previous solution's rho, then Newton's steps on rho = (c, k)/m
+            theta = inv.solve(_right_hand_side(G, GK, self._rho))
             for _ in range(cfg.iterations):
-                weights = np.concatenate([np.ones((n, 1)), -self._rho], axis=1)  # [1, -rho_c, -rho_k]
-                kinks = _kink_weights(self._rho)
-                # + 0.0 where no gap crossed a switch: the same bits as without the kink columns
-                g = np.einsum("rij,rj->ri", G, weights) + np.einsum("rij,rj->ri", GK, kinks)
-                theta = inv.solve(g)
-                rho = theta[:, 1:3] / theta[:, :1]
-                ok = np.all(np.isfinite(rho), axis=1)
-                self._rho = np.where(ok[:, None], rho, self._rho)
+                step, _ = _newton(inv.inverse, N, G, GK, theta)
+                new = theta - step
+                fine = np.all(np.isfinite(new), axis=1) & (new[:, 0] != 0)
+                theta = np.where(fine[:, None], new, theta)
+            rho = theta[:, 1:3] / theta[:, :1]
+            ok = np.all(np.isfinite(rho), axis=1)
+            self._rho = np.where(ok[:, None], rho, self._rho)
+            _, Jinv = _newton(inv.inverse, N, G, GK, theta)  # theta's sensitivity to the equations, for (ID-5)
+            Jinv = np.where(np.all(np.isfinite(Jinv), axis=(1, 2))[:, None, None], Jinv, inv.inverse)
             m, c, k = theta[:, 0], theta[:, 1], theta[:, 2]
             # (ID-5): Cov = sigma^2 N^-1 (Sum theta_i theta_i' P^(ii')) N^-1
             # Sum over i, i' of theta_i theta_i' P^(ii') = X + X^T, X over the kept pairs, the diagonal ones halved
@@ -955,7 +1009,7 @@ class Identifier:
             Xw = _pair_sum(pair, w.P)  # the rows not yet folded were folded above
             X = X + np.where(c1, np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", Mw, Xw), Mw), 0.0)
             Ptheta = X + np.swapaxes(X, 1, 2)  # P^(ii') + P^(i'i), as kept by _advance
-            cov = np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", inv.inverse, Ptheta), inv.inverse)
+            cov = np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", Jinv, Ptheta), Jinv)
             cov = sigma2[:, None, None] * cov
             var = np.einsum("rii->ri", cov)
             std = np.sqrt(np.clip(var, 0, None))
@@ -972,7 +1026,7 @@ class Identifier:
                 bias_std = np.sqrt(np.clip(np.einsum("ri,rij,rj->r", grad, sub, grad), 0, None))
             # the current window's nuisance given the shared unknowns: eta = C^-1 (G2 w - B^T theta)
             Bt = np.swapaxes(w.N[:, :ns, ns:], 1, 2)
-            gw = np.einsum("rij,rj->ri", w.G[:, ns:], weights) + np.einsum("rij,rj->ri", w.NK[:, ns:], kinks)
+            gw = _right_hand_side(w.G[:, ns:], w.NK[:, ns:], self._rho)
             eta = np.einsum("rij,rj->ri", Cinv, gw - np.einsum("rij,rj->ri", Bt, theta))
             if cfg.bias:
                 xdot0 = (eta[:, 1] + c * bias) / k
