@@ -837,9 +837,11 @@ class Identifier:
         phi = X[:, : self._p]
         self._phi = phi
         w.NG += phi[:, :, None] * X[:, None, :]
-        if w.kinked:  # (ID-6) after a gap over a force switch: as _advance does, in numpy
-            w.KS = _propagate(w.KS, H)
-            w.NK += phi[:, :, None] * w.KS[:, None, :]
+        if w.kinked:  # (ID-6) after a gap over a force switch: _propagate's operations, as _advance does
+            k0, k1, k2 = w.KS[0].tolist()
+            KS = np.array([[k0, k1 + H * k0, (k2 + H * k1) + half * k0]])
+            w.KS = KS
+            w.NK += phi[:, :, None] * KS[:, None, :]
         w.count[0] += 1.0
         slot = int(w.pending[0])
         w.rows[0, slot], w.row_t[0, slot], w.row_h[0, slot] = phi[0], t, H
