@@ -41,20 +41,50 @@ I(s + H) = E(H) I(s) + increment. Substituted into (ID-1):
     m S_1 + c S_2 + k S_3 + \alpha s + \beta s^2/2
         = (U_1 - J_1) - \rho_c J_2 - \rho_k J_3, \qquad \rho_c = c/m, \ \rho_k = k/m.    (ID-4)
 
-The J terms are O(h) corrections. With rho fixed, (ID-4) is linear in theta, and its normal
-equations are linear in [1, -rho_c, -rho_k]: the code accumulates Sum phi phi^T and Sum phi R^T
-with R = [U_1 - J_1, J_2, J_3], O(1) per sample, and solves with rho from the previous solution
-(3 fixed-point steps; each gains a factor of order h max|Delta u| / |signal|, about 1e-3 at
-1 kHz). Noise-free, the only error left is the trapezoid's on the smooth z, O(h^2). A
+With rho fixed, (ID-4) is linear in theta, and its normal equations are linear in
+[1, -rho_c, -rho_k]: the code accumulates N = Sum phi phi^T and G = Sum phi R^T with
+R = [U_1 - J_1, J_2, J_3], O(1) per sample. The solution is the root of
+
+.. math::
+    F(\theta) = N \theta - G\,[1, -\rho_c, -\rho_k]^T = 0, \qquad
+    \rho = (\theta_c, \theta_k)/\theta_m,                                                  (ID-7)
+
+(with the kink columns of (ID-6) when samples drop), found by one solve at the previous
+solution's rho, then Newton's steps (3) with
+J = dF/dtheta = N - (dG/drho)(drho/dtheta), a rank-2 change of N inverted by Woodbury's formula.
+The J terms are O(h) corrections while the force is smooth, and the plain fixed point on rho
+would do (each step gains a factor of order h max|Delta u| / |signal|); in the closed loop under
+noise the force jumps by up to 1e3 N at every sample early on, the terms of a gap no longer
+telescope, and that fixed point wandered (noise-free, 1 % drops: 7 runs of 100 off by more than
+1e-3 at 0.5 s, up to 1.6e5 relative; with Newton, at most 2.5e-6). Noise-free, the only error left
+is the trapezoid's on the smooth z, O(h^2). A
 higher-order rule through samples on both sides of t_(k-1) does worse: z is continuous but its
 slope jumps by -(c/m) Delta u/m at every sample, so a quadratic through three samples straddles a
 kink (measured: errors up to 4e-4 instead of 4e-6 on the plants of the tests).
 
 **Dropped samples.** A non-finite y is a dropped read. It adds no equation, and the next read
-sample b is joined to the last read one a by (ID-3) over the whole gap H: the linear interpolant
-of z spans the gap (model-free; its error grows as H^2 z''), the forces are integrated exactly. A
-window restarts at its first read sample from its scheduled age on, so each run has its own
-window start.
+sample b is joined to the last read one a by (ID-3) over the whole gap H, the forces integrated
+exactly. The chord of z over the gap misses the kinks of z at the dropped samples: at each
+switch du_i of the force at a dropped sample t_i (r_i = t_b - t_i before the gap's end), z'
+jumps by -(c/m) du_i/m, so z = (smooth) - (rho_c/m) Sum_i du_i (t - t_i)_+ + O(du (t - t_i)^2)
+in the gap, and the chord's error in the increment of I_(n+1) is
+
+.. math::
+    -\frac{\rho_c}{m} K_n, \qquad K_n = \sum_i \Delta u_i\,
+        \frac{r_i^{n+2} - r_i H^{n+1}}{(n+2)!},  \quad n = 0, 1, 2.                    (ID-6)
+
+K = [K_0, K_1, K_2] is carried on like S and J (the same E(H)): I_(n+1) = S_n + (J_n - rho_c
+K_n)/m, so m I_1 + c I_2 + k I_3 gains -(rho_c K_0 + rho_c^2 K_1 + rho_c rho_k K_2), and K
+enters (ID-4) as three more right-hand side columns with the weights rho_c, rho_c^2,
+rho_c rho_k in the same solve (ID-7) (zero where no gap crossed a switch: the same bits).
+The moments Q_j = Sum_i du_i r_i^j / j! (j <= 4) of the pending gap give K at its end in O(1)
+per sample. What is left is the chord's error on the
+smooth part and the quadratic term of the kinks, O(H^3 z'') per gap (both model-dependent). A
+force that switches at every sample (the closed loop feeds the noise back) makes the kinks the
+chord's largest error: noise-free, white-noise force, 5 % drops, 2 s, the worst relative error
+of m, c, k from 1 s falls from 3.1e-4 to 5.4e-7 on the slider (2.5e-7 without drops) and from
+1.5e-2 to 9.0e-5 on a heavy overdamped plant (2.4e-6) (tests). A window restarts at its first
+read sample from its scheduled age on, so each run has its own window start.
 
 **Windows.** Each window restarts every ``IdentifierConfig.window`` seconds of its own time. A
 window that ends is reduced to the information on the shared unknowns alone (the Schur
@@ -78,11 +108,13 @@ recursion of the noise (the same as S's). To first order the residual of (ID-4) 
 -[m, c, k] . W there, and the least-squares error is
 
 .. math::
-    \hat\theta - \theta = -N^{-1} D, \quad D = \sum_k \varphi_k\, [m, c, k] \cdot W_k,
-    \quad \operatorname{Cov}(\hat\theta) = \sigma^2 N^{-1} \Big(\sum_{i,i'} \theta_i \theta_{i'}
-    P^{(ii')}\Big) N^{-1},                                                                  (ID-5)
+    \hat\theta - \theta = -J^{-1} D, \quad D = \sum_k \varphi_k\, [m, c, k] \cdot W_k,
+    \quad \operatorname{Cov}(\hat\theta) = \sigma^2 J^{-1} \Big(\sum_{i,i'} \theta_i \theta_{i'}
+    P^{(ii')}\Big) J^{-T},                                                                  (ID-5)
 
-with P^(ii') = Cov(D^(i), D^(i')) / sigma^2 and D^(i) = Sum_k phi_k W_(i,k). The residuals of
+with P^(ii') = Cov(D^(i), D^(i')) / sigma^2 and D^(i) = Sum_k phi_k W_(i,k), and J of (ID-7) at the
+solution: rho moves with theta (N^-1 alone, as before, left the errors at 11-18 of their standard
+errors with drops under a jumping force; the test's 300 N white force, 2 % drops). The residuals of
 integrated equations are strongly correlated (W is a random walk and its integrals), so the usual
 "residual sum of squares over the degrees of freedom" underestimates the error by an order of
 magnitude. P is propagated exactly instead, O(1) per sample: the rows of the normal equations are
@@ -133,6 +165,7 @@ _PAIR_I = np.array([0, 0, 0, 1, 1, 2])
 _PAIR_J = np.array([0, 1, 2, 1, 2, 2])
 _PAIR_WEIGHT = np.array([0.5, 1.0, 1.0, 0.5, 1.0, 0.5])
 _COV_ROWS = 16  # read samples per row of the error's recursion (ID-5): 8 costs more per sample, 32 more at 200 runs
+_FACTORIAL = (1.0, 1.0, 2.0, 6.0, 24.0)
 _NOISE_STRIDE = 5  # samples between the divided differences of the noise level (they do not overlap; = 5, the ring)
 
 
@@ -166,7 +199,7 @@ class IdentifierConfig:
         their standard errors; at 0.1, none but one damping of the lightly damped plant, 0.6 % of its
         critical damping).
     iterations : int
-        Fixed-point steps on rho = (c/m, k/m) in (ID-4) per solve.
+        Newton's steps on (ID-7) per solve, after one solve at the previous solution's rho.
 
     Examples
     --------
@@ -351,6 +384,72 @@ def _propagate(integrals: np.ndarray, H) -> np.ndarray:
     return out
 
 
+def _propagate_moments(Q: np.ndarray, h: float) -> np.ndarray:
+    """Q_j = Sum_i du_i (t - t_i)^j / j!, j = 0..4 (n_runs, 5), carried over h s: Q_j += Sum_(l<j) h^(j-l)/(j-l)! Q_l"""
+    out = Q.copy()
+    step = 1.0
+    for d in range(1, 5):  # h^d / d!
+        step = step * h / d
+        out[:, d:] += step * Q[:, : 5 - d]
+    return out
+
+
+def _kink_terms(Q: np.ndarray, H) -> np.ndarray:
+    """(n_runs, 3): (ID-6)'s K_n = Sum_i du_i (r_i^(n+2) - r_i H^(n+1)) / (n+2)!, n = 0, 1, 2, in a gap of H s.
+
+    Q are the moments of the gap's switches du_i at r_i s before its end (:func:`_propagate_moments`).
+    """
+    out = np.empty((Q.shape[0], 3))
+    power = np.broadcast_to(np.asarray(H, dtype=float), Q.shape[:1])  # H^(n+1)
+    for n in range(3):
+        out[:, n] = Q[:, n + 2] - Q[:, 1] * (power / _FACTORIAL[n + 2])
+        power = power * H
+    return out
+
+
+def _right_hand_side(G: np.ndarray, GK: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """(ID-4)'s right-hand side of the normal equations at rho = (c/m, k/m): G [1, -rho_c, -rho_k] + GK (ID-6).
+
+    The kink part is + 0.0 where no gap crossed a force switch: the same bits as without it.
+    """
+    weights = np.concatenate([np.ones((rho.shape[0], 1)), -rho], axis=1)
+    return np.einsum("rij,rj->ri", G, weights) + np.einsum("rij,rj->ri", GK, _kink_weights(rho))
+
+
+def _newton(Ninv: np.ndarray, N: np.ndarray, G: np.ndarray, GK: np.ndarray, theta: np.ndarray):
+    """(step, J^-1): Newton's step on F(theta) = N theta - g(rho(theta)), rho = (theta_1, theta_2)/theta_0 (ID-7).
+
+    J = dF/dtheta = N - A B^T, A = dg/drho (ns, 2), B = (drho/dtheta)^T (ns, 2); by Woodbury,
+    J^-1 = N^-1 + N^-1 A S^-1 B^T N^-1 with S = I - B^T N^-1 A, 2 x 2 (N^-1 as :class:`_SpdInverse` has it).
+    """
+    n, ns = theta.shape
+    t0 = theta[:, 0]
+    rc, rk = theta[:, 1] / t0, theta[:, 2] / t0
+    F = np.einsum("rij,rj->ri", N, theta) - _right_hand_side(G, GK, np.stack([rc, rk], axis=1))
+    A = np.empty((n, ns, 2))
+    A[:, :, 0] = -G[:, :, 1] + GK[:, :, 0] + 2 * rc[:, None] * GK[:, :, 1] + rk[:, None] * GK[:, :, 2]
+    A[:, :, 1] = -G[:, :, 2] + rc[:, None] * GK[:, :, 2]
+    B = np.zeros((n, ns, 2))
+    B[:, 0, 0], B[:, 1, 0] = -rc / t0, 1.0 / t0
+    B[:, 0, 1], B[:, 2, 1] = -rk / t0, 1.0 / t0
+    NA = np.einsum("rij,rjk->rik", Ninv, A)
+    BN = np.einsum("rji,rjk->rik", B, Ninv)  # B^T N^-1
+    S = np.eye(2) - np.einsum("rji,rjk->rik", B, NA)
+    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+    Sinv = (
+        np.stack([np.stack([S[:, 1, 1], -S[:, 0, 1]], 1), np.stack([-S[:, 1, 0], S[:, 0, 0]], 1)], 1)
+        / det[:, None, None]
+    )
+    Jinv = Ninv + np.einsum("rij,rjk,rkl->ril", NA, Sinv, BN)
+    return np.einsum("rij,rj->ri", Jinv, F), Jinv
+
+
+def _kink_weights(rho: np.ndarray) -> np.ndarray:
+    """(n_runs, 3): the weights [rho_c, rho_c^2, rho_c rho_k] of the kink columns K_0, K_1, K_2 in (ID-6)."""
+    rc, rk = rho[:, 0], rho[:, 1]
+    return np.stack([rc, rc * rc, rc * rk], axis=1)
+
+
 class _Window:
     """One identification window per run: regressor integrals, normal equations, noise propagation."""
 
@@ -362,6 +461,11 @@ class _Window:
         self.U1 = np.zeros(n_runs)  # int u, exact under the hold, up to the latest sample
         self.NG = np.zeros((n_runs, p, p + 3))  # [Sum phi phi^T | Sum phi R^T], one array: one update per sample
         self.count = np.zeros(n_runs)  # equations (read samples after the start)
+        # (ID-6): the kinks of z at dropped samples, K_n in I1, I2, I3 at the last read sample, and Sum phi K^T
+        # (zero while no run of the window has joined a gap over a force switch)
+        self.KS = np.zeros((n_runs, 3))
+        self.NK = np.zeros((n_runs, p, 3))
+        self.kinked = False
         # (ID-5), for unit noise variance (Identifier._cov_row): Cov(W) at the latest row, Cov(D^(i)_a, W_j)
         # as K[r, a, i, j], and P^(ii') as P[r, a, b, pair]; the rows since then and the time of the latest
         self.SWW = np.zeros((n_runs, 3, 3))
@@ -376,12 +480,13 @@ class _Window:
 
     def restart(self, mask: np.ndarray, t: float) -> None:
         """Start a new window at t in the runs of ``mask`` (their sample at t was read)."""
-        for name in ("SJ", "U1", "NG", "count", "SWW", "K", "P", "pending", "rows"):
+        for name in ("SJ", "U1", "NG", "count", "KS", "NK", "SWW", "K", "P", "pending", "rows"):
             arr = getattr(self, name)
             arr[mask] = 0.0
         self.t_start[mask] = t
         self.t_row[mask] = t
         self.aligned = bool(np.all(self.pending == self.pending[0]))
+        self.kinked = bool(np.any(self.KS != 0.0))
 
     @property
     def N(self) -> np.ndarray:
@@ -539,6 +644,7 @@ class Identifier:
         # information on the shared unknowns of the ended windows: reduced N, G, P (ID-5)
         self._N = np.zeros((n, ns, ns))
         self._G = np.zeros((n, ns, 3))
+        self._GK = np.zeros((n, ns, 3))  # the kink columns of G (ID-6)
         self._P = np.zeros((n, ns, ns, 6))
         self._windows_done = np.zeros(n)  # discounted number of ended windows
         self._t_prev: float | None = None
@@ -547,6 +653,11 @@ class Identifier:
         self._t_last = np.zeros(n)
         self._last_yu = np.zeros((n, 2))  # [y, -u] of the last read sample (u: the force it was read under)
         self._F = np.zeros((n, 3))  # the held force integrals; stale (never read) while _synced
+        # the force switches inside each run's pending gap, as the moments of _propagate_moments (ID-6), and the
+        # runs that dropped the latest sample with its force (its switch is known at the next sample)
+        self._Q = np.zeros((n, 5))
+        self._dropped: np.ndarray | None = None
+        self._u_dropped = np.zeros(n)
         self._restart_from = np.inf  # no window restarts before this time (s)
         self._restart_age = self.config.window - 1e-9 * self.config.window  # s: a window restarts at this age
         self._synced = True  # every run's last read sample is the latest sample
@@ -611,6 +722,14 @@ class Identifier:
             F = _propagate(self._F, h) + F
         w.U1 = w.U1 + u * h
         self._noise.take(t, y, u, read, everywhere)
+        gap = not self._synced  # some run joins this sample to an earlier one: the switches in its gap (ID-6)
+        if gap:
+            if self._dropped is not None:  # the force switched at the latest sample, which these runs dropped
+                self._Q[:, 0] += np.where(self._dropped, u - self._u_dropped, 0.0)
+            self._Q = _propagate_moments(self._Q, h)
+        self._dropped = None if everywhere else ~read
+        if not everywhere:
+            self._u_dropped = u.copy()
         if not everywhere and not read.any():
             self._F, self._synced = F, False
             return
@@ -661,6 +780,18 @@ class Identifier:
         self._synced = everywhere
         if full is not None:
             self._commit_fold(w, t, full)
+        # (ID-6): the kinks of z in the gaps that end here, carried on like S and J; zero until a run of the
+        # window has joined a gap over a force switch (then every later row has them)
+        ends = gap and bool((read & np.any(self._Q != 0.0, axis=1)).any())
+        if ends or w.kinked:
+            KS = _propagate(w.KS, H)
+            if ends:
+                KS += _kink_terms(self._Q, H)
+                w.kinked = True
+            w.KS = KS if everywhere else np.where(read[:, None], KS, w.KS)
+            w.NK += phi[:, :, None] * w.KS[:, None, :]  # phi is zero where the sample is dropped
+        if gap:
+            self._Q = np.where(read[:, None], 0.0, self._Q)
         if everywhere:
             w.SJ = SJ
             self._t_last[:] = t
@@ -706,6 +837,11 @@ class Identifier:
         phi = X[:, : self._p]
         self._phi = phi
         w.NG += phi[:, :, None] * X[:, None, :]
+        if w.kinked:  # (ID-6) after a gap over a force switch: _propagate's operations, as _advance does
+            k0, k1, k2 = w.KS[0].tolist()
+            KS = np.array([[k0, k1 + H * k0, (k2 + H * k1) + half * k0]])
+            w.KS = KS
+            w.NK += phi[:, :, None] * KS[:, None, :]
         w.count[0] += 1.0
         slot = int(w.pending[0])
         w.rows[0, slot], w.row_t[0, slot], w.row_h[0, slot] = phi[0], t, H
@@ -806,11 +942,12 @@ class Identifier:
         M = np.where(good[:, None, None], M, 0.0)
         N = np.einsum("rai,rbi->rab", np.einsum("rai,rij->raj", M, w.N), M)
         G = np.einsum("rai,rij->raj", M, w.G)
-        return N, G, M, Cinv
+        GK = np.einsum("rai,rij->raj", M, w.NK)
+        return N, G, GK, M, Cinv
 
     def _close_window(self, ending: np.ndarray) -> None:
         w = self._window
-        N, G, M, _ = self._reduce(w)
+        N, G, GK, M, _ = self._reduce(w)
         lam = self.config.memory
         e1, e2, e3 = ending[:, None, None], ending[:, None, None], ending[:, None, None, None]
         # the rows still pending belong to the ending window
@@ -818,6 +955,7 @@ class Identifier:
         P = np.einsum("raiq,rbi->rabq", np.einsum("rai,rijq->rajq", M, P_end), M)
         self._N = np.where(e1, lam * self._N + N, self._N)
         self._G = np.where(e2, lam * self._G + G, self._G)
+        self._GK = np.where(e2, lam * self._GK + GK, self._GK)
         self._P = np.where(e3, lam * lam * self._P + P, self._P)
         self._windows_done = np.where(ending, lam * self._windows_done + 1, self._windows_done)
 
@@ -827,11 +965,12 @@ class Identifier:
         pending = w.pending > 0
         if pending.any():  # the rows since the latest fold, folded now: the error (ID-5) needs them
             self._commit_fold(w, self._t_last, pending)
-        Nw, Gw, Mw, Cinv = self._reduce(w)
+        Nw, Gw, GKw, Mw, Cinv = self._reduce(w)
         c1 = current[:, None, None]
         N = self._N + np.where(c1, Nw, 0.0)
         sigma2 = self.noise_variance()
         G = self._G + np.where(c1, Gw, 0.0)
+        GK = self._GK + np.where(c1, GKw, 0.0)
         nan = np.full(n, np.nan)
         if not (current.any() or self._windows_done.any()):
             return Identification(
@@ -852,13 +991,18 @@ class Identifier:
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = _SpdInverse(N)
             cond = inv.condition
+            # (ID-7): one solve at the previous solution's rho, then Newton's steps on rho = (c, k)/m
+            theta = inv.solve(_right_hand_side(G, GK, self._rho))
             for _ in range(cfg.iterations):
-                weights = np.concatenate([np.ones((n, 1)), -self._rho], axis=1)  # [1, -rho_c, -rho_k]
-                g = np.einsum("rij,rj->ri", G, weights)
-                theta = inv.solve(g)
-                rho = theta[:, 1:3] / theta[:, :1]
-                ok = np.all(np.isfinite(rho), axis=1)
-                self._rho = np.where(ok[:, None], rho, self._rho)
+                step, _ = _newton(inv.inverse, N, G, GK, theta)
+                new = theta - step
+                fine = np.all(np.isfinite(new), axis=1) & (new[:, 0] != 0)
+                theta = np.where(fine[:, None], new, theta)
+            rho = theta[:, 1:3] / theta[:, :1]
+            ok = np.all(np.isfinite(rho), axis=1)
+            self._rho = np.where(ok[:, None], rho, self._rho)
+            _, Jinv = _newton(inv.inverse, N, G, GK, theta)  # theta's sensitivity to the equations, for (ID-5)
+            Jinv = np.where(np.all(np.isfinite(Jinv), axis=(1, 2))[:, None, None], Jinv, inv.inverse)
             m, c, k = theta[:, 0], theta[:, 1], theta[:, 2]
             # (ID-5): Cov = sigma^2 N^-1 (Sum theta_i theta_i' P^(ii')) N^-1
             # Sum over i, i' of theta_i theta_i' P^(ii') = X + X^T, X over the kept pairs, the diagonal ones halved
@@ -867,7 +1011,7 @@ class Identifier:
             Xw = _pair_sum(pair, w.P)  # the rows not yet folded were folded above
             X = X + np.where(c1, np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", Mw, Xw), Mw), 0.0)
             Ptheta = X + np.swapaxes(X, 1, 2)  # P^(ii') + P^(i'i), as kept by _advance
-            cov = np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", inv.inverse, Ptheta), inv.inverse)
+            cov = np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", Jinv, Ptheta), Jinv)
             cov = sigma2[:, None, None] * cov
             var = np.einsum("rii->ri", cov)
             std = np.sqrt(np.clip(var, 0, None))
@@ -884,7 +1028,7 @@ class Identifier:
                 bias_std = np.sqrt(np.clip(np.einsum("ri,rij,rj->r", grad, sub, grad), 0, None))
             # the current window's nuisance given the shared unknowns: eta = C^-1 (G2 w - B^T theta)
             Bt = np.swapaxes(w.N[:, :ns, ns:], 1, 2)
-            gw = np.einsum("rij,rj->ri", w.G[:, ns:], weights)
+            gw = _right_hand_side(w.G[:, ns:], w.NK[:, ns:], self._rho)
             eta = np.einsum("rij,rj->ri", Cinv, gw - np.einsum("rij,rj->ri", Bt, theta))
             if cfg.bias:
                 xdot0 = (eta[:, 1] + c * bias) / k
