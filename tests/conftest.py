@@ -7,7 +7,10 @@ writes it into a folder all workers share, under a file lock; the others wait fo
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
+import io
+import json
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -89,6 +92,30 @@ def record(shared_dir):
         if name not in cache:
             cache[name] = recording.load(once(shared_dir, f"{name}.rrd", make))
         return cache[name]
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def command_once(shared_dir):
+    """command_once(name, main, argv): ``main(argv)`` run in-process once per test run, for tests that read the
+    same run: (exit status, stdout, stderr lines, its folder). ``{dir}`` in argv is that folder (for --out)."""
+
+    def run(name: str, main, argv: list[str]):
+        def make(folder: Path) -> None:
+            folder.mkdir()
+            out, err = io.StringIO(), io.StringIO()
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                try:
+                    code = main([arg.replace("{dir}", str(folder)) for arg in argv])
+                except SystemExit as exc:  # argparse's own errors
+                    code = exc.code
+            printed = {"code": code, "out": out.getvalue(), "err": err.getvalue()}
+            (folder / "printed.json").write_text(json.dumps(printed))
+
+        folder = once(shared_dir, name, make)
+        printed = json.loads((folder / "printed.json").read_text())
+        return printed["code"], printed["out"], printed["err"].strip().splitlines(), folder
 
     return run
 

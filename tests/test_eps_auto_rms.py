@@ -28,6 +28,8 @@ from accfb_mujoco.sweeps.tasks import DIVERGED, FIGURES, summarise
 
 AUTO = Scenario(noise_snr_db=25.0, eps="auto", max_std=0.00102, drop_rate=0.2)  # seeds 1-20: 17 reach M
 RUNS, WITHOUT = 20, [6, 13, 17]  # the runs that never reach max_std
+MC = ["--runs", "20", "--noise-snr", "25", "--eps", "auto", "--max-std", "0.00102", "--drop-rate", "0.2"]  # AUTO's
+KEPT = pytest.mark.xdist_group("test_eps_auto_rms_kept")  # one worker: the kept runs made once under xdist too
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +37,15 @@ def kept():
     return run_monte_carlo(AUTO, RUNS, keep_runs=True, block_runs=7)  # three blocks of runs: 7, 7, 6
 
 
+@pytest.fixture(scope="module")
+def mc_one(command_once):
+    """``accfb-mc`` of AUTO's runs in one process, made once per test run: (its .rrd, its printed text)."""
+    code, out, _, folder = command_once("eps_auto_rms_mc", mc_main, [*MC, "--out", "{dir}/a.rrd"])
+    assert code == 0
+    return folder / "a.rrd", out
+
+
+@KEPT
 def test_each_runs_rms_is_over_its_own_instants_with_an_estimate(kept):
     result, traces = kept
     assert len(traces) == RUNS
@@ -53,6 +64,7 @@ def test_each_runs_rms_is_over_its_own_instants_with_an_estimate(kept):
     assert counts.min() < counts.max()  # the runs reach max_std at different instants (their drops differ)
 
 
+@KEPT
 def test_the_statistics_are_over_the_runs_with_a_figure_and_the_table_says_so(kept):
     result, _ = kept
     assert result.rms_runs() == (17, 20)
@@ -89,6 +101,7 @@ def test_a_mask_of_every_run_keeps_the_bits_and_a_masked_term_adds_nothing():
             assert partial.result()[name][j] == np.sqrt(np.cumsum(terms)[-1] / has[:, j].sum())
 
 
+@KEPT
 def test_split_over_blocks_run_as_tasks_leaves_out_the_runs_without_a_figure(kept):
     here, _ = kept
     split = run_split_monte_carlo(engine_mod.Engine(), AUTO, RUNS, block_runs=7)
@@ -104,11 +117,8 @@ def test_split_over_blocks_run_as_tasks_leaves_out_the_runs_without_a_figure(kep
     assert rms_table({"auto": split}).splitlines()[-1] == rms_table({"auto": here}).splitlines()[-1]
 
 
-def test_accfb_mc_with_eps_auto_prints_finite_figures_and_records_no_nan_bar(tmp_path, capsys):
-    out = tmp_path / "a.rrd"
-    argv = ["--runs", "20", "--noise-snr", "25", "--eps", "auto", "--max-std", "0.00102", "--drop-rate", "0.2"]
-    assert mc_main([*argv, "--out", str(out)]) == 0
-    text = capsys.readouterr().out
+def test_accfb_mc_with_eps_auto_prints_finite_figures_and_records_no_nan_bar(mc_one):
+    out, text = mc_one
     rows = [line for line in text.splitlines() if line.startswith("| ") and "(m" in line and "predicted" not in line]
     rms_rows = rows[: len(SIGNALS)]
     assert len(rms_rows) == len(SIGNALS) and not any("nan" in r or "—" in r for r in rms_rows), text
@@ -161,12 +171,10 @@ def test_accfb_sweep_leaves_a_run_without_a_figure_out_but_counts_a_diverged_one
 
 
 @pytest.mark.xdist_group("dask")
-def test_accfb_mc_on_a_scheduler_says_over_how_many_runs_as_one_process_does(dask_cluster, tmp_path, capsys):
-    argv = ["--runs", "20", "--noise-snr", "25", "--eps", "auto", "--max-std", "0.00102", "--drop-rate", "0.2"]
-    assert mc_main([*argv, "--scheduler", dask_cluster.scheduler_address, "--out", str(tmp_path / "s.rrd")]) == 0
+def test_accfb_mc_on_a_scheduler_says_over_how_many_runs_as_one_process_does(dask_cluster, tmp_path, capsys, mc_one):
+    assert mc_main([*MC, "--scheduler", dask_cluster.scheduler_address, "--out", str(tmp_path / "s.rrd")]) == 0
     split = capsys.readouterr().out.splitlines()
-    assert mc_main([*argv, "--out", str(tmp_path / "one.rrd")]) == 0
-    one = capsys.readouterr().out.splitlines()
+    one = mc_one[1].splitlines()
     note = "RMS over the 17 of 20 runs with an estimate in the RMS window"
     assert note in split and note in one
     rms = [line for line in split if line.startswith("| ") and "estimation error" in line][:3]
@@ -175,6 +183,7 @@ def test_accfb_mc_on_a_scheduler_says_over_how_many_runs_as_one_process_does(das
     assert split[split.index(note) :] == one[one.index(note) :]
 
 
+@KEPT
 def test_accfb_sweep_s_figures_are_accfb_mc_s_over_the_same_runs(kept):
     from accfb_mujoco.sweeps.tasks import slider_block
 

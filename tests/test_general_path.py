@@ -157,6 +157,9 @@ def test_drops_before_the_first_estimate_are_predicted_through_the_model():
 # --- chains: the Monte Carlo ------------------------------------------------------------------------
 
 
+CHAIN_MC = pytest.mark.xdist_group("test_general_path_chain_mc")  # one worker: chain_mc made once under xdist too
+
+
 @pytest.fixture(scope="module")
 def chain_mc():
     """chain2, 25 dB, 5 % drops, 3 runs from seed 5 in blocks of 2 runs, kept; and seed 7 alone."""
@@ -168,6 +171,7 @@ def chain_mc():
     return result, traces, alone
 
 
+@CHAIN_MC
 def test_chain_mc_run_k_is_the_single_run_with_seed_s_plus_k(chain_mc):
     """Run 2 of seeds 5-7 (in the second block) against the Monte Carlo of seed 7 alone: the same run,
     and the same per-run figures. So a sweep may split its seeds into blocks of its own."""
@@ -181,6 +185,7 @@ def test_chain_mc_run_k_is_the_single_run_with_seed_s_plus_k(chain_mc):
     assert result.final["tracking_end_m"][2] == alone.final["tracking_end_m"][0]
 
 
+@CHAIN_MC
 def test_chain_mc_statistics_are_those_of_the_kept_runs(chain_mc):
     result, traces, _ = chain_mc
     t, v = traces[0].t, traces[0].est_valid

@@ -27,6 +27,7 @@ CHAIN = Scenario(noise_snr_db=25.0, seed=3, duration=1.5, equations=GENERAL, eps
 SLIDER = Scenario(noise_snr_db=25.0, seed=4, duration=0.6)
 RUNS, BLOCK = 5, 2  # three blocks of runs: 2, 2, 1
 FIELDS = ("predicted_std", "coverage", "empirical_std")
+KEPT = pytest.mark.xdist_group("test_mc_bands_chain_kept")  # one worker: chain_kept made once under xdist too
 # each signal's error from a kept run's trace: (true field, estimated field), or the estimate alone
 ERRORS = {
     "x_err": ("x", "est_x"),
@@ -42,6 +43,7 @@ def chain_kept():
     return run_monte_carlo(CHAIN, RUNS, CHAIN2, keep_runs=True, block_runs=BLOCK)
 
 
+@KEPT
 def test_a_chains_monte_carlo_has_each_carts_predicted_sigma_and_coverage(chain_kept):
     """Per cart and signal, the statistics equal those computed from the kept runs' traces."""
     result, traces = chain_kept
@@ -70,6 +72,7 @@ def test_a_chains_monte_carlo_has_each_carts_predicted_sigma_and_coverage(chain_
             )
 
 
+@KEPT
 def test_a_chains_table_and_recording_show_them(chain_kept, tmp_path):
     result, _ = chain_kept
     joints = result.joints
@@ -121,10 +124,17 @@ def test_a_noise_free_chain_has_no_band_and_no_coverage_tab(tmp_path):
     assert "Coverage of ±2σ" not in {c["name"] for c in recording.blueprint_layout(out)["containers"].values()}
 
 
-@pytest.mark.parametrize("model, sc", [(None, SLIDER), (CHAIN2, CHAIN)], ids=["slider", "chain2"])
-def test_split_over_blocks_run_as_tasks_the_bars_are_the_same_bits(model, sc):
-    """The sums are added in block order as one process adds them, the counts are exact: ``==``."""
-    here = run_monte_carlo(sc, RUNS, model, block_runs=BLOCK)[0]
+@pytest.mark.parametrize(
+    "model, sc", [(None, SLIDER), pytest.param(CHAIN2, CHAIN, marks=KEPT)], ids=["slider", "chain2"]
+)
+def test_split_over_blocks_run_as_tasks_the_bars_are_the_same_bits(model, sc, request):
+    """The sums are added in block order as one process adds them, the counts are exact: ``==``.
+
+    chain2's one-process run is the module's (keeping its runs' traces changes no statistic's bits)."""
+    if model is None:
+        here = run_monte_carlo(sc, RUNS, model, block_runs=BLOCK)[0]
+    else:
+        here = request.getfixturevalue("chain_kept")[0]
     split = run_split_monte_carlo(engine_mod.Engine(), sc, RUNS, model, block_runs=BLOCK)
     assert split.config["blocks_of_runs"] == 3
     for field in FIELDS:

@@ -29,11 +29,15 @@ def errors(traces) -> np.ndarray:
     return np.stack([tr.x - tr.est_x for tr in traces], axis=1)
 
 
+SHARED = pytest.mark.xdist_group("test_mc_gated_bands_gated")  # one worker: gated made once under xdist too
+
+
 @pytest.fixture(scope="module")
 def gated():
     return run_monte_carlo(AUTO, RUNS, keep_runs=True)
 
 
+@SHARED
 def test_the_bands_are_over_the_runs_with_an_estimate_where_enough_have_one(gated):
     result, traces = gated
     err = errors(traces)
@@ -70,6 +74,7 @@ def test_a_fixed_eps_draws_every_run_or_none_as_before():
     np.testing.assert_array_equal(band[1:, drawn], np.percentile(err[drawn], QUANTILES, axis=1))
 
 
+@SHARED
 def test_blocks_of_runs_and_a_split_monte_carlo_draw_the_same_instants_within_their_bound(gated):
     exact, _ = gated
     merged, _ = run_monte_carlo(AUTO, RUNS, block_runs=3)
@@ -86,6 +91,7 @@ def test_blocks_of_runs_and_a_split_monte_carlo_draw_the_same_instants_within_th
         np.testing.assert_array_equal(np.isfinite(result.coverage["x_err"]), np.isfinite(exact.coverage["x_err"]))
 
 
+@SHARED
 def test_the_recording_draws_the_band_from_where_half_the_runs_have_an_estimate(gated, tmp_path):
     """Read back: the median, the mean predicted +2 sigma and the coverage from the first instant at which
     4 of the 8 runs have an estimate (before every run has one); the tab says how many runs it needs."""

@@ -13,6 +13,8 @@ from accfb_mujoco.numerics.statistics import QUANTILES
 from accfb_mujoco.simulation.loop import Scenario
 from accfb_mujoco.simulation.montecarlo import run_monte_carlo
 
+SHARED = pytest.mark.xdist_group("test_montecarlo_small_batch")  # one worker: small_batch made once under xdist too
+
 
 @pytest.fixture(scope="module")
 def small_batch():
@@ -20,6 +22,7 @@ def small_batch():
     return run_monte_carlo(sc, n_runs=9, keep_runs=True)
 
 
+@SHARED
 def test_streamed_statistics_equal_the_kept_traces(small_batch):
     result, traces = small_batch
     assert len(traces) == 9 and [tr.config["seed"] for tr in traces] == list(range(7, 16))
@@ -93,6 +96,7 @@ def test_blocks_of_runs_split_evenly():
     assert blocks(1, 1000) == [(0, 1)]
 
 
+@SHARED
 def test_runs_in_blocks_equal_the_runs_of_one_batch(small_batch, in_blocks):
     (one, traces), (many, block_traces) = small_batch, in_blocks
     assert many.config["blocks_of_runs"] == 3 and one.config["blocks_of_runs"] == 1
@@ -104,6 +108,7 @@ def test_runs_in_blocks_equal_the_runs_of_one_batch(small_batch, in_blocks):
         np.testing.assert_array_equal(one.rms[name], many.rms[name])  # per-run sums: exact
 
 
+@SHARED
 def test_bands_merged_over_blocks_are_within_their_stated_bound(small_batch, in_blocks):
     one, many = small_batch[0], in_blocks[0]
     assert "band_error_bound" not in one.config and one.config["band_method"].startswith("exact")
