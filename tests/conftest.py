@@ -120,6 +120,21 @@ def command_once(shared_dir):
     return run
 
 
+# accfb-sweep with eps auto over M = 0.9 and 1.01 mm, 6 runs at 25 dB with 20 % of the samples dropped: at
+# 0.9 mm no run has an estimate in the RMS window, at 1.01 mm three have none (test_sweep_auto, test_eps_auto_rms)
+EPS_AUTO_SWEEP = ["--runs", "6", "--eps", "auto", "--drop-rate", "0.2", "--snr", "25", "--duration", "2"]
+EPS_AUTO_SWEEP += ["--scheduler", "none", "--max-std", "0.001", "--grid", "max_std=0.0009,0.00101"]
+
+
+@pytest.fixture(scope="session")
+def eps_auto_sweep(command_once):
+    """EPS_AUTO_SWEEP run once per test run, into r.parquet and s.rrd: (exit status, stdout, stderr lines, folder)."""
+    from accfb_mujoco.cli.sweep import sweep_main
+
+    argv = [*EPS_AUTO_SWEEP, "--results", "{dir}/r.parquet", "--out", "{dir}/s.rrd"]
+    return command_once("eps_auto_sweep", sweep_main, argv)
+
+
 @pytest.fixture(scope="session")
 def compare_recording(shared_dir):
     """``accfb-compare --noise-snr 25 --seeds 2`` (the shared loop) once per test run: its .rrd path."""

@@ -220,16 +220,11 @@ def test_step_by_step_the_same_per_run_rms_as_block_by_block():
         np.testing.assert_array_equal(by_step.per_run_rms()[name], values, err_msg=name)
 
 
-def test_accfb_sweep_says_how_many_runs_had_no_estimate(tmp_path, capsys):
+def test_accfb_sweep_says_how_many_runs_had_no_estimate(eps_auto_sweep):
     """eps auto in a sweep: one warning line counts the runs without an estimate in the RMS window, and a
-    setting where no run has one reads "none", not "nan"."""
-    from commands import call
-
-    from accfb_mujoco.cli.sweep import sweep_main
-
-    argv = ["--runs", "6", "--grid", "max_std=0.0009,0.00101", "--eps", "auto", "--max-std", "0.001"]
-    argv += ["--drop-rate", "0.2", "--snr", "25", "--duration", "2", "--scheduler", "none"]
-    code, out, err = call(sweep_main, [*argv, "--out", str(tmp_path / "s.rrd")], capsys)
+    setting where no run has one reads "none", not "nan". (conftest's EPS_AUTO_SWEEP: 6 runs at 25 dB, 20 %
+    dropped, over max_std 0.9 and 1.01 mm, made once per test run.)"""
+    code, out, err, _ = eps_auto_sweep
     assert code == 0
     assert len(err) == 1 and "eps auto: 9 runs in 2 settings had no estimate in the RMS window" in err[0], err
     rows = {line.split(" | ")[0]: line for line in out.splitlines() if line.startswith("| 0.0")}

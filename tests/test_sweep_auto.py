@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -14,6 +16,15 @@ from accfb_mujoco.cli.sweep import sweep_main
 # do not (tests/test_eps_auto_rms.py measures the same grid)
 AUTO = ["--runs", "6", "--eps", "auto", "--drop-rate", "0.2", "--snr", "25", "--duration", "2", "--scheduler", "none"]
 GRID = ["--grid", "max_std=0.0009,0.00101"]
+
+
+@pytest.fixture(scope="module")
+def first_setting(command_once):
+    """The sweep of the setting M = 0.9 mm alone, with --results, made once per test run: (status, stdout,
+    stderr lines, its results file). Each test resumes from a copy of that file."""
+    argv = [*AUTO, "--max-std", "0.001", "--grid", "max_std=0.0009", "--results", "{dir}/r.parquet"]
+    code, out, err, folder = command_once("sweep_auto_first", sweep_main, [*argv, "--out", "{dir}/r.rrd"])
+    return code, out, err, folder / "r.parquet"
 
 
 def table_of(out: str) -> str:
@@ -52,13 +63,14 @@ def test_an_incoherent_max_std_or_eps_axis_is_refused_in_one_line(argv, line, tm
     assert list(tmp_path.iterdir()) == []
 
 
-def test_resume_keeps_the_no_estimate_count_and_reads_an_older_file(tmp_path, capsys):
+def test_resume_keeps_the_no_estimate_count_and_reads_an_older_file(tmp_path, capsys, first_setting, eps_auto_sweep):
     """The results file keeps each setting's runs without an estimate (its no_estimate column), so a
     resumed sweep's warning counts every setting; a file written before the column is still read, its
     settings' count unknown and said so, and written back with the column empty there."""
     results = tmp_path / "r.parquet"
     argv = [*AUTO, "--max-std", "0.001", "--results", str(results), "--out", str(tmp_path / "r.rrd")]
-    code, _, err = call(sweep_main, [*argv, "--grid", "max_std=0.0009"], capsys)
+    code, _, err, made = first_setting  # argv with --grid max_std=0.0009
+    shutil.copyfile(made, results)
     assert code == 0 and "eps auto: 6 runs in 1 setting had no estimate" in err[-1], err
     first = pq.read_table(results)
     assert first.schema.names[-2:] == ["runs", "no_estimate"] and first.column("no_estimate").to_pylist() == [6] * 7
@@ -68,10 +80,8 @@ def test_resume_keeps_the_no_estimate_count_and_reads_an_older_file(tmp_path, ca
     assert len(err) == 2 and "eps auto: 9 runs in 2 settings had no estimate in the RMS window" in err[1], err
     whole = pq.read_table(results)
     assert whole.column("no_estimate").to_pylist() == [6] * 7 + [3] * 7
-    fresh = tmp_path / "fresh.parquet"
-    code, fresh_out, _ = call(
-        sweep_main, [*argv[:-4], "--results", str(fresh), "--out", str(tmp_path / "f.rrd"), *GRID], capsys
-    )
+    code, fresh_out, _, folder = eps_auto_sweep  # argv[:-4] and GRID, run at once (made once per test run)
+    fresh = folder / "r.parquet"
     assert code == 0 and table_of(fresh_out) == table_of(out)  # resumed == run at once: the printed table, every column
     for name in whole.schema.names:  # NaN where no run has a figure: equal as arrays
         np.testing.assert_array_equal(pq.read_table(fresh).column(name).to_numpy(), whole.column(name).to_numpy())
@@ -93,11 +103,12 @@ def test_resume_keeps_the_no_estimate_count_and_reads_an_older_file(tmp_path, ca
     ), err
 
 
-def test_resume_refuses_a_damaged_no_estimate_count_in_one_line(tmp_path, capsys):
+def test_resume_refuses_a_damaged_no_estimate_count_in_one_line(tmp_path, capsys, first_setting):
     results = tmp_path / "r.parquet"
     argv = [*AUTO, "--max-std", "0.001", "--grid", "max_std=0.0009", "--results", str(results)]
     argv += ["--out", str(tmp_path / "r.rrd")]
-    assert call(sweep_main, argv, capsys)[0] == 0
+    assert first_setting[0] == 0  # argv's sweep
+    shutil.copyfile(first_setting[3], results)
     table = pq.read_table(results)
     bad = table.set_column(table.schema.get_field_index("no_estimate"), "no_estimate", pa.array([7] * 7, pa.int64()))
     pq.write_table(bad.replace_schema_metadata(table.schema.metadata), results)
