@@ -6,6 +6,8 @@ third samples (held, then found exactly). The truth here is computed independent
 the eigenbasis for the slider, with scipy's expm for the chain.
 """
 
+import functools
+
 import numpy as np
 import pytest
 from scipy.linalg import expm
@@ -199,30 +201,45 @@ def test_chains_with_drops_are_as_exact_as_without(bias):
     assert _chain_run(bias, 0.1) <= (2.5e-8 if bias else 2.5e-9)
 
 
+SELF_TUNING = (0.8, 1.1, 6.0)  # m, c, k
+SELF_TUNING_T = np.arange(2000) * 1e-3
+
+
+def _self_tuning_log(equations):
+    """(state, acceleration, held force) of the self-tuning tests' run: a bias of 0.2 where the set has one."""
+    force = np.sin(3 * SELF_TUNING_T)
+    bias = 0.2 if "beta" in equations.unknowns else 0.0
+    X, acc = slider_log(*SELF_TUNING, SELF_TUNING_T, force, bias=bias)
+    return X, acc, np.concatenate([[0.0], force[:-1]])
+
+
+def _self_tuning_worst(equations, a):
+    """The worst position error of the self-tuning estimator (its true model, not adopting) on the readings a."""
+    from accfb_mujoco import SelfTuningConfig, SelfTuningEstimator
+
+    X, _, held = _self_tuning_log(equations)
+    cfg = SelfTuningConfig(estimator=EstimatorConfig.recommended(equations=equations), adopt=False)
+    st, err = SelfTuningEstimator(*SELF_TUNING, cfg), 0.0
+    for i in range(SELF_TUNING_T.size):
+        e = st.update(SELF_TUNING_T[i], a[i], held[i])
+        if e is not None:
+            err = max(err, abs(e.x[0] - X[i, 0]))
+    return err
+
+
+@functools.cache
+def _self_tuning_worst_without_drops(name):
+    equations = {e.name: e for e in (INTEGRAL, INTEGRAL_BIAS)}[name]
+    return _self_tuning_worst(equations, _self_tuning_log(equations)[1])
+
+
+@pytest.mark.xdist_group("test_dropout_self_tuning")  # one worker: each run without drops made once under xdist too
 @pytest.mark.parametrize("equations", [INTEGRAL, INTEGRAL_BIAS], ids=lambda e: e.name)
 @pytest.mark.parametrize("dropped", [[1], [1, 2], [5, 20]])
 def test_the_self_tuning_estimator_shares_the_repair(equations, dropped):
     """Its state estimate with its model in use (here the true one, not adopting): drops before the
     first estimate were held (1.1e-4 m for sample 1 without a bias, 1.3e-2 m with it; 3.4e-2 m for
-    samples 1 and 2); now the run equals the run without drops (7.8e-8 / 1.5e-7 m)."""
-    from accfb_mujoco import SelfTuningConfig, SelfTuningEstimator
-
-    m, c, k = 0.8, 1.1, 6.0
-    t = np.arange(2000) * 1e-3
-    force = np.sin(3 * t)
-    bias = 0.2 if "beta" in equations.unknowns else 0.0
-    X, acc = slider_log(m, c, k, t, force, bias=bias)
-    held = np.concatenate([[0.0], force[:-1]])
-    cfg = SelfTuningConfig(estimator=EstimatorConfig.recommended(equations=equations), adopt=False)
-
-    def worst(a):
-        st, err = SelfTuningEstimator(m, c, k, cfg), 0.0
-        for i in range(t.size):
-            e = st.update(t[i], a[i], held[i])
-            if e is not None:
-                err = max(err, abs(e.x[0] - X[i, 0]))
-        return err
-
-    holes = acc.copy()
+    samples 1 and 2); now the run equals the run without drops (7.8e-8 / 1.5e-7 m), made once per set."""
+    holes = _self_tuning_log(equations)[1].copy()
     holes[dropped] = np.nan
-    assert worst(holes) <= 1.1 * worst(acc)
+    assert _self_tuning_worst(equations, holes) <= 1.1 * _self_tuning_worst_without_drops(equations.name)
