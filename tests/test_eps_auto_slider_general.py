@@ -68,12 +68,23 @@ def run(auto: bool, seeds, **settings):
     return simulate_trace(load_plant(n_runs=len(seeds)), sc, seeds, sigma=noise_sigma(PLANT, sc))
 
 
-def test_the_closed_loop_starts_later_than_the_fixed_eps_without_the_early_spike():
+SEEDS = list(range(1, 7))
+SHARED = pytest.mark.xdist_group("test_eps_auto_slider_general_auto")  # one worker: auto_runs made once
+
+
+@pytest.fixture(scope="module")
+def auto_runs():
+    """The default run at 25 dB with the general estimator and eps auto (M = 5 mm) on SEEDS."""
+    return run(True, SEEDS)
+
+
+@SHARED
+def test_the_closed_loop_starts_later_than_the_fixed_eps_without_the_early_spike(auto_runs):
     """The default run at 25 dB (two windows) on 6 seeds with the general estimator: the fixed eps = 0.05 s
     gives estimates off by up to 0.2 m in its first tenths of a second; eps auto (M = 5 mm) starts at
     0.434 s, within 5 M from there on."""
-    seeds = list(range(1, 7))
-    fixed, auto = run(False, seeds), run(True, seeds)
+    seeds = SEEDS
+    fixed, auto = run(False, seeds, error_bars=False), auto_runs  # the fixed eps's std is not read
     for tr in (fixed, auto):
         assert tr.config["diverged_runs"] == 0
     rows = np.arange(len(seeds))
@@ -96,12 +107,13 @@ def test_the_closed_loop_starts_later_than_the_fixed_eps_without_the_early_spike
     assert np.abs(auto.x[:, -1, 0] - auto.x_ref[-1, 0]).max() < 5e-3
 
 
-def test_eps_auto_without_error_bars_gates_the_same_and_records_no_std():
-    seeds = [3, 4]
-    bars, none = run(True, seeds), run(True, seeds, error_bars=False)
-    assert (np.isfinite(none.est_x) == np.isfinite(bars.est_x)).all()
-    used = np.isfinite(bars.est_x)
-    assert (none.est_x[used] == bars.est_x[used]).all()
+@SHARED
+def test_eps_auto_without_error_bars_gates_the_same_and_records_no_std(auto_runs):
+    seeds = [3, 4]  # runs 2 and 3 of auto_runs (a run is the same alone or in a batch)
+    bars, none = auto_runs.est_x[2:4], run(True, seeds, error_bars=False)
+    assert (np.isfinite(none.est_x) == np.isfinite(bars)).all()
+    used = np.isfinite(bars)
+    assert (none.est_x[used] == bars[used]).all()
     assert none.est_x_std is None or np.isnan(none.est_x_std).all()
 
 

@@ -78,7 +78,7 @@ def test_fig3_with_identify_early_spike_gone():
         for auto in (False, True):
             sc = Scenario(
                 noise_snr_db=25.0, seed=1, windows=1, law="exact", identify=True, equations=eq,
-                **(dict(eps="auto", max_std=M) if auto else {}),
+                **(dict(eps="auto", max_std=M) if auto else dict(error_bars=False)),  # the fixed eps: no std read
             )  # fmt: skip
             tr = simulate_trace(load_plant(n_runs=len(seeds)), sc, seeds, sigma=noise_sigma(load_plant(), sc))
             err = np.abs(tr.est_x[:, :, 0] - tr.x[:, :, 0])
