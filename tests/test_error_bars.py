@@ -223,11 +223,10 @@ def test_compare_sets_each_estimators_own_sigma_against_its_errors():
         # the Kalman filter's sigma is its covariance's, the same for every run
         std = errors.std["Kalman"][q]
         assert np.all(std[:, span] == std[0, span]) and np.all(np.isfinite(std[:, span]))
-    # the algebraic sigma of the shared loop is the loop's own (the slider's trace of the same seeds)
+    # the algebraic sigma of the shared loop is the loop's own (the slider's trace of the same seeds, 1-3: the
+    # first three runs of the comparison, as a run is the same alone or in a batch)
     tr = simulate_trace(load_plant(n_runs=3), sc, [1, 2, 3])
-    np.testing.assert_array_equal(
-        compare(sc, [1, 2, 3]).std["algebraic"]["x_err"][:, tr.est_valid], tr.est_x_std[:, tr.est_valid, 0]
-    )
+    np.testing.assert_array_equal(errors.std["algebraic"]["x_err"][:3, tr.est_valid], tr.est_x_std[:, tr.est_valid, 0])
     table = error_bar_table(bars, t, n, "25 dB, ")
     head = (
         "| own ±2σ, 25 dB, 300 seeds, 0.05–2 s | algebraic | algebraic, bias-aware | algebraic, self-tuning | Kalman |"
