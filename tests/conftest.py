@@ -103,7 +103,7 @@ def command_once(shared_dir):
 
     def run(name: str, main, argv: list[str]):
         def make(folder: Path) -> None:
-            folder.mkdir()
+            folder.mkdir(exist_ok=True)  # a failed make may have left it
             out, err = io.StringIO(), io.StringIO()
             with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
                 try:
