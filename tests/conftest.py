@@ -7,7 +7,10 @@ writes it into a folder all workers share, under a file lock; the others wait fo
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
+import io
+import json
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -91,6 +94,45 @@ def record(shared_dir):
         return cache[name]
 
     return run
+
+
+@pytest.fixture(scope="session")
+def command_once(shared_dir):
+    """command_once(name, main, argv): ``main(argv)`` run in-process once per test run, for tests that read the
+    same run: (exit status, stdout, stderr lines, its folder). ``{dir}`` in argv is that folder (for --out)."""
+
+    def run(name: str, main, argv: list[str]):
+        def make(folder: Path) -> None:
+            folder.mkdir(exist_ok=True)  # a failed make may have left it
+            out, err = io.StringIO(), io.StringIO()
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                try:
+                    code = main([arg.replace("{dir}", str(folder)) for arg in argv])
+                except SystemExit as exc:  # argparse's own errors
+                    code = exc.code
+            printed = {"code": code, "out": out.getvalue(), "err": err.getvalue()}
+            (folder / "printed.json").write_text(json.dumps(printed))
+
+        folder = once(shared_dir, name, make)
+        printed = json.loads((folder / "printed.json").read_text())
+        return printed["code"], printed["out"], printed["err"].strip().splitlines(), folder
+
+    return run
+
+
+# accfb-sweep with eps auto over M = 0.9 and 1.01 mm, 6 runs at 25 dB with 20 % of the samples dropped: at
+# 0.9 mm no run has an estimate in the RMS window, at 1.01 mm three have none (test_sweep_auto, test_eps_auto_rms)
+EPS_AUTO_SWEEP = ["--runs", "6", "--eps", "auto", "--drop-rate", "0.2", "--snr", "25", "--duration", "2"]
+EPS_AUTO_SWEEP += ["--scheduler", "none", "--max-std", "0.001", "--grid", "max_std=0.0009,0.00101"]
+
+
+@pytest.fixture(scope="session")
+def eps_auto_sweep(command_once):
+    """EPS_AUTO_SWEEP run once per test run, into r.parquet and s.rrd: (exit status, stdout, stderr lines, folder)."""
+    from accfb_mujoco.cli.sweep import sweep_main
+
+    argv = [*EPS_AUTO_SWEEP, "--results", "{dir}/r.parquet", "--out", "{dir}/s.rrd"]
+    return command_once("eps_auto_sweep", sweep_main, argv)
 
 
 @pytest.fixture(scope="session")
