@@ -155,7 +155,7 @@ SHARED: dict[str, tuple[str | None, dict]] = {
         dict(
             metavar="P",
             type=finite("--drop-rate"),
-            help="probability in [0, 1) that a sample is dropped (read as NaN), drawn with --seed",
+            help="probability in [0, 1) that a sample is lost (read as NaN; a rig does not send it), drawn with --seed",
         ),
     ),
     "--no-error-bars": (
