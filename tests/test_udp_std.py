@@ -85,11 +85,25 @@ def chain2_auto() -> Scenario:
     return control._chain_scenario(parser.parse_args(argv), parser, argv, load_plant(model_file("chain2")))
 
 
+NOISY_CHAIN2 = replace(CHAIN2_RUN, noise_std=0.05, seed=SEED)
+SHARED_CHAIN2 = pytest.mark.xdist_group("test_udp_std_noisy_chain2")  # one worker: the run made once under xdist too
+
+
+@pytest.fixture(scope="module")
+def noisy_chain2():
+    """(session, rig run) of NOISY_CHAIN2 over loopback, for the tests that read that one run."""
+    return over_loopback(model_file("chain2"), NOISY_CHAIN2, noise_std=0.05, seed=SEED)
+
+
+@SHARED_CHAIN2
 @pytest.mark.parametrize("auto", [False, True], ids=["chain2", "chain2-eps-auto"])
-def test_a_noisy_lockstep_chain_run_carries_the_offline_runs_standard_deviations_bit_for_bit(auto):
-    sc = chain2_auto() if auto else replace(CHAIN2_RUN, noise_std=0.05, seed=SEED)
+def test_a_noisy_lockstep_chain_run_carries_the_offline_runs_standard_deviations_bit_for_bit(auto, request):
+    sc = chain2_auto() if auto else NOISY_CHAIN2
     plant = load_plant(model_file("chain2"))
-    session, run = over_loopback(model_file("chain2"), sc, noise_std=0.05, seed=sc.seed)
+    if auto:
+        session, run = over_loopback(model_file("chain2"), sc, noise_std=0.05, seed=sc.seed)
+    else:
+        session, run = request.getfixturevalue("noisy_chain2")
     offline = run_chain(plant, sc)
     rec, c = session.record, plant.n_carts
     assert np.array_equal(rec["y"], offline.y_meas[0, :, 0]) and np.array_equal(run.y, offline.y_true[0])
@@ -121,10 +135,11 @@ def test_the_recorded_bands_are_twice_the_standard_deviations():
     assert layout is not None
 
 
-def test_a_chains_recorded_bands_are_twice_each_carts_standard_deviations(tmp_path):
-    sc = replace(CHAIN2_RUN, noise_std=0.05, seed=SEED)
+@SHARED_CHAIN2
+def test_a_chains_recorded_bands_are_twice_each_carts_standard_deviations(noisy_chain2):
+    sc = NOISY_CHAIN2
     plant = load_plant(model_file("chain2"))
-    session, _ = over_loopback(model_file("chain2"), sc, noise_std=0.05, seed=SEED)
+    session, _ = noisy_chain2
     rec, joints = session.record, plant.params.joint_names
     series = udp_recording.controller_series(
         rec, reference_at(plant, sc, rec["t"]), False, joints, plant.params.sensor_names, 1
@@ -142,8 +157,9 @@ def test_without_the_sensors_sigma_the_controller_carries_no_standard_deviations
     assert not session_for(plant, Scenario()).error_bars  # not stated: none (no sigma to scale them by)
     assert not session_for(plant, Scenario(noise_std=0.0)).error_bars  # stated 0: the estimates are exact
     assert not session_for(plant, Scenario(noise_std=SIGMA, error_bars=False)).error_bars  # --no-error-bars
-    # the self-tuning estimator estimates sigma from the samples itself
-    assert session_for(plant, Scenario(identify=True, probe_rms=0.05)).error_bars
+    # the self-tuning estimator estimates sigma from the samples itself (a run of 10 ms: without a duration
+    # the session first steps a throwaway core over 20 s, WARM_UP_S, 3.4 s of CPU that error_bars does not read)
+    assert session_for(plant, Scenario(identify=True, probe_rms=0.05), 0.01).error_bars
     sc = Scenario(duration=0.2)
     session, _ = over_loopback(None, sc, noise_std=SIGMA, seed=SEED)  # a noisy rig, its sigma not stated
     series = udp_recording.controller_series(session.record, reference_at(plant, sc, session.record["t"]), True)
