@@ -24,6 +24,9 @@ from accfb_mujoco.simulation.scenario import Scenario
 from accfb_mujoco.simulation.udp_live import ControllerViews, RigViews, kept
 
 EVERY = 17  # 1 kHz: about 60 instants per second of the run
+# accfb-control refuses a viewer option only after making its session: without --duration and with error
+# bars that first steps a throwaway core over 20 s (WARM_UP_S, 0.7 s of CPU); the refusals read no std
+NO_WARM_UP = ["--no-error-bars"]
 
 
 def test_the_kept_instants_are_every_nth_of_the_run_whatever_the_blocks():
@@ -116,8 +119,8 @@ def test_the_controller_and_the_rig_stream_to_one_running_viewer_and_write_whole
 @pytest.mark.parametrize(
     ("command", "argv", "message"),
     [
-        ("accfb-control", ["--listen", "0", "--spawn", "--connect", "127.0.0.1:9876"], "not both"),
-        ("accfb-control", ["--listen", "0", "--viewer", "nowhere"], "HOST:PORT"),
+        ("accfb-control", ["--listen", "0", "--spawn", "--connect", "127.0.0.1:9876", *NO_WARM_UP], "not both"),
+        ("accfb-control", ["--listen", "0", "--viewer", "nowhere", *NO_WARM_UP], "HOST:PORT"),
         ("accfb-rig", ["--connect", "127.0.0.1:5005", "--viewer", "nowhere"], "HOST:PORT"),
     ],
 )
@@ -130,6 +133,6 @@ def test_a_bad_viewer_option_is_refused_in_one_line(command, argv, message, caps
 def test_spawn_without_a_display_says_so(command, monkeypatch, capsys, tmp_path):
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    where = ["--listen", "0"] if command == "accfb-control" else ["--connect", "127.0.0.1:5005"]
+    where = ["--listen", "0", *NO_WARM_UP] if command == "accfb-control" else ["--connect", "127.0.0.1:5005"]
     code, _, err = call(entry_main(command), [*where, "--spawn", "--out", str(tmp_path / "x.rrd")], capsys)
     assert code == 2 and len(err) == 1 and "display" in err[0], err
