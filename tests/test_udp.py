@@ -434,7 +434,9 @@ def test_the_commands_close_the_loop_and_their_recordings_open_together(tmp_path
 
 def test_ctrl_c_ends_the_controller_with_its_recording_complete(tmp_path):
     out = tmp_path / "control.rrd"
-    proc, port = start_controller("--out", str(out))  # no --duration: until Ctrl-C
+    # no --duration: until Ctrl-C; --no-error-bars: no standard deviation is read here, and without a duration
+    # the controller would first warm their tables up over 20 s of samples (WARM_UP_S, about 1.5 s of CPU)
+    proc, port = start_controller("--out", str(out), "--no-error-bars")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rig:
         rig.connect(("127.0.0.1", port))
         for k in range(3):
