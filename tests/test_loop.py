@@ -108,28 +108,34 @@ CASES = {  # model, scenario, seeds: every model, with noise, drops and bias
 }
 
 
-def _recorded(model: str, sc, seeds, sizes=None, **options):
+def _recorded(model: str, sc, seeds, sizes=None, steps=None, **options):
     """A recorder of the run of ``seeds`` (one batch), and its sigma and configuration; ``sizes``, a list, gets
-    each block's (first instant, instants) as the recorder takes it."""
-    from accfb_mujoco.simulation.loop import TraceRecorder, noise_sigma, run_batch, samples
+    each block's (first instant, instants) as the recorder takes it; ``steps``, a list, each instant of the
+    same blocks as the per-step adaptor hands it to a callable (``steps.append``)."""
+    from accfb_mujoco.simulation.loop import PerStep, TraceRecorder, noise_sigma, run_batch, samples
 
     plant = load_plant(MODELS / model, n_runs=len(seeds))
     sigma = noise_sigma(plant, sc)
     recorder = TraceRecorder(len(seeds), samples(plant, sc))
+    observers = [recorder] if steps is None else [recorder, PerStep(steps.append)]
 
-    class Sized:
+    class Observed:
         def take_block(self, block) -> None:
-            sizes.append((block.k0, block.t.size))
-            recorder.take_block(block)
+            if sizes is not None:
+                sizes.append((block.k0, block.t.size))
+            for observer in observers:
+                observer.take_block(block)
 
-    config = run_batch(plant, sc, seeds, sigma, recorder if sizes is None else Sized(), **options)
+    config = run_batch(plant, sc, seeds, sigma, Observed(), **options)
     return recorder, sigma, config
 
 
 @functools.cache
 def _default(case: str):
-    """``_recorded`` of a case with the default block: one run shared by the tests that only read it."""
-    return _recorded(*CASES[case])
+    """``_recorded`` of a case with the default block, and its instants as the per-step adaptor hands them on:
+    one run shared by the tests that only read it."""
+    steps = []
+    return (*_recorded(*CASES[case], steps=steps), steps)
 
 
 # the tests that read _default's runs share one pytest worker, so each run is made once under xdist too
@@ -140,13 +146,9 @@ SHARED = pytest.mark.xdist_group("test_loop_default_runs")
 @pytest.mark.parametrize("case", list(CASES))
 def test_the_per_step_adaptor_sees_the_blocks_bit_for_bit(case):
     """One observer protocol on every model: a callable gets each instant through PerStep, the very
-    values of the blocks (the recorder's arrays, (R, K+1, carts))."""
-    from accfb_mujoco.simulation.loop import run_batch
-
-    model, sc, seeds = CASES[case]
-    blocks, sigma, _ = _default(case)
-    steps = []
-    run_batch(load_plant(MODELS / model, n_runs=len(seeds)), sc, seeds, sigma, steps.append)
+    values of the blocks (the recorder's arrays, (R, K+1, carts)): both observe the one run."""
+    model, sc, _ = CASES[case]
+    blocks, _, _, steps = _default(case)
     assert [st.k for st in steps] == list(range(len(steps)))
     cols = blocks.cols
 
@@ -198,7 +200,7 @@ def test_the_observers_block_size_and_the_pace_hook_change_nothing(case):
     """Blocks of 16 instants (a live viewer's) and a pace hook give the same arrays as blocks of 64;
     pace is called at every instant k with t_k, in order, before the plant is read."""
     model, sc, seeds = CASES[case]
-    default, _, config = _default(case)
+    default, _, config, _ = _default(case)
     paced, sizes = [], []
     small, _, small_config = _recorded(model, sc, seeds, sizes, block=16, pace=lambda k, t: paced.append((k, t)))
     for name, values in default.cols.items():
