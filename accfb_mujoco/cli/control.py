@@ -285,14 +285,14 @@ def main(argv: list[str] | None = None) -> int:
         else:
             sc = _chain_scenario(args, parser, argv, plant)
         _check_sigma(sc)
+        if args.spawn and args.viewer is not None:  # before the session builds its tables (about a second)
+            raise UsageError(f"{PROG} streams to one viewer: give --spawn or --viewer, not both")
         try:
             session = session_for(plant, sc, args.duration, estimate_sigma=True)
         except SettingError as exc:
             raise UsageError(f"{option_of(exc.field)}: {exc}") from None
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-        if args.spawn and args.viewer is not None:
-            raise UsageError(f"{PROG} streams to one viewer: give --spawn or --viewer, not both")
         sock = udp_socket("--listen", host, port, listen=True)
         with sock:
             bound = sock.getsockname()[1]
