@@ -25,13 +25,23 @@ def stds(sys, cfg, y, t, sigma, tabled, n_runs=1):
 
 
 def assert_same(a, b):
-    for sa, sb in zip(a, b, strict=True):
-        for f in STD_FIELDS:
-            fa, fb = getattr(sa, f), getattr(sb, f)
-            if fa is None or fb is None:
-                assert fa is None and fb is None, f
+    """Every field of every sample: None in both, or NaN where NaN and else ==. Checked a field at a time over
+    all the samples at once (np.array_equal, equal_nan); a field that differs is then found sample by sample."""
+    assert len(a) == len(b)
+    for f in STD_FIELDS:
+        fa, fb = [getattr(s, f) for s in a], [getattr(s, f) for s in b]
+        assert [v is None for v in fa] == [v is None for v in fb], f
+        fa, fb = [v for v in fa if v is not None], [v for v in fb if v is not None]
+        if not fa:
+            continue
+        try:
+            if np.array_equal(np.stack(fa), np.stack(fb), equal_nan=True):
                 continue
-            np.testing.assert_array_equal(fa, fb, err_msg=f)  # NaN where NaN, else ==
+        except ValueError:  # shapes that differ between samples: compared one by one
+            pass
+        for k, (va, vb) in enumerate(zip(fa, fb, strict=True)):
+            np.testing.assert_array_equal(va, vb, err_msg=f"{f}, sample {k}")  # NaN where NaN, else ==
+        assert len({np.shape(v) for v in fa + fb}) > 1, f  # equal one by one only by broadcasting
 
 
 CASES = [  # windows short enough that a run of 1.2 s passes t_max twice
