@@ -339,17 +339,23 @@ def main() -> None:
     _check(ratios, args.check)
 
 
+def estimator_samples(trace, n_runs: int, y_meas=None) -> list[tuple]:
+    """(t, y, u) per sample of ``trace`` for an estimator's update: floats for one run, arrays of the
+    same value for ``n_runs``; u the force held over the interval that ends at each sample, y the
+    trace's measured samples (or ``y_meas``, the same with some dropped)."""
+    held = np.concatenate([[0.0], trace.u[:-1]])
+    y_meas = trace.y_meas if y_meas is None else y_meas
+    if n_runs == 1:
+        return list(zip(trace.t.tolist(), np.asarray(y_meas).tolist(), held.tolist(), strict=True))
+    rows = zip(trace.t, y_meas, held, strict=True)
+    return [(t, np.full(n_runs, y), np.full(n_runs, u)) for t, y, u in rows]
+
+
 def selftuning_step(plant, n_runs: int, repeat: int) -> tuple[float, float]:
     """CPU s per sample of AlgebraicEstimator.update and SelfTuningEstimator.update (the prior the model),
     fed the same samples: the default run's at 25 dB, the same for each of ``n_runs`` runs."""
     p = plant.params
-    trace = simulate(plant, Scenario(noise_snr_db=25.0, duration=2.0))
-    held = np.concatenate([[0.0], trace.u[:-1]])  # the force held over the interval that ends at each sample
-    if n_runs == 1:
-        samples = list(zip(trace.t.tolist(), trace.y_meas.tolist(), held.tolist(), strict=True))
-    else:
-        rows = zip(trace.t, trace.y_meas, held, strict=True)
-        samples = [(t, np.full(n_runs, y), np.full(n_runs, u)) for t, y, u in rows]
+    samples = estimator_samples(simulate(plant, Scenario(noise_snr_db=25.0, duration=2.0)), n_runs)
 
     def feed(make):
         def run():
@@ -371,13 +377,7 @@ def selftuning_std_step(plant, n_runs: int, repeat: int) -> tuple[float, float]:
     sample), on the default run's samples at 25 dB with a probe of 0.05 m, from a prior 20 % heavy and
     12 % soft: the model is identified early, so the std carries the model's share (V10)."""
     p = plant.params
-    trace = simulate(plant, Scenario(noise_snr_db=25.0, duration=2.0, probe_rms=0.05))
-    held = np.concatenate([[0.0], trace.u[:-1]])
-    if n_runs == 1:
-        samples = list(zip(trace.t.tolist(), trace.y_meas.tolist(), held.tolist(), strict=True))
-    else:
-        rows = zip(trace.t, trace.y_meas, held, strict=True)
-        samples = [(t, np.full(n_runs, y), np.full(n_runs, u)) for t, y, u in rows]
+    samples = estimator_samples(simulate(plant, Scenario(noise_snr_db=25.0, duration=2.0, probe_rms=0.05)), n_runs)
 
     def feed(noise_std):
         def run():
@@ -401,15 +401,10 @@ def variance_step(plant, n_runs: int, repeat: int, drop_every: int = 0) -> tuple
     dropped (the table then read through a run's constant difference from it, carried over each drop)."""
     p = plant.params
     trace = simulate(plant, Scenario(noise_snr_db=25.0, duration=2.0))
-    held = np.concatenate([[0.0], trace.u[:-1]])
     y_meas = np.array(trace.y_meas, dtype=float)
     if drop_every:
         y_meas[drop_every::drop_every] = np.nan
-    if n_runs == 1:
-        samples = list(zip(trace.t.tolist(), y_meas.tolist(), held.tolist(), strict=True))
-    else:
-        rows = zip(trace.t, y_meas, held, strict=True)
-        samples = [(t, np.full(n_runs, y), np.full(n_runs, u)) for t, y, u in rows]
+    samples = estimator_samples(trace, n_runs, y_meas)
 
     def feed(noise_std, read=None):
         def run():
