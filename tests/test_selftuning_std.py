@@ -49,6 +49,17 @@ def _force(K: int) -> np.ndarray:
     return np.sin(3.0 * t) + 0.5 * np.sin(7.0 * t)
 
 
+def _impulse_runs(equations: str, windows: int, K: int):
+    """A self-tuning estimator of K + 1 runs for the oracle (short windows, the prior kept unless a test
+    changes it) at unit sigma, and the fields of its set."""
+    eq = EQUATION_SETS[equations]
+    config = SelfTuningConfig(
+        estimator=EstimatorConfig(eps=0.03, t_max=0.12, windows=windows, equations=eq), adopt=False
+    )
+    fields = FIELDS + (("bias",) if equations == "integral-bias" else ())
+    return SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=K + 1, noise_std=1.0), fields
+
+
 @pytest.mark.parametrize(
     ("equations", "windows", "switch", "drops"),
     [("integral", 2, False, ()), ("integral-bias", 1, True, ()), ("integral", 2, True, (80, 81, 150, 201))],
@@ -59,12 +70,7 @@ def test_selftuning_std_is_the_impulse_oracle_given_the_model(equations, windows
     freeze, a model changed mid-run (the same change for every run: the model path does not
     depend on the data), and samples dropped in every run (predicted from the previous estimate)."""
     K = 330
-    eq = EQUATION_SETS[equations]
-    config = SelfTuningConfig(
-        estimator=EstimatorConfig(eps=0.03, t_max=0.12, windows=windows, equations=eq), adopt=False
-    )
-    fields = FIELDS + (("bias",) if equations == "integral-bias" else ())
-    st = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=K + 1, noise_std=1.0)
+    st, fields = _impulse_runs(equations, windows, K)
 
     def update(t, y, u, k):
         if switch and k == 170:  # every run to another model, between refreshes
@@ -94,12 +100,7 @@ def test_selftuning_std_after_every_kind_of_drop_is_the_impulse_oracle(equations
     spell, and at the refresh that changes the model (every run alike, at k = 200): the std is the
     oracle's at every sample, and finite wherever an estimate exists."""
     K = 330
-    eq = EQUATION_SETS[equations]
-    config = SelfTuningConfig(
-        estimator=EstimatorConfig(eps=0.03, t_max=0.12, windows=windows, equations=eq), adopt=False
-    )
-    fields = FIELDS + (("bias",) if equations == "integral-bias" else ())
-    st = SelfTuningEstimator(1.0, 2.0, 4.0, config, n_runs=K + 1, noise_std=1.0)
+    st, fields = _impulse_runs(equations, windows, K)
     adopt, refreshes = st._adopt, []
 
     def switching(ident):  # the model changed at the refresh of k = 200 (the fifth)
