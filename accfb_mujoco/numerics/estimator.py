@@ -398,14 +398,18 @@ class AlgebraicEstimator:
             self._block = None
         new = (dropped if carried.size > 1 else dropped.any(keepdims=True)) & ~carried
         if new.any():
-            P_f = self._reference_P(self._std_index - 1)
-            if carried.size == 1:
-                var.P += P_f
-            else:
-                var.P[new] += P_f
+            self._add_reference(new)
             carried |= new
             self._differs |= new
             self._n_carried = int(np.count_nonzero(carried))
+
+    def _add_reference(self, runs: np.ndarray) -> None:
+        """P_r = P_f + Q at the previous sample for the runs ``runs`` (bool; one entry while they share Q)."""
+        P_f = self._reference_P(self._std_index - 1)
+        if runs.size == 1:
+            self._variance.P += P_f
+        else:
+            self._variance.P[runs] += P_f
 
     def _reference_P(self, k: int) -> np.ndarray:
         """The reference run's covariance after sample k (< the table's cov_max)."""
@@ -416,13 +420,9 @@ class AlgebraicEstimator:
     def _carry_all(self) -> None:
         """Leave the table for good (an irregular interval, or past its covariances): every run
         carries its own covariance from the previous sample on."""
-        var, lazy = self._variance, ~self._carried
+        lazy = ~self._carried
         if lazy.any():
-            P_f = self._reference_P(self._std_index - 1)
-            if lazy.size == 1:
-                var.P += P_f
-            else:
-                var.P[lazy] += P_f
+            self._add_reference(lazy)
         self._home = self._carried = self._differs = self._block = None
         self._n_carried = 0
 
