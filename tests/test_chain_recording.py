@@ -30,6 +30,14 @@ def test_chain_recording_reads_back(tmp_path):
     v = tr.est_valid
     np.testing.assert_allclose(t, tr.t[v], atol=1e-9)
     np.testing.assert_array_equal(err, tr.x[0, v, 2] - tr.est_x[0, v, 2])
+    # the estimated initial state ± 2 predicted σ, the estimate's own instants
+    t0, hi = rec["state/slide2/initial_position/plus_2sigma"]
+    _, lo = rec["state/slide2/initial_position/minus_2sigma"]
+    ok = v & np.isfinite(tr.est_x0_std[0, :, 1])
+    np.testing.assert_allclose(t0, tr.t[ok], atol=1e-9)
+    np.testing.assert_array_equal(hi, tr.est_x0[0, ok, 1] + 2.0 * tr.est_x0_std[0, ok, 1])
+    np.testing.assert_array_equal(lo, tr.est_x0[0, ok, 1] - 2.0 * tr.est_x0_std[0, ok, 1])
+    assert "state/slide1/initial_velocity/plus_2sigma" in rec.series
     _, y = rec["measurement/accel3/measured"]
     np.testing.assert_array_equal(y, tr.y_meas[0, :, 0])
     assert "reference/slide3/position" in rec.series and "control/u" in rec.series
@@ -39,6 +47,8 @@ def test_chain_recording_reads_back(tmp_path):
     figure = grids["Figure: a column per cart"]
     assert figure["grid_columns"] == 3 and len(figure["contents"]) == 3 * len(chain_rec.COLUMNS)  # a column per cart
     assert len(grids["Accelerometers, force, initial state"]["contents"]) == 4
+    titles = {v["name"] for v in layout["views"].values()}
+    assert "initial positions x̂(0) (m), every cart: true blue, estimate red, ±2σ grey" in titles
     kinds = {v["kind"] for v in layout["views"].values()}
     assert "3D" in kinds
     assert cut_titles(layout) == []  # every title, and so every colour key, shows whole

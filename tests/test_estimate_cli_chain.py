@@ -214,5 +214,13 @@ def test_a_chain_log_with_noise_std(tmp_path, capsys):
                 times, values = rec[f"state/{j}/{entity}/{line}"]
                 np.testing.assert_allclose(times, t[has], rtol=0, atol=1e-9)  # the recording keeps time in ns
                 assert values.tolist() == (sign * 2.0 * std[has]).tolist()
+        for entity, name in (("initial_position", f"x0:{j}"), ("initial_velocity", f"xdot0:{j}")):
+            est, std = (got[:, header.index(f) - 1] for f in (name, name.replace(":", "_std:")))
+            has = np.isfinite(std) & np.isfinite(est)
+            for sign, line in ((1.0, "plus_2sigma"), (-1.0, "minus_2sigma")):
+                times, values = rec[f"state/{j}/{entity}/{line}"]
+                np.testing.assert_allclose(times, t[has], rtol=0, atol=1e-9)
+                assert values.tolist() == (est[has] + sign * 2.0 * std[has]).tolist()
     titles = [v["name"] for v in recording.blueprint_layout(out_rrd)["views"].values()]
+    assert sum(name.endswith("estimate red, ±2σ grey") for name in titles) == 2  # the initial state's two panels
     assert sum(name.endswith("error green, ±2σ grey") for name in titles) == 2 * len(JOINTS)

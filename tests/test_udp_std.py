@@ -150,6 +150,14 @@ def test_a_chains_recorded_bands_are_twice_each_carts_standard_deviations(noisy_
             times, values = series[f"state/{j}/{entity}/plus_2sigma"]
             assert np.array_equal(times, rec["t"][valid]) and np.array_equal(values, 2.0 * rec[field][valid, k])
             assert np.array_equal(series[f"state/{j}/{entity}/minus_2sigma"][1], -values)
+        x0 = rec["est_x0"]
+        for entity, est, field in (
+            ("initial_position", x0[:, k], "est_x0_std"),
+            ("initial_velocity", x0[:, len(joints) + k], "est_xdot0_std"),
+        ):
+            times, values = series[f"state/{j}/{entity}/plus_2sigma"]
+            want = est[valid] + 2.0 * rec[field][valid, k]
+            assert np.array_equal(times, rec["t"][valid]) and np.array_equal(values, want)
 
 
 def test_without_the_sensors_sigma_the_controller_carries_no_standard_deviations():

@@ -3,7 +3,8 @@
 Entity paths, on timeline ``time``, with <joint> the joint's name in the MJCF:
 
 * ``state/<joint>/{position,velocity,position_integral}/{true,estimate}``
-* ``state/<joint>/{initial_position,initial_velocity}/{true,estimate}``
+* ``state/<joint>/{initial_position,initial_velocity}/{true,estimate}``, and with error bars
+  ``.../{plus_2sigma,minus_2sigma}`` (the estimate ± 2 predicted σ)
 * ``state/<joint>/{position_error,velocity_error}/error`` (true - estimate)
 * ``reference/<joint>/position`` for the controlled cart, ``control/u``
 * ``measurement/<sensor>/{measured,true}`` for every accelerometer, and when the estimator estimates
@@ -63,8 +64,12 @@ def series_of(tr) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         out[f"{base}/initial_velocity/estimate"] = (t[v], tr.est_xdot0[0, v, k])
         out[f"{base}/position_error/error"] = (t[v], tr.x[0, v, k] - tr.est_x[0, v, k])
         out[f"{base}/velocity_error/error"] = (t[v], tr.xdot[0, v, k] - tr.est_xdot[0, v, k])
-    x_std, xdot_std = (getattr(tr, field, None) for field in ("est_x_std", "est_xdot_std"))
-    out |= error_bands(t, v, joints, None if x_std is None else x_std[0], None if xdot_std is None else xdot_std[0])
+    x_std, xdot_std, x0_std, xdot0_std = (
+        None if getattr(tr, field, None) is None else getattr(tr, field)[0]
+        for field in ("est_x_std", "est_xdot_std", "est_x0_std", "est_xdot0_std")
+    )
+    out |= error_bands(t, v, joints, x_std, xdot_std)
+    out |= initial_bands(t, v, joints, tr.est_x0[0], tr.est_xdot0[0], x0_std, xdot0_std)
     ci = tr.controlled
     out[f"reference/{joints[ci]}/position"] = (t, tr.x_ref[:, ci])
     out["control/u"] = (t, tr.u[0])
@@ -76,6 +81,32 @@ def series_of(tr) -> dict[str, tuple[np.ndarray, np.ndarray]]:
             out[f"measurement/{s}/bias/estimate"] = (t[v], tr.est_bias[0, v, r])
             out[f"measurement/{s}/bias/reference"] = (t, np.full(t.size, bias))
     return out
+
+
+def initial_bands(t: np.ndarray, valid: np.ndarray, joints, x0, xdot0, x0_std, xdot0_std) -> dict:
+    """The estimated initial state ± 2 predicted σ of every cart
+    (``state/<joint>/{initial_position,initial_velocity}/{plus_2sigma,minus_2sigma}``), from the
+    estimates ``x0`` (m), ``xdot0`` (m/s) and their standard deviations, (instants, carts) on the
+    instants ``t`` (a std None: no band); where an estimate exists (``valid``) and its standard
+    deviation is finite and positive, as :func:`error_bands`."""
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for k, j in enumerate(joints):
+        for entity, est, std in (("initial_position", x0, x0_std), ("initial_velocity", xdot0, xdot0_std)):
+            if std is None:
+                continue
+            est_k, std_k = np.asarray(est, dtype=float)[:, k], np.asarray(std, dtype=float)[:, k]
+            with np.errstate(invalid="ignore"):
+                ok = valid & np.isfinite(std_k) & (std_k > 0) & np.isfinite(est_k)
+            if ok.any():
+                out[f"state/{j}/{entity}/plus_2sigma"] = (t[ok], est_k[ok] + 2.0 * std_k[ok])
+                out[f"state/{j}/{entity}/minus_2sigma"] = (t[ok], est_k[ok] - 2.0 * std_k[ok])
+    return out
+
+
+def initial_roles(series: dict, joints, roles: tuple) -> tuple:
+    """The roles an initial-state panel's title names: ``roles``, and the band where a cart has one."""
+    banded = any(f"state/{j}/initial_{q}/plus_2sigma" in series for j in joints for q in ("position", "velocity"))
+    return (*roles, "plus_2sigma") if banded else roles
 
 
 def error_bands(t: np.ndarray, valid: np.ndarray, joints, x_std, xdot_std) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -140,14 +171,14 @@ def blueprint(tr, series: dict | None = None, active_tab: int = 0) -> rrb.Bluepr
         ),
         view("force u (N)", ["control/"], 2, origin="control"),
         view(
-            f"window's initial positions x̂(t₀) (m), every cart: {key(('true', 'estimate'))}",
+            f"initial positions x̂(0) (m), every cart: {key(initial_roles(series, joints, ('true', 'estimate')))}",
             [f"state/{j}/initial_position" for j in joints],
             2,
             origin="/",
             contents=[f"state/{j}/initial_position/**" for j in joints],
         ),
         view(
-            f"window's initial velocities v̂(t₀) (m/s), every cart: {key(('true', 'estimate'))}",
+            f"initial velocities v̂(0) (m/s), every cart: {key(initial_roles(series, joints, ('true', 'estimate')))}",
             [f"state/{j}/initial_velocity" for j in joints],
             2,
             origin="/",

@@ -26,7 +26,7 @@ import rerun.blueprint as rrb
 
 from ..numerics.logdata import integral_of_position
 from .axes import data_range, series_view, time_axis
-from .chain import COLUMNS, error_bands
+from .chain import COLUMNS, error_bands, initial_bands, initial_roles
 from .figure import BIAS, CONTROL, PANELS, bands, panel_range, time_panel
 from .styles import COLORS, WIDTHS, key
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, app_id, log_config, log_scalars, save_atomically
@@ -177,6 +177,7 @@ def series_of_chain_estimate(log, result) -> dict[str, tuple[np.ndarray, np.ndar
     # the predicted ±2σ of each cart's errors, where the result has standard deviations (noise_std given
     # or estimated)
     s |= error_bands(t, v, result.joints, result.x_std, result.xdot_std)
+    s |= initial_bands(t, v, result.joints, result.x0, result.xdot0, result.x0_std, result.xdot0_std)
     for r, name in enumerate(result.sensors):
         got = ~np.isnan(log.acceleration[:, r])
         s[f"measurement/{name}/measured"] = (t[got], log.acceleration[got, r])
@@ -223,7 +224,8 @@ def chain_estimate_blueprint(series: dict[str, tuple[np.ndarray, np.ndarray]], j
         view("force u (N)", ["control/"], 2, origin="control"),
     ] + [
         view(
-            f"{label} ({unit}), every cart: {key(('true', 'estimate') if truth else ('estimate',))}",
+            f"{label} ({unit}), every cart: "
+            + key(initial_roles(series, joints, ("true", "estimate") if truth else ("estimate",))),
             [f"state/{j}/{q}/" for j in joints],
             2,
             origin="/",

@@ -103,6 +103,9 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
         if "est_x_std" in record.columns:  # the predicted ±2σ of each cart's errors, as accfb-sim draws them
             x_std, xdot_std = (record[f].reshape(t.size, -1) for f in ("est_x_std", "est_xdot_std"))
             s |= chain_recording.error_bands(t, v, joints, x_std, xdot_std)
+            if "est_x0_std" in record.columns:
+                x0_std, xdot0_std = (record[f].reshape(t.size, -1) for f in ("est_x0_std", "est_xdot0_std"))
+                s |= chain_recording.initial_bands(t, v, joints, x0[:, :c], x0[:, c:], x0_std, xdot0_std)
         s[f"reference/{joints[controlled]}/position"] = (t, reference["x"][:, controlled])
         y, bias = record["y"].reshape(t.size, -1), record["est_bias"].reshape(t.size, -1)
         for r, name in enumerate(sensors):
