@@ -32,10 +32,6 @@ class Interrupted(BaseException):
     def name(self) -> str:
         return signal.Signals(self.signum).name
 
-    @property
-    def exit_code(self) -> int:
-        return 128 + self.signum
-
 
 _held = 0
 _pending: int | None = None

@@ -34,11 +34,6 @@ SYMBOLS = {
 RMS_SYMBOLS = SYMBOLS | {"x0_hat": f"{X_HAT}(0) − x(0)", "xdot0_hat": f"{XDOT_HAT}(0) − ẋ(0)"}
 
 
-def signal_names(joints) -> dict[str, tuple[str, str]]:
-    """Every signal's name ``<joint>/<signal>`` -> (label, unit), carts in the model's order."""
-    return {f"{j}/{name}": (label, unit) for j in joints for name, (label, unit) in CHAIN_SIGNALS.items()}
-
-
 def is_initial(name: str) -> bool:
     """True for an estimated initial state's signal (``<joint>/x0_hat``, ``<joint>/xdot0_hat``)."""
     return name.rsplit("/", 1)[-1] in INITIAL
