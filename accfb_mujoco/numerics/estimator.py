@@ -210,8 +210,10 @@ class AlgebraicEstimator:
         self._n_carried = 0  # how many are
         self._differs: np.ndarray | None = None  # the covariances whose Q is not zero (they dropped a sample)
         self._reader = None  # the block's StdTable.reader
-        self._block: np.ndarray | None = None  # the next samples' rows from Q, (1 or n_runs, n, 7)
+        self._block: np.ndarray | None = None  # the next samples' rows from Q, field by field: (1 or n_runs, 7, n)
         self._block_k = 0  # the sample index of the block's first
+        self._released_at = -1  # the sample at which the step returned the carried runs that read it (V11)
+        self._read_at = -1  # the sample whose block rows the step set for the runs in a drop
         self._gate: AutoGate | None = None  # eps="auto": which runs' estimates are used (:class:`AutoGate`)
         if cfg.auto:
             if noise_std is None:
@@ -274,10 +276,10 @@ class AlgebraicEstimator:
             return var.unit_rows(supplied, self._G_of)
         k = self._std_index
         block = self._block
-        if block is None or k - self._block_k >= block.shape[1]:
+        if block is None or k - self._block_k >= block.shape[2]:
             block = self._block_from(k)
-        rows = block[:, k - self._block_k]
-        if not self._n_carried:
+        rows = block[:, :, k - self._block_k]
+        if not self._n_carried or self._read_at == k:  # (the carried runs' rows set by the step)
             return rows
         rows = rows.copy()  # the runs in a drop: their own covariance (one per run here)
         runs = np.flatnonzero(carried)
@@ -296,11 +298,11 @@ class AlgebraicEstimator:
         if differs.all():
             block = home.rows_with(k, reader, Q)
         else:
-            block = np.repeat(home.values[None, k : k + n], Q.shape[0], axis=0)
+            block = np.repeat(home.values[None, k : k + n].transpose(0, 2, 1), Q.shape[0], axis=0)
             runs = np.flatnonzero(differs)
             if runs.size:
                 block[runs] = home.rows_with(k, reader, Q[runs])
-        self._block, self._block_k = block, k
+        self._block, self._block_k, self._read_at = block, k, -1
         return block
 
     def std_values(self) -> tuple | None:
@@ -396,7 +398,15 @@ class AlgebraicEstimator:
             self._differs = np.repeat(self._differs, self.n_runs)
             self._n_carried = int(np.count_nonzero(carried))
             self._block = None
-        new = (dropped if carried.size > 1 else dropped.any(keepdims=True)) & ~carried
+        if carried.size > 1:  # one per run: those not carried yet
+            runs = np.flatnonzero(dropped & ~carried)
+            if runs.size:
+                self._variance.P[runs] += self._reference_P(self._std_index - 1)
+                carried[runs] = True
+                self._differs[runs] = True
+                self._n_carried += runs.size
+            return
+        new = dropped.any(keepdims=True) & ~carried
         if new.any():
             self._add_reference(new)
             carried |= new
@@ -428,16 +438,31 @@ class AlgebraicEstimator:
 
     def _step_carried(self, K: np.ndarray, new, mask) -> None:
         """Step the covariances the runs carry (V2); the differences Q do not move (V11). Nor do
-        the lost runs' (dropped before their first estimate): :meth:`_cover_early` sets them."""
+        the lost runs' (dropped before their first estimate): :meth:`_cover_early` sets them.
+        The carried runs that read this sample return to the table in the same step (V11), unless
+        windows restart at it or the early drops are still to be covered (:meth:`_release` then)."""
         var, carried = self._variance, self._carried
         if self._n_carried == carried.size and not var.lost.any():
             var.step(K, self._schedule.active, new, mask)
             return
         runs = np.flatnonzero(carried & ~var.lost if carried.size > 1 else carried & ~var.lost.any())
-        if runs.size:
-            var.step_some(K, self._schedule.active, runs, new, mask)
-        else:
+        if not runs.size:
             var.hold()
+            return
+        k = self._std_index
+        release = self._early is None and not self._schedule.due
+        dropped = None if mask is None else mask[runs]
+        out = var.step_some(K, runs, new, dropped, self._reference_P(k) if release else None)
+        if not release:
+            return
+        self._released_at = k
+        if dropped is None:
+            self._back(runs, out)
+            return
+        if not dropped.all():
+            self._back(runs[~dropped], out[~dropped])
+        if carried.size > 1 and not var.lost.any():  # the runs in the drop: their rows now, in the block (V5)
+            self._read_carried(runs[dropped], out[dropped])
 
     def _release(self, mask) -> None:
         """The carried runs that read this sample return to the table: Q = P - P_f (V11)."""
@@ -447,19 +472,37 @@ class AlgebraicEstimator:
             back &= ~mask if carried.size > 1 else ~mask.any()
         if not back.any():
             return
-        k = self._std_index
         pq = var.latest_span  # structurally zero in Q: the latest sample was read, the other is stale
         runs = np.flatnonzero(back)
-        Q = var.P[runs] - self._reference_P(k)
+        Q = var.P[runs] - self._reference_P(self._std_index)
         Q[:, pq, :] = 0.0
         Q[:, :, pq] = 0.0
         var.P[runs] = Q
-        carried[runs] = False
+        self._back(runs, Q)
+
+    def _back(self, runs: np.ndarray, Q: np.ndarray) -> None:
+        """The runs ``runs`` are back to the table with their differences Q: their rows from this sample on."""
+        self._carried[runs] = False
         self._n_carried -= runs.size
         block = self._block
+        at = self._std_index - self._block_k
+        if block is not None and at < block.shape[2]:
+            block[runs, :, at:] = self._home.rows_with(self._block_k, self._reader, Q, skip=at)
+
+    def _read_carried(self, runs: np.ndarray, P: np.ndarray) -> None:
+        """The rows of the runs ``runs`` in a drop at the latest sample, from their own covariances P
+        (B, d, d) through the table's rows of the estimate there (V5), into the block."""
+        home, k = self._home, self._std_index
+        block = self._block
+        if block is None or k - self._block_k >= block.shape[2]:
+            block = self._block_from(k)
+        L = home.L[k]  # zero where no estimate exists: the table's NaN there
+        LPL = L @ P @ L.T
+        nan = home.values[k] * 0.0  # NaN where no estimate exists (x(0) unknown, no bias)
         at = k - self._block_k
-        if block is not None and at < block.shape[1]:  # their rows from here on
-            block[runs, at:] = self._home.rows_with(self._block_k, self._reader, Q, skip=at)
+        block[runs, :6, at] = np.sqrt(np.maximum(np.diagonal(LPL, axis1=1, axis2=2), 0.0)) + nan[:6]
+        block[runs, 6, at] = LPL[:, 1, 2] + nan[6]
+        self._read_at = k
 
     @property
     def dropped(self) -> np.ndarray:
@@ -611,7 +654,7 @@ class AlgebraicEstimator:
             else:  # when read (:attr:`std`)
                 self._std, self._std_rows, self._std_supplied = None, None, supplied
                 # (not at a cover: this sample's noise is in the fit of the early drops, not only fresh)
-                if self._n_carried and self._home is not None and not covered:
+                if self._n_carried and self._home is not None and not covered and self._released_at != self._std_index:
                     self._release(None if dropped is None else dropped[1])
         gate = self._gate
         if gate is not None and estimate is not None:  # the supplier, before a restart changes its start
@@ -666,7 +709,9 @@ class AlgebraicEstimator:
         Phi = repair.zoh(h)[0]
         if self._last is not None:
             if not var.opened_last:  # from the state the latest estimate left (a restart left it as the anchor)
-                return var.predicted_now(self._schedule.supplied, self._G_of, Phi, repair.C), dropped
+                home, k = self._home, self._std_index - 1
+                L = home.L[k] if home is not None and k < home.L.shape[0] else None  # its rows there (V11)
+                return var.predicted_now(self._schedule.supplied, self._G_of, Phi, repair.C, L), dropped
         elif self._anchor is not None:
             Phi = repair.transition_since(self._anchor[0], h)
         else:  # the least-squares fit: covered once the run has its first estimate (_cover_early)

@@ -98,6 +98,10 @@ class NoiseCovariance:
         # zero), so that A P A^T = P + B W^T + W B^T = P + H H[:, ::-1]^T
         self._H = np.zeros((d, 4))
         self._H_moments = self._H[: W * n, :2].reshape(W, n, 2)  # B's rows on the moments, slot by slot (a view)
+        self._eye, self._maps = (
+            np.eye(d),
+            np.empty((2, d, d)),
+        )  # step_some's: I, and a fresh and a dropped sample's maps
         self.lost = np.zeros(n_runs, dtype=bool)  # runs not covered (dropped before their first estimate, until it)
         self._L: dict[tuple, np.ndarray] = {}  # _rows_of's buffers of one window's rows
         self.keep_rows = False  # keep the estimate's rows of each read (a StdTable's reference run)
@@ -194,15 +198,49 @@ class NoiseCovariance:
         self._p, self._q = q, p
         self.opened_last = False
 
-    def step_some(self, K: np.ndarray, slots, runs: np.ndarray, new=None, dropped=None) -> None:
-        """:meth:`step` of the covariances ``runs`` (indices of P's first axis, one per run) alone:
-        the others hold a difference that does not move (V11)."""
-        P, n_runs = self.P, self.n_runs
-        self.P, self.n_runs = P[runs], runs.size  # theirs alone, stepped as a batch of their own
-        try:
-            self.step(K, slots, new, None if dropped is None else dropped[runs])
-        finally:
-            P[runs], self.P, self.n_runs = self.P, P, n_runs
+    def step_some(self, K: np.ndarray, runs: np.ndarray, new=None, dropped=None, reference=None):
+        """:meth:`step` of the covariances ``runs`` (indices of P's first axis, one per run) alone,
+        in one batch: the others hold a difference that does not move (V11). ``dropped``: which
+        of ``runs`` drop this sample (None: none), their new noise the row ``new`` (d,).
+
+        With ``reference`` (the reference run's covariance after this sample), the runs that read
+        the sample return to it at once: their covariance becomes the difference Q = P - reference,
+        zero on the latest samples' noise (V11). Returns the runs' covariances after the step
+        (B, d, d), those back to the reference as their Q."""
+        q, n, p = self._q, self.n, self._p
+        H = self._H
+        np.copyto(self._H_moments, np.swapaxes(K[:, :2, :n], 1, 2))
+        # M = A T as in step: A = I + k0 e_p^T + k1 e_q^T less its column q (M0) for a fresh sample,
+        # M0 + a_q ell^T for a dropped one, a_q = A e_q = e_q + k1; both in one buffer, picked per run
+        maps = self._maps
+        A = maps[0]
+        np.copyto(A, self._eye)
+        A[:, p] += H[:, 0]
+        a_q = H[:, 1].copy()
+        a_q[q] += 1.0
+        A[:, q] = 0.0
+        X = self.P[runs]
+        some = dropped is not None and bool(dropped.any())
+        if some:
+            np.add(A, a_q[:, None] * np.asarray(new), out=maps[1])
+            M = maps[dropped.view(np.int8)]  # (B, d, d): each run's map
+        else:
+            M = A
+        out = M @ X @ np.swapaxes(M, -1, -2)
+        fresh = ~dropped if some else slice(None)  # the runs that read the sample
+        add = np.outer(a_q, a_q)  # its unit variance
+        if reference is not None:
+            add -= reference  # and back to the reference: Q = P - reference
+        if not some or not dropped.all():
+            out[fresh] += add
+            if reference is not None:  # Q structurally zero on the latest sample (read) and the stale one
+                pq = self.latest_span
+                out[fresh, pq, :] = 0.0
+                out[fresh, :, pq] = 0.0
+        self.P[runs] = out
+        self._p, self._q = q, p
+        self.opened_last = False
+        return out
 
     def window(self, j: int, G: np.ndarray) -> np.ndarray:
         """Slot j's solution as rows of X (V3): (n_unknowns, d), with the offset on x_int's row."""
@@ -252,15 +290,18 @@ class NoiseCovariance:
             self._zero(range(j * self.n, (j + 1) * self.n))
         self.opened_last = L is not None
 
-    def predicted_now(self, supplied, G_of, Phi: np.ndarray, C: np.ndarray) -> np.ndarray:
+    def predicted_now(self, supplied, G_of, Phi: np.ndarray, C: np.ndarray, L=None) -> np.ndarray:
         """A dropped sample's noise as a row of X, predicted from the latest sample's estimate over
         one interval: C Phi times its x, xdot (bias) rows. The same row, to rounding, as that state
         made the anchor and then :meth:`predicted`, without setting the anchor (a per-run
         assignment): nothing but this drop would read it (the next drop predicts from its own
-        latest estimate; a blind spell from the anchor :meth:`start` sets)."""
-        L = self._rows_of(supplied, G_of)[0]
-        m = 3 if self.rows[5] is not None else 2
-        return (C @ Phi).reshape(-1) @ L[[1, 2, 5][:m]]
+        latest estimate; a blind spell from the anchor :meth:`start` sets). ``L``: those rows
+        when known (a :class:`StdTable`'s at the same sample, the same numbers)."""
+        if L is None:
+            L = self._rows_of(supplied, G_of)[0]
+        if self.rows[5] is None:
+            return (C @ Phi).reshape(-1) @ L[1:3]
+        return (C @ Phi).reshape(-1) @ L[[1, 2, 5]]
 
     def predicted(self, Phi: np.ndarray, C: np.ndarray) -> np.ndarray:
         """A dropped sample's noise as a row of X: C Phi times the anchor's state (B rows)."""
@@ -452,8 +493,9 @@ class StdTable:
         """What reads the samples k .. k + n - 1 (k + n <= :attr:`cov_max`) through a difference Q
         (V11), for :meth:`rows_with`: the components the estimate's rows L touch there (bar the
         latest samples' noise, on which Q is zero), as the pairs (i, j), i <= j, of the upper
-        triangle, and each field's weights on them: (pairs, n * 7), so that the fields' L Q L^T
-        (and L_x Q L_xdot^T) are one product with Q's upper triangles."""
+        triangle, and each field's weights on them, field by field: (pairs, 7 * n), so that the
+        fields' L Q L^T (and L_x Q L_xdot^T) are one product with Q's upper triangles; then the
+        table's variances and cov(x, xdot) there in the same order, (7 * n,)."""
         L = self.L[k : k + n]
         touched = np.any(L, axis=(0, 1))
         touched[-7:-5] = False  # e_p, e_q
@@ -464,27 +506,31 @@ class StdTable:
         C = np.concatenate([Ls, Ls[:, 2:3]], axis=1)  # the fields, then xdot
         pairs = A[:, :, i] * C[:, :, j] + A[:, :, j] * C[:, :, i]  # each off-diagonal pair twice
         pairs[:, :, i == j] *= 0.5
-        return support[i], support[j], np.ascontiguousarray(pairs.reshape(n * 7, i.size).T)
+        table = self.values[k : k + n].T.copy()  # (7, n)
+        table[:6] **= 2
+        return (
+            support[i],
+            support[j],
+            np.ascontiguousarray(pairs.transpose(2, 1, 0).reshape(i.size, 7 * n)),
+            table.ravel(),
+        )
 
     def rows_with(self, k: int, reader, Q: np.ndarray, skip: int = 0) -> np.ndarray:
         """The unit-sigma rows of the samples :meth:`reader` covers from k, bar the first ``skip``,
         of the runs whose covariance differs from the reference's by the constant Q (B, d, d)
-        (V11): (B, n - skip, 7), the table's variances plus L Q L^T."""
-        i, j, pairs = reader
+        (V11), field by field: (B, 7, n - skip), the table's variances plus L Q L^T."""
+        i, j, pairs, table = reader
         n = pairs.shape[1] // 7
-        Qp, weights = Q[:, i, j], pairs[:, 7 * skip :]
-        if Qp.shape[0] <= 2:  # one or two runs (those back from a drop): a matrix-vector product each, 2-3x faster
-            extra = np.empty((Qp.shape[0], weights.shape[1]))
-            for b in range(Qp.shape[0]):
-                np.matmul(weights.T, Qp[b], out=extra[b])
+        Qp = Q[:, i, j]
+        if Qp.shape[0] * pairs.size <= 2**18:  # small (those back from a drop): BLAS, on one thread at this size
+            out = Qp @ pairs
         else:  # numpy's own loop: BLAS would start its threads for this size, slower on a shared machine
-            extra = np.einsum("bm,mf->bf", Qp, weights)
-        extra = extra.reshape(-1, n - skip, 7)  # (B, n - skip, 7)
-        values = self.values[k + skip : k + n]
-        out = np.empty(extra.shape)
-        np.sqrt(np.maximum(values[:, :6] ** 2 + extra[..., :6], 0.0), out=out[..., :6])
-        out[..., 6] = values[:, 6] + extra[..., 6]
-        return out
+            out = np.einsum("bm,mf->bf", Qp, pairs)
+        out += table  # (B, 7 * n), field by field: the elementwise steps on contiguous rows
+        var = out[:, : 6 * n]
+        np.maximum(var, 0.0, out=var)
+        np.sqrt(var, out=var)
+        return out.reshape(-1, 7, n)[:, :, skip:]
 
     def state_at(self, k: int):
         """A reference estimator that has taken the samples 0 .. k (its covariance is a run's at k)."""
