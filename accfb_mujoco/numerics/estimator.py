@@ -210,7 +210,9 @@ class AlgebraicEstimator:
         self._n_carried = 0  # how many are
         self._differs: np.ndarray | None = None  # the covariances whose Q is not zero (they dropped a sample)
         self._reader = None  # the block's StdTable.reader
-        self._block: np.ndarray | None = None  # the next samples' rows from Q, field by field: (1 or n_runs, 7, n)
+        self._block: np.ndarray | None = (
+            None  # the next samples' rows from Q, (n, 7, 1 or n_runs): a sample's contiguous
+        )
         self._block_k = 0  # the sample index of the block's first
         self._released_at = -1  # the sample at which the step returned the carried runs that read it (V11)
         self._read_at = -1  # the sample whose block rows the step set for the runs in a drop
@@ -276,9 +278,9 @@ class AlgebraicEstimator:
             return var.unit_rows(supplied, self._G_of)
         k = self._std_index
         block = self._block
-        if block is None or k - self._block_k >= block.shape[2]:
+        if block is None or k - self._block_k >= block.shape[0]:
             block = self._block_from(k)
-        rows = block[:, :, k - self._block_k]
+        rows = block[k - self._block_k].T
         if not self._n_carried or self._read_at == k:  # (the carried runs' rows set by the step)
             return rows
         rows = rows.copy()  # the runs in a drop: their own covariance (one per run here)
@@ -293,15 +295,13 @@ class AlgebraicEstimator:
         home.ensure(k)
         n = min(k + self.READ_BLOCK, home.cov_max, home.values.shape[0]) - k
         self._reader = reader = home.reader(k, n)
-        differs = self._differs & ~self._carried
         Q = self._variance.P
-        if differs.all():
-            block = home.rows_with(k, reader, Q)
-        else:
-            block = np.repeat(home.values[None, k : k + n].transpose(0, 2, 1), Q.shape[0], axis=0)
-            runs = np.flatnonzero(differs)
-            if runs.size:
-                block[runs] = home.rows_with(k, reader, Q[runs])
+        if Q.shape[0] == 1 and not self._differs[0]:
+            block = home.values[k : k + n, :, None].copy()
+        else:  # every run's at once: where Q is zero, the table's to the bit (sqrt(v^2) = v)
+            block = np.ascontiguousarray(home.rows_with(k, reader, Q).transpose(2, 1, 0))
+            if self._n_carried:  # not a difference: their rows come from their own covariance when read
+                block[:, :, self._carried] = home.values[k : k + n, :, None]
         self._block, self._block_k, self._read_at = block, k, -1
         return block
 
@@ -334,8 +334,7 @@ class AlgebraicEstimator:
         sigma = self._sigma  # from_row's products, without its EstimateStd
         s = row[:6, None] * sigma if row.ndim == 1 else row[:, :6].T * sigma
         cov = row[..., 6] * sigma * sigma
-        bias = s[5] if self._i_bias is not None else np.full(self.n_runs, np.nan)
-        return s[0], s[1], s[2], s[3], s[4], bias, cov
+        return s[0], s[1], s[2], s[3], s[4], s[5], cov  # (the rows' bias NaN without one)
 
     def _tabled_std(self) -> StdTable:
         """The shared table of standard deviations for this grid (the fast path)."""
@@ -442,10 +441,14 @@ class AlgebraicEstimator:
         The carried runs that read this sample return to the table in the same step (V11), unless
         windows restart at it or the early drops are still to be covered (:meth:`_release` then)."""
         var, carried = self._variance, self._carried
-        if self._n_carried == carried.size and not var.lost.any():
+        lost = bool(var.lost.any())
+        if self._n_carried == carried.size and not lost:
             var.step(K, self._schedule.active, new, mask)
             return
-        runs = np.flatnonzero(carried & ~var.lost if carried.size > 1 else carried & ~var.lost.any())
+        if not lost:
+            runs = np.flatnonzero(carried)
+        else:
+            runs = np.flatnonzero(carried & ~var.lost if carried.size > 1 else carried & ~lost)
         if not runs.size:
             var.hold()
             return
@@ -461,7 +464,7 @@ class AlgebraicEstimator:
             return
         if not dropped.all():
             self._back(runs[~dropped], out[~dropped])
-        if carried.size > 1 and not var.lost.any():  # the runs in the drop: their rows now, in the block (V5)
+        if carried.size > 1 and not lost:  # the runs in the drop: their rows now, in the block (V5)
             self._read_carried(runs[dropped], out[dropped])
 
     def _release(self, mask) -> None:
@@ -486,22 +489,22 @@ class AlgebraicEstimator:
         self._n_carried -= runs.size
         block = self._block
         at = self._std_index - self._block_k
-        if block is not None and at < block.shape[2]:
-            block[runs, :, at:] = self._home.rows_with(self._block_k, self._reader, Q, skip=at)
+        if block is not None and at < block.shape[0]:
+            block[at:, :, runs] = self._home.rows_with(self._block_k, self._reader, Q, skip=at).transpose(2, 1, 0)
 
     def _read_carried(self, runs: np.ndarray, P: np.ndarray) -> None:
         """The rows of the runs ``runs`` in a drop at the latest sample, from their own covariances P
         (B, d, d) through the table's rows of the estimate there (V5), into the block."""
         home, k = self._home, self._std_index
         block = self._block
-        if block is None or k - self._block_k >= block.shape[2]:
+        if block is None or k - self._block_k >= block.shape[0]:
             block = self._block_from(k)
         L = home.L[k]  # zero where no estimate exists: the table's NaN there
         LPL = L @ P @ L.T
         nan = home.values[k] * 0.0  # NaN where no estimate exists (x(0) unknown, no bias)
         at = k - self._block_k
-        block[runs, :6, at] = np.sqrt(np.maximum(np.diagonal(LPL, axis1=1, axis2=2), 0.0)) + nan[:6]
-        block[runs, 6, at] = LPL[:, 1, 2] + nan[6]
+        block[at, :6, runs] = np.sqrt(np.maximum(np.diagonal(LPL, axis1=1, axis2=2), 0.0)) + nan[:6]
+        block[at, 6, runs] = LPL[:, 1, 2] + nan[6]
         self._read_at = k
 
     @property

@@ -220,18 +220,19 @@ class NoiseCovariance:
         a_q[q] += 1.0
         A[:, q] = 0.0
         X = self.P[runs]
-        some = dropped is not None and bool(dropped.any())
+        n_dropped = 0 if dropped is None else np.count_nonzero(dropped)
+        some = n_dropped > 0
         if some:
-            np.add(A, a_q[:, None] * np.asarray(new), out=maps[1])
+            np.add(A, a_q[:, None] * new, out=maps[1])
             M = maps[dropped.view(np.int8)]  # (B, d, d): each run's map
         else:
             M = A
         out = M @ X @ np.swapaxes(M, -1, -2)
         fresh = ~dropped if some else slice(None)  # the runs that read the sample
-        add = np.outer(a_q, a_q)  # its unit variance
+        add = a_q[:, None] * a_q  # its unit variance
         if reference is not None:
             add -= reference  # and back to the reference: Q = P - reference
-        if not some or not dropped.all():
+        if n_dropped < runs.size:
             out[fresh] += add
             if reference is not None:  # Q structurally zero on the latest sample (read) and the stale one
                 pq = self.latest_span
@@ -522,10 +523,15 @@ class StdTable:
         i, j, pairs, table = reader
         n = pairs.shape[1] // 7
         Qp = Q[:, i, j]
-        if Qp.shape[0] * pairs.size <= 2**18:  # small (those back from a drop): BLAS, on one thread at this size
+        # by BLAS, a few runs at a time: up to 2^18 multiply-adds a product, OpenBLAS stays on one
+        # thread (its threads on a shared machine cost more than they give; numpy's einsum 3-5x slower)
+        rows = max(1, 2**18 // pairs.size)
+        if Qp.shape[0] <= rows:
             out = Qp @ pairs
-        else:  # numpy's own loop: BLAS would start its threads for this size, slower on a shared machine
-            out = np.einsum("bm,mf->bf", Qp, pairs)
+        else:
+            out = np.empty((Qp.shape[0], pairs.shape[1]))
+            for r in range(0, Qp.shape[0], rows):
+                np.matmul(Qp[r : r + rows], pairs, out=out[r : r + rows])
         out += table  # (B, 7 * n), field by field: the elementwise steps on contiguous rows
         var = out[:, : 6 * n]
         np.maximum(var, 0.0, out=var)
