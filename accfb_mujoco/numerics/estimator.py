@@ -210,9 +210,7 @@ class AlgebraicEstimator:
         self._n_carried = 0  # how many are
         self._differs: np.ndarray | None = None  # the covariances whose Q is not zero (they dropped a sample)
         self._reader = None  # the block's StdTable.reader
-        self._block: np.ndarray | None = (
-            None  # the next samples' rows from Q, (n, 7, 1 or n_runs): a sample's contiguous
-        )
+        self._block: np.ndarray | None = None  # the next samples' rows from Q, (n, 7, 1 or n_runs)
         self._block_k = 0  # the sample index of the block's first
         self._released_at = -1  # the sample at which the step returned the carried runs that read it (V11)
         self._read_at = -1  # the sample whose block rows the step set for the runs in a drop

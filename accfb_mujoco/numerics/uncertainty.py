@@ -98,10 +98,8 @@ class NoiseCovariance:
         # zero), so that A P A^T = P + B W^T + W B^T = P + H H[:, ::-1]^T
         self._H = np.zeros((d, 4))
         self._H_moments = self._H[: W * n, :2].reshape(W, n, 2)  # B's rows on the moments, slot by slot (a view)
-        self._eye, self._maps = (
-            np.eye(d),
-            np.empty((2, d, d)),
-        )  # step_some's: I, and a fresh and a dropped sample's maps
+        self._eye = np.eye(d)  # step_some's identity, and its maps of a fresh and of a dropped sample
+        self._maps = np.empty((2, d, d))
         self.lost = np.zeros(n_runs, dtype=bool)  # runs not covered (dropped before their first estimate, until it)
         self._L: dict[tuple, np.ndarray] = {}  # _rows_of's buffers of one window's rows
         self.keep_rows = False  # keep the estimate's rows of each read (a StdTable's reference run)
@@ -525,13 +523,13 @@ class StdTable:
         Qp = Q[:, i, j]
         # by BLAS, a few runs at a time: up to 2^18 multiply-adds a product, OpenBLAS stays on one
         # thread (its threads on a shared machine cost more than they give; numpy's einsum 3-5x slower)
-        rows = max(1, 2**18 // pairs.size)
-        if Qp.shape[0] <= rows:
+        some = max(1, 2**18 // pairs.size)
+        if Qp.shape[0] <= some:
             out = Qp @ pairs
         else:
             out = np.empty((Qp.shape[0], pairs.shape[1]))
-            for r in range(0, Qp.shape[0], rows):
-                np.matmul(Qp[r : r + rows], pairs, out=out[r : r + rows])
+            for r in range(0, Qp.shape[0], some):
+                np.matmul(Qp[r : r + some], pairs, out=out[r : r + some])
         out += table  # (B, 7 * n), field by field: the elementwise steps on contiguous rows
         var = out[:, : 6 * n]
         np.maximum(var, 0.0, out=var)
