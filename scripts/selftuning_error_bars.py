@@ -5,7 +5,7 @@ Run:  python scripts/selftuning_error_bars.py [--seeds 200] [--duration 6] [--dr
 The default slider in the closed loop at 25 dB with a probe of 0.05 m, ``--identify``, the samples
 dropped at the given rate; the prior m +20 %, k -12 % (then the prior equal to the plant). For each:
 the share of the estimates that carry a finite std, and the share of the (run, instant) pairs whose
-x and xdot errors lie within ±2 predicted sigma from 1 s and from 3 s on. About 15 s of CPU per 200
+x and xdot errors lie within ±2 predicted sigma from 1 s and from 3 s on. About 20 s of CPU per 200
 seeds of 6 s.
 """
 

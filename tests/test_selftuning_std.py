@@ -88,6 +88,45 @@ def test_selftuning_std_is_the_impulse_oracle_given_the_model(equations, windows
 @pytest.mark.parametrize(
     ("equations", "windows", "drops"),
     [
+        ("integral", 2, (100, 101, 150, 169, 200, 230, 290)),  # two in a cross-fade, one the latest at a switch
+        ("integral-bias", 1, (50, 51, 90, 169, 280, 290)),
+        ("paper", 1, (45, 80, 81, 160, 169, 280, 281, 299)),  # the set whose solution reads the latest sample
+    ],
+)
+def test_selftuning_std_after_samples_remade_with_the_new_model_is_the_impulse_oracle(equations, windows, drops):
+    """(V12): the samples a run dropped while it used one model and predicted from an estimate are
+    predicted anew when it changes model (every run alike, at k = 170 and again at k = 300): the std is
+    the oracle's at every sample, the remade samples' noise included (every run remade some at both
+    switches)."""
+    K = 330
+    st, fields = _impulse_runs(equations, windows, K)
+    remade = []
+    repredict = st._repredict
+
+    def counting(r, a, b, m):
+        remade.append(len(st._held[r]))
+        repredict(r, a, b, m)
+
+    st._repredict = counting
+    models = {170: (1.3, 1.0, 6.0), 300: (0.9, 3.0, 5.0)}
+
+    def update(t, y, u, k):
+        if k in models:  # every run to another model, between refreshes
+            st.mass, st.damping, st.stiffness = (np.full(K + 1, v) for v in models[k])
+            st._set_model()
+        return st.update(t, np.full_like(y, np.nan) if k in drops else y, u)
+
+    oracle, own = _oracle(update, lambda: st.std, K, _force(K), fields)
+    assert len(remade) == 2 * (K + 1) and min(remade) >= 1  # every run remade held samples at both switches
+    np.testing.assert_array_equal(np.isfinite(oracle), np.isfinite(own))
+    ok = np.isfinite(oracle)
+    assert ok[:, 1].sum() > 200
+    np.testing.assert_allclose(own[ok], oracle[ok], rtol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("equations", "windows", "drops"),
+    [
         ("integral", 1, (1, 10, 121, 135, 200, 241)),
         ("integral-bias", 1, (1, 2, 10, 121, 135, 200, 241)),
         ("integral", 2, (2, 10, 61, 121, 200, 241)),
@@ -363,3 +402,24 @@ def test_selftuning_std_with_dropped_samples_in_the_closed_loop():
         error = getattr(tr, f"est_{q}")[:, :, 0] - getattr(tr, q)[:, :, 0]
         inside = (np.abs(error) <= 2.0 * getattr(tr, f"est_{q}_std")[:, :, 0])[late].mean()
         assert abs(inside - 0.95) < 0.03, (q, inside)
+
+
+def test_selftuning_std_with_a_wrong_prior_and_drops_is_calibrated_after_the_switch():
+    """(V12): 2 % of the samples dropped under a prior m +20 %, k -12 % (30 seeded closed-loop runs of
+    1.5 s at 25 dB, probe 0.05 m): the samples predicted with the prior are predicted anew with the
+    identified model, so from 1 s on the errors of x and xdot lie within ±2σ in 95 ± 4 % of the
+    (run, instant) pairs (measured 98.1 % and 93.7 %; 82.7 % and 63.3 % when they kept the prior's
+    predictions)."""
+    from accfb_mujoco.simulation.loop import simulate_trace
+    from accfb_mujoco.simulation.plant import load_plant
+    from accfb_mujoco.simulation.scenario import Scenario
+
+    p = load_plant().params
+    sc = Scenario(identify=True, noise_snr_db=25.0, drop_rate=0.02, duration=1.5, probe_rms=0.05,
+                  prior_mass=1.2 * p.mass, prior_stiffness=0.88 * p.stiffness, seed=1)  # fmt: skip
+    tr = simulate_trace(load_plant(n_runs=30), sc, list(range(1, 31)))
+    late = np.isfinite(tr.est_x[:, :, 0]) & (tr.t >= 1.0)[None]
+    for q in ("x", "xdot"):
+        error = getattr(tr, f"est_{q}")[:, :, 0] - getattr(tr, q)[:, :, 0]
+        inside = (np.abs(error) <= 2.0 * getattr(tr, f"est_{q}_std")[:, :, 0])[late].mean()
+        assert abs(inside - 0.95) < 0.04, (q, inside)

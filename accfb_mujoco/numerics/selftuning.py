@@ -48,6 +48,10 @@ around it (model-free, see :mod:`accfb_mujoco.numerics.identification`). The sta
 predicts it with the repair every estimator shares (:mod:`accfb_mujoco.numerics.dropout`), one per
 run with its model in use (rebuilt when the model changes): from the latest estimate, or before
 the first from a fit to the read samples (a held sample is corrected in the moments once found).
+The samples a run predicts from an estimate while it uses its prior are kept with what they were
+made from; when the run changes model they are predicted anew with the new one, and every live
+window's moments change by their weights times the change (:meth:`SelfTuningEstimator._repredict`,
+docs/equations.md (V12)): a wrong prior's predictions do not stay in the windows after it is left.
 
 **Error bars.** Made with ``noise_std``, the estimator carries the standard deviation of every
 estimate conditional on the model in use (:mod:`.selftuning_uncertainty`), read as :attr:`std
@@ -412,6 +416,14 @@ class SelfTuningEstimator:
         self._repairs: list = [None] * n_runs  # each run's dropout repair, with its model in use (_set_model)
         self._repaired: list = [None] * n_runs  # the (a, b) of each run's repair
         self._pending = False  # a repair holds a sample to find later (any run)
+        # the samples each run dropped and predicted from an estimate while it used its prior, still in
+        # a live window: made anew with the model it adopts (:meth:`_repredict`, (V12))
+        self._held: list[list[_Held]] = [[] for _ in range(n_runs)]
+        self._held_model: list = [None] * n_runs  # the (a, b, m) they were predicted with, per run
+        self._awaiting: list[_Held] = []  # the held samples of the latest sample (their next sample unknown)
+        self._settled = False  # an estimate existed with nothing pending (the early drops behind)
+        self._opened = False  # windows (re)started after the latest sample
+        self._remade = False  # held samples were made anew during this update
         self._kept = False  # a repair keeps samples (any run)
         # the standard deviations conditional on the model in use (:mod:`.selftuning_uncertainty`), with noise_std
         self._variance: SelfTuningCovariance | None = None
@@ -568,6 +580,8 @@ class SelfTuningEstimator:
                 self._keep_predictions(r)
                 track = self._variance is not None and self._early is not None
                 self._repairs[r], self._repaired[r] = slider_repair(a, b, bias, 1, track), (a, b)
+            if self._held[r] and self._held_model[r] != (a, b, float(m[r])):
+                self._repredict(r, a, b, float(m[r]))
 
     def _keep_predictions(self, r: int) -> None:
         """Run r's repair's record of its predictions from read samples, kept as run r's (:meth:`_cover_early`)."""
@@ -595,6 +609,7 @@ class SelfTuningEstimator:
             self._next_refresh = t + self.config.update_period
             if var is not None and not all_read:  # the anchor from the previous estimate, with its model
                 self._anchor_noise()
+            self._forget_held()
             self._adopt(ident)
         h = None if t_prev is None else t - t_prev
         new = None
@@ -602,6 +617,9 @@ class SelfTuningEstimator:
             if var is not None:  # the predicted sample's noise, before the windows move on
                 new = self._dropped_noise(t, h, ~read)
             y = self._predict(t, h, y, u, ~read)
+            held = self._hold(t, h, y, u, ~read, new)
+        else:
+            held = []
         if t_prev is None:
             if var is not None:
                 self._early.append(t)
@@ -615,6 +633,9 @@ class SelfTuningEstimator:
                 self._std, self._std_supplied = None, None
             return None
         self._advance(h, y, u)
+        for sample in self._awaiting:
+            sample.t_after = t
+        self._awaiting = held
         if var is not None:
             var.step(self._weights, new)
             if self._early is not None:
@@ -645,6 +666,8 @@ class SelfTuningEstimator:
         if self._gate is not None and fields is not None:  # the supplier, before a restart changes its start
             old = self._schedule.supplied[0]
             supplier = (old, self._schedule.start[old])
+        self._settled |= fields is not None and not self._pending
+        self._opened, self._remade = bool(due), False
         if due:  # restarts at t_max and the staggered first starts
             self._handover.start(due, t, fields, np.zeros(self.n_runs), self._open)
         if self._gate is not None:
@@ -795,6 +818,118 @@ class SelfTuningEstimator:
             self._model_cov = cov if self.identified.any() else None
         self._set_model()
 
+    def _hold(self, t: float, h: float, y: np.ndarray, u: np.ndarray, dropped: np.ndarray, noise) -> list:
+        """Keep what made each dropped sample that a run using its prior predicted from the previous
+        sample's estimate (:meth:`_repredict`): the supplying windows' moments then, and with the
+        error bars a ghost of the noise it was made from (V12). The new ones, a list."""
+        if self._last is None or not self._settled or self._opened or self._remade:
+            return []  # before the first estimate, in a blind spell, after a restart: not held
+        old, new, w = self._schedule.supplied
+        windows = (old,) if w == 1.0 else (old, new)
+        var, tab, out = self._variance, self._tables, []
+        for r in np.flatnonzero(dropped & ~self.identified).tolist():
+            snapshot = tuple((self._start[j], self._age[j], self._moments[j, r].copy()) for j in windows)
+            sample = _Held(self._t_prev, t, h, float(u[r]), float(y[r]), w, snapshot,
+                           float(self._y_prev[r]), float(self._u_prev[r]), len(windows) * tab.ny + 1)  # fmt: skip
+            if var is not None:
+                components = [j * tab.n + i for j in windows for i in range(tab.ny)] + [var.cov.p]
+                L = var.anchor_rows[r if var.anchor_rows.shape[0] > 1 else 0]  # (m, d), on those components
+                row = np.zeros(var.cov.d) if noise is None else noise[0][r]
+                sample.noise = row[var.anchor_components] @ L[:, components]
+                sample.ghost = var.add_ghost(r, components)
+            self._held[r].append(sample)
+            self._held_model[r] = (-float(self.damping[r] / self.mass[r]), -float(self.stiffness[r] / self.mass[r]),
+                                   float(self.mass[r]))  # fmt: skip
+            out.append(sample)
+        return out
+
+    def _forget_held(self) -> None:
+        """Drop the held samples that no live window holds any more (nor the latest sample)."""
+        starts = [s for j, s in enumerate(self._start) if self._age[j] is not None]
+        for r, held in enumerate(self._held):
+            if not held:
+                continue
+            kept = [x for x in held if x.t == self._t_prev or any(s <= x.t for s in starts)]
+            if len(kept) < len(held):
+                self._held[r] = kept
+                if self._variance is not None:
+                    columns = [c for x in kept for c in range(x.ghost, x.ghost + x.width)]
+                    self._variance.keep_ghosts(r, columns)
+                    at = 0
+                    for x in kept:
+                        x.ghost, at = at, at + x.width
+
+    def _repredict(self, r: int, a: float, b: float, m: float) -> None:
+        r"""(V12): run r's held samples, predicted with its prior, predicted anew with the model (a, b, m)
+        it now uses, in time order, each from the estimate it was made from re-solved with that model
+        (its moments then, corrected by the earlier ones' changes); every live window's moments (and
+        the latest sample) change by each one's weights times its change. With the error bars the
+        noise state follows: X' = X + D g, g the ghosts of the components they were made from."""
+        self._forget_held()
+        held, self._held[r] = self._held[r], []
+        self._remade = True
+        if not held:
+            return
+        tab, var = self._tables, self._variance
+        n, ny, nv, ne = tab.n, tab.ny, tab.nv, tab.n_eq
+        repair = self._repairs[r]
+        state_rows = [self._i["x"], self._i["xdot"]] + ([] if self._i_bias is None else [self._i_bias])
+        n_g = 0 if var is None else int(var.n_ghosts[r])
+        deltas, E = [], np.zeros((len(held), n_g))
+        for i, x in enumerate(held):
+            rows, gamma = np.zeros((len(state_rows), x.width)), np.zeros(len(state_rows))
+            sn = np.zeros((x.width, n_g))  # the noise of the components it was made from, on the ghosts
+            if var is not None:
+                sn[:, x.ghost : x.ghost + x.width] = np.eye(x.width)
+            yp = x.y_prev
+            for l_, earlier in enumerate(held[:i]):
+                if earlier.t == x.t_before:
+                    yp += deltas[l_]
+                    sn[-1] += E[l_]
+            for k, (start, age, M) in enumerate(x.windows):
+                M = M.copy()
+                for l_, earlier in enumerate(held[:i]):
+                    share = earlier.share(start, n, x.t_before)
+                    M[0] += deltas[l_] * share
+                    sn[k * ny : (k + 1) * ny] += np.outer(share[:ny], E[l_])
+                pieces = tab._augmented.get(round(age, 12))
+                if pieces is None:
+                    pieces = tab.augmented(age)
+                A = pieces[0] + a * pieces[1] + b * pieces[2]
+                G = np.linalg.solve(A[:, :ne], A[:, ne:])
+                mu = [*(M[0, :ny] + M[1, :ny] / m), *(M[2, :nv] / m)]
+                if tab.uses_z:
+                    mu.append(yp - x.u_prev / m)
+                weight = x.weight if k == 0 else 1.0 - x.weight
+                gamma += weight * (G[state_rows] @ np.array(mu))
+                rows[:, k * ny : (k + 1) * ny] = weight * G[state_rows][:, :ny]
+                if tab.uses_z:
+                    rows[:, -1] += weight * G[state_rows][:, ny + nv]
+            Phi, Gamma = repair.zoh(x.h)
+            v = x.u / m
+            y = float(repair.C[0] @ (Phi @ gamma + Gamma * v)) + v
+            deltas.append(y - x.y)
+            if var is not None:
+                E[i] = (repair.C[0] @ Phi @ rows) @ sn
+                E[i, x.ghost : x.ghost + x.width] -= x.noise
+        D = None if var is None else np.zeros((var.cov.d, n_g))
+        latest = self._t_prev
+        for x, delta, e in zip(held, deltas, E, strict=True):
+            for j, start in enumerate(self._start):
+                if self._age[j] is None:
+                    continue
+                share = x.share(start, n, latest)
+                self._moments[j, r, 0] += delta * share
+                if D is not None:
+                    D[j * n : (j + 1) * n] += np.outer(share, e)
+            if x.t == latest:
+                self._y_prev = self._y_prev.copy()
+                self._y_prev[r] += delta
+                if D is not None:
+                    D[var.cov.p] += e
+        if var is not None:
+            var.repredict(r, D)
+
     def _predict(self, t: float, h: float | None, y: np.ndarray, u: np.ndarray, dropped: np.ndarray) -> np.ndarray:
         """y with its dropped samples predicted through each run's model in use (:mod:`.dropout`): from
         the latest estimate, or before the first from its read samples."""
@@ -943,6 +1078,46 @@ class SelfTuningEstimator:
         x0, v0 = self._x0.of(j, (wx0, wv0))
         bias = None if self._i_bias is None else gamma[:, self._i_bias]
         return self._offset[j] + gamma[:, c_int], gamma[:, c_x], gamma[:, c_v], x0, v0, wx0, wv0, self._start[j], bias
+
+
+@dataclass(eq=False)
+class _Held:
+    """A dropped sample a run predicted with its prior from the previous sample's estimate (V12).
+
+    t_before, t, t_after : the previous sample's time, its own, the next one's (None until it comes), s.
+    h, u : the interval before it (s) and the force held over it (N); y : the sample as predicted.
+    weight, windows : the supplying windows' weights then, and per window its (start, age, moments).
+    y_prev, u_prev : the previous sample and its force. width : the components it was made from (the
+    supplying windows' sample moments, the previous sample). noise, ghost : with the error bars, its
+    noise on the ghost of those components, and that ghost's first column.
+    """
+
+    t_before: float
+    t: float
+    h: float
+    u: float
+    y: float
+    weight: float
+    windows: tuple
+    y_prev: float
+    u_prev: float
+    width: int
+    t_after: float | None = None
+    noise: np.ndarray | None = None
+    ghost: int = 0
+
+    def share(self, start: float, n: int, until: float) -> np.ndarray:
+        """Its weight (n,) in the sample moments of a window started at ``start``, at the sample at
+        ``until`` (:meth:`SelfTuningEstimator._mend`): the B row of the interval it closes, and the A
+        row of the one it opens once that is closed."""
+        out = np.zeros(n)
+        if start > self.t:
+            return out
+        if self.t_after is not None and self.t_after <= until:
+            out += _rows(self.t - start, self.t_after - self.t, n)[0]
+        if start < self.t:
+            out += _rows(self.t_before - start, self.t - self.t_before, n)[1]
+        return out
 
 
 def _local_weights(h: float, n: int) -> np.ndarray:

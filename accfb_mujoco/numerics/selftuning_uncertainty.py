@@ -34,6 +34,13 @@ find after the first estimate (it is found at the next read ones; a sample dropp
 predicted from an estimate, joins the record as its weights on every sample's noise then), and
 from then on only if a window starts in that spell (not met: not covered, its offset is not in
 the record).
+
+When a run's samples predicted with its prior are predicted anew with the model it adopts (V12),
+their noise follows exactly: each was made from a few components of the noise state (the
+supplying windows' sample moments and the latest sample), kept as a *ghost* (frozen copies, with
+their covariance with X and with each other, :meth:`SelfTuningCovariance.add_ghost`); the change
+of the noise state is then a linear map of the ghosts, X' = X + D g
+(:meth:`SelfTuningCovariance.repredict`).
 """
 
 from __future__ import annotations
@@ -72,6 +79,11 @@ class SelfTuningCovariance:
         self.J_frozen = np.zeros((n_runs, 2, 3))
         # gamma's rows read: x_int, x, xdot, x0, xdot0, and the bias (x_int's again without one)
         self._sel = list(self.rows[:5]) + [self.rows[0] if self.rows[5] is None else self.rows[5]]
+        # ghosts (V12): frozen copies of the components a held prediction was made from, per run, with
+        # their covariance with X (R, d, capacity) and with each other (R, capacity, capacity)
+        self.n_ghosts = np.zeros(n_runs, dtype=np.int64)
+        self.ghost_cov: np.ndarray | None = None
+        self.ghost_gram: np.ndarray | None = None
 
     def first(self) -> None:
         """The run's first sample: its noise, unit variance."""
@@ -84,6 +96,8 @@ class SelfTuningCovariance:
         K = self._K
         K[:, 0, : self.n] = weights[:, 0]  # on the previous sample's noise
         K[:, 1, : self.n] = weights[:, 1]  # on the new one's
+        if self.ghost_cov is not None:
+            self._step_ghosts(weights, new)
         if new is None:
             self.cov.step(K, None)
         else:
@@ -91,6 +105,65 @@ class SelfTuningCovariance:
             if self.cov.P.shape[0] == 1 and runs.all():  # one covariance, the same model: one row
                 rows = rows[:1]
             self.cov.step(K, None, rows, runs)
+
+    def _step_ghosts(self, weights: np.ndarray, new) -> None:
+        """Cov(X, ghosts) through a step (V2): the ghosts do not move, X' = A X with e_q fresh (no
+        covariance with them) or the prediction's row of X."""
+        C, cov, n = self.ghost_cov, self.cov, self.n
+        p, q = cov.p, cov.latest[1]
+        if new is None:
+            C[:, q] = 0.0
+        else:
+            rows, runs = new
+            C[:, q] = np.where(runs[:, None], np.einsum("rd,rdg->rg", rows, C), 0.0)
+        moments = C[:, : cov.W * n].reshape(self.n_runs, cov.W, n, -1)
+        moments += (
+            weights[None, :, 0, :, None] * C[:, None, None, p] + weights[None, :, 1, :, None] * C[:, None, None, q]
+        )
+
+    def add_ghost(self, r: int, components: list) -> int:
+        """Run r's ghost of the noise state's ``components`` now (V12): frozen copies, with their
+        covariance with X and the earlier ghosts; returns the first ghost column."""
+        g0, size = int(self.n_ghosts[r]), len(components)
+        cap = 0 if self.ghost_cov is None else self.ghost_cov.shape[2]
+        if g0 + size > cap:
+            new_cap = max(16, 2 * (g0 + size))
+            C = np.zeros((self.n_runs, self.cov.d, new_cap))
+            G = np.zeros((self.n_runs, new_cap, new_cap))
+            if cap:
+                C[:, :, :cap], G[:, :cap, :cap] = self.ghost_cov, self.ghost_gram
+            self.ghost_cov, self.ghost_gram = C, G
+        C, G = self.ghost_cov[r], self.ghost_gram[r]
+        P = self.cov.P[r if self.cov.P.shape[0] > 1 else 0]
+        new = slice(g0, g0 + size)
+        C[:, new] = P[:, components]
+        G[new, new] = P[np.ix_(components, components)]
+        G[new, :g0] = C[components, :g0]
+        G[:g0, new] = G[new, :g0].T
+        self.n_ghosts[r] = g0 + size
+        return g0
+
+    def keep_ghosts(self, r: int, columns: list) -> None:
+        """Run r keeps only the ghost ``columns`` (in that order): the others' predictions left the windows."""
+        if self.ghost_cov is None or int(self.n_ghosts[r]) == len(columns):
+            return
+        C, G, k = self.ghost_cov[r], self.ghost_gram[r], len(columns)
+        C[:, :k] = C[:, columns]
+        G[:k, :k] = G[np.ix_(columns, columns)]
+        C[:, k:] = 0.0
+        G[k:, :] = 0.0
+        G[:, k:] = 0.0
+        self.n_ghosts[r] = k
+
+    def repredict(self, r: int, D: np.ndarray) -> None:
+        """Run r's held predictions made anew (V12): X' = X + D g, g its ghosts (D (d, n_ghosts));
+        then its ghosts are dropped."""
+        k = int(self.n_ghosts[r])
+        self._per_run()
+        C, G = self.ghost_cov[r, :, :k], self.ghost_gram[r, :k, :k]
+        DC = D @ C.T
+        self.cov.P[r] += DC + DC.T + D @ G @ D.T
+        self.keep_ghosts(r, [])
 
     def anchor(self, supplied, G_of, shared: bool, t: float) -> list:
         """The state [x, xdot(, bias)] the estimate at t leaves, assigned to the anchor's components
@@ -269,10 +342,14 @@ class SelfTuningCovariance:
             cs = slice(j * self.n, (j + 1) * self.n)
             cov.P[:, cs, :] = 0.0
             cov.P[:, :, cs] = 0.0
+            if self.ghost_cov is not None:
+                self.ghost_cov[:, cs] = 0.0
 
     def _assign(self, cs: list, E: np.ndarray) -> None:
         """Components cs := E X, all from the old X (E (1 or R, m, d))."""
         P = self.cov.P
+        if self.ghost_cov is not None:  # the ghosts' covariance with them, from the old X too
+            self.ghost_cov[:, cs] = E @ self.ghost_cov
         R = E @ P  # their covariance with the old components
         cross = R @ np.swapaxes(E, 1, 2)  # with each other
         P[:, cs, :] = R
