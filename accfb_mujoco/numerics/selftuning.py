@@ -528,31 +528,30 @@ class SelfTuningEstimator:
         (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m, c and k, on
         mu = A v, plus G d mu/dm = G B v on m's."""
         tables, ne = self._tables, self._tables.n_eq
-        R, n, ny, nv = self.n_runs, tables.n, tables.ny, tables.nv
+        n, ny, nv = tables.n, tables.ny, tables.nv
         m, c, k = (v[:, None, None, None] for v in (self.mass, self.damping, self.stiffness))
         keys = list(plan[0])
         pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
         P = pieces[None, :, 0, :, :ne] + self._a4 * pieces[None, :, 1, :, :ne] + self._b4 * pieces[None, :, 2, :, :ne]
-        rhs = np.concatenate([pieces[:, 1], pieces[:, 2]], axis=2)  # (ages, n_eq, 2 (n_eq + n_mu))
-        S = np.linalg.solve(P, np.broadcast_to(rhs, (R, *rhs.shape)))  # P^-1 [Aa | Ab]
-        w = S.shape[-1] // 2
-        T_a, T_b = (S[..., lo + ne : lo + w] - S[..., lo : lo + ne] @ plan[1] for lo in (0, w))
+        # P^-1 once, then products: T_a = P^-1 (Aa_Q - Aa_P G) (a solve for [Aa | Ab]'s 2 (n_eq + n_mu)
+        # columns cost twice the inverse's n_eq)
+        inverse = np.linalg.inv(P)
+        T_a, T_b = (inverse @ (pieces[:, i, :, ne:] - pieces[:, i, :, :ne] @ plan[1]) for i in (1, 2))
         Z = np.stack([T_a * (c / m**2) + T_b * (k / m**2), -T_a / m, -T_b / m], axis=2)  # on mu
-        # mu = A v and d mu/dm = B v (the moments' rows Ys, Ju, Uu of n each, then y_prev, u_prev)
-        inv = 1.0 / self.mass
-        A, B = np.zeros((R, tables.n_mu, 3 * n + 2)), np.zeros((R, tables.n_mu, 3 * n + 2))
-        rows = np.arange(ny)
-        A[:, rows, rows] = 1.0
-        A[:, rows, n + rows] = inv[:, None]
-        B[:, rows, n + rows] = -(inv * inv)[:, None]
-        rows_v = np.arange(nv)
-        A[:, ny + rows_v, 2 * n + rows_v] = inv[:, None]
-        B[:, ny + rows_v, 2 * n + rows_v] = -(inv * inv)[:, None]
+        # mu = A v and d mu/dm = B v (v: the moments' rows Ys, Ju, Uu of n each, then y_prev, u_prev):
+        # A and B pick and scale v's entries, so Z A and G B are made by slices, not products
+        inv = (1.0 / self.mass)[:, None, None, None]
+        W = np.zeros((*Z.shape[:-1], 3 * n + 2))  # (runs, ages, 3, n_eq, 3 n + 2)
+        W[..., :ny] = Z[..., :ny]
+        W[..., n : n + ny] = Z[..., :ny] * inv[..., None]
+        W[..., 2 * n : 2 * n + nv] = Z[..., ny : ny + nv] * inv[..., None]
+        G, inv2 = plan[1], inv * inv
+        W[:, :, 0, :, n : n + ny] += G[..., :ny] * -inv2
+        W[:, :, 0, :, 2 * n : 2 * n + nv] += G[..., ny : ny + nv] * -inv2
         if tables.uses_z:
-            A[:, ny + nv, 3 * n], A[:, ny + nv, 3 * n + 1] = 1.0, -inv
-            B[:, ny + nv, 3 * n + 1] = inv * inv
-        W = Z @ A[:, None, None]
-        W[:, :, 0] += plan[1] @ B[:, None]
+            W[..., 3 * n] = Z[..., ny + nv]
+            W[..., 3 * n + 1] = Z[..., ny + nv] * -inv
+            W[:, :, 0, :, 3 * n + 1] += G[..., ny + nv] * inv2[..., 0]
         return W
 
     def _G_noise(self, j: int) -> np.ndarray:
