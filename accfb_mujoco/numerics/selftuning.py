@@ -612,13 +612,12 @@ class SelfTuningEstimator:
             self._adopt(ident)
         h = None if t_prev is None else t - t_prev
         new = None
+        held = ()
         if not all_read:
             if var is not None:  # the predicted sample's noise, before the windows move on
                 new = self._dropped_noise(t, h, ~read)
             y = self._predict(t, h, y, u, ~read)
             held = self._hold(t, h, y, u, ~read, new)
-        else:
-            held = []
         if t_prev is None:
             if var is not None:
                 self._early.append(t)
@@ -632,9 +631,10 @@ class SelfTuningEstimator:
                 self._std, self._std_supplied = None, None
             return None
         self._advance(h, y, u)
-        for sample in self._awaiting:
-            sample.t_after = t
-        self._awaiting = held
+        if self._awaiting or held:
+            for sample in self._awaiting:
+                sample.t_after = t
+            self._awaiting = held
         if var is not None:
             var.step(self._weights, new)
             if self._early is not None:
@@ -665,9 +665,11 @@ class SelfTuningEstimator:
         if self._gate is not None and fields is not None:  # the supplier, before a restart changes its start
             old = self._schedule.supplied[0]
             supplier = (old, self._schedule.start[old])
-        self._settled |= fields is not None and not self._pending
-        self._opened, self._remade = bool(due), False
+        if not self._settled:
+            self._settled = fields is not None and not self._pending
+        self._opened = self._remade = False
         if due:  # restarts at t_max and the staggered first starts
+            self._opened = True
             self._handover.start(due, t, fields, np.zeros(self.n_runs), self._open)
         if self._gate is not None:
             return self._gated(t, estimate, supplier if fields is not None else None)
