@@ -88,7 +88,7 @@ def test_selftuning_std_is_the_impulse_oracle_given_the_model(equations, windows
 @pytest.mark.parametrize(
     ("equations", "windows", "drops"),
     [
-        ("integral", 2, (100, 101, 150, 169, 200, 230, 290)),  # two in a cross-fade, one the latest at a switch
+        ("integral", 2, (100, 101, 150, 169, 175, 200, 230, 290)),  # a cross-fade, the latest at a switch, 175 leaves
         ("integral-bias", 1, (50, 51, 90, 169, 280, 290)),
         ("paper", 1, (45, 80, 81, 160, 169, 280, 281, 299)),  # the set whose solution reads the latest sample
     ],
