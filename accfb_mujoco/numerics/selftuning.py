@@ -48,6 +48,10 @@ around it (model-free, see :mod:`accfb_mujoco.numerics.identification`). The sta
 predicts it with the repair every estimator shares (:mod:`accfb_mujoco.numerics.dropout`), one per
 run with its model in use (rebuilt when the model changes): from the latest estimate, or before
 the first from a fit to the read samples (a held sample is corrected in the moments once found).
+The samples a run predicts from an estimate while it uses its prior are kept with what they were
+made from; when the run changes model they are predicted anew with the new one, and every live
+window's moments change by their weights times the change (:meth:`SelfTuningEstimator._repredict`,
+docs/equations.md (V12)): a wrong prior's predictions do not stay in the windows after it is left.
 
 **Error bars.** Made with ``noise_std``, the estimator carries the standard deviation of every
 estimate conditional on the model in use (:mod:`.selftuning_uncertainty`), read as :attr:`std
@@ -412,6 +416,14 @@ class SelfTuningEstimator:
         self._repairs: list = [None] * n_runs  # each run's dropout repair, with its model in use (_set_model)
         self._repaired: list = [None] * n_runs  # the (a, b) of each run's repair
         self._pending = False  # a repair holds a sample to find later (any run)
+        # the samples each run dropped and predicted from an estimate while it used its prior, still in
+        # a live window: made anew with the model it adopts (:meth:`_repredict`, (V12))
+        self._held: list[list[_Held]] = [[] for _ in range(n_runs)]
+        self._held_model: list = [None] * n_runs  # the (a, b, m) they were predicted with, per run
+        self._awaiting: list[_Held] = []  # the held samples of the latest sample (their next sample unknown)
+        self._settled = False  # an estimate existed with nothing pending (the early drops behind)
+        self._opened = False  # windows (re)started after the latest sample
+        self._remade = False  # held samples were made anew during this update
         self._kept = False  # a repair keeps samples (any run)
         # the standard deviations conditional on the model in use (:mod:`.selftuning_uncertainty`), with noise_std
         self._variance: SelfTuningCovariance | None = None
@@ -516,31 +528,30 @@ class SelfTuningEstimator:
         (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m, c and k, on
         mu = A v, plus G d mu/dm = G B v on m's."""
         tables, ne = self._tables, self._tables.n_eq
-        R, n, ny, nv = self.n_runs, tables.n, tables.ny, tables.nv
+        n, ny, nv = tables.n, tables.ny, tables.nv
         m, c, k = (v[:, None, None, None] for v in (self.mass, self.damping, self.stiffness))
         keys = list(plan[0])
         pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
         P = pieces[None, :, 0, :, :ne] + self._a4 * pieces[None, :, 1, :, :ne] + self._b4 * pieces[None, :, 2, :, :ne]
-        rhs = np.concatenate([pieces[:, 1], pieces[:, 2]], axis=2)  # (ages, n_eq, 2 (n_eq + n_mu))
-        S = np.linalg.solve(P, np.broadcast_to(rhs, (R, *rhs.shape)))  # P^-1 [Aa | Ab]
-        w = S.shape[-1] // 2
-        T_a, T_b = (S[..., lo + ne : lo + w] - S[..., lo : lo + ne] @ plan[1] for lo in (0, w))
+        # P^-1 once, then products: T_a = P^-1 (Aa_Q - Aa_P G) (a solve for [Aa | Ab]'s 2 (n_eq + n_mu)
+        # columns cost twice the inverse's n_eq)
+        inverse = np.linalg.inv(P)
+        T_a, T_b = (inverse @ (pieces[:, i, :, ne:] - pieces[:, i, :, :ne] @ plan[1]) for i in (1, 2))
         Z = np.stack([T_a * (c / m**2) + T_b * (k / m**2), -T_a / m, -T_b / m], axis=2)  # on mu
-        # mu = A v and d mu/dm = B v (the moments' rows Ys, Ju, Uu of n each, then y_prev, u_prev)
-        inv = 1.0 / self.mass
-        A, B = np.zeros((R, tables.n_mu, 3 * n + 2)), np.zeros((R, tables.n_mu, 3 * n + 2))
-        rows = np.arange(ny)
-        A[:, rows, rows] = 1.0
-        A[:, rows, n + rows] = inv[:, None]
-        B[:, rows, n + rows] = -(inv * inv)[:, None]
-        rows_v = np.arange(nv)
-        A[:, ny + rows_v, 2 * n + rows_v] = inv[:, None]
-        B[:, ny + rows_v, 2 * n + rows_v] = -(inv * inv)[:, None]
+        # mu = A v and d mu/dm = B v (v: the moments' rows Ys, Ju, Uu of n each, then y_prev, u_prev):
+        # A and B pick and scale v's entries, so Z A and G B are made by slices, not products
+        inv = (1.0 / self.mass)[:, None, None, None]
+        W = np.zeros((*Z.shape[:-1], 3 * n + 2))  # (runs, ages, 3, n_eq, 3 n + 2)
+        W[..., :ny] = Z[..., :ny]
+        W[..., n : n + ny] = Z[..., :ny] * inv[..., None]
+        W[..., 2 * n : 2 * n + nv] = Z[..., ny : ny + nv] * inv[..., None]
+        G, inv2 = plan[1], inv * inv
+        W[:, :, 0, :, n : n + ny] += G[..., :ny] * -inv2
+        W[:, :, 0, :, 2 * n : 2 * n + nv] += G[..., ny : ny + nv] * -inv2
         if tables.uses_z:
-            A[:, ny + nv, 3 * n], A[:, ny + nv, 3 * n + 1] = 1.0, -inv
-            B[:, ny + nv, 3 * n + 1] = inv * inv
-        W = Z @ A[:, None, None]
-        W[:, :, 0] += plan[1] @ B[:, None]
+            W[..., 3 * n] = Z[..., ny + nv]
+            W[..., 3 * n + 1] = Z[..., ny + nv] * -inv
+            W[:, :, 0, :, 3 * n + 1] += G[..., ny + nv] * inv2[..., 0]
         return W
 
     def _G_noise(self, j: int) -> np.ndarray:
@@ -568,6 +579,8 @@ class SelfTuningEstimator:
                 self._keep_predictions(r)
                 track = self._variance is not None and self._early is not None
                 self._repairs[r], self._repaired[r] = slider_repair(a, b, bias, 1, track), (a, b)
+            if self._held[r] and self._held_model[r] != (a, b, float(m[r])):
+                self._repredict(r, a, b, float(m[r]))
 
     def _keep_predictions(self, r: int) -> None:
         """Run r's repair's record of its predictions from read samples, kept as run r's (:meth:`_cover_early`)."""
@@ -595,13 +608,16 @@ class SelfTuningEstimator:
             self._next_refresh = t + self.config.update_period
             if var is not None and not all_read:  # the anchor from the previous estimate, with its model
                 self._anchor_noise()
+            self._forget_held()
             self._adopt(ident)
         h = None if t_prev is None else t - t_prev
         new = None
+        held = ()
         if not all_read:
             if var is not None:  # the predicted sample's noise, before the windows move on
                 new = self._dropped_noise(t, h, ~read)
             y = self._predict(t, h, y, u, ~read)
+            held = self._hold(t, h, y, u, ~read, new)
         if t_prev is None:
             if var is not None:
                 self._early.append(t)
@@ -615,6 +631,10 @@ class SelfTuningEstimator:
                 self._std, self._std_supplied = None, None
             return None
         self._advance(h, y, u)
+        if self._awaiting or held:
+            for sample in self._awaiting:
+                sample.t_after = t
+            self._awaiting = held
         if var is not None:
             var.step(self._weights, new)
             if self._early is not None:
@@ -645,7 +665,11 @@ class SelfTuningEstimator:
         if self._gate is not None and fields is not None:  # the supplier, before a restart changes its start
             old = self._schedule.supplied[0]
             supplier = (old, self._schedule.start[old])
+        if not self._settled:
+            self._settled = fields is not None and not self._pending
+        self._opened = self._remade = False
         if due:  # restarts at t_max and the staggered first starts
+            self._opened = True
             self._handover.start(due, t, fields, np.zeros(self.n_runs), self._open)
         if self._gate is not None:
             return self._gated(t, estimate, supplier if fields is not None else None)
@@ -795,6 +819,118 @@ class SelfTuningEstimator:
             self._model_cov = cov if self.identified.any() else None
         self._set_model()
 
+    def _hold(self, t: float, h: float, y: np.ndarray, u: np.ndarray, dropped: np.ndarray, noise) -> list:
+        """Keep what made each dropped sample that a run using its prior predicted from the previous
+        sample's estimate (:meth:`_repredict`): the supplying windows' moments then, and with the
+        error bars a ghost of the noise it was made from (V12). The new ones, a list."""
+        if self._last is None or not self._settled or self._opened or self._remade:
+            return []  # before the first estimate, in a blind spell, after a restart: not held
+        old, new, w = self._schedule.supplied
+        windows = (old,) if w == 1.0 else (old, new)
+        var, tab, out = self._variance, self._tables, []
+        for r in np.flatnonzero(dropped & ~self.identified).tolist():
+            snapshot = tuple((self._start[j], self._age[j], self._moments[j, r].copy()) for j in windows)
+            sample = _Held(self._t_prev, t, h, float(u[r]), float(y[r]), w, snapshot,
+                           float(self._y_prev[r]), float(self._u_prev[r]), len(windows) * tab.ny + 1)  # fmt: skip
+            if var is not None:
+                components = [j * tab.n + i for j in windows for i in range(tab.ny)] + [var.cov.p]
+                L = var.anchor_rows[r if var.anchor_rows.shape[0] > 1 else 0]  # (m, d), on those components
+                row = np.zeros(var.cov.d) if noise is None else noise[0][r]
+                sample.noise = row[var.anchor_components] @ L[:, components]
+                sample.ghost = var.add_ghost(r, components)
+            self._held[r].append(sample)
+            self._held_model[r] = (-float(self.damping[r] / self.mass[r]), -float(self.stiffness[r] / self.mass[r]),
+                                   float(self.mass[r]))  # fmt: skip
+            out.append(sample)
+        return out
+
+    def _forget_held(self) -> None:
+        """Drop the held samples that no live window holds any more (nor the latest sample)."""
+        starts = [s for j, s in enumerate(self._start) if self._age[j] is not None]
+        for r, held in enumerate(self._held):
+            if not held:
+                continue
+            kept = [x for x in held if x.t == self._t_prev or any(s <= x.t for s in starts)]
+            if len(kept) < len(held):
+                self._held[r] = kept
+                if self._variance is not None:
+                    columns = [c for x in kept for c in range(x.ghost, x.ghost + x.width)]
+                    self._variance.keep_ghosts(r, columns)
+                    at = 0
+                    for x in kept:
+                        x.ghost, at = at, at + x.width
+
+    def _repredict(self, r: int, a: float, b: float, m: float) -> None:
+        r"""(V12): run r's held samples, predicted with its prior, predicted anew with the model (a, b, m)
+        it now uses, in time order, each from the estimate it was made from re-solved with that model
+        (its moments then, corrected by the earlier ones' changes); every live window's moments (and
+        the latest sample) change by each one's weights times its change. With the error bars the
+        noise state follows: X' = X + D g, g the ghosts of the components they were made from."""
+        self._forget_held()
+        held, self._held[r] = self._held[r], []
+        self._remade = True
+        if not held:
+            return
+        tab, var = self._tables, self._variance
+        n, ny, nv, ne = tab.n, tab.ny, tab.nv, tab.n_eq
+        repair = self._repairs[r]
+        state_rows = [self._i["x"], self._i["xdot"]] + ([] if self._i_bias is None else [self._i_bias])
+        n_g = 0 if var is None else int(var.n_ghosts[r])
+        deltas, E = [], np.zeros((len(held), n_g))
+        for i, x in enumerate(held):
+            rows, gamma = np.zeros((len(state_rows), x.width)), np.zeros(len(state_rows))
+            sn = np.zeros((x.width, n_g))  # the noise of the components it was made from, on the ghosts
+            if var is not None:
+                sn[:, x.ghost : x.ghost + x.width] = np.eye(x.width)
+            yp = x.y_prev
+            for l_, earlier in enumerate(held[:i]):
+                if earlier.t == x.t_before:
+                    yp += deltas[l_]
+                    sn[-1] += E[l_]
+            for k, (start, age, M) in enumerate(x.windows):
+                M = M.copy()
+                for l_, earlier in enumerate(held[:i]):
+                    share = earlier.share(start, n, x.t_before)
+                    M[0] += deltas[l_] * share
+                    sn[k * ny : (k + 1) * ny] += np.outer(share[:ny], E[l_])
+                pieces = tab._augmented.get(round(age, 12))
+                if pieces is None:
+                    pieces = tab.augmented(age)
+                A = pieces[0] + a * pieces[1] + b * pieces[2]
+                G = np.linalg.solve(A[:, :ne], A[:, ne:])
+                mu = [*(M[0, :ny] + M[1, :ny] / m), *(M[2, :nv] / m)]
+                if tab.uses_z:
+                    mu.append(yp - x.u_prev / m)
+                weight = x.weight if k == 0 else 1.0 - x.weight
+                gamma += weight * (G[state_rows] @ np.array(mu))
+                rows[:, k * ny : (k + 1) * ny] = weight * G[state_rows][:, :ny]
+                if tab.uses_z:
+                    rows[:, -1] += weight * G[state_rows][:, ny + nv]
+            Phi, Gamma = repair.zoh(x.h)
+            v = x.u / m
+            y = float(repair.C[0] @ (Phi @ gamma + Gamma * v)) + v
+            deltas.append(y - x.y)
+            if var is not None:
+                E[i] = (repair.C[0] @ Phi @ rows) @ sn
+                E[i, x.ghost : x.ghost + x.width] -= x.noise
+        D = None if var is None else np.zeros((var.cov.d, n_g))
+        latest = self._t_prev
+        for x, delta, e in zip(held, deltas, E, strict=True):
+            for j, start in enumerate(self._start):
+                if self._age[j] is None:
+                    continue
+                share = x.share(start, n, latest)
+                self._moments[j, r, 0] += delta * share
+                if D is not None:
+                    D[j * n : (j + 1) * n] += np.outer(share, e)
+            if x.t == latest:
+                self._y_prev = self._y_prev.copy()
+                self._y_prev[r] += delta
+                if D is not None:
+                    D[var.cov.p] += e
+        if var is not None:
+            var.repredict(r, D)
+
     def _predict(self, t: float, h: float | None, y: np.ndarray, u: np.ndarray, dropped: np.ndarray) -> np.ndarray:
         """y with its dropped samples predicted through each run's model in use (:mod:`.dropout`): from
         the latest estimate, or before the first from its read samples."""
@@ -943,6 +1079,46 @@ class SelfTuningEstimator:
         x0, v0 = self._x0.of(j, (wx0, wv0))
         bias = None if self._i_bias is None else gamma[:, self._i_bias]
         return self._offset[j] + gamma[:, c_int], gamma[:, c_x], gamma[:, c_v], x0, v0, wx0, wv0, self._start[j], bias
+
+
+@dataclass(eq=False)
+class _Held:
+    """A dropped sample a run predicted with its prior from the previous sample's estimate (V12).
+
+    t_before, t, t_after : the previous sample's time, its own, the next one's (None until it comes), s.
+    h, u : the interval before it (s) and the force held over it (N); y : the sample as predicted.
+    weight, windows : the supplying windows' weights then, and per window its (start, age, moments).
+    y_prev, u_prev : the previous sample and its force. width : the components it was made from (the
+    supplying windows' sample moments, the previous sample). noise, ghost : with the error bars, its
+    noise on the ghost of those components, and that ghost's first column.
+    """
+
+    t_before: float
+    t: float
+    h: float
+    u: float
+    y: float
+    weight: float
+    windows: tuple
+    y_prev: float
+    u_prev: float
+    width: int
+    t_after: float | None = None
+    noise: np.ndarray | None = None
+    ghost: int = 0
+
+    def share(self, start: float, n: int, until: float) -> np.ndarray:
+        """Its weight (n,) in the sample moments of a window started at ``start``, at the sample at
+        ``until`` (:meth:`SelfTuningEstimator._mend`): the B row of the interval it closes, and the A
+        row of the one it opens once that is closed."""
+        out = np.zeros(n)
+        if start > self.t:
+            return out
+        if self.t_after is not None and self.t_after <= until:
+            out += _rows(self.t - start, self.t_after - self.t, n)[0]
+        if start < self.t:
+            out += _rows(self.t_before - start, self.t - self.t_before, n)[1]
+        return out
 
 
 def _local_weights(h: float, n: int) -> np.ndarray:
