@@ -28,6 +28,7 @@ from accfb_mujoco.simulation.scenario import Scenario
 from accfb_mujoco.simulation.udp_controller import STD_COLUMNS, reference_at, session_for, sigma_estimable
 
 SIGMA, SEED = 0.1, 7  # m/s^2: the rig's sensor (about 24 dB against the default run's signal)
+SLIDER = load_plant().system  # the model accfb-control's noise level knows
 
 NOISY_SLIDER_RUNS = {
     "defaults": Scenario(duration=1.0),
@@ -226,7 +227,7 @@ def test_without_a_stated_sigma_the_samples_give_it_and_scale_the_unit_standard_
     # sigma at each row: the identifier's estimator on the samples up to it, as accfb-estimate runs it on a log
     held = np.concatenate([[0.0], rec["u"][:-1]])  # the force each sample was read under, N
     for k in (39, 200, rec.rows - 1):
-        whole = estimated_noise_std(rec["t"][: k + 1], rec["y"][None, : k + 1], held[None, : k + 1])
+        whole = estimated_noise_std(rec["t"][: k + 1], rec["y"][None, : k + 1], held[None, : k + 1], SLIDER)
         assert rec["noise_std"][k] == whole[0]
     # from 40 samples on (8 divided differences); at 2 s 0.959 sigma here (20 seeds: 0.978 ± 0.033)
     assert np.isnan(rec["noise_std"][38]) and abs(rec["noise_std"][-1] / SIGMA - 1) < 0.1
@@ -256,14 +257,54 @@ def test_a_noise_free_rig_gives_sigma_zero_and_no_band():
 
 
 def test_sigma_is_estimated_only_where_one_sigma_scales_the_unit_standard_deviations():
-    assert sigma_estimable(Scenario(), True)
-    assert not sigma_estimable(Scenario(noise_std=SIGMA), True)  # stated
-    assert not sigma_estimable(Scenario(error_bars=False), True)  # --no-error-bars
-    assert not sigma_estimable(Scenario(), False)  # a chain: its closed loop biases the estimate low
-    assert not sigma_estimable(Scenario(eps="auto", max_std=0.005), True)  # eps decided before the samples
-    assert not sigma_estimable(Scenario(identify=True), True)  # the self-tuning estimator estimates its own
-    chain = estimating_session(CHAIN2_RUN, model_file("chain2"))
-    assert chain.noise is None and not chain.error_bars
+    assert sigma_estimable(Scenario(), 1)
+    assert not sigma_estimable(Scenario(noise_std=SIGMA), 1)  # stated
+    assert not sigma_estimable(Scenario(error_bars=False), 1)  # --no-error-bars
+    assert not sigma_estimable(Scenario(), 2)  # two accelerometers: one sigma-hat would not scale both
+    assert not sigma_estimable(Scenario(eps="auto", max_std=0.005), 1)  # eps decided before the samples
+    assert not sigma_estimable(Scenario(identify=True), 1)  # the self-tuning estimator estimates its own
+    chain = estimating_session(CHAIN2_RUN, model_file("chain2"), 0.1)  # a chain too: the noise level knows its model
+    assert chain.noise is not None and chain.error_bars
+
+
+def chain2_closed_loop(runs: int, duration: float) -> tuple:
+    """chain2 at 0.05 m/s^2 in the closed loop accfb-control runs (lock-step: the offline run), seeds 0 ..
+    runs - 1: the trace and the sigma-hat at every row, with the model known (accfb-control's) and not."""
+    from accfb_mujoco.numerics.identification import NoiseLevel
+
+    plant = load_plant(model_file("chain2"))
+    sc = replace(CHAIN2_RUN, duration=duration, noise_std=0.05)
+    tr = simulate_trace(load_plant(model_file("chain2"), runs), sc, list(range(runs)))
+    y = tr.y_meas[:, :, 0]
+    held = np.concatenate([np.zeros((runs, 1)), tr.u[:, :-1]], axis=1)
+    sigma_hat = {}
+    for name, model in (("known", plant.system), ("regressed", None)):
+        noise, rows = NoiseLevel(runs, model=model), []
+        for k in range(tr.t.size):
+            noise.take(float(tr.t[k]), y[:, k], held[:, k], np.ones(runs, dtype=bool), True)
+            rows.append(np.sqrt(noise.variance()))
+        sigma_hat[name] = np.array(rows).T  # (runs, instants)
+    return tr, sigma_hat
+
+
+def test_a_chains_sigma_hat_in_closed_loop_is_unbiased_with_its_model_known():
+    """The force held after each sample is computed from it (through the estimates), so a regression
+    on the force's switches takes part of the noise for the force's: chain2's sigma-hat read 0.80
+    sigma at 2 s (10 seeds). With the model known the force's share is subtracted: 0.98 at the first
+    estimate (1.05 s) and at 2 s, and the ±2σ of sigma-hat hold what those of sigma stated hold
+    (50 runs, 3 s: 94.8 % / 93.5 % of the x / xdot errors, against 95.1 % / 93.8 %)."""
+    tr, sigma_hat = chain2_closed_loop(10, 2.0)
+    first = int(np.argmax(tr.est_valid))
+    assert abs(tr.t[first] - 1.05) < 1e-9
+    known, regressed = sigma_hat["known"] / 0.05, sigma_hat["regressed"] / 0.05
+    for k in (first, tr.t.size - 1):
+        assert 0.95 < known[:, k].mean() < 1.05, (tr.t[k], known[:, k].mean())
+    assert regressed[:, -1].mean() < 0.9  # the bias the known model removes
+    for est, true, std in ((tr.est_x, tr.x, tr.est_x_std), (tr.est_xdot, tr.xdot, tr.est_xdot_std)):
+        err, ok = np.abs(est - true), np.isfinite(std)
+        stated = (err <= 2 * std)[ok].mean()
+        from_samples = (err <= 2 * std / 0.05 * sigma_hat["known"][:, :, None])[ok].mean()
+        assert abs(from_samples - stated) < 0.015, (from_samples, stated)
 
 
 def test_the_controller_not_told_sigma_draws_the_bands_of_the_sigma_the_samples_give(tmp_path, capsys):

@@ -209,16 +209,24 @@ def test_estimate_carries_the_streams_std_for_a_given_sigma():
 
 def test_estimate_estimates_sigma_with_the_identifiers_estimator():
     """sigma-hat over 200 seeds at sigma = 0.05 m/s^2, 2001 samples: mean within 1 %, spread about
-    1/sqrt(2 * 400 differences) = 3.5 % (measured 1.0034 and 3.5 % at 300 seeds)."""
-    from accfb_mujoco import Identifier, estimate
+    1/sqrt(2 * 400 differences) = 3.5 % (measured 1.0034 and 3.5 % at 300 seeds). One implementation:
+    the identifier's NoiseLevel, with the plant known (the force's share subtracted, not regressed);
+    on this open-loop log the identifier's regression gives nearly the same sigma."""
+    from accfb_mujoco import Identifier, estimate, from_mechanical
+    from accfb_mujoco.numerics.identification import NoiseLevel
 
     sigma, runs = 0.05, 200
     t, y, u, _ = forced_slider_log(sigma, runs, seed=5)
     result = estimate(t, y, u, mass=1.0, damping=2.0, stiffness=4.0)
     ident = Identifier(n_runs=runs)
+    known = NoiseLevel(runs, model=from_mechanical([[1.0]], [[2.0]], [[4.0]], [1.0], [[1.0]]))
+    read = np.ones(runs, dtype=bool)
     for k in range(t.size):
         ident.update(t[k], y[:, k], u[:, k - 1] if k else 0.0, solve=False)
-    np.testing.assert_array_equal(result.noise_std, np.sqrt(ident.noise_variance()))  # one implementation
+        known.take(t[k], y[:, k], u[:, k - 1] if k else np.zeros(runs), read, True)
+    np.testing.assert_array_equal(result.noise_std, np.sqrt(known.variance()))  # one implementation
+    regressed = np.sqrt(ident.noise_variance())
+    assert np.abs(regressed / result.noise_std - 1).max() < 0.02  # the identifier's mode, the same class
     ratio = result.noise_std / sigma
     assert abs(ratio.mean() - 1) < 0.01 and 0.025 < ratio.std() < 0.045, (ratio.mean(), ratio.std())
     given = estimate(t, y, u, mass=1.0, damping=2.0, stiffness=4.0, noise_std=result.noise_std)

@@ -138,8 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="the rig's accelerometer white-noise standard deviation in m/s^2 (>= 0), as stated for its sensor, "
         "the same for every accelerometer: the estimates carry their predicted standard deviations for it (the "
         "recording's ±2σ lines) and --eps auto uses them (default: not stated: the standard deviations are for "
-        "the sigma estimated from the samples as they come, as accfb-estimate estimates a log's, on the slider; "
-        "none on a chain; --eps auto is refused)",
+        "the sigma estimated from the samples as they come, as accfb-estimate estimates a log's, with one "
+        "accelerometer; none with several; --eps auto is refused)",
     )
     options.add(p, "--no-error-bars")
     options.add_identification(p)
@@ -416,7 +416,8 @@ def _error_bars(sc, session) -> str:
             return "standard deviations: 0 (the samples are noise-free, as the noise sigma estimated from them says)"
         return (
             "standard deviations for the accelerometer noise sigma estimated from the samples as they came "
-            f"(the identifier's estimator; {session.sigma:.4g} m/s^2 at the end; --noise-std states it)"
+            f"(the identifier's estimator, the model known; {session.sigma:.4g} m/s^2 at the end; --noise-std "
+            "states it)"
         )
     if session.error_bars and sc.noise_std is not None:
         return f"standard deviations for the stated accelerometer noise sigma = {sc.noise_std:g} m/s^2"
@@ -424,8 +425,8 @@ def _error_bars(sc, session) -> str:
         return "standard deviations for the accelerometer noise sigma the identifier estimates from the samples"
     if not sc.error_bars:
         return "standard deviations: none (--no-error-bars)"
-    if sc.noise_std is None:  # a chain: the sigma its samples give is biased low in its closed loop
-        return "standard deviations: none (a chain's noise sigma is not estimated from its samples: give --noise-std)"
+    if sc.noise_std is None:  # several accelerometers: one estimated sigma would not scale them
+        return f"standard deviations: none ({session.p} accelerometers, their noise sigma not stated: give --noise-std)"
     return "standard deviations: none (noise sigma 0 stated: the estimates are exact)"
 
 

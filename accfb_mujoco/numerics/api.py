@@ -28,7 +28,7 @@ from .general_uncertainty import noise_levels
 from .identification import Identification, Identifier, IdentifierConfig, NoiseLevel
 from .logdata import check_samples
 from .series import estimate_series
-from .statespace import LinearSystem
+from .statespace import LinearSystem, from_mechanical
 
 FIELDS = ("x_int", "x", "xdot", "x0", "xdot0")
 STD_FIELDS = tuple(f"{name}_std" for name in FIELDS)  # their standard deviations (:mod:`.uncertainty`)
@@ -506,7 +506,7 @@ def estimate_system(
         sigma = np.full((R, p), np.nan)
         for rows in groups:
             for j in range(p):
-                sigma[rows, j] = estimated_noise_std(t2[rows[0]], a2[rows][:, :, j], held[rows])
+                sigma[rows, j] = estimated_noise_std(t2[rows[0]], a2[rows][:, :, j], held[rows], system, j)
     else:
         sigma = noise_levels(noise_std, R, p)
     known = np.isfinite(sigma).all(axis=1) if std else None  # fewer than 40 samples: no sigma, no std
@@ -744,7 +744,8 @@ def _run(t, acc, v, plant, config, rows, out, sigma, used, notes=None) -> None:
     mass, damping, stiffness = plant
     held = np.concatenate([np.zeros((len(rows), 1)), v[:, :-1]], axis=1)  # row 0 was read under no force
     if sigma is None and used is not None:
-        used[rows] = estimated_noise_std(t, acc, held * mass)
+        model = from_mechanical([[mass]], [[damping]], [[stiffness]], [1.0], [[1.0]])
+        used[rows] = estimated_noise_std(t, acc, held * mass, model)
     noise_std = None if used is None else used[rows]
     est = AlgebraicEstimator(mass, damping, stiffness, config, n_runs=len(rows), noise_std=noise_std)
     series = estimate_series(est, t, acc, held)
@@ -754,15 +755,19 @@ def _run(t, acc, v, plant, config, rows, out, sigma, used, notes=None) -> None:
         out[name][rows] = series[name]
 
 
-def estimated_noise_std(t: np.ndarray, acceleration: np.ndarray, held_force: np.ndarray) -> np.ndarray:
+def estimated_noise_std(
+    t: np.ndarray, acceleration: np.ndarray, held_force: np.ndarray, model=None, output: int = 0
+) -> np.ndarray:
     """The white noise's sigma in m/s^2 of each run's samples, (n_runs,), as the identifier estimates it.
 
     One implementation for both: :class:`~.identification.NoiseLevel` (4th divided differences of y
-    every 5 samples, regressed on those of the held force and its switches; NaN with fewer than 40
-    samples), the identifier's own. ``held_force`` (n_runs, n_samples): the force in N each sample
-    was read under.
+    every 5 samples, less the held force's share; NaN with fewer than 40 samples), the identifier's
+    own. ``held_force`` (n_runs, n_samples): the force in N each sample was read under. ``model``:
+    the plant (a LinearSystem, read by its accelerometer ``output``), as the estimates know it: the
+    force's share is then subtracted exactly, unbiased in a closed loop whose force answers the
+    noise; None: regressed, as the identifier does (it does not know the plant).
     """
-    noise = NoiseLevel(acceleration.shape[0])
+    noise = NoiseLevel(acceleration.shape[0], model=model, output=output)
     read_all = np.isfinite(acceleration)
     everywhere = read_all.all(axis=0)
     for k in range(t.size):

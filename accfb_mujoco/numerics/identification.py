@@ -156,6 +156,7 @@ import numpy as np
 
 from .estimator import per_run
 from .samples import FIRST_SAMPLE, check_force, check_time
+from .statespace import zoh
 
 _N_PLANT = 3  # m, c, k
 _N_NUISANCE = 2  # alpha, beta of each window
@@ -526,10 +527,25 @@ class NoiseLevel:
     those of the held force (the 1/m part) and of its switches (the jumps of z' and z''); what is
     left is the noise's (:meth:`take`), and :meth:`variance` its variance, unbiased for white noise.
     O(1) per sample, on ``n_runs`` runs at once.
+
+    ``model``: the plant known (a :class:`~.statespace.LinearSystem`, read by its accelerometer
+    ``output``), as the state estimator knows it: the held force's whole share in the differences
+    (its direct term and the exact step response of each switch) is subtracted instead of
+    regressed, and what is left is the noise's. Needed in a closed loop that answers the noise
+    hard: the force held after a sample is computed from that sample, so a regression on the
+    force's switches takes part of the noise for the force's (chain2 at 0.05 m/s^2: the regression
+    on the 1st-derivative jumps alone left 0.70 sigma in the differences after the first estimate;
+    the known model 1.00). Without a model (the identifier, which does not know the plant) the
+    regression is unbiased only while the force's own variation anchors its coefficients (the
+    slider's step response does).
     """
 
-    def __init__(self, n_runs: int) -> None:
+    def __init__(self, n_runs: int, model=None, output: int = 0) -> None:
         n = self.n_runs = n_runs
+        self._model = None
+        if model is not None:  # (A, B, C row, D) of the read accelerometer; the step responses per time tuple
+            self._model = (np.asarray(model.A, float), np.asarray(model.B, float), model.C[output], model.Dy[output])
+            self._responses: dict[tuple, np.ndarray] = {}
         # the noise level, from divided differences of y regressed on those of the held force
         # the last five y and held u (NaN: dropped) and sample times (the read ones of a run on a streak); a
         # ring written at sample % 5, in time order whenever it is used (every _NOISE_STRIDE = 5 samples)
@@ -573,6 +589,9 @@ class NoiseLevel:
         T = self._times - self._times[2]  # about the middle sample, for conditioning
         w, norm, kink1, kink2 = _difference_weights(tuple(T.tolist()))  # exact times: no rounding here
         switch = Ub[:, 2:] - Ub[:, 1:-1]  # the held force changes at the interior samples 1, 2, 3
+        if self._model is not None:
+            self._take_known(T, Yb, Ub, switch, w, norm, ok, every)
+            return
         x = np.empty((self.n_runs, 4))
         x[:, 0] = np.einsum("ri,i->r", Yb, w)
         x[:, 1] = np.einsum("ri,i->r", Ub, w)
@@ -584,8 +603,37 @@ class NoiseLevel:
         self._Z += x[:, :, None] * x[:, None, :]
         self._nz += ok
 
+    def _take_known(self, T, Yb, Ub, switch, w, norm, ok, every) -> None:
+        """:meth:`take` with the plant known: the difference of y less the held force's exact share."""
+        key = tuple(T.tolist())
+        response = self._responses.get(key)
+        if response is None:
+            response = self._responses[key] = self._switch_weights(T, w)
+            if len(self._responses) > 256:  # irregular times: keep the cache bounded
+                self._responses.clear()
+        _, _, _, D = self._model
+        r = np.einsum("ri,i->r", Yb, w) - D * np.einsum("ri,i->r", Ub, w) - np.einsum("rj,j->r", switch, response)
+        r *= norm
+        if not every:
+            r = np.where(ok, r, 0.0)
+        self._Z[:, 0, 0] += r * r
+        self._nz += ok
+
+    def _switch_weights(self, T: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """The divided difference's weights on the switches at the interior samples j = 1, 2, 3: the
+        sum over the later samples i of w_i s(t_i - t_j), s the accelerometer's step response less
+        its direct term (C int_0^tau e^(A s) ds B)."""
+        A, B, C, _ = self._model
+        out = np.zeros(3)
+        for j in (1, 2, 3):
+            for i in range(j + 1, 5):
+                out[j - 1] += w[i] * (C @ zoh(A, B, T[i] - T[j])[1])
+        return out
+
     def variance(self) -> np.ndarray:
         """sigma^2 of the samples' noise in (m/s^2)^2 per run, as estimated; NaN before enough samples."""
+        if self._model is not None:  # nothing regressed: the mean square of the differences
+            return np.where(self._nz >= _MIN_DIFFERENCES, self._Z[:, 0, 0] / np.maximum(self._nz, 1), np.nan)
         Z, n = self._Z, self._nz
         d = np.sqrt(np.einsum("rii->ri", Z[:, 1:, 1:]))
         d = np.where(d > 0, d, 1.0)

@@ -416,9 +416,10 @@ def session_for(
     """The :class:`Session` of a run of the scenario ``sc`` on ``plant``'s model: its live core
     (:func:`~accfb_mujoco.simulation.live.live_controller`: the estimator and controller accfb-sim runs).
 
-    ``estimate_sigma``: where ``sc`` does not state the sensor's sigma (``noise_std`` None), on the
-    slider with error bars, eps fixed and no identification (:func:`sigma_estimable`), the standard
-    deviations are for the sigma the samples give so far (:class:`Session`'s ``noise``).
+    ``estimate_sigma``: where ``sc`` does not state the sensor's sigma (``noise_std`` None), with error
+    bars, one accelerometer, eps fixed and no identification (:func:`sigma_estimable`), the standard
+    deviations are for the sigma the samples give so far (:class:`Session`'s ``noise``: the noise level
+    with the plant's model known, as the state estimator knows it).
     """
     from .live import live_controller
     from .scenario import control_steps
@@ -426,9 +427,9 @@ def session_for(
     _, _, h = control_steps(sc, plant.params.timestep)
     s = plant.system
     noise = None
-    if estimate_sigma and sigma_estimable(sc, plant.scalar):
+    if estimate_sigma and sigma_estimable(sc, s.p):
         sc = replace(sc, noise_std=1.0)  # the core's standard deviations for unit sigma, scaled by the samples'
-        noise = NoiseLevel(1)
+        noise = NoiseLevel(1, model=s)
     core = live_controller(plant, sc)
     if core.error_bars:
         warm_up(live_controller(plant, sc), h, WARM_UP_S if duration is None else duration)
@@ -436,17 +437,19 @@ def session_for(
     return Session(core, s.p, h, (s.n, s.c), plant.scalar, duration, clock, identify=identify, noise=noise)
 
 
-def sigma_estimable(sc, scalar: bool) -> bool:
-    """Whether a run of ``sc`` gets its sensor's sigma from its samples: not stated, error bars on, the
-    slider (``scalar``), eps fixed (eps "auto" decides by a sigma known before the run), not
-    identifying (the self-tuning estimator estimates its own).
+def sigma_estimable(sc, p: int) -> bool:
+    """Whether a run of ``sc`` with ``p`` accelerometers gets its sensor's sigma from its samples: not
+    stated, error bars on, one accelerometer (one sigma scales the unit standard deviations), eps
+    fixed (eps "auto" decides by a sigma known before the run), not identifying (the self-tuning
+    estimator estimates its own).
 
-    Not a chain: in a chain's closed loop the force answers the noise through the estimates, and
-    NoiseLevel's regression on the held force takes part of the noise for the force's (chain2 at
-    0.05 m/s^2, 10 seeds: sigma-hat/sigma 0.98 at the first estimate, 1.05 s, then 0.81 at 3 s;
-    50 runs' ±2σ held 90 % of the x and 88 % of the xdot errors). On the slider it converges (0.96
-    at 1 s, 0.99 at 3 s, 1.00 at 6 s), and several accelerometers would need a sigma each."""
-    return sc.noise_std is None and sc.error_bars and scalar and sc.estimator.max_std is None and not sc.identify
+    The slider and the chains alike: the noise level knows the plant's model (NoiseLevel's
+    ``model``), so the force's share in the samples' differences is subtracted, not regressed. A
+    regression on the held force's switches took part of the noise for the force's in a chain's
+    closed loop, whose force answers each sample's noise from that sample on (chain2 at 0.05
+    m/s^2, 50 runs: sigma-hat/sigma 0.81 at 3 s, the ±2σ held 90 % of the x and 88 % of the xdot
+    errors; known: 1.00, 94.8 % and 93.5 %, against 95.1 % and 93.8 % with sigma stated)."""
+    return sc.noise_std is None and sc.error_bars and p == 1 and sc.estimator.max_std is None and not sc.identify
 
 
 # s of the rig's time whose standard-deviation tables are built before a run without --duration
