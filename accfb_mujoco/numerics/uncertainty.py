@@ -403,7 +403,9 @@ class StdTable:
     """
 
     MAX = 200_000  # samples tabled at most (11 MB); a longer run carries its covariance itself
-    BLOCK = 1024
+    BLOCK = 1024  # rows a live run's table is kept ahead of its sample (:meth:`prefetch`)
+    AHEAD = 64  # rows a call of ensure builds at most past the one asked for (a multiple of AHEAD)
+    STEP = 2  # rows one prefetch builds at most
     COV_BYTES = 32 * 2**20  # P and L kept for at most this many bytes (9216 samples at 17 components)
 
     def __init__(self, reference, h: float) -> None:
@@ -412,35 +414,63 @@ class StdTable:
         self._ref = None
         self.cov_max = 0  # samples whose P and L are kept (known once the reference exists)
         self.P = self.L = self.layout = None
+        self.built = 0  # rows built: values, and P, L, layout up to cov_max, are views of that many
+        self.used = 0  # StdTable.uses at this table's latest ensure or prefetch
 
     def ensure(self, k: int) -> None:
-        """Rows up to sample index k."""
-        while self.values.shape[0] <= k:
-            if self._ref is None:
-                self._ref = self.reference()
-                var = self._ref._variance
-                var.keep_rows = True
-                d = var.d
-                self.cov_max = max(self.BLOCK, self.COV_BYTES // (8 * d * (d + 6)) // self.BLOCK * self.BLOCK)
-                self.P, self.L = np.zeros((0, d, d)), np.zeros((0, 6, d))
-                self.layout = np.zeros((0, 3), dtype=np.int64)
-            lo, var = self.values.shape[0], self._ref._variance
-            rows = np.empty((self.BLOCK, 7))
-            keep = lo < self.cov_max
-            if keep:
-                P, L = np.empty((self.BLOCK, var.d, var.d)), np.zeros((self.BLOCK, 6, var.d))
-                layout = np.empty((self.BLOCK, 3), dtype=np.int64)
-            for i in range(self.BLOCK):
-                rows[i] = row_of(feed_zero(self._ref, (lo + i) * self.h))
-                if keep:
-                    P[i] = var.P[0]
-                    if var.rows_read is not None:
-                        L[i] = var.rows_read
-                    layout[i] = var.p, var.opened_last, var.is_frozen
-            self.values = np.concatenate([self.values, rows])
-            if keep:
-                self.P, self.L = np.concatenate([self.P, P]), np.concatenate([self.L, L])
-                self.layout = np.concatenate([self.layout, layout])
+        """Rows up to sample index k, and up to the next multiple of :attr:`AHEAD` past it: at most
+        AHEAD rows past k per call (about 3 ms), so that a run that reads its rows one by one pays
+        a bounded time per sample; a live run's :meth:`prefetch` keeps them ahead of it."""
+        StdTable.uses += 1
+        self.used = StdTable.uses
+        if k < self.built:
+            return
+        self._build((k // self.AHEAD + 1) * self.AHEAD)
+
+    def prefetch(self, k: int) -> int:
+        """Keep the rows :attr:`BLOCK` ahead of sample index k, building at most :attr:`STEP` of
+        them (a live run's table, so that it never builds a block at once: one row per sample
+        once ahead). Nothing before the table's first use, nor past :attr:`MAX`. Returns the rows built."""
+        if self._ref is None:
+            return 0
+        StdTable.uses += 1
+        self.used = StdTable.uses
+        lo = self.built
+        target = min(k + self.BLOCK, lo + self.STEP, self.MAX)
+        if target <= lo:
+            return 0
+        self._build(target)
+        return target - lo
+
+    def _build(self, n: int) -> None:
+        """Feed the reference zeros up to n rows: each row (and P, L, layout below cov_max) as the
+        reference gives it, the same values however many are built at a time."""
+        if self._ref is None:
+            self._ref = self.reference()
+            var = self._ref._variance
+            var.keep_rows = True
+            d = var.d
+            self.cov_max = max(self.BLOCK, self.COV_BYTES // (8 * d * (d + 6)) // self.BLOCK * self.BLOCK)
+            # allocated once (pages are only touched as rows are built): growing copies nothing
+            self._values = np.empty((self.MAX + self.BLOCK, 7))
+            self._P, self._L = np.empty((self.cov_max, d, d)), np.zeros((self.cov_max, 6, d))
+            self._layout = np.empty((self.cov_max, 3), dtype=np.int64)
+        if n > self._values.shape[0]:  # past MAX (asked for anyway): room for them
+            self._values = np.concatenate([self._values, np.empty((n - self._values.shape[0] + self.BLOCK, 7))])
+        ref, var = self._ref, self._ref._variance
+        values, P, L, layout, cov_max = self._values, self._P, self._L, self._layout, self.cov_max
+        h = self.h
+        for i in range(self.built, n):
+            values[i] = row_of(feed_zero(ref, i * h))
+            if i < cov_max:
+                P[i] = var.P[0]
+                if var.rows_read is not None:
+                    L[i] = var.rows_read
+                layout[i] = var.p, var.opened_last, var.is_frozen
+        self.built = n
+        self.values = values[:n]
+        kept = min(n, cov_max)
+        self.P, self.L, self.layout = P[:kept], L[:kept], layout[:kept]
 
     def layout_at(self, k: int) -> tuple[int, bool, bool]:
         """The noise state's layout after sample k (k < :attr:`cov_max`): the latest sample's
@@ -502,6 +532,19 @@ class StdTable:
                 cls._shared.clear()
             cls._shared[key] = cls(reference, h)
         return cls._shared[key]
+
+    uses = 0  # calls of ensure and prefetch in this process, on any table: when a table was last used
+
+    @classmethod
+    def prefetch_shared(cls, k: int, since: int) -> int:
+        """:meth:`prefetch` of every shared table used since ``since`` (:attr:`uses` when the live
+        run began: its own tables, not those earlier runs of the process left), for a live run at
+        sample index k (a run's table is indexed by its samples); the rows built."""
+        built = 0
+        for table in cls._shared.values():
+            if table.used > since and table.built < k + table.BLOCK:
+                built += table.prefetch(k)
+        return built
 
 
 def feed_zero(estimator, t: float) -> EstimateStd:

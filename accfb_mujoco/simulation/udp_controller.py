@@ -212,6 +212,7 @@ class Session:
         noise: NoiseLevel | None = None,
     ) -> None:
         self.core, self.p, self.period = core, p, period
+        core.prefetch_in_step = False  # the std tables grow in record_pending, once the reply has left
         self.identify = identify
         self.gate = Gate(p, period)
         self.counts = self.gate.counts
@@ -298,11 +299,13 @@ class Session:
         return reply
 
     def record_pending(self) -> None:
-        """Record the row of the sample last answered, if not yet recorded."""
+        """Record the row of the sample last answered, if not yet recorded (and grow the core's
+        standard-deviation tables by a row or two: after the reply, not before it)."""
         if self._pending is not None:
             t, y, u, latency, received = self._pending
             self._pending = None
             self._row(t, y, u, filled=False, latency=latency, arrived=received)
+            self.core.prefetch()
 
     def reply_late(self) -> None:
         """The reply just made leaves after the rig's next sample (already queued): the rig will not hold it."""
@@ -459,10 +462,12 @@ WARM_UP_S = 20.0
 def warm_up(core, period: float, duration: float) -> None:
     """Step a throwaway live core with zero samples at the instants k ``period`` of ``duration`` s.
 
-    The slider's estimators carry their standard deviations through a table per process, built a
-    block of 1024 samples at a time when a run first needs it (numerics/uncertainty.py, StdTable):
-    about 40 ms each, a stall of the replies that a paced rig sees as tens of late replies, every
-    1.024 s of its time. Built here first, before the controller listens, the run only reads it.
+    The slider's estimators carry their standard deviations through a table per process, a row
+    per sample (numerics/uncertainty.py, StdTable), and their step matrices through tables per
+    window age (numerics/tables.py, 512 ages at a time). Built here first, before the controller
+    listens, the run only reads them; past ``duration`` the std table grows a row or two per
+    sample, after each reply (:meth:`Session.record_pending`). A chain's table (general_uncertainty.py)
+    still grows a block at a time: there the warm-up is what keeps the replies on time.
     """
     zero = 0.0 if core.scalar else [0.0] * core.sensors
     for k in range(round(duration / period) + 1):

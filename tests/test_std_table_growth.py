@@ -1,0 +1,122 @@
+"""The slider's shared standard-deviation table grows a row or two per sample in a live run, the same
+rows bit for bit as built many at a time (numerics/uncertainty.py, StdTable.ensure and prefetch)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
+from accfb_mujoco.numerics.uncertainty import StdTable
+from accfb_mujoco.simulation.live import live_controller
+from accfb_mujoco.simulation.plant import load_plant
+from accfb_mujoco.simulation.scenario import Scenario
+
+H = 1e-3
+
+
+def reference():
+    est = AlgebraicEstimator(1.0, 2.0, 4.0, EstimatorConfig(eps=0.05, t_max=0.6, windows=2), noise_std=1.0)
+    return est._std_reference
+
+
+def test_a_table_grown_a_row_or_two_at_a_time_is_the_one_built_at_once(monkeypatch):
+    """Past the kept covariances too (cov_max = 64 here): values, P, L and the layout, ==."""
+    monkeypatch.setattr(StdTable, "BLOCK", 64)
+    monkeypatch.setattr(StdTable, "COV_BYTES", 0)
+    n = 300
+    whole, grown = StdTable(reference(), H), StdTable(reference(), H)
+    whole.ensure(n - 1)  # every row at once
+    grown.ensure(0)  # its first AHEAD rows, then kept ahead by the prefetch alone
+    steps = [grown.prefetch(k) for k in range(n)]
+    assert set(steps[1:]) <= {0, 1, 2} and grown.built >= n and grown.cov_max == whole.cov_max == 64
+    m = min(whole.built, grown.built)
+    assert np.array_equal(grown.values[:m], whole.values[:m], equal_nan=True)
+    for name in ("P", "L", "layout"):
+        assert np.array_equal(getattr(grown, name), getattr(whole, name)), name
+    assert grown.P.shape[0] == 64 and whole.values.shape[0] == whole.built
+
+
+def test_a_live_run_past_its_table_builds_at_most_two_rows_per_sample(monkeypatch):
+    """Counted, not timed: each call that builds rows (ensure or the live core's prefetch) builds at
+    most StdTable.STEP of them once the run is past its first AHEAD rows, and the table stays ahead of
+    the run (it used to build 1024 rows in one call, about 40 ms, every 1.024 s of a live run)."""
+    monkeypatch.setattr(StdTable, "_shared", {})
+    built: list[tuple[int, int]] = []  # (sample, rows) of every call that built rows
+    core = live_controller(load_plant(), Scenario(noise_std=0.1, duration=2.0))
+    original = StdTable._build
+
+    def counted(self, n):
+        lo = self.built
+        original(self, n)
+        built.append((core.k, self.built - lo))
+
+    monkeypatch.setattr(StdTable, "_build", counted)
+    for k in range(1500):  # past the 1024 rows one block used to hold
+        core.step(k * H, 0.0)
+        table = next(iter(StdTable._shared.values()), None)
+        assert k < 50 or table.built > k  # from the first estimate (eps = 0.05 s) on
+    assert built[0] == (50, StdTable.AHEAD)  # the first call, in the step of the first estimate: its first rows
+    assert max(rows for _, rows in built[1:]) <= StdTable.STEP
+    assert sum(rows for _, rows in built) == table.built == min(1500 + StdTable.BLOCK, table.built)
+
+
+@pytest.mark.parametrize("in_step", [True, False], ids=["in the step", "after the reply"])
+def test_the_prefetch_runs_in_the_step_or_where_the_caller_puts_it(monkeypatch, in_step):
+    monkeypatch.setattr(StdTable, "_shared", {})
+    core = live_controller(load_plant(), Scenario(noise_std=0.1, duration=1.0))
+    core.prefetch_in_step = in_step
+    for k in range(60):  # the table's first rows at the first estimate, sample 50 (eps = 0.05 s)
+        core.step(k * H, 0.0)
+    table = next(iter(StdTable._shared.values()))
+    assert table.built == StdTable.AHEAD + (2 * 10 if in_step else 0)
+    core.prefetch()
+    assert table.built == StdTable.AHEAD + (2 * 11 if in_step else 2)
+
+
+def test_a_paced_run_grows_its_table_in_the_pacers_slack(monkeypatch):
+    """accfb-sim --realtime's loop (the offline loop with the Pacer's hook): the same bound, counted."""
+    from accfb_mujoco.simulation.loop import simulate_trace
+    from accfb_mujoco.simulation.realtime import Pacer
+
+    monkeypatch.setattr(StdTable, "_shared", {})
+    rows: list[int] = []
+    original = StdTable._build
+
+    def counted(self, n):
+        lo = self.built
+        original(self, n)
+        rows.append(self.built - lo)
+
+    monkeypatch.setattr(StdTable, "_build", counted)
+    clock = iter(np.arange(100_000) * H)  # a clock that is always on time: the pacer never sleeps
+    pacer = Pacer(H, lambda: float(next(clock)), lambda s: None)
+    simulate_trace(load_plant(), Scenario(noise_std=0.1, duration=1.5), [0], pace=pacer)
+    assert rows[0] == StdTable.AHEAD and max(rows[1:]) <= StdTable.STEP
+    assert sum(rows) == 1500 + StdTable.BLOCK  # a block ahead of the last instant (1500)
+
+
+def test_a_live_run_on_a_table_an_earlier_run_left_takes_it_over_at_its_end(monkeypatch):
+    """The prefetch grows the tables used since the live run began, not those earlier runs left; a
+    table an earlier run left part-built is read as it is, then grown from its last row on: one call
+    of ensure there (at most AHEAD rows), a row or two per sample after it."""
+    monkeypatch.setattr(StdTable, "_shared", {})
+    first = live_controller(load_plant(), Scenario(noise_std=0.1, duration=1.0))
+    for k in range(200):
+        first.step(k * H, 0.0)
+    table = next(iter(StdTable._shared.values()))
+    left = table.built
+    rows: list[tuple[int, int]] = []
+    original = StdTable._build
+    second = live_controller(load_plant(), Scenario(noise_std=0.1, duration=1.0))
+
+    def counted(self, n):
+        lo = self.built
+        original(self, n)
+        rows.append((second.k, self.built - lo))
+
+    monkeypatch.setattr(StdTable, "_build", counted)
+    for k in range(left + 300):
+        second.step(k * H, 0.0)
+    assert rows[0] == (left, StdTable.AHEAD - left % StdTable.AHEAD)  # the table's end reached: ensure
+    assert max(n for _, n in rows[1:]) <= StdTable.STEP
