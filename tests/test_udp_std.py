@@ -229,7 +229,7 @@ def test_without_a_stated_sigma_the_samples_give_it_and_scale_the_unit_standard_
     for k in (39, 200, rec.rows - 1):
         whole = estimated_noise_std(rec["t"][: k + 1], rec["y"][None, : k + 1], held[None, : k + 1], SLIDER)
         assert rec["noise_std"][k] == whole[0]
-    # from 40 samples on (8 divided differences); at 2 s 0.959 sigma here (20 seeds: 0.978 ± 0.033)
+    # from 40 samples on (8 divided differences); at 2 s 0.963 sigma here (20 seeds: 0.988 ± 0.034)
     assert np.isnan(rec["noise_std"][38]) and abs(rec["noise_std"][-1] / SIGMA - 1) < 0.1
     # the standard deviations: those for unit sigma (the controller told sigma = 1) times that sigma
     unit = session_for(load_plant(), replace(sc, noise_std=1.0))

@@ -149,6 +149,7 @@ Everything is vectorised over independent runs: y, u and every output have shape
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -168,6 +169,7 @@ _PAIR_WEIGHT = np.array([0.5, 1.0, 1.0, 0.5, 1.0, 0.5])
 _COV_ROWS = 16  # read samples per row of the error's recursion (ID-5): 8 costs more per sample, 32 more at 200 runs
 _FACTORIAL = (1.0, 1.0, 2.0, 6.0, 24.0)
 _NOISE_STRIDE = 5  # samples between the divided differences of the noise level (they do not overlap; = 5, the ring)
+_TAYLOR_TERMS = 24  # terms of the step response's series in NoiseLevel (model known): (1/2)^25 / 25! < 1e-23
 
 
 @dataclass(frozen=True)
@@ -534,7 +536,7 @@ class NoiseLevel:
     regressed, and what is left is the noise's. Needed in a closed loop that answers the noise
     hard: the force held after a sample is computed from that sample, so a regression on the
     force's switches takes part of the noise for the force's (chain2 at 0.05 m/s^2: the regression
-    on the 1st-derivative jumps alone left 0.70 sigma in the differences after the first estimate;
+    on the 1st-derivative jumps alone left 0.71 sigma in the differences after the first estimate;
     the known model 1.00). Without a model (the identifier, which does not know the plant) the
     regression is unbiased only while the force's own variation anchors its coefficients (the
     slider's step response does).
@@ -544,8 +546,15 @@ class NoiseLevel:
         n = self.n_runs = n_runs
         self._model = None
         if model is not None:  # (A, B, C row, D) of the read accelerometer; the step responses per time tuple
-            self._model = (np.asarray(model.A, float), np.asarray(model.B, float), model.C[output], model.Dy[output])
+            A, B = np.asarray(model.A, float), np.asarray(model.B, float)
+            self._model = (A, B, model.C[output], model.Dy[output])
             self._responses: dict[tuple, np.ndarray] = {}
+            # C A^m B / (m + 1)!, m < _TAYLOR_TERMS: the step response's series, for short spans
+            self._series, term = [], B.copy()
+            for m in range(_TAYLOR_TERMS):
+                self._series.append(float(model.C[output] @ term) / math.factorial(m + 1))
+                term = A @ term
+            self._reach = float(np.abs(A).sum(axis=0).max())  # ||A||_1: the series' reach is ||A|| tau <= 1/2
         # the noise level, from divided differences of y regressed on those of the held force
         # the last five y and held u (NaN: dropped) and sample times (the read ones of a run on a streak); a
         # ring written at sample % 5, in time order whenever it is used (every _NOISE_STRIDE = 5 samples)
@@ -622,12 +631,21 @@ class NoiseLevel:
     def _switch_weights(self, T: np.ndarray, w: np.ndarray) -> np.ndarray:
         """The divided difference's weights on the switches at the interior samples j = 1, 2, 3: the
         sum over the later samples i of w_i s(t_i - t_j), s the accelerometer's step response less
-        its direct term (C int_0^tau e^(A s) ds B)."""
+        its direct term (C int_0^tau e^(A s) ds B): its Taylor series where ||A|| tau <= 1/2 (the
+        terms left out below 1e-23 of it: rounding), else the matrix exponential."""
         A, B, C, _ = self._model
+        short = self._reach * (T[4] - T[1]) <= 0.5
         out = np.zeros(3)
         for j in (1, 2, 3):
             for i in range(j + 1, 5):
-                out[j - 1] += w[i] * (C @ zoh(A, B, T[i] - T[j])[1])
+                tau = T[i] - T[j]
+                if short:
+                    s = 0.0
+                    for c in reversed(self._series):  # Horner: sum_m c_m tau^(m+1)
+                        s = (s + c) * tau
+                else:
+                    s = C @ zoh(A, B, tau)[1]
+                out[j - 1] += w[i] * s
         return out
 
     def variance(self) -> np.ndarray:
