@@ -220,9 +220,9 @@ def estimate(
     noise_std : float or array_like of shape (n_runs,), optional
         The accelerometer's white-noise standard deviation sigma in m/s^2 (>= 0), for the standard
         deviations of the estimates. None (the default): estimated from the samples, per run, by
-        the identifier's noise estimator (:meth:`Identifier.noise_variance
-        <accfb_mujoco.numerics.identification.Identifier.noise_variance>`: 4th divided differences
-        of the acceleration, the force's share regressed out); NaN with fewer than 40 samples.
+        the identifier's noise estimator (:class:`~accfb_mujoco.numerics.identification.NoiseLevel`:
+        4th divided differences of the acceleration, less the force's share, subtracted exactly with
+        m, c, k known where the identifier regresses it out); NaN with fewer than 40 samples.
         With ``system``: one sigma, one per accelerometer (p,) or (n_runs, p) (:func:`estimate_system`).
     std : bool, optional
         True (the default): the standard deviations below. False: neither sigma nor the variance is
@@ -411,7 +411,8 @@ def estimate_system(
         sigma of each accelerometer's white noise in m/s^2, for the std fields. None (the default):
         estimated from the samples, per run and accelerometer, by the one-cart path's estimator
         (:func:`estimated_noise_std`, the identifier's: 4th divided differences of each
-        accelerometer's samples, the force's share regressed out; NaN with fewer than 40 samples).
+        accelerometer's samples, the force's share subtracted through ``system``; NaN with fewer
+        than 40 samples).
     std : bool, optional
         False: no sigma and no variance (the std fields, ``cov_x_xdot``, ``noise_std`` and
         ``std_exact`` None), at no cost; the estimates the same bit for bit (:func:`estimate`).
