@@ -212,6 +212,7 @@ class Session:
         noise: NoiseLevel | None = None,
     ) -> None:
         self.core, self.p, self.period = core, p, period
+        core.prefetch_in_step = False  # the std tables grow in record_pending, once the reply has left
         self.identify = identify
         self.gate = Gate(p, period)
         self.counts = self.gate.counts
@@ -298,11 +299,13 @@ class Session:
         return reply
 
     def record_pending(self) -> None:
-        """Record the row of the sample last answered, if not yet recorded."""
+        """Record the row of the sample last answered, if not yet recorded (and grow the core's
+        standard-deviation tables by a row or two: after the reply, not before it)."""
         if self._pending is not None:
             t, y, u, latency, received = self._pending
             self._pending = None
             self._row(t, y, u, filled=False, latency=latency, arrived=received)
+            self.core.prefetch()
 
     def reply_late(self) -> None:
         """The reply just made leaves after the rig's next sample (already queued): the rig will not hold it."""
@@ -416,9 +419,10 @@ def session_for(
     """The :class:`Session` of a run of the scenario ``sc`` on ``plant``'s model: its live core
     (:func:`~accfb_mujoco.simulation.live.live_controller`: the estimator and controller accfb-sim runs).
 
-    ``estimate_sigma``: where ``sc`` does not state the sensor's sigma (``noise_std`` None), on the
-    slider with error bars, eps fixed and no identification (:func:`sigma_estimable`), the standard
-    deviations are for the sigma the samples give so far (:class:`Session`'s ``noise``).
+    ``estimate_sigma``: where ``sc`` does not state the sensor's sigma (``noise_std`` None), with error
+    bars, one accelerometer, eps fixed and no identification (:func:`sigma_estimable`), the standard
+    deviations are for the sigma the samples give so far (:class:`Session`'s ``noise``: the noise level
+    with the plant's model known, as the state estimator knows it).
     """
     from .live import live_controller
     from .scenario import control_steps
@@ -426,9 +430,9 @@ def session_for(
     _, _, h = control_steps(sc, plant.params.timestep)
     s = plant.system
     noise = None
-    if estimate_sigma and sigma_estimable(sc, plant.scalar):
+    if estimate_sigma and sigma_estimable(sc, s.p):
         sc = replace(sc, noise_std=1.0)  # the core's standard deviations for unit sigma, scaled by the samples'
-        noise = NoiseLevel(1)
+        noise = NoiseLevel(1, model=s)
     core = live_controller(plant, sc)
     if core.error_bars:
         warm_up(live_controller(plant, sc), h, WARM_UP_S if duration is None else duration)
@@ -436,17 +440,19 @@ def session_for(
     return Session(core, s.p, h, (s.n, s.c), plant.scalar, duration, clock, identify=identify, noise=noise)
 
 
-def sigma_estimable(sc, scalar: bool) -> bool:
-    """Whether a run of ``sc`` gets its sensor's sigma from its samples: not stated, error bars on, the
-    slider (``scalar``), eps fixed (eps "auto" decides by a sigma known before the run), not
-    identifying (the self-tuning estimator estimates its own).
+def sigma_estimable(sc, p: int) -> bool:
+    """Whether a run of ``sc`` with ``p`` accelerometers gets its sensor's sigma from its samples: not
+    stated, error bars on, one accelerometer (one sigma scales the unit standard deviations), eps
+    fixed (eps "auto" decides by a sigma known before the run), not identifying (the self-tuning
+    estimator estimates its own).
 
-    Not a chain: in a chain's closed loop the force answers the noise through the estimates, and
-    NoiseLevel's regression on the held force takes part of the noise for the force's (chain2 at
-    0.05 m/s^2, 10 seeds: sigma-hat/sigma 0.98 at the first estimate, 1.05 s, then 0.81 at 3 s;
-    50 runs' ±2σ held 90 % of the x and 88 % of the xdot errors). On the slider it converges (0.96
-    at 1 s, 0.99 at 3 s, 1.00 at 6 s), and several accelerometers would need a sigma each."""
-    return sc.noise_std is None and sc.error_bars and scalar and sc.estimator.max_std is None and not sc.identify
+    The slider and the chains alike: the noise level knows the plant's model (NoiseLevel's
+    ``model``), so the force's share in the samples' differences is subtracted, not regressed. A
+    regression on the held force's switches took part of the noise for the force's in a chain's
+    closed loop, whose force answers each sample's noise from that sample on (chain2 at 0.05
+    m/s^2, 50 runs: sigma-hat/sigma 0.81 at 3 s, the ±2σ held 90 % of the x and 88 % of the xdot
+    errors; known: 1.00, 94.8 % and 93.5 %, against 95.1 % and 93.8 % with sigma stated)."""
+    return sc.noise_std is None and sc.error_bars and p == 1 and sc.estimator.max_std is None and not sc.identify
 
 
 # s of the rig's time whose standard-deviation tables are built before a run without --duration
@@ -456,10 +462,12 @@ WARM_UP_S = 20.0
 def warm_up(core, period: float, duration: float) -> None:
     """Step a throwaway live core with zero samples at the instants k ``period`` of ``duration`` s.
 
-    The slider's estimators carry their standard deviations through a table per process, built a
-    block of 1024 samples at a time when a run first needs it (numerics/uncertainty.py, StdTable):
-    about 40 ms each, a stall of the replies that a paced rig sees as tens of late replies, every
-    1.024 s of its time. Built here first, before the controller listens, the run only reads it.
+    The slider's estimators carry their standard deviations through a table per process, a row
+    per sample (numerics/uncertainty.py, StdTable), and their step matrices through tables per
+    window age (numerics/tables.py, 512 ages at a time). Built here first, before the controller
+    listens, the run only reads them; past ``duration`` the std table grows a row or two per
+    sample, after each reply (:meth:`Session.record_pending`). A chain's table (general_uncertainty.py)
+    still grows a block at a time: there the warm-up is what keeps the replies on time.
     """
     zero = 0.0 if core.scalar else [0.0] * core.sensors
     for k in range(round(duration / period) + 1):
