@@ -290,7 +290,7 @@ class AlgebraicEstimator:
     def _block_from(self, k: int) -> np.ndarray:
         """The rows of the next samples from k, while Q holds (V11): the table's where Q is zero."""
         home = self._home
-        home.ensure(k)
+        home.ensure(k + self.READ_BLOCK - 1)  # the whole block (the table grows AHEAD rows at a time)
         n = min(k + self.READ_BLOCK, home.cov_max, home.values.shape[0]) - k
         self._reader = reader = home.reader(k, n)
         Q = self._variance.P

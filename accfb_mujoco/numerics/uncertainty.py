@@ -553,7 +553,7 @@ class StdTable:
         Qp = Q[:, i, j]
         # by BLAS, a few runs at a time: up to 2^18 multiply-adds a product, OpenBLAS stays on one
         # thread (its threads on a shared machine cost more than they give; numpy's einsum 3-5x slower)
-        some = max(1, 2**18 // pairs.size)
+        some = max(1, 2**18 // max(pairs.size, 1))  # (no pair: no estimate in these samples)
         if Qp.shape[0] <= some:
             out = Qp @ pairs
         else:
