@@ -745,16 +745,19 @@ def guard_age(cond: np.ndarray, eps: float, h: float) -> float:
 
 
 _cache: dict[tuple, Tables] = {}
+TABLES_CACHE = 8  # the latest used Tables kept (a few MB each at t_max = 4 s and 1 kHz)
 
 
 def _shared_tables(sys: LinearSystem, cfg: GeneralEstimatorConfig, h: float) -> Tables:
     """Tables built once per (system, config, h) in a process: every run of a batch reuses them."""
     key = (sys.A.tobytes(), sys.B.tobytes(), sys.C.tobytes(), cfg, h)
-    if key not in _cache:
-        if len(_cache) >= 4:
-            _cache.clear()
-        _cache[key] = Tables(sys, cfg, h)
-    return _cache[key]
+    tab = _cache.pop(key, None)
+    if tab is None:
+        if len(_cache) >= TABLES_CACHE:
+            del _cache[next(iter(_cache))]  # the least recently used
+        tab = Tables(sys, cfg, h)
+    _cache[key] = tab
+    return tab
 
 
 # The conditioning rule for eps: a window supplies once the noise gain of every position (its std
@@ -776,14 +779,27 @@ COND_MAX = 1e12
 FALLBACK_FACTOR = 1.5
 
 
+_probes: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
 def _probe(sys: LinearSystem, h: float, weights: str, bias: bool) -> tuple[np.ndarray, np.ndarray]:
     """(worst position noise gain, with inf where cond P > COND_MAX; cond P) at every age 0 ... SEARCH_HORIZON,
-    of the system as estimated (with its bias states when ``bias``)."""
-    probe = GeneralEstimatorConfig(eps=h, t_max=SEARCH_HORIZON, windows=1, weights=weights)
-    sys = with_bias(sys) if bias else sys
-    tab = Tables(sys, probe, h)
-    worst = tab.noise[:, : sys.c].max(axis=1)
-    return np.where(tab.cond <= COND_MAX, worst, np.inf), tab.cond
+    of the system as estimated (with its bias states when ``bias``). Computed once per (system, h, weights,
+    bias) in a process (read-only arrays): a single window of SEARCH_HORIZON s costs about 30 ms to table."""
+    key = (sys.A.shape, sys.c, sys.A.tobytes(), sys.B.tobytes(), sys.C.tobytes(), h, weights, bias)
+    got = _probes.get(key)
+    if got is None:
+        probe = GeneralEstimatorConfig(eps=h, t_max=SEARCH_HORIZON, windows=1, weights=weights)
+        est = with_bias(sys) if bias else sys
+        tab = Tables(est, probe, h)
+        worst = tab.noise[:, : est.c].max(axis=1)
+        got = (np.where(tab.cond <= COND_MAX, worst, np.inf), tab.cond)
+        for a in got:
+            a.setflags(write=False)
+        if len(_probes) >= 16:
+            _probes.clear()
+        _probes[key] = got
+    return got
 
 
 def _config(age: float, span: float, windows: int, weights: str, bias: bool) -> GeneralEstimatorConfig:

@@ -174,15 +174,27 @@ def expm(X: np.ndarray) -> np.ndarray:
     return E
 
 
+# zoh's results per (A, B, h) in a process: the estimators of one log or batch (a run and its reference, an
+# oracle's) step over the same irregular intervals, each computed once
+_zohs: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+ZOH_CACHE = 4096  # entries (a few hundred bytes each for a chain); cleared when full
+
+
 def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Phi = e^(A h) and Gamma = int_0^h e^(A s) ds B, from exp([[A, B], [0, 0]] h)."""
+    """Phi = e^(A h) and Gamma = int_0^h e^(A s) ds B, from exp([[A, B], [0, 0]] h); new arrays each call."""
     A = np.atleast_2d(np.asarray(A, dtype=float))
     B = np.asarray(B, dtype=float).reshape(-1)
-    n = A.shape[0]
-    X = np.zeros((n + 1, n + 1))
-    X[:n, :n], X[:n, n] = A, B
-    E = expm(X * h)
-    return E[:n, :n], E[:n, n]
+    key = (A.shape, A.tobytes(), B.tobytes(), float(h))
+    got = _zohs.get(key)
+    if got is None:
+        n = A.shape[0]
+        X = np.zeros((n + 1, n + 1))
+        X[:n, :n], X[:n, n] = A, B
+        E = expm(X * h)
+        if len(_zohs) >= ZOH_CACHE:
+            _zohs.clear()
+        got = _zohs[key] = (E[:n, :n].copy(), E[:n, n].copy())
+    return got[0].copy(), got[1].copy()
 
 
 def observability_matrix(A: np.ndarray, C: np.ndarray) -> np.ndarray:
