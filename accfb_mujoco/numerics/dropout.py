@@ -112,8 +112,10 @@ class DropoutRepair:
         if anchor is not None:
             z[bad] = self._from_anchor(anchor, t, h, u)[bad]
         else:
-            for r in np.flatnonzero(bad.any(axis=1)):
-                got = self._reconstruct(r, h, u[r])
+            runs = np.flatnonzero(bad.any(axis=1))
+            found = self._reconstruct_runs(runs, h, u) if runs.size else {}
+            for r in runs:
+                got = found.get(int(r))
                 if got is None:  # the read samples do not determine X yet: hold, find it later
                     z[r, bad[r]] = self._samples[-1][2][r, bad[r]]
                     status[r, bad[r]] = HELD
@@ -121,10 +123,11 @@ class DropoutRepair:
                     if self.track:
                         self.predictions.append(("held", t, r, bad[r].copy(), None, self._samples[-1][0]))
                 else:
-                    z[r, bad[r]] = got[bad[r]]
+                    zr, fit = got
+                    z[r, bad[r]] = zr[bad[r]]
                     status[r, bad[r]] = EXACT
                     if self.track:
-                        rows, weights = self._fit
+                        rows, weights = self._fit = fit
                         self.predictions.append(("exact", t, r, bad[r].copy(), rows, weights[bad[r]]))
         self._status = (t, status)
         return z
@@ -221,40 +224,95 @@ class DropoutRepair:
         if not (sv[-1] > 0 and sv[0] <= COND_MAX * sv[-1]):
             return None
         if self.track:  # X's dependence on the read z, in the order _rows stacks them
-            samples = self._samples
-            if self.p == 1:  # a used sample's one output is read
-                rows = [(samples[i][0], 0) for i in used]
-            else:  # sample by sample
-                at, outputs = np.nonzero(np.array([samples[i][4][r] for i in used]) == READ)
-                rows = [(samples[used[a]][0], o) for a, o in zip(at.tolist(), outputs.tolist(), strict=True)]
-            u, s, vt = np.linalg.svd(obs, full_matrices=False)  # np.linalg.pinv's own steps (every s kept)
-            self._fit = (rows, vt.T @ ((1.0 / s)[:, None] * u.T))
+            self._fit = (self._fit_rows(r, used), self._pinv(obs))
         return used[0], np.linalg.lstsq(obs, zfree, rcond=None)[0][:, None]
 
-    def _propagate(self, r: int, origin: int, X: np.ndarray, to: int, transition: bool = False):
-        """X (nx, 1) at sample ``origin`` of run r carried to kept sample ``to``; with ``transition``,
-        (X, :meth:`_transition` from origin to to)."""
+    def _propagate(self, r: int, origin: int, X: np.ndarray, to: int) -> np.ndarray:
+        """X (nx, 1) at sample ``origin`` of run r carried to kept sample ``to``."""
         for m in range(origin + 1, to + 1):
             _, h_m, _, u_m, _ = self._samples[m]
             Phi, Gamma = self.zoh(h_m)
             X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * u_m[r]
-        return (X, self._transition(origin, to)) if transition else X
+        return X
 
-    def _reconstruct(self, r: int, h: float, u_r: float) -> np.ndarray | None:
-        """z (p,) of run r at the sample after the kept ones, exact for the model; None if undetermined."""
-        got = self._state(r)
-        if got is None:
+    def _reconstruct_runs(self, runs: np.ndarray, h: float, u: np.ndarray) -> dict[int, tuple]:
+        """z of each of the ``runs`` at the sample h s after the kept ones, exact for the model: {run: (z (p,),
+        the fit's (rows, weights) with track, else None)} for the runs whose read samples determine X (the
+        others are left out: held). Each run's X is fitted by :meth:`_state`'s rule and carried over the kept
+        intervals and h with its forces. Runs whose kept samples were read alike
+        (an impulse oracle's batch, a batch on one clock with the same drops) share the fit's rows, its
+        conditioning and its weights: computed once per such group, bit for bit as for each run alone."""
+        samples = self._samples
+        read = np.array([s[4][runs] == READ for s in samples])  # (kept, runs, p)
+        groups: dict[bytes, list[int]] = {}
+        for b, r in enumerate(runs.tolist()):
+            groups.setdefault(read[:, b].tobytes(), []).append(r)
+        out = {}
+        for members in groups.values():
+            got = self._state_runs(members)
+            if got is None:
+                continue
+            origin, X = got  # X (runs, nx): a row per run
+            last = len(samples) - 1
+            for m in range(origin + 1, last + 1):  # :meth:`_propagate`, a row per run
+                _, h_m, _, u_m, _ = samples[m]
+                Phi, Gamma = self.zoh(h_m)
+                X = np.einsum("ij,rj->ri", Phi, X) + Gamma[None, :] * u_m[members][:, None]
+            Phi, Gamma = self.zoh(h)
+            X = np.einsum("ij,rj->ri", Phi, X) + Gamma[None, :] * u[members][:, None]
+            fit = None
+            if self.track:  # the prediction's weights on the read z: C Phi(h) Phi(origin -> latest) pinv(obs)
+                rows, pinv = self._fit
+                fit = (rows, self.C @ Phi @ self._transition(origin, last) @ pinv)
+            z = self._output(X.T)
+            for k, r in enumerate(members):
+                out[r] = (z[k], fit)
+        return out
+
+    def _state_runs(self, members: list[int]) -> tuple[int, np.ndarray] | None:
+        """:meth:`_state` (no ``before``) of runs whose kept samples were read alike: (origin, X (runs, nx))."""
+        r = members[0]
+        samples = self._samples
+        read = [i for i, s in enumerate(samples) if (s[4][r] == READ).any()]
+        used = read[max(0, len(read) - LS_SAMPLES) :]
+        if sum(int((samples[i][4][r] == READ).sum()) for i in used) < self.nx:
             return None
-        origin, X = got
-        X = self._propagate(r, origin, X, len(self._samples) - 1, transition=self.track)
+        # :meth:`_rows` with a row per run: the rows C Phi(origin -> i) shared, each run's forced response
+        origin = used[0]
+        P, xf = np.eye(self.nx), np.zeros((len(members), self.nx))
+        obs, zfree, wanted = [], [], set(used)
+        for i in range(origin, used[-1] + 1):
+            if i > origin:
+                _, h_i, _, u_i, _ = samples[i]
+                Phi, Gamma = self.zoh(h_i)
+                P = Phi @ P
+                xf = np.matmul(Phi, xf[:, :, None])[:, :, 0] + Gamma[None, :] * u_i[members][:, None]
+            if i in wanted:
+                rows = samples[i][4][r] == READ
+                Cr = self.C[rows]
+                obs.append(Cr @ P)
+                zfree.append(samples[i][2][members][:, rows] - np.matmul(Cr, xf[:, :, None])[:, :, 0])
+        obs, zfree = np.concatenate(obs), np.concatenate(zfree, axis=1)
+        sv = np.linalg.svd(obs, compute_uv=False)
+        if not (sv[-1] > 0 and sv[0] <= COND_MAX * sv[-1]):
+            return None
         if self.track:
-            X, T = X
-        Phi, Gamma = self.zoh(h)
-        X = np.einsum("ij,jr->ir", Phi, X) + Gamma[:, None] * u_r
-        if self.track:  # the prediction's weights on the read z: C Phi(h) Phi(origin -> latest) pinv(obs)
-            rows, pinv = self._fit
-            self._fit = (rows, self.C @ Phi @ T @ pinv)
-        return self._output(X)[0]
+            self._fit = (self._fit_rows(r, used), self._pinv(obs))
+        return used[0], np.array([np.linalg.lstsq(obs, zf, rcond=None)[0] for zf in zfree])
+
+    def _fit_rows(self, r: int, used: list[int]) -> list[tuple]:
+        """The (time, output) of each row of run r's fit to the kept samples ``used``, in :meth:`_rows`' order."""
+        samples = self._samples
+        if self.p == 1:  # a used sample's one output is read
+            return [(samples[i][0], 0) for i in used]
+        at, outputs = np.nonzero(np.array([samples[i][4][r] for i in used]) == READ)  # sample by sample
+        return [(samples[used[a]][0], o) for a, o in zip(at.tolist(), outputs.tolist(), strict=True)]
+
+    @staticmethod
+    def _pinv(obs: np.ndarray) -> np.ndarray:
+        """X's dependence on the fitted z: np.linalg.pinv's own steps, every singular value kept."""
+        u, s, vt = np.linalg.svd(obs, full_matrices=False)
+        return vt.T @ ((1.0 / s)[:, None] * u.T)
 
     def _transition(self, origin: int, to: int) -> np.ndarray:
         """The state transition from kept sample ``origin`` to kept sample ``to``, (nx, nx): the
