@@ -245,11 +245,14 @@ class DropoutRepair:
         samples = self._samples
         read = np.array([s[4][runs] == READ for s in samples])  # (kept, runs, p)
         groups: dict[bytes, list[int]] = {}
+        first: dict[bytes, int] = {}  # each group's first run's column of read
         for b, r in enumerate(runs.tolist()):
-            groups.setdefault(read[:, b].tobytes(), []).append(r)
+            key = read[:, b].tobytes()
+            groups.setdefault(key, []).append(r)
+            first.setdefault(key, b)
         out = {}
-        for members in groups.values():
-            got = self._state_runs(members)
+        for key, members in groups.items():
+            got = self._state_runs(members, read[:, first[key]])
             if got is None:
                 continue
             origin, X = got  # X (runs, nx): a row per run
@@ -269,13 +272,14 @@ class DropoutRepair:
                 out[r] = (z[k], fit)
         return out
 
-    def _state_runs(self, members: list[int]) -> tuple[int, np.ndarray] | None:
-        """:meth:`_state` (no ``before``) of runs whose kept samples were read alike: (origin, X (runs, nx))."""
+    def _state_runs(self, members: list[int], readable: np.ndarray) -> tuple[int, np.ndarray] | None:
+        """:meth:`_state` (no ``before``) of runs whose kept samples were read alike, ``readable`` (kept, p)
+        which of their outputs were: (origin, X (runs, nx))."""
         r = members[0]
         samples = self._samples
-        read = [i for i, s in enumerate(samples) if (s[4][r] == READ).any()]
+        read = np.flatnonzero(readable.any(axis=1)).tolist()
         used = read[max(0, len(read) - LS_SAMPLES) :]
-        if sum(int((samples[i][4][r] == READ).sum()) for i in used) < self.nx:
+        if int(readable[used].sum()) < self.nx:
             return None
         # :meth:`_rows` with a row per run: the rows C Phi(origin -> i) shared, each run's forced response
         origin = used[0]
@@ -288,7 +292,7 @@ class DropoutRepair:
                 P = Phi @ P
                 xf = np.matmul(Phi, xf[:, :, None])[:, :, 0] + Gamma[None, :] * u_i[members][:, None]
             if i in wanted:
-                rows = samples[i][4][r] == READ
+                rows = readable[i]
                 Cr = self.C[rows]
                 obs.append(Cr @ P)
                 zfree.append(samples[i][2][members][:, rows] - np.matmul(Cr, xf[:, :, None])[:, :, 0])

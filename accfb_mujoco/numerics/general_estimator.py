@@ -691,7 +691,8 @@ class GeneralEstimator:
         """W at age s in s, (mq, p): the polynomial weights (s / t_max)^j per output, or (C Phi(s))^T."""
         if self.config.weights == "polynomial":
             w = (s / self.config.t_max) ** np.arange(self._m)
-            return np.kron(w[:, None], np.eye(self.sys.p))  # row j p + r: w_j, output r (as Tables.W)
+            p = self.sys.p  # row j p + r: w_j, output r (as Tables.W): np.kron(w[:, None], I_p)'s products
+            return (w[:, None, None] * np.eye(p)).reshape(self._m * p, p)
         return CPhi.T.copy()
 
     def _step(self, dt: float) -> tuple[np.ndarray, np.ndarray]:

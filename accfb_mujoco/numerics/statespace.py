@@ -159,7 +159,7 @@ def with_bias(sys: LinearSystem) -> LinearSystem:
 def expm(X: np.ndarray) -> np.ndarray:
     """The matrix exponential e^X, by scaling and squaring of its Taylor series (accurate to rounding)."""
     X = np.asarray(X, dtype=float)
-    norm = np.linalg.norm(X, 1)
+    norm = np.abs(X).sum(axis=0).max()  # np.linalg.norm(X, 1), its own reductions without its checks
     s = max(0, int(np.ceil(np.log2(norm / 0.25)))) if norm > 0 else 0
     Y = X / 2.0**s
     term = np.eye(X.shape[0])
@@ -167,7 +167,7 @@ def expm(X: np.ndarray) -> np.ndarray:
     for k in range(1, 30):  # ||Y|| <= 1/4: 1/4^k / k! is below 1e-17 long before k = 30
         term = term @ Y / k
         E = E + term
-        if np.max(np.abs(term)) < 1e-18 * np.max(np.abs(E)):
+        if np.abs(term).max() < 1e-18 * np.abs(E).max():
             break
     for _ in range(s):
         E = E @ E
