@@ -183,6 +183,7 @@ def _check_ipc(data: pa.Buffer) -> None:
     """
     source = pa.BufferReader(data)
     schema = None
+    first_schema = None  # the metadata bytes of the stream's schema (its first message), once checked
     while True:
         start = source.tell()
         try:
@@ -190,7 +191,9 @@ def _check_ipc(data: pa.Buffer) -> None:
         except EOFError:  # the end-of-stream marker, or the end of the bytes
             break
         if message.type == "schema":
-            _check_schema_types(data, start)
+            meta = _check_schema_types(data, start)
+            if start == 0:
+                first_schema = meta
             schema = pa.ipc.read_schema(message)
         if message.type == "record batch":
             buffers = _ipc_buffers(data, start)
@@ -204,7 +207,9 @@ def _check_ipc(data: pa.Buffer) -> None:
                 if length and offset % 8:  # Arrow aligns buffers to 8 bytes; Rust's reader asserts it
                     raise ValueError(f"a buffer of {length} bytes at {offset}, not aligned to 8 bytes")
     with pa.ipc.open_stream(data) as stream:
-        _check_names(stream.schema)
+        if first_schema is None or first_schema not in _NAMES_CHECKED:
+            _check_names(stream.schema)
+            _remember(_NAMES_CHECKED, first_schema)
         for batch in stream:
             batch.validate(full=True)
 
@@ -291,9 +296,28 @@ _ENUMS = {
 _TIME = {(0, 32), (1, 32), (2, 64), (3, 64)}  # Time (9): (unit, bitWidth) pairs that exist
 
 
-def _check_schema_types(data: pa.Buffer, start: int) -> None:
-    """Refuse a schema message whose field types Arrow's Rust reader cannot convert (see _TYPES)."""
+# Schema messages already checked in this process, by their metadata bytes (which hold the whole schema:
+# a schema message has no body): a recording repeats its few schemas in every chunk, 34,000 schema
+# messages in the test suite's loads
+_TYPES_CHECKED: set[bytes] = set()
+_NAMES_CHECKED: set[bytes] = set()
+_CHECKED_MAX = 4096
+
+
+def _remember(checked: set[bytes], meta: bytes | None) -> None:
+    if meta is not None:
+        if len(checked) >= _CHECKED_MAX:
+            checked.clear()
+        checked.add(meta)
+
+
+def _check_schema_types(data: pa.Buffer, start: int) -> bytes:
+    """Refuse a schema message whose field types Arrow's Rust reader cannot convert (see _TYPES);
+    return its metadata bytes (a schema already checked is not walked again)."""
     flat = _Flat(data, start)
+    meta = bytes(flat.meta)
+    if meta in _TYPES_CHECKED:
+        return meta
     schema = flat.header()
     if schema is None:
         raise ValueError("a schema message without its schema")
@@ -321,6 +345,8 @@ def _check_schema_types(data: pa.Buffer, start: int) -> None:
         fields(f, 5, depth + 1)
 
     fields(schema, 1, 0)
+    _remember(_TYPES_CHECKED, meta)
+    return meta
 
 
 def _check_widths(schema: pa.Schema, buffers: list[tuple[int, int]]) -> None:
