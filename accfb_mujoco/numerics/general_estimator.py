@@ -522,42 +522,44 @@ class GeneralEstimator:
             self._grid = (t_grid, k_grid + 1) if on_grid else (t, 0)
             step = self.h if on_grid else t - self._t_prev  # s: the interval that ends at t
         bad = ~np.isfinite(y)
-        if self._table is not None and (not on_grid or self._k >= self._table.rows or bad.any()):
+        dropped = bool(bad.any())
+        Du = u[:, None] * sys.Dy  # the force's direct part of each sample
+        if self._table is not None and (not on_grid or self._k >= self._table.rows or dropped):
             self._untabled()
-        elif self._k == 0 and self._var is not None and self._tabled and not bad.any():
+        elif self._k == 0 and self._var is not None and self._tabled and not dropped:
             self._table, self._var = self._std_table(), None
         repair, var = self._repair, self._var
         if var is not None:  # this sample's noise, fresh or (dropped) the anchor's carried to t
             predict = None
-            if bad.any() and self._last is not None:
+            if dropped and self._last is not None:
                 predict = self.sys.C @ zoh(self.sys.A, self.sys.B, t - self._t_last)[0]
             var.sample(~bad, predict)
-        if bad.any():
-            Dy = u[:, None] * sys.Dy
+        if dropped:
             last = self._last
             anchor = None if last is None else (self._t_last, last.full.T)
-            y = np.where(bad, repair.fill(t, step, y - Dy, u, anchor) + Dy, y)
+            y = np.where(bad, repair.fill(t, step, y - Du, u, anchor) + Du, y)
             if var is not None and repair.predictions:
                 self._early_noise()
         if self._k > 0:
             sch.advance(t, self.h if on_grid else None)  # every started window one sample older
+        Gu = u[:, None] * tab.Gamma_a
         for j, w in enumerate(self._windows):
             if w is None:
                 continue
             if sch.index[j] > 0:  # on the grid: the tables of its age
                 # the forced response over the interval ending now, with the held u: x_f,i+1 = Phi x_f,i + Gamma u_i
-                w.xf = np.einsum("ij,rj->ri", tab.Phi_a, w.xf) + u[:, None] * tab.Gamma_a
+                w.xf = np.einsum("ij,rj->ri", tab.Phi_a, w.xf) + Gu
                 w.i += 1
-                self._take(j, w, y, u, self.h, tab.W[w.i])
+                self._take(j, w, y, Du, self.h, tab.W[w.i])
             else:
-                self._take(j, w, y, u, step, self._off_grid(j, w, step, u))  # step: h on the grid
+                self._take(j, w, y, Du, step, self._off_grid(j, w, step, u))  # step: h on the grid
         if self._k == 0:
             sch.first(t)
-            self._windows[0] = self._start(0, t, np.zeros((self.n_runs, sys.c)), y, u)
+            self._windows[0] = self._start(0, t, np.zeros((self.n_runs, sys.c)), y, Du)
         h = step
         if repair.pending or sch.supplied is None:
             # no estimate at this sample: what predictions may need (:mod:`.dropout`)
-            for _, t_i, _, delta in repair.record(t, h, y - u[:, None] * sys.Dy, u):
+            for _, t_i, _, delta in repair.record(t, h, y - Du, u):
                 self._mend(t_i, delta)
             if var is not None and repair.predictions:
                 self._early_noise()
@@ -584,7 +586,7 @@ class GeneralEstimator:
 
             def open_window(j: int, t: float, offset: np.ndarray) -> None:
                 sch.open(j, t)
-                self._windows[j] = self._start(j, t, offset, y, u)
+                self._windows[j] = self._start(j, t, offset, y, Du)
 
             if var is not None:
                 endings = {j: self._maps(self._windows[j]) for j, restart in sch.due if restart}
@@ -617,18 +619,18 @@ class GeneralEstimator:
         }
         return replace(est, **fields)
 
-    def _start(self, j: int, t: float, offset: np.ndarray, y: np.ndarray, u: np.ndarray) -> _Window:
+    def _start(self, j: int, t: float, offset: np.ndarray, y: np.ndarray, Du: np.ndarray) -> _Window:
         """A window in slot j that starts at this sample, its age-0 sample (x_f,0 = 0, omega_0 = h)."""
         tab = self.tables
         w = _Window(t, self.n_runs, tab.H.shape[1], tab.W.shape[1], offset, self._logging)
         w.i = 0
-        self._take(j, w, y, u, self.h, tab.W[0])
+        self._take(j, w, y, Du, self.h, tab.W[0])
         return w
 
-    def _take(self, j: int, w: _Window, y: np.ndarray, u: np.ndarray, omega: float, W: np.ndarray) -> None:
-        # z_i = y_i - C x_f,i - D_y u_(i-1) = C Phi^i x(t0);  q += omega_i W_i z_i
+    def _take(self, j: int, w: _Window, y: np.ndarray, Du: np.ndarray, omega: float, W: np.ndarray) -> None:
+        # z_i = y_i - C x_f,i - D_y u_(i-1) = C Phi^i x(t0);  q += omega_i W_i z_i  (Du: D_y u_(i-1) per run)
         tab = self.tables
-        z = y - np.einsum("pj,rj->rp", tab.Ca, w.xf) - u[:, None] * self.sys.Dy
+        z = y - np.einsum("pj,rj->rp", tab.Ca, w.xf) - Du
         w.q += omega * np.einsum("mp,rp->rm", W, z)
         if w.log is not None:
             w.log[self._t_now] = (omega, W)
