@@ -47,6 +47,7 @@ LS_SAMPLES = 256  # the latest read samples a prediction fits (more cost more, p
 # A held sample not found within this many samples after it stays held (the read samples never
 # determined X well: a nearly unobservable plant), so that the kept samples stay few.
 MAX_PENDING = LS_SAMPLES
+MAX_ORIGINS = 8  # fits' origins whose transitions are kept (each up to LS_SAMPLES + its drops products)
 
 
 class DropoutRepair:
@@ -85,7 +86,8 @@ class DropoutRepair:
         self.track = track
         self.predictions: list[tuple] = []
         self._fit: tuple | None = None  # (rows, pinv(obs)) of the latest fit, with track
-        self._transitions: dict[int, list] = {}  # with track: origin -> the transitions to each kept sample after it
+        self._transitions: dict[int, list] = {}  # origin -> the transitions to each kept sample after it
+        self._observed: dict[int, dict] = {}  # origin -> {kept sample: C Phi(origin -> it)} (every output read)
 
     def zoh(self, h: float) -> tuple[np.ndarray, np.ndarray]:
         """(Phi, Gamma) over h s, computed once per interval length."""
@@ -152,6 +154,7 @@ class DropoutRepair:
         if not self.pending:
             self._samples = []
             self._transitions = {}
+            self._observed = {}
             self.kept = False
 
     def transition_since(self, t_a: float, h: float) -> np.ndarray:
@@ -283,18 +286,26 @@ class DropoutRepair:
             return None
         # :meth:`_rows` with a row per run: the rows C Phi(origin -> i) shared, each run's forced response
         origin = used[0]
-        P, xf = np.eye(self.nx), np.zeros((len(members), self.nx))
+        self._transition(origin, used[-1])  # the products Phi(origin -> i), shared by the groups of one origin
+        chain = self._transitions[origin]
+        observed = self._observed.setdefault(origin, {})
+        xf = np.zeros((len(members), self.nx))
         obs, zfree, wanted = [], [], set(used)
         for i in range(origin, used[-1] + 1):
             if i > origin:
                 _, h_i, _, u_i, _ = samples[i]
                 Phi, Gamma = self.zoh(h_i)
-                P = Phi @ P
                 xf = np.matmul(Phi, xf[:, :, None])[:, :, 0] + Gamma[None, :] * u_i[members][:, None]
             if i in wanted:
                 rows = readable[i]
                 Cr = self.C[rows]
-                obs.append(Cr @ P)
+                every = bool(rows.all())
+                row = observed.get(i) if every else None
+                if row is None:
+                    row = Cr @ chain[i - origin]
+                    if every:
+                        observed[i] = row
+                obs.append(row)
                 zfree.append(samples[i][2][members][:, rows] - np.matmul(Cr, xf[:, :, None])[:, :, 0])
         obs, zfree = np.concatenate(obs), np.concatenate(zfree, axis=1)
         sv = np.linalg.svd(obs, compute_uv=False)
@@ -324,6 +335,10 @@ class DropoutRepair:
         share their origins: the same products, not one per run and sample)."""
         chain = self._transitions.get(origin)
         if chain is None:
+            if len(self._transitions) >= MAX_ORIGINS:  # the oldest origin's, recomputed if needed again
+                oldest = next(iter(self._transitions))
+                del self._transitions[oldest]
+                self._observed.pop(oldest, None)
             chain = self._transitions[origin] = [np.eye(self.nx)]
         for m in range(origin + len(chain), to + 1):
             chain.append(self.zoh(self._samples[m][1])[0] @ chain[-1])
