@@ -159,7 +159,7 @@ def with_bias(sys: LinearSystem) -> LinearSystem:
 def expm(X: np.ndarray) -> np.ndarray:
     """The matrix exponential e^X, by scaling and squaring of its Taylor series (accurate to rounding)."""
     X = np.asarray(X, dtype=float)
-    norm = np.linalg.norm(X, 1)
+    norm = np.abs(X).sum(axis=0).max()  # np.linalg.norm(X, 1), its own reductions without its checks
     s = max(0, int(np.ceil(np.log2(norm / 0.25)))) if norm > 0 else 0
     Y = X / 2.0**s
     term = np.eye(X.shape[0])
@@ -167,22 +167,34 @@ def expm(X: np.ndarray) -> np.ndarray:
     for k in range(1, 30):  # ||Y|| <= 1/4: 1/4^k / k! is below 1e-17 long before k = 30
         term = term @ Y / k
         E = E + term
-        if np.max(np.abs(term)) < 1e-18 * np.max(np.abs(E)):
+        if np.abs(term).max() < 1e-18 * np.abs(E).max():
             break
     for _ in range(s):
         E = E @ E
     return E
 
 
+# zoh's results per (A, B, h) in a process: the estimators of one log or batch (a run and its reference, an
+# oracle's) step over the same irregular intervals, each computed once
+_zohs: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+ZOH_CACHE = 4096  # entries (a few hundred bytes each for a chain); cleared when full
+
+
 def zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Phi = e^(A h) and Gamma = int_0^h e^(A s) ds B, from exp([[A, B], [0, 0]] h)."""
+    """Phi = e^(A h) and Gamma = int_0^h e^(A s) ds B, from exp([[A, B], [0, 0]] h); new arrays each call."""
     A = np.atleast_2d(np.asarray(A, dtype=float))
     B = np.asarray(B, dtype=float).reshape(-1)
-    n = A.shape[0]
-    X = np.zeros((n + 1, n + 1))
-    X[:n, :n], X[:n, n] = A, B
-    E = expm(X * h)
-    return E[:n, :n], E[:n, n]
+    key = (A.shape, A.tobytes(), B.tobytes(), float(h))
+    got = _zohs.get(key)
+    if got is None:
+        n = A.shape[0]
+        X = np.zeros((n + 1, n + 1))
+        X[:n, :n], X[:n, n] = A, B
+        E = expm(X * h)
+        if len(_zohs) >= ZOH_CACHE:
+            _zohs.clear()
+        got = _zohs[key] = (E[:n, :n].copy(), E[:n, n].copy())
+    return got[0].copy(), got[1].copy()
 
 
 def observability_matrix(A: np.ndarray, C: np.ndarray) -> np.ndarray:
