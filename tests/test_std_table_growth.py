@@ -1,12 +1,14 @@
-"""The slider's shared standard-deviation table grows a row or two per sample in a live run, the same
-rows bit for bit as built many at a time (numerics/uncertainty.py, StdTable.ensure and prefetch)."""
+"""The shared standard-deviation tables (the slider's and the chains') grow a row or two per sample in a
+live run, the same rows bit for bit as built many at a time (numerics/table_growth.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from accfb_mujoco.model_files import model_file
 from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
+from accfb_mujoco.numerics.general_uncertainty import StdTable as GeneralStdTable
 from accfb_mujoco.numerics.uncertainty import StdTable
 from accfb_mujoco.simulation.live import live_controller
 from accfb_mujoco.simulation.plant import load_plant
@@ -120,3 +122,34 @@ def test_a_live_run_on_a_table_an_earlier_run_left_takes_it_over_at_its_end(monk
         second.step(k * H, 0.0)
     assert rows[0] == (left, StdTable.AHEAD - left % StdTable.AHEAD)  # the table's end reached: ensure
     assert max(n for _, n in rows[1:]) <= StdTable.STEP
+
+
+def test_a_chains_live_run_grows_its_table_a_row_or_two_per_sample_with_the_same_rows(monkeypatch):
+    """The chains' table (numerics/general_uncertainty.py) grows the same way (numerics/table_growth.py):
+    no call builds more than STEP rows (it built 1024 at once, 1088 at the first estimate), and its rows
+    are those of a table built in one go, bit for bit."""
+    monkeypatch.setattr(GeneralStdTable, "_shared", {})
+    plant = load_plant(model_file("chain2"))
+    core = live_controller(plant, Scenario.for_chain(noise_std=0.05, duration=2.0))
+    built: list[int] = []
+    original = GeneralStdTable._build
+
+    def counted(self, n):
+        lo = self.built
+        original(self, n)
+        built.append(self.built - lo)
+
+    monkeypatch.setattr(GeneralStdTable, "_build", counted)
+    n = 1300
+    for k in range(n):  # past the first estimate (1.05 s) and past a block of 1024 rows
+        core.step(k * H, 0.0)
+    (table,) = GeneralStdTable._shared.values()
+    assert max(built) <= GeneralStdTable.STEP  # from the first sample on: built ahead of the first estimate
+    assert table.built > n  # kept ahead of the run
+    whole = GeneralStdTable(table.reference, H, 1)
+    whole._build(table.built)  # every row at once, from a fresh reference
+    for mine, theirs in zip(table.values, whole.values, strict=True):
+        assert (mine is None) == (theirs is None)
+        if mine is not None:
+            for a, b in zip(mine, theirs, strict=True):
+                assert np.array_equal(a, b, equal_nan=True)

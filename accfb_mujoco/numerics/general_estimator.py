@@ -528,6 +528,7 @@ class GeneralEstimator:
             self._untabled()
         elif self._k == 0 and self._var is not None and self._tabled and not dropped:
             self._table, self._var = self._std_table(), None
+            self._table.use()  # a live run keeps it ahead from this first sample on
         repair, var = self._repair, self._var
         if var is not None:  # this sample's noise, fresh or (dropped) the anchor's carried to t
             predict = None

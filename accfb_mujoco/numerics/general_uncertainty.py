@@ -48,6 +48,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .table_growth import GrowingTable
+
 
 @dataclass(frozen=True)
 class GeneralEstimateStd:
@@ -371,7 +373,7 @@ def _fields(std, cxv, state, sigma, bias: bool, c: int, npl: int, nf: int, na: i
     )
 
 
-class StdTable:
+class StdTable(GrowingTable):
     """The unit-variance moments of every estimate per sample index of a uniform grid, shared per
     process (the fast path of :class:`~.general_estimator.GeneralEstimator`: a lookup per sample).
 
@@ -392,27 +394,32 @@ class StdTable:
         Floats per row (bounds the table's memory to about 32 MB).
     """
 
-    BLOCK = 1024
     BYTES = 32e6
 
     def __init__(self, reference, h: float, row_size: int) -> None:
+        super().__init__()
         self.reference, self.h = reference, h
         self.rows = int(min(200_000, max(self.BLOCK, self.BYTES // (8 * row_size))))  # samples tabled at most
+        self.limit = self.rows
         self.values: list = []
         self._ref = None
 
     def at(self, k: int):
-        """Row k (k < :attr:`rows`), filled a block at a time."""
-        values = self.values
-        while len(values) <= k:
-            if self._ref is None:
-                self._ref = self.reference()
-            ref, lo = self._ref, len(values)
-            zero = np.zeros((1, ref.sys.p))
-            for i in range(lo, lo + self.BLOCK):
-                ref.update(i * self.h, zero, 0.0)
-                values.append(ref._var.copies())
-        return values[k]
+        """Row k (k < :attr:`rows`), built :attr:`AHEAD` rows at a time (a live run's are kept ahead
+        of it a row or two per sample, :mod:`.table_growth`)."""
+        self.ensure(k)
+        return self.values[k]
+
+    def _build(self, n: int) -> None:
+        """Feed the reference zeros up to n rows, each row as the reference gives it."""
+        if self._ref is None:
+            self._ref = self.reference()
+        ref, values = self._ref, self.values
+        zero = np.zeros((1, ref.sys.p))
+        for i in range(len(values), n):
+            ref.update(i * self.h, zero, 0.0)
+            values.append(ref._var.copies())
+        self.built = n
 
     def state_at(self, k: int):
         """A reference estimator that has taken the samples 0 .. k (its covariance is a run's at k)."""

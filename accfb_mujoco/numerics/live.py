@@ -39,7 +39,7 @@ import numpy as np
 
 from .config import Estimate
 from .general_estimator import GeneralEstimate
-from .uncertainty import StdTable
+from .table_growth import GrowingTable
 
 _ESTIMATE_VALUES = 9  # the estimate's values at the head of the loop's row (ESTIMATE_ROW); the std follow
 MAX_FORCE = 1e10  # N: a force beyond this marks the run as diverged (MuJoCo's mjMAXVAL, its bound on a sane value)
@@ -93,7 +93,7 @@ class LiveController:
         self._raw = None
         self._public = None
         self.prefetch_in_step = True  # the std tables' prefetch runs at the end of each step
-        self._tables_since = StdTable.uses  # the tables this run uses are those used from now on
+        self._tables_since = GrowingTable.uses  # the tables this run uses are those used from now on
         at = getattr(controller, "at", None)
         self._at = at if at is not None else (lambda t: controller.plan(np.array([t]), 1)[1][0])
 
@@ -138,10 +138,10 @@ class LiveController:
 
     def prefetch(self) -> None:
         """Keep the shared standard-deviation tables a block ahead of this run, a row or two per call
-        (:meth:`~.uncertainty.StdTable.prefetch`), so that no sample waits for a block of them
+        (:meth:`~.table_growth.GrowingTable.prefetch`), so that no sample waits for a block of them
         (about 40 ms per 1024 rows on the slider). :meth:`step` calls it after each sample unless
         :attr:`prefetch_in_step` is False (a caller that runs it once the force has been sent)."""
-        StdTable.prefetch_shared(self.k, self._tables_since)
+        GrowingTable.prefetch_shared(self.k, self._tables_since)
 
     @property
     def estimate(self) -> Estimate | GeneralEstimate | None:

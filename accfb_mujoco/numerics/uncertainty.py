@@ -39,6 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .table_growth import GrowingTable
+
 FIELDS = ("x_int", "x", "xdot", "x0", "xdot0", "bias")
 
 
@@ -420,7 +422,7 @@ class NoiseCovariance:
         self.P[:, :, cs] = 0.0
 
 
-class StdTable:
+class StdTable(GrowingTable):
     """The unit-sigma standard deviations of every estimate per sample index of a uniform grid,
     shared per process (the fast path: a lookup per sample, nothing per run).
 
@@ -443,44 +445,16 @@ class StdTable:
     """
 
     MAX = 200_000  # samples tabled at most (11 MB); a longer run carries its covariance itself
-    BLOCK = 1024  # rows a live run's table is kept ahead of its sample (:meth:`prefetch`)
-    AHEAD = 64  # rows a call of ensure builds at most past the one asked for (a multiple of AHEAD)
-    STEP = 2  # rows one prefetch builds at most
+    limit = MAX
     COV_BYTES = 32 * 2**20  # P and L kept for at most this many bytes (9216 samples at 17 components)
 
     def __init__(self, reference, h: float) -> None:
+        super().__init__()
         self.reference, self.h = reference, h
         self.values = np.zeros((0, 7))
         self._ref = None
         self.cov_max = 0  # samples whose P and L are kept (known once the reference exists)
-        self.P = self.L = self.layout = None
-        self.built = 0  # rows built: values, and P, L, layout up to cov_max, are views of that many
-        self.used = 0  # StdTable.uses at this table's latest ensure or prefetch
-
-    def ensure(self, k: int) -> None:
-        """Rows up to sample index k, and up to the next multiple of :attr:`AHEAD` past it: at most
-        AHEAD rows past k per call (about 3 ms), so that a run that reads its rows one by one pays
-        a bounded time per sample; a live run's :meth:`prefetch` keeps them ahead of it."""
-        StdTable.uses += 1
-        self.used = StdTable.uses
-        if k < self.built:
-            return
-        self._build((k // self.AHEAD + 1) * self.AHEAD)
-
-    def prefetch(self, k: int) -> int:
-        """Keep the rows :attr:`BLOCK` ahead of sample index k, building at most :attr:`STEP` of
-        them (a live run's table, so that it never builds a block at once: one row per sample
-        once ahead). Nothing before the table's first use, nor past :attr:`MAX`. Returns the rows built."""
-        if self._ref is None:
-            return 0
-        StdTable.uses += 1
-        self.used = StdTable.uses
-        lo = self.built
-        target = min(k + self.BLOCK, lo + self.STEP, self.MAX)
-        if target <= lo:
-            return 0
-        self._build(target)
-        return target - lo
+        self.P = self.L = self.layout = None  # views of the rows built, as values (below cov_max)
 
     def _build(self, n: int) -> None:
         """Feed the reference zeros up to n rows: each row (and P, L, layout below cov_max) as the
@@ -582,19 +556,6 @@ class StdTable:
                 cls._shared.clear()
             cls._shared[key] = cls(reference, h)
         return cls._shared[key]
-
-    uses = 0  # calls of ensure and prefetch in this process, on any table: when a table was last used
-
-    @classmethod
-    def prefetch_shared(cls, k: int, since: int) -> int:
-        """:meth:`prefetch` of every shared table used since ``since`` (:attr:`uses` when the live
-        run began: its own tables, not those earlier runs of the process left), for a live run at
-        sample index k (a run's table is indexed by its samples); the rows built."""
-        built = 0
-        for table in cls._shared.values():
-            if table.used > since and table.built < k + table.BLOCK:
-                built += table.prefetch(k)
-        return built
 
 
 def feed_zero(estimator, t: float) -> EstimateStd:

@@ -28,8 +28,8 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from ..numerics.table_growth import GrowingTable
 from ..numerics.timing import LoopTiming, TimingSummary
-from ..numerics.uncertainty import StdTable
 from . import loop
 from .controllers import flat_tracking
 from .estimators import estimator_config
@@ -55,7 +55,7 @@ class Pacer:
         self.timing: LoopTiming | None = None
         self.k = -1  # the instant being run
         self.stopped_at: int | None = None  # the first instant not paced, once stopped
-        self._tables_since = StdTable.uses  # the run's std tables: those used from now on
+        self._tables_since = GrowingTable.uses  # the run's std tables: those used from now on
 
     def stop(self) -> None:
         """Stop pacing after the current instant, or after the first estimate if that is still to
@@ -70,7 +70,7 @@ class Pacer:
 
     def __call__(self, k: int, t_k: float) -> None:
         if self.paced:  # the std tables kept a block ahead, a row or two per instant, in the previous step's slack
-            StdTable.prefetch_shared(k, self._tables_since)
+            GrowingTable.prefetch_shared(k, self._tables_since)
         now = self._clock()
         was_paced = self.paced
         self.k = k
