@@ -23,7 +23,8 @@ H = 0.01  # s
 T = np.arange(0.0, 1.6, H)  # past two restarts at t_max = 0.6 s
 NAMES = ("x_int", "x", "xdot", "x0", "xdot0")
 RTOL = 1e-12  # measured worst 7.2e-14 (integral-bias set, irregular times with drops), median 8e-15
-LAZY_RTOL = 3e-13  # the table with a constant difference (V11) against the carried covariance: measured worst 3.4e-14
+LAZY_RTOL = 3e-13  # the table with a constant difference (V11) against the carried covariance: measured worst
+# 7.4e-14 on the standard deviations, 1.0-1.5e-13 of sigma_x sigma_xdot on cov(x, xdot) where it crosses zero
 DROPS = [20, 21, 60, 61, 62, 100, 121, 122]  # after eps, at and after restarts (blind spells with one window)
 
 
