@@ -16,7 +16,8 @@ What a user would bring is made here first, as the docs say: the example log (do
 the wheel does not hold) is copied into the folder, and ``my_slider.xml`` (a model of your own,
 docs/sweeps.md) is written from the shipped slider by the command that page shows. A command that
 uses a running Dask cluster (``--scheduler tcp://...``) gets one, started as docs/sweeps.md shows
-(``dask scheduler``, ``dask worker``) on a free port, and stopped after it.
+(``dask scheduler``, ``dask worker``) on a free port, and stopped after it; a real-time run streamed
+to a running viewer (``--connect``) gets a headless Rerun gRPC server on a free loopback port.
 """
 
 from __future__ import annotations
@@ -91,6 +92,34 @@ def with_cluster(command: str, cwd: Path, env: dict) -> tuple[str, tuple[int, fl
                 proc.wait()
 
 
+def with_viewer(command: str, python: str, cwd: Path, env: dict) -> tuple[str, tuple[int, float, str]]:
+    """Run a ``--connect HOST:PORT`` command (a real-time run streamed to a running viewer) against a
+    headless Rerun gRPC server started for it on a free loopback port, as docs/live.md's viewer would be."""
+    port = str(free_port())
+    line = re.sub(r"--connect \S+", f"--connect 127.0.0.1:{port}", command)
+    # the binary itself, not the rerun_cli Python wrapper: killing the wrapper would leave the server running
+    where = "import pathlib, rerun_cli; print(pathlib.Path(rerun_cli.__file__).parent / 'rerun')"
+    binary = subprocess.run([python, "-c", where], env=env, capture_output=True, text=True, check=True).stdout.strip()
+    server = subprocess.Popen(
+        [binary, "--serve-grpc", "--bind", "127.0.0.1", "--port", port],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        for _ in range(100):  # listening within 10 s
+            try:
+                socket.create_connection(("127.0.0.1", int(port)), timeout=1.0).close()
+                break
+            except OSError:
+                time.sleep(0.1)
+        return line, run(shlex.split(line), cwd, env)
+    finally:
+        server.kill()
+        server.wait()
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--full", action="store_true", help="run every command as written (no cap on --runs)")
@@ -139,6 +168,8 @@ def main() -> int:
         line = capped(command, cap)
         if "--scheduler tcp://" in line:
             line, (code, seconds, output) = with_cluster(line, work, env)
+        elif "--realtime" in line and "--connect " in line:
+            line, (code, seconds, output) = with_viewer(line, python, work, env)
         else:
             code, seconds, output = run(shlex.split(line), work, env)
         if code == 2 and "--spawn" in line and "no display" in output and not env.get("DISPLAY"):

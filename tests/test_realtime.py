@@ -4,6 +4,7 @@ the live views and their stream, and ``accfb-sim --realtime`` (Ctrl-C by a real 
 import os
 import re
 import signal
+import socket
 import subprocess
 from pathlib import Path
 
@@ -186,6 +187,19 @@ def test_sim_realtime_on_a_chain(tmp_path, capsys):
 def test_sim_realtime_refuses_in_one_line(argv, message, capsys, tmp_path):
     code, _, err = call(cli.main, [*argv, "--out", str(tmp_path / "x.rrd")], capsys)
     assert code == 2 and len(err) == 1 and message in err[0]
+
+
+def test_sim_realtime_connect_to_an_address_where_no_viewer_listens_is_refused_before_the_run(capsys, tmp_path):
+    """Nothing listens at the port (bound here, never listened on): one line and exit 2, before the run
+    starts, no file; it used to run, then wait 120 s for its stream's close and end in a warning."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))  # reserved, not listening: a connection is refused
+        port = s.getsockname()[1]
+        out = tmp_path / "x.rrd"
+        code, text, err = call(cli.main, ["--realtime", "--connect", f"127.0.0.1:{port}", "--out", str(out)], capsys)
+    assert code == 2 and len(err) == 1, err
+    assert f"--connect: no Rerun viewer listens at 127.0.0.1:{port}" in err[0] and "--spawn" in err[0]
+    assert "paced to the wall clock" not in text and not out.exists()
 
 
 def test_sim_realtime_spawn_without_a_display_says_so(monkeypatch, capsys, tmp_path):

@@ -5,6 +5,7 @@ while their files stay complete."""
 from __future__ import annotations
 
 import re
+import socket
 import subprocess
 from pathlib import Path
 
@@ -127,6 +128,20 @@ def test_the_controller_and_the_rig_stream_to_one_running_viewer_and_write_whole
 def test_a_bad_viewer_option_is_refused_in_one_line(command, argv, message, capsys, tmp_path):
     code, _, err = call(entry_main(command), [*argv, "--out", str(tmp_path / "x.rrd")], capsys)
     assert code == 2 and len(err) == 1 and message in err[0], err
+
+
+@pytest.mark.parametrize("command", ["accfb-control", "accfb-rig"])
+def test_a_viewer_address_where_nothing_listens_is_refused_in_one_line(command, capsys, tmp_path):
+    """--viewer at a port nothing listens on: one line naming it and exit 2 (it used to wait 120 s for
+    the stream's close, then warn)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))  # reserved, not listening: a connection is refused
+        port = s.getsockname()[1]
+        where = ["--listen", "0", *NO_WARM_UP] if command == "accfb-control" else ["--connect", "127.0.0.1:5005"]
+        argv = [*where, "--viewer", f"127.0.0.1:{port}", "--out", str(tmp_path / "x.rrd")]
+        code, _, err = call(entry_main(command), argv, capsys)
+    assert code == 2 and len(err) == 1 and f"--viewer: no Rerun viewer listens at 127.0.0.1:{port}" in err[0], err
+    assert not (tmp_path / "x.rrd").exists()
 
 
 @pytest.mark.parametrize("command", ["accfb-control", "accfb-rig"])

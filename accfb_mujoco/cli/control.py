@@ -177,6 +177,11 @@ def open_stream(prog: str, args, period: float, config: dict, recording_id: str,
         raise UsageError(f"--spawn: {exc}") from None
     except ValueError as exc:
         raise UsageError(str(exc).replace("--connect", "--viewer")) from None
+    if not args.spawn:
+        try:
+            live.check_viewer(url)
+        except ViewerError as exc:
+            raise UsageError(f"--viewer: {exc}") from None
     every = live_every(period)
     note = live.LIVE_NOTE.format(every=every, rate=1.0 / (every * period))
     try:

@@ -72,6 +72,11 @@ def _stream(args, plant: Plant, sc: Scenario, out: Path, note: str) -> live.Live
         url = live.spawn_viewer()[1] if args.spawn else live.grpc_url(args.connect)
     except recording.ViewerError as exc:
         raise UsageError(f"--spawn: {exc}") from None
+    if not args.spawn:
+        try:
+            live.check_viewer(url)
+        except recording.ViewerError as exc:
+            raise UsageError(f"--connect: {exc}") from None
     # a chain's blueprint fits its y-ranges to a run: the same run, offline (a second or two)
     layout = None if plant.scalar else simulate_trace(plant, sc)
     return live.LiveStream(url, recording.app_id("live", out), view_config(plant, sc), note, layout)

@@ -22,6 +22,7 @@ import signal
 import socket
 import subprocess
 import sys
+import urllib.parse
 
 import numpy as np
 import rerun as rr
@@ -47,6 +48,25 @@ def grpc_url(address: str) -> str:
             f"--connect takes HOST:PORT (a running viewer's gRPC port, e.g. 127.0.0.1:9876), got {address!r}"
         )
     return f"rerun+http://{host}:{port}/proxy"
+
+
+def check_viewer(url: str, timeout: float = 2.0) -> None:
+    """Raise :class:`~accfb_mujoco.recording.viewer.ViewerError` (one line) where nothing accepts a
+    connection at the viewer's address ``url`` (:func:`grpc_url`'s): Rerun's SDK would keep the
+    views and retry, and the command would wait for its stream's close (120 s) before it said so."""
+    parts = urllib.parse.urlsplit(url)
+    host, port = parts.hostname, parts.port
+    if host is None or port is None:
+        return
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise ViewerError(
+            f"no Rerun viewer listens at {host}:{port} ({why}): start one there "
+            f"(rerun --bind 127.0.0.1 --port {port}) or use --spawn"
+        ) from None
 
 
 def free_port() -> int:
