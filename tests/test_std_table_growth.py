@@ -17,6 +17,20 @@ from accfb_mujoco.simulation.scenario import Scenario
 H = 1e-3
 
 
+def count_builds(monkeypatch, table_class, at=lambda: None) -> list[tuple]:
+    """Every later call of ``table_class._build`` that is made, as (``at()`` then, the rows it built)."""
+    calls: list[tuple] = []
+    original = table_class._build
+
+    def counted(self, n):
+        lo = self.built
+        original(self, n)
+        calls.append((at(), self.built - lo))
+
+    monkeypatch.setattr(table_class, "_build", counted)
+    return calls
+
+
 def reference():
     est = AlgebraicEstimator(1.0, 2.0, 4.0, EstimatorConfig(eps=0.05, t_max=0.6, windows=2), noise_std=1.0)
     return est._std_reference
@@ -44,16 +58,8 @@ def test_a_live_run_past_its_table_builds_at_most_two_rows_per_sample(monkeypatc
     most StdTable.STEP of them once the run is past its first AHEAD rows, and the table stays ahead of
     the run (it used to build 1024 rows in one call, about 40 ms, every 1.024 s of a live run)."""
     monkeypatch.setattr(StdTable, "_shared", {})
-    built: list[tuple[int, int]] = []  # (sample, rows) of every call that built rows
     core = live_controller(load_plant(), Scenario(noise_std=0.1, duration=2.0))
-    original = StdTable._build
-
-    def counted(self, n):
-        lo = self.built
-        original(self, n)
-        built.append((core.k, self.built - lo))
-
-    monkeypatch.setattr(StdTable, "_build", counted)
+    built = count_builds(monkeypatch, StdTable, lambda: core.k)  # (sample, rows) of every call that built rows
     for k in range(1500):  # past the 1024 rows one block used to hold
         core.step(k * H, 0.0)
         table = next(iter(StdTable._shared.values()), None)
@@ -82,18 +88,11 @@ def test_a_paced_run_grows_its_table_in_the_pacers_slack(monkeypatch):
     from accfb_mujoco.simulation.realtime import Pacer
 
     monkeypatch.setattr(StdTable, "_shared", {})
-    rows: list[int] = []
-    original = StdTable._build
-
-    def counted(self, n):
-        lo = self.built
-        original(self, n)
-        rows.append(self.built - lo)
-
-    monkeypatch.setattr(StdTable, "_build", counted)
+    calls = count_builds(monkeypatch, StdTable)
     clock = iter(np.arange(100_000) * H)  # a clock that is always on time: the pacer never sleeps
     pacer = Pacer(H, lambda: float(next(clock)), lambda s: None)
     simulate_trace(load_plant(), Scenario(noise_std=0.1, duration=1.5), [0], pace=pacer)
+    rows = [n for _, n in calls]
     assert rows[0] == StdTable.AHEAD and max(rows[1:]) <= StdTable.STEP
     assert sum(rows) == 1500 + StdTable.BLOCK  # a block ahead of the last instant (1500)
 
@@ -108,16 +107,8 @@ def test_a_live_run_on_a_table_an_earlier_run_left_takes_it_over_at_its_end(monk
         first.step(k * H, 0.0)
     table = next(iter(StdTable._shared.values()))
     left = table.built
-    rows: list[tuple[int, int]] = []
-    original = StdTable._build
     second = live_controller(load_plant(), Scenario(noise_std=0.1, duration=1.0))
-
-    def counted(self, n):
-        lo = self.built
-        original(self, n)
-        rows.append((second.k, self.built - lo))
-
-    monkeypatch.setattr(StdTable, "_build", counted)
+    rows = count_builds(monkeypatch, StdTable, lambda: second.k)
     for k in range(left + 300):
         second.step(k * H, 0.0)
     assert rows[0] == (left, StdTable.AHEAD - left % StdTable.AHEAD)  # the table's end reached: ensure
@@ -131,20 +122,13 @@ def test_a_chains_live_run_grows_its_table_a_row_or_two_per_sample_with_the_same
     monkeypatch.setattr(GeneralStdTable, "_shared", {})
     plant = load_plant(model_file("chain2"))
     core = live_controller(plant, Scenario.for_chain(noise_std=0.05, duration=2.0))
-    built: list[int] = []
-    original = GeneralStdTable._build
-
-    def counted(self, n):
-        lo = self.built
-        original(self, n)
-        built.append(self.built - lo)
-
-    monkeypatch.setattr(GeneralStdTable, "_build", counted)
+    built = count_builds(monkeypatch, GeneralStdTable)
     n = 1300
     for k in range(n):  # past the first estimate (1.05 s) and past a block of 1024 rows
         core.step(k * H, 0.0)
     (table,) = GeneralStdTable._shared.values()
-    assert max(built) <= GeneralStdTable.STEP  # from the first sample on: built ahead of the first estimate
+    # from the first sample on: built ahead of the first estimate
+    assert max(rows for _, rows in built) <= GeneralStdTable.STEP
     assert table.built > n  # kept ahead of the run
     whole = GeneralStdTable(table.reference, H, 1)
     whole._build(table.built)  # every row at once, from a fresh reference
