@@ -297,7 +297,7 @@ class AlgebraicEstimator:
         if Q.shape[0] == 1 and not self._differs[0]:
             block = home.values[k : k + n, :, None].copy()
         else:  # every run's at once: where Q is zero, the table's to the bit (sqrt(v^2) = v)
-            block = np.ascontiguousarray(home.rows_with(k, reader, Q).transpose(2, 1, 0))
+            block = np.ascontiguousarray(home.rows_with(reader, Q).transpose(2, 1, 0))
             if self._n_carried:  # not a difference: their rows come from their own covariance when read
                 block[:, :, self._carried] = home.values[k : k + n, :, None]
         self._block, self._block_k, self._read_at = block, k, -1
@@ -488,7 +488,7 @@ class AlgebraicEstimator:
         block = self._block
         at = self._std_index - self._block_k
         if block is not None and at < block.shape[0]:
-            block[at:, :, runs] = self._home.rows_with(self._block_k, self._reader, Q, skip=at).transpose(2, 1, 0)
+            block[at:, :, runs] = self._home.rows_with(self._reader, Q, skip=at).transpose(2, 1, 0)
 
     def _read_carried(self, runs: np.ndarray, P: np.ndarray) -> None:
         """The rows of the runs ``runs`` in a drop at the latest sample, from their own covariances P

@@ -518,8 +518,8 @@ class StdTable(GrowingTable):
             table.ravel(),
         )
 
-    def rows_with(self, k: int, reader, Q: np.ndarray, skip: int = 0) -> np.ndarray:
-        """The unit-sigma rows of the samples :meth:`reader` covers from k, bar the first ``skip``,
+    def rows_with(self, reader, Q: np.ndarray, skip: int = 0) -> np.ndarray:
+        """The unit-sigma rows of the samples :meth:`reader` covers (from its k), bar the first ``skip``,
         of the runs whose covariance differs from the reference's by the constant Q (B, d, d)
         (V11), field by field: (B, 7, n - skip), the table's variances plus L Q L^T."""
         i, j, pairs, table = reader
