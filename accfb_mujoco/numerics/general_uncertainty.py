@@ -400,9 +400,13 @@ class StdTable(GrowingTable):
         super().__init__()
         self.reference, self.h = reference, h
         self.rows = int(min(200_000, max(self.BLOCK, self.BYTES // (8 * row_size))))  # samples tabled at most
-        self.limit = self.rows
         self.values: list = []
         self._ref = None
+
+    @property
+    def limit(self) -> int:
+        """Rows a prefetch builds at most (:attr:`rows`)."""
+        return self.rows
 
     def at(self, k: int):
         """Row k (k < :attr:`rows`), built :attr:`AHEAD` rows at a time (a live run's are kept ahead
