@@ -89,18 +89,7 @@ def initial_bands(t: np.ndarray, valid: np.ndarray, joints, x0, xdot0, x0_std, x
     estimates ``x0`` (m), ``xdot0`` (m/s) and their standard deviations, (instants, carts) on the
     instants ``t`` (a std None: no band); where an estimate exists (``valid``) and its standard
     deviation is finite and positive, as :func:`error_bands`."""
-    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    for k, j in enumerate(joints):
-        for entity, est, std in (("initial_position", x0, x0_std), ("initial_velocity", xdot0, xdot0_std)):
-            if std is None:
-                continue
-            est_k, std_k = np.asarray(est, dtype=float)[:, k], np.asarray(std, dtype=float)[:, k]
-            with np.errstate(invalid="ignore"):
-                ok = valid & np.isfinite(std_k) & (std_k > 0) & np.isfinite(est_k)
-            if ok.any():
-                out[f"state/{j}/{entity}/plus_2sigma"] = (t[ok], est_k[ok] + 2.0 * std_k[ok])
-                out[f"state/{j}/{entity}/minus_2sigma"] = (t[ok], est_k[ok] - 2.0 * std_k[ok])
-    return out
+    return _bands(t, valid, joints, (("initial_position", x0, x0_std), ("initial_velocity", xdot0, xdot0_std)))
 
 
 def initial_roles(series: dict, joints, roles: tuple) -> tuple:
@@ -115,17 +104,30 @@ def error_bands(t: np.ndarray, valid: np.ndarray, joints, x_std, xdot_std) -> di
     deviations ``x_std`` (m) and ``xdot_std`` (m/s), (instants, carts) on the instants ``t``, or None;
     where an estimate exists (``valid``) and its standard deviation is finite and positive: a
     noise-free run draws none."""
+    return _bands(t, valid, joints, (("position_error", None, x_std), ("velocity_error", None, xdot_std)))
+
+
+def _bands(t: np.ndarray, valid: np.ndarray, joints, lines) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``state/<joint>/<entity>/{plus_2sigma,minus_2sigma}``: centre ± 2 std of every cart, for each
+    (entity, centre, std) of ``lines`` (centre None: zero; std None: no band), (instants, carts) on
+    the instants ``t``, where ``valid`` and the std is finite and positive (and the centre finite)."""
     out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for k, j in enumerate(joints):
-        for entity, std in (("position_error", x_std), ("velocity_error", xdot_std)):
+        for entity, centre, std in lines:
             if std is None:
                 continue
             std_k = np.asarray(std, dtype=float)[:, k]
             with np.errstate(invalid="ignore"):
                 ok = valid & np.isfinite(std_k) & (std_k > 0)
+            if centre is None:
+                plus, minus = 2.0 * std_k[ok], -2.0 * std_k[ok]
+            else:
+                centre_k = np.asarray(centre, dtype=float)[:, k]
+                ok &= np.isfinite(centre_k)
+                plus, minus = centre_k[ok] + 2.0 * std_k[ok], centre_k[ok] - 2.0 * std_k[ok]
             if ok.any():
-                out[f"state/{j}/{entity}/plus_2sigma"] = (t[ok], 2.0 * std_k[ok])
-                out[f"state/{j}/{entity}/minus_2sigma"] = (t[ok], -2.0 * std_k[ok])
+                out[f"state/{j}/{entity}/plus_2sigma"] = (t[ok], plus)
+                out[f"state/{j}/{entity}/minus_2sigma"] = (t[ok], minus)
     return out
 
 
