@@ -462,12 +462,12 @@ WARM_UP_S = 20.0
 def warm_up(core, period: float, duration: float) -> None:
     """Step a throwaway live core with zero samples at the instants k ``period`` of ``duration`` s.
 
-    The slider's estimators carry their standard deviations through a table per process, a row
-    per sample (numerics/uncertainty.py, StdTable), and their step matrices through tables per
-    window age (numerics/tables.py, 512 ages at a time). Built here first, before the controller
-    listens, the run only reads them; past ``duration`` the std table grows a row or two per
-    sample, after each reply (:meth:`Session.record_pending`). A chain's table (general_uncertainty.py)
-    still grows a block at a time: there the warm-up is what keeps the replies on time.
+    The estimators carry their standard deviations through a table per process, a row per sample
+    (numerics/uncertainty.py and general_uncertainty.py, grown by numerics/table_growth.py), and the
+    slider's its step matrices through tables per window age (numerics/tables.py, 512 ages at a
+    time). Built here first, before the controller listens, the run only reads them; past
+    ``duration`` the std tables grow a row or two per sample, after each reply
+    (:meth:`Session.record_pending`).
     """
     zero = 0.0 if core.scalar else [0.0] * core.sensors
     for k in range(round(duration / period) + 1):
