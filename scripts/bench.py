@@ -266,7 +266,8 @@ def main() -> None:
             duration = Scenario().duration
             t_bars, t_none = error_bar_loops(batch_plant, seeds, drop_rate, repeat=2 * repeat, duration=duration)
             label = f"  the same, {n_batch} closed loops of {duration:g} s (accfb-mc's default), {dropped}"
-            rows.append((label, f"{t_bars / t_none:.2f}×", "≤ 1.3× (not met)"))
+            rows.append((label, f"{t_bars / t_none:.2f}×", "≤ 1.3×"))
+            ratios[f"error bars, {n_batch} runs of {duration:g} s, {dropped}"] = (t_bars / t_none, 1.3)
     # 1f. the same for the general estimator on chain2 (the shared table of a uniform grid, nothing dropped)
     for n_runs in (1, 200 if args.quick else 1000):
         t_plain, t_var, t_read = general_variance_step(n_runs, repeat=3 * repeat)

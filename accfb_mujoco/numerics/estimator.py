@@ -49,6 +49,7 @@ from math import isfinite
 import numpy as np
 
 from .autogate import AutoGate
+from .block_drops import replay
 from .config import ESTIMATE_FIELDS, FADE_FRACTION, Estimate, EstimatorConfig, per_run
 from .dropout import DropoutRepair, noise_weights
 from .handover import Handover
@@ -215,6 +216,11 @@ class AlgebraicEstimator:
         self._released_at = -1  # the sample at which the step returned the carried runs that read it (V11)
         self._read_at = -1  # the sample whose block rows the step set for the runs in a drop
         self._gate: AutoGate | None = None  # eps="auto": which runs' estimates are used (:class:`AutoGate`)
+        # defer_std(): the rows of every sample kept for take_std(), the drops of a block taken at once
+        self._deferred: list | None = None  # the rows so far, (m, 1 or n_runs, 7) chunks
+        self._pending: list | None = None  # the samples not taken yet (:mod:`.block_drops`): None or their drops
+        self._pending_k = 0  # the first of them
+        self._pend_clear = 0  # the samples before it known to restart no window, inside the table's P_f
         if cfg.auto:
             if noise_std is None:
                 raise ValueError("eps='auto' needs the noise's standard deviation: give noise_std in m/s^2")
@@ -264,6 +270,8 @@ class AlgebraicEstimator:
 
     def _unit_rows(self) -> np.ndarray:
         """Off the table: the latest sample's standard deviations at unit sigma (computed when first read)."""
+        if self._pending:
+            self._settle()
         if self._std_rows is None:
             self._std_rows = self._rows_now(self._std_supplied)
         return self._std_rows
@@ -379,6 +387,7 @@ class AlgebraicEstimator:
     def _keep_to(self, table: StdTable, k: int) -> NoiseCovariance:
         """Keep to ``table`` through Q, zero at sample k (V11)."""
         self._left_table = self._home = table
+        self._pend_clear = 0
         var = self._variance
         var.P = np.zeros((1, var.d, var.d))
         var.set_layout(*table.layout_at(k))
@@ -505,6 +514,97 @@ class AlgebraicEstimator:
         block[at, 6, runs] = LPL[:, 1, 2] + nan[6]
         self._read_at = k
 
+    def defer_std(self) -> None:
+        """Keep every sample's standard deviations for :meth:`take_std` instead of reading them one by
+        one: a batch loop that records them a block at a time, the runs' drops then taken a block at
+        once (:mod:`.block_drops`, the same numbers to rounding). Without eps="auto" (it decides from
+        them at every sample) and only with ``noise_std``; :attr:`std` still gives the latest sample's."""
+        if self._variance is not None and self._gate is None and self._deferred is None:
+            self._deferred, self._pending = [], []
+
+    def take_std(self) -> tuple:
+        """The standard deviations of every sample since the latest call (:meth:`defer_std`): the fields
+        of :meth:`std_values` as arrays (samples, n_runs), the same numbers to rounding."""
+        if self._pending:
+            self._settle()
+        chunks, self._deferred = self._deferred, []
+        R = self.n_runs
+        unit = np.concatenate([np.broadcast_to(c, (c.shape[0], R, 7)) for c in chunks] or [np.zeros((0, R, 7))])
+        sigma = self._sigma
+        s = unit[:, :, :6] * sigma[:, None]
+        cov = unit[:, :, 6] * sigma * sigma
+        return s[:, :, 0], s[:, :, 1], s[:, :, 2], s[:, :, 3], s[:, :, 4], s[:, :, 5], cov
+
+    def _rows_of_sample(self) -> np.ndarray:
+        """The latest sample's unit rows as a chunk of :meth:`take_std`'s, (1, 1 or n_runs, 7)."""
+        table = self._std_table
+        if table is not None:
+            k = self._std_index
+            if k >= table.values.shape[0]:
+                table.ensure(k)
+            return table.values[k][None, None]
+        return np.array(self._unit_rows())[None]
+
+    def _may_pend(self, t: float, drops: bool) -> bool:
+        """Whether this sample's standard deviations may wait for the block (:mod:`.block_drops`): on the
+        grid, keeping to the table through Q (V11), past the early drops, no window restarting at it
+        (nor, for a drop, just before it) and the latest estimate there to predict a drop from. Else the
+        samples waiting are taken now, and this one the usual way."""
+        k, tables = self._std_index, self._tables
+        ok = (
+            tables is not None
+            and abs(t - self._t_prev - tables.h) <= tables.tolerance
+            and (not drops or (self._last is not None and not self._variance.opened_last))
+        )
+        if ok and k >= self._pend_clear:  # how far the next samples keep to the table, no window restarting
+            home = self._home
+            ok = home is not None and self._series is None and not self._variance.lost.any()
+            if ok:
+                oldest = self._schedule.index[self._schedule.order[0]]
+                n = min(self.READ_BLOCK, home.cov_max - 1 - k, tables.MAX_AGES - 2 - oldest)
+                if n > 0:
+                    home.ensure(k + n)
+                    restarts = np.flatnonzero(home.layout[k : k + n, 3])
+                    n = int(restarts[0]) if restarts.size else n
+                self._pend_clear = k + max(n, 0)
+                ok = k < self._pend_clear
+        if not ok:
+            self._pend_clear = 0  # (a sample taken the usual way may change all that: looked at again)
+            if self._pending:
+                self._settle()
+            return False
+        if not self._pending:
+            self._pending_k = k
+        elif len(self._pending) >= self.READ_BLOCK:
+            self._settle()
+            self._pending_k = k
+        return True
+
+    def _settle(self) -> None:
+        """Take the samples waiting (:mod:`.block_drops`): their rows into the kept ones, each run's Q
+        (or, in a drop at the latest, its own covariance) as the sample-by-sample path leaves it."""
+        drops, self._pending = self._pending, []
+        var = self._variance
+        if any(m is not None for m in drops) or self._n_carried:
+            self._carry_per_run()
+        h = self._tables.h
+        c_phi = (self._repair.C @ self._repair.zoh(h)[0]).reshape(-1)
+        sel = [1, 2] if self._i_bias is None else [1, 2, 5]
+        rows, carried, moved = replay(self._home, var.P, self._carried, self._pending_k, drops, c_phi, sel)
+        self._deferred.append(rows)
+        self._carried, self._n_carried = carried, int(np.count_nonzero(carried))
+        self._differs |= moved
+        self._block, self._read_at = None, -1
+        self._std_rows = None
+
+    def _carry_per_run(self) -> None:
+        """One covariance per run (they part ways), as :meth:`_carry` makes them."""
+        var = self._variance
+        if var.P.shape[0] == 1 and self.n_runs > 1:
+            var.P = np.repeat(var.P, self.n_runs, axis=0)
+            self._carried = np.repeat(self._carried, self.n_runs)
+            self._differs = np.repeat(self._differs, self.n_runs)
+
     @property
     def dropped(self) -> np.ndarray:
         """Non-finite samples replaced so far, per run."""
@@ -555,7 +655,7 @@ class AlgebraicEstimator:
             check_time(t, t_prev)  # raises
         repair = self._repair
         z = y - v
-        var, dropped = self._variance, None
+        var, dropped, pending = self._variance, None, False
         if var is not None:
             self._std_index += 1
             early = self._early
@@ -564,15 +664,23 @@ class AlgebraicEstimator:
                 var = self._leave_table()
             if var is not None:
                 dropped = ~np.isfinite(array(z, self.n_runs))
-                if self._home is not None:
+                pending = self._deferred is not None and self._may_pend(t, True)
+                if pending:
+                    self._pending.append(dropped)
+                elif self._home is not None:
                     self._carry(dropped)
                 if early is not None:
                     early.append((t, dropped))
             z = self._continuous_part(t, y, v)
-            if var is not None:
+            if var is not None and not pending:
                 dropped = self._dropped_noise(t, dropped)
-        elif var is not None and early is not None:
-            early.append((t, None))
+        elif var is not None:
+            if early is not None:
+                early.append((t, None))
+            elif self._deferred is not None:
+                pending = self._may_pend(t, False)
+                if pending:
+                    self._pending.append(None)
         series = self._series
         if series is not None:
             series = series.step()
@@ -585,6 +693,8 @@ class AlgebraicEstimator:
             if var is not None:
                 var.first()
                 self._std, self._std_rows = None, var.unit_rows(None, self._G_of)
+                if self._deferred is not None:
+                    self._deferred.append(self._std_rows[None])
             return None
 
         h = t - t_prev
@@ -612,7 +722,9 @@ class AlgebraicEstimator:
             if home is not None and (self._tables is None or self._std_index >= home.cov_max):
                 self._carry_all()
                 home = None
-            if table is None:
+            if pending:
+                var.hold()  # the block's drops are taken at once (:meth:`_settle`)
+            elif table is None:
                 new, mask = dropped if dropped is not None else (None, None)
                 if home is None:
                     var.step(self._interval_matrices(series), self._schedule.active, new, mask)
@@ -655,8 +767,11 @@ class AlgebraicEstimator:
             else:  # when read (:attr:`std`)
                 self._std, self._std_rows, self._std_supplied = None, None, supplied
                 # (not at a cover: this sample's noise is in the fit of the early drops, not only fresh)
-                if self._n_carried and self._home is not None and not covered and self._released_at != self._std_index:
+                carried = self._n_carried and self._home is not None and not pending
+                if carried and not covered and self._released_at != self._std_index:
                     self._release(None if dropped is None else dropped[1])
+        if self._deferred is not None and not pending:
+            self._deferred.append(self._rows_of_sample())
         gate = self._gate
         if gate is not None and estimate is not None:  # the supplier, before a restart changes its start
             old = self._schedule.supplied[0]

@@ -446,7 +446,7 @@ class StdTable(GrowingTable):
 
     MAX = 200_000  # samples tabled at most (11 MB); a longer run carries its covariance itself
     limit = MAX
-    COV_BYTES = 32 * 2**20  # P and L kept for at most this many bytes (9216 samples at 17 components)
+    COV_BYTES = 32 * 2**20  # P and L kept for this many bytes (10240 samples at 17 components; with H 34.8 MB)
 
     def __init__(self, reference, h: float) -> None:
         super().__init__()
@@ -454,7 +454,7 @@ class StdTable(GrowingTable):
         self.values = np.zeros((0, 7))
         self._ref = None
         self.cov_max = 0  # samples whose P and L are kept (known once the reference exists)
-        self.P = self.L = self.layout = None  # views of the rows built, as values (below cov_max)
+        self.P = self.L = self.layout = self.H = None  # views of the rows built, as values (below cov_max)
 
     def _build(self, n: int) -> None:
         """Feed the reference zeros up to n rows: each row (and P, L, layout below cov_max) as the
@@ -468,11 +468,13 @@ class StdTable(GrowingTable):
             # allocated once (pages are only touched as rows are built): growing copies nothing
             self._values = np.empty((self.MAX + self.BLOCK, 7))
             self._P, self._L = np.empty((self.cov_max, d, d)), np.zeros((self.cov_max, 6, d))
-            self._layout = np.empty((self.cov_max, 3), dtype=np.int64)
+            self._H = np.zeros((self.cov_max, d, 2))  # each step's columns of A - I (V2), for a block's drops
+            self._layout = np.empty((self.cov_max, 4), dtype=np.int64)
         if n > self._values.shape[0]:  # past MAX (asked for anyway): room for them
             self._values = np.concatenate([self._values, np.empty((n - self._values.shape[0] + self.BLOCK, 7))])
         ref, var = self._ref, self._ref._variance
         values, P, L, layout, cov_max = self._values, self._P, self._L, self._layout, self.cov_max
+        H, schedule = self._H, ref._schedule
         h = self.h
         for i in range(self.built, n):
             values[i] = row_of(feed_zero(ref, i * h))
@@ -480,16 +482,18 @@ class StdTable(GrowingTable):
                 P[i] = var.P[0]
                 if var.rows_read is not None:
                     L[i] = var.rows_read
-                layout[i] = var.p, var.opened_last, var.is_frozen
+                if i > 0:
+                    H[i] = var._H[:, :2]
+                layout[i] = var.p, var.opened_last, var.is_frozen, bool(schedule.due)
         self.built = n
         self.values = values[:n]
         kept = min(n, cov_max)
-        self.P, self.L, self.layout = P[:kept], L[:kept], layout[:kept]
+        self.P, self.L, self.layout, self.H = P[:kept], L[:kept], layout[:kept], H[:kept]
 
     def layout_at(self, k: int) -> tuple[int, bool, bool]:
         """The noise state's layout after sample k (k < :attr:`cov_max`): the latest sample's
         component p, whether windows were (re)started at k, and whether x(0) is frozen."""
-        p, opened, frozen = self.layout[k].tolist()
+        p, opened, frozen, _ = self.layout[k].tolist()
         return p, bool(opened), bool(frozen)
 
     def reader(self, k: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

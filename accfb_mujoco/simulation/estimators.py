@@ -83,7 +83,15 @@ class _Values(LoopEstimator):
         carries = getattr(estimator, "_variance", None) is not None
         self.error_bars = carries if error_bars is None else error_bars and carries
 
-        if self.error_bars:
+        # a batch records its error bars a block at a time: the drops of a block are taken at once
+        self.deferred = self.error_bars and estimator.n_runs > 1 and getattr(estimator, "_gate", None) is None
+        if self.deferred:
+            estimator.defer_std()  # the block's standard deviations are set by fill_std
+
+            def step(t: float, y, u) -> tuple | None:
+                return update(t, y, u / mass)
+
+        elif self.error_bars:
             std = estimator.std_values
 
             def step(t: float, y, u) -> tuple | None:
@@ -96,6 +104,12 @@ class _Values(LoopEstimator):
                 return update(t, y, u / mass)
 
         self.step = step
+
+    def fill_std(self, rows) -> None:
+        """The standard deviations of the block's rows (``_Rows`` of the loop), when deferred."""
+        fields = self.estimator.take_std()
+        if self.deferred:
+            rows.put_std(fields)
 
 
 class _Normalised(LoopEstimator):

@@ -280,6 +280,18 @@ class _Rows:
         self.count += 1
         return self.count == self.size
 
+    def put_std(self, fields) -> None:
+        """The standard deviations of the rows so far (STD_ROW's fields, each (rows, n_runs)), set
+        after the rows themselves: a batch of one cart whose estimator took its drops a block at once.
+        The rows were put without them (a row without an estimate has them NaN, as the estimator's)."""
+        B = self.count
+        lo = self.layout[STD_ROW[0]][0]
+        if [self.layout[name][0] for name in STD_ROW] == list(range(lo, lo + len(STD_ROW))):
+            self._buf[:B, lo : lo + len(STD_ROW)] = np.stack(fields, axis=1)
+        else:  # pragma: no cover - the layout keeps them together
+            for name, value in zip(STD_ROW, fields, strict=True):
+                self._buf[:B, self.layout[name][0]] = value
+
     def take(self, k0: int, t: np.ndarray, ref: dict[str, np.ndarray]) -> StepBlock:
         """The block so far, starting at instant k0; the rows are emptied."""
         B, self.count = self.count, 0
@@ -401,6 +413,7 @@ def run_batch(
     else:
         estimator = loop_estimator(plant, estimator, n_runs)
     estimate = estimator.step
+    fill_std = getattr(estimator, "fill_std", None) if getattr(estimator, "deferred", False) else None
     controller = make_controller(plant, sc) if controller is None else controller
     t = np.arange(n + 1) * h
     ref_columns, ref_instants = controller.plan(t, n_runs)
@@ -499,6 +512,8 @@ def run_batch(
             if tuner is not None:
                 tail += no_identification if ident is None else estimator.identification()
             if put((x, xdot, x_int, y, y_meas, dropped, u), tail) or k == n:
+                if fill_std is not None:
+                    fill_std(rows)
                 blocks(rows.take(k + 1 - rows.count, t, ref_columns))
             if k < n:
                 u_held = applied
