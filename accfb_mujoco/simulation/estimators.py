@@ -107,9 +107,8 @@ class _Values(LoopEstimator):
 
     def fill_std(self, rows) -> None:
         """The standard deviations of the block's rows (``_Rows`` of the loop), when deferred."""
-        fields = self.estimator.take_std()
         if self.deferred:
-            rows.put_std(fields)
+            rows.put_std(self.estimator.take_std())
 
 
 class _Normalised(LoopEstimator):
