@@ -206,10 +206,10 @@ def _figures(log, result) -> list[tuple[str, float, float, str]]:
     """(quantity, max |error|, RMS error, unit) for each quantity the log has the truth of."""
     truth = []
     if log.position is not None:
-        truth += [("int x", integral_of_position(log.t, log.position, log.velocity), result.x_int, "m*s")]
+        truth += [("∫x", integral_of_position(log.t, log.position, log.velocity), result.x_int, "m·s")]
         truth += [("x", log.position, result.x, "m"), ("x(0)", log.position[0], result.x0, "m")]
     if log.velocity is not None:
-        truth += [("xdot", log.velocity, result.xdot, "m/s"), ("xdot(0)", log.velocity[0], result.xdot0, "m/s")]
+        truth += [("ẋ", log.velocity, result.xdot, "m/s"), ("ẋ(0)", log.velocity[0], result.xdot0, "m/s")]
     rows = []
     for label, true, est, unit in truth:
         e = (true - est)[result.valid & np.isfinite(true)]
@@ -476,11 +476,11 @@ def _chain_figures(log, result) -> list[tuple[str, float, float, str]]:
         if log.position is not None and np.isfinite(log.position[:, k]).any():
             x = log.position[:, k]
             xdot = None if log.velocity is None else log.velocity[:, k]
-            truth += [("int x", integral_of_position(log.t, x, xdot), result.x_int[:, k], "m*s")]
+            truth += [("∫x", integral_of_position(log.t, x, xdot), result.x_int[:, k], "m·s")]
             truth += [("x", x, result.x[:, k], "m"), ("x(0)", x[0], result.x0[:, k], "m")]
         if log.velocity is not None and np.isfinite(log.velocity[:, k]).any():
             v = log.velocity[:, k]
-            truth += [("xdot", v, result.xdot[:, k], "m/s"), ("xdot(0)", v[0], result.xdot0[:, k], "m/s")]
+            truth += [("ẋ", v, result.xdot[:, k], "m/s"), ("ẋ(0)", v[0], result.xdot0[:, k], "m/s")]
         for label, true, est, unit in truth:
             e = (true - est)[result.valid & np.isfinite(true)]
             if e.size:
