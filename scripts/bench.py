@@ -275,6 +275,16 @@ def main() -> None:
         rows.append((f"  with noise_std / without, N = {n_runs}", f"{t_var / t_plain:.2f}×", "≤ 1.3×"))
         rows.append((f"  and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", ""))
         ratios[f"chain variance, N = {n_runs}"] = (t_var / t_plain, 1.3)
+        # with 1 % dropped, each run its own drops: each run carries its own covariance from its first drop
+        t_plain, t_var, t_read = general_variance_step(n_runs, repeat=2 * repeat, drop_rate=0.01)
+        rows.append(
+            (
+                f"  the same with 1 % dropped, with noise_std / without, N = {n_runs}",
+                f"{t_var / t_plain:.2f}×",
+                "≤ 1.3× (not met)",
+            )
+        )
+        rows.append((f"  and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", ""))
     if args.speed_only:
         _print(rows)
         _check(ratios, args.check)
@@ -446,15 +456,22 @@ def error_bar_loops(plant, seeds, drop_rate: float, repeat: int, duration: float
     return tuple(turns(loop(True), loop(False), repeat=repeat))
 
 
-def general_variance_step(n_runs: int, repeat: int) -> tuple[float, float, float]:
+def general_variance_step(n_runs: int, repeat: int, drop_rate: float = 0.0) -> tuple[float, float, float]:
     """CPU s per sample of GeneralEstimator.update on chain2 without and with noise_std (the standard
     deviations from the shared table of a uniform grid), and with .std read every sample; 2 s of white
-    samples at 1 kHz, the same for each of ``n_runs`` runs, the recommended windows."""
+    samples at 1 kHz, the same for each of ``n_runs`` runs, the recommended windows. With ``drop_rate``,
+    that fraction of the samples dropped, each run its own (the covariance then carried per run)."""
     system = load_plant(default_model_path().parent / "chain2.xml").system
     h, k = 1e-3, 2001
     cfg = recommended_config(system, h)
-    y = np.random.default_rng(0).normal(scale=0.05, size=(k, system.p))
-    samples = [(i * h, np.broadcast_to(y[i], (n_runs, system.p))) for i in range(k)]
+    rng = np.random.default_rng(0)
+    y = rng.normal(scale=0.05, size=(k, system.p))
+    if drop_rate:
+        drops = rng.random((k, n_runs, system.p)) < drop_rate
+        drops[0] = False
+        samples = [(i * h, np.where(drops[i], np.nan, y[i])) for i in range(k)]
+    else:
+        samples = [(i * h, np.broadcast_to(y[i], (n_runs, system.p))) for i in range(k)]
 
     def feed(noise_std, read=False):
         def run():
