@@ -6,6 +6,7 @@ import re
 import signal
 import socket
 import subprocess
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -199,6 +200,34 @@ def test_sim_realtime_connect_to_an_address_where_no_viewer_listens_is_refused_b
         code, text, err = call(cli.main, ["--realtime", "--connect", f"127.0.0.1:{port}", "--out", str(out)], capsys)
     assert code == 2 and len(err) == 1, err
     assert f"--connect: no Rerun viewer listens at 127.0.0.1:{port}" in err[0] and "--spawn" in err[0]
+    assert "paced to the wall clock" not in text and not out.exists()
+
+
+@pytest.mark.parametrize(
+    "answer", [b"HTTP/1.1 400 Bad Request\r\n\r\n", b""], ids=["an HTTP/1 server", "closes at once"]
+)
+def test_sim_realtime_connect_to_a_port_that_is_not_a_viewer_is_refused_before_the_run(answer, capsys, tmp_path):
+    """Something listens at the port but does not answer as a gRPC server (HTTP/2) does: one line and exit
+    2, before the run, no file; it used to run, then wait 120 s for its stream's close."""
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+
+    def serve():
+        conn, _ = server.accept()
+        with conn:
+            conn.recv(64)
+            conn.sendall(answer)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    out = tmp_path / "x.rrd"
+    try:
+        code, text, err = call(cli.main, ["--realtime", "--connect", f"127.0.0.1:{port}", "--out", str(out)], capsys)
+    finally:
+        thread.join(timeout=10)
+        server.close()
+    assert code == 2 and len(err) == 1, err
+    assert f"--connect: what listens at 127.0.0.1:{port} is not a Rerun viewer" in err[0] and "--spawn" in err[0]
     assert "paced to the wall clock" not in text and not out.exists()
 
 

@@ -50,23 +50,41 @@ def grpc_url(address: str) -> str:
     return f"rerun+http://{host}:{port}/proxy"
 
 
+# a client's HTTP/2 connection preface and an empty SETTINGS frame: a gRPC server (Rerun's viewer)
+# answers with its own SETTINGS frame (frame type 4, the header's fourth byte) before anything else
+H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
 def check_viewer(url: str, timeout: float = 2.0) -> None:
-    """Raise :class:`~accfb_mujoco.recording.viewer.ViewerError` (one line) where nothing accepts a
-    connection at the viewer's address ``url`` (:func:`grpc_url`'s): Rerun's SDK would keep the
-    views and retry, and the command would wait for its stream's close (120 s) before it said so."""
+    """Raise :class:`~accfb_mujoco.recording.viewer.ViewerError` (one line) where no Rerun viewer
+    answers at the viewer's address ``url`` (:func:`grpc_url`'s): nothing accepts a connection
+    there, or what does is not a gRPC server (no HTTP/2 answer within ``timeout`` s). Rerun's SDK
+    would keep the views and retry, and the command would wait for its stream's close (120 s)
+    before it said so."""
     parts = urllib.parse.urlsplit(url)
     host, port = parts.hostname, parts.port
     if host is None or port is None:
         return
+    start = f"start one there (rerun --bind 127.0.0.1 --port {port}) or use --spawn"
     try:
-        with socket.create_connection((host, port), timeout=timeout):
-            pass
+        with socket.create_connection((host, port), timeout=timeout) as conn:
+            conn.sendall(H2_PREFACE)
+            answer = b""
+            try:
+                while len(answer) < 9:
+                    got = conn.recv(64)
+                    if not got:
+                        break
+                    answer += got
+            except OSError:  # timed out, or reset
+                pass
     except OSError as exc:
         why = exc.strerror or type(exc).__name__
+        raise ViewerError(f"no Rerun viewer listens at {host}:{port} ({why}): {start}") from None
+    if len(answer) < 9 or answer[3] != 4:
         raise ViewerError(
-            f"no Rerun viewer listens at {host}:{port} ({why}): start one there "
-            f"(rerun --bind 127.0.0.1 --port {port}) or use --spawn"
-        ) from None
+            f"what listens at {host}:{port} is not a Rerun viewer (no gRPC answer within {timeout:g} s): {start}"
+        )
 
 
 def free_port() -> int:
