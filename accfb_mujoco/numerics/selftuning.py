@@ -401,6 +401,7 @@ class SelfTuningEstimator:
         self._mu = np.empty((n_runs, self._tables.n_mu))  # a window's mu = [Y, V, z] with the model's m
         self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
         self._jplans: list[tuple | None] = [None] * n_windows  # P^-1 [Aa | Ab] per plan, for the error bars (V10)
+        self._lplans: list[tuple | None] = [None] * n_windows  # a plan's rows of the fields on the noise state (V8)
         nan = np.full(n_runs, np.nan)
         # fields of a window's solution as the algebraic estimator's (ESTIMATE_FIELDS): int x, x, xdot (and the
         # bias) blended in a hand-over; a window's own x(0) and start the dominant's; x(0) of the run frozen
@@ -490,9 +491,9 @@ class SelfTuningEstimator:
         if self._variance is None:
             return None
         if self._std is None:
-            model = (self._model_jacobian, self._model_cov) if self._model_cov is not None else None
+            model = (self._model_fields, self._model_cov) if self._model_cov is not None else None
             self._std = self._variance.std(
-                self._std_supplied, self._G_noise, self._sigma, self._i_bias is not None, model
+                self._std_supplied, self._G_noise, self._sigma, self._i_bias is not None, model, self._noise_fields
             )
         return self._std
 
@@ -504,6 +505,23 @@ class SelfTuningEstimator:
         if tables.uses_z:
             parts.append((self._y_prev - self._u_prev / self.mass)[:, None])
         return np.concatenate(parts, axis=1)
+
+    def _noise_fields(self, j: int) -> tuple:
+        """Window j's rows of the fields on the noise state at its latest age, per run (V8): the
+        (:meth:`~.selftuning_uncertainty.SelfTuningCovariance.fields`, ``z_fields``) of its plan's
+        G, made once per plan for all of the plan's ages."""
+        self._G_noise(j)  # makes the window's plan if needed
+        plan, made = self._plans[j], self._lplans[j]
+        if made is None or made[0] is not plan[0]:
+            var = self._variance
+            made = self._lplans[j] = (plan[0], var.fields(j, plan[1]), var.z_fields(plan[1]))
+        i = plan[0][self._age_keys[j]]
+        return made[1][:, i], None if made[2] is None else made[2][:, i]
+
+    def _model_fields(self, j: int) -> np.ndarray:
+        """:meth:`_model_jacobian`'s rows of the fields (those of
+        :meth:`~.selftuning_uncertainty.SelfTuningCovariance.fields`), (n_runs, 6, 3)."""
+        return self._model_jacobian(j)[:, self._variance.field_rows]
 
     def _model_jacobian(self, j: int) -> np.ndarray:
         r"""d gamma / d(m, c, k) of window j at its latest age, per run, (n_runs, n_eq, 3) (V10).
@@ -536,22 +554,24 @@ class SelfTuningEstimator:
         # P^-1 once, then products: T_a = P^-1 (Aa_Q - Aa_P G) (a solve for [Aa | Ab]'s 2 (n_eq + n_mu)
         # columns cost twice the inverse's n_eq)
         inverse = np.linalg.inv(P)
-        T_a, T_b = (inverse @ (pieces[:, i, :, ne:] - pieces[:, i, :, :ne] @ plan[1]) for i in (1, 2))
+        G = plan[1]
+        T = inverse[:, :, None] @ (pieces[:, 1:3, :, ne:] - pieces[:, 1:3, :, :ne] @ G[:, :, None])  # T_a, T_b
+        T_a, T_b = T[:, :, 0], T[:, :, 1]
         Z = np.stack([T_a * (c / m**2) + T_b * (k / m**2), -T_a / m, -T_b / m], axis=2)  # on mu
         # mu = A v and d mu/dm = B v (v: the moments' rows Ys, Ju, Uu of n each, then y_prev, u_prev):
-        # A and B pick and scale v's entries, so Z A and G B are made by slices, not products
+        # A and B pick and scale v's entries, so Z A and G B are made by slices, not products: Z on
+        # Ys (and y_prev), Z / m on Ju, Uu (and -Z / m on u_prev), with G d mu/dm = -G [Ju, Uu, -u_prev] / m^2
+        # on m's row
         inv = (1.0 / self.mass)[:, None, None, None]
+        scaled = Z * inv[..., None]
+        scaled[:, :, 0] -= G * (inv * inv)
         W = np.zeros((*Z.shape[:-1], 3 * n + 2))  # (runs, ages, 3, n_eq, 3 n + 2)
         W[..., :ny] = Z[..., :ny]
-        W[..., n : n + ny] = Z[..., :ny] * inv[..., None]
-        W[..., 2 * n : 2 * n + nv] = Z[..., ny : ny + nv] * inv[..., None]
-        G, inv2 = plan[1], inv * inv
-        W[:, :, 0, :, n : n + ny] += G[..., :ny] * -inv2
-        W[:, :, 0, :, 2 * n : 2 * n + nv] += G[..., ny : ny + nv] * -inv2
+        W[..., n : n + ny] = scaled[..., :ny]
+        W[..., 2 * n : 2 * n + nv] = scaled[..., ny : ny + nv]
         if tables.uses_z:
             W[..., 3 * n] = Z[..., ny + nv]
-            W[..., 3 * n + 1] = Z[..., ny + nv] * -inv
-            W[:, :, 0, :, 3 * n + 1] += G[..., ny + nv] * inv2[..., 0]
+            W[..., 3 * n + 1] = -scaled[..., ny + nv]
         return W
 
     def _G_noise(self, j: int) -> np.ndarray:
@@ -661,7 +681,7 @@ class SelfTuningEstimator:
             self._std, self._std_supplied = None, supplied
             if due:  # computed now, before the windows restart
                 self._raw_std()
-                var.start(due, supplied, self._G_noise, self._shared_model(), self._model_jacobian, t)
+                var.start(due, supplied, self._G_noise, self._shared_model(), self._model_fields, t)
         if self._gate is not None and fields is not None:  # the supplier, before a restart changes its start
             old = self._schedule.supplied[0]
             supplier = (old, self._schedule.start[old])
@@ -718,7 +738,7 @@ class SelfTuningEstimator:
         """
         var = self._variance
         if self._last is None and self._anchor is None:  # before the first estimate: covered then
-            var.lost |= dropped
+            var.lose(dropped)
             self._early_fit |= dropped
             return None
         if self._last is not None:
@@ -727,7 +747,7 @@ class SelfTuningEstimator:
         else:  # a blind spell: the anchor the restart assigned, from the estimate that began it
             t_a = self._anchor[0]
         if var.anchored_at != t_a:  # (not met: a blind spell begins at a restart) not covered
-            var.lost |= dropped
+            var.lose(dropped)
             return None
         rows = var.anchor_components
         new = np.zeros((self.n_runs, var.cov.d))

@@ -70,20 +70,31 @@ class SelfTuningCovariance:
         self.rows = tuple(rows)
         self.n, self.n_ys, self.n_mu, self.z_column, self.n_runs = n, n_ys, n_mu, z_column, n_runs
         self.lost = np.zeros(n_runs, dtype=bool)  # runs whose covariance is not known (NaN until covered)
+        self.any_lost = False  # lost.any(), kept by lose() and cover()
         self.anchored_at: float | None = None  # the time of the estimate the anchor's components hold
         self.anchor_rows: np.ndarray | None = None  # (1 or R, m, d): their rows of the noise state then
-        self._K = np.zeros((n_windows, 3, 2 * n))
         # d/d(m, c, k) of what was made with the model of an earlier instant (V10): each window's
         # offset of the integral, and x(0), xdot(0) once frozen
         self.J_offset = np.zeros((n_runs, n_windows, 3))
         self.J_frozen = np.zeros((n_runs, 2, 3))
         # gamma's rows read: x_int, x, xdot, x0, xdot0, and the bias (x_int's again without one)
         self._sel = list(self.rows[:5]) + [self.rows[0] if self.rows[5] is None else self.rows[5]]
+        self._int_fields = [i for i, r in enumerate(self._sel) if r == self.rows[0]]  # fields on x_int's row
+        d = self.cov.d
+        self._Z = np.zeros((n_runs, 6, d))  # the rows of the six fields on the noise state (:meth:`_rows`)
+        self._frozen_rows = np.zeros((2, d))  # x(0), xdot(0) once frozen: their own components
+        self._frozen_rows[0, self.cov.frozen[0]] = self._frozen_rows[1, self.cov.frozen[1]] = 1.0
         # ghosts (V12): frozen copies of the components a held prediction was made from, per run, with
         # their covariance with X (R, d, capacity) and with each other (R, capacity, capacity)
         self.n_ghosts = np.zeros(n_runs, dtype=np.int64)
         self.ghost_cov: np.ndarray | None = None
         self.ghost_gram: np.ndarray | None = None
+
+    @property
+    def field_rows(self) -> list:
+        """gamma's rows of the fields of :class:`~.uncertainty.EstimateStd`, in their order (x_int's
+        again in the bias's place without one)."""
+        return self._sel
 
     def first(self) -> None:
         """The run's first sample: its noise, unit variance."""
@@ -92,19 +103,18 @@ class SelfTuningCovariance:
     def step(self, weights: np.ndarray, new=None) -> None:
         """Close one interval (V2): ``weights`` (n_windows, 3, n) the rows [A, B, H] of every window
         (zero for one not started); ``new``: None (fresh noise), or (rows (n_runs, d), runs) the
-        predicted noise of the new sample in the runs that dropped it (V7)."""
-        K = self._K
-        K[:, 0, : self.n] = weights[:, 0]  # on the previous sample's noise
-        K[:, 1, : self.n] = weights[:, 1]  # on the new one's
+        predicted noise of the new sample in the runs that dropped it (V7). The rows are
+        :meth:`~.uncertainty.NoiseCovariance.step`'s interval matrices as they are: it reads their
+        A (on the previous sample's noise) and B (on the new one's)."""
         if self.ghost_cov is not None:
             self._step_ghosts(weights, new)
         if new is None:
-            self.cov.step(K, None)
+            self.cov.step(weights, None)
         else:
             rows, runs = new
             if self.cov.P.shape[0] == 1 and runs.all():  # one covariance, the same model: one row
                 rows = rows[:1]
-            self.cov.step(K, None, rows, runs)
+            self.cov.step(weights, None, rows, runs)
 
     def _step_ghosts(self, weights: np.ndarray, new) -> None:
         """Cov(X, ghosts) through a step (V2): the ghosts do not move, X' = A X with e_q fresh (no
@@ -221,53 +231,86 @@ class SelfTuningCovariance:
         self._per_run()
         self.cov.P[runs] = S @ np.swapaxes(S, 1, 2)
         self.lost[runs] = False
+        self.any_lost = bool(self.lost.any())
 
-    def window(self, j: int, G: np.ndarray) -> np.ndarray:
-        """Window j's solution as rows of the noise state, per run (V8): (n_runs, n_eq, d); ``G``
-        (n_runs, n_eq, n_mu) its G(s) = P^-1 Q with each run's model."""
-        cov = self.cov
-        L = np.zeros((G.shape[0], G.shape[1], cov.d))
-        L[:, :, j * self.n : j * self.n + self.n_ys] = G[:, :, : self.n_ys]
-        if self.z_column is not None:
-            L[:, :, cov.p] = G[:, :, self.z_column]
-        L[:, self.rows[0], cov.offset[j]] = 1.0
+    def fields(self, j: int, G: np.ndarray) -> np.ndarray:
+        """Window j's solution as rows of the noise state (V8), in the order of the fields of
+        :class:`~.uncertainty.EstimateStd` (x_int's again in the bias's place without one): (..., 6, d)
+        from ``G`` (..., n_eq, n_mu), its G(s) = P^-1 Q with each run's model, at one age or at a
+        plan's ages. z's column is left out: it lands on the latest sample's noise, whose component
+        alternates from sample to sample (:meth:`z_fields`, placed when read)."""
+        cov, n = self.cov, self.n
+        Gs = G[..., self._sel, :]
+        L = np.zeros((*Gs.shape[:-1], cov.d))
+        L[..., j * n : j * n + self.n_ys] = Gs[..., : self.n_ys]
+        L[..., self._int_fields, cov.offset[j]] = 1.0
         return L
 
-    def estimate(self, supplied, G_of) -> tuple[np.ndarray, bool]:
-        """The estimate's rows in the order of the fields of :class:`~.uncertainty.EstimateStd`
-        (n_runs, 6, d) (x_int's again in the bias's place without one), and whether x(0) is known.
+    def z_fields(self, G: np.ndarray) -> np.ndarray | None:
+        """The fields' rows on the latest sample's noise, G's column of z, (..., 6); None without z."""
+        return None if self.z_column is None else G[..., self._sel, self.z_column]
 
-        The cross-fade w old + (1 - w) new on x_int, x, xdot and the bias; x(0) the oldest
+    def _fields_of(self, G_of):
+        """``rows_of`` of :meth:`std` from ``G_of``: window j's (:meth:`fields`, :meth:`z_fields`) now."""
+
+        def rows_of(j: int) -> tuple:
+            G = G_of(j)
+            return self.fields(j, G), self.z_fields(G)
+
+        return rows_of
+
+    def _rows(self, supplied, rows_of) -> bool:
+        """The estimate's rows on the noise state into Z (n_runs, 6, d) (V8); returns whether x(0) is
+        known. The cross-fade w old + (1 - w) new on x_int, x, xdot and the bias; x(0) the oldest
         window's, or the frozen one (V4)."""
         old, new, w = supplied
-        cov, sel = self.cov, self._sel
-        Lo = self.window(old, G_of(old))[:, sel]
+        cov, Z = self.cov, self._Z
+        L, z = rows_of(old)
         if w == 1.0:
-            L = Lo
+            Z[...] = L
+            if z is not None:
+                Z[..., cov.p] = z
         else:
-            L = w * Lo + (1.0 - w) * self.window(new, G_of(new))[:, sel]
-            L[:, 3:5] = Lo[:, 3:5]  # x(0) is the oldest window's alone
+            Ln, zn = rows_of(new)
+            np.multiply(L, w, out=Z)
+            Z += (1.0 - w) * Ln
+            if z is not None:
+                Z[..., cov.p] = w * z + (1.0 - w) * zn
+            Z[:, 3:5] = L[:, 3:5]  # x(0) is the oldest window's alone
+            if z is not None:
+                Z[:, 3:5, cov.p] = z[:, 3:5]
         if cov.is_frozen:
-            L[:, 3:5] = 0.0
-            L[:, 3, cov.frozen[0]] = L[:, 4, cov.frozen[1]] = 1.0
-            return L, True
-        return L, old == 0
+            Z[:, 3:5] = self._frozen_rows
+        return cov.is_frozen or old == 0
 
-    def std(self, supplied, G_of, sigma: np.ndarray, has_bias: bool, model=None) -> EstimateStd:
+    def estimate(self, supplied, G_of) -> tuple[np.ndarray, bool]:
+        """The estimate's rows on the noise state in the order of the fields of
+        :class:`~.uncertainty.EstimateStd` (n_runs, 6, d) (x_int's again in the bias's place without
+        one), and whether x(0) is known (:meth:`_rows`)."""
+        known = self._rows(supplied, self._fields_of(G_of))
+        return self._Z.copy(), known
+
+    def std(self, supplied, G_of, sigma: np.ndarray, has_bias: bool, model=None, rows_of=None) -> EstimateStd:
         """The standard deviations (V9) for ``sigma`` (n_runs,) in m/s^2; all NaN with none supplied.
 
         ``model``: None (conditional on the model), or (J_of, Sigma): ``J_of(j)`` window j's
-        d gamma / d(m, c, k) (n_runs, n_eq, 3) and Sigma (n_runs, 3, 3) the model's covariance, whose
-        share J Sigma J^T is added (V10)."""
+        d gamma / d(m, c, k) in the order of the fields (n_runs, 6, 3) and Sigma (n_runs, 3, 3) the
+        model's covariance, whose share J Sigma J^T is added (V10). ``rows_of(j)``: window j's
+        (:meth:`fields`, :meth:`z_fields`) now, if the caller keeps them (made from ``G_of`` otherwise)."""
         R = self.n_runs
         if supplied is None:
             nan = np.full(R, np.nan)
             return EstimateStd(nan, nan, nan, nan, nan, nan if has_bias else None, nan)
-        L, known = self.estimate(supplied, G_of)
-        # the estimates' covariance (R, 6, 6), the covariance shared or one per run (broadcast): a few
-        # products of small matrices cost less than the reductions of the diagonal alone
-        C = L @ self.cov.P @ np.swapaxes(L, 1, 2)
-        C *= (sigma * sigma)[:, None, None]
+        known = self._rows(supplied, rows_of or self._fields_of(G_of))
+        # the estimates' covariance (R, 6, 6): a few products of small matrices cost less than the
+        # reductions of the diagonal alone; a shared P in one product for every run's rows
+        Z, P = self._Z, self.cov.P
+        if P.shape[0] == 1:
+            ZP = (Z.reshape(-1, P.shape[1]) @ P[0]).reshape(Z.shape)
+        else:
+            ZP = Z @ P
+        ZP *= (sigma * sigma)[:, None, None]
+        C = ZP @ np.swapaxes(Z, 1, 2)
         if model is not None:
             J = self.model_rows(supplied, model[0])  # (R, 6, 3)
             C += J @ model[1] @ np.swapaxes(J, 1, 2)
@@ -276,10 +319,15 @@ class SelfTuningCovariance:
         if not known:  # x(0) from a window that does not know it
             var[:, 3:5] = np.nan
         s = np.sqrt(np.maximum(var, 0.0))
-        if self.lost.any():
+        if self.any_lost:
             s[self.lost] = np.nan
             cov_x_xdot = np.where(self.lost, np.nan, cov_x_xdot)
         return EstimateStd(*s.T[:5], bias=s[:, 5] if has_bias else None, cov_x_xdot=cov_x_xdot)
+
+    def lose(self, runs: np.ndarray) -> None:
+        """Runs ``runs`` (a mask) no longer know their covariance (NaN until :meth:`cover`)."""
+        self.lost |= runs
+        self.any_lost = bool(self.lost.any())
 
     def model_rows(self, supplied, J_of) -> np.ndarray:
         """The estimate's d/d(m, c, k) in the order of :meth:`estimate`'s rows, (n_runs, 6, 3): the
@@ -294,8 +342,9 @@ class SelfTuningCovariance:
         return J
 
     def _window_rows(self, j: int, J_of) -> np.ndarray:
-        """Window j's d/d(m, c, k) in the order of the fields, its offset's included, (n_runs, 6, 3)."""
-        J = J_of(j)[:, self._sel]
+        """Window j's d/d(m, c, k) in the order of the fields, its offset's included, (n_runs, 6, 3);
+        ``J_of(j)`` the window's alone, in that order, an array of the call's own."""
+        J = J_of(j)
         J[:, 0] += self.J_offset[:, j]
         if self.cov.is_frozen:
             J[:, 3:5] = self.J_frozen
@@ -316,14 +365,17 @@ class SelfTuningCovariance:
         cs, ells, J_offset = [], [], self.J_offset.copy()
         for j, restart in due:
             if restart:
-                Lj = self.window(j, G_of(j))
+                G = G_of(j)
+                Lj = self.fields(j, G)  # the window's rows now, in the order of the fields
+                if self.z_column is not None:
+                    Lj[..., cov.p] = self.z_fields(G)
                 Jj = self._window_rows(j, J_of)
                 if j == 0 and not cov.is_frozen:
                     cs += list(cov.frozen)
-                    ells += [Lj[:, self.rows[3]], Lj[:, self.rows[4]]]
+                    ells += [Lj[:, 3], Lj[:, 4]]
                     self.J_frozen = Jj[:, 3:5].copy()
                 cs.append(cov.offset[j])
-                ells.append(Lj[:, self.rows[0]])
+                ells.append(Lj[:, 0])
                 J_offset[:, j] = Jj[:, 0]
             else:
                 cs.append(cov.offset[j])
