@@ -423,3 +423,33 @@ def test_selftuning_std_with_a_wrong_prior_and_drops_is_calibrated_after_the_swi
         error = getattr(tr, f"est_{q}")[:, :, 0] - getattr(tr, q)[:, :, 0]
         inside = (np.abs(error) <= 2.0 * getattr(tr, f"est_{q}_std")[:, :, 0])[late].mean()
         assert abs(inside - 0.95) < 0.04, (q, inside)
+
+
+@pytest.mark.parametrize("equations", ["paper", "integral", "integral-bias"])
+def test_the_model_shares_inverse_of_p_is_p_inverse(equations):
+    """(V10)'s P^-1 per run and age: through G Q^-1 where Q is square and free of the model (the
+    integral sets), P's own inverse otherwise (the paper's set); either way LAPACK's inverse of P
+    to its last digits, early (P nearly singular) and late in a window, one model per run."""
+    K, R = 1200, 3
+    rng = np.random.default_rng(8)
+    u = _force(K)
+    cfg = SelfTuningConfig(estimator=EstimatorConfig(equations=EQUATION_SETS[equations]), adopt=False)
+    est = SelfTuningEstimator(1.1, 2.2, 3.8, cfg, n_runs=R, noise_std=0.05)
+    est.mass = np.array([1.1, 0.9, 1.3])  # one model per run
+    est._set_model()
+    tables, ne = est._tables, est._tables.n_eq
+    checked = 0
+    for k in range(K):
+        est.update(k * H, 0.3 * np.sin(5 * k * H) + 0.05 * rng.standard_normal(R), u[k - 1] if k else 0.0)
+        if k in (60, 1100):
+            j = est._schedule.supplied[0]
+            est._G_noise(j)
+            keys = list(est._plans[j][0])
+            pieces = tables.stacked(keys, keys)
+            P = pieces[None, :, 0, :, :ne] + est._a4 * pieces[None, :, 1, :, :ne] + est._b4 * pieces[None, :, 2, :, :ne]
+            inverse = est._p_inverse(pieces, est._plans[j][1])
+            assert inverse.shape == (R, len(keys), ne, ne)
+            direct = np.linalg.inv(P)  # as near P's inverse as P's conditioning allows (1e10 at 60 ms with a bias)
+            np.testing.assert_allclose(inverse, direct, rtol=0, atol=1e-12 * np.abs(direct).max())
+            checked += 1
+    assert checked == 2

@@ -80,6 +80,7 @@ GATED = ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0")  # Na
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
 PLAN_AGES = 16  # ages per plan of SelfTuningEstimator._plan: a constant, so that no table depends on the runs
 PLAN_RUNS = 64  # runs per solve of a plan: bounds its temporaries whatever the batch
+Q_COND = 1e3  # the largest condition number of Q(s) through which the error bars take P^-1 = G Q^-1
 CERTAIN = 1e4  # a rejection of the prior beyond this many times SelfTuningConfig.prior_chi2 acts at once
 
 
@@ -541,6 +542,24 @@ class SelfTuningEstimator:
         v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
         return np.einsum("rkiv,rv->rik", made[1][:, plan[0][self._age_keys[j]]], v)
 
+    def _p_inverse(self, pieces: np.ndarray, G: np.ndarray) -> np.ndarray:
+        """P^-1 (n_runs, ages, n_eq, n_eq) with each run's model at the ages of ``pieces`` (their [P | Q]
+        as :meth:`_Tables.stacked`), G = P^-1 Q the plan's.
+
+        Where Q is square, free of the model and well conditioned (the integral sets), P^-1 = G Q^-1:
+        one inverse per age for every run and products, not one inverse per run and age (as many
+        small LAPACK calls as the plan's own solves). Otherwise (and when an age's Q has a
+        condition number above ``Q_COND`` in the 1-norm) P^-1 itself."""
+        ne = self._tables.n_eq
+        Q = pieces[:, 0, :, ne:]
+        if Q.shape[-1] == ne and not pieces[:, 1:3, :, ne:].any():
+            Q_inv = np.linalg.inv(Q)
+            cond = np.abs(Q).sum(axis=-2).max(axis=-1) * np.abs(Q_inv).sum(axis=-2).max(axis=-1)  # in the 1-norm
+            if cond.max() <= Q_COND:
+                return G @ Q_inv
+        P = pieces[None, :, 0, :, :ne] + self._a4 * pieces[None, :, 1, :, :ne] + self._b4 * pieces[None, :, 2, :, :ne]
+        return np.linalg.inv(P)
+
     def _jacobian_plan(self, plan: tuple) -> np.ndarray:
         """W (n_runs, ages, 3, n_eq, 3 n + 2) of :meth:`_model_jacobian` at the plan's ages: T_a = P^-1
         (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m, c and k, on
@@ -550,11 +569,8 @@ class SelfTuningEstimator:
         m, c, k = (v[:, None, None, None] for v in (self.mass, self.damping, self.stiffness))
         keys = list(plan[0])
         pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
-        P = pieces[None, :, 0, :, :ne] + self._a4 * pieces[None, :, 1, :, :ne] + self._b4 * pieces[None, :, 2, :, :ne]
-        # P^-1 once, then products: T_a = P^-1 (Aa_Q - Aa_P G) (a solve for [Aa | Ab]'s 2 (n_eq + n_mu)
-        # columns cost twice the inverse's n_eq)
-        inverse = np.linalg.inv(P)
         G = plan[1]
+        inverse = self._p_inverse(pieces, G)
         T = inverse[:, :, None] @ (pieces[:, 1:3, :, ne:] - pieces[:, 1:3, :, :ne] @ G[:, :, None])  # T_a, T_b
         T_a, T_b = T[:, :, 0], T[:, :, 1]
         Z = np.stack([T_a * (c / m**2) + T_b * (k / m**2), -T_a / m, -T_b / m], axis=2)  # on mu
