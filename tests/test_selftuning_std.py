@@ -447,7 +447,7 @@ def test_the_model_shares_inverse_of_p_is_p_inverse(equations):
             keys = list(est._plans[j][0])
             pieces = tables.stacked(keys, keys)
             P = pieces[None, :, 0, :, :ne] + est._a4 * pieces[None, :, 1, :, :ne] + est._b4 * pieces[None, :, 2, :, :ne]
-            inverse = est._p_inverse(pieces, est._plans[j][1])
+            inverse = est._p_inverse(pieces, est._plans[j][1], np.arange(ne))
             assert inverse.shape == (R, len(keys), ne, ne)
             direct = np.linalg.inv(P)  # as near P's inverse as P's conditioning allows (1e10 at 60 ms with a bias)
             np.testing.assert_allclose(inverse, direct, rtol=0, atol=1e-12 * np.abs(direct).max())

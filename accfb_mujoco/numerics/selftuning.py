@@ -542,9 +542,9 @@ class SelfTuningEstimator:
         v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
         return np.einsum("rkiv,rv->rik", made[1][:, plan[0][self._age_keys[j]]], v)
 
-    def _p_inverse(self, pieces: np.ndarray, G: np.ndarray) -> np.ndarray:
-        """P^-1 (n_runs, ages, n_eq, n_eq) with each run's model at the ages of ``pieces`` (their [P | Q]
-        as :meth:`_Tables.stacked`), G = P^-1 Q the plan's.
+    def _p_inverse(self, pieces: np.ndarray, G: np.ndarray, columns: np.ndarray) -> np.ndarray:
+        """P^-1's ``columns`` (n_runs, ages, n_eq, len(columns)) with each run's model at the ages of
+        ``pieces`` (their [P | Q] as :meth:`_Tables.stacked`), G = P^-1 Q the plan's.
 
         Where Q is square, free of the model and well conditioned (the integral sets), P^-1 = G Q^-1:
         one inverse per age for every run and products, not one inverse per run and age (as many
@@ -556,38 +556,57 @@ class SelfTuningEstimator:
             Q_inv = np.linalg.inv(Q)
             cond = np.abs(Q).sum(axis=-2).max(axis=-1) * np.abs(Q_inv).sum(axis=-2).max(axis=-1)  # in the 1-norm
             if cond.max() <= Q_COND:
-                return G @ Q_inv
+                return G @ Q_inv[..., columns]
         P = pieces[None, :, 0, :, :ne] + self._a4 * pieces[None, :, 1, :, :ne] + self._b4 * pieces[None, :, 2, :, :ne]
-        return np.linalg.inv(P)
+        return np.linalg.inv(P)[..., columns]
+
+    def _mu_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """mu = A v and d mu/dm = B v with each run's m, (n_runs, n_mu, 3 n + 2) each, v = [Ys, Ju, Uu,
+        y_prev, u_prev] (the moments' rows of n each, the latest sample and its force): A and B
+        pick and scale v's entries. Made once per model."""
+        if self._maps is None:
+            tables = self._tables
+            n, ny, nv = tables.n, tables.ny, tables.nv
+            inv = 1.0 / self.mass
+            A, B = (np.zeros((self.n_runs, tables.n_mu, 3 * n + 2)) for _ in range(2))
+            i_y, i_v = np.arange(ny), np.arange(nv)
+            A[:, i_y, i_y] = 1.0
+            A[:, i_y, n + i_y] = inv[:, None]
+            A[:, ny + i_v, 2 * n + i_v] = inv[:, None]
+            B[:, i_y, n + i_y] = B[:, ny + i_v, 2 * n + i_v] = -(inv * inv)[:, None]
+            if tables.uses_z:
+                A[:, ny + nv, 3 * n], A[:, ny + nv, 3 * n + 1] = 1.0, -inv
+                B[:, ny + nv, 3 * n + 1] = inv * inv
+            self._maps = (A, B)
+        return self._maps
 
     def _jacobian_plan(self, plan: tuple) -> np.ndarray:
-        """W (n_runs, ages, 3, n_eq, 3 n + 2) of :meth:`_model_jacobian` at the plan's ages: T_a = P^-1
-        (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m, c and k, on
-        mu = A v, plus G d mu/dm = G B v on m's."""
+        """W (n_runs, ages, 3, n_eq, 3 n + 2) of :meth:`_model_jacobian` at the plan's ages (a view).
+
+        T_a = P^-1 (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m,
+        c and k, on mu = A v, plus G d mu/dm = G B v on m's. [P | Q] moves with (a, b) on a few of
+        its rows only (two of the integral set's six), so the brackets have those rows alone and
+        need P^-1's columns of them: with the chain rule and A applied to those rows first, W is one
+        product per run and age of P^-1's columns (n_eq, r) and the rows (r, 3 (3 n + 2))."""
         tables, ne = self._tables, self._tables.n_eq
-        n, ny, nv = tables.n, tables.ny, tables.nv
-        m, c, k = (v[:, None, None, None] for v in (self.mass, self.damping, self.stiffness))
+        n_mu, R, width = tables.n_mu, self.n_runs, 3 * tables.n + 2
         keys = list(plan[0])
         pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
-        G = plan[1]
-        inverse = self._p_inverse(pieces, G)
-        T = inverse[:, :, None] @ (pieces[:, 1:3, :, ne:] - pieces[:, 1:3, :, :ne] @ G[:, :, None])  # T_a, T_b
-        T_a, T_b = T[:, :, 0], T[:, :, 1]
-        Z = np.stack([T_a * (c / m**2) + T_b * (k / m**2), -T_a / m, -T_b / m], axis=2)  # on mu
-        # mu = A v and d mu/dm = B v (v: the moments' rows Ys, Ju, Uu of n each, then y_prev, u_prev):
-        # A and B pick and scale v's entries, so Z A and G B are made by slices, not products: Z on
-        # Ys (and y_prev), Z / m on Ju, Uu (and -Z / m on u_prev), with G d mu/dm = -G [Ju, Uu, -u_prev] / m^2
-        # on m's row
-        inv = (1.0 / self.mass)[:, None, None, None]
-        scaled = Z * inv[..., None]
-        scaled[:, :, 0] -= G * (inv * inv)
-        W = np.zeros((*Z.shape[:-1], 3 * n + 2))  # (runs, ages, 3, n_eq, 3 n + 2)
-        W[..., :ny] = Z[..., :ny]
-        W[..., n : n + ny] = scaled[..., :ny]
-        W[..., 2 * n : 2 * n + nv] = scaled[..., ny : ny + nv]
-        if tables.uses_z:
-            W[..., 3 * n] = Z[..., ny + nv]
-            W[..., 3 * n + 1] = -scaled[..., ny + nv]
+        G = plan[1]  # (runs, ages, n_eq, n_mu)
+        moved = pieces[:, 1:3]  # per unit a and b
+        rows = np.flatnonzero(np.abs(moved).sum(axis=(0, 1, 3)))
+        moved = moved[:, :, rows]  # (ages, 2, r, n_eq + n_mu)
+        X = moved[..., ne:] - moved[..., :ne] @ G[:, :, None]  # (runs, ages, 2, r, n_mu): rows of Aa_Q - Aa_P G, b's
+        m, c, k = (v[:, None, None, None] for v in (self.mass, self.damping, self.stiffness))
+        X_a, X_b = X[:, :, 0], X[:, :, 1]
+        # the chain rule (da/dm = c/m^2, da/dc = -1/m; b alike): (runs, ages, r, 3, n_mu) on m, c, k
+        X = np.stack([X_a * (c / m**2) + X_b * (k / m**2), -X_a / m, -X_b / m], axis=3)
+        A, B = self._mu_maps()
+        # A and B are per run: one product per run over all of its ages
+        ages = len(keys)
+        X = (X.reshape(R, -1, n_mu) @ A).reshape(R, ages, rows.size, 3 * width)
+        W = (self._p_inverse(pieces, G, rows) @ X).reshape(R, ages, ne, 3, width).swapaxes(2, 3)
+        W[:, :, 0] += (G.reshape(R, -1, n_mu) @ B).reshape(R, ages, ne, width)
         return W
 
     def _G_noise(self, j: int) -> np.ndarray:
@@ -609,6 +628,7 @@ class SelfTuningEstimator:
         self._a4 = (-self.damping / m)[:, None, None, None]
         self._b4 = (-self.stiffness / m)[:, None, None, None]
         self._plans = [None] * len(self._plans)
+        self._maps = None  # :meth:`_mu_maps`, made anew for this model
         bias = self._i_bias is not None
         for r, (a, b) in enumerate(zip((-self.damping / m).tolist(), (-self.stiffness / m).tolist(), strict=True)):
             if self._repaired[r] != (a, b):  # the model changed: a repair of the new one
