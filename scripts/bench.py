@@ -225,12 +225,21 @@ def main() -> None:
         rows.append((f"self-tuning / plain estimator step, N = {n_runs}", f"{t_st / t_plain:.1f}×", target))
         if n_runs == 1:
             ratios["self-tuning"] = (t_st / t_plain, 10.0)
-        t_st, t_std = selftuning_std_step(plant, n_runs, repeat=3 * repeat)
+        t_st, t_var, t_std = selftuning_std_step(plant, n_runs, repeat=3 * repeat)
         rows.append(
             (f"SelfTuningEstimator.update, model identified, N = {n_runs}, CPU µs per sample", f"{t_st * 1e6:.1f}", "")
         )
+        rows.append((f"the same with noise_std, N = {n_runs}", f"{t_var * 1e6:.1f}", ""))
         rows.append((f"the same with its std read every sample, N = {n_runs}", f"{t_std * 1e6:.1f}", ""))
-        rows.append((f"self-tuning with std / without, N = {n_runs}", f"{t_std / t_st:.2f}×", "≤ 1.3× (not met)"))
+        rows.append((f"self-tuning with noise_std / without, N = {n_runs}", f"{t_var / t_st:.2f}×", "≤ 1.3×"))
+        ratios[f"self-tuning variance, N = {n_runs}"] = (t_var / t_st, 1.3)
+        rows.append(
+            (
+                f"self-tuning with its std read every sample / without, N = {n_runs}",
+                f"{t_std / t_st:.2f}×",
+                "≤ 1.3× (not met)",
+            )
+        )
     # 1e. the standard deviations (noise_std given) against none, on the same samples
     for n_runs in (1, 200 if args.quick else 1000):
         t_plain, t_var, t_read, t_values = variance_step(plant, n_runs, repeat=3 * repeat)
@@ -372,25 +381,26 @@ def selftuning_step(plant, n_runs: int, repeat: int) -> tuple[float, float]:
     return t_plain / len(samples), t_st / len(samples)
 
 
-def selftuning_std_step(plant, n_runs: int, repeat: int) -> tuple[float, float]:
-    """CPU s per sample of SelfTuningEstimator.update without and with noise_std (its std read every
-    sample), on the default run's samples at 25 dB with a probe of 0.05 m, from a prior 20 % heavy and
-    12 % soft: the model is identified early, so the std carries the model's share (V10)."""
+def selftuning_std_step(plant, n_runs: int, repeat: int) -> tuple[float, float, float]:
+    """CPU s per sample of SelfTuningEstimator.update without noise_std, with it (the std made when
+    read, as AlgebraicEstimator's), and with its std read every sample (what the loop does), on the
+    default run's samples at 25 dB with a probe of 0.05 m, from a prior 20 % heavy and 12 % soft: the
+    model is identified early, so the std carries the model's share (V10)."""
     p = plant.params
     samples = estimator_samples(simulate(plant, Scenario(noise_snr_db=25.0, duration=2.0, probe_rms=0.05)), n_runs)
 
-    def feed(noise_std):
+    def feed(noise_std, read: bool):
         def run():
             est = SelfTuningEstimator(1.2 * p.mass, p.damping, 0.88 * p.stiffness, n_runs=n_runs, noise_std=noise_std)
             for t, y, u in samples:
-                if est.update(t, y, u) is not None and noise_std is not None:
+                if est.update(t, y, u) is not None and read:
                     est.std  # noqa: B018 (the read is what is timed)
 
         return run
 
-    feed(0.43)()  # the tables, once per process
-    t_st, t_std = turns(feed(None), feed(0.43), repeat=repeat)
-    return t_st / len(samples), t_std / len(samples)
+    feed(0.43, True)()  # the tables, once per process
+    t_st, t_var, t_std = turns(feed(None, False), feed(0.43, False), feed(0.43, True), repeat=repeat)
+    return t_st / len(samples), t_var / len(samples), t_std / len(samples)
 
 
 def variance_step(plant, n_runs: int, repeat: int, drop_every: int = 0) -> tuple[float, float, float, float]:
