@@ -62,7 +62,12 @@ def _impulse_runs(equations: str, windows: int, K: int):
 
 @pytest.mark.parametrize(
     ("equations", "windows", "switch", "drops"),
-    [("integral", 2, False, ()), ("integral-bias", 1, True, ()), ("integral", 2, True, (80, 81, 150, 201))],
+    [
+        ("integral", 2, False, ()),
+        ("integral-bias", 1, True, ()),
+        ("integral", 2, True, (80, 81, 150, 201)),
+        ("paper", 2, True, ()),  # the latest sample's rows (z) through the cross-fade and the restarts
+    ],
 )
 def test_selftuning_std_is_the_impulse_oracle_given_the_model(equations, windows, switch, drops):
     """Conditional on the model in use the self-tuning estimate is linear in the samples: its std is
