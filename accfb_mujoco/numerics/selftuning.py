@@ -80,6 +80,7 @@ GATED = ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0")  # Na
 MAX_PRIOR = 1e10  # a prior beyond this (in SI units) is refused as absurd
 PLAN_AGES = 16  # ages per plan of SelfTuningEstimator._plan: a constant, so that no table depends on the runs
 PLAN_RUNS = 64  # runs per solve of a plan: bounds its temporaries whatever the batch
+Q_COND = 1e3  # the largest condition number of Q(s) through which the error bars take P^-1 = G Q^-1
 CERTAIN = 1e4  # a rejection of the prior beyond this many times SelfTuningConfig.prior_chi2 acts at once
 
 
@@ -401,6 +402,7 @@ class SelfTuningEstimator:
         self._mu = np.empty((n_runs, self._tables.n_mu))  # a window's mu = [Y, V, z] with the model's m
         self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
         self._jplans: list[tuple | None] = [None] * n_windows  # P^-1 [Aa | Ab] per plan, for the error bars (V10)
+        self._lplans: list[tuple | None] = [None] * n_windows  # a plan's rows of the fields on the noise state (V8)
         nan = np.full(n_runs, np.nan)
         # fields of a window's solution as the algebraic estimator's (ESTIMATE_FIELDS): int x, x, xdot (and the
         # bias) blended in a hand-over; a window's own x(0) and start the dominant's; x(0) of the run frozen
@@ -490,9 +492,9 @@ class SelfTuningEstimator:
         if self._variance is None:
             return None
         if self._std is None:
-            model = (self._model_jacobian, self._model_cov) if self._model_cov is not None else None
+            model = (self._model_fields, self._model_cov) if self._model_cov is not None else None
             self._std = self._variance.std(
-                self._std_supplied, self._G_noise, self._sigma, self._i_bias is not None, model
+                self._std_supplied, self._G_noise, self._sigma, self._i_bias is not None, model, self._noise_fields
             )
         return self._std
 
@@ -504,6 +506,23 @@ class SelfTuningEstimator:
         if tables.uses_z:
             parts.append((self._y_prev - self._u_prev / self.mass)[:, None])
         return np.concatenate(parts, axis=1)
+
+    def _noise_fields(self, j: int) -> tuple:
+        """Window j's rows of the fields on the noise state at its latest age, per run (V8): the
+        (:meth:`~.selftuning_uncertainty.SelfTuningCovariance.fields`, ``z_fields``) of its plan's
+        G, made once per plan for all of the plan's ages."""
+        self._G_noise(j)  # makes the window's plan if needed
+        plan, made = self._plans[j], self._lplans[j]
+        if made is None or made[0] is not plan[0]:
+            var = self._variance
+            made = self._lplans[j] = (plan[0], var.fields(j, plan[1]), var.z_fields(plan[1]))
+        i = plan[0][self._age_keys[j]]
+        return made[1][:, i], None if made[2] is None else made[2][:, i]
+
+    def _model_fields(self, j: int) -> np.ndarray:
+        """:meth:`_model_jacobian`'s rows of the fields (those of
+        :meth:`~.selftuning_uncertainty.SelfTuningCovariance.fields`), (n_runs, 6, 3)."""
+        return self._model_jacobian(j)[:, self._variance.field_rows]
 
     def _model_jacobian(self, j: int) -> np.ndarray:
         r"""d gamma / d(m, c, k) of window j at its latest age, per run, (n_runs, n_eq, 3) (V10).
@@ -523,35 +542,71 @@ class SelfTuningEstimator:
         v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
         return np.einsum("rkiv,rv->rik", made[1][:, plan[0][self._age_keys[j]]], v)
 
+    def _p_inverse(self, pieces: np.ndarray, G: np.ndarray, columns: np.ndarray) -> np.ndarray:
+        """P^-1's ``columns`` (n_runs, ages, n_eq, len(columns)) with each run's model at the ages of
+        ``pieces`` (their [P | Q] as :meth:`_Tables.stacked`), G = P^-1 Q the plan's.
+
+        Where Q is square, free of the model and well conditioned (the integral sets), P^-1 = G Q^-1:
+        one inverse per age for every run and products, not one inverse per run and age (as many
+        small LAPACK calls as the plan's own solves). Otherwise (and when an age's Q has a
+        condition number above ``Q_COND`` in the 1-norm) P^-1 itself."""
+        ne = self._tables.n_eq
+        Q = pieces[:, 0, :, ne:]
+        if Q.shape[-1] == ne and not pieces[:, 1:3, :, ne:].any():
+            Q_inv = np.linalg.inv(Q)
+            cond = np.abs(Q).sum(axis=-2).max(axis=-1) * np.abs(Q_inv).sum(axis=-2).max(axis=-1)  # in the 1-norm
+            if cond.max() <= Q_COND:
+                return G @ Q_inv[..., columns]
+        P = pieces[None, :, 0, :, :ne] + self._a4 * pieces[None, :, 1, :, :ne] + self._b4 * pieces[None, :, 2, :, :ne]
+        return np.linalg.inv(P)[..., columns]
+
+    def _mu_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """mu = A v and d mu/dm = B v with each run's m, (n_runs, n_mu, 3 n + 2) each, v = [Ys, Ju, Uu,
+        y_prev, u_prev] (the moments' rows of n each, the latest sample and its force): A and B
+        pick and scale v's entries. Made once per model."""
+        if self._maps is None:
+            tables = self._tables
+            n, ny, nv = tables.n, tables.ny, tables.nv
+            inv = 1.0 / self.mass
+            A, B = (np.zeros((self.n_runs, tables.n_mu, 3 * n + 2)) for _ in range(2))
+            i_y, i_v = np.arange(ny), np.arange(nv)
+            A[:, i_y, i_y] = 1.0
+            A[:, i_y, n + i_y] = inv[:, None]
+            A[:, ny + i_v, 2 * n + i_v] = inv[:, None]
+            B[:, i_y, n + i_y] = B[:, ny + i_v, 2 * n + i_v] = -(inv * inv)[:, None]
+            if tables.uses_z:
+                A[:, ny + nv, 3 * n], A[:, ny + nv, 3 * n + 1] = 1.0, -inv
+                B[:, ny + nv, 3 * n + 1] = inv * inv
+            self._maps = (A, B)
+        return self._maps
+
     def _jacobian_plan(self, plan: tuple) -> np.ndarray:
-        """W (n_runs, ages, 3, n_eq, 3 n + 2) of :meth:`_model_jacobian` at the plan's ages: T_a = P^-1
-        (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m, c and k, on
-        mu = A v, plus G d mu/dm = G B v on m's."""
+        """W (n_runs, ages, 3, n_eq, 3 n + 2) of :meth:`_model_jacobian` at the plan's ages (a view).
+
+        T_a = P^-1 (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m,
+        c and k, on mu = A v, plus G d mu/dm = G B v on m's. [P | Q] moves with (a, b) on a few of
+        its rows only (two of the integral set's six), so the brackets have those rows alone and
+        need P^-1's columns of them: with the chain rule and A applied to those rows first, W is one
+        product per run and age of P^-1's columns (n_eq, r) and the rows (r, 3 (3 n + 2))."""
         tables, ne = self._tables, self._tables.n_eq
-        n, ny, nv = tables.n, tables.ny, tables.nv
-        m, c, k = (v[:, None, None, None] for v in (self.mass, self.damping, self.stiffness))
+        n_mu, R, width = tables.n_mu, self.n_runs, 3 * tables.n + 2
         keys = list(plan[0])
         pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
-        P = pieces[None, :, 0, :, :ne] + self._a4 * pieces[None, :, 1, :, :ne] + self._b4 * pieces[None, :, 2, :, :ne]
-        # P^-1 once, then products: T_a = P^-1 (Aa_Q - Aa_P G) (a solve for [Aa | Ab]'s 2 (n_eq + n_mu)
-        # columns cost twice the inverse's n_eq)
-        inverse = np.linalg.inv(P)
-        T_a, T_b = (inverse @ (pieces[:, i, :, ne:] - pieces[:, i, :, :ne] @ plan[1]) for i in (1, 2))
-        Z = np.stack([T_a * (c / m**2) + T_b * (k / m**2), -T_a / m, -T_b / m], axis=2)  # on mu
-        # mu = A v and d mu/dm = B v (v: the moments' rows Ys, Ju, Uu of n each, then y_prev, u_prev):
-        # A and B pick and scale v's entries, so Z A and G B are made by slices, not products
-        inv = (1.0 / self.mass)[:, None, None, None]
-        W = np.zeros((*Z.shape[:-1], 3 * n + 2))  # (runs, ages, 3, n_eq, 3 n + 2)
-        W[..., :ny] = Z[..., :ny]
-        W[..., n : n + ny] = Z[..., :ny] * inv[..., None]
-        W[..., 2 * n : 2 * n + nv] = Z[..., ny : ny + nv] * inv[..., None]
-        G, inv2 = plan[1], inv * inv
-        W[:, :, 0, :, n : n + ny] += G[..., :ny] * -inv2
-        W[:, :, 0, :, 2 * n : 2 * n + nv] += G[..., ny : ny + nv] * -inv2
-        if tables.uses_z:
-            W[..., 3 * n] = Z[..., ny + nv]
-            W[..., 3 * n + 1] = Z[..., ny + nv] * -inv
-            W[:, :, 0, :, 3 * n + 1] += G[..., ny + nv] * inv2[..., 0]
+        G = plan[1]  # (runs, ages, n_eq, n_mu)
+        moved = pieces[:, 1:3]  # per unit a and b
+        rows = np.flatnonzero(np.abs(moved).sum(axis=(0, 1, 3)))
+        moved = moved[:, :, rows]  # (ages, 2, r, n_eq + n_mu)
+        X = moved[..., ne:] - moved[..., :ne] @ G[:, :, None]  # (runs, ages, 2, r, n_mu): rows of Aa_Q - Aa_P G, b's
+        m, c, k = (v[:, None, None, None] for v in (self.mass, self.damping, self.stiffness))
+        X_a, X_b = X[:, :, 0], X[:, :, 1]
+        # the chain rule (da/dm = c/m^2, da/dc = -1/m; b alike): (runs, ages, r, 3, n_mu) on m, c, k
+        X = np.stack([X_a * (c / m**2) + X_b * (k / m**2), -X_a / m, -X_b / m], axis=3)
+        A, B = self._mu_maps()
+        # A and B are per run: one product per run over all of its ages
+        ages = len(keys)
+        X = (X.reshape(R, -1, n_mu) @ A).reshape(R, ages, rows.size, 3 * width)
+        W = (self._p_inverse(pieces, G, rows) @ X).reshape(R, ages, ne, 3, width).swapaxes(2, 3)
+        W[:, :, 0] += (G.reshape(R, -1, n_mu) @ B).reshape(R, ages, ne, width)
         return W
 
     def _G_noise(self, j: int) -> np.ndarray:
@@ -573,6 +628,7 @@ class SelfTuningEstimator:
         self._a4 = (-self.damping / m)[:, None, None, None]
         self._b4 = (-self.stiffness / m)[:, None, None, None]
         self._plans = [None] * len(self._plans)
+        self._maps = None  # :meth:`_mu_maps`, made anew for this model
         bias = self._i_bias is not None
         for r, (a, b) in enumerate(zip((-self.damping / m).tolist(), (-self.stiffness / m).tolist(), strict=True)):
             if self._repaired[r] != (a, b):  # the model changed: a repair of the new one
@@ -661,7 +717,7 @@ class SelfTuningEstimator:
             self._std, self._std_supplied = None, supplied
             if due:  # computed now, before the windows restart
                 self._raw_std()
-                var.start(due, supplied, self._G_noise, self._shared_model(), self._model_jacobian, t)
+                var.start(due, supplied, self._G_noise, self._shared_model(), self._model_fields, t)
         if self._gate is not None and fields is not None:  # the supplier, before a restart changes its start
             old = self._schedule.supplied[0]
             supplier = (old, self._schedule.start[old])
@@ -718,7 +774,7 @@ class SelfTuningEstimator:
         """
         var = self._variance
         if self._last is None and self._anchor is None:  # before the first estimate: covered then
-            var.lost |= dropped
+            var.lose(dropped)
             self._early_fit |= dropped
             return None
         if self._last is not None:
@@ -727,7 +783,7 @@ class SelfTuningEstimator:
         else:  # a blind spell: the anchor the restart assigned, from the estimate that began it
             t_a = self._anchor[0]
         if var.anchored_at != t_a:  # (not met: a blind spell begins at a restart) not covered
-            var.lost |= dropped
+            var.lose(dropped)
             return None
         rows = var.anchor_components
         new = np.zeros((self.n_runs, var.cov.d))
