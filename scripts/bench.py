@@ -277,6 +277,15 @@ def main() -> None:
             label = f"  the same, {n_batch} closed loops of {duration:g} s (accfb-mc's default), {dropped}"
             rows.append((label, f"{t_bars / t_none:.2f}×", "≤ 1.3×"))
             ratios[f"error bars, {n_batch} runs of {duration:g} s, {dropped}"] = (t_bars / t_none, 1.3)
+    # 1e''. the same closed loops of the other estimators: the self-tuning one (--identify, 25 dB, a probe)
+    #       and chain2's general estimator (1 % dropped: each run carries its own covariance from its first
+    #       drop); the loop reads the std at every sample
+    n_other = 20 if args.quick else 40
+    for label, kind in (("--identify", "identify"), ("chain2, 1 % dropped", "chain")):
+        for n_runs in (1, n_other):
+            t_bars, t_none = other_error_bar_loops(kind, n_runs, repeat=2 * repeat)
+            met = "≤ 1.3×" if t_bars / t_none <= 1.3 else "≤ 1.3× (not met)"
+            rows.append((f"closed loop {label}, error bars / without, N = {n_runs}", f"{t_bars / t_none:.2f}×", met))
     # 1f. the same for the general estimator on chain2 (the shared table of a uniform grid, nothing dropped)
     for n_runs in (1, 200 if args.quick else 1000):
         t_plain, t_var, t_read = general_variance_step(n_runs, repeat=3 * repeat)
@@ -290,7 +299,7 @@ def main() -> None:
             (
                 f"  the same with 1 % dropped, with noise_std / without, N = {n_runs}",
                 f"{t_var / t_plain:.2f}×",
-                "≤ 1.3× (not met)",
+                "≤ 1.3×" if t_var / t_plain <= 1.3 else "≤ 1.3× (not met)",
             )
         )
         rows.append((f"  and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", ""))
@@ -461,6 +470,25 @@ def error_bar_loops(plant, seeds, drop_rate: float, repeat: int, duration: float
 
         def loop(bars: bool):
             return lambda: run_batch(plant, replace(sc, error_bars=bars), seeds, sigma, Blocks())
+
+    loop(True)()  # the tables, once per process
+    return tuple(turns(loop(True), loop(False), repeat=repeat))
+
+
+def other_error_bar_loops(kind: str, n_runs: int, repeat: int) -> tuple[float, float]:
+    """CPU s of ``n_runs`` closed loops of 2 s with error bars and without (``error_bars=False``): the
+    self-tuning estimator at 25 dB with a probe of 0.05 m (``kind`` "identify"), or chain2 with 1 % of
+    the samples dropped, each run its own (``kind`` "chain"); sigma 0.05 m/s^2."""
+    if kind == "identify":
+        plant = load_plant(n_runs=n_runs)
+        sc = Scenario(duration=2.0, probe_rms=0.05, identify=True)
+    else:
+        plant = load_plant(default_model_path().parent / "chain2.xml", n_runs=n_runs)
+        sc = Scenario.for_chain(duration=2.0, drop_rate=0.01)
+    seeds = np.arange(n_runs)
+
+    def loop(bars: bool):
+        return lambda: run_batch(plant, replace(sc, error_bars=bars), seeds, 0.05, Blocks())
 
     loop(True)()  # the tables, once per process
     return tuple(turns(loop(True), loop(False), repeat=repeat))
