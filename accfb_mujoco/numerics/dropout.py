@@ -80,6 +80,8 @@ class DropoutRepair:
         # the kept samples, in time order: (t, h since the previous sample, z (R, p), u (R,), status (R, p))
         self._samples: list[tuple] = []
         self._status: tuple | None = None  # (t, status) of the sample fill() took last
+        self._read: np.ndarray | None = None  # the status of a sample read whole (_all_read)
+        self._masks = np.zeros((0, n_runs, self.p), dtype=bool)  # the kept samples' read outputs (_read_masks)
         # with track: (kind, t, run, outputs (p,) bool, rows, weights) per prediction not from an estimate:
         # kind "exact" or "found" (a held sample found), z = weights @ [the read z of ``rows``, (t_l, output)
         # pairs] + terms free of noise; kind "held", rows None and weights the time of the sample it holds
@@ -142,17 +144,27 @@ class DropoutRepair:
         held one (0 in the other runs), t_before and t_after the neighbouring sample times.
         """
         filled, self._status = self._status, None
-        status = filled[1] if filled is not None and filled[0] == t else np.full(z.shape, READ)
+        status = filled[1] if filled is not None and filled[0] == t else self._all_read(np.shape(z))
         self._samples.append((t, h, np.array(z, dtype=float), np.array(u, dtype=float).reshape(-1), status))
         self.kept = True
         if not self.pending or not (status == READ).any():
             return []
         return self._resolve()
 
+    def _all_read(self, shape: tuple) -> np.ndarray:
+        """The status of a sample read whole, (n_runs, p): one read-only array shared by every such sample
+        (only the statuses of dropped samples change later, and fill() makes those)."""
+        got = self._read
+        if got is None or got.shape != shape:
+            got = self._read = np.full(shape, READ)
+            got.flags.writeable = False
+        return got
+
     def clear(self) -> None:
         """An estimate exists and nothing is pending: the kept samples are no longer needed."""
         if not self.pending:
             self._samples = []
+            self._masks = np.zeros((0, self.n_runs, self.p), dtype=bool)
             self._transitions = {}
             self._observed = {}
             self.kept = False
@@ -246,7 +258,7 @@ class DropoutRepair:
         (an impulse oracle's batch, a batch on one clock with the same drops) share the fit's rows, its
         conditioning and its weights: computed once per such group, bit for bit as for each run alone."""
         samples = self._samples
-        read = np.array([s[4][runs] == READ for s in samples])  # (kept, runs, p)
+        read = self._read_masks()[:, runs]  # (kept, runs, p)
         groups: dict[bytes, list[int]] = {}
         first: dict[bytes, int] = {}  # each group's first run's column of read
         for b, r in enumerate(runs.tolist()):
@@ -274,6 +286,15 @@ class DropoutRepair:
             for k, r in enumerate(members):
                 out[r] = (z[k], fit)
         return out
+
+    def _read_masks(self) -> np.ndarray:
+        """Which outputs of every kept sample were read, (kept, n_runs, p) bool: extended by the samples kept
+        since the previous call (a kept sample's read outputs never change: only a held one's status does)."""
+        masks, kept = self._masks, len(self._samples)
+        if masks.shape[0] < kept:
+            new = np.array([s[4] == READ for s in self._samples[masks.shape[0] :]])
+            masks = self._masks = new if masks.shape[0] == 0 else np.concatenate([masks, new])
+        return masks
 
     def _state_runs(self, members: list[int], readable: np.ndarray) -> tuple[int, np.ndarray] | None:
         """:meth:`_state` (no ``before``) of runs whose kept samples were read alike, ``readable`` (kept, p)

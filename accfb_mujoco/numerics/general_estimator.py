@@ -58,6 +58,7 @@ from .config import AUTO_MIN_AGE, check_auto, check_windows, window_fade
 from .dropout import DropoutRepair
 from .general_uncertainty import GeneralEstimateStd, NoiseCovariance, StdTable, Weights, noise_levels, std_of
 from .handover import Handover
+from .products import einsum
 from .samples import check_force, check_time
 from .schedule import Schedule
 from .statespace import LinearSystem, observability_matrix, with_bias, zoh
@@ -395,6 +396,7 @@ class GeneralEstimator:
             if np.linalg.matrix_rank(obs) < system.n:
                 raise ValueError("the accelerometer bias is not observable: A has an eigenvalue at 0 (no wall spring)")
         self.sys = system
+        self._n = system.n  # the estimated state's size (bias included)
         self.tables = _shared_tables(system, replace(cfg, max_std=None) if cfg.auto else cfg, self.h)
         self._gate: AutoGate | None = None  # eps="auto": which runs' estimates are used (:mod:`.autogate`)
         self.guard = cfg.eps  # s: the youngest age at which a window supplies
@@ -428,6 +430,7 @@ class GeneralEstimator:
         # leaves it, and the run carries its own covariance from there
         self._var: NoiseCovariance | None = None
         self._table: StdTable | None = None
+        self._std_at: tuple | None = None  # (sample index, its std): _raw_std's, once per sample
         self._tabled = True  # may use the shared table (False: this is its reference run)
         if noise_std is not None:
             self._sigma = noise_levels(noise_std, n_runs, system.p)
@@ -463,15 +466,20 @@ class GeneralEstimator:
         return replace(cfg, eps=self.guard, max_std=None) if cfg.auto else cfg
 
     def _raw_std(self) -> GeneralEstimateStd | None:
-        """:attr:`std` of the supplying windows, whether used or not (eps="auto" decides from it)."""
-        table = self._table
+        """:attr:`std` of the supplying windows, whether used or not (eps="auto" decides from it);
+        computed once per sample (eps="auto" reads it, and so does the caller of :attr:`std`)."""
+        k = self._k - 1
+        if self._std_at is not None and self._std_at[0] == k:
+            return self._std_at[1]
+        table, var, npl = self._table, self._var, self.n_plant
         if table is not None:
-            npl, k = self.n_plant, self._k - 1
-            return std_of(table.at(k), self._weights2, self.sys.n > npl, self.sys.c, npl, self.sys.n, self._exact)
-        var = self._var
-        if var is None:
+            s = std_of(table.at(k), self._weights2, self._n > npl, self.sys.c, npl, self._n, self._exact)
+        elif var is None:
             return None
-        return var.std(self._sigma, self.sys.n > self.n_plant)
+        else:
+            s = var.std(self._sigma, self._n > npl)
+        self._std_at = (k, s)
+        return s
 
     def _std_table(self) -> StdTable:
         """The process's shared table of this system, configuration and grid."""
@@ -508,7 +516,7 @@ class GeneralEstimator:
             if u.size != 1:
                 raise ValueError(f"expected {self.n_runs} forces, one per run, got {u.size}")
             u = np.full(self.n_runs, u[0])
-        check_force(u)
+        check_force(float(u[0]) if self.n_runs == 1 else u)  # a single run's value as a float: a cheaper check
         t = self._t_now = float(t)
         on_grid = True
         if self._t0 is None:
@@ -549,7 +557,7 @@ class GeneralEstimator:
                 continue
             if sch.index[j] > 0:  # on the grid: the tables of its age
                 # the forced response over the interval ending now, with the held u: x_f,i+1 = Phi x_f,i + Gamma u_i
-                w.xf = np.einsum("ij,rj->ri", tab.Phi_a, w.xf) + Gu
+                w.xf = einsum("ij,rj->ri", tab.Phi_a, w.xf) + Gu
                 w.i += 1
                 self._take(j, w, y, Du, self.h, tab.W[w.i])
             else:
@@ -631,8 +639,8 @@ class GeneralEstimator:
     def _take(self, j: int, w: _Window, y: np.ndarray, Du: np.ndarray, omega: float, W: np.ndarray) -> None:
         # z_i = y_i - C x_f,i - D_y u_(i-1) = C Phi^i x(t0);  q += omega_i W_i z_i  (Du: D_y u_(i-1) per run)
         tab = self.tables
-        z = y - np.einsum("pj,rj->rp", tab.Ca, w.xf) - Du
-        w.q += omega * np.einsum("mp,rp->rm", W, z)
+        z = y - einsum("pj,rj->rp", tab.Ca, w.xf) - Du
+        w.q += omega * einsum("mp,rp->rm", W, z)
         if w.log is not None:
             w.log[self._t_now] = (omega, W)
         if self._var is not None:
@@ -680,7 +688,7 @@ class GeneralEstimator:
         if w.own is None:  # it leaves the grid at age index w.i: continue from the tables there
             w.own = (tab.Pa[w.i], tab.P[w.i], None, None)
         Phi_a, Gamma_a = self._step(dt)
-        w.xf = np.einsum("ij,rj->ri", Phi_a, w.xf) + u[:, None] * Gamma_a
+        w.xf = einsum("ij,rj->ri", Phi_a, w.xf) + u[:, None] * Gamma_a
         w.i += 1
         Pa = Phi_a @ w.own[0]  # Phi_a(s)[:, :n]
         CPhi = tab.Ca @ Pa  # C Phi(s)
@@ -714,7 +722,7 @@ class GeneralEstimator:
             if w is None or w.log is None or t_i not in w.log:
                 continue
             omega, W = w.log[t_i]
-            w.q += omega * np.einsum("mp,rp->rm", W, delta)
+            w.q += omega * einsum("mp,rp->rm", W, delta)
 
     def _maps(self, w: _Window) -> tuple[np.ndarray, np.ndarray]:
         """(H, G) of window w at its latest sample: its age's tables, or its own off the grid."""
@@ -725,10 +733,10 @@ class GeneralEstimator:
     def _solution(self, j: int) -> tuple:
         """The fields of GeneralEstimate of the window in slot j alone."""
         w = self._windows[j]
-        n, npl = self.sys.n, self.n_plant
+        n, npl = self._n, self.n_plant
         H, G = self._maps(w)
-        xa = np.einsum("am,rm->ra", H, w.q) + w.xf
-        wx0 = np.einsum("nm,rm->rn", G, w.q)[:, :npl]
+        xa = einsum("am,rm->ra", H, w.q) + w.xf
+        wx0 = einsum("nm,rm->rn", G, w.q)[:, :npl]
         (x0,) = self._x0.of(j, (wx0,))
         bias = xa[:, npl:n] if n > npl else None
         return xa[:, :npl], w.offset + xa[:, n:], x0, wx0, w.t_start, bias, xa[:, :n]

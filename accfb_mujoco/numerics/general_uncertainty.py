@@ -123,6 +123,7 @@ class NoiseCovariance:
         )
         self.x0_known = False  # whether the latest estimate's x(0) of the run exists
         self._eye_p = np.eye(p)
+        self._fresh = self._eye_p[:, :, None] * self._eye_p[:, None, :]  # copy r: unit variance on e_r
         self._pos, self._vel = np.arange(c), np.arange(c, 2 * c)
         self.inexact = np.zeros(n_runs, dtype=bool)  # runs with a held sample found after the first estimate
         # before the first estimate: each predicted or held output's noise, per run, as weights on the read
@@ -143,7 +144,7 @@ class NoiseCovariance:
         if read.all():
             Q[:, :, e, :] = 0.0
             Q[:, :, :, e] = 0.0
-            Q[:, :, e, e] = self._eye_p[:, :, None] * self._eye_p[:, None, :]  # copy r: unit variance on e_r
+            Q[:, :, e, e] = self._fresh
             return
         if Q.shape[0] == 1:  # from the first drop on, one Q per run
             self.Q = Q = np.repeat(Q, self.n_runs, axis=0)
@@ -315,8 +316,8 @@ class NoiseCovariance:
     def std(self, sigma: np.ndarray, bias: bool) -> GeneralEstimateStd:
         """The latest estimate's standard deviations for noise of std ``sigma`` (n_runs, p); NaN without one.
 
-        While every run shares Q and sigma, the arrays are computed once and broadcast to the runs
-        (read-only views)."""
+        While every run shares Q and sigma, the arrays are computed once and copied to the runs
+        (read-only)."""
         c, npl, nf, na = self.c, self.npl, self.nf, self.na
         if self.cov is None or self.cov.shape[0] == 1:
             return std_of(self.copies(), Weights(sigma), bias, c, npl, nf, ~self.inexact)
@@ -337,6 +338,13 @@ class Weights:
         self.sigma, self.n_runs = sigma, sigma.shape[0]
         self.shared = self.n_runs == 1 or bool((sigma == sigma[0]).all())
         self.var2 = sigma[:1] ** 2 if self.shared else sigma**2  # (1 or R, p)
+        self._first = np.zeros(self.n_runs, dtype=np.intp)
+
+    def spread(self, a: np.ndarray) -> np.ndarray:
+        """The one row of ``a`` (1, ...) for every run, (n_runs, ...), a read-only copy."""
+        out = a.take(self._first, axis=0)
+        out.flags.writeable = False
+        return out
 
 
 def std_of(copies, weights: Weights, bias: bool, c: int, npl: int, nf: int, exact: np.ndarray) -> GeneralEstimateStd:
@@ -352,8 +360,8 @@ def std_of(copies, weights: Weights, bias: bool, c: int, npl: int, nf: int, exac
         v = var2 @ copies
         std = np.sqrt(np.maximum(v[:, :m], 0.0))  # NaN stays NaN (x(0) from a younger window)
         cxv, state = v[:, m : m + c], v[:, m + c :].reshape(-1, npl, npl)
-    if weights.shared and R > 1:
-        std, cxv, state = (np.broadcast_to(a, (R, *a.shape[1:])) for a in (std, cxv, state))
+    if weights.shared and R > 1:  # the one row for every run, read-only (np.broadcast_to's views cost more)
+        std, cxv, state = weights.spread(std), weights.spread(cxv), weights.spread(state)
     return _fields(std, cxv, state, weights.sigma, bias, c, npl, nf, na, exact)
 
 

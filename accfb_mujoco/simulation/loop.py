@@ -309,20 +309,37 @@ def _single(plant: Plant) -> Plant:
     return plant if plant.n_runs == 1 else Plant(plant.single_model, plant.path)
 
 
+_clean: dict[tuple, np.ndarray] = {}  # clean_signal's runs in this process, by model and quiet scenario
+CLEAN_CACHE = 32  # the latest kept (a run of 2 s at 1 kHz is 16 kB per accelerometer)
+
+
 def clean_signal(plant: Plant, sc: Scenario) -> np.ndarray:
     """The accelerometer samples (K+1, p) in m/s^2 of the scenario's run without noise or dropped samples.
 
     Nothing random is left in it, so every seed of a batch shares the same signal and sigma.
     ``plant`` may hold any number of runs; the noise-free run is a single one of the same model.
+    The run is a function of the compiled model and the noise-free scenario alone: it is made once
+    per process for each (the model's bytes, the scenario), and a copy returned.
     """
     single = _single(plant)
     quiet = replace(sc, noise_snr_db=None, noise_std=None, drop_rate=0.0)
     if not plant.scalar:  # the general estimator's tunables, chosen once
         cfg = estimator_config(plant, sc)
         quiet = replace(quiet, eps=cfg.eps, t_max=cfg.t_max, windows=cfg.windows)
-    recorder = TraceRecorder(1, samples(single, quiet))
-    run_batch(single, quiet, [sc.seed], 0.0, recorder)
-    return recorder.cols["y_true"][0].copy()
+    model = single.single_model
+    saved = np.empty(mujoco.mj_sizeModel(model), dtype=np.uint8)
+    mujoco.mj_saveModel(model, None, saved)
+    key = (saved.tobytes(), quiet)
+    got = _clean.pop(key, None)
+    if got is None:
+        if len(_clean) >= CLEAN_CACHE:
+            del _clean[next(iter(_clean))]  # the least recently used
+        recorder = TraceRecorder(1, samples(single, quiet))
+        run_batch(single, quiet, [sc.seed], 0.0, recorder)
+        got = recorder.cols["y_true"][0].copy()
+        got.flags.writeable = False
+    _clean[key] = got
+    return got.copy()
 
 
 def noise_sigma(plant: Plant, sc: Scenario) -> np.ndarray:
