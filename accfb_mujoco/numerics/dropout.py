@@ -311,23 +311,31 @@ class DropoutRepair:
         chain = self._transitions[origin]
         observed = self._observed.setdefault(origin, {})
         xf = np.zeros((len(members), self.nx))
-        obs, zfree, wanted = [], [], set(used)
+        forced, wanted = [], set(used)  # x_f (runs, nx) at each used sample
         for i in range(origin, used[-1] + 1):
             if i > origin:
                 _, h_i, _, u_i, _ = samples[i]
                 Phi, Gamma = self.zoh(h_i)
                 xf = np.matmul(Phi, xf[:, :, None])[:, :, 0] + Gamma[None, :] * u_i[members][:, None]
             if i in wanted:
-                rows = readable[i]
-                Cr = self.C[rows]
-                every = bool(rows.all())
-                row = observed.get(i) if every else None
+                forced.append(xf)
+        # z - C x_f of the samples read whole in one product: a stacked np.matmul takes each sample's
+        # (p, nx) @ (nx, 1) products as it does alone, the same bits (the others', their read rows, one by one)
+        every = readable[used].all(axis=1).tolist()
+        z = np.array([samples[i][2] for i in used])[:, members]  # (used, runs, p)
+        whole = z - np.matmul(self.C, np.stack(forced)[:, :, :, None])[:, :, :, 0]
+        obs, zfree = [], []
+        for k, i in enumerate(used):
+            if every[k]:
+                row = observed.get(i)
                 if row is None:
-                    row = Cr @ chain[i - origin]
-                    if every:
-                        observed[i] = row
+                    row = observed[i] = self.C @ chain[i - origin]
                 obs.append(row)
-                zfree.append(samples[i][2][members][:, rows] - np.matmul(Cr, xf[:, :, None])[:, :, 0])
+                zfree.append(whole[k])
+            else:
+                Cr = self.C[readable[i]]
+                obs.append(Cr @ chain[i - origin])
+                zfree.append(z[k][:, readable[i]] - np.matmul(Cr, forced[k][:, :, None])[:, :, 0])
         obs, zfree = np.concatenate(obs), np.concatenate(zfree, axis=1)
         sv = np.linalg.svd(obs, compute_uv=False)
         if not (sv[-1] > 0 and sv[0] <= COND_MAX * sv[-1]):
