@@ -477,7 +477,7 @@ class GeneralEstimator:
         elif var is None:
             return None
         else:
-            s = var.std(self._sigma, self._n > npl)
+            s = var.std(self._sigma, self._n > npl, self._weights2)
         self._std_at = (k, s)
         return s
 

@@ -122,7 +122,7 @@ class NoiseCovariance:
             None  # the latest estimate's, (1 or R, p, m, m): [xa; x0 of the window; x0 of run]
         )
         self.x0_known = False  # whether the latest estimate's x(0) of the run exists
-        self._eye_p = np.eye(p)
+        self._eye_p, self._eye_c = np.eye(p), np.eye(c)
         self._fresh = self._eye_p[:, :, None] * self._eye_p[:, None, :]  # copy r: unit variance on e_r
         self._pos, self._vel = np.arange(c), np.arange(c, 2 * c)
         self.inexact = np.zeros(n_runs, dtype=bool)  # runs with a held sample found after the first estimate
@@ -246,7 +246,7 @@ class NoiseCovariance:
         E = np.zeros((self.na + self.npl, self.D))
         qj = self.q(j)
         E[: self.na, qj] = H
-        E[self.nf : self.na, self.off(j)] = np.eye(self.c)
+        E[self.nf : self.na, self.off(j)] = self._eye_c
         E[self.na :, qj] = G[: self.npl]
         return E
 
@@ -255,11 +255,11 @@ class NoiseCovariance:
         "frozen", "own" (the first window's own, E_old's) or "missing". Then the anchor a <- its state."""
         na, npl, nf = self.na, self.npl, self.nf
         if E_new is None or weight == 1.0:
-            E = np.vstack([E_old, E_old[na:]])
+            E = np.concatenate([E_old, E_old[na:]])
         else:
             mixed = weight * E_old[:na] + (1.0 - weight) * E_new[:na]
             own = E_old[na:] if weight >= 0.5 else E_new[na:]
-            E = np.vstack([mixed, own, E_old[na:]])
+            E = np.concatenate([mixed, own, E_old[na:]])
         Q = self.Q
         EQ = E @ Q
         cov = EQ @ E.T
@@ -313,14 +313,15 @@ class NoiseCovariance:
         diag = np.einsum("smm->sm", cov)
         return np.concatenate([diag, cov[:, self._pos, self._vel], cov[:, :npl, :npl].reshape(self.p, -1)], axis=1)
 
-    def std(self, sigma: np.ndarray, bias: bool) -> GeneralEstimateStd:
+    def std(self, sigma: np.ndarray, bias: bool, weights: Weights | None = None) -> GeneralEstimateStd:
         """The latest estimate's standard deviations for noise of std ``sigma`` (n_runs, p); NaN without one.
+        ``weights``: ``Weights(sigma)``, if the caller keeps it.
 
         While every run shares Q and sigma, the arrays are computed once and copied to the runs
         (read-only)."""
         c, npl, nf, na = self.c, self.npl, self.nf, self.na
         if self.cov is None or self.cov.shape[0] == 1:
-            return std_of(self.copies(), Weights(sigma), bias, c, npl, nf, ~self.inexact)
+            return std_of(self.copies(), weights or Weights(sigma), bias, c, npl, nf, ~self.inexact)
         var2 = sigma**2
         cov = self.cov
         pos, vel = self._pos, self._vel
