@@ -32,6 +32,7 @@ from accfb_mujoco.numerics.general_estimator import GeneralEstimator, recommende
 from accfb_mujoco.numerics.selftuning import SelfTuningEstimator
 from accfb_mujoco.numerics.series import estimate_series
 from accfb_mujoco.numerics.statistics import StreamingStats
+from accfb_mujoco.simulation import loop as loop_module
 from accfb_mujoco.simulation.estimators import LoopEstimator
 from accfb_mujoco.simulation.figures import FIGURES
 from accfb_mujoco.simulation.loop import Scenario, TraceRecorder, run_batch, simulate
@@ -431,8 +432,12 @@ def error_bar_loops(plant, seeds, drop_rate: float, repeat: int, duration: float
     if seeds is None:
         sc = Scenario(noise_snr_db=25.0, drop_rate=drop_rate)
 
+        def one_command(bars: bool) -> None:  # as accfb-sim runs it: its sigma from the noise-free run, made afresh
+            loop_module._clean.clear()  # (clean_signal keeps it per process: both sides would skip it)
+            simulate(plant, replace(sc, error_bars=bars))
+
         def loop(bars: bool):
-            return lambda: simulate(plant, replace(sc, error_bars=bars))
+            return lambda: one_command(bars)
 
     else:
         sc = Scenario(duration=duration, drop_rate=drop_rate)
