@@ -122,7 +122,8 @@ class NoiseCovariance:
             None  # the latest estimate's, (1 or R, p, m, m): [xa; x0 of the window; x0 of run]
         )
         self.x0_known = False  # whether the latest estimate's x(0) of the run exists
-        self._eye_p = np.eye(p)
+        self._eye_p, self._eye_c = np.eye(p), np.eye(c)
+        self._fresh = self._eye_p[:, :, None] * self._eye_p[:, None, :]  # copy r: unit variance on e_r
         self._pos, self._vel = np.arange(c), np.arange(c, 2 * c)
         self.inexact = np.zeros(n_runs, dtype=bool)  # runs with a held sample found after the first estimate
         # before the first estimate: each predicted or held output's noise, per run, as weights on the read
@@ -143,7 +144,7 @@ class NoiseCovariance:
         if read.all():
             Q[:, :, e, :] = 0.0
             Q[:, :, :, e] = 0.0
-            Q[:, :, e, e] = self._eye_p[:, :, None] * self._eye_p[:, None, :]  # copy r: unit variance on e_r
+            Q[:, :, e, e] = self._fresh
             return
         if Q.shape[0] == 1:  # from the first drop on, one Q per run
             self.Q = Q = np.repeat(Q, self.n_runs, axis=0)
@@ -245,7 +246,7 @@ class NoiseCovariance:
         E = np.zeros((self.na + self.npl, self.D))
         qj = self.q(j)
         E[: self.na, qj] = H
-        E[self.nf : self.na, self.off(j)] = np.eye(self.c)
+        E[self.nf : self.na, self.off(j)] = self._eye_c
         E[self.na :, qj] = G[: self.npl]
         return E
 
@@ -254,11 +255,11 @@ class NoiseCovariance:
         "frozen", "own" (the first window's own, E_old's) or "missing". Then the anchor a <- its state."""
         na, npl, nf = self.na, self.npl, self.nf
         if E_new is None or weight == 1.0:
-            E = np.vstack([E_old, E_old[na:]])
+            E = np.concatenate([E_old, E_old[na:]])
         else:
             mixed = weight * E_old[:na] + (1.0 - weight) * E_new[:na]
             own = E_old[na:] if weight >= 0.5 else E_new[na:]
-            E = np.vstack([mixed, own, E_old[na:]])
+            E = np.concatenate([mixed, own, E_old[na:]])
         Q = self.Q
         EQ = E @ Q
         cov = EQ @ E.T
@@ -312,14 +313,15 @@ class NoiseCovariance:
         diag = np.einsum("smm->sm", cov)
         return np.concatenate([diag, cov[:, self._pos, self._vel], cov[:, :npl, :npl].reshape(self.p, -1)], axis=1)
 
-    def std(self, sigma: np.ndarray, bias: bool) -> GeneralEstimateStd:
+    def std(self, sigma: np.ndarray, bias: bool, weights: Weights | None = None) -> GeneralEstimateStd:
         """The latest estimate's standard deviations for noise of std ``sigma`` (n_runs, p); NaN without one.
+        ``weights``: ``Weights(sigma)``, if the caller keeps it.
 
-        While every run shares Q and sigma, the arrays are computed once and broadcast to the runs
-        (read-only views)."""
+        While every run shares Q and sigma, the arrays are computed once and copied to the runs
+        (read-only)."""
         c, npl, nf, na = self.c, self.npl, self.nf, self.na
         if self.cov is None or self.cov.shape[0] == 1:
-            return std_of(self.copies(), Weights(sigma), bias, c, npl, nf, ~self.inexact)
+            return std_of(self.copies(), weights or Weights(sigma), bias, c, npl, nf, ~self.inexact)
         var2 = sigma**2
         cov = self.cov
         pos, vel = self._pos, self._vel
@@ -337,6 +339,13 @@ class Weights:
         self.sigma, self.n_runs = sigma, sigma.shape[0]
         self.shared = self.n_runs == 1 or bool((sigma == sigma[0]).all())
         self.var2 = sigma[:1] ** 2 if self.shared else sigma**2  # (1 or R, p)
+        self._first = np.zeros(self.n_runs, dtype=np.intp)
+
+    def spread(self, a: np.ndarray) -> np.ndarray:
+        """The one row of ``a`` (1, ...) for every run, (n_runs, ...), a read-only copy."""
+        out = a.take(self._first, axis=0)
+        out.flags.writeable = False
+        return out
 
 
 def std_of(copies, weights: Weights, bias: bool, c: int, npl: int, nf: int, exact: np.ndarray) -> GeneralEstimateStd:
@@ -352,8 +361,8 @@ def std_of(copies, weights: Weights, bias: bool, c: int, npl: int, nf: int, exac
         v = var2 @ copies
         std = np.sqrt(np.maximum(v[:, :m], 0.0))  # NaN stays NaN (x(0) from a younger window)
         cxv, state = v[:, m : m + c], v[:, m + c :].reshape(-1, npl, npl)
-    if weights.shared and R > 1:
-        std, cxv, state = (np.broadcast_to(a, (R, *a.shape[1:])) for a in (std, cxv, state))
+    if weights.shared and R > 1:  # the one row for every run, read-only (np.broadcast_to's views cost more)
+        std, cxv, state = weights.spread(std), weights.spread(cxv), weights.spread(state)
     return _fields(std, cxv, state, weights.sigma, bias, c, npl, nf, na, exact)
 
 
