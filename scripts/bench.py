@@ -482,11 +482,15 @@ def error_bar_loops(plant, seeds, drop_rate: float, repeat: int, duration: float
 
 def other_error_bar_loops(kind: str, n_runs: int, repeat: int) -> tuple[float, float]:
     """CPU s of ``n_runs`` closed loops of 2 s with error bars and without (``error_bars=False``): the
-    self-tuning estimator at 25 dB with a probe of 0.05 m (``kind`` "identify"), or chain2 with 1 % of
-    the samples dropped, each run its own (``kind`` "chain"); sigma 0.05 m/s^2."""
+    self-tuning estimator with a probe of 0.05 m from a prior 20 % heavy and 12 % soft (``kind``
+    "identify": the model is adopted within the run, so the std carries the model's share), or chain2
+    with 1 % of the samples dropped, each run its own (``kind`` "chain"); sigma 0.05 m/s^2."""
     if kind == "identify":
         plant = load_plant(n_runs=n_runs)
-        sc = Scenario(duration=2.0, probe_rms=0.05, identify=True)
+        p = plant.params
+        sc = Scenario(
+            duration=2.0, probe_rms=0.05, identify=True, prior_mass=1.2 * p.mass, prior_stiffness=0.88 * p.stiffness
+        )
     else:
         plant = load_plant(default_model_path().parent / "chain2.xml", n_runs=n_runs)
         sc = Scenario.for_chain(duration=2.0, drop_rate=0.01)

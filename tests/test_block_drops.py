@@ -86,3 +86,25 @@ def test_without_deferring_nothing_is_kept_and_a_single_run_or_eps_auto_does_not
     auto = AlgebraicEstimator.normalised(A, B, EstimatorConfig(t_max=0.6, eps="auto", max_std=0.1), 3, noise_std=0.1)
     auto.defer_std()  # eps="auto" decides from the std at every sample
     assert auto._deferred is None
+
+
+def test_a_batch_loop_takes_its_drops_a_block_at_a_time(monkeypatch):
+    """run_batch hands its rows over 64 at a time, and the estimator of a batch with error bars takes
+    the block's drops then, not at every sample (a read every sample would take them one by one)."""
+    from accfb_mujoco.simulation.loop import BLOCK, simulate_trace
+    from accfb_mujoco.simulation.plant import load_plant
+    from accfb_mujoco.simulation.scenario import Scenario
+
+    calls = []
+    replay = estimator_module.replay
+
+    def counted(table, P, carried_runs, ka, block, c_phi, sel):
+        calls.append(len(block))
+        return replay(table, P, carried_runs, ka, block, c_phi, sel)
+
+    monkeypatch.setattr(estimator_module, "replay", counted)
+    tr = simulate_trace(load_plant(n_runs=8), Scenario(duration=1.0, drop_rate=0.02, noise_std=0.05), list(range(8)))
+    assert sum(calls) > 0.8 * tr.t.size  # most samples through the blocks
+    assert len(calls) <= tr.t.size // BLOCK + 8  # a block at a time, bar the samples taken the usual way
+    v = tr.est_valid
+    assert np.isfinite(tr.est_x_std[:, v]).all() and np.isnan(tr.est_x_std[:, ~v]).all()

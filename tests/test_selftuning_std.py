@@ -12,10 +12,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import accfb_mujoco.simulation.estimators as estimators_module
 from accfb_mujoco import EstimatorConfig, SelfTuningConfig, SelfTuningEstimator, from_mechanical
 from accfb_mujoco.numerics.equations import EQUATION_SETS
 from accfb_mujoco.numerics.general_estimator import GeneralEstimatorConfig
 from accfb_mujoco.numerics.general_slider import GeneralSliderEstimator
+from accfb_mujoco.simulation.loop import simulate_trace
+from accfb_mujoco.simulation.plant import load_plant
+from accfb_mujoco.simulation.scenario import Scenario
+from accfb_mujoco.simulation.trace import ERROR_BARS
 
 H = 1e-3
 FIELDS = ("x_int", "x", "xdot", "x0", "xdot0")
@@ -458,3 +463,28 @@ def test_the_model_shares_inverse_of_p_is_p_inverse(equations):
             np.testing.assert_allclose(inverse, direct, rtol=0, atol=1e-12 * np.abs(direct).max())
             checked += 1
     assert checked == 2
+
+
+@pytest.mark.parametrize(
+    ("n_runs", "extra"),
+    [(1, {}), (4, dict(drop_rate=0.02)), (1, dict(drop_rate=0.02, equations="integral-bias", accel_bias=0.1))],
+    ids=["one run", "a batch with drops", "the bias set with drops"],
+)
+def test_the_loop_makes_a_blocks_std_at_once_and_they_are_the_same_bits(monkeypatch, n_runs, extra):
+    """The loop records the self-tuning estimator's std a block at a time (std_parts, then std_rows for the
+    block): the same numbers, bit for bit, as reading its std at every sample."""
+    # a wrong prior (m +20 %, k -12 %): the model is adopted within the run, and its share enters the std
+    sc = Scenario(
+        duration=2.0, probe_rms=0.05, identify=True, noise_std=0.05, prior_mass=1.2, prior_stiffness=3.52, **extra
+    )
+    seeds = list(range(3, 3 + n_runs))
+    made = []
+    real = estimators_module.std_rows
+    monkeypatch.setattr(estimators_module, "std_rows", lambda parts, n: made.append(len(parts)) or real(parts, n))
+    deferred = simulate_trace(load_plant(n_runs=n_runs), sc, seeds)
+    assert sum(made) == deferred.t.size  # every row's std made a block at a time
+    monkeypatch.setattr(estimators_module._Normalised, "defer", lambda self: False)
+    every = simulate_trace(load_plant(n_runs=n_runs), sc, seeds)
+    assert np.isfinite(every.est_x_std).sum() > 0.9 * every.est_x_std.size
+    for name in ERROR_BARS:
+        np.testing.assert_array_equal(getattr(deferred, name), getattr(every, name), err_msg=name)

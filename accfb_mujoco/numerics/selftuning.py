@@ -498,6 +498,25 @@ class SelfTuningEstimator:
             )
         return self._std
 
+    @property
+    def defers_std(self) -> bool:
+        """Whether :meth:`std_parts` may stand for :attr:`std` (``noise_std`` given, eps fixed)."""
+        return self._variance is not None and self._gate is None
+
+    def std_parts(self) -> tuple | None:
+        """What :attr:`std` is made from at the latest sample, for :func:`~.selftuning_uncertainty.std_rows`
+        to make it with other samples' at once (a loop that records the standard deviations a block at a
+        time); None without an estimate or without ``noise_std``. Not with eps="auto" (its gate reads
+        them at every sample)."""
+        if self._variance is None or self._gate is not None:
+            return None
+        if self._std is not None:  # (read already: its numbers as they are)
+            return ("made", self._std)
+        model = (self._model_fields, self._model_cov) if self._model_cov is not None else None
+        return self._variance.std_parts(
+            self._std_supplied, self._G_noise, self._sigma, self._i_bias is not None, model, self._noise_fields
+        )
+
     def _mu_of(self, j: int) -> np.ndarray:
         """mu = [Y, V, z] of window j with each run's model, (n_runs, n_mu) (:meth:`_solve`'s, as arrays)."""
         tables, M, m = self._tables, self._moments[j], self.mass[:, None]
@@ -1233,3 +1252,12 @@ class NormalisedInput:
     def std(self):
         """The estimator's standard deviations of its latest estimate (None without them)."""
         return getattr(self.estimator, "std", None)
+
+    @property
+    def defers_std(self) -> bool:
+        """Whether the estimator's :meth:`SelfTuningEstimator.std_parts` may stand for its std."""
+        return bool(getattr(self.estimator, "defers_std", False))
+
+    def std_parts(self):
+        """The estimator's :meth:`SelfTuningEstimator.std_parts`."""
+        return self.estimator.std_parts()

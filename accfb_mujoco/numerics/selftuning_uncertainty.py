@@ -324,6 +324,18 @@ class SelfTuningCovariance:
             cov_x_xdot = np.where(self.lost, np.nan, cov_x_xdot)
         return EstimateStd(*s.T[:5], bias=s[:, 5] if has_bias else None, cov_x_xdot=cov_x_xdot)
 
+    def std_parts(self, supplied, G_of, sigma: np.ndarray, has_bias: bool, model=None, rows_of=None) -> tuple | None:
+        """What :meth:`std` makes its standard deviations from at this sample, kept for
+        :func:`std_rows` to make them later with other samples' (a loop that records them a block at
+        a time): the estimate's rows Z, the covariance P, sigma, the model's rows J and covariance,
+        whether x(0) is known, the lost runs, whether the set has a bias. None with none supplied."""
+        if supplied is None:
+            return None
+        known = self._rows(supplied, rows_of or self._fields_of(G_of))
+        J = None if model is None else (self.model_rows(supplied, model[0]), model[1])
+        lost = self.lost.copy() if self.any_lost else None
+        return self._Z.copy(), self.cov.P.copy(), sigma, J, known, lost, has_bias
+
     def lose(self, runs: np.ndarray) -> None:
         """Runs ``runs`` (a mask) no longer know their covariance (NaN until :meth:`cover`)."""
         self.lost |= runs
@@ -408,3 +420,52 @@ class SelfTuningCovariance:
         P[:, :, cs] = np.swapaxes(R, 1, 2)
         for a, c in enumerate(cs):
             P[:, c, cs] = cross[:, a]
+
+
+def std_rows(parts: list, n_runs: int) -> np.ndarray:
+    """The unit rows [x_int, x, xdot, x0, xdot0, bias, cov(x, xdot)] of the samples whose
+    :meth:`SelfTuningCovariance.std_parts` are ``parts`` (None: no estimate, NaN), (samples, 7, n_runs)
+    in m*s, m, m/s, m, m/s, m/s^2 and m^2/s: :meth:`SelfTuningCovariance.std`'s numbers, the
+    samples alike in their covariance's sharing and in the model's share made in one stacked
+    product (the same products per sample, so the same bits); the bias NaN for a set without one."""
+    out = np.full((len(parts), 7, n_runs), np.nan)
+    groups: dict[tuple, list[int]] = {}
+    for i, part in enumerate(parts):
+        if part is None:
+            continue
+        if isinstance(part[0], str):  # ("made", std): read already at its sample, its numbers as they are
+            made = part[1]
+            bias = made.bias if made.bias is not None else np.full(n_runs, np.nan)
+            out[i] = np.stack([made.x_int, made.x, made.xdot, made.x0, made.xdot0, bias, made.cov_x_xdot])
+            continue
+        groups.setdefault((part[1].shape[0], part[3] is None), []).append(i)
+    for (shared_P, no_model), at in groups.items():
+        got = [parts[i] for i in at]
+        Z = np.stack([g[0] for g in got])  # (g, R, 6, d)
+        P = np.stack([g[1] for g in got])  # (g, 1 or R, d, d)
+        sigma = np.stack([g[2] for g in got])  # (g, R)
+        g, R, _, d = Z.shape
+        if shared_P == 1:
+            ZP = (Z.reshape(g, R * 6, d) @ P[:, 0]).reshape(Z.shape)
+        else:
+            ZP = Z @ P
+        ZP *= (sigma * sigma)[:, :, None, None]
+        C = ZP @ np.swapaxes(Z, -1, -2)
+        if not no_model:
+            J = np.stack([p[3][0] for p in got])
+            S = np.stack([p[3][1] for p in got])
+            C += J @ S @ np.swapaxes(J, -1, -2)
+        var = C.reshape(g, R, 36)[:, :, ::7]
+        cov_x_xdot = C[:, :, 1, 2]
+        known = np.array([p[4] for p in got])
+        var[~known, :, 3:5] = np.nan
+        s = np.sqrt(np.maximum(var, 0.0))
+        for k, p in enumerate(got):
+            if p[5] is not None:
+                s[k, p[5]] = np.nan
+                cov_x_xdot[k, p[5]] = np.nan
+        out[at, :6] = np.swapaxes(s, 1, 2)
+        out[at, 6] = cov_x_xdot
+        if not got[0][6]:  # no bias: x_int's rows stood in its place
+            out[at, 5] = np.nan
+    return out

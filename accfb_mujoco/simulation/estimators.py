@@ -43,6 +43,7 @@ from ..numerics.general_slider import GENERAL, GeneralSliderEstimator
 from ..numerics.identification import Identification
 from ..numerics.runs import array, values
 from ..numerics.selftuning import NormalisedInput, SelfTuningConfig, SelfTuningEstimator
+from ..numerics.selftuning_uncertainty import std_rows
 from .plant import Plant
 from .scenario import Scenario, SettingError, control_steps
 
@@ -60,6 +61,12 @@ class LoopEstimator:
 
     def step(self, t: float, y, u) -> tuple | None:  # pragma: no cover - the protocol
         raise NotImplementedError
+
+    def defer(self) -> bool:
+        """Asked by a loop that hands its rows over a block at a time: whether the standard deviations
+        are then left out of ``step``'s rows (placeholders) and set for the whole block by
+        ``fill_std(rows)`` before it is handed over. By default not: a live loop never asks."""
+        return False
 
     def identification(self) -> tuple | None:
         """The tuner's latest solution as per-run values (mass, damping, stiffness, bias, excited), or None."""
@@ -83,15 +90,8 @@ class _Values(LoopEstimator):
         carries = getattr(estimator, "_variance", None) is not None
         self.error_bars = carries if error_bars is None else error_bars and carries
 
-        # a batch records its error bars a block at a time: the drops of a block are taken at once
-        self.deferred = self.error_bars and estimator.n_runs > 1 and getattr(estimator, "_gate", None) is None
-        if self.deferred:
-            estimator.defer_std()  # the block's standard deviations are set by fill_std
-
-            def step(t: float, y, u) -> tuple | None:
-                return update(t, y, u / mass)
-
-        elif self.error_bars:
+        self._mass = mass
+        if self.error_bars:
             std = estimator.std_values
 
             def step(t: float, y, u) -> tuple | None:
@@ -105,10 +105,25 @@ class _Values(LoopEstimator):
 
         self.step = step
 
+    def defer(self) -> bool:
+        """A batch loop that records the rows a block at a time (:func:`~.loop.run_batch`) asks for the
+        block's standard deviations at once (:meth:`fill_std`): the drops of a block are then taken at
+        once. Only a batch with error bars, eps fixed; returns whether it does."""
+        est = self.estimator
+        if not (self.error_bars and est.n_runs > 1 and getattr(est, "_gate", None) is None):
+            return False
+        est.defer_std()
+        update, mass = est.update_values, self._mass
+
+        def step(t: float, y, u) -> tuple | None:
+            return update(t, y, u / mass)
+
+        self.step = step
+        return True
+
     def fill_std(self, rows) -> None:
-        """The standard deviations of the block's rows (``_Rows`` of the loop), when deferred."""
-        if self.deferred:
-            rows.put_std(self.estimator.take_std())
+        """The standard deviations of the block's rows (``_Rows`` of the loop), after :meth:`defer`."""
+        rows.put_std(self.estimator.take_std())
 
 
 class _Normalised(LoopEstimator):
@@ -119,15 +134,33 @@ class _Normalised(LoopEstimator):
         self.estimator, self._mass, self._n = estimator, mass, n_runs
         self.tuner = identifier(estimator)
         self.error_bars = bool(getattr(estimator, "carries_std", False))
+        self._parts: list = []  # deferred: what each row's std is made from (std_parts), None without an estimate
+        self._defer = False
+
+    def defer(self) -> bool:
+        """A loop that records the rows a block at a time (:func:`~.loop.run_batch`) asks for the block's
+        standard deviations at once (:meth:`fill_std`): with error bars, of an estimator that keeps what
+        they are made from (the self-tuning one, eps fixed). Returns whether it does."""
+        self._defer = self.error_bars and bool(getattr(self.estimator, "defers_std", False))
+        return self._defer
 
     def step(self, t: float, y, u) -> tuple | None:
         n = self._n
         e = self.estimator.update(t, array(y, n), array(u / self._mass, n))
+        if self._defer:
+            self._parts.append(None if e is None else self.estimator.std_parts())
+            return None if e is None else _per_run(e) + _LATER
         if e is None:
             return None
         if self.error_bars:
             return _per_run(e) + _std_per_run(self.estimator.std)
         return _per_run(e)
+
+    def fill_std(self, rows) -> None:
+        """The standard deviations of the block's rows (``_Rows`` of the loop), made at once (after :meth:`defer`)."""
+        parts, self._parts = self._parts, []
+        made = std_rows(parts, self._n)  # (rows, 7, runs), sigma included
+        rows.put_std(tuple(made[:, f] for f in range(7)))
 
 
 class _General(LoopEstimator):
@@ -301,6 +334,9 @@ def make_chain_estimator(
     if not sc.duration > cfg.eps:
         raise ValueError(f"duration {sc.duration:g} s must exceed eps = {cfg.eps:g} s, or no estimate would exist")
     return GeneralEstimator(plant.system, h, cfg, n_runs, noise_std=noise_std)
+
+
+_LATER = (float("nan"),) * 7  # a deferred row's standard deviations, set with its block's (fill_std)
 
 
 def _per_run(e: Estimate) -> tuple:

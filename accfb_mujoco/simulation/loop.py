@@ -429,8 +429,10 @@ def run_batch(
         tuner = estimator.tuner  # its identification is recorded (identify only)
     else:
         estimator = loop_estimator(plant, estimator, n_runs)
-    estimate = estimator.step
-    fill_std = getattr(estimator, "fill_std", None) if getattr(estimator, "deferred", False) else None
+    # the rows are handed over a block at a time: an estimator that can makes a block's std at once
+    defer = getattr(estimator, "defer", None)
+    fill_std = estimator.fill_std if defer is not None and defer() else None
+    estimate = estimator.step  # (after defer: it may change the step)
     controller = make_controller(plant, sc) if controller is None else controller
     t = np.arange(n + 1) * h
     ref_columns, ref_instants = controller.plan(t, n_runs)
