@@ -7,6 +7,9 @@ import pytest
 import accfb_mujoco.numerics.estimator as estimator_module
 from accfb_mujoco.numerics.equations import EQUATION_SETS
 from accfb_mujoco.numerics.estimator import AlgebraicEstimator, EstimatorConfig
+from accfb_mujoco.simulation.loop import BLOCK, simulate_trace
+from accfb_mujoco.simulation.plant import load_plant
+from accfb_mujoco.simulation.scenario import Scenario
 
 A, B = -0.3, -20.0  # 1/s, 1/s^2: a plant other than the shipped one
 H = 0.01  # s
@@ -31,6 +34,18 @@ def drops(R: int, seed: int) -> np.ndarray:
     return bad
 
 
+def count_replays(monkeypatch) -> list:
+    """The samples of each block the estimator takes at once from now on (block_drops.replay's calls)."""
+    blocks, replay = [], estimator_module.replay
+
+    def counted(table, P, carried, ka, drops, c_phi, sel):
+        blocks.append(len(drops))
+        return replay(table, P, carried, ka, drops, c_phi, sel)
+
+    monkeypatch.setattr(estimator_module, "replay", counted)
+    return blocks
+
+
 @pytest.mark.parametrize("windows", [1, 2])
 @pytest.mark.parametrize("name", ["paper", "integral", "integral-bias"])
 def test_a_blocks_drops_taken_at_once_are_the_carried_covariances(monkeypatch, name, windows):
@@ -43,14 +58,7 @@ def test_a_blocks_drops_taken_at_once_are_the_carried_covariances(monkeypatch, n
     deferred.defer_std()
     carried = AlgebraicEstimator.normalised(A, B, cfg, n_runs=R, noise_std=sigma)
     carried._std_tabled = False  # its own covariance at every sample: the truth
-    replayed = []
-    replay = estimator_module.replay
-
-    def counted(table, P, carried_runs, ka, block, c_phi, sel):
-        replayed.append(len(block))
-        return replay(table, P, carried_runs, ka, block, c_phi, sel)
-
-    monkeypatch.setattr(estimator_module, "replay", counted)
+    replayed = count_replays(monkeypatch)
     want, got = [], []
     for k in range(T.size):
         e, f = deferred.update(T[k], y[:, k], 0.0), carried.update(T[k], y[:, k], 0.0)
@@ -91,18 +99,7 @@ def test_without_deferring_nothing_is_kept_and_a_single_run_or_eps_auto_does_not
 def test_a_batch_loop_takes_its_drops_a_block_at_a_time(monkeypatch):
     """run_batch hands its rows over 64 at a time, and the estimator of a batch with error bars takes
     the block's drops then, not at every sample (a read every sample would take them one by one)."""
-    from accfb_mujoco.simulation.loop import BLOCK, simulate_trace
-    from accfb_mujoco.simulation.plant import load_plant
-    from accfb_mujoco.simulation.scenario import Scenario
-
-    calls = []
-    replay = estimator_module.replay
-
-    def counted(table, P, carried_runs, ka, block, c_phi, sel):
-        calls.append(len(block))
-        return replay(table, P, carried_runs, ka, block, c_phi, sel)
-
-    monkeypatch.setattr(estimator_module, "replay", counted)
+    calls = count_replays(monkeypatch)
     tr = simulate_trace(load_plant(n_runs=8), Scenario(duration=1.0, drop_rate=0.02, noise_std=0.05), list(range(8)))
     assert sum(calls) > 0.8 * tr.t.size  # most samples through the blocks
     assert len(calls) <= tr.t.size // BLOCK + 8  # a block at a time, bar the samples taken the usual way

@@ -397,13 +397,9 @@ class AlgebraicEstimator:
 
     def _carry(self, dropped: np.ndarray) -> None:
         """The runs dropping this sample carry their own covariance, P_f + Q at the previous sample (V11)."""
-        var, carried = self._variance, self._carried
-        if var.P.shape[0] == 1 and self.n_runs > 1 and not dropped.all():  # the runs part ways
-            var.P = np.repeat(var.P, self.n_runs, axis=0)
-            carried = self._carried = np.repeat(carried, self.n_runs)
-            self._differs = np.repeat(self._differs, self.n_runs)
-            self._n_carried = int(np.count_nonzero(carried))
-            self._block = None
+        if not dropped.all():  # the runs part ways
+            self._carry_per_run()
+        carried = self._carried
         if carried.size > 1:  # one per run: those not carried yet
             runs = np.flatnonzero(dropped & ~carried)
             if runs.size:
@@ -598,12 +594,14 @@ class AlgebraicEstimator:
         self._std_rows = None
 
     def _carry_per_run(self) -> None:
-        """One covariance per run (they part ways), as :meth:`_carry` makes them."""
+        """One covariance per run from now on (the runs part ways), if they still share one."""
         var = self._variance
         if var.P.shape[0] == 1 and self.n_runs > 1:
             var.P = np.repeat(var.P, self.n_runs, axis=0)
             self._carried = np.repeat(self._carried, self.n_runs)
             self._differs = np.repeat(self._differs, self.n_runs)
+            self._n_carried = int(np.count_nonzero(self._carried))
+            self._block = None
 
     @property
     def dropped(self) -> np.ndarray:

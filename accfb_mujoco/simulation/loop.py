@@ -284,13 +284,8 @@ class _Rows:
         """The standard deviations of the rows so far (STD_ROW's fields, each (rows, n_runs)), set
         after the rows themselves: a batch of one cart whose estimator took its drops a block at once.
         The rows were put without them (a row without an estimate has them NaN, as the estimator's)."""
-        B = self.count
-        lo = self.layout[STD_ROW[0]][0]
-        if [self.layout[name][0] for name in STD_ROW] == list(range(lo, lo + len(STD_ROW))):
-            self._buf[:B, lo : lo + len(STD_ROW)] = np.stack(fields, axis=1)
-        else:  # pragma: no cover - the layout keeps them together
-            for name, value in zip(STD_ROW, fields, strict=True):
-                self._buf[:B, self.layout[name][0]] = value
+        lo = self.layout[STD_ROW[0]][0]  # row_layout puts STD_ROW's columns side by side, in its order
+        self._buf[: self.count, lo : lo + len(STD_ROW)] = np.stack(fields, axis=1)
 
     def take(self, k0: int, t: np.ndarray, ref: dict[str, np.ndarray]) -> StepBlock:
         """The block so far, starting at instant k0; the rows are emptied."""
