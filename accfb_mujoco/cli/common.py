@@ -169,6 +169,27 @@ def check_scenarios(scenarios, model) -> float:
     return timestep
 
 
+def viewer_url(spawn: bool, address: str | None, option: str) -> str:
+    """The gRPC URL of the Rerun viewer a command streams to: the one ``--spawn`` starts here, or the one
+    listening at ``address`` (HOST:PORT, given as ``option``), checked to answer; a
+    :class:`UsageError` (one line) otherwise."""
+    from ..recording import live  # Rerun's SDK: only for a command that streams
+    from ..recording.viewer import ViewerError
+
+    try:
+        url = live.spawn_viewer()[1] if spawn else live.grpc_url(address)
+    except ViewerError as exc:
+        raise UsageError(f"--spawn: {exc}") from None
+    except ValueError as exc:
+        raise UsageError(str(exc).replace("--connect", option)) from None
+    if not spawn:
+        try:
+            live.check_viewer(url)
+        except ViewerError as exc:
+            raise UsageError(f"{option}: {exc}") from None
+    return url
+
+
 def check_connect_timeout(seconds: float) -> None:
     if not 0 < seconds <= 3600:
         raise UsageError(f"--connect-timeout must be a time in (0, 3600] s, got {seconds!r}")

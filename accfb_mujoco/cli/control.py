@@ -39,6 +39,7 @@ from .common import (
     finite,
     run_command,
     udp_socket,
+    viewer_url,
 )
 from .inputs import (
     chain_scenario,
@@ -171,17 +172,7 @@ def open_stream(prog: str, args, period: float, config: dict, recording_id: str,
         raise UsageError(f"{prog} streams to one viewer: give --spawn or --viewer, not both")
     if not (args.spawn or args.viewer is not None):
         return None, ""
-    try:
-        url = live.spawn_viewer()[1] if args.spawn else live.grpc_url(args.viewer)
-    except ViewerError as exc:
-        raise UsageError(f"--spawn: {exc}") from None
-    except ValueError as exc:
-        raise UsageError(str(exc).replace("--connect", "--viewer")) from None
-    if not args.spawn:
-        try:
-            live.check_viewer(url)
-        except ViewerError as exc:
-            raise UsageError(f"--viewer: {exc}") from None
+    url = viewer_url(args.spawn, args.viewer, "--viewer")
     every = live_every(period)
     note = live.LIVE_NOTE.format(every=every, rate=1.0 / (every * period))
     try:

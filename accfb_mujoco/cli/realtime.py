@@ -23,7 +23,7 @@ from ..simulation.loop import simulate_trace
 from ..simulation.plant import Plant
 from ..simulation.realtime import Pacer, live_every, run_realtime, view_config
 from ..simulation.scenario import Scenario, control_steps
-from .common import UsageError
+from .common import UsageError, viewer_url
 
 SWITCH_INTERVAL_S = 2e-4  # the GIL's hand-over interval during the run: a queue's feeder thread yields within it
 
@@ -68,15 +68,7 @@ def _stream(args, plant: Plant, sc: Scenario, out: Path, note: str) -> live.Live
     """The live stream to the viewer --spawn starts or --connect names, or None."""
     if not (args.spawn or args.connect is not None):
         return None
-    try:
-        url = live.spawn_viewer()[1] if args.spawn else live.grpc_url(args.connect)
-    except recording.ViewerError as exc:
-        raise UsageError(f"--spawn: {exc}") from None
-    if not args.spawn:
-        try:
-            live.check_viewer(url)
-        except recording.ViewerError as exc:
-            raise UsageError(f"--connect: {exc}") from None
+    url = viewer_url(args.spawn, args.connect, "--connect")
     # a chain's blueprint fits its y-ranges to a run: the same run, offline (a second or two)
     layout = None if plant.scalar else simulate_trace(plant, sc)
     return live.LiveStream(url, recording.app_id("live", out), view_config(plant, sc), note, layout)
