@@ -595,8 +595,8 @@ class SelfTuningEstimator:
         rows = np.flatnonzero(np.abs(moved).sum(axis=(0, 1, 3)))
         moved = moved[:, :, rows]  # (ages, 2, r, n_eq + n_mu)
         P_inv = self._p_inverse(pieces, plan[1], rows)
-        return ModelPlan(plan[1], P_inv, moved[..., :ne], moved[..., ne:], self.mass, self.damping, self.stiffness,
-                         tables.n, tables.ny, tables.nv, tables.uses_z)  # fmt: skip
+        model, layout = (self.mass, self.damping, self.stiffness), (tables.n, tables.ny, tables.nv, tables.uses_z)
+        return ModelPlan(plan[1], P_inv, moved[..., :ne], moved[..., ne:], *model, *layout)
 
     def _G_noise(self, j: int) -> np.ndarray:
         """G(s) = P^-1 Q of window j at its latest age with each run's model, (n_runs, n_eq, n_mu)."""

@@ -473,11 +473,11 @@ class ModelPlan:
 
     [P | Q] = A0 + a Aa + b Ab with a = -c/m, b = -k/m and P gamma = Q mu, gamma = G mu, so
     d gamma/da = P^-1 (Aa_Q - Aa_P G) mu (b alike), and mu depends on m through its force parts,
-    G d mu/dm on m's column; with the chain rule (da/dm = c/m^2, da/dc = -1/m; b alike) the
-    jacobian is linear in [mu, d mu/dm]: J = W [mu, d mu/dm], W made once per plan (one product
-    per run and age), and per sample one product of W with the sample's [mu, d mu/dm]. [P | Q]
-    moves with (a, b) on a few of its rows only (two of the integral set's six): the brackets are
-    those rows, and P^-1 is needed on their columns alone.
+    G d mu/dm on m's column; with the chain rule (da/dm = c/m^2, da/dc = -1/m; b alike), and mu,
+    d mu/dm linear in v = [Ys, Ju, Uu, y_prev, u_prev] (the window's moments, n each, the latest
+    sample and its force), J = W v: W made once per plan, one product per sample. [P | Q] moves
+    with (a, b) on a few of its rows only (two of the integral set's six): the brackets are those
+    rows, and P^-1 is needed on their columns alone.
 
     Parameters
     ----------
@@ -485,43 +485,48 @@ class ModelPlan:
     P_inv : (R, ages, n_eq, r), P^-1's columns of the moved rows.
     moved_P, moved_Q : (ages, 2, r, n_eq), (ages, 2, r, n_mu), those rows of [P | Q] per unit a and b.
     mass, damping, stiffness : (R,), the model of the plan.
-    n, ny, nv, uses_z : the layout of v = [Ys, Ju, Uu (n each), y_prev, u_prev] and of mu.
+    n, ny, nv, uses_z : the layout of v and of mu = [Y_0..Y_(ny-1), V_0..V_(nv-1), z].
     """
 
     def __init__(self, G, P_inv, moved_P, moved_Q, mass, damping, stiffness, n: int, ny: int, nv: int, uses_z: bool):
         R, ages, ne, n_mu = G.shape
-        r = P_inv.shape[-1]
-        X = moved_Q[None] - moved_P[None] @ G[:, :, None]  # (R, ages, 2, r, n_mu): the brackets' rows, a's and b's
-        m = mass[:, None, None, None]
+        r, width = P_inv.shape[-1], 3 * n + 2
+        A, B = _mu_maps(mass, n, ny, nv, n_mu, uses_z)
+        # the brackets' rows Aa_Q - Aa_P G, and b's: (R, ages, 2, r, n_mu)
+        X = moved_Q - moved_P @ G[:, :, None]
+        m, c, k = (v[:, None, None, None] for v in (mass, damping, stiffness))
         X_a, X_b = X[:, :, 0], X[:, :, 1]
-        # the chain rule: (R, ages, r, 3, n_mu) on m, c, k
-        X = np.stack([X_a * (damping[:, None, None, None] / m**2) + X_b * (stiffness[:, None, None, None] / m**2),
-                      -X_a / m, -X_b / m], axis=3)  # fmt: skip
-        W = np.zeros((R, ages, ne, 3, 2 * n_mu))
-        W[..., :n_mu] = (P_inv @ X.reshape(R, ages, r, 3 * n_mu)).reshape(R, ages, ne, 3, n_mu)
-        W[:, :, :, 0, n_mu:] = G
-        self.W = W.reshape(R, ages, ne * 3, 2 * n_mu)
-        self.n_eq, self.n_mu = ne, n_mu
-        inv = 1.0 / mass[:, None]
-        self._inv, self._inv2 = inv, inv * inv
-        self.n, self.ny, self.nv, self.uses_z = n, ny, nv, uses_z
+        # the chain rule: (R, ages, r, 3, n_mu) on m, c, k; then on v, one product per run over its ages
+        X = np.stack([X_a * (c / m**2) + X_b * (k / m**2), -X_a / m, -X_b / m], axis=3)
+        X = (X.reshape(R, -1, n_mu) @ A).reshape(R, ages, r, 3 * width)
+        W = (P_inv @ X).reshape(R, ages, ne, 3, width).swapaxes(2, 3).copy()
+        W[:, :, 0] += (G.reshape(R, -1, n_mu) @ B).reshape(R, ages, ne, width)
+        self.W = W.reshape(R, ages, 3 * ne, width)  # (R, ages, 3 n_eq, width): m's rows, c's, k's
+        self.n_eq = ne
 
     def jacobians(self, ages: np.ndarray, V: np.ndarray) -> np.ndarray:
         """d gamma / d(m, c, k) (g, R, n_eq, 3) at the plan's age indices ``ages`` (g,), from each
-        sample's v (g, R, 3 n + 2). The same operations on every sample, one matrix at a time: a
-        sample's numbers do not depend on the others it is made with."""
-        n, ny, nv, inv, inv2, n_mu = self.n, self.ny, self.nv, self._inv, self._inv2, self.n_mu
+        sample's v (g, R, 3 n + 2): one product of W with v per run and sample, the same whatever
+        the other samples it is made with."""
         g, R = V.shape[:2]
-        w = np.empty((g, R, 2 * n_mu, 1))  # [mu, d mu / dm]
-        mu, dmu = w[..., :n_mu, 0], w[..., n_mu:, 0]
-        np.add(V[..., :ny], V[..., n : n + ny] * inv, out=mu[..., :ny])
-        np.multiply(V[..., 2 * n : 2 * n + nv], inv, out=mu[..., ny : ny + nv])
-        np.multiply(V[..., n : n + ny], -inv2, out=dmu[..., :ny])
-        np.multiply(V[..., 2 * n : 2 * n + nv], -inv2, out=dmu[..., ny : ny + nv])
-        if self.uses_z:
-            mu[..., ny + nv] = V[..., 3 * n] - V[..., 3 * n + 1] * inv[:, 0]
-            dmu[..., ny + nv] = V[..., 3 * n + 1] * inv2[:, 0]
-        return (self.W[:, ages].swapaxes(0, 1) @ w).reshape(g, R, self.n_eq, 3)
+        J = self.W[:, ages].swapaxes(0, 1) @ V[..., None]  # (g, R, 3 n_eq, 1)
+        return J.reshape(g, R, 3, self.n_eq).swapaxes(2, 3)
+
+
+def _mu_maps(mass: np.ndarray, n: int, ny: int, nv: int, n_mu: int, uses_z: bool) -> tuple[np.ndarray, np.ndarray]:
+    """mu = A v and d mu/dm = B v with each run's m, (R, n_mu, 3 n + 2) each (:class:`ModelPlan`'s v):
+    A and B pick and scale v's entries."""
+    R, inv = mass.size, 1.0 / mass
+    A, B = (np.zeros((R, n_mu, 3 * n + 2)) for _ in range(2))
+    i_y, i_v = np.arange(ny), np.arange(nv)
+    A[:, i_y, i_y] = 1.0
+    A[:, i_y, n + i_y] = inv[:, None]
+    A[:, ny + i_v, 2 * n + i_v] = inv[:, None]
+    B[:, i_y, n + i_y] = B[:, ny + i_v, 2 * n + i_v] = -(inv * inv)[:, None]
+    if uses_z:
+        A[:, ny + nv, 3 * n], A[:, ny + nv, 3 * n + 1] = 1.0, -inv
+        B[:, ny + nv, 3 * n + 1] = inv * inv
+    return A, B
 
 
 def variances(Z: np.ndarray, ZP: np.ndarray, J: np.ndarray | None = None, S: np.ndarray | None = None) -> tuple:
@@ -573,7 +578,7 @@ def _model_rows(got: list, sel: list) -> np.ndarray:
     return J
 
 
-def _noise_rows(got: list, d: int) -> np.ndarray:
+def _noise_rows(got: list) -> np.ndarray:
     """The estimate's rows on the noise state (g, R, 6, d) of the samples whose :class:`StdParts` are
     ``got``: :meth:`SelfTuningCovariance._rows`'s numbers, by the same operations on each sample."""
     Z = np.stack([p.old[0][:, p.old[2]] for p in got])  # (g, R, 6, d)
@@ -621,7 +626,7 @@ def std_rows(parts: list, n_runs: int) -> np.ndarray:
     for (shared_P, no_model), at in groups.items():
         got = [parts[i] for i in at]
         P = np.stack([g.P for g in got])  # (g, 1 or R, d, d)
-        Z = _noise_rows(got, P.shape[-1])  # (g, R, 6, d)
+        Z = _noise_rows(got)  # (g, R, 6, d)
         sigma = np.stack([g.sigma for g in got])  # (g, R)
         g, R, _, d = Z.shape
         if shared_P == 1:
