@@ -73,7 +73,7 @@ from .identification import Identification, Identifier, IdentifierConfig
 from .quadrature import shift
 from .samples import FIRST_SAMPLE, check_force, check_time
 from .schedule import Schedule
-from .selftuning_uncertainty import ModelPlan, SelfTuningCovariance
+from .selftuning_uncertainty import SelfTuningCovariance
 from .uncertainty import EstimateStd
 
 GATED = ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0")  # NaN where eps="auto" does not use them
@@ -401,7 +401,7 @@ class SelfTuningEstimator:
         self._values = np.zeros((n_runs, 3, 3))  # what multiplies A, B, H in each of the three moments
         self._mu = np.empty((n_runs, self._tables.n_mu))  # a window's mu = [Y, V, z] with the model's m
         self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
-        self._jplans: list[tuple | None] = [None] * n_windows  # each plan's ModelPlan, for the error bars (V10)
+        self._jplans: list[tuple | None] = [None] * n_windows  # P^-1 [Aa | Ab] per plan, for the error bars (V10)
         self._lplans: list[tuple | None] = [None] * n_windows  # a plan's rows of the fields on the noise state (V8)
         nan = np.full(n_runs, np.nan)
         # fields of a window's solution as the algebraic estimator's (ESTIMATE_FIELDS): int x, x, xdot (and the
@@ -512,9 +512,9 @@ class SelfTuningEstimator:
             return None
         if self._std is not None:  # (read already: its numbers as they are)
             return ("made", self._std)
-        model = (self._jacobian_inputs, self._model_cov) if self._model_cov is not None else None
+        model = (self._model_fields, self._model_cov) if self._model_cov is not None else None
         return self._variance.std_parts(
-            self._std_supplied, self._fields_at, self._sigma, self._i_bias is not None, model
+            self._std_supplied, self._G_noise, self._sigma, self._i_bias is not None, model, self._noise_fields
         )
 
     def _mu_of(self, j: int) -> np.ndarray:
@@ -530,18 +530,13 @@ class SelfTuningEstimator:
         """Window j's rows of the fields on the noise state at its latest age, per run (V8): the
         (:meth:`~.selftuning_uncertainty.SelfTuningCovariance.fields`, ``z_fields``) of its plan's
         G, made once per plan for all of the plan's ages."""
-        made, z, i = self._fields_at(j)
-        return made[:, i], None if z is None else z[:, i]
-
-    def _fields_at(self, j: int) -> tuple:
-        """Window j's rows of the fields on the noise state at every age of its plan, (n_runs, ages, 6, d)
-        and the z fields (n_runs, ages, 6) or None (:meth:`_noise_fields`), and the index of its latest age."""
         self._G_noise(j)  # makes the window's plan if needed
         plan, made = self._plans[j], self._lplans[j]
         if made is None or made[0] is not plan[0]:
             var = self._variance
             made = self._lplans[j] = (plan[0], var.fields(j, plan[1]), var.z_fields(plan[1]))
-        return made[1], made[2], plan[0][self._age_keys[j]]
+        i = plan[0][self._age_keys[j]]
+        return made[1][:, i], None if made[2] is None else made[2][:, i]
 
     def _model_fields(self, j: int) -> np.ndarray:
         """:meth:`_model_jacobian`'s rows of the fields (those of
@@ -549,15 +544,14 @@ class SelfTuningEstimator:
         return self._model_jacobian(j)[:, self._variance.field_rows]
 
     def _model_jacobian(self, j: int) -> np.ndarray:
-        r"""d gamma / d(m, c, k) of window j at its latest age, per run, (n_runs, n_eq, 3) (V10):
-        :meth:`~.selftuning_uncertainty.ModelPlan.jacobians` of its plan for this sample alone."""
-        plan, i, v = self._jacobian_inputs(j)
-        return plan.jacobians(np.array([i]), v[None])[0]
+        r"""d gamma / d(m, c, k) of window j at its latest age, per run, (n_runs, n_eq, 3) (V10).
 
-    def _jacobian_inputs(self, j: int) -> tuple:
-        """What window j's d gamma / d(m, c, k) at its latest age is made from: its plan's
-        :class:`~.selftuning_uncertainty.ModelPlan`, the index of the age in it, and v = [Ys, Ju, Uu,
-        y_prev, u_prev] (n_runs, 3 n + 2), the window's moments and the latest sample (a copy)."""
+        [P | Q] = A0 + a Aa + b Ab with a = -c/m, b = -k/m and P gamma = Q mu, gamma = G mu, so
+        d gamma/da = P^-1 (Aa_Q - Aa_P G) mu = T_a mu (and b alike), and mu depends on m through its
+        force parts: d mu/dm = -[J/m, V, u_prev/m... ] / m (the force parts' 1/m). With the chain
+        rule (da/dm = c/m^2, da/dc = -1/m; b alike) and mu, d mu/dm linear in the window's moments and
+        the latest sample v = [Ys, Ju, Uu, y_prev, u_prev] for the model in use, J = W v: one product
+        per sample, W made once per plan (:meth:`_jacobian_plan`)."""
         self._G_noise(j)  # makes the window's plan if needed
         plan = self._plans[j]
         made = self._jplans[j]
@@ -565,7 +559,7 @@ class SelfTuningEstimator:
             made = self._jplans[j] = (plan[0], self._jacobian_plan(plan))
         R = self.n_runs
         v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
-        return made[1], plan[0][self._age_keys[j]], v
+        return np.einsum("rkiv,rv->rik", made[1][:, plan[0][self._age_keys[j]]], v)
 
     def _p_inverse(self, pieces: np.ndarray, G: np.ndarray, columns: np.ndarray) -> np.ndarray:
         """P^-1's ``columns`` (n_runs, ages, n_eq, len(columns)) with each run's model at the ages of
@@ -585,18 +579,54 @@ class SelfTuningEstimator:
         P = pieces[None, :, 0, :, :ne] + self._a4 * pieces[None, :, 1, :, :ne] + self._b4 * pieces[None, :, 2, :, :ne]
         return np.linalg.inv(P)[..., columns]
 
-    def _jacobian_plan(self, plan: tuple) -> ModelPlan:
-        """The :class:`~.selftuning_uncertainty.ModelPlan` of a window's plan: the rows of [P | Q] that
-        move with (a, b) (two of the integral set's six) and P^-1's columns of them, at the plan's ages."""
+    def _mu_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """mu = A v and d mu/dm = B v with each run's m, (n_runs, n_mu, 3 n + 2) each, v = [Ys, Ju, Uu,
+        y_prev, u_prev] (the moments' rows of n each, the latest sample and its force): A and B
+        pick and scale v's entries. Made once per model."""
+        if self._maps is None:
+            tables = self._tables
+            n, ny, nv = tables.n, tables.ny, tables.nv
+            inv = 1.0 / self.mass
+            A, B = (np.zeros((self.n_runs, tables.n_mu, 3 * n + 2)) for _ in range(2))
+            i_y, i_v = np.arange(ny), np.arange(nv)
+            A[:, i_y, i_y] = 1.0
+            A[:, i_y, n + i_y] = inv[:, None]
+            A[:, ny + i_v, 2 * n + i_v] = inv[:, None]
+            B[:, i_y, n + i_y] = B[:, ny + i_v, 2 * n + i_v] = -(inv * inv)[:, None]
+            if tables.uses_z:
+                A[:, ny + nv, 3 * n], A[:, ny + nv, 3 * n + 1] = 1.0, -inv
+                B[:, ny + nv, 3 * n + 1] = inv * inv
+            self._maps = (A, B)
+        return self._maps
+
+    def _jacobian_plan(self, plan: tuple) -> np.ndarray:
+        """W (n_runs, ages, 3, n_eq, 3 n + 2) of :meth:`_model_jacobian` at the plan's ages (a view).
+
+        T_a = P^-1 (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m,
+        c and k, on mu = A v, plus G d mu/dm = G B v on m's. [P | Q] moves with (a, b) on a few of
+        its rows only (two of the integral set's six), so the brackets have those rows alone and
+        need P^-1's columns of them: with the chain rule and A applied to those rows first, W is one
+        product per run and age of P^-1's columns (n_eq, r) and the rows (r, 3 (3 n + 2))."""
         tables, ne = self._tables, self._tables.n_eq
+        n_mu, R, width = tables.n_mu, self.n_runs, 3 * tables.n + 2
         keys = list(plan[0])
         pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
+        G = plan[1]  # (runs, ages, n_eq, n_mu)
         moved = pieces[:, 1:3]  # per unit a and b
         rows = np.flatnonzero(np.abs(moved).sum(axis=(0, 1, 3)))
         moved = moved[:, :, rows]  # (ages, 2, r, n_eq + n_mu)
-        P_inv = self._p_inverse(pieces, plan[1], rows)
-        model, layout = (self.mass, self.damping, self.stiffness), (tables.n, tables.ny, tables.nv, tables.uses_z)
-        return ModelPlan(plan[1], P_inv, moved[..., :ne], moved[..., ne:], *model, *layout)
+        X = moved[..., ne:] - moved[..., :ne] @ G[:, :, None]  # (runs, ages, 2, r, n_mu): rows of Aa_Q - Aa_P G, b's
+        m, c, k = (v[:, None, None, None] for v in (self.mass, self.damping, self.stiffness))
+        X_a, X_b = X[:, :, 0], X[:, :, 1]
+        # the chain rule (da/dm = c/m^2, da/dc = -1/m; b alike): (runs, ages, r, 3, n_mu) on m, c, k
+        X = np.stack([X_a * (c / m**2) + X_b * (k / m**2), -X_a / m, -X_b / m], axis=3)
+        A, B = self._mu_maps()
+        # A and B are per run: one product per run over all of its ages
+        ages = len(keys)
+        X = (X.reshape(R, -1, n_mu) @ A).reshape(R, ages, rows.size, 3 * width)
+        W = (self._p_inverse(pieces, G, rows) @ X).reshape(R, ages, ne, 3, width).swapaxes(2, 3)
+        W[:, :, 0] += (G.reshape(R, -1, n_mu) @ B).reshape(R, ages, ne, width)
+        return W
 
     def _G_noise(self, j: int) -> np.ndarray:
         """G(s) = P^-1 Q of window j at its latest age with each run's model, (n_runs, n_eq, n_mu)."""
@@ -617,6 +647,7 @@ class SelfTuningEstimator:
         self._a4 = (-self.damping / m)[:, None, None, None]
         self._b4 = (-self.stiffness / m)[:, None, None, None]
         self._plans = [None] * len(self._plans)
+        self._maps = None  # :meth:`_mu_maps`, made anew for this model
         bias = self._i_bias is not None
         for r, (a, b) in enumerate(zip((-self.damping / m).tolist(), (-self.stiffness / m).tolist(), strict=True)):
             if self._repaired[r] != (a, b):  # the model changed: a repair of the new one

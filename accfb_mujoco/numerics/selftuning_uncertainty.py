@@ -45,8 +45,6 @@ of the noise state is then a linear map of the ghosts, X' = X + D g
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 
 from .uncertainty import EstimateStd, NoiseCovariance
@@ -304,18 +302,20 @@ class SelfTuningCovariance:
             nan = np.full(R, np.nan)
             return EstimateStd(nan, nan, nan, nan, nan, nan if has_bias else None, nan)
         known = self._rows(supplied, rows_of or self._fields_of(G_of))
-        # the estimates' variances and cov(x, xdot) (:func:`variances`): Z P in one product per run, or
-        # one for every run's rows with a shared P; the same operations as :func:`std_rows` on a block
+        # the estimates' covariance (R, 6, 6): a few products of small matrices cost less than the
+        # reductions of the diagonal alone; a shared P in one product for every run's rows
         Z, P = self._Z, self.cov.P
         if P.shape[0] == 1:
             ZP = (Z.reshape(-1, P.shape[1]) @ P[0]).reshape(Z.shape)
         else:
             ZP = Z @ P
         ZP *= (sigma * sigma)[:, None, None]
+        C = ZP @ np.swapaxes(Z, 1, 2)
         if model is not None:
-            var, cov_x_xdot = variances(Z, ZP, self.model_rows(supplied, model[0]), model[1])
-        else:
-            var, cov_x_xdot = variances(Z, ZP)
+            J = self.model_rows(supplied, model[0])  # (R, 6, 3)
+            C += J @ model[1] @ np.swapaxes(J, 1, 2)
+        var = C.reshape(R, 36)[:, ::7]  # the diagonal (a view of C, which is this call's own)
+        cov_x_xdot = C[:, 1, 2]
         if not known:  # x(0) from a window that does not know it
             var[:, 3:5] = np.nan
         s = np.sqrt(np.maximum(var, 0.0))
@@ -324,35 +324,17 @@ class SelfTuningCovariance:
             cov_x_xdot = np.where(self.lost, np.nan, cov_x_xdot)
         return EstimateStd(*s.T[:5], bias=s[:, 5] if has_bias else None, cov_x_xdot=cov_x_xdot)
 
-    def std_parts(self, supplied, fields_at, sigma: np.ndarray, has_bias: bool, model=None) -> StdParts | None:
-        """What :meth:`std` makes its standard deviations from at this sample, kept for :func:`std_rows`
-        to make them later with other samples' (a loop that records them a block at a time); None with
-        none supplied. Not the rows themselves but where they come from, a few references and one copy
-        of the covariance: ``fields_at(j)`` window j's plan-wide rows (:meth:`fields`, :meth:`z_fields`
-        at every age of its plan) and the index of its age; ``model``: None, or (``inputs_of``, Sigma),
-        ``inputs_of(j)`` window j's (:class:`ModelPlan`, age index, v) of its d gamma / d(m, c, k)."""
+    def std_parts(self, supplied, G_of, sigma: np.ndarray, has_bias: bool, model=None, rows_of=None) -> tuple | None:
+        """What :meth:`std` makes its standard deviations from at this sample, kept for
+        :func:`std_rows` to make them later with other samples' (a loop that records them a block at
+        a time): the estimate's rows Z, the covariance P, sigma, the model's rows J and covariance,
+        whether x(0) is known, the lost runs, whether the set has a bias. None with none supplied."""
         if supplied is None:
             return None
-        old, new, w = supplied
-        cov = self.cov
-        J = None
-        if model is not None:
-            inputs_of, Sigma = model
-            J = (inputs_of(old), None if w == 1.0 else inputs_of(new), self.J_offset, self.J_frozen, Sigma)
-        return StdParts(
-            supplied=supplied,
-            old=fields_at(old),
-            new=None if w == 1.0 else fields_at(new),
-            p=cov.p,
-            frozen=self._frozen_rows if cov.is_frozen else None,
-            known=cov.is_frozen or old == 0,
-            P=cov.P.copy(),
-            sigma=sigma,
-            model=J,
-            lost=self.lost.copy() if self.any_lost else None,
-            has_bias=has_bias,
-            field_rows=self._sel,
-        )
+        known = self._rows(supplied, rows_of or self._fields_of(G_of))
+        J = None if model is None else (self.model_rows(supplied, model[0]), model[1])
+        lost = self.lost.copy() if self.any_lost else None
+        return self._Z.copy(), self.cov.P.copy(), sigma, J, known, lost, has_bias
 
     def lose(self, runs: np.ndarray) -> None:
         """Runs ``runs`` (a mask) no longer know their covariance (NaN until :meth:`cover`)."""
@@ -440,172 +422,6 @@ class SelfTuningCovariance:
             P[:, c, cs] = cross[:, a]
 
 
-class StdParts(NamedTuple):
-    """What one sample's standard deviations are made from (:meth:`SelfTuningCovariance.std_parts`).
-
-    supplied : the supplying windows (old, new, w), w the old one's weight.
-    old, new : their rows as (fields (R, ages, 6, d), z fields (R, ages, 6) or None, age index) of
-        their plans; new None out of a cross-fade.
-    p : the latest sample's component. frozen : the rows of a frozen x(0), xdot(0) (2, d), or None.
-    known : whether x(0) is known. P : the covariance (1 or R, d, d), a copy. sigma : (R,) m/s^2.
-    model : None, or (old's and new's (ModelPlan, age index, v) (new None), the offsets' and the
-        frozen x(0)'s d/d(m, c, k), the model's covariance (R, 3, 3)). lost : the runs whose
-        covariance is not known, or None. has_bias : whether the set estimates a bias.
-    field_rows : gamma's rows of the fields (:attr:`SelfTuningCovariance.field_rows`).
-    """
-
-    supplied: tuple
-    old: tuple
-    new: tuple | None
-    p: int
-    frozen: np.ndarray | None
-    known: bool
-    P: np.ndarray
-    sigma: np.ndarray
-    model: tuple | None
-    lost: np.ndarray | None
-    has_bias: bool
-    field_rows: list
-
-
-class ModelPlan:
-    r"""(V10)'s d gamma / d(m, c, k) of a window at the ages of one of its plans, each run's model.
-
-    [P | Q] = A0 + a Aa + b Ab with a = -c/m, b = -k/m and P gamma = Q mu, gamma = G mu, so
-    d gamma/da = P^-1 (Aa_Q - Aa_P G) mu (b alike), and mu depends on m through its force parts,
-    G d mu/dm on m's column; with the chain rule (da/dm = c/m^2, da/dc = -1/m; b alike), and mu,
-    d mu/dm linear in v = [Ys, Ju, Uu, y_prev, u_prev] (the window's moments, n each, the latest
-    sample and its force), J = W v: W made once per plan, one product per sample. [P | Q] moves
-    with (a, b) on a few of its rows only (two of the integral set's six): the brackets are those
-    rows, and P^-1 is needed on their columns alone.
-
-    Parameters
-    ----------
-    G : (R, ages, n_eq, n_mu), the plan's G = P^-1 Q.
-    P_inv : (R, ages, n_eq, r), P^-1's columns of the moved rows.
-    moved_P, moved_Q : (ages, 2, r, n_eq), (ages, 2, r, n_mu), those rows of [P | Q] per unit a and b.
-    mass, damping, stiffness : (R,), the model of the plan.
-    n, ny, nv, uses_z : the layout of v and of mu = [Y_0..Y_(ny-1), V_0..V_(nv-1), z].
-    """
-
-    def __init__(self, G, P_inv, moved_P, moved_Q, mass, damping, stiffness, n: int, ny: int, nv: int, uses_z: bool):
-        R, ages, ne, n_mu = G.shape
-        r, width = P_inv.shape[-1], 3 * n + 2
-        A, B = _mu_maps(mass, n, ny, nv, n_mu, uses_z)
-        # the brackets' rows Aa_Q - Aa_P G, and b's: (R, ages, 2, r, n_mu)
-        X = moved_Q - moved_P @ G[:, :, None]
-        m, c, k = (v[:, None, None, None] for v in (mass, damping, stiffness))
-        X_a, X_b = X[:, :, 0], X[:, :, 1]
-        # the chain rule: (R, ages, r, 3, n_mu) on m, c, k; then on v, one product per run over its ages
-        X = np.stack([X_a * (c / m**2) + X_b * (k / m**2), -X_a / m, -X_b / m], axis=3)
-        X = (X.reshape(R, -1, n_mu) @ A).reshape(R, ages, r, 3 * width)
-        W = (P_inv @ X).reshape(R, ages, ne, 3, width).swapaxes(2, 3).copy()
-        W[:, :, 0] += (G.reshape(R, -1, n_mu) @ B).reshape(R, ages, ne, width)
-        self.W = W.reshape(R, ages, 3 * ne, width)  # (R, ages, 3 n_eq, width): m's rows, c's, k's
-        self.n_eq = ne
-
-    def jacobians(self, ages: np.ndarray, V: np.ndarray) -> np.ndarray:
-        """d gamma / d(m, c, k) (g, R, n_eq, 3) at the plan's age indices ``ages`` (g,), from each
-        sample's v (g, R, 3 n + 2): one product of W with v per run and sample, the same whatever
-        the other samples it is made with."""
-        g, R = V.shape[:2]
-        J = self.W[:, ages].swapaxes(0, 1) @ V[..., None]  # (g, R, 3 n_eq, 1)
-        return J.reshape(g, R, 3, self.n_eq).swapaxes(2, 3)
-
-
-def _mu_maps(mass: np.ndarray, n: int, ny: int, nv: int, n_mu: int, uses_z: bool) -> tuple[np.ndarray, np.ndarray]:
-    """mu = A v and d mu/dm = B v with each run's m, (R, n_mu, 3 n + 2) each (:class:`ModelPlan`'s v):
-    A and B pick and scale v's entries."""
-    R, inv = mass.size, 1.0 / mass
-    A, B = (np.zeros((R, n_mu, 3 * n + 2)) for _ in range(2))
-    i_y, i_v = np.arange(ny), np.arange(nv)
-    A[:, i_y, i_y] = 1.0
-    A[:, i_y, n + i_y] = inv[:, None]
-    A[:, ny + i_v, 2 * n + i_v] = inv[:, None]
-    B[:, i_y, n + i_y] = B[:, ny + i_v, 2 * n + i_v] = -(inv * inv)[:, None]
-    if uses_z:
-        A[:, ny + nv, 3 * n], A[:, ny + nv, 3 * n + 1] = 1.0, -inv
-        B[:, ny + nv, 3 * n + 1] = inv * inv
-    return A, B
-
-
-def variances(Z: np.ndarray, ZP: np.ndarray, J: np.ndarray | None = None, S: np.ndarray | None = None) -> tuple:
-    """The diagonal (..., 6) of Z P Z^T + J S J^T and its (x, xdot) element (...), from Z (..., 6, d),
-    ZP = Z P, and J (..., 6, 3), S (..., 3, 3) (None: no model share): the reductions one row at a
-    time, so that a sample's numbers do not depend on the others they are made with."""
-    var = (ZP * Z).sum(axis=-1)
-    cov_x_xdot = (ZP[..., 1, :] * Z[..., 2, :]).sum(axis=-1)
-    if J is not None:
-        JS = J[..., 0:1] * S[..., None, 0, :] + J[..., 1:2] * S[..., None, 1, :] + J[..., 2:3] * S[..., None, 2, :]
-        var += (JS * J).sum(axis=-1)
-        cov_x_xdot += (JS[..., 1, :] * J[..., 2, :]).sum(axis=-1)
-    return var, cov_x_xdot
-
-
-def _model_rows(got: list, sel: list) -> np.ndarray:
-    """The estimate's d/d(m, c, k) (g, R, 6, 3) of the samples whose :class:`StdParts` are ``got``:
-    :meth:`SelfTuningCovariance.model_rows`'s numbers, by the same operations, each window's
-    made with the others of its plan (:meth:`ModelPlan.jacobians`); ``sel`` gamma's rows of the fields."""
-    g = len(got)
-    items = [(side, k, p.model[side]) for k, p in enumerate(got) for side in (0, 1) if p.model[side] is not None]
-    by_plan: dict[int, list] = {}
-    for item in items:
-        by_plan.setdefault(id(item[2][0]), []).append(item)
-    first = items[0][2][0]
-    Jw = np.empty((2, g, first.W.shape[0], first.n_eq, 3))  # each sample's old and new window's, (2, g, R, n_eq, 3)
-    for plan_items in by_plan.values():
-        plan = plan_items[0][2][0]
-        ages = np.array([it[2][1] for it in plan_items])
-        V = np.stack([it[2][2] for it in plan_items])
-        Jw[[it[0] for it in plan_items], [it[1] for it in plan_items]] = plan.jacobians(ages, V)
-    Jw = Jw[..., sel, :]  # (2, g, R, 6, 3): the fields' rows (a copy)
-    # the offsets' sensitivities (V10) and a frozen x(0)'s, as _window_rows adds them
-    for side in (0, 1):
-        at = [k for k, p in enumerate(got) if side == 0 or p.model[1] is not None]
-        if at:
-            Jw[side, at, :, 0] += np.stack([got[k].model[2][:, got[k].supplied[side]] for k in at])
-            frozen = [k for k in at if got[k].frozen is not None]
-            if frozen:
-                Jw[side, frozen, :, 3:5] = np.stack([got[k].model[3] for k in frozen])
-    J = Jw[0]
-    fade = [k for k, p in enumerate(got) if p.model[1] is not None]
-    if fade:  # the cross-fade w old + (1 - w) new; x(0) the old window's
-        w = np.array([got[k].supplied[2] for k in fade])[:, None, None, None]
-        Jo = J[fade]
-        faded = w * Jo + (1.0 - w) * Jw[1, fade]
-        faded[:, :, 3:5] = Jo[:, :, 3:5]
-        J[fade] = faded
-    return J
-
-
-def _noise_rows(got: list) -> np.ndarray:
-    """The estimate's rows on the noise state (g, R, 6, d) of the samples whose :class:`StdParts` are
-    ``got``: :meth:`SelfTuningCovariance._rows`'s numbers, by the same operations on each sample."""
-    Z = np.stack([p.old[0][:, p.old[2]] for p in got])  # (g, R, 6, d)
-    ks = np.arange(len(got))
-    ps = np.array([p.p for p in got])
-    has_z = got[0].old[1] is not None
-    if has_z:
-        z = np.stack([p.old[1][:, p.old[2]] for p in got])  # (g, R, 6)
-        Z[ks, :, :, ps] = z
-    fade = [k for k, p in enumerate(got) if p.new is not None]
-    if fade:  # the cross-fade w old + (1 - w) new; x(0) the old window's alone
-        w = np.array([got[k].supplied[2] for k in fade])
-        Lo = Z[fade]
-        Ln = np.stack([got[k].new[0][:, got[k].new[2]] for k in fade])
-        faded = Lo * w[:, None, None, None] + (1.0 - w)[:, None, None, None] * Ln
-        if has_z:
-            zo = z[fade]
-            zn = np.stack([got[k].new[1][:, got[k].new[2]] for k in fade])
-            faded[np.arange(len(fade)), :, :, ps[fade]] = w[:, None, None] * zo + (1.0 - w)[:, None, None] * zn
-        faded[:, :, 3:5] = Lo[:, :, 3:5]
-        Z[fade] = faded
-    frozen = [k for k, p in enumerate(got) if p.frozen is not None]
-    if frozen:
-        Z[frozen, :, 3:5] = got[frozen[0]].frozen
-    return Z
-
-
 def std_rows(parts: list, n_runs: int) -> np.ndarray:
     """The unit rows [x_int, x, xdot, x0, xdot0, bias, cov(x, xdot)] of the samples whose
     :meth:`SelfTuningCovariance.std_parts` are ``parts`` (None: no estimate, NaN), (samples, 7, n_runs)
@@ -622,31 +438,34 @@ def std_rows(parts: list, n_runs: int) -> np.ndarray:
             bias = made.bias if made.bias is not None else np.full(n_runs, np.nan)
             out[i] = np.stack([made.x_int, made.x, made.xdot, made.x0, made.xdot0, bias, made.cov_x_xdot])
             continue
-        groups.setdefault((part.P.shape[0], part.model is None), []).append(i)
+        groups.setdefault((part[1].shape[0], part[3] is None), []).append(i)
     for (shared_P, no_model), at in groups.items():
         got = [parts[i] for i in at]
-        P = np.stack([g.P for g in got])  # (g, 1 or R, d, d)
-        Z = _noise_rows(got)  # (g, R, 6, d)
-        sigma = np.stack([g.sigma for g in got])  # (g, R)
+        Z = np.stack([g[0] for g in got])  # (g, R, 6, d)
+        P = np.stack([g[1] for g in got])  # (g, 1 or R, d, d)
+        sigma = np.stack([g[2] for g in got])  # (g, R)
         g, R, _, d = Z.shape
         if shared_P == 1:
             ZP = (Z.reshape(g, R * 6, d) @ P[:, 0]).reshape(Z.shape)
         else:
             ZP = Z @ P
         ZP *= (sigma * sigma)[:, :, None, None]
-        if no_model:
-            var, cov_x_xdot = variances(Z, ZP)
-        else:
-            var, cov_x_xdot = variances(Z, ZP, _model_rows(got, got[0].field_rows), np.stack([p.model[4] for p in got]))
-        known = np.array([p.known for p in got])
+        C = ZP @ np.swapaxes(Z, -1, -2)
+        if not no_model:
+            J = np.stack([p[3][0] for p in got])
+            S = np.stack([p[3][1] for p in got])
+            C += J @ S @ np.swapaxes(J, -1, -2)
+        var = C.reshape(g, R, 36)[:, :, ::7]
+        cov_x_xdot = C[:, :, 1, 2]
+        known = np.array([p[4] for p in got])
         var[~known, :, 3:5] = np.nan
         s = np.sqrt(np.maximum(var, 0.0))
         for k, p in enumerate(got):
-            if p.lost is not None:
-                s[k, p.lost] = np.nan
-                cov_x_xdot[k, p.lost] = np.nan
+            if p[5] is not None:
+                s[k, p[5]] = np.nan
+                cov_x_xdot[k, p[5]] = np.nan
         out[at, :6] = np.swapaxes(s, 1, 2)
         out[at, 6] = cov_x_xdot
-        if not got[0].has_bias:  # no bias: x_int's rows stood in its place
+        if not got[0][6]:  # no bias: x_int's rows stood in its place
             out[at, 5] = np.nan
     return out
