@@ -20,6 +20,7 @@ True
 
 from __future__ import annotations
 
+import functools
 import os
 from importlib import resources
 from pathlib import Path
@@ -28,8 +29,10 @@ SUFFIX = ".xml"
 DEFAULT = "slider"  # the model every command runs without --model
 
 
+@functools.cache
 def shipped_folder() -> Path:
-    """The folder of the shipped models: inside the installed package, or ``models/`` of a checkout."""
+    """The folder of the shipped models: inside the installed package, or ``models/`` of a checkout
+    (found once per process: the package does not move while it runs)."""
     inside = resources.files("accfb_mujoco") / "models"
     if inside.is_dir():
         return Path(str(inside))
@@ -66,5 +69,5 @@ def model_file(value: str | os.PathLike) -> str:
 
 
 def default_model_file() -> Path:
-    """The shipped slider, the model of every command run without ``--model``."""
-    return shipped_models()[DEFAULT]
+    """The shipped slider, the model of every command run without ``--model`` (``shipped_models()["slider"]``)."""
+    return shipped_folder() / f"{DEFAULT}{SUFFIX}"

@@ -162,3 +162,31 @@ def test_a_command_compiles_its_model_file_once(tmp_path, monkeypatch, capsys, m
     argv = ["--model", path, "--noise-snr", "25", "--duration", "2.5", "--out", str(tmp_path / "x.rrd")]
     assert sim_cli.main(argv) == 0
     assert compiled.count(path) == 1, compiled
+
+
+def test_a_model_file_is_checked_and_read_once_while_unchanged(tmp_path, monkeypatch):
+    """Loads of an unchanged file, and a batch's model of copies, share one reading of the single model; a
+    changed file is read again, and a model the caller compiled (which it may edit) at every construction."""
+    import mujoco
+
+    from accfb_mujoco.simulation import plant as plant_module
+
+    reads = []
+    real = plant_module._read
+    monkeypatch.setattr(plant_module, "_COMPILED", {})
+    monkeypatch.setattr(plant_module, "_READINGS", {})
+    monkeypatch.setattr(plant_module, "_read", lambda m, path: reads.append(path) or real(m, path))
+    path = tmp_path / "m.xml"
+    path.write_text(default_model_path().read_text())
+    first, again, batch = load_plant(path), load_plant(path), load_plant(path, n_runs=3)
+    assert reads == [str(path)]
+    assert again.params is first.params and batch.params is first.params and batch.n_runs == 3
+    text = path.read_text().replace('mass="1"', 'mass="2.5"', 1)  # another size: another version
+    assert text != path.read_text()
+    path.write_text(text)
+    changed = load_plant(path)
+    assert reads == [str(path)] * 2 and changed.params.mass == 2.5
+    m = mujoco.MjModel.from_xml_path(str(path))
+    plant_module.Plant(m, "mine")
+    m.dof_damping[0] = 3.0
+    assert plant_module.Plant(m, "mine").params.damping == 3.0 and len(reads) == 4

@@ -24,6 +24,7 @@ import os
 import stat
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -226,89 +227,12 @@ class Plant:
     """
 
     def __init__(self, model: mujoco.MjModel, path: str, n_runs: int = 1, batch: mujoco.MjModel | None = None) -> None:
-        self.single_model = m = model
+        self.single_model = model
         self.path = path
-        axis, joints = _check(m, path)
-        self.n_carts = c = len(joints)
-        qadr = np.array([m.jnt_qposadr[j] for j in joints])
-        vadr = np.array([m.jnt_dofadr[j] for j in joints])
-        d = mujoco.MjData(m)
-        mujoco.mj_forward(m, d)  # at qpos0: M, the axes and the Jacobians of slide joints do not depend on q
-        M = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, d, M)
-        M = M[np.ix_(vadr, vadr)]
-        K = np.diag(m.jnt_stiffness[joints].astype(float))
-        D = np.diag(m.dof_damping[vadr].astype(float))
-        col = {int(j): k for k, j in enumerate(joints)}
-        for t in range(m.ntendon):
-            a = np.zeros(c)
-            for w in range(m.tendon_adr[t], m.tendon_adr[t] + m.tendon_num[t]):
-                a[col[int(m.wrap_objid[w])]] += m.wrap_prm[w]
-            K += m.tendon_stiffness[t] * np.outer(a, a)  # force -k L dL/dq = -k a a^T q
-            D += m.tendon_damping[t] * np.outer(a, a)
-        self._act = 0
-        force_per_ctrl = float(m.actuator_gear[0, 0] * m.actuator_gainprm[0, 0])  # joint force per ctrl
-        if force_per_ctrl == 0:
-            raise ModelError(f"{path}: the motor's gear times gain is 0: it applies no force")
-        b = np.zeros(c)
-        b[col[int(m.actuator_trnid[0, 0])]] = 1.0  # u is the joint force in N
-        sensors = [i for i in range(m.nsensor) if m.sensor_type[i] == mujoco.mjtSensor.mjSENS_ACCELEROMETER]
-        S, dirs, names = np.zeros((len(sensors), c)), [], []
-        jac = np.zeros((3, m.nv))
-        for r, i in enumerate(sensors):
-            site = int(m.sensor_objid[i])
-            mujoco.mj_jacSite(m, d, jac, None, site)
-            S[r] = (axis @ jac)[vadr]  # acceleration of the site along the rail per qddot
-            dirs.append(d.site_xmat[site].reshape(3, 3).T @ axis)  # the rail in the site's frame
-            names.append(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SENSOR, i) or f"accelerometer{r}")
-        if not np.any(S):
-            raise ModelError(f"{path}: no accelerometer is on a moving cart")
-        key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, KEYFRAME)
-        if key < 0:
-            raise ModelError(f"{path}: the model has no keyframe named '{KEYFRAME}' for the initial state")
-        if not (np.isfinite(m.opt.timestep) and m.opt.timestep >= MIN_TIMESTEP):
-            raise ModelError(
-                f"{path}: the timestep must be a finite time >= {MIN_TIMESTEP:g} s, got {m.opt.timestep:g} s"
-            )
-        if not np.all(np.diag(M) > 0):
-            raise ModelError(f"{path}: a sliding body has no mass")
-        jnames = tuple(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}" for j in joints)
-        self.params = PlantParams(
-            model_path=path,
-            timestep=float(m.opt.timestep),
-            integrator=mujoco.mjtIntegrator(m.opt.integrator).name.removeprefix("mjINT_"),
-            joint_names=jnames,
-            sensor_names=tuple(names),
-            mass_matrix=_rows(M),
-            damping_matrix=_rows(D),
-            stiffness_matrix=_rows(K),
-            input_gain=tuple(float(v) for v in b),
-            sensor_gain=_rows(S),
-            q0=tuple(float(v) for v in m.key_qpos[key, qadr]),
-            qdot0=tuple(float(v) for v in m.key_qvel[key, vadr]),
-            geometry=scene_geometry(m, d, joints[0], float(d.qpos[qadr[0]])),  # d is at qpos0 here
-        )
-        self.system: LinearSystem = from_mechanical(M, D, K, b, S, jnames, names)
-        try:
-            self.observability = check_observability(self.system)
-        except UnobservableError as exc:
-            if c != 1 or K[0, 0] == 0:
-                raise ModelError(f"{path}: {exc}") from None
-            # One cart: the observability matrix of y = (-k x - c xdot + u) / m has determinant
-            # (k/m)^2, so the state is observable exactly when k != 0; a weak spring is then only
-            # badly conditioned (the conditioning criterion says how badly), not refused.
-            self.observability = Observability(2, 0.0, "", f"the plant is nearly unobservable: {exc}")
-        rate = float(np.max(np.abs(np.linalg.eigvals(self.system.A))))
-        if rate * m.opt.timestep > TIMESTEP_RESOLUTION:
-            raise ModelError(
-                f"{path}: the timestep {m.opt.timestep:g} s is too large for the plant: its fastest mode "
-                f"(|s| = {rate:.3g} 1/s) needs a timestep of at most {TIMESTEP_RESOLUTION / rate:.3g} s"
-            )
-        problem = initial_state_problem(self.params, self.params.q0, self.params.qdot0)
-        if problem:
-            raise ModelError(f"{path}: keyframe '{KEYFRAME}': {problem}")
-        self.layout = _layout(m, d, joints, axis, col)
-        self._bind(m if batch is None else batch, n_runs, sensors, np.array(dirs), force_per_ctrl)
+        r = _reading(model, path)
+        self.n_carts, self._act = r.params.n_carts, 0
+        self.params, self.system, self.observability, self.layout = r.params, r.system, r.observability, r.layout
+        self._bind(model if batch is None else batch, n_runs, r.sensors, r.dirs, r.force_per_ctrl)
 
     def _bind(self, bm, n_runs: int, sensors: list[int], dirs: np.ndarray, force_per_ctrl: float) -> None:
         """Views of MjData's arrays and each copy's addresses in the model ``bm`` of ``n_runs`` copies, made once.
@@ -488,6 +412,125 @@ class Plant:
         self._sensed = False
         if nstep > 0:
             mujoco.mj_step(bm, d, nstep=nstep)
+
+
+class _Reading(NamedTuple):
+    """What a :class:`Plant` reads from its single model (:func:`_read`): the same for every plant of it."""
+
+    params: PlantParams
+    system: LinearSystem
+    observability: Observability
+    layout: dict
+    sensors: list[int]
+    dirs: np.ndarray
+    force_per_ctrl: float
+
+
+_READINGS: dict[tuple, tuple] = {}  # (id(model), path) -> (model, reading), for models compiled_model keeps
+
+
+def _reading(m: mujoco.MjModel, path: str) -> _Reading:
+    """:func:`_read` of ``m``, made once per model that :func:`compiled_model` keeps and path.
+
+    Those models are never modified (their file's version is their key), so their reading is the
+    same at every load: a command that loads its plant in several places, or a batch (the single
+    model read again for the model of its copies), checks and reads it once. A reading during
+    which MuJoCo warned is not kept, so that each load shows and counts its warnings. Any other
+    model (compiled by the caller, who may edit it) is read at every construction.
+    """
+    key = (id(m), path)
+    got = _READINGS.get(key)
+    if got is not None and got[0] is m:
+        return got[1]
+    warned = messages.count()
+    reading = _read(m, path)
+    if messages.count() == warned and any(kept is m for kept in _COMPILED.values()):
+        _READINGS[key] = (m, reading)
+        while len(_READINGS) > 2 * _COMPILED_KEPT:
+            del _READINGS[next(iter(_READINGS))]
+    return reading
+
+
+def _read(m: mujoco.MjModel, path: str) -> _Reading:
+    """Check the single model ``m`` (:func:`_check`) and read its linear model, parameters and layout."""
+    axis, joints = _check(m, path)
+    c = len(joints)
+    qadr = np.array([m.jnt_qposadr[j] for j in joints])
+    vadr = np.array([m.jnt_dofadr[j] for j in joints])
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)  # at qpos0: M, the axes and the Jacobians of slide joints do not depend on q
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    M = M[np.ix_(vadr, vadr)]
+    K = np.diag(m.jnt_stiffness[joints].astype(float))
+    D = np.diag(m.dof_damping[vadr].astype(float))
+    col = {int(j): k for k, j in enumerate(joints)}
+    for t in range(m.ntendon):
+        a = np.zeros(c)
+        for w in range(m.tendon_adr[t], m.tendon_adr[t] + m.tendon_num[t]):
+            a[col[int(m.wrap_objid[w])]] += m.wrap_prm[w]
+        K += m.tendon_stiffness[t] * np.outer(a, a)  # force -k L dL/dq = -k a a^T q
+        D += m.tendon_damping[t] * np.outer(a, a)
+    force_per_ctrl = float(m.actuator_gear[0, 0] * m.actuator_gainprm[0, 0])  # joint force per ctrl
+    if force_per_ctrl == 0:
+        raise ModelError(f"{path}: the motor's gear times gain is 0: it applies no force")
+    b = np.zeros(c)
+    b[col[int(m.actuator_trnid[0, 0])]] = 1.0  # u is the joint force in N
+    sensors = [i for i in range(m.nsensor) if m.sensor_type[i] == mujoco.mjtSensor.mjSENS_ACCELEROMETER]
+    S, dirs, names = np.zeros((len(sensors), c)), [], []
+    jac = np.zeros((3, m.nv))
+    for r, i in enumerate(sensors):
+        site = int(m.sensor_objid[i])
+        mujoco.mj_jacSite(m, d, jac, None, site)
+        S[r] = (axis @ jac)[vadr]  # acceleration of the site along the rail per qddot
+        dirs.append(d.site_xmat[site].reshape(3, 3).T @ axis)  # the rail in the site's frame
+        names.append(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_SENSOR, i) or f"accelerometer{r}")
+    if not np.any(S):
+        raise ModelError(f"{path}: no accelerometer is on a moving cart")
+    key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, KEYFRAME)
+    if key < 0:
+        raise ModelError(f"{path}: the model has no keyframe named '{KEYFRAME}' for the initial state")
+    if not (np.isfinite(m.opt.timestep) and m.opt.timestep >= MIN_TIMESTEP):
+        raise ModelError(f"{path}: the timestep must be a finite time >= {MIN_TIMESTEP:g} s, got {m.opt.timestep:g} s")
+    if not np.all(np.diag(M) > 0):
+        raise ModelError(f"{path}: a sliding body has no mass")
+    jnames = tuple(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}" for j in joints)
+    params = PlantParams(
+        model_path=path,
+        timestep=float(m.opt.timestep),
+        integrator=mujoco.mjtIntegrator(m.opt.integrator).name.removeprefix("mjINT_"),
+        joint_names=jnames,
+        sensor_names=tuple(names),
+        mass_matrix=_rows(M),
+        damping_matrix=_rows(D),
+        stiffness_matrix=_rows(K),
+        input_gain=tuple(float(v) for v in b),
+        sensor_gain=_rows(S),
+        q0=tuple(float(v) for v in m.key_qpos[key, qadr]),
+        qdot0=tuple(float(v) for v in m.key_qvel[key, vadr]),
+        geometry=scene_geometry(m, d, joints[0], float(d.qpos[qadr[0]])),  # d is at qpos0 here
+    )
+    system = from_mechanical(M, D, K, b, S, jnames, names)
+    try:
+        observability = check_observability(system)
+    except UnobservableError as exc:
+        if c != 1 or K[0, 0] == 0:
+            raise ModelError(f"{path}: {exc}") from None
+        # One cart: the observability matrix of y = (-k x - c xdot + u) / m has determinant
+        # (k/m)^2, so the state is observable exactly when k != 0; a weak spring is then only
+        # badly conditioned (the conditioning criterion says how badly), not refused.
+        observability = Observability(2, 0.0, "", f"the plant is nearly unobservable: {exc}")
+    rate = float(np.max(np.abs(np.linalg.eigvals(system.A))))
+    if rate * m.opt.timestep > TIMESTEP_RESOLUTION:
+        raise ModelError(
+            f"{path}: the timestep {m.opt.timestep:g} s is too large for the plant: its fastest mode "
+            f"(|s| = {rate:.3g} 1/s) needs a timestep of at most {TIMESTEP_RESOLUTION / rate:.3g} s"
+        )
+    problem = initial_state_problem(params, params.q0, params.qdot0)
+    if problem:
+        raise ModelError(f"{path}: keyframe '{KEYFRAME}': {problem}")
+    layout = _layout(m, d, joints, axis, col)
+    return _Reading(params, system, observability, layout, sensors, np.array(dirs), force_per_ctrl)
 
 
 def _layout(m: mujoco.MjModel, d: mujoco.MjData, joints: list[int], axis: np.ndarray, col: dict) -> dict:
