@@ -156,6 +156,7 @@ from functools import lru_cache
 import numpy as np
 
 from .estimator import per_run
+from .products import einsum  # np.einsum without its Python dispatch: the same bits (numerics/products.py)
 from .samples import FIRST_SAMPLE, check_force, check_time
 from .statespace import zoh
 
@@ -416,7 +417,7 @@ def _right_hand_side(G: np.ndarray, GK: np.ndarray, rho: np.ndarray) -> np.ndarr
     The kink part is + 0.0 where no gap crossed a force switch: the same bits as without it.
     """
     weights = np.concatenate([np.ones((rho.shape[0], 1)), -rho], axis=1)
-    return np.einsum("rij,rj->ri", G, weights) + np.einsum("rij,rj->ri", GK, _kink_weights(rho))
+    return einsum("rij,rj->ri", G, weights) + einsum("rij,rj->ri", GK, _kink_weights(rho))
 
 
 def _newton(Ninv: np.ndarray, N: np.ndarray, G: np.ndarray, GK: np.ndarray, theta: np.ndarray):
@@ -428,23 +429,23 @@ def _newton(Ninv: np.ndarray, N: np.ndarray, G: np.ndarray, GK: np.ndarray, thet
     n, ns = theta.shape
     t0 = theta[:, 0]
     rc, rk = theta[:, 1] / t0, theta[:, 2] / t0
-    F = np.einsum("rij,rj->ri", N, theta) - _right_hand_side(G, GK, np.stack([rc, rk], axis=1))
+    F = einsum("rij,rj->ri", N, theta) - _right_hand_side(G, GK, np.stack([rc, rk], axis=1))
     A = np.empty((n, ns, 2))
     A[:, :, 0] = -G[:, :, 1] + GK[:, :, 0] + 2 * rc[:, None] * GK[:, :, 1] + rk[:, None] * GK[:, :, 2]
     A[:, :, 1] = -G[:, :, 2] + rc[:, None] * GK[:, :, 2]
     B = np.zeros((n, ns, 2))
     B[:, 0, 0], B[:, 1, 0] = -rc / t0, 1.0 / t0
     B[:, 0, 1], B[:, 2, 1] = -rk / t0, 1.0 / t0
-    NA = np.einsum("rij,rjk->rik", Ninv, A)
-    BN = np.einsum("rji,rjk->rik", B, Ninv)  # B^T N^-1
-    S = np.eye(2) - np.einsum("rji,rjk->rik", B, NA)
+    NA = einsum("rij,rjk->rik", Ninv, A)
+    BN = einsum("rji,rjk->rik", B, Ninv)  # B^T N^-1
+    S = np.eye(2) - einsum("rji,rjk->rik", B, NA)
     det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
     Sinv = (
         np.stack([np.stack([S[:, 1, 1], -S[:, 0, 1]], 1), np.stack([-S[:, 1, 0], S[:, 0, 0]], 1)], 1)
         / det[:, None, None]
     )
-    Jinv = Ninv + np.einsum("rij,rjk,rkl->ril", NA, Sinv, BN)
-    return np.einsum("rij,rj->ri", Jinv, F), Jinv
+    Jinv = Ninv + einsum("rij,rjk,rkl->ril", NA, Sinv, BN)
+    return einsum("rij,rj->ri", Jinv, F), Jinv
 
 
 def _kink_weights(rho: np.ndarray) -> np.ndarray:
@@ -508,17 +509,17 @@ class _SpdInverse:
     """
 
     def __init__(self, M: np.ndarray) -> None:
-        d = np.sqrt(np.clip(np.einsum("rii->ri", M), 0.0, None))
+        d = np.sqrt(np.clip(einsum("rii->ri", M), 0.0, None))
         self.d = d = np.where(d > 0, d, 1.0)
         lam, V = np.linalg.eigh(M / (d[:, :, None] * d[:, None, :]))
         with np.errstate(divide="ignore", invalid="ignore"):
             self.condition = np.where(lam[:, 0] > 0, lam[:, -1] / lam[:, 0], np.inf)
             inv_lam = np.where(lam > lam[:, -1:] * 1e-15, 1.0 / lam, np.nan)
-        scaled = np.einsum("rij,rj,rkj->rik", V, inv_lam, V)
+        scaled = einsum("rij,rj,rkj->rik", V, inv_lam, V)
         self.inverse = scaled / (d[:, :, None] * d[:, None, :])
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        return np.einsum("rij,rj->ri", self.inverse, rhs)
+        return einsum("rij,rj->ri", self.inverse, rhs)
 
 
 class NoiseLevel:
@@ -602,10 +603,10 @@ class NoiseLevel:
             self._take_known(T, Yb, Ub, switch, w, norm, ok, every)
             return
         x = np.empty((self.n_runs, 4))
-        x[:, 0] = np.einsum("ri,i->r", Yb, w)
-        x[:, 1] = np.einsum("ri,i->r", Ub, w)
-        x[:, 2] = np.einsum("rj,j->r", switch, kink1)
-        x[:, 3] = np.einsum("rj,j->r", switch, kink2)
+        x[:, 0] = einsum("ri,i->r", Yb, w)
+        x[:, 1] = einsum("ri,i->r", Ub, w)
+        x[:, 2] = einsum("rj,j->r", switch, kink1)
+        x[:, 3] = einsum("rj,j->r", switch, kink2)
         x *= norm
         if not every:
             x = np.where(ok[:, None], x, 0.0)
@@ -621,7 +622,7 @@ class NoiseLevel:
             if len(self._responses) > 256:  # irregular times: keep the cache bounded
                 self._responses.clear()
         _, _, _, D = self._model
-        r = np.einsum("ri,i->r", Yb, w) - D * np.einsum("ri,i->r", Ub, w) - np.einsum("rj,j->r", switch, response)
+        r = einsum("ri,i->r", Yb, w) - D * einsum("ri,i->r", Ub, w) - einsum("rj,j->r", switch, response)
         r *= norm
         if not every:
             r = np.where(ok, r, 0.0)
@@ -653,13 +654,13 @@ class NoiseLevel:
         if self._model is not None:  # nothing regressed: the mean square of the differences
             return np.where(self._nz >= _MIN_DIFFERENCES, self._Z[:, 0, 0] / np.maximum(self._nz, 1), np.nan)
         Z, n = self._Z, self._nz
-        d = np.sqrt(np.einsum("rii->ri", Z[:, 1:, 1:]))
+        d = np.sqrt(einsum("rii->ri", Z[:, 1:, 1:]))
         d = np.where(d > 0, d, 1.0)
         lam, V = np.linalg.eigh(Z[:, 1:, 1:] / (d[:, :, None] * d[:, None, :]))
         top = np.maximum(lam[:, -1:], 1e-300)
         inv_lam = np.where(lam > 1e-12 * top, 1.0 / np.where(lam > 0, lam, 1.0), 0.0)  # null directions left out
-        proj = np.einsum("rji,rj->ri", V, Z[:, 1:, 0] / d)
-        explained = np.einsum("ri,ri->r", proj * proj, inv_lam)  # the regressors' share
+        proj = einsum("rji,rj->ri", V, Z[:, 1:, 0] / d)
+        explained = einsum("ri,ri->r", proj * proj, inv_lam)  # the regressors' share
         var = np.clip(Z[:, 0, 0] - explained, 0.0, None) / np.maximum(n - 3, 1)
         return np.where(n >= _MIN_DIFFERENCES, var, np.nan)
 
@@ -938,7 +939,7 @@ class Identifier:
         # small matrices per run are batched matmul (each run's own product, whatever the batch size)
         M = np.zeros((n, 3, 3, p))
         for d, tau_d in enumerate((np.ones_like(tau_j), tau_j, tau_j**2 / 2.0)):  # tau_j^d / d!
-            Phi_d = np.einsum("rj,rja->ra", tau_d, rows)
+            Phi_d = einsum("rj,rja->ra", tau_d, rows)
             for k in range(3 - d):
                 M[:, k, k + d] = Phi_d
         M = M.reshape(n, 3, 3 * p)  # [l, (i, b)]
@@ -1004,11 +1005,11 @@ class Identifier:
             Cinv = np.stack([np.stack([C[:, 1, 1], -C[:, 0, 1]], 1), np.stack([-C[:, 1, 0], C[:, 0, 0]], 1)], 1)
             Cinv = Cinv / np.where(good, det, 1.0)[:, None, None]
         Cinv = np.where(good[:, None, None], Cinv, 0.0)  # a window too young to fix its nuisance: no information
-        M = np.concatenate([np.broadcast_to(np.eye(ns), (self.n_runs, ns, ns)), -np.einsum("rij,rjk->rik", B, Cinv)], 2)
+        M = np.concatenate([np.broadcast_to(np.eye(ns), (self.n_runs, ns, ns)), -einsum("rij,rjk->rik", B, Cinv)], 2)
         M = np.where(good[:, None, None], M, 0.0)
-        N = np.einsum("rai,rbi->rab", np.einsum("rai,rij->raj", M, w.N), M)
-        G = np.einsum("rai,rij->raj", M, w.G)
-        GK = np.einsum("rai,rij->raj", M, w.NK)
+        N = einsum("rai,rbi->rab", einsum("rai,rij->raj", M, w.N), M)
+        G = einsum("rai,rij->raj", M, w.G)
+        GK = einsum("rai,rij->raj", M, w.NK)
         return N, G, GK, M, Cinv
 
     def _close_window(self, ending: np.ndarray) -> None:
@@ -1018,7 +1019,7 @@ class Identifier:
         e1, e2, e3 = ending[:, None, None], ending[:, None, None], ending[:, None, None, None]
         # the rows still pending belong to the ending window
         P_end, _, _ = self._fold(w, self._t_last)
-        P = np.einsum("raiq,rbi->rabq", np.einsum("rai,rijq->rajq", M, P_end), M)
+        P = einsum("raiq,rbi->rabq", einsum("rai,rijq->rajq", M, P_end), M)
         self._N = np.where(e1, lam * self._N + N, self._N)
         self._G = np.where(e2, lam * self._G + G, self._G)
         self._GK = np.where(e2, lam * self._GK + GK, self._GK)
@@ -1075,11 +1076,11 @@ class Identifier:
             pair = theta[:, _PAIR_I] * theta[:, _PAIR_J] * _PAIR_WEIGHT
             X = _pair_sum(pair, self._P)
             Xw = _pair_sum(pair, w.P)  # the rows not yet folded were folded above
-            X = X + np.where(c1, np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", Mw, Xw), Mw), 0.0)
+            X = X + np.where(c1, einsum("raj,rbj->rab", einsum("rai,rij->raj", Mw, Xw), Mw), 0.0)
             Ptheta = X + np.swapaxes(X, 1, 2)  # P^(ii') + P^(i'i), as kept by _advance
-            cov = np.einsum("raj,rbj->rab", np.einsum("rai,rij->raj", Jinv, Ptheta), Jinv)
+            cov = einsum("raj,rbj->rab", einsum("rai,rij->raj", Jinv, Ptheta), Jinv)
             cov = sigma2[:, None, None] * cov
-            var = np.einsum("rii->ri", cov)
+            var = einsum("rii->ri", cov)
             std = np.sqrt(np.clip(var, 0, None))
             scale = np.stack([np.abs(m), 2 * np.sqrt(np.abs(m * k)), np.abs(k)], axis=1)
             rel_std = np.max(std[:, :3] / scale, axis=1)
@@ -1091,11 +1092,11 @@ class Identifier:
                 # b = -gamma/k: its gradient in (k, gamma) is (gamma/k^2, -1/k)
                 grad = np.stack([gamma / (k * k), -1.0 / k], axis=1)
                 sub = cov[:, [2, 3]][:, :, [2, 3]]
-                bias_std = np.sqrt(np.clip(np.einsum("ri,rij,rj->r", grad, sub, grad), 0, None))
+                bias_std = np.sqrt(np.clip(einsum("ri,rij,rj->r", grad, sub, grad), 0, None))
             # the current window's nuisance given the shared unknowns: eta = C^-1 (G2 w - B^T theta)
             Bt = np.swapaxes(w.N[:, :ns, ns:], 1, 2)
             gw = _right_hand_side(w.G[:, ns:], w.NK[:, ns:], self._rho)
-            eta = np.einsum("rij,rj->ri", Cinv, gw - np.einsum("rij,rj->ri", Bt, theta))
+            eta = einsum("rij,rj->ri", Cinv, gw - einsum("rij,rj->ri", Bt, theta))
             if cfg.bias:
                 xdot0 = (eta[:, 1] + c * bias) / k
                 x0 = (eta[:, 0] + m * bias - c * xdot0) / k
