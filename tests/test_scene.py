@@ -9,6 +9,7 @@ three carts, holds the same values, instant for instant, under the same paths.
 from __future__ import annotations
 
 import functools
+import json
 from pathlib import Path
 
 import numpy as np
@@ -154,6 +155,20 @@ def world(path) -> dict[str, list[dict]]:
     return out
 
 
+def rows(chunks: dict[str, list[dict]]) -> dict[str, list[str]]:
+    """Each entity's rows (its time and component values, one JSON text each), sorted: what is drawn,
+    whichever chunks Rerun's SDK batched the calls into (its batching flushes on a timer)."""
+    out = {}
+    for entity, parts in chunks.items():
+        texts = []
+        for columns in parts:
+            names = sorted(columns)
+            for values in zip(*(columns[n] for n in names), strict=True):
+                texts.append(json.dumps(dict(zip(names, values, strict=True)), sort_keys=True))
+        out[entity] = sorted(texts)
+    return out
+
+
 def drawn(tmp_path, name, draw, trace) -> dict[str, list[dict]]:
     return world(save_atomically(tmp_path / f"{name}.rrd", rrb.Blueprint(), lambda rec: draw(rec, trace), name))
 
@@ -183,13 +198,13 @@ def test_a_chain_is_drawn_as_before(tmp_path, model):
     tr = chain_run(model)
     now = drawn(tmp_path, "now", scene.log_chain_scene, tr)
     assert set(now) == CHAIN
-    assert now == drawn(tmp_path, "before", former_chain_scene, tr)
+    assert rows(now) == rows(drawn(tmp_path, "before", former_chain_scene, tr))
 
 
 def test_the_slider_is_drawn_as_before_as_a_chain_of_one_cart(tmp_path, slider_run):
     now = drawn(tmp_path, "now", scene.log_scene, slider_run)
     assert set(now) == SLIDER
-    assert now == drawn(tmp_path, "before", former_slider_scene, slider_run)
+    assert rows(now) == rows(drawn(tmp_path, "before", former_slider_scene, slider_run))
     s = scene.slider_scene(slider_run)
     assert s.origin.shape == s.half.shape == (1, 3) and s.springs == ((-1, 0),)
 
