@@ -56,7 +56,16 @@ import numpy as np
 from .autogate import AutoGate
 from .config import AUTO_MIN_AGE, check_auto, check_windows, window_fade
 from .dropout import DropoutRepair
-from .general_uncertainty import GeneralEstimateStd, NoiseCovariance, StdTable, Weights, noise_levels, std_of
+from .general_difference import KeptToTable
+from .general_uncertainty import (
+    GeneralEstimateStd,
+    NoiseCovariance,
+    StdTable,
+    Weights,
+    _fields,
+    noise_levels,
+    std_of,
+)
 from .handover import Handover
 from .products import einsum
 from .samples import check_force, check_time
@@ -431,7 +440,11 @@ class GeneralEstimator:
         self._var: NoiseCovariance | None = None
         self._table: StdTable | None = None
         self._std_at: tuple | None = None  # (sample index, its std): _raw_std's, once per sample
-        self._tabled = True  # may use the shared table (False: this is its reference run)
+        self._tabled = True  # may use the shared table while nothing is dropped (False: carry it from the start)
+        self._pure = False  # True: never keep to the table (its reference run, and the tests' carried path)
+        # after a drop on the grid: the runs' differences from the table's reference (:mod:`.general_difference`)
+        self._kept: KeptToTable | None = None
+        self._own = True  # whether a covariance carried from the start is still the reference's (no drop, grid)
         if noise_std is not None:
             self._sigma = noise_levels(noise_std, n_runs, system.p)
             self._weights2, self._exact = Weights(self._sigma), np.ones(n_runs, dtype=bool)  # (the tabled std)
@@ -474,6 +487,8 @@ class GeneralEstimator:
         table, var, npl = self._table, self._var, self.n_plant
         if table is not None:
             s = std_of(table.at(k), self._weights2, self._n > npl, self.sys.c, npl, self._n, self._exact)
+        elif self._kept is not None:
+            s = self._kept_std(k)
         elif var is None:
             return None
         else:
@@ -481,25 +496,57 @@ class GeneralEstimator:
         self._std_at = (k, s)
         return s
 
+    def _kept_std(self, k: int) -> GeneralEstimateStd:
+        """:attr:`std` of runs kept to the table through their differences (:mod:`.general_difference`)."""
+        kept, npl, c, n = self._kept, self.n_plant, self.sys.c, self._n
+        exact = ~kept.inexact
+        copies = kept.rows(k)
+        if copies is None:
+            return std_of(None, self._weights2, n > npl, c, npl, n, exact)
+        m = kept.m
+        v = np.einsum("rs,rsl->rl", self._sigma**2, copies)
+        std = np.sqrt(np.maximum(v[:, :m], 0.0))  # NaN stays NaN (x(0) from a younger window)
+        state = v[:, m + c :].reshape(-1, npl, npl)
+        return _fields(std, v[:, m : m + c], state, self._sigma, n > npl, c, npl, n, kept.na, exact)
+
+    def _dims(self) -> tuple:
+        """The noise state's sizes (:class:`NoiseCovariance`'s arguments but the runs)."""
+        sys = self.sys
+        return self.config.windows, self.tables.W.shape[1], sys.c, sys.n, self.n_plant, sys.p
+
     def _std_table(self) -> StdTable:
         """The process's shared table of this system, configuration and grid."""
-        sys, cfg, var = self._plant, self._plain_config(), self._var
+        sys, cfg, var = self._plant, self._plain_config(), NoiseCovariance(*self._dims(), 1)
         key = (sys.A.tobytes(), sys.B.tobytes(), sys.C.tobytes(), sys.Dy.tobytes(), cfg, self.h)
         row = sys.p * (var.na + 2 * var.npl + var.c + var.npl**2)
-        return StdTable.shared(key, self._std_reference, self.h, row)
+        state = sys.p * var.D**2 + (var.na + 2 * var.npl) * var.D  # a Row's Q and E
+        return StdTable.shared(key, self._std_reference, self.h, row, state)
 
     def _std_reference(self) -> GeneralEstimator:
         """A fresh estimator of the same system and settings that carries its covariance itself (one run)."""
         ref = GeneralEstimator(self._plant, self.h, self._plain_config(), n_runs=1, noise_std=1.0)
-        ref._tabled = False
+        ref._tabled, ref._pure = False, True
         return ref
+
+    def _keep_to(self, table: StdTable) -> None:
+        """A drop on the grid: keep to ``table`` through each run's difference from it, zero so far (GV6)."""
+        self._kept = KeptToTable(table, self._dims(), self.n_runs)
+        self._table = self._var = None
+
+    def _carry_all(self) -> None:
+        """Leave the table for good (an interval off the grid, or past its noise states): every run carries
+        its own covariance from the previous sample on, Q_f + Delta there."""
+        kept = self._kept
+        var = kept.make(np.arange(self.n_runs), kept.home.state(self._k - 1))
+        var.inexact = kept.inexact.copy()
+        self._kept, self._var, self._own = None, var, False
 
     def _untabled(self) -> None:
         """Leave the table: the covariance as the run had it at the previous sample, carried from now on."""
         var = self._table.state_at(self._k - 1)._var
         var.n_runs, var.inexact = self.n_runs, np.zeros(self.n_runs, dtype=bool)
         var.reps = [{} for _ in range(self.n_runs)]
-        self._table, self._var = None, var
+        self._table, self._var, self._own = None, var, False
 
     @property
     def dropped(self) -> np.ndarray:
@@ -532,17 +579,40 @@ class GeneralEstimator:
         bad = ~np.isfinite(y)
         dropped = bool(bad.any())
         Du = u[:, None] * sys.Dy  # the force's direct part of each sample
-        if self._table is not None and (not on_grid or self._k >= self._table.rows or dropped):
-            self._untabled()
-        elif self._k == 0 and self._var is not None and self._tabled and not dropped:
-            self._table, self._var = self._std_table(), None
-            self._table.use()  # a live run keeps it ahead from this first sample on
+        k = self._k
+        if self._table is not None and (not on_grid or k >= self._table.rows or dropped):
+            if on_grid and k < self._table.cov_max:  # a drop: keep to the table through a difference (GV6)
+                self._keep_to(self._table)
+            else:
+                self._untabled()
+        elif self._kept is not None and (not on_grid or k >= self._kept.home.cov_max):
+            self._carry_all()
+        elif self._var is not None and self._kept is None and not self._pure:
+            if not on_grid:
+                self._own = False
+            elif k == 0 and self._tabled and not dropped:
+                self._table, self._var = self._std_table(), None
+                self._table.use()  # a live run keeps it ahead from this first sample on
+            elif dropped and k > 0 and self._own:  # carried from the start as the reference: keep to the table
+                table = self._std_table()
+                if k < table.cov_max:
+                    self._keep_to(table)
+                else:
+                    self._own = False
+            elif dropped:
+                self._own = False
+        kept = self._kept
+        read = ~bad
+        if kept is not None and dropped:  # the runs dropping this sample carry their own noise state over it
+            runs = np.flatnonzero(bad.any(axis=1))
+            self._var = kept.open(runs, k)
+            read = read[runs]
         repair, var = self._repair, self._var
-        if var is not None:  # this sample's noise, fresh or (dropped) the anchor's carried to t
+        if var is not None:  # this sample's noise, fresh or (dropped) the latest estimate's carried to t
             predict = None
             if dropped and self._last is not None:
                 predict = self.sys.C @ zoh(self.sys.A, self.sys.B, t - self._t_last)[0]
-            var.sample(~bad, predict)
+            var.sample(read, predict)
         if dropped:
             last = self._last
             anchor = None if last is None else (self._t_last, last.full.T)
@@ -570,7 +640,7 @@ class GeneralEstimator:
             # no estimate at this sample: what predictions may need (:mod:`.dropout`)
             for _, t_i, _, delta in repair.record(t, h, y - Du, u):
                 self._mend(t_i, delta)
-            if var is not None and repair.predictions:
+            if (var is not None or kept is not None) and repair.predictions:
                 self._early_noise()
         elif repair.kept:
             repair.clear()
@@ -585,7 +655,9 @@ class GeneralEstimator:
                     if w is not None:
                         w.log = None
                 if var is not None:
-                    var.reps = [{} for _ in range(self.n_runs)]
+                    var.reps = [{} for _ in range(var.n_runs)]
+                if kept is not None:
+                    kept.reps = [{} for _ in range(self.n_runs)]
             self._last, self._t_last = est, t
         gate = self._gate
         if gate is not None and est is not None:  # the supplier, before a restart changes its start
@@ -602,6 +674,9 @@ class GeneralEstimator:
                 var.restart(sch.due, endings, fields is None)
 
             self._handover.start(sch.due, t, fields, np.zeros((self.n_runs, sys.c)), open_window)
+        if kept is not None:  # the restarts' map on the differences, the carried runs' folded back
+            kept.step(self._k, var)
+            self._var = None
         self._k += 1
         self._t_prev = t
         if gate is not None:
@@ -649,9 +724,13 @@ class GeneralEstimator:
     def _early_noise(self) -> None:
         """The noise of samples the repair predicted from the read ones, or held and found (:mod:`.dropout`),
         into the covariance: exact before the first estimate; a run mended after it is marked not exact."""
-        var, repair = self._var, self._repair
+        repair, kept = self._repair, self._kept
         logs = [(j, w.log) for j, w in enumerate(self._windows) if w is not None and w.log is not None]
-        for kind, t, r, mask, rows, weights in repair.predictions:
+        for kind, t, run, mask, rows, weights in repair.predictions:
+            var, r = self._var, run  # run r's noise state: carried, or its difference (GV6)
+            view = kept is not None and kept.local(run) is None  # a read sample's mend, on Delta itself
+            if kept is not None:
+                var, r = (kept.mend_view(run), 0) if view else (var, kept.local(run))
             outputs = np.flatnonzero(mask)
             if kind == "held":  # the held value is the previous sample's
                 reps = [var.rep_of(r, weights, int(o)) for o in outputs]
@@ -665,6 +744,10 @@ class GeneralEstimator:
             elif self._last is None and self._logging:
                 for k, o in enumerate(outputs):
                     var.mend(r, t, int(o), reps[k], logs)
+                if view:
+                    kept.mended(run)
+            elif kept is not None:
+                kept.inexact[run] = True
             else:
                 var.inexact[r] = True
         repair.predictions.clear()

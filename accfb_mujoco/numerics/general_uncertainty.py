@@ -116,7 +116,14 @@ class NoiseCovariance:
         self._e = self._a + n_full  # of the latest sample's noise
         self.D = self._e + p
         self.Q = np.zeros((1, p, self.D, self.D))  # (1 or n_runs, p, D, D)
-        self.has_anchor = False
+        self.has_anchor = False  # whether an estimate exists to predict a dropped sample from
+        # whether the latest estimate's rows (_E) still map the current v: no window (re)started since
+        # (then a dropped sample is predicted from them; else from the anchor a, assigned at the restart)
+        self.rows_valid = False
+        self.x0_mode: str | None = None  # the latest estimate's x(0) ("frozen", "own", "missing")
+        # this sample's restart map T and x(0)'s freeze (G rows, q slice), for a run kept to the table (V11)
+        self.last_T: np.ndarray | None = None
+        self.last_freeze: tuple | None = None
         self.frozen: np.ndarray | None = None  # Cov of x(0) per unit variance, (1 or R, p, npl, npl), once frozen
         self.cov: np.ndarray | None = (
             None  # the latest estimate's, (1 or R, p, m, m): [xa; x0 of the window; x0 of run]
@@ -141,6 +148,7 @@ class NoiseCovariance:
         """The latest sample's noise e: fresh where read ((n_runs, p) bool), ``predict`` (p, n_full) @ a
         where dropped after the first estimate (C Phi(t - t_a)); zero where dropped before it."""
         Q, e = self.Q, slice(self._e, self.D)
+        self.last_T = self.last_freeze = None
         if read.all():
             Q[:, :, e, :] = 0.0
             Q[:, :, :, e] = 0.0
@@ -150,7 +158,10 @@ class NoiseCovariance:
             self.Q = Q = np.repeat(Q, self.n_runs, axis=0)
         M = np.zeros((self.n_runs, self.p, self.D))  # e of each run as a map of v
         if predict is not None and self.has_anchor:
-            M[:, :, self._a : self._e] = np.where(read[:, :, None], 0.0, predict[None])
+            if self.rows_valid:  # C Phi(t - t_a) times the latest estimate's state rows (v unchanged since)
+                M[:] = np.where(read[:, :, None], 0.0, (predict @ self._E[: self.nf])[None])
+            else:  # ... or times the anchor the restart since assigned from them
+                M[:, :, self._a : self._e] = np.where(read[:, :, None], 0.0, predict[None])
         # else: before the first estimate, predicted() gives the dropped outputs' rows
         rows = M[:, None] @ Q  # (R, copies, p, D)
         Q[:, :, e, :] = rows
@@ -252,8 +263,9 @@ class NoiseCovariance:
 
     def estimate(self, E_old: np.ndarray, E_new: np.ndarray | None, weight: float, x0: str) -> None:
         """The estimate's covariance, from the supplying windows' maps and the oldest's weight; ``x0`` is
-        "frozen", "own" (the first window's own, E_old's) or "missing". Then the anchor a <- its state."""
-        na, npl, nf = self.na, self.npl, self.nf
+        "frozen", "own" (the first window's own, E_old's) or "missing". A dropped sample is predicted from
+        its rows until a window restarts (:meth:`sample`, :meth:`restart`): v itself is left alone."""
+        na, npl = self.na, self.npl
         if E_new is None or weight == 1.0:
             E = np.concatenate([E_old, E_old[na:]])
         else:
@@ -270,20 +282,18 @@ class NoiseCovariance:
         elif x0 == "missing":
             cov[:, :, na + npl :, :] = np.nan
             cov[:, :, :, na + npl :] = np.nan
-        self.cov, self._E = cov, E
-        # the anchor: the estimate's full state (its first nf rows)
-        a = slice(self._a, self._e)
-        Q[:, :, a, :] = EQ[:, :, :nf]
-        Q[:, :, :, a] = np.swapaxes(EQ[:, :, :nf], -1, -2)
-        Q[:, :, a, a] = cov[:, :, :nf, :nf]
-        self.has_anchor = True
+        self.cov, self._E, self.x0_mode = cov, E, x0
+        self.has_anchor = self.rows_valid = True
 
     def restart(self, due: list, endings: dict, blind: bool) -> None:
         """Slots (j, restart) open after the sample: o_j <- o_j + (integral rows of H_j) q_j (``endings[j]``
         = (H, G) of the ending window) or the estimate's integral (zero while ``blind``); q_j <- 0. The
-        first window's x(0) freezes at its first restart."""
+        first window's x(0) freezes at its first restart. With an estimate at this sample, the anchor
+        a <- its state rows (a dropped sample is predicted from it until the next estimate)."""
         T = np.eye(self.D)
         nf, na = self.nf, self.na
+        if self.cov is not None:
+            T[self._a : self._e] = self._E[:nf]
         for j, restart in due:
             qj, oj = self.q(j), self.off(j)
             if restart:
@@ -292,6 +302,7 @@ class NoiseCovariance:
                     Gq = G[: self.npl]
                     Qq = self.Q[:, :, qj, qj]
                     self.frozen = np.einsum("am,rsmk,bk->rsab", Gq, Qq, Gq)
+                    self.last_freeze = (Gq, qj)
                 row = np.zeros((self.c, self.D))
                 row[:, oj] = np.eye(self.c)
                 row[:, qj] = H[nf:na]
@@ -300,6 +311,22 @@ class NoiseCovariance:
             T[oj] = row
             T[qj] = 0.0
         self.Q = T @ self.Q @ T.T
+        self.last_T, self.rows_valid = T, False
+
+    def record(self) -> Row:
+        """What a run kept to the table needs of this sample (one run's Q, per copy): :class:`Row`."""
+        est = self.cov is not None
+        return Row(
+            self.Q[0].copy(),
+            self._E if est else None,
+            self.x0_mode if est else None,
+            self.frozen,
+            self.has_anchor,
+            self.rows_valid,
+            self._E,
+            self.last_T,
+            self.last_freeze,
+        )
 
     def copies(self) -> np.ndarray | None:
         """The latest estimate's unit-variance moments per copy, while every run shares Q, (p, m + c + npl^2):
@@ -330,6 +357,31 @@ class NoiseCovariance:
         state = np.einsum("rs,rsab->rab", var2, cov[:, :, :npl, :npl])
         std = np.sqrt(np.maximum(var, 0.0))  # NaN stays NaN (x(0) from a younger window, no estimate)
         return _fields(std, cxv, state, sigma, bias, c, npl, nf, na, ~self.inexact)
+
+
+@dataclass(frozen=True)
+class Row:
+    """The reference's noise state after one sample of the grid (:meth:`NoiseCovariance.record`): what a
+    run that differs from it by a constant Delta (:mod:`.general_difference`) reads and starts from.
+
+    Attributes
+    ----------
+    Q : (p, D, D) Cov v per copy, after the sample (its restarts included).
+    E : (m, D) the estimate's map at the sample, None without one; x0 : its x(0) ("frozen", "own", "missing").
+    frozen : (1, p, npl, npl) x(0)'s covariance once frozen, else None.
+    has_anchor, rows_valid : the state of :meth:`NoiseCovariance.sample`'s prediction; E_last its rows.
+    T : the sample's restart map (D, D), None without one; freeze : (G rows, q slice) at x(0)'s freeze.
+    """
+
+    Q: np.ndarray
+    E: np.ndarray | None
+    x0: str | None
+    frozen: np.ndarray | None
+    has_anchor: bool
+    rows_valid: bool
+    E_last: np.ndarray | None
+    T: np.ndarray | None
+    freeze: tuple | None
 
 
 class Weights:
@@ -404,12 +456,16 @@ class StdTable(GrowingTable):
     """
 
     BYTES = 32e6
+    COV_BYTES = 48e6  # the reference's noise states (:class:`Row`), kept for the first cov_max samples
 
-    def __init__(self, reference, h: float, row_size: int) -> None:
+    def __init__(self, reference, h: float, row_size: int, cov_size: int = 0) -> None:
         super().__init__()
         self.reference, self.h = reference, h
         self.rows = int(min(200_000, max(self.BLOCK, self.BYTES // (8 * row_size))))  # samples tabled at most
+        # samples whose noise state is kept too (a run that drops samples keeps to the table through them)
+        self.cov_max = 0 if not cov_size else int(min(self.rows, max(self.BLOCK, self.COV_BYTES // (8 * cov_size))))
         self.values: list = []
+        self.states: list[Row] = []
         self._ref = None
 
     @property
@@ -429,10 +485,18 @@ class StdTable(GrowingTable):
             self._ref = self.reference()
         ref, values = self._ref, self.values
         zero = np.zeros((1, ref.sys.p))
+        states = self.states
         for i in range(len(values), n):
             ref.update(i * self.h, zero, 0.0)
             values.append(ref._var.copies())
+            if i < self.cov_max:
+                states.append(ref._var.record())
         self.built = n
+
+    def state(self, k: int) -> Row:
+        """The reference's noise state after sample k (k < :attr:`cov_max`)."""
+        self.ensure(k)
+        return self.states[k]
 
     def state_at(self, k: int):
         """A reference estimator that has taken the samples 0 .. k (its covariance is a run's at k)."""
@@ -445,9 +509,9 @@ class StdTable(GrowingTable):
     _shared: dict[tuple, StdTable] = {}
 
     @classmethod
-    def shared(cls, key: tuple, reference, h: float, row_size: int) -> StdTable:
+    def shared(cls, key: tuple, reference, h: float, row_size: int, cov_size: int = 0) -> StdTable:
         if key not in cls._shared:
             if len(cls._shared) >= 8:
                 cls._shared.clear()
-            cls._shared[key] = cls(reference, h, row_size)
+            cls._shared[key] = cls(reference, h, row_size, cov_size)
         return cls._shared[key]
