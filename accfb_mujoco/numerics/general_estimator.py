@@ -60,7 +60,9 @@ from .general_difference import KeptToTable
 from .general_uncertainty import (
     GeneralEstimateStd,
     NoiseCovariance,
+    Rep,
     StdTable,
+    WeightLog,
     Weights,
     _fields,
     noise_levels,
@@ -315,7 +317,9 @@ def condition_number(sys: LinearSystem, config: GeneralEstimatorConfig, h: float
 
 
 class _Window:
-    def __init__(self, t_start: float, n_runs: int, na: int, mq: int, q_int_offset: np.ndarray, log: bool) -> None:
+    def __init__(
+        self, t_start: float, n_runs: int, na: int, mq: int, q_int_offset: np.ndarray, log: bool, p: int, track: bool
+    ) -> None:
         self.t_start = t_start
         self.i = 0  # age in samples of the latest sample taken
         self.xf = np.zeros((n_runs, na))  # augmented forced response
@@ -324,7 +328,7 @@ class _Window:
         # off the grid, the window's own (Phi_a(s)[:, :n], P, G, H) at its latest sample (None: the tables')
         self.own: tuple | None = None
         # (omega_i, W_i) of each sample taken, by time, while a held sample may still be mended (else None)
-        self.log: dict[float, tuple] | None = {} if log else None
+        self.log: dict[float, tuple] | None = None if not log else WeightLog(mq, p) if track else {}
 
 
 class GeneralEstimator:
@@ -706,7 +710,8 @@ class GeneralEstimator:
     def _start(self, j: int, t: float, offset: np.ndarray, y: np.ndarray, Du: np.ndarray) -> _Window:
         """A window in slot j that starts at this sample, its age-0 sample (x_f,0 = 0, omega_0 = h)."""
         tab = self.tables
-        w = _Window(t, self.n_runs, tab.H.shape[1], tab.W.shape[1], offset, self._logging)
+        track = self._repair.track  # with noise_std: the covariance sums over the logs (:class:`WeightLog`)
+        w = _Window(t, self.n_runs, tab.H.shape[1], tab.W.shape[1], offset, self._logging, self.sys.p, track)
         w.i = 0
         self._take(j, w, y, Du, self.h, tab.W[0])
         return w
@@ -735,8 +740,8 @@ class GeneralEstimator:
             if kind == "held":  # the held value is the previous sample's
                 reps = [var.rep_of(r, weights, int(o)) for o in outputs]
             else:
-                reps = [
-                    {row: float(w) for row, w in zip(rows, weights[k], strict=True) if w != 0.0}
+                reps = [  # (a Rep keeps its arrays for every later sum over it)
+                    Rep({row: float(w) for row, w in zip(rows, weights[k], strict=True) if w != 0.0})
                     for k in range(len(outputs))
                 ]
             if kind != "found":

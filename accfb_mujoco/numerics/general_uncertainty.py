@@ -189,17 +189,18 @@ class NoiseCovariance:
     def _cov_q(self, r: int, rep: dict, logs: list) -> np.ndarray:
         """Cov(v, z) per copy, (p, D), for z = rep (run r, before the first estimate: the q blocks only)."""
         out = np.zeros((self.p, self.D))
-        for (t_l, s), w in rep.items():  # the windows that took a fresh noise of the combination
-            for j, log in logs:
-                got = log.get(t_l)
-                if got is not None:
-                    out[s, self.q(j)] += (w * got[0]) * got[1][:, s]
+        times, outputs, weights = _arrays(rep)
+        for j, log in logs:  # the windows that took a fresh noise of the combination: sum of w omega W[:, s]
+            T, KW = log.arrays()
+            if not T.size:
+                continue
+            at = np.minimum(np.searchsorted(T, times), T.size - 1)
+            hit = T[at] == times
+            if hit.any():
+                s = outputs[hit]
+                np.add.at(out[:, self.q(j)], s, weights[hit, None] * KW[at[hit], :, s])
         for (t_d, o_d), rep_d in self.reps[r].items():  # ... and a predicted sample that shares some
-            overlap = np.zeros(self.p)
-            for key, w in rep.items():
-                w_d = rep_d.get(key)
-                if w_d is not None:
-                    overlap[key[1]] += w * w_d
+            overlap = _overlap(rep, rep_d, self.p)
             if not overlap.any():
                 continue
             for j, log in logs:
@@ -213,10 +214,7 @@ class NoiseCovariance:
         out = np.zeros((self.p, len(reps), len(reps)))
         for a, ra in enumerate(reps):
             for b, rb in enumerate(reps):
-                for key, w in ra.items():
-                    w_b = rb.get(key)
-                    if w_b is not None:
-                        out[key[1], a, b] += w * w_b
+                out[:, a, b] = _overlap(ra, rb, self.p)
         return out
 
     def predicted(self, r: int, t: float, outputs, reps: list, logs: list) -> None:
@@ -230,7 +228,7 @@ class NoiseCovariance:
         e = self._e + np.asarray(outputs)
         Q[:, e[:, None], e[None, :]] = self._var(reps)
         for k, o in enumerate(outputs):
-            self.reps[r][(t, o)] = reps[k]
+            self.reps[r][(t, o)] = Rep(reps[k])
 
     def mend(self, r: int, t: float, o: int, found: dict, logs: list) -> None:
         """Run r's held output o at t is found (:mod:`.dropout`): each window that took it takes the correction
@@ -250,7 +248,7 @@ class NoiseCovariance:
                 W = np.zeros_like(got[1])
                 W[:, o] = got[1][:, o]
                 self.take(j, got[0], W, run=r)
-        self.reps[r][(t, o)] = found
+        self.reps[r][(t, o)] = Rep(found)
 
     def window_map(self, j: int, H: np.ndarray, G: np.ndarray) -> np.ndarray:
         """E of window j alone: rows [x_a (na): H q_j, + o_j on the integral rows; x0 of the window (npl): G q_j]."""
@@ -357,6 +355,66 @@ class NoiseCovariance:
         state = np.einsum("rs,rsab->rab", var2, cov[:, :, :npl, :npl])
         std = np.sqrt(np.maximum(var, 0.0))  # NaN stays NaN (x(0) from a younger window, no estimate)
         return _fields(std, cxv, state, sigma, bias, c, npl, nf, na, ~self.inexact)
+
+
+class Rep(dict):
+    """A sample's noise as weights on the read samples' fresh noises, {(t, output): weight}, with its
+    arrays (:func:`_arrays`) once made."""
+
+    arrays: tuple | None = None
+
+
+def _arrays(rep: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(times, outputs, weights) of a noise's combination ``rep``; kept on a :class:`Rep`."""
+    got = getattr(rep, "arrays", None)
+    if got is None:
+        keys = list(rep)
+        got = (
+            np.array([key[0] for key in keys], dtype=float),
+            np.array([key[1] for key in keys], dtype=np.intp),
+            np.fromiter(rep.values(), dtype=float, count=len(keys)),
+        )
+        if isinstance(rep, Rep):
+            rep.arrays = got
+    return got
+
+
+def _overlap(a: dict, b: dict, p: int) -> np.ndarray:
+    """Cov of two combinations of fresh unit noises per copy (output), (p,): their common terms' products."""
+    ta, sa, wa = _arrays(a)
+    tb, sb, wb = _arrays(b)
+    out = np.zeros(p)
+    for s in range(p):
+        if p == 1:
+            ia, ib = np.intersect1d(ta, tb, assume_unique=True, return_indices=True)[1:]
+            out[0] = wa[ia] @ wb[ib]
+        else:
+            ma, mb = np.flatnonzero(sa == s), np.flatnonzero(sb == s)
+            ia, ib = np.intersect1d(ta[ma], tb[mb], assume_unique=True, return_indices=True)[1:]
+            out[s] = wa[ma[ia]] @ wb[mb[ib]]
+    return out
+
+
+class WeightLog(dict):
+    """(omega, W) of each sample a window took, by time, while a held sample may still be mended; with
+    omega W stacked in time order (the covariance's sums over the samples, :meth:`NoiseCovariance._cov_q`)."""
+
+    def __init__(self, mq: int, p: int) -> None:
+        super().__init__()
+        self._t, self._kw, self.n = np.empty(64), np.empty((64, mq, p)), 0
+
+    def __setitem__(self, t: float, value: tuple) -> None:
+        super().__setitem__(t, value)
+        n = self.n
+        if n == self._t.size:
+            self._t = np.concatenate([self._t, np.empty(n)])
+            self._kw = np.concatenate([self._kw, np.empty_like(self._kw)])
+        self._t[n], self._kw[n] = t, value[0] * value[1]
+        self.n = n + 1
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(times (n,), omega W (n, mq, p)) in the order taken."""
+        return self._t[: self.n], self._kw[: self.n]
 
 
 @dataclass(frozen=True)
