@@ -57,6 +57,8 @@ class KeptToTable:
         self.runs: np.ndarray | None = None  # the runs carried over this sample (None: none)
         self._local: dict[int, int] = {}
         self._read: tuple | None = None  # (k, Delta, F, runs, their cov) for the std of sample k
+        self.version = 0  # counts the changes of Delta or F (a block of rows is good until the next)
+        self._block: tuple | None = None  # (version, first sample, rows (n, B, p, L), runs)
 
     def make(self, runs: np.ndarray, row: Row) -> NoiseCovariance:
         """The runs ``runs``' own noise state after the sample of ``row``: Q_f + Delta."""
@@ -88,6 +90,7 @@ class KeptToTable:
     def mended(self, r: int) -> None:
         self._zero_e(self.delta[r : r + 1])
         self.differs[r] = True
+        self.version += 1
 
     def _zero_e(self, d: np.ndarray) -> None:
         e = self._e
@@ -124,6 +127,7 @@ class KeptToTable:
             self.inexact[runs] |= carried.inexact
         self._read = (k, *read, runs, cov)
         self.runs, self._local = None, {}
+        self.version += 1
 
     def rows(self, k: int) -> np.ndarray | None:
         """Every run's unit-variance moments of sample k's estimate per copy, (n_runs, p, L), as
@@ -132,11 +136,18 @@ class KeptToTable:
         if base is None:
             return None
         got = self._read
+        out = np.broadcast_to(base, (self.n_runs, *base.shape))
         if got is not None and got[0] == k:
             _, delta, F, carried, cov = got
-        else:
-            delta, F, carried, cov = self.delta, self.F, None, None
-        out = np.broadcast_to(base, (self.n_runs, *base.shape))
+        elif not self.differs.any():
+            return out
+        else:  # Delta as it is now, until it changes: the rows of the next samples at once
+            block = self._block
+            if block is None or block[0] != self.version or not 0 <= k - block[1] < block[2].shape[0]:
+                block = self._block = self._rows_ahead(k)
+            out = out.copy()
+            out[block[3]] += block[2][k - block[1]]
+            return out
         on = self.differs.copy()
         if carried is not None:
             on[carried] = False
@@ -155,10 +166,26 @@ class KeptToTable:
             out[carried] = self._copies(cov)
         return out
 
+    AHEAD = 256  # run-samples whose rows one block computes (64 samples of one run, 1 of 256 runs)
+
+    def _rows_ahead(self, k: int) -> tuple:
+        """The rows E Delta E^T of the differing runs at samples k, k + 1, ... while Delta holds."""
+        runs = np.flatnonzero(self.differs)
+        n = max(1, min(64, self.AHEAD // runs.size, self.home.cov_max - k))
+        states = [self.home.state(i) for i in range(k, k + n)]
+        zero = np.zeros((self.m, self.D))
+        E = np.stack([zero if st.E is None else st.E for st in states])[:, None, None]  # (n, 1, 1, m, D)
+        d = self._copies(E @ self.delta[runs][None] @ np.swapaxes(E, -1, -2))  # (n, B, p, L)
+        diag_F = np.einsum("rsmm->rsm", self.F[runs])
+        for i, st in enumerate(states):
+            if st.x0 == "frozen":
+                d[i, :, :, self.na + self.npl : self.m] = diag_F
+        return self.version, k, d, runs
+
     def _copies(self, cov: np.ndarray) -> np.ndarray:
-        """(B, p, L) of covariances (B, p, m, m): diagonal, cov(x, xdot) per cart, the state's block."""
+        """(..., p, L) of covariances (..., p, m, m): diagonal, cov(x, xdot) per cart, the state's block."""
         c, npl = self.c, self.npl
-        B, p = cov.shape[:2]
-        diag = np.einsum("rsmm->rsm", cov)
-        cxv = cov[:, :, np.arange(c), np.arange(c, 2 * c)]
-        return np.concatenate([diag, cxv, cov[:, :, :npl, :npl].reshape(B, p, -1)], axis=2)
+        diag = np.einsum("...mm->...m", cov)
+        cxv = cov[..., np.arange(c), np.arange(c, 2 * c)]
+        state = cov[..., :npl, :npl].reshape(*cov.shape[:-2], npl * npl)
+        return np.concatenate([diag, cxv, state], axis=-1)
