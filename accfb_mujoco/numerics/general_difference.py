@@ -136,18 +136,21 @@ class KeptToTable:
         if base is None:
             return None
         got = self._read
-        out = np.broadcast_to(base, (self.n_runs, *base.shape))
         if got is not None and got[0] == k:
             _, delta, F, carried, cov = got
         elif not self.differs.any():
-            return out
+            return np.broadcast_to(base, (self.n_runs, *base.shape))
         else:  # Delta as it is now, until it changes: the rows of the next samples at once
             block = self._block
             if block is None or block[0] != self.version or not 0 <= k - block[1] < block[2].shape[0]:
                 block = self._block = self._rows_ahead(k)
-            out = out.copy()
-            out[block[3]] += block[2][k - block[1]]
+            d, runs = block[2][k - block[1]], block[3]
+            if runs.size == self.n_runs:  # every run differs
+                return base + d
+            out = np.repeat(base[None], self.n_runs, axis=0)
+            out[runs] += d
             return out
+        out = np.broadcast_to(base, (self.n_runs, *base.shape))
         on = self.differs.copy()
         if carried is not None:
             on[carried] = False

@@ -451,6 +451,7 @@ class GeneralEstimator:
         self._own = True  # whether a covariance carried from the start is still the reference's (no drop, grid)
         if noise_std is not None:
             self._sigma = noise_levels(noise_std, n_runs, system.p)
+            self._sigma2 = self._sigma**2
             self._weights2, self._exact = Weights(self._sigma), np.ones(n_runs, dtype=bool)  # (the tabled std)
             self._exact.setflags(write=False)  # shared by every sample's std
             tab = self.tables
@@ -508,7 +509,7 @@ class GeneralEstimator:
         if copies is None:
             return std_of(None, self._weights2, n > npl, c, npl, n, exact)
         m = kept.m
-        v = np.einsum("rs,rsl->rl", self._sigma**2, copies)
+        v = np.einsum("rs,rsl->rl", self._sigma2, copies)
         std = np.sqrt(np.maximum(v[:, :m], 0.0))  # NaN stays NaN (x(0) from a younger window)
         state = v[:, m + c :].reshape(-1, npl, npl)
         return _fields(std, v[:, m : m + c], state, self._sigma, n > npl, c, npl, n, kept.na, exact)
