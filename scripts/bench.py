@@ -279,8 +279,8 @@ def main() -> None:
             rows.append((label, f"{t_bars / t_none:.2f}×", "≤ 1.3×"))
             ratios[f"error bars, {n_batch} runs of {duration:g} s, {dropped}"] = (t_bars / t_none, 1.3)
     # 1e''. the same closed loops of the other estimators: the self-tuning one (--identify, 25 dB, a probe)
-    #       and chain2's general estimator (1 % dropped: each run carries its own covariance from its first
-    #       drop); the loop reads the std at every sample
+    #       and chain2's general estimator (1 % dropped: each run keeps to the shared table through its
+    #       difference from it, carried over each drop); the loop reads the std at every sample
     n_other = 20 if args.quick else 40
     for label, kind in (("--identify", "identify"), ("chain2, 1 % dropped", "chain")):
         for n_runs in (1, n_other):
@@ -294,7 +294,7 @@ def main() -> None:
         rows.append((f"  with noise_std / without, N = {n_runs}", f"{t_var / t_plain:.2f}×", "≤ 1.3×"))
         rows.append((f"  and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", ""))
         ratios[f"chain variance, N = {n_runs}"] = (t_var / t_plain, 1.3)
-        # with 1 % dropped, each run its own drops: each run carries its own covariance from its first drop
+        # with 1 % dropped, each run its own drops: each run keeps to the table through its difference from it
         t_plain, t_var, t_read = general_variance_step(n_runs, repeat=2 * repeat, drop_rate=0.01)
         rows.append(
             (
@@ -304,6 +304,8 @@ def main() -> None:
             )
         )
         rows.append((f"  and .std read every sample / without, N = {n_runs}", f"{t_read / t_plain:.2f}×", ""))
+        if n_runs == 1:  # checked for one run (measured 1.13-1.20x); 200 runs measured 1.17-1.22x, thin
+            ratios[f"chain variance, 1 % dropped, N = {n_runs}"] = (t_var / t_plain, 1.3)
     if args.speed_only:
         _print(rows)
         _check(ratios, args.check)
@@ -507,7 +509,8 @@ def general_variance_step(n_runs: int, repeat: int, drop_rate: float = 0.0) -> t
     """CPU s per sample of GeneralEstimator.update on chain2 without and with noise_std (the standard
     deviations from the shared table of a uniform grid), and with .std read every sample; 2 s of white
     samples at 1 kHz, the same for each of ``n_runs`` runs, the recommended windows. With ``drop_rate``,
-    that fraction of the samples dropped, each run its own (the covariance then carried per run)."""
+    that fraction of the samples dropped, each run its own (each run then keeps to the table through its
+    constant difference from it, carrying its own covariance over each drop)."""
     system = load_plant(default_model_path().parent / "chain2.xml").system
     h, k = 1e-3, 2001
     cfg = recommended_config(system, h)

@@ -439,8 +439,9 @@ class GeneralEstimator:
         self._repair = DropoutRepair(system.zoh, system.C, n_runs, track=noise_std is not None)
         # the estimates' covariance under white noise (:mod:`.general_uncertainty`), only when noise_std is given
         # (:class:`.general_uncertainty.StdTable`): while the grid is uniform and nothing dropped, a lookup per
-        # sample in the process's shared table instead (then _var is None); a drop or an interval off the grid
-        # leaves it, and the run carries its own covariance from there
+        # sample in the process's shared table instead (then _var is None); from a drop, the table through each
+        # run's difference from it (_kept, :mod:`.general_difference`); from an interval off the grid, the
+        # run's own covariance
         self._var: NoiseCovariance | None = None
         self._table: StdTable | None = None
         self._std_at: tuple | None = None  # (sample index, its std): _raw_std's, once per sample

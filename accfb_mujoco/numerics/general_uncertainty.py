@@ -13,17 +13,19 @@ variance conditional on the applied forces),
     \mathrm{Cov}\,\hat\gamma = \sum_r \sigma_r^2\, E\, Q^{(r)} E^T,
 
 with v every noise-dependent quantity the estimator carries: the N windows' moments q_j, their
-integral offsets o_j, the latest estimate a of the full state (the anchor that predicts a dropped
-sample) and the latest sample's noise e; Q^(r) is Cov v per unit variance of accelerometer r, and
-E maps v to the estimate. Each step of the estimator is a linear map T of v, so Q <- T Q T^T:
+integral offsets o_j, the anchor a (the full state an estimate leaves at a restart, which predicts
+a dropped sample until the next estimate) and the latest sample's noise e; Q^(r) is Cov v per
+unit variance of accelerometer r, and E maps v to the estimate. Each step of the estimator is a
+linear map T of v, so Q <- T Q T^T:
 
 * a sample: e <- the fresh noise (read outputs: variance 1 on output r of copy r) or, for a
-  dropped output, C_r Phi(t - t_a) a (its weight moves onto the samples of the anchor);
+  dropped output, C_r Phi(t - t_a) times the latest estimate's full-state rows of v (no window
+  restarted since, so v has not moved), or times a after a restart;
 * a window takes it: q_j <- q_j + omega_i W_i e;
 * the estimate: E = [H_j on q_j, I on o_j for the integral], blended w E_old + (1 - w) E_new in a
-  hand-over; the anchor a <- its full-state rows;
+  hand-over; v does not move (the same map for every run: :mod:`.general_difference`);
 * a restart of slot j: o_j <- o_j + (its integral rows) q_j, or for a staggered first start the
-  estimate's integral; q_j <- 0 (then it takes the sample).
+  estimate's integral; q_j <- 0 (then it takes the sample); with an estimate, a <- its state rows.
 
 That is O(D^3) per sample with D = N (mq + c) + n + p (17 on chain2 with two windows), whatever
 the number of samples: exact at every sample, windows, cross-fade, drops and irregular times
@@ -31,7 +33,8 @@ included. Q depends on the sample times and the drops only, never on the data: w
 is one for every run of a batch (its cost does not grow with the runs); from the first drop on it
 is kept per run. On a uniform grid with nothing dropped it depends on the sample index alone: a
 shared table (:class:`StdTable`) then holds it per index, filled once per process by a reference
-run, and a run carries Q itself only from its first drop or interval off the grid.
+run; a run that drops samples keeps to it through a constant difference (:mod:`.general_difference`),
+and carries Q itself only from its first interval off the grid.
 
 Before the first estimate a dropped sample is predicted from a least-squares fit of the read
 samples, or held and found once they determine the state (:mod:`.dropout`, which then reports the
@@ -45,6 +48,7 @@ marked ``exact`` False.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import islice
 
 import numpy as np
 
@@ -397,24 +401,21 @@ def _overlap(a: dict, b: dict, p: int) -> np.ndarray:
 
 class WeightLog(dict):
     """(omega, W) of each sample a window took, by time, while a held sample may still be mended; with
-    omega W stacked in time order (the covariance's sums over the samples, :meth:`NoiseCovariance._cov_q`)."""
+    omega W stacked in time order when asked for (the covariance's sums over the samples,
+    :meth:`NoiseCovariance._cov_q`), extended by the samples taken since (entries are only added)."""
 
     def __init__(self, mq: int, p: int) -> None:
         super().__init__()
-        self._t, self._kw, self.n = np.empty(64), np.empty((64, mq, p)), 0
-
-    def __setitem__(self, t: float, value: tuple) -> None:
-        super().__setitem__(t, value)
-        n = self.n
-        if n == self._t.size:
-            self._t = np.concatenate([self._t, np.empty(n)])
-            self._kw = np.concatenate([self._kw, np.empty_like(self._kw)])
-        self._t[n], self._kw[n] = t, value[0] * value[1]
-        self.n = n + 1
+        self._t, self._kw, self.n = np.empty(0), np.empty((0, mq, p)), 0
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """(times (n,), omega W (n, mq, p)) in the order taken."""
-        return self._t[: self.n], self._kw[: self.n]
+        if len(self) > self.n:
+            new = list(islice(self.items(), self.n, None))
+            self._t = np.concatenate([self._t, [t for t, _ in new]])
+            self._kw = np.concatenate([self._kw, [omega * W for _, (omega, W) in new]])
+            self.n = len(self)
+        return self._t, self._kw
 
 
 @dataclass(frozen=True)
@@ -499,9 +500,11 @@ class StdTable(GrowingTable):
     On a uniform grid with no dropped sample Q, and so every estimate's covariance, depends on the
     sample index alone (the windows' ages, the schedule, the cross-fade), never on the data or the
     first sample's time; one reference run of one copy, fed zeros at t = i h, gives them for every
-    run and every estimator of the same system, configuration and h. A run leaves the table at its
-    first drop or interval off the grid (or past :attr:`rows` samples) and carries its own Q from
-    there (:meth:`state_at`). Rows are :meth:`NoiseCovariance.copies`, None where no estimate exists.
+    run and every estimator of the same system, configuration and h. A run that drops a sample keeps
+    to the table through its difference from the reference (:mod:`.general_difference`, which reads
+    the reference's noise states, :meth:`state`, kept for the first :attr:`cov_max` samples); at an
+    interval off the grid (or past :attr:`rows` or :attr:`cov_max` samples) a run carries its own Q
+    from there (:meth:`state_at`). Rows are :meth:`NoiseCovariance.copies`, None where no estimate exists.
 
     Parameters
     ----------
