@@ -13,17 +13,19 @@ variance conditional on the applied forces),
     \mathrm{Cov}\,\hat\gamma = \sum_r \sigma_r^2\, E\, Q^{(r)} E^T,
 
 with v every noise-dependent quantity the estimator carries: the N windows' moments q_j, their
-integral offsets o_j, the latest estimate a of the full state (the anchor that predicts a dropped
-sample) and the latest sample's noise e; Q^(r) is Cov v per unit variance of accelerometer r, and
-E maps v to the estimate. Each step of the estimator is a linear map T of v, so Q <- T Q T^T:
+integral offsets o_j, the anchor a (the full state an estimate leaves at a restart, which predicts
+a dropped sample until the next estimate) and the latest sample's noise e; Q^(r) is Cov v per
+unit variance of accelerometer r, and E maps v to the estimate. Each step of the estimator is a
+linear map T of v, so Q <- T Q T^T:
 
 * a sample: e <- the fresh noise (read outputs: variance 1 on output r of copy r) or, for a
-  dropped output, C_r Phi(t - t_a) a (its weight moves onto the samples of the anchor);
+  dropped output, C_r Phi(t - t_a) times the latest estimate's full-state rows of v (no window
+  restarted since, so v has not moved), or times a after a restart;
 * a window takes it: q_j <- q_j + omega_i W_i e;
 * the estimate: E = [H_j on q_j, I on o_j for the integral], blended w E_old + (1 - w) E_new in a
-  hand-over; the anchor a <- its full-state rows;
+  hand-over; v does not move (the same map for every run: :mod:`.general_difference`);
 * a restart of slot j: o_j <- o_j + (its integral rows) q_j, or for a staggered first start the
-  estimate's integral; q_j <- 0 (then it takes the sample).
+  estimate's integral; q_j <- 0 (then it takes the sample); with an estimate, a <- its state rows.
 
 That is O(D^3) per sample with D = N (mq + c) + n + p (17 on chain2 with two windows), whatever
 the number of samples: exact at every sample, windows, cross-fade, drops and irregular times
@@ -31,7 +33,8 @@ included. Q depends on the sample times and the drops only, never on the data: w
 is one for every run of a batch (its cost does not grow with the runs); from the first drop on it
 is kept per run. On a uniform grid with nothing dropped it depends on the sample index alone: a
 shared table (:class:`StdTable`) then holds it per index, filled once per process by a reference
-run, and a run carries Q itself only from its first drop or interval off the grid.
+run; a run that drops samples keeps to it through a constant difference (:mod:`.general_difference`),
+and carries Q itself only from its first interval off the grid.
 
 Before the first estimate a dropped sample is predicted from a least-squares fit of the read
 samples, or held and found once they determine the state (:mod:`.dropout`, which then reports the
@@ -45,6 +48,7 @@ marked ``exact`` False.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import islice
 
 import numpy as np
 
@@ -116,7 +120,14 @@ class NoiseCovariance:
         self._e = self._a + n_full  # of the latest sample's noise
         self.D = self._e + p
         self.Q = np.zeros((1, p, self.D, self.D))  # (1 or n_runs, p, D, D)
-        self.has_anchor = False
+        self.has_anchor = False  # whether an estimate exists to predict a dropped sample from
+        # whether the latest estimate's rows (_E) still map the current v: no window (re)started since
+        # (then a dropped sample is predicted from them; else from the anchor a, assigned at the restart)
+        self.rows_valid = False
+        self.x0_mode: str | None = None  # the latest estimate's x(0) ("frozen", "own", "missing")
+        # this sample's restart map T and x(0)'s freeze (G rows, q slice), for a run kept to the table (V11)
+        self.last_T: np.ndarray | None = None
+        self.last_freeze: tuple | None = None
         self.frozen: np.ndarray | None = None  # Cov of x(0) per unit variance, (1 or R, p, npl, npl), once frozen
         self.cov: np.ndarray | None = (
             None  # the latest estimate's, (1 or R, p, m, m): [xa; x0 of the window; x0 of run]
@@ -141,6 +152,7 @@ class NoiseCovariance:
         """The latest sample's noise e: fresh where read ((n_runs, p) bool), ``predict`` (p, n_full) @ a
         where dropped after the first estimate (C Phi(t - t_a)); zero where dropped before it."""
         Q, e = self.Q, slice(self._e, self.D)
+        self.last_T = self.last_freeze = None
         if read.all():
             Q[:, :, e, :] = 0.0
             Q[:, :, :, e] = 0.0
@@ -150,7 +162,10 @@ class NoiseCovariance:
             self.Q = Q = np.repeat(Q, self.n_runs, axis=0)
         M = np.zeros((self.n_runs, self.p, self.D))  # e of each run as a map of v
         if predict is not None and self.has_anchor:
-            M[:, :, self._a : self._e] = np.where(read[:, :, None], 0.0, predict[None])
+            if self.rows_valid:  # C Phi(t - t_a) times the latest estimate's state rows (v unchanged since)
+                M[:] = np.where(read[:, :, None], 0.0, (predict @ self._E[: self.nf])[None])
+            else:  # ... or times the anchor the restart since assigned from them
+                M[:, :, self._a : self._e] = np.where(read[:, :, None], 0.0, predict[None])
         # else: before the first estimate, predicted() gives the dropped outputs' rows
         rows = M[:, None] @ Q  # (R, copies, p, D)
         Q[:, :, e, :] = rows
@@ -178,17 +193,18 @@ class NoiseCovariance:
     def _cov_q(self, r: int, rep: dict, logs: list) -> np.ndarray:
         """Cov(v, z) per copy, (p, D), for z = rep (run r, before the first estimate: the q blocks only)."""
         out = np.zeros((self.p, self.D))
-        for (t_l, s), w in rep.items():  # the windows that took a fresh noise of the combination
-            for j, log in logs:
-                got = log.get(t_l)
-                if got is not None:
-                    out[s, self.q(j)] += (w * got[0]) * got[1][:, s]
+        times, outputs, weights = _arrays(rep)
+        for j, log in logs:  # the windows that took a fresh noise of the combination: sum of w omega W[:, s]
+            T, KW = log.arrays()
+            if not T.size:
+                continue
+            at = np.minimum(np.searchsorted(T, times), T.size - 1)
+            hit = T[at] == times
+            if hit.any():
+                s = outputs[hit]
+                np.add.at(out[:, self.q(j)], s, weights[hit, None] * KW[at[hit], :, s])
         for (t_d, o_d), rep_d in self.reps[r].items():  # ... and a predicted sample that shares some
-            overlap = np.zeros(self.p)
-            for key, w in rep.items():
-                w_d = rep_d.get(key)
-                if w_d is not None:
-                    overlap[key[1]] += w * w_d
+            overlap = _overlap(rep, rep_d, self.p)
             if not overlap.any():
                 continue
             for j, log in logs:
@@ -202,10 +218,7 @@ class NoiseCovariance:
         out = np.zeros((self.p, len(reps), len(reps)))
         for a, ra in enumerate(reps):
             for b, rb in enumerate(reps):
-                for key, w in ra.items():
-                    w_b = rb.get(key)
-                    if w_b is not None:
-                        out[key[1], a, b] += w * w_b
+                out[:, a, b] = _overlap(ra, rb, self.p)
         return out
 
     def predicted(self, r: int, t: float, outputs, reps: list, logs: list) -> None:
@@ -219,7 +232,7 @@ class NoiseCovariance:
         e = self._e + np.asarray(outputs)
         Q[:, e[:, None], e[None, :]] = self._var(reps)
         for k, o in enumerate(outputs):
-            self.reps[r][(t, o)] = reps[k]
+            self.reps[r][(t, o)] = Rep(reps[k])
 
     def mend(self, r: int, t: float, o: int, found: dict, logs: list) -> None:
         """Run r's held output o at t is found (:mod:`.dropout`): each window that took it takes the correction
@@ -239,7 +252,7 @@ class NoiseCovariance:
                 W = np.zeros_like(got[1])
                 W[:, o] = got[1][:, o]
                 self.take(j, got[0], W, run=r)
-        self.reps[r][(t, o)] = found
+        self.reps[r][(t, o)] = Rep(found)
 
     def window_map(self, j: int, H: np.ndarray, G: np.ndarray) -> np.ndarray:
         """E of window j alone: rows [x_a (na): H q_j, + o_j on the integral rows; x0 of the window (npl): G q_j]."""
@@ -252,8 +265,9 @@ class NoiseCovariance:
 
     def estimate(self, E_old: np.ndarray, E_new: np.ndarray | None, weight: float, x0: str) -> None:
         """The estimate's covariance, from the supplying windows' maps and the oldest's weight; ``x0`` is
-        "frozen", "own" (the first window's own, E_old's) or "missing". Then the anchor a <- its state."""
-        na, npl, nf = self.na, self.npl, self.nf
+        "frozen", "own" (the first window's own, E_old's) or "missing". A dropped sample is predicted from
+        its rows until a window restarts (:meth:`sample`, :meth:`restart`): v itself is left alone."""
+        na, npl = self.na, self.npl
         if E_new is None or weight == 1.0:
             E = np.concatenate([E_old, E_old[na:]])
         else:
@@ -270,20 +284,18 @@ class NoiseCovariance:
         elif x0 == "missing":
             cov[:, :, na + npl :, :] = np.nan
             cov[:, :, :, na + npl :] = np.nan
-        self.cov, self._E = cov, E
-        # the anchor: the estimate's full state (its first nf rows)
-        a = slice(self._a, self._e)
-        Q[:, :, a, :] = EQ[:, :, :nf]
-        Q[:, :, :, a] = np.swapaxes(EQ[:, :, :nf], -1, -2)
-        Q[:, :, a, a] = cov[:, :, :nf, :nf]
-        self.has_anchor = True
+        self.cov, self._E, self.x0_mode = cov, E, x0
+        self.has_anchor = self.rows_valid = True
 
     def restart(self, due: list, endings: dict, blind: bool) -> None:
         """Slots (j, restart) open after the sample: o_j <- o_j + (integral rows of H_j) q_j (``endings[j]``
         = (H, G) of the ending window) or the estimate's integral (zero while ``blind``); q_j <- 0. The
-        first window's x(0) freezes at its first restart."""
+        first window's x(0) freezes at its first restart. With an estimate at this sample, the anchor
+        a <- its state rows (a dropped sample is predicted from it until the next estimate)."""
         T = np.eye(self.D)
         nf, na = self.nf, self.na
+        if self.cov is not None:
+            T[self._a : self._e] = self._E[:nf]
         for j, restart in due:
             qj, oj = self.q(j), self.off(j)
             if restart:
@@ -292,6 +304,7 @@ class NoiseCovariance:
                     Gq = G[: self.npl]
                     Qq = self.Q[:, :, qj, qj]
                     self.frozen = np.einsum("am,rsmk,bk->rsab", Gq, Qq, Gq)
+                    self.last_freeze = (Gq, qj)
                 row = np.zeros((self.c, self.D))
                 row[:, oj] = np.eye(self.c)
                 row[:, qj] = H[nf:na]
@@ -300,6 +313,22 @@ class NoiseCovariance:
             T[oj] = row
             T[qj] = 0.0
         self.Q = T @ self.Q @ T.T
+        self.last_T, self.rows_valid = T, False
+
+    def record(self) -> Row:
+        """What a run kept to the table needs of this sample (one run's Q, per copy): :class:`Row`."""
+        est = self.cov is not None
+        return Row(
+            self.Q[0].copy(),
+            self._E if est else None,
+            self.x0_mode if est else None,
+            self.frozen,
+            self.has_anchor,
+            self.rows_valid,
+            self._E,
+            self.last_T,
+            self.last_freeze,
+        )
 
     def copies(self) -> np.ndarray | None:
         """The latest estimate's unit-variance moments per copy, while every run shares Q, (p, m + c + npl^2):
@@ -330,6 +359,88 @@ class NoiseCovariance:
         state = np.einsum("rs,rsab->rab", var2, cov[:, :, :npl, :npl])
         std = np.sqrt(np.maximum(var, 0.0))  # NaN stays NaN (x(0) from a younger window, no estimate)
         return _fields(std, cxv, state, sigma, bias, c, npl, nf, na, ~self.inexact)
+
+
+class Rep(dict):
+    """A sample's noise as weights on the read samples' fresh noises, {(t, output): weight}, with its
+    arrays (:func:`_arrays`) once made."""
+
+    arrays: tuple | None = None
+
+
+def _arrays(rep: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(times, outputs, weights) of a noise's combination ``rep``; kept on a :class:`Rep`."""
+    got = getattr(rep, "arrays", None)
+    if got is None:
+        keys = list(rep)
+        got = (
+            np.array([key[0] for key in keys], dtype=float),
+            np.array([key[1] for key in keys], dtype=np.intp),
+            np.fromiter(rep.values(), dtype=float, count=len(keys)),
+        )
+        if isinstance(rep, Rep):
+            rep.arrays = got
+    return got
+
+
+def _overlap(a: dict, b: dict, p: int) -> np.ndarray:
+    """Cov of two combinations of fresh unit noises per copy (output), (p,): their common terms' products."""
+    ta, sa, wa = _arrays(a)
+    tb, sb, wb = _arrays(b)
+    out = np.zeros(p)
+    for s in range(p):
+        if p == 1:
+            ia, ib = np.intersect1d(ta, tb, assume_unique=True, return_indices=True)[1:]
+            out[0] = wa[ia] @ wb[ib]
+        else:
+            ma, mb = np.flatnonzero(sa == s), np.flatnonzero(sb == s)
+            ia, ib = np.intersect1d(ta[ma], tb[mb], assume_unique=True, return_indices=True)[1:]
+            out[s] = wa[ma[ia]] @ wb[mb[ib]]
+    return out
+
+
+class WeightLog(dict):
+    """(omega, W) of each sample a window took, by time, while a held sample may still be mended; with
+    omega W stacked in time order when asked for (the covariance's sums over the samples,
+    :meth:`NoiseCovariance._cov_q`), extended by the samples taken since (entries are only added)."""
+
+    def __init__(self, mq: int, p: int) -> None:
+        super().__init__()
+        self._t, self._kw, self.n = np.empty(0), np.empty((0, mq, p)), 0
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(times (n,), omega W (n, mq, p)) in the order taken."""
+        if len(self) > self.n:
+            new = list(islice(self.items(), self.n, None))
+            self._t = np.concatenate([self._t, [t for t, _ in new]])
+            self._kw = np.concatenate([self._kw, [omega * W for _, (omega, W) in new]])
+            self.n = len(self)
+        return self._t, self._kw
+
+
+@dataclass(frozen=True)
+class Row:
+    """The reference's noise state after one sample of the grid (:meth:`NoiseCovariance.record`): what a
+    run that differs from it by a constant Delta (:mod:`.general_difference`) reads and starts from.
+
+    Attributes
+    ----------
+    Q : (p, D, D) Cov v per copy, after the sample (its restarts included).
+    E : (m, D) the estimate's map at the sample, None without one; x0 : its x(0) ("frozen", "own", "missing").
+    frozen : (1, p, npl, npl) x(0)'s covariance once frozen, else None.
+    has_anchor, rows_valid : the state of :meth:`NoiseCovariance.sample`'s prediction; E_last its rows.
+    T : the sample's restart map (D, D), None without one; freeze : (G rows, q slice) at x(0)'s freeze.
+    """
+
+    Q: np.ndarray
+    E: np.ndarray | None
+    x0: str | None
+    frozen: np.ndarray | None
+    has_anchor: bool
+    rows_valid: bool
+    E_last: np.ndarray | None
+    T: np.ndarray | None
+    freeze: tuple | None
 
 
 class Weights:
@@ -389,9 +500,11 @@ class StdTable(GrowingTable):
     On a uniform grid with no dropped sample Q, and so every estimate's covariance, depends on the
     sample index alone (the windows' ages, the schedule, the cross-fade), never on the data or the
     first sample's time; one reference run of one copy, fed zeros at t = i h, gives them for every
-    run and every estimator of the same system, configuration and h. A run leaves the table at its
-    first drop or interval off the grid (or past :attr:`rows` samples) and carries its own Q from
-    there (:meth:`state_at`). Rows are :meth:`NoiseCovariance.copies`, None where no estimate exists.
+    run and every estimator of the same system, configuration and h. A run that drops a sample keeps
+    to the table through its difference from the reference (:mod:`.general_difference`, which reads
+    the reference's noise states, :meth:`state`, kept for the first :attr:`cov_max` samples); at an
+    interval off the grid (or past :attr:`rows` or :attr:`cov_max` samples) a run carries its own Q
+    from there (:meth:`state_at`). Rows are :meth:`NoiseCovariance.copies`, None where no estimate exists.
 
     Parameters
     ----------
@@ -404,12 +517,16 @@ class StdTable(GrowingTable):
     """
 
     BYTES = 32e6
+    COV_BYTES = 48e6  # the reference's noise states (:class:`Row`), kept for the first cov_max samples
 
-    def __init__(self, reference, h: float, row_size: int) -> None:
+    def __init__(self, reference, h: float, row_size: int, cov_size: int = 0) -> None:
         super().__init__()
         self.reference, self.h = reference, h
         self.rows = int(min(200_000, max(self.BLOCK, self.BYTES // (8 * row_size))))  # samples tabled at most
+        # samples whose noise state is kept too (a run that drops samples keeps to the table through them)
+        self.cov_max = 0 if not cov_size else int(min(self.rows, max(self.BLOCK, self.COV_BYTES // (8 * cov_size))))
         self.values: list = []
+        self.states: list[Row] = []
         self._ref = None
 
     @property
@@ -429,10 +546,18 @@ class StdTable(GrowingTable):
             self._ref = self.reference()
         ref, values = self._ref, self.values
         zero = np.zeros((1, ref.sys.p))
+        states = self.states
         for i in range(len(values), n):
             ref.update(i * self.h, zero, 0.0)
             values.append(ref._var.copies())
+            if i < self.cov_max:
+                states.append(ref._var.record())
         self.built = n
+
+    def state(self, k: int) -> Row:
+        """The reference's noise state after sample k (k < :attr:`cov_max`)."""
+        self.ensure(k)
+        return self.states[k]
 
     def state_at(self, k: int):
         """A reference estimator that has taken the samples 0 .. k (its covariance is a run's at k)."""
@@ -445,9 +570,9 @@ class StdTable(GrowingTable):
     _shared: dict[tuple, StdTable] = {}
 
     @classmethod
-    def shared(cls, key: tuple, reference, h: float, row_size: int) -> StdTable:
+    def shared(cls, key: tuple, reference, h: float, row_size: int, cov_size: int = 0) -> StdTable:
         if key not in cls._shared:
             if len(cls._shared) >= 8:
                 cls._shared.clear()
-            cls._shared[key] = cls(reference, h, row_size)
+            cls._shared[key] = cls(reference, h, row_size, cov_size)
         return cls._shared[key]
