@@ -1,5 +1,10 @@
 """The general estimator's shared table of standard deviations (:class:`StdTable`): the same numbers, bit for
-bit, as a run that carries its own covariance, on the grid, with a drop and off the grid."""
+bit, as a run that carries its own covariance, on the grid, up to a drop and off the grid.
+
+From a run's first drop on, both estimators keep to the table through their constant difference from
+it (GV6): the drop cases here check that a run which carried its own covariance until then joins the
+kept path with the same bits; that the kept path equals the covariance carried throughout (to 1e-12
+relative) is tests/test_general_difference.py's."""
 
 import numpy as np
 import pytest
