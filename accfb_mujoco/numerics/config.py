@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .equations import INTEGRAL, PAPER, EquationSet
+from .equations import EQUATION_SETS, INTEGRAL, PAPER, EquationSet
 from .quadrature import QUADRATURES
 
 # The cross-fade lasts this fraction of the stagger t_max / windows. Shorter fades keep the
@@ -87,8 +87,9 @@ class EstimatorConfig:
         epsilon in s: window time after which P(t) is inverted (P(0) is singular). > 0.
     t_max : float
         Window length in s: at window time t_max a window restarts (the paper's time reset).
-    equations : EquationSet
-        Which set of equations to solve.
+    equations : EquationSet or str
+        Which set of equations to solve: an :class:`EquationSet` or its name ("paper", "integral",
+        "integral-bias").
     quadrature : str
         How z is integrated over a sample interval: "exact-zoh" or "trapezoid".
     windows : int
@@ -118,6 +119,8 @@ class EstimatorConfig:
     ... except ValueError as exc:
     ...     print("refused:", str(exc)[:40])
     refused: eps must be a finite time > 0 s, got 0.0
+    >>> EstimatorConfig(equations="integral-bias").equations.name  # a set by its name
+    'integral-bias'
     >>> auto = EstimatorConfig.paper(eps="auto", max_std=5e-3)  # eps chosen by the variance
     >>> auto.auto, auto.eps, auto.max_std
     (True, 0.01, 0.005)
@@ -146,6 +149,11 @@ class EstimatorConfig:
         return cls(**{"equations": PAPER, "windows": 1, **changes})
 
     def __post_init__(self) -> None:
+        if isinstance(self.equations, str) and self.equations in EQUATION_SETS:  # the set by its name
+            object.__setattr__(self, "equations", EQUATION_SETS[self.equations])
+        if not isinstance(self.equations, EquationSet):
+            names = tuple(EQUATION_SETS)
+            raise ValueError(f"equations must be one of {names} or an EquationSet, got {self.equations!r}")
         check_auto(self.eps, self.max_std)
         if self.eps == "auto":  # the variance decides; the schedule keeps the guard as its eps
             object.__setattr__(self, "eps", AUTO_MIN_AGE)
@@ -164,15 +172,24 @@ class EstimatorConfig:
         return window_fade(self.t_max, self.windows)
 
 
+def is_number(x) -> bool:
+    """Whether ``x`` is one finite real number (an int or a float, numpy's too; not a bool, a string or None)."""
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool) and bool(np.isfinite(x))
+
+
+def check_flag(name: str, value) -> None:
+    """Refuse a setting that must be True or False (numpy's bool too) but is not."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+
+
 def check_auto(eps, max_std) -> None:
     """Refuse eps="auto" without max_std, a max_std that is not a finite length > 0 m, any other string."""
     if isinstance(eps, str) and eps != "auto":
         raise ValueError(f"eps must be a time in s or 'auto', got {eps!r}")
     if eps == "auto" and max_std is None:
         raise ValueError("eps='auto' needs max_std, the largest predicted position std in m to use")
-    if max_std is not None and not (
-        isinstance(max_std, (int, float, np.floating)) and np.isfinite(max_std) and max_std > 0
-    ):
+    if max_std is not None and not (is_number(max_std) and max_std > 0):
         raise ValueError(f"max_std must be a finite length > 0 m, got {max_std}")
 
 
@@ -182,11 +199,11 @@ def check_windows(eps: float, t_max: float, windows: int) -> None:
     eps > 0 s, t_max > eps, a whole number of windows >= 1; with N >= 2 windows, the next window
     must be past eps when a hand-over starts: (1 - FADE_FRACTION) t_max / N >= eps.
     """
-    if not (np.isfinite(eps) and eps > 0):
-        raise ValueError(f"eps must be a finite time > 0 s, got {eps}")
-    if not (np.isfinite(t_max) and t_max > eps):
-        raise ValueError(f"t_max must be a finite time > eps = {eps} s, got {t_max}")
-    if not (isinstance(windows, int) and windows >= 1):
+    if not (is_number(eps) and eps > 0):
+        raise ValueError(f"eps must be a finite time > 0 s, got {eps!r}")
+    if not (is_number(t_max) and t_max > eps):
+        raise ValueError(f"t_max must be a finite time > eps = {eps} s, got {t_max!r}")
+    if not (isinstance(windows, int) and not isinstance(windows, bool) and windows >= 1):
         raise ValueError(f"windows must be a whole number >= 1, got {windows}")
     if windows > 1 and (1 - FADE_FRACTION) * t_max / windows < eps:
         raise ValueError(

@@ -54,7 +54,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .autogate import AutoGate
-from .config import AUTO_MIN_AGE, check_auto, check_windows, window_fade
+from .config import AUTO_MIN_AGE, check_auto, check_flag, check_windows, window_fade
 from .dropout import DropoutRepair
 from .general_difference import KeptToTable
 from .general_uncertainty import (
@@ -147,6 +147,7 @@ class GeneralEstimatorConfig:
         if self.eps == "auto":  # the variance decides; the schedule keeps the guard as its eps
             object.__setattr__(self, "eps", AUTO_MIN_AGE)
         check_windows(self.eps, self.t_max, self.windows)
+        check_flag("bias", self.bias)
         if self.weights not in WEIGHTS:
             raise ValueError(f"weights must be one of {WEIGHTS}, got {self.weights!r}")
         if self.n_weights is not None and not (isinstance(self.n_weights, int) and self.n_weights >= 1):

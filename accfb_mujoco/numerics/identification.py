@@ -155,6 +155,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from .config import check_flag, is_number
 from .estimator import per_run
 from .products import einsum  # np.einsum without its Python dispatch: the same bits (numerics/products.py)
 from .samples import FIRST_SAMPLE, check_force, check_time
@@ -222,15 +223,18 @@ class IdentifierConfig:
     iterations: int = 3
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.window) and self.window > 0):
-            raise ValueError(f"the identification window must be a finite time > 0 s, got {self.window}")
-        if not (np.isfinite(self.memory) and 0 < self.memory <= 1):
-            raise ValueError(f"memory must be in (0, 1], got {self.memory}")
-        if not (np.isfinite(self.min_age) and 0 < self.min_age < self.window):
-            raise ValueError(f"min_age must be a time in (0, window = {self.window} s), got {self.min_age}")
+        if not (is_number(self.window) and self.window > 0):
+            raise ValueError(f"the identification window must be a finite time > 0 s, got {self.window!r}")
+        if not (is_number(self.memory) and 0 < self.memory <= 1):
+            raise ValueError(f"memory must be in (0, 1], got {self.memory!r}")
+        if not (is_number(self.min_age) and 0 < self.min_age < self.window):
+            raise ValueError(f"min_age must be a time in (0, window = {self.window} s), got {self.min_age!r}")
+        check_flag("bias", self.bias)
+        if not (is_number(self.max_condition) and is_number(self.max_rel_std)):
+            raise ValueError("max_condition and max_rel_std must be finite numbers")
         if not (self.max_condition > 1 and self.max_rel_std > 0):
             raise ValueError("max_condition must exceed 1 and max_rel_std must be > 0")
-        if not (isinstance(self.iterations, int) and self.iterations >= 1):
+        if not (isinstance(self.iterations, int) and not isinstance(self.iterations, bool) and self.iterations >= 1):
             raise ValueError(f"iterations must be a whole number >= 1, got {self.iterations}")
 
     @property

@@ -65,6 +65,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .autogate import AutoGate
+from .config import check_flag, is_number
 from .dropout import noise_weights
 from .equations import EquationSet, Moments, exact_constant_moments
 from .estimator import Estimate, EstimatorConfig, per_run, slider_repair
@@ -173,11 +174,17 @@ class SelfTuningConfig:
     prior_rejections: int = 2
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.update_period) and self.update_period > 0):
-            raise ValueError(f"update_period must be a finite time > 0 s, got {self.update_period}")
-        if not (np.isfinite(self.prior_chi2) and self.prior_chi2 >= 0):
-            raise ValueError(f"prior_chi2 must be a finite number >= 0, got {self.prior_chi2}")
-        if not (isinstance(self.prior_rejections, int) and self.prior_rejections >= 1):
+        if not isinstance(self.estimator, EstimatorConfig):
+            raise ValueError(f"estimator must be an EstimatorConfig, got {self.estimator!r}")
+        if self.identifier is not None and not isinstance(self.identifier, IdentifierConfig):
+            raise ValueError(f"identifier must be an IdentifierConfig or None, got {self.identifier!r}")
+        check_flag("adopt", self.adopt)
+        if not (is_number(self.update_period) and self.update_period > 0):
+            raise ValueError(f"update_period must be a finite time > 0 s, got {self.update_period!r}")
+        if not (is_number(self.prior_chi2) and self.prior_chi2 >= 0):
+            raise ValueError(f"prior_chi2 must be a finite number >= 0, got {self.prior_chi2!r}")
+        rejections = self.prior_rejections
+        if not (isinstance(rejections, int) and not isinstance(rejections, bool) and rejections >= 1):
             raise ValueError(f"prior_rejections must be a whole number >= 1, got {self.prior_rejections}")
 
     def identifier_config(self) -> IdentifierConfig:
