@@ -137,3 +137,27 @@ def test_a_chains_live_run_grows_its_table_a_row_or_two_per_sample_with_the_same
         if mine is not None:
             for a, b in zip(mine, theirs, strict=True):
                 assert np.array_equal(a, b, equal_nan=True)
+
+
+def test_a_ninth_table_lets_the_least_recently_used_go_and_keeps_the_others(monkeypatch):
+    """The shared tables are kept per process by their key, eight at most: before, a ninth cleared all
+    eight (a sweep alternating between settings rebuilt every table); now only the one used longest ago goes."""
+    from accfb_mujoco.numerics.table_growth import GrowingTable
+
+    class Table(GrowingTable):
+        _shared: dict = {}
+
+        def _build(self, n: int) -> None:
+            self.built = n
+
+    monkeypatch.setattr(GrowingTable, "kinds", [k for k in GrowingTable.kinds if k is not Table])
+    made = []
+    tables = [Table._shared_table(i, lambda i=i: made.append(i) or Table()) for i in range(8)]
+    for i in (3, 0, 5, 1, 2, 4, 6, 7):  # used in this order: table 3 the longest ago
+        tables[i].ensure(0)
+    Table._shared_table(8, lambda: made.append(8) or Table())
+    assert sorted(Table._shared) == [0, 1, 2, 4, 5, 6, 7, 8] and made == list(range(9))
+    assert Table._shared_table(0, lambda: made.append("again") or Table()) is tables[0]  # kept, not made anew
+    tables[0].ensure(0)
+    Table._shared_table(3, lambda: made.append(3) or Table())  # 3 again: the longest unused now is 5
+    assert 5 not in Table._shared and made[-1] == 3

@@ -571,8 +571,4 @@ class StdTable(GrowingTable):
 
     @classmethod
     def shared(cls, key: tuple, reference, h: float, row_size: int, cov_size: int = 0) -> StdTable:
-        if key not in cls._shared:
-            if len(cls._shared) >= 8:
-                cls._shared.clear()
-            cls._shared[key] = cls(reference, h, row_size, cov_size)
-        return cls._shared[key]
+        return cls._shared_table(key, lambda: cls(reference, h, row_size, cov_size))

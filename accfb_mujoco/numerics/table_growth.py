@@ -22,6 +22,7 @@ class GrowingTable:
     ``_shared`` dict; :meth:`prefetch_shared` walks every subclass's.
     """
 
+    SHARED = 8  # tables a process keeps per kind (the least recently used one makes way for a new one)
     BLOCK = 1024  # rows a live run's table is kept ahead of its sample (prefetch)
     AHEAD = 64  # rows a call of ensure builds at most past the one asked for (a multiple of AHEAD)
     STEP = 2  # rows one prefetch builds at most
@@ -40,6 +41,21 @@ class GrowingTable:
 
     def _build(self, n: int) -> None:  # pragma: no cover - every subclass has its own
         raise NotImplementedError
+
+    @classmethod
+    def _shared_table(cls, key: tuple, make):
+        """The process's table of ``key`` in this kind's ``_shared``, made by ``make()`` the first time.
+        With :attr:`SHARED` tables kept already, the least recently used (or made) one is let go first (an
+        estimator still reading it keeps its own reference): a sweep that alternates between settings
+        keeps the tables it goes back to."""
+        shared = cls._shared
+        table = shared.get(key)
+        if table is None:
+            if len(shared) >= cls.SHARED:
+                del shared[min(shared, key=lambda k: shared[k].used)]
+            table = shared[key] = make()
+            table._touch()  # as recent as any: not the next to go before its first row is asked for
+        return table
 
     def _touch(self) -> None:
         GrowingTable.uses += 1

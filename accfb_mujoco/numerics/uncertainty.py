@@ -555,11 +555,7 @@ class StdTable(GrowingTable):
 
     @classmethod
     def shared(cls, key: tuple, reference, h: float) -> StdTable:
-        if key not in cls._shared:
-            if len(cls._shared) >= 8:
-                cls._shared.clear()
-            cls._shared[key] = cls(reference, h)
-        return cls._shared[key]
+        return cls._shared_table(key, lambda: cls(reference, h))
 
 
 def feed_zero(estimator, t: float) -> EstimateStd:
