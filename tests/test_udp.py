@@ -507,6 +507,26 @@ def test_a_rig_with_nobody_listening_says_so_and_holds_no_force(tmp_path, capsys
     assert np.array_equal(recording.load(tmp_path / "rig.rrd").series["rig/force_held"][1], np.zeros(61))
 
 
+def test_a_lockstep_rig_whose_controller_stopped_does_not_wait_out_the_timeout_at_every_sample(tmp_path, capsys):
+    """A refusal ends the wait for that sample (no reply can come): a controller that died left the rig
+    waiting --timeout at every sample (1 s by default: half an hour for a 2 s run). Here the longest
+    --timeout, 3600 s: run in a thread, the rig must be done within a minute (a bound, not a speed)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as closed:
+        closed.bind(("127.0.0.1", 0))
+        port = closed.getsockname()[1]  # free once closed: nothing listens there
+    argv = ["--connect", f"127.0.0.1:{port}", "--lockstep", "--timeout", "3600", "--duration", "0.2"]
+    done: list = []
+    rig = threading.Thread(
+        target=lambda: done.append(call(entry_main("accfb-rig"), [*argv, "--out", str(tmp_path / "r.rrd")], capsys)),
+        daemon=True,
+    )
+    rig.start()
+    rig.join(timeout=60)
+    assert not rig.is_alive(), "the rig waited out its timeout with nothing listening"
+    code, out, err = done[0]
+    assert code == 0 and "answered in time: 0 of 200" in out and "refused" in err[0]
+
+
 def test_two_accelerometers_travel_in_the_models_sensor_order(tmp_path):
     text = (ROOT / "models" / "chain2.xml").read_text()
     two = '<accelerometer name="accel1" site="cart1_site"/><accelerometer name="accel2" site="imu2"/>'

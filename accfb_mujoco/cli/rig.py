@@ -75,7 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         type=finite("--timeout"),
         default=DEFAULT_TIMEOUT_S,
-        help="with --lockstep: how long to wait for a reply, in s, before holding the previous force",
+        help="with --lockstep: how long to wait for a reply, in s, before holding the previous force (not when "
+        "the controller's address refuses: nothing listens there, so no reply can come)",
     )
     options.add_model(p)
     options.add(

@@ -7,7 +7,9 @@ next period the force of the reply to sample k if it came in time, else the forc
 
 * **lock-step**: it waits for the reply to sample k (up to ``timeout`` s) before stepping: as fast
   as the controller answers, and deterministic; the run is then the offline closed loop's, sample
-  for sample;
+  for sample. A refusal (nothing listens at the controller's address: not started, or stopped) ends
+  the wait at once, as no reply can come: a rig whose controller died finishes its run at its own
+  pace instead of waiting out the timeout at every sample;
 * **paced**: it sends sample k at the wall-clock time start + t_k and takes the last reply to
   sample k that arrives before t_{k+1}; a later reply is counted late and ignored. A rig more
   than a period behind its schedule slips it (an overrun) rather than send a burst.
@@ -223,7 +225,9 @@ def _reply(sock, k: int, buffer: bytearray, counts: dict, timeout: float | None,
         if left <= 0 or not select.select([sock], [], [], left)[0]:
             return force
         got = _take(sock, buffer, counts)
-        if got is None:
+        if got is REFUSED and timeout is not None:  # lock-step: nothing listens, no reply to k can come
+            return force
+        if got is None or got is REFUSED:
             continue
         sequence, value = got
         if sequence == k:
@@ -240,17 +244,21 @@ def _wait_until(sock, when: float, clock, buffer: bytearray, counts: dict) -> No
         left = when - clock()
         if left <= 0:
             return
-        if select.select([sock], [], [], left)[0] and _take(sock, buffer, counts) is not None:
+        if select.select([sock], [], [], left)[0] and _take(sock, buffer, counts) not in (None, REFUSED):
             counts["late"] += 1
 
 
+REFUSED = "refused"  # _take's word for an ICMP refusal: nothing listens at the controller's address (now)
+
+
 def _take(sock, buffer: bytearray, counts: dict):
-    """One datagram as a reply (sequence, force), or None (counted foreign, or refused: nothing listens)."""
+    """One datagram as a reply (sequence, force), None (counted foreign), or :data:`REFUSED` (counted:
+    nothing listens, as a controller that stopped; lock-step then does not wait out its timeout)."""
     try:
         n = sock.recv_into(buffer)
     except ConnectionRefusedError:  # no controller listens (yet): an ICMP error on the connected socket
         counts["refused"] += 1
-        return None
+        return REFUSED
     got = unpack_reply(bytes(buffer[:n]))
     if got is None or not np.isfinite(got[1]):
         counts["foreign"] += 1
