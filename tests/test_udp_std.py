@@ -9,6 +9,7 @@ the instant eps "auto" starts the estimate are accfb-sim's bit for bit.
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -268,7 +269,7 @@ def test_sigma_is_estimated_only_where_one_sigma_scales_the_unit_standard_deviat
     assert sigma_estimable(Scenario(), 1)
     assert not sigma_estimable(Scenario(noise_std=SIGMA), 1)  # stated
     assert not sigma_estimable(Scenario(error_bars=False), 1)  # --no-error-bars
-    assert not sigma_estimable(Scenario(), 2)  # two accelerometers: one sigma-hat would not scale both
+    assert sigma_estimable(Scenario(), 2)  # two accelerometers: each its own sigma-hat, the covariance read for them
     assert not sigma_estimable(Scenario(eps="auto", max_std=0.005), 1)  # eps decided before the samples
     assert not sigma_estimable(Scenario(identify=True), 1)  # the self-tuning estimator estimates its own
     chain = estimating_session(CHAIN2_RUN, model_file("chain2"), 0.1)  # a chain too: the noise level knows its model
@@ -339,3 +340,93 @@ def test_eps_auto_with_identify_needs_no_stated_sigma():
     _check_sigma(Scenario(identify=True, eps="auto", max_std=0.005))
     with pytest.raises(UsageError, match="give --noise-std M_PER_S2"):
         _check_sigma(Scenario(eps="auto", max_std=0.005))
+
+
+def two_accelerometers(tmp_path):
+    """chain2 with a second accelerometer, on cart 1 (a model from outside the shipped ones)."""
+    text = Path(model_file("chain2")).read_text()
+    two = '<accelerometer name="accel1" site="cart1_site"/><accelerometer name="accel2" site="imu2"/>'
+    path = tmp_path / "chain2_two_accelerometers.xml"
+    path.write_text(text.replace('<accelerometer name="accel2" site="imu2"/>', two))
+    return path
+
+
+def test_two_accelerometers_each_give_their_sigma_and_the_covariance_is_read_for_them(monkeypatch, tmp_path):
+    """A rig of two accelerometers, their sigma not stated: each row's sigma-hat of each accelerometer is the
+    identifier's estimator on that accelerometer's samples up to it (as accfb-estimate runs it on a log), and
+    each row's standard deviations are, bit for bit, those of the chain's estimator made with those sigmas
+    and fed the same samples (sigma enters only where the covariance is read)."""
+    import test_udp
+
+    from accfb_mujoco.simulation.estimators import make_chain_estimator
+
+    path = two_accelerometers(tmp_path)
+    plant = load_plant(path)
+    sc = Scenario.for_chain(duration=2.5, seed=SEED)
+    monkeypatch.setattr(test_udp, "session_for", lambda _, sc, d=None: estimating_session(sc, path, duration=d))
+    session, _ = over_loopback(path, sc, noise_std=SIGMA, seed=SEED)
+    rec = session.record
+    assert session.noise is not None and len(session.noise) == 2 and rec["noise_std"].shape == (rec.rows, 2)
+    held = np.concatenate([[0.0], rec["u"][:-1]])  # the force each sample was read under, N
+    for k in (39, 1200, rec.rows - 1):
+        for r in range(2):
+            y = rec["y"][None, : k + 1, r]
+            whole = estimated_noise_std(rec["t"][: k + 1], y, held[None, : k + 1], plant.system, output=r)
+            assert rec["noise_std"][k, r] == whole[0], (k, r)
+    assert np.isnan(rec["noise_std"][38]).all()
+    assert np.all(np.abs(rec["noise_std"][-1] / SIGMA - 1) < 0.1)  # both near the rig's 0.1 m/s^2
+    valid = np.isfinite(rec["est_window_start"])
+    first = int(np.argmax(valid))
+    assert first > 39 and np.isfinite(rec["est_x_std"][valid]).all()
+    for k in (first, first + 700, rec.rows - 1):  # the chain's estimator made with row k's sigmas
+        stated = make_chain_estimator(plant, replace(sc, noise_std=1.0), 1, noise_std=rec["noise_std"][k])
+        for i in range(k + 1):
+            stated.update(rec["t"][i], rec["y"][i][None], held[i : i + 1])
+        s = stated.std
+        for field, theirs in (("est_x_std", s.x), ("est_xdot_std", s.xdot), ("est_cov_x_xdot", s.cov_x_xdot)):
+            assert np.array_equal(rec[field][k], theirs[0]), (k, field)
+    series = udp_recording.controller_series(
+        rec, reference_at(plant, sc, rec["t"]), False, plant.params.joint_names, plant.params.sensor_names, 1
+    )
+    for r, name in enumerate(plant.params.sensor_names):
+        t, v = series[f"{udp_recording.NOISE_STD}/{name}"]
+        assert np.array_equal(v, rec["noise_std"][39:, r]) and t[0] == rec["t"][39]
+    assert udp_recording.NOISE_STD not in series  # one child per accelerometer, none of its own
+
+
+def test_accfb_control_on_two_accelerometers_says_each_sigma_and_draws_them(tmp_path, capsys):
+    path = two_accelerometers(tmp_path)
+    control_rrd, rig_rrd = tmp_path / "control.rrd", tmp_path / "rig.rrd"
+    proc, port = start_controller("--model", str(path), "--duration", "1.5", "--out", str(control_rrd))
+    argv = ["--connect", f"127.0.0.1:{port}", "--model", str(path), "--duration", "1.5", "--lockstep"]
+    code, _, err = call(entry_main("accfb-rig"), [*argv, "--noise-std", str(SIGMA), "--out", str(rig_rrd)], capsys)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert code == 0 and proc.returncode == 0, (err, stderr)
+    line = next(x for x in stdout.splitlines() if "standard deviations" in x)
+    assert "the accelerometers' noise sigma, each from its own, estimated from the samples as they came" in line
+    assert "(accel1), " in line and "(accel2) m/s^2 at the end" in line
+    c = recording.load(control_rrd)
+    for name in ("accel1", "accel2"):
+        _, sigma = c.series[f"{udp_recording.NOISE_STD}/{name}"]
+        assert sigma.size == 1501 - 39 and 0.8 * SIGMA < sigma[-1] < 1.2 * SIGMA
+    _, plus = c.series["state/slide1/position_error/plus_2sigma"]
+    assert plus.size > 0 and np.all(plus > 0)
+
+
+def test_each_accelerometers_sigma_hat_has_its_colour_and_the_view_title_says_which(monkeypatch):
+    from accfb_mujoco.recording import chain as chain_recording
+    from accfb_mujoco.recording.styles import COLORS, color_name, line_color, sensor_color
+
+    sensors = ("accel1", "accel2")
+    assert line_color(f"{udp_recording.NOISE_STD}/accel2", "accel2", COLORS["u"], sensors) == sensor_color(1)
+    assert line_color("state/slide1/position/estimate", "estimate", COLORS["u"], sensors) == COLORS["estimate"]
+    assert color_name(sensor_color(0)) != color_name(sensor_color(1))
+    asked = []
+    monkeypatch.setattr(chain_recording, "blueprint", lambda tr, series, measurements=(): asked.append(measurements))
+    series = {f"state/{j}/position/estimate": (np.zeros(2), np.zeros(2)) for j in ("slide1", "slide2")}
+    udp_recording.chain_blueprint(
+        series | {f"{udp_recording.NOISE_STD}/accel1": (np.zeros(1), np.ones(1))}, ("slide1", "slide2"), sensors, 1, {}
+    )
+    udp_recording.chain_blueprint(series, ("slide1", "slide2"), sensors, 1, {})  # no sigma-hat: no view
+    ((title, entity),) = asked[0]
+    assert entity == udp_recording.NOISE_STD and title.endswith("accel1 blue, accel2 orange") and asked[1] == ()

@@ -139,8 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="the rig's accelerometer white-noise standard deviation in m/s^2 (>= 0), as stated for its sensor, "
         "the same for every accelerometer: the estimates carry their predicted standard deviations for it (the "
         "recording's ±2σ lines) and --eps auto uses them (default: not stated: the standard deviations are for "
-        "the sigma estimated from the samples as they come, as accfb-estimate estimates a log's, with one "
-        "accelerometer; none with several; --eps auto is refused)",
+        "the sigma estimated from the samples as they come, each accelerometer's from its own, as "
+        "accfb-estimate estimates a log's; --eps auto is refused)",
     )
     options.add(p, "--no-error-bars")
     options.add_identification(p)
@@ -358,15 +358,19 @@ def _stream(args, plant, sc, session, recording_id: str, where: str):
         chain = dict(joints=joints, sensors=plant.params.sensor_names, controlled=ci, geometry=plant.layout)
         if session.error_bars:
             ref |= udp_recording.band_marks(chain)
+        if session.noise is not None:  # and the view of the sigma the samples give
+            ref[udp_recording.NOISE_STD] = (np.empty(0), np.empty(0))
         layout = functools.partial(udp_recording.chain_layout, ref, chain)
-    config = {"command": PROG, "listen": where, "scenario": sc.as_dict()}
+    config = {"command": PROG, "listen": where, "scenario": sc.as_dict(), "sensors": list(plant.params.sensor_names)}
     return open_stream(PROG, args, session.period, config, recording_id, layout)
 
 
 def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: list[str], stream=None) -> str:
     record = session.record
     t = record["t"]
-    lines = traffic_lines(session.counts, session.gate.accepted, record) + [_error_bars(sc, session)]
+    lines = traffic_lines(session.counts, session.gate.accepted, record) + [
+        _error_bars(sc, session, plant.params.sensor_names)
+    ]
     if stopped:
         lines.insert(0, f"stopped by {stopped[0]} at t = {t[-1] if t.size else 0:g} s of the rig's time")
     summary = "\n".join(f"- {line}" for line in lines)
@@ -403,17 +407,24 @@ def _write(args, plant, sc, session, out: Path, where: str, port: int, stopped: 
     return "\n".join([f"wrote {out} (recording id {recording_id})", *lines, *streamed])
 
 
-def _error_bars(sc, session) -> str:
-    """Which sigma the recorded standard deviations (the ±2σ lines) are for, in one line."""
+def _error_bars(sc, session, sensors=()) -> str:
+    """Which sigma the recorded standard deviations (the ±2σ lines) are for, in one line (``sensors``:
+    the accelerometers' names, for a chain's several)."""
     if session.noise is not None:
-        if not np.isfinite(session.sigma):
+        sigma = np.atleast_1d(session.sigma)
+        if not np.isfinite(sigma).all():
             return "standard deviations: none (too few samples to estimate the noise sigma; give --noise-std)"
-        if session.sigma == 0:
+        if not sigma.any():
             return "standard deviations: 0 (the samples are noise-free, as the noise sigma estimated from them says)"
+        if sigma.size == 1:
+            at_end = f"{sigma[0]:.4g} m/s^2"
+        else:
+            names = sensors if len(sensors) == sigma.size else [f"accelerometer {r + 1}" for r in range(sigma.size)]
+            at_end = ", ".join(f"{v:.4g} ({name})" for v, name in zip(sigma, names, strict=True)) + " m/s^2"
+        which = "accelerometer noise sigma" if sigma.size == 1 else "accelerometers' noise sigma, each from its own,"
         return (
-            "standard deviations for the accelerometer noise sigma estimated from the samples as they came "
-            f"(the identifier's estimator, the model known; {session.sigma:.4g} m/s^2 at the end; --noise-std "
-            "states it)"
+            f"standard deviations for the {which} estimated from the samples as they came "
+            f"(the identifier's estimator, the model known; {at_end} at the end; --noise-std states it)"
         )
     if session.error_bars and sc.noise_std is not None:
         return f"standard deviations for the stated accelerometer noise sigma = {sc.noise_std:g} m/s^2"
@@ -421,8 +432,8 @@ def _error_bars(sc, session) -> str:
         return "standard deviations for the accelerometer noise sigma the identifier estimates from the samples"
     if not sc.error_bars:
         return "standard deviations: none (--no-error-bars)"
-    if sc.noise_std is None:  # several accelerometers: one estimated sigma would not scale them
-        return f"standard deviations: none ({session.p} accelerometers, their noise sigma not stated: give --noise-std)"
+    if sc.noise_std is None:
+        return "standard deviations: none (the accelerometer noise sigma not stated: give --noise-std)"
     return "standard deviations: none (noise sigma 0 stated: the estimates are exact)"
 
 

@@ -491,30 +491,48 @@ class GeneralEstimator:
         k = self._k - 1
         if self._std_at is not None and self._std_at[0] == k:
             return self._std_at[1]
-        table, var, npl = self._table, self._var, self.n_plant
-        if table is not None:
-            s = std_of(table.at(k), self._weights2, self._n > npl, self.sys.c, npl, self._n, self._exact)
-        elif self._kept is not None:
-            s = self._kept_std(k)
-        elif var is None:
+        if self._table is None and self._kept is None and self._var is None:
             return None
-        else:
-            s = var.std(self._sigma, self._n > npl, self._weights2)
+        s = self._std_with(k, self._sigma, self._weights2)
         self._std_at = (k, s)
         return s
 
-    def _kept_std(self, k: int) -> GeneralEstimateStd:
+    def std_for(self, noise_std) -> GeneralEstimateStd | None:
+        """The standard deviations of the latest estimate for another white-noise sigma of each
+        accelerometer (a float, (p,) or (n_runs, p) in m/s^2), the estimator unchanged: sigma enters
+        only where the covariance is read (Cov = sum over the accelerometers of sigma_r^2 E Q^(r) E^T,
+        :mod:`.general_uncertainty`), so these are :attr:`std`'s for an estimator made with that
+        noise_std, bit for bit. For a live run whose sensors' sigma is estimated from the samples as
+        they come. None without ``noise_std`` (nothing carried); not with eps="auto", whose gate
+        decided by the estimator's own sigma."""
+        if self._gate is not None:
+            raise ValueError("std_for is for a fixed eps: with eps='auto' the estimator's own noise_std decided")
+        if self._table is None and self._kept is None and self._var is None:
+            return None
+        sigma = noise_levels(noise_std, self.n_runs, self.sys.p)
+        return self._std_with(self._k - 1, sigma, Weights(sigma))
+
+    def _std_with(self, k: int, sigma: np.ndarray, weights2: Weights) -> GeneralEstimateStd:
+        """The standard deviations at sample index k (the latest) for the noise levels ``sigma`` (n_runs, p)."""
+        table, var, npl = self._table, self._var, self.n_plant
+        if table is not None:
+            return std_of(table.at(k), weights2, self._n > npl, self.sys.c, npl, self._n, self._exact)
+        if self._kept is not None:
+            return self._kept_std(k, sigma, weights2)
+        return var.std(sigma, self._n > npl, weights2)
+
+    def _kept_std(self, k: int, sigma: np.ndarray, weights2: Weights) -> GeneralEstimateStd:
         """:attr:`std` of runs kept to the table through their differences (:mod:`.general_difference`)."""
         kept, npl, c, n = self._kept, self.n_plant, self.sys.c, self._n
         exact = ~kept.inexact
         copies = kept.rows(k)
         if copies is None:
-            return std_of(None, self._weights2, n > npl, c, npl, n, exact)
+            return std_of(None, weights2, n > npl, c, npl, n, exact)
         m = kept.m
-        v = np.einsum("rs,rsl->rl", self._sigma2, copies)
+        v = np.einsum("rs,rsl->rl", self._sigma2 if sigma is self._sigma else sigma**2, copies)
         std = np.sqrt(np.maximum(v[:, :m], 0.0))  # NaN stays NaN (x(0) from a younger window)
         state = v[:, m + c :].reshape(-1, npl, npl)
-        return _fields(std, v[:, m : m + c], state, self._sigma, n > npl, c, npl, n, kept.na, exact)
+        return _fields(std, v[:, m : m + c], state, sigma, n > npl, c, npl, n, kept.na, exact)
 
     def _dims(self) -> tuple:
         """The noise state's sizes (:class:`NoiseCovariance`'s arguments but the runs)."""

@@ -176,6 +176,15 @@ class LiveController:
             return None
         return self._raw[_ESTIMATE_VALUES:]
 
+    def std_row_for(self, sigma) -> tuple | None:
+        """:attr:`std_row` for the accelerometers' noise sigma ``sigma`` (p,) in m/s^2 instead of the one
+        the core was made with, on a chain (its general estimator reads sigma only where it reads the
+        covariance): for a rig whose several sensors' sigma is estimated from the samples as they come.
+        None where :attr:`std_row` is."""
+        if self._raw is None or not self.error_bars:
+            return None
+        return self._estimator.std_row_for(sigma)
+
     @property
     def identification_row(self) -> tuple | None:
         """The identification at the latest sample as the offline loop records it (its ``ID_FIELDS``:

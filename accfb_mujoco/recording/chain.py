@@ -131,9 +131,10 @@ def _bands(t: np.ndarray, valid: np.ndarray, joints, lines) -> dict[str, tuple[n
     return out
 
 
-def blueprint(tr, series: dict | None = None, active_tab: int = 0) -> rrb.Blueprint:
+def blueprint(tr, series: dict | None = None, active_tab: int = 0, measurements=()) -> rrb.Blueprint:
     """A column per cart (a row per quantity of the paper's figure), a tab of the measurements, the
-    force and the estimated initial state, and a 3D tab with the configuration.
+    force and the estimated initial state, and a 3D tab with the configuration. ``measurements``:
+    (title, entity) of further time-series views for the measurements' tab.
 
     As in the slider's figure: no legends (each title names its colours, in a title short enough
     to show whole), readable y-ranges that fit the data, the time axis a little past the run, and
@@ -187,6 +188,7 @@ def blueprint(tr, series: dict | None = None, active_tab: int = 0) -> rrb.Bluepr
             contents=[f"state/{j}/initial_velocity/**" for j in joints],
         ),
     ]
+    shared += [view(title, [entity], 3, origin=entity) for title, entity in measurements]  # a caller's own
     figure = rrb.Grid(*carts, grid_columns=len(joints), name="Figure: a column per cart")
     measurements = rrb.Grid(*shared, grid_columns=2, name="Accelerometers, force, initial state")
     start, end, _ = chain_scene(tr).rail  # the camera sees the whole rail, the wall included

@@ -30,7 +30,7 @@ import rerun as rr
 from . import chain
 from .figure import blueprint, series_of
 from .scene import log_chain_scene, log_scene
-from .styles import COLORS, WIDTHS
+from .styles import COLORS, WIDTHS, line_color
 from .viewer import BIND, ViewerError, check_display
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars
 
@@ -155,6 +155,7 @@ class LiveSender:
             rec.log(texts[0], rr.TextDocument(json.dumps(config, indent=2), media_type="text/plain"), static=True)
             self._text(f"{note}\n\nrunning ...")
         self._styled: set[str] = set()
+        self._sensors = tuple(config.get("sensors") or ())  # the model's accelerometers (their sigma-hat colours)
 
     def send(self, tr) -> None:
         rec = self.rec
@@ -177,7 +178,7 @@ class LiveSender:
     def _series(self, series: dict) -> None:
         for path, (t, values) in series.items():
             if path not in self._styled:
-                self.rec.log(path, _style(path), static=True)
+                self.rec.log(path, _style(path, self._sensors), static=True)
                 self._styled.add(path)
             log_scalars(self.rec, path, np.asarray(t, dtype=float), np.asarray(values, dtype=float))
 
@@ -279,10 +280,12 @@ class LiveStream:
             self._process.kill()
 
 
-def _style(path: str):
-    """A series' style, as the file writers give it (by its role, the last part of its path)."""
+def _style(path: str, sensors=()):
+    """A series' style, as the file writers give it (by its role, the last part of its path; a sensor's
+    sigma-hat by its place among ``sensors``)."""
     role = path.rsplit("/", 1)[-1]
     role = "reference" if path.startswith("reference/") else role
     if role == "dropped":
         return rr.SeriesPoints(names="dropped sample", colors=COLORS[role], markers="cross", marker_sizes=6.0)
-    return rr.SeriesLines(names=role, colors=COLORS.get(role, COLORS["true"]), widths=WIDTHS.get(role, 1.5))
+    color = line_color(path, role, COLORS["true"], sensors)
+    return rr.SeriesLines(names=role, colors=color, widths=WIDTHS.get(role, 1.5))

@@ -80,3 +80,22 @@ def color_name(color) -> str:
     if rgb not in PALETTE:
         raise ValueError(f"the colour {rgb} has no name in recording.styles.PALETTE: add it there")
     return PALETTE[rgb]
+
+
+# several accelerometers' noise sigma-hat (a rig's controller), one line each under NOISE_STD_ENTITY/<sensor>,
+# coloured in the model's sensor order
+NOISE_STD_ENTITY = "estimator/noise_std"
+SENSOR_COLORS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189), (140, 86, 75), (23, 190, 207))
+
+
+def sensor_color(r: int) -> tuple[int, int, int]:
+    """The colour of accelerometer r's sigma-hat line."""
+    return SENSOR_COLORS[r % len(SENSOR_COLORS)]
+
+
+def line_color(path: str, role: str, default, sensors=()) -> tuple:
+    """A series' colour by its role, the writers' rule; a sensor's sigma-hat by the sensor's place in
+    ``sensors`` (the model's accelerometers)."""
+    if path.startswith(NOISE_STD_ENTITY + "/") and role in sensors:
+        return sensor_color(list(sensors).index(role))
+    return COLORS.get(role, default)

@@ -40,7 +40,7 @@ from .figure import (
     panel_range,
     time_panel,
 )
-from .styles import COLORS, WIDTHS
+from .styles import COLORS, NOISE_STD_ENTITY, WIDTHS, color_name, line_color, sensor_color
 from .writer import CONFIG_ENTITY, SUMMARY_ENTITY, log_config, log_scalars, save_atomically
 
 APPLICATION_ID = "accfb_mujoco udp"
@@ -49,7 +49,7 @@ TIMING = "udp/timing"
 FORCE_HELD = "rig/force_held"
 RIG_CONFIG = "rig/config"
 RIG_SUMMARY = "rig/summary"
-NOISE_STD = "estimator/noise_std"  # the sigma estimated from the samples so far, m/s^2 (without --noise-std)
+NOISE_STD = NOISE_STD_ENTITY  # the sigma estimated from the samples so far, m/s^2 (without --noise-std)
 
 
 def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=(), controlled: int = 0) -> dict:
@@ -113,9 +113,12 @@ def controller_series(record, reference: dict, scalar: bool, joints=(), sensors=
             s[f"measurement/{name}/measured"] = (t[ok], y[ok, r])
             if np.any(np.isfinite(bias[v, r])):
                 s[f"measurement/{name}/bias/estimate"] = (tv, bias[v, r])
-    if "noise_std" in record.columns:  # the sensor's sigma as the samples gave it, where it was not stated
-        known = np.isfinite(record["noise_std"])
-        s[NOISE_STD] = (t[known], record["noise_std"][known])
+    if "noise_std" in record.columns:  # the sensors' sigma as the samples gave it, where it was not stated
+        sigma = record["noise_std"].reshape(t.size, -1)
+        for r in range(sigma.shape[1]):  # one accelerometer: NOISE_STD itself; several: one child each
+            known = np.isfinite(sigma[:, r])
+            path = NOISE_STD if sigma.shape[1] == 1 else f"{NOISE_STD}/{sensors[r]}"
+            s[path] = (t[known], sigma[known, r])
     for name in record.columns:
         if name.startswith("count_"):
             s[f"{TRAFFIC}/{name.removeprefix('count_')}"] = (t, record[name])
@@ -252,7 +255,12 @@ def chain_blueprint(series: dict, joints, sensors, controlled: int, geometry: di
     tr = SimpleNamespace(
         config={"joints": list(joints), "sensors": list(sensors), "geometry": geometry}, controlled=controlled, x=x
     )
-    return chain_recording.blueprint(tr, series)
+    # the sensors' sigma estimated from the samples (accfb-control without --noise-std), in the measurements' tab
+    which = ", ".join(f"{name} {color_name(sensor_color(r))}" for r, name in enumerate(sensors))
+    title = f"noise σ̂ estimated from the samples (m/s²): {which}" if len(sensors) > 1 else f"noise σ̂ of {sensors[0]}"
+    noise = [(title + (" estimated from the samples (m/s²)" if len(sensors) == 1 else ""), NOISE_STD)]
+    has_noise = any(path == NOISE_STD or path.startswith(NOISE_STD + "/") for path in series)
+    return chain_recording.blueprint(tr, series, measurements=noise if has_noise else ())
 
 
 def write(
@@ -282,10 +290,12 @@ def write(
                 rec.log(RIG_SUMMARY, rr.TextDocument(summary, media_type=rr.MediaType.MARKDOWN), static=True)
         else:
             log_config(rec, config, summary)
+        sensors = list(chain["sensors"]) if chain is not None else []
         for entity, (t, values) in series.items():
             role = entity.rsplit("/", 1)[-1]
             role = "reference" if entity.startswith("reference/") else role
-            style = rr.SeriesLines(names=role, colors=COLORS.get(role, COLORS["u"]), widths=WIDTHS.get(role, 1.5))
+            color = line_color(entity, role, COLORS["u"], sensors)  # a sensor's sigma-hat: its own colour
+            style = rr.SeriesLines(names=role, colors=color, widths=WIDTHS.get(role, 1.5))
             rec.log(entity, style, static=True)
             log_scalars(rec, entity, np.asarray(t, dtype=float), np.asarray(values, dtype=float))
 

@@ -188,12 +188,21 @@ class _General(LoopEstimator):
         row = (e.x_int, x[:, :c], x[:, c:], x0[:, :c], x0[:, c:], w0[:, :c], w0[:, c:])
         if not self._scalar:
             if self.error_bars:
-                s = self.estimator.std
-                s_bias = np.nan if s.bias is None else s.bias
-                return (*row, e.window_start, bias, s.x_int, s.x, s.xdot, s.x0, s.xdot0, s_bias, s.cov_x_xdot)
+                return (*row, e.window_start, bias, *_std_row(self.estimator.std))
             return (*row, e.window_start, bias)
         bias = bias if e.bias is None else values(bias[:, 0])
         return (*(values(a[:, 0]) for a in row), e.window_start, bias)
+
+    def std_row_for(self, sigma) -> tuple:
+        """A chain's std values of the latest row (the loop's STD_ROW) for the accelerometers' noise sigma
+        ``sigma`` (p,) in m/s^2 instead of the estimator's own (``GeneralEstimator.std_for``: the same
+        bits as an estimator made with it); with error bars only."""
+        return _std_row(self.estimator.std_for(sigma))
+
+
+def _std_row(s) -> tuple:
+    """A chain's :class:`~accfb_mujoco.numerics.general_uncertainty.GeneralEstimateStd` as the loop's STD_ROW values."""
+    return (s.x_int, s.x, s.xdot, s.x0, s.xdot0, np.nan if s.bias is None else s.bias, s.cov_x_xdot)
 
 
 def loop_estimator(plant: Plant, estimator, n_runs: int) -> LoopEstimator:

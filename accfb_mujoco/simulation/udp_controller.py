@@ -25,7 +25,7 @@ import math
 import select
 import socket
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -143,17 +143,22 @@ def std_columns(n: int, c: int, p: int, scalar: bool) -> dict[str, int]:
     return {name: p if name == "est_bias_std" else c for name in STD_COLUMNS}
 
 
-def _std_values(row, width: int, sigma: float = 1.0) -> list[float]:
+def _std_values(row, widths: tuple[int, ...], sigma: float = 1.0) -> list[float]:
     """The live core's standard deviations (its ``std_row``) as the record's floats; NaN before eps.
 
-    ``sigma``: the core's are for unit sigma, scaled here (the six std by sigma, the covariance by
-    sigma^2); 1 where the core was made with the sensor's own."""
+    ``widths``: each field's columns (:func:`std_columns`); a field the core gives as one NaN (a chain's
+    bias without a bias set) fills its columns. ``sigma``: the core's are for unit sigma, scaled here
+    (the six std by sigma, the covariance by sigma^2); 1 where the core was made with the sensor's own."""
     if row is None:
-        return [math.nan] * width
+        return [math.nan] * sum(widths)
     if all(isinstance(a, float) for a in row):  # the slider's, one float each: no array per value (8 µs -> 1)
         return [a * sigma for a in row[:-1]] + [row[-1] * (sigma * sigma)]
     scale = (sigma,) * (len(row) - 1) + (sigma * sigma,)
-    return [v for a, f in zip(row, scale, strict=True) for v in (np.asarray(a, dtype=float) * f).reshape(-1).tolist()]
+    out: list[float] = []
+    for a, f, width in zip(row, scale, widths, strict=True):
+        v = (np.asarray(a, dtype=float) * f).reshape(-1)
+        out += (np.broadcast_to(v, width) if v.size == 1 else v).tolist()
+    return out
 
 
 def _chain_estimate(e, n: int, c: int, p: int) -> list[float]:
@@ -187,12 +192,15 @@ class Session:
         and their standard errors ``id_mass_std`` ... ``id_bias_std``).
     clock : callable
         Seconds (monotonic) for the timing columns only (how long a sample took to answer).
-    noise : NoiseLevel or None
+    noise : NoiseLevel, a sequence of them (one per accelerometer), or None
         The samples' white-noise sigma, estimated as they come by the identifier's estimator
-        (:class:`~accfb_mujoco.numerics.identification.NoiseLevel`): the core's standard deviations
-        are then for unit sigma, and each row's are scaled by the sigma estimated from the samples
-        up to it (recorded as ``noise_std``; NaN, and no standard deviations, before its first; 0
-        below :data:`NOISE_FLOOR`, the residue of noise-free samples).
+        (:class:`~accfb_mujoco.numerics.identification.NoiseLevel`), each accelerometer's from its own
+        samples: each row's standard deviations are for the sigma estimated from the samples up to
+        it (recorded as ``noise_std``, one per accelerometer; NaN, and no standard deviations, before
+        the first; 0 below :data:`NOISE_FLOOR`, the residue of noise-free samples). With one
+        accelerometer the core's are for unit sigma and scaled by it; with several, the chain's core
+        reads its covariance for the estimated sigmas (``LiveController.std_row_for``: the same bits
+        as a core made with them). :attr:`sigma` is a float with one accelerometer, else (p,).
 
     The core's predicted standard deviations, when it carries them (the sensor's sigma stated, or
     estimated by the self-tuning estimator), are recorded after the estimate: the columns of
@@ -209,7 +217,7 @@ class Session:
         duration: float | None = None,
         clock: Callable[[], float] = time.perf_counter,
         identify: bool = False,
-        noise: NoiseLevel | None = None,
+        noise: NoiseLevel | Sequence[NoiseLevel] | None = None,
     ) -> None:
         self.core, self.p, self.period = core, p, period
         core.prefetch_in_step = False  # the std tables grow in record_pending, once the reply has left
@@ -226,11 +234,17 @@ class Session:
         if self.error_bars:
             std = std_columns(n, c, p, scalar)
             cols |= std
-            self._std_width = sum(std.values())
-        self.noise, self.sigma, self._taken, self._sigma_due = noise, math.nan, 0, False
+            self._std_widths = tuple(std.values())
+        if isinstance(noise, NoiseLevel):
+            noise = (noise,)
+        self.noise = None if noise is None else tuple(noise)
+        if self.noise is not None and len(self.noise) != p:
+            raise ValueError(f"expected one noise level per accelerometer ({p}), got {len(self.noise)}")
+        self.sigma = math.nan if p == 1 else np.full(p, math.nan)  # m/s^2: the latest estimate, per accelerometer
+        self._taken, self._sigma_due = 0, False
         self._pending: tuple | None = None  # the row of the sample last answered, until recorded
         if noise is not None:
-            cols |= {"noise_std": 1}
+            cols |= {"noise_std": p}
         if identify:
             cols |= {name: 1 for name in IDENTIFICATION}
         cols |= {f"count_{kind}": 1 for kind in COUNTS}
@@ -321,8 +335,10 @@ class Session:
     def _step(self, t: float, y) -> float:
         """The live core's step, the sample also taken by the noise's estimator (where sigma is estimated)."""
         if self.noise is not None:
-            read = np.array([all(math.isfinite(v) for v in y)])
-            self.noise.take(t, np.asarray(y, dtype=float)[:1], np.array([self.core.force]), read, bool(read[0]))
+            y_all, u = np.asarray(y, dtype=float).reshape(-1), np.array([self.core.force])
+            for j, level in enumerate(self.noise):  # each accelerometer's sigma from its own samples
+                read = np.array([math.isfinite(y_all[j])])
+                level.take(t, y_all[j : j + 1], u, read, bool(read[0]))
             self._taken += 1
             self._sigma_due |= self._taken % NOISE_STRIDE == 0  # its estimate moves every 5 samples only
         return self.core.step(t, y)
@@ -337,13 +353,18 @@ class Session:
             e = _chain_estimate(est, *self._shape)
         head = [t, u, core.command, float(dropped), float(filled), latency, arrived, *y]
         if self._sigma_due:  # the sigma of the samples up to this row's
-            sigma = float(np.sqrt(self.noise.variance()[0]))
-            self.sigma, self._sigma_due = (0.0 if sigma < NOISE_FLOOR else sigma), False
+            sigma = np.sqrt([float(level.variance()[0]) for level in self.noise])
+            sigma = np.where(sigma < NOISE_FLOOR, 0.0, sigma)  # (NaN stays NaN: none yet)
+            self.sigma, self._sigma_due = (float(sigma[0]) if self.p == 1 else sigma), False
         if self.error_bars:
             if self.noise is None:
-                e = e + _std_values(core.std_row, self._std_width)
-            else:
-                e = e + _std_values(core.std_row, self._std_width, self.sigma) + [self.sigma]
+                e = e + _std_values(core.std_row, self._std_widths)
+            elif self.p == 1:
+                e = e + _std_values(core.std_row, self._std_widths, self.sigma) + [self.sigma]
+            else:  # several accelerometers: the core's covariance read for their estimated sigmas
+                known = not np.isnan(self.sigma).any()
+                row = core.std_row_for(self.sigma) if known else None
+                e = e + _std_values(row, self._std_widths) + self.sigma.tolist()
         if self.identify:
             e = e + _identification(core.identification_row)
         self.record.append(np.array(head + e + [float(self.counts[k]) for k in COUNTS]))
@@ -419,10 +440,10 @@ def session_for(
     """The :class:`Session` of a run of the scenario ``sc`` on ``plant``'s model: its live core
     (:func:`~accfb_mujoco.simulation.live.live_controller`: the estimator and controller accfb-sim runs).
 
-    ``estimate_sigma``: where ``sc`` does not state the sensor's sigma (``noise_std`` None), with error
-    bars, one accelerometer, eps fixed and no identification (:func:`sigma_estimable`), the standard
-    deviations are for the sigma the samples give so far (:class:`Session`'s ``noise``: the noise level
-    with the plant's model known, as the state estimator knows it).
+    ``estimate_sigma``: where ``sc`` does not state the sensors' sigma (``noise_std`` None), with error
+    bars, eps fixed and no identification (:func:`sigma_estimable`), the standard deviations are for
+    the sigma each accelerometer's samples give so far (:class:`Session`'s ``noise``: a noise level per
+    accelerometer with the plant's model known, as the state estimator knows it).
     """
     from .live import live_controller
     from .scenario import control_steps
@@ -431,8 +452,8 @@ def session_for(
     s = plant.system
     noise = None
     if estimate_sigma and sigma_estimable(sc, s.p):
-        sc = replace(sc, noise_std=1.0)  # the core's standard deviations for unit sigma, scaled by the samples'
-        noise = NoiseLevel(1, model=s)
+        sc = replace(sc, noise_std=1.0)  # the core's standard deviations for unit sigma, read for the samples'
+        noise = tuple(NoiseLevel(1, model=s, output=j) for j in range(s.p))
     core = live_controller(plant, sc)
     if core.error_bars:
         warm_up(live_controller(plant, sc), h, WARM_UP_S if duration is None else duration)
@@ -441,10 +462,10 @@ def session_for(
 
 
 def sigma_estimable(sc, p: int) -> bool:
-    """Whether a run of ``sc`` with ``p`` accelerometers gets its sensor's sigma from its samples: not
-    stated, error bars on, one accelerometer (one sigma scales the unit standard deviations), eps
-    fixed (eps "auto" decides by a sigma known before the run), not identifying (the self-tuning
-    estimator estimates its own).
+    """Whether a run of ``sc`` with ``p`` accelerometers gets its sensors' sigma from its samples: not
+    stated, error bars on, eps fixed (eps "auto" decides by a sigma known before the run), not
+    identifying (the self-tuning estimator estimates its own). With several accelerometers (a chain)
+    each gets its own, from its own samples, and the core's covariance is read for them.
 
     The slider and the chains alike: the noise level knows the plant's model (NoiseLevel's
     ``model``), so the force's share in the samples' differences is subtracted, not regressed. A
@@ -452,7 +473,7 @@ def sigma_estimable(sc, p: int) -> bool:
     closed loop, whose force answers each sample's noise from that sample on (chain2 at 0.05
     m/s^2, 50 runs: sigma-hat/sigma 0.81 at 3 s, the ±2σ held 90 % of the x and 88 % of the xdot
     errors; known: 1.00, 94.8 % and 93.5 %, against 95.1 % and 93.8 % with sigma stated)."""
-    return sc.noise_std is None and sc.error_bars and p == 1 and sc.estimator.max_std is None and not sc.identify
+    return sc.noise_std is None and sc.error_bars and sc.estimator.max_std is None and not sc.identify
 
 
 # s of the rig's time whose standard-deviation tables are built before a run without --duration
