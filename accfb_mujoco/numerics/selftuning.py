@@ -492,10 +492,7 @@ class SelfTuningEstimator:
         if self._variance is None:
             return None
         if self._std is None:
-            model = (self._model_fields, self._model_cov) if self._model_cov is not None else None
-            self._std = self._variance.std(
-                self._std_supplied, self._G_noise, self._sigma, self._i_bias is not None, model, self._noise_fields
-            )
+            self._std = self._variance.std_of(self._std_record(), self._i_bias is not None)
         return self._std
 
     @property
@@ -512,10 +509,43 @@ class SelfTuningEstimator:
             return None
         if self._std is not None:  # (read already: its numbers as they are)
             return ("made", self._std)
-        model = (self._model_fields, self._model_cov) if self._model_cov is not None else None
-        return self._variance.std_parts(
-            self._std_supplied, self._G_noise, self._sigma, self._i_bias is not None, model, self._noise_fields
-        )
+        return self._std_record()
+
+    def _std_record(self) -> tuple | None:
+        """:meth:`~.selftuning_uncertainty.SelfTuningCovariance.record` of the latest sample."""
+        supplied = self._std_supplied
+        if supplied is None:
+            return None
+        model = self._model_cov is not None
+        sources = [self._std_source(supplied[0], model)]
+        if supplied[2] != 1.0:
+            sources.append(self._std_source(supplied[1], model))
+        return self._variance.record(supplied, sources, self._sigma, self._i_bias is not None, self._model_cov)
+
+    def _std_source(self, j: int, model: bool) -> tuple:
+        """Window j's part of :meth:`_std_record`: (j, L, z, i, Wf, v), its plan's rows of the fields
+        on the noise state (V8), made once per plan, at its latest age's index i, and with the model's
+        share (``model``) its plan's d gamma / d(m, c, k) of the fields, as (runs, ages, 6 * 3,
+        3 n + 2), and the v they multiply now (:meth:`_model_jacobian`)."""
+        self._G_noise(j)  # makes the window's plan if needed
+        plan, made = self._plans[j], self._lplans[j]
+        if made is None or made[0] is not plan[0]:
+            var = self._variance
+            made = self._lplans[j] = (plan[0], var.fields(j, plan[1]), var.z_fields(plan[1]))
+        i = plan[0][self._age_keys[j]]
+        if not model:
+            return j, made[1], made[2], i, None, None
+        jm = self._jplans[j]
+        if jm is None or jm[0] is not plan[0]:
+            jm = self._jplans[j] = (plan[0], self._jacobian_plan(plan), None)
+        if jm[2] is None:  # the fields' rows, (field, parameter) by (field, parameter) for one product
+            W = jm[1][:, :, :, self._variance.field_rows]  # (runs, ages, 3, 6, width)
+            R, ages, width = W.shape[0], W.shape[1], W.shape[-1]
+            Wf = np.ascontiguousarray(np.swapaxes(W, 2, 3)).reshape(R, ages, 18, width)
+            jm = self._jplans[j] = (jm[0], jm[1], Wf)
+        R = self.n_runs
+        v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
+        return j, made[1], made[2], i, jm[2], v
 
     def _mu_of(self, j: int) -> np.ndarray:
         """mu = [Y, V, z] of window j with each run's model, (n_runs, n_mu) (:meth:`_solve`'s, as arrays)."""
@@ -525,18 +555,6 @@ class SelfTuningEstimator:
         if tables.uses_z:
             parts.append((self._y_prev - self._u_prev / self.mass)[:, None])
         return np.concatenate(parts, axis=1)
-
-    def _noise_fields(self, j: int) -> tuple:
-        """Window j's rows of the fields on the noise state at its latest age, per run (V8): the
-        (:meth:`~.selftuning_uncertainty.SelfTuningCovariance.fields`, ``z_fields``) of its plan's
-        G, made once per plan for all of the plan's ages."""
-        self._G_noise(j)  # makes the window's plan if needed
-        plan, made = self._plans[j], self._lplans[j]
-        if made is None or made[0] is not plan[0]:
-            var = self._variance
-            made = self._lplans[j] = (plan[0], var.fields(j, plan[1]), var.z_fields(plan[1]))
-        i = plan[0][self._age_keys[j]]
-        return made[1][:, i], None if made[2] is None else made[2][:, i]
 
     def _model_fields(self, j: int) -> np.ndarray:
         """:meth:`_model_jacobian`'s rows of the fields (those of
@@ -556,7 +574,7 @@ class SelfTuningEstimator:
         plan = self._plans[j]
         made = self._jplans[j]
         if made is None or made[0] is not plan[0]:
-            made = self._jplans[j] = (plan[0], self._jacobian_plan(plan))
+            made = self._jplans[j] = (plan[0], self._jacobian_plan(plan), None)
         R = self.n_runs
         v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
         return np.einsum("rkiv,rv->rik", made[1][:, plan[0][self._age_keys[j]]], v)

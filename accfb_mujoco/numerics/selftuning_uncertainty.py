@@ -50,6 +50,116 @@ import numpy as np
 from .uncertainty import EstimateStd, NoiseCovariance
 
 
+class _Fresh:
+    """A run of steps with fresh noise after one taken in full (V2), kept lazily: the covariance
+    after the k-th is ``base`` with the moments' block plus S_k and the latest sample's noise in its
+    component (:meth:`states`).
+
+    After a fresh step the latest sample's noise e_p has unit variance and its covariance with the
+    rest is the step's B rows on the moments (exactly so: :meth:`~.uncertainty.NoiseCovariance.step`
+    writes them as they are), so each further step adds to the moments' block alone
+    M_i = a_i b_(i-1)^T + b_(i-1) a_i^T + a_i a_i^T + b_i b_i^T (a, b its A and B rows, model-free)
+    and sets e_p's row to b_i: S_k is their sum, the same sequential sums however many samples
+    ask for it at once."""
+
+    def __init__(self, base: np.ndarray, b: np.ndarray, p: int, q: int, moments: int) -> None:
+        self.base = base  # (1 or R, d, d): not changed while this lives (NoiseCovariance.P gives a new one)
+        self.weights: list[np.ndarray] = []  # each further step's [A, B] rows (n_windows, 2, n)
+        self.b0, self.p0, self.q0, self.m = b, p, q, moments
+        self._S = np.zeros((64, moments, moments))  # S_0 (zero), S_1, ... as made so far
+        self._B = np.zeros((64, moments))  # b_0, b_1, ...
+        self._B[0] = b
+        self._made = 0
+
+    def push(self, weights: np.ndarray) -> None:
+        self.weights.append(np.array(weights[:, :2]))
+
+    @property
+    def k(self) -> int:
+        """The steps taken lazily so far."""
+        return len(self.weights)
+
+    def _sums(self, k: int) -> None:
+        """S_i and b_i for i <= k."""
+        lo = self._made
+        if k <= lo:
+            return
+        if k >= self._S.shape[0]:
+            cap = 2 * (k + 1)
+            S, B = np.zeros((cap, self.m, self.m)), np.zeros((cap, self.m))
+            S[: lo + 1], B[: lo + 1] = self._S[: lo + 1], self._B[: lo + 1]
+            self._S, self._B = S, B
+        w = np.array(self.weights[lo:k]).reshape(k - lo, -1, 2, self.m // len(self.weights[0]))
+        a = w[:, :, 0].reshape(k - lo, self.m)
+        B = self._B
+        B[lo + 1 : k + 1] = w[:, :, 1].reshape(k - lo, self.m)
+        bp, b = B[lo:k], B[lo + 1 : k + 1]
+        M = a[:, :, None] * bp[:, None, :]
+        M += bp[:, :, None] * a[:, None, :]
+        M += a[:, :, None] * a[:, None, :]
+        M += b[:, :, None] * b[:, None, :]
+        M[0] += self._S[lo]
+        np.cumsum(M, axis=0, out=self._S[lo + 1 : k + 1])
+        self._made = k
+
+    def states(self, ks) -> np.ndarray:
+        """The covariance after the k-th further step for each k of ``ks``, (len(ks), 1 or R, d, d)."""
+        ks = np.asarray(ks)
+        self._sums(int(ks.max()))
+        m = self.m
+        P = np.repeat(self.base[None], ks.size, axis=0)
+        P[:, :, :m, :m] += self._S[ks][:, None]
+        odd = (ks % 2).astype(bool)  # the latest sample's component alternates
+        p = np.where(odd, self.q0, self.p0)
+        q = np.where(odd, self.p0, self.q0)
+        g = np.arange(ks.size)
+        for c in (p, q):
+            P[g, :, c, :] = 0.0
+            P[g, :, :, c] = 0.0
+        b = self._B[ks][:, None]
+        P[g, :, p, :m] = b
+        P[g, :, :m, p] = b
+        P[g, :, p, p] = 1.0
+        return P
+
+
+class _LazyCovariance(NoiseCovariance):
+    """:class:`~.uncertainty.NoiseCovariance` whose fresh steps may be kept lazily (:class:`_Fresh`):
+    P is made when read."""
+
+    fresh: _Fresh | None = None
+
+    @property
+    def P(self) -> np.ndarray:
+        fresh = self.fresh
+        if fresh is not None:
+            self.fresh = None
+            self._P = fresh.states([fresh.k])[0]
+        return self._P
+
+    @P.setter
+    def P(self, value: np.ndarray) -> None:
+        self.fresh = None
+        self._P = value
+
+    def fresh_step(self, weights: np.ndarray) -> None:
+        """A step with fresh noise (:meth:`~.uncertainty.NoiseCovariance.step`), kept lazily after the first."""
+        fresh = self.fresh
+        if fresh is None:
+            self.step(weights, None)
+            n = self.n
+            self.fresh = _Fresh(self._P, weights[:, 1].reshape(-1).copy(), self._p, self._q, self.W * n)
+            return
+        fresh.push(weights)
+        self._p, self._q = self._q, self._p
+        self.opened_last = False
+
+    def state(self):
+        """What gives P now without making it: P itself (a copy), or (the lazy run, its steps)."""
+        fresh = self.fresh
+        return self._P.copy() if fresh is None else (fresh, fresh.k)
+
+
 class SelfTuningCovariance:
     """The noise state's covariance of a self-tuning estimator (unit sigma), with per-run solutions.
 
@@ -66,7 +176,7 @@ class SelfTuningCovariance:
     """
 
     def __init__(self, n_windows: int, n: int, rows, n_ys: int, n_mu: int, z_column: int | None, n_runs: int) -> None:
-        self.cov = NoiseCovariance(n_windows, n, rows, n_runs)
+        self.cov = _LazyCovariance(n_windows, n, rows, n_runs)
         self.rows = tuple(rows)
         self.n, self.n_ys, self.n_mu, self.z_column, self.n_runs = n, n_ys, n_mu, z_column, n_runs
         self.lost = np.zeros(n_runs, dtype=bool)  # runs whose covariance is not known (NaN until covered)
@@ -109,7 +219,10 @@ class SelfTuningCovariance:
         if self.ghost_cov is not None:
             self._step_ghosts(weights, new)
         if new is None:
-            self.cov.step(weights, None)
+            if self.ghost_cov is None:
+                self.cov.fresh_step(weights)
+            else:
+                self.cov.step(weights, None)
         else:
             rows, runs = new
             if self.cov.P.shape[0] == 1 and runs.all():  # one covariance, the same model: one row
@@ -324,17 +437,43 @@ class SelfTuningCovariance:
             cov_x_xdot = np.where(self.lost, np.nan, cov_x_xdot)
         return EstimateStd(*s.T[:5], bias=s[:, 5] if has_bias else None, cov_x_xdot=cov_x_xdot)
 
-    def std_parts(self, supplied, G_of, sigma: np.ndarray, has_bias: bool, model=None, rows_of=None) -> tuple | None:
-        """What :meth:`std` makes its standard deviations from at this sample, kept for
-        :func:`std_rows` to make them later with other samples' (a loop that records them a block at
-        a time): the estimate's rows Z, the covariance P, sigma, the model's rows J and covariance,
-        whether x(0) is known, the lost runs, whether the set has a bias. None with none supplied."""
+    def record(self, supplied, sources: list, sigma: np.ndarray, has_bias: bool, Sigma) -> tuple | None:
+        """What :meth:`std`'s numbers at this sample are made from, for :func:`std_rows` to make them
+        with other samples' at once (a loop that records them a block at a time), or at once
+        (:meth:`std_of`): the same arithmetic either way. ``sources``: per supplying window (the
+        old one, then the new one in a cross-fade) ``(j, L, z, i, Wf, v)``: its plan's rows of the
+        fields on the noise state L (R, ages, 6, d) and on the latest sample z (R, ages, 6) or None
+        (:meth:`fields`, :meth:`z_fields`), its age's index i in the plan, and with the model's share
+        its plan's d gamma / d(m, c, k) of the fields Wf (R, ages, 18, width) and the latest v
+        (R, width) they multiply (J = Wf v). ``Sigma`` the model's covariance (R, 3, 3), or None
+        (conditional on the model). None with none supplied."""
         if supplied is None:
             return None
-        known = self._rows(supplied, rows_of or self._fields_of(G_of))
-        J = None if model is None else (self.model_rows(supplied, model[0]), model[1])
-        lost = self.lost.copy() if self.any_lost else None
-        return self._Z.copy(), self.cov.P.copy(), sigma, J, known, lost, has_bias
+        cov = self.cov
+        frozen = cov.is_frozen
+        return (
+            supplied,
+            sources,
+            cov.p,
+            frozen,
+            self.J_offset,  # replaced (not changed in place) at a start
+            self.J_frozen if frozen else None,
+            self._frozen_rows,
+            cov.state(),
+            sigma,
+            Sigma,
+            frozen or supplied[0] == 0,
+            self.lost.copy() if self.any_lost else None,
+            has_bias,
+        )
+
+    def std_of(self, record, has_bias: bool) -> EstimateStd:
+        """The standard deviations of one sample's :meth:`record` (:func:`std_rows`' numbers for it)."""
+        if record is None:
+            nan = np.full(self.n_runs, np.nan)
+            return EstimateStd(nan, nan, nan, nan, nan, nan if has_bias else None, nan)
+        s = std_rows([record], self.n_runs)[0]
+        return EstimateStd(*s[:5], bias=s[5] if has_bias else None, cov_x_xdot=s[6])
 
     def lose(self, runs: np.ndarray) -> None:
         """Runs ``runs`` (a mask) no longer know their covariance (NaN until :meth:`cover`)."""
@@ -422,50 +561,152 @@ class SelfTuningCovariance:
             P[:, c, cs] = cross[:, a]
 
 
+def _gather(items: list) -> np.ndarray:
+    """(A, i) per sample, A (R, ages, ...) a plan's array and i an age's index: A[:, i] of every sample,
+    stacked, (samples, R, ...); one gather per array (consecutive ages: a view)."""
+    groups: dict[int, tuple] = {}
+    for k, (a, i) in enumerate(items):
+        g = groups.get(id(a))
+        if g is None:
+            g = groups[id(a)] = (a, [], [])
+        g[1].append(k)
+        g[2].append(i)
+    a0 = items[0][0]
+    out = np.empty((len(items), a0.shape[0], *a0.shape[2:]))
+    for a, ks, idx in groups.values():
+        out[ks] = np.swapaxes(a[:, idx], 0, 1)
+    return out
+
+
+def _model_rows(sources: list, offsets: list) -> np.ndarray:
+    """The windows' d gamma / d(m, c, k) of the fields, their offsets' included, (samples, R, 6, 3):
+    J = Wf v per sample, one product per plan for its samples (consecutive ages: Wf a view, each
+    product the same (18, width) by (width, 1) as a sample's alone)."""
+    groups: dict[int, tuple] = {}
+    for k, src in enumerate(sources):
+        g = groups.get(id(src[4]))
+        if g is None:
+            g = groups[id(src[4])] = (src[4], [], [], [])
+        g[1].append(k)
+        g[2].append(src[3])
+        g[3].append(src[5])
+    Wf0 = sources[0][4]
+    R = Wf0.shape[0]
+    J = np.empty((len(sources), R, 6, 3))
+    for Wf, ks, idx, vs in groups.values():
+        i0 = idx[0]
+        W = Wf[:, i0 : i0 + len(idx)] if idx == list(range(i0, i0 + len(idx))) else Wf[:, idx]
+        v = np.ascontiguousarray(np.swapaxes(np.array(vs), 0, 1)[..., None])  # (R, g, width, 1)
+        J[ks] = np.swapaxes((W @ v).reshape(R, len(idx), 6, 3), 0, 1)
+    J[:, :, 0] += np.array(offsets)
+    return J
+
+
 def std_rows(parts: list, n_runs: int) -> np.ndarray:
     """The unit rows [x_int, x, xdot, x0, xdot0, bias, cov(x, xdot)] of the samples whose
-    :meth:`SelfTuningCovariance.std_parts` are ``parts`` (None: no estimate, NaN), (samples, 7, n_runs)
-    in m*s, m, m/s, m, m/s, m/s^2 and m^2/s: :meth:`SelfTuningCovariance.std`'s numbers, the
-    samples alike in their covariance's sharing and in the model's share made in one stacked
-    product (the same products per sample, so the same bits); the bias NaN for a set without one."""
+    :meth:`SelfTuningCovariance.record` are ``parts`` (None: no estimate, NaN; ("made", std): read
+    already at its sample, its numbers as they are), (samples, 7, n_runs) in m*s, m, m/s, m, m/s,
+    m/s^2 and m^2/s: :meth:`SelfTuningCovariance.std_of`'s numbers, made here for every sample at
+    once (elementwise, or stacked products of the same shapes per sample: the same bits for a
+    sample in a block as alone); the bias NaN for a set without one."""
     out = np.full((len(parts), 7, n_runs), np.nan)
-    groups: dict[tuple, list[int]] = {}
+    at = []
     for i, part in enumerate(parts):
         if part is None:
             continue
-        if isinstance(part[0], str):  # ("made", std): read already at its sample, its numbers as they are
+        if isinstance(part[0], str):
             made = part[1]
             bias = made.bias if made.bias is not None else np.full(n_runs, np.nan)
             out[i] = np.stack([made.x_int, made.x, made.xdot, made.x0, made.xdot0, bias, made.cov_x_xdot])
             continue
-        groups.setdefault((part[1].shape[0], part[3] is None), []).append(i)
-    for (shared_P, no_model), at in groups.items():
-        got = [parts[i] for i in at]
-        Z = np.stack([g[0] for g in got])  # (g, R, 6, d)
-        P = np.stack([g[1] for g in got])  # (g, 1 or R, d, d)
-        sigma = np.stack([g[2] for g in got])  # (g, R)
-        g, R, _, d = Z.shape
-        if shared_P == 1:
-            ZP = (Z.reshape(g, R * 6, d) @ P[:, 0]).reshape(Z.shape)
+        at.append(i)
+    if not at:
+        return out
+    got = [parts[i] for i in at]
+    K, R = len(got), n_runs
+    # the estimate's rows Z (K, R, 6, d): the supplying window's, or the cross-fade w old + (1 - w) new
+    # (x(0) the oldest window's alone), z's column on the latest sample; x(0) the frozen one (V4)
+    w = np.array([g[0][2] for g in got])
+    old = [g[1][0] for g in got]
+    Z = _gather([(src[1], src[3]) for src in old])
+    fade = np.flatnonzero(w != 1.0)
+    faded = [got[k][1][1] for k in fade]
+    has_z = old[0][2] is not None
+    if fade.size:
+        wf = w[fade][:, None, None, None]
+        Zo = Z[fade]
+        Zf = Zo * wf
+        Zf += (1.0 - wf) * _gather([(src[1], src[3]) for src in faded])
+        Zf[:, :, 3:5] = Zo[:, :, 3:5]
+        Z[fade] = Zf
+    if has_z:
+        p = np.array([g[2] for g in got])
+        z = _gather([(src[2], src[3]) for src in old])  # (K, R, 6)
+        zk = z.copy()
+        if fade.size:
+            wz = w[fade][:, None, None]
+            zf = z[fade] * wz
+            zf += (1.0 - wz) * _gather([(src[2], src[3]) for src in faded])
+            zf[:, :, 3:5] = z[fade][:, :, 3:5]
+            zk[fade] = zf
+        Z[np.arange(K), :, :, p] = zk
+    frozen = np.array([g[3] for g in got])
+    if frozen.any():
+        Z[frozen, :, 3:5] = got[int(np.flatnonzero(frozen)[0])][6]
+    # the estimates' covariance (K, R, 6, 6): Z P Z^T sigma^2, a shared P in one product for every run's rows
+    C = np.empty((K, R, 6, 6))
+    by_P: dict[tuple, list[int]] = {}  # by the covariance's sharing, and the lazy run that gives it
+    for k, g in enumerate(got):
+        P = g[7]
+        key = (P.shape[0], None) if isinstance(P, np.ndarray) else (P[0].base.shape[0], id(P[0]))
+        by_P.setdefault(key, []).append(k)
+    for (shared, lazy), ks in by_P.items():
+        Zg = Z[ks]
+        if lazy is None:
+            P = np.array([got[k][7] for k in ks])  # (g, 1 or R, d, d)
         else:
-            ZP = Z @ P
+            P = got[ks[0]][7][0].states([got[k][7][1] for k in ks])
+        sigma = np.array([got[k][8] for k in ks])  # (g, R)
+        g, _, _, d = Zg.shape
+        if shared == 1 and R > 1:
+            ZP = (Zg.reshape(g, R * 6, d) @ P[:, 0]).reshape(Zg.shape)
+        else:
+            ZP = Zg @ P
         ZP *= (sigma * sigma)[:, :, None, None]
-        C = ZP @ np.swapaxes(Z, -1, -2)
-        if not no_model:
-            J = np.stack([p[3][0] for p in got])
-            S = np.stack([p[3][1] for p in got])
-            C += J @ S @ np.swapaxes(J, -1, -2)
-        var = C.reshape(g, R, 36)[:, :, ::7]
-        cov_x_xdot = C[:, :, 1, 2]
-        known = np.array([p[4] for p in got])
-        var[~known, :, 3:5] = np.nan
-        s = np.sqrt(np.maximum(var, 0.0))
-        for k, p in enumerate(got):
-            if p[5] is not None:
-                s[k, p[5]] = np.nan
-                cov_x_xdot[k, p[5]] = np.nan
-        out[at, :6] = np.swapaxes(s, 1, 2)
-        out[at, 6] = cov_x_xdot
-        if not got[0][6]:  # no bias: x_int's rows stood in its place
-            out[at, 5] = np.nan
+        C[ks] = ZP @ np.swapaxes(Zg, -1, -2)
+    # the model's share J Sigma J^T (V10): the windows' rows, their offsets', x(0)'s once frozen
+    model = [k for k, g in enumerate(got) if g[9] is not None]
+    if model:
+        srcs = [got[k][1][0] for k in model]
+        J = _model_rows(srcs, [got[k][4][:, src[0]] for k, src in zip(model, srcs, strict=True)])
+        fz = [i for i, k in enumerate(model) if got[k][3]]
+        if fz:
+            J[fz, :, 3:5] = np.array([got[model[i]][5] for i in fz])
+        fm = [i for i, k in enumerate(model) if got[k][0][2] != 1.0]
+        if fm:
+            srcs = [got[model[i]][1][1] for i in fm]
+            Jn = _model_rows(srcs, [got[model[i]][4][:, src[0]] for i, src in zip(fm, srcs, strict=True)])
+            fzn = [a for a, i in enumerate(fm) if got[model[i]][3]]
+            if fzn:
+                Jn[fzn, :, 3:5] = np.array([got[model[fm[a]]][5] for a in fzn])
+            wm = w[[model[i] for i in fm]][:, None, None, None]
+            Jo = J[fm]
+            Jf = wm * Jo + (1.0 - wm) * Jn
+            Jf[:, :, 3:5] = Jo[:, :, 3:5]
+            J[fm] = Jf
+        S = np.array([got[k][9] for k in model])
+        C[model] += J @ S @ np.swapaxes(J, -1, -2)
+    var = C.reshape(K, R, 36)[:, :, ::7]
+    cov_x_xdot = C[:, :, 1, 2]
+    known = np.array([g[10] for g in got])
+    var[~known, :, 3:5] = np.nan
+    s = np.sqrt(np.maximum(var, 0.0))
+    for k, g in enumerate(got):
+        if g[11] is not None:
+            s[k, g[11]] = np.nan
+            cov_x_xdot[k, g[11]] = np.nan
+    out[at, :6] = np.swapaxes(s, 1, 2)
+    out[at, 6] = cov_x_xdot
+    if not got[0][12]:  # no bias: x_int's rows stood in its place
+        out[at, 5] = np.nan
     return out
