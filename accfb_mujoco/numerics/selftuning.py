@@ -403,6 +403,7 @@ class SelfTuningEstimator:
         self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
         self._jplans: list[tuple | None] = [None] * n_windows  # P^-1 [Aa | Ab] per plan, for the error bars (V10)
         self._lplans: list[tuple | None] = [None] * n_windows  # a plan's rows of the fields on the noise state (V8)
+        self._fplans: list[tuple | None] = [None] * n_windows  # _jplans' rows of the fields, for the std's records
         nan = np.full(n_runs, np.nan)
         # fields of a window's solution as the algebraic estimator's (ESTIMATE_FIELDS): int x, x, xdot (and the
         # bias) blended in a hand-over; a window's own x(0) and start the dominant's; x(0) of the run frozen
@@ -535,17 +536,12 @@ class SelfTuningEstimator:
         i = plan[0][self._age_keys[j]]
         if not model:
             return j, made[1], made[2], i, None, None
-        jm = self._jplans[j]
+        jm = self._fplans[j]
         if jm is None or jm[0] is not plan[0]:
-            jm = self._jplans[j] = (plan[0], self._jacobian_plan(plan), None)
-        if jm[2] is None:  # the fields' rows, (field, parameter) by (field, parameter) for one product
-            W = jm[1][:, :, :, self._variance.field_rows]  # (runs, ages, 3, 6, width)
-            R, ages, width = W.shape[0], W.shape[1], W.shape[-1]
-            Wf = np.ascontiguousarray(np.swapaxes(W, 2, 3)).reshape(R, ages, 18, width)
-            jm = self._jplans[j] = (jm[0], jm[1], Wf)
+            jm = self._fplans[j] = (plan[0], self._jacobian_plan(plan, self._variance.field_rows))
         R = self.n_runs
         v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
-        return j, made[1], made[2], i, jm[2], v
+        return j, made[1], made[2], i, jm[1], v
 
     def _mu_of(self, j: int) -> np.ndarray:
         """mu = [Y, V, z] of window j with each run's model, (n_runs, n_mu) (:meth:`_solve`'s, as arrays)."""
@@ -574,7 +570,7 @@ class SelfTuningEstimator:
         plan = self._plans[j]
         made = self._jplans[j]
         if made is None or made[0] is not plan[0]:
-            made = self._jplans[j] = (plan[0], self._jacobian_plan(plan), None)
+            made = self._jplans[j] = (plan[0], self._jacobian_plan(plan))
         R = self.n_runs
         v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
         return np.einsum("rkiv,rv->rik", made[1][:, plan[0][self._age_keys[j]]], v)
@@ -617,8 +613,10 @@ class SelfTuningEstimator:
             self._maps = (A, B)
         return self._maps
 
-    def _jacobian_plan(self, plan: tuple) -> np.ndarray:
-        """W (n_runs, ages, 3, n_eq, 3 n + 2) of :meth:`_model_jacobian` at the plan's ages (a view).
+    def _jacobian_plan(self, plan: tuple, fields=None) -> np.ndarray:
+        """W (n_runs, ages, 3, n_eq, 3 n + 2) of :meth:`_model_jacobian` at the plan's ages (a view);
+        with ``fields`` (gamma's rows) those rows alone, as (n_runs, ages, 3 len(fields), 3 n + 2),
+        (field, parameter) by (field, parameter): J = W v in one product.
 
         T_a = P^-1 (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m,
         c and k, on mu = A v, plus G d mu/dm = G B v on m's. [P | Q] moves with (a, b) on a few of
@@ -628,21 +626,28 @@ class SelfTuningEstimator:
         tables, ne = self._tables, self._tables.n_eq
         n_mu, R, width = tables.n_mu, self.n_runs, 3 * tables.n + 2
         keys = list(plan[0])
-        pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
+        pieces = plan[2]  # (ages, 3, n_eq, n_eq + n_mu)
         G = plan[1]  # (runs, ages, n_eq, n_mu)
         moved = pieces[:, 1:3]  # per unit a and b
         rows = np.flatnonzero(np.abs(moved).sum(axis=(0, 1, 3)))
         moved = moved[:, :, rows]  # (ages, 2, r, n_eq + n_mu)
-        X = moved[..., ne:] - moved[..., :ne] @ G[:, :, None]  # (runs, ages, 2, r, n_mu): rows of Aa_Q - Aa_P G, b's
+        ages, r = len(keys), rows.size
+        # (runs, ages, 2, r, n_mu): rows of Aa_Q - Aa_P G, b's (a's and b's rows in one product per run and age)
+        X = moved[..., ne:] - (moved[..., :ne].reshape(ages, 2 * r, ne) @ G).reshape(R, ages, 2, r, -1)
         m, c, k = (v[:, None, None, None] for v in (self.mass, self.damping, self.stiffness))
         X_a, X_b = X[:, :, 0], X[:, :, 1]
         # the chain rule (da/dm = c/m^2, da/dc = -1/m; b alike): (runs, ages, r, 3, n_mu) on m, c, k
         X = np.stack([X_a * (c / m**2) + X_b * (k / m**2), -X_a / m, -X_b / m], axis=3)
         A, B = self._mu_maps()
         # A and B are per run: one product per run over all of its ages
-        ages = len(keys)
         X = (X.reshape(R, -1, n_mu) @ A).reshape(R, ages, rows.size, 3 * width)
-        W = (self._p_inverse(pieces, G, rows) @ X).reshape(R, ages, ne, 3, width).swapaxes(2, 3)
+        P_inv = self._p_inverse(pieces, G, rows)
+        if fields is not None:  # those rows of P^-1 and G alone
+            f = len(fields)
+            W = (P_inv[:, :, fields] @ X).reshape(R, ages, f, 3, width)
+            W[:, :, :, 0] += (G[:, :, fields].reshape(R, -1, n_mu) @ B).reshape(R, ages, f, width)
+            return W.reshape(R, ages, 3 * f, width)
+        W = (P_inv @ X).reshape(R, ages, ne, 3, width).swapaxes(2, 3)
         W[:, :, 0] += (G.reshape(R, -1, n_mu) @ B).reshape(R, ages, ne, width)
         return W
 
@@ -1112,7 +1117,7 @@ class SelfTuningEstimator:
                 mu[:, ny + nv] = self._y_prev - self._u_prev / self.mass
         return np.einsum("rij,rj->ri", plan[1][:, plan[0][key]], mu)
 
-    def _plan(self, s: float) -> tuple[dict[float, int], np.ndarray]:
+    def _plan(self, s: float) -> tuple[dict[float, int], np.ndarray, np.ndarray]:
         r"""G(s) = P(s)^-1 Q(s) (gamma = G mu) with the model in use, at a window's ages from s on.
 
         Made for the ages of the samples until the next refresh, when the model can change, at most
@@ -1143,7 +1148,7 @@ class SelfTuningEstimator:
                 A = A + self._b4[runs] * by_b
             A = np.broadcast_to(A, (runs.stop - runs.start, *A.shape[-3:]))
             G[runs] = np.linalg.solve(A[..., :ne], A[..., ne:])
-        return dict(zip(keys, range(count), strict=True)), G
+        return dict(zip(keys, range(count), strict=True)), G, pieces
 
     def _as_estimate(self, fields: tuple) -> SelfTuningEstimate:
         """The estimate of the fields of :meth:`_solution` (blended), with the model in use."""

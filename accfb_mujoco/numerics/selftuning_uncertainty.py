@@ -53,7 +53,7 @@ from .uncertainty import EstimateStd, NoiseCovariance
 class _Fresh:
     """A run of steps with fresh noise after one taken in full (V2), kept lazily: the covariance
     after the k-th is ``base`` with the moments' block plus S_k and the latest sample's noise in its
-    component (:meth:`states`).
+    component (:meth:`parts`).
 
     After a fresh step the latest sample's noise e_p has unit variance and its covariance with the
     rest is the step's B rows on the moments (exactly so: :meth:`~.uncertainty.NoiseCovariance.step`
@@ -70,6 +70,7 @@ class _Fresh:
         self._B = np.zeros((64, moments))  # b_0, b_1, ...
         self._B[0] = b
         self._made = 0
+        self._base: np.ndarray | None = None  # :meth:`parts`' base'
 
     def push(self, weights: np.ndarray) -> None:
         self.weights.append(np.array(weights[:, :2]))
@@ -102,25 +103,33 @@ class _Fresh:
         np.cumsum(M, axis=0, out=self._S[lo + 1 : k + 1])
         self._made = k
 
-    def states(self, ks) -> np.ndarray:
-        """The covariance after the k-th further step for each k of ``ks``, (len(ks), 1 or R, d, d)."""
+    def parts(self, ks) -> tuple[np.ndarray, np.ndarray]:
+        """The covariance after the k-th further step for each k of ``ks`` as base' + E_k: base' (1 or R,
+        d, d) the base without the latest samples' components (made once), E_k (len(ks), d, d) the
+        moments' block S_k and the latest sample's components, the same for every run."""
+        if self._base is None:
+            base = self.base.copy()
+            for c in (self.p0, self.q0):
+                base[:, c, :] = 0.0
+                base[:, :, c] = 0.0
+            self._base = base
         ks = np.asarray(ks)
         self._sums(int(ks.max()))
-        m = self.m
-        P = np.repeat(self.base[None], ks.size, axis=0)
-        P[:, :, :m, :m] += self._S[ks][:, None]
-        odd = (ks % 2).astype(bool)  # the latest sample's component alternates
-        p = np.where(odd, self.q0, self.p0)
-        q = np.where(odd, self.p0, self.q0)
+        m, d = self.m, self.base.shape[-1]
+        E = np.zeros((ks.size, d, d))
+        E[:, :m, :m] = self._S[ks]
+        p = np.where((ks % 2).astype(bool), self.q0, self.p0)  # the latest sample's component alternates
         g = np.arange(ks.size)
-        for c in (p, q):
-            P[g, :, c, :] = 0.0
-            P[g, :, :, c] = 0.0
-        b = self._B[ks][:, None]
-        P[g, :, p, :m] = b
-        P[g, :, :m, p] = b
-        P[g, :, p, p] = 1.0
-        return P
+        b = self._B[ks]
+        E[g, p, :m] = b
+        E[g, :m, p] = b
+        E[g, p, p] = 1.0
+        return self._base, E
+
+    def state(self, k: int) -> np.ndarray:
+        """The covariance after the k-th further step, (1 or R, d, d)."""
+        base, E = self.parts([k])
+        return base + E[0]
 
 
 class _LazyCovariance(NoiseCovariance):
@@ -134,7 +143,7 @@ class _LazyCovariance(NoiseCovariance):
         fresh = self.fresh
         if fresh is not None:
             self.fresh = None
-            self._P = fresh.states([fresh.k])[0]
+            self._P = fresh.state(fresh.k)
         return self._P
 
     @P.setter
@@ -662,16 +671,21 @@ def std_rows(parts: list, n_runs: int) -> np.ndarray:
         by_P.setdefault(key, []).append(k)
     for (shared, lazy), ks in by_P.items():
         Zg = Z[ks]
-        if lazy is None:
-            P = np.array([got[k][7] for k in ks])  # (g, 1 or R, d, d)
-        else:
-            P = got[ks[0]][7][0].states([got[k][7][1] for k in ks])
         sigma = np.array([got[k][8] for k in ks])  # (g, R)
         g, _, _, d = Zg.shape
-        if shared == 1 and R > 1:
-            ZP = (Zg.reshape(g, R * 6, d) @ P[:, 0]).reshape(Zg.shape)
-        else:
-            ZP = Zg @ P
+        if lazy is None:
+            P = np.array([got[k][7] for k in ks])  # (g, 1 or R, d, d)
+            if shared == 1 and R > 1:
+                ZP = (Zg.reshape(g, R * 6, d) @ P[:, 0]).reshape(Zg.shape)
+            else:
+                ZP = Zg @ P
+        else:  # P = base' + E_k (:meth:`_Fresh.parts`): base' the same over the lazy run, E_k for every run
+            base, E = got[ks[0]][7][0].parts([got[k][7][1] for k in ks])
+            if shared == 1:
+                ZP = (Zg.reshape(g, R * 6, d) @ base[0]).reshape(Zg.shape)
+            else:
+                ZP = Zg @ base
+            ZP += (Zg.reshape(g, R * 6, d) @ E).reshape(Zg.shape)
         ZP *= (sigma * sigma)[:, :, None, None]
         C[ks] = ZP @ np.swapaxes(Zg, -1, -2)
     # the model's share J Sigma J^T (V10): the windows' rows, their offsets', x(0)'s once frozen
