@@ -488,3 +488,43 @@ def test_the_loop_makes_a_blocks_std_at_once_and_they_are_the_same_bits(monkeypa
     assert np.isfinite(every.est_x_std).sum() > 0.9 * every.est_x_std.size
     for name in ERROR_BARS:
         np.testing.assert_array_equal(getattr(deferred, name), getattr(every, name), err_msg=name)
+
+
+@pytest.mark.parametrize("equations", ["integral", "integral-bias", "paper"])
+def test_the_recorded_std_is_the_covariance_with_the_models_rows_of_each_window(equations):
+    """The std as the loop records it (std_rows of each sample's record: the lazy covariance, the
+    model's rows J = G sigma where Q is square and free of the model, else the plan's W) is the one made
+    from the covariance itself and each window's d gamma / d(m, c, k) (_model_jacobian), to rounding:
+    in a batch whose runs drop different samples, through cross-fades and restarts, after the model is
+    adopted (its share in the std)."""
+    K, R = 1500, 3
+    plant = from_mechanical([[1.0]], [[2.0]], [[4.0]], [1.0], [[1.0]])
+    Phi, Gamma = plant.zoh(H)
+    t = np.arange(K) * H
+    u = 2.0 * np.sin(3.0 * t) + np.sin(7.0 * t) + 0.5 * np.sin(13.0 * t)
+    x, clean = np.zeros(2), np.empty(K)
+    for k in range(K):
+        clean[k] = plant.C[0] @ x + plant.Dy[0] * (u[k - 1] if k else 0.0)
+        x = Phi @ x + Gamma * u[k]
+    rng = np.random.default_rng(11)
+    y = clean[:, None] + 0.05 * rng.standard_normal((K, R))
+    drops = rng.random((K, R)) < 0.02
+    drops[:5] = False
+    eq = EQUATION_SETS[equations]
+    config = SelfTuningConfig(estimator=EstimatorConfig(eps=0.03, t_max=0.25, windows=2, equations=eq))
+    est = SelfTuningEstimator(1.2, 2.0, 3.5, config, n_runs=R, noise_std=0.05)
+    compared = faded = 0
+    for k in range(K):
+        e = est.update(k * H, np.where(drops[k], np.nan, y[k]), u[k - 1] if k else 0.0)
+        if e is None or est._model_cov is None or k % 3 or est._schedule.due:  # (due: read before the restart)
+            continue
+        recorded = est.std  # from the sample's record
+        model = (est._model_fields, est._model_cov)
+        direct = est._variance.std(est._std_supplied, est._G_noise, est._sigma, est._i_bias is not None, model)
+        for name in ("x_int", "x", "xdot", "x0", "xdot0"):
+            np.testing.assert_allclose(getattr(recorded, name), getattr(direct, name), rtol=1e-9, atol=0, err_msg=name)
+        scale = direct.x * direct.xdot  # a covariance, to rounding of the variances it is made with
+        assert np.all(np.abs(recorded.cov_x_xdot - direct.cov_x_xdot) <= 1e-9 * scale), (k, recorded, direct)
+        compared += 1
+        faded += est._std_supplied[2] != 1.0
+    assert compared > 60 and faded > 3

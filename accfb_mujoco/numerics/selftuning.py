@@ -73,7 +73,7 @@ from .identification import Identification, Identifier, IdentifierConfig
 from .quadrature import shift
 from .samples import FIRST_SAMPLE, check_force, check_time
 from .schedule import Schedule
-from .selftuning_uncertainty import SelfTuningCovariance
+from .selftuning_uncertainty import ModelForm, SelfTuningCovariance
 from .uncertainty import EstimateStd
 
 GATED = ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0")  # NaN where eps="auto" does not use them
@@ -403,7 +403,8 @@ class SelfTuningEstimator:
         self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
         self._jplans: list[tuple | None] = [None] * n_windows  # P^-1 [Aa | Ab] per plan, for the error bars (V10)
         self._lplans: list[tuple | None] = [None] * n_windows  # a plan's rows of the fields on the noise state (V8)
-        self._fplans: list[tuple | None] = [None] * n_windows  # _jplans' rows of the fields, for the std's records
+        self._fplans: list[tuple | None] = [None] * n_windows  # the model's rows of the fields, for the std's records
+        self._solved: list[tuple | None] = [None] * n_windows  # each window's latest (age key, gamma) (_solve)
         nan = np.full(n_runs, np.nan)
         # fields of a window's solution as the algebraic estimator's (ESTIMATE_FIELDS): int x, x, xdot (and the
         # bias) blended in a hand-over; a window's own x(0) and start the dominant's; x(0) of the run frozen
@@ -524,10 +525,12 @@ class SelfTuningEstimator:
         return self._variance.record(supplied, sources, self._sigma, self._i_bias is not None, self._model_cov)
 
     def _std_source(self, j: int, model: bool) -> tuple:
-        """Window j's part of :meth:`_std_record`: (j, L, z, i, Wf, v), its plan's rows of the fields
-        on the noise state (V8), made once per plan, at its latest age's index i, and with the model's
-        share (``model``) its plan's d gamma / d(m, c, k) of the fields, as (runs, ages, 6 * 3,
-        3 n + 2), and the v they multiply now (:meth:`_model_jacobian`)."""
+        """Window j's part of :meth:`_std_record`: (j, L, z, i, form, now), its plan's rows of the
+        fields on the noise state (V8), made once per plan, at its latest age's index i, and with the
+        model's share (``model``) what makes its d gamma / d(m, c, k) of the fields: the plan's
+        :class:`~.selftuning_uncertainty.ModelForm` and (v, gamma) now, or where that form does not
+        hold the plan's W of the fields (:meth:`_jacobian_plan`, (runs, ages, 6 * 3, 3 n + 2)) and the
+        v it multiplies now (:meth:`_model_jacobian`)."""
         self._G_noise(j)  # makes the window's plan if needed
         plan, made = self._plans[j], self._lplans[j]
         if made is None or made[0] is not plan[0]:
@@ -538,10 +541,40 @@ class SelfTuningEstimator:
             return j, made[1], made[2], i, None, None
         jm = self._fplans[j]
         if jm is None or jm[0] is not plan[0]:
-            jm = self._fplans[j] = (plan[0], self._jacobian_plan(plan, self._variance.field_rows))
+            jm = self._fplans[j] = (plan[0], self._model_form(plan))
         R = self.n_runs
         v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
-        return j, made[1], made[2], i, jm[1], v
+        if isinstance(jm[1], np.ndarray):
+            return j, made[1], made[2], i, jm[1], v
+        solved = self._solved[j]  # gamma of the window now (:meth:`_solve`, at this sample)
+        gamma = solved[1] if solved is not None and solved[0] == self._age_keys[j] else self._solve(j)
+        return j, made[1], made[2], i, jm[1], (v, gamma)
+
+    def _model_form(self, plan: tuple):
+        """What makes d gamma / d(m, c, k) of the fields at the plan's ages: where Q is square, free of
+        the model and well conditioned (the integral sets; :meth:`_p_inverse`), J = G sigma with
+        sigma from gamma and v now (:class:`~.selftuning_uncertainty.ModelForm`): no product per run
+        and age here. Otherwise the plan's W of the fields (:meth:`_jacobian_plan`)."""
+        tables, ne = self._tables, self._tables.n_eq
+        G, pieces = plan[1], plan[2]
+        Q = pieces[:, 0, :, ne:]
+        if Q.shape[-1] == ne and not pieces[:, 1:3, :, ne:].any():
+            Q_inv = np.linalg.inv(Q)
+            cond = np.abs(Q).sum(axis=-2).max(axis=-1) * np.abs(Q_inv).sum(axis=-2).max(axis=-1)  # in the 1-norm
+            if cond.max() <= Q_COND:
+                moved = pieces[:, 1:3]  # per unit a and b: on P's columns alone
+                rows = np.flatnonzero(np.abs(moved).sum(axis=(0, 1, 3)))
+                ages = moved.shape[0]
+                return ModelForm(
+                    np.ascontiguousarray(Q_inv[..., rows]),
+                    np.ascontiguousarray(moved[:, :, rows, :ne]).reshape(ages, 2 * rows.size, ne),
+                    np.ascontiguousarray(G[:, :, self._variance.field_rows]),
+                    self.mass,
+                    self.damping,
+                    self.stiffness,
+                    (tables.n, tables.ny, tables.nv, tables.uses_z),
+                )
+        return self._jacobian_plan(plan, self._variance.field_rows)
 
     def _mu_of(self, j: int) -> np.ndarray:
         """mu = [Y, V, z] of window j with each run's model, (n_runs, n_mu) (:meth:`_solve`'s, as arrays)."""
@@ -1115,7 +1148,9 @@ class SelfTuningEstimator:
             np.divide(M[:, 2, :nv], m2, out=mu[:, ny : ny + nv])
             if tables.uses_z:
                 mu[:, ny + nv] = self._y_prev - self._u_prev / self.mass
-        return np.einsum("rij,rj->ri", plan[1][:, plan[0][key]], mu)
+        gamma = np.einsum("rij,rj->ri", plan[1][:, plan[0][key]], mu)
+        self._solved[j] = (key, gamma)
+        return gamma
 
     def _plan(self, s: float) -> tuple[dict[float, int], np.ndarray, np.ndarray]:
         r"""G(s) = P(s)^-1 Q(s) (gamma = G mu) with the model in use, at a window's ages from s on.

@@ -45,6 +45,8 @@ of the noise state is then a linear map of the ghosts, X' = X + D g
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .uncertainty import EstimateStd, NoiseCovariance
@@ -587,6 +589,54 @@ def _gather(items: list) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class ModelForm:
+    """d gamma / d(m, c, k) at a plan's ages where Q is square, free of the model and well conditioned
+    (V10): [P | Q] moves with (a, b) on P's rows ``rows`` alone, so d gamma/da = P^-1 (-Aa_P gamma) and
+    P^-1 = G Q^-1, and with the chain rule and d mu/dm (the force parts' 1/m)
+
+        J = G sigma,  sigma = Q^-1[:, rows] chain(-[Aa_P; Ab_P] gamma) (+ d mu/dm on m's column),
+
+    from gamma and v = [Ys, Ju, Uu, y_prev, u_prev] of the sample, the plan's G and the ages' Q^-1.
+
+    Attributes: Q_inv (ages, n_mu, r) Q^-1's columns of those rows; moved (ages, 2 r, n_eq) their
+    rows of Aa_P, then Ab_P; G (runs, ages, 6, n_mu) G's rows of the fields; mass, damping,
+    stiffness (runs,) the model of the plan; sizes (n, ny, nv, uses_z) of v and mu."""
+
+    Q_inv: np.ndarray
+    moved: np.ndarray
+    G: np.ndarray
+    mass: np.ndarray
+    damping: np.ndarray
+    stiffness: np.ndarray
+    sizes: tuple
+
+
+def _form_rows(form: ModelForm, idx: list, now: list) -> np.ndarray:
+    """:class:`ModelForm`'s J (R, g, 6, 3) of g samples at the plan's ages ``idx``, ``now`` their
+    (v, gamma): products of the same shapes per sample (per sample, or per run and sample)."""
+    n, ny, nv, uses_z = form.sizes
+    v = np.array([x[0] for x in now])  # (g, R, width)
+    gamma = np.array([x[1] for x in now])  # (g, R, n_eq)
+    g, R = v.shape[:2]
+    m, c, k = form.mass, form.damping, form.stiffness
+    i0 = idx[0]
+    ages = slice(i0, i0 + g) if idx == list(range(i0, i0 + g)) else idx
+    rho = -(form.moved[ages] @ np.swapaxes(gamma, 1, 2))  # (g, 2 r, R): Aa_Q - Aa_P G on mu, b's
+    r = rho.shape[1] // 2
+    rho_a, rho_b = rho[:, :r], rho[:, r:]
+    chain = np.stack([rho_a * (c / m**2) + rho_b * (k / m**2), -rho_a / m, -rho_b / m], axis=2)  # (g, r, 3, R)
+    sigma = (form.Q_inv[ages] @ chain.reshape(g, r, 3 * R)).reshape(g, -1, 3, R)  # (g, n_mu, 3, R)
+    inv = 1.0 / m
+    dm = -(inv * inv)  # d mu/dm: the force parts' 1/m (:meth:`~.selftuning.SelfTuningEstimator._mu_maps`)
+    sigma[:, :ny, 0] += np.swapaxes(v[:, :, n : n + ny] * dm[:, None], 1, 2)
+    sigma[:, ny : ny + nv, 0] += np.swapaxes(v[:, :, 2 * n : 2 * n + nv] * dm[:, None], 1, 2)
+    if uses_z:
+        sigma[:, ny + nv, 0] += v[:, :, 3 * n + 1] * (inv * inv)
+    sigma = np.ascontiguousarray(sigma.transpose(3, 0, 1, 2))  # (R, g, n_mu, 3)
+    return form.G[:, ages] @ sigma
+
+
 def _model_rows(sources: list, offsets: list) -> np.ndarray:
     """The windows' d gamma / d(m, c, k) of the fields, their offsets' included, (samples, R, 6, 3):
     J = Wf v per sample, one product per plan for its samples (consecutive ages: Wf a view, each
@@ -599,10 +649,12 @@ def _model_rows(sources: list, offsets: list) -> np.ndarray:
         g[1].append(k)
         g[2].append(src[3])
         g[3].append(src[5])
-    Wf0 = sources[0][4]
-    R = Wf0.shape[0]
+    R = len(offsets[0])
     J = np.empty((len(sources), R, 6, 3))
     for Wf, ks, idx, vs in groups.values():
+        if isinstance(Wf, ModelForm):
+            J[ks] = np.swapaxes(_form_rows(Wf, idx, vs), 0, 1)
+            continue
         i0 = idx[0]
         W = Wf[:, i0 : i0 + len(idx)] if idx == list(range(i0, i0 + len(idx))) else Wf[:, idx]
         v = np.ascontiguousarray(np.swapaxes(np.array(vs), 0, 1)[..., None])  # (R, g, width, 1)
