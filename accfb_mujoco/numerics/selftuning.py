@@ -528,7 +528,8 @@ class SelfTuningEstimator:
         """Window j's part of :meth:`_std_record`: (j, L, z, i, form, now), its plan's rows of the
         fields on the noise state (V8), made once per plan, at its latest age's index i, and with the
         model's share (``model``) what makes its d gamma / d(m, c, k) of the fields: the plan's
-        :class:`~.selftuning_uncertainty.ModelForm` and (v, gamma) now, or where that form does not
+        :class:`~.selftuning_uncertainty.ModelForm` and (the window's force moments [Ju; Uu],
+        u_prev with z, gamma) now, or where that form does not
         hold the plan's W of the fields (:meth:`_jacobian_plan`, (runs, ages, 6 * 3, 3 n + 2)) and the
         v it multiplies now (:meth:`_model_jacobian`)."""
         self._G_noise(j)  # makes the window's plan if needed
@@ -542,13 +543,14 @@ class SelfTuningEstimator:
         jm = self._fplans[j]
         if jm is None or jm[0] is not plan[0]:
             jm = self._fplans[j] = (plan[0], self._model_form(plan))
-        R = self.n_runs
-        v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
         if isinstance(jm[1], np.ndarray):
+            R = self.n_runs
+            v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
             return j, made[1], made[2], i, jm[1], v
         solved = self._solved[j]  # gamma of the window now (:meth:`_solve`, at this sample)
         gamma = solved[1] if solved is not None and solved[0] == self._age_keys[j] else self._solve(j)
-        return j, made[1], made[2], i, jm[1], (v, gamma)
+        u_prev = self._u_prev.copy() if self._tables.uses_z else None
+        return j, made[1], made[2], i, jm[1], (self._moments[j, :, 1:].copy(), u_prev, gamma)
 
     def _model_form(self, plan: tuple):
         """What makes d gamma / d(m, c, k) of the fields at the plan's ages: where Q is square, free of

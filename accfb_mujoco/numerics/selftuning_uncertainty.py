@@ -612,35 +612,55 @@ class ModelForm:
     sizes: tuple
 
 
-def _form_rows(form: ModelForm, idx: list, now: list) -> np.ndarray:
-    """:class:`ModelForm`'s J (R, g, 6, 3) of g samples at the plan's ages ``idx``, ``now`` their
-    (v, gamma): products of the same shapes per sample (per sample, or per run and sample)."""
-    n, ny, nv, uses_z = form.sizes
-    v = np.array([x[0] for x in now])  # (g, R, width)
-    gamma = np.array([x[1] for x in now])  # (g, R, n_eq)
-    g, R = v.shape[:2]
-    m, c, k = form.mass, form.damping, form.stiffness
+def _ages(idx: list):
+    """A plan's ages ``idx`` as a slice where they follow each other (a view), else as they are."""
     i0 = idx[0]
-    ages = slice(i0, i0 + g) if idx == list(range(i0, i0 + g)) else idx
-    rho = -(form.moved[ages] @ np.swapaxes(gamma, 1, 2))  # (g, 2 r, R): Aa_Q - Aa_P G on mu, b's
+    return slice(i0, i0 + len(idx)) if idx == list(range(i0, i0 + len(idx))) else idx
+
+
+def _form_rows(groups: list, K: int, R: int) -> np.ndarray:
+    """:class:`ModelForm`'s J (R, K, 6, 3) of K samples, ``groups`` (form, samples, ages, now) per plan,
+    now each sample's (force moments [Ju; Uu] (R, 2, n), u_prev or None, gamma): the plans' rows
+    gathered, then elementwise steps and products of the same shapes per sample (per sample, or per
+    run and sample) for all of them at once."""
+    form = groups[0][0]
+    n, ny, nv, uses_z = form.sizes
+    Mp = np.empty((K, *form.moved.shape[1:]))
+    Qi = np.empty((K, *form.Q_inv.shape[1:]))
+    G = np.empty((R, K, *form.G.shape[2:]))
+    model = np.empty((3, K, R))  # m, c, k of each sample's plan
+    forces = np.empty((K, R, 2, n))
+    gamma = np.empty((K, R, form.moved.shape[-1]))
+    u_prev = np.empty((K, R)) if uses_z else None
+    for form, ks, idx, now in groups:
+        ages = _ages(idx)
+        Mp[ks], Qi[ks], G[:, ks] = form.moved[ages], form.Q_inv[ages], form.G[:, ages]
+        model[0, ks], model[1, ks], model[2, ks] = form.mass, form.damping, form.stiffness
+        forces[ks] = [x[0] for x in now]
+        gamma[ks] = [x[2] for x in now]
+        if uses_z:
+            u_prev[ks] = [x[1] for x in now]
+    m, c, k = model[0][:, None], model[1][:, None], model[2][:, None]  # (K, 1, R)
+    rho = -(Mp @ np.swapaxes(gamma, 1, 2))  # (K, 2 r, R): Aa_Q - Aa_P G on mu, b's
     r = rho.shape[1] // 2
     rho_a, rho_b = rho[:, :r], rho[:, r:]
-    chain = np.stack([rho_a * (c / m**2) + rho_b * (k / m**2), -rho_a / m, -rho_b / m], axis=2)  # (g, r, 3, R)
-    sigma = (form.Q_inv[ages] @ chain.reshape(g, r, 3 * R)).reshape(g, -1, 3, R)  # (g, n_mu, 3, R)
-    inv = 1.0 / m
+    chain = np.stack([rho_a * (c / m**2) + rho_b * (k / m**2), -rho_a / m, -rho_b / m], axis=2)  # (K, r, 3, R)
+    sigma = (Qi @ chain.reshape(K, r, 3 * R)).reshape(K, -1, 3, R)  # (K, n_mu, 3, R)
+    inv = 1.0 / model[0]  # (K, R)
     dm = -(inv * inv)  # d mu/dm: the force parts' 1/m (:meth:`~.selftuning.SelfTuningEstimator._mu_maps`)
-    sigma[:, :ny, 0] += np.swapaxes(v[:, :, n : n + ny] * dm[:, None], 1, 2)
-    sigma[:, ny : ny + nv, 0] += np.swapaxes(v[:, :, 2 * n : 2 * n + nv] * dm[:, None], 1, 2)
+    sigma[:, :ny, 0] += np.swapaxes(forces[:, :, 0, :ny] * dm[:, :, None], 1, 2)
+    sigma[:, ny : ny + nv, 0] += np.swapaxes(forces[:, :, 1, :nv] * dm[:, :, None], 1, 2)
     if uses_z:
-        sigma[:, ny + nv, 0] += v[:, :, 3 * n + 1] * (inv * inv)
-    sigma = np.ascontiguousarray(sigma.transpose(3, 0, 1, 2))  # (R, g, n_mu, 3)
-    return form.G[:, ages] @ sigma
+        sigma[:, ny + nv, 0] += u_prev * (inv * inv)
+    sigma = np.ascontiguousarray(sigma.transpose(3, 0, 1, 2))  # (R, K, n_mu, 3)
+    return G @ sigma
 
 
 def _model_rows(sources: list, offsets: list) -> np.ndarray:
     """The windows' d gamma / d(m, c, k) of the fields, their offsets' included, (samples, R, 6, 3):
-    J = Wf v per sample, one product per plan for its samples (consecutive ages: Wf a view, each
-    product the same (18, width) by (width, 1) as a sample's alone)."""
+    J = G sigma (:class:`ModelForm`, :func:`_form_rows`), or J = Wf v, one product per plan for its
+    samples (consecutive ages: Wf a view, each product the same (18, width) by (width, 1) as a
+    sample's alone)."""
     groups: dict[int, tuple] = {}
     for k, src in enumerate(sources):
         g = groups.get(id(src[4]))
@@ -651,12 +671,19 @@ def _model_rows(sources: list, offsets: list) -> np.ndarray:
         g[3].append(src[5])
     R = len(offsets[0])
     J = np.empty((len(sources), R, 6, 3))
+    forms = [g for g in groups.values() if isinstance(g[0], ModelForm)]
+    if forms:
+        at = [k for g in forms for k in g[1]]
+        local = []  # the groups with their samples' places among ``at``
+        i = 0
+        for form, ks, idx, now in forms:
+            local.append((form, list(range(i, i + len(ks))), idx, now))
+            i += len(ks)
+        J[at] = np.swapaxes(_form_rows(local, len(at), R), 0, 1)
     for Wf, ks, idx, vs in groups.values():
         if isinstance(Wf, ModelForm):
-            J[ks] = np.swapaxes(_form_rows(Wf, idx, vs), 0, 1)
             continue
-        i0 = idx[0]
-        W = Wf[:, i0 : i0 + len(idx)] if idx == list(range(i0, i0 + len(idx))) else Wf[:, idx]
+        W = Wf[:, _ages(idx)]
         v = np.ascontiguousarray(np.swapaxes(np.array(vs), 0, 1)[..., None])  # (R, g, width, 1)
         J[ks] = np.swapaxes((W @ v).reshape(R, len(idx), 6, 3), 0, 1)
     J[:, :, 0] += np.array(offsets)
