@@ -528,8 +528,7 @@ class SelfTuningEstimator:
         """Window j's part of :meth:`_std_record`: (j, L, z, i, form, now), its plan's rows of the
         fields on the noise state (V8), made once per plan, at its latest age's index i, and with the
         model's share (``model``) what makes its d gamma / d(m, c, k) of the fields: the plan's
-        :class:`~.selftuning_uncertainty.ModelForm` and (the window's force moments [Ju; Uu],
-        u_prev with z, gamma) now, or where that form does not
+        :class:`~.selftuning_uncertainty.ModelForm` and (f, gamma) now, or where that form does not
         hold the plan's W of the fields (:meth:`_jacobian_plan`, (runs, ages, 6 * 3, 3 n + 2)) and the
         v it multiplies now (:meth:`_model_jacobian`)."""
         self._G_noise(j)  # makes the window's plan if needed
@@ -549,15 +548,18 @@ class SelfTuningEstimator:
             return j, made[1], made[2], i, jm[1], v
         solved = self._solved[j]  # gamma of the window now (:meth:`_solve`, at this sample)
         gamma = solved[1] if solved is not None and solved[0] == self._age_keys[j] else self._solve(j)
-        u_prev = self._u_prev.copy() if self._tables.uses_z else None
-        return j, made[1], made[2], i, jm[1], (self._moments[j, :, 1:].copy(), u_prev, gamma)
+        tables, M = self._tables, self._moments[j]
+        parts = [M[:, 1, : tables.ny], M[:, 2, : tables.nv]]  # mu's force parts times m, (-u_prev on z)
+        if tables.uses_z:
+            parts.append(-self._u_prev[:, None])
+        return j, made[1], made[2], i, jm[1], (np.concatenate(parts, axis=1), gamma)
 
     def _model_form(self, plan: tuple):
         """What makes d gamma / d(m, c, k) of the fields at the plan's ages: where Q is square, free of
         the model and well conditioned (the integral sets; :meth:`_p_inverse`), J = G sigma with
         sigma from gamma and v now (:class:`~.selftuning_uncertainty.ModelForm`): no product per run
         and age here. Otherwise the plan's W of the fields (:meth:`_jacobian_plan`)."""
-        tables, ne = self._tables, self._tables.n_eq
+        ne = self._tables.n_eq
         G, pieces = plan[1], plan[2]
         Q = pieces[:, 0, :, ne:]
         if Q.shape[-1] == ne and not pieces[:, 1:3, :, ne:].any():
@@ -567,14 +569,13 @@ class SelfTuningEstimator:
                 moved = pieces[:, 1:3]  # per unit a and b: on P's columns alone
                 rows = np.flatnonzero(np.abs(moved).sum(axis=(0, 1, 3)))
                 ages = moved.shape[0]
-                return ModelForm(
+                return ModelForm.of(
                     np.ascontiguousarray(Q_inv[..., rows]),
                     np.ascontiguousarray(moved[:, :, rows, :ne]).reshape(ages, 2 * rows.size, ne),
                     np.ascontiguousarray(G[:, :, self._variance.field_rows]),
                     self.mass,
                     self.damping,
                     self.stiffness,
-                    (tables.n, tables.ny, tables.nv, tables.uses_z),
                 )
         return self._jacobian_plan(plan, self._variance.field_rows)
 

@@ -92,9 +92,20 @@ class _Fresh:
             S, B = np.zeros((cap, self.m, self.m)), np.zeros((cap, self.m))
             S[: lo + 1], B[: lo + 1] = self._S[: lo + 1], self._B[: lo + 1]
             self._S, self._B = S, B
+        B = self._B
+        if k == lo + 1:  # one step (a std read at every sample): the same operations on its rows alone
+            w = self.weights[lo]
+            a, b, bp = w[:, 0].reshape(self.m), w[:, 1].reshape(self.m), B[lo]
+            B[k] = b
+            M = a[:, None] * bp[None, :]
+            M += bp[:, None] * a[None, :]
+            M += a[:, None] * a[None, :]
+            M += b[:, None] * b[None, :]
+            np.add(M, self._S[lo], out=self._S[k])
+            self._made = k
+            return
         w = np.array(self.weights[lo:k]).reshape(k - lo, -1, 2, self.m // len(self.weights[0]))
         a = w[:, :, 0].reshape(k - lo, self.m)
-        B = self._B
         B[lo + 1 : k + 1] = w[:, :, 1].reshape(k - lo, self.m)
         bp, b = B[lo:k], B[lo + 1 : k + 1]
         M = a[:, :, None] * bp[:, None, :]
@@ -115,9 +126,20 @@ class _Fresh:
                 base[:, c, :] = 0.0
                 base[:, :, c] = 0.0
             self._base = base
+        m, d = self.m, self.base.shape[-1]
+        if len(ks) == 1:  # (the same numbers, placed one by one)
+            k = int(ks[0])
+            self._sums(k)
+            E = np.zeros((1, d, d))
+            E[0, :m, :m] = self._S[k]
+            p = self.q0 if k % 2 else self.p0
+            b = self._B[k]
+            E[0, p, :m] = b
+            E[0, :m, p] = b
+            E[0, p, p] = 1.0
+            return self._base, E
         ks = np.asarray(ks)
         self._sums(int(ks.max()))
-        m, d = self.m, self.base.shape[-1]
         E = np.zeros((ks.size, d, d))
         E[:, :m, :m] = self._S[ks]
         p = np.where((ks % 2).astype(bool), self.q0, self.p0)  # the latest sample's component alternates
@@ -575,6 +597,9 @@ class SelfTuningCovariance:
 def _gather(items: list) -> np.ndarray:
     """(A, i) per sample, A (R, ages, ...) a plan's array and i an age's index: A[:, i] of every sample,
     stacked, (samples, R, ...); one gather per array (consecutive ages: a view)."""
+    if len(items) == 1:
+        a, i = items[0]
+        return np.swapaxes(a[:, i : i + 1], 0, 1).copy()
     groups: dict[int, tuple] = {}
     for k, (a, i) in enumerate(items):
         g = groups.get(id(a))
@@ -593,23 +618,29 @@ def _gather(items: list) -> np.ndarray:
 class ModelForm:
     """d gamma / d(m, c, k) at a plan's ages where Q is square, free of the model and well conditioned
     (V10): [P | Q] moves with (a, b) on P's rows ``rows`` alone, so d gamma/da = P^-1 (-Aa_P gamma) and
-    P^-1 = G Q^-1, and with the chain rule and d mu/dm (the force parts' 1/m)
+    P^-1 = G Q^-1, and with the chain rule (da/dm = c/m^2, da/dc = -1/m; b alike) and d mu/dm (the
+    force parts' 1/m: -f/m^2, f = [Ju, Uu(, -u_prev)] the force parts of mu times m)
 
-        J = G sigma,  sigma = Q^-1[:, rows] chain(-[Aa_P; Ab_P] gamma) (+ d mu/dm on m's column),
+        J = G sigma,  sigma = Q^-1[:, rows] chain^T (-[Aa_P; Ab_P] gamma) (- f/m^2 on m's column),
 
-    from gamma and v = [Ys, Ju, Uu, y_prev, u_prev] of the sample, the plan's G and the ages' Q^-1.
+    from gamma and f of the sample, the plan's G and the ages' Q^-1.
 
     Attributes: Q_inv (ages, n_mu, r) Q^-1's columns of those rows; moved (ages, 2 r, n_eq) their
-    rows of Aa_P, then Ab_P; G (runs, ages, 6, n_mu) G's rows of the fields; mass, damping,
-    stiffness (runs,) the model of the plan; sizes (n, ny, nv, uses_z) of v and mu."""
+    rows of Aa_P, then Ab_P; G (runs, ages, 6, n_mu) G's rows of the fields; chain (2, 1, 3, runs)
+    d(a, b)/d(m, c, k) of each run's model; dm (runs, 1) -1/m^2."""
 
     Q_inv: np.ndarray
     moved: np.ndarray
     G: np.ndarray
-    mass: np.ndarray
-    damping: np.ndarray
-    stiffness: np.ndarray
-    sizes: tuple
+    chain: np.ndarray
+    dm: np.ndarray
+
+    @classmethod
+    def of(cls, Q_inv, moved, G, mass, damping, stiffness) -> ModelForm:
+        inv = 1.0 / mass
+        zero = np.zeros_like(mass)
+        chain = np.array([[damping / mass**2, -inv, zero], [stiffness / mass**2, zero, -inv]])[:, None]
+        return cls(Q_inv, moved, G, chain, (-(inv * inv))[:, None])
 
 
 def _ages(idx: list):
@@ -620,40 +651,36 @@ def _ages(idx: list):
 
 def _form_rows(groups: list, K: int, R: int) -> np.ndarray:
     """:class:`ModelForm`'s J (R, K, 6, 3) of K samples, ``groups`` (form, samples, ages, now) per plan,
-    now each sample's (force moments [Ju; Uu] (R, 2, n), u_prev or None, gamma): the plans' rows
-    gathered, then elementwise steps and products of the same shapes per sample (per sample, or per
-    run and sample) for all of them at once."""
+    now each sample's (f, gamma) (:class:`ModelForm`): the plans' rows gathered (views for one plan's
+    ages in a row), then elementwise steps and products of the same shapes per sample (per sample, or
+    per run and sample) for all of them at once."""
     form = groups[0][0]
-    n, ny, nv, uses_z = form.sizes
-    Mp = np.empty((K, *form.moved.shape[1:]))
-    Qi = np.empty((K, *form.Q_inv.shape[1:]))
-    G = np.empty((R, K, *form.G.shape[2:]))
-    model = np.empty((3, K, R))  # m, c, k of each sample's plan
-    forces = np.empty((K, R, 2, n))
-    gamma = np.empty((K, R, form.moved.shape[-1]))
-    u_prev = np.empty((K, R)) if uses_z else None
-    for form, ks, idx, now in groups:
-        ages = _ages(idx)
-        Mp[ks], Qi[ks], G[:, ks] = form.moved[ages], form.Q_inv[ages], form.G[:, ages]
-        model[0, ks], model[1, ks], model[2, ks] = form.mass, form.damping, form.stiffness
-        forces[ks] = [x[0] for x in now]
-        gamma[ks] = [x[2] for x in now]
-        if uses_z:
-            u_prev[ks] = [x[1] for x in now]
-    m, c, k = model[0][:, None], model[1][:, None], model[2][:, None]  # (K, 1, R)
-    rho = -(Mp @ np.swapaxes(gamma, 1, 2))  # (K, 2 r, R): Aa_Q - Aa_P G on mu, b's
+    ages = _ages(groups[0][2])
+    if len(groups) == 1 and isinstance(ages, slice):  # one plan, its ages in a row: views of its rows
+        now = groups[0][3]
+        Mp, Qi, G, chain, dm = form.moved[ages], form.Q_inv[ages], form.G[:, ages], form.chain, form.dm
+        f = np.array([x[0] for x in now])  # (K, R, n_mu)
+        gamma = np.array([x[1] for x in now])  # (K, R, n_eq)
+    else:
+        Mp = np.empty((K, *form.moved.shape[1:]))
+        Qi = np.empty((K, *form.Q_inv.shape[1:]))
+        G = np.empty((R, K, *form.G.shape[2:]))
+        chain = np.empty((K, *form.chain.shape))
+        dm = np.empty((K, R, 1))
+        f = np.empty((K, R, form.G.shape[-1]))
+        gamma = np.empty((K, R, form.moved.shape[-1]))
+        for form, ks, idx, now in groups:
+            ages = _ages(idx)
+            Mp[ks], Qi[ks], G[:, ks] = form.moved[ages], form.Q_inv[ages], form.G[:, ages]
+            chain[ks], dm[ks] = form.chain, form.dm
+            f[ks] = [x[0] for x in now]
+            gamma[ks] = [x[1] for x in now]
+    rho = -(Mp @ np.swapaxes(gamma, 1, 2))  # (K, 2 r, R): -[Aa_P; Ab_P] gamma
     r = rho.shape[1] // 2
-    rho_a, rho_b = rho[:, :r], rho[:, r:]
-    chain = np.stack([rho_a * (c / m**2) + rho_b * (k / m**2), -rho_a / m, -rho_b / m], axis=2)  # (K, r, 3, R)
-    sigma = (Qi @ chain.reshape(K, r, 3 * R)).reshape(K, -1, 3, R)  # (K, n_mu, 3, R)
-    inv = 1.0 / model[0]  # (K, R)
-    dm = -(inv * inv)  # d mu/dm: the force parts' 1/m (:meth:`~.selftuning.SelfTuningEstimator._mu_maps`)
-    sigma[:, :ny, 0] += np.swapaxes(forces[:, :, 0, :ny] * dm[:, :, None], 1, 2)
-    sigma[:, ny : ny + nv, 0] += np.swapaxes(forces[:, :, 1, :nv] * dm[:, :, None], 1, 2)
-    if uses_z:
-        sigma[:, ny + nv, 0] += u_prev * (inv * inv)
-    sigma = np.ascontiguousarray(sigma.transpose(3, 0, 1, 2))  # (R, K, n_mu, 3)
-    return G @ sigma
+    rho = (rho.reshape(K, 2, r, 1, R) * chain).sum(axis=1)  # (K, r, 3, R): on m, c, k
+    sigma = (Qi @ rho.reshape(K, r, 3 * R)).reshape(K, -1, 3, R)  # (K, n_mu, 3, R)
+    sigma[:, :, 0] += np.swapaxes(f * dm, 1, 2)  # d mu/dm on m's
+    return G @ sigma.transpose(3, 0, 1, 2)
 
 
 def _model_rows(sources: list, offsets: list) -> np.ndarray:
@@ -672,6 +699,10 @@ def _model_rows(sources: list, offsets: list) -> np.ndarray:
     R = len(offsets[0])
     J = np.empty((len(sources), R, 6, 3))
     forms = [g for g in groups.values() if isinstance(g[0], ModelForm)]
+    if len(sources) == 1 and forms:  # one sample (a std read at its sample): the same steps
+        J = np.swapaxes(_form_rows(forms, 1, R), 0, 1)
+        J[:, :, 0] += offsets[0]
+        return J
     if forms:
         at = [k for g in forms for k in g[1]]
         local = []  # the groups with their samples' places among ``at``
@@ -714,13 +745,14 @@ def std_rows(parts: list, n_runs: int) -> np.ndarray:
     K, R = len(got), n_runs
     # the estimate's rows Z (K, R, 6, d): the supplying window's, or the cross-fade w old + (1 - w) new
     # (x(0) the oldest window's alone), z's column on the latest sample; x(0) the frozen one (V4)
-    w = np.array([g[0][2] for g in got])
+    ws = [g[0][2] for g in got]
     old = [g[1][0] for g in got]
     Z = _gather([(src[1], src[3]) for src in old])
-    fade = np.flatnonzero(w != 1.0)
+    fade = [k for k, wk in enumerate(ws) if wk != 1.0]
     faded = [got[k][1][1] for k in fade]
     has_z = old[0][2] is not None
-    if fade.size:
+    if fade:
+        w = np.array(ws)
         wf = w[fade][:, None, None, None]
         Zo = Z[fade]
         Zf = Zo * wf
@@ -731,16 +763,16 @@ def std_rows(parts: list, n_runs: int) -> np.ndarray:
         p = np.array([g[2] for g in got])
         z = _gather([(src[2], src[3]) for src in old])  # (K, R, 6)
         zk = z.copy()
-        if fade.size:
+        if fade:
             wz = w[fade][:, None, None]
             zf = z[fade] * wz
             zf += (1.0 - wz) * _gather([(src[2], src[3]) for src in faded])
             zf[:, :, 3:5] = z[fade][:, :, 3:5]
             zk[fade] = zf
         Z[np.arange(K), :, :, p] = zk
-    frozen = np.array([g[3] for g in got])
-    if frozen.any():
-        Z[frozen, :, 3:5] = got[int(np.flatnonzero(frozen)[0])][6]
+    frozen = [k for k, g in enumerate(got) if g[3]]
+    if frozen:
+        Z[frozen, :, 3:5] = got[frozen[0]][6]
     # the estimates' covariance (K, R, 6, 6): Z P Z^T sigma^2, a shared P in one product for every run's rows
     C = np.empty((K, R, 6, 6))
     by_P: dict[tuple, list[int]] = {}  # by the covariance's sharing, and the lazy run that gives it
@@ -791,8 +823,9 @@ def std_rows(parts: list, n_runs: int) -> np.ndarray:
         C[model] += J @ S @ np.swapaxes(J, -1, -2)
     var = C.reshape(K, R, 36)[:, :, ::7]
     cov_x_xdot = C[:, :, 1, 2]
-    known = np.array([g[10] for g in got])
-    var[~known, :, 3:5] = np.nan
+    unknown = [k for k, g in enumerate(got) if not g[10]]
+    if unknown:
+        var[unknown, :, 3:5] = np.nan
     s = np.sqrt(np.maximum(var, 0.0))
     for k, g in enumerate(got):
         if g[11] is not None:
