@@ -405,6 +405,7 @@ class SelfTuningEstimator:
         self._lplans: list[tuple | None] = [None] * n_windows  # a plan's rows of the fields on the noise state (V8)
         self._fplans: list[tuple | None] = [None] * n_windows  # the model's rows of the fields, for the std's records
         self._solved: list[tuple | None] = [None] * n_windows  # each window's latest (age key, gamma) (_solve)
+        self._form_model: tuple | None = None  # ((mass, damping, stiffness), ModelForm.factors) of the model in use
         nan = np.full(n_runs, np.nan)
         # fields of a window's solution as the algebraic estimator's (ESTIMATE_FIELDS): int x, x, xdot (and the
         # bias) blended in a hand-over; a window's own x(0) and start the dominant's; x(0) of the run frozen
@@ -528,7 +529,8 @@ class SelfTuningEstimator:
         """Window j's part of :meth:`_std_record`: (j, L, z, i, form, now), its plan's rows of the
         fields on the noise state (V8), made once per plan, at its latest age's index i, and with the
         model's share (``model``) what makes its d gamma / d(m, c, k) of the fields: the plan's
-        :class:`~.selftuning_uncertainty.ModelForm` and (f, gamma) now, or where that form does not
+        :class:`~.selftuning_uncertainty.ModelForm` and (its force moments [Ju; Uu], gamma, u_prev
+        with z) now, or where that form does not
         hold the plan's W of the fields (:meth:`_jacobian_plan`, (runs, ages, 6 * 3, 3 n + 2)) and the
         v it multiplies now (:meth:`_model_jacobian`)."""
         self._G_noise(j)  # makes the window's plan if needed
@@ -548,11 +550,8 @@ class SelfTuningEstimator:
             return j, made[1], made[2], i, jm[1], v
         solved = self._solved[j]  # gamma of the window now (:meth:`_solve`, at this sample)
         gamma = solved[1] if solved is not None and solved[0] == self._age_keys[j] else self._solve(j)
-        tables, M = self._tables, self._moments[j]
-        parts = [M[:, 1, : tables.ny], M[:, 2, : tables.nv]]  # mu's force parts times m, (-u_prev on z)
-        if tables.uses_z:
-            parts.append(-self._u_prev[:, None])
-        return j, made[1], made[2], i, jm[1], (np.concatenate(parts, axis=1), gamma)
+        forces = self._moments[j, :, 1:].copy()  # [Ju; Uu], mu's force parts times m (with u_prev on z)
+        return j, made[1], made[2], i, jm[1], (forces, gamma, self._u_prev.copy() if self._tables.uses_z else None)
 
     def _model_form(self, plan: tuple):
         """What makes d gamma / d(m, c, k) of the fields at the plan's ages: where Q is square, free of
@@ -569,13 +568,16 @@ class SelfTuningEstimator:
                 moved = pieces[:, 1:3]  # per unit a and b: on P's columns alone
                 rows = np.flatnonzero(np.abs(moved).sum(axis=(0, 1, 3)))
                 ages = moved.shape[0]
-                return ModelForm.of(
+                model, now = self._form_model, (self.mass, self.damping, self.stiffness)
+                if model is None or any(a is not b for a, b in zip(model[0], now, strict=True)):  # once per model
+                    model = self._form_model = (now, ModelForm.factors(*now))
+                tables = self._tables
+                return ModelForm(
                     np.ascontiguousarray(Q_inv[..., rows]),
                     np.ascontiguousarray(moved[:, :, rows, :ne]).reshape(ages, 2 * rows.size, ne),
                     np.ascontiguousarray(G[:, :, self._variance.field_rows]),
-                    self.mass,
-                    self.damping,
-                    self.stiffness,
+                    *model[1],
+                    (tables.ny, tables.nv, tables.uses_z),
                 )
         return self._jacobian_plan(plan, self._variance.field_rows)
 

@@ -227,6 +227,7 @@ class SelfTuningCovariance:
         self._Z = np.zeros((n_runs, 6, d))  # the rows of the six fields on the noise state (:meth:`_rows`)
         self._frozen_rows = np.zeros((2, d))  # x(0), xdot(0) once frozen: their own components
         self._frozen_rows[0, self.cov.frozen[0]] = self._frozen_rows[1, self.cov.frozen[1]] = 1.0
+        self._supports: dict[tuple, np.ndarray] = {}  # :meth:`support`'s, made once each
         # ghosts (V12): frozen copies of the components a held prediction was made from, per run, with
         # their covariance with X (R, d, capacity) and with each other (R, capacity, capacity)
         self.n_ghosts = np.zeros(n_runs, dtype=np.int64)
@@ -498,7 +499,21 @@ class SelfTuningCovariance:
             frozen or supplied[0] == 0,
             self.lost.copy() if self.any_lost else None,
             has_bias,
+            self.support,
         )
+
+    def support(self, key: tuple) -> np.ndarray:
+        """The components an estimate's rows can touch, ``key`` (old window, new window or -1 without a
+        cross-fade, the latest sample's component or -1 without z, whether x(0) is frozen): the
+        windows' sample moments and offsets, z's component, the frozen x(0), in order."""
+        cols = self._supports.get(key)
+        if cols is None:
+            cov, n = self.cov, self.n
+            old, new, p, frozen = key
+            at = [c for j in (old, new) if j >= 0 for c in (*range(j * n, j * n + self.n_ys), cov.offset[j])]
+            at += ([p] if p >= 0 else []) + (list(cov.frozen) if frozen else [])
+            cols = self._supports[key] = np.array(sorted(at))
+        return cols
 
     def std_of(self, record, has_bias: bool) -> EstimateStd:
         """The standard deviations of one sample's :meth:`record` (:func:`std_rows`' numbers for it)."""
@@ -627,20 +642,22 @@ class ModelForm:
 
     Attributes: Q_inv (ages, n_mu, r) Q^-1's columns of those rows; moved (ages, 2 r, n_eq) their
     rows of Aa_P, then Ab_P; G (runs, ages, 6, n_mu) G's rows of the fields; chain (2, 1, 3, runs)
-    d(a, b)/d(m, c, k) of each run's model; dm (runs, 1) -1/m^2."""
+    d(a, b)/d(m, c, k) of each run's model; dm (runs, 1) -1/m^2; sizes (ny, nv, uses_z) of mu."""
 
     Q_inv: np.ndarray
     moved: np.ndarray
     G: np.ndarray
     chain: np.ndarray
     dm: np.ndarray
+    sizes: tuple
 
-    @classmethod
-    def of(cls, Q_inv, moved, G, mass, damping, stiffness) -> ModelForm:
+    @staticmethod
+    def factors(mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``chain`` and ``dm`` of a model (runs,)."""
         inv = 1.0 / mass
         zero = np.zeros_like(mass)
         chain = np.array([[damping / mass**2, -inv, zero], [stiffness / mass**2, zero, -inv]])[:, None]
-        return cls(Q_inv, moved, G, chain, (-(inv * inv))[:, None])
+        return chain, (-(inv * inv))[:, None]
 
 
 def _ages(idx: list):
@@ -651,30 +668,32 @@ def _ages(idx: list):
 
 def _form_rows(groups: list, K: int, R: int) -> np.ndarray:
     """:class:`ModelForm`'s J (R, K, 6, 3) of K samples, ``groups`` (form, samples, ages, now) per plan,
-    now each sample's (f, gamma) (:class:`ModelForm`): the plans' rows gathered (views for one plan's
-    ages in a row), then elementwise steps and products of the same shapes per sample (per sample, or
-    per run and sample) for all of them at once."""
+    now each sample's (force moments [Ju; Uu] (R, 2, n), gamma, u_prev or None) (:class:`ModelForm`):
+    the plans' rows gathered (views for one plan's ages in a row), then elementwise steps and
+    products of the same shapes per sample (per sample, or per run and sample) for all of them at once."""
     form = groups[0][0]
+    ny, nv, uses_z = form.sizes
     ages = _ages(groups[0][2])
     if len(groups) == 1 and isinstance(ages, slice):  # one plan, its ages in a row: views of its rows
         now = groups[0][3]
         Mp, Qi, G, chain, dm = form.moved[ages], form.Q_inv[ages], form.G[:, ages], form.chain, form.dm
-        f = np.array([x[0] for x in now])  # (K, R, n_mu)
-        gamma = np.array([x[1] for x in now])  # (K, R, n_eq)
     else:
         Mp = np.empty((K, *form.moved.shape[1:]))
         Qi = np.empty((K, *form.Q_inv.shape[1:]))
         G = np.empty((R, K, *form.G.shape[2:]))
         chain = np.empty((K, *form.chain.shape))
         dm = np.empty((K, R, 1))
-        f = np.empty((K, R, form.G.shape[-1]))
-        gamma = np.empty((K, R, form.moved.shape[-1]))
-        for form, ks, idx, now in groups:
+        for form, ks, idx, _ in groups:
             ages = _ages(idx)
             Mp[ks], Qi[ks], G[:, ks] = form.moved[ages], form.Q_inv[ages], form.G[:, ages]
             chain[ks], dm[ks] = form.chain, form.dm
-            f[ks] = [x[0] for x in now]
-            gamma[ks] = [x[1] for x in now]
+        now = [x for g in groups for x in g[3]]  # the groups' samples are in order
+    forces = np.array([x[0] for x in now])  # (K, R, 2, n)
+    gamma = np.array([x[1] for x in now])  # (K, R, n_eq)
+    f = [forces[:, :, 0, :ny], forces[:, :, 1, :nv]]  # mu's force parts times m, (-u_prev on z)
+    if uses_z:
+        f.append(-np.array([x[2] for x in now])[:, :, None])
+    f = np.concatenate(f, axis=2)  # (K, R, n_mu)
     rho = -(Mp @ np.swapaxes(gamma, 1, 2))  # (K, 2 r, R): -[Aa_P; Ab_P] gamma
     r = rho.shape[1] // 2
     rho = (rho.reshape(K, 2, r, 1, R) * chain).sum(axis=1)  # (K, r, 3, R): on m, c, k
@@ -687,7 +706,7 @@ def _model_rows(sources: list, offsets: list) -> np.ndarray:
     """The windows' d gamma / d(m, c, k) of the fields, their offsets' included, (samples, R, 6, 3):
     J = G sigma (:class:`ModelForm`, :func:`_form_rows`), or J = Wf v, one product per plan for its
     samples (consecutive ages: Wf a view, each product the same (18, width) by (width, 1) as a
-    sample's alone)."""
+    sample's alone). ``offsets``: each sample's (J_offset, window), the offset's rows J_offset[:, j]."""
     groups: dict[int, tuple] = {}
     for k, src in enumerate(sources):
         g = groups.get(id(src[4]))
@@ -696,12 +715,12 @@ def _model_rows(sources: list, offsets: list) -> np.ndarray:
         g[1].append(k)
         g[2].append(src[3])
         g[3].append(src[5])
-    R = len(offsets[0])
+    R = offsets[0][0].shape[0]
     J = np.empty((len(sources), R, 6, 3))
     forms = [g for g in groups.values() if isinstance(g[0], ModelForm)]
     if len(sources) == 1 and forms:  # one sample (a std read at its sample): the same steps
         J = np.swapaxes(_form_rows(forms, 1, R), 0, 1)
-        J[:, :, 0] += offsets[0]
+        J[:, :, 0] += offsets[0][0][:, offsets[0][1]]
         return J
     if forms:
         at = [k for g in forms for k in g[1]]
@@ -717,7 +736,11 @@ def _model_rows(sources: list, offsets: list) -> np.ndarray:
         W = Wf[:, _ages(idx)]
         v = np.ascontiguousarray(np.swapaxes(np.array(vs), 0, 1)[..., None])  # (R, g, width, 1)
         J[ks] = np.swapaxes((W @ v).reshape(R, len(idx), 6, 3), 0, 1)
-    J[:, :, 0] += np.array(offsets)
+    first = offsets[0]
+    if all(o[0] is first[0] and o[1] == first[1] for o in offsets):  # (the same for every sample)
+        J[:, :, 0] += first[0][:, first[1]]
+    else:
+        J[:, :, 0] += np.array([o[0][:, o[1]] for o in offsets])
     return J
 
 
@@ -773,25 +796,32 @@ def std_rows(parts: list, n_runs: int) -> np.ndarray:
     frozen = [k for k, g in enumerate(got) if g[3]]
     if frozen:
         Z[frozen, :, 3:5] = got[frozen[0]][6]
-    # the estimates' covariance (K, R, 6, 6): Z P Z^T sigma^2, a shared P in one product for every run's rows
+    # the estimates' covariance (K, R, 6, 6): Z P Z^T sigma^2, a shared P in one product for every run's
+    # rows, on the components the rows can touch alone (SelfTuningCovariance.support: by the sample's
+    # windows, z and x(0), so the same for a sample in a block as alone)
     C = np.empty((K, R, 6, 6))
-    by_P: dict[tuple, list[int]] = {}  # by the covariance's sharing, and the lazy run that gives it
+    by_P: dict[tuple, list[int]] = {}  # by the covariance's sharing, the lazy run that gives it, the support
     for k, g in enumerate(got):
         P = g[7]
         key = (P.shape[0], None) if isinstance(P, np.ndarray) else (P[0].base.shape[0], id(P[0]))
+        fade = g[0][2] != 1.0
+        key += ((g[1][0][0], g[1][1][0] if fade else -1, g[2] if has_z else -1, g[3]),)
         by_P.setdefault(key, []).append(k)
-    for (shared, lazy), ks in by_P.items():
-        Zg = Z[ks]
+    for (shared, lazy, touched), ks in by_P.items():
+        sup = got[ks[0]][13](touched)
+        Zg = Z[ks][..., sup]
         sigma = np.array([got[k][8] for k in ks])  # (g, R)
         g, _, _, d = Zg.shape
+        on = (sup[:, None], sup)
         if lazy is None:
-            P = np.array([got[k][7] for k in ks])  # (g, 1 or R, d, d)
+            P = np.array([got[k][7][(..., *on)] for k in ks])  # (g, 1 or R, d, d)
             if shared == 1 and R > 1:
                 ZP = (Zg.reshape(g, R * 6, d) @ P[:, 0]).reshape(Zg.shape)
             else:
                 ZP = Zg @ P
         else:  # P = base' + E_k (:meth:`_Fresh.parts`): base' the same over the lazy run, E_k for every run
             base, E = got[ks[0]][7][0].parts([got[k][7][1] for k in ks])
+            base, E = base[(slice(None), *on)], E[(slice(None), *on)]
             if shared == 1:
                 ZP = (Zg.reshape(g, R * 6, d) @ base[0]).reshape(Zg.shape)
             else:
@@ -803,14 +833,14 @@ def std_rows(parts: list, n_runs: int) -> np.ndarray:
     model = [k for k, g in enumerate(got) if g[9] is not None]
     if model:
         srcs = [got[k][1][0] for k in model]
-        J = _model_rows(srcs, [got[k][4][:, src[0]] for k, src in zip(model, srcs, strict=True)])
+        J = _model_rows(srcs, [(got[k][4], src[0]) for k, src in zip(model, srcs, strict=True)])
         fz = [i for i, k in enumerate(model) if got[k][3]]
         if fz:
             J[fz, :, 3:5] = np.array([got[model[i]][5] for i in fz])
         fm = [i for i, k in enumerate(model) if got[k][0][2] != 1.0]
         if fm:
             srcs = [got[model[i]][1][1] for i in fm]
-            Jn = _model_rows(srcs, [got[model[i]][4][:, src[0]] for i, src in zip(fm, srcs, strict=True)])
+            Jn = _model_rows(srcs, [(got[model[i]][4], src[0]) for i, src in zip(fm, srcs, strict=True)])
             fzn = [a for a, i in enumerate(fm) if got[model[i]][3]]
             if fzn:
                 Jn[fzn, :, 3:5] = np.array([got[model[fm[a]]][5] for a in fzn])
@@ -819,7 +849,11 @@ def std_rows(parts: list, n_runs: int) -> np.ndarray:
             Jf = wm * Jo + (1.0 - wm) * Jn
             Jf[:, :, 3:5] = Jo[:, :, 3:5]
             J[fm] = Jf
-        S = np.array([got[k][9] for k in model])
+        S = got[model[0]][9]
+        if all(got[k][9] is S for k in model):  # (the same for every sample)
+            S = S[None]
+        else:
+            S = np.array([got[k][9] for k in model])
         C[model] += J @ S @ np.swapaxes(J, -1, -2)
     var = C.reshape(K, R, 36)[:, :, ::7]
     cov_x_xdot = C[:, :, 1, 2]
