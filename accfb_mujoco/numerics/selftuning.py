@@ -74,7 +74,7 @@ from .identification import Identification, Identifier, IdentifierConfig
 from .quadrature import shift
 from .samples import FIRST_SAMPLE, check_force, check_time
 from .schedule import Schedule
-from .selftuning_uncertainty import SelfTuningCovariance
+from .selftuning_uncertainty import ModelForm, SelfTuningCovariance
 from .uncertainty import EstimateStd
 
 GATED = ("x_int", "x", "xdot", "x0", "xdot0", "window_x0", "window_xdot0")  # NaN where eps="auto" does not use them
@@ -410,6 +410,9 @@ class SelfTuningEstimator:
         self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
         self._jplans: list[tuple | None] = [None] * n_windows  # P^-1 [Aa | Ab] per plan, for the error bars (V10)
         self._lplans: list[tuple | None] = [None] * n_windows  # a plan's rows of the fields on the noise state (V8)
+        self._fplans: list[tuple | None] = [None] * n_windows  # the model's rows of the fields, for the std's records
+        self._solved: list[tuple | None] = [None] * n_windows  # each window's latest (age key, gamma) (_solve)
+        self._form_model: tuple | None = None  # ((mass, damping, stiffness), ModelForm.factors) of the model in use
         nan = np.full(n_runs, np.nan)
         # fields of a window's solution as the algebraic estimator's (ESTIMATE_FIELDS): int x, x, xdot (and the
         # bias) blended in a hand-over; a window's own x(0) and start the dominant's; x(0) of the run frozen
@@ -499,10 +502,7 @@ class SelfTuningEstimator:
         if self._variance is None:
             return None
         if self._std is None:
-            model = (self._model_fields, self._model_cov) if self._model_cov is not None else None
-            self._std = self._variance.std(
-                self._std_supplied, self._G_noise, self._sigma, self._i_bias is not None, model, self._noise_fields
-            )
+            self._std = self._variance.std_of(self._std_record(), self._i_bias is not None)
         return self._std
 
     @property
@@ -519,10 +519,74 @@ class SelfTuningEstimator:
             return None
         if self._std is not None:  # (read already: its numbers as they are)
             return ("made", self._std)
-        model = (self._model_fields, self._model_cov) if self._model_cov is not None else None
-        return self._variance.std_parts(
-            self._std_supplied, self._G_noise, self._sigma, self._i_bias is not None, model, self._noise_fields
-        )
+        return self._std_record()
+
+    def _std_record(self) -> tuple | None:
+        """:meth:`~.selftuning_uncertainty.SelfTuningCovariance.record` of the latest sample."""
+        supplied = self._std_supplied
+        if supplied is None:
+            return None
+        model = self._model_cov is not None
+        sources = [self._std_source(supplied[0], model)]
+        if supplied[2] != 1.0:
+            sources.append(self._std_source(supplied[1], model))
+        return self._variance.record(supplied, sources, self._sigma, self._i_bias is not None, self._model_cov)
+
+    def _std_source(self, j: int, model: bool) -> tuple:
+        """Window j's part of :meth:`_std_record`: (j, L, z, i, form, now), its plan's rows of the
+        fields on the noise state (V8), made once per plan, at its latest age's index i, and with the
+        model's share (``model``) what makes its d gamma / d(m, c, k) of the fields: the plan's
+        :class:`~.selftuning_uncertainty.ModelForm` and (its force moments [Ju; Uu], gamma, u_prev
+        with z) now, or where that form does not
+        hold the plan's W of the fields (:meth:`_jacobian_plan`, (runs, ages, 6 * 3, 3 n + 2)) and the
+        v it multiplies now (:meth:`_model_jacobian`)."""
+        self._G_noise(j)  # makes the window's plan if needed
+        plan, made = self._plans[j], self._lplans[j]
+        if made is None or made[0] is not plan[0]:
+            var = self._variance
+            made = self._lplans[j] = (plan[0], var.fields(j, plan[1]), var.z_fields(plan[1]))
+        i = plan[0][self._age_keys[j]]
+        if not model:
+            return j, made[1], made[2], i, None, None
+        jm = self._fplans[j]
+        if jm is None or jm[0] is not plan[0]:
+            jm = self._fplans[j] = (plan[0], self._model_form(plan))
+        if isinstance(jm[1], np.ndarray):
+            R = self.n_runs
+            v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
+            return j, made[1], made[2], i, jm[1], v
+        solved = self._solved[j]  # gamma of the window now (:meth:`_solve`, at this sample)
+        gamma = solved[1] if solved is not None and solved[0] == self._age_keys[j] else self._solve(j)
+        forces = self._moments[j, :, 1:].copy()  # [Ju; Uu], mu's force parts times m (with u_prev on z)
+        return j, made[1], made[2], i, jm[1], (forces, gamma, self._u_prev.copy() if self._tables.uses_z else None)
+
+    def _model_form(self, plan: tuple):
+        """What makes d gamma / d(m, c, k) of the fields at the plan's ages: where Q is square, free of
+        the model and well conditioned (the integral sets; :meth:`_p_inverse`), J = G sigma with
+        sigma from gamma and v now (:class:`~.selftuning_uncertainty.ModelForm`): no product per run
+        and age here. Otherwise the plan's W of the fields (:meth:`_jacobian_plan`)."""
+        ne = self._tables.n_eq
+        G, pieces = plan[1], plan[2]
+        Q = pieces[:, 0, :, ne:]
+        if Q.shape[-1] == ne and not pieces[:, 1:3, :, ne:].any():
+            Q_inv = np.linalg.inv(Q)
+            cond = np.abs(Q).sum(axis=-2).max(axis=-1) * np.abs(Q_inv).sum(axis=-2).max(axis=-1)  # in the 1-norm
+            if cond.max() <= Q_COND:
+                moved = pieces[:, 1:3]  # per unit a and b: on P's columns alone
+                rows = np.flatnonzero(np.abs(moved).sum(axis=(0, 1, 3)))
+                ages = moved.shape[0]
+                model, now = self._form_model, (self.mass, self.damping, self.stiffness)
+                if model is None or any(a is not b for a, b in zip(model[0], now, strict=True)):  # once per model
+                    model = self._form_model = (now, ModelForm.factors(*now))
+                tables = self._tables
+                return ModelForm(
+                    np.ascontiguousarray(Q_inv[..., rows]),
+                    np.ascontiguousarray(moved[:, :, rows, :ne]).reshape(ages, 2 * rows.size, ne),
+                    np.ascontiguousarray(G[:, :, self._variance.field_rows]),
+                    *model[1],
+                    (tables.ny, tables.nv, tables.uses_z),
+                )
+        return self._jacobian_plan(plan, self._variance.field_rows)
 
     def _mu_of(self, j: int) -> np.ndarray:
         """mu = [Y, V, z] of window j with each run's model, (n_runs, n_mu) (:meth:`_solve`'s, as arrays)."""
@@ -532,18 +596,6 @@ class SelfTuningEstimator:
         if tables.uses_z:
             parts.append((self._y_prev - self._u_prev / self.mass)[:, None])
         return np.concatenate(parts, axis=1)
-
-    def _noise_fields(self, j: int) -> tuple:
-        """Window j's rows of the fields on the noise state at its latest age, per run (V8): the
-        (:meth:`~.selftuning_uncertainty.SelfTuningCovariance.fields`, ``z_fields``) of its plan's
-        G, made once per plan for all of the plan's ages."""
-        self._G_noise(j)  # makes the window's plan if needed
-        plan, made = self._plans[j], self._lplans[j]
-        if made is None or made[0] is not plan[0]:
-            var = self._variance
-            made = self._lplans[j] = (plan[0], var.fields(j, plan[1]), var.z_fields(plan[1]))
-        i = plan[0][self._age_keys[j]]
-        return made[1][:, i], None if made[2] is None else made[2][:, i]
 
     def _model_fields(self, j: int) -> np.ndarray:
         """:meth:`_model_jacobian`'s rows of the fields (those of
@@ -606,8 +658,10 @@ class SelfTuningEstimator:
             self._maps = (A, B)
         return self._maps
 
-    def _jacobian_plan(self, plan: tuple) -> np.ndarray:
-        """W (n_runs, ages, 3, n_eq, 3 n + 2) of :meth:`_model_jacobian` at the plan's ages (a view).
+    def _jacobian_plan(self, plan: tuple, fields=None) -> np.ndarray:
+        """W (n_runs, ages, 3, n_eq, 3 n + 2) of :meth:`_model_jacobian` at the plan's ages (a view);
+        with ``fields`` (gamma's rows) those rows alone, as (n_runs, ages, 3 len(fields), 3 n + 2),
+        (field, parameter) by (field, parameter): J = W v in one product.
 
         T_a = P^-1 (Aa_Q - Aa_P G) and T_b likewise, combined by the chain rule into the rows on m,
         c and k, on mu = A v, plus G d mu/dm = G B v on m's. [P | Q] moves with (a, b) on a few of
@@ -617,21 +671,28 @@ class SelfTuningEstimator:
         tables, ne = self._tables, self._tables.n_eq
         n_mu, R, width = tables.n_mu, self.n_runs, 3 * tables.n + 2
         keys = list(plan[0])
-        pieces = tables.stacked(keys, keys)  # (ages, 3, n_eq, n_eq + n_mu)
+        pieces = plan[2]  # (ages, 3, n_eq, n_eq + n_mu)
         G = plan[1]  # (runs, ages, n_eq, n_mu)
         moved = pieces[:, 1:3]  # per unit a and b
         rows = np.flatnonzero(np.abs(moved).sum(axis=(0, 1, 3)))
         moved = moved[:, :, rows]  # (ages, 2, r, n_eq + n_mu)
-        X = moved[..., ne:] - moved[..., :ne] @ G[:, :, None]  # (runs, ages, 2, r, n_mu): rows of Aa_Q - Aa_P G, b's
+        ages, r = len(keys), rows.size
+        # (runs, ages, 2, r, n_mu): rows of Aa_Q - Aa_P G, b's (a's and b's rows in one product per run and age)
+        X = moved[..., ne:] - (moved[..., :ne].reshape(ages, 2 * r, ne) @ G).reshape(R, ages, 2, r, -1)
         m, c, k = (v[:, None, None, None] for v in (self.mass, self.damping, self.stiffness))
         X_a, X_b = X[:, :, 0], X[:, :, 1]
         # the chain rule (da/dm = c/m^2, da/dc = -1/m; b alike): (runs, ages, r, 3, n_mu) on m, c, k
         X = np.stack([X_a * (c / m**2) + X_b * (k / m**2), -X_a / m, -X_b / m], axis=3)
         A, B = self._mu_maps()
         # A and B are per run: one product per run over all of its ages
-        ages = len(keys)
         X = (X.reshape(R, -1, n_mu) @ A).reshape(R, ages, rows.size, 3 * width)
-        W = (self._p_inverse(pieces, G, rows) @ X).reshape(R, ages, ne, 3, width).swapaxes(2, 3)
+        P_inv = self._p_inverse(pieces, G, rows)
+        if fields is not None:  # those rows of P^-1 and G alone
+            f = len(fields)
+            W = (P_inv[:, :, fields] @ X).reshape(R, ages, f, 3, width)
+            W[:, :, :, 0] += (G[:, :, fields].reshape(R, -1, n_mu) @ B).reshape(R, ages, f, width)
+            return W.reshape(R, ages, 3 * f, width)
+        W = (P_inv @ X).reshape(R, ages, ne, 3, width).swapaxes(2, 3)
         W[:, :, 0] += (G.reshape(R, -1, n_mu) @ B).reshape(R, ages, ne, width)
         return W
 
@@ -1099,9 +1160,11 @@ class SelfTuningEstimator:
             np.divide(M[:, 2, :nv], m2, out=mu[:, ny : ny + nv])
             if tables.uses_z:
                 mu[:, ny + nv] = self._y_prev - self._u_prev / self.mass
-        return np.einsum("rij,rj->ri", plan[1][:, plan[0][key]], mu)
+        gamma = np.einsum("rij,rj->ri", plan[1][:, plan[0][key]], mu)
+        self._solved[j] = (key, gamma)
+        return gamma
 
-    def _plan(self, s: float) -> tuple[dict[float, int], np.ndarray]:
+    def _plan(self, s: float) -> tuple[dict[float, int], np.ndarray, np.ndarray]:
         r"""G(s) = P(s)^-1 Q(s) (gamma = G mu) with the model in use, at a window's ages from s on.
 
         Made for the ages of the samples until the next refresh, when the model can change, at most
@@ -1132,7 +1195,7 @@ class SelfTuningEstimator:
                 A = A + self._b4[runs] * by_b
             A = np.broadcast_to(A, (runs.stop - runs.start, *A.shape[-3:]))
             G[runs] = np.linalg.solve(A[..., :ne], A[..., ne:])
-        return dict(zip(keys, range(count), strict=True)), G
+        return dict(zip(keys, range(count), strict=True)), G, pieces
 
     def _as_estimate(self, fields: tuple) -> SelfTuningEstimate:
         """The estimate of the fields of :meth:`_solution` (blended), with the model in use."""
