@@ -224,3 +224,27 @@ def test_a_chain_log_with_noise_std(tmp_path, capsys):
     titles = [v["name"] for v in recording.blueprint_layout(out_rrd)["views"].values()]
     assert sum(name.endswith("estimate red, ±2σ grey") for name in titles) == 2  # the initial state's two panels
     assert sum(name.endswith("error green, ±2σ grey") for name in titles) == 2 * len(JOINTS)
+
+
+def test_an_accelerometer_with_too_few_read_samples_is_named_when_no_sigma_can_be_estimated(tmp_path, capsys):
+    """Two accelerometers, the second read at its first sample only (a dead sensor): its sigma cannot be
+    estimated from the log, so no standard deviations; the line names which accelerometer lacks samples."""
+    text = Path(model_file("chain2")).read_text()
+    two = '<accelerometer name="accel1" site="cart1_site"/><accelerometer name="accel2" site="imu2"/>'
+    model = tmp_path / "two.xml"
+    model.write_text(text.replace('<accelerometer name="accel2" site="imu2"/>', two))
+    plant = load_plant(model)
+    t, u, acc, _, _ = run_of(plant.system, plant.params, 1.6)
+    acc = acc.copy()
+    acc[1:, 1] = np.nan
+    log = tmp_path / "dead.csv"
+    log.write_text(format_csv({"t": t, "force": u, "acceleration:accel1": acc[:, 0], "acceleration:accel2": acc[:, 1]}))
+    out = tmp_path / "est.csv"
+    assert main([str(log), "--model", str(model), "--out-csv", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert (
+        "standard deviations: none (too few samples to estimate the noise sigma of accel2; give --noise-std)" in printed
+    )
+    header, rows = read_csv(out)
+    column = header.index("x_std:slide1")
+    assert all(row[column] == "" for row in rows) and any(row[header.index("x:slide1")] for row in rows)

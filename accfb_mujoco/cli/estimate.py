@@ -316,7 +316,11 @@ def _noise_line(given, used, sensors=None) -> str:
     if given is not None:
         return f"standard deviations for the given accelerometer noise {text}"
     if not np.isfinite(used).all():
-        return "standard deviations: none (too few samples to estimate the noise sigma; give --noise-std)"
+        which = ""
+        if sensors is not None and len(sensors) > 1:  # name the accelerometers with too few read samples
+            short = [name for name, v in zip(sensors, np.atleast_1d(used), strict=True) if not np.isfinite(v)]
+            which = f" of {', '.join(short)}"
+        return f"standard deviations: none (too few samples to estimate the noise sigma{which}; give --noise-std)"
     return f"standard deviations for the accelerometer noise {text}, estimated from the log"
 
 
