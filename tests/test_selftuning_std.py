@@ -17,6 +17,7 @@ from accfb_mujoco import EstimatorConfig, SelfTuningConfig, SelfTuningEstimator,
 from accfb_mujoco.numerics.equations import EQUATION_SETS
 from accfb_mujoco.numerics.general_estimator import GeneralEstimatorConfig
 from accfb_mujoco.numerics.general_slider import GeneralSliderEstimator
+from accfb_mujoco.numerics.uncertainty import EstimateStd
 from accfb_mujoco.simulation.loop import simulate_trace
 from accfb_mujoco.simulation.plant import load_plant
 from accfb_mujoco.simulation.scenario import Scenario
@@ -24,6 +25,30 @@ from accfb_mujoco.simulation.trace import ERROR_BARS
 
 H = 1e-3
 FIELDS = ("x_int", "x", "xdot", "x0", "xdot0")
+
+
+def _direct_std(var, supplied, G_of, sigma, has_bias: bool, model=None):
+    """The comparator of the recorded std: the std (V9) made from the covariance itself (P read in full)
+    and the estimate's rows (SelfTuningCovariance._rows), with the model's share J Sigma J^T (V10)
+    from ``model`` = (J_of, Sigma), ``J_of(j)`` window j's d gamma / d(m, c, k) of the fields."""
+    R = var.n_runs
+    known = var._rows(supplied, var._fields_of(G_of))
+    Z, P = var._Z, var.cov.P
+    ZP = (Z.reshape(-1, P.shape[1]) @ P[0]).reshape(Z.shape) if P.shape[0] == 1 else Z @ P
+    ZP *= (sigma * sigma)[:, None, None]
+    C = ZP @ np.swapaxes(Z, 1, 2)
+    if model is not None:
+        J = var.model_rows(supplied, model[0])  # (R, 6, 3)
+        C += J @ model[1] @ np.swapaxes(J, 1, 2)
+    var_ = C.reshape(R, 36)[:, ::7]
+    cov_x_xdot = C[:, 1, 2]
+    if not known:  # x(0) from a window that does not know it
+        var_[:, 3:5] = np.nan
+    s = np.sqrt(np.maximum(var_, 0.0))
+    if var.any_lost:
+        s[var.lost] = np.nan
+        cov_x_xdot = np.where(var.lost, np.nan, cov_x_xdot)
+    return EstimateStd(*s.T[:5], bias=s[:, 5] if has_bias else None, cov_x_xdot=cov_x_xdot)
 
 
 def _impulses(K: int) -> np.ndarray:
@@ -244,7 +269,7 @@ def test_selftuning_std_with_the_model_uncertainty_is_calibrated():
             std[:, k] = np.stack([s.x, s.xdot], axis=1)
             used[:, k] = e.identified
             if k % 50 == 0 and not est._schedule.due:  # the noise's share alone, for comparison (no restart here)
-                c = est._variance.std(est._std_supplied, est._G_noise, est._sigma, False)
+                c = _direct_std(est._variance, est._std_supplied, est._G_noise, est._sigma, False)
                 cond[:, k] = np.stack([c.x, c.xdot], axis=1)
     assert used[:, -1].all()  # every run identified its model
     inside = (np.abs(err) <= 2.0 * std)[used]
@@ -520,7 +545,7 @@ def test_the_recorded_std_is_the_covariance_with_the_models_rows_of_each_window(
             continue
         recorded = est.std  # from the sample's record
         model = (est._model_fields, est._model_cov)
-        direct = est._variance.std(est._std_supplied, est._G_noise, est._sigma, est._i_bias is not None, model)
+        direct = _direct_std(est._variance, est._std_supplied, est._G_noise, est._sigma, est._i_bias is not None, model)
         for name in ("x_int", "x", "xdot", "x0", "xdot0"):
             np.testing.assert_allclose(getattr(recorded, name), getattr(direct, name), rtol=1e-9, atol=0, err_msg=name)
         scale = direct.x * direct.xdot  # a covariance, to rounding of the variances it is made with
@@ -528,3 +553,44 @@ def test_the_recorded_std_is_the_covariance_with_the_models_rows_of_each_window(
         compared += 1
         faded += est._std_supplied[2] != 1.0
     assert compared > 60 and faded > 3
+
+
+@pytest.mark.parametrize("equations", ["integral", "integral-bias", "paper"])
+def test_a_std_read_at_its_sample_is_the_blocks_bit_for_bit(equations):
+    """The std read at every sample (one record alone: std_of's own path) and the same samples' records
+    made a block at a time later (std_rows) are the same bits: a batch whose runs drop different
+    samples (a covariance per run, runs lost and covered), through cross-fades, restarts and the
+    model's adoption, for J = G sigma (the integral sets) and J = Wf v (the paper set)."""
+    from accfb_mujoco.numerics.selftuning_uncertainty import std_rows
+
+    K, R = 1200, 3
+    plant = from_mechanical([[1.0]], [[2.0]], [[4.0]], [1.0], [[1.0]])
+    Phi, Gamma = plant.zoh(H)
+    t = np.arange(K) * H
+    u = 2.0 * np.sin(3.0 * t) + np.sin(7.0 * t) + 0.5 * np.sin(13.0 * t)
+    x, clean = np.zeros(2), np.empty(K)
+    for k in range(K):
+        clean[k] = plant.C[0] @ x + plant.Dy[0] * (u[k - 1] if k else 0.0)
+        x = Phi @ x + Gamma * u[k]
+    rng = np.random.default_rng(5)
+    y = clean[:, None] + 0.05 * rng.standard_normal((K, R))
+    drops = rng.random((K, R)) < 0.02
+    drops[:5] = False
+    config = SelfTuningConfig(
+        estimator=EstimatorConfig(eps=0.03, t_max=0.25, windows=2, equations=EQUATION_SETS[equations])
+    )
+    every, later = (SelfTuningEstimator(1.2, 2.0, 3.5, config, n_runs=R, noise_std=0.05) for _ in range(2))
+    has_bias = every._i_bias is not None
+    read, parts = [], []
+    for k in range(K):
+        yk = np.where(drops[k], np.nan, y[k])
+        e, _ = every.update(k * H, yk, u[k - 1] if k else 0.0), later.update(k * H, yk, u[k - 1] if k else 0.0)
+        if e is None:
+            continue
+        s = every.std
+        read.append([s.x_int, s.x, s.xdot, s.x0, s.xdot0, s.bias if has_bias else np.full(R, np.nan), s.cov_x_xdot])
+        parts.append(later.std_parts())
+    records = [p for p in parts if not isinstance(p[0], str)]
+    assert len(records) > 0.9 * len(parts) and any(p[0][2] != 1.0 for p in records)  # cross-fades among them
+    assert any(p[9] is not None for p in records)  # the model's share among them
+    np.testing.assert_array_equal(std_rows(parts, R), np.array(read))

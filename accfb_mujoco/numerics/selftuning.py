@@ -410,6 +410,10 @@ class SelfTuningEstimator:
         self._plans: list[tuple[dict[float, int], np.ndarray] | None] = [None] * n_windows
         self._jplans: list[tuple | None] = [None] * n_windows  # P^-1 [Aa | Ab] per plan, for the error bars (V10)
         self._lplans: list[tuple | None] = [None] * n_windows  # a plan's rows of the fields on the noise state (V8)
+        tab = self._tables
+        # mu's force parts times m, [Ju, Uu], in a window's moments (n_runs, 3 n) flat (z's place: its own)
+        at = [tab.n + a for a in range(tab.ny)] + [2 * tab.n + b for b in range(tab.nv)]
+        self._force_at = np.array(at + [0] * tab.uses_z)
         self._fplans: list[tuple | None] = [None] * n_windows  # the model's rows of the fields, for the std's records
         self._solved: list[tuple | None] = [None] * n_windows  # each window's latest (age key, gamma) (_solve)
         self._form_model: tuple | None = None  # ((mass, damping, stiffness), ModelForm.factors) of the model in use
@@ -544,21 +548,23 @@ class SelfTuningEstimator:
         plan, made = self._plans[j], self._lplans[j]
         if made is None or made[0] is not plan[0]:
             var = self._variance
-            made = self._lplans[j] = (plan[0], var.fields(j, plan[1]), var.z_fields(plan[1]))
+            made = self._lplans[j] = (plan[0], var.fields(j, plan[1]), var.z_fields(plan[1]), {})
         i = plan[0][self._age_keys[j]]
         if not model:
-            return j, made[1], made[2], i, None, None
+            return j, made[1], made[2], i, None, None, made[3]
         jm = self._fplans[j]
         if jm is None or jm[0] is not plan[0]:
             jm = self._fplans[j] = (plan[0], self._model_form(plan))
+        R = self.n_runs
         if isinstance(jm[1], np.ndarray):
-            R = self.n_runs
             v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
-            return j, made[1], made[2], i, jm[1], v
+            return j, made[1], made[2], i, jm[1], v, made[3]
         solved = self._solved[j]  # gamma of the window now (:meth:`_solve`, at this sample)
         gamma = solved[1] if solved is not None and solved[0] == self._age_keys[j] else self._solve(j)
-        forces = self._moments[j, :, 1:].copy()  # [Ju; Uu], mu's force parts times m (with u_prev on z)
-        return j, made[1], made[2], i, jm[1], (forces, gamma, self._u_prev.copy() if self._tables.uses_z else None)
+        f = self._moments[j].reshape(R, -1)[:, self._force_at]  # mu's force parts times m, -u_prev on z
+        if self._tables.uses_z:
+            f[:, -1] = -self._u_prev
+        return j, made[1], made[2], i, jm[1], (f, gamma), made[3]
 
     def _model_form(self, plan: tuple):
         """What makes d gamma / d(m, c, k) of the fields at the plan's ages: where Q is square, free of

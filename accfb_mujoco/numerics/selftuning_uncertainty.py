@@ -73,6 +73,7 @@ class _Fresh:
         self._B[0] = b
         self._made = 0
         self._base: np.ndarray | None = None  # :meth:`parts`' base'
+        self._subs: dict = {}  # :meth:`sub`'s base' on a support, and where the support's components lie
 
     def push(self, weights: np.ndarray) -> None:
         self.weights.append(np.array(weights[:, :2]))
@@ -97,10 +98,11 @@ class _Fresh:
             w = self.weights[lo]
             a, b, bp = w[:, 0].reshape(self.m), w[:, 1].reshape(self.m), B[lo]
             B[k] = b
-            M = a[:, None] * bp[None, :]
-            M += bp[:, None] * a[None, :]
-            M += a[:, None] * a[None, :]
-            M += b[:, None] * b[None, :]
+            ac = a[:, None]
+            M = ac * bp
+            M += bp[:, None] * a
+            M += ac * a
+            M += b[:, None] * b
             np.add(M, self._S[lo], out=self._S[k])
             self._made = k
             return
@@ -120,12 +122,7 @@ class _Fresh:
         """The covariance after the k-th further step for each k of ``ks`` as base' + E_k: base' (1 or R,
         d, d) the base without the latest samples' components (made once), E_k (len(ks), d, d) the
         moments' block S_k and the latest sample's components, the same for every run."""
-        if self._base is None:
-            base = self.base.copy()
-            for c in (self.p0, self.q0):
-                base[:, c, :] = 0.0
-                base[:, :, c] = 0.0
-            self._base = base
+        self._base_prime()
         m, d = self.m, self.base.shape[-1]
         if len(ks) == 1:  # (the same numbers, placed one by one)
             k = int(ks[0])
@@ -149,6 +146,39 @@ class _Fresh:
         E[g, :m, p] = b
         E[g, p, p] = 1.0
         return self._base, E
+
+    def _base_prime(self) -> np.ndarray:
+        """:meth:`parts`' base', made once."""
+        if self._base is None:
+            base = self.base.copy()
+            for c in (self.p0, self.q0):
+                base[:, c, :] = 0.0
+                base[:, :, c] = 0.0
+            self._base = base
+        return self._base
+
+    def sub(self, k: int, key, sup: np.ndarray) -> np.ndarray:
+        """The covariance after the k-th further step on the components ``sup`` (sorted, named by
+        ``key``), (1 or R, s, s): base'[sup, sup] (made once per support) + E_k[sup, sup], placed from
+        S_k and b_k without the d x d E_k (where base' is zero, E_k's numbers as they are): the
+        numbers of (base' + E_k)[sup, sup] from :meth:`parts` (a std read at one sample)."""
+        made = self._subs.get(key)
+        if made is None:
+            nm = int(np.searchsorted(sup, self.m))  # the moments' components come first
+            im = sup[:nm]
+            at = {int(c): int(np.searchsorted(sup, c)) for c in (self.p0, self.q0) if c in sup}
+            made = self._subs[key] = (self._base_prime()[:, sup[:, None], sup], nm, (im[:, None], im), im, at)
+        base, nm, ix, im, at = made
+        self._sums(k)
+        P = base.copy()
+        P[:, :nm, :nm] += self._S[k][ix]
+        i = at.get(self.q0 if k % 2 else self.p0)
+        if i is not None:
+            b = self._B[k][im]
+            P[:, i, :nm] = b
+            P[:, :nm, i] = b
+            P[:, i, i] = 1.0
+        return P
 
     def state(self, k: int) -> np.ndarray:
         """The covariance after the k-th further step, (1 or R, d, d)."""
@@ -227,7 +257,7 @@ class SelfTuningCovariance:
         self._Z = np.zeros((n_runs, 6, d))  # the rows of the six fields on the noise state (:meth:`_rows`)
         self._frozen_rows = np.zeros((2, d))  # x(0), xdot(0) once frozen: their own components
         self._frozen_rows[0, self.cov.frozen[0]] = self._frozen_rows[1, self.cov.frozen[1]] = 1.0
-        self._supports: dict[tuple, np.ndarray] = {}  # :meth:`support`'s, made once each
+        self._supports: dict[tuple, tuple] = {}  # :meth:`support`'s, made once each
         # ghosts (V12): frozen copies of the components a held prediction was made from, per run, with
         # their covariance with X (R, d, capacity) and with each other (R, capacity, capacity)
         self.n_ghosts = np.zeros(n_runs, dtype=np.int64)
@@ -398,7 +428,7 @@ class SelfTuningCovariance:
         return None if self.z_column is None else G[..., self._sel, self.z_column]
 
     def _fields_of(self, G_of):
-        """``rows_of`` of :meth:`std` from ``G_of``: window j's (:meth:`fields`, :meth:`z_fields`) now."""
+        """``rows_of`` of :meth:`_rows` from ``G_of``: window j's (:meth:`fields`, :meth:`z_fields`) now."""
 
         def rows_of(j: int) -> tuple:
             G = G_of(j)
@@ -437,50 +467,17 @@ class SelfTuningCovariance:
         known = self._rows(supplied, self._fields_of(G_of))
         return self._Z.copy(), known
 
-    def std(self, supplied, G_of, sigma: np.ndarray, has_bias: bool, model=None, rows_of=None) -> EstimateStd:
-        """The standard deviations (V9) for ``sigma`` (n_runs,) in m/s^2; all NaN with none supplied.
-
-        ``model``: None (conditional on the model), or (J_of, Sigma): ``J_of(j)`` window j's
-        d gamma / d(m, c, k) in the order of the fields (n_runs, 6, 3) and Sigma (n_runs, 3, 3) the
-        model's covariance, whose share J Sigma J^T is added (V10). ``rows_of(j)``: window j's
-        (:meth:`fields`, :meth:`z_fields`) now, if the caller keeps them (made from ``G_of`` otherwise)."""
-        R = self.n_runs
-        if supplied is None:
-            nan = np.full(R, np.nan)
-            return EstimateStd(nan, nan, nan, nan, nan, nan if has_bias else None, nan)
-        known = self._rows(supplied, rows_of or self._fields_of(G_of))
-        # the estimates' covariance (R, 6, 6): a few products of small matrices cost less than the
-        # reductions of the diagonal alone; a shared P in one product for every run's rows
-        Z, P = self._Z, self.cov.P
-        if P.shape[0] == 1:
-            ZP = (Z.reshape(-1, P.shape[1]) @ P[0]).reshape(Z.shape)
-        else:
-            ZP = Z @ P
-        ZP *= (sigma * sigma)[:, None, None]
-        C = ZP @ np.swapaxes(Z, 1, 2)
-        if model is not None:
-            J = self.model_rows(supplied, model[0])  # (R, 6, 3)
-            C += J @ model[1] @ np.swapaxes(J, 1, 2)
-        var = C.reshape(R, 36)[:, ::7]  # the diagonal (a view of C, which is this call's own)
-        cov_x_xdot = C[:, 1, 2]
-        if not known:  # x(0) from a window that does not know it
-            var[:, 3:5] = np.nan
-        s = np.sqrt(np.maximum(var, 0.0))
-        if self.any_lost:
-            s[self.lost] = np.nan
-            cov_x_xdot = np.where(self.lost, np.nan, cov_x_xdot)
-        return EstimateStd(*s.T[:5], bias=s[:, 5] if has_bias else None, cov_x_xdot=cov_x_xdot)
-
     def record(self, supplied, sources: list, sigma: np.ndarray, has_bias: bool, Sigma) -> tuple | None:
-        """What :meth:`std`'s numbers at this sample are made from, for :func:`std_rows` to make them
-        with other samples' at once (a loop that records them a block at a time), or at once
-        (:meth:`std_of`): the same arithmetic either way. ``sources``: per supplying window (the
-        old one, then the new one in a cross-fade) ``(j, L, z, i, Wf, v)``: its plan's rows of the
-        fields on the noise state L (R, ages, 6, d) and on the latest sample z (R, ages, 6) or None
-        (:meth:`fields`, :meth:`z_fields`), its age's index i in the plan, and with the model's share
-        its plan's d gamma / d(m, c, k) of the fields Wf (R, ages, 18, width) and the latest v
-        (R, width) they multiply (J = Wf v). ``Sigma`` the model's covariance (R, 3, 3), or None
-        (conditional on the model). None with none supplied."""
+        """What the standard deviations (V9, V10) at this sample are made from, for :func:`std_rows`
+        to make them with other samples' at once (a loop that records them a block at a time), or
+        alone (:meth:`std_of`): the same arithmetic either way. ``sources``: per supplying window (the
+        old one, then the new one in a cross-fade) ``(j, L, z, i, form, now, rows)``: its plan's rows
+        of the fields on the noise state L (R, ages, 6, d) and on the latest sample z (R, ages, 6) or
+        None (:meth:`fields`, :meth:`z_fields`), its age's index i in the plan, with the model's share
+        what makes its d gamma / d(m, c, k) of the fields: the plan's :class:`ModelForm` and (f, gamma)
+        now, or the plan's Wf (R, ages, 18, width) and the latest v (R, width) it multiplies
+        (J = Wf v), else None, None; and the plan's dict for :func:`_plan_rows`. ``Sigma`` the model's
+        covariance (R, 3, 3), or None (conditional on the model). None with none supplied."""
         if supplied is None:
             return None
         cov = self.cov
@@ -502,17 +499,19 @@ class SelfTuningCovariance:
             self.support,
         )
 
-    def support(self, key: tuple) -> np.ndarray:
+    def support(self, key: tuple) -> tuple[np.ndarray, int]:
         """The components an estimate's rows can touch, ``key`` (old window, new window or -1 without a
         cross-fade, the latest sample's component or -1 without z, whether x(0) is frozen): the
-        windows' sample moments and offsets, z's component, the frozen x(0), in order."""
+        windows' sample moments and offsets, z's component, the frozen x(0), in order; and where z's
+        component lies among them (-1 without z)."""
         cols = self._supports.get(key)
         if cols is None:
             cov, n = self.cov, self.n
             old, new, p, frozen = key
             at = [c for j in (old, new) if j >= 0 for c in (*range(j * n, j * n + self.n_ys), cov.offset[j])]
             at += ([p] if p >= 0 else []) + (list(cov.frozen) if frozen else [])
-            cols = self._supports[key] = np.array(sorted(at))
+            cols = np.array(sorted(at))
+            cols = self._supports[key] = (cols, int(np.searchsorted(cols, p)) if p >= 0 else -1)
         return cols
 
     def std_of(self, record, has_bias: bool) -> EstimateStd:
@@ -520,8 +519,8 @@ class SelfTuningCovariance:
         if record is None:
             nan = np.full(self.n_runs, np.nan)
             return EstimateStd(nan, nan, nan, nan, nan, nan if has_bias else None, nan)
-        s = std_rows([record], self.n_runs)[0]
-        return EstimateStd(*s[:5], bias=s[5] if has_bias else None, cov_x_xdot=s[6])
+        s, cov_x_xdot = _std_one(record, self.n_runs)
+        return EstimateStd(*s.T[:5], bias=s[:, 5] if has_bias else None, cov_x_xdot=cov_x_xdot)
 
     def lose(self, runs: np.ndarray) -> None:
         """Runs ``runs`` (a mask) no longer know their covariance (NaN until :meth:`cover`)."""
@@ -672,7 +671,6 @@ def _form_rows(groups: list, K: int, R: int) -> np.ndarray:
     the plans' rows gathered (views for one plan's ages in a row), then elementwise steps and
     products of the same shapes per sample (per sample, or per run and sample) for all of them at once."""
     form = groups[0][0]
-    ny, nv, uses_z = form.sizes
     ages = _ages(groups[0][2])
     if len(groups) == 1 and isinstance(ages, slice):  # one plan, its ages in a row: views of its rows
         now = groups[0][3]
@@ -688,12 +686,8 @@ def _form_rows(groups: list, K: int, R: int) -> np.ndarray:
             Mp[ks], Qi[ks], G[:, ks] = form.moved[ages], form.Q_inv[ages], form.G[:, ages]
             chain[ks], dm[ks] = form.chain, form.dm
         now = [x for g in groups for x in g[3]]  # the groups' samples are in order
-    forces = np.array([x[0] for x in now])  # (K, R, 2, n)
+    f = np.array([x[0] for x in now])  # (K, R, n_mu): mu's force parts times m, (-u_prev on z)
     gamma = np.array([x[1] for x in now])  # (K, R, n_eq)
-    f = [forces[:, :, 0, :ny], forces[:, :, 1, :nv]]  # mu's force parts times m, (-u_prev on z)
-    if uses_z:
-        f.append(-np.array([x[2] for x in now])[:, :, None])
-    f = np.concatenate(f, axis=2)  # (K, R, n_mu)
     rho = -(Mp @ np.swapaxes(gamma, 1, 2))  # (K, 2 r, R): -[Aa_P; Ab_P] gamma
     r = rho.shape[1] // 2
     rho = (rho.reshape(K, 2, r, 1, R) * chain).sum(axis=1)  # (K, r, 3, R): on m, c, k
@@ -764,6 +758,13 @@ def std_rows(parts: list, n_runs: int) -> np.ndarray:
         at.append(i)
     if not at:
         return out
+    if len(at) == 1:  # (one sample: its own arrays, the same operations)
+        s, cov_x_xdot = _std_one(parts[at[0]], n_runs)
+        out[at[0], :6] = s.T
+        out[at[0], 6] = cov_x_xdot
+        if not parts[at[0]][12]:
+            out[at[0], 5] = np.nan
+        return out
     got = [parts[i] for i in at]
     K, R = len(got), n_runs
     # the estimate's rows Z (K, R, 6, d): the supplying window's, or the cross-fade w old + (1 - w) new
@@ -808,25 +809,20 @@ def std_rows(parts: list, n_runs: int) -> np.ndarray:
         key += ((g[1][0][0], g[1][1][0] if fade else -1, g[2] if has_z else -1, g[3]),)
         by_P.setdefault(key, []).append(k)
     for (shared, lazy, touched), ks in by_P.items():
-        sup = got[ks[0]][13](touched)
+        sup = got[ks[0]][13](touched)[0]
         Zg = Z[ks][..., sup]
         sigma = np.array([got[k][8] for k in ks])  # (g, R)
         g, _, _, d = Zg.shape
         on = (sup[:, None], sup)
         if lazy is None:
             P = np.array([got[k][7][(..., *on)] for k in ks])  # (g, 1 or R, d, d)
-            if shared == 1 and R > 1:
-                ZP = (Zg.reshape(g, R * 6, d) @ P[:, 0]).reshape(Zg.shape)
-            else:
-                ZP = Zg @ P
         else:  # P = base' + E_k (:meth:`_Fresh.parts`): base' the same over the lazy run, E_k for every run
             base, E = got[ks[0]][7][0].parts([got[k][7][1] for k in ks])
-            base, E = base[(slice(None), *on)], E[(slice(None), *on)]
-            if shared == 1:
-                ZP = (Zg.reshape(g, R * 6, d) @ base[0]).reshape(Zg.shape)
-            else:
-                ZP = Zg @ base
-            ZP += (Zg.reshape(g, R * 6, d) @ E).reshape(Zg.shape)
+            P = base[(slice(None), *on)] + E[(slice(None), *on)][:, None]  # (g, 1 or R, d, d)
+        if shared == 1 and R > 1:
+            ZP = (Zg.reshape(g, R * 6, d) @ P[:, 0]).reshape(Zg.shape)
+        else:
+            ZP = Zg @ P
         ZP *= (sigma * sigma)[:, :, None, None]
         C[ks] = ZP @ np.swapaxes(Zg, -1, -2)
     # the model's share J Sigma J^T (V10): the windows' rows, their offsets', x(0)'s once frozen
@@ -870,3 +866,91 @@ def std_rows(parts: list, n_runs: int) -> np.ndarray:
     if not got[0][12]:  # no bias: x_int's rows stood in its place
         out[at, 5] = np.nan
     return out
+
+
+def _std_one(g: tuple, R: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`std_rows` of one sample's record ``g`` (an estimate's, not read yet): the block's
+    operations on this sample's arrays alone, in the same order and on the same shapes (no stacking,
+    grouping or gathering, and the lazy covariance read on the estimate's components alone,
+    :meth:`_Fresh.sub`), so the same bits; (s (R, 6) the unit rows' std, cov(x, xdot) (R,))."""
+    old, new, w = g[0]
+    src = g[1][0]
+    fade, has_z = w != 1.0, src[2] is not None
+    touched = (old, new if fade else -1, g[2] if has_z else -1, g[3])
+    sup, ip = g[13](touched)
+    # the estimate's rows on those components (R, 6, s): the supplying window's (z's column and the
+    # frozen x(0) in place, :func:`_plan_rows`), or the cross-fade w old + (1 - w) new, x(0) the old's
+    rows = (old, new if fade else -1, ip, g[3])
+    Z = _plan_rows(src, rows, sup, g[6])
+    if fade:
+        srcn = g[1][1]
+        Zo = Z
+        Z = Zo * w
+        Z += (1.0 - w) * _plan_rows(srcn, rows, sup, g[6])
+        Z[:, 3:5] = Zo[:, 3:5]
+    # Z P Z^T sigma^2 (R, 6, 6)
+    P = g[7]
+    P = P[:, sup[:, None], sup] if isinstance(P, np.ndarray) else P[0].sub(P[1], touched, sup)  # (1 or R, s, s)
+    if P.shape[0] == 1 and R > 1:
+        ZP = (Z.reshape(R * 6, sup.size) @ P[0]).reshape(R, 6, sup.size)
+    else:
+        ZP = Z @ P
+    sigma = g[8]
+    ZP *= (sigma * sigma)[:, None, None]
+    C = ZP @ np.swapaxes(Z, -1, -2)
+    # the model's share J Sigma J^T
+    if g[9] is not None:
+        J = _source_rows(src, g[4], R)
+        if g[3]:
+            J[:, 3:5] = g[5]
+        if fade:
+            Jo = J
+            J = w * Jo + (1.0 - w) * _source_rows(srcn, g[4], R)
+            J[:, 3:5] = Jo[:, 3:5]
+        C += J @ g[9] @ np.swapaxes(J, -1, -2)
+    var = C.reshape(R, 36)[:, ::7]
+    cov_x_xdot = C[:, 1, 2]
+    if not g[10]:
+        var[:, 3:5] = np.nan
+    s = np.sqrt(np.maximum(var, 0.0))
+    if g[11] is not None:
+        s[g[11]] = np.nan
+        cov_x_xdot[g[11]] = np.nan
+    return s, cov_x_xdot
+
+
+def _plan_rows(src: tuple, key: tuple, sup: np.ndarray, frozen_rows: np.ndarray) -> np.ndarray:
+    """A supplying window's rows of the fields on the components ``sup`` at its age, (R, 6, s) (a
+    view): its plan's rows on them, z's column in place (at ``key[2]``, unless -1) and x(0)'s rows the
+    frozen ones (if ``key[3]``), made once per plan and support (``key``: the support but for which of
+    the latest samples' two adjacent components is z's, the same place in it), as (ages, R, 6, s).
+    Where the block places them one by one, the same numbers."""
+    cache = src[6]
+    rows = cache.get(key)
+    if rows is None:
+        L = src[1][..., sup]  # (R, ages, 6, s)
+        if key[2] >= 0:
+            L[..., key[2]] = src[2]
+        if key[3]:
+            L[..., 3:5, :] = frozen_rows[:, sup]
+        rows = cache[key] = np.ascontiguousarray(np.swapaxes(L, 0, 1))
+    return rows[src[3]]
+
+
+def _source_rows(src: tuple, J_offset: np.ndarray, R: int) -> np.ndarray:
+    """:func:`_model_rows` of one sample's window ``src`` (R, 6, 3): :func:`_form_rows`' steps, or
+    W v, on its arrays alone."""
+    j, i, form, now = src[0], src[3], src[4], src[5]
+    if isinstance(form, ModelForm):
+        f, gamma = now
+        rho = -(form.moved[i] @ gamma.T)  # (2 r, R)
+        r = rho.shape[0] // 2
+        rho = rho.reshape(2, r, 1, R) * form.chain
+        rho = rho[0] + rho[1]  # (r, 3, R) (the block's sum over a and b)
+        sigma = (form.Q_inv[i] @ rho.reshape(r, 3 * R)).reshape(-1, 3, R)  # (n_mu, 3, R)
+        sigma[:, 0] += (f * form.dm).T
+        J = form.G[:, i] @ sigma.transpose(2, 0, 1)
+    else:
+        J = (form[:, i] @ now[:, :, None]).reshape(R, 6, 3)
+    J[:, 0] += J_offset[:, j]
+    return J
