@@ -537,19 +537,24 @@ class SelfTuningEstimator:
         return self._variance.record(supplied, sources, self._sigma, self._i_bias is not None, self._model_cov)
 
     def _std_source(self, j: int, model: bool) -> tuple:
-        """Window j's part of :meth:`_std_record`: (j, L, z, i, form, now), its plan's rows of the
-        fields on the noise state (V8), made once per plan, at its latest age's index i, and with the
+        """Window j's part of :meth:`_std_record`: (j, L, z, i, form, now, rows), its plan's rows of
+        the fields on the noise state (V8), made once per plan, at its latest age's index i; with the
         model's share (``model``) what makes its d gamma / d(m, c, k) of the fields: the plan's
-        :class:`~.selftuning_uncertainty.ModelForm` and (its force moments [Ju; Uu], gamma, u_prev
-        with z) now, or where that form does not
-        hold the plan's W of the fields (:meth:`_jacobian_plan`, (runs, ages, 6 * 3, 3 n + 2)) and the
-        v it multiplies now (:meth:`_model_jacobian`)."""
-        self._G_noise(j)  # makes the window's plan if needed
-        plan, made = self._plans[j], self._lplans[j]
+        :class:`~.selftuning_uncertainty.ModelForm` and (f, gamma) now (f the force parts of mu times
+        m, -u_prev on z), or where that form does not hold the plan's W of the fields
+        (:meth:`_jacobian_plan`, (runs, ages, 6 * 3, 3 n + 2)) and the v it multiplies now
+        (:meth:`_model_jacobian`); and the plan's dict of its rows on a support
+        (:func:`~.selftuning_uncertainty._plan_rows`, filled by a std read at its sample)."""
+        key = self._age_keys[j]
+        plan = self._plans[j]
+        if plan is None or key not in plan[0]:
+            self._G_noise(j)  # makes the window's plan
+            plan = self._plans[j]
+        made = self._lplans[j]
         if made is None or made[0] is not plan[0]:
             var = self._variance
             made = self._lplans[j] = (plan[0], var.fields(j, plan[1]), var.z_fields(plan[1]), {})
-        i = plan[0][self._age_keys[j]]
+        i = plan[0][key]
         if not model:
             return j, made[1], made[2], i, None, None, made[3]
         jm = self._fplans[j]
@@ -560,7 +565,7 @@ class SelfTuningEstimator:
             v = np.concatenate([self._moments[j].reshape(R, -1), self._y_prev[:, None], self._u_prev[:, None]], axis=1)
             return j, made[1], made[2], i, jm[1], v, made[3]
         solved = self._solved[j]  # gamma of the window now (:meth:`_solve`, at this sample)
-        gamma = solved[1] if solved is not None and solved[0] == self._age_keys[j] else self._solve(j)
+        gamma = solved[1] if solved is not None and solved[0] == key else self._solve(j)
         f = self._moments[j].reshape(R, -1)[:, self._force_at]  # mu's force parts times m, -u_prev on z
         if self._tables.uses_z:
             f[:, -1] = -self._u_prev
