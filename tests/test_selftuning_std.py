@@ -515,14 +515,10 @@ def test_the_loop_makes_a_blocks_std_at_once_and_they_are_the_same_bits(monkeypa
         np.testing.assert_array_equal(getattr(deferred, name), getattr(every, name), err_msg=name)
 
 
-@pytest.mark.parametrize("equations", ["integral", "integral-bias", "paper"])
-def test_the_recorded_std_is_the_covariance_with_the_models_rows_of_each_window(equations):
-    """The std as the loop records it (std_rows of each sample's record: the lazy covariance, the
-    model's rows J = G sigma where Q is square and free of the model, else the plan's W) is the one made
-    from the covariance itself and each window's d gamma / d(m, c, k) (_model_jacobian), to rounding:
-    in a batch whose runs drop different samples, through cross-fades and restarts, after the model is
-    adopted (its share in the std)."""
-    K, R = 1500, 3
+def _noisy_batch(K: int, R: int, seed: int):
+    """K samples of the slider (m 1 kg, c 2, k 4) under a sum of sines, exact ZOH: the force u (K,) in N,
+    R runs of noisy readings y (K, R) at 0.05 m/s^2, and each run's own 2 % drops (K, R), none in the
+    first five samples."""
     plant = from_mechanical([[1.0]], [[2.0]], [[4.0]], [1.0], [[1.0]])
     Phi, Gamma = plant.zoh(H)
     t = np.arange(K) * H
@@ -531,10 +527,22 @@ def test_the_recorded_std_is_the_covariance_with_the_models_rows_of_each_window(
     for k in range(K):
         clean[k] = plant.C[0] @ x + plant.Dy[0] * (u[k - 1] if k else 0.0)
         x = Phi @ x + Gamma * u[k]
-    rng = np.random.default_rng(11)
+    rng = np.random.default_rng(seed)
     y = clean[:, None] + 0.05 * rng.standard_normal((K, R))
     drops = rng.random((K, R)) < 0.02
     drops[:5] = False
+    return u, y, drops
+
+
+@pytest.mark.parametrize("equations", ["integral", "integral-bias", "paper"])
+def test_the_recorded_std_is_the_covariance_with_the_models_rows_of_each_window(equations):
+    """The std as the loop records it (std_rows of each sample's record: the lazy covariance, the
+    model's rows J = G sigma where Q is square and free of the model, else the plan's W) is the one made
+    from the covariance itself and each window's d gamma / d(m, c, k) (_model_jacobian), to rounding:
+    in a batch whose runs drop different samples, through cross-fades and restarts, after the model is
+    adopted (its share in the std)."""
+    K, R = 1500, 3
+    u, y, drops = _noisy_batch(K, R, seed=11)
     eq = EQUATION_SETS[equations]
     config = SelfTuningConfig(estimator=EstimatorConfig(eps=0.03, t_max=0.25, windows=2, equations=eq))
     est = SelfTuningEstimator(1.2, 2.0, 3.5, config, n_runs=R, noise_std=0.05)
@@ -564,18 +572,7 @@ def test_a_std_read_at_its_sample_is_the_blocks_bit_for_bit(equations):
     from accfb_mujoco.numerics.selftuning_uncertainty import std_rows
 
     K, R = 1200, 3
-    plant = from_mechanical([[1.0]], [[2.0]], [[4.0]], [1.0], [[1.0]])
-    Phi, Gamma = plant.zoh(H)
-    t = np.arange(K) * H
-    u = 2.0 * np.sin(3.0 * t) + np.sin(7.0 * t) + 0.5 * np.sin(13.0 * t)
-    x, clean = np.zeros(2), np.empty(K)
-    for k in range(K):
-        clean[k] = plant.C[0] @ x + plant.Dy[0] * (u[k - 1] if k else 0.0)
-        x = Phi @ x + Gamma * u[k]
-    rng = np.random.default_rng(5)
-    y = clean[:, None] + 0.05 * rng.standard_normal((K, R))
-    drops = rng.random((K, R)) < 0.02
-    drops[:5] = False
+    u, y, drops = _noisy_batch(K, R, seed=5)
     config = SelfTuningConfig(
         estimator=EstimatorConfig(eps=0.03, t_max=0.25, windows=2, equations=EQUATION_SETS[equations])
     )

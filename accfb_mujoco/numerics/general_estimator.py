@@ -491,7 +491,7 @@ class GeneralEstimator:
         k = self._k - 1
         if self._std_at is not None and self._std_at[0] == k:
             return self._std_at[1]
-        if self._table is None and self._kept is None and self._var is None:
+        if not self._carries_std:
             return None
         s = self._std_with(k, self._sigma, self._weights2)
         self._std_at = (k, s)
@@ -507,10 +507,15 @@ class GeneralEstimator:
         decided by the estimator's own sigma."""
         if self._gate is not None:
             raise ValueError("std_for is for a fixed eps: with eps='auto' the estimator's own noise_std decided")
-        if self._table is None and self._kept is None and self._var is None:
+        if not self._carries_std:
             return None
         sigma = noise_levels(noise_std, self.n_runs, self.sys.p)
         return self._std_with(self._k - 1, sigma, Weights(sigma))
+
+    @property
+    def _carries_std(self) -> bool:
+        """Whether a covariance is carried (made with ``noise_std``): the shared table, kept to it, or its own."""
+        return self._table is not None or self._kept is not None or self._var is not None
 
     def _std_with(self, k: int, sigma: np.ndarray, weights2: Weights) -> GeneralEstimateStd:
         """The standard deviations at sample index k (the latest) for the noise levels ``sigma`` (n_runs, p)."""

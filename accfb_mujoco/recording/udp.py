@@ -256,9 +256,12 @@ def chain_blueprint(series: dict, joints, sensors, controlled: int, geometry: di
         config={"joints": list(joints), "sensors": list(sensors), "geometry": geometry}, controlled=controlled, x=x
     )
     # the sensors' sigma estimated from the samples (accfb-control without --noise-std), in the measurements' tab
-    which = ", ".join(f"{name} {color_name(sensor_color(r))}" for r, name in enumerate(sensors))
-    title = f"noise σ̂ estimated from the samples (m/s²): {which}" if len(sensors) > 1 else f"noise σ̂ of {sensors[0]}"
-    noise = [(title + (" estimated from the samples (m/s²)" if len(sensors) == 1 else ""), NOISE_STD)]
+    if len(sensors) > 1:  # a line per accelerometer: the title says whose colour is whose
+        which = ", ".join(f"{name} {color_name(sensor_color(r))}" for r, name in enumerate(sensors))
+        title = f"noise σ̂ estimated from the samples (m/s²): {which}"
+    else:
+        title = f"noise σ̂ of {sensors[0]} estimated from the samples (m/s²)"
+    noise = [(title, NOISE_STD)]
     has_noise = any(path == NOISE_STD or path.startswith(NOISE_STD + "/") for path in series)
     return chain_recording.blueprint(tr, series, measurements=noise if has_noise else ())
 
